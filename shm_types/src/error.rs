@@ -1,0 +1,123 @@
+//! Typed validation errors: every rejection names the field it found wrong.
+
+use core::fmt;
+
+/// Why a message from shared memory was rejected. `field` is the message field's name as in the
+/// Rust definition (and the C header), `index` the flat element index where relevant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ValidationError {
+    /// `header.magic` is not [`crate::limits::MAGIC`].
+    BadMagic { found: u32 },
+    /// `header.schema_version` is not [`crate::limits::SCHEMA_VERSION`].
+    UnknownVersion { found: u16 },
+    /// `header.kind` does not match the message type.
+    WrongKind { expected: u16, found: u16 },
+    /// A float field holds NaN or ±inf.
+    NonFinite { field: &'static str, index: usize },
+    /// A count field exceeds the fixed capacity.
+    CountOverCapacity { field: &'static str, count: u64, capacity: u64 },
+    /// A count field is zero where at least one element is required.
+    CountZero { field: &'static str },
+    /// A value is outside its documented range.
+    OutOfRange { field: &'static str, index: usize },
+    /// The layout in the message differs from the configured one.
+    LayoutMismatch { field: &'static str, expected: u64, found: u64 },
+    /// The absolute deadline has already passed on receipt.
+    DeadlineInPast { deadline_ns: u64, now_ns: u64 },
+    /// A sequence number is not greater than the previous one from this stream.
+    SequenceRegression { previous: u64, found: u64 },
+    /// A text field is not valid UTF-8.
+    InvalidUtf8 { field: &'static str },
+    /// An enum-coded integer has no defined meaning.
+    UnknownEnumValue { field: &'static str, value: u32 },
+}
+
+impl ValidationError {
+    /// Stable short code, used as a counter label in status and logs.
+    pub fn code(&self) -> &'static str {
+        match self {
+            Self::BadMagic { .. } => "bad_magic",
+            Self::UnknownVersion { .. } => "unknown_version",
+            Self::WrongKind { .. } => "wrong_kind",
+            Self::NonFinite { .. } => "non_finite",
+            Self::CountOverCapacity { .. } => "count_over_capacity",
+            Self::CountZero { .. } => "count_zero",
+            Self::OutOfRange { .. } => "out_of_range",
+            Self::LayoutMismatch { .. } => "layout_mismatch",
+            Self::DeadlineInPast { .. } => "deadline_in_past",
+            Self::SequenceRegression { .. } => "sequence_regression",
+            Self::InvalidUtf8 { .. } => "invalid_utf8",
+            Self::UnknownEnumValue { .. } => "unknown_enum_value",
+        }
+    }
+}
+
+impl fmt::Display for ValidationError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::BadMagic { found } => write!(f, "header.magic: bad magic {found:#010x}"),
+            Self::UnknownVersion { found } => {
+                write!(f, "header.schema_version: unknown schema version {found}")
+            }
+            Self::WrongKind { expected, found } => {
+                write!(f, "header.kind: expected message kind {expected}, found {found}")
+            }
+            Self::NonFinite { field, index } => {
+                write!(f, "{field}[{index}]: non-finite value")
+            }
+            Self::CountOverCapacity { field, count, capacity } => {
+                write!(f, "{field}: count {count} exceeds capacity {capacity}")
+            }
+            Self::CountZero { field } => write!(f, "{field}: must be at least 1"),
+            Self::OutOfRange { field, index } => write!(f, "{field}[{index}]: value out of range"),
+            Self::LayoutMismatch { field, expected, found } => {
+                write!(f, "{field}: expected {expected}, found {found}")
+            }
+            Self::DeadlineInPast { deadline_ns, now_ns } => write!(
+                f,
+                "deadline_ns: deadline {deadline_ns} ns already passed (now {now_ns} ns)"
+            ),
+            Self::SequenceRegression { previous, found } => write!(
+                f,
+                "header.seq: sequence regression (previous {previous}, found {found})"
+            ),
+            Self::InvalidUtf8 { field } => write!(f, "{field}: not valid UTF-8"),
+            Self::UnknownEnumValue { field, value } => {
+                write!(f, "{field}: unknown value {value}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for ValidationError {}
+
+/// Returns the first non-finite element of `values` as a [`ValidationError::NonFinite`].
+pub fn check_finite(field: &'static str, values: &[f32]) -> Result<(), ValidationError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(ValidationError::NonFinite { field, index }),
+        None => Ok(()),
+    }
+}
+
+/// Same as [`check_finite`] for `f64` fields.
+pub fn check_finite_f64(field: &'static str, values: &[f64]) -> Result<(), ValidationError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(ValidationError::NonFinite { field, index }),
+        None => Ok(()),
+    }
+}
+
+/// Checks `1 <= count <= capacity`.
+pub fn check_count(field: &'static str, count: u32, capacity: usize) -> Result<(), ValidationError> {
+    if count == 0 {
+        return Err(ValidationError::CountZero { field });
+    }
+    if count as usize > capacity {
+        return Err(ValidationError::CountOverCapacity {
+            field,
+            count: count as u64,
+            capacity: capacity as u64,
+        });
+    }
+    Ok(())
+}

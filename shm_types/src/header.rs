@@ -1,0 +1,99 @@
+//! The header every message starts with, and per-stream sequence tracking.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::error::ValidationError;
+use crate::limits::{MAGIC, SCHEMA_VERSION};
+
+/// Discriminates message types inside [`MessageHeader::kind`]; catches a peer that wrote one
+/// message type into another's service.
+#[repr(u16)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MessageKind {
+    LatentFrame = 1,
+    TaskEmbedding = 2,
+    CandidateBatch = 3,
+    RobotState = 4,
+    PlanDecision = 5,
+    Status = 6,
+}
+
+/// Common header: 24 bytes, 8-byte aligned.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("weaver.MessageHeader.v1")]
+pub struct MessageHeader {
+    /// Always [`MAGIC`] ("WVR1").
+    pub magic: u32,
+    /// Always [`SCHEMA_VERSION`].
+    pub schema_version: u16,
+    /// [`MessageKind`] as `u16`.
+    pub kind: u16,
+    /// Per-publisher sequence number, strictly increasing from 1.
+    pub seq: u64,
+    /// Creation time of the content [ns, CLOCK_MONOTONIC] (capture time for frames).
+    pub stamp_ns: u64,
+}
+
+impl MessageHeader {
+    /// A valid header for a message of `kind`.
+    pub fn new(kind: MessageKind, seq: u64, stamp_ns: u64) -> Self {
+        Self { magic: MAGIC, schema_version: SCHEMA_VERSION, kind: kind as u16, seq, stamp_ns }
+    }
+
+    /// Checks magic, schema version and kind.
+    pub fn validate(&self, kind: MessageKind) -> Result<(), ValidationError> {
+        if self.magic != MAGIC {
+            return Err(ValidationError::BadMagic { found: self.magic });
+        }
+        if self.schema_version != SCHEMA_VERSION {
+            return Err(ValidationError::UnknownVersion { found: self.schema_version });
+        }
+        if self.kind != kind as u16 {
+            return Err(ValidationError::WrongKind { expected: kind as u16, found: self.kind });
+        }
+        Ok(())
+    }
+}
+
+/// Tracks the last accepted sequence number of one stream and rejects regressions.
+///
+/// A restarted publisher starts again at 1; call [`SequenceTracker::reset`] when the peer is known
+/// to have restarted (e.g. its node died).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SequenceTracker {
+    last: Option<u64>,
+}
+
+impl SequenceTracker {
+    /// Accepts `seq` if it is greater than the previous accepted one.
+    pub fn accept(&mut self, seq: u64) -> Result<(), ValidationError> {
+        if let Some(previous) = self.last {
+            if seq <= previous {
+                return Err(ValidationError::SequenceRegression { previous, found: seq });
+            }
+        }
+        self.last = Some(seq);
+        Ok(())
+    }
+
+    /// Checks without recording.
+    pub fn check(&self, seq: u64) -> Result<(), ValidationError> {
+        match self.last {
+            Some(previous) if seq <= previous => {
+                Err(ValidationError::SequenceRegression { previous, found: seq })
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// Forgets the stream's history (publisher restarted).
+    pub fn reset(&mut self) {
+        self.last = None;
+    }
+
+    /// Last accepted sequence number.
+    pub fn last(&self) -> Option<u64> {
+        self.last
+    }
+}

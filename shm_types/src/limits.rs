@@ -1,0 +1,56 @@
+//! Capacity constants: the single place that fixes every message size.
+//!
+//! Changing any of these changes the wire layout; bump [`SCHEMA_VERSION`] and regenerate the C
+//! header and Python mirrors (the layout tests fail until you do).
+
+/// Magic number at the start of every message header: ASCII "WVR1" little-endian.
+pub const MAGIC: u32 = u32::from_le_bytes(*b"WVR1");
+
+/// Version of this wire schema. A receiver rejects any other value.
+pub const SCHEMA_VERSION: u16 = 1;
+
+/// Camera views per frame (the reference uses `wrist_left`, `exterior_1_left`).
+pub const MAX_VIEWS: usize = 2;
+
+/// Latent elements per view: tokens × features. 240 × 64 (`spatial_size` 2) and 60 × 256
+/// (`spatial_size` 4) both equal 15 360, so one capacity holds either layout.
+pub const MAX_LATENT_ELEMENTS_PER_VIEW: usize = 15_360;
+
+/// Upper bound on patch tokens per view accepted from the wire.
+pub const MAX_TOKENS_PER_VIEW: usize = 240;
+
+/// Upper bound on features per patch token accepted from the wire.
+pub const MAX_FEATURES_PER_TOKEN: usize = 256;
+
+/// World-model state dimension: 7 joint positions [rad] + gripper closedness [0, 1].
+pub const STATE_DIM: usize = 8;
+
+/// Franka Panda arm joints.
+pub const ARM_JOINTS: usize = 7;
+
+/// Per-control-step command width: 7 joint-velocity commands + gripper command.
+pub const ACTION_DIM: usize = 8;
+
+/// Maximum candidates per batch (B_MAX).
+pub const MAX_CANDIDATES: usize = 16;
+
+/// Maximum 15 Hz control steps per candidate chunk.
+pub const MAX_CHUNK_STEPS: usize = 32;
+
+/// Maximum UTF-8 bytes of an instruction text.
+pub const MAX_TASK_TEXT_BYTES: usize = 256;
+
+/// Maximum task-embedding width (CLIP ViT-L/14 pooled output is 768).
+pub const MAX_TASK_EMBEDDING: usize = 1024;
+
+/// Setpoint channels: 7 joints + gripper.
+pub const SETPOINT_CHANNELS: usize = 8;
+
+/// Maximum setpoint samples in one decision (≥ 1 s at 1 kHz).
+pub const MAX_SETPOINT_SAMPLES: usize = 1024;
+
+/// Number of [`crate::DecisionReason`] variants (sizes the per-reason counters in `Status`).
+pub const REASON_COUNT: usize = 8;
+
+/// Bytes of the model identity (SHA-256 of weights and config).
+pub const MODEL_ID_BYTES: usize = 32;

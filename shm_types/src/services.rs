@@ -1,0 +1,270 @@
+//! Service names, quality-of-service and the iceoryx2 `Config`, built the same way by every
+//! process of the system.
+//!
+//! iceoryx2 otherwise looks its config up relative to the *working directory*, so two processes
+//! started from different directories can silently end up in different domains. Every weaver
+//! process therefore builds its `Config` here, from the domain name alone.
+
+use core::fmt::Debug;
+use core::sync::atomic::{AtomicU64, Ordering};
+use core::time::Duration;
+
+use iceoryx2::config::Config;
+use iceoryx2::node::Node;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event as event_factory, publish_subscribe as ps_factory};
+use iceoryx2::service::Service;
+
+/// Default domain of a deployment (`--domain` on every program overrides it).
+pub const DEFAULT_DOMAIN: &str = "default";
+
+/// Event id a publisher sends after writing a sample.
+pub const EVENT_SAMPLE_READY: usize = 1;
+
+/// Event id iceoryx2 emits when it cleans up a dead notifier (a peer process died).
+pub const EVENT_NOTIFIER_DEAD: usize = 254;
+
+/// Quality of service of one data stream. The daemon and its peers open streams with these
+/// values, so whoever comes first creates the service identically.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StreamQos {
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    pub max_nodes: usize,
+    /// Samples buffered per subscriber; on overflow the oldest is dropped (never blocks).
+    pub subscriber_buffer: usize,
+    /// Samples a late-joining subscriber receives on connect.
+    pub history: usize,
+}
+
+/// One data stream: a publish-subscribe service and its wake-up event service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stream {
+    /// Camera encoder → daemon (and tools): `LatentFrame`.
+    Frames,
+    /// Instruction source → daemon: `TaskEmbedding`.
+    Task,
+    /// Policy → daemon: `CandidateBatch`.
+    Batches,
+    /// Control plugin → daemon: `RobotState`.
+    RobotState,
+    /// Daemon → control plugin, policy, tools: `PlanDecision`.
+    Decisions,
+    /// Daemon → tools: `Status`.
+    Status,
+}
+
+impl Stream {
+    /// Every stream.
+    pub const ALL: [Stream; 6] =
+        [Self::Frames, Self::Task, Self::Batches, Self::RobotState, Self::Decisions, Self::Status];
+
+    /// Last path element of the service name.
+    pub fn suffix(self) -> &'static str {
+        match self {
+            Self::Frames => "frames",
+            Self::Task => "task",
+            Self::Batches => "batches",
+            Self::RobotState => "robot_state",
+            Self::Decisions => "decisions",
+            Self::Status => "status",
+        }
+    }
+
+    /// The stream's QoS.
+    pub fn qos(self) -> StreamQos {
+        // Two publishers: a restarted peer may create its port before the dead one is cleaned.
+        let base = StreamQos {
+            max_publishers: 2,
+            max_subscribers: 4,
+            max_nodes: 10,
+            subscriber_buffer: 1,
+            history: 0,
+        };
+        match self {
+            // Every committed frame matters to the context ring: buffer a few.
+            Self::Frames => StreamQos { subscriber_buffer: 4, history: 1, ..base },
+            // Latest-wins state a late joiner must still see.
+            Self::Task | Self::RobotState | Self::Status => StreamQos { history: 1, ..base },
+            // A stale batch after a restart must not be served: no history.
+            Self::Batches => StreamQos { subscriber_buffer: 4, ..base },
+            Self::Decisions => StreamQos { subscriber_buffer: 2, ..base },
+        }
+    }
+}
+
+/// Service names of one domain: `weaver/<domain>/<stream>` and `…/<stream>/event`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServiceNames {
+    domain: String,
+}
+
+impl ServiceNames {
+    /// Names for `domain`.
+    pub fn new(domain: &str) -> Self {
+        Self { domain: domain.to_string() }
+    }
+
+    /// The data service name of `stream`.
+    pub fn data(&self, stream: Stream) -> String {
+        format!("weaver/{}/{}", self.domain, stream.suffix())
+    }
+
+    /// The event service name of `stream`.
+    pub fn event(&self, stream: Stream) -> String {
+        format!("weaver/{}/{}/event", self.domain, stream.suffix())
+    }
+}
+
+/// Error while setting up the shared iceoryx2 configuration or a stream.
+#[derive(Debug)]
+pub struct IpcSetupError(pub String);
+
+impl core::fmt::Display for IpcSetupError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "iceoryx2 setup: {}", self.0)
+    }
+}
+
+impl std::error::Error for IpcSetupError {}
+
+fn setup_err(what: &str, e: impl Debug) -> IpcSetupError {
+    IpcSetupError(format!("{what}: {e:?}"))
+}
+
+/// The one constructor of the iceoryx2 configuration and service names for a domain.
+#[derive(Debug, Clone)]
+pub struct WeaverIpc {
+    /// Domain name (letters, digits, `-`, `_`).
+    pub domain: String,
+    /// The explicit iceoryx2 config (file prefix `weaver_<domain>_`); never looked up from CWD.
+    pub config: Config,
+    /// The services of this domain.
+    pub names: ServiceNames,
+}
+
+impl WeaverIpc {
+    /// Configuration of `domain`. Domains are isolated from each other (own file prefix and own
+    /// service names).
+    pub fn new(domain: &str) -> Result<Self, IpcSetupError> {
+        let valid = !domain.is_empty()
+            && domain.len() <= 64
+            && domain.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+        if !valid {
+            return Err(IpcSetupError(format!(
+                "domain {domain:?} must be 1..=64 of [A-Za-z0-9_-]"
+            )));
+        }
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(format!("weaver_{domain}_").as_bytes())
+            .map_err(|e| setup_err("prefix", e))?;
+        Ok(Self { domain: domain.to_string(), config, names: ServiceNames::new(domain) })
+    }
+
+    /// A domain no other test or process uses: `t<pid>_<label>_<n>`, so tests run in parallel
+    /// without crosstalk.
+    pub fn unique_for_test(label: &str) -> Self {
+        static COUNTER: AtomicU64 = AtomicU64::new(0);
+        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+        let label: String = label
+            .chars()
+            .filter(|c| c.is_ascii_alphanumeric() || *c == '_')
+            .take(24)
+            .collect();
+        let domain = format!("t{}_{label}_{n}", std::process::id());
+        Self::new(&domain).expect("generated test domain is valid")
+    }
+
+    /// Creates a node of this domain. Node creation also cleans up dead nodes of crashed peers.
+    pub fn node<S: Service>(&self, name: &str) -> Result<Node<S>, IpcSetupError> {
+        let node_name = NodeName::new(name).map_err(|e| setup_err("node name", e))?;
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&self.config)
+            // We install our own SIGINT/SIGTERM handling after the ports exist.
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<S>()
+            .map_err(|e| setup_err("node", e))
+    }
+
+    /// Opens (or creates, with the stream's QoS) the data service of `stream` for payload `T`.
+    pub fn data_service<S: Service, T: Debug + ZeroCopySend>(
+        &self,
+        node: &Node<S>,
+        stream: Stream,
+    ) -> Result<ps_factory::PortFactory<S, T, ()>, IpcSetupError> {
+        let name = ServiceName::new(&self.names.data(stream))
+            .map_err(|e| setup_err("service name", e))?;
+        let qos = stream.qos();
+        let mut last_error = None;
+        // A concurrent cleanup of a dead peer can make one attempt fail transiently.
+        for _ in 0..20 {
+            match node
+                .service_builder(&name)
+                .publish_subscribe::<T>()
+                .max_publishers(qos.max_publishers)
+                .max_subscribers(qos.max_subscribers)
+                .max_nodes(qos.max_nodes)
+                .subscriber_max_buffer_size(qos.subscriber_buffer)
+                .subscriber_max_borrowed_samples(1)
+                .history_size(qos.history)
+                .enable_safe_overflow(true)
+                .open_or_create()
+            {
+                Ok(f) => return Ok(f),
+                Err(e) => {
+                    last_error = Some(format!("{e:?}"));
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
+        }
+        Err(IpcSetupError(format!("data service {}: {}", self.names.data(stream), last_error.unwrap_or_default())))
+    }
+
+    /// Opens (or creates) the wake-up event service of `stream`.
+    pub fn event_service<S: Service>(
+        &self,
+        node: &Node<S>,
+        stream: Stream,
+    ) -> Result<event_factory::PortFactory<S>, IpcSetupError> {
+        let name = ServiceName::new(&self.names.event(stream))
+            .map_err(|e| setup_err("service name", e))?;
+        let mut last_error = None;
+        for _ in 0..20 {
+            match node
+                .service_builder(&name)
+                .event()
+                .max_notifiers(4)
+                .max_listeners(4)
+                .max_nodes(10)
+                .notifier_dead_event(EventId::new(EVENT_NOTIFIER_DEAD))
+                .open_or_create()
+            {
+                Ok(f) => return Ok(f),
+                Err(e) => {
+                    last_error = Some(format!("{e:?}"));
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
+        }
+        Err(IpcSetupError(format!("event service {}: {}", self.names.event(stream), last_error.unwrap_or_default())))
+    }
+}
+
+/// Now on `CLOCK_MONOTONIC` [ns]: the one clock of the system.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc_timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { clock_gettime(1, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+#[repr(C)]
+struct libc_timespec {
+    tv_sec: i64,
+    tv_nsec: i64,
+}
+
+extern "C" {
+    fn clock_gettime(clock_id: i32, tp: *mut libc_timespec) -> i32;
+}

@@ -1,0 +1,87 @@
+//! `Status`: the daemon's periodic health report.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::error::ValidationError;
+use crate::header::{MessageHeader, MessageKind};
+use crate::limits::*;
+use crate::wire::WireMessage;
+
+/// Daemon life-cycle state, stored as `u32` in [`Status::state`].
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DaemonState {
+    /// Loading weights, creating services.
+    Starting = 0,
+    /// Serving, but no frame (or no task) yet: batches get fallbacks.
+    WaitingForContext = 1,
+    /// Serving with context.
+    Ready = 2,
+    /// Stopping after a signal.
+    ShuttingDown = 3,
+}
+
+impl DaemonState {
+    /// Decodes the wire value.
+    pub fn from_u32(value: u32) -> Option<Self> {
+        [Self::Starting, Self::WaitingForContext, Self::Ready, Self::ShuttingDown]
+            .get(value as usize)
+            .copied()
+    }
+}
+
+/// Counters since start; published about once per second and on state changes.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("weaver.Status.v1")]
+pub struct Status {
+    /// Kind [`MessageKind::Status`].
+    pub header: MessageHeader,
+    /// [`DaemonState`] as `u32`.
+    pub state: u32,
+    /// Explicit padding, zero.
+    pub _pad0: u32,
+    /// Daemon start time [ns].
+    pub started_ns: u64,
+    /// Frames taken from shared memory.
+    pub frames_received: u64,
+    /// Frames rejected by validation.
+    pub frames_rejected: u64,
+    /// Batches taken from shared memory.
+    pub batches_received: u64,
+    /// Batches rejected by validation (each got a fallback decision).
+    pub batches_rejected: u64,
+    /// Task embeddings accepted.
+    pub tasks_received: u64,
+    /// Robot states accepted.
+    pub robot_states_received: u64,
+    /// Decisions published.
+    pub decisions_published: u64,
+    /// Decisions published after their deadline (should stay 0).
+    pub decisions_late: u64,
+    /// Compute results that arrived after the fallback was sent (discarded).
+    pub late_results: u64,
+    /// Decision records dropped because the logger queue was full.
+    pub log_records_dropped: u64,
+    /// Decisions per [`crate::DecisionReason`] `[REASON_COUNT]`.
+    pub decisions_by_reason: [u64; REASON_COUNT],
+    /// Compute time of the last full decision [ns].
+    pub last_compute_ns: u64,
+    /// Receive-to-publish latency of the last decision [ns].
+    pub last_latency_ns: u64,
+}
+
+crate::assert_layout!(Status, size = 200, align = 8);
+// SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
+unsafe impl WireMessage for Status {}
+
+impl Status {
+    /// Intrinsic checks: header and state value.
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        self.header.validate(MessageKind::Status)?;
+        if DaemonState::from_u32(self.state).is_none() {
+            return Err(ValidationError::UnknownEnumValue { field: "state", value: self.state });
+        }
+        Ok(())
+    }
+}
