@@ -27,7 +27,7 @@ pub struct CandidateBatch {
     /// Commands `[MAX_CANDIDATES][MAX_CHUNK_STEPS][ACTION_DIM]`: per step 7 joint-velocity
     /// commands (normalised to [−1, 1], 1 ≙ 0.2 rad per step) then the gripper command
     /// (≥ 0.5 closes). Only `[n_candidates][n_steps]` is valid.
-    pub chunks: [f32; MAX_CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM],
+    pub chunks: [f32; MAX_CHUNK_ELEMENTS],
 }
 
 crate::assert_layout!(CandidateBatch, size = 16_440, align = 8);
@@ -62,7 +62,10 @@ impl CandidateBatch {
             let valid = &self.chunks[start..start + self.n_steps as usize * ACTION_DIM];
             if let Err(ValidationError::NonFinite { field, index }) = check_finite("chunks", valid)
             {
-                return Err(ValidationError::NonFinite { field, index: start + index });
+                return Err(ValidationError::NonFinite {
+                    field,
+                    index: start + index,
+                });
             }
         }
         Ok(())
@@ -71,7 +74,10 @@ impl CandidateBatch {
     /// Rejects a batch whose deadline has already passed at `now_ns`.
     pub fn validate_deadline(&self, now_ns: u64) -> Result<(), ValidationError> {
         if self.deadline_ns <= now_ns {
-            return Err(ValidationError::DeadlineInPast { deadline_ns: self.deadline_ns, now_ns });
+            return Err(ValidationError::DeadlineInPast {
+                deadline_ns: self.deadline_ns,
+                now_ns,
+            });
         }
         Ok(())
     }

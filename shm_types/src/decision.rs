@@ -32,6 +32,8 @@ pub enum DecisionReason {
 
 impl DecisionReason {
     /// All variants, in code order.
+    ///
+    /// cbindgen:ignore
     pub const ALL: [DecisionReason; REASON_COUNT] = [
         Self::Best,
         Self::FallbackDeadline,
@@ -83,9 +85,9 @@ pub struct SetpointTrajectory {
     /// Explicit padding, zero.
     pub _pad0: u32,
     /// Positions `[MAX_SETPOINT_SAMPLES][SETPOINT_CHANNELS]`: 7 joints [rad], gripper closedness.
-    pub positions: [f64; MAX_SETPOINT_SAMPLES * SETPOINT_CHANNELS],
+    pub positions: [f64; MAX_SETPOINT_ELEMENTS],
     /// Velocities `[MAX_SETPOINT_SAMPLES][SETPOINT_CHANNELS]`: [rad/s], gripper [1/s].
-    pub velocities: [f64; MAX_SETPOINT_SAMPLES * SETPOINT_CHANNELS],
+    pub velocities: [f64; MAX_SETPOINT_ELEMENTS],
 }
 
 crate::assert_layout!(SetpointTrajectory, size = 131_096, align = 8);
@@ -111,7 +113,10 @@ impl SetpointTrajectory {
             });
         }
         if self.n_samples > 0 && self.period_ns == 0 {
-            return Err(ValidationError::OutOfRange { field: "trajectory.period_ns", index: 0 });
+            return Err(ValidationError::OutOfRange {
+                field: "trajectory.period_ns",
+                index: 0,
+            });
         }
         let n = self.n_samples as usize * SETPOINT_CHANNELS;
         check_finite_f64("trajectory.positions", &self.positions[..n])?;
@@ -176,7 +181,10 @@ impl PlanDecision {
     pub fn validate(&self) -> Result<(), ValidationError> {
         self.header.validate(MessageKind::PlanDecision)?;
         if self.reason().is_none() {
-            return Err(ValidationError::UnknownEnumValue { field: "reason", value: self.reason });
+            return Err(ValidationError::UnknownEnumValue {
+                field: "reason",
+                value: self.reason,
+            });
         }
         check_count("n_candidates", self.n_candidates, MAX_CANDIDATES)?;
         if self.evaluated_candidates > self.n_candidates {
@@ -187,9 +195,15 @@ impl PlanDecision {
             });
         }
         if self.chosen_index >= self.n_candidates {
-            return Err(ValidationError::OutOfRange { field: "chosen_index", index: 0 });
+            return Err(ValidationError::OutOfRange {
+                field: "chosen_index",
+                index: 0,
+            });
         }
-        check_finite("advantages", &self.advantages[..self.evaluated_candidates as usize])?;
+        check_finite(
+            "advantages",
+            &self.advantages[..self.evaluated_candidates as usize],
+        )?;
         self.trajectory.validate()
     }
 }

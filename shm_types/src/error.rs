@@ -15,13 +15,21 @@ pub enum ValidationError {
     /// A float field holds NaN or ±inf.
     NonFinite { field: &'static str, index: usize },
     /// A count field exceeds the fixed capacity.
-    CountOverCapacity { field: &'static str, count: u64, capacity: u64 },
+    CountOverCapacity {
+        field: &'static str,
+        count: u64,
+        capacity: u64,
+    },
     /// A count field is zero where at least one element is required.
     CountZero { field: &'static str },
     /// A value is outside its documented range.
     OutOfRange { field: &'static str, index: usize },
     /// The layout in the message differs from the configured one.
-    LayoutMismatch { field: &'static str, expected: u64, found: u64 },
+    LayoutMismatch {
+        field: &'static str,
+        expected: u64,
+        found: u64,
+    },
     /// The absolute deadline has already passed on receipt.
     DeadlineInPast { deadline_ns: u64, now_ns: u64 },
     /// A sequence number is not greater than the previous one from this stream.
@@ -60,20 +68,34 @@ impl fmt::Display for ValidationError {
                 write!(f, "header.schema_version: unknown schema version {found}")
             }
             Self::WrongKind { expected, found } => {
-                write!(f, "header.kind: expected message kind {expected}, found {found}")
+                write!(
+                    f,
+                    "header.kind: expected message kind {expected}, found {found}"
+                )
             }
             Self::NonFinite { field, index } => {
                 write!(f, "{field}[{index}]: non-finite value")
             }
-            Self::CountOverCapacity { field, count, capacity } => {
+            Self::CountOverCapacity {
+                field,
+                count,
+                capacity,
+            } => {
                 write!(f, "{field}: count {count} exceeds capacity {capacity}")
             }
             Self::CountZero { field } => write!(f, "{field}: must be at least 1"),
             Self::OutOfRange { field, index } => write!(f, "{field}[{index}]: value out of range"),
-            Self::LayoutMismatch { field, expected, found } => {
+            Self::LayoutMismatch {
+                field,
+                expected,
+                found,
+            } => {
                 write!(f, "{field}: expected {expected}, found {found}")
             }
-            Self::DeadlineInPast { deadline_ns, now_ns } => write!(
+            Self::DeadlineInPast {
+                deadline_ns,
+                now_ns,
+            } => write!(
                 f,
                 "deadline_ns: deadline {deadline_ns} ns already passed (now {now_ns} ns)"
             ),
@@ -108,7 +130,11 @@ pub fn check_finite_f64(field: &'static str, values: &[f64]) -> Result<(), Valid
 }
 
 /// Checks `1 <= count <= capacity`.
-pub fn check_count(field: &'static str, count: u32, capacity: usize) -> Result<(), ValidationError> {
+pub fn check_count(
+    field: &'static str,
+    count: u32,
+    capacity: usize,
+) -> Result<(), ValidationError> {
     if count == 0 {
         return Err(ValidationError::CountZero { field });
     }

@@ -26,7 +26,7 @@ pub struct LatentFrame {
     pub state: [f32; STATE_DIM],
     /// Scaled VAE latents, `[views][tokens][features]` flattened with the *actual* counts
     /// (element `(v, t, f)` at `v·tokens·features + t·features + f`); the rest is unused.
-    pub latents: [f32; MAX_VIEWS * MAX_LATENT_ELEMENTS_PER_VIEW],
+    pub latents: [f32; MAX_LATENT_ELEMENTS],
 }
 
 crate::assert_layout!(LatentFrame, size = 122_952, align = 8);
@@ -56,7 +56,11 @@ impl LatentFrame {
         self.header.validate(MessageKind::LatentFrame)?;
         check_count("n_views", self.n_views, MAX_VIEWS)?;
         check_count("tokens_per_view", self.tokens_per_view, MAX_TOKENS_PER_VIEW)?;
-        check_count("features_per_token", self.features_per_token, MAX_FEATURES_PER_TOKEN)?;
+        check_count(
+            "features_per_token",
+            self.features_per_token,
+            MAX_FEATURES_PER_TOKEN,
+        )?;
         let per_view = self.elements_per_view();
         if per_view > MAX_LATENT_ELEMENTS_PER_VIEW {
             return Err(ValidationError::CountOverCapacity {
@@ -79,7 +83,11 @@ impl LatentFrame {
         let pairs = [
             ("n_views", n_views, self.n_views),
             ("tokens_per_view", tokens_per_view, self.tokens_per_view),
-            ("features_per_token", features_per_token, self.features_per_token),
+            (
+                "features_per_token",
+                features_per_token,
+                self.features_per_token,
+            ),
         ];
         for (field, expected, found) in pairs {
             if expected as u64 != found as u64 {

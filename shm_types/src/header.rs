@@ -38,7 +38,13 @@ pub struct MessageHeader {
 impl MessageHeader {
     /// A valid header for a message of `kind`.
     pub fn new(kind: MessageKind, seq: u64, stamp_ns: u64) -> Self {
-        Self { magic: MAGIC, schema_version: SCHEMA_VERSION, kind: kind as u16, seq, stamp_ns }
+        Self {
+            magic: MAGIC,
+            schema_version: SCHEMA_VERSION,
+            kind: kind as u16,
+            seq,
+            stamp_ns,
+        }
     }
 
     /// Checks magic, schema version and kind.
@@ -47,10 +53,15 @@ impl MessageHeader {
             return Err(ValidationError::BadMagic { found: self.magic });
         }
         if self.schema_version != SCHEMA_VERSION {
-            return Err(ValidationError::UnknownVersion { found: self.schema_version });
+            return Err(ValidationError::UnknownVersion {
+                found: self.schema_version,
+            });
         }
         if self.kind != kind as u16 {
-            return Err(ValidationError::WrongKind { expected: kind as u16, found: self.kind });
+            return Err(ValidationError::WrongKind {
+                expected: kind as u16,
+                found: self.kind,
+            });
         }
         Ok(())
     }
@@ -70,7 +81,10 @@ impl SequenceTracker {
     pub fn accept(&mut self, seq: u64) -> Result<(), ValidationError> {
         if let Some(previous) = self.last {
             if seq <= previous {
-                return Err(ValidationError::SequenceRegression { previous, found: seq });
+                return Err(ValidationError::SequenceRegression {
+                    previous,
+                    found: seq,
+                });
             }
         }
         self.last = Some(seq);
@@ -80,9 +94,10 @@ impl SequenceTracker {
     /// Checks without recording.
     pub fn check(&self, seq: u64) -> Result<(), ValidationError> {
         match self.last {
-            Some(previous) if seq <= previous => {
-                Err(ValidationError::SequenceRegression { previous, found: seq })
-            }
+            Some(previous) if seq <= previous => Err(ValidationError::SequenceRegression {
+                previous,
+                found: seq,
+            }),
             _ => Ok(()),
         }
     }

@@ -3,8 +3,10 @@
 //! Changing any of these changes the wire layout; bump [`SCHEMA_VERSION`] and regenerate the C
 //! header and Python mirrors (the layout tests fail until you do).
 
-/// Magic number at the start of every message header: ASCII "WVR1" little-endian.
-pub const MAGIC: u32 = u32::from_le_bytes(*b"WVR1");
+/// Magic number at the start of every message header: ASCII "WVR1" read as a little-endian
+/// `u32`. Written as a literal (not `from_le_bytes`) so cbindgen can export it to C.
+pub const MAGIC: u32 = 0x3152_5657;
+const _: () = assert!(MAGIC == u32::from_le_bytes(*b"WVR1"));
 
 /// Version of this wire schema. A receiver rejects any other value.
 pub const SCHEMA_VERSION: u16 = 1;
@@ -54,3 +56,15 @@ pub const REASON_COUNT: usize = 8;
 
 /// Bytes of the model identity (SHA-256 of weights and config).
 pub const MODEL_ID_BYTES: usize = 32;
+
+/// Flat capacity of [`crate::LatentFrame::latents`]: `MAX_VIEWS · MAX_LATENT_ELEMENTS_PER_VIEW`.
+/// Named (not written inline in the array type) so cbindgen can size the C array.
+pub const MAX_LATENT_ELEMENTS: usize = MAX_VIEWS * MAX_LATENT_ELEMENTS_PER_VIEW;
+
+/// Flat capacity of [`crate::CandidateBatch::chunks`]:
+/// `MAX_CANDIDATES · MAX_CHUNK_STEPS · ACTION_DIM`.
+pub const MAX_CHUNK_ELEMENTS: usize = MAX_CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM;
+
+/// Flat capacity of each of [`crate::SetpointTrajectory::positions`] and `velocities`:
+/// `MAX_SETPOINT_SAMPLES · SETPOINT_CHANNELS`.
+pub const MAX_SETPOINT_ELEMENTS: usize = MAX_SETPOINT_SAMPLES * SETPOINT_CHANNELS;

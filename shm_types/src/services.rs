@@ -56,8 +56,14 @@ pub enum Stream {
 
 impl Stream {
     /// Every stream.
-    pub const ALL: [Stream; 6] =
-        [Self::Frames, Self::Task, Self::Batches, Self::RobotState, Self::Decisions, Self::Status];
+    pub const ALL: [Stream; 6] = [
+        Self::Frames,
+        Self::Task,
+        Self::Batches,
+        Self::RobotState,
+        Self::Decisions,
+        Self::Status,
+    ];
 
     /// Last path element of the service name.
     pub fn suffix(self) -> &'static str {
@@ -83,12 +89,22 @@ impl Stream {
         };
         match self {
             // Every committed frame matters to the context ring: buffer a few.
-            Self::Frames => StreamQos { subscriber_buffer: 4, history: 1, ..base },
+            Self::Frames => StreamQos {
+                subscriber_buffer: 4,
+                history: 1,
+                ..base
+            },
             // Latest-wins state a late joiner must still see.
             Self::Task | Self::RobotState | Self::Status => StreamQos { history: 1, ..base },
             // A stale batch after a restart must not be served: no history.
-            Self::Batches => StreamQos { subscriber_buffer: 4, ..base },
-            Self::Decisions => StreamQos { subscriber_buffer: 2, ..base },
+            Self::Batches => StreamQos {
+                subscriber_buffer: 4,
+                ..base
+            },
+            Self::Decisions => StreamQos {
+                subscriber_buffer: 2,
+                ..base
+            },
         }
     }
 }
@@ -102,7 +118,9 @@ pub struct ServiceNames {
 impl ServiceNames {
     /// Names for `domain`.
     pub fn new(domain: &str) -> Self {
-        Self { domain: domain.to_string() }
+        Self {
+            domain: domain.to_string(),
+        }
     }
 
     /// The data service name of `stream`.
@@ -149,7 +167,9 @@ impl WeaverIpc {
     pub fn new(domain: &str) -> Result<Self, IpcSetupError> {
         let valid = !domain.is_empty()
             && domain.len() <= 64
-            && domain.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+            && domain
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
         if !valid {
             return Err(IpcSetupError(format!(
                 "domain {domain:?} must be 1..=64 of [A-Za-z0-9_-]"
@@ -158,7 +178,11 @@ impl WeaverIpc {
         let mut config = Config::default();
         config.global.prefix = FileName::new(format!("weaver_{domain}_").as_bytes())
             .map_err(|e| setup_err("prefix", e))?;
-        Ok(Self { domain: domain.to_string(), config, names: ServiceNames::new(domain) })
+        Ok(Self {
+            domain: domain.to_string(),
+            config,
+            names: ServiceNames::new(domain),
+        })
     }
 
     /// A domain no other test or process uses: `t<pid>_<label>_<n>`, so tests run in parallel
@@ -193,8 +217,8 @@ impl WeaverIpc {
         node: &Node<S>,
         stream: Stream,
     ) -> Result<ps_factory::PortFactory<S, T, ()>, IpcSetupError> {
-        let name = ServiceName::new(&self.names.data(stream))
-            .map_err(|e| setup_err("service name", e))?;
+        let name =
+            ServiceName::new(&self.names.data(stream)).map_err(|e| setup_err("service name", e))?;
         let qos = stream.qos();
         let mut last_error = None;
         // A concurrent cleanup of a dead peer can make one attempt fail transiently.
@@ -218,7 +242,11 @@ impl WeaverIpc {
                 }
             }
         }
-        Err(IpcSetupError(format!("data service {}: {}", self.names.data(stream), last_error.unwrap_or_default())))
+        Err(IpcSetupError(format!(
+            "data service {}: {}",
+            self.names.data(stream),
+            last_error.unwrap_or_default()
+        )))
     }
 
     /// Opens (or creates) the wake-up event service of `stream`.
@@ -247,13 +275,20 @@ impl WeaverIpc {
                 }
             }
         }
-        Err(IpcSetupError(format!("event service {}: {}", self.names.event(stream), last_error.unwrap_or_default())))
+        Err(IpcSetupError(format!(
+            "event service {}: {}",
+            self.names.event(stream),
+            last_error.unwrap_or_default()
+        )))
     }
 }
 
 /// Now on `CLOCK_MONOTONIC` [ns]: the one clock of the system.
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc_timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc_timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: clock_gettime writes one timespec; CLOCK_MONOTONIC always exists on Linux.
     unsafe { clock_gettime(1, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64

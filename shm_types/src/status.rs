@@ -24,9 +24,14 @@ pub enum DaemonState {
 impl DaemonState {
     /// Decodes the wire value.
     pub fn from_u32(value: u32) -> Option<Self> {
-        [Self::Starting, Self::WaitingForContext, Self::Ready, Self::ShuttingDown]
-            .get(value as usize)
-            .copied()
+        [
+            Self::Starting,
+            Self::WaitingForContext,
+            Self::Ready,
+            Self::ShuttingDown,
+        ]
+        .get(value as usize)
+        .copied()
     }
 }
 
@@ -80,7 +85,10 @@ impl Status {
     pub fn validate(&self) -> Result<(), ValidationError> {
         self.header.validate(MessageKind::Status)?;
         if DaemonState::from_u32(self.state).is_none() {
-            return Err(ValidationError::UnknownEnumValue { field: "state", value: self.state });
+            return Err(ValidationError::UnknownEnumValue {
+                field: "state",
+                value: self.state,
+            });
         }
         Ok(())
     }

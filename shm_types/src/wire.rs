@@ -38,7 +38,10 @@ pub unsafe trait WireMessage: ZeroCopySend + Copy + Sized + 'static {
     fn as_bytes(&self) -> &[u8] {
         // SAFETY: no padding, plain data (trait contract).
         unsafe {
-            core::slice::from_raw_parts(self as *const Self as *const u8, core::mem::size_of::<Self>())
+            core::slice::from_raw_parts(
+                self as *const Self as *const u8,
+                core::mem::size_of::<Self>(),
+            )
         }
     }
 
@@ -49,7 +52,11 @@ pub unsafe trait WireMessage: ZeroCopySend + Copy + Sized + 'static {
         }
         // SAFETY: any bit pattern of plain numbers is a valid `Self` (trait contract).
         unsafe {
-            core::ptr::copy_nonoverlapping(bytes.as_ptr(), self as *mut Self as *mut u8, bytes.len())
+            core::ptr::copy_nonoverlapping(
+                bytes.as_ptr(),
+                self as *mut Self as *mut u8,
+                bytes.len(),
+            )
         };
         Ok(())
     }
