@@ -1,0 +1,287 @@
+//! A `torch.save` zip archive: `<prefix>/data.pkl` (the pickled object) plus one raw member
+//! `<prefix>/data/<key>` per storage. torch writes every member uncompressed ("stored"), so the
+//! zip crate is used without any decompressor; a compressed member is reported as unsupported.
+
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::{BufReader, Read, Seek};
+use std::path::Path;
+
+use zip::result::ZipError;
+use zip::ZipArchive;
+
+use crate::error::CheckpointError;
+use crate::pickle::unpickle;
+use crate::tensor::{Tensor, TensorRef};
+use crate::value::Value;
+
+/// An opened checkpoint: the unpickled object tree plus lazy access to storage bytes.
+pub struct TorchArchive<R: Read + Seek = BufReader<File>> {
+    zip: ZipArchive<R>,
+    /// Total archive length in bytes; no member may claim more (guards allocations).
+    archive_len: u64,
+    /// Folder inside the zip holding `data.pkl` (e.g. `checkpoint/`), with trailing slash or empty.
+    prefix: String,
+    root: Value,
+}
+
+impl TorchArchive<BufReader<File>> {
+    /// Opens a checkpoint file, reads its zip directory and unpickles `data.pkl`.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, CheckpointError> {
+        let path = path.as_ref();
+        let io = |source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = File::open(path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
+        Self::from_reader(BufReader::new(file), len)
+    }
+}
+
+impl TorchArchive<std::io::Cursor<Vec<u8>>> {
+    /// Reads a checkpoint held in memory (tests, embedded weights).
+    pub fn from_bytes(bytes: Vec<u8>) -> Result<Self, CheckpointError> {
+        let len = bytes.len() as u64;
+        Self::from_reader(std::io::Cursor::new(bytes), len)
+    }
+}
+
+fn zip_err(e: ZipError) -> CheckpointError {
+    CheckpointError::Zip {
+        detail: e.to_string(),
+    }
+}
+
+impl<R: Read + Seek> TorchArchive<R> {
+    /// Opens an archive from any seekable reader of `archive_len` bytes.
+    pub fn from_reader(reader: R, archive_len: u64) -> Result<Self, CheckpointError> {
+        let mut zip = ZipArchive::new(reader).map_err(|e| match e {
+            ZipError::InvalidArchive(_) => CheckpointError::Zip {
+                detail: format!(
+                    "{e}; the file is truncated or corrupted, or is a legacy (pre-1.6) torch.save file"
+                ),
+            },
+            other => zip_err(other),
+        })?;
+        let prefix = find_prefix(&zip)?;
+        let mut read = |name: &str| -> Result<Vec<u8>, CheckpointError> {
+            read_member(&mut zip, archive_len, name)
+        };
+        let pkl = read(&format!("{prefix}data.pkl"))?;
+        match read(&format!("{prefix}byteorder")) {
+            Ok(b) if b == b"little" => {}
+            Ok(b) => {
+                return Err(CheckpointError::ByteOrder(
+                    String::from_utf8_lossy(&b).into_owned(),
+                ))
+            }
+            // Archives from torch < 1.10 carry no byteorder record and are little-endian.
+            Err(CheckpointError::MissingMember { .. }) => {}
+            Err(e) => return Err(e),
+        }
+        let root = unpickle(&pkl)?;
+        Ok(TorchArchive {
+            zip,
+            archive_len,
+            prefix,
+            root,
+        })
+    }
+
+    /// The whole unpickled object.
+    pub fn root(&self) -> &Value {
+        &self.root
+    }
+
+    /// The folder name torch used inside the zip (the file stem at save time), without slash.
+    pub fn archive_name(&self) -> &str {
+        self.prefix.trim_end_matches('/')
+    }
+
+    /// Reads one tensor's storage and materialises it contiguous.
+    pub fn load(&mut self, t: &TensorRef) -> Result<Tensor, CheckpointError> {
+        let bytes = self.storage_bytes(t)?;
+        t.materialise(&bytes)
+    }
+
+    fn storage_bytes(&mut self, t: &TensorRef) -> Result<Vec<u8>, CheckpointError> {
+        let name = format!("{}data/{}", self.prefix, t.storage.key);
+        let bytes = read_member(&mut self.zip, self.archive_len, &name)?;
+        let es = t.dtype().size_bytes() as u64;
+        let claimed = t.storage.numel.saturating_mul(es);
+        let have = bytes.len() as u64;
+        if have < claimed {
+            return Err(CheckpointError::StorageTooShort {
+                key: t.storage.key.clone(),
+                have,
+                need: claimed,
+            });
+        }
+        if have > claimed {
+            return Err(CheckpointError::bad_tensor(
+                format!("storage {}", t.storage.key),
+                format!("member holds {have} bytes but the pickle declares {claimed}"),
+            ));
+        }
+        Ok(bytes)
+    }
+
+    /// The value at a key path (`[]` = root), or a [`CheckpointError::Structure`] naming the path.
+    pub fn value_at(&self, path: &[&str]) -> Result<&Value, CheckpointError> {
+        self.root.get_path(path).ok_or_else(|| {
+            CheckpointError::Structure(format!("no dict entry at key path {path:?}"))
+        })
+    }
+
+    /// All tensors of the state dict at `path`, in pickle order, as (name, tensor).
+    pub fn state_dict(&mut self, path: &[&str]) -> Result<Vec<(String, Tensor)>, CheckpointError> {
+        self.state_dict_filtered(path, |_| true)
+    }
+
+    /// Like [`Self::state_dict`] but loads only entries whose name passes `keep` (skips frozen
+    /// encoders of a multi-GB checkpoint without reading their storages).
+    pub fn state_dict_filtered(
+        &mut self,
+        path: &[&str],
+        keep: impl Fn(&str) -> bool,
+    ) -> Result<Vec<(String, Tensor)>, CheckpointError> {
+        let entries = self.named_tensor_refs(path)?;
+        let refs: Vec<(String, TensorRef)> = entries.into_iter().filter(|(n, _)| keep(n)).collect();
+        let tensors = self.load_all(refs.iter().map(|(_, t)| t))?;
+        Ok(refs.into_iter().map(|(n, _)| n).zip(tensors).collect())
+    }
+
+    /// (name, tensor reference) pairs of the state dict at `path`, without reading any storage.
+    pub fn named_tensor_refs(
+        &self,
+        path: &[&str],
+    ) -> Result<Vec<(String, TensorRef)>, CheckpointError> {
+        let v = self.value_at(path)?;
+        let dict = v.as_dict().ok_or_else(|| {
+            CheckpointError::Structure(format!("{path:?} is a {}, not a state dict", v.kind()))
+        })?;
+        dict.iter()
+            .map(|(k, v)| {
+                let name = k.as_str().ok_or_else(|| {
+                    CheckpointError::Structure(format!(
+                        "state dict {path:?} has a {} key",
+                        k.kind()
+                    ))
+                })?;
+                let t = v.as_tensor().ok_or_else(|| {
+                    CheckpointError::Structure(format!(
+                        "state dict entry {name} is a {}, not a tensor",
+                        v.kind()
+                    ))
+                })?;
+                Ok((name.to_string(), t.clone()))
+            })
+            .collect()
+    }
+
+    /// The list of tensors at `path` (e.g. `["ema", "shadow_params"]`), loaded in order.
+    pub fn tensor_list(&mut self, path: &[&str]) -> Result<Vec<Tensor>, CheckpointError> {
+        let v = self.value_at(path)?;
+        let list = v.as_list().ok_or_else(|| {
+            CheckpointError::Structure(format!("{path:?} is a {}, not a list", v.kind()))
+        })?;
+        let refs = list
+            .iter()
+            .enumerate()
+            .map(|(i, v)| {
+                v.as_tensor().cloned().ok_or_else(|| {
+                    CheckpointError::Structure(format!(
+                        "{path:?}[{i}] is a {}, not a tensor",
+                        v.kind()
+                    ))
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        self.load_all(refs.iter())
+    }
+
+    /// Loads tensors, reading each shared storage member once.
+    fn load_all<'t>(
+        &mut self,
+        refs: impl Iterator<Item = &'t TensorRef>,
+    ) -> Result<Vec<Tensor>, CheckpointError> {
+        let refs: Vec<&TensorRef> = refs.collect();
+        let mut uses: HashMap<&str, usize> = HashMap::new();
+        for r in &refs {
+            *uses.entry(r.storage.key.as_str()).or_default() += 1;
+        }
+        let mut cache: HashMap<String, Vec<u8>> = HashMap::new();
+        let mut out = Vec::with_capacity(refs.len());
+        for r in refs {
+            let key = r.storage.key.as_str();
+            let t = if uses.get(key).copied().unwrap_or(0) > 1 {
+                if !cache.contains_key(key) {
+                    let b = self.storage_bytes(r)?;
+                    cache.insert(key.to_string(), b);
+                }
+                let bytes = &cache[key];
+                if bytes.len() as u64
+                    != r.storage
+                        .numel
+                        .saturating_mul(r.dtype().size_bytes() as u64)
+                {
+                    return Err(CheckpointError::bad_tensor(
+                        format!("storage {key}"),
+                        "tensors sharing it disagree on its dtype or size",
+                    ));
+                }
+                r.materialise(bytes)?
+            } else {
+                self.load(r)?
+            };
+            out.push(t);
+        }
+        Ok(out)
+    }
+}
+
+/// Finds the folder holding `data.pkl` (torch uses the file stem at save time).
+fn find_prefix<R: Read + Seek>(zip: &ZipArchive<R>) -> Result<String, CheckpointError> {
+    zip.file_names()
+        .filter_map(|n| {
+            let p = n.strip_suffix("data.pkl")?;
+            // Only the top-level record: "data.pkl" or "<folder>/data.pkl".
+            let ok = p.is_empty() || (p.ends_with('/') && p.matches('/').count() == 1);
+            ok.then(|| p.to_string())
+        })
+        .min_by_key(|p| p.len())
+        .ok_or(CheckpointError::MissingDataPkl)
+}
+
+fn read_member<R: Read + Seek>(
+    zip: &mut ZipArchive<R>,
+    archive_len: u64,
+    name: &str,
+) -> Result<Vec<u8>, CheckpointError> {
+    let mut f = zip.by_name(name).map_err(|e| match e {
+        ZipError::FileNotFound => CheckpointError::MissingMember {
+            name: name.to_string(),
+        },
+        other => CheckpointError::Zip {
+            detail: format!("member {name}: {other}"),
+        },
+    })?;
+    let size = f.size();
+    if size > archive_len {
+        return Err(CheckpointError::Zip {
+            detail: format!("member {name} claims {size} bytes in a {archive_len}-byte archive"),
+        });
+    }
+    let mut buf = Vec::with_capacity(size as usize);
+    // Reading to EOF (the zip reader stops at the directory's size) is what triggers its CRC check.
+    f.read_to_end(&mut buf).map_err(|e| CheckpointError::Zip {
+        detail: format!("reading member {name}: {e}"),
+    })?;
+    if (buf.len() as u64) != size {
+        return Err(CheckpointError::Zip {
+            detail: format!("member {name} is truncated ({} of {size} bytes)", buf.len()),
+        });
+    }
+    Ok(buf)
+}

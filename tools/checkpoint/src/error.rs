@@ -1,0 +1,74 @@
+//! One error type for the whole crate, so callers (CLI, daemon, adapter loader) can print a single
+//! clear message and tests can match on the failure kind.
+
+use std::path::PathBuf;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("cannot read {path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+
+    /// The file is not a readable zip (truncated, corrupted, or a legacy non-zip `torch.save`).
+    #[error("not a valid torch zip archive ({detail})")]
+    Zip { detail: String },
+
+    #[error("archive has no data.pkl member (not a torch.save checkpoint)")]
+    MissingDataPkl,
+
+    #[error("archive member {name} is missing")]
+    MissingMember { name: String },
+
+    #[error("archive byte order is {0:?}; only little-endian checkpoints are supported")]
+    ByteOrder(String),
+
+    /// Malformed pickle stream: bad opcode, truncated argument, stack underflow, …
+    #[error("pickle error at byte {offset}: {detail}")]
+    Pickle { offset: usize, detail: String },
+
+    /// A `GLOBAL` outside the allow-list; nothing is ever called for it.
+    #[error("pickle references global {module}.{name}, which is not allowed (refusing to execute pickle content)")]
+    UnknownGlobal { module: String, name: String },
+
+    #[error("unsupported storage type {0}")]
+    UnsupportedStorage(String),
+
+    /// Sizes/strides/offset that address elements outside the storage, or inconsistent metadata.
+    #[error("tensor {context}: {detail}")]
+    BadTensor { context: String, detail: String },
+
+    #[error("storage {key} holds {have} bytes but the tensor needs {need} bytes")]
+    StorageTooShort { key: String, have: u64, need: u64 },
+
+    /// A key path into the pickled object did not lead where the caller expected.
+    #[error("object structure: {0}")]
+    Structure(String),
+
+    #[error("EMA shadow_params: {0}")]
+    EmaMismatch(String),
+
+    #[error("config: {0}")]
+    Config(String),
+
+    #[error("safetensors: {0}")]
+    Safetensors(String),
+}
+
+impl CheckpointError {
+    pub(crate) fn pickle(offset: usize, detail: impl Into<String>) -> Self {
+        CheckpointError::Pickle {
+            offset,
+            detail: detail.into(),
+        }
+    }
+
+    pub(crate) fn bad_tensor(context: impl Into<String>, detail: impl Into<String>) -> Self {
+        CheckpointError::BadTensor {
+            context: context.into(),
+            detail: detail.into(),
+        }
+    }
+}

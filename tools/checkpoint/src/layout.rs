@@ -1,0 +1,1 @@
+//! WEAVER trainable-parameter layout (EMA order, reference section 10.4).
