@@ -1,0 +1,86 @@
+//! The world model's normalisation statistics (`norm_stats_relabel.json`, reference layout).
+
+use std::path::Path;
+
+use shm_types::limits::STATE_DIM;
+
+use super::error::AdapterError;
+
+/// The reference adds this to every std before dividing.
+pub const STD_EPS: f64 = 1e-8;
+
+/// Mean and std of the 8-d WM state (7 joints [rad] + closedness) and the 8-d WM action (5 Hz
+/// deltas of the same). Normalised value = `(x − mean) / (std + 1e−8)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NormStats {
+    pub state_mean: [f64; STATE_DIM],
+    pub state_std: [f64; STATE_DIM],
+    pub action_mean: [f64; STATE_DIM],
+    pub action_std: [f64; STATE_DIM],
+}
+
+impl NormStats {
+    /// Identity normalisation (mean 0, std 1); the §7.3 golden vector uses it.
+    pub fn identity() -> Self {
+        Self {
+            state_mean: [0.0; STATE_DIM],
+            state_std: [1.0 - STD_EPS; STATE_DIM],
+            action_mean: [0.0; STATE_DIM],
+            action_std: [1.0 - STD_EPS; STATE_DIM],
+        }
+    }
+
+    /// Reads `{"norm_stats": {"state": {"mean", "std"}, "actions": {"mean", "std"}}}`; other keys
+    /// (e.g. quantiles) are ignored.
+    pub fn from_json_file(path: &Path) -> Result<Self, AdapterError> {
+        let text = std::fs::read_to_string(path).map_err(|source| AdapterError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_json_str(&text).map_err(|reason| AdapterError::MalformedNormStats {
+            path: path.to_path_buf(),
+            reason,
+        })
+    }
+
+    /// Parses the JSON text; the error string names the offending key.
+    pub fn from_json_str(text: &str) -> Result<Self, String> {
+        let root: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| format!("not JSON: {e}"))?;
+        let stats = root.get("norm_stats").ok_or("missing key \"norm_stats\"")?;
+        let vector = |group: &str, key: &str| -> Result<[f64; STATE_DIM], String> {
+            let path = format!("norm_stats.{group}.{key}");
+            let values = stats
+                .get(group)
+                .and_then(|g| g.get(key))
+                .and_then(|v| v.as_array())
+                .ok_or_else(|| format!("missing array {path}"))?;
+            if values.len() != STATE_DIM {
+                return Err(format!(
+                    "{path} has {} values, expected {STATE_DIM}",
+                    values.len()
+                ));
+            }
+            let mut out = [0.0; STATE_DIM];
+            for (i, v) in values.iter().enumerate() {
+                out[i] = v
+                    .as_f64()
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| format!("{path}[{i}] is not a finite number"))?;
+            }
+            Ok(out)
+        };
+        let s = Self {
+            state_mean: vector("state", "mean")?,
+            state_std: vector("state", "std")?,
+            action_mean: vector("actions", "mean")?,
+            action_std: vector("actions", "std")?,
+        };
+        for (name, std) in [("state", &s.state_std), ("actions", &s.action_std)] {
+            if let Some(i) = std.iter().position(|v| *v < 0.0) {
+                return Err(format!("norm_stats.{name}.std[{i}] is negative"));
+            }
+        }
+        Ok(s)
+    }
+}

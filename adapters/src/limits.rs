@@ -1,0 +1,117 @@
+//! Joint limits of the Franka Panda (FER) and the scaled limits the smoother plans with.
+//!
+//! Source: Franka FCI "Limits for Panda" (`control-parameters-joint-panda.csv`), the same numbers as
+//! libfranka `rate_limiting.h`; see `shared/reference/mcap-ruckig.md` §6. These are *necessary*
+//! conditions (strict), so we plan well inside them and check every emitted sample against them.
+
+use shm_types::limits::ARM_JOINTS;
+
+/// Per-joint kinematic limits of a 7-joint arm. Arrays are indexed by joint 0..7.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointLimits {
+    /// Lower position limit `[7]` [rad].
+    pub q_min_rad: [f64; ARM_JOINTS],
+    /// Upper position limit `[7]` [rad].
+    pub q_max_rad: [f64; ARM_JOINTS],
+    /// Velocity limit (symmetric) `[7]` [rad/s].
+    pub dq_max_rad_s: [f64; ARM_JOINTS],
+    /// Acceleration limit (symmetric) `[7]` [rad/s²].
+    pub ddq_max_rad_s2: [f64; ARM_JOINTS],
+    /// Jerk limit (symmetric) `[7]` [rad/s³].
+    pub dddq_max_rad_s3: [f64; ARM_JOINTS],
+}
+
+impl JointLimits {
+    /// The Franka Panda (FER) table. Not valid for a Franka Research 3 (different limits).
+    pub const fn franka_panda() -> Self {
+        Self {
+            q_min_rad: [
+                -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
+            ],
+            q_max_rad: [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973],
+            dq_max_rad_s: [2.1750, 2.1750, 2.1750, 2.1750, 2.6100, 2.6100, 2.6100],
+            ddq_max_rad_s2: [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0],
+            dddq_max_rad_s3: [7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0],
+        }
+    }
+
+    /// True when every limit is finite, `q_min < q_max` and the derivative limits are positive.
+    pub fn is_consistent(&self) -> bool {
+        (0..ARM_JOINTS).all(|j| {
+            let finite = [
+                self.q_min_rad[j],
+                self.q_max_rad[j],
+                self.dq_max_rad_s[j],
+                self.ddq_max_rad_s2[j],
+                self.dddq_max_rad_s3[j],
+            ]
+            .iter()
+            .all(|v| v.is_finite());
+            finite
+                && self.q_min_rad[j] < self.q_max_rad[j]
+                && self.dq_max_rad_s[j] > 0.0
+                && self.ddq_max_rad_s2[j] > 0.0
+                && self.dddq_max_rad_s3[j] > 0.0
+        })
+    }
+}
+
+/// The hard limits plus the safety scales the smoother plans with.
+///
+/// Planning inside the hard limits leaves room for tracking error and lost packets (libfranka's own
+/// rate limiter subtracts `3 ms · ddq_max` from the velocity limit) and keeps motion gentle: the raw
+/// jerk limits (thousands of rad/s³) give harsh motion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanningLimits {
+    /// The robot's limits; every emitted sample is checked against the *planned* (scaled) limits,
+    /// which lie inside these.
+    pub hard: JointLimits,
+    /// Fraction of `dq_max` used for planning, in (0, 1].
+    pub velocity_scale: f64,
+    /// Fraction of `ddq_max` used for planning, in (0, 1].
+    pub acceleration_scale: f64,
+    /// Fraction of `dddq_max` used for planning, in (0, 1].
+    pub jerk_scale: f64,
+    /// Distance kept from `q_min`/`q_max` for targets and planned positions [rad], ≥ 0.
+    pub position_margin_rad: f64,
+}
+
+impl Default for PlanningLimits {
+    /// Franka Panda with 0.9 × velocity, 0.4 × acceleration, 0.05 × jerk and a 0.05 rad margin
+    /// (the reference notes' practical suggestion; see `mcap-ruckig.md` §6).
+    fn default() -> Self {
+        Self {
+            hard: JointLimits::franka_panda(),
+            velocity_scale: 0.9,
+            acceleration_scale: 0.4,
+            jerk_scale: 0.05,
+            position_margin_rad: 0.05,
+        }
+    }
+}
+
+impl PlanningLimits {
+    /// The limits the smoother actually plans with (hard limits scaled, positions shrunk by the
+    /// margin). `None` when a scale is outside (0, 1], the margin is negative or the margins leave
+    /// an empty position range.
+    pub fn planned(&self) -> Option<JointLimits> {
+        let scale_ok = |s: f64| s.is_finite() && s > 0.0 && s <= 1.0;
+        if !self.hard.is_consistent()
+            || !scale_ok(self.velocity_scale)
+            || !scale_ok(self.acceleration_scale)
+            || !scale_ok(self.jerk_scale)
+            || !(self.position_margin_rad.is_finite() && self.position_margin_rad >= 0.0)
+        {
+            return None;
+        }
+        let mut out = self.hard;
+        for j in 0..ARM_JOINTS {
+            out.q_min_rad[j] += self.position_margin_rad;
+            out.q_max_rad[j] -= self.position_margin_rad;
+            out.dq_max_rad_s[j] *= self.velocity_scale;
+            out.ddq_max_rad_s2[j] *= self.acceleration_scale;
+            out.dddq_max_rad_s3[j] *= self.jerk_scale;
+        }
+        out.is_consistent().then_some(out)
+    }
+}

@@ -1,0 +1,43 @@
+//! Shared test helpers: locating `../shared` from the workspace and a deterministic RNG.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+/// `/…/shared`: the read-only fixtures and weights beside the repository.
+pub fn shared_dir() -> PathBuf {
+    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    for base in manifest.ancestors() {
+        let candidate = base.join("shared");
+        if candidate.join("fixtures").is_dir() {
+            return candidate;
+        }
+    }
+    panic!("no shared/fixtures above {}", manifest.display());
+}
+
+pub fn adapter_fixture_dir() -> PathBuf {
+    shared_dir().join("fixtures/adapter")
+}
+
+pub fn adapter_weights() -> PathBuf {
+    shared_dir().join("weights/weaver-action-adapter/model2_15_14.pth")
+}
+
+/// SplitMix64: tiny, seeded, reproducible across platforms.
+pub struct Rng(pub u64);
+
+impl Rng {
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [lo, hi).
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        let u = (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        lo + (hi - lo) * u
+    }
+}
