@@ -11,9 +11,7 @@ use adapters::adapter::{
 use adapters::golden::{check_adapter_fixture, NORMALISED_TOLERANCE, PREDICTION_TOLERANCE};
 
 fn weights() -> PathBuf {
-    std::env::var_os("WEAVER_ADAPTER_WEIGHTS")
-        .map(PathBuf::from)
-        .unwrap_or_else(common::adapter_weights)
+    common::adapter_weights()
 }
 
 #[test]

@@ -84,12 +84,24 @@ impl AdapterMlp {
         })
     }
 
-    /// Loads from a PyTorch zip checkpoint through `weaver-checkpoint`.
+    /// Loads from a PyTorch zip checkpoint (plain `state_dict()` at the pickle root) through
+    /// `weaver-checkpoint`. Non-F32 float tensors are rejected rather than silently converted.
     pub fn from_torch_zip(path: &Path, bytes: &[u8]) -> Result<Self, AdapterError> {
-        let _ = bytes;
-        Err(AdapterError::MalformedWeights {
+        let malformed = |e: weaver_checkpoint::CheckpointError| AdapterError::MalformedWeights {
             path: path.to_path_buf(),
-            reason: "torch zip reading not available yet; convert to safetensors".into(),
+            reason: e.to_string(),
+        };
+        let mut archive =
+            weaver_checkpoint::TorchArchive::from_bytes(bytes.to_vec()).map_err(malformed)?;
+        let state_dict = archive.state_dict(&[]).map_err(malformed)?;
+        Self::from_lookup(|name| {
+            let (_, t) = state_dict.iter().find(|(n, _)| n == name)?;
+            let f32_ok = t.dtype == weaver_checkpoint::DType::F32;
+            Some(RawTensor {
+                shape: t.shape.clone(),
+                dtype: format!("{:?}", t.dtype),
+                values: if f32_ok { t.to_f32_vec().ok() } else { None },
+            })
         })
     }
 
