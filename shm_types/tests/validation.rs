@@ -1,0 +1,775 @@
+//! One test per `ValidationError` variant each message's `validate()` can return, with the field
+//! and index it must name, and the valid messages that must pass.
+
+use shm_types::error::ValidationError as E;
+use shm_types::limits::*;
+use shm_types::wire::WireMessage;
+use shm_types::*;
+
+// ---------------------------------------------------------------- valid messages
+
+/// Two views in the 240 × 64 layout, every used value finite.
+fn frame() -> Box<LatentFrame> {
+    let mut f = LatentFrame::boxed_zeroed();
+    f.header = MessageHeader::new(MessageKind::LatentFrame, 1, 1_000);
+    f.n_views = 2;
+    f.tokens_per_view = 240;
+    f.features_per_token = 64;
+    f.state = [0.1, -0.2, 0.3, -2.0, 0.0, 1.5, 0.7, 1.0];
+    for (i, v) in f.latents[..2 * 240 * 64].iter_mut().enumerate() {
+        *v = (i % 97) as f32 * 0.01 - 0.5;
+    }
+    f
+}
+
+fn task() -> Box<TaskEmbedding> {
+    let mut t = TaskEmbedding::boxed_zeroed();
+    t.header = MessageHeader::new(MessageKind::TaskEmbedding, 1, 1_000);
+    t.instruction_id = 7;
+    let text = "put the marker in the cup — schnell".as_bytes();
+    t.text[..text.len()].copy_from_slice(text);
+    t.text_len = text.len() as u32;
+    t.embedding_len = 768;
+    for (i, v) in t.embedding[..768].iter_mut().enumerate() {
+        *v = i as f32 / 768.0;
+    }
+    t
+}
+
+fn batch() -> Box<CandidateBatch> {
+    let mut b = CandidateBatch::boxed_zeroed();
+    b.header = MessageHeader::new(MessageKind::CandidateBatch, 1, 1_000);
+    b.frame_seq = 1;
+    b.deadline_ns = 2_000_000;
+    b.instruction_id = 7;
+    b.n_candidates = 4;
+    b.n_steps = 15;
+    for c in 0..4 {
+        for s in 0..15 {
+            b.step_mut(c, s)
+                .copy_from_slice(&[0.1, -0.1, 0.2, 0.0, 0.0, 0.3, -0.3, 1.0]);
+        }
+    }
+    b
+}
+
+fn robot() -> Box<RobotState> {
+    let mut r = RobotState::boxed_zeroed();
+    r.header = MessageHeader::new(MessageKind::RobotState, 1, 1_000);
+    r.q = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+    r.dq = [0.01; 7];
+    r.gripper = 0.5;
+    r
+}
+
+fn decision() -> Box<PlanDecision> {
+    let mut d = PlanDecision::boxed_zeroed();
+    d.header = MessageHeader::new(MessageKind::PlanDecision, 1, 1_000);
+    d.batch_seq = 1;
+    d.n_candidates = 4;
+    d.evaluated_candidates = 4;
+    d.chosen_index = 3;
+    d.reason = DecisionReason::Best as u32;
+    d.advantages[..4].copy_from_slice(&[0.0, 0.1, -0.2, 0.4]);
+    d.trajectory.activation_ns = 5_000_000;
+    d.trajectory.period_ns = 1_000_000;
+    d.trajectory.n_samples = 1024;
+    for (i, (p, v)) in d
+        .trajectory
+        .positions
+        .iter_mut()
+        .zip(d.trajectory.velocities.iter_mut())
+        .enumerate()
+    {
+        *p = (i % 8) as f64 * 0.1;
+        *v = 0.0;
+    }
+    d
+}
+
+fn status() -> Box<Status> {
+    let mut s = Status::boxed_zeroed();
+    s.header = MessageHeader::new(MessageKind::Status, 1, 1_000);
+    s.state = DaemonState::Ready as u32;
+    s
+}
+
+#[test]
+fn valid_messages_pass() {
+    assert_eq!(frame().validate(), Ok(()));
+    assert_eq!(task().validate(), Ok(()));
+    assert_eq!(batch().validate(), Ok(()));
+    assert_eq!(robot().validate(), Ok(()));
+    assert_eq!(decision().validate(), Ok(()));
+    assert_eq!(status().validate(), Ok(()));
+}
+
+#[test]
+fn both_latent_layouts_fit_the_capacity() {
+    let mut f = frame();
+    f.tokens_per_view = 60;
+    f.features_per_token = 256;
+    f.latents[2 * 60 * 256 - 1] = 3.0;
+    assert_eq!(f.validate(), Ok(()));
+    assert_eq!(f.validate_layout(2, 60, 256), Ok(()));
+    assert_eq!(f.view(1).len(), 15_360);
+    assert_eq!(f.view(1)[15_359], 3.0);
+}
+
+// ---------------------------------------------------------------- header, for every message
+
+/// Runs the three header checks through `validate()` of one message type.
+macro_rules! header_errors {
+    ($name:ident, $make:ident, $kind:expr) => {
+        #[test]
+        fn $name() {
+            let mut m = $make();
+            m.header.magic = 0x1234_5678;
+            assert_eq!(m.validate(), Err(E::BadMagic { found: 0x1234_5678 }));
+
+            let mut m = $make();
+            m.header.schema_version = 2;
+            assert_eq!(m.validate(), Err(E::UnknownVersion { found: 2 }));
+
+            let mut m = $make();
+            let other = if $kind == MessageKind::Status {
+                MessageKind::LatentFrame
+            } else {
+                MessageKind::Status
+            };
+            m.header.kind = other as u16;
+            assert_eq!(
+                m.validate(),
+                Err(E::WrongKind {
+                    expected: $kind as u16,
+                    found: other as u16
+                })
+            );
+        }
+    };
+}
+
+header_errors!(frame_header_errors, frame, MessageKind::LatentFrame);
+header_errors!(task_header_errors, task, MessageKind::TaskEmbedding);
+header_errors!(batch_header_errors, batch, MessageKind::CandidateBatch);
+header_errors!(robot_header_errors, robot, MessageKind::RobotState);
+header_errors!(decision_header_errors, decision, MessageKind::PlanDecision);
+header_errors!(status_header_errors, status, MessageKind::Status);
+
+#[test]
+fn header_magic_is_ascii_wvr1() {
+    let h = MessageHeader::new(MessageKind::RobotState, 3, 9);
+    assert_eq!(&h.magic.to_le_bytes(), b"WVR1");
+    assert_eq!((h.schema_version, h.kind, h.seq, h.stamp_ns), (1, 4, 3, 9));
+}
+
+// ---------------------------------------------------------------- LatentFrame
+
+#[test]
+fn frame_count_zero() {
+    for field in ["n_views", "tokens_per_view", "features_per_token"] {
+        let mut f = frame();
+        match field {
+            "n_views" => f.n_views = 0,
+            "tokens_per_view" => f.tokens_per_view = 0,
+            _ => f.features_per_token = 0,
+        }
+        assert_eq!(f.validate(), Err(E::CountZero { field }));
+    }
+}
+
+#[test]
+fn frame_count_over_capacity() {
+    let mut f = frame();
+    f.n_views = 3;
+    assert_eq!(
+        f.validate(),
+        Err(E::CountOverCapacity {
+            field: "n_views",
+            count: 3,
+            capacity: 2
+        })
+    );
+
+    let mut f = frame();
+    f.tokens_per_view = 241;
+    assert_eq!(
+        f.validate(),
+        Err(E::CountOverCapacity {
+            field: "tokens_per_view",
+            count: 241,
+            capacity: 240
+        })
+    );
+
+    let mut f = frame();
+    f.features_per_token = 257;
+    assert_eq!(
+        f.validate(),
+        Err(E::CountOverCapacity {
+            field: "features_per_token",
+            count: 257,
+            capacity: 256
+        })
+    );
+
+    // Each count within its own bound, but together more than one view's capacity.
+    let mut f = frame();
+    f.tokens_per_view = 240;
+    f.features_per_token = 256;
+    assert_eq!(
+        f.validate(),
+        Err(E::CountOverCapacity {
+            field: "tokens_per_view*features_per_token",
+            count: 61_440,
+            capacity: 15_360
+        })
+    );
+}
+
+#[test]
+fn frame_non_finite_names_field_and_index() {
+    let mut f = frame();
+    f.state[3] = f32::NAN;
+    assert_eq!(
+        f.validate(),
+        Err(E::NonFinite {
+            field: "state",
+            index: 3
+        })
+    );
+
+    // View 1, token 2, feature 5 of the 240 × 64 layout: 15 360 + 2·64 + 5.
+    let mut f = frame();
+    f.view_mut(1)[2 * 64 + 5] = f32::INFINITY;
+    assert_eq!(
+        f.validate(),
+        Err(E::NonFinite {
+            field: "latents",
+            index: 15_493
+        })
+    );
+
+    let mut f = frame();
+    f.latents[0] = f32::NEG_INFINITY;
+    assert_eq!(
+        f.validate(),
+        Err(E::NonFinite {
+            field: "latents",
+            index: 0
+        })
+    );
+}
+
+#[test]
+fn frame_unused_latents_are_not_inspected() {
+    let mut f = frame();
+    f.n_views = 1;
+    f.latents[15_360] = f32::NAN; // first element of the (absent) second view
+    f.latents[MAX_LATENT_ELEMENTS - 1] = f32::NAN;
+    assert_eq!(f.validate(), Ok(()));
+}
+
+#[test]
+fn frame_layout_mismatch() {
+    let f = frame();
+    assert_eq!(f.validate_layout(2, 240, 64), Ok(()));
+    assert_eq!(
+        f.validate_layout(1, 240, 64),
+        Err(E::LayoutMismatch {
+            field: "n_views",
+            expected: 1,
+            found: 2
+        })
+    );
+    assert_eq!(
+        f.validate_layout(2, 60, 64),
+        Err(E::LayoutMismatch {
+            field: "tokens_per_view",
+            expected: 60,
+            found: 240
+        })
+    );
+    assert_eq!(
+        f.validate_layout(2, 240, 256),
+        Err(E::LayoutMismatch {
+            field: "features_per_token",
+            expected: 256,
+            found: 64
+        })
+    );
+}
+
+// ---------------------------------------------------------------- TaskEmbedding
+
+#[test]
+fn task_text_is_decoded() {
+    assert_eq!(task().text(), "put the marker in the cup — schnell");
+    assert_eq!(task().embedding().len(), 768);
+}
+
+#[test]
+fn task_empty_text_is_allowed() {
+    let mut t = task();
+    t.text_len = 0;
+    assert_eq!(t.validate(), Ok(()));
+    assert_eq!(t.text(), "");
+}
+
+#[test]
+fn task_text_over_capacity() {
+    let mut t = task();
+    t.text_len = 257;
+    assert_eq!(
+        t.validate(),
+        Err(E::CountOverCapacity {
+            field: "text_len",
+            count: 257,
+            capacity: 256
+        })
+    );
+}
+
+#[test]
+fn task_invalid_utf8() {
+    let mut t = task();
+    t.text[4] = 0xFF;
+    assert_eq!(t.validate(), Err(E::InvalidUtf8 { field: "text" }));
+    // A multi-byte character cut by text_len ("—" is 3 bytes at 26..29).
+    let mut t = task();
+    t.text_len = 27;
+    assert_eq!(t.validate(), Err(E::InvalidUtf8 { field: "text" }));
+}
+
+#[test]
+fn task_embedding_counts() {
+    let mut t = task();
+    t.embedding_len = 0;
+    assert_eq!(
+        t.validate(),
+        Err(E::CountZero {
+            field: "embedding_len"
+        })
+    );
+    let mut t = task();
+    t.embedding_len = 1025;
+    assert_eq!(
+        t.validate(),
+        Err(E::CountOverCapacity {
+            field: "embedding_len",
+            count: 1025,
+            capacity: 1024
+        })
+    );
+}
+
+#[test]
+fn task_embedding_non_finite() {
+    let mut t = task();
+    t.embedding[5] = f32::NAN;
+    assert_eq!(
+        t.validate(),
+        Err(E::NonFinite {
+            field: "embedding",
+            index: 5
+        })
+    );
+    let mut t = task();
+    t.embedding[768] = f32::NAN; // past embedding_len
+    assert_eq!(t.validate(), Ok(()));
+}
+
+// ---------------------------------------------------------------- CandidateBatch
+
+#[test]
+fn batch_counts() {
+    let mut b = batch();
+    b.n_candidates = 0;
+    assert_eq!(
+        b.validate(),
+        Err(E::CountZero {
+            field: "n_candidates"
+        })
+    );
+    let mut b = batch();
+    b.n_candidates = 17;
+    assert_eq!(
+        b.validate(),
+        Err(E::CountOverCapacity {
+            field: "n_candidates",
+            count: 17,
+            capacity: 16
+        })
+    );
+    let mut b = batch();
+    b.n_steps = 0;
+    assert_eq!(b.validate(), Err(E::CountZero { field: "n_steps" }));
+    let mut b = batch();
+    b.n_steps = 33;
+    assert_eq!(
+        b.validate(),
+        Err(E::CountOverCapacity {
+            field: "n_steps",
+            count: 33,
+            capacity: 32
+        })
+    );
+}
+
+#[test]
+fn batch_full_capacity_is_valid() {
+    let mut b = batch();
+    b.n_candidates = 16;
+    b.n_steps = 32;
+    b.chunks.fill(0.25);
+    assert_eq!(b.validate(), Ok(()));
+}
+
+#[test]
+fn batch_non_finite_reports_flat_index() {
+    // Candidate 2, step 3, gripper channel 7: (2·32 + 3)·8 + 7 = 543.
+    let mut b = batch();
+    b.step_mut(2, 3)[7] = f32::NAN;
+    assert_eq!(
+        b.validate(),
+        Err(E::NonFinite {
+            field: "chunks",
+            index: 543
+        })
+    );
+    assert!(b.chunks[543].is_nan());
+}
+
+#[test]
+fn batch_unused_steps_and_candidates_are_not_inspected() {
+    let mut b = batch();
+    b.step_mut(1, 15)[0] = f32::NAN; // step past n_steps
+    b.step_mut(4, 0)[0] = f32::NAN; // candidate past n_candidates
+    assert_eq!(b.validate(), Ok(()));
+}
+
+#[test]
+fn batch_deadline_in_past() {
+    let b = batch();
+    assert_eq!(b.validate_deadline(1_999_999), Ok(()));
+    assert_eq!(
+        b.validate_deadline(2_000_000),
+        Err(E::DeadlineInPast {
+            deadline_ns: 2_000_000,
+            now_ns: 2_000_000
+        })
+    );
+    assert_eq!(
+        b.validate_deadline(5_000_000),
+        Err(E::DeadlineInPast {
+            deadline_ns: 2_000_000,
+            now_ns: 5_000_000
+        })
+    );
+}
+
+// ---------------------------------------------------------------- RobotState
+
+#[test]
+fn robot_non_finite() {
+    let mut r = robot();
+    r.q[6] = f64::NAN;
+    assert_eq!(
+        r.validate(),
+        Err(E::NonFinite {
+            field: "q",
+            index: 6
+        })
+    );
+    let mut r = robot();
+    r.dq[0] = f64::INFINITY;
+    assert_eq!(
+        r.validate(),
+        Err(E::NonFinite {
+            field: "dq",
+            index: 0
+        })
+    );
+    let mut r = robot();
+    r.gripper = f64::NAN;
+    assert_eq!(
+        r.validate(),
+        Err(E::NonFinite {
+            field: "gripper",
+            index: 0
+        })
+    );
+}
+
+// ---------------------------------------------------------------- PlanDecision
+
+#[test]
+fn decision_unknown_reason() {
+    let mut d = decision();
+    d.reason = 8;
+    assert_eq!(
+        d.validate(),
+        Err(E::UnknownEnumValue {
+            field: "reason",
+            value: 8
+        })
+    );
+    for (code, reason) in DecisionReason::ALL.iter().enumerate() {
+        assert_eq!(DecisionReason::from_u32(code as u32), Some(*reason));
+    }
+    assert_eq!(DecisionReason::from_u32(u32::MAX), None);
+}
+
+#[test]
+fn decision_counts() {
+    let mut d = decision();
+    d.n_candidates = 0;
+    d.chosen_index = 0;
+    assert_eq!(
+        d.validate(),
+        Err(E::CountZero {
+            field: "n_candidates"
+        })
+    );
+    let mut d = decision();
+    d.n_candidates = 17;
+    assert_eq!(
+        d.validate(),
+        Err(E::CountOverCapacity {
+            field: "n_candidates",
+            count: 17,
+            capacity: 16
+        })
+    );
+    let mut d = decision();
+    d.evaluated_candidates = 5;
+    assert_eq!(
+        d.validate(),
+        Err(E::CountOverCapacity {
+            field: "evaluated_candidates",
+            count: 5,
+            capacity: 4
+        })
+    );
+}
+
+#[test]
+fn decision_chosen_index_out_of_range() {
+    let mut d = decision();
+    d.chosen_index = 4;
+    assert_eq!(
+        d.validate(),
+        Err(E::OutOfRange {
+            field: "chosen_index",
+            index: 0
+        })
+    );
+}
+
+#[test]
+fn decision_advantages_non_finite() {
+    let mut d = decision();
+    d.advantages[2] = f32::NAN;
+    assert_eq!(
+        d.validate(),
+        Err(E::NonFinite {
+            field: "advantages",
+            index: 2
+        })
+    );
+    // A fallback that imagined nothing carries no advantages to inspect.
+    let mut d = decision();
+    d.reason = DecisionReason::FallbackInvalidInput as u32;
+    d.evaluated_candidates = 0;
+    d.chosen_index = 0;
+    d.advantages[0] = f32::NAN;
+    assert_eq!(d.validate(), Ok(()));
+}
+
+#[test]
+fn decision_trajectory_errors() {
+    let mut d = decision();
+    d.trajectory.n_samples = 1025;
+    assert_eq!(
+        d.validate(),
+        Err(E::CountOverCapacity {
+            field: "trajectory.n_samples",
+            count: 1025,
+            capacity: 1024
+        })
+    );
+    let mut d = decision();
+    d.trajectory.period_ns = 0;
+    assert_eq!(
+        d.validate(),
+        Err(E::OutOfRange {
+            field: "trajectory.period_ns",
+            index: 0
+        })
+    );
+    // Sample 10, joint 3: 10·8 + 3.
+    let mut d = decision();
+    d.trajectory.positions[83] = f64::NAN;
+    assert_eq!(
+        d.validate(),
+        Err(E::NonFinite {
+            field: "trajectory.positions",
+            index: 83
+        })
+    );
+    let mut d = decision();
+    d.trajectory.velocities[8 * 1023 + 7] = f64::NEG_INFINITY;
+    assert_eq!(
+        d.validate(),
+        Err(E::NonFinite {
+            field: "trajectory.velocities",
+            index: 8 * 1023 + 7
+        })
+    );
+}
+
+#[test]
+fn decision_without_setpoints_is_valid() {
+    let mut d = decision();
+    d.trajectory.n_samples = 0;
+    d.trajectory.period_ns = 0;
+    d.trajectory.positions[0] = f64::NAN;
+    assert_eq!(d.validate(), Ok(()));
+    assert_eq!(d.trajectory.validate(), Ok(()));
+}
+
+// ---------------------------------------------------------------- Status
+
+#[test]
+fn status_unknown_state() {
+    let mut s = status();
+    s.state = 4;
+    assert_eq!(
+        s.validate(),
+        Err(E::UnknownEnumValue {
+            field: "state",
+            value: 4
+        })
+    );
+    assert_eq!(DaemonState::from_u32(3), Some(DaemonState::ShuttingDown));
+}
+
+// ---------------------------------------------------------------- SequenceTracker
+
+#[test]
+fn sequence_regression() {
+    let mut t = SequenceTracker::default();
+    assert_eq!(t.accept(1), Ok(()));
+    assert_eq!(t.accept(2), Ok(()));
+    assert_eq!(t.accept(5), Ok(())); // gaps are fine: samples may be dropped on overflow
+    assert_eq!(
+        t.accept(5),
+        Err(E::SequenceRegression {
+            previous: 5,
+            found: 5
+        })
+    );
+    assert_eq!(
+        t.accept(3),
+        Err(E::SequenceRegression {
+            previous: 5,
+            found: 3
+        })
+    );
+    assert_eq!(t.last(), Some(5));
+    assert_eq!(t.check(6), Ok(()));
+    assert_eq!(
+        t.check(4),
+        Err(E::SequenceRegression {
+            previous: 5,
+            found: 4
+        })
+    );
+    assert_eq!(t.last(), Some(5), "check does not record");
+    t.reset();
+    assert_eq!(
+        t.accept(1),
+        Ok(()),
+        "a restarted publisher starts again at 1"
+    );
+}
+
+// ---------------------------------------------------------------- error reporting
+
+#[test]
+fn errors_name_their_field_in_display_and_have_distinct_codes() {
+    let all = [
+        (E::BadMagic { found: 1 }, "header.magic"),
+        (E::UnknownVersion { found: 2 }, "header.schema_version"),
+        (
+            E::WrongKind {
+                expected: 1,
+                found: 2,
+            },
+            "header.kind",
+        ),
+        (
+            E::NonFinite {
+                field: "latents",
+                index: 9,
+            },
+            "latents[9]",
+        ),
+        (
+            E::CountOverCapacity {
+                field: "n_steps",
+                count: 33,
+                capacity: 32,
+            },
+            "n_steps",
+        ),
+        (E::CountZero { field: "n_views" }, "n_views"),
+        (
+            E::OutOfRange {
+                field: "chosen_index",
+                index: 0,
+            },
+            "chosen_index[0]",
+        ),
+        (
+            E::LayoutMismatch {
+                field: "tokens_per_view",
+                expected: 60,
+                found: 240,
+            },
+            "tokens_per_view",
+        ),
+        (
+            E::DeadlineInPast {
+                deadline_ns: 1,
+                now_ns: 2,
+            },
+            "deadline_ns",
+        ),
+        (
+            E::SequenceRegression {
+                previous: 5,
+                found: 3,
+            },
+            "header.seq",
+        ),
+        (E::InvalidUtf8 { field: "text" }, "text"),
+        (
+            E::UnknownEnumValue {
+                field: "reason",
+                value: 9,
+            },
+            "reason",
+        ),
+    ];
+    let mut codes: Vec<&str> = all.iter().map(|(e, _)| e.code()).collect();
+    for (error, field) in &all {
+        assert!(
+            error.to_string().starts_with(field),
+            "{error} should start with {field}"
+        );
+    }
+    codes.sort_unstable();
+    codes.dedup();
+    assert_eq!(codes.len(), all.len());
+}
