@@ -147,11 +147,29 @@ enum MessageKind
   : uint16_t
 #endif // defined(__cplusplus) || __STDC_VERSION__ >= 202311L
  {
+  /**
+   * [`crate::LatentFrame`].
+   */
   MessageKind_LatentFrame = 1,
+  /**
+   * [`crate::TaskEmbedding`].
+   */
   MessageKind_TaskEmbedding = 2,
+  /**
+   * [`crate::CandidateBatch`].
+   */
   MessageKind_CandidateBatch = 3,
+  /**
+   * [`crate::RobotState`].
+   */
   MessageKind_RobotState = 4,
+  /**
+   * [`crate::PlanDecision`].
+   */
   MessageKind_PlanDecision = 5,
+  /**
+   * [`crate::Status`].
+   */
   MessageKind_Status = 6,
 };
 #ifndef __cplusplus

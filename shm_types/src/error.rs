@@ -7,37 +7,85 @@ use core::fmt;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ValidationError {
     /// `header.magic` is not [`crate::limits::MAGIC`].
-    BadMagic { found: u32 },
+    BadMagic {
+        /// The magic found.
+        found: u32,
+    },
     /// `header.schema_version` is not [`crate::limits::SCHEMA_VERSION`].
-    UnknownVersion { found: u16 },
+    UnknownVersion {
+        /// The version found.
+        found: u16,
+    },
     /// `header.kind` does not match the message type.
-    WrongKind { expected: u16, found: u16 },
+    WrongKind {
+        /// [`crate::MessageKind`] of the service's payload type.
+        expected: u16,
+        /// The kind found.
+        found: u16,
+    },
     /// A float field holds NaN or ±inf.
-    NonFinite { field: &'static str, index: usize },
+    NonFinite {
+        /// Field name.
+        field: &'static str,
+        /// Flat index of the first non-finite element.
+        index: usize,
+    },
     /// A count field exceeds the fixed capacity.
     CountOverCapacity {
+        /// Count field name.
         field: &'static str,
+        /// The count found.
         count: u64,
+        /// Its upper bound.
         capacity: u64,
     },
     /// A count field is zero where at least one element is required.
-    CountZero { field: &'static str },
+    CountZero {
+        /// Count field name.
+        field: &'static str,
+    },
     /// A value is outside its documented range.
-    OutOfRange { field: &'static str, index: usize },
+    OutOfRange {
+        /// Field name.
+        field: &'static str,
+        /// Flat index of the offending element (0 for scalars).
+        index: usize,
+    },
     /// The layout in the message differs from the configured one.
     LayoutMismatch {
+        /// Layout field name.
         field: &'static str,
+        /// The configured value.
         expected: u64,
+        /// The value found.
         found: u64,
     },
     /// The absolute deadline has already passed on receipt.
-    DeadlineInPast { deadline_ns: u64, now_ns: u64 },
+    DeadlineInPast {
+        /// The message's deadline [ns, CLOCK_MONOTONIC].
+        deadline_ns: u64,
+        /// Receipt time [ns, CLOCK_MONOTONIC].
+        now_ns: u64,
+    },
     /// A sequence number is not greater than the previous one from this stream.
-    SequenceRegression { previous: u64, found: u64 },
+    SequenceRegression {
+        /// Last accepted sequence number.
+        previous: u64,
+        /// The sequence number found.
+        found: u64,
+    },
     /// A text field is not valid UTF-8.
-    InvalidUtf8 { field: &'static str },
+    InvalidUtf8 {
+        /// Text field name.
+        field: &'static str,
+    },
     /// An enum-coded integer has no defined meaning.
-    UnknownEnumValue { field: &'static str, value: u32 },
+    UnknownEnumValue {
+        /// Enum field name.
+        field: &'static str,
+        /// The value found.
+        value: u32,
+    },
 }
 
 impl ValidationError {

@@ -10,11 +10,17 @@ use crate::limits::{MAGIC, SCHEMA_VERSION};
 #[repr(u16)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MessageKind {
+    /// [`crate::LatentFrame`].
     LatentFrame = 1,
+    /// [`crate::TaskEmbedding`].
     TaskEmbedding = 2,
+    /// [`crate::CandidateBatch`].
     CandidateBatch = 3,
+    /// [`crate::RobotState`].
     RobotState = 4,
+    /// [`crate::PlanDecision`].
     PlanDecision = 5,
+    /// [`crate::Status`].
     Status = 6,
 }
 

@@ -15,6 +15,10 @@
 //! * every message starts with a [`MessageHeader`] and has a `validate()` that must pass before
 //!   any other field is read.
 
+#![warn(missing_docs)]
+// Units are written in brackets (`[ns]`, `[rad]`), which rustdoc would take for links.
+#![allow(rustdoc::broken_intra_doc_links)]
+
 pub mod batch;
 pub mod decision;
 pub mod error;

@@ -28,8 +28,11 @@ pub const EVENT_NOTIFIER_DEAD: usize = 254;
 /// values, so whoever comes first creates the service identically.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StreamQos {
+    /// Publisher ports the service admits at once.
     pub max_publishers: usize,
+    /// Subscriber ports the service admits at once.
     pub max_subscribers: usize,
+    /// Nodes (processes) that may hold the service open at once.
     pub max_nodes: usize,
     /// Samples buffered per subscriber; on overflow the oldest is dropped (never blocks).
     pub subscriber_buffer: usize,
