@@ -148,7 +148,7 @@ impl<R: Read + Seek> TorchArchive<R> {
     ) -> Result<Vec<(String, Tensor)>, CheckpointError> {
         let entries = self.named_tensor_refs(path)?;
         let refs: Vec<(String, TensorRef)> = entries.into_iter().filter(|(n, _)| keep(n)).collect();
-        let tensors = self.load_all(refs.iter().map(|(_, t)| t))?;
+        let tensors = self.load_many(refs.iter().map(|(_, t)| t))?;
         Ok(refs.into_iter().map(|(n, _)| n).zip(tensors).collect())
     }
 
@@ -198,11 +198,11 @@ impl<R: Read + Seek> TorchArchive<R> {
                 })
             })
             .collect::<Result<Vec<_>, _>>()?;
-        self.load_all(refs.iter())
+        self.load_many(refs.iter())
     }
 
-    /// Loads tensors, reading each shared storage member once.
-    fn load_all<'t>(
+    /// Loads tensors in order, reading each shared storage member once.
+    pub fn load_many<'t>(
         &mut self,
         refs: impl Iterator<Item = &'t TensorRef>,
     ) -> Result<Vec<Tensor>, CheckpointError> {

@@ -1,1 +1,150 @@
-//! config.yaml handling.
+//! The reference `config.yaml`: parsed once, re-emitted as JSON for safetensors metadata, and
+//! mined for the architecture facts that fix the EMA parameter order.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::error::CheckpointError;
+use crate::layout::{Dims, WeaverArch};
+
+/// VAE latent channels of the SD3 encoder; patch features = this × spatial_size².
+const VAE_LATENT_CHANNELS: usize = 16;
+
+#[derive(Debug, Clone)]
+pub struct ReferenceConfig {
+    /// The configuration namespace (a `defaults:` wrapper already removed).
+    pub yaml: serde_yaml::Value,
+}
+
+impl ReferenceConfig {
+    pub fn load(path: &Path) -> Result<Self, CheckpointError> {
+        let text = std::fs::read_to_string(path).map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text)
+    }
+
+    pub fn parse(text: &str) -> Result<Self, CheckpointError> {
+        let mut yaml: serde_yaml::Value = serde_yaml::from_str(text)
+            .map_err(|e| CheckpointError::Config(format!("invalid YAML: {e}")))?;
+        if !yaml.is_mapping() {
+            return Err(CheckpointError::Config("top level is not a mapping".into()));
+        }
+        // The reference loader accepts the namespace nested under `defaults:` as well.
+        if yaml.get("model").is_none() {
+            if let Some(inner) = yaml.get("defaults").filter(|d| d.get("model").is_some()) {
+                yaml = inner.clone();
+            }
+        }
+        Ok(ReferenceConfig { yaml })
+    }
+
+    /// JSON in the layout Python's `json.dumps` produces (", " and ": " separators, key order
+    /// kept), which is how the reference fixtures embed the config.
+    pub fn to_json(&self) -> Result<String, CheckpointError> {
+        let mut buf = Vec::new();
+        let mut ser = serde_json::Serializer::with_formatter(&mut buf, PythonJson);
+        self.yaml
+            .serialize(&mut ser)
+            .map_err(|e| CheckpointError::Config(format!("cannot express as JSON: {e}")))?;
+        String::from_utf8(buf).map_err(|e| CheckpointError::Config(e.to_string()))
+    }
+
+    fn usize_at(&self, path: &[&str]) -> Result<Option<usize>, CheckpointError> {
+        let Some(v) = path.iter().try_fold(&self.yaml, |v, k| v.get(k)) else {
+            return Ok(None);
+        };
+        v.as_u64()
+            .and_then(|n| usize::try_from(n).ok())
+            .map(Some)
+            .ok_or_else(|| {
+                CheckpointError::Config(format!("{} is not a non-negative integer", path.join(".")))
+            })
+    }
+
+    fn bool_at(&self, path: &[&str], default: bool) -> bool {
+        path.iter()
+            .try_fold(&self.yaml, |v, k| v.get(k))
+            .and_then(|v| v.as_bool())
+            .unwrap_or(default)
+    }
+
+    /// Architecture facts: `model.n_layers` ST blocks grouped into units of `n_spatial` + 1.
+    pub fn arch(&self) -> Result<WeaverArch, CheckpointError> {
+        let n_layers = self
+            .usize_at(&["model", "n_layers"])?
+            .ok_or_else(|| CheckpointError::Config("model.n_layers is missing".into()))?;
+        let n_spatial = self.usize_at(&["model", "n_spatial"])?.unwrap_or(1);
+        let bpu = n_spatial + 1;
+        if n_layers == 0 || n_layers % bpu != 0 {
+            return Err(CheckpointError::Config(format!(
+                "model.n_layers = {n_layers} is not a multiple of n_spatial + 1 = {bpu}"
+            )));
+        }
+        let keys = self
+            .yaml
+            .get("dataset")
+            .and_then(|d| d.get("img_keys"))
+            .and_then(|k| k.as_sequence())
+            .ok_or_else(|| CheckpointError::Config("dataset.img_keys is missing".into()))?;
+        let img_keys = keys
+            .iter()
+            .map(|k| {
+                k.as_str().map(str::to_string).ok_or_else(|| {
+                    CheckpointError::Config("dataset.img_keys holds a non-string".into())
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let spatial = self.usize_at(&["im_encoder", "spatial_size"])?;
+        Ok(WeaverArch {
+            img_keys,
+            units: n_layers / bpu,
+            blocks_per_unit: bpu,
+            qk_norm: self.bool_at(&["model", "qk_norm"], true),
+            sprint: self.bool_at(&["model", "use_sprint"], true),
+            dims: Dims {
+                n_embed: self.usize_at(&["model", "n_embed"])?,
+                n_heads: self.usize_at(&["model", "n_heads"])?,
+                n_states: self.usize_at(&["dataset", "n_states"])?,
+                n_actions: self.usize_at(&["dataset", "n_actions"])?,
+                n_hidden: self.usize_at(&["model", "n_hidden"])?,
+                patch_features: spatial.map(|s| VAE_LATENT_CHANNELS * s * s),
+            },
+        })
+    }
+}
+
+/// serde_json formatter matching Python's default `json.dumps` separators.
+struct PythonJson;
+
+impl serde_json::ser::Formatter for PythonJson {
+    fn begin_array_value<W: ?Sized + std::io::Write>(
+        &mut self,
+        w: &mut W,
+        first: bool,
+    ) -> std::io::Result<()> {
+        if first {
+            Ok(())
+        } else {
+            w.write_all(b", ")
+        }
+    }
+
+    fn begin_object_key<W: ?Sized + std::io::Write>(
+        &mut self,
+        w: &mut W,
+        first: bool,
+    ) -> std::io::Result<()> {
+        if first {
+            Ok(())
+        } else {
+            w.write_all(b", ")
+        }
+    }
+
+    fn begin_object_value<W: ?Sized + std::io::Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        w.write_all(b": ")
+    }
+}
