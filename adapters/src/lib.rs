@@ -12,5 +12,7 @@
 // weaver-golden: for an adapter fixture dir call `adapters::golden::check_adapter_fixture(dir, weights)`.
 
 pub mod adapter;
+pub mod command;
 pub mod golden;
 pub mod limits;
+pub mod smoothing;

@@ -1,0 +1,600 @@
+//! Smoothing: 15 Hz joint-position targets → a dense, jerk-limited setpoint stream (default 1 kHz)
+//! within the Franka Panda limits, written into a preallocated [`SetpointTrajectory`].
+//!
+//! Each target is one rsruckig position-interface segment (state-to-state, `Ruckig<7, _>`) whose
+//! minimum duration is its slot on the 15 Hz grid, so a feasible target is reached exactly on time
+//! and an infeasible one is left at its slot end (the next segment starts from the state reached,
+//! as an online re-plan would). Intermediate targets carry a finite-difference velocity, bounded by
+//! the stopping distance to the position limits; the last target is reached at rest, because Franka
+//! asks for `dq = ddq = 0` at the end of a motion and the plugin holds the last sample.
+//!
+//! Continuity: a trajectory starts from [`CommandedState`] — the previous trajectory's commanded
+//! position, velocity and acceleration at the new activation stamp
+//! ([`SetpointGenerator::commanded_state_at`] gives it exactly on the previous sample grid). Sample
+//! 0 *is* that state, so switching is continuous in p, v and a.
+//!
+//! Safety: samples are never taken past a segment's duration (no extrapolation, the rsruckig
+//! velocity-interface trap of `mcap-ruckig.md` §4.6), every sample goes through [`guard`], and a
+//! trajectory that would not come to rest within [`SmoothingConfig::max_samples`] drops trailing
+//! targets until it does.
+
+pub mod gripper;
+pub mod guard;
+
+use rsruckig::prelude::*;
+use shm_types::limits::{ARM_JOINTS, MAX_SETPOINT_SAMPLES, SETPOINT_CHANNELS};
+use shm_types::SetpointTrajectory;
+
+use crate::command::JointTargets;
+use crate::limits::{JointLimits, PlanningLimits};
+use gripper::GripperRateLimiter;
+pub use guard::{GuardReport, LimitKind, LimitViolation};
+
+type Otg = Ruckig<ARM_JOINTS, ThrowErrorHandler>;
+type Vec7 = DataArrayOrVec<f64, ARM_JOINTS>;
+
+/// Parameters of the smoother.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SmoothingConfig {
+    /// Robot limits and safety scales.
+    pub limits: PlanningLimits,
+    /// Setpoint period [ns] (1 kHz control loop: 1 000 000).
+    pub period_ns: u64,
+    /// Target spacing [ns] (15 Hz policy: 66 666 667).
+    pub control_step_ns: u64,
+    /// Largest gripper closedness rate [1/s] (full stroke in 0.8 s at 1.25).
+    pub gripper_max_rate_per_s: f64,
+    /// Samples per trajectory, 2 ..= [`MAX_SETPOINT_SAMPLES`].
+    pub max_samples: usize,
+}
+
+impl Default for SmoothingConfig {
+    fn default() -> Self {
+        Self {
+            limits: PlanningLimits::default(),
+            period_ns: 1_000_000,
+            control_step_ns: 66_666_667,
+            gripper_max_rate_per_s: 1.25,
+            max_samples: MAX_SETPOINT_SAMPLES,
+        }
+    }
+}
+
+/// Commanded kinematic state of the arm at one instant (the start of a trajectory).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CommandedState {
+    /// `[7]` [rad].
+    pub q_rad: [f64; ARM_JOINTS],
+    /// `[7]` [rad/s].
+    pub dq_rad_s: [f64; ARM_JOINTS],
+    /// `[7]` [rad/s²].
+    pub ddq_rad_s2: [f64; ARM_JOINTS],
+    /// Gripper closedness [0, 1].
+    pub gripper: f64,
+}
+
+impl CommandedState {
+    /// At rest at `q_rad` (e.g. the measured state before the first trajectory).
+    pub fn at_rest(q_rad: [f64; ARM_JOINTS], gripper: f64) -> Self {
+        Self {
+            q_rad,
+            gripper,
+            ..Self::default()
+        }
+    }
+}
+
+/// Why no trajectory was produced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum SmoothingError {
+    /// A configuration value is unusable (limits inconsistent, scale outside (0, 1], zero period,
+    /// `max_samples` outside 2..=1024).
+    #[error("smoothing config: {field} invalid")]
+    InvalidConfig { field: &'static str },
+    /// The start state or a target holds NaN/inf.
+    #[error("smoothing input: {field}[{index}] is not finite")]
+    NonFiniteInput { field: &'static str, index: usize },
+    /// More targets than the capacity.
+    #[error("smoothing input: {n_targets} targets exceed capacity {capacity}")]
+    TooManyTargets { n_targets: usize, capacity: usize },
+    /// Not even a stop from the start state fits in `max_samples` (start far outside the limits).
+    #[error("no trajectory from the start state comes to rest within {max_samples} samples")]
+    NoFeasibleTrajectory { max_samples: usize },
+}
+
+/// What the smoother did for one trajectory.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SmoothingReport {
+    /// Samples written (≥ 1).
+    pub n_samples: usize,
+    /// Targets in the trajectory.
+    pub targets_used: usize,
+    /// Trailing targets dropped so that the trajectory comes to rest within `max_samples`.
+    pub targets_dropped: usize,
+    /// Segments re-planned with zero target velocity after the first plan failed.
+    pub segments_replanned: usize,
+    /// Whether a velocity-interface brake replaced the rest of the targets.
+    pub braked: bool,
+    /// Sample index at which the joints reached rest (the gripper may still move after it).
+    pub joints_at_rest_sample: usize,
+    /// Limit-guard findings; see [`GuardReport::is_clean`].
+    pub guard: GuardReport,
+}
+
+/// Internal: one attempt ran out of samples.
+struct TooLong;
+
+/// The generator with its Ruckig instance and every buffer preallocated.
+pub struct SetpointGenerator {
+    config: SmoothingConfig,
+    planned: JointLimits,
+    otg: Otg,
+    input: InputParameter<ARM_JOINTS>,
+    traj: Trajectory<ARM_JOINTS>,
+    p: Vec7,
+    v: Vec7,
+    a: Vec7,
+    j: Vec7,
+    /// The last trajectory written, for exact continuity: positions/velocities as emitted and the
+    /// accelerations `[MAX_SETPOINT_SAMPLES][7]` the wire does not carry.
+    last: Option<Box<SetpointTrajectory>>,
+    last_acc: Vec<f64>,
+    acc: Vec<f64>,
+}
+
+impl SetpointGenerator {
+    /// Checks the configuration and allocates everything once.
+    pub fn new(config: SmoothingConfig) -> Result<Self, SmoothingError> {
+        let planned = config
+            .limits
+            .planned()
+            .ok_or(SmoothingError::InvalidConfig { field: "limits" })?;
+        if config.period_ns == 0 {
+            return Err(SmoothingError::InvalidConfig { field: "period_ns" });
+        }
+        if config.control_step_ns < config.period_ns {
+            return Err(SmoothingError::InvalidConfig {
+                field: "control_step_ns",
+            });
+        }
+        if !(config.gripper_max_rate_per_s.is_finite() && config.gripper_max_rate_per_s > 0.0) {
+            return Err(SmoothingError::InvalidConfig {
+                field: "gripper_max_rate_per_s",
+            });
+        }
+        if !(2..=MAX_SETPOINT_SAMPLES).contains(&config.max_samples) {
+            return Err(SmoothingError::InvalidConfig {
+                field: "max_samples",
+            });
+        }
+        let dt = config.period_ns as f64 * 1e-9;
+        let mut input = InputParameter::new(None);
+        input.max_velocity = Vec7::Stack(planned.dq_max_rad_s);
+        input.max_acceleration = Vec7::Stack(planned.ddq_max_rad_s2);
+        input.max_jerk = Vec7::Stack(planned.dddq_max_rad_s3);
+        input.duration_discretization = DurationDiscretization::Discrete;
+        let mut traj = Trajectory::new(None);
+        // Sized for a waypoint-free trajectory up front, so `calculate` never grows it.
+        traj.reserve_sections(1);
+        Ok(Self {
+            config,
+            planned,
+            otg: Otg::new(None, dt),
+            input,
+            traj,
+            p: Vec7::Stack([0.0; ARM_JOINTS]),
+            v: Vec7::Stack([0.0; ARM_JOINTS]),
+            a: Vec7::Stack([0.0; ARM_JOINTS]),
+            j: Vec7::Stack([0.0; ARM_JOINTS]),
+            last: None,
+            last_acc: vec![0.0; MAX_SETPOINT_SAMPLES * ARM_JOINTS],
+            acc: vec![0.0; MAX_SETPOINT_SAMPLES * ARM_JOINTS],
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SmoothingConfig {
+        &self.config
+    }
+
+    /// The limits trajectories are planned with and guarded against (scaled, margin-shrunk).
+    pub fn planned_limits(&self) -> &JointLimits {
+        &self.planned
+    }
+
+    /// First instant `≥ earliest_ns` on the last trajectory's sample grid (so that
+    /// [`Self::commanded_state_at`] is exact); `earliest_ns` itself when there is none.
+    pub fn aligned_activation(&self, earliest_ns: u64) -> u64 {
+        match &self.last {
+            Some(t) if earliest_ns > t.activation_ns => {
+                let steps = (earliest_ns - t.activation_ns).div_ceil(t.period_ns);
+                t.activation_ns + steps * t.period_ns
+            }
+            _ => earliest_ns,
+        }
+    }
+
+    /// The last trajectory's commanded state at `t_ns` (the sample at or before it; the final,
+    /// at-rest sample after its end; sample 0 before its activation). `None` before the first.
+    pub fn commanded_state_at(&self, t_ns: u64) -> Option<CommandedState> {
+        let t = self.last.as_deref()?;
+        let n = t.n_samples as usize;
+        let k = (t_ns.saturating_sub(t.activation_ns) / t.period_ns).min(n as u64 - 1) as usize;
+        let mut s = CommandedState::default();
+        s.q_rad.copy_from_slice(&t.position(k)[..ARM_JOINTS]);
+        s.dq_rad_s.copy_from_slice(&t.velocity(k)[..ARM_JOINTS]);
+        s.ddq_rad_s2
+            .copy_from_slice(&self.last_acc[k * ARM_JOINTS..(k + 1) * ARM_JOINTS]);
+        s.gripper = t.position(k)[ARM_JOINTS];
+        Some(s)
+    }
+
+    /// Forgets the last trajectory (e.g. after the robot was moved by hand).
+    pub fn reset(&mut self) {
+        if let Some(t) = self.last.as_mut() {
+            t.n_samples = 0;
+        }
+        self.last = None;
+    }
+
+    /// The daemon's entry point: from `start` (the commanded state at `activation_ns`) through
+    /// `targets`, written into `out`. Allocation-free after the first call (which boxes the
+    /// continuity copy); an error leaves `out` untouched.
+    pub fn generate(
+        &mut self,
+        start: &CommandedState,
+        targets: &JointTargets,
+        activation_ns: u64,
+        out: &mut SetpointTrajectory,
+    ) -> Result<SmoothingReport, SmoothingError> {
+        self.check_input(start, targets)?;
+        let n = targets.n_targets;
+        for used in (0..=n).rev() {
+            if let Ok(mut report) = self.attempt(start, targets, used, out) {
+                report.targets_dropped = n - used;
+                out.activation_ns = activation_ns;
+                out.period_ns = self.config.period_ns;
+                out._pad0 = 0;
+                self.remember(out);
+                return Ok(report);
+            }
+        }
+        Err(SmoothingError::NoFeasibleTrajectory {
+            max_samples: self.config.max_samples,
+        })
+    }
+
+    fn check_input(
+        &self,
+        start: &CommandedState,
+        targets: &JointTargets,
+    ) -> Result<(), SmoothingError> {
+        let fields: [(&'static str, &[f64]); 4] = [
+            ("start.q_rad", &start.q_rad),
+            ("start.dq_rad_s", &start.dq_rad_s),
+            ("start.ddq_rad_s2", &start.ddq_rad_s2),
+            ("start.gripper", std::slice::from_ref(&start.gripper)),
+        ];
+        for (field, values) in fields {
+            if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+                return Err(SmoothingError::NonFiniteInput { field, index });
+            }
+        }
+        let capacity = targets.q_rad.len();
+        if targets.n_targets > capacity {
+            return Err(SmoothingError::TooManyTargets {
+                n_targets: targets.n_targets,
+                capacity,
+            });
+        }
+        for k in 0..targets.n_targets {
+            if let Some(j) = targets.q_rad[k].iter().position(|v| !v.is_finite()) {
+                return Err(SmoothingError::NonFiniteInput {
+                    field: "targets.q_rad",
+                    index: k * 7 + j,
+                });
+            }
+            if !targets.gripper[k].is_finite() {
+                return Err(SmoothingError::NonFiniteInput {
+                    field: "targets.gripper",
+                    index: k,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn remember(&mut self, out: &SetpointTrajectory) {
+        let n = out.n_samples as usize;
+        match self.last.as_mut() {
+            Some(last) => {
+                last.activation_ns = out.activation_ns;
+                last.period_ns = out.period_ns;
+                last.n_samples = out.n_samples;
+                last.positions[..n * SETPOINT_CHANNELS]
+                    .copy_from_slice(&out.positions[..n * SETPOINT_CHANNELS]);
+                last.velocities[..n * SETPOINT_CHANNELS]
+                    .copy_from_slice(&out.velocities[..n * SETPOINT_CHANNELS]);
+            }
+            None => self.last = Some(Box::new(*out)),
+        }
+        self.last_acc[..n * ARM_JOINTS].copy_from_slice(&self.acc[..n * ARM_JOINTS]);
+    }
+
+    /// One try with the first `used` targets.
+    fn attempt(
+        &mut self,
+        start: &CommandedState,
+        targets: &JointTargets,
+        used: usize,
+        out: &mut SetpointTrajectory,
+    ) -> Result<SmoothingReport, TooLong> {
+        let cap = self.config.max_samples;
+        let dt = self.config.period_ns as f64 * 1e-9;
+        let step_s = self.config.control_step_ns as f64 * 1e-9;
+        let mut report = SmoothingReport {
+            targets_used: used,
+            ..Default::default()
+        };
+        let mut state = (start.q_rad, start.dq_rad_s, start.ddq_rad_s2);
+        let mut n = 0usize;
+        let mut braked = false;
+        for k in 0..used {
+            let slot_end = self.slot_sample(k + 1).max(n + 1);
+            let allotted = slot_end - n;
+            let last = k + 1 == used;
+            let target_v = if last {
+                [0.0; ARM_JOINTS]
+            } else {
+                self.pass_velocity(start, targets, k, step_s)
+            };
+            let min_duration = allotted as f64 * dt;
+            if self
+                .plan_position(&state, &targets.q_rad[k], &target_v, min_duration)
+                .is_err()
+            {
+                report.segments_replanned += 1;
+                if self
+                    .plan_position(&state, &targets.q_rad[k], &[0.0; 7], min_duration)
+                    .is_err()
+                {
+                    braked = true;
+                    self.plan_brake(&state);
+                }
+            }
+            let duration_samples = (self.traj.get_duration() / dt).round() as usize;
+            if last || braked {
+                for i in 0..duration_samples {
+                    self.emit(out, n, i as f64 * dt, &mut report, cap)?;
+                    n += 1;
+                }
+                break;
+            }
+            let m = allotted.min(duration_samples.max(1));
+            for i in 0..m {
+                self.emit(out, n, i as f64 * dt, &mut report, cap)?;
+                n += 1;
+            }
+            self.sample_at((m as f64 * dt).min(self.traj.get_duration()));
+            state = (arr(&self.p), arr(&self.v), arr(&self.a));
+        }
+        if used == 0 {
+            self.plan_brake(&state);
+            let duration_samples = (self.traj.get_duration() / dt).round() as usize;
+            for i in 0..duration_samples {
+                self.emit(out, n, i as f64 * dt, &mut report, cap)?;
+                n += 1;
+            }
+        }
+        // The final sample is the end of the last segment, at rest by construction: write it with
+        // exact zeros instead of evaluating Ruckig there.
+        if n >= cap {
+            return Err(TooLong);
+        }
+        self.sample_at(self.traj.get_duration());
+        self.v = Vec7::Stack([0.0; ARM_JOINTS]);
+        self.a = Vec7::Stack([0.0; ARM_JOINTS]);
+        self.j = Vec7::Stack([0.0; ARM_JOINTS]);
+        self.write_sample(out, n, &mut report);
+        report.joints_at_rest_sample = n;
+        report.braked = braked;
+        n += 1;
+        n = self.fill_gripper(start, targets, used, n, out);
+        out.n_samples = n as u32;
+        report.n_samples = n;
+        Ok(report)
+    }
+
+    /// Global sample index of the 15 Hz slot boundary `k` (k = 1: first target due).
+    fn slot_sample(&self, k: usize) -> usize {
+        let ns = k as u128 * self.config.control_step_ns as u128;
+        ((ns + self.config.period_ns as u128 / 2) / self.config.period_ns as u128) as usize
+    }
+
+    /// Velocity to pass through target `k` with: the central difference of its neighbours, zero at
+    /// a reversal, capped by the planned velocity and by the stopping distance to the position
+    /// limit ahead, so the next segment can always still brake inside the limits.
+    fn pass_velocity(
+        &self,
+        start: &CommandedState,
+        targets: &JointTargets,
+        k: usize,
+        step_s: f64,
+    ) -> [f64; ARM_JOINTS] {
+        let lim = &self.planned;
+        let mut out = [0.0; ARM_JOINTS];
+        for j in 0..ARM_JOINTS {
+            let prev = if k == 0 {
+                start.q_rad[j]
+            } else {
+                targets.q_rad[k - 1][j]
+            };
+            let here = targets.q_rad[k][j];
+            let next = targets.q_rad[k + 1][j];
+            if (here - prev) * (next - here) <= 0.0 {
+                continue;
+            }
+            let v = (next - prev) / (2.0 * step_s);
+            let room = if v > 0.0 {
+                lim.q_max_rad[j] - here
+            } else {
+                here - lim.q_min_rad[j]
+            };
+            let (amax, jmax) = (lim.ddq_max_rad_s2[j], lim.dddq_max_rad_s3[j]);
+            // Braking from v with acceleration ramp time a/j: v²/(2a) + v·a/j ≤ room.
+            let ramp = amax / jmax;
+            let v_stop = amax * (-ramp + (ramp * ramp + 2.0 * room.max(0.0) / amax).sqrt());
+            out[j] = v
+                .clamp(-v_stop, v_stop)
+                .clamp(-lim.dq_max_rad_s[j], lim.dq_max_rad_s[j]);
+        }
+        out
+    }
+
+    fn plan_position(
+        &mut self,
+        state: &([f64; 7], [f64; 7], [f64; 7]),
+        target: &[f64; ARM_JOINTS],
+        target_v: &[f64; ARM_JOINTS],
+        min_duration: f64,
+    ) -> Result<(), ()> {
+        let input = &mut self.input;
+        input.control_interface = ControlInterface::Position;
+        input.current_position = Vec7::Stack(state.0);
+        input.current_velocity = Vec7::Stack(state.1);
+        input.current_acceleration = Vec7::Stack(state.2);
+        input.target_position = Vec7::Stack(*target);
+        input.target_velocity = Vec7::Stack(*target_v);
+        input.target_acceleration = Vec7::Stack([0.0; ARM_JOINTS]);
+        input.min_position = Some(Vec7::Stack(self.planned.q_min_rad));
+        input.max_position = Some(Vec7::Stack(self.planned.q_max_rad));
+        input.minimum_duration = Some(min_duration);
+        match self.otg.calculate(input, &mut self.traj) {
+            Ok(RuckigResult::Working) | Ok(RuckigResult::Finished) => Ok(()),
+            _ => Err(()),
+        }
+    }
+
+    /// Velocity-interface stop to v = a = 0. Sampled only up to its duration (it extrapolates at
+    /// constant velocity after `Finished`), then held.
+    fn plan_brake(&mut self, state: &([f64; 7], [f64; 7], [f64; 7])) {
+        let input = &mut self.input;
+        input.control_interface = ControlInterface::Velocity;
+        input.current_position = Vec7::Stack(state.0);
+        input.current_velocity = Vec7::Stack(state.1);
+        input.current_acceleration = Vec7::Stack(state.2);
+        input.target_velocity = Vec7::Stack([0.0; ARM_JOINTS]);
+        input.target_acceleration = Vec7::Stack([0.0; ARM_JOINTS]);
+        // A brake must always produce a profile; the guard checks the positions it reaches.
+        input.min_position = None;
+        input.max_position = None;
+        input.minimum_duration = None;
+        if self.otg.calculate(input, &mut self.traj).is_err() {
+            // Only with invalid limits (rejected in `new`): fall back to an empty trajectory.
+            self.traj.duration = 0.0;
+        }
+    }
+
+    fn sample_at(&mut self, t: f64) {
+        let mut section = None;
+        self.traj.at_time(
+            t.clamp(0.0, self.traj.get_duration()),
+            &mut Some(&mut self.p),
+            &mut Some(&mut self.v),
+            &mut Some(&mut self.a),
+            &mut Some(&mut self.j),
+            &mut section,
+        );
+    }
+
+    fn emit(
+        &mut self,
+        out: &mut SetpointTrajectory,
+        n: usize,
+        t: f64,
+        report: &mut SmoothingReport,
+        cap: usize,
+    ) -> Result<(), TooLong> {
+        // Keep the last slot free for the at-rest end sample.
+        if n + 1 >= cap {
+            return Err(TooLong);
+        }
+        self.sample_at(t);
+        self.write_sample(out, n, report);
+        Ok(())
+    }
+
+    fn write_sample(
+        &mut self,
+        out: &mut SetpointTrajectory,
+        n: usize,
+        report: &mut SmoothingReport,
+    ) {
+        let mut p = arr(&self.p);
+        let mut v = arr(&self.v);
+        let a = arr(&self.a);
+        let j = arr(&self.j);
+        guard::guard_sample(&self.planned, n, &mut p, &mut v, &a, &j, &mut report.guard);
+        let base = n * SETPOINT_CHANNELS;
+        out.positions[base..base + ARM_JOINTS].copy_from_slice(&p);
+        out.velocities[base..base + ARM_JOINTS].copy_from_slice(&v);
+        self.acc[n * ARM_JOINTS..(n + 1) * ARM_JOINTS].copy_from_slice(&a);
+    }
+
+    /// Gripper target at sample `s`: command k is issued at slot k and held after the last one.
+    fn gripper_target(&self, s: usize, targets: &JointTargets, used: usize, initial: f64) -> f64 {
+        (0..used)
+            .rev()
+            .find(|&k| s >= self.slot_sample(k))
+            .map_or(initial, |k| targets.gripper[k])
+    }
+
+    /// Fills the gripper channel of samples `0..n_joint`, and extends the trajectory (joints held
+    /// at rest) while the gripper still moves, up to `max_samples`. Returns the sample count.
+    fn fill_gripper(
+        &mut self,
+        start: &CommandedState,
+        targets: &JointTargets,
+        used: usize,
+        n_joint: usize,
+        out: &mut SetpointTrajectory,
+    ) -> usize {
+        let dt = self.config.period_ns as f64 * 1e-9;
+        let mut g = GripperRateLimiter::new(start.gripper, self.config.gripper_max_rate_per_s, dt);
+        let initial = g.value;
+        let hold_target = if used == 0 {
+            initial
+        } else {
+            targets.gripper[used - 1]
+        };
+        let mut n = n_joint;
+        for s in 0..self.config.max_samples {
+            if s >= n_joint && g.settled(hold_target) {
+                break;
+            }
+            let (value, rate) = if s == 0 {
+                (g.value, 0.0)
+            } else {
+                g.step(self.gripper_target(s, targets, used, initial), dt)
+            };
+            if s >= n_joint {
+                // Joints hold their final, at-rest sample while the gripper finishes.
+                let last = (n_joint - 1) * SETPOINT_CHANNELS;
+                out.positions
+                    .copy_within(last..last + ARM_JOINTS, s * SETPOINT_CHANNELS);
+                out.velocities[s * SETPOINT_CHANNELS..s * SETPOINT_CHANNELS + ARM_JOINTS].fill(0.0);
+                self.acc[s * ARM_JOINTS..(s + 1) * ARM_JOINTS].fill(0.0);
+                n = s + 1;
+            }
+            out.positions[s * SETPOINT_CHANNELS + ARM_JOINTS] = value;
+            out.velocities[s * SETPOINT_CHANNELS + ARM_JOINTS] = rate;
+        }
+        n
+    }
+}
+
+fn arr(v: &Vec7) -> [f64; ARM_JOINTS] {
+    let mut out = [0.0; ARM_JOINTS];
+    out.copy_from_slice(v);
+    out
+}

@@ -1,0 +1,360 @@
+//! Smoothing + limit guard on random chunks: every emitted sample (and the finite differences of the
+//! emitted position stream, which bound velocity, acceleration and jerk independently of what Ruckig
+//! reports) stays inside the planned limits, trajectories end at rest, and switches are continuous.
+
+mod common;
+
+use adapters::adapter::ChunkView;
+use adapters::command::{CommandConfig, CommandModel, JointTargets};
+use adapters::limits::JointLimits;
+use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
+use common::Rng;
+use shm_types::limits::{ARM_JOINTS, SETPOINT_CHANNELS};
+use shm_types::SetpointTrajectory;
+
+const DT: f64 = 1e-3;
+
+fn boxed_trajectory() -> Box<SetpointTrajectory> {
+    // 128 KiB: build on the heap, not the test thread's stack.
+    let mut t: Box<SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    t.n_samples = 0;
+    t
+}
+
+fn random_chunk(rng: &mut Rng, steps: usize) -> Vec<f32> {
+    // Mix of smooth, saturated and sign-flipping commands; gripper around the threshold.
+    let style = rng.next_u64() % 3;
+    let base: Vec<f64> = (0..7).map(|_| rng.uniform(-1.5, 1.5)).collect();
+    let mut out = Vec::with_capacity(steps * 8);
+    for k in 0..steps {
+        for j in 0..7 {
+            let v = match style {
+                0 => base[j],
+                1 => rng.uniform(-1.2, 1.2),
+                _ => {
+                    if k % 2 == 0 {
+                        base[j]
+                    } else {
+                        -base[j]
+                    }
+                }
+            };
+            out.push(v as f32);
+        }
+        out.push(rng.uniform(0.0, 1.0) as f32);
+    }
+    out
+}
+
+fn random_rest_state(rng: &mut Rng, lim: &JointLimits) -> CommandedState {
+    let mut q = [0.0; 7];
+    for j in 0..7 {
+        q[j] = rng.uniform(lim.q_min_rad[j], lim.q_max_rad[j]);
+    }
+    CommandedState::at_rest(q, rng.uniform(0.0, 1.0))
+}
+
+/// Checks one emitted stream of positions `[n][7]` (possibly spanning a switch).
+fn check_stream(stream: &[[f64; 7]], lim: &JointLimits, what: &str) {
+    let slack = |l: f64| l * 1e-6 + 1e-9;
+    for (n, p) in stream.iter().enumerate() {
+        for j in 0..7 {
+            assert!(
+                p[j] >= lim.q_min_rad[j] - 1e-12 && p[j] <= lim.q_max_rad[j] + 1e-12,
+                "{what}: sample {n} joint {j} position {} outside [{}, {}]",
+                p[j],
+                lim.q_min_rad[j],
+                lim.q_max_rad[j]
+            );
+            if n >= 1 {
+                let v = (p[j] - stream[n - 1][j]) / DT;
+                assert!(
+                    v.abs() <= lim.dq_max_rad_s[j] + slack(lim.dq_max_rad_s[j]),
+                    "{what}: sample {n} joint {j} fd velocity {v}"
+                );
+            }
+            if n >= 2 {
+                let a = (p[j] - 2.0 * stream[n - 1][j] + stream[n - 2][j]) / (DT * DT);
+                assert!(
+                    a.abs() <= lim.ddq_max_rad_s2[j] + slack(lim.ddq_max_rad_s2[j]),
+                    "{what}: sample {n} joint {j} fd acceleration {a}"
+                );
+            }
+            if n >= 3 {
+                let jerk = (p[j] - 3.0 * stream[n - 1][j] + 3.0 * stream[n - 2][j]
+                    - stream[n - 3][j])
+                    / (DT * DT * DT);
+                assert!(
+                    jerk.abs() <= lim.dddq_max_rad_s3[j] * 1.001 + 1e-3,
+                    "{what}: sample {n} joint {j} fd jerk {jerk}"
+                );
+            }
+        }
+    }
+}
+
+fn joints(t: &SetpointTrajectory, range: std::ops::Range<usize>) -> Vec<[f64; 7]> {
+    range
+        .map(|k| {
+            let mut p = [0.0; 7];
+            p.copy_from_slice(&t.position(k)[..ARM_JOINTS]);
+            p
+        })
+        .collect()
+}
+
+fn check_trajectory(t: &SetpointTrajectory, lim: &JointLimits, gripper_rate: f64, what: &str) {
+    let n = t.n_samples as usize;
+    assert!(n >= 1);
+    for k in 0..n {
+        let v = &t.velocity(k);
+        for j in 0..7 {
+            assert!(
+                v[j].abs() <= lim.dq_max_rad_s[j] * (1.0 + 1e-9),
+                "{what}: sample {k} joint {j} velocity {}",
+                v[j]
+            );
+        }
+        let g = t.position(k)[7];
+        assert!((0.0..=1.0).contains(&g), "{what}: gripper {g}");
+        if k > 0 {
+            let dg = (g - t.position(k - 1)[7]).abs() / DT;
+            assert!(
+                dg <= gripper_rate * (1.0 + 1e-9),
+                "{what}: gripper rate {dg}"
+            );
+        }
+    }
+    let end = t.velocity(n - 1);
+    assert!(
+        end[..7].iter().all(|v| *v == 0.0),
+        "{what}: does not end at rest: {:?}",
+        &end[..7]
+    );
+}
+
+#[test]
+fn random_chunks_never_leave_the_limits_and_switches_are_continuous() {
+    let config = SmoothingConfig::default();
+    let mut gen = SetpointGenerator::new(config).unwrap();
+    let lim = *gen.planned_limits();
+    let hard = config.limits.hard;
+    let model = CommandModel::new(CommandConfig::default());
+    let mut rng = Rng(0x5EED_0001);
+    let mut first = boxed_trajectory();
+    let mut second = boxed_trajectory();
+    let mut targets = JointTargets::default();
+    let cases = 600;
+    let mut switched_moving = 0;
+    for case in 0..cases {
+        let start = random_rest_state(&mut rng, &lim);
+        let steps = 1 + (rng.next_u64() % 15) as usize;
+        let chunk = random_chunk(&mut rng, steps);
+        let view = ChunkView::new(&chunk, 1, steps, steps).unwrap();
+        model.from_chunk(&view, 0, &start.q_rad, &lim, &mut targets);
+        let r1 = gen
+            .generate(&start, &targets, 1_000_000_000, &mut first)
+            .unwrap();
+        assert!(r1.guard.is_clean(), "case {case}: {:?}", r1.guard);
+        assert_eq!(
+            first.position(0)[..7],
+            start.q_rad,
+            "case {case}: sample 0 is the start"
+        );
+        check_trajectory(
+            &first,
+            &lim,
+            config.gripper_max_rate_per_s,
+            &format!("case {case} first"),
+        );
+        check_stream(
+            &joints(&first, 0..first.n_samples as usize),
+            &lim,
+            &format!("case {case} first"),
+        );
+        check_stream(
+            &joints(&first, 0..first.n_samples as usize),
+            &hard,
+            &format!("case {case} first (hard)"),
+        );
+
+        // Switch mid-motion to a new chunk at a random sample of the first trajectory.
+        let k = (rng.next_u64() % first.n_samples as u64) as usize;
+        let early = if k > 0 { 400_000 } else { 0 };
+        let activation = gen.aligned_activation(1_000_000_000 + k as u64 * 1_000_000 - early);
+        assert_eq!(activation, 1_000_000_000 + k as u64 * 1_000_000);
+        let switch_state = gen.commanded_state_at(activation).unwrap();
+        if switch_state.dq_rad_s.iter().any(|v| v.abs() > 0.1) {
+            switched_moving += 1;
+        }
+        let steps2 = 1 + (rng.next_u64() % 15) as usize;
+        let chunk2 = random_chunk(&mut rng, steps2);
+        let view2 = ChunkView::new(&chunk2, 1, steps2, steps2).unwrap();
+        model.from_chunk(&view2, 0, &switch_state.q_rad, &lim, &mut targets);
+        let r2 = gen
+            .generate(&switch_state, &targets, activation, &mut second)
+            .unwrap();
+        assert!(r2.guard.is_clean(), "case {case} second: {:?}", r2.guard);
+        // Continuity at the switch: p and v of sample 0 equal the first trajectory's sample k.
+        assert_eq!(
+            second.position(0)[..7],
+            first.position(k)[..7],
+            "case {case}: p jump"
+        );
+        assert_eq!(
+            second.velocity(0)[..7],
+            first.velocity(k)[..7],
+            "case {case}: v jump"
+        );
+        check_trajectory(
+            &second,
+            &lim,
+            config.gripper_max_rate_per_s,
+            &format!("case {case} second"),
+        );
+        // The stream the robot sees: first[..k] then second[..]; its finite differences bound
+        // velocity, acceleration and jerk across the switch.
+        let mut stream = joints(&first, 0..k);
+        stream.extend(joints(&second, 0..second.n_samples as usize));
+        check_stream(&stream, &lim, &format!("case {case} switch at {k}"));
+    }
+    assert!(
+        switched_moving > cases / 4,
+        "too few switches while moving: {switched_moving}"
+    );
+}
+
+#[test]
+fn acceleration_is_continuous_across_a_switch() {
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let lim = *gen.planned_limits();
+    let start = CommandedState::at_rest([0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0], 0.0);
+    let mut targets = JointTargets::default();
+    let chunk: Vec<f32> = (0..9)
+        .flat_map(|_| [1.0f32, -1.0, 0.5, 1.0, -0.5, 1.0, 1.0, 1.0])
+        .collect();
+    CommandModel::default().from_chunk(
+        &ChunkView::new(&chunk, 1, 9, 9).unwrap(),
+        0,
+        &start.q_rad,
+        &lim,
+        &mut targets,
+    );
+    let mut t1 = boxed_trajectory();
+    gen.generate(&start, &targets, 0, &mut t1).unwrap();
+    // Mid-acceleration: 40 ms in.
+    let s = gen.commanded_state_at(40_000_000).unwrap();
+    assert!(
+        s.ddq_rad_s2.iter().any(|a| a.abs() > 0.5),
+        "{:?}",
+        s.ddq_rad_s2
+    );
+    let mut t2 = boxed_trajectory();
+    let mut targets2 = JointTargets::default();
+    CommandModel::default().from_chunk(
+        &ChunkView::new(&chunk, 1, 9, 9).unwrap(),
+        0,
+        &s.q_rad,
+        &lim,
+        &mut targets2,
+    );
+    gen.generate(&s, &targets2, 40_000_000, &mut t2).unwrap();
+    let s2 = gen.commanded_state_at(40_000_000).unwrap();
+    assert_eq!(
+        s2.ddq_rad_s2, s.ddq_rad_s2,
+        "new trajectory starts with the old acceleration"
+    );
+    let mut stream = joints(&t1, 0..40);
+    stream.extend(joints(&t2, 0..t2.n_samples as usize));
+    check_stream(&stream, &lim, "accelerating switch");
+}
+
+#[test]
+fn unavoidable_limit_crossing_brakes_holds_and_is_flagged() {
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let lim = *gen.planned_limits();
+    // Joint 4 close to its upper limit and moving towards it too fast to stop in time.
+    let mut start =
+        CommandedState::at_rest([0.0, 0.0, 0.0, lim.q_max_rad[3] - 0.05, 0.0, 1.5, 0.0], 0.0);
+    start.dq_rad_s[3] = 1.9;
+    let mut targets = JointTargets::default();
+    targets.n_targets = 3;
+    for k in 0..3 {
+        targets.q_rad[k] = start.q_rad;
+        targets.q_rad[k][3] = lim.q_max_rad[3];
+    }
+    let mut t = boxed_trajectory();
+    let report = gen.generate(&start, &targets, 0, &mut t).unwrap();
+    assert!(report.braked, "{report:?}");
+    assert!(report.guard.position_clamped > 0, "{report:?}");
+    assert!(!report.guard.is_clean());
+    let n = t.n_samples as usize;
+    for k in 0..n {
+        assert!(
+            t.position(k)[3] <= lim.q_max_rad[3],
+            "sample {k}: {}",
+            t.position(k)[3]
+        );
+    }
+    // After the brake the position holds: no constant-velocity extrapolation.
+    let end = report.joints_at_rest_sample;
+    assert!(end < 1000, "brake should be short: {end}");
+    for k in end..n {
+        assert_eq!(t.position(k)[..7], t.position(end)[..7]);
+    }
+    assert!(t.velocity(n - 1)[..7].iter().all(|v| *v == 0.0));
+}
+
+#[test]
+fn long_motions_drop_trailing_targets_to_end_at_rest_in_capacity() {
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let lim = *gen.planned_limits();
+    let start = CommandedState::at_rest([-2.0, -1.0, -2.0, -2.5, -2.0, 0.5, -2.0], 0.0);
+    let chunk: Vec<f32> = (0..15)
+        .flat_map(|_| [1.0f32, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0])
+        .collect();
+    let model = CommandModel::new(CommandConfig {
+        max_steps: 15,
+        ..Default::default()
+    });
+    let mut targets = JointTargets::default();
+    model.from_chunk(
+        &ChunkView::new(&chunk, 1, 15, 15).unwrap(),
+        0,
+        &start.q_rad,
+        &lim,
+        &mut targets,
+    );
+    let mut t = boxed_trajectory();
+    let report = gen.generate(&start, &targets, 0, &mut t).unwrap();
+    assert!(report.targets_dropped > 0, "{report:?}");
+    assert!(t.n_samples as usize <= 1024);
+    check_trajectory(&t, &lim, 1.25, "long");
+    check_stream(&joints(&t, 0..t.n_samples as usize), &lim, "long");
+}
+
+#[test]
+fn bad_input_is_a_typed_error() {
+    use adapters::smoothing::SmoothingError;
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let mut start = CommandedState::at_rest([0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0], 0.0);
+    start.dq_rad_s[2] = f64::NAN;
+    let mut t = boxed_trajectory();
+    let err = gen
+        .generate(&start, &JointTargets::default(), 0, &mut t)
+        .unwrap_err();
+    assert_eq!(
+        err,
+        SmoothingError::NonFiniteInput {
+            field: "start.dq_rad_s",
+            index: 2
+        }
+    );
+    let mut config = SmoothingConfig::default();
+    config.limits.jerk_scale = 0.0;
+    assert!(matches!(
+        SetpointGenerator::new(config),
+        Err(SmoothingError::InvalidConfig { field: "limits" })
+    ));
+    let _ = SETPOINT_CHANNELS;
+}
