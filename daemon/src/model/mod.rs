@@ -1,1 +1,106 @@
-//! (being written)
+//! WEAVER world model on CPU, f32, faithful to the reference (`reference/weaver-inference.md`).
+//!
+//! Shape legend used across this module tree: B candidates, D width, H heads, d_h head dim,
+//! K views, P patches per view, F features per patch, N = K·P + 3 tokens per frame, n_s / n_a
+//! state / action dims, M memory frames, n_h history frames, h imagined frames,
+//! T = n_h + h main frames, Tp = M + n_h prefix frames.
+//!
+//! * [`config`] — typed `config.yaml`; [`weights`] — state-dict loading;
+//! * [`gemm`] — the single faer GEMM wrapper; [`norm`], [`rope`], [`attention`], [`blocks`],
+//!   [`forward`] — the dynamics transformer;
+//! * [`sampler`] — schedule, Euler, seeded noise; [`heads`] — reward/critic and advantage;
+//! * [`workspace`] — preallocated buffers; [`plan`] — the planning entry points.
+
+pub mod attention;
+pub mod blocks;
+pub mod config;
+pub mod error;
+pub mod forward;
+pub mod gemm;
+pub mod golden;
+pub mod heads;
+pub mod norm;
+pub mod plan;
+pub mod rope;
+pub mod sampler;
+pub mod weights;
+pub mod workspace;
+
+use sha2::{Digest, Sha256};
+
+pub use config::{ModelConfig, ScheduleKind};
+pub use error::{ConfigError, LoadError, ModelError};
+pub use forward::TapPoint;
+pub use plan::{evaluate_uncached, imagine_and_score, ForwardInputs, NoiseSource, PlanInputs, PlanScores, PlanSettings};
+pub use weights::WeaverWeights;
+pub use workspace::Workspace;
+
+/// A loaded model: configuration, weights, RoPE tables and a content hash. Immutable; `Send + Sync`.
+#[derive(Debug, Clone)]
+pub struct WeaverModel {
+    /// Resolved configuration.
+    pub cfg: ModelConfig,
+    /// Weights by reference name.
+    pub weights: WeaverWeights,
+    pub(crate) rope_spatial: rope::RopeTable,
+    pub(crate) rope_temporal: rope::RopeTable,
+    id: [u8; 32],
+}
+
+impl WeaverModel {
+    /// Load a safetensors file (reference state-dict names) for `cfg`.
+    pub fn load(cfg: ModelConfig, path: impl AsRef<std::path::Path>) -> Result<Self, LoadError> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|source| LoadError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_safetensors_bytes(cfg, &bytes)
+    }
+
+    /// Load from an in-memory safetensors buffer.
+    pub fn from_safetensors_bytes(cfg: ModelConfig, bytes: &[u8]) -> Result<Self, LoadError> {
+        let set = weights::TensorSet::from_bytes(bytes)?;
+        Self::from_tensor_set(cfg, set)
+    }
+
+    /// Build from an already parsed tensor set (e.g. produced by a checkpoint converter).
+    pub fn from_tensor_set(cfg: ModelConfig, set: weights::TensorSet) -> Result<Self, LoadError> {
+        let mut hasher = Sha256::new();
+        hasher.update(b"weaver-model-id/v1\0");
+        hasher.update(serde_json::to_vec(&cfg).map_err(|e| LoadError::Format(e.to_string()))?);
+        for (name, shape, values) in set.iter() {
+            hasher.update(name.as_bytes());
+            hasher.update([0u8]);
+            for s in shape {
+                hasher.update((*s as u64).to_le_bytes());
+            }
+            for v in values {
+                hasher.update(v.to_le_bytes());
+            }
+        }
+        let id: [u8; 32] = hasher.finalize().into();
+        let weights = set.into_weights(&cfg)?;
+        Ok(Self {
+            rope_spatial: rope::spatial_table(&cfg),
+            rope_temporal: rope::temporal_table(&cfg),
+            cfg,
+            weights,
+            id,
+        })
+    }
+
+    /// SHA-256 over the resolved config (JSON) and every tensor (name, shape, f32 bytes) in name order.
+    pub fn model_id(&self) -> [u8; 32] {
+        self.id
+    }
+
+    /// Task vector length the heads expect (from the weights, not from `n_latent`).
+    pub fn task_dim(&self) -> usize {
+        self.weights.reward.task_dim()
+    }
+
+    pub(crate) fn shape_key(&self) -> (usize, usize, usize, usize) {
+        (self.cfg.width, self.cfg.latent_per_frame(), self.cfg.n_history, self.cfg.n_states)
+    }
+}

@@ -1,0 +1,325 @@
+//! Typed model configuration, parsed from the reference `config.yaml` layout.
+//!
+//! Two types, as in candle: [`ConfigFile`] mirrors the YAML (optional keys stay `Option`),
+//! [`ModelConfig`] is resolved, validated and has no `Option`s. Every default is stated once,
+//! in [`ConfigFile::resolve`], with the reference default it copies.
+
+use serde::{Deserialize, Serialize};
+
+use super::error::ConfigError;
+
+/// Channels of the SD3 VAE latent; fixed by the image encoder, not by `config.yaml`.
+pub const VAE_LATENT_CHANNELS: usize = 16;
+/// Spatial down-sampling of the SD3 VAE.
+pub const VAE_DOWNSAMPLE: usize = 8;
+/// Rows of the temporal RoPE table (`max_T` in the reference); bounds the sequence length in frames.
+pub const MAX_TEMPORAL_POSITIONS: usize = 256;
+/// The reference's 2-D RoPE grid is at least this wide (`max(grid_h, grid_w, 32)`).
+pub const MIN_ROPE_GRID: usize = 32;
+/// Hidden width of the world model's state/action MLPs (hard-coded 512 in the reference).
+pub const WM_MLP_HIDDEN: usize = 512;
+
+/// Flow-time schedule shape (`inference.pyramid_schedule`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum ScheduleKind {
+    /// τ = 1 − u.
+    Linear,
+    /// τ = cos(u·π/2).
+    Cosine,
+    /// τ = (1 − u)^p.
+    Power {
+        /// Exponent `pyramid_schedule_power`.
+        power: f64,
+    },
+    /// Normalised logistic in u.
+    Sigmoid {
+        /// `pyramid_schedule_steepness`.
+        steepness: f64,
+        /// `pyramid_schedule_center`.
+        center: f64,
+    },
+}
+
+/// Resolved, validated configuration. Shapes in tokens/features are derived here once.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModelConfig {
+    /// Model width D (`model.n_embed`).
+    pub width: usize,
+    /// Attention heads H.
+    pub n_heads: usize,
+    /// Head dim d_h = D / H; divisible by 4 (two RoPE axes, rotate-half pairs).
+    pub head_dim: usize,
+    /// BlockCausalDynamics units (= `n_layers` / 2; each is one spatial + one temporal block).
+    pub n_units: usize,
+    /// SPRINT encoder units (run first, their output feeds the fusion).
+    pub sprint_encoder_units: usize,
+    /// SPRINT decoder units (run last, after the fusion projection).
+    pub sprint_decoder_units: usize,
+    /// SwiGLU hidden width = int(8/3 · D).
+    pub ffn_hidden: usize,
+    /// Hidden width of the reward/critic MLPs (`model.n_hidden`).
+    pub head_hidden: usize,
+    /// Camera views in token order (`dataset.img_keys`).
+    pub views: Vec<String>,
+    /// Image size (rows, cols) in pixels (`dataset.image_size`).
+    pub image_size: (usize, usize),
+    /// Patch pooling `im_encoder.spatial_size`.
+    pub spatial_size: usize,
+    /// Patch grid rows = image rows / 8 / s.
+    pub grid_rows: usize,
+    /// Patch grid cols = image cols / 8 / s.
+    pub grid_cols: usize,
+    /// Width of the 2-D RoPE id grid: max(grid_rows, grid_cols, 32).
+    pub rope_grid: usize,
+    /// Patch tokens per view P.
+    pub patches: usize,
+    /// Features per patch token F = 16 · s².
+    pub features: usize,
+    /// State dims n_s.
+    pub n_states: usize,
+    /// Action dims n_a.
+    pub n_actions: usize,
+    /// History frames n_h.
+    pub n_history: usize,
+    /// Memory frames M (0 disables memory).
+    pub n_memory: usize,
+    /// Memory frame stride t_mem [frames].
+    pub t_memory: usize,
+    /// Training chunk length (`horizon`); informational, the imagined h is a call setting.
+    pub train_horizon: usize,
+    /// Denoising steps S (`model.val_steps`).
+    pub val_steps: usize,
+    /// Schedule shape.
+    pub schedule: ScheduleKind,
+    /// Stagger width w (`inference.pyramid_stagger_width`).
+    pub stagger: usize,
+    /// Discount γ (`model.discount_factor`).
+    pub discount: f64,
+}
+
+impl ModelConfig {
+    /// Tokens per frame N = K·P + 3 (views' patches, state, action, time).
+    pub fn tokens_per_frame(&self) -> usize {
+        self.views.len() * self.patches + 3
+    }
+    /// Latent floats per frame (all views), K·P·F.
+    pub fn latent_per_frame(&self) -> usize {
+        self.views.len() * self.patches * self.features
+    }
+    /// Token index of the state token within a frame.
+    pub fn state_token(&self) -> usize {
+        self.views.len() * self.patches
+    }
+    /// Frames before the imagined ones: M + n_h.
+    pub fn prefix_frames(&self) -> usize {
+        self.n_memory + self.n_history
+    }
+    /// Parse a YAML string.
+    pub fn from_yaml_str(text: &str) -> Result<Self, ConfigError> {
+        let value: serde_yaml::Value = serde_yaml::from_str(text)?;
+        // The reference loader also accepts the config nested under `defaults:`.
+        let value = match value.get("defaults") {
+            Some(inner) if inner.is_mapping() => inner.clone(),
+            _ => value,
+        };
+        let file: ConfigFile = serde_yaml::from_value(value)?;
+        file.resolve()
+    }
+    /// Read and parse a `config.yaml`.
+    pub fn from_yaml_file(path: impl AsRef<std::path::Path>) -> Result<Self, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_yaml_str(&text)
+    }
+}
+
+/// Serde mirror of the reference `config.yaml` (only the keys inference needs; others are ignored).
+#[derive(Debug, Deserialize)]
+pub struct ConfigFile {
+    n_history: usize,
+    horizon: Option<usize>,
+    n_memory_frames: usize,
+    t_memory: Option<usize>,
+    dataset: DatasetSection,
+    model: ModelSection,
+    inference: Option<InferenceSection>,
+    im_encoder: ImEncoderSection,
+}
+
+#[derive(Debug, Deserialize)]
+struct DatasetSection {
+    n_states: Option<usize>,
+    n_actions: Option<usize>,
+    img_keys: Vec<String>,
+    image_size: Vec<usize>,
+}
+
+#[derive(Debug, Deserialize)]
+struct ModelSection {
+    n_embed: usize,
+    n_layers: usize,
+    n_heads: usize,
+    n_spatial: Option<usize>,
+    qk_norm: Option<bool>,
+    val_steps: usize,
+    n_hidden: usize,
+    loss_target: Option<String>,
+    use_linear_proj: Option<bool>,
+    discount_factor: Option<f64>,
+    use_sprint: Option<bool>,
+    sprint_encoder_blocks: Option<usize>,
+    sprint_decoder_blocks: Option<usize>,
+}
+
+#[derive(Debug, Deserialize, Default)]
+struct InferenceSection {
+    pyramid_schedule: Option<String>,
+    pyramid_stagger_width: Option<usize>,
+    pyramid_schedule_power: Option<f64>,
+    pyramid_schedule_steepness: Option<f64>,
+    pyramid_schedule_center: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+struct ImEncoderSection {
+    spatial_size: usize,
+}
+
+fn unsupported(field: &'static str, value: impl std::fmt::Debug, reason: &'static str) -> ConfigError {
+    ConfigError::Unsupported {
+        field,
+        value: format!("{value:?}"),
+        reason,
+    }
+}
+
+impl ConfigFile {
+    /// Validate and derive; defaults are those of the reference `weaver/config.yaml`.
+    pub fn resolve(self) -> Result<ModelConfig, ConfigError> {
+        let m = &self.model;
+        if m.n_spatial.unwrap_or(1) != 1 {
+            return Err(unsupported("model.n_spatial", m.n_spatial, "only 1 spatial block per unit is implemented"));
+        }
+        if !m.qk_norm.unwrap_or(true) {
+            return Err(unsupported("model.qk_norm", false, "the port implements the QK-norm variant only"));
+        }
+        if !m.use_sprint.unwrap_or(true) {
+            return Err(unsupported("model.use_sprint", false, "the port implements the SPRINT skip layout only"));
+        }
+        if !m.use_linear_proj.unwrap_or(true) {
+            return Err(unsupported("model.use_linear_proj", false, "only linear view projections are implemented"));
+        }
+        let target = m.loss_target.clone().unwrap_or_else(|| "v-pred".into());
+        if target != "v-pred" {
+            return Err(unsupported("model.loss_target", target, "the sampler integrates velocities (v-pred)"));
+        }
+        if m.n_embed == 0 || m.n_heads == 0 || m.n_embed % m.n_heads != 0 {
+            return Err(unsupported("model.n_heads", m.n_heads, "must divide model.n_embed"));
+        }
+        let head_dim = m.n_embed / m.n_heads;
+        if head_dim % 4 != 0 {
+            return Err(unsupported(
+                "model.n_heads",
+                m.n_heads,
+                "head dim n_embed/n_heads must be divisible by 4 (2-D RoPE splits it into two rotate-half axes)",
+            ));
+        }
+        if m.n_layers == 0 || m.n_layers % 2 != 0 {
+            return Err(unsupported("model.n_layers", m.n_layers, "must be a positive multiple of n_spatial + 1 = 2"));
+        }
+        let n_units = m.n_layers / 2;
+        let enc = m.sprint_encoder_blocks.unwrap_or(2);
+        let dec = m.sprint_decoder_blocks.unwrap_or(2);
+        if enc == 0 || enc + dec > n_units {
+            return Err(unsupported(
+                "model.sprint_encoder_blocks",
+                (enc, dec),
+                "need 1 <= encoder and encoder + decoder <= n_layers / 2",
+            ));
+        }
+        if m.val_steps == 0 {
+            return Err(unsupported("model.val_steps", 0, "at least one denoising step"));
+        }
+        let views = self.dataset.img_keys.clone();
+        if views.is_empty() {
+            return Err(unsupported("dataset.img_keys", views, "at least one camera view"));
+        }
+        if self.dataset.image_size.len() != 2 {
+            return Err(unsupported("dataset.image_size", self.dataset.image_size, "expected [rows, cols]"));
+        }
+        let (rows, cols) = (self.dataset.image_size[0], self.dataset.image_size[1]);
+        let s = self.im_encoder.spatial_size;
+        let cell = VAE_DOWNSAMPLE * s;
+        if s == 0 || rows % cell != 0 || cols % cell != 0 {
+            return Err(unsupported(
+                "im_encoder.spatial_size",
+                s,
+                "image_size must be divisible by 8 · spatial_size",
+            ));
+        }
+        let (grid_rows, grid_cols) = (rows / cell, cols / cell);
+        let rope_grid = grid_rows.max(grid_cols).max(MIN_ROPE_GRID);
+        let patches = grid_rows * grid_cols;
+        if patches > rope_grid * rope_grid {
+            return Err(unsupported("im_encoder.spatial_size", s, "patch count exceeds the RoPE grid"));
+        }
+        if self.n_history == 0 {
+            return Err(unsupported("n_history", 0, "at least one history frame"));
+        }
+        let inf = self.inference.unwrap_or_default();
+        let kind = inf.pyramid_schedule.unwrap_or_else(|| "linear".into());
+        let schedule = match kind.as_str() {
+            "linear" => ScheduleKind::Linear,
+            "cosine" => ScheduleKind::Cosine,
+            "power" => ScheduleKind::Power {
+                power: inf.pyramid_schedule_power.unwrap_or(0.5),
+            },
+            "sigmoid" => ScheduleKind::Sigmoid {
+                steepness: inf.pyramid_schedule_steepness.unwrap_or(5.0),
+                center: inf.pyramid_schedule_center.unwrap_or(0.5),
+            },
+            _ => {
+                return Err(unsupported(
+                    "inference.pyramid_schedule",
+                    kind,
+                    "one of linear, cosine, power, sigmoid",
+                ))
+            }
+        };
+        let width = m.n_embed;
+        Ok(ModelConfig {
+            width,
+            n_heads: m.n_heads,
+            head_dim,
+            n_units,
+            sprint_encoder_units: enc,
+            sprint_decoder_units: dec,
+            // Python's int(8 / 3 * D): float product then truncation, reproduced bit for bit.
+            ffn_hidden: (8.0f64 / 3.0 * width as f64) as usize,
+            head_hidden: m.n_hidden,
+            views,
+            image_size: (rows, cols),
+            spatial_size: s,
+            grid_rows,
+            grid_cols,
+            rope_grid,
+            patches,
+            features: VAE_LATENT_CHANNELS * s * s,
+            n_states: self.dataset.n_states.unwrap_or(8),
+            n_actions: self.dataset.n_actions.unwrap_or(8),
+            n_history: self.n_history,
+            n_memory: self.n_memory_frames,
+            t_memory: self.t_memory.unwrap_or(5),
+            train_horizon: self.horizon.unwrap_or(8),
+            val_steps: m.val_steps,
+            schedule,
+            // Reference default `pyramid_stagger_width: 1`.
+            stagger: inf.pyramid_stagger_width.unwrap_or(1),
+            // Reference code fallback is 0.99 when the key is absent.
+            discount: m.discount_factor.unwrap_or(0.99),
+        })
+    }
+}

@@ -1,0 +1,129 @@
+//! The one matrix-product entry point of the model; every GEMM goes through [`matmul`].
+//!
+//! Buffers are row-major `&[f32]` owned by the workspace; [`rows`]/[`rows_mut`] view a block of
+//! them (with a row stride, so a column slice of a wider buffer is a view, not a copy).
+//! Shapes are proven by the callers from the configuration, so a mismatch here is a bug in
+//! this module tree, and faer's own shape assertions stand as the invariant check.
+
+use faer::linalg::matmul::matmul as faer_matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+
+use super::weights::Linear;
+
+/// View `nrows × ncols` starting at `data[0]`, row `r` at `data[r·stride..]`.
+#[inline]
+pub fn rows(data: &[f32], nrows: usize, ncols: usize, stride: usize) -> MatRef<'_, f32> {
+    MatRef::from_row_major_slice_with_stride(&data[..span(nrows, ncols, stride)], nrows, ncols, stride)
+}
+
+/// Mutable counterpart of [`rows`].
+///
+/// Built as the transpose of a column-major view on purpose: faer 0.24.4's
+/// `MatMut::from_row_major_slice_with_stride_mut` swaps the strides (it returns the column-major
+/// view), which writes products transposed and past the slice; the test below pins this.
+#[inline]
+pub fn rows_mut(data: &mut [f32], nrows: usize, ncols: usize, stride: usize) -> MatMut<'_, f32> {
+    let len = span(nrows, ncols, stride);
+    MatMut::from_column_major_slice_with_stride_mut(&mut data[..len], ncols, nrows, stride).transpose_mut()
+}
+
+#[inline]
+fn span(nrows: usize, ncols: usize, stride: usize) -> usize {
+    if nrows == 0 {
+        0
+    } else {
+        (nrows - 1) * stride + ncols
+    }
+}
+
+/// dst (=|+=) lhs · rhs. With `Par::Seq` faer's f32 kernels allocate nothing (tested in
+/// `tests/model_alloc.rs`), which the zero-allocation workspace relies on.
+#[inline]
+pub fn matmul(dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>, par: Par) {
+    faer_matmul(dst, accum, lhs, rhs, 1.0f32, par);
+}
+
+/// out[r] (=|+=) inp[r] · Wᵀ (+ b) for `n_rows` rows; `out_stride`/`in_stride` are row strides.
+/// The bias is added in both modes, so `Accum::Add` folds a residual connection into the product.
+pub fn linear(
+    out: &mut [f32],
+    out_stride: usize,
+    inp: &[f32],
+    in_stride: usize,
+    n_rows: usize,
+    lin: &Linear,
+    accum: Accum,
+    par: Par,
+) {
+    if n_rows == 0 {
+        return;
+    }
+    let w_t = rows(&lin.w, lin.n_out, lin.n_in, lin.n_in).transpose();
+    matmul(
+        rows_mut(out, n_rows, lin.n_out, out_stride),
+        accum,
+        rows(inp, n_rows, lin.n_in, in_stride),
+        w_t,
+        par,
+    );
+    if let Some(b) = &lin.b {
+        for r in 0..n_rows {
+            let row = &mut out[r * out_stride..r * out_stride + lin.n_out];
+            for (y, bias) in row.iter_mut().zip(b) {
+                *y += bias;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(m: usize, n: usize, k: usize, a: &[f32], a_rs: usize, b: &[f32], b_rs: usize) -> Vec<f32> {
+        let mut out = vec![0.0; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                out[i * n + j] = (0..k).map(|p| a[i * a_rs + p] * b[j * b_rs + p]).sum();
+            }
+        }
+        out
+    }
+
+    // dst rows of a wider buffer, lhs/rhs column slices of wider buffers: the shapes the
+    // attention and projection calls use; a canary after the destination catches overruns.
+    #[test]
+    fn strided_products_match_naive_and_stay_in_bounds() {
+        for &(m, n, k, a_rs, b_rs, d_rs) in &[
+            (2, 2, 2, 2, 2, 2),
+            (8, 8, 16, 16, 16, 8),
+            (8, 8, 16, 32, 32, 8),
+            (123, 123, 16, 16, 16, 123),
+            (123, 123, 16, 192, 192, 123),
+            (123, 16, 123, 123, 123, 64),
+            (60, 64, 256, 256, 256, 64),
+            (1, 64, 512, 512, 512, 123 * 64),
+            (3, 64, 512, 512, 512, 123 * 64),
+            (1353, 192, 64, 64, 64, 192),
+        ] {
+            let a: Vec<f32> = (0..m * a_rs).map(|i| ((i * 7 % 13) as f32) - 6.0).collect();
+            let b: Vec<f32> = (0..n * b_rs).map(|i| ((i * 5 % 11) as f32) - 5.0).collect();
+            let len = (m - 1) * d_rs + n;
+            let mut dst = vec![f32::NAN; len + 64];
+            matmul(
+                rows_mut(&mut dst, m, n, d_rs),
+                Accum::Replace,
+                rows(&a, m, k, a_rs),
+                rows(&b, n, k, b_rs).transpose(),
+                Par::Seq,
+            );
+            let want = naive(m, n, k, &a, a_rs, &b, b_rs);
+            for i in 0..m {
+                for j in 0..n {
+                    assert_eq!(dst[i * d_rs + j], want[i * n + j], "shape {m}x{n}x{k} at {i},{j}");
+                }
+            }
+            assert!(dst[len..].iter().all(|v| v.is_nan()), "overrun for {m}x{n}x{k}");
+        }
+    }
+}

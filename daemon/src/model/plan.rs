@@ -1,0 +1,406 @@
+//! Planning entry points: imagine h frames for B candidates and score them (doc Appendix B).
+//!
+//! Cached path (production): the prefix (memory + history) does not depend on the candidates, so it
+//! runs once at batch 1 and writes its temporal K/V; every denoising step then runs only the h
+//! future frames of all B candidates, reading that shared cache. Uncached path: the whole sequence
+//! per candidate per step, as the reference does without the cache (kept as the equivalence oracle).
+
+use std::sync::atomic::AtomicBool;
+
+use faer::Par;
+
+use super::blocks::{KvMode, Pass};
+use super::config::{ModelConfig, ScheduleKind, MAX_TEMPORAL_POSITIONS};
+use super::error::ModelError;
+use super::forward::{decode, embed, trunk, Tap};
+use super::heads::{advantage, argmax_first, pool_patches, score_frames, HeadInputs, HeadScratch};
+use super::sampler::{euler, schedule_rows, schedule_tau, GaussianRng};
+use super::workspace::Workspace;
+use super::WeaverModel;
+
+/// Context and candidates of one decision (borrowed; normalised states/actions).
+#[derive(Debug, Clone, Copy)]
+pub struct PlanInputs<'a> {
+    /// Memory latents [M][K][P][F], oldest first.
+    pub memory_latents: &'a [f32],
+    /// Memory states [M][n_s].
+    pub memory_states: &'a [f32],
+    /// History latents [n_h][K][P][F].
+    pub history_latents: &'a [f32],
+    /// History states [n_h][n_s].
+    pub history_states: &'a [f32],
+    /// Executed actions in the history slots [n_h][n_a].
+    pub history_actions: &'a [f32],
+    /// Task embedding [task_dim].
+    pub task: &'a [f32],
+    /// Candidate actions for the future slots [B][h][n_a].
+    pub candidate_actions: &'a [f32],
+}
+
+/// Where the initial noise x₀ of the future frames comes from.
+#[derive(Debug, Clone, Copy)]
+pub enum NoiseSource<'a> {
+    /// Given draws in the fixture layout: latents [B][n_h + h][K][P][F], states [B][n_h + h][n_s];
+    /// only the future slots are read.
+    Explicit {
+        /// Latent draws.
+        latents: &'a [f32],
+        /// State draws.
+        states: &'a [f32],
+    },
+    /// Drawn from [`GaussianRng`] with this seed, in order: per candidate, per future frame,
+    /// the K·P·F latents then the n_s states.
+    Seeded(u64),
+}
+
+/// Per-call settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanSettings {
+    /// Candidates B (≤ workspace `b_max`).
+    pub batch: usize,
+    /// Imagined frames h (≤ workspace `h_max`).
+    pub horizon: usize,
+    /// Denoising steps S.
+    pub steps: usize,
+    /// Stagger width w.
+    pub stagger: usize,
+    /// Schedule shape.
+    pub schedule: ScheduleKind,
+    /// Use the shared prefix KV cache (production) or recompute everything (oracle).
+    pub use_kv_cache: bool,
+    /// Threads for GEMMs and attention (1 = sequential, allocation-free).
+    pub threads: usize,
+}
+
+impl PlanSettings {
+    /// Settings from the config (S, w, schedule), cached, single-threaded.
+    pub fn from_config(cfg: &ModelConfig, batch: usize, horizon: usize) -> Self {
+        Self {
+            batch,
+            horizon,
+            steps: cfg.val_steps,
+            stagger: cfg.stagger,
+            schedule: cfg.schedule,
+            use_kv_cache: true,
+            threads: 1,
+        }
+    }
+
+    fn par(&self) -> Par {
+        if self.threads <= 1 {
+            Par::Seq
+        } else {
+            Par::rayon(self.threads)
+        }
+    }
+}
+
+/// Result of one decision; the tensors stay in the workspace (`rewards()`, `values()`, …).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanScores {
+    /// Index of the chosen candidate (argmax advantage, first on ties).
+    pub best: usize,
+    /// Its advantage.
+    pub best_advantage: f32,
+    /// Network evaluations performed per candidate (S + w·(h − 1)).
+    pub evaluations: usize,
+}
+
+fn check_len(what: &'static str, got: &[f32], expected: usize) -> Result<(), ModelError> {
+    if got.len() != expected {
+        return Err(ModelError::InputLength { what, expected, got: got.len() });
+    }
+    if let Some(index) = got.iter().position(|v| !v.is_finite()) {
+        return Err(ModelError::NonFinite { what, index });
+    }
+    Ok(())
+}
+
+fn check_setting(what: &'static str, got: usize, min: usize, max: usize) -> Result<(), ModelError> {
+    if got < min || got > max {
+        return Err(ModelError::Setting { what, got, min, max });
+    }
+    Ok(())
+}
+
+fn validate(model: &WeaverModel, ws: &Workspace, inp: &PlanInputs<'_>, s: &PlanSettings) -> Result<(), ModelError> {
+    let c = &model.cfg;
+    if ws.shape_key != model.shape_key() {
+        return Err(ModelError::WorkspaceMismatch);
+    }
+    check_setting("batch", s.batch, 1, ws.b_max)?;
+    check_setting("horizon", s.horizon, 1, ws.h_max.min(MAX_TEMPORAL_POSITIONS - c.prefix_frames()))?;
+    check_setting("steps", s.steps, 1, 1 << 16)?;
+    check_setting("stagger", s.stagger, 0, 1 << 16)?;
+    if !s.use_kv_cache && !ws.uncached {
+        return Err(ModelError::Setting { what: "use_kv_cache (workspace lacks uncached buffers)", got: 0, min: 1, max: 1 });
+    }
+    let kpf = c.latent_per_frame();
+    check_len("memory_latents", inp.memory_latents, c.n_memory * kpf)?;
+    check_len("memory_states", inp.memory_states, c.n_memory * c.n_states)?;
+    check_len("history_latents", inp.history_latents, c.n_history * kpf)?;
+    check_len("history_states", inp.history_states, c.n_history * c.n_states)?;
+    check_len("history_actions", inp.history_actions, c.n_history * c.n_actions)?;
+    check_len("task", inp.task, model.task_dim())?;
+    check_len("candidate_actions", inp.candidate_actions, s.batch * s.horizon * c.n_actions)
+}
+
+/// Stage the batch-1 prefix (memory frames with zero action, then history) at τ = 1.
+fn stage_prefix(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>) {
+    let c = &model.cfg;
+    let (kpf, ns, na, m, nh) = (c.latent_per_frame(), c.n_states, c.n_actions, c.n_memory, c.n_history);
+    for j in 0..m {
+        let fi = j;
+        ws.st_lat[fi * kpf..(fi + 1) * kpf].copy_from_slice(&inp.memory_latents[j * kpf..(j + 1) * kpf]);
+        ws.st_state[fi * ns..(fi + 1) * ns].copy_from_slice(&inp.memory_states[j * ns..(j + 1) * ns]);
+        ws.st_action[fi * na..(fi + 1) * na].fill(0.0);
+        ws.st_tau[fi] = 1.0;
+    }
+    for j in 0..nh {
+        let fi = m + j;
+        ws.st_lat[fi * kpf..(fi + 1) * kpf].copy_from_slice(&inp.history_latents[j * kpf..(j + 1) * kpf]);
+        ws.st_state[fi * ns..(fi + 1) * ns].copy_from_slice(&inp.history_states[j * ns..(j + 1) * ns]);
+        ws.st_action[fi * na..(fi + 1) * na].copy_from_slice(&inp.history_actions[j * na..(j + 1) * na]);
+        ws.st_tau[fi] = 1.0;
+    }
+}
+
+/// Fill the rollout: history slots from the inputs, future slots with x₀.
+fn init_rollout(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>, noise: &NoiseSource<'_>, b: usize, h: usize) -> Result<(), ModelError> {
+    let c = &model.cfg;
+    let (kpf, ns, nh) = (c.latent_per_frame(), c.n_states, c.n_history);
+    let t = nh + h;
+    if let NoiseSource::Explicit { latents, states } = noise {
+        check_len("noise latents", latents, b * t * kpf)?;
+        check_len("noise states", states, b * t * ns)?;
+    }
+    let mut rng = match noise {
+        NoiseSource::Seeded(seed) => Some(GaussianRng::new(*seed)),
+        NoiseSource::Explicit { .. } => None,
+    };
+    for bi in 0..b {
+        let lat = &mut ws.roll_lat[bi * t * kpf..(bi + 1) * t * kpf];
+        let st = &mut ws.roll_state[bi * t * ns..(bi + 1) * t * ns];
+        lat[..nh * kpf].copy_from_slice(inp.history_latents);
+        st[..nh * ns].copy_from_slice(inp.history_states);
+        match (noise, rng.as_mut()) {
+            (NoiseSource::Explicit { latents, states }, _) => {
+                lat[nh * kpf..].copy_from_slice(&latents[(bi * t + nh) * kpf..(bi + 1) * t * kpf]);
+                st[nh * ns..].copy_from_slice(&states[(bi * t + nh) * ns..(bi + 1) * t * ns]);
+            }
+            (NoiseSource::Seeded(_), Some(rng)) => {
+                for i in nh..t {
+                    rng.fill(&mut lat[i * kpf..(i + 1) * kpf]);
+                    rng.fill(&mut st[i * ns..(i + 1) * ns]);
+                }
+            }
+            (NoiseSource::Seeded(_), None) => {}
+        }
+    }
+    Ok(())
+}
+
+/// Stage frames of candidate `bi` starting at staged frame `fi0`: future slots from the rollout.
+fn stage_future(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>, s: &PlanSettings, bi: usize, fi0: usize, m: usize) {
+    let c = &model.cfg;
+    let (kpf, ns, na, nh, h) = (c.latent_per_frame(), c.n_states, c.n_actions, c.n_history, s.horizon);
+    let t = nh + h;
+    for i in 0..h {
+        let fi = fi0 + i;
+        let src = (bi * t + nh + i) * kpf;
+        ws.st_lat[fi * kpf..(fi + 1) * kpf].copy_from_slice(&ws.roll_lat[src..src + kpf]);
+        let src = (bi * t + nh + i) * ns;
+        ws.st_state[fi * ns..(fi + 1) * ns].copy_from_slice(&ws.roll_state[src..src + ns]);
+        let src = (bi * h + i) * na;
+        ws.st_action[fi * na..(fi + 1) * na].copy_from_slice(&inp.candidate_actions[src..src + na]);
+        ws.st_tau[fi] = schedule_tau(s.schedule, s.steps, s.stagger, m, i);
+    }
+}
+
+/// Euler-update the future frames whose τ changes between rows m and m+1.
+/// Velocities of candidate bi's future frame i are at vel frame `bi · out_frames + out_skip + i`.
+fn euler_step(model: &WeaverModel, ws: &mut Workspace, s: &PlanSettings, m: usize, out_frames: usize, out_skip: usize) {
+    let c = &model.cfg;
+    let (kpf, ns, nh, h) = (c.latent_per_frame(), c.n_states, c.n_history, s.horizon);
+    let t = nh + h;
+    for i in 0..h {
+        let tau = schedule_tau(s.schedule, s.steps, s.stagger, m, i);
+        let next = schedule_tau(s.schedule, s.steps, s.stagger, m + 1, i);
+        if tau == next {
+            continue;
+        }
+        let dt = next - tau;
+        for bi in 0..s.batch {
+            let vf = bi * out_frames + out_skip + i;
+            let rf = bi * t + nh + i;
+            euler(&mut ws.roll_lat[rf * kpf..(rf + 1) * kpf], &ws.vel_lat[vf * kpf..(vf + 1) * kpf], dt);
+            euler(&mut ws.roll_state[rf * ns..(rf + 1) * ns], &ws.vel_state[vf * ns..(vf + 1) * ns], dt);
+        }
+    }
+}
+
+/// Imagine `settings.horizon` frames for each of `settings.batch` candidates and score them.
+/// After one warm-up call with the same or larger sizes, performs no heap allocation
+/// (with `threads = 1`).
+pub fn imagine_and_score(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    inp: &PlanInputs<'_>,
+    noise: &NoiseSource<'_>,
+    s: &PlanSettings,
+    cancel: &AtomicBool,
+) -> Result<PlanScores, ModelError> {
+    validate(model, ws, inp, s)?;
+    let c = &model.cfg;
+    let (b, h) = (s.batch, s.horizon);
+    let (nh, tp) = (c.n_history, c.prefix_frames());
+    init_rollout(model, ws, inp, noise, b, h)?;
+    let (par, workers) = (s.par(), s.threads.max(1));
+    let evaluations = schedule_rows(s.steps, s.stagger, h) - 1;
+    if s.use_kv_cache {
+        stage_prefix(model, ws, inp);
+        let prefix = Pass { batch: 1, frames: tp, pos0: 0, kv: KvMode::Write, par, workers };
+        embed(model, ws, &prefix, c.n_memory);
+        trunk(model, ws, &prefix, cancel, None)?;
+        let fut = Pass { batch: b, frames: h, pos0: tp, kv: KvMode::Read, par, workers };
+        for m in 0..evaluations {
+            for bi in 0..b {
+                stage_future(model, ws, inp, s, bi, bi * h, m);
+            }
+            embed(model, ws, &fut, 0);
+            trunk(model, ws, &fut, cancel, None)?;
+            decode(model, ws, &fut, 0);
+            euler_step(model, ws, s, m, h, 0);
+        }
+    } else {
+        let full = Pass { batch: b, frames: tp + h, pos0: 0, kv: KvMode::Off, par, workers };
+        for m in 0..evaluations {
+            // History slots of the rollout equal the inputs, so every candidate's prefix is the
+            // batch-1 prefix copied.
+            stage_prefix(model, ws, inp);
+            let (kpf, ns, na) = (c.latent_per_frame(), c.n_states, c.n_actions);
+            for bi in 0..b {
+                let base = bi * (tp + h);
+                if bi > 0 {
+                    ws.st_lat.copy_within(0..tp * kpf, base * kpf);
+                    ws.st_state.copy_within(0..tp * ns, base * ns);
+                    ws.st_action.copy_within(0..tp * na, base * na);
+                    ws.st_tau.copy_within(0..tp, base);
+                }
+                stage_future(model, ws, inp, s, bi, base + tp, m);
+            }
+            embed(model, ws, &full, c.n_memory);
+            trunk(model, ws, &full, cancel, None)?;
+            decode(model, ws, &full, c.n_memory);
+            euler_step(model, ws, s, m, nh + h, nh);
+        }
+    }
+    score(model, ws, inp, b, h);
+    ws.last = (b, h);
+    let best = argmax_first(&ws.advantages[..b]);
+    Ok(PlanScores { best, best_advantage: ws.advantages[best], evaluations })
+}
+
+/// Reward, critic and advantage of every candidate's rollout into ws.rewards/values/advantages.
+fn score(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>, b: usize, h: usize) {
+    let c = &model.cfg;
+    let (nh, na) = (c.n_history, c.n_actions);
+    let t = nh + h;
+    let n = b * t;
+    for bi in 0..b {
+        let dst = &mut ws.head_actions[bi * t * na..(bi + 1) * t * na];
+        dst[..nh * na].copy_from_slice(inp.history_actions);
+        dst[nh * na..].copy_from_slice(&inp.candidate_actions[bi * h * na..(bi + 1) * h * na]);
+    }
+    let hin = HeadInputs {
+        latents: &ws.roll_lat[..n * c.latent_per_frame()],
+        states: &ws.roll_state[..n * c.n_states],
+        actions: &ws.head_actions[..n * na],
+        task: inp.task,
+        n,
+        views: c.views.len(),
+        patches: c.patches,
+        features: c.features,
+    };
+    pool_patches(&mut ws.head_pool, &hin);
+    let mut scratch = HeadScratch {
+        pool: &mut ws.head_pool,
+        z: &mut ws.head_z,
+        hid: &mut ws.head_hid,
+        task_e: &mut ws.head_task,
+        task_hid: &mut ws.head_task_hid,
+    };
+    score_frames(&mut ws.rewards[..n], &model.weights.reward, &hin, &mut scratch);
+    score_frames(&mut ws.values[..n], &model.weights.critic, &hin, &mut scratch);
+    for bi in 0..b {
+        let r = &ws.rewards[bi * t..(bi + 1) * t];
+        let v = &ws.values[bi * t..(bi + 1) * t];
+        ws.advantages[bi] = advantage(r, v, nh, h, c.discount);
+    }
+}
+
+/// Inputs of one uncached network evaluation with explicit per-frame flow times.
+#[derive(Debug, Clone, Copy)]
+pub struct ForwardInputs<'a> {
+    /// Memory latents [M][K][P][F] and states [M][n_s] (shared by the batch).
+    pub memory_latents: &'a [f32],
+    /// Memory states [M][n_s].
+    pub memory_states: &'a [f32],
+    /// Main-frame latents [B][T][K][P][F] (history then future).
+    pub latents: &'a [f32],
+    /// Main-frame states [B][T][n_s].
+    pub states: &'a [f32],
+    /// Main-frame actions [B][T][n_a].
+    pub actions: &'a [f32],
+    /// Flow time per main frame [B][T].
+    pub tau: &'a [f32],
+    /// Batch B.
+    pub batch: usize,
+    /// Main frames T = n_h + h.
+    pub frames: usize,
+}
+
+/// One uncached evaluation; velocities of every main frame land in `ws.velocities()`.
+/// `tap` observes the trunk (used against `trace.safetensors`).
+pub fn evaluate_uncached(model: &WeaverModel, ws: &mut Workspace, inp: &ForwardInputs<'_>, threads: usize, cancel: &AtomicBool, tap: Tap<'_>) -> Result<(), ModelError> {
+    let c = &model.cfg;
+    let (kpf, ns, na, m, nh) = (c.latent_per_frame(), c.n_states, c.n_actions, c.n_memory, c.n_history);
+    let (b, t) = (inp.batch, inp.frames);
+    if ws.shape_key != model.shape_key() {
+        return Err(ModelError::WorkspaceMismatch);
+    }
+    check_setting("frames", t, nh + 1, nh + ws.h_max.min(MAX_TEMPORAL_POSITIONS - c.prefix_frames()))?;
+    let cap = if ws.uncached { ws.b_max } else { 0 };
+    check_setting("batch (uncached workspace)", b, 1, cap.min(ws.max_frames / (m + t)))?;
+    check_len("memory_latents", inp.memory_latents, m * kpf)?;
+    check_len("memory_states", inp.memory_states, m * ns)?;
+    check_len("latents", inp.latents, b * t * kpf)?;
+    check_len("states", inp.states, b * t * ns)?;
+    check_len("actions", inp.actions, b * t * na)?;
+    check_len("tau", inp.tau, b * t)?;
+    let full = m + t;
+    for bi in 0..b {
+        for j in 0..full {
+            let fi = bi * full + j;
+            if j < m {
+                ws.st_lat[fi * kpf..(fi + 1) * kpf].copy_from_slice(&inp.memory_latents[j * kpf..(j + 1) * kpf]);
+                ws.st_state[fi * ns..(fi + 1) * ns].copy_from_slice(&inp.memory_states[j * ns..(j + 1) * ns]);
+                ws.st_action[fi * na..(fi + 1) * na].fill(0.0);
+                ws.st_tau[fi] = 1.0;
+            } else {
+                let src = bi * t + (j - m);
+                ws.st_lat[fi * kpf..(fi + 1) * kpf].copy_from_slice(&inp.latents[src * kpf..(src + 1) * kpf]);
+                ws.st_state[fi * ns..(fi + 1) * ns].copy_from_slice(&inp.states[src * ns..(src + 1) * ns]);
+                ws.st_action[fi * na..(fi + 1) * na].copy_from_slice(&inp.actions[src * na..(src + 1) * na]);
+                ws.st_tau[fi] = inp.tau[src];
+            }
+        }
+    }
+    let par = if threads <= 1 { Par::Seq } else { Par::rayon(threads) };
+    let pass = Pass { batch: b, frames: full, pos0: 0, kv: KvMode::Off, par, workers: threads.max(1) };
+    embed(model, ws, &pass, m);
+    trunk(model, ws, &pass, cancel, tap)?;
+    decode(model, ws, &pass, m);
+    ws.last = (b, t - nh);
+    Ok(())
+}

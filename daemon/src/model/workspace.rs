@@ -1,0 +1,182 @@
+//! Preallocated buffers for one planning call: every activation, the KV cache, the sampler state
+//! and the head outputs, sized once from (config, B_max, h_max). A call never allocates.
+//!
+//! Legend: D width, N tokens per frame, K views, P patches/view, F features/patch, n_s/n_a state
+//! and action dims, M memory frames, n_h history frames, h imagined frames, T = n_h + h main frames,
+//! Tp = M + n_h prefix frames, rows = frames in one pass × N.
+
+use super::config::WM_MLP_HIDDEN;
+use super::WeaverModel;
+
+/// Rows processed per FFN chunk: bounds the [rows][2·hidden] buffer without shrinking GEMMs much.
+pub const FFN_CHUNK_ROWS: usize = 4096;
+
+/// All mutable state of a planning call. `Send`: owned by the compute thread.
+#[derive(Debug)]
+pub struct Workspace {
+    pub(crate) shape_key: (usize, usize, usize, usize),
+    /// Largest batch B this workspace serves.
+    pub b_max: usize,
+    /// Largest imagined horizon h this workspace serves.
+    pub h_max: usize,
+    /// Whether buffers are large enough for the uncached path (B·(Tp+h) frames per pass).
+    pub uncached: bool,
+    pub(crate) max_frames: usize,
+    /// Residual stream [rows][D].
+    pub(crate) x: Vec<f32>,
+    /// SPRINT encoder output kept for the fusion [rows][D].
+    pub(crate) x_enc: Vec<f32>,
+    /// Normed input / scratch [rows][D].
+    pub(crate) h: Vec<f32>,
+    /// q | k | v [rows][3D].
+    pub(crate) qkv: Vec<f32>,
+    /// Merged attention heads [rows][D].
+    pub(crate) att: Vec<f32>,
+    /// FFN pre-activation [FFN_CHUNK_ROWS][2·hidden].
+    pub(crate) ffn: Vec<f32>,
+    /// FFN gated activation [FFN_CHUNK_ROWS][hidden].
+    pub(crate) gated: Vec<f32>,
+    /// Attention scores, one N×N block per worker [workers][N][N].
+    pub(crate) scores: Vec<f32>,
+    /// Temporal KV cache of the prefix, [units][Tp][N][D] each, batch 1 (shared by all candidates).
+    pub(crate) k_cache: Vec<f32>,
+    pub(crate) v_cache: Vec<f32>,
+    /// Staged per-frame inputs of one pass: latents [frames][K·P·F], states [frames][n_s],
+    /// actions [frames][n_a], flow time [frames].
+    pub(crate) st_lat: Vec<f32>,
+    pub(crate) st_state: Vec<f32>,
+    pub(crate) st_action: Vec<f32>,
+    pub(crate) st_tau: Vec<f32>,
+    /// MLP hidden activations [frames][512].
+    pub(crate) mlp_hid: Vec<f32>,
+    /// Sampler state: latents [B][T][K·P·F], states [B][T][n_s].
+    pub(crate) roll_lat: Vec<f32>,
+    pub(crate) roll_state: Vec<f32>,
+    /// Network velocity output of the last pass: [B][frames out][K·P·F], [B][frames out][n_s].
+    pub(crate) vel_lat: Vec<f32>,
+    pub(crate) vel_state: Vec<f32>,
+    /// Head scratch: patch means [B·T][K·F], concat [B·T][(K+3)·E], hidden [B·T][hidden],
+    /// actions of every main frame [B·T][n_a], task embedding [E] and its hidden [hidden].
+    pub(crate) head_pool: Vec<f32>,
+    pub(crate) head_z: Vec<f32>,
+    pub(crate) head_hid: Vec<f32>,
+    pub(crate) head_actions: Vec<f32>,
+    pub(crate) head_task: Vec<f32>,
+    pub(crate) head_task_hid: Vec<f32>,
+    /// Scores [B][T].
+    pub(crate) rewards: Vec<f32>,
+    pub(crate) values: Vec<f32>,
+    /// Advantage per candidate [B].
+    pub(crate) advantages: Vec<f32>,
+    /// Batch and horizon of the last completed call.
+    pub(crate) last: (usize, usize),
+}
+
+impl Workspace {
+    /// Size for the cached (production) path only.
+    pub fn new(model: &WeaverModel, b_max: usize, h_max: usize) -> Self {
+        Self::build(model, b_max, h_max, false)
+    }
+
+    /// Size for both the cached and the uncached path (the uncached one runs the whole
+    /// sequence per candidate: tests, `weaver-golden`).
+    pub fn with_uncached(model: &WeaverModel, b_max: usize, h_max: usize) -> Self {
+        Self::build(model, b_max, h_max, true)
+    }
+
+    fn build(model: &WeaverModel, b_max: usize, h_max: usize, uncached: bool) -> Self {
+        let c = &model.cfg;
+        let (b_max, h_max) = (b_max.max(1), h_max.max(1));
+        let (d, n, kpf) = (c.width, c.tokens_per_frame(), c.latent_per_frame());
+        let tp = c.prefix_frames();
+        let t_main = c.n_history + h_max;
+        let mut max_frames = tp.max(b_max * h_max);
+        if uncached {
+            max_frames = max_frames.max(b_max * (tp + h_max));
+        }
+        let rows = max_frames * n;
+        let ffn_rows = rows.min(FFN_CHUNK_ROWS);
+        let workers = rayon_workers();
+        let e = model.weights.reward.embed().max(model.weights.critic.embed());
+        let hid = c.head_hidden;
+        let bt = b_max * t_main;
+        let k = c.views.len();
+        Self {
+            shape_key: model.shape_key(),
+            b_max,
+            h_max,
+            uncached,
+            max_frames,
+            x: vec![0.0; rows * d],
+            x_enc: vec![0.0; rows * d],
+            h: vec![0.0; rows * d],
+            qkv: vec![0.0; rows * 3 * d],
+            att: vec![0.0; rows * d],
+            ffn: vec![0.0; ffn_rows * 2 * c.ffn_hidden],
+            gated: vec![0.0; ffn_rows * c.ffn_hidden],
+            scores: vec![0.0; workers * n * n.max(tp + h_max)],
+            k_cache: vec![0.0; c.n_units * tp * n * d],
+            v_cache: vec![0.0; c.n_units * tp * n * d],
+            st_lat: vec![0.0; max_frames * kpf],
+            st_state: vec![0.0; max_frames * c.n_states],
+            st_action: vec![0.0; max_frames * c.n_actions],
+            st_tau: vec![0.0; max_frames],
+            mlp_hid: vec![0.0; max_frames * WM_MLP_HIDDEN],
+            roll_lat: vec![0.0; b_max * t_main * kpf],
+            roll_state: vec![0.0; b_max * t_main * c.n_states],
+            vel_lat: vec![0.0; b_max * t_main * kpf],
+            vel_state: vec![0.0; b_max * t_main * c.n_states],
+            head_pool: vec![0.0; bt * k * c.features],
+            head_z: vec![0.0; bt * (k + 3) * e],
+            head_hid: vec![0.0; bt * hid],
+            head_actions: vec![0.0; bt * c.n_actions],
+            head_task: vec![0.0; e],
+            head_task_hid: vec![0.0; hid],
+            rewards: vec![0.0; bt],
+            values: vec![0.0; bt],
+            advantages: vec![0.0; b_max],
+            last: (0, 0),
+        }
+    }
+
+    /// Rewards of the last call, [B][n_h + h] row-major.
+    pub fn rewards(&self) -> &[f32] {
+        &self.rewards[..self.last.0 * self.t_last()]
+    }
+    /// Critic values of the last call, [B][n_h + h].
+    pub fn values(&self) -> &[f32] {
+        &self.values[..self.last.0 * self.t_last()]
+    }
+    /// Advantages of the last call, [B].
+    pub fn advantages(&self) -> &[f32] {
+        &self.advantages[..self.last.0]
+    }
+    /// Imagined rollout latents of the last call, [B][n_h + h][K][P][F] (history slots = inputs).
+    pub fn rollout_latents(&self) -> &[f32] {
+        &self.roll_lat[..self.last.0 * self.t_last() * self.kpf()]
+    }
+    /// Imagined rollout states of the last call (normalised), [B][n_h + h][n_s].
+    pub fn rollout_states(&self) -> &[f32] {
+        &self.roll_state[..self.last.0 * self.t_last() * self.shape_key.3]
+    }
+    /// Velocities of the last uncached evaluation ([`super::evaluate_uncached`]),
+    /// [B][n_h + h][K][P][F] and [B][n_h + h][n_s].
+    pub fn velocities(&self) -> (&[f32], &[f32]) {
+        let t = self.t_last();
+        (
+            &self.vel_lat[..self.last.0 * t * self.kpf()],
+            &self.vel_state[..self.last.0 * t * self.shape_key.3],
+        )
+    }
+    fn t_last(&self) -> usize {
+        self.shape_key.2 + self.last.1
+    }
+    fn kpf(&self) -> usize {
+        self.shape_key.1
+    }
+}
+
+/// Attention workers that may run at once (one score block each).
+pub(crate) fn rayon_workers() -> usize {
+    rayon::current_num_threads().max(1)
+}
