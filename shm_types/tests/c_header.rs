@@ -97,7 +97,10 @@ fn generate() -> String {
 fn header_is_up_to_date() {
     let generated = generate();
     if std::env::var_os("UPDATE_HEADER").is_some() {
-        std::fs::write(header_path(), &generated).expect("write header");
+        // Write-then-rename: `c_layout_matches_rust` may be compiling against it concurrently.
+        let tmp = header_path().with_extension("h.tmp");
+        std::fs::write(&tmp, &generated).expect("write header");
+        std::fs::rename(&tmp, header_path()).expect("replace header");
         return;
     }
     let checked_in = std::fs::read_to_string(header_path()).unwrap_or_default();

@@ -309,3 +309,32 @@ pub fn compare_struct(
 pub fn workspace_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
+
+/// The test venv's Python (with the pinned `iceoryx2` wheel): `$WEAVER_PYTHON`, else
+/// `target/weaver-venv/bin/python` that `tools/test.sh` creates. Panics with instructions if
+/// neither exists: the Python tests must not pass silently without Python.
+pub fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("WEAVER_PYTHON") {
+        let p = PathBuf::from(p);
+        assert!(
+            p.exists(),
+            "WEAVER_PYTHON={} does not exist; run tools/test.sh",
+            p.display()
+        );
+        return p;
+    }
+    let venv = workspace_root().join("target/weaver-venv/bin/python");
+    assert!(
+        venv.exists(),
+        "no Python test environment: {} is missing and WEAVER_PYTHON is unset. \
+         Run the test suite with `tools/test.sh` (it creates the venv with iceoryx2==0.10.0), \
+         or set WEAVER_PYTHON to a Python that has the packages of tools/python/requirements.txt",
+        venv.display()
+    );
+    venv
+}
+
+/// `tools/python/<file>`.
+pub fn python_tool(file: &str) -> PathBuf {
+    workspace_root().join("tools/python").join(file)
+}

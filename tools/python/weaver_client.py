@@ -1,0 +1,736 @@
+"""Python client of the weaver planner daemon.
+
+The camera encoder and the policy are usually Python processes. This module gives them:
+
+* ``ctypes`` mirrors of every wire message of the Rust crate ``shm_types`` (same field names,
+  same layout, same iceoryx2 type names ``weaver.<Name>.v1``), checked against the Rust
+  definitions by ``shm_types/tests/python_layout.rs``;
+* :class:`WeaverIpc`: the iceoryx2 config (file prefix ``weaver_<domain>_``), service names
+  (``weaver/<domain>/<stream>`` and ``.../event``) and QoS, built exactly as
+  ``shm_types::services::WeaverIpc`` builds them, so Python and Rust open identical services;
+* :class:`WeaverClient`: publish frames, task embeddings, candidate batches and robot states, and
+  receive decisions and status reports, writing each message in place in shared memory.
+
+Requires ``iceoryx2==0.10.0`` from PyPI (the exact version of the Rust crate; iceoryx2 refuses to
+talk across any version difference). ``numpy`` is optional: array arguments may be numpy arrays,
+any buffer of float32, or plain sequences.
+
+Run ``python weaver_client.py layout [--domain D]`` to print the mirrors' layout, constants and
+service definitions as JSON (used by the Rust layout test).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import enum
+import json
+import sys
+import time
+from ctypes import c_double, c_float, c_uint8, c_uint16, c_uint32, c_uint64
+from dataclasses import dataclass
+from typing import Any, Optional, Sequence
+
+import iceoryx2 as iox2
+
+# ----------------------------------------------------------------------------- constants
+# Mirrors shm_types/src/limits.rs; the layout test compares every value.
+
+MAGIC = 0x31525657  # ASCII "WVR1" read as a little-endian u32
+SCHEMA_VERSION = 1
+MAX_VIEWS = 2
+MAX_LATENT_ELEMENTS_PER_VIEW = 15_360  # 240 tokens x 64 features == 60 x 256
+MAX_TOKENS_PER_VIEW = 240
+MAX_FEATURES_PER_TOKEN = 256
+STATE_DIM = 8  # 7 joint positions [rad] + gripper closedness [0, 1]
+ARM_JOINTS = 7
+ACTION_DIM = 8  # 7 joint-velocity commands + gripper command
+MAX_CANDIDATES = 16
+MAX_CHUNK_STEPS = 32
+MAX_TASK_TEXT_BYTES = 256
+MAX_TASK_EMBEDDING = 1024
+SETPOINT_CHANNELS = 8
+MAX_SETPOINT_SAMPLES = 1024
+REASON_COUNT = 8
+MODEL_ID_BYTES = 32
+MAX_LATENT_ELEMENTS = MAX_VIEWS * MAX_LATENT_ELEMENTS_PER_VIEW
+MAX_CHUNK_ELEMENTS = MAX_CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM
+MAX_SETPOINT_ELEMENTS = MAX_SETPOINT_SAMPLES * SETPOINT_CHANNELS
+
+DEFAULT_DOMAIN = "default"
+EVENT_SAMPLE_READY = 1  # event id a publisher sends after writing a sample
+EVENT_NOTIFIER_DEAD = 254  # event id iceoryx2 emits when it cleans up a dead notifier
+
+
+class MessageKind(enum.IntEnum):
+    """``MessageHeader.kind``: which message a header belongs to."""
+
+    LatentFrame = 1
+    TaskEmbedding = 2
+    CandidateBatch = 3
+    RobotState = 4
+    PlanDecision = 5
+    Status = 6
+
+
+class DecisionReason(enum.IntEnum):
+    """``PlanDecision.reason``: why the daemon chose what it chose."""
+
+    Best = 0
+    FallbackDeadline = 1
+    FallbackInvalidInput = 2
+    FallbackNoContext = 3
+    FallbackLowAdvantage = 4
+    FallbackNoTask = 5
+    FallbackModelError = 6
+    BestDegraded = 7
+
+
+class DaemonState(enum.IntEnum):
+    """``Status.state``: the daemon's life-cycle state."""
+
+    Starting = 0
+    WaitingForContext = 1
+    Ready = 2
+    ShuttingDown = 3
+
+
+def monotonic_ns() -> int:
+    """Now on CLOCK_MONOTONIC [ns]: the one clock of every weaver process on the host."""
+    return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+
+
+class ValidationError(ValueError):
+    """A received message failed validation; ``field`` names the offending field."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+
+
+# ----------------------------------------------------------------------------- messages
+# ctypes lays out a Structure like a C compiler (natural alignment, no packing), which is what
+# #[repr(C)] does; the Rust types have explicit `_pad0` fields and no implicit padding.
+
+
+class MessageHeader(ctypes.Structure):
+    """Common header of every message (24 bytes)."""
+
+    _fields_ = [
+        ("magic", c_uint32),  # always MAGIC
+        ("schema_version", c_uint16),  # always SCHEMA_VERSION
+        ("kind", c_uint16),  # MessageKind
+        ("seq", c_uint64),  # per-publisher sequence number, strictly increasing from 1
+        ("stamp_ns", c_uint64),  # creation time of the content [ns, CLOCK_MONOTONIC]
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "weaver.MessageHeader.v1"
+
+    def fill(self, kind: MessageKind, seq: int, stamp_ns: int) -> None:
+        self.magic = MAGIC
+        self.schema_version = SCHEMA_VERSION
+        self.kind = int(kind)
+        self.seq = seq
+        self.stamp_ns = stamp_ns
+
+    def validate(self, kind: MessageKind) -> None:
+        if self.magic != MAGIC:
+            raise ValidationError("header.magic", f"bad magic {self.magic:#010x}")
+        if self.schema_version != SCHEMA_VERSION:
+            raise ValidationError("header.schema_version", f"unknown version {self.schema_version}")
+        if self.kind != int(kind):
+            raise ValidationError("header.kind", f"expected {int(kind)}, found {self.kind}")
+
+
+class LatentFrame(ctypes.Structure):
+    """One camera frame as world-model latents plus the robot state at capture."""
+
+    _fields_ = [
+        ("header", MessageHeader),  # stamp_ns = capture time [ns]
+        ("n_views", c_uint32),  # 1 ..= MAX_VIEWS
+        ("tokens_per_view", c_uint32),  # 240 (spatial_size 2) or 60 (spatial_size 4)
+        ("features_per_token", c_uint32),  # 64 or 256
+        ("_pad0", c_uint32),
+        ("state", c_float * STATE_DIM),  # [7] joint positions [rad], gripper closedness
+        # [views][tokens][features] flattened with the actual counts; the rest unused (zero)
+        ("latents", c_float * MAX_LATENT_ELEMENTS),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "weaver.LatentFrame.v1"
+
+
+class TaskEmbedding(ctypes.Structure):
+    """The current instruction and its text embedding."""
+
+    _fields_ = [
+        ("header", MessageHeader),
+        ("instruction_id", c_uint64),  # caller-chosen id; batches name the one they were sampled for
+        ("text_len", c_uint32),  # valid bytes of text, <= MAX_TASK_TEXT_BYTES
+        ("embedding_len", c_uint32),  # valid elements of embedding, 1 ..= MAX_TASK_EMBEDDING
+        ("text", c_uint8 * MAX_TASK_TEXT_BYTES),  # UTF-8
+        ("embedding", c_float * MAX_TASK_EMBEDDING),  # [embedding_len], unitless
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "weaver.TaskEmbedding.v1"
+
+
+class CandidateBatch(ctypes.Structure):
+    """B candidate action chunks from the policy, with the deadline for the answer."""
+
+    _fields_ = [
+        ("header", MessageHeader),  # stamp_ns = when the policy produced it [ns]
+        ("frame_seq", c_uint64),  # header.seq of the LatentFrame the policy was conditioned on
+        ("deadline_ns", c_uint64),  # absolute deadline for the decision [ns, CLOCK_MONOTONIC]
+        ("instruction_id", c_uint64),  # see TaskEmbedding
+        ("n_candidates", c_uint32),  # 1 ..= MAX_CANDIDATES; candidate 0 is the fallback
+        ("n_steps", c_uint32),  # 15 Hz control steps per candidate, 1 ..= MAX_CHUNK_STEPS
+        # [MAX_CANDIDATES][MAX_CHUNK_STEPS][ACTION_DIM]: 7 normalised joint-velocity commands
+        # in [-1, 1] (1 = 0.2 rad per step) then the gripper command (>= 0.5 closes)
+        ("chunks", c_float * MAX_CHUNK_ELEMENTS),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "weaver.CandidateBatch.v1"
+
+
+class RobotState(ctypes.Structure):
+    """Measured state of the arm, published by the control-loop plugin."""
+
+    _fields_ = [
+        ("header", MessageHeader),  # stamp_ns = measurement time [ns]
+        ("q", c_double * ARM_JOINTS),  # [rad]
+        ("dq", c_double * ARM_JOINTS),  # [rad/s]
+        ("gripper", c_double),  # closedness [0 = open, 1 = closed]
+        ("plugin_status", c_uint32),
+        ("_pad0", c_uint32),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "weaver.RobotState.v1"
+
+
+class SetpointTrajectory(ctypes.Structure):
+    """Dense joint-position setpoints sampled every period_ns from activation_ns."""
+
+    _fields_ = [
+        ("activation_ns", c_uint64),  # time of sample 0 [ns, CLOCK_MONOTONIC]
+        ("period_ns", c_uint64),  # sample period [ns]
+        ("n_samples", c_uint32),  # valid samples, <= MAX_SETPOINT_SAMPLES
+        ("_pad0", c_uint32),
+        ("positions", c_double * MAX_SETPOINT_ELEMENTS),  # [samples][8]: 7 joints [rad], gripper
+        ("velocities", c_double * MAX_SETPOINT_ELEMENTS),  # [samples][8]: [rad/s], gripper [1/s]
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "weaver.SetpointTrajectory.v1"
+
+    def position(self, k: int) -> list[float]:
+        """Sample k's positions [SETPOINT_CHANNELS]."""
+        return list(self.positions[k * SETPOINT_CHANNELS : (k + 1) * SETPOINT_CHANNELS])
+
+    def velocity(self, k: int) -> list[float]:
+        """Sample k's velocities [SETPOINT_CHANNELS]."""
+        return list(self.velocities[k * SETPOINT_CHANNELS : (k + 1) * SETPOINT_CHANNELS])
+
+
+class PlanDecision(ctypes.Structure):
+    """The daemon's decision for one CandidateBatch, with the setpoints to execute."""
+
+    _fields_ = [
+        ("header", MessageHeader),  # stamp_ns = publication time [ns]
+        ("batch_seq", c_uint64),  # header.seq of the batch this answers
+        ("frame_seq", c_uint64),  # newest frame of the context used (0 if none)
+        ("deadline_ns", c_uint64),  # the batch's deadline [ns]
+        ("received_ns", c_uint64),  # batch taken from shared memory [ns]
+        ("compute_start_ns", c_uint64),  # [ns], 0 if imagination never ran
+        ("compute_end_ns", c_uint64),  # [ns], 0 if it did not finish in time
+        ("published_ns", c_uint64),  # handed to iceoryx2 [ns]
+        ("noise_seed", c_uint64),  # seed of the sampler's noise (replay input)
+        ("chosen_index", c_uint32),  # chosen candidate (0 for every fallback)
+        ("reason", c_uint32),  # DecisionReason
+        ("n_candidates", c_uint32),  # candidates in the batch
+        ("evaluated_candidates", c_uint32),  # candidates actually imagined
+        ("denoise_steps", c_uint32),  # Euler steps actually used
+        ("horizon_frames", c_uint32),  # imagined frames h
+        ("model_id", c_uint8 * MODEL_ID_BYTES),  # SHA-256 of weights and config
+        ("advantages", c_float * MAX_CANDIDATES),  # valid [evaluated_candidates]
+        ("trajectory", SetpointTrajectory),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "weaver.PlanDecision.v1"
+
+    def reason_enum(self) -> Optional[DecisionReason]:
+        """The decoded reason, None for an unknown wire value."""
+        try:
+            return DecisionReason(self.reason)
+        except ValueError:
+            return None
+
+    def validate(self) -> None:
+        """The receiver-side checks of ``PlanDecision::validate`` that a Python peer relies on."""
+        self.header.validate(MessageKind.PlanDecision)
+        if self.reason_enum() is None:
+            raise ValidationError("reason", f"unknown value {self.reason}")
+        if not 1 <= self.n_candidates <= MAX_CANDIDATES:
+            raise ValidationError("n_candidates", f"{self.n_candidates} not in 1..={MAX_CANDIDATES}")
+        if self.chosen_index >= self.n_candidates:
+            raise ValidationError("chosen_index", "out of range")
+        if self.trajectory.n_samples > MAX_SETPOINT_SAMPLES:
+            raise ValidationError("trajectory.n_samples", "over capacity")
+
+
+class Status(ctypes.Structure):
+    """The daemon's periodic health report: state and counters since start."""
+
+    _fields_ = [
+        ("header", MessageHeader),
+        ("state", c_uint32),  # DaemonState
+        ("_pad0", c_uint32),
+        ("started_ns", c_uint64),  # [ns]
+        ("frames_received", c_uint64),
+        ("frames_rejected", c_uint64),
+        ("batches_received", c_uint64),
+        ("batches_rejected", c_uint64),
+        ("tasks_received", c_uint64),
+        ("robot_states_received", c_uint64),
+        ("decisions_published", c_uint64),
+        ("decisions_late", c_uint64),
+        ("late_results", c_uint64),
+        ("log_records_dropped", c_uint64),
+        ("decisions_by_reason", c_uint64 * REASON_COUNT),  # per DecisionReason
+        ("last_compute_ns", c_uint64),  # [ns]
+        ("last_latency_ns", c_uint64),  # receive-to-publish [ns]
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "weaver.Status.v1"
+
+
+WIRE_TYPES = [
+    MessageHeader,
+    LatentFrame,
+    TaskEmbedding,
+    CandidateBatch,
+    RobotState,
+    SetpointTrajectory,
+    PlanDecision,
+    Status,
+]
+
+# ----------------------------------------------------------------------------- services
+
+
+@dataclass(frozen=True)
+class StreamQos:
+    """Quality of service of one stream; mirrors ``shm_types::services::StreamQos``."""
+
+    max_publishers: int = 2
+    max_subscribers: int = 4
+    max_nodes: int = 10
+    subscriber_buffer: int = 1  # samples per subscriber; the oldest is dropped on overflow
+    history: int = 0  # samples a late-joining subscriber receives
+
+
+class Stream(enum.Enum):
+    """The data streams: (service suffix, payload type, QoS)."""
+
+    Frames = ("frames", LatentFrame, StreamQos(subscriber_buffer=4, history=1))
+    Task = ("task", TaskEmbedding, StreamQos(history=1))
+    Batches = ("batches", CandidateBatch, StreamQos(subscriber_buffer=4))
+    RobotState = ("robot_state", RobotState, StreamQos(history=1))
+    Decisions = ("decisions", PlanDecision, StreamQos(subscriber_buffer=2))
+    Status = ("status", Status, StreamQos(history=1))
+
+    @property
+    def suffix(self) -> str:
+        return self.value[0]
+
+    @property
+    def payload(self) -> Any:
+        return self.value[1]
+
+    @property
+    def qos(self) -> StreamQos:
+        return self.value[2]
+
+
+def _retry(what: str, build: Any) -> Any:
+    # A concurrent cleanup of a dead peer can make one open_or_create fail transiently.
+    last: Optional[Exception] = None
+    for _ in range(20):
+        try:
+            return build()
+        except Exception as e:  # noqa: BLE001 - iceoryx2 raises several error types
+            last = e
+            time.sleep(0.01)
+    raise RuntimeError(f"{what}: {last!r}")
+
+
+class WeaverIpc:
+    """Config, service names and QoS of one domain, as ``shm_types::services::WeaverIpc``."""
+
+    def __init__(self, domain: str = DEFAULT_DOMAIN):
+        valid = (
+            0 < len(domain) <= 64
+            and domain.isascii()
+            and all(c.isalnum() or c in "-_" for c in domain)
+        )
+        if not valid:
+            raise ValueError(f"domain {domain!r} must be 1..=64 of [A-Za-z0-9_-]")
+        self.domain = domain
+        self.prefix = f"weaver_{domain}_"
+        # Explicit config, never looked up relative to the working directory.
+        self.config = iox2.config.default()
+        self.config.global_cfg.prefix = iox2.FileName.new(self.prefix)
+
+    def data_name(self, stream: Stream) -> str:
+        return f"weaver/{self.domain}/{stream.suffix}"
+
+    def event_name(self, stream: Stream) -> str:
+        return f"weaver/{self.domain}/{stream.suffix}/event"
+
+    def node(self, name: str) -> Any:
+        return (
+            iox2.NodeBuilder.new()
+            .name(iox2.NodeName.new(name))
+            .config(self.config)
+            .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
+            .create(iox2.ServiceType.Ipc)
+        )
+
+    def data_service(self, node: Any, stream: Stream) -> Any:
+        qos = stream.qos
+        return _retry(
+            self.data_name(stream),
+            lambda: node.service_builder(iox2.ServiceName.new(self.data_name(stream)))
+            .publish_subscribe(stream.payload)
+            .max_publishers(qos.max_publishers)
+            .max_subscribers(qos.max_subscribers)
+            .max_nodes(qos.max_nodes)
+            .subscriber_max_buffer_size(qos.subscriber_buffer)
+            .subscriber_max_borrowed_samples(1)
+            .history_size(qos.history)
+            .enable_safe_overflow(True)
+            .open_or_create(),
+        )
+
+    def event_service(self, node: Any, stream: Stream) -> Any:
+        return _retry(
+            self.event_name(stream),
+            lambda: node.service_builder(iox2.ServiceName.new(self.event_name(stream)))
+            .event()
+            .max_notifiers(4)
+            .max_listeners(4)
+            .max_nodes(10)
+            .notifier_dead_event(iox2.EventId.new(EVENT_NOTIFIER_DEAD))
+            .open_or_create(),
+        )
+
+
+# ----------------------------------------------------------------------------- client
+
+
+def _as_float32_bytes(values: Any, count: int, what: str) -> bytes | memoryview:
+    """`values` as `count` native float32s: a numpy array or float32 buffer without copying."""
+    try:
+        view = memoryview(values)
+        if view.format == "f" and view.c_contiguous:
+            if view.nbytes != 4 * count:
+                raise ValueError(f"{what}: expected {count} float32 values, got {view.nbytes // 4}")
+            return view.cast("B")
+    except TypeError:
+        pass  # not a buffer: a sequence
+    try:
+        import numpy as np  # optional
+
+        arr = np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
+        if arr.size != count:
+            raise ValueError(f"{what}: expected {count} values, got {arr.size}")
+        return arr.tobytes()
+    except ImportError:
+        flat = list(values)
+        if len(flat) != count:
+            raise ValueError(f"{what}: expected {count} values, got {len(flat)}")
+        return bytes((c_float * count)(*flat))
+
+
+class _Output:
+    """A publisher and its wake-up notifier."""
+
+    def __init__(self, ipc: WeaverIpc, node: Any, stream: Stream):
+        self.stream = stream
+        self.service = ipc.data_service(node, stream)
+        self.events = ipc.event_service(node, stream)
+        self.publisher = self.service.publisher_builder().create()
+        self.notifier = (
+            self.events.notifier_builder().default_event_id(iox2.EventId.new(EVENT_SAMPLE_READY)).create()
+        )
+        self.seq = 0
+
+    def publish(self, fill: Any) -> int:
+        """Loans a zeroed sample, lets `fill(msg, seq)` write it in place, sends and notifies."""
+        self.seq += 1
+        sample = self.publisher.loan_uninit()
+        size = ctypes.sizeof(self.stream.payload)
+        ctypes.memset(sample.payload_ptr, 0, size)
+        fill(sample.payload().contents, self.seq)
+        sample.assume_init().send()
+        self.notifier.notify()
+        return self.seq
+
+
+class _Input:
+    """A subscriber and the listener of its wake-up events."""
+
+    def __init__(self, ipc: WeaverIpc, node: Any, stream: Stream):
+        self.stream = stream
+        self.service = ipc.data_service(node, stream)
+        self.events = ipc.event_service(node, stream)
+        self.subscriber = self.service.subscriber_builder().create()
+        self.listener = self.events.listener_builder().create()
+
+    def try_receive(self) -> Any:
+        sample = self.subscriber.receive()
+        if sample is None:
+            return None
+        out = self.stream.payload()
+        ctypes.memmove(ctypes.byref(out), sample.payload_ptr, ctypes.sizeof(out))
+        sample.delete()  # return the chunk now: subscriber_max_borrowed_samples is 1
+        return out
+
+    def receive(self, timeout_s: float) -> Any:
+        """The next message (a copy), or None after `timeout_s` seconds."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            msg = self.try_receive()
+            if msg is not None:
+                return msg
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            # Events only wake us; the data is always read from the subscriber.
+            self.listener.timed_wait(iox2.Duration.from_millis(max(1, min(100, int(left * 1000)))))
+
+
+class WeaverClient:
+    """One Python peer of the daemon: publishes inputs, receives decisions and status.
+
+    Sequence numbers are per stream, starting at 1; ``stamp_ns`` defaults to now on
+    CLOCK_MONOTONIC.
+    """
+
+    def __init__(self, domain: str = DEFAULT_DOMAIN, node_name: str = "weaver_py"):
+        self.ipc = WeaverIpc(domain)
+        self.node = self.ipc.node(node_name)
+        self._outputs: dict[Stream, _Output] = {}
+        self._inputs: dict[Stream, _Input] = {}
+
+    def output(self, stream: Stream) -> _Output:
+        if stream not in self._outputs:
+            self._outputs[stream] = _Output(self.ipc, self.node, stream)
+        return self._outputs[stream]
+
+    def input(self, stream: Stream) -> _Input:
+        if stream not in self._inputs:
+            self._inputs[stream] = _Input(self.ipc, self.node, stream)
+        return self._inputs[stream]
+
+    def publish_frame(
+        self,
+        latents: Any,
+        state: Sequence[float],
+        n_views: int,
+        tokens_per_view: int,
+        features_per_token: int,
+        stamp_ns: Optional[int] = None,
+    ) -> int:
+        """Publishes a LatentFrame; `latents` holds [n_views][tokens][features] float32 values.
+
+        Returns the frame's sequence number (batches refer to it as ``frame_seq``).
+        """
+        if not 1 <= n_views <= MAX_VIEWS:
+            raise ValueError(f"n_views {n_views} not in 1..={MAX_VIEWS}")
+        if not 1 <= tokens_per_view <= MAX_TOKENS_PER_VIEW:
+            raise ValueError(f"tokens_per_view {tokens_per_view} not in 1..={MAX_TOKENS_PER_VIEW}")
+        if not 1 <= features_per_token <= MAX_FEATURES_PER_TOKEN:
+            raise ValueError(f"features_per_token {features_per_token} not in 1..={MAX_FEATURES_PER_TOKEN}")
+        if tokens_per_view * features_per_token > MAX_LATENT_ELEMENTS_PER_VIEW:
+            raise ValueError("tokens_per_view * features_per_token exceeds the per-view capacity")
+        if len(state) != STATE_DIM:
+            raise ValueError(f"state must have {STATE_DIM} values")
+        count = n_views * tokens_per_view * features_per_token
+        data = _as_float32_bytes(latents, count, "latents")
+        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+
+        def fill(m: LatentFrame, seq: int) -> None:
+            m.header.fill(MessageKind.LatentFrame, seq, stamp)
+            m.n_views, m.tokens_per_view, m.features_per_token = n_views, tokens_per_view, features_per_token
+            m.state[:] = [float(x) for x in state]
+            ctypes.memmove(ctypes.addressof(m.latents), bytes(data), 4 * count)
+
+        return self.output(Stream.Frames).publish(fill)
+
+    def publish_task(
+        self, instruction_id: int, text: str, embedding: Any, stamp_ns: Optional[int] = None
+    ) -> int:
+        """Publishes a TaskEmbedding (UTF-8 text <= 256 bytes, embedding <= 1024 float32)."""
+        raw = text.encode("utf-8")
+        if len(raw) > MAX_TASK_TEXT_BYTES:
+            raise ValueError(f"text is {len(raw)} UTF-8 bytes, at most {MAX_TASK_TEXT_BYTES}")
+        n = len(embedding)
+        if not 1 <= n <= MAX_TASK_EMBEDDING:
+            raise ValueError(f"embedding length {n} not in 1..={MAX_TASK_EMBEDDING}")
+        data = _as_float32_bytes(embedding, n, "embedding")
+        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+
+        def fill(m: TaskEmbedding, seq: int) -> None:
+            m.header.fill(MessageKind.TaskEmbedding, seq, stamp)
+            m.instruction_id = instruction_id
+            m.text_len, m.embedding_len = len(raw), n
+            ctypes.memmove(ctypes.addressof(m.text), raw, len(raw))
+            ctypes.memmove(ctypes.addressof(m.embedding), bytes(data), 4 * n)
+
+        return self.output(Stream.Task).publish(fill)
+
+    def publish_batch(
+        self,
+        chunks: Any,
+        frame_seq: int,
+        deadline_ns: int,
+        instruction_id: int,
+        n_candidates: Optional[int] = None,
+        n_steps: Optional[int] = None,
+        stamp_ns: Optional[int] = None,
+    ) -> int:
+        """Publishes a CandidateBatch; `chunks` is [n_candidates][n_steps][8] (nested sequences,
+        a numpy array, or a flat float32 buffer with both counts given). Returns its seq, which
+        the decision's ``batch_seq`` echoes."""
+        if n_candidates is None or n_steps is None:
+            shape = getattr(chunks, "shape", None)
+            if shape is None:
+                n_candidates, n_steps = len(chunks), len(chunks[0])
+                chunks = [x for cand in chunks for step in cand for x in step]
+            else:
+                n_candidates, n_steps = int(shape[0]), int(shape[1])
+        if not 1 <= n_candidates <= MAX_CANDIDATES:
+            raise ValueError(f"n_candidates {n_candidates} not in 1..={MAX_CANDIDATES}")
+        if not 1 <= n_steps <= MAX_CHUNK_STEPS:
+            raise ValueError(f"n_steps {n_steps} not in 1..={MAX_CHUNK_STEPS}")
+        step_bytes = 4 * ACTION_DIM * n_steps
+        data = bytes(_as_float32_bytes(chunks, n_candidates * n_steps * ACTION_DIM, "chunks"))
+        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+
+        def fill(m: CandidateBatch, seq: int) -> None:
+            m.header.fill(MessageKind.CandidateBatch, seq, stamp)
+            m.frame_seq, m.deadline_ns, m.instruction_id = frame_seq, deadline_ns, instruction_id
+            m.n_candidates, m.n_steps = n_candidates, n_steps
+            base = ctypes.addressof(m.chunks)
+            for c in range(n_candidates):  # rows are MAX_CHUNK_STEPS long on the wire
+                dst = base + 4 * ACTION_DIM * MAX_CHUNK_STEPS * c
+                ctypes.memmove(dst, data[c * step_bytes : (c + 1) * step_bytes], step_bytes)
+
+        return self.output(Stream.Batches).publish(fill)
+
+    def publish_robot_state(
+        self,
+        q: Sequence[float],
+        dq: Sequence[float],
+        gripper: float,
+        plugin_status: int = 0,
+        stamp_ns: Optional[int] = None,
+    ) -> int:
+        """Publishes a RobotState (q [rad], dq [rad/s], gripper closedness)."""
+        if len(q) != ARM_JOINTS or len(dq) != ARM_JOINTS:
+            raise ValueError(f"q and dq must have {ARM_JOINTS} values")
+        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+
+        def fill(m: RobotState, seq: int) -> None:
+            m.header.fill(MessageKind.RobotState, seq, stamp)
+            m.q[:], m.dq[:] = [float(x) for x in q], [float(x) for x in dq]
+            m.gripper, m.plugin_status = float(gripper), plugin_status
+
+        return self.output(Stream.RobotState).publish(fill)
+
+    def subscribe_decisions(self) -> None:
+        """Connects to the decision stream now (it keeps no history: subscribe before the
+        batch is published)."""
+        self.input(Stream.Decisions)
+
+    def receive_decision(self, timeout_s: float = 1.0, validate: bool = True) -> Optional[PlanDecision]:
+        """The next PlanDecision (a validated copy), or None after `timeout_s`."""
+        decision = self.input(Stream.Decisions).receive(timeout_s)
+        if decision is not None and validate:
+            decision.validate()
+        return decision
+
+    def receive_status(self, timeout_s: float = 1.0) -> Optional[Status]:
+        """The next Status report, or None after `timeout_s`."""
+        status = self.input(Stream.Status).receive(timeout_s)
+        if status is not None:
+            status.header.validate(MessageKind.Status)
+        return status
+
+
+# ----------------------------------------------------------------------------- layout dump
+
+
+def layout_json(domain: str = DEFAULT_DOMAIN) -> dict[str, Any]:
+    """Sizes, alignments, type names and field offsets of every mirror, the constants, and the
+    service definitions of `domain`: what the Rust layout test compares."""
+    structs = {}
+    for t in WIRE_TYPES:
+        structs[t.__name__] = {
+            "size": ctypes.sizeof(t),
+            "align": ctypes.alignment(t),
+            "type_name": iox2.get_type_name(t),
+            "fields": [[name, getattr(t, name).offset, getattr(t, name).size] for name, _ in t._fields_],
+        }
+    module = sys.modules[__name__]
+    constants = {
+        name: getattr(module, name)
+        for name in dir(module)
+        if name.isupper() and isinstance(getattr(module, name), int)
+    }
+    for e in (MessageKind, DecisionReason, DaemonState):
+        for member in e:
+            constants[f"{e.__name__}_{member.name}"] = int(member)
+    ipc = WeaverIpc(domain)
+    streams = {
+        s.suffix: {
+            "data": ipc.data_name(s),
+            "event": ipc.event_name(s),
+            "payload": s.payload.__name__,
+            "qos": vars(s.qos),
+        }
+        for s in Stream
+    }
+    return {
+        "structs": structs,
+        "constants": constants,
+        "prefix": str(ipc.config.global_cfg.prefix.to_string()),
+        "streams": streams,
+    }
+
+
+def main(argv: Sequence[str]) -> int:
+    if len(argv) >= 1 and argv[0] == "layout":
+        domain = argv[2] if len(argv) >= 3 and argv[1] == "--domain" else DEFAULT_DOMAIN
+        print(json.dumps(layout_json(domain)))
+        return 0
+    print("usage: weaver_client.py layout [--domain DOMAIN]", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
