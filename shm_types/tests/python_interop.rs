@@ -1,0 +1,189 @@
+//! Real processes, real shared memory: a Python peer (`tools/python/interop_peer.py` on the
+//! pinned `iceoryx2==0.10.0` wheel) publishes a `LatentFrame` that this Rust process must
+//! receive byte-identical to the frame it builds itself from the documented pattern, and then
+//! receives a `PlanDecision` published from here, whose fields it reports back as JSON.
+
+mod common;
+
+use std::io::Read;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{python, python_tool};
+use iceoryx2::prelude::*;
+use shm_types::services::Stream;
+use shm_types::wire::WireMessage;
+use shm_types::*;
+
+const TIMEOUT: Duration = Duration::from_secs(30);
+
+/// The frame `interop_peer.py` publishes, built from its documented pattern.
+fn expected_frame() -> Box<LatentFrame> {
+    let mut f = LatentFrame::boxed_zeroed();
+    f.header = MessageHeader::new(MessageKind::LatentFrame, 1, 123_456_789);
+    f.n_views = 2;
+    f.tokens_per_view = 240;
+    f.features_per_token = 64;
+    for (j, s) in f.state.iter_mut().enumerate() {
+        *s = j as f32 / 8.0 - 0.5;
+    }
+    for (i, v) in f.latents[..2 * 240 * 64].iter_mut().enumerate() {
+        *v = ((i * 7919) % 65536) as f32 / 256.0 - 128.0;
+    }
+    f
+}
+
+fn write_decision(d: &mut PlanDecision) {
+    d.header = MessageHeader::new(MessageKind::PlanDecision, 1, 555);
+    d.batch_seq = 42;
+    d.frame_seq = 1;
+    d.deadline_ns = 9_000_000_000;
+    d.noise_seed = 0xDEAD_BEEF_1234;
+    d.chosen_index = 2;
+    d.reason = DecisionReason::BestDegraded as u32;
+    d.n_candidates = 8;
+    d.evaluated_candidates = 3;
+    d.advantages[..3].copy_from_slice(&[-0.5, 0.25, 1.5]);
+    for (i, b) in d.model_id.iter_mut().enumerate() {
+        *b = i as u8 * 7;
+    }
+    d.trajectory.activation_ns = 10_000_000;
+    d.trajectory.period_ns = 1_000_000;
+    d.trajectory.n_samples = 1000;
+    for k in 0..1000 {
+        for c in 0..8 {
+            d.trajectory.positions[k * 8 + c] = k as f64 * 0.001 + c as f64;
+            d.trajectory.velocities[k * 8 + c] = if k == 0 { c as f64 * -0.5 } else { 1.0 };
+        }
+    }
+}
+
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn fail_with_stderr(child: &mut Child, what: &str) -> ! {
+    let mut err = String::new();
+    if let Some(mut e) = child.stderr.take() {
+        let _ = e.read_to_string(&mut err);
+    }
+    panic!("{what}; Python peer stderr:\n{err}");
+}
+
+#[test]
+fn python_frame_to_rust_and_rust_decision_to_python() {
+    let ipc = WeaverIpc::unique_for_test("py_interop");
+    let node = ipc.node::<ipc::Service>("interop_rust").unwrap();
+    // Both ports exist before the peer starts, so neither side's first sample can be missed.
+    let frames = ipc
+        .data_service::<ipc::Service, LatentFrame>(&node, Stream::Frames)
+        .unwrap();
+    let frame_sub = frames.subscriber_builder().create().unwrap();
+    let decisions = ipc
+        .data_service::<ipc::Service, PlanDecision>(&node, Stream::Decisions)
+        .unwrap();
+    let decision_pub = decisions.publisher_builder().create().unwrap();
+    let decision_events = ipc.event_service(&node, Stream::Decisions).unwrap();
+    let notifier = decision_events.notifier_builder().create().unwrap();
+
+    let child = Command::new(python())
+        .arg(python_tool("interop_peer.py"))
+        .args(["--domain", &ipc.domain])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start Python peer");
+    let mut child = KillOnDrop(child);
+
+    // 1. Python -> Rust: the frame, byte for byte.
+    let start = Instant::now();
+    let received = loop {
+        if let Some(sample) = frame_sub.receive().unwrap() {
+            let mut copy = LatentFrame::boxed_zeroed();
+            copy.copy_from_bytes(sample.payload().as_bytes()).unwrap();
+            break copy;
+        }
+        if let Some(status) = child.0.try_wait().unwrap() {
+            fail_with_stderr(
+                &mut child.0,
+                &format!("Python peer exited ({status}) before sending a frame"),
+            );
+        }
+        if start.elapsed() > TIMEOUT {
+            fail_with_stderr(&mut child.0, "no LatentFrame from Python");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    assert_eq!(received.validate(), Ok(()));
+    let expected = expected_frame();
+    let (got, want) = (received.as_bytes(), expected.as_bytes());
+    if let Some(i) = got.iter().zip(want).position(|(a, b)| a != b) {
+        panic!(
+            "frame from Python differs from the pattern at byte {i} (of {})",
+            want.len()
+        );
+    }
+    assert_eq!(got.len(), 122_952);
+
+    // 2. Rust -> Python: the decision, republished until the peer has it and exits.
+    let start = Instant::now();
+    let status = loop {
+        let mut sample = decision_pub.loan_uninit().unwrap();
+        write_decision(PlanDecision::zeroed_in(sample.payload_mut()));
+        // SAFETY: zeroed_in initialised every byte.
+        unsafe { sample.assume_init() }.send().unwrap();
+        notifier.notify().unwrap();
+        if let Some(status) = child.0.try_wait().unwrap() {
+            break status;
+        }
+        if start.elapsed() > TIMEOUT {
+            fail_with_stderr(&mut child.0, "Python peer did not report a PlanDecision");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    if !status.success() {
+        fail_with_stderr(&mut child.0, &format!("Python peer failed ({status})"));
+    }
+    let mut out = String::new();
+    child
+        .0
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut out)
+        .unwrap();
+    let d: serde_json::Value = serde_json::from_str(out.trim()).expect("peer prints one JSON line");
+    assert_eq!(d["magic"], 0x3152_5657);
+    assert_eq!(d["kind"], 5);
+    assert_eq!(d["seq"], 1);
+    assert_eq!(d["stamp_ns"], 555);
+    assert_eq!(d["batch_seq"], 42);
+    assert_eq!(d["frame_seq"], 1);
+    assert_eq!(d["deadline_ns"], 9_000_000_000u64);
+    assert_eq!(d["noise_seed"], 0xDEAD_BEEF_1234u64);
+    assert_eq!(d["chosen_index"], 2);
+    assert_eq!(d["reason"], "BestDegraded");
+    assert_eq!(d["n_candidates"], 8);
+    assert_eq!(d["evaluated_candidates"], 3);
+    assert_eq!(
+        d["model_id"],
+        "00070e151c232a31383f464d545b626970777e858c939aa1a8afb6bdc4cbd2d9"
+    );
+    assert_eq!(d["advantages"], serde_json::json!([-0.5, 0.25, 1.5]));
+    assert_eq!(d["activation_ns"], 10_000_000);
+    assert_eq!(d["period_ns"], 1_000_000);
+    assert_eq!(d["n_samples"], 1000);
+    assert_eq!(
+        d["last_position"],
+        serde_json::json!([0.999, 1.999, 2.999, 3.999, 4.999, 5.999, 6.999, 7.999])
+    );
+    assert_eq!(
+        d["first_velocity"],
+        serde_json::json!([0.0, -0.5, -1.0, -1.5, -2.0, -2.5, -3.0, -3.5])
+    );
+}
