@@ -15,8 +15,10 @@ type Id = usize;
 
 /// Nested containers deeper than this are rejected (torch checkpoints nest ~5 levels).
 const MAX_DEPTH: usize = 256;
-/// Upper bound on nodes produced when the arena is copied into a [`Value`] tree.
-const MAX_TREE_NODES: usize = 50_000_000;
+/// The copied-out tree may hold this many nodes per arena node (plus a small floor): real
+/// checkpoints share little, while memo-sharing bombs would otherwise grow exponentially.
+const TREE_NODES_PER_ARENA_NODE: usize = 2;
+const TREE_NODES_FLOOR: usize = 1024;
 
 /// The only callables a stream may reference.
 #[derive(Debug, Clone, PartialEq)]
@@ -88,7 +90,7 @@ pub fn unpickle(data: &[u8]) -> Result<Value, CheckpointError> {
         memo: HashMap::new(),
     };
     let root = vm.run()?;
-    let mut budget = MAX_TREE_NODES;
+    let mut budget = vm.nodes.len() * TREE_NODES_PER_ARENA_NODE + TREE_NODES_FLOOR;
     vm.to_value(root, 0, &mut budget)
 }
 

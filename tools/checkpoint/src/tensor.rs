@@ -3,6 +3,9 @@
 
 use crate::error::CheckpointError;
 
+/// Largest tensor (bytes) a view may materialise when it has more elements than its storage.
+const MAX_EXPANDED_BYTES: u64 = 64 << 20;
+
 /// Element types of torch storages we can read. All are stored little-endian.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum DType {
@@ -125,6 +128,17 @@ impl TensorRef {
         let bytes = (numel as u64).checked_mul(storage.dtype.size_bytes() as u64);
         if bytes.is_none_or(|b| b > isize::MAX as u64) {
             return Err(CheckpointError::bad_tensor(ctx(), "tensor too large"));
+        }
+        // Zero/overlapping strides let a tiny storage describe a huge tensor; state dicts never
+        // hold such views beyond small broadcasts, so cap what materialising may allocate.
+        if numel as u64 > storage.numel && bytes.unwrap_or(u64::MAX) > MAX_EXPANDED_BYTES {
+            return Err(CheckpointError::bad_tensor(
+                ctx(),
+                format!(
+                    "overlapping view expands {} stored elements to {numel}",
+                    storage.numel
+                ),
+            ));
         }
         if numel > 0 {
             let last = max_index(offset, &shape, &stride)
@@ -377,6 +391,9 @@ mod tests {
     fn view_past_storage_is_rejected() {
         assert!(TensorRef::new(sref(6), 1, vec![2, 3], vec![3, 1]).is_err());
         assert!(TensorRef::new(sref(6), 0, vec![usize::MAX, 2], vec![1, 1]).is_err());
+        // A zero-stride view of one element may not expand into terabytes.
+        assert!(TensorRef::new(sref(1), 0, vec![1 << 20, 1 << 20], vec![0, 0]).is_err());
+        assert!(TensorRef::new(sref(1), 0, vec![4, 4], vec![0, 0]).is_ok());
     }
 
     #[test]

@@ -1,4 +1,10 @@
-//! Locates the read-only reference data (`../shared` beside the repository).
+//! Test support: locating the read-only reference data (`../shared` beside the repository),
+//! re-packing archives and writing pickles to build precisely broken inputs.
+
+// Each test binary uses a different subset of these helpers.
+#![allow(dead_code)]
+
+pub mod writer;
 
 use std::path::PathBuf;
 
