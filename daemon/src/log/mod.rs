@@ -1,1 +1,210 @@
-//! (being written)
+//! The MCAP decision log: a dedicated logger thread fed by preallocated lock-free queues.
+//!
+//! # Threads
+//! [`Logger::start`] allocates one SPSC ring per record kind ([`QueueCapacities`]) and spawns the
+//! logger thread. The daemon's threads get the producer halves ([`LogProducers`]); a push copies a
+//! record into a free slot (no allocation, no lock, no syscall unless the ring is over half full,
+//! then one `unpark`) and a full ring counts a drop instead of waiting. The logger thread polls the
+//! rings every `poll_interval`, serialises records into the current file, calls `flush()` every
+//! `flush_interval` (closing the chunk, so a crash loses at most that interval), rotates files by
+//! size or age and writes the summary (`finish()`) at shutdown.
+//!
+//! # File format (one file per rotation: `<prefix>-<UTC session start>-<index>.mcap`)
+//! * written as `.mcap.partial`, renamed to `.mcap` once finished; chunked (`chunk_bytes`, lz4 by
+//!   default, zstd with `compression_threads(0)` optional), every index and CRC on;
+//! * metadata `weaver.log` (daemon version, record version and size, session, file index, clock),
+//!   metadata `weaver.context` (caller's key/values) and one attachment per [`LogAttachment`]
+//!   (model config, norm stats, daemon config) — repeated in every file so each is self-describing;
+//! * channels — JSON (schema encoding `jsonschema`, message encoding `json`):
+//!   `/planner/decision` (summary per decision), `/robot/state`, `/planner/status`, `/log/stats`;
+//!   raw (schema and message encoding `weaver.raw.v1`: the message is the little-endian `repr(C)`
+//!   bytes of the struct the schema names, schema data is a text with name, size and layout source):
+//!   `/planner/decision_record` = [`DecisionRecord`] v1, `/camera/latents` =
+//!   `shm_types::LatentFrame` v1 (only with `log_frames`), `/planner/task` = `shm_types::TaskEmbedding` v1;
+//! * log time = the record's own CLOCK_MONOTONIC stamp (decision: published, else compute end,
+//!   else received), so plots line up with the daemon's clock.
+//!
+//! A replay finds a decision's inputs by sequence number: memory and history frames on
+//! `/camera/latents` (`memory_frame_seqs`, `history_frame_seqs`), the task on `/planner/task`
+//! (`task_seq`), the actions and seed in the record, the model by `model_id`.
+
+mod pod;
+pub mod read;
+pub mod record;
+pub mod recover;
+pub mod replay;
+mod ring;
+pub mod schema;
+mod thread;
+mod writer;
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Duration;
+
+pub use pod::{boxed_from_bytes, boxed_zeroed, bytes_of, PlainRecord};
+pub use record::{DecisionRecord, MAX_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
+pub use ring::RecordSink;
+pub use thread::{LogProducers, LogReport, Logger, LoggerStats};
+pub use writer::write_options;
+
+/// Chunk compression of the log files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogCompression {
+    Lz4,
+    Zstd,
+    None,
+}
+
+/// Slots per record queue (each allocated once at start; a decision slot is ~160 KiB, a frame ~120 KiB).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct QueueCapacities {
+    pub decisions: usize,
+    pub frames: usize,
+    pub tasks: usize,
+    pub robot_states: usize,
+    pub statuses: usize,
+}
+
+impl Default for QueueCapacities {
+    fn default() -> Self {
+        // Decisions and frames arrive at ≤ 15 Hz: 32 slots ride out a ~2 s disk stall. Robot
+        // states arrive at up to 1 kHz.
+        Self {
+            decisions: 32,
+            frames: 32,
+            tasks: 8,
+            robot_states: 2048,
+            statuses: 16,
+        }
+    }
+}
+
+/// Logger settings.
+#[derive(Debug, Clone)]
+pub struct LoggerConfig {
+    /// Directory of the log files (created if missing).
+    pub dir: PathBuf,
+    /// File name prefix.
+    pub file_prefix: String,
+    pub compression: LogCompression,
+    /// Uncompressed chunk target [bytes], 64–256 KiB recommended.
+    pub chunk_bytes: u64,
+    /// Close the chunk and flush at least this often: the most data a crash can lose.
+    pub flush_interval: Duration,
+    /// Also `fdatasync` at every flush (survives power loss, costs disk latency).
+    pub sync_data: bool,
+    /// Start a new file once the current one reaches this size [bytes] (checked at each flush).
+    pub rotate_bytes: u64,
+    /// Start a new file once the current one is this old.
+    pub rotate_interval: Duration,
+    /// Log every `LatentFrame` on `/camera/latents` (needed for replay).
+    pub log_frames: bool,
+    pub queues: QueueCapacities,
+    /// How often the logger thread looks at its queues when nothing woke it.
+    pub poll_interval: Duration,
+}
+
+impl LoggerConfig {
+    /// Defaults for logging into `dir`.
+    pub fn new(dir: impl Into<PathBuf>) -> Self {
+        Self {
+            dir: dir.into(),
+            file_prefix: "weaver".into(),
+            compression: LogCompression::Lz4,
+            chunk_bytes: 128 * 1024,
+            flush_interval: Duration::from_secs(1),
+            sync_data: false,
+            rotate_bytes: 1 << 30,
+            rotate_interval: Duration::from_secs(600),
+            log_frames: true,
+            queues: QueueCapacities::default(),
+            poll_interval: Duration::from_millis(5),
+        }
+    }
+
+    /// Rejects settings the logger cannot honour.
+    pub fn validate(&self) -> Result<(), LogError> {
+        let q = &self.queues;
+        let checks = [
+            (q.decisions == 0, "queues.decisions must be ≥ 1"),
+            (q.frames == 0, "queues.frames must be ≥ 1"),
+            (q.tasks == 0, "queues.tasks must be ≥ 1"),
+            (q.robot_states == 0, "queues.robot_states must be ≥ 1"),
+            (q.statuses == 0, "queues.statuses must be ≥ 1"),
+            (self.chunk_bytes < 1024, "chunk_bytes must be ≥ 1024"),
+            (self.flush_interval.is_zero(), "flush_interval must be > 0"),
+            (self.poll_interval.is_zero(), "poll_interval must be > 0"),
+            (self.rotate_bytes == 0, "rotate_bytes must be > 0"),
+            (
+                self.rotate_interval.is_zero(),
+                "rotate_interval must be > 0",
+            ),
+            (
+                self.file_prefix.is_empty() || self.file_prefix.contains('/'),
+                "file_prefix must be a plain name",
+            ),
+        ];
+        match checks.iter().find(|(bad, _)| *bad) {
+            Some((_, what)) => Err(LogError::Config(what)),
+            None => Ok(()),
+        }
+    }
+}
+
+/// A file stored in every log file (model config, norm stats, daemon config).
+#[derive(Debug, Clone)]
+pub struct LogAttachment {
+    /// Attachment name, e.g. `model/config.yaml`.
+    pub name: String,
+    /// Media type, e.g. `application/yaml`.
+    pub media_type: String,
+    pub data: Vec<u8>,
+}
+
+/// What the daemon knows at start and every file repeats.
+#[derive(Debug, Clone, Default)]
+pub struct LogContext {
+    /// Key/values of metadata record `weaver.context` (git SHA, model path, limits, …).
+    pub metadata: BTreeMap<String, String>,
+    pub attachments: Vec<LogAttachment>,
+}
+
+/// Attachment names the daemon uses, so replay finds them.
+pub mod attachment_names {
+    pub const MODEL_CONFIG: &str = "model/config.yaml";
+    pub const NORM_STATS: &str = "model/norm_stats.json";
+    pub const DAEMON_CONFIG: &str = "daemon/config.toml";
+}
+
+/// Logger failures.
+#[derive(Debug, thiserror::Error)]
+pub enum LogError {
+    #[error("invalid logger config: {0}")]
+    Config(&'static str),
+    #[error("log file {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("mcap: {0}")]
+    Mcap(#[from] mcap::McapError),
+    #[error("no log file is open (an earlier write failed)")]
+    NoOpenFile,
+    #[error("could not start the logger thread: {0}")]
+    Spawn(std::io::Error),
+    #[error("the logger thread panicked")]
+    ThreadPanicked,
+}
+
+/// CLOCK_MONOTONIC [ns], the clock of every stamp in the system.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid pointer to a timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}

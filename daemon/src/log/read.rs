@@ -1,0 +1,240 @@
+//! Reading decision logs back: every record of a file, decoded and checked, with a typed error for
+//! anything malformed (corrupt bytes, a torn tail, a wrong record size), never a panic.
+//!
+//! Two modes: *strict* (audit of a finished file: end magic, chunk and section CRCs required) and
+//! *lenient* (a crashed `.partial`: read up to the first unreadable record and report where it
+//! stopped).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use mcap::records::Record;
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use shm_types::{LatentFrame, TaskEmbedding};
+
+use super::pod::boxed_from_bytes;
+use super::record::{DecisionRecord, RecordError};
+use super::schema::{TOPIC_DECISION_RECORD, TOPIC_LATENTS, TOPIC_TASK};
+
+/// Largest record the reader accepts [bytes]: far above any record we write, low enough that a
+/// corrupted length field cannot make the reader allocate the machine's memory.
+const RECORD_LENGTH_LIMIT: usize = 256 << 20;
+
+/// Why a log could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum LogReadError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("unfinished or truncated MCAP file (no summary/end magic; crashed writer?): try `weaver-audit recover`")]
+    Unfinished,
+    #[error("corrupt MCAP data: {0}")]
+    Mcap(#[from] mcap::McapError),
+    #[error("message on unknown channel {0}")]
+    UnknownChannel(u16),
+    #[error("{topic}: message of {found} bytes, the schema's struct has {expected}")]
+    RecordSize {
+        topic: String,
+        expected: usize,
+        found: usize,
+    },
+    #[error("decision record #{index}: {source}")]
+    Record { index: usize, source: RecordError },
+    #[error("reading stopped by the consumer: {0}")]
+    Aborted(String),
+    #[error("the MCAP parser failed on malformed input (panic caught)")]
+    ParserPanic,
+}
+
+/// Which records to keep in memory (frames are ~120 KiB each).
+#[derive(Debug, Clone, Copy)]
+pub struct ReadOptions {
+    /// Require a finished file and check every CRC.
+    pub strict: bool,
+    /// Keep `/camera/latents` frames (replay needs them; summaries do not).
+    pub frames: bool,
+    /// Keep `/planner/task` embeddings.
+    pub tasks: bool,
+}
+
+impl ReadOptions {
+    /// Strict, decisions only.
+    pub fn strict() -> Self {
+        Self {
+            strict: true,
+            frames: false,
+            tasks: false,
+        }
+    }
+}
+
+/// Everything read from one log file.
+#[derive(Debug, Default)]
+pub struct LogFile {
+    pub path: Option<PathBuf>,
+    /// Decision records in file order (each validated).
+    pub decisions: Vec<Box<DecisionRecord>>,
+    /// Latent frames by `header.seq` (with `ReadOptions::frames`).
+    pub frames: BTreeMap<u64, Box<LatentFrame>>,
+    /// Task embeddings in file order (with `ReadOptions::tasks`).
+    pub tasks: Vec<Box<TaskEmbedding>>,
+    /// Messages per topic (all topics, kept or not).
+    pub topic_counts: BTreeMap<String, u64>,
+    /// Metadata records: name, key/values.
+    pub metadata: Vec<(String, BTreeMap<String, String>)>,
+    /// Attachments: name, media type, bytes.
+    pub attachments: Vec<(String, String, Vec<u8>)>,
+    /// Lenient mode: the error that ended reading early (a torn tail), if any.
+    pub tail_error: Option<String>,
+}
+
+impl LogFile {
+    /// The attachment called `name`.
+    pub fn attachment(&self, name: &str) -> Option<&[u8]> {
+        self.attachments
+            .iter()
+            .find(|(n, _, _)| n == name)
+            .map(|(_, _, d)| d.as_slice())
+    }
+
+    /// Messages on `topic`.
+    pub fn count(&self, topic: &str) -> u64 {
+        self.topic_counts.get(topic).copied().unwrap_or(0)
+    }
+}
+
+/// Calls `visit` with every record of `bytes` in file order, chunks decompressed. Stops at the
+/// first error (corrupt or truncated data, or an error from `visit`) and returns it.
+pub fn visit_records(
+    bytes: &[u8],
+    strict: bool,
+    visit: &mut dyn FnMut(Record<'_>) -> Result<(), LogReadError>,
+) -> Result<(), LogReadError> {
+    let options = LinearReaderOptions::default()
+        .with_skip_end_magic(!strict)
+        .with_validate_chunk_crcs(true)
+        .with_validate_data_section_crc(strict)
+        .with_validate_summary_section_crc(strict)
+        .with_record_length_limit(RECORD_LENGTH_LIMIT);
+    let body = || -> Result<(), LogReadError> {
+        let mut reader = LinearReader::new_with_options(options);
+        let mut pos = 0usize;
+        while let Some(event) = reader.next_event() {
+            match event {
+                Err(mcap::McapError::UnexpectedEof) if strict => {
+                    return Err(LogReadError::Unfinished)
+                }
+                Err(err) => return Err(err.into()),
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let n = need.min(bytes.len() - pos);
+                    reader.insert(n).copy_from_slice(&bytes[pos..pos + n]);
+                    reader.notify_read(n);
+                    pos += n;
+                }
+                Ok(LinearReadEvent::Record { data, opcode }) => {
+                    visit(mcap::parse_record(opcode, data)?)?;
+                }
+            }
+        }
+        Ok(())
+    };
+    // The parser is third-party code fed with untrusted bytes: turn a panic inside it into an
+    // error so a corrupt file never takes the audit tool (or the daemon's recovery) down.
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(body))
+        .unwrap_or(Err(LogReadError::ParserPanic))
+}
+
+/// Decodes a log held in memory.
+pub fn read_log_bytes(bytes: &[u8], options: ReadOptions) -> Result<LogFile, LogReadError> {
+    let mut file = LogFile::default();
+    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
+    let mut visit = |record: Record<'_>| -> Result<(), LogReadError> {
+        match record {
+            Record::Channel(c) => {
+                topics.insert(c.id, c.topic);
+            }
+            Record::Metadata(m) => file.metadata.push((m.name, m.metadata)),
+            Record::Attachment { header, data, .. } => {
+                file.attachments
+                    .push((header.name, header.media_type, data.into_owned()))
+            }
+            Record::Message { header, data } => {
+                let topic = topics
+                    .get(&header.channel_id)
+                    .ok_or(LogReadError::UnknownChannel(header.channel_id))?;
+                *file.topic_counts.entry(topic.clone()).or_default() += 1;
+                decode_message(&mut file, topic, &data, options)?;
+            }
+            _ => {}
+        }
+        Ok(())
+    };
+    match visit_records(bytes, options.strict, &mut visit) {
+        Ok(()) => {}
+        Err(err) if !options.strict => file.tail_error = Some(err.to_string()),
+        Err(err) => return Err(err),
+    }
+    Ok(file)
+}
+
+fn size_error(topic: &str, expected: usize, found: usize) -> LogReadError {
+    LogReadError::RecordSize {
+        topic: topic.to_string(),
+        expected,
+        found,
+    }
+}
+
+fn decode_message(
+    file: &mut LogFile,
+    topic: &str,
+    data: &[u8],
+    options: ReadOptions,
+) -> Result<(), LogReadError> {
+    match topic {
+        TOPIC_DECISION_RECORD => {
+            let record = boxed_from_bytes::<DecisionRecord>(data)
+                .map_err(|n| size_error(topic, size_of::<DecisionRecord>(), n))?;
+            let index = file.decisions.len();
+            record
+                .validate()
+                .map_err(|source| LogReadError::Record { index, source })?;
+            file.decisions.push(record);
+        }
+        TOPIC_LATENTS => {
+            if data.len() != size_of::<LatentFrame>() {
+                return Err(size_error(topic, size_of::<LatentFrame>(), data.len()));
+            }
+            if options.frames {
+                let frame = boxed_from_bytes::<LatentFrame>(data)
+                    .map_err(|n| size_error(topic, size_of::<LatentFrame>(), n))?;
+                file.frames.insert(frame.header.seq, frame);
+            }
+        }
+        TOPIC_TASK => {
+            if data.len() != size_of::<TaskEmbedding>() {
+                return Err(size_error(topic, size_of::<TaskEmbedding>(), data.len()));
+            }
+            if options.tasks {
+                let task = boxed_from_bytes::<TaskEmbedding>(data)
+                    .map_err(|n| size_error(topic, size_of::<TaskEmbedding>(), n))?;
+                file.tasks.push(task);
+            }
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// Reads and decodes the log at `path`.
+pub fn read_log(path: &Path, options: ReadOptions) -> Result<LogFile, LogReadError> {
+    let bytes = std::fs::read(path).map_err(|source| LogReadError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut file = read_log_bytes(&bytes, options)?;
+    file.path = Some(path.to_path_buf());
+    Ok(file)
+}

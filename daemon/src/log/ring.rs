@@ -1,0 +1,147 @@
+//! Single-producer single-consumer ring of preallocated record slots.
+//!
+//! The producer (a planning or I/O thread) copies a record into the next free slot and publishes
+//! it with one release store; it never allocates, never takes a lock and never waits: a full ring
+//! counts a drop and returns. The consumer (the logger thread) reads the oldest slot *in place*
+//! while it serialises it (the slot stays owned by the consumer until released), so a 160 KiB
+//! record is copied exactly once, by the producer.
+//!
+//! SPSC is enforced by ownership: [`RecordSink`] and [`RingConsumer`] are unique, `Send`, not
+//! `Clone` and not `Sync`.
+
+use std::cell::UnsafeCell;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::Thread;
+
+use super::pod::{boxed_zeroed_slice, PlainRecord};
+
+/// Keeps the producer's and consumer's indices on separate cache lines.
+#[repr(align(64))]
+struct Padded(AtomicU64);
+
+struct Shared<T> {
+    slots: Box<[UnsafeCell<T>]>,
+    /// Next slot the consumer reads (monotonic count, not wrapped).
+    head: Padded,
+    /// Next slot the producer writes (monotonic count, not wrapped).
+    tail: Padded,
+    /// Records refused because the ring was full.
+    dropped: AtomicU64,
+}
+
+// SAFETY: a slot is accessed by exactly one side at a time: the producer only writes slots in
+// [tail, head + capacity), the consumer only reads slots in [head, tail); the acquire/release
+// pairs on head and tail order those accesses.
+unsafe impl<T: PlainRecord> Sync for Shared<T> {}
+// SAFETY: T is Send (PlainRecord) and the indices are atomics.
+unsafe impl<T: PlainRecord> Send for Shared<T> {}
+
+/// Producer half: copies records into the ring. Never blocks, never allocates.
+pub struct RecordSink<T: PlainRecord> {
+    shared: Arc<Shared<T>>,
+    /// Cached consumer position: re-read only when the ring looks full, which keeps the common
+    /// push to one relaxed load of our own index and one release store.
+    head_cache: u64,
+    /// Logger thread to wake when the ring fills past half, so a burst does not wait for its poll.
+    wake: Option<Thread>,
+}
+
+/// Consumer half, owned by the logger thread.
+pub(crate) struct RingConsumer<T: PlainRecord> {
+    shared: Arc<Shared<T>>,
+}
+
+/// Creates a ring of `capacity` zeroed slots (allocated here, once).
+pub(crate) fn ring<T: PlainRecord>(capacity: usize) -> (RecordSink<T>, RingConsumer<T>) {
+    let slots: Box<[T]> = boxed_zeroed_slice(capacity);
+    // SAFETY: UnsafeCell<T> is repr(transparent) over T, so the slice layouts are identical.
+    let slots: Box<[UnsafeCell<T>]> =
+        unsafe { Box::from_raw(Box::into_raw(slots) as *mut [UnsafeCell<T>]) };
+    let shared = Arc::new(Shared {
+        slots,
+        head: Padded(AtomicU64::new(0)),
+        tail: Padded(AtomicU64::new(0)),
+        dropped: AtomicU64::new(0),
+    });
+    (
+        RecordSink {
+            shared: shared.clone(),
+            head_cache: 0,
+            wake: None,
+        },
+        RingConsumer { shared },
+    )
+}
+
+impl<T: PlainRecord> RecordSink<T> {
+    pub(crate) fn set_wake(&mut self, thread: Thread) {
+        self.wake = Some(thread);
+    }
+
+    fn capacity(&self) -> u64 {
+        self.shared.slots.len() as u64
+    }
+
+    /// Fills the next free slot in place with `fill` and queues it. The slot holds whatever an
+    /// earlier record left there: `fill` must write every field it wants logged (for a
+    /// [`super::DecisionRecord`], start with `clear()`). Returns false, counts a drop and does not
+    /// call `fill` when the ring is full.
+    pub fn push_with(&mut self, fill: impl FnOnce(&mut T)) -> bool {
+        let tail = self.shared.tail.0.load(Ordering::Relaxed);
+        if tail - self.head_cache >= self.capacity() {
+            self.head_cache = self.shared.head.0.load(Ordering::Acquire);
+            if tail - self.head_cache >= self.capacity() {
+                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+                return false;
+            }
+        }
+        let slot = &self.shared.slots[(tail % self.capacity()) as usize];
+        // SAFETY: slot `tail` is free (checked against head above) and only this unique producer
+        // writes free slots.
+        fill(unsafe { &mut *slot.get() });
+        self.shared.tail.0.store(tail + 1, Ordering::Release);
+        if tail + 1 - self.head_cache > self.capacity() / 2 {
+            if let Some(thread) = &self.wake {
+                thread.unpark();
+            }
+        }
+        true
+    }
+
+    /// Copies `record` into the next free slot; false (and a counted drop) when the ring is full.
+    pub fn push(&mut self, record: &T) -> bool {
+        self.push_with(|slot| *slot = *record)
+    }
+
+    /// Records refused so far because the ring was full.
+    pub fn dropped(&self) -> u64 {
+        self.shared.dropped.load(Ordering::Relaxed)
+    }
+
+    /// Slots in the ring.
+    pub fn slots(&self) -> usize {
+        self.shared.slots.len()
+    }
+}
+
+impl<T: PlainRecord> RingConsumer<T> {
+    /// Passes the oldest queued record to `read` and then frees its slot; `None` when empty.
+    pub(crate) fn pop_with<R>(&mut self, read: impl FnOnce(&T) -> R) -> Option<R> {
+        let head = self.shared.head.0.load(Ordering::Relaxed);
+        let tail = self.shared.tail.0.load(Ordering::Acquire);
+        if head == tail {
+            return None;
+        }
+        let slot = &self.shared.slots[(head % self.shared.slots.len() as u64) as usize];
+        // SAFETY: slot `head` was published by the producer's release store of tail and is not
+        // reused until we release it below.
+        let result = read(unsafe { &*slot.get() });
+        self.shared.head.0.store(head + 1, Ordering::Release);
+        Some(result)
+    }
+
+    pub(crate) fn dropped(&self) -> u64 {
+        self.shared.dropped.load(Ordering::Relaxed)
+    }
+}

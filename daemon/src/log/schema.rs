@@ -1,0 +1,324 @@
+//! Topics, encodings and schemas of the decision log, and the JSON encoders of the summary channels.
+//!
+//! Two kinds of channel (see the module doc of [`super`] for the file format):
+//! * JSON summaries — schema encoding `jsonschema`, message encoding `json`; Foxglove shows and
+//!   plots them natively and any JSON reader audits them without code generation;
+//! * raw records — schema encoding and message encoding [`RAW_ENCODING`]: the message is the
+//!   `repr(C)` bytes of the named struct (little-endian, this build's layout) and the schema data is
+//!   a text naming the struct, its version, size and where the layout is defined.
+
+use serde::Serialize;
+use shm_types::{DaemonState, DecisionReason, RobotState, Status};
+
+use super::record::{schedule, DecisionRecord, DECISION_RECORD_BYTES};
+
+/// Message (and schema) encoding of raw struct channels.
+pub const RAW_ENCODING: &str = "weaver.raw.v1";
+
+/// Topic of the JSON decision summaries.
+pub const TOPIC_DECISION: &str = "/planner/decision";
+/// Topic of the full raw [`DecisionRecord`]s.
+pub const TOPIC_DECISION_RECORD: &str = "/planner/decision_record";
+/// Topic of raw [`shm_types::LatentFrame`]s (the bulk channel).
+pub const TOPIC_LATENTS: &str = "/camera/latents";
+/// Topic of raw [`shm_types::TaskEmbedding`]s.
+pub const TOPIC_TASK: &str = "/planner/task";
+/// Topic of JSON robot states.
+pub const TOPIC_ROBOT_STATE: &str = "/robot/state";
+/// Topic of JSON daemon status reports.
+pub const TOPIC_STATUS: &str = "/planner/status";
+/// Topic of the logger's own counters (JSON), written at every flush and before each file closes.
+pub const TOPIC_LOG_STATS: &str = "/log/stats";
+
+/// A raw channel's schema: name and the text stored as schema data.
+pub struct RawSchema {
+    pub name: &'static str,
+    pub size: usize,
+    pub doc: &'static str,
+}
+
+/// Raw schema text for a struct of `size` bytes.
+pub fn raw_schema_text(schema: &RawSchema) -> String {
+    format!(
+        "{name}\nencoding: {RAW_ENCODING} (repr(C) bytes, little-endian, no padding)\nsize: {size} bytes\n{doc}\n",
+        name = schema.name,
+        size = schema.size,
+        doc = schema.doc
+    )
+}
+
+pub const RAW_DECISION: RawSchema = RawSchema {
+    name: "weaver.DecisionRecord.v1",
+    size: DECISION_RECORD_BYTES,
+    doc: "layout: daemon::log::record::DecisionRecord (weaver daemon crate)",
+};
+pub const RAW_LATENT_FRAME: RawSchema = RawSchema {
+    name: "weaver.LatentFrame.v1",
+    size: core::mem::size_of::<shm_types::LatentFrame>(),
+    doc: "layout: shm_types::LatentFrame (weaver_shm_types.h)",
+};
+pub const RAW_TASK: RawSchema = RawSchema {
+    name: "weaver.TaskEmbedding.v1",
+    size: core::mem::size_of::<shm_types::TaskEmbedding>(),
+    doc: "layout: shm_types::TaskEmbedding (weaver_shm_types.h)",
+};
+
+/// JSON Schema of `/planner/decision`.
+pub const DECISION_JSON_SCHEMA: &str = r#"{
+  "title": "weaver.DecisionSummary",
+  "type": "object",
+  "properties": {
+    "batch_seq": {"type": "integer"},
+    "frame_seq": {"type": "integer"},
+    "deadline_ns": {"type": "integer"},
+    "received_ns": {"type": "integer"},
+    "compute_start_ns": {"type": "integer"},
+    "compute_end_ns": {"type": "integer"},
+    "published_ns": {"type": "integer"},
+    "latency_ms": {"type": ["number", "null"], "description": "published - received [ms]"},
+    "slack_ms": {"type": ["number", "null"], "description": "deadline - published [ms], negative = missed"},
+    "compute_ms": {"type": ["number", "null"]},
+    "reason": {"type": "string"},
+    "reason_code": {"type": "integer"},
+    "chosen_index": {"type": "integer"},
+    "late": {"type": "boolean"},
+    "n_candidates": {"type": "integer"},
+    "evaluated_candidates": {"type": "integer"},
+    "advantages": {"type": "array", "items": {"type": ["number", "null"]}},
+    "chosen_advantage": {"type": ["number", "null"]},
+    "advantage_margin": {"type": ["number", "null"], "description": "best - second best advantage"},
+    "denoise_steps": {"type": "integer"},
+    "horizon_frames": {"type": "integer"},
+    "stagger_width": {"type": "integer"},
+    "schedule": {"type": "string"},
+    "noise_seed": {"type": "integer"},
+    "instruction_id": {"type": "integer"},
+    "model_id": {"type": "string", "description": "hex SHA-256 of weights and config"},
+    "setpoint_samples": {"type": "integer"}
+  },
+  "required": ["batch_seq", "reason", "chosen_index", "late", "advantages"]
+}"#;
+
+/// JSON Schema of `/robot/state`.
+pub const ROBOT_STATE_JSON_SCHEMA: &str = r#"{
+  "title": "weaver.RobotState",
+  "type": "object",
+  "properties": {
+    "seq": {"type": "integer"},
+    "stamp_ns": {"type": "integer"},
+    "q": {"type": "array", "items": {"type": ["number", "null"]}, "description": "joint positions [rad]"},
+    "dq": {"type": "array", "items": {"type": ["number", "null"]}, "description": "joint velocities [rad/s]"},
+    "gripper": {"type": ["number", "null"], "description": "closedness 0 open .. 1 closed"},
+    "plugin_status": {"type": "integer"}
+  },
+  "required": ["seq", "stamp_ns", "q", "dq", "gripper"]
+}"#;
+
+/// JSON Schema of `/planner/status`.
+pub const STATUS_JSON_SCHEMA: &str = r#"{
+  "title": "weaver.Status",
+  "type": "object",
+  "properties": {
+    "seq": {"type": "integer"},
+    "stamp_ns": {"type": "integer"},
+    "state": {"type": "string"},
+    "started_ns": {"type": "integer"},
+    "frames_received": {"type": "integer"},
+    "frames_rejected": {"type": "integer"},
+    "batches_received": {"type": "integer"},
+    "batches_rejected": {"type": "integer"},
+    "tasks_received": {"type": "integer"},
+    "robot_states_received": {"type": "integer"},
+    "decisions_published": {"type": "integer"},
+    "decisions_late": {"type": "integer"},
+    "late_results": {"type": "integer"},
+    "log_records_dropped": {"type": "integer"},
+    "decisions_by_reason": {"type": "object", "additionalProperties": {"type": "integer"}},
+    "last_compute_ms": {"type": "number"},
+    "last_latency_ms": {"type": "number"}
+  },
+  "required": ["seq", "stamp_ns", "state"]
+}"#;
+
+/// JSON Schema of `/log/stats`.
+pub const LOG_STATS_JSON_SCHEMA: &str = r#"{
+  "title": "weaver.LogStats",
+  "type": "object",
+  "properties": {
+    "file_index": {"type": "integer"},
+    "written": {"type": "object", "additionalProperties": {"type": "integer"}},
+    "dropped": {"type": "object", "additionalProperties": {"type": "integer"}},
+    "write_errors": {"type": "integer"}
+  },
+  "required": ["file_index", "written", "dropped"]
+}"#;
+
+fn ms(ns: u64) -> f64 {
+    ns as f64 * 1e-6
+}
+
+#[derive(Serialize)]
+struct DecisionJson<'a> {
+    batch_seq: u64,
+    frame_seq: u64,
+    deadline_ns: u64,
+    received_ns: u64,
+    compute_start_ns: u64,
+    compute_end_ns: u64,
+    published_ns: u64,
+    latency_ms: Option<f64>,
+    slack_ms: Option<f64>,
+    compute_ms: Option<f64>,
+    reason: &'static str,
+    reason_code: u32,
+    chosen_index: u32,
+    late: bool,
+    n_candidates: u32,
+    evaluated_candidates: u32,
+    advantages: &'a [f32],
+    chosen_advantage: Option<f32>,
+    advantage_margin: Option<f32>,
+    denoise_steps: u32,
+    horizon_frames: u32,
+    stagger_width: u32,
+    schedule: &'static str,
+    noise_seed: u64,
+    instruction_id: u64,
+    model_id: &'a str,
+    setpoint_samples: u32,
+}
+
+/// Lower-case hex of `bytes` into `out` (reused buffer).
+pub fn hex_into(bytes: &[u8], out: &mut String) {
+    use std::fmt::Write;
+    out.clear();
+    for b in bytes {
+        let _ = write!(out, "{b:02x}");
+    }
+}
+
+/// Encodes the JSON summary of `record` into `out` (cleared first).
+pub fn decision_json(record: &DecisionRecord, hex: &mut String, out: &mut Vec<u8>) {
+    hex_into(&record.model_id, hex);
+    let advantages = record.advantages();
+    let computed = record.compute_end_ns != 0 && record.compute_start_ns != 0;
+    let value = DecisionJson {
+        batch_seq: record.batch_seq,
+        frame_seq: record.frame_seq,
+        deadline_ns: record.deadline_ns,
+        received_ns: record.received_ns,
+        compute_start_ns: record.compute_start_ns,
+        compute_end_ns: record.compute_end_ns,
+        published_ns: record.published_ns,
+        latency_ms: record.latency_ns().map(ms),
+        slack_ms: record.slack_ns().map(|s| s as f64 * 1e-6),
+        compute_ms: computed.then(|| {
+            ms(record
+                .compute_end_ns
+                .saturating_sub(record.compute_start_ns))
+        }),
+        reason: record.reason().map_or("unknown", DecisionReason::name),
+        reason_code: record.reason,
+        chosen_index: record.chosen_index,
+        late: record.late != 0,
+        n_candidates: record.n_candidates,
+        evaluated_candidates: record.evaluated_candidates,
+        advantages,
+        chosen_advantage: advantages.get(record.chosen_index as usize).copied(),
+        advantage_margin: record.advantage_margin(),
+        denoise_steps: record.denoise_steps,
+        horizon_frames: record.horizon_frames,
+        stagger_width: record.stagger_width,
+        schedule: schedule::name(record.schedule),
+        noise_seed: record.noise_seed,
+        instruction_id: record.instruction_id,
+        model_id: hex,
+        setpoint_samples: record.trajectory.n_samples,
+    };
+    out.clear();
+    // Serialising plain numbers and strings into a Vec cannot fail.
+    let _ = serde_json::to_writer(&mut *out, &value);
+}
+
+#[derive(Serialize)]
+struct RobotStateJson<'a> {
+    seq: u64,
+    stamp_ns: u64,
+    q: &'a [f64],
+    dq: &'a [f64],
+    gripper: f64,
+    plugin_status: u32,
+}
+
+/// Encodes `state` as JSON into `out` (cleared first).
+pub fn robot_state_json(state: &RobotState, out: &mut Vec<u8>) {
+    let value = RobotStateJson {
+        seq: state.header.seq,
+        stamp_ns: state.header.stamp_ns,
+        q: &state.q,
+        dq: &state.dq,
+        gripper: state.gripper,
+        plugin_status: state.plugin_status,
+    };
+    out.clear();
+    let _ = serde_json::to_writer(&mut *out, &value);
+}
+
+#[derive(Serialize)]
+struct StatusJson<'a> {
+    seq: u64,
+    stamp_ns: u64,
+    state: &'static str,
+    started_ns: u64,
+    frames_received: u64,
+    frames_rejected: u64,
+    batches_received: u64,
+    batches_rejected: u64,
+    tasks_received: u64,
+    robot_states_received: u64,
+    decisions_published: u64,
+    decisions_late: u64,
+    late_results: u64,
+    log_records_dropped: u64,
+    decisions_by_reason: std::collections::BTreeMap<&'a str, u64>,
+    last_compute_ms: f64,
+    last_latency_ms: f64,
+}
+
+fn state_name(code: u32) -> &'static str {
+    match DaemonState::from_u32(code) {
+        Some(DaemonState::Starting) => "starting",
+        Some(DaemonState::WaitingForContext) => "waiting_for_context",
+        Some(DaemonState::Ready) => "ready",
+        Some(DaemonState::ShuttingDown) => "shutting_down",
+        None => "unknown",
+    }
+}
+
+/// Encodes `status` as JSON into `out` (cleared first).
+pub fn status_json(status: &Status, out: &mut Vec<u8>) {
+    let value = StatusJson {
+        seq: status.header.seq,
+        stamp_ns: status.header.stamp_ns,
+        state: state_name(status.state),
+        started_ns: status.started_ns,
+        frames_received: status.frames_received,
+        frames_rejected: status.frames_rejected,
+        batches_received: status.batches_received,
+        batches_rejected: status.batches_rejected,
+        tasks_received: status.tasks_received,
+        robot_states_received: status.robot_states_received,
+        decisions_published: status.decisions_published,
+        decisions_late: status.decisions_late,
+        late_results: status.late_results,
+        log_records_dropped: status.log_records_dropped,
+        decisions_by_reason: DecisionReason::ALL
+            .iter()
+            .map(|r| (r.name(), status.decisions_by_reason[*r as usize]))
+            .collect(),
+        last_compute_ms: ms(status.last_compute_ns),
+        last_latency_ms: ms(status.last_latency_ns),
+    };
+    out.clear();
+    let _ = serde_json::to_writer(&mut *out, &value);
+}

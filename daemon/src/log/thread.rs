@@ -1,0 +1,356 @@
+//! The logger thread and its handles.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use shm_types::{LatentFrame, RobotState, Status, TaskEmbedding};
+
+use super::record::DecisionRecord;
+use super::ring::{ring, RecordSink, RingConsumer};
+use super::writer::FileSink;
+use super::{LogContext, LogError, LoggerConfig};
+
+/// Record kinds, indexing the counters.
+const KINDS: [&str; 5] = ["decisions", "frames", "tasks", "robot_states", "statuses"];
+
+/// The producer halves, one per record kind. Each can move to a different thread; each must
+/// stay on one thread at a time (single producer per queue).
+pub struct LogProducers {
+    pub decisions: RecordSink<DecisionRecord>,
+    pub frames: RecordSink<LatentFrame>,
+    pub tasks: RecordSink<TaskEmbedding>,
+    pub robot_states: RecordSink<RobotState>,
+    pub statuses: RecordSink<Status>,
+}
+
+impl LogProducers {
+    /// Records refused by full queues, all kinds together (for `Status::log_records_dropped`).
+    pub fn dropped(&self) -> u64 {
+        self.decisions.dropped()
+            + self.frames.dropped()
+            + self.tasks.dropped()
+            + self.robot_states.dropped()
+            + self.statuses.dropped()
+    }
+}
+
+#[derive(Default)]
+struct Counters {
+    /// Records written per kind (into the file buffer).
+    written: [AtomicU64; 5],
+    /// Records per kind that were written *before the last successful flush*: what a crash
+    /// right now keeps at least.
+    flushed: [AtomicU64; 5],
+    flushes: AtomicU64,
+    write_errors: AtomicU64,
+    /// Records consumed while no file was open (after a write error).
+    lost_io: AtomicU64,
+    files_finished: AtomicU64,
+}
+
+/// A snapshot of the logger's counters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LoggerStats {
+    /// Records written, per kind: decisions, frames, tasks, robot states, statuses.
+    pub written: [u64; 5],
+    /// Records per kind durable in the file as of the last flush.
+    pub flushed: [u64; 5],
+    pub flushes: u64,
+    pub write_errors: u64,
+    pub lost_io: u64,
+    pub files_finished: u64,
+}
+
+/// What a clean shutdown reports.
+#[derive(Debug, Clone)]
+pub struct LogReport {
+    /// Finished (indexed) files, oldest first.
+    pub files: Vec<PathBuf>,
+    pub stats: LoggerStats,
+    /// Records dropped by full queues, per kind.
+    pub dropped: [u64; 5],
+}
+
+/// Handle of the logger thread. Dropping it shuts the logger down cleanly (drain, finish).
+pub struct Logger {
+    stop: Arc<AtomicBool>,
+    counters: Arc<Counters>,
+    thread: Option<JoinHandle<Result<LogReport, LogError>>>,
+}
+
+struct Consumers {
+    decisions: RingConsumer<DecisionRecord>,
+    frames: RingConsumer<LatentFrame>,
+    tasks: RingConsumer<TaskEmbedding>,
+    robot_states: RingConsumer<RobotState>,
+    statuses: RingConsumer<Status>,
+}
+
+impl Consumers {
+    fn dropped(&self) -> [u64; 5] {
+        [
+            self.decisions.dropped(),
+            self.frames.dropped(),
+            self.tasks.dropped(),
+            self.robot_states.dropped(),
+            self.statuses.dropped(),
+        ]
+    }
+}
+
+impl Logger {
+    /// Validates `config`, creates the directory, opens the first file (so a bad path fails
+    /// here, not later), allocates every queue and starts the thread.
+    pub fn start(
+        config: LoggerConfig,
+        context: LogContext,
+    ) -> Result<(Logger, LogProducers), LogError> {
+        config.validate()?;
+        std::fs::create_dir_all(&config.dir).map_err(|source| LogError::Io {
+            path: config.dir.clone(),
+            source,
+        })?;
+        let mut sink = FileSink::new(config.clone(), context);
+        sink.open()?;
+
+        let q = config.queues;
+        let (mut decisions, dc) = ring(q.decisions);
+        let (mut frames, fc) = ring(q.frames);
+        let (mut tasks, tc) = ring(q.tasks);
+        let (mut robot_states, rc) = ring(q.robot_states);
+        let (mut statuses, sc) = ring(q.statuses);
+        let consumers = Consumers {
+            decisions: dc,
+            frames: fc,
+            tasks: tc,
+            robot_states: rc,
+            statuses: sc,
+        };
+
+        let stop = Arc::new(AtomicBool::new(false));
+        let counters = Arc::new(Counters::default());
+        let thread = {
+            let (stop, counters) = (stop.clone(), counters.clone());
+            std::thread::Builder::new()
+                .name("weaver-log".into())
+                .spawn(move || run(config, sink, consumers, &stop, &counters))
+                .map_err(LogError::Spawn)?
+        };
+        let wake = thread.thread().clone();
+        decisions.set_wake(wake.clone());
+        frames.set_wake(wake.clone());
+        tasks.set_wake(wake.clone());
+        robot_states.set_wake(wake.clone());
+        statuses.set_wake(wake);
+        let producers = LogProducers {
+            decisions,
+            frames,
+            tasks,
+            robot_states,
+            statuses,
+        };
+        Ok((
+            Logger {
+                stop,
+                counters,
+                thread: Some(thread),
+            },
+            producers,
+        ))
+    }
+
+    /// Current counters.
+    pub fn stats(&self) -> LoggerStats {
+        snapshot(&self.counters)
+    }
+
+    /// Drains the queues, writes every file's summary and joins the thread.
+    pub fn shutdown(mut self) -> Result<LogReport, LogError> {
+        self.stop_and_join()
+    }
+
+    fn stop_and_join(&mut self) -> Result<LogReport, LogError> {
+        self.stop.store(true, Ordering::Release);
+        let Some(thread) = self.thread.take() else {
+            return Err(LogError::ThreadPanicked);
+        };
+        thread.thread().unpark();
+        thread.join().map_err(|_| LogError::ThreadPanicked)?
+    }
+}
+
+impl Drop for Logger {
+    fn drop(&mut self) {
+        if self.thread.is_some() {
+            let _ = self.stop_and_join();
+        }
+    }
+}
+
+fn snapshot(c: &Counters) -> LoggerStats {
+    let load = |a: &[AtomicU64; 5]| std::array::from_fn(|i| a[i].load(Ordering::Relaxed));
+    LoggerStats {
+        written: load(&c.written),
+        flushed: load(&c.flushed),
+        flushes: c.flushes.load(Ordering::Relaxed),
+        write_errors: c.write_errors.load(Ordering::Relaxed),
+        lost_io: c.lost_io.load(Ordering::Relaxed),
+        files_finished: c.files_finished.load(Ordering::Relaxed),
+    }
+}
+
+fn stats_json(sink: &FileSink, counters: &Counters, dropped: [u64; 5]) -> Vec<u8> {
+    let s = snapshot(counters);
+    let map = |v: [u64; 5]| -> serde_json::Map<String, serde_json::Value> {
+        KINDS
+            .iter()
+            .zip(v)
+            .map(|(k, n)| (k.to_string(), n.into()))
+            .collect()
+    };
+    let value = serde_json::json!({
+        "file_index": sink.current_index(),
+        "written": map(s.written),
+        "dropped": map(dropped),
+        "write_errors": s.write_errors,
+    });
+    value.to_string().into_bytes()
+}
+
+/// Handles a write result: counts it, and on failure abandons the file (left `.partial`).
+fn account(result: Result<(), LogError>, kind: usize, sink: &mut FileSink, counters: &Counters) {
+    match result {
+        Ok(()) => {
+            counters.written[kind].fetch_add(1, Ordering::Relaxed);
+        }
+        Err(LogError::NoOpenFile) => {
+            counters.lost_io.fetch_add(1, Ordering::Relaxed);
+        }
+        Err(err) => {
+            counters.write_errors.fetch_add(1, Ordering::Relaxed);
+            counters.lost_io.fetch_add(1, Ordering::Relaxed);
+            tracing::error!("decision log write failed, abandoning the file: {err}");
+            sink.abandon();
+        }
+    }
+}
+
+/// Drains every queue once; returns how many records were taken.
+fn drain(sink: &mut FileSink, c: &mut Consumers, counters: &Counters, log_frames: bool) -> usize {
+    let mut n = 0;
+    // Tasks and frames first: a decision's inputs then precede it in the file.
+    while let Some(r) = c.tasks.pop_with(|t| sink.task(t)) {
+        account(r, 2, sink, counters);
+        n += 1;
+    }
+    while let Some(r) = c
+        .frames
+        .pop_with(|f| if log_frames { sink.frame(f) } else { Ok(()) })
+    {
+        if log_frames {
+            account(r, 1, sink, counters);
+        }
+        n += 1;
+    }
+    while let Some(r) = c.decisions.pop_with(|d| sink.decision(d)) {
+        account(r, 0, sink, counters);
+        n += 1;
+    }
+    while let Some(r) = c.robot_states.pop_with(|s| sink.robot_state(s)) {
+        account(r, 3, sink, counters);
+        n += 1;
+    }
+    while let Some(r) = c.statuses.pop_with(|s| sink.status(s)) {
+        account(r, 4, sink, counters);
+        n += 1;
+    }
+    n
+}
+
+/// Flushes (with a stats record first) and records what is now durable.
+fn flush(sink: &mut FileSink, c: &Consumers, counters: &Counters) {
+    if !sink.is_open() {
+        return;
+    }
+    let written = snapshot(counters).written;
+    let stats = stats_json(sink, counters, c.dropped());
+    let result = sink.log_stats(&stats).and_then(|()| sink.flush());
+    match result {
+        Ok(()) => {
+            for (i, n) in written.iter().enumerate() {
+                counters.flushed[i].store(*n, Ordering::Relaxed);
+            }
+            counters.flushes.fetch_add(1, Ordering::Relaxed);
+        }
+        Err(err) => {
+            counters.write_errors.fetch_add(1, Ordering::Relaxed);
+            tracing::error!("decision log flush failed, abandoning the file: {err}");
+            sink.abandon();
+        }
+    }
+}
+
+fn finish(sink: &mut FileSink, c: &Consumers, counters: &Counters) -> Result<(), LogError> {
+    flush(sink, c, counters);
+    if !sink.is_open() {
+        return Ok(());
+    }
+    sink.finish()?;
+    counters.files_finished.fetch_add(1, Ordering::Relaxed);
+    Ok(())
+}
+
+fn run(
+    config: LoggerConfig,
+    mut sink: FileSink,
+    mut consumers: Consumers,
+    stop: &AtomicBool,
+    counters: &Counters,
+) -> Result<LogReport, LogError> {
+    let mut last_flush = Instant::now();
+    let mut first_error: Option<LogError> = None;
+    loop {
+        // Read the flag before draining: whatever was pushed before shutdown() is then drained.
+        let stopping = stop.load(Ordering::Acquire);
+        let taken = drain(&mut sink, &mut consumers, counters, config.log_frames);
+        if stopping {
+            break;
+        }
+        if last_flush.elapsed() >= config.flush_interval {
+            last_flush = Instant::now();
+            if sink.is_open() && sink.rotation_due() {
+                if let Err(err) = finish(&mut sink, &consumers, counters) {
+                    counters.write_errors.fetch_add(1, Ordering::Relaxed);
+                    first_error.get_or_insert(err);
+                    sink.abandon();
+                }
+            } else {
+                flush(&mut sink, &consumers, counters);
+            }
+            // Reopens after a rotation, and retries once per interval after a failed write.
+            if !sink.is_open() {
+                if let Err(err) = sink.open() {
+                    counters.write_errors.fetch_add(1, Ordering::Relaxed);
+                    tracing::error!("could not open a new decision log file: {err}");
+                }
+            }
+        }
+        if taken == 0 {
+            std::thread::park_timeout(config.poll_interval);
+        }
+    }
+    if let Err(err) = finish(&mut sink, &consumers, counters) {
+        first_error.get_or_insert(err);
+    }
+    if let Some(err) = first_error {
+        return Err(err);
+    }
+    Ok(LogReport {
+        files: sink.finished.clone(),
+        stats: snapshot(counters),
+        dropped: consumers.dropped(),
+    })
+}

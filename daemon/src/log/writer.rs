@@ -1,0 +1,387 @@
+//! One MCAP file at a time: channels, metadata, attachments, flushing and rotation.
+//!
+//! Runs only on the logger thread; it may allocate (the `mcap` writer does at chunk boundaries).
+//! Files are written as `<name>.mcap.partial` and renamed to `<name>.mcap` after `finish()`, so a
+//! file without the `.partial` suffix always has its summary and index; a `.partial` left behind
+//! by a crash is what [`super::recover`] repairs.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Attachment, WriteOptions, Writer};
+
+use super::pod::bytes_of;
+use super::record::{DecisionRecord, DECISION_RECORD_VERSION};
+use super::schema::*;
+use super::{LogCompression, LogContext, LogError, LoggerConfig};
+use shm_types::{LatentFrame, RobotState, Status, TaskEmbedding};
+
+/// Channel ids of one file, in the order of [`Channel`].
+#[derive(Default)]
+struct ChannelIds([u16; CHANNEL_COUNT]);
+
+/// The channels every file declares (also the index of the per-channel sequence counters).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Channel {
+    Decision = 0,
+    DecisionRecord = 1,
+    Latents = 2,
+    Task = 3,
+    RobotState = 4,
+    Status = 5,
+    LogStats = 6,
+}
+
+pub(crate) const CHANNEL_COUNT: usize = 7;
+
+/// The writer options every file of the daemon (and every recovered file) uses.
+pub fn write_options(compression: LogCompression, chunk_bytes: u64) -> WriteOptions {
+    WriteOptions::new()
+        .compression(match compression {
+            LogCompression::Lz4 => Some(mcap::Compression::Lz4),
+            LogCompression::Zstd => Some(mcap::Compression::Zstd),
+            LogCompression::None => None,
+        })
+        .chunk_size(Some(chunk_bytes))
+        // zstd would otherwise spawn one worker per physical core on this real-time box.
+        .compression_threads(0)
+        .library(concat!("weaver-daemon ", env!("CARGO_PKG_VERSION")))
+}
+
+/// UTC `YYYYmmddTHHMMSSZ` of a Unix time, for file names (no calendar crate for one format).
+fn utc_stamp(unix_s: u64) -> String {
+    let days = (unix_s / 86_400) as i64;
+    let secs = unix_s % 86_400;
+    // Howard Hinnant's civil_from_days.
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}{month:02}{day:02}T{:02}{:02}{:02}Z",
+        secs / 3600,
+        secs / 60 % 60,
+        secs % 60
+    )
+}
+
+/// The open file and its bookkeeping.
+struct OpenFile {
+    writer: Writer<BufWriter<File>>,
+    /// Second handle on the same file, only to stat its size for rotation.
+    stat: File,
+    partial: PathBuf,
+    final_path: PathBuf,
+    ids: ChannelIds,
+    opened: Instant,
+}
+
+/// Writes records into the current file and rotates files.
+pub(crate) struct FileSink {
+    config: LoggerConfig,
+    context: LogContext,
+    session: String,
+    next_index: u32,
+    file: Option<OpenFile>,
+    sequences: [u32; CHANNEL_COUNT],
+    json: Vec<u8>,
+    hex: String,
+    /// Finished files, oldest first.
+    pub(crate) finished: Vec<PathBuf>,
+}
+
+impl FileSink {
+    pub(crate) fn new(config: LoggerConfig, context: LogContext) -> Self {
+        let unix_s = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        Self {
+            session: utc_stamp(unix_s),
+            config,
+            context,
+            next_index: 0,
+            file: None,
+            sequences: [0; CHANNEL_COUNT],
+            json: Vec::with_capacity(4096),
+            hex: String::with_capacity(64),
+            finished: Vec::new(),
+        }
+    }
+
+    pub(crate) fn is_open(&self) -> bool {
+        self.file.is_some()
+    }
+
+    /// Index the next opened file gets.
+    pub(crate) fn current_index(&self) -> u32 {
+        self.next_index.saturating_sub(1)
+    }
+
+    /// Opens the next file of the session and writes its metadata, attachments and channels.
+    pub(crate) fn open(&mut self) -> Result<(), LogError> {
+        let index = self.next_index;
+        self.next_index += 1;
+        let stem = format!("{}-{}-{index:04}", self.config.file_prefix, self.session);
+        let final_path = self.config.dir.join(format!("{stem}.mcap"));
+        let partial = self.config.dir.join(format!("{stem}.mcap.partial"));
+        let io = |source, path: &Path| LogError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = File::create(&partial).map_err(|e| io(e, &partial))?;
+        let stat = file.try_clone().map_err(|e| io(e, &partial))?;
+        let mut writer = write_options(self.config.compression, self.config.chunk_bytes)
+            .create(BufWriter::with_capacity(256 * 1024, file))?;
+
+        let mut info = BTreeMap::new();
+        info.insert("daemon_version".into(), env!("CARGO_PKG_VERSION").into());
+        info.insert(
+            "decision_record_version".into(),
+            DECISION_RECORD_VERSION.to_string(),
+        );
+        info.insert(
+            "decision_record_bytes".into(),
+            RAW_DECISION.size.to_string(),
+        );
+        info.insert("session".into(), self.session.clone());
+        info.insert("file_index".into(), index.to_string());
+        info.insert("log_frames".into(), self.config.log_frames.to_string());
+        info.insert("clock".into(), "CLOCK_MONOTONIC ns".into());
+        writer.write_metadata(&Metadata {
+            name: "weaver.log".into(),
+            metadata: info,
+        })?;
+        if !self.context.metadata.is_empty() {
+            writer.write_metadata(&Metadata {
+                name: "weaver.context".into(),
+                metadata: self.context.metadata.clone(),
+            })?;
+        }
+        let now = super::monotonic_ns();
+        for a in &self.context.attachments {
+            writer.attach(&Attachment {
+                log_time: now,
+                create_time: now,
+                name: a.name.clone(),
+                media_type: a.media_type.clone(),
+                data: std::borrow::Cow::Borrowed(&a.data),
+            })?;
+        }
+
+        let mut ids = ChannelIds::default();
+        let none = BTreeMap::new();
+        let json_channels = [
+            (
+                Channel::Decision,
+                TOPIC_DECISION,
+                "weaver.DecisionSummary",
+                DECISION_JSON_SCHEMA,
+            ),
+            (
+                Channel::RobotState,
+                TOPIC_ROBOT_STATE,
+                "weaver.RobotState",
+                ROBOT_STATE_JSON_SCHEMA,
+            ),
+            (
+                Channel::Status,
+                TOPIC_STATUS,
+                "weaver.Status",
+                STATUS_JSON_SCHEMA,
+            ),
+            (
+                Channel::LogStats,
+                TOPIC_LOG_STATS,
+                "weaver.LogStats",
+                LOG_STATS_JSON_SCHEMA,
+            ),
+        ];
+        for (channel, topic, name, schema) in json_channels {
+            let schema_id = writer.add_schema(name, "jsonschema", schema.as_bytes())?;
+            ids.0[channel as usize] = writer.add_channel(schema_id, topic, "json", &none)?;
+        }
+        let raw_channels = [
+            (
+                Channel::DecisionRecord,
+                TOPIC_DECISION_RECORD,
+                &RAW_DECISION,
+            ),
+            (Channel::Latents, TOPIC_LATENTS, &RAW_LATENT_FRAME),
+            (Channel::Task, TOPIC_TASK, &RAW_TASK),
+        ];
+        for (channel, topic, schema) in raw_channels {
+            let text = raw_schema_text(schema);
+            let schema_id = writer.add_schema(schema.name, RAW_ENCODING, text.as_bytes())?;
+            ids.0[channel as usize] = writer.add_channel(schema_id, topic, RAW_ENCODING, &none)?;
+        }
+        // Make the header, metadata and attachments durable before the first record.
+        writer.flush()?;
+        self.file = Some(OpenFile {
+            writer,
+            stat,
+            partial,
+            final_path,
+            ids,
+            opened: Instant::now(),
+        });
+        Ok(())
+    }
+
+    fn write(&mut self, channel: Channel, log_time: u64, data: &[u8]) -> Result<(), LogError> {
+        let Some(file) = self.file.as_mut() else {
+            return Err(LogError::NoOpenFile);
+        };
+        let sequence = &mut self.sequences[channel as usize];
+        *sequence = sequence.wrapping_add(1);
+        let header = MessageHeader {
+            channel_id: file.ids.0[channel as usize],
+            sequence: *sequence,
+            log_time,
+            publish_time: log_time,
+        };
+        file.writer.write_to_known_channel(&header, data)?;
+        Ok(())
+    }
+
+    /// Writes the JSON summary and the raw record of one decision.
+    pub(crate) fn decision(&mut self, record: &DecisionRecord) -> Result<(), LogError> {
+        let t = [
+            record.published_ns,
+            record.compute_end_ns,
+            record.received_ns,
+        ]
+        .into_iter()
+        .find(|&t| t != 0)
+        .unwrap_or_else(super::monotonic_ns);
+        let mut json = std::mem::take(&mut self.json);
+        decision_json(record, &mut self.hex, &mut json);
+        let result = self
+            .write(Channel::Decision, t, &json)
+            .and_then(|()| self.write(Channel::DecisionRecord, t, bytes_of(record)));
+        self.json = json;
+        result
+    }
+
+    pub(crate) fn frame(&mut self, frame: &LatentFrame) -> Result<(), LogError> {
+        self.write(
+            Channel::Latents,
+            stamp_or_now(frame.header.stamp_ns),
+            bytes_of(frame),
+        )
+    }
+
+    pub(crate) fn task(&mut self, task: &TaskEmbedding) -> Result<(), LogError> {
+        self.write(
+            Channel::Task,
+            stamp_or_now(task.header.stamp_ns),
+            bytes_of(task),
+        )
+    }
+
+    pub(crate) fn robot_state(&mut self, state: &RobotState) -> Result<(), LogError> {
+        let mut json = std::mem::take(&mut self.json);
+        robot_state_json(state, &mut json);
+        let result = self.write(
+            Channel::RobotState,
+            stamp_or_now(state.header.stamp_ns),
+            &json,
+        );
+        self.json = json;
+        result
+    }
+
+    pub(crate) fn status(&mut self, status: &Status) -> Result<(), LogError> {
+        let mut json = std::mem::take(&mut self.json);
+        status_json(status, &mut json);
+        let result = self.write(Channel::Status, stamp_or_now(status.header.stamp_ns), &json);
+        self.json = json;
+        result
+    }
+
+    pub(crate) fn log_stats(&mut self, json: &[u8]) -> Result<(), LogError> {
+        self.write(Channel::LogStats, super::monotonic_ns(), json)
+    }
+
+    /// Closes the open chunk and pushes it to the OS (and to the disk with `sync_data`).
+    pub(crate) fn flush(&mut self) -> Result<(), LogError> {
+        let Some(file) = self.file.as_mut() else {
+            return Ok(());
+        };
+        file.writer.flush()?;
+        if self.config.sync_data {
+            file.stat.sync_data().map_err(|source| LogError::Io {
+                path: file.partial.clone(),
+                source,
+            })?;
+        }
+        Ok(())
+    }
+
+    /// True when the open file has reached the configured size or age.
+    pub(crate) fn rotation_due(&self) -> bool {
+        let Some(file) = self.file.as_ref() else {
+            return false;
+        };
+        let size = file.stat.metadata().map_or(0, |m| m.len());
+        size >= self.config.rotate_bytes
+            || file.opened.elapsed() >= self.config.rotate_interval.max(Duration::from_millis(1))
+    }
+
+    /// Writes the summary and renames `.partial` to `.mcap`.
+    pub(crate) fn finish(&mut self) -> Result<(), LogError> {
+        let Some(mut file) = self.file.take() else {
+            return Ok(());
+        };
+        file.writer.finish()?;
+        // into_inner hands back the BufWriter; flushing it pushes the summary to the file.
+        let mut inner = file.writer.into_inner();
+        std::io::Write::flush(&mut inner).map_err(|source| LogError::Io {
+            path: file.partial.clone(),
+            source,
+        })?;
+        if self.config.sync_data {
+            let _ = file.stat.sync_data();
+        }
+        std::fs::rename(&file.partial, &file.final_path).map_err(|source| LogError::Io {
+            path: file.partial.clone(),
+            source,
+        })?;
+        self.finished.push(file.final_path);
+        Ok(())
+    }
+
+    /// Gives up on the open file after a write error: it stays `.partial` for recovery.
+    pub(crate) fn abandon(&mut self) {
+        if let Some(file) = self.file.take() {
+            // Dropping the writer would call finish() on a failed stream; into_inner skips that.
+            drop(file.writer.into_inner());
+        }
+    }
+}
+
+fn stamp_or_now(stamp_ns: u64) -> u64 {
+    if stamp_ns != 0 {
+        stamp_ns
+    } else {
+        super::monotonic_ns()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn utc_stamp_matches_known_dates() {
+        assert_eq!(super::utc_stamp(0), "19700101T000000Z");
+        // 2000-02-29 12:34:56 UTC (a leap day) = 951827696.
+        assert_eq!(super::utc_stamp(951_827_696), "20000229T123456Z");
+    }
+}
