@@ -15,4 +15,5 @@ pub mod adapter;
 pub mod command;
 pub mod golden;
 pub mod limits;
+pub mod plugin;
 pub mod smoothing;

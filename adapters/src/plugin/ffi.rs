@@ -1,0 +1,109 @@
+//! C ABI of the plugin (header: `adapters/include/weaver_plugin.h`). Every function tolerates a
+//! NULL handle; none panics across the boundary.
+
+use std::ffi::{c_char, CStr};
+
+use shm_types::limits::ARM_JOINTS;
+
+use super::{Plugin, PluginStats, PluginStatus};
+
+/// Opaque handle.
+pub struct WeaverPlugin {
+    inner: Plugin,
+}
+
+/// Opens the plugin in `domain` (NUL-terminated); NULL on failure. Not real-time.
+///
+/// # Safety
+/// `domain` must be NULL or a valid NUL-terminated string.
+#[no_mangle]
+pub unsafe extern "C" fn weaver_plugin_open(domain: *const c_char) -> *mut WeaverPlugin {
+    if domain.is_null() {
+        return std::ptr::null_mut();
+    }
+    let Ok(domain) = CStr::from_ptr(domain).to_str() else {
+        return std::ptr::null_mut();
+    };
+    match std::panic::catch_unwind(|| Plugin::open(domain)) {
+        Ok(Ok(inner)) => Box::into_raw(Box::new(WeaverPlugin { inner })),
+        _ => std::ptr::null_mut(),
+    }
+}
+
+/// Stops the I/O thread and frees the handle. Not real-time.
+///
+/// # Safety
+/// `plugin` must be NULL or a handle from `weaver_plugin_open`, not used afterwards.
+#[no_mangle]
+pub unsafe extern "C" fn weaver_plugin_close(plugin: *mut WeaverPlugin) {
+    if !plugin.is_null() {
+        let boxed = Box::from_raw(plugin);
+        let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| boxed.inner.close()));
+    }
+}
+
+/// Writes the command for `now_ns` into `q_out[7]` and `*gripper_out`; returns the status
+/// (`WEAVER_PLUGIN_*`). Wait-free. Call from one thread only.
+///
+/// # Safety
+/// `plugin` must be a live handle; `q_out` must point to 7 doubles; `gripper_out` may be NULL.
+#[no_mangle]
+pub unsafe extern "C" fn weaver_plugin_setpoint(
+    plugin: *mut WeaverPlugin,
+    now_ns: u64,
+    q_out: *mut f64,
+    gripper_out: *mut f64,
+) -> u32 {
+    let Some(p) = plugin.as_mut() else {
+        return PluginStatus::NoTrajectory as u32;
+    };
+    let s = p.inner.setpoint(now_ns);
+    if !q_out.is_null() {
+        std::ptr::copy_nonoverlapping(s.q_rad.as_ptr(), q_out, ARM_JOINTS);
+    }
+    if !gripper_out.is_null() {
+        *gripper_out = s.gripper;
+    }
+    s.status as u32
+}
+
+/// Reports the measured state (`q[7]` rad, `dq[7]` rad/s, gripper closedness). Wait-free. Call
+/// from the same thread as `weaver_plugin_setpoint`.
+///
+/// # Safety
+/// `plugin` must be a live handle; `q` and `dq` must point to 7 doubles each.
+#[no_mangle]
+pub unsafe extern "C" fn weaver_plugin_report_state(
+    plugin: *mut WeaverPlugin,
+    q: *const f64,
+    dq: *const f64,
+    gripper: f64,
+    now_ns: u64,
+) {
+    let Some(p) = plugin.as_mut() else { return };
+    if q.is_null() || dq.is_null() {
+        return;
+    }
+    let mut qa = [0.0; ARM_JOINTS];
+    let mut dqa = [0.0; ARM_JOINTS];
+    std::ptr::copy_nonoverlapping(q, qa.as_mut_ptr(), ARM_JOINTS);
+    std::ptr::copy_nonoverlapping(dq, dqa.as_mut_ptr(), ARM_JOINTS);
+    p.inner.report_state(&qa, &dqa, gripper, now_ns);
+}
+
+/// Copies the counters into `*out`.
+///
+/// # Safety
+/// `plugin` must be a live handle; `out` must point to a `WeaverPluginStats`.
+#[no_mangle]
+pub unsafe extern "C" fn weaver_plugin_stats(plugin: *const WeaverPlugin, out: *mut PluginStats) {
+    if let (Some(p), false) = (plugin.as_ref(), out.is_null()) {
+        *out = p.inner.stats();
+    }
+}
+
+/// CLOCK_MONOTONIC now [ns], the clock every `now_ns` argument uses.
+#[no_mangle]
+pub extern "C" fn weaver_plugin_now_ns() -> u64 {
+    shm_types::services::monotonic_ns()
+}
