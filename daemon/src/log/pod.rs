@@ -19,6 +19,13 @@ unsafe impl PlainRecord for Status {}
 // SAFETY: as above.
 unsafe impl PlainRecord for TaskEmbedding {}
 
+#[cfg(test)]
+// SAFETY: plain integers (ring unit tests).
+unsafe impl PlainRecord for u64 {}
+#[cfg(test)]
+// SAFETY: plain integers (ring unit tests).
+unsafe impl PlainRecord for [u64; 4] {}
+
 /// A zeroed `T` on the heap.
 pub fn boxed_zeroed<T: PlainRecord>() -> Box<T> {
     let layout = std::alloc::Layout::new::<T>();

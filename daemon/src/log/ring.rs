@@ -145,3 +145,58 @@ impl<T: PlainRecord> RingConsumer<T> {
         self.shared.dropped.load(Ordering::Relaxed)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::ring;
+
+    #[test]
+    fn full_ring_refuses_and_counts_then_frees_slots_in_order() {
+        let (mut sink, mut consumer) = ring::<u64>(3);
+        assert!(sink.push(&1) && sink.push(&2) && sink.push(&3));
+        assert!(!sink.push(&4), "a full ring refuses");
+        assert!(!sink.push_with(|_| panic!("fill must not run when full")));
+        assert_eq!(sink.dropped(), 2);
+        assert_eq!(consumer.pop_with(|v| *v), Some(1));
+        assert!(sink.push(&5), "a freed slot is reused");
+        let drained: Vec<u64> = std::iter::from_fn(|| consumer.pop_with(|v| *v)).collect();
+        assert_eq!(drained, vec![2, 3, 5]);
+        assert_eq!(consumer.pop_with(|v| *v), None);
+        assert_eq!(consumer.dropped(), 2);
+    }
+
+    #[test]
+    fn records_cross_threads_intact_and_in_order() {
+        let (mut sink, mut consumer) = ring::<[u64; 4]>(8);
+        let producer = std::thread::spawn(move || {
+            let mut sent = 0u64;
+            for i in 0..20_000u64 {
+                if sink.push(&[i, i * 2, i * 3, !i]) {
+                    sent += 1;
+                }
+            }
+            (sent, sink.dropped())
+        });
+        let mut got = Vec::new();
+        loop {
+            match consumer.pop_with(|v| *v) {
+                Some(v) => got.push(v),
+                None if producer.is_finished() => {
+                    if let Some(v) = consumer.pop_with(|v| *v) {
+                        got.push(v);
+                        continue;
+                    }
+                    break;
+                }
+                None => std::thread::yield_now(),
+            }
+        }
+        let (sent, dropped) = producer.join().unwrap();
+        assert_eq!(got.len() as u64, sent);
+        assert_eq!(sent + dropped, 20_000);
+        assert!(got
+            .iter()
+            .all(|v| v[1] == v[0] * 2 && v[2] == v[0] * 3 && v[3] == !v[0]));
+        assert!(got.windows(2).all(|w| w[0][0] < w[1][0]));
+    }
+}

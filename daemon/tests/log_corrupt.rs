@@ -1,0 +1,134 @@
+//! Damaged files give typed errors, never a panic: flipped bytes anywhere, truncation at any
+//! length, a record of the wrong size, garbage.
+
+mod log_common;
+
+use std::time::Duration;
+
+use daemon::log::read::{read_log_bytes, LogReadError, ReadOptions};
+use daemon::log::recover::recover_bytes;
+use daemon::log::{LogContext, Logger, LoggerConfig};
+use log_common::*;
+
+fn small_log() -> Vec<u8> {
+    let mut config = LoggerConfig::new(temp_dir("log-corrupt"));
+    config.chunk_bytes = 16 * 1024;
+    config.flush_interval = Duration::from_millis(20);
+    let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
+    let mut record = daemon::log::boxed_zeroed::<daemon::log::DecisionRecord>();
+    for seq in 1..=6 {
+        fill_decision(&mut record, seq);
+        while !p.decisions.push(&record) {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        p.robot_states.push(&robot_state(seq));
+    }
+    let report = logger.shutdown().unwrap();
+    std::fs::read(&report.files[0]).unwrap()
+}
+
+fn strict() -> ReadOptions {
+    ReadOptions {
+        strict: true,
+        frames: true,
+        tasks: true,
+    }
+}
+
+#[test]
+fn intact_file_reads_and_garbage_is_refused() {
+    let bytes = small_log();
+    assert_eq!(read_log_bytes(&bytes, strict()).unwrap().decisions.len(), 6);
+    assert!(read_log_bytes(b"definitely not an mcap file", strict()).is_err());
+    assert!(read_log_bytes(&[], strict()).is_err());
+    assert!(recover_bytes(b"garbage garbage garbage", std::io::Cursor::new(Vec::new())).is_err());
+}
+
+#[test]
+fn flipped_bytes_give_errors_not_panics() {
+    let bytes = small_log();
+    let mut errors = 0;
+    let mut crc_errors = 0;
+    // Every byte of the first KiB (magic, header, metadata, schemas), then a stride over the rest.
+    let positions = (0..1024.min(bytes.len())).chain((1024..bytes.len()).step_by(101));
+    for pos in positions {
+        let mut damaged = bytes.clone();
+        damaged[pos] ^= 0x5A;
+        match read_log_bytes(&damaged, strict()) {
+            Ok(_) => {}
+            Err(LogReadError::ParserPanic) => panic!("parser panicked on a flip at {pos}"),
+            Err(LogReadError::Mcap(
+                mcap::McapError::BadChunkCrc { .. } | mcap::McapError::BadDataCrc { .. },
+            )) => {
+                crc_errors += 1;
+                errors += 1;
+            }
+            Err(_) => errors += 1,
+        }
+        // Recovery of damaged input may keep less, but must not panic either.
+        let _ = recover_bytes(&damaged, std::io::Cursor::new(Vec::new()));
+    }
+    assert!(
+        errors > 0 && crc_errors > 0,
+        "compressed chunk damage must be caught by the CRCs"
+    );
+}
+
+#[test]
+fn truncation_is_unfinished_in_strict_mode_and_a_prefix_in_lenient_mode() {
+    let bytes = small_log();
+    let full = read_log_bytes(&bytes, strict()).unwrap();
+    let mut last = 0;
+    for len in (0..bytes.len()).step_by(97) {
+        let cut = &bytes[..len];
+        assert!(
+            read_log_bytes(cut, strict()).is_err(),
+            "truncated at {len} must not pass strict reading"
+        );
+        let lenient = ReadOptions {
+            strict: false,
+            ..strict()
+        };
+        if let Ok(prefix) = read_log_bytes(cut, lenient) {
+            assert!(
+                prefix.decisions.len() >= last,
+                "a longer prefix never yields fewer records"
+            );
+            assert!(prefix.decisions.len() <= full.decisions.len());
+            last = prefix.decisions.len();
+        }
+    }
+}
+
+#[test]
+fn a_record_of_the_wrong_size_is_a_typed_error() {
+    use mcap::records::MessageHeader;
+    let mut out = std::io::Cursor::new(Vec::new());
+    {
+        let mut w = mcap::Writer::new(&mut out).unwrap();
+        let schema = w
+            .add_schema("weaver.DecisionRecord.v1", "weaver.raw.v1", b"x")
+            .unwrap();
+        let ch = w
+            .add_channel(
+                schema,
+                daemon::log::schema::TOPIC_DECISION_RECORD,
+                "weaver.raw.v1",
+                &Default::default(),
+            )
+            .unwrap();
+        let header = MessageHeader {
+            channel_id: ch,
+            sequence: 1,
+            log_time: 1,
+            publish_time: 1,
+        };
+        w.write_to_known_channel(&header, &[0u8; 100]).unwrap();
+        w.finish().unwrap();
+    }
+    let err = read_log_bytes(out.get_ref(), strict()).unwrap_err();
+    assert!(
+        matches!(err, LogReadError::RecordSize { found: 100, .. }),
+        "{err}"
+    );
+}
