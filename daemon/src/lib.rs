@@ -6,6 +6,7 @@
 //! * [`io`] — the iceoryx2 I/O thread;
 //! * [`log`] — the MCAP decision logger.
 
+pub mod config;
 pub mod io;
 pub mod log;
 pub mod model;

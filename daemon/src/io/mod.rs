@@ -1,1 +1,289 @@
-//! (being written)
+//! The I/O thread: owns every iceoryx2 port (they are `!Send`), sleeps on one wait set of event
+//! listeners (never busy-spins), drains all inputs on each wake-up (latest-wins state, every
+//! frame and batch), drives the [`Planner`] and publishes decisions and status.
+//!
+//! Pitfalls handled (see `reference/iceoryx2.md`): explicit config per domain; dead nodes of
+//! crashed peers cleaned at start; safe-overflow services so a slow or dead subscriber never blocks
+//! a publisher; every listener drained on each wake-up (otherwise the wait set spins);
+//! SIGINT/SIGTERM handlers installed after the ports exist (iceoryx2 installs its own on first
+//! shared-memory creation and would swallow them).
+
+pub mod signals;
+
+use core::sync::atomic::{AtomicBool, Ordering};
+use core::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::services::{monotonic_ns, Stream, WeaverIpc};
+use shm_types::wire::WireMessage;
+use shm_types::{CandidateBatch, LatentFrame, PlanDecision, RobotState, Status, TaskEmbedding};
+
+use crate::planner::cycle::Planner;
+use crate::planner::executor::ChunkExecutor;
+use crate::planner::outbox::{DecisionObserver, DecisionSink};
+
+type Svc = ipc::Service;
+
+/// Error while opening the daemon's ports.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct IoError(pub String);
+
+fn io_err(what: &str, e: impl core::fmt::Debug) -> IoError {
+    IoError(format!("{what}: {e:?}"))
+}
+
+/// Everything the logger sees besides decisions. Implementations must not block.
+pub trait IoObserver: DecisionObserver {
+    fn on_frame(&mut self, frame: &LatentFrame);
+    fn on_task(&mut self, task: &TaskEmbedding);
+    fn on_robot_state(&mut self, state: &RobotState);
+    fn on_status(&mut self, status: &Status);
+    fn on_rejection(&mut self, stream: Stream, error: &shm_types::ValidationError);
+}
+
+/// Name of the daemon-internal event the compute thread raises when a job is done.
+pub fn compute_done_service(ipc: &WeaverIpc) -> String {
+    format!("weaver/{}/daemon/compute_done", ipc.domain)
+}
+
+/// Creates the compute thread's notifier (call on the compute thread: ports are `!Send`).
+/// Returns a closure that wakes the I/O thread.
+pub fn compute_done_notifier(ipc: &WeaverIpc) -> Result<Box<dyn FnMut()>, IoError> {
+    let node = ipc
+        .node::<Svc>("weaverd-compute")
+        .map_err(|e| io_err("compute node", e))?;
+    let name = ServiceName::new(&compute_done_service(ipc)).map_err(|e| io_err("name", e))?;
+    let service = node
+        .service_builder(&name)
+        .event()
+        .open_or_create()
+        .map_err(|e| io_err("compute event service", e))?;
+    let notifier = service
+        .notifier_builder()
+        .create()
+        .map_err(|e| io_err("compute notifier", e))?;
+    Ok(Box::new(move || {
+        let _keep_node_alive = &node;
+        let _ = notifier.notify();
+    }))
+}
+
+struct DecisionPort {
+    publisher: Publisher<Svc, PlanDecision, ()>,
+    notifier: Notifier<Svc>,
+    send_failures: u64,
+}
+
+impl DecisionSink for DecisionPort {
+    fn publish(&mut self, decision: &mut PlanDecision) -> Option<u64> {
+        let mut sample = match self.publisher.loan_uninit() {
+            Ok(s) => s,
+            Err(_) => {
+                self.send_failures += 1;
+                return None;
+            }
+        };
+        let now = monotonic_ns();
+        decision.header.stamp_ns = now;
+        decision.published_ns = now;
+        let slot = PlanDecision::zeroed_in(sample.payload_mut());
+        *slot = *decision;
+        // SAFETY: the payload was fully written above.
+        let sample = unsafe { sample.assume_init() };
+        if sample.send().is_err() {
+            self.send_failures += 1;
+            return None;
+        }
+        let _ = self.notifier.notify();
+        Some(now)
+    }
+}
+
+fn origin_of(id: u128) -> u64 {
+    (id as u64) ^ ((id >> 64) as u64)
+}
+
+/// Serves until `stop` is raised (signal handler or caller). Returns the final status.
+pub fn serve<E: ChunkExecutor>(
+    ipc: &WeaverIpc,
+    node: &Node<Svc>,
+    planner: &mut Planner<E>,
+    observer: &mut dyn IoObserver,
+    status_period_ns: u64,
+    stop: &AtomicBool,
+) -> Result<Status, IoError> {
+    let frames: Subscriber<Svc, LatentFrame, ()> = ipc
+        .data_service::<Svc, LatentFrame>(node, Stream::Frames)
+        .map_err(|e| io_err("frames", e))?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| io_err("frames subscriber", e))?;
+    let tasks: Subscriber<Svc, TaskEmbedding, ()> = ipc
+        .data_service::<Svc, TaskEmbedding>(node, Stream::Task)
+        .map_err(|e| io_err("task", e))?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| io_err("task subscriber", e))?;
+    let batches: Subscriber<Svc, CandidateBatch, ()> = ipc
+        .data_service::<Svc, CandidateBatch>(node, Stream::Batches)
+        .map_err(|e| io_err("batches", e))?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| io_err("batches subscriber", e))?;
+    let robot: Subscriber<Svc, RobotState, ()> = ipc
+        .data_service::<Svc, RobotState>(node, Stream::RobotState)
+        .map_err(|e| io_err("robot state", e))?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| io_err("robot state subscriber", e))?;
+    let mut decisions = DecisionPort {
+        publisher: ipc
+            .data_service::<Svc, PlanDecision>(node, Stream::Decisions)
+            .map_err(|e| io_err("decisions", e))?
+            .publisher_builder()
+            .create()
+            .map_err(|e| io_err("decisions publisher", e))?,
+        notifier: ipc
+            .event_service(node, Stream::Decisions)
+            .map_err(|e| io_err("decisions event", e))?
+            .notifier_builder()
+            .create()
+            .map_err(|e| io_err("decisions notifier", e))?,
+        send_failures: 0,
+    };
+    let status_pub: Publisher<Svc, Status, ()> = ipc
+        .data_service::<Svc, Status>(node, Stream::Status)
+        .map_err(|e| io_err("status", e))?
+        .publisher_builder()
+        .create()
+        .map_err(|e| io_err("status publisher", e))?;
+    let status_notifier = ipc
+        .event_service(node, Stream::Status)
+        .map_err(|e| io_err("status event", e))?
+        .notifier_builder()
+        .create()
+        .map_err(|e| io_err("status notifier", e))?;
+
+    let mut listeners: Vec<Listener<Svc>> = Vec::with_capacity(5);
+    for stream in [
+        Stream::Frames,
+        Stream::Task,
+        Stream::Batches,
+        Stream::RobotState,
+    ] {
+        let l = ipc
+            .event_service(node, stream)
+            .map_err(|e| io_err("input event", e))?
+            .listener_builder()
+            .create()
+            .map_err(|e| io_err("input listener", e))?;
+        listeners.push(l);
+    }
+    let compute_name =
+        ServiceName::new(&compute_done_service(ipc)).map_err(|e| io_err("name", e))?;
+    let compute_done = node
+        .service_builder(&compute_name)
+        .event()
+        .open_or_create()
+        .map_err(|e| io_err("compute event", e))?
+        .listener_builder()
+        .create()
+        .map_err(|e| io_err("compute listener", e))?;
+    listeners.push(compute_done);
+
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Svc>()
+        .map_err(|e| io_err("waitset", e))?;
+    let mut guards = Vec::with_capacity(listeners.len());
+    for l in &listeners {
+        guards.push(
+            waitset
+                .attach_notification(l)
+                .map_err(|e| io_err("attach", e))?,
+        );
+    }
+    // Ports exist: take SIGINT/SIGTERM back from iceoryx2's capture handler.
+    signals::install();
+    // Publish a first status so peers see the daemon.
+    let mut next_status_ns = monotonic_ns();
+
+    while !stop.load(Ordering::Relaxed) && !signals::requested() {
+        let now = monotonic_ns();
+        let wake_ns = planner
+            .next_wake_ns(now)
+            .min(next_status_ns.saturating_sub(now))
+            .min(100_000_000);
+        if wake_ns > 0 {
+            // Readiness only; everything is drained below regardless of which listener fired.
+            let _ = waitset.wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_nanos(wake_ns),
+            );
+        }
+        for l in &listeners {
+            let _ = l.try_wait(|_| {});
+        }
+        while let Ok(Some(sample)) = frames.receive() {
+            let origin = origin_of(sample.header().publisher_id().value());
+            match planner.on_frame(&sample, origin) {
+                Ok(()) => observer.on_frame(&sample),
+                Err(e) => observer.on_rejection(Stream::Frames, &e),
+            }
+        }
+        while let Ok(Some(sample)) = tasks.receive() {
+            match planner.on_task(&sample) {
+                Ok(()) => observer.on_task(&sample),
+                Err(e) => observer.on_rejection(Stream::Task, &e),
+            }
+        }
+        while let Ok(Some(sample)) = robot.receive() {
+            match planner.on_robot_state(&sample) {
+                Ok(()) => observer.on_robot_state(&sample),
+                Err(e) => observer.on_rejection(Stream::RobotState, &e),
+            }
+        }
+        while let Ok(Some(sample)) = batches.receive() {
+            let origin = origin_of(sample.header().publisher_id().value());
+            let now = monotonic_ns();
+            if let Err(e) = planner.on_batch(&sample, origin, now, &mut decisions, observer) {
+                observer.on_rejection(Stream::Batches, &e);
+            }
+        }
+        planner.pump(monotonic_ns(), &mut decisions, observer);
+        let now = monotonic_ns();
+        if now >= next_status_ns {
+            publish_status(&status_pub, &status_notifier, planner.status_mut(), now);
+            observer.on_status(planner.status());
+            next_status_ns = now + status_period_ns;
+        }
+    }
+    planner.shutting_down();
+    let now = monotonic_ns();
+    publish_status(&status_pub, &status_notifier, planner.status_mut(), now);
+    observer.on_status(planner.status());
+    drop(guards);
+    Ok(*planner.status())
+}
+
+fn publish_status(
+    publisher: &Publisher<Svc, Status, ()>,
+    notifier: &Notifier<Svc>,
+    status: &mut Status,
+    now_ns: u64,
+) {
+    let seq = status.header.seq + 1;
+    status.header = MessageHeader::new(MessageKind::Status, seq, now_ns);
+    if let Ok(sample) = publisher.loan_uninit() {
+        let sample = sample.write_payload(*status);
+        if sample.send().is_ok() {
+            let _ = notifier.notify();
+        }
+    }
+}

@@ -1,0 +1,292 @@
+//! weaverd configuration: a TOML file, overridable from the command line.
+//!
+//! Every size the daemon preallocates comes from here (B_max, horizon, steps), so the whole
+//! footprint is fixed at start.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+/// The whole daemon configuration.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaemonConfig {
+    pub model: ModelSection,
+    pub adapter: AdapterSection,
+    #[serde(default)]
+    pub planner: PlannerSection,
+    #[serde(default)]
+    pub runtime: RuntimeSection,
+    #[serde(default)]
+    pub log: LogSection,
+    #[serde(default)]
+    pub ipc: IpcSection,
+}
+
+/// World-model files.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSection {
+    /// Reference `config.yaml`.
+    pub config: PathBuf,
+    /// Weights (safetensors, reference state-dict names).
+    pub weights: PathBuf,
+    /// Reference-layout `norm_stats_relabel.json`.
+    pub norm_stats: PathBuf,
+}
+
+/// Action adapter and command model.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdapterSection {
+    /// Adapter weights (`model2_15_14.pth` torch zip or converted safetensors).
+    pub weights: PathBuf,
+    /// `reference-executor` (target = q + 0.2·clip(v)) or `adapter-positions`.
+    #[serde(default = "default_command_mode")]
+    pub command_mode: String,
+    /// Per-15 Hz-step joint delta limit [rad].
+    #[serde(default = "default_step_delta")]
+    pub max_step_delta_rad: f64,
+    /// Setpoint period [ns].
+    #[serde(default = "default_period")]
+    pub setpoint_period_ns: u64,
+    /// Scale applied to the Franka velocity/acceleration/jerk limits (0 < s ≤ 1).
+    #[serde(default = "default_limit_scale")]
+    pub limit_scale: f64,
+}
+
+fn default_command_mode() -> String {
+    "reference-executor".into()
+}
+fn default_step_delta() -> f64 {
+    0.2
+}
+fn default_period() -> u64 {
+    1_000_000
+}
+fn default_limit_scale() -> f64 {
+    1.0
+}
+
+/// Planning settings.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerSection {
+    /// Candidates preallocated for (B_max ≤ 16).
+    pub max_candidates: usize,
+    /// Imagined frames h (reference planner: 3).
+    pub horizon_frames: usize,
+    /// Euler steps S override (reference planner: 4); `None` = the config's `val_steps`.
+    pub denoise_steps: Option<usize>,
+    /// Schedule override (`linear`, `cosine`, `power`, `sigmoid`); `None` = config's.
+    pub schedule: Option<String>,
+    /// Stagger override w (reference planner: 0); `None` = config's.
+    pub stagger: Option<usize>,
+    /// Publish by `deadline − margin` whatever happens [ms].
+    pub deadline_margin_ms: f64,
+    /// A batch whose frame is older than this gets `FallbackNoContext` [ms].
+    pub max_frame_age_ms: f64,
+    /// Choose candidate 0 unless the best advantage beats it by more than this (off = `None`).
+    pub advantage_threshold: Option<f32>,
+    /// Allow fewer candidates when the measured cost says the full batch cannot fit.
+    pub allow_degrade: bool,
+    /// Base seed of the sampler noise; each decision's seed derives from it and the batch seq.
+    pub noise_seed: u64,
+}
+
+impl Default for PlannerSection {
+    fn default() -> Self {
+        Self {
+            max_candidates: 16,
+            horizon_frames: 3,
+            denoise_steps: Some(4),
+            schedule: None,
+            stagger: Some(0),
+            deadline_margin_ms: 5.0,
+            max_frame_age_ms: 2_000.0,
+            advantage_threshold: None,
+            allow_degrade: true,
+            noise_seed: 0x5EED_0000_0000_0001,
+        }
+    }
+}
+
+/// Threads and real-time settings. All privileged settings are off by default.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RuntimeSection {
+    /// Worker threads of the compute pool (0 = one per core).
+    #[serde(default)]
+    pub worker_threads: usize,
+    /// CPU the I/O thread is pinned to.
+    pub io_cpu: Option<usize>,
+    /// CPUs the compute thread may run on.
+    #[serde(default)]
+    pub compute_cpus: Vec<usize>,
+    /// SCHED_FIFO priority of the I/O thread (needs CAP_SYS_NICE / rtprio limits).
+    pub sched_fifo_priority: Option<i32>,
+    /// Lock all pages in memory after preallocation (needs RLIMIT_MEMLOCK).
+    #[serde(default)]
+    pub mlockall: bool,
+}
+
+/// MCAP decision log.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LogSection {
+    /// Output directory; `None` disables logging.
+    pub dir: Option<PathBuf>,
+    /// Log every frame's latents on the bulk channel (needed for replay).
+    pub log_latents: bool,
+    /// Rotate files at this size [MiB].
+    pub rotate_mib: u64,
+    /// Rotate files after this long [s].
+    pub rotate_s: u64,
+    /// Decision records the queue holds before dropping.
+    pub queue_capacity: usize,
+}
+
+impl Default for LogSection {
+    fn default() -> Self {
+        Self {
+            dir: None,
+            log_latents: true,
+            rotate_mib: 512,
+            rotate_s: 600,
+            queue_capacity: 64,
+        }
+    }
+}
+
+/// iceoryx2 domain.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpcSection {
+    /// Domain (service prefix) shared with the peers.
+    pub domain: String,
+    /// Status publication period [ms].
+    pub status_period_ms: u64,
+}
+
+impl Default for IpcSection {
+    fn default() -> Self {
+        Self {
+            domain: shm_types::services::DEFAULT_DOMAIN.into(),
+            status_period_ms: 1_000,
+        }
+    }
+}
+
+/// A configuration error naming the setting.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("reading {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("parsing {path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("{field}: {message}")]
+    Invalid {
+        field: &'static str,
+        message: String,
+    },
+}
+
+impl DaemonConfig {
+    /// Reads and checks a TOML file; relative paths inside resolve against the file's directory.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut config: DaemonConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        config.resolve_paths(base);
+        config.check()?;
+        Ok(config)
+    }
+
+    fn resolve_paths(&mut self, base: &Path) {
+        let fix = |p: &mut PathBuf| {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        };
+        fix(&mut self.model.config);
+        fix(&mut self.model.weights);
+        fix(&mut self.model.norm_stats);
+        fix(&mut self.adapter.weights);
+        if let Some(dir) = &mut self.log.dir {
+            fix(dir);
+        }
+    }
+
+    /// Range checks of every setting that sizes something or bounds time.
+    pub fn check(&self) -> Result<(), ConfigError> {
+        let invalid = |field, message: &str| ConfigError::Invalid {
+            field,
+            message: message.into(),
+        };
+        let p = &self.planner;
+        if !(1..=shm_types::limits::MAX_CANDIDATES).contains(&p.max_candidates) {
+            return Err(invalid("planner.max_candidates", "must be 1..=16"));
+        }
+        if !(1..=super::planner::layout::ADAPTER_FRAMES).contains(&p.horizon_frames) {
+            return Err(invalid("planner.horizon_frames", "must be 1..=5"));
+        }
+        if matches!(p.denoise_steps, Some(0)) || matches!(p.denoise_steps, Some(s) if s > 64) {
+            return Err(invalid("planner.denoise_steps", "must be 1..=64"));
+        }
+        if !(p.deadline_margin_ms.is_finite() && p.deadline_margin_ms >= 0.0) {
+            return Err(invalid(
+                "planner.deadline_margin_ms",
+                "must be a finite value >= 0",
+            ));
+        }
+        if !(p.max_frame_age_ms.is_finite() && p.max_frame_age_ms > 0.0) {
+            return Err(invalid(
+                "planner.max_frame_age_ms",
+                "must be a finite value > 0",
+            ));
+        }
+        if matches!(p.advantage_threshold, Some(t) if !t.is_finite()) {
+            return Err(invalid("planner.advantage_threshold", "must be finite"));
+        }
+        let a = &self.adapter;
+        if !matches!(
+            a.command_mode.as_str(),
+            "reference-executor" | "adapter-positions"
+        ) {
+            return Err(invalid(
+                "adapter.command_mode",
+                "must be reference-executor or adapter-positions",
+            ));
+        }
+        if !(a.max_step_delta_rad.is_finite() && a.max_step_delta_rad > 0.0) {
+            return Err(invalid("adapter.max_step_delta_rad", "must be > 0"));
+        }
+        if !(100_000..=100_000_000).contains(&a.setpoint_period_ns) {
+            return Err(invalid(
+                "adapter.setpoint_period_ns",
+                "must be 0.1 ms ..= 100 ms",
+            ));
+        }
+        if !(a.limit_scale > 0.0 && a.limit_scale <= 1.0) {
+            return Err(invalid("adapter.limit_scale", "must be in (0, 1]"));
+        }
+        if self.log.queue_capacity == 0 || self.log.queue_capacity > 4096 {
+            return Err(invalid("log.queue_capacity", "must be 1..=4096"));
+        }
+        if self.ipc.status_period_ms == 0 {
+            return Err(invalid("ipc.status_period_ms", "must be > 0"));
+        }
+        shm_types::WeaverIpc::new(&self.ipc.domain)
+            .map_err(|e| invalid("ipc.domain", &e.to_string()))?;
+        Ok(())
+    }
+}

@@ -1,0 +1,621 @@
+//! One planning cycle per batch: validate → context → compute (or fallback) → decision, on time.
+//!
+//! [`Planner`] is driven by the I/O thread: it hands messages in (`on_*`), calls [`Planner::pump`]
+//! after every wake-up, and sleeps at most [`Planner::next_wake_ns`]. Everything it needs is
+//! allocated in [`Planner::new`]; the steady-state cycle allocates nothing.
+
+use heapless::Deque;
+use shm_types::header::{MessageHeader, MessageKind, SequenceTracker};
+use shm_types::limits::STATE_DIM;
+use shm_types::wire::WireMessage;
+use shm_types::{
+    CandidateBatch, DaemonState, DecisionReason, LatentFrame, RobotState, Status, TaskEmbedding,
+    ValidationError,
+};
+
+use super::backend::{BackendError, PlanResult};
+use super::context::{ContextSelection, FrameRing};
+use super::executor::ChunkExecutor;
+use super::handoff::{ComputeHandle, Poll};
+use super::layout::PlanLayout;
+use super::outbox::{DecisionObserver, DecisionSink, DecisionStamp, Outbox, Provenance};
+use super::scheduler::{decision_seed, fallback_time_ns, CostModel};
+
+/// Batches waiting for the compute thread, at most.
+pub const MAX_PENDING: usize = 8;
+
+/// Planner settings (from the daemon config).
+#[derive(Debug, Clone, Copy)]
+pub struct PlannerSettings {
+    /// Publish by `deadline − margin` [ns].
+    pub margin_ns: u64,
+    /// Maximum age of the batch's frame [ns].
+    pub max_frame_age_ns: u64,
+    /// Choose candidate 0 unless the best beats it by more than this.
+    pub advantage_threshold: Option<f32>,
+    /// Degrade to fewer candidates when the measured cost says the batch cannot fit.
+    pub allow_degrade: bool,
+    /// World-model state normalisation `[8]` (reference: (x − μ)/(σ + 1e−8)).
+    pub state_mean: [f32; STATE_DIM],
+    pub state_std: [f32; STATE_DIM],
+    /// What is stamped into every decision.
+    pub stamp: DecisionStamp,
+}
+
+struct Pending {
+    batch: Box<CandidateBatch>,
+    received_ns: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct InFlight {
+    frame_seq: u64,
+    fallback_at_ns: u64,
+    received_ns: u64,
+    degraded: bool,
+    published: bool,
+    memory_seqs: [u64; 16],
+    history_seqs: [u64; 8],
+}
+
+/// The planner state machine of the I/O thread.
+pub struct Planner<E: ChunkExecutor> {
+    layout: PlanLayout,
+    settings: PlannerSettings,
+    ring: FrameRing,
+    task_id: Option<u64>,
+    task: Vec<f32>,
+    robot: Option<RobotState>,
+    compute: ComputeHandle,
+    in_flight: Option<InFlight>,
+    pending: Deque<Pending, MAX_PENDING>,
+    pool: Vec<Box<CandidateBatch>>,
+    outbox: Outbox<E>,
+    cost: CostModel,
+    status: Status,
+    frame_seq: SequenceTracker,
+    frame_origin: u64,
+    batch_seq: SequenceTracker,
+    batch_origin: u64,
+}
+
+/// Result of handing a message to the planner.
+pub type Accepted = Result<(), ValidationError>;
+
+impl<E: ChunkExecutor> Planner<E> {
+    /// A planner over a running compute thread. `now_ns` stamps the start in the status.
+    pub fn new(
+        layout: PlanLayout,
+        settings: PlannerSettings,
+        compute: ComputeHandle,
+        executor: E,
+        now_ns: u64,
+    ) -> Self {
+        let mut status = *Status::boxed_zeroed();
+        status.header = MessageHeader::new(MessageKind::Status, 0, now_ns);
+        status.state = DaemonState::WaitingForContext as u32;
+        status.started_ns = now_ns;
+        let pool = (0..MAX_PENDING)
+            .map(|_| CandidateBatch::boxed_zeroed())
+            .collect();
+        Self {
+            ring: FrameRing::new(layout),
+            task: vec![0.0; layout.task_dim],
+            layout,
+            outbox: Outbox::new(executor, settings.stamp),
+            settings,
+            task_id: None,
+            robot: None,
+            compute,
+            in_flight: None,
+            pending: Deque::new(),
+            pool,
+            cost: CostModel::new(),
+            status,
+            frame_seq: SequenceTracker::default(),
+            frame_origin: 0,
+            batch_seq: SequenceTracker::default(),
+            batch_origin: 0,
+        }
+    }
+
+    /// Counters and state, as published in `Status`.
+    pub fn status(&self) -> &Status {
+        &self.status
+    }
+
+    /// Mutable status (the I/O thread adds transport-level counters).
+    pub fn status_mut(&mut self) -> &mut Status {
+        &mut self.status
+    }
+
+    /// True while a batch is pending or being computed.
+    pub fn busy(&self) -> bool {
+        self.in_flight.is_some() || !self.pending.is_empty()
+    }
+
+    /// The executor (setpoint generator state) — for tests and shutdown.
+    pub fn executor(&self) -> &E {
+        &self.outbox.executor
+    }
+
+    /// A frame from the camera encoder. `origin` identifies the publisher port: a new publisher
+    /// (restarted encoder) starts a new sequence.
+    pub fn on_frame(&mut self, frame: &LatentFrame, origin: u64) -> Accepted {
+        self.status.frames_received += 1;
+        let layout = self.layout;
+        let checked = frame
+            .validate()
+            .and_then(|_| {
+                frame.validate_layout(
+                    layout.views,
+                    layout.tokens_per_view,
+                    layout.features_per_token,
+                )
+            })
+            .and_then(|_| {
+                if origin != self.frame_origin {
+                    self.frame_origin = origin;
+                    self.frame_seq.reset();
+                }
+                self.frame_seq.accept(frame.header.seq)
+            });
+        match checked {
+            Ok(()) => {
+                self.ring.commit(frame);
+                self.refresh_state();
+                Ok(())
+            }
+            Err(e) => {
+                self.status.frames_rejected += 1;
+                Err(e)
+            }
+        }
+    }
+
+    /// The instruction embedding; its width must match the heads.
+    pub fn on_task(&mut self, task: &TaskEmbedding) -> Accepted {
+        task.validate()?;
+        if task.embedding_len as usize != self.layout.task_dim {
+            return Err(ValidationError::LayoutMismatch {
+                field: "embedding_len",
+                expected: self.layout.task_dim as u64,
+                found: task.embedding_len as u64,
+            });
+        }
+        self.task.copy_from_slice(task.embedding());
+        self.task_id = Some(task.instruction_id);
+        self.status.tasks_received += 1;
+        self.refresh_state();
+        Ok(())
+    }
+
+    /// The measured robot state (latest wins).
+    pub fn on_robot_state(&mut self, state: &RobotState) -> Accepted {
+        state.validate()?;
+        self.robot = Some(*state);
+        self.status.robot_states_received += 1;
+        Ok(())
+    }
+
+    fn refresh_state(&mut self) {
+        let ready = self.ring.committed() > 0 && self.task_id.is_some();
+        self.status.state = if ready {
+            DaemonState::Ready
+        } else {
+            DaemonState::WaitingForContext
+        } as u32;
+    }
+
+    /// Marks the daemon as stopping (reported in the next status).
+    pub fn shutting_down(&mut self) {
+        self.status.state = DaemonState::ShuttingDown as u32;
+    }
+
+    /// The raw state a candidate starts from: the measured robot state if we have one, else
+    /// the newest frame's state.
+    fn start_state(&self) -> Option<[f32; STATE_DIM]> {
+        if let Some(r) = &self.robot {
+            let mut s = [0.0f32; STATE_DIM];
+            for (k, q) in r.q.iter().enumerate() {
+                s[k] = *q as f32;
+            }
+            s[7] = r.gripper as f32;
+            return Some(s);
+        }
+        let committed = self.ring.committed();
+        (committed > 0).then(|| *self.ring.raw_state(committed - 1))
+    }
+
+    /// Executes candidate 0 without model output (every candidate-0 fallback).
+    fn fallback(
+        &mut self,
+        batch: &CandidateBatch,
+        received_ns: u64,
+        reason: DecisionReason,
+        now_ns: u64,
+        sink: &mut dyn DecisionSink,
+        observer: &mut dyn DecisionObserver,
+    ) {
+        let start = self.start_state();
+        let wm = self.outbox.publish_candidate(
+            batch,
+            received_ns,
+            0,
+            reason,
+            start,
+            Provenance::NONE,
+            now_ns,
+            sink,
+            observer,
+            &mut self.status,
+        );
+        self.ring.start_executing(&wm);
+    }
+
+    /// A batch from the policy. Every batch gets exactly one decision: invalid ones at once,
+    /// valid ones by `deadline − margin`.
+    pub fn on_batch(
+        &mut self,
+        batch: &CandidateBatch,
+        origin: u64,
+        now_ns: u64,
+        sink: &mut dyn DecisionSink,
+        observer: &mut dyn DecisionObserver,
+    ) -> Accepted {
+        self.status.batches_received += 1;
+        let mut slot = match self.pool.pop() {
+            Some(slot) => slot,
+            None => {
+                // Queue full: the oldest waiting batch cannot be served in time; answer it now.
+                let oldest = self
+                    .pending
+                    .pop_front()
+                    .expect("empty pool means a full queue");
+                self.fallback(
+                    &oldest.batch,
+                    oldest.received_ns,
+                    DecisionReason::FallbackDeadline,
+                    now_ns,
+                    sink,
+                    observer,
+                );
+                oldest.batch
+            }
+        };
+        *slot = *batch;
+        if origin != self.batch_origin {
+            self.batch_origin = origin;
+            self.batch_seq.reset();
+        }
+        let checked = slot
+            .validate()
+            .and_then(|_| slot.validate_deadline(now_ns))
+            .and_then(|_| self.batch_seq.accept(slot.header.seq));
+        if let Err(error) = checked {
+            self.status.batches_rejected += 1;
+            match error {
+                // The commands are fine, only time ran out: execute the policy's default.
+                ValidationError::DeadlineInPast { .. } => self.fallback(
+                    &slot,
+                    now_ns,
+                    DecisionReason::FallbackDeadline,
+                    now_ns,
+                    sink,
+                    observer,
+                ),
+                _ => {
+                    let start = self.start_state();
+                    self.outbox.publish_rejection(
+                        &slot,
+                        now_ns,
+                        error,
+                        start,
+                        now_ns,
+                        sink,
+                        observer,
+                        &mut self.status,
+                    );
+                    self.ring.start_executing(&Default::default());
+                }
+            }
+            self.pool.push(slot);
+            return Err(error);
+        }
+        if self
+            .pending
+            .push_back(Pending {
+                batch: slot,
+                received_ns: now_ns,
+            })
+            .is_err()
+        {
+            unreachable!("the pool bounds the pending queue");
+        }
+        self.pump(now_ns, sink, observer);
+        Ok(())
+    }
+
+    /// Advances everything time- or completion-driven. Call after every wake-up.
+    pub fn pump(
+        &mut self,
+        now_ns: u64,
+        sink: &mut dyn DecisionSink,
+        observer: &mut dyn DecisionObserver,
+    ) {
+        self.collect_result(now_ns, sink, observer);
+        self.enforce_deadline(now_ns, sink, observer);
+        self.expire_pending(now_ns, sink, observer);
+        self.dispatch(now_ns, sink, observer);
+    }
+
+    /// Nanoseconds until the planner must act again (`u64::MAX` when idle).
+    pub fn next_wake_ns(&self, now_ns: u64) -> u64 {
+        let mut at = u64::MAX;
+        if let Some(f) = &self.in_flight {
+            if !f.published {
+                at = at.min(f.fallback_at_ns);
+            }
+        }
+        for p in self.pending.iter() {
+            at = at.min(fallback_time_ns(
+                p.batch.deadline_ns,
+                self.settings.margin_ns,
+            ));
+        }
+        at.saturating_sub(now_ns)
+    }
+
+    fn collect_result(
+        &mut self,
+        now_ns: u64,
+        sink: &mut dyn DecisionSink,
+        observer: &mut dyn DecisionObserver,
+    ) {
+        let Some(flight) = self.in_flight else { return };
+        let (outcome, result) = match self.compute.poll() {
+            Poll::Done(outcome, result) => (outcome.clone(), result),
+            _ => return,
+        };
+        let job = self.compute.job().expect("the job is readable once done");
+        let start = Some(job.start_state);
+        let provenance = Provenance {
+            computed: Some((job, result)),
+            frame_seq: flight.frame_seq,
+            memory_frame_seqs: &flight.memory_seqs[..self.layout.memory_frames],
+            history_frame_seqs: &flight.history_seqs[..self.layout.history_frames],
+        };
+        let mut executed = None;
+        match outcome {
+            Ok(()) => {
+                let elapsed = result
+                    .compute_end_ns
+                    .saturating_sub(result.compute_start_ns);
+                self.cost.observe(result.candidates, elapsed);
+                self.status.last_compute_ns = elapsed;
+                let (chosen, reason) =
+                    choose(result, flight.degraded, self.settings.advantage_threshold);
+                if flight.published {
+                    self.status.late_results += 1;
+                    self.outbox.record_late(
+                        &job.batch,
+                        flight.received_ns,
+                        chosen,
+                        reason,
+                        provenance,
+                        observer,
+                    );
+                } else {
+                    executed = Some(self.outbox.publish_candidate(
+                        &job.batch,
+                        flight.received_ns,
+                        chosen,
+                        reason,
+                        start,
+                        provenance,
+                        now_ns,
+                        sink,
+                        observer,
+                        &mut self.status,
+                    ));
+                }
+            }
+            Err(error) if !flight.published => {
+                let reason = match error {
+                    BackendError::Cancelled => DecisionReason::FallbackDeadline,
+                    BackendError::Model(_) => DecisionReason::FallbackModelError,
+                };
+                let context = Provenance {
+                    computed: None,
+                    ..provenance
+                };
+                executed = Some(self.outbox.publish_candidate(
+                    &job.batch,
+                    flight.received_ns,
+                    0,
+                    reason,
+                    start,
+                    context,
+                    now_ns,
+                    sink,
+                    observer,
+                    &mut self.status,
+                ));
+            }
+            Err(_) => {}
+        }
+        if let Some(wm) = executed {
+            self.ring.start_executing(&wm);
+        }
+        self.compute.release();
+        self.in_flight = None;
+    }
+
+    fn enforce_deadline(
+        &mut self,
+        now_ns: u64,
+        sink: &mut dyn DecisionSink,
+        observer: &mut dyn DecisionObserver,
+    ) {
+        let Some(flight) = self.in_flight else { return };
+        if flight.published || now_ns < flight.fallback_at_ns {
+            return;
+        }
+        self.compute.cancel();
+        let start = self.start_state();
+        // The compute thread only reads the job's batch, so reading it here is fine.
+        let batch = self.compute.batch_in_flight();
+        let wm = self.outbox.publish_candidate(
+            batch,
+            flight.received_ns,
+            0,
+            DecisionReason::FallbackDeadline,
+            start,
+            Provenance {
+                frame_seq: flight.frame_seq,
+                ..Provenance::NONE
+            },
+            now_ns,
+            sink,
+            observer,
+            &mut self.status,
+        );
+        self.ring.start_executing(&wm);
+        if let Some(f) = &mut self.in_flight {
+            f.published = true;
+        }
+    }
+
+    fn expire_pending(
+        &mut self,
+        now_ns: u64,
+        sink: &mut dyn DecisionSink,
+        observer: &mut dyn DecisionObserver,
+    ) {
+        // One compute thread: batches leave the queue in order, so only the front can expire first.
+        while let Some(front) = self.pending.front() {
+            if now_ns < fallback_time_ns(front.batch.deadline_ns, self.settings.margin_ns) {
+                break;
+            }
+            let p = self.pending.pop_front().expect("front exists");
+            self.fallback(
+                &p.batch,
+                p.received_ns,
+                DecisionReason::FallbackDeadline,
+                now_ns,
+                sink,
+                observer,
+            );
+            self.pool.push(p.batch);
+        }
+    }
+
+    fn dispatch(
+        &mut self,
+        now_ns: u64,
+        sink: &mut dyn DecisionSink,
+        observer: &mut dyn DecisionObserver,
+    ) {
+        while self.in_flight.is_none() {
+            let Some(p) = self.pending.pop_front() else {
+                return;
+            };
+            match self.prepare_job(&p, now_ns) {
+                Ok(flight) => {
+                    self.compute.submit();
+                    self.in_flight = Some(flight);
+                }
+                Err(reason) => {
+                    self.fallback(&p.batch, p.received_ns, reason, now_ns, sink, observer)
+                }
+            }
+            self.pool.push(p.batch);
+        }
+    }
+
+    fn prepare_job(&mut self, p: &Pending, now_ns: u64) -> Result<InFlight, DecisionReason> {
+        let batch = &*p.batch;
+        let selection: ContextSelection = self
+            .ring
+            .select(batch.frame_seq, now_ns, self.settings.max_frame_age_ns)
+            .map_err(|_| DecisionReason::FallbackNoContext)?;
+        if self.task_id != Some(batch.instruction_id) {
+            return Err(DecisionReason::FallbackNoTask);
+        }
+        let fallback_at_ns = fallback_time_ns(batch.deadline_ns, self.settings.margin_ns);
+        let requested = (batch.n_candidates as usize).min(self.layout.max_candidates);
+        let candidates = if self.settings.allow_degrade {
+            self.cost
+                .fit(requested, fallback_at_ns.saturating_sub(now_ns))
+        } else {
+            requested
+        };
+        let l = self.layout;
+        let n = l.frame_latents();
+        let (mean, std) = (self.settings.state_mean, self.settings.state_std);
+        let normalise = |raw: &[f32; STATE_DIM], out: &mut [f32]| {
+            for k in 0..STATE_DIM {
+                out[k] = (raw[k] - mean[k]) / (std[k] + 1e-8);
+            }
+        };
+        let mut flight = InFlight {
+            frame_seq: batch.frame_seq,
+            fallback_at_ns,
+            received_ns: p.received_ns,
+            degraded: candidates < batch.n_candidates as usize,
+            published: false,
+            memory_seqs: [0; 16],
+            history_seqs: [0; 8],
+        };
+        let ring = &self.ring;
+        let job = self
+            .compute
+            .job_mut()
+            .expect("compute is idle when nothing is in flight");
+        *job.batch = *batch;
+        for j in 0..l.memory_frames {
+            let index = selection.memory[j];
+            flight.memory_seqs[j] = ring.seq(index);
+            job.memory_latents[j * n..(j + 1) * n].copy_from_slice(ring.latents(index));
+            normalise(
+                ring.raw_state(index),
+                &mut job.memory_states[j * STATE_DIM..(j + 1) * STATE_DIM],
+            );
+        }
+        for j in 0..l.history_frames {
+            let index = selection.history[j];
+            flight.history_seqs[j] = ring.seq(index);
+            job.history_latents[j * n..(j + 1) * n].copy_from_slice(ring.latents(index));
+            normalise(
+                ring.raw_state(index),
+                &mut job.history_states[j * STATE_DIM..(j + 1) * STATE_DIM],
+            );
+            job.history_actions[j * STATE_DIM..(j + 1) * STATE_DIM]
+                .copy_from_slice(ring.action_in(index));
+        }
+        job.task.copy_from_slice(&self.task);
+        // The candidates start from the frame the policy was conditioned on (what it saw).
+        job.start_state = *ring.raw_state(selection.history[l.history_frames - 1]);
+        job.seed = decision_seed(self.settings.stamp.base_seed, batch.header.seq);
+        job.candidates = candidates;
+        job.denoise_steps = self.settings.stamp.denoise_steps;
+        Ok(flight)
+    }
+}
+
+/// The model's choice, or candidate 0 when the advantage threshold is not beaten.
+fn choose(result: &PlanResult, degraded: bool, threshold: Option<f32>) -> (usize, DecisionReason) {
+    if let Some(threshold) = threshold {
+        if result.advantages[result.best] - result.advantages[0] <= threshold {
+            return (0, DecisionReason::FallbackLowAdvantage);
+        }
+    }
+    (
+        result.best,
+        if degraded {
+            DecisionReason::BestDegraded
+        } else {
+            DecisionReason::Best
+        },
+    )
+}

@@ -1,0 +1,173 @@
+//! Single-job handoff between the I/O thread and the compute thread.
+//!
+//! One preallocated job and one result live in a slot whose ownership moves with an atomic state:
+//! `Idle` (I/O thread owns both) → `Submitted` (compute owns) → `Done` (I/O owns) → `Idle`.
+//! No lock, no allocation; the compute thread sleeps in `park()` (futex), the I/O thread is woken
+//! through its event wait set by the `on_done` callback.
+
+use core::cell::UnsafeCell;
+use core::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::Arc;
+use std::thread::{JoinHandle, Thread};
+
+use super::backend::{BackendError, PlanBackend, PlanJob, PlanResult};
+
+const IDLE: u8 = 0;
+const SUBMITTED: u8 = 1;
+const DONE: u8 = 2;
+
+struct Slot {
+    state: AtomicU8,
+    cancel: AtomicBool,
+    shutdown: AtomicBool,
+    job: UnsafeCell<PlanJob>,
+    result: UnsafeCell<PlanResult>,
+    outcome: UnsafeCell<Result<(), BackendError>>,
+}
+
+// SAFETY: `job`, `result` and `outcome` are only accessed by the side that owns the slot according
+// to `state` (Acquire/Release transitions), so there is never concurrent access.
+unsafe impl Sync for Slot {}
+unsafe impl Send for Slot {}
+
+/// The I/O thread's end of the handoff.
+pub struct ComputeHandle {
+    slot: Arc<Slot>,
+    worker: Thread,
+    join: Option<JoinHandle<()>>,
+}
+
+/// What [`ComputeHandle::poll`] found.
+pub enum Poll<'a> {
+    /// No job in flight: the job buffer may be filled and submitted.
+    Idle,
+    /// The compute thread is working.
+    Busy,
+    /// Finished: the outcome and result, valid until [`ComputeHandle::release`].
+    Done(&'a Result<(), BackendError>, &'a PlanResult),
+}
+
+impl ComputeHandle {
+    /// Starts the compute thread owning `backend`. `on_done` runs on the compute thread after
+    /// each job (typically an event notification waking the I/O thread); `on_start` runs once
+    /// on the compute thread before the first job (CPU affinity, priority, its own IPC ports).
+    pub fn spawn<B: PlanBackend + 'static>(
+        mut backend: B,
+        job: PlanJob,
+        on_start: impl FnOnce() -> Box<dyn FnMut() + 'static> + Send + 'static,
+    ) -> std::io::Result<Self> {
+        let slot = Arc::new(Slot {
+            state: AtomicU8::new(IDLE),
+            cancel: AtomicBool::new(false),
+            shutdown: AtomicBool::new(false),
+            job: UnsafeCell::new(job),
+            result: UnsafeCell::new(PlanResult::default()),
+            outcome: UnsafeCell::new(Ok(())),
+        });
+        let worker_slot = slot.clone();
+        let join = std::thread::Builder::new()
+            .name("weaver-compute".into())
+            .spawn(move || {
+                let mut on_done = on_start();
+                loop {
+                    if worker_slot.shutdown.load(Ordering::Acquire) {
+                        return;
+                    }
+                    if worker_slot.state.load(Ordering::Acquire) != SUBMITTED {
+                        std::thread::park();
+                        continue;
+                    }
+                    // SAFETY: state == SUBMITTED, so the compute thread owns job/result/outcome.
+                    let (job, result, outcome) = unsafe {
+                        (
+                            &*worker_slot.job.get(),
+                            &mut *worker_slot.result.get(),
+                            &mut *worker_slot.outcome.get(),
+                        )
+                    };
+                    *outcome = backend.plan(job, &worker_slot.cancel, result);
+                    worker_slot.state.store(DONE, Ordering::Release);
+                    on_done();
+                }
+            })?;
+        let worker = join.thread().clone();
+        Ok(Self {
+            slot,
+            worker,
+            join: Some(join),
+        })
+    }
+
+    /// The job buffer, only while idle.
+    pub fn job_mut(&mut self) -> Option<&mut PlanJob> {
+        if self.slot.state.load(Ordering::Acquire) != IDLE {
+            return None;
+        }
+        // SAFETY: state == IDLE, so the I/O thread owns the job; `&mut self` prevents aliasing.
+        Some(unsafe { &mut *self.slot.job.get() })
+    }
+
+    /// Hands the filled job to the compute thread. Returns false if not idle.
+    pub fn submit(&mut self) -> bool {
+        if self.slot.state.load(Ordering::Acquire) != IDLE {
+            return false;
+        }
+        self.slot.cancel.store(false, Ordering::Relaxed);
+        self.slot.state.store(SUBMITTED, Ordering::Release);
+        self.worker.unpark();
+        true
+    }
+
+    /// Asks the running job to stop at the next block boundary.
+    pub fn cancel(&self) {
+        self.slot.cancel.store(true, Ordering::Release);
+    }
+
+    /// Current state; on `Done` the result stays valid until `release`.
+    pub fn poll(&self) -> Poll<'_> {
+        match self.slot.state.load(Ordering::Acquire) {
+            IDLE => Poll::Idle,
+            SUBMITTED => Poll::Busy,
+            // SAFETY: state == DONE, so the I/O thread owns result/outcome until `release`.
+            _ => unsafe { Poll::Done(&*self.slot.outcome.get(), &*self.slot.result.get()) },
+        }
+    }
+
+    /// Returns a finished slot to idle.
+    pub fn release(&mut self) {
+        let _ = self
+            .slot
+            .state
+            .compare_exchange(DONE, IDLE, Ordering::AcqRel, Ordering::Acquire);
+    }
+
+    /// The job last submitted (for logging after completion), only while not busy.
+    pub fn job(&self) -> Option<&PlanJob> {
+        if self.slot.state.load(Ordering::Acquire) == SUBMITTED {
+            return None;
+        }
+        // SAFETY: not SUBMITTED, so the compute thread does not touch the job.
+        Some(unsafe { &*self.slot.job.get() })
+    }
+}
+
+impl Drop for ComputeHandle {
+    fn drop(&mut self) {
+        self.slot.cancel.store(true, Ordering::Release);
+        self.slot.shutdown.store(true, Ordering::Release);
+        self.worker.unpark();
+        if let Some(join) = self.join.take() {
+            let _ = join.join();
+        }
+    }
+}
+
+impl ComputeHandle {
+    /// The batch of the job in flight. The compute thread only ever reads the job, so shared
+    /// reads from the I/O thread are sound while it runs.
+    pub fn batch_in_flight(&self) -> &shm_types::CandidateBatch {
+        // SAFETY: the job is written only by the I/O thread while Idle; during Submitted both
+        // threads only read it.
+        unsafe { &(*self.slot.job.get()).batch }
+    }
+}

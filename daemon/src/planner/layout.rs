@@ -1,0 +1,75 @@
+//! The shapes one planning decision works with, fixed at start from the model configuration.
+
+use shm_types::limits::{
+    MAX_CANDIDATES, MAX_LATENT_ELEMENTS_PER_VIEW, MAX_TASK_EMBEDDING, MAX_VIEWS,
+};
+
+/// Number of WM-rate actions the action adapter produces per candidate (15 control steps / 3).
+pub const ADAPTER_FRAMES: usize = 5;
+
+/// Shapes of the planner's inputs and outputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlanLayout {
+    /// Camera views per frame (`img_keys`), ≤ [`MAX_VIEWS`].
+    pub views: usize,
+    /// Patch tokens per view P.
+    pub tokens_per_view: usize,
+    /// Features per patch token F.
+    pub features_per_token: usize,
+    /// Memory frames M.
+    pub memory_frames: usize,
+    /// Frame stride of memory t_mem.
+    pub memory_stride: usize,
+    /// History frames n_h.
+    pub history_frames: usize,
+    /// Imagined frames h, ≤ [`ADAPTER_FRAMES`].
+    pub horizon_frames: usize,
+    /// Task embedding width.
+    pub task_dim: usize,
+    /// Candidates the workspace is sized for (B_max).
+    pub max_candidates: usize,
+}
+
+impl PlanLayout {
+    /// Latent floats of one frame: views × P × F.
+    pub fn frame_latents(&self) -> usize {
+        self.views * self.tokens_per_view * self.features_per_token
+    }
+
+    /// Frames scored per candidate: n_h + h.
+    pub fn scored_frames(&self) -> usize {
+        self.history_frames + self.horizon_frames
+    }
+
+    /// Checks the layout fits the wire capacities.
+    pub fn check(&self) -> Result<(), String> {
+        let checks = [
+            (self.views >= 1 && self.views <= MAX_VIEWS, "views"),
+            (
+                self.tokens_per_view * self.features_per_token <= MAX_LATENT_ELEMENTS_PER_VIEW,
+                "tokens_per_view * features_per_token",
+            ),
+            (
+                self.memory_frames >= 1 && self.memory_stride >= 1,
+                "memory frames/stride",
+            ),
+            (self.history_frames >= 1, "history_frames"),
+            (
+                self.horizon_frames >= 1 && self.horizon_frames <= ADAPTER_FRAMES,
+                "horizon_frames (1..=5: the adapter yields 5 frames)",
+            ),
+            (
+                self.task_dim >= 1 && self.task_dim <= MAX_TASK_EMBEDDING,
+                "task_dim",
+            ),
+            (
+                self.max_candidates >= 1 && self.max_candidates <= MAX_CANDIDATES,
+                "max_candidates",
+            ),
+        ];
+        match checks.iter().find(|(ok, _)| !ok) {
+            Some((_, what)) => Err(format!("layout: {what} out of range in {self:?}")),
+            None => Ok(()),
+        }
+    }
+}

@@ -1,0 +1,263 @@
+//! Building, publishing and recording decisions. Kept apart from the planner's context and
+//! compute state so a decision can be built while the compute slot's job and result are borrowed.
+
+use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::limits::{MAX_CANDIDATES, STATE_DIM};
+use shm_types::wire::WireMessage;
+use shm_types::{CandidateBatch, DecisionReason, PlanDecision, Status, ValidationError};
+
+use super::backend::{PlanJob, PlanResult};
+use super::executor::ChunkExecutor;
+use super::layout::ADAPTER_FRAMES;
+use super::scheduler::decision_seed;
+
+/// Publishes decisions (the I/O thread's iceoryx2 publisher, or a test double).
+pub trait DecisionSink {
+    /// Stamps `header.stamp_ns` and `published_ns` into `decision`, copies it into a loaned
+    /// sample and sends it. Returns the publication time [ns], or `None` if it was not sent.
+    fn publish(&mut self, decision: &mut PlanDecision) -> Option<u64>;
+}
+
+/// What the logger gets for every decision (and for every late result).
+pub struct DecisionInfo<'a> {
+    /// The decision as published (for a late result: as it would have been; never sent).
+    pub decision: &'a PlanDecision,
+    /// The batch answered (as received; for `FallbackInvalidInput` it failed validation).
+    pub batch: &'a CandidateBatch,
+    /// The compute job and result, when the model ran to completion.
+    pub computed: Option<(&'a PlanJob, &'a PlanResult)>,
+    /// Sequence numbers of the memory frames `[M]` and history frames `[n_h]` used.
+    pub memory_frame_seqs: &'a [u64],
+    pub history_frame_seqs: &'a [u64],
+    /// True for a result that arrived after its fallback had been published.
+    pub late: bool,
+    /// Why the batch was rejected, for `FallbackInvalidInput`.
+    pub rejection: Option<ValidationError>,
+}
+
+/// Receives every decision record (the MCAP logger's queue, or a test double). Must not block.
+pub trait DecisionObserver {
+    fn on_decision(&mut self, info: &DecisionInfo<'_>);
+}
+
+/// Context a decision was computed in, for the record.
+#[derive(Clone, Copy)]
+pub struct Provenance<'a> {
+    pub computed: Option<(&'a PlanJob, &'a PlanResult)>,
+    pub frame_seq: u64,
+    pub memory_frame_seqs: &'a [u64],
+    pub history_frame_seqs: &'a [u64],
+}
+
+impl Provenance<'_> {
+    /// No model result, no context.
+    pub const NONE: Provenance<'static> = Provenance {
+        computed: None,
+        frame_seq: 0,
+        memory_frame_seqs: &[],
+        history_frame_seqs: &[],
+    };
+}
+
+/// Fixed settings stamped into decisions.
+#[derive(Debug, Clone, Copy)]
+pub struct DecisionStamp {
+    pub model_id: [u8; 32],
+    pub base_seed: u64,
+    pub denoise_steps: usize,
+    pub horizon_frames: usize,
+    /// Delay from publication to trajectory activation [ns].
+    pub activation_delay_ns: u64,
+}
+
+/// Decision builder + publisher with one preallocated decision buffer.
+pub struct Outbox<E: ChunkExecutor> {
+    pub executor: E,
+    stamp: DecisionStamp,
+    decision: Box<PlanDecision>,
+    decision_seq: u64,
+    wm_scratch: [[f32; STATE_DIM]; ADAPTER_FRAMES],
+}
+
+impl<E: ChunkExecutor> Outbox<E> {
+    pub fn new(executor: E, stamp: DecisionStamp) -> Self {
+        Self {
+            executor,
+            stamp,
+            decision: PlanDecision::boxed_zeroed(),
+            decision_seq: 0,
+            wm_scratch: [[0.0; STATE_DIM]; ADAPTER_FRAMES],
+        }
+    }
+
+    fn begin(
+        &mut self,
+        batch: &CandidateBatch,
+        received_ns: u64,
+        reason: DecisionReason,
+        chosen: usize,
+    ) {
+        let d = &mut *self.decision;
+        // The executor overwrites the samples it uses; n_samples bounds what is valid.
+        d.trajectory.n_samples = 0;
+        self.decision_seq += 1;
+        d.header = MessageHeader::new(MessageKind::PlanDecision, self.decision_seq, 0);
+        d.batch_seq = batch.header.seq;
+        d.frame_seq = 0;
+        d.deadline_ns = batch.deadline_ns;
+        d.received_ns = received_ns;
+        d.compute_start_ns = 0;
+        d.compute_end_ns = 0;
+        d.published_ns = 0;
+        d.noise_seed = decision_seed(self.stamp.base_seed, batch.header.seq);
+        d.chosen_index = chosen as u32;
+        d.reason = reason as u32;
+        d.n_candidates = (batch.n_candidates as usize).clamp(1, MAX_CANDIDATES) as u32;
+        d.evaluated_candidates = 0;
+        d.denoise_steps = self.stamp.denoise_steps as u32;
+        d.horizon_frames = self.stamp.horizon_frames as u32;
+        d.model_id = self.stamp.model_id;
+        d.advantages = [0.0; MAX_CANDIDATES];
+    }
+
+    /// Publishes the execution of `chosen` (model choice or candidate-0 fallback). Returns the WM
+    /// actions of what is executed (for the context's action history).
+    #[allow(clippy::too_many_arguments)]
+    pub fn publish_candidate(
+        &mut self,
+        batch: &CandidateBatch,
+        received_ns: u64,
+        chosen: usize,
+        reason: DecisionReason,
+        start_state: Option<[f32; STATE_DIM]>,
+        provenance: Provenance<'_>,
+        now_ns: u64,
+        sink: &mut dyn DecisionSink,
+        observer: &mut dyn DecisionObserver,
+        status: &mut Status,
+    ) -> [[f32; STATE_DIM]; ADAPTER_FRAMES] {
+        self.begin(batch, received_ns, reason, chosen);
+        let mut wm = [[0.0f32; STATE_DIM]; ADAPTER_FRAMES];
+        if let Some((job, result)) = provenance.computed {
+            let d = &mut *self.decision;
+            d.compute_start_ns = result.compute_start_ns;
+            d.compute_end_ns = result.compute_end_ns;
+            d.evaluated_candidates = result.candidates as u32;
+            d.advantages[..result.candidates]
+                .copy_from_slice(&result.advantages[..result.candidates]);
+            d.denoise_steps = job.denoise_steps as u32;
+            wm = result.wm_actions[chosen];
+        } else if let Some(s) = start_state {
+            if self
+                .executor
+                .wm_actions(batch, chosen, &s, &mut self.wm_scratch)
+                .is_ok()
+            {
+                wm = self.wm_scratch;
+            }
+        }
+        self.decision.frame_seq = provenance.frame_seq;
+        let activation_ns = now_ns + self.stamp.activation_delay_ns;
+        match start_state {
+            Some(s) => {
+                let d = &mut *self.decision;
+                if self
+                    .executor
+                    .trajectory(batch, chosen, &s, activation_ns, &mut d.trajectory)
+                    .is_err()
+                {
+                    self.executor.hold(&s, activation_ns, &mut d.trajectory);
+                }
+            }
+            // Nothing known about the robot yet: carry no setpoints, the plugin keeps holding.
+            None => self.decision.trajectory.n_samples = 0,
+        }
+        self.send(batch, provenance, None, sink, observer, status);
+        wm
+    }
+
+    /// Publishes a hold for a batch that failed validation.
+    #[allow(clippy::too_many_arguments)]
+    pub fn publish_rejection(
+        &mut self,
+        batch: &CandidateBatch,
+        received_ns: u64,
+        error: ValidationError,
+        start_state: Option<[f32; STATE_DIM]>,
+        now_ns: u64,
+        sink: &mut dyn DecisionSink,
+        observer: &mut dyn DecisionObserver,
+        status: &mut Status,
+    ) {
+        self.begin(batch, received_ns, DecisionReason::FallbackInvalidInput, 0);
+        let activation_ns = now_ns + self.stamp.activation_delay_ns;
+        match start_state {
+            Some(s) => self
+                .executor
+                .hold(&s, activation_ns, &mut self.decision.trajectory),
+            None => self.decision.trajectory.n_samples = 0,
+        }
+        self.send(batch, Provenance::NONE, Some(error), sink, observer, status);
+    }
+
+    /// Records a result that came too late: never sent, logged as late.
+    pub fn record_late(
+        &mut self,
+        batch: &CandidateBatch,
+        received_ns: u64,
+        chosen: usize,
+        reason: DecisionReason,
+        provenance: Provenance<'_>,
+        observer: &mut dyn DecisionObserver,
+    ) {
+        self.begin(batch, received_ns, reason, chosen);
+        self.decision_seq -= 1; // not published: does not consume a sequence number
+        if let Some((_, result)) = provenance.computed {
+            let d = &mut *self.decision;
+            d.compute_start_ns = result.compute_start_ns;
+            d.compute_end_ns = result.compute_end_ns;
+            d.evaluated_candidates = result.candidates as u32;
+            d.advantages[..result.candidates]
+                .copy_from_slice(&result.advantages[..result.candidates]);
+        }
+        self.decision.frame_seq = provenance.frame_seq;
+        observer.on_decision(&DecisionInfo {
+            decision: &self.decision,
+            batch,
+            computed: provenance.computed,
+            memory_frame_seqs: provenance.memory_frame_seqs,
+            history_frame_seqs: provenance.history_frame_seqs,
+            late: true,
+            rejection: None,
+        });
+    }
+
+    fn send(
+        &mut self,
+        batch: &CandidateBatch,
+        provenance: Provenance<'_>,
+        rejection: Option<ValidationError>,
+        sink: &mut dyn DecisionSink,
+        observer: &mut dyn DecisionObserver,
+        status: &mut Status,
+    ) {
+        let reason = self.decision.reason as usize;
+        if let Some(published_ns) = sink.publish(&mut self.decision) {
+            status.decisions_published += 1;
+            status.decisions_by_reason[reason] += 1;
+            status.last_latency_ns = published_ns.saturating_sub(self.decision.received_ns);
+            if published_ns > self.decision.deadline_ns {
+                status.decisions_late += 1;
+            }
+        }
+        observer.on_decision(&DecisionInfo {
+            decision: &self.decision,
+            batch,
+            computed: provenance.computed,
+            memory_frame_seqs: provenance.memory_frame_seqs,
+            history_frame_seqs: provenance.history_frame_seqs,
+            late: false,
+            rejection,
+        });
+    }
+}

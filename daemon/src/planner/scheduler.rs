@@ -1,0 +1,123 @@
+//! Deadline bookkeeping: when each batch must be answered, and how many candidates fit.
+
+/// Measured compute cost, used to degrade (fewer candidates) before a deadline would be missed.
+#[derive(Debug, Clone, Copy)]
+pub struct CostModel {
+    /// Fixed cost per decision (prefix, heads) [ns], estimated.
+    fixed_ns: f64,
+    /// Cost per candidate [ns], estimated.
+    per_candidate_ns: f64,
+    observations: u32,
+}
+
+impl Default for CostModel {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl CostModel {
+    /// No observations yet: everything is assumed to fit (the first decision measures).
+    pub fn new() -> Self {
+        Self {
+            fixed_ns: 0.0,
+            per_candidate_ns: 0.0,
+            observations: 0,
+        }
+    }
+
+    /// Records one finished decision of `candidates` candidates that took `elapsed_ns`.
+    ///
+    /// The estimate is split 1/4 fixed, 3/4 per candidate and follows rises at once but falls
+    /// slowly, so a single fast run does not talk the planner into a miss.
+    pub fn observe(&mut self, candidates: usize, elapsed_ns: u64) {
+        let candidates = candidates.max(1) as f64;
+        let elapsed = elapsed_ns as f64;
+        let fixed = 0.25 * elapsed;
+        let per = 0.75 * elapsed / candidates;
+        if self.observations == 0 {
+            self.fixed_ns = fixed;
+            self.per_candidate_ns = per;
+        } else {
+            let follow = |old: f64, new: f64| {
+                if new > old {
+                    new
+                } else {
+                    0.8 * old + 0.2 * new
+                }
+            };
+            self.fixed_ns = follow(self.fixed_ns, fixed);
+            self.per_candidate_ns = follow(self.per_candidate_ns, per);
+        }
+        self.observations = self.observations.saturating_add(1);
+    }
+
+    /// Predicted cost of `candidates` [ns] (0 before any observation).
+    pub fn predict_ns(&self, candidates: usize) -> f64 {
+        self.fixed_ns + self.per_candidate_ns * candidates as f64
+    }
+
+    /// The most candidates (≤ `requested`, ≥ 1) predicted to finish within `available_ns`.
+    pub fn fit(&self, requested: usize, available_ns: u64) -> usize {
+        if self.observations == 0 || self.predict_ns(requested) <= available_ns as f64 {
+            return requested;
+        }
+        let room = available_ns as f64 - self.fixed_ns;
+        if room <= 0.0 || self.per_candidate_ns <= 0.0 {
+            return 1;
+        }
+        ((room / self.per_candidate_ns).floor() as usize).clamp(1, requested)
+    }
+}
+
+/// When the I/O thread must publish, whatever the compute state: `deadline − margin`.
+pub fn fallback_time_ns(deadline_ns: u64, margin_ns: u64) -> u64 {
+    deadline_ns.saturating_sub(margin_ns)
+}
+
+/// Per-decision noise seed from the configured base seed and the batch sequence number
+/// (SplitMix64 finaliser: consecutive batches get unrelated seeds).
+pub fn decision_seed(base_seed: u64, batch_seq: u64) -> u64 {
+    let mut z = base_seed ^ batch_seq.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn everything_fits_before_the_first_measurement() {
+        assert_eq!(CostModel::new().fit(8, 1), 8);
+    }
+
+    #[test]
+    fn degrades_to_what_the_measured_cost_allows() {
+        let mut cost = CostModel::new();
+        cost.observe(8, 80_000_000); // 80 ms for 8: fixed 20 ms, 7.5 ms per candidate
+        assert_eq!(cost.fit(8, 100_000_000), 8);
+        assert_eq!(cost.fit(8, 50_000_000), 4); // (50 − 20) / 7.5 = 4
+        assert_eq!(cost.fit(8, 1_000_000), 1);
+    }
+
+    #[test]
+    fn cost_rises_at_once_and_falls_slowly() {
+        let mut cost = CostModel::new();
+        cost.observe(4, 40_000_000);
+        cost.observe(4, 80_000_000);
+        assert_eq!(cost.predict_ns(4), 80_000_000.0);
+        cost.observe(4, 40_000_000);
+        assert!(cost.predict_ns(4) > 70_000_000.0);
+    }
+
+    #[test]
+    fn seeds_differ_per_batch_and_repeat_per_input() {
+        assert_eq!(decision_seed(1, 2), decision_seed(1, 2));
+        assert_ne!(decision_seed(1, 2), decision_seed(1, 3));
+        assert_ne!(decision_seed(1, 2), decision_seed(2, 2));
+        assert_eq!(fallback_time_ns(100, 30), 70);
+        assert_eq!(fallback_time_ns(10, 30), 0);
+    }
+}
