@@ -207,27 +207,13 @@ impl Plugin {
             self.activate_if_due(now_ns);
         }
         let status = if self.rt.active_valid {
-            // SAFETY: `active` is owned by the reader, and this is the reader (setpoint is &mut).
-            let slot = unsafe { self.shared.exchange.reader_slot(self.rt.reader.active) };
-            let t = &slot.trajectory;
-            let n = t.n_samples as usize;
-            let elapsed = now_ns.saturating_sub(t.activation_ns);
-            let k = (elapsed / t.period_ns) as usize;
-            if k + 1 < n {
-                let frac = (elapsed % t.period_ns) as f64 / t.period_ns as f64;
-                let (a, b) = (t.position(k), t.position(k + 1));
-                for c in 0..SETPOINT_CHANNELS {
-                    self.rt.last_out[c] = a[c] + (b[c] - a[c]) * frac;
-                }
-                let (va, vb) = (t.velocity(k), t.velocity(k + 1));
-                for j in 0..ARM_JOINTS {
-                    self.rt.last_vel[j] = va[j] + (vb[j] - va[j]) * frac;
-                }
+            let (p, v, running) = self.active_state_at(now_ns);
+            self.rt.last_out = p;
+            self.rt.last_vel = v;
+            if running {
                 PluginStatus::Tracking
             } else {
-                self.rt.last_out.copy_from_slice(t.position(n - 1));
-                self.rt.last_vel = [0.0; ARM_JOINTS];
-                self.rt.hold = self.rt.last_out;
+                self.rt.hold = p;
                 self.rt.hold_valid = true;
                 self.rt.hold_commanded = true;
                 self.holding_status(now_ns)
@@ -248,6 +234,35 @@ impl Plugin {
             q_rad,
             gripper: self.rt.last_out[ARM_JOINTS],
             status,
+        }
+    }
+
+    /// The active trajectory at `t_ns`: positions `[8]` and joint velocities `[7]`, linearly
+    /// interpolated between samples; the last sample (at rest) after the end. `running` is false
+    /// once the last sample is reached.
+    fn active_state_at(&self, t_ns: u64) -> ([f64; SETPOINT_CHANNELS], [f64; ARM_JOINTS], bool) {
+        // SAFETY: `active` is owned by the reader, and only the reader (&self of the RT side) calls.
+        let slot = unsafe { self.shared.exchange.reader_slot(self.rt.reader.active) };
+        let t = &slot.trajectory;
+        let n = t.n_samples as usize;
+        let elapsed = t_ns.saturating_sub(t.activation_ns);
+        let k = (elapsed / t.period_ns).min(n as u64) as usize;
+        let mut p = [0.0; SETPOINT_CHANNELS];
+        let mut v = [0.0; ARM_JOINTS];
+        if k + 1 < n {
+            let frac = (elapsed % t.period_ns) as f64 / t.period_ns as f64;
+            let (a, b) = (t.position(k), t.position(k + 1));
+            for c in 0..SETPOINT_CHANNELS {
+                p[c] = a[c] + (b[c] - a[c]) * frac;
+            }
+            let (va, vb) = (t.velocity(k), t.velocity(k + 1));
+            for j in 0..ARM_JOINTS {
+                v[j] = va[j] + (vb[j] - va[j]) * frac;
+            }
+            (p, v, true)
+        } else {
+            p.copy_from_slice(t.position(n - 1));
+            (p, v, false)
         }
     }
 
@@ -281,37 +296,29 @@ impl Plugin {
         self.shared.bump(counter::ACTIVATED);
     }
 
-    /// Sample 0 of `t` must match the state commanded now (exactly, up to round-off, while a
-    /// trajectory is running; within the rest tolerance when starting from a latched position).
+    /// Sample 0 of `t` must match what is commanded at its activation: the active trajectory's
+    /// state then (exactly, up to round-off), or the held position at rest (within the rest
+    /// tolerance when that position was latched from a measurement, not commanded).
     fn continues(&self, t: &shm_types::SetpointTrajectory) -> bool {
-        let p0 = t.position(0);
-        let v0 = t.velocity(0);
-        let moving = self.rt.active_valid && self.rt.last_vel.iter().any(|v| *v != 0.0);
-        let (pos_tol, vel_ref, vel_tol) = if !self.rt.active_valid && !self.rt.hold_commanded {
-            if !self.rt.hold_valid {
-                // Nothing commanded and nothing measured: there is no reference to check against.
-                return false;
-            }
-            (
-                self.config.max_rest_start_jump_rad,
-                [0.0; ARM_JOINTS],
-                self.config.max_switch_velocity_jump_rad_s,
-            )
-        } else if moving {
-            (
-                self.config.max_switch_jump_rad,
-                self.rt.last_vel,
-                self.config.max_switch_velocity_jump_rad_s,
-            )
+        let (p0, v0) = (t.position(0), t.velocity(0));
+        let cfg = &self.config;
+        let (p_ref, v_ref, pos_tol) = if self.rt.active_valid {
+            let (p, v, _) = self.active_state_at(t.activation_ns);
+            (p, v, cfg.max_switch_jump_rad)
+        } else if self.rt.hold_valid {
+            let tol = if self.rt.hold_commanded {
+                cfg.max_switch_jump_rad
+            } else {
+                cfg.max_rest_start_jump_rad
+            };
+            (self.rt.hold, [0.0; ARM_JOINTS], tol)
         } else {
-            (
-                self.config.max_switch_jump_rad,
-                [0.0; ARM_JOINTS],
-                self.config.max_switch_velocity_jump_rad_s,
-            )
+            // Nothing commanded and nothing measured: no reference to check a start against.
+            return false;
         };
         (0..ARM_JOINTS).all(|j| {
-            (p0[j] - self.rt.last_out[j]).abs() <= pos_tol && (v0[j] - vel_ref[j]).abs() <= vel_tol
+            (p0[j] - p_ref[j]).abs() <= pos_tol
+                && (v0[j] - v_ref[j]).abs() <= cfg.max_switch_velocity_jump_rad_s
         })
     }
 

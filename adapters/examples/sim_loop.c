@@ -1,0 +1,101 @@
+/* Simulated 1 kHz control loop against the weaver plugin.
+ *
+ * usage: sim_loop <domain> <duration_ms> [start_q0 ... start_q6]
+ *
+ * The "robot" is ideal: the measured position is the last command. Every cycle it reports the state,
+ * asks for the setpoint and checks the command stays inside the Franka Panda position and velocity
+ * limits. Prints one summary line per status change and a final line
+ * `summary cycles=N tracking=N holding_end=N holding_stale=N no_trajectory=N max_step=X final_q=...`.
+ * Exit code 0 on success, 2 on a limit violation, 1 on a setup error.
+ */
+#define _POSIX_C_SOURCE 200112L
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+
+#include "weaver_plugin.h"
+
+static const double Q_MIN[7] = {-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973};
+static const double Q_MAX[7] = {2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973};
+static const double DQ_MAX[7] = {2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61};
+
+static void sleep_until(uint64_t t_ns) {
+    struct timespec ts = {(time_t)(t_ns / 1000000000ull), (long)(t_ns % 1000000000ull)};
+    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL) != 0) {
+    }
+}
+
+int main(int argc, char **argv) {
+    if (argc < 3) {
+        fprintf(stderr, "usage: %s <domain> <duration_ms> [q0..q6]\n", argv[0]);
+        return 1;
+    }
+    const char *domain = argv[1];
+    long duration_ms = strtol(argv[2], NULL, 10);
+    double q[7] = {0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8};
+    for (int j = 0; j < 7 && 3 + j < argc; ++j) {
+        q[j] = strtod(argv[3 + j], NULL);
+    }
+    double dq[7] = {0};
+    double gripper = 0.0;
+
+    WeaverPlugin *plugin = weaver_plugin_open(domain);
+    if (!plugin) {
+        fprintf(stderr, "weaver_plugin_open(%s) failed\n", domain);
+        return 1;
+    }
+    long counts[4] = {0, 0, 0, 0};
+    uint32_t last_status = 99;
+    double max_step = 0.0;
+    int violation = 0;
+    const uint64_t period = 1000000ull;
+    uint64_t next = weaver_plugin_now_ns();
+    for (long cycle = 0; cycle < duration_ms; ++cycle) {
+        next += period;
+        sleep_until(next);
+        uint64_t now = weaver_plugin_now_ns();
+        weaver_plugin_report_state(plugin, q, dq, gripper, now);
+        double cmd[7];
+        double g = 0.0;
+        uint32_t status = weaver_plugin_setpoint(plugin, now, cmd, &g);
+        if (status < 4) {
+            counts[status] += 1;
+        }
+        if (status != last_status) {
+            printf("cycle %ld status %u q3=%.6f\n", cycle, status, cmd[3]);
+            last_status = status;
+        }
+        for (int j = 0; j < 7; ++j) {
+            double step = fabs(cmd[j] - q[j]);
+            if (step > max_step) {
+                max_step = step;
+            }
+            /* One cycle may be late by up to a few ms on a loaded machine: allow 5 periods. */
+            if (cmd[j] <= Q_MIN[j] || cmd[j] >= Q_MAX[j] || step > DQ_MAX[j] * 5e-3) {
+                fprintf(stderr, "cycle %ld joint %d command %.9f (step %.9f) violates limits\n",
+                        cycle, j, cmd[j], step);
+                violation = 1;
+            }
+            dq[j] = (cmd[j] - q[j]) / 1e-3;
+            q[j] = cmd[j];
+        }
+        gripper = g;
+    }
+    WeaverPluginStats stats;
+    weaver_plugin_stats(plugin, &stats);
+    printf("stats received=%llu rejected=%llu activated=%llu refused=%llu published=%llu\n",
+           (unsigned long long)stats.decisions_received, (unsigned long long)stats.decisions_rejected,
+           (unsigned long long)stats.trajectories_activated,
+           (unsigned long long)stats.switches_refused, (unsigned long long)stats.states_published);
+    printf("summary cycles=%ld tracking=%ld holding_end=%ld holding_stale=%ld no_trajectory=%ld "
+           "max_step=%.9f final_q=",
+           duration_ms, counts[1], counts[2], counts[3], counts[0], max_step);
+    for (int j = 0; j < 7; ++j) {
+        printf("%s%.9f", j ? "," : "", q[j]);
+    }
+    printf(" gripper=%.6f\n", gripper);
+    fflush(stdout);
+    weaver_plugin_close(plugin);
+    return violation ? 2 : 0;
+}

@@ -1,0 +1,205 @@
+//! Builds `examples/sim_loop.c` against the plugin's cdylib, runs it as a separate process (a
+//! simulated 1 kHz loop) and feeds it decisions over iceoryx2 from this test process, in a domain
+//! of its own.
+
+mod common;
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use adapters::adapter::ChunkView;
+use adapters::command::{CommandModel, JointTargets};
+use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
+use iceoryx2::prelude::*;
+use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::services::{monotonic_ns, Stream, EVENT_SAMPLE_READY};
+use shm_types::{PlanDecision, RobotState, WeaverIpc};
+
+/// `target/<profile>` of this build: the test binary lives in `target/<profile>/deps`.
+fn target_profile_dir() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    exe.parent().unwrap().parent().unwrap().to_path_buf()
+}
+
+fn build_example() -> PathBuf {
+    let crate_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let lib_dir = target_profile_dir();
+    assert!(
+        lib_dir.join("libadapters.so").exists(),
+        "cdylib not built in {}",
+        lib_dir.display()
+    );
+    let out = std::env::temp_dir().join(format!("weaver_sim_loop_{}", std::process::id()));
+    let status = Command::new("cc")
+        .args(["-std=c11", "-Wall", "-Wextra", "-Werror", "-O1"])
+        .arg(crate_dir.join("examples/sim_loop.c"))
+        .arg("-I")
+        .arg(crate_dir.join("include"))
+        .arg("-L")
+        .arg(&lib_dir)
+        .arg(format!("-Wl,-rpath,{}", lib_dir.display()))
+        .args(["-ladapters", "-lm", "-o"])
+        .arg(&out)
+        .status()
+        .expect("cc runs");
+    assert!(status.success(), "compiling sim_loop.c failed");
+    out
+}
+
+fn decision(seq: u64, traj: &shm_types::SetpointTrajectory) -> Box<PlanDecision> {
+    // SAFETY: all-zero is a valid PlanDecision (numbers only); every checked field is set below.
+    let mut d: Box<PlanDecision> = unsafe { Box::new_zeroed().assume_init() };
+    d.header = MessageHeader::new(MessageKind::PlanDecision, seq, monotonic_ns());
+    d.n_candidates = 1;
+    d.evaluated_candidates = 1;
+    d.trajectory = *traj;
+    d.validate().expect("test decision is valid");
+    d
+}
+
+#[test]
+fn c_example_follows_published_trajectories_then_holds() {
+    let exe = build_example();
+    let ipc = WeaverIpc::unique_for_test("cexample");
+    let node = ipc.node::<ipc::Service>("test-daemon").unwrap();
+    let decisions = ipc
+        .data_service::<_, PlanDecision>(&node, Stream::Decisions)
+        .unwrap();
+    let decision_events = ipc.event_service(&node, Stream::Decisions).unwrap();
+    let states = ipc
+        .data_service::<_, RobotState>(&node, Stream::RobotState)
+        .unwrap();
+    let publisher = decisions.publisher_builder().create().unwrap();
+    let notifier = decision_events.notifier_builder().create().unwrap();
+    let subscriber = states.subscriber_builder().create().unwrap();
+
+    let q_start = [0.1, -0.3, 0.2, -2.0, 0.1, 1.8, 0.8];
+    let run_ms = 4000;
+    let child = Command::new(&exe)
+        .arg(&ipc.domain)
+        .arg(run_ms.to_string())
+        .args(q_start.iter().map(|v| format!("{v:.17}")))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+
+    // The plugin reports the simulated robot's state; wait for the first one.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let measured = loop {
+        if let Ok(Some(s)) = subscriber.receive() {
+            break *s.payload();
+        }
+        assert!(Instant::now() < deadline, "no RobotState from the plugin");
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    measured.validate().unwrap();
+    assert_eq!(measured.q, q_start);
+    assert_eq!(
+        measured.plugin_status, 0,
+        "NoTrajectory before the first decision"
+    );
+
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let lim = *gen.planned_limits();
+    let model = CommandModel::default();
+    let mut targets = JointTargets::default();
+    let mut traj: Box<shm_types::SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    let chunk: Vec<f32> = (0..9)
+        .flat_map(|_| [0.5f32, 0.3, -0.4, 0.6, 0.0, -0.5, 0.7, 1.0])
+        .collect();
+    let view = ChunkView::new(&chunk, 1, 9, 9).unwrap();
+
+    // Decision 1 from rest at the measured position, activating shortly after publication.
+    let start = CommandedState::at_rest(measured.q, measured.gripper);
+    model.from_chunk(&view, 0, &start.q_rad, &lim, &mut targets);
+    let act1 = monotonic_ns() + 30_000_000;
+    gen.generate(&start, &targets, act1, &mut traj).unwrap();
+    publisher.send_copy(*decision(1, &traj)).unwrap();
+    notifier
+        .notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY))
+        .unwrap();
+
+    // Decision 2 switches mid-motion, 300 ms into the first, from its commanded state.
+    let act2 = gen.aligned_activation(act1 + 300_000_000);
+    let s2 = gen.commanded_state_at(act2).unwrap();
+    assert!(
+        s2.dq_rad_s.iter().any(|v| v.abs() > 0.05),
+        "switch happens while moving"
+    );
+    let back: Vec<f32> = (0..9)
+        .flat_map(|_| [-0.5f32, -0.2, 0.4, -0.3, 0.2, 0.5, -0.7, 0.0])
+        .collect();
+    model.from_chunk(
+        &ChunkView::new(&back, 1, 9, 9).unwrap(),
+        0,
+        &s2.q_rad,
+        &lim,
+        &mut targets,
+    );
+    gen.generate(&s2, &targets, act2, &mut traj).unwrap();
+    let final_q: Vec<f64> = traj.position(traj.n_samples as usize - 1)[..7].to_vec();
+    let final_gripper = traj.position(traj.n_samples as usize - 1)[7];
+    std::thread::sleep(Duration::from_millis(100));
+    publisher.send_copy(*decision(2, &traj)).unwrap();
+    notifier
+        .notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY))
+        .unwrap();
+
+    // An invalid decision (sample beyond the joint-4 limit) must be rejected, not executed.
+    let mut bad = decision(3, &traj);
+    bad.trajectory.positions[5 * 8 + 3] = 0.5;
+    bad.trajectory.activation_ns = monotonic_ns() + 2_000_000_000;
+    publisher.send_copy(*bad).unwrap();
+    notifier
+        .notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY))
+        .unwrap();
+
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "sim_loop failed: {:?}\n{stdout}\n{stderr}",
+        out.status
+    );
+    let summary = stdout
+        .lines()
+        .find(|l| l.starts_with("summary"))
+        .expect("summary line");
+    let field = |name: &str| -> String {
+        summary
+            .split_whitespace()
+            .find_map(|kv| kv.strip_prefix(&format!("{name}=")))
+            .unwrap_or_else(|| panic!("{name} in {summary}"))
+            .to_string()
+    };
+    let count = |name: &str| field(name).parse::<u64>().unwrap();
+    assert!(count("tracking") > 500, "{stdout}");
+    assert!(count("holding_end") > 0, "{stdout}");
+    assert!(
+        count("holding_stale") > 0,
+        "daemon silence must be reported: {stdout}"
+    );
+    assert!(count("no_trajectory") > 0, "{stdout}");
+    let q_end: Vec<f64> = field("final_q")
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    for j in 0..7 {
+        assert!(
+            (q_end[j] - final_q[j]).abs() < 1e-8,
+            "joint {j}: {} vs {}",
+            q_end[j],
+            final_q[j]
+        );
+    }
+    assert!((field("gripper").parse::<f64>().unwrap() - final_gripper).abs() < 1e-6);
+    let stats = stdout.lines().find(|l| l.starts_with("stats")).unwrap();
+    assert!(stats.contains("received=3"), "{stats}");
+    assert!(stats.contains("rejected=1"), "{stats}");
+    assert!(stats.contains("activated=2"), "{stats}");
+    assert!(stats.contains("refused=0"), "{stats}");
+    std::fs::remove_file(&exe).ok();
+}
