@@ -6,7 +6,9 @@ use std::path::PathBuf;
 use daemon::model::golden::run_golden;
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/fixtures")
+        .join(name)
 }
 
 fn check(name: &str) {
@@ -14,12 +16,25 @@ fn check(name: &str) {
     for c in &report.comparisons {
         println!("{name} {:32} {:.3e} (tol {:.0e})", c.name, c.max_abs, c.tol);
     }
-    println!("{name} best {} expected {}; cached vs uncached {:.3e}", report.best, report.expected_best, report.cached_vs_uncached);
+    println!(
+        "{name} best {} expected {}; cached vs uncached {:.3e}",
+        report.best, report.expected_best, report.cached_vs_uncached
+    );
     for c in &report.comparisons {
-        assert!(c.ok(), "{name}: {} max abs error {} > {}", c.name, c.max_abs, c.tol);
+        assert!(
+            c.ok(),
+            "{name}: {} max abs error {} > {}",
+            c.name,
+            c.max_abs,
+            c.tol
+        );
     }
     assert_eq!(report.best, report.expected_best, "{name}: best candidate");
-    assert!(report.cached_vs_uncached <= 1e-5, "{name}: cached vs uncached {}", report.cached_vs_uncached);
+    assert!(
+        report.cached_vs_uncached <= 1e-5,
+        "{name}: cached vs uncached {}",
+        report.cached_vs_uncached
+    );
 }
 
 #[test]

@@ -33,7 +33,14 @@ impl AttnDims {
 
 /// Spatial attention for `n_frames` consecutive frames: att [frames·N][D] from qkv [frames·N][3D].
 /// `scores` holds one N×N block per worker; frames are split across `workers` groups.
-pub fn spatial(att: &mut [f32], qkv: &[f32], scores: &mut [f32], n_frames: usize, dims: AttnDims, workers: usize) {
+pub fn spatial(
+    att: &mut [f32],
+    qkv: &[f32],
+    scores: &mut [f32],
+    n_frames: usize,
+    dims: AttnDims,
+    workers: usize,
+) {
     let (n, d) = (dims.tokens, dims.width);
     let block = n * n;
     let groups = workers.min(n_frames).min(scores.len() / block).max(1);
@@ -66,7 +73,13 @@ fn frame_attention(att_f: &mut [f32], qkv_f: &[f32], sc: &mut [f32], dims: AttnD
     for hd in 0..dims.heads {
         let q = rows(&qkv_f[hd * dh..], n, dh, 3 * d);
         let k = rows(&qkv_f[d + hd * dh..], n, dh, 3 * d);
-        matmul(rows_mut(sc, n, n, n), Accum::Replace, q, k.transpose(), Par::Seq);
+        matmul(
+            rows_mut(sc, n, n, n),
+            Accum::Replace,
+            q,
+            k.transpose(),
+            Par::Seq,
+        );
         for r in 0..n {
             let row = &mut sc[r * n..(r + 1) * n];
             for v in row.iter_mut() {
@@ -75,7 +88,13 @@ fn frame_attention(att_f: &mut [f32], qkv_f: &[f32], sc: &mut [f32], dims: AttnD
             softmax_inplace(row);
         }
         let v = rows(&qkv_f[2 * d + hd * dh..], n, dh, 3 * d);
-        matmul(rows_mut(&mut att_f[hd * dh..], n, dh, d), Accum::Replace, rows(sc, n, n, n), v, Par::Seq);
+        matmul(
+            rows_mut(&mut att_f[hd * dh..], n, dh, d),
+            Accum::Replace,
+            rows(sc, n, n, n),
+            v,
+            Par::Seq,
+        );
     }
 }
 

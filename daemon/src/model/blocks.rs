@@ -57,7 +57,13 @@ impl Pass {
 }
 
 /// QK-norm then RoPE on the q and k parts of every qkv row, in place.
-fn qk_norm_rope(model: &WeaverModel, ws: &mut Workspace, blk: &StBlock, kind: BlockKind, pass: &Pass) {
+fn qk_norm_rope(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    blk: &StBlock,
+    kind: BlockKind,
+    pass: &Pass,
+) {
     let c = &model.cfg;
     let (d, dh, n_tok) = (c.width, c.head_dim, c.tokens_per_frame());
     let n_patch_tokens = c.views.len() * c.patches;
@@ -65,8 +71,14 @@ fn qk_norm_rope(model: &WeaverModel, ws: &mut Workspace, blk: &StBlock, kind: Bl
         let tok = r % n_tok;
         let angles = match kind {
             // The reference leaves the last 3 tokens (state, action, time) unrotated.
-            BlockKind::Spatial => (tok < n_patch_tokens).then(|| model.rope_spatial.row(tok % c.patches)),
-            BlockKind::Temporal => Some(model.rope_temporal.row(pass.pos0 + (r / n_tok) % pass.frames)),
+            BlockKind::Spatial => {
+                (tok < n_patch_tokens).then(|| model.rope_spatial.row(tok % c.patches))
+            }
+            BlockKind::Temporal => Some(
+                model
+                    .rope_temporal
+                    .row(pass.pos0 + (r / n_tok) % pass.frames),
+            ),
         };
         let row = &mut ws.qkv[r * 3 * d..r * 3 * d + 2 * d];
         for hd in 0..c.n_heads {
@@ -100,7 +112,14 @@ fn write_cache(model: &WeaverModel, ws: &mut Workspace, unit: usize, pass: &Pass
 }
 
 /// Run one ST block on ws.x in place.
-pub fn st_block(model: &WeaverModel, ws: &mut Workspace, blk: &StBlock, kind: BlockKind, unit: usize, pass: &Pass) {
+pub fn st_block(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    blk: &StBlock,
+    kind: BlockKind,
+    unit: usize,
+    pass: &Pass,
+) {
     let c = &model.cfg;
     let (d, n_tok, hid) = (c.width, c.tokens_per_frame(), c.ffn_hidden);
     let rows = pass.rows(n_tok);
@@ -112,12 +131,26 @@ pub fn st_block(model: &WeaverModel, ws: &mut Workspace, blk: &StBlock, kind: Bl
     };
 
     rms_norm_rows(&mut ws.h, d, &ws.x, d, rows, &blk.norm1);
-    linear(&mut ws.qkv, 3 * d, &ws.h, d, rows, &blk.qkv, Accum::Replace, pass.par);
+    linear(
+        &mut ws.qkv,
+        3 * d,
+        &ws.h,
+        d,
+        rows,
+        &blk.qkv,
+        Accum::Replace,
+        pass.par,
+    );
     qk_norm_rope(model, ws, blk, kind, pass);
     match kind {
-        BlockKind::Spatial => {
-            attention::spatial(&mut ws.att, &ws.qkv, &mut ws.scores, pass.batch * pass.frames, dims, pass.workers)
-        }
+        BlockKind::Spatial => attention::spatial(
+            &mut ws.att,
+            &ws.qkv,
+            &mut ws.scores,
+            pass.batch * pass.frames,
+            dims,
+            pass.workers,
+        ),
         BlockKind::Temporal => {
             if pass.kv == KvMode::Write {
                 write_cache(model, ws, unit, pass);
@@ -126,21 +159,60 @@ pub fn st_block(model: &WeaverModel, ws: &mut Workspace, blk: &StBlock, kind: Bl
             let cache = TemporalCache {
                 k: &ws.k_cache[unit * slot..(unit + 1) * slot],
                 v: &ws.v_cache[unit * slot..(unit + 1) * slot],
-                cached: if pass.kv == KvMode::Read { c.prefix_frames() } else { 0 },
+                cached: if pass.kv == KvMode::Read {
+                    c.prefix_frames()
+                } else {
+                    0
+                },
             };
-            attention::temporal(&mut ws.att, &ws.qkv, cache, pass.batch, pass.frames, dims, pass.workers);
+            attention::temporal(
+                &mut ws.att,
+                &ws.qkv,
+                cache,
+                pass.batch,
+                pass.frames,
+                dims,
+                pass.workers,
+            );
         }
     }
     // Residual folded into the product: x += att · W_outᵀ + b.
-    linear(&mut ws.x, d, &ws.att, d, rows, &blk.out, Accum::Add, pass.par);
+    linear(
+        &mut ws.x,
+        d,
+        &ws.att,
+        d,
+        rows,
+        &blk.out,
+        Accum::Add,
+        pass.par,
+    );
 
     rms_norm_rows(&mut ws.h, d, &ws.x, d, rows, &blk.norm2);
     let mut r0 = 0;
     while r0 < rows {
         let nr = (rows - r0).min(FFN_CHUNK_ROWS);
-        linear(&mut ws.ffn, 2 * hid, &ws.h[r0 * d..], d, nr, &blk.fc, Accum::Replace, pass.par);
+        linear(
+            &mut ws.ffn,
+            2 * hid,
+            &ws.h[r0 * d..],
+            d,
+            nr,
+            &blk.fc,
+            Accum::Replace,
+            pass.par,
+        );
         swiglu_rows(&mut ws.gated, &ws.ffn, nr, hid);
-        linear(&mut ws.x[r0 * d..], d, &ws.gated, hid, nr, &blk.proj, Accum::Add, pass.par);
+        linear(
+            &mut ws.x[r0 * d..],
+            d,
+            &ws.gated,
+            hid,
+            nr,
+            &blk.proj,
+            Accum::Add,
+            pass.par,
+        );
         r0 += nr;
     }
 }

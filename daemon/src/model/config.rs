@@ -188,7 +188,11 @@ struct ImEncoderSection {
     spatial_size: usize,
 }
 
-fn unsupported(field: &'static str, value: impl std::fmt::Debug, reason: &'static str) -> ConfigError {
+fn unsupported(
+    field: &'static str,
+    value: impl std::fmt::Debug,
+    reason: &'static str,
+) -> ConfigError {
     ConfigError::Unsupported {
         field,
         value: format!("{value:?}"),
@@ -201,23 +205,47 @@ impl ConfigFile {
     pub fn resolve(self) -> Result<ModelConfig, ConfigError> {
         let m = &self.model;
         if m.n_spatial.unwrap_or(1) != 1 {
-            return Err(unsupported("model.n_spatial", m.n_spatial, "only 1 spatial block per unit is implemented"));
+            return Err(unsupported(
+                "model.n_spatial",
+                m.n_spatial,
+                "only 1 spatial block per unit is implemented",
+            ));
         }
         if !m.qk_norm.unwrap_or(true) {
-            return Err(unsupported("model.qk_norm", false, "the port implements the QK-norm variant only"));
+            return Err(unsupported(
+                "model.qk_norm",
+                false,
+                "the port implements the QK-norm variant only",
+            ));
         }
         if !m.use_sprint.unwrap_or(true) {
-            return Err(unsupported("model.use_sprint", false, "the port implements the SPRINT skip layout only"));
+            return Err(unsupported(
+                "model.use_sprint",
+                false,
+                "the port implements the SPRINT skip layout only",
+            ));
         }
         if !m.use_linear_proj.unwrap_or(true) {
-            return Err(unsupported("model.use_linear_proj", false, "only linear view projections are implemented"));
+            return Err(unsupported(
+                "model.use_linear_proj",
+                false,
+                "only linear view projections are implemented",
+            ));
         }
         let target = m.loss_target.clone().unwrap_or_else(|| "v-pred".into());
         if target != "v-pred" {
-            return Err(unsupported("model.loss_target", target, "the sampler integrates velocities (v-pred)"));
+            return Err(unsupported(
+                "model.loss_target",
+                target,
+                "the sampler integrates velocities (v-pred)",
+            ));
         }
         if m.n_embed == 0 || m.n_heads == 0 || m.n_embed % m.n_heads != 0 {
-            return Err(unsupported("model.n_heads", m.n_heads, "must divide model.n_embed"));
+            return Err(unsupported(
+                "model.n_heads",
+                m.n_heads,
+                "must divide model.n_embed",
+            ));
         }
         let head_dim = m.n_embed / m.n_heads;
         if head_dim % 4 != 0 {
@@ -228,7 +256,11 @@ impl ConfigFile {
             ));
         }
         if m.n_layers == 0 || m.n_layers % 2 != 0 {
-            return Err(unsupported("model.n_layers", m.n_layers, "must be a positive multiple of n_spatial + 1 = 2"));
+            return Err(unsupported(
+                "model.n_layers",
+                m.n_layers,
+                "must be a positive multiple of n_spatial + 1 = 2",
+            ));
         }
         let n_units = m.n_layers / 2;
         let enc = m.sprint_encoder_blocks.unwrap_or(2);
@@ -241,14 +273,26 @@ impl ConfigFile {
             ));
         }
         if m.val_steps == 0 {
-            return Err(unsupported("model.val_steps", 0, "at least one denoising step"));
+            return Err(unsupported(
+                "model.val_steps",
+                0,
+                "at least one denoising step",
+            ));
         }
         let views = self.dataset.img_keys.clone();
         if views.is_empty() {
-            return Err(unsupported("dataset.img_keys", views, "at least one camera view"));
+            return Err(unsupported(
+                "dataset.img_keys",
+                views,
+                "at least one camera view",
+            ));
         }
         if self.dataset.image_size.len() != 2 {
-            return Err(unsupported("dataset.image_size", self.dataset.image_size, "expected [rows, cols]"));
+            return Err(unsupported(
+                "dataset.image_size",
+                self.dataset.image_size,
+                "expected [rows, cols]",
+            ));
         }
         let (rows, cols) = (self.dataset.image_size[0], self.dataset.image_size[1]);
         let s = self.im_encoder.spatial_size;
@@ -264,7 +308,11 @@ impl ConfigFile {
         let rope_grid = grid_rows.max(grid_cols).max(MIN_ROPE_GRID);
         let patches = grid_rows * grid_cols;
         if patches > rope_grid * rope_grid {
-            return Err(unsupported("im_encoder.spatial_size", s, "patch count exceeds the RoPE grid"));
+            return Err(unsupported(
+                "im_encoder.spatial_size",
+                s,
+                "patch count exceeds the RoPE grid",
+            ));
         }
         if self.n_history == 0 {
             return Err(unsupported("n_history", 0, "at least one history frame"));

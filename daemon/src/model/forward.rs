@@ -47,13 +47,39 @@ pub fn time_token(out: &mut [f32], tau: f32) {
 }
 
 /// MLP on `n` rows: out rows (stride `out_stride`) = proj(GELU(fc(inp))).
-fn mlp_rows(out: &mut [f32], out_stride: usize, inp: &[f32], n: usize, mlp: &Mlp, hid: &mut [f32], pass: &Pass) {
+fn mlp_rows(
+    out: &mut [f32],
+    out_stride: usize,
+    inp: &[f32],
+    n: usize,
+    mlp: &Mlp,
+    hid: &mut [f32],
+    pass: &Pass,
+) {
     let h = mlp.fc.n_out;
-    linear(hid, h, inp, mlp.fc.n_in, n, &mlp.fc, Accum::Replace, pass.par);
+    linear(
+        hid,
+        h,
+        inp,
+        mlp.fc.n_in,
+        n,
+        &mlp.fc,
+        Accum::Replace,
+        pass.par,
+    );
     for v in hid[..n * h].iter_mut() {
         *v = gelu_tanh(*v);
     }
-    linear(out, out_stride, hid, h, n, &mlp.proj, Accum::Replace, pass.par);
+    linear(
+        out,
+        out_stride,
+        hid,
+        h,
+        n,
+        &mlp.proj,
+        Accum::Replace,
+        pass.par,
+    );
 }
 
 /// Embed the staged frames (ws.st_*) into ws.x. Local frames `t < mem_frames` of every sequence
@@ -85,9 +111,25 @@ pub fn embed(model: &WeaverModel, ws: &mut Workspace, pass: &Pass, mem_frames: u
             }
         }
         let x_state = &mut ws.x[(fr * n_tok + state_tok) * d..];
-        mlp_rows(x_state, n_tok * d, &ws.st_state[fr * ns..], run, &proj.states, &mut ws.mlp_hid, pass);
+        mlp_rows(
+            x_state,
+            n_tok * d,
+            &ws.st_state[fr * ns..],
+            run,
+            &proj.states,
+            &mut ws.mlp_hid,
+            pass,
+        );
         let x_action = &mut ws.x[(fr * n_tok + state_tok + 1) * d..];
-        mlp_rows(x_action, n_tok * d, &ws.st_action[fr * na..], run, &proj.actions, &mut ws.mlp_hid, pass);
+        mlp_rows(
+            x_action,
+            n_tok * d,
+            &ws.st_action[fr * na..],
+            run,
+            &proj.actions,
+            &mut ws.mlp_hid,
+            pass,
+        );
         fr = end;
     }
     debug_assert!(WM_MLP_HIDDEN * frames <= ws.mlp_hid.len());
@@ -105,7 +147,14 @@ fn check_cancel(cancel: &AtomicBool) -> Result<(), ModelError> {
     }
 }
 
-fn unit(model: &WeaverModel, ws: &mut Workspace, u: usize, pass: &Pass, tap: &mut Tap<'_>, rows_d: usize) {
+fn unit(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    u: usize,
+    pass: &Pass,
+    tap: &mut Tap<'_>,
+    rows_d: usize,
+) {
     let [sp, tm] = &model.weights.units[u];
     st_block(model, ws, sp, BlockKind::Spatial, u, pass);
     if let Some(t) = tap.as_mut() {
@@ -119,7 +168,13 @@ fn unit(model: &WeaverModel, ws: &mut Workspace, u: usize, pass: &Pass, tap: &mu
 
 /// SPRINT trunk on ws.x: encoder units, middle units, fusion([x_enc, x_mid]), decoder units.
 /// Checks `cancel` before every unit.
-pub fn trunk(model: &WeaverModel, ws: &mut Workspace, pass: &Pass, cancel: &AtomicBool, mut tap: Tap<'_>) -> Result<(), ModelError> {
+pub fn trunk(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    pass: &Pass,
+    cancel: &AtomicBool,
+    mut tap: Tap<'_>,
+) -> Result<(), ModelError> {
     let c = &model.cfg;
     let d = c.width;
     let rows = pass.rows(c.tokens_per_frame());
@@ -161,8 +216,20 @@ fn fusion_into_h(model: &WeaverModel, ws: &mut Workspace, rows: usize, pass: &Pa
     let f = &model.weights.fusion;
     let w_enc = view(&f.w, d, d, 2 * d).transpose();
     let w_mid = view(&f.w[d..], d, d, 2 * d).transpose();
-    matmul(rows_mut(&mut ws.h, rows, d, d), Accum::Replace, view(&ws.x_enc, rows, d, d), w_enc, pass.par);
-    matmul(rows_mut(&mut ws.h, rows, d, d), Accum::Add, view(&ws.x, rows, d, d), w_mid, pass.par);
+    matmul(
+        rows_mut(&mut ws.h, rows, d, d),
+        Accum::Replace,
+        view(&ws.x_enc, rows, d, d),
+        w_enc,
+        pass.par,
+    );
+    matmul(
+        rows_mut(&mut ws.h, rows, d, d),
+        Accum::Add,
+        view(&ws.x, rows, d, d),
+        w_mid,
+        pass.par,
+    );
     if let Some(b) = &f.b {
         for r in 0..rows {
             for (y, bias) in ws.h[r * d..(r + 1) * d].iter_mut().zip(b) {
@@ -184,13 +251,38 @@ pub fn decode(model: &WeaverModel, ws: &mut Workspace, pass: &Pass, out_from: us
             let fr = b * pass.frames + t;
             let o = b * n_out + (t - out_from);
             let x0 = fr * n_tok * d;
-            rms_norm_rows(&mut ws.h[x0..], d, &ws.x[x0..], d, n_tok, &model.weights.ln_f);
+            rms_norm_rows(
+                &mut ws.h[x0..],
+                d,
+                &ws.x[x0..],
+                d,
+                n_tok,
+                &model.weights.ln_f,
+            );
             for (k, lin) in model.weights.out_views.iter().enumerate() {
                 let dst = &mut ws.vel_lat[o * kpf + k * p * f..];
-                linear(dst, f, &ws.h[x0 + k * p * d..], d, p, lin, Accum::Replace, pass.par);
+                linear(
+                    dst,
+                    f,
+                    &ws.h[x0 + k * p * d..],
+                    d,
+                    p,
+                    lin,
+                    Accum::Replace,
+                    pass.par,
+                );
             }
             let st = x0 + c.state_token() * d;
-            linear(&mut ws.vel_state[o * ns..], ns, &ws.h[st..], d, 1, &model.weights.out_states, Accum::Replace, pass.par);
+            linear(
+                &mut ws.vel_state[o * ns..],
+                ns,
+                &ws.h[st..],
+                d,
+                1,
+                &model.weights.out_states,
+                Accum::Replace,
+                pass.par,
+            );
         }
     }
 }

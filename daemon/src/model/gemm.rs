@@ -13,7 +13,12 @@ use super::weights::Linear;
 /// View `nrows × ncols` starting at `data[0]`, row `r` at `data[r·stride..]`.
 #[inline]
 pub fn rows(data: &[f32], nrows: usize, ncols: usize, stride: usize) -> MatRef<'_, f32> {
-    MatRef::from_row_major_slice_with_stride(&data[..span(nrows, ncols, stride)], nrows, ncols, stride)
+    MatRef::from_row_major_slice_with_stride(
+        &data[..span(nrows, ncols, stride)],
+        nrows,
+        ncols,
+        stride,
+    )
 }
 
 /// Mutable counterpart of [`rows`].
@@ -24,7 +29,8 @@ pub fn rows(data: &[f32], nrows: usize, ncols: usize, stride: usize) -> MatRef<'
 #[inline]
 pub fn rows_mut(data: &mut [f32], nrows: usize, ncols: usize, stride: usize) -> MatMut<'_, f32> {
     let len = span(nrows, ncols, stride);
-    MatMut::from_column_major_slice_with_stride_mut(&mut data[..len], ncols, nrows, stride).transpose_mut()
+    MatMut::from_column_major_slice_with_stride_mut(&mut data[..len], ncols, nrows, stride)
+        .transpose_mut()
 }
 
 #[inline]
@@ -39,7 +45,13 @@ fn span(nrows: usize, ncols: usize, stride: usize) -> usize {
 /// dst (=|+=) lhs · rhs. With `Par::Seq` faer's f32 kernels allocate nothing (tested in
 /// `tests/model_alloc.rs`), which the zero-allocation workspace relies on.
 #[inline]
-pub fn matmul(dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>, par: Par) {
+pub fn matmul(
+    dst: MatMut<'_, f32>,
+    accum: Accum,
+    lhs: MatRef<'_, f32>,
+    rhs: MatRef<'_, f32>,
+    par: Par,
+) {
     faer_matmul(dst, accum, lhs, rhs, 1.0f32, par);
 }
 
@@ -80,7 +92,15 @@ pub fn linear(
 mod tests {
     use super::*;
 
-    fn naive(m: usize, n: usize, k: usize, a: &[f32], a_rs: usize, b: &[f32], b_rs: usize) -> Vec<f32> {
+    fn naive(
+        m: usize,
+        n: usize,
+        k: usize,
+        a: &[f32],
+        a_rs: usize,
+        b: &[f32],
+        b_rs: usize,
+    ) -> Vec<f32> {
         let mut out = vec![0.0; m * n];
         for i in 0..m {
             for j in 0..n {
@@ -120,10 +140,17 @@ mod tests {
             let want = naive(m, n, k, &a, a_rs, &b, b_rs);
             for i in 0..m {
                 for j in 0..n {
-                    assert_eq!(dst[i * d_rs + j], want[i * n + j], "shape {m}x{n}x{k} at {i},{j}");
+                    assert_eq!(
+                        dst[i * d_rs + j],
+                        want[i * n + j],
+                        "shape {m}x{n}x{k} at {i},{j}"
+                    );
                 }
             }
-            assert!(dst[len..].iter().all(|v| v.is_nan()), "overrun for {m}x{n}x{k}");
+            assert!(
+                dst[len..].iter().all(|v| v.is_nan()),
+                "overrun for {m}x{n}x{k}"
+            );
         }
     }
 }

@@ -9,7 +9,9 @@ use std::sync::atomic::AtomicBool;
 use safetensors::{Dtype, SafeTensors};
 
 use super::forward::TapPoint;
-use super::plan::{evaluate_uncached, imagine_and_score, ForwardInputs, NoiseSource, PlanInputs, PlanSettings};
+use super::plan::{
+    evaluate_uncached, imagine_and_score, ForwardInputs, NoiseSource, PlanInputs, PlanSettings,
+};
 use super::{ModelConfig, WeaverModel, Workspace};
 
 /// Tolerance on `forward.*` (README).
@@ -34,14 +36,25 @@ pub fn read_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>, String> {
     for (name, v) in st.tensors() {
         let d = v.data();
         let data: Vec<f32> = match v.dtype() {
-            Dtype::F32 => d.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+            Dtype::F32 => d
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
             Dtype::I64 => d
                 .chunks_exact(8)
-                .map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32)
+                .map(|c| {
+                    i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32
+                })
                 .collect(),
             other => return Err(format!("{name}: unsupported dtype {other:?}")),
         };
-        out.insert(name, Tensor { shape: v.shape().to_vec(), data });
+        out.insert(
+            name,
+            Tensor {
+                shape: v.shape().to_vec(),
+                data,
+            },
+        );
     }
     Ok(out)
 }
@@ -74,7 +87,16 @@ pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     if a.len() != b.len() {
         return f32::INFINITY;
     }
-    a.iter().zip(b).map(|(x, y)| if (x - y).is_nan() { f32::INFINITY } else { (x - y).abs() }).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| {
+            if (x - y).is_nan() {
+                f32::INFINITY
+            } else {
+                (x - y).abs()
+            }
+        })
+        .fold(0.0, f32::max)
 }
 
 /// One compared tensor.
@@ -140,8 +162,10 @@ fn get<'a>(m: &'a BTreeMap<String, Tensor>, name: &str) -> Result<&'a Tensor, St
 impl Fixture {
     /// Load `config.yaml`, `model.safetensors`, `inputs.safetensors`, `expected.safetensors`.
     pub fn load(dir: &Path) -> Result<Self, String> {
-        let cfg = ModelConfig::from_yaml_file(dir.join("config.yaml")).map_err(|e| e.to_string())?;
-        let model = WeaverModel::load(cfg, dir.join("model.safetensors")).map_err(|e| e.to_string())?;
+        let cfg =
+            ModelConfig::from_yaml_file(dir.join("config.yaml")).map_err(|e| e.to_string())?;
+        let model =
+            WeaverModel::load(cfg, dir.join("model.safetensors")).map_err(|e| e.to_string())?;
         let inputs = read_tensors(&dir.join("inputs.safetensors"))?;
         let expected = read_tensors(&dir.join("expected.safetensors"))?;
         let c = &model.cfg;
@@ -156,10 +180,23 @@ impl Fixture {
                 .collect::<Result<_, _>>()?;
             Ok(interleave(&ts, pf))
         };
-        let memory = if c.n_memory > 0 { views("memory")? } else { Vec::new() };
+        let memory = if c.n_memory > 0 {
+            views("memory")?
+        } else {
+            Vec::new()
+        };
         let history = views("context")?;
         let noise = views("noise")?;
-        Ok(Self { model, inputs, expected, batch, horizon, memory, history, noise })
+        Ok(Self {
+            model,
+            inputs,
+            expected,
+            batch,
+            horizon,
+            memory,
+            history,
+            noise,
+        })
     }
 
     fn input(&self, name: &str) -> &[f32] {
@@ -181,19 +218,31 @@ impl Fixture {
 
     /// The fixture's noise draws.
     pub fn noise(&self) -> NoiseSource<'_> {
-        NoiseSource::Explicit { latents: &self.noise, states: self.input("noise.states") }
+        NoiseSource::Explicit {
+            latents: &self.noise,
+            states: self.input("noise.states"),
+        }
     }
 
     /// Settings of the fixture (config S, w, schedule; B and h from the inputs).
     pub fn settings(&self, use_kv_cache: bool) -> PlanSettings {
-        PlanSettings { use_kv_cache, ..PlanSettings::from_config(&self.model.cfg, self.batch, self.horizon) }
+        PlanSettings {
+            use_kv_cache,
+            ..PlanSettings::from_config(&self.model.cfg, self.batch, self.horizon)
+        }
     }
 
     /// Main-frame inputs of the `forward.*` evaluation for candidates `b0 .. b0 + nb`: history
     /// clean, future = noise, actions = history + candidate actions.
     pub fn forward_main(&self, b0: usize, nb: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
         let c = &self.model.cfg;
-        let (kpf, ns, na, nh, h) = (c.latent_per_frame(), c.n_states, c.n_actions, c.n_history, self.horizon);
+        let (kpf, ns, na, nh, h) = (
+            c.latent_per_frame(),
+            c.n_states,
+            c.n_actions,
+            c.n_history,
+            self.horizon,
+        );
         let t = nh + h;
         let (mut lat, mut st, mut act) = (Vec::new(), Vec::new(), Vec::new());
         let nstates = self.input("noise.states");
@@ -209,17 +258,32 @@ impl Fixture {
     }
 }
 
-fn compare_views(out: &mut Vec<Comparison>, fx: &Fixture, prefix: &str, lat: &[f32], states: &[f32], tol: f32) -> Result<(), String> {
+fn compare_views(
+    out: &mut Vec<Comparison>,
+    fx: &Fixture,
+    prefix: &str,
+    lat: &[f32],
+    states: &[f32],
+    tol: f32,
+) -> Result<(), String> {
     let c = &fx.model.cfg;
     for (k, v) in c.views.iter().enumerate() {
         let name = format!("{prefix}.{v}");
         let want = get(&fx.expected, &name)?;
         let got = view_of(lat, k, c.views.len(), c.patches * c.features);
-        out.push(Comparison { name, max_abs: max_abs_diff(&got, &want.data), tol });
+        out.push(Comparison {
+            name,
+            max_abs: max_abs_diff(&got, &want.data),
+            tol,
+        });
     }
     let name = format!("{prefix}.states");
     let want = get(&fx.expected, &name)?;
-    out.push(Comparison { name, max_abs: max_abs_diff(states, &want.data), tol });
+    out.push(Comparison {
+        name,
+        max_abs: max_abs_diff(states, &want.data),
+        tol,
+    });
     Ok(())
 }
 
@@ -243,7 +307,8 @@ pub fn run_golden(dir: &Path, threads: usize) -> Result<GoldenReport, String> {
             batch: fx.batch,
             frames: model.cfg.n_history + fx.horizon,
         };
-        evaluate_uncached(model, &mut ws, &fin, threads, &cancel, None).map_err(|e| e.to_string())?;
+        evaluate_uncached(model, &mut ws, &fin, threads, &cancel, None)
+            .map_err(|e| e.to_string())?;
         let (vl, vs) = ws.velocities();
         let (vl, vs) = (vl.to_vec(), vs.to_vec());
         compare_views(&mut comparisons, &fx, "forward", &vl, &vs, TOL_FORWARD)?;
@@ -251,23 +316,67 @@ pub fn run_golden(dir: &Path, threads: usize) -> Result<GoldenReport, String> {
 
     let inputs = fx.plan_inputs();
     let noise = fx.noise();
-    let unc = imagine_and_score(model, &mut ws, &inputs, &noise, &PlanSettings { threads, ..fx.settings(false) }, &cancel)
-        .map_err(|e| e.to_string())?;
+    let unc = imagine_and_score(
+        model,
+        &mut ws,
+        &inputs,
+        &noise,
+        &PlanSettings {
+            threads,
+            ..fx.settings(false)
+        },
+        &cancel,
+    )
+    .map_err(|e| e.to_string())?;
     let _ = unc;
     let (ul, us) = (ws.rollout_latents().to_vec(), ws.rollout_states().to_vec());
-    compare_views(&mut comparisons, &fx, "rollout_uncached", &ul, &us, TOL_ROLLOUT)?;
+    compare_views(
+        &mut comparisons,
+        &fx,
+        "rollout_uncached",
+        &ul,
+        &us,
+        TOL_ROLLOUT,
+    )?;
 
-    let scores = imagine_and_score(model, &mut ws, &inputs, &noise, &PlanSettings { threads, ..fx.settings(true) }, &cancel)
-        .map_err(|e| e.to_string())?;
+    let scores = imagine_and_score(
+        model,
+        &mut ws,
+        &inputs,
+        &noise,
+        &PlanSettings {
+            threads,
+            ..fx.settings(true)
+        },
+        &cancel,
+    )
+    .map_err(|e| e.to_string())?;
     let (cl, cs) = (ws.rollout_latents().to_vec(), ws.rollout_states().to_vec());
     compare_views(&mut comparisons, &fx, "rollout", &cl, &cs, TOL_ROLLOUT)?;
-    for (name, got) in [("rewards", ws.rewards()), ("values", ws.values()), ("advantages", ws.advantages())] {
+    for (name, got) in [
+        ("rewards", ws.rewards()),
+        ("values", ws.values()),
+        ("advantages", ws.advantages()),
+    ] {
         let want = get(&fx.expected, name)?;
-        comparisons.push(Comparison { name: name.into(), max_abs: max_abs_diff(got, &want.data), tol: TOL_ROLLOUT });
+        comparisons.push(Comparison {
+            name: name.into(),
+            max_abs: max_abs_diff(got, &want.data),
+            tol: TOL_ROLLOUT,
+        });
     }
-    let expected_best = get(&fx.expected, "best")?.data.first().copied().unwrap_or(-1.0) as usize;
+    let expected_best = get(&fx.expected, "best")?
+        .data
+        .first()
+        .copied()
+        .unwrap_or(-1.0) as usize;
     let cached_vs_uncached = max_abs_diff(&cl, &ul).max(max_abs_diff(&cs, &us));
-    Ok(GoldenReport { comparisons, best: scores.best, expected_best, cached_vs_uncached })
+    Ok(GoldenReport {
+        comparisons,
+        best: scores.best,
+        expected_best,
+        cached_vs_uncached,
+    })
 }
 
 /// Max error per `trace.*` tensor for candidate 0's `forward.*` evaluation, in trunk order.
@@ -301,13 +410,19 @@ pub fn run_trace(dir: &Path) -> Result<Vec<(String, f32)>, String> {
         };
         if p == TapPoint::TokensIn {
             if let Some(m) = trace.get("trace.memory_tokens") {
-                errs.push(("trace.memory_tokens".into(), max_abs_diff(&x[..mem_rows], &m.data)));
+                errs.push((
+                    "trace.memory_tokens".into(),
+                    max_abs_diff(&x[..mem_rows], &m.data),
+                ));
             }
         }
-        let e = trace.get(&name).map_or(f32::INFINITY, |w| max_abs_diff(x, &w.data));
+        let e = trace
+            .get(&name)
+            .map_or(f32::INFINITY, |w| max_abs_diff(x, &w.data));
         errs.push((name, e));
     };
     let cancel = AtomicBool::new(false);
-    evaluate_uncached(model, &mut ws, &fin, 1, &cancel, Some(&mut tap)).map_err(|e| e.to_string())?;
+    evaluate_uncached(model, &mut ws, &fin, 1, &cancel, Some(&mut tap))
+        .map_err(|e| e.to_string())?;
     Ok(errs)
 }

@@ -44,13 +44,30 @@ pub struct HeadScratch<'a> {
     pub task_hid: &'a mut [f32],
 }
 
-fn mlp(out: &mut [f32], out_stride: usize, inp: &[f32], in_stride: usize, n: usize, m: &Mlp, hid: &mut [f32]) {
+fn mlp(
+    out: &mut [f32],
+    out_stride: usize,
+    inp: &[f32],
+    in_stride: usize,
+    n: usize,
+    m: &Mlp,
+    hid: &mut [f32],
+) {
     let h = m.fc.n_out;
     linear(hid, h, inp, in_stride, n, &m.fc, Accum::Replace, Par::Seq);
     for v in hid[..n * h].iter_mut() {
         *v = gelu_tanh(*v);
     }
-    linear(out, out_stride, hid, h, n, &m.proj, Accum::Replace, Par::Seq);
+    linear(
+        out,
+        out_stride,
+        hid,
+        h,
+        n,
+        &m.proj,
+        Accum::Replace,
+        Par::Seq,
+    );
 }
 
 /// Patch means of every frame and view: pool[f][k·F + j] = mean_p latents[f][k][p][j].
@@ -75,16 +92,54 @@ pub fn pool_patches(pool: &mut [f32], inp: &HeadInputs<'_>) {
 }
 
 /// Score `n` frames with one head into out[n]; ws.pool must already hold the patch means.
-pub fn score_frames(out: &mut [f32], head: &ScoreHead, inp: &HeadInputs<'_>, s: &mut HeadScratch<'_>) {
+pub fn score_frames(
+    out: &mut [f32],
+    head: &ScoreHead,
+    inp: &HeadInputs<'_>,
+    s: &mut HeadScratch<'_>,
+) {
     let (k, f, n) = (inp.views, inp.features, inp.n);
     let e = head.embed();
     let zw = (k + 3) * e;
     for (v, lin) in head.views.iter().enumerate() {
-        linear(&mut s.z[v * e..], zw, &s.pool[v * f..], k * f, n, lin, Accum::Replace, Par::Seq);
+        linear(
+            &mut s.z[v * e..],
+            zw,
+            &s.pool[v * f..],
+            k * f,
+            n,
+            lin,
+            Accum::Replace,
+            Par::Seq,
+        );
     }
-    mlp(&mut s.z[k * e..], zw, inp.states, head.states.fc.n_in, n, &head.states, s.hid);
-    mlp(&mut s.z[(k + 1) * e..], zw, inp.actions, head.actions.fc.n_in, n, &head.actions, s.hid);
-    mlp(s.task_e, e, inp.task, head.task.fc.n_in, 1, &head.task, s.task_hid);
+    mlp(
+        &mut s.z[k * e..],
+        zw,
+        inp.states,
+        head.states.fc.n_in,
+        n,
+        &head.states,
+        s.hid,
+    );
+    mlp(
+        &mut s.z[(k + 1) * e..],
+        zw,
+        inp.actions,
+        head.actions.fc.n_in,
+        n,
+        &head.actions,
+        s.hid,
+    );
+    mlp(
+        s.task_e,
+        e,
+        inp.task,
+        head.task.fc.n_in,
+        1,
+        &head.task,
+        s.task_hid,
+    );
     for fr in 0..n {
         s.z[fr * zw + (k + 2) * e..fr * zw + (k + 3) * e].copy_from_slice(s.task_e);
     }
@@ -93,7 +148,13 @@ pub fn score_frames(out: &mut [f32], head: &ScoreHead, inp: &HeadInputs<'_>, s: 
 
 /// The reference planner's advantage for one candidate (doc §6.2), T = n_h + H frames:
 /// A = Σ_{i<H} γ^i · r[n_h − 1 + i] + γ^H · V[T − 1] − V[n_h − 1].
-pub fn advantage(rewards: &[f32], values: &[f32], n_history: usize, horizon: usize, gamma: f64) -> f32 {
+pub fn advantage(
+    rewards: &[f32],
+    values: &[f32],
+    n_history: usize,
+    horizon: usize,
+    gamma: f64,
+) -> f32 {
     let t = n_history + horizon;
     let mut acc = 0.0f64;
     let mut g = 1.0f64;

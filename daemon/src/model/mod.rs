@@ -31,7 +31,10 @@ use sha2::{Digest, Sha256};
 pub use config::{ModelConfig, ScheduleKind};
 pub use error::{ConfigError, LoadError, ModelError};
 pub use forward::TapPoint;
-pub use plan::{evaluate_uncached, imagine_and_score, ForwardInputs, NoiseSource, PlanInputs, PlanScores, PlanSettings};
+pub use plan::{
+    evaluate_uncached, imagine_and_score, ForwardInputs, NoiseSource, PlanInputs, PlanScores,
+    PlanSettings,
+};
 pub use weights::WeaverWeights;
 pub use workspace::Workspace;
 
@@ -101,6 +104,11 @@ impl WeaverModel {
     }
 
     pub(crate) fn shape_key(&self) -> (usize, usize, usize, usize) {
-        (self.cfg.width, self.cfg.latent_per_frame(), self.cfg.n_history, self.cfg.n_states)
+        (
+            self.cfg.width,
+            self.cfg.latent_per_frame(),
+            self.cfg.n_history,
+            self.cfg.n_states,
+        )
     }
 }

@@ -14,7 +14,14 @@ pub fn rms_norm_inplace(x: &mut [f32], w: &[f32]) {
 }
 
 /// RMSNorm of `n_rows` rows of width `w.len()`: out[r] = norm(inp[r]) (row strides given).
-pub fn rms_norm_rows(out: &mut [f32], out_stride: usize, inp: &[f32], in_stride: usize, n_rows: usize, w: &[f32]) {
+pub fn rms_norm_rows(
+    out: &mut [f32],
+    out_stride: usize,
+    inp: &[f32],
+    in_stride: usize,
+    n_rows: usize,
+    w: &[f32],
+) {
     let d = w.len();
     for r in 0..n_rows {
         let src = &inp[r * in_stride..r * in_stride + d];
@@ -31,10 +38,32 @@ pub fn gelu_tanh(x: f32) -> f32 {
     0.5 * x * (1.0 + (C * (x + 0.044_715 * x * x * x)).tanh())
 }
 
+/// e^x for f32, branch-free so loops over it vectorise (libm `expf` does not, and dominated
+/// the profile). Cephes `expf` scheme: x = n·ln2 + r, |r| ≤ ln2/2, degree-6 polynomial;
+/// relative error ≈ 1 ulp on the clamped range. Inputs below −87.3 return the smallest normal
+/// (≈1.2e-38) instead of a subnormal, which keeps later products off the slow subnormal path.
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const C1: f32 = 0.693_359_4;
+    const C2: f32 = -2.121_944_4e-4;
+    let x = x.clamp(-87.336_55, 88.722_83);
+    let n = (x * LOG2E + 0.5).floor();
+    let r = x - n * C1 - n * C2;
+    let mut p = 1.987_569_1e-4f32;
+    p = p * r + 1.398_2e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 1.666_666_5e-1;
+    p = p * r + 5.000_000_1e-1;
+    let y = p * r * r + r + 1.0;
+    y * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
 /// SiLU(x) = x·σ(x).
-#[inline]
+#[inline(always)]
 pub fn silu(x: f32) -> f32 {
-    x / (1.0 + (-x).exp())
+    x / (1.0 + exp_f32(-x))
 }
 
 /// SwiGLU gate of the reference FFN: out[r][j] = a[j] · SiLU(b[j]) where the row of `inp` is
@@ -54,13 +83,33 @@ pub fn swiglu_rows(out: &mut [f32], inp: &[f32], n_rows: usize, hidden: usize) {
 #[inline]
 pub fn softmax_inplace(x: &mut [f32]) {
     let max = x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let mut sum = 0.0f32;
     for v in x.iter_mut() {
-        *v = (*v - max).exp();
-        sum += *v;
+        *v = exp_f32(*v - max);
     }
+    let sum: f32 = x.iter().sum();
     let inv = 1.0 / sum;
     for v in x.iter_mut() {
         *v *= inv;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_exp_agrees_with_libm_to_a_few_ulp() {
+        let mut x = -87.0f32;
+        while x < 88.0 {
+            let (got, want) = (exp_f32(x), x.exp());
+            assert!(
+                ((got - want) / want).abs() < 4e-7,
+                "exp({x}) = {got}, libm {want}"
+            );
+            x += 0.0137;
+        }
+        assert_eq!(exp_f32(0.0), 1.0);
+        assert!(exp_f32(-1000.0) > 0.0 && exp_f32(-1000.0) < 1.2e-38);
+        assert!(exp_f32(1000.0).is_infinite());
     }
 }

@@ -108,7 +108,11 @@ pub struct PlanScores {
 
 fn check_len(what: &'static str, got: &[f32], expected: usize) -> Result<(), ModelError> {
     if got.len() != expected {
-        return Err(ModelError::InputLength { what, expected, got: got.len() });
+        return Err(ModelError::InputLength {
+            what,
+            expected,
+            got: got.len(),
+        });
     }
     if let Some(index) = got.iter().position(|v| !v.is_finite()) {
         return Err(ModelError::NonFinite { what, index });
@@ -118,55 +122,105 @@ fn check_len(what: &'static str, got: &[f32], expected: usize) -> Result<(), Mod
 
 fn check_setting(what: &'static str, got: usize, min: usize, max: usize) -> Result<(), ModelError> {
     if got < min || got > max {
-        return Err(ModelError::Setting { what, got, min, max });
+        return Err(ModelError::Setting {
+            what,
+            got,
+            min,
+            max,
+        });
     }
     Ok(())
 }
 
-fn validate(model: &WeaverModel, ws: &Workspace, inp: &PlanInputs<'_>, s: &PlanSettings) -> Result<(), ModelError> {
+fn validate(
+    model: &WeaverModel,
+    ws: &Workspace,
+    inp: &PlanInputs<'_>,
+    s: &PlanSettings,
+) -> Result<(), ModelError> {
     let c = &model.cfg;
     if ws.shape_key != model.shape_key() {
         return Err(ModelError::WorkspaceMismatch);
     }
     check_setting("batch", s.batch, 1, ws.b_max)?;
-    check_setting("horizon", s.horizon, 1, ws.h_max.min(MAX_TEMPORAL_POSITIONS - c.prefix_frames()))?;
+    check_setting(
+        "horizon",
+        s.horizon,
+        1,
+        ws.h_max.min(MAX_TEMPORAL_POSITIONS - c.prefix_frames()),
+    )?;
     check_setting("steps", s.steps, 1, 1 << 16)?;
     check_setting("stagger", s.stagger, 0, 1 << 16)?;
     if !s.use_kv_cache && !ws.uncached {
-        return Err(ModelError::Setting { what: "use_kv_cache (workspace lacks uncached buffers)", got: 0, min: 1, max: 1 });
+        return Err(ModelError::Setting {
+            what: "use_kv_cache (workspace lacks uncached buffers)",
+            got: 0,
+            min: 1,
+            max: 1,
+        });
     }
     let kpf = c.latent_per_frame();
     check_len("memory_latents", inp.memory_latents, c.n_memory * kpf)?;
     check_len("memory_states", inp.memory_states, c.n_memory * c.n_states)?;
     check_len("history_latents", inp.history_latents, c.n_history * kpf)?;
-    check_len("history_states", inp.history_states, c.n_history * c.n_states)?;
-    check_len("history_actions", inp.history_actions, c.n_history * c.n_actions)?;
+    check_len(
+        "history_states",
+        inp.history_states,
+        c.n_history * c.n_states,
+    )?;
+    check_len(
+        "history_actions",
+        inp.history_actions,
+        c.n_history * c.n_actions,
+    )?;
     check_len("task", inp.task, model.task_dim())?;
-    check_len("candidate_actions", inp.candidate_actions, s.batch * s.horizon * c.n_actions)
+    check_len(
+        "candidate_actions",
+        inp.candidate_actions,
+        s.batch * s.horizon * c.n_actions,
+    )
 }
 
 /// Stage the batch-1 prefix (memory frames with zero action, then history) at τ = 1.
 fn stage_prefix(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>) {
     let c = &model.cfg;
-    let (kpf, ns, na, m, nh) = (c.latent_per_frame(), c.n_states, c.n_actions, c.n_memory, c.n_history);
+    let (kpf, ns, na, m, nh) = (
+        c.latent_per_frame(),
+        c.n_states,
+        c.n_actions,
+        c.n_memory,
+        c.n_history,
+    );
     for j in 0..m {
         let fi = j;
-        ws.st_lat[fi * kpf..(fi + 1) * kpf].copy_from_slice(&inp.memory_latents[j * kpf..(j + 1) * kpf]);
-        ws.st_state[fi * ns..(fi + 1) * ns].copy_from_slice(&inp.memory_states[j * ns..(j + 1) * ns]);
+        ws.st_lat[fi * kpf..(fi + 1) * kpf]
+            .copy_from_slice(&inp.memory_latents[j * kpf..(j + 1) * kpf]);
+        ws.st_state[fi * ns..(fi + 1) * ns]
+            .copy_from_slice(&inp.memory_states[j * ns..(j + 1) * ns]);
         ws.st_action[fi * na..(fi + 1) * na].fill(0.0);
         ws.st_tau[fi] = 1.0;
     }
     for j in 0..nh {
         let fi = m + j;
-        ws.st_lat[fi * kpf..(fi + 1) * kpf].copy_from_slice(&inp.history_latents[j * kpf..(j + 1) * kpf]);
-        ws.st_state[fi * ns..(fi + 1) * ns].copy_from_slice(&inp.history_states[j * ns..(j + 1) * ns]);
-        ws.st_action[fi * na..(fi + 1) * na].copy_from_slice(&inp.history_actions[j * na..(j + 1) * na]);
+        ws.st_lat[fi * kpf..(fi + 1) * kpf]
+            .copy_from_slice(&inp.history_latents[j * kpf..(j + 1) * kpf]);
+        ws.st_state[fi * ns..(fi + 1) * ns]
+            .copy_from_slice(&inp.history_states[j * ns..(j + 1) * ns]);
+        ws.st_action[fi * na..(fi + 1) * na]
+            .copy_from_slice(&inp.history_actions[j * na..(j + 1) * na]);
         ws.st_tau[fi] = 1.0;
     }
 }
 
 /// Fill the rollout: history slots from the inputs, future slots with x₀.
-fn init_rollout(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>, noise: &NoiseSource<'_>, b: usize, h: usize) -> Result<(), ModelError> {
+fn init_rollout(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    inp: &PlanInputs<'_>,
+    noise: &NoiseSource<'_>,
+    b: usize,
+    h: usize,
+) -> Result<(), ModelError> {
     let c = &model.cfg;
     let (kpf, ns, nh) = (c.latent_per_frame(), c.n_states, c.n_history);
     let t = nh + h;
@@ -201,9 +255,23 @@ fn init_rollout(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>, n
 }
 
 /// Stage frames of candidate `bi` starting at staged frame `fi0`: future slots from the rollout.
-fn stage_future(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>, s: &PlanSettings, bi: usize, fi0: usize, m: usize) {
+fn stage_future(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    inp: &PlanInputs<'_>,
+    s: &PlanSettings,
+    bi: usize,
+    fi0: usize,
+    m: usize,
+) {
     let c = &model.cfg;
-    let (kpf, ns, na, nh, h) = (c.latent_per_frame(), c.n_states, c.n_actions, c.n_history, s.horizon);
+    let (kpf, ns, na, nh, h) = (
+        c.latent_per_frame(),
+        c.n_states,
+        c.n_actions,
+        c.n_history,
+        s.horizon,
+    );
     let t = nh + h;
     for i in 0..h {
         let fi = fi0 + i;
@@ -219,7 +287,14 @@ fn stage_future(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>, s
 
 /// Euler-update the future frames whose τ changes between rows m and m+1.
 /// Velocities of candidate bi's future frame i are at vel frame `bi · out_frames + out_skip + i`.
-fn euler_step(model: &WeaverModel, ws: &mut Workspace, s: &PlanSettings, m: usize, out_frames: usize, out_skip: usize) {
+fn euler_step(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    s: &PlanSettings,
+    m: usize,
+    out_frames: usize,
+    out_skip: usize,
+) {
     let c = &model.cfg;
     let (kpf, ns, nh, h) = (c.latent_per_frame(), c.n_states, c.n_history, s.horizon);
     let t = nh + h;
@@ -233,8 +308,16 @@ fn euler_step(model: &WeaverModel, ws: &mut Workspace, s: &PlanSettings, m: usiz
         for bi in 0..s.batch {
             let vf = bi * out_frames + out_skip + i;
             let rf = bi * t + nh + i;
-            euler(&mut ws.roll_lat[rf * kpf..(rf + 1) * kpf], &ws.vel_lat[vf * kpf..(vf + 1) * kpf], dt);
-            euler(&mut ws.roll_state[rf * ns..(rf + 1) * ns], &ws.vel_state[vf * ns..(vf + 1) * ns], dt);
+            euler(
+                &mut ws.roll_lat[rf * kpf..(rf + 1) * kpf],
+                &ws.vel_lat[vf * kpf..(vf + 1) * kpf],
+                dt,
+            );
+            euler(
+                &mut ws.roll_state[rf * ns..(rf + 1) * ns],
+                &ws.vel_state[vf * ns..(vf + 1) * ns],
+                dt,
+            );
         }
     }
 }
@@ -259,10 +342,24 @@ pub fn imagine_and_score(
     let evaluations = schedule_rows(s.steps, s.stagger, h) - 1;
     if s.use_kv_cache {
         stage_prefix(model, ws, inp);
-        let prefix = Pass { batch: 1, frames: tp, pos0: 0, kv: KvMode::Write, par, workers };
+        let prefix = Pass {
+            batch: 1,
+            frames: tp,
+            pos0: 0,
+            kv: KvMode::Write,
+            par,
+            workers,
+        };
         embed(model, ws, &prefix, c.n_memory);
         trunk(model, ws, &prefix, cancel, None)?;
-        let fut = Pass { batch: b, frames: h, pos0: tp, kv: KvMode::Read, par, workers };
+        let fut = Pass {
+            batch: b,
+            frames: h,
+            pos0: tp,
+            kv: KvMode::Read,
+            par,
+            workers,
+        };
         for m in 0..evaluations {
             for bi in 0..b {
                 stage_future(model, ws, inp, s, bi, bi * h, m);
@@ -273,7 +370,14 @@ pub fn imagine_and_score(
             euler_step(model, ws, s, m, h, 0);
         }
     } else {
-        let full = Pass { batch: b, frames: tp + h, pos0: 0, kv: KvMode::Off, par, workers };
+        let full = Pass {
+            batch: b,
+            frames: tp + h,
+            pos0: 0,
+            kv: KvMode::Off,
+            par,
+            workers,
+        };
         for m in 0..evaluations {
             // History slots of the rollout equal the inputs, so every candidate's prefix is the
             // batch-1 prefix copied.
@@ -298,7 +402,11 @@ pub fn imagine_and_score(
     score(model, ws, inp, b, h);
     ws.last = (b, h);
     let best = argmax_first(&ws.advantages[..b]);
-    Ok(PlanScores { best, best_advantage: ws.advantages[best], evaluations })
+    Ok(PlanScores {
+        best,
+        best_advantage: ws.advantages[best],
+        evaluations,
+    })
 }
 
 /// Reward, critic and advantage of every candidate's rollout into ws.rewards/values/advantages.
@@ -330,8 +438,18 @@ fn score(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>, b: usize
         task_e: &mut ws.head_task,
         task_hid: &mut ws.head_task_hid,
     };
-    score_frames(&mut ws.rewards[..n], &model.weights.reward, &hin, &mut scratch);
-    score_frames(&mut ws.values[..n], &model.weights.critic, &hin, &mut scratch);
+    score_frames(
+        &mut ws.rewards[..n],
+        &model.weights.reward,
+        &hin,
+        &mut scratch,
+    );
+    score_frames(
+        &mut ws.values[..n],
+        &model.weights.critic,
+        &hin,
+        &mut scratch,
+    );
     for bi in 0..b {
         let r = &ws.rewards[bi * t..(bi + 1) * t];
         let v = &ws.values[bi * t..(bi + 1) * t];
@@ -362,16 +480,39 @@ pub struct ForwardInputs<'a> {
 
 /// One uncached evaluation; velocities of every main frame land in `ws.velocities()`.
 /// `tap` observes the trunk (used against `trace.safetensors`).
-pub fn evaluate_uncached(model: &WeaverModel, ws: &mut Workspace, inp: &ForwardInputs<'_>, threads: usize, cancel: &AtomicBool, tap: Tap<'_>) -> Result<(), ModelError> {
+pub fn evaluate_uncached(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    inp: &ForwardInputs<'_>,
+    threads: usize,
+    cancel: &AtomicBool,
+    tap: Tap<'_>,
+) -> Result<(), ModelError> {
     let c = &model.cfg;
-    let (kpf, ns, na, m, nh) = (c.latent_per_frame(), c.n_states, c.n_actions, c.n_memory, c.n_history);
+    let (kpf, ns, na, m, nh) = (
+        c.latent_per_frame(),
+        c.n_states,
+        c.n_actions,
+        c.n_memory,
+        c.n_history,
+    );
     let (b, t) = (inp.batch, inp.frames);
     if ws.shape_key != model.shape_key() {
         return Err(ModelError::WorkspaceMismatch);
     }
-    check_setting("frames", t, nh + 1, nh + ws.h_max.min(MAX_TEMPORAL_POSITIONS - c.prefix_frames()))?;
+    check_setting(
+        "frames",
+        t,
+        nh + 1,
+        nh + ws.h_max.min(MAX_TEMPORAL_POSITIONS - c.prefix_frames()),
+    )?;
     let cap = if ws.uncached { ws.b_max } else { 0 };
-    check_setting("batch (uncached workspace)", b, 1, cap.min(ws.max_frames / (m + t)))?;
+    check_setting(
+        "batch (uncached workspace)",
+        b,
+        1,
+        cap.min(ws.max_frames / (m + t)),
+    )?;
     check_len("memory_latents", inp.memory_latents, m * kpf)?;
     check_len("memory_states", inp.memory_states, m * ns)?;
     check_len("latents", inp.latents, b * t * kpf)?;
@@ -383,21 +524,37 @@ pub fn evaluate_uncached(model: &WeaverModel, ws: &mut Workspace, inp: &ForwardI
         for j in 0..full {
             let fi = bi * full + j;
             if j < m {
-                ws.st_lat[fi * kpf..(fi + 1) * kpf].copy_from_slice(&inp.memory_latents[j * kpf..(j + 1) * kpf]);
-                ws.st_state[fi * ns..(fi + 1) * ns].copy_from_slice(&inp.memory_states[j * ns..(j + 1) * ns]);
+                ws.st_lat[fi * kpf..(fi + 1) * kpf]
+                    .copy_from_slice(&inp.memory_latents[j * kpf..(j + 1) * kpf]);
+                ws.st_state[fi * ns..(fi + 1) * ns]
+                    .copy_from_slice(&inp.memory_states[j * ns..(j + 1) * ns]);
                 ws.st_action[fi * na..(fi + 1) * na].fill(0.0);
                 ws.st_tau[fi] = 1.0;
             } else {
                 let src = bi * t + (j - m);
-                ws.st_lat[fi * kpf..(fi + 1) * kpf].copy_from_slice(&inp.latents[src * kpf..(src + 1) * kpf]);
-                ws.st_state[fi * ns..(fi + 1) * ns].copy_from_slice(&inp.states[src * ns..(src + 1) * ns]);
-                ws.st_action[fi * na..(fi + 1) * na].copy_from_slice(&inp.actions[src * na..(src + 1) * na]);
+                ws.st_lat[fi * kpf..(fi + 1) * kpf]
+                    .copy_from_slice(&inp.latents[src * kpf..(src + 1) * kpf]);
+                ws.st_state[fi * ns..(fi + 1) * ns]
+                    .copy_from_slice(&inp.states[src * ns..(src + 1) * ns]);
+                ws.st_action[fi * na..(fi + 1) * na]
+                    .copy_from_slice(&inp.actions[src * na..(src + 1) * na]);
                 ws.st_tau[fi] = inp.tau[src];
             }
         }
     }
-    let par = if threads <= 1 { Par::Seq } else { Par::rayon(threads) };
-    let pass = Pass { batch: b, frames: full, pos0: 0, kv: KvMode::Off, par, workers: threads.max(1) };
+    let par = if threads <= 1 {
+        Par::Seq
+    } else {
+        Par::rayon(threads)
+    };
+    let pass = Pass {
+        batch: b,
+        frames: full,
+        pos0: 0,
+        kv: KvMode::Off,
+        par,
+        workers: threads.max(1),
+    };
     embed(model, ws, &pass, m);
     trunk(model, ws, &pass, cancel, tap)?;
     decode(model, ws, &pass, m);

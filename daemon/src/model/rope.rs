@@ -43,7 +43,13 @@ pub fn spatial_frequencies(head_dim: usize, rope_grid: usize) -> Vec<f64> {
     let n = head_dim / 4;
     let hi = rope_grid as f64 / 2.0;
     (0..n)
-        .map(|i| if n == 1 { 1.0 } else { 1.0 + i as f64 * (hi - 1.0) / (n - 1) as f64 })
+        .map(|i| {
+            if n == 1 {
+                1.0
+            } else {
+                1.0 + i as f64 * (hi - 1.0) / (n - 1) as f64
+            }
+        })
         .collect()
 }
 
@@ -103,7 +109,10 @@ mod tests {
     // Doc §12.1: p = 0, 1, 20, 31, 32, 239 → (0,0), (0,1), (0,20), (0,31), (1,0), (7,15).
     #[test]
     fn pixel_ids_follow_the_32_wide_grid_of_the_reference() {
-        let got: Vec<_> = [0, 1, 20, 31, 32, 239].iter().map(|&p| pixel_rope_coords(p, 32)).collect();
+        let got: Vec<_> = [0, 1, 20, 31, 32, 239]
+            .iter()
+            .map(|&p| pixel_rope_coords(p, 32))
+            .collect();
         assert_eq!(got, vec![(0, 0), (0, 1), (0, 20), (0, 31), (1, 0), (7, 15)]);
     }
 

@@ -28,7 +28,13 @@ pub fn schedule_tau(kind: ScheduleKind, steps: usize, stagger: usize, m: usize, 
 }
 
 /// Fill `out` [rows][horizon] with the schedule matrix.
-pub fn schedule_matrix(out: &mut [f32], kind: ScheduleKind, steps: usize, stagger: usize, horizon: usize) {
+pub fn schedule_matrix(
+    out: &mut [f32],
+    kind: ScheduleKind,
+    steps: usize,
+    stagger: usize,
+    horizon: usize,
+) {
     let rows = schedule_rows(steps, stagger, horizon);
     for m in 0..rows {
         for i in 0..horizon {
@@ -128,10 +134,19 @@ mod tests {
     #[test]
     fn lockstep_rows_match_the_reference_table() {
         close(&row_w0(ScheduleKind::Linear), &[0.0, 0.25, 0.5, 0.75, 1.0]);
-        close(&row_w0(ScheduleKind::Cosine), &[0.0, 0.382683, 0.707107, 0.923880, 1.0]);
-        close(&row_w0(ScheduleKind::Power { power: 0.5 }), &[0.0, 0.5, 0.707107, 0.866025, 1.0]);
         close(
-            &row_w0(ScheduleKind::Sigmoid { steepness: 5.0, center: 0.5 }),
+            &row_w0(ScheduleKind::Cosine),
+            &[0.0, 0.382683, 0.707107, 0.923880, 1.0],
+        );
+        close(
+            &row_w0(ScheduleKind::Power { power: 0.5 }),
+            &[0.0, 0.5, 0.707107, 0.866025, 1.0],
+        );
+        close(
+            &row_w0(ScheduleKind::Sigmoid {
+                steepness: 5.0,
+                center: 0.5,
+            }),
             &[0.0, 0.173105, 0.5, 0.826895, 1.0],
         );
     }
@@ -143,8 +158,8 @@ mod tests {
         let mut m = [0.0f32; 21];
         schedule_matrix(&mut m, ScheduleKind::Linear, 4, 1, 3);
         let want = [
-            0.0, 0.0, 0.0, 0.25, 0.0, 0.0, 0.5, 0.25, 0.0, 0.75, 0.5, 0.25, 1.0, 0.75, 0.5, 1.0, 1.0, 0.75, 1.0, 1.0,
-            1.0,
+            0.0, 0.0, 0.0, 0.25, 0.0, 0.0, 0.5, 0.25, 0.0, 0.75, 0.5, 0.25, 1.0, 0.75, 0.5, 1.0,
+            1.0, 0.75, 1.0, 1.0, 1.0,
         ];
         close(&m, &want);
     }
@@ -166,7 +181,10 @@ mod tests {
         assert_eq!(xs, ys);
         let mean = xs.iter().map(|&v| v as f64).sum::<f64>() / xs.len() as f64;
         let var = xs.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / xs.len() as f64;
-        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "mean {mean} var {var}");
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "mean {mean} var {var}"
+        );
         assert_ne!(GaussianRng::new(8).normal(), GaussianRng::new(7).normal());
     }
 }

@@ -203,7 +203,8 @@ impl TensorSet {
             }
             Some((found, values)) => {
                 if found != shape {
-                    self.mis_shaped.push((name.to_string(), shape.to_vec(), found));
+                    self.mis_shaped
+                        .push((name.to_string(), shape.to_vec(), found));
                     vec![0.0; shape.iter().product()]
                 } else {
                     values
@@ -248,7 +249,12 @@ impl TensorSet {
                 .map(|v| self.linear(&format!("{prefix}.{v}"), d, cfg.features, true))
                 .collect(),
             states: self.mlp(&format!("{prefix}.states"), cfg.n_states, WM_MLP_HIDDEN, d),
-            actions: self.mlp(&format!("{prefix}.actions"), cfg.n_actions, WM_MLP_HIDDEN, d),
+            actions: self.mlp(
+                &format!("{prefix}.actions"),
+                cfg.n_actions,
+                WM_MLP_HIDDEN,
+                d,
+            ),
         }
     }
 
@@ -269,8 +275,18 @@ impl TensorSet {
                 .iter()
                 .map(|v| self.linear(&format!("{prefix}.inp_prj.{v}"), embed, cfg.features, true))
                 .collect(),
-            states: self.mlp(&format!("{prefix}.inp_prj.states"), cfg.n_states, hid, embed),
-            actions: self.mlp(&format!("{prefix}.inp_prj.actions"), cfg.n_actions, hid, embed),
+            states: self.mlp(
+                &format!("{prefix}.inp_prj.states"),
+                cfg.n_states,
+                hid,
+                embed,
+            ),
+            actions: self.mlp(
+                &format!("{prefix}.inp_prj.actions"),
+                cfg.n_actions,
+                hid,
+                embed,
+            ),
             task: self.mlp(&format!("{prefix}.inp_prj.task"), task_dim, hid, embed),
             out: self.mlp(&format!("{prefix}.out_prj"), (k + 3) * embed, hid, 1),
         }

@@ -97,7 +97,11 @@ impl Workspace {
         let rows = max_frames * n;
         let ffn_rows = rows.min(FFN_CHUNK_ROWS);
         let workers = rayon_workers();
-        let e = model.weights.reward.embed().max(model.weights.critic.embed());
+        let e = model
+            .weights
+            .reward
+            .embed()
+            .max(model.weights.critic.embed());
         let hid = c.head_hidden;
         let bt = b_max * t_main;
         let k = c.views.len();

@@ -1,0 +1,64 @@
+//! After one warm-up call, `imagine_and_score` performs zero heap allocations (counting allocator).
+//! One test per binary: the counter is process-wide.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use daemon::model::golden::Fixture;
+use daemon::model::{imagine_and_score, NoiseSource, PlanSettings, Workspace};
+
+struct Counting;
+
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn a_warm_planning_call_allocates_nothing() {
+    let dir =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/weaver-tiny-pyramid");
+    let fx = Fixture::load(&dir).unwrap();
+    let model = &fx.model;
+    // Workspace sized above the call (B 4 of 6, h 3 of 4): smaller calls must not grow anything.
+    let mut ws = Workspace::new(model, 6, 4);
+    let inputs = fx.plan_inputs();
+    let cancel = AtomicBool::new(false);
+    let settings = fx.settings(true);
+    for noise in [fx.noise(), NoiseSource::Seeded(42)] {
+        imagine_and_score(model, &mut ws, &inputs, &noise, &settings, &cancel).unwrap();
+        let before = ALLOCS.load(Ordering::SeqCst);
+        let scores =
+            imagine_and_score(model, &mut ws, &inputs, &noise, &settings, &cancel).unwrap();
+        let smaller = PlanSettings {
+            batch: 2,
+            horizon: 2,
+            ..settings
+        };
+        let small_inputs = daemon::model::PlanInputs {
+            candidate_actions: &inputs.candidate_actions[..2 * 2 * model.cfg.n_actions],
+            ..inputs
+        };
+        if let NoiseSource::Seeded(_) = noise {
+            imagine_and_score(model, &mut ws, &small_inputs, &noise, &smaller, &cancel).unwrap();
+        }
+        let after = ALLOCS.load(Ordering::SeqCst);
+        assert_eq!(after - before, 0, "heap allocations during warm calls");
+        assert!(scores.best < settings.batch);
+    }
+}
