@@ -6,8 +6,10 @@
 //! * [`io`] — the iceoryx2 I/O thread;
 //! * [`log`] — the MCAP decision logger.
 
+pub mod app;
 pub mod config;
 pub mod io;
 pub mod log;
 pub mod model;
+pub mod observer;
 pub mod planner;

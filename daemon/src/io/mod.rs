@@ -45,6 +45,8 @@ pub trait IoObserver: DecisionObserver {
     fn on_robot_state(&mut self, state: &RobotState);
     fn on_status(&mut self, status: &Status);
     fn on_rejection(&mut self, stream: Stream, error: &shm_types::ValidationError);
+    /// Records the logger dropped so far (reported in `Status`).
+    fn log_records_dropped(&self) -> u64;
 }
 
 /// Name of the daemon-internal event the compute thread raises when a job is done.
@@ -259,6 +261,7 @@ pub fn serve<E: ChunkExecutor>(
         planner.pump(monotonic_ns(), &mut decisions, observer);
         let now = monotonic_ns();
         if now >= next_status_ns {
+            planner.status_mut().log_records_dropped = observer.log_records_dropped();
             publish_status(&status_pub, &status_notifier, planner.status_mut(), now);
             observer.on_status(planner.status());
             next_status_ns = now + status_period_ns;

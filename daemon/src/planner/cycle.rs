@@ -619,3 +619,10 @@ fn choose(result: &PlanResult, degraded: bool, threshold: Option<f32>) -> (usize
         },
     )
 }
+
+impl<E: ChunkExecutor> Planner<E> {
+    /// Seeds the cost model (e.g. with the warm-up decision's time).
+    pub fn observe_cost(&mut self, candidates: usize, elapsed_ns: u64) {
+        self.cost.observe(candidates, elapsed_ns);
+    }
+}

@@ -12,3 +12,4 @@ pub mod handoff;
 pub mod layout;
 pub mod outbox;
 pub mod scheduler;
+pub mod weaver;

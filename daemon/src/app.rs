@@ -1,0 +1,349 @@
+//! Assembling the daemon from its configuration: load and check everything, warm up, start the
+//! compute and logger threads, serve until stopped.
+
+use core::sync::atomic::AtomicBool;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+use adapters::adapter::ActionAdapter;
+use adapters::command::{CommandConfig, CommandMode, CommandModel};
+use adapters::limits::PlanningLimits;
+use adapters::smoothing::{SetpointGenerator, SmoothingConfig};
+use shm_types::limits::STATE_DIM;
+use shm_types::services::{monotonic_ns, WeaverIpc};
+use shm_types::Status;
+
+use crate::config::DaemonConfig;
+use crate::log::{attachment_names, LogAttachment, LogContext, Logger, LoggerConfig};
+use crate::model::{ModelConfig, WeaverModel};
+use crate::observer::{LogObserver, RecordSettings};
+use crate::planner::backend::{PlanBackend, PlanJob, PlanResult};
+use crate::planner::cycle::{Planner, PlannerSettings};
+use crate::planner::handoff::ComputeHandle;
+use crate::planner::layout::PlanLayout;
+use crate::planner::outbox::DecisionStamp;
+use crate::planner::weaver::{plan_layout, AdapterExecutor, SamplerSettings, WeaverBackend};
+
+/// Why the daemon could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error("{0}")]
+    Config(#[from] crate::config::ConfigError),
+    #[error("model config {path}: {message}")]
+    ModelConfig { path: String, message: String },
+    #[error("model weights {path}: {message}")]
+    Weights { path: String, message: String },
+    #[error("action adapter: {0}")]
+    Adapter(String),
+    #[error("setpoint generator: {0}")]
+    Smoothing(String),
+    #[error("planner layout: {0}")]
+    Layout(String),
+    #[error("warm-up decision failed: {0}")]
+    WarmUp(String),
+    #[error("logger: {0}")]
+    Logger(String),
+    #[error("iceoryx2: {0}")]
+    Ipc(String),
+    #[error("threads: {0}")]
+    Thread(String),
+}
+
+/// The model config with the daemon's sampler overrides applied (steps, schedule, stagger),
+/// parsed through the same reference-layout reader.
+pub fn model_config(config: &DaemonConfig) -> Result<(ModelConfig, String), StartError> {
+    let path = &config.model.config;
+    let err = |message: String| StartError::ModelConfig { path: path.display().to_string(), message };
+    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let mut yaml: serde_yaml::Value = serde_yaml::from_str(&text).map_err(|e| err(e.to_string()))?;
+    let p = &config.planner;
+    let set = |yaml: &mut serde_yaml::Value, section: &str, key: &str, v: serde_yaml::Value| {
+        if let Some(map) = yaml.as_mapping_mut() {
+            let entry = map
+                .entry(section.into())
+                .or_insert_with(|| serde_yaml::Value::Mapping(Default::default()));
+            if let Some(m) = entry.as_mapping_mut() {
+                m.insert(key.into(), v);
+            }
+        }
+    };
+    if let Some(s) = p.denoise_steps {
+        set(&mut yaml, "model", "val_steps", (s as u64).into());
+    }
+    if let Some(s) = &p.schedule {
+        set(&mut yaml, "inference", "pyramid_schedule", s.as_str().into());
+    }
+    if let Some(w) = p.stagger {
+        set(&mut yaml, "inference", "pyramid_stagger_width", (w as u64).into());
+    }
+    let resolved = serde_yaml::to_string(&yaml).map_err(|e| err(e.to_string()))?;
+    let cfg = ModelConfig::from_yaml_str(&resolved).map_err(|e| err(e.to_string()))?;
+    Ok((cfg, resolved))
+}
+
+/// Everything loaded and checked, before any thread or port exists.
+pub struct Loaded {
+    pub config: DaemonConfig,
+    pub model: Arc<WeaverModel>,
+    pub model_yaml: String,
+    pub layout: PlanLayout,
+    pub sampler: SamplerSettings,
+    pub backend: WeaverBackend,
+    pub executor: AdapterExecutor,
+    pub state_mean: [f32; STATE_DIM],
+    pub state_std: [f32; STATE_DIM],
+}
+
+/// Loads and checks every file and setting (what `--check-config` runs).
+pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
+    let (cfg, model_yaml) = model_config(&config)?;
+    let weights = &config.model.weights;
+    let model = WeaverModel::load(cfg, weights).map_err(|e| StartError::Weights {
+        path: weights.display().to_string(),
+        message: e.to_string(),
+    })?;
+    let model = Arc::new(model);
+    let p = &config.planner;
+    let layout = plan_layout(&model, p.max_candidates, p.horizon_frames);
+    layout.check().map_err(StartError::Layout)?;
+    let threads = config.runtime.worker_threads.max(1);
+    let sampler = SamplerSettings {
+        horizon: p.horizon_frames,
+        steps: model.cfg.val_steps,
+        stagger: model.cfg.stagger,
+        schedule: model.cfg.schedule,
+        threads,
+    };
+    let adapter = || {
+        ActionAdapter::from_files(&config.adapter.weights, &config.model.norm_stats)
+            .map_err(|e| StartError::Adapter(e.to_string()))
+    };
+    let backend_adapter = adapter()?;
+    let norm = *backend_adapter.norm_stats();
+    let mut state_mean = [0.0f32; STATE_DIM];
+    let mut state_std = [0.0f32; STATE_DIM];
+    for k in 0..STATE_DIM {
+        state_mean[k] = norm.state_mean[k] as f32;
+        state_std[k] = norm.state_std[k] as f32;
+    }
+    let a = &config.adapter;
+    let command = CommandModel::new(CommandConfig {
+        mode: if a.command_mode == "adapter-positions" {
+            CommandMode::FollowAdapter
+        } else {
+            CommandMode::ReferenceExecutor
+        },
+        max_step_delta_rad: a.max_step_delta_rad,
+        ..CommandConfig::default()
+    });
+    let mut limits = PlanningLimits::default();
+    limits.velocity_scale *= a.limit_scale;
+    limits.acceleration_scale *= a.limit_scale;
+    limits.jerk_scale *= a.limit_scale;
+    let generator = SetpointGenerator::new(SmoothingConfig {
+        limits,
+        period_ns: a.setpoint_period_ns,
+        ..SmoothingConfig::default()
+    })
+    .map_err(|e| StartError::Smoothing(e.to_string()))?;
+    let executor = AdapterExecutor::new(adapter()?, command, generator);
+    let backend = WeaverBackend::new(model.clone(), backend_adapter, layout, sampler);
+    Ok(Loaded {
+        config,
+        model,
+        model_yaml,
+        layout,
+        sampler,
+        backend,
+        executor,
+        state_mean,
+        state_std,
+    })
+}
+
+/// Runs one full decision on a synthetic context so every buffer is touched (first-call
+/// allocations happen here, not on the first real batch). Returns the elapsed time [ns].
+pub fn warm_up(backend: &mut WeaverBackend, layout: &PlanLayout) -> Result<u64, StartError> {
+    use shm_types::header::{MessageHeader, MessageKind};
+    let mut job = PlanJob::new(layout);
+    job.batch.header = MessageHeader::new(MessageKind::CandidateBatch, 1, 0);
+    job.batch.n_candidates = layout.max_candidates as u32;
+    job.batch.n_steps = 15;
+    job.candidates = layout.max_candidates;
+    job.denoise_steps = backend.default_steps();
+    // A plausible Panda pose, so the adapter sees in-range inputs.
+    job.start_state = [0.09, 0.07, -0.03, -2.17, -0.02, 2.26, 0.07, 0.0];
+    let mut result = PlanResult::default();
+    let start = monotonic_ns();
+    backend
+        .plan(&job, &AtomicBool::new(false), &mut result)
+        .map_err(|e| StartError::WarmUp(e.to_string()))?;
+    Ok(monotonic_ns() - start)
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Final counters of a run.
+#[derive(Debug, Clone, Copy)]
+pub struct RunReport {
+    pub status: Status,
+    pub log_records_dropped: u64,
+}
+
+fn pin_current_thread(cpus: &[usize]) {
+    if cpus.is_empty() {
+        return;
+    }
+    // SAFETY: a zeroed cpu_set_t filled with CPU_SET; sched_setaffinity on the calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        for &c in cpus {
+            libc::CPU_SET(c, &mut set);
+        }
+        if libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            tracing::warn!(?cpus, "sched_setaffinity failed: {}", std::io::Error::last_os_error());
+        }
+    }
+}
+
+fn apply_realtime(config: &DaemonConfig) {
+    let r = &config.runtime;
+    if let Some(cpu) = r.io_cpu {
+        pin_current_thread(&[cpu]);
+    }
+    if let Some(priority) = r.sched_fifo_priority {
+        // SAFETY: sched_setscheduler on the calling thread with a valid param struct.
+        let rc = unsafe {
+            let param = libc::sched_param { sched_priority: priority };
+            libc::sched_setscheduler(0, libc::SCHED_FIFO, &param)
+        };
+        if rc != 0 {
+            tracing::warn!(priority, "SCHED_FIFO refused: {}", std::io::Error::last_os_error());
+        }
+    }
+    if r.mlockall {
+        // SAFETY: plain mlockall call.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+            tracing::warn!("mlockall refused: {}", std::io::Error::last_os_error());
+        }
+    }
+}
+
+/// Starts the threads and serves until SIGINT/SIGTERM (or `stop`).
+pub fn run(loaded: Loaded, config_path: Option<&Path>, stop: &AtomicBool) -> Result<RunReport, StartError> {
+    let Loaded { config, model, model_yaml, layout, sampler, mut backend, executor, state_mean, state_std } =
+        loaded;
+    let warm_ns = warm_up(&mut backend, &layout)?;
+    tracing::info!(
+        warm_up_ms = warm_ns as f64 / 1e6,
+        candidates = layout.max_candidates,
+        "model warmed up"
+    );
+    let ipc = WeaverIpc::new(&config.ipc.domain).map_err(|e| StartError::Ipc(e.to_string()))?;
+    let node = ipc.node::<iceoryx2::prelude::ipc::Service>("weaverd").map_err(|e| StartError::Ipc(e.to_string()))?;
+    // Node creation already removed dead nodes; a second explicit pass covers services whose
+    // peers died while we were loading.
+    let _ = node.try_cleanup_dead_nodes();
+
+    let logger = match &config.log.dir {
+        Some(dir) => {
+            let mut lc = LoggerConfig::new(dir.clone());
+            lc.log_frames = config.log.log_latents;
+            lc.rotate_bytes = config.log.rotate_mib.max(1) << 20;
+            lc.rotate_interval = Duration::from_secs(config.log.rotate_s.max(1));
+            lc.queues.decisions = config.log.queue_capacity;
+            let mut context = LogContext::default();
+            context.metadata.insert("model_id".into(), hex(&model.model_id()));
+            context.metadata.insert("model_weights".into(), config.model.weights.display().to_string());
+            context.metadata.insert("model_config".into(), config.model.config.display().to_string());
+            context.metadata.insert(
+                "advantage_threshold".into(),
+                config.planner.advantage_threshold.map_or("none".into(), |t| t.to_string()),
+            );
+            context.metadata.insert("daemon_version".into(), env!("CARGO_PKG_VERSION").into());
+            context.attachments.push(LogAttachment {
+                name: attachment_names::MODEL_CONFIG.into(),
+                media_type: "application/yaml".into(),
+                data: model_yaml.clone().into_bytes(),
+            });
+            if let Ok(norm) = std::fs::read(&config.model.norm_stats) {
+                context.attachments.push(LogAttachment {
+                    name: attachment_names::NORM_STATS.into(),
+                    media_type: "application/json".into(),
+                    data: norm,
+                });
+            }
+            if let Some(Ok(text)) = config_path.map(std::fs::read) {
+                context.attachments.push(LogAttachment {
+                    name: attachment_names::DAEMON_CONFIG.into(),
+                    media_type: "application/toml".into(),
+                    data: text,
+                });
+            }
+            Some(Logger::start(lc, context).map_err(|e| StartError::Logger(e.to_string()))?)
+        }
+        None => None,
+    };
+    let (logger, producers) = match logger {
+        Some((l, p)) => (Some(l), Some(p)),
+        None => (None, None),
+    };
+    let mut observer = LogObserver::new(
+        producers,
+        RecordSettings {
+            n_memory: layout.memory_frames,
+            n_history: layout.history_frames,
+            horizon_frames: layout.horizon_frames,
+            stagger: sampler.stagger,
+            schedule: sampler.schedule,
+            gamma: model.cfg.discount as f32,
+        },
+    );
+
+    let compute_ipc = ipc.clone();
+    let compute_cpus = config.runtime.compute_cpus.clone();
+    let job = PlanJob::new(&layout);
+    let compute = ComputeHandle::spawn(backend, job, move || {
+        pin_current_thread(&compute_cpus);
+        match crate::io::compute_done_notifier(&compute_ipc) {
+            Ok(notify) => notify,
+            Err(e) => {
+                // Without the wake-up the I/O thread still polls at its deadline timer.
+                tracing::error!("compute notifier: {e}");
+                Box::new(|| {})
+            }
+        }
+    })
+    .map_err(|e| StartError::Thread(e.to_string()))?;
+    let settings = PlannerSettings {
+        margin_ns: (config.planner.deadline_margin_ms * 1e6) as u64,
+        max_frame_age_ns: (config.planner.max_frame_age_ms * 1e6) as u64,
+        advantage_threshold: config.planner.advantage_threshold,
+        allow_degrade: config.planner.allow_degrade,
+        state_mean,
+        state_std,
+        stamp: DecisionStamp {
+            model_id: model.model_id(),
+            base_seed: config.planner.noise_seed,
+            denoise_steps: sampler.steps,
+            horizon_frames: layout.horizon_frames,
+            activation_delay_ns: 2_000_000,
+        },
+    };
+    let mut planner = Planner::new(layout, settings, compute, executor, monotonic_ns());
+    planner.observe_cost(layout.max_candidates, warm_ns);
+    apply_realtime(&config);
+    let status_period_ns = config.ipc.status_period_ms * 1_000_000;
+    let status = crate::io::serve(&ipc, &node, &mut planner, &mut observer, status_period_ns, stop)
+        .map_err(|e| StartError::Ipc(e.to_string()))?;
+    let log_records_dropped = observer.dropped();
+    drop(planner);
+    drop(observer);
+    if let Some(logger) = logger {
+        logger.shutdown().map_err(|e| StartError::Logger(e.to_string()))?;
+    }
+    Ok(RunReport { status, log_records_dropped })
+}

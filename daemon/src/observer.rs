@@ -1,0 +1,173 @@
+//! The bridge from the planner's decisions and the I/O thread's inputs to the MCAP logger's
+//! queues: copies into preallocated slots, never blocks, counts what it drops.
+
+use shm_types::limits::{ACTION_DIM, MAX_CANDIDATES};
+use shm_types::services::Stream;
+use shm_types::{LatentFrame, RobotState, Status, TaskEmbedding, ValidationError};
+
+use crate::io::IoObserver;
+use crate::log::record::{schedule, DecisionRecord};
+use crate::log::{LogProducers, MAX_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
+use crate::model::ScheduleKind;
+use crate::planner::outbox::{DecisionInfo, DecisionObserver};
+
+/// Sampler facts every record repeats (replay inputs).
+#[derive(Debug, Clone, Copy)]
+pub struct RecordSettings {
+    pub n_memory: usize,
+    pub n_history: usize,
+    pub horizon_frames: usize,
+    pub stagger: usize,
+    pub schedule: ScheduleKind,
+    pub gamma: f32,
+}
+
+/// Rejections per input stream, with a rate-limited log line (logging is I/O; a flood of bad
+/// input must not turn the I/O thread into a printer).
+#[derive(Debug, Default, Clone, Copy)]
+pub struct RejectionCounters {
+    pub per_stream: [u64; 6],
+    last_log_ns: [u64; 6],
+}
+
+/// Feeds the logger; `None` producers (logging off) still count rejections.
+pub struct LogObserver {
+    producers: Option<LogProducers>,
+    settings: RecordSettings,
+    task_seq: u64,
+    pub rejections: RejectionCounters,
+}
+
+impl LogObserver {
+    pub fn new(producers: Option<LogProducers>, settings: RecordSettings) -> Self {
+        Self { producers, settings, task_seq: 0, rejections: RejectionCounters::default() }
+    }
+
+    /// Records dropped by full queues so far.
+    pub fn dropped(&self) -> u64 {
+        self.producers.as_ref().map_or(0, |p| p.dropped())
+    }
+}
+
+fn schedule_code(kind: ScheduleKind) -> u32 {
+    match kind {
+        ScheduleKind::Linear => schedule::LINEAR,
+        ScheduleKind::Cosine => schedule::COSINE,
+        ScheduleKind::Power { .. } => schedule::POWER,
+        ScheduleKind::Sigmoid { .. } => schedule::from_name("sigmoid").unwrap_or(schedule::LINEAR),
+    }
+}
+
+/// Fills a record from what the planner reported.
+pub fn fill_record(r: &mut DecisionRecord, info: &DecisionInfo<'_>, s: &RecordSettings, task_seq: u64) {
+    let d = info.decision;
+    let b = info.batch;
+    r.clear();
+    r.batch_seq = d.batch_seq;
+    r.frame_seq = d.frame_seq;
+    r.batch_stamp_ns = b.header.stamp_ns;
+    r.deadline_ns = d.deadline_ns;
+    r.received_ns = d.received_ns;
+    r.compute_start_ns = d.compute_start_ns;
+    r.compute_end_ns = d.compute_end_ns;
+    r.published_ns = if info.late { 0 } else { d.published_ns };
+    r.noise_seed = d.noise_seed;
+    r.instruction_id = b.instruction_id;
+    r.task_seq = task_seq;
+    let m = info.memory_frame_seqs.len().min(MAX_MEMORY_FRAMES);
+    r.memory_frame_seqs[..m].copy_from_slice(&info.memory_frame_seqs[..m]);
+    let nh = info.history_frame_seqs.len().min(MAX_HISTORY_FRAMES);
+    r.history_frame_seqs[..nh].copy_from_slice(&info.history_frame_seqs[..nh]);
+    r.reason = d.reason;
+    r.chosen_index = d.chosen_index;
+    r.late = info.late as u32;
+    r.n_candidates = d.n_candidates;
+    r.evaluated_candidates = d.evaluated_candidates;
+    r.n_steps = b.n_steps.min(shm_types::limits::MAX_CHUNK_STEPS as u32);
+    r.n_memory = m as u32;
+    r.n_history = nh as u32;
+    r.horizon_frames = s.horizon_frames as u32;
+    r.n_frames = (s.n_history + s.horizon_frames).min(MAX_FRAMES) as u32;
+    r.denoise_steps = d.denoise_steps;
+    r.stagger_width = s.stagger as u32;
+    r.schedule = schedule_code(s.schedule);
+    r.gamma = s.gamma;
+    r.model_id = d.model_id;
+    r.advantages = d.advantages;
+    r.chunks = b.chunks;
+    r.trajectory = d.trajectory;
+    if let Some((job, result)) = info.computed {
+        let frames = (r.n_frames as usize).min(result.scored_frames.max(r.n_frames as usize));
+        r.history_actions[..nh * ACTION_DIM].copy_from_slice(&job.history_actions[..nh * ACTION_DIM]);
+        for c in 0..result.candidates.min(MAX_CANDIDATES) {
+            for f in 0..frames {
+                r.rewards[DecisionRecord::frame_index(c, f)] = result.rewards[c][f];
+                r.values[DecisionRecord::frame_index(c, f)] = result.values[c][f];
+            }
+            for f in 0..frames {
+                let action: &[f32] = if f < s.n_history {
+                    &job.history_actions[f * ACTION_DIM..(f + 1) * ACTION_DIM]
+                } else {
+                    &result.wm_actions[c][f - s.n_history]
+                };
+                let i = DecisionRecord::wm_action_index(c, f, 0);
+                r.wm_actions[i..i + ACTION_DIM].copy_from_slice(action);
+            }
+        }
+    }
+}
+
+impl DecisionObserver for LogObserver {
+    fn on_decision(&mut self, info: &DecisionInfo<'_>) {
+        let (settings, task_seq) = (self.settings, self.task_seq);
+        if let Some(p) = &mut self.producers {
+            p.decisions.push_with(|r| fill_record(r, info, &settings, task_seq));
+        }
+    }
+}
+
+impl IoObserver for LogObserver {
+    fn on_frame(&mut self, frame: &LatentFrame) {
+        if let Some(p) = &mut self.producers {
+            p.frames.push(frame);
+        }
+    }
+
+    fn on_task(&mut self, task: &TaskEmbedding) {
+        self.task_seq = task.header.seq;
+        if let Some(p) = &mut self.producers {
+            p.tasks.push(task);
+        }
+    }
+
+    fn on_robot_state(&mut self, state: &RobotState) {
+        if let Some(p) = &mut self.producers {
+            p.robot_states.push(state);
+        }
+    }
+
+    fn on_status(&mut self, status: &Status) {
+        if let Some(p) = &mut self.producers {
+            p.statuses.push(status);
+        }
+    }
+
+    fn log_records_dropped(&self) -> u64 {
+        self.dropped()
+    }
+
+    fn on_rejection(&mut self, stream: Stream, error: &ValidationError) {
+        let i = Stream::ALL.iter().position(|s| *s == stream).unwrap_or(0);
+        self.rejections.per_stream[i] += 1;
+        let now = shm_types::services::monotonic_ns();
+        if now.saturating_sub(self.rejections.last_log_ns[i]) >= 1_000_000_000 {
+            self.rejections.last_log_ns[i] = now;
+            tracing::warn!(
+                stream = stream.suffix(),
+                total = self.rejections.per_stream[i],
+                code = error.code(),
+                "rejected input: {error}"
+            );
+        }
+    }
+}

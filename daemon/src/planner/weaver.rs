@@ -1,0 +1,271 @@
+//! The CPU WEAVER backend and the adapters-based executor: the production implementations of
+//! [`PlanBackend`] and [`ChunkExecutor`].
+
+use core::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use adapters::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
+use adapters::command::{CommandModel, JointTargets};
+use adapters::smoothing::{CommandedState, SetpointGenerator};
+use shm_types::limits::{ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
+use shm_types::services::monotonic_ns;
+use shm_types::{CandidateBatch, SetpointTrajectory};
+
+use crate::model::{
+    imagine_and_score, ModelConfig, ModelError, NoiseSource, PlanInputs, PlanSettings,
+    ScheduleKind, WeaverModel, Workspace,
+};
+
+use super::backend::{BackendError, PlanBackend, PlanJob, PlanResult, MAX_SCORED_FRAMES};
+use super::executor::ChunkExecutor;
+use super::layout::{PlanLayout, ADAPTER_FRAMES};
+
+/// Sampler settings the daemon runs the model with (config values after CLI/TOML overrides).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SamplerSettings {
+    /// Imagined frames h.
+    pub horizon: usize,
+    /// Euler steps S.
+    pub steps: usize,
+    /// Stagger width w.
+    pub stagger: usize,
+    /// Schedule shape.
+    pub schedule: ScheduleKind,
+    /// Threads for GEMMs and attention (1 = sequential and allocation-free).
+    pub threads: usize,
+}
+
+/// Derives the planner's shapes from a model config.
+pub fn plan_layout(model: &WeaverModel, max_candidates: usize, horizon: usize) -> PlanLayout {
+    let c: &ModelConfig = &model.cfg;
+    PlanLayout {
+        views: c.views.len(),
+        tokens_per_view: c.patches,
+        features_per_token: c.features,
+        memory_frames: c.n_memory,
+        memory_stride: c.t_memory,
+        history_frames: c.n_history,
+        horizon_frames: horizon,
+        task_dim: model.weights.reward.task_dim(),
+        max_candidates,
+    }
+}
+
+/// Converts a candidate batch into each candidate's normalised WM actions (adapter §7.2).
+fn adapt(
+    adapter: &mut ActionAdapter,
+    batch: &CandidateBatch,
+    start_state: &[f32; STATE_DIM],
+    out: &mut AdapterOutput,
+) -> Result<(), String> {
+    let mut q_rad = [0.0f64; ARM_JOINTS];
+    for (q, s) in q_rad.iter_mut().zip(start_state.iter()) {
+        *q = *s as f64;
+    }
+    let state = RawState { q_rad, gripper: start_state[ARM_JOINTS] as f64 };
+    adapter.convert_batch(batch, &state, out).map_err(|e| e.to_string())
+}
+
+/// WEAVER on CPU behind [`PlanBackend`]: adapter → imagine (shared prefix, KV cache) → score.
+pub struct WeaverBackend {
+    model: Arc<WeaverModel>,
+    workspace: Workspace,
+    adapter: ActionAdapter,
+    adapted: AdapterOutput,
+    /// Candidate actions fed to the model `[B_max][h][8]`.
+    candidate_actions: Vec<f32>,
+    layout: PlanLayout,
+    sampler: SamplerSettings,
+}
+
+impl WeaverBackend {
+    /// Preallocates the workspace for `layout.max_candidates` candidates and `sampler.horizon`.
+    pub fn new(
+        model: Arc<WeaverModel>,
+        adapter: ActionAdapter,
+        layout: PlanLayout,
+        sampler: SamplerSettings,
+    ) -> Self {
+        let workspace = Workspace::new(&model, layout.max_candidates, sampler.horizon);
+        Self {
+            model,
+            workspace,
+            adapter,
+            adapted: AdapterOutput::default(),
+            candidate_actions: vec![0.0; layout.max_candidates * sampler.horizon * STATE_DIM],
+            layout,
+            sampler,
+        }
+    }
+}
+
+impl PlanBackend for WeaverBackend {
+    fn layout(&self) -> PlanLayout {
+        self.layout
+    }
+
+    fn model_id(&self) -> [u8; 32] {
+        self.model.model_id()
+    }
+
+    fn default_steps(&self) -> usize {
+        self.sampler.steps
+    }
+
+    fn plan(
+        &mut self,
+        job: &PlanJob,
+        cancel: &AtomicBool,
+        out: &mut PlanResult,
+    ) -> Result<(), BackendError> {
+        out.compute_start_ns = monotonic_ns();
+        let b = job.candidates;
+        let h = self.sampler.horizon;
+        adapt(&mut self.adapter, &job.batch, &job.start_state, &mut self.adapted)
+            .map_err(BackendError::Model)?;
+        for c in 0..job.batch.n_candidates as usize {
+            let actions = self.adapted.candidate_actions_norm(c);
+            for (f, frame) in out.wm_actions[c].iter_mut().enumerate().take(ADAPTER_FRAMES) {
+                frame.copy_from_slice(&actions[f * STATE_DIM..(f + 1) * STATE_DIM]);
+            }
+            if c < b {
+                self.candidate_actions[c * h * STATE_DIM..(c + 1) * h * STATE_DIM]
+                    .copy_from_slice(&actions[..h * STATE_DIM]);
+            }
+        }
+        let inputs = PlanInputs {
+            memory_latents: &job.memory_latents,
+            memory_states: &job.memory_states,
+            history_latents: &job.history_latents,
+            history_states: &job.history_states,
+            history_actions: &job.history_actions,
+            task: &job.task,
+            candidate_actions: &self.candidate_actions[..b * h * STATE_DIM],
+        };
+        let settings = PlanSettings {
+            batch: b,
+            horizon: h,
+            steps: job.denoise_steps,
+            stagger: self.sampler.stagger,
+            schedule: self.sampler.schedule,
+            use_kv_cache: true,
+            threads: self.sampler.threads,
+        };
+        let scores = imagine_and_score(
+            &self.model,
+            &mut self.workspace,
+            &inputs,
+            &NoiseSource::Seeded(job.seed),
+            &settings,
+            cancel,
+        )
+        .map_err(|e| match e {
+            ModelError::Cancelled => BackendError::Cancelled,
+            other => BackendError::Model(other.to_string()),
+        })?;
+        let t = self.layout.scored_frames().min(MAX_SCORED_FRAMES);
+        let (rewards, values) = (self.workspace.rewards(), self.workspace.values());
+        for c in 0..b {
+            out.rewards[c][..t].copy_from_slice(&rewards[c * t..(c + 1) * t]);
+            out.values[c][..t].copy_from_slice(&values[c * t..(c + 1) * t]);
+        }
+        out.advantages[..b].copy_from_slice(&self.workspace.advantages()[..b]);
+        out.candidates = b;
+        out.scored_frames = t;
+        out.best = scores.best;
+        out.compute_end_ns = monotonic_ns();
+        Ok(())
+    }
+}
+
+/// Executes candidates on the robot side: adapter (history actions), command model and Ruckig
+/// smoothing, continuous with the previously issued trajectory.
+pub struct AdapterExecutor {
+    adapter: ActionAdapter,
+    adapted: AdapterOutput,
+    command: CommandModel,
+    generator: SetpointGenerator,
+    targets: JointTargets,
+}
+
+impl AdapterExecutor {
+    pub fn new(adapter: ActionAdapter, command: CommandModel, generator: SetpointGenerator) -> Self {
+        Self {
+            adapter,
+            adapted: AdapterOutput::default(),
+            command,
+            generator,
+            targets: JointTargets {
+                n_targets: 0,
+                q_rad: [[0.0; ARM_JOINTS]; MAX_CHUNK_STEPS],
+                gripper: [0.0; MAX_CHUNK_STEPS],
+            },
+        }
+    }
+
+    /// The commanded state at `activation_ns`: the previous trajectory's, else at rest at the
+    /// measured `start_state`.
+    fn start(&self, start_state: &[f32; STATE_DIM], activation_ns: u64) -> CommandedState {
+        self.generator.commanded_state_at(activation_ns).unwrap_or_else(|| {
+            let mut q = [0.0f64; ARM_JOINTS];
+            for (q, s) in q.iter_mut().zip(start_state.iter()) {
+                *q = *s as f64;
+            }
+            CommandedState::at_rest(q, start_state[ARM_JOINTS] as f64)
+        })
+    }
+}
+
+impl ChunkExecutor for AdapterExecutor {
+    fn wm_actions(
+        &mut self,
+        batch: &CandidateBatch,
+        candidate: usize,
+        start_state: &[f32; STATE_DIM],
+        out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
+    ) -> Result<(), String> {
+        adapt(&mut self.adapter, batch, start_state, &mut self.adapted)?;
+        let actions = self.adapted.candidate_actions_norm(candidate);
+        for (f, frame) in out.iter_mut().enumerate() {
+            frame.copy_from_slice(&actions[f * STATE_DIM..(f + 1) * STATE_DIM]);
+        }
+        Ok(())
+    }
+
+    fn trajectory(
+        &mut self,
+        batch: &CandidateBatch,
+        candidate: usize,
+        start_state: &[f32; STATE_DIM],
+        activation_ns: u64,
+        out: &mut SetpointTrajectory,
+    ) -> Result<(), String> {
+        let activation_ns = self.generator.aligned_activation(activation_ns);
+        let start = self.start(start_state, activation_ns);
+        let chunks = ChunkView::from_batch(batch).map_err(|e| e.to_string())?;
+        if self.command.config.mode == adapters::command::CommandMode::FollowAdapter {
+            adapt(&mut self.adapter, batch, start_state, &mut self.adapted)?;
+        }
+        let limits = *self.generator.planned_limits();
+        self.command.targets(&chunks, &self.adapted, candidate, &start.q_rad, &limits, &mut self.targets);
+        self.generator
+            .generate(&start, &self.targets, activation_ns, out)
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    }
+
+    fn hold(&mut self, start_state: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
+        let activation_ns = self.generator.aligned_activation(activation_ns);
+        let start = self.start(start_state, activation_ns);
+        // No targets: come to rest from the commanded state (at once when already at rest).
+        self.targets.n_targets = 0;
+        if self.generator.generate(&start, &self.targets, activation_ns, out).is_err() {
+            out.activation_ns = activation_ns;
+            out.period_ns = self.generator.config().period_ns;
+            out.n_samples = 1;
+            out.positions[..ARM_JOINTS].copy_from_slice(&start.q_rad);
+            out.positions[ARM_JOINTS] = start.gripper;
+            out.velocities[..ARM_JOINTS + 1].fill(0.0);
+        }
+    }
+}

@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# The whole test suite on a fresh machine, with its own one-time set-up:
+#   1. a Python venv at target/weaver-venv with the pinned packages of tools/python/requirements.txt
+#      (iceoryx2==0.10.0 for the interop tests, mcap for the MCAP read-back, ruckig as an oracle);
+#   2. a C compiler for the C-header layout test;
+#   3. `cargo test --workspace` with WEAVER_PYTHON pointing at the venv's Python.
+# Idempotent: a second run reuses the venv unless requirements.txt changed.
+# Arguments, if any, replace `--workspace` (e.g. `tools/test.sh -p shm_types --test python_interop`).
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+VENV="$ROOT/target/weaver-venv"
+REQS="$ROOT/tools/python/requirements.txt"
+STAMP="$VENV/.weaver-requirements"
+
+log() { echo "tools/test.sh: $*" >&2; }
+
+APT_UPDATED=0
+apt_install() {
+    if [ "$(id -u)" != 0 ] || ! command -v apt-get >/dev/null 2>&1; then
+        log "need the Debian package(s) $*; install them (as root: apt-get install $*) and rerun"
+        return 1
+    fi
+    if [ "$APT_UPDATED" = 0 ]; then
+        DEBIAN_FRONTEND=noninteractive apt-get update -qq
+        APT_UPDATED=1
+    fi
+    log "installing $*"
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@" >/dev/null
+}
+
+# --- C compiler --------------------------------------------------------------------------------
+if ! command -v "${CC:-cc}" >/dev/null 2>&1; then
+    apt_install gcc libc6-dev
+fi
+
+# --- Python venv -------------------------------------------------------------------------------
+command -v python3 >/dev/null 2>&1 || apt_install python3
+
+make_venv() {
+    rm -rf "$VENV"
+    python3 -m venv "$VENV" >/dev/null 2>&1
+}
+
+# Falls back to `pip install --target` when no venv can be made (no ensurepip and not root):
+# a wrapper script at the venv's python path puts the target dir on PYTHONPATH.
+make_target_env() {
+    rm -rf "$VENV"
+    mkdir -p "$VENV/bin" "$VENV/site"
+    python3 -m pip --version >/dev/null 2>&1 || apt_install python3-pip
+    python3 -m pip install --quiet --disable-pip-version-check --target "$VENV/site" -r "$REQS"
+    cat >"$VENV/bin/python" <<WRAP
+#!/usr/bin/env bash
+PYTHONPATH="$VENV/site\${PYTHONPATH:+:\$PYTHONPATH}" exec python3 "\$@"
+WRAP
+    chmod +x "$VENV/bin/python"
+}
+
+want="$(sha256sum "$REQS" | cut -d' ' -f1)"
+if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$STAMP" 2>/dev/null)" != "$want" ]; then
+    log "setting up $VENV"
+    if make_venv || { apt_install python3-venv && make_venv; }; then
+        "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r "$REQS"
+    else
+        log "python3 -m venv unavailable; using pip install --target"
+        make_target_env
+    fi
+    echo "$want" >"$STAMP"
+fi
+"$VENV/bin/python" -c "import iceoryx2, mcap, ruckig" \
+    || { log "the Python environment at $VENV is broken; delete it and rerun"; exit 1; }
+export WEAVER_PYTHON="$VENV/bin/python"
+
+# --- cargo tests -------------------------------------------------------------------------------
+log "WEAVER_PYTHON=$WEAVER_PYTHON"
+if [ "$#" -eq 0 ]; then
+    set -- --workspace
+fi
+cargo test "$@"
