@@ -54,9 +54,13 @@ pub enum StartError {
 /// parsed through the same reference-layout reader.
 pub fn model_config(config: &DaemonConfig) -> Result<(ModelConfig, String), StartError> {
     let path = &config.model.config;
-    let err = |message: String| StartError::ModelConfig { path: path.display().to_string(), message };
+    let err = |message: String| StartError::ModelConfig {
+        path: path.display().to_string(),
+        message,
+    };
     let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-    let mut yaml: serde_yaml::Value = serde_yaml::from_str(&text).map_err(|e| err(e.to_string()))?;
+    let mut yaml: serde_yaml::Value =
+        serde_yaml::from_str(&text).map_err(|e| err(e.to_string()))?;
     let p = &config.planner;
     let set = |yaml: &mut serde_yaml::Value, section: &str, key: &str, v: serde_yaml::Value| {
         if let Some(map) = yaml.as_mapping_mut() {
@@ -72,10 +76,20 @@ pub fn model_config(config: &DaemonConfig) -> Result<(ModelConfig, String), Star
         set(&mut yaml, "model", "val_steps", (s as u64).into());
     }
     if let Some(s) = &p.schedule {
-        set(&mut yaml, "inference", "pyramid_schedule", s.as_str().into());
+        set(
+            &mut yaml,
+            "inference",
+            "pyramid_schedule",
+            s.as_str().into(),
+        );
     }
     if let Some(w) = p.stagger {
-        set(&mut yaml, "inference", "pyramid_stagger_width", (w as u64).into());
+        set(
+            &mut yaml,
+            "inference",
+            "pyramid_stagger_width",
+            (w as u64).into(),
+        );
     }
     let resolved = serde_yaml::to_string(&yaml).map_err(|e| err(e.to_string()))?;
     let cfg = ModelConfig::from_yaml_str(&resolved).map_err(|e| err(e.to_string()))?;
@@ -204,7 +218,11 @@ fn pin_current_thread(cpus: &[usize]) {
             libc::CPU_SET(c, &mut set);
         }
         if libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-            tracing::warn!(?cpus, "sched_setaffinity failed: {}", std::io::Error::last_os_error());
+            tracing::warn!(
+                ?cpus,
+                "sched_setaffinity failed: {}",
+                std::io::Error::last_os_error()
+            );
         }
     }
 }
@@ -217,11 +235,17 @@ fn apply_realtime(config: &DaemonConfig) {
     if let Some(priority) = r.sched_fifo_priority {
         // SAFETY: sched_setscheduler on the calling thread with a valid param struct.
         let rc = unsafe {
-            let param = libc::sched_param { sched_priority: priority };
+            let param = libc::sched_param {
+                sched_priority: priority,
+            };
             libc::sched_setscheduler(0, libc::SCHED_FIFO, &param)
         };
         if rc != 0 {
-            tracing::warn!(priority, "SCHED_FIFO refused: {}", std::io::Error::last_os_error());
+            tracing::warn!(
+                priority,
+                "SCHED_FIFO refused: {}",
+                std::io::Error::last_os_error()
+            );
         }
     }
     if r.mlockall {
@@ -233,9 +257,22 @@ fn apply_realtime(config: &DaemonConfig) {
 }
 
 /// Starts the threads and serves until SIGINT/SIGTERM (or `stop`).
-pub fn run(loaded: Loaded, config_path: Option<&Path>, stop: &AtomicBool) -> Result<RunReport, StartError> {
-    let Loaded { config, model, model_yaml, layout, sampler, mut backend, executor, state_mean, state_std } =
-        loaded;
+pub fn run(
+    loaded: Loaded,
+    config_path: Option<&Path>,
+    stop: &AtomicBool,
+) -> Result<RunReport, StartError> {
+    let Loaded {
+        config,
+        model,
+        model_yaml,
+        layout,
+        sampler,
+        mut backend,
+        executor,
+        state_mean,
+        state_std,
+    } = loaded;
     let warm_ns = warm_up(&mut backend, &layout)?;
     tracing::info!(
         warm_up_ms = warm_ns as f64 / 1e6,
@@ -243,7 +280,9 @@ pub fn run(loaded: Loaded, config_path: Option<&Path>, stop: &AtomicBool) -> Res
         "model warmed up"
     );
     let ipc = WeaverIpc::new(&config.ipc.domain).map_err(|e| StartError::Ipc(e.to_string()))?;
-    let node = ipc.node::<iceoryx2::prelude::ipc::Service>("weaverd").map_err(|e| StartError::Ipc(e.to_string()))?;
+    let node = ipc
+        .node::<iceoryx2::prelude::ipc::Service>("weaverd")
+        .map_err(|e| StartError::Ipc(e.to_string()))?;
     // Node creation already removed dead nodes; a second explicit pass covers services whose
     // peers died while we were loading.
     let _ = node.try_cleanup_dead_nodes();
@@ -256,14 +295,27 @@ pub fn run(loaded: Loaded, config_path: Option<&Path>, stop: &AtomicBool) -> Res
             lc.rotate_interval = Duration::from_secs(config.log.rotate_s.max(1));
             lc.queues.decisions = config.log.queue_capacity;
             let mut context = LogContext::default();
-            context.metadata.insert("model_id".into(), hex(&model.model_id()));
-            context.metadata.insert("model_weights".into(), config.model.weights.display().to_string());
-            context.metadata.insert("model_config".into(), config.model.config.display().to_string());
+            context
+                .metadata
+                .insert("model_id".into(), hex(&model.model_id()));
+            context.metadata.insert(
+                "model_weights".into(),
+                config.model.weights.display().to_string(),
+            );
+            context.metadata.insert(
+                "model_config".into(),
+                config.model.config.display().to_string(),
+            );
             context.metadata.insert(
                 "advantage_threshold".into(),
-                config.planner.advantage_threshold.map_or("none".into(), |t| t.to_string()),
+                config
+                    .planner
+                    .advantage_threshold
+                    .map_or("none".into(), |t| t.to_string()),
             );
-            context.metadata.insert("daemon_version".into(), env!("CARGO_PKG_VERSION").into());
+            context
+                .metadata
+                .insert("daemon_version".into(), env!("CARGO_PKG_VERSION").into());
             context.attachments.push(LogAttachment {
                 name: attachment_names::MODEL_CONFIG.into(),
                 media_type: "application/yaml".into(),
@@ -337,13 +389,25 @@ pub fn run(loaded: Loaded, config_path: Option<&Path>, stop: &AtomicBool) -> Res
     planner.observe_cost(layout.max_candidates, warm_ns);
     apply_realtime(&config);
     let status_period_ns = config.ipc.status_period_ms * 1_000_000;
-    let status = crate::io::serve(&ipc, &node, &mut planner, &mut observer, status_period_ns, stop)
-        .map_err(|e| StartError::Ipc(e.to_string()))?;
+    let status = crate::io::serve(
+        &ipc,
+        &node,
+        &mut planner,
+        &mut observer,
+        status_period_ns,
+        stop,
+    )
+    .map_err(|e| StartError::Ipc(e.to_string()))?;
     let log_records_dropped = observer.dropped();
     drop(planner);
     drop(observer);
     if let Some(logger) = logger {
-        logger.shutdown().map_err(|e| StartError::Logger(e.to_string()))?;
+        logger
+            .shutdown()
+            .map_err(|e| StartError::Logger(e.to_string()))?;
     }
-    Ok(RunReport { status, log_records_dropped })
+    Ok(RunReport {
+        status,
+        log_records_dropped,
+    })
 }

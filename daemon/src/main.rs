@@ -123,7 +123,13 @@ fn main() -> ExitCode {
             Ok(ns) => {
                 println!(
                     "weaverd: configuration OK (model {}, layout {:?}, warm-up decision {:.1} ms)",
-                    loaded.model.model_id().iter().take(6).map(|b| format!("{b:02x}")).collect::<String>(),
+                    loaded
+                        .model
+                        .model_id()
+                        .iter()
+                        .take(6)
+                        .map(|b| format!("{b:02x}"))
+                        .collect::<String>(),
                     loaded.layout,
                     ns as f64 / 1e6
                 );

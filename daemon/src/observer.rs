@@ -40,7 +40,12 @@ pub struct LogObserver {
 
 impl LogObserver {
     pub fn new(producers: Option<LogProducers>, settings: RecordSettings) -> Self {
-        Self { producers, settings, task_seq: 0, rejections: RejectionCounters::default() }
+        Self {
+            producers,
+            settings,
+            task_seq: 0,
+            rejections: RejectionCounters::default(),
+        }
     }
 
     /// Records dropped by full queues so far.
@@ -59,7 +64,12 @@ fn schedule_code(kind: ScheduleKind) -> u32 {
 }
 
 /// Fills a record from what the planner reported.
-pub fn fill_record(r: &mut DecisionRecord, info: &DecisionInfo<'_>, s: &RecordSettings, task_seq: u64) {
+pub fn fill_record(
+    r: &mut DecisionRecord,
+    info: &DecisionInfo<'_>,
+    s: &RecordSettings,
+    task_seq: u64,
+) {
     let d = info.decision;
     let b = info.batch;
     r.clear();
@@ -98,7 +108,8 @@ pub fn fill_record(r: &mut DecisionRecord, info: &DecisionInfo<'_>, s: &RecordSe
     r.trajectory = d.trajectory;
     if let Some((job, result)) = info.computed {
         let frames = (r.n_frames as usize).min(result.scored_frames.max(r.n_frames as usize));
-        r.history_actions[..nh * ACTION_DIM].copy_from_slice(&job.history_actions[..nh * ACTION_DIM]);
+        r.history_actions[..nh * ACTION_DIM]
+            .copy_from_slice(&job.history_actions[..nh * ACTION_DIM]);
         for c in 0..result.candidates.min(MAX_CANDIDATES) {
             for f in 0..frames {
                 r.rewards[DecisionRecord::frame_index(c, f)] = result.rewards[c][f];
@@ -121,7 +132,8 @@ impl DecisionObserver for LogObserver {
     fn on_decision(&mut self, info: &DecisionInfo<'_>) {
         let (settings, task_seq) = (self.settings, self.task_seq);
         if let Some(p) = &mut self.producers {
-            p.decisions.push_with(|r| fill_record(r, info, &settings, task_seq));
+            p.decisions
+                .push_with(|r| fill_record(r, info, &settings, task_seq));
         }
     }
 }

@@ -62,8 +62,13 @@ fn adapt(
     for (q, s) in q_rad.iter_mut().zip(start_state.iter()) {
         *q = *s as f64;
     }
-    let state = RawState { q_rad, gripper: start_state[ARM_JOINTS] as f64 };
-    adapter.convert_batch(batch, &state, out).map_err(|e| e.to_string())
+    let state = RawState {
+        q_rad,
+        gripper: start_state[ARM_JOINTS] as f64,
+    };
+    adapter
+        .convert_batch(batch, &state, out)
+        .map_err(|e| e.to_string())
 }
 
 /// WEAVER on CPU behind [`PlanBackend`]: adapter → imagine (shared prefix, KV cache) → score.
@@ -121,11 +126,20 @@ impl PlanBackend for WeaverBackend {
         out.compute_start_ns = monotonic_ns();
         let b = job.candidates;
         let h = self.sampler.horizon;
-        adapt(&mut self.adapter, &job.batch, &job.start_state, &mut self.adapted)
-            .map_err(BackendError::Model)?;
+        adapt(
+            &mut self.adapter,
+            &job.batch,
+            &job.start_state,
+            &mut self.adapted,
+        )
+        .map_err(BackendError::Model)?;
         for c in 0..job.batch.n_candidates as usize {
             let actions = self.adapted.candidate_actions_norm(c);
-            for (f, frame) in out.wm_actions[c].iter_mut().enumerate().take(ADAPTER_FRAMES) {
+            for (f, frame) in out.wm_actions[c]
+                .iter_mut()
+                .enumerate()
+                .take(ADAPTER_FRAMES)
+            {
                 frame.copy_from_slice(&actions[f * STATE_DIM..(f + 1) * STATE_DIM]);
             }
             if c < b {
@@ -189,7 +203,11 @@ pub struct AdapterExecutor {
 }
 
 impl AdapterExecutor {
-    pub fn new(adapter: ActionAdapter, command: CommandModel, generator: SetpointGenerator) -> Self {
+    pub fn new(
+        adapter: ActionAdapter,
+        command: CommandModel,
+        generator: SetpointGenerator,
+    ) -> Self {
         Self {
             adapter,
             adapted: AdapterOutput::default(),
@@ -206,13 +224,15 @@ impl AdapterExecutor {
     /// The commanded state at `activation_ns`: the previous trajectory's, else at rest at the
     /// measured `start_state`.
     fn start(&self, start_state: &[f32; STATE_DIM], activation_ns: u64) -> CommandedState {
-        self.generator.commanded_state_at(activation_ns).unwrap_or_else(|| {
-            let mut q = [0.0f64; ARM_JOINTS];
-            for (q, s) in q.iter_mut().zip(start_state.iter()) {
-                *q = *s as f64;
-            }
-            CommandedState::at_rest(q, start_state[ARM_JOINTS] as f64)
-        })
+        self.generator
+            .commanded_state_at(activation_ns)
+            .unwrap_or_else(|| {
+                let mut q = [0.0f64; ARM_JOINTS];
+                for (q, s) in q.iter_mut().zip(start_state.iter()) {
+                    *q = *s as f64;
+                }
+                CommandedState::at_rest(q, start_state[ARM_JOINTS] as f64)
+            })
     }
 }
 
@@ -247,19 +267,35 @@ impl ChunkExecutor for AdapterExecutor {
             adapt(&mut self.adapter, batch, start_state, &mut self.adapted)?;
         }
         let limits = *self.generator.planned_limits();
-        self.command.targets(&chunks, &self.adapted, candidate, &start.q_rad, &limits, &mut self.targets);
+        self.command.targets(
+            &chunks,
+            &self.adapted,
+            candidate,
+            &start.q_rad,
+            &limits,
+            &mut self.targets,
+        );
         self.generator
             .generate(&start, &self.targets, activation_ns, out)
             .map(|_| ())
             .map_err(|e| e.to_string())
     }
 
-    fn hold(&mut self, start_state: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
+    fn hold(
+        &mut self,
+        start_state: &[f32; STATE_DIM],
+        activation_ns: u64,
+        out: &mut SetpointTrajectory,
+    ) {
         let activation_ns = self.generator.aligned_activation(activation_ns);
         let start = self.start(start_state, activation_ns);
         // No targets: come to rest from the commanded state (at once when already at rest).
         self.targets.n_targets = 0;
-        if self.generator.generate(&start, &self.targets, activation_ns, out).is_err() {
+        if self
+            .generator
+            .generate(&start, &self.targets, activation_ns, out)
+            .is_err()
+        {
             out.activation_ns = activation_ns;
             out.period_ns = self.generator.config().period_ns;
             out.n_samples = 1;
