@@ -12,26 +12,36 @@ fn run(dir: &str) -> (bool, String) {
         .arg(fixtures().join(dir))
         .output()
         .expect("weaver-golden runs");
-    let text = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
     (out.status.success(), text)
 }
 
 #[test]
 fn weaver_golden_passes_on_the_steer_fixture() {
     let (ok, text) = run("weaver-tiny-steer");
-    assert!(ok && text.contains("PASS") && text.contains("best 2 (expected 2) ok"), "{text}");
+    assert!(
+        ok && text.contains("PASS") && text.contains("best 2 (expected 2) ok"),
+        "{text}"
+    );
 }
 
 #[test]
 fn weaver_golden_passes_on_the_pyramid_fixture() {
     let (ok, text) = run("weaver-tiny-pyramid");
-    assert!(ok && text.contains("PASS") && text.contains("best 1 (expected 1) ok"), "{text}");
+    assert!(
+        ok && text.contains("PASS") && text.contains("best 1 (expected 1) ok"),
+        "{text}"
+    );
 }
 
 #[test]
 fn weaver_golden_dispatches_adapter_fixtures_to_the_adapter_check() {
     let (ok, text) = run("adapter");
-    assert!(ok && text.contains("adapter fixture") && text.contains("PASS"), "{text}");
+    assert!(
+        ok && text.contains("adapter fixture") && text.contains("PASS"),
+        "{text}"
+    );
 }
 
 #[test]

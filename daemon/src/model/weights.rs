@@ -184,6 +184,31 @@ impl TensorSet {
         })
     }
 
+    /// Build from already converted tensors (name, shape, f32 values), e.g. a checkpoint
+    /// converter's output. Ignorable buffers are dropped as in [`TensorSet::from_bytes`].
+    pub fn from_f32_tensors(
+        tensors: impl IntoIterator<Item = (String, Vec<usize>, Vec<f32>)>,
+    ) -> Result<Self, LoadError> {
+        let mut map = BTreeMap::new();
+        for (name, shape, values) in tensors {
+            if is_ignorable_buffer(&name) {
+                continue;
+            }
+            if shape.iter().product::<usize>() != values.len() {
+                return Err(LoadError::Inconsistent(format!(
+                    "{name}: shape {shape:?} does not hold {} values",
+                    values.len()
+                )));
+            }
+            map.insert(name, (shape, values));
+        }
+        Ok(Self {
+            tensors: map,
+            missing: Vec::new(),
+            mis_shaped: Vec::new(),
+        })
+    }
+
     /// Shape of a tensor still in the set.
     pub fn shape(&self, name: &str) -> Option<&[usize]> {
         self.tensors.get(name).map(|(s, _)| s.as_slice())
