@@ -78,7 +78,7 @@ impl ReferenceConfig {
             .ok_or_else(|| CheckpointError::Config("model.n_layers is missing".into()))?;
         let n_spatial = self.usize_at(&["model", "n_spatial"])?.unwrap_or(1);
         let bpu = n_spatial + 1;
-        if n_layers == 0 || n_layers % bpu != 0 {
+        if n_layers == 0 || n_layers.checked_rem(bpu) != Some(0) {
             return Err(CheckpointError::Config(format!(
                 "model.n_layers = {n_layers} is not a multiple of n_spatial + 1 = {bpu}"
             )));

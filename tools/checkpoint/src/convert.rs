@@ -197,8 +197,13 @@ pub fn convert_archive<R: Read + Seek>(
             used_ema: false,
         }
     };
+    let target = match opts.dtype {
+        OutDType::F32 => DType::F32,
+        OutDType::BF16 => DType::BF16,
+    };
     for (name, t) in &mut conv.tensors {
-        if !t.dtype.is_float() {
+        // Already in the target type: keep the bytes (no copy of a multi-GB model).
+        if !t.dtype.is_float() || t.dtype == target {
             continue;
         }
         *t = match opts.dtype {
