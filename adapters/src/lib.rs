@@ -4,16 +4,45 @@
 //! * [`adapter`]: the reference action adapter (15 Hz joint-velocity chunk → predicted joint and
 //!   gripper trajectory → normalised 5 Hz world-model actions and states), batched over B.
 //! * [`golden`]: checks the adapter against the reference fixture.
-//! * [`limits`]: Franka Panda joint limits and the scaled limits we plan with.
+//! * [`command`]: chunk → 15 Hz joint-position targets (reference executor or adapter-following).
+//! * [`smoothing`]: targets → jerk-limited 1 kHz setpoints within the Franka Panda [`limits`],
+//!   continuous across switches, every sample guarded.
+//! * [`planner`]: command model + smoother + continuity bookkeeping in one call.
+//! * [`plugin`]: the library a 1 kHz control loop links to (Rust API and C ABI,
+//!   `include/weaver_plugin.h`); see `README.md` for libfranka / ros2_control.
 //!
-//! Daemon entry points:
-//! 1. `ActionAdapter::convert_batch(&batch, &RawState { q_rad, gripper }, &mut AdapterOutput)` →
-//!    `out.candidate_actions_norm(b)` / `candidate_states_norm(b)` are `[5][8]` per candidate.
+//! # The daemon's two entry points
+//!
+//! ```no_run
+//! # use adapters::{adapter::*, planner::SetpointPlanner, command::CommandConfig, smoothing::SmoothingConfig};
+//! # fn f(batch: &shm_types::CandidateBatch, decision: &mut shm_types::PlanDecision,
+//! #      q_rad: [f64; 7], gripper: f64, chosen: usize, earliest_activation_ns: u64)
+//! #      -> Result<(), Box<dyn std::error::Error>> {
+//! // At start (allocates everything once):
+//! let mut adapter = ActionAdapter::from_files(
+//!     "model2_15_14.pth".as_ref(), "norm_stats_relabel.json".as_ref())?;
+//! let mut adapted = AdapterOutput::default();
+//! let mut planner = SetpointPlanner::new(CommandConfig::default(), SmoothingConfig::default())?;
+//!
+//! // 1. Per batch: all B candidates from the current raw state (q [rad], closedness) →
+//! //    `adapted.candidate_actions_norm(b)` / `candidate_states_norm(b)`: [5][8] f32 each
+//! //    (keep the first h frames). Allocation-free.
+//! let measured = RawState { q_rad, gripper };
+//! adapter.convert_batch(batch, &measured, &mut adapted)?;
+//!
+//! // 2. Per decision: the chosen chunk → `decision.trajectory`, starting from the previous
+//! //    trajectory's commanded p, v, a at the (grid-aligned) activation stamp. Allocation-free.
+//! let report = planner.plan(&ChunkView::from_batch(batch)?, &adapted, chosen,
+//!                           earliest_activation_ns, &measured, &mut decision.trajectory)?;
+//! assert!(report.guard.is_clean()); // else: the limit guard clamped or flagged samples
+//! # Ok(()) }
+//! ```
 // weaver-golden: for an adapter fixture dir call `adapters::golden::check_adapter_fixture(dir, weights)`.
 
 pub mod adapter;
 pub mod command;
 pub mod golden;
 pub mod limits;
+pub mod planner;
 pub mod plugin;
 pub mod smoothing;

@@ -56,8 +56,8 @@ pub struct PluginConfig {
     pub max_switch_jump_rad: f64,
     /// Largest velocity jump accepted at a switch [rad/s].
     pub max_switch_velocity_jump_rad_s: f64,
-    /// Largest position jump accepted when starting from rest at a held position that was not
-    /// commanded by a trajectory (the first reported, measured position) [rad].
+    /// Largest position jump accepted for a trajectory that starts while the plugin holds still
+    /// (e.g. planned from the measured position by a restarted daemon) [rad].
     pub max_rest_start_jump_rad: f64,
 }
 
@@ -296,22 +296,20 @@ impl Plugin {
         self.shared.bump(counter::ACTIVATED);
     }
 
-    /// Sample 0 of `t` must match what is commanded at its activation: the active trajectory's
-    /// state then (exactly, up to round-off), or the held position at rest (within the rest
-    /// tolerance when that position was latched from a measurement, not commanded).
+    /// Sample 0 of `t` must continue what is commanded at its activation. While the active
+    /// trajectory is still moving then, exactly (up to round-off: the daemon plans from that very
+    /// state). While holding at rest, a start at rest within the rest tolerance is accepted too (a
+    /// restarted daemon plans from the measured position, which differs by the tracking error).
     fn continues(&self, t: &shm_types::SetpointTrajectory) -> bool {
         let (p0, v0) = (t.position(0), t.velocity(0));
         let cfg = &self.config;
         let (p_ref, v_ref, pos_tol) = if self.rt.active_valid {
-            let (p, v, _) = self.active_state_at(t.activation_ns);
-            (p, v, cfg.max_switch_jump_rad)
+            match self.active_state_at(t.activation_ns) {
+                (p, v, true) => (p, v, cfg.max_switch_jump_rad),
+                (p, v, false) => (p, v, cfg.max_rest_start_jump_rad),
+            }
         } else if self.rt.hold_valid {
-            let tol = if self.rt.hold_commanded {
-                cfg.max_switch_jump_rad
-            } else {
-                cfg.max_rest_start_jump_rad
-            };
-            (self.rt.hold, [0.0; ARM_JOINTS], tol)
+            (self.rt.hold, [0.0; ARM_JOINTS], cfg.max_rest_start_jump_rad)
         } else {
             // Nothing commanded and nothing measured: no reference to check a start against.
             return false;

@@ -1,0 +1,79 @@
+//! The daemon's one call per decision: chosen chunk → [`SetpointTrajectory`], continuous with the
+//! previous one.
+//!
+//! Bundles the [`CommandModel`] and the [`SetpointGenerator`] and keeps the continuity bookkeeping
+//! in one place: the activation stamp is aligned to the previous trajectory's sample grid and the
+//! new trajectory starts from that trajectory's exact commanded state there (position, velocity and
+//! acceleration), which is what the plugin checks at the switch. Only before the first trajectory
+//! (or after [`SetpointPlanner::reset`]) does it start at rest from the measured state.
+
+use shm_types::SetpointTrajectory;
+
+use crate::adapter::{AdapterOutput, ChunkView, RawState};
+use crate::command::{CommandConfig, CommandModel, JointTargets};
+use crate::smoothing::{
+    CommandedState, SetpointGenerator, SmoothingConfig, SmoothingError, SmoothingReport,
+};
+
+/// Command model + smoother, preallocated.
+pub struct SetpointPlanner {
+    command: CommandModel,
+    generator: SetpointGenerator,
+    targets: JointTargets,
+}
+
+impl SetpointPlanner {
+    pub fn new(command: CommandConfig, smoothing: SmoothingConfig) -> Result<Self, SmoothingError> {
+        Ok(Self {
+            command: CommandModel::new(command),
+            generator: SetpointGenerator::new(smoothing)?,
+            targets: JointTargets::default(),
+        })
+    }
+
+    /// Plans candidate `chosen` of `chunks` (`predictions` from the adapter, used by
+    /// [`crate::command::CommandMode::FollowAdapter`]) into `out`, activating at the first sample
+    /// instant `≥ earliest_activation_ns`. `measured` is used only when there is no previous
+    /// trajectory. Allocation-free after the first call.
+    pub fn plan(
+        &mut self,
+        chunks: &ChunkView<'_>,
+        predictions: &AdapterOutput,
+        chosen: usize,
+        earliest_activation_ns: u64,
+        measured: &RawState,
+        out: &mut SetpointTrajectory,
+    ) -> Result<SmoothingReport, SmoothingError> {
+        let activation = self.generator.aligned_activation(earliest_activation_ns);
+        let start = self
+            .generator
+            .commanded_state_at(activation)
+            .unwrap_or_else(|| CommandedState::at_rest(measured.q_rad, measured.gripper));
+        let chosen = chosen.min(chunks.n_candidates() - 1);
+        self.command.targets(
+            chunks,
+            predictions,
+            chosen,
+            &start.q_rad,
+            self.generator.planned_limits(),
+            &mut self.targets,
+        );
+        self.generator
+            .generate(&start, &self.targets, activation, out)
+    }
+
+    /// The commanded state at `t_ns` of the last planned trajectory (`None` before the first).
+    pub fn commanded_state_at(&self, t_ns: u64) -> Option<CommandedState> {
+        self.generator.commanded_state_at(t_ns)
+    }
+
+    /// The smoother (limits, configuration).
+    pub fn generator(&self) -> &SetpointGenerator {
+        &self.generator
+    }
+
+    /// Forgets the previous trajectory: the next plan starts at rest from the measured state.
+    pub fn reset(&mut self) {
+        self.generator.reset();
+    }
+}
