@@ -1,0 +1,292 @@
+//! Sampler behaviour beyond the fixtures: the shared-prefix KV cache is exact for other
+//! shapes and schedules, seeded noise is reproducible, unused inputs do not leak in,
+//! cancellation and bad inputs give typed errors.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+
+use daemon::model::golden::{max_abs_diff, Fixture};
+use daemon::model::{
+    imagine_and_score, ModelError, NoiseSource, PlanInputs, PlanSettings, ScheduleKind, Workspace,
+};
+
+fn fixture() -> Fixture {
+    let dir =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/weaver-tiny-steer");
+    Fixture::load(&dir).unwrap()
+}
+
+/// Candidate actions for `b` candidates and `h` frames, varied per candidate.
+fn actions(b: usize, h: usize, na: usize) -> Vec<f32> {
+    (0..b * h * na)
+        .map(|i| ((i * 37 % 17) as f32 - 8.0) * 0.1)
+        .collect()
+}
+
+fn run(
+    fx: &Fixture,
+    ws: &mut Workspace,
+    inp: &PlanInputs<'_>,
+    noise: NoiseSource<'_>,
+    s: &PlanSettings,
+) -> (usize, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let cancel = AtomicBool::new(false);
+    let r = imagine_and_score(&fx.model, ws, inp, &noise, s, &cancel).unwrap();
+    (
+        r.best,
+        ws.rollout_latents().to_vec(),
+        ws.rollout_states().to_vec(),
+        ws.advantages().to_vec(),
+    )
+}
+
+#[test]
+fn cached_and_uncached_sampling_agree_for_other_batches_horizons_and_schedules() {
+    let fx = fixture();
+    let na = fx.model.cfg.n_actions;
+    let mut ws = Workspace::with_uncached(&fx.model, 3, 4);
+    for (b, h, steps, stagger, schedule) in [
+        (
+            3,
+            2,
+            3,
+            1,
+            ScheduleKind::Sigmoid {
+                steepness: 5.0,
+                center: 0.5,
+            },
+        ),
+        (1, 4, 2, 2, ScheduleKind::Power { power: 0.5 }),
+        (2, 1, 4, 0, ScheduleKind::Cosine),
+    ] {
+        let acts = actions(b, h, na);
+        let inp = PlanInputs {
+            candidate_actions: &acts,
+            ..fx.plan_inputs()
+        };
+        let mut s = PlanSettings {
+            batch: b,
+            horizon: h,
+            steps,
+            stagger,
+            schedule,
+            use_kv_cache: true,
+            threads: 1,
+        };
+        let cached = run(&fx, &mut ws, &inp, NoiseSource::Seeded(3), &s);
+        s.use_kv_cache = false;
+        let uncached = run(&fx, &mut ws, &inp, NoiseSource::Seeded(3), &s);
+        let d = max_abs_diff(&cached.1, &uncached.1).max(max_abs_diff(&cached.2, &uncached.2));
+        assert!(d <= 1e-5, "B {b} h {h}: cached vs uncached {d}");
+        assert!(max_abs_diff(&cached.3, &uncached.3) <= 1e-5);
+        // The future frames were actually integrated away from the initial noise.
+        let mut fresh = Workspace::new(&fx.model, b, h);
+        let s0 = PlanSettings {
+            steps: 1,
+            stagger: 0,
+            schedule: ScheduleKind::Linear,
+            ..s
+        };
+        let one_step = run(
+            &fx,
+            &mut fresh,
+            &inp,
+            NoiseSource::Seeded(4),
+            &PlanSettings {
+                use_kv_cache: true,
+                ..s0
+            },
+        );
+        assert!(max_abs_diff(&one_step.1, &cached.1) > 1e-3);
+    }
+}
+
+#[test]
+fn seeded_noise_gives_bit_identical_results_and_different_seeds_differ() {
+    let fx = fixture();
+    let s = fx.settings(true);
+    let mut ws1 = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let mut ws2 = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let inp = fx.plan_inputs();
+    let a = run(&fx, &mut ws1, &inp, NoiseSource::Seeded(99), &s);
+    let b = run(&fx, &mut ws2, &inp, NoiseSource::Seeded(99), &s);
+    let a2 = run(&fx, &mut ws1, &inp, NoiseSource::Seeded(99), &s);
+    assert_eq!(a, b);
+    assert_eq!(a, a2);
+    let c = run(&fx, &mut ws1, &inp, NoiseSource::Seeded(100), &s);
+    assert_ne!(a.1, c.1);
+}
+
+#[test]
+fn placeholder_states_and_history_noise_slots_change_nothing() {
+    // The reference overwrites the caller's future-state placeholders (`candidate_states`) with
+    // noise and never reads the history slots of the noise tensors. Our API has no placeholder
+    // input at all; perturbing the history slots of the explicit noise must leave every output
+    // bit-identical, and the fixture's placeholders differ from the noise the sampler consumed.
+    let fx = fixture();
+    let c = &fx.model.cfg;
+    let (kpf, ns, nh, t) = (
+        c.latent_per_frame(),
+        c.n_states,
+        c.n_history,
+        c.n_history + fx.horizon,
+    );
+    let s = fx.settings(true);
+    let mut ws = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let (lat, st) = match fx.noise() {
+        NoiseSource::Explicit { latents, states } => (latents.to_vec(), states.to_vec()),
+        NoiseSource::Seeded(_) => unreachable!("fixture noise is explicit"),
+    };
+    let base = run(
+        &fx,
+        &mut ws,
+        &fx.plan_inputs(),
+        NoiseSource::Explicit {
+            latents: &lat,
+            states: &st,
+        },
+        &s,
+    );
+    let (mut lat2, mut st2) = (lat.clone(), st.clone());
+    for b in 0..fx.batch {
+        lat2[b * t * kpf..(b * t + nh) * kpf]
+            .iter_mut()
+            .for_each(|v| *v = 123.0);
+        st2[b * t * ns..(b * t + nh) * ns]
+            .iter_mut()
+            .for_each(|v| *v = -7.0);
+    }
+    let perturbed = run(
+        &fx,
+        &mut ws,
+        &fx.plan_inputs(),
+        NoiseSource::Explicit {
+            latents: &lat2,
+            states: &st2,
+        },
+        &s,
+    );
+    assert_eq!(base, perturbed);
+    let placeholders = &fx.inputs["candidate_states"].data;
+    let future_noise: Vec<f32> = (0..fx.batch)
+        .flat_map(|b| st[(b * t + nh) * ns..(b + 1) * t * ns].to_vec())
+        .collect();
+    assert!(
+        max_abs_diff(placeholders, &future_noise) > 1e-3,
+        "placeholders are not the consumed noise"
+    );
+}
+
+#[test]
+fn raised_cancel_flag_stops_the_call_with_cancelled() {
+    let fx = fixture();
+    let mut ws = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let cancel = AtomicBool::new(true);
+    let r = imagine_and_score(
+        &fx.model,
+        &mut ws,
+        &fx.plan_inputs(),
+        &NoiseSource::Seeded(1),
+        &fx.settings(true),
+        &cancel,
+    );
+    assert_eq!(r, Err(ModelError::Cancelled));
+}
+
+#[test]
+fn wrong_lengths_nan_and_oversized_settings_are_typed_errors() {
+    let fx = fixture();
+    let mut ws = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let cancel = AtomicBool::new(false);
+    let s = fx.settings(true);
+    let short = vec![0.0; 3];
+    let inp = PlanInputs {
+        task: &short,
+        ..fx.plan_inputs()
+    };
+    let r = imagine_and_score(
+        &fx.model,
+        &mut ws,
+        &inp,
+        &NoiseSource::Seeded(1),
+        &s,
+        &cancel,
+    );
+    assert!(
+        matches!(r, Err(ModelError::InputLength { what: "task", .. })),
+        "{r:?}"
+    );
+
+    let mut bad = fx.inputs["history_actions"].data.clone();
+    bad[5] = f32::NAN;
+    let inp = PlanInputs {
+        history_actions: &bad,
+        ..fx.plan_inputs()
+    };
+    let r = imagine_and_score(
+        &fx.model,
+        &mut ws,
+        &inp,
+        &NoiseSource::Seeded(1),
+        &s,
+        &cancel,
+    );
+    assert_eq!(
+        r,
+        Err(ModelError::NonFinite {
+            what: "history_actions",
+            index: 5
+        })
+    );
+
+    let big = PlanSettings {
+        batch: fx.batch + 1,
+        ..s
+    };
+    let r = imagine_and_score(
+        &fx.model,
+        &mut ws,
+        &fx.plan_inputs(),
+        &NoiseSource::Seeded(1),
+        &big,
+        &cancel,
+    );
+    assert!(
+        matches!(r, Err(ModelError::Setting { what: "batch", .. })),
+        "{r:?}"
+    );
+
+    let unc = PlanSettings {
+        use_kv_cache: false,
+        ..s
+    };
+    let r = imagine_and_score(
+        &fx.model,
+        &mut ws,
+        &fx.plan_inputs(),
+        &NoiseSource::Seeded(1),
+        &unc,
+        &cancel,
+    );
+    assert!(
+        matches!(r, Err(ModelError::Setting { .. })),
+        "cached-only workspace refuses the uncached path"
+    );
+}
+
+#[test]
+fn two_threads_give_the_same_decision_as_one() {
+    let fx = fixture();
+    let mut ws = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let s = fx.settings(true);
+    let one = run(&fx, &mut ws, &fx.plan_inputs(), fx.noise(), &s);
+    let two = run(
+        &fx,
+        &mut ws,
+        &fx.plan_inputs(),
+        fx.noise(),
+        &PlanSettings { threads: 2, ..s },
+    );
+    assert_eq!(one.0, two.0);
+    assert!(max_abs_diff(&one.1, &two.1) <= 1e-5);
+}
