@@ -187,3 +187,28 @@ fn python_frame_to_rust_and_rust_decision_to_python() {
         serde_json::json!([0.0, -0.5, -1.0, -1.5, -2.0, -2.5, -3.0, -3.5])
     );
 }
+
+#[test]
+fn python_mirror_with_wrong_size_is_refused() {
+    let ipc = WeaverIpc::unique_for_test("py_incompatible");
+    let node = ipc.node::<ipc::Service>("interop_rust").unwrap();
+    let _frames = ipc
+        .data_service::<ipc::Service, LatentFrame>(&node, Stream::Frames)
+        .unwrap();
+    let out = Command::new(python())
+        .arg(python_tool("interop_peer.py"))
+        .args(["--domain", &ipc.domain, "--incompatible"])
+        .output()
+        .expect("start Python peer");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "an 8-bytes-short mirror was not refused ({}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("IncompatibleTypes"),
+        "refused for another reason: {stdout}"
+    );
+}

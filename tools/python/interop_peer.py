@@ -1,20 +1,25 @@
 """Python side of the Rust<->Python interop test (shm_types/tests/python_interop.rs).
 
-Subscribes to decisions, publishes one LatentFrame filled with the known pattern below, then
+Default mode: subscribes to decisions, publishes one LatentFrame filled with the known pattern below, then
 waits for a PlanDecision and prints its fields as one JSON line. Exit codes: 0 ok, 3 timeout.
 
 Pattern (the Rust test builds the same frame independently): 2 views x 240 tokens x 64 features,
 latents[i] = ((i * 7919) % 65536) / 256 - 128 (exact in float32), state[j] = j / 8 - 0.5,
 header seq 1, stamp_ns 123456789; everything else zero.
+
+`--incompatible`: opens the (existing) frames service with a mirror of the right type name but two
+floats too few, which iceoryx2 must refuse; prints the error and exits 0 if it was refused, 4 if not.
 """
 
 import argparse
+import ctypes
 import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import iceoryx2 as iox2  # noqa: E402
 import weaver_client as wc  # noqa: E402
 
 N_VIEWS, TOKENS, FEATURES = 2, 240, 64
@@ -25,11 +30,38 @@ def pattern() -> list:
     return [((i * 7919) % 65536) / 256.0 - 128.0 for i in range(N_VIEWS * TOKENS * FEATURES)]
 
 
+class ShortLatentFrame(ctypes.Structure):
+    """LatentFrame's type name on a layout 8 bytes short (4 would vanish in the 8-byte tail padding)."""
+
+    _fields_ = wc.LatentFrame._fields_[:-1] + [("latents", ctypes.c_float * (wc.MAX_LATENT_ELEMENTS - 2))]
+
+    @staticmethod
+    def type_name() -> str:
+        return wc.LatentFrame.type_name()
+
+
+def open_incompatible(domain: str) -> int:
+    ipc = wc.WeaverIpc(domain)
+    node = ipc.node("interop_py_bad")
+    try:
+        node.service_builder(iox2.ServiceName.new(ipc.data_name(wc.Stream.Frames))).publish_subscribe(
+            ShortLatentFrame
+        ).open()
+    except Exception as e:  # noqa: BLE001
+        print(f"{type(e).__name__}: {e}")
+        return 0
+    print("opened a service with a mismatched payload size", file=sys.stderr)
+    return 4
+
+
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--domain", required=True)
     parser.add_argument("--timeout-s", type=float, default=30.0)
+    parser.add_argument("--incompatible", action="store_true")
     args = parser.parse_args()
+    if args.incompatible:
+        return open_incompatible(args.domain)
 
     client = wc.WeaverClient(args.domain, node_name="interop_py")
     client.subscribe_decisions()  # before the frame: the Rust side answers once it has it
