@@ -1,0 +1,76 @@
+//! `weaver-audit`: offline analysis of the daemon's MCAP decision logs (summary, CSV/JSON export,
+//! plots, replay, recovery). The file format is defined and decoded by [`daemon::log`].
+
+pub mod export;
+pub mod plot;
+pub mod replay;
+pub mod summary;
+
+use std::path::{Path, PathBuf};
+
+use daemon::log::read::{read_log, LogFile, LogReadError, ReadOptions};
+
+/// Audit failures (each maps to a clear message and a non-zero exit).
+#[derive(Debug, thiserror::Error)]
+pub enum AuditError {
+    #[error("{path}: {source}")]
+    Read { path: PathBuf, source: LogReadError },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("no log files given (or none *.mcap in the directories given)")]
+    NoFiles,
+    #[error("plot: {0}")]
+    Plot(String),
+    #[error("recover: {0}")]
+    Recover(#[from] daemon::log::recover::RecoverError),
+    #[error("replay unavailable: {0}")]
+    ReplayUnavailable(String),
+}
+
+/// Expands directories to their `*.mcap` files (sorted, i.e. in rotation order).
+pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, AuditError> {
+    let mut out = Vec::new();
+    for path in paths {
+        if path.is_dir() {
+            let entries = std::fs::read_dir(path).map_err(|source| AuditError::Io {
+                path: path.clone(),
+                source,
+            })?;
+            let mut files: Vec<PathBuf> = entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+                .collect();
+            files.sort();
+            out.extend(files);
+        } else {
+            out.push(path.clone());
+        }
+    }
+    if out.is_empty() {
+        return Err(AuditError::NoFiles);
+    }
+    Ok(out)
+}
+
+/// Reads every file (after [`expand`]), failing on the first unreadable one.
+pub fn load(paths: &[PathBuf], options: ReadOptions) -> Result<Vec<LogFile>, AuditError> {
+    expand(paths)?
+        .iter()
+        .map(|p| {
+            read_log(p, options).map_err(|source| AuditError::Read {
+                path: p.clone(),
+                source,
+            })
+        })
+        .collect()
+}
+
+/// Default output of `recover`: `x.mcap.partial` / `x.mcap` → `x.recovered.mcap`.
+pub fn recovered_name(input: &Path) -> PathBuf {
+    let name = input.to_string_lossy();
+    let stem = name.trim_end_matches(".partial").trim_end_matches(".mcap");
+    PathBuf::from(format!("{stem}.recovered.mcap"))
+}

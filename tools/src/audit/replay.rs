@@ -1,0 +1,68 @@
+//! `weaver-audit replay`: re-run the model on each decision's logged inputs and compare bit for bit.
+//!
+//! The read side (inputs by seq, comparison) is [`daemon::log::replay`]; the model side is a
+//! [`DecisionReplayer`] the planner provides. Until `daemon::planner::replay` exists this build
+//! cannot replay and says so (exit 2) — it never reports agreement it did not check.
+
+use std::path::Path;
+
+use daemon::log::read::LogFile;
+use daemon::log::replay::{replay_logs, DecisionReplayer, InputIndex, ReplayReport};
+
+use super::AuditError;
+
+/// The planner's replayer for the weights at `model`, checked against the logs' model config.
+/// Wire-up point for `daemon::planner::replay` (see the report of issue 7).
+pub fn planner_replayer(
+    model: &Path,
+    _files: &[LogFile],
+) -> Result<Box<dyn DecisionReplayer>, AuditError> {
+    Err(AuditError::ReplayUnavailable(format!(
+        "this build has no model replay (daemon::planner::replay is not implemented yet); \
+         cannot verify decisions against {}",
+        model.display()
+    )))
+}
+
+/// Decisions whose inputs are all in the logs, and (batch_seq, why) for the others.
+pub fn check_inputs(files: &[LogFile]) -> (u64, Vec<(u64, String)>) {
+    let index = InputIndex::new(files);
+    let mut ready = 0;
+    let mut missing = Vec::new();
+    for record in files.iter().flat_map(|f| f.decisions.iter()) {
+        if record.evaluated_candidates == 0 {
+            continue;
+        }
+        match index.inputs(record) {
+            Ok(_) => ready += 1,
+            Err(why) => missing.push((record.batch_seq, why)),
+        }
+    }
+    (ready, missing)
+}
+
+/// Replays and compares every decision.
+pub fn run(files: &[LogFile], replayer: &mut dyn DecisionReplayer) -> ReplayReport {
+    replay_logs(files, replayer)
+}
+
+/// Human-readable replay report.
+pub fn render(report: &ReplayReport) -> String {
+    let mut out = format!(
+        "replayed {} decisions, skipped {} without model output, {} not replayable, {} mismatches\n",
+        report.checked,
+        report.skipped,
+        report.not_replayable.len(),
+        report.mismatches.len()
+    );
+    for (seq, why) in &report.not_replayable {
+        out.push_str(&format!("not replayable: batch {seq}: {why}\n"));
+    }
+    for m in &report.mismatches {
+        out.push_str(&format!(
+            "MISMATCH batch {} {}: logged {} replayed {}\n",
+            m.batch_seq, m.field, m.logged, m.replayed
+        ));
+    }
+    out
+}

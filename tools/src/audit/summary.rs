@@ -1,0 +1,206 @@
+//! `weaver-audit summary`: decision statistics over one or more log files.
+
+use std::collections::BTreeMap;
+
+use daemon::log::read::LogFile;
+use daemon::log::DecisionRecord;
+use serde::Serialize;
+use shm_types::DecisionReason;
+
+/// p50/p99/max of a sample [ms], nearest-rank percentiles.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Spread {
+    pub count: usize,
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+/// Nearest-rank percentile `p` (0–100] of sorted `values`.
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+impl Spread {
+    /// `None` for an empty sample.
+    pub fn of(mut values: Vec<f64>) -> Option<Spread> {
+        if values.is_empty() {
+            return None;
+        }
+        values.sort_by(f64::total_cmp);
+        Some(Spread {
+            count: values.len(),
+            p50: percentile(&values, 50.0),
+            p99: percentile(&values, 99.0),
+            max: values[values.len() - 1],
+        })
+    }
+}
+
+/// Statistics over every decision record of the files.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub files: usize,
+    /// Decision records (published and late results).
+    pub decisions: u64,
+    /// Records that were published (not late results).
+    pub published: u64,
+    /// Compute results that arrived after the fallback was sent.
+    pub late_results: u64,
+    /// Published decisions per reason name.
+    pub reasons: BTreeMap<String, u64>,
+    /// Published with `published_ns ≤ deadline_ns`, over published.
+    pub on_time_rate: Option<f64>,
+    /// Published after the deadline.
+    pub deadline_misses: u64,
+    /// Receive-to-publish latency [ms].
+    pub publish_latency_ms: Option<Spread>,
+    /// Compute start-to-end [ms] of every record that computed.
+    pub compute_ms: Option<Spread>,
+    /// Published decisions per chosen index.
+    pub chosen_index_histogram: BTreeMap<u32, u64>,
+    /// Best minus second-best advantage [unitless], over records with ≥ 2 evaluated candidates.
+    pub advantage_margin: Option<Spread>,
+    pub advantage_margin_min: Option<f64>,
+    /// Messages per topic over all files.
+    pub topic_counts: BTreeMap<String, u64>,
+    /// Files whose reading stopped early (lenient reads only).
+    pub torn_files: Vec<String>,
+}
+
+/// Computes the summary of `files`.
+pub fn summarize(files: &[LogFile]) -> Summary {
+    let records: Vec<&DecisionRecord> = files
+        .iter()
+        .flat_map(|f| f.decisions.iter().map(|d| &**d))
+        .collect();
+    let published: Vec<&DecisionRecord> = records
+        .iter()
+        .copied()
+        .filter(|r| r.late == 0 && r.published_ns != 0)
+        .collect();
+    let mut reasons = BTreeMap::new();
+    for r in &published {
+        let name = r.reason().map_or("unknown", DecisionReason::name);
+        *reasons.entry(name.to_string()).or_insert(0) += 1;
+    }
+    let misses = published
+        .iter()
+        .filter(|r| r.published_ns > r.deadline_ns)
+        .count() as u64;
+    let mut histogram = BTreeMap::new();
+    for r in &published {
+        *histogram.entry(r.chosen_index).or_insert(0) += 1;
+    }
+    let ms = |ns: u64| ns as f64 * 1e-6;
+    let margins: Vec<f64> = records
+        .iter()
+        .filter_map(|r| r.advantage_margin())
+        .map(f64::from)
+        .collect();
+    let mut topic_counts = BTreeMap::new();
+    for f in files {
+        for (t, n) in &f.topic_counts {
+            *topic_counts.entry(t.clone()).or_insert(0) += n;
+        }
+    }
+    Summary {
+        files: files.len(),
+        decisions: records.len() as u64,
+        published: published.len() as u64,
+        late_results: records.iter().filter(|r| r.late != 0).count() as u64,
+        reasons,
+        on_time_rate: (!published.is_empty())
+            .then(|| (published.len() as u64 - misses) as f64 / published.len() as f64),
+        deadline_misses: misses,
+        publish_latency_ms: Spread::of(
+            published
+                .iter()
+                .filter_map(|r| r.latency_ns())
+                .map(ms)
+                .collect(),
+        ),
+        compute_ms: Spread::of(
+            records
+                .iter()
+                .filter(|r| r.compute_start_ns != 0 && r.compute_end_ns >= r.compute_start_ns)
+                .map(|r| ms(r.compute_end_ns - r.compute_start_ns))
+                .collect(),
+        ),
+        chosen_index_histogram: histogram,
+        advantage_margin_min: margins.iter().copied().min_by(f64::total_cmp),
+        advantage_margin: Spread::of(margins),
+        topic_counts,
+        torn_files: files
+            .iter()
+            .filter(|f| f.tail_error.is_some())
+            .map(|f| {
+                f.path
+                    .as_ref()
+                    .map_or("<memory>".into(), |p| p.display().to_string())
+            })
+            .collect(),
+    }
+}
+
+fn spread_line(name: &str, unit: &str, s: &Option<Spread>) -> String {
+    match s {
+        Some(s) => format!(
+            "{name}: p50 {:.3} {unit}, p99 {:.3} {unit}, max {:.3} {unit} (n = {})",
+            s.p50, s.p99, s.max, s.count
+        ),
+        None => format!("{name}: no samples"),
+    }
+}
+
+/// Human-readable report.
+pub fn render(s: &Summary) -> String {
+    let mut out = String::new();
+    let mut line = |l: String| {
+        out.push_str(&l);
+        out.push('\n');
+    };
+    line(format!("files: {}", s.files));
+    line(format!(
+        "decisions: {} records, {} published, {} late results",
+        s.decisions, s.published, s.late_results
+    ));
+    for (reason, n) in &s.reasons {
+        line(format!("  {reason}: {n}"));
+    }
+    match s.on_time_rate {
+        Some(rate) => line(format!(
+            "on time: {:.2} % ({} deadline misses)",
+            rate * 100.0,
+            s.deadline_misses
+        )),
+        None => line("on time: no published decisions".into()),
+    }
+    line(spread_line("publish latency", "ms", &s.publish_latency_ms));
+    line(spread_line("compute", "ms", &s.compute_ms));
+    line(format!(
+        "chosen index: {}",
+        s.chosen_index_histogram
+            .iter()
+            .map(|(i, n)| format!("{i}:{n}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    ));
+    line(spread_line(
+        "advantage margin (best - second)",
+        "",
+        &s.advantage_margin,
+    ));
+    if let Some(min) = s.advantage_margin_min {
+        line(format!("  smallest margin: {min:e}"));
+    }
+    line("messages:".into());
+    for (topic, n) in &s.topic_counts {
+        line(format!("  {topic}: {n}"));
+    }
+    for f in &s.torn_files {
+        line(format!("warning: {f} ended early (torn tail)"));
+    }
+    out
+}

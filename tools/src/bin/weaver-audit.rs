@@ -1,0 +1,191 @@
+//! weaver-audit: offline audit of the planner daemon's MCAP decision logs.
+//!
+//! Exit codes: 0 success (replay: every decision agreed), 1 replay mismatch or an unreplayable
+//! decision, 2 unreadable input, bad usage or replay unavailable.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use daemon::log::read::ReadOptions;
+use tools::audit::{self, export::Format, AuditError};
+
+#[derive(Parser)]
+#[command(
+    name = "weaver-audit",
+    about = "Audit, plot, replay and recover weaver decision logs (MCAP)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Decision statistics: reasons, on-time rate, latency percentiles, chosen index, margins.
+    Summary {
+        /// Log files or directories of them (rotated files of one session, in order).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Read unfinished files up to their torn tail instead of refusing them.
+        #[arg(long)]
+        lenient: bool,
+    },
+    /// One row per decision record.
+    Decisions {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        #[arg(long, value_enum, default_value = "csv")]
+        format: Format,
+        /// Output file (default stdout).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+        #[arg(long)]
+        lenient: bool,
+    },
+    /// SVG plot: latency over time against the deadline, advantages per decision.
+    Plot {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Output SVG file.
+        #[arg(short, long)]
+        output: PathBuf,
+        #[arg(long, default_value_t = 1200)]
+        width: u32,
+        #[arg(long, default_value_t = 900)]
+        height: u32,
+        #[arg(long)]
+        lenient: bool,
+    },
+    /// Re-run the model on each decision's logged inputs and seed; exit 1 on any mismatch.
+    Replay {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Model weights (safetensors) the decisions were made with.
+        #[arg(long)]
+        model: PathBuf,
+    },
+    /// Rewrite the readable part of an unfinished (crashed) file as a finished, indexed file.
+    Recover {
+        input: PathBuf,
+        /// Output (default: `<input stem>.recovered.mcap`).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+    },
+}
+
+fn options(lenient: bool, frames: bool) -> ReadOptions {
+    ReadOptions {
+        strict: !lenient,
+        frames,
+        tasks: frames,
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode, AuditError> {
+    match cli.command {
+        Command::Summary {
+            files,
+            json,
+            lenient,
+        } => {
+            let logs = audit::load(&files, options(lenient, false))?;
+            let summary = audit::summary::summarize(&logs);
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&summary).unwrap_or_default()
+                );
+            } else {
+                print!("{}", audit::summary::render(&summary));
+            }
+        }
+        Command::Decisions {
+            files,
+            format,
+            output,
+            lenient,
+        } => {
+            let logs = audit::load(&files, options(lenient, false))?;
+            let io = |path: PathBuf| move |source| AuditError::Io { path, source };
+            match output {
+                Some(path) => {
+                    let file = std::fs::File::create(&path).map_err(io(path.clone()))?;
+                    let mut w = std::io::BufWriter::new(file);
+                    audit::export::write_decisions(&logs, format, &mut w)
+                        .map_err(io(path.clone()))?;
+                    w.flush().map_err(io(path))?;
+                }
+                None => {
+                    let stdout = std::io::stdout();
+                    let mut w = stdout.lock();
+                    audit::export::write_decisions(&logs, format, &mut w)
+                        .map_err(io("<stdout>".into()))?;
+                }
+            }
+        }
+        Command::Plot {
+            files,
+            output,
+            width,
+            height,
+            lenient,
+        } => {
+            if output.extension().is_some_and(|e| e != "svg") {
+                return Err(AuditError::Plot(
+                    "only SVG output is supported (use a .svg file name)".into(),
+                ));
+            }
+            let logs = audit::load(&files, options(lenient, false))?;
+            let svg = audit::plot::render_svg(&logs, (width, height))?;
+            std::fs::write(&output, svg).map_err(|source| AuditError::Io {
+                path: output.clone(),
+                source,
+            })?;
+            eprintln!("wrote {}", output.display());
+        }
+        Command::Replay { files, model } => {
+            let logs = audit::load(&files, options(false, true))?;
+            let (ready, missing) = audit::replay::check_inputs(&logs);
+            eprintln!(
+                "{ready} decisions have all their inputs in the log, {} do not",
+                missing.len()
+            );
+            let mut replayer = audit::replay::planner_replayer(&model, &logs)?;
+            let report = audit::replay::run(&logs, replayer.as_mut());
+            print!("{}", audit::replay::render(&report));
+            if !report.all_agree() {
+                return Ok(ExitCode::from(1));
+            }
+        }
+        Command::Recover { input, output } => {
+            let output = output.unwrap_or_else(|| audit::recovered_name(&input));
+            let report = daemon::log::recover::recover_file(&input, &output)?;
+            println!(
+                "recovered {} messages, {} metadata, {} attachments into {}",
+                report.messages,
+                report.metadata,
+                report.attachments,
+                output.display()
+            );
+            if let Some(why) = report.stopped_by {
+                println!("input ended early: {why}");
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("weaver-audit: {err}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,3 @@
+//! Library side of the command-line tools (shared by the binaries in `src/bin/` and their tests).
+
+pub mod audit;

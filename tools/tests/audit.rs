@@ -1,0 +1,397 @@
+//! weaver-audit on logs written by the real logger: statistics against a session designed with
+//! known answers, exports, plot, recovery, replay plumbing, and damaged input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::Duration;
+
+use daemon::log::read::{read_log, ReadOptions};
+use daemon::log::replay::{replay_logs, DecisionReplayer, ReplayInputs, ReplayOutcome};
+use daemon::log::{boxed_zeroed, DecisionRecord, LogContext, Logger, LoggerConfig};
+use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::{DecisionReason, LatentFrame, TaskEmbedding};
+
+const DECISIONS: u64 = 100;
+const LATE: u64 = 3;
+const MODEL: [u8; 32] = [0xAB; 32];
+
+fn temp_dir(name: &str) -> PathBuf {
+    // Unique per call: tests of one binary run in parallel and may share a name.
+    static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir =
+        Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}-{n}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Decision `i` (1-based): publish latency i ms against a 95 ms budget (so 96..=100 miss),
+/// chosen 2 for i ≤ 50, 1 for 51..=90, a low-advantage fallback (0) above; advantages
+/// [0, 0.25, 0.5, 0.75] (margin 0.25). Memory/history frames are frames i .. i+7.
+fn decision(r: &mut DecisionRecord, i: u64, late: bool) {
+    r.clear();
+    r.batch_seq = i;
+    r.frame_seq = i + 7;
+    r.received_ns = 1_000_000_000 + i * 100_000_000;
+    r.deadline_ns = r.received_ns + 95_000_000;
+    r.compute_start_ns = r.received_ns + 500_000;
+    r.compute_end_ns = r.received_ns + i * 1_000_000 - 100_000;
+    r.published_ns = if late {
+        0
+    } else {
+        r.received_ns + i * 1_000_000
+    };
+    r.late = late as u32;
+    let (reason, chosen) = match i {
+        1..=50 => (DecisionReason::Best, 2),
+        51..=90 => (DecisionReason::Best, 1),
+        _ => (DecisionReason::FallbackLowAdvantage, 0),
+    };
+    r.reason = reason as u32;
+    r.chosen_index = chosen;
+    r.n_candidates = 4;
+    r.evaluated_candidates = 4;
+    r.advantages[..4].copy_from_slice(&[0.0, 0.25, 0.5, 0.75]);
+    r.n_memory = 6;
+    r.n_history = 2;
+    r.horizon_frames = 3;
+    r.n_frames = 5;
+    r.memory_frame_seqs[..6].copy_from_slice(&[i, i + 1, i + 2, i + 3, i + 4, i + 5]);
+    r.history_frame_seqs[..2].copy_from_slice(&[i + 6, i + 7]);
+    r.task_seq = 1;
+    r.model_id = MODEL;
+    r.noise_seed = i * 31;
+}
+
+fn frame(seq: u64) -> Box<LatentFrame> {
+    let mut f = boxed_zeroed::<LatentFrame>();
+    f.header = MessageHeader::new(
+        MessageKind::LatentFrame,
+        seq,
+        900_000_000 + seq * 100_000_000,
+    );
+    f.n_views = 1;
+    f.tokens_per_view = 2;
+    f.features_per_token = 2;
+    f
+}
+
+/// Writes the designed session; returns the finished file.
+fn session(dir: &Path, log_frames: bool) -> PathBuf {
+    let mut config = LoggerConfig::new(dir);
+    config.flush_interval = Duration::from_millis(20);
+    config.log_frames = log_frames;
+    let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
+    let mut task = boxed_zeroed::<TaskEmbedding>();
+    task.header = MessageHeader::new(MessageKind::TaskEmbedding, 1, 1);
+    task.embedding_len = 4;
+    assert!(p.tasks.push(&task));
+    let mut r = boxed_zeroed::<DecisionRecord>();
+    let push_wait = |p: &mut daemon::log::LogProducers, r: &DecisionRecord| {
+        while !p.decisions.push(r) {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    };
+    for seq in 1..=DECISIONS + 7 {
+        while !p.frames.push(&frame(seq)) {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    for i in 1..=DECISIONS {
+        decision(&mut r, i, false);
+        push_wait(&mut p, &r);
+    }
+    for i in 1..=LATE {
+        decision(&mut r, i, true);
+        push_wait(&mut p, &r);
+    }
+    let report = logger.shutdown().unwrap();
+    report.files[0].clone()
+}
+
+fn audit(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_weaver-audit"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn summary_reports_the_designed_statistics() {
+    let dir = temp_dir("audit-summary");
+    let file = session(&dir, false);
+    let out = audit(&["summary", "--json", s(&file)]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["decisions"], DECISIONS + LATE);
+    assert_eq!(v["published"], DECISIONS);
+    assert_eq!(v["late_results"], LATE);
+    assert_eq!(v["reasons"]["best"], 90);
+    assert_eq!(v["reasons"]["fallback_low_advantage"], 10);
+    assert_eq!(v["deadline_misses"], 5);
+    assert!((v["on_time_rate"].as_f64().unwrap() - 0.95).abs() < 1e-12);
+    let lat = &v["publish_latency_ms"];
+    for (key, expected) in [("p50", 50.0), ("p99", 99.0), ("max", 100.0)] {
+        assert!(
+            (lat[key].as_f64().unwrap() - expected).abs() < 1e-9,
+            "{key}: {lat}"
+        );
+    }
+    assert_eq!(v["chosen_index_histogram"]["0"], 10);
+    assert_eq!(v["chosen_index_histogram"]["1"], 40);
+    assert_eq!(v["chosen_index_histogram"]["2"], 50);
+    assert!((v["advantage_margin"]["p50"].as_f64().unwrap() - 0.25).abs() < 1e-7);
+
+    let text = audit(&["summary", s(&dir)]);
+    assert!(text.status.success());
+    let text = String::from_utf8(text.stdout).unwrap();
+    assert!(
+        text.contains("95.00 %") && text.contains("5 deadline misses"),
+        "{text}"
+    );
+}
+
+#[test]
+fn decisions_export_has_one_row_per_record() {
+    let dir = temp_dir("audit-export");
+    let file = session(&dir, false);
+    let csv = audit(&["decisions", s(&file)]);
+    assert!(csv.status.success());
+    let csv = String::from_utf8(csv.stdout).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len() as u64, 1 + DECISIONS + LATE);
+    let columns = lines[0].split(',').count();
+    assert!(
+        lines.iter().all(|l| l.split(',').count() == columns),
+        "every row has every column"
+    );
+    assert!(lines[1].contains(",best,2,0,"), "{}", lines[1]);
+
+    let out = dir.join("d.jsonl");
+    assert!(
+        audit(&["decisions", "--format", "jsonl", "-o", s(&out), s(&file)])
+            .status
+            .success()
+    );
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(&out)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(rows.len() as u64, DECISIONS + LATE);
+    assert_eq!(rows[95]["batch_seq"], 96);
+    assert_eq!(rows[95]["reason"], "fallback_low_advantage");
+    assert!(
+        rows[95]["slack_ms"].as_f64().unwrap() < 0.0,
+        "decision 96 missed its deadline"
+    );
+    assert_eq!(rows[DECISIONS as usize]["late"], true);
+}
+
+#[test]
+fn plot_draws_every_advantage_and_marks_misses() {
+    let dir = temp_dir("audit-plot");
+    let file = session(&dir, false);
+    let svg = dir.join("p.svg");
+    let out = audit(&["plot", s(&file), "-o", s(&svg)]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(text.starts_with("<svg"));
+    assert_eq!(
+        text.matches("<circle").count() as u64,
+        4 * DECISIONS,
+        "one marker per candidate advantage"
+    );
+    assert!(text.contains("publish latency"));
+    assert!(!audit(&["plot", s(&file), "-o", s(&dir.join("p.png"))])
+        .status
+        .success());
+}
+
+#[test]
+fn recover_cli_repairs_a_truncated_file() {
+    let dir = temp_dir("audit-recover");
+    let file = session(&dir, true);
+    let bytes = std::fs::read(&file).unwrap();
+    let torn = dir.join("torn.mcap.partial");
+    // Cut the summary and part of the data: what a killed writer leaves.
+    std::fs::write(&torn, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let summary = audit(&["summary", s(&torn)]);
+    assert_eq!(summary.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&summary.stderr).contains("recover"),
+        "the error says what to do"
+    );
+    let out = audit(&["recover", s(&torn)]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let recovered = dir.join("torn.recovered.mcap");
+    let log = read_log(&recovered, ReadOptions::strict()).unwrap();
+    let full = read_log(&file, ReadOptions::strict()).unwrap();
+    let kept: u64 = log.topic_counts.values().sum();
+    assert!(
+        kept > 0 && kept < full.topic_counts.values().sum::<u64>(),
+        "a strict prefix survives"
+    );
+    let said = format!("recovered {kept} messages");
+    assert!(String::from_utf8_lossy(&out.stdout).contains(&said));
+    let summary = audit(&["summary", s(&recovered)]);
+    assert!(summary.status.success());
+}
+
+#[test]
+fn damaged_input_gives_exit_2_and_a_message() {
+    let dir = temp_dir("audit-damaged");
+    let file = session(&dir, false);
+    let mut bytes = std::fs::read(&file).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid..mid + 16].iter_mut().for_each(|b| *b ^= 0xFF);
+    let bad = dir.join("bad.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    for cmd in ["summary", "decisions"] {
+        let out = audit(&[cmd, s(&bad)]);
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.starts_with("weaver-audit: ") && !err.contains("panicked"),
+            "{err}"
+        );
+    }
+    let out = audit(&["summary", s(&dir.join("missing.mcap"))]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn replay_without_a_model_backend_refuses_instead_of_passing() {
+    let dir = temp_dir("audit-replay-cli");
+    let file = session(&dir, true);
+    let out = audit(&[
+        "replay",
+        s(&file),
+        "--model",
+        "/nonexistent/model.safetensors",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("replay unavailable"), "{err}");
+    assert!(
+        err.contains(&format!(
+            "{} decisions have all their inputs",
+            DECISIONS + LATE
+        )),
+        "{err}"
+    );
+}
+
+/// Test double of the planner: hands back the logged scores (after checking it was given the
+/// record's inputs), optionally corrupted, to exercise the comparison — not a model.
+struct Scripted {
+    flip_advantage_of: Option<u64>,
+    wrong_choice_of: Option<u64>,
+}
+
+impl DecisionReplayer for Scripted {
+    fn model_id(&self) -> [u8; 32] {
+        MODEL
+    }
+    fn replay(&mut self, inputs: &ReplayInputs<'_>) -> Result<ReplayOutcome, String> {
+        let r = inputs.record;
+        let seqs: Vec<u64> = inputs.memory_frames.iter().map(|f| f.header.seq).collect();
+        assert_eq!(seqs, r.memory_frame_seqs());
+        let seqs: Vec<u64> = inputs.history_frames.iter().map(|f| f.header.seq).collect();
+        assert_eq!(seqs, r.history_frame_seqs());
+        assert_eq!(inputs.task.header.seq, r.task_seq);
+        let mut outcome = ReplayOutcome {
+            reason: r.reason,
+            chosen_index: r.chosen_index,
+            evaluated_candidates: r.evaluated_candidates,
+            advantages: r.advantages,
+        };
+        if self.flip_advantage_of == Some(r.batch_seq) {
+            outcome.advantages[3] = f32::from_bits(outcome.advantages[3].to_bits() ^ 1);
+        }
+        if self.wrong_choice_of == Some(r.batch_seq) {
+            outcome.chosen_index = 3;
+        }
+        Ok(outcome)
+    }
+}
+
+#[test]
+fn replay_comparison_is_bit_exact_and_finds_missing_inputs() {
+    let dir = temp_dir("audit-replay");
+    let file = session(&dir, true);
+    let logs = vec![read_log(
+        &file,
+        ReadOptions {
+            strict: true,
+            frames: true,
+            tasks: true,
+        },
+    )
+    .unwrap()];
+    let report = replay_logs(
+        &logs,
+        &mut Scripted {
+            flip_advantage_of: None,
+            wrong_choice_of: None,
+        },
+    );
+    assert_eq!(report.checked, DECISIONS + LATE);
+    assert!(report.all_agree());
+
+    let report = replay_logs(
+        &logs,
+        &mut Scripted {
+            flip_advantage_of: Some(7),
+            wrong_choice_of: Some(9),
+        },
+    );
+    let fields: Vec<(u64, &str)> = report
+        .mismatches
+        .iter()
+        .map(|m| (m.batch_seq, m.field.as_str()))
+        .collect();
+    assert_eq!(fields, vec![(7, "advantages[3]"), (9, "chosen_index")]);
+    assert!(!report.all_agree());
+
+    // Without the bulk channel nothing can be replayed, and the report says why.
+    let dir = temp_dir("audit-replay-noframes");
+    let file = session(&dir, false);
+    let logs = vec![read_log(
+        &file,
+        ReadOptions {
+            strict: true,
+            frames: true,
+            tasks: true,
+        },
+    )
+    .unwrap()];
+    let report = replay_logs(
+        &logs,
+        &mut Scripted {
+            flip_advantage_of: None,
+            wrong_choice_of: None,
+        },
+    );
+    assert_eq!(report.checked, 0);
+    assert_eq!(report.not_replayable.len() as u64, DECISIONS + LATE);
+    assert!(report.not_replayable[0].1.contains("/camera/latents"));
+    assert!(!report.all_agree());
+}
