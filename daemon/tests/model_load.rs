@@ -1,0 +1,209 @@
+//! Configuration and weight loading reject what the port cannot run, naming the offending keys
+//! and tensors; bf16 weights are widened on load.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use daemon::model::golden::read_tensors;
+use daemon::model::{ConfigError, LoadError, ModelConfig, WeaverModel};
+use safetensors::{serialize, Dtype, View};
+
+fn dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/weaver-tiny-steer")
+}
+
+fn yaml() -> String {
+    std::fs::read_to_string(dir().join("config.yaml")).unwrap()
+}
+
+fn unsupported_field(text: &str) -> &'static str {
+    match ModelConfig::from_yaml_str(text) {
+        Err(ConfigError::Unsupported { field, .. }) => field,
+        other => panic!("expected Unsupported, got {other:?}"),
+    }
+}
+
+#[test]
+fn fixture_config_resolves_to_the_documented_shapes() {
+    let c = ModelConfig::from_yaml_str(&yaml()).unwrap();
+    assert_eq!((c.width, c.n_heads, c.head_dim, c.n_units), (64, 4, 16, 5));
+    assert_eq!(
+        (c.patches, c.features, c.grid_rows, c.grid_cols, c.rope_grid),
+        (60, 256, 6, 10, 32)
+    );
+    assert_eq!(
+        (c.ffn_hidden, c.tokens_per_frame(), c.prefix_frames()),
+        (170, 123, 8)
+    );
+    assert_eq!((c.sprint_encoder_units, c.sprint_decoder_units), (2, 2));
+}
+
+#[test]
+fn released_width_gives_the_reference_ffn_hidden() {
+    let text = yaml()
+        .replace("n_embed: 64", "n_embed: 1536")
+        .replace("n_heads: 4", "n_heads: 16");
+    let c = ModelConfig::from_yaml_str(&text).unwrap();
+    assert_eq!((c.head_dim, c.ffn_hidden), (96, 4096));
+}
+
+#[test]
+fn unsupported_values_are_rejected_with_the_key_named() {
+    assert_eq!(
+        unsupported_field(&yaml().replace("n_spatial: 1", "n_spatial: 2")),
+        "model.n_spatial"
+    );
+    // 64 / 32 = 2 is not divisible by 4: the 2-D RoPE cannot split the head into two
+    // rotate-half axes.
+    assert_eq!(
+        unsupported_field(&yaml().replace("n_heads: 4", "n_heads: 32")),
+        "model.n_heads"
+    );
+    assert_eq!(
+        unsupported_field(&yaml().replace("n_heads: 4", "n_heads: 5")),
+        "model.n_heads"
+    );
+    assert_eq!(
+        unsupported_field(&yaml().replace("n_layers: 10", "n_layers: 9")),
+        "model.n_layers"
+    );
+    assert_eq!(
+        unsupported_field(&yaml().replace("pyramid_schedule: linear", "pyramid_schedule: zigzag")),
+        "inference.pyramid_schedule"
+    );
+    assert_eq!(
+        unsupported_field(&yaml().replace("spatial_size: 4", "spatial_size: 5")),
+        "im_encoder.spatial_size"
+    );
+    assert_eq!(
+        unsupported_field(&yaml().replace("loss_target: v-pred", "loss_target: x-pred")),
+        "model.loss_target"
+    );
+    assert!(matches!(
+        ModelConfig::from_yaml_str("model: {}"),
+        Err(ConfigError::Parse(_))
+    ));
+}
+
+fn write_variant(
+    edit: impl FnOnce(&mut Vec<(String, Vec<usize>, Vec<f32>)>),
+    dtype: Dtype,
+) -> Vec<u8> {
+    let mut ts: Vec<(String, Vec<usize>, Vec<f32>)> =
+        read_tensors(&dir().join("model.safetensors"))
+            .unwrap()
+            .into_iter()
+            .map(|(n, t)| (n, t.shape, t.data))
+            .collect();
+    edit(&mut ts);
+    struct T(Dtype, Vec<usize>, Vec<u8>);
+    impl View for &T {
+        fn dtype(&self) -> Dtype {
+            self.0
+        }
+        fn shape(&self) -> &[usize] {
+            &self.1
+        }
+        fn data(&self) -> std::borrow::Cow<'_, [u8]> {
+            std::borrow::Cow::Borrowed(&self.2)
+        }
+        fn data_len(&self) -> usize {
+            self.2.len()
+        }
+    }
+    let owned: Vec<(String, T)> = ts
+        .into_iter()
+        .map(|(n, s, v)| {
+            let bytes = match dtype {
+                Dtype::BF16 => v
+                    .iter()
+                    .flat_map(|x| ((x.to_bits() >> 16) as u16).to_le_bytes())
+                    .collect(),
+                _ => v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            };
+            (n, T(dtype, s, bytes))
+        })
+        .collect();
+    serialize(
+        owned.iter().map(|(n, t)| (n.as_str(), t)),
+        None::<HashMap<String, String>>,
+    )
+    .unwrap()
+}
+
+fn config() -> ModelConfig {
+    ModelConfig::from_yaml_str(&yaml()).unwrap()
+}
+
+#[test]
+fn missing_unexpected_and_mis_shaped_tensors_are_all_named() {
+    let bytes = write_variant(
+        |ts| {
+            ts.retain(|(n, _, _)| n != "wm.ln_f.weight");
+            ts.push(("wm.surprise".into(), vec![2], vec![0.0, 0.0]));
+            let t = ts
+                .iter_mut()
+                .find(|(n, _, _)| n == "rm.net.out_prj.c_proj.bias")
+                .unwrap();
+            *t = (t.0.clone(), vec![2], vec![0.0, 0.0]);
+        },
+        Dtype::F32,
+    );
+    match WeaverModel::from_safetensors_bytes(config(), &bytes) {
+        Err(LoadError::Mismatch {
+            missing,
+            unexpected,
+            mis_shaped,
+        }) => {
+            assert_eq!(missing, vec!["wm.ln_f.weight".to_string()]);
+            assert_eq!(unexpected, vec!["wm.surprise".to_string()]);
+            assert_eq!(
+                mis_shaped,
+                vec![("rm.net.out_prj.c_proj.bias".to_string(), vec![1], vec![2])]
+            );
+        }
+        other => panic!("expected Mismatch, got {other:?}"),
+    }
+}
+
+#[test]
+fn config_with_more_units_than_the_file_reports_the_missing_blocks() {
+    let text = yaml().replace("n_layers: 10", "n_layers: 12");
+    let cfg = ModelConfig::from_yaml_str(&text).unwrap();
+    match WeaverModel::load(cfg, dir().join("model.safetensors")) {
+        Err(LoadError::Mismatch { missing, .. }) => {
+            assert_eq!(missing.len(), 22, "one unit = 2 blocks × 11 tensors");
+            assert!(missing
+                .iter()
+                .all(|n| n.starts_with("wm.self_attn_blocks.5.")));
+        }
+        other => panic!("expected Mismatch, got {other:?}"),
+    }
+}
+
+#[test]
+fn bf16_weights_load_as_their_exact_f32_widening() {
+    let bf16 =
+        WeaverModel::from_safetensors_bytes(config(), &write_variant(|_| {}, Dtype::BF16)).unwrap();
+    let truncated = write_variant(
+        |ts| {
+            ts.iter_mut().for_each(|(_, _, v)| {
+                v.iter_mut()
+                    .for_each(|x| *x = f32::from_bits(x.to_bits() & 0xffff_0000))
+            })
+        },
+        Dtype::F32,
+    );
+    let f32m = WeaverModel::from_safetensors_bytes(config(), &truncated).unwrap();
+    assert_eq!(bf16.model_id(), f32m.model_id());
+    let full = WeaverModel::load(config(), dir().join("model.safetensors")).unwrap();
+    assert_ne!(full.model_id(), f32m.model_id());
+}
+
+#[test]
+fn a_missing_file_is_an_io_error_with_the_path() {
+    match WeaverModel::load(config(), dir().join("nope.safetensors")) {
+        Err(LoadError::Io { path, .. }) => assert!(path.ends_with("nope.safetensors")),
+        other => panic!("expected Io, got {other:?}"),
+    }
+}
