@@ -33,6 +33,75 @@ fn expected_frame() -> Box<LatentFrame> {
     f
 }
 
+fn expected_task() -> Box<TaskEmbedding> {
+    let mut t = TaskEmbedding::boxed_zeroed();
+    t.header = MessageHeader::new(MessageKind::TaskEmbedding, 1, 1_000);
+    t.instruction_id = 77;
+    let text = "pick up the red block — bitte".as_bytes();
+    t.text[..text.len()].copy_from_slice(text);
+    t.text_len = text.len() as u32;
+    t.embedding_len = 128;
+    for (i, v) in t.embedding[..128].iter_mut().enumerate() {
+        *v = i as f32 / 64.0 - 1.0;
+    }
+    t
+}
+
+fn expected_batch() -> Box<CandidateBatch> {
+    let mut b = CandidateBatch::boxed_zeroed();
+    b.header = MessageHeader::new(MessageKind::CandidateBatch, 1, 1_500);
+    b.frame_seq = 1;
+    b.deadline_ns = 987_654_321;
+    b.instruction_id = 77;
+    b.n_candidates = 3;
+    b.n_steps = 15;
+    for c in 0..3 {
+        for s in 0..15 {
+            for (k, v) in b.step_mut(c, s).iter_mut().enumerate() {
+                *v = c as f32 + s as f32 / 16.0 + k as f32 / 256.0;
+            }
+        }
+    }
+    b
+}
+
+fn expected_robot() -> Box<RobotState> {
+    let mut r = RobotState::boxed_zeroed();
+    r.header = MessageHeader::new(MessageKind::RobotState, 1, 2_000);
+    for j in 0..7 {
+        r.q[j] = j as f64 * 0.25 - 1.0;
+        r.dq[j] = 0.5 - j as f64 * 0.125;
+    }
+    r.gripper = 0.75;
+    r.plugin_status = 3;
+    r
+}
+
+/// Copies the next sample of `sub` into `slot` if the slot is still empty.
+fn take<T: WireMessage + core::fmt::Debug>(
+    sub: &iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    slot: &mut Option<Box<T>>,
+) {
+    if slot.is_some() {
+        return;
+    }
+    if let Some(sample) = sub.receive().unwrap() {
+        let mut copy = T::boxed_zeroed();
+        copy.copy_from_bytes(sample.payload().as_bytes()).unwrap();
+        *slot = Some(copy);
+    }
+}
+
+fn assert_same_bytes(what: &str, got: &[u8], want: &[u8]) {
+    assert_eq!(got.len(), want.len(), "{what}: size");
+    if let Some(i) = got.iter().zip(want).position(|(a, b)| a != b) {
+        panic!(
+            "{what} from Python differs from the expected message at byte {i} of {}",
+            want.len()
+        );
+    }
+}
+
 fn write_decision(d: &mut PlanDecision) {
     d.header = MessageHeader::new(MessageKind::PlanDecision, 1, 555);
     d.batch_seq = 42;
@@ -84,6 +153,18 @@ fn python_frame_to_rust_and_rust_decision_to_python() {
         .data_service::<ipc::Service, LatentFrame>(&node, Stream::Frames)
         .unwrap();
     let frame_sub = frames.subscriber_builder().create().unwrap();
+    let tasks = ipc
+        .data_service::<ipc::Service, TaskEmbedding>(&node, Stream::Task)
+        .unwrap();
+    let task_sub = tasks.subscriber_builder().create().unwrap();
+    let batches = ipc
+        .data_service::<ipc::Service, CandidateBatch>(&node, Stream::Batches)
+        .unwrap();
+    let batch_sub = batches.subscriber_builder().create().unwrap();
+    let robots = ipc
+        .data_service::<ipc::Service, RobotState>(&node, Stream::RobotState)
+        .unwrap();
+    let robot_sub = robots.subscriber_builder().create().unwrap();
     let decisions = ipc
         .data_service::<ipc::Service, PlanDecision>(&node, Stream::Decisions)
         .unwrap();
@@ -100,35 +181,45 @@ fn python_frame_to_rust_and_rust_decision_to_python() {
         .expect("start Python peer");
     let mut child = KillOnDrop(child);
 
-    // 1. Python -> Rust: the frame, byte for byte.
+    // 1. Python -> Rust: every message the helpers publish, byte for byte.
+    let mut frame: Option<Box<LatentFrame>> = None;
+    let mut task: Option<Box<TaskEmbedding>> = None;
+    let mut batch: Option<Box<CandidateBatch>> = None;
+    let mut robot: Option<Box<RobotState>> = None;
     let start = Instant::now();
-    let received = loop {
-        if let Some(sample) = frame_sub.receive().unwrap() {
-            let mut copy = LatentFrame::boxed_zeroed();
-            copy.copy_from_bytes(sample.payload().as_bytes()).unwrap();
-            break copy;
-        }
+    while frame.is_none() || task.is_none() || batch.is_none() || robot.is_none() {
+        take(&frame_sub, &mut frame);
+        take(&task_sub, &mut task);
+        take(&batch_sub, &mut batch);
+        take(&robot_sub, &mut robot);
         if let Some(status) = child.0.try_wait().unwrap() {
             fail_with_stderr(
                 &mut child.0,
-                &format!("Python peer exited ({status}) before sending a frame"),
+                &format!("Python peer exited ({status}) before sending"),
             );
         }
         if start.elapsed() > TIMEOUT {
-            fail_with_stderr(&mut child.0, "no LatentFrame from Python");
+            fail_with_stderr(&mut child.0, "not every message arrived from Python");
         }
         std::thread::sleep(Duration::from_millis(5));
-    };
-    assert_eq!(received.validate(), Ok(()));
-    let expected = expected_frame();
-    let (got, want) = (received.as_bytes(), expected.as_bytes());
-    if let Some(i) = got.iter().zip(want).position(|(a, b)| a != b) {
-        panic!(
-            "frame from Python differs from the pattern at byte {i} (of {})",
-            want.len()
-        );
     }
-    assert_eq!(got.len(), 122_952);
+    let frame = frame.unwrap();
+    assert_eq!(frame.validate(), Ok(()));
+    assert_same_bytes("LatentFrame", frame.as_bytes(), expected_frame().as_bytes());
+    let task = task.unwrap();
+    assert_eq!(task.validate(), Ok(()));
+    assert_eq!(task.text(), "pick up the red block — bitte");
+    assert_same_bytes("TaskEmbedding", task.as_bytes(), expected_task().as_bytes());
+    let batch = batch.unwrap();
+    assert_eq!(batch.validate(), Ok(()));
+    assert_same_bytes(
+        "CandidateBatch",
+        batch.as_bytes(),
+        expected_batch().as_bytes(),
+    );
+    let robot = robot.unwrap();
+    assert_eq!(robot.validate(), Ok(()));
+    assert_same_bytes("RobotState", robot.as_bytes(), expected_robot().as_bytes());
 
     // 2. Rust -> Python: the decision, republished until the peer has it and exits.
     let start = Instant::now();

@@ -5,7 +5,8 @@ waits for a PlanDecision and prints its fields as one JSON line. Exit codes: 0 o
 
 Pattern (the Rust test builds the same frame independently): 2 views x 240 tokens x 64 features,
 latents[i] = ((i * 7919) % 65536) / 256 - 128 (exact in float32), state[j] = j / 8 - 0.5,
-header seq 1, stamp_ns 123456789; everything else zero.
+header seq 1, stamp_ns 123456789; everything else zero. It then publishes a TaskEmbedding,
+a CandidateBatch and a RobotState with the patterns in main() (seq 1 each).
 
 `--incompatible`: opens the (existing) frames service with a mirror of the right type name but two
 floats too few, which iceoryx2 must refuse; prints the error and exits 0 if it was refused, 4 if not.
@@ -24,6 +25,7 @@ import weaver_client as wc  # noqa: E402
 
 N_VIEWS, TOKENS, FEATURES = 2, 240, 64
 STAMP_NS = 123_456_789
+TASK_TEXT = "pick up the red block — bitte"
 
 
 def pattern() -> list:
@@ -74,6 +76,13 @@ def main() -> int:
         stamp_ns=STAMP_NS,
     )
     assert seq == 1
+    # The other helpers, with patterns exact in float32 (the Rust test rebuilds each message).
+    client.publish_task(77, TASK_TEXT, [i / 64.0 - 1.0 for i in range(128)], stamp_ns=1_000)
+    chunks = [[[c + s / 16.0 + k / 256.0 for k in range(wc.ACTION_DIM)] for s in range(15)] for c in range(3)]
+    client.publish_batch(chunks, frame_seq=1, deadline_ns=987_654_321, instruction_id=77, stamp_ns=1_500)
+    client.publish_robot_state(
+        [j * 0.25 - 1.0 for j in range(7)], [0.5 - j * 0.125 for j in range(7)], 0.75, plugin_status=3, stamp_ns=2_000
+    )
     d = client.receive_decision(timeout_s=args.timeout_s)
     if d is None:
         print("no PlanDecision received", file=sys.stderr)
