@@ -43,7 +43,10 @@ fn convert(input: &Path, output: &Path, extra: &[&str]) -> Output {
 
 fn assert_same_tensors(got: &Path, want: &Path) {
     let (g, w) = (std::fs::read(got).unwrap(), std::fs::read(want).unwrap());
-    let (g, w) = (SafeTensors::deserialize(&g).unwrap(), SafeTensors::deserialize(&w).unwrap());
+    let (g, w) = (
+        SafeTensors::deserialize(&g).unwrap(),
+        SafeTensors::deserialize(&w).unwrap(),
+    );
     let mut gn = g.names();
     let mut wn = w.names();
     gn.sort();
@@ -94,18 +97,45 @@ fn fixtures_convert_to_their_exported_model_and_ema_files() {
 fn adapter_converts_to_six_f32_tensors_with_recorded_digests() {
     // Digests of the raw storages as read by Python's zipfile (independent of our reader).
     let want: [(&str, &[usize], &str); 6] = [
-        ("net.0.weight", &[512, 128], "ea94fada59fd7e6ceb82575b15527a61b163206100f87111f562edaf3bc766a3"),
-        ("net.0.bias", &[512], "a4559c54519fad5917f46ca0b917d4036b7d0188f7d0895a3969978d6e3d2e4c"),
-        ("net.2.weight", &[512, 512], "af0b1496a8c2539bc2a309700f1a14286de2bffeacd5b728c193ce798dc42a65"),
-        ("net.2.bias", &[512], "4c0c37e57b68a588fd070f169ecfe6ab968106fb16716f2e5ba34b0e9668e3f8"),
-        ("net.4.weight", &[120, 512], "04112295e60f914edf5b46917025ccb3f7e21b723719879af1aad2c50c9c71e0"),
-        ("net.4.bias", &[120], "e7c8447f0c5bb9d8b4ec1c312a46ed68edd4c2f8ac4dfe5d986174b0c206ddb9"),
+        (
+            "net.0.weight",
+            &[512, 128],
+            "ea94fada59fd7e6ceb82575b15527a61b163206100f87111f562edaf3bc766a3",
+        ),
+        (
+            "net.0.bias",
+            &[512],
+            "a4559c54519fad5917f46ca0b917d4036b7d0188f7d0895a3969978d6e3d2e4c",
+        ),
+        (
+            "net.2.weight",
+            &[512, 512],
+            "af0b1496a8c2539bc2a309700f1a14286de2bffeacd5b728c193ce798dc42a65",
+        ),
+        (
+            "net.2.bias",
+            &[512],
+            "4c0c37e57b68a588fd070f169ecfe6ab968106fb16716f2e5ba34b0e9668e3f8",
+        ),
+        (
+            "net.4.weight",
+            &[120, 512],
+            "04112295e60f914edf5b46917025ccb3f7e21b723719879af1aad2c50c9c71e0",
+        ),
+        (
+            "net.4.bias",
+            &[120],
+            "e7c8447f0c5bb9d8b4ec1c312a46ed68edd4c2f8ac4dfe5d986174b0c206ddb9",
+        ),
     ];
     let out = scratch("adapter");
     let path = out.join("adapter.safetensors");
     let r = convert(&adapter(), &path, &[]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    assert!(!out.join("config.yaml").exists(), "no config beside the adapter to copy");
+    assert!(
+        !out.join("config.yaml").exists(),
+        "no config beside the adapter to copy"
+    );
     let bytes = std::fs::read(&path).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     assert_eq!(st.len(), 6);
@@ -113,7 +143,10 @@ fn adapter_converts_to_six_f32_tensors_with_recorded_digests() {
         let t = st.tensor(name).unwrap();
         assert_eq!(t.dtype(), safetensors::Dtype::F32);
         assert_eq!(t.shape(), shape);
-        let hex: String = Sha256::digest(t.data()).iter().map(|b| format!("{b:02x}")).collect();
+        let hex: String = Sha256::digest(t.data())
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
         assert_eq!(hex, sha, "{name}");
     }
     std::fs::remove_dir_all(&out).ok();
@@ -126,44 +159,55 @@ fn crc32(data: &[u8]) -> u32 {
     for &b in data {
         c ^= b as u32;
         for _ in 0..8 {
-            c = if c & 1 != 0 { (c >> 1) ^ 0xEDB8_8320 } else { c >> 1 };
+            c = if c & 1 != 0 {
+                (c >> 1) ^ 0xEDB8_8320
+            } else {
+                c >> 1
+            };
         }
     }
     !c
 }
 
 fn find(h: &[u8], needle: &[u8], from: usize) -> Option<usize> {
-    h[from..].windows(needle.len()).position(|w| w == needle).map(|p| p + from)
+    h[from..]
+        .windows(needle.len())
+        .position(|w| w == needle)
+        .map(|p| p + from)
 }
 
 fn u16le(b: &[u8], at: usize) -> usize {
     u16::from_le_bytes([b[at], b[at + 1]]) as usize
 }
 
-/// Applies a same-length edit to one stored member and fixes both CRC fields.
+/// Applies a same-length edit to one stored member and fixes every CRC copy. torch sets the
+/// data-descriptor flag, so sizes come from the central directory and the CRC sits in the
+/// directory entry and in the descriptor after the data.
 fn patch_member(zip: &mut [u8], name: &str, edit: impl Fn(&mut [u8])) {
     let mut pos = 0;
-    let local = loop {
-        let p = find(zip, b"PK\x03\x04", pos).expect("member not found");
-        let n = u16le(zip, p + 26);
-        if &zip[p + 30..p + 30 + n] == name.as_bytes() {
+    let central = loop {
+        let p = find(zip, b"PK\x01\x02", pos).expect("member not in the directory");
+        let n = u16le(zip, p + 28);
+        if &zip[p + 46..p + 46 + n] == name.as_bytes() {
             break p;
         }
         pos = p + 4;
     };
-    let (n, extra) = (u16le(zip, local + 26), u16le(zip, local + 28));
-    let size = u32::from_le_bytes(zip[local + 18..local + 22].try_into().unwrap()) as usize;
-    let start = local + 30 + n + extra;
+    let u32at =
+        |z: &[u8], at: usize| u32::from_le_bytes(z[at..at + 4].try_into().unwrap()) as usize;
+    let size = u32at(zip, central + 20);
+    let local = u32at(zip, central + 42);
+    assert_eq!(&zip[local..local + 4], b"PK\x03\x04");
+    let start = local + 30 + u16le(zip, local + 26) + u16le(zip, local + 28);
     edit(&mut zip[start..start + size]);
     let crc = crc32(&zip[start..start + size]).to_le_bytes();
-    zip[local + 14..local + 18].copy_from_slice(&crc);
-    let mut pos = 0;
-    while let Some(p) = find(zip, b"PK\x01\x02", pos) {
-        let n = u16le(zip, p + 28);
-        if &zip[p + 46..p + 46 + n] == name.as_bytes() {
-            zip[p + 16..p + 20].copy_from_slice(&crc);
-        }
-        pos = p + 4;
+    zip[central + 16..central + 20].copy_from_slice(&crc);
+    if u32at(zip, local + 14) != 0 {
+        zip[local + 14..local + 18].copy_from_slice(&crc);
+    }
+    let end = start + size;
+    if zip[end..end + 4] == *b"PK\x07\x08" {
+        zip[end + 4..end + 8].copy_from_slice(&crc);
     }
 }
 
@@ -206,10 +250,18 @@ fn each_defect_exits_non_zero_with_a_message_naming_it() {
 
     let mut evil = pth.clone();
     patch_member(&mut evil, "model2_15_14/data.pkl", |pkl| {
-        replace_once(pkl, b"collections\nOrderedDict\n", b"subprocess\ncheck_output\n", 0)
+        replace_once(
+            pkl,
+            b"collections\nOrderedDict\n",
+            b"subprocess\ncheck_output\n",
+            0,
+        )
     });
     let e = expect_failure("global", &evil, &[]);
-    assert!(e.contains("subprocess.check_output") && e.contains("not allowed"), "{e}");
+    assert!(
+        e.contains("subprocess.check_output") && e.contains("not allowed"),
+        "{e}"
+    );
 
     // Storage "1" (net.0.bias) now claims 1024 elements; its member holds 512.
     let mut short = pth.clone();
@@ -218,7 +270,10 @@ fn each_defect_exits_non_zero_with_a_message_naming_it() {
         replace_once(pkl, b"M\x00\x02t", b"M\x00\x04t", key)
     });
     let e = expect_failure("short", &short, &[]);
-    assert!(e.contains("storage 1 holds 2048 bytes but the tensor needs 4096"), "{e}");
+    assert!(
+        e.contains("storage 1 holds 2048 bytes but the tensor needs 4096"),
+        "{e}"
+    );
 
     let e = expect_failure("ema-plain", &pth, &["--ema"]);
     assert!(e.contains("plain state dict"), "{e}");
@@ -233,7 +288,11 @@ fn each_defect_exits_non_zero_with_a_message_naming_it() {
     let dir = scratch("ema-shape");
     let input = dir.join("checkpoint.pt");
     std::fs::write(&input, &ck).unwrap();
-    std::fs::copy(fixture("weaver-tiny-steer").join("config.yaml"), dir.join("config.yaml")).unwrap();
+    std::fs::copy(
+        fixture("weaver-tiny-steer").join("config.yaml"),
+        dir.join("config.yaml"),
+    )
+    .unwrap();
     let r = convert(&input, &dir.join("out.safetensors"), &["--ema"]);
     let e = String::from_utf8_lossy(&r.stderr);
     assert_eq!(r.status.code(), Some(1), "{e}");
