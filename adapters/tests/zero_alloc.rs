@@ -3,7 +3,7 @@
 mod common;
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::cell::Cell;
 
 use adapters::adapter::{
     ActionAdapter, AdapterBounds, AdapterMlp, AdapterOutput, NormStats, RawState,
@@ -15,13 +15,24 @@ use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::{CandidateBatch, SetpointTrajectory};
 
 struct Counting;
-static COUNT: AtomicUsize = AtomicUsize::new(0);
-static ARMED: AtomicBool = AtomicBool::new(false);
+thread_local! {
+    // Only the measuring thread counts: the plugin's I/O thread may allocate (iceoryx2 does).
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<usize> = const { Cell::new(0) };
+}
+
+fn bump() {
+    let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+}
+
+fn armed() -> bool {
+    ARMED.try_with(|a| a.get()).unwrap_or(false)
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            COUNT.fetch_add(1, Ordering::Relaxed);
+        if armed() {
+            bump();
         }
         System.alloc(layout)
     }
@@ -29,8 +40,8 @@ unsafe impl GlobalAlloc for Counting {
         System.dealloc(ptr, layout)
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            COUNT.fetch_add(1, Ordering::Relaxed);
+        if armed() {
+            bump();
         }
         System.realloc(ptr, layout, new_size)
     }
@@ -40,14 +51,13 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 fn counted<R>(f: impl FnOnce() -> R) -> (R, usize) {
-    COUNT.store(0, Ordering::SeqCst);
-    ARMED.store(true, Ordering::SeqCst);
+    COUNT.with(|c| c.set(0));
+    ARMED.with(|a| a.set(true));
     let r = f();
-    ARMED.store(false, Ordering::SeqCst);
-    (r, COUNT.load(Ordering::SeqCst))
+    ARMED.with(|a| a.set(false));
+    (r, COUNT.with(|c| c.get()))
 }
 
-// One test function: the counter is process-global and the harness runs tests on threads.
 #[test]
 fn adapter_and_smoothing_do_not_allocate_after_warm_up() {
     // The counter sees allocations at all.
@@ -100,4 +110,65 @@ fn adapter_and_smoothing_do_not_allocate_after_warm_up() {
     }
     assert_eq!(total_adapter, 0, "adapter allocations after warm-up");
     assert_eq!(total_smoothing, 0, "smoothing allocations after warm-up");
+}
+
+#[test]
+fn plugin_loop_calls_do_not_allocate() {
+    use adapters::plugin::{Plugin, PluginStatus};
+    use iceoryx2::prelude::*;
+    use shm_types::services::{monotonic_ns, Stream};
+    use shm_types::{PlanDecision, WeaverIpc};
+
+    let ipc = WeaverIpc::unique_for_test("plugin_alloc");
+    let mut plugin = Plugin::open(&ipc.domain).unwrap();
+    let node = ipc.node::<ipc::Service>("test-daemon").unwrap();
+    let publisher = ipc
+        .data_service::<_, PlanDecision>(&node, Stream::Decisions)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    let q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8];
+    plugin.report_state(&q0, &[0.0; 7], 0.0, monotonic_ns());
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let mut targets = JointTargets::default();
+    targets.n_targets = 2;
+    targets.q_rad[0] = q0;
+    targets.q_rad[0][0] += 0.1;
+    targets.q_rad[1] = targets.q_rad[0];
+    let mut d: Box<PlanDecision> = unsafe { Box::new_zeroed().assume_init() };
+    d.header = MessageHeader::new(MessageKind::PlanDecision, 1, monotonic_ns());
+    d.n_candidates = 1;
+    let act = monotonic_ns() + 1_000_000_000;
+    gen.generate(
+        &CommandedState::at_rest(q0, 0.0),
+        &targets,
+        act,
+        &mut d.trajectory,
+    )
+    .unwrap();
+    publisher.send_copy(*d).unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while plugin.stats().trajectories_forwarded == 0 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "decision not forwarded"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    // 1 kHz loop through activation, tracking and holding, counted on this thread only.
+    let n = d.trajectory.n_samples as u64 + 100;
+    let ((), count) = counted(|| {
+        for k in 0..n {
+            let now = act - 50_000_000 + k * 1_000_000;
+            let s = plugin.setpoint(now);
+            plugin.report_state(&s.q_rad, &[0.0; 7], s.gripper, now);
+        }
+    });
+    assert_eq!(
+        plugin.setpoint(act + n * 1_000_000).status,
+        PluginStatus::HoldingEnd
+    );
+    assert_eq!(plugin.stats().trajectories_activated, 1);
+    assert_eq!(count, 0, "allocations in setpoint/report_state");
 }

@@ -1,0 +1,228 @@
+//! The plugin's real-time semantics through its Rust API, fed over iceoryx2 in a test domain:
+//! activation at the stamp, exact samples and interpolation, refused discontinuous switches,
+//! rejected invalid decisions, holding at the end and when the daemon goes silent, and the
+//! published robot state.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use adapters::adapter::ChunkView;
+use adapters::command::{CommandModel, JointTargets};
+use adapters::plugin::exchange::{MeasuredState, StateMailbox, TrajectoryExchange};
+use adapters::plugin::{Plugin, PluginConfig, PluginStats, PluginStatus};
+use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
+use iceoryx2::prelude::*;
+use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::services::{monotonic_ns, Stream, EVENT_SAMPLE_READY};
+use shm_types::{PlanDecision, RobotState, SetpointTrajectory, WeaverIpc};
+
+fn zeroed<T>() -> Box<T> {
+    // SAFETY: only used for the wire types, which are plain numbers.
+    unsafe { Box::new_zeroed().assume_init() }
+}
+
+fn decision(seq: u64, traj: &SetpointTrajectory) -> Box<PlanDecision> {
+    let mut d: Box<PlanDecision> = zeroed();
+    d.header = MessageHeader::new(MessageKind::PlanDecision, seq, monotonic_ns());
+    d.n_candidates = 1;
+    d.evaluated_candidates = 1;
+    d.trajectory = *traj;
+    d
+}
+
+/// Calls `setpoint` (which takes fresh trajectories) until `done(stats)`, bounded.
+fn pump(plugin: &mut Plugin, at_ns: u64, done: impl Fn(&PluginStats) -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !done(&plugin.stats()) {
+        assert!(Instant::now() < deadline, "timed out: {:?}", plugin.stats());
+        plugin.setpoint(at_ns);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+#[test]
+fn plugin_switches_holds_refuses_and_reports() {
+    let ipc = WeaverIpc::unique_for_test("plugin_rt");
+    let config = PluginConfig {
+        stale_timeout_ns: 10_000_000_000,
+        ..Default::default()
+    };
+    let mut plugin = Plugin::open_with(&ipc.domain, config).unwrap();
+    let node = ipc.node::<ipc::Service>("test-daemon").unwrap();
+    let publisher = ipc
+        .data_service::<_, PlanDecision>(&node, Stream::Decisions)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    let notifier = ipc
+        .event_service(&node, Stream::Decisions)
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
+    let states = ipc
+        .data_service::<_, RobotState>(&node, Stream::RobotState)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let send = |d: &PlanDecision| {
+        publisher.send_copy(*d).unwrap();
+        notifier
+            .notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY))
+            .unwrap();
+    };
+
+    let q0 = [0.2, -0.4, 0.1, -2.1, 0.0, 1.9, 0.6];
+    let t0 = monotonic_ns();
+    assert_eq!(plugin.setpoint(t0).status, PluginStatus::NoTrajectory);
+    plugin.report_state(&q0, &[0.0; 7], 0.3, t0);
+    let s = plugin.setpoint(t0);
+    assert_eq!(
+        (s.status, s.q_rad, s.gripper),
+        (PluginStatus::NoTrajectory, q0, 0.3)
+    );
+
+    // The reported state is published as RobotState.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let published = loop {
+        if let Ok(Some(sample)) = states.receive() {
+            break *sample.payload();
+        }
+        assert!(Instant::now() < deadline, "no RobotState");
+        plugin.report_state(&q0, &[0.0; 7], 0.3, monotonic_ns());
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    published.validate().unwrap();
+    assert_eq!(
+        (published.q, published.gripper, published.plugin_status),
+        (q0, 0.3, 0)
+    );
+
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let lim = *gen.planned_limits();
+    let mut targets = JointTargets::default();
+    let chunk: Vec<f32> = (0..9)
+        .flat_map(|_| [0.6f32, -0.4, 0.3, 0.5, -0.2, 0.4, -0.6, 1.0])
+        .collect();
+    let view = ChunkView::new(&chunk, 1, 9, 9).unwrap();
+    let model = CommandModel::default();
+    let start = CommandedState::at_rest(q0, 0.3);
+    model.from_chunk(&view, 0, &q0, &lim, &mut targets);
+    let act = monotonic_ns() + 1_000_000_000;
+    let mut t1: Box<SetpointTrajectory> = zeroed();
+    gen.generate(&start, &targets, act, &mut t1).unwrap();
+    send(&decision(1, &t1));
+    pump(&mut plugin, act - 1_000_000, |s| {
+        s.trajectories_forwarded == 1
+    });
+
+    // Not yet due: still holding the measured position.
+    assert_eq!(plugin.setpoint(act - 1_000_000).q_rad, q0);
+    // Due: exact samples on the grid, linear interpolation between them.
+    let s = plugin.setpoint(act + 10_000_000);
+    assert_eq!(s.status, PluginStatus::Tracking);
+    assert_eq!(s.q_rad[..], t1.position(10)[..7]);
+    let mid = plugin.setpoint(act + 10_500_000);
+    for j in 0..7 {
+        let expected = 0.5 * (t1.position(10)[j] + t1.position(11)[j]);
+        assert!((mid.q_rad[j] - expected).abs() < 1e-12);
+    }
+    assert_eq!(plugin.stats().trajectories_activated, 1);
+
+    // A trajectory that does not continue the commanded motion is refused at its activation.
+    let mut jump: Box<SetpointTrajectory> = zeroed();
+    let mut q_jump = q0;
+    q_jump[0] += 0.1;
+    let mut none = JointTargets::default();
+    none.n_targets = 0;
+    gen.generate(
+        &CommandedState::at_rest(q_jump, 0.3),
+        &none,
+        act + 300_000_000,
+        &mut jump,
+    )
+    .unwrap();
+    send(&decision(2, &jump));
+    pump(&mut plugin, act + 200_000_000, |s| {
+        s.trajectories_forwarded == 2
+    });
+    let s = plugin.setpoint(act + 300_000_000);
+    assert_eq!(plugin.stats().switches_refused, 1);
+    assert_eq!(
+        s.q_rad[..],
+        t1.position(300)[..7],
+        "keeps following the first"
+    );
+
+    // The generator's continuation (from trajectory 1, so re-plan it first) is accepted.
+    gen.generate(&start, &targets, act, &mut t1).unwrap();
+    let act3 = gen.aligned_activation(act + 400_000_000);
+    let s3 = gen.commanded_state_at(act3).unwrap();
+    model.from_chunk(&view, 0, &s3.q_rad, &lim, &mut targets);
+    let mut t3: Box<SetpointTrajectory> = zeroed();
+    gen.generate(&s3, &targets, act3, &mut t3).unwrap();
+    send(&decision(3, &t3));
+    pump(&mut plugin, act + 350_000_000, |s| {
+        s.trajectories_forwarded == 3
+    });
+    let s = plugin.setpoint(act3);
+    assert_eq!(plugin.stats().trajectories_activated, 2);
+    assert_eq!(s.q_rad[..], t3.position(0)[..7]);
+    assert_eq!(s.q_rad[..], t1.position(400)[..7]);
+
+    // Invalid decisions never reach the loop: a sample beyond a joint limit, a sequence regression.
+    let mut bad = decision(4, &t3);
+    bad.trajectory.positions[8 * 20 + 3] = 0.1;
+    send(&bad);
+    send(&decision(2, &t3));
+    pump(&mut plugin, act3, |s| s.decisions_rejected == 2);
+    assert_eq!(plugin.stats().trajectories_forwarded, 3);
+
+    // After the end: hold the last sample; after the stale timeout: say so.
+    let n3 = t3.n_samples as u64;
+    let end = act3 + n3 * 1_000_000;
+    let s = plugin.setpoint(end);
+    assert_eq!(s.status, PluginStatus::HoldingEnd);
+    assert_eq!(s.q_rad[..], t3.position(n3 as usize - 1)[..7]);
+    let s = plugin.setpoint(monotonic_ns() + 11_000_000_000);
+    assert_eq!(s.status, PluginStatus::HoldingStale);
+    assert_eq!(s.q_rad[..], t3.position(n3 as usize - 1)[..7]);
+    plugin.close();
+}
+
+#[test]
+fn exchange_hands_over_the_newest_and_mailbox_reads_whole_states() {
+    let ex = TrajectoryExchange::default();
+    let mut w = ex.writer();
+    let mut r = ex.reader();
+    assert!(!ex.take(&mut r));
+    for seq in 1..=3u64 {
+        // SAFETY: single writer in this test.
+        unsafe { ex.writer_slot(&w) }.decision_seq = seq;
+        ex.publish(&mut w);
+    }
+    assert!(ex.take(&mut r));
+    // SAFETY: single reader in this test.
+    assert_eq!(
+        unsafe { ex.reader_slot(r.pending) }.decision_seq,
+        3,
+        "older ones superseded"
+    );
+    assert!(!ex.take(&mut r), "taken once");
+
+    let mailbox = StateMailbox::default();
+    assert_eq!(mailbox.read().unwrap().0, 0);
+    let s = MeasuredState {
+        q_rad: [1.0; 7],
+        dq_rad_s: [2.0; 7],
+        gripper: 0.5,
+        stamp_ns: 9,
+        status: 1,
+    };
+    mailbox.write(&s);
+    mailbox.write(&s);
+    assert_eq!(mailbox.read(), Some((2, s)));
+}
