@@ -303,3 +303,40 @@ fn python_mirror_with_wrong_size_is_refused() {
         "refused for another reason: {stdout}"
     );
 }
+
+/// iceoryx2 captures SIGINT once it has created shared memory; the client must give Python its
+/// handler back, or Ctrl-C no longer stops a camera encoder or policy process.
+#[test]
+fn python_client_stays_interruptible() {
+    use std::io::BufRead;
+    let ipc = WeaverIpc::unique_for_test("py_sigint");
+    let child = Command::new(python())
+        .arg(python_tool("interop_peer.py"))
+        .args(["--domain", &ipc.domain, "--sigint", "--timeout-s", "30"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start Python peer");
+    let mut child = KillOnDrop(child);
+    let mut stdout = std::io::BufReader::new(child.0.stdout.take().unwrap());
+    let mut line = String::new();
+    stdout.read_line(&mut line).unwrap();
+    if line.trim() != "ready" {
+        fail_with_stderr(&mut child.0, &format!("peer did not get ready: {line:?}"));
+    }
+    let killed = Command::new("kill")
+        .args(["-INT", &child.0.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let status = child.0.wait().unwrap();
+    let mut rest = String::new();
+    stdout.read_to_string(&mut rest).unwrap();
+    if !status.success() {
+        fail_with_stderr(
+            &mut child.0,
+            &format!("SIGINT did not interrupt the client ({status})"),
+        );
+    }
+    assert_eq!(rest.trim(), "KeyboardInterrupt");
+}

@@ -8,6 +8,8 @@ latents[i] = ((i * 7919) % 65536) / 256 - 128 (exact in float32), state[j] = j /
 header seq 1, stamp_ns 123456789; everything else zero. It then publishes a TaskEmbedding,
 a CandidateBatch and a RobotState with the patterns in main() (seq 1 each).
 
+`--sigint`: creates ports, prints "ready", sleeps; prints "KeyboardInterrupt" if SIGINT stops it.
+
 `--incompatible`: opens the (existing) frames service with a mirror of the right type name but two
 floats too few, which iceoryx2 must refuse; prints the error and exits 0 if it was refused, 4 if not.
 """
@@ -16,6 +18,7 @@ import argparse
 import ctypes
 import json
 import sys
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -56,12 +59,29 @@ def open_incompatible(domain: str) -> int:
     return 4
 
 
+def wait_for_sigint(domain: str, timeout_s: float) -> int:
+    client = wc.WeaverClient(domain, node_name="interop_py_sigint")
+    client.output(wc.Stream.Frames)
+    client.subscribe_decisions()
+    print("ready", flush=True)
+    try:
+        time.sleep(timeout_s)
+    except KeyboardInterrupt:
+        print("KeyboardInterrupt", flush=True)
+        return 0
+    print("SIGINT was swallowed", file=sys.stderr)
+    return 5
+
+
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--domain", required=True)
     parser.add_argument("--timeout-s", type=float, default=30.0)
     parser.add_argument("--incompatible", action="store_true")
+    parser.add_argument("--sigint", action="store_true")
     args = parser.parse_args()
+    if args.sigint:
+        return wait_for_sigint(args.domain, args.timeout_s)
     if args.incompatible:
         return open_incompatible(args.domain)
 

@@ -24,7 +24,9 @@ from __future__ import annotations
 import ctypes
 import enum
 import json
+import signal
 import sys
+import threading
 import time
 from ctypes import c_double, c_float, c_uint8, c_uint16, c_uint32, c_uint64
 from dataclasses import dataclass
@@ -530,20 +532,39 @@ class WeaverClient:
     CLOCK_MONOTONIC.
     """
 
-    def __init__(self, domain: str = DEFAULT_DOMAIN, node_name: str = "weaver_py"):
+    def __init__(
+        self,
+        domain: str = DEFAULT_DOMAIN,
+        node_name: str = "weaver_py",
+        keep_signal_handlers: bool = True,
+    ):
+        # iceoryx2 installs its own SIGINT/SIGTERM handlers when it first creates shared memory
+        # and then swallows the signals (Ctrl-C would no longer stop the process). Remember
+        # Python's handlers and put them back after every port creation.
+        self._signal_handlers = {}
+        if keep_signal_handlers and threading.current_thread() is threading.main_thread():
+            self._signal_handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         self.ipc = WeaverIpc(domain)
         self.node = self.ipc.node(node_name)
         self._outputs: dict[Stream, _Output] = {}
         self._inputs: dict[Stream, _Input] = {}
+        self._restore_signal_handlers()
+
+    def _restore_signal_handlers(self) -> None:
+        for sig, handler in self._signal_handlers.items():
+            if handler is not None:
+                signal.signal(sig, handler)
 
     def output(self, stream: Stream) -> _Output:
         if stream not in self._outputs:
             self._outputs[stream] = _Output(self.ipc, self.node, stream)
+            self._restore_signal_handlers()
         return self._outputs[stream]
 
     def input(self, stream: Stream) -> _Input:
         if stream not in self._inputs:
             self._inputs[stream] = _Input(self.ipc, self.node, stream)
+            self._restore_signal_handlers()
         return self._inputs[stream]
 
     def publish_frame(
