@@ -1,3 +1,4 @@
 //! Library side of the command-line tools (shared by the binaries in `src/bin/` and their tests).
 
 pub mod audit;
+pub mod sim;

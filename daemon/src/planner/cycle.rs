@@ -604,7 +604,11 @@ impl<E: ChunkExecutor> Planner<E> {
 }
 
 /// The model's choice, or candidate 0 when the advantage threshold is not beaten.
-fn choose(result: &PlanResult, degraded: bool, threshold: Option<f32>) -> (usize, DecisionReason) {
+pub(crate) fn choose(
+    result: &PlanResult,
+    degraded: bool,
+    threshold: Option<f32>,
+) -> (usize, DecisionReason) {
     if let Some(threshold) = threshold {
         if result.advantages[result.best] - result.advantages[0] <= threshold {
             return (0, DecisionReason::FallbackLowAdvantage);

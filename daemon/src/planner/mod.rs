@@ -11,5 +11,6 @@ pub mod executor;
 pub mod handoff;
 pub mod layout;
 pub mod outbox;
+pub mod replay;
 pub mod scheduler;
 pub mod weaver;

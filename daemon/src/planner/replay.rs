@@ -1,0 +1,224 @@
+//! Decision replay: re-runs the world model and the selection rule on a logged decision's inputs
+//! (frames, task, actions, seed, settings) — the planner side of `weaver-audit replay`.
+
+use core::sync::atomic::AtomicBool;
+use std::path::Path;
+
+use shm_types::limits::{MAX_CANDIDATES, STATE_DIM};
+use shm_types::DecisionReason;
+
+use crate::log::attachment_names;
+use crate::log::read::LogFile;
+use crate::log::record::{schedule, DecisionRecord};
+use crate::log::replay::{DecisionReplayer, ReplayInputs, ReplayOutcome};
+use crate::model::{
+    imagine_and_score, ModelConfig, NoiseSource, PlanInputs, PlanSettings, ScheduleKind,
+    WeaverModel, Workspace,
+};
+
+use super::backend::PlanResult;
+
+/// Replays decisions with one model.
+pub struct ModelReplayer {
+    model: WeaverModel,
+    workspace: Workspace,
+    state_mean: [f32; STATE_DIM],
+    state_std: [f32; STATE_DIM],
+    advantage_threshold: Option<f32>,
+    memory_latents: Vec<f32>,
+    memory_states: Vec<f32>,
+    history_latents: Vec<f32>,
+    history_states: Vec<f32>,
+    history_actions: Vec<f32>,
+    candidate_actions: Vec<f32>,
+}
+
+/// The pieces a replay needs from a log: the resolved model config and the norm stats the daemon
+/// ran with (both attached to every file), and its advantage threshold (context metadata).
+pub struct LoggedSetup {
+    pub model_yaml: String,
+    pub norm_stats_json: String,
+    pub advantage_threshold: Option<f32>,
+}
+
+impl LoggedSetup {
+    /// Reads the setup from the first file that carries it.
+    pub fn from_logs(files: &[LogFile]) -> Result<Self, String> {
+        let text = |name: &str| {
+            files
+                .iter()
+                .find_map(|f| f.attachment(name))
+                .map(|b| String::from_utf8_lossy(b).into_owned())
+                .ok_or_else(|| format!("no attachment {name} in the log"))
+        };
+        let threshold = files
+            .iter()
+            .flat_map(|f| f.metadata.iter())
+            .find_map(|(_, m)| m.get("advantage_threshold").cloned());
+        let advantage_threshold = match threshold.as_deref() {
+            None | Some("none") => None,
+            Some(t) => Some(
+                t.parse::<f32>()
+                    .map_err(|e| format!("advantage_threshold {t:?}: {e}"))?,
+            ),
+        };
+        Ok(Self {
+            model_yaml: text(attachment_names::MODEL_CONFIG)?,
+            norm_stats_json: text(attachment_names::NORM_STATS)?,
+            advantage_threshold,
+        })
+    }
+}
+
+impl ModelReplayer {
+    /// A replayer over `weights` with the logged setup.
+    pub fn new(setup: &LoggedSetup, weights: &Path) -> Result<Self, String> {
+        let cfg = ModelConfig::from_yaml_str(&setup.model_yaml).map_err(|e| e.to_string())?;
+        let model = WeaverModel::load(cfg, weights).map_err(|e| e.to_string())?;
+        let norm = adapters::adapter::norm_stats::NormStats::from_json_str(&setup.norm_stats_json)?;
+        let mut state_mean = [0.0f32; STATE_DIM];
+        let mut state_std = [0.0f32; STATE_DIM];
+        for k in 0..STATE_DIM {
+            state_mean[k] = norm.state_mean[k] as f32;
+            state_std[k] = norm.state_std[k] as f32;
+        }
+        let c = &model.cfg;
+        let frame = c.views.len() * c.patches * c.features;
+        let h_max = crate::planner::layout::ADAPTER_FRAMES;
+        let workspace = Workspace::new(&model, MAX_CANDIDATES, h_max);
+        Ok(Self {
+            memory_latents: vec![0.0; c.n_memory * frame],
+            memory_states: vec![0.0; c.n_memory * STATE_DIM],
+            history_latents: vec![0.0; c.n_history * frame],
+            history_states: vec![0.0; c.n_history * STATE_DIM],
+            history_actions: vec![0.0; c.n_history * STATE_DIM],
+            candidate_actions: vec![0.0; MAX_CANDIDATES * h_max * STATE_DIM],
+            model,
+            workspace,
+            state_mean,
+            state_std,
+            advantage_threshold: setup.advantage_threshold,
+        })
+    }
+
+    fn normalise(&self, raw: &[f32; STATE_DIM], out: &mut [f32]) {
+        for k in 0..STATE_DIM {
+            out[k] = (raw[k] - self.state_mean[k]) / (self.state_std[k] + 1e-8);
+        }
+    }
+}
+
+fn schedule_kind(code: u32, cfg: &ModelConfig) -> Result<ScheduleKind, String> {
+    // The record names the family; parameters (power, steepness) come from the logged config.
+    let kind = match (schedule::name(code), cfg.schedule) {
+        (name, k) if name == schedule::name(schedule_code_of(k)) => k,
+        ("linear", _) => ScheduleKind::Linear,
+        ("cosine", _) => ScheduleKind::Cosine,
+        (other, _) => {
+            return Err(format!(
+                "schedule {other} with parameters not in the config"
+            ))
+        }
+    };
+    Ok(kind)
+}
+
+fn schedule_code_of(kind: ScheduleKind) -> u32 {
+    match kind {
+        ScheduleKind::Linear => schedule::LINEAR,
+        ScheduleKind::Cosine => schedule::COSINE,
+        ScheduleKind::Power { .. } => schedule::POWER,
+        ScheduleKind::Sigmoid { .. } => schedule::from_name("sigmoid").unwrap_or(u32::MAX),
+    }
+}
+
+impl DecisionReplayer for ModelReplayer {
+    fn model_id(&self) -> [u8; 32] {
+        self.model.model_id()
+    }
+
+    fn replay(&mut self, inputs: &ReplayInputs<'_>) -> Result<ReplayOutcome, String> {
+        let r: &DecisionRecord = inputs.record;
+        let c = self.model.cfg.clone();
+        let frame = c.views.len() * c.patches * c.features;
+        let (m, nh) = (inputs.memory_frames.len(), inputs.history_frames.len());
+        if m != c.n_memory || nh != c.n_history {
+            return Err(format!(
+                "record has {m} memory / {nh} history frames, model wants {} / {}",
+                c.n_memory, c.n_history
+            ));
+        }
+        for (j, f) in inputs.memory_frames.iter().enumerate() {
+            self.memory_latents[j * frame..(j + 1) * frame].copy_from_slice(&f.latents[..frame]);
+            let mut s = [0.0f32; STATE_DIM];
+            self.normalise(&f.state, &mut s);
+            self.memory_states[j * STATE_DIM..(j + 1) * STATE_DIM].copy_from_slice(&s);
+        }
+        for (j, f) in inputs.history_frames.iter().enumerate() {
+            self.history_latents[j * frame..(j + 1) * frame].copy_from_slice(&f.latents[..frame]);
+            let mut s = [0.0f32; STATE_DIM];
+            self.normalise(&f.state, &mut s);
+            self.history_states[j * STATE_DIM..(j + 1) * STATE_DIM].copy_from_slice(&s);
+        }
+        self.history_actions
+            .copy_from_slice(&r.history_actions[..nh * STATE_DIM]);
+        let (b, h) = (r.evaluated_candidates as usize, r.horizon_frames as usize);
+        if b == 0 || b > MAX_CANDIDATES || h == 0 || h > crate::planner::layout::ADAPTER_FRAMES {
+            return Err(format!(
+                "record counts out of range: {b} candidates, horizon {h}"
+            ));
+        }
+        for cand in 0..b {
+            for f in 0..h {
+                let src = DecisionRecord::wm_action_index(cand, nh + f, 0);
+                let dst = (cand * h + f) * STATE_DIM;
+                self.candidate_actions[dst..dst + STATE_DIM]
+                    .copy_from_slice(&r.wm_actions[src..src + STATE_DIM]);
+            }
+        }
+        let task = inputs.task.embedding();
+        let plan_inputs = PlanInputs {
+            memory_latents: &self.memory_latents,
+            memory_states: &self.memory_states,
+            history_latents: &self.history_latents,
+            history_states: &self.history_states,
+            history_actions: &self.history_actions,
+            task,
+            candidate_actions: &self.candidate_actions[..b * h * STATE_DIM],
+        };
+        let settings = PlanSettings {
+            batch: b,
+            horizon: h,
+            steps: r.denoise_steps as usize,
+            stagger: r.stagger_width as usize,
+            schedule: schedule_kind(r.schedule, &c)?,
+            use_kv_cache: true,
+            threads: 1,
+        };
+        let scores = imagine_and_score(
+            &self.model,
+            &mut self.workspace,
+            &plan_inputs,
+            &NoiseSource::Seeded(r.noise_seed),
+            &settings,
+            &AtomicBool::new(false),
+        )
+        .map_err(|e| e.to_string())?;
+        let mut result = PlanResult {
+            candidates: b,
+            best: scores.best,
+            ..PlanResult::default()
+        };
+        result.advantages[..b].copy_from_slice(&self.workspace.advantages()[..b]);
+        let degraded = r.reason == DecisionReason::BestDegraded as u32;
+        let (chosen, reason) = super::cycle::choose(&result, degraded, self.advantage_threshold);
+        let mut advantages = [0.0f32; MAX_CANDIDATES];
+        advantages[..b].copy_from_slice(&result.advantages[..b]);
+        Ok(ReplayOutcome {
+            reason: reason as u32,
+            chosen_index: chosen as u32,
+            evaluated_candidates: b as u32,
+            advantages,
+        })
+    }
+}

@@ -1,0 +1,339 @@
+//! `weaver-sim`: a synthetic camera encoder (5 Hz `LatentFrame`s), a synthetic policy
+//! (`CandidateBatch`es with the reference planner's execution window as deadline) and a simulated
+//! 1 kHz robot that follows the daemon's setpoints through the control-loop plugin and publishes
+//! `RobotState`. Separate process from the daemon, talking over iceoryx2 only.
+
+pub mod stats;
+pub mod synth;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use adapters::plugin::Plugin;
+use iceoryx2::prelude::*;
+use shm_types::limits::ARM_JOINTS;
+use shm_types::services::{monotonic_ns, Stream, WeaverIpc};
+use shm_types::wire::WireMessage;
+use shm_types::{CandidateBatch, DecisionReason, LatentFrame, PlanDecision, TaskEmbedding};
+
+use stats::DecisionStats;
+use synth::{fill_batch, fill_frame, fill_task, FrameLayout, HOME_Q_RAD};
+
+type Svc = ipc::Service;
+
+/// Simulator settings.
+#[derive(Debug, Clone)]
+pub struct SimConfig {
+    pub domain: String,
+    /// How long to publish [s]; then wait `drain_s` for outstanding decisions.
+    pub seconds: f64,
+    pub drain_s: f64,
+    /// Camera rate [Hz] (reference: 5).
+    pub frame_hz: f64,
+    /// A batch every this many frames (reference: 9 control steps = 3 frames).
+    pub frames_per_batch: u64,
+    /// Batches per policy tick (1; > 1 = burst).
+    pub burst: u64,
+    pub candidates: usize,
+    /// Control steps per candidate (reference: 15).
+    pub steps: usize,
+    /// Deadline after the batch stamp [ms] (reference execution window 9/15 s = 600 ms).
+    pub deadline_ms: f64,
+    /// Every n-th batch is malformed (0 = never).
+    pub malformed_every: u64,
+    pub task_dim: usize,
+    pub layout: FrameLayout,
+    pub seed: u64,
+    /// Run the simulated robot (plugin + 1 kHz loop).
+    pub robot: bool,
+    /// Print one JSON line per decision.
+    pub json: bool,
+    /// Stop early on this flag.
+    pub stop: Option<Arc<AtomicBool>>,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            domain: shm_types::services::DEFAULT_DOMAIN.into(),
+            seconds: 10.0,
+            drain_s: 2.0,
+            frame_hz: 5.0,
+            frames_per_batch: 3,
+            burst: 1,
+            candidates: 4,
+            steps: 15,
+            deadline_ms: 600.0,
+            malformed_every: 0,
+            task_dim: 32,
+            layout: FrameLayout::default(),
+            seed: 7,
+            robot: true,
+            json: false,
+            stop: None,
+        }
+    }
+}
+
+/// Shared pose of the simulated robot (the plugin's setpoint, perfectly tracked).
+#[derive(Debug, Clone, Copy)]
+struct Pose {
+    q_rad: [f64; ARM_JOINTS],
+    gripper: f64,
+}
+
+fn robot_loop(domain: String, pose: Arc<Mutex<Pose>>, stop: Arc<AtomicBool>) -> Result<(), String> {
+    let mut plugin = Plugin::open(&domain).map_err(|e| e.to_string())?;
+    let mut q = HOME_Q_RAD;
+    let mut previous = q;
+    let period = Duration::from_millis(1);
+    let mut next = std::time::Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        let now = monotonic_ns();
+        let mut dq = [0.0f64; ARM_JOINTS];
+        for j in 0..ARM_JOINTS {
+            dq[j] = (q[j] - previous[j]) / 1e-3;
+        }
+        let gripper = pose.lock().map(|p| p.gripper).unwrap_or(0.0);
+        plugin.report_state(&q, &dq, gripper, now);
+        let sp = plugin.setpoint(now);
+        previous = q;
+        q = sp.q_rad;
+        if let Ok(mut p) = pose.lock() {
+            p.q_rad = q;
+            p.gripper = sp.gripper;
+        }
+        next += period;
+        let now = std::time::Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else {
+            next = now;
+        }
+    }
+    plugin.close();
+    Ok(())
+}
+
+/// What a run saw.
+#[derive(Debug, Clone, Default)]
+pub struct SimReport {
+    pub stats: DecisionStats,
+    pub frames_sent: u64,
+}
+
+/// Runs the simulator until `seconds` pass (or `stop`), then drains outstanding decisions.
+pub fn run(
+    config: &SimConfig,
+    mut on_decision: impl FnMut(&PlanDecision),
+) -> Result<SimReport, String> {
+    let ipc = WeaverIpc::new(&config.domain).map_err(|e| e.to_string())?;
+    let node = ipc.node::<Svc>("weaver-sim").map_err(|e| e.to_string())?;
+    macro_rules! publisher {
+        ($t:ty, $s:expr) => {
+            ipc.data_service::<Svc, $t>(&node, $s)
+                .map_err(|e| e.to_string())?
+                .publisher_builder()
+                .create()
+                .map_err(|e| format!("{:?} publisher: {e:?}", $s))?
+        };
+    }
+    macro_rules! notifier {
+        ($s:expr) => {
+            ipc.event_service(&node, $s)
+                .map_err(|e| e.to_string())?
+                .notifier_builder()
+                .create()
+                .map_err(|e| format!("{:?} notifier: {e:?}", $s))?
+        };
+    }
+    let frames = publisher!(LatentFrame, Stream::Frames);
+    let frames_ev = notifier!(Stream::Frames);
+    let tasks = publisher!(TaskEmbedding, Stream::Task);
+    let tasks_ev = notifier!(Stream::Task);
+    let batches = publisher!(CandidateBatch, Stream::Batches);
+    let batches_ev = notifier!(Stream::Batches);
+    let decisions = ipc
+        .data_service::<Svc, PlanDecision>(&node, Stream::Decisions)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| format!("decisions subscriber: {e:?}"))?;
+    let decisions_ev = ipc
+        .event_service(&node, Stream::Decisions)
+        .map_err(|e| e.to_string())?
+        .listener_builder()
+        .create()
+        .map_err(|e| format!("decisions listener: {e:?}"))?;
+
+    let stop = config
+        .stop
+        .clone()
+        .unwrap_or_else(|| Arc::new(AtomicBool::new(false)));
+    let robot_stop = Arc::new(AtomicBool::new(false));
+    let pose = Arc::new(Mutex::new(Pose {
+        q_rad: HOME_Q_RAD,
+        gripper: 0.0,
+    }));
+    let robot = if config.robot {
+        let (domain, pose, robot_stop) = (config.domain.clone(), pose.clone(), robot_stop.clone());
+        Some(
+            std::thread::Builder::new()
+                .name("sim-robot".into())
+                .spawn(move || robot_loop(domain, pose, robot_stop))
+                .map_err(|e| e.to_string())?,
+        )
+    } else {
+        None
+    };
+
+    let instruction_id = 1u64;
+    let mut task = TaskEmbedding::boxed_zeroed();
+    fill_task(
+        &mut task,
+        1,
+        instruction_id,
+        "put the cube in the bowl",
+        config.task_dim,
+        monotonic_ns(),
+    );
+    tasks.send_copy(*task).map_err(|e| format!("task: {e:?}"))?;
+    let _ = tasks_ev.notify();
+
+    let mut report = SimReport::default();
+    let mut frame = LatentFrame::boxed_zeroed();
+    let mut batch = CandidateBatch::boxed_zeroed();
+    let mut expected = std::collections::BTreeMap::<u64, u64>::new(); // batch seq → deadline
+    let start = monotonic_ns();
+    let end = start + (config.seconds * 1e9) as u64;
+    let frame_period = (1e9 / config.frame_hz) as u64;
+    let mut next_frame = start;
+    let (mut frame_seq, mut batch_seq) = (0u64, 0u64);
+    let drain_end = |now: u64| now >= end + (config.drain_s * 1e9) as u64;
+    loop {
+        let now = monotonic_ns();
+        let publishing = now < end && !stop.load(Ordering::Relaxed);
+        if !publishing && (expected.is_empty() || drain_end(now)) {
+            break;
+        }
+        if publishing && now >= next_frame {
+            let p = *pose.lock().map_err(|_| "pose lock poisoned")?;
+            frame_seq += 1;
+            let stamp = monotonic_ns();
+            fill_frame(
+                &mut frame,
+                config.layout,
+                config.seed,
+                frame_seq,
+                stamp,
+                &p.q_rad,
+                p.gripper,
+            );
+            let mut sample = frames
+                .loan_uninit()
+                .map_err(|e| format!("frame loan: {e:?}"))?;
+            *LatentFrame::zeroed_in(sample.payload_mut()) = *frame;
+            unsafe { sample.assume_init() }
+                .send()
+                .map_err(|e| format!("frame send: {e:?}"))?;
+            let _ = frames_ev.notify();
+            report.frames_sent += 1;
+            if frame_seq % 25 == 0 {
+                // Re-announce the task now and then (a restarted daemon gets it from history too).
+                let _ = tasks.send_copy(*task);
+                let _ = tasks_ev.notify();
+            }
+            if frame_seq % config.frames_per_batch == 0 {
+                for _ in 0..config.burst {
+                    batch_seq += 1;
+                    let stamp = monotonic_ns();
+                    let deadline = stamp + (config.deadline_ms * 1e6) as u64;
+                    fill_batch(
+                        &mut batch,
+                        batch_seq,
+                        frame_seq,
+                        instruction_id,
+                        config.candidates,
+                        config.steps,
+                        deadline,
+                        stamp,
+                        &p.q_rad,
+                        config.seed,
+                    );
+                    if config.malformed_every > 0 && batch_seq % config.malformed_every == 0 {
+                        // Alternate the kinds of damage a broken policy could publish.
+                        match (batch_seq / config.malformed_every) % 3 {
+                            0 => batch.chunks[3] = f32::NAN,
+                            1 => batch.n_candidates = 99,
+                            _ => batch.header.magic = 0xDEAD_BEEF,
+                        }
+                        report.stats.malformed_sent += 1;
+                    }
+                    let mut sample = batches
+                        .loan_uninit()
+                        .map_err(|e| format!("batch loan: {e:?}"))?;
+                    *CandidateBatch::zeroed_in(sample.payload_mut()) = *batch;
+                    unsafe { sample.assume_init() }
+                        .send()
+                        .map_err(|e| format!("batch send: {e:?}"))?;
+                    let _ = batches_ev.notify();
+                    report.stats.batches_sent += 1;
+                    expected.insert(batch_seq, deadline);
+                }
+            }
+            next_frame += frame_period;
+        }
+        let wait_ns = next_frame
+            .saturating_sub(monotonic_ns())
+            .clamp(100_000, 50_000_000);
+        let _ = decisions_ev.timed_wait(|_| {}, Duration::from_nanos(wait_ns));
+        while let Ok(Some(d)) = decisions.receive() {
+            let s = &mut report.stats;
+            if d.validate().is_err() || expected.remove(&d.batch_seq).is_none() {
+                s.unexpected += 1;
+                s.decisions += 1;
+                continue;
+            }
+            s.decisions += 1;
+            if let Some(r) = DecisionReason::from_u32(d.reason) {
+                s.by_reason[r as usize] += 1;
+            }
+            if d.published_ns > d.deadline_ns {
+                s.late += 1;
+            }
+            s.latency_ms
+                .push(d.published_ns.saturating_sub(d.received_ns) as f64 / 1e6);
+            s.slack_ms
+                .push((d.deadline_ns as f64 - d.published_ns as f64) / 1e6);
+            on_decision(&d);
+            if config.json {
+                println!("{}", decision_json(&d));
+            }
+        }
+    }
+    robot_stop.store(true, Ordering::Relaxed);
+    if let Some(r) = robot {
+        r.join().map_err(|_| "robot thread panicked")??;
+    }
+    Ok(report)
+}
+
+/// One decision as a JSON line.
+pub fn decision_json(d: &PlanDecision) -> String {
+    let reason = DecisionReason::from_u32(d.reason).map_or("unknown", |r| r.name());
+    let n = d.evaluated_candidates as usize;
+    serde_json::json!({
+        "batch_seq": d.batch_seq,
+        "frame_seq": d.frame_seq,
+        "reason": reason,
+        "chosen": d.chosen_index,
+        "evaluated": d.evaluated_candidates,
+        "advantages": &d.advantages[..n.min(d.advantages.len())],
+        "advantage_bits": d.advantages[..n.min(d.advantages.len())].iter().map(|a| a.to_bits()).collect::<Vec<_>>(),
+        "latency_ms": d.published_ns.saturating_sub(d.received_ns) as f64 / 1e6,
+        "slack_ms": (d.deadline_ns as f64 - d.published_ns as f64) / 1e6,
+        "samples": d.trajectory.n_samples,
+    })
+    .to_string()
+}
