@@ -68,7 +68,7 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$STAMP" 2>/dev/null)" != "$want" ]; 
     fi
     echo "$want" >"$STAMP"
 fi
-"$VENV/bin/python" -c "import iceoryx2, mcap, ruckig" \
+"$VENV/bin/python" -c "import iceoryx2, mcap, ruckig, jsonschema" \
     || { log "the Python environment at $VENV is broken; delete it and rerun"; exit 1; }
 export WEAVER_PYTHON="$VENV/bin/python"
 
