@@ -278,7 +278,7 @@ fn damaged_input_gives_exit_2_and_a_message() {
 }
 
 #[test]
-fn replay_without_a_model_backend_refuses_instead_of_passing() {
+fn replay_without_model_setup_refuses_instead_of_passing() {
     let dir = temp_dir("audit-replay-cli");
     let file = session(&dir, true);
     let out = audit(&[

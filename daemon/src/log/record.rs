@@ -30,6 +30,8 @@ pub mod schedule {
     pub const COSINE: u32 = 1;
     /// Power schedule τ = (1 − u)^p.
     pub const POWER: u32 = 2;
+    /// Sigmoid schedule (its parameters are in the attached model config).
+    pub const SIGMOID: u32 = 3;
 
     /// Stable name of a schedule code, `"unknown"` for anything else.
     pub fn name(code: u32) -> &'static str {
@@ -37,6 +39,7 @@ pub mod schedule {
             LINEAR => "linear",
             COSINE => "cosine",
             POWER => "power",
+            SIGMOID => "sigmoid",
             _ => "unknown",
         }
     }
@@ -47,6 +50,7 @@ pub mod schedule {
             "linear" => Some(LINEAR),
             "cosine" => Some(COSINE),
             "power" => Some(POWER),
+            "sigmoid" => Some(SIGMOID),
             _ => None,
         }
     }

@@ -144,6 +144,10 @@ impl<T: PlainRecord> RingConsumer<T> {
     pub(crate) fn dropped(&self) -> u64 {
         self.shared.dropped.load(Ordering::Relaxed)
     }
+
+    pub(crate) fn slots(&self) -> usize {
+        self.shared.slots.len()
+    }
 }
 
 #[cfg(test)]

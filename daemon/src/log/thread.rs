@@ -238,36 +238,46 @@ fn account(result: Result<(), LogError>, kind: usize, sink: &mut FileSink, count
     }
 }
 
-/// Drains every queue once; returns how many records were taken.
-fn drain(sink: &mut FileSink, c: &mut Consumers, counters: &Counters, log_frames: bool) -> usize {
+/// Takes at most one ring's worth of records from `ring` (bounded, so a producer that outpaces
+/// the disk cannot keep the loop from flushing on time).
+fn drain_one<T: crate::log::PlainRecord>(
+    ring: &mut RingConsumer<T>,
+    sink: &mut FileSink,
+    counters: &Counters,
+    kind: Option<usize>,
+    mut write: impl FnMut(&mut FileSink, &T) -> Result<(), LogError>,
+) -> usize {
     let mut n = 0;
-    // Tasks and frames first: a decision's inputs then precede it in the file.
-    while let Some(r) = c.tasks.pop_with(|t| sink.task(t)) {
-        account(r, 2, sink, counters);
-        n += 1;
-    }
-    while let Some(r) = c
-        .frames
-        .pop_with(|f| if log_frames { sink.frame(f) } else { Ok(()) })
-    {
-        if log_frames {
-            account(r, 1, sink, counters);
+    while n < ring.slots() {
+        let Some(result) = ring.pop_with(|r| write(sink, r)) else {
+            break;
+        };
+        if let Some(kind) = kind {
+            account(result, kind, sink, counters);
         }
         n += 1;
     }
-    while let Some(r) = c.decisions.pop_with(|d| sink.decision(d)) {
-        account(r, 0, sink, counters);
-        n += 1;
-    }
-    while let Some(r) = c.robot_states.pop_with(|s| sink.robot_state(s)) {
-        account(r, 3, sink, counters);
-        n += 1;
-    }
-    while let Some(r) = c.statuses.pop_with(|s| sink.status(s)) {
-        account(r, 4, sink, counters);
-        n += 1;
-    }
     n
+}
+
+/// One bounded pass over every queue; returns how many records were taken.
+fn drain(sink: &mut FileSink, c: &mut Consumers, counters: &Counters, log_frames: bool) -> usize {
+    // Tasks and frames first: a decision's inputs then precede it in the file.
+    drain_one(&mut c.tasks, sink, counters, Some(2), |s, t| s.task(t))
+        + if log_frames {
+            drain_one(&mut c.frames, sink, counters, Some(1), |s, f| s.frame(f))
+        } else {
+            drain_one(&mut c.frames, sink, counters, None, |_, _| Ok(()))
+        }
+        + drain_one(&mut c.decisions, sink, counters, Some(0), |s, d| {
+            s.decision(d)
+        })
+        + drain_one(&mut c.robot_states, sink, counters, Some(3), |s, r| {
+            s.robot_state(r)
+        })
+        + drain_one(&mut c.statuses, sink, counters, Some(4), |s, st| {
+            s.status(st)
+        })
 }
 
 /// Flushes (with a stats record first) and records what is now durable.
@@ -317,6 +327,8 @@ fn run(
         let stopping = stop.load(Ordering::Acquire);
         let taken = drain(&mut sink, &mut consumers, counters, config.log_frames);
         if stopping {
+            // Passes are bounded: keep going until what was queued before the stop is written.
+            while drain(&mut sink, &mut consumers, counters, config.log_frames) > 0 {}
             break;
         }
         if last_flush.elapsed() >= config.flush_interval {

@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
@@ -332,8 +332,7 @@ impl FileSink {
             return false;
         };
         let size = file.stat.metadata().map_or(0, |m| m.len());
-        size >= self.config.rotate_bytes
-            || file.opened.elapsed() >= self.config.rotate_interval.max(Duration::from_millis(1))
+        size >= self.config.rotate_bytes || file.opened.elapsed() >= self.config.rotate_interval
     }
 
     /// Writes the summary and renames `.partial` to `.mcap`.

@@ -1,27 +1,27 @@
 //! `weaver-audit replay`: re-run the model on each decision's logged inputs and compare bit for bit.
 //!
 //! The read side (inputs by seq, comparison) is [`daemon::log::replay`]; the model side is a
-//! [`DecisionReplayer`] the planner provides. Until `daemon::planner::replay` exists this build
-//! cannot replay and says so (exit 2) — it never reports agreement it did not check.
+//! [`DecisionReplayer`] the planner provides (`daemon::planner::replay`). Without the logged
+//! setup or loadable weights it refuses (exit 2); it never reports agreement it did not check.
 
 use std::path::Path;
 
 use daemon::log::read::LogFile;
 use daemon::log::replay::{replay_logs, DecisionReplayer, InputIndex, ReplayReport};
+use daemon::planner::replay::{LoggedSetup, ModelReplayer};
 
 use super::AuditError;
 
-/// The planner's replayer for the weights at `model`, checked against the logs' model config.
-/// Wire-up point for `daemon::planner::replay` (see the report of issue 7).
+/// The planner's replayer (`daemon::planner::replay::ModelReplayer`) for the weights at `model`,
+/// set up from the model config, norm stats and threshold the logs carry.
 pub fn planner_replayer(
     model: &Path,
-    _files: &[LogFile],
+    files: &[LogFile],
 ) -> Result<Box<dyn DecisionReplayer>, AuditError> {
-    Err(AuditError::ReplayUnavailable(format!(
-        "this build has no model replay (daemon::planner::replay is not implemented yet); \
-         cannot verify decisions against {}",
-        model.display()
-    )))
+    let setup = LoggedSetup::from_logs(files).map_err(AuditError::ReplayUnavailable)?;
+    let replayer = ModelReplayer::new(&setup, model)
+        .map_err(|e| AuditError::ReplayUnavailable(format!("{}: {e}", model.display())))?;
+    Ok(Box::new(replayer))
 }
 
 /// Decisions whose inputs are all in the logs, and (batch_seq, why) for the others.
