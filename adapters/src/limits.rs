@@ -96,12 +96,13 @@ impl PlanningLimits {
     /// an empty position range.
     pub fn planned(&self) -> Option<JointLimits> {
         let scale_ok = |s: f64| s.is_finite() && s > 0.0 && s <= 1.0;
-        if !self.hard.is_consistent()
-            || !scale_ok(self.velocity_scale)
-            || !scale_ok(self.acceleration_scale)
-            || !scale_ok(self.jerk_scale)
-            || !(self.position_margin_rad.is_finite() && self.position_margin_rad >= 0.0)
-        {
+        let valid = self.hard.is_consistent()
+            && scale_ok(self.velocity_scale)
+            && scale_ok(self.acceleration_scale)
+            && scale_ok(self.jerk_scale)
+            && self.position_margin_rad.is_finite()
+            && self.position_margin_rad >= 0.0;
+        if !valid {
             return None;
         }
         let mut out = self.hard;

@@ -136,8 +136,7 @@ fn plugin_switches_holds_refuses_and_reports() {
     let mut jump: Box<SetpointTrajectory> = zeroed();
     let mut q_jump = q0;
     q_jump[0] += 0.1;
-    let mut none = JointTargets::default();
-    none.n_targets = 0;
+    let none = JointTargets::default();
     gen.generate(
         &CommandedState::at_rest(q_jump, 0.3),
         &none,

@@ -277,8 +277,10 @@ fn unavoidable_limit_crossing_brakes_holds_and_is_flagged() {
     let mut start =
         CommandedState::at_rest([0.0, 0.0, 0.0, lim.q_max_rad[3] - 0.05, 0.0, 1.5, 0.0], 0.0);
     start.dq_rad_s[3] = 1.9;
-    let mut targets = JointTargets::default();
-    targets.n_targets = 3;
+    let mut targets = JointTargets {
+        n_targets: 3,
+        ..Default::default()
+    };
     for k in 0..3 {
         targets.q_rad[k] = start.q_rad;
         targets.q_rad[k][3] = lim.q_max_rad[3];

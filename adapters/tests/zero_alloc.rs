@@ -131,8 +131,10 @@ fn plugin_loop_calls_do_not_allocate() {
     let q0 = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8];
     plugin.report_state(&q0, &[0.0; 7], 0.0, monotonic_ns());
     let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
-    let mut targets = JointTargets::default();
-    targets.n_targets = 2;
+    let mut targets = JointTargets {
+        n_targets: 2,
+        ..Default::default()
+    };
     targets.q_rad[0] = q0;
     targets.q_rad[0][0] += 0.1;
     targets.q_rad[1] = targets.q_rad[0];

@@ -103,7 +103,7 @@ pub fn guard_sample(
         // Round-off inside the slack is clamped silently, so the output is never outside a limit.
         p[joint] = p[joint].clamp(lo, hi);
         let vmax = limits.dq_max_rad_s[joint];
-        if !(v[joint].abs() <= vmax + slack(vmax)) {
+        if !within(v[joint], vmax + slack(vmax)) {
             report.record(LimitViolation {
                 sample,
                 joint,
@@ -117,7 +117,7 @@ pub fn guard_sample(
         }
         v[joint] = v[joint].clamp(-vmax, vmax);
         let amax = limits.ddq_max_rad_s2[joint];
-        if !(a[joint].abs() <= amax + slack(amax)) {
+        if !within(a[joint], amax + slack(amax)) {
             report.record(LimitViolation {
                 sample,
                 joint,
@@ -127,7 +127,7 @@ pub fn guard_sample(
             });
         }
         let jmax = limits.dddq_max_rad_s3[joint];
-        if !(j[joint].abs() <= jmax + slack(jmax)) {
+        if !within(j[joint], jmax + slack(jmax)) {
             report.record(LimitViolation {
                 sample,
                 joint,
@@ -137,4 +137,9 @@ pub fn guard_sample(
             });
         }
     }
+}
+
+/// `|x| <= limit`; false for NaN, so a NaN counts as a violation.
+fn within(x: f64, limit: f64) -> bool {
+    x.abs() <= limit
 }
