@@ -14,6 +14,7 @@
 pub mod attention;
 pub mod blocks;
 pub mod config;
+pub mod cost;
 pub mod error;
 pub mod forward;
 pub mod gemm;

@@ -118,6 +118,13 @@ pub struct TensorSet {
     tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
     missing: Vec<String>,
     mis_shaped: Vec<(String, Vec<usize>, Vec<usize>)>,
+    synth: Option<Synth>,
+}
+
+/// Random stand-in weights for benchmarks: every tensor asked for is drawn on the spot.
+struct Synth {
+    rng: super::sampler::GaussianRng,
+    task_dim: usize,
 }
 
 /// Buffers the reference may save next to parameters; they are recomputed, so they are ignored.
@@ -181,6 +188,7 @@ impl TensorSet {
             tensors,
             missing: Vec::new(),
             mis_shaped: Vec::new(),
+            synth: None,
         })
     }
 
@@ -206,7 +214,22 @@ impl TensorSet {
             tensors: map,
             missing: Vec::new(),
             mis_shaped: Vec::new(),
+            synth: None,
         })
+    }
+
+    /// A set that invents every tensor on request: N(0, 1/fan_in) matrices, biases N(0, 0.02²),
+    /// norm gains 1 + N(0, 0.1²). For benchmarks of configs without a weights file.
+    pub fn random(seed: u64, task_dim: usize) -> Self {
+        Self {
+            tensors: BTreeMap::new(),
+            missing: Vec::new(),
+            mis_shaped: Vec::new(),
+            synth: Some(Synth {
+                rng: super::sampler::GaussianRng::new(seed),
+                task_dim,
+            }),
+        }
     }
 
     /// Shape of a tensor still in the set.
@@ -221,6 +244,21 @@ impl TensorSet {
 
     /// Remove and return a tensor, recording it as missing or mis-shaped if it does not fit.
     pub fn take(&mut self, name: &str, shape: &[usize]) -> Vec<f32> {
+        if let Some(sy) = self.synth.as_mut() {
+            let n: usize = shape.iter().product();
+            let is_norm = name.ends_with("norm1.weight")
+                || name.ends_with("norm2.weight")
+                || name.ends_with("_norm.weight")
+                || name.ends_with("ln_f.weight");
+            let (mean, std) = if is_norm {
+                (1.0, 0.1)
+            } else if shape.len() == 1 {
+                (0.0, 0.02)
+            } else {
+                (0.0, 1.0 / (*shape.last().unwrap_or(&1) as f32).sqrt())
+            };
+            return (0..n).map(|_| mean + std * sy.rng.normal()).collect();
+        }
         match self.tensors.remove(name) {
             None => {
                 self.missing.push(name.to_string());
@@ -290,9 +328,10 @@ impl TensorSet {
         let embed = self
             .shape(&format!("{prefix}.inp_prj.states.c_proj.weight"))
             .map_or(cfg.width, |s| s[0]);
+        let synth_task = self.synth.as_ref().map_or(1, |s| s.task_dim);
         let task_dim = self
             .shape(&format!("{prefix}.inp_prj.task.c_fc.weight"))
-            .map_or(1, |s| s.get(1).copied().unwrap_or(1));
+            .map_or(synth_task, |s| s.get(1).copied().unwrap_or(1));
         let k = cfg.views.len();
         ScoreHead {
             views: cfg
@@ -333,7 +372,8 @@ impl TensorSet {
         // Loaded by the reference but unused at inference (token dropping is training-only).
         let _mask_token = self.take("wm.mask_token", &[1, 1, d]);
         let inp = self.projector("wm.inp_prj", cfg);
-        let mem_present = self.shape("wm.mem_inp_prj.states.c_fc.weight").is_some();
+        let mem_present =
+            self.shape("wm.mem_inp_prj.states.c_fc.weight").is_some() || self.synth.is_some();
         let mem = (cfg.n_memory > 0 || mem_present).then(|| self.projector("wm.mem_inp_prj", cfg));
         let out_views = cfg
             .views

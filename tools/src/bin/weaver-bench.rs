@@ -1,0 +1,214 @@
+//! weaver-bench: time one planning decision (cached path, seeded noise) on the CPU port and set it
+//! against a faer GEMM roofline measured in the same run at the decision's dominant GEMM shape.
+//!
+//! Configs: `tiny` (the weaver-tiny-steer fixture model) and `cpu-small` (width 192, 4 heads,
+//! 10 ST blocks, spatial_size 4 → 60 patches/view, memory 6/5, history 2, h 3, S 4, random weights).
+//! Prints a table, or with `--json` one JSON object per (config, batch) line.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use clap::Parser;
+use daemon::model::cost::{decision_flops, dominant_gemm};
+use daemon::model::gemm::{matmul, rows, rows_mut};
+use daemon::model::weights::TensorSet;
+use daemon::model::{
+    imagine_and_score, ModelConfig, NoiseSource, PlanInputs, PlanSettings, WeaverModel, Workspace,
+};
+use faer::{Accum, Par};
+
+#[derive(Parser, Debug)]
+#[command(about = "Benchmark one WEAVER planning decision on CPU")]
+struct Args {
+    /// `tiny`, `cpu-small` or `all`.
+    #[arg(long, default_value = "all")]
+    config: String,
+    /// Batch sizes B (comma separated).
+    #[arg(long, value_delimiter = ',', default_value = "1,4,8")]
+    batch: Vec<usize>,
+    /// Timed runs per batch after one warm-up (median reported).
+    #[arg(long, default_value_t = 7)]
+    runs: usize,
+    /// Threads (GEMMs and attention); default: all available cores.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// One JSON object per line instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Fixture folder for `tiny`.
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/fixtures/weaver-tiny-steer"))]
+    tiny_dir: PathBuf,
+}
+
+const HORIZON: usize = 3;
+const STEPS: usize = 4;
+
+fn cpu_small_config(tiny_yaml: &str) -> Result<ModelConfig, String> {
+    let text = tiny_yaml.replace("n_embed: 64", "n_embed: 192");
+    let c = ModelConfig::from_yaml_str(&text).map_err(|e| e.to_string())?;
+    if (
+        c.width,
+        c.n_heads,
+        c.n_units * 2,
+        c.patches,
+        c.n_memory,
+        c.t_memory,
+        c.n_history,
+    ) != (192, 4, 10, 60, 6, 5, 2)
+    {
+        return Err("cpu-small config does not resolve to the specified shape".into());
+    }
+    Ok(c)
+}
+
+fn load(name: &str, args: &Args) -> Result<WeaverModel, String> {
+    let yaml =
+        std::fs::read_to_string(args.tiny_dir.join("config.yaml")).map_err(|e| e.to_string())?;
+    match name {
+        "tiny" => {
+            let c = ModelConfig::from_yaml_str(&yaml).map_err(|e| e.to_string())?;
+            WeaverModel::load(c, args.tiny_dir.join("model.safetensors")).map_err(|e| e.to_string())
+        }
+        "cpu-small" => {
+            let c = cpu_small_config(&yaml)?;
+            WeaverModel::from_tensor_set(c, TensorSet::random(0x5eed, 32))
+                .map_err(|e| e.to_string())
+        }
+        other => Err(format!("unknown config {other}")),
+    }
+}
+
+fn median(xs: &mut [f64]) -> f64 {
+    xs.sort_by(|a, b| a.total_cmp(b));
+    xs[xs.len() / 2]
+}
+
+/// GFLOP/s of faer at (m × k)·(k × n) with the weight operand transposed, as the model calls it.
+fn roofline(m: usize, k: usize, n: usize, par: Par) -> f64 {
+    let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 * 0.1).collect();
+    let w: Vec<f32> = (0..n * k).map(|i| (i % 5) as f32 * 0.1).collect();
+    let mut c = vec![0.0f32; m * n];
+    let mut once = || {
+        matmul(
+            rows_mut(&mut c, m, n, n),
+            Accum::Replace,
+            rows(&a, m, k, k),
+            rows(&w, n, k, k).transpose(),
+            par,
+        )
+    };
+    once();
+    let mut rates = Vec::new();
+    let start = Instant::now();
+    while rates.len() < 5 || start.elapsed().as_secs_f64() < 0.5 {
+        let t = Instant::now();
+        once();
+        rates.push(2.0 * (m * k * n) as f64 / t.elapsed().as_secs_f64() / 1e9);
+    }
+    median(&mut rates)
+}
+
+fn main() -> std::process::ExitCode {
+    let args = Args::parse();
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let names: Vec<&str> = if args.config == "all" {
+        vec!["tiny", "cpu-small"]
+    } else {
+        vec![args.config.as_str()]
+    };
+    if !args.json {
+        println!(
+            "{:10} {:>3} {:>7} {:>10} {:>9} {:>9} {:>10} {:>6} {:>9}",
+            "config", "B", "threads", "ms_median", "gflop", "gflops", "roofline", "ratio", "vs_B4"
+        );
+    }
+    for name in names {
+        let model = match load(name, &args) {
+            Ok(m) => m,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return std::process::ExitCode::from(2);
+            }
+        };
+        let c = &model.cfg;
+        let b_max = args.batch.iter().copied().max().unwrap_or(1);
+        let mut ws = Workspace::new(&model, b_max, HORIZON);
+        let kpf = c.latent_per_frame();
+        let wave =
+            |n: usize, f: f32| -> Vec<f32> { (0..n).map(|i| ((i as f32) * f).sin()).collect() };
+        let mem_lat = wave(c.n_memory * kpf, 0.37);
+        let mem_st = wave(c.n_memory * c.n_states, 0.11);
+        let hist_lat = wave(c.n_history * kpf, 0.23);
+        let hist_st = wave(c.n_history * c.n_states, 0.19);
+        let hist_act = wave(c.n_history * c.n_actions, 0.07);
+        let task = wave(model.task_dim(), 0.5);
+        let cand = wave(b_max * HORIZON * c.n_actions, 0.29);
+        let cancel = AtomicBool::new(false);
+        let mut ms_b4 = None;
+        for &b in &args.batch {
+            let inputs = PlanInputs {
+                memory_latents: &mem_lat,
+                memory_states: &mem_st,
+                history_latents: &hist_lat,
+                history_states: &hist_st,
+                history_actions: &hist_act,
+                task: &task,
+                candidate_actions: &cand[..b * HORIZON * c.n_actions],
+            };
+            let s = PlanSettings {
+                steps: STEPS,
+                stagger: 0,
+                threads,
+                ..PlanSettings::from_config(c, b, HORIZON)
+            };
+            let mut times = Vec::new();
+            for run in 0..=args.runs.max(5) {
+                let t = Instant::now();
+                if let Err(e) = imagine_and_score(
+                    &model,
+                    &mut ws,
+                    &inputs,
+                    &NoiseSource::Seeded(run as u64),
+                    &s,
+                    &cancel,
+                ) {
+                    eprintln!("error: {e}");
+                    return std::process::ExitCode::from(2);
+                }
+                if run > 0 {
+                    times.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+            let ms = median(&mut times);
+            if b == 4 {
+                ms_b4 = Some(ms);
+            }
+            let gflop = decision_flops(c, b, HORIZON, STEPS, 0) / 1e9;
+            let gflops = gflop / (ms / 1e3);
+            let par = if threads <= 1 {
+                Par::Seq
+            } else {
+                Par::rayon(threads)
+            };
+            let (m, k, n) = dominant_gemm(c, b, HORIZON);
+            let roof = roofline(m, k, n, par);
+            let vs_b4 = ms_b4.map_or(f64::NAN, |r| ms / r);
+            if args.json {
+                println!(
+                    "{{\"config\":\"{name}\",\"batch\":{b},\"threads\":{threads},\"ms_median\":{ms:.3},\"gflop\":{gflop:.4},\"gflops\":{gflops:.2},\"roofline_gflops\":{roof:.2},\"ratio\":{:.3},\"dominant_gemm\":[{m},{k},{n}],\"runs\":{}}}",
+                    gflops / roof,
+                    times.len()
+                );
+            } else {
+                println!(
+                    "{name:10} {b:>3} {threads:>7} {ms:>10.2} {gflop:>9.3} {gflops:>9.2} {roof:>10.2} {:>6.2} {vs_b4:>9.2}",
+                    gflops / roof
+                );
+            }
+        }
+    }
+    std::process::ExitCode::SUCCESS
+}
