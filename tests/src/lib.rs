@@ -1,1 +1,229 @@
-//! placeholder
+//! Helpers for the cross-process tests: locate the built programs and assets, run `weaverd` and
+//! `weaver-sim` as real child processes in an isolated iceoryx2 domain, and talk to the daemon
+//! from the test process over real iceoryx2 services.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use shm_types::services::{Stream, WeaverIpc};
+use shm_types::wire::WireMessage;
+use shm_types::{CandidateBatch, LatentFrame, PlanDecision, Status, TaskEmbedding};
+
+pub type Svc = ipc::Service;
+
+/// The workspace root.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ has a parent").to_path_buf()
+}
+
+/// `tools/assets` (tiny model, adapter weights, daemon config).
+pub fn assets() -> PathBuf {
+    repo_root().join("tools/assets")
+}
+
+/// A built program of the workspace (`target/<profile>/<name>`), next to the test executable.
+pub fn program(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("current exe");
+    // target/<profile>/deps/<test> → target/<profile>/<name>
+    let dir = exe.parent().and_then(Path::parent).expect("target/<profile>");
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is not built; run `cargo build --workspace --bins` first (tools/test.sh does)",
+        path.display()
+    );
+    path
+}
+
+/// A scratch directory under `target/test-tmp/<label>-<pid>-<n>`, emptied first.
+pub fn scratch_dir(label: &str) -> PathBuf {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    let dir = repo_root().join("target/test-tmp").join(format!(
+        "{label}-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
+/// A child process that is killed (SIGKILL) and reaped on drop: an unreaped zombie would keep
+/// its iceoryx2 node looking alive.
+pub struct Proc {
+    pub child: Child,
+    pub stderr_path: PathBuf,
+    pub stdout_path: PathBuf,
+}
+
+impl Proc {
+    /// Spawns `program args…` with stdout/stderr into files in `dir`.
+    pub fn spawn(program: &Path, args: &[String], dir: &Path, label: &str) -> Proc {
+        let stdout_path = dir.join(format!("{label}.stdout"));
+        let stderr_path = dir.join(format!("{label}.stderr"));
+        let child = Command::new(program)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&stdout_path).expect("stdout file"))
+            .stderr(std::fs::File::create(&stderr_path).expect("stderr file"))
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {}: {e}", program.display()));
+        Proc { child, stderr_path, stdout_path }
+    }
+
+    /// Sends `signal` (e.g. `libc::SIGTERM`).
+    pub fn signal(&self, signal: i32) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.child.id() as i32, signal) };
+    }
+
+    /// SIGKILL and reap: simulates a crash.
+    pub fn crash(&mut self) {
+        self.signal(libc::SIGKILL);
+        let _ = self.child.wait();
+    }
+
+    /// Waits up to `timeout` for exit; kills on timeout. Returns the exit code if it exited.
+    pub fn wait_timeout(&mut self, timeout: Duration) -> Option<i32> {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return status.code();
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.crash();
+        None
+    }
+
+    pub fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.stderr_path).unwrap_or_default()
+    }
+
+    pub fn stdout(&self) -> String {
+        std::fs::read_to_string(&self.stdout_path).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            self.crash();
+        }
+    }
+}
+
+/// Starts `weaverd` on the tiny model in `domain` with extra CLI arguments.
+pub fn spawn_daemon(domain: &str, dir: &Path, label: &str, extra: &[&str]) -> Proc {
+    let mut args = vec![
+        "--config".to_string(),
+        assets().join("weaverd-tiny.toml").display().to_string(),
+        "--domain".into(),
+        domain.into(),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    Proc::spawn(&program("weaverd"), &args, dir, label)
+}
+
+/// The test process as camera, instruction source and policy, plus a decision subscriber.
+pub struct Client {
+    pub ipc: WeaverIpc,
+    _node: Node<Svc>,
+    frames: Publisher<Svc, LatentFrame, ()>,
+    frames_ev: Notifier<Svc>,
+    tasks: Publisher<Svc, TaskEmbedding, ()>,
+    tasks_ev: Notifier<Svc>,
+    batches: Publisher<Svc, CandidateBatch, ()>,
+    batches_ev: Notifier<Svc>,
+    decisions: Subscriber<Svc, PlanDecision, ()>,
+    decisions_ev: Listener<Svc>,
+    status: Subscriber<Svc, Status, ()>,
+}
+
+impl Client {
+    pub fn open(ipc: &WeaverIpc) -> Client {
+        let node = ipc.node::<Svc>("test-client").expect("node");
+        let publisher = |s| ipc.event_service(&node, s).expect("event").notifier_builder().create().expect("notifier");
+        Client {
+            frames: ipc.data_service(&node, Stream::Frames).expect("frames").publisher_builder().create().expect("pub"),
+            frames_ev: publisher(Stream::Frames),
+            tasks: ipc.data_service(&node, Stream::Task).expect("task").publisher_builder().create().expect("pub"),
+            tasks_ev: publisher(Stream::Task),
+            batches: ipc.data_service(&node, Stream::Batches).expect("batches").publisher_builder().create().expect("pub"),
+            batches_ev: publisher(Stream::Batches),
+            decisions: ipc
+                .data_service(&node, Stream::Decisions)
+                .expect("decisions")
+                .subscriber_builder()
+                .create()
+                .expect("sub"),
+            decisions_ev: ipc.event_service(&node, Stream::Decisions).expect("event").listener_builder().create().expect("listener"),
+            status: ipc.data_service(&node, Stream::Status).expect("status").subscriber_builder().create().expect("sub"),
+            ipc: ipc.clone(),
+            _node: node,
+        }
+    }
+
+    pub fn send_frame(&self, frame: &LatentFrame) {
+        let mut s = self.frames.loan_uninit().expect("loan");
+        *LatentFrame::zeroed_in(s.payload_mut()) = *frame;
+        unsafe { s.assume_init() }.send().expect("send");
+        self.frames_ev.notify().expect("notify");
+    }
+
+    pub fn send_task(&self, task: &TaskEmbedding) {
+        self.tasks.send_copy(*task).expect("send");
+        self.tasks_ev.notify().expect("notify");
+    }
+
+    pub fn send_batch(&self, batch: &CandidateBatch) {
+        let mut s = self.batches.loan_uninit().expect("loan");
+        *CandidateBatch::zeroed_in(s.payload_mut()) = *batch;
+        unsafe { s.assume_init() }.send().expect("send");
+        self.batches_ev.notify().expect("notify");
+    }
+
+    /// Waits for the next decision (boxed copy), up to `timeout`.
+    pub fn next_decision(&self, timeout: Duration) -> Option<Box<PlanDecision>> {
+        let end = Instant::now() + timeout;
+        loop {
+            if let Ok(Some(s)) = self.decisions.receive() {
+                let mut d = PlanDecision::boxed_zeroed();
+                *d = *s;
+                return Some(d);
+            }
+            let now = Instant::now();
+            if now >= end {
+                return None;
+            }
+            let _ = self.decisions_ev.timed_wait(|_| {}, (end - now).min(Duration::from_millis(50)));
+        }
+    }
+
+    /// The latest status the daemon published, waiting up to `timeout` for one.
+    pub fn latest_status(&self, timeout: Duration) -> Option<Status> {
+        let end = Instant::now() + timeout;
+        let mut latest = None;
+        loop {
+            while let Ok(Some(s)) = self.status.receive() {
+                latest = Some(*s);
+            }
+            if latest.is_some() || Instant::now() >= end {
+                return latest;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits until the daemon's services are up (its first status), up to `timeout`.
+    pub fn wait_for_daemon(&self, timeout: Duration) -> bool {
+        self.latest_status(timeout).is_some()
+    }
+}
