@@ -3,7 +3,6 @@
 //! from the test process over real iceoryx2 services.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::listener::Listener;
@@ -19,7 +18,10 @@ pub type Svc = ipc::Service;
 
 /// The workspace root.
 pub fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ has a parent").to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf()
 }
 
 /// `tools/assets` (tiny model, adapter weights, daemon config).
@@ -27,18 +29,15 @@ pub fn assets() -> PathBuf {
     repo_root().join("tools/assets")
 }
 
+pub use tools::harness::Proc;
+
 /// A built program of the workspace (`target/<profile>/<name>`), next to the test executable.
 pub fn program(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().expect("current exe");
-    // target/<profile>/deps/<test> → target/<profile>/<name>
-    let dir = exe.parent().and_then(Path::parent).expect("target/<profile>");
-    let path = dir.join(name);
-    assert!(
-        path.exists(),
-        "{} is not built; run `cargo build --workspace --bins` first (tools/test.sh does)",
-        path.display()
-    );
-    path
+    tools::harness::sibling_program(name).unwrap_or_else(|| {
+        panic!(
+            "{name} is not built; run `cargo build --workspace --bins` first (tools/test.sh does)"
+        )
+    })
 }
 
 /// A scratch directory under `target/test-tmp/<label>-<pid>-<n>`, emptied first.
@@ -53,71 +52,6 @@ pub fn scratch_dir(label: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("scratch dir");
     dir
-}
-
-/// A child process that is killed (SIGKILL) and reaped on drop: an unreaped zombie would keep
-/// its iceoryx2 node looking alive.
-pub struct Proc {
-    pub child: Child,
-    pub stderr_path: PathBuf,
-    pub stdout_path: PathBuf,
-}
-
-impl Proc {
-    /// Spawns `program args…` with stdout/stderr into files in `dir`.
-    pub fn spawn(program: &Path, args: &[String], dir: &Path, label: &str) -> Proc {
-        let stdout_path = dir.join(format!("{label}.stdout"));
-        let stderr_path = dir.join(format!("{label}.stderr"));
-        let child = Command::new(program)
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(std::fs::File::create(&stdout_path).expect("stdout file"))
-            .stderr(std::fs::File::create(&stderr_path).expect("stderr file"))
-            .spawn()
-            .unwrap_or_else(|e| panic!("spawn {}: {e}", program.display()));
-        Proc { child, stderr_path, stdout_path }
-    }
-
-    /// Sends `signal` (e.g. `libc::SIGTERM`).
-    pub fn signal(&self, signal: i32) {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(self.child.id() as i32, signal) };
-    }
-
-    /// SIGKILL and reap: simulates a crash.
-    pub fn crash(&mut self) {
-        self.signal(libc::SIGKILL);
-        let _ = self.child.wait();
-    }
-
-    /// Waits up to `timeout` for exit; kills on timeout. Returns the exit code if it exited.
-    pub fn wait_timeout(&mut self, timeout: Duration) -> Option<i32> {
-        let end = Instant::now() + timeout;
-        while Instant::now() < end {
-            if let Ok(Some(status)) = self.child.try_wait() {
-                return status.code();
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        self.crash();
-        None
-    }
-
-    pub fn stderr(&self) -> String {
-        std::fs::read_to_string(&self.stderr_path).unwrap_or_default()
-    }
-
-    pub fn stdout(&self) -> String {
-        std::fs::read_to_string(&self.stdout_path).unwrap_or_default()
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            self.crash();
-        }
-    }
 }
 
 /// Starts `weaverd` on the tiny model in `domain` with extra CLI arguments.
@@ -150,13 +84,34 @@ pub struct Client {
 impl Client {
     pub fn open(ipc: &WeaverIpc) -> Client {
         let node = ipc.node::<Svc>("test-client").expect("node");
-        let publisher = |s| ipc.event_service(&node, s).expect("event").notifier_builder().create().expect("notifier");
+        let publisher = |s| {
+            ipc.event_service(&node, s)
+                .expect("event")
+                .notifier_builder()
+                .create()
+                .expect("notifier")
+        };
         Client {
-            frames: ipc.data_service(&node, Stream::Frames).expect("frames").publisher_builder().create().expect("pub"),
+            frames: ipc
+                .data_service(&node, Stream::Frames)
+                .expect("frames")
+                .publisher_builder()
+                .create()
+                .expect("pub"),
             frames_ev: publisher(Stream::Frames),
-            tasks: ipc.data_service(&node, Stream::Task).expect("task").publisher_builder().create().expect("pub"),
+            tasks: ipc
+                .data_service(&node, Stream::Task)
+                .expect("task")
+                .publisher_builder()
+                .create()
+                .expect("pub"),
             tasks_ev: publisher(Stream::Task),
-            batches: ipc.data_service(&node, Stream::Batches).expect("batches").publisher_builder().create().expect("pub"),
+            batches: ipc
+                .data_service(&node, Stream::Batches)
+                .expect("batches")
+                .publisher_builder()
+                .create()
+                .expect("pub"),
             batches_ev: publisher(Stream::Batches),
             decisions: ipc
                 .data_service(&node, Stream::Decisions)
@@ -164,8 +119,18 @@ impl Client {
                 .subscriber_builder()
                 .create()
                 .expect("sub"),
-            decisions_ev: ipc.event_service(&node, Stream::Decisions).expect("event").listener_builder().create().expect("listener"),
-            status: ipc.data_service(&node, Stream::Status).expect("status").subscriber_builder().create().expect("sub"),
+            decisions_ev: ipc
+                .event_service(&node, Stream::Decisions)
+                .expect("event")
+                .listener_builder()
+                .create()
+                .expect("listener"),
+            status: ipc
+                .data_service(&node, Stream::Status)
+                .expect("status")
+                .subscriber_builder()
+                .create()
+                .expect("sub"),
             ipc: ipc.clone(),
             _node: node,
         }
@@ -203,7 +168,9 @@ impl Client {
             if now >= end {
                 return None;
             }
-            let _ = self.decisions_ev.timed_wait(|_| {}, (end - now).min(Duration::from_millis(50)));
+            let _ = self
+                .decisions_ev
+                .timed_wait(|_| {}, (end - now).min(Duration::from_millis(50)));
         }
     }
 

@@ -23,20 +23,51 @@ fn frame(seq: u64) -> Box<LatentFrame> {
     let mut f = LatentFrame::boxed_zeroed();
     let mut q = HOME_Q_RAD;
     q[0] += 0.01 * seq as f64; // distinct states per frame
-    fill_frame(&mut f, FrameLayout::default(), SEED, seq, monotonic_ns(), &q, 0.1 * seq as f64);
+    fill_frame(
+        &mut f,
+        FrameLayout::default(),
+        SEED,
+        seq,
+        monotonic_ns(),
+        &q,
+        0.1 * seq as f64,
+    );
     f
 }
 
 fn task() -> Box<TaskEmbedding> {
     let mut t = TaskEmbedding::boxed_zeroed();
-    fill_task(&mut t, 1, INSTRUCTION, "stack the blocks", TASK_DIM, monotonic_ns());
+    fill_task(
+        &mut t,
+        1,
+        INSTRUCTION,
+        "stack the blocks",
+        TASK_DIM,
+        monotonic_ns(),
+    );
     t
 }
 
-fn batch(seq: u64, frame_seq: u64, candidates: usize, deadline_in: Duration) -> Box<CandidateBatch> {
+fn batch(
+    seq: u64,
+    frame_seq: u64,
+    candidates: usize,
+    deadline_in: Duration,
+) -> Box<CandidateBatch> {
     let mut b = CandidateBatch::boxed_zeroed();
     let now = monotonic_ns();
-    fill_batch(&mut b, seq, frame_seq, INSTRUCTION, candidates, 15, now + deadline_in.as_nanos() as u64, now, &HOME_Q_RAD, SEED);
+    fill_batch(
+        &mut b,
+        seq,
+        frame_seq,
+        INSTRUCTION,
+        candidates,
+        15,
+        now + deadline_in.as_nanos() as u64,
+        now,
+        &HOME_Q_RAD,
+        SEED,
+    );
     b
 }
 
@@ -55,7 +86,11 @@ fn start(label: &str, extra: &[&str]) -> (WeaverIpc, Client, Proc) {
     let client = Client::open(&ipc);
     let dir = scratch_dir(label);
     let daemon = spawn_daemon(&ipc.domain, &dir, "weaverd", extra);
-    assert!(client.wait_for_daemon(Duration::from_secs(60)), "daemon did not come up: {}", daemon.stderr());
+    assert!(
+        client.wait_for_daemon(Duration::from_secs(60)),
+        "daemon did not come up: {}",
+        daemon.stderr()
+    );
     (ipc, client, daemon)
 }
 
@@ -64,9 +99,14 @@ fn decisions_across_processes_equal_the_in_process_model_on_the_same_inputs() {
     let (_ipc, client, daemon) = start("equal", &["--max-candidates", "2"]);
     send_context(&client, 3);
     client.send_batch(&batch(1, 3, 2, Duration::from_secs(60)));
-    let d = client.next_decision(Duration::from_secs(60)).unwrap_or_else(|| panic!("no decision: {}", daemon.stderr()));
+    let d = client
+        .next_decision(Duration::from_secs(60))
+        .unwrap_or_else(|| panic!("no decision: {}", daemon.stderr()));
     assert_eq!(d.reason(), Some(DecisionReason::Best));
-    assert_eq!((d.batch_seq, d.frame_seq, d.evaluated_candidates), (1, 3, 2));
+    assert_eq!(
+        (d.batch_seq, d.frame_seq, d.evaluated_candidates),
+        (1, 3, 2)
+    );
 
     // The same decision in this process, with the context the reference planner picks for head = 3
     // committed frames: memory R[max(0, 3 − (6 − j)·5)] = R[0] ×6, history R[1], R[2], zero
@@ -99,11 +139,18 @@ fn decisions_across_processes_equal_the_in_process_model_on_the_same_inputs() {
     job.candidates = 2;
     job.denoise_steps = 4;
     let mut expected = PlanResult::default();
-    loaded.backend.plan(&job, &AtomicBool::new(false), &mut expected).unwrap();
+    loaded
+        .backend
+        .plan(&job, &AtomicBool::new(false), &mut expected)
+        .unwrap();
     assert_eq!(d.noise_seed, seed);
     assert_eq!(d.chosen_index as usize, expected.best);
     for c in 0..2 {
-        assert_eq!(d.advantages[c].to_bits(), expected.advantages[c].to_bits(), "advantage {c}");
+        assert_eq!(
+            d.advantages[c].to_bits(),
+            expected.advantages[c].to_bits(),
+            "advantage {c}"
+        );
     }
     assert!(d.trajectory.n_samples > 0);
 }
@@ -114,20 +161,36 @@ fn a_deadline_shorter_than_the_compute_gives_an_on_time_fallback_and_nothing_lat
     send_context(&client, 2);
     for seq in 1..=3 {
         client.send_batch(&batch(seq, 2, 8, Duration::from_millis(120)));
-        let d = client.next_decision(Duration::from_secs(30)).unwrap_or_else(|| panic!("no decision: {}", daemon.stderr()));
+        let d = client
+            .next_decision(Duration::from_secs(30))
+            .unwrap_or_else(|| panic!("no decision: {}", daemon.stderr()));
         assert_eq!(d.batch_seq, seq);
-        assert_eq!(d.reason(), Some(DecisionReason::FallbackDeadline), "batch {seq}");
+        assert_eq!(
+            d.reason(),
+            Some(DecisionReason::FallbackDeadline),
+            "batch {seq}"
+        );
         assert_eq!(d.chosen_index, 0);
-        assert!(d.published_ns <= d.deadline_ns, "published {} ns after the deadline", d.published_ns - d.deadline_ns);
+        assert!(
+            d.published_ns <= d.deadline_ns,
+            "published {} ns after the deadline",
+            d.published_ns - d.deadline_ns
+        );
         // Candidate 0 is still executed: a real trajectory, not an empty decision.
         assert!(d.trajectory.n_samples > 1);
         std::thread::sleep(Duration::from_millis(300));
     }
     // Whatever the compute finished later was never published.
-    assert!(client.next_decision(Duration::from_secs(3)).is_none(), "a late result was published");
+    assert!(
+        client.next_decision(Duration::from_secs(3)).is_none(),
+        "a late result was published"
+    );
     let status = client.latest_status(Duration::from_secs(3)).unwrap();
     assert_eq!(status.decisions_late, 0);
-    assert_eq!(status.decisions_by_reason[DecisionReason::FallbackDeadline as usize], 3);
+    assert_eq!(
+        status.decisions_by_reason[DecisionReason::FallbackDeadline as usize],
+        3
+    );
 }
 
 #[test]
@@ -137,20 +200,31 @@ fn an_invalid_batch_gets_a_typed_fallback_and_later_batches_are_served() {
     let mut bad = batch(1, 2, 2, Duration::from_secs(60));
     bad.chunks[5] = f32::NAN;
     client.send_batch(&bad);
-    let d = client.next_decision(Duration::from_secs(30)).unwrap_or_else(|| panic!("no decision: {}", daemon.stderr()));
-    assert_eq!((d.batch_seq, d.reason()), (1, Some(DecisionReason::FallbackInvalidInput)));
+    let d = client
+        .next_decision(Duration::from_secs(30))
+        .unwrap_or_else(|| panic!("no decision: {}", daemon.stderr()));
+    assert_eq!(
+        (d.batch_seq, d.reason()),
+        (1, Some(DecisionReason::FallbackInvalidInput))
+    );
     assert_eq!(d.evaluated_candidates, 0);
 
     let mut wrong_count = batch(2, 2, 2, Duration::from_secs(60));
     wrong_count.n_candidates = 40;
     client.send_batch(&wrong_count);
     let d = client.next_decision(Duration::from_secs(30)).unwrap();
-    assert_eq!((d.batch_seq, d.reason()), (2, Some(DecisionReason::FallbackInvalidInput)));
+    assert_eq!(
+        (d.batch_seq, d.reason()),
+        (2, Some(DecisionReason::FallbackInvalidInput))
+    );
 
     // Unknown frame: a valid batch conditioned on a frame the daemon never saw.
     client.send_batch(&batch(3, 77, 2, Duration::from_secs(60)));
     let d = client.next_decision(Duration::from_secs(30)).unwrap();
-    assert_eq!((d.batch_seq, d.reason()), (3, Some(DecisionReason::FallbackNoContext)));
+    assert_eq!(
+        (d.batch_seq, d.reason()),
+        (3, Some(DecisionReason::FallbackNoContext))
+    );
 
     client.send_batch(&batch(4, 2, 2, Duration::from_secs(60)));
     let d = client.next_decision(Duration::from_secs(60)).unwrap();
@@ -160,14 +234,29 @@ fn an_invalid_batch_gets_a_typed_fallback_and_later_batches_are_served() {
 }
 
 fn sim_args(domain: &str, seconds: f64) -> Vec<String> {
-    ["--domain", domain, "--seconds", &seconds.to_string(), "--candidates", "2", "--deadline-ms", "8000", "--frames-per-batch", "5"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
+    [
+        "--domain",
+        domain,
+        "--seconds",
+        &seconds.to_string(),
+        "--candidates",
+        "2",
+        "--deadline-ms",
+        "8000",
+        "--frames-per-batch",
+        "5",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
 }
 
 fn summary(stdout: &str) -> serde_json::Value {
-    let line = stdout.lines().rev().find(|l| l.contains("\"summary\"")).unwrap_or_else(|| panic!("no summary in {stdout}"));
+    let line = stdout
+        .lines()
+        .rev()
+        .find(|l| l.contains("\"summary\""))
+        .unwrap_or_else(|| panic!("no summary in {stdout}"));
     serde_json::from_str::<serde_json::Value>(line).unwrap()["summary"].clone()
 }
 
@@ -175,17 +264,33 @@ fn summary(stdout: &str) -> serde_json::Value {
 fn a_client_killed_with_sigkill_and_restarted_is_served_again() {
     let (ipc, client, daemon) = start("client_kill", &["--max-candidates", "2"]);
     let dir = scratch_dir("client_kill_sim");
-    let mut first = Proc::spawn(&program("weaver-sim"), &sim_args(&ipc.domain, 60.0), &dir, "sim1");
+    let mut first = Proc::spawn(
+        &program("weaver-sim"),
+        &sim_args(&ipc.domain, 60.0),
+        &dir,
+        "sim1",
+    );
     let served = (0..600).any(|_| {
         std::thread::sleep(Duration::from_millis(100));
-        client.latest_status(Duration::from_millis(10)).is_some_and(|s| s.decisions_published >= 1)
+        client
+            .latest_status(Duration::from_millis(10))
+            .is_some_and(|s| s.decisions_published >= 1)
     });
     assert!(served, "first client never served: {}", daemon.stderr());
     first.crash();
-    let mut second = Proc::spawn(&program("weaver-sim"), &sim_args(&ipc.domain, 6.0), &dir, "sim2");
+    let mut second = Proc::spawn(
+        &program("weaver-sim"),
+        &sim_args(&ipc.domain, 6.0),
+        &dir,
+        "sim2",
+    );
     let code = second.wait_timeout(Duration::from_secs(120));
     let s = summary(&second.stdout());
-    assert!(s["decisions"].as_u64().unwrap() >= 1, "restarted client not served: {s} / {}", daemon.stderr());
+    assert!(
+        s["decisions"].as_u64().unwrap() >= 1,
+        "restarted client not served: {s} / {}",
+        daemon.stderr()
+    );
     assert_eq!(s["lost"].as_u64(), Some(0), "{s}");
     assert_eq!(s["late"].as_u64(), Some(0), "{s}");
     assert_eq!(code, Some(0), "{}", second.stderr());
@@ -196,18 +301,29 @@ fn a_daemon_killed_with_sigkill_and_restarted_serves_again() {
     let (ipc, client, mut first) = start("daemon_kill", &["--max-candidates", "2"]);
     send_context(&client, 2);
     client.send_batch(&batch(1, 2, 2, Duration::from_secs(60)));
-    let d = client.next_decision(Duration::from_secs(60)).unwrap_or_else(|| panic!("no decision: {}", first.stderr()));
+    let d = client
+        .next_decision(Duration::from_secs(60))
+        .unwrap_or_else(|| panic!("no decision: {}", first.stderr()));
     assert_eq!(d.reason(), Some(DecisionReason::Best));
-    let started_first = client.latest_status(Duration::from_secs(2)).unwrap().started_ns;
+    let started_first = client
+        .latest_status(Duration::from_secs(2))
+        .unwrap()
+        .started_ns;
     first.crash();
 
     let dir = scratch_dir("daemon_kill_2");
     let second = spawn_daemon(&ipc.domain, &dir, "weaverd2", &["--max-candidates", "2"]);
     let restarted = (0..600).any(|_| {
         std::thread::sleep(Duration::from_millis(100));
-        client.latest_status(Duration::from_millis(10)).is_some_and(|s| s.started_ns != started_first)
+        client
+            .latest_status(Duration::from_millis(10))
+            .is_some_and(|s| s.started_ns != started_first)
     });
-    assert!(restarted, "restarted daemon never came up: {}", second.stderr());
+    assert!(
+        restarted,
+        "restarted daemon never came up: {}",
+        second.stderr()
+    );
     // The new daemon has an empty context: frames again, then batches continue the sequence.
     for seq in 3..=4 {
         client.send_frame(&frame(seq));
@@ -216,6 +332,8 @@ fn a_daemon_killed_with_sigkill_and_restarted_serves_again() {
     client.send_task(&task());
     std::thread::sleep(Duration::from_millis(200));
     client.send_batch(&batch(2, 4, 2, Duration::from_secs(60)));
-    let d = client.next_decision(Duration::from_secs(60)).unwrap_or_else(|| panic!("restarted daemon silent: {}", second.stderr()));
+    let d = client
+        .next_decision(Duration::from_secs(60))
+        .unwrap_or_else(|| panic!("restarted daemon silent: {}", second.stderr()));
     assert_eq!((d.batch_seq, d.reason()), (2, Some(DecisionReason::Best)));
 }

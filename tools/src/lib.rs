@@ -1,4 +1,5 @@
 //! Library side of the command-line tools (shared by the binaries in `src/bin/` and their tests).
 
 pub mod audit;
+pub mod harness;
 pub mod sim;
