@@ -73,8 +73,23 @@ impl Conversion {
 
     pub fn write_safetensors(&self, path: &Path) -> Result<(), CheckpointError> {
         let views = self.tensors.iter().map(|(n, t)| (n.as_str(), StView(t)));
-        safetensors::serialize_to_file(views, Some(self.metadata()?), path)
-            .map_err(|e| CheckpointError::Safetensors(format!("writing {}: {e}", path.display())))
+        // Write beside the target and rename, so a failed write never leaves a truncated model
+        // under the name the daemon loads.
+        let mut tmp = path.as_os_str().to_owned();
+        tmp.push(".partial");
+        let tmp = std::path::PathBuf::from(tmp);
+        let res = safetensors::serialize_to_file(views, Some(self.metadata()?), &tmp)
+            .map_err(|e| CheckpointError::Safetensors(format!("writing {}: {e}", tmp.display())))
+            .and_then(|()| {
+                std::fs::rename(&tmp, path).map_err(|source| CheckpointError::Io {
+                    path: path.to_path_buf(),
+                    source,
+                })
+            });
+        if res.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        res
     }
 
     /// Human-readable summary for the CLI.

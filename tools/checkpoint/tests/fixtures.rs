@@ -5,9 +5,13 @@ mod common;
 
 use std::path::Path;
 
+use common::writer::{pickle, repack};
 use safetensors::SafeTensors;
-use weaver_checkpoint::convert::{convert_file, ConvertOptions, OutDType, SourceKind};
-use weaver_checkpoint::{DType, TorchArchive};
+use weaver_checkpoint::config::ReferenceConfig;
+use weaver_checkpoint::convert::{
+    convert_archive, convert_file, ConvertOptions, OutDType, SourceKind,
+};
+use weaver_checkpoint::{DType, TorchArchive, Value};
 
 const F32: ConvertOptions = ConvertOptions {
     ema: false,
@@ -153,4 +157,94 @@ fn checkpoint_object_tree_exposes_training_state() {
         .collect();
     let want: Vec<i64> = (0..60).chain(0..60).collect();
     assert_eq!(ids, want);
+}
+
+/// The released checkpoints also carry the frozen encoders, more buffers, a DDP `module.` prefix
+/// and a filled AdamW state; none of that may change the converted tensors.
+#[test]
+fn full_checkpoint_layout_converts_to_the_same_tensors() {
+    let dir = common::fixture("weaver-tiny-steer");
+    let src = std::fs::read(dir.join("checkpoint.pt")).unwrap();
+    let ar = TorchArchive::from_bytes(src.clone()).unwrap();
+    let mut root = ar.root().clone();
+    let Value::Dict(top) = &mut root else {
+        panic!()
+    };
+    let model = &mut top
+        .iter_mut()
+        .find(|(k, _)| k.as_str() == Some("model"))
+        .unwrap()
+        .1;
+    let Value::Dict(entries) = model else {
+        panic!()
+    };
+    let f32_ref = entries[0].1.clone(); // wm.mask_token's storage
+    let i64_ref = entries[1].1.clone(); // wm._base_rope_ids' storage
+    for (k, _) in entries.iter_mut() {
+        if let Value::Str(n) = k {
+            *n = format!("module.{n}");
+        }
+    }
+    let s = |x: &str| Value::Str(x.into());
+    entries.insert(0, (s("im_encoder.mean"), f32_ref.clone()));
+    entries.insert(
+        1,
+        (s("im_encoder.vae.encoder.conv_in.weight"), f32_ref.clone()),
+    );
+    entries.insert(
+        2,
+        (
+            s("task_encoder.text_encoder.text_model.embeddings.position_ids"),
+            i64_ref.clone(),
+        ),
+    );
+    entries.push((
+        s("module.wm.self_attn_blocks.0.blocks.1._temporal_ids"),
+        i64_ref,
+    ));
+    let adam = Value::Dict(vec![
+        (
+            s("state"),
+            Value::Dict(vec![(
+                Value::Int(0),
+                Value::Dict(vec![(s("step"), f32_ref.clone()), (s("exp_avg"), f32_ref)]),
+            )]),
+        ),
+        (
+            s("param_groups"),
+            Value::List(vec![Value::Dict(vec![
+                (s("lr"), Value::Float(1e-4)),
+                (
+                    s("betas"),
+                    Value::Tuple(vec![Value::Float(0.9), Value::Float(0.999)]),
+                ),
+                (s("foreach"), Value::None),
+                (s("params"), Value::List((0..181).map(Value::Int).collect())),
+            ])]),
+        ),
+    ]);
+    top.iter_mut()
+        .find(|(k, _)| k.as_str() == Some("optimizer"))
+        .unwrap()
+        .1 = adam;
+    let pkl = pickle(&root);
+    let bytes = repack(&src, |n, b| {
+        Some(if n.ends_with("data.pkl") {
+            pkl.clone()
+        } else {
+            b
+        })
+    });
+    let cfg = ReferenceConfig::load(&dir.join("config.yaml")).unwrap();
+    for (opts, want) in [(F32, "model.safetensors"), (EMA, "ema.safetensors")] {
+        let mut ar = TorchArchive::from_bytes(bytes.clone()).unwrap();
+        let conv = convert_archive(&mut ar, Some(cfg.clone()), &opts).unwrap();
+        assert_same_tensors(&conv.tensors, &dir.join(want));
+        assert_eq!(conv.dropped.len(), 5, "{:?}", conv.dropped);
+        assert!(
+            conv.summary().contains("im_encoder (2), task_encoder (1)"),
+            "{}",
+            conv.summary()
+        );
+    }
 }
