@@ -120,4 +120,5 @@ fn killed_writer_loses_at_most_the_last_flush_interval() {
     let recovered = results[0].1.as_ref().unwrap();
     assert_eq!(recovered.messages, report.messages);
     assert!(!partials[0].exists(), "a recovered partial is removed");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -167,6 +167,7 @@ fn every_record_is_read_back_by_both_readers() {
         .map(|v| v.as_u64().unwrap())
         .collect();
     assert_eq!(seqs, (1..=sent.decisions).collect::<Vec<_>>());
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -216,6 +217,7 @@ fn rotation_splits_the_session_into_self_contained_files() {
     let py = python_read(&report.files);
     assert_eq!(py_count(&py, TOPIC_DECISION_RECORD), n);
     assert_eq!(py_count(&py, TOPIC_DECISION), n);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -144,7 +144,7 @@ from mcap.reader import make_reader, NonSeekingReader
 try:
     import jsonschema
 except ImportError:
-    jsonschema = None
+    sys.exit("python package jsonschema missing: run tools/test.sh (installs tools/python/requirements.txt)")
 out = {"topics": {}, "attachments": 0, "metadata": 0, "batch_seqs": [], "schema_checked": 0}
 for path in sys.argv[1:]:
     with open(path, "rb") as f:
@@ -158,9 +158,8 @@ for path in sys.argv[1:]:
             if channel.message_encoding == "json":
                 assert schema.encoding == "jsonschema", schema.encoding
                 value = json.loads(message.data)
-                if jsonschema is not None:
-                    jsonschema.validate(value, json.loads(schema.data))
-                    out["schema_checked"] += 1
+                jsonschema.validate(value, json.loads(schema.data))
+                out["schema_checked"] += 1
                 if channel.topic == "/planner/decision":
                     out["batch_seqs"].append(value["batch_seq"])
             elif channel.message_encoding == "weaver.raw.v1":
@@ -190,7 +189,20 @@ pub fn python_read(files: &[PathBuf]) -> serde_json::Value {
         "PyPI mcap rejected {files:?}:\n{}",
         String::from_utf8_lossy(&output.stderr)
     );
-    serde_json::from_slice(&output.stdout).unwrap()
+    let value: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    let json_topics = [
+        "/planner/decision",
+        "/robot/state",
+        "/planner/status",
+        "/log/stats",
+    ];
+    let json_messages: u64 = json_topics.iter().map(|t| py_count(&value, t)).sum();
+    assert_eq!(
+        value["schema_checked"].as_u64(),
+        Some(json_messages),
+        "every JSON message validated"
+    );
+    value
 }
 
 /// Python's count for `topic`.
