@@ -1,0 +1,252 @@
+//! `weaver-audit replay` with the real model: a decision computed by the world model on the
+//! weaver-tiny-steer fixture inputs with a seed, logged by the real logger (frames, task, record,
+//! model config and norm stats attachments), replays bit for bit; a one-bit change in a logged
+//! advantage is reported as a mismatch with exit 1.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::AtomicBool;
+
+use adapters::adapter::norm_stats::NormStats;
+use daemon::log::record::{schedule, DecisionRecord};
+use daemon::log::{
+    attachment_names, boxed_zeroed, LogAttachment, LogContext, Logger, LoggerConfig,
+};
+use daemon::model::config::ModelConfig;
+use daemon::model::{
+    imagine_and_score, NoiseSource, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
+};
+use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::limits::STATE_DIM;
+use shm_types::{DecisionReason, LatentFrame, TaskEmbedding};
+
+const SEED: u64 = 0x5EED_0001;
+
+fn shared() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir =
+        Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}-{n}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn f32s(t: &safetensors::SafeTensors<'_>, name: &str) -> Vec<f32> {
+    let view = t
+        .tensor(name)
+        .unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
+    view.data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
+
+/// Logs one model decision; `tamper` may change the record before it is logged.
+fn logged_decision(dir: &Path, tamper: impl FnOnce(&mut DecisionRecord)) -> PathBuf {
+    let fx = shared().join("fixtures/weaver-tiny-steer");
+    let yaml = std::fs::read_to_string(fx.join("config.yaml")).unwrap();
+    let norm_json =
+        std::fs::read_to_string(shared().join("fixtures/adapter/norm_stats_relabel.json")).unwrap();
+    let cfg = ModelConfig::from_yaml_str(&yaml).unwrap();
+    let model = WeaverModel::load(cfg.clone(), fx.join("model.safetensors")).unwrap();
+    let norm = NormStats::from_json_str(&norm_json).unwrap();
+    let bytes = std::fs::read(fx.join("inputs.safetensors")).unwrap();
+    let inputs = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+
+    let (m, nh, h, b) = (cfg.n_memory, cfg.n_history, 3usize, 4usize);
+    let pf = cfg.patches * cfg.features;
+    let frame_len = cfg.views.len() * pf;
+    // Frames 1..=m are memory, m+1..=m+nh history: latents from the fixture, raw states chosen
+    // so that normalising them gives the fixture's normalised states (up to rounding).
+    let mut frames: Vec<Box<LatentFrame>> = Vec::new();
+    let mut states_norm = Vec::new();
+    let mut latents = Vec::new();
+    for (group, count) in [("memory", m), ("context", nh)] {
+        let views: Vec<Vec<f32>> = cfg
+            .views
+            .iter()
+            .map(|v| f32s(&inputs, &format!("{group}.{v}")))
+            .collect();
+        let states = f32s(&inputs, &format!("{group}.states"));
+        for j in 0..count {
+            let mut f = boxed_zeroed::<LatentFrame>();
+            f.header = MessageHeader::new(
+                MessageKind::LatentFrame,
+                frames.len() as u64 + 1,
+                1_000 + frames.len() as u64,
+            );
+            f.n_views = cfg.views.len() as u32;
+            f.tokens_per_view = cfg.patches as u32;
+            f.features_per_token = cfg.features as u32;
+            for (v, view) in views.iter().enumerate() {
+                f.latents[v * pf..(v + 1) * pf].copy_from_slice(&view[j * pf..(j + 1) * pf]);
+            }
+            for k in 0..STATE_DIM {
+                let (mean, std) = (norm.state_mean[k] as f32, norm.state_std[k] as f32);
+                f.state[k] = states[j * STATE_DIM + k] * (std + 1e-8) + mean;
+                states_norm.push((f.state[k] - mean) / (std + 1e-8));
+            }
+            latents.extend_from_slice(&f.latents[..frame_len]);
+            frames.push(f);
+        }
+    }
+    let history_actions = f32s(&inputs, "history_actions");
+    let candidate_actions = f32s(&inputs, "candidate_actions");
+    let task_vec = f32s(&inputs, "task");
+
+    let plan_inputs = PlanInputs {
+        memory_latents: &latents[..m * frame_len],
+        memory_states: &states_norm[..m * STATE_DIM],
+        history_latents: &latents[m * frame_len..],
+        history_states: &states_norm[m * STATE_DIM..],
+        history_actions: &history_actions,
+        task: &task_vec,
+        candidate_actions: &candidate_actions,
+    };
+    let settings = PlanSettings {
+        batch: b,
+        horizon: h,
+        steps: cfg.val_steps,
+        stagger: cfg.stagger,
+        schedule: cfg.schedule,
+        use_kv_cache: true,
+        threads: 1,
+    };
+    let mut ws = Workspace::new(&model, b, h);
+    let scores = imagine_and_score(
+        &model,
+        &mut ws,
+        &plan_inputs,
+        &NoiseSource::Seeded(SEED),
+        &settings,
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+
+    let mut r = boxed_zeroed::<DecisionRecord>();
+    r.clear();
+    r.batch_seq = 1;
+    r.frame_seq = frames.len() as u64;
+    r.received_ns = 10_000;
+    r.deadline_ns = 90_000_000;
+    r.compute_start_ns = 11_000;
+    r.compute_end_ns = 50_000;
+    r.published_ns = 60_000;
+    r.noise_seed = SEED;
+    r.task_seq = 1;
+    r.reason = DecisionReason::Best as u32;
+    r.chosen_index = scores.best as u32;
+    r.n_candidates = b as u32;
+    r.evaluated_candidates = b as u32;
+    r.n_memory = m as u32;
+    r.n_history = nh as u32;
+    r.horizon_frames = h as u32;
+    r.n_frames = (nh + h) as u32;
+    r.denoise_steps = cfg.val_steps as u32;
+    r.stagger_width = cfg.stagger as u32;
+    r.schedule = match cfg.schedule {
+        ScheduleKind::Linear => schedule::LINEAR,
+        ScheduleKind::Cosine => schedule::COSINE,
+        ScheduleKind::Power { .. } => schedule::POWER,
+        ScheduleKind::Sigmoid { .. } => schedule::SIGMOID,
+    };
+    r.gamma = cfg.discount as f32;
+    r.model_id = model.model_id();
+    r.advantages[..b].copy_from_slice(&ws.advantages()[..b]);
+    for j in 0..m {
+        r.memory_frame_seqs[j] = j as u64 + 1;
+    }
+    for j in 0..nh {
+        r.history_frame_seqs[j] = (m + j) as u64 + 1;
+    }
+    r.history_actions[..nh * STATE_DIM].copy_from_slice(&history_actions);
+    for c in 0..b {
+        for f in 0..nh + h {
+            let src = if f < nh {
+                &history_actions[f * STATE_DIM..(f + 1) * STATE_DIM]
+            } else {
+                &candidate_actions[(c * h + f - nh) * STATE_DIM..(c * h + f - nh + 1) * STATE_DIM]
+            };
+            let i = DecisionRecord::wm_action_index(c, f, 0);
+            r.wm_actions[i..i + STATE_DIM].copy_from_slice(src);
+        }
+    }
+    tamper(&mut r);
+
+    let mut task = boxed_zeroed::<TaskEmbedding>();
+    task.header = MessageHeader::new(MessageKind::TaskEmbedding, 1, 500);
+    task.embedding_len = task_vec.len() as u32;
+    task.embedding[..task_vec.len()].copy_from_slice(&task_vec);
+
+    let context = LogContext {
+        metadata: Default::default(),
+        attachments: vec![
+            LogAttachment {
+                name: attachment_names::MODEL_CONFIG.into(),
+                media_type: "application/yaml".into(),
+                data: yaml.into_bytes(),
+            },
+            LogAttachment {
+                name: attachment_names::NORM_STATS.into(),
+                media_type: "application/json".into(),
+                data: norm_json.into_bytes(),
+            },
+        ],
+    };
+    let (logger, mut p) = Logger::start(LoggerConfig::new(dir), context).unwrap();
+    assert!(p.tasks.push(&task));
+    for f in &frames {
+        assert!(p.frames.push(f));
+    }
+    assert!(p.decisions.push(&r));
+    logger.shutdown().unwrap().files[0].clone()
+}
+
+fn replay(file: &Path) -> std::process::Output {
+    let model = shared().join("fixtures/weaver-tiny-steer/model.safetensors");
+    Command::new(env!("CARGO_BIN_EXE_weaver-audit"))
+        .args([
+            "replay",
+            file.to_str().unwrap(),
+            "--model",
+            model.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn a_logged_model_decision_replays_bit_for_bit() {
+    let file = logged_decision(&temp_dir("audit-replay-model"), |_| {});
+    let out = replay(&file);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("replayed 1 decisions") && stdout.contains("0 mismatches"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn a_one_bit_difference_is_a_mismatch_with_exit_1() {
+    let file = logged_decision(&temp_dir("audit-replay-tampered"), |r| {
+        r.advantages[1] = f32::from_bits(r.advantages[1].to_bits() ^ 1);
+    });
+    let out = replay(&file);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    assert!(
+        stdout.contains("MISMATCH batch 1 advantages[1]"),
+        "{stdout}"
+    );
+}
