@@ -630,3 +630,29 @@ impl<E: ChunkExecutor> Planner<E> {
         self.cost.observe(candidates, elapsed_ns);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(advantages: &[f32], best: usize) -> PlanResult {
+        let mut r = PlanResult { candidates: advantages.len(), best, ..PlanResult::default() };
+        r.advantages[..advantages.len()].copy_from_slice(advantages);
+        r
+    }
+
+    #[test]
+    fn without_a_threshold_the_best_candidate_is_chosen() {
+        assert_eq!(choose(&result(&[0.1, 0.5, 0.2], 1), false, None), (1, DecisionReason::Best));
+        assert_eq!(choose(&result(&[0.1, 0.5], 1), true, None), (1, DecisionReason::BestDegraded));
+    }
+
+    #[test]
+    fn a_best_that_does_not_beat_candidate_zero_by_the_threshold_falls_back_to_zero() {
+        let r = result(&[0.40, 0.45, 0.1], 1);
+        assert_eq!(choose(&r, false, Some(0.1)), (0, DecisionReason::FallbackLowAdvantage));
+        assert_eq!(choose(&r, false, Some(0.01)), (1, DecisionReason::Best));
+        // Candidate 0 itself best: margin 0 never beats a non-negative threshold.
+        assert_eq!(choose(&result(&[0.9, 0.1], 0), false, Some(0.0)), (0, DecisionReason::FallbackLowAdvantage));
+    }
+}
