@@ -104,6 +104,9 @@ pub struct LoggerConfig {
     pub queues: QueueCapacities,
     /// How often the logger thread looks at its queues when nothing woke it.
     pub poll_interval: Duration,
+    /// Fault injection for stress tests (zero = off): sleep before each periodic flush, as a
+    /// throttled disk would stall it, so the queues fill and drop (and count) records.
+    pub simulate_write_delay: Duration,
 }
 
 impl LoggerConfig {
@@ -121,6 +124,7 @@ impl LoggerConfig {
             log_frames: true,
             queues: QueueCapacities::default(),
             poll_interval: Duration::from_millis(5),
+            simulate_write_delay: Duration::ZERO,
         }
     }
 

@@ -14,7 +14,9 @@ use shm_types::{LatentFrame, TaskEmbedding};
 
 use super::pod::boxed_from_bytes;
 use super::record::{DecisionRecord, RecordError};
-use super::schema::{TOPIC_DECISION_RECORD, TOPIC_LATENTS, TOPIC_TASK};
+use super::schema::{
+    TOPIC_DECISION_RECORD, TOPIC_LATENTS, TOPIC_LOG_STATS, TOPIC_STATUS, TOPIC_TASK,
+};
 
 /// Largest record the reader accepts [bytes]: far above any record we write, low enough that a
 /// corrupted length field cannot make the reader allocate the machine's memory.
@@ -40,6 +42,8 @@ pub enum LogReadError {
         expected: usize,
         found: usize,
     },
+    #[error("{topic}: invalid JSON message: {message}")]
+    Json { topic: String, message: String },
     #[error("decision record #{index}: {source}")]
     Record { index: usize, source: RecordError },
     #[error("reading stopped by the consumer: {0}")]
@@ -86,6 +90,10 @@ pub struct LogFile {
     pub metadata: Vec<(String, BTreeMap<String, String>)>,
     /// Attachments: name, media type, bytes.
     pub attachments: Vec<(String, String, Vec<u8>)>,
+    /// The last `/log/stats` message (logger counters: written and dropped per kind).
+    pub last_log_stats: Option<serde_json::Value>,
+    /// The last `/planner/status` message.
+    pub last_status: Option<serde_json::Value>,
     /// Lenient mode: the error that ended reading early (a torn tail), if any.
     pub tail_error: Option<String>,
 }
@@ -221,6 +229,18 @@ fn decode_message(
                 let task = boxed_from_bytes::<TaskEmbedding>(data)
                     .map_err(|n| size_error(topic, size_of::<TaskEmbedding>(), n))?;
                 file.tasks.push(task);
+            }
+        }
+        TOPIC_LOG_STATS | TOPIC_STATUS => {
+            let value: serde_json::Value =
+                serde_json::from_slice(data).map_err(|e| LogReadError::Json {
+                    topic: topic.to_string(),
+                    message: e.to_string(),
+                })?;
+            if topic == TOPIC_LOG_STATS {
+                file.last_log_stats = Some(value);
+            } else {
+                file.last_status = Some(value);
             }
         }
         _ => {}

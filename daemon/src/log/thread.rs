@@ -333,6 +333,7 @@ fn run(
         }
         if last_flush.elapsed() >= config.flush_interval {
             last_flush = Instant::now();
+            std::thread::sleep(config.simulate_write_delay);
             if sink.is_open() && sink.rotation_due() {
                 if let Err(err) = finish(&mut sink, &consumers, counters) {
                     counters.write_errors.fetch_add(1, Ordering::Relaxed);

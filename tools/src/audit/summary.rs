@@ -63,6 +63,9 @@ pub struct Summary {
     /// Best minus second-best advantage [unitless], over records with ≥ 2 evaluated candidates.
     pub advantage_margin: Option<Spread>,
     pub advantage_margin_min: Option<f64>,
+    /// Records the logger refused because its queues were full, per kind (from the last
+    /// `/log/stats` of the last file: the counters are cumulative over the session).
+    pub log_dropped: BTreeMap<String, u64>,
     /// Messages per topic over all files.
     pub topic_counts: BTreeMap<String, u64>,
     /// Files whose reading stopped early (lenient reads only).
@@ -131,6 +134,17 @@ pub fn summarize(files: &[LogFile]) -> Summary {
         chosen_index_histogram: histogram,
         advantage_margin_min: margins.iter().copied().min_by(f64::total_cmp),
         advantage_margin: Spread::of(margins),
+        log_dropped: files
+            .iter()
+            .rev()
+            .find_map(|f| f.last_log_stats.as_ref())
+            .and_then(|v| v["dropped"].as_object())
+            .map(|m| {
+                m.iter()
+                    .map(|(k, v)| (k.clone(), v.as_u64().unwrap_or(0)))
+                    .collect()
+            })
+            .unwrap_or_default(),
         topic_counts,
         torn_files: files
             .iter()
@@ -195,6 +209,15 @@ pub fn render(s: &Summary) -> String {
     if let Some(min) = s.advantage_margin_min {
         line(format!("  smallest margin: {min:e}"));
     }
+    let dropped: u64 = s.log_dropped.values().sum();
+    line(format!(
+        "log records dropped (queue full): {dropped}{}",
+        if dropped > 0 {
+            format!(" {:?}", s.log_dropped)
+        } else {
+            String::new()
+        }
+    ));
     line("messages:".into());
     for (topic, n) in &s.topic_counts {
         line(format!("  {topic}: {n}"));
