@@ -340,3 +340,50 @@ fn python_client_stays_interruptible() {
     }
     assert_eq!(rest.trim(), "KeyboardInterrupt");
 }
+
+/// Out-of-contract arguments to the Python helpers raise `ValueError`, and nothing reaches the
+/// wire.
+#[test]
+fn python_helpers_reject_bad_input_before_sending() {
+    let ipc = WeaverIpc::unique_for_test("py_bad_input");
+    let node = ipc.node::<ipc::Service>("interop_rust").unwrap();
+    let frames = ipc
+        .data_service::<ipc::Service, LatentFrame>(&node, Stream::Frames)
+        .unwrap();
+    let frame_sub = frames.subscriber_builder().create().unwrap();
+    let batches = ipc
+        .data_service::<ipc::Service, CandidateBatch>(&node, Stream::Batches)
+        .unwrap();
+    let batch_sub = batches.subscriber_builder().create().unwrap();
+    let out = Command::new(python())
+        .arg(python_tool("interop_peer.py"))
+        .args(["--domain", &ipc.domain, "--bad-input"])
+        .output()
+        .expect("start Python peer");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "a helper accepted bad input ({}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        stdout
+            .lines()
+            .filter(|l| l.starts_with("rejected "))
+            .count(),
+        12
+    );
+    assert!(
+        stdout.contains("rejected batch 17 candidates: n_candidates 17"),
+        "{stdout}"
+    );
+    assert!(
+        frame_sub.receive().unwrap().is_none(),
+        "a rejected frame was published"
+    );
+    assert!(
+        batch_sub.receive().unwrap().is_none(),
+        "a rejected batch was published"
+    );
+}

@@ -10,6 +10,9 @@ a CandidateBatch and a RobotState with the patterns in main() (seq 1 each).
 
 `--sigint`: creates ports, prints "ready", sleeps; prints "KeyboardInterrupt" if SIGINT stops it.
 
+`--bad-input`: calls every publish helper with out-of-contract arguments; each must raise
+ValueError before anything is sent. Prints one line per rejection; exits 0 if all were rejected.
+
 `--incompatible`: opens the (existing) frames service with a mirror of the right type name but two
 floats too few, which iceoryx2 must refuse; prints the error and exits 0 if it was refused, 4 if not.
 """
@@ -73,13 +76,47 @@ def wait_for_sigint(domain: str, timeout_s: float) -> int:
     return 5
 
 
+def reject_bad_input(domain: str) -> int:
+    client = wc.WeaverClient(domain, node_name="interop_py_bad_input")
+    state = [0.0] * wc.STATE_DIM
+    step = [0.0] * wc.ACTION_DIM
+    cases = {
+        "frame n_views 3": lambda: client.publish_frame([0.0] * 3 * 4, state, 3, 2, 2),
+        "frame tokens 241": lambda: client.publish_frame([0.0] * 241, state, 1, 241, 1),
+        "frame 240x256 per view": lambda: client.publish_frame([0.0] * 61_440, state, 1, 240, 256),
+        "frame latents too short": lambda: client.publish_frame([0.0] * 10, state, 1, 4, 4),
+        "frame state of 7": lambda: client.publish_frame([0.0] * 16, state[:7], 1, 4, 4),
+        "task text 257 bytes": lambda: client.publish_task(1, "x" * 257, [0.0]),
+        "task empty embedding": lambda: client.publish_task(1, "ok", []),
+        "task embedding 1025": lambda: client.publish_task(1, "ok", [0.0] * 1025),
+        "batch 17 candidates": lambda: client.publish_batch([[step]] * 17, 1, 2, 3),
+        "batch 33 steps": lambda: client.publish_batch([[step] * 33], 1, 2, 3),
+        "batch short chunks": lambda: client.publish_batch([0.0] * 7, 1, 2, 3, n_candidates=1, n_steps=1),
+        "robot q of 6": lambda: client.publish_robot_state([0.0] * 6, [0.0] * 7, 0.0),
+    }
+    accepted = []
+    for name, call in cases.items():
+        try:
+            call()
+            accepted.append(name)
+        except ValueError as e:
+            print(f"rejected {name}: {e}")
+    if accepted:
+        print(f"accepted: {accepted}", file=sys.stderr)
+        return 6
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--domain", required=True)
     parser.add_argument("--timeout-s", type=float, default=30.0)
     parser.add_argument("--incompatible", action="store_true")
     parser.add_argument("--sigint", action="store_true")
+    parser.add_argument("--bad-input", action="store_true")
     args = parser.parse_args()
+    if args.bad_input:
+        return reject_bad_input(args.domain)
     if args.sigint:
         return wait_for_sigint(args.domain, args.timeout_s)
     if args.incompatible:
