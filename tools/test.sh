@@ -77,4 +77,6 @@ log "WEAVER_PYTHON=$WEAVER_PYTHON"
 if [ "$#" -eq 0 ]; then
     set -- --workspace
 fi
+# The cross-process tests run the programs themselves (weaverd, weaver-sim, weaver-demo, …).
+cargo build --workspace --bins
 cargo test "$@"
