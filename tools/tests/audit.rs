@@ -156,9 +156,9 @@ fn summary_reports_the_designed_statistics() {
     let text = String::from_utf8(text.stdout).unwrap();
     assert!(
         text.contains("95.00 %") && text.contains("5 deadline misses"),
-    assert!(text.contains("log records dropped (queue full): "), "{text}");
         "{text}"
     );
+    assert!(text.contains("log records dropped (queue full): "), "{text}");
 }
 
 #[test]
