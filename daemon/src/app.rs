@@ -294,6 +294,7 @@ pub fn run(
             lc.rotate_bytes = config.log.rotate_mib.max(1) << 20;
             lc.rotate_interval = Duration::from_secs(config.log.rotate_s.max(1));
             lc.queues.decisions = config.log.queue_capacity;
+            lc.simulate_write_delay = Duration::from_millis(config.log.simulate_write_delay_ms);
             let mut context = LogContext::default();
             context
                 .metadata

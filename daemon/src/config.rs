@@ -144,6 +144,9 @@ pub struct LogSection {
     pub rotate_s: u64,
     /// Decision records the queue holds before dropping.
     pub queue_capacity: usize,
+    /// Fault injection for stress tests only (0 = off): the logger thread sleeps this long before
+    /// each periodic flush, simulating a throttled disk so its queues fill and drop records.
+    pub simulate_write_delay_ms: u64,
 }
 
 impl Default for LogSection {
@@ -154,6 +157,7 @@ impl Default for LogSection {
             rotate_mib: 512,
             rotate_s: 600,
             queue_capacity: 64,
+            simulate_write_delay_ms: 0,
         }
     }
 }

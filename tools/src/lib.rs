@@ -3,3 +3,4 @@
 pub mod audit;
 pub mod harness;
 pub mod sim;
+pub mod stress;

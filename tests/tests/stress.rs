@@ -1,0 +1,140 @@
+//! A short `weaver-stress` run: weaverd and weaver-sim as real processes under every fault
+//! scenario, judged by the deadline contract (no late decision, nothing lost while a daemon is
+//! up, no panic, no unbounded memory growth, every decision record in the MCAP or counted as
+//! dropped). The long run is `weaver-stress --scenario all --seconds 120` in release.
+
+use std::path::Path;
+use std::process::Command;
+
+use tests::{program, scratch_dir};
+
+/// Slack on top of "end < 2 × start" for the daemon's resident memory [KiB]: lazily touched
+/// iceoryx2 segments and allocator arenas, not growth with run time.
+const RSS_SLACK_KIB: u64 = 64 * 1024;
+
+fn run_stress(scenarios: &str, out: &Path) -> (Option<i32>, String, serde_json::Value) {
+    let output = Command::new(program("weaver-stress"))
+        .args([
+            "--scenario",
+            scenarios,
+            "--seconds",
+            "3",
+            "--candidates",
+            "2",
+            // Debug builds on a loaded 2-core machine: wake the fallback well before the deadline.
+            "--margin-ms",
+            "40",
+            "--out",
+        ])
+        .arg(out)
+        .output()
+        .expect("run weaver-stress");
+    let text = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let summary = std::fs::read_to_string(out.join("summary.json"))
+        .unwrap_or_else(|e| panic!("no summary.json ({e}): {text}"));
+    let summary: serde_json::Value = serde_json::from_str(&summary).expect("summary is JSON");
+    (output.status.code(), text, summary)
+}
+
+fn row<'a>(summary: &'a serde_json::Value, scenario: &str) -> &'a serde_json::Value {
+    summary["rows"]
+        .as_array()
+        .expect("rows")
+        .iter()
+        .find(|r| r["scenario"] == scenario)
+        .unwrap_or_else(|| panic!("no row for {scenario}: {summary:#}"))
+}
+
+fn u(v: &serde_json::Value, key: &str) -> u64 {
+    v[key]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+/// The contract every scenario row must meet.
+fn assert_row_holds(r: &serde_json::Value, table: &str) {
+    let name = r["scenario"].as_str().unwrap_or("?");
+    assert!(u(r, "decisions") > 0, "{name}: no decision at all\n{table}");
+    assert_eq!(u(r, "late"), 0, "{name}: late decisions\n{table}");
+    assert_eq!(
+        u(r, "lost"),
+        0,
+        "{name}: batches lost while a daemon was up\n{table}"
+    );
+    assert_eq!(r["panicked"], false, "{name}: a process panicked\n{table}");
+    assert_eq!(
+        r["log_ok"], true,
+        "{name}: decision log does not balance: {}\n{table}",
+        r["log_error"]
+    );
+    let (start, end) = (u(r, "rss_start_kib"), u(r, "rss_end_kib"));
+    assert!(start > 0 && end > 0, "{name}: RSS not measured\n{table}");
+    assert!(
+        end < 2 * start + RSS_SLACK_KIB,
+        "{name}: daemon RSS grew from {start} to {end} KiB\n{table}"
+    );
+    assert_eq!(r["passed"], true, "{name}: {}\n{table}", r["problems"]);
+}
+
+/// Every scenario except `burst` (see the ignored test below).
+const SCENARIOS: [&str; 7] = [
+    "nominal",
+    "cpu-hogs",
+    "tight-deadlines",
+    "slow-log-disk",
+    "client-restart",
+    "daemon-restart",
+    "malformed",
+];
+
+#[test]
+fn a_short_stress_run_keeps_every_deadline_and_loses_nothing_from_the_log() {
+    let out = scratch_dir("stress");
+    let (code, text, summary) = run_stress(&SCENARIOS.join(","), &out);
+    assert_eq!(code, Some(0), "weaver-stress failed:\n{text}");
+    assert!(
+        text.contains("| scenario |"),
+        "no Markdown table printed:\n{text}"
+    );
+    for name in SCENARIOS {
+        assert_row_holds(row(&summary, name), &text);
+        assert!(
+            text.lines().any(|l| l.starts_with(&format!("| {name} |"))),
+            "no table row for {name}:\n{text}"
+        );
+    }
+    // The throttled disk must actually have dropped (and counted) records, the planner still
+    // publishing on time.
+    let slow = row(&summary, "slow-log-disk");
+    assert!(
+        u(slow, "log_dropped") > 0,
+        "slow-log-disk dropped nothing:\n{text}"
+    );
+    // Malformed batches get the typed fallback, the others are served.
+    let bad = row(&summary, "malformed");
+    assert!(
+        bad["fallbacks"]["fallback_invalid_input"].as_u64() >= Some(1),
+        "{bad}"
+    );
+    // Deadlines below the compute: everything answered in time, by fallbacks.
+    let tight = row(&summary, "tight-deadlines");
+    assert_eq!(u(tight, "decisions"), u(tight, "batches"), "{tight}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Ten batches per policy tick. Currently fails: the `Batches` stream's subscriber buffer
+/// (shm_types QoS, 4 samples, safe overflow) drops 6 of every 10 back-to-back batches before
+/// the daemon sees them, so they never get a decision.
+#[test]
+#[ignore = "known bug: Batches QoS subscriber_buffer 4 < burst of 10 (shm_types + Python client)"]
+fn a_burst_of_ten_batches_per_tick_gets_a_decision_for_every_batch() {
+    let out = scratch_dir("stress_burst");
+    let (code, text, summary) = run_stress("burst", &out);
+    assert_row_holds(row(&summary, "burst"), &text);
+    assert_eq!(code, Some(0), "weaver-stress failed:\n{text}");
+    let _ = std::fs::remove_dir_all(&out);
+}

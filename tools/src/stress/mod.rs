@@ -1,0 +1,549 @@
+//! `weaver-stress`: runs `weaverd` and `weaver-sim` as separate processes under one fault at a
+//! time (CPU hogs, bursts, deadlines shorter than the compute, a throttled log disk, client and
+//! daemon SIGKILLs, malformed batches) and judges each run by the deadline contract: every batch
+//! gets exactly one decision, on time, while a daemon is up, and every decision record handed to
+//! the logger is in the MCAP file or counted as dropped.
+//!
+//! Each scenario gets its own iceoryx2 domain (`stress_<pid>_<scenario>`), so runs never see each
+//! other's services, and its own output directory `<out>/<scenario>/` (daemon config, process
+//! output, MCAP files per daemon instance in `daemon-<n>/`).
+
+pub mod logcheck;
+pub mod observe;
+pub mod table;
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use crate::harness::{rss_kib, Proc};
+use crate::sim::stats::DecisionStats;
+use observe::{accumulate, missing_seqs, parse_sim_output, SimOutput, StatusWatch};
+use table::Row;
+
+/// One fault (or none) applied during a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scenario {
+    Nominal,
+    CpuHogs,
+    Burst,
+    TightDeadlines,
+    SlowLogDisk,
+    ClientRestart,
+    DaemonRestart,
+    Malformed,
+}
+
+impl Scenario {
+    pub const ALL: [Scenario; 8] = [
+        Scenario::Nominal,
+        Scenario::CpuHogs,
+        Scenario::Burst,
+        Scenario::TightDeadlines,
+        Scenario::SlowLogDisk,
+        Scenario::ClientRestart,
+        Scenario::DaemonRestart,
+        Scenario::Malformed,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Scenario::Nominal => "nominal",
+            Scenario::CpuHogs => "cpu-hogs",
+            Scenario::Burst => "burst",
+            Scenario::TightDeadlines => "tight-deadlines",
+            Scenario::SlowLogDisk => "slow-log-disk",
+            Scenario::ClientRestart => "client-restart",
+            Scenario::DaemonRestart => "daemon-restart",
+            Scenario::Malformed => "malformed",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Scenario> {
+        Scenario::ALL.iter().copied().find(|s| s.name() == name)
+    }
+}
+
+/// Batches per policy tick in `burst`.
+pub const BURST_BATCHES: u64 = 10;
+/// Deadline of `tight-deadlines` [ms]: far below one decision's compute.
+pub const TIGHT_DEADLINE_MS: f64 = 50.0;
+/// Every n-th batch malformed in `malformed`.
+pub const MALFORMED_EVERY: u64 = 4;
+/// `slow-log-disk`: the logger stalls this long before each flush [ms] …
+pub const SLOW_LOG_DELAY_MS: u64 = 3000;
+/// … with this few decision slots, so a stall overflows the queues within seconds.
+pub const SLOW_LOG_QUEUE: u64 = 2;
+
+/// How a stress run is set up.
+#[derive(Debug, Clone)]
+pub struct StressConfig {
+    pub weaverd: PathBuf,
+    pub sim: PathBuf,
+    /// Program and arguments of one CPU hog (a busy loop that exits on its own eventually).
+    pub hog: (PathBuf, Vec<String>),
+    /// Base daemon configuration (TOML); each scenario writes an adjusted copy.
+    pub daemon_config: PathBuf,
+    pub out: PathBuf,
+    /// Simulator run time per scenario [s].
+    pub seconds: f64,
+    pub candidates: usize,
+    /// Batch deadline [ms] (all scenarios except tight-deadlines).
+    pub deadline_ms: f64,
+    /// weaverd `--margin-ms` / `--threads` overrides.
+    pub margin_ms: Option<f64>,
+    pub threads: Option<usize>,
+    /// Longest wait for a daemon to load and warm up.
+    pub startup_timeout: Duration,
+}
+
+/// Writes the daemon config of `scenario` into `dir`: the base file with its relative paths made
+/// absolute and the scenario's log settings.
+fn write_daemon_config(base: &Path, dir: &Path, scenario: Scenario) -> Result<PathBuf, String> {
+    let text = std::fs::read_to_string(base).map_err(|e| format!("{}: {e}", base.display()))?;
+    let mut table: toml::Table = text
+        .parse()
+        .map_err(|e| format!("{}: {e}", base.display()))?;
+    let base_dir = base.parent().unwrap_or(Path::new("."));
+    for (section, key) in [
+        ("model", "config"),
+        ("model", "weights"),
+        ("model", "norm_stats"),
+        ("adapter", "weights"),
+    ] {
+        if let Some(toml::Value::String(p)) = table.get_mut(section).and_then(|s| s.get_mut(key)) {
+            if Path::new(p.as_str()).is_relative() {
+                *p = base_dir.join(&*p).display().to_string();
+            }
+        }
+    }
+    if scenario == Scenario::SlowLogDisk {
+        let log = table
+            .entry("log")
+            .or_insert_with(|| toml::Value::Table(Default::default()));
+        if let Some(log) = log.as_table_mut() {
+            log.insert(
+                "simulate_write_delay_ms".into(),
+                (SLOW_LOG_DELAY_MS as i64).into(),
+            );
+            log.insert("queue_capacity".into(), (SLOW_LOG_QUEUE as i64).into());
+        }
+    }
+    let path = dir.join("weaverd.toml");
+    std::fs::write(&path, table.to_string()).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(path)
+}
+
+/// A running daemon instance and where its log goes.
+struct Daemon {
+    proc: Proc,
+    log_dir: PathBuf,
+    started_ns: u64,
+    rss_start_kib: u64,
+}
+
+struct Run<'a> {
+    cfg: &'a StressConfig,
+    scenario: Scenario,
+    dir: PathBuf,
+    domain: String,
+    config_path: PathBuf,
+    watch: StatusWatch,
+    daemons_started: usize,
+}
+
+impl Run<'_> {
+    fn start_daemon(&mut self, previous_started_ns: Option<u64>) -> Result<Daemon, String> {
+        self.daemons_started += 1;
+        let n = self.daemons_started;
+        let log_dir = self.dir.join(format!("daemon-{n}"));
+        let mut args = vec![
+            "--config".to_string(),
+            self.config_path.display().to_string(),
+            "--domain".into(),
+            self.domain.clone(),
+            "--log-dir".into(),
+            log_dir.display().to_string(),
+            "--max-candidates".into(),
+            self.cfg.candidates.to_string(),
+        ];
+        if let Some(m) = self.cfg.margin_ms {
+            args.extend(["--margin-ms".into(), m.to_string()]);
+        }
+        if let Some(t) = self.cfg.threads {
+            args.extend(["--threads".into(), t.to_string()]);
+        }
+        let mut proc = Proc::spawn(&self.cfg.weaverd, &args, &self.dir, &format!("weaverd-{n}"));
+        let status =
+            self.watch
+                .wait_for_daemon(previous_started_ns, self.cfg.startup_timeout, || {
+                    matches!(proc.child.try_wait(), Ok(Some(_)))
+                });
+        let Some(status) = status else {
+            let err = proc.stderr();
+            proc.crash();
+            return Err(format!("weaverd #{n} did not come up: {err}"));
+        };
+        let rss_start_kib = rss_kib(proc.child.id()).unwrap_or(0);
+        Ok(Daemon {
+            proc,
+            log_dir,
+            started_ns: status.started_ns,
+            rss_start_kib,
+        })
+    }
+
+    fn sim_args(&self, seconds: f64) -> Vec<String> {
+        let deadline = if self.scenario == Scenario::TightDeadlines {
+            TIGHT_DEADLINE_MS
+        } else {
+            self.cfg.deadline_ms
+        };
+        let mut args = vec![
+            "--domain".to_string(),
+            self.domain.clone(),
+            "--seconds".into(),
+            seconds.to_string(),
+            "--candidates".into(),
+            self.cfg.candidates.to_string(),
+            "--deadline-ms".into(),
+            deadline.to_string(),
+            "--json".into(),
+        ];
+        match self.scenario {
+            Scenario::Burst => args.extend(["--burst".into(), BURST_BATCHES.to_string()]),
+            Scenario::Malformed => {
+                args.extend(["--malformed-every".into(), MALFORMED_EVERY.to_string()])
+            }
+            _ => {}
+        }
+        args
+    }
+
+    fn spawn_sim(&self, seconds: f64, label: &str) -> Proc {
+        Proc::spawn(&self.cfg.sim, &self.sim_args(seconds), &self.dir, label)
+    }
+
+    /// How long a simulator of `seconds` may take before it counts as hung.
+    fn sim_timeout(&self, seconds: f64) -> Duration {
+        Duration::from_secs_f64(seconds + 60.0)
+    }
+}
+
+/// Sleeps until `deadline`.
+fn sleep_until(deadline: Instant) {
+    let now = Instant::now();
+    if deadline > now {
+        std::thread::sleep(deadline - now);
+    }
+}
+
+/// Checks a simulator's exit: 0 = all served, 1 = it saw late or lost decisions (judged from its
+/// output here), anything else is a failure of its own.
+fn sim_exit(code: Option<i32>, label: &str, stderr: &str, row: &mut Row) {
+    match code {
+        Some(0) | Some(1) => {}
+        Some(c) => row
+            .problems
+            .push(format!("{label} exited {c}: {}", stderr.trim())),
+        None => row.problems.push(format!("{label} hung (killed)")),
+    }
+}
+
+/// Runs one scenario to completion. `Err` = it could not be set up (a daemon that never came up).
+pub fn run_scenario(cfg: &StressConfig, scenario: Scenario) -> Result<Row, String> {
+    let dir = cfg.out.join(scenario.name());
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let domain = format!(
+        "stress_{}_{}",
+        std::process::id(),
+        scenario.name().replace('-', "_")
+    );
+    let config_path = write_daemon_config(&cfg.daemon_config, &dir, scenario)?;
+    let watch = StatusWatch::open(&domain)?;
+    let mut run = Run {
+        cfg,
+        scenario,
+        dir,
+        domain,
+        config_path,
+        watch,
+        daemons_started: 0,
+    };
+    let mut row = Row {
+        scenario: scenario.name().into(),
+        deadline_ms: if scenario == Scenario::TightDeadlines {
+            TIGHT_DEADLINE_MS
+        } else {
+            cfg.deadline_ms
+        },
+        ..Row::default()
+    };
+    let mut daemon = run.start_daemon(None)?;
+    let hogs: Vec<Proc> = if scenario == Scenario::CpuHogs {
+        (0..2)
+            .map(|i| Proc::spawn(&cfg.hog.0, &cfg.hog.1, &run.dir, &format!("hog-{i}")))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let mut stderrs: Vec<(String, String)> = Vec::new();
+    let mut stats = DecisionStats::default();
+    match scenario {
+        Scenario::ClientRestart => {
+            client_restart(&run, &mut row, &mut stats, &mut stderrs);
+        }
+        Scenario::DaemonRestart => {
+            daemon = daemon_restart(&mut run, daemon, &mut row, &mut stats, &mut stderrs)?;
+        }
+        _ => {
+            let mut sim = run.spawn_sim(cfg.seconds, "sim");
+            let code = sim.wait_timeout(run.sim_timeout(cfg.seconds));
+            sim_exit(code, "weaver-sim", &sim.stderr(), &mut row);
+            let out = parse_sim_output(&sim.stdout());
+            count_served(&out, &mut row, &mut stats);
+            stderrs.push(("weaver-sim".into(), sim.stderr()));
+        }
+    }
+    row.rss_start_kib = daemon.rss_start_kib;
+    row.rss_end_kib = rss_kib(daemon.proc.child.id()).unwrap_or(0);
+    drop(hogs);
+    for i in 0..2 {
+        if scenario == Scenario::CpuHogs {
+            let err = std::fs::read_to_string(run.dir.join(format!("hog-{i}.stderr")));
+            stderrs.push((format!("hog-{i}"), err.unwrap_or_default()));
+        }
+    }
+    if let Some(s) = run.watch.latest() {
+        if s.decisions_late > 0 {
+            row.problems.push(format!(
+                "daemon counted {} late decisions",
+                s.decisions_late
+            ));
+        }
+    }
+    finish_daemon(&mut daemon, &mut row);
+    stderrs.push((
+        format!("weaverd-{}", run.daemons_started),
+        daemon.proc.stderr(),
+    ));
+    for (label, err) in &stderrs {
+        if observe::panicked(err) {
+            row.panicked = true;
+            row.problems.push(format!("{label} panicked"));
+        }
+    }
+    expectations(scenario, &mut row, &stats);
+    row.stats = stats;
+    if row.stats.late > 0 {
+        row.problems.push(format!(
+            "{} decisions published after their deadline",
+            row.stats.late
+        ));
+    }
+    if row.lost > 0 {
+        row.problems
+            .push(format!("{} batches got no decision", row.lost));
+    }
+    Ok(row)
+}
+
+/// Adds one simulator's decisions and its batches without one (as lost) to the row.
+fn count_served(out: &SimOutput, row: &mut Row, stats: &mut DecisionStats) {
+    accumulate(stats, &out.decisions);
+    match out.summary {
+        Some(s) => {
+            stats.batches_sent += s.batches;
+            stats.malformed_sent += s.malformed;
+            stats.unexpected += s.unexpected;
+            row.lost += missing_seqs(s.batches, &out.decisions).len() as u64;
+        }
+        None => row
+            .problems
+            .push("weaver-sim printed no summary".to_string()),
+    }
+}
+
+/// SIGKILLs the first client halfway, starts a second one for the rest of the time.
+fn client_restart(
+    run: &Run<'_>,
+    row: &mut Row,
+    stats: &mut DecisionStats,
+    stderrs: &mut Vec<(String, String)>,
+) {
+    let seconds = run.cfg.seconds;
+    let start = Instant::now();
+    // The first client runs "forever": it dies by SIGKILL, not by its own end.
+    let mut first = run.spawn_sim(seconds + 600.0, "sim-1");
+    sleep_until(start + Duration::from_secs_f64(seconds / 2.0));
+    first.crash();
+    let killed = parse_sim_output(&first.stdout());
+    accumulate(stats, &killed.decisions);
+    stats.batches_sent += killed.decisions.len() as u64;
+    stderrs.push(("weaver-sim-1".into(), first.stderr()));
+    row.notes.push(format!(
+        "client SIGKILLed after {:.1} s with {} decisions received; the batches it had in flight \
+         cannot be accounted (their decisions went to a dead client)",
+        start.elapsed().as_secs_f64(),
+        killed.decisions.len()
+    ));
+    let rest = (seconds / 2.0).max(1.0);
+    let mut second = run.spawn_sim(rest, "sim-2");
+    let code = second.wait_timeout(run.sim_timeout(rest));
+    sim_exit(code, "weaver-sim-2", &second.stderr(), row);
+    let out = parse_sim_output(&second.stdout());
+    if out.decisions.is_empty() {
+        row.problems
+            .push("the restarted client got no decision".into());
+    }
+    count_served(&out, row, stats);
+    stderrs.push(("weaver-sim-2".into(), second.stderr()));
+}
+
+/// SIGKILLs the daemon a third of the way in and starts a fresh one while the simulator keeps
+/// publishing. Batches between the last decision of the killed daemon and the first of the new
+/// one (the one in flight at the kill and those sent while it was down) are lost *while the
+/// daemon was down*: reported apart, not a failure. Any other batch without a decision is.
+fn daemon_restart(
+    run: &mut Run<'_>,
+    mut first: Daemon,
+    row: &mut Row,
+    stats: &mut DecisionStats,
+    stderrs: &mut Vec<(String, String)>,
+) -> Result<Daemon, String> {
+    let seconds = run.cfg.seconds;
+    // Room for the restart (model load and warm-up) on top of the nominal run time.
+    let sim_seconds = seconds + run.cfg.startup_timeout.as_secs_f64().min(8.0);
+    let start = Instant::now();
+    let mut sim = run.spawn_sim(sim_seconds, "sim");
+    // Kill only once the first daemon has served something (so "before" is not empty).
+    let kill_at = start + Duration::from_secs_f64(seconds / 3.0);
+    while Instant::now() < kill_at + Duration::from_secs(30)
+        && (Instant::now() < kill_at || observe::decisions_so_far(&sim.stdout()) == 0)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    first.proc.crash();
+    let killed_at = start.elapsed().as_secs_f64();
+    stderrs.push(("weaverd-1".into(), first.proc.stderr()));
+    let second = run.start_daemon(Some(first.started_ns))?;
+    let up_at = start.elapsed().as_secs_f64();
+    let before = observe::decisions_so_far(&sim.stdout());
+    let code = sim.wait_timeout(run.sim_timeout(sim_seconds));
+    sim_exit(code, "weaver-sim", &sim.stderr(), row);
+    let out = parse_sim_output(&sim.stdout());
+    stderrs.push(("weaver-sim".into(), sim.stderr()));
+    accumulate(stats, &out.decisions);
+    let (old, new) = out.decisions.split_at(before.min(out.decisions.len()));
+    let last_old = old.iter().map(|d| d.batch_seq).max().unwrap_or(0);
+    let first_new = new.iter().map(|d| d.batch_seq).min();
+    if first_new.is_none() {
+        row.problems
+            .push("the restarted daemon published no decision".into());
+    }
+    match out.summary {
+        Some(s) => {
+            stats.batches_sent += s.batches;
+            stats.unexpected += s.unexpected;
+            for seq in missing_seqs(s.batches, &out.decisions) {
+                if seq > last_old && first_new.is_none_or(|f| seq < f) {
+                    row.lost_daemon_down += 1;
+                } else {
+                    row.lost += 1;
+                }
+            }
+        }
+        None => row.problems.push("weaver-sim printed no summary".into()),
+    }
+    row.notes.push(format!(
+        "weaverd SIGKILLed at {killed_at:.1} s, the new one served from {up_at:.1} s; {} batches \
+         lost while the daemon was down (in flight at the kill or sent before the restart) are \
+         not failures, lost batches of a running daemon are",
+        row.lost_daemon_down
+    ));
+    Ok(second)
+}
+
+/// SIGTERM, wait for a clean exit, then balance the daemon's counters against its MCAP files.
+fn finish_daemon(daemon: &mut Daemon, row: &mut Row) {
+    daemon.proc.signal(libc::SIGTERM);
+    let code = daemon.proc.wait_timeout(Duration::from_secs(60));
+    if code != Some(0) {
+        row.problems.push(format!(
+            "weaverd did not stop cleanly on SIGTERM (exit {code:?})"
+        ));
+    }
+    let check = logcheck::check_log_dir(&daemon.log_dir);
+    row.log_records = check.records;
+    row.log_dropped_decisions = check.dropped_decisions.unwrap_or(0);
+    match observe::daemon_final(&daemon.proc.stderr()) {
+        Some(fin) => {
+            row.log_dropped = fin.log_dropped;
+            if fin.late > 0 {
+                row.problems
+                    .push(format!("weaverd reports {} late decisions", fin.late));
+            }
+            row.log_error = check.verdict(&fin).err();
+        }
+        None => row.log_error = Some("weaverd printed no final counters".into()),
+    }
+    if let Some(e) = &row.log_error {
+        row.problems.push(format!("decision log: {e}"));
+    }
+}
+
+/// What each scenario must show beyond "on time, nothing lost".
+fn expectations(scenario: Scenario, row: &mut Row, stats: &DecisionStats) {
+    use shm_types::DecisionReason as R;
+    match scenario {
+        Scenario::Malformed => {
+            let invalid = stats.by_reason[R::FallbackInvalidInput as usize];
+            if invalid != stats.malformed_sent {
+                row.problems.push(format!(
+                    "{} malformed batches sent, {invalid} fallback_invalid_input decisions",
+                    stats.malformed_sent
+                ));
+            }
+        }
+        Scenario::TightDeadlines => {
+            let served =
+                stats.by_reason[R::Best as usize] + stats.by_reason[R::BestDegraded as usize];
+            row.notes.push(format!(
+                "deadline {TIGHT_DEADLINE_MS} ms: {served} of {} decisions still carried a model choice",
+                stats.decisions
+            ));
+        }
+        Scenario::SlowLogDisk => {
+            if row.log_dropped == 0 {
+                row.problems.push(
+                    "the throttled log disk dropped nothing: the scenario did not fill the queues"
+                        .into(),
+                );
+            }
+            row.notes.push(format!(
+                "logger stalls {SLOW_LOG_DELAY_MS} ms before every flush, {SLOW_LOG_QUEUE} decision \
+                 slots: records are dropped and counted, decisions stay on time"
+            ));
+        }
+        _ => {}
+    }
+}
+
+/// Busy-loops on one core for `seconds` (the `cpu-hogs` load; the parent kills it earlier).
+pub fn hog(seconds: f64) {
+    let end = Instant::now() + Duration::from_secs_f64(seconds);
+    let mut x = 1u64;
+    while Instant::now() < end {
+        for _ in 0..100_000 {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+    }
+}
+
+/// Runs `scenarios` one after another (each needs the whole machine to itself).
+pub fn run_all(cfg: &StressConfig, scenarios: &[Scenario]) -> Vec<Result<Row, (Scenario, String)>> {
+    scenarios
+        .iter()
+        .map(|&s| run_scenario(cfg, s).map_err(|e| (s, e)))
+        .collect()
+}
