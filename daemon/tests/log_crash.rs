@@ -114,11 +114,13 @@ fn killed_writer_loses_at_most_the_last_flush_interval() {
     let py = python_read(std::slice::from_ref(&out));
     assert_eq!(py_count(&py, TOPIC_DECISION_RECORD), n);
 
-    // The daemon's start-up pass does the same for every partial in the directory.
-    let results = recover_partials(&dir);
-    assert_eq!(results.len(), 1);
-    let recovered = results[0].1.as_ref().unwrap();
-    assert_eq!(recovered.messages, report.messages);
+    // A logger started in the same directory recovers the partial before its first file.
+    let (logger, _p) = Logger::start(LoggerConfig::new(&dir), LogContext::default()).unwrap();
+    let at_start = logger.recovered_at_start();
+    assert_eq!(at_start.len(), 1);
+    assert_eq!(at_start[0].1.as_ref().unwrap().messages, report.messages);
     assert!(!partials[0].exists(), "a recovered partial is removed");
+    logger.shutdown().unwrap();
+    assert!(recover_partials(&dir).is_empty(), "nothing left to recover");
     let _ = std::fs::remove_dir_all(&dir);
 }

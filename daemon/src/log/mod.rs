@@ -107,6 +107,10 @@ pub struct LoggerConfig {
     /// Fault injection for stress tests (zero = off): sleep before each periodic flush, as a
     /// throttled disk would stall it, so the queues fill and drop (and count) records.
     pub simulate_write_delay: Duration,
+    /// At start, recover every `*.mcap.partial` in `dir` (left by a crash) into
+    /// `*.recovered.mcap` before the new session's first file is opened. Assumes one daemon
+    /// per directory: another live writer's `.partial` would be taken for a crashed one.
+    pub recover_on_start: bool,
 }
 
 impl LoggerConfig {
@@ -124,6 +128,7 @@ impl LoggerConfig {
             log_frames: true,
             queues: QueueCapacities::default(),
             poll_interval: Duration::from_millis(5),
+            recover_on_start: true,
             simulate_write_delay: Duration::ZERO,
         }
     }

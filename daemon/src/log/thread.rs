@@ -9,6 +9,7 @@ use std::time::Instant;
 use shm_types::{LatentFrame, RobotState, Status, TaskEmbedding};
 
 use super::record::DecisionRecord;
+use super::recover::{recover_partials, RecoverReport};
 use super::ring::{ring, RecordSink, RingConsumer};
 use super::writer::FileSink;
 use super::{LogContext, LogError, LoggerConfig};
@@ -76,6 +77,8 @@ pub struct LogReport {
 
 /// Handle of the logger thread. Dropping it shuts the logger down cleanly (drain, finish).
 pub struct Logger {
+    /// Crashed files recovered at start: (partial, outcome).
+    recovered: Vec<(PathBuf, Result<RecoverReport, String>)>,
     stop: Arc<AtomicBool>,
     counters: Arc<Counters>,
     thread: Option<JoinHandle<Result<LogReport, LogError>>>,
@@ -113,6 +116,25 @@ impl Logger {
             path: config.dir.clone(),
             source,
         })?;
+        let recovered = if config.recover_on_start {
+            recover_partials(&config.dir)
+        } else {
+            Vec::new()
+        };
+        let recovered: Vec<_> = recovered
+            .into_iter()
+            .map(|(path, r)| (path, r.map_err(|e| e.to_string())))
+            .collect();
+        for (path, result) in &recovered {
+            match result {
+                Ok(r) => {
+                    tracing::info!(file = %path.display(), messages = r.messages, "recovered a crashed decision log")
+                }
+                Err(e) => {
+                    tracing::error!(file = %path.display(), "could not recover a crashed decision log: {e}")
+                }
+            }
+        }
         let mut sink = FileSink::new(config.clone(), context);
         sink.open()?;
 
@@ -154,12 +176,18 @@ impl Logger {
         };
         Ok((
             Logger {
+                recovered,
                 stop,
                 counters,
                 thread: Some(thread),
             },
             producers,
         ))
+    }
+
+    /// The crashed `.partial` files found at start and what their recovery kept (or why it failed).
+    pub fn recovered_at_start(&self) -> &[(PathBuf, Result<RecoverReport, String>)] {
+        &self.recovered
     }
 
     /// Current counters.
