@@ -290,3 +290,12 @@ fn two_threads_give_the_same_decision_as_one() {
     assert_eq!(one.0, two.0);
     assert!(max_abs_diff(&one.1, &two.1) <= 1e-5);
 }
+
+#[test]
+fn model_and_workspace_can_move_to_the_compute_thread() {
+    fn assert_send<T: Send>() {}
+    fn assert_sync<T: Sync>() {}
+    assert_send::<daemon::model::WeaverModel>();
+    assert_sync::<daemon::model::WeaverModel>();
+    assert_send::<Workspace>();
+}

@@ -117,6 +117,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 /// Causal temporal attention for `batch` sequences of `frames` frames each.
 /// Query frame t (local) sees the `cache.cached` cached frames, then local frames 0..=t.
 /// Requires `cache.cached + frames <= MAX_TEMPORAL_POSITIONS` (checked by the caller).
+#[allow(clippy::too_many_arguments)]
 pub fn temporal(
     att: &mut [f32],
     qkv: &[f32],

@@ -57,6 +57,8 @@ pub fn matmul(
 
 /// out[r] (=|+=) inp[r] · Wᵀ (+ b) for `n_rows` rows; `out_stride`/`in_stride` are row strides.
 /// The bias is added in both modes, so `Accum::Add` folds a residual connection into the product.
+// llm.c-style op signature (outputs, inputs, dims); a struct would only rename the same eight values.
+#[allow(clippy::too_many_arguments)]
 pub fn linear(
     out: &mut [f32],
     out_stride: usize,

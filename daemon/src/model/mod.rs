@@ -9,7 +9,30 @@
 //! * [`gemm`] — the single faer GEMM wrapper; [`norm`], [`rope`], [`attention`], [`blocks`],
 //!   [`forward`] — the dynamics transformer;
 //! * [`sampler`] — schedule, Euler, seeded noise; [`heads`] — reward/critic and advantage;
-//! * [`workspace`] — preallocated buffers; [`plan`] — the planning entry points.
+//! * [`workspace`] — preallocated buffers; [`plan`] — the planning entry points;
+//! * [`golden`] — fixture-folder checks (`weaver-golden`); [`cost`] — analytic FLOP counts.
+//!
+//! Use from the compute thread (model and workspace are `Send`; the call allocates nothing after
+//! the first one with `threads = 1`):
+//!
+//! ```no_run
+//! # use std::sync::atomic::AtomicBool;
+//! # use daemon::model::*;
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let cfg = ModelConfig::from_yaml_file("config.yaml")?;
+//! let model = WeaverModel::load(cfg, "model.safetensors")?;
+//! let mut ws = Workspace::new(&model, 8, 3); // B_max, h_max
+//! # let (mem, mem_s, hist, hist_s, hist_a, task, cand) = (vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+//! let inputs = PlanInputs {
+//!     memory_latents: &mem, memory_states: &mem_s, history_latents: &hist, history_states: &hist_s,
+//!     history_actions: &hist_a, task: &task, candidate_actions: &cand,
+//! };
+//! let settings = PlanSettings::from_config(&model.cfg, 4, 3); // B = 4, h = 3; S, w, schedule from config
+//! let cancel = AtomicBool::new(false);
+//! let scores = imagine_and_score(&model, &mut ws, &inputs, &NoiseSource::Seeded(7), &settings, &cancel)?;
+//! let (_best, _adv, _rewards) = (scores.best, ws.advantages(), ws.rewards());
+//! # Ok(()) }
+//! ```
 
 pub mod attention;
 pub mod blocks;

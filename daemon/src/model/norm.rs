@@ -47,8 +47,13 @@ pub fn exp_f32(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const C1: f32 = 0.693_359_4;
     const C2: f32 = -2.121_944_4e-4;
+    // Round-to-nearest by the 1.5·2²³ trick instead of `floor`: on the baseline x86-64 target
+    // `floor` is a libm call that blocks vectorisation; the low mantissa bits of `big` are n.
+    const ROUND: f32 = 12_582_912.0;
     let x = x.clamp(-87.336_55, 88.722_83);
-    let n = (x * LOG2E + 0.5).floor();
+    let big = x * LOG2E + ROUND;
+    let n = big - ROUND;
+    let n_int = (big.to_bits() as i32).wrapping_sub(0x4b40_0000);
     let r = x - n * C1 - n * C2;
     let mut p = 1.987_569_1e-4f32;
     p = p * r + 1.398_2e-3;
@@ -57,7 +62,7 @@ pub fn exp_f32(x: f32) -> f32 {
     p = p * r + 1.666_666_5e-1;
     p = p * r + 5.000_000_1e-1;
     let y = p * r * r + r + 1.0;
-    y * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    y * f32::from_bits((n_int.wrapping_add(127) as u32) << 23)
 }
 
 /// SiLU(x) = x·σ(x).
