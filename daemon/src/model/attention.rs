@@ -139,9 +139,9 @@ pub fn temporal(
                 let qrow = ((b * frames + t) * n + tok) * 3 * d;
                 let q = &qkv[qrow + off..qrow + off + dh];
                 let nk = cache.cached + t + 1;
-                for j in 0..cache.cached {
+                for (j, s) in sc[..cache.cached].iter_mut().enumerate() {
                     let kr = (j * n + tok) * d + off;
-                    sc[j] = dot(q, &cache.k[kr..kr + dh]) * scale;
+                    *s = dot(q, &cache.k[kr..kr + dh]) * scale;
                 }
                 for tj in 0..=t {
                     let kr = ((b * frames + tj) * n + tok) * 3 * d + d + off;
@@ -151,9 +151,8 @@ pub fn temporal(
                 let out_at = t * frame_stride + tok * d + off;
                 let out = &mut att_b[out_at..out_at + dh];
                 out.fill(0.0);
-                for j in 0..cache.cached {
+                for (j, &p) in sc[..cache.cached].iter().enumerate() {
                     let vr = (j * n + tok) * d + off;
-                    let p = sc[j];
                     for (o, v) in out.iter_mut().zip(&cache.v[vr..vr + dh]) {
                         *o += p * v;
                     }

@@ -240,7 +240,7 @@ impl ConfigFile {
                 "the sampler integrates velocities (v-pred)",
             ));
         }
-        if m.n_embed == 0 || m.n_heads == 0 || m.n_embed % m.n_heads != 0 {
+        if m.n_embed == 0 || m.n_heads == 0 || !m.n_embed.is_multiple_of(m.n_heads) {
             return Err(unsupported(
                 "model.n_heads",
                 m.n_heads,
@@ -248,14 +248,14 @@ impl ConfigFile {
             ));
         }
         let head_dim = m.n_embed / m.n_heads;
-        if head_dim % 4 != 0 {
+        if !head_dim.is_multiple_of(4) {
             return Err(unsupported(
                 "model.n_heads",
                 m.n_heads,
                 "head dim n_embed/n_heads must be divisible by 4 (2-D RoPE splits it into two rotate-half axes)",
             ));
         }
-        if m.n_layers == 0 || m.n_layers % 2 != 0 {
+        if m.n_layers == 0 || !m.n_layers.is_multiple_of(2) {
             return Err(unsupported(
                 "model.n_layers",
                 m.n_layers,

@@ -118,6 +118,7 @@ pub fn euler(x: &mut [f32], v: &[f32], dtau: f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f32::consts::FRAC_1_SQRT_2;
 
     fn row_w0(kind: ScheduleKind) -> Vec<f32> {
         (0..5).map(|m| schedule_tau(kind, 4, 0, m, 0)).collect()
@@ -136,11 +137,11 @@ mod tests {
         close(&row_w0(ScheduleKind::Linear), &[0.0, 0.25, 0.5, 0.75, 1.0]);
         close(
             &row_w0(ScheduleKind::Cosine),
-            &[0.0, 0.382683, 0.707107, 0.923880, 1.0],
+            &[0.0, 0.382683, FRAC_1_SQRT_2, 0.923880, 1.0],
         );
         close(
             &row_w0(ScheduleKind::Power { power: 0.5 }),
-            &[0.0, 0.5, 0.707107, 0.866025, 1.0],
+            &[0.0, 0.5, FRAC_1_SQRT_2, 0.866025, 1.0],
         );
         close(
             &row_w0(ScheduleKind::Sigmoid {
