@@ -61,4 +61,20 @@ fn a_warm_planning_call_allocates_nothing() {
         assert_eq!(after - before, 0, "heap allocations during warm calls");
         assert!(scores.best < settings.batch);
     }
+    // The counter is live: a deliberate allocation registers.
+    let before = ALLOCS.load(Ordering::SeqCst);
+    std::hint::black_box(vec![1u8; 16]);
+    assert!(ALLOCS.load(Ordering::SeqCst) > before);
+    // With rayon workers the guarantee is not claimed; report what a warm call costs.
+    let par = PlanSettings {
+        threads: 2,
+        ..settings
+    };
+    imagine_and_score(model, &mut ws, &inputs, &fx.noise(), &par, &cancel).unwrap();
+    let before = ALLOCS.load(Ordering::SeqCst);
+    imagine_and_score(model, &mut ws, &inputs, &fx.noise(), &par, &cancel).unwrap();
+    println!(
+        "threads = 2: {} allocations per warm call",
+        ALLOCS.load(Ordering::SeqCst) - before
+    );
 }
