@@ -74,11 +74,17 @@ pub struct PlanningLimits {
     pub jerk_scale: f64,
     /// Distance kept from `q_min`/`q_max` for targets and planned positions [rad], ≥ 0.
     pub position_margin_rad: f64,
+    /// Distance from `q_min`/`q_max` the limit guard enforces on every emitted sample [rad],
+    /// `0 ≤ guard ≤ position margin`. Smaller than the planning margin because Ruckig checks
+    /// position limits before stretching a profile to the discrete/minimum duration, which can
+    /// overshoot a limit-touching plan by a fraction of a mrad.
+    pub guard_margin_rad: f64,
 }
 
 impl Default for PlanningLimits {
-    /// Franka Panda with 0.9 × velocity, 0.4 × acceleration, 0.05 × jerk and a 0.05 rad margin
-    /// (the reference notes' practical suggestion; see `mcap-ruckig.md` §6).
+    /// Franka Panda with 0.9 × velocity, 0.4 × acceleration, 0.05 × jerk, a 0.05 rad planning
+    /// margin (the reference notes' practical suggestion; see `mcap-ruckig.md` §6) and a 0.04 rad
+    /// guard margin.
     fn default() -> Self {
         Self {
             hard: JointLimits::franka_panda(),
@@ -86,6 +92,7 @@ impl Default for PlanningLimits {
             acceleration_scale: 0.4,
             jerk_scale: 0.05,
             position_margin_rad: 0.05,
+            guard_margin_rad: 0.04,
         }
     }
 }
@@ -101,7 +108,9 @@ impl PlanningLimits {
             && scale_ok(self.acceleration_scale)
             && scale_ok(self.jerk_scale)
             && self.position_margin_rad.is_finite()
-            && self.position_margin_rad >= 0.0;
+            && self.position_margin_rad >= 0.0
+            && self.guard_margin_rad.is_finite()
+            && (0.0..=self.position_margin_rad).contains(&self.guard_margin_rad);
         if !valid {
             return None;
         }
@@ -114,5 +123,16 @@ impl PlanningLimits {
             out.dddq_max_rad_s3[j] *= self.jerk_scale;
         }
         out.is_consistent().then_some(out)
+    }
+
+    /// What the limit guard enforces: the planned velocity, acceleration and jerk, and positions
+    /// inside the hard limits by the guard margin. `None` when [`Self::planned`] is.
+    pub fn guarded(&self) -> Option<JointLimits> {
+        let mut out = self.planned()?;
+        for j in 0..ARM_JOINTS {
+            out.q_min_rad[j] = self.hard.q_min_rad[j] + self.guard_margin_rad;
+            out.q_max_rad[j] = self.hard.q_max_rad[j] - self.guard_margin_rad;
+        }
+        Some(out)
     }
 }

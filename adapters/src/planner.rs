@@ -44,11 +44,26 @@ impl SetpointPlanner {
         measured: &RawState,
         out: &mut SetpointTrajectory,
     ) -> Result<SmoothingReport, SmoothingError> {
-        let activation = self.generator.aligned_activation(earliest_activation_ns);
-        let start = self
-            .generator
-            .commanded_state_at(activation)
-            .unwrap_or_else(|| CommandedState::at_rest(measured.q_rad, measured.gripper));
+        let mut activation = self.generator.aligned_activation(earliest_activation_ns);
+        let start = match self.generator.commanded_state_at(activation) {
+            Some(mut s) => {
+                // Switch only where the previous motion could still stop inside the limits; its
+                // end is at rest, so the search is bounded by its length.
+                let period = self.generator.config().period_ns;
+                for _ in 0..shm_types::limits::MAX_SETPOINT_SAMPLES {
+                    if self
+                        .generator
+                        .can_stop(&s.q_rad, &s.dq_rad_s, &s.ddq_rad_s2)
+                    {
+                        break;
+                    }
+                    activation += period;
+                    s = self.generator.commanded_state_at(activation).unwrap_or(s);
+                }
+                s
+            }
+            None => CommandedState::at_rest(measured.q_rad, measured.gripper),
+        };
         let chosen = chosen.min(chunks.n_candidates() - 1);
         self.command.targets(
             chunks,

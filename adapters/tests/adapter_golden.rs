@@ -233,3 +233,48 @@ fn non_finite_input_is_rejected() {
         "{err:?}"
     );
 }
+
+/// A converted safetensors file (same tensors, same names) gives bit-identical results.
+#[test]
+fn converted_safetensors_weights_match_the_torch_checkpoint() {
+    let mut archive = weaver_checkpoint::TorchArchive::open(weights()).unwrap();
+    let tensors = archive.state_dict(&[]).unwrap();
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
+        .iter()
+        .map(|(name, t)| {
+            let view = safetensors::tensor::TensorView::new(
+                safetensors::Dtype::F32,
+                t.shape.clone(),
+                &t.data,
+            )
+            .unwrap();
+            (name.clone(), view)
+        })
+        .collect();
+    let bytes = safetensors::tensor::serialize(views, None).unwrap();
+    let path = std::env::temp_dir().join(format!("adapter_{}.safetensors", std::process::id()));
+    std::fs::write(&path, bytes).unwrap();
+    let from_torch = AdapterMlp::load(&weights()).unwrap();
+    let from_st = AdapterMlp::load(&path).unwrap();
+    std::fs::remove_file(&path).ok();
+    let state = RawState {
+        q_rad: [0.3, -0.2, 0.1, -2.2, 0.4, 2.1, -0.3],
+        gripper: 0.7,
+    };
+    let chunk: Vec<f32> = (0..CHUNK_STEPS * 8)
+        .map(|i| ((i * 37 % 17) as f32 / 8.0) - 1.0)
+        .collect();
+    let run = |mlp: AdapterMlp| {
+        let mut a =
+            ActionAdapter::new(mlp, AdapterBounds::default(), NormStats::identity()).unwrap();
+        let mut out = AdapterOutput::default();
+        a.convert(
+            ChunkView::new(&chunk, 1, CHUNK_STEPS, CHUNK_STEPS).unwrap(),
+            &[state],
+            &mut out,
+        )
+        .unwrap();
+        out.future_joints_rad
+    };
+    assert_eq!(run(from_torch), run(from_st));
+}

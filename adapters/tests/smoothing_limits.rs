@@ -138,13 +138,19 @@ fn random_chunks_never_leave_the_limits_and_switches_are_continuous() {
     let config = SmoothingConfig::default();
     let mut gen = SetpointGenerator::new(config).unwrap();
     let lim = *gen.planned_limits();
+    // Emitted samples are promised inside the guard limits (positions a little wider than planned).
+    let guard = *gen.guard_limits();
     let hard = config.limits.hard;
     let model = CommandModel::new(CommandConfig::default());
     let mut rng = Rng(0x5EED_0001);
     let mut first = boxed_trajectory();
     let mut second = boxed_trajectory();
     let mut targets = JointTargets::default();
-    let cases = 600;
+    // WEAVER_SMOOTHING_CASES raises the count for a soak run; the default keeps `cargo test` quick.
+    let cases: usize = std::env::var("WEAVER_SMOOTHING_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(600);
     let mut switched_moving = 0;
     for case in 0..cases {
         let start = random_rest_state(&mut rng, &lim);
@@ -155,7 +161,7 @@ fn random_chunks_never_leave_the_limits_and_switches_are_continuous() {
         let r1 = gen
             .generate(&start, &targets, 1_000_000_000, &mut first)
             .unwrap();
-        assert!(r1.guard.is_clean(), "case {case}: {:?}", r1.guard);
+        assert!(r1.guard.is_clean(), "case {case}: {r1:?} start {start:?}");
         assert_eq!(
             first.position(0)[..7],
             start.q_rad,
@@ -163,13 +169,13 @@ fn random_chunks_never_leave_the_limits_and_switches_are_continuous() {
         );
         check_trajectory(
             &first,
-            &lim,
+            &guard,
             config.gripper_max_rate_per_s,
             &format!("case {case} first"),
         );
         check_stream(
             &joints(&first, 0..first.n_samples as usize),
-            &lim,
+            &guard,
             &format!("case {case} first"),
         );
         check_stream(
@@ -179,11 +185,23 @@ fn random_chunks_never_leave_the_limits_and_switches_are_continuous() {
         );
 
         // Switch mid-motion to a new chunk at a random sample of the first trajectory.
-        let k = (rng.next_u64() % first.n_samples as u64) as usize;
+        // Like `SetpointPlanner::plan`, switch only where the first motion could still stop.
+        let mut k = (rng.next_u64() % first.n_samples as u64) as usize;
         let early = if k > 0 { 400_000 } else { 0 };
-        let activation = gen.aligned_activation(1_000_000_000 + k as u64 * 1_000_000 - early);
+        let mut activation = gen.aligned_activation(1_000_000_000 + k as u64 * 1_000_000 - early);
         assert_eq!(activation, 1_000_000_000 + k as u64 * 1_000_000);
-        let switch_state = gen.commanded_state_at(activation).unwrap();
+        let mut switch_state = gen.commanded_state_at(activation).unwrap();
+        while k + 1 < first.n_samples as usize
+            && !gen.can_stop(
+                &switch_state.q_rad,
+                &switch_state.dq_rad_s,
+                &switch_state.ddq_rad_s2,
+            )
+        {
+            k += 1;
+            activation += 1_000_000;
+            switch_state = gen.commanded_state_at(activation).unwrap();
+        }
         if switch_state.dq_rad_s.iter().any(|v| v.abs() > 0.1) {
             switched_moving += 1;
         }
@@ -194,7 +212,7 @@ fn random_chunks_never_leave_the_limits_and_switches_are_continuous() {
         let r2 = gen
             .generate(&switch_state, &targets, activation, &mut second)
             .unwrap();
-        assert!(r2.guard.is_clean(), "case {case} second: {:?}", r2.guard);
+        assert!(r2.guard.is_clean(), "case {case} second: {r2:?}");
         // Continuity at the switch: p and v of sample 0 equal the first trajectory's sample k.
         assert_eq!(
             second.position(0)[..7],
@@ -208,7 +226,7 @@ fn random_chunks_never_leave_the_limits_and_switches_are_continuous() {
         );
         check_trajectory(
             &second,
-            &lim,
+            &guard,
             config.gripper_max_rate_per_s,
             &format!("case {case} second"),
         );
@@ -216,7 +234,7 @@ fn random_chunks_never_leave_the_limits_and_switches_are_continuous() {
         // velocity, acceleration and jerk across the switch.
         let mut stream = joints(&first, 0..k);
         stream.extend(joints(&second, 0..second.n_samples as usize));
-        check_stream(&stream, &lim, &format!("case {case} switch at {k}"));
+        check_stream(&stream, &guard, &format!("case {case} switch at {k}"));
     }
     assert!(
         switched_moving > cases / 4,
@@ -266,7 +284,7 @@ fn acceleration_is_continuous_across_a_switch() {
     );
     let mut stream = joints(&t1, 0..40);
     stream.extend(joints(&t2, 0..t2.n_samples as usize));
-    check_stream(&stream, &lim, "accelerating switch");
+    check_stream(&stream, gen.guard_limits(), "accelerating switch");
 }
 
 #[test]
@@ -293,7 +311,7 @@ fn unavoidable_limit_crossing_brakes_holds_and_is_flagged() {
     let n = t.n_samples as usize;
     for k in 0..n {
         assert!(
-            t.position(k)[3] <= lim.q_max_rad[3],
+            t.position(k)[3] <= gen.guard_limits().q_max_rad[3],
             "sample {k}: {}",
             t.position(k)[3]
         );
@@ -331,8 +349,12 @@ fn long_motions_drop_trailing_targets_to_end_at_rest_in_capacity() {
     let report = gen.generate(&start, &targets, 0, &mut t).unwrap();
     assert!(report.targets_dropped > 0, "{report:?}");
     assert!(t.n_samples as usize <= 1024);
-    check_trajectory(&t, &lim, 1.25, "long");
-    check_stream(&joints(&t, 0..t.n_samples as usize), &lim, "long");
+    check_trajectory(&t, gen.guard_limits(), 1.25, "long");
+    check_stream(
+        &joints(&t, 0..t.n_samples as usize),
+        gen.guard_limits(),
+        "long",
+    );
 }
 
 #[test]

@@ -128,6 +128,7 @@ struct TooLong;
 pub struct SetpointGenerator {
     config: SmoothingConfig,
     planned: JointLimits,
+    guarded: JointLimits,
     otg: Otg,
     input: InputParameter<ARM_JOINTS>,
     traj: Trajectory<ARM_JOINTS>,
@@ -148,6 +149,10 @@ impl SetpointGenerator {
         let planned = config
             .limits
             .planned()
+            .ok_or(SmoothingError::InvalidConfig { field: "limits" })?;
+        let guarded = config
+            .limits
+            .guarded()
             .ok_or(SmoothingError::InvalidConfig { field: "limits" })?;
         if config.period_ns == 0 {
             return Err(SmoothingError::InvalidConfig { field: "period_ns" });
@@ -179,6 +184,7 @@ impl SetpointGenerator {
         Ok(Self {
             config,
             planned,
+            guarded,
             otg: Otg::new(None, dt),
             input,
             traj,
@@ -200,6 +206,11 @@ impl SetpointGenerator {
     /// The limits trajectories are planned with and guarded against (scaled, margin-shrunk).
     pub fn planned_limits(&self) -> &JointLimits {
         &self.planned
+    }
+
+    /// The limits every emitted sample is guaranteed to satisfy (see [`guard`]).
+    pub fn guard_limits(&self) -> &JointLimits {
+        &self.guarded
     }
 
     /// First instant `≥ earliest_ns` on the last trajectory's sample grid (so that
@@ -350,13 +361,18 @@ impl SetpointGenerator {
             };
             let min_duration = allotted as f64 * dt;
             if self
-                .plan_position(&state, &targets.q_rad[k], &target_v, min_duration)
+                .plan_position(&state, &targets.q_rad[k], &target_v, min_duration, true)
                 .is_err()
             {
                 report.segments_replanned += 1;
+                // Then at rest on time, then every joint at rest as fast as it can (no stretching).
+                let zero = [0.0; ARM_JOINTS];
                 if self
-                    .plan_position(&state, &targets.q_rad[k], &[0.0; 7], min_duration)
+                    .plan_position(&state, &targets.q_rad[k], &zero, min_duration, true)
                     .is_err()
+                    && self
+                        .plan_position(&state, &targets.q_rad[k], &zero, 0.0, false)
+                        .is_err()
                 {
                     braked = true;
                     self.plan_brake(&state);
@@ -370,7 +386,11 @@ impl SetpointGenerator {
                 }
                 break;
             }
-            let m = allotted.min(duration_samples.max(1));
+            // A segment is followed to its end even when that is later than its slot: its whole
+            // profile is limit-checked, while a state cut out of it (e.g. a joint stretched away
+            // from its target by time synchronisation) can leave the next plan only a brake
+            // through a limit. Late targets push the rest of the chunk back.
+            let m = duration_samples.max(1);
             for i in 0..m {
                 self.emit(out, n, i as f64 * dt, &mut report, cap)?;
                 n += 1;
@@ -451,15 +471,53 @@ impl SetpointGenerator {
         out
     }
 
+    /// Conservatively, whether every joint can still come to rest inside the planned position
+    /// limits from `(p, v, a)` with the planned acceleration and jerk: first remove an
+    /// acceleration that pushes towards the limit (velocity grows by a²/2j meanwhile), then brake
+    /// with a full jerk ramp: d ≤ v·a/j + v²/(2a_max) per phase.
+    pub fn can_stop(&self, p: &[f64; 7], v: &[f64; 7], a: &[f64; 7]) -> bool {
+        let lim = &self.planned;
+        (0..ARM_JOINTS).all(|j| {
+            let dir = if v[j] != 0.0 {
+                v[j].signum()
+            } else {
+                a[j].signum()
+            };
+            if dir == 0.0 {
+                return true;
+            }
+            let room = if dir > 0.0 {
+                lim.q_max_rad[j] - p[j]
+            } else {
+                p[j] - lim.q_min_rad[j]
+            };
+            let (amax, jmax) = (lim.ddq_max_rad_s2[j], lim.dddq_max_rad_s3[j]);
+            let speed = v[j].abs();
+            let push = (a[j] * dir).max(0.0);
+            let t_release = push / jmax;
+            let v_peak = speed + push * push / (2.0 * jmax);
+            let d = v_peak * t_release + v_peak * amax / jmax + v_peak * v_peak / (2.0 * amax);
+            d <= room
+        })
+    }
+
     fn plan_position(
         &mut self,
         state: &([f64; 7], [f64; 7], [f64; 7]),
         target: &[f64; ARM_JOINTS],
         target_v: &[f64; ARM_JOINTS],
         min_duration: f64,
+        synchronised: bool,
     ) -> Result<(), ()> {
         let input = &mut self.input;
         input.control_interface = ControlInterface::Position;
+        // Unsynchronised, every joint goes straight to its target and holds there at rest: no
+        // joint is stretched into an excursion by a slower one.
+        input.synchronization = if synchronised {
+            Synchronization::Time
+        } else {
+            Synchronization::None
+        };
         input.current_position = Vec7::Stack(state.0);
         input.current_velocity = Vec7::Stack(state.1);
         input.current_acceleration = Vec7::Stack(state.2);
@@ -470,9 +528,25 @@ impl SetpointGenerator {
         input.max_position = Some(Vec7::Stack(self.planned.q_max_rad));
         input.minimum_duration = Some(min_duration);
         match self.otg.calculate(input, &mut self.traj) {
-            Ok(RuckigResult::Working) | Ok(RuckigResult::Finished) => Ok(()),
-            _ => Err(()),
+            Ok(RuckigResult::Working) | Ok(RuckigResult::Finished) => {}
+            _ => return Err(()),
         }
+        // rsruckig checks position limits before stretching the profile to the minimum or
+        // discrete duration, and the returned profile can swing past a limit (measured: 10 mrad;
+        // its `get_position_extrema` missed some), so check the samples we would emit.
+        let dt = self.otg.delta_time;
+        let steps = (self.traj.get_duration() / dt).round() as usize;
+        let lim = self.planned;
+        for i in 0..=steps.min(MAX_SETPOINT_SAMPLES) {
+            self.sample_at(i as f64 * dt);
+            let inside = (0..ARM_JOINTS).all(|j| {
+                self.p[j] >= lim.q_min_rad[j] - 1e-9 && self.p[j] <= lim.q_max_rad[j] + 1e-9
+            });
+            if !inside {
+                return Err(());
+            }
+        }
+        Ok(())
     }
 
     /// Velocity-interface stop to v = a = 0. Sampled only up to its duration (it extrapolates at
@@ -480,6 +554,9 @@ impl SetpointGenerator {
     fn plan_brake(&mut self, state: &([f64; 7], [f64; 7], [f64; 7])) {
         let input = &mut self.input;
         input.control_interface = ControlInterface::Velocity;
+        // Every joint stops as fast as it can: a time-synchronised brake stretches the short
+        // ones, which then travel further (towards a limit).
+        input.synchronization = Synchronization::None;
         input.current_position = Vec7::Stack(state.0);
         input.current_velocity = Vec7::Stack(state.1);
         input.current_acceleration = Vec7::Stack(state.2);
@@ -534,7 +611,7 @@ impl SetpointGenerator {
         let mut v = arr(&self.v);
         let a = arr(&self.a);
         let j = arr(&self.j);
-        guard::guard_sample(&self.planned, n, &mut p, &mut v, &a, &j, &mut report.guard);
+        guard::guard_sample(&self.guarded, n, &mut p, &mut v, &a, &j, &mut report.guard);
         let base = n * SETPOINT_CHANNELS;
         out.positions[base..base + ARM_JOINTS].copy_from_slice(&p);
         out.velocities[base..base + ARM_JOINTS].copy_from_slice(&v);
