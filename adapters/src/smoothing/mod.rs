@@ -2,9 +2,11 @@
 //! within the Franka Panda limits, written into a preallocated [`SetpointTrajectory`].
 //!
 //! Each target is one rsruckig position-interface segment (state-to-state, `Ruckig<7, _>`) whose
-//! minimum duration is its slot on the 15 Hz grid, so a feasible target is reached exactly on time
-//! and an infeasible one is left at its slot end (the next segment starts from the state reached,
-//! as an online re-plan would). Intermediate targets carry a finite-difference velocity, bounded by
+//! minimum duration is its slot on the 15 Hz grid, so a feasible target is reached exactly on time;
+//! an infeasible one is reached late and pushes the rest back (a segment is always followed to its
+//! end: its samples are checked against the position limits when it is planned, a state cut out of
+//! it is not). A plan that fails or leaves the limits is retried at rest, then unsynchronised, then
+//! replaced by a velocity-interface brake. Intermediate targets carry a finite-difference velocity, bounded by
 //! the stopping distance to the position limits; the last target is reached at rest, because Franka
 //! asks for `dq = ddq = 0` at the end of a motion and the plugin holds the last sample.
 //!
@@ -20,106 +22,21 @@
 
 pub mod gripper;
 pub mod guard;
+pub mod stopping;
+pub mod types;
 
 use rsruckig::prelude::*;
 use shm_types::limits::{ARM_JOINTS, MAX_SETPOINT_SAMPLES, SETPOINT_CHANNELS};
 use shm_types::SetpointTrajectory;
 
 use crate::command::JointTargets;
-use crate::limits::{JointLimits, PlanningLimits};
+use crate::limits::JointLimits;
 use gripper::GripperRateLimiter;
 pub use guard::{GuardReport, LimitKind, LimitViolation};
+pub use types::{CommandedState, SmoothingConfig, SmoothingError, SmoothingReport};
 
 type Otg = Ruckig<ARM_JOINTS, ThrowErrorHandler>;
 type Vec7 = DataArrayOrVec<f64, ARM_JOINTS>;
-
-/// Parameters of the smoother.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SmoothingConfig {
-    /// Robot limits and safety scales.
-    pub limits: PlanningLimits,
-    /// Setpoint period [ns] (1 kHz control loop: 1 000 000).
-    pub period_ns: u64,
-    /// Target spacing [ns] (15 Hz policy: 66 666 667).
-    pub control_step_ns: u64,
-    /// Largest gripper closedness rate [1/s] (full stroke in 0.8 s at 1.25).
-    pub gripper_max_rate_per_s: f64,
-    /// Samples per trajectory, 2 ..= [`MAX_SETPOINT_SAMPLES`].
-    pub max_samples: usize,
-}
-
-impl Default for SmoothingConfig {
-    fn default() -> Self {
-        Self {
-            limits: PlanningLimits::default(),
-            period_ns: 1_000_000,
-            control_step_ns: 66_666_667,
-            gripper_max_rate_per_s: 1.25,
-            max_samples: MAX_SETPOINT_SAMPLES,
-        }
-    }
-}
-
-/// Commanded kinematic state of the arm at one instant (the start of a trajectory).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct CommandedState {
-    /// `[7]` [rad].
-    pub q_rad: [f64; ARM_JOINTS],
-    /// `[7]` [rad/s].
-    pub dq_rad_s: [f64; ARM_JOINTS],
-    /// `[7]` [rad/s²].
-    pub ddq_rad_s2: [f64; ARM_JOINTS],
-    /// Gripper closedness [0, 1].
-    pub gripper: f64,
-}
-
-impl CommandedState {
-    /// At rest at `q_rad` (e.g. the measured state before the first trajectory).
-    pub fn at_rest(q_rad: [f64; ARM_JOINTS], gripper: f64) -> Self {
-        Self {
-            q_rad,
-            gripper,
-            ..Self::default()
-        }
-    }
-}
-
-/// Why no trajectory was produced.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-pub enum SmoothingError {
-    /// A configuration value is unusable (limits inconsistent, scale outside (0, 1], zero period,
-    /// `max_samples` outside 2..=1024).
-    #[error("smoothing config: {field} invalid")]
-    InvalidConfig { field: &'static str },
-    /// The start state or a target holds NaN/inf.
-    #[error("smoothing input: {field}[{index}] is not finite")]
-    NonFiniteInput { field: &'static str, index: usize },
-    /// More targets than the capacity.
-    #[error("smoothing input: {n_targets} targets exceed capacity {capacity}")]
-    TooManyTargets { n_targets: usize, capacity: usize },
-    /// Not even a stop from the start state fits in `max_samples` (start far outside the limits).
-    #[error("no trajectory from the start state comes to rest within {max_samples} samples")]
-    NoFeasibleTrajectory { max_samples: usize },
-}
-
-/// What the smoother did for one trajectory.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct SmoothingReport {
-    /// Samples written (≥ 1).
-    pub n_samples: usize,
-    /// Targets in the trajectory.
-    pub targets_used: usize,
-    /// Trailing targets dropped so that the trajectory comes to rest within `max_samples`.
-    pub targets_dropped: usize,
-    /// Segments re-planned with zero target velocity after the first plan failed.
-    pub segments_replanned: usize,
-    /// Whether a velocity-interface brake replaced the rest of the targets.
-    pub braked: bool,
-    /// Sample index at which the joints reached rest (the gripper may still move after it).
-    pub joints_at_rest_sample: usize,
-    /// Limit-guard findings; see [`GuardReport::is_clean`].
-    pub guard: GuardReport,
-}
 
 /// Internal: one attempt ran out of samples.
 struct TooLong;
@@ -431,9 +348,7 @@ impl SetpointGenerator {
         ((ns + self.config.period_ns as u128 / 2) / self.config.period_ns as u128) as usize
     }
 
-    /// Velocity to pass through target `k` with: the central difference of its neighbours, zero at
-    /// a reversal, capped by the planned velocity and by the stopping distance to the position
-    /// limit ahead, so the next segment can always still brake inside the limits.
+    /// See [`stopping::pass_velocity`].
     fn pass_velocity(
         &self,
         start: &CommandedState,
@@ -441,64 +356,24 @@ impl SetpointGenerator {
         k: usize,
         step_s: f64,
     ) -> [f64; ARM_JOINTS] {
-        let lim = &self.planned;
-        let mut out = [0.0; ARM_JOINTS];
-        for j in 0..ARM_JOINTS {
-            let prev = if k == 0 {
-                start.q_rad[j]
-            } else {
-                targets.q_rad[k - 1][j]
-            };
-            let here = targets.q_rad[k][j];
-            let next = targets.q_rad[k + 1][j];
-            if (here - prev) * (next - here) <= 0.0 {
-                continue;
-            }
-            let v = (next - prev) / (2.0 * step_s);
-            let room = if v > 0.0 {
-                lim.q_max_rad[j] - here
-            } else {
-                here - lim.q_min_rad[j]
-            };
-            let (amax, jmax) = (lim.ddq_max_rad_s2[j], lim.dddq_max_rad_s3[j]);
-            // Braking from v with acceleration ramp time a/j: v²/(2a) + v·a/j ≤ room.
-            let ramp = amax / jmax;
-            let v_stop = amax * (-ramp + (ramp * ramp + 2.0 * room.max(0.0) / amax).sqrt());
-            out[j] = v
-                .clamp(-v_stop, v_stop)
-                .clamp(-lim.dq_max_rad_s[j], lim.dq_max_rad_s[j]);
-        }
-        out
+        let prev = if k == 0 {
+            &start.q_rad
+        } else {
+            &targets.q_rad[k - 1]
+        };
+        stopping::pass_velocity(
+            &self.planned,
+            prev,
+            &targets.q_rad[k],
+            &targets.q_rad[k + 1],
+            step_s,
+        )
     }
 
-    /// Conservatively, whether every joint can still come to rest inside the planned position
-    /// limits from `(p, v, a)` with the planned acceleration and jerk: first remove an
-    /// acceleration that pushes towards the limit (velocity grows by a²/2j meanwhile), then brake
-    /// with a full jerk ramp: d ≤ v·a/j + v²/(2a_max) per phase.
+    /// Whether every joint can still stop inside the planned limits from `(p, v, a)`; see
+    /// [`stopping::can_stop`].
     pub fn can_stop(&self, p: &[f64; 7], v: &[f64; 7], a: &[f64; 7]) -> bool {
-        let lim = &self.planned;
-        (0..ARM_JOINTS).all(|j| {
-            let dir = if v[j] != 0.0 {
-                v[j].signum()
-            } else {
-                a[j].signum()
-            };
-            if dir == 0.0 {
-                return true;
-            }
-            let room = if dir > 0.0 {
-                lim.q_max_rad[j] - p[j]
-            } else {
-                p[j] - lim.q_min_rad[j]
-            };
-            let (amax, jmax) = (lim.ddq_max_rad_s2[j], lim.dddq_max_rad_s3[j]);
-            let speed = v[j].abs();
-            let push = (a[j] * dir).max(0.0);
-            let t_release = push / jmax;
-            let v_peak = speed + push * push / (2.0 * jmax);
-            let d = v_peak * t_release + v_peak * amax / jmax + v_peak * v_peak / (2.0 * amax);
-            d <= room
-        })
+        stopping::can_stop(&self.planned, p, v, a)
     }
 
     fn plan_position(
