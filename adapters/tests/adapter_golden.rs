@@ -278,3 +278,34 @@ fn converted_safetensors_weights_match_the_torch_checkpoint() {
     };
     assert_eq!(run(from_torch), run(from_st));
 }
+
+/// The check is not vacuous: norm stats that differ from the reference's fail it.
+#[test]
+fn fixture_check_detects_wrong_norm_stats() {
+    let src = common::adapter_fixture_dir();
+    let dir = std::env::temp_dir().join(format!("adapter_fixture_bad_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(
+        src.join("adapter_golden.safetensors"),
+        dir.join("adapter_golden.safetensors"),
+    )
+    .unwrap();
+    let mut norm = NormStats::from_json_file(&src.join("norm_stats_relabel.json")).unwrap();
+    norm.action_mean[2] += 0.01;
+    let json = format!(
+        r#"{{"norm_stats":{{"state":{{"mean":{:?},"std":{:?}}},"actions":{{"mean":{:?},"std":{:?}}}}}}}"#,
+        norm.state_mean, norm.state_std, norm.action_mean, norm.action_std
+    );
+    std::fs::write(dir.join("norm_stats_relabel.json"), json).unwrap();
+    let report = check_adapter_fixture(&dir, &weights()).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    assert!(
+        report.wm_actions_norm_max_abs > NORMALISED_TOLERANCE,
+        "{report:?}"
+    );
+    assert!(
+        report.future_joints_max_abs <= PREDICTION_TOLERANCE,
+        "predictions do not use them"
+    );
+    assert!(!report.passed());
+}
