@@ -1,7 +1,8 @@
 //! A short `weaver-stress` run: weaverd and weaver-sim as real processes under every fault
 //! scenario, judged by the deadline contract (no late decision, nothing lost while a daemon is
 //! up, no panic, no unbounded memory growth, every decision record in the MCAP or counted as
-//! dropped). The long run is `weaver-stress --scenario all --seconds 120` in release.
+//! dropped). The long run: `cargo build --release -p daemon -p tools --bins &&
+//! target/release/weaver-stress --scenario all --seconds 120`.
 
 use std::path::Path;
 use std::process::Command;

@@ -1,7 +1,8 @@
 //! `weaver-stress`: deadline-miss stress harness for weaverd (see `tools::stress`).
 //!
 //! Short run (part of the test suite): `weaver-stress --scenario all --seconds 3 --candidates 2`.
-//! Long run: `cargo run --release -p tools --bin weaver-stress -- --scenario all --seconds 120`.
+//! Long run (weaverd and weaver-sim are found next to this program, so build all three):
+//! `cargo build --release -p daemon -p tools --bins && target/release/weaver-stress --scenario all --seconds 120`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;

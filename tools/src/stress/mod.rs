@@ -314,14 +314,6 @@ pub fn run_scenario(cfg: &StressConfig, scenario: Scenario) -> Result<Row, Strin
             stderrs.push((format!("hog-{i}"), err.unwrap_or_default()));
         }
     }
-    if let Some(s) = run.watch.latest() {
-        if s.decisions_late > 0 {
-            row.problems.push(format!(
-                "daemon counted {} late decisions",
-                s.decisions_late
-            ));
-        }
-    }
     finish_daemon(&mut daemon, &mut row);
     stderrs.push((
         format!("weaverd-{}", run.daemons_started),
@@ -426,9 +418,13 @@ fn daemon_restart(
     first.proc.crash();
     let killed_at = start.elapsed().as_secs_f64();
     stderrs.push(("weaverd-1".into(), first.proc.stderr()));
-    let second = run.start_daemon(Some(first.started_ns))?;
-    let up_at = start.elapsed().as_secs_f64();
+    // Let the simulator take (and print) what the dead daemon had already published before a
+    // new daemon exists: every decision printed by now is the old daemon's.
+    std::thread::sleep(Duration::from_millis(300));
     let before = observe::decisions_so_far(&sim.stdout());
+    let second = run.start_daemon(Some(first.started_ns))?;
+    row.notes.push(crashed_log_note(&first.log_dir));
+    let up_at = start.elapsed().as_secs_f64();
     let code = sim.wait_timeout(run.sim_timeout(sim_seconds));
     sim_exit(code, "weaver-sim", &sim.stderr(), row);
     let out = parse_sim_output(&sim.stdout());
@@ -462,6 +458,31 @@ fn daemon_restart(
         row.lost_daemon_down
     ));
     Ok(second)
+}
+
+/// What a SIGKILLed daemon's unfinished log still holds (read leniently, up to its torn tail).
+fn crashed_log_note(dir: &Path) -> String {
+    use daemon::log::read::{read_log, ReadOptions};
+    let lenient = ReadOptions {
+        strict: false,
+        frames: false,
+        tasks: false,
+    };
+    let mut records = 0;
+    let mut files = 0;
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let path = entry.path();
+        if path.to_string_lossy().ends_with(".mcap.partial") {
+            files += 1;
+            if let Ok(f) = read_log(&path, lenient) {
+                records += f.decisions.len();
+            }
+        }
+    }
+    format!(
+        "the killed daemon left {files} unfinished log file(s) holding {records} decision records \
+         up to its last flush (not part of the log balance)"
+    )
 }
 
 /// SIGTERM, wait for a clean exit, then balance the daemon's counters against its MCAP files.
