@@ -44,11 +44,32 @@ impl SetpointPlanner {
         measured: &RawState,
         out: &mut SetpointTrajectory,
     ) -> Result<SmoothingReport, SmoothingError> {
+        let (activation, start) = self.switch_point(earliest_activation_ns, measured);
+        let chosen = chosen.min(chunks.n_candidates() - 1);
+        self.command.targets(
+            chunks,
+            predictions,
+            chosen,
+            &start.q_rad,
+            self.generator.planned_limits(),
+            &mut self.targets,
+        );
+        self.generator
+            .generate(&start, &self.targets, activation, out)
+    }
+
+    /// Where the next trajectory starts: the first sample instant `≥ earliest_activation_ns` on
+    /// the previous trajectory's grid at which its motion can still stop inside the limits, and
+    /// its exact commanded state there; at rest at `measured` before the first trajectory.
+    fn switch_point(
+        &self,
+        earliest_activation_ns: u64,
+        measured: &RawState,
+    ) -> (u64, CommandedState) {
         let mut activation = self.generator.aligned_activation(earliest_activation_ns);
         let start = match self.generator.commanded_state_at(activation) {
             Some(mut s) => {
-                // Switch only where the previous motion could still stop inside the limits; its
-                // end is at rest, so the search is bounded by its length.
+                // Its end is at rest, so the search is bounded by its length.
                 let period = self.generator.config().period_ns;
                 for _ in 0..shm_types::limits::MAX_SETPOINT_SAMPLES {
                     if self
@@ -64,15 +85,19 @@ impl SetpointPlanner {
             }
             None => CommandedState::at_rest(measured.q_rad, measured.gripper),
         };
-        let chosen = chosen.min(chunks.n_candidates() - 1);
-        self.command.targets(
-            chunks,
-            predictions,
-            chosen,
-            &start.q_rad,
-            self.generator.planned_limits(),
-            &mut self.targets,
-        );
+        (activation, start)
+    }
+
+    /// A trajectory that brings the commanded motion to rest where it is and holds there (no
+    /// targets), continuous like [`Self::plan`]: what the daemon sends for a batch it cannot use.
+    pub fn hold(
+        &mut self,
+        earliest_activation_ns: u64,
+        measured: &RawState,
+        out: &mut SetpointTrajectory,
+    ) -> Result<SmoothingReport, SmoothingError> {
+        let (activation, start) = self.switch_point(earliest_activation_ns, measured);
+        self.targets.n_targets = 0;
         self.generator
             .generate(&start, &self.targets, activation, out)
     }

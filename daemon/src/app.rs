@@ -7,9 +7,10 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use adapters::adapter::ActionAdapter;
-use adapters::command::{CommandConfig, CommandMode, CommandModel};
+use adapters::command::{CommandConfig, CommandMode};
 use adapters::limits::PlanningLimits;
-use adapters::smoothing::{SetpointGenerator, SmoothingConfig};
+use adapters::planner::SetpointPlanner;
+use adapters::smoothing::SmoothingConfig;
 use shm_types::limits::STATE_DIM;
 use shm_types::services::{monotonic_ns, WeaverIpc};
 use shm_types::Status;
@@ -142,26 +143,30 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
         state_std[k] = norm.state_std[k] as f32;
     }
     let a = &config.adapter;
-    let command = CommandModel::new(CommandConfig {
-        mode: if a.command_mode == "adapter-positions" {
+    let follow_adapter = a.command_mode == "adapter-positions";
+    let command = CommandConfig {
+        mode: if follow_adapter {
             CommandMode::FollowAdapter
         } else {
             CommandMode::ReferenceExecutor
         },
         max_step_delta_rad: a.max_step_delta_rad,
         ..CommandConfig::default()
-    });
+    };
     let mut limits = PlanningLimits::default();
     limits.velocity_scale *= a.limit_scale;
     limits.acceleration_scale *= a.limit_scale;
     limits.jerk_scale *= a.limit_scale;
-    let generator = SetpointGenerator::new(SmoothingConfig {
-        limits,
-        period_ns: a.setpoint_period_ns,
-        ..SmoothingConfig::default()
-    })
+    let setpoints = SetpointPlanner::new(
+        command,
+        SmoothingConfig {
+            limits,
+            period_ns: a.setpoint_period_ns,
+            ..SmoothingConfig::default()
+        },
+    )
     .map_err(|e| StartError::Smoothing(e.to_string()))?;
-    let executor = AdapterExecutor::new(adapter()?, command, generator);
+    let executor = AdapterExecutor::new(adapter()?, follow_adapter, setpoints);
     let backend = WeaverBackend::new(model.clone(), backend_adapter, layout, sampler);
     Ok(Loaded {
         config,

@@ -294,3 +294,54 @@ impl DaemonConfig {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = r#"
+        [model]
+        config = "m/config.yaml"
+        weights = "m/model.safetensors"
+        norm_stats = "m/norm.json"
+        [adapter]
+        weights = "a/adapter.pth"
+    "#;
+
+    fn parse(text: &str) -> Result<DaemonConfig, ConfigError> {
+        let dir = std::env::temp_dir().join(format!("weaverd-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(format!("c{}.toml", text.len()));
+        std::fs::write(&path, text).unwrap();
+        DaemonConfig::from_file(&path)
+    }
+
+    #[test]
+    fn a_minimal_file_gets_the_documented_defaults_and_paths_resolve_beside_it() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!(c.planner.max_candidates, 16);
+        assert_eq!(c.planner.horizon_frames, 3);
+        assert_eq!(c.planner.denoise_steps, Some(4));
+        assert_eq!(c.planner.advantage_threshold, None);
+        assert_eq!(c.adapter.setpoint_period_ns, 1_000_000);
+        assert!(!c.runtime.mlockall && c.runtime.sched_fifo_priority.is_none());
+        assert!(c.model.weights.is_absolute() && c.model.weights.ends_with("m/model.safetensors"));
+    }
+
+    #[test]
+    fn out_of_range_settings_name_the_field() {
+        let bad = format!("{MINIMAL}\n[planner]\nmax_candidates = 40\n");
+        match parse(&bad) {
+            Err(ConfigError::Invalid { field, .. }) => assert_eq!(field, "planner.max_candidates"),
+            other => panic!("{other:?}"),
+        }
+        let bad = format!("{MINIMAL}\n[ipc]\ndomain = \"no spaces allowed\"\n");
+        assert!(matches!(parse(&bad), Err(ConfigError::Invalid { field: "ipc.domain", .. })));
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected_not_ignored() {
+        let bad = format!("{MINIMAL}\n[planner]\nmax_candidate = 4\n");
+        assert!(matches!(parse(&bad), Err(ConfigError::Parse { .. })));
+    }
+}

@@ -5,9 +5,8 @@ use core::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use adapters::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
-use adapters::command::{CommandModel, JointTargets};
-use adapters::smoothing::{CommandedState, SetpointGenerator};
-use shm_types::limits::{ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
+use adapters::planner::SetpointPlanner;
+use shm_types::limits::{ARM_JOINTS, STATE_DIM};
 use shm_types::services::monotonic_ns;
 use shm_types::{CandidateBatch, SetpointTrajectory};
 
@@ -192,47 +191,34 @@ impl PlanBackend for WeaverBackend {
     }
 }
 
-/// Executes candidates on the robot side: adapter (history actions), command model and Ruckig
-/// smoothing, continuous with the previously issued trajectory.
+/// Executes candidates on the robot side: adapter (history actions) and the adapters crate's
+/// setpoint planner (command model + Ruckig smoothing, continuous with the previous trajectory).
 pub struct AdapterExecutor {
     adapter: ActionAdapter,
     adapted: AdapterOutput,
-    command: CommandModel,
-    generator: SetpointGenerator,
-    targets: JointTargets,
+    follow_adapter: bool,
+    setpoints: SetpointPlanner,
 }
 
 impl AdapterExecutor {
-    pub fn new(
-        adapter: ActionAdapter,
-        command: CommandModel,
-        generator: SetpointGenerator,
-    ) -> Self {
+    pub fn new(adapter: ActionAdapter, follow_adapter: bool, setpoints: SetpointPlanner) -> Self {
         Self {
             adapter,
             adapted: AdapterOutput::default(),
-            command,
-            generator,
-            targets: JointTargets {
-                n_targets: 0,
-                q_rad: [[0.0; ARM_JOINTS]; MAX_CHUNK_STEPS],
-                gripper: [0.0; MAX_CHUNK_STEPS],
-            },
+            follow_adapter,
+            setpoints,
         }
     }
+}
 
-    /// The commanded state at `activation_ns`: the previous trajectory's, else at rest at the
-    /// measured `start_state`.
-    fn start(&self, start_state: &[f32; STATE_DIM], activation_ns: u64) -> CommandedState {
-        self.generator
-            .commanded_state_at(activation_ns)
-            .unwrap_or_else(|| {
-                let mut q = [0.0f64; ARM_JOINTS];
-                for (q, s) in q.iter_mut().zip(start_state.iter()) {
-                    *q = *s as f64;
-                }
-                CommandedState::at_rest(q, start_state[ARM_JOINTS] as f64)
-            })
+fn measured(start_state: &[f32; STATE_DIM]) -> RawState {
+    let mut q_rad = [0.0f64; ARM_JOINTS];
+    for (q, s) in q_rad.iter_mut().zip(start_state.iter()) {
+        *q = *s as f64;
+    }
+    RawState {
+        q_rad,
+        gripper: start_state[ARM_JOINTS] as f64,
     }
 }
 
@@ -260,23 +246,19 @@ impl ChunkExecutor for AdapterExecutor {
         activation_ns: u64,
         out: &mut SetpointTrajectory,
     ) -> Result<(), String> {
-        let activation_ns = self.generator.aligned_activation(activation_ns);
-        let start = self.start(start_state, activation_ns);
         let chunks = ChunkView::from_batch(batch).map_err(|e| e.to_string())?;
-        if self.command.config.mode == adapters::command::CommandMode::FollowAdapter {
+        if self.follow_adapter {
             adapt(&mut self.adapter, batch, start_state, &mut self.adapted)?;
         }
-        let limits = *self.generator.planned_limits();
-        self.command.targets(
-            &chunks,
-            &self.adapted,
-            candidate,
-            &start.q_rad,
-            &limits,
-            &mut self.targets,
-        );
-        self.generator
-            .generate(&start, &self.targets, activation_ns, out)
+        self.setpoints
+            .plan(
+                &chunks,
+                &self.adapted,
+                candidate,
+                activation_ns,
+                &measured(start_state),
+                out,
+            )
             .map(|_| ())
             .map_err(|e| e.to_string())
     }
@@ -287,20 +269,19 @@ impl ChunkExecutor for AdapterExecutor {
         activation_ns: u64,
         out: &mut SetpointTrajectory,
     ) {
-        let activation_ns = self.generator.aligned_activation(activation_ns);
-        let start = self.start(start_state, activation_ns);
-        // No targets: come to rest from the commanded state (at once when already at rest).
-        self.targets.n_targets = 0;
-        if self
-            .generator
-            .generate(&start, &self.targets, activation_ns, out)
-            .is_err()
-        {
+        let at_rest = measured(start_state);
+        if self.setpoints.hold(activation_ns, &at_rest, out).is_err() {
+            // Cannot plan even a stop (inconsistent state): a single sample at the commanded (or
+            // measured) position; the plugin holds it.
+            let q = self
+                .setpoints
+                .commanded_state_at(activation_ns)
+                .map_or(at_rest.q_rad, |s| s.q_rad);
             out.activation_ns = activation_ns;
-            out.period_ns = self.generator.config().period_ns;
+            out.period_ns = self.setpoints.generator().config().period_ns;
             out.n_samples = 1;
-            out.positions[..ARM_JOINTS].copy_from_slice(&start.q_rad);
-            out.positions[ARM_JOINTS] = start.gripper;
+            out.positions[..ARM_JOINTS].copy_from_slice(&q);
+            out.positions[ARM_JOINTS] = at_rest.gripper;
             out.velocities[..ARM_JOINTS + 1].fill(0.0);
         }
     }
