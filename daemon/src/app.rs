@@ -363,9 +363,17 @@ pub fn run(
 
     let compute_ipc = ipc.clone();
     let compute_cpus = config.runtime.compute_cpus.clone();
+    let compute_nice = config.runtime.compute_nice;
     let job = PlanJob::new(&layout);
     let compute = ComputeHandle::spawn(backend, job, move || {
         pin_current_thread(&compute_cpus);
+        // SAFETY: setpriority on the calling thread's own tid.
+        let rc = unsafe {
+            libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, compute_nice)
+        };
+        if rc != 0 {
+            tracing::warn!(compute_nice, "setpriority refused: {}", std::io::Error::last_os_error());
+        }
         match crate::io::compute_done_notifier(&compute_ipc) {
             Ok(notify) => notify,
             Err(e) => {

@@ -111,8 +111,12 @@ impl Default for PlannerSection {
     }
 }
 
+fn default_compute_nice() -> i32 {
+    5
+}
+
 /// Threads and real-time settings. All privileged settings are off by default.
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RuntimeSection {
     /// Worker threads of the compute pool (0 = one per core).
@@ -123,11 +127,29 @@ pub struct RuntimeSection {
     /// CPUs the compute thread may run on.
     #[serde(default)]
     pub compute_cpus: Vec<usize>,
+    /// Nice value of the compute thread (default 5): under CPU contention the I/O thread, which
+    /// must publish by `deadline − margin`, wins the core over imagination. Raising priority
+    /// (negative values) needs CAP_SYS_NICE.
+    #[serde(default = "default_compute_nice")]
+    pub compute_nice: i32,
     /// SCHED_FIFO priority of the I/O thread (needs CAP_SYS_NICE / rtprio limits).
     pub sched_fifo_priority: Option<i32>,
     /// Lock all pages in memory after preallocation (needs RLIMIT_MEMLOCK).
     #[serde(default)]
     pub mlockall: bool,
+}
+
+impl Default for RuntimeSection {
+    fn default() -> Self {
+        Self {
+            worker_threads: 0,
+            io_cpu: None,
+            compute_cpus: Vec::new(),
+            compute_nice: default_compute_nice(),
+            sched_fifo_priority: None,
+            mlockall: false,
+        }
+    }
 }
 
 /// MCAP decision log.

@@ -99,13 +99,15 @@ impl Stream {
             },
             // Latest-wins state a late joiner must still see.
             Self::Task | Self::RobotState | Self::Status => StreamQos { history: 1, ..base },
-            // A stale batch after a restart must not be served: no history.
+            // A stale batch after a restart must not be served: no history. The daemon answers
+            // every batch, so a burst's worth must reach it.
             Self::Batches => StreamQos {
-                subscriber_buffer: 4,
+                subscriber_buffer: 16,
                 ..base
             },
+            // A burst's fallbacks go out back to back; a subscriber must not lose any.
             Self::Decisions => StreamQos {
-                subscriber_buffer: 2,
+                subscriber_buffer: 16,
                 ..base
             },
         }

@@ -81,7 +81,7 @@ fn assert_row_holds(r: &serde_json::Value, table: &str) {
     assert_eq!(r["passed"], true, "{name}: {}\n{table}", r["problems"]);
 }
 
-/// Every scenario except `burst` (see the ignored test below).
+/// Every scenario except `burst`, which has its own test below.
 const SCENARIOS: [&str; 7] = [
     "nominal",
     "cpu-hogs",
@@ -127,11 +127,10 @@ fn a_short_stress_run_keeps_every_deadline_and_loses_nothing_from_the_log() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
-/// Ten batches per policy tick. Currently fails: the `Batches` stream's subscriber buffer
-/// (shm_types QoS, 4 samples, safe overflow) drops 6 of every 10 back-to-back batches before
-/// the daemon sees them, so they never get a decision.
+/// Ten batches per policy tick: every one gets a decision (the `Batches` stream buffers 16 per
+/// subscriber; with 4 the daemon never saw 6 of every 10), none late although their fallbacks
+/// share one deadline.
 #[test]
-#[ignore = "known bug: Batches QoS subscriber_buffer 4 < burst of 10 (shm_types + Python client)"]
 fn a_burst_of_ten_batches_per_tick_gets_a_decision_for_every_batch() {
     let out = scratch_dir("stress_burst");
     let (code, text, summary) = run_stress("burst", &out);

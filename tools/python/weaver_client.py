@@ -349,9 +349,9 @@ class Stream(enum.Enum):
 
     Frames = ("frames", LatentFrame, StreamQos(subscriber_buffer=4, history=1))
     Task = ("task", TaskEmbedding, StreamQos(history=1))
-    Batches = ("batches", CandidateBatch, StreamQos(subscriber_buffer=4))
+    Batches = ("batches", CandidateBatch, StreamQos(subscriber_buffer=16))
     RobotState = ("robot_state", RobotState, StreamQos(history=1))
-    Decisions = ("decisions", PlanDecision, StreamQos(subscriber_buffer=2))
+    Decisions = ("decisions", PlanDecision, StreamQos(subscriber_buffer=16))
     Status = ("status", Status, StreamQos(history=1))
 
     @property

@@ -22,7 +22,7 @@ use super::outbox::{DecisionObserver, DecisionSink, DecisionStamp, Outbox, Prove
 use super::scheduler::{decision_seed, fallback_time_ns, CostModel};
 
 /// Batches waiting for the compute thread, at most.
-pub const MAX_PENDING: usize = 8;
+pub const MAX_PENDING: usize = 16;
 
 /// Planner settings (from the daemon config).
 #[derive(Debug, Clone, Copy)]
@@ -50,6 +50,8 @@ struct Pending {
 #[derive(Debug, Clone, Copy)]
 struct InFlight {
     frame_seq: u64,
+    dispatched_ns: u64,
+    candidates: usize,
     fallback_at_ns: u64,
     received_ns: u64,
     degraded: bool,
@@ -492,22 +494,47 @@ impl<E: ChunkExecutor> Planner<E> {
         sink: &mut dyn DecisionSink,
         observer: &mut dyn DecisionObserver,
     ) {
-        // One compute thread: batches leave the queue in order, so only the front can expire first.
-        while let Some(front) = self.pending.front() {
-            if now_ns < fallback_time_ns(front.batch.deadline_ns, self.settings.margin_ns) {
-                break;
-            }
-            let p = self.pending.pop_front().expect("front exists");
-            self.fallback(
-                &p.batch,
-                p.received_ns,
-                DecisionReason::FallbackDeadline,
-                now_ns,
-                sink,
-                observer,
+        // A queued batch that cannot even start in time (behind the job in flight and the ones
+        // ahead of it, at one candidate each) is answered now rather than at its deadline:
+        // otherwise the fallbacks of a burst, which share one deadline, would all fall due in the
+        // same instant and queue up behind each other past it.
+        let one = self.cost.predict_ns(1) as u64;
+        let mut free_at = match &self.in_flight {
+            Some(f) if !f.published => (f.dispatched_ns + self.cost.predict_ns(f.candidates) as u64)
+                .min(f.fallback_at_ns)
+                .max(now_ns),
+            _ => now_ns,
+        };
+        let mut i = 0;
+        while i < self.pending.len() {
+            let fallback_at = fallback_time_ns(
+                self.pending.iter().nth(i).expect("index in range").batch.deadline_ns,
+                self.settings.margin_ns,
             );
-            self.pool.push(p.batch);
+            let hopeless = i > 0 || self.in_flight.is_some();
+            if now_ns >= fallback_at || (hopeless && free_at + one > fallback_at) {
+                let p = self.remove_pending(i);
+                self.fallback(&p.batch, p.received_ns, DecisionReason::FallbackDeadline, now_ns, sink, observer);
+                self.pool.push(p.batch);
+            } else {
+                free_at += one;
+                i += 1;
+            }
         }
+    }
+
+    /// Removes pending batch `i`, keeping the others in order (bounded queue: no allocation).
+    fn remove_pending(&mut self, i: usize) -> Pending {
+        for _ in 0..i {
+            let p = self.pending.pop_front().expect("i < len");
+            let _ = self.pending.push_back(p);
+        }
+        let taken = self.pending.pop_front().expect("i < len");
+        for _ in i..self.pending.len() {
+            let p = self.pending.pop_front().expect("rotating");
+            let _ = self.pending.push_back(p);
+        }
+        taken
     }
 
     fn dispatch(
@@ -560,6 +587,8 @@ impl<E: ChunkExecutor> Planner<E> {
         };
         let mut flight = InFlight {
             frame_seq: batch.frame_seq,
+            dispatched_ns: now_ns,
+            candidates,
             fallback_at_ns,
             received_ns: p.received_ns,
             degraded: candidates < batch.n_candidates as usize,
