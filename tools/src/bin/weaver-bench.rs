@@ -85,6 +85,8 @@ fn median(xs: &mut [f64]) -> f64 {
 }
 
 /// GFLOP/s of faer at (m × k)·(k × n) with the weight operand transposed, as the model calls it.
+/// The best of ≥ 0.5 s of repetitions: a roofline is a peak, and on a shared machine the median
+/// mostly measures the neighbours.
 fn roofline(m: usize, k: usize, n: usize, par: Par) -> f64 {
     let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 * 0.1).collect();
     let w: Vec<f32> = (0..n * k).map(|i| (i % 5) as f32 * 0.1).collect();
@@ -106,7 +108,7 @@ fn roofline(m: usize, k: usize, n: usize, par: Par) -> f64 {
         once();
         rates.push(2.0 * (m * k * n) as f64 / t.elapsed().as_secs_f64() / 1e9);
     }
-    median(&mut rates)
+    rates.iter().copied().fold(0.0, f64::max)
 }
 
 fn main() -> std::process::ExitCode {
@@ -121,8 +123,17 @@ fn main() -> std::process::ExitCode {
     };
     if !args.json {
         println!(
-            "{:10} {:>3} {:>7} {:>10} {:>9} {:>9} {:>10} {:>6} {:>9}",
-            "config", "B", "threads", "ms_median", "gflop", "gflops", "roofline", "ratio", "vs_B4"
+            "{:10} {:>3} {:>7} {:>10} {:>9} {:>9} {:>9} {:>10} {:>6} {:>9}",
+            "config",
+            "B",
+            "threads",
+            "ms_median",
+            "ms_min",
+            "gflop",
+            "gflops",
+            "roofline",
+            "ratio",
+            "vs_B4"
         );
     }
     for name in names {
@@ -182,6 +193,7 @@ fn main() -> std::process::ExitCode {
                     times.push(t.elapsed().as_secs_f64() * 1e3);
                 }
             }
+            let ms_min = times.iter().copied().fold(f64::INFINITY, f64::min);
             let ms = median(&mut times);
             if b == 4 {
                 ms_b4 = Some(ms);
@@ -198,13 +210,13 @@ fn main() -> std::process::ExitCode {
             let vs_b4 = ms_b4.map_or(f64::NAN, |r| ms / r);
             if args.json {
                 println!(
-                    "{{\"config\":\"{name}\",\"batch\":{b},\"threads\":{threads},\"ms_median\":{ms:.3},\"gflop\":{gflop:.4},\"gflops\":{gflops:.2},\"roofline_gflops\":{roof:.2},\"ratio\":{:.3},\"dominant_gemm\":[{m},{k},{n}],\"runs\":{}}}",
+                    "{{\"config\":\"{name}\",\"batch\":{b},\"threads\":{threads},\"ms_median\":{ms:.3},\"gflop\":{gflop:.4},\"gflops\":{gflops:.2},\"roofline_gflops\":{roof:.2},\"ratio\":{:.3},\"ms_min\":{ms_min:.3},\"dominant_gemm\":[{m},{k},{n}],\"runs\":{}}}",
                     gflops / roof,
                     times.len()
                 );
             } else {
                 println!(
-                    "{name:10} {b:>3} {threads:>7} {ms:>10.2} {gflop:>9.3} {gflops:>9.2} {roof:>10.2} {:>6.2} {vs_b4:>9.2}",
+                    "{name:10} {b:>3} {threads:>7} {ms:>10.2} {ms_min:>9.2} {gflop:>9.3} {gflops:>9.2} {roof:>10.2} {:>6.2} {vs_b4:>9.2}",
                     gflops / roof
                 );
             }
