@@ -369,10 +369,18 @@ pub fn run(
         pin_current_thread(&compute_cpus);
         // SAFETY: setpriority on the calling thread's own tid.
         let rc = unsafe {
-            libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, compute_nice)
+            libc::setpriority(
+                libc::PRIO_PROCESS,
+                libc::gettid() as libc::id_t,
+                compute_nice,
+            )
         };
         if rc != 0 {
-            tracing::warn!(compute_nice, "setpriority refused: {}", std::io::Error::last_os_error());
+            tracing::warn!(
+                compute_nice,
+                "setpriority refused: {}",
+                std::io::Error::last_os_error()
+            );
         }
         match crate::io::compute_done_notifier(&compute_ipc) {
             Ok(notify) => notify,

@@ -358,7 +358,13 @@ mod tests {
             other => panic!("{other:?}"),
         }
         let bad = format!("{MINIMAL}\n[ipc]\ndomain = \"no spaces allowed\"\n");
-        assert!(matches!(parse(&bad), Err(ConfigError::Invalid { field: "ipc.domain", .. })));
+        assert!(matches!(
+            parse(&bad),
+            Err(ConfigError::Invalid {
+                field: "ipc.domain",
+                ..
+            })
+        ));
     }
 
     #[test]

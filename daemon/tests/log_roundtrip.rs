@@ -246,7 +246,10 @@ fn a_burst_beyond_the_queue_is_counted_not_blocked() {
     // The file itself says how many were dropped (last /log/stats, written at close).
     let stats = file.last_log_stats.as_ref().expect("a /log/stats message");
     assert_eq!(stats["dropped"]["decisions"].as_u64(), Some(refused));
-    assert_eq!(stats["written"]["decisions"].as_u64(), Some(attempts - refused));
+    assert_eq!(
+        stats["written"]["decisions"].as_u64(),
+        Some(attempts - refused)
+    );
     let seqs: Vec<u64> = file.decisions.iter().map(|d| d.batch_seq).collect();
     assert!(
         seqs.windows(2).all(|w| w[0] < w[1]),

@@ -158,7 +158,10 @@ fn summary_reports_the_designed_statistics() {
         text.contains("95.00 %") && text.contains("5 deadline misses"),
         "{text}"
     );
-    assert!(text.contains("log records dropped (queue full): "), "{text}");
+    assert!(
+        text.contains("log records dropped (queue full): "),
+        "{text}"
+    );
 }
 
 #[test]

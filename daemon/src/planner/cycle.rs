@@ -500,7 +500,8 @@ impl<E: ChunkExecutor> Planner<E> {
         // same instant and queue up behind each other past it.
         let one = self.cost.predict_ns(1) as u64;
         let mut free_at = match &self.in_flight {
-            Some(f) if !f.published => (f.dispatched_ns + self.cost.predict_ns(f.candidates) as u64)
+            Some(f) if !f.published => (f.dispatched_ns
+                + self.cost.predict_ns(f.candidates) as u64)
                 .min(f.fallback_at_ns)
                 .max(now_ns),
             _ => now_ns,
@@ -508,13 +509,25 @@ impl<E: ChunkExecutor> Planner<E> {
         let mut i = 0;
         while i < self.pending.len() {
             let fallback_at = fallback_time_ns(
-                self.pending.iter().nth(i).expect("index in range").batch.deadline_ns,
+                self.pending
+                    .iter()
+                    .nth(i)
+                    .expect("index in range")
+                    .batch
+                    .deadline_ns,
                 self.settings.margin_ns,
             );
             let hopeless = i > 0 || self.in_flight.is_some();
             if now_ns >= fallback_at || (hopeless && free_at + one > fallback_at) {
                 let p = self.remove_pending(i);
-                self.fallback(&p.batch, p.received_ns, DecisionReason::FallbackDeadline, now_ns, sink, observer);
+                self.fallback(
+                    &p.batch,
+                    p.received_ns,
+                    DecisionReason::FallbackDeadline,
+                    now_ns,
+                    sink,
+                    observer,
+                );
                 self.pool.push(p.batch);
             } else {
                 free_at += one;
@@ -665,23 +678,39 @@ mod tests {
     use super::*;
 
     fn result(advantages: &[f32], best: usize) -> PlanResult {
-        let mut r = PlanResult { candidates: advantages.len(), best, ..PlanResult::default() };
+        let mut r = PlanResult {
+            candidates: advantages.len(),
+            best,
+            ..PlanResult::default()
+        };
         r.advantages[..advantages.len()].copy_from_slice(advantages);
         r
     }
 
     #[test]
     fn without_a_threshold_the_best_candidate_is_chosen() {
-        assert_eq!(choose(&result(&[0.1, 0.5, 0.2], 1), false, None), (1, DecisionReason::Best));
-        assert_eq!(choose(&result(&[0.1, 0.5], 1), true, None), (1, DecisionReason::BestDegraded));
+        assert_eq!(
+            choose(&result(&[0.1, 0.5, 0.2], 1), false, None),
+            (1, DecisionReason::Best)
+        );
+        assert_eq!(
+            choose(&result(&[0.1, 0.5], 1), true, None),
+            (1, DecisionReason::BestDegraded)
+        );
     }
 
     #[test]
     fn a_best_that_does_not_beat_candidate_zero_by_the_threshold_falls_back_to_zero() {
         let r = result(&[0.40, 0.45, 0.1], 1);
-        assert_eq!(choose(&r, false, Some(0.1)), (0, DecisionReason::FallbackLowAdvantage));
+        assert_eq!(
+            choose(&r, false, Some(0.1)),
+            (0, DecisionReason::FallbackLowAdvantage)
+        );
         assert_eq!(choose(&r, false, Some(0.01)), (1, DecisionReason::Best));
         // Candidate 0 itself best: margin 0 never beats a non-negative threshold.
-        assert_eq!(choose(&result(&[0.9, 0.1], 0), false, Some(0.0)), (0, DecisionReason::FallbackLowAdvantage));
+        assert_eq!(
+            choose(&result(&[0.9, 0.1], 0), false, Some(0.0)),
+            (0, DecisionReason::FallbackLowAdvantage)
+        );
     }
 }
