@@ -56,6 +56,28 @@ impl Pass {
     }
 }
 
+/// Run `f(first_row, rows_chunk)` over `rows` rows of `row_len` floats of `buf`, split into
+/// `workers` contiguous chunks run in parallel (sequential when `workers <= 1`). The element-wise
+/// steps would otherwise be the serial part of a multi-threaded pass.
+pub fn par_rows(
+    buf: &mut [f32],
+    row_len: usize,
+    rows: usize,
+    workers: usize,
+    f: impl Fn(usize, &mut [f32]) + Sync,
+) {
+    use rayon::prelude::*;
+    let buf = &mut buf[..rows * row_len];
+    if workers <= 1 || rows < 2 * workers {
+        f(0, buf);
+        return;
+    }
+    let per = rows.div_ceil(workers);
+    buf.par_chunks_mut(per * row_len)
+        .enumerate()
+        .for_each(|(i, chunk)| f(i * per, chunk));
+}
+
 /// QK-norm then RoPE on the q and k parts of every qkv row, in place.
 fn qk_norm_rope(
     model: &WeaverModel,
@@ -67,35 +89,39 @@ fn qk_norm_rope(
     let c = &model.cfg;
     let (d, dh, n_tok) = (c.width, c.head_dim, c.tokens_per_frame());
     let n_patch_tokens = c.views.len() * c.patches;
-    for r in 0..pass.rows(n_tok) {
-        let tok = r % n_tok;
-        let angles = match kind {
-            // The reference leaves the last 3 tokens (state, action, time) unrotated.
-            BlockKind::Spatial => {
-                (tok < n_patch_tokens).then(|| model.rope_spatial.row(tok % c.patches))
+    par_rows(
+        &mut ws.qkv,
+        3 * d,
+        pass.rows(n_tok),
+        pass.workers,
+        |r0, chunk| {
+            for (lr, row3) in chunk.chunks_exact_mut(3 * d).enumerate() {
+                let r = r0 + lr;
+                let tok = r % n_tok;
+                let angles = match kind {
+                    // The reference leaves the last 3 tokens (state, action, time) unrotated.
+                    BlockKind::Spatial => {
+                        (tok < n_patch_tokens).then(|| model.rope_spatial.row(tok % c.patches))
+                    }
+                    BlockKind::Temporal => Some(
+                        model
+                            .rope_temporal
+                            .row(pass.pos0 + (r / n_tok) % pass.frames),
+                    ),
+                };
+                let (q_all, rest) = row3.split_at_mut(d);
+                let k_all = &mut rest[..d];
+                for (q, k) in q_all.chunks_exact_mut(dh).zip(k_all.chunks_exact_mut(dh)) {
+                    rms_norm_inplace(q, &blk.q_norm);
+                    rms_norm_inplace(k, &blk.k_norm);
+                    if let Some((cos, sin)) = angles {
+                        rope::apply(q, cos, sin);
+                        rope::apply(k, cos, sin);
+                    }
+                }
             }
-            BlockKind::Temporal => Some(
-                model
-                    .rope_temporal
-                    .row(pass.pos0 + (r / n_tok) % pass.frames),
-            ),
-        };
-        let row = &mut ws.qkv[r * 3 * d..r * 3 * d + 2 * d];
-        for hd in 0..c.n_heads {
-            let q = &mut row[hd * dh..(hd + 1) * dh];
-            rms_norm_inplace(q, &blk.q_norm);
-            if let Some((cos, sin)) = angles {
-                rope::apply(q, cos, sin);
-            }
-        }
-        for hd in 0..c.n_heads {
-            let k = &mut row[d + hd * dh..d + (hd + 1) * dh];
-            rms_norm_inplace(k, &blk.k_norm);
-            if let Some((cos, sin)) = angles {
-                rope::apply(k, cos, sin);
-            }
-        }
-    }
+        },
+    );
 }
 
 /// Copy the pass's temporal K/V (batch 1) into unit `unit`'s cache slot.
@@ -109,6 +135,14 @@ fn write_cache(model: &WeaverModel, ws: &mut Workspace, unit: usize, pass: &Pass
         ws.k_cache[base + r * d..base + (r + 1) * d].copy_from_slice(&src[d..2 * d]);
         ws.v_cache[base + r * d..base + (r + 1) * d].copy_from_slice(&src[2 * d..]);
     }
+}
+
+/// out = RMSNorm(inp) row by row ([rows][D] both), split across workers.
+fn norm_rows_par(out: &mut [f32], inp: &[f32], rows: usize, w: &[f32], workers: usize) {
+    let d = w.len();
+    par_rows(out, d, rows, workers, |r0, chunk| {
+        rms_norm_rows(chunk, d, &inp[r0 * d..], d, chunk.len() / d, w)
+    });
 }
 
 /// Run one ST block on ws.x in place.
@@ -130,7 +164,7 @@ pub fn st_block(
         tokens: n_tok,
     };
 
-    rms_norm_rows(&mut ws.h, d, &ws.x, d, rows, &blk.norm1);
+    norm_rows_par(&mut ws.h, &ws.x, rows, &blk.norm1, pass.workers);
     linear(
         &mut ws.qkv,
         3 * d,
@@ -188,7 +222,7 @@ pub fn st_block(
         pass.par,
     );
 
-    rms_norm_rows(&mut ws.h, d, &ws.x, d, rows, &blk.norm2);
+    norm_rows_par(&mut ws.h, &ws.x, rows, &blk.norm2, pass.workers);
     let mut r0 = 0;
     while r0 < rows {
         let nr = (rows - r0).min(FFN_CHUNK_ROWS);
@@ -202,7 +236,10 @@ pub fn st_block(
             Accum::Replace,
             pass.par,
         );
-        swiglu_rows(&mut ws.gated, &ws.ffn, nr, hid);
+        let ffn = &ws.ffn;
+        par_rows(&mut ws.gated, hid, nr, pass.workers, |r0, chunk| {
+            swiglu_rows(chunk, &ffn[r0 * 2 * hid..], chunk.len() / hid, hid)
+        });
         linear(
             &mut ws.x[r0 * d..],
             d,
