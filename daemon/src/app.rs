@@ -135,13 +135,8 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
             .map_err(|e| StartError::Adapter(e.to_string()))
     };
     let backend_adapter = adapter()?;
-    let norm = *backend_adapter.norm_stats();
-    let mut state_mean = [0.0f32; STATE_DIM];
-    let mut state_std = [0.0f32; STATE_DIM];
-    for k in 0..STATE_DIM {
-        state_mean[k] = norm.state_mean[k] as f32;
-        state_std[k] = norm.state_std[k] as f32;
-    }
+    let (state_mean, state_std) =
+        crate::planner::layout::state_normalisation(backend_adapter.norm_stats());
     let a = &config.adapter;
     let follow_adapter = a.command_mode == "adapter-positions";
     let command = CommandConfig {

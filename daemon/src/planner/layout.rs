@@ -73,3 +73,20 @@ impl PlanLayout {
         }
     }
 }
+
+/// The world-model state normalisation `(mean, std)` `[8]` as f32, from the adapter's norm stats
+/// (one file serves both: the reference normalises states with `(x − μ)/(σ + 1e−8)`).
+pub fn state_normalisation(
+    norm: &adapters::adapter::NormStats,
+) -> (
+    [f32; shm_types::limits::STATE_DIM],
+    [f32; shm_types::limits::STATE_DIM],
+) {
+    let mut mean = [0.0f32; shm_types::limits::STATE_DIM];
+    let mut std = [0.0f32; shm_types::limits::STATE_DIM];
+    for k in 0..shm_types::limits::STATE_DIM {
+        mean[k] = norm.state_mean[k] as f32;
+        std[k] = norm.state_std[k] as f32;
+    }
+    (mean, std)
+}

@@ -120,6 +120,16 @@ impl<E: ChunkExecutor> Outbox<E> {
         d.advantages = [0.0; MAX_CANDIDATES];
     }
 
+    /// The model's part of the decision: compute stamps, evaluated count, advantages, steps.
+    fn fill_computed(&mut self, job: &PlanJob, result: &PlanResult) {
+        let d = &mut *self.decision;
+        d.compute_start_ns = result.compute_start_ns;
+        d.compute_end_ns = result.compute_end_ns;
+        d.evaluated_candidates = result.candidates as u32;
+        d.advantages[..result.candidates].copy_from_slice(&result.advantages[..result.candidates]);
+        d.denoise_steps = job.denoise_steps as u32;
+    }
+
     /// Publishes the execution of `chosen` (model choice or candidate-0 fallback). Returns the WM
     /// actions of what is executed (for the context's action history).
     #[allow(clippy::too_many_arguments)]
@@ -139,13 +149,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         self.begin(batch, received_ns, reason, chosen);
         let mut wm = [[0.0f32; STATE_DIM]; ADAPTER_FRAMES];
         if let Some((job, result)) = provenance.computed {
-            let d = &mut *self.decision;
-            d.compute_start_ns = result.compute_start_ns;
-            d.compute_end_ns = result.compute_end_ns;
-            d.evaluated_candidates = result.candidates as u32;
-            d.advantages[..result.candidates]
-                .copy_from_slice(&result.advantages[..result.candidates]);
-            d.denoise_steps = job.denoise_steps as u32;
+            self.fill_computed(job, result);
             wm = result.wm_actions[chosen];
         } else if let Some(s) = start_state {
             if self
@@ -212,13 +216,8 @@ impl<E: ChunkExecutor> Outbox<E> {
     ) {
         self.begin(batch, received_ns, reason, chosen);
         self.decision_seq -= 1; // not published: does not consume a sequence number
-        if let Some((_, result)) = provenance.computed {
-            let d = &mut *self.decision;
-            d.compute_start_ns = result.compute_start_ns;
-            d.compute_end_ns = result.compute_end_ns;
-            d.evaluated_candidates = result.candidates as u32;
-            d.advantages[..result.candidates]
-                .copy_from_slice(&result.advantages[..result.candidates]);
+        if let Some((job, result)) = provenance.computed {
+            self.fill_computed(job, result);
         }
         self.decision.frame_seq = provenance.frame_seq;
         observer.on_decision(&DecisionInfo {

@@ -76,12 +76,7 @@ impl ModelReplayer {
         let cfg = ModelConfig::from_yaml_str(&setup.model_yaml).map_err(|e| e.to_string())?;
         let model = WeaverModel::load(cfg, weights).map_err(|e| e.to_string())?;
         let norm = adapters::adapter::norm_stats::NormStats::from_json_str(&setup.norm_stats_json)?;
-        let mut state_mean = [0.0f32; STATE_DIM];
-        let mut state_std = [0.0f32; STATE_DIM];
-        for k in 0..STATE_DIM {
-            state_mean[k] = norm.state_mean[k] as f32;
-            state_std[k] = norm.state_std[k] as f32;
-        }
+        let (state_mean, state_std) = super::layout::state_normalisation(&norm);
         let c = &model.cfg;
         let frame = c.views.len() * c.patches * c.features;
         let h_max = crate::planner::layout::ADAPTER_FRAMES;
