@@ -81,6 +81,14 @@ fn send_context(client: &Client, frames: u64) {
     std::thread::sleep(Duration::from_millis(200));
 }
 
+/// Each test runs its own daemon; run them one at a time so one test's compute does not eat the
+/// others' deadline margins on a 2-core machine.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn start(label: &str, extra: &[&str]) -> (WeaverIpc, Client, Proc) {
     let ipc = WeaverIpc::unique_for_test(label);
     let client = Client::open(&ipc);
@@ -96,6 +104,7 @@ fn start(label: &str, extra: &[&str]) -> (WeaverIpc, Client, Proc) {
 
 #[test]
 fn decisions_across_processes_equal_the_in_process_model_on_the_same_inputs() {
+    let _serial = serial();
     let (_ipc, client, daemon) = start("equal", &["--max-candidates", "2"]);
     send_context(&client, 3);
     client.send_batch(&batch(1, 3, 2, Duration::from_secs(60)));
@@ -157,6 +166,7 @@ fn decisions_across_processes_equal_the_in_process_model_on_the_same_inputs() {
 
 #[test]
 fn a_deadline_shorter_than_the_compute_gives_an_on_time_fallback_and_nothing_late() {
+    let _serial = serial();
     let (_ipc, client, daemon) = start("deadline", &["--max-candidates", "8", "--margin-ms", "20"]);
     send_context(&client, 2);
     for seq in 1..=3 {
@@ -195,6 +205,7 @@ fn a_deadline_shorter_than_the_compute_gives_an_on_time_fallback_and_nothing_lat
 
 #[test]
 fn an_invalid_batch_gets_a_typed_fallback_and_later_batches_are_served() {
+    let _serial = serial();
     let (_ipc, client, daemon) = start("invalid", &["--max-candidates", "2"]);
     send_context(&client, 2);
     let mut bad = batch(1, 2, 2, Duration::from_secs(60));
@@ -262,6 +273,7 @@ fn summary(stdout: &str) -> serde_json::Value {
 
 #[test]
 fn a_client_killed_with_sigkill_and_restarted_is_served_again() {
+    let _serial = serial();
     let (ipc, client, daemon) = start("client_kill", &["--max-candidates", "2"]);
     let dir = scratch_dir("client_kill_sim");
     let mut first = Proc::spawn(
@@ -298,6 +310,7 @@ fn a_client_killed_with_sigkill_and_restarted_is_served_again() {
 
 #[test]
 fn a_daemon_killed_with_sigkill_and_restarted_serves_again() {
+    let _serial = serial();
     let (ipc, client, mut first) = start("daemon_kill", &["--max-candidates", "2"]);
     send_context(&client, 2);
     client.send_batch(&batch(1, 2, 2, Duration::from_secs(60)));

@@ -13,7 +13,11 @@ use tests::{program, scratch_dir};
 /// iceoryx2 segments and allocator arenas, not growth with run time.
 const RSS_SLACK_KIB: u64 = 64 * 1024;
 
+/// The stress runs load the machine on purpose: one at a time, or they would starve each other.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn run_stress(scenarios: &str, out: &Path) -> (Option<i32>, String, serde_json::Value) {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let output = Command::new(program("weaver-stress"))
         .args([
             "--scenario",
