@@ -77,6 +77,7 @@ log "WEAVER_PYTHON=$WEAVER_PYTHON"
 if [ "$#" -eq 0 ]; then
     set -- --workspace
 fi
-# The cross-process tests run the programs themselves (weaverd, weaver-sim, weaver-demo, …).
-cargo build --workspace --bins
+# The cross-process tests run the programs themselves (weaverd, weaver-sim, weaver-demo, …)
+# and the C example links the plugin cdylib.
+cargo build --workspace --lib --bins  # --lib: the plugin cdylib the C example links
 cargo test "$@"
