@@ -350,3 +350,54 @@ fn a_daemon_killed_with_sigkill_and_restarted_serves_again() {
         .unwrap_or_else(|| panic!("restarted daemon silent: {}", second.stderr()));
     assert_eq!((d.batch_seq, d.reason()), (2, Some(DecisionReason::Best)));
 }
+
+#[test]
+fn check_config_loads_everything_and_names_what_is_wrong() {
+    let _serial = serial();
+    let dir = scratch_dir("check_config");
+    let weaverd = program("weaverd");
+    let good = std::process::Command::new(&weaverd)
+        .arg("--check-config")
+        .arg(assets().join("weaverd-tiny.toml"))
+        .output()
+        .unwrap();
+    assert!(
+        good.status.success(),
+        "{}",
+        String::from_utf8_lossy(&good.stderr)
+    );
+    assert!(String::from_utf8_lossy(&good.stdout).contains("configuration OK"));
+
+    let text = std::fs::read_to_string(assets().join("weaverd-tiny.toml")).unwrap();
+    let assets_dir = assets().display().to_string();
+    let absolute = text.replace("= \"weaver-", &format!("= \"{assets_dir}/weaver-"));
+    let cases = [
+        (
+            absolute.replace("model.safetensors", "missing.safetensors"),
+            "missing.safetensors",
+        ),
+        (
+            absolute.replace("max_candidates = 8", "max_candidates = 0"),
+            "planner.max_candidates",
+        ),
+        (
+            absolute.replace("horizon_frames = 3", "horizon_frames = 3\nbogus = 1"),
+            "bogus",
+        ),
+    ];
+    for (i, (config, expected)) in cases.iter().enumerate() {
+        let path = dir.join(format!("bad{i}.toml"));
+        std::fs::write(&path, config).unwrap();
+        let out = std::process::Command::new(&weaverd)
+            .arg("--check-config")
+            .arg(&path)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "case {i}: {stderr}");
+        assert!(
+            stderr.contains(expected),
+            "case {i} should name {expected}: {stderr}"
+        );
+    }
+}
