@@ -27,8 +27,3 @@ pub fn install() {
 pub fn requested() -> bool {
     STOP.load(Ordering::SeqCst)
 }
-
-/// Raises the flag from code (tests, fatal errors).
-pub fn request_stop() {
-    STOP.store(true, Ordering::SeqCst);
-}

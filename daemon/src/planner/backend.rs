@@ -117,8 +117,6 @@ impl core::fmt::Display for BackendError {
 
 /// A planner compute backend. Owned by the compute thread.
 pub trait PlanBackend: Send {
-    /// The shapes it was configured for.
-    fn layout(&self) -> PlanLayout;
     /// Identity of weights + config (goes into every decision).
     fn model_id(&self) -> [u8; 32];
     /// Default Euler steps S.

@@ -131,16 +131,6 @@ impl<E: ChunkExecutor> Planner<E> {
         &mut self.status
     }
 
-    /// True while a batch is pending or being computed.
-    pub fn busy(&self) -> bool {
-        self.in_flight.is_some() || !self.pending.is_empty()
-    }
-
-    /// The executor (setpoint generator state) — for tests and shutdown.
-    pub fn executor(&self) -> &E {
-        &self.outbox.executor
-    }
-
     /// A frame from the camera encoder. `origin` identifies the publisher port: a new publisher
     /// (restarted encoder) starts a new sequence.
     pub fn on_frame(&mut self, frame: &LatentFrame, origin: u64) -> Accepted {
@@ -311,7 +301,6 @@ impl<E: ChunkExecutor> Planner<E> {
                     self.outbox.publish_rejection(
                         &slot,
                         now_ns,
-                        error,
                         start,
                         now_ns,
                         sink,

@@ -4,7 +4,7 @@
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::limits::{MAX_CANDIDATES, STATE_DIM};
 use shm_types::wire::WireMessage;
-use shm_types::{CandidateBatch, DecisionReason, PlanDecision, Status, ValidationError};
+use shm_types::{CandidateBatch, DecisionReason, PlanDecision, Status};
 
 use super::backend::{PlanJob, PlanResult};
 use super::executor::ChunkExecutor;
@@ -31,8 +31,6 @@ pub struct DecisionInfo<'a> {
     pub history_frame_seqs: &'a [u64],
     /// True for a result that arrived after its fallback had been published.
     pub late: bool,
-    /// Why the batch was rejected, for `FallbackInvalidInput`.
-    pub rejection: Option<ValidationError>,
 }
 
 /// Receives every decision record (the MCAP logger's queue, or a test double). Must not block.
@@ -176,17 +174,17 @@ impl<E: ChunkExecutor> Outbox<E> {
             // Nothing known about the robot yet: carry no setpoints, the plugin keeps holding.
             None => self.decision.trajectory.n_samples = 0,
         }
-        self.send(batch, provenance, None, sink, observer, status);
+        self.send(batch, provenance, sink, observer, status);
         wm
     }
 
-    /// Publishes a hold for a batch that failed validation.
+    /// Publishes a hold for a batch that failed validation (the error itself is counted and
+    /// logged by the I/O thread through `IoObserver::on_rejection`).
     #[allow(clippy::too_many_arguments)]
     pub fn publish_rejection(
         &mut self,
         batch: &CandidateBatch,
         received_ns: u64,
-        error: ValidationError,
         start_state: Option<[f32; STATE_DIM]>,
         now_ns: u64,
         sink: &mut dyn DecisionSink,
@@ -201,7 +199,7 @@ impl<E: ChunkExecutor> Outbox<E> {
                 .hold(&s, activation_ns, &mut self.decision.trajectory),
             None => self.decision.trajectory.n_samples = 0,
         }
-        self.send(batch, Provenance::NONE, Some(error), sink, observer, status);
+        self.send(batch, Provenance::NONE, sink, observer, status);
     }
 
     /// Records a result that came too late: never sent, logged as late.
@@ -227,7 +225,6 @@ impl<E: ChunkExecutor> Outbox<E> {
             memory_frame_seqs: provenance.memory_frame_seqs,
             history_frame_seqs: provenance.history_frame_seqs,
             late: true,
-            rejection: None,
         });
     }
 
@@ -235,7 +232,6 @@ impl<E: ChunkExecutor> Outbox<E> {
         &mut self,
         batch: &CandidateBatch,
         provenance: Provenance<'_>,
-        rejection: Option<ValidationError>,
         sink: &mut dyn DecisionSink,
         observer: &mut dyn DecisionObserver,
         status: &mut Status,
@@ -256,7 +252,6 @@ impl<E: ChunkExecutor> Outbox<E> {
             memory_frame_seqs: provenance.memory_frame_seqs,
             history_frame_seqs: provenance.history_frame_seqs,
             late: false,
-            rejection,
         });
     }
 }

@@ -104,10 +104,6 @@ impl WeaverBackend {
 }
 
 impl PlanBackend for WeaverBackend {
-    fn layout(&self) -> PlanLayout {
-        self.layout
-    }
-
     fn model_id(&self) -> [u8; 32] {
         self.model.model_id()
     }
