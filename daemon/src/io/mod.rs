@@ -20,7 +20,6 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::services::{monotonic_ns, Stream, WeaverIpc};
-use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, LatentFrame, PlanDecision, RobotState, Status, TaskEmbedding};
 
 use crate::planner::cycle::Planner;
@@ -94,8 +93,15 @@ impl DecisionSink for DecisionPort {
         let now = monotonic_ns();
         decision.header.stamp_ns = now;
         decision.published_ns = now;
-        let slot = PlanDecision::zeroed_in(sample.payload_mut());
-        *slot = *decision;
+        // One 131 KB copy straight into shared memory (no zeroing first, no stack temporary).
+        // SAFETY: `decision` is a valid PlanDecision and the loaned slot is exactly one of them.
+        unsafe {
+            core::ptr::copy_nonoverlapping(
+                decision as *const PlanDecision,
+                sample.payload_mut().as_mut_ptr(),
+                1,
+            )
+        };
         // SAFETY: the payload was fully written above.
         let sample = unsafe { sample.assume_init() };
         if sample.send().is_err() {

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use adapters::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
 use adapters::planner::SetpointPlanner;
-use shm_types::limits::{ARM_JOINTS, STATE_DIM};
+use shm_types::limits::{ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::services::monotonic_ns;
 use shm_types::{CandidateBatch, SetpointTrajectory};
 
@@ -57,16 +57,8 @@ fn adapt(
     start_state: &[f32; STATE_DIM],
     out: &mut AdapterOutput,
 ) -> Result<(), String> {
-    let mut q_rad = [0.0f64; ARM_JOINTS];
-    for (q, s) in q_rad.iter_mut().zip(start_state.iter()) {
-        *q = *s as f64;
-    }
-    let state = RawState {
-        q_rad,
-        gripper: start_state[ARM_JOINTS] as f64,
-    };
     adapter
-        .convert_batch(batch, &state, out)
+        .convert_batch(batch, &measured(start_state), out)
         .map_err(|e| e.to_string())
 }
 
@@ -226,8 +218,20 @@ impl ChunkExecutor for AdapterExecutor {
         start_state: &[f32; STATE_DIM],
         out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
     ) -> Result<(), String> {
-        adapt(&mut self.adapter, batch, start_state, &mut self.adapted)?;
-        let actions = self.adapted.candidate_actions_norm(candidate);
+        // Only the executed candidate: this runs on the I/O thread for fallbacks, inside the
+        // deadline margin, so it must not pay for all B.
+        let start = CandidateBatch::index(candidate, 0, 0);
+        let steps = batch.n_steps as usize;
+        let one = ChunkView::new(&batch.chunks[start..], 1, steps, MAX_CHUNK_STEPS)
+            .map_err(|e| e.to_string())?;
+        self.adapter
+            .convert(
+                one,
+                std::slice::from_ref(&measured(start_state)),
+                &mut self.adapted,
+            )
+            .map_err(|e| e.to_string())?;
+        let actions = self.adapted.candidate_actions_norm(0);
         for (f, frame) in out.iter_mut().enumerate() {
             frame.copy_from_slice(&actions[f * STATE_DIM..(f + 1) * STATE_DIM]);
         }
