@@ -45,6 +45,14 @@ int main(int argc, char **argv) {
         fprintf(stderr, "weaver_plugin_open(%s) failed\n", domain);
         return 1;
     }
+    /* Before the first report the plugin has nothing to hold: NO_STATE and NaN, never zeros. */
+    double probe[7];
+    uint32_t first = weaver_plugin_setpoint(plugin, weaver_plugin_now_ns(), probe, NULL);
+    if (first != WEAVER_PLUGIN_NO_STATE || !isnan(probe[0])) {
+        fprintf(stderr, "setpoint before report_state: status %u q0 %f\n", first, probe[0]);
+        return 1;
+    }
+    printf("before report: status %u (no state)\n", first);
     long counts[4] = {0, 0, 0, 0};
     uint32_t last_status = 99;
     double max_step = 0.0;
@@ -88,6 +96,17 @@ int main(int argc, char **argv) {
            (unsigned long long)stats.decisions_received, (unsigned long long)stats.decisions_rejected,
            (unsigned long long)stats.trajectories_activated,
            (unsigned long long)stats.switches_refused, (unsigned long long)stats.states_published);
+    uint64_t refused_seq = 0;
+    uint32_t last_code = weaver_plugin_last_refusal(plugin, &refused_seq);
+    printf("refusals last=%s seq=%llu", weaver_plugin_refusal_name(last_code),
+           (unsigned long long)refused_seq);
+    for (uint32_t code = 1; code < WEAVER_REFUSAL_CODES; ++code) {
+        if (stats.refusals_by_reason[code] != 0) {
+            printf(" %s=%llu", weaver_plugin_refusal_name(code),
+                   (unsigned long long)stats.refusals_by_reason[code]);
+        }
+    }
+    printf("\n");
     printf("summary cycles=%ld tracking=%ld holding_end=%ld holding_stale=%ld no_trajectory=%ld "
            "max_step=%.9f final_q=",
            duration_ms, counts[1], counts[2], counts[3], counts[0], max_step);

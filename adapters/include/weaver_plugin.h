@@ -22,6 +22,26 @@ extern "C" {
 #define WEAVER_PLUGIN_TRACKING 1u      /* following a trajectory */
 #define WEAVER_PLUGIN_HOLDING_END 2u   /* trajectory ran out, holding its last position */
 #define WEAVER_PLUGIN_HOLDING_STALE 3u /* holding, and no decision within the stale timeout */
+#define WEAVER_PLUGIN_NO_STATE 4u      /* nothing reported yet: q_out is NaN, do not send it */
+
+/* Why a decision was refused (adapters::safety::RefusalReason; stable codes, 0 = none).
+ * Indices of WeaverPluginStats.refusals_by_reason; RobotState.last_refusal_code. */
+#define WEAVER_REFUSAL_NONE 0u
+#define WEAVER_REFUSAL_INVALID_MESSAGE 1u         /* header, counts or non-finite values */
+#define WEAVER_REFUSAL_EMPTY 2u                   /* no samples */
+#define WEAVER_REFUSAL_PERIOD_OUT_OF_RANGE 3u     /* period_ns not the configured (1 ms) */
+#define WEAVER_REFUSAL_POSITION_OUTSIDE_LIMITS 4u /* joint beyond limit - margin, gripper not in [0,1] */
+#define WEAVER_REFUSAL_VELOCITY 5u                /* finite-difference velocity beyond dq_max */
+#define WEAVER_REFUSAL_ACCELERATION 6u            /* finite-difference acceleration beyond ddq_max */
+#define WEAVER_REFUSAL_JERK 7u                    /* finite-difference jerk beyond dddq_max */
+#define WEAVER_REFUSAL_NOT_AT_JOIN_STATE 8u       /* sample 0 too far from the commanded position */
+#define WEAVER_REFUSAL_ENDS_MOVING 9u             /* last sample not at rest */
+#define WEAVER_REFUSAL_OFF_GRID 10u               /* switch off the running trajectory's grid */
+#define WEAVER_REFUSAL_LATE 11u                   /* activation already passed on arrival */
+#define WEAVER_REFUSAL_TOO_EARLY 12u              /* activation too far ahead */
+#define WEAVER_REFUSAL_STALE_SEQUENCE 13u         /* duplicate or older decision */
+#define WEAVER_REFUSAL_NO_MEASURED_STATE 14u      /* nothing reported yet: nothing to join */
+#define WEAVER_REFUSAL_CODES 15
 
 typedef struct WeaverPlugin WeaverPlugin;
 
@@ -34,6 +54,11 @@ typedef struct WeaverPluginStats {
     uint64_t switches_refused;
     uint64_t trajectories_superseded;
     uint64_t states_published;
+    uint64_t refusals_by_reason[WEAVER_REFUSAL_CODES]; /* index = WEAVER_REFUSAL_* code */
+    uint32_t last_refusal_code;                        /* WEAVER_REFUSAL_*, 0 = none */
+    uint32_t _pad0;
+    uint64_t last_refused_decision_seq; /* 0 = none */
+    uint64_t active_decision_seq;       /* decision being executed, 0 = holding */
 } WeaverPluginStats;
 
 /* Opens the plugin in iceoryx2 domain `domain` ("default" in a deployment). NULL on failure.
@@ -44,7 +69,8 @@ WeaverPlugin *weaver_plugin_open(const char *domain);
 void weaver_plugin_close(WeaverPlugin *plugin);
 
 /* The command for now_ns: joint positions into q_out[7] [rad], gripper closedness into
- * *gripper_out (may be NULL). Returns a WEAVER_PLUGIN_* status. Wait-free. */
+ * *gripper_out (may be NULL). Returns a WEAVER_PLUGIN_* status. Wait-free. With
+ * WEAVER_PLUGIN_NO_STATE (before the first report_state) the outputs are NaN: not a command. */
 uint32_t weaver_plugin_setpoint(WeaverPlugin *plugin, uint64_t now_ns, double *q_out,
                                 double *gripper_out);
 
@@ -55,6 +81,13 @@ void weaver_plugin_report_state(WeaverPlugin *plugin, const double *q, const dou
 
 /* Copies the counters. */
 void weaver_plugin_stats(const WeaverPlugin *plugin, WeaverPluginStats *out);
+
+/* The last refusal's WEAVER_REFUSAL_* code (0 = none); its decision seq into *seq_out (may be
+ * NULL). Wait-free. */
+uint32_t weaver_plugin_last_refusal(const WeaverPlugin *plugin, uint64_t *seq_out);
+
+/* Stable name of a refusal code ("none", "late", ...); static storage. */
+const char *weaver_plugin_refusal_name(uint32_t code);
 
 /* CLOCK_MONOTONIC now [ns]. */
 uint64_t weaver_plugin_now_ns(void);

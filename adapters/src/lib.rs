@@ -8,6 +8,8 @@
 //! * [`smoothing`]: targets → jerk-limited 1 kHz setpoints within the Franka Panda [`limits`],
 //!   continuous across switches, every sample guarded.
 //! * [`planner`]: command model + smoother + continuity bookkeeping in one call.
+//! * [`safety`]: the one trajectory validator (plugin before activation, daemon before
+//!   publishing): positions, finite-difference velocity/acceleration/jerk, join, end at rest.
 //! * [`plugin`]: the library a 1 kHz control loop links to (Rust API and C ABI,
 //!   `include/weaver_plugin.h`); see `README.md` for libfranka / ros2_control.
 //!
@@ -45,4 +47,5 @@ pub mod golden;
 pub mod limits;
 pub mod planner;
 pub mod plugin;
+pub mod safety;
 pub mod smoothing;

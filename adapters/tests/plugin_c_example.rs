@@ -201,5 +201,24 @@ fn c_example_follows_published_trajectories_then_holds() {
     assert!(stats.contains("rejected=1"), "{stats}");
     assert!(stats.contains("activated=2"), "{stats}");
     assert!(stats.contains("refused=0"), "{stats}");
+    // The refusal is visible through the C ABI with its reason, not only as a count.
+    let refusals = stdout.lines().find(|l| l.starts_with("refusals")).unwrap();
+    assert!(
+        refusals.contains("last=position_outside_limits seq=3"),
+        "{refusals}"
+    );
+    assert!(
+        refusals.contains(" position_outside_limits=1"),
+        "{refusals}"
+    );
+    assert_eq!(
+        refusals.split_whitespace().count(),
+        4,
+        "one reason only: {refusals}"
+    );
+    assert!(
+        stdout.contains("before report: status 4 (no state)"),
+        "{stdout}"
+    );
     std::fs::remove_file(&exe).ok();
 }

@@ -11,6 +11,7 @@ use adapters::adapter::ChunkView;
 use adapters::command::{CommandModel, JointTargets};
 use adapters::plugin::exchange::{MeasuredState, StateMailbox, TrajectoryExchange};
 use adapters::plugin::{Plugin, PluginConfig, PluginStats, PluginStatus};
+use adapters::safety::RefusalReason;
 use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 use iceoryx2::prelude::*;
 use shm_types::header::{MessageHeader, MessageKind};
@@ -77,7 +78,7 @@ fn plugin_switches_holds_refuses_and_reports() {
 
     let q0 = [0.2, -0.4, 0.1, -2.1, 0.0, 1.9, 0.6];
     let t0 = monotonic_ns();
-    assert_eq!(plugin.setpoint(t0).status, PluginStatus::NoTrajectory);
+    assert_eq!(plugin.setpoint(t0).status, PluginStatus::NoState);
     plugin.report_state(&q0, &[0.0; 7], 0.3, t0);
     let s = plugin.setpoint(t0);
     assert_eq!(
@@ -179,6 +180,32 @@ fn plugin_switches_holds_refuses_and_reports() {
     send(&decision(2, &t3));
     pump(&mut plugin, act3, |s| s.decisions_rejected == 2);
     assert_eq!(plugin.stats().trajectories_forwarded, 3);
+    let stats = plugin.stats();
+    assert_eq!(stats.refused(RefusalReason::NotAtJoinState), 1, "{stats:?}");
+    assert_eq!(stats.refused(RefusalReason::PositionOutsideLimits), 1);
+    assert_eq!(stats.refused(RefusalReason::StaleSequence), 1);
+
+    // The daemon is told: executing decision 3, last refused decision 2 (stale), 3 refusals.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let feedback = loop {
+        plugin.report_state(&q0, &[0.0; 7], 0.3, monotonic_ns());
+        if let Ok(Some(sample)) = states.receive() {
+            let s = *sample.payload();
+            if s.refusals == 3 {
+                break s;
+            }
+        }
+        assert!(Instant::now() < deadline, "no RobotState with the refusals");
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    assert_eq!(
+        (
+            feedback.active_decision_seq,
+            feedback.last_refused_decision_seq,
+            feedback.last_refusal_code
+        ),
+        (3, 2, RefusalReason::StaleSequence.code())
+    );
 
     // After the end: hold the last sample; after the stale timeout: say so.
     let n3 = t3.n_samples as u64;

@@ -1,4 +1,6 @@
-//! `RobotState`: the measured joint state, published by the control-loop plugin.
+//! `RobotState`: the measured joint state, published by the control-loop plugin, with what the
+//! plugin is executing and what it last refused (so the daemon re-plans from the measured state
+//! instead of chaining onto a trajectory that never ran).
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -10,7 +12,7 @@ use crate::wire::WireMessage;
 /// Measured state of the arm.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("weaver.RobotState.v1")]
+#[type_name("weaver.RobotState.v2")]
 pub struct RobotState {
     /// Kind [`MessageKind::RobotState`]; `stamp_ns` = measurement time [ns].
     pub header: MessageHeader,
@@ -22,11 +24,19 @@ pub struct RobotState {
     pub gripper: f64,
     /// Control-plugin status code (`adapters::plugin::PluginStatus` as `u32`).
     pub plugin_status: u32,
-    /// Explicit padding, zero.
-    pub _pad0: u32,
+    /// Reason of the most recent refusal (`adapters::safety::RefusalReason` as `u32`; 0 = none
+    /// since the plugin opened).
+    pub last_refusal_code: u32,
+    /// `header.seq` of the decision whose trajectory the plugin is executing; 0 while it holds
+    /// (nothing received yet, or the last trajectory ran out).
+    pub active_decision_seq: u64,
+    /// `header.seq` of the most recently refused decision (0 = none).
+    pub last_refused_decision_seq: u64,
+    /// Decisions refused since the plugin opened (every reason).
+    pub refusals: u64,
 }
 
-crate::assert_layout!(RobotState, size = 152, align = 8);
+crate::assert_layout!(RobotState, size = 176, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
 unsafe impl WireMessage for RobotState {}
 

@@ -105,8 +105,13 @@ impl Stream {
                 subscriber_buffer: 16,
                 ..base
             },
-            // A burst's fallbacks go out back to back; a subscriber must not lose any.
+            // A burst's fallbacks go out back to back; a subscriber must not lose any. Only the
+            // daemon may publish decisions: one publisher port, so a second one (another process
+            // pretending to be the planner) is refused by iceoryx2. A restarted daemon gets the
+            // port once its dead predecessor is cleaned up, which iceoryx2 does when the new
+            // daemon creates its node (`cleanup-dead-nodes-on-creation`).
             Self::Decisions => StreamQos {
+                max_publishers: 1,
                 subscriber_buffer: 16,
                 ..base
             },

@@ -210,12 +210,15 @@ class RobotState(ctypes.Structure):
         ("dq", c_double * ARM_JOINTS),  # [rad/s]
         ("gripper", c_double),  # closedness [0 = open, 1 = closed]
         ("plugin_status", c_uint32),
-        ("_pad0", c_uint32),
+        ("last_refusal_code", c_uint32),  # adapters::safety::RefusalReason, 0 = none
+        ("active_decision_seq", c_uint64),  # decision being executed, 0 = holding
+        ("last_refused_decision_seq", c_uint64),  # 0 = none
+        ("refusals", c_uint64),  # decisions refused since the plugin opened
     ]
 
     @staticmethod
     def type_name() -> str:
-        return "weaver.RobotState.v1"
+        return "weaver.RobotState.v2"
 
 
 class SetpointTrajectory(ctypes.Structure):
@@ -351,7 +354,8 @@ class Stream(enum.Enum):
     Task = ("task", TaskEmbedding, StreamQos(history=1))
     Batches = ("batches", CandidateBatch, StreamQos(subscriber_buffer=16))
     RobotState = ("robot_state", RobotState, StreamQos(history=1))
-    Decisions = ("decisions", PlanDecision, StreamQos(subscriber_buffer=16))
+    # One publisher: only the daemon may publish decisions (a second publisher is refused).
+    Decisions = ("decisions", PlanDecision, StreamQos(max_publishers=1, subscriber_buffer=16))
     Status = ("status", Status, StreamQos(history=1))
 
     @property

@@ -6,6 +6,7 @@ use std::ffi::{c_char, CStr};
 use shm_types::limits::ARM_JOINTS;
 
 use super::{Plugin, PluginStats, PluginStatus};
+use crate::safety::RefusalReason;
 
 /// Opaque handle.
 pub struct WeaverPlugin {
@@ -43,7 +44,8 @@ pub unsafe extern "C" fn weaver_plugin_close(plugin: *mut WeaverPlugin) {
 }
 
 /// Writes the command for `now_ns` into `q_out[7]` and `*gripper_out`; returns the status
-/// (`WEAVER_PLUGIN_*`). Wait-free. Call from one thread only.
+/// (`WEAVER_PLUGIN_*`). With `WEAVER_PLUGIN_NO_STATE` (nothing reported yet, or a NULL handle)
+/// the outputs are NaN: not a command. Wait-free. Call from one thread only.
 ///
 /// # Safety
 /// `plugin` must be a live handle; `q_out` must point to 7 doubles; `gripper_out` may be NULL.
@@ -54,10 +56,14 @@ pub unsafe extern "C" fn weaver_plugin_setpoint(
     q_out: *mut f64,
     gripper_out: *mut f64,
 ) -> u32 {
-    let Some(p) = plugin.as_mut() else {
-        return PluginStatus::NoTrajectory as u32;
+    let s = match plugin.as_mut() {
+        Some(p) => p.inner.setpoint(now_ns),
+        None => super::Setpoint {
+            q_rad: [f64::NAN; ARM_JOINTS],
+            gripper: f64::NAN,
+            status: PluginStatus::NoState,
+        },
     };
-    let s = p.inner.setpoint(now_ns);
     if !q_out.is_null() {
         std::ptr::copy_nonoverlapping(s.q_rad.as_ptr(), q_out, ARM_JOINTS);
     }
@@ -100,6 +106,50 @@ pub unsafe extern "C" fn weaver_plugin_stats(plugin: *const WeaverPlugin, out: *
     if let (Some(p), false) = (plugin.as_ref(), out.is_null()) {
         *out = p.inner.stats();
     }
+}
+
+/// The last refusal's reason code (`WEAVER_REFUSAL_*`, 0 = none yet); its decision sequence into
+/// `*seq_out` (may be NULL). Wait-free.
+///
+/// # Safety
+/// `plugin` must be NULL or a live handle; `seq_out` NULL or valid.
+#[no_mangle]
+pub unsafe extern "C" fn weaver_plugin_last_refusal(
+    plugin: *const WeaverPlugin,
+    seq_out: *mut u64,
+) -> u32 {
+    let (code, seq) = plugin
+        .as_ref()
+        .and_then(|p| p.inner.feedback().last_refusal)
+        .map_or((0, 0), |(r, seq)| (r.code(), seq));
+    if !seq_out.is_null() {
+        *seq_out = seq;
+    }
+    code
+}
+
+/// Stable name of a refusal code (`"none"` for 0, `"unknown"` otherwise); static, NUL-terminated.
+#[no_mangle]
+pub extern "C" fn weaver_plugin_refusal_name(code: u32) -> *const c_char {
+    let name: &'static CStr = match RefusalReason::from_code(code) {
+        None if code == 0 => c"none",
+        None => c"unknown",
+        Some(RefusalReason::InvalidMessage) => c"invalid_message",
+        Some(RefusalReason::Empty) => c"empty",
+        Some(RefusalReason::PeriodOutOfRange) => c"period_out_of_range",
+        Some(RefusalReason::PositionOutsideLimits) => c"position_outside_limits",
+        Some(RefusalReason::Velocity) => c"velocity",
+        Some(RefusalReason::Acceleration) => c"acceleration",
+        Some(RefusalReason::Jerk) => c"jerk",
+        Some(RefusalReason::NotAtJoinState) => c"not_at_join_state",
+        Some(RefusalReason::EndsMoving) => c"ends_moving",
+        Some(RefusalReason::OffGrid) => c"off_grid",
+        Some(RefusalReason::Late) => c"late",
+        Some(RefusalReason::TooEarly) => c"too_early",
+        Some(RefusalReason::StaleSequence) => c"stale_sequence",
+        Some(RefusalReason::NoMeasuredState) => c"no_measured_state",
+    };
+    name.as_ptr()
 }
 
 /// CLOCK_MONOTONIC now [ns], the clock every `now_ns` argument uses.

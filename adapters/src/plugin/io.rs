@@ -1,5 +1,6 @@
-//! The plugin's background I/O thread: owns the iceoryx2 ports, validates decisions, forwards
-//! trajectories to the RT side and publishes the reported robot state.
+//! The plugin's background I/O thread: owns the iceoryx2 ports, passes each decision through
+//! [`super::intake`] (which forwards valid trajectories to the RT side) and publishes the reported
+//! robot state with the plugin's feedback.
 
 use std::sync::atomic::Ordering;
 use std::sync::{mpsc, Arc};
@@ -7,13 +8,12 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use iceoryx2::prelude::*;
-use shm_types::header::{MessageHeader, MessageKind, SequenceTracker};
-use shm_types::limits::{ARM_JOINTS, SETPOINT_CHANNELS};
+use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::services::{monotonic_ns, Stream, EVENT_SAMPLE_READY};
 use shm_types::{PlanDecision, RobotState, WeaverIpc};
 
+use super::intake::Intake;
 use super::{counter, PluginConfig, PluginError, Shared};
-use crate::limits::JointLimits;
 
 /// Longest wait for a decision event before the loop checks stop and state publication.
 const POLL: Duration = Duration::from_millis(2);
@@ -87,9 +87,7 @@ fn run(
             return;
         }
     };
-    let mut writer = shared.exchange.writer();
-    let mut sequence = SequenceTracker::default();
-    let mut last_accepted_ns = 0u64;
+    let mut intake = Intake::new(&shared);
     let mut published_reports = 0u64;
     let mut last_publish_ns = 0u64;
     let mut state_seq = 0u64;
@@ -97,35 +95,8 @@ fn run(
         let _ = listener.timed_wait(|_| {}, POLL);
         // Drain everything: a WaitSet/listener wakes again immediately otherwise.
         while let Ok(Some(sample)) = subscriber.receive() {
-            shared.bump(counter::RECEIVED);
-            let now = monotonic_ns();
-            let decision: &PlanDecision = sample.payload();
-            // A publisher restarts at seq 1: accept a regression only from a daemon gone stale.
-            if sequence.check(decision.header.seq).is_err()
-                && now.saturating_sub(last_accepted_ns) > config.stale_timeout_ns
-            {
-                sequence.reset();
-            }
-            if validate(decision, &config.limits, now).is_err()
-                || sequence.accept(decision.header.seq).is_err()
-            {
-                shared.bump(counter::REJECTED);
-                continue;
-            }
-            last_accepted_ns = now;
-            shared.last_decision_ns.store(now, Ordering::Relaxed);
-            // SAFETY: this thread is the exchange's only writer.
-            let slot = unsafe { shared.exchange.writer_slot(&writer) };
-            slot.decision_seq = decision.header.seq;
-            let t = &decision.trajectory;
-            let n = t.n_samples as usize * SETPOINT_CHANNELS;
-            slot.trajectory.activation_ns = t.activation_ns;
-            slot.trajectory.period_ns = t.period_ns;
-            slot.trajectory.n_samples = t.n_samples;
-            slot.trajectory.positions[..n].copy_from_slice(&t.positions[..n]);
-            slot.trajectory.velocities[..n].copy_from_slice(&t.velocities[..n]);
-            shared.exchange.publish(&mut writer);
-            shared.bump(counter::FORWARDED);
+            // Refusals are counted and reported inside; nothing else to do with them here.
+            let _ = intake.deliver(&shared, &config, sample.payload(), monotonic_ns());
         }
         let now = monotonic_ns();
         if now.saturating_sub(last_publish_ns) >= config.state_publish_period_ns {
@@ -134,13 +105,17 @@ fn run(
                     published_reports = reports;
                     last_publish_ns = now;
                     state_seq += 1;
+                    let feedback = shared.feedback();
                     let msg = RobotState {
                         header: MessageHeader::new(MessageKind::RobotState, state_seq, s.stamp_ns),
                         q: s.q_rad,
                         dq: s.dq_rad_s,
                         gripper: s.gripper,
                         plugin_status: s.status,
-                        _pad0: 0,
+                        last_refusal_code: feedback.last_refusal.map_or(0, |(r, _)| r.code()),
+                        active_decision_seq: feedback.active_decision_seq,
+                        last_refused_decision_seq: feedback.last_refusal.map_or(0, |(_, q)| q),
+                        refusals: feedback.refusals,
                     };
                     if msg.validate().is_ok() && publisher.send_copy(msg).is_ok() {
                         let _ =
@@ -151,57 +126,4 @@ fn run(
             }
         }
     }
-}
-
-/// Why a decision was not forwarded.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum DecisionRejection {
-    /// Failed the message's own checks.
-    Invalid(shm_types::ValidationError),
-    /// Carries no samples.
-    Empty,
-    /// A sample is outside the joint limits (sample, joint).
-    OutsideLimits { sample: usize, joint: usize },
-    /// The whole trajectory lies in the past.
-    Expired,
-}
-
-/// Every check a decision passes before its trajectory may reach the loop.
-pub fn validate(
-    d: &PlanDecision,
-    limits: &JointLimits,
-    now_ns: u64,
-) -> Result<(), DecisionRejection> {
-    d.validate().map_err(DecisionRejection::Invalid)?;
-    let t = &d.trajectory;
-    if t.n_samples == 0 {
-        return Err(DecisionRejection::Empty);
-    }
-    let end = t
-        .activation_ns
-        .saturating_add(t.period_ns.saturating_mul(t.n_samples as u64));
-    if end < now_ns {
-        return Err(DecisionRejection::Expired);
-    }
-    for k in 0..t.n_samples as usize {
-        let (p, v) = (t.position(k), t.velocity(k));
-        for j in 0..ARM_JOINTS {
-            let inside = p[j] > limits.q_min_rad[j]
-                && p[j] < limits.q_max_rad[j]
-                && v[j].abs() < limits.dq_max_rad_s[j];
-            if !inside {
-                return Err(DecisionRejection::OutsideLimits {
-                    sample: k,
-                    joint: j,
-                });
-            }
-        }
-        if !(0.0..=1.0).contains(&p[ARM_JOINTS]) {
-            return Err(DecisionRejection::OutsideLimits {
-                sample: k,
-                joint: ARM_JOINTS,
-            });
-        }
-    }
-    Ok(())
 }

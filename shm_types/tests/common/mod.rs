@@ -99,7 +99,10 @@ pub fn rust_layouts() -> Vec<StructLayout> {
             dq,
             gripper,
             plugin_status,
-            _pad0
+            last_refusal_code,
+            active_decision_seq,
+            last_refused_decision_seq,
+            refusals
         }),
         layout!(SetpointTrajectory {
             activation_ns,

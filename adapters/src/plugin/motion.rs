@@ -1,0 +1,297 @@
+//! The real-time side of the plugin: which trajectory is executed, when a new one may join, and
+//! the command at each instant. Touched only by the thread that calls `setpoint`.
+//!
+//! * A trajectory arrives pending. It is refused at once when its activation already passed (a
+//!   late delivery: the loop already commanded past the instant it would join, so joining would
+//!   start it mid-motion) or lies further ahead than [`PluginConfig::max_activation_lead_ns`].
+//! * At its activation it joins what is commanded then: the commanded positions at activation −
+//!   2, − 1 periods and at activation ([`JoinState`]); onto a trajectory still moving it must be
+//!   on that trajectory's sample grid. [`crate::safety::validate_join`] decides; a start offset
+//!   (up to `max_join_offset_rad`) is blended out by [`executed_position`], exactly as validated.
+//! * The command interpolates the executed samples linearly; after the last one it holds it
+//!   (never extrapolates). Before the first `report_state` there is nothing to hold: the command
+//!   is NaN with [`PluginStatus::NoState`].
+
+use std::sync::atomic::Ordering;
+
+use shm_types::limits::{ARM_JOINTS, SETPOINT_CHANNELS};
+use shm_types::SetpointTrajectory;
+
+use super::exchange::ExchangeReader;
+use super::shared::{counter, Shared};
+use super::{PluginConfig, PluginStatus, Setpoint};
+use crate::safety::{
+    executed_len, executed_position, join_offset, validate_join, JoinState, RefusalReason,
+};
+
+/// The trajectory being executed and how: its start offset and executed length.
+#[derive(Clone, Copy)]
+struct Active {
+    offset: [f64; ARM_JOINTS],
+    /// Executed samples (≥ the trajectory's; longer while an offset is still blended out).
+    len: usize,
+    /// What it joined: commanded positions before its activation.
+    joined: JoinState,
+}
+
+pub(crate) struct LoopSide {
+    reader: ExchangeReader,
+    active: Option<Active>,
+    pending_valid: bool,
+    /// Position held before the first trajectory `[8]` (latched by the first report).
+    hold: [f64; SETPOINT_CHANNELS],
+    hold_valid: bool,
+    /// Time of the latest command given [ns]; `None` before the first.
+    last_command_ns: Option<u64>,
+    /// The executed trajectory was still moving at the latest command.
+    moving: bool,
+}
+
+impl LoopSide {
+    pub(crate) fn new(shared: &Shared) -> Self {
+        Self {
+            reader: shared.exchange.reader(),
+            active: None,
+            pending_valid: false,
+            hold: [0.0; SETPOINT_CHANNELS],
+            hold_valid: false,
+            last_command_ns: None,
+            moving: false,
+        }
+    }
+
+    /// The command for `now_ns`. Wait-free, allocation-free, no I/O.
+    pub(crate) fn setpoint(
+        &mut self,
+        shared: &Shared,
+        config: &PluginConfig,
+        now_ns: u64,
+    ) -> Setpoint {
+        // A due pending trajectory is activated before a newer one may replace it.
+        self.activate_if_due(shared, config, now_ns);
+        if shared.exchange.take(&mut self.reader) {
+            if self.pending_valid {
+                shared.bump(counter::SUPERSEDED);
+            }
+            self.pending_valid = true;
+            self.check_arrival(shared, config, now_ns);
+            self.activate_if_due(shared, config, now_ns);
+        }
+        let mut out = [f64::NAN; SETPOINT_CHANNELS];
+        let status = match self.active {
+            Some(active) => {
+                let (p, running) = self.executed_at(shared, config, &active, now_ns);
+                out = p;
+                if running {
+                    PluginStatus::Tracking
+                } else {
+                    // Finished: it keeps defining the held position (and the history a next
+                    // trajectory joins), but nothing is being executed any more.
+                    shared.active_seq.store(0, Ordering::Relaxed);
+                    self.holding_status(shared, config, now_ns)
+                }
+            }
+            None if self.hold_valid => {
+                out = self.hold;
+                PluginStatus::NoTrajectory
+            }
+            None => PluginStatus::NoState,
+        };
+        self.moving = status == PluginStatus::Tracking;
+        if status != PluginStatus::NoState {
+            self.last_command_ns = Some(self.last_command_ns.map_or(now_ns, |t| t.max(now_ns)));
+        }
+        let mut q_rad = [0.0; ARM_JOINTS];
+        q_rad.copy_from_slice(&out[..ARM_JOINTS]);
+        Setpoint {
+            q_rad,
+            gripper: out[ARM_JOINTS],
+            status,
+        }
+    }
+
+    /// Refuses a just-taken trajectory whose activation is already behind the latest command
+    /// (late) or too far ahead.
+    fn check_arrival(&mut self, shared: &Shared, config: &PluginConfig, now_ns: u64) {
+        // SAFETY: `pending` is reader-owned and this is the reader.
+        let slot = unsafe { shared.exchange.reader_slot(self.reader.pending) };
+        let t_a = slot.trajectory.activation_ns;
+        let reason = if t_a < self.last_command_ns.unwrap_or(now_ns) {
+            Some(RefusalReason::Late)
+        } else if t_a > now_ns.saturating_add(config.max_activation_lead_ns) {
+            Some(RefusalReason::TooEarly)
+        } else {
+            None
+        };
+        if let Some(reason) = reason {
+            self.pending_valid = false;
+            shared.bump(counter::REFUSED);
+            shared.refuse(reason, slot.decision_seq);
+        }
+    }
+
+    /// Executed position `[8]` of `active` at `t_ns` (linear between executed samples, the joined
+    /// history before its activation, the last sample after its end) and whether it still moves.
+    fn executed_at(
+        &self,
+        shared: &Shared,
+        config: &PluginConfig,
+        active: &Active,
+        t_ns: u64,
+    ) -> ([f64; SETPOINT_CHANNELS], bool) {
+        // SAFETY: `active` is reader-owned and this is the reader.
+        let t = unsafe { &shared.exchange.reader_slot(self.reader.active).trajectory };
+        position_at(t, active, config.trajectory.blend_samples, t_ns)
+    }
+
+    fn holding_status(&self, shared: &Shared, config: &PluginConfig, now_ns: u64) -> PluginStatus {
+        let last = shared.last_decision_ns.load(Ordering::Relaxed);
+        if now_ns.saturating_sub(last) > config.stale_timeout_ns {
+            PluginStatus::HoldingStale
+        } else {
+            PluginStatus::HoldingEnd
+        }
+    }
+
+    /// Activates the pending trajectory if its time has come and it may join what is commanded.
+    fn activate_if_due(&mut self, shared: &Shared, config: &PluginConfig, now_ns: u64) {
+        if !self.pending_valid {
+            return;
+        }
+        // SAFETY: `pending` is reader-owned and this is the reader.
+        let slot = unsafe { shared.exchange.reader_slot(self.reader.pending) };
+        let (t, seq) = (&slot.trajectory, slot.decision_seq);
+        if now_ns < t.activation_ns {
+            return;
+        }
+        self.pending_valid = false;
+        let limits = &config.trajectory;
+        let join = match self.join_state(shared, config, t) {
+            Ok(join) => join,
+            Err(reason) => {
+                shared.bump(counter::REFUSED);
+                shared.refuse(reason, seq);
+                return;
+            }
+        };
+        if let Err(r) = validate_join(t, &join, limits) {
+            shared.bump(counter::REFUSED);
+            shared.refuse(r.reason, seq);
+            return;
+        }
+        let offset = join_offset(t, &join);
+        let active = Active {
+            offset,
+            len: executed_len(t, &offset, limits.blend_samples),
+            joined: join,
+        };
+        std::mem::swap(&mut self.reader.active, &mut self.reader.pending);
+        self.active = Some(active);
+        shared.active_seq.store(seq, Ordering::Relaxed);
+        shared.bump(counter::ACTIVATED);
+    }
+
+    /// What `t` joins at its activation: the executed trajectory (on its grid while it still
+    /// moves) or the hold position at rest.
+    fn join_state(
+        &self,
+        shared: &Shared,
+        config: &PluginConfig,
+        t: &SetpointTrajectory,
+    ) -> Result<JoinState, RefusalReason> {
+        let t_a = t.activation_ns;
+        if let Some(active) = &self.active {
+            // SAFETY: `active` is reader-owned and this is the reader.
+            let old = unsafe { &shared.exchange.reader_slot(self.reader.active).trajectory };
+            let end = old
+                .activation_ns
+                .saturating_add(old.period_ns.saturating_mul(active.len as u64 - 1));
+            let on_grid = t.period_ns == old.period_ns
+                && (t_a.saturating_sub(old.activation_ns)) % old.period_ns == 0;
+            // Off its grid only once the joined history (three periods back) is the constant
+            // hold: a loop sampling both at one phase then sees one consistent sequence.
+            if t_a < end.saturating_add(3 * t.period_ns) && !on_grid {
+                return Err(RefusalReason::OffGrid);
+            }
+            let blend = config.trajectory.blend_samples;
+            let at = |dt: u64| {
+                let (p, _) = position_at(old, active, blend, t_a.saturating_sub(dt));
+                let mut q = [0.0; ARM_JOINTS];
+                q.copy_from_slice(&p[..ARM_JOINTS]);
+                q
+            };
+            let period = t.period_ns;
+            return Ok(JoinState {
+                q_rad: [at(2 * period), at(period), at(0)],
+            });
+        }
+        if self.hold_valid {
+            let mut q = [0.0; ARM_JOINTS];
+            q.copy_from_slice(&self.hold[..ARM_JOINTS]);
+            return Ok(JoinState::at_rest(q));
+        }
+        Err(RefusalReason::NoMeasuredState)
+    }
+
+    /// Latches the first finite report as the hold position.
+    pub(crate) fn on_report(&mut self, q_rad: &[f64; ARM_JOINTS], gripper: f64) {
+        if !self.hold_valid && q_rad.iter().all(|v| v.is_finite()) && gripper.is_finite() {
+            self.hold[..ARM_JOINTS].copy_from_slice(q_rad);
+            self.hold[ARM_JOINTS] = gripper.clamp(0.0, 1.0);
+            self.hold_valid = true;
+        }
+    }
+
+    /// Status code for a report at `now_ns` (what the latest command was doing).
+    pub(crate) fn status_code(&self, shared: &Shared, config: &PluginConfig, now_ns: u64) -> u32 {
+        let status = if self.moving {
+            PluginStatus::Tracking
+        } else if self.active.is_some() {
+            self.holding_status(shared, config, now_ns)
+        } else if self.hold_valid {
+            PluginStatus::NoTrajectory
+        } else {
+            PluginStatus::NoState
+        };
+        status as u32
+    }
+}
+
+/// Executed position `[8]` of `active` (trajectory `t`) at `t_ns` and whether it still moves.
+fn position_at(
+    t: &SetpointTrajectory,
+    active: &Active,
+    blend_samples: u32,
+    t_ns: u64,
+) -> ([f64; SETPOINT_CHANNELS], bool) {
+    let period = t.period_ns;
+    let mut p = [0.0; SETPOINT_CHANNELS];
+    let n = t.n_samples as usize;
+    let gripper = |k: usize| t.positions[k.min(n - 1) * SETPOINT_CHANNELS + ARM_JOINTS];
+    if t_ns < t.activation_ns {
+        // Only asked for the joined history of a switch within two periods of this activation.
+        let back = (t.activation_ns - t_ns).div_ceil(period).min(2) as usize;
+        p[..ARM_JOINTS].copy_from_slice(&active.joined.q_rad[2 - back]);
+        p[ARM_JOINTS] = gripper(0);
+        return (p, true);
+    }
+    let elapsed = t_ns - t.activation_ns;
+    let k = (elapsed / period).min(active.len as u64) as usize;
+    let sample = |k: usize, j: usize| executed_position(t, &active.offset, blend_samples, k, j);
+    if k + 1 < active.len {
+        let frac = (elapsed % period) as f64 / period as f64;
+        for j in 0..ARM_JOINTS {
+            let (a, b) = (sample(k, j), sample(k + 1, j));
+            p[j] = a + (b - a) * frac;
+        }
+        let (a, b) = (gripper(k), gripper(k + 1));
+        p[ARM_JOINTS] = a + (b - a) * frac;
+        (p, true)
+    } else {
+        for j in 0..ARM_JOINTS {
+            p[j] = sample(active.len - 1, j);
+        }
+        p[ARM_JOINTS] = gripper(active.len - 1);
+        (p, false)
+    }
+}

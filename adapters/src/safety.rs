@@ -1,0 +1,496 @@
+//! The one trajectory validator: what the control-loop plugin checks before a trajectory may
+//! become active, and what the daemon checks on its own output before publishing it.
+//!
+//! A trajectory is executable when the position sequence the loop will command — the joined
+//! motion's last positions, then the trajectory's samples with any small start offset blended out
+//! ([`executed_position`]), then its last sample held — stays inside the limits at every sample:
+//! positions inside the joint range minus a margin, and the first, second and third backward
+//! finite differences (velocity, acceleration, jerk on the sample grid) inside the Franka Panda
+//! limits. The tolerance on the finite differences is [`TrajectoryLimits::fd_tolerance`]
+//! (relative, default 1e-6): round-off of differencing doubles only, never a physical allowance.
+//!
+//! The check is split so that the plugin can run the expensive part off the real-time thread:
+//! [`validate_shape`] (everything intrinsic: period, counts, positions, finite differences inside
+//! the trajectory, ending at rest) and [`validate_join`] (the first samples against the state it
+//! joins, over the blend window only). [`validate_trajectory`] is both. Pure functions: no
+//! allocation, no I/O, no plugin types.
+
+use shm_types::limits::{ARM_JOINTS, MAX_SETPOINT_SAMPLES, SETPOINT_CHANNELS};
+use shm_types::SetpointTrajectory;
+
+use crate::limits::JointLimits;
+
+/// Why a trajectory (or the decision carrying it) was refused. The `u32` value is stable: it is
+/// `RobotState::last_refusal_code` on the wire and indexes the plugin's per-reason counters.
+/// Code 0 is reserved for "no refusal".
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RefusalReason {
+    /// The decision failed its own message checks (header, counts, non-finite values).
+    InvalidMessage = 1,
+    /// The trajectory carries no samples.
+    Empty = 2,
+    /// `period_ns` outside [`TrajectoryLimits::period_min_ns`] ..= `period_max_ns`.
+    PeriodOutOfRange = 3,
+    /// A joint position outside the limits minus the margin, or the gripper outside [0, 1].
+    PositionOutsideLimits = 4,
+    /// A finite-difference velocity (or a carried velocity) beyond `dq_max`.
+    Velocity = 5,
+    /// A finite-difference acceleration beyond `ddq_max`.
+    Acceleration = 6,
+    /// A finite-difference jerk beyond `dddq_max`.
+    Jerk = 7,
+    /// Sample 0 is farther than [`TrajectoryLimits::max_join_offset_rad`] from the joined state.
+    NotAtJoinState = 8,
+    /// The last sample is not at rest: holding it would stop the arm dead.
+    EndsMoving = 9,
+    /// Switching onto a moving trajectory off its sample grid (or with another period).
+    OffGrid = 10,
+    /// The activation had already passed when the trajectory reached the loop (a late delivery is
+    /// never joined mid-motion).
+    Late = 11,
+    /// The activation lies further ahead than the plugin accepts.
+    TooEarly = 12,
+    /// A repeated or older decision sequence (duplicate or replayed delivery).
+    StaleSequence = 13,
+    /// No measured state reported yet: nothing to join.
+    NoMeasuredState = 14,
+}
+
+impl RefusalReason {
+    /// Number of codes including the reserved 0 (sizes per-reason counter arrays).
+    pub const CODES: usize = 15;
+
+    /// Every reason, in code order.
+    pub const ALL: [RefusalReason; Self::CODES - 1] = [
+        Self::InvalidMessage,
+        Self::Empty,
+        Self::PeriodOutOfRange,
+        Self::PositionOutsideLimits,
+        Self::Velocity,
+        Self::Acceleration,
+        Self::Jerk,
+        Self::NotAtJoinState,
+        Self::EndsMoving,
+        Self::OffGrid,
+        Self::Late,
+        Self::TooEarly,
+        Self::StaleSequence,
+        Self::NoMeasuredState,
+    ];
+
+    /// The stable wire code.
+    pub fn code(self) -> u32 {
+        self as u32
+    }
+
+    /// Decodes a wire code (`None` for 0 and unknown values).
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.get((code as usize).checked_sub(1)?).copied()
+    }
+
+    /// Stable snake-case name for logs and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::InvalidMessage => "invalid_message",
+            Self::Empty => "empty",
+            Self::PeriodOutOfRange => "period_out_of_range",
+            Self::PositionOutsideLimits => "position_outside_limits",
+            Self::Velocity => "velocity",
+            Self::Acceleration => "acceleration",
+            Self::Jerk => "jerk",
+            Self::NotAtJoinState => "not_at_join_state",
+            Self::EndsMoving => "ends_moving",
+            Self::OffGrid => "off_grid",
+            Self::Late => "late",
+            Self::TooEarly => "too_early",
+            Self::StaleSequence => "stale_sequence",
+            Self::NoMeasuredState => "no_measured_state",
+        }
+    }
+}
+
+/// A refusal with where it was found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrajectoryRefusal {
+    pub reason: RefusalReason,
+    /// Sample index of the executed sequence (0 = first sample; samples past the end are the
+    /// held last sample); 0 where not applicable.
+    pub sample: usize,
+    /// Channel 0..7 (7 = gripper); 0 where not applicable.
+    pub joint: usize,
+    /// The offending value [rad, rad/s, rad/s², rad/s³, ns] (0 where not applicable).
+    pub value: f64,
+}
+
+impl TrajectoryRefusal {
+    /// A refusal without location (message-level reasons).
+    pub fn new(reason: RefusalReason) -> Self {
+        Self {
+            reason,
+            sample: 0,
+            joint: 0,
+            value: 0.0,
+        }
+    }
+
+    fn at(reason: RefusalReason, sample: usize, joint: usize, value: f64) -> Self {
+        Self {
+            reason,
+            sample,
+            joint,
+            value,
+        }
+    }
+}
+
+/// What an executable trajectory must satisfy.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrajectoryLimits {
+    /// The robot's hard limits (Franka Panda by default); finite differences are checked against
+    /// these, scaled by `1 + fd_tolerance`.
+    pub joints: JointLimits,
+    /// Positions must stay this far inside `q_min`/`q_max` [rad] (default 0.03; the smoother
+    /// guards 0.04).
+    pub position_margin_rad: f64,
+    /// Relative tolerance on velocity, acceleration and jerk finite differences (default 1e-6:
+    /// round-off of differencing doubles, not a physical allowance).
+    pub fd_tolerance: f64,
+    /// Shortest accepted `period_ns` (default 1 ms, the daemon's).
+    pub period_min_ns: u64,
+    /// Longest accepted `period_ns` (default 1 ms). The finite differences are checked on the
+    /// trajectory's own grid, which is the loop's only when the loop runs at this period.
+    pub period_max_ns: u64,
+    /// Largest distance of sample 0 from the joined position [rad] (default 2e-3: a daemon
+    /// planning from the measured position of an arm holding still). The offset is blended out.
+    pub max_join_offset_rad: f64,
+    /// Largest carried joint velocity of the last sample [rad/s] (default 1e-6).
+    pub rest_velocity_rad_s: f64,
+    /// Samples over which a start offset is blended out (default 200 = 0.2 s at 1 kHz: a 2 mrad
+    /// offset then adds ≤ 0.02 rad/s, 0.3 rad/s² and 15 rad/s³).
+    pub blend_samples: u32,
+}
+
+impl Default for TrajectoryLimits {
+    fn default() -> Self {
+        Self {
+            joints: JointLimits::franka_panda(),
+            position_margin_rad: 0.03,
+            fd_tolerance: 1e-6,
+            period_min_ns: 1_000_000,
+            period_max_ns: 1_000_000,
+            max_join_offset_rad: 2e-3,
+            rest_velocity_rad_s: 1e-6,
+            blend_samples: 200,
+        }
+    }
+}
+
+/// The motion a trajectory joins: the commanded positions at `activation − 2·period`,
+/// `activation − period` and at `activation` (the join point), joints `[7]` [rad].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct JoinState {
+    pub q_rad: [[f64; ARM_JOINTS]; 3],
+}
+
+impl JoinState {
+    /// Holding still at `q_rad`.
+    pub fn at_rest(q_rad: [f64; ARM_JOINTS]) -> Self {
+        Self { q_rad: [q_rad; 3] }
+    }
+
+    /// Continuing `prev` (executed without a start offset) at `activation_ns`: its samples at
+    /// `activation − 2·period`, `− period` and at activation; before `prev` starts, its sample 0
+    /// (it started from rest or from the state it joined, which it equals there); after its end,
+    /// its last sample. For the daemon, which knows the trajectory it published last.
+    pub fn from_trajectory(prev: &SetpointTrajectory, activation_ns: u64) -> Self {
+        let n = (prev.n_samples as usize).clamp(1, MAX_SETPOINT_SAMPLES);
+        let period = prev.period_ns.max(1);
+        let mut out = Self::default();
+        for (i, q) in out.q_rad.iter_mut().enumerate() {
+            let back = (2 - i) as u64 * period;
+            let t = activation_ns.saturating_sub(back);
+            let k = (t.saturating_sub(prev.activation_ns) / period).min(n as u64 - 1) as usize;
+            q.copy_from_slice(&prev.position(k)[..ARM_JOINTS]);
+        }
+        out
+    }
+
+    /// The join point (commanded position at activation).
+    pub fn position(&self) -> &[f64; ARM_JOINTS] {
+        &self.q_rad[2]
+    }
+}
+
+/// Weight of the start offset at sample `k`: 1 at sample 0, 0 from `blend_samples` on, a quintic
+/// smoothstep in between (zero first and second derivatives at both ends, so the blend adds no
+/// velocity or acceleration step).
+pub fn blend_weight(k: usize, blend_samples: u32) -> f64 {
+    let n = blend_samples as usize;
+    if k >= n {
+        return 0.0;
+    }
+    let x = k as f64 / n as f64;
+    1.0 - x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+}
+
+/// Samples the executed sequence moves for: the trajectory, extended to the end of the blend
+/// when a start offset is still being blended out after the last sample.
+pub fn executed_len(
+    t: &SetpointTrajectory,
+    offset: &[f64; ARM_JOINTS],
+    blend_samples: u32,
+) -> usize {
+    let n = t.n_samples as usize;
+    if offset.iter().any(|d| *d != 0.0) {
+        n.max(blend_samples as usize + 1)
+    } else {
+        n
+    }
+}
+
+/// The start offset of `t` against `join`: `join point − sample 0` per joint [rad].
+pub fn join_offset(t: &SetpointTrajectory, join: &JoinState) -> [f64; ARM_JOINTS] {
+    let p0 = t.position(0);
+    std::array::from_fn(|j| join.position()[j] - p0[j])
+}
+
+/// Joint `j` of the commanded position at executed sample `k` ≥ 0: sample `min(k, n−1)` plus the
+/// start offset times [`blend_weight`]. The plugin executes exactly this; the validator checks
+/// exactly this.
+pub fn executed_position(
+    t: &SetpointTrajectory,
+    offset: &[f64; ARM_JOINTS],
+    blend_samples: u32,
+    k: usize,
+    j: usize,
+) -> f64 {
+    let n = (t.n_samples as usize).max(1);
+    let s = t.positions[k.min(n - 1) * SETPOINT_CHANNELS + j];
+    let w = blend_weight(k, blend_samples);
+    if w == 0.0 {
+        s
+    } else {
+        s + offset[j] * w
+    }
+}
+
+/// Sliding window of the last four positions of one sequence, checking each new sample's
+/// backward finite differences.
+struct FdCheck<'a> {
+    limits: &'a TrajectoryLimits,
+    dt_s: f64,
+    /// Positions of the last up-to-three samples, oldest first.
+    prev: [[f64; ARM_JOINTS]; 3],
+    filled: usize,
+}
+
+impl<'a> FdCheck<'a> {
+    fn new(limits: &'a TrajectoryLimits, period_ns: u64) -> Self {
+        Self {
+            limits,
+            dt_s: period_ns as f64 * 1e-9,
+            prev: [[0.0; ARM_JOINTS]; 3],
+            filled: 0,
+        }
+    }
+
+    /// Seeds the window with a position that is not itself checked (the joined history).
+    fn seed(&mut self, q: &[f64; ARM_JOINTS]) {
+        self.shift(q);
+    }
+
+    fn shift(&mut self, q: &[f64; ARM_JOINTS]) {
+        self.prev = [self.prev[1], self.prev[2], *q];
+        self.filled = (self.filled + 1).min(3);
+    }
+
+    /// Checks sample `sample` at `q` against the window, then appends it.
+    fn push(&mut self, sample: usize, q: &[f64; ARM_JOINTS]) -> Result<(), TrajectoryRefusal> {
+        let lim = &self.limits.joints;
+        let scale = 1.0 + self.limits.fd_tolerance;
+        let dt = self.dt_s;
+        let [p3, p2, p1] = self.prev;
+        for j in 0..ARM_JOINTS {
+            if self.filled >= 1 {
+                let v = (q[j] - p1[j]) / dt;
+                if !(v.abs() <= lim.dq_max_rad_s[j] * scale) {
+                    return Err(TrajectoryRefusal::at(RefusalReason::Velocity, sample, j, v));
+                }
+            }
+            if self.filled >= 2 {
+                let a = (q[j] - 2.0 * p1[j] + p2[j]) / (dt * dt);
+                if !(a.abs() <= lim.ddq_max_rad_s2[j] * scale) {
+                    return Err(TrajectoryRefusal::at(
+                        RefusalReason::Acceleration,
+                        sample,
+                        j,
+                        a,
+                    ));
+                }
+            }
+            if self.filled >= 3 {
+                let jerk = (q[j] - 3.0 * p1[j] + 3.0 * p2[j] - p3[j]) / (dt * dt * dt);
+                if !(jerk.abs() <= lim.dddq_max_rad_s3[j] * scale) {
+                    return Err(TrajectoryRefusal::at(RefusalReason::Jerk, sample, j, jerk));
+                }
+            }
+        }
+        self.shift(q);
+        Ok(())
+    }
+}
+
+fn check_positions(
+    limits: &TrajectoryLimits,
+    sample: usize,
+    q: &[f64; ARM_JOINTS],
+) -> Result<(), TrajectoryRefusal> {
+    let lim = &limits.joints;
+    for j in 0..ARM_JOINTS {
+        let lo = lim.q_min_rad[j] + limits.position_margin_rad;
+        let hi = lim.q_max_rad[j] - limits.position_margin_rad;
+        // Written so that NaN fails.
+        if !(q[j] >= lo && q[j] <= hi) {
+            return Err(TrajectoryRefusal::at(
+                RefusalReason::PositionOutsideLimits,
+                sample,
+                j,
+                q[j],
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn joints(t: &SetpointTrajectory, k: usize) -> [f64; ARM_JOINTS] {
+    let mut q = [0.0; ARM_JOINTS];
+    q.copy_from_slice(&t.position(k)[..ARM_JOINTS]);
+    q
+}
+
+/// Everything intrinsic to `t`: sample count, period, finite values, positions (joints inside the
+/// limits with margin, gripper in [0, 1]), carried velocities, finite differences between
+/// consecutive samples, and ending at rest (the last sample's velocity and the finite differences
+/// into holding it for three more samples).
+pub fn validate_shape(
+    t: &SetpointTrajectory,
+    limits: &TrajectoryLimits,
+) -> Result<(), TrajectoryRefusal> {
+    t.validate()
+        .map_err(|_| TrajectoryRefusal::new(RefusalReason::InvalidMessage))?;
+    let n = t.n_samples as usize;
+    if n == 0 {
+        return Err(TrajectoryRefusal::new(RefusalReason::Empty));
+    }
+    if !(limits.period_min_ns..=limits.period_max_ns).contains(&t.period_ns) {
+        return Err(TrajectoryRefusal::at(
+            RefusalReason::PeriodOutOfRange,
+            0,
+            0,
+            t.period_ns as f64,
+        ));
+    }
+    let scale = 1.0 + limits.fd_tolerance;
+    for k in 0..n {
+        check_positions(limits, k, &joints(t, k))?;
+        let g = t.position(k)[ARM_JOINTS];
+        if !(0.0..=1.0).contains(&g) {
+            return Err(TrajectoryRefusal::at(
+                RefusalReason::PositionOutsideLimits,
+                k,
+                ARM_JOINTS,
+                g,
+            ));
+        }
+        let v = t.velocity(k);
+        for j in 0..ARM_JOINTS {
+            if !(v[j].abs() <= limits.joints.dq_max_rad_s[j] * scale) {
+                return Err(TrajectoryRefusal::at(RefusalReason::Velocity, k, j, v[j]));
+            }
+        }
+    }
+    let mut fd = FdCheck::new(limits, t.period_ns);
+    for k in 0..n {
+        fd.push(k, &joints(t, k))?;
+    }
+    let v_last = t.velocity(n - 1);
+    for j in 0..ARM_JOINTS {
+        if !(v_last[j].abs() <= limits.rest_velocity_rad_s) {
+            return Err(TrajectoryRefusal::at(
+                RefusalReason::EndsMoving,
+                n - 1,
+                j,
+                v_last[j],
+            ));
+        }
+    }
+    let last = joints(t, n - 1);
+    for k in n..n + 3 {
+        fd.push(k, &last)
+            .map_err(|r| TrajectoryRefusal::at(RefusalReason::EndsMoving, k, r.joint, r.value))?;
+    }
+    Ok(())
+}
+
+/// The start of `t` against the motion it joins: sample 0 within `max_join_offset_rad` of the join
+/// point, and the executed sequence (the joined history, then [`executed_position`]) inside the
+/// position and finite-difference limits over the samples the join and the blend affect. Assumes
+/// [`validate_shape`] passed (the rest of the sequence is the trajectory itself).
+pub fn validate_join(
+    t: &SetpointTrajectory,
+    join: &JoinState,
+    limits: &TrajectoryLimits,
+) -> Result<(), TrajectoryRefusal> {
+    let offset = join_offset(t, join);
+    for (j, d) in offset.iter().enumerate() {
+        if !(d.abs() <= limits.max_join_offset_rad) {
+            return Err(TrajectoryRefusal::at(
+                RefusalReason::NotAtJoinState,
+                0,
+                j,
+                *d,
+            ));
+        }
+    }
+    let len = executed_len(t, &offset, limits.blend_samples);
+    let blended = offset.iter().any(|d| *d != 0.0);
+    // Past the blend (and three samples of history), the sequence is the trajectory itself.
+    let window = if blended {
+        limits.blend_samples as usize + 3
+    } else {
+        3
+    };
+    let end = window.min(len + 3);
+    let mut fd = FdCheck::new(limits, t.period_ns);
+    fd.seed(&join.q_rad[0]);
+    fd.seed(&join.q_rad[1]);
+    let n = t.n_samples as usize;
+    for k in 0..end {
+        let q: [f64; ARM_JOINTS] =
+            std::array::from_fn(|j| executed_position(t, &offset, limits.blend_samples, k, j));
+        if blended {
+            check_positions(limits, k, &q)?;
+        }
+        fd.push(k, &q).map_err(|r| {
+            if k >= n.max(len) {
+                TrajectoryRefusal::at(RefusalReason::EndsMoving, k, r.joint, r.value)
+            } else {
+                r
+            }
+        })?;
+    }
+    Ok(())
+}
+
+/// The whole check: [`validate_shape`] then [`validate_join`]. The daemon calls this on every
+/// decision it publishes (with the state its trajectory joins); the plugin applies the same two
+/// parts before a trajectory can become active.
+pub fn validate_trajectory(
+    t: &SetpointTrajectory,
+    join: &JoinState,
+    limits: &TrajectoryLimits,
+) -> Result<(), TrajectoryRefusal> {
+    validate_shape(t, limits)?;
+    validate_join(t, join, limits)
+}
