@@ -92,8 +92,10 @@ fn random_delta(rng: &mut Rng, scale: f64) -> [f64; 7] {
 impl Episode {
     fn new(rng: &mut Rng) -> Self {
         let q0: [f64; 7] = std::array::from_fn(|j| HOME[j] + rng.uniform(-0.3, 0.3));
+        let mut robot = Robot::new(q0);
+        robot.run_ms(5);
         Self {
-            robot: Robot::new(q0),
+            robot,
             main: Moves::default(),
             in_sync: false,
             scratch: SetpointGenerator::new(SmoothingConfig::default()).unwrap(),

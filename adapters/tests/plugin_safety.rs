@@ -230,10 +230,13 @@ fn small_offset_from_rest_is_blended_not_stepped() {
     robot.run_ms(2);
     let first = robot.step();
     assert_eq!(first.status, PluginStatus::Tracking);
-    assert_eq!(
-        first.q_rad, HOME,
-        "starts where it holds, not at the offset sample 0"
-    );
+    for j in 0..7 {
+        assert!(
+            (first.q_rad[j] - HOME[j]).abs() < 1e-15,
+            "starts where it holds, not at the offset sample 0: {:?}",
+            first.q_rad
+        );
+    }
     let end = robot.run_until_holding(100);
     assert_eq!(
         end.q_rad[..],

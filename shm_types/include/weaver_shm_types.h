@@ -13,7 +13,7 @@
 #define LatentFrame_TYPE_NAME "weaver.LatentFrame.v1"
 #define TaskEmbedding_TYPE_NAME "weaver.TaskEmbedding.v1"
 #define CandidateBatch_TYPE_NAME "weaver.CandidateBatch.v1"
-#define RobotState_TYPE_NAME "weaver.RobotState.v1"
+#define RobotState_TYPE_NAME "weaver.RobotState.v2"
 #define SetpointTrajectory_TYPE_NAME "weaver.SetpointTrajectory.v1"
 #define PlanDecision_TYPE_NAME "weaver.PlanDecision.v1"
 #define Status_TYPE_NAME "weaver.Status.v1"
@@ -415,9 +415,23 @@ typedef struct RobotState {
    */
   uint32_t plugin_status;
   /**
-   * Explicit padding, zero.
+   * Reason of the most recent refusal (`adapters::safety::RefusalReason` as `u32`; 0 = none
+   * since the plugin opened).
    */
-  uint32_t _pad0;
+  uint32_t last_refusal_code;
+  /**
+   * `header.seq` of the decision whose trajectory the plugin is executing; 0 while it holds
+   * (nothing received yet, or the last trajectory ran out).
+   */
+  uint64_t active_decision_seq;
+  /**
+   * `header.seq` of the most recently refused decision (0 = none).
+   */
+  uint64_t last_refused_decision_seq;
+  /**
+   * Decisions refused since the plugin opened (every reason).
+   */
+  uint64_t refusals;
 } RobotState;
 
 /**
