@@ -2,8 +2,11 @@
 # The whole test suite on a fresh machine, with its own one-time set-up:
 #   1. a Python venv at target/weaver-venv with the pinned packages of tools/python/requirements.txt
 #      (iceoryx2==0.10.0 for the interop tests, mcap for the MCAP read-back, ruckig as an oracle);
-#   2. a C compiler for the C-header layout test;
-#   3. `cargo test --workspace` with WEAVER_PYTHON pointing at the venv's Python.
+#   2. a C compiler for the C-header layout test; cmake, g++ and pkg-config for the C++ package
+#      test; Chromium for the HTML report's headless-browser test;
+#   3. the Python client installed into the venv as a user does (`pip install ./tools/python`);
+#   4. `cargo build`, then (full runs only) the Python client's pytest suite against the built weaverd;
+#   5. `cargo test --workspace` with WEAVER_PYTHON pointing at the venv's Python.
 # Idempotent: a second run reuses the venv unless requirements.txt changed.
 # Arguments, if any, replace `--workspace` (e.g. `tools/test.sh -p shm_types --test python_interop`).
 set -euo pipefail
@@ -30,9 +33,18 @@ apt_install() {
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@" >/dev/null
 }
 
-# --- C compiler --------------------------------------------------------------------------------
+# --- C/C++ toolchain, browser --------------------------------------------------------------------
 if ! command -v "${CC:-cc}" >/dev/null 2>&1; then
     apt_install gcc libc6-dev
+fi
+missing=()
+command -v g++ >/dev/null 2>&1 || missing+=(g++)
+command -v cmake >/dev/null 2>&1 || missing+=(cmake)
+command -v pkg-config >/dev/null 2>&1 || missing+=(pkg-config)
+# The HTML report test opens the report in a real headless browser.
+command -v chromium >/dev/null 2>&1 || missing+=(chromium)
+if [ "${#missing[@]}" -gt 0 ]; then
+    apt_install "${missing[@]}"
 fi
 
 # --- Python venv -------------------------------------------------------------------------------
@@ -68,9 +80,23 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$STAMP" 2>/dev/null)" != "$want" ]; 
     fi
     echo "$want" >"$STAMP"
 fi
-"$VENV/bin/python" -c "import iceoryx2, mcap, ruckig, jsonschema" \
+"$VENV/bin/python" -c "import iceoryx2, mcap, ruckig, jsonschema, pytest" \
     || { log "the Python environment at $VENV is broken; delete it and rerun"; exit 1; }
 export WEAVER_PYTHON="$VENV/bin/python"
+
+# The Python client, installed the way a user installs it (README); reinstalled when it changes.
+CLIENT_STAMP="$VENV/.weaver-client"
+client="$(cat tools/python/pyproject.toml tools/python/weaver_client.py | sha256sum | cut -d' ' -f1)"
+if [ "$(cat "$CLIENT_STAMP" 2>/dev/null)" != "$client" ]; then
+    log "pip install ./tools/python"
+    if [ -d "$VENV/site" ]; then
+        python3 -m pip install --quiet --disable-pip-version-check --no-deps --upgrade \
+            --target "$VENV/site" ./tools/python
+    else
+        "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check ./tools/python
+    fi
+    echo "$client" >"$CLIENT_STAMP"
+fi
 
 # --- cargo tests -------------------------------------------------------------------------------
 log "WEAVER_PYTHON=$WEAVER_PYTHON"
@@ -80,4 +106,17 @@ fi
 # The cross-process tests run the programs themselves (weaverd, weaver-sim, weaver-demo, …)
 # and the C example links the plugin cdylib.
 cargo build --workspace --lib --bins  # --lib: the plugin cdylib the C example links
+if [ "$*" = "--workspace" ]; then
+    # The Python client's own tests (the example policy runs against the weaverd just built).
+    log "pytest tools/python/tests"
+    set +e
+    WEAVERD="$ROOT/target/debug/weaverd" "$WEAVER_PYTHON" -m pytest -q -p no:cacheprovider tools/python/tests
+    rc=$?
+    set -e
+    case "$rc" in
+        0) ;;
+        5) log "pytest collected no tests from tools/python/tests"; exit 1 ;;
+        *) log "pytest failed (exit $rc)"; exit "$rc" ;;
+    esac
+fi
 cargo test "$@"

@@ -11,9 +11,12 @@ The camera encoder and the policy are usually Python processes. This module give
 * :class:`WeaverClient`: publish frames, task embeddings, candidate batches and robot states, and
   receive decisions and status reports, writing each message in place in shared memory.
 
-Requires ``iceoryx2==0.10.0`` from PyPI (the exact version of the Rust crate; iceoryx2 refuses to
-talk across any version difference). ``numpy`` is optional: array arguments may be numpy arrays,
-any buffer of float32, or plain sequences.
+Install with ``pip install ./tools/python`` (distribution ``weaver-client``; requires
+``iceoryx2==0.10.0``, the exact version of the Rust crate: iceoryx2 refuses to talk across any
+version difference, and ``numpy``). The numpy-first API (``send_frame``, ``send_task``,
+``send_batch``, ``wait_decision`` returning a :class:`Decision` of arrays) takes shapes from the
+arrays; the older ``publish_*`` helpers also take plain sequences or float32 buffers.
+``tools/python/examples/example_policy.py`` is a complete policy process.
 
 Run ``python weaver_client.py layout [--domain D]`` to print the mirrors' layout, constants and
 service definitions as JSON (used by the Rust layout test).
@@ -33,6 +36,10 @@ from dataclasses import dataclass
 from typing import Any, Optional, Sequence
 
 import iceoryx2 as iox2
+import numpy as np
+from numpy.typing import NDArray
+
+__version__ = "0.1.0"  # the distribution's version (tools/python/pyproject.toml)
 
 # ----------------------------------------------------------------------------- constants
 # Mirrors shm_types/src/limits.rs; the layout test compares every value.
@@ -701,6 +708,230 @@ class WeaverClient:
         if status is not None:
             status.header.validate(MessageKind.Status)
         return status
+
+    # ------------------------------------------------------------------ numpy-first API
+    # Arrays in, arrays out: shapes come from the arrays, units are in the names and docstrings.
+
+    def send_frame(
+        self, latents: NDArray[np.float32], state: NDArray[np.floating], stamp_ns: Optional[int] = None
+    ) -> int:
+        """Publishes a LatentFrame and returns its ``seq`` (batches name it as ``frame_seq``).
+
+        ``latents``: float32 ``[n_views, tokens_per_view, features_per_token]`` (unitless world-model
+        latents; the tiny demo model takes ``[2, 60, 256]``). ``state``: ``[8]``, 7 joint positions
+        [rad] then gripper closedness [0 = open, 1 = closed], measured at capture. ``stamp_ns``:
+        capture time [ns, CLOCK_MONOTONIC], default now. Raises ``ValueError`` naming the argument
+        for a wrong shape or a non-finite value; nothing is sent then.
+        """
+        arr = _checked_array(latents, np.float32, 3, "latents")
+        st = _checked_array(state, np.float32, 1, "state")
+        if st.shape != (STATE_DIM,):
+            raise ValueError(f"state: shape {st.shape}, expected ({STATE_DIM},)")
+        n_views, tokens, features = arr.shape
+        return self.publish_frame(arr, st.tolist(), n_views, tokens, features, stamp_ns=stamp_ns)
+
+    def send_task(
+        self, instruction_id: int, text: str, embedding: NDArray[np.float32], stamp_ns: Optional[int] = None
+    ) -> int:
+        """Publishes a TaskEmbedding and returns its ``seq``.
+
+        ``instruction_id``: caller-chosen id that batches repeat. ``text``: the instruction, at most
+        256 UTF-8 bytes. ``embedding``: float32 ``[n]``, 1 <= n <= 1024 (unitless; the tiny demo
+        model takes n = 32).
+        """
+        emb = _checked_array(embedding, np.float32, 1, "embedding")
+        return self.publish_task(instruction_id, text, emb, stamp_ns=stamp_ns)
+
+    def send_batch(
+        self,
+        chunks: NDArray[np.float32],
+        frame_seq: int,
+        instruction_id: int,
+        deadline_ns: Optional[int] = None,
+        budget_s: float = 0.6,
+        stamp_ns: Optional[int] = None,
+    ) -> int:
+        """Publishes a CandidateBatch and returns its ``seq`` (the decision's ``batch_seq``).
+
+        ``chunks``: float32 ``[n_candidates, n_steps, 8]``: per 15 Hz control step 7 normalised
+        joint-velocity commands in [-1, 1] (1 = 0.2 rad per step) then the gripper command
+        (>= 0.5 closes); candidate 0 is what every fallback executes. ``frame_seq``: the frame the
+        policy was conditioned on. ``deadline_ns``: absolute deadline [ns, CLOCK_MONOTONIC];
+        default ``now + budget_s`` [s] (0.6 s is the reference execution window).
+        """
+        arr = _checked_array(chunks, np.float32, 3, "chunks")
+        if arr.shape[2] != ACTION_DIM:
+            raise ValueError(f"chunks: shape {arr.shape}, last axis must be {ACTION_DIM}")
+        if not budget_s > 0:
+            raise ValueError(f"budget_s must be > 0 [s], got {budget_s}")
+        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+        deadline = stamp + int(budget_s * 1e9) if deadline_ns is None else deadline_ns
+        return self.publish_batch(
+            arr, frame_seq, deadline, instruction_id, arr.shape[0], arr.shape[1], stamp_ns=stamp
+        )
+
+    def send_robot_state(
+        self,
+        q_rad: NDArray[np.floating],
+        dq_rad_s: NDArray[np.floating],
+        gripper: float,
+        stamp_ns: Optional[int] = None,
+    ) -> int:
+        """Publishes a RobotState: ``q_rad`` ``[7]`` [rad], ``dq_rad_s`` ``[7]`` [rad/s], gripper
+        closedness [0, 1]. Normally the control-loop plugin publishes these, not Python."""
+        q = _checked_array(q_rad, np.float64, 1, "q_rad")
+        dq = _checked_array(dq_rad_s, np.float64, 1, "dq_rad_s")
+        return self.publish_robot_state(q.tolist(), dq.tolist(), gripper, stamp_ns=stamp_ns)
+
+    def wait_decision(self, batch_seq: int, timeout_s: float = 1.0) -> Optional["Decision"]:
+        """Waits up to ``timeout_s`` [s] for the decision answering batch ``batch_seq``; decisions
+        for other batches that arrive meanwhile are dropped. None on timeout. Call
+        :meth:`subscribe_decisions` before publishing the batch (decisions keep no history)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            msg = self.receive_decision(timeout_s=left)
+            if msg is not None and msg.batch_seq == batch_seq:
+                return Decision.from_message(msg)
+
+    def next_decision(self, timeout_s: float = 1.0) -> Optional["Decision"]:
+        """The next decision, whatever batch it answers, or None after ``timeout_s`` [s]."""
+        msg = self.receive_decision(timeout_s=timeout_s)
+        return None if msg is None else Decision.from_message(msg)
+
+    def status_report(self, timeout_s: float = 1.0) -> Optional["StatusReport"]:
+        """The daemon's next Status report as a :class:`StatusReport`, or None after ``timeout_s``."""
+        msg = self.receive_status(timeout_s=timeout_s)
+        return None if msg is None else StatusReport.from_message(msg)
+
+
+def _checked_array(values: Any, dtype: Any, ndim: int, what: str) -> NDArray[Any]:
+    """``values`` as a C-contiguous array of ``dtype`` with ``ndim`` axes, all finite, else ValueError."""
+    arr = np.ascontiguousarray(values, dtype=dtype)
+    if arr.ndim != ndim:
+        raise ValueError(f"{what}: {arr.ndim} axes (shape {arr.shape}), expected {ndim}")
+    if arr.size == 0:
+        raise ValueError(f"{what}: empty (shape {arr.shape})")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{what}: contains NaN or infinity")
+    return arr
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A received PlanDecision as numpy arrays (copies: safe to keep)."""
+
+    batch_seq: int  # header.seq of the batch this answers
+    frame_seq: int  # newest frame of the context used (0 if none)
+    reason: DecisionReason
+    chosen_index: int  # 0 for every fallback
+    n_candidates: int
+    evaluated_candidates: int
+    advantages: NDArray[np.float32]  # [evaluated_candidates], unitless
+    deadline_ns: int  # [ns, CLOCK_MONOTONIC]
+    received_ns: int  # batch taken from shared memory [ns]
+    published_ns: int  # handed to iceoryx2 [ns]
+    compute_ns: Optional[int]  # imagination time [ns], None if it did not finish in time
+    noise_seed: int
+    model_id: str  # hex SHA-256 of weights and config
+    activation_ns: int  # time of setpoint sample 0 [ns, CLOCK_MONOTONIC]
+    period_ns: int  # setpoint sample period [ns]
+    positions: NDArray[np.float64]  # [n_samples, 8]: 7 joints [rad], gripper closedness
+    velocities: NDArray[np.float64]  # [n_samples, 8]: [rad/s], gripper [1/s]
+
+    @staticmethod
+    def from_message(msg: PlanDecision) -> "Decision":
+        n_eval = min(int(msg.evaluated_candidates), MAX_CANDIDATES)
+        n = min(int(msg.trajectory.n_samples), MAX_SETPOINT_SAMPLES)
+        traj = msg.trajectory
+        computed = msg.compute_end_ns >= msg.compute_start_ns > 0
+        reason = msg.reason_enum()
+        if reason is None:
+            raise ValidationError("reason", f"unknown value {msg.reason}")
+        return Decision(
+            batch_seq=int(msg.batch_seq),
+            frame_seq=int(msg.frame_seq),
+            reason=reason,
+            chosen_index=int(msg.chosen_index),
+            n_candidates=int(msg.n_candidates),
+            evaluated_candidates=n_eval,
+            advantages=np.ctypeslib.as_array(msg.advantages)[:n_eval].copy(),
+            deadline_ns=int(msg.deadline_ns),
+            received_ns=int(msg.received_ns),
+            published_ns=int(msg.published_ns),
+            compute_ns=int(msg.compute_end_ns - msg.compute_start_ns) if computed else None,
+            noise_seed=int(msg.noise_seed),
+            model_id=bytes(msg.model_id).hex(),
+            activation_ns=int(traj.activation_ns),
+            period_ns=int(traj.period_ns),
+            positions=np.ctypeslib.as_array(traj.positions)[: n * SETPOINT_CHANNELS]
+            .reshape(n, SETPOINT_CHANNELS)
+            .copy(),
+            velocities=np.ctypeslib.as_array(traj.velocities)[: n * SETPOINT_CHANNELS]
+            .reshape(n, SETPOINT_CHANNELS)
+            .copy(),
+        )
+
+    @property
+    def is_fallback(self) -> bool:
+        """True for every ``Fallback*`` reason (candidate 0 executed)."""
+        return self.reason not in (DecisionReason.Best, DecisionReason.BestDegraded)
+
+    @property
+    def latency_s(self) -> float:
+        """Receive-to-publish latency [s]."""
+        return (self.published_ns - self.received_ns) * 1e-9
+
+    @property
+    def on_time(self) -> bool:
+        """Published no later than the batch's deadline."""
+        return self.published_ns <= self.deadline_ns
+
+    def sample_times_ns(self) -> NDArray[np.int64]:
+        """``[n_samples]`` time of each setpoint sample [ns, CLOCK_MONOTONIC]."""
+        k = np.arange(self.positions.shape[0], dtype=np.int64)
+        return np.int64(self.activation_ns) + k * np.int64(self.period_ns)
+
+
+@dataclass(frozen=True)
+class StatusReport:
+    """A received Status report: daemon state and counters since start."""
+
+    state: DaemonState
+    started_ns: int  # [ns, CLOCK_MONOTONIC]
+    frames_received: int
+    frames_rejected: int
+    batches_received: int
+    batches_rejected: int
+    decisions_published: int
+    decisions_late: int
+    decisions_by_reason: dict[DecisionReason, int]
+    last_compute_ns: int  # [ns]
+    last_latency_ns: int  # receive-to-publish [ns]
+
+    @staticmethod
+    def from_message(msg: Status) -> "StatusReport":
+        try:
+            state = DaemonState(msg.state)
+        except ValueError as e:
+            raise ValidationError("state", f"unknown value {msg.state}") from e
+        return StatusReport(
+            state=state,
+            started_ns=int(msg.started_ns),
+            frames_received=int(msg.frames_received),
+            frames_rejected=int(msg.frames_rejected),
+            batches_received=int(msg.batches_received),
+            batches_rejected=int(msg.batches_rejected),
+            decisions_published=int(msg.decisions_published),
+            decisions_late=int(msg.decisions_late),
+            decisions_by_reason={
+                r: int(msg.decisions_by_reason[int(r)]) for r in DecisionReason if int(r) < REASON_COUNT
+            },
+            last_compute_ns=int(msg.last_compute_ns),
+            last_latency_ns=int(msg.last_latency_ns),
+        )
 
 
 # ----------------------------------------------------------------------------- layout dump
