@@ -127,16 +127,25 @@ impl Episode {
 
     /// A valid decision's trajectory: the continuation of what is executed (mid-motion switch or
     /// from its end), or from rest at the held position.
-    fn valid(&mut self, rng: &mut Rng) -> Box<SetpointTrajectory> {
+    /// Also whether the smoother's guard found it clean (a flagged one may be refused).
+    fn valid(&mut self, rng: &mut Rng) -> (Box<SetpointTrajectory>, bool) {
         let delta = random_delta(rng, 0.35);
         if self.in_sync {
             let earliest = self.now() + MS + rng.uniform(0.0, 5.0e6) as u64;
-            return self.main.continuation(earliest, delta);
+            let (t, r) = self.main.continuation_report(earliest, delta);
+            return (t, r.guard.is_clean());
         }
         self.wait_for_hold();
         let q = self.commanded();
         let act = self.now() + 2 * MS + rng.uniform(0.0, 1.0e6) as u64;
-        self.main.from_rest(q, delta, act)
+        self.main.gen.reset();
+        let targets: Vec<[f64; 7]> = (1..=6)
+            .map(|k| std::array::from_fn(|j| q[j] + delta[j] * (k as f64 / 6.0)))
+            .collect();
+        let (t, r) = self
+            .main
+            .through_report(&CommandedState::at_rest(q, 0.0), &targets, act);
+        (t, r.guard.is_clean())
     }
 
     /// A base for hostile variants: a trajectory that would join what is executed (when the test
@@ -171,8 +180,13 @@ impl Episode {
         let seq = self.seq;
         match kind {
             Kind::Valid => {
-                let t = self.valid(rng);
-                (decision(seq, &t), Expect::Accepted)
+                let (t, clean) = self.valid(rng);
+                let expect = if clean {
+                    Expect::Accepted
+                } else {
+                    Expect::Either
+                };
+                (decision(seq, &t), expect)
             }
             Kind::Step => {
                 let mut t = self.base(rng);

@@ -6,7 +6,7 @@
 
 use adapters::command::JointTargets;
 use adapters::plugin::{PluginConfig, PluginCore, PluginStatus, Setpoint};
-use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
+use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig, SmoothingReport};
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::{PlanDecision, SetpointTrajectory};
 
@@ -178,6 +178,17 @@ impl Moves {
         targets: &[[f64; 7]],
         activation_ns: u64,
     ) -> Box<SetpointTrajectory> {
+        self.through_report(start, targets, activation_ns).0
+    }
+
+    /// [`Self::through`] with the smoother's report (`guard.is_clean()` false: it clamped or
+    /// flagged samples).
+    pub fn through_report(
+        &mut self,
+        start: &CommandedState,
+        targets: &[[f64; 7]],
+        activation_ns: u64,
+    ) -> (Box<SetpointTrajectory>, SmoothingReport) {
         let mut jt = JointTargets {
             n_targets: targets.len(),
             ..Default::default()
@@ -187,10 +198,11 @@ impl Moves {
             jt.gripper[k] = start.gripper;
         }
         let mut out: Box<SetpointTrajectory> = zeroed();
-        self.gen
+        let report = self
+            .gen
             .generate(start, &jt, activation_ns, &mut out)
             .unwrap();
-        out
+        (out, report)
     }
 
     /// A move from rest at `q0` by `delta` on every joint, reached over ~0.4 s.
@@ -209,11 +221,20 @@ impl Moves {
 
     /// The generator's continuation of its last trajectory at the first grid instant ≥ `earliest`.
     pub fn continuation(&mut self, earliest: u64, delta: [f64; 7]) -> Box<SetpointTrajectory> {
+        self.continuation_report(earliest, delta).0
+    }
+
+    /// [`Self::continuation`] with the smoother's report.
+    pub fn continuation_report(
+        &mut self,
+        earliest: u64,
+        delta: [f64; 7],
+    ) -> (Box<SetpointTrajectory>, SmoothingReport) {
         let act = self.gen.aligned_activation(earliest);
         let s = self.gen.commanded_state_at(act).unwrap();
         let targets: Vec<[f64; 7]> = (1..=4)
             .map(|k| std::array::from_fn(|j| s.q_rad[j] + delta[j] * (k as f64 / 4.0)))
             .collect();
-        self.through(&s, &targets, act)
+        self.through_report(&s, &targets, act)
     }
 }
