@@ -220,7 +220,11 @@ fn plot_draws_every_advantage_and_marks_misses() {
         "one marker per candidate advantage"
     );
     assert!(text.contains("publish latency"));
-    assert!(!audit(&["plot", s(&file), "-o", s(&dir.join("p.png"))])
+    // PNG is written too (pixels checked in audit_report.rs); other image types are refused.
+    assert!(audit(&["plot", s(&file), "-o", s(&dir.join("p.png"))])
+        .status
+        .success());
+    assert!(!audit(&["plot", s(&file), "-o", s(&dir.join("p.jpg"))])
         .status
         .success());
 }

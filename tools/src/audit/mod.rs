@@ -1,9 +1,12 @@
 //! `weaver-audit`: offline analysis of the daemon's MCAP decision logs (summary, CSV/JSON export,
-//! plots, replay, recovery). The file format is defined and decoded by [`daemon::log`].
+//! SVG/PNG plots, HTML report, Foxglove layout, replay, recovery). The file format is defined and decoded by [`daemon::log`].
 
 pub mod export;
+pub mod foxglove;
+mod pixel_text;
 pub mod plot;
 pub mod replay;
+pub mod report;
 pub mod summary;
 
 use std::path::{Path, PathBuf};
@@ -24,6 +27,8 @@ pub enum AuditError {
     NoFiles,
     #[error("plot: {0}")]
     Plot(String),
+    #[error("foxglove layout: {0}")]
+    Layout(String),
     #[error("recover: {0}")]
     Recover(#[from] daemon::log::recover::RecoverError),
     #[error("replay unavailable: {0}")]
@@ -56,16 +61,24 @@ pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, AuditError> {
 }
 
 /// Reads every file (after [`expand`]), failing on the first unreadable one.
+/// Shows progress on stderr (see [`crate::progress`]) when there are many files.
 pub fn load(paths: &[PathBuf], options: ReadOptions) -> Result<Vec<LogFile>, AuditError> {
-    expand(paths)?
-        .iter()
-        .map(|p| {
-            read_log(p, options).map_err(|source| AuditError::Read {
-                path: p.clone(),
-                source,
-            })
-        })
-        .collect()
+    let files = expand(paths)?;
+    let mut progress = crate::progress::Progress::new("weaver-audit", "files", files.len() as u64);
+    let mut out = Vec::with_capacity(files.len());
+    for p in &files {
+        let name = p
+            .file_name()
+            .map_or(String::new(), |n| n.to_string_lossy().into_owned());
+        progress.start(&name);
+        out.push(read_log(p, options).map_err(|source| AuditError::Read {
+            path: p.clone(),
+            source,
+        })?);
+        progress.step(&name);
+    }
+    progress.finish();
+    Ok(out)
 }
 
 /// Default output of `recover`: `x.mcap.partial` / `x.mcap` → `x.recovered.mcap`.

@@ -47,11 +47,12 @@ enum Command {
         #[arg(long)]
         lenient: bool,
     },
-    /// SVG plot: latency over time against the deadline, advantages per decision.
+    /// Plot (SVG or PNG by the file name): latency over time against the deadline, advantages
+    /// per decision.
     Plot {
         #[arg(required = true)]
         files: Vec<PathBuf>,
-        /// Output SVG file.
+        /// Output file: `.svg` or `.png`.
         #[arg(short, long)]
         output: PathBuf,
         #[arg(long, default_value_t = 1200)]
@@ -60,6 +61,26 @@ enum Command {
         height: u32,
         #[arg(long)]
         lenient: bool,
+    },
+    /// One self-contained HTML page per daemon run: summary tables, latency/advantage/fallback
+    /// charts, per-trial outcomes. Several runs in the input give `<stem>-<session>.html` each.
+    Report {
+        /// Log directories or files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Output HTML file.
+        #[arg(short, long, default_value = "report.html")]
+        output: PathBuf,
+        #[arg(long)]
+        lenient: bool,
+    },
+    /// Check a Foxglove layout against the channels, schemas and messages of log files; exit 1
+    /// naming every panel path the log cannot fill.
+    FoxgloveCheck {
+        /// Layout JSON (e.g. tools/foxglove/weaver-decisions.json).
+        layout: PathBuf,
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
     },
     /// Re-run the model on each decision's logged inputs and seed; exit 1 on any mismatch.
     Replay {
@@ -135,18 +156,55 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
             height,
             lenient,
         } => {
-            if output.extension().is_some_and(|e| e != "svg") {
-                return Err(AuditError::Plot(
-                    "only SVG output is supported (use a .svg file name)".into(),
-                ));
-            }
+            let format = audit::plot::ImageFormat::from_path(&output)?;
             let logs = audit::load(&files, options(lenient, false))?;
-            let svg = audit::plot::render_svg(&logs, (width, height))?;
-            std::fs::write(&output, svg).map_err(|source| AuditError::Io {
+            let image = audit::plot::render(&logs, (width, height), format)?;
+            std::fs::write(&output, image).map_err(|source| AuditError::Io {
                 path: output.clone(),
                 source,
             })?;
             eprintln!("wrote {}", output.display());
+        }
+        Command::Report {
+            files,
+            output,
+            lenient,
+        } => {
+            let logs = audit::load(&files, options(lenient, false))?;
+            let runs = audit::report::sessions(logs);
+            for (session, logs) in &runs {
+                let html = audit::report::render_html(session, logs)?;
+                let path = audit::report::output_for(&output, session, runs.len());
+                std::fs::write(&path, html).map_err(|source| AuditError::Io {
+                    path: path.clone(),
+                    source,
+                })?;
+                println!("{}", path.display());
+            }
+        }
+        Command::FoxgloveCheck { layout, files } => {
+            let text = std::fs::read_to_string(&layout).map_err(|source| AuditError::Io {
+                path: layout.clone(),
+                source,
+            })?;
+            let value: serde_json::Value = serde_json::from_str(&text)
+                .map_err(|e| AuditError::Layout(format!("{}: {e}", layout.display())))?;
+            let refs = audit::foxglove::references(&value)
+                .map_err(|e| AuditError::Layout(format!("{}: {e}", layout.display())))?;
+            let mut failed = false;
+            for file in audit::expand(&files)? {
+                let problems = audit::foxglove::check(&refs, &audit::foxglove::channels(&file)?);
+                for p in &problems {
+                    println!("{}: {p}", file.display());
+                }
+                failed |= !problems.is_empty();
+                if problems.is_empty() {
+                    println!("{}: all {} panel paths fit", file.display(), refs.len());
+                }
+            }
+            if failed {
+                return Ok(ExitCode::from(1));
+            }
         }
         Command::Replay { files, model } => {
             let logs = audit::load(&files, options(false, true))?;

@@ -53,10 +53,21 @@ fn run(args: &Args) -> Result<(), String> {
             DtypeArg::Bf16 => OutDType::BF16,
         },
     };
+    // A large checkpoint takes a while per phase: show which one runs (terminal or WEAVER_PROGRESS=1).
+    let mib = std::fs::metadata(&args.input).map_or(0, |m| m.len()) as f64 / (1 << 20) as f64;
+    let mut progress = tools::progress::Progress::new("weaver-convert", "phases", 2);
+    progress.start(&format!(
+        "reading and converting {} ({mib:.0} MiB)",
+        args.input.display()
+    ));
     let conv =
         convert_file(&args.input, &opts).map_err(|e| format!("{}: {e}", args.input.display()))?;
+    progress.step("converted");
+    progress.start(&format!("writing {}", args.output.display()));
     conv.write_safetensors(&args.output)
         .map_err(|e| e.to_string())?;
+    progress.step("written");
+    progress.finish();
 
     let cfg_src = args.input.with_file_name("config.yaml");
     let cfg_dst = args.output.with_file_name("config.yaml");

@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
-use tools::stress::{run_all, table, Scenario, StressConfig};
+use tools::stress::{run_scenario, table, Scenario, StressConfig};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -142,19 +142,25 @@ fn main() -> ExitCode {
     }
     let mut rows = Vec::new();
     let mut failed = false;
-    for result in run_all(&cfg, &scenarios) {
+    // Each scenario runs for --seconds plus start-up: show where a long run is.
+    let mut progress =
+        tools::progress::Progress::new("weaver-stress", "scenarios", scenarios.len() as u64);
+    for &scenario in &scenarios {
+        progress.start(scenario.name());
+        let result = run_scenario(&cfg, scenario).map_err(|e| (scenario, e));
+        progress.step(scenario.name());
         match result {
             Ok(row) => {
-                eprintln!(
+                progress.message(&format!(
                     "weaver-stress: {} {}",
                     row.scenario,
                     if row.passed() { "passed" } else { "FAILED" }
-                );
+                ));
                 failed |= !row.passed();
                 rows.push(row);
             }
             Err((s, e)) => {
-                eprintln!("weaver-stress: {} could not run: {e}", s.name());
+                progress.message(&format!("weaver-stress: {} could not run: {e}", s.name()));
                 failed = true;
                 let mut row = table::Row {
                     scenario: s.name().into(),
@@ -166,6 +172,7 @@ fn main() -> ExitCode {
             }
         }
     }
+    progress.finish();
     print!("{}", table::markdown(&rows));
     let json = serde_json::json!({
         "seconds": cfg.seconds,
