@@ -122,7 +122,8 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
     let p = &config.planner;
     let layout = plan_layout(&model, p.max_candidates, p.horizon_frames);
     layout.check().map_err(StartError::Layout)?;
-    let threads = config.runtime.worker_threads.max(1);
+    // 0 = one per core; results are bit-identical at any count, so this is a speed setting only.
+    let threads = crate::model::workspace::resolve_threads(config.runtime.worker_threads);
     let sampler = SamplerSettings {
         horizon: p.horizon_frames,
         steps: model.cfg.val_steps,

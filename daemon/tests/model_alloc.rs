@@ -65,16 +65,20 @@ fn a_warm_planning_call_allocates_nothing() {
     let before = ALLOCS.load(Ordering::SeqCst);
     std::hint::black_box(vec![1u8; 16]);
     assert!(ALLOCS.load(Ordering::SeqCst) > before);
-    // With rayon workers the guarantee is not claimed; report what a warm call costs.
-    let par = PlanSettings {
-        threads: 2,
-        ..settings
-    };
-    imagine_and_score(model, &mut ws, &inputs, &fx.noise(), &par, &cancel).unwrap();
-    let before = ALLOCS.load(Ordering::SeqCst);
-    imagine_and_score(model, &mut ws, &inputs, &fx.noise(), &par, &cancel).unwrap();
-    println!(
-        "threads = 2: {} allocations per warm call",
-        ALLOCS.load(Ordering::SeqCst) - before
-    );
+    // The worker pool keeps the guarantee at any thread count (after a warm-up at that count).
+    for threads in [2, 3] {
+        let par = PlanSettings {
+            threads,
+            ..settings
+        };
+        imagine_and_score(model, &mut ws, &inputs, &fx.noise(), &par, &cancel).unwrap();
+        let before = ALLOCS.load(Ordering::SeqCst);
+        imagine_and_score(model, &mut ws, &inputs, &fx.noise(), &par, &cancel).unwrap();
+        let after = ALLOCS.load(Ordering::SeqCst);
+        assert_eq!(
+            after - before,
+            0,
+            "threads = {threads}: allocations per warm call"
+        );
+    }
 }

@@ -7,7 +7,8 @@ use std::sync::atomic::AtomicBool;
 
 use daemon::model::golden::{max_abs_diff, Fixture};
 use daemon::model::{
-    imagine_and_score, ModelError, NoiseSource, PlanInputs, PlanSettings, ScheduleKind, Workspace,
+    imagine_and_score, imagine_in_groups, GroupControl, ModelError, NoiseSource, PlanInputs,
+    PlanSettings, ScheduleKind, Workspace,
 };
 
 fn fixture() -> Fixture {
@@ -274,21 +275,137 @@ fn wrong_lengths_nan_and_oversized_settings_are_typed_errors() {
     );
 }
 
+/// Everything a decision exposes, as raw bits (so NaN and −0 compare exactly too).
+fn bits(r: &(usize, Vec<f32>, Vec<f32>, Vec<f32>), ws: &Workspace) -> (usize, Vec<Vec<u32>>) {
+    let to_bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+    (
+        r.0,
+        vec![
+            to_bits(&r.1),
+            to_bits(&r.2),
+            to_bits(&r.3),
+            to_bits(ws.rewards()),
+            to_bits(ws.values()),
+        ],
+    )
+}
+
 #[test]
-fn two_threads_give_the_same_decision_as_one() {
+fn decisions_are_bit_identical_at_one_two_and_four_threads() {
+    let fx = fixture();
+    let na = fx.model.cfg.n_actions;
+    // B 3, h 2: tiles, attention tasks and candidates divide unevenly among 2 and 4 threads.
+    let (b, h) = (3, 2);
+    let acts = actions(b, h, na);
+    let inp = PlanInputs {
+        candidate_actions: &acts,
+        ..fx.plan_inputs()
+    };
+    let mut ws = Workspace::new(&fx.model, b, h);
+    let base = PlanSettings {
+        batch: b,
+        horizon: h,
+        ..fx.settings(true)
+    };
+    let reference = {
+        let r = run(&fx, &mut ws, &inp, NoiseSource::Seeded(11), &base);
+        bits(&r, &ws)
+    };
+    for threads in [2, 4, 1, 0] {
+        let s = PlanSettings { threads, ..base };
+        let r = run(&fx, &mut ws, &inp, NoiseSource::Seeded(11), &s);
+        assert_eq!(bits(&r, &ws), reference, "threads = {threads}");
+    }
+    // The candidates really differ, so equal bits are not a degenerate constant.
+    let adv = ws.advantages();
+    assert!(adv[0] != adv[1] || adv[1] != adv[2]);
+}
+
+#[test]
+fn threads_zero_means_one_per_core() {
+    let fx = fixture();
+    let mut ws = Workspace::new(&fx.model, 1, 1);
+    ws.set_threads(0);
+    let cores = std::thread::available_parallelism().unwrap().get();
+    assert_eq!(ws.threads(), cores);
+    ws.set_threads(3);
+    assert_eq!(ws.threads(), 3);
+}
+
+#[test]
+fn the_portable_and_the_avx2_kernels_give_the_same_decision() {
     let fx = fixture();
     let mut ws = Workspace::new(&fx.model, fx.batch, fx.horizon);
-    let s = fx.settings(true);
-    let one = run(&fx, &mut ws, &fx.plan_inputs(), fx.noise(), &s);
-    let two = run(
-        &fx,
-        &mut ws,
-        &fx.plan_inputs(),
-        fx.noise(),
-        &PlanSettings { threads: 2, ..s },
-    );
-    assert_eq!(one.0, two.0);
-    assert!(max_abs_diff(&one.1, &two.1) <= 1e-5);
+    let s = PlanSettings {
+        threads: 2,
+        ..fx.settings(true)
+    };
+    let wide = run(&fx, &mut ws, &fx.plan_inputs(), NoiseSource::Seeded(5), &s);
+    let wide = bits(&wide, &ws);
+    daemon::model::simd::force_portable(true);
+    let portable = run(&fx, &mut ws, &fx.plan_inputs(), NoiseSource::Seeded(5), &s);
+    daemon::model::simd::force_portable(false);
+    assert_eq!(bits(&portable, &ws), wide);
+}
+
+#[test]
+fn imagining_in_groups_scores_each_candidate_exactly_as_one_batch_does() {
+    let fx = fixture();
+    let na = fx.model.cfg.n_actions;
+    let (b, h) = (5, 2);
+    let acts = actions(b, h, na);
+    let inp = PlanInputs {
+        candidate_actions: &acts,
+        ..fx.plan_inputs()
+    };
+    let mut ws = Workspace::new(&fx.model, b, h);
+    let s = PlanSettings {
+        batch: b,
+        horizon: h,
+        threads: 2,
+        ..fx.settings(true)
+    };
+    let cancel = AtomicBool::new(false);
+    let noise = NoiseSource::Seeded(21);
+    let whole = imagine_and_score(&fx.model, &mut ws, &inp, &noise, &s, &cancel).unwrap();
+    let whole_adv = ws.advantages().to_vec();
+    let whole_lat = ws.rollout_latents().to_vec();
+    for group in [1, 2, 3] {
+        let mut seen = Vec::new();
+        let r = imagine_in_groups(
+            &fx.model,
+            &mut ws,
+            &inp,
+            &noise,
+            &s,
+            group,
+            &cancel,
+            &mut |n| {
+                seen.push(n);
+                GroupControl::Continue
+            },
+        )
+        .unwrap();
+        assert_eq!((r.best, r.scored), (whole.best, b), "group {group}");
+        assert_eq!(ws.advantages(), &whole_adv[..], "group {group}");
+        assert_eq!(ws.rollout_latents(), &whole_lat[..], "group {group}");
+        let mut want = vec![0];
+        want.extend((1..).map(|k| k * group).take_while(|&n| n < b));
+        assert_eq!(seen, want, "group {group}: after_group calls");
+    }
+    // Stopping after the first group publishes the best of the two scored, same numbers.
+    let r = imagine_in_groups(&fx.model, &mut ws, &inp, &noise, &s, 2, &cancel, &mut |n| {
+        if n == 0 {
+            GroupControl::Continue
+        } else {
+            GroupControl::Stop
+        }
+    })
+    .unwrap();
+    assert_eq!(r.scored, 2);
+    assert_eq!(ws.advantages(), &whole_adv[..2]);
+    let best_of_two = if whole_adv[1] > whole_adv[0] { 1 } else { 0 };
+    assert_eq!(r.best, best_of_two);
 }
 
 #[test]

@@ -1,15 +1,30 @@
 //! One ST attention block (pre-norm residual) and its QK-norm + RoPE step:
 //! u = x + Attn(RMSNorm₁(x)); out = u + FFN(RMSNorm₂(u)), FFN = SwiGLU (second half gated).
+//!
+//! A block is three parallel regions of the worker pool ([`super::pool`]):
+//! 1. per row tile: RMSNorm₁ → qkv GEMM → QK-norm + RoPE (→ KV-cache copy), in cache;
+//! 2. attention: per (frame, head) for spatial blocks, per (sequence, token group) for temporal;
+//! 3. per row tile: out-projection + residual → RMSNorm₂ → FFN GEMMs + SwiGLU + residual.
+//!
+//! Tiles are fixed by the shapes only ([`TILES_PER_FRAME`] per frame), so every row is computed
+//! by the same GEMM shapes whatever the thread count or batch: results are bit-identical across
+//! thread counts, and a candidate's numbers do not depend on which others share its pass.
 
 use faer::{Accum, Par};
 
 use super::attention::{self, AttnDims, TemporalCache};
 use super::gemm::linear;
-use super::norm::{rms_norm_inplace, rms_norm_rows, swiglu_rows};
-use super::rope;
+use super::norm::{rms_norm_row, rms_norm_rows, swiglu_rows};
+use super::pool::Disjoint;
+use super::rope::{self, RopeTable};
+use super::simd::multiversion;
 use super::weights::StBlock;
-use super::workspace::{Workspace, FFN_CHUNK_ROWS};
+use super::workspace::Workspace;
 use super::WeaverModel;
+
+/// Row tiles per frame: enough tasks to keep two threads busy on a batch-1 future pass (3 frames),
+/// few enough that the tile GEMMs keep their efficiency (≈ 62 rows each at N = 123).
+pub const TILES_PER_FRAME: usize = 2;
 
 /// Which attention pattern a block uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -43,10 +58,6 @@ pub struct Pass {
     pub pos0: usize,
     /// Cache use.
     pub kv: KvMode,
-    /// faer parallelism for the GEMMs.
-    pub par: Par,
-    /// Workers for the attention loops.
-    pub workers: usize,
 }
 
 impl Pass {
@@ -54,95 +65,71 @@ impl Pass {
     pub fn rows(&self, n_tok: usize) -> usize {
         self.batch * self.frames * n_tok
     }
-}
-
-/// Run `f(first_row, rows_chunk)` over `rows` rows of `row_len` floats of `buf`, split into
-/// `workers` contiguous chunks run in parallel (sequential when `workers <= 1`). The element-wise
-/// steps would otherwise be the serial part of a multi-threaded pass.
-pub fn par_rows(
-    buf: &mut [f32],
-    row_len: usize,
-    rows: usize,
-    workers: usize,
-    f: impl Fn(usize, &mut [f32]) + Sync,
-) {
-    use rayon::prelude::*;
-    let buf = &mut buf[..rows * row_len];
-    if workers <= 1 || rows < 2 * workers {
-        f(0, buf);
-        return;
+    /// Frames in the pass over all sequences.
+    pub fn seq_frames(&self) -> usize {
+        self.batch * self.frames
     }
-    let per = rows.div_ceil(workers);
-    buf.par_chunks_mut(per * row_len)
-        .enumerate()
-        .for_each(|(i, chunk)| f(i * per, chunk));
+    /// Row tiles in the pass.
+    pub fn tiles(&self) -> usize {
+        self.seq_frames() * TILES_PER_FRAME
+    }
 }
 
-/// QK-norm then RoPE on the q and k parts of every qkv row, in place.
-fn qk_norm_rope(
-    model: &WeaverModel,
-    ws: &mut Workspace,
-    blk: &StBlock,
+/// Rows `[start, start + len)` of tile `task`: frame `task / TILES_PER_FRAME`, part
+/// `task % TILES_PER_FRAME` of its `n_tok` rows.
+#[inline]
+pub fn tile(n_tok: usize, task: usize) -> (usize, usize) {
+    let (f, p) = (task / TILES_PER_FRAME, task % TILES_PER_FRAME);
+    let a = p * n_tok / TILES_PER_FRAME;
+    let b = (p + 1) * n_tok / TILES_PER_FRAME;
+    (f * n_tok + a, b - a)
+}
+
+/// Most rows of one tile.
+pub fn tile_max_rows(n_tok: usize) -> usize {
+    n_tok.div_ceil(TILES_PER_FRAME)
+}
+
+/// What QK-norm + RoPE needs to know about a pass.
+struct QkGeom<'a> {
+    width: usize,
+    head_dim: usize,
+    tokens: usize,
+    patch_tokens: usize,
+    patches: usize,
+    frames: usize,
+    pos0: usize,
     kind: BlockKind,
-    pass: &Pass,
-) {
-    let c = &model.cfg;
-    let (d, dh, n_tok) = (c.width, c.head_dim, c.tokens_per_frame());
-    let n_patch_tokens = c.views.len() * c.patches;
-    par_rows(
-        &mut ws.qkv,
-        3 * d,
-        pass.rows(n_tok),
-        pass.workers,
-        |r0, chunk| {
-            for (lr, row3) in chunk.chunks_exact_mut(3 * d).enumerate() {
-                let r = r0 + lr;
-                let tok = r % n_tok;
-                let angles = match kind {
-                    // The reference leaves the last 3 tokens (state, action, time) unrotated.
-                    BlockKind::Spatial => {
-                        (tok < n_patch_tokens).then(|| model.rope_spatial.row(tok % c.patches))
-                    }
-                    BlockKind::Temporal => Some(
-                        model
-                            .rope_temporal
-                            .row(pass.pos0 + (r / n_tok) % pass.frames),
-                    ),
-                };
-                let (q_all, rest) = row3.split_at_mut(d);
-                let k_all = &mut rest[..d];
-                for (q, k) in q_all.chunks_exact_mut(dh).zip(k_all.chunks_exact_mut(dh)) {
-                    rms_norm_inplace(q, &blk.q_norm);
-                    rms_norm_inplace(k, &blk.k_norm);
-                    if let Some((cos, sin)) = angles {
-                        rope::apply(q, cos, sin);
-                        rope::apply(k, cos, sin);
-                    }
+    q_norm: &'a [f32],
+    k_norm: &'a [f32],
+    spatial: &'a RopeTable,
+    temporal: &'a RopeTable,
+}
+
+multiversion! {
+    /// QK-norm then RoPE on the q and k parts of `n_rows` qkv rows (pass rows `row0 ..`), in place.
+    fn qk_norm_rope_rows(qkv: &mut [f32], row0: usize, n_rows: usize, g: &QkGeom<'_>) {
+        let (d, dh) = (g.width, g.head_dim);
+        for (lr, row3) in qkv[..n_rows * 3 * d].chunks_exact_mut(3 * d).enumerate() {
+            let r = row0 + lr;
+            let tok = r % g.tokens;
+            let angles = match g.kind {
+                // The reference leaves the last 3 tokens (state, action, time) unrotated.
+                BlockKind::Spatial => (tok < g.patch_tokens).then(|| g.spatial.row(tok % g.patches)),
+                BlockKind::Temporal => Some(g.temporal.row(g.pos0 + (r / g.tokens) % g.frames)),
+            };
+            let (q_all, rest) = row3.split_at_mut(d);
+            let k_all = &mut rest[..d];
+            for (q, k) in q_all.chunks_exact_mut(dh).zip(k_all.chunks_exact_mut(dh)) {
+                rms_norm_row(q, g.q_norm);
+                rms_norm_row(k, g.k_norm);
+                if let Some((cos, sin)) = angles {
+                    rope::apply(q, cos, sin);
+                    rope::apply(k, cos, sin);
                 }
             }
-        },
-    );
-}
-
-/// Copy the pass's temporal K/V (batch 1) into unit `unit`'s cache slot.
-fn write_cache(model: &WeaverModel, ws: &mut Workspace, unit: usize, pass: &Pass) {
-    let c = &model.cfg;
-    let (d, n_tok) = (c.width, c.tokens_per_frame());
-    let slot = c.prefix_frames() * n_tok * d;
-    let base = unit * slot;
-    for r in 0..pass.rows(n_tok) {
-        let src = &ws.qkv[r * 3 * d..(r + 1) * 3 * d];
-        ws.k_cache[base + r * d..base + (r + 1) * d].copy_from_slice(&src[d..2 * d]);
-        ws.v_cache[base + r * d..base + (r + 1) * d].copy_from_slice(&src[2 * d..]);
+        }
     }
-}
-
-/// out = RMSNorm(inp) row by row ([rows][D] both), split across workers.
-fn norm_rows_par(out: &mut [f32], inp: &[f32], rows: usize, w: &[f32], workers: usize) {
-    let d = w.len();
-    par_rows(out, d, rows, workers, |r0, chunk| {
-        rms_norm_rows(chunk, d, &inp[r0 * d..], d, chunk.len() / d, w)
-    });
 }
 
 /// Run one ST block on ws.x in place.
@@ -156,100 +143,117 @@ pub fn st_block(
 ) {
     let c = &model.cfg;
     let (d, n_tok, hid) = (c.width, c.tokens_per_frame(), c.ffn_hidden);
-    let rows = pass.rows(n_tok);
     let dims = AttnDims {
         width: d,
         heads: c.n_heads,
         head_dim: c.head_dim,
         tokens: n_tok,
     };
-
-    norm_rows_par(&mut ws.h, &ws.x, rows, &blk.norm1, pass.workers);
-    linear(
-        &mut ws.qkv,
-        3 * d,
-        &ws.h,
-        d,
-        rows,
-        &blk.qkv,
-        Accum::Replace,
-        pass.par,
+    let Workspace {
+        pool,
+        scratch,
+        x,
+        qkv,
+        att,
+        k_cache,
+        v_cache,
+        ..
+    } = ws;
+    let slot = c.prefix_frames() * n_tok * d;
+    let (k_cache, v_cache) = (
+        &mut k_cache[unit * slot..(unit + 1) * slot],
+        &mut v_cache[unit * slot..(unit + 1) * slot],
     );
-    qk_norm_rope(model, ws, blk, kind, pass);
-    match kind {
-        BlockKind::Spatial => attention::spatial(
-            &mut ws.att,
-            &ws.qkv,
-            &mut ws.scores,
-            pass.batch * pass.frames,
-            dims,
-            pass.workers,
-        ),
-        BlockKind::Temporal => {
-            if pass.kv == KvMode::Write {
-                write_cache(model, ws, unit, pass);
+    let geom = QkGeom {
+        width: d,
+        head_dim: c.head_dim,
+        tokens: n_tok,
+        patch_tokens: c.views.len() * c.patches,
+        patches: c.patches,
+        frames: pass.frames,
+        pos0: pass.pos0,
+        kind,
+        q_norm: &blk.q_norm,
+        k_norm: &blk.k_norm,
+        spatial: &model.rope_spatial,
+        temporal: &model.rope_temporal,
+    };
+    let write_kv = kind == BlockKind::Temporal && pass.kv == KvMode::Write;
+
+    // 1. RMSNorm₁ → qkv → QK-norm + RoPE, per tile.
+    {
+        let xs: &[f32] = x;
+        let (qkv_d, kd, vd) = (
+            Disjoint::new(qkv),
+            Disjoint::new(k_cache),
+            Disjoint::new(v_cache),
+        );
+        pool.run(pass.tiles(), &|t, w| {
+            let (r0, nr) = tile(n_tok, t);
+            // SAFETY: worker w owns its scratch; tile t owns rows r0 .. r0 + nr of qkv and,
+            // when writing the cache, of the batch-1 prefix's K/V slot.
+            let s = unsafe { scratch.get(w) };
+            let q = unsafe { qkv_d.part(r0 * 3 * d, nr * 3 * d) };
+            rms_norm_rows(&mut s.h, d, &xs[r0 * d..], d, nr, &blk.norm1);
+            linear(q, 3 * d, &s.h, d, nr, &blk.qkv, Accum::Replace, Par::Seq);
+            qk_norm_rope_rows(q, r0, nr, &geom);
+            if write_kv {
+                let (kc, vc) = unsafe { (kd.part(r0 * d, nr * d), vd.part(r0 * d, nr * d)) };
+                for (lr, row3) in q.chunks_exact(3 * d).enumerate() {
+                    kc[lr * d..(lr + 1) * d].copy_from_slice(&row3[d..2 * d]);
+                    vc[lr * d..(lr + 1) * d].copy_from_slice(&row3[2 * d..]);
+                }
             }
-            let slot = c.prefix_frames() * n_tok * d;
+        });
+    }
+
+    // 2. Attention into att.
+    match kind {
+        BlockKind::Spatial => attention::spatial(pool, scratch, att, qkv, pass.seq_frames(), dims),
+        BlockKind::Temporal => {
             let cache = TemporalCache {
-                k: &ws.k_cache[unit * slot..(unit + 1) * slot],
-                v: &ws.v_cache[unit * slot..(unit + 1) * slot],
+                k: k_cache,
+                v: v_cache,
                 cached: if pass.kv == KvMode::Read {
                     c.prefix_frames()
                 } else {
                     0
                 },
             };
-            attention::temporal(
-                &mut ws.att,
-                &ws.qkv,
-                cache,
-                pass.batch,
-                pass.frames,
-                dims,
-                pass.workers,
-            );
+            attention::temporal(pool, att, qkv, cache, pass.batch, pass.frames, dims);
         }
     }
-    // Residual folded into the product: x += att · W_outᵀ + b.
-    linear(
-        &mut ws.x,
-        d,
-        &ws.att,
-        d,
-        rows,
-        &blk.out,
-        Accum::Add,
-        pass.par,
-    );
 
-    norm_rows_par(&mut ws.h, &ws.x, rows, &blk.norm2, pass.workers);
-    let mut r0 = 0;
-    while r0 < rows {
-        let nr = (rows - r0).min(FFN_CHUNK_ROWS);
+    // 3. x += att·W_outᵀ + b; x += FFN(RMSNorm₂(x)), per tile.
+    let atts: &[f32] = att;
+    let xd = Disjoint::new(x);
+    pool.run(pass.tiles(), &|t, w| {
+        let (r0, nr) = tile(n_tok, t);
+        // SAFETY: worker w owns its scratch; tile t owns rows r0 .. r0 + nr of x.
+        let s = unsafe { scratch.get(w) };
+        let xt = unsafe { xd.part(r0 * d, nr * d) };
         linear(
-            &mut ws.ffn,
+            xt,
+            d,
+            &atts[r0 * d..],
+            d,
+            nr,
+            &blk.out,
+            Accum::Add,
+            Par::Seq,
+        );
+        rms_norm_rows(&mut s.h, d, xt, d, nr, &blk.norm2);
+        linear(
+            &mut s.ffn,
             2 * hid,
-            &ws.h[r0 * d..],
+            &s.h,
             d,
             nr,
             &blk.fc,
             Accum::Replace,
-            pass.par,
+            Par::Seq,
         );
-        let ffn = &ws.ffn;
-        par_rows(&mut ws.gated, hid, nr, pass.workers, |r0, chunk| {
-            swiglu_rows(chunk, &ffn[r0 * 2 * hid..], chunk.len() / hid, hid)
-        });
-        linear(
-            &mut ws.x[r0 * d..],
-            d,
-            &ws.gated,
-            hid,
-            nr,
-            &blk.proj,
-            Accum::Add,
-            pass.par,
-        );
-        r0 += nr;
-    }
+        swiglu_rows(&mut s.gated, &s.ffn, nr, hid);
+        linear(xt, d, &s.gated, hid, nr, &blk.proj, Accum::Add, Par::Seq);
+    });
 }

@@ -5,13 +5,14 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use faer::Accum;
+use faer::{Accum, Par};
 
-use super::blocks::{st_block, BlockKind, Pass};
+use super::blocks::{st_block, tile, BlockKind, Pass};
 use super::config::WM_MLP_HIDDEN;
 use super::error::ModelError;
 use super::gemm::linear;
 use super::norm::{gelu_tanh, rms_norm_rows};
+use super::pool::Disjoint;
 use super::weights::{InputProjector, Mlp};
 use super::workspace::Workspace;
 use super::WeaverModel;
@@ -46,16 +47,8 @@ pub fn time_token(out: &mut [f32], tau: f32) {
     }
 }
 
-/// MLP on `n` rows: out rows (stride `out_stride`) = proj(GELU(fc(inp))).
-fn mlp_rows(
-    out: &mut [f32],
-    out_stride: usize,
-    inp: &[f32],
-    n: usize,
-    mlp: &Mlp,
-    hid: &mut [f32],
-    pass: &Pass,
-) {
+/// MLP on `n` rows: out rows (stride `out_stride`) = proj(GELU(fc(inp))); `hid` ≥ n × hidden.
+fn mlp_rows(out: &mut [f32], out_stride: usize, inp: &[f32], n: usize, mlp: &Mlp, hid: &mut [f32]) {
     let h = mlp.fc.n_out;
     linear(
         hid,
@@ -65,7 +58,7 @@ fn mlp_rows(
         n,
         &mlp.fc,
         Accum::Replace,
-        pass.par,
+        Par::Seq,
     );
     for v in hid[..n * h].iter_mut() {
         *v = gelu_tanh(*v);
@@ -78,65 +71,62 @@ fn mlp_rows(
         n,
         &mlp.proj,
         Accum::Replace,
-        pass.par,
+        Par::Seq,
     );
 }
 
-/// Embed the staged frames (ws.st_*) into ws.x. Local frames `t < mem_frames` of every sequence
-/// use the memory projector set, the rest the main one.
+/// Embed the staged frames (ws.st_*) into ws.x, one pool task per frame. Local frames
+/// `t < mem_frames` of every sequence use the memory projector set, the rest the main one.
 pub fn embed(model: &WeaverModel, ws: &mut Workspace, pass: &Pass, mem_frames: usize) {
     let c = &model.cfg;
     let (d, n_tok, p, f) = (c.width, c.tokens_per_frame(), c.patches, c.features);
     let (kpf, ns, na) = (c.latent_per_frame(), c.n_states, c.n_actions);
-    let frames = pass.batch * pass.frames;
     let state_tok = c.state_token();
-    // Frames of one projector set form runs [start, end); embed each run with batched GEMMs.
-    let mut fr = 0;
-    while fr < frames {
-        let is_mem = fr % pass.frames < mem_frames;
-        let mut end = fr + 1;
-        while end < frames && (end % pass.frames < mem_frames) == is_mem {
-            end += 1;
-        }
-        let proj: &InputProjector = match (is_mem, &model.weights.mem) {
+    let Workspace {
+        pool,
+        scratch,
+        x,
+        st_lat,
+        st_state,
+        st_action,
+        st_tau,
+        ..
+    } = ws;
+    debug_assert!(WM_MLP_HIDDEN >= model.weights.inp.states.fc.n_out);
+    let xd = Disjoint::new(x);
+    pool.run(pass.seq_frames(), &|fi, w| {
+        let proj: &InputProjector = match (fi % pass.frames < mem_frames, &model.weights.mem) {
             (true, Some(m)) => m,
             _ => &model.weights.inp,
         };
-        let run = end - fr;
-        for fi in fr..end {
-            for (k, lin) in proj.views.iter().enumerate() {
-                let dst = &mut ws.x[(fi * n_tok + k * p) * d..];
-                let src = &ws.st_lat[fi * kpf + k * p * f..];
-                linear(dst, d, src, f, p, lin, Accum::Replace, pass.par);
-            }
+        // SAFETY: worker w owns its scratch; task fi owns frame fi's rows of x.
+        let s = unsafe { scratch.get(w) };
+        let xf = unsafe { xd.part(fi * n_tok * d, n_tok * d) };
+        for (k, lin) in proj.views.iter().enumerate() {
+            let src = &st_lat[fi * kpf + k * p * f..];
+            linear(
+                &mut xf[k * p * d..],
+                d,
+                src,
+                f,
+                p,
+                lin,
+                Accum::Replace,
+                Par::Seq,
+            );
         }
-        let x_state = &mut ws.x[(fr * n_tok + state_tok) * d..];
+        let (state_row, rest) = xf[state_tok * d..].split_at_mut(d);
         mlp_rows(
-            x_state,
-            n_tok * d,
-            &ws.st_state[fr * ns..],
-            run,
+            state_row,
+            d,
+            &st_state[fi * ns..],
+            1,
             &proj.states,
-            &mut ws.mlp_hid,
-            pass,
+            &mut s.mlp,
         );
-        let x_action = &mut ws.x[(fr * n_tok + state_tok + 1) * d..];
-        mlp_rows(
-            x_action,
-            n_tok * d,
-            &ws.st_action[fr * na..],
-            run,
-            &proj.actions,
-            &mut ws.mlp_hid,
-            pass,
-        );
-        fr = end;
-    }
-    debug_assert!(WM_MLP_HIDDEN * frames <= ws.mlp_hid.len());
-    for fi in 0..frames {
-        let at = (fi * n_tok + n_tok - 1) * d;
-        time_token(&mut ws.x[at..at + d], ws.st_tau[fi]);
-    }
+        mlp_rows(rest, d, &st_action[fi * na..], 1, &proj.actions, &mut s.mlp);
+        time_token(&mut xf[(n_tok - 1) * d..], st_tau[fi]);
+    });
 }
 
 fn check_cancel(cancel: &AtomicBool) -> Result<(), ModelError> {
@@ -193,8 +183,7 @@ pub fn trunk(
         check_cancel(cancel)?;
         unit(model, ws, u, pass, &mut tap, rows_d);
     }
-    fusion_into_h(model, ws, rows, pass);
-    std::mem::swap(&mut ws.x, &mut ws.h);
+    fusion(model, ws, pass);
     if let Some(t) = tap.as_mut() {
         t(TapPoint::Fusion, &ws.x[..rows_d]);
     }
@@ -209,80 +198,83 @@ pub fn trunk(
     Ok(())
 }
 
-/// ws.h = fusion(concat[x_enc, x]) = x_enc · W[:, :D]ᵀ + x · W[:, D:]ᵀ + b, without the concat.
-fn fusion_into_h(model: &WeaverModel, ws: &mut Workspace, rows: usize, pass: &Pass) {
+/// x = fusion(concat[x_enc, x]) = x_enc · W[:, :D]ᵀ + x · W[:, D:]ᵀ + b per tile, without the
+/// concat (the tile's result is built in the worker's scratch, then replaces the tile).
+fn fusion(model: &WeaverModel, ws: &mut Workspace, pass: &Pass) {
     use super::gemm::{matmul, rows as view, rows_mut};
-    let d = model.cfg.width;
+    let (d, n_tok) = (model.cfg.width, model.cfg.tokens_per_frame());
     let f = &model.weights.fusion;
-    let w_enc = view(&f.w, d, d, 2 * d).transpose();
-    let w_mid = view(&f.w[d..], d, d, 2 * d).transpose();
-    matmul(
-        rows_mut(&mut ws.h, rows, d, d),
-        Accum::Replace,
-        view(&ws.x_enc, rows, d, d),
-        w_enc,
-        pass.par,
-    );
-    matmul(
-        rows_mut(&mut ws.h, rows, d, d),
-        Accum::Add,
-        view(&ws.x, rows, d, d),
-        w_mid,
-        pass.par,
-    );
-    if let Some(b) = &f.b {
-        for r in 0..rows {
-            for (y, bias) in ws.h[r * d..(r + 1) * d].iter_mut().zip(b) {
-                *y += bias;
+    let Workspace {
+        pool,
+        scratch,
+        x,
+        x_enc,
+        ..
+    } = ws;
+    let x_enc: &[f32] = x_enc;
+    let xd = Disjoint::new(x);
+    pool.run(pass.tiles(), &|t, w| {
+        let (r0, nr) = tile(n_tok, t);
+        // SAFETY: worker w owns its scratch; tile t owns rows r0 .. r0 + nr of x.
+        let h = &mut unsafe { scratch.get(w) }.h;
+        let xt = unsafe { xd.part(r0 * d, nr * d) };
+        let w_enc = view(&f.w, d, d, 2 * d).transpose();
+        let w_mid = view(&f.w[d..], d, d, 2 * d).transpose();
+        let enc = view(&x_enc[r0 * d..], nr, d, d);
+        matmul(rows_mut(h, nr, d, d), Accum::Replace, enc, w_enc, Par::Seq);
+        let mid = view(xt, nr, d, d);
+        matmul(rows_mut(h, nr, d, d), Accum::Add, mid, w_mid, Par::Seq);
+        for (dst, src) in xt.chunks_exact_mut(d).zip(h.chunks_exact(d)) {
+            dst.copy_from_slice(src);
+            if let Some(b) = &f.b {
+                for (y, bias) in dst.iter_mut().zip(b) {
+                    *y += bias;
+                }
             }
         }
-    }
+    });
 }
 
 /// `ln_f` and output projections for local frames `out_from .. frames` of every sequence,
-/// into ws.vel_lat [batch][frames − out_from][K·P·F] and ws.vel_state [batch][…][n_s].
+/// into ws.vel_lat [batch][frames − out_from][K·P·F] and ws.vel_state [batch][…][n_s];
+/// one pool task per output frame.
 pub fn decode(model: &WeaverModel, ws: &mut Workspace, pass: &Pass, out_from: usize) {
     let c = &model.cfg;
     let (d, n_tok, p, f) = (c.width, c.tokens_per_frame(), c.patches, c.features);
     let (kpf, ns) = (c.latent_per_frame(), c.n_states);
     let n_out = pass.frames - out_from;
-    for b in 0..pass.batch {
-        for t in out_from..pass.frames {
-            let fr = b * pass.frames + t;
-            let o = b * n_out + (t - out_from);
-            let x0 = fr * n_tok * d;
-            rms_norm_rows(
-                &mut ws.h[x0..],
-                d,
-                &ws.x[x0..],
-                d,
-                n_tok,
-                &model.weights.ln_f,
-            );
-            for (k, lin) in model.weights.out_views.iter().enumerate() {
-                let dst = &mut ws.vel_lat[o * kpf + k * p * f..];
-                linear(
-                    dst,
-                    f,
-                    &ws.h[x0 + k * p * d..],
-                    d,
-                    p,
-                    lin,
-                    Accum::Replace,
-                    pass.par,
-                );
-            }
-            let st = x0 + c.state_token() * d;
+    let Workspace {
+        pool,
+        scratch,
+        x,
+        vel_lat,
+        vel_state,
+        ..
+    } = ws;
+    let x: &[f32] = x;
+    let (lat_d, st_d) = (Disjoint::new(vel_lat), Disjoint::new(vel_state));
+    pool.run(pass.batch * n_out, &|o, w| {
+        let (b, t) = (o / n_out, out_from + o % n_out);
+        let x0 = (b * pass.frames + t) * n_tok * d;
+        // SAFETY: worker w owns its scratch; task o owns output frame o of vel_lat/vel_state.
+        let h = &mut unsafe { scratch.get(w) }.h;
+        let (lat, st) = unsafe { (lat_d.part(o * kpf, kpf), st_d.part(o * ns, ns)) };
+        rms_norm_rows(h, d, &x[x0..], d, n_tok, &model.weights.ln_f);
+        for (k, lin) in model.weights.out_views.iter().enumerate() {
+            let hk = &h[k * p * d..];
             linear(
-                &mut ws.vel_state[o * ns..],
-                ns,
-                &ws.h[st..],
+                &mut lat[k * p * f..],
+                f,
+                hk,
                 d,
-                1,
-                &model.weights.out_states,
+                p,
+                lin,
                 Accum::Replace,
-                pass.par,
+                Par::Seq,
             );
         }
-    }
+        let hs = &h[c.state_token() * d..];
+        let head = &model.weights.out_states;
+        linear(st, ns, hs, d, 1, head, Accum::Replace, Par::Seq);
+    });
 }

@@ -10,10 +10,12 @@
 //!   [`forward`] — the dynamics transformer;
 //! * [`sampler`] — schedule, Euler, seeded noise; [`heads`] — reward/critic and advantage;
 //! * [`workspace`] — preallocated buffers; [`plan`] — the planning entry points;
+//! * [`pool`] — the worker pool (fixed tiles → same bits at any thread count); [`simd`] —
+//!   runtime AVX2 dispatch of the element-wise kernels;
 //! * [`golden`] — fixture-folder checks (`weaver-golden`); [`cost`] — analytic FLOP counts.
 //!
 //! Use from the compute thread (model and workspace are `Send`; the call allocates nothing after
-//! the first one with `threads = 1`):
+//! the first one at the same thread count, and gives bit-identical results at any count):
 //!
 //! ```no_run
 //! # use std::sync::atomic::AtomicBool;
@@ -45,8 +47,10 @@ pub mod golden;
 pub mod heads;
 pub mod norm;
 pub mod plan;
+pub mod pool;
 pub mod rope;
 pub mod sampler;
+pub mod simd;
 pub mod weights;
 pub mod workspace;
 
@@ -56,8 +60,8 @@ pub use config::{ModelConfig, ScheduleKind};
 pub use error::{ConfigError, LoadError, ModelError};
 pub use forward::TapPoint;
 pub use plan::{
-    evaluate_uncached, imagine_and_score, ForwardInputs, NoiseSource, PlanInputs, PlanScores,
-    PlanSettings,
+    evaluate_uncached, imagine_and_score, imagine_in_groups, ForwardInputs, GroupControl,
+    NoiseSource, PlanInputs, PlanScores, PlanSettings,
 };
 pub use weights::WeaverWeights;
 pub use workspace::Workspace;

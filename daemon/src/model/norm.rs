@@ -1,33 +1,53 @@
-//! Element-wise and row-wise ops: RMSNorm, GELU(tanh), SiLU gating, softmax.
+//! Element-wise and row-wise ops: RMSNorm, GELU(tanh), SiLU gating, softmax; the loops are
+//! dispatched to AVX2 at run time ([`super::simd`]), bit-identical to the portable path.
+
+use super::simd::{self, multiversion};
 
 /// torch `nn.RMSNorm` epsilon used everywhere in the reference.
 pub const RMS_EPS: f32 = 1e-6;
 
-/// y = x / sqrt(mean(x²) + eps) ⊙ w, for one row (`x.len() == w.len()`), in place.
-#[inline]
-pub fn rms_norm_inplace(x: &mut [f32], w: &[f32]) {
-    let mean_sq = x.iter().map(|v| v * v).sum::<f32>() / x.len() as f32;
-    let inv = 1.0 / (mean_sq + RMS_EPS).sqrt();
+/// 1 / sqrt(mean(x²) + eps), the sum over [`LANES`](super::simd::LANES) accumulators.
+#[inline(always)]
+fn rms_scale(x: &[f32]) -> f32 {
+    1.0 / (simd::sum_sq(x) / x.len() as f32 + RMS_EPS).sqrt()
+}
+
+/// y = x / sqrt(mean(x²) + eps) ⊙ w for one row, in place; the building block of the fused
+/// per-tile kernels (inlined into their dispatched variants).
+#[inline(always)]
+pub fn rms_norm_row(x: &mut [f32], w: &[f32]) {
+    let inv = rms_scale(x);
     for (v, g) in x.iter_mut().zip(w) {
         *v = *v * inv * g;
     }
 }
 
-/// RMSNorm of `n_rows` rows of width `w.len()`: out[r] = norm(inp[r]) (row strides given).
-pub fn rms_norm_rows(
-    out: &mut [f32],
-    out_stride: usize,
-    inp: &[f32],
-    in_stride: usize,
-    n_rows: usize,
-    w: &[f32],
-) {
-    let d = w.len();
-    for r in 0..n_rows {
-        let src = &inp[r * in_stride..r * in_stride + d];
-        let dst = &mut out[r * out_stride..r * out_stride + d];
-        dst.copy_from_slice(src);
-        rms_norm_inplace(dst, w);
+multiversion! {
+    /// [`rms_norm_row`] as a dispatched call (`x.len() == w.len()`).
+    pub fn rms_norm_inplace(x: &mut [f32], w: &[f32]) {
+        rms_norm_row(x, w)
+    }
+}
+
+multiversion! {
+    /// RMSNorm of `n_rows` rows of width `w.len()`: out[r] = norm(inp[r]) (row strides given).
+    pub fn rms_norm_rows(
+        out: &mut [f32],
+        out_stride: usize,
+        inp: &[f32],
+        in_stride: usize,
+        n_rows: usize,
+        w: &[f32],
+    ) {
+        let d = w.len();
+        for r in 0..n_rows {
+            let src = &inp[r * in_stride..r * in_stride + d];
+            let dst = &mut out[r * out_stride..r * out_stride + d];
+            let inv = rms_scale(src);
+            for ((y, x), g) in dst.iter_mut().zip(src).zip(w) {
+                *y = *x * inv * g;
+            }
+        }
     }
 }
 
@@ -71,30 +91,40 @@ pub fn silu(x: f32) -> f32 {
     x / (1.0 + exp_f32(-x))
 }
 
-/// SwiGLU gate of the reference FFN: out[r][j] = a[j] · SiLU(b[j]) where the row of `inp` is
-/// [a (hidden) | b (hidden)] — the **second** half is the gated one.
-pub fn swiglu_rows(out: &mut [f32], inp: &[f32], n_rows: usize, hidden: usize) {
-    for r in 0..n_rows {
-        let g = &inp[r * 2 * hidden..(r + 1) * 2 * hidden];
-        let (a, b) = g.split_at(hidden);
-        let dst = &mut out[r * hidden..(r + 1) * hidden];
-        for j in 0..hidden {
-            dst[j] = a[j] * silu(b[j]);
+multiversion! {
+    /// SwiGLU gate of the reference FFN: out[r][j] = a[j] · SiLU(b[j]) where the row of `inp` is
+    /// [a (hidden) | b (hidden)] — the **second** half is the gated one.
+    pub fn swiglu_rows(out: &mut [f32], inp: &[f32], n_rows: usize, hidden: usize) {
+        for r in 0..n_rows {
+            let g = &inp[r * 2 * hidden..(r + 1) * 2 * hidden];
+            let (a, b) = g.split_at(hidden);
+            let dst = &mut out[r * hidden..(r + 1) * hidden];
+            for ((y, a), b) in dst.iter_mut().zip(a).zip(b) {
+                *y = a * silu(*b);
+            }
         }
     }
 }
 
-/// In-place softmax of one row.
-#[inline]
-pub fn softmax_inplace(x: &mut [f32]) {
-    let max = x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+/// In-place softmax of one row of `scale`·x (inlined into the dispatched attention kernels).
+#[inline(always)]
+pub fn scaled_softmax(x: &mut [f32], scale: f32) {
+    let max = simd::max(x) * scale;
     for v in x.iter_mut() {
-        *v = exp_f32(*v - max);
+        *v = exp_f32(*v * scale - max);
     }
-    let sum: f32 = x.iter().sum();
-    let inv = 1.0 / sum;
+    let inv = 1.0 / simd::sum(x);
     for v in x.iter_mut() {
         *v *= inv;
+    }
+}
+
+multiversion! {
+    /// Softmax of each of `n_rows` rows of length `n` of `scale`·x, in place.
+    pub fn scaled_softmax_rows(x: &mut [f32], n_rows: usize, n: usize, scale: f32) {
+        for row in x[..n_rows * n].chunks_exact_mut(n) {
+            scaled_softmax(row, scale);
+        }
     }
 }
 

@@ -7,8 +7,6 @@
 
 use std::sync::atomic::AtomicBool;
 
-use faer::Par;
-
 use super::blocks::{KvMode, Pass};
 use super::config::{ModelConfig, ScheduleKind, MAX_TEMPORAL_POSITIONS};
 use super::error::ModelError;
@@ -68,7 +66,8 @@ pub struct PlanSettings {
     pub schedule: ScheduleKind,
     /// Use the shared prefix KV cache (production) or recompute everything (oracle).
     pub use_kv_cache: bool,
-    /// Threads for GEMMs and attention (1 = sequential, allocation-free).
+    /// Threads of the model's worker pool (0 = one per core). Results are bit-identical at any
+    /// count, and warm calls allocate nothing at any count.
     pub threads: usize,
 }
 
@@ -85,14 +84,6 @@ impl PlanSettings {
             threads: 1,
         }
     }
-
-    fn par(&self) -> Par {
-        if self.threads <= 1 {
-            Par::Seq
-        } else {
-            Par::rayon(self.threads)
-        }
-    }
 }
 
 /// Result of one decision; the tensors stay in the workspace (`rewards()`, `values()`, …).
@@ -104,6 +95,18 @@ pub struct PlanScores {
     pub best_advantage: f32,
     /// Network evaluations performed per candidate (S + w·(h − 1)).
     pub evaluations: usize,
+    /// Candidates imagined and scored (`batch`, or fewer when [`imagine_in_groups`] stopped
+    /// early); `best` is among them.
+    pub scored: usize,
+}
+
+/// What [`imagine_in_groups`] does after a group: go on, or publish what is scored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GroupControl {
+    /// Imagine the next group.
+    Continue,
+    /// Stop; the result holds the candidates scored so far.
+    Stop,
 }
 
 fn check_len(what: &'static str, got: &[f32], expected: usize) -> Result<(), ModelError> {
@@ -285,8 +288,10 @@ fn stage_future(
     }
 }
 
-/// Euler-update the future frames whose τ changes between rows m and m+1.
-/// Velocities of candidate bi's future frame i are at vel frame `bi · out_frames + out_skip + i`.
+/// Euler-update the future frames whose τ changes between rows m and m+1, for candidates
+/// `first .. first + count`. Velocities of candidate `first + j`'s future frame i are at vel
+/// frame `j · out_frames + out_skip + i`.
+#[allow(clippy::too_many_arguments)]
 fn euler_step(
     model: &WeaverModel,
     ws: &mut Workspace,
@@ -294,6 +299,8 @@ fn euler_step(
     m: usize,
     out_frames: usize,
     out_skip: usize,
+    first: usize,
+    count: usize,
 ) {
     let c = &model.cfg;
     let (kpf, ns, nh, h) = (c.latent_per_frame(), c.n_states, c.n_history, s.horizon);
@@ -305,9 +312,9 @@ fn euler_step(
             continue;
         }
         let dt = next - tau;
-        for bi in 0..s.batch {
-            let vf = bi * out_frames + out_skip + i;
-            let rf = bi * t + nh + i;
+        for j in 0..count {
+            let vf = j * out_frames + out_skip + i;
+            let rf = (first + j) * t + nh + i;
             euler(
                 &mut ws.roll_lat[rf * kpf..(rf + 1) * kpf],
                 &ws.vel_lat[vf * kpf..(vf + 1) * kpf],
@@ -323,8 +330,8 @@ fn euler_step(
 }
 
 /// Imagine `settings.horizon` frames for each of `settings.batch` candidates and score them.
-/// After one warm-up call with the same or larger sizes, performs no heap allocation
-/// (with `threads = 1`).
+/// After one warm-up call with the same or larger sizes (and the same thread count), performs
+/// no heap allocation.
 pub fn imagine_and_score(
     model: &WeaverModel,
     ws: &mut Workspace,
@@ -333,13 +340,36 @@ pub fn imagine_and_score(
     s: &PlanSettings,
     cancel: &AtomicBool,
 ) -> Result<PlanScores, ModelError> {
+    imagine_in_groups(model, ws, inp, noise, s, s.batch, cancel, &mut |_| {
+        GroupControl::Continue
+    })
+}
+
+/// [`imagine_and_score`] for anytime planning: on the cached path the candidates are imagined
+/// `group` at a time (after the shared prefix), each group scored as it completes, and
+/// `after_group(scored so far)` decides whether to go on (it is also called with 0 once the
+/// prefix is done, to start a clock; that answer is ignored, one group always runs). Every candidate's numbers are
+/// bit-identical to a single-group call (the tiles and heads never mix candidates), so
+/// stopping early only leaves later candidates out. The uncached oracle ignores `group`.
+#[allow(clippy::too_many_arguments)]
+pub fn imagine_in_groups(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    inp: &PlanInputs<'_>,
+    noise: &NoiseSource<'_>,
+    s: &PlanSettings,
+    group: usize,
+    cancel: &AtomicBool,
+    after_group: &mut dyn FnMut(usize) -> GroupControl,
+) -> Result<PlanScores, ModelError> {
     validate(model, ws, inp, s)?;
     let c = &model.cfg;
     let (b, h) = (s.batch, s.horizon);
     let (nh, tp) = (c.n_history, c.prefix_frames());
     init_rollout(model, ws, inp, noise, b, h)?;
-    let (par, workers) = (s.par(), s.threads.max(1));
+    ws.set_threads(s.threads);
     let evaluations = schedule_rows(s.steps, s.stagger, h) - 1;
+    let mut scored = 0;
     if s.use_kv_cache {
         stage_prefix(model, ws, inp);
         let prefix = Pass {
@@ -347,27 +377,33 @@ pub fn imagine_and_score(
             frames: tp,
             pos0: 0,
             kv: KvMode::Write,
-            par,
-            workers,
         };
         embed(model, ws, &prefix, c.n_memory);
         trunk(model, ws, &prefix, cancel, None)?;
-        let fut = Pass {
-            batch: b,
-            frames: h,
-            pos0: tp,
-            kv: KvMode::Read,
-            par,
-            workers,
-        };
-        for m in 0..evaluations {
-            for bi in 0..b {
-                stage_future(model, ws, inp, s, bi, bi * h, m);
+        let _ = after_group(0);
+        let group = group.clamp(1, b);
+        while scored < b {
+            let count = group.min(b - scored);
+            let fut = Pass {
+                batch: count,
+                frames: h,
+                pos0: tp,
+                kv: KvMode::Read,
+            };
+            for m in 0..evaluations {
+                for j in 0..count {
+                    stage_future(model, ws, inp, s, scored + j, j * h, m);
+                }
+                embed(model, ws, &fut, 0);
+                trunk(model, ws, &fut, cancel, None)?;
+                decode(model, ws, &fut, 0);
+                euler_step(model, ws, s, m, h, 0, scored, count);
             }
-            embed(model, ws, &fut, 0);
-            trunk(model, ws, &fut, cancel, None)?;
-            decode(model, ws, &fut, 0);
-            euler_step(model, ws, s, m, h, 0);
+            score(model, ws, inp, scored, count, h);
+            scored += count;
+            if scored < b && after_group(scored) == GroupControl::Stop {
+                break;
+            }
         }
     } else {
         let full = Pass {
@@ -375,8 +411,6 @@ pub fn imagine_and_score(
             frames: tp + h,
             pos0: 0,
             kv: KvMode::Off,
-            par,
-            workers,
         };
         for m in 0..evaluations {
             // History slots of the rollout equal the inputs, so every candidate's prefix is the
@@ -396,64 +430,62 @@ pub fn imagine_and_score(
             embed(model, ws, &full, c.n_memory);
             trunk(model, ws, &full, cancel, None)?;
             decode(model, ws, &full, c.n_memory);
-            euler_step(model, ws, s, m, nh + h, nh);
+            euler_step(model, ws, s, m, nh + h, nh, 0, b);
         }
+        score(model, ws, inp, 0, b, h);
+        scored = b;
     }
-    score(model, ws, inp, b, h);
-    ws.last = (b, h);
-    let best = argmax_first(&ws.advantages[..b]);
+    ws.last = (scored, h);
+    let best = argmax_first(&ws.advantages[..scored]);
     Ok(PlanScores {
         best,
         best_advantage: ws.advantages[best],
         evaluations,
+        scored,
     })
 }
 
-/// Reward, critic and advantage of every candidate's rollout into ws.rewards/values/advantages.
-fn score(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>, b: usize, h: usize) {
+/// Reward, critic and advantage of candidates `first .. first + count` into
+/// ws.rewards/values/advantages, one candidate per head call (its n_h + h frames), so a
+/// candidate's scores never depend on which others were scored with it.
+fn score(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    inp: &PlanInputs<'_>,
+    first: usize,
+    count: usize,
+    h: usize,
+) {
     let c = &model.cfg;
-    let (nh, na) = (c.n_history, c.n_actions);
+    let (nh, na, kpf, ns) = (c.n_history, c.n_actions, c.latent_per_frame(), c.n_states);
     let t = nh + h;
-    let n = b * t;
-    for bi in 0..b {
-        let dst = &mut ws.head_actions[bi * t * na..(bi + 1) * t * na];
-        dst[..nh * na].copy_from_slice(inp.history_actions);
-        dst[nh * na..].copy_from_slice(&inp.candidate_actions[bi * h * na..(bi + 1) * h * na]);
-    }
-    let hin = HeadInputs {
-        latents: &ws.roll_lat[..n * c.latent_per_frame()],
-        states: &ws.roll_state[..n * c.n_states],
-        actions: &ws.head_actions[..n * na],
-        task: inp.task,
-        n,
-        views: c.views.len(),
-        patches: c.patches,
-        features: c.features,
-    };
-    pool_patches(&mut ws.head_pool, &hin);
-    let mut scratch = HeadScratch {
-        pool: &mut ws.head_pool,
-        z: &mut ws.head_z,
-        hid: &mut ws.head_hid,
-        task_e: &mut ws.head_task,
-        task_hid: &mut ws.head_task_hid,
-    };
-    score_frames(
-        &mut ws.rewards[..n],
-        &model.weights.reward,
-        &hin,
-        &mut scratch,
-    );
-    score_frames(
-        &mut ws.values[..n],
-        &model.weights.critic,
-        &hin,
-        &mut scratch,
-    );
-    for bi in 0..b {
-        let r = &ws.rewards[bi * t..(bi + 1) * t];
-        let v = &ws.values[bi * t..(bi + 1) * t];
-        ws.advantages[bi] = advantage(r, v, nh, h, c.discount);
+    for bi in first..first + count {
+        let acts = &mut ws.head_actions[..t * na];
+        acts[..nh * na].copy_from_slice(inp.history_actions);
+        acts[nh * na..].copy_from_slice(&inp.candidate_actions[bi * h * na..(bi + 1) * h * na]);
+        let hin = HeadInputs {
+            latents: &ws.roll_lat[bi * t * kpf..(bi + 1) * t * kpf],
+            states: &ws.roll_state[bi * t * ns..(bi + 1) * t * ns],
+            actions: &ws.head_actions[..t * na],
+            task: inp.task,
+            n: t,
+            views: c.views.len(),
+            patches: c.patches,
+            features: c.features,
+        };
+        pool_patches(&mut ws.head_pool, &hin);
+        let mut scratch = HeadScratch {
+            pool: &mut ws.head_pool,
+            z: &mut ws.head_z,
+            hid: &mut ws.head_hid,
+            task_e: &mut ws.head_task,
+            task_hid: &mut ws.head_task_hid,
+        };
+        let rewards = &mut ws.rewards[bi * t..(bi + 1) * t];
+        score_frames(rewards, &model.weights.reward, &hin, &mut scratch);
+        let values = &mut ws.values[bi * t..(bi + 1) * t];
+        score_frames(values, &model.weights.critic, &hin, &mut scratch);
+        ws.advantages[bi] = advantage(rewards, values, nh, h, c.discount);
     }
 }
 
@@ -542,18 +574,12 @@ pub fn evaluate_uncached(
             }
         }
     }
-    let par = if threads <= 1 {
-        Par::Seq
-    } else {
-        Par::rayon(threads)
-    };
+    ws.set_threads(threads);
     let pass = Pass {
         batch: b,
         frames: full,
         pos0: 0,
         kv: KvMode::Off,
-        par,
-        workers: threads.max(1),
     };
     embed(model, ws, &pass, m);
     trunk(model, ws, &pass, cancel, tap)?;

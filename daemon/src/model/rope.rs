@@ -90,15 +90,16 @@ pub fn temporal_table(cfg: &ModelConfig) -> RopeTable {
     RopeTable::from_angles(&angles, half)
 }
 
-/// Rotate-half RoPE on one head vector x (len 2·half): pairs (j, j + half).
-#[inline]
+/// Rotate-half RoPE on one head vector x (len 2·half): pairs (j, j + half). Inlined into the
+/// dispatched QK-norm + RoPE kernel.
+#[inline(always)]
 pub fn apply(x: &mut [f32], cos: &[f32], sin: &[f32]) {
     let half = cos.len();
     let (lo, hi) = x.split_at_mut(half);
-    for j in 0..half {
-        let (a, b) = (lo[j], hi[j]);
-        lo[j] = a * cos[j] - b * sin[j];
-        hi[j] = b * cos[j] + a * sin[j];
+    for (((l, h), c), s) in lo.iter_mut().zip(hi.iter_mut()).zip(cos).zip(sin) {
+        let (a, b) = (*l, *h);
+        *l = a * c - b * s;
+        *h = b * c + a * s;
     }
 }
 

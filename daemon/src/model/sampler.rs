@@ -2,6 +2,7 @@
 //! and the masked Euler update.
 
 use super::config::ScheduleKind;
+use super::simd::multiversion;
 
 /// Schedule rows R = S + w·(h − 1) + 1; evaluations per chunk = R − 1.
 pub fn schedule_rows(steps: usize, stagger: usize, horizon: usize) -> usize {
@@ -107,11 +108,12 @@ impl GaussianRng {
     }
 }
 
-/// x ← x + v·Δ (one Euler step of the flow ODE for one frame).
-#[inline]
-pub fn euler(x: &mut [f32], v: &[f32], dtau: f32) {
-    for (xi, vi) in x.iter_mut().zip(v) {
-        *xi += vi * dtau;
+multiversion! {
+    /// x ← x + v·Δ (one Euler step of the flow ODE for one frame).
+    pub fn euler(x: &mut [f32], v: &[f32], dtau: f32) {
+        for (xi, vi) in x.iter_mut().zip(v) {
+            *xi += vi * dtau;
+        }
     }
 }
 

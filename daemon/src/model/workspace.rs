@@ -5,11 +5,26 @@
 //! and action dims, M memory frames, n_h history frames, h imagined frames, T = n_h + h main frames,
 //! Tp = M + n_h prefix frames, rows = frames in one pass × N.
 
+use super::blocks::tile_max_rows;
 use super::config::WM_MLP_HIDDEN;
+use super::pool::{PerWorker, WorkerPool};
 use super::WeaverModel;
 
-/// Rows processed per FFN chunk: bounds the [rows][2·hidden] buffer without shrinking GEMMs much.
-pub const FFN_CHUNK_ROWS: usize = 4096;
+/// Scratch of one worker: everything a tile or frame task needs beyond the shared buffers,
+/// small enough to stay in cache between the fused steps.
+#[derive(Debug)]
+pub struct TileScratch {
+    /// Normed rows [N][D] (a tile uses its first rows; decode a whole frame).
+    pub h: Vec<f32>,
+    /// FFN pre-activation [tile rows][2·hidden].
+    pub ffn: Vec<f32>,
+    /// FFN gated activation [tile rows][hidden].
+    pub gated: Vec<f32>,
+    /// Spatial attention scores [N][N].
+    pub scores: Vec<f32>,
+    /// Embedding MLP hidden [WM_MLP_HIDDEN].
+    pub mlp: Vec<f32>,
+}
 
 /// All mutable state of a planning call. `Send`: owned by the compute thread.
 #[derive(Debug)]
@@ -26,18 +41,16 @@ pub struct Workspace {
     pub(crate) x: Vec<f32>,
     /// SPRINT encoder output kept for the fusion [rows][D].
     pub(crate) x_enc: Vec<f32>,
-    /// Normed input / scratch [rows][D].
+    /// `ln_f` output for the debugging tap [rows][D].
     pub(crate) h: Vec<f32>,
     /// q | k | v [rows][3D].
     pub(crate) qkv: Vec<f32>,
     /// Merged attention heads [rows][D].
     pub(crate) att: Vec<f32>,
-    /// FFN pre-activation [FFN_CHUNK_ROWS][2·hidden].
-    pub(crate) ffn: Vec<f32>,
-    /// FFN gated activation [FFN_CHUNK_ROWS][hidden].
-    pub(crate) gated: Vec<f32>,
-    /// Attention scores, one N×N block per worker [workers][N][N].
-    pub(crate) scores: Vec<f32>,
+    /// Threads of the pool and its per-worker scratch (rebuilt only when the count changes).
+    pub(crate) pool: WorkerPool,
+    pub(crate) scratch: PerWorker<TileScratch>,
+    scratch_dims: (usize, usize, usize),
     /// Temporal KV cache of the prefix, [units][Tp][N][D] each, batch 1 (shared by all candidates).
     pub(crate) k_cache: Vec<f32>,
     pub(crate) v_cache: Vec<f32>,
@@ -47,8 +60,6 @@ pub struct Workspace {
     pub(crate) st_state: Vec<f32>,
     pub(crate) st_action: Vec<f32>,
     pub(crate) st_tau: Vec<f32>,
-    /// MLP hidden activations [frames][512].
-    pub(crate) mlp_hid: Vec<f32>,
     /// Sampler state: latents [B][T][K·P·F], states [B][T][n_s].
     pub(crate) roll_lat: Vec<f32>,
     pub(crate) roll_state: Vec<f32>,
@@ -95,8 +106,7 @@ impl Workspace {
             max_frames = max_frames.max(b_max * (tp + h_max));
         }
         let rows = max_frames * n;
-        let ffn_rows = rows.min(FFN_CHUNK_ROWS);
-        let workers = rayon_workers();
+        let scratch_dims = (d, n, c.ffn_hidden);
         let e = model
             .weights
             .reward
@@ -116,16 +126,15 @@ impl Workspace {
             h: vec![0.0; rows * d],
             qkv: vec![0.0; rows * 3 * d],
             att: vec![0.0; rows * d],
-            ffn: vec![0.0; ffn_rows * 2 * c.ffn_hidden],
-            gated: vec![0.0; ffn_rows * c.ffn_hidden],
-            scores: vec![0.0; workers * n * n.max(tp + h_max)],
+            pool: WorkerPool::new(1),
+            scratch: worker_scratch(1, scratch_dims),
+            scratch_dims,
             k_cache: vec![0.0; c.n_units * tp * n * d],
             v_cache: vec![0.0; c.n_units * tp * n * d],
             st_lat: vec![0.0; max_frames * kpf],
             st_state: vec![0.0; max_frames * c.n_states],
             st_action: vec![0.0; max_frames * c.n_actions],
             st_tau: vec![0.0; max_frames],
-            mlp_hid: vec![0.0; max_frames * WM_MLP_HIDDEN],
             roll_lat: vec![0.0; b_max * t_main * kpf],
             roll_state: vec![0.0; b_max * t_main * c.n_states],
             vel_lat: vec![0.0; b_max * t_main * kpf],
@@ -180,7 +189,39 @@ impl Workspace {
     }
 }
 
-/// Attention workers that may run at once (one score block each).
-pub(crate) fn rayon_workers() -> usize {
-    rayon::current_num_threads().max(1)
+impl Workspace {
+    /// Makes the pool run `threads` threads (0 = one per core). Spawns and allocates only when
+    /// the count changes, so calls at a fixed thread count stay allocation-free.
+    pub fn set_threads(&mut self, threads: usize) {
+        let threads = resolve_threads(threads);
+        if self.pool.threads() != threads {
+            self.pool = WorkerPool::new(threads);
+            self.scratch = worker_scratch(threads, self.scratch_dims);
+        }
+    }
+
+    /// Threads the pool runs now.
+    pub fn threads(&self) -> usize {
+        self.pool.threads()
+    }
+}
+
+/// `threads`, with 0 meaning one per core (`available_parallelism`).
+pub fn resolve_threads(threads: usize) -> usize {
+    if threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        threads
+    }
+}
+
+fn worker_scratch(workers: usize, (d, n, hidden): (usize, usize, usize)) -> PerWorker<TileScratch> {
+    let tr = tile_max_rows(n);
+    PerWorker::new(workers, || TileScratch {
+        h: vec![0.0; n * d],
+        ffn: vec![0.0; tr * 2 * hidden],
+        gated: vec![0.0; tr * hidden],
+        scores: vec![0.0; n * n],
+        mlp: vec![0.0; WM_MLP_HIDDEN],
+    })
 }

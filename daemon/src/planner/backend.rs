@@ -37,6 +37,9 @@ pub struct PlanJob {
     pub candidates: usize,
     /// Euler steps S to use.
     pub denoise_steps: usize,
+    /// Anytime planning: stop imagining further candidate groups when the next one would end
+    /// after this time [ns, monotonic] and return the ones scored (0 = no limit).
+    pub stop_by_ns: u64,
 }
 
 impl PlanJob {
@@ -55,6 +58,7 @@ impl PlanJob {
             seed: 0,
             candidates: 0,
             denoise_steps: 0,
+            stop_by_ns: 0,
         }
     }
 }
@@ -62,7 +66,8 @@ impl PlanJob {
 /// What the backend computed for a job.
 #[derive(Debug, Clone)]
 pub struct PlanResult {
-    /// Candidates evaluated.
+    /// Candidates imagined and scored (`job.candidates`, or fewer when the backend stopped at
+    /// `job.stop_by_ns`; then `best` is the best of these).
     pub candidates: usize,
     /// Frames scored per candidate (n_h + h).
     pub scored_frames: usize,
@@ -121,8 +126,9 @@ pub trait PlanBackend: Send {
     fn model_id(&self) -> [u8; 32];
     /// Default Euler steps S.
     fn default_steps(&self) -> usize;
-    /// Imagines and scores `job.candidates` candidates. Must not allocate after the first call,
-    /// and must check `cancel` between blocks.
+    /// Imagines and scores `job.candidates` candidates (or, anytime, the first groups of them
+    /// that fit before `job.stop_by_ns`). Must not allocate after the first call, and must
+    /// check `cancel` between blocks.
     fn plan(
         &mut self,
         job: &PlanJob,

@@ -19,7 +19,7 @@ use super::executor::ChunkExecutor;
 use super::handoff::{ComputeHandle, Poll};
 use super::layout::PlanLayout;
 use super::outbox::{DecisionObserver, DecisionSink, DecisionStamp, Outbox, Provenance};
-use super::scheduler::{decision_seed, fallback_time_ns, CostModel};
+use super::scheduler::{anytime_stop_ns, decision_seed, fallback_time_ns, CostModel};
 
 /// Batches waiting for the compute thread, at most.
 pub const MAX_PENDING: usize = 16;
@@ -384,8 +384,9 @@ impl<E: ChunkExecutor> Planner<E> {
                     .saturating_sub(result.compute_start_ns);
                 self.cost.observe(result.candidates, elapsed);
                 self.status.last_compute_ns = elapsed;
-                let (chosen, reason) =
-                    choose(result, flight.degraded, self.settings.advantage_threshold);
+                // Anytime planning: fewer scored than dispatched is a degraded choice too.
+                let degraded = flight.degraded || result.candidates < flight.candidates;
+                let (chosen, reason) = choose(result, degraded, self.settings.advantage_threshold);
                 if flight.published {
                     self.status.late_results += 1;
                     self.outbox.record_late(
@@ -412,6 +413,14 @@ impl<E: ChunkExecutor> Planner<E> {
                 }
             }
             Err(error) if !flight.published => {
+                if error == BackendError::Cancelled {
+                    // Not even the first group finished by the deadline: what the machine
+                    // delivers now is slower than the estimate, so raise it before the next fit.
+                    self.cost.observe_unfinished(
+                        flight.candidates,
+                        now_ns.saturating_sub(flight.dispatched_ns),
+                    );
+                }
                 let reason = match error {
                     BackendError::Cancelled => DecisionReason::FallbackDeadline,
                     BackendError::Model(_) => DecisionReason::FallbackModelError,
@@ -630,6 +639,7 @@ impl<E: ChunkExecutor> Planner<E> {
         job.seed = decision_seed(self.settings.stamp.base_seed, batch.header.seq);
         job.candidates = candidates;
         job.denoise_steps = self.settings.stamp.denoise_steps;
+        job.stop_by_ns = anytime_stop_ns(now_ns, fallback_at_ns);
         Ok(flight)
     }
 }

@@ -188,6 +188,8 @@ impl DecisionReplayer for ModelReplayer {
             stagger: r.stagger_width as usize,
             schedule: schedule_kind(r.schedule, &c)?,
             use_kv_cache: true,
+            // Decisions are bit-identical at any thread count (tiles fixed by the shapes), so a
+            // log written with any `worker_threads` replays exactly on one thread.
             threads: 1,
         };
         let scores = imagine_and_score(

@@ -52,6 +52,15 @@ impl CostModel {
         self.observations = self.observations.saturating_add(1);
     }
 
+    /// Records a decision of `candidates` that was still unfinished after `elapsed_ns` (cancelled
+    /// at the deadline). Its real cost is unknown but larger: counted as 1.5 × `elapsed_ns`, so
+    /// the estimate rises at once and the next [`fit`](Self::fit) asks for fewer candidates.
+    /// Without this, a machine that became slower (CPU hogs) after a fast warm-up kept being
+    /// predicted fast, and every decision was cancelled.
+    pub fn observe_unfinished(&mut self, candidates: usize, elapsed_ns: u64) {
+        self.observe(candidates, elapsed_ns.saturating_add(elapsed_ns / 2));
+    }
+
     /// Predicted cost of `candidates` [ns] (0 before any observation).
     pub fn predict_ns(&self, candidates: usize) -> f64 {
         self.fixed_ns + self.per_candidate_ns * candidates as f64
@@ -68,6 +77,15 @@ impl CostModel {
         }
         ((room / self.per_candidate_ns).floor() as usize).clamp(1, requested)
     }
+}
+
+/// Anytime planning: when the compute thread should stop starting candidate groups, so that its
+/// result reaches the I/O thread before `fallback_at_ns`: 5 % of the budget (at least 2 ms)
+/// earlier, the slack for handing the result over and waking the I/O thread on a busy machine.
+pub fn anytime_stop_ns(now_ns: u64, fallback_at_ns: u64) -> u64 {
+    let budget = fallback_at_ns.saturating_sub(now_ns);
+    let slack = (budget / 20).max(2_000_000);
+    fallback_at_ns.saturating_sub(slack).max(1)
 }
 
 /// When the I/O thread must publish, whatever the compute state: `deadline − margin`.
@@ -110,6 +128,25 @@ mod tests {
         assert_eq!(cost.predict_ns(4), 80_000_000.0);
         cost.observe(4, 40_000_000);
         assert!(cost.predict_ns(4) > 70_000_000.0);
+    }
+
+    #[test]
+    fn a_cancelled_decision_raises_the_estimate_and_the_next_fit_degrades() {
+        let mut cost = CostModel::new();
+        cost.observe(8, 80_000_000); // warm-up on an idle machine: 80 ms for 8
+        assert_eq!(cost.fit(8, 100_000_000), 8);
+        // Under load the same 8 were still running when cancelled after 100 ms.
+        cost.observe_unfinished(8, 100_000_000);
+        assert_eq!(cost.predict_ns(8), 150_000_000.0);
+        assert!(cost.fit(8, 100_000_000) < 8);
+    }
+
+    #[test]
+    fn the_anytime_stop_leaves_slack_before_the_fallback_time() {
+        // 200 ms budget: 10 ms slack; 20 ms budget: the 2 ms floor.
+        assert_eq!(anytime_stop_ns(0, 200_000_000), 190_000_000);
+        assert_eq!(anytime_stop_ns(100, 20_000_100), 18_000_100);
+        assert_eq!(anytime_stop_ns(5, 1_000_000), 1);
     }
 
     #[test]

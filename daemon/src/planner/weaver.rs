@@ -11,8 +11,8 @@ use shm_types::services::monotonic_ns;
 use shm_types::{CandidateBatch, SetpointTrajectory};
 
 use crate::model::{
-    imagine_and_score, ModelConfig, ModelError, NoiseSource, PlanInputs, PlanSettings,
-    ScheduleKind, WeaverModel, Workspace,
+    imagine_in_groups, GroupControl, ModelConfig, ModelError, NoiseSource, PlanInputs,
+    PlanSettings, ScheduleKind, WeaverModel, Workspace,
 };
 
 use super::backend::{BackendError, PlanBackend, PlanJob, PlanResult, MAX_SCORED_FRAMES};
@@ -30,8 +30,23 @@ pub struct SamplerSettings {
     pub stagger: usize,
     /// Schedule shape.
     pub schedule: ScheduleKind,
-    /// Threads for GEMMs and attention (1 = sequential and allocation-free).
+    /// Threads of the model's worker pool (0 = one per core); results are bit-identical at any
+    /// count and warm decisions allocate nothing at any count.
     pub threads: usize,
+}
+
+/// Candidates imagined per group in anytime planning: small enough that a loaded machine still
+/// finishes a group before the deadline, large enough that a group keeps two threads busy.
+pub const ANYTIME_GROUP: usize = 2;
+
+/// Whether to imagine another group: only if it is predicted (by the last group's measured
+/// time, i.e. by what the machine delivers right now) to end by `stop_by_ns`.
+pub fn next_group_fits(now_ns: u64, last_group_ns: u64, stop_by_ns: u64) -> GroupControl {
+    if stop_by_ns == 0 || now_ns.saturating_add(last_group_ns) <= stop_by_ns {
+        GroupControl::Continue
+    } else {
+        GroupControl::Stop
+    }
 }
 
 /// Derives the planner's shapes from a model config.
@@ -152,13 +167,28 @@ impl PlanBackend for WeaverBackend {
             use_kv_cache: true,
             threads: self.sampler.threads,
         };
-        let scores = imagine_and_score(
+        let stop_by = job.stop_by_ns;
+        let mut group_start = monotonic_ns();
+        let mut after_group = |scored: usize| {
+            let now = monotonic_ns();
+            let took = now.saturating_sub(group_start);
+            group_start = now;
+            // Called with 0 after the shared prefix: only starts the clock of the first group.
+            if scored == 0 {
+                GroupControl::Continue
+            } else {
+                next_group_fits(now, took, stop_by)
+            }
+        };
+        let scores = imagine_in_groups(
             &self.model,
             &mut self.workspace,
             &inputs,
             &NoiseSource::Seeded(job.seed),
             &settings,
+            ANYTIME_GROUP,
             cancel,
+            &mut after_group,
         )
         .map_err(|e| match e {
             ModelError::Cancelled => BackendError::Cancelled,
@@ -166,12 +196,13 @@ impl PlanBackend for WeaverBackend {
         })?;
         let t = self.layout.scored_frames().min(MAX_SCORED_FRAMES);
         let (rewards, values) = (self.workspace.rewards(), self.workspace.values());
-        for c in 0..b {
+        let scored = scores.scored;
+        for c in 0..scored {
             out.rewards[c][..t].copy_from_slice(&rewards[c * t..(c + 1) * t]);
             out.values[c][..t].copy_from_slice(&values[c * t..(c + 1) * t]);
         }
-        out.advantages[..b].copy_from_slice(&self.workspace.advantages()[..b]);
-        out.candidates = b;
+        out.advantages[..scored].copy_from_slice(&self.workspace.advantages()[..scored]);
+        out.candidates = scored;
         out.scored_frames = t;
         out.best = scores.best;
         out.compute_end_ns = monotonic_ns();
@@ -284,5 +315,19 @@ impl ChunkExecutor for AdapterExecutor {
             out.positions[ARM_JOINTS] = at_rest.gripper;
             out.velocities[..ARM_JOINTS + 1].fill(0.0);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn another_group_starts_only_if_it_is_predicted_to_end_in_time() {
+        // Last group took 30 ms; 40 ms left → go on; 20 ms left → stop; no limit → go on.
+        assert_eq!(next_group_fits(100, 30, 140), GroupControl::Continue);
+        assert_eq!(next_group_fits(100, 30, 120), GroupControl::Stop);
+        assert_eq!(next_group_fits(100, 30, 0), GroupControl::Continue);
+        assert_eq!(next_group_fits(u64::MAX - 1, 30, 5), GroupControl::Stop);
     }
 }

@@ -14,7 +14,8 @@ use daemon::model::cost::{decision_flops, dominant_gemm};
 use daemon::model::gemm::{matmul, rows, rows_mut};
 use daemon::model::weights::TensorSet;
 use daemon::model::{
-    imagine_and_score, ModelConfig, NoiseSource, PlanInputs, PlanSettings, WeaverModel, Workspace,
+    imagine_and_score, imagine_in_groups, GroupControl, ModelConfig, NoiseSource, PlanInputs,
+    PlanSettings, WeaverModel, Workspace,
 };
 use faer::{Accum, Par};
 
@@ -36,6 +37,12 @@ struct Args {
     /// One JSON object per line instead of a table.
     #[arg(long)]
     json: bool,
+    /// Candidates imagined per group (anytime planning); default: the whole batch at once.
+    #[arg(long)]
+    group: Option<usize>,
+    /// Skip the GEMM roofline (faster; for profiling runs).
+    #[arg(long)]
+    no_roofline: bool,
     /// Fixture folder for `tiny`.
     #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/fixtures/weaver-tiny-steer"))]
     tiny_dir: PathBuf,
@@ -111,6 +118,18 @@ fn roofline(m: usize, k: usize, n: usize, par: Par) -> f64 {
     rates.iter().copied().fold(0.0, f64::max)
 }
 
+/// CPU time of the whole process [ms] (all threads): with the wall time it shows how much the
+/// threads spent working, and it is less disturbed than wall time by other load on the machine.
+fn process_cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a valid out-pointer for clock_gettime.
+    unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 / 1e6
+}
+
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
     let threads = args
@@ -123,12 +142,13 @@ fn main() -> std::process::ExitCode {
     };
     if !args.json {
         println!(
-            "{:10} {:>3} {:>7} {:>10} {:>9} {:>9} {:>9} {:>10} {:>6} {:>9}",
+            "{:10} {:>3} {:>7} {:>10} {:>9} {:>9} {:>9} {:>9} {:>10} {:>6} {:>9}",
             "config",
             "B",
             "threads",
             "ms_median",
             "ms_min",
+            "cpu_ms",
             "gflop",
             "gflops",
             "roofline",
@@ -176,23 +196,34 @@ fn main() -> std::process::ExitCode {
                 ..PlanSettings::from_config(c, b, HORIZON)
             };
             let mut times = Vec::new();
-            for run in 0..=args.runs.max(5) {
-                let t = Instant::now();
-                if let Err(e) = imagine_and_score(
-                    &model,
-                    &mut ws,
-                    &inputs,
-                    &NoiseSource::Seeded(run as u64),
-                    &s,
-                    &cancel,
-                ) {
+            let mut cpu = Vec::new();
+            let group = args.group;
+            for run in 0..=args.runs.max(1) {
+                let (t, c0) = (Instant::now(), process_cpu_ms());
+                let noise = NoiseSource::Seeded(run as u64);
+                let done = match group {
+                    None => imagine_and_score(&model, &mut ws, &inputs, &noise, &s, &cancel),
+                    Some(g) => imagine_in_groups(
+                        &model,
+                        &mut ws,
+                        &inputs,
+                        &noise,
+                        &s,
+                        g,
+                        &cancel,
+                        &mut |_| GroupControl::Continue,
+                    ),
+                };
+                if let Err(e) = done {
                     eprintln!("error: {e}");
                     return std::process::ExitCode::from(2);
                 }
                 if run > 0 {
                     times.push(t.elapsed().as_secs_f64() * 1e3);
+                    cpu.push(process_cpu_ms() - c0);
                 }
             }
+            let cpu_ms = median(&mut cpu);
             let ms_min = times.iter().copied().fold(f64::INFINITY, f64::min);
             let ms = median(&mut times);
             if b == 4 {
@@ -206,17 +237,21 @@ fn main() -> std::process::ExitCode {
                 Par::rayon(threads)
             };
             let (m, k, n) = dominant_gemm(c, b, HORIZON);
-            let roof = roofline(m, k, n, par);
+            let roof = if args.no_roofline {
+                f64::NAN
+            } else {
+                roofline(m, k, n, par)
+            };
             let vs_b4 = ms_b4.map_or(f64::NAN, |r| ms / r);
             if args.json {
                 println!(
-                    "{{\"config\":\"{name}\",\"batch\":{b},\"threads\":{threads},\"ms_median\":{ms:.3},\"gflop\":{gflop:.4},\"gflops\":{gflops:.2},\"roofline_gflops\":{roof:.2},\"ratio\":{:.3},\"ms_min\":{ms_min:.3},\"dominant_gemm\":[{m},{k},{n}],\"runs\":{}}}",
+                    "{{\"config\":\"{name}\",\"batch\":{b},\"threads\":{threads},\"ms_median\":{ms:.3},\"gflop\":{gflop:.4},\"gflops\":{gflops:.2},\"roofline_gflops\":{roof:.2},\"ratio\":{:.3},\"ms_min\":{ms_min:.3},\"cpu_ms\":{cpu_ms:.3},\"dominant_gemm\":[{m},{k},{n}],\"runs\":{}}}",
                     gflops / roof,
                     times.len()
                 );
             } else {
                 println!(
-                    "{name:10} {b:>3} {threads:>7} {ms:>10.2} {ms_min:>9.2} {gflop:>9.3} {gflops:>9.2} {roof:>10.2} {:>6.2} {vs_b4:>9.2}",
+                    "{name:10} {b:>3} {threads:>7} {ms:>10.2} {ms_min:>9.2} {cpu_ms:>9.2} {gflop:>9.3} {gflops:>9.2} {roof:>10.2} {:>6.2} {vs_b4:>9.2}",
                     gflops / roof
                 );
             }

@@ -1,0 +1,333 @@
+//! The model's own worker pool: a fixed set of threads that run the tiles of one parallel region.
+//!
+//! Why not rayon: a rayon scope allocates per task and splits work by thread count. Here a region
+//! is `n_tasks` independent tasks whose boundaries the caller fixes from the shapes alone
+//! (never from the thread count); whichever thread runs a task computes it the same way, so
+//! results are bit-identical at any thread count. A call allocates nothing, takes no lock, and
+//! sleeping workers park (futex) instead of spinning. The calling thread works too (worker 0), and
+//! it takes every task nobody else has claimed yet, so a worker descheduled by a busy machine
+//! delays a region by at most the one task it holds.
+
+use std::cell::UnsafeCell;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::thread::{JoinHandle, Thread};
+
+/// A task body: `(task index, worker index)`; worker indices are `0 .. threads`, unique per
+/// running thread, so a worker may use scratch indexed by its worker index.
+pub type TaskFn<'a> = dyn Fn(usize, usize) + Sync + 'a;
+
+// The claim word packs (generation: 24 bits, tasks: 20 bits, next task: 20 bits), so a worker
+// holding a stale view of an earlier region can never claim a task of the current one.
+const IDX_BITS: u32 = 20;
+const IDX_MASK: u64 = (1 << IDX_BITS) - 1;
+const GEN_MASK: u64 = (1 << 24) - 1;
+/// Most tasks one region may have.
+pub const MAX_TASKS: usize = IDX_MASK as usize;
+
+fn pack(generation: u64, n: usize, next: usize) -> u64 {
+    ((generation & GEN_MASK) << (2 * IDX_BITS)) | ((n as u64) << IDX_BITS) | next as u64
+}
+
+fn unpack(word: u64) -> (u64, usize, usize) {
+    (
+        word >> (2 * IDX_BITS),
+        ((word >> IDX_BITS) & IDX_MASK) as usize,
+        (word & IDX_MASK) as usize,
+    )
+}
+
+struct Shared {
+    claim: AtomicU64,
+    /// Tasks of the current region not yet finished.
+    remaining: AtomicUsize,
+    /// The current region's body (lifetime erased; valid while `remaining > 0`).
+    job: UnsafeCell<Option<*const TaskFn<'static>>>,
+    /// The thread waiting for the region to finish.
+    caller: UnsafeCell<Option<Thread>>,
+    shutdown: AtomicBool,
+}
+
+// SAFETY: `job` and `caller` are written only by the caller between regions (when no task is
+// claimable and `remaining == 0`), and read by workers only after claiming a task of the current
+// region, which the Release store of `claim` orders after those writes.
+unsafe impl Sync for Shared {}
+unsafe impl Send for Shared {}
+
+impl Shared {
+    /// Claims and runs tasks until none is left; returns when nothing is claimable.
+    fn work(&self, worker: usize) {
+        loop {
+            let word = self.claim.load(Ordering::Acquire);
+            let (generation, n, next) = unpack(word);
+            if next >= n {
+                return;
+            }
+            if self
+                .claim
+                .compare_exchange_weak(
+                    word,
+                    pack(generation, n, next + 1),
+                    Ordering::AcqRel,
+                    Ordering::Acquire,
+                )
+                .is_err()
+            {
+                continue;
+            }
+            // SAFETY: a task of the current region is claimed and unfinished, so the caller is
+            // still inside `run` and the body and caller handle it published are alive.
+            let (job, caller) = unsafe { (*self.job.get(), (*self.caller.get()).clone()) };
+            if let Some(job) = job {
+                unsafe { (*job)(next, worker) };
+            }
+            if self.remaining.fetch_sub(1, Ordering::AcqRel) == 1 {
+                if let Some(c) = caller {
+                    c.unpark();
+                }
+            }
+        }
+    }
+}
+
+/// A fixed pool of `threads − 1` workers plus the calling thread.
+pub struct WorkerPool {
+    shared: Arc<Shared>,
+    workers: Vec<JoinHandle<()>>,
+    generation: u64,
+}
+
+impl std::fmt::Debug for WorkerPool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "WorkerPool({} threads)", self.threads())
+    }
+}
+
+impl WorkerPool {
+    /// A pool of `threads` (≥ 1) threads in all; `threads = 1` spawns nothing.
+    pub fn new(threads: usize) -> Self {
+        let shared = Arc::new(Shared {
+            claim: AtomicU64::new(0),
+            remaining: AtomicUsize::new(0),
+            job: UnsafeCell::new(None),
+            caller: UnsafeCell::new(None),
+            shutdown: AtomicBool::new(false),
+        });
+        let workers = (1..threads.max(1))
+            .map(|w| {
+                let shared = shared.clone();
+                std::thread::Builder::new()
+                    .name(format!("weaver-worker-{w}"))
+                    .spawn(move || loop {
+                        shared.work(w);
+                        if shared.shutdown.load(Ordering::Acquire) {
+                            return;
+                        }
+                        std::thread::park();
+                    })
+                    .expect("spawning a model worker thread")
+            })
+            .collect();
+        Self {
+            shared,
+            workers,
+            generation: 0,
+        }
+    }
+
+    /// Threads that run a region (workers + the caller).
+    pub fn threads(&self) -> usize {
+        self.workers.len() + 1
+    }
+
+    /// Runs `f(task, worker)` for every task in `0 .. n_tasks` and returns when all are done.
+    /// Tasks must be independent (each writes only its own outputs).
+    pub fn run(&mut self, n_tasks: usize, f: &TaskFn<'_>) {
+        assert!(n_tasks <= MAX_TASKS, "{n_tasks} tasks in one region");
+        if self.workers.is_empty() || n_tasks <= 1 {
+            for t in 0..n_tasks {
+                f(t, 0);
+            }
+            return;
+        }
+        let s = &*self.shared;
+        self.generation = self.generation.wrapping_add(1);
+        // SAFETY: the previous region finished (`remaining == 0`, nothing claimable), so no
+        // worker reads these cells now; `run` does not return before this region's tasks are
+        // done, which keeps `f` alive for as long as a worker can reach it.
+        unsafe {
+            let erased: *const TaskFn<'static> = std::mem::transmute(f as *const TaskFn<'_>);
+            *s.job.get() = Some(erased);
+            let me = &mut *s.caller.get();
+            if me.as_ref().map(|t| t.id()) != Some(std::thread::current().id()) {
+                *me = Some(std::thread::current());
+            }
+        }
+        s.remaining.store(n_tasks, Ordering::Relaxed);
+        s.claim
+            .store(pack(self.generation, n_tasks, 0), Ordering::Release);
+        for w in &self.workers {
+            w.thread().unpark();
+        }
+        s.work(0);
+        while s.remaining.load(Ordering::Acquire) != 0 {
+            std::thread::park();
+        }
+        // SAFETY: every task finished; clear the dangling body pointer before `f` dies.
+        unsafe { *s.job.get() = None };
+    }
+}
+
+impl Drop for WorkerPool {
+    fn drop(&mut self) {
+        self.shared.shutdown.store(true, Ordering::Release);
+        for w in &self.workers {
+            w.thread().unpark();
+        }
+        for w in self.workers.drain(..) {
+            let _ = w.join();
+        }
+    }
+}
+
+/// A buffer that the tasks of one region write in disjoint parts.
+pub struct Disjoint<'a> {
+    ptr: *mut f32,
+    len: usize,
+    _borrow: std::marker::PhantomData<&'a mut [f32]>,
+}
+
+// SAFETY: access goes through `part`, whose contract is that concurrent parts do not overlap.
+unsafe impl Sync for Disjoint<'_> {}
+unsafe impl Send for Disjoint<'_> {}
+
+impl<'a> Disjoint<'a> {
+    /// Borrow `buf` for one region.
+    pub fn new(buf: &'a mut [f32]) -> Self {
+        Self {
+            ptr: buf.as_mut_ptr(),
+            len: buf.len(),
+            _borrow: std::marker::PhantomData,
+        }
+    }
+
+    /// `buf[start .. start + len]`.
+    ///
+    /// # Safety
+    /// No other live reference (from any task) may overlap this range.
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn part(&self, start: usize, len: usize) -> &mut [f32] {
+        assert!(
+            start + len <= self.len,
+            "part {start}+{len} of {}",
+            self.len
+        );
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), len) }
+    }
+
+    /// Row-major `nrows × ncols` view at `start` with row stride `stride` (a column block).
+    ///
+    /// # Safety
+    /// No other live reference (from any task) may overlap the viewed elements.
+    pub unsafe fn mat(
+        &self,
+        start: usize,
+        nrows: usize,
+        ncols: usize,
+        stride: usize,
+    ) -> faer::MatMut<'_, f32> {
+        if nrows > 0 {
+            assert!(
+                start + (nrows - 1) * stride + ncols <= self.len,
+                "view out of bounds"
+            );
+        }
+        unsafe {
+            faer::MatMut::from_raw_parts_mut(self.ptr.add(start), nrows, ncols, stride as isize, 1)
+        }
+    }
+
+    /// The whole buffer read-only.
+    ///
+    /// # Safety
+    /// No task may write any part of it while this reference lives.
+    pub unsafe fn all(&self) -> &[f32] {
+        unsafe { std::slice::from_raw_parts(self.ptr, self.len) }
+    }
+}
+
+/// Per-worker scratch: worker `w` of a region owns `get(w)`.
+#[derive(Debug)]
+pub struct PerWorker<T>(Vec<UnsafeCell<T>>);
+
+// SAFETY: the pool gives each running thread a distinct worker index.
+unsafe impl<T: Send> Sync for PerWorker<T> {}
+
+impl<T> PerWorker<T> {
+    /// One `T` per worker.
+    pub fn new(workers: usize, make: impl Fn() -> T) -> Self {
+        Self(
+            (0..workers.max(1))
+                .map(|_| UnsafeCell::new(make()))
+                .collect(),
+        )
+    }
+
+    /// Workers served.
+    pub fn len(&self) -> usize {
+        self.0.len()
+    }
+
+    /// Whether there are none (never: at least one is made).
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    /// Scratch of worker `w`.
+    ///
+    /// # Safety
+    /// Only the thread running as worker `w` of the current region may call this.
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn get(&self, w: usize) -> &mut T {
+        unsafe { &mut *self.0[w].get() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_task_runs_exactly_once_at_any_thread_count() {
+        for threads in [1, 2, 3, 4] {
+            let mut pool = WorkerPool::new(threads);
+            for n in [0, 1, 2, 7, 64, 1000] {
+                let hits: Vec<AtomicUsize> = (0..n).map(|_| AtomicUsize::new(0)).collect();
+                let max_worker = AtomicUsize::new(0);
+                pool.run(n, &|t, w| {
+                    hits[t].fetch_add(1, Ordering::Relaxed);
+                    max_worker.fetch_max(w, Ordering::Relaxed);
+                });
+                assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) == 1));
+                assert!(max_worker.load(Ordering::Relaxed) < threads);
+            }
+        }
+    }
+
+    #[test]
+    fn disjoint_parts_written_in_parallel_land_where_they_belong() {
+        let mut pool = WorkerPool::new(3);
+        let mut buf = vec![0.0f32; 4096];
+        {
+            let d = Disjoint::new(&mut buf);
+            pool.run(64, &|t, _| {
+                // SAFETY: task t owns [64·t, 64·t + 64).
+                let part = unsafe { d.part(t * 64, 64) };
+                part.iter_mut().for_each(|v| *v = t as f32);
+            });
+        }
+        for (i, v) in buf.iter().enumerate() {
+            assert_eq!(*v, (i / 64) as f32);
+        }
+    }
+}

@@ -1,0 +1,155 @@
+//! Runtime CPU dispatch for the element-wise kernels (one binary, fast on any x86-64).
+//!
+//! [`multiversion!`] compiles one kernel body twice: for the baseline target (SSE2 on x86-64,
+//! the portable path) and with AVX2 + FMA enabled, and picks at run time. Both are the same Rust
+//! source, and Rust never reassociates or contracts f32 arithmetic (no fast-math, no implicit
+//! FMA), so the two paths are bit-identical; reductions are written with [`LANES`] explicit
+//! accumulators so they vectorise without reassociation. `tests` checks the equality on every
+//! kernel, which also makes decisions identical across machines with and without AVX2.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Independent accumulators of a reduction: one AVX2 register of f32.
+pub const LANES: usize = 8;
+
+static FORCE_PORTABLE: AtomicBool = AtomicBool::new(false);
+
+/// Whether the AVX2 + FMA path runs (detected once by std, then a load).
+#[inline]
+pub fn wide() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        !FORCE_PORTABLE.load(Ordering::Relaxed)
+            && std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Forces the portable path (tests compare the two paths; results are identical either way).
+pub fn force_portable(on: bool) {
+    FORCE_PORTABLE.store(on, Ordering::Relaxed);
+}
+
+/// `fn name(args) { body }` compiled for baseline and AVX2+FMA, dispatched by [`wide`].
+/// Helpers the body calls must be `#[inline(always)]` so they compile inside each variant.
+macro_rules! multiversion {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            fn portable($($arg: $ty),*) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx2($($arg: $ty),*) $(-> $ret)? {
+                portable($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            if $crate::model::simd::wide() {
+                // SAFETY: the CPU supports AVX2 and FMA (checked by `wide`).
+                return unsafe { avx2($($arg),*) };
+            }
+            portable($($arg),*)
+        }
+    };
+}
+pub(crate) use multiversion;
+
+/// Sum of the lanes in a fixed tree order.
+#[inline(always)]
+pub fn fold_sum(a: [f32; LANES]) -> f32 {
+    ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7]))
+}
+
+/// Σ aᵢ·bᵢ with [`LANES`] accumulators (then the tail in order).
+#[inline(always)]
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f32; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..LANES {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s = fold_sum(acc);
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+/// Σ xᵢ².
+#[inline(always)]
+pub fn sum_sq(x: &[f32]) -> f32 {
+    dot(x, x)
+}
+
+/// Σ xᵢ.
+#[inline(always)]
+pub fn sum(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let c = x.chunks_exact(LANES);
+    let r = c.remainder();
+    for v in c {
+        for l in 0..LANES {
+            acc[l] += v[l];
+        }
+    }
+    let mut s = fold_sum(acc);
+    for v in r {
+        s += v;
+    }
+    s
+}
+
+/// max xᵢ (−∞ for an empty slice; NaN-free inputs).
+#[inline(always)]
+pub fn max(x: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; LANES];
+    let c = x.chunks_exact(LANES);
+    let r = c.remainder();
+    for v in c {
+        for l in 0..LANES {
+            acc[l] = if v[l] > acc[l] { v[l] } else { acc[l] };
+        }
+    }
+    let mut m = acc.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    for &v in r {
+        m = m.max(v);
+    }
+    m
+}
+
+/// y += a·x.
+#[inline(always)]
+pub fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += a * xi;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    multiversion! {
+        fn dot_mv(a: &[f32], b: &[f32]) -> f32 { dot(a, b) }
+    }
+
+    #[test]
+    fn lane_reductions_match_a_hand_summed_case() {
+        let x: Vec<f32> = (1..=19).map(|i| i as f32).collect();
+        assert_eq!(sum(&x), 190.0);
+        assert_eq!(sum_sq(&x), (1..=19).map(|i| (i * i) as f32).sum::<f32>());
+        assert_eq!(max(&x), 19.0);
+        assert_eq!(max(&[]), f32::NEG_INFINITY);
+        let ones = vec![1.0f32; 19];
+        assert_eq!(dot_mv(&x, &ones), 190.0);
+    }
+}
