@@ -41,12 +41,16 @@ pub enum StartError {
     Smoothing(String),
     #[error("planner layout: {0}")]
     Layout(String),
+    #[error("capacity: {0}")]
+    Capacity(#[from] crate::planner::layout::CapacityError),
     #[error("warm-up decision failed: {0}")]
     WarmUp(String),
     #[error("logger: {0}")]
     Logger(String),
     #[error("iceoryx2: {0}")]
     Ipc(String),
+    #[error("serving: {0}")]
+    Serve(String),
     #[error("threads: {0}")]
     Thread(String),
 }
@@ -113,6 +117,14 @@ pub struct Loaded {
 /// Loads and checks every file and setting (what `--check-config` runs).
 pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
     let (cfg, model_yaml) = model_config(&config)?;
+    // Before the weights: a size over a compile-time capacity is named here, not found as an
+    // index panic on the first batch.
+    crate::planner::layout::check_capacities(&crate::planner::layout::ConfiguredSizes {
+        memory_frames: cfg.n_memory,
+        history_frames: cfg.n_history,
+        horizon_frames: config.planner.horizon_frames,
+        max_candidates: config.planner.max_candidates,
+    })?;
     let weights = &config.model.weights;
     let model = WeaverModel::load(cfg, weights).map_err(|e| StartError::Weights {
         path: weights.display().to_string(),
@@ -193,6 +205,15 @@ pub fn warm_up(backend: &mut WeaverBackend, layout: &PlanLayout) -> Result<u64, 
     backend
         .plan(&job, &AtomicBool::new(false), &mut result)
         .map_err(|e| StartError::WarmUp(e.to_string()))?;
+    // Weights with a NaN or an overflow show here, at start (and in `--check-config`), rather
+    // than as a daemon whose every decision is `fallback_non_finite`.
+    let n = result.candidates.min(result.advantages.len());
+    if let Some(c) = result.advantages[..n].iter().position(|a| !a.is_finite()) {
+        return Err(StartError::WarmUp(format!(
+            "non-finite scores (advantage of candidate {c} = {}): check the weights",
+            result.advantages[c]
+        )));
+    }
     Ok(monotonic_ns() - start)
 }
 
@@ -279,7 +300,14 @@ pub fn run(
         candidates = layout.max_candidates,
         "model warmed up"
     );
-    let ipc = WeaverIpc::new(&config.ipc.domain).map_err(|e| StartError::Ipc(e.to_string()))?;
+    let mut ipc = WeaverIpc::new(&config.ipc.domain).map_err(|e| StartError::Ipc(e.to_string()))?;
+    if let Some(root) = &config.ipc.root {
+        crate::io::root::prepare_root(root, config.ipc.root_mode)
+            .map_err(|e| StartError::Ipc(e.to_string()))?;
+        ipc = ipc
+            .with_root(root)
+            .map_err(|e| StartError::Ipc(e.to_string()))?;
+    }
     let node = ipc
         .node::<iceoryx2::prelude::ipc::Service>("weaverd")
         .map_err(|e| StartError::Ipc(e.to_string()))?;
@@ -390,6 +418,7 @@ pub fn run(
     let settings = PlannerSettings {
         margin_ns: (config.planner.deadline_margin_ms * 1e6) as u64,
         max_frame_age_ns: (config.planner.max_frame_age_ms * 1e6) as u64,
+        max_deadline_ahead_ns: (config.planner.max_deadline_ahead_ms * 1e6) as u64,
         advantage_threshold: config.planner.advantage_threshold,
         allow_degrade: config.planner.allow_degrade,
         state_mean,
@@ -406,23 +435,24 @@ pub fn run(
     planner.observe_cost(layout.max_candidates, warm_ns);
     apply_realtime(&config);
     let status_period_ns = config.ipc.status_period_ms * 1_000_000;
-    let status = crate::io::serve(
+    let served = crate::io::serve(
         &ipc,
         &node,
         &mut planner,
         &mut observer,
         status_period_ns,
         stop,
-    )
-    .map_err(|e| StartError::Ipc(e.to_string()))?;
+    );
     let log_records_dropped = observer.dropped();
     drop(planner);
     drop(observer);
+    // The log is finished even when serving failed (e.g. repeated compute faults).
     if let Some(logger) = logger {
         logger
             .shutdown()
             .map_err(|e| StartError::Logger(e.to_string()))?;
     }
+    let status = served.map_err(|e| StartError::Serve(e.to_string()))?;
     Ok(RunReport {
         status,
         log_records_dropped,

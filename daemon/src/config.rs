@@ -86,6 +86,10 @@ pub struct PlannerSection {
     pub deadline_margin_ms: f64,
     /// A batch whose frame is older than this gets `FallbackNoContext` [ms].
     pub max_frame_age_ms: f64,
+    /// A batch whose deadline lies further ahead of its receipt than this is refused
+    /// (`fallback_invalid_input`, error `deadline_too_far`) [ms]. On a robot set it to a little
+    /// more than the policy's real deadline (the reference planner's window is 600 ms).
+    pub max_deadline_ahead_ms: f64,
     /// Choose candidate 0 unless the best advantage beats it by more than this (off = `None`).
     pub advantage_threshold: Option<f32>,
     /// Allow fewer candidates when the measured cost says the full batch cannot fit.
@@ -104,6 +108,7 @@ impl Default for PlannerSection {
             stagger: Some(0),
             deadline_margin_ms: 5.0,
             max_frame_age_ms: 2_000.0,
+            max_deadline_ahead_ms: 60_000.0,
             advantage_threshold: None,
             allow_degrade: true,
             noise_seed: 0x5EED_0000_0000_0001,
@@ -184,7 +189,7 @@ impl Default for LogSection {
     }
 }
 
-/// iceoryx2 domain.
+/// iceoryx2 domain, root and who may talk (see README, *Who may talk*).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct IpcSection {
@@ -192,6 +197,13 @@ pub struct IpcSection {
     pub domain: String,
     /// Status publication period [ms].
     pub status_period_ms: u64,
+    /// iceoryx2 root directory (service, node and socket files; `None` = iceoryx2's
+    /// `/tmp/iceoryx2/`). Every peer must use the same root. When set, the daemon creates it,
+    /// applies `root_mode` and refuses to start if another user owns it.
+    pub root: Option<PathBuf>,
+    /// Mode of `root` (TOML octal, e.g. `0o700`): group/others may at most read and enter it
+    /// (no write bit), so no other account can plant or delete service files. Only with `root`.
+    pub root_mode: u32,
 }
 
 impl Default for IpcSection {
@@ -199,6 +211,8 @@ impl Default for IpcSection {
         Self {
             domain: shm_types::services::DEFAULT_DOMAIN.into(),
             status_period_ms: 1_000,
+            root: None,
+            root_mode: 0o700,
         }
     }
 }
@@ -280,6 +294,15 @@ impl DaemonConfig {
                 "must be a finite value > 0",
             ));
         }
+        if !(p.max_deadline_ahead_ms.is_finite()
+            && p.max_deadline_ahead_ms > 0.0
+            && p.max_deadline_ahead_ms <= 3_600_000.0)
+        {
+            return Err(invalid(
+                "planner.max_deadline_ahead_ms",
+                "must be a finite value in (0, 3 600 000] (one hour)",
+            ));
+        }
         if matches!(p.advantage_threshold, Some(t) if !t.is_finite()) {
             return Err(invalid("planner.advantage_threshold", "must be finite"));
         }
@@ -313,6 +336,20 @@ impl DaemonConfig {
         }
         shm_types::WeaverIpc::new(&self.ipc.domain)
             .map_err(|e| invalid("ipc.domain", &e.to_string()))?;
+        if self.ipc.root_mode & !0o777 != 0 || self.ipc.root_mode & 0o022 != 0 {
+            return Err(invalid(
+                "ipc.root_mode",
+                "must be a permission mode without group/other write (e.g. 0o700 or 0o750)",
+            ));
+        }
+        if self.ipc.root_mode & 0o700 != 0o700 {
+            return Err(invalid("ipc.root_mode", "the owner needs rwx (0o700)"));
+        }
+        if let Some(root) = &self.ipc.root {
+            if !root.is_absolute() {
+                return Err(invalid("ipc.root", "must be an absolute path"));
+            }
+        }
         Ok(())
     }
 }

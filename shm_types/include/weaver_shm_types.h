@@ -16,7 +16,7 @@
 #define RobotState_TYPE_NAME "weaver.RobotState.v1"
 #define SetpointTrajectory_TYPE_NAME "weaver.SetpointTrajectory.v1"
 #define PlanDecision_TYPE_NAME "weaver.PlanDecision.v1"
-#define Status_TYPE_NAME "weaver.Status.v1"
+#define Status_TYPE_NAME "weaver.Status.v2"
 
 /* Services are `weaver/<domain>/<stream>` and `weaver/<domain>/<stream>/event`;
  * the iceoryx2 config uses the file prefix `weaver_<domain>_`. */
@@ -81,6 +81,30 @@
 #define MAX_CHUNK_STEPS 32
 
 /**
+ * Largest magnitude of a joint-velocity command in [`crate::CandidateBatch::chunks`]
+ * (normalised; 1 ≙ the per-step delta limit, 0.2 rad). Larger values are refused, not clamped.
+ */
+#define CHUNK_JOINT_COMMAND_MAX 1.0
+
+/**
+ * Range of the gripper command in [`crate::CandidateBatch::chunks`] (0 = open, 1 = closed;
+ * ≥ 0.5 closes). Values outside are refused, not clamped.
+ */
+#define CHUNK_GRIPPER_MIN 0.0
+
+/**
+ * See [`CHUNK_GRIPPER_MIN`].
+ */
+#define CHUNK_GRIPPER_MAX 1.0
+
+/**
+ * How far a message's `header.stamp_ns` may lie ahead of the receiver's clock [ns]: every
+ * process reads the same `CLOCK_MONOTONIC`, so this only covers the instant between reading
+ * the clock and stamping. A later stamp is refused (it would make an old frame look fresh).
+ */
+#define MAX_STAMP_AHEAD_NS 1000000
+
+/**
  * Maximum UTF-8 bytes of an instruction text.
  */
 #define MAX_TASK_TEXT_BYTES 256
@@ -103,7 +127,7 @@
 /**
  * Number of [`crate::DecisionReason`] variants (sizes the per-reason counters in `Status`).
  */
-#define REASON_COUNT 8
+#define REASON_COUNT 11
 
 /**
  * Bytes of the model identity (SHA-256 of weights and config).
@@ -221,6 +245,22 @@ enum DecisionReason
    * `evaluated_candidates` and `denoise_steps`) to fit the deadline.
    */
   DecisionReason_BestDegraded = 7,
+  /**
+   * The model's scores (advantages) were not all finite: candidate 0, never `best`.
+   */
+  DecisionReason_FallbackNonFinite = 8,
+  /**
+   * The batch's sequence number was not above the last one of its publisher, or its stamp not
+   * newer than the last accepted batch's (a replay or a stale resend): **nothing is executed**
+   * (the decision carries no setpoints, the plugin keeps doing what it does).
+   */
+  DecisionReason_FallbackReplayedBatch = 9,
+  /**
+   * The compute thread faulted (panicked) on this batch: candidate 0, counted in
+   * `Status::compute_faults`; or the decision the daemon built failed its own trajectory
+   * validation: a hold instead, counted in `Status::decisions_self_refused`.
+   */
+  DecisionReason_FallbackComputeFault = 10,
 };
 #ifndef __cplusplus
 #if __STDC_VERSION__ >= 202311L
@@ -294,7 +334,8 @@ typedef struct MessageHeader {
  */
 typedef struct LatentFrame {
   /**
-   * Kind [`MessageKind::LatentFrame`]; `stamp_ns` = capture time [ns].
+   * Kind [`MessageKind::LatentFrame`]; `stamp_ns` = capture time [ns], never ahead of the
+   * receiver's clock (see [`MessageHeader::validate_stamp`]).
    */
   struct MessageHeader header;
   /**
@@ -367,7 +408,8 @@ typedef struct CandidateBatch {
    */
   uint64_t frame_seq;
   /**
-   * Absolute deadline for the decision [ns, CLOCK_MONOTONIC].
+   * Absolute deadline for the decision [ns, CLOCK_MONOTONIC]: after receipt, and not further
+   * ahead than the daemon's `planner.max_deadline_ahead_ms`.
    */
   uint64_t deadline_ns;
   /**
@@ -384,8 +426,11 @@ typedef struct CandidateBatch {
   uint32_t n_steps;
   /**
    * Commands `[MAX_CANDIDATES][MAX_CHUNK_STEPS][ACTION_DIM]`: per step 7 joint-velocity
-   * commands (normalised to [−1, 1], 1 ≙ 0.2 rad per step) then the gripper command
-   * (≥ 0.5 closes). Only `[n_candidates][n_steps]` is valid.
+   * commands, normalised, in [−[`CHUNK_JOINT_COMMAND_MAX`], +[`CHUNK_JOINT_COMMAND_MAX`]]
+   * = [−1, 1] (1 ≙ 0.2 rad per step), then the gripper command in
+   * [[`CHUNK_GRIPPER_MIN`], [`CHUNK_GRIPPER_MAX`]] = [0, 1] (≥ 0.5 closes). Only
+   * `[n_candidates][n_steps]` is valid; a valid element outside its range is refused
+   * ([`ValidationError::OutOfRange`] with its flat index), never clamped.
    */
   float chunks[MAX_CHUNK_ELEMENTS];
 } CandidateBatch;
@@ -601,6 +646,28 @@ typedef struct Status {
    * Receive-to-publish latency of the last decision [ns].
    */
   uint64_t last_latency_ns;
+  /**
+   * Panics caught on the compute thread (each batch got `fallback_compute_fault`). After
+   * a few in a row the daemon exits non-zero so its supervisor restarts it.
+   */
+  uint64_t compute_faults;
+  /**
+   * When the last compute fault was caught [ns] (0: never).
+   */
+  uint64_t last_fault_ns;
+  /**
+   * Decisions the daemon built but refused to publish because their trajectory failed the
+   * plugin's validation (replaced by a hold, reason `fallback_compute_fault`).
+   */
+  uint64_t decisions_self_refused;
+  /**
+   * Decisions or status messages that could not be loaned or sent.
+   */
+  uint64_t send_failures;
+  /**
+   * Receive errors on the input subscribers (the sample was lost).
+   */
+  uint64_t receive_errors;
 } Status;
 
 

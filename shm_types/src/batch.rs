@@ -16,7 +16,8 @@ pub struct CandidateBatch {
     pub header: MessageHeader,
     /// `header.seq` of the [`crate::LatentFrame`] the policy was conditioned on.
     pub frame_seq: u64,
-    /// Absolute deadline for the decision [ns, CLOCK_MONOTONIC].
+    /// Absolute deadline for the decision [ns, CLOCK_MONOTONIC]: after receipt, and not further
+    /// ahead than the daemon's `planner.max_deadline_ahead_ms`.
     pub deadline_ns: u64,
     /// Instruction the candidates were sampled for (see [`crate::TaskEmbedding`]).
     pub instruction_id: u64,
@@ -25,8 +26,11 @@ pub struct CandidateBatch {
     /// 15 Hz control steps per candidate, 1 ..= [`MAX_CHUNK_STEPS`].
     pub n_steps: u32,
     /// Commands `[MAX_CANDIDATES][MAX_CHUNK_STEPS][ACTION_DIM]`: per step 7 joint-velocity
-    /// commands (normalised to [−1, 1], 1 ≙ 0.2 rad per step) then the gripper command
-    /// (≥ 0.5 closes). Only `[n_candidates][n_steps]` is valid.
+    /// commands, normalised, in [−[`CHUNK_JOINT_COMMAND_MAX`], +[`CHUNK_JOINT_COMMAND_MAX`]]
+    /// = [−1, 1] (1 ≙ 0.2 rad per step), then the gripper command in
+    /// [[`CHUNK_GRIPPER_MIN`], [`CHUNK_GRIPPER_MAX`]] = [0, 1] (≥ 0.5 closes). Only
+    /// `[n_candidates][n_steps]` is valid; a valid element outside its range is refused
+    /// ([`ValidationError::OutOfRange`] with its flat index), never clamped.
     pub chunks: [f32; MAX_CHUNK_ELEMENTS],
 }
 
@@ -52,7 +56,8 @@ impl CandidateBatch {
         &mut self.chunks[i..i + ACTION_DIM]
     }
 
-    /// Intrinsic checks: header, counts, every used command finite.
+    /// Intrinsic checks: header, counts, every used command finite and inside its documented
+    /// range (see [`Self::chunks`]).
     pub fn validate(&self) -> Result<(), ValidationError> {
         self.header.validate(MessageKind::CandidateBatch)?;
         check_count("n_candidates", self.n_candidates, MAX_CANDIDATES)?;
@@ -67,6 +72,37 @@ impl CandidateBatch {
                     index: start + index,
                 });
             }
+            for (k, v) in valid.iter().enumerate() {
+                let in_range = if k % ACTION_DIM < ARM_JOINTS {
+                    v.abs() <= CHUNK_JOINT_COMMAND_MAX
+                } else {
+                    (CHUNK_GRIPPER_MIN..=CHUNK_GRIPPER_MAX).contains(v)
+                };
+                if !in_range {
+                    return Err(ValidationError::OutOfRange {
+                        field: "chunks",
+                        index: start + k,
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Rejects a deadline that has passed at `now_ns` ([`ValidationError::DeadlineInPast`]) or
+    /// lies more than `max_ahead_ns` after it ([`ValidationError::DeadlineTooFar`]).
+    pub fn validate_deadline_window(
+        &self,
+        now_ns: u64,
+        max_ahead_ns: u64,
+    ) -> Result<(), ValidationError> {
+        self.validate_deadline(now_ns)?;
+        if self.deadline_ns - now_ns > max_ahead_ns {
+            return Err(ValidationError::DeadlineTooFar {
+                deadline_ns: self.deadline_ns,
+                now_ns,
+                max_ahead_ns,
+            });
         }
         Ok(())
     }

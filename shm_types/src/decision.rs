@@ -28,6 +28,16 @@ pub enum DecisionReason {
     /// Highest advantage, but computed with degraded settings (fewer candidates or steps, see
     /// `evaluated_candidates` and `denoise_steps`) to fit the deadline.
     BestDegraded = 7,
+    /// The model's scores (advantages) were not all finite: candidate 0, never `best`.
+    FallbackNonFinite = 8,
+    /// The batch's sequence number was not above the last one of its publisher, or its stamp not
+    /// newer than the last accepted batch's (a replay or a stale resend): **nothing is executed**
+    /// (the decision carries no setpoints, the plugin keeps doing what it does).
+    FallbackReplayedBatch = 9,
+    /// The compute thread faulted (panicked) on this batch: candidate 0, counted in
+    /// `Status::compute_faults`; or the decision the daemon built failed its own trajectory
+    /// validation: a hold instead, counted in `Status::decisions_self_refused`.
+    FallbackComputeFault = 10,
 }
 
 impl DecisionReason {
@@ -43,6 +53,9 @@ impl DecisionReason {
         Self::FallbackNoTask,
         Self::FallbackModelError,
         Self::BestDegraded,
+        Self::FallbackNonFinite,
+        Self::FallbackReplayedBatch,
+        Self::FallbackComputeFault,
     ];
 
     /// Decodes the wire value.
@@ -61,6 +74,9 @@ impl DecisionReason {
             Self::FallbackNoTask => "fallback_no_task",
             Self::FallbackModelError => "fallback_model_error",
             Self::BestDegraded => "best_degraded",
+            Self::FallbackNonFinite => "fallback_non_finite",
+            Self::FallbackReplayedBatch => "fallback_replayed_batch",
+            Self::FallbackComputeFault => "fallback_compute_fault",
         }
     }
 

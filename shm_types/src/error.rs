@@ -67,12 +67,37 @@ pub enum ValidationError {
         /// Receipt time [ns, CLOCK_MONOTONIC].
         now_ns: u64,
     },
+    /// `header.stamp_ns` lies ahead of the receiver's clock by more than
+    /// [`crate::limits::MAX_STAMP_AHEAD_NS`] (all processes share `CLOCK_MONOTONIC`).
+    StampInFuture {
+        /// The message's stamp [ns].
+        stamp_ns: u64,
+        /// Receipt time [ns].
+        now_ns: u64,
+    },
+    /// The deadline lies further ahead than the receiver accepts (configured).
+    DeadlineTooFar {
+        /// The message's deadline [ns, CLOCK_MONOTONIC].
+        deadline_ns: u64,
+        /// Receipt time [ns].
+        now_ns: u64,
+        /// The furthest accepted deadline, relative to receipt [ns].
+        max_ahead_ns: u64,
+    },
     /// A sequence number is not greater than the previous one from this stream.
     SequenceRegression {
         /// Last accepted sequence number.
         previous: u64,
         /// The sequence number found.
         found: u64,
+    },
+    /// `header.stamp_ns` is not newer than the last accepted message of the stream (from any
+    /// publisher): a replay or a stale resend.
+    StaleStamp {
+        /// Stamp of the last accepted message [ns].
+        previous_ns: u64,
+        /// The stamp found [ns].
+        found_ns: u64,
     },
     /// A text field is not valid UTF-8.
     InvalidUtf8 {
@@ -101,7 +126,10 @@ impl ValidationError {
             Self::OutOfRange { .. } => "out_of_range",
             Self::LayoutMismatch { .. } => "layout_mismatch",
             Self::DeadlineInPast { .. } => "deadline_in_past",
+            Self::StampInFuture { .. } => "stamp_in_future",
+            Self::DeadlineTooFar { .. } => "deadline_too_far",
             Self::SequenceRegression { .. } => "sequence_regression",
+            Self::StaleStamp { .. } => "stale_stamp",
             Self::InvalidUtf8 { .. } => "invalid_utf8",
             Self::UnknownEnumValue { .. } => "unknown_enum_value",
         }
@@ -147,9 +175,28 @@ impl fmt::Display for ValidationError {
                 f,
                 "deadline_ns: deadline {deadline_ns} ns already passed (now {now_ns} ns)"
             ),
+            Self::StampInFuture { stamp_ns, now_ns } => write!(
+                f,
+                "header.stamp_ns: stamp {stamp_ns} ns lies in the future (now {now_ns} ns)"
+            ),
+            Self::DeadlineTooFar {
+                deadline_ns,
+                now_ns,
+                max_ahead_ns,
+            } => write!(
+                f,
+                "deadline_ns: deadline {deadline_ns} ns is more than {max_ahead_ns} ns ahead (now {now_ns} ns)"
+            ),
             Self::SequenceRegression { previous, found } => write!(
                 f,
                 "header.seq: sequence regression (previous {previous}, found {found})"
+            ),
+            Self::StaleStamp {
+                previous_ns,
+                found_ns,
+            } => write!(
+                f,
+                "header.stamp_ns: stamp {found_ns} ns is not newer than the last accepted {previous_ns} ns"
             ),
             Self::InvalidUtf8 { field } => write!(f, "{field}: not valid UTF-8"),
             Self::UnknownEnumValue { field, value } => {

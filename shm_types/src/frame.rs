@@ -12,7 +12,8 @@ use crate::wire::WireMessage;
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("weaver.LatentFrame.v1")]
 pub struct LatentFrame {
-    /// Kind [`MessageKind::LatentFrame`]; `stamp_ns` = capture time [ns].
+    /// Kind [`MessageKind::LatentFrame`]; `stamp_ns` = capture time [ns], never ahead of the
+    /// receiver's clock (see [`MessageHeader::validate_stamp`]).
     pub header: MessageHeader,
     /// Views present, 1 ..= [`MAX_VIEWS`], in the model's `img_keys` order.
     pub n_views: u32,

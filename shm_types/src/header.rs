@@ -3,7 +3,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::error::ValidationError;
-use crate::limits::{MAGIC, SCHEMA_VERSION};
+use crate::limits::{MAGIC, MAX_STAMP_AHEAD_NS, SCHEMA_VERSION};
 
 /// Discriminates message types inside [`MessageHeader::kind`]; catches a peer that wrote one
 /// message type into another's service.
@@ -67,6 +67,18 @@ impl MessageHeader {
             return Err(ValidationError::WrongKind {
                 expected: kind as u16,
                 found: self.kind,
+            });
+        }
+        Ok(())
+    }
+
+    /// Refuses a stamp more than [`MAX_STAMP_AHEAD_NS`] ahead of `now_ns` (a future stamp would
+    /// make old content look fresh to every age check).
+    pub fn validate_stamp(&self, now_ns: u64) -> Result<(), ValidationError> {
+        if self.stamp_ns > now_ns.saturating_add(MAX_STAMP_AHEAD_NS) {
+            return Err(ValidationError::StampInFuture {
+                stamp_ns: self.stamp_ns,
+                now_ns,
             });
         }
         Ok(())

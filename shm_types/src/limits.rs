@@ -39,6 +39,21 @@ pub const MAX_CANDIDATES: usize = 16;
 /// Maximum 15 Hz control steps per candidate chunk.
 pub const MAX_CHUNK_STEPS: usize = 32;
 
+/// Largest magnitude of a joint-velocity command in [`crate::CandidateBatch::chunks`]
+/// (normalised; 1 ≙ the per-step delta limit, 0.2 rad). Larger values are refused, not clamped.
+pub const CHUNK_JOINT_COMMAND_MAX: f32 = 1.0;
+
+/// Range of the gripper command in [`crate::CandidateBatch::chunks`] (0 = open, 1 = closed;
+/// ≥ 0.5 closes). Values outside are refused, not clamped.
+pub const CHUNK_GRIPPER_MIN: f32 = 0.0;
+/// See [`CHUNK_GRIPPER_MIN`].
+pub const CHUNK_GRIPPER_MAX: f32 = 1.0;
+
+/// How far a message's `header.stamp_ns` may lie ahead of the receiver's clock [ns]: every
+/// process reads the same `CLOCK_MONOTONIC`, so this only covers the instant between reading
+/// the clock and stamping. A later stamp is refused (it would make an old frame look fresh).
+pub const MAX_STAMP_AHEAD_NS: u64 = 1_000_000;
+
 /// Maximum UTF-8 bytes of an instruction text.
 pub const MAX_TASK_TEXT_BYTES: usize = 256;
 
@@ -52,7 +67,7 @@ pub const SETPOINT_CHANNELS: usize = 8;
 pub const MAX_SETPOINT_SAMPLES: usize = 1024;
 
 /// Number of [`crate::DecisionReason`] variants (sizes the per-reason counters in `Status`).
-pub const REASON_COUNT: usize = 8;
+pub const REASON_COUNT: usize = 11;
 
 /// Bytes of the model identity (SHA-256 of weights and config).
 pub const MODEL_ID_BYTES: usize = 32;

@@ -190,6 +190,23 @@ impl WeaverIpc {
         })
     }
 
+    /// The same domain under another iceoryx2 root directory (service, node and socket files;
+    /// default `/tmp/iceoryx2/`). Every peer of a deployment must use the same root; the daemon
+    /// takes it from `[ipc] root`.
+    pub fn with_root(mut self, root: &std::path::Path) -> Result<Self, IpcSetupError> {
+        let text = root
+            .to_str()
+            .ok_or_else(|| IpcSetupError(format!("root {root:?} is not UTF-8")))?;
+        let mut text = text.to_string();
+        if !text.ends_with('/') {
+            text.push('/');
+        }
+        let path =
+            iceoryx2::prelude::Path::new(text.as_bytes()).map_err(|e| setup_err("root path", e))?;
+        self.config.global.set_root_path(&path);
+        Ok(self)
+    }
+
     /// A domain no other test or process uses: `t<pid>_<label>_<n>`, so tests run in parallel
     /// without crosstalk.
     pub fn unique_for_test(label: &str) -> Self {

@@ -38,7 +38,7 @@ impl DaemonState {
 /// Counters since start; published about once per second and on state changes.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("weaver.Status.v1")]
+#[type_name("weaver.Status.v2")]
 pub struct Status {
     /// Kind [`MessageKind::Status`].
     pub header: MessageHeader,
@@ -74,9 +74,21 @@ pub struct Status {
     pub last_compute_ns: u64,
     /// Receive-to-publish latency of the last decision [ns].
     pub last_latency_ns: u64,
+    /// Panics caught on the compute thread (each batch got `fallback_compute_fault`). After
+    /// a few in a row the daemon exits non-zero so its supervisor restarts it.
+    pub compute_faults: u64,
+    /// When the last compute fault was caught [ns] (0: never).
+    pub last_fault_ns: u64,
+    /// Decisions the daemon built but refused to publish because their trajectory failed the
+    /// plugin's validation (replaced by a hold, reason `fallback_compute_fault`).
+    pub decisions_self_refused: u64,
+    /// Decisions or status messages that could not be loaned or sent.
+    pub send_failures: u64,
+    /// Receive errors on the input subscribers (the sample was lost).
+    pub receive_errors: u64,
 }
 
-crate::assert_layout!(Status, size = 200, align = 8);
+crate::assert_layout!(Status, size = 264, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
 unsafe impl WireMessage for Status {}
 

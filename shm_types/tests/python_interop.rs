@@ -58,7 +58,8 @@ fn expected_batch() -> Box<CandidateBatch> {
     for c in 0..3 {
         for s in 0..15 {
             for (k, v) in b.step_mut(c, s).iter_mut().enumerate() {
-                *v = c as f32 + s as f32 / 16.0 + k as f32 / 256.0;
+                // Dyadic (exact in f32 and f64) and inside the documented command ranges.
+                *v = (c as f32 + s as f32 / 16.0 + k as f32 / 256.0) / 4.0;
             }
         }
     }

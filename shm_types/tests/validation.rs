@@ -506,12 +506,13 @@ fn robot_non_finite() {
 #[test]
 fn decision_unknown_reason() {
     let mut d = decision();
-    d.reason = 8;
+    let unknown = shm_types::limits::REASON_COUNT as u32;
+    d.reason = unknown;
     assert_eq!(
         d.validate(),
         Err(E::UnknownEnumValue {
             field: "reason",
-            value: 8
+            value: unknown
         })
     );
     for (code, reason) in DecisionReason::ALL.iter().enumerate() {

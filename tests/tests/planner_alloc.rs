@@ -85,6 +85,7 @@ fn a_warm_planning_cycle_allocates_nothing_on_the_io_and_compute_threads() {
     let settings = PlannerSettings {
         margin_ns: 5_000_000,
         max_frame_age_ns: u64::MAX / 4,
+        max_deadline_ahead_ns: 120_000_000_000,
         advantage_threshold: None,
         allow_degrade: false,
         state_mean: loaded.state_mean,
@@ -134,7 +135,7 @@ fn a_warm_planning_cycle_allocates_nothing_on_the_io_and_compute_threads() {
                     &q,
                     0.0,
                 );
-                planner.on_frame(&frame, 1).unwrap();
+                planner.on_frame(&frame, 1, monotonic_ns()).unwrap();
             }
             let now = monotonic_ns();
             tools::sim::synth::fill_batch(

@@ -135,7 +135,8 @@ def main() -> int:
     assert seq == 1
     # The other helpers, with patterns exact in float32 (the Rust test rebuilds each message).
     client.publish_task(77, TASK_TEXT, [i / 64.0 - 1.0 for i in range(128)], stamp_ns=1_000)
-    chunks = [[[c + s / 16.0 + k / 256.0 for k in range(wc.ACTION_DIM)] for s in range(15)] for c in range(3)]
+    # Dyadic (exact in float32) and inside the documented command ranges ([-1, 1], gripper [0, 1]).
+    chunks = [[[(c + s / 16.0 + k / 256.0) / 4.0 for k in range(wc.ACTION_DIM)] for s in range(15)] for c in range(3)]
     client.publish_batch(chunks, frame_seq=1, deadline_ns=987_654_321, instruction_id=77, stamp_ns=1_500)
     client.publish_robot_state(
         [j * 0.25 - 1.0 for j in range(7)], [0.5 - j * 0.125 for j in range(7)], 0.75, plugin_status=3, stamp_ns=2_000

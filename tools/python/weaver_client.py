@@ -52,7 +52,7 @@ MAX_TASK_TEXT_BYTES = 256
 MAX_TASK_EMBEDDING = 1024
 SETPOINT_CHANNELS = 8
 MAX_SETPOINT_SAMPLES = 1024
-REASON_COUNT = 8
+REASON_COUNT = 11
 MODEL_ID_BYTES = 32
 MAX_LATENT_ELEMENTS = MAX_VIEWS * MAX_LATENT_ELEMENTS_PER_VIEW
 MAX_CHUNK_ELEMENTS = MAX_CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM
@@ -85,6 +85,9 @@ class DecisionReason(enum.IntEnum):
     FallbackNoTask = 5
     FallbackModelError = 6
     BestDegraded = 7
+    FallbackNonFinite = 8
+    FallbackReplayedBatch = 9
+    FallbackComputeFault = 10
 
 
 class DaemonState(enum.IntEnum):
@@ -312,11 +315,16 @@ class Status(ctypes.Structure):
         ("decisions_by_reason", c_uint64 * REASON_COUNT),  # per DecisionReason
         ("last_compute_ns", c_uint64),  # [ns]
         ("last_latency_ns", c_uint64),  # receive-to-publish [ns]
+        ("compute_faults", c_uint64),  # panics caught on the compute thread
+        ("last_fault_ns", c_uint64),  # when the last one was caught [ns]
+        ("decisions_self_refused", c_uint64),  # own decisions that failed trajectory validation
+        ("send_failures", c_uint64),  # decisions/status not loaned or sent
+        ("receive_errors", c_uint64),  # input receive errors
     ]
 
     @staticmethod
     def type_name() -> str:
-        return "weaver.Status.v1"
+        return "weaver.Status.v2"
 
 
 WIRE_TYPES = [

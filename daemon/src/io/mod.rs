@@ -8,6 +8,7 @@
 //! SIGINT/SIGTERM handlers installed after the ports exist (iceoryx2 installs its own on first
 //! shared-memory creation and would swallow them).
 
+pub mod root;
 pub mod signals;
 
 use core::sync::atomic::{AtomicBool, Ordering};
@@ -20,6 +21,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::services::{monotonic_ns, Stream, WeaverIpc};
+use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, LatentFrame, PlanDecision, RobotState, Status, TaskEmbedding};
 
 use crate::planner::cycle::Planner;
@@ -221,6 +223,8 @@ pub fn serve<E: ChunkExecutor>(
     signals::install();
     // Publish a first status so peers see the daemon.
     let mut next_status_ns = monotonic_ns();
+    let mut status_failures = 0u64;
+    let mut inbox = Inbox::new();
 
     while !stop.load(Ordering::Relaxed) && !signals::requested() {
         let now = monotonic_ns();
@@ -238,61 +242,159 @@ pub fn serve<E: ChunkExecutor>(
         for l in &listeners {
             let _ = l.try_wait(|_| {});
         }
-        while let Ok(Some(sample)) = frames.receive() {
-            let origin = origin_of(sample.header().publisher_id().value());
-            match planner.on_frame(&sample, origin) {
-                Ok(()) => observer.on_frame(&sample),
-                Err(e) => observer.on_rejection(Stream::Frames, &e),
+        // Every message is copied out of shared memory before it is validated or used: the
+        // publisher's process still maps the sample and could rewrite it between our check and
+        // our use. Fixed-size copies into preallocated buffers (no allocation).
+        loop {
+            match frames.receive() {
+                Ok(Some(sample)) => {
+                    let origin = origin_of(sample.header().publisher_id().value());
+                    copy_out(sample.payload(), &mut inbox.frame);
+                    drop(sample);
+                    match planner.on_frame(&inbox.frame, origin, monotonic_ns()) {
+                        Ok(()) => observer.on_frame(&inbox.frame),
+                        Err(e) => observer.on_rejection(Stream::Frames, &e),
+                    }
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    planner.status_mut().receive_errors += 1;
+                    break;
+                }
             }
         }
-        while let Ok(Some(sample)) = tasks.receive() {
-            match planner.on_task(&sample) {
-                Ok(()) => observer.on_task(&sample),
-                Err(e) => observer.on_rejection(Stream::Task, &e),
+        loop {
+            match tasks.receive() {
+                Ok(Some(sample)) => {
+                    copy_out(sample.payload(), &mut inbox.task);
+                    drop(sample);
+                    match planner.on_task(&inbox.task) {
+                        Ok(()) => observer.on_task(&inbox.task),
+                        Err(e) => observer.on_rejection(Stream::Task, &e),
+                    }
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    planner.status_mut().receive_errors += 1;
+                    break;
+                }
             }
         }
-        while let Ok(Some(sample)) = robot.receive() {
-            match planner.on_robot_state(&sample) {
-                Ok(()) => observer.on_robot_state(&sample),
-                Err(e) => observer.on_rejection(Stream::RobotState, &e),
+        loop {
+            match robot.receive() {
+                Ok(Some(sample)) => {
+                    copy_out(sample.payload(), &mut inbox.robot);
+                    drop(sample);
+                    match planner.on_robot_state(&inbox.robot) {
+                        Ok(()) => observer.on_robot_state(&inbox.robot),
+                        Err(e) => observer.on_rejection(Stream::RobotState, &e),
+                    }
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    planner.status_mut().receive_errors += 1;
+                    break;
+                }
             }
         }
-        while let Ok(Some(sample)) = batches.receive() {
-            let origin = origin_of(sample.header().publisher_id().value());
-            let now = monotonic_ns();
-            if let Err(e) = planner.on_batch(&sample, origin, now, &mut decisions, observer) {
-                observer.on_rejection(Stream::Batches, &e);
+        loop {
+            match batches.receive() {
+                Ok(Some(sample)) => {
+                    let origin = origin_of(sample.header().publisher_id().value());
+                    copy_out(sample.payload(), &mut inbox.batch);
+                    drop(sample);
+                    let now = monotonic_ns();
+                    if let Err(e) =
+                        planner.on_batch(&inbox.batch, origin, now, &mut decisions, observer)
+                    {
+                        observer.on_rejection(Stream::Batches, &e);
+                    }
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    planner.status_mut().receive_errors += 1;
+                    break;
+                }
             }
         }
         planner.pump(monotonic_ns(), &mut decisions, observer);
         let now = monotonic_ns();
-        if now >= next_status_ns {
-            planner.status_mut().log_records_dropped = observer.log_records_dropped();
-            publish_status(&status_pub, &status_notifier, planner.status_mut(), now);
+        let faults = planner.consecutive_compute_faults();
+        if now >= next_status_ns || faults >= MAX_CONSECUTIVE_COMPUTE_FAULTS {
+            let status = planner.status_mut();
+            status.log_records_dropped = observer.log_records_dropped();
+            status.send_failures = decisions.send_failures + status_failures;
+            if !publish_status(&status_pub, &status_notifier, status, now) {
+                status_failures += 1;
+            }
             observer.on_status(planner.status());
             next_status_ns = now + status_period_ns;
+        }
+        if faults >= MAX_CONSECUTIVE_COMPUTE_FAULTS {
+            // Every batch of the last few got a fallback: the compute side is broken, not
+            // the input. Exit non-zero (after the status above) so a supervisor restarts us.
+            planner.shutting_down();
+            drop(guards);
+            return Err(IoError(format!(
+                "the compute thread panicked on {faults} batches in a row; exiting for a restart"
+            )));
         }
     }
     planner.shutting_down();
     let now = monotonic_ns();
+    planner.status_mut().send_failures = decisions.send_failures + status_failures;
     publish_status(&status_pub, &status_notifier, planner.status_mut(), now);
     observer.on_status(planner.status());
     drop(guards);
     Ok(*planner.status())
 }
 
+/// Returns false when the status could not be loaned or sent (counted by the caller).
 fn publish_status(
     publisher: &Publisher<Svc, Status, ()>,
     notifier: &Notifier<Svc>,
     status: &mut Status,
     now_ns: u64,
-) {
+) -> bool {
     let seq = status.header.seq + 1;
     status.header = MessageHeader::new(MessageKind::Status, seq, now_ns);
-    if let Ok(sample) = publisher.loan_uninit() {
-        let sample = sample.write_payload(*status);
-        if sample.send().is_ok() {
-            let _ = notifier.notify();
+    let Ok(sample) = publisher.loan_uninit() else {
+        return false;
+    };
+    let sample = sample.write_payload(*status);
+    if sample.send().is_err() {
+        return false;
+    }
+    let _ = notifier.notify();
+    true
+}
+
+/// Compute panics in a row after which the daemon exits non-zero (a supervisor restarts it).
+pub const MAX_CONSECUTIVE_COMPUTE_FAULTS: u32 = 3;
+
+/// Private copies of the latest input messages, preallocated once (the big ones boxed).
+struct Inbox {
+    frame: Box<LatentFrame>,
+    task: Box<TaskEmbedding>,
+    robot: Box<RobotState>,
+    batch: Box<CandidateBatch>,
+}
+
+impl Inbox {
+    fn new() -> Self {
+        Self {
+            frame: LatentFrame::boxed_zeroed(),
+            task: TaskEmbedding::boxed_zeroed(),
+            robot: RobotState::boxed_zeroed(),
+            batch: CandidateBatch::boxed_zeroed(),
         }
     }
+}
+
+/// Copies a received payload out of shared memory into `dst`, byte for byte, before anything
+/// reads a field of it.
+fn copy_out<T: WireMessage>(src: &T, dst: &mut T) {
+    // SAFETY: `T` is a plain-old-data wire message (no pointers, every bit pattern valid); the
+    // source lives in a mapped sample for the duration of the call and `dst` is our own buffer.
+    unsafe { core::ptr::copy_nonoverlapping(src as *const T, dst as *mut T, 1) }
 }

@@ -10,8 +10,7 @@ use shm_types::CandidateBatch;
 
 use super::layout::{PlanLayout, ADAPTER_FRAMES};
 
-/// Frames scored per candidate, at most (n_h + h).
-pub const MAX_SCORED_FRAMES: usize = 16;
+pub use super::layout::MAX_SCORED_FRAMES;
 
 /// Everything one decision needs, copied out of the context ring into preallocated buffers.
 pub struct PlanJob {
@@ -104,6 +103,8 @@ pub enum BackendError {
     Cancelled,
     /// The model produced non-finite values or failed internally.
     Model(String),
+    /// The backend panicked; the compute thread caught it (message of the panic).
+    Panicked(String),
 }
 
 impl core::fmt::Display for BackendError {
@@ -111,6 +112,7 @@ impl core::fmt::Display for BackendError {
         match self {
             Self::Cancelled => write!(f, "cancelled"),
             Self::Model(m) => write!(f, "model: {m}"),
+            Self::Panicked(m) => write!(f, "compute panicked: {m}"),
         }
     }
 }

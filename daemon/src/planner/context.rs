@@ -4,7 +4,7 @@
 use shm_types::limits::STATE_DIM;
 use shm_types::LatentFrame;
 
-use super::layout::{PlanLayout, ADAPTER_FRAMES};
+use super::layout::{PlanLayout, ADAPTER_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 
 /// One committed frame as the model consumes it.
 #[derive(Debug, Clone)]
@@ -49,10 +49,10 @@ pub struct FrameRing {
 /// Indices into the ring that make up one decision's context, oldest first.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ContextSelection {
-    /// Absolute frame indices of the memory frames `[M]` (≤ 16 used).
-    pub memory: [u64; 16],
-    /// Absolute frame indices of the history frames `[n_h]` (≤ 8 used).
-    pub history: [u64; 8],
+    /// Absolute frame indices of the memory frames `[M]` (≤ [`MAX_MEMORY_FRAMES`] used).
+    pub memory: [u64; MAX_MEMORY_FRAMES],
+    /// Absolute frame indices of the history frames `[n_h]` (≤ [`MAX_HISTORY_FRAMES`] used).
+    pub history: [u64; MAX_HISTORY_FRAMES],
 }
 
 impl FrameRing {
@@ -142,8 +142,8 @@ impl FrameRing {
         let head = index + 1;
         let l = &self.layout;
         let mut selection = ContextSelection {
-            memory: [0; 16],
-            history: [0; 8],
+            memory: [0; MAX_MEMORY_FRAMES],
+            history: [0; MAX_HISTORY_FRAMES],
         };
         for j in 0..l.memory_frames {
             let back = ((l.memory_frames - j) * l.memory_stride) as u64;

@@ -17,7 +17,7 @@ use super::backend::{BackendError, PlanResult};
 use super::context::{ContextSelection, FrameRing};
 use super::executor::ChunkExecutor;
 use super::handoff::{ComputeHandle, Poll};
-use super::layout::PlanLayout;
+use super::layout::{PlanLayout, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 use super::outbox::{DecisionObserver, DecisionSink, DecisionStamp, Outbox, Provenance};
 use super::scheduler::{decision_seed, fallback_time_ns, CostModel};
 
@@ -31,6 +31,8 @@ pub struct PlannerSettings {
     pub margin_ns: u64,
     /// Maximum age of the batch's frame [ns].
     pub max_frame_age_ns: u64,
+    /// A batch whose deadline lies further ahead than this is refused [ns].
+    pub max_deadline_ahead_ns: u64,
     /// Choose candidate 0 unless the best beats it by more than this.
     pub advantage_threshold: Option<f32>,
     /// Degrade to fewer candidates when the measured cost says the batch cannot fit.
@@ -56,8 +58,8 @@ struct InFlight {
     received_ns: u64,
     degraded: bool,
     published: bool,
-    memory_seqs: [u64; 16],
-    history_seqs: [u64; 8],
+    memory_seqs: [u64; MAX_MEMORY_FRAMES],
+    history_seqs: [u64; MAX_HISTORY_FRAMES],
 }
 
 /// The planner state machine of the I/O thread.
@@ -79,6 +81,11 @@ pub struct Planner<E: ChunkExecutor> {
     frame_origin: u64,
     batch_seq: SequenceTracker,
     batch_origin: u64,
+    /// `header.stamp_ns` of the newest accepted batch, over every publisher: a batch not newer
+    /// is a replay even from a fresh publisher port (whose sequence starts again).
+    batch_stamp: Option<u64>,
+    /// Compute panics since the last successful job.
+    consecutive_faults: u32,
 }
 
 /// Result of handing a message to the planner.
@@ -118,6 +125,8 @@ impl<E: ChunkExecutor> Planner<E> {
             frame_origin: 0,
             batch_seq: SequenceTracker::default(),
             batch_origin: 0,
+            batch_stamp: None,
+            consecutive_faults: 0,
         }
     }
 
@@ -126,18 +135,31 @@ impl<E: ChunkExecutor> Planner<E> {
         &self.status
     }
 
+    /// The executor (tests and tools inspect what was executed).
+    pub fn executor(&self) -> &E {
+        &self.outbox.executor
+    }
+
+    /// Compute panics in a row (0 after any job that completed): the I/O thread gives up and
+    /// exits non-zero when this passes its limit, so a supervisor restarts a clean daemon.
+    pub fn consecutive_compute_faults(&self) -> u32 {
+        self.consecutive_faults
+    }
+
     /// Mutable status (the I/O thread adds transport-level counters).
     pub fn status_mut(&mut self) -> &mut Status {
         &mut self.status
     }
 
-    /// A frame from the camera encoder. `origin` identifies the publisher port: a new publisher
-    /// (restarted encoder) starts a new sequence.
-    pub fn on_frame(&mut self, frame: &LatentFrame, origin: u64) -> Accepted {
+    /// A frame from the camera encoder (a private copy, never shared memory). `origin` identifies
+    /// the publisher port: a new publisher (restarted encoder) starts a new sequence. A frame
+    /// stamped ahead of `now_ns` is refused: it would pass every age check.
+    pub fn on_frame(&mut self, frame: &LatentFrame, origin: u64, now_ns: u64) -> Accepted {
         self.status.frames_received += 1;
         let layout = self.layout;
         let checked = frame
             .validate()
+            .and_then(|_| frame.header.validate_stamp(now_ns))
             .and_then(|_| {
                 frame.validate_layout(
                     layout.views,
@@ -276,14 +298,7 @@ impl<E: ChunkExecutor> Planner<E> {
             }
         };
         *slot = *batch;
-        if origin != self.batch_origin {
-            self.batch_origin = origin;
-            self.batch_seq.reset();
-        }
-        let checked = slot
-            .validate()
-            .and_then(|_| slot.validate_deadline(now_ns))
-            .and_then(|_| self.batch_seq.accept(slot.header.seq));
+        let checked = self.admit(&slot, origin, now_ns);
         if let Err(error) = checked {
             self.status.batches_rejected += 1;
             match error {
@@ -296,6 +311,18 @@ impl<E: ChunkExecutor> Planner<E> {
                     sink,
                     observer,
                 ),
+                // A replay is answered, but nothing of it is executed, not even a hold: the
+                // plugin keeps doing what it does and the action history stays as it is.
+                ValidationError::SequenceRegression { .. } | ValidationError::StaleStamp { .. } => {
+                    self.outbox.publish_nothing(
+                        &slot,
+                        now_ns,
+                        DecisionReason::FallbackReplayedBatch,
+                        sink,
+                        observer,
+                        &mut self.status,
+                    )
+                }
                 _ => {
                     let start = self.start_state();
                     self.outbox.publish_rejection(
@@ -325,6 +352,33 @@ impl<E: ChunkExecutor> Planner<E> {
         }
         self.pump(now_ns, sink, observer);
         Ok(())
+    }
+
+    /// Admission of a (copied) batch, in the order that keeps a replay from ever executing:
+    /// header, stamp not in the future, then sequence and freshness (before any deadline rule, so
+    /// an old replayed batch cannot earn a deadline fallback that moves the arm), then the
+    /// content, then the deadline window. The sequence and stamp are used up by any batch with a
+    /// valid header and a plausible stamp, even if its content is then refused.
+    fn admit(&mut self, batch: &CandidateBatch, origin: u64, now_ns: u64) -> Accepted {
+        batch.header.validate(MessageKind::CandidateBatch)?;
+        batch.header.validate_stamp(now_ns)?;
+        if origin != self.batch_origin {
+            self.batch_origin = origin;
+            self.batch_seq.reset();
+        }
+        self.batch_seq.accept(batch.header.seq)?;
+        let stamp = batch.header.stamp_ns;
+        if let Some(previous) = self.batch_stamp {
+            if stamp <= previous {
+                return Err(ValidationError::StaleStamp {
+                    previous_ns: previous,
+                    found_ns: stamp,
+                });
+            }
+        }
+        self.batch_stamp = Some(stamp);
+        batch.validate()?;
+        batch.validate_deadline_window(now_ns, self.settings.max_deadline_ahead_ns)
     }
 
     /// Advances everything time- or completion-driven. Call after every wake-up.
@@ -376,6 +430,20 @@ impl<E: ChunkExecutor> Planner<E> {
             memory_frame_seqs: &flight.memory_seqs[..self.layout.memory_frames],
             history_frame_seqs: &flight.history_seqs[..self.layout.history_frames],
         };
+        match &outcome {
+            Ok(()) => self.consecutive_faults = 0,
+            Err(BackendError::Panicked(message)) => {
+                self.status.compute_faults += 1;
+                self.status.last_fault_ns = now_ns;
+                self.consecutive_faults += 1;
+                tracing::error!(
+                    batch_seq = job.batch.header.seq,
+                    consecutive = self.consecutive_faults,
+                    "compute thread panicked: {message}"
+                );
+            }
+            Err(_) => {}
+        }
         let mut executed = None;
         match outcome {
             Ok(()) => {
@@ -386,6 +454,15 @@ impl<E: ChunkExecutor> Planner<E> {
                 self.status.last_compute_ns = elapsed;
                 let (chosen, reason) =
                     choose(result, flight.degraded, self.settings.advantage_threshold);
+                // Non-finite scores are not published (a decision never carries NaN advantages).
+                let provenance = if reason == DecisionReason::FallbackNonFinite {
+                    Provenance {
+                        computed: None,
+                        ..provenance
+                    }
+                } else {
+                    provenance
+                };
                 if flight.published {
                     self.status.late_results += 1;
                     self.outbox.record_late(
@@ -415,6 +492,7 @@ impl<E: ChunkExecutor> Planner<E> {
                 let reason = match error {
                     BackendError::Cancelled => DecisionReason::FallbackDeadline,
                     BackendError::Model(_) => DecisionReason::FallbackModelError,
+                    BackendError::Panicked(_) => DecisionReason::FallbackComputeFault,
                 };
                 let context = Provenance {
                     computed: None,
@@ -595,8 +673,8 @@ impl<E: ChunkExecutor> Planner<E> {
             received_ns: p.received_ns,
             degraded: candidates < batch.n_candidates as usize,
             published: false,
-            memory_seqs: [0; 16],
-            history_seqs: [0; 8],
+            memory_seqs: [0; MAX_MEMORY_FRAMES],
+            history_seqs: [0; MAX_HISTORY_FRAMES],
         };
         let ring = &self.ring;
         let job = self
@@ -634,12 +712,17 @@ impl<E: ChunkExecutor> Planner<E> {
     }
 }
 
-/// The model's choice, or candidate 0 when the advantage threshold is not beaten.
+/// The model's choice, or candidate 0 when the advantage threshold is not beaten. Scores that
+/// are not all finite never produce `best`: the argmax over a NaN is meaningless.
 pub(crate) fn choose(
     result: &PlanResult,
     degraded: bool,
     threshold: Option<f32>,
 ) -> (usize, DecisionReason) {
+    let n = result.candidates.min(result.advantages.len());
+    if n == 0 || result.best >= n || result.advantages[..n].iter().any(|a| !a.is_finite()) {
+        return (0, DecisionReason::FallbackNonFinite);
+    }
     if let Some(threshold) = threshold {
         if result.advantages[result.best] - result.advantages[0] <= threshold {
             return (0, DecisionReason::FallbackLowAdvantage);

@@ -85,7 +85,15 @@ impl ComputeHandle {
                             &mut *worker_slot.outcome.get(),
                         )
                     };
-                    *outcome = backend.plan(job, &worker_slot.cancel, result);
+                    // A panic in the backend must not kill the thread silently (every later batch
+                    // would wait for a result that never comes): it becomes this job's outcome,
+                    // the batch gets a fallback and the planner counts the fault.
+                    let planned = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        backend.plan(job, &worker_slot.cancel, result)
+                    }));
+                    *outcome = planned.unwrap_or_else(|payload| {
+                        Err(BackendError::Panicked(panic_message(payload.as_ref())))
+                    });
                     worker_slot.state.store(DONE, Ordering::Release);
                     on_done();
                 }
@@ -148,6 +156,17 @@ impl ComputeHandle {
         }
         // SAFETY: not SUBMITTED, so the compute thread does not touch the job.
         Some(unsafe { &*self.slot.job.get() })
+    }
+}
+
+/// The text of a caught panic (`&str` or `String` payloads; anything else is named as such).
+fn panic_message(payload: &(dyn core::any::Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "non-string panic payload".to_string()
     }
 }
 

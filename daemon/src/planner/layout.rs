@@ -7,6 +7,99 @@ use shm_types::limits::{
 /// Number of WM-rate actions the action adapter produces per candidate (15 control steps / 3).
 pub const ADAPTER_FRAMES: usize = 5;
 
+// The daemon's compile-time capacities, in one place. Every configured size is checked against
+// them at start ([`check_capacities`]), so `weaverd --check-config` names the key instead of a
+// panic on the first batch.
+
+/// Memory frames M a decision's context can hold.
+pub const MAX_MEMORY_FRAMES: usize = 16;
+/// History frames n_h a decision's context can hold.
+pub const MAX_HISTORY_FRAMES: usize = 8;
+/// Frames scored per candidate, at most (n_h + h).
+pub const MAX_SCORED_FRAMES: usize = 16;
+
+/// A configured size over a compile-time capacity.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{key} = {value} is outside the supported {min}..={limit} ({what})")]
+pub struct CapacityError {
+    /// The configuration key (`model config: n_memory_frames`, `planner.max_candidates`, …).
+    pub key: &'static str,
+    /// The configured value.
+    pub value: usize,
+    /// The smallest supported value.
+    pub min: usize,
+    /// The largest supported value.
+    pub limit: usize,
+    /// Which capacity bounds it.
+    pub what: &'static str,
+}
+
+/// The configured sizes the capacities bound (from the model config and `[planner]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConfiguredSizes {
+    /// `n_memory_frames` of the model config (0 disables memory).
+    pub memory_frames: usize,
+    /// `n_history` of the model config.
+    pub history_frames: usize,
+    /// `planner.horizon_frames`.
+    pub horizon_frames: usize,
+    /// `planner.max_candidates`.
+    pub max_candidates: usize,
+}
+
+/// Checks every configured size against the compile-time capacities; the error names the key.
+pub fn check_capacities(sizes: &ConfiguredSizes) -> Result<(), CapacityError> {
+    let checks = [
+        (
+            "model config: n_memory_frames",
+            sizes.memory_frames,
+            0,
+            MAX_MEMORY_FRAMES,
+            "MAX_MEMORY_FRAMES",
+        ),
+        (
+            "model config: n_history",
+            sizes.history_frames,
+            1,
+            MAX_HISTORY_FRAMES,
+            "MAX_HISTORY_FRAMES",
+        ),
+        (
+            "planner.horizon_frames",
+            sizes.horizon_frames,
+            1,
+            ADAPTER_FRAMES,
+            "ADAPTER_FRAMES: the action adapter yields 5 frames",
+        ),
+        (
+            "planner.max_candidates",
+            sizes.max_candidates,
+            1,
+            MAX_CANDIDATES,
+            "MAX_CANDIDATES",
+        ),
+        (
+            "model config: n_history + planner.horizon_frames (scored frames)",
+            sizes.history_frames + sizes.horizon_frames,
+            1,
+            MAX_SCORED_FRAMES,
+            "MAX_SCORED_FRAMES",
+        ),
+    ];
+    for (key, value, min, limit, what) in checks {
+        if value < min || value > limit {
+            return Err(CapacityError {
+                key,
+                value,
+                min,
+                limit,
+                what,
+            });
+        }
+    }
+    Ok(())
+}
+
 /// Shapes of the planner's inputs and outputs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PlanLayout {
@@ -50,10 +143,19 @@ impl PlanLayout {
                 "tokens_per_view * features_per_token",
             ),
             (
-                self.memory_frames >= 1 && self.memory_stride >= 1,
+                self.memory_frames >= 1
+                    && self.memory_frames <= MAX_MEMORY_FRAMES
+                    && self.memory_stride >= 1,
                 "memory frames/stride",
             ),
-            (self.history_frames >= 1, "history_frames"),
+            (
+                self.history_frames >= 1 && self.history_frames <= MAX_HISTORY_FRAMES,
+                "history_frames",
+            ),
+            (
+                self.scored_frames() <= MAX_SCORED_FRAMES,
+                "history_frames + horizon_frames",
+            ),
             (
                 self.horizon_frames >= 1 && self.horizon_frames <= ADAPTER_FRAMES,
                 "horizon_frames (1..=5: the adapter yields 5 frames)",

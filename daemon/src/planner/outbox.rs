@@ -202,6 +202,22 @@ impl<E: ChunkExecutor> Outbox<E> {
         self.send(batch, Provenance::NONE, sink, observer, status);
     }
 
+    /// Answers a batch without executing anything: a decision that carries no setpoints (the
+    /// plugin keeps what it is doing), for a replayed or stale batch.
+    pub fn publish_nothing(
+        &mut self,
+        batch: &CandidateBatch,
+        received_ns: u64,
+        reason: DecisionReason,
+        sink: &mut dyn DecisionSink,
+        observer: &mut dyn DecisionObserver,
+        status: &mut Status,
+    ) {
+        self.begin(batch, received_ns, reason, 0);
+        self.decision.trajectory.n_samples = 0;
+        self.send(batch, Provenance::NONE, sink, observer, status);
+    }
+
     /// Records a result that came too late: never sent, logged as late.
     pub fn record_late(
         &mut self,

@@ -146,7 +146,12 @@ pub fn rust_layouts() -> Vec<StructLayout> {
             log_records_dropped,
             decisions_by_reason,
             last_compute_ns,
-            last_latency_ns
+            last_latency_ns,
+            compute_faults,
+            last_fault_ns,
+            decisions_self_refused,
+            send_failures,
+            receive_errors
         }),
     ]
 }
@@ -227,6 +232,9 @@ pub fn decision_reason_name(reason: DecisionReason) -> &'static str {
         DecisionReason::FallbackNoTask => "DecisionReason_FallbackNoTask",
         DecisionReason::FallbackModelError => "DecisionReason_FallbackModelError",
         DecisionReason::BestDegraded => "DecisionReason_BestDegraded",
+        DecisionReason::FallbackNonFinite => "DecisionReason_FallbackNonFinite",
+        DecisionReason::FallbackReplayedBatch => "DecisionReason_FallbackReplayedBatch",
+        DecisionReason::FallbackComputeFault => "DecisionReason_FallbackComputeFault",
     }
 }
 

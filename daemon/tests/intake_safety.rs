@@ -1,0 +1,229 @@
+//! The planner's intake and decision path against untrusted input and a faulty compute side:
+//! replays never execute, future stamps / far deadlines / out-of-range commands are refused with
+//! their typed errors, non-finite scores never produce `best`, and a compute panic becomes a
+//! counted fallback while the compute thread keeps serving.
+
+mod safety_common;
+
+use safety_common::*;
+use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::limits::MAX_STAMP_AHEAD_NS;
+use shm_types::{DecisionReason, ValidationError};
+
+const SECOND: u64 = 1_000_000_000;
+
+#[test]
+fn a_repeated_or_stale_batch_is_answered_without_executing_anything() {
+    let mut h = Harness::new();
+    h.context(3);
+    let b = batch(1, 3, 2, 5 * SECOND);
+    h.batch(&b, 1).unwrap();
+    let first = h.until_decisions(1);
+    assert_eq!(first.reason(), Some(DecisionReason::Best));
+    assert!(first.trajectory.n_samples > 0);
+    let executed = h.planner.executor().trajectories;
+
+    // The same bytes again from the same publisher port: a replay.
+    let err = h.batch(&b, 1).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ValidationError::SequenceRegression {
+                previous: 1,
+                found: 1
+            }
+        ),
+        "{err:?}"
+    );
+    let d = h.until_decisions(2);
+    assert_eq!(d.reason(), Some(DecisionReason::FallbackReplayedBatch));
+    assert_eq!(d.batch_seq, 1);
+    assert_eq!(d.trajectory.n_samples, 0, "a replay carries no setpoints");
+
+    // The same batch from a fresh publisher port (its sequence restarts): still stale by stamp.
+    let err = h.batch(&b, 2).unwrap_err();
+    assert!(matches!(err, ValidationError::StaleStamp { .. }), "{err:?}");
+    assert_eq!(
+        h.until_decisions(3).reason(),
+        Some(DecisionReason::FallbackReplayedBatch)
+    );
+
+    // An old batch whose deadline has long passed is a replay, not a deadline fallback (which
+    // would execute candidate 0).
+    let mut old = batch(1, 3, 2, 5 * SECOND);
+    old.header.stamp_ns = b.header.stamp_ns - 1;
+    old.deadline_ns = 10;
+    let err = h.batch(&old, 3).unwrap_err();
+    assert!(matches!(err, ValidationError::StaleStamp { .. }), "{err:?}");
+    let d = h.until_decisions(4);
+    assert_eq!(d.reason(), Some(DecisionReason::FallbackReplayedBatch));
+    assert_eq!(d.trajectory.n_samples, 0);
+
+    assert_eq!(
+        h.planner.executor().trajectories,
+        executed,
+        "nothing executed for any replay"
+    );
+    let s = h.planner.status();
+    assert_eq!(
+        s.decisions_by_reason[DecisionReason::FallbackReplayedBatch as usize],
+        3
+    );
+    assert_eq!(s.batches_rejected, 3);
+
+    // A fresh batch afterwards is served normally.
+    h.batch(&batch(2, 3, 2, 5 * SECOND), 3).unwrap();
+    assert_eq!(h.until_decisions(5).reason(), Some(DecisionReason::Best));
+}
+
+#[test]
+fn a_frame_stamped_in_the_future_is_refused_and_cannot_serve_as_context() {
+    let mut h = Harness::new();
+    h.context(1);
+    let t = now();
+    let ahead = frame(2, t + 10 * SECOND);
+    let err = h.planner.on_frame(&ahead, 1, t).unwrap_err();
+    assert!(
+        matches!(err, ValidationError::StampInFuture { .. }),
+        "{err:?}"
+    );
+    assert_eq!(h.planner.status().frames_rejected, 1);
+    // Within the documented tolerance it is accepted (clock read just before stamping).
+    let t = now();
+    h.planner
+        .on_frame(&frame(3, t + MAX_STAMP_AHEAD_NS / 2), 1, t)
+        .unwrap();
+    // A batch conditioned on the refused frame finds no context: candidate 0, no model result.
+    h.batch(&batch(1, 2, 2, 5 * SECOND), 1).unwrap();
+    assert_eq!(
+        h.until_decisions(1).reason(),
+        Some(DecisionReason::FallbackNoContext)
+    );
+}
+
+#[test]
+fn a_deadline_absurdly_far_ahead_and_a_future_batch_stamp_are_refused_with_a_hold() {
+    let mut h = Harness::new();
+    h.context(2);
+    h.planner.on_robot_state(&robot_state(1)).unwrap();
+    let far = batch(1, 2, 2, 3600 * SECOND);
+    let err = h.batch(&far, 1).unwrap_err();
+    assert!(
+        matches!(err, ValidationError::DeadlineTooFar { max_ahead_ns, .. } if max_ahead_ns == 10 * SECOND),
+        "{err:?}"
+    );
+    let d = h.until_decisions(1);
+    assert_eq!(d.reason(), Some(DecisionReason::FallbackInvalidInput));
+    assert_eq!(
+        d.trajectory.n_samples, 1,
+        "a hold, nothing of the batch executed"
+    );
+
+    let mut future = batch(2, 2, 2, 5 * SECOND);
+    future.header = MessageHeader::new(MessageKind::CandidateBatch, 2, now() + 60 * SECOND);
+    let err = h.batch(&future, 1).unwrap_err();
+    assert!(
+        matches!(err, ValidationError::StampInFuture { .. }),
+        "{err:?}"
+    );
+    assert_eq!(
+        h.until_decisions(2).reason(),
+        Some(DecisionReason::FallbackInvalidInput)
+    );
+    // The refused future stamp was not recorded as "newest": a normal batch still passes.
+    h.batch(&batch(3, 2, 2, 5 * SECOND), 1).unwrap();
+    assert_eq!(h.until_decisions(3).reason(), Some(DecisionReason::Best));
+    assert_eq!(h.planner.executor().trajectories, 1);
+}
+
+#[test]
+fn chunk_values_outside_the_documented_range_are_refused_not_clamped() {
+    let mut h = Harness::new();
+    h.context(2);
+    h.planner.on_robot_state(&robot_state(1)).unwrap();
+    let cases: [(usize, usize, usize, f32); 4] = [
+        (0, 0, 0, 1.0001), // joint velocity above +1
+        (1, 14, 6, -1.5),  // joint velocity below −1
+        (1, 3, 7, 1.2),    // gripper above 1
+        (0, 9, 7, -0.01),  // gripper below 0
+    ];
+    for (n, (c, k, ch, v)) in cases.into_iter().enumerate() {
+        let mut b = batch(n as u64 + 1, 2, 2, 5 * SECOND);
+        b.step_mut(c, k)[ch] = v;
+        let err = h.batch(&b, 1).unwrap_err();
+        let index = shm_types::CandidateBatch::index(c, k, ch);
+        assert_eq!(
+            err,
+            ValidationError::OutOfRange {
+                field: "chunks",
+                index
+            },
+            "value {v} at ({c},{k},{ch})"
+        );
+        let d = h.until_decisions(n + 1);
+        assert_eq!(d.reason(), Some(DecisionReason::FallbackInvalidInput));
+        assert_eq!(d.trajectory.n_samples, 1);
+    }
+    assert_eq!(h.planner.executor().trajectories, 0);
+    // The range ends themselves are valid.
+    let mut b = batch(10, 2, 2, 5 * SECOND);
+    b.step_mut(0, 0)[0] = -1.0;
+    b.step_mut(1, 0)[1] = 1.0;
+    b.step_mut(0, 1)[7] = 0.0;
+    b.step_mut(1, 1)[7] = 1.0;
+    h.batch(&b, 1).unwrap();
+    assert_eq!(h.until_decisions(5).reason(), Some(DecisionReason::Best));
+}
+
+#[test]
+fn non_finite_scores_never_produce_best() {
+    for script in [Script::NaN, Script::Inf] {
+        let mut h = Harness::new();
+        h.context(2);
+        h.set_script(script);
+        h.batch(&batch(1, 2, 3, 5 * SECOND), 1).unwrap();
+        let d = h.until_decisions(1);
+        assert_eq!(
+            d.reason(),
+            Some(DecisionReason::FallbackNonFinite),
+            "{script:?}"
+        );
+        assert_eq!(d.chosen_index, 0);
+        assert_eq!(
+            d.evaluated_candidates, 0,
+            "non-finite scores are not published"
+        );
+        assert!(d.advantages.iter().all(|a| a.is_finite()));
+        d.validate().unwrap();
+        // Candidate 0 is still executed as the declared fallback.
+        assert!(d.trajectory.n_samples > 0);
+    }
+}
+
+#[test]
+fn a_compute_panic_gives_that_batch_a_fallback_and_a_counted_fault_and_compute_recovers() {
+    let mut h = Harness::new();
+    h.context(2);
+    h.set_script(Script::Panic);
+    h.batch(&batch(1, 2, 2, 5 * SECOND), 1).unwrap();
+    let d = h.until_decisions(1);
+    assert_eq!(d.reason(), Some(DecisionReason::FallbackComputeFault));
+    assert_eq!(d.chosen_index, 0);
+    let s = *h.planner.status();
+    assert_eq!(s.compute_faults, 1);
+    assert!(s.last_fault_ns > 0);
+    assert_eq!(h.planner.consecutive_compute_faults(), 1);
+    h.batch(&batch(2, 2, 2, 5 * SECOND), 1).unwrap();
+    assert_eq!(
+        h.until_decisions(2).reason(),
+        Some(DecisionReason::FallbackComputeFault)
+    );
+    assert_eq!(h.planner.consecutive_compute_faults(), 2);
+
+    // The same compute thread serves the next batch once the backend behaves.
+    h.set_script(Script::Score);
+    h.batch(&batch(3, 2, 2, 5 * SECOND), 1).unwrap();
+    assert_eq!(h.until_decisions(3).reason(), Some(DecisionReason::Best));
+    assert_eq!(h.planner.consecutive_compute_faults(), 0);
+    assert_eq!(h.planner.status().compute_faults, 2);
+}

@@ -1,0 +1,336 @@
+//! In-process planner harness for the safety tests: a scripted compute backend (scores, NaN
+//! scores, panics), a recording executor, a capturing decision sink, and message builders for a
+//! tiny layout. No model, no iceoryx2: what is tested is the planner's intake and decision path.
+#![allow(dead_code)]
+
+use core::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use daemon::planner::backend::{BackendError, PlanBackend, PlanJob, PlanResult};
+use daemon::planner::cycle::{Planner, PlannerSettings};
+use daemon::planner::executor::ChunkExecutor;
+use daemon::planner::handoff::ComputeHandle;
+use daemon::planner::layout::{PlanLayout, ADAPTER_FRAMES};
+use daemon::planner::outbox::{DecisionInfo, DecisionObserver, DecisionSink, DecisionStamp};
+use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::limits::{ACTION_DIM, ARM_JOINTS, STATE_DIM};
+use shm_types::wire::WireMessage;
+use shm_types::{
+    CandidateBatch, LatentFrame, PlanDecision, RobotState, SetpointTrajectory, TaskEmbedding,
+};
+
+pub const INSTRUCTION: u64 = 7;
+
+pub fn layout() -> PlanLayout {
+    PlanLayout {
+        views: 1,
+        tokens_per_view: 4,
+        features_per_token: 2,
+        memory_frames: 2,
+        memory_stride: 1,
+        history_frames: 1,
+        horizon_frames: 1,
+        task_dim: 4,
+        max_candidates: 4,
+    }
+}
+
+/// What the scripted backend does with the next job.
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Script {
+    /// Finite advantages, the last candidate best.
+    Score = 0,
+    /// Advantages with a NaN (a model whose weights or numerics went bad).
+    NaN = 1,
+    /// Panics inside `plan`.
+    Panic = 2,
+    /// +inf advantage on the best candidate.
+    Inf = 3,
+}
+
+pub struct ScriptedBackend {
+    pub script: Arc<AtomicU8>,
+}
+
+impl PlanBackend for ScriptedBackend {
+    fn model_id(&self) -> [u8; 32] {
+        [3; 32]
+    }
+    fn default_steps(&self) -> usize {
+        1
+    }
+    fn plan(
+        &mut self,
+        job: &PlanJob,
+        _cancel: &AtomicBool,
+        out: &mut PlanResult,
+    ) -> Result<(), BackendError> {
+        let b = job.candidates;
+        out.candidates = b;
+        out.scored_frames = 2;
+        for c in 0..b {
+            out.advantages[c] = c as f32;
+        }
+        out.best = b - 1;
+        match self.script.load(Ordering::Acquire) {
+            1 => out.advantages[0] = f32::NAN,
+            2 => panic!("injected compute fault"),
+            3 => out.advantages[b - 1] = f32::INFINITY,
+            _ => {}
+        }
+        out.compute_start_ns = 1;
+        out.compute_end_ns = 2;
+        Ok(())
+    }
+}
+
+/// Executor that moves joint 0 by the candidate's first command (so "executed" is visible) and
+/// holds with one sample.
+#[derive(Default)]
+pub struct RecordingExecutor {
+    pub trajectories: usize,
+    pub holds: usize,
+}
+
+impl ChunkExecutor for RecordingExecutor {
+    fn wm_actions(
+        &mut self,
+        _batch: &CandidateBatch,
+        _candidate: usize,
+        _start: &[f32; STATE_DIM],
+        out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
+    ) -> Result<(), String> {
+        *out = [[0.0; STATE_DIM]; ADAPTER_FRAMES];
+        Ok(())
+    }
+    fn trajectory(
+        &mut self,
+        batch: &CandidateBatch,
+        candidate: usize,
+        start: &[f32; STATE_DIM],
+        activation_ns: u64,
+        out: &mut SetpointTrajectory,
+    ) -> Result<(), String> {
+        self.trajectories += 1;
+        out.activation_ns = activation_ns;
+        out.period_ns = 1_000_000;
+        out.n_samples = 4;
+        let v = batch.step(candidate, 0)[0] as f64;
+        for k in 0..4 {
+            for j in 0..8 {
+                out.positions[k * 8 + j] = start[j] as f64;
+                out.velocities[k * 8 + j] = 0.0;
+            }
+            out.positions[k * 8] += 1e-4 * v * k as f64;
+        }
+        Ok(())
+    }
+    fn hold(&mut self, start: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
+        self.holds += 1;
+        out.activation_ns = activation_ns;
+        out.period_ns = 1_000_000;
+        out.n_samples = 1;
+        for j in 0..8 {
+            out.positions[j] = start[j] as f64;
+            out.velocities[j] = 0.0;
+        }
+    }
+}
+
+/// Captures every published decision.
+pub struct Capture {
+    pub decisions: Vec<Box<PlanDecision>>,
+}
+
+impl DecisionSink for Capture {
+    fn publish(&mut self, d: &mut PlanDecision) -> Option<u64> {
+        let now = shm_types::services::monotonic_ns();
+        d.published_ns = now;
+        d.header.stamp_ns = now;
+        let mut copy = PlanDecision::boxed_zeroed();
+        *copy = *d;
+        self.decisions.push(copy);
+        Some(now)
+    }
+}
+
+/// Counts decision records (and late ones).
+#[derive(Default)]
+pub struct Records {
+    pub decisions: usize,
+    pub late: usize,
+}
+
+impl DecisionObserver for Records {
+    fn on_decision(&mut self, info: &DecisionInfo<'_>) {
+        if info.late {
+            self.late += 1;
+        } else {
+            self.decisions += 1;
+        }
+    }
+}
+
+pub struct Harness {
+    pub planner: Planner<RecordingExecutor>,
+    pub script: Arc<AtomicU8>,
+    pub sink: Capture,
+    pub records: Records,
+}
+
+pub fn settings() -> PlannerSettings {
+    PlannerSettings {
+        margin_ns: 1_000_000,
+        max_frame_age_ns: 60_000_000_000,
+        max_deadline_ahead_ns: 10_000_000_000,
+        advantage_threshold: None,
+        allow_degrade: false,
+        state_mean: [0.0; STATE_DIM],
+        state_std: [1.0; STATE_DIM],
+        stamp: DecisionStamp {
+            model_id: [3; 32],
+            base_seed: 1,
+            denoise_steps: 1,
+            horizon_frames: 1,
+            activation_delay_ns: 2_000_000,
+        },
+    }
+}
+
+impl Harness {
+    pub fn new() -> Self {
+        let script = Arc::new(AtomicU8::new(Script::Score as u8));
+        let backend = ScriptedBackend {
+            script: script.clone(),
+        };
+        let compute =
+            ComputeHandle::spawn(backend, PlanJob::new(&layout()), || Box::new(|| {})).unwrap();
+        let planner = Planner::new(
+            layout(),
+            settings(),
+            compute,
+            RecordingExecutor::default(),
+            now(),
+        );
+        Self {
+            planner,
+            script,
+            sink: Capture {
+                decisions: Vec::new(),
+            },
+            records: Records::default(),
+        }
+    }
+
+    pub fn set_script(&self, s: Script) {
+        self.script.store(s as u8, Ordering::Release);
+    }
+
+    /// Task + frames 1..=n, all accepted.
+    pub fn context(&mut self, frames: u64) {
+        self.planner.on_task(&task()).unwrap();
+        for seq in 1..=frames {
+            self.planner.on_frame(&frame(seq, now()), 1, now()).unwrap();
+        }
+    }
+
+    pub fn batch(
+        &mut self,
+        b: &CandidateBatch,
+        origin: u64,
+    ) -> Result<(), shm_types::ValidationError> {
+        let r = self
+            .planner
+            .on_batch(b, origin, now(), &mut self.sink, &mut self.records);
+        r
+    }
+
+    /// Pumps until `n` decisions have been published in total (bounded: 10 s).
+    pub fn until_decisions(&mut self, n: usize) -> &PlanDecision {
+        for _ in 0..10_000 {
+            if self.sink.decisions.len() >= n {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+            self.planner.pump(now(), &mut self.sink, &mut self.records);
+        }
+        assert!(
+            self.sink.decisions.len() >= n,
+            "only {} decisions",
+            self.sink.decisions.len()
+        );
+        &self.sink.decisions[n - 1]
+    }
+
+    pub fn last(&self) -> &PlanDecision {
+        self.sink.decisions.last().expect("a decision")
+    }
+}
+
+pub fn now() -> u64 {
+    shm_types::services::monotonic_ns()
+}
+
+pub fn frame(seq: u64, stamp_ns: u64) -> Box<LatentFrame> {
+    let mut f = LatentFrame::boxed_zeroed();
+    f.header = MessageHeader::new(MessageKind::LatentFrame, seq, stamp_ns);
+    f.n_views = 1;
+    f.tokens_per_view = 4;
+    f.features_per_token = 2;
+    for (k, s) in f.state.iter_mut().enumerate() {
+        *s = 0.1 * k as f32;
+    }
+    for k in 0..8 {
+        f.latents[k] = (seq + k as u64) as f32 * 0.01;
+    }
+    f
+}
+
+pub fn task() -> Box<TaskEmbedding> {
+    let mut t = TaskEmbedding::boxed_zeroed();
+    t.header = MessageHeader::new(MessageKind::TaskEmbedding, 1, now());
+    t.instruction_id = INSTRUCTION;
+    t.text_len = 4;
+    t.text[..4].copy_from_slice(b"pick");
+    t.embedding_len = 4;
+    t.embedding[..4].copy_from_slice(&[0.5, -0.5, 0.25, 0.0]);
+    t
+}
+
+pub fn robot_state(seq: u64) -> Box<RobotState> {
+    let mut r = RobotState::boxed_zeroed();
+    r.header = MessageHeader::new(MessageKind::RobotState, seq, now());
+    for j in 0..ARM_JOINTS {
+        r.q[j] = 0.1 * j as f64;
+    }
+    r
+}
+
+/// A valid batch conditioned on `frame_seq`, stamped now, deadline `deadline_in_ns` ahead.
+pub fn batch(
+    seq: u64,
+    frame_seq: u64,
+    candidates: usize,
+    deadline_in_ns: u64,
+) -> Box<CandidateBatch> {
+    let mut b = CandidateBatch::boxed_zeroed();
+    let t = now();
+    b.header = MessageHeader::new(MessageKind::CandidateBatch, seq, t);
+    b.frame_seq = frame_seq;
+    b.deadline_ns = t + deadline_in_ns;
+    b.instruction_id = INSTRUCTION;
+    b.n_candidates = candidates as u32;
+    b.n_steps = 15;
+    for c in 0..candidates {
+        for k in 0..15 {
+            let step = b.step_mut(c, k);
+            for (j, v) in step.iter_mut().enumerate().take(ARM_JOINTS) {
+                *v = 0.5 * ((c + k + j) as f32 * 0.7).sin();
+            }
+            step[ACTION_DIM - 1] = 0.2;
+        }
+    }
+    b
+}
