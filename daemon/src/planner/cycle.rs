@@ -21,6 +21,11 @@ use super::layout::{PlanLayout, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 use super::outbox::{DecisionObserver, DecisionSink, DecisionStamp, Outbox, Provenance};
 use super::scheduler::{decision_seed, fallback_time_ns, CostModel};
 
+/// Largest measured joint position accepted from `RobotState` [rad] (one turn).
+pub const MAX_MEASURED_JOINT_RAD: f64 = core::f64::consts::TAU;
+/// Slack around [0, 1] accepted for the measured gripper closedness (sensor noise).
+pub const MEASURED_GRIPPER_SLACK: f64 = 0.1;
+
 /// Batches waiting for the compute thread, at most.
 pub const MAX_PENDING: usize = 16;
 
@@ -207,6 +212,23 @@ impl<E: ChunkExecutor> Planner<E> {
     /// The measured robot state (latest wins).
     pub fn on_robot_state(&mut self, state: &RobotState) -> Accepted {
         state.validate()?;
+        // The planner works in f32: a finite f64 such as 1e300 would become ±inf in every
+        // trajectory built from it (found by the mutation fuzzer). No revolute joint of the arm
+        // reaches beyond one turn, and the gripper reports closedness in [0, 1].
+        for (j, q) in state.q.iter().enumerate() {
+            if q.abs() > MAX_MEASURED_JOINT_RAD {
+                return Err(ValidationError::OutOfRange {
+                    field: "q",
+                    index: j,
+                });
+            }
+        }
+        if !(-MEASURED_GRIPPER_SLACK..=1.0 + MEASURED_GRIPPER_SLACK).contains(&state.gripper) {
+            return Err(ValidationError::OutOfRange {
+                field: "gripper",
+                index: 0,
+            });
+        }
         self.robot = Some(*state);
         self.status.robot_states_received += 1;
         Ok(())
