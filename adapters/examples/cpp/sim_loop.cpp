@@ -1,0 +1,91 @@
+// Simulated 1 kHz control loop in C++ over weaver_plugin.hpp (same contract as ../sim_loop.c).
+//
+// usage: sim_loop_cpp <domain> <duration_ms> [start_q0 ... start_q6]
+//
+// The "robot" is ideal: the measured position is the last command. Prints one line per status
+// change, `stats received=N rejected=N activated=N refused=N published=N` and
+// `summary cycles=N tracking=N holding_end=N holding_stale=N no_trajectory=N final_q=... gripper=X`.
+// Exit 0 on success, 2 on a limit violation, 1 on a setup error.
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <ctime>
+
+#include "weaver_plugin.hpp"
+
+namespace {
+
+constexpr weaver::JointArray kQMin{-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973};
+constexpr weaver::JointArray kQMax{2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973};
+constexpr weaver::JointArray kDqMax{2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61};
+
+void sleep_until(std::uint64_t t_ns) {
+  timespec ts{static_cast<time_t>(t_ns / 1000000000ull), static_cast<long>(t_ns % 1000000000ull)};
+  while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr) != 0) {
+  }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc < 3) {
+    std::fprintf(stderr, "usage: %s <domain> <duration_ms> [q0..q6]\n", argv[0]);
+    return 1;
+  }
+  const long duration_ms = std::strtol(argv[2], nullptr, 10);
+  weaver::JointArray q{0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8};
+  for (int j = 0; j < 7 && 3 + j < argc; ++j) q[j] = std::strtod(argv[3 + j], nullptr);
+  weaver::JointArray dq{};
+  double gripper = 0.0;
+
+  weaver::Plugin plugin = weaver::Plugin::open(argv[1]);  // not real-time: before the loop
+  if (!plugin) {
+    std::fprintf(stderr, "weaver::Plugin::open(%s) failed\n", argv[1]);
+    return 1;
+  }
+  long counts[4] = {0, 0, 0, 0};
+  weaver::Status last = weaver::Status::Unknown;
+  bool violation = false;
+  constexpr std::uint64_t kPeriodNs = 1000000ull;
+  std::uint64_t next = weaver::now_ns();
+  for (long cycle = 0; cycle < duration_ms; ++cycle) {
+    next += kPeriodNs;
+    sleep_until(next);
+    const std::uint64_t now = weaver::now_ns();
+    plugin.report_state(q, dq, gripper, now);
+    const weaver::Setpoint sp = plugin.setpoint(now);
+    const auto code = static_cast<std::uint32_t>(sp.status);
+    if (code < 4) counts[code] += 1;
+    if (sp.status != last) {
+      std::printf("cycle %ld status %s\n", cycle, weaver::to_string(sp.status));
+      last = sp.status;
+    }
+    for (std::size_t j = 0; j < weaver::kJoints; ++j) {
+      const double step = std::fabs(sp.q_rad[j] - q[j]);
+      // One cycle may be late by a few ms on a loaded machine: allow 5 periods of motion.
+      if (sp.q_rad[j] <= kQMin[j] || sp.q_rad[j] >= kQMax[j] || step > kDqMax[j] * 5e-3) {
+        std::fprintf(stderr, "cycle %ld joint %zu command %.9f violates limits\n", cycle, j, sp.q_rad[j]);
+        violation = true;
+      }
+      dq[j] = (sp.q_rad[j] - q[j]) / 1e-3;
+      q[j] = sp.q_rad[j];
+    }
+    gripper = sp.gripper;
+  }
+  const weaver::Stats s = plugin.stats();
+  std::printf("stats received=%llu rejected=%llu activated=%llu refused=%llu published=%llu\n",
+              static_cast<unsigned long long>(s.decisions_received),
+              static_cast<unsigned long long>(s.decisions_rejected),
+              static_cast<unsigned long long>(s.trajectories_activated),
+              static_cast<unsigned long long>(s.switches_refused),
+              static_cast<unsigned long long>(s.states_published));
+  std::printf("summary cycles=%ld tracking=%ld holding_end=%ld holding_stale=%ld no_trajectory=%ld final_q=",
+              duration_ms, counts[1], counts[2], counts[3], counts[0]);
+  for (std::size_t j = 0; j < weaver::kJoints; ++j) std::printf("%s%.9f", j ? "," : "", q[j]);
+  std::printf(" gripper=%.6f\n", gripper);
+  std::fflush(stdout);
+  plugin.close();
+  // Calls on a closed Plugin are harmless no-ops.
+  if (plugin.setpoint(weaver::now_ns()).status != weaver::Status::NotOpen) return 1;
+  return violation ? 2 : 0;
+}

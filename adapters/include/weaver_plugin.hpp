@@ -1,0 +1,147 @@
+// weaver control-loop plugin: header-only C++17 RAII wrapper over the C ABI (weaver_plugin.h).
+//
+// Nothing here throws, allocates or locks: every member is noexcept, and it compiles with
+// -fno-exceptions, so it is fit for the 1 kHz real-time thread (open/close are not real-time,
+// exactly like the C functions they wrap). A failed open gives an empty Plugin (`!plugin`); the
+// real-time calls on an empty Plugin do nothing and report Status::NotOpen.
+//
+//   auto plugin = weaver::Plugin::open("default");        // before the control loop starts
+//   if (!plugin) { /* log and stop: not real-time here */ }
+//   // every cycle, from the one RT thread:
+//   plugin.report_state(q, dq, gripper, weaver::now_ns());
+//   weaver::Setpoint sp = plugin.setpoint(weaver::now_ns()); // sp.q_rad, sp.gripper, sp.status
+//
+// Extending: new C functions are reached through native_handle(); new WeaverPluginStats fields
+// appear in weaver::Stats by themselves (it is the C struct); new status codes map to
+// Status::Unknown until a member is added here.
+#ifndef WEAVER_PLUGIN_HPP
+#define WEAVER_PLUGIN_HPP
+
+#include <array>
+#include <cstdint>
+#include <memory>
+
+#include "weaver_plugin.h"
+
+namespace weaver {
+
+/// Joints of the arm (7 for the Franka Panda).
+inline constexpr std::size_t kJoints = WEAVER_PLUGIN_JOINTS;
+/// Joint positions [rad] or velocities [rad/s], one per arm joint.
+using JointArray = std::array<double, kJoints>;
+/// Counters since open (the C struct: new fields appear here unchanged).
+using Stats = WeaverPluginStats;
+
+/// What weaver_plugin_setpoint() returns (PluginStatus), plus wrapper-side states.
+enum class Status : std::uint32_t {
+  NoTrajectory = WEAVER_PLUGIN_NO_TRAJECTORY,  ///< nothing received yet: holding the first reported q
+  Tracking = WEAVER_PLUGIN_TRACKING,           ///< following a trajectory
+  HoldingEnd = WEAVER_PLUGIN_HOLDING_END,      ///< trajectory ran out, holding its last position
+  HoldingStale = WEAVER_PLUGIN_HOLDING_STALE,  ///< holding, and no decision within the stale timeout
+  Unknown = 0xFFFF'FFFEu,                      ///< a code this wrapper does not know yet
+  NotOpen = 0xFFFF'FFFFu,                      ///< the Plugin is empty (open failed or moved from)
+};
+
+/// A status from the C value; codes added to the C ABI later map to Status::Unknown.
+constexpr Status status_from_c(std::uint32_t code) noexcept {
+  switch (code) {
+    case WEAVER_PLUGIN_NO_TRAJECTORY:
+    case WEAVER_PLUGIN_TRACKING:
+    case WEAVER_PLUGIN_HOLDING_END:
+    case WEAVER_PLUGIN_HOLDING_STALE:
+      return static_cast<Status>(code);
+    default:
+      return Status::Unknown;
+  }
+}
+
+/// Stable lower-case name of a status (static storage: safe to log from anywhere).
+constexpr const char* to_string(Status s) noexcept {
+  switch (s) {
+    case Status::NoTrajectory: return "no_trajectory";
+    case Status::Tracking: return "tracking";
+    case Status::HoldingEnd: return "holding_end";
+    case Status::HoldingStale: return "holding_stale";
+    case Status::NotOpen: return "not_open";
+    case Status::Unknown: break;
+  }
+  return "unknown";
+}
+
+/// CLOCK_MONOTONIC now [ns]: the clock of every weaver process (not ROS or robot time).
+inline std::uint64_t now_ns() noexcept { return weaver_plugin_now_ns(); }
+
+/// One cycle's command.
+struct Setpoint {
+  JointArray q_rad{};    ///< joint positions to command [rad]
+  double gripper = 0.0;  ///< gripper closedness [0 = open, 1 = closed]
+  Status status = Status::NotOpen;
+};
+
+/// Owns one plugin handle (move-only); closes it on destruction.
+class Plugin {
+ public:
+  /// An empty plugin (`!plugin`).
+  Plugin() noexcept = default;
+
+  /// Opens the plugin in iceoryx2 domain `domain` ("default" in a deployment). Not real-time:
+  /// blocks until the ports exist. Empty on failure (null domain, iceoryx2 error).
+  static Plugin open(const char* domain) noexcept { return Plugin(weaver_plugin_open(domain)); }
+
+  /// Adopts a handle from weaver_plugin_open() (may be null).
+  explicit Plugin(WeaverPlugin* raw) noexcept : handle_(raw) {}
+
+  Plugin(Plugin&&) noexcept = default;
+  Plugin& operator=(Plugin&&) noexcept = default;
+  Plugin(const Plugin&) = delete;
+  Plugin& operator=(const Plugin&) = delete;
+  ~Plugin() = default;  // the deleter closes
+
+  /// Stops the background thread and frees the handle now (not real-time). Idempotent.
+  void close() noexcept { handle_.reset(); }
+
+  bool is_open() const noexcept { return handle_ != nullptr; }
+  explicit operator bool() const noexcept { return is_open(); }
+
+  /// The command for `now_ns` [ns, CLOCK_MONOTONIC] into `q_out` [rad] and `gripper_out`
+  /// (closedness). Wait-free. On an empty Plugin the outputs are left as they are.
+  Status setpoint(std::uint64_t now_ns, JointArray& q_out, double& gripper_out) noexcept {
+    if (!handle_) return Status::NotOpen;
+    return status_from_c(weaver_plugin_setpoint(handle_.get(), now_ns, q_out.data(), &gripper_out));
+  }
+
+  /// The command for `now_ns` as a value. Wait-free. `fallback` is returned (status NotOpen) on
+  /// an empty Plugin, so a caller can pass the measured state and stay where it is.
+  Setpoint setpoint(std::uint64_t now_ns, const Setpoint& fallback = Setpoint{}) noexcept {
+    Setpoint out = fallback;
+    out.status = setpoint(now_ns, out.q_rad, out.gripper);
+    return out;
+  }
+
+  /// Reports the measured state: q [rad], dq [rad/s], gripper closedness, stamp [ns]. Wait-free.
+  /// The first report before any trajectory sets the position held until one arrives.
+  void report_state(const JointArray& q_rad, const JointArray& dq_rad_s, double gripper,
+                    std::uint64_t now_ns) noexcept {
+    if (handle_) weaver_plugin_report_state(handle_.get(), q_rad.data(), dq_rad_s.data(), gripper, now_ns);
+  }
+
+  /// The counters since open (all zero on an empty Plugin).
+  Stats stats() const noexcept {
+    Stats out{};
+    if (handle_) weaver_plugin_stats(handle_.get(), &out);
+    return out;
+  }
+
+  /// The C handle, for C functions this wrapper does not cover yet (null when empty).
+  WeaverPlugin* native_handle() const noexcept { return handle_.get(); }
+
+ private:
+  struct Closer {
+    void operator()(WeaverPlugin* p) const noexcept { weaver_plugin_close(p); }
+  };
+  std::unique_ptr<WeaverPlugin, Closer> handle_;
+};
+
+}  // namespace weaver
+
+#endif  // WEAVER_PLUGIN_HPP

@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# Installs the control-loop plugin for C and C++ users:
+#   <prefix>/lib/libweaver_plugin.{so,a}              the adapters crate's cdylib / staticlib
+#   <prefix>/include/weaver_plugin.{h,hpp}            C ABI and the header-only C++17 wrapper
+#   <prefix>/lib/cmake/weaver_plugin/*.cmake          find_package(weaver_plugin)
+#   <prefix>/lib/pkgconfig/weaver_plugin.pc           pkg-config --cflags --libs weaver_plugin
+# usage: adapters/install-plugin.sh [--prefix DIR (default /usr/local)] [--lib-dir DIR]
+# Without --lib-dir it first runs `cargo build --release -p adapters` and installs from
+# target/release; --lib-dir installs an already built libadapters.{so,a} (e.g. target/debug).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+PREFIX=/usr/local
+LIB_DIR=""
+while [ "$#" -gt 0 ]; do
+    case "$1" in
+        --prefix) PREFIX="$2"; shift 2 ;;
+        --lib-dir) LIB_DIR="$2"; shift 2 ;;
+        -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+        *) echo "install-plugin.sh: unknown argument $1" >&2; exit 2 ;;
+    esac
+done
+if [ -z "$LIB_DIR" ]; then
+    (cd "$ROOT" && cargo build --release -p adapters)
+    LIB_DIR="$ROOT/target/release"
+fi
+for f in libadapters.so libadapters.a; do
+    [ -f "$LIB_DIR/$f" ] || { echo "install-plugin.sh: $LIB_DIR/$f is not built" >&2; exit 1; }
+done
+mkdir -p "$PREFIX"
+PREFIX="$(cd "$PREFIX" && pwd)"
+# The one version of the workspace ([workspace.package] in the root Cargo.toml).
+VERSION="$(sed -n '/^\[workspace.package\]/,/^\[/s/^version *= *"\(.*\)"/\1/p' "$ROOT/Cargo.toml")"
+[ -n "$VERSION" ] || { echo "install-plugin.sh: no workspace version in Cargo.toml" >&2; exit 1; }
+
+install -d "$PREFIX/lib/cmake/weaver_plugin" "$PREFIX/lib/pkgconfig" "$PREFIX/include"
+install -m 0755 "$LIB_DIR/libadapters.so" "$PREFIX/lib/libweaver_plugin.so"
+install -m 0644 "$LIB_DIR/libadapters.a" "$PREFIX/lib/libweaver_plugin.a"
+install -m 0644 "$ROOT/adapters/include/weaver_plugin.h" "$ROOT/adapters/include/weaver_plugin.hpp" \
+    "$PREFIX/include/"
+install -m 0644 "$ROOT/adapters/cmake/weaver_pluginConfig.cmake" "$PREFIX/lib/cmake/weaver_plugin/"
+sed "s|@VERSION@|$VERSION|g" "$ROOT/adapters/cmake/weaver_pluginConfigVersion.cmake.in" \
+    >"$PREFIX/lib/cmake/weaver_plugin/weaver_pluginConfigVersion.cmake"
+sed -e "s|@VERSION@|$VERSION|g" -e "s|@PREFIX@|$PREFIX|g" "$ROOT/adapters/cmake/weaver_plugin.pc.in" \
+    >"$PREFIX/lib/pkgconfig/weaver_plugin.pc"
+echo "installed weaver_plugin $VERSION into $PREFIX" >&2

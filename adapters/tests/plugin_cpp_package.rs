@@ -1,0 +1,263 @@
+//! The C/C++ package as a user gets it: `install-plugin.sh` installs the built library, headers,
+//! CMake config and pkg-config file into a fresh prefix; `examples/cpp` (over the header-only
+//! `weaver_plugin.hpp`, built with `-fno-exceptions`) is configured with `find_package` and run
+//! against decisions this test publishes; the same source also builds from `pkg-config` flags.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use adapters::adapter::ChunkView;
+use adapters::command::{CommandModel, JointTargets};
+use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
+use iceoryx2::prelude::*;
+use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::services::{monotonic_ns, Stream, EVENT_SAMPLE_READY};
+use shm_types::{PlanDecision, RobotState, WeaverIpc};
+
+fn crate_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// `target/<profile>` of this build: the test binary lives in `target/<profile>/deps`.
+fn target_profile_dir() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    exe.parent().unwrap().parent().unwrap().to_path_buf()
+}
+
+fn run_ok(cmd: &mut Command, what: &str) -> Output {
+    let out = cmd.output().unwrap_or_else(|e| {
+        panic!("{what}: cannot run ({e}); tools/test.sh installs cmake, g++ and pkg-config")
+    });
+    assert!(
+        out.status.success(),
+        "{what} failed: {:?}\n{}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// Installs into a fresh prefix from this build's cdylib/staticlib.
+fn install(prefix: &Path) {
+    let lib_dir = target_profile_dir();
+    assert!(
+        lib_dir.join("libadapters.so").exists(),
+        "cdylib not built in {} (tools/test.sh builds it)",
+        lib_dir.display()
+    );
+    run_ok(
+        Command::new(crate_dir().join("install-plugin.sh"))
+            .arg("--prefix")
+            .arg(prefix)
+            .arg("--lib-dir")
+            .arg(&lib_dir),
+        "install-plugin.sh",
+    );
+    for f in [
+        "lib/libweaver_plugin.so",
+        "lib/libweaver_plugin.a",
+        "include/weaver_plugin.h",
+        "include/weaver_plugin.hpp",
+        "lib/cmake/weaver_plugin/weaver_pluginConfig.cmake",
+        "lib/cmake/weaver_plugin/weaver_pluginConfigVersion.cmake",
+        "lib/pkgconfig/weaver_plugin.pc",
+    ] {
+        assert!(prefix.join(f).is_file(), "{f} not installed");
+    }
+}
+
+fn cmake_build(prefix: &Path, build: &Path) -> PathBuf {
+    run_ok(
+        Command::new("cmake")
+            .arg("-S")
+            .arg(crate_dir().join("examples/cpp"))
+            .arg("-B")
+            .arg(build)
+            .arg(format!("-DCMAKE_PREFIX_PATH={}", prefix.display()))
+            .arg("-DCMAKE_BUILD_TYPE=Release"),
+        "cmake configure",
+    );
+    run_ok(
+        Command::new("cmake").arg("--build").arg(build),
+        "cmake --build",
+    );
+    build.join("sim_loop_cpp")
+}
+
+fn pkg_config_build(prefix: &Path, out: &Path) -> PathBuf {
+    let flags = run_ok(
+        Command::new("pkg-config")
+            .args(["--cflags", "--libs", "weaver_plugin"])
+            .env("PKG_CONFIG_PATH", prefix.join("lib/pkgconfig")),
+        "pkg-config",
+    );
+    let flags = String::from_utf8(flags.stdout).unwrap();
+    assert!(flags.contains("-lweaver_plugin"), "{flags}");
+    let exe = out.join("sim_loop_pkgconfig");
+    run_ok(
+        Command::new("g++")
+            .args([
+                "-std=c++17",
+                "-O1",
+                "-Wall",
+                "-Wextra",
+                "-Werror",
+                "-fno-exceptions",
+            ])
+            .arg(crate_dir().join("examples/cpp/sim_loop.cpp"))
+            .args(flags.split_whitespace())
+            .arg(format!("-Wl,-rpath,{}", prefix.join("lib").display()))
+            .arg("-o")
+            .arg(&exe),
+        "g++ with pkg-config flags",
+    );
+    exe
+}
+
+fn summary_field(stdout: &str, line: &str, name: &str) -> String {
+    let summary = stdout
+        .lines()
+        .find(|l| l.starts_with(line))
+        .unwrap_or_else(|| panic!("no {line} line in {stdout}"));
+    summary
+        .split_whitespace()
+        .find_map(|kv| kv.strip_prefix(&format!("{name}=")))
+        .unwrap_or_else(|| panic!("{name} in {summary}"))
+        .to_string()
+}
+
+#[test]
+fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
+    let tmp = std::env::temp_dir().join(format!("weaver_cpp_pkg_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let prefix = tmp.join("prefix");
+    install(&prefix);
+    let exe = cmake_build(&prefix, &tmp.join("build"));
+    let pc_exe = pkg_config_build(&prefix, &tmp);
+
+    // The binaries link the installed library by name, not the build tree's.
+    let ldd = run_ok(Command::new("ldd").arg(&exe), "ldd");
+    let ldd = String::from_utf8_lossy(&ldd.stdout);
+    assert!(
+        ldd.contains(&format!(
+            "{}",
+            prefix.join("lib/libweaver_plugin.so").display()
+        )),
+        "{ldd}"
+    );
+
+    let ipc = WeaverIpc::unique_for_test("cpppkg");
+    let node = ipc.node::<ipc::Service>("test-daemon").unwrap();
+    let publisher = ipc
+        .data_service::<_, PlanDecision>(&node, Stream::Decisions)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    let notifier = ipc
+        .event_service(&node, Stream::Decisions)
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
+    let subscriber = ipc
+        .data_service::<_, RobotState>(&node, Stream::RobotState)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+
+    let q_start = [0.1, -0.3, 0.2, -2.0, 0.1, 1.8, 0.8];
+    let child = Command::new(&exe)
+        .arg(&ipc.domain)
+        .arg("2500")
+        .args(q_start.iter().map(|v| format!("{v:.17}")))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let measured = loop {
+        if let Ok(Some(s)) = subscriber.receive() {
+            break *s.payload();
+        }
+        assert!(Instant::now() < deadline, "no RobotState from the C++ loop");
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    assert_eq!(measured.q, q_start);
+
+    // One decision from rest at the measured position.
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let lim = *gen.planned_limits();
+    let mut targets = JointTargets::default();
+    let chunk: Vec<f32> = (0..9)
+        .flat_map(|_| [0.5f32, 0.3, -0.4, 0.6, 0.0, -0.5, 0.7, 1.0])
+        .collect();
+    let start = CommandedState::at_rest(measured.q, measured.gripper);
+    CommandModel::default().from_chunk(
+        &ChunkView::new(&chunk, 1, 9, 9).unwrap(),
+        0,
+        &start.q_rad,
+        &lim,
+        &mut targets,
+    );
+    // SAFETY: all-zero is a valid PlanDecision (numbers only); every checked field is set below.
+    let mut d: Box<PlanDecision> = unsafe { Box::new_zeroed().assume_init() };
+    gen.generate(
+        &start,
+        &targets,
+        monotonic_ns() + 30_000_000,
+        &mut d.trajectory,
+    )
+    .unwrap();
+    d.header = MessageHeader::new(MessageKind::PlanDecision, 1, monotonic_ns());
+    d.n_candidates = 1;
+    d.evaluated_candidates = 1;
+    d.validate().expect("test decision is valid");
+    let last = d.trajectory.n_samples as usize - 1;
+    let final_q: Vec<f64> = d.trajectory.position(last)[..7].to_vec();
+    publisher.send_copy(*d).unwrap();
+    notifier
+        .notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY))
+        .unwrap();
+
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "sim_loop_cpp failed: {:?}\n{stdout}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let count = |name: &str| -> u64 { summary_field(&stdout, "summary", name).parse().unwrap() };
+    assert!(count("no_trajectory") > 0, "{stdout}");
+    assert!(count("tracking") > 100, "{stdout}");
+    assert!(count("holding_end") > 0, "{stdout}");
+    assert_eq!(summary_field(&stdout, "stats", "received"), "1");
+    assert_eq!(summary_field(&stdout, "stats", "activated"), "1");
+    assert_eq!(summary_field(&stdout, "stats", "rejected"), "0");
+    let q_end: Vec<f64> = summary_field(&stdout, "summary", "final_q")
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    for j in 0..7 {
+        assert!((q_end[j] - final_q[j]).abs() < 1e-8, "joint {j}");
+    }
+
+    // The pkg-config build of the same source runs too: without a daemon it holds the start.
+    let other = ipc.domain.clone() + "_nodaemon";
+    let out = run_ok(
+        Command::new(&pc_exe)
+            .arg(other)
+            .arg("200")
+            .args(q_start.iter().map(|v| format!("{v:.17}"))),
+        "sim_loop_pkgconfig",
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    assert_eq!(summary_field(&stdout, "summary", "no_trajectory"), "200");
+    assert_eq!(summary_field(&stdout, "summary", "tracking"), "0");
+    assert_eq!(summary_field(&stdout, "stats", "received"), "0");
+    let _ = std::fs::remove_dir_all(&tmp);
+}
