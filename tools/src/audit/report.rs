@@ -72,15 +72,15 @@ pub fn trial_ids(files: &[LogFile]) -> Result<BTreeMap<u64, u64>, AuditError> {
                 Record::Channel(c) => {
                     topic_of.insert(c.id, c.topic);
                 }
-                Record::Message { header, data } => {
-                    if topic_of.get(&header.channel_id).map(String::as_str) == Some(TOPIC_DECISION)
-                    {
-                        if let Ok(v) = serde_json::from_slice::<serde_json::Value>(&data) {
-                            if let (Some(b), Some(t)) =
-                                (v["batch_seq"].as_u64(), v["trial_id"].as_u64())
-                            {
-                                out.insert(b, t);
-                            }
+                Record::Message { header, data }
+                    if topic_of.get(&header.channel_id).map(String::as_str)
+                        == Some(TOPIC_DECISION) =>
+                {
+                    if let Ok(v) = serde_json::from_slice::<serde_json::Value>(&data) {
+                        if let (Some(b), Some(t)) =
+                            (v["batch_seq"].as_u64(), v["trial_id"].as_u64())
+                        {
+                            out.insert(b, t);
                         }
                     }
                 }
@@ -288,11 +288,11 @@ pub fn render_html(session: &str, files: &[LogFile]) -> Result<String, AuditErro
             ],
         ],
     );
-    let _ = write!(
+    let _ = writeln!(
         out,
         "<table id=\"timing\"><thead><tr><th>[ms]</th><th>p50</th><th>p99</th><th>max</th><th>n</th>\
          </tr></thead><tbody><tr><td>publish latency</td>{}</tr><tr><td>compute</td>{}</tr>\
-         <tr><td>advantage margin (best - second, unitless)</td>{}</tr></tbody></table>\n",
+         <tr><td>advantage margin (best - second, unitless)</td>{}</tr></tbody></table>",
         spread_cells(&summary.publish_latency_ms),
         spread_cells(&summary.compute_ms),
         spread_cells(&summary.advantage_margin)
