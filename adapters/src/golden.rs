@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use shm_types::limits::{ACTION_DIM, ARM_JOINTS, MAX_CANDIDATES, STATE_DIM};
+use weaver_checkpoint::compare::MaxAbsError;
 
 use crate::adapter::{
     ActionAdapter, AdapterBounds, AdapterError, AdapterMlp, AdapterOutput, ChunkView, NormStats,
@@ -20,8 +21,10 @@ pub const NORMALISED_TOLERANCE: f64 = 1e-4;
 /// Max absolute errors of our adapter against the fixture.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AdapterGoldenReport {
-    /// Candidates (rows) in the fixture.
+    /// Candidates (rows) in the fixture (any number: checked in batches of `MAX_CANDIDATES`).
     pub cases: usize,
+    /// Expected values compared (joints, gripper, WM actions and states of every case).
+    pub values_compared: usize,
     /// max |Δ| on predicted joints [rad].
     pub future_joints_max_abs: f64,
     /// max |Δ| on predicted closedness.
@@ -95,10 +98,8 @@ pub fn check_adapter_fixture(
         .first()
         .copied()
         .unwrap_or(0);
-    if cases == 0 || cases > MAX_CANDIDATES {
-        return Err(fixture_err(format!(
-            "{cases} cases, expected 1..={MAX_CANDIDATES}"
-        )));
+    if cases == 0 {
+        return Err(fixture_err("0 cases".into()));
     }
     let q0 = read("q0", &[cases, ARM_JOINTS])?;
     let g0 = read("g0", &[cases, 1])?;
@@ -114,6 +115,7 @@ pub fn check_adapter_fixture(
         ("action_mean", &norm.action_mean),
         ("action_std", &norm.action_std),
     ] {
+        // max_abs_diff is never NaN (non-finite → +∞), so f64::max keeps a failure.
         json_vs_tensors = json_vs_tensors.max(max_abs_diff(&read(name, &[STATE_DIM])?, from_json));
     }
 
@@ -130,31 +132,61 @@ pub fn check_adapter_fixture(
             }
         })
         .collect();
-    let view = ChunkView::new(&chunks_f32, cases, CHUNK_STEPS, CHUNK_STEPS)?;
-    let mut out = AdapterOutput::default();
-    adapter.convert(view, &states, &mut out)?;
 
-    let frames = cases * WM_FRAMES * STATE_DIM;
+    // Any number of cases, in batches of the adapter's capacity.
+    let (mut joints, mut gripper, mut actions, mut wm_states) = (
+        MaxAbsError::new(),
+        MaxAbsError::new(),
+        MaxAbsError::new(),
+        MaxAbsError::new(),
+    );
+    let mut out = AdapterOutput::default();
     let widen = |v: &[f32]| v.iter().map(|x| *x as f64).collect::<Vec<_>>();
+    for first in (0..cases).step_by(MAX_CANDIDATES) {
+        let n = MAX_CANDIDATES.min(cases - first);
+        let rows = first..first + n;
+        let step = CHUNK_STEPS * ACTION_DIM;
+        let view = ChunkView::new(
+            &chunks_f32[first * step..(first + n) * step],
+            n,
+            CHUNK_STEPS,
+            CHUNK_STEPS,
+        )?;
+        adapter.convert(view, &states[rows.clone()], &mut out)?;
+        let (pj, pg, wm) = (CHUNK_STEPS * ARM_JOINTS, CHUNK_STEPS, WM_FRAMES * STATE_DIM);
+        joints.add_slices(
+            &out.future_joints_rad[..n * pj],
+            &exp_joints[first * pj..(first + n) * pj],
+        );
+        gripper.add_slices(
+            &out.future_gripper[..n * pg],
+            &exp_gripper[first * pg..(first + n) * pg],
+        );
+        actions.add_slices(
+            &widen(&out.wm_actions_norm[..n * wm]),
+            &exp_actions[first * wm..(first + n) * wm],
+        );
+        wm_states.add_slices(
+            &widen(&out.wm_states_norm[..n * wm]),
+            &exp_states[first * wm..(first + n) * wm],
+        );
+    }
     Ok(AdapterGoldenReport {
         cases,
-        future_joints_max_abs: max_abs_diff(
-            &out.future_joints_rad[..cases * CHUNK_STEPS * ARM_JOINTS],
-            &exp_joints,
-        ),
-        future_gripper_max_abs: max_abs_diff(
-            &out.future_gripper[..cases * CHUNK_STEPS],
-            &exp_gripper,
-        ),
-        wm_actions_norm_max_abs: max_abs_diff(&widen(&out.wm_actions_norm[..frames]), &exp_actions),
-        wm_states_norm_max_abs: max_abs_diff(&widen(&out.wm_states_norm[..frames]), &exp_states),
+        values_compared: joints.compared()
+            + gripper.compared()
+            + actions.compared()
+            + wm_states.compared(),
+        future_joints_max_abs: joints.value(),
+        future_gripper_max_abs: gripper.value(),
+        wm_actions_norm_max_abs: actions.value(),
+        wm_states_norm_max_abs: wm_states.value(),
         norm_stats_json_vs_tensors_max_abs: json_vs_tensors,
     })
 }
 
+/// max |a − b|; `+∞` on a non-finite value or a length mismatch (the shared helper: a NaN output
+/// must fail the check, which a fold with `f64::max` would not).
 fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max)
+    weaver_checkpoint::compare::max_abs_error(a, b)
 }

@@ -309,3 +309,47 @@ fn fixture_check_detects_wrong_norm_stats() {
     );
     assert!(!report.passed());
 }
+
+/// NaN is not "within tolerance": a fixture (or an output) with a NaN fails the check. A fold with
+/// `f64::max` drops NaN and used to pass this.
+#[test]
+fn fixture_check_fails_on_a_nan() {
+    let src = common::adapter_fixture_dir();
+    let bytes = std::fs::read(src.join("adapter_golden.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    for poisoned in ["future_joints", "wm_actions_norm"] {
+        let mut owned: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = st
+            .tensors()
+            .into_iter()
+            .map(|(name, t)| (name, t.dtype(), t.shape().to_vec(), t.data().to_vec()))
+            .collect();
+        let (_, _, _, data) = owned.iter_mut().find(|t| t.0 == poisoned).unwrap();
+        data[8..12].copy_from_slice(&f32::NAN.to_le_bytes());
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = owned
+            .iter()
+            .map(|(name, dtype, shape, data)| {
+                let view =
+                    safetensors::tensor::TensorView::new(*dtype, shape.clone(), data).unwrap();
+                (name.clone(), view)
+            })
+            .collect();
+        let dir = std::env::temp_dir().join(format!(
+            "adapter_fixture_nan_{poisoned}_{}",
+            std::process::id()
+        ));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("adapter_golden.safetensors"),
+            safetensors::tensor::serialize(views, None).unwrap(),
+        )
+        .unwrap();
+        std::fs::copy(
+            src.join("norm_stats_relabel.json"),
+            dir.join("norm_stats_relabel.json"),
+        )
+        .unwrap();
+        let report = check_adapter_fixture(&dir, &weights()).unwrap();
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(!report.passed(), "NaN in {poisoned} passed: {report:?}");
+    }
+}

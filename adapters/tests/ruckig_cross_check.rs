@@ -10,6 +10,7 @@ use adapters::command::{CommandModel, JointTargets};
 use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 use common::Rng;
 use rsruckig::prelude as rs;
+use weaver_checkpoint::compare::MaxAbsError;
 
 #[test]
 fn rsruckig_matches_official_ruckig_on_smoother_segments() {
@@ -26,7 +27,13 @@ fn rsruckig_matches_official_ruckig_on_smoother_segments() {
     let mut official_traj = ruckig::Trajectory::new_direct(7);
 
     let cases = 250;
-    let (mut max_dt, mut max_dp, mut max_dv, mut max_da) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    // Not `f64::max` folds: they drop NaN, so a NaN sample would pass (non-finite → +∞ here).
+    let (mut max_dt, mut max_dp, mut max_dv, mut max_da) = (
+        MaxAbsError::new(),
+        MaxAbsError::new(),
+        MaxAbsError::new(),
+        MaxAbsError::new(),
+    );
     let mut moving_starts = 0;
     for case in 0..cases {
         // A realistic moving start: a sample of one of our own trajectories.
@@ -87,7 +94,7 @@ fn rsruckig_matches_official_ruckig_on_smoother_segments() {
         );
 
         let duration = ours_traj.get_duration();
-        max_dt = max_dt.max((duration - official_traj.get_duration()).abs());
+        max_dt.add(duration, official_traj.get_duration());
         let mut p = rs::DataArrayOrVec::Stack([0.0; 7]);
         let mut v = rs::DataArrayOrVec::Stack([0.0; 7]);
         let mut a = rs::DataArrayOrVec::Stack([0.0; 7]);
@@ -103,17 +110,26 @@ fn rsruckig_matches_official_ruckig_on_smoother_segments() {
             );
             let (op, ov, oa) = official_traj.at_time(t);
             for j in 0..7 {
-                max_dp = max_dp.max((p[j] - op[j]).abs());
-                max_dv = max_dv.max((v[j] - ov[j]).abs());
-                max_da = max_da.max((a[j] - oa[j]).abs());
+                max_dp.add(p[j], op[j]);
+                max_dv.add(v[j], ov[j]);
+                max_da.add(a[j], oa[j]);
             }
         }
     }
-    println!("cases {cases} (moving starts {moving_starts}): max |dT| {max_dt:e} s, |dp| {max_dp:e} rad, |dv| {max_dv:e} rad/s, |da| {max_da:e} rad/s2");
+    let (dt, dp, dv, da) = (
+        max_dt.value(),
+        max_dp.value(),
+        max_dv.value(),
+        max_da.value(),
+    );
+    println!("cases {cases} (moving starts {moving_starts}): max |dT| {dt:e} s, |dp| {dp:e} rad, |dv| {dv:e} rad/s, |da| {da:e} rad/s2");
     assert!(moving_starts > cases / 3, "{moving_starts}");
-    assert!(max_dt <= 1e-9, "duration differs by {max_dt}");
+    // Every case and sample was compared (51 samples × 7 joints per case).
+    assert_eq!(max_dt.compared(), cases);
+    assert_eq!(max_dp.compared(), cases * 51 * 7);
+    assert!(max_dt.within(1e-9), "duration differs by {dt}");
     assert!(
-        max_dp <= 1e-8 && max_dv <= 1e-7 && max_da <= 1e-6,
-        "{max_dp} {max_dv} {max_da}"
+        max_dp.within(1e-8) && max_dv.within(1e-7) && max_da.within(1e-6),
+        "{dp} {dv} {da}"
     );
 }

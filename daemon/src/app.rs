@@ -295,6 +295,8 @@ pub fn run(
             lc.rotate_interval = Duration::from_secs(config.log.rotate_s.max(1));
             lc.queues.decisions = config.log.queue_capacity;
             lc.simulate_write_delay = Duration::from_millis(config.log.simulate_write_delay_ms);
+            lc.simulate_disk_full_after_bytes = (config.log.simulate_disk_full_after_bytes > 0)
+                .then_some(config.log.simulate_disk_full_after_bytes);
             let mut context = LogContext::default();
             context
                 .metadata

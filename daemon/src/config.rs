@@ -169,6 +169,9 @@ pub struct LogSection {
     /// Fault injection for stress tests only (0 = off): the logger thread sleeps this long before
     /// each periodic flush, simulating a throttled disk so its queues fill and drop records.
     pub simulate_write_delay_ms: u64,
+    /// Fault injection for tests only (0 = off): the session's log files may hold this many
+    /// bytes in all, then every write fails with ENOSPC, as on a full disk.
+    pub simulate_disk_full_after_bytes: u64,
 }
 
 impl Default for LogSection {
@@ -180,6 +183,7 @@ impl Default for LogSection {
             rotate_s: 600,
             queue_capacity: 64,
             simulate_write_delay_ms: 0,
+            simulate_disk_full_after_bytes: 0,
         }
     }
 }

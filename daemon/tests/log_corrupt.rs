@@ -5,7 +5,7 @@ mod log_common;
 
 use std::time::Duration;
 
-use daemon::log::read::{read_log_bytes, LogReadError, ReadOptions};
+use daemon::log::read::{read_log_bytes, LogFile, LogReadError, ReadOptions};
 use daemon::log::recover::recover_bytes;
 use daemon::log::{LogContext, Logger, LoggerConfig};
 use log_common::*;
@@ -44,9 +44,36 @@ fn intact_file_reads_and_garbage_is_refused() {
     assert!(recover_bytes(b"garbage garbage garbage", std::io::Cursor::new(Vec::new())).is_err());
 }
 
+/// What a read returned, as comparable data: a successful read of a damaged file must give
+/// exactly what the intact file holds (a flip the CRCs miss must not change content).
+fn content(f: &LogFile) -> impl PartialEq + std::fmt::Debug {
+    (
+        f.decisions
+            .iter()
+            .map(|d| daemon::log::bytes_of(&**d).to_vec())
+            .collect::<Vec<_>>(),
+        f.frames
+            .iter()
+            .map(|(k, v)| (*k, daemon::log::bytes_of(&**v).to_vec()))
+            .collect::<Vec<_>>(),
+        f.tasks
+            .iter()
+            .map(|t| daemon::log::bytes_of(&**t).to_vec())
+            .collect::<Vec<_>>(),
+        f.topic_counts.clone(),
+        f.metadata.clone(),
+        f.attachments.clone(),
+        f.last_log_stats.clone(),
+        f.last_status.clone(),
+        f.tail_error.clone(),
+    )
+}
+
 #[test]
 fn flipped_bytes_give_errors_not_panics() {
     let bytes = small_log();
+    let intact = content(&read_log_bytes(&bytes, strict()).unwrap());
+    let mut accepted = 0;
     let mut errors = 0;
     let mut crc_errors = 0;
     // Every byte of the first KiB (magic, header, metadata, schemas), then a stride over the rest.
@@ -55,7 +82,13 @@ fn flipped_bytes_give_errors_not_panics() {
         let mut damaged = bytes.clone();
         damaged[pos] ^= 0x5A;
         match read_log_bytes(&damaged, strict()) {
-            Ok(_) => {}
+            Ok(read) => {
+                accepted += 1;
+                assert!(
+                    content(&read) == intact,
+                    "a flip at {pos} was read without error but changed the content"
+                );
+            }
             Err(LogReadError::ParserPanic) => panic!("parser panicked on a flip at {pos}"),
             Err(LogReadError::Mcap(
                 mcap::McapError::BadChunkCrc { .. } | mcap::McapError::BadDataCrc { .. },
@@ -72,6 +105,7 @@ fn flipped_bytes_give_errors_not_panics() {
         errors > 0 && crc_errors > 0,
         "compressed chunk damage must be caught by the CRCs"
     );
+    println!("flips: {errors} refused ({crc_errors} by CRC), {accepted} read identical");
 }
 
 #[test]

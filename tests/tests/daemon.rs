@@ -1,6 +1,10 @@
 //! weaverd as a real process over real iceoryx2 services: decisions equal the in-process model's,
 //! deadlines are honoured with on-time fallbacks, bad batches get typed fallbacks while later ones
 //! are served, and both a client and the daemon recover from SIGKILL.
+//!
+//! Robust on a loaded machine by construction: the tests wait for the daemon's own counters
+//! (bounded waits that only turn a hang into a failure), never for a fixed time, and the deadline
+//! test derives its window from the compute time the daemon reports, with a margin of seconds.
 
 use std::time::Duration;
 
@@ -11,7 +15,7 @@ use daemon::planner::scheduler::decision_seed;
 use shm_types::limits::STATE_DIM;
 use shm_types::services::{monotonic_ns, WeaverIpc};
 use shm_types::wire::WireMessage;
-use shm_types::{CandidateBatch, DecisionReason, LatentFrame, TaskEmbedding};
+use shm_types::{CandidateBatch, DecisionReason, LatentFrame, Status, TaskEmbedding};
 use tests::{assets, program, scratch_dir, spawn_daemon, Client, Proc};
 use tools::sim::synth::{fill_batch, fill_frame, fill_task, FrameLayout, HOME_Q_RAD};
 
@@ -71,14 +75,39 @@ fn batch(
     b
 }
 
-/// Publishes task + frames 1..=n and gives the daemon a moment to commit them.
-fn send_context(client: &Client, frames: u64) {
-    client.send_task(&task());
-    for seq in 1..=frames {
-        client.send_frame(&frame(seq));
-        std::thread::sleep(Duration::from_millis(30));
+/// Waits until the daemon's status satisfies `done` and returns it. The bound turns a hang into a
+/// failure; nothing is asserted about how long it took.
+fn wait_status(client: &Client, what: &str, done: impl Fn(&Status) -> bool) -> Status {
+    let end = std::time::Instant::now() + Duration::from_secs(120);
+    loop {
+        if let Some(s) = client.latest_status(Duration::from_millis(200)) {
+            if done(&s) {
+                return s;
+            }
+        }
+        assert!(
+            std::time::Instant::now() < end,
+            "daemon status never showed {what}"
+        );
     }
-    std::thread::sleep(Duration::from_millis(200));
+}
+
+/// Publishes task + frames `first..=last` (the frame buffer holds 4) and waits until the daemon
+/// has taken all of them (`frames` counted by a daemon started `already` frames ago).
+fn send_frames(client: &Client, first: u64, last: u64, already: u64) {
+    client.send_task(&task());
+    for seq in first..=last {
+        client.send_frame(&frame(seq));
+    }
+    let n = already + last + 1 - first;
+    wait_status(client, "the frames and the task taken", |s| {
+        s.frames_received >= n && s.tasks_received >= 1
+    });
+}
+
+/// Publishes task + frames 1..=n and waits until the daemon has taken them.
+fn send_context(client: &Client, frames: u64) {
+    send_frames(client, 1, frames, 0);
 }
 
 /// Each test runs its own daemon; run them one at a time so one test's compute does not eat the
@@ -162,25 +191,91 @@ fn decisions_across_processes_equal_the_in_process_model_on_the_same_inputs() {
         );
     }
     assert!(d.trajectory.n_samples > 0);
+
+    // Anchors independent of the backend call above:
+    // 1. The daemon's weights and config are the reference fixture's, whose forward, rollouts,
+    //    heads and advantages `model_golden` checks against the reference's own numbers.
+    let fixture = tests::repo_root().join("../shared/fixtures/weaver-tiny-steer");
+    for f in ["model.safetensors", "config.yaml"] {
+        assert!(
+            std::fs::read(assets().join("weaver-tiny-steer").join(f)).unwrap()
+                == std::fs::read(fixture.join(f)).unwrap(),
+            "tools/assets/weaver-tiny-steer/{f} is not the reference fixture's"
+        );
+    }
+    // 2. The published advantages follow the reference planner's formula (doc §6.2), written out
+    //    here for n_h = 2, H = 3 on the rewards and critic values of the scored frames:
+    //    A = r[1] + γ r[2] + γ² r[3] + γ³ V[4] − V[1].
+    let gamma = 0.995f64; // config.yaml model.discount_factor
+    assert_eq!(expected.scored_frames, 5);
+    for c in 0..2 {
+        let (r, v) = (&expected.rewards[c], &expected.values[c]);
+        let a = r[1] as f64
+            + gamma * r[2] as f64
+            + gamma * gamma * r[3] as f64
+            + gamma.powi(3) * v[4] as f64
+            - v[1] as f64;
+        assert!(
+            (d.advantages[c] as f64 - a).abs() <= 1e-5 * (1.0 + a.abs()),
+            "candidate {c}: advantage {} vs the formula's {a}",
+            d.advantages[c]
+        );
+        assert!(r[..5].iter().chain(&v[..5]).all(|x| x.is_finite()));
+    }
+    // 3. The choice is the first largest advantage.
+    let best = if d.advantages[1] > d.advantages[0] {
+        1
+    } else {
+        0
+    };
+    assert_eq!(d.chosen_index, best);
+    // The candidates differ, so the choice above is not vacuous.
+    assert_ne!(d.advantages[0].to_bits(), d.advantages[1].to_bits());
 }
 
 #[test]
 fn a_deadline_shorter_than_the_compute_gives_an_on_time_fallback_and_nothing_late() {
     let _serial = serial();
-    let (_ipc, client, daemon) = start("deadline", &["--max-candidates", "8", "--margin-ms", "20"]);
+    // A margin of seconds: the I/O thread has that long to publish the fallback, however loaded
+    // the machine is. The window the compute gets (deadline − margin) is derived below from the
+    // compute time the daemon itself measured, never assumed.
+    let margin = Duration::from_secs(3);
+    let margin_ms = margin.as_millis().to_string();
+    let (_ipc, client, daemon) = start(
+        "deadline",
+        &["--max-candidates", "8", "--margin-ms", &margin_ms],
+    );
     send_context(&client, 2);
-    for seq in 1..=3 {
-        client.send_batch(&batch(seq, 2, 8, Duration::from_millis(120)));
+    // Warm-up: one-candidate decisions (the least the degrading planner would run) measure the
+    // compute; keep the fastest.
+    let mut one_candidate_ns = u64::MAX;
+    for seq in 1..=2 {
+        client.send_batch(&batch(seq, 2, 1, margin + Duration::from_secs(60)));
         let d = client
-            .next_decision(Duration::from_secs(30))
+            .next_decision(Duration::from_secs(60))
+            .unwrap_or_else(|| panic!("no warm-up decision: {}", daemon.stderr()));
+        assert_eq!(d.reason(), Some(DecisionReason::Best), "warm-up {seq}");
+        let s = wait_status(&client, "the warm-up decision", |s| {
+            s.decisions_published >= seq && s.last_compute_ns > 0
+        });
+        one_candidate_ns = one_candidate_ns.min(s.last_compute_ns);
+    }
+    // A tenth of the cheapest decision: no candidate count fits, the compute is in flight when
+    // the fallback falls due.
+    let window = Duration::from_nanos(one_candidate_ns / 10);
+    for seq in 3..=5 {
+        client.send_batch(&batch(seq, 2, 8, margin + window));
+        let d = client
+            .next_decision(Duration::from_secs(60))
             .unwrap_or_else(|| panic!("no decision: {}", daemon.stderr()));
         assert_eq!(d.batch_seq, seq);
         assert_eq!(
             d.reason(),
             Some(DecisionReason::FallbackDeadline),
-            "batch {seq}"
+            "batch {seq} (window {window:?}, one candidate {one_candidate_ns} ns)"
         );
         assert_eq!(d.chosen_index, 0);
+        // Seconds of slack: a behaviour check (published by the I/O thread, not the compute).
         assert!(
             d.published_ns <= d.deadline_ns,
             "published {} ns after the deadline",
@@ -188,15 +283,17 @@ fn a_deadline_shorter_than_the_compute_gives_an_on_time_fallback_and_nothing_lat
         );
         // Candidate 0 is still executed: a real trajectory, not an empty decision.
         assert!(d.trajectory.n_samples > 1);
-        std::thread::sleep(Duration::from_millis(300));
     }
     // Whatever the compute finished later was never published.
     assert!(
         client.next_decision(Duration::from_secs(3)).is_none(),
         "a late result was published"
     );
-    let status = client.latest_status(Duration::from_secs(3)).unwrap();
+    let status = wait_status(&client, "the three fallbacks", |s| {
+        s.decisions_by_reason[DecisionReason::FallbackDeadline as usize] >= 3
+    });
     assert_eq!(status.decisions_late, 0);
+    assert_eq!(status.decisions_published, 5);
     assert_eq!(
         status.decisions_by_reason[DecisionReason::FallbackDeadline as usize],
         3
@@ -338,12 +435,10 @@ fn a_daemon_killed_with_sigkill_and_restarted_serves_again() {
         second.stderr()
     );
     // The new daemon has an empty context: frames again, then batches continue the sequence.
-    for seq in 3..=4 {
-        client.send_frame(&frame(seq));
-        std::thread::sleep(Duration::from_millis(30));
-    }
-    client.send_task(&task());
-    std::thread::sleep(Duration::from_millis(200));
+    wait_status(&client, "the restarted daemon", |s| {
+        s.started_ns != started_first
+    });
+    send_frames(&client, 3, 4, 0);
     client.send_batch(&batch(2, 4, 2, Duration::from_secs(60)));
     let d = client
         .next_decision(Duration::from_secs(60))
@@ -400,4 +495,76 @@ fn check_config_loads_everything_and_names_what_is_wrong() {
             "case {i} should name {expected}: {stderr}"
         );
     }
+}
+
+/// The log disk fills up (simulated: writes fail with ENOSPC past 256 KiB): the logger abandons the
+/// file, which stays `.partial` for recovery, and the planner keeps serving every batch, because it
+/// never waits for the logger.
+#[test]
+fn a_full_log_disk_never_stops_the_decisions() {
+    let _serial = serial();
+    let label = "disk_full";
+    let dir = scratch_dir(label);
+    let text = std::fs::read_to_string(assets().join("weaverd-tiny.toml")).unwrap();
+    let assets_dir = assets().display().to_string();
+    let config = text
+        .replace("= \"weaver-", &format!("= \"{assets_dir}/weaver-"))
+        .replace(
+            "log_latents = true",
+            "log_latents = true\nsimulate_disk_full_after_bytes = 262144",
+        );
+    assert!(config.contains("simulate_disk_full_after_bytes"));
+    let config_path = dir.join("weaverd.toml");
+    std::fs::write(&config_path, config).unwrap();
+    let log_dir = dir.join("log");
+    let ipc = WeaverIpc::unique_for_test(label);
+    let client = Client::open(&ipc);
+    let args: Vec<String> = [
+        "--config",
+        &config_path.display().to_string(),
+        "--domain",
+        &ipc.domain,
+        "--log-dir",
+        &log_dir.display().to_string(),
+        "--max-candidates",
+        "2",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let daemon = Proc::spawn(&program("weaverd"), &args, &dir, "weaverd");
+    assert!(
+        client.wait_for_daemon(Duration::from_secs(60)),
+        "daemon did not come up: {}",
+        daemon.stderr()
+    );
+    // Frames are logged (120 KiB each): the disk is full after the first two.
+    send_context(&client, 3);
+    for seq in 1..=4 {
+        client.send_batch(&batch(seq, 3, 2, Duration::from_secs(60)));
+        let d = client
+            .next_decision(Duration::from_secs(60))
+            .unwrap_or_else(|| panic!("no decision {seq}: {}", daemon.stderr()));
+        assert_eq!((d.batch_seq, d.reason()), (seq, Some(DecisionReason::Best)));
+    }
+    let status = wait_status(&client, "four decisions", |s| s.decisions_published >= 4);
+    assert_eq!(status.decisions_late, 0);
+    // The logger notices at its next flush (bounded wait: a hang becomes a failure).
+    let end = std::time::Instant::now() + Duration::from_secs(60);
+    while !daemon.stderr().contains("abandoning the file") {
+        assert!(
+            std::time::Instant::now() < end,
+            "the write failure was never reported: {}",
+            daemon.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // One abandoned file with content (a reopen attempt's empty file is removed at once).
+    let partials: Vec<_> = std::fs::read_dir(&log_dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().ends_with(".mcap.partial"))
+        .filter(|p| std::fs::metadata(p).is_ok_and(|m| m.len() > 0))
+        .collect();
+    assert_eq!(partials.len(), 1, "the abandoned file: {partials:?}");
 }

@@ -45,3 +45,66 @@ fn single_candidate_wm_actions_equal_the_full_batch_conversion() {
         }
     }
 }
+
+/// Anchored on the reference's numbers: the fallback path's WM actions for every case of the
+/// adapter fixture (`shared/fixtures/adapter`, same norm stats as the daemon's) equal the fixture's
+/// `wm_actions_norm` within its tolerance.
+#[test]
+fn single_candidate_wm_actions_match_the_adapter_fixture() {
+    use adapters::golden::NORMALISED_TOLERANCE;
+    let fixture = tests::repo_root().join("../shared/fixtures/adapter");
+    let config = DaemonConfig::from_file(&tests::assets().join("weaverd-tiny.toml")).unwrap();
+    assert!(
+        std::fs::read(&config.model.norm_stats).unwrap()
+            == std::fs::read(fixture.join("norm_stats_relabel.json")).unwrap(),
+        "the daemon's norm stats are not the adapter fixture's"
+    );
+    let mut loaded = daemon::app::load(config).unwrap();
+    let bytes = std::fs::read(fixture.join("adapter_golden.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let read = |name: &str| -> Vec<f32> {
+        let t = st.tensor(name).unwrap();
+        assert_eq!(t.dtype(), safetensors::Dtype::F32, "{name}");
+        t.data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect()
+    };
+    let (q0, g0, chunks, want) = (
+        read("q0"),
+        read("g0"),
+        read("chunks"),
+        read("wm_actions_norm"),
+    );
+    let cases = g0.len();
+    assert!(cases >= 1 && cases <= shm_types::limits::MAX_CANDIDATES);
+    let steps = chunks.len() / (cases * 8);
+    let mut batch = CandidateBatch::boxed_zeroed();
+    batch.n_candidates = cases as u32;
+    batch.n_steps = steps as u32;
+    for c in 0..cases {
+        for k in 0..steps {
+            let at = (c * steps + k) * 8;
+            batch.step_mut(c, k).copy_from_slice(&chunks[at..at + 8]);
+        }
+    }
+    let mut worst = weaver_checkpoint::compare::MaxAbsError::new();
+    for c in 0..cases {
+        let mut start = [0.0f32; 8];
+        start[..7].copy_from_slice(&q0[c * 7..(c + 1) * 7]);
+        start[7] = g0[c];
+        let mut one = [[0.0f32; 8]; 5];
+        loaded
+            .executor
+            .wm_actions(&batch, c, &start, &mut one)
+            .unwrap();
+        worst.add_slices(one.as_flattened(), &want[c * 40..(c + 1) * 40]);
+    }
+    println!("max |Δ| vs the fixture: {:e}", worst.value());
+    assert_eq!(worst.compared(), cases * 40);
+    assert!(
+        worst.within(NORMALISED_TOLERANCE),
+        "WM actions differ from the reference by {}",
+        worst.value()
+    );
+}

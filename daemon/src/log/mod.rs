@@ -28,6 +28,7 @@
 //! `/camera/latents` (`memory_frame_seqs`, `history_frame_seqs`), the task on `/planner/task`
 //! (`task_seq`), the actions and seed in the record, the model by `model_id`.
 
+mod disk;
 mod pod;
 pub mod read;
 pub mod record;
@@ -107,6 +108,9 @@ pub struct LoggerConfig {
     /// Fault injection for stress tests (zero = off): sleep before each periodic flush, as a
     /// throttled disk would stall it, so the queues fill and drop (and count) records.
     pub simulate_write_delay: Duration,
+    /// Fault injection for tests (None = off): the session's files may hold this many bytes in
+    /// all, then every write fails with `ENOSPC` as on a full disk (see `disk.rs`).
+    pub simulate_disk_full_after_bytes: Option<u64>,
     /// At start, recover every `*.mcap.partial` in `dir` (left by a crash) into
     /// `*.recovered.mcap` before the new session's first file is opened. Assumes one daemon
     /// per directory: another live writer's `.partial` would be taken for a crashed one.
@@ -130,6 +134,7 @@ impl LoggerConfig {
             poll_interval: Duration::from_millis(5),
             recover_on_start: true,
             simulate_write_delay: Duration::ZERO,
+            simulate_disk_full_after_bytes: None,
         }
     }
 

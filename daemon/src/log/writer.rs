@@ -14,6 +14,7 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 
+use super::disk::{DiskQuota, LogFileWriter};
 use super::pod::bytes_of;
 use super::record::{DecisionRecord, DECISION_RECORD_VERSION};
 use super::schema::*;
@@ -76,7 +77,7 @@ fn utc_stamp(unix_s: u64) -> String {
 
 /// The open file and its bookkeeping.
 struct OpenFile {
-    writer: Writer<BufWriter<File>>,
+    writer: Writer<BufWriter<LogFileWriter>>,
     /// Second handle on the same file, only to stat its size for rotation.
     stat: File,
     partial: PathBuf,
@@ -95,6 +96,8 @@ pub(crate) struct FileSink {
     sequences: [u32; CHANNEL_COUNT],
     json: Vec<u8>,
     hex: String,
+    /// The simulated disk (fault injection), shared by every file of the session.
+    quota: Option<DiskQuota>,
     /// Finished files, oldest first.
     pub(crate) finished: Vec<PathBuf>,
 }
@@ -106,6 +109,7 @@ impl FileSink {
             .map_or(0, |d| d.as_secs());
         Self {
             session: utc_stamp(unix_s),
+            quota: config.simulate_disk_full_after_bytes.map(DiskQuota::new),
             config,
             context,
             next_index: 0,
@@ -139,9 +143,45 @@ impl FileSink {
         };
         let file = File::create(&partial).map_err(|e| io(e, &partial))?;
         let stat = file.try_clone().map_err(|e| io(e, &partial))?;
-        let mut writer = write_options(self.config.compression, self.config.chunk_bytes)
-            .create(BufWriter::with_capacity(256 * 1024, file))?;
+        let started = write_options(self.config.compression, self.config.chunk_bytes)
+            .create(BufWriter::with_capacity(
+                256 * 1024,
+                LogFileWriter::new(file, self.quota.clone()),
+            ))
+            .map_err(LogError::from)
+            .and_then(|mut writer| match self.preamble(&mut writer, index) {
+                Ok(ids) => Ok((writer, ids)),
+                Err(e) => {
+                    // Dropping the writer would call finish() on a failed stream.
+                    drop(writer.into_inner());
+                    Err(e)
+                }
+            });
+        let (writer, ids) = match started {
+            Ok(started) => started,
+            Err(e) => {
+                // A file without its header holds nothing to recover: do not leave one per retry.
+                let _ = std::fs::remove_file(&partial);
+                return Err(e);
+            }
+        };
+        self.file = Some(OpenFile {
+            writer,
+            stat,
+            partial,
+            final_path,
+            ids,
+            opened: Instant::now(),
+        });
+        Ok(())
+    }
 
+    /// Writes a new file's metadata, attachments and channels and flushes them.
+    fn preamble(
+        &self,
+        writer: &mut Writer<BufWriter<LogFileWriter>>,
+        index: u32,
+    ) -> Result<ChannelIds, LogError> {
         let mut info = BTreeMap::new();
         info.insert("daemon_version".into(), env!("CARGO_PKG_VERSION").into());
         info.insert(
@@ -225,15 +265,7 @@ impl FileSink {
         }
         // Make the header, metadata and attachments durable before the first record.
         writer.flush()?;
-        self.file = Some(OpenFile {
-            writer,
-            stat,
-            partial,
-            final_path,
-            ids,
-            opened: Instant::now(),
-        });
-        Ok(())
+        Ok(ids)
     }
 
     fn write(&mut self, channel: Channel, log_time: u64, data: &[u8]) -> Result<(), LogError> {

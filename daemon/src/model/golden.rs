@@ -82,21 +82,10 @@ fn view_of(data: &[f32], k: usize, n_views: usize, per_view: usize) -> Vec<f32> 
     out
 }
 
-/// Max |a − b| (infinite if lengths differ or a value is NaN).
+/// Max |a − b| (infinite if lengths differ or a value is non-finite): the shared
+/// [`weaver_checkpoint::compare::max_abs_error`], as f32.
 pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    if a.len() != b.len() {
-        return f32::INFINITY;
-    }
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| {
-            if (x - y).is_nan() {
-                f32::INFINITY
-            } else {
-                (x - y).abs()
-            }
-        })
-        .fold(0.0, f32::max)
+    weaver_checkpoint::compare::max_abs_error(a, b) as f32
 }
 
 /// One compared tensor.
@@ -108,6 +97,8 @@ pub struct Comparison {
     pub max_abs: f32,
     /// Tolerance it must meet.
     pub tol: f32,
+    /// Expected values compared (the expected tensor's element count).
+    pub values: usize,
 }
 
 impl Comparison {
@@ -128,6 +119,9 @@ pub struct GoldenReport {
     pub expected_best: usize,
     /// Max |cached − uncached| rollout difference of the port itself.
     pub cached_vs_uncached: f32,
+    /// Expected tensors used as inputs of the comparison rather than compared (`forward.tau`,
+    /// `best`); together with `comparisons` they are every key of `expected.safetensors`.
+    pub used_as_inputs: Vec<String>,
 }
 
 impl GoldenReport {
@@ -275,6 +269,7 @@ fn compare_views(
             name,
             max_abs: max_abs_diff(&got, &want.data),
             tol,
+            values: want.data.len(),
         });
     }
     let name = format!("{prefix}.states");
@@ -283,8 +278,27 @@ fn compare_views(
         name,
         max_abs: max_abs_diff(states, &want.data),
         tol,
+        values: want.data.len(),
     });
     Ok(())
+}
+
+/// Fails on any key of `file` that is not in `checked`: a fixture check must not skip what it
+/// was given (a renamed or extra tensor would otherwise pass unnoticed).
+fn require_all_checked<'a>(
+    file: &str,
+    keys: impl Iterator<Item = &'a String>,
+    checked: &[&str],
+) -> Result<(), String> {
+    let unchecked: Vec<&str> = keys
+        .map(String::as_str)
+        .filter(|k| !checked.contains(k))
+        .collect();
+    if unchecked.is_empty() {
+        Ok(())
+    } else {
+        Err(format!("{file}: tensors {unchecked:?} were not compared"))
+    }
 }
 
 /// Run a fixture folder end to end and compare with `expected.safetensors`.
@@ -295,7 +309,9 @@ pub fn run_golden(dir: &Path, threads: usize) -> Result<GoldenReport, String> {
     let cancel = AtomicBool::new(false);
     let mut comparisons = Vec::new();
 
-    if let Ok(tau) = get(&fx.expected, "forward.tau") {
+    // Required: without it the forward comparison would silently not run.
+    let tau = get(&fx.expected, "forward.tau")?;
+    {
         let (lat, st, act) = fx.forward_main(0, fx.batch);
         let fin = ForwardInputs {
             memory_latents: &fx.memory,
@@ -363,6 +379,7 @@ pub fn run_golden(dir: &Path, threads: usize) -> Result<GoldenReport, String> {
             name: name.into(),
             max_abs: max_abs_diff(got, &want.data),
             tol: TOL_ROLLOUT,
+            values: want.data.len(),
         });
     }
     let expected_best = get(&fx.expected, "best")?
@@ -371,15 +388,25 @@ pub fn run_golden(dir: &Path, threads: usize) -> Result<GoldenReport, String> {
         .copied()
         .unwrap_or(-1.0) as usize;
     let cached_vs_uncached = max_abs_diff(&cl, &ul).max(max_abs_diff(&cs, &us));
+    let used_as_inputs = vec!["forward.tau".to_string(), "best".to_string()];
+    let checked: Vec<&str> = comparisons
+        .iter()
+        .map(|c| c.name.as_str())
+        .chain(used_as_inputs.iter().map(String::as_str))
+        .collect();
+    require_all_checked("expected.safetensors", fx.expected.keys(), &checked)?;
     Ok(GoldenReport {
         comparisons,
         best: scores.best,
         expected_best,
         cached_vs_uncached,
+        used_as_inputs,
     })
 }
 
-/// Max error per `trace.*` tensor for candidate 0's `forward.*` evaluation, in trunk order.
+/// Max error per `trace.*` tensor for candidate 0's `forward.*` evaluation, in trunk order. Every
+/// tensor of `trace.safetensors` must be tapped exactly once: an untapped one is an error, a tap
+/// with no reference tensor gets an infinite error.
 pub fn run_trace(dir: &Path) -> Result<Vec<(String, f32)>, String> {
     let fx = Fixture::load(dir)?;
     let trace = read_tensors(&dir.join("trace.safetensors"))?;
@@ -424,5 +451,14 @@ pub fn run_trace(dir: &Path) -> Result<Vec<(String, f32)>, String> {
     let cancel = AtomicBool::new(false);
     evaluate_uncached(model, &mut ws, &fin, 1, &cancel, Some(&mut tap))
         .map_err(|e| e.to_string())?;
+    let tapped: Vec<&str> = errs.iter().map(|(n, _)| n.as_str()).collect();
+    require_all_checked("trace.safetensors", trace.keys(), &tapped)?;
+    if let Some(twice) = tapped
+        .iter()
+        .enumerate()
+        .find_map(|(i, n)| tapped[..i].contains(n).then_some(n))
+    {
+        return Err(format!("trace tensor {twice} tapped more than once"));
+    }
     Ok(errs)
 }

@@ -46,7 +46,12 @@ impl PlanLayout {
         let checks = [
             (self.views >= 1 && self.views <= MAX_VIEWS, "views"),
             (
-                self.tokens_per_view * self.features_per_token <= MAX_LATENT_ELEMENTS_PER_VIEW,
+                self.tokens_per_view >= 1
+                    && self.features_per_token >= 1
+                    && self
+                        .tokens_per_view
+                        .checked_mul(self.features_per_token)
+                        .is_some_and(|n| n <= MAX_LATENT_ELEMENTS_PER_VIEW),
                 "tokens_per_view * features_per_token",
             ),
             (

@@ -104,6 +104,8 @@ impl ReferenceConfig {
             blocks_per_unit: bpu,
             qk_norm: self.bool_at(&["model", "qk_norm"], true),
             sprint: self.bool_at(&["model", "use_sprint"], true),
+            // The reference default is 6 memory frames.
+            memory: self.usize_at(&["n_memory_frames"])?.is_none_or(|m| m > 0),
             dims: Dims {
                 n_embed: self.usize_at(&["model", "n_embed"])?,
                 n_heads: self.usize_at(&["model", "n_heads"])?,

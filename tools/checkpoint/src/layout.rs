@@ -18,6 +18,9 @@ pub struct WeaverArch {
     pub blocks_per_unit: usize,
     pub qk_norm: bool,
     pub sprint: bool,
+    /// Memory frames are on (`n_memory_frames > 0`): only then does the reference build the
+    /// `wm.mem_inp_prj` projectors, so only then are they in the parameter order.
+    pub memory: bool,
     /// Known dimensions; `None` where the config does not say (checked as "any").
     pub dims: Dims,
 }
@@ -125,6 +128,7 @@ impl WeaverArch {
             blocks_per_unit: bpu,
             qk_norm,
             sprint: names.contains(&"wm.fusion_proj.weight"),
+            memory: names.iter().any(|n| n.starts_with("wm.mem_inp_prj.")),
             dims: Dims::default(),
         })
     }
@@ -169,7 +173,12 @@ impl WeaverArch {
             p("wm.fusion_proj.bias".into(), &[d]);
         }
         p("wm.ln_f.weight".into(), &[d]);
-        for proj in ["wm.inp_prj", "wm.mem_inp_prj"] {
+        let projectors: &[&str] = if self.memory {
+            &["wm.inp_prj", "wm.mem_inp_prj"]
+        } else {
+            &["wm.inp_prj"]
+        };
+        for proj in projectors {
             for k in &self.img_keys {
                 p(format!("{proj}.{k}.weight"), &[d, f]);
                 p(format!("{proj}.{k}.bias"), &[d]);
@@ -256,6 +265,7 @@ mod tests {
             blocks_per_unit: 2,
             qk_norm: true,
             sprint: true,
+            memory: true,
             dims: Dims {
                 n_embed: Some(1536),
                 n_heads: Some(16),

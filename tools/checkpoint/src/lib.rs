@@ -49,6 +49,8 @@
 //!   shapes; [`config::ReferenceConfig`]: `config.yaml` → architecture facts and fixture-style JSON;
 //!   [`convert`]: `convert_file(path, &ConvertOptions { ema, dtype })` → [`convert::Conversion`]
 //!   (`tensors`, `write_safetensors`, `summary`), the logic behind `weaver-convert`.
+//! * [`compare`]: [`compare::max_abs_error`] / [`compare::MaxAbsError`], the one max-abs-error helper of
+//!   every fixture check and cross-check (a non-finite value or a length mismatch is `+∞`).
 //! * Every failure is a [`CheckpointError`] (one variant per defect kind); no input makes the reader panic.
 //!
 //! # Why a self-written unpickler
@@ -59,6 +61,7 @@
 //! seconds, and avoids pulling candle-core's tensor stack into the daemon.
 
 pub mod archive;
+pub mod compare;
 pub mod config;
 pub mod convert;
 pub mod error;

@@ -40,9 +40,10 @@ fn run_adapter(dir: &Path, weights: &Path) -> ExitCode {
     match adapters::golden::check_adapter_fixture(dir, weights) {
         Ok(r) => {
             println!(
-                "adapter fixture {} ({} cases, weights {})",
+                "adapter fixture {} ({} cases, {} values compared, weights {})",
                 dir.display(),
                 r.cases,
+                r.values_compared,
                 weights.display()
             );
             println!("  future_joints    max abs {:.3e}", r.future_joints_max_abs);
@@ -108,6 +109,12 @@ fn main() -> ExitCode {
     println!(
         "  cached vs uncached (port) max abs {:.3e}",
         report.cached_vs_uncached
+    );
+    println!(
+        "  {} tensors ({} values) compared; {:?} used as inputs; every expected tensor checked",
+        report.comparisons.len(),
+        report.comparisons.iter().map(|c| c.values).sum::<usize>(),
+        report.used_as_inputs
     );
     if report.passed() {
         println!("PASS");

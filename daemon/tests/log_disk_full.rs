@@ -1,0 +1,102 @@
+//! The logger's write-failure path, on a disk that fills up mid-session (simulated quota: writes
+//! fail with ENOSPC): every record is written or counted as lost, the producer never waits (the
+//! logger keeps consuming, so the planner's pushes keep succeeding), the abandoned file stays
+//! `.partial` and recovers to exactly the records that were flushed, and no empty `.partial` is
+//! left behind by the reopen attempts on the still-full disk.
+
+mod log_common;
+
+use std::time::{Duration, Instant};
+
+use daemon::log::read::{read_log_bytes, ReadOptions};
+use daemon::log::recover::recover_bytes;
+use daemon::log::{bytes_of, LogCompression, LogContext, Logger, LoggerConfig};
+use log_common::*;
+
+/// Decisions pushed in all.
+const PUSHED: u64 = 24;
+
+/// Waits (bounded) until `done` holds; behaviour, not a timing assertion: the bound only turns a
+/// hang into a failure.
+fn wait_until(what: &str, mut done: impl FnMut() -> bool) {
+    let end = Instant::now() + Duration::from_secs(30);
+    while !done() {
+        assert!(Instant::now() < end, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+#[test]
+fn a_full_disk_is_counted_loss_with_a_recoverable_partial_and_the_producer_never_waits() {
+    let dir = temp_dir("log-disk-full");
+    let mut config = LoggerConfig::new(&dir);
+    // Uncompressed, so the quota maps to a known number of records (~160 KiB each).
+    config.compression = LogCompression::None;
+    config.chunk_bytes = 16 * 1024;
+    config.flush_interval = Duration::from_millis(5);
+    config.recover_on_start = false;
+    config.simulate_disk_full_after_bytes = Some(1 << 20);
+    let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
+
+    let mut record = daemon::log::boxed_zeroed::<daemon::log::DecisionRecord>();
+    for seq in 1..=PUSHED {
+        fill_decision(&mut record, seq);
+        // One at a time: a refused push here would be the logger backing up on the failed disk.
+        assert!(p.decisions.push(&record), "push {seq} refused");
+        wait_until("the logger to take the record", || {
+            let s = logger.stats();
+            s.written[0] + s.lost_io >= seq
+        });
+    }
+    // A few flush intervals on the full disk: reopen attempts fail and must not leave files.
+    let retries = logger.stats().write_errors;
+    wait_until("reopen attempts", || {
+        logger.stats().write_errors >= retries + 3
+    });
+    assert_eq!(p.decisions.dropped(), 0);
+    let report = logger
+        .shutdown()
+        .expect("a full disk is not a logger failure");
+    let s = report.stats;
+    println!("{s:?}");
+
+    // Counted loss: every decision was written or lost, and the failure is visible.
+    assert!(s.write_errors >= 1, "{s:?}");
+    assert!(s.lost_io >= 1, "{s:?}");
+    assert_eq!(s.written[0] + s.lost_io, PUSHED, "{s:?}");
+    assert_eq!(report.dropped[0], 0);
+    assert!(report.files.is_empty(), "no file could be finished");
+    assert!(
+        s.written[0] >= 1 && s.flushed[0] >= 1,
+        "the disk held some records: {s:?}"
+    );
+
+    // Exactly one file: the abandoned `.partial`.
+    let files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    assert!(files[0].to_string_lossy().ends_with(".mcap.partial"));
+
+    // It recovers to the records that were flushed before the disk filled, intact and in order.
+    let bytes = std::fs::read(&files[0]).unwrap();
+    let mut out = std::io::Cursor::new(Vec::new());
+    recover_bytes(&bytes, &mut out).unwrap();
+    let recovered = read_log_bytes(out.get_ref(), ReadOptions::strict()).unwrap();
+    let n = recovered.decisions.len() as u64;
+    assert!(
+        n >= s.flushed[0] && n <= s.written[0],
+        "recovered {n}, flushed {}, written {}",
+        s.flushed[0],
+        s.written[0]
+    );
+    for (i, d) in recovered.decisions.iter().enumerate() {
+        fill_decision(&mut record, i as u64 + 1);
+        assert!(
+            bytes_of(&**d) == bytes_of(&*record),
+            "recovered decision {i} differs"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
