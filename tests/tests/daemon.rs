@@ -264,7 +264,9 @@ fn a_deadline_shorter_than_the_compute_gives_an_on_time_fallback_and_nothing_lat
     // the fallback falls due.
     let window = Duration::from_nanos(one_candidate_ns / 10);
     for seq in 3..=5 {
-        client.send_batch(&batch(seq, 2, 8, margin + window));
+        // A fresh frame each time: on a loaded machine the warm-up can outlast max_frame_age.
+        send_frames(&client, seq, seq, seq - 1);
+        client.send_batch(&batch(seq, seq, 8, margin + window));
         let d = client
             .next_decision(Duration::from_secs(60))
             .unwrap_or_else(|| panic!("no decision: {}", daemon.stderr()));
@@ -541,7 +543,9 @@ fn a_full_log_disk_never_stops_the_decisions() {
     // Frames are logged (120 KiB each): the disk is full after the first two.
     send_context(&client, 3);
     for seq in 1..=4 {
-        client.send_batch(&batch(seq, 3, 2, Duration::from_secs(60)));
+        // A fresh frame each time: on a loaded machine decisions can outlast max_frame_age.
+        send_frames(&client, 3 + seq, 3 + seq, 2 + seq);
+        client.send_batch(&batch(seq, 3 + seq, 2, Duration::from_secs(60)));
         let d = client
             .next_decision(Duration::from_secs(60))
             .unwrap_or_else(|| panic!("no decision {seq}: {}", daemon.stderr()));
