@@ -46,6 +46,8 @@ struct Shared {
     /// The thread waiting for the region to finish.
     caller: UnsafeCell<Option<Thread>>,
     shutdown: AtomicBool,
+    /// A task of the current region panicked (set by any thread, read by the caller).
+    panicked: AtomicBool,
 }
 
 // SAFETY: `job` and `caller` are written only by the caller between regions (when no task is
@@ -79,7 +81,16 @@ impl Shared {
             // still inside `run` and the body and caller handle it published are alive.
             let (job, caller) = unsafe { (*self.job.get(), (*self.caller.get()).clone()) };
             if let Some(job) = job {
-                unsafe { (*job)(next, worker) };
+                // A panicking task must still count as finished: otherwise the caller parks
+                // forever (a worker's panic) or unwinds out of `run` while workers still use its
+                // stack (the caller's panic). The panic is re-raised on the caller once the
+                // region is over, where the backend's `catch_unwind` turns it into a fallback.
+                let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe {
+                    (*job)(next, worker)
+                }));
+                if ran.is_err() {
+                    self.panicked.store(true, Ordering::Release);
+                }
             }
             if self.remaining.fetch_sub(1, Ordering::AcqRel) == 1 {
                 if let Some(c) = caller {
@@ -112,6 +123,7 @@ impl WorkerPool {
             job: UnsafeCell::new(None),
             caller: UnsafeCell::new(None),
             shutdown: AtomicBool::new(false),
+            panicked: AtomicBool::new(false),
         });
         let workers = (1..threads.max(1))
             .map(|w| {
@@ -175,6 +187,9 @@ impl WorkerPool {
         }
         // SAFETY: every task finished; clear the dangling body pointer before `f` dies.
         unsafe { *s.job.get() = None };
+        if s.panicked.swap(false, Ordering::AcqRel) {
+            panic!("a model worker task panicked (region of {n_tasks} tasks)");
+        }
     }
 }
 
@@ -311,6 +326,32 @@ mod tests {
                 assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) == 1));
                 assert!(max_worker.load(Ordering::Relaxed) < threads);
             }
+        }
+    }
+
+    #[test]
+    fn a_panicking_task_reaches_the_caller_and_leaves_the_pool_usable() {
+        for threads in [1, 2, 3] {
+            let mut pool = WorkerPool::new(threads);
+            let finished = AtomicUsize::new(0);
+            let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                pool.run(64, &|t, _| {
+                    if t == 37 {
+                        panic!("task 37 fails");
+                    }
+                    finished.fetch_add(1, Ordering::Relaxed);
+                });
+            }));
+            assert!(caught.is_err(), "threads={threads}: the panic was swallowed");
+            if threads > 1 {
+                // Every other task still ran to the end before `run` unwound.
+                assert_eq!(finished.load(Ordering::Relaxed), 63);
+            }
+            let hits: Vec<AtomicUsize> = (0..100).map(|_| AtomicUsize::new(0)).collect();
+            pool.run(100, &|t, _| {
+                hits[t].fetch_add(1, Ordering::Relaxed);
+            });
+            assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) == 1));
         }
     }
 
