@@ -314,13 +314,13 @@ impl<'a> FdCheck<'a> {
         for j in 0..ARM_JOINTS {
             if self.filled >= 1 {
                 let v = (q[j] - p1[j]) / dt;
-                if !(v.abs() <= lim.dq_max_rad_s[j] * scale) {
+                if !within(v, lim.dq_max_rad_s[j] * scale) {
                     return Err(TrajectoryRefusal::at(RefusalReason::Velocity, sample, j, v));
                 }
             }
             if self.filled >= 2 {
                 let a = (q[j] - 2.0 * p1[j] + p2[j]) / (dt * dt);
-                if !(a.abs() <= lim.ddq_max_rad_s2[j] * scale) {
+                if !within(a, lim.ddq_max_rad_s2[j] * scale) {
                     return Err(TrajectoryRefusal::at(
                         RefusalReason::Acceleration,
                         sample,
@@ -331,7 +331,7 @@ impl<'a> FdCheck<'a> {
             }
             if self.filled >= 3 {
                 let jerk = (q[j] - 3.0 * p1[j] + 3.0 * p2[j] - p3[j]) / (dt * dt * dt);
-                if !(jerk.abs() <= lim.dddq_max_rad_s3[j] * scale) {
+                if !within(jerk, lim.dddq_max_rad_s3[j] * scale) {
                     return Err(TrajectoryRefusal::at(RefusalReason::Jerk, sample, j, jerk));
                 }
             }
@@ -339,6 +339,11 @@ impl<'a> FdCheck<'a> {
         self.shift(q);
         Ok(())
     }
+}
+
+/// `|x| <= limit`; false for NaN, so a NaN counts as a violation.
+fn within(x: f64, limit: f64) -> bool {
+    x.abs() <= limit
 }
 
 fn check_positions(
@@ -405,7 +410,7 @@ pub fn validate_shape(
         }
         let v = t.velocity(k);
         for j in 0..ARM_JOINTS {
-            if !(v[j].abs() <= limits.joints.dq_max_rad_s[j] * scale) {
+            if !within(v[j], limits.joints.dq_max_rad_s[j] * scale) {
                 return Err(TrajectoryRefusal::at(RefusalReason::Velocity, k, j, v[j]));
             }
         }
@@ -416,7 +421,7 @@ pub fn validate_shape(
     }
     let v_last = t.velocity(n - 1);
     for j in 0..ARM_JOINTS {
-        if !(v_last[j].abs() <= limits.rest_velocity_rad_s) {
+        if !within(v_last[j], limits.rest_velocity_rad_s) {
             return Err(TrajectoryRefusal::at(
                 RefusalReason::EndsMoving,
                 n - 1,
@@ -444,7 +449,7 @@ pub fn validate_join(
 ) -> Result<(), TrajectoryRefusal> {
     let offset = join_offset(t, join);
     for (j, d) in offset.iter().enumerate() {
-        if !(d.abs() <= limits.max_join_offset_rad) {
+        if !within(*d, limits.max_join_offset_rad) {
             return Err(TrajectoryRefusal::at(
                 RefusalReason::NotAtJoinState,
                 0,

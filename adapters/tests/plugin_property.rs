@@ -116,7 +116,7 @@ impl Episode {
     fn holding(&self) -> bool {
         self.robot
             .last
-            .map_or(true, |s| s.status != PluginStatus::Tracking)
+            .is_none_or(|s| s.status != PluginStatus::Tracking)
     }
 
     fn wait_for_hold(&mut self) {
@@ -195,8 +195,12 @@ impl Episode {
                     1 + (rng.next_u64() as usize) % (n - 1),
                     rng.next_u64() as usize % 7,
                 );
-                let step =
-                    rng.uniform(0.01, 0.3) * if rng.next_u64() % 2 == 0 { 1.0 } else { -1.0 };
+                let step = rng.uniform(0.01, 0.3)
+                    * if rng.next_u64().is_multiple_of(2) {
+                        1.0
+                    } else {
+                        -1.0
+                    };
                 let inside = (k0..n).all(|k| {
                     let q = t.position(k)[j] + step;
                     q > Q_MIN[j] + 0.05 && q < Q_MAX[j] - 0.05
@@ -296,7 +300,7 @@ impl Episode {
                     q[j] + d
                 });
                 let act = self.now() + 2 * MS + rng.uniform(0.0, 3e6) as u64;
-                let t = self.main.from_rest(q_off, random_delta(rng, 0.3), act);
+                let t = self.main.start_at_rest(q_off, random_delta(rng, 0.3), act);
                 self.in_sync = false;
                 let expect = if far {
                     Expect::Refused(RefusalReason::NotAtJoinState)
@@ -336,7 +340,7 @@ impl Episode {
                 let mut t = self.base(rng);
                 let k = rng.next_u64() as usize % t.n_samples as usize;
                 let j = rng.next_u64() as usize % 7;
-                t.positions[k * 8 + j] = if rng.next_u64() % 2 == 0 {
+                t.positions[k * 8 + j] = if rng.next_u64().is_multiple_of(2) {
                     Q_MAX[j] + rng.uniform(-0.02, 1.0)
                 } else {
                     Q_MIN[j] - rng.uniform(-0.02, 1.0)
@@ -386,7 +390,7 @@ fn garble(d: &mut PlanDecision, rng: &mut Rng) {
         }
     }
     // Garbage that happened to keep every check passing would not be garbage: force one bad field.
-    if rng.next_u64() % 2 == 0 {
+    if rng.next_u64().is_multiple_of(2) {
         d.trajectory.positions[0] = f64::NAN;
     } else {
         d.trajectory.n_samples = d.trajectory.n_samples.wrapping_add(2_000);

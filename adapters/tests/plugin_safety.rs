@@ -21,7 +21,7 @@ const DELTA: [f64; 7] = [0.3, -0.2, 0.25, 0.3, -0.3, 0.2, 0.3];
 fn moving(ms: u64) -> (Robot, Moves, Box<SetpointTrajectory>) {
     let mut robot = Robot::new(HOME);
     let mut moves = Moves::default();
-    let v1 = moves.from_rest(HOME, DELTA, T0 + 2 * MS);
+    let v1 = moves.start_at_rest(HOME, DELTA, T0 + 2 * MS);
     robot.core.deliver(&decision(1, &v1), T0).unwrap();
     robot.run_ms(ms);
     assert_eq!(robot.last.unwrap().status, PluginStatus::Tracking);
@@ -225,7 +225,7 @@ fn small_offset_from_rest_is_blended_not_stepped() {
     let mut moves = Moves::default();
     // Planned from a measured position 1.5 mrad away on every joint (a restarted daemon).
     let q_meas: [f64; 7] = std::array::from_fn(|j| HOME[j] + 1.5e-3);
-    let h = moves.from_rest(q_meas, DELTA, robot.t_ns + 2 * MS);
+    let h = moves.start_at_rest(q_meas, DELTA, robot.t_ns + 2 * MS);
     robot.core.deliver(&decision(1, &h), robot.t_ns).unwrap();
     robot.run_ms(2);
     let first = robot.step();
@@ -250,7 +250,7 @@ fn small_offset_from_rest_is_blended_not_stepped() {
     // Farther than the accepted offset: refused, holding unchanged.
     let mut robot = Robot::new(HOME);
     let far: [f64; 7] = std::array::from_fn(|j| HOME[j] + 5e-3);
-    let h = moves.from_rest(far, DELTA, robot.t_ns + 2 * MS);
+    let h = moves.start_at_rest(far, DELTA, robot.t_ns + 2 * MS);
     robot.core.deliver(&decision(1, &h), robot.t_ns).unwrap();
     let s = robot.run_ms(500);
     assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, HOME));
@@ -265,7 +265,7 @@ fn small_offset_from_rest_is_blended_not_stepped() {
 fn nothing_usable_before_the_first_report() {
     let mut core = PluginCore::new(PluginConfig::default());
     let mut moves = Moves::default();
-    let h = moves.from_rest(HOME, DELTA, T0 + 2 * MS);
+    let h = moves.start_at_rest(HOME, DELTA, T0 + 2 * MS);
     core.deliver(&decision(1, &h), T0).unwrap();
     for k in 0..50 {
         let s = core.setpoint(T0 + k * MS);
@@ -307,7 +307,7 @@ fn the_daemons_generator_output_passes_the_shared_validator() {
     let limits = TrajectoryLimits::default();
     let mut moves = Moves::default();
     let mut rng = Rng(12);
-    let mut prev = moves.from_rest(HOME, DELTA, T0);
+    let mut prev = moves.start_at_rest(HOME, DELTA, T0);
     assert_eq!(
         validate_trajectory(&prev, &JoinState::at_rest(HOME), &limits),
         Ok(())
@@ -335,7 +335,7 @@ fn the_daemons_generator_output_passes_the_shared_validator() {
     assert!(clean > 100, "{clean}");
     // And the validator refuses the same trajectory joined from elsewhere.
     let off = JoinState::at_rest(std::array::from_fn(|j| HOME[j] + 0.01));
-    let fresh = moves.from_rest(HOME, DELTA, T0);
+    let fresh = moves.start_at_rest(HOME, DELTA, T0);
     assert_eq!(
         validate_trajectory(&fresh, &off, &limits)
             .unwrap_err()

@@ -206,7 +206,7 @@ impl Moves {
     }
 
     /// A move from rest at `q0` by `delta` on every joint, reached over ~0.4 s.
-    pub fn from_rest(
+    pub fn start_at_rest(
         &mut self,
         q0: [f64; 7],
         delta: [f64; 7],
