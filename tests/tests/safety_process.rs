@@ -143,17 +143,16 @@ fn config_with(dir: &std::path::Path, key: &str, value: &str) -> std::path::Path
     let model = assets().join("weaver-tiny-steer/config.yaml");
     let text = std::fs::read_to_string(&model).unwrap();
     let mut replaced = false;
-    let patched: String = text
-        .lines()
-        .map(|l| {
-            if l.starts_with(&format!("{key}:")) {
-                replaced = true;
-                format!("{key}: {value}\n")
-            } else {
-                format!("{l}\n")
-            }
-        })
-        .collect();
+    let mut patched = String::new();
+    for l in text.lines() {
+        if l.starts_with(&format!("{key}:")) {
+            replaced = true;
+            patched.push_str(&format!("{key}: {value}"));
+        } else {
+            patched.push_str(l);
+        }
+        patched.push('\n');
+    }
     assert!(replaced, "no top-level {key} in {}", model.display());
     let yaml = dir.join("config.yaml");
     std::fs::write(&yaml, patched).unwrap();

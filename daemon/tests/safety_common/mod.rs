@@ -199,6 +199,12 @@ pub fn settings() -> PlannerSettings {
     }
 }
 
+impl Default for Harness {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl Harness {
     pub fn new() -> Self {
         let script = Arc::new(AtomicU8::new(Script::Score as u8));
@@ -241,10 +247,8 @@ impl Harness {
         b: &CandidateBatch,
         origin: u64,
     ) -> Result<(), shm_types::ValidationError> {
-        let r = self
-            .planner
-            .on_batch(b, origin, now(), &mut self.sink, &mut self.records);
-        r
+        self.planner
+            .on_batch(b, origin, now(), &mut self.sink, &mut self.records)
     }
 
     /// Pumps until `n` decisions have been published in total (bounded: 10 s).
