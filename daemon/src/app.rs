@@ -129,6 +129,7 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
         stagger: model.cfg.stagger,
         schedule: model.cfg.schedule,
         threads,
+        alignment: p.action_alignment,
     };
     let adapter = || {
         ActionAdapter::from_files(&config.adapter.weights, &config.model.norm_stats)
@@ -353,6 +354,7 @@ pub fn run(
             stagger: sampler.stagger,
             schedule: sampler.schedule,
             gamma: model.cfg.discount as f32,
+            action_alignment: sampler.alignment,
         },
     );
 
@@ -392,6 +394,7 @@ pub fn run(
         max_frame_age_ns: (config.planner.max_frame_age_ms * 1e6) as u64,
         advantage_threshold: config.planner.advantage_threshold,
         allow_degrade: config.planner.allow_degrade,
+        action_alignment: sampler.alignment,
         state_mean,
         state_std,
         stamp: DecisionStamp {

@@ -92,6 +92,9 @@ pub struct PlannerSection {
     pub allow_degrade: bool,
     /// Base seed of the sampler noise; each decision's seed derives from it and the batch seq.
     pub noise_seed: u64,
+    /// Action-slot convention: `reference` (the reference planner's slots, default) or
+    /// `training` (the training data's slots); see `planner::alignment`.
+    pub action_alignment: crate::planner::alignment::ActionAlignment,
 }
 
 impl Default for PlannerSection {
@@ -107,6 +110,7 @@ impl Default for PlannerSection {
             advantage_threshold: None,
             allow_degrade: true,
             noise_seed: 0x5EED_0000_0000_0001,
+            action_alignment: Default::default(),
         }
     }
 }
@@ -278,6 +282,12 @@ impl DaemonConfig {
             return Err(invalid(
                 "planner.max_frame_age_ms",
                 "must be a finite value > 0",
+            ));
+        }
+        if p.horizon_frames > p.action_alignment.max_horizon() {
+            return Err(invalid(
+                "planner.horizon_frames",
+                "action_alignment = \"training\" needs horizon_frames <= 4 (a_h must exist)",
             ));
         }
         if matches!(p.advantage_threshold, Some(t) if !t.is_finite()) {

@@ -20,6 +20,8 @@ pub struct RecordSettings {
     pub stagger: usize,
     pub schedule: ScheduleKind,
     pub gamma: f32,
+    /// Action-slot convention the planner stages inputs with.
+    pub action_alignment: crate::planner::alignment::ActionAlignment,
 }
 
 /// Rejections per input stream, with a rate-limited log line (logging is I/O; a flood of bad
@@ -35,6 +37,8 @@ pub struct LogObserver {
     producers: Option<LogProducers>,
     settings: RecordSettings,
     task_seq: u64,
+    /// `trial_id` of the newest frame seen (the trial decisions are planned in).
+    trial_id: u64,
     pub rejections: RejectionCounters,
 }
 
@@ -44,6 +48,7 @@ impl LogObserver {
             producers,
             settings,
             task_seq: 0,
+            trial_id: 0,
             rejections: RejectionCounters::default(),
         }
     }
@@ -69,6 +74,7 @@ pub fn fill_record(
     info: &DecisionInfo<'_>,
     s: &RecordSettings,
     task_seq: u64,
+    trial_id: u64,
 ) {
     let d = info.decision;
     let b = info.batch;
@@ -84,6 +90,8 @@ pub fn fill_record(
     r.noise_seed = d.noise_seed;
     r.instruction_id = b.instruction_id;
     r.task_seq = task_seq;
+    r.trial_id = trial_id;
+    r.action_alignment = s.action_alignment.code();
     let m = info.memory_frame_seqs.len().min(MAX_MEMORY_FRAMES);
     r.memory_frame_seqs[..m].copy_from_slice(&info.memory_frame_seqs[..m]);
     let nh = info.history_frame_seqs.len().min(MAX_HISTORY_FRAMES);
@@ -116,11 +124,12 @@ pub fn fill_record(
                 r.values[DecisionRecord::frame_index(c, f)] = result.values[c][f];
             }
             for f in 0..frames {
-                let action: &[f32] = if f < s.n_history {
-                    &job.history_actions[f * ACTION_DIM..(f + 1) * ACTION_DIM]
-                } else {
-                    &result.wm_actions[c][f - s.n_history]
-                };
+                let action = s.action_alignment.fed_action(
+                    &job.history_actions,
+                    &result.wm_actions[c],
+                    s.n_history,
+                    f,
+                );
                 let i = DecisionRecord::wm_action_index(c, f, 0);
                 r.wm_actions[i..i + ACTION_DIM].copy_from_slice(action);
             }
@@ -130,16 +139,17 @@ pub fn fill_record(
 
 impl DecisionObserver for LogObserver {
     fn on_decision(&mut self, info: &DecisionInfo<'_>) {
-        let (settings, task_seq) = (self.settings, self.task_seq);
+        let (settings, task_seq, trial_id) = (self.settings, self.task_seq, self.trial_id);
         if let Some(p) = &mut self.producers {
             p.decisions
-                .push_with(|r| fill_record(r, info, &settings, task_seq));
+                .push_with(|r| fill_record(r, info, &settings, task_seq, trial_id));
         }
     }
 }
 
 impl IoObserver for LogObserver {
     fn on_frame(&mut self, frame: &LatentFrame) {
+        self.trial_id = frame.trial_id;
         if let Some(p) = &mut self.producers {
             p.frames.push(frame);
         }

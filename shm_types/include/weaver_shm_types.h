@@ -10,7 +10,7 @@
 /* iceoryx2 payload type names: a C peer passes these to
  * iox2_service_builder_pub_sub_set_payload_type_details (FIXED_SIZE, sizeof, alignof). */
 #define MessageHeader_TYPE_NAME "weaver.MessageHeader.v1"
-#define LatentFrame_TYPE_NAME "weaver.LatentFrame.v1"
+#define LatentFrame_TYPE_NAME "weaver.LatentFrame.v2"
 #define TaskEmbedding_TYPE_NAME "weaver.TaskEmbedding.v1"
 #define CandidateBatch_TYPE_NAME "weaver.CandidateBatch.v1"
 #define RobotState_TYPE_NAME "weaver.RobotState.v1"
@@ -297,6 +297,13 @@ typedef struct LatentFrame {
    * Kind [`MessageKind::LatentFrame`]; `stamp_ns` = capture time [ns].
    */
   struct MessageHeader header;
+  /**
+   * Trial (episode) this frame belongs to. A frame whose `trial_id` differs from the previous
+   * frame's starts a new trial: the daemon forgets every earlier frame (memory, history) and the
+   * executed-action history, as the reference does at each trial start. 0 = unmarked (a
+   * publisher that never starts trials stays in trial 0).
+   */
+  uint64_t trial_id;
   /**
    * Views present, 1 ..= [`MAX_VIEWS`], in the model's `img_keys` order.
    */

@@ -10,10 +10,15 @@ use crate::wire::WireMessage;
 /// Latents of every camera view of one frame (published by the camera encoder).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("weaver.LatentFrame.v1")]
+#[type_name("weaver.LatentFrame.v2")]
 pub struct LatentFrame {
     /// Kind [`MessageKind::LatentFrame`]; `stamp_ns` = capture time [ns].
     pub header: MessageHeader,
+    /// Trial (episode) this frame belongs to. A frame whose `trial_id` differs from the previous
+    /// frame's starts a new trial: the daemon forgets every earlier frame (memory, history) and the
+    /// executed-action history, as the reference does at each trial start. 0 = unmarked (a
+    /// publisher that never starts trials stays in trial 0).
+    pub trial_id: u64,
     /// Views present, 1 ..= [`MAX_VIEWS`], in the model's `img_keys` order.
     pub n_views: u32,
     /// Patch tokens per view (240 for `spatial_size` 2, 60 for 4), ≤ [`MAX_TOKENS_PER_VIEW`].
@@ -29,7 +34,7 @@ pub struct LatentFrame {
     pub latents: [f32; MAX_LATENT_ELEMENTS],
 }
 
-crate::assert_layout!(LatentFrame, size = 122_952, align = 8);
+crate::assert_layout!(LatentFrame, size = 122_960, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
 unsafe impl WireMessage for LatentFrame {}
 

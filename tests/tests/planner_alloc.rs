@@ -87,6 +87,7 @@ fn a_warm_planning_cycle_allocates_nothing_on_the_io_and_compute_threads() {
         max_frame_age_ns: u64::MAX / 4,
         advantage_threshold: None,
         allow_degrade: false,
+        action_alignment: Default::default(),
         state_mean: loaded.state_mean,
         state_std: loaded.state_std,
         stamp: DecisionStamp {
@@ -111,6 +112,7 @@ fn a_warm_planning_cycle_allocates_nothing_on_the_io_and_compute_threads() {
             stagger: 0,
             schedule: daemon::model::ScheduleKind::Linear,
             gamma: 0.995,
+            action_alignment: Default::default(),
         },
     );
     let mut frame = LatentFrame::boxed_zeroed();

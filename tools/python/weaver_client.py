@@ -150,6 +150,7 @@ class LatentFrame(ctypes.Structure):
 
     _fields_ = [
         ("header", MessageHeader),  # stamp_ns = capture time [ns]
+        ("trial_id", c_uint64),  # trial (episode); a change starts a new context in the daemon
         ("n_views", c_uint32),  # 1 ..= MAX_VIEWS
         ("tokens_per_view", c_uint32),  # 240 (spatial_size 2) or 60 (spatial_size 4)
         ("features_per_token", c_uint32),  # 64 or 256
@@ -161,7 +162,7 @@ class LatentFrame(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "weaver.LatentFrame.v1"
+        return "weaver.LatentFrame.v2"
 
 
 class TaskEmbedding(ctypes.Structure):
@@ -575,8 +576,12 @@ class WeaverClient:
         tokens_per_view: int,
         features_per_token: int,
         stamp_ns: Optional[int] = None,
+        trial_id: int = 0,
     ) -> int:
         """Publishes a LatentFrame; `latents` holds [n_views][tokens][features] float32 values.
+
+        ``trial_id`` marks the trial (episode): a frame with a new id starts a fresh context
+        (memory, history, executed actions) in the daemon.
 
         Returns the frame's sequence number (batches refer to it as ``frame_seq``).
         """
@@ -596,6 +601,7 @@ class WeaverClient:
 
         def fill(m: LatentFrame, seq: int) -> None:
             m.header.fill(MessageKind.LatentFrame, seq, stamp)
+            m.trial_id = trial_id
             m.n_views, m.tokens_per_view, m.features_per_token = n_views, tokens_per_view, features_per_token
             m.state[:] = [float(x) for x in state]
             ctypes.memmove(ctypes.addressof(m.latents), bytes(data), 4 * count)

@@ -2,5 +2,6 @@
 
 pub mod audit;
 pub mod harness;
+pub mod reach;
 pub mod sim;
 pub mod stress;

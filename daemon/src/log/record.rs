@@ -10,8 +10,9 @@ use shm_types::{DecisionReason, SetpointTrajectory};
 
 use super::pod::PlainRecord;
 
-/// Layout version of [`DecisionRecord`]; the MCAP schema names it (`weaver.DecisionRecord.v1`).
-pub const DECISION_RECORD_VERSION: u32 = 1;
+/// Layout version of [`DecisionRecord`]; the MCAP schema names it (`weaver.DecisionRecord.v2`; v2 added
+/// `trial_id` and `action_alignment`).
+pub const DECISION_RECORD_VERSION: u32 = 2;
 
 /// Scored frames per candidate capacity: history frames n_h plus imagined frames h.
 pub const MAX_FRAMES: usize = 16;
@@ -56,6 +57,26 @@ pub mod schedule {
     }
 }
 
+/// Action-slot convention codes stored in [`DecisionRecord::action_alignment`]
+/// (`[planner] action_alignment`).
+pub mod alignment {
+    /// The reference planner: each history slot holds the executed action that led into its
+    /// frame; the candidate's first WM action drives the first future slot.
+    pub const REFERENCE: u32 = 0;
+    /// The reference's training data: each slot holds the action that leaves its frame; the
+    /// candidate's first WM action sits in the last history slot.
+    pub const TRAINING: u32 = 1;
+
+    /// Stable name of a code, `"unknown"` for anything else.
+    pub fn name(code: u32) -> &'static str {
+        match code {
+            REFERENCE => "reference",
+            TRAINING => "training",
+            _ => "unknown",
+        }
+    }
+}
+
 /// One planner decision (published or late), with its inputs referenced by sequence number and
 /// its outputs copied in full.
 ///
@@ -87,6 +108,8 @@ pub struct DecisionRecord {
     pub instruction_id: u64,
     /// `header.seq` of the [`shm_types::TaskEmbedding`] used (0 if none); replay finds it on `/planner/task`.
     pub task_seq: u64,
+    /// `trial_id` of the [`shm_types::LatentFrame`]s the context came from (0 = unmarked).
+    pub trial_id: u64,
     /// `header.seq` of each memory frame, oldest first, `[n_memory]` valid (replay input).
     pub memory_frame_seqs: [u64; MAX_MEMORY_FRAMES],
     /// `header.seq` of each history frame, oldest first, `[n_history]` valid (replay input).
@@ -121,8 +144,8 @@ pub struct DecisionRecord {
     pub schedule: u32,
     /// Discount γ of the advantage.
     pub gamma: f32,
-    /// Explicit padding, zero.
-    pub _pad0: u32,
+    /// Action-slot convention the model inputs were staged with, see [`alignment`].
+    pub action_alignment: u32,
     /// SHA-256 of the weights and config that produced the decision.
     pub model_id: [u8; MODEL_ID_BYTES],
     /// Advantage per candidate `[MAX_CANDIDATES]`, `[evaluated_candidates]` valid.
@@ -144,7 +167,7 @@ pub struct DecisionRecord {
 }
 
 /// Sum of the field sizes; equal to `size_of` exactly when there is no padding.
-const DECISION_RECORD_FIELD_BYTES: usize = 11 * 8
+const DECISION_RECORD_FIELD_BYTES: usize = 12 * 8
     + (MAX_MEMORY_FRAMES + MAX_HISTORY_FRAMES) * 8
     + 16 * 4
     + MODEL_ID_BYTES

@@ -48,12 +48,12 @@ pub fn raw_schema_text(schema: &RawSchema) -> String {
 }
 
 pub const RAW_DECISION: RawSchema = RawSchema {
-    name: "weaver.DecisionRecord.v1",
+    name: "weaver.DecisionRecord.v2",
     size: DECISION_RECORD_BYTES,
     doc: "layout: daemon::log::record::DecisionRecord (weaver daemon crate)",
 };
 pub const RAW_LATENT_FRAME: RawSchema = RawSchema {
-    name: "weaver.LatentFrame.v1",
+    name: "weaver.LatentFrame.v2",
     size: core::mem::size_of::<shm_types::LatentFrame>(),
     doc: "layout: shm_types::LatentFrame (weaver_shm_types.h)",
 };
@@ -93,6 +93,8 @@ pub const DECISION_JSON_SCHEMA: &str = r#"{
     "schedule": {"type": "string"},
     "noise_seed": {"type": "integer"},
     "instruction_id": {"type": "integer"},
+    "trial_id": {"type": "integer", "description": "trial (episode) of the context frames, 0 = unmarked"},
+    "action_alignment": {"type": "string", "description": "action-slot convention: reference | training"},
     "model_id": {"type": "string", "description": "hex SHA-256 of weights and config"},
     "setpoint_samples": {"type": "integer"}
   },
@@ -184,6 +186,8 @@ struct DecisionJson<'a> {
     schedule: &'static str,
     noise_seed: u64,
     instruction_id: u64,
+    trial_id: u64,
+    action_alignment: &'static str,
     model_id: &'a str,
     setpoint_samples: u32,
 }
@@ -232,6 +236,8 @@ pub fn decision_json(record: &DecisionRecord, hex: &mut String, out: &mut Vec<u8
         schedule: schedule::name(record.schedule),
         noise_seed: record.noise_seed,
         instruction_id: record.instruction_id,
+        trial_id: record.trial_id,
+        action_alignment: super::record::alignment::name(record.action_alignment),
         model_id: hex,
         setpoint_samples: record.trajectory.n_samples,
     };

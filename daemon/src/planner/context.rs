@@ -44,6 +44,21 @@ pub struct FrameRing {
     /// Frames committed since start (R's length in the reference).
     committed: u64,
     executing: Option<ExecutingPlan>,
+    /// `trial_id` of the committed frames.
+    trial_id: u64,
+    /// Trials started since start (bumped at every reset): a plan chosen in an earlier trial is
+    /// never attributed to this trial's frames.
+    generation: u64,
+}
+
+/// What committing a frame did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Commit {
+    /// Appended to the current trial.
+    Appended,
+    /// The frame's `trial_id` differs: every earlier frame and the executed-action history were
+    /// forgotten, and the frame is R[0] of the new trial.
+    NewTrial,
 }
 
 /// Indices into the ring that make up one decision's context, oldest first.
@@ -72,7 +87,19 @@ impl FrameRing {
             frames: vec![frame; capacity],
             committed: 0,
             executing: None,
+            trial_id: 0,
+            generation: 0,
         }
+    }
+
+    /// The current trial's generation (see [`Self::start_executing`]).
+    pub fn generation(&self) -> u64 {
+        self.generation
+    }
+
+    /// `trial_id` of the current trial.
+    pub fn trial_id(&self) -> u64 {
+        self.trial_id
     }
 
     /// Frames committed so far.
@@ -86,7 +113,18 @@ impl FrameRing {
 
     /// Commits a validated frame (layout already checked). Appends the executed action that led
     /// into it: the next WM action of the executing plan, or zeros when none is executing.
-    pub fn commit(&mut self, frame: &LatentFrame) {
+    /// A frame of another trial first resets the ring (the reference's per-trial reset of its frame
+    /// list, history deque, history actions and memory).
+    pub fn commit(&mut self, frame: &LatentFrame) -> Commit {
+        let outcome = if self.committed > 0 && frame.trial_id != self.trial_id {
+            self.committed = 0;
+            self.executing = None;
+            self.generation += 1;
+            Commit::NewTrial
+        } else {
+            Commit::Appended
+        };
+        self.trial_id = frame.trial_id;
         let n = self.layout.frame_latents();
         let len = self.frames.len() as u64;
         let action_in = match &mut self.executing {
@@ -103,11 +141,20 @@ impl FrameRing {
         slot.raw_state = frame.state;
         slot.action_in = action_in;
         self.committed += 1;
+        outcome
     }
 
     /// Starts attributing the chosen candidate's normalised WM actions `[5][8]` to the frames
-    /// committed from now on (the reference appends index (c−1)//3 at each commit).
-    pub fn start_executing(&mut self, actions: &[[f32; STATE_DIM]; ADAPTER_FRAMES]) {
+    /// committed from now on (the reference appends index (c−1)//3 at each commit). A plan for a
+    /// batch received in an earlier trial (`generation` ≠ the current one) is ignored.
+    pub fn start_executing(
+        &mut self,
+        generation: u64,
+        actions: &[[f32; STATE_DIM]; ADAPTER_FRAMES],
+    ) {
+        if generation != self.generation {
+            return;
+        }
         self.executing = Some(ExecutingPlan {
             actions: *actions,
             next: 0,
@@ -261,12 +308,48 @@ mod tests {
         for (k, a) in plan.iter_mut().enumerate() {
             a[0] = k as f32 + 1.0;
         }
-        ring.start_executing(&plan);
+        ring.start_executing(ring.generation(), &plan);
         for seq in 2..=8 {
             ring.commit(&frame(seq, 0));
         }
         let firsts: Vec<f32> = (0..8).map(|i| ring.action_in(i)[0]).collect();
         // Frame 0 precedes the plan; frames 1..=5 carry actions 1..=5; after the plan, zeros.
         assert_eq!(firsts, vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 0.0, 0.0]);
+    }
+
+    fn trial_frame(seq: u64, trial: u64) -> Box<LatentFrame> {
+        let mut f = frame(seq, 0);
+        f.trial_id = trial;
+        f.latents[1] = trial as f32;
+        f
+    }
+
+    #[test]
+    fn a_new_trial_forgets_every_earlier_frame_and_action() {
+        let mut ring = FrameRing::new(layout());
+        for seq in 1..=20 {
+            assert_eq!(ring.commit(&trial_frame(seq, 1)), Commit::Appended);
+        }
+        let old = ring.generation();
+        let mut plan = [[0.0; STATE_DIM]; ADAPTER_FRAMES];
+        plan[0][0] = 9.0;
+        ring.start_executing(old, &plan);
+        assert_eq!(ring.commit(&trial_frame(21, 2)), Commit::NewTrial);
+        // A plan chosen for a batch of trial 1 that completes now must not leak into trial 2.
+        ring.start_executing(old, &plan);
+        assert_eq!(ring.commit(&trial_frame(22, 2)), Commit::Appended);
+        assert_eq!(ring.committed(), 2);
+        let s = ring.select(22, 0, u64::MAX).unwrap();
+        for &i in s.memory[..6].iter().chain(&s.history[..2]) {
+            assert_eq!(ring.latents(i)[1], 2.0, "frame {i} is from trial 1");
+            assert_eq!(ring.action_in(i), &[0.0; STATE_DIM]);
+        }
+        assert_eq!(&s.memory[..6], &[0; 6]);
+        assert_eq!(&s.history[..2], &[0, 1]);
+        // The earlier trial's frames are gone even though their slots were not overwritten.
+        assert_eq!(
+            ring.select(20, 0, u64::MAX),
+            Err(ContextError::UnknownFrame { frame_seq: 20 })
+        );
     }
 }

@@ -13,6 +13,7 @@ use shm_types::{
     ValidationError,
 };
 
+use super::alignment::ActionAlignment;
 use super::backend::{BackendError, PlanResult};
 use super::context::{ContextSelection, FrameRing};
 use super::executor::ChunkExecutor;
@@ -35,6 +36,8 @@ pub struct PlannerSettings {
     pub advantage_threshold: Option<f32>,
     /// Degrade to fewer candidates when the measured cost says the batch cannot fit.
     pub allow_degrade: bool,
+    /// Action-slot convention of the model inputs (how history slots are staged).
+    pub action_alignment: ActionAlignment,
     /// World-model state normalisation `[8]` (reference: (x − μ)/(σ + 1e−8)).
     pub state_mean: [f32; STATE_DIM],
     pub state_std: [f32; STATE_DIM],
@@ -45,6 +48,8 @@ pub struct PlannerSettings {
 struct Pending {
     batch: Box<CandidateBatch>,
     received_ns: u64,
+    /// Trial generation at receipt (see [`FrameRing::start_executing`]).
+    generation: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -58,6 +63,7 @@ struct InFlight {
     published: bool,
     memory_seqs: [u64; 16],
     history_seqs: [u64; 8],
+    generation: u64,
 }
 
 /// The planner state machine of the I/O thread.
@@ -220,9 +226,11 @@ impl<E: ChunkExecutor> Planner<E> {
     }
 
     /// Executes candidate 0 without model output (every candidate-0 fallback).
+    #[allow(clippy::too_many_arguments)]
     fn fallback(
         &mut self,
         batch: &CandidateBatch,
+        generation: u64,
         received_ns: u64,
         reason: DecisionReason,
         now_ns: u64,
@@ -242,7 +250,7 @@ impl<E: ChunkExecutor> Planner<E> {
             observer,
             &mut self.status,
         );
-        self.ring.start_executing(&wm);
+        self.ring.start_executing(generation, &wm);
     }
 
     /// A batch from the policy. Every batch gets exactly one decision: invalid ones at once,
@@ -266,6 +274,7 @@ impl<E: ChunkExecutor> Planner<E> {
                     .expect("empty pool means a full queue");
                 self.fallback(
                     &oldest.batch,
+                    oldest.generation,
                     oldest.received_ns,
                     DecisionReason::FallbackDeadline,
                     now_ns,
@@ -290,6 +299,7 @@ impl<E: ChunkExecutor> Planner<E> {
                 // The commands are fine, only time ran out: execute the policy's default.
                 ValidationError::DeadlineInPast { .. } => self.fallback(
                     &slot,
+                    self.ring.generation(),
                     now_ns,
                     DecisionReason::FallbackDeadline,
                     now_ns,
@@ -307,7 +317,8 @@ impl<E: ChunkExecutor> Planner<E> {
                         observer,
                         &mut self.status,
                     );
-                    self.ring.start_executing(&Default::default());
+                    self.ring
+                        .start_executing(self.ring.generation(), &Default::default());
                 }
             }
             self.pool.push(slot);
@@ -318,6 +329,7 @@ impl<E: ChunkExecutor> Planner<E> {
             .push_back(Pending {
                 batch: slot,
                 received_ns: now_ns,
+                generation: self.ring.generation(),
             })
             .is_err()
         {
@@ -436,7 +448,7 @@ impl<E: ChunkExecutor> Planner<E> {
             Err(_) => {}
         }
         if let Some(wm) = executed {
-            self.ring.start_executing(&wm);
+            self.ring.start_executing(flight.generation, &wm);
         }
         self.compute.release();
         self.in_flight = None;
@@ -471,7 +483,7 @@ impl<E: ChunkExecutor> Planner<E> {
             observer,
             &mut self.status,
         );
-        self.ring.start_executing(&wm);
+        self.ring.start_executing(flight.generation, &wm);
         if let Some(f) = &mut self.in_flight {
             f.published = true;
         }
@@ -511,6 +523,7 @@ impl<E: ChunkExecutor> Planner<E> {
                 let p = self.remove_pending(i);
                 self.fallback(
                     &p.batch,
+                    p.generation,
                     p.received_ns,
                     DecisionReason::FallbackDeadline,
                     now_ns,
@@ -554,9 +567,15 @@ impl<E: ChunkExecutor> Planner<E> {
                     self.compute.submit();
                     self.in_flight = Some(flight);
                 }
-                Err(reason) => {
-                    self.fallback(&p.batch, p.received_ns, reason, now_ns, sink, observer)
-                }
+                Err(reason) => self.fallback(
+                    &p.batch,
+                    p.generation,
+                    p.received_ns,
+                    reason,
+                    now_ns,
+                    sink,
+                    observer,
+                ),
             }
             self.pool.push(p.batch);
         }
@@ -597,6 +616,7 @@ impl<E: ChunkExecutor> Planner<E> {
             published: false,
             memory_seqs: [0; 16],
             history_seqs: [0; 8],
+            generation: p.generation,
         };
         let ring = &self.ring;
         let job = self
@@ -621,8 +641,17 @@ impl<E: ChunkExecutor> Planner<E> {
                 ring.raw_state(index),
                 &mut job.history_states[j * STATE_DIM..(j + 1) * STATE_DIM],
             );
-            job.history_actions[j * STATE_DIM..(j + 1) * STATE_DIM]
-                .copy_from_slice(ring.action_in(index));
+            // Reference: the action into history frame j. Training: the action out of it, i.e.
+            // into history frame j + 1; the last slot (out of the newest frame) is each
+            // candidate's first WM action, filled by the backend (zero here).
+            let action = match self.settings.action_alignment {
+                ActionAlignment::Reference => *ring.action_in(index),
+                ActionAlignment::Training if j + 1 < l.history_frames => {
+                    *ring.action_in(selection.history[j + 1])
+                }
+                ActionAlignment::Training => [0.0; STATE_DIM],
+            };
+            job.history_actions[j * STATE_DIM..(j + 1) * STATE_DIM].copy_from_slice(&action);
         }
         job.task.copy_from_slice(&self.task);
         // The candidates start from the frame the policy was conditioned on (what it saw).

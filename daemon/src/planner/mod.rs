@@ -4,6 +4,7 @@
 //! ring, the pending batches and the handoff to the compute thread, and emits decisions through
 //! a [`cycle::DecisionSink`] on time whatever the compute does.
 
+pub mod alignment;
 pub mod backend;
 pub mod context;
 pub mod cycle;

@@ -11,17 +11,18 @@ use crate::log::attachment_names;
 use crate::log::read::LogFile;
 use crate::log::record::{schedule, DecisionRecord};
 use crate::log::replay::{DecisionReplayer, ReplayInputs, ReplayOutcome};
-use crate::model::{
-    imagine_and_score, ModelConfig, NoiseSource, PlanInputs, PlanSettings, ScheduleKind,
-    WeaverModel, Workspace,
-};
+use crate::model::{ModelConfig, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace};
 
-use super::backend::PlanResult;
+use super::alignment::{imagine_aligned, ActionAlignment, AlignedScores, AlignedScratch};
+use super::backend::{PlanResult, MAX_SCORED_FRAMES};
 
 /// Replays decisions with one model.
 pub struct ModelReplayer {
     model: WeaverModel,
     workspace: Workspace,
+    aligned: AlignedScratch,
+    rewards: Vec<f32>,
+    values: Vec<f32>,
     state_mean: [f32; STATE_DIM],
     state_std: [f32; STATE_DIM],
     advantage_threshold: Option<f32>,
@@ -82,6 +83,9 @@ impl ModelReplayer {
         let h_max = crate::planner::layout::ADAPTER_FRAMES;
         let workspace = Workspace::new(&model, MAX_CANDIDATES, h_max);
         Ok(Self {
+            aligned: AlignedScratch::new(&model, MAX_CANDIDATES, h_max),
+            rewards: vec![0.0; MAX_CANDIDATES * MAX_SCORED_FRAMES],
+            values: vec![0.0; MAX_CANDIDATES * MAX_SCORED_FRAMES],
             memory_latents: vec![0.0; c.n_memory * frame],
             memory_states: vec![0.0; c.n_memory * STATE_DIM],
             history_latents: vec![0.0; c.n_history * frame],
@@ -190,25 +194,48 @@ impl DecisionReplayer for ModelReplayer {
             use_kv_cache: true,
             threads: 1,
         };
-        let scores = imagine_and_score(
+        let alignment = ActionAlignment::from_code(r.action_alignment)
+            .ok_or_else(|| format!("unknown action_alignment code {}", r.action_alignment))?;
+        if h > alignment.max_horizon() {
+            return Err(format!(
+                "horizon {h} with action_alignment {}",
+                alignment.name()
+            ));
+        }
+        // Every candidate's fed actions are in the record (history slots first).
+        let fed = |c: usize, f: usize| {
+            let mut a = [0.0f32; STATE_DIM];
+            let i = DecisionRecord::wm_action_index(c, f, 0);
+            a.copy_from_slice(&r.wm_actions[i..i + STATE_DIM]);
+            a
+        };
+        let t = nh + h;
+        let mut advantages = [0.0f32; MAX_CANDIDATES];
+        let best = imagine_aligned(
+            alignment,
             &self.model,
             &mut self.workspace,
+            &mut self.aligned,
             &plan_inputs,
-            &NoiseSource::Seeded(r.noise_seed),
+            &fed,
+            r.noise_seed,
             &settings,
             &AtomicBool::new(false),
+            AlignedScores {
+                rewards: &mut self.rewards[..b * t],
+                values: &mut self.values[..b * t],
+                advantages: &mut advantages[..b],
+            },
         )
         .map_err(|e| e.to_string())?;
         let mut result = PlanResult {
             candidates: b,
-            best: scores.best,
+            best,
             ..PlanResult::default()
         };
-        result.advantages[..b].copy_from_slice(&self.workspace.advantages()[..b]);
+        result.advantages[..b].copy_from_slice(&advantages[..b]);
         let degraded = r.reason == DecisionReason::BestDegraded as u32;
         let (chosen, reason) = super::cycle::choose(&result, degraded, self.advantage_threshold);
-        let mut advantages = [0.0f32; MAX_CANDIDATES];
-        advantages[..b].copy_from_slice(&result.advantages[..b]);
         Ok(ReplayOutcome {
             reason: reason as u32,
             chosen_index: chosen as u32,

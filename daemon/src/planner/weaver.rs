@@ -11,10 +11,10 @@ use shm_types::services::monotonic_ns;
 use shm_types::{CandidateBatch, SetpointTrajectory};
 
 use crate::model::{
-    imagine_and_score, ModelConfig, ModelError, NoiseSource, PlanInputs, PlanSettings,
-    ScheduleKind, WeaverModel, Workspace,
+    ModelConfig, ModelError, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
 };
 
+use super::alignment::{imagine_aligned, ActionAlignment, AlignedScores, AlignedScratch};
 use super::backend::{BackendError, PlanBackend, PlanJob, PlanResult, MAX_SCORED_FRAMES};
 use super::executor::ChunkExecutor;
 use super::layout::{PlanLayout, ADAPTER_FRAMES};
@@ -32,6 +32,8 @@ pub struct SamplerSettings {
     pub schedule: ScheduleKind,
     /// Threads for GEMMs and attention (1 = sequential and allocation-free).
     pub threads: usize,
+    /// Action-slot convention of the model inputs.
+    pub alignment: ActionAlignment,
 }
 
 /// Derives the planner's shapes from a model config.
@@ -66,8 +68,13 @@ fn adapt(
 pub struct WeaverBackend {
     model: Arc<WeaverModel>,
     workspace: Workspace,
+    aligned: AlignedScratch,
     adapter: ActionAdapter,
     adapted: AdapterOutput,
+    /// Per-candidate scores `[B_max][n_h + h]` / `[B_max]`.
+    rewards: Vec<f32>,
+    values: Vec<f32>,
+    advantages: Vec<f32>,
     /// Candidate actions fed to the model `[B_max][h][8]`.
     candidate_actions: Vec<f32>,
     layout: PlanLayout,
@@ -83,7 +90,12 @@ impl WeaverBackend {
         sampler: SamplerSettings,
     ) -> Self {
         let workspace = Workspace::new(&model, layout.max_candidates, sampler.horizon);
+        let scored = layout.max_candidates * (layout.history_frames + sampler.horizon);
         Self {
+            aligned: AlignedScratch::new(&model, layout.max_candidates, sampler.horizon),
+            rewards: vec![0.0; scored],
+            values: vec![0.0; scored],
+            advantages: vec![0.0; layout.max_candidates],
             model,
             workspace,
             adapter,
@@ -152,28 +164,44 @@ impl PlanBackend for WeaverBackend {
             use_kv_cache: true,
             threads: self.sampler.threads,
         };
-        let scores = imagine_and_score(
+        let alignment = self.sampler.alignment;
+        let nh = self.layout.history_frames;
+        let wm = &out.wm_actions;
+        let shared = &job.history_actions;
+        let fed = |c: usize, f: usize| {
+            let mut a = [0.0f32; STATE_DIM];
+            a.copy_from_slice(alignment.fed_action(shared, &wm[c], nh, f));
+            a
+        };
+        let t = self.layout.scored_frames().min(MAX_SCORED_FRAMES);
+        let best = imagine_aligned(
+            alignment,
             &self.model,
             &mut self.workspace,
+            &mut self.aligned,
             &inputs,
-            &NoiseSource::Seeded(job.seed),
+            &fed,
+            job.seed,
             &settings,
             cancel,
+            AlignedScores {
+                rewards: &mut self.rewards[..b * t],
+                values: &mut self.values[..b * t],
+                advantages: &mut self.advantages[..b],
+            },
         )
         .map_err(|e| match e {
             ModelError::Cancelled => BackendError::Cancelled,
             other => BackendError::Model(other.to_string()),
         })?;
-        let t = self.layout.scored_frames().min(MAX_SCORED_FRAMES);
-        let (rewards, values) = (self.workspace.rewards(), self.workspace.values());
         for c in 0..b {
-            out.rewards[c][..t].copy_from_slice(&rewards[c * t..(c + 1) * t]);
-            out.values[c][..t].copy_from_slice(&values[c * t..(c + 1) * t]);
+            out.rewards[c][..t].copy_from_slice(&self.rewards[c * t..(c + 1) * t]);
+            out.values[c][..t].copy_from_slice(&self.values[c * t..(c + 1) * t]);
         }
-        out.advantages[..b].copy_from_slice(&self.workspace.advantages()[..b]);
+        out.advantages[..b].copy_from_slice(&self.advantages[..b]);
         out.candidates = b;
         out.scored_frames = t;
-        out.best = scores.best;
+        out.best = best;
         out.compute_end_ns = monotonic_ns();
         Ok(())
     }

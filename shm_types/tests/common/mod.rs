@@ -69,6 +69,7 @@ pub fn rust_layouts() -> Vec<StructLayout> {
         }),
         layout!(LatentFrame {
             header,
+            trial_id,
             n_views,
             tokens_per_view,
             features_per_token,

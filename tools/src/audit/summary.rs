@@ -38,6 +38,20 @@ impl Spread {
     }
 }
 
+/// One trial's decisions (records grouped by `trial_id`).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct TrialSummary {
+    /// Published decisions.
+    pub decisions: u64,
+    /// Published decisions that were the model's choice (`best`, `best_degraded`).
+    pub model_choices: u64,
+    /// Published decisions per chosen index.
+    pub chosen_index_histogram: BTreeMap<u32, u64>,
+    /// Batch sequence numbers of the first and last decision.
+    pub first_batch_seq: u64,
+    pub last_batch_seq: u64,
+}
+
 /// Statistics over every decision record of the files.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
@@ -70,6 +84,8 @@ pub struct Summary {
     pub topic_counts: BTreeMap<String, u64>,
     /// Files whose reading stopped early (lenient reads only).
     pub torn_files: Vec<String>,
+    /// Per trial (`LatentFrame::trial_id` of the context; 0 = unmarked), published decisions.
+    pub trials: BTreeMap<u64, TrialSummary>,
 }
 
 /// Computes the summary of `files`.
@@ -95,6 +111,19 @@ pub fn summarize(files: &[LogFile]) -> Summary {
     let mut histogram = BTreeMap::new();
     for r in &published {
         *histogram.entry(r.chosen_index).or_insert(0) += 1;
+    }
+    let mut trials: BTreeMap<u64, TrialSummary> = BTreeMap::new();
+    for r in &published {
+        let t = trials.entry(r.trial_id).or_default();
+        if t.decisions == 0 {
+            t.first_batch_seq = r.batch_seq;
+        }
+        t.decisions += 1;
+        t.last_batch_seq = r.batch_seq;
+        if r.reason().is_some_and(|x| x.is_model_choice()) {
+            t.model_choices += 1;
+        }
+        *t.chosen_index_histogram.entry(r.chosen_index).or_insert(0) += 1;
     }
     let ms = |ns: u64| ns as f64 * 1e-6;
     let margins: Vec<f64> = records
@@ -155,8 +184,12 @@ pub fn summarize(files: &[LogFile]) -> Summary {
                     .map_or("<memory>".into(), |p| p.display().to_string())
             })
             .collect(),
+        trials,
     }
 }
+
+/// Trials listed one per line by [`render`]; the rest are counted (all are in the JSON summary).
+pub const TRIAL_LINES: usize = 50;
 
 fn spread_line(name: &str, unit: &str, s: &Option<Spread>) -> String {
     match s {
@@ -224,6 +257,27 @@ pub fn render(s: &Summary) -> String {
     }
     for f in &s.torn_files {
         line(format!("warning: {f} ended early (torn tail)"));
+    }
+    line(format!("trials: {}", s.trials.len()));
+    for (id, t) in s.trials.iter().take(TRIAL_LINES) {
+        line(format!(
+            "  trial {id}: {} decisions ({} model choices), batches {}..={}, chosen {}",
+            t.decisions,
+            t.model_choices,
+            t.first_batch_seq,
+            t.last_batch_seq,
+            t.chosen_index_histogram
+                .iter()
+                .map(|(i, n)| format!("{i}:{n}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        ));
+    }
+    if s.trials.len() > TRIAL_LINES {
+        line(format!(
+            "  … {} more trials (weaver-audit summary --json lists all)",
+            s.trials.len() - TRIAL_LINES
+        ));
     }
     out
 }

@@ -1,6 +1,10 @@
 //! `weaver-demo`: the whole stack in one command. Starts `weaverd` (tiny WEAVER model) and
 //! `weaver-sim` (camera, policy, 1 kHz robot) as separate processes over iceoryx2, shows a live
 //! status line, writes the MCAP decision log and prints its audit summary.
+//!
+//! `--world reach` instead runs the reach world (`shared/reach-world`): weaverd with the trained
+//! reach model plans best-of-4 over iceoryx2 in lockstep with the simulated arm, then the same
+//! seeds run with the base policy; prints both success rates (see `tools::reach::demo`).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -39,6 +43,24 @@ struct Cli {
     /// Daemon configuration (default: the tiny model in tools/assets).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// `synthetic` (weaver-sim, tiny model) or `reach` (the reach world, its trained model).
+    #[arg(long, default_value = "synthetic")]
+    world: String,
+    /// Reach world: episodes per policy.
+    #[arg(long, default_value_t = 50)]
+    episodes: usize,
+    /// Reach world: episode e uses seed SEED + e.
+    #[arg(long, default_value_t = 1000)]
+    seed: u64,
+    /// Reach world: `[planner] action_alignment` (`reference` or `training`).
+    #[arg(long, default_value = "training")]
+    alignment: String,
+    /// Reach world: the folder with `model/` and `texture.safetensors`.
+    #[arg(long)]
+    reach_dir: Option<PathBuf>,
+    /// Reach world: weaverd worker threads.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
 }
 
 fn assets() -> PathBuf {
@@ -56,7 +78,60 @@ fn main() -> ExitCode {
     }
 }
 
+fn run_reach(cli: &Cli) -> Result<ExitCode, String> {
+    let weaverd = sibling_program("weaverd").ok_or(
+        "weaverd is not built next to weaver-demo; run tools/demo.sh (it builds every program first)",
+    )?;
+    if !matches!(cli.alignment.as_str(), "reference" | "training") {
+        return Err(format!(
+            "--alignment {}: expected reference or training",
+            cli.alignment
+        ));
+    }
+    let demo = tools::reach::demo::ReachDemo {
+        weaverd,
+        episodes: cli.episodes.max(1),
+        seed: cli.seed,
+        alignment: cli.alignment.clone(),
+        out: cli.out.clone(),
+        reach_dir: cli.reach_dir.clone().unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reach-world")
+        }),
+        adapter: assets().join("weaver-action-adapter/model2_15_14.pth"),
+        deadline_s: 60.0,
+        threads: cli.threads.max(1),
+    };
+    let report = tools::reach::demo::run(&demo)?;
+    println!("\n{}", tools::reach::demo::render(&demo, &report));
+    println!("{}", tools::reach::demo::audit(&report.log_dir)?);
+    println!(
+        "outcomes: {} | log: {} (weaver-audit summary|replay --model {} {})",
+        demo.out.join("outcomes.jsonl").display(),
+        report.log_dir.display(),
+        demo.reach_dir.join("model/model.safetensors").display(),
+        report.log_dir.display()
+    );
+    let d = &report.daemon;
+    let ok = report.daemon_exit == Some(0) && d.fallbacks == 0 && d.late == 0;
+    if !ok {
+        eprintln!(
+            "weaver-demo: weaverd exit {:?}, fallbacks {}, late {}",
+            report.daemon_exit, d.fallbacks, d.late
+        );
+    }
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
 fn run(cli: Cli) -> Result<ExitCode, String> {
+    match cli.world.as_str() {
+        "synthetic" => {}
+        "reach" => return run_reach(&cli),
+        other => return Err(format!("--world {other}: expected synthetic or reach")),
+    }
     let need = |name: &str| {
         sibling_program(name).ok_or_else(|| {
             format!("{name} is not built next to weaver-demo; run tools/demo.sh (it builds every program first)")

@@ -1,0 +1,233 @@
+//! Action-slot conventions (`[planner] action_alignment`): which WM action sits in which frame
+//! slot of the model's input, and the imagination call for each.
+//!
+//! * [`ActionAlignment::Reference`] — what the reference planner (`steer_pi_policy.py`) does:
+//!   each history slot holds the executed action that *led into* its frame, the candidate's WM
+//!   actions a₀ … a_{h−1} drive the future slots. The history is shared by all candidates, so the
+//!   prefix runs once (batched, KV cache).
+//! * [`ActionAlignment::Training`] — the convention of the reference's training data
+//!   (`droid.py`, relabelled actions): each slot holds the action that *leaves* its frame. The
+//!   older history slots hold the executed action into the next history frame, the last history
+//!   slot holds the candidate's first WM action a₀, future slot i holds a_{i+1}. The last history
+//!   slot now differs per candidate, so each candidate runs with its own prefix (batch 1, B
+//!   calls). The initial noise is drawn exactly as the batched call draws it for the same seed,
+//!   so the two conventions see the same x₀.
+//!
+//! Both are deterministic functions of the logged inputs, so `weaver-audit replay` reproduces
+//! either bit for bit (the record stores the convention and the per-candidate actions fed).
+
+use core::sync::atomic::AtomicBool;
+
+use serde::Deserialize;
+use shm_types::limits::STATE_DIM;
+
+use crate::log::record::alignment as code;
+use crate::model::sampler::GaussianRng;
+use crate::model::{
+    imagine_and_score, ModelError, NoiseSource, PlanInputs, PlanSettings, WeaverModel, Workspace,
+};
+
+use super::layout::ADAPTER_FRAMES;
+
+/// Which action goes into which frame slot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionAlignment {
+    /// The reference planner's slots (actions into frames; a₀ at the first future slot).
+    #[default]
+    Reference,
+    /// The training data's slots (actions out of frames; a₀ at the last history slot).
+    Training,
+}
+
+impl ActionAlignment {
+    /// Code stored in the decision record.
+    pub fn code(self) -> u32 {
+        match self {
+            Self::Reference => code::REFERENCE,
+            Self::Training => code::TRAINING,
+        }
+    }
+
+    /// From a record's code.
+    pub fn from_code(c: u32) -> Option<Self> {
+        match c {
+            code::REFERENCE => Some(Self::Reference),
+            code::TRAINING => Some(Self::Training),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        code::name(self.code())
+    }
+
+    /// Largest horizon the convention supports: training needs a_{h} for the last future slot.
+    pub fn max_horizon(self) -> usize {
+        match self {
+            Self::Reference => ADAPTER_FRAMES,
+            Self::Training => ADAPTER_FRAMES - 1,
+        }
+    }
+
+    /// The WM action fed at frame slot `f` (`0..n_h + h`, history first) for one candidate:
+    /// `shared_history` `[n_h][8]` are the context's slots, `candidate` its adapter actions.
+    pub fn fed_action<'a>(
+        self,
+        shared_history: &'a [f32],
+        candidate: &'a [[f32; STATE_DIM]; ADAPTER_FRAMES],
+        n_history: usize,
+        f: usize,
+    ) -> &'a [f32] {
+        let shared = |f: usize| &shared_history[f * STATE_DIM..(f + 1) * STATE_DIM];
+        match self {
+            Self::Reference if f < n_history => shared(f),
+            Self::Reference => &candidate[f - n_history],
+            Self::Training if f + 1 < n_history => shared(f),
+            Self::Training => &candidate[f + 1 - n_history],
+        }
+    }
+}
+
+/// Per-candidate results of one imagination, `[B]` / `[B][n_h + h]` (row-major).
+pub struct AlignedScores<'a> {
+    pub rewards: &'a mut [f32],
+    pub values: &'a mut [f32],
+    pub advantages: &'a mut [f32],
+}
+
+/// Preallocated buffers of the per-candidate (training) path.
+pub struct AlignedScratch {
+    history_actions: Vec<f32>,
+    candidate_actions: Vec<f32>,
+    noise_latents: Vec<f32>,
+    noise_states: Vec<f32>,
+}
+
+impl AlignedScratch {
+    /// Sized for `b_max` candidates of `h_max` imagined frames with `model`'s frame shapes.
+    pub fn new(model: &WeaverModel, b_max: usize, h_max: usize) -> Self {
+        let c = &model.cfg;
+        let t = c.n_history + h_max;
+        Self {
+            history_actions: vec![0.0; c.n_history * c.n_actions],
+            candidate_actions: vec![0.0; h_max * c.n_actions],
+            noise_latents: vec![0.0; b_max * t * c.latent_per_frame()],
+            noise_states: vec![0.0; b_max * t * c.n_states],
+        }
+    }
+}
+
+/// Imagines and scores `settings.batch` candidates under `alignment`; returns the best index
+/// (argmax advantage, first on ties).
+///
+/// `inputs.history_actions` are the shared slots `[n_h][8]` (for training, the last one is
+/// ignored); `fed(c, f)` gives candidate c's action for frame slot f (see
+/// [`ActionAlignment::fed_action`]); `inputs.candidate_actions` is used by the reference path.
+#[allow(clippy::too_many_arguments)]
+pub fn imagine_aligned(
+    alignment: ActionAlignment,
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    scratch: &mut AlignedScratch,
+    inputs: &PlanInputs<'_>,
+    fed: &dyn Fn(usize, usize) -> [f32; STATE_DIM],
+    seed: u64,
+    settings: &PlanSettings,
+    cancel: &AtomicBool,
+    out: AlignedScores<'_>,
+) -> Result<usize, ModelError> {
+    let c = &model.cfg;
+    let (b, h, nh, na) = (settings.batch, settings.horizon, c.n_history, c.n_actions);
+    let t = nh + h;
+    match alignment {
+        ActionAlignment::Reference => {
+            let scores = imagine_and_score(
+                model,
+                ws,
+                inputs,
+                &NoiseSource::Seeded(seed),
+                settings,
+                cancel,
+            )?;
+            out.rewards[..b * t].copy_from_slice(&ws.rewards()[..b * t]);
+            out.values[..b * t].copy_from_slice(&ws.values()[..b * t]);
+            out.advantages[..b].copy_from_slice(&ws.advantages()[..b]);
+            Ok(scores.best)
+        }
+        ActionAlignment::Training => {
+            let (kpf, ns) = (c.latent_per_frame(), c.n_states);
+            // x₀ exactly as the batched call draws it: per candidate, per future frame, the
+            // latents then the state.
+            let mut rng = GaussianRng::new(seed);
+            for bi in 0..b {
+                for i in nh..t {
+                    let f = bi * t + i;
+                    rng.fill(&mut scratch.noise_latents[f * kpf..(f + 1) * kpf]);
+                    rng.fill(&mut scratch.noise_states[f * ns..(f + 1) * ns]);
+                }
+            }
+            let one = PlanSettings {
+                batch: 1,
+                ..*settings
+            };
+            for bi in 0..b {
+                for f in 0..nh {
+                    scratch.history_actions[f * na..(f + 1) * na].copy_from_slice(&fed(bi, f));
+                }
+                for i in 0..h {
+                    scratch.candidate_actions[i * na..(i + 1) * na]
+                        .copy_from_slice(&fed(bi, nh + i));
+                }
+                let candidate_inputs = PlanInputs {
+                    history_actions: &scratch.history_actions,
+                    candidate_actions: &scratch.candidate_actions[..h * na],
+                    ..*inputs
+                };
+                let noise = NoiseSource::Explicit {
+                    latents: &scratch.noise_latents[bi * t * kpf..(bi + 1) * t * kpf],
+                    states: &scratch.noise_states[bi * t * ns..(bi + 1) * t * ns],
+                };
+                imagine_and_score(model, ws, &candidate_inputs, &noise, &one, cancel)?;
+                out.rewards[bi * t..(bi + 1) * t].copy_from_slice(&ws.rewards()[..t]);
+                out.values[bi * t..(bi + 1) * t].copy_from_slice(&ws.values()[..t]);
+                out.advantages[bi] = ws.advantages()[0];
+            }
+            Ok(crate::model::heads::argmax_first(&out.advantages[..b]))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slots_follow_each_convention() {
+        let shared: Vec<f32> = (0..2 * STATE_DIM).map(|i| (i / STATE_DIM) as f32).collect();
+        let mut cand = [[0.0f32; STATE_DIM]; ADAPTER_FRAMES];
+        for (k, a) in cand.iter_mut().enumerate() {
+            a[0] = 10.0 + k as f32;
+        }
+        let firsts = |al: ActionAlignment| -> Vec<f32> {
+            (0..5)
+                .map(|f| al.fed_action(&shared, &cand, 2, f)[0])
+                .collect()
+        };
+        // Reference: history into frames 0, 1; a0, a1, a2 in the future slots.
+        assert_eq!(
+            firsts(ActionAlignment::Reference),
+            vec![0.0, 1.0, 10.0, 11.0, 12.0]
+        );
+        // Training: slot 0 shared, a0 at the last history slot, a1..a3 in the future slots.
+        assert_eq!(
+            firsts(ActionAlignment::Training),
+            vec![0.0, 10.0, 11.0, 12.0, 13.0]
+        );
+        assert_eq!(ActionAlignment::Training.max_horizon(), 4);
+        assert_eq!(
+            ActionAlignment::from_code(ActionAlignment::Training.code()),
+            Some(ActionAlignment::Training)
+        );
+    }
+}

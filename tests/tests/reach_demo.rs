@@ -1,0 +1,132 @@
+//! `weaver-demo --world reach` end to end (weaverd + the reach world over iceoryx2, both
+//! policies): the same seeds give the same outcomes, the recorded outcomes agree with the MCAP
+//! log trial by trial, and every logged decision replays bit for bit under both action-slot
+//! conventions.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+
+use daemon::log::read::ReadOptions;
+use tests::{program, scratch_dir};
+
+const EPISODES: &str = "3";
+const SEED: &str = "1000";
+
+fn reach_dir() -> std::path::PathBuf {
+    tests::repo_root().join("../shared/reach-world")
+}
+
+fn run_demo(out: &Path, alignment: &str) -> Vec<serde_json::Value> {
+    let run = Command::new(program("weaver-demo"))
+        .args(["--world", "reach", "--episodes", EPISODES, "--seed", SEED])
+        .args(["--alignment", alignment, "--out"])
+        .arg(out)
+        .output()
+        .expect("run weaver-demo");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "weaver-demo --world reach failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(stdout.contains("fallbacks 0, late 0"), "{stdout}");
+    assert!(stdout.contains("trials: 3"), "{stdout}");
+    std::fs::read_to_string(out.join("outcomes.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// Per trial id, the chosen index of every published decision, from the MCAP log.
+fn logged_choices(log: &Path) -> BTreeMap<u64, Vec<u64>> {
+    let files = tools::audit::load(&[log.to_path_buf()], ReadOptions::strict()).unwrap();
+    let mut by_trial: BTreeMap<u64, Vec<(u64, u64)>> = BTreeMap::new();
+    for f in &files {
+        for r in &f.decisions {
+            if r.late == 0 {
+                by_trial
+                    .entry(r.trial_id)
+                    .or_default()
+                    .push((r.batch_seq, r.chosen_index as u64));
+            }
+        }
+    }
+    by_trial
+        .into_iter()
+        .map(|(t, mut v)| {
+            v.sort();
+            (t, v.into_iter().map(|(_, c)| c).collect())
+        })
+        .collect()
+}
+
+fn replay(log: &Path) {
+    let out = Command::new(program("weaver-audit"))
+        .args(["replay", "--model"])
+        .arg(reach_dir().join("model/model.safetensors"))
+        .arg(log)
+        .output()
+        .expect("run weaver-audit replay");
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "replay: {report}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(report.contains(" 0 mismatches"), "{report}");
+    assert!(!report.contains("replayed 0 decisions"), "{report}");
+}
+
+fn check_against_log(outcomes: &[serde_json::Value], log: &Path) {
+    let logged = logged_choices(log);
+    let planned: Vec<_> = outcomes
+        .iter()
+        .filter(|o| o["policy"] == "planned")
+        .collect();
+    assert_eq!(planned.len(), 3);
+    assert_eq!(logged.len(), 3, "one trial per episode: {logged:?}");
+    for o in &planned {
+        let trial = o["trial_id"].as_u64().unwrap();
+        let chosen: Vec<u64> = o["chosen"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_u64().unwrap())
+            .collect();
+        assert_eq!(chosen.len() as u64, o["decisions"].as_u64().unwrap());
+        assert_eq!(logged.get(&trial), Some(&chosen), "trial {trial}");
+        // An episode ends at success or after 8 decisions.
+        assert!(o["reached"].as_bool().unwrap() || chosen.len() == 8, "{o}");
+    }
+    let base: Vec<_> = outcomes.iter().filter(|o| o["policy"] == "base").collect();
+    assert_eq!(base.len(), 3);
+    for (p, b) in planned.iter().zip(&base) {
+        assert_eq!(p["seed"], b["seed"]);
+        assert!(b["chosen"].as_array().unwrap().iter().all(|c| c == 0));
+    }
+}
+
+#[test]
+fn the_reach_demo_is_deterministic_consistent_with_its_log_and_replays_bit_exactly() {
+    let (a, b) = (scratch_dir("reach-a"), scratch_dir("reach-b"));
+    let first = run_demo(&a, "training");
+    let second = run_demo(&b, "training");
+    assert_eq!(first, second, "same seeds, same outcomes");
+    check_against_log(&first, &a.join("mcap"));
+    replay(&a.join("mcap"));
+
+    let r = scratch_dir("reach-ref");
+    let reference = run_demo(&r, "reference");
+    check_against_log(&reference, &r.join("mcap"));
+    replay(&r.join("mcap"));
+    // The base policy does not depend on the planner's convention.
+    let base = |v: &[serde_json::Value]| {
+        v.iter()
+            .filter(|o| o["policy"] == "base")
+            .cloned()
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(base(&first), base(&reference));
+}

@@ -1,0 +1,183 @@
+//! Trials on the wire: a frame with a new `trial_id` starts a fresh context. Through the real
+//! planner (tiny model, in-process), no frame of an earlier trial reaches a later decision's memory
+//! or history, and no action executed in an earlier trial reaches its history actions — under both
+//! action-slot conventions.
+
+use std::time::Duration;
+
+use daemon::config::DaemonConfig;
+use daemon::planner::alignment::ActionAlignment;
+use daemon::planner::backend::PlanJob;
+use daemon::planner::cycle::{Planner, PlannerSettings};
+use daemon::planner::handoff::ComputeHandle;
+use daemon::planner::outbox::{DecisionInfo, DecisionObserver, DecisionSink, DecisionStamp};
+use shm_types::limits::STATE_DIM;
+use shm_types::services::monotonic_ns;
+use shm_types::wire::WireMessage;
+use shm_types::{CandidateBatch, DecisionReason, LatentFrame, PlanDecision, TaskEmbedding};
+
+struct Capture {
+    last: Box<PlanDecision>,
+    published: usize,
+}
+
+impl DecisionSink for Capture {
+    fn publish(&mut self, d: &mut PlanDecision) -> Option<u64> {
+        let now = monotonic_ns();
+        d.published_ns = now;
+        *self.last = *d;
+        self.published += 1;
+        Some(now)
+    }
+}
+
+/// What each computed decision's context was made of.
+#[derive(Default)]
+struct Contexts {
+    /// (memory seqs, history seqs, history actions `[n_h][8]`) per decision.
+    seen: Vec<(Vec<u64>, Vec<u64>, Vec<f32>)>,
+}
+
+impl DecisionObserver for Contexts {
+    fn on_decision(&mut self, info: &DecisionInfo<'_>) {
+        let actions = info
+            .computed
+            .map(|(job, _)| job.history_actions.clone())
+            .unwrap_or_default();
+        self.seen.push((
+            info.memory_frame_seqs.to_vec(),
+            info.history_frame_seqs.to_vec(),
+            actions,
+        ));
+    }
+}
+
+fn planner(
+    alignment: ActionAlignment,
+) -> (Planner<daemon::planner::weaver::AdapterExecutor>, usize) {
+    let mut config = DaemonConfig::from_file(&tests::assets().join("weaverd-tiny.toml")).unwrap();
+    config.planner.max_candidates = 2;
+    config.planner.action_alignment = alignment;
+    let mut loaded = daemon::app::load(config).unwrap();
+    let layout = loaded.layout;
+    daemon::app::warm_up(&mut loaded.backend, &layout).unwrap();
+    let compute =
+        ComputeHandle::spawn(loaded.backend, PlanJob::new(&layout), || Box::new(|| {})).unwrap();
+    let settings = PlannerSettings {
+        margin_ns: 5_000_000,
+        max_frame_age_ns: u64::MAX / 4,
+        advantage_threshold: None,
+        allow_degrade: false,
+        action_alignment: alignment,
+        state_mean: loaded.state_mean,
+        state_std: loaded.state_std,
+        stamp: DecisionStamp {
+            model_id: loaded.model.model_id(),
+            base_seed: 1,
+            denoise_steps: 4,
+            horizon_frames: layout.horizon_frames,
+            activation_delay_ns: 2_000_000,
+        },
+    };
+    let mut p = Planner::new(layout, settings, compute, loaded.executor, monotonic_ns());
+    let mut task = TaskEmbedding::boxed_zeroed();
+    tools::sim::synth::fill_task(&mut task, 1, 3, "pick", layout.task_dim, monotonic_ns());
+    p.on_task(&task).unwrap();
+    (p, layout.history_frames)
+}
+
+fn run_two_trials(alignment: ActionAlignment) {
+    let (mut planner, nh) = planner(alignment);
+    let mut sink = Capture {
+        last: PlanDecision::boxed_zeroed(),
+        published: 0,
+    };
+    let mut seen = Contexts::default();
+    let mut frame = LatentFrame::boxed_zeroed();
+    let mut batch = CandidateBatch::boxed_zeroed();
+    let (mut frame_seq, mut batch_seq) = (0u64, 0u64);
+    let mut first_seq_of_trial = [0u64; 3];
+    for trial in 1..=2u64 {
+        for k in 0..6 {
+            let mut q = tools::sim::synth::HOME_Q_RAD;
+            q[1] += 0.02 * k as f64 + 0.3 * trial as f64;
+            // A batch after every 3 frames (one executed chunk), as the reference runs.
+            for _ in 0..3 {
+                frame_seq += 1;
+                if first_seq_of_trial[trial as usize] == 0 {
+                    first_seq_of_trial[trial as usize] = frame_seq;
+                }
+                tools::sim::synth::fill_frame(
+                    &mut frame,
+                    Default::default(),
+                    5,
+                    frame_seq,
+                    monotonic_ns(),
+                    &q,
+                    0.0,
+                );
+                frame.trial_id = trial;
+                planner.on_frame(&frame, 1).unwrap();
+            }
+            batch_seq += 1;
+            let now = monotonic_ns();
+            tools::sim::synth::fill_batch(
+                &mut batch,
+                batch_seq,
+                frame_seq,
+                3,
+                2,
+                15,
+                now + 60_000_000_000,
+                now,
+                &q,
+                9,
+            );
+            let before = sink.published;
+            planner
+                .on_batch(&batch, 1, now, &mut sink, &mut seen)
+                .unwrap();
+            while sink.published == before {
+                std::thread::sleep(Duration::from_millis(1));
+                planner.pump(monotonic_ns(), &mut sink, &mut seen);
+            }
+            assert_eq!(sink.last.reason(), Some(DecisionReason::Best));
+        }
+    }
+    assert_eq!(seen.seen.len(), 12);
+    let trial2 = first_seq_of_trial[2];
+    // Trial 1 had executed actions in its history (the test would be vacuous otherwise).
+    let (_, _, a) = &seen.seen[5];
+    assert!(
+        a.iter().any(|x| *x != 0.0),
+        "{alignment:?}: trial 1 history actions all zero"
+    );
+    for (i, (memory, history, actions)) in seen.seen.iter().enumerate().skip(6) {
+        for s in memory.iter().chain(history) {
+            assert!(
+                *s >= trial2,
+                "{alignment:?}: decision {i} of trial 2 uses frame {s} of trial 1 ({memory:?} {history:?})"
+            );
+        }
+        if i == 6 {
+            // First decision of trial 2: memory and history are all its first frame's era, and
+            // no action has been executed in this trial yet.
+            assert!(
+                actions.iter().all(|x| *x == 0.0),
+                "{alignment:?}: trial 1's executed actions leaked: {actions:?}"
+            );
+            assert_eq!(memory, &vec![trial2; memory.len()]);
+        }
+        assert_eq!(actions.len(), nh * STATE_DIM);
+    }
+}
+
+#[test]
+fn a_new_trial_starts_a_fresh_context_with_reference_slots() {
+    run_two_trials(ActionAlignment::Reference);
+}
+
+#[test]
+fn a_new_trial_starts_a_fresh_context_with_training_slots() {
+    run_two_trials(ActionAlignment::Training);
+}

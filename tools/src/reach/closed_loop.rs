@@ -1,0 +1,250 @@
+//! The reach world in closed loop with a running `weaverd` over iceoryx2, in lockstep: the world
+//! publishes a frame, then the batch of candidates conditioned on it, waits for the decision
+//! (no wall-clock pacing), executes the chosen candidate through the adapter and publishes the
+//! 5 Hz frames of that motion. Each episode is one trial (`LatentFrame::trial_id`).
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::limits::{ACTION_DIM, MAX_CHUNK_STEPS, STATE_DIM};
+use shm_types::services::{monotonic_ns, Stream, WeaverIpc};
+use shm_types::wire::WireMessage;
+use shm_types::{CandidateBatch, DecisionReason, LatentFrame, PlanDecision, TaskEmbedding};
+
+use super::episode::{Episode, ReachWorld, CANDIDATES};
+use super::policy::CHUNK_STEPS;
+use super::render::{FEATURES, FRAME_LATENTS, PATCHES};
+
+type Svc = ipc::Service;
+
+/// Instruction id of the one reach task.
+pub const INSTRUCTION_ID: u64 = 1;
+
+/// What one planned episode saw of the daemon.
+#[derive(Debug, Clone, Default)]
+pub struct DaemonStats {
+    pub decisions: u64,
+    /// Decisions that were not the model's choice (fallbacks of any kind).
+    pub fallbacks: u64,
+    /// Decisions published after their deadline.
+    pub late: u64,
+    /// published − received per decision [ms].
+    pub latency_ms: Vec<f64>,
+    /// How often each candidate index was executed.
+    pub chosen: [u64; CANDIDATES],
+}
+
+/// iceoryx2 ports of the world process.
+pub struct Link {
+    frames: Publisher<Svc, LatentFrame, ()>,
+    frames_ev: Notifier<Svc>,
+    batches: Publisher<Svc, CandidateBatch, ()>,
+    batches_ev: Notifier<Svc>,
+    decisions: Subscriber<Svc, PlanDecision, ()>,
+    decisions_ev: Listener<Svc>,
+    frame: Box<LatentFrame>,
+    batch: Box<CandidateBatch>,
+    frame_seq: u64,
+    batch_seq: u64,
+    /// Deadline given with every batch (generous: lockstep, decisions must never be fallbacks).
+    pub deadline: Duration,
+    _node: Node<Svc>,
+}
+
+macro_rules! publisher {
+    ($ipc:expr, $node:expr, $t:ty, $s:expr) => {
+        $ipc.data_service::<Svc, $t>(&$node, $s)
+            .map_err(|e| e.to_string())?
+            .publisher_builder()
+            .create()
+            .map_err(|e| format!("{:?} publisher: {e:?}", $s))?
+    };
+}
+macro_rules! notifier {
+    ($ipc:expr, $node:expr, $s:expr) => {
+        $ipc.event_service(&$node, $s)
+            .map_err(|e| e.to_string())?
+            .notifier_builder()
+            .create()
+            .map_err(|e| format!("{:?} notifier: {e:?}", $s))?
+    };
+}
+
+impl Link {
+    /// Opens the ports in `domain` and announces the task embedding `task`.
+    pub fn open(domain: &str, task: &[f32], deadline: Duration) -> Result<Self, String> {
+        let ipc = WeaverIpc::new(domain).map_err(|e| e.to_string())?;
+        let node = ipc.node::<Svc>("reach-world").map_err(|e| e.to_string())?;
+        let tasks = publisher!(ipc, node, TaskEmbedding, Stream::Task);
+        let tasks_ev = notifier!(ipc, node, Stream::Task);
+        let decisions = ipc
+            .data_service::<Svc, PlanDecision>(&node, Stream::Decisions)
+            .map_err(|e| e.to_string())?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| format!("decisions subscriber: {e:?}"))?;
+        let decisions_ev = ipc
+            .event_service(&node, Stream::Decisions)
+            .map_err(|e| e.to_string())?
+            .listener_builder()
+            .create()
+            .map_err(|e| format!("decisions listener: {e:?}"))?;
+        let mut t = TaskEmbedding::boxed_zeroed();
+        crate::sim::synth::fill_task(
+            &mut t,
+            1,
+            INSTRUCTION_ID,
+            "reach the object",
+            task.len(),
+            monotonic_ns(),
+        );
+        t.embedding[..task.len()].copy_from_slice(task);
+        tasks.send_copy(*t).map_err(|e| format!("task: {e:?}"))?;
+        let _ = tasks_ev.notify();
+        Ok(Self {
+            frames: publisher!(ipc, node, LatentFrame, Stream::Frames),
+            frames_ev: notifier!(ipc, node, Stream::Frames),
+            batches: publisher!(ipc, node, CandidateBatch, Stream::Batches),
+            batches_ev: notifier!(ipc, node, Stream::Batches),
+            decisions,
+            decisions_ev,
+            frame: LatentFrame::boxed_zeroed(),
+            batch: CandidateBatch::boxed_zeroed(),
+            frame_seq: 0,
+            batch_seq: 0,
+            deadline,
+            _node: node,
+        })
+    }
+
+    fn publish_frame(
+        &mut self,
+        ep: &Episode,
+        trial_id: u64,
+        latents: &[f32],
+    ) -> Result<(), String> {
+        self.frame_seq += 1;
+        let f = &mut self.frame;
+        f.header = MessageHeader::new(MessageKind::LatentFrame, self.frame_seq, monotonic_ns());
+        f.trial_id = trial_id;
+        f.n_views = 2;
+        f.tokens_per_view = PATCHES as u32;
+        f.features_per_token = FEATURES as u32;
+        for (s, q) in f.state.iter_mut().zip(ep.q_rad.iter()) {
+            *s = *q as f32;
+        }
+        f.state[STATE_DIM - 1] = ep.gripper as f32;
+        f.latents[..FRAME_LATENTS].copy_from_slice(latents);
+        let mut sample = self
+            .frames
+            .loan_uninit()
+            .map_err(|e| format!("frame loan: {e:?}"))?;
+        *LatentFrame::zeroed_in(sample.payload_mut()) = *self.frame;
+        unsafe { sample.assume_init() }
+            .send()
+            .map_err(|e| format!("frame send: {e:?}"))?;
+        let _ = self.frames_ev.notify();
+        Ok(())
+    }
+
+    /// Publishes the candidates and waits for their decision.
+    fn decide(
+        &mut self,
+        chunks: &[f32],
+        stats: &mut DaemonStats,
+    ) -> Result<Box<PlanDecision>, String> {
+        self.batch_seq += 1;
+        let stamp = monotonic_ns();
+        let b = &mut self.batch;
+        b.header = MessageHeader::new(MessageKind::CandidateBatch, self.batch_seq, stamp);
+        b.frame_seq = self.frame_seq;
+        b.deadline_ns = stamp + self.deadline.as_nanos() as u64;
+        b.instruction_id = INSTRUCTION_ID;
+        b.n_candidates = CANDIDATES as u32;
+        b.n_steps = CHUNK_STEPS as u32;
+        for c in 0..CANDIDATES {
+            for k in 0..CHUNK_STEPS {
+                b.step_mut(c, k).copy_from_slice(
+                    &chunks[(c * MAX_CHUNK_STEPS + k) * ACTION_DIM..][..ACTION_DIM],
+                );
+            }
+        }
+        let mut sample = self
+            .batches
+            .loan_uninit()
+            .map_err(|e| format!("batch loan: {e:?}"))?;
+        *CandidateBatch::zeroed_in(sample.payload_mut()) = *self.batch;
+        unsafe { sample.assume_init() }
+            .send()
+            .map_err(|e| format!("batch send: {e:?}"))?;
+        let _ = self.batches_ev.notify();
+        let give_up = Instant::now() + self.deadline + Duration::from_secs(10);
+        loop {
+            while let Ok(Some(d)) = self.decisions.receive() {
+                if d.batch_seq != self.batch_seq {
+                    continue;
+                }
+                d.validate().map_err(|e| format!("decision: {e}"))?;
+                stats.decisions += 1;
+                if !DecisionReason::from_u32(d.reason).is_some_and(|r| r.is_model_choice()) {
+                    stats.fallbacks += 1;
+                }
+                if d.published_ns > d.deadline_ns {
+                    stats.late += 1;
+                }
+                stats
+                    .latency_ms
+                    .push(d.published_ns.saturating_sub(d.received_ns) as f64 / 1e6);
+                let mut copy = PlanDecision::boxed_zeroed();
+                *copy = *d;
+                return Ok(copy);
+            }
+            if Instant::now() > give_up {
+                return Err(format!("no decision for batch {}", self.batch_seq));
+            }
+            let _ = self
+                .decisions_ev
+                .timed_wait(|_| {}, Duration::from_millis(50));
+        }
+    }
+}
+
+/// Runs episode `seed` as trial `trial_id` with the daemon choosing.
+pub fn run_planned(
+    world: &mut ReachWorld,
+    link: &mut Link,
+    seed: u64,
+    trial_id: u64,
+    stats: &mut DaemonStats,
+) -> Result<(Episode, Vec<u32>), String> {
+    let mut ep = Episode::new(seed);
+    let mut latents = vec![0.0f32; FRAME_LATENTS];
+    let mut chunks = vec![0.0f32; CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM];
+    let mut chosen = Vec::new();
+    ep.render(world, &mut latents);
+    link.publish_frame(&ep, trial_id, &latents)?;
+    while !ep.done() {
+        ep.candidates(MAX_CHUNK_STEPS, &mut chunks);
+        let d = link.decide(&chunks, stats)?;
+        let c = (d.chosen_index as usize).min(CANDIDATES - 1);
+        chosen.push(c as u32);
+        stats.chosen[c] += 1;
+        let chunk = chunks[c * MAX_CHUNK_STEPS * ACTION_DIM..][..CHUNK_STEPS * ACTION_DIM].to_vec();
+        let mut publish_error = None;
+        ep.execute(world, &chunk, |ep, world| {
+            ep.render(world, &mut latents);
+            if let Err(e) = link.publish_frame(ep, trial_id, &latents) {
+                publish_error = Some(e);
+            }
+        })?;
+        if let Some(e) = publish_error {
+            return Err(e);
+        }
+    }
+    Ok((ep, chosen))
+}

@@ -1,0 +1,331 @@
+//! `weaver-demo --world reach`: weaverd plans the reach world over iceoryx2 (adapter command mode,
+//! lockstep), then the same seeds run with the base policy; success rates with 95 % intervals,
+//! the paired difference, decisions/s, latency percentiles, and the MCAP log per trial.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use daemon::log::read::ReadOptions;
+use iceoryx2::prelude::*;
+use serde::Serialize;
+use shm_types::services::{Stream, WeaverIpc};
+use shm_types::Status;
+
+use super::closed_loop::{run_planned, DaemonStats, Link};
+use super::episode::{run_local, Episode, ReachWorld};
+use crate::harness::Proc;
+use crate::sim::stats::percentile;
+
+/// Settings of one reach demo run.
+#[derive(Debug, Clone)]
+pub struct ReachDemo {
+    pub weaverd: PathBuf,
+    pub episodes: usize,
+    /// Episode e uses seed `seed + e`.
+    pub seed: u64,
+    /// `reference` or `training` (`[planner] action_alignment`).
+    pub alignment: String,
+    pub out: PathBuf,
+    /// The reach-world folder (`model/`, `texture.safetensors`).
+    pub reach_dir: PathBuf,
+    /// The released adapter weights.
+    pub adapter: PathBuf,
+    /// Deadline per batch [s] (lockstep: generous, decisions are never deadline fallbacks).
+    pub deadline_s: f64,
+    pub threads: usize,
+}
+
+/// One episode's outcome, as written to `outcomes.jsonl`.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct EpisodeRecord {
+    pub policy: &'static str,
+    pub seed: u64,
+    /// Trial id on the wire (planned runs; 0 for the in-process base runs).
+    pub trial_id: u64,
+    pub reached: bool,
+    pub decisions: usize,
+    pub min_distance_m: f64,
+    /// Executed candidate per decision.
+    pub chosen: Vec<u32>,
+}
+
+impl EpisodeRecord {
+    fn of(policy: &'static str, trial_id: u64, ep: &Episode, chosen: Vec<u32>) -> Self {
+        Self {
+            policy,
+            seed: ep.seed,
+            trial_id,
+            reached: ep.outcome.is_some_and(|o| o.reached()),
+            decisions: ep.decisions,
+            min_distance_m: ep.min_distance_m,
+            chosen,
+        }
+    }
+}
+
+/// Success rate with its normal-approximation 95 % half-width.
+pub fn rate_with_interval(hits: usize, n: usize) -> (f64, f64) {
+    let p = hits as f64 / n.max(1) as f64;
+    (p, 1.96 * (p * (1.0 - p) / n.max(1) as f64).sqrt())
+}
+
+/// Paired difference (planned − base) over the same seeds and its standard error.
+pub fn paired_difference(planned: &[bool], base: &[bool]) -> (f64, f64) {
+    let d: Vec<f64> = planned
+        .iter()
+        .zip(base)
+        .map(|(a, b)| *a as u8 as f64 - *b as u8 as f64)
+        .collect();
+    let n = d.len().max(1) as f64;
+    let mean = d.iter().sum::<f64>() / n;
+    let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (mean, (var / n).sqrt())
+}
+
+fn daemon_config(demo: &ReachDemo, log_dir: &Path) -> String {
+    let m = demo.reach_dir.join("model");
+    format!(
+        r#"# Written by weaver-demo --world reach.
+[model]
+config = "{config}"
+weights = "{weights}"
+norm_stats = "{norm}"
+
+[adapter]
+weights = "{adapter}"
+command_mode = "adapter-positions"
+
+[planner]
+max_candidates = 4
+horizon_frames = 3
+denoise_steps = 4
+stagger = 0
+deadline_margin_ms = 25.0
+max_frame_age_ms = 600000.0
+allow_degrade = false
+action_alignment = "{alignment}"
+
+[runtime]
+worker_threads = {threads}
+
+[log]
+dir = "{log}"
+log_latents = true
+"#,
+        config = m.join("config.yaml").display(),
+        weights = m.join("model.safetensors").display(),
+        norm = m.join("norm_stats_relabel.json").display(),
+        adapter = demo.adapter.display(),
+        alignment = demo.alignment,
+        threads = demo.threads,
+        log = log_dir.display(),
+    )
+}
+
+fn load_task(path: &Path) -> Result<Vec<f32>, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let set = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let t = set
+        .tensor("task")
+        .map_err(|e| format!("{}: task: {e}", path.display()))?;
+    if t.dtype() != safetensors::Dtype::F32 {
+        return Err(format!(
+            "{}: task is {:?}, expected F32",
+            path.display(),
+            t.dtype()
+        ));
+    }
+    Ok(t.data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
+/// What a run measured.
+#[derive(Debug, Clone)]
+pub struct ReachReport {
+    pub planned: Vec<EpisodeRecord>,
+    pub base: Vec<EpisodeRecord>,
+    pub daemon: DaemonStats,
+    pub planned_wall_s: f64,
+    pub log_dir: PathBuf,
+    pub daemon_exit: Option<i32>,
+}
+
+/// Runs the demo; prints progress and the result table to stdout.
+pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
+    std::fs::create_dir_all(&demo.out).map_err(|e| format!("{}: {e}", demo.out.display()))?;
+    let log_dir = demo.out.join("mcap");
+    std::fs::create_dir_all(&log_dir).map_err(|e| format!("{}: {e}", log_dir.display()))?;
+    let config_path = demo.out.join("weaverd-reach.toml");
+    std::fs::write(&config_path, daemon_config(demo, &log_dir))
+        .map_err(|e| format!("{}: {e}", config_path.display()))?;
+    let mut world = ReachWorld::load(
+        &demo.adapter,
+        &demo.reach_dir.join("model/norm_stats_relabel.json"),
+        &demo.reach_dir.join("texture.safetensors"),
+    )?;
+    let task = load_task(&demo.reach_dir.join("model/task.safetensors"))?;
+    let domain = format!("reach_{}", std::process::id());
+    let ipc = WeaverIpc::new(&domain).map_err(|e| e.to_string())?;
+    let node = ipc
+        .node::<ipc::Service>("weaver-demo")
+        .map_err(|e| e.to_string())?;
+    let status = ipc
+        .data_service::<ipc::Service, Status>(&node, Stream::Status)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| format!("status subscriber: {e:?}"))?;
+    println!(
+        "weaver-demo --world reach: {} episodes from seed {}, action_alignment {}, domain {domain}, log {}",
+        demo.episodes,
+        demo.seed,
+        demo.alignment,
+        log_dir.display()
+    );
+    let mut daemon = Proc::spawn(
+        &demo.weaverd,
+        &[
+            "--config".into(),
+            config_path.display().to_string(),
+            "--domain".into(),
+            domain.clone(),
+        ],
+        &demo.out,
+        "weaverd",
+    );
+    let up = Instant::now();
+    loop {
+        if up.elapsed() > Duration::from_secs(180) {
+            return Err(format!("weaverd did not come up:\n{}", daemon.stderr()));
+        }
+        if let Ok(Some(code)) = daemon.child.try_wait() {
+            return Err(format!("weaverd exited ({code}):\n{}", daemon.stderr()));
+        }
+        if let Ok(Some(_)) = status.receive() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut link = Link::open(&domain, &task, Duration::from_secs_f64(demo.deadline_s))?;
+    // Let the daemon take the task before the first batch refers to it.
+    std::thread::sleep(Duration::from_millis(200));
+    let mut stats = DaemonStats::default();
+    let mut planned = Vec::with_capacity(demo.episodes);
+    let start = Instant::now();
+    for e in 0..demo.episodes {
+        let seed = demo.seed + e as u64;
+        let trial_id = e as u64 + 1;
+        let (ep, chosen) = match run_planned(&mut world, &mut link, seed, trial_id, &mut stats) {
+            Ok(r) => r,
+            Err(err) => {
+                daemon.signal(libc::SIGTERM);
+                let _ = daemon.wait_timeout(Duration::from_secs(30));
+                return Err(format!("episode {e}: {err}\n{}", daemon.stderr()));
+            }
+        };
+        planned.push(EpisodeRecord::of("planned", trial_id, &ep, chosen));
+        let hits = planned.iter().filter(|r| r.reached).count();
+        print!(
+            "\r planned: episode {:4}/{} | reached {hits:4} ({:5.1} %) | decisions {} ({:.1}/s) | fallbacks {}   ",
+            e + 1,
+            demo.episodes,
+            100.0 * hits as f64 / planned.len() as f64,
+            stats.decisions,
+            stats.decisions as f64 / start.elapsed().as_secs_f64().max(1e-3),
+            stats.fallbacks
+        );
+        let _ = std::io::stdout().flush();
+    }
+    let planned_wall_s = start.elapsed().as_secs_f64();
+    println!();
+    drop(link);
+    daemon.signal(libc::SIGTERM);
+    let daemon_exit = daemon.wait_timeout(Duration::from_secs(60));
+    let mut base = Vec::with_capacity(demo.episodes);
+    for e in 0..demo.episodes {
+        let ep = run_local(&mut world, demo.seed + e as u64, |_, _| 0)?;
+        let decisions = ep.decisions;
+        base.push(EpisodeRecord::of("base", 0, &ep, vec![0; decisions]));
+    }
+    let mut file =
+        std::fs::File::create(demo.out.join("outcomes.jsonl")).map_err(|e| e.to_string())?;
+    for r in planned.iter().chain(&base) {
+        writeln!(file, "{}", serde_json::to_string(r).unwrap_or_default())
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(ReachReport {
+        planned,
+        base,
+        daemon: stats,
+        planned_wall_s,
+        log_dir,
+        daemon_exit,
+    })
+}
+
+/// The result table.
+pub fn render(demo: &ReachDemo, r: &ReachReport) -> String {
+    let n = r.planned.len();
+    let hits = |v: &[EpisodeRecord]| v.iter().filter(|e| e.reached).count();
+    let (pp, pi) = rate_with_interval(hits(&r.planned), n);
+    let (bp, bi) = rate_with_interval(hits(&r.base), n);
+    let flags = |v: &[EpisodeRecord]| v.iter().map(|e| e.reached).collect::<Vec<_>>();
+    let (diff, se) = paired_difference(&flags(&r.planned), &flags(&r.base));
+    let mut lat = r.daemon.latency_ms.clone();
+    lat.sort_by(f64::total_cmp);
+    let p = |q: f64| {
+        if lat.is_empty() {
+            f64::NAN
+        } else {
+            percentile(&lat, q)
+        }
+    };
+    let d = &r.daemon;
+    format!(
+        "reach world, {n} episodes (seeds {}..={}), best of 4, action_alignment {}\n\
+         | policy | reached | success (95 % interval) |\n\
+         |---|---|---|\n\
+         | base policy (candidate 0) | {}/{n} | {:.1} % (±{:.1}) |\n\
+         | weaverd planning over iceoryx2 | {}/{n} | {:.1} % (±{:.1}) |\n\
+         difference planned − base (paired): {:+.1} points, standard error {:.1} points, {:.2} SE\n\
+         decisions: {} ({:.1}/s in lockstep), fallbacks {}, late {}, chosen index 0:{} 1:{} 2:{} 3:{}\n\
+         decision latency (received → published): p50 {:.1} ms, p90 {:.1} ms, p99 {:.1} ms, max {:.1} ms\n",
+        demo.seed,
+        demo.seed + n.saturating_sub(1) as u64,
+        demo.alignment,
+        hits(&r.base),
+        100.0 * bp,
+        100.0 * bi,
+        hits(&r.planned),
+        100.0 * pp,
+        100.0 * pi,
+        100.0 * diff,
+        100.0 * se,
+        if se > 0.0 { diff / se } else { 0.0 },
+        d.decisions,
+        d.decisions as f64 / r.planned_wall_s.max(1e-9),
+        d.fallbacks,
+        d.late,
+        d.chosen[0],
+        d.chosen[1],
+        d.chosen[2],
+        d.chosen[3],
+        p(50.0),
+        p(90.0),
+        p(99.0),
+        lat.last().copied().unwrap_or(f64::NAN),
+    )
+}
+
+/// The audit summary of the run's log (per trial).
+pub fn audit(log_dir: &Path) -> Result<String, String> {
+    let files = crate::audit::load(&[log_dir.to_path_buf()], ReadOptions::strict())
+        .map_err(|e| format!("reading the log: {e}"))?;
+    Ok(crate::audit::summary::render(
+        &crate::audit::summary::summarize(&files),
+    ))
+}

@@ -1,0 +1,271 @@
+//! One reach episode: sampling, the adapter as the robot's dynamics, the 5 Hz frames and success
+//! detection (reach-world README, *The task* and *Time and dynamics*).
+
+use std::path::Path;
+
+use adapters::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
+use shm_types::limits::{ACTION_DIM, ARM_JOINTS};
+
+use super::kinematics::{clip_to_limits, ee_position, HOME_Q_RAD};
+use super::policy::{self, CHUNK_STEPS};
+use super::render::{Renderer, Scene, Textures};
+use super::rng::Rng;
+
+/// Standard deviation of the start pose around HOME, per joint [rad].
+pub const START_STD_RAD: f64 = 0.15;
+/// Object offset from ee(HOME): uniform in these ranges per axis [m].
+pub const OBJECT_RANGE_M: [(f64, f64); 3] = [(-0.25, 0.25), (-0.30, 0.30), (-0.25, 0.05)];
+/// Reached when the hand is closer than this to the object [m].
+pub const SUCCESS_RADIUS_M: f64 = 0.04;
+/// Decisions per episode.
+pub const MAX_DECISIONS: usize = 8;
+/// Control steps executed per decision (of the 15-step chunk).
+pub const EXECUTED_STEPS: usize = 9;
+/// A camera frame every this many control steps (15 Hz → 5 Hz).
+pub const STEPS_PER_FRAME: usize = 3;
+/// Candidates per decision.
+pub const CANDIDATES: usize = 4;
+
+/// The world's fixed parts: the adapter (the robot's dynamics) and the cameras.
+pub struct ReachWorld {
+    adapter: ActionAdapter,
+    adapted: AdapterOutput,
+    renderer: Renderer,
+}
+
+impl ReachWorld {
+    /// The released adapter (`weights`, torch zip or safetensors), `norm_stats` (only its
+    /// normalisation of WM actions is unused here) and the shipped textures.
+    pub fn load(
+        adapter_weights: &Path,
+        norm_stats: &Path,
+        textures: &Path,
+    ) -> Result<Self, String> {
+        Ok(Self {
+            adapter: ActionAdapter::from_files(adapter_weights, norm_stats)
+                .map_err(|e| e.to_string())?,
+            adapted: AdapterOutput::default(),
+            renderer: Renderer::new(Textures::load(textures)?),
+        })
+    }
+}
+
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Reached the object during decision `decision` (0-based).
+    Reached { decision: usize },
+    /// Not reached within [`MAX_DECISIONS`].
+    Missed,
+}
+
+impl Outcome {
+    pub fn reached(&self) -> bool {
+        matches!(self, Self::Reached { .. })
+    }
+}
+
+/// The state of one episode.
+#[derive(Debug, Clone)]
+pub struct Episode {
+    pub seed: u64,
+    pub q_rad: [f64; ARM_JOINTS],
+    pub gripper: f64,
+    pub object_m: [f64; 3],
+    /// Decisions executed so far.
+    pub decisions: usize,
+    /// Closest hand–object distance over the executed steps [m].
+    pub min_distance_m: f64,
+    pub outcome: Option<Outcome>,
+    frame_noise: Rng,
+    candidate_noise: Rng,
+}
+
+impl Episode {
+    /// Samples the start pose and the object from `seed` (stream 0); frame noise and candidates
+    /// use streams 1 and 2, so both policies see the same start and object for a seed.
+    pub fn new(seed: u64) -> Self {
+        let mut start = Rng::derived(seed, 0);
+        let mut q = HOME_Q_RAD;
+        for qj in q.iter_mut() {
+            *qj += START_STD_RAD * start.normal();
+        }
+        clip_to_limits(&mut q);
+        let home = ee_position(&HOME_Q_RAD);
+        let mut object_m = home;
+        for (k, (lo, hi)) in OBJECT_RANGE_M.iter().enumerate() {
+            object_m[k] += start.uniform(*lo, *hi);
+        }
+        let ee = ee_position(&q);
+        Self {
+            seed,
+            q_rad: q,
+            gripper: 0.0,
+            object_m,
+            decisions: 0,
+            min_distance_m: distance(&ee, &object_m),
+            outcome: None,
+            frame_noise: Rng::derived(seed, 1),
+            candidate_noise: Rng::derived(seed, 2),
+        }
+    }
+
+    /// True once reached or out of decisions.
+    pub fn done(&self) -> bool {
+        self.outcome.is_some()
+    }
+
+    /// The current camera frame `[2][15][256]` (noisy) into `out`.
+    pub fn render(&mut self, world: &mut ReachWorld, out: &mut [f32]) {
+        let scene = Scene {
+            ee_m: ee_position(&self.q_rad),
+            object_m: self.object_m,
+            gripper: self.gripper,
+        };
+        world
+            .renderer
+            .render(&scene, Some(&mut self.frame_noise), out);
+    }
+
+    /// [`CANDIDATES`] candidate chunks `[B][step_stride][8]` from the current state.
+    pub fn candidates(&mut self, step_stride: usize, out: &mut [f32]) {
+        policy::candidates(
+            &self.q_rad,
+            &self.object_m,
+            CANDIDATES,
+            &mut self.candidate_noise,
+            step_stride,
+            out,
+        );
+    }
+
+    /// Executes the first 9 steps of `chunk` `[15][8]` through the adapter; calls `on_frame`
+    /// after steps 3, 6 and 9 (the 5 Hz frames). Stops early at success (the episode ends there,
+    /// later frames are not produced).
+    pub fn execute(
+        &mut self,
+        world: &mut ReachWorld,
+        chunk: &[f32],
+        mut on_frame: impl FnMut(&mut Self, &mut ReachWorld),
+    ) -> Result<(), String> {
+        let view = ChunkView::new(chunk, 1, CHUNK_STEPS, CHUNK_STEPS).map_err(|e| e.to_string())?;
+        let state = RawState {
+            q_rad: self.q_rad,
+            gripper: self.gripper,
+        };
+        world
+            .adapter
+            .convert(view, std::slice::from_ref(&state), &mut world.adapted)
+            .map_err(|e| e.to_string())?;
+        let decision = self.decisions;
+        self.decisions += 1;
+        for k in 0..EXECUTED_STEPS {
+            let mut q = [0.0; ARM_JOINTS];
+            q.copy_from_slice(world.adapted.joints(0, k));
+            clip_to_limits(&mut q);
+            self.q_rad = q;
+            self.gripper = world.adapted.future_gripper[k].clamp(0.0, 1.0);
+            let d = distance(&ee_position(&q), &self.object_m);
+            self.min_distance_m = self.min_distance_m.min(d);
+            if d < SUCCESS_RADIUS_M {
+                self.outcome = Some(Outcome::Reached { decision });
+                return Ok(());
+            }
+            if (k + 1) % STEPS_PER_FRAME == 0 {
+                on_frame(self, world);
+            }
+        }
+        if self.decisions >= MAX_DECISIONS {
+            self.outcome = Some(Outcome::Missed);
+        }
+        Ok(())
+    }
+}
+
+fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// Runs one episode in-process, choosing with `choose(episode, candidates) -> index`.
+pub fn run_local(
+    world: &mut ReachWorld,
+    seed: u64,
+    mut choose: impl FnMut(&Episode, &[f32]) -> usize,
+) -> Result<Episode, String> {
+    let mut ep = Episode::new(seed);
+    let mut chunks = vec![0.0f32; CANDIDATES * CHUNK_STEPS * ACTION_DIM];
+    while !ep.done() {
+        ep.candidates(CHUNK_STEPS, &mut chunks);
+        let c = choose(&ep, &chunks).min(CANDIDATES - 1);
+        let chunk =
+            chunks[c * CHUNK_STEPS * ACTION_DIM..(c + 1) * CHUNK_STEPS * ACTION_DIM].to_vec();
+        ep.execute(world, &chunk, |_, _| {})?;
+    }
+    Ok(ep)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn world() -> ReachWorld {
+        let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+        ReachWorld::load(
+            &root.join("assets/weaver-action-adapter/model2_15_14.pth"),
+            &root.join("../../shared/reach-world/model/norm_stats_relabel.json"),
+            &root.join("../../shared/reach-world/texture.safetensors"),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn episodes_sample_within_the_ranges_and_are_reproducible() {
+        let home = ee_position(&HOME_Q_RAD);
+        for seed in 0..50 {
+            let (a, b) = (Episode::new(seed), Episode::new(seed));
+            assert_eq!(a.q_rad, b.q_rad);
+            assert_eq!(a.object_m, b.object_m);
+            for k in 0..3 {
+                let off = a.object_m[k] - home[k];
+                assert!(off >= OBJECT_RANGE_M[k].0 && off < OBJECT_RANGE_M[k].1);
+            }
+        }
+        assert_ne!(Episode::new(1).q_rad, Episode::new(2).q_rad);
+    }
+
+    #[test]
+    fn execution_follows_the_adapter_and_emits_three_frames_per_decision() {
+        let mut w = world();
+        let mut ep = Episode::new(7);
+        let mut chunks = vec![0.0f32; CANDIDATES * CHUNK_STEPS * ACTION_DIM];
+        ep.candidates(CHUNK_STEPS, &mut chunks);
+        let q0 = ep.q_rad;
+        let mut frames = 0;
+        ep.execute(&mut w, &chunks[..CHUNK_STEPS * ACTION_DIM], |_, _| {
+            frames += 1
+        })
+        .unwrap();
+        if !ep.done() {
+            assert_eq!(frames, 3);
+        }
+        assert_ne!(ep.q_rad, q0);
+        assert_eq!(ep.decisions, 1);
+    }
+
+    #[test]
+    fn the_base_policy_reaches_sometimes_and_misses_sometimes() {
+        let mut w = world();
+        let outcomes: Vec<bool> = (0..20)
+            .map(|s| {
+                run_local(&mut w, 1000 + s, |_, _| 0)
+                    .unwrap()
+                    .outcome
+                    .unwrap()
+                    .reached()
+            })
+            .collect();
+        let hits = outcomes.iter().filter(|r| **r).count();
+        // The README measures 33.5 % for the base policy; 20 episodes land well inside (1, 19).
+        assert!(hits >= 1 && hits <= 19, "{hits}/20");
+    }
+}
