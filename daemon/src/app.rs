@@ -142,6 +142,7 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
         stagger: model.cfg.stagger,
         schedule: model.cfg.schedule,
         threads,
+        alignment: p.action_alignment,
     };
     let adapter = || {
         ActionAdapter::from_files(&config.adapter.weights, &config.model.norm_stats)
@@ -384,6 +385,7 @@ pub fn run(
             stagger: sampler.stagger,
             schedule: sampler.schedule,
             gamma: model.cfg.discount as f32,
+            action_alignment: sampler.alignment,
         },
     );
 
@@ -424,6 +426,7 @@ pub fn run(
         max_deadline_ahead_ns: (config.planner.max_deadline_ahead_ms * 1e6) as u64,
         advantage_threshold: config.planner.advantage_threshold,
         allow_degrade: config.planner.allow_degrade,
+        action_alignment: sampler.alignment,
         state_mean,
         state_std,
         stamp: DecisionStamp {

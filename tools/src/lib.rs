@@ -3,5 +3,6 @@
 pub mod audit;
 pub mod harness;
 pub mod progress;
+pub mod reach;
 pub mod sim;
 pub mod stress;

@@ -11,10 +11,11 @@ use shm_types::services::monotonic_ns;
 use shm_types::{CandidateBatch, SetpointTrajectory};
 
 use crate::model::{
-    imagine_in_groups, GroupControl, ModelConfig, ModelError, NoiseSource, PlanInputs,
-    PlanSettings, ScheduleKind, WeaverModel, Workspace,
+    GroupControl, ModelConfig, ModelError, PlanInputs, PlanSettings, ScheduleKind, WeaverModel,
+    Workspace,
 };
 
+use super::alignment::{imagine_aligned, ActionAlignment, AlignedScores, AlignedScratch};
 use super::backend::{BackendError, PlanBackend, PlanJob, PlanResult, MAX_SCORED_FRAMES};
 use super::executor::ChunkExecutor;
 use super::layout::{PlanLayout, ADAPTER_FRAMES};
@@ -33,6 +34,8 @@ pub struct SamplerSettings {
     /// Threads of the model's worker pool (0 = one per core); results are bit-identical at any
     /// count and warm decisions allocate nothing at any count.
     pub threads: usize,
+    /// Action-slot convention of the model inputs.
+    pub alignment: ActionAlignment,
 }
 
 /// Candidates imagined per group in anytime planning: small enough that a loaded machine still
@@ -81,8 +84,13 @@ fn adapt(
 pub struct WeaverBackend {
     model: Arc<WeaverModel>,
     workspace: Workspace,
+    aligned: AlignedScratch,
     adapter: ActionAdapter,
     adapted: AdapterOutput,
+    /// Per-candidate scores `[B_max][n_h + h]` / `[B_max]`.
+    rewards: Vec<f32>,
+    values: Vec<f32>,
+    advantages: Vec<f32>,
     /// Candidate actions fed to the model `[B_max][h][8]`.
     candidate_actions: Vec<f32>,
     layout: PlanLayout,
@@ -98,7 +106,12 @@ impl WeaverBackend {
         sampler: SamplerSettings,
     ) -> Self {
         let workspace = Workspace::new(&model, layout.max_candidates, sampler.horizon);
+        let scored = layout.max_candidates * (layout.history_frames + sampler.horizon);
         Self {
+            aligned: AlignedScratch::new(&model, layout.max_candidates, sampler.horizon),
+            rewards: vec![0.0; scored],
+            values: vec![0.0; scored],
+            advantages: vec![0.0; layout.max_candidates],
             model,
             workspace,
             adapter,
@@ -180,28 +193,44 @@ impl PlanBackend for WeaverBackend {
                 next_group_fits(now, took, stop_by)
             }
         };
-        let scores = imagine_in_groups(
+        let alignment = self.sampler.alignment;
+        let nh = self.layout.history_frames;
+        let wm = &out.wm_actions;
+        let shared = &job.history_actions;
+        let fed = |c: usize, f: usize| {
+            let mut a = [0.0f32; STATE_DIM];
+            a.copy_from_slice(alignment.fed_action(shared, &wm[c], nh, f));
+            a
+        };
+        let t = self.layout.scored_frames().min(MAX_SCORED_FRAMES);
+        let scores = imagine_aligned(
+            alignment,
             &self.model,
             &mut self.workspace,
+            &mut self.aligned,
             &inputs,
-            &NoiseSource::Seeded(job.seed),
+            &fed,
+            job.seed,
             &settings,
             ANYTIME_GROUP,
             cancel,
+            AlignedScores {
+                rewards: &mut self.rewards[..b * t],
+                values: &mut self.values[..b * t],
+                advantages: &mut self.advantages[..b],
+            },
             &mut after_group,
         )
         .map_err(|e| match e {
             ModelError::Cancelled => BackendError::Cancelled,
             other => BackendError::Model(other.to_string()),
         })?;
-        let t = self.layout.scored_frames().min(MAX_SCORED_FRAMES);
-        let (rewards, values) = (self.workspace.rewards(), self.workspace.values());
         let scored = scores.scored;
         for c in 0..scored {
-            out.rewards[c][..t].copy_from_slice(&rewards[c * t..(c + 1) * t]);
-            out.values[c][..t].copy_from_slice(&values[c * t..(c + 1) * t]);
+            out.rewards[c][..t].copy_from_slice(&self.rewards[c * t..(c + 1) * t]);
+            out.values[c][..t].copy_from_slice(&self.values[c * t..(c + 1) * t]);
         }
-        out.advantages[..scored].copy_from_slice(&self.workspace.advantages()[..scored]);
+        out.advantages[..scored].copy_from_slice(&self.advantages[..scored]);
         out.candidates = scored;
         out.scored_frames = t;
         out.best = scores.best;
