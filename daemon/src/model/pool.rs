@@ -356,6 +356,35 @@ mod tests {
     }
 
     #[test]
+    fn workers_inherit_the_nice_value_of_the_thread_that_creates_the_pool() {
+        // Why the daemon respawns the pool on its compute thread (`Workspace::respawn_pool`):
+        // workers made on the main thread would compete with the I/O thread at its priority.
+        fn my_nice() -> i32 {
+            // SAFETY: getpriority on the calling thread's own tid.
+            unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t) }
+        }
+        let seen = std::thread::spawn(move || {
+            let target = (my_nice() + 7).min(19);
+            // SAFETY: setpriority on the calling thread's own tid (raising nice needs no privilege).
+            unsafe { libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, target) };
+            let mut pool = WorkerPool::new(3);
+            let seen: Vec<AtomicUsize> = (0..3).map(|_| AtomicUsize::new(usize::MAX)).collect();
+            // Enough tasks, each slow enough, that every worker claims some.
+            pool.run(3000, &|_, w| {
+                std::hint::black_box((0..2000).sum::<u64>());
+                seen[w].store((my_nice() + 20) as usize, Ordering::Relaxed);
+            });
+            (target, seen.iter().map(|s| s.load(Ordering::Relaxed)).collect::<Vec<_>>())
+        })
+        .join()
+        .unwrap();
+        let (target, by_worker) = seen;
+        for nice in by_worker.into_iter().filter(|&n| n != usize::MAX) {
+            assert_eq!(nice as i32 - 20, target);
+        }
+    }
+
+    #[test]
     fn disjoint_parts_written_in_parallel_land_where_they_belong() {
         let mut pool = WorkerPool::new(3);
         let mut buf = vec![0.0f32; 4096];

@@ -190,6 +190,15 @@ impl Workspace {
 }
 
 impl Workspace {
+    /// Replaces the pool's threads by new ones spawned from the calling thread, so they inherit
+    /// its priority and CPU affinity (the daemon calls this on its compute thread). Allocates;
+    /// call before the hot path.
+    pub fn respawn_pool(&mut self) {
+        let threads = self.pool.threads();
+        self.pool = WorkerPool::new(1);
+        self.pool = WorkerPool::new(threads);
+    }
+
     /// Makes the pool run `threads` threads (0 = one per core). Spawns and allocates only when
     /// the count changes, so calls at a fixed thread count stay allocation-free.
     pub fn set_threads(&mut self, threads: usize) {

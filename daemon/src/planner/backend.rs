@@ -137,4 +137,8 @@ pub trait PlanBackend: Send {
         cancel: &AtomicBool,
         out: &mut PlanResult,
     ) -> Result<(), BackendError>;
+    /// Called once on the compute thread before its first job, after its priority and CPU
+    /// affinity are set: a backend with helper threads (re)creates them here so they inherit
+    /// both (Linux threads inherit nice value and affinity from their creator).
+    fn on_compute_thread(&mut self) {}
 }

@@ -69,6 +69,7 @@ impl ComputeHandle {
             .name("weaver-compute".into())
             .spawn(move || {
                 let mut on_done = on_start();
+                backend.on_compute_thread();
                 loop {
                     if worker_slot.shutdown.load(Ordering::Acquire) {
                         return;

@@ -128,6 +128,11 @@ impl PlanBackend for WeaverBackend {
         self.model.model_id()
     }
 
+    fn on_compute_thread(&mut self) {
+        // The warm-up ran on the main thread, whose priority the pool's workers inherited.
+        self.workspace.respawn_pool();
+    }
+
     fn default_steps(&self) -> usize {
         self.sampler.steps
     }
