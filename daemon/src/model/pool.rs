@@ -342,7 +342,10 @@ mod tests {
                     finished.fetch_add(1, Ordering::Relaxed);
                 });
             }));
-            assert!(caught.is_err(), "threads={threads}: the panic was swallowed");
+            assert!(
+                caught.is_err(),
+                "threads={threads}: the panic was swallowed"
+            );
             if threads > 1 {
                 // Every other task still ran to the end before `run` unwound.
                 assert_eq!(finished.load(Ordering::Relaxed), 63);
@@ -374,7 +377,12 @@ mod tests {
                 std::hint::black_box((0..2000).sum::<u64>());
                 seen[w].store((my_nice() + 20) as usize, Ordering::Relaxed);
             });
-            (target, seen.iter().map(|s| s.load(Ordering::Relaxed)).collect::<Vec<_>>())
+            (
+                target,
+                seen.iter()
+                    .map(|s| s.load(Ordering::Relaxed))
+                    .collect::<Vec<_>>(),
+            )
         })
         .join()
         .unwrap();
