@@ -76,6 +76,7 @@ fn a_nan_in_the_weights_is_refused_at_start_and_never_produces_best() {
         max_deadline_ahead_ns: 120_000_000_000,
         advantage_threshold: None,
         allow_degrade: false,
+        action_alignment: Default::default(),
         state_mean: loaded.state_mean,
         state_std: loaded.state_std,
         stamp: DecisionStamp {

@@ -77,7 +77,7 @@ fn single_candidate_wm_actions_match_the_adapter_fixture() {
         read("wm_actions_norm"),
     );
     let cases = g0.len();
-    assert!(cases >= 1 && cases <= shm_types::limits::MAX_CANDIDATES);
+    assert!((1..=shm_types::limits::MAX_CANDIDATES).contains(&cases));
     let steps = chunks.len() / (cases * 8);
     let mut batch = CandidateBatch::boxed_zeroed();
     batch.n_candidates = cases as u32;

@@ -66,6 +66,7 @@ fn planner(
     let settings = PlannerSettings {
         margin_ns: 5_000_000,
         max_frame_age_ns: u64::MAX / 4,
+        max_deadline_ahead_ns: 60_000_000_000,
         advantage_threshold: None,
         allow_degrade: false,
         action_alignment: alignment,
@@ -117,7 +118,7 @@ fn run_two_trials(alignment: ActionAlignment) {
                     0.0,
                 );
                 frame.trial_id = trial;
-                planner.on_frame(&frame, 1).unwrap();
+                planner.on_frame(&frame, 1, monotonic_ns()).unwrap();
             }
             batch_seq += 1;
             let now = monotonic_ns();

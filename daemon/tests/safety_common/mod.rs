@@ -119,8 +119,8 @@ impl ChunkExecutor for RecordingExecutor {
         out.n_samples = 4;
         let v = batch.step(candidate, 0)[0] as f64;
         for k in 0..4 {
-            for j in 0..8 {
-                out.positions[k * 8 + j] = start[j] as f64;
+            for (j, &q) in start.iter().enumerate() {
+                out.positions[k * 8 + j] = q as f64;
                 out.velocities[k * 8 + j] = 0.0;
             }
             out.positions[k * 8] += 1e-4 * v * k as f64;
@@ -132,8 +132,8 @@ impl ChunkExecutor for RecordingExecutor {
         out.activation_ns = activation_ns;
         out.period_ns = 1_000_000;
         out.n_samples = 1;
-        for j in 0..8 {
-            out.positions[j] = start[j] as f64;
+        for (j, &q) in start.iter().enumerate() {
+            out.positions[j] = q as f64;
             out.velocities[j] = 0.0;
         }
     }
@@ -187,6 +187,7 @@ pub fn settings() -> PlannerSettings {
         max_deadline_ahead_ns: 10_000_000_000,
         advantage_threshold: None,
         allow_degrade: false,
+        action_alignment: Default::default(),
         state_mean: [0.0; STATE_DIM],
         state_std: [1.0; STATE_DIM],
         stamp: DecisionStamp {

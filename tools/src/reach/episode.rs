@@ -266,6 +266,6 @@ mod tests {
             .collect();
         let hits = outcomes.iter().filter(|r| **r).count();
         // The README measures 33.5 % for the base policy; 20 episodes land well inside (1, 19).
-        assert!(hits >= 1 && hits <= 19, "{hits}/20");
+        assert!((1..=19).contains(&hits), "{hits}/20");
     }
 }
