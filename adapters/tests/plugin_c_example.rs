@@ -143,7 +143,12 @@ fn c_example_follows_published_trajectories_then_holds() {
     gen.generate(&s2, &targets, act2, &mut traj).unwrap();
     let final_q: Vec<f64> = traj.position(traj.n_samples as usize - 1)[..7].to_vec();
     let final_gripper = traj.position(traj.n_samples as usize - 1)[7];
-    std::thread::sleep(Duration::from_millis(100));
+    // Decision 2 is sent once decision 1 is running (50 ms after its activation), so it
+    // switches a trajectory that is really executing; sent earlier it would replace decision 1
+    // before it ever ran and be refused as not at its join state.
+    while monotonic_ns() < act1 + 50_000_000 {
+        std::thread::sleep(Duration::from_millis(5));
+    }
     publisher.send_copy(*decision(2, &traj)).unwrap();
     notifier
         .notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY))
