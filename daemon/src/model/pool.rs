@@ -342,7 +342,10 @@ mod tests {
                     finished.fetch_add(1, Ordering::Relaxed);
                 });
             }));
-            assert!(caught.is_err(), "threads={threads}: the panic was swallowed");
+            assert!(
+                caught.is_err(),
+                "threads={threads}: the panic was swallowed"
+            );
             if threads > 1 {
                 // Every other task still ran to the end before `run` unwound.
                 assert_eq!(finished.load(Ordering::Relaxed), 63);

@@ -20,6 +20,7 @@ use super::handoff::{ComputeHandle, Poll};
 use super::layout::{PlanLayout, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 use super::outbox::{DecisionObserver, DecisionSink, DecisionStamp, Outbox, Provenance};
 use super::scheduler::{anytime_stop_ns, decision_seed, fallback_time_ns, CostModel};
+use super::self_check::measured_state;
 
 /// Largest measured joint position accepted from `RobotState` [rad] (one turn).
 pub const MAX_MEASURED_JOINT_RAD: f64 = core::f64::consts::TAU;
@@ -230,6 +231,7 @@ impl<E: ChunkExecutor> Planner<E> {
             });
         }
         self.robot = Some(*state);
+        self.outbox.on_robot_state(state);
         self.status.robot_states_received += 1;
         Ok(())
     }
@@ -252,12 +254,7 @@ impl<E: ChunkExecutor> Planner<E> {
     /// the newest frame's state.
     fn start_state(&self) -> Option<[f32; STATE_DIM]> {
         if let Some(r) = &self.robot {
-            let mut s = [0.0f32; STATE_DIM];
-            for (k, q) in r.q.iter().enumerate() {
-                s[k] = *q as f32;
-            }
-            s[7] = r.gripper as f32;
-            return Some(s);
+            return Some(measured_state(r));
         }
         let committed = self.ring.committed();
         (committed > 0).then(|| *self.ring.raw_state(committed - 1))

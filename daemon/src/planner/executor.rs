@@ -37,4 +37,9 @@ pub trait ChunkExecutor {
         activation_ns: u64,
         out: &mut SetpointTrajectory,
     );
+
+    /// Forgets the previous trajectory: the next one starts at rest from the state it is given
+    /// (the plugin refused or stopped executing the previous one). Executors that do not chain
+    /// need nothing.
+    fn forget_previous(&mut self) {}
 }

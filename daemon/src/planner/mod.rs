@@ -13,4 +13,5 @@ pub mod layout;
 pub mod outbox;
 pub mod replay;
 pub mod scheduler;
+pub mod self_check;
 pub mod weaver;

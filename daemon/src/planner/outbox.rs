@@ -1,15 +1,27 @@
 //! Building, publishing and recording decisions. Kept apart from the planner's context and
 //! compute state so a decision can be built while the compute slot's job and result are borrowed.
 
+use adapters::safety::{TrajectoryLimits, TrajectoryRefusal};
 use shm_types::header::{MessageHeader, MessageKind};
-use shm_types::limits::{MAX_CANDIDATES, STATE_DIM};
+use shm_types::limits::{ARM_JOINTS, MAX_CANDIDATES, STATE_DIM};
 use shm_types::wire::WireMessage;
-use shm_types::{CandidateBatch, DecisionReason, PlanDecision, Status};
+use shm_types::{CandidateBatch, DecisionReason, PlanDecision, RobotState, Status};
 
 use super::backend::{PlanJob, PlanResult};
 use super::executor::ChunkExecutor;
 use super::layout::ADAPTER_FRAMES;
 use super::scheduler::decision_seed;
+use super::self_check::{JoinBase, Replan, SelfCheck};
+
+/// Whether a decision went out with the trajectory it was built with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SendOutcome {
+    /// Published as built (or not sent at all by the sink).
+    AsBuilt,
+    /// Its trajectory failed the daemon's own check: a validated hold (or no setpoints) went out
+    /// instead, as `FallbackComputeFault`, counted in `Status::decisions_self_refused`.
+    SelfRefused,
+}
 
 /// Publishes decisions (the I/O thread's iceoryx2 publisher, or a test double).
 pub trait DecisionSink {
@@ -75,6 +87,10 @@ pub struct Outbox<E: ChunkExecutor> {
     decision: Box<PlanDecision>,
     decision_seq: u64,
     wm_scratch: [[f32; STATE_DIM]; ADAPTER_FRAMES],
+    check: SelfCheck,
+    /// The executor has no previous trajectory (it starts at rest from the state it is given),
+    /// so it is given the measured state when one is known.
+    executor_fresh: bool,
 }
 
 impl<E: ChunkExecutor> Outbox<E> {
@@ -85,6 +101,37 @@ impl<E: ChunkExecutor> Outbox<E> {
             decision: PlanDecision::boxed_zeroed(),
             decision_seq: 0,
             wm_scratch: [[0.0; STATE_DIM]; ADAPTER_FRAMES],
+            check: SelfCheck::new(TrajectoryLimits::default()),
+            executor_fresh: true,
+        }
+    }
+
+    /// A validated robot state: when the plugin holds or refused the trajectory we chain onto,
+    /// the executor forgets it and the next trajectory starts from the measured state at rest.
+    pub fn on_robot_state(&mut self, r: &RobotState) {
+        if self.check.on_robot_state(r) == Replan::FromMeasured {
+            tracing::info!(
+                active = r.active_decision_seq,
+                refused = r.last_refused_decision_seq,
+                refusal_code = r.last_refusal_code,
+                "plugin is not executing our last trajectory: re-planning from the measured state"
+            );
+            self.forget_previous();
+        }
+    }
+
+    fn forget_previous(&mut self) {
+        self.executor.forget_previous();
+        self.executor_fresh = true;
+    }
+
+    /// The state a trajectory is planned from: the measured state whenever the executor starts
+    /// at rest (nothing to chain onto) or the plugin is not executing our last trajectory.
+    fn plan_from(&self, start: [f32; STATE_DIM]) -> [f32; STATE_DIM] {
+        if self.executor_fresh || self.check.base() == JoinBase::Measured {
+            self.check.measured().unwrap_or(start)
+        } else {
+            start
         }
     }
 
@@ -160,6 +207,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         }
         self.decision.frame_seq = provenance.frame_seq;
         let activation_ns = now_ns + self.stamp.activation_delay_ns;
+        let start_state = start_state.map(|s| self.plan_from(s));
         match start_state {
             Some(s) => {
                 let d = &mut *self.decision;
@@ -170,12 +218,16 @@ impl<E: ChunkExecutor> Outbox<E> {
                 {
                     self.executor.hold(&s, activation_ns, &mut d.trajectory);
                 }
+                self.executor_fresh = false;
             }
             // Nothing known about the robot yet: carry no setpoints, the plugin keeps holding.
             None => self.decision.trajectory.n_samples = 0,
         }
-        self.send(batch, provenance, sink, observer, status);
-        wm
+        match self.send(batch, start_state, provenance, sink, observer, status) {
+            SendOutcome::AsBuilt => wm,
+            // Nothing of the candidate is executed.
+            SendOutcome::SelfRefused => [[0.0; STATE_DIM]; ADAPTER_FRAMES],
+        }
     }
 
     /// Publishes a hold for a batch that failed validation (the error itself is counted and
@@ -193,13 +245,16 @@ impl<E: ChunkExecutor> Outbox<E> {
     ) {
         self.begin(batch, received_ns, DecisionReason::FallbackInvalidInput, 0);
         let activation_ns = now_ns + self.stamp.activation_delay_ns;
+        let start_state = start_state.map(|s| self.plan_from(s));
         match start_state {
-            Some(s) => self
-                .executor
-                .hold(&s, activation_ns, &mut self.decision.trajectory),
+            Some(s) => {
+                self.executor
+                    .hold(&s, activation_ns, &mut self.decision.trajectory);
+                self.executor_fresh = false;
+            }
             None => self.decision.trajectory.n_samples = 0,
         }
-        self.send(batch, Provenance::NONE, sink, observer, status);
+        self.send(batch, start_state, Provenance::NONE, sink, observer, status);
     }
 
     /// Answers a batch without executing anything: a decision that carries no setpoints (the
@@ -215,7 +270,7 @@ impl<E: ChunkExecutor> Outbox<E> {
     ) {
         self.begin(batch, received_ns, reason, 0);
         self.decision.trajectory.n_samples = 0;
-        self.send(batch, Provenance::NONE, sink, observer, status);
+        self.send(batch, None, Provenance::NONE, sink, observer, status);
     }
 
     /// Records a result that came too late: never sent, logged as late.
@@ -244,16 +299,38 @@ impl<E: ChunkExecutor> Outbox<E> {
         });
     }
 
+    /// Checks the decision's trajectory with the plugin's validator, replaces it by a validated
+    /// hold from `start_state` (or no setpoints) if it fails, and publishes.
     fn send(
         &mut self,
         batch: &CandidateBatch,
+        start_state: Option<[f32; STATE_DIM]>,
         provenance: Provenance<'_>,
         sink: &mut dyn DecisionSink,
         observer: &mut dyn DecisionObserver,
         status: &mut Status,
-    ) {
+    ) -> SendOutcome {
+        let mut outcome = SendOutcome::AsBuilt;
+        let planned_q = arm_q(start_state);
+        if self.decision.trajectory.n_samples > 0 {
+            if let Err(refusal) = self.check.check(&self.decision.trajectory, &planned_q) {
+                self.self_refuse(&refusal, start_state, &planned_q, status);
+                outcome = SendOutcome::SelfRefused;
+            }
+        }
+        let carries = self.decision.trajectory.n_samples > 0;
         let reason = self.decision.reason as usize;
-        if let Some(published_ns) = sink.publish(&mut self.decision) {
+        let sent = sink.publish(&mut self.decision);
+        if carries {
+            match sent {
+                Some(_) => self
+                    .check
+                    .record_published(&self.decision.trajectory, self.decision.header.seq),
+                // The plugin never gets it: the executor must not chain onto it.
+                None => self.forget_previous(),
+            }
+        }
+        if let Some(published_ns) = sent {
             status.decisions_published += 1;
             status.decisions_by_reason[reason] += 1;
             status.last_latency_ns = published_ns.saturating_sub(self.decision.received_ns);
@@ -269,5 +346,57 @@ impl<E: ChunkExecutor> Outbox<E> {
             history_frame_seqs: provenance.history_frame_seqs,
             late: false,
         });
+        outcome
     }
+
+    /// The built trajectory failed the plugin's validator: never send it. The executor forgets it
+    /// (it would chain onto it), and a hold from `start_state` goes out if it passes itself,
+    /// otherwise no setpoints (the plugin keeps executing what it has, which ends at rest).
+    fn self_refuse(
+        &mut self,
+        refusal: &TrajectoryRefusal,
+        start_state: Option<[f32; STATE_DIM]>,
+        planned_q: &[f64; ARM_JOINTS],
+        status: &mut Status,
+    ) {
+        status.decisions_self_refused += 1;
+        tracing::warn!(
+            decision_seq = self.decision.header.seq,
+            batch_seq = self.decision.batch_seq,
+            reason = refusal.reason.name(),
+            sample = refusal.sample,
+            joint = refusal.joint,
+            value = refusal.value,
+            "own trajectory failed validation: publishing a hold instead"
+        );
+        let activation_ns = self.decision.trajectory.activation_ns;
+        self.forget_previous();
+        let d = &mut *self.decision;
+        d.reason = DecisionReason::FallbackComputeFault as u32;
+        d.chosen_index = 0;
+        d.trajectory.n_samples = 0;
+        let Some(start) = start_state.map(|s| self.check.measured().unwrap_or(s)) else {
+            return;
+        };
+        self.executor.hold(&start, activation_ns, &mut d.trajectory);
+        if self.check.check(&d.trajectory, planned_q).is_err() {
+            d.trajectory.n_samples = 0;
+            self.executor.forget_previous();
+            self.executor_fresh = true;
+        } else {
+            self.executor_fresh = false;
+        }
+    }
+}
+
+/// The arm joints `[7]` [rad] of a raw state (zeros when unknown: only used as the at-rest join
+/// when no robot state arrived, and then a trajectory exists only if a state was known).
+fn arm_q(state: Option<[f32; STATE_DIM]>) -> [f64; ARM_JOINTS] {
+    let mut q = [0.0; ARM_JOINTS];
+    if let Some(s) = state {
+        for (q, s) in q.iter_mut().zip(s.iter()) {
+            *q = *s as f64;
+        }
+    }
+    q
 }

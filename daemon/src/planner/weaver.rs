@@ -316,6 +316,10 @@ impl ChunkExecutor for AdapterExecutor {
             out.velocities[..ARM_JOINTS + 1].fill(0.0);
         }
     }
+
+    fn forget_previous(&mut self) {
+        self.setpoints.reset();
+    }
 }
 
 #[cfg(test)]

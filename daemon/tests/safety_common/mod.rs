@@ -22,6 +22,10 @@ use shm_types::{
 
 pub const INSTRUCTION: u64 = 7;
 
+/// A pose inside the Franka Panda joint limits (its "ready" pose) [rad]: frames and robot states
+/// report it, so the executor's trajectories pass the daemon's own trajectory check.
+pub const READY_Q: [f64; ARM_JOINTS] = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+
 pub fn layout() -> PlanLayout {
     PlanLayout {
         views: 1,
@@ -86,8 +90,8 @@ impl PlanBackend for ScriptedBackend {
     }
 }
 
-/// Executor that moves joint 0 by the candidate's first command (so "executed" is visible) and
-/// holds with one sample.
+/// Executor that holds still at the start state for 4 samples (a valid trajectory: inside the
+/// limits, at rest) and holds with one sample; it counts what it was asked to execute.
 #[derive(Default)]
 pub struct RecordingExecutor {
     pub trajectories: usize,
@@ -117,13 +121,12 @@ impl ChunkExecutor for RecordingExecutor {
         out.activation_ns = activation_ns;
         out.period_ns = 1_000_000;
         out.n_samples = 4;
-        let v = batch.step(candidate, 0)[0] as f64;
+        let _ = (batch, candidate);
         for k in 0..4 {
             for j in 0..8 {
                 out.positions[k * 8 + j] = start[j] as f64;
                 out.velocities[k * 8 + j] = 0.0;
             }
-            out.positions[k * 8] += 1e-4 * v * k as f64;
         }
         Ok(())
     }
@@ -283,9 +286,10 @@ pub fn frame(seq: u64, stamp_ns: u64) -> Box<LatentFrame> {
     f.n_views = 1;
     f.tokens_per_view = 4;
     f.features_per_token = 2;
-    for (k, s) in f.state.iter_mut().enumerate() {
-        *s = 0.1 * k as f32;
+    for (s, q) in f.state.iter_mut().zip(READY_Q) {
+        *s = q as f32;
     }
+    f.state[ARM_JOINTS] = 0.7;
     for k in 0..8 {
         f.latents[k] = (seq + k as u64) as f32 * 0.01;
     }
@@ -306,9 +310,7 @@ pub fn task() -> Box<TaskEmbedding> {
 pub fn robot_state(seq: u64) -> Box<RobotState> {
     let mut r = RobotState::boxed_zeroed();
     r.header = MessageHeader::new(MessageKind::RobotState, seq, now());
-    for j in 0..ARM_JOINTS {
-        r.q[j] = 0.1 * j as f64;
-    }
+    r.q[..ARM_JOINTS].copy_from_slice(&READY_Q);
     r
 }
 

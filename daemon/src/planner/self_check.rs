@@ -1,0 +1,123 @@
+//! The daemon's own check of every trajectory it publishes, with the plugin's validator
+//! ([`adapters::safety::validate_trajectory`]), and the rule for what the next trajectory joins:
+//! the last published trajectory, or the measured state at rest once the plugin reports that it
+//! is holding or refused that trajectory (re-plan from the measured state).
+
+use adapters::safety::{validate_trajectory, JoinState, TrajectoryLimits, TrajectoryRefusal};
+use shm_types::limits::{ARM_JOINTS, STATE_DIM};
+use shm_types::wire::WireMessage;
+use shm_types::{PlanDecision, RobotState, SetpointTrajectory};
+
+/// What the next trajectory must continue.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JoinBase {
+    /// The last published trajectory (the plugin executes it or will activate it).
+    LastPublished,
+    /// The measured state at rest: nothing published yet, or the plugin holds / refused ours.
+    Measured,
+}
+
+/// Whether a robot state changes what the next trajectory joins.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Replan {
+    /// Keep chaining onto the last published trajectory.
+    Chain,
+    /// The plugin is not executing our last trajectory: forget it, start from the measured state.
+    FromMeasured,
+}
+
+/// The measured robot state as the planner's raw state `[q (7) rad, gripper]`.
+pub fn measured_state(r: &RobotState) -> [f32; STATE_DIM] {
+    let mut s = [0.0f32; STATE_DIM];
+    for (k, q) in r.q.iter().enumerate() {
+        s[k] = *q as f32;
+    }
+    s[ARM_JOINTS] = r.gripper as f32;
+    s
+}
+
+/// Preallocated state of the self-check (no allocation after construction).
+pub struct SelfCheck {
+    limits: TrajectoryLimits,
+    /// Holds the last published trajectory (a whole decision only because that is the
+    /// preallocatable wire message that contains one).
+    last: Box<PlanDecision>,
+    /// `header.seq` of the decision that carried `last`; 0 = none published yet.
+    last_seq: u64,
+    base: JoinBase,
+    measured_q: Option<[f64; ARM_JOINTS]>,
+    measured: Option<[f32; STATE_DIM]>,
+}
+
+impl SelfCheck {
+    pub fn new(limits: TrajectoryLimits) -> Self {
+        Self {
+            limits,
+            last: PlanDecision::boxed_zeroed(),
+            last_seq: 0,
+            base: JoinBase::Measured,
+            measured_q: None,
+            measured: None,
+        }
+    }
+
+    /// What the next trajectory joins.
+    pub fn base(&self) -> JoinBase {
+        self.base
+    }
+
+    /// The latest measured raw state, if any robot state arrived.
+    pub fn measured(&self) -> Option<[f32; STATE_DIM]> {
+        self.measured
+    }
+
+    /// Records the latest (validated) robot state and applies the re-plan rule: the plugin
+    /// refused the decision we chain onto, or it is holding (`active_decision_seq == 0`) at a
+    /// time our trajectory should already be active (before its activation the plugin has not
+    /// switched yet, and holding is expected).
+    pub fn on_robot_state(&mut self, r: &RobotState) -> Replan {
+        let mut q = [0.0; ARM_JOINTS];
+        q.copy_from_slice(&r.q[..ARM_JOINTS]);
+        self.measured_q = Some(q);
+        self.measured = Some(measured_state(r));
+        if self.base == JoinBase::Measured || self.last_seq == 0 {
+            return Replan::Chain;
+        }
+        let refused = r.last_refused_decision_seq == self.last_seq;
+        let holding =
+            r.active_decision_seq == 0 && r.header.stamp_ns >= self.last.trajectory.activation_ns;
+        if refused || holding {
+            self.base = JoinBase::Measured;
+            Replan::FromMeasured
+        } else {
+            Replan::Chain
+        }
+    }
+
+    /// The state `t` must join: the last published trajectory at `t`'s activation, or the
+    /// measured state at rest (`fallback_q` when no robot state arrived: the state planned from).
+    pub fn join_for(&self, t: &SetpointTrajectory, fallback_q: &[f64; ARM_JOINTS]) -> JoinState {
+        match self.base {
+            JoinBase::LastPublished => {
+                JoinState::from_trajectory(&self.last.trajectory, t.activation_ns)
+            }
+            JoinBase::Measured => JoinState::at_rest(self.measured_q.unwrap_or(*fallback_q)),
+        }
+    }
+
+    /// The plugin's whole check of `t` against what it joins.
+    pub fn check(
+        &self,
+        t: &SetpointTrajectory,
+        fallback_q: &[f64; ARM_JOINTS],
+    ) -> Result<(), TrajectoryRefusal> {
+        validate_trajectory(t, &self.join_for(t, fallback_q), &self.limits)
+    }
+
+    /// `t` was published in decision `seq`: the next trajectory chains onto it.
+    pub fn record_published(&mut self, t: &SetpointTrajectory, seq: u64) {
+        self.last.trajectory = *t;
+        self.last_seq = seq;
+        self.base = JoinBase::LastPublished;
+    }
+}

@@ -1,0 +1,326 @@
+//! The daemon checks every trajectory it publishes with the plugin's validator, and re-plans from
+//! the measured state when the plugin reports that it refused (or stopped executing) the
+//! trajectory the daemon chained onto.
+
+mod safety_common;
+
+use core::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use adapters::safety::{validate_trajectory, JoinState, TrajectoryLimits};
+use daemon::planner::backend::PlanJob;
+use daemon::planner::cycle::Planner;
+use daemon::planner::executor::ChunkExecutor;
+use daemon::planner::handoff::ComputeHandle;
+use daemon::planner::layout::ADAPTER_FRAMES;
+use safety_common::*;
+use shm_types::limits::{ARM_JOINTS, STATE_DIM};
+use shm_types::{CandidateBatch, DecisionReason, PlanDecision, RobotState, SetpointTrajectory};
+
+const SECOND: u64 = 1_000_000_000;
+const PERIOD_NS: u64 = 1_000_000;
+/// Samples of the smooth move, then samples at rest at its end.
+const MOVE_SAMPLES: usize = 100;
+const REST_SAMPLES: usize = 3;
+/// Each trajectory moves joint 0 by this much [rad]: far more than the join tolerance (2e-3).
+const STEP_RAD: f64 = 0.01;
+
+/// Executor that chains like the real one: each trajectory starts where the previous one ended
+/// (or at the given state when it has none) and moves joint 0 by `STEP_RAD` with a quintic
+/// smoothstep ending at rest. With `bad` set it jumps instead (violates the velocity limit).
+struct ChainingExecutor {
+    prev_end: Option<[f64; 8]>,
+    bad: Arc<AtomicBool>,
+    forgets: Arc<AtomicU8>,
+}
+
+impl ChunkExecutor for ChainingExecutor {
+    fn wm_actions(
+        &mut self,
+        _batch: &CandidateBatch,
+        _candidate: usize,
+        _start: &[f32; STATE_DIM],
+        out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
+    ) -> Result<(), String> {
+        *out = [[0.0; STATE_DIM]; ADAPTER_FRAMES];
+        Ok(())
+    }
+
+    fn trajectory(
+        &mut self,
+        _batch: &CandidateBatch,
+        _candidate: usize,
+        start: &[f32; STATE_DIM],
+        activation_ns: u64,
+        out: &mut SetpointTrajectory,
+    ) -> Result<(), String> {
+        let from = self
+            .prev_end
+            .unwrap_or_else(|| std::array::from_fn(|j| start[j] as f64));
+        let bad = self.bad.load(Ordering::Acquire);
+        out.activation_ns = activation_ns;
+        out.period_ns = PERIOD_NS;
+        let n = MOVE_SAMPLES + REST_SAMPLES;
+        out.n_samples = n as u32;
+        let t_s = MOVE_SAMPLES as f64 * PERIOD_NS as f64 * 1e-9;
+        for k in 0..n {
+            let u = (k as f64 / MOVE_SAMPLES as f64).min(1.0);
+            let (s, ds) = if bad {
+                (if k == 0 { 0.0 } else { 10.0 }, 0.0)
+            } else {
+                (
+                    u * u * u * (10.0 - 15.0 * u + 6.0 * u * u),
+                    30.0 * u * u * (1.0 - u) * (1.0 - u) / t_s,
+                )
+            };
+            for j in 0..8 {
+                out.positions[k * 8 + j] = from[j];
+                out.velocities[k * 8 + j] = 0.0;
+            }
+            out.positions[k * 8] += STEP_RAD * s;
+            out.velocities[k * 8] = STEP_RAD * ds;
+        }
+        self.prev_end = Some(std::array::from_fn(|j| out.positions[(n - 1) * 8 + j]));
+        Ok(())
+    }
+
+    fn hold(&mut self, start: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
+        let at = self
+            .prev_end
+            .unwrap_or_else(|| std::array::from_fn(|j| start[j] as f64));
+        out.activation_ns = activation_ns;
+        out.period_ns = PERIOD_NS;
+        out.n_samples = 1;
+        out.positions[..8].copy_from_slice(&at);
+        out.velocities[..8].fill(0.0);
+        self.prev_end = Some(at);
+    }
+
+    fn forget_previous(&mut self) {
+        self.prev_end = None;
+        self.forgets.fetch_add(1, Ordering::AcqRel);
+    }
+}
+
+struct Rig {
+    planner: Planner<ChainingExecutor>,
+    bad: Arc<AtomicBool>,
+    sink: Capture,
+    records: Records,
+}
+
+impl Rig {
+    fn new() -> Self {
+        let backend = ScriptedBackend {
+            script: Arc::new(AtomicU8::new(Script::Score as u8)),
+        };
+        let compute =
+            ComputeHandle::spawn(backend, PlanJob::new(&layout()), || Box::new(|| {})).unwrap();
+        let bad = Arc::new(AtomicBool::new(false));
+        let executor = ChainingExecutor {
+            prev_end: None,
+            bad: bad.clone(),
+            forgets: Arc::new(AtomicU8::new(0)),
+        };
+        let mut planner = Planner::new(layout(), settings(), compute, executor, now());
+        planner.on_task(&task()).unwrap();
+        for seq in 1..=3 {
+            planner.on_frame(&frame(seq, now()), 1, now()).unwrap();
+        }
+        Self {
+            planner,
+            bad,
+            sink: Capture {
+                decisions: Vec::new(),
+            },
+            records: Records::default(),
+        }
+    }
+
+    /// Sends batch `seq` and returns its decision.
+    fn decide(&mut self, seq: u64) -> Box<PlanDecision> {
+        let n = self.sink.decisions.len() + 1;
+        self.planner
+            .on_batch(
+                &batch(seq, 3, 2, 5 * SECOND),
+                1,
+                now(),
+                &mut self.sink,
+                &mut self.records,
+            )
+            .unwrap();
+        for _ in 0..10_000 {
+            if self.sink.decisions.len() >= n {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+            self.planner.pump(now(), &mut self.sink, &mut self.records);
+        }
+        assert_eq!(self.sink.decisions.len(), n, "one decision per batch");
+        let mut d = PlanDecision::boxed_zeroed_copy();
+        *d = *self.sink.decisions[n - 1];
+        d
+    }
+
+    fn robot(&mut self, seq: u64, q0_offset_rad: f64, active: u64, refused: u64) {
+        self.robot_at(seq, now(), q0_offset_rad, active, refused);
+    }
+
+    /// A robot state stamped `stamp_ns` (plugin clock = CLOCK_MONOTONIC).
+    fn robot_at(&mut self, seq: u64, stamp_ns: u64, q0_offset_rad: f64, active: u64, refused: u64) {
+        let mut r: Box<RobotState> = robot_state(seq);
+        r.header.stamp_ns = stamp_ns;
+        r.q[0] += q0_offset_rad;
+        r.active_decision_seq = active;
+        r.last_refused_decision_seq = refused;
+        if refused != 0 {
+            r.refusals = 1;
+            r.last_refusal_code = 8;
+        }
+        self.planner.on_robot_state(&r).unwrap();
+    }
+}
+
+trait BoxedCopy {
+    fn boxed_zeroed_copy() -> Box<PlanDecision>;
+}
+impl BoxedCopy for PlanDecision {
+    fn boxed_zeroed_copy() -> Box<PlanDecision> {
+        <PlanDecision as shm_types::wire::WireMessage>::boxed_zeroed()
+    }
+}
+
+fn ready_q(offset0: f64) -> [f64; ARM_JOINTS] {
+    let mut q = READY_Q;
+    q[0] += offset0;
+    q
+}
+
+fn first_q0(d: &PlanDecision) -> f64 {
+    d.trajectory.position(0)[0]
+}
+
+/// Waits until every published trajectory has run out (they end at rest).
+fn let_it_finish() {
+    std::thread::sleep(Duration::from_millis(
+        (MOVE_SAMPLES + REST_SAMPLES) as u64 + 50,
+    ));
+}
+
+#[test]
+fn a_decision_whose_trajectory_violates_the_limits_is_replaced_by_a_validated_hold() {
+    let limits = TrajectoryLimits::default();
+    let mut rig = Rig::new();
+    rig.robot(1, 0.0, 0, 0);
+    let first = rig.decide(1);
+    assert_eq!(first.reason(), Some(DecisionReason::Best));
+    assert_eq!(
+        first.trajectory.n_samples as usize,
+        MOVE_SAMPLES + REST_SAMPLES
+    );
+    validate_trajectory(&first.trajectory, &JoinState::at_rest(READY_Q), &limits)
+        .expect("a good trajectory goes out as built");
+    assert_eq!(rig.planner.status().decisions_self_refused, 0);
+
+    // The plugin executes it (active = its seq) and the arm follows to its end.
+    let_it_finish();
+    rig.robot(2, STEP_RAD, first.header.seq, 0);
+    rig.bad.store(true, Ordering::Release);
+    let d = rig.decide(2);
+    assert_eq!(
+        d.reason(),
+        Some(DecisionReason::FallbackComputeFault),
+        "declared as a fallback, not as the model's choice"
+    );
+    assert_eq!(d.chosen_index, 0);
+    assert_eq!(rig.planner.status().decisions_self_refused, 1);
+    assert_eq!(
+        rig.planner.status().decisions_by_reason[DecisionReason::FallbackComputeFault as usize],
+        1
+    );
+    // What went out is a hold at the end of what the plugin executes, and passes the check.
+    assert_eq!(d.trajectory.n_samples, 1, "a hold");
+    for (j, q) in ready_q(STEP_RAD).iter().enumerate() {
+        assert!((d.trajectory.position(0)[j] - q).abs() < 1e-6, "joint {j}");
+    }
+    let join = JoinState::from_trajectory(&first.trajectory, d.trajectory.activation_ns);
+    validate_trajectory(&d.trajectory, &join, &limits).expect("the fallback passes");
+    // The jump is nowhere in it.
+    let n = d.trajectory.n_samples as usize;
+    assert!((0..n).all(|k| d.trajectory.position(k)[0] < READY_Q[0] + 1.0));
+
+    // Good trajectories go out again afterwards.
+    rig.bad.store(false, Ordering::Release);
+    let again = rig.decide(3);
+    assert_eq!(again.reason(), Some(DecisionReason::Best));
+    let join = JoinState::from_trajectory(&d.trajectory, again.trajectory.activation_ns);
+    validate_trajectory(&again.trajectory, &join, &limits).expect("passes");
+    assert_eq!(rig.planner.status().decisions_self_refused, 1);
+}
+
+#[test]
+fn after_the_plugin_refuses_the_last_decision_the_next_one_starts_from_the_measured_state() {
+    let limits = TrajectoryLimits::default();
+    let mut rig = Rig::new();
+    rig.robot(1, 0.0, 0, 0);
+    let first = rig.decide(1);
+    assert_eq!(first.reason(), Some(DecisionReason::Best));
+    let end = first.trajectory.n_samples as usize - 1;
+    assert!((first.trajectory.position(end)[0] - (READY_Q[0] + STEP_RAD)).abs() < 1e-9);
+
+    // The plugin refused it: the arm stayed where it was, holding.
+    rig.robot(2, 0.0, 0, first.header.seq);
+    let d = rig.decide(2);
+    assert_eq!(d.reason(), Some(DecisionReason::Best));
+    let tol = limits.max_join_offset_rad;
+    assert!(
+        (first_q0(&d) - READY_Q[0]).abs() <= tol,
+        "starts at the measured q ({}), not at the refused trajectory's end ({}): {}",
+        READY_Q[0],
+        READY_Q[0] + STEP_RAD,
+        first_q0(&d)
+    );
+    validate_trajectory(&d.trajectory, &JoinState::at_rest(READY_Q), &limits)
+        .expect("joins the measured state at rest");
+    assert_eq!(rig.planner.status().decisions_self_refused, 0);
+}
+
+#[test]
+fn holding_is_a_reason_to_replan_only_once_our_trajectory_should_be_active() {
+    let limits = TrajectoryLimits::default();
+    let mut rig = Rig::new();
+    rig.robot(1, 0.0, 0, 0);
+    let first = rig.decide(1);
+    // Reported before the first trajectory's activation: the plugin has not switched yet, so
+    // holding says nothing; the next trajectory chains onto the first.
+    rig.robot_at(2, first.trajectory.activation_ns - 1, 0.0, 0, 0);
+    let_it_finish();
+    let chained = rig.decide(2);
+    assert!(
+        (first_q0(&chained) - (READY_Q[0] + STEP_RAD)).abs() < 1e-9,
+        "chains onto the first: {}",
+        first_q0(&chained)
+    );
+    let join = JoinState::from_trajectory(&first.trajectory, chained.trajectory.activation_ns);
+    validate_trajectory(&chained.trajectory, &join, &limits).expect("chains");
+
+    // Later the plugin reports holding (it stopped, e.g. stale) at a measured q short of the end.
+    let_it_finish();
+    let measured = STEP_RAD * 1.5;
+    rig.robot(3, measured, 0, 0);
+    let d = rig.decide(3);
+    assert!(
+        (first_q0(&d) - (READY_Q[0] + measured)).abs() <= limits.max_join_offset_rad,
+        "starts at the measured q, not at the chained end ({}): {}",
+        READY_Q[0] + 2.0 * STEP_RAD,
+        first_q0(&d)
+    );
+    validate_trajectory(
+        &d.trajectory,
+        &JoinState::at_rest(ready_q(measured)),
+        &limits,
+    )
+    .expect("joins the measured state");
+    assert_eq!(rig.planner.status().decisions_self_refused, 0);
+}
