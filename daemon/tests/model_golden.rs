@@ -151,6 +151,6 @@ fn an_uncompared_expected_tensor_fails_the_check() {
     });
     let result = run_golden(&dir, 1);
     let _ = std::fs::remove_dir_all(&dir);
-    let err = result.err().expect("an extra expected tensor passed");
+    let err = result.expect_err("an extra expected tensor passed");
     assert!(err.contains("rollout.extra_view"), "{err}");
 }

@@ -74,10 +74,8 @@ impl ChunkExecutor for ChainingExecutor {
                     30.0 * u * u * (1.0 - u) * (1.0 - u) / t_s,
                 )
             };
-            for j in 0..8 {
-                out.positions[k * 8 + j] = from[j];
-                out.velocities[k * 8 + j] = 0.0;
-            }
+            out.positions[k * 8..(k + 1) * 8].copy_from_slice(&from);
+            out.velocities[k * 8..(k + 1) * 8].fill(0.0);
             out.positions[k * 8] += STEP_RAD * s;
             out.velocities[k * 8] = STEP_RAD * ds;
         }

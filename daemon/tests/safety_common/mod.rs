@@ -123,10 +123,10 @@ impl ChunkExecutor for RecordingExecutor {
         out.n_samples = 4;
         let _ = (batch, candidate);
         for k in 0..4 {
-            for j in 0..8 {
-                out.positions[k * 8 + j] = start[j] as f64;
-                out.velocities[k * 8 + j] = 0.0;
+            for (p, s) in out.positions[k * 8..(k + 1) * 8].iter_mut().zip(start) {
+                *p = *s as f64;
             }
+            out.velocities[k * 8..(k + 1) * 8].fill(0.0);
         }
         Ok(())
     }
@@ -135,10 +135,10 @@ impl ChunkExecutor for RecordingExecutor {
         out.activation_ns = activation_ns;
         out.period_ns = 1_000_000;
         out.n_samples = 1;
-        for j in 0..8 {
-            out.positions[j] = start[j] as f64;
-            out.velocities[j] = 0.0;
+        for (p, s) in out.positions[..8].iter_mut().zip(start) {
+            *p = *s as f64;
         }
+        out.velocities[..8].fill(0.0);
     }
 }
 
