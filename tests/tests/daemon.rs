@@ -250,7 +250,7 @@ fn a_deadline_shorter_than_the_compute_gives_an_on_time_fallback_and_nothing_lat
     // compute; keep the fastest.
     let mut one_candidate_ns = u64::MAX;
     for seq in 1..=2 {
-        client.send_batch(&batch(seq, 2, 1, margin + Duration::from_secs(60)));
+        client.send_batch(&batch(seq, 2, 1, margin + Duration::from_secs(30)));
         let d = client
             .next_decision(Duration::from_secs(60))
             .unwrap_or_else(|| panic!("no warm-up decision: {}", daemon.stderr()));
