@@ -2,7 +2,7 @@
 //! error names the field. Every planner buffer is sized from a checked layout, so a boundary that
 //! slips lets a configuration through that overruns a wire capacity.
 
-use daemon::planner::layout::{PlanLayout, ADAPTER_FRAMES};
+use daemon::planner::layout::{PlanLayout, ADAPTER_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 use shm_types::limits::{
     MAX_CANDIDATES, MAX_LATENT_ELEMENTS_PER_VIEW, MAX_TASK_EMBEDDING, MAX_VIEWS,
 };
@@ -40,7 +40,12 @@ fn each_field_passes_at_its_limits_and_fails_one_beyond() {
     type Edit = fn(&mut PlanLayout, usize);
     let cases: [(&str, Edit, usize, usize); 7] = [
         ("views", |l, v| l.views = v, 1, MAX_VIEWS),
-        ("history_frames", |l, v| l.history_frames = v, 1, usize::MAX),
+        (
+            "history_frames",
+            |l, v| l.history_frames = v,
+            1,
+            MAX_HISTORY_FRAMES,
+        ),
         (
             "horizon_frames",
             |l, v| l.horizon_frames = v,
@@ -58,7 +63,7 @@ fn each_field_passes_at_its_limits_and_fails_one_beyond() {
             "memory frames/stride",
             |l, v| l.memory_frames = v,
             1,
-            usize::MAX,
+            MAX_MEMORY_FRAMES,
         ),
         (
             "memory frames/stride",

@@ -131,7 +131,7 @@ impl PlanLayout {
 
     /// Frames scored per candidate: n_h + h.
     pub fn scored_frames(&self) -> usize {
-        self.history_frames + self.horizon_frames
+        self.history_frames.saturating_add(self.horizon_frames)
     }
 
     /// Checks the layout fits the wire capacities.

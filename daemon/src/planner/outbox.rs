@@ -372,7 +372,12 @@ impl<E: ChunkExecutor> Outbox<E> {
         let activation_ns = self.decision.trajectory.activation_ns;
         self.forget_previous();
         let d = &mut *self.decision;
-        d.reason = DecisionReason::FallbackComputeFault as u32;
+        // A model choice that cannot be executed is a fault of our own; a fallback keeps the
+        // reason it already had (e.g. invalid input) and only its hold is replaced: the
+        // self-refusal itself is visible in `Status.decisions_self_refused`.
+        if DecisionReason::from_u32(d.reason).is_none_or(|r| r.is_model_choice()) {
+            d.reason = DecisionReason::FallbackComputeFault as u32;
+        }
         d.chosen_index = 0;
         d.trajectory.n_samples = 0;
         let Some(start) = start_state.map(|s| self.check.measured().unwrap_or(s)) else {
