@@ -82,18 +82,7 @@ impl Link {
         let node = ipc.node::<Svc>("reach-world").map_err(|e| e.to_string())?;
         let tasks = publisher!(ipc, node, TaskEmbedding, Stream::Task);
         let tasks_ev = notifier!(ipc, node, Stream::Task);
-        let decisions = ipc
-            .data_service::<Svc, PlanDecision>(&node, Stream::Decisions)
-            .map_err(|e| e.to_string())?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| format!("decisions subscriber: {e:?}"))?;
-        let decisions_ev = ipc
-            .event_service(&node, Stream::Decisions)
-            .map_err(|e| e.to_string())?
-            .listener_builder()
-            .create()
-            .map_err(|e| format!("decisions listener: {e:?}"))?;
+        let (decisions, decisions_ev) = crate::sim::decision_ports(&ipc, &node)?;
         let mut t = TaskEmbedding::boxed_zeroed();
         crate::sim::synth::fill_task(
             &mut t,

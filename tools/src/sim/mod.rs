@@ -11,6 +11,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use adapters::plugin::Plugin;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use shm_types::limits::ARM_JOINTS;
 use shm_types::services::{monotonic_ns, Stream, WeaverIpc};
@@ -123,6 +125,26 @@ pub struct SimReport {
     pub frames_sent: u64,
 }
 
+/// A client's decision ports: the subscriber and the listener woken after each decision.
+pub type DecisionPorts = (Subscriber<Svc, PlanDecision, ()>, Listener<Svc>);
+
+/// Opens a client's [`DecisionPorts`].
+pub fn decision_ports(ipc: &WeaverIpc, node: &Node<Svc>) -> Result<DecisionPorts, String> {
+    let decisions = ipc
+        .data_service::<Svc, PlanDecision>(node, Stream::Decisions)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| format!("decisions subscriber: {e:?}"))?;
+    let listener = ipc
+        .event_service(node, Stream::Decisions)
+        .map_err(|e| e.to_string())?
+        .listener_builder()
+        .create()
+        .map_err(|e| format!("decisions listener: {e:?}"))?;
+    Ok((decisions, listener))
+}
+
 /// Runs the simulator until `seconds` pass (or `stop`), then drains outstanding decisions.
 pub fn run(
     config: &SimConfig,
@@ -154,18 +176,7 @@ pub fn run(
     let tasks_ev = notifier!(Stream::Task);
     let batches = publisher!(CandidateBatch, Stream::Batches);
     let batches_ev = notifier!(Stream::Batches);
-    let decisions = ipc
-        .data_service::<Svc, PlanDecision>(&node, Stream::Decisions)
-        .map_err(|e| e.to_string())?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| format!("decisions subscriber: {e:?}"))?;
-    let decisions_ev = ipc
-        .event_service(&node, Stream::Decisions)
-        .map_err(|e| e.to_string())?
-        .listener_builder()
-        .create()
-        .map_err(|e| format!("decisions listener: {e:?}"))?;
+    let (decisions, decisions_ev) = decision_ports(&ipc, &node)?;
 
     let stop = config
         .stop
