@@ -250,7 +250,10 @@ fn a_deadline_shorter_than_the_compute_gives_an_on_time_fallback_and_nothing_lat
     // compute; keep the fastest.
     let mut one_candidate_ns = u64::MAX;
     for seq in 1..=2 {
-        client.send_batch(&batch(seq, 2, 1, margin + Duration::from_secs(30)));
+        // A fresh frame (seqs 3, 4) each time: under load one warm-up decision can outlast
+        // max_frame_age, and the next would be a `fallback_no_context`.
+        send_frames(&client, seq + 2, seq + 2, seq + 1);
+        client.send_batch(&batch(seq, seq + 2, 1, margin + Duration::from_secs(30)));
         let d = client
             .next_decision(Duration::from_secs(60))
             .unwrap_or_else(|| panic!("no warm-up decision: {}", daemon.stderr()));
@@ -265,8 +268,8 @@ fn a_deadline_shorter_than_the_compute_gives_an_on_time_fallback_and_nothing_lat
     let window = Duration::from_nanos(one_candidate_ns / 10);
     for seq in 3..=5 {
         // A fresh frame each time: on a loaded machine the warm-up can outlast max_frame_age.
-        send_frames(&client, seq, seq, seq - 1);
-        client.send_batch(&batch(seq, seq, 8, margin + window));
+        send_frames(&client, seq + 2, seq + 2, seq + 1);
+        client.send_batch(&batch(seq, seq + 2, 8, margin + window));
         let d = client
             .next_decision(Duration::from_secs(60))
             .unwrap_or_else(|| panic!("no decision: {}", daemon.stderr()));

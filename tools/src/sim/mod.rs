@@ -28,7 +28,8 @@ type Svc = ipc::Service;
 #[derive(Debug, Clone)]
 pub struct SimConfig {
     pub domain: String,
-    /// How long to publish [s]; then wait `drain_s` for outstanding decisions.
+    /// How long to publish [s]; then wait for outstanding decisions until each one's deadline
+    /// has passed, plus `drain_s`.
     pub seconds: f64,
     pub drain_s: f64,
     /// Camera rate [Hz] (reference: 5).
@@ -221,11 +222,17 @@ pub fn run(
     let frame_period = (1e9 / config.frame_hz) as u64;
     let mut next_frame = start;
     let (mut frame_seq, mut batch_seq) = (0u64, 0u64);
-    let drain_end = |now: u64| now >= end + (config.drain_s * 1e9) as u64;
+    // A batch is lost only once its own deadline has passed (plus the drain grace) without a
+    // decision: a batch sent just before `end` may legitimately be answered seconds later.
+    let drain_ns = (config.drain_s * 1e9) as u64;
+    let drain_end = |now: u64, expected: &std::collections::BTreeMap<u64, u64>| {
+        let last_deadline = expected.values().copied().max().unwrap_or(end);
+        now >= end.max(last_deadline).saturating_add(drain_ns)
+    };
     loop {
         let now = monotonic_ns();
         let publishing = now < end && !stop.load(Ordering::Relaxed);
-        if !publishing && (expected.is_empty() || drain_end(now)) {
+        if !publishing && (expected.is_empty() || drain_end(now, &expected)) {
             break;
         }
         if publishing && now >= next_frame {
