@@ -69,6 +69,56 @@ impl Provenance<'_> {
     };
 }
 
+/// Where and when the decisions of one planner call go: the time of the call, the publisher and
+/// the recorder. Built once by each entry point ([`Planner::on_batch`], [`Planner::pump`]) and
+/// handed to every step that may answer a batch.
+///
+/// [`Planner::on_batch`]: super::cycle::Planner::on_batch
+/// [`Planner::pump`]: super::cycle::Planner::pump
+pub struct DecisionContext<'a> {
+    /// Monotonic time of the call [ns]: decisions are built (activation, latency) against it.
+    pub now_ns: u64,
+    /// Publishes each decision.
+    pub sink: &'a mut dyn DecisionSink,
+    /// Records each decision (and each late result).
+    pub observer: &'a mut dyn DecisionObserver,
+}
+
+/// One decision to build: the batch it answers, the candidate executed and why, the state it
+/// starts from and the context it was computed in.
+#[derive(Clone, Copy)]
+pub struct Answer<'a> {
+    /// The batch answered.
+    pub batch: &'a CandidateBatch,
+    /// When the batch was received [ns, monotonic].
+    pub received_ns: u64,
+    /// Index of the executed candidate (0 for every fallback).
+    pub chosen: usize,
+    pub reason: DecisionReason,
+    /// Raw state the trajectory starts from (`None`: nothing known about the robot yet).
+    pub start_state: Option<[f32; STATE_DIM]>,
+    pub provenance: Provenance<'a>,
+}
+
+impl<'a> Answer<'a> {
+    /// Candidate 0 without model output (every candidate-0 fallback).
+    pub fn candidate_zero(
+        batch: &'a CandidateBatch,
+        received_ns: u64,
+        reason: DecisionReason,
+        start_state: Option<[f32; STATE_DIM]>,
+    ) -> Self {
+        Self {
+            batch,
+            received_ns,
+            chosen: 0,
+            reason,
+            start_state,
+            provenance: Provenance::NONE,
+        }
+    }
+}
+
 /// Fixed settings stamped into decisions.
 #[derive(Debug, Clone, Copy)]
 pub struct DecisionStamp {
@@ -175,22 +225,22 @@ impl<E: ChunkExecutor> Outbox<E> {
         d.denoise_steps = job.denoise_steps as u32;
     }
 
-    /// Publishes the execution of `chosen` (model choice or candidate-0 fallback). Returns the WM
-    /// actions of what is executed (for the context's action history).
-    #[allow(clippy::too_many_arguments)]
+    /// Publishes the execution of `answer.chosen` (model choice or candidate-0 fallback).
+    /// Returns the WM actions of what is executed (for the context's action history).
     pub fn publish_candidate(
         &mut self,
-        batch: &CandidateBatch,
-        received_ns: u64,
-        chosen: usize,
-        reason: DecisionReason,
-        start_state: Option<[f32; STATE_DIM]>,
-        provenance: Provenance<'_>,
-        now_ns: u64,
-        sink: &mut dyn DecisionSink,
-        observer: &mut dyn DecisionObserver,
+        answer: Answer<'_>,
+        cx: &mut DecisionContext<'_>,
         status: &mut Status,
     ) -> [[f32; STATE_DIM]; ADAPTER_FRAMES] {
+        let Answer {
+            batch,
+            received_ns,
+            chosen,
+            reason,
+            start_state,
+            provenance,
+        } = answer;
         self.begin(batch, received_ns, reason, chosen);
         let mut wm = [[0.0f32; STATE_DIM]; ADAPTER_FRAMES];
         if let Some((job, result)) = provenance.computed {
@@ -206,7 +256,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             }
         }
         self.decision.frame_seq = provenance.frame_seq;
-        let activation_ns = now_ns + self.stamp.activation_delay_ns;
+        let activation_ns = cx.now_ns + self.stamp.activation_delay_ns;
         let start_state = start_state.map(|s| self.plan_from(s));
         match start_state {
             Some(s) => {
@@ -223,7 +273,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             // Nothing known about the robot yet: carry no setpoints, the plugin keeps holding.
             None => self.decision.trajectory.n_samples = 0,
         }
-        match self.send(batch, start_state, provenance, sink, observer, status) {
+        match self.send(batch, start_state, provenance, cx, status) {
             SendOutcome::AsBuilt => wm,
             // Nothing of the candidate is executed.
             SendOutcome::SelfRefused => [[0.0; STATE_DIM]; ADAPTER_FRAMES],
@@ -232,19 +282,16 @@ impl<E: ChunkExecutor> Outbox<E> {
 
     /// Publishes a hold for a batch that failed validation (the error itself is counted and
     /// logged by the I/O thread through `IoObserver::on_rejection`).
-    #[allow(clippy::too_many_arguments)]
     pub fn publish_rejection(
         &mut self,
         batch: &CandidateBatch,
-        received_ns: u64,
         start_state: Option<[f32; STATE_DIM]>,
-        now_ns: u64,
-        sink: &mut dyn DecisionSink,
-        observer: &mut dyn DecisionObserver,
+        cx: &mut DecisionContext<'_>,
         status: &mut Status,
     ) {
-        self.begin(batch, received_ns, DecisionReason::FallbackInvalidInput, 0);
-        let activation_ns = now_ns + self.stamp.activation_delay_ns;
+        // A rejected batch is answered in the call that received it.
+        self.begin(batch, cx.now_ns, DecisionReason::FallbackInvalidInput, 0);
+        let activation_ns = cx.now_ns + self.stamp.activation_delay_ns;
         let start_state = start_state.map(|s| self.plan_from(s));
         match start_state {
             Some(s) => {
@@ -254,7 +301,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             }
             None => self.decision.trajectory.n_samples = 0,
         }
-        self.send(batch, start_state, Provenance::NONE, sink, observer, status);
+        self.send(batch, start_state, Provenance::NONE, cx, status);
     }
 
     /// Answers a batch without executing anything: a decision that carries no setpoints (the
@@ -262,27 +309,27 @@ impl<E: ChunkExecutor> Outbox<E> {
     pub fn publish_nothing(
         &mut self,
         batch: &CandidateBatch,
-        received_ns: u64,
         reason: DecisionReason,
-        sink: &mut dyn DecisionSink,
-        observer: &mut dyn DecisionObserver,
+        cx: &mut DecisionContext<'_>,
         status: &mut Status,
     ) {
-        self.begin(batch, received_ns, reason, 0);
+        // Refused on arrival: answered in the call that received it.
+        self.begin(batch, cx.now_ns, reason, 0);
         self.decision.trajectory.n_samples = 0;
-        self.send(batch, None, Provenance::NONE, sink, observer, status);
+        self.send(batch, None, Provenance::NONE, cx, status);
     }
 
-    /// Records a result that came too late: never sent, logged as late.
-    pub fn record_late(
-        &mut self,
-        batch: &CandidateBatch,
-        received_ns: u64,
-        chosen: usize,
-        reason: DecisionReason,
-        provenance: Provenance<'_>,
-        observer: &mut dyn DecisionObserver,
-    ) {
+    /// Records a result that came too late: never sent, logged as late (`answer.start_state`
+    /// is not used: nothing is executed).
+    pub fn record_late(&mut self, answer: Answer<'_>, observer: &mut dyn DecisionObserver) {
+        let Answer {
+            batch,
+            received_ns,
+            chosen,
+            reason,
+            provenance,
+            ..
+        } = answer;
         self.begin(batch, received_ns, reason, chosen);
         self.decision_seq -= 1; // not published: does not consume a sequence number
         if let Some((job, result)) = provenance.computed {
@@ -306,8 +353,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         batch: &CandidateBatch,
         start_state: Option<[f32; STATE_DIM]>,
         provenance: Provenance<'_>,
-        sink: &mut dyn DecisionSink,
-        observer: &mut dyn DecisionObserver,
+        cx: &mut DecisionContext<'_>,
         status: &mut Status,
     ) -> SendOutcome {
         let mut outcome = SendOutcome::AsBuilt;
@@ -320,7 +366,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         }
         let carries = self.decision.trajectory.n_samples > 0;
         let reason = self.decision.reason as usize;
-        let sent = sink.publish(&mut self.decision);
+        let sent = cx.sink.publish(&mut self.decision);
         if carries {
             match sent {
                 Some(_) => self
@@ -338,7 +384,7 @@ impl<E: ChunkExecutor> Outbox<E> {
                 status.decisions_late += 1;
             }
         }
-        observer.on_decision(&DecisionInfo {
+        cx.observer.on_decision(&DecisionInfo {
             decision: &self.decision,
             batch,
             computed: provenance.computed,

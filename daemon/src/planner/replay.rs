@@ -243,7 +243,7 @@ impl DecisionReplayer for ModelReplayer {
         };
         result.advantages[..b].copy_from_slice(&advantages[..b]);
         let degraded = r.reason == DecisionReason::BestDegraded as u32;
-        let (chosen, reason) = super::cycle::choose(&result, degraded, self.advantage_threshold);
+        let (chosen, reason) = super::choice::choose(&result, degraded, self.advantage_threshold);
         Ok(ReplayOutcome {
             reason: reason as u32,
             chosen_index: chosen as u32,

@@ -1,0 +1,114 @@
+//! Admission of a batch from the policy: every batch gets exactly one decision, an invalid one at
+//! once (a hold, or candidate 0 when only its deadline has passed), a valid one queued for the
+//! compute thread and answered by `deadline − margin`.
+
+use shm_types::header::MessageKind;
+use shm_types::{CandidateBatch, DecisionReason, ValidationError};
+
+use super::cycle::Planner;
+use super::executor::ChunkExecutor;
+use super::intake::Accepted;
+use super::outbox::{DecisionContext, DecisionObserver, DecisionSink};
+use super::pending::Pending;
+
+impl<E: ChunkExecutor> Planner<E> {
+    /// A batch from the policy. Every batch gets exactly one decision: invalid ones at once,
+    /// valid ones by `deadline − margin`.
+    pub fn on_batch(
+        &mut self,
+        batch: &CandidateBatch,
+        origin: u64,
+        now_ns: u64,
+        sink: &mut dyn DecisionSink,
+        observer: &mut dyn DecisionObserver,
+    ) -> Accepted {
+        let cx = &mut DecisionContext {
+            now_ns,
+            sink,
+            observer,
+        };
+        self.status.batches_received += 1;
+        let mut slot = match self.queue.free_buffer() {
+            Some(slot) => slot,
+            None => {
+                // Queue full: the oldest waiting batch cannot be served in time; answer it now.
+                let oldest = self
+                    .queue
+                    .pop_oldest()
+                    .expect("empty pool means a full queue");
+                self.fallback(
+                    &oldest.batch,
+                    oldest.generation,
+                    oldest.received_ns,
+                    DecisionReason::FallbackDeadline,
+                    cx,
+                );
+                oldest.batch
+            }
+        };
+        *slot = *batch;
+        if let Err(error) = self.admit(&slot, origin, now_ns) {
+            self.status.batches_rejected += 1;
+            self.refuse(&slot, error, cx);
+            self.queue.recycle(slot);
+            return Err(error);
+        }
+        self.queue.push(Pending {
+            batch: slot,
+            received_ns: now_ns,
+            generation: self.ring.generation(),
+        });
+        self.cycle(cx);
+        Ok(())
+    }
+
+    /// Answers a refused batch at once.
+    fn refuse(
+        &mut self,
+        batch: &CandidateBatch,
+        error: ValidationError,
+        cx: &mut DecisionContext<'_>,
+    ) {
+        match error {
+            // The commands are fine, only time ran out: execute the policy's default.
+            ValidationError::DeadlineInPast { .. } => self.fallback(
+                batch,
+                self.ring.generation(),
+                cx.now_ns,
+                DecisionReason::FallbackDeadline,
+                cx,
+            ),
+            // A replay is answered, but nothing of it is executed, not even a hold: the
+            // plugin keeps doing what it does and the action history stays as it is.
+            ValidationError::SequenceRegression { .. } | ValidationError::StaleStamp { .. } => {
+                self.outbox.publish_nothing(
+                    batch,
+                    DecisionReason::FallbackReplayedBatch,
+                    cx,
+                    &mut self.status,
+                )
+            }
+            _ => {
+                let start = self.start_state();
+                self.outbox
+                    .publish_rejection(batch, start, cx, &mut self.status);
+                self.ring
+                    .start_executing(self.ring.generation(), &Default::default());
+            }
+        }
+    }
+
+    /// Admission of a (copied) batch, in the order that keeps a replay from ever executing:
+    /// header, stamp not in the future, then sequence and freshness (before any deadline rule, so
+    /// an old replayed batch cannot earn a deadline fallback that moves the arm), then the
+    /// content, then the deadline window. The sequence and stamp are used up by any batch with a
+    /// valid header and a plausible stamp, even if its content is then refused.
+    fn admit(&mut self, batch: &CandidateBatch, origin: u64, now_ns: u64) -> Accepted {
+        batch.header.validate(MessageKind::CandidateBatch)?;
+        batch.header.validate_stamp(now_ns)?;
+        self.batch_seq.accept(origin, batch.header.seq)?;
+        self.batch_stamp.accept(batch.header.stamp_ns)?;
+        batch.validate()?;
+        batch.validate_deadline_window(now_ns, self.settings.max_deadline_ahead_ns)
+    }
+}

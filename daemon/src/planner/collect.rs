@@ -1,0 +1,104 @@
+//! Result collection: a finished compute job becomes its decision (the model's choice, or
+//! candidate 0 when the model failed), or a late record when its deadline fallback went out.
+
+use shm_types::DecisionReason;
+
+use super::backend::BackendError;
+use super::choice::choose;
+use super::cycle::Planner;
+use super::executor::ChunkExecutor;
+use super::handoff::Poll;
+use super::outbox::{Answer, DecisionContext, Provenance};
+
+impl<E: ChunkExecutor> Planner<E> {
+    /// Publishes (or records as late) the decision of the job in flight once it is done, and
+    /// frees the compute slot.
+    pub(super) fn collect_result(&mut self, cx: &mut DecisionContext<'_>) {
+        let Some(flight) = self.in_flight else { return };
+        let (outcome, result) = match self.compute.poll() {
+            Poll::Done(outcome, result) => (outcome.clone(), result),
+            _ => return,
+        };
+        let now_ns = cx.now_ns;
+        let job = self.compute.job().expect("the job is readable once done");
+        let answer = Answer {
+            batch: &job.batch,
+            received_ns: flight.received_ns,
+            chosen: 0,
+            reason: DecisionReason::FallbackDeadline,
+            start_state: Some(job.start_state),
+            provenance: Provenance {
+                computed: Some((job, result)),
+                frame_seq: flight.frame_seq,
+                memory_frame_seqs: &flight.memory_seqs[..self.layout.memory_frames],
+                history_frame_seqs: &flight.history_seqs[..self.layout.history_frames],
+            },
+        };
+        match &outcome {
+            Ok(()) => self.consecutive_faults = 0,
+            Err(BackendError::Panicked(message)) => {
+                self.status.compute_faults += 1;
+                self.status.last_fault_ns = now_ns;
+                self.consecutive_faults += 1;
+                tracing::error!(
+                    batch_seq = job.batch.header.seq,
+                    consecutive = self.consecutive_faults,
+                    "compute thread panicked: {message}"
+                );
+            }
+            Err(_) => {}
+        }
+        let mut executed = None;
+        match outcome {
+            Ok(()) => {
+                let elapsed = result
+                    .compute_end_ns
+                    .saturating_sub(result.compute_start_ns);
+                self.cost.observe(result.candidates, elapsed);
+                self.status.last_compute_ns = elapsed;
+                // Anytime planning: fewer scored than dispatched is a degraded choice too.
+                let degraded = flight.degraded || result.candidates < flight.candidates;
+                let (chosen, reason) = choose(result, degraded, self.settings.advantage_threshold);
+                let mut answer = Answer {
+                    chosen,
+                    reason,
+                    ..answer
+                };
+                // Non-finite scores are not published (a decision never carries NaN advantages).
+                if reason == DecisionReason::FallbackNonFinite {
+                    answer.provenance.computed = None;
+                }
+                if flight.published {
+                    self.status.late_results += 1;
+                    self.outbox.record_late(answer, cx.observer);
+                } else {
+                    executed = Some(self.outbox.publish_candidate(answer, cx, &mut self.status));
+                }
+            }
+            Err(error) if !flight.published => {
+                if error == BackendError::Cancelled {
+                    // Not even the first group finished by the deadline: what the machine
+                    // delivers now is slower than the estimate, so raise it before the next fit.
+                    self.cost.observe_unfinished(
+                        flight.candidates,
+                        now_ns.saturating_sub(flight.dispatched_ns),
+                    );
+                }
+                let reason = match error {
+                    BackendError::Cancelled => DecisionReason::FallbackDeadline,
+                    BackendError::Model(_) => DecisionReason::FallbackModelError,
+                    BackendError::Panicked(_) => DecisionReason::FallbackComputeFault,
+                };
+                let mut answer = Answer { reason, ..answer };
+                answer.provenance.computed = None;
+                executed = Some(self.outbox.publish_candidate(answer, cx, &mut self.status));
+            }
+            Err(_) => {}
+        }
+        if let Some(wm) = executed {
+            self.ring.start_executing(flight.generation, &wm);
+        }
+        self.compute.release();
+        self.in_flight = None;
+    }
+}

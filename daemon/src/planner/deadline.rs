@@ -1,0 +1,98 @@
+//! Deadline policy: every batch is answered by `deadline − margin` whatever the compute does.
+//! The job in flight gets its candidate-0 fallback at that time (its result, if it still comes,
+//! is recorded as late), a queued batch that can no longer be served is answered early, and the
+//! I/O thread sleeps until the next of these instants.
+
+use shm_types::DecisionReason;
+
+use super::cycle::Planner;
+use super::executor::ChunkExecutor;
+use super::outbox::{Answer, DecisionContext, Provenance};
+use super::scheduler::fallback_time_ns;
+
+impl<E: ChunkExecutor> Planner<E> {
+    /// Nanoseconds until the planner must act again (`u64::MAX` when idle).
+    pub fn next_wake_ns(&self, now_ns: u64) -> u64 {
+        let mut at = u64::MAX;
+        if let Some(f) = &self.in_flight {
+            if !f.published {
+                at = at.min(f.fallback_at_ns);
+            }
+        }
+        for p in self.queue.iter() {
+            at = at.min(fallback_time_ns(
+                p.batch.deadline_ns,
+                self.settings.margin_ns,
+            ));
+        }
+        at.saturating_sub(now_ns)
+    }
+
+    /// Publishes the fallback of the job in flight once its time has come (and cancels it).
+    pub(super) fn enforce_deadline(&mut self, cx: &mut DecisionContext<'_>) {
+        let Some(flight) = self.in_flight else { return };
+        if flight.published || cx.now_ns < flight.fallback_at_ns {
+            return;
+        }
+        self.compute.cancel();
+        let start = self.start_state();
+        // The compute thread only reads the job's batch, so reading it here is fine.
+        let batch = self.compute.batch_in_flight();
+        let answer = Answer {
+            provenance: Provenance {
+                frame_seq: flight.frame_seq,
+                ..Provenance::NONE
+            },
+            ..Answer::candidate_zero(
+                batch,
+                flight.received_ns,
+                DecisionReason::FallbackDeadline,
+                start,
+            )
+        };
+        let wm = self.outbox.publish_candidate(answer, cx, &mut self.status);
+        self.ring.start_executing(flight.generation, &wm);
+        if let Some(f) = &mut self.in_flight {
+            f.published = true;
+        }
+    }
+
+    /// Answers the queued batches that cannot be served in time.
+    pub(super) fn expire_pending(&mut self, cx: &mut DecisionContext<'_>) {
+        // A queued batch that cannot even start in time (behind the job in flight and the ones
+        // ahead of it, at one candidate each) is answered now rather than at its deadline:
+        // otherwise the fallbacks of a burst, which share one deadline, would all fall due in the
+        // same instant and queue up behind each other past it.
+        let now_ns = cx.now_ns;
+        let one = self.cost.predict_ns(1) as u64;
+        let mut free_at = match &self.in_flight {
+            Some(f) if !f.published => (f.dispatched_ns
+                + self.cost.predict_ns(f.candidates) as u64)
+                .min(f.fallback_at_ns)
+                .max(now_ns),
+            _ => now_ns,
+        };
+        let mut i = 0;
+        while i < self.queue.len() {
+            let fallback_at = fallback_time_ns(
+                self.queue.get(i).expect("index in range").batch.deadline_ns,
+                self.settings.margin_ns,
+            );
+            let hopeless = i > 0 || self.in_flight.is_some();
+            if now_ns >= fallback_at || (hopeless && free_at + one > fallback_at) {
+                let p = self.queue.remove(i);
+                self.fallback(
+                    &p.batch,
+                    p.generation,
+                    p.received_ns,
+                    DecisionReason::FallbackDeadline,
+                    cx,
+                );
+                self.queue.recycle(p.batch);
+            } else {
+                free_at += one;
+                i += 1;
+            }
+        }
+    }
+}

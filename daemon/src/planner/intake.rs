@@ -1,0 +1,100 @@
+//! Intake of the context messages: camera frames, the task embedding and the measured robot
+//! state, each validated before it reaches the context ring; the daemon's readiness follows.
+
+use shm_types::{DaemonState, LatentFrame, RobotState, TaskEmbedding, ValidationError};
+
+use super::cycle::Planner;
+use super::executor::ChunkExecutor;
+
+/// Largest measured joint position accepted from `RobotState` [rad] (one turn).
+pub const MAX_MEASURED_JOINT_RAD: f64 = core::f64::consts::TAU;
+/// Slack around [0, 1] accepted for the measured gripper closedness (sensor noise).
+pub const MEASURED_GRIPPER_SLACK: f64 = 0.1;
+
+/// Result of handing a message to the planner.
+pub type Accepted = Result<(), ValidationError>;
+
+impl<E: ChunkExecutor> Planner<E> {
+    /// A frame from the camera encoder (a private copy, never shared memory). `origin` identifies
+    /// the publisher port: a new publisher (restarted encoder) starts a new sequence. A frame
+    /// stamped ahead of `now_ns` is refused: it would pass every age check.
+    pub fn on_frame(&mut self, frame: &LatentFrame, origin: u64, now_ns: u64) -> Accepted {
+        self.status.frames_received += 1;
+        let layout = self.layout;
+        let checked = frame
+            .validate()
+            .and_then(|_| frame.header.validate_stamp(now_ns))
+            .and_then(|_| {
+                frame.validate_layout(
+                    layout.views,
+                    layout.tokens_per_view,
+                    layout.features_per_token,
+                )
+            })
+            .and_then(|_| self.frame_seq.accept(origin, frame.header.seq));
+        match checked {
+            Ok(()) => {
+                self.ring.commit(frame);
+                self.refresh_state();
+                Ok(())
+            }
+            Err(e) => {
+                self.status.frames_rejected += 1;
+                Err(e)
+            }
+        }
+    }
+
+    /// The instruction embedding; its width must match the heads.
+    pub fn on_task(&mut self, task: &TaskEmbedding) -> Accepted {
+        task.validate()?;
+        if task.embedding_len as usize != self.layout.task_dim {
+            return Err(ValidationError::LayoutMismatch {
+                field: "embedding_len",
+                expected: self.layout.task_dim as u64,
+                found: task.embedding_len as u64,
+            });
+        }
+        self.task.copy_from_slice(task.embedding());
+        self.task_id = Some(task.instruction_id);
+        self.status.tasks_received += 1;
+        self.refresh_state();
+        Ok(())
+    }
+
+    /// The measured robot state (latest wins).
+    pub fn on_robot_state(&mut self, state: &RobotState) -> Accepted {
+        state.validate()?;
+        // The planner works in f32: a finite f64 such as 1e300 would become ±inf in every
+        // trajectory built from it (found by the mutation fuzzer). No revolute joint of the arm
+        // reaches beyond one turn, and the gripper reports closedness in [0, 1].
+        for (j, q) in state.q.iter().enumerate() {
+            if q.abs() > MAX_MEASURED_JOINT_RAD {
+                return Err(ValidationError::OutOfRange {
+                    field: "q",
+                    index: j,
+                });
+            }
+        }
+        if !(-MEASURED_GRIPPER_SLACK..=1.0 + MEASURED_GRIPPER_SLACK).contains(&state.gripper) {
+            return Err(ValidationError::OutOfRange {
+                field: "gripper",
+                index: 0,
+            });
+        }
+        self.robot = Some(*state);
+        self.outbox.on_robot_state(state);
+        self.status.robot_states_received += 1;
+        Ok(())
+    }
+
+    /// Ready once a frame and a task arrived.
+    fn refresh_state(&mut self) {
+        let ready = self.ring.committed() > 0 && self.task_id.is_some();
+        self.status.state = if ready {
+            DaemonState::Ready
+        } else {
+            DaemonState::WaitingForContext
+        } as u32;
+    }
+}

@@ -1,0 +1,83 @@
+//! Sequence tracking of the incoming streams: each publisher port numbers its messages, a new
+//! port (a restarted encoder or policy) starts its own sequence, and batches must in addition be
+//! stamped later than every batch accepted before, whichever port sent them.
+
+use shm_types::header::SequenceTracker;
+use shm_types::ValidationError;
+
+/// The sequence of one stream, restarted whenever a different publisher port sends.
+#[derive(Debug, Default)]
+pub struct PublisherSequence {
+    tracker: SequenceTracker,
+    /// Port of the last message seen (0 before the first).
+    origin: u64,
+}
+
+impl PublisherSequence {
+    /// Accepts `seq` from publisher port `origin` if it is newer than the port's last one; a
+    /// port other than the previous one starts a new sequence.
+    pub fn accept(&mut self, origin: u64, seq: u64) -> Result<(), ValidationError> {
+        if origin != self.origin {
+            self.origin = origin;
+            self.tracker.reset();
+        }
+        self.tracker.accept(seq)
+    }
+}
+
+/// The newest accepted `header.stamp_ns` over every publisher: a batch not newer is a replay
+/// even from a fresh port (whose sequence starts again).
+#[derive(Debug, Default)]
+pub struct StampOrder {
+    newest_ns: Option<u64>,
+}
+
+impl StampOrder {
+    /// Accepts `stamp_ns` if it is later than every stamp accepted before, and records it.
+    pub fn accept(&mut self, stamp_ns: u64) -> Result<(), ValidationError> {
+        if let Some(previous) = self.newest_ns {
+            if stamp_ns <= previous {
+                return Err(ValidationError::StaleStamp {
+                    previous_ns: previous,
+                    found_ns: stamp_ns,
+                });
+            }
+        }
+        self.newest_ns = Some(stamp_ns);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_new_port_restarts_the_sequence_and_the_same_port_may_not_repeat() {
+        let mut s = PublisherSequence::default();
+        assert_eq!(s.accept(7, 5), Ok(()));
+        assert!(matches!(
+            s.accept(7, 5),
+            Err(ValidationError::SequenceRegression {
+                previous: 5,
+                found: 5
+            })
+        ));
+        assert_eq!(s.accept(8, 1), Ok(()));
+        assert_eq!(s.accept(8, 2), Ok(()));
+    }
+
+    #[test]
+    fn a_stamp_not_later_than_the_newest_is_stale_and_not_recorded() {
+        let mut o = StampOrder::default();
+        assert_eq!(o.accept(100), Ok(()));
+        assert!(matches!(
+            o.accept(90),
+            Err(ValidationError::StaleStamp {
+                previous_ns: 100,
+                found_ns: 90
+            })
+        ));
+        assert_eq!(o.accept(101), Ok(()));
+    }
+}
