@@ -17,7 +17,6 @@ use shm_types::Status;
 
 use crate::config::DaemonConfig;
 use crate::log::{attachment_names, LogAttachment, LogContext, Logger, LoggerConfig};
-use crate::model::{ModelConfig, WeaverModel};
 use crate::observer::{LogObserver, RecordSettings};
 use crate::planner::backend::{PlanBackend, PlanJob, PlanResult};
 use crate::planner::cycle::{Planner, PlannerSettings};
@@ -25,6 +24,7 @@ use crate::planner::handoff::ComputeHandle;
 use crate::planner::layout::PlanLayout;
 use crate::planner::outbox::DecisionStamp;
 use crate::planner::weaver::{plan_layout, AdapterExecutor, SamplerSettings, WeaverBackend};
+use weaver_model::{ModelConfig, WeaverModel};
 
 /// Why the daemon could not start.
 #[derive(Debug, thiserror::Error)]
@@ -135,7 +135,7 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
     let layout = plan_layout(&model, p.max_candidates, p.horizon_frames);
     layout.check().map_err(StartError::Layout)?;
     // 0 = one per core; results are bit-identical at any count, so this is a speed setting only.
-    let threads = crate::model::workspace::resolve_threads(config.runtime.worker_threads);
+    let threads = weaver_model::workspace::resolve_threads(config.runtime.worker_threads);
     let sampler = SamplerSettings {
         horizon: p.horizon_frames,
         steps: model.cfg.val_steps,

@@ -1,7 +1,7 @@
 //! weaverd: the WEAVER planner daemon.
 //!
-//! * [`model`] — the WEAVER world model (dynamics transformer, sampler, reward and critic heads)
-//!   on CPU, with a preallocated workspace;
+//! The world model it runs is the `weaver-model` crate (`daemon/model`).
+//!
 //! * [`planner`] — context ring, per-batch cycle, deadline scheduling, decisions;
 //! * [`io`] — the iceoryx2 I/O thread;
 //! * [`log`] — the MCAP decision logger.
@@ -10,6 +10,5 @@ pub mod app;
 pub mod config;
 pub mod io;
 pub mod log;
-pub mod model;
 pub mod observer;
 pub mod planner;

@@ -8,8 +8,8 @@ use shm_types::{LatentFrame, RobotState, Status, TaskEmbedding, ValidationError}
 use crate::io::IoObserver;
 use crate::log::record::{schedule, DecisionRecord};
 use crate::log::{LogProducers, MAX_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
-use crate::model::ScheduleKind;
 use crate::planner::outbox::{DecisionInfo, DecisionObserver};
+use weaver_model::ScheduleKind;
 
 /// Sampler facts every record repeats (replay inputs).
 #[derive(Debug, Clone, Copy)]

@@ -12,13 +12,13 @@ use daemon::log::record::{schedule, DecisionRecord};
 use daemon::log::{
     attachment_names, boxed_zeroed, LogAttachment, LogContext, Logger, LoggerConfig,
 };
-use daemon::model::config::ModelConfig;
-use daemon::model::{
-    imagine_and_score, NoiseSource, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
-};
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::limits::STATE_DIM;
 use shm_types::{DecisionReason, LatentFrame, TaskEmbedding};
+use weaver_model::config::ModelConfig;
+use weaver_model::{
+    imagine_and_score, NoiseSource, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
+};
 
 const SEED: u64 = 0x5EED_0001;
 

@@ -73,7 +73,7 @@ mod tests {
     fn released_block_gemm_cost_matches_doc_section_11() {
         let path = concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../../shared/fixtures/weaver-tiny-steer/config.yaml"
+            "/../../../shared/fixtures/weaver-tiny-steer/config.yaml"
         );
         let text = std::fs::read_to_string(path)
             .unwrap()

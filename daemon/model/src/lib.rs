@@ -19,7 +19,7 @@
 //!
 //! ```no_run
 //! # use std::sync::atomic::AtomicBool;
-//! # use daemon::model::*;
+//! # use weaver_model::*;
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! let cfg = ModelConfig::from_yaml_file("config.yaml")?;
 //! let model = WeaverModel::load(cfg, "model.safetensors")?;
@@ -43,6 +43,7 @@ pub mod cost;
 pub mod error;
 pub mod forward;
 pub mod gemm;
+#[cfg(feature = "golden")]
 pub mod golden;
 pub mod heads;
 pub mod norm;

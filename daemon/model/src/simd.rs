@@ -48,7 +48,7 @@ macro_rules! multiversion {
                 portable($($arg),*)
             }
             #[cfg(target_arch = "x86_64")]
-            if $crate::model::simd::wide() {
+            if $crate::simd::wide() {
                 // SAFETY: the CPU supports AVX2 and FMA (checked by `wide`).
                 return unsafe { avx2($($arg),*) };
             }

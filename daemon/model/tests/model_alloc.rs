@@ -5,8 +5,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
-use daemon::model::golden::Fixture;
-use daemon::model::{imagine_and_score, NoiseSource, PlanSettings, Workspace};
+use weaver_model::golden::Fixture;
+use weaver_model::{imagine_and_score, NoiseSource, PlanSettings, Workspace};
 
 struct Counting;
 
@@ -31,8 +31,8 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn a_warm_planning_call_allocates_nothing() {
-    let dir =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/weaver-tiny-pyramid");
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/fixtures/weaver-tiny-pyramid");
     let fx = Fixture::load(&dir).unwrap();
     let model = &fx.model;
     // Workspace sized above the call (B 4 of 6, h 3 of 4): smaller calls must not grow anything.
@@ -50,7 +50,7 @@ fn a_warm_planning_call_allocates_nothing() {
             horizon: 2,
             ..settings
         };
-        let small_inputs = daemon::model::PlanInputs {
+        let small_inputs = weaver_model::PlanInputs {
             candidate_actions: &inputs.candidate_actions[..2 * 2 * model.cfg.n_actions],
             ..inputs
         };

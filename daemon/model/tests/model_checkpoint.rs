@@ -4,13 +4,13 @@
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
-use daemon::model::golden::Fixture;
-use daemon::model::weights::TensorSet;
-use daemon::model::{imagine_and_score, ModelConfig, WeaverModel, Workspace};
 use weaver_checkpoint::convert::{convert_file, ConvertOptions, OutDType};
+use weaver_model::golden::Fixture;
+use weaver_model::weights::TensorSet;
+use weaver_model::{imagine_and_score, ModelConfig, WeaverModel, Workspace};
 
 fn dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/weaver-tiny-steer")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/weaver-tiny-steer")
 }
 
 fn from_checkpoint(ema: bool) -> WeaverModel {

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use daemon::model::golden::run_golden;
+use weaver_model::golden::run_golden;
 
 /// Tensor names and element counts of a safetensors file, read here with the `safetensors` crate
 /// (not the checker's reader).
@@ -21,7 +21,7 @@ fn keys_of(path: &std::path::Path) -> Vec<(String, usize)> {
 
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/fixtures")
+        .join("../../../shared/fixtures")
         .join(name)
 }
 

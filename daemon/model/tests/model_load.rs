@@ -4,12 +4,12 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
-use daemon::model::golden::read_tensors;
-use daemon::model::{ConfigError, LoadError, ModelConfig, WeaverModel};
 use safetensors::{serialize, Dtype, View};
+use weaver_model::golden::read_tensors;
+use weaver_model::{ConfigError, LoadError, ModelConfig, WeaverModel};
 
 fn dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/weaver-tiny-steer")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/weaver-tiny-steer")
 }
 
 fn yaml() -> String {

@@ -5,15 +5,15 @@
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
-use daemon::model::golden::{max_abs_diff, Fixture};
-use daemon::model::{
+use weaver_model::golden::{max_abs_diff, Fixture};
+use weaver_model::{
     imagine_and_score, imagine_in_groups, GroupControl, ModelError, NoiseSource, PlanInputs,
     PlanSettings, ScheduleKind, Workspace,
 };
 
 fn fixture() -> Fixture {
-    let dir =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/weaver-tiny-steer");
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/fixtures/weaver-tiny-steer");
     Fixture::load(&dir).unwrap()
 }
 
@@ -342,9 +342,9 @@ fn the_portable_and_the_avx2_kernels_give_the_same_decision() {
     };
     let wide = run(&fx, &mut ws, &fx.plan_inputs(), NoiseSource::Seeded(5), &s);
     let wide = bits(&wide, &ws);
-    daemon::model::simd::force_portable(true);
+    weaver_model::simd::force_portable(true);
     let portable = run(&fx, &mut ws, &fx.plan_inputs(), NoiseSource::Seeded(5), &s);
-    daemon::model::simd::force_portable(false);
+    weaver_model::simd::force_portable(false);
     assert_eq!(bits(&portable, &ws), wide);
 }
 
@@ -412,7 +412,7 @@ fn imagining_in_groups_scores_each_candidate_exactly_as_one_batch_does() {
 fn model_and_workspace_can_move_to_the_compute_thread() {
     fn assert_send<T: Send>() {}
     fn assert_sync<T: Sync>() {}
-    assert_send::<daemon::model::WeaverModel>();
-    assert_sync::<daemon::model::WeaverModel>();
+    assert_send::<weaver_model::WeaverModel>();
+    assert_sync::<weaver_model::WeaverModel>();
     assert_send::<Workspace>();
 }

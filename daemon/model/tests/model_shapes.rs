@@ -4,15 +4,15 @@
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
-use daemon::model::golden::max_abs_diff;
-use daemon::model::weights::TensorSet;
-use daemon::model::{
+use weaver_model::golden::max_abs_diff;
+use weaver_model::weights::TensorSet;
+use weaver_model::{
     imagine_and_score, ModelConfig, NoiseSource, PlanInputs, PlanSettings, WeaverModel, Workspace,
 };
 
 fn base_yaml() -> String {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/fixtures/weaver-tiny-steer/config.yaml");
+        .join("../../../shared/fixtures/weaver-tiny-steer/config.yaml");
     std::fs::read_to_string(p).unwrap()
 }
 

@@ -3,12 +3,12 @@
 use std::path::PathBuf;
 
 fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures")
 }
 
 #[test]
 fn every_trunk_stage_matches_the_reference_trace() {
-    let errs = daemon::model::golden::run_trace(&fixtures().join("weaver-tiny-steer")).unwrap();
+    let errs = weaver_model::golden::run_trace(&fixtures().join("weaver-tiny-steer")).unwrap();
     for (name, e) in &errs {
         println!("{name:32} {e:.3e}");
     }

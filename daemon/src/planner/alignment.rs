@@ -22,8 +22,8 @@ use serde::Deserialize;
 use shm_types::limits::STATE_DIM;
 
 use crate::log::record::alignment as code;
-use crate::model::sampler::GaussianRng;
-use crate::model::{
+use weaver_model::sampler::GaussianRng;
+use weaver_model::{
     imagine_and_score, imagine_in_groups, GroupControl, ModelError, NoiseSource, PlanInputs,
     PlanSettings, WeaverModel, Workspace,
 };
@@ -220,7 +220,7 @@ pub fn imagine_aligned(
                 }
             }
             Ok(AlignedOutcome {
-                best: crate::model::heads::argmax_first(&out.advantages[..scored]),
+                best: weaver_model::heads::argmax_first(&out.advantages[..scored]),
                 scored,
             })
         }

@@ -11,7 +11,7 @@ use crate::log::attachment_names;
 use crate::log::read::LogFile;
 use crate::log::record::{schedule, DecisionRecord};
 use crate::log::replay::{DecisionReplayer, ReplayInputs, ReplayOutcome};
-use crate::model::{
+use weaver_model::{
     GroupControl, ModelConfig, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
 };
 

@@ -10,7 +10,7 @@ use shm_types::limits::{ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::services::monotonic_ns;
 use shm_types::{CandidateBatch, SetpointTrajectory};
 
-use crate::model::{
+use weaver_model::{
     GroupControl, ModelConfig, ModelError, PlanInputs, PlanSettings, ScheduleKind, WeaverModel,
     Workspace,
 };

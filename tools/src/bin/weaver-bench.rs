@@ -10,14 +10,14 @@ use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use clap::Parser;
-use daemon::model::cost::{decision_flops, dominant_gemm};
-use daemon::model::gemm::{matmul, rows, rows_mut};
-use daemon::model::weights::TensorSet;
-use daemon::model::{
+use faer::{Accum, Par};
+use weaver_model::cost::{decision_flops, dominant_gemm};
+use weaver_model::gemm::{matmul, rows, rows_mut};
+use weaver_model::weights::TensorSet;
+use weaver_model::{
     imagine_and_score, imagine_in_groups, GroupControl, ModelConfig, NoiseSource, PlanInputs,
     PlanSettings, WeaverModel, Workspace,
 };
-use faer::{Accum, Par};
 
 #[derive(Parser, Debug)]
 #[command(about = "Benchmark one WEAVER planning decision on CPU")]

@@ -84,7 +84,7 @@ fn main() -> ExitCode {
         let w = adapter_weights(&args.dir, args.adapter_weights);
         return run_adapter(&args.dir, &w);
     }
-    let report = match daemon::model::golden::run_golden(&args.dir, args.threads) {
+    let report = match weaver_model::golden::run_golden(&args.dir, args.threads) {
         Ok(r) => r,
         Err(e) => {
             eprintln!("error: {e}");
