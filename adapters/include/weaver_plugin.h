@@ -4,7 +4,7 @@
  * every cycle; both are wait-free, allocation-free and never do I/O (a background thread started
  * by weaver_plugin_open() owns the iceoryx2 ports). Call both from one thread only.
  * Time is CLOCK_MONOTONIC nanoseconds (weaver_plugin_now_ns()). Hand-written; keep in sync with
- * adapters/src/plugin/{mod,ffi}.rs (the C example test compiles against it).
+ * adapters/plugin/src/{lib,ffi}.rs (the C example test compiles against it).
  */
 #ifndef WEAVER_PLUGIN_H
 #define WEAVER_PLUGIN_H
@@ -24,7 +24,7 @@ extern "C" {
 #define WEAVER_PLUGIN_HOLDING_STALE 3u /* holding, and no decision within the stale timeout */
 #define WEAVER_PLUGIN_NO_STATE 4u      /* nothing reported yet: q_out is NaN, do not send it */
 
-/* Why a decision was refused (adapters::safety::RefusalReason; stable codes, 0 = none).
+/* Why a decision was refused (weaver_limits::safety::RefusalReason; stable codes, 0 = none).
  * Indices of WeaverPluginStats.refusals_by_reason; RobotState.last_refusal_code. */
 #define WEAVER_REFUSAL_NONE 0u
 #define WEAVER_REFUSAL_INVALID_MESSAGE 1u         /* header, counts or non-finite values */

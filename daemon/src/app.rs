@@ -6,14 +6,14 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
-use adapters::adapter::ActionAdapter;
-use adapters::command::{CommandConfig, CommandMode};
-use adapters::limits::PlanningLimits;
-use adapters::planner::SetpointPlanner;
-use adapters::smoothing::SmoothingConfig;
 use shm_types::limits::STATE_DIM;
 use shm_types::services::{monotonic_ns, WeaverIpc};
 use shm_types::Status;
+use weaver_limits::limits::PlanningLimits;
+use weaver_motion::adapter::ActionAdapter;
+use weaver_motion::command::{CommandConfig, CommandMode};
+use weaver_motion::planner::SetpointPlanner;
+use weaver_motion::smoothing::SmoothingConfig;
 
 use crate::config::DaemonConfig;
 use crate::log::{attachment_names, LogAttachment, LogContext, Logger, LoggerConfig};

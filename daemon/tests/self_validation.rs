@@ -8,7 +8,6 @@ use core::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use adapters::safety::{validate_trajectory, JoinState, TrajectoryLimits};
 use daemon::planner::backend::PlanJob;
 use daemon::planner::cycle::Planner;
 use daemon::planner::executor::ChunkExecutor;
@@ -17,6 +16,7 @@ use daemon::planner::layout::ADAPTER_FRAMES;
 use safety_common::*;
 use shm_types::limits::{ARM_JOINTS, STATE_DIM};
 use shm_types::{CandidateBatch, DecisionReason, PlanDecision, RobotState, SetpointTrajectory};
+use weaver_limits::safety::{validate_trajectory, JoinState, TrajectoryLimits};
 
 const SECOND: u64 = 1_000_000_000;
 const PERIOD_NS: u64 = 1_000_000;

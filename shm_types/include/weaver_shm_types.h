@@ -463,11 +463,11 @@ typedef struct RobotState {
    */
   double gripper;
   /**
-   * Control-plugin status code (`adapters::plugin::PluginStatus` as `u32`).
+   * Control-plugin status code (`adapters::PluginStatus` as `u32`).
    */
   uint32_t plugin_status;
   /**
-   * Reason of the most recent refusal (`adapters::safety::RefusalReason` as `u32`; 0 = none
+   * Reason of the most recent refusal (`weaver_limits::safety::RefusalReason` as `u32`; 0 = none
    * since the plugin opened).
    */
   uint32_t last_refusal_code;

@@ -22,9 +22,9 @@ pub struct RobotState {
     pub dq: [f64; ARM_JOINTS],
     /// Gripper closedness [0 = open, 1 = closed].
     pub gripper: f64,
-    /// Control-plugin status code (`adapters::plugin::PluginStatus` as `u32`).
+    /// Control-plugin status code (`adapters::PluginStatus` as `u32`).
     pub plugin_status: u32,
-    /// Reason of the most recent refusal (`adapters::safety::RefusalReason` as `u32`; 0 = none
+    /// Reason of the most recent refusal (`weaver_limits::safety::RefusalReason` as `u32`; 0 = none
     /// since the plugin opened).
     pub last_refusal_code: u32,
     /// `header.seq` of the decision whose trajectory the plugin is executing; 0 while it holds

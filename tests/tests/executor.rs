@@ -1,12 +1,12 @@
 //! The fallback path converts only the executed candidate; it must give exactly the WM actions
 //! the full-batch conversion (the compute path) gives for that candidate.
 
-use adapters::adapter::{ActionAdapter, AdapterOutput, RawState};
 use daemon::config::DaemonConfig;
 use daemon::planner::executor::ChunkExecutor;
 use shm_types::wire::WireMessage;
 use shm_types::CandidateBatch;
 use tools::sim::synth::{fill_batch, raw_state, HOME_Q_RAD};
+use weaver_motion::adapter::{ActionAdapter, AdapterOutput, RawState};
 
 #[test]
 fn single_candidate_wm_actions_equal_the_full_batch_conversion() {
@@ -51,7 +51,7 @@ fn single_candidate_wm_actions_equal_the_full_batch_conversion() {
 /// `wm_actions_norm` within its tolerance.
 #[test]
 fn single_candidate_wm_actions_match_the_adapter_fixture() {
-    use adapters::golden::NORMALISED_TOLERANCE;
+    use weaver_motion::golden::NORMALISED_TOLERANCE;
     let fixture = tests::repo_root().join("../shared/fixtures/adapter");
     let config = DaemonConfig::from_file(&tests::assets().join("weaverd-tiny.toml")).unwrap();
     assert!(

@@ -7,7 +7,6 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::AtomicBool;
 
-use adapters::adapter::norm_stats::NormStats;
 use daemon::log::record::{schedule, DecisionRecord};
 use daemon::log::{
     attachment_names, boxed_zeroed, LogAttachment, LogContext, Logger, LoggerConfig,
@@ -19,6 +18,7 @@ use weaver_model::config::ModelConfig;
 use weaver_model::{
     imagine_and_score, NoiseSource, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
 };
+use weaver_motion::adapter::norm_stats::NormStats;
 
 const SEED: u64 = 0x5EED_0001;
 

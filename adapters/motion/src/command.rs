@@ -11,7 +11,7 @@
 use shm_types::limits::{ARM_JOINTS, MAX_CHUNK_STEPS};
 
 use crate::adapter::{AdapterOutput, ChunkView, CHUNK_STEPS};
-use crate::limits::JointLimits;
+use weaver_limits::limits::JointLimits;
 
 /// The reference executor closes the gripper for commands strictly above this.
 pub const EXECUTOR_GRIPPER_THRESHOLD: f32 = 0.5;

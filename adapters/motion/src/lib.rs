@@ -1,22 +1,18 @@
-//! The robot side of the weaver planner: everything between a chosen candidate chunk and the
-//! robot's 1 kHz control loop.
+//! The robot side of the weaver planner's motion: everything between a chosen candidate chunk and
+//! the setpoints the control-loop plugin (`adapters`) executes.
 //!
 //! * [`adapter`]: the reference action adapter (15 Hz joint-velocity chunk → predicted joint and
 //!   gripper trajectory → normalised 5 Hz world-model actions and states), batched over B.
 //! * [`golden`]: checks the adapter against the reference fixture.
 //! * [`command`]: chunk → 15 Hz joint-position targets (reference executor or adapter-following).
-//! * [`smoothing`]: targets → jerk-limited 1 kHz setpoints within the Franka Panda [`limits`],
-//!   continuous across switches, every sample guarded.
+//! * [`smoothing`]: targets → jerk-limited 1 kHz setpoints within the Franka Panda limits
+//!   (`weaver-limits`), continuous across switches, every sample guarded.
 //! * [`planner`]: command model + smoother + continuity bookkeeping in one call.
-//! * [`safety`]: the one trajectory validator (plugin before activation, daemon before
-//!   publishing): positions, finite-difference velocity/acceleration/jerk, join, end at rest.
-//! * [`plugin`]: the library a 1 kHz control loop links to (Rust API and C ABI,
-//!   `include/weaver_plugin.h`); see `README.md` for libfranka / ros2_control.
 //!
 //! # The daemon's two entry points
 //!
 //! ```no_run
-//! # use adapters::{adapter::*, planner::SetpointPlanner, command::CommandConfig, smoothing::SmoothingConfig};
+//! # use weaver_motion::{adapter::*, planner::SetpointPlanner, command::CommandConfig, smoothing::SmoothingConfig};
 //! # fn f(batch: &shm_types::CandidateBatch, decision: &mut shm_types::PlanDecision,
 //! #      q_rad: [f64; 7], gripper: f64, chosen: usize, earliest_activation_ns: u64)
 //! #      -> Result<(), Box<dyn std::error::Error>> {
@@ -39,13 +35,10 @@
 //! assert!(report.guard.is_clean()); // else: the limit guard clamped or flagged samples
 //! # Ok(()) }
 //! ```
-// weaver-golden: for an adapter fixture dir call `adapters::golden::check_adapter_fixture(dir, weights)`.
+// weaver-golden: for an adapter fixture dir call `weaver_motion::golden::check_adapter_fixture(dir, weights)`.
 
 pub mod adapter;
 pub mod command;
 pub mod golden;
-pub mod limits;
 pub mod planner;
-pub mod plugin;
-pub mod safety;
 pub mod smoothing;

@@ -4,11 +4,11 @@ mod common;
 
 use std::path::PathBuf;
 
-use adapters::adapter::{
+use weaver_motion::adapter::{
     ActionAdapter, AdapterBounds, AdapterError, AdapterMlp, AdapterOutput, ChunkView, NormStats,
     RawState, CHUNK_STEPS,
 };
-use adapters::golden::{check_adapter_fixture, NORMALISED_TOLERANCE, PREDICTION_TOLERANCE};
+use weaver_motion::golden::{check_adapter_fixture, NORMALISED_TOLERANCE, PREDICTION_TOLERANCE};
 
 fn weights() -> PathBuf {
     common::adapter_weights()

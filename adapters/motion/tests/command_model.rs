@@ -3,12 +3,12 @@
 
 mod common;
 
-use adapters::adapter::{
+use weaver_limits::limits::PlanningLimits;
+use weaver_motion::adapter::{
     ActionAdapter, AdapterBounds, AdapterMlp, AdapterOutput, ChunkView, NormStats, RawState,
     CHUNK_STEPS,
 };
-use adapters::command::{CommandConfig, CommandMode, CommandModel, JointTargets};
-use adapters::limits::PlanningLimits;
+use weaver_motion::command::{CommandConfig, CommandMode, CommandModel, JointTargets};
 
 #[test]
 fn reference_executor_clips_scales_and_accumulates_from_the_previous_target() {

@@ -4,16 +4,16 @@
 
 mod common;
 
-use adapters::adapter::{
-    ActionAdapter, AdapterBounds, AdapterMlp, AdapterOutput, ChunkView, NormStats, RawState,
-};
-use adapters::command::{CommandConfig, CommandMode};
-use adapters::limits::JointLimits;
-use adapters::planner::SetpointPlanner;
-use adapters::smoothing::SmoothingConfig;
 use common::Rng;
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::{CandidateBatch, SetpointTrajectory};
+use weaver_limits::limits::JointLimits;
+use weaver_motion::adapter::{
+    ActionAdapter, AdapterBounds, AdapterMlp, AdapterOutput, ChunkView, NormStats, RawState,
+};
+use weaver_motion::command::{CommandConfig, CommandMode};
+use weaver_motion::planner::SetpointPlanner;
+use weaver_motion::smoothing::SmoothingConfig;
 
 const DT: f64 = 1e-3;
 

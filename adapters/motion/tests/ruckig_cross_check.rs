@@ -5,12 +5,12 @@
 
 mod common;
 
-use adapters::adapter::ChunkView;
-use adapters::command::{CommandModel, JointTargets};
-use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 use common::Rng;
 use rsruckig::prelude as rs;
 use weaver_checkpoint::compare::MaxAbsError;
+use weaver_motion::adapter::ChunkView;
+use weaver_motion::command::{CommandModel, JointTargets};
+use weaver_motion::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 
 #[test]
 fn rsruckig_matches_official_ruckig_on_smoother_segments() {

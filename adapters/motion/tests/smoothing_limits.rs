@@ -4,13 +4,13 @@
 
 mod common;
 
-use adapters::adapter::ChunkView;
-use adapters::command::{CommandConfig, CommandModel, JointTargets};
-use adapters::limits::JointLimits;
-use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 use common::Rng;
 use shm_types::limits::{ARM_JOINTS, SETPOINT_CHANNELS};
 use shm_types::SetpointTrajectory;
+use weaver_limits::limits::JointLimits;
+use weaver_motion::adapter::ChunkView;
+use weaver_motion::command::{CommandConfig, CommandModel, JointTargets};
+use weaver_motion::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 
 const DT: f64 = 1e-3;
 
@@ -359,7 +359,7 @@ fn long_motions_drop_trailing_targets_to_end_at_rest_in_capacity() {
 
 #[test]
 fn bad_input_is_a_typed_error() {
-    use adapters::smoothing::SmoothingError;
+    use weaver_motion::smoothing::SmoothingError;
     let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
     let mut start = CommandedState::at_rest([0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0], 0.0);
     start.dq_rad_s[2] = f64::NAN;

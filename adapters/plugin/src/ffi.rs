@@ -6,7 +6,7 @@ use std::ffi::{c_char, CStr};
 use shm_types::limits::ARM_JOINTS;
 
 use super::{Plugin, PluginStats, PluginStatus};
-use crate::safety::RefusalReason;
+use weaver_limits::safety::RefusalReason;
 
 /// Opaque handle.
 pub struct WeaverPlugin {

@@ -1,6 +1,6 @@
 //! The I/O side of the plugin for one received decision: copy it out of the sender's memory,
 //! check the message, its sequence and the whole trajectory's shape
-//! ([`crate::safety::validate_shape`]), then hand it to the loop. Runs on the I/O thread (or
+//! ([`weaver_limits::safety::validate_shape`]), then hand it to the loop. Runs on the I/O thread (or
 //! inline in [`super::PluginCore`]); never on the real-time thread.
 
 use std::sync::atomic::Ordering;
@@ -12,7 +12,7 @@ use shm_types::PlanDecision;
 use super::exchange::ExchangeWriter;
 use super::shared::{counter, Shared};
 use super::PluginConfig;
-use crate::safety::{validate_shape, RefusalReason, TrajectoryRefusal};
+use weaver_limits::safety::{validate_shape, RefusalReason, TrajectoryRefusal};
 
 /// Sequence bookkeeping and the exchange's writer side.
 pub(crate) struct Intake {

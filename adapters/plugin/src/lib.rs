@@ -3,7 +3,7 @@
 //! [`Plugin::open`] starts a background I/O thread that owns the iceoryx2 ports (they are `!Send`):
 //! it receives [`shm_types::PlanDecision`]s, copies each out of shared memory and checks the copy
 //! ([`intake`]: message, sequence, the whole trajectory's shape with
-//! [`crate::safety::validate_shape`]), then hands the trajectory over through a preallocated
+//! [`weaver_limits::safety::validate_shape`]), then hands the trajectory over through a preallocated
 //! lock-free [`exchange::TrajectoryExchange`]; it publishes the measured state the loop reports,
 //! with what the plugin executes and last refused, as [`shm_types::RobotState`]. The loop side,
 //! [`Plugin::setpoint`] and [`Plugin::report_state`], is wait-free and allocation-free: atomics and
@@ -11,7 +11,7 @@
 //!
 //! Semantics of [`Plugin::setpoint`] (see [`motion`]): a trajectory is refused when it arrives
 //! after its activation (never joined mid-motion) or too far ahead; at its activation it must join
-//! what is commanded ([`crate::safety::validate_join`]: sample 0 near the commanded position, every
+//! what is commanded ([`weaver_limits::safety::validate_join`]: sample 0 near the commanded position, every
 //! finite difference of the joined sequence inside the limits, on the running trajectory's grid);
 //! a small start offset is blended out, never stepped. Between samples positions are interpolated
 //! linearly; after the last sample it is held ([`PluginStatus::HoldingEnd`], or
@@ -35,11 +35,11 @@ use std::thread::JoinHandle;
 use shm_types::limits::ARM_JOINTS;
 use shm_types::PlanDecision;
 
-use crate::safety::{RefusalReason, TrajectoryLimits, TrajectoryRefusal};
 use exchange::MeasuredState;
 use intake::Intake;
 use motion::LoopSide;
 pub(crate) use shared::{counter, Shared};
+use weaver_limits::safety::{RefusalReason, TrajectoryLimits, TrajectoryRefusal};
 
 /// What the plugin is doing; the return value of `setpoint` and `RobotState.plugin_status`.
 #[repr(u32)]

@@ -6,7 +6,7 @@
 //!   start it mid-motion) or lies further ahead than [`PluginConfig::max_activation_lead_ns`].
 //! * At its activation it joins what is commanded then: the commanded positions at activation −
 //!   2, − 1 periods and at activation ([`JoinState`]); onto a trajectory still moving it must be
-//!   on that trajectory's sample grid. [`crate::safety::validate_join`] decides; a start offset
+//!   on that trajectory's sample grid. [`weaver_limits::safety::validate_join`] decides; a start offset
 //!   (up to `max_join_offset_rad`) is blended out by [`executed_position`], exactly as validated.
 //! * The command interpolates the executed samples linearly; after the last one it holds it
 //!   (never extrapolates). Before the first `report_state` there is nothing to hold: the command
@@ -20,7 +20,7 @@ use shm_types::SetpointTrajectory;
 use super::exchange::ExchangeReader;
 use super::shared::{counter, Shared};
 use super::{PluginConfig, PluginStatus, Setpoint};
-use crate::safety::{
+use weaver_limits::safety::{
     executed_len, executed_position, join_offset, validate_join, JoinState, RefusalReason,
 };
 

@@ -4,7 +4,7 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use super::exchange::{StateMailbox, TrajectoryExchange};
-use crate::safety::RefusalReason;
+use weaver_limits::safety::RefusalReason;
 
 /// Indices of [`Shared::counters`].
 pub(crate) mod counter {

@@ -2,19 +2,21 @@
 //! simulated 1 kHz loop) and feeds it decisions over iceoryx2 from this test process, in a domain
 //! of its own.
 
+// One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
+#[path = "../../motion/tests/common/mod.rs"]
 mod common;
 
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use adapters::adapter::ChunkView;
-use adapters::command::{CommandModel, JointTargets};
-use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 use iceoryx2::prelude::*;
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::services::{monotonic_ns, Stream, EVENT_SAMPLE_READY};
 use shm_types::{PlanDecision, RobotState, WeaverIpc};
+use weaver_motion::adapter::ChunkView;
+use weaver_motion::command::{CommandModel, JointTargets};
+use weaver_motion::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 
 /// `target/<profile>` of this build: the test binary lives in `target/<profile>/deps`.
 fn target_profile_dir() -> PathBuf {
@@ -23,7 +25,8 @@ fn target_profile_dir() -> PathBuf {
 }
 
 fn build_example() -> PathBuf {
-    let crate_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    // adapters/: the plugin's public header and examples (beside the crate in adapters/plugin).
+    let crate_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let lib_dir = target_profile_dir();
     assert!(
         lib_dir.join("libadapters.so").exists(),

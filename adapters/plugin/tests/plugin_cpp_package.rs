@@ -7,16 +7,18 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use adapters::adapter::ChunkView;
-use adapters::command::{CommandModel, JointTargets};
-use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 use iceoryx2::prelude::*;
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::services::{monotonic_ns, Stream, EVENT_SAMPLE_READY};
 use shm_types::{PlanDecision, RobotState, WeaverIpc};
+use weaver_motion::adapter::ChunkView;
+use weaver_motion::command::{CommandModel, JointTargets};
+use weaver_motion::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 
+/// adapters/: the plugin's headers, CMake package, install script and examples (beside the crate
+/// in adapters/plugin).
 fn crate_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
 /// `target/<profile>` of this build: the test binary lives in `target/<profile>/deps`.

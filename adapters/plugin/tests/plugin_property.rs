@@ -2,23 +2,25 @@
 //! (valid switches mid-motion, steps, wrong periods, ending while moving, time-compressed moves,
 //! late / early / duplicate / replayed deliveries, garbage bits, offset starts, off-grid switches,
 //! noise, positions beyond the limits, bursts that supersede each other) delivered to
-//! [`adapters::plugin::PluginCore`] while a perfect robot follows it on an exact 1 kHz grid. The
+//! [`adapters::PluginCore`] while a perfect robot follows it on an exact 1 kHz grid. The
 //! property: every finite difference (velocity, acceleration, jerk) of the whole command stream
 //! stays inside the Franka Panda limits and every position inside the joint range. Also: valid
 //! decisions are never refused, and hostile ones are refused for the expected reason where it is
 //! determined. `WEAVER_PLUGIN_CASES` sets the number of decisions (default 20 000).
 
+// One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
+#[path = "../../motion/tests/common/mod.rs"]
 mod common;
 mod safety_common;
 
 use std::collections::BTreeMap;
 
-use adapters::plugin::PluginStatus;
-use adapters::safety::RefusalReason;
-use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
+use adapters::PluginStatus;
 use common::Rng;
 use safety_common::*;
 use shm_types::{PlanDecision, SetpointTrajectory};
+use weaver_limits::safety::RefusalReason;
+use weaver_motion::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 enum Kind {

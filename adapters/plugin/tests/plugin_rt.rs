@@ -3,20 +3,22 @@
 //! rejected invalid decisions, holding at the end and when the daemon goes silent, and the
 //! published robot state.
 
+// One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
+#[path = "../../motion/tests/common/mod.rs"]
 mod common;
 
 use std::time::{Duration, Instant};
 
-use adapters::adapter::ChunkView;
-use adapters::command::{CommandModel, JointTargets};
-use adapters::plugin::exchange::{MeasuredState, StateMailbox, TrajectoryExchange};
-use adapters::plugin::{Plugin, PluginConfig, PluginStats, PluginStatus};
-use adapters::safety::RefusalReason;
-use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
+use adapters::exchange::{MeasuredState, StateMailbox, TrajectoryExchange};
+use adapters::{Plugin, PluginConfig, PluginStats, PluginStatus};
 use iceoryx2::prelude::*;
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::services::{monotonic_ns, Stream, EVENT_SAMPLE_READY};
 use shm_types::{PlanDecision, RobotState, SetpointTrajectory, WeaverIpc};
+use weaver_limits::safety::RefusalReason;
+use weaver_motion::adapter::ChunkView;
+use weaver_motion::command::{CommandModel, JointTargets};
+use weaver_motion::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 
 fn zeroed<T>() -> Box<T> {
     // SAFETY: only used for the wire types, which are plain numbers.

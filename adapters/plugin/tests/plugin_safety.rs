@@ -6,14 +6,16 @@
 //! duplicate, off-grid, offset starts (blended, never stepped), nothing before the first report,
 //! holding without extrapolation.
 
+// One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
+#[path = "../../motion/tests/common/mod.rs"]
 mod common;
 mod safety_common;
 
-use adapters::plugin::{PluginConfig, PluginCore, PluginStatus};
-use adapters::safety::{validate_trajectory, JoinState, RefusalReason, TrajectoryLimits};
+use adapters::{PluginConfig, PluginCore, PluginStatus};
 use common::Rng;
 use safety_common::*;
 use shm_types::SetpointTrajectory;
+use weaver_limits::safety::{validate_trajectory, JoinState, RefusalReason, TrajectoryLimits};
 
 const DELTA: [f64; 7] = [0.3, -0.2, 0.25, 0.3, -0.3, 0.2, 0.3];
 

@@ -1,18 +1,20 @@
 //! Zero heap allocations per conversion and per trajectory after warm-up (counting allocator).
 
+// One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
+#[path = "../../motion/tests/common/mod.rs"]
 mod common;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use adapters::adapter::{
-    ActionAdapter, AdapterBounds, AdapterMlp, AdapterOutput, NormStats, RawState,
-};
-use adapters::command::{CommandModel, JointTargets};
-use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 use common::Rng;
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::{CandidateBatch, SetpointTrajectory};
+use weaver_motion::adapter::{
+    ActionAdapter, AdapterBounds, AdapterMlp, AdapterOutput, NormStats, RawState,
+};
+use weaver_motion::command::{CommandModel, JointTargets};
+use weaver_motion::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 
 struct Counting;
 thread_local! {
@@ -91,7 +93,7 @@ fn adapter_and_smoothing_do_not_allocate_after_warm_up() {
         }
         let (r, n) = counted(|| adapter.convert_batch(&batch, &state, &mut out));
         r.unwrap();
-        let view = adapters::adapter::ChunkView::from_batch(&batch).unwrap();
+        let view = weaver_motion::adapter::ChunkView::from_batch(&batch).unwrap();
         let chosen = round % 16;
         let (r, m) = counted(|| {
             model.targets(&view, &out, chosen, &commanded.q_rad, &lim, &mut targets);
@@ -114,7 +116,7 @@ fn adapter_and_smoothing_do_not_allocate_after_warm_up() {
 
 #[test]
 fn plugin_loop_calls_do_not_allocate() {
-    use adapters::plugin::{Plugin, PluginStatus};
+    use adapters::{Plugin, PluginStatus};
     use iceoryx2::prelude::*;
     use shm_types::services::{monotonic_ns, Stream};
     use shm_types::{PlanDecision, WeaverIpc};

@@ -184,7 +184,7 @@ impl PlanLayout {
 /// The world-model state normalisation `(mean, std)` `[8]` as f32, from the adapter's norm stats
 /// (one file serves both: the reference normalises states with `(x − μ)/(σ + 1e−8)`).
 pub fn state_normalisation(
-    norm: &adapters::adapter::NormStats,
+    norm: &weaver_motion::adapter::NormStats,
 ) -> (
     [f32; shm_types::limits::STATE_DIM],
     [f32; shm_types::limits::STATE_DIM],

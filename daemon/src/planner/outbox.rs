@@ -1,11 +1,11 @@
 //! Building, publishing and recording decisions. Kept apart from the planner's context and
 //! compute state so a decision can be built while the compute slot's job and result are borrowed.
 
-use adapters::safety::{TrajectoryLimits, TrajectoryRefusal};
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::limits::{ARM_JOINTS, MAX_CANDIDATES, STATE_DIM};
 use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, DecisionReason, PlanDecision, RobotState, Status};
+use weaver_limits::safety::{TrajectoryLimits, TrajectoryRefusal};
 
 use super::backend::{PlanJob, PlanResult};
 use super::executor::ChunkExecutor;

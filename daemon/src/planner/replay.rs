@@ -78,7 +78,8 @@ impl ModelReplayer {
     pub fn new(setup: &LoggedSetup, weights: &Path) -> Result<Self, String> {
         let cfg = ModelConfig::from_yaml_str(&setup.model_yaml).map_err(|e| e.to_string())?;
         let model = WeaverModel::load(cfg, weights).map_err(|e| e.to_string())?;
-        let norm = adapters::adapter::norm_stats::NormStats::from_json_str(&setup.norm_stats_json)?;
+        let norm =
+            weaver_motion::adapter::norm_stats::NormStats::from_json_str(&setup.norm_stats_json)?;
         let (state_mean, state_std) = super::layout::state_normalisation(&norm);
         let c = &model.cfg;
         let frame = c.views.len() * c.patches * c.features;

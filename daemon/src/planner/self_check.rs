@@ -1,12 +1,12 @@
 //! The daemon's own check of every trajectory it publishes, with the plugin's validator
-//! ([`adapters::safety::validate_trajectory`]), and the rule for what the next trajectory joins:
+//! ([`weaver_limits::safety::validate_trajectory`]), and the rule for what the next trajectory joins:
 //! the last published trajectory, or the measured state at rest once the plugin reports that it
 //! is holding or refused that trajectory (re-plan from the measured state).
 
-use adapters::safety::{validate_trajectory, JoinState, TrajectoryLimits, TrajectoryRefusal};
 use shm_types::limits::{ARM_JOINTS, STATE_DIM};
 use shm_types::wire::WireMessage;
 use shm_types::{PlanDecision, RobotState, SetpointTrajectory};
+use weaver_limits::safety::{validate_trajectory, JoinState, TrajectoryLimits, TrajectoryRefusal};
 
 /// What the next trajectory must continue.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

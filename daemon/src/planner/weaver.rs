@@ -4,11 +4,11 @@
 use core::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use adapters::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
-use adapters::planner::SetpointPlanner;
 use shm_types::limits::{ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::services::monotonic_ns;
 use shm_types::{CandidateBatch, SetpointTrajectory};
+use weaver_motion::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
+use weaver_motion::planner::SetpointPlanner;
 
 use weaver_model::{
     GroupControl, ModelConfig, ModelError, PlanInputs, PlanSettings, ScheduleKind, WeaverModel,

@@ -3,7 +3,7 @@
 //! agrees; exits 1 above the tolerances, 2 if the folder cannot be run.
 //!
 //! A folder holding `adapter_golden.safetensors` is an action-adapter fixture instead and is
-//! checked with `adapters::golden::check_adapter_fixture`.
+//! checked with `weaver_motion::golden::check_adapter_fixture`.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -37,7 +37,7 @@ fn adapter_weights(dir: &Path, given: Option<PathBuf>) -> PathBuf {
 }
 
 fn run_adapter(dir: &Path, weights: &Path) -> ExitCode {
-    match adapters::golden::check_adapter_fixture(dir, weights) {
+    match weaver_motion::golden::check_adapter_fixture(dir, weights) {
         Ok(r) => {
             println!(
                 "adapter fixture {} ({} cases, {} values compared, weights {})",

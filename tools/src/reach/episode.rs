@@ -3,8 +3,8 @@
 
 use std::path::Path;
 
-use adapters::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
 use shm_types::limits::{ACTION_DIM, ARM_JOINTS};
+use weaver_motion::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
 
 use super::kinematics::{clip_to_limits, ee_position, HOME_Q_RAD};
 use super::policy::{self, CHUNK_STEPS};

@@ -2,8 +2,8 @@
 //! `weaver-inference.md` §9 (7 joint rows) plus the fixed flange + hand row (d = 0.2104 m), its
 //! forward-difference Jacobian, and the damped least-squares step of the base policy.
 
-use adapters::limits::JointLimits;
 use shm_types::limits::ARM_JOINTS;
+use weaver_limits::limits::JointLimits;
 
 /// The reference start pose (doc §8.1) [rad].
 pub const HOME_Q_RAD: [f64; ARM_JOINTS] = crate::sim::synth::HOME_Q_RAD;

@@ -8,7 +8,7 @@
 
 use shm_types::limits::ARM_JOINTS;
 
-use crate::limits::JointLimits;
+use weaver_limits::limits::JointLimits;
 
 /// Relative slack for floating-point round-off in Ruckig's own limit-exact profiles.
 const REL_TOL: f64 = 1e-9;

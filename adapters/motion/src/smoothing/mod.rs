@@ -30,10 +30,10 @@ use shm_types::limits::{ARM_JOINTS, MAX_SETPOINT_SAMPLES, SETPOINT_CHANNELS};
 use shm_types::SetpointTrajectory;
 
 use crate::command::JointTargets;
-use crate::limits::JointLimits;
 use gripper::GripperRateLimiter;
 pub use guard::{GuardReport, LimitKind, LimitViolation};
 pub use types::{CommandedState, SmoothingConfig, SmoothingError, SmoothingReport};
+use weaver_limits::limits::JointLimits;
 
 type Otg = Ruckig<ARM_JOINTS, ThrowErrorHandler>;
 type Vec7 = DataArrayOrVec<f64, ARM_JOINTS>;

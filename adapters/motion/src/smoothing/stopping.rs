@@ -6,7 +6,7 @@
 
 use shm_types::limits::ARM_JOINTS;
 
-use crate::limits::JointLimits;
+use weaver_limits::limits::JointLimits;
 
 /// Velocity to pass through `here` (between `prev` and `next` on the 15 Hz grid, `step_s` apart):
 /// the central difference, zero at a reversal, capped by the velocity limit and by the speed from

@@ -3,7 +3,7 @@
 use shm_types::limits::{ARM_JOINTS, MAX_SETPOINT_SAMPLES};
 
 use super::guard::GuardReport;
-use crate::limits::PlanningLimits;
+use weaver_limits::limits::PlanningLimits;
 
 /// Parameters of the smoother.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -4,11 +4,13 @@
 //! trajectory builders.
 #![allow(dead_code)]
 
-use adapters::command::JointTargets;
-use adapters::plugin::{PluginConfig, PluginCore, PluginStatus, Setpoint};
-use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig, SmoothingReport};
+use adapters::{PluginConfig, PluginCore, PluginStatus, Setpoint};
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::{PlanDecision, SetpointTrajectory};
+use weaver_motion::command::JointTargets;
+use weaver_motion::smoothing::{
+    CommandedState, SetpointGenerator, SmoothingConfig, SmoothingReport,
+};
 
 /// Franka Panda (FER) limits, copied from `shared/reference/mcap-ruckig.md` §6 (not from the
 /// code under test).
