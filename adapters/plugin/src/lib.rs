@@ -1,0 +1,355 @@
+//! Control-loop plugin: what a 1 kHz joint-position loop (libfranka, ros2_control) links to.
+//!
+//! [`Plugin::open`] starts a background I/O thread that owns the iceoryx2 ports (they are `!Send`):
+//! it receives [`shm_types::PlanDecision`]s, copies each out of shared memory and checks the copy
+//! ([`intake`]: message, sequence, the whole trajectory's shape with
+//! [`weaver_limits::safety::validate_shape`]), then hands the trajectory over through a preallocated
+//! lock-free [`exchange::TrajectoryExchange`]; it publishes the measured state the loop reports,
+//! with what the plugin executes and last refused, as [`shm_types::RobotState`]. The loop side,
+//! [`Plugin::setpoint`] and [`Plugin::report_state`], is wait-free and allocation-free: atomics and
+//! arithmetic, never a lock, syscall or I/O.
+//!
+//! Semantics of [`Plugin::setpoint`] (see [`motion`]): a trajectory is refused when it arrives
+//! after its activation (never joined mid-motion) or too far ahead; at its activation it must join
+//! what is commanded ([`weaver_limits::safety::validate_join`]: sample 0 near the commanded position, every
+//! finite difference of the joined sequence inside the limits, on the running trajectory's grid);
+//! a small start offset is blended out, never stepped. Between samples positions are interpolated
+//! linearly; after the last sample it is held ([`PluginStatus::HoldingEnd`], or
+//! [`PluginStatus::HoldingStale`] when no decision arrived within [`PluginConfig::stale_timeout_ns`]),
+//! never extrapolated. Every refusal is whole, counted per [`RefusalReason`] and reported; the arm
+//! keeps finishing what it does and then holds. Before the first `report_state` the command is NaN
+//! with [`PluginStatus::NoState`] (never zeros). [`PluginCore`] is the same plugin without the I/O
+//! thread, driven by the caller.
+
+pub mod exchange;
+pub mod ffi;
+mod intake;
+mod io;
+pub mod motion;
+mod shared;
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+use shm_types::limits::ARM_JOINTS;
+use shm_types::PlanDecision;
+
+use exchange::MeasuredState;
+use intake::Intake;
+use motion::LoopSide;
+pub(crate) use shared::{counter, Shared};
+use weaver_limits::safety::{RefusalReason, TrajectoryLimits, TrajectoryRefusal};
+
+/// What the plugin is doing; the return value of `setpoint` and `RobotState.plugin_status`.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PluginStatus {
+    /// No trajectory yet: holding the first reported position.
+    NoTrajectory = 0,
+    /// Following a trajectory.
+    Tracking = 1,
+    /// The trajectory ran out; holding its last position; the daemon is alive.
+    HoldingEnd = 2,
+    /// Holding, and no decision arrived within the stale timeout (daemon gone or stalled).
+    HoldingStale = 3,
+    /// Nothing reported yet: the command is NaN, not usable; the loop must not send it.
+    NoState = 4,
+}
+
+/// Configuration of the plugin.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PluginConfig {
+    /// What every trajectory must satisfy before it may become active (Franka Panda by default).
+    pub trajectory: TrajectoryLimits,
+    /// No decision for this long [ns] → holding is reported as stale.
+    pub stale_timeout_ns: u64,
+    /// `RobotState` publication period [ns] (the loop may report faster; the latest is sent).
+    pub state_publish_period_ns: u64,
+    /// A trajectory whose activation lies further ahead than this when it reaches the loop is
+    /// refused ([`RefusalReason::TooEarly`]) [ns]. The daemon activates ~2 ms after publishing,
+    /// later only by the time its previous motion needs to stop (≤ one trajectory, ~1 s).
+    pub max_activation_lead_ns: u64,
+}
+
+impl Default for PluginConfig {
+    fn default() -> Self {
+        Self {
+            trajectory: TrajectoryLimits::default(),
+            stale_timeout_ns: 1_500_000_000,
+            state_publish_period_ns: 10_000_000,
+            max_activation_lead_ns: 2_000_000_000,
+        }
+    }
+}
+
+/// Counters since open (read with [`Plugin::stats`]; `WeaverPluginStats` in C).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(C)]
+pub struct PluginStats {
+    /// Decisions received from iceoryx2.
+    pub decisions_received: u64,
+    /// Decisions refused on the I/O side (message, sequence, trajectory shape).
+    pub decisions_rejected: u64,
+    /// Trajectories handed to the loop.
+    pub trajectories_forwarded: u64,
+    /// Trajectories that became active.
+    pub trajectories_activated: u64,
+    /// Trajectories refused by the loop (late, too early, off grid, not joining).
+    pub switches_refused: u64,
+    /// Pending trajectories replaced by a newer one before activation.
+    pub trajectories_superseded: u64,
+    /// `RobotState` messages published.
+    pub states_published: u64,
+    /// Refusals per [`RefusalReason`] code (index = code; index 0 unused). Their sum is
+    /// `decisions_rejected + switches_refused`.
+    pub refusals_by_reason: [u64; RefusalReason::CODES],
+    /// Code of the last refusal (0 = none).
+    pub last_refusal_code: u32,
+    /// Explicit padding, zero.
+    pub _pad0: u32,
+    /// `header.seq` of the last refused decision (0 = none).
+    pub last_refused_decision_seq: u64,
+    /// `header.seq` of the decision being executed (0 = holding).
+    pub active_decision_seq: u64,
+}
+
+impl PluginStats {
+    /// Refusals counted for `reason`.
+    pub fn refused(&self, reason: RefusalReason) -> u64 {
+        self.refusals_by_reason[reason as usize]
+    }
+}
+
+/// Why [`Plugin::open`] failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PluginError {
+    #[error("iceoryx2 setup: {0}")]
+    Ipc(String),
+    #[error("plugin I/O thread could not start: {0}")]
+    Thread(String),
+}
+
+/// One setpoint for the loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Setpoint {
+    /// Joint position command `[7]` [rad]; NaN (unusable) with [`PluginStatus::NoState`].
+    pub q_rad: [f64; ARM_JOINTS],
+    /// Gripper closedness command [0, 1]; NaN with [`PluginStatus::NoState`].
+    pub gripper: f64,
+    pub status: PluginStatus,
+}
+
+/// What the plugin tells the daemon (the feedback fields of `RobotState`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PluginFeedback {
+    /// `header.seq` of the decision being executed; 0 while holding.
+    pub active_decision_seq: u64,
+    /// The last refusal: reason and decision sequence.
+    pub last_refusal: Option<(RefusalReason, u64)>,
+    /// Refusals since open, every reason.
+    pub refusals: u64,
+}
+
+impl Shared {
+    fn stats(&self) -> PluginStats {
+        let c = |i: usize| self.count(i);
+        let by_code = self.refusals_by_code();
+        let (code, seq) = self
+            .last_refusal()
+            .map_or((0, 0), |(r, seq)| (r.code(), seq));
+        PluginStats {
+            decisions_received: c(counter::RECEIVED),
+            decisions_rejected: c(counter::REJECTED),
+            trajectories_forwarded: c(counter::FORWARDED),
+            trajectories_activated: c(counter::ACTIVATED),
+            switches_refused: c(counter::REFUSED),
+            trajectories_superseded: c(counter::SUPERSEDED),
+            states_published: c(counter::PUBLISHED),
+            refusals_by_reason: by_code,
+            last_refusal_code: code,
+            _pad0: 0,
+            last_refused_decision_seq: seq,
+            active_decision_seq: self.active_seq.load(Ordering::Relaxed),
+        }
+    }
+
+    fn feedback(&self) -> PluginFeedback {
+        PluginFeedback {
+            active_decision_seq: self.active_seq.load(Ordering::Relaxed),
+            last_refusal: self.last_refusal(),
+            refusals: self.refusals_by_code().iter().sum(),
+        }
+    }
+}
+
+/// The plugin. `setpoint` takes `&mut self`: one RT thread drives it.
+pub struct Plugin {
+    shared: Arc<Shared>,
+    config: PluginConfig,
+    rt: LoopSide,
+    io: Option<JoinHandle<()>>,
+}
+
+impl Plugin {
+    /// Opens the plugin in iceoryx2 domain `domain` with default configuration.
+    pub fn open(domain: &str) -> Result<Self, PluginError> {
+        Self::open_with(domain, PluginConfig::default())
+    }
+
+    /// Opens with an explicit configuration. Blocks until the I/O thread has created its ports
+    /// (not real-time; call before the control loop starts).
+    pub fn open_with(domain: &str, config: PluginConfig) -> Result<Self, PluginError> {
+        let ipc = shm_types::WeaverIpc::new(domain).map_err(|e| PluginError::Ipc(e.to_string()))?;
+        let shared = Arc::new(Shared::default());
+        let rt = LoopSide::new(&shared);
+        let io = io::spawn(ipc, config, Arc::clone(&shared))?;
+        Ok(Self {
+            shared,
+            config,
+            rt,
+            io: Some(io),
+        })
+    }
+
+    /// The command for `now_ns` (CLOCK_MONOTONIC). Wait-free, allocation-free, no I/O.
+    pub fn setpoint(&mut self, now_ns: u64) -> Setpoint {
+        self.rt.setpoint(&self.shared, &self.config, now_ns)
+    }
+
+    /// Reports the measured state. Wait-free; the I/O thread publishes the latest one. The first
+    /// finite report latches the position held until a trajectory arrives.
+    pub fn report_state(
+        &mut self,
+        q_rad: &[f64; ARM_JOINTS],
+        dq_rad_s: &[f64; ARM_JOINTS],
+        gripper: f64,
+        now_ns: u64,
+    ) {
+        report(
+            &mut self.rt,
+            &self.shared,
+            &self.config,
+            q_rad,
+            dq_rad_s,
+            gripper,
+            now_ns,
+        );
+    }
+
+    /// Counters since open.
+    pub fn stats(&self) -> PluginStats {
+        self.shared.stats()
+    }
+
+    /// What the daemon is told in `RobotState`.
+    pub fn feedback(&self) -> PluginFeedback {
+        self.shared.feedback()
+    }
+
+    /// Stops the I/O thread and releases the ports (also done on drop).
+    pub fn close(mut self) {
+        self.shutdown();
+    }
+
+    fn shutdown(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        if let Some(io) = self.io.take() {
+            let _ = io.join();
+        }
+    }
+}
+
+impl Drop for Plugin {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+fn report(
+    rt: &mut LoopSide,
+    shared: &Shared,
+    config: &PluginConfig,
+    q_rad: &[f64; ARM_JOINTS],
+    dq_rad_s: &[f64; ARM_JOINTS],
+    gripper: f64,
+    now_ns: u64,
+) {
+    rt.on_report(q_rad, gripper);
+    let status = rt.status_code(shared, config, now_ns);
+    shared.state.write(&MeasuredState {
+        q_rad: *q_rad,
+        dq_rad_s: *dq_rad_s,
+        gripper,
+        stamp_ns: now_ns,
+        status,
+    });
+}
+
+/// The plugin without its I/O thread: the caller delivers decisions and drives the clock. The
+/// decision path ([`PluginCore::deliver`], the I/O thread's code) and the loop path (`setpoint`,
+/// `report_state`) are exactly those of [`Plugin`]; only iceoryx2 is left out. For tests,
+/// simulators and integrators with their own transport.
+pub struct PluginCore {
+    shared: Shared,
+    config: PluginConfig,
+    intake: Intake,
+    rt: LoopSide,
+}
+
+impl PluginCore {
+    pub fn new(config: PluginConfig) -> Self {
+        let shared = Shared::default();
+        let intake = Intake::new(&shared);
+        let rt = LoopSide::new(&shared);
+        Self {
+            shared,
+            config,
+            intake,
+            rt,
+        }
+    }
+
+    /// A decision received at `now_ns`, as the I/O thread processes it: forwarded to the loop,
+    /// or refused whole (the refusal is also counted). The loop may still refuse it at arrival
+    /// or activation (see `stats`/`feedback`).
+    pub fn deliver(&mut self, d: &PlanDecision, now_ns: u64) -> Result<(), TrajectoryRefusal> {
+        self.intake.deliver(&self.shared, &self.config, d, now_ns)
+    }
+
+    /// See [`Plugin::setpoint`].
+    pub fn setpoint(&mut self, now_ns: u64) -> Setpoint {
+        self.rt.setpoint(&self.shared, &self.config, now_ns)
+    }
+
+    /// See [`Plugin::report_state`].
+    pub fn report_state(
+        &mut self,
+        q_rad: &[f64; ARM_JOINTS],
+        dq_rad_s: &[f64; ARM_JOINTS],
+        gripper: f64,
+        now_ns: u64,
+    ) {
+        report(
+            &mut self.rt,
+            &self.shared,
+            &self.config,
+            q_rad,
+            dq_rad_s,
+            gripper,
+            now_ns,
+        );
+    }
+
+    pub fn stats(&self) -> PluginStats {
+        self.shared.stats()
+    }
+
+    pub fn feedback(&self) -> PluginFeedback {
+        self.shared.feedback()
+    }
+
+    pub fn config(&self) -> &PluginConfig {
+        &self.config
+    }
+}
