@@ -59,12 +59,15 @@ impl LogObserver {
     }
 }
 
-fn schedule_code(kind: ScheduleKind) -> u32 {
+/// The record's code of a schedule family ([`schedule`]); its parameters are in the attached
+/// model config. The one mapping from the model's schedule to the log's codes (replay checks a
+/// record's code against its config with it).
+pub fn schedule_code(kind: ScheduleKind) -> u32 {
     match kind {
         ScheduleKind::Linear => schedule::LINEAR,
         ScheduleKind::Cosine => schedule::COSINE,
         ScheduleKind::Power { .. } => schedule::POWER,
-        ScheduleKind::Sigmoid { .. } => schedule::from_name("sigmoid").unwrap_or(schedule::LINEAR),
+        ScheduleKind::Sigmoid { .. } => schedule::SIGMOID,
     }
 }
 

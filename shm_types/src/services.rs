@@ -11,6 +11,10 @@ use core::time::Duration;
 
 use iceoryx2::config::Config;
 use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event as event_factory, publish_subscribe as ps_factory};
 use iceoryx2::service::Service;
@@ -307,6 +311,57 @@ impl WeaverIpc {
             self.names.event(stream),
             last_error.unwrap_or_default()
         )))
+    }
+
+    // The ports every process opens, built one way: the stream's service (with its QoS) and one
+    // port on it. Errors name the stream and the port.
+
+    /// A publisher port on `stream`'s data service, for payload `T`.
+    pub fn publisher<S: Service, T: Debug + ZeroCopySend>(
+        &self,
+        node: &Node<S>,
+        stream: Stream,
+    ) -> Result<Publisher<S, T, ()>, IpcSetupError> {
+        self.data_service::<S, T>(node, stream)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| setup_err(&format!("{stream:?} publisher"), e))
+    }
+
+    /// A subscriber port on `stream`'s data service, for payload `T`.
+    pub fn subscriber<S: Service, T: Debug + ZeroCopySend>(
+        &self,
+        node: &Node<S>,
+        stream: Stream,
+    ) -> Result<Subscriber<S, T, ()>, IpcSetupError> {
+        self.data_service::<S, T>(node, stream)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| setup_err(&format!("{stream:?} subscriber"), e))
+    }
+
+    /// A notifier port on `stream`'s wake-up event service (signalled after each sample).
+    pub fn notifier<S: Service>(
+        &self,
+        node: &Node<S>,
+        stream: Stream,
+    ) -> Result<Notifier<S>, IpcSetupError> {
+        self.event_service(node, stream)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| setup_err(&format!("{stream:?} notifier"), e))
+    }
+
+    /// A listener port on `stream`'s wake-up event service.
+    pub fn listener<S: Service>(
+        &self,
+        node: &Node<S>,
+        stream: Stream,
+    ) -> Result<Listener<S>, IpcSetupError> {
+        self.event_service(node, stream)?
+            .listener_builder()
+            .create()
+            .map_err(|e| setup_err(&format!("{stream:?} listener"), e))
     }
 }
 

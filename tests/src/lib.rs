@@ -84,53 +84,27 @@ pub struct Client {
 impl Client {
     pub fn open(ipc: &WeaverIpc) -> Client {
         let node = ipc.node::<Svc>("test-client").expect("node");
-        let publisher = |s| {
-            ipc.event_service(&node, s)
-                .expect("event")
-                .notifier_builder()
-                .create()
-                .expect("notifier")
-        };
+        let notifier = |s| ipc.notifier(&node, s).expect("notifier");
         Client {
             frames: ipc
-                .data_service(&node, Stream::Frames)
-                .expect("frames")
-                .publisher_builder()
-                .create()
-                .expect("pub"),
-            frames_ev: publisher(Stream::Frames),
-            tasks: ipc
-                .data_service(&node, Stream::Task)
-                .expect("task")
-                .publisher_builder()
-                .create()
-                .expect("pub"),
-            tasks_ev: publisher(Stream::Task),
+                .publisher(&node, Stream::Frames)
+                .expect("frames publisher"),
+            frames_ev: notifier(Stream::Frames),
+            tasks: ipc.publisher(&node, Stream::Task).expect("task publisher"),
+            tasks_ev: notifier(Stream::Task),
             batches: ipc
-                .data_service(&node, Stream::Batches)
-                .expect("batches")
-                .publisher_builder()
-                .create()
-                .expect("pub"),
-            batches_ev: publisher(Stream::Batches),
+                .publisher(&node, Stream::Batches)
+                .expect("batches publisher"),
+            batches_ev: notifier(Stream::Batches),
             decisions: ipc
-                .data_service(&node, Stream::Decisions)
-                .expect("decisions")
-                .subscriber_builder()
-                .create()
-                .expect("sub"),
+                .subscriber(&node, Stream::Decisions)
+                .expect("decisions subscriber"),
             decisions_ev: ipc
-                .event_service(&node, Stream::Decisions)
-                .expect("event")
-                .listener_builder()
-                .create()
-                .expect("listener"),
+                .listener(&node, Stream::Decisions)
+                .expect("decisions listener"),
             status: ipc
-                .data_service(&node, Stream::Status)
-                .expect("status")
-                .subscriber_builder()
-                .create()
-                .expect("sub"),
+                .subscriber(&node, Stream::Status)
+                .expect("status subscriber"),
             ipc: ipc.clone(),
             _node: node,
         }

@@ -49,32 +49,17 @@ fn run(
 ) {
     let setup = || -> Result<_, String> {
         let s = |e: &dyn std::fmt::Display| e.to_string();
-        let d = |e: &dyn std::fmt::Debug| format!("{e:?}");
         let node = ipc
             .node::<ipc::Service>("weaver-control-plugin")
             .map_err(|e| s(&e))?;
-        let decisions = ipc
-            .data_service::<_, PlanDecision>(&node, Stream::Decisions)
+        let subscriber = ipc
+            .subscriber::<_, PlanDecision>(&node, Stream::Decisions)
             .map_err(|e| s(&e))?;
-        let decision_events = ipc
-            .event_service(&node, Stream::Decisions)
+        let listener = ipc.listener(&node, Stream::Decisions).map_err(|e| s(&e))?;
+        let publisher = ipc
+            .publisher::<_, RobotState>(&node, Stream::RobotState)
             .map_err(|e| s(&e))?;
-        let states = ipc
-            .data_service::<_, RobotState>(&node, Stream::RobotState)
-            .map_err(|e| s(&e))?;
-        let state_events = ipc
-            .event_service(&node, Stream::RobotState)
-            .map_err(|e| s(&e))?;
-        let subscriber = decisions.subscriber_builder().create().map_err(|e| d(&e))?;
-        let listener = decision_events
-            .listener_builder()
-            .create()
-            .map_err(|e| d(&e))?;
-        let publisher = states.publisher_builder().create().map_err(|e| d(&e))?;
-        let notifier = state_events
-            .notifier_builder()
-            .create()
-            .map_err(|e| d(&e))?;
+        let notifier = ipc.notifier(&node, Stream::RobotState).map_err(|e| s(&e))?;
         Ok((node, subscriber, listener, publisher, notifier))
     };
     let (_node, subscriber, listener, publisher, notifier) = match setup() {

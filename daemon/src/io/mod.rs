@@ -128,57 +128,23 @@ pub fn serve<E: ChunkExecutor>(
     status_period_ns: u64,
     stop: &AtomicBool,
 ) -> Result<Status, IoError> {
-    let frames: Subscriber<Svc, LatentFrame, ()> = ipc
-        .data_service::<Svc, LatentFrame>(node, Stream::Frames)
-        .map_err(|e| io_err("frames", e))?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| io_err("frames subscriber", e))?;
-    let tasks: Subscriber<Svc, TaskEmbedding, ()> = ipc
-        .data_service::<Svc, TaskEmbedding>(node, Stream::Task)
-        .map_err(|e| io_err("task", e))?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| io_err("task subscriber", e))?;
-    let batches: Subscriber<Svc, CandidateBatch, ()> = ipc
-        .data_service::<Svc, CandidateBatch>(node, Stream::Batches)
-        .map_err(|e| io_err("batches", e))?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| io_err("batches subscriber", e))?;
-    let robot: Subscriber<Svc, RobotState, ()> = ipc
-        .data_service::<Svc, RobotState>(node, Stream::RobotState)
-        .map_err(|e| io_err("robot state", e))?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| io_err("robot state subscriber", e))?;
+    let port = |e: shm_types::services::IpcSetupError| IoError(e.to_string());
+    let frames: Subscriber<Svc, LatentFrame, ()> =
+        ipc.subscriber(node, Stream::Frames).map_err(port)?;
+    let tasks: Subscriber<Svc, TaskEmbedding, ()> =
+        ipc.subscriber(node, Stream::Task).map_err(port)?;
+    let batches: Subscriber<Svc, CandidateBatch, ()> =
+        ipc.subscriber(node, Stream::Batches).map_err(port)?;
+    let robot: Subscriber<Svc, RobotState, ()> =
+        ipc.subscriber(node, Stream::RobotState).map_err(port)?;
     let mut decisions = DecisionPort {
-        publisher: ipc
-            .data_service::<Svc, PlanDecision>(node, Stream::Decisions)
-            .map_err(|e| io_err("decisions", e))?
-            .publisher_builder()
-            .create()
-            .map_err(|e| io_err("decisions publisher", e))?,
-        notifier: ipc
-            .event_service(node, Stream::Decisions)
-            .map_err(|e| io_err("decisions event", e))?
-            .notifier_builder()
-            .create()
-            .map_err(|e| io_err("decisions notifier", e))?,
+        publisher: ipc.publisher(node, Stream::Decisions).map_err(port)?,
+        notifier: ipc.notifier(node, Stream::Decisions).map_err(port)?,
         send_failures: 0,
     };
-    let status_pub: Publisher<Svc, Status, ()> = ipc
-        .data_service::<Svc, Status>(node, Stream::Status)
-        .map_err(|e| io_err("status", e))?
-        .publisher_builder()
-        .create()
-        .map_err(|e| io_err("status publisher", e))?;
-    let status_notifier = ipc
-        .event_service(node, Stream::Status)
-        .map_err(|e| io_err("status event", e))?
-        .notifier_builder()
-        .create()
-        .map_err(|e| io_err("status notifier", e))?;
+    let status_pub: Publisher<Svc, Status, ()> =
+        ipc.publisher(node, Stream::Status).map_err(port)?;
+    let status_notifier = ipc.notifier(node, Stream::Status).map_err(port)?;
 
     let mut listeners: Vec<Listener<Svc>> = Vec::with_capacity(5);
     for stream in [
@@ -187,13 +153,7 @@ pub fn serve<E: ChunkExecutor>(
         Stream::Batches,
         Stream::RobotState,
     ] {
-        let l = ipc
-            .event_service(node, stream)
-            .map_err(|e| io_err("input event", e))?
-            .listener_builder()
-            .create()
-            .map_err(|e| io_err("input listener", e))?;
-        listeners.push(l);
+        listeners.push(ipc.listener(node, stream).map_err(port)?);
     }
     let compute_name =
         ServiceName::new(&compute_done_service(ipc)).map_err(|e| io_err("name", e))?;

@@ -197,3 +197,20 @@ pub fn state_normalisation(
     }
     (mean, std)
 }
+
+/// The reference's epsilon in the state normalisation, in the planner's f32 (the adapter's
+/// [`STD_EPS`](adapters::adapter::norm_stats::STD_EPS): one norm-stats file serves both).
+const STATE_STD_EPS: f32 = adapters::adapter::norm_stats::STD_EPS as f32;
+
+/// Normalises one raw state `[8]` (7 joints [rad], gripper closedness) for the world model as
+/// the reference does, `(x − μ)/(σ + 1e−8)`, into `out[..8]`.
+pub fn normalise_state(
+    raw: &[f32; shm_types::limits::STATE_DIM],
+    mean: &[f32; shm_types::limits::STATE_DIM],
+    std: &[f32; shm_types::limits::STATE_DIM],
+    out: &mut [f32],
+) {
+    for k in 0..shm_types::limits::STATE_DIM {
+        out[k] = (raw[k] - mean[k]) / (std[k] + STATE_STD_EPS);
+    }
+}

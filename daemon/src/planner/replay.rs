@@ -14,6 +14,7 @@ use crate::log::replay::{DecisionReplayer, ReplayInputs, ReplayOutcome};
 use crate::model::{
     GroupControl, ModelConfig, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
 };
+use crate::observer::schedule_code;
 
 use super::alignment::{imagine_aligned, ActionAlignment, AlignedScores, AlignedScratch};
 use super::backend::{PlanResult, MAX_SCORED_FRAMES};
@@ -103,16 +104,14 @@ impl ModelReplayer {
     }
 
     fn normalise(&self, raw: &[f32; STATE_DIM], out: &mut [f32]) {
-        for k in 0..STATE_DIM {
-            out[k] = (raw[k] - self.state_mean[k]) / (self.state_std[k] + 1e-8);
-        }
+        super::layout::normalise_state(raw, &self.state_mean, &self.state_std, out);
     }
 }
 
 fn schedule_kind(code: u32, cfg: &ModelConfig) -> Result<ScheduleKind, String> {
     // The record names the family; parameters (power, steepness) come from the logged config.
     let kind = match (schedule::name(code), cfg.schedule) {
-        (name, k) if name == schedule::name(schedule_code_of(k)) => k,
+        (name, k) if name == schedule::name(schedule_code(k)) => k,
         ("linear", _) => ScheduleKind::Linear,
         ("cosine", _) => ScheduleKind::Cosine,
         (other, _) => {
@@ -122,15 +121,6 @@ fn schedule_kind(code: u32, cfg: &ModelConfig) -> Result<ScheduleKind, String> {
         }
     };
     Ok(kind)
-}
-
-fn schedule_code_of(kind: ScheduleKind) -> u32 {
-    match kind {
-        ScheduleKind::Linear => schedule::LINEAR,
-        ScheduleKind::Cosine => schedule::COSINE,
-        ScheduleKind::Power { .. } => schedule::POWER,
-        ScheduleKind::Sigmoid { .. } => schedule::from_name("sigmoid").unwrap_or(u32::MAX),
-    }
 }
 
 impl DecisionReplayer for ModelReplayer {

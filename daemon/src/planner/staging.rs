@@ -9,7 +9,7 @@ use super::alignment::ActionAlignment;
 use super::context::ContextSelection;
 use super::cycle::{InFlight, Planner};
 use super::executor::ChunkExecutor;
-use super::layout::{MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
+use super::layout::{normalise_state, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 use super::outbox::DecisionContext;
 use super::pending::Pending;
 use super::scheduler::{anytime_stop_ns, decision_seed, fallback_time_ns};
@@ -55,12 +55,9 @@ impl<E: ChunkExecutor> Planner<E> {
         };
         let l = self.layout;
         let n = l.frame_latents();
-        let (mean, std) = (self.settings.state_mean, self.settings.state_std);
-        let normalise = |raw: &[f32; STATE_DIM], out: &mut [f32]| {
-            for k in 0..STATE_DIM {
-                out[k] = (raw[k] - mean[k]) / (std[k] + 1e-8);
-            }
-        };
+        let (mean, std) = (&self.settings.state_mean, &self.settings.state_std);
+        let normalise =
+            |raw: &[f32; STATE_DIM], out: &mut [f32]| normalise_state(raw, mean, std, out);
         let mut flight = InFlight {
             frame_seq: batch.frame_seq,
             dispatched_ns: now_ns,

@@ -148,17 +148,11 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
     let ipc = WeaverIpc::new(&domain).map_err(|e| e.to_string())?;
     let node = ipc.node::<Svc>("weaver-demo").map_err(|e| e.to_string())?;
     let decisions = ipc
-        .data_service::<Svc, PlanDecision>(&node, Stream::Decisions)
-        .map_err(|e| e.to_string())?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| format!("decisions subscriber: {e:?}"))?;
+        .subscriber::<Svc, PlanDecision>(&node, Stream::Decisions)
+        .map_err(|e| e.to_string())?;
     let status = ipc
-        .data_service::<Svc, Status>(&node, Stream::Status)
-        .map_err(|e| e.to_string())?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| format!("status subscriber: {e:?}"))?;
+        .subscriber::<Svc, Status>(&node, Stream::Status)
+        .map_err(|e| e.to_string())?;
 
     println!(
         "weaver-demo: domain {domain}, log {}, {} s",

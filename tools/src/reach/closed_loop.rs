@@ -56,32 +56,17 @@ pub struct Link {
     _node: Node<Svc>,
 }
 
-macro_rules! publisher {
-    ($ipc:expr, $node:expr, $t:ty, $s:expr) => {
-        $ipc.data_service::<Svc, $t>(&$node, $s)
-            .map_err(|e| e.to_string())?
-            .publisher_builder()
-            .create()
-            .map_err(|e| format!("{:?} publisher: {e:?}", $s))?
-    };
-}
-macro_rules! notifier {
-    ($ipc:expr, $node:expr, $s:expr) => {
-        $ipc.event_service(&$node, $s)
-            .map_err(|e| e.to_string())?
-            .notifier_builder()
-            .create()
-            .map_err(|e| format!("{:?} notifier: {e:?}", $s))?
-    };
-}
-
 impl Link {
     /// Opens the ports in `domain` and announces the task embedding `task`.
     pub fn open(domain: &str, task: &[f32], deadline: Duration) -> Result<Self, String> {
         let ipc = WeaverIpc::new(domain).map_err(|e| e.to_string())?;
         let node = ipc.node::<Svc>("reach-world").map_err(|e| e.to_string())?;
-        let tasks = publisher!(ipc, node, TaskEmbedding, Stream::Task);
-        let tasks_ev = notifier!(ipc, node, Stream::Task);
+        let tasks = ipc
+            .publisher::<Svc, TaskEmbedding>(&node, Stream::Task)
+            .map_err(|e| e.to_string())?;
+        let tasks_ev = ipc
+            .notifier(&node, Stream::Task)
+            .map_err(|e| e.to_string())?;
         let (decisions, decisions_ev) = crate::sim::decision_ports(&ipc, &node)?;
         let mut t = TaskEmbedding::boxed_zeroed();
         crate::sim::synth::fill_task(
@@ -96,10 +81,18 @@ impl Link {
         tasks.send_copy(*t).map_err(|e| format!("task: {e:?}"))?;
         let _ = tasks_ev.notify();
         Ok(Self {
-            frames: publisher!(ipc, node, LatentFrame, Stream::Frames),
-            frames_ev: notifier!(ipc, node, Stream::Frames),
-            batches: publisher!(ipc, node, CandidateBatch, Stream::Batches),
-            batches_ev: notifier!(ipc, node, Stream::Batches),
+            frames: ipc
+                .publisher::<Svc, LatentFrame>(&node, Stream::Frames)
+                .map_err(|e| e.to_string())?,
+            frames_ev: ipc
+                .notifier(&node, Stream::Frames)
+                .map_err(|e| e.to_string())?,
+            batches: ipc
+                .publisher::<Svc, CandidateBatch>(&node, Stream::Batches)
+                .map_err(|e| e.to_string())?,
+            batches_ev: ipc
+                .notifier(&node, Stream::Batches)
+                .map_err(|e| e.to_string())?,
             decisions,
             decisions_ev,
             frame: LatentFrame::boxed_zeroed(),

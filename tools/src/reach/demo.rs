@@ -174,11 +174,8 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
         .node::<ipc::Service>("weaver-demo")
         .map_err(|e| e.to_string())?;
     let status = ipc
-        .data_service::<ipc::Service, Status>(&node, Stream::Status)
-        .map_err(|e| e.to_string())?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| format!("status subscriber: {e:?}"))?;
+        .subscriber::<ipc::Service, Status>(&node, Stream::Status)
+        .map_err(|e| e.to_string())?;
     println!(
         "weaver-demo --world reach: {} episodes from seed {}, action_alignment {}, domain {domain}, log {}",
         demo.episodes,

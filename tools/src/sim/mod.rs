@@ -131,17 +131,11 @@ pub type DecisionPorts = (Subscriber<Svc, PlanDecision, ()>, Listener<Svc>);
 /// Opens a client's [`DecisionPorts`].
 pub fn decision_ports(ipc: &WeaverIpc, node: &Node<Svc>) -> Result<DecisionPorts, String> {
     let decisions = ipc
-        .data_service::<Svc, PlanDecision>(node, Stream::Decisions)
-        .map_err(|e| e.to_string())?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| format!("decisions subscriber: {e:?}"))?;
+        .subscriber::<Svc, PlanDecision>(node, Stream::Decisions)
+        .map_err(|e| e.to_string())?;
     let listener = ipc
-        .event_service(node, Stream::Decisions)
-        .map_err(|e| e.to_string())?
-        .listener_builder()
-        .create()
-        .map_err(|e| format!("decisions listener: {e:?}"))?;
+        .listener(node, Stream::Decisions)
+        .map_err(|e| e.to_string())?;
     Ok((decisions, listener))
 }
 
@@ -152,30 +146,24 @@ pub fn run(
 ) -> Result<SimReport, String> {
     let ipc = WeaverIpc::new(&config.domain).map_err(|e| e.to_string())?;
     let node = ipc.node::<Svc>("weaver-sim").map_err(|e| e.to_string())?;
-    macro_rules! publisher {
-        ($t:ty, $s:expr) => {
-            ipc.data_service::<Svc, $t>(&node, $s)
-                .map_err(|e| e.to_string())?
-                .publisher_builder()
-                .create()
-                .map_err(|e| format!("{:?} publisher: {e:?}", $s))?
-        };
-    }
-    macro_rules! notifier {
-        ($s:expr) => {
-            ipc.event_service(&node, $s)
-                .map_err(|e| e.to_string())?
-                .notifier_builder()
-                .create()
-                .map_err(|e| format!("{:?} notifier: {e:?}", $s))?
-        };
-    }
-    let frames = publisher!(LatentFrame, Stream::Frames);
-    let frames_ev = notifier!(Stream::Frames);
-    let tasks = publisher!(TaskEmbedding, Stream::Task);
-    let tasks_ev = notifier!(Stream::Task);
-    let batches = publisher!(CandidateBatch, Stream::Batches);
-    let batches_ev = notifier!(Stream::Batches);
+    let frames = ipc
+        .publisher::<Svc, LatentFrame>(&node, Stream::Frames)
+        .map_err(|e| e.to_string())?;
+    let frames_ev = ipc
+        .notifier(&node, Stream::Frames)
+        .map_err(|e| e.to_string())?;
+    let tasks = ipc
+        .publisher::<Svc, TaskEmbedding>(&node, Stream::Task)
+        .map_err(|e| e.to_string())?;
+    let tasks_ev = ipc
+        .notifier(&node, Stream::Task)
+        .map_err(|e| e.to_string())?;
+    let batches = ipc
+        .publisher::<Svc, CandidateBatch>(&node, Stream::Batches)
+        .map_err(|e| e.to_string())?;
+    let batches_ev = ipc
+        .notifier(&node, Stream::Batches)
+        .map_err(|e| e.to_string())?;
     let (decisions, decisions_ev) = decision_ports(&ipc, &node)?;
 
     let stop = config

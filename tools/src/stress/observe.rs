@@ -27,11 +27,8 @@ impl StatusWatch {
             .node::<Svc>("weaver-stress")
             .map_err(|e| e.to_string())?;
         let status = ipc
-            .data_service::<Svc, Status>(&node, Stream::Status)
-            .map_err(|e| e.to_string())?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| format!("status subscriber: {e:?}"))?;
+            .subscriber::<Svc, Status>(&node, Stream::Status)
+            .map_err(|e| e.to_string())?;
         Ok(StatusWatch {
             _node: node,
             status,
