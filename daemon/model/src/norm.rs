@@ -23,13 +23,6 @@ pub fn rms_norm_row(x: &mut [f32], w: &[f32]) {
 }
 
 multiversion! {
-    /// [`rms_norm_row`] as a dispatched call (`x.len() == w.len()`).
-    pub fn rms_norm_inplace(x: &mut [f32], w: &[f32]) {
-        rms_norm_row(x, w)
-    }
-}
-
-multiversion! {
     /// RMSNorm of `n_rows` rows of width `w.len()`: out[r] = norm(inp[r]) (row strides given).
     pub fn rms_norm_rows(
         out: &mut [f32],

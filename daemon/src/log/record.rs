@@ -232,18 +232,6 @@ impl DecisionRecord {
         &self.advantages[..(self.evaluated_candidates as usize).min(MAX_CANDIDATES)]
     }
 
-    /// Valid rewards of candidate `c`: `[n_frames]`.
-    pub fn rewards_of(&self, c: usize) -> &[f32] {
-        let i = Self::frame_index(c, 0);
-        &self.rewards[i..i + (self.n_frames as usize).min(MAX_FRAMES)]
-    }
-
-    /// Valid critic values of candidate `c`: `[n_frames]`.
-    pub fn values_of(&self, c: usize) -> &[f32] {
-        let i = Self::frame_index(c, 0);
-        &self.values[i..i + (self.n_frames as usize).min(MAX_FRAMES)]
-    }
-
     /// Valid memory-frame seqs `[n_memory]`.
     pub fn memory_frame_seqs(&self) -> &[u64] {
         &self.memory_frame_seqs[..(self.n_memory as usize).min(MAX_MEMORY_FRAMES)]

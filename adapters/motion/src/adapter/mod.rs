@@ -217,11 +217,6 @@ impl ActionAdapter {
         &self.norm
     }
 
-    /// Replaces the normalisation statistics (e.g. a checkpoint's own file).
-    pub fn set_norm_stats(&mut self, norm: NormStats) {
-        self.norm = norm;
-    }
-
     /// The daemon's entry point: every candidate of `batch` from one current state.
     pub fn convert_batch(
         &mut self,
