@@ -16,7 +16,6 @@ use weaver_motion::planner::SetpointPlanner;
 use weaver_motion::smoothing::SmoothingConfig;
 
 use crate::config::DaemonConfig;
-use crate::log::{attachment_names, LogAttachment, LogContext, Logger, LoggerConfig};
 use crate::observer::{LogObserver, RecordSettings};
 use crate::planner::backend::{PlanBackend, PlanJob, PlanResult};
 use crate::planner::cycle::{Planner, PlannerSettings};
@@ -24,6 +23,7 @@ use crate::planner::handoff::ComputeHandle;
 use crate::planner::layout::PlanLayout;
 use crate::planner::outbox::DecisionStamp;
 use crate::planner::weaver::{plan_layout, AdapterExecutor, SamplerSettings, WeaverBackend};
+use weaver_log::{attachment_names, LogAttachment, LogContext, Logger, LoggerConfig};
 use weaver_model::{ModelConfig, WeaverModel};
 
 /// Why the daemon could not start.

@@ -6,9 +6,9 @@ use shm_types::services::Stream;
 use shm_types::{LatentFrame, RobotState, Status, TaskEmbedding, ValidationError};
 
 use crate::io::IoObserver;
-use crate::log::record::{schedule, DecisionRecord};
-use crate::log::{LogProducers, MAX_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 use crate::planner::outbox::{DecisionInfo, DecisionObserver};
+use weaver_log::record::{schedule, DecisionRecord};
+use weaver_log::{LogProducers, MAX_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 use weaver_model::ScheduleKind;
 
 /// Sampler facts every record repeats (replay inputs).

@@ -7,8 +7,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
-use daemon::log::read::ReadOptions;
 use tests::{program, scratch_dir};
+use weaver_log::read::ReadOptions;
 
 const EPISODES: &str = "3";
 const SEED: &str = "1000";

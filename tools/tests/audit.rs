@@ -5,11 +5,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::Duration;
 
-use daemon::log::read::{read_log, ReadOptions};
-use daemon::log::replay::{replay_logs, DecisionReplayer, ReplayInputs, ReplayOutcome};
-use daemon::log::{boxed_zeroed, DecisionRecord, LogContext, Logger, LoggerConfig};
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::{DecisionReason, LatentFrame, TaskEmbedding};
+use weaver_log::read::{read_log, ReadOptions};
+use weaver_log::replay::{replay_logs, DecisionReplayer, ReplayInputs, ReplayOutcome};
+use weaver_log::{boxed_zeroed, DecisionRecord, LogContext, Logger, LoggerConfig};
 
 const DECISIONS: u64 = 100;
 const LATE: u64 = 3;
@@ -88,7 +88,7 @@ fn session(dir: &Path, log_frames: bool) -> PathBuf {
     task.embedding_len = 4;
     assert!(p.tasks.push(&task));
     let mut r = boxed_zeroed::<DecisionRecord>();
-    let push_wait = |p: &mut daemon::log::LogProducers, r: &DecisionRecord| {
+    let push_wait = |p: &mut weaver_log::LogProducers, r: &DecisionRecord| {
         while !p.decisions.push(r) {
             std::thread::sleep(Duration::from_millis(1));
         }

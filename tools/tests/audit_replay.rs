@@ -7,13 +7,11 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::AtomicBool;
 
-use daemon::log::record::{schedule, DecisionRecord};
-use daemon::log::{
-    attachment_names, boxed_zeroed, LogAttachment, LogContext, Logger, LoggerConfig,
-};
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::limits::STATE_DIM;
 use shm_types::{DecisionReason, LatentFrame, TaskEmbedding};
+use weaver_log::record::{schedule, DecisionRecord};
+use weaver_log::{attachment_names, boxed_zeroed, LogAttachment, LogContext, Logger, LoggerConfig};
 use weaver_model::config::ModelConfig;
 use weaver_model::{
     imagine_and_score, NoiseSource, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,

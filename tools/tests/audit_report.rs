@@ -6,9 +6,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::Duration;
 
-use daemon::log::{boxed_zeroed, DecisionRecord, LogContext, Logger, LoggerConfig};
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::{DecisionReason, RobotState, Status};
+use weaver_log::{boxed_zeroed, DecisionRecord, LogContext, Logger, LoggerConfig};
 
 const DECISIONS: u64 = 60;
 

@@ -50,7 +50,7 @@ pub fn raw_schema_text(schema: &RawSchema) -> String {
 pub const RAW_DECISION: RawSchema = RawSchema {
     name: "weaver.DecisionRecord.v2",
     size: DECISION_RECORD_BYTES,
-    doc: "layout: daemon::log::record::DecisionRecord (weaver daemon crate)",
+    doc: "layout: weaver_log::record::DecisionRecord (weaver daemon crate)",
 };
 pub const RAW_LATENT_FRAME: RawSchema = RawSchema {
     name: "weaver.LatentFrame.v2",

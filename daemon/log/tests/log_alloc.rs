@@ -8,8 +8,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use daemon::log::{LogContext, Logger, LoggerConfig};
 use log_common::*;
+use weaver_log::{LogContext, Logger, LoggerConfig};
 
 struct Counting;
 
@@ -54,7 +54,7 @@ fn pushing_records_allocates_nothing() {
     config.queues.decisions = 2;
     let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
     // Everything the loop pushes is built before counting starts.
-    let mut record = daemon::log::boxed_zeroed::<daemon::log::DecisionRecord>();
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
     let frames: Vec<_> = (1..=4).map(frame).collect();
     let task = task(1);
     let states: Vec<_> = (1..=400).map(robot_state).collect();

@@ -5,17 +5,17 @@ mod log_common;
 
 use std::time::Duration;
 
-use daemon::log::read::{read_log_bytes, LogFile, LogReadError, ReadOptions};
-use daemon::log::recover::recover_bytes;
-use daemon::log::{LogContext, Logger, LoggerConfig};
 use log_common::*;
+use weaver_log::read::{read_log_bytes, LogFile, LogReadError, ReadOptions};
+use weaver_log::recover::recover_bytes;
+use weaver_log::{LogContext, Logger, LoggerConfig};
 
 fn small_log() -> Vec<u8> {
     let mut config = LoggerConfig::new(temp_dir("log-corrupt"));
     config.chunk_bytes = 16 * 1024;
     config.flush_interval = Duration::from_millis(20);
     let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
-    let mut record = daemon::log::boxed_zeroed::<daemon::log::DecisionRecord>();
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
     for seq in 1..=6 {
         fill_decision(&mut record, seq);
         while !p.decisions.push(&record) {
@@ -50,15 +50,15 @@ fn content(f: &LogFile) -> impl PartialEq + std::fmt::Debug {
     (
         f.decisions
             .iter()
-            .map(|d| daemon::log::bytes_of(&**d).to_vec())
+            .map(|d| weaver_log::bytes_of(&**d).to_vec())
             .collect::<Vec<_>>(),
         f.frames
             .iter()
-            .map(|(k, v)| (*k, daemon::log::bytes_of(&**v).to_vec()))
+            .map(|(k, v)| (*k, weaver_log::bytes_of(&**v).to_vec()))
             .collect::<Vec<_>>(),
         f.tasks
             .iter()
-            .map(|t| daemon::log::bytes_of(&**t).to_vec())
+            .map(|t| weaver_log::bytes_of(&**t).to_vec())
             .collect::<Vec<_>>(),
         f.topic_counts.clone(),
         f.metadata.clone(),
@@ -146,7 +146,7 @@ fn a_record_of_the_wrong_size_is_a_typed_error() {
         let ch = w
             .add_channel(
                 schema,
-                daemon::log::schema::TOPIC_DECISION_RECORD,
+                weaver_log::schema::TOPIC_DECISION_RECORD,
                 "weaver.raw.v1",
                 &Default::default(),
             )

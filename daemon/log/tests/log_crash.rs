@@ -7,11 +7,11 @@ use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use daemon::log::read::{read_log, LogReadError, ReadOptions};
-use daemon::log::recover::{recover_file, recover_partials};
-use daemon::log::schema::TOPIC_DECISION_RECORD;
-use daemon::log::{LogContext, Logger, LoggerConfig};
 use log_common::*;
+use weaver_log::read::{read_log, LogReadError, ReadOptions};
+use weaver_log::recover::{recover_file, recover_partials};
+use weaver_log::schema::TOPIC_DECISION_RECORD;
+use weaver_log::{LogContext, Logger, LoggerConfig};
 
 const CHILD_ENV: &str = "WEAVER_LOG_CRASH_CHILD_DIR";
 
@@ -27,7 +27,7 @@ fn crash_child() {
     config.flush_interval = Duration::from_millis(100);
     config.chunk_bytes = 256 * 1024;
     let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
-    let mut record = daemon::log::boxed_zeroed::<daemon::log::DecisionRecord>();
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
     let mut reported = 0;
     for seq in 1.. {
         fill_decision(&mut record, seq);
@@ -105,10 +105,10 @@ fn killed_writer_loses_at_most_the_last_flush_interval() {
         "recovered {n} decisions, {durable} were flushed before the kill"
     );
     assert_eq!(seqs, (1..=n).collect::<Vec<_>>());
-    let mut expected = daemon::log::boxed_zeroed::<daemon::log::DecisionRecord>();
+    let mut expected = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
     for d in &file.decisions {
         fill_decision(&mut expected, d.batch_seq);
-        assert!(daemon::log::bytes_of(&**d) == daemon::log::bytes_of(&*expected));
+        assert!(weaver_log::bytes_of(&**d) == weaver_log::bytes_of(&*expected));
     }
     assert_eq!(report.messages, file.topic_counts.values().sum::<u64>());
     let py = python_read(std::slice::from_ref(&out));

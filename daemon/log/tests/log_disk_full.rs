@@ -8,10 +8,10 @@ mod log_common;
 
 use std::time::{Duration, Instant};
 
-use daemon::log::read::{read_log_bytes, ReadOptions};
-use daemon::log::recover::recover_bytes;
-use daemon::log::{bytes_of, LogCompression, LogContext, Logger, LoggerConfig};
 use log_common::*;
+use weaver_log::read::{read_log_bytes, ReadOptions};
+use weaver_log::recover::recover_bytes;
+use weaver_log::{bytes_of, LogCompression, LogContext, Logger, LoggerConfig};
 
 /// Decisions pushed in all.
 const PUSHED: u64 = 24;
@@ -38,7 +38,7 @@ fn a_full_disk_is_counted_loss_with_a_recoverable_partial_and_the_producer_never
     config.simulate_disk_full_after_bytes = Some(1 << 20);
     let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
 
-    let mut record = daemon::log::boxed_zeroed::<daemon::log::DecisionRecord>();
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
     for seq in 1..=PUSHED {
         fill_decision(&mut record, seq);
         // One at a time: a refused push here would be the logger backing up on the failed disk.

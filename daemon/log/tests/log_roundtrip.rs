@@ -6,15 +6,15 @@ mod log_common;
 use std::collections::BTreeMap;
 use std::time::Duration;
 
-use daemon::log::read::{read_log, ReadOptions};
-use daemon::log::schema::*;
-use daemon::log::{
+use log_common::*;
+use weaver_log::read::{read_log, ReadOptions};
+use weaver_log::schema::*;
+use weaver_log::{
     bytes_of, LogAttachment, LogCompression, LogContext, Logger, LoggerConfig, RecordSink,
 };
-use log_common::*;
 
 /// Pushes until accepted; the logger drains concurrently, so only a burst can fill a queue.
-fn push_retry<T: daemon::log::PlainRecord>(sink: &mut RecordSink<T>, value: &T) {
+fn push_retry<T: weaver_log::PlainRecord>(sink: &mut RecordSink<T>, value: &T) {
     while !sink.push(value) {
         std::thread::sleep(Duration::from_millis(1));
     }
@@ -27,12 +27,12 @@ fn context() -> LogContext {
         metadata,
         attachments: vec![
             LogAttachment {
-                name: daemon::log::attachment_names::MODEL_CONFIG.into(),
+                name: weaver_log::attachment_names::MODEL_CONFIG.into(),
                 media_type: "application/yaml".into(),
                 data: b"model:\n  width: 64\n".to_vec(),
             },
             LogAttachment {
-                name: daemon::log::attachment_names::NORM_STATS.into(),
+                name: weaver_log::attachment_names::NORM_STATS.into(),
                 media_type: "application/json".into(),
                 data: b"{\"state_mean\": [0]}".to_vec(),
             },
@@ -48,10 +48,10 @@ struct Sent {
     statuses: u64,
 }
 
-fn write_session(config: LoggerConfig, n_decisions: u64) -> (daemon::log::LogReport, Sent) {
+fn write_session(config: LoggerConfig, n_decisions: u64) -> (weaver_log::LogReport, Sent) {
     let (logger, mut p) = Logger::start(config, context()).unwrap();
     push_retry(&mut p.tasks, &task(1));
-    let mut record = daemon::log::boxed_zeroed::<daemon::log::DecisionRecord>();
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
     let mut robot_states = 0;
     for seq in 1..=n_decisions {
         push_retry(&mut p.frames, &frame(seq));
@@ -115,7 +115,7 @@ fn every_record_is_read_back_by_both_readers() {
     assert_eq!(file.count(TOPIC_STATUS), sent.statuses);
     assert!(file.count(TOPIC_LOG_STATS) >= 1);
     // Bit-exact: every decision and frame is the one that was pushed, in order.
-    let mut expected = daemon::log::boxed_zeroed::<daemon::log::DecisionRecord>();
+    let mut expected = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
     for (i, got) in file.decisions.iter().enumerate() {
         fill_decision(&mut expected, i as u64 + 1);
         assert!(
@@ -132,7 +132,7 @@ fn every_record_is_read_back_by_both_readers() {
     }
     assert_eq!(bytes_of(&*file.tasks[0]), bytes_of(&*task(1)));
     assert_eq!(
-        file.attachment(daemon::log::attachment_names::MODEL_CONFIG),
+        file.attachment(weaver_log::attachment_names::MODEL_CONFIG),
         Some(&b"model:\n  width: 64\n"[..])
     );
     assert!(file
@@ -181,7 +181,7 @@ fn rotation_splits_the_session_into_self_contained_files() {
     config.rotate_bytes = 200 * 1024;
     config.log_frames = false;
     let (logger, mut p) = Logger::start(config, context()).unwrap();
-    let mut record = daemon::log::boxed_zeroed::<daemon::log::DecisionRecord>();
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
     let n = 80;
     for seq in 1..=n {
         fill_decision(&mut record, seq);
@@ -226,7 +226,7 @@ fn a_burst_beyond_the_queue_is_counted_not_blocked() {
     let mut config = LoggerConfig::new(&dir);
     config.queues.decisions = 2;
     let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
-    let mut record = daemon::log::boxed_zeroed::<daemon::log::DecisionRecord>();
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
     let attempts = 300;
     let mut refused = 0;
     for seq in 1..=attempts {
@@ -263,13 +263,13 @@ fn bad_config_is_a_typed_error() {
     config.queues.frames = 0;
     assert!(matches!(
         Logger::start(config, LogContext::default()),
-        Err(daemon::log::LogError::Config(_))
+        Err(weaver_log::LogError::Config(_))
     ));
     let blocked = temp_dir("log-badcfg-file").join("not-a-dir");
     std::fs::write(&blocked, b"x").unwrap();
     let config = LoggerConfig::new(blocked.join("sub"));
     assert!(matches!(
         Logger::start(config, LogContext::default()),
-        Err(daemon::log::LogError::Io { .. })
+        Err(weaver_log::LogError::Io { .. })
     ));
 }

@@ -21,7 +21,7 @@ use core::sync::atomic::AtomicBool;
 use serde::Deserialize;
 use shm_types::limits::STATE_DIM;
 
-use crate::log::record::alignment as code;
+use weaver_log::record::alignment as code;
 use weaver_model::sampler::GaussianRng;
 use weaver_model::{
     imagine_and_score, imagine_in_groups, GroupControl, ModelError, NoiseSource, PlanInputs,

@@ -7,14 +7,14 @@ use std::path::Path;
 use shm_types::limits::{MAX_CANDIDATES, STATE_DIM};
 use shm_types::DecisionReason;
 
-use crate::log::attachment_names;
-use crate::log::read::LogFile;
-use crate::log::record::{schedule, DecisionRecord};
-use crate::log::replay::{DecisionReplayer, ReplayInputs, ReplayOutcome};
+use crate::observer::schedule_code;
+use weaver_log::attachment_names;
+use weaver_log::read::LogFile;
+use weaver_log::record::{schedule, DecisionRecord};
+use weaver_log::replay::{DecisionReplayer, ReplayInputs, ReplayOutcome};
 use weaver_model::{
     GroupControl, ModelConfig, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
 };
-use crate::observer::schedule_code;
 
 use super::alignment::{imagine_aligned, ActionAlignment, AlignedScores, AlignedScratch};
 use super::backend::{PlanResult, MAX_SCORED_FRAMES};

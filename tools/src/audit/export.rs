@@ -2,10 +2,10 @@
 
 use std::io::Write;
 
-use daemon::log::read::LogFile;
-use daemon::log::record::schedule;
-use daemon::log::DecisionRecord;
 use shm_types::DecisionReason;
+use weaver_log::read::LogFile;
+use weaver_log::record::schedule;
+use weaver_log::DecisionRecord;
 
 /// Output format of the export.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

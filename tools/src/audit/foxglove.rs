@@ -7,9 +7,9 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use daemon::log::read::{visit_records, LogReadError};
 use mcap::records::Record;
 use serde_json::Value;
+use weaver_log::read::{visit_records, LogReadError};
 
 use super::AuditError;
 

@@ -1,5 +1,5 @@
 //! `weaver-audit`: offline analysis of the daemon's MCAP decision logs (summary, CSV/JSON export,
-//! SVG/PNG plots, HTML report, Foxglove layout, replay, recovery). The file format is defined and decoded by [`daemon::log`].
+//! SVG/PNG plots, HTML report, Foxglove layout, replay, recovery). The file format is defined and decoded by [`weaver_log`].
 
 pub mod export;
 pub mod foxglove;
@@ -11,7 +11,7 @@ pub mod summary;
 
 use std::path::{Path, PathBuf};
 
-use daemon::log::read::{read_log, LogFile, LogReadError, ReadOptions};
+use weaver_log::read::{read_log, LogFile, LogReadError, ReadOptions};
 
 /// Audit failures (each maps to a clear message and a non-zero exit).
 #[derive(Debug, thiserror::Error)]
@@ -30,7 +30,7 @@ pub enum AuditError {
     #[error("foxglove layout: {0}")]
     Layout(String),
     #[error("recover: {0}")]
-    Recover(#[from] daemon::log::recover::RecoverError),
+    Recover(#[from] weaver_log::recover::RecoverError),
     #[error("replay unavailable: {0}")]
     ReplayUnavailable(String),
 }

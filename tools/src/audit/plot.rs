@@ -4,10 +4,10 @@
 
 use std::collections::BTreeMap;
 
-use daemon::log::read::LogFile;
-use daemon::log::DecisionRecord;
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use weaver_log::read::LogFile;
+use weaver_log::DecisionRecord;
 
 use super::pixel_text::PixelTextBackend;
 use super::AuditError;

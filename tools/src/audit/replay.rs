@@ -1,14 +1,14 @@
 //! `weaver-audit replay`: re-run the model on each decision's logged inputs and compare bit for bit.
 //!
-//! The read side (inputs by seq, comparison) is [`daemon::log::replay`]; the model side is a
+//! The read side (inputs by seq, comparison) is [`weaver_log::replay`]; the model side is a
 //! [`DecisionReplayer`] the planner provides (`daemon::planner::replay`). Without the logged
 //! setup or loadable weights it refuses (exit 2); it never reports agreement it did not check.
 
 use std::path::Path;
 
-use daemon::log::read::LogFile;
-use daemon::log::replay::{replay_logs, DecisionReplayer, InputIndex, ReplayReport};
 use daemon::planner::replay::{LoggedSetup, ModelReplayer};
+use weaver_log::read::LogFile;
+use weaver_log::replay::{replay_logs, DecisionReplayer, InputIndex, ReplayReport};
 
 use super::AuditError;
 

@@ -7,10 +7,10 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use daemon::log::read::{visit_records, LogFile, LogReadError};
-use daemon::log::schema::TOPIC_DECISION;
 use mcap::records::Record;
 use shm_types::DecisionReason;
+use weaver_log::read::{visit_records, LogFile, LogReadError};
+use weaver_log::schema::TOPIC_DECISION;
 
 use super::plot::{chart_svg, Chart, PlotData};
 use super::summary::{summarize, Spread, Summary};
@@ -388,7 +388,7 @@ pub fn render_html(session: &str, files: &[LogFile]) -> Result<String, AuditErro
 #[cfg(test)]
 mod tests {
     use super::*;
-    use daemon::log::{boxed_zeroed, DecisionRecord};
+    use weaver_log::{boxed_zeroed, DecisionRecord};
 
     fn record(
         batch_seq: u64,

@@ -2,10 +2,10 @@
 
 use std::collections::BTreeMap;
 
-use daemon::log::read::LogFile;
-use daemon::log::DecisionRecord;
 use serde::Serialize;
 use shm_types::DecisionReason;
+use weaver_log::read::LogFile;
+use weaver_log::DecisionRecord;
 
 /// p50/p99/max of a sample [ms], nearest-rank percentiles.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

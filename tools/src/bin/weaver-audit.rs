@@ -8,8 +8,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use daemon::log::read::ReadOptions;
 use tools::audit::{self, export::Format, AuditError};
+use weaver_log::read::ReadOptions;
 
 #[derive(Parser)]
 #[command(
@@ -222,7 +222,7 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
         }
         Command::Recover { input, output } => {
             let output = output.unwrap_or_else(|| audit::recovered_name(&input));
-            let report = daemon::log::recover::recover_file(&input, &output)?;
+            let report = weaver_log::recover::recover_file(&input, &output)?;
             println!(
                 "recovered {} messages, {} metadata, {} attachments into {}",
                 report.messages,

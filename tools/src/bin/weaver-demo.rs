@@ -12,12 +12,12 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use daemon::log::read::ReadOptions;
 use iceoryx2::prelude::*;
 use shm_types::services::{Stream, WeaverIpc};
 use shm_types::{DaemonState, DecisionReason, PlanDecision, Status};
 use tools::harness::{sibling_program, Proc};
 use tools::sim::stats::percentile;
+use weaver_log::read::ReadOptions;
 
 type Svc = ipc::Service;
 

@@ -6,11 +6,11 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use daemon::log::read::ReadOptions;
 use iceoryx2::prelude::*;
 use serde::Serialize;
 use shm_types::services::{Stream, WeaverIpc};
 use shm_types::Status;
+use weaver_log::read::ReadOptions;
 
 use super::closed_loop::{run_planned, DaemonStats, Link};
 use super::episode::{run_local, Episode, ReachWorld};

@@ -9,9 +9,9 @@
 
 use std::path::{Path, PathBuf};
 
-use daemon::log::read::{read_log, visit_records, ReadOptions};
-use daemon::log::schema::TOPIC_LOG_STATS;
 use mcap::records::Record;
+use weaver_log::read::{read_log, visit_records, ReadOptions};
+use weaver_log::schema::TOPIC_LOG_STATS;
 
 use super::observe::DaemonFinal;
 

@@ -462,7 +462,7 @@ fn daemon_restart(
 
 /// What a SIGKILLed daemon's unfinished log still holds (read leniently, up to its torn tail).
 fn crashed_log_note(dir: &Path) -> String {
-    use daemon::log::read::{read_log, ReadOptions};
+    use weaver_log::read::{read_log, ReadOptions};
     let lenient = ReadOptions {
         strict: false,
         frames: false,

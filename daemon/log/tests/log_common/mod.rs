@@ -4,9 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use daemon::log::{boxed_zeroed, DecisionRecord};
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::{LatentFrame, RobotState, Status, TaskEmbedding};
+use weaver_log::{boxed_zeroed, DecisionRecord};
 
 /// A fresh, empty directory under cargo's per-target temp dir.
 pub fn temp_dir(name: &str) -> PathBuf {
@@ -124,7 +124,7 @@ pub fn python() -> PathBuf {
     if let Ok(p) = std::env::var("WEAVER_PYTHON") {
         return PathBuf::from(p);
     }
-    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/weaver-venv/bin/python");
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/weaver-venv/bin/python");
     assert!(
         venv.exists(),
         "independent MCAP reader missing: run tools/test.sh, or `python3 -m venv target/weaver-venv && \
