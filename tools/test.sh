@@ -3,7 +3,8 @@
 #   1. a Python venv at target/weaver-venv with the pinned packages of tools/python/requirements.txt
 #      (iceoryx2==0.10.0 for the interop tests, mcap for the MCAP read-back, ruckig as an oracle);
 #   2. a C compiler for the C-header layout test; cmake, g++ and pkg-config for the C++ package
-#      test; Chromium for the HTML report's headless-browser test;
+#      test; Chromium for the HTML report's headless-browser test; clang-19 for the CUDA kernel
+#      sources' PTX check;
 #   3. the Python client installed into the venv as a user does (`pip install ./tools/python`);
 #   4. `cargo build`, then (full runs only) the Python client's pytest suite against the built weaverd;
 #   5. `cargo test --workspace` with WEAVER_PYTHON pointing at the venv's Python.
@@ -43,6 +44,9 @@ command -v cmake >/dev/null 2>&1 || missing+=(cmake)
 command -v pkg-config >/dev/null 2>&1 || missing+=(pkg-config)
 # The HTML report test opens the report in a real headless browser.
 command -v chromium >/dev/null 2>&1 || missing+=(chromium)
+# weaver-cuda compiles its NVRTC kernel sources to sm_90 PTX with clang's CUDA front end
+# (no CUDA toolkit needed; ~50 MB).
+command -v clang-19 >/dev/null 2>&1 || missing+=(clang-19)
 if [ "${#missing[@]}" -gt 0 ]; then
     apt_install "${missing[@]}"
 fi
