@@ -188,13 +188,10 @@ impl BufferPlan {
         add("schedule", Tables, F32, maxima.schedule_rows() * hm);
         add("step", Tables, U32, 1);
         // Pinned host staging: one upload of the decision's inputs, one download of its scores.
-        let upload = tp * kpf
-            + tp * ns
-            + dims.n_history * na
-            + dims.task_dim
-            + bm * hm * na
-            + bm * hm * (kpf + ns)
-            + maxima.schedule_rows() * hm;
+        let upload: usize = upload_layout(dims, bm, hm, maxima.schedule_rows())
+            .iter()
+            .map(|(_, n)| n)
+            .sum();
         add("pinned_upload", PinnedHost, F32, upload);
         add("pinned_download", PinnedHost, F32, 2 * bt + bm);
         Self {
@@ -251,6 +248,32 @@ impl BufferPlan {
         ));
         s
     }
+}
+
+/// The decision's inputs in the pinned upload block, in order: (device buffer, f32 elements) for
+/// B candidates, h imagined frames and `schedule_rows` rows of the schedule matrix [rows][h].
+pub fn upload_layout(
+    dims: &ModelDims,
+    batch: usize,
+    horizon: usize,
+    schedule_rows: usize,
+) -> [(&'static str, usize); 8] {
+    let (kpf, ns, na, tp) = (
+        dims.latent_per_frame(),
+        dims.n_states,
+        dims.n_actions,
+        dims.prefix_frames(),
+    );
+    [
+        ("ctx_lat", tp * kpf),
+        ("ctx_state", tp * ns),
+        ("hist_actions", dims.n_history * na),
+        ("task", dims.task_dim),
+        ("cand_actions", batch * horizon * na),
+        ("noise_lat", batch * horizon * kpf),
+        ("noise_state", batch * horizon * ns),
+        ("schedule", schedule_rows * horizon),
+    ]
 }
 
 /// Frames in the largest pass: the batch-1 prefix or all candidates' future frames.

@@ -50,7 +50,7 @@ impl Precision {
 
 /// Model dimensions (all from the resolved config, except `task_dim` and `head_embed`, which
 /// the CPU model reads from the head weights).
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ModelDims {
     /// Width D.
     pub width: usize,
@@ -88,6 +88,8 @@ pub struct ModelDims {
     pub head_embed: usize,
     /// Task vector length.
     pub task_dim: usize,
+    /// Discount γ of the advantage.
+    pub discount: f64,
 }
 
 impl ModelDims {
@@ -134,6 +136,7 @@ impl ModelDims {
             head_hidden: 512,
             head_embed: 1536,
             task_dim: 768,
+            discount: 0.995,
         }
     }
 

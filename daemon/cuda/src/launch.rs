@@ -14,7 +14,7 @@
 //! 4. `Heads` — reward and critic on all n_h + h frames of every candidate, the advantages.
 //! 5. `Download` — rewards, values, advantages to pinned host memory.
 
-use crate::buffers::DType;
+use crate::buffers::{upload_layout, DType};
 use crate::dims::{ModelDims, Precision, WM_MLP_HIDDEN};
 use crate::gemm::{shape_list, Epilogue, Gemm, Operand, ShapeEntry};
 use crate::kernels::{spatial_shared_bytes, KernelId};
@@ -29,7 +29,7 @@ pub const SPATIAL_KEY_TILE: usize = 32;
 pub const MAX_HEAD_DIM: usize = 128;
 
 /// A kernel launch: grid (x, y, z), threads per block, dynamic shared memory [bytes].
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct KernelLaunch {
     /// Which kernel (its precision variant is the plan's).
     pub kernel: KernelId,
@@ -39,8 +39,40 @@ pub struct KernelLaunch {
     pub block: u32,
     /// Dynamic shared memory [bytes].
     pub shared_bytes: u32,
+    /// Arguments in the kernel's parameter order.
+    pub args: Vec<Arg>,
     /// What it does here (for the printed plan).
     pub note: String,
+}
+
+/// One kernel argument. Buffers and weights are referred to by name ([`crate::buffers`]) with an
+/// element offset; the runtime turns them into device pointers.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Arg {
+    /// Pointer to element `off` of the named buffer or weight.
+    Buf(String, usize),
+    /// A null pointer (optional outputs, e.g. no K/V write).
+    Null,
+    /// `int`.
+    I32(i32),
+    /// `long` (64-bit on the CUDA targets).
+    I64(i64),
+    /// `float`.
+    F32(f32),
+    /// `double`.
+    F64(f64),
+}
+
+fn buf(name: &str) -> Arg {
+    Arg::Buf(name.to_string(), 0)
+}
+
+fn i32a(v: usize) -> Arg {
+    Arg::I32(i32::try_from(v).expect("dimension fits an int"))
+}
+
+fn i64a(v: usize) -> Arg {
+    Arg::I64(v as i64)
 }
 
 /// Direction of a copy.
@@ -61,14 +93,16 @@ pub enum Op {
     Kernel(KernelLaunch),
     /// A cuBLASLt matmul.
     Gemm(Gemm),
-    /// An async copy of `bytes`.
+    /// An async copy of `elems` f32 from `src` to `dst` (buffer, element offset).
     Copy {
         /// Direction.
         dir: CopyDir,
-        /// Bytes.
-        bytes: usize,
-        /// What is copied.
-        what: &'static str,
+        /// Source buffer and element offset.
+        src: (&'static str, usize),
+        /// Destination buffer and element offset.
+        dst: (&'static str, usize),
+        /// f32 elements.
+        elems: usize,
     },
 }
 
@@ -77,6 +111,8 @@ pub enum Op {
 pub enum PhaseKind {
     /// Inputs to the device.
     Upload,
+    /// Sampler state from the context and the noise.
+    Init,
     /// Shared prefix, KV write.
     Prefix,
     /// One denoising step (future frames, KV read, decode, Euler).
@@ -166,12 +202,14 @@ fn blocks_for(threads: usize, block: u32) -> u32 {
 }
 
 impl Builder<'_> {
+    #[allow(clippy::too_many_arguments)]
     fn kernel(
         &mut self,
         kernel: KernelId,
         grid: (u32, u32, u32),
         block: u32,
         shared: u32,
+        args: Vec<Arg>,
         note: String,
     ) {
         self.ops.push(Op::Kernel(KernelLaunch {
@@ -179,14 +217,42 @@ impl Builder<'_> {
             grid,
             block,
             shared_bytes: shared,
+            args,
             note,
         }));
     }
-    fn elementwise(&mut self, kernel: KernelId, n: usize, note: String) {
-        self.kernel(kernel, (blocks_for(n, ROW_BLOCK), 1, 1), ROW_BLOCK, 0, note);
+    fn elementwise(&mut self, kernel: KernelId, n: usize, args: Vec<Arg>, note: String) {
+        self.kernel(
+            kernel,
+            (blocks_for(n, ROW_BLOCK), 1, 1),
+            ROW_BLOCK,
+            0,
+            args,
+            note,
+        );
     }
-    fn rows(&mut self, kernel: KernelId, rows: usize, note: String) {
-        self.kernel(kernel, (rows as u32, 1, 1), ROW_BLOCK, 0, note);
+    fn rms_norm(&mut self, rows: usize, weight: String, note: String) {
+        let d = self.d.width;
+        let args = vec![
+            buf("x"),
+            i64a(d),
+            buf("hn"),
+            i64a(d),
+            Arg::Buf(weight, 0),
+            i32a(d),
+        ];
+        self.kernel(
+            KernelId::RmsNorm,
+            (rows as u32, 1, 1),
+            ROW_BLOCK,
+            0,
+            args,
+            note,
+        );
+    }
+    fn gelu(&mut self, inp: &str, out: &str, n: usize, note: String) {
+        let args = vec![buf(inp), buf(out), i64a(n)];
+        self.elementwise(KernelId::GeluTanh, n, args, note);
     }
     #[allow(clippy::too_many_arguments)]
     fn gemm(
@@ -251,8 +317,9 @@ impl Builder<'_> {
                     Operand::rows("emb_hid", 0, WM_MLP_HIDDEN),
                     Epilogue::Bias,
                 );
-                self.elementwise(
-                    KernelId::GeluTanh,
+                self.gelu(
+                    "emb_hid",
+                    "emb_hid_act",
                     frames * WM_MLP_HIDDEN,
                     format!("{set}.{what} GELU"),
                 );
@@ -266,23 +333,36 @@ impl Builder<'_> {
                 );
             }
         }
+        // ω step ln(10⁴)/(D/2 − 1) in f64, rounded to f32, as the CPU's time_token.
+        let step = (10_000f64.ln() / ((dm / 2) as f64 - 1.0)) as f32;
+        let args = vec![
+            buf("x"),
+            buf("st_tau"),
+            i32a(fr),
+            i32a(n),
+            i32a(dm),
+            Arg::F32(step),
+        ];
         self.elementwise(
             KernelId::TimeToken,
             fr * dm / 2,
+            args,
             "time token [sin | cos](τ·ω)".into(),
         );
     }
 
     fn st_block(&mut self, pass: &Pass, unit: usize, j: usize) {
         let d = self.d;
-        let (dm, n, hid) = (d.width, d.tokens(), d.ffn_hidden);
+        let (dm, n, hid, dh) = (d.width, d.tokens(), d.ffn_hidden, d.head_dim);
         let fr = pass.batch * pass.frames;
         let rows = fr * n;
         let w = |s: &str| format!("wm.self_attn_blocks.{unit}.blocks.{j}.{s}");
         let spatial = j == 0;
-        self.rows(
-            KernelId::RmsNorm,
+        let scale = 1.0 / (dh as f32).sqrt();
+        let slot = unit * d.prefix_frames() * n * dm;
+        self.rms_norm(
             rows,
+            w("norm1.weight"),
             format!("unit {unit} block {j} norm1"),
         );
         self.gemm(
@@ -292,36 +372,72 @@ impl Builder<'_> {
             Operand::rows("qkv", 0, 3 * dm),
             Epilogue::None,
         );
-        let (kernel, note) = match (spatial, pass.kv) {
-            (true, _) => (
-                KernelId::QkNormRopeSpatial,
-                "QK-norm + 2-D RoPE (32-wide id grid)",
-            ),
-            (false, Kv::Write) => (
-                KernelId::QkNormRopeTemporal,
-                "QK-norm + 1-D RoPE, K/V → cache",
-            ),
-            (false, Kv::Read) => (KernelId::QkNormRopeTemporal, "QK-norm + 1-D RoPE"),
-        };
         // One warp per (row, head).
-        self.kernel(
-            kernel,
-            (blocks_for(rows * d.heads * 32, ROW_BLOCK), 1, 1),
-            ROW_BLOCK,
-            0,
-            format!("unit {unit} block {j} {note}"),
-        );
+        let grid = (blocks_for(rows * d.heads * 32, ROW_BLOCK), 1, 1);
+        let norms = [
+            Arg::Buf(w("attn.q_norm.weight"), 0),
+            Arg::Buf(w("attn.k_norm.weight"), 0),
+        ];
+        let geom = [i64a(rows), i32a(dm), i32a(dh), i32a(d.heads), i32a(n)];
         if spatial {
+            let mut args = vec![buf("qkv"), buf("qkv_act")];
+            args.extend(norms);
+            args.extend([buf("rope_spatial_cos"), buf("rope_spatial_sin")]);
+            args.extend(geom);
+            args.extend([i32a(d.patch_tokens()), i32a(d.patches)]);
+            self.kernel(
+                KernelId::QkNormRopeSpatial,
+                grid,
+                ROW_BLOCK,
+                0,
+                args,
+                format!("unit {unit} block {j} QK-norm + 2-D RoPE (32-wide id grid)"),
+            );
             let qb = n.div_ceil(SPATIAL_QUERIES_PER_BLOCK) as u32;
-            let shared = spatial_shared_bytes(d.head_dim);
+            let args = vec![
+                buf("qkv_act"),
+                buf("att"),
+                i32a(n),
+                i32a(dm),
+                i32a(dh),
+                Arg::F32(scale),
+            ];
             self.kernel(
                 KernelId::SpatialAttention,
                 (qb, d.heads as u32, fr as u32),
                 128,
-                shared,
+                spatial_shared_bytes(dh),
+                args,
                 format!("unit {unit} spatial attention, {n} keys per frame"),
             );
         } else {
+            let write = pass.kv == Kv::Write;
+            let mut args = vec![buf("qkv"), buf("qkv_act")];
+            if write {
+                args.extend([
+                    Arg::Buf("k_cache".into(), slot),
+                    Arg::Buf("v_cache".into(), slot),
+                ]);
+            } else {
+                args.extend([Arg::Null, Arg::Null]);
+            }
+            args.extend(norms);
+            args.extend([buf("rope_temporal_cos"), buf("rope_temporal_sin")]);
+            args.extend(geom);
+            args.extend([i32a(pass.frames), i32a(pass.pos0)]);
+            let note = if write {
+                "QK-norm + 1-D RoPE, K/V → cache"
+            } else {
+                "QK-norm + 1-D RoPE"
+            };
+            self.kernel(
+                KernelId::QkNormRopeTemporal,
+                grid,
+                ROW_BLOCK,
+                0,
+                args,
+                format!("unit {unit} block {j} {note}"),
+            );
             // One warp per (sequence, token, head, query frame).
             let warps = pass.batch * n * d.heads * pass.frames;
             let cached = if pass.kv == Kv::Read {
@@ -329,11 +445,26 @@ impl Builder<'_> {
             } else {
                 0
             };
+            let args = vec![
+                buf("qkv_act"),
+                Arg::Buf("k_cache".into(), slot),
+                Arg::Buf("v_cache".into(), slot),
+                buf("att"),
+                i32a(pass.batch),
+                i32a(pass.frames),
+                i32a(n),
+                i32a(dm),
+                i32a(dh),
+                i32a(d.heads),
+                i32a(cached),
+                Arg::F32(scale),
+            ];
             self.kernel(
                 KernelId::TemporalAttention,
                 (blocks_for(warps * 32, ROW_BLOCK), 1, 1),
                 ROW_BLOCK,
                 0,
+                args,
                 format!(
                     "unit {unit} causal temporal attention, {cached} cached + ≤ {} pass frames, positions from {}",
                     pass.frames, pass.pos0
@@ -347,9 +478,9 @@ impl Builder<'_> {
             Operand::rows("x", 0, dm),
             Epilogue::BiasAccumulate,
         );
-        self.rows(
-            KernelId::RmsNorm,
+        self.rms_norm(
             rows,
+            w("norm2.weight"),
             format!("unit {unit} block {j} norm2"),
         );
         self.gemm(
@@ -362,6 +493,7 @@ impl Builder<'_> {
         self.elementwise(
             KernelId::SwiGlu,
             rows * hid,
+            vec![buf("ffn"), buf("gated"), i64a(rows), i32a(hid)],
             format!("unit {unit} block {j} SwiGLU"),
         );
         self.gemm(
@@ -381,8 +513,9 @@ impl Builder<'_> {
             if u == d.encoder_units {
                 self.ops.push(Op::Copy {
                     dir: CopyDir::DeviceToDevice,
-                    bytes: rows * d.width * 4,
-                    what: "x → x_enc (SPRINT encoder output)",
+                    src: ("x", 0),
+                    dst: ("x_enc", 0),
+                    elems: rows * d.width,
                 });
             }
             if u == mid_end {
@@ -401,6 +534,13 @@ impl Builder<'_> {
         self.elementwise(
             KernelId::FusionConcat,
             rows * 2 * dm,
+            vec![
+                buf("x_enc"),
+                buf("x"),
+                buf("fusion_in"),
+                i64a(rows),
+                i32a(dm),
+            ],
             "[x_enc | x] → fusion input".into(),
         );
         self.gemm(
@@ -416,7 +556,7 @@ impl Builder<'_> {
         let d = self.d;
         let (dm, n, p, f) = (d.width, d.tokens(), d.patches, d.features);
         let kpf = d.latent_per_frame();
-        self.rows(KernelId::RmsNorm, frames * n, "ln_f".into());
+        self.rms_norm(frames * n, "wm.ln_f.weight".into(), "ln_f".into());
         for (k, v) in views.iter().enumerate() {
             self.gemm(
                 (p, f, dm, frames),
@@ -464,7 +604,12 @@ impl Builder<'_> {
                 Operand::rows("head_hid", 0, hh),
                 Epilogue::Bias,
             );
-            self.elementwise(KernelId::GeluTanh, rows * hh, format!("{name} {what} GELU"));
+            self.gelu(
+                "head_hid",
+                "head_hid_act",
+                rows * hh,
+                format!("{name} {what} GELU"),
+            );
             let dst = if what == "task" {
                 Operand::rows("head_task_e", 0, e)
             } else {
@@ -481,6 +626,15 @@ impl Builder<'_> {
         self.elementwise(
             KernelId::HeadConcat,
             bt * zw,
+            vec![
+                buf("head_z_f32"),
+                buf("head_task_e"),
+                buf("head_z"),
+                i32a(bt),
+                i32a(zw),
+                i32a(e),
+                i32a((k + 2) * e),
+            ],
             format!("{name}: [parts | task embedding] → z"),
         );
         self.gemm(
@@ -490,7 +644,12 @@ impl Builder<'_> {
             Operand::rows("head_hid", 0, hh),
             Epilogue::Bias,
         );
-        self.elementwise(KernelId::GeluTanh, bt * hh, format!("{name} out GELU"));
+        self.gelu(
+            "head_hid",
+            "head_hid_act",
+            bt * hh,
+            format!("{name} out GELU"),
+        );
         self.gemm(
             (bt, 1, hh, 1),
             Operand::rows("head_hid_act", 0, hh),
@@ -518,26 +677,54 @@ impl LaunchPlan {
             p,
             ops: Vec::new(),
         };
-        let (kpf, ns, tp) = (dims.latent_per_frame(), dims.n_states, dims.prefix_frames());
+        let (kpf, ns, na, tp) = (
+            dims.latent_per_frame(),
+            dims.n_states,
+            dims.n_actions,
+            dims.prefix_frames(),
+        );
+        let (nh, nm) = (dims.n_history, dims.n_memory);
         let (bb, h) = (shape.batch, shape.horizon);
-        let t = dims.n_history + h;
-        let up_floats = tp * kpf
-            + tp * ns
-            + dims.n_history * dims.n_actions
-            + dims.task_dim
-            + bb * h * dims.n_actions
-            + bb * h * (kpf + ns)
-            + (shape.evaluations() + 1) * h;
+        let t = nh + h;
+        let mut off = 0;
+        let mut upload_ops = Vec::new();
+        for (name, elems) in upload_layout(dims, bb, h, shape.evaluations() + 1) {
+            upload_ops.push(Op::Copy {
+                dir: CopyDir::HostToDevice,
+                src: ("pinned_upload", off),
+                dst: (name, 0),
+                elems,
+            });
+            off += elems;
+        }
         let upload = Phase {
             kind: PhaseKind::Upload,
             issue: Issue::Direct,
             replays: 1,
-            ops: vec![Op::Copy {
-                dir: CopyDir::HostToDevice,
-                bytes: up_floats * 4,
-                what: "context, candidates, noise, schedule (one pinned block)",
-            }],
+            ops: upload_ops,
         };
+
+        let n = bb * t * kpf;
+        b.elementwise(
+            KernelId::InitRollout,
+            n,
+            vec![
+                buf("ctx_lat"),
+                buf("ctx_state"),
+                buf("noise_lat"),
+                buf("noise_state"),
+                buf("roll_lat"),
+                buf("roll_state"),
+                i32a(bb),
+                i32a(h),
+                i32a(nh),
+                i32a(nm),
+                i32a(kpf),
+                i32a(ns),
+            ],
+            "history slots ← context, future slots ← x₀".into(),
+        );
+        let init_ops = std::mem::take(&mut b.ops);
 
         let prefix = Pass {
             batch: 1,
@@ -545,13 +732,34 @@ impl LaunchPlan {
             pos0: 0,
             kv: Kv::Write,
         };
-        b.kernel(KernelId::StepReset, (1, 1, 1), 1, 0, "step := 0".into());
+        b.kernel(
+            KernelId::StepReset,
+            (1, 1, 1),
+            1,
+            0,
+            vec![buf("step")],
+            "step := 0".into(),
+        );
         b.elementwise(
             KernelId::StagePrefix,
             tp * kpf,
+            vec![
+                buf("ctx_lat"),
+                buf("ctx_state"),
+                buf("hist_actions"),
+                buf("st_lat"),
+                buf("st_state"),
+                buf("st_action"),
+                buf("st_tau"),
+                i32a(tp),
+                i32a(nm),
+                i32a(kpf),
+                i32a(ns),
+                i32a(na),
+            ],
             "stage prefix frames (τ = 1, memory action 0)".into(),
         );
-        b.embed(&prefix, dims.n_memory, views);
+        b.embed(&prefix, nm, views);
         b.trunk(&prefix);
         let prefix_ops = std::mem::take(&mut b.ops);
 
@@ -564,6 +772,23 @@ impl LaunchPlan {
         b.elementwise(
             KernelId::StageFuture,
             bb * h * kpf,
+            vec![
+                buf("roll_lat"),
+                buf("roll_state"),
+                buf("cand_actions"),
+                buf("schedule"),
+                buf("step"),
+                buf("st_lat"),
+                buf("st_state"),
+                buf("st_action"),
+                buf("st_tau"),
+                i32a(bb),
+                i32a(h),
+                i32a(nh),
+                i32a(kpf),
+                i32a(ns),
+                i32a(na),
+            ],
             "stage future frames, τ = schedule[step]".into(),
         );
         b.embed(&fut, 0, views);
@@ -572,18 +797,59 @@ impl LaunchPlan {
         b.elementwise(
             KernelId::Euler,
             bb * h * (kpf + ns),
+            vec![
+                buf("roll_lat"),
+                buf("roll_state"),
+                buf("vel_lat"),
+                buf("vel_state"),
+                buf("schedule"),
+                buf("step"),
+                i32a(bb),
+                i32a(h),
+                i32a(nh),
+                i32a(kpf),
+                i32a(ns),
+            ],
             "x += v·(τ' − τ) where τ changes".into(),
         );
-        b.kernel(KernelId::StepAdvance, (1, 1, 1), 1, 0, "step += 1".into());
+        b.kernel(
+            KernelId::StepAdvance,
+            (1, 1, 1),
+            1,
+            0,
+            vec![buf("step")],
+            "step += 1".into(),
+        );
         let step_ops = std::mem::take(&mut b.ops);
 
         let bt = bb * t;
         let pool_threads = (bt * dims.views * dims.features)
-            .max(bt * ns.max(dims.n_actions))
+            .max(bt * ns.max(na))
             .max(dims.task_dim);
         b.elementwise(
             KernelId::PoolPatches,
             pool_threads,
+            vec![
+                buf("roll_lat"),
+                buf("roll_state"),
+                buf("hist_actions"),
+                buf("cand_actions"),
+                buf("task"),
+                buf("head_pool"),
+                buf("head_state"),
+                buf("head_action"),
+                buf("head_task_in"),
+                i32a(bt),
+                i32a(t),
+                i32a(nh),
+                i32a(h),
+                i32a(dims.views),
+                i32a(dims.patches),
+                i32a(dims.features),
+                i32a(ns),
+                i32a(na),
+                i32a(dims.task_dim),
+            ],
             "patch means, states, actions → head inputs".into(),
         );
         b.head("rm", bt, views, "rewards");
@@ -591,46 +857,54 @@ impl LaunchPlan {
         b.kernel(
             KernelId::Advantage,
             (1, 1, 1),
-            32.max(bb.next_power_of_two() as u32),
+            bb.next_power_of_two().max(32) as u32,
             0,
+            vec![
+                buf("rewards"),
+                buf("values"),
+                buf("advantages"),
+                i32a(bb),
+                i32a(t),
+                i32a(nh),
+                i32a(h),
+                Arg::F64(dims.discount),
+            ],
             "advantage per candidate (f64 sum)".into(),
         );
         let head_ops = std::mem::take(&mut b.ops);
 
-        let download = Phase {
-            kind: PhaseKind::Download,
-            issue: Issue::Direct,
-            replays: 1,
-            ops: vec![Op::Copy {
+        let mut off = 0;
+        let mut download_ops = Vec::new();
+        for (name, elems) in [("rewards", bt), ("values", bt), ("advantages", bb)] {
+            download_ops.push(Op::Copy {
                 dir: CopyDir::DeviceToHost,
-                bytes: (2 * bt + bb) * 4,
-                what: "rewards, values, advantages",
-            }],
+                src: (name, 0),
+                dst: ("pinned_download", off),
+                elems,
+            });
+            off += elems;
+        }
+        let graph = |kind, replays, ops| Phase {
+            kind,
+            issue: Issue::Graph,
+            replays,
+            ops,
         };
         Self {
             shape,
             precision,
             phases: vec![
                 upload,
+                graph(PhaseKind::Init, 1, init_ops),
+                graph(PhaseKind::Prefix, 1, prefix_ops),
+                graph(PhaseKind::Step, shape.evaluations(), step_ops),
+                graph(PhaseKind::Heads, 1, head_ops),
                 Phase {
-                    kind: PhaseKind::Prefix,
-                    issue: Issue::Graph,
+                    kind: PhaseKind::Download,
+                    issue: Issue::Direct,
                     replays: 1,
-                    ops: prefix_ops,
+                    ops: download_ops,
                 },
-                Phase {
-                    kind: PhaseKind::Step,
-                    issue: Issue::Graph,
-                    replays: shape.evaluations(),
-                    ops: step_ops,
-                },
-                Phase {
-                    kind: PhaseKind::Heads,
-                    issue: Issue::Graph,
-                    replays: 1,
-                    ops: head_ops,
-                },
-                download,
             ],
         }
     }

@@ -35,6 +35,7 @@ fn tiny() -> ModelDims {
         head_hidden: 48,
         head_embed: 64,
         task_dim: 32,
+        discount: 0.995,
     }
 }
 
@@ -216,7 +217,7 @@ fn launch_plan_phases_graphs_and_counts() {
     let p = released_plan(4, 4, 0);
     let kinds: Vec<PhaseKind> = p.phases.iter().map(|p| p.kind).collect();
     use PhaseKind::*;
-    assert_eq!(kinds, vec![Upload, Prefix, Step, Heads, Download]);
+    assert_eq!(kinds, vec![Upload, Init, Prefix, Step, Heads, Download]);
     assert_eq!(p.phase(Upload).issue, Issue::Direct);
     assert_eq!(p.phase(Prefix).issue, Issue::Graph);
     assert_eq!(p.phase(Step).issue, Issue::Graph);
@@ -232,8 +233,8 @@ fn launch_plan_phases_graphs_and_counts() {
     let (all, graphed) = p.launch_counts();
     assert_eq!(
         all - graphed,
-        2,
-        "only the two pinned copies are issued directly"
+        8 + 3,
+        "only the pinned copies (8 inputs, 3 outputs) are issued directly"
     );
     // The temporal blocks of the prefix write the cache, those of the steps only read it.
     let notes = |k| {

@@ -49,11 +49,13 @@ pub enum KernelId {
     HeadConcat,
     /// Advantage per candidate.
     Advantage,
+    /// Sampler state: history slots from the context, future slots from the noise.
+    InitRollout,
 }
 
 impl KernelId {
     /// All kernels (the NVRTC module must export each, in both precisions).
-    pub const ALL: [KernelId; 17] = [
+    pub const ALL: [KernelId; 18] = [
         Self::RmsNorm,
         Self::QkNormRopeSpatial,
         Self::QkNormRopeTemporal,
@@ -71,6 +73,7 @@ impl KernelId {
         Self::PoolPatches,
         Self::HeadConcat,
         Self::Advantage,
+        Self::InitRollout,
     ];
 
     /// Base name in the source (before the precision suffix).
@@ -93,6 +96,7 @@ impl KernelId {
             Self::PoolPatches => "pool_patches",
             Self::HeadConcat => "head_concat",
             Self::Advantage => "advantage",
+            Self::InitRollout => "init_rollout",
         }
     }
 

@@ -437,3 +437,25 @@ extern "C" __global__ void KNAME(advantage)(const float* __restrict__ rewards, c
     }
     adv[b] = (float)(acc + g * (double)values[b * t + t - 1] - (double)values[b * t + n_hist - 1]);
 }
+
+// Sampler state at the start of a decision: for every candidate b, the n_h history slots are the
+// context's history frames (ctx = [memory | history]), the h future slots its noise x₀.
+extern "C" __global__ void KNAME(init_rollout)(const float* __restrict__ ctx_lat, const float* __restrict__ ctx_state,
+                                               const float* __restrict__ noise_lat, const float* __restrict__ noise_state,
+                                               float* __restrict__ roll_lat, float* __restrict__ roll_state,
+                                               int batch, int h, int n_hist, int n_mem, int kpf, int ns) {
+    const long i = (long)blockIdx.x * blockDim.x + threadIdx.x;
+    const int t = n_hist + h;
+    if (i < (long)batch * t * kpf) {
+        const long b = i / ((long)t * kpf), rem = i % ((long)t * kpf);
+        const int f = (int)(rem / kpf);
+        const long e = rem % kpf;
+        roll_lat[i] = f < n_hist ? ctx_lat[(long)(n_mem + f) * kpf + e] : noise_lat[(b * h + f - n_hist) * kpf + e];
+    }
+    if (i < (long)batch * t * ns) {
+        const long b = i / ((long)t * ns), rem = i % ((long)t * ns);
+        const int f = (int)(rem / ns);
+        const long e = rem % ns;
+        roll_state[i] = f < n_hist ? ctx_state[(long)(n_mem + f) * ns + e] : noise_state[(b * h + f - n_hist) * ns + e];
+    }
+}
