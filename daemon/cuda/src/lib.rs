@@ -19,6 +19,9 @@ pub mod kernels;
 pub mod launch;
 pub mod weights;
 
+#[cfg(feature = "cuda")]
+pub mod runtime;
+
 pub use buffers::{BufferKind, BufferPlan, DType};
 pub use dims::{DimsError, Maxima, ModelDims, Precision};
 pub use launch::{DecisionShape, LaunchPlan};
