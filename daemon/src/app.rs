@@ -15,7 +15,7 @@ use shm_types::limits::STATE_DIM;
 use shm_types::services::{monotonic_ns, WeaverIpc};
 use shm_types::Status;
 
-use crate::config::DaemonConfig;
+use crate::config::{DaemonConfig, ModelBackend};
 use crate::log::{attachment_names, LogAttachment, LogContext, Logger, LoggerConfig};
 use crate::model::{ModelConfig, WeaverModel};
 use crate::observer::{LogObserver, RecordSettings};
@@ -43,6 +43,12 @@ pub enum StartError {
     Layout(String),
     #[error("capacity: {0}")]
     Capacity(#[from] crate::planner::layout::CapacityError),
+    /// `[model] backend` names a backend this binary was built without.
+    #[error("model.backend = \"{backend}\" is not in this build: rebuild with `--features {backend}` (cargo build --release -p daemon --features {backend})")]
+    BackendNotBuilt { backend: &'static str },
+    /// The CUDA backend could not start (no driver, no GPU, out of memory, …).
+    #[error("cuda backend: {0}")]
+    Device(String),
     #[error("warm-up decision failed: {0}")]
     WarmUp(String),
     #[error("logger: {0}")]
@@ -108,7 +114,8 @@ pub struct Loaded {
     pub model_yaml: String,
     pub layout: PlanLayout,
     pub sampler: SamplerSettings,
-    pub backend: WeaverBackend,
+    /// The configured backend (`[model] backend`).
+    pub backend: Box<dyn PlanBackend>,
     pub executor: AdapterExecutor,
     pub state_mean: [f32; STATE_DIM],
     pub state_std: [f32; STATE_DIM],
@@ -116,6 +123,10 @@ pub struct Loaded {
 
 /// Loads and checks every file and setting (what `--check-config` runs).
 pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
+    // Before anything is loaded: a backend missing from this build is a configuration error.
+    if config.model.backend == ModelBackend::Cuda && !cfg!(feature = "cuda") {
+        return Err(StartError::BackendNotBuilt { backend: "cuda" });
+    }
     let (cfg, model_yaml) = model_config(&config)?;
     // Before the weights: a size over a compile-time capacity is named here, not found as an
     // index panic on the first batch.
@@ -176,7 +187,15 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
     )
     .map_err(|e| StartError::Smoothing(e.to_string()))?;
     let executor = AdapterExecutor::new(adapter()?, follow_adapter, setpoints);
-    let backend = WeaverBackend::new(model.clone(), backend_adapter, layout, sampler);
+    let backend: Box<dyn PlanBackend> = match config.model.backend {
+        ModelBackend::Cpu => Box::new(WeaverBackend::new(
+            model.clone(),
+            backend_adapter,
+            layout,
+            sampler,
+        )),
+        ModelBackend::Cuda => cuda_backend(&config, &model, backend_adapter, layout, sampler)?,
+    };
     Ok(Loaded {
         config,
         model,
@@ -190,9 +209,44 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
     })
 }
 
+#[cfg(feature = "cuda")]
+fn cuda_backend(
+    config: &DaemonConfig,
+    model: &Arc<WeaverModel>,
+    adapter: ActionAdapter,
+    layout: PlanLayout,
+    sampler: SamplerSettings,
+) -> Result<Box<dyn PlanBackend>, StartError> {
+    let precision = match config.model.precision {
+        crate::config::ModelPrecision::Bf16 => weaver_cuda::Precision::Bf16,
+        crate::config::ModelPrecision::F32 => weaver_cuda::Precision::F32,
+    };
+    let b = crate::planner::cuda::CudaBackend::new(
+        model,
+        &config.model.weights,
+        adapter,
+        layout,
+        sampler,
+        precision,
+    )
+    .map_err(StartError::Device)?;
+    Ok(Box::new(b))
+}
+
+#[cfg(not(feature = "cuda"))]
+fn cuda_backend(
+    _: &DaemonConfig,
+    _: &Arc<WeaverModel>,
+    _: ActionAdapter,
+    _: PlanLayout,
+    _: SamplerSettings,
+) -> Result<Box<dyn PlanBackend>, StartError> {
+    Err(StartError::BackendNotBuilt { backend: "cuda" })
+}
+
 /// Runs one full decision on a synthetic context so every buffer is touched (first-call
 /// allocations happen here, not on the first real batch). Returns the elapsed time [ns].
-pub fn warm_up(backend: &mut WeaverBackend, layout: &PlanLayout) -> Result<u64, StartError> {
+pub fn warm_up(backend: &mut dyn PlanBackend, layout: &PlanLayout) -> Result<u64, StartError> {
     use shm_types::header::{MessageHeader, MessageKind};
     let mut job = PlanJob::new(layout);
     job.batch.header = MessageHeader::new(MessageKind::CandidateBatch, 1, 0);

@@ -33,6 +33,66 @@ pub struct ModelSection {
     pub weights: PathBuf,
     /// Reference-layout `norm_stats_relabel.json`.
     pub norm_stats: PathBuf,
+    /// Compute backend: `cpu` (default) or `cuda` (a binary built with `--features cuda`).
+    #[serde(default)]
+    pub backend: ModelBackend,
+    /// Numerics of the `cuda` backend: `bf16` (default; the reference's autocast) or `f32`.
+    /// The CPU backend is always f32.
+    #[serde(default)]
+    pub precision: ModelPrecision,
+}
+
+/// `[model] backend`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelBackend {
+    /// The CPU port (always built).
+    #[default]
+    Cpu,
+    /// The CUDA backend (`weaver-cuda`, feature `cuda`).
+    Cuda,
+}
+
+impl ModelBackend {
+    /// Parse a `--backend` value.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "cpu" => Ok(Self::Cpu),
+            "cuda" => Ok(Self::Cuda),
+            other => Err(format!("unknown backend {other:?} (expected cpu or cuda)")),
+        }
+    }
+    /// The name used in the config and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Cpu => "cpu",
+            Self::Cuda => "cuda",
+        }
+    }
+}
+
+/// `[model] precision` (used by the `cuda` backend).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelPrecision {
+    /// bf16 weights and GEMM inputs, f32 accumulation, norms and sampler state.
+    #[default]
+    Bf16,
+    /// f32 throughout (matches the CPU fixtures).
+    F32,
+}
+
+impl ModelPrecision {
+    /// Parse a `--precision` value.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "bf16" => Ok(Self::Bf16),
+            "f32" => Ok(Self::F32),
+            other => Err(format!(
+                "unknown precision {other:?} (expected bf16 or f32)"
+            )),
+        }
+    }
 }
 
 /// Action adapter and command model.
@@ -399,6 +459,26 @@ mod tests {
         assert_eq!(c.adapter.setpoint_period_ns, 1_000_000);
         assert!(!c.runtime.mlockall && c.runtime.sched_fifo_priority.is_none());
         assert!(c.model.weights.is_absolute() && c.model.weights.ends_with("m/model.safetensors"));
+    }
+
+    #[test]
+    fn backend_defaults_to_cpu_and_parses_cuda_and_precision() {
+        assert_eq!(parse(MINIMAL).unwrap().model.backend, ModelBackend::Cpu);
+        let cuda = MINIMAL.replace(
+            "norm_stats = \"m/norm.json\"",
+            "norm_stats = \"m/norm.json\"\nbackend = \"cuda\"\nprecision = \"f32\"",
+        );
+        let c = parse(&cuda).unwrap();
+        assert_eq!(c.model.backend, ModelBackend::Cuda);
+        assert_eq!(c.model.precision, ModelPrecision::F32);
+        let bad = MINIMAL.replace(
+            "norm_stats = \"m/norm.json\"",
+            "norm_stats = \"m/norm.json\"\nbackend = \"gpu\"",
+        );
+        let e = parse(&bad).unwrap_err().to_string();
+        assert!(e.contains("gpu") && e.contains("cuda"), "{e}");
+        assert_eq!(ModelBackend::parse("cuda"), Ok(ModelBackend::Cuda));
+        assert!(ModelBackend::parse("rocm").is_err());
     }
 
     #[test]

@@ -45,6 +45,13 @@ struct Cli {
     /// Compute threads (overrides `runtime.worker_threads`).
     #[arg(long)]
     threads: Option<usize>,
+    /// Compute backend `cpu` or `cuda` (overrides `model.backend`; `cuda` needs a build with
+    /// `--features cuda`).
+    #[arg(long, value_parser = daemon::config::ModelBackend::parse)]
+    backend: Option<daemon::config::ModelBackend>,
+    /// Precision of the cuda backend, `bf16` or `f32` (overrides `model.precision`).
+    #[arg(long, value_parser = daemon::config::ModelPrecision::parse)]
+    precision: Option<daemon::config::ModelPrecision>,
     /// Base noise seed (overrides `planner.noise_seed`).
     #[arg(long)]
     seed: Option<u64>,
@@ -97,6 +104,12 @@ fn main() -> ExitCode {
     }
     if let Some(v) = cli.seed {
         p.noise_seed = v;
+    }
+    if let Some(v) = cli.backend {
+        config.model.backend = v;
+    }
+    if let Some(v) = cli.precision {
+        config.model.precision = v;
     }
     if let Some(v) = cli.threads {
         config.runtime.worker_threads = v;

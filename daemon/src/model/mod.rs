@@ -126,6 +126,12 @@ impl WeaverModel {
         self.id
     }
 
+    /// The RoPE tables the forward pass uses (spatial [P][d_h/2], temporal [256][d_h/2]); the
+    /// CUDA backend uploads these same tables rather than rebuilding them.
+    pub fn rope_tables(&self) -> (&rope::RopeTable, &rope::RopeTable) {
+        (&self.rope_spatial, &self.rope_temporal)
+    }
+
     /// Task vector length the heads expect (from the weights, not from `n_latent`).
     pub fn task_dim(&self) -> usize {
         self.weights.reward.task_dim()

@@ -142,3 +142,24 @@ pub trait PlanBackend: Send {
     /// both (Linux threads inherit nice value and affinity from their creator).
     fn on_compute_thread(&mut self) {}
 }
+
+/// The daemon holds its configured backend boxed (`[model] backend` picks it at start).
+impl<B: PlanBackend + ?Sized> PlanBackend for Box<B> {
+    fn model_id(&self) -> [u8; 32] {
+        (**self).model_id()
+    }
+    fn default_steps(&self) -> usize {
+        (**self).default_steps()
+    }
+    fn plan(
+        &mut self,
+        job: &PlanJob,
+        cancel: &AtomicBool,
+        out: &mut PlanResult,
+    ) -> Result<(), BackendError> {
+        (**self).plan(job, cancel, out)
+    }
+    fn on_compute_thread(&mut self) {
+        (**self).on_compute_thread()
+    }
+}

@@ -7,6 +7,7 @@
 pub mod alignment;
 pub mod backend;
 pub mod context;
+pub mod cuda;
 pub mod cycle;
 pub mod executor;
 pub mod handoff;

@@ -264,7 +264,7 @@ impl AdapterExecutor {
     }
 }
 
-fn measured(start_state: &[f32; STATE_DIM]) -> RawState {
+pub(crate) fn measured(start_state: &[f32; STATE_DIM]) -> RawState {
     let mut q_rad = [0.0f64; ARM_JOINTS];
     for (q, s) in q_rad.iter_mut().zip(start_state.iter()) {
         *q = *s as f64;

@@ -112,11 +112,7 @@ impl PreparedGemm {
         let bias = match g.epilogue {
             Epilogue::None => None,
             Epilogue::Bias | Epilogue::BiasAccumulate => {
-                let name = w_name
-                    .strip_suffix(".weight")
-                    .unwrap_or(w_name)
-                    .to_string()
-                    + ".bias";
+                let name = w_name.strip_suffix(".weight").unwrap_or(w_name).to_string() + ".bias";
                 Some(bufs.addr(&name, 0)?)
             }
         };

@@ -101,6 +101,12 @@ pub struct CudaPlanner {
     events: [CudaEvent; 2],
 }
 
+// SAFETY: the planner is used by one thread at a time (`&mut self` for every device call), and
+// every method that calls the driver binds the context to the calling thread first; CUDA driver
+// objects (context, stream, graphs, cuBLASLt descriptors) may be used from any thread under
+// those conditions. This lets the daemon build it at start and move it to its compute thread.
+unsafe impl Send for CudaPlanner {}
+
 impl CudaPlanner {
     /// Probes the device, allocates the whole buffer plan, uploads `weight(name)` for every
     /// tensor of the plan plus the tables, compiles the kernels, prepares every matmul and
@@ -324,6 +330,7 @@ impl CudaPlanner {
         inp: &DecisionInputs<'_>,
         cancel: &AtomicBool,
     ) -> Result<DecisionScores<'_>, CudaError> {
+        self.ctx.bind_to_thread().map_err(drv)?;
         let d = &self.setup.dims;
         let m = self.setup.maxima;
         let (kpf, ns, na, h) = (d.latent_per_frame(), d.n_states, d.n_actions, m.horizon);
