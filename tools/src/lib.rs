@@ -1,8 +1,35 @@
 //! Library side of the command-line tools (shared by the binaries in `src/bin/` and their tests).
 
 pub mod audit;
+#[cfg(feature = "cuda")]
+pub mod cuda;
 pub mod harness;
 pub mod progress;
 pub mod reach;
 pub mod sim;
 pub mod stress;
+
+/// What `--backend cuda` says in a build without the `cuda` feature (exit code 2).
+pub const CUDA_NOT_BUILT: &str = "--backend cuda is not in this build: rebuild with \
+     `cargo build --release -p tools --features cuda` (needs no CUDA toolkit; running needs an \
+     NVIDIA GPU, its driver and the CUDA 12 runtime libraries)";
+
+/// `--backend` of weaver-golden and weaver-bench.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    /// The CPU port.
+    Cpu,
+    /// The CUDA backend (feature `cuda`).
+    Cuda,
+}
+
+impl Backend {
+    /// Parse `cpu` / `cuda`.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "cpu" => Ok(Self::Cpu),
+            "cuda" => Ok(Self::Cuda),
+            other => Err(format!("unknown backend {other:?} (expected cpu or cuda)")),
+        }
+    }
+}

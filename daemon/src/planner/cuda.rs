@@ -15,7 +15,11 @@ use crate::model::WeaverModel;
 
 /// The dimensions `weaver-cuda` plans from, read off the resolved config and the head weights.
 pub fn model_dims(model: &WeaverModel) -> ModelDims {
-    let c = &model.cfg;
+    config_dims(&model.cfg, model.weights.reward.embed(), model.task_dim())
+}
+
+/// [`model_dims`] without weights: the heads' embed width and the task vector length given.
+pub fn config_dims(c: &crate::model::ModelConfig, head_embed: usize, task_dim: usize) -> ModelDims {
     ModelDims {
         width: c.width,
         heads: c.n_heads,
@@ -33,8 +37,8 @@ pub fn model_dims(model: &WeaverModel) -> ModelDims {
         n_history: c.n_history,
         n_memory: c.n_memory,
         head_hidden: c.head_hidden,
-        head_embed: model.weights.reward.embed(),
-        task_dim: model.task_dim(),
+        head_embed,
+        task_dim,
         discount: c.discount,
     }
 }

@@ -4,6 +4,11 @@
 //! Configs: `tiny` (the weaver-tiny-steer fixture model) and `cpu-small` (width 192, 4 heads,
 //! 10 ST blocks, spatial_size 4 → 60 patches/view, memory 6/5, history 2, h 3, S 4, random weights).
 //! Prints a table, or with `--json` one JSON object per (config, batch) line.
+//!
+//! `--backend cuda --config full` (a build with `--features cuda`, on a GPU): the released
+//! shape (width 1536, 16 units, 240 patches/view) with random weights, h 3, S 4, B from
+//! `--batch`: ms per decision, GFLOP, TFLOP/s and the ratio to a cuBLASLt bf16 GEMM roofline
+//! at the decision's dominant shape measured in the same run.
 
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
@@ -43,6 +48,12 @@ struct Args {
     /// Skip the GEMM roofline (faster; for profiling runs).
     #[arg(long)]
     no_roofline: bool,
+    /// `cpu` (default) or `cuda` (only `--config full`; a build with `--features cuda`).
+    #[arg(long, default_value = "cpu", value_parser = tools::Backend::parse)]
+    backend: tools::Backend,
+    /// Precision of the cuda backend (`bf16` or `f32`).
+    #[arg(long, default_value = "bf16")]
+    precision: String,
     /// Fixture folder for `tiny`.
     #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/fixtures/weaver-tiny-steer"))]
     tiny_dir: PathBuf,
@@ -130,8 +141,63 @@ fn process_cpu_ms() -> f64 {
     ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 / 1e6
 }
 
+#[cfg(feature = "cuda")]
+fn run_cuda(args: &Args) -> std::process::ExitCode {
+    let fail = |e: String| {
+        eprintln!("weaver-bench: cuda backend: {e}");
+        std::process::ExitCode::from(2)
+    };
+    let precision = match weaver_cuda::Precision::parse(&args.precision) {
+        Ok(p) => p,
+        Err(e) => return fail(e.to_string()),
+    };
+    let yaml = match std::fs::read_to_string(args.tiny_dir.join("config.yaml")) {
+        Ok(y) => y,
+        Err(e) => return fail(e.to_string()),
+    };
+    let rows = match tools::cuda::bench(&yaml, &args.batch, HORIZON, STEPS, args.runs, precision) {
+        Ok(r) => r,
+        Err(e) => return fail(e),
+    };
+    if !args.json {
+        println!(
+            "{:6} {:>3} {:>5} {:>10} {:>9} {:>9} {:>8} {:>9} {:>6}",
+            "config", "B", "prec", "ms_median", "ms_min", "gflop", "tflops", "roofline", "ratio"
+        );
+    }
+    for r in rows {
+        let ratio = r.tflops / r.roofline;
+        let (m, k, n) = r.dominant;
+        if args.json {
+            println!(
+                "{{\"config\":\"full\",\"backend\":\"cuda\",\"precision\":\"{}\",\"batch\":{},\"ms_median\":{:.3},\"ms_min\":{:.3},\"gflop\":{:.1},\"tflops\":{:.2},\"roofline_tflops\":{:.2},\"ratio\":{ratio:.3},\"dominant_gemm\":[{m},{k},{n}]}}",
+                args.precision, r.batch, r.ms, r.ms_min, r.gflop, r.tflops, r.roofline
+            );
+        } else {
+            println!(
+                "{:6} {:>3} {:>5} {:>10.2} {:>9.2} {:>9.1} {:>8.2} {:>9.2} {ratio:>6.2}",
+                "full", r.batch, args.precision, r.ms, r.ms_min, r.gflop, r.tflops, r.roofline
+            );
+        }
+    }
+    std::process::ExitCode::SUCCESS
+}
+
+#[cfg(not(feature = "cuda"))]
+fn run_cuda(_: &Args) -> std::process::ExitCode {
+    eprintln!("weaver-bench: {}", tools::CUDA_NOT_BUILT);
+    std::process::ExitCode::from(2)
+}
+
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
+    if args.backend == tools::Backend::Cuda {
+        return run_cuda(&args);
+    }
+    if args.config == "full" {
+        eprintln!("weaver-bench: --config full is the released shape (tens of TFLOP per decision): use --backend cuda");
+        return std::process::ExitCode::from(2);
+    }
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));

@@ -23,6 +23,38 @@ struct Args {
     /// else DIR/../../weights/weaver-action-adapter/model2_15_14.pth.
     #[arg(long)]
     adapter_weights: Option<PathBuf>,
+    /// `cpu` (the port, default) or `cuda` (a build with `--features cuda`; needs a GPU).
+    #[arg(long, default_value = "cpu", value_parser = tools::Backend::parse)]
+    backend: tools::Backend,
+    /// Precision of the cuda backend: `f32` (checked at the CPU tolerances) or `bf16`
+    /// (error reported against the fixture and the device f32 run; `best` must agree).
+    #[arg(long, default_value = "f32")]
+    precision: String,
+}
+
+#[cfg(feature = "cuda")]
+fn run_cuda(dir: &Path, precision: &str) -> ExitCode {
+    let p = match weaver_cuda::Precision::parse(precision) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("weaver-golden: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match tools::cuda::golden(dir, p) {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::from(1),
+        Err(e) => {
+            eprintln!("weaver-golden: cuda backend: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+#[cfg(not(feature = "cuda"))]
+fn run_cuda(_: &Path, _: &str) -> ExitCode {
+    eprintln!("weaver-golden: {}", tools::CUDA_NOT_BUILT);
+    ExitCode::from(2)
 }
 
 fn adapter_weights(dir: &Path, given: Option<PathBuf>) -> PathBuf {
@@ -83,6 +115,9 @@ fn main() -> ExitCode {
     if args.dir.join("adapter_golden.safetensors").exists() {
         let w = adapter_weights(&args.dir, args.adapter_weights);
         return run_adapter(&args.dir, &w);
+    }
+    if args.backend == tools::Backend::Cuda {
+        return run_cuda(&args.dir, &args.precision);
     }
     let report = match daemon::model::golden::run_golden(&args.dir, args.threads) {
         Ok(r) => r,

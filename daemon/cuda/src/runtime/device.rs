@@ -24,12 +24,17 @@ pub(crate) struct DeviceBuffers {
 impl DeviceBuffers {
     /// Allocates every buffer (device memory zeroed; pinned host memory zeroed).
     pub fn allocate(plan: &BufferPlan) -> Result<Self, CudaError> {
+        Self::allocate_specs(&plan.buffers)
+    }
+
+    /// Allocates the given buffers.
+    pub fn allocate_specs(specs: &[BufferSpec]) -> Result<Self, CudaError> {
         // Built in place: if an allocation fails, dropping `out` frees the earlier ones.
         let mut out = Self {
-            allocs: Vec::with_capacity(plan.buffers.len()),
+            allocs: Vec::with_capacity(specs.len()),
             index: HashMap::new(),
         };
-        for spec in &plan.buffers {
+        for spec in specs {
             let bytes = spec.padded_bytes().max(256);
             // SAFETY: plain allocations, zero-filled before use; freed in Drop.
             let addr = unsafe {

@@ -220,3 +220,74 @@ impl Drop for PreparedGemm {
         }
     }
 }
+
+/// Achieved TFLOP/s of one cuBLASLt matmul of shape (m × k)·(k × n) with A/W in `precision`,
+/// f32 output and f32 accumulation, as the plan's GEMMs are issued: the best of repeated timed
+/// launches (≥ `min_seconds` in total). A roofline is a peak: the best, not the median.
+pub fn gemm_roofline(
+    m: usize,
+    n: usize,
+    k: usize,
+    precision: crate::Precision,
+    min_seconds: f64,
+) -> Result<f64, CudaError> {
+    use crate::buffers::{BufferKind, BufferSpec};
+    use crate::gemm::Operand;
+    let ab = match precision {
+        crate::Precision::F32 => DType::F32,
+        crate::Precision::Bf16 => DType::Bf16,
+    };
+    let spec = |name: &str, dtype, elems| BufferSpec {
+        name: name.into(),
+        kind: BufferKind::Activations,
+        dtype,
+        elems,
+    };
+    super::probe()?;
+    let ctx = cudarc::driver::CudaContext::new(0).map_err(super::drv)?;
+    let stream = ctx.new_stream().map_err(super::drv)?;
+    let bufs = DeviceBuffers::allocate_specs(&[
+        spec("a", ab, m * k),
+        spec("w", ab, n * k),
+        spec("d", DType::F32, m * n),
+    ])?;
+    let fill =
+        |len: usize| -> Vec<f32> { (0..len).map(|i| ((i % 13) as f32 - 6.0) * 0.01).collect() };
+    bufs.upload_f32("a", &fill(m * k))?;
+    bufs.upload_f32("w", &fill(n * k))?;
+    let g = Gemm {
+        m,
+        n,
+        k,
+        batch: 1,
+        a: Operand::rows("a", 0, k),
+        w: "w".into(),
+        d: Operand::rows("d", 0, n),
+        epilogue: Epilogue::None,
+        ab,
+        out: DType::F32,
+    };
+    let lth = LtHandle::new()?;
+    let prepared = PreparedGemm::new(&lth, &g, &bufs)?;
+    let timing = Some(ds::CUevent_flags::CU_EVENT_DEFAULT);
+    let (start, end) = (
+        ctx.new_event(timing).map_err(super::drv)?,
+        ctx.new_event(timing).map_err(super::drv)?,
+    );
+    prepared.launch(&lth, stream.cu_stream())?;
+    stream.synchronize().map_err(super::drv)?;
+    let mut best = 0.0f64;
+    let mut total = 0.0f64;
+    let mut runs = 0;
+    while runs < 10 || total < min_seconds {
+        start.record(&stream).map_err(super::drv)?;
+        prepared.launch(&lth, stream.cu_stream())?;
+        end.record(&stream).map_err(super::drv)?;
+        end.synchronize().map_err(super::drv)?;
+        let s = start.elapsed_ms(&end).map_err(super::drv)? as f64 / 1e3;
+        total += s;
+        runs += 1;
+        best = best.max(g.flops() / s / 1e12);
+    }
+    Ok(best)
+}

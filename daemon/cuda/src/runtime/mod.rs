@@ -15,6 +15,7 @@ mod device;
 mod lt;
 mod planner;
 
+pub use lt::gemm_roofline;
 pub use planner::{CudaPlanner, DecisionInputs, DecisionScores, PlannerSetup};
 
 use thiserror::Error;
