@@ -106,6 +106,21 @@ impl KernelId {
     }
 }
 
+/// f32 → bf16 bits, round to nearest even, NaN kept a quiet NaN: the host side of the kernels'
+/// `f32_to_bf16` (same integer steps), used to upload bf16 weights.
+pub fn f32_to_bf16_bits(v: f32) -> u16 {
+    let u = v.to_bits();
+    if (u & 0x7fff_ffff) > 0x7f80_0000 {
+        return ((u >> 16) | 0x40) as u16;
+    }
+    ((u + 0x7fff + ((u >> 16) & 1)) >> 16) as u16
+}
+
+/// bf16 bits → f32 (exact).
+pub fn bf16_bits_to_f32(h: u16) -> f32 {
+    f32::from_bits((h as u32) << 16)
+}
+
 /// bf16 <-> f32 by bit manipulation (round to nearest even, NaN kept quiet): no cuda_bf16.h.
 const BF16_HELPERS: &str = r#"
 typedef unsigned short bf16_t;
@@ -183,3 +198,37 @@ __device__ __forceinline__ float __uint_as_float(unsigned u) { return __nvvm_bit
 __device__ __forceinline__ float __int_as_float(int u) { return __nvvm_bitcast_i2f(u); }
 __device__ __forceinline__ unsigned __float_as_uint(float f) { return (unsigned)__nvvm_bitcast_f2i(f); }
 "#;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bf16_rounds_to_nearest_even_and_keeps_specials() {
+        assert_eq!(f32_to_bf16_bits(1.0), 0x3f80);
+        // Exactly half an ulp above 1.0: ties to the even mantissa (down).
+        assert_eq!(f32_to_bf16_bits(f32::from_bits(0x3f80_8000)), 0x3f80);
+        // Half an ulp above 1.0078125 (odd mantissa): ties up to even.
+        assert_eq!(f32_to_bf16_bits(f32::from_bits(0x3f81_8000)), 0x3f82);
+        // Just above half: up.
+        assert_eq!(f32_to_bf16_bits(f32::from_bits(0x3f80_8001)), 0x3f81);
+        assert_eq!(f32_to_bf16_bits(-2.0), 0xc000);
+        assert_eq!(f32_to_bf16_bits(f32::INFINITY), 0x7f80);
+        assert!(bf16_bits_to_f32(f32_to_bf16_bits(f32::NAN)).is_nan());
+        // The largest f32 rounds to infinity in bf16, as round-to-nearest requires.
+        assert_eq!(f32_to_bf16_bits(f32::MAX), 0x7f80);
+        // Relative error ≤ 2⁻⁹ on ordinary values.
+        for i in 1..2000 {
+            let x = (i as f32 * 0.7315).sin() * 37.0;
+            let y = bf16_bits_to_f32(f32_to_bf16_bits(x));
+            assert!((x - y).abs() <= x.abs() / 256.0, "{x} {y}");
+        }
+    }
+
+    #[test]
+    fn the_kernel_source_converts_with_the_same_integer_steps() {
+        let src = source(Precision::Bf16);
+        assert!(src.contains("(u & 0x7fffffffu) > 0x7f800000u"));
+        assert!(src.contains("(u + 0x7fffu + ((u >> 16) & 1u)) >> 16"));
+    }
+}

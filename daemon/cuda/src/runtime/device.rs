@@ -7,6 +7,7 @@ use cudarc::driver::{result, sys};
 
 use super::{drv, CudaError};
 use crate::buffers::{BufferKind, BufferPlan, BufferSpec, DType};
+use crate::kernels::f32_to_bf16_bits;
 
 /// One allocation of the plan.
 pub(crate) struct Allocation {
@@ -124,13 +125,4 @@ impl Drop for DeviceBuffers {
             }
         }
     }
-}
-
-/// f32 → bf16 bits, round to nearest even (NaN stays a quiet NaN): the kernels' `f32_to_bf16`.
-pub fn f32_to_bf16_bits(v: f32) -> u16 {
-    let u = v.to_bits();
-    if (u & 0x7fff_ffff) > 0x7f80_0000 {
-        return ((u >> 16) | 0x40) as u16;
-    }
-    ((u + 0x7fff + ((u >> 16) & 1)) >> 16) as u16
 }
