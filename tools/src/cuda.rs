@@ -7,16 +7,16 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
-use daemon::model::cost::{decision_flops, dominant_gemm};
-use daemon::model::golden::{max_abs_diff, Fixture, TOL_ROLLOUT};
-use daemon::model::heads::argmax_first;
-use daemon::model::rope::{spatial_table, temporal_table};
-use daemon::model::sampler::{schedule_rows, schedule_tau, GaussianRng};
-use daemon::model::{ModelConfig, NoiseSource};
 use daemon::planner::cuda::{config_dims, planner_setup, tensor_map};
 use weaver_cuda::runtime::{gemm_roofline, CudaPlanner, DecisionInputs, PlannerSetup};
 use weaver_cuda::weights::{weight_specs, WeightRole};
 use weaver_cuda::{Maxima, Precision};
+use weaver_model::cost::{decision_flops, dominant_gemm};
+use weaver_model::golden::{max_abs_diff, Fixture, TOL_ROLLOUT};
+use weaver_model::heads::argmax_first;
+use weaver_model::rope::{spatial_table, temporal_table};
+use weaver_model::sampler::{schedule_rows, schedule_tau, GaussianRng};
+use weaver_model::{ModelConfig, NoiseSource};
 
 /// Scores of one fixture on the device.
 #[derive(Debug, Clone)]

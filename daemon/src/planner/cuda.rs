@@ -10,8 +10,8 @@ use std::path::Path;
 
 use weaver_cuda::ModelDims;
 
-use crate::model::weights::TensorSet;
-use crate::model::WeaverModel;
+use weaver_model::weights::TensorSet;
+use weaver_model::WeaverModel;
 
 /// The dimensions `weaver-cuda` plans from, read off the resolved config and the head weights.
 pub fn model_dims(model: &WeaverModel) -> ModelDims {
@@ -19,7 +19,7 @@ pub fn model_dims(model: &WeaverModel) -> ModelDims {
 }
 
 /// [`model_dims`] without weights: the heads' embed width and the task vector length given.
-pub fn config_dims(c: &crate::model::ModelConfig, head_embed: usize, task_dim: usize) -> ModelDims {
+pub fn config_dims(c: &weaver_model::ModelConfig, head_embed: usize, task_dim: usize) -> ModelDims {
     ModelDims {
         width: c.width,
         heads: c.n_heads,
@@ -69,13 +69,13 @@ mod device {
     use weaver_cuda::{Maxima, Precision};
 
     use super::{model_dims, tensor_map};
-    use crate::model::heads::argmax_first;
-    use crate::model::sampler::{schedule_rows, schedule_tau, GaussianRng};
-    use crate::model::WeaverModel;
     use crate::planner::alignment::ActionAlignment;
     use crate::planner::backend::{BackendError, PlanBackend, PlanJob, PlanResult};
     use crate::planner::layout::{PlanLayout, ADAPTER_FRAMES};
     use crate::planner::weaver::SamplerSettings;
+    use weaver_model::heads::argmax_first;
+    use weaver_model::sampler::{schedule_rows, schedule_tau, GaussianRng};
+    use weaver_model::WeaverModel;
 
     /// The planner setup for `model` at `maxima` in `precision`, with the CPU's RoPE tables.
     pub fn planner_setup(
@@ -255,7 +255,7 @@ mod tests {
     fn model_dims_of_the_tiny_fixture_cover_its_weights() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../../shared/fixtures/weaver-tiny-steer");
-        let cfg = crate::model::ModelConfig::from_yaml_file(dir.join("config.yaml")).unwrap();
+        let cfg = weaver_model::ModelConfig::from_yaml_file(dir.join("config.yaml")).unwrap();
         let model = WeaverModel::load(cfg, dir.join("model.safetensors")).unwrap();
         let d = model_dims(&model);
         assert_eq!(

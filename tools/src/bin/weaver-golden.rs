@@ -119,7 +119,7 @@ fn main() -> ExitCode {
     if args.backend == tools::Backend::Cuda {
         return run_cuda(&args.dir, &args.precision);
     }
-    let report = match daemon::model::golden::run_golden(&args.dir, args.threads) {
+    let report = match weaver_model::golden::run_golden(&args.dir, args.threads) {
         Ok(r) => r,
         Err(e) => {
             eprintln!("error: {e}");
