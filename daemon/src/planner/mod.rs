@@ -10,6 +10,7 @@ pub mod backend;
 pub mod choice;
 mod collect;
 pub mod context;
+pub mod cuda;
 pub mod cycle;
 mod deadline;
 pub mod executor;
