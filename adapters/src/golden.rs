@@ -86,9 +86,9 @@ pub fn check_adapter_fixture(
                 t.shape()
             )));
         }
-        Ok(t.data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64)
+        Ok(weaver_checkpoint::tensor::f32s_from_le(t.data())
+            .into_iter()
+            .map(f64::from)
             .collect())
     };
     let cases = st

@@ -14,7 +14,7 @@ use daemon::log::{
 use log_common::*;
 
 /// Pushes until accepted; the logger drains concurrently, so only a burst can fill a queue.
-fn push_retry<T: daemon::log::PlainRecord>(sink: &mut RecordSink<T>, value: &T) {
+fn push_retry<T: daemon::log::PlainData>(sink: &mut RecordSink<T>, value: &T) {
     while !sink.push(value) {
         std::thread::sleep(Duration::from_millis(1));
     }

@@ -5,7 +5,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::error::{check_count, check_finite, ValidationError};
 use crate::header::{MessageHeader, MessageKind};
 use crate::limits::*;
-use crate::wire::WireMessage;
+use crate::wire::{PlainData, WireMessage};
 
 /// Candidates to imagine and score; the daemon answers with one [`crate::PlanDecision`].
 #[repr(C)]
@@ -36,6 +36,8 @@ pub struct CandidateBatch {
 
 crate::assert_layout!(CandidateBatch, size = 16_440, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
+unsafe impl PlainData for CandidateBatch {}
+// SAFETY: as above; the layout tests check it against the C header.
 unsafe impl WireMessage for CandidateBatch {}
 
 impl CandidateBatch {

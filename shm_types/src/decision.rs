@@ -5,7 +5,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::error::{check_count, check_finite, check_finite_f64, ValidationError};
 use crate::header::{MessageHeader, MessageKind};
 use crate::limits::*;
-use crate::wire::WireMessage;
+use crate::wire::{PlainData, WireMessage};
 
 /// Why the daemon chose what it chose. Stored as `u32` in [`PlanDecision::reason`].
 #[repr(u32)]
@@ -185,6 +185,8 @@ pub struct PlanDecision {
 
 crate::assert_layout!(PlanDecision, size = 131_304, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
+unsafe impl PlainData for PlanDecision {}
+// SAFETY: as above; the layout tests check it against the C header.
 unsafe impl WireMessage for PlanDecision {}
 
 impl PlanDecision {

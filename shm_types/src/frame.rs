@@ -5,7 +5,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::error::{check_count, check_finite, ValidationError};
 use crate::header::{MessageHeader, MessageKind};
 use crate::limits::*;
-use crate::wire::WireMessage;
+use crate::wire::{PlainData, WireMessage};
 
 /// Latents of every camera view of one frame (published by the camera encoder).
 #[repr(C)]
@@ -37,6 +37,8 @@ pub struct LatentFrame {
 
 crate::assert_layout!(LatentFrame, size = 122_960, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
+unsafe impl PlainData for LatentFrame {}
+// SAFETY: as above; the layout tests check it against the C header.
 unsafe impl WireMessage for LatentFrame {}
 
 impl LatentFrame {

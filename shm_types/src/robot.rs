@@ -7,7 +7,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::error::{check_finite_f64, ValidationError};
 use crate::header::{MessageHeader, MessageKind};
 use crate::limits::*;
-use crate::wire::WireMessage;
+use crate::wire::{PlainData, WireMessage};
 
 /// Measured state of the arm.
 #[repr(C)]
@@ -38,6 +38,8 @@ pub struct RobotState {
 
 crate::assert_layout!(RobotState, size = 176, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
+unsafe impl PlainData for RobotState {}
+// SAFETY: as above; the layout tests check it against the C header.
 unsafe impl WireMessage for RobotState {}
 
 impl RobotState {

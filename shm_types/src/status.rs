@@ -5,7 +5,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::error::ValidationError;
 use crate::header::{MessageHeader, MessageKind};
 use crate::limits::*;
-use crate::wire::WireMessage;
+use crate::wire::{PlainData, WireMessage};
 
 /// Daemon life-cycle state, stored as `u32` in [`Status::state`].
 #[repr(u32)]
@@ -90,6 +90,8 @@ pub struct Status {
 
 crate::assert_layout!(Status, size = 264, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
+unsafe impl PlainData for Status {}
+// SAFETY: as above; the layout tests check it against the C header.
 unsafe impl WireMessage for Status {}
 
 impl Status {

@@ -5,7 +5,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::error::{check_count, check_finite, ValidationError};
 use crate::header::{MessageHeader, MessageKind};
 use crate::limits::*;
-use crate::wire::WireMessage;
+use crate::wire::{PlainData, WireMessage};
 
 /// The current instruction. Used only by the reward and critic heads.
 #[repr(C)]
@@ -28,6 +28,8 @@ pub struct TaskEmbedding {
 
 crate::assert_layout!(TaskEmbedding, size = 4_392, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
+unsafe impl PlainData for TaskEmbedding {}
+// SAFETY: as above; the layout tests check it against the C header.
 unsafe impl WireMessage for TaskEmbedding {}
 
 impl TaskEmbedding {

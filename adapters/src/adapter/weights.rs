@@ -70,12 +70,8 @@ impl AdapterMlp {
         Self::from_lookup(|name| {
             let view = st.tensor(name).ok()?;
             let dtype = format!("{:?}", view.dtype());
-            let values = (view.dtype() == safetensors::Dtype::F32).then(|| {
-                view.data()
-                    .chunks_exact(4)
-                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                    .collect()
-            });
+            let values = (view.dtype() == safetensors::Dtype::F32)
+                .then(|| weaver_checkpoint::tensor::f32s_from_le(view.data()));
             Some(RawTensor {
                 shape: view.shape().to_vec(),
                 dtype,

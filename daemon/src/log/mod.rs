@@ -29,7 +29,6 @@
 //! (`task_seq`), the actions and seed in the record, the model by `model_id`.
 
 mod disk;
-mod pod;
 pub mod read;
 pub mod record;
 pub mod recover;
@@ -43,9 +42,9 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
 
-pub use pod::{boxed_from_bytes, boxed_zeroed, bytes_of, PlainRecord};
 pub use record::{DecisionRecord, MAX_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 pub use ring::RecordSink;
+pub use shm_types::wire::{boxed_from_bytes, boxed_zeroed, bytes_of, PlainData};
 pub use thread::{LogProducers, LogReport, Logger, LoggerStats};
 pub use writer::write_options;
 

@@ -12,11 +12,11 @@ use mcap::records::Record;
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use shm_types::{LatentFrame, TaskEmbedding};
 
-use super::pod::boxed_from_bytes;
 use super::record::{DecisionRecord, RecordError};
 use super::schema::{
     TOPIC_DECISION_RECORD, TOPIC_LATENTS, TOPIC_LOG_STATS, TOPIC_STATUS, TOPIC_TASK,
 };
+use shm_types::wire::boxed_from_bytes;
 
 /// Largest record the reader accepts [bytes]: far above any record we write, low enough that a
 /// corrupted length field cannot make the reader allocate the machine's memory.

@@ -8,7 +8,7 @@
 use shm_types::limits::{ACTION_DIM, MAX_CANDIDATES, MAX_CHUNK_STEPS, MODEL_ID_BYTES};
 use shm_types::{DecisionReason, SetpointTrajectory};
 
-use super::pod::PlainRecord;
+use shm_types::wire::PlainData;
 
 /// Layout version of [`DecisionRecord`]; the MCAP schema names it (`weaver.DecisionRecord.v2`; v2 added
 /// `trial_id` and `action_alignment`).
@@ -186,7 +186,7 @@ const _: () = assert!(DECISION_RECORD_BYTES == DECISION_RECORD_FIELD_BYTES);
 const _: () = assert!(core::mem::align_of::<DecisionRecord>() == 8);
 
 // SAFETY: only fixed-width numbers and arrays of them, no padding (asserted above).
-unsafe impl PlainRecord for DecisionRecord {}
+unsafe impl PlainData for DecisionRecord {}
 
 /// A record read back from a file violates its own counts.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -216,7 +216,7 @@ impl DecisionRecord {
 
     /// Resets to the all-zero record with the current version: the state a planner starts filling.
     pub fn clear(&mut self) {
-        // SAFETY: all-zero is a valid value (PlainRecord contract); writing in place avoids
+        // SAFETY: all-zero is a valid value (PlainData contract); writing in place avoids
         // building a 160 KiB temporary on the stack.
         unsafe { core::ptr::write_bytes(self as *mut Self, 0, 1) };
         self.version = DECISION_RECORD_VERSION;

@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::Thread;
 
-use super::pod::{boxed_zeroed_slice, PlainRecord};
+use shm_types::wire::{boxed_zeroed_slice, PlainData};
 
 /// Keeps the producer's and consumer's indices on separate cache lines.
 #[repr(align(64))]
@@ -33,12 +33,12 @@ struct Shared<T> {
 // SAFETY: a slot is accessed by exactly one side at a time: the producer only writes slots in
 // [tail, head + capacity), the consumer only reads slots in [head, tail); the acquire/release
 // pairs on head and tail order those accesses.
-unsafe impl<T: PlainRecord> Sync for Shared<T> {}
-// SAFETY: T is Send (PlainRecord) and the indices are atomics.
-unsafe impl<T: PlainRecord> Send for Shared<T> {}
+unsafe impl<T: PlainData> Sync for Shared<T> {}
+// SAFETY: T is Send (PlainData) and the indices are atomics.
+unsafe impl<T: PlainData> Send for Shared<T> {}
 
 /// Producer half: copies records into the ring. Never blocks, never allocates.
-pub struct RecordSink<T: PlainRecord> {
+pub struct RecordSink<T: PlainData> {
     shared: Arc<Shared<T>>,
     /// Cached consumer position: re-read only when the ring looks full, which keeps the common
     /// push to one relaxed load of our own index and one release store.
@@ -48,12 +48,12 @@ pub struct RecordSink<T: PlainRecord> {
 }
 
 /// Consumer half, owned by the logger thread.
-pub(crate) struct RingConsumer<T: PlainRecord> {
+pub(crate) struct RingConsumer<T: PlainData> {
     shared: Arc<Shared<T>>,
 }
 
 /// Creates a ring of `capacity` zeroed slots (allocated here, once).
-pub(crate) fn ring<T: PlainRecord>(capacity: usize) -> (RecordSink<T>, RingConsumer<T>) {
+pub(crate) fn ring<T: PlainData>(capacity: usize) -> (RecordSink<T>, RingConsumer<T>) {
     let slots: Box<[T]> = boxed_zeroed_slice(capacity);
     // SAFETY: UnsafeCell<T> is repr(transparent) over T, so the slice layouts are identical.
     let slots: Box<[UnsafeCell<T>]> =
@@ -74,7 +74,7 @@ pub(crate) fn ring<T: PlainRecord>(capacity: usize) -> (RecordSink<T>, RingConsu
     )
 }
 
-impl<T: PlainRecord> RecordSink<T> {
+impl<T: PlainData> RecordSink<T> {
     pub(crate) fn set_wake(&mut self, thread: Thread) {
         self.wake = Some(thread);
     }
@@ -125,7 +125,7 @@ impl<T: PlainRecord> RecordSink<T> {
     }
 }
 
-impl<T: PlainRecord> RingConsumer<T> {
+impl<T: PlainData> RingConsumer<T> {
     /// Passes the oldest queued record to `read` and then frees its slot; `None` when empty.
     pub(crate) fn pop_with<R>(&mut self, read: impl FnOnce(&T) -> R) -> Option<R> {
         let head = self.shared.head.0.load(Ordering::Relaxed);

@@ -268,7 +268,7 @@ fn account(result: Result<(), LogError>, kind: usize, sink: &mut FileSink, count
 
 /// Takes at most one ring's worth of records from `ring` (bounded, so a producer that outpaces
 /// the disk cannot keep the loop from flushing on time).
-fn drain_one<T: crate::log::PlainRecord>(
+fn drain_one<T: shm_types::wire::PlainData>(
     ring: &mut RingConsumer<T>,
     sink: &mut FileSink,
     counters: &Counters,

@@ -15,10 +15,10 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 
 use super::disk::{DiskQuota, LogFileWriter};
-use super::pod::bytes_of;
 use super::record::{DecisionRecord, DECISION_RECORD_VERSION};
 use super::schema::*;
 use super::{LogCompression, LogContext, LogError, LoggerConfig};
+use shm_types::wire::bytes_of;
 use shm_types::{LatentFrame, RobotState, Status, TaskEmbedding};
 
 /// Channel ids of one file, in the order of [`Channel`].

@@ -6,7 +6,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
-use safetensors::{Dtype, SafeTensors};
+use safetensors::SafeTensors;
+use weaver_checkpoint::tensor::{decode_le_f32, DType};
 
 use super::forward::TapPoint;
 use super::plan::{
@@ -35,18 +36,11 @@ pub fn read_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>, String> {
     let mut out = BTreeMap::new();
     for (name, v) in st.tensors() {
         let d = v.data();
-        let data: Vec<f32> = match v.dtype() {
-            Dtype::F32 => d
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect(),
-            Dtype::I64 => d
-                .chunks_exact(8)
-                .map(|c| {
-                    i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32
-                })
-                .collect(),
-            other => return Err(format!("{name}: unsupported dtype {other:?}")),
+        let data: Vec<f32> = match DType::from_safetensors(v.dtype()) {
+            Some(dtype @ (DType::F32 | DType::I64)) => {
+                decode_le_f32(dtype, d).expect("f32 and i64 decode")
+            }
+            _ => return Err(format!("{name}: unsupported dtype {:?}", v.dtype())),
         };
         out.insert(
             name,

@@ -5,7 +5,8 @@
 
 use std::collections::BTreeMap;
 
-use safetensors::{Dtype, SafeTensors};
+use safetensors::SafeTensors;
+use weaver_checkpoint::tensor::{decode_le_f32, DType};
 
 use super::config::{ModelConfig, WM_MLP_HIDDEN};
 use super::error::LoadError;
@@ -135,23 +136,6 @@ fn is_ignorable_buffer(name: &str) -> bool {
         || name.ends_with("._temporal_ids")
 }
 
-fn f16_to_f32(bits: u16) -> f32 {
-    let sign = ((bits >> 15) as u32) << 31;
-    let exp = ((bits >> 10) & 0x1f) as u32;
-    let man = (bits & 0x3ff) as u32;
-    let out = match (exp, man) {
-        (0, 0) => sign,
-        (0, _) => {
-            // Subnormal: value = man · 2^-24, exactly representable in f32.
-            let v = man as f32 * (1.0 / 16_777_216.0);
-            return if sign != 0 { -v } else { v };
-        }
-        (0x1f, _) => sign | 0x7f80_0000 | (man << 13),
-        _ => sign | ((exp + 112) << 23) | (man << 13),
-    };
-    f32::from_bits(out)
-}
-
 impl TensorSet {
     /// Parse a safetensors buffer, converting every float tensor to f32.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, LoadError> {
@@ -162,23 +146,14 @@ impl TensorSet {
                 continue;
             }
             let data = view.data();
-            let values: Vec<f32> = match view.dtype() {
-                Dtype::F32 => data
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect(),
-                Dtype::BF16 => data
-                    .chunks_exact(2)
-                    .map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16))
-                    .collect(),
-                Dtype::F16 => data
-                    .chunks_exact(2)
-                    .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
-                    .collect(),
-                other => {
+            let values: Vec<f32> = match DType::from_safetensors(view.dtype()) {
+                Some(dtype @ (DType::F32 | DType::BF16 | DType::F16)) => {
+                    decode_le_f32(dtype, data).expect("float dtypes decode")
+                }
+                _ => {
                     return Err(LoadError::Dtype {
                         name,
-                        dtype: format!("{other:?}"),
+                        dtype: format!("{:?}", view.dtype()),
                     })
                 }
             };
@@ -414,7 +389,7 @@ impl TensorSet {
 
 #[cfg(test)]
 mod tests {
-    use super::f16_to_f32;
+    use weaver_checkpoint::tensor::f16_to_f32;
 
     #[test]
     fn f16_widening_matches_known_values() {

@@ -49,6 +49,24 @@ impl DType {
         })
     }
 
+    /// The dtype of a safetensors view (`None` for the ones no reference file uses).
+    pub fn from_safetensors(dtype: safetensors::Dtype) -> Option<DType> {
+        use safetensors::Dtype as S;
+        Some(match dtype {
+            S::F32 => DType::F32,
+            S::BF16 => DType::BF16,
+            S::F16 => DType::F16,
+            S::F64 => DType::F64,
+            S::I64 => DType::I64,
+            S::I32 => DType::I32,
+            S::I16 => DType::I16,
+            S::I8 => DType::I8,
+            S::U8 => DType::U8,
+            S::BOOL => DType::Bool,
+            _ => return None,
+        })
+    }
+
     pub fn is_float(self) -> bool {
         matches!(self, DType::F32 | DType::BF16 | DType::F16 | DType::F64)
     }
@@ -259,33 +277,13 @@ impl Tensor {
 
     /// Values as f32 (bf16/f16 widened exactly, f64 rounded); integer tensors are an error.
     pub fn to_f32_vec(&self) -> Result<Vec<f32>, CheckpointError> {
-        let d = &self.data;
-        Ok(match self.dtype {
-            DType::F32 => d
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect(),
-            DType::BF16 => d
-                .chunks_exact(2)
-                .map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16))
-                .collect(),
-            DType::F16 => d
-                .chunks_exact(2)
-                .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
-                .collect(),
-            DType::F64 => d
-                .chunks_exact(8)
-                .map(|c| {
-                    f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32
-                })
-                .collect(),
-            other => {
-                return Err(CheckpointError::bad_tensor(
-                    "conversion",
-                    format!("{} tensor is not floating point", other.name()),
-                ))
-            }
-        })
+        if !self.dtype.is_float() {
+            return Err(CheckpointError::bad_tensor(
+                "conversion",
+                format!("{} tensor is not floating point", self.dtype.name()),
+            ));
+        }
+        Ok(decode_le_f32(self.dtype, &self.data).expect("float dtypes decode"))
     }
 
     /// The same values as bf16 (round to nearest even, NaN kept quiet), for `--dtype bf16`.
@@ -328,6 +326,40 @@ pub fn f32_to_bf16_bits(v: f32) -> u16 {
     }
     let round = 0x7FFF + ((bits >> 16) & 1);
     (bits.wrapping_add(round) >> 16) as u16
+}
+
+/// Little-endian f32 tensor bytes as values (a trailing partial element is ignored).
+pub fn f32s_from_le(bytes: &[u8]) -> Vec<f32> {
+    bytes
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+/// Little-endian tensor bytes of `dtype` as f32: bf16/f16 widened exactly, f64 rounded, i64
+/// converted (index tensors of fixtures); `None` for the other integer types and bool. The one
+/// byte decoder of every reader (checkpoints, safetensors weights, fixtures).
+pub fn decode_le_f32(dtype: DType, bytes: &[u8]) -> Option<Vec<f32>> {
+    Some(match dtype {
+        DType::F32 => f32s_from_le(bytes),
+        DType::BF16 => bytes
+            .chunks_exact(2)
+            .map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16))
+            .collect(),
+        DType::F16 => bytes
+            .chunks_exact(2)
+            .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
+            .collect(),
+        DType::F64 => bytes
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32)
+            .collect(),
+        DType::I64 => bytes
+            .chunks_exact(8)
+            .map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32)
+            .collect(),
+        DType::I32 | DType::I16 | DType::I8 | DType::U8 | DType::Bool => return None,
+    })
 }
 
 /// IEEE half → f32, exact (including subnormals, inf, NaN).

@@ -137,10 +137,7 @@ fn load_task(path: &Path) -> Result<Vec<f32>, String> {
             t.dtype()
         ));
     }
-    Ok(t.data()
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect())
+    Ok(weaver_checkpoint::tensor::f32s_from_le(t.data()))
 }
 
 /// What a run measured.

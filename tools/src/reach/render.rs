@@ -59,10 +59,7 @@ impl Textures {
                     t.shape()
                 ));
             }
-            Ok(t.data()
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect())
+            Ok(weaver_checkpoint::tensor::f32s_from_le(t.data()))
         };
         Ok(Self {
             wrist: get("wrist_left")?,
