@@ -11,7 +11,7 @@ use crate::log::attachment_names;
 use crate::log::read::LogFile;
 use crate::log::record::{schedule, DecisionRecord};
 use crate::log::replay::{DecisionReplayer, ReplayInputs, ReplayOutcome};
-use crate::model::{
+use weaver_model::{
     GroupControl, ModelConfig, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
 };
 use crate::observer::schedule_code;
@@ -79,7 +79,8 @@ impl ModelReplayer {
     pub fn new(setup: &LoggedSetup, weights: &Path) -> Result<Self, String> {
         let cfg = ModelConfig::from_yaml_str(&setup.model_yaml).map_err(|e| e.to_string())?;
         let model = WeaverModel::load(cfg, weights).map_err(|e| e.to_string())?;
-        let norm = adapters::adapter::norm_stats::NormStats::from_json_str(&setup.norm_stats_json)?;
+        let norm =
+            weaver_motion::adapter::norm_stats::NormStats::from_json_str(&setup.norm_stats_json)?;
         let (state_mean, state_std) = super::layout::state_normalisation(&norm);
         let c = &model.cfg;
         let frame = c.views.len() * c.patches * c.features;

@@ -1,0 +1,418 @@
+//! Sampler behaviour beyond the fixtures: the shared-prefix KV cache is exact for other
+//! shapes and schedules, seeded noise is reproducible, unused inputs do not leak in,
+//! cancellation and bad inputs give typed errors.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+
+use weaver_model::golden::{max_abs_diff, Fixture};
+use weaver_model::{
+    imagine_and_score, imagine_in_groups, GroupControl, ModelError, NoiseSource, PlanInputs,
+    PlanSettings, ScheduleKind, Workspace,
+};
+
+fn fixture() -> Fixture {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/fixtures/weaver-tiny-steer");
+    Fixture::load(&dir).unwrap()
+}
+
+/// Candidate actions for `b` candidates and `h` frames, varied per candidate.
+fn actions(b: usize, h: usize, na: usize) -> Vec<f32> {
+    (0..b * h * na)
+        .map(|i| ((i * 37 % 17) as f32 - 8.0) * 0.1)
+        .collect()
+}
+
+fn run(
+    fx: &Fixture,
+    ws: &mut Workspace,
+    inp: &PlanInputs<'_>,
+    noise: NoiseSource<'_>,
+    s: &PlanSettings,
+) -> (usize, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let cancel = AtomicBool::new(false);
+    let r = imagine_and_score(&fx.model, ws, inp, &noise, s, &cancel).unwrap();
+    (
+        r.best,
+        ws.rollout_latents().to_vec(),
+        ws.rollout_states().to_vec(),
+        ws.advantages().to_vec(),
+    )
+}
+
+#[test]
+fn cached_and_uncached_sampling_agree_for_other_batches_horizons_and_schedules() {
+    let fx = fixture();
+    let na = fx.model.cfg.n_actions;
+    let mut ws = Workspace::with_uncached(&fx.model, 3, 4);
+    for (b, h, steps, stagger, schedule) in [
+        (
+            3,
+            2,
+            3,
+            1,
+            ScheduleKind::Sigmoid {
+                steepness: 5.0,
+                center: 0.5,
+            },
+        ),
+        (1, 4, 2, 2, ScheduleKind::Power { power: 0.5 }),
+        (2, 1, 4, 0, ScheduleKind::Cosine),
+    ] {
+        let acts = actions(b, h, na);
+        let inp = PlanInputs {
+            candidate_actions: &acts,
+            ..fx.plan_inputs()
+        };
+        let mut s = PlanSettings {
+            batch: b,
+            horizon: h,
+            steps,
+            stagger,
+            schedule,
+            use_kv_cache: true,
+            threads: 1,
+        };
+        let cached = run(&fx, &mut ws, &inp, NoiseSource::Seeded(3), &s);
+        s.use_kv_cache = false;
+        let uncached = run(&fx, &mut ws, &inp, NoiseSource::Seeded(3), &s);
+        let d = max_abs_diff(&cached.1, &uncached.1).max(max_abs_diff(&cached.2, &uncached.2));
+        assert!(d <= 1e-5, "B {b} h {h}: cached vs uncached {d}");
+        assert!(max_abs_diff(&cached.3, &uncached.3) <= 1e-5);
+        // The future frames were actually integrated away from the initial noise.
+        let mut fresh = Workspace::new(&fx.model, b, h);
+        let s0 = PlanSettings {
+            steps: 1,
+            stagger: 0,
+            schedule: ScheduleKind::Linear,
+            ..s
+        };
+        let one_step = run(
+            &fx,
+            &mut fresh,
+            &inp,
+            NoiseSource::Seeded(4),
+            &PlanSettings {
+                use_kv_cache: true,
+                ..s0
+            },
+        );
+        assert!(max_abs_diff(&one_step.1, &cached.1) > 1e-3);
+    }
+}
+
+#[test]
+fn seeded_noise_gives_bit_identical_results_and_different_seeds_differ() {
+    let fx = fixture();
+    let s = fx.settings(true);
+    let mut ws1 = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let mut ws2 = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let inp = fx.plan_inputs();
+    let a = run(&fx, &mut ws1, &inp, NoiseSource::Seeded(99), &s);
+    let b = run(&fx, &mut ws2, &inp, NoiseSource::Seeded(99), &s);
+    let a2 = run(&fx, &mut ws1, &inp, NoiseSource::Seeded(99), &s);
+    assert_eq!(a, b);
+    assert_eq!(a, a2);
+    let c = run(&fx, &mut ws1, &inp, NoiseSource::Seeded(100), &s);
+    assert_ne!(a.1, c.1);
+}
+
+#[test]
+fn placeholder_states_and_history_noise_slots_change_nothing() {
+    // The reference overwrites the caller's future-state placeholders (`candidate_states`) with
+    // noise and never reads the history slots of the noise tensors. Our API has no placeholder
+    // input at all; perturbing the history slots of the explicit noise must leave every output
+    // bit-identical, and the fixture's placeholders differ from the noise the sampler consumed.
+    let fx = fixture();
+    let c = &fx.model.cfg;
+    let (kpf, ns, nh, t) = (
+        c.latent_per_frame(),
+        c.n_states,
+        c.n_history,
+        c.n_history + fx.horizon,
+    );
+    let s = fx.settings(true);
+    let mut ws = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let (lat, st) = match fx.noise() {
+        NoiseSource::Explicit { latents, states } => (latents.to_vec(), states.to_vec()),
+        NoiseSource::Seeded(_) => unreachable!("fixture noise is explicit"),
+    };
+    let base = run(
+        &fx,
+        &mut ws,
+        &fx.plan_inputs(),
+        NoiseSource::Explicit {
+            latents: &lat,
+            states: &st,
+        },
+        &s,
+    );
+    let (mut lat2, mut st2) = (lat.clone(), st.clone());
+    for b in 0..fx.batch {
+        lat2[b * t * kpf..(b * t + nh) * kpf]
+            .iter_mut()
+            .for_each(|v| *v = 123.0);
+        st2[b * t * ns..(b * t + nh) * ns]
+            .iter_mut()
+            .for_each(|v| *v = -7.0);
+    }
+    let perturbed = run(
+        &fx,
+        &mut ws,
+        &fx.plan_inputs(),
+        NoiseSource::Explicit {
+            latents: &lat2,
+            states: &st2,
+        },
+        &s,
+    );
+    assert_eq!(base, perturbed);
+    let placeholders = &fx.inputs["candidate_states"].data;
+    let future_noise: Vec<f32> = (0..fx.batch)
+        .flat_map(|b| st[(b * t + nh) * ns..(b + 1) * t * ns].to_vec())
+        .collect();
+    assert!(
+        max_abs_diff(placeholders, &future_noise) > 1e-3,
+        "placeholders are not the consumed noise"
+    );
+}
+
+#[test]
+fn raised_cancel_flag_stops_the_call_with_cancelled() {
+    let fx = fixture();
+    let mut ws = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let cancel = AtomicBool::new(true);
+    let r = imagine_and_score(
+        &fx.model,
+        &mut ws,
+        &fx.plan_inputs(),
+        &NoiseSource::Seeded(1),
+        &fx.settings(true),
+        &cancel,
+    );
+    assert_eq!(r, Err(ModelError::Cancelled));
+}
+
+#[test]
+fn wrong_lengths_nan_and_oversized_settings_are_typed_errors() {
+    let fx = fixture();
+    let mut ws = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let cancel = AtomicBool::new(false);
+    let s = fx.settings(true);
+    let short = vec![0.0; 3];
+    let inp = PlanInputs {
+        task: &short,
+        ..fx.plan_inputs()
+    };
+    let r = imagine_and_score(
+        &fx.model,
+        &mut ws,
+        &inp,
+        &NoiseSource::Seeded(1),
+        &s,
+        &cancel,
+    );
+    assert!(
+        matches!(r, Err(ModelError::InputLength { what: "task", .. })),
+        "{r:?}"
+    );
+
+    let mut bad = fx.inputs["history_actions"].data.clone();
+    bad[5] = f32::NAN;
+    let inp = PlanInputs {
+        history_actions: &bad,
+        ..fx.plan_inputs()
+    };
+    let r = imagine_and_score(
+        &fx.model,
+        &mut ws,
+        &inp,
+        &NoiseSource::Seeded(1),
+        &s,
+        &cancel,
+    );
+    assert_eq!(
+        r,
+        Err(ModelError::NonFinite {
+            what: "history_actions",
+            index: 5
+        })
+    );
+
+    let big = PlanSettings {
+        batch: fx.batch + 1,
+        ..s
+    };
+    let r = imagine_and_score(
+        &fx.model,
+        &mut ws,
+        &fx.plan_inputs(),
+        &NoiseSource::Seeded(1),
+        &big,
+        &cancel,
+    );
+    assert!(
+        matches!(r, Err(ModelError::Setting { what: "batch", .. })),
+        "{r:?}"
+    );
+
+    let unc = PlanSettings {
+        use_kv_cache: false,
+        ..s
+    };
+    let r = imagine_and_score(
+        &fx.model,
+        &mut ws,
+        &fx.plan_inputs(),
+        &NoiseSource::Seeded(1),
+        &unc,
+        &cancel,
+    );
+    assert!(
+        matches!(r, Err(ModelError::Setting { .. })),
+        "cached-only workspace refuses the uncached path"
+    );
+}
+
+/// Everything a decision exposes, as raw bits (so NaN and −0 compare exactly too).
+fn bits(r: &(usize, Vec<f32>, Vec<f32>, Vec<f32>), ws: &Workspace) -> (usize, Vec<Vec<u32>>) {
+    let to_bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+    (
+        r.0,
+        vec![
+            to_bits(&r.1),
+            to_bits(&r.2),
+            to_bits(&r.3),
+            to_bits(ws.rewards()),
+            to_bits(ws.values()),
+        ],
+    )
+}
+
+#[test]
+fn decisions_are_bit_identical_at_one_two_and_four_threads() {
+    let fx = fixture();
+    let na = fx.model.cfg.n_actions;
+    // B 3, h 2: tiles, attention tasks and candidates divide unevenly among 2 and 4 threads.
+    let (b, h) = (3, 2);
+    let acts = actions(b, h, na);
+    let inp = PlanInputs {
+        candidate_actions: &acts,
+        ..fx.plan_inputs()
+    };
+    let mut ws = Workspace::new(&fx.model, b, h);
+    let base = PlanSettings {
+        batch: b,
+        horizon: h,
+        ..fx.settings(true)
+    };
+    let reference = {
+        let r = run(&fx, &mut ws, &inp, NoiseSource::Seeded(11), &base);
+        bits(&r, &ws)
+    };
+    for threads in [2, 4, 1, 0] {
+        let s = PlanSettings { threads, ..base };
+        let r = run(&fx, &mut ws, &inp, NoiseSource::Seeded(11), &s);
+        assert_eq!(bits(&r, &ws), reference, "threads = {threads}");
+    }
+    // The candidates really differ, so equal bits are not a degenerate constant.
+    let adv = ws.advantages();
+    assert!(adv[0] != adv[1] || adv[1] != adv[2]);
+}
+
+#[test]
+fn threads_zero_means_one_per_core() {
+    let fx = fixture();
+    let mut ws = Workspace::new(&fx.model, 1, 1);
+    ws.set_threads(0);
+    let cores = std::thread::available_parallelism().unwrap().get();
+    assert_eq!(ws.threads(), cores);
+    ws.set_threads(3);
+    assert_eq!(ws.threads(), 3);
+}
+
+#[test]
+fn the_portable_and_the_avx2_kernels_give_the_same_decision() {
+    let fx = fixture();
+    let mut ws = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let s = PlanSettings {
+        threads: 2,
+        ..fx.settings(true)
+    };
+    let wide = run(&fx, &mut ws, &fx.plan_inputs(), NoiseSource::Seeded(5), &s);
+    let wide = bits(&wide, &ws);
+    weaver_model::simd::force_portable(true);
+    let portable = run(&fx, &mut ws, &fx.plan_inputs(), NoiseSource::Seeded(5), &s);
+    weaver_model::simd::force_portable(false);
+    assert_eq!(bits(&portable, &ws), wide);
+}
+
+#[test]
+fn imagining_in_groups_scores_each_candidate_exactly_as_one_batch_does() {
+    let fx = fixture();
+    let na = fx.model.cfg.n_actions;
+    let (b, h) = (5, 2);
+    let acts = actions(b, h, na);
+    let inp = PlanInputs {
+        candidate_actions: &acts,
+        ..fx.plan_inputs()
+    };
+    let mut ws = Workspace::new(&fx.model, b, h);
+    let s = PlanSettings {
+        batch: b,
+        horizon: h,
+        threads: 2,
+        ..fx.settings(true)
+    };
+    let cancel = AtomicBool::new(false);
+    let noise = NoiseSource::Seeded(21);
+    let whole = imagine_and_score(&fx.model, &mut ws, &inp, &noise, &s, &cancel).unwrap();
+    let whole_adv = ws.advantages().to_vec();
+    let whole_lat = ws.rollout_latents().to_vec();
+    for group in [1, 2, 3] {
+        let mut seen = Vec::new();
+        let r = imagine_in_groups(
+            &fx.model,
+            &mut ws,
+            &inp,
+            &noise,
+            &s,
+            group,
+            &cancel,
+            &mut |n| {
+                seen.push(n);
+                GroupControl::Continue
+            },
+        )
+        .unwrap();
+        assert_eq!((r.best, r.scored), (whole.best, b), "group {group}");
+        assert_eq!(ws.advantages(), &whole_adv[..], "group {group}");
+        assert_eq!(ws.rollout_latents(), &whole_lat[..], "group {group}");
+        let mut want = vec![0];
+        want.extend((1..).map(|k| k * group).take_while(|&n| n < b));
+        assert_eq!(seen, want, "group {group}: after_group calls");
+    }
+    // Stopping after the first group publishes the best of the two scored, same numbers.
+    let r = imagine_in_groups(&fx.model, &mut ws, &inp, &noise, &s, 2, &cancel, &mut |n| {
+        if n == 0 {
+            GroupControl::Continue
+        } else {
+            GroupControl::Stop
+        }
+    })
+    .unwrap();
+    assert_eq!(r.scored, 2);
+    assert_eq!(ws.advantages(), &whole_adv[..2]);
+    let best_of_two = if whole_adv[1] > whole_adv[0] { 1 } else { 0 };
+    assert_eq!(r.best, best_of_two);
+}
+
+#[test]
+fn model_and_workspace_can_move_to_the_compute_thread() {
+    fn assert_send<T: Send>() {}
+    fn assert_sync<T: Sync>() {}
+    assert_send::<weaver_model::WeaverModel>();
+    assert_sync::<weaver_model::WeaverModel>();
+    assert_send::<Workspace>();
+}
