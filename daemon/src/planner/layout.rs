@@ -199,8 +199,8 @@ pub fn state_normalisation(
 }
 
 /// The reference's epsilon in the state normalisation, in the planner's f32 (the adapter's
-/// [`STD_EPS`](adapters::adapter::norm_stats::STD_EPS): one norm-stats file serves both).
-const STATE_STD_EPS: f32 = adapters::adapter::norm_stats::STD_EPS as f32;
+/// [`STD_EPS`](weaver_motion::adapter::norm_stats::STD_EPS): one norm-stats file serves both).
+const STATE_STD_EPS: f32 = weaver_motion::adapter::norm_stats::STD_EPS as f32;
 
 /// Normalises one raw state `[8]` (7 joints [rad], gripper closedness) for the world model as
 /// the reference does, `(x − μ)/(σ + 1e−8)`, into `out[..8]`.

@@ -11,10 +11,10 @@ use crate::log::attachment_names;
 use crate::log::read::LogFile;
 use crate::log::record::{schedule, DecisionRecord};
 use crate::log::replay::{DecisionReplayer, ReplayInputs, ReplayOutcome};
+use crate::observer::schedule_code;
 use weaver_model::{
     GroupControl, ModelConfig, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
 };
-use crate::observer::schedule_code;
 
 use super::alignment::{imagine_aligned, ActionAlignment, AlignedScores, AlignedScratch};
 use super::backend::{PlanResult, MAX_SCORED_FRAMES};
