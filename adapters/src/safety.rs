@@ -199,19 +199,50 @@ impl JoinState {
         Self { q_rad: [q_rad; 3] }
     }
 
-    /// Continuing `prev` (executed without a start offset) at `activation_ns`: its samples at
-    /// `activation − 2·period`, `− period` and at activation; before `prev` starts, its sample 0
-    /// (it started from rest or from the state it joined, which it equals there); after its end,
-    /// its last sample. For the daemon, which knows the trajectory it published last.
+    /// Continuing `prev` at `activation_ns`, assuming `prev` started from rest at its sample 0 (or
+    /// from a state it equals there): [`Self::continuing`] with an at-rest history before `prev`.
+    /// Use [`Self::continuing`] when `prev` itself joined a moving trajectory: within two periods
+    /// of `prev`'s activation the history reaches back before it.
     pub fn from_trajectory(prev: &SetpointTrajectory, activation_ns: u64) -> Self {
-        let n = (prev.n_samples as usize).clamp(1, MAX_SETPOINT_SAMPLES);
+        let mut q0 = [0.0; ARM_JOINTS];
+        q0.copy_from_slice(&prev.position(0)[..ARM_JOINTS]);
+        Self::continuing(prev, &Self::at_rest(q0), activation_ns, 0)
+    }
+
+    /// What the loop commands around `activation_ns` while it executes `prev`, which it joined
+    /// at `prev_join` (the state `prev` was validated against): the commanded positions at
+    /// `activation − 2·period`, `− period` and at activation. Before `prev`'s activation these
+    /// are `prev_join`'s history (an instant earlier than `prev.activation − 2·period` gets its
+    /// oldest entry); from it on, `prev` as executed ([`executed_position`]: its samples with
+    /// the start offset against `prev_join` blended out over `blend_samples`); after its end, its
+    /// last sample. This is exactly the plugin's history when it switches from `prev` (or
+    /// replaces `prev` while still pending, `activation_ns == prev.activation_ns`), so the daemon
+    /// checks a chained trajectory against the positions the loop really commanded.
+    pub fn continuing(
+        prev: &SetpointTrajectory,
+        prev_join: &JoinState,
+        activation_ns: u64,
+        blend_samples: u32,
+    ) -> Self {
         let period = prev.period_ns.max(1);
+        let offset = join_offset(prev, prev_join);
         let mut out = Self::default();
         for (i, q) in out.q_rad.iter_mut().enumerate() {
             let back = (2 - i) as u64 * period;
-            let t = activation_ns.saturating_sub(back);
-            let k = (t.saturating_sub(prev.activation_ns) / period).min(n as u64 - 1) as usize;
-            q.copy_from_slice(&prev.position(k)[..ARM_JOINTS]);
+            match activation_ns.checked_sub(back) {
+                Some(t) if t >= prev.activation_ns => {
+                    let k = ((t - prev.activation_ns) / period) as usize;
+                    let k = k.min(MAX_SETPOINT_SAMPLES + blend_samples as usize);
+                    *q = std::array::from_fn(|j| {
+                        executed_position(prev, &offset, blend_samples, k, j)
+                    });
+                }
+                _ => {
+                    // Periods before prev's activation: 1 → prev_join's sample −1, 2 → −2.
+                    let before = (prev.activation_ns + back).saturating_sub(activation_ns) / period;
+                    *q = prev_join.q_rad[2 - (before as usize).min(2)];
+                }
+            }
         }
         out
     }

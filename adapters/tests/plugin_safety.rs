@@ -312,27 +312,22 @@ fn the_daemons_generator_output_passes_the_shared_validator() {
         validate_trajectory(&prev, &JoinState::at_rest(HOME), &limits),
         Ok(())
     );
-    let (mut clean, mut flagged, mut flagged_refused) = (1, 0, 0);
     for case in 0..200 {
         let earliest = prev.activation_ns + rng.uniform(1.0, 700.0) as u64 * MS;
         let delta: [f64; 7] = std::array::from_fn(|_| rng.uniform(-0.4, 0.4));
         let (next, report) = moves.continuation_report(earliest, delta);
         let join = JoinState::from_trajectory(&prev, next.activation_ns);
-        let verdict = validate_trajectory(&next, &join, &limits);
-        if report.guard.is_clean() {
-            // What the smoother says is inside its (scaled) limits is executable.
-            assert_eq!(verdict, Ok(()), "case {case}");
-            clean += 1;
-        } else {
-            // The smoother clamped or flagged samples (e.g. braking at a position limit): the
-            // daemon must not publish it blindly; the validator is the judge.
-            flagged += 1;
-            flagged_refused += verdict.is_err() as u32;
-        }
+        // Targets drift past the joint limits: the smoother clamps them and validates its own
+        // output, so every trajectory it emits is executable (it used to emit 2 of these 200
+        // with positions clamped by its guard, refused here for their acceleration).
+        assert!(report.guard.is_clean(), "case {case}: {report:?}");
+        assert_eq!(
+            validate_trajectory(&next, &join, &limits),
+            Ok(()),
+            "case {case}"
+        );
         prev = next;
     }
-    println!("generator: {clean} clean trajectories accepted, {flagged} flagged by its guard ({flagged_refused} of them refused by the validator)");
-    assert!(clean > 100, "{clean}");
     // And the validator refuses the same trajectory joined from elsewhere.
     let off = JoinState::at_rest(std::array::from_fn(|j| HOME[j] + 0.01));
     let fresh = moves.start_at_rest(HOME, DELTA, T0);

@@ -288,10 +288,13 @@ fn acceleration_is_continuous_across_a_switch() {
 }
 
 #[test]
-fn unavoidable_limit_crossing_brakes_holds_and_is_flagged() {
+fn unavoidable_limit_crossing_is_refused_and_nothing_is_emitted() {
+    use adapters::smoothing::SmoothingError;
     let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
     let lim = *gen.planned_limits();
-    // Joint 4 close to its upper limit and moving towards it too fast to stop in time.
+    // Joint 4 close to its upper limit and moving towards it too fast to stop in time: every
+    // plan, down to the brake, passes the limit (the guard would clamp it: a finite-difference
+    // spike the plugin refuses), so the generator refuses instead of emitting it.
     let mut start =
         CommandedState::at_rest([0.0, 0.0, 0.0, lim.q_max_rad[3] - 0.05, 0.0, 1.5, 0.0], 0.0);
     start.dq_rad_s[3] = 1.9;
@@ -304,25 +307,34 @@ fn unavoidable_limit_crossing_brakes_holds_and_is_flagged() {
         targets.q_rad[k][3] = lim.q_max_rad[3];
     }
     let mut t = boxed_trajectory();
-    let report = gen.generate(&start, &targets, 0, &mut t).unwrap();
-    assert!(report.braked, "{report:?}");
-    assert!(report.guard.position_clamped > 0, "{report:?}");
-    assert!(!report.guard.is_clean());
+    t.n_samples = 5;
+    let err = gen.generate(&start, &targets, 0, &mut t).unwrap_err();
+    assert!(
+        matches!(err, SmoothingError::Refused { joint: 3, .. }),
+        "{err}"
+    );
+    assert_eq!(t.n_samples, 0, "nothing emitted");
+    assert!(gen.commanded_state_at(0).is_none(), "nothing remembered");
+
+    // With room to stop, the same speed brakes, and then the position holds: no
+    // constant-velocity extrapolation.
+    start.q_rad[3] = lim.q_max_rad[3] - 0.6;
+    let report = gen
+        .generate(&start, &JointTargets::default(), 0, &mut t)
+        .unwrap();
+    assert!(report.guard.is_clean(), "{report:?}");
     let n = t.n_samples as usize;
-    for k in 0..n {
-        assert!(
-            t.position(k)[3] <= gen.guard_limits().q_max_rad[3],
-            "sample {k}: {}",
-            t.position(k)[3]
-        );
-    }
-    // After the brake the position holds: no constant-velocity extrapolation.
     let end = report.joints_at_rest_sample;
     assert!(end < 1000, "brake should be short: {end}");
+    assert!(
+        t.position(end)[3] > start.q_rad[3] + 0.1,
+        "it moved on while braking"
+    );
     for k in end..n {
         assert_eq!(t.position(k)[..7], t.position(end)[..7]);
     }
     assert!(t.velocity(n - 1)[..7].iter().all(|v| *v == 0.0));
+    check_stream(&joints(&t, 0..n), gen.guard_limits(), "brake");
 }
 
 #[test]

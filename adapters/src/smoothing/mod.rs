@@ -19,6 +19,19 @@
 //! velocity-interface trap of `mcap-ruckig.md` §4.6), every sample goes through [`guard`], and a
 //! trajectory that would not come to rest within [`SmoothingConfig::max_samples`] drops trailing
 //! targets until it does.
+//!
+//! Every emitted trajectory passes [`validate_trajectory`] — the plugin's check — against the
+//! motion it joins. Margins: the planned limits (velocity 0.9, acceleration 0.4, jerk 0.05 × the
+//! Panda table by default, positions 0.05 rad inside) must lie inside the validator's
+//! (checked in [`SetpointGenerator::new`]), and the sampled positions lie on one C² Ruckig curve,
+//! whose first/second/third finite differences on the sample grid are averages of its
+//! velocity/acceleration/jerk, so they cannot exceed the planned limits. What breaks that curve —
+//! a position clamped by the guard (a brake through a limit), a history the start state does not
+//! continue — is caught by validating the sampled result: an attempt the validator refuses is
+//! re-planned with fewer targets (at most `n_targets + 1` attempts, down to a plain stop), and
+//! when not even the stop passes, [`SmoothingError::Refused`] is returned and nothing is emitted.
+//! Targets are clamped into the planned position range first (the command model already keeps
+//! them there; raw callers may not).
 
 pub mod gripper;
 pub mod guard;
@@ -31,6 +44,7 @@ use shm_types::SetpointTrajectory;
 
 use crate::command::JointTargets;
 use crate::limits::JointLimits;
+use crate::safety::{validate_trajectory, JoinState, TrajectoryLimits, TrajectoryRefusal};
 use gripper::GripperRateLimiter;
 pub use guard::{GuardReport, LimitKind, LimitViolation};
 pub use types::{CommandedState, SmoothingConfig, SmoothingError, SmoothingReport};
@@ -56,8 +70,13 @@ pub struct SetpointGenerator {
     /// The last trajectory written, for exact continuity: positions/velocities as emitted and the
     /// accelerations `[MAX_SETPOINT_SAMPLES][7]` the wire does not carry.
     last: Option<Box<SetpointTrajectory>>,
+    /// What `last` joined (its validation history): the history of a switch within two samples
+    /// of `last`'s activation reaches back into it.
+    last_join: JoinState,
     last_acc: Vec<f64>,
     acc: Vec<f64>,
+    /// The caller's targets clamped into the planned position range.
+    clamped: JointTargets,
 }
 
 impl SetpointGenerator {
@@ -89,6 +108,13 @@ impl SetpointGenerator {
                 field: "max_samples",
             });
         }
+        let v = &config.validator;
+        if !(v.period_min_ns..=v.period_max_ns).contains(&config.period_ns) {
+            return Err(SmoothingError::InvalidConfig { field: "period_ns" });
+        }
+        if !planned_inside_validator(&guarded, v) {
+            return Err(SmoothingError::InvalidConfig { field: "validator" });
+        }
         let dt = config.period_ns as f64 * 1e-9;
         let mut input = InputParameter::new(None);
         input.max_velocity = Vec7::Stack(planned.dq_max_rad_s);
@@ -110,8 +136,10 @@ impl SetpointGenerator {
             a: Vec7::Stack([0.0; ARM_JOINTS]),
             j: Vec7::Stack([0.0; ARM_JOINTS]),
             last: None,
+            last_join: JoinState::default(),
             last_acc: vec![0.0; MAX_SETPOINT_SAMPLES * ARM_JOINTS],
             acc: vec![0.0; MAX_SETPOINT_SAMPLES * ARM_JOINTS],
+            clamped: JointTargets::default(),
         })
     }
 
@@ -131,14 +159,18 @@ impl SetpointGenerator {
     }
 
     /// First instant `≥ earliest_ns` on the last trajectory's sample grid (so that
-    /// [`Self::commanded_state_at`] is exact); `earliest_ns` itself when there is none.
+    /// [`Self::commanded_state_at`] is exact), never before the last trajectory's activation (a
+    /// trajectory replacing a still-pending one starts where that one would have: from its
+    /// sample 0, the state it was planned from); `earliest_ns` itself when there is none.
     pub fn aligned_activation(&self, earliest_ns: u64) -> u64 {
         match &self.last {
-            Some(t) if earliest_ns > t.activation_ns => {
-                let steps = (earliest_ns - t.activation_ns).div_ceil(t.period_ns);
+            Some(t) => {
+                let steps = earliest_ns
+                    .saturating_sub(t.activation_ns)
+                    .div_ceil(t.period_ns);
                 t.activation_ns + steps * t.period_ns
             }
-            _ => earliest_ns,
+            None => earliest_ns,
         }
     }
 
@@ -166,8 +198,9 @@ impl SetpointGenerator {
     }
 
     /// The daemon's entry point: from `start` (the commanded state at `activation_ns`) through
-    /// `targets`, written into `out`. Allocation-free after the first call (which boxes the
-    /// continuity copy); an error leaves `out` untouched.
+    /// `targets`, written into `out`, which passes [`validate_trajectory`] against
+    /// [`Self::join_for`]`(start, activation_ns)`. Allocation-free after the first call (which
+    /// boxes the continuity copy); an error leaves `out` with `n_samples = 0`.
     pub fn generate(
         &mut self,
         start: &CommandedState,
@@ -176,20 +209,84 @@ impl SetpointGenerator {
         out: &mut SetpointTrajectory,
     ) -> Result<SmoothingReport, SmoothingError> {
         self.check_input(start, targets)?;
+        let join = self.join_for(start, activation_ns);
         let n = targets.n_targets;
+        self.clamp_targets(targets);
+        let targets = self.clamped;
+        let mut refused: Option<TrajectoryRefusal> = None;
+        let mut retries = 0;
         for used in (0..=n).rev() {
-            if let Ok(mut report) = self.attempt(start, targets, used, out) {
-                report.targets_dropped = n - used;
-                out.activation_ns = activation_ns;
-                out.period_ns = self.config.period_ns;
-                out._pad0 = 0;
-                self.remember(out);
-                return Ok(report);
+            let Ok(mut report) = self.attempt(start, &targets, used, out) else {
+                continue;
+            };
+            out.activation_ns = activation_ns;
+            out.period_ns = self.config.period_ns;
+            out._pad0 = 0;
+            if let Err(r) = validate_trajectory(out, &join, &self.config.validator) {
+                // Sampled result outside the plugin's limits (a clamped brake, a start that does
+                // not continue its history): fewer targets, down to a plain stop.
+                refused = Some(r);
+                retries += 1;
+                continue;
+            }
+            report.targets_dropped = n - used;
+            report.validator_retries = retries;
+            self.remember(out, join);
+            return Ok(report);
+        }
+        out.n_samples = 0;
+        Err(match refused {
+            Some(r) => SmoothingError::Refused {
+                reason: r.reason,
+                sample: r.sample,
+                joint: r.joint,
+            },
+            None => SmoothingError::NoFeasibleTrajectory {
+                max_samples: self.config.max_samples,
+            },
+        })
+    }
+
+    /// The motion a trajectory from `start` at `activation_ns` joins: the last trajectory's
+    /// commanded history ([`JoinState::continuing`]) when `start` is exactly its commanded state
+    /// there on its grid (what [`Self::commanded_state_at`] gives); otherwise `start` extended
+    /// backwards without jerk (`q − k·dt·v + (k·dt)²·a/2`, at rest when `v = a = 0`), the
+    /// history a state of a smooth motion has to first order.
+    pub fn join_for(&self, start: &CommandedState, activation_ns: u64) -> JoinState {
+        if let Some(last) = self.last.as_deref() {
+            let on_grid = activation_ns >= last.activation_ns
+                && (activation_ns - last.activation_ns).is_multiple_of(last.period_ns);
+            if on_grid && self.commanded_state_at(activation_ns).as_ref() == Some(start) {
+                return JoinState::continuing(last, &self.last_join, activation_ns, 0);
             }
         }
-        Err(SmoothingError::NoFeasibleTrajectory {
-            max_samples: self.config.max_samples,
-        })
+        let dt = self.config.period_ns as f64 * 1e-9;
+        JoinState {
+            q_rad: std::array::from_fn(|i| {
+                let back = (2 - i) as f64 * dt;
+                std::array::from_fn(|j| {
+                    let (q, v, a) = (start.q_rad[j], start.dq_rad_s[j], start.ddq_rad_s2[j]);
+                    if v == 0.0 && a == 0.0 {
+                        q
+                    } else {
+                        q - back * v + 0.5 * back * back * a
+                    }
+                })
+            }),
+        }
+    }
+
+    /// Copies `targets` into `self.clamped` with positions inside the planned range.
+    fn clamp_targets(&mut self, targets: &JointTargets) {
+        let lim = &self.planned;
+        self.clamped.n_targets = targets.n_targets;
+        for k in 0..targets.n_targets {
+            for j in 0..ARM_JOINTS {
+                self.clamped.q_rad[k][j] =
+                    targets.q_rad[k][j].clamp(lim.q_min_rad[j], lim.q_max_rad[j]);
+            }
+            self.clamped.gripper[k] = targets.gripper[k];
+        }
     }
 
     fn check_input(
@@ -232,7 +329,8 @@ impl SetpointGenerator {
         Ok(())
     }
 
-    fn remember(&mut self, out: &SetpointTrajectory) {
+    fn remember(&mut self, out: &SetpointTrajectory, join: JoinState) {
+        self.last_join = join;
         let n = out.n_samples as usize;
         match self.last.as_mut() {
             Some(last) => {
@@ -549,4 +647,18 @@ fn arr(v: &Vec7) -> [f64; ARM_JOINTS] {
     let mut out = [0.0; ARM_JOINTS];
     out.copy_from_slice(v);
     out
+}
+
+/// Whether every trajectory inside `guarded` (the positions the guard enforces, the planned
+/// velocity, acceleration and jerk) is inside `v`'s limits: what makes the sampled Ruckig curve
+/// pass the validator by construction (see the module docs).
+fn planned_inside_validator(guarded: &JointLimits, v: &TrajectoryLimits) -> bool {
+    let hard = &v.joints;
+    (0..ARM_JOINTS).all(|j| {
+        guarded.q_min_rad[j] >= hard.q_min_rad[j] + v.position_margin_rad
+            && guarded.q_max_rad[j] <= hard.q_max_rad[j] - v.position_margin_rad
+            && guarded.dq_max_rad_s[j] <= hard.dq_max_rad_s[j]
+            && guarded.ddq_max_rad_s2[j] <= hard.ddq_max_rad_s2[j]
+            && guarded.dddq_max_rad_s3[j] <= hard.dddq_max_rad_s3[j]
+    })
 }

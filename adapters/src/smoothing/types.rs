@@ -4,6 +4,7 @@ use shm_types::limits::{ARM_JOINTS, MAX_SETPOINT_SAMPLES};
 
 use super::guard::GuardReport;
 use crate::limits::PlanningLimits;
+use crate::safety::{RefusalReason, TrajectoryLimits};
 
 /// Parameters of the smoother.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,6 +19,10 @@ pub struct SmoothingConfig {
     pub gripper_max_rate_per_s: f64,
     /// Samples per trajectory, 2 ..= [`MAX_SETPOINT_SAMPLES`].
     pub max_samples: usize,
+    /// What every emitted trajectory must pass ([`crate::safety::validate_trajectory`], the
+    /// plugin's check). The planned limits must lie inside it (checked by
+    /// [`super::SetpointGenerator::new`]).
+    pub validator: TrajectoryLimits,
 }
 
 impl Default for SmoothingConfig {
@@ -28,6 +33,7 @@ impl Default for SmoothingConfig {
             control_step_ns: 66_666_667,
             gripper_max_rate_per_s: 1.25,
             max_samples: MAX_SETPOINT_SAMPLES,
+            validator: TrajectoryLimits::default(),
         }
     }
 }
@@ -72,6 +78,15 @@ pub enum SmoothingError {
     /// Not even a stop from the start state fits in `max_samples` (start far outside the limits).
     #[error("no trajectory from the start state comes to rest within {max_samples} samples")]
     NoFeasibleTrajectory { max_samples: usize },
+    /// Every attempt (down to a plain stop) failed the validator: the start state cannot be
+    /// brought to rest inside the limits (e.g. moving fast towards a position limit). Nothing is
+    /// emitted (`out.n_samples = 0`).
+    #[error("no trajectory from the start state passes the validator (last: {} at sample {sample}, joint {joint})", reason.name())]
+    Refused {
+        reason: RefusalReason,
+        sample: usize,
+        joint: usize,
+    },
 }
 
 /// What the smoother did for one trajectory.
@@ -91,4 +106,6 @@ pub struct SmoothingReport {
     pub joints_at_rest_sample: usize,
     /// Limit-guard findings; see [`GuardReport::is_clean`].
     pub guard: GuardReport,
+    /// Attempts the validator refused before this one (each retried with fewer targets).
+    pub validator_retries: usize,
 }

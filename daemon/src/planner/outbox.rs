@@ -323,9 +323,11 @@ impl<E: ChunkExecutor> Outbox<E> {
         let sent = sink.publish(&mut self.decision);
         if carries {
             match sent {
-                Some(_) => self
-                    .check
-                    .record_published(&self.decision.trajectory, self.decision.header.seq),
+                Some(_) => self.check.record_published(
+                    &self.decision.trajectory,
+                    self.decision.header.seq,
+                    &planned_q,
+                ),
                 // The plugin never gets it: the executor must not chain onto it.
                 None => self.forget_previous(),
             }

@@ -42,6 +42,9 @@ pub struct SelfCheck {
     /// Holds the last published trajectory (a whole decision only because that is the
     /// preallocatable wire message that contains one).
     last: Box<PlanDecision>,
+    /// What `last` was validated against: the history of a trajectory activated within two
+    /// samples of `last`'s activation (or replacing it while pending) reaches back into it.
+    last_join: JoinState,
     /// `header.seq` of the decision that carried `last`; 0 = none published yet.
     last_seq: u64,
     base: JoinBase,
@@ -54,6 +57,7 @@ impl SelfCheck {
         Self {
             limits,
             last: PlanDecision::boxed_zeroed(),
+            last_join: JoinState::default(),
             last_seq: 0,
             base: JoinBase::Measured,
             measured_q: None,
@@ -94,13 +98,18 @@ impl SelfCheck {
         }
     }
 
-    /// The state `t` must join: the last published trajectory at `t`'s activation, or the
-    /// measured state at rest (`fallback_q` when no robot state arrived: the state planned from).
+    /// The state `t` must join: what the loop commands at `t`'s activation while executing the
+    /// last published trajectory as the plugin does (from the state it joined, start offset
+    /// blended out), or the measured state at rest (`fallback_q` when no robot state arrived:
+    /// the state planned from).
     pub fn join_for(&self, t: &SetpointTrajectory, fallback_q: &[f64; ARM_JOINTS]) -> JoinState {
         match self.base {
-            JoinBase::LastPublished => {
-                JoinState::from_trajectory(&self.last.trajectory, t.activation_ns)
-            }
+            JoinBase::LastPublished => JoinState::continuing(
+                &self.last.trajectory,
+                &self.last_join,
+                t.activation_ns,
+                self.limits.blend_samples,
+            ),
             JoinBase::Measured => JoinState::at_rest(self.measured_q.unwrap_or(*fallback_q)),
         }
     }
@@ -114,10 +123,69 @@ impl SelfCheck {
         validate_trajectory(t, &self.join_for(t, fallback_q), &self.limits)
     }
 
-    /// `t` was published in decision `seq`: the next trajectory chains onto it.
-    pub fn record_published(&mut self, t: &SetpointTrajectory, seq: u64) {
+    /// `t` was published in decision `seq` (checked with the same `fallback_q`): the next
+    /// trajectory chains onto it.
+    pub fn record_published(
+        &mut self,
+        t: &SetpointTrajectory,
+        seq: u64,
+        fallback_q: &[f64; ARM_JOINTS],
+    ) {
+        self.last_join = self.join_for(t, fallback_q);
         self.last.trajectory = *t;
         self.last_seq = seq;
         self.base = JoinBase::LastPublished;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use adapters::command::JointTargets;
+    use adapters::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
+
+    const MS: u64 = 1_000_000;
+
+    fn targets(q0: &[f64; ARM_JOINTS], delta: f64, n: usize) -> JointTargets {
+        let mut t = JointTargets {
+            n_targets: n,
+            ..Default::default()
+        };
+        for k in 0..n {
+            t.q_rad[k] = std::array::from_fn(|j| q0[j] + delta * (k + 1) as f64 / n as f64);
+        }
+        t
+    }
+
+    #[test]
+    fn a_stop_one_sample_after_a_moving_switch_is_checked_against_what_the_loop_commanded() {
+        // A from rest; B switches onto A mid-motion (moving at its sample 0); C stops 1 ms after
+        // B's activation. C's history reaches back before B: A's positions, not B's sample 0 at
+        // rest (which made this correct stop fail the check: jerk -3906 against 3750 rad/s³).
+        let home = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8];
+        let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+        let mut d = PlanDecision::boxed_zeroed();
+        let mut check = SelfCheck::new(TrajectoryLimits::default());
+        let t0 = 1_000 * MS;
+        let start = CommandedState::at_rest(home, 0.0);
+        gen.generate(&start, &targets(&home, 0.3, 6), t0, &mut d.trajectory)
+            .unwrap();
+        assert_eq!(check.check(&d.trajectory, &home), Ok(()));
+        check.record_published(&d.trajectory, 1, &home);
+        let act_b = t0 + 150 * MS;
+        let s = gen.commanded_state_at(act_b).unwrap();
+        assert!(
+            s.dq_rad_s.iter().all(|v| v.abs() > 0.05),
+            "B joins a moving arm"
+        );
+        gen.generate(&s, &targets(&s.q_rad, -0.3, 4), act_b, &mut d.trajectory)
+            .unwrap();
+        assert_eq!(check.check(&d.trajectory, &home), Ok(()));
+        check.record_published(&d.trajectory, 2, &home);
+        let act_c = act_b + MS;
+        let s = gen.commanded_state_at(act_c).unwrap();
+        gen.generate(&s, &JointTargets::default(), act_c, &mut d.trajectory)
+            .unwrap();
+        assert_eq!(check.check(&d.trajectory, &home), Ok(()));
     }
 }
