@@ -156,6 +156,14 @@ fn every_record_is_read_back_by_both_readers() {
     assert_eq!(py_count(&py, TOPIC_LATENTS), sent.frames);
     assert_eq!(py_count(&py, TOPIC_TASK), sent.tasks);
     assert_eq!(py_count(&py, TOPIC_ROBOT_STATE), sent.robot_states);
+    // The plugin's feedback fields (RobotState v2) are in the log, under the schema's names.
+    let last = &py["robot_state_last"];
+    let n = sent.robot_states;
+    assert_eq!(last["seq"], n);
+    assert_eq!(last["active_decision_seq"], n);
+    assert_eq!(last["last_refused_decision_seq"], n - 1);
+    assert_eq!(last["last_refusal_code"], 7);
+    assert_eq!(last["refusals"], 2 * n);
     assert_eq!(py_count(&py, TOPIC_STATUS), sent.statuses);
     assert_eq!(py_count(&py, TOPIC_LOG_STATS), file.count(TOPIC_LOG_STATS));
     assert_eq!(py["attachments"].as_u64(), Some(2));

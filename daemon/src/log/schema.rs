@@ -111,9 +111,13 @@ pub const ROBOT_STATE_JSON_SCHEMA: &str = r#"{
     "q": {"type": "array", "items": {"type": ["number", "null"]}, "description": "joint positions [rad]"},
     "dq": {"type": "array", "items": {"type": ["number", "null"]}, "description": "joint velocities [rad/s]"},
     "gripper": {"type": ["number", "null"], "description": "closedness 0 open .. 1 closed"},
-    "plugin_status": {"type": "integer"}
+    "plugin_status": {"type": "integer", "description": "adapters::plugin::PluginStatus code"},
+    "active_decision_seq": {"type": "integer", "description": "decision the plugin executes, 0 = holding"},
+    "last_refused_decision_seq": {"type": "integer", "description": "most recently refused decision, 0 = none"},
+    "last_refusal_code": {"type": "integer", "description": "adapters::safety::RefusalReason code of the last refusal, 0 = none"},
+    "refusals": {"type": "integer", "description": "decisions the plugin refused since it opened"}
   },
-  "required": ["seq", "stamp_ns", "q", "dq", "gripper"]
+  "required": ["seq", "stamp_ns", "q", "dq", "gripper", "plugin_status", "active_decision_seq", "last_refused_decision_seq", "last_refusal_code", "refusals"]
 }"#;
 
 /// JSON Schema of `/planner/status`.
@@ -254,6 +258,10 @@ struct RobotStateJson<'a> {
     dq: &'a [f64],
     gripper: f64,
     plugin_status: u32,
+    active_decision_seq: u64,
+    last_refused_decision_seq: u64,
+    last_refusal_code: u32,
+    refusals: u64,
 }
 
 /// Encodes `state` as JSON into `out` (cleared first).
@@ -265,6 +273,10 @@ pub fn robot_state_json(state: &RobotState, out: &mut Vec<u8>) {
         dq: &state.dq,
         gripper: state.gripper,
         plugin_status: state.plugin_status,
+        active_decision_seq: state.active_decision_seq,
+        last_refused_decision_seq: state.last_refused_decision_seq,
+        last_refusal_code: state.last_refusal_code,
+        refusals: state.refusals,
     };
     out.clear();
     let _ = serde_json::to_writer(&mut *out, &value);

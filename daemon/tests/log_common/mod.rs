@@ -104,6 +104,11 @@ pub fn robot_state(seq: u64) -> RobotState {
     );
     s.q = [0.1 * seq as f64; 7];
     s.gripper = 0.5;
+    // RobotState v2 feedback: the plugin executes decision `seq`, refused `seq − 1` (jerk).
+    s.active_decision_seq = seq;
+    s.last_refused_decision_seq = seq.saturating_sub(1);
+    s.last_refusal_code = 7;
+    s.refusals = 2 * seq;
     s
 }
 
@@ -162,6 +167,8 @@ for path in sys.argv[1:]:
                 out["schema_checked"] += 1
                 if channel.topic == "/planner/decision":
                     out["batch_seqs"].append(value["batch_seq"])
+                if channel.topic == "/robot/state" and value["seq"] >= out.get("robot_state_last", {"seq": -1})["seq"]:
+                    out["robot_state_last"] = value
             elif channel.message_encoding == "weaver.raw.v1":
                 size = int(re.search(rb"size: (\d+) bytes", schema.data).group(1))
                 assert len(message.data) == size, (channel.topic, len(message.data), size)
