@@ -27,13 +27,14 @@ from __future__ import annotations
 import ctypes
 import enum
 import json
+import os
 import signal
 import sys
 import threading
 import time
 from ctypes import c_double, c_float, c_uint8, c_uint16, c_uint32, c_uint64
 from dataclasses import dataclass
-from typing import Any, Optional, Sequence
+from typing import Any, Optional, Sequence, Union
 
 import iceoryx2 as iox2
 import numpy as np
@@ -402,7 +403,11 @@ def _retry(what: str, build: Any) -> Any:
 class WeaverIpc:
     """Config, service names and QoS of one domain, as ``shm_types::services::WeaverIpc``."""
 
-    def __init__(self, domain: str = DEFAULT_DOMAIN):
+    def __init__(self, domain: str = DEFAULT_DOMAIN, root: Optional[Union[str, os.PathLike]] = None):
+        """`root`: the deployment's iceoryx2 root directory (weaverd's ``[ipc] root``; ``None`` =
+        iceoryx2's ``/tmp/iceoryx2/``). Every peer of a deployment must use the same root, or it
+        sees no services at all. Like ``WeaverIpc::with_root``: absolute, UTF-8, a trailing ``/``
+        is added; the daemon creates the directory and sets its mode, peers only use it."""
         valid = (
             0 < len(domain) <= 64
             and domain.isascii()
@@ -415,6 +420,13 @@ class WeaverIpc:
         # Explicit config, never looked up relative to the working directory.
         self.config = iox2.config.default()
         self.config.global_cfg.prefix = iox2.FileName.new(self.prefix)
+        self.root: Optional[str] = None
+        if root is not None:
+            text = os.fspath(root)
+            if not os.path.isabs(text):
+                raise ValueError(f"root {text!r} must be an absolute path (as weaverd's ipc.root)")
+            self.root = text if text.endswith("/") else text + "/"
+            self.config.global_cfg.root_path = iox2.Path.new(self.root)
 
     def data_name(self, stream: Stream) -> str:
         return f"weaver/{self.domain}/{stream.suffix}"
@@ -557,6 +569,7 @@ class WeaverClient:
         domain: str = DEFAULT_DOMAIN,
         node_name: str = "weaver_py",
         keep_signal_handlers: bool = True,
+        root: Optional[Union[str, os.PathLike]] = None,
     ):
         # iceoryx2 installs its own SIGINT/SIGTERM handlers when it first creates shared memory
         # and then swallows the signals (Ctrl-C would no longer stop the process). Remember
@@ -564,7 +577,7 @@ class WeaverClient:
         self._signal_handlers = {}
         if keep_signal_handlers and threading.current_thread() is threading.main_thread():
             self._signal_handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-        self.ipc = WeaverIpc(domain)
+        self.ipc = WeaverIpc(domain, root)
         self.node = self.ipc.node(node_name)
         self._outputs: dict[Stream, _Output] = {}
         self._inputs: dict[Stream, _Input] = {}

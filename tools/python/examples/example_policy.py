@@ -39,6 +39,7 @@ def candidates(rng: np.random.Generator, n_candidates: int, n_steps: int) -> np.
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--domain", default=wc.DEFAULT_DOMAIN, help="iceoryx2 domain of the daemon")
+    ap.add_argument("--root", default=None, help="iceoryx2 root directory (weaverd's [ipc] root)")
     ap.add_argument("--batches", type=int, default=10, help="batches to send")
     ap.add_argument("--candidates", type=int, default=4, help="candidates per batch (B)")
     ap.add_argument("--steps", type=int, default=15, help="15 Hz steps per candidate chunk")
@@ -52,7 +53,7 @@ def main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
 
     rng = np.random.default_rng(args.seed)
-    client = wc.WeaverClient(args.domain, node_name="example_policy")
+    client = wc.WeaverClient(args.domain, node_name="example_policy", root=args.root)
     client.subscribe_decisions()  # decisions keep no history: subscribe before the first batch
     instruction_id = 1
     client.send_task(instruction_id, "put the cube in the bowl", rng.standard_normal(args.task_dim))
