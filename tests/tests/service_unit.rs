@@ -226,17 +226,37 @@ fn unit_command_line_and_limits_match_what_weaverd_accepts() {
         "SIGTERM finishes the MCAP file"
     );
     assert!(!service.get("User").is_empty() && !service.get("Group").is_empty());
-    // iceoryx2 peers must share /dev/shm and /tmp/iceoryx2 with the daemon.
-    assert_ne!(
-        service.settings.get("PrivateTmp").map(String::as_str),
-        Some("yes")
-    );
+    // iceoryx2 peers share /dev/shm and the configured root with the daemon: the root lies in
+    // the unit's RuntimeDirectory, which survives restarts and is writable under
+    // ProtectSystem=strict, and systemd leaves the user's IPC objects alone.
     assert_ne!(
         service.settings.get("PrivateDevices").map(String::as_str),
         Some("yes")
     );
-    let rw = service.get("ReadWritePaths");
-    assert!(rw.contains("/dev/shm") && rw.contains("/tmp"), "{rw}");
+    assert_eq!(service.get("RemoveIPC"), "no");
+    let runtime = format!("/run/{}", service.get("RuntimeDirectory"));
+    let root = c.ipc.root.as_ref().expect("robot config sets [ipc] root");
+    assert!(
+        root.starts_with(&runtime),
+        "ipc.root {} outside the unit's RuntimeDirectory {runtime}",
+        root.display()
+    );
+    assert_eq!(service.get("RuntimeDirectoryPreserve"), "yes");
+    let rw: Vec<&str> = service.get("ReadWritePaths").split_whitespace().collect();
+    assert!(
+        rw.contains(&"/dev/shm") && rw.contains(&runtime.as_str()),
+        "{rw:?}"
+    );
+    // The runtime directory lets group members enter at most; the root itself is owner-only or
+    // group-readable, never writable by anyone else.
+    let dir_mode = u32::from_str_radix(service.get("RuntimeDirectoryMode"), 8).unwrap();
+    assert_eq!(dir_mode & 0o027, 0, "RuntimeDirectoryMode {dir_mode:o}");
+    assert_eq!(
+        c.ipc.root_mode & 0o027,
+        0,
+        "root_mode {:o}",
+        c.ipc.root_mode
+    );
 }
 
 #[test]
