@@ -65,6 +65,11 @@ typedef struct WeaverPluginStats {
  * Blocks until the ports exist: call before the control loop starts. */
 WeaverPlugin *weaver_plugin_open(const char *domain);
 
+/* Like weaver_plugin_open, under the iceoryx2 root directory `root` of the deployment (weaverd's
+ * [ipc] root, e.g. "/run/weaver/iceoryx2"; NULL = iceoryx2's default /tmp/iceoryx2/). Every peer
+ * must use the daemon's root, or it sees no decisions at all. */
+WeaverPlugin *weaver_plugin_open_at(const char *domain, const char *root);
+
 /* Stops the background thread and frees the handle. Not real-time. */
 void weaver_plugin_close(WeaverPlugin *plugin);
 

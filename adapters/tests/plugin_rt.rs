@@ -252,3 +252,85 @@ fn exchange_hands_over_the_newest_and_mailbox_reads_whole_states() {
     mailbox.write(&s);
     assert_eq!(mailbox.read(), Some((2, s)));
 }
+
+#[test]
+fn the_plugin_opened_under_a_root_talks_only_to_peers_under_that_root() {
+    use adapters::plugin::ffi::{
+        weaver_plugin_close, weaver_plugin_open_at, weaver_plugin_report_state, weaver_plugin_stats,
+    };
+    use std::ffi::CString;
+    use std::os::unix::fs::PermissionsExt;
+    // A private root as weaverd prepares it ([ipc] root, mode 0700); short, since iceoryx2 puts
+    // unix sockets under it.
+    let root = std::env::temp_dir().join(format!("wvp{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(&root).unwrap();
+    std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o700)).unwrap();
+    let default_ipc = WeaverIpc::unique_for_test("plugin_root");
+    let rooted = default_ipc.clone().with_root(&root).unwrap();
+    let domain = CString::new(default_ipc.domain.clone()).unwrap();
+    let root_c = CString::new(root.to_str().unwrap()).unwrap();
+    // Through the C ABI, as a control loop opens it.
+    let plugin = unsafe { weaver_plugin_open_at(domain.as_ptr(), root_c.as_ptr()) };
+    assert!(!plugin.is_null());
+    let subscribe = |ipc: &WeaverIpc, name: &str| {
+        let node = ipc.node::<ipc::Service>(name).unwrap();
+        let sub = ipc
+            .data_service::<_, RobotState>(&node, Stream::RobotState)
+            .unwrap()
+            .subscriber_builder()
+            .create()
+            .unwrap();
+        (node, sub)
+    };
+    let (_n1, inside) = subscribe(&rooted, "inside");
+    let (_n2, outside) = subscribe(&default_ipc, "outside");
+    let q = [0.2, -0.4, 0.1, -2.1, 0.0, 1.9, 0.6];
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let got = loop {
+        unsafe {
+            weaver_plugin_report_state(plugin, q.as_ptr(), [0.0; 7].as_ptr(), 0.0, monotonic_ns())
+        };
+        if let Ok(Some(s)) = inside.receive() {
+            break *s.payload();
+        }
+        assert!(Instant::now() < deadline, "no RobotState under the root");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    assert_eq!(got.q, q);
+    assert!(
+        outside.receive().unwrap().is_none(),
+        "a peer on the default root sees nothing"
+    );
+    // A decision published under the root reaches it.
+    let node = rooted.node::<ipc::Service>("test-daemon").unwrap();
+    let publisher = rooted
+        .data_service::<_, PlanDecision>(&node, Stream::Decisions)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    let notifier = rooted
+        .event_service(&node, Stream::Decisions)
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
+    let t: Box<SetpointTrajectory> = zeroed();
+    publisher.send_copy(*decision(1, &t)).unwrap();
+    notifier
+        .notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY))
+        .unwrap();
+    let mut stats = PluginStats::default();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while stats.decisions_received == 0 {
+        assert!(
+            Instant::now() < deadline,
+            "decision not received: {stats:?}"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+        unsafe { weaver_plugin_stats(plugin, &mut stats) };
+    }
+    unsafe { weaver_plugin_close(plugin) };
+    std::fs::remove_dir_all(&root).ok();
+}

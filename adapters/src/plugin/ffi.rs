@@ -5,7 +5,7 @@ use std::ffi::{c_char, CStr};
 
 use shm_types::limits::ARM_JOINTS;
 
-use super::{Plugin, PluginStats, PluginStatus};
+use super::{Plugin, PluginConfig, PluginStats, PluginStatus};
 use crate::safety::RefusalReason;
 
 /// Opaque handle.
@@ -26,6 +26,37 @@ pub unsafe extern "C" fn weaver_plugin_open(domain: *const c_char) -> *mut Weave
         return std::ptr::null_mut();
     };
     match std::panic::catch_unwind(|| Plugin::open(domain)) {
+        Ok(Ok(inner)) => Box::into_raw(Box::new(WeaverPlugin { inner })),
+        _ => std::ptr::null_mut(),
+    }
+}
+
+/// Opens the plugin in `domain` under the iceoryx2 root directory `root` (weaverd's
+/// `[ipc] root`; NULL = iceoryx2's default); NULL on failure. Not real-time.
+///
+/// # Safety
+/// `domain` must be NULL or a valid NUL-terminated string; `root` NULL or one.
+#[no_mangle]
+pub unsafe extern "C" fn weaver_plugin_open_at(
+    domain: *const c_char,
+    root: *const c_char,
+) -> *mut WeaverPlugin {
+    if domain.is_null() {
+        return std::ptr::null_mut();
+    }
+    let Ok(domain) = CStr::from_ptr(domain).to_str() else {
+        return std::ptr::null_mut();
+    };
+    let root = if root.is_null() {
+        None
+    } else {
+        match CStr::from_ptr(root).to_str() {
+            Ok(r) => Some(std::path::PathBuf::from(r)),
+            Err(_) => return std::ptr::null_mut(),
+        }
+    };
+    let open = || Plugin::open_at(domain, root.as_deref(), PluginConfig::default());
+    match std::panic::catch_unwind(open) {
         Ok(Ok(inner)) => Box::into_raw(Box::new(WeaverPlugin { inner })),
         _ => std::ptr::null_mut(),
     }

@@ -200,7 +200,24 @@ impl Plugin {
     /// Opens with an explicit configuration. Blocks until the I/O thread has created its ports
     /// (not real-time; call before the control loop starts).
     pub fn open_with(domain: &str, config: PluginConfig) -> Result<Self, PluginError> {
-        let ipc = shm_types::WeaverIpc::new(domain).map_err(|e| PluginError::Ipc(e.to_string()))?;
+        Self::open_at(domain, None, config)
+    }
+
+    /// Opens under the deployment's iceoryx2 root directory (weaverd's `[ipc] root`; `None` =
+    /// iceoryx2's default `/tmp/iceoryx2/`): a plugin on another root than the daemon's never
+    /// sees its decisions.
+    pub fn open_at(
+        domain: &str,
+        root: Option<&std::path::Path>,
+        config: PluginConfig,
+    ) -> Result<Self, PluginError> {
+        let mut ipc =
+            shm_types::WeaverIpc::new(domain).map_err(|e| PluginError::Ipc(e.to_string()))?;
+        if let Some(root) = root {
+            ipc = ipc
+                .with_root(root)
+                .map_err(|e| PluginError::Ipc(e.to_string()))?;
+        }
         let shared = Arc::new(Shared::default());
         let rt = LoopSide::new(&shared);
         let io = io::spawn(ipc, config, Arc::clone(&shared))?;
