@@ -94,6 +94,46 @@ fn fixtures_convert_to_their_exported_model_and_ema_files() {
 }
 
 #[test]
+fn progress_is_shown_per_tensor_read_when_asked_for() {
+    // A multi-GB checkpoint takes minutes to read: the count advances per tensor (first and last
+    // line; lines in between are rate-limited to one per second), on stderr only.
+    let dir = fixture("weaver-tiny-steer");
+    let out = scratch("progress");
+    let run = |progress: Option<&str>| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_weaver-convert"));
+        cmd.arg(dir.join("checkpoint.pt"))
+            .arg("-o")
+            .arg(out.join("model.safetensors"))
+            .env_remove("WEAVER_PROGRESS");
+        if let Some(p) = progress {
+            cmd.env("WEAVER_PROGRESS", p);
+        }
+        cmd.output().unwrap()
+    };
+    let r = run(Some("1"));
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let err = String::from_utf8_lossy(&r.stderr);
+    let reading: Vec<&str> = err.lines().filter(|l| l.contains(" tensors (")).collect();
+    assert!(reading.len() >= 2, "{err}");
+    assert!(reading[0].contains(": 1/181 tensors (1 %"), "{err}");
+    assert!(
+        reading.last().unwrap().contains(": 181/181 tensors (100 %"),
+        "{err}"
+    );
+    assert!(reading[0].contains("weaver-convert: reading "), "{err}");
+    assert!(
+        err.contains("1/1 files (100 %"),
+        "the write is shown too: {err}"
+    );
+    assert!(!String::from_utf8_lossy(&r.stdout).contains(" tensors ("));
+    // Not asked for and not a terminal: nothing.
+    let r = run(None);
+    assert!(r.status.success());
+    assert!(!String::from_utf8_lossy(&r.stderr).contains("tensors ("));
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
 fn adapter_converts_to_six_f32_tensors_with_recorded_digests() {
     // Digests of the raw storages as read by Python's zipfile (independent of our reader).
     let want: [(&str, &[usize], &str); 6] = [

@@ -146,9 +146,19 @@ impl<R: Read + Seek> TorchArchive<R> {
         path: &[&str],
         keep: impl Fn(&str) -> bool,
     ) -> Result<Vec<(String, Tensor)>, CheckpointError> {
+        self.state_dict_observed(path, keep, &mut |_| {})
+    }
+
+    /// [`Self::state_dict_filtered`], reporting each loaded tensor to `on_loaded`.
+    pub fn state_dict_observed(
+        &mut self,
+        path: &[&str],
+        keep: impl Fn(&str) -> bool,
+        on_loaded: &mut dyn FnMut(LoadProgress),
+    ) -> Result<Vec<(String, Tensor)>, CheckpointError> {
         let entries = self.named_tensor_refs(path)?;
         let refs: Vec<(String, TensorRef)> = entries.into_iter().filter(|(n, _)| keep(n)).collect();
-        let tensors = self.load_many(refs.iter().map(|(_, t)| t))?;
+        let tensors = self.load_many_observed(refs.iter().map(|(_, t)| t), on_loaded)?;
         Ok(refs.into_iter().map(|(n, _)| n).zip(tensors).collect())
     }
 
@@ -206,7 +216,19 @@ impl<R: Read + Seek> TorchArchive<R> {
         &mut self,
         refs: impl Iterator<Item = &'t TensorRef>,
     ) -> Result<Vec<Tensor>, CheckpointError> {
+        self.load_many_observed(refs, &mut |_| {})
+    }
+
+    /// [`Self::load_many`], calling `on_loaded` after each tensor (progress of a multi-GB
+    /// checkpoint, whose reading takes minutes).
+    pub fn load_many_observed<'t>(
+        &mut self,
+        refs: impl Iterator<Item = &'t TensorRef>,
+        on_loaded: &mut dyn FnMut(LoadProgress),
+    ) -> Result<Vec<Tensor>, CheckpointError> {
         let refs: Vec<&TensorRef> = refs.collect();
+        let total = refs.len();
+        let mut bytes = 0u64;
         let mut uses: HashMap<&str, usize> = HashMap::new();
         for r in &refs {
             *uses.entry(r.storage.key.as_str()).or_default() += 1;
@@ -235,7 +257,13 @@ impl<R: Read + Seek> TorchArchive<R> {
             } else {
                 self.load(r)?
             };
+            bytes += t.data.len() as u64;
             out.push(t);
+            on_loaded(LoadProgress {
+                done: out.len(),
+                total,
+                bytes,
+            });
         }
         Ok(out)
     }
@@ -284,4 +312,13 @@ fn read_member<R: Read + Seek>(
         });
     }
     Ok(buf)
+}
+
+/// Where a [`TorchArchive::load_many_observed`] is: `done` of `total` tensors loaded, `bytes` of
+/// tensor data [bytes] so far.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LoadProgress {
+    pub done: usize,
+    pub total: usize,
+    pub bytes: u64,
 }

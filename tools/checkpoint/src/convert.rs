@@ -9,6 +9,7 @@ use std::collections::HashMap;
 use std::io::{Read, Seek};
 use std::path::Path;
 
+pub use crate::archive::LoadProgress;
 use crate::archive::TorchArchive;
 use crate::config::ReferenceConfig;
 use crate::error::CheckpointError;
@@ -175,6 +176,16 @@ impl safetensors::View for StView<'_> {
 
 /// Converts the file at `input`, using `config.yaml` beside it when present.
 pub fn convert_file(input: &Path, opts: &ConvertOptions) -> Result<Conversion, CheckpointError> {
+    convert_file_observed(input, opts, &mut |_| {})
+}
+
+/// [`convert_file`], reporting each tensor read from the archive to `on_loaded` (what
+/// `weaver-convert` shows as progress: reading is the long part of a multi-GB checkpoint).
+pub fn convert_file_observed(
+    input: &Path,
+    opts: &ConvertOptions,
+    on_loaded: &mut dyn FnMut(LoadProgress),
+) -> Result<Conversion, CheckpointError> {
     let cfg_path = input.with_file_name("config.yaml");
     let config = if cfg_path.is_file() {
         Some(ReferenceConfig::load(&cfg_path)?)
@@ -182,7 +193,7 @@ pub fn convert_file(input: &Path, opts: &ConvertOptions) -> Result<Conversion, C
         None
     };
     let mut ar = TorchArchive::open(input)?;
-    convert_archive(&mut ar, config, opts)
+    convert_archive_observed(&mut ar, config, opts, on_loaded)
 }
 
 /// Converts an opened archive; `config` fixes the architecture (else it is inferred from names).
@@ -191,12 +202,22 @@ pub fn convert_archive<R: Read + Seek>(
     config: Option<ReferenceConfig>,
     opts: &ConvertOptions,
 ) -> Result<Conversion, CheckpointError> {
+    convert_archive_observed(ar, config, opts, &mut |_| {})
+}
+
+/// [`convert_archive`], reporting each tensor read to `on_loaded`.
+pub fn convert_archive_observed<R: Read + Seek>(
+    ar: &mut TorchArchive<R>,
+    config: Option<ReferenceConfig>,
+    opts: &ConvertOptions,
+    on_loaded: &mut dyn FnMut(LoadProgress),
+) -> Result<Conversion, CheckpointError> {
     let is_checkpoint = ar
         .root()
         .get("model")
         .is_some_and(|m| m.as_dict().is_some());
     let mut conv = if is_checkpoint {
-        convert_checkpoint(ar, config, opts)?
+        convert_checkpoint(ar, config, opts, on_loaded)?
     } else {
         if opts.ema {
             return Err(CheckpointError::EmaMismatch(
@@ -206,7 +227,7 @@ pub fn convert_archive<R: Read + Seek>(
         }
         Conversion {
             kind: SourceKind::StateDict,
-            tensors: ar.state_dict(&[])?,
+            tensors: ar.state_dict_observed(&[], |_| true, on_loaded)?,
             dropped: Vec::new(),
             config,
             used_ema: false,
@@ -234,6 +255,7 @@ fn convert_checkpoint<R: Read + Seek>(
     ar: &mut TorchArchive<R>,
     config: Option<ReferenceConfig>,
     opts: &ConvertOptions,
+    on_loaded: &mut dyn FnMut(LoadProgress),
 ) -> Result<Conversion, CheckpointError> {
     let mut kept: Vec<(String, TensorRef)> = Vec::new();
     let mut dropped = Vec::new();
@@ -258,10 +280,10 @@ fn convert_checkpoint<R: Read + Seek>(
 
     let tensors = if opts.ema {
         let ema = ema_refs(ar, &kept)?;
-        let loaded = ar.load_many(ema.iter())?;
+        let loaded = ar.load_many_observed(ema.iter(), on_loaded)?;
         kept.into_iter().map(|(n, _)| n).zip(loaded).collect()
     } else {
-        let loaded = ar.load_many(kept.iter().map(|(_, t)| t))?;
+        let loaded = ar.load_many_observed(kept.iter().map(|(_, t)| t), on_loaded)?;
         kept.into_iter().map(|(n, _)| n).zip(loaded).collect()
     };
     Ok(Conversion {

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, ValueEnum};
-use weaver_checkpoint::convert::{convert_file, ConvertOptions, OutDType};
+use weaver_checkpoint::convert::{convert_file_observed, ConvertOptions, OutDType};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum DtypeArg {
@@ -53,16 +53,27 @@ fn run(args: &Args) -> Result<(), String> {
             DtypeArg::Bf16 => OutDType::BF16,
         },
     };
-    // A large checkpoint takes a while per phase: show which one runs (terminal or WEAVER_PROGRESS=1).
-    let mib = std::fs::metadata(&args.input).map_or(0, |m| m.len()) as f64 / (1 << 20) as f64;
-    let mut progress = tools::progress::Progress::new("weaver-convert", "phases", 2);
-    progress.start(&format!(
-        "reading and converting {} ({mib:.0} MiB)",
-        args.input.display()
-    ));
-    let conv =
-        convert_file(&args.input, &opts).map_err(|e| format!("{}: {e}", args.input.display()))?;
-    progress.step("converted");
+    // A large checkpoint takes minutes to read: progress per tensor, then the write (terminal or
+    // WEAVER_PROGRESS=1).
+    let mib = |bytes: u64| bytes as f64 / (1 << 20) as f64;
+    let size = std::fs::metadata(&args.input).map_or(0, |m| m.len());
+    let label = format!(
+        "weaver-convert: reading {} ({:.0} MiB)",
+        args.input.display(),
+        mib(size)
+    );
+    let mut reading: Option<tools::progress::Progress> = None;
+    let conv = convert_file_observed(&args.input, &opts, &mut |p| {
+        let bar = reading.get_or_insert_with(|| {
+            tools::progress::Progress::new(&label, "tensors", p.total as u64)
+        });
+        bar.step(&format!("{:.0} MiB", mib(p.bytes)));
+    })
+    .map_err(|e| format!("{}: {e}", args.input.display()))?;
+    if let Some(bar) = reading.as_mut() {
+        bar.finish();
+    }
+    let mut progress = tools::progress::Progress::new("weaver-convert", "files", 1);
     progress.start(&format!("writing {}", args.output.display()));
     conv.write_safetensors(&args.output)
         .map_err(|e| e.to_string())?;
