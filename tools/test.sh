@@ -5,7 +5,8 @@
 #   2. a C compiler for the C-header layout test; cmake, g++ and pkg-config for the C++ package
 #      test; Chromium for the HTML report's headless-browser test;
 #   3. the Python client installed into the venv as a user does (`pip install ./tools/python`);
-#   4. `cargo build`, then (full runs only) the Python client's pytest suite against the built weaverd;
+#   4. `cargo build`, then (full runs only) the Python client's pytest suite against the built weaverd
+#      and tools/install-check.sh (`cargo install` of weaverd and the tools from a clean clone);
 #   5. `cargo test --workspace` with WEAVER_PYTHON pointing at the venv's Python.
 # Idempotent: a second run reuses the venv unless requirements.txt changed.
 # Arguments, if any, replace `--workspace` (e.g. `tools/test.sh -p shm_types --test python_interop`).
@@ -118,5 +119,8 @@ if [ "$*" = "--workspace" ]; then
         5) log "pytest collected no tests from tools/python/tests"; exit 1 ;;
         *) log "pytest failed (exit $rc)"; exit "$rc" ;;
     esac
+    # The README's `cargo install` from a clean clone (reuses target/: workspace crates only).
+    log "tools/install-check.sh"
+    tools/install-check.sh
 fi
 cargo test "$@"
