@@ -15,6 +15,8 @@ log() { echo "tools/install-check.sh: $*" >&2; }
 start=$(date +%s)
 
 git clone --quiet "$ROOT" "$TMP/clone"
+# No incremental cache for a one-off build of the clone (disk and time).
+export CARGO_INCREMENTAL=0
 for pkg in daemon tools; do
     cargo install --quiet --locked --debug --path "$TMP/clone/$pkg" --root "$TMP/root" \
         --target-dir "$ROOT/target"
