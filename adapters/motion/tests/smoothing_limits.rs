@@ -1,0 +1,396 @@
+//! Smoothing + limit guard on random chunks: every emitted sample (and the finite differences of the
+//! emitted position stream, which bound velocity, acceleration and jerk independently of what Ruckig
+//! reports) stays inside the planned limits, trajectories end at rest, and switches are continuous.
+
+mod common;
+
+use common::Rng;
+use shm_types::limits::{ARM_JOINTS, SETPOINT_CHANNELS};
+use shm_types::SetpointTrajectory;
+use weaver_limits::limits::JointLimits;
+use weaver_motion::adapter::ChunkView;
+use weaver_motion::command::{CommandConfig, CommandModel, JointTargets};
+use weaver_motion::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
+
+const DT: f64 = 1e-3;
+
+fn boxed_trajectory() -> Box<SetpointTrajectory> {
+    // 128 KiB: build on the heap, not the test thread's stack.
+    let mut t: Box<SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    t.n_samples = 0;
+    t
+}
+
+fn random_chunk(rng: &mut Rng, steps: usize) -> Vec<f32> {
+    // Mix of smooth, saturated and sign-flipping commands; gripper around the threshold.
+    let style = rng.next_u64() % 3;
+    let base: Vec<f64> = (0..7).map(|_| rng.uniform(-1.5, 1.5)).collect();
+    let mut out = Vec::with_capacity(steps * 8);
+    for k in 0..steps {
+        for j in 0..7 {
+            let v = match style {
+                0 => base[j],
+                1 => rng.uniform(-1.2, 1.2),
+                _ => {
+                    if k % 2 == 0 {
+                        base[j]
+                    } else {
+                        -base[j]
+                    }
+                }
+            };
+            out.push(v as f32);
+        }
+        out.push(rng.uniform(0.0, 1.0) as f32);
+    }
+    out
+}
+
+fn random_rest_state(rng: &mut Rng, lim: &JointLimits) -> CommandedState {
+    let mut q = [0.0; 7];
+    for j in 0..7 {
+        q[j] = rng.uniform(lim.q_min_rad[j], lim.q_max_rad[j]);
+    }
+    CommandedState::at_rest(q, rng.uniform(0.0, 1.0))
+}
+
+/// Checks one emitted stream of positions `[n][7]` (possibly spanning a switch).
+fn check_stream(stream: &[[f64; 7]], lim: &JointLimits, what: &str) {
+    let slack = |l: f64| l * 1e-6 + 1e-9;
+    for (n, p) in stream.iter().enumerate() {
+        for j in 0..7 {
+            assert!(
+                p[j] >= lim.q_min_rad[j] - 1e-12 && p[j] <= lim.q_max_rad[j] + 1e-12,
+                "{what}: sample {n} joint {j} position {} outside [{}, {}]",
+                p[j],
+                lim.q_min_rad[j],
+                lim.q_max_rad[j]
+            );
+            if n >= 1 {
+                let v = (p[j] - stream[n - 1][j]) / DT;
+                assert!(
+                    v.abs() <= lim.dq_max_rad_s[j] + slack(lim.dq_max_rad_s[j]),
+                    "{what}: sample {n} joint {j} fd velocity {v}"
+                );
+            }
+            if n >= 2 {
+                let a = (p[j] - 2.0 * stream[n - 1][j] + stream[n - 2][j]) / (DT * DT);
+                assert!(
+                    a.abs() <= lim.ddq_max_rad_s2[j] + slack(lim.ddq_max_rad_s2[j]),
+                    "{what}: sample {n} joint {j} fd acceleration {a}"
+                );
+            }
+            if n >= 3 {
+                let jerk = (p[j] - 3.0 * stream[n - 1][j] + 3.0 * stream[n - 2][j]
+                    - stream[n - 3][j])
+                    / (DT * DT * DT);
+                assert!(
+                    jerk.abs() <= lim.dddq_max_rad_s3[j] * 1.001 + 1e-3,
+                    "{what}: sample {n} joint {j} fd jerk {jerk}"
+                );
+            }
+        }
+    }
+}
+
+fn joints(t: &SetpointTrajectory, range: std::ops::Range<usize>) -> Vec<[f64; 7]> {
+    range
+        .map(|k| {
+            let mut p = [0.0; 7];
+            p.copy_from_slice(&t.position(k)[..ARM_JOINTS]);
+            p
+        })
+        .collect()
+}
+
+fn check_trajectory(t: &SetpointTrajectory, lim: &JointLimits, gripper_rate: f64, what: &str) {
+    let n = t.n_samples as usize;
+    assert!(n >= 1);
+    for k in 0..n {
+        let v = &t.velocity(k);
+        for j in 0..7 {
+            assert!(
+                v[j].abs() <= lim.dq_max_rad_s[j] * (1.0 + 1e-9),
+                "{what}: sample {k} joint {j} velocity {}",
+                v[j]
+            );
+        }
+        let g = t.position(k)[7];
+        assert!((0.0..=1.0).contains(&g), "{what}: gripper {g}");
+        if k > 0 {
+            let dg = (g - t.position(k - 1)[7]).abs() / DT;
+            assert!(
+                dg <= gripper_rate * (1.0 + 1e-9),
+                "{what}: gripper rate {dg}"
+            );
+        }
+    }
+    let end = t.velocity(n - 1);
+    assert!(
+        end[..7].iter().all(|v| *v == 0.0),
+        "{what}: does not end at rest: {:?}",
+        &end[..7]
+    );
+}
+
+#[test]
+fn random_chunks_never_leave_the_limits_and_switches_are_continuous() {
+    let config = SmoothingConfig::default();
+    let mut gen = SetpointGenerator::new(config).unwrap();
+    let lim = *gen.planned_limits();
+    // Emitted samples are promised inside the guard limits (positions a little wider than planned).
+    let guard = *gen.guard_limits();
+    let hard = config.limits.hard;
+    let model = CommandModel::new(CommandConfig::default());
+    let mut rng = Rng(0x5EED_0001);
+    let mut first = boxed_trajectory();
+    let mut second = boxed_trajectory();
+    let mut targets = JointTargets::default();
+    // WEAVER_SMOOTHING_CASES raises the count for a soak run; the default keeps `cargo test` quick.
+    let cases: usize = std::env::var("WEAVER_SMOOTHING_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(600);
+    let mut switched_moving = 0;
+    for case in 0..cases {
+        let start = random_rest_state(&mut rng, &lim);
+        let steps = 1 + (rng.next_u64() % 15) as usize;
+        let chunk = random_chunk(&mut rng, steps);
+        let view = ChunkView::new(&chunk, 1, steps, steps).unwrap();
+        model.from_chunk(&view, 0, &start.q_rad, &lim, &mut targets);
+        let r1 = gen
+            .generate(&start, &targets, 1_000_000_000, &mut first)
+            .unwrap();
+        assert!(r1.guard.is_clean(), "case {case}: {r1:?} start {start:?}");
+        assert_eq!(
+            first.position(0)[..7],
+            start.q_rad,
+            "case {case}: sample 0 is the start"
+        );
+        check_trajectory(
+            &first,
+            &guard,
+            config.gripper_max_rate_per_s,
+            &format!("case {case} first"),
+        );
+        check_stream(
+            &joints(&first, 0..first.n_samples as usize),
+            &guard,
+            &format!("case {case} first"),
+        );
+        check_stream(
+            &joints(&first, 0..first.n_samples as usize),
+            &hard,
+            &format!("case {case} first (hard)"),
+        );
+
+        // Switch mid-motion to a new chunk at a random sample of the first trajectory.
+        // Like `SetpointPlanner::plan`, switch only where the first motion could still stop.
+        let mut k = (rng.next_u64() % first.n_samples as u64) as usize;
+        let early = if k > 0 { 400_000 } else { 0 };
+        let mut activation = gen.aligned_activation(1_000_000_000 + k as u64 * 1_000_000 - early);
+        assert_eq!(activation, 1_000_000_000 + k as u64 * 1_000_000);
+        let mut switch_state = gen.commanded_state_at(activation).unwrap();
+        while k + 1 < first.n_samples as usize
+            && !gen.can_stop(
+                &switch_state.q_rad,
+                &switch_state.dq_rad_s,
+                &switch_state.ddq_rad_s2,
+            )
+        {
+            k += 1;
+            activation += 1_000_000;
+            switch_state = gen.commanded_state_at(activation).unwrap();
+        }
+        if switch_state.dq_rad_s.iter().any(|v| v.abs() > 0.1) {
+            switched_moving += 1;
+        }
+        let steps2 = 1 + (rng.next_u64() % 15) as usize;
+        let chunk2 = random_chunk(&mut rng, steps2);
+        let view2 = ChunkView::new(&chunk2, 1, steps2, steps2).unwrap();
+        model.from_chunk(&view2, 0, &switch_state.q_rad, &lim, &mut targets);
+        let r2 = gen
+            .generate(&switch_state, &targets, activation, &mut second)
+            .unwrap();
+        assert!(r2.guard.is_clean(), "case {case} second: {r2:?}");
+        // Continuity at the switch: p and v of sample 0 equal the first trajectory's sample k.
+        assert_eq!(
+            second.position(0)[..7],
+            first.position(k)[..7],
+            "case {case}: p jump"
+        );
+        assert_eq!(
+            second.velocity(0)[..7],
+            first.velocity(k)[..7],
+            "case {case}: v jump"
+        );
+        check_trajectory(
+            &second,
+            &guard,
+            config.gripper_max_rate_per_s,
+            &format!("case {case} second"),
+        );
+        // The stream the robot sees: first[..k] then second[..]; its finite differences bound
+        // velocity, acceleration and jerk across the switch.
+        let mut stream = joints(&first, 0..k);
+        stream.extend(joints(&second, 0..second.n_samples as usize));
+        check_stream(&stream, &guard, &format!("case {case} switch at {k}"));
+    }
+    assert!(
+        switched_moving > cases / 4,
+        "too few switches while moving: {switched_moving}"
+    );
+}
+
+#[test]
+fn acceleration_is_continuous_across_a_switch() {
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let lim = *gen.planned_limits();
+    let start = CommandedState::at_rest([0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0], 0.0);
+    let mut targets = JointTargets::default();
+    let chunk: Vec<f32> = (0..9)
+        .flat_map(|_| [1.0f32, -1.0, 0.5, 1.0, -0.5, 1.0, 1.0, 1.0])
+        .collect();
+    CommandModel::default().from_chunk(
+        &ChunkView::new(&chunk, 1, 9, 9).unwrap(),
+        0,
+        &start.q_rad,
+        &lim,
+        &mut targets,
+    );
+    let mut t1 = boxed_trajectory();
+    gen.generate(&start, &targets, 0, &mut t1).unwrap();
+    // Mid-acceleration: 40 ms in.
+    let s = gen.commanded_state_at(40_000_000).unwrap();
+    assert!(
+        s.ddq_rad_s2.iter().any(|a| a.abs() > 0.5),
+        "{:?}",
+        s.ddq_rad_s2
+    );
+    let mut t2 = boxed_trajectory();
+    let mut targets2 = JointTargets::default();
+    CommandModel::default().from_chunk(
+        &ChunkView::new(&chunk, 1, 9, 9).unwrap(),
+        0,
+        &s.q_rad,
+        &lim,
+        &mut targets2,
+    );
+    gen.generate(&s, &targets2, 40_000_000, &mut t2).unwrap();
+    let s2 = gen.commanded_state_at(40_000_000).unwrap();
+    assert_eq!(
+        s2.ddq_rad_s2, s.ddq_rad_s2,
+        "new trajectory starts with the old acceleration"
+    );
+    let mut stream = joints(&t1, 0..40);
+    stream.extend(joints(&t2, 0..t2.n_samples as usize));
+    check_stream(&stream, gen.guard_limits(), "accelerating switch");
+}
+
+#[test]
+fn unavoidable_limit_crossing_is_refused_and_nothing_is_emitted() {
+    use weaver_motion::smoothing::SmoothingError;
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let lim = *gen.planned_limits();
+    // Joint 4 close to its upper limit and moving towards it too fast to stop in time: every
+    // plan, down to the brake, passes the limit (the guard would clamp it: a finite-difference
+    // spike the plugin refuses), so the generator refuses instead of emitting it.
+    let mut start =
+        CommandedState::at_rest([0.0, 0.0, 0.0, lim.q_max_rad[3] - 0.05, 0.0, 1.5, 0.0], 0.0);
+    start.dq_rad_s[3] = 1.9;
+    let mut targets = JointTargets {
+        n_targets: 3,
+        ..Default::default()
+    };
+    for k in 0..3 {
+        targets.q_rad[k] = start.q_rad;
+        targets.q_rad[k][3] = lim.q_max_rad[3];
+    }
+    let mut t = boxed_trajectory();
+    t.n_samples = 5;
+    let err = gen.generate(&start, &targets, 0, &mut t).unwrap_err();
+    assert!(
+        matches!(err, SmoothingError::Refused { joint: 3, .. }),
+        "{err}"
+    );
+    assert_eq!(t.n_samples, 0, "nothing emitted");
+    assert!(gen.commanded_state_at(0).is_none(), "nothing remembered");
+
+    // With room to stop, the same speed brakes, and then the position holds: no
+    // constant-velocity extrapolation.
+    start.q_rad[3] = lim.q_max_rad[3] - 0.6;
+    let report = gen
+        .generate(&start, &JointTargets::default(), 0, &mut t)
+        .unwrap();
+    assert!(report.guard.is_clean(), "{report:?}");
+    let n = t.n_samples as usize;
+    let end = report.joints_at_rest_sample;
+    assert!(end < 1000, "brake should be short: {end}");
+    assert!(
+        t.position(end)[3] > start.q_rad[3] + 0.1,
+        "it moved on while braking"
+    );
+    for k in end..n {
+        assert_eq!(t.position(k)[..7], t.position(end)[..7]);
+    }
+    assert!(t.velocity(n - 1)[..7].iter().all(|v| *v == 0.0));
+    check_stream(&joints(&t, 0..n), gen.guard_limits(), "brake");
+}
+
+#[test]
+fn long_motions_drop_trailing_targets_to_end_at_rest_in_capacity() {
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let lim = *gen.planned_limits();
+    let start = CommandedState::at_rest([-2.0, -1.0, -2.0, -2.5, -2.0, 0.5, -2.0], 0.0);
+    let chunk: Vec<f32> = (0..15)
+        .flat_map(|_| [1.0f32, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0])
+        .collect();
+    let model = CommandModel::new(CommandConfig {
+        max_steps: 15,
+        ..Default::default()
+    });
+    let mut targets = JointTargets::default();
+    model.from_chunk(
+        &ChunkView::new(&chunk, 1, 15, 15).unwrap(),
+        0,
+        &start.q_rad,
+        &lim,
+        &mut targets,
+    );
+    let mut t = boxed_trajectory();
+    let report = gen.generate(&start, &targets, 0, &mut t).unwrap();
+    assert!(report.targets_dropped > 0, "{report:?}");
+    assert!(t.n_samples as usize <= 1024);
+    check_trajectory(&t, gen.guard_limits(), 1.25, "long");
+    check_stream(
+        &joints(&t, 0..t.n_samples as usize),
+        gen.guard_limits(),
+        "long",
+    );
+}
+
+#[test]
+fn bad_input_is_a_typed_error() {
+    use weaver_motion::smoothing::SmoothingError;
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let mut start = CommandedState::at_rest([0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0], 0.0);
+    start.dq_rad_s[2] = f64::NAN;
+    let mut t = boxed_trajectory();
+    let err = gen
+        .generate(&start, &JointTargets::default(), 0, &mut t)
+        .unwrap_err();
+    assert_eq!(
+        err,
+        SmoothingError::NonFiniteInput {
+            field: "start.dq_rad_s",
+            index: 2
+        }
+    );
+    let mut config = SmoothingConfig::default();
+    config.limits.jerk_scale = 0.0;
+    assert!(matches!(
+        SetpointGenerator::new(config),
+        Err(SmoothingError::InvalidConfig { field: "limits" })
+    ));
+    let _ = SETPOINT_CHANNELS;
+}
