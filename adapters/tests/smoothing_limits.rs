@@ -326,6 +326,39 @@ fn unavoidable_limit_crossing_brakes_holds_and_is_flagged() {
 }
 
 #[test]
+fn a_start_just_outside_the_planned_range_still_moves_back_inside() {
+    // The daemon plans from its measured state in f32: a joint the last trajectory left at the
+    // planned upper limit comes back 1e-7 rad beyond it. The next trajectory must still reach
+    // targets inside instead of braking and holding there for good.
+    let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+    let lim = *gen.planned_limits();
+    let mut q = [0.1, 0.8, 0.3, -1.9, 0.25, lim.q_max_rad[5], -1.0];
+    q[5] = q[5] as f32 as f64;
+    assert!(q[5] > lim.q_max_rad[5], "f32 rounds this limit up");
+    let start = CommandedState::at_rest(q, 0.0);
+    let mut targets = JointTargets {
+        n_targets: 3,
+        ..Default::default()
+    };
+    for k in 0..3 {
+        targets.q_rad[k] = q;
+        targets.q_rad[k][5] = lim.q_max_rad[5] - 0.02 * (k + 1) as f64;
+        targets.q_rad[k][0] = 0.1 + 0.01 * (k + 1) as f64;
+    }
+    let mut t = boxed_trajectory();
+    let report = gen.generate(&start, &targets, 0, &mut t).unwrap();
+    assert!(!report.braked, "{report:?}");
+    assert_eq!(report.targets_used, 3, "{report:?}");
+    let end = t.position(report.joints_at_rest_sample);
+    assert!((end[5] - targets.q_rad[2][5]).abs() < 1e-9, "{}", end[5]);
+    assert!((end[0] - 0.13).abs() < 1e-9, "{}", end[0]);
+    // Never further out than it started.
+    for k in 0..t.n_samples as usize {
+        assert!(t.position(k)[5] <= q[5], "sample {k}: {}", t.position(k)[5]);
+    }
+}
+
+#[test]
 fn long_motions_drop_trailing_targets_to_end_at_rest_in_capacity() {
     let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
     let lim = *gen.planned_limits();

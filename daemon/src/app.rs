@@ -144,13 +144,34 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
         threads,
         alignment: p.action_alignment,
     };
+    let backend_adapter =
+        ActionAdapter::from_files(&config.adapter.weights, &config.model.norm_stats)
+            .map_err(|e| StartError::Adapter(e.to_string()))?;
+    let (state_mean, state_std) =
+        crate::planner::layout::state_normalisation(backend_adapter.norm_stats());
+    let executor = executor(&config)?;
+    let backend = WeaverBackend::new(model.clone(), backend_adapter, layout, sampler);
+    Ok(Loaded {
+        config,
+        model,
+        model_yaml,
+        layout,
+        sampler,
+        backend,
+        executor,
+        state_mean,
+        state_std,
+    })
+}
+
+/// The robot-side executor of a configuration (adapter, command model, smoother): what the
+/// daemon turns a chosen candidate into setpoints with; a simulator that needs the same
+/// setpoints for its own choices (e.g. a base policy) builds it from the same file.
+pub fn executor(config: &DaemonConfig) -> Result<AdapterExecutor, StartError> {
     let adapter = || {
         ActionAdapter::from_files(&config.adapter.weights, &config.model.norm_stats)
             .map_err(|e| StartError::Adapter(e.to_string()))
     };
-    let backend_adapter = adapter()?;
-    let (state_mean, state_std) =
-        crate::planner::layout::state_normalisation(backend_adapter.norm_stats());
     let a = &config.adapter;
     let follow_adapter = a.command_mode == "adapter-positions";
     let command = CommandConfig {
@@ -171,23 +192,12 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
         SmoothingConfig {
             limits,
             period_ns: a.setpoint_period_ns,
+            control_step_ns: a.control_step_ns,
             ..SmoothingConfig::default()
         },
     )
     .map_err(|e| StartError::Smoothing(e.to_string()))?;
-    let executor = AdapterExecutor::new(adapter()?, follow_adapter, setpoints);
-    let backend = WeaverBackend::new(model.clone(), backend_adapter, layout, sampler);
-    Ok(Loaded {
-        config,
-        model,
-        model_yaml,
-        layout,
-        sampler,
-        backend,
-        executor,
-        state_mean,
-        state_std,
-    })
+    Ok(AdapterExecutor::new(adapter()?, follow_adapter, setpoints))
 }
 
 /// Runs one full decision on a synthetic context so every buffer is touched (first-call

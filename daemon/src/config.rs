@@ -53,6 +53,11 @@ pub struct AdapterSection {
     /// Scale applied to the Franka velocity/acceleration/jerk limits (0 < s ≤ 1).
     #[serde(default = "default_limit_scale")]
     pub limit_scale: f64,
+    /// Spacing of the joint targets in trajectory time [ns]: one policy control step (15 Hz:
+    /// 66 666 667). A lockstep simulation may slow its robot's clock down (a multiple of the
+    /// 15 Hz step) so that the limits can realise targets a real arm could not reach from rest.
+    #[serde(default = "default_control_step")]
+    pub control_step_ns: u64,
 }
 
 fn default_command_mode() -> String {
@@ -66,6 +71,9 @@ fn default_period() -> u64 {
 }
 fn default_limit_scale() -> f64 {
     1.0
+}
+fn default_control_step() -> u64 {
+    adapters::smoothing::SmoothingConfig::default().control_step_ns
 }
 
 /// Planning settings.
@@ -341,6 +349,17 @@ impl DaemonConfig {
         }
         if !(a.limit_scale > 0.0 && a.limit_scale <= 1.0) {
             return Err(invalid("adapter.limit_scale", "must be in (0, 1]"));
+        }
+        // The executed targets of one chunk, and the stop after them, must fit in one trajectory.
+        let executed = adapters::command::CommandConfig::default().max_steps as u64;
+        let samples = a.control_step_ns.saturating_mul(executed) / a.setpoint_period_ns.max(1);
+        if a.control_step_ns < a.setpoint_period_ns
+            || samples >= shm_types::limits::MAX_SETPOINT_SAMPLES as u64 * 9 / 10
+        {
+            return Err(invalid(
+                "adapter.control_step_ns",
+                "must be >= setpoint_period_ns, and 9 steps must span < 90 % of the 1024 setpoint samples",
+            ));
         }
         if self.log.queue_capacity == 0 || self.log.queue_capacity > 4096 {
             return Err(invalid("log.queue_capacity", "must be 1..=4096"));

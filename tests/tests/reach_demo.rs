@@ -1,14 +1,19 @@
 //! `weaver-demo --world reach` end to end (weaverd + the reach world over iceoryx2, both
 //! policies): the same seeds give the same outcomes, the recorded outcomes agree with the MCAP
-//! log trial by trial, and every logged decision replays bit for bit under both action-slot
-//! conventions.
+//! log trial by trial, the simulated arm executed exactly the daemon's logged setpoints (each
+//! trajectory planned from the state the arm reported, at rest) and those follow the adapter's
+//! predicted positions within the stated tolerance, and every logged decision replays bit for
+//! bit under both action-slot conventions.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
 use daemon::log::read::ReadOptions;
+use daemon::log::record::DecisionRecord;
 use tests::{program, scratch_dir};
+use tools::reach::demo::{CONTROL_STEP_NS, DEFAULT_TIME_SCALE};
+use tools::reach::robot::{control_step_sample, TRACKING_TOLERANCE_RAD};
 
 const EPISODES: &str = "3";
 const SEED: &str = "1000";
@@ -37,6 +42,80 @@ fn run_demo(out: &Path, alignment: &str) -> Vec<serde_json::Value> {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect()
+}
+
+/// Per trial id, the published decisions in batch order, from the MCAP log.
+fn logged_decisions(log: &Path) -> BTreeMap<u64, Vec<Box<DecisionRecord>>> {
+    let files = tools::audit::load(&[log.to_path_buf()], ReadOptions::strict()).unwrap();
+    let mut by_trial: BTreeMap<u64, Vec<Box<DecisionRecord>>> = BTreeMap::new();
+    for f in files {
+        for r in f.decisions {
+            if r.late == 0 {
+                by_trial.entry(r.trial_id).or_default().push(r);
+            }
+        }
+    }
+    for v in by_trial.values_mut() {
+        v.sort_by_key(|r| r.batch_seq);
+    }
+    by_trial
+}
+
+fn q7(v: &serde_json::Value) -> [f64; 7] {
+    let a = v.as_array().unwrap();
+    std::array::from_fn(|j| a[j].as_f64().unwrap())
+}
+
+/// The arm executed each decision's logged setpoints: it ends exactly at the sample due at its
+/// last executed control step, and each trajectory starts at rest at the state the arm reached
+/// (the daemon re-plans from the reported state, in f32); the executed steps lie within the
+/// stated tolerance of the adapter's predictions.
+fn check_setpoints_followed(outcomes: &[serde_json::Value], log: &Path) {
+    let logged = logged_decisions(log);
+    let step_ns = CONTROL_STEP_NS * DEFAULT_TIME_SCALE;
+    let mut decisions = 0;
+    for o in outcomes.iter().filter(|o| o["policy"] == "planned") {
+        let trial = o["trial_id"].as_u64().unwrap();
+        let records = &logged[&trial];
+        let trace = o["trace"].as_array().unwrap();
+        assert_eq!(records.len(), trace.len(), "trial {trial}");
+        for (i, (r, d)) in records.iter().zip(trace).enumerate() {
+            let t = &r.trajectory;
+            let (start, end) = (q7(&d["start_q_rad"]), q7(&d["end_q_rad"]));
+            let steps = d["steps"].as_u64().unwrap() as usize;
+            assert!(t.n_samples > 1, "trial {trial} decision {i}: no setpoints");
+            for j in 0..7 {
+                assert!(
+                    (t.position(0)[j] - start[j]).abs() <= 1e-6 * start[j].abs().max(1.0),
+                    "trial {trial} decision {i}: trajectory starts at {} not at the arm's {}",
+                    t.position(0)[j],
+                    start[j]
+                );
+                assert_eq!(t.velocity(0)[j], 0.0, "trial {trial} decision {i}");
+            }
+            let due =
+                control_step_sample(steps, step_ns, t.period_ns).min(t.n_samples as usize - 1);
+            // Exact up to JSON's f64 parsing (serde_json without `float_roundtrip`: 1 ulp).
+            for j in 0..7 {
+                assert!(
+                    (t.position(due)[j] - end[j]).abs() <= 1e-15 * end[j].abs().max(1.0),
+                    "trial {trial} decision {i}: the arm ended at {end:?}, not on setpoint {due} {:?}",
+                    &t.position(due)[..7]
+                );
+            }
+            let gap = d["max_gap_rad"].as_f64().unwrap();
+            assert!(
+                gap <= TRACKING_TOLERANCE_RAD,
+                "trial {trial} decision {i}: gap {gap}"
+            );
+            if i + 1 < trace.len() {
+                assert_eq!(steps, 9, "only the last decision of an episode ends early");
+                assert_eq!(q7(&trace[i + 1]["start_q_rad"]), end);
+            }
+            decisions += 1;
+        }
+    }
+    assert!(decisions >= 3, "{decisions}");
 }
 
 /// Per trial id, the chosen index of every published decision, from the MCAP log.
@@ -115,11 +194,13 @@ fn the_reach_demo_is_deterministic_consistent_with_its_log_and_replays_bit_exact
     let second = run_demo(&b, "training");
     assert_eq!(first, second, "same seeds, same outcomes");
     check_against_log(&first, &a.join("mcap"));
+    check_setpoints_followed(&first, &a.join("mcap"));
     replay(&a.join("mcap"));
 
     let r = scratch_dir("reach-ref");
     let reference = run_demo(&r, "reference");
     check_against_log(&reference, &r.join("mcap"));
+    check_setpoints_followed(&reference, &r.join("mcap"));
     replay(&r.join("mcap"));
     // The base policy does not depend on the planner's convention.
     let base = |v: &[serde_json::Value]| {

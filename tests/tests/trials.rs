@@ -11,10 +11,14 @@ use daemon::planner::backend::PlanJob;
 use daemon::planner::cycle::{Planner, PlannerSettings};
 use daemon::planner::handoff::ComputeHandle;
 use daemon::planner::outbox::{DecisionInfo, DecisionObserver, DecisionSink, DecisionStamp};
+use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::limits::STATE_DIM;
 use shm_types::services::monotonic_ns;
 use shm_types::wire::WireMessage;
-use shm_types::{CandidateBatch, DecisionReason, LatentFrame, PlanDecision, TaskEmbedding};
+use shm_types::{
+    CandidateBatch, DecisionReason, LatentFrame, PlanDecision, RobotState, SetpointTrajectory,
+    TaskEmbedding,
+};
 
 struct Capture {
     last: Box<PlanDecision>,
@@ -181,4 +185,122 @@ fn a_new_trial_starts_a_fresh_context_with_reference_slots() {
 #[test]
 fn a_new_trial_starts_a_fresh_context_with_training_slots() {
     run_two_trials(ActionAlignment::Training);
+}
+
+/// One decision for a batch after `frames` frames at `q` in `trial` (and, when given, a robot
+/// state measured at `measured` after the frames).
+#[allow(clippy::too_many_arguments)]
+fn decide_in_trial(
+    planner: &mut Planner<daemon::planner::weaver::AdapterExecutor>,
+    sink: &mut Capture,
+    seen: &mut Contexts,
+    seqs: &mut (u64, u64, u64),
+    trial: u64,
+    q: &[f64; 7],
+    measured: Option<&[f64; 7]>,
+) {
+    let mut frame = LatentFrame::boxed_zeroed();
+    let mut batch = CandidateBatch::boxed_zeroed();
+    for _ in 0..3 {
+        seqs.0 += 1;
+        tools::sim::synth::fill_frame(
+            &mut frame,
+            Default::default(),
+            5,
+            seqs.0,
+            monotonic_ns(),
+            q,
+            0.0,
+        );
+        frame.trial_id = trial;
+        planner.on_frame(&frame, 1, monotonic_ns()).unwrap();
+    }
+    if let Some(m) = measured {
+        seqs.2 += 1;
+        let mut r = RobotState::boxed_zeroed();
+        r.header = MessageHeader::new(MessageKind::RobotState, seqs.2, monotonic_ns());
+        r.q = *m;
+        planner.on_robot_state(&r).unwrap();
+    }
+    seqs.1 += 1;
+    let now = monotonic_ns();
+    tools::sim::synth::fill_batch(
+        &mut batch,
+        seqs.1,
+        seqs.0,
+        3,
+        2,
+        15,
+        now + 60_000_000_000,
+        now,
+        q,
+        9,
+    );
+    let before = sink.published;
+    planner.on_batch(&batch, 1, now, sink, seen).unwrap();
+    while sink.published == before {
+        std::thread::sleep(Duration::from_millis(1));
+        planner.pump(monotonic_ns(), sink, seen);
+    }
+    assert_eq!(sink.last.reason(), Some(DecisionReason::Best));
+}
+
+fn starts_at_rest_at(t: &SetpointTrajectory, q: &[f64; 7], what: &str) {
+    assert!(t.n_samples > 1, "{what}: no setpoints");
+    for j in 0..7 {
+        assert!(
+            (t.position(0)[j] - q[j]).abs() < 1e-6,
+            "{what}: joint {j} starts at {} instead of {}",
+            t.position(0)[j],
+            q[j]
+        );
+        assert_eq!(t.velocity(0)[j], 0.0, "{what}: joint {j} starts moving");
+    }
+}
+
+#[test]
+fn a_new_trial_plans_from_its_own_start_not_from_the_earlier_trials_motion() {
+    let (mut planner, _) = planner(ActionAlignment::Reference);
+    let mut sink = Capture {
+        last: PlanDecision::boxed_zeroed(),
+        published: 0,
+    };
+    let mut seen = Contexts::default();
+    let mut seqs = (0, 0, 0);
+    let q1 = tools::sim::synth::HOME_Q_RAD;
+    // Trial 1: measured at q1, two chained decisions (the second continues the first).
+    decide_in_trial(
+        &mut planner,
+        &mut sink,
+        &mut seen,
+        &mut seqs,
+        1,
+        &q1,
+        Some(&q1),
+    );
+    starts_at_rest_at(&sink.last.trajectory, &q1, "trial 1");
+    decide_in_trial(&mut planner, &mut sink, &mut seen, &mut seqs, 1, &q1, None);
+    // Trial 2 starts elsewhere (the arm was reset); no robot state has arrived for it yet: its
+    // first trajectory starts at rest at its first frame's state, not from trial 1's motion or
+    // trial 1's measured state.
+    let mut q2 = q1;
+    q2[1] += 0.3;
+    q2[3] -= 0.2;
+    decide_in_trial(&mut planner, &mut sink, &mut seen, &mut seqs, 2, &q2, None);
+    starts_at_rest_at(&sink.last.trajectory, &q2, "trial 2 without a robot state");
+    // Trial 3, measured after its first frames: planned from the measurement.
+    let mut q3 = q1;
+    q3[0] -= 0.25;
+    let mut m3 = q3;
+    m3[2] += 1e-3;
+    decide_in_trial(
+        &mut planner,
+        &mut sink,
+        &mut seen,
+        &mut seqs,
+        3,
+        &q3,
+        Some(&m3),
+    );
+    starts_at_rest_at(&sink.last.trajectory, &m3, "trial 3 measured");
 }

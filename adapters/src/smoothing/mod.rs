@@ -399,8 +399,16 @@ impl SetpointGenerator {
         input.target_position = Vec7::Stack(*target);
         input.target_velocity = Vec7::Stack(*target_v);
         input.target_acceleration = Vec7::Stack([0.0; ARM_JOINTS]);
-        input.min_position = Some(Vec7::Stack(self.planned.q_min_rad));
-        input.max_position = Some(Vec7::Stack(self.planned.q_max_rad));
+        // The range includes the start: a start just outside the planned range (the daemon's
+        // measured state in f32 rounds a joint held at the limit 1e-7 rad beyond it) must still
+        // move back inside; the motion never goes further out than where it starts.
+        let mut lim = self.planned;
+        for j in 0..ARM_JOINTS {
+            lim.q_min_rad[j] = lim.q_min_rad[j].min(state.0[j]);
+            lim.q_max_rad[j] = lim.q_max_rad[j].max(state.0[j]);
+        }
+        input.min_position = Some(Vec7::Stack(lim.q_min_rad));
+        input.max_position = Some(Vec7::Stack(lim.q_max_rad));
         input.minimum_duration = Some(min_duration);
         match self.otg.calculate(input, &mut self.traj) {
             Ok(RuckigResult::Working) | Ok(RuckigResult::Finished) => {}
@@ -411,7 +419,6 @@ impl SetpointGenerator {
         // its `get_position_extrema` missed some), so check the samples we would emit.
         let dt = self.otg.delta_time;
         let steps = (self.traj.get_duration() / dt).round() as usize;
-        let lim = self.planned;
         for i in 0..=steps.min(MAX_SETPOINT_SAMPLES) {
             self.sample_at(i as f64 * dt);
             let inside = (0..ARM_JOINTS).all(|j| {

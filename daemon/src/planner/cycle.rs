@@ -15,7 +15,7 @@ use shm_types::{
 
 use super::alignment::ActionAlignment;
 use super::backend::{BackendError, PlanResult};
-use super::context::{ContextSelection, FrameRing};
+use super::context::{Commit, ContextSelection, FrameRing};
 use super::executor::ChunkExecutor;
 use super::handoff::{ComputeHandle, Poll};
 use super::layout::{PlanLayout, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
@@ -188,7 +188,14 @@ impl<E: ChunkExecutor> Planner<E> {
             });
         match checked {
             Ok(()) => {
-                self.ring.commit(frame);
+                if self.ring.commit(frame) == Commit::NewTrial {
+                    // A new trial starts wherever the robot was put (reset, moved by hand):
+                    // neither the last trajectory nor the last measured state of the earlier
+                    // trial may shape its first trajectory. Until a new robot state arrives,
+                    // the trial's first frame is the start state.
+                    self.robot = None;
+                    self.outbox.new_trial();
+                }
                 self.refresh_state();
                 Ok(())
             }

@@ -38,6 +38,12 @@ pub trait ChunkExecutor {
         out: &mut SetpointTrajectory,
     );
 
+    /// Period of the setpoints this executor writes [ns]; the daemon validates its own
+    /// trajectories on this grid.
+    fn setpoint_period_ns(&self) -> u64 {
+        1_000_000
+    }
+
     /// Forgets the previous trajectory: the next one starts at rest from the state it is given
     /// (the plugin refused or stopped executing the previous one). Executors that do not chain
     /// need nothing.

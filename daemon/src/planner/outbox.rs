@@ -95,13 +95,21 @@ pub struct Outbox<E: ChunkExecutor> {
 
 impl<E: ChunkExecutor> Outbox<E> {
     pub fn new(executor: E, stamp: DecisionStamp) -> Self {
+        // Our own trajectories are checked on the grid we write them on (the configured
+        // setpoint period; the plugin's default accepts only the 1 kHz loop's).
+        let period_ns = executor.setpoint_period_ns();
+        let limits = TrajectoryLimits {
+            period_min_ns: period_ns,
+            period_max_ns: period_ns,
+            ..TrajectoryLimits::default()
+        };
         Self {
             executor,
             stamp,
             decision: PlanDecision::boxed_zeroed(),
             decision_seq: 0,
             wm_scratch: [[0.0; STATE_DIM]; ADAPTER_FRAMES],
-            check: SelfCheck::new(TrajectoryLimits::default()),
+            check: SelfCheck::new(limits),
             executor_fresh: true,
         }
     }
@@ -118,6 +126,14 @@ impl<E: ChunkExecutor> Outbox<E> {
             );
             self.forget_previous();
         }
+    }
+
+    /// A new trial: forget the last trajectory and the last measured state, so the next
+    /// trajectory starts at rest from the state it is given (or a robot state that arrives
+    /// after this call), never chained onto the earlier trial's motion.
+    pub fn new_trial(&mut self) {
+        self.check.new_trial();
+        self.forget_previous();
     }
 
     fn forget_previous(&mut self) {

@@ -114,6 +114,14 @@ impl SelfCheck {
         validate_trajectory(t, &self.join_for(t, fallback_q), &self.limits)
     }
 
+    /// A new trial: nothing published or measured in the earlier one is joined or planned from.
+    pub fn new_trial(&mut self) {
+        self.last_seq = 0;
+        self.base = JoinBase::Measured;
+        self.measured_q = None;
+        self.measured = None;
+    }
+
     /// `t` was published in decision `seq`: the next trajectory chains onto it.
     pub fn record_published(&mut self, t: &SetpointTrajectory, seq: u64) {
         self.last.trajectory = *t;

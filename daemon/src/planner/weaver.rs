@@ -351,6 +351,10 @@ impl ChunkExecutor for AdapterExecutor {
         }
     }
 
+    fn setpoint_period_ns(&self) -> u64 {
+        self.setpoints.generator().config().period_ns
+    }
+
     fn forget_previous(&mut self) {
         self.setpoints.reset();
     }

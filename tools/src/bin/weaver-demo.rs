@@ -61,6 +61,10 @@ struct Cli {
     /// Reach world: weaverd worker threads.
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// Reach world: the simulated arm's clock, joint targets TIME_SCALE/15 s apart (1 = real
+    /// 15 Hz, where the Panda limits cannot realise the adapter's predictions from rest).
+    #[arg(long, default_value_t = tools::reach::demo::DEFAULT_TIME_SCALE)]
+    time_scale: u64,
 }
 
 fn assets() -> PathBuf {
@@ -100,6 +104,7 @@ fn run_reach(cli: &Cli) -> Result<ExitCode, String> {
         adapter: assets().join("weaver-action-adapter/model2_15_14.pth"),
         deadline_s: 60.0,
         threads: cli.threads.max(1),
+        time_scale: cli.time_scale.clamp(1, 10),
     };
     let report = tools::reach::demo::run(&demo)?;
     println!("\n{}", tools::reach::demo::render(&demo, &report));

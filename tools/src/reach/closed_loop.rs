@@ -1,7 +1,13 @@
 //! The reach world in closed loop with a running `weaverd` over iceoryx2, in lockstep: the world
-//! publishes a frame, then the batch of candidates conditioned on it, waits for the decision
-//! (no wall-clock pacing), executes the chosen candidate through the adapter and publishes the
-//! 5 Hz frames of that motion. Each episode is one trial (`LatentFrame::trial_id`).
+//! publishes a frame, the arm's measured state, then the batch of candidates conditioned on
+//! them, waits for the decision (no wall-clock pacing), executes the decision's setpoints at the
+//! control steps and publishes the 5 Hz frames of that motion. Each episode is one trial
+//! (`LatentFrame::trial_id`).
+//!
+//! Lockstep time is not wall-clock time: the arm reports that it holds after each executed
+//! chunk (`RobotState.active_decision_seq = 0`, stamped after the trajectory's activation), so
+//! the daemon plans the next trajectory from the measured state at rest instead of chaining it
+//! onto the previous one in wall-clock time.
 
 use std::time::{Duration, Instant};
 
@@ -11,14 +17,17 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use shm_types::header::{MessageHeader, MessageKind};
-use shm_types::limits::{ACTION_DIM, MAX_CHUNK_STEPS, STATE_DIM};
+use shm_types::limits::{ACTION_DIM, ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::services::{monotonic_ns, Stream, WeaverIpc};
 use shm_types::wire::WireMessage;
-use shm_types::{CandidateBatch, DecisionReason, LatentFrame, PlanDecision, TaskEmbedding};
+use shm_types::{
+    CandidateBatch, DecisionReason, LatentFrame, PlanDecision, RobotState, TaskEmbedding,
+};
 
 use super::episode::{Episode, ReachWorld, CANDIDATES};
 use super::policy::CHUNK_STEPS;
 use super::render::{FEATURES, FRAME_LATENTS, PATCHES};
+use super::robot::{execute_decision, DecisionTrace, TrackingStats};
 
 type Svc = ipc::Service;
 
@@ -37,6 +46,31 @@ pub struct DaemonStats {
     pub latency_ms: Vec<f64>,
     /// How often each candidate index was executed.
     pub chosen: [u64; CANDIDATES],
+    /// Executed steps against the adapter's predicted positions.
+    pub tracking: TrackingStats,
+}
+
+/// Fills `b` with the `[B][MAX_CHUNK_STEPS][8]` candidate chunks `chunks` (15 valid steps).
+pub fn fill_batch(
+    b: &mut CandidateBatch,
+    chunks: &[f32],
+    seq: u64,
+    frame_seq: u64,
+    stamp_ns: u64,
+    deadline_ns: u64,
+) {
+    b.header = MessageHeader::new(MessageKind::CandidateBatch, seq, stamp_ns);
+    b.frame_seq = frame_seq;
+    b.deadline_ns = deadline_ns;
+    b.instruction_id = INSTRUCTION_ID;
+    b.n_candidates = CANDIDATES as u32;
+    b.n_steps = CHUNK_STEPS as u32;
+    for c in 0..CANDIDATES {
+        for k in 0..CHUNK_STEPS {
+            b.step_mut(c, k)
+                .copy_from_slice(&chunks[(c * MAX_CHUNK_STEPS + k) * ACTION_DIM..][..ACTION_DIM]);
+        }
+    }
 }
 
 /// iceoryx2 ports of the world process.
@@ -45,12 +79,15 @@ pub struct Link {
     frames_ev: Notifier<Svc>,
     batches: Publisher<Svc, CandidateBatch, ()>,
     batches_ev: Notifier<Svc>,
+    robot: Publisher<Svc, RobotState, ()>,
+    robot_ev: Notifier<Svc>,
     decisions: Subscriber<Svc, PlanDecision, ()>,
     decisions_ev: Listener<Svc>,
     frame: Box<LatentFrame>,
     batch: Box<CandidateBatch>,
     frame_seq: u64,
     batch_seq: u64,
+    robot_seq: u64,
     /// Deadline given with every batch (generous: lockstep, decisions must never be fallbacks).
     pub deadline: Duration,
     _node: Node<Svc>,
@@ -100,12 +137,15 @@ impl Link {
             frames_ev: notifier!(ipc, node, Stream::Frames),
             batches: publisher!(ipc, node, CandidateBatch, Stream::Batches),
             batches_ev: notifier!(ipc, node, Stream::Batches),
+            robot: publisher!(ipc, node, RobotState, Stream::RobotState),
+            robot_ev: notifier!(ipc, node, Stream::RobotState),
             decisions,
             decisions_ev,
             frame: LatentFrame::boxed_zeroed(),
             batch: CandidateBatch::boxed_zeroed(),
             frame_seq: 0,
             batch_seq: 0,
+            robot_seq: 0,
             deadline,
             _node: node,
         })
@@ -141,6 +181,36 @@ impl Link {
         Ok(())
     }
 
+    /// Publishes the arm's measured state: holding at `(q, g)` with velocities `dq` after the
+    /// executed part of the last trajectory, stamped no earlier than its activation
+    /// `active_from_ns`, so the daemon plans the next trajectory from here at rest.
+    fn publish_robot_state(
+        &mut self,
+        ep: &Episode,
+        dq_rad_s: &[f64; ARM_JOINTS],
+        active_from_ns: u64,
+    ) -> Result<(), String> {
+        let mut now = monotonic_ns();
+        while now < active_from_ns {
+            // At most the daemon's activation delay (a few ms).
+            std::thread::sleep(Duration::from_nanos(active_from_ns - now));
+            now = monotonic_ns();
+        }
+        self.robot_seq += 1;
+        let mut r = RobotState::boxed_zeroed();
+        r.header = MessageHeader::new(MessageKind::RobotState, self.robot_seq, now);
+        r.q = ep.q_rad;
+        r.dq = *dq_rad_s;
+        r.gripper = ep.gripper;
+        r.plugin_status = adapters::plugin::PluginStatus::HoldingEnd as u32;
+        r.active_decision_seq = 0;
+        self.robot
+            .send_copy(*r)
+            .map_err(|e| format!("robot state send: {e:?}"))?;
+        let _ = self.robot_ev.notify();
+        Ok(())
+    }
+
     /// Publishes the candidates and waits for their decision.
     fn decide(
         &mut self,
@@ -149,20 +219,15 @@ impl Link {
     ) -> Result<Box<PlanDecision>, String> {
         self.batch_seq += 1;
         let stamp = monotonic_ns();
-        let b = &mut self.batch;
-        b.header = MessageHeader::new(MessageKind::CandidateBatch, self.batch_seq, stamp);
-        b.frame_seq = self.frame_seq;
-        b.deadline_ns = stamp + self.deadline.as_nanos() as u64;
-        b.instruction_id = INSTRUCTION_ID;
-        b.n_candidates = CANDIDATES as u32;
-        b.n_steps = CHUNK_STEPS as u32;
-        for c in 0..CANDIDATES {
-            for k in 0..CHUNK_STEPS {
-                b.step_mut(c, k).copy_from_slice(
-                    &chunks[(c * MAX_CHUNK_STEPS + k) * ACTION_DIM..][..ACTION_DIM],
-                );
-            }
-        }
+        let deadline = stamp + self.deadline.as_nanos() as u64;
+        fill_batch(
+            &mut self.batch,
+            chunks,
+            self.batch_seq,
+            self.frame_seq,
+            stamp,
+            deadline,
+        );
         let mut sample = self
             .batches
             .loan_uninit()
@@ -203,37 +268,52 @@ impl Link {
     }
 }
 
-/// Runs episode `seed` as trial `trial_id` with the daemon choosing.
+/// Runs episode `seed` as trial `trial_id` with the daemon choosing; the arm executes each
+/// decision's setpoints at control steps `control_step_ns` apart (the daemon's
+/// `[adapter] control_step_ns`). Returns the episode and its decisions.
 pub fn run_planned(
     world: &mut ReachWorld,
     link: &mut Link,
     seed: u64,
     trial_id: u64,
+    control_step_ns: u64,
     stats: &mut DaemonStats,
-) -> Result<(Episode, Vec<u32>), String> {
+) -> Result<(Episode, Vec<DecisionTrace>), String> {
     let mut ep = Episode::new(seed);
     let mut latents = vec![0.0f32; FRAME_LATENTS];
     let mut chunks = vec![0.0f32; CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM];
-    let mut chosen = Vec::new();
+    let mut traces = Vec::new();
+    // The trial's first frame before its state: the frame starts the trial (the daemon forgets
+    // the earlier trial's motion and measured state), the state then sets the start.
     ep.render(world, &mut latents);
     link.publish_frame(&ep, trial_id, &latents)?;
+    link.publish_robot_state(&ep, &[0.0; ARM_JOINTS], 0)?;
     while !ep.done() {
         ep.candidates(MAX_CHUNK_STEPS, &mut chunks);
         let d = link.decide(&chunks, stats)?;
         let c = (d.chosen_index as usize).min(CANDIDATES - 1);
-        chosen.push(c as u32);
         stats.chosen[c] += 1;
-        let chunk = chunks[c * MAX_CHUNK_STEPS * ACTION_DIM..][..CHUNK_STEPS * ACTION_DIM].to_vec();
         let mut publish_error = None;
-        ep.execute(world, &chunk, |ep, world| {
-            ep.render(world, &mut latents);
-            if let Err(e) = link.publish_frame(ep, trial_id, &latents) {
-                publish_error = Some(e);
-            }
-        })?;
+        let (trace, executed) = execute_decision(
+            world,
+            &mut ep,
+            &chunks,
+            c,
+            Some((&d.trajectory, control_step_ns)),
+            &mut stats.tracking,
+            |ep, world| {
+                ep.render(world, &mut latents);
+                if let Err(e) = link.publish_frame(ep, trial_id, &latents) {
+                    publish_error = Some(e);
+                }
+            },
+        )?;
         if let Some(e) = publish_error {
             return Err(e);
         }
+        let last = trace.steps.max(1) - 1;
+        link.publish_robot_state(&ep, &executed.dq_rad_s[last], d.trajectory.activation_ns)?;
+        traces.push(trace);
     }
-    Ok((ep, chosen))
+    Ok((ep, traces))
 }

@@ -14,6 +14,7 @@ use shm_types::Status;
 
 use super::closed_loop::{run_planned, DaemonStats, Link};
 use super::episode::{run_local, Episode, ReachWorld};
+use super::robot::{DecisionTrace, LocalSetpoints, TrackingStats};
 use crate::harness::Proc;
 use crate::sim::stats::percentile;
 
@@ -34,7 +35,18 @@ pub struct ReachDemo {
     /// Deadline per batch [s] (lockstep: generous, decisions are never deadline fallbacks).
     pub deadline_s: f64,
     pub threads: usize,
+    /// The simulated arm's clock: joint targets `time_scale / 15` s apart in trajectory time
+    /// (setpoints every `time_scale` ms). 1 is the real 15 Hz, at which the smoother's limits
+    /// cannot realise the adapter's predictions from rest (see [`super::robot`]).
+    pub time_scale: u64,
 }
+
+/// One 15 Hz control step [ns].
+pub const CONTROL_STEP_NS: u64 = 66_666_667;
+/// Default [`ReachDemo::time_scale`]: the smallest at which the setpoints pass through the
+/// adapter's predictions (measured: mean gap at step 9 0.26 rad at 1, 0.027 at 2, 0.004 at 3;
+/// at 4 only where the position margin clamps a prediction).
+pub const DEFAULT_TIME_SCALE: u64 = 4;
 
 /// One episode's outcome, as written to `outcomes.jsonl`.
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -48,10 +60,12 @@ pub struct EpisodeRecord {
     pub min_distance_m: f64,
     /// Executed candidate per decision.
     pub chosen: Vec<u32>,
+    /// Each decision as executed.
+    pub trace: Vec<DecisionTrace>,
 }
 
 impl EpisodeRecord {
-    fn of(policy: &'static str, trial_id: u64, ep: &Episode, chosen: Vec<u32>) -> Self {
+    fn of(policy: &'static str, trial_id: u64, ep: &Episode, trace: Vec<DecisionTrace>) -> Self {
         Self {
             policy,
             seed: ep.seed,
@@ -59,7 +73,8 @@ impl EpisodeRecord {
             reached: ep.outcome.is_some_and(|o| o.reached()),
             decisions: ep.decisions,
             min_distance_m: ep.min_distance_m,
-            chosen,
+            chosen: trace.iter().map(|t| t.chosen).collect(),
+            trace,
         }
     }
 }
@@ -83,7 +98,8 @@ pub fn paired_difference(planned: &[bool], base: &[bool]) -> (f64, f64) {
     (mean, (var / n).sqrt())
 }
 
-fn daemon_config(demo: &ReachDemo, log_dir: &Path) -> String {
+/// The daemon configuration of a run (TOML), logging into `log_dir`.
+pub fn daemon_config(demo: &ReachDemo, log_dir: &Path) -> String {
     let m = demo.reach_dir.join("model");
     format!(
         r#"# Written by weaver-demo --world reach.
@@ -95,6 +111,9 @@ norm_stats = "{norm}"
 [adapter]
 weights = "{adapter}"
 command_mode = "adapter-positions"
+# The simulated arm's clock (time scale {scale}): targets {step} ns apart, setpoints every {period} ns.
+control_step_ns = {step}
+setpoint_period_ns = {period}
 
 [planner]
 max_candidates = 4
@@ -117,6 +136,9 @@ log_latents = true
         weights = m.join("model.safetensors").display(),
         norm = m.join("norm_stats_relabel.json").display(),
         adapter = demo.adapter.display(),
+        scale = demo.time_scale,
+        step = CONTROL_STEP_NS * demo.time_scale,
+        period = 1_000_000 * demo.time_scale,
         alignment = demo.alignment,
         threads = demo.threads,
         log = log_dir.display(),
@@ -149,6 +171,8 @@ pub struct ReachReport {
     pub planned: Vec<EpisodeRecord>,
     pub base: Vec<EpisodeRecord>,
     pub daemon: DaemonStats,
+    /// The base policy's executed steps against the adapter's predictions.
+    pub base_tracking: TrackingStats,
     pub planned_wall_s: f64,
     pub log_dir: PathBuf,
     pub daemon_exit: Option<i32>,
@@ -159,6 +183,15 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
     std::fs::create_dir_all(&demo.out).map_err(|e| format!("{}: {e}", demo.out.display()))?;
     let log_dir = demo.out.join("mcap");
     std::fs::create_dir_all(&log_dir).map_err(|e| format!("{}: {e}", log_dir.display()))?;
+    // The log of an earlier run into the same folder would be read as part of this one.
+    for entry in std::fs::read_dir(&log_dir)
+        .map_err(|e| e.to_string())?
+        .flatten()
+    {
+        if entry.path().extension().is_some_and(|x| x == "mcap") {
+            std::fs::remove_file(entry.path()).map_err(|e| e.to_string())?;
+        }
+    }
     let config_path = demo.out.join("weaverd-reach.toml");
     std::fs::write(&config_path, daemon_config(demo, &log_dir))
         .map_err(|e| format!("{}: {e}", config_path.display()))?;
@@ -168,6 +201,9 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
         &demo.reach_dir.join("texture.safetensors"),
     )?;
     let task = load_task(&demo.reach_dir.join("model/task.safetensors"))?;
+    // The base policy's setpoints: the daemon's executor from the same file.
+    let mut arm = LocalSetpoints::from_config(&config_path)?;
+    let control_step_ns = arm.control_step_ns;
     let domain = format!("reach_{}", std::process::id());
     let ipc = WeaverIpc::new(&domain).map_err(|e| e.to_string())?;
     let node = ipc
@@ -219,7 +255,15 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
     for e in 0..demo.episodes {
         let seed = demo.seed + e as u64;
         let trial_id = e as u64 + 1;
-        let (ep, chosen) = match run_planned(&mut world, &mut link, seed, trial_id, &mut stats) {
+        let planned_run = run_planned(
+            &mut world,
+            &mut link,
+            seed,
+            trial_id,
+            control_step_ns,
+            &mut stats,
+        );
+        let (ep, trace) = match planned_run {
             Ok(r) => r,
             Err(err) => {
                 daemon.signal(libc::SIGTERM);
@@ -227,7 +271,7 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
                 return Err(format!("episode {e}: {err}\n{}", daemon.stderr()));
             }
         };
-        planned.push(EpisodeRecord::of("planned", trial_id, &ep, chosen));
+        planned.push(EpisodeRecord::of("planned", trial_id, &ep, trace));
         let hits = planned.iter().filter(|r| r.reached).count();
         print!(
             "\r planned: episode {:4}/{} | reached {hits:4} ({:5.1} %) | decisions {} ({:.1}/s) | fallbacks {}   ",
@@ -246,10 +290,17 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
     daemon.signal(libc::SIGTERM);
     let daemon_exit = daemon.wait_timeout(Duration::from_secs(60));
     let mut base = Vec::with_capacity(demo.episodes);
+    let mut base_tracking = TrackingStats::default();
     for e in 0..demo.episodes {
-        let ep = run_local(&mut world, demo.seed + e as u64, |_, _| 0)?;
-        let decisions = ep.decisions;
-        base.push(EpisodeRecord::of("base", 0, &ep, vec![0; decisions]));
+        let seed = demo.seed + e as u64;
+        let (ep, trace) = run_local(
+            &mut world,
+            Some(&mut arm),
+            seed,
+            &mut base_tracking,
+            |_, _| 0,
+        )?;
+        base.push(EpisodeRecord::of("base", 0, &ep, trace));
     }
     let mut file =
         std::fs::File::create(demo.out.join("outcomes.jsonl")).map_err(|e| e.to_string())?;
@@ -261,6 +312,7 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
         planned,
         base,
         daemon: stats,
+        base_tracking,
         planned_wall_s,
         log_dir,
         daemon_exit,
@@ -293,7 +345,10 @@ pub fn render(demo: &ReachDemo, r: &ReachReport) -> String {
          | weaverd planning over iceoryx2 | {}/{n} | {:.1} % (±{:.1}) |\n\
          difference planned − base (paired): {:+.1} points, standard error {:.1} points, {:.2} SE\n\
          decisions: {} ({:.1}/s in lockstep), fallbacks {}, late {}, chosen index 0:{} 1:{} 2:{} 3:{}\n\
-         decision latency (received → published): p50 {:.1} ms, p90 {:.1} ms, p99 {:.1} ms, max {:.1} ms\n",
+         decision latency (received → published): p50 {:.1} ms, p90 {:.1} ms, p99 {:.1} ms, max {:.1} ms\n\
+         arm clock ×{} (targets {:.1} ms apart): executed setpoints vs the adapter's predicted positions, max over joints per step: \
+         planned max {:.2e} rad, mean {:.2e} rad; base max {:.2e} rad, mean {:.2e} rad; \
+         predictions clamped to the planned range in {} + {} of {} + {} steps (by ≤ {:.3} rad)\n",
         demo.seed,
         demo.seed + n.saturating_sub(1) as u64,
         demo.alignment,
@@ -318,6 +373,17 @@ pub fn render(demo: &ReachDemo, r: &ReachReport) -> String {
         p(90.0),
         p(99.0),
         lat.last().copied().unwrap_or(f64::NAN),
+        demo.time_scale,
+        (CONTROL_STEP_NS * demo.time_scale) as f64 / 1e6,
+        d.tracking.max_gap_rad,
+        d.tracking.mean_gap_rad(),
+        r.base_tracking.max_gap_rad,
+        r.base_tracking.mean_gap_rad(),
+        d.tracking.clamped_steps,
+        r.base_tracking.clamped_steps,
+        d.tracking.steps,
+        r.base_tracking.steps,
+        d.tracking.max_clamp_rad.max(r.base_tracking.max_clamp_rad),
     )
 }
 

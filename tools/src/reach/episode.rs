@@ -4,12 +4,16 @@
 use std::path::Path;
 
 use adapters::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
-use shm_types::limits::{ACTION_DIM, ARM_JOINTS};
+use shm_types::limits::{ACTION_DIM, ARM_JOINTS, MAX_CHUNK_STEPS};
 
+use super::closed_loop::fill_batch;
 use super::kinematics::{clip_to_limits, ee_position, HOME_Q_RAD};
 use super::policy::{self, CHUNK_STEPS};
 use super::render::{Renderer, Scene, Textures};
 use super::rng::Rng;
+use super::robot::{execute_decision, DecisionTrace, ExecutedSteps, LocalSetpoints, TrackingStats};
+#[cfg(test)]
+use super::robot::{TRACKING_MEAN_TOLERANCE_RAD, TRACKING_TOLERANCE_RAD};
 
 /// Standard deviation of the start pose around HOME, per joint [rad].
 pub const START_STD_RAD: f64 = 0.15;
@@ -139,37 +143,28 @@ impl Episode {
         );
     }
 
-    /// Executes the first 9 steps of `chunk` `[15][8]` through the adapter; calls `on_frame`
-    /// after steps 3, 6 and 9 (the 5 Hz frames). Stops early at success (the episode ends there,
-    /// later frames are not produced).
-    pub fn execute(
+    /// Moves through one decision's executed control steps 1…9 (each clipped to the joint
+    /// limits, the gripper to [0, 1]); calls `on_frame` after steps 3, 6 and 9 (the 5 Hz frames).
+    /// Stops early at success (the episode ends there, later frames are not produced). Returns
+    /// the number of steps executed.
+    pub fn follow(
         &mut self,
+        steps: &ExecutedSteps,
         world: &mut ReachWorld,
-        chunk: &[f32],
         mut on_frame: impl FnMut(&mut Self, &mut ReachWorld),
-    ) -> Result<(), String> {
-        let view = ChunkView::new(chunk, 1, CHUNK_STEPS, CHUNK_STEPS).map_err(|e| e.to_string())?;
-        let state = RawState {
-            q_rad: self.q_rad,
-            gripper: self.gripper,
-        };
-        world
-            .adapter
-            .convert(view, std::slice::from_ref(&state), &mut world.adapted)
-            .map_err(|e| e.to_string())?;
+    ) -> usize {
         let decision = self.decisions;
         self.decisions += 1;
         for k in 0..EXECUTED_STEPS {
-            let mut q = [0.0; ARM_JOINTS];
-            q.copy_from_slice(world.adapted.joints(0, k));
+            let mut q = steps.q_rad[k];
             clip_to_limits(&mut q);
             self.q_rad = q;
-            self.gripper = world.adapted.future_gripper[k].clamp(0.0, 1.0);
+            self.gripper = steps.gripper[k].clamp(0.0, 1.0);
             let d = distance(&ee_position(&q), &self.object_m);
             self.min_distance_m = self.min_distance_m.min(d);
             if d < SUCCESS_RADIUS_M {
                 self.outcome = Some(Outcome::Reached { decision });
-                return Ok(());
+                return k + 1;
             }
             if (k + 1) % STEPS_PER_FRAME == 0 {
                 on_frame(self, world);
@@ -178,7 +173,29 @@ impl Episode {
         if self.decisions >= MAX_DECISIONS {
             self.outcome = Some(Outcome::Missed);
         }
-        Ok(())
+        EXECUTED_STEPS
+    }
+}
+
+impl ReachWorld {
+    /// The README's dynamics for `chunk` `[15][8]` from the episode's state: the adapter's
+    /// predicted q₁…q₉ (clipped to the joint limits) and g₁…g₉ (clipped to [0, 1]).
+    pub fn predict(&mut self, ep: &Episode, chunk: &[f32]) -> Result<ExecutedSteps, String> {
+        let view = ChunkView::new(chunk, 1, CHUNK_STEPS, CHUNK_STEPS).map_err(|e| e.to_string())?;
+        let state = RawState {
+            q_rad: ep.q_rad,
+            gripper: ep.gripper,
+        };
+        self.adapter
+            .convert(view, std::slice::from_ref(&state), &mut self.adapted)
+            .map_err(|e| e.to_string())?;
+        let mut out = ExecutedSteps::holding(&ep.q_rad, ep.gripper);
+        for k in 0..EXECUTED_STEPS {
+            out.q_rad[k].copy_from_slice(self.adapted.joints(0, k));
+            clip_to_limits(&mut out.q_rad[k]);
+            out.gripper[k] = self.adapted.future_gripper[k].clamp(0.0, 1.0);
+        }
+        Ok(out)
     }
 }
 
@@ -186,22 +203,43 @@ fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
-/// Runs one episode in-process, choosing with `choose(episode, candidates) -> index`.
+/// Runs one episode in-process, choosing with `choose(episode, candidates) -> index`; the arm
+/// follows `arm`'s setpoints for each choice, or the adapter's predictions (the README's
+/// kinematic ideal) without one. Returns the episode and its decisions.
 pub fn run_local(
     world: &mut ReachWorld,
+    mut arm: Option<&mut LocalSetpoints>,
     seed: u64,
+    tracking: &mut TrackingStats,
     mut choose: impl FnMut(&Episode, &[f32]) -> usize,
-) -> Result<Episode, String> {
+) -> Result<(Episode, Vec<DecisionTrace>), String> {
     let mut ep = Episode::new(seed);
-    let mut chunks = vec![0.0f32; CANDIDATES * CHUNK_STEPS * ACTION_DIM];
+    let mut chunks = vec![0.0f32; CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM];
+    let mut traces = Vec::with_capacity(MAX_DECISIONS);
     while !ep.done() {
-        ep.candidates(CHUNK_STEPS, &mut chunks);
+        ep.candidates(MAX_CHUNK_STEPS, &mut chunks);
         let c = choose(&ep, &chunks).min(CANDIDATES - 1);
-        let chunk =
-            chunks[c * CHUNK_STEPS * ACTION_DIM..(c + 1) * CHUNK_STEPS * ACTION_DIM].to_vec();
-        ep.execute(world, &chunk, |_, _| {})?;
+        let trace = match arm.as_deref_mut() {
+            Some(arm) => {
+                fill_batch(arm.batch_mut(), &chunks, 1, 0, 0, 0);
+                let step_ns = arm.control_step_ns;
+                let (q, g) = (ep.q_rad, ep.gripper);
+                let t = arm.plan(c, &q, g);
+                execute_decision(
+                    world,
+                    &mut ep,
+                    &chunks,
+                    c,
+                    Some((t, step_ns)),
+                    tracking,
+                    |_, _| {},
+                )?
+            }
+            None => execute_decision(world, &mut ep, &chunks, c, None, tracking, |_, _| {})?,
+        };
+        traces.push(trace.0);
     }
-    Ok(ep)
+    Ok((ep, traces))
 }
 
 #[cfg(test)]
@@ -240,13 +278,12 @@ mod tests {
         let mut chunks = vec![0.0f32; CANDIDATES * CHUNK_STEPS * ACTION_DIM];
         ep.candidates(CHUNK_STEPS, &mut chunks);
         let q0 = ep.q_rad;
+        let predicted = w.predict(&ep, &chunks[..CHUNK_STEPS * ACTION_DIM]).unwrap();
         let mut frames = 0;
-        ep.execute(&mut w, &chunks[..CHUNK_STEPS * ACTION_DIM], |_, _| {
-            frames += 1
-        })
-        .unwrap();
+        let steps = ep.follow(&predicted, &mut w, |_, _| frames += 1);
         if !ep.done() {
-            assert_eq!(frames, 3);
+            assert_eq!((frames, steps), (3, EXECUTED_STEPS));
+            assert_eq!(ep.q_rad, predicted.q_rad[EXECUTED_STEPS - 1]);
         }
         assert_ne!(ep.q_rad, q0);
         assert_eq!(ep.decisions, 1);
@@ -255,10 +292,12 @@ mod tests {
     #[test]
     fn the_base_policy_reaches_sometimes_and_misses_sometimes() {
         let mut w = world();
+        let mut tracking = TrackingStats::default();
         let outcomes: Vec<bool> = (0..20)
             .map(|s| {
-                run_local(&mut w, 1000 + s, |_, _| 0)
+                run_local(&mut w, None, 1000 + s, &mut tracking, |_, _| 0)
                     .unwrap()
+                    .0
                     .outcome
                     .unwrap()
                     .reached()
@@ -267,5 +306,52 @@ mod tests {
         let hits = outcomes.iter().filter(|r| **r).count();
         // The README measures 33.5 % for the base policy; 20 episodes land well inside (1, 19).
         assert!((1..=19).contains(&hits), "{hits}/20");
+        // Following the predictions themselves: no gap.
+        assert_eq!(tracking.max_gap_rad, 0.0);
+    }
+
+    /// The daemon's executor for the reach demo's configuration at `time_scale`.
+    fn arm(time_scale: u64) -> LocalSetpoints {
+        let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+        let dir =
+            std::env::temp_dir().join(format!("reach-arm-{}-{time_scale}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let demo = crate::reach::demo::ReachDemo {
+            weaverd: "weaverd".into(),
+            episodes: 1,
+            seed: 0,
+            alignment: "training".into(),
+            out: dir.clone(),
+            reach_dir: root.join("../../shared/reach-world"),
+            adapter: root.join("assets/weaver-action-adapter/model2_15_14.pth"),
+            deadline_s: 1.0,
+            threads: 1,
+            time_scale,
+        };
+        let path = dir.join("weaverd-reach.toml");
+        std::fs::write(&path, crate::reach::demo::daemon_config(&demo, &dir)).unwrap();
+        let arm = LocalSetpoints::from_config(&path).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        arm
+    }
+
+    #[test]
+    fn at_the_demo_time_scale_the_setpoints_pass_through_the_adapter_predictions() {
+        let mut w = world();
+        let mut slow = arm(crate::reach::demo::DEFAULT_TIME_SCALE);
+        let mut real = arm(1);
+        let (mut at_demo, mut at_15hz) = (TrackingStats::default(), TrackingStats::default());
+        for seed in 1000..1012 {
+            run_local(&mut w, Some(&mut slow), seed, &mut at_demo, |_, _| 0).unwrap();
+            run_local(&mut w, Some(&mut real), seed, &mut at_15hz, |_, _| 0).unwrap();
+        }
+        assert!(at_demo.steps > 200, "{at_demo:?}");
+        assert!(
+            at_demo.max_gap_rad <= TRACKING_TOLERANCE_RAD
+                && at_demo.mean_gap_rad() <= TRACKING_MEAN_TOLERANCE_RAD,
+            "demo clock: {at_demo:?}"
+        );
+        // At the real 15 Hz the limits cannot follow the predictions from rest: the arm lags.
+        assert!(at_15hz.mean_gap_rad() > 0.05, "15 Hz: {at_15hz:?}");
     }
 }

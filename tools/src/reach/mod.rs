@@ -9,3 +9,4 @@ pub mod kinematics;
 pub mod policy;
 pub mod render;
 pub mod rng;
+pub mod robot;
