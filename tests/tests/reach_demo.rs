@@ -84,21 +84,21 @@ fn check_setpoints_followed(outcomes: &[serde_json::Value], log: &Path) {
             let (start, end) = (q7(&d["start_q_rad"]), q7(&d["end_q_rad"]));
             let steps = d["steps"].as_u64().unwrap() as usize;
             assert!(t.n_samples > 1, "trial {trial} decision {i}: no setpoints");
-            for j in 0..7 {
+            for (j, sj) in start.iter().enumerate() {
                 assert!(
-                    (t.position(0)[j] - start[j]).abs() <= 1e-6 * start[j].abs().max(1.0),
+                    (t.position(0)[j] - sj).abs() <= 1e-6 * sj.abs().max(1.0),
                     "trial {trial} decision {i}: trajectory starts at {} not at the arm's {}",
                     t.position(0)[j],
-                    start[j]
+                    sj
                 );
                 assert_eq!(t.velocity(0)[j], 0.0, "trial {trial} decision {i}");
             }
             let due =
                 control_step_sample(steps, step_ns, t.period_ns).min(t.n_samples as usize - 1);
             // Exact up to JSON's f64 parsing (serde_json without `float_roundtrip`: 1 ulp).
-            for j in 0..7 {
+            for (j, ej) in end.iter().enumerate() {
                 assert!(
-                    (t.position(due)[j] - end[j]).abs() <= 1e-15 * end[j].abs().max(1.0),
+                    (t.position(due)[j] - ej).abs() <= 1e-15 * ej.abs().max(1.0),
                     "trial {trial} decision {i}: the arm ended at {end:?}, not on setpoint {due} {:?}",
                     &t.position(due)[..7]
                 );

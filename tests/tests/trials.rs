@@ -247,12 +247,11 @@ fn decide_in_trial(
 
 fn starts_at_rest_at(t: &SetpointTrajectory, q: &[f64; 7], what: &str) {
     assert!(t.n_samples > 1, "{what}: no setpoints");
-    for j in 0..7 {
+    for (j, qj) in q.iter().enumerate() {
         assert!(
-            (t.position(0)[j] - q[j]).abs() < 1e-6,
-            "{what}: joint {j} starts at {} instead of {}",
+            (t.position(0)[j] - qj).abs() < 1e-6,
+            "{what}: joint {j} starts at {} instead of {qj}",
             t.position(0)[j],
-            q[j]
         );
         assert_eq!(t.velocity(0)[j], 0.0, "{what}: joint {j} starts moving");
     }
