@@ -73,7 +73,7 @@ fn default_limit_scale() -> f64 {
     1.0
 }
 fn default_control_step() -> u64 {
-    adapters::smoothing::SmoothingConfig::default().control_step_ns
+    weaver_motion::smoothing::SmoothingConfig::default().control_step_ns
 }
 
 /// Planning settings.
@@ -351,7 +351,7 @@ impl DaemonConfig {
             return Err(invalid("adapter.limit_scale", "must be in (0, 1]"));
         }
         // The executed targets of one chunk, and the stop after them, must fit in one trajectory.
-        let executed = adapters::command::CommandConfig::default().max_steps as u64;
+        let executed = weaver_motion::command::CommandConfig::default().max_steps as u64;
         let samples = a.control_step_ns.saturating_mul(executed) / a.setpoint_period_ns.max(1);
         if a.control_step_ns < a.setpoint_period_ns
             || samples >= shm_types::limits::MAX_SETPOINT_SAMPLES as u64 * 9 / 10

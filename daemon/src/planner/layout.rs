@@ -184,7 +184,7 @@ impl PlanLayout {
 /// The world-model state normalisation `(mean, std)` `[8]` as f32, from the adapter's norm stats
 /// (one file serves both: the reference normalises states with `(x − μ)/(σ + 1e−8)`).
 pub fn state_normalisation(
-    norm: &adapters::adapter::NormStats,
+    norm: &weaver_motion::adapter::NormStats,
 ) -> (
     [f32; shm_types::limits::STATE_DIM],
     [f32; shm_types::limits::STATE_DIM],
@@ -196,4 +196,21 @@ pub fn state_normalisation(
         std[k] = norm.state_std[k] as f32;
     }
     (mean, std)
+}
+
+/// The reference's epsilon in the state normalisation, in the planner's f32 (the adapter's
+/// [`STD_EPS`](weaver_motion::adapter::norm_stats::STD_EPS): one norm-stats file serves both).
+const STATE_STD_EPS: f32 = weaver_motion::adapter::norm_stats::STD_EPS as f32;
+
+/// Normalises one raw state `[8]` (7 joints [rad], gripper closedness) for the world model as
+/// the reference does, `(x − μ)/(σ + 1e−8)`, into `out[..8]`.
+pub fn normalise_state(
+    raw: &[f32; shm_types::limits::STATE_DIM],
+    mean: &[f32; shm_types::limits::STATE_DIM],
+    std: &[f32; shm_types::limits::STATE_DIM],
+    out: &mut [f32],
+) {
+    for k in 0..shm_types::limits::STATE_DIM {
+        out[k] = (raw[k] - mean[k]) / (std[k] + STATE_STD_EPS);
+    }
 }

@@ -11,6 +11,7 @@ use crate::log::attachment_names;
 use crate::log::read::LogFile;
 use crate::log::record::{schedule, DecisionRecord};
 use crate::log::replay::{DecisionReplayer, ReplayInputs, ReplayOutcome};
+use crate::observer::schedule_code;
 use weaver_model::{
     GroupControl, ModelConfig, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
 };
@@ -78,7 +79,8 @@ impl ModelReplayer {
     pub fn new(setup: &LoggedSetup, weights: &Path) -> Result<Self, String> {
         let cfg = ModelConfig::from_yaml_str(&setup.model_yaml).map_err(|e| e.to_string())?;
         let model = WeaverModel::load(cfg, weights).map_err(|e| e.to_string())?;
-        let norm = adapters::adapter::norm_stats::NormStats::from_json_str(&setup.norm_stats_json)?;
+        let norm =
+            weaver_motion::adapter::norm_stats::NormStats::from_json_str(&setup.norm_stats_json)?;
         let (state_mean, state_std) = super::layout::state_normalisation(&norm);
         let c = &model.cfg;
         let frame = c.views.len() * c.patches * c.features;
@@ -103,16 +105,14 @@ impl ModelReplayer {
     }
 
     fn normalise(&self, raw: &[f32; STATE_DIM], out: &mut [f32]) {
-        for k in 0..STATE_DIM {
-            out[k] = (raw[k] - self.state_mean[k]) / (self.state_std[k] + 1e-8);
-        }
+        super::layout::normalise_state(raw, &self.state_mean, &self.state_std, out);
     }
 }
 
 fn schedule_kind(code: u32, cfg: &ModelConfig) -> Result<ScheduleKind, String> {
     // The record names the family; parameters (power, steepness) come from the logged config.
     let kind = match (schedule::name(code), cfg.schedule) {
-        (name, k) if name == schedule::name(schedule_code_of(k)) => k,
+        (name, k) if name == schedule::name(schedule_code(k)) => k,
         ("linear", _) => ScheduleKind::Linear,
         ("cosine", _) => ScheduleKind::Cosine,
         (other, _) => {
@@ -122,15 +122,6 @@ fn schedule_kind(code: u32, cfg: &ModelConfig) -> Result<ScheduleKind, String> {
         }
     };
     Ok(kind)
-}
-
-fn schedule_code_of(kind: ScheduleKind) -> u32 {
-    match kind {
-        ScheduleKind::Linear => schedule::LINEAR,
-        ScheduleKind::Cosine => schedule::COSINE,
-        ScheduleKind::Power { .. } => schedule::POWER,
-        ScheduleKind::Sigmoid { .. } => schedule::from_name("sigmoid").unwrap_or(u32::MAX),
-    }
 }
 
 impl DecisionReplayer for ModelReplayer {

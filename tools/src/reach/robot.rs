@@ -12,7 +12,6 @@
 
 use std::path::Path;
 
-use adapters::limits::{JointLimits, PlanningLimits};
 use daemon::config::DaemonConfig;
 use daemon::planner::executor::ChunkExecutor;
 use daemon::planner::weaver::AdapterExecutor;
@@ -20,6 +19,7 @@ use serde::Serialize;
 use shm_types::limits::{ACTION_DIM, ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, PlanDecision, SetpointTrajectory};
+use weaver_limits::limits::{JointLimits, PlanningLimits};
 
 use super::episode::{Episode, ReachWorld, EXECUTED_STEPS};
 use super::policy::CHUNK_STEPS;

@@ -1,0 +1,114 @@
+//! The plugin's background I/O thread: owns the iceoryx2 ports, passes each decision through
+//! [`super::intake`] (which forwards valid trajectories to the RT side) and publishes the reported
+//! robot state with the plugin's feedback.
+
+use std::sync::atomic::Ordering;
+use std::sync::{mpsc, Arc};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use iceoryx2::prelude::*;
+use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::services::{monotonic_ns, Stream, EVENT_SAMPLE_READY};
+use shm_types::{PlanDecision, RobotState, WeaverIpc};
+
+use super::intake::Intake;
+use super::{counter, PluginConfig, PluginError, Shared};
+
+/// Longest wait for a decision event before the loop checks stop and state publication.
+const POLL: Duration = Duration::from_millis(2);
+
+pub(super) fn spawn(
+    ipc: WeaverIpc,
+    config: PluginConfig,
+    shared: Arc<Shared>,
+) -> Result<JoinHandle<()>, PluginError> {
+    let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
+    let handle = std::thread::Builder::new()
+        .name("weaver-plugin-io".into())
+        .spawn(move || run(ipc, config, shared, ready_tx))
+        .map_err(|e| PluginError::Thread(e.to_string()))?;
+    match ready_rx.recv() {
+        Ok(Ok(())) => Ok(handle),
+        Ok(Err(e)) => {
+            let _ = handle.join();
+            Err(PluginError::Ipc(e))
+        }
+        Err(_) => {
+            let _ = handle.join();
+            Err(PluginError::Thread("I/O thread exited during setup".into()))
+        }
+    }
+}
+
+fn run(
+    ipc: WeaverIpc,
+    config: PluginConfig,
+    shared: Arc<Shared>,
+    ready: mpsc::Sender<Result<(), String>>,
+) {
+    let setup = || -> Result<_, String> {
+        let s = |e: &dyn std::fmt::Display| e.to_string();
+        let node = ipc
+            .node::<ipc::Service>("weaver-control-plugin")
+            .map_err(|e| s(&e))?;
+        let subscriber = ipc
+            .subscriber::<_, PlanDecision>(&node, Stream::Decisions)
+            .map_err(|e| s(&e))?;
+        let listener = ipc.listener(&node, Stream::Decisions).map_err(|e| s(&e))?;
+        let publisher = ipc
+            .publisher::<_, RobotState>(&node, Stream::RobotState)
+            .map_err(|e| s(&e))?;
+        let notifier = ipc.notifier(&node, Stream::RobotState).map_err(|e| s(&e))?;
+        Ok((node, subscriber, listener, publisher, notifier))
+    };
+    let (_node, subscriber, listener, publisher, notifier) = match setup() {
+        Ok(ports) => {
+            let _ = ready.send(Ok(()));
+            ports
+        }
+        Err(e) => {
+            let _ = ready.send(Err(e));
+            return;
+        }
+    };
+    let mut intake = Intake::new(&shared);
+    let mut published_reports = 0u64;
+    let mut last_publish_ns = 0u64;
+    let mut state_seq = 0u64;
+    while !shared.stop.load(Ordering::Relaxed) {
+        let _ = listener.timed_wait(|_| {}, POLL);
+        // Drain everything: a WaitSet/listener wakes again immediately otherwise.
+        while let Ok(Some(sample)) = subscriber.receive() {
+            // Refusals are counted and reported inside; nothing else to do with them here.
+            let _ = intake.deliver(&shared, &config, sample.payload(), monotonic_ns());
+        }
+        let now = monotonic_ns();
+        if now.saturating_sub(last_publish_ns) >= config.state_publish_period_ns {
+            if let Some((reports, s)) = shared.state.read() {
+                if reports > published_reports {
+                    published_reports = reports;
+                    last_publish_ns = now;
+                    state_seq += 1;
+                    let feedback = shared.feedback();
+                    let msg = RobotState {
+                        header: MessageHeader::new(MessageKind::RobotState, state_seq, s.stamp_ns),
+                        q: s.q_rad,
+                        dq: s.dq_rad_s,
+                        gripper: s.gripper,
+                        plugin_status: s.status,
+                        last_refusal_code: feedback.last_refusal.map_or(0, |(r, _)| r.code()),
+                        active_decision_seq: feedback.active_decision_seq,
+                        last_refused_decision_seq: feedback.last_refusal.map_or(0, |(_, q)| q),
+                        refusals: feedback.refusals,
+                    };
+                    if msg.validate().is_ok() && publisher.send_copy(msg).is_ok() {
+                        let _ =
+                            notifier.notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY));
+                        shared.bump(counter::PUBLISHED);
+                    }
+                }
+            }
+        }
+    }
+}
