@@ -155,38 +155,12 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
         threads,
         alignment: p.action_alignment,
     };
-    let adapter = || {
+    let backend_adapter =
         ActionAdapter::from_files(&config.adapter.weights, &config.model.norm_stats)
-            .map_err(|e| StartError::Adapter(e.to_string()))
-    };
-    let backend_adapter = adapter()?;
+            .map_err(|e| StartError::Adapter(e.to_string()))?;
     let (state_mean, state_std) =
         crate::planner::layout::state_normalisation(backend_adapter.norm_stats());
-    let a = &config.adapter;
-    let follow_adapter = a.command_mode == "adapter-positions";
-    let command = CommandConfig {
-        mode: if follow_adapter {
-            CommandMode::FollowAdapter
-        } else {
-            CommandMode::ReferenceExecutor
-        },
-        max_step_delta_rad: a.max_step_delta_rad,
-        ..CommandConfig::default()
-    };
-    let mut limits = PlanningLimits::default();
-    limits.velocity_scale *= a.limit_scale;
-    limits.acceleration_scale *= a.limit_scale;
-    limits.jerk_scale *= a.limit_scale;
-    let setpoints = SetpointPlanner::new(
-        command,
-        SmoothingConfig {
-            limits,
-            period_ns: a.setpoint_period_ns,
-            ..SmoothingConfig::default()
-        },
-    )
-    .map_err(|e| StartError::Smoothing(e.to_string()))?;
-    let executor = AdapterExecutor::new(adapter()?, follow_adapter, setpoints);
+    let executor = executor(&config)?;
     let backend: Box<dyn PlanBackend> = match config.model.backend {
         ModelBackend::Cpu => Box::new(WeaverBackend::new(
             model.clone(),
@@ -207,6 +181,42 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
         state_mean,
         state_std,
     })
+}
+
+/// The robot-side executor of a configuration (adapter, command model, smoother): what the
+/// daemon turns a chosen candidate into setpoints with; a simulator that needs the same
+/// setpoints for its own choices (e.g. a base policy) builds it from the same file.
+pub fn executor(config: &DaemonConfig) -> Result<AdapterExecutor, StartError> {
+    let adapter = || {
+        ActionAdapter::from_files(&config.adapter.weights, &config.model.norm_stats)
+            .map_err(|e| StartError::Adapter(e.to_string()))
+    };
+    let a = &config.adapter;
+    let follow_adapter = a.command_mode == "adapter-positions";
+    let command = CommandConfig {
+        mode: if follow_adapter {
+            CommandMode::FollowAdapter
+        } else {
+            CommandMode::ReferenceExecutor
+        },
+        max_step_delta_rad: a.max_step_delta_rad,
+        ..CommandConfig::default()
+    };
+    let mut limits = PlanningLimits::default();
+    limits.velocity_scale *= a.limit_scale;
+    limits.acceleration_scale *= a.limit_scale;
+    limits.jerk_scale *= a.limit_scale;
+    let setpoints = SetpointPlanner::new(
+        command,
+        SmoothingConfig {
+            limits,
+            period_ns: a.setpoint_period_ns,
+            control_step_ns: a.control_step_ns,
+            ..SmoothingConfig::default()
+        },
+    )
+    .map_err(|e| StartError::Smoothing(e.to_string()))?;
+    Ok(AdapterExecutor::new(adapter()?, follow_adapter, setpoints))
 }
 
 #[cfg(feature = "cuda")]

@@ -3,6 +3,7 @@
 
 use shm_types::{DaemonState, LatentFrame, RobotState, TaskEmbedding, ValidationError};
 
+use super::context::Commit;
 use super::cycle::Planner;
 use super::executor::ChunkExecutor;
 
@@ -34,7 +35,14 @@ impl<E: ChunkExecutor> Planner<E> {
             .and_then(|_| self.frame_seq.accept(origin, frame.header.seq));
         match checked {
             Ok(()) => {
-                self.ring.commit(frame);
+                if self.ring.commit(frame) == Commit::NewTrial {
+                    // A new trial starts wherever the robot was put (reset, moved by hand):
+                    // neither the last trajectory nor the last measured state of the earlier
+                    // trial may shape its first trajectory. Until a new robot state arrives,
+                    // the trial's first frame is the start state.
+                    self.robot = None;
+                    self.outbox.new_trial();
+                }
                 self.refresh_state();
                 Ok(())
             }

@@ -123,6 +123,15 @@ impl SelfCheck {
         validate_trajectory(t, &self.join_for(t, fallback_q), &self.limits)
     }
 
+    /// A new trial: nothing published or measured in the earlier one is joined or planned from.
+    pub fn new_trial(&mut self) {
+        self.last_seq = 0;
+        self.base = JoinBase::Measured;
+        self.last_join = JoinState::default();
+        self.measured_q = None;
+        self.measured = None;
+    }
+
     /// `t` was published in decision `seq` (checked with the same `fallback_q`): the next
     /// trajectory chains onto it.
     pub fn record_published(
