@@ -10,6 +10,7 @@ use shm_types::limits::STATE_DIM;
 use shm_types::services::{monotonic_ns, WeaverIpc};
 use shm_types::Status;
 use weaver_limits::limits::PlanningLimits;
+use weaver_limits::safety::TrajectoryLimits;
 use weaver_motion::adapter::ActionAdapter;
 use weaver_motion::command::{CommandConfig, CommandMode};
 use weaver_motion::planner::SetpointPlanner;
@@ -212,6 +213,13 @@ pub fn executor(config: &DaemonConfig) -> Result<AdapterExecutor, StartError> {
             limits,
             period_ns: a.setpoint_period_ns,
             control_step_ns: a.control_step_ns,
+            // Validated on the grid it writes (as the outbox's self-check does): the plugin's
+            // default period range is the 1 kHz loop's only.
+            validator: TrajectoryLimits {
+                period_min_ns: a.setpoint_period_ns,
+                period_max_ns: a.setpoint_period_ns,
+                ..TrajectoryLimits::default()
+            },
             ..SmoothingConfig::default()
         },
     )

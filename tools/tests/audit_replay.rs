@@ -113,7 +113,8 @@ fn logged_decision(dir: &Path, tamper: impl FnOnce(&mut DecisionRecord)) -> Path
         stagger: cfg.stagger,
         schedule: cfg.schedule,
         use_kv_cache: true,
-        threads: 1,
+        // Written at 2 threads, replayed by weaver-audit on 1: bit-exact at any thread count.
+        threads: 2,
     };
     let mut ws = Workspace::new(&model, b, h);
     let scores = imagine_and_score(
