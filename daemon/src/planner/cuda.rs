@@ -62,11 +62,11 @@ mod device {
     use std::path::Path;
     use std::sync::Arc;
 
-    use adapters::adapter::{ActionAdapter, AdapterOutput};
     use shm_types::limits::STATE_DIM;
     use shm_types::services::monotonic_ns;
     use weaver_cuda::runtime::{CudaError, CudaPlanner, DecisionInputs, PlannerSetup};
     use weaver_cuda::{Maxima, Precision};
+    use weaver_motion::adapter::{ActionAdapter, AdapterOutput};
 
     use super::{model_dims, tensor_map};
     use crate::planner::alignment::ActionAlignment;
