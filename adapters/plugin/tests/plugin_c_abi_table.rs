@@ -29,7 +29,7 @@ use iceoryx2::node::Node;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
-use safety_common::{first_violation, zeroed, Moves, Worst, HOME, MS};
+use safety_common::{first_violation, joint0_profile, zeroed, Moves, Worst, HOME, MS};
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::services::{monotonic_ns, Stream, EVENT_SAMPLE_READY};
 use shm_types::{PlanDecision, SetpointTrajectory, WeaverIpc};
@@ -223,30 +223,6 @@ fn row(
     if let Some(v) = first_violation(&l.commands, &mut worst) {
         panic!("{what}: {v}");
     }
-}
-
-/// Joint 0 from `q0` with acceleration `acc(k)` [rad/s²] per 1 ms sample (explicit Euler).
-fn joint0_profile(
-    q0: [f64; 7],
-    act: u64,
-    n: usize,
-    acc: impl Fn(usize) -> f64,
-) -> Box<SetpointTrajectory> {
-    let mut t: Box<SetpointTrajectory> = zeroed();
-    t.activation_ns = act;
-    t.period_ns = MS;
-    t.n_samples = n as u32;
-    let (mut p, mut v) = (q0[0], 0.0);
-    for k in 0..n {
-        if k > 0 {
-            v += acc(k) * 1e-3;
-            p += v * 1e-3;
-        }
-        t.positions[k * 8..k * 8 + 7].copy_from_slice(&q0);
-        t.positions[k * 8] = p;
-        t.velocities[k * 8] = v;
-    }
-    t
 }
 
 #[test]

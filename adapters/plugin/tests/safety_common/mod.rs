@@ -240,3 +240,30 @@ impl Moves {
         self.through_report(&s, &targets, act)
     }
 }
+
+/// Joint 0 from `q0` with acceleration profile `acc(k)` [rad/s²] per 1 ms sample (explicit
+/// Euler on the grid), velocity field = the finite difference.
+pub fn joint0_profile(
+    q0: [f64; 7],
+    act: u64,
+    n: usize,
+    acc: impl Fn(usize) -> f64,
+) -> Box<SetpointTrajectory> {
+    let mut t: Box<SetpointTrajectory> = zeroed();
+    t.activation_ns = act;
+    t.period_ns = MS;
+    t.n_samples = n as u32;
+    let (mut p, mut v) = (q0[0], 0.0);
+    for k in 0..n {
+        if k > 0 {
+            v += acc(k) * 1e-3;
+            p += v * 1e-3;
+        }
+        for j in 0..7 {
+            t.positions[k * 8 + j] = q0[j];
+        }
+        t.positions[k * 8] = p;
+        t.velocities[k * 8] = v;
+    }
+    t
+}
