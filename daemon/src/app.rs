@@ -215,11 +215,7 @@ pub fn executor(config: &DaemonConfig) -> Result<AdapterExecutor, StartError> {
             control_step_ns: a.control_step_ns,
             // Validated on the grid it writes (as the outbox's self-check does): the plugin's
             // default period range is the 1 kHz loop's only.
-            validator: TrajectoryLimits {
-                period_min_ns: a.setpoint_period_ns,
-                period_max_ns: a.setpoint_period_ns,
-                ..TrajectoryLimits::default()
-            },
+            validator: TrajectoryLimits::on_grid(a.setpoint_period_ns),
             ..SmoothingConfig::default()
         },
     )

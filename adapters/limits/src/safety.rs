@@ -186,6 +186,18 @@ impl Default for TrajectoryLimits {
     }
 }
 
+impl TrajectoryLimits {
+    /// The plugin's limits for trajectories written on a `period_ns` grid: what the daemon
+    /// checks its own output with (the default period range is the 1 kHz loop's only).
+    pub fn on_grid(period_ns: u64) -> Self {
+        Self {
+            period_min_ns: period_ns,
+            period_max_ns: period_ns,
+            ..Self::default()
+        }
+    }
+}
+
 /// The motion a trajectory joins: the commanded positions at `activation − 2·period`,
 /// `activation − period` and at `activation` (the join point), joints `[7]` [rad].
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

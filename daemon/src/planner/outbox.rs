@@ -147,12 +147,7 @@ impl<E: ChunkExecutor> Outbox<E> {
     pub fn new(executor: E, stamp: DecisionStamp) -> Self {
         // Our own trajectories are checked on the grid we write them on (the configured
         // setpoint period; the plugin's default accepts only the 1 kHz loop's).
-        let period_ns = executor.setpoint_period_ns();
-        let limits = TrajectoryLimits {
-            period_min_ns: period_ns,
-            period_max_ns: period_ns,
-            ..TrajectoryLimits::default()
-        };
+        let limits = TrajectoryLimits::on_grid(executor.setpoint_period_ns());
         Self {
             executor,
             stamp,
