@@ -463,7 +463,10 @@ mod tests {
     fn parse(text: &str) -> Result<DaemonConfig, ConfigError> {
         let dir = std::env::temp_dir().join(format!("weaverd-config-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join(format!("c{}.toml", text.len()));
+        // Tests run in parallel threads of one process: each parse gets its own file.
+        static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let path = dir.join(format!("c{n}.toml"));
         std::fs::write(&path, text).unwrap();
         DaemonConfig::from_file(&path)
     }
