@@ -9,21 +9,17 @@ use std::time::Duration;
 use shm_types::limits::STATE_DIM;
 use shm_types::services::{monotonic_ns, WeaverIpc};
 use shm_types::Status;
-use weaver_limits::limits::PlanningLimits;
-use weaver_limits::safety::TrajectoryLimits;
 use weaver_motion::adapter::ActionAdapter;
-use weaver_motion::command::{CommandConfig, CommandMode};
-use weaver_motion::planner::SetpointPlanner;
-use weaver_motion::smoothing::SmoothingConfig;
 
 use crate::config::{DaemonConfig, ModelBackend};
 use crate::observer::{LogObserver, RecordSettings};
 use crate::planner::backend::{PlanBackend, PlanJob, PlanResult};
 use crate::planner::cycle::{Planner, PlannerSettings};
 use crate::planner::handoff::ComputeHandle;
-use crate::planner::layout::PlanLayout;
 use crate::planner::outbox::DecisionStamp;
-use crate::planner::weaver::{plan_layout, AdapterExecutor, SamplerSettings, WeaverBackend};
+use crate::planner::weaver::{SamplerSettings, WeaverBackend};
+use weaver_decision::executor::{AdapterExecutor, ExecutorError};
+use weaver_decision::layout::{plan_layout, PlanLayout};
 use weaver_log::{attachment_names, LogAttachment, LogContext, Logger, LoggerConfig};
 use weaver_model::{ModelConfig, WeaverModel};
 
@@ -43,7 +39,7 @@ pub enum StartError {
     #[error("planner layout: {0}")]
     Layout(String),
     #[error("capacity: {0}")]
-    Capacity(#[from] crate::planner::layout::CapacityError),
+    Capacity(#[from] weaver_decision::layout::CapacityError),
     /// `[model] backend` names a backend this binary was built without.
     #[error("model.backend = \"{backend}\" is not in this build: rebuild with `--features {backend}` (cargo build --release -p daemon --features {backend})")]
     BackendNotBuilt { backend: &'static str },
@@ -131,7 +127,7 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
     let (cfg, model_yaml) = model_config(&config)?;
     // Before the weights: a size over a compile-time capacity is named here, not found as an
     // index panic on the first batch.
-    crate::planner::layout::check_capacities(&crate::planner::layout::ConfiguredSizes {
+    weaver_decision::layout::check_capacities(&weaver_decision::layout::ConfiguredSizes {
         memory_frames: cfg.n_memory,
         history_frames: cfg.n_history,
         horizon_frames: config.planner.horizon_frames,
@@ -160,7 +156,7 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
         ActionAdapter::from_files(&config.adapter.weights, &config.model.norm_stats)
             .map_err(|e| StartError::Adapter(e.to_string()))?;
     let (state_mean, state_std) =
-        crate::planner::layout::state_normalisation(backend_adapter.norm_stats());
+        weaver_decision::layout::state_normalisation(backend_adapter.norm_stats());
     let executor = executor(&config)?;
     let backend: Box<dyn PlanBackend> = match config.model.backend {
         ModelBackend::Cpu => Box::new(WeaverBackend::new(
@@ -188,39 +184,10 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
 /// daemon turns a chosen candidate into setpoints with; a simulator that needs the same
 /// setpoints for its own choices (e.g. a base policy) builds it from the same file.
 pub fn executor(config: &DaemonConfig) -> Result<AdapterExecutor, StartError> {
-    let adapter = || {
-        ActionAdapter::from_files(&config.adapter.weights, &config.model.norm_stats)
-            .map_err(|e| StartError::Adapter(e.to_string()))
-    };
-    let a = &config.adapter;
-    let follow_adapter = a.command_mode == "adapter-positions";
-    let command = CommandConfig {
-        mode: if follow_adapter {
-            CommandMode::FollowAdapter
-        } else {
-            CommandMode::ReferenceExecutor
-        },
-        max_step_delta_rad: a.max_step_delta_rad,
-        ..CommandConfig::default()
-    };
-    let mut limits = PlanningLimits::default();
-    limits.velocity_scale *= a.limit_scale;
-    limits.acceleration_scale *= a.limit_scale;
-    limits.jerk_scale *= a.limit_scale;
-    let setpoints = SetpointPlanner::new(
-        command,
-        SmoothingConfig {
-            limits,
-            period_ns: a.setpoint_period_ns,
-            control_step_ns: a.control_step_ns,
-            // Validated on the grid it writes (as the outbox's self-check does): the plugin's
-            // default period range is the 1 kHz loop's only.
-            validator: TrajectoryLimits::on_grid(a.setpoint_period_ns),
-            ..SmoothingConfig::default()
-        },
-    )
-    .map_err(|e| StartError::Smoothing(e.to_string()))?;
-    Ok(AdapterExecutor::new(adapter()?, follow_adapter, setpoints))
+    AdapterExecutor::from_section(&config.adapter, &config.model.norm_stats).map_err(|e| match e {
+        ExecutorError::Adapter(m) => StartError::Adapter(m),
+        ExecutorError::Smoothing(m) => StartError::Smoothing(m),
+    })
 }
 
 #[cfg(feature = "cuda")]

@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+pub use weaver_decision::executor::AdapterSection;
+
 /// The whole daemon configuration.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -95,47 +97,6 @@ impl ModelPrecision {
     }
 }
 
-/// Action adapter and command model.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AdapterSection {
-    /// Adapter weights (`model2_15_14.pth` torch zip or converted safetensors).
-    pub weights: PathBuf,
-    /// `reference-executor` (target = q + 0.2·clip(v)) or `adapter-positions`.
-    #[serde(default = "default_command_mode")]
-    pub command_mode: String,
-    /// Per-15 Hz-step joint delta limit [rad].
-    #[serde(default = "default_step_delta")]
-    pub max_step_delta_rad: f64,
-    /// Setpoint period [ns].
-    #[serde(default = "default_period")]
-    pub setpoint_period_ns: u64,
-    /// Scale applied to the Franka velocity/acceleration/jerk limits (0 < s ≤ 1).
-    #[serde(default = "default_limit_scale")]
-    pub limit_scale: f64,
-    /// Spacing of the joint targets in trajectory time [ns]: one policy control step (15 Hz:
-    /// 66 666 667). A lockstep simulation may slow its robot's clock down (a multiple of the
-    /// 15 Hz step) so that the limits can realise targets a real arm could not reach from rest.
-    #[serde(default = "default_control_step")]
-    pub control_step_ns: u64,
-}
-
-fn default_command_mode() -> String {
-    "reference-executor".into()
-}
-fn default_step_delta() -> f64 {
-    0.2
-}
-fn default_period() -> u64 {
-    1_000_000
-}
-fn default_limit_scale() -> f64 {
-    1.0
-}
-fn default_control_step() -> u64 {
-    weaver_motion::smoothing::SmoothingConfig::default().control_step_ns
-}
-
 /// Planning settings.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -165,8 +126,8 @@ pub struct PlannerSection {
     /// Base seed of the sampler noise; each decision's seed derives from it and the batch seq.
     pub noise_seed: u64,
     /// Action-slot convention: `reference` (the reference planner's slots, default) or
-    /// `training` (the training data's slots); see `planner::alignment`.
-    pub action_alignment: crate::planner::alignment::ActionAlignment,
+    /// `training` (the training data's slots); see `weaver_decision::alignment`.
+    pub action_alignment: weaver_decision::alignment::ActionAlignment,
 }
 
 impl Default for PlannerSection {
@@ -352,7 +313,7 @@ impl DaemonConfig {
         if !(1..=shm_types::limits::MAX_CANDIDATES).contains(&p.max_candidates) {
             return Err(invalid("planner.max_candidates", "must be 1..=16"));
         }
-        if !(1..=super::planner::layout::ADAPTER_FRAMES).contains(&p.horizon_frames) {
+        if !(1..=weaver_decision::layout::ADAPTER_FRAMES).contains(&p.horizon_frames) {
             return Err(invalid("planner.horizon_frames", "must be 1..=5"));
         }
         if matches!(p.denoise_steps, Some(0)) || matches!(p.denoise_steps, Some(s) if s > 64) {
@@ -388,39 +349,10 @@ impl DaemonConfig {
         if matches!(p.advantage_threshold, Some(t) if !t.is_finite()) {
             return Err(invalid("planner.advantage_threshold", "must be finite"));
         }
-        let a = &self.adapter;
-        if !matches!(
-            a.command_mode.as_str(),
-            "reference-executor" | "adapter-positions"
-        ) {
-            return Err(invalid(
-                "adapter.command_mode",
-                "must be reference-executor or adapter-positions",
-            ));
-        }
-        if !(a.max_step_delta_rad.is_finite() && a.max_step_delta_rad > 0.0) {
-            return Err(invalid("adapter.max_step_delta_rad", "must be > 0"));
-        }
-        if !(100_000..=100_000_000).contains(&a.setpoint_period_ns) {
-            return Err(invalid(
-                "adapter.setpoint_period_ns",
-                "must be 0.1 ms ..= 100 ms",
-            ));
-        }
-        if !(a.limit_scale > 0.0 && a.limit_scale <= 1.0) {
-            return Err(invalid("adapter.limit_scale", "must be in (0, 1]"));
-        }
-        // The executed targets of one chunk, and the stop after them, must fit in one trajectory.
-        let executed = weaver_motion::command::CommandConfig::default().max_steps as u64;
-        let samples = a.control_step_ns.saturating_mul(executed) / a.setpoint_period_ns.max(1);
-        if a.control_step_ns < a.setpoint_period_ns
-            || samples >= shm_types::limits::MAX_SETPOINT_SAMPLES as u64 * 9 / 10
-        {
-            return Err(invalid(
-                "adapter.control_step_ns",
-                "must be >= setpoint_period_ns, and 9 steps must span < 90 % of the 1024 setpoint samples",
-            ));
-        }
+        self.adapter.check().map_err(|e| ConfigError::Invalid {
+            field: e.field,
+            message: e.message,
+        })?;
         if self.log.queue_capacity == 0 || self.log.queue_capacity > 4096 {
             return Err(invalid("log.queue_capacity", "must be 1..=4096"));
         }

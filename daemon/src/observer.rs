@@ -7,7 +7,8 @@ use shm_types::{LatentFrame, RobotState, Status, TaskEmbedding, ValidationError}
 
 use crate::io::IoObserver;
 use crate::planner::outbox::{DecisionInfo, DecisionObserver};
-use weaver_log::record::{schedule, DecisionRecord};
+use weaver_decision::schedule::schedule_code;
+use weaver_log::record::DecisionRecord;
 use weaver_log::{LogProducers, MAX_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 use weaver_model::ScheduleKind;
 
@@ -21,7 +22,7 @@ pub struct RecordSettings {
     pub schedule: ScheduleKind,
     pub gamma: f32,
     /// Action-slot convention the planner stages inputs with.
-    pub action_alignment: crate::planner::alignment::ActionAlignment,
+    pub action_alignment: weaver_decision::alignment::ActionAlignment,
 }
 
 /// Rejections per input stream, with a rate-limited log line (logging is I/O; a flood of bad
@@ -56,18 +57,6 @@ impl LogObserver {
     /// Records dropped by full queues so far.
     pub fn dropped(&self) -> u64 {
         self.producers.as_ref().map_or(0, |p| p.dropped())
-    }
-}
-
-/// The record's code of a schedule family ([`schedule`]); its parameters are in the attached
-/// model config. The one mapping from the model's schedule to the log's codes (replay checks a
-/// record's code against its config with it).
-pub fn schedule_code(kind: ScheduleKind) -> u32 {
-    match kind {
-        ScheduleKind::Linear => schedule::LINEAR,
-        ScheduleKind::Cosine => schedule::COSINE,
-        ScheduleKind::Power { .. } => schedule::POWER,
-        ScheduleKind::Sigmoid { .. } => schedule::SIGMOID,
     }
 }
 

@@ -2,10 +2,10 @@
 //! error names the field. Every planner buffer is sized from a checked layout, so a boundary that
 //! slips lets a configuration through that overruns a wire capacity.
 
-use daemon::planner::layout::{PlanLayout, ADAPTER_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 use shm_types::limits::{
     MAX_CANDIDATES, MAX_LATENT_ELEMENTS_PER_VIEW, MAX_TASK_EMBEDDING, MAX_VIEWS,
 };
+use weaver_decision::layout::{PlanLayout, ADAPTER_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 
 /// The tiny model's layout (`tools/assets/weaver-tiny-steer/config.yaml`).
 fn tiny() -> PlanLayout {

@@ -10,12 +10,12 @@ use std::time::Duration;
 
 use daemon::planner::backend::PlanJob;
 use daemon::planner::cycle::Planner;
-use daemon::planner::executor::ChunkExecutor;
 use daemon::planner::handoff::ComputeHandle;
-use daemon::planner::layout::ADAPTER_FRAMES;
 use safety_common::*;
 use shm_types::limits::{ARM_JOINTS, STATE_DIM};
 use shm_types::{CandidateBatch, DecisionReason, PlanDecision, RobotState, SetpointTrajectory};
+use weaver_decision::executor::ChunkExecutor;
+use weaver_decision::layout::ADAPTER_FRAMES;
 use weaver_limits::safety::{validate_trajectory, JoinState, TrajectoryLimits};
 
 const SECOND: u64 = 1_000_000_000;

@@ -2,10 +2,10 @@
 //! the full-batch conversion (the compute path) gives for that candidate.
 
 use daemon::config::DaemonConfig;
-use daemon::planner::executor::ChunkExecutor;
 use shm_types::wire::WireMessage;
 use shm_types::CandidateBatch;
 use tools::sim::synth::{fill_batch, raw_state, HOME_Q_RAD};
+use weaver_decision::executor::ChunkExecutor;
 use weaver_motion::adapter::{ActionAdapter, AdapterOutput, RawState};
 
 #[test]

@@ -6,7 +6,6 @@
 use std::time::Duration;
 
 use daemon::config::DaemonConfig;
-use daemon::planner::alignment::ActionAlignment;
 use daemon::planner::backend::PlanJob;
 use daemon::planner::cycle::{Planner, PlannerSettings};
 use daemon::planner::handoff::ComputeHandle;
@@ -19,6 +18,7 @@ use shm_types::{
     CandidateBatch, DecisionReason, LatentFrame, PlanDecision, RobotState, SetpointTrajectory,
     TaskEmbedding,
 };
+use weaver_decision::alignment::ActionAlignment;
 
 struct Capture {
     last: Box<PlanDecision>,
@@ -58,7 +58,7 @@ impl DecisionObserver for Contexts {
 
 fn planner(
     alignment: ActionAlignment,
-) -> (Planner<daemon::planner::weaver::AdapterExecutor>, usize) {
+) -> (Planner<weaver_decision::executor::AdapterExecutor>, usize) {
     let mut config = DaemonConfig::from_file(&tests::assets().join("weaverd-tiny.toml")).unwrap();
     config.planner.max_candidates = 2;
     config.planner.action_alignment = alignment;
@@ -191,7 +191,7 @@ fn a_new_trial_starts_a_fresh_context_with_training_slots() {
 /// state measured at `measured` after the frames).
 #[allow(clippy::too_many_arguments)]
 fn decide_in_trial(
-    planner: &mut Planner<daemon::planner::weaver::AdapterExecutor>,
+    planner: &mut Planner<weaver_decision::executor::AdapterExecutor>,
     sink: &mut Capture,
     seen: &mut Contexts,
     seqs: &mut (u64, u64, u64),

@@ -7,10 +7,10 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
-use daemon::planner::cuda::{config_dims, planner_setup, tensor_map};
 use weaver_cuda::runtime::{gemm_roofline, CudaPlanner, DecisionInputs, PlannerSetup};
 use weaver_cuda::weights::{weight_specs, WeightRole};
 use weaver_cuda::{Maxima, Precision};
+use weaver_decision::cuda::{config_dims, planner_setup, tensor_map};
 use weaver_model::cost::{decision_flops, dominant_gemm};
 use weaver_model::golden::{max_abs_diff, Fixture, TOL_ROLLOUT};
 use weaver_model::heads::argmax_first;

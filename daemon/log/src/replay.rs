@@ -1,6 +1,6 @@
 //! The read side of decision replay: find each logged decision's inputs, hand them to a
-//! [`DecisionReplayer`] (the planner's model, provided by `daemon::planner`), and compare what it
-//! computes with what was logged, bit for bit.
+//! [`DecisionReplayer`] (the planner's model, provided by `weaver_decision::replay`), and compare
+//! what it computes with what was logged, bit for bit.
 //!
 //! Which decisions are replayed: every record with `evaluated_candidates > 0` (the model ran,
 //! published or late). Fallbacks that never computed (invalid input, no context, no task) have
@@ -39,7 +39,7 @@ pub struct ReplayOutcome {
 }
 
 /// Re-runs the world model and the selection rule on logged inputs. Implemented by the planner
-/// (`daemon::planner::replay`), with the weights the audit tool was pointed at.
+/// (`weaver_decision::replay`), with the weights the audit tool was pointed at.
 pub trait DecisionReplayer {
     /// SHA-256 identity of the loaded weights and config; records of another model are reported
     /// as not replayable instead of as mismatches.

@@ -25,8 +25,8 @@ use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, LatentFrame, PlanDecision, RobotState, Status, TaskEmbedding};
 
 use crate::planner::cycle::Planner;
-use crate::planner::executor::ChunkExecutor;
 use crate::planner::outbox::{DecisionObserver, DecisionSink};
+use weaver_decision::executor::ChunkExecutor;
 
 type Svc = ipc::Service;
 

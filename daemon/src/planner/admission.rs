@@ -6,10 +6,10 @@ use shm_types::header::MessageKind;
 use shm_types::{CandidateBatch, DecisionReason, ValidationError};
 
 use super::cycle::Planner;
-use super::executor::ChunkExecutor;
 use super::intake::Accepted;
 use super::outbox::{DecisionContext, DecisionObserver, DecisionSink};
 use super::pending::Pending;
+use weaver_decision::executor::ChunkExecutor;
 
 impl<E: ChunkExecutor> Planner<E> {
     /// A batch from the policy. Every batch gets exactly one decision: invalid ones at once,

@@ -8,9 +8,9 @@ use core::sync::atomic::AtomicBool;
 use shm_types::limits::{MAX_CANDIDATES, STATE_DIM};
 use shm_types::CandidateBatch;
 
-use super::layout::{PlanLayout, ADAPTER_FRAMES};
+use weaver_decision::layout::{PlanLayout, ADAPTER_FRAMES};
 
-pub use super::layout::MAX_SCORED_FRAMES;
+pub use weaver_decision::layout::MAX_SCORED_FRAMES;
 
 /// Everything one decision needs, copied out of the context ring into preallocated buffers.
 pub struct PlanJob {

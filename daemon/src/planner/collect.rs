@@ -4,11 +4,11 @@
 use shm_types::DecisionReason;
 
 use super::backend::BackendError;
-use super::choice::choose;
 use super::cycle::Planner;
-use super::executor::ChunkExecutor;
 use super::handoff::Poll;
 use super::outbox::{Answer, DecisionContext, Provenance};
+use weaver_decision::choice::choose;
+use weaver_decision::executor::ChunkExecutor;
 
 impl<E: ChunkExecutor> Planner<E> {
     /// Publishes (or records as late) the decision of the job in flight once it is done, and
@@ -58,7 +58,13 @@ impl<E: ChunkExecutor> Planner<E> {
                 self.status.last_compute_ns = elapsed;
                 // Anytime planning: fewer scored than dispatched is a degraded choice too.
                 let degraded = flight.degraded || result.candidates < flight.candidates;
-                let (chosen, reason) = choose(result, degraded, self.settings.advantage_threshold);
+                let scored = &result.advantages[..result.candidates.min(result.advantages.len())];
+                let (chosen, reason) = choose(
+                    scored,
+                    result.best,
+                    degraded,
+                    self.settings.advantage_threshold,
+                );
                 let mut answer = Answer {
                     chosen,
                     reason,

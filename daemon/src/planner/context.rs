@@ -4,7 +4,7 @@
 use shm_types::limits::STATE_DIM;
 use shm_types::LatentFrame;
 
-use super::layout::{PlanLayout, ADAPTER_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
+use weaver_decision::layout::{PlanLayout, ADAPTER_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 
 /// One committed frame as the model consumes it.
 #[derive(Debug, Clone)]

@@ -1,60 +1,12 @@
-//! The CUDA backend's side in the daemon: the model's dimensions for `weaver-cuda`'s plans
-//! (always built), and with the `cuda` feature the [`PlanBackend`] over
-//! `weaver_cuda::runtime::CudaPlanner`.
+//! The CUDA backend's side in the daemon (feature `cuda`): the [`PlanBackend`] over
+//! `weaver_cuda::runtime::CudaPlanner` (the model's dimensions and setup for it are in
+//! `weaver_decision::cuda`, shared with `weaver-golden`/`weaver-bench --backend cuda`).
 //!
 //! **The `cuda` part has never run on a GPU** (written where none was available); the first run
 //! of `tools/gpu-check.sh` on a GPU machine is its first execution.
 
-use std::collections::HashMap;
-use std::path::Path;
-
-use weaver_cuda::ModelDims;
-
-use weaver_model::weights::TensorSet;
-use weaver_model::WeaverModel;
-
-/// The dimensions `weaver-cuda` plans from, read off the resolved config and the head weights.
-pub fn model_dims(model: &WeaverModel) -> ModelDims {
-    config_dims(&model.cfg, model.weights.reward.embed(), model.task_dim())
-}
-
-/// [`model_dims`] without weights: the heads' embed width and the task vector length given.
-pub fn config_dims(c: &weaver_model::ModelConfig, head_embed: usize, task_dim: usize) -> ModelDims {
-    ModelDims {
-        width: c.width,
-        heads: c.n_heads,
-        head_dim: c.head_dim,
-        units: c.n_units,
-        encoder_units: c.sprint_encoder_units,
-        decoder_units: c.sprint_decoder_units,
-        ffn_hidden: c.ffn_hidden,
-        views: c.views.len(),
-        patches: c.patches,
-        features: c.features,
-        rope_grid: c.rope_grid,
-        n_states: c.n_states,
-        n_actions: c.n_actions,
-        n_history: c.n_history,
-        n_memory: c.n_memory,
-        head_hidden: c.head_hidden,
-        head_embed,
-        task_dim,
-        discount: c.discount,
-    }
-}
-
-/// Every tensor of a safetensors file by name, as f32 (what the device upload reads).
-pub fn tensor_map(path: &Path) -> Result<HashMap<String, Vec<f32>>, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let set = TensorSet::from_bytes(&bytes).map_err(|e| e.to_string())?;
-    Ok(set
-        .iter()
-        .map(|(name, _, values)| (name.clone(), values.clone()))
-        .collect())
-}
-
 #[cfg(feature = "cuda")]
-pub use device::{planner_setup, CudaBackend};
+pub use device::CudaBackend;
 
 #[cfg(feature = "cuda")]
 mod device {
@@ -64,35 +16,19 @@ mod device {
 
     use shm_types::limits::STATE_DIM;
     use shm_types::services::monotonic_ns;
-    use weaver_cuda::runtime::{CudaError, CudaPlanner, DecisionInputs, PlannerSetup};
+    use weaver_cuda::runtime::{CudaError, CudaPlanner, DecisionInputs};
     use weaver_cuda::{Maxima, Precision};
     use weaver_motion::adapter::{ActionAdapter, AdapterOutput};
 
-    use super::{model_dims, tensor_map};
-    use crate::planner::alignment::ActionAlignment;
     use crate::planner::backend::{BackendError, PlanBackend, PlanJob, PlanResult};
-    use crate::planner::layout::{PlanLayout, ADAPTER_FRAMES};
     use crate::planner::weaver::SamplerSettings;
+    use weaver_decision::alignment::ActionAlignment;
+    use weaver_decision::cuda::{planner_setup, tensor_map};
+    use weaver_decision::executor::measured;
+    use weaver_decision::layout::{PlanLayout, ADAPTER_FRAMES};
     use weaver_model::heads::argmax_first;
     use weaver_model::sampler::{schedule_rows, schedule_tau, GaussianRng};
     use weaver_model::WeaverModel;
-
-    /// The planner setup for `model` at `maxima` in `precision`, with the CPU's RoPE tables.
-    pub fn planner_setup(
-        model: &WeaverModel,
-        maxima: Maxima,
-        precision: Precision,
-    ) -> PlannerSetup {
-        let (sp, tm) = model.rope_tables();
-        PlannerSetup {
-            dims: model_dims(model),
-            views: model.cfg.views.clone(),
-            maxima,
-            precision,
-            rope_spatial: (sp.cos.clone(), sp.sin.clone()),
-            rope_temporal: (tm.cos.clone(), tm.sin.clone()),
-        }
-    }
 
     /// WEAVER on the GPU behind [`PlanBackend`]: adapter (CPU) → imagine and score (device).
     /// Same inputs, noise (the CPU's seeded generator, same draw order) and schedule as the
@@ -174,11 +110,7 @@ mod device {
             let c = &self.model.cfg;
             let (kpf, ns, nh) = (c.latent_per_frame(), c.n_states, c.n_history);
             self.adapter
-                .convert_batch(
-                    &job.batch,
-                    &crate::planner::weaver::measured(&job.start_state),
-                    &mut self.adapted,
-                )
+                .convert_batch(&job.batch, &measured(&job.start_state), &mut self.adapted)
                 .map_err(|e| BackendError::Model(e.to_string()))?;
             for cand in 0..job.batch.n_candidates as usize {
                 let actions = self.adapted.candidate_actions_norm(cand);
@@ -239,47 +171,6 @@ mod device {
             out.compute_end_ns = monotonic_ns();
             let _ = &self.layout;
             Ok(())
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use weaver_cuda::buffers::{BufferKind, BufferPlan};
-    use weaver_cuda::{Maxima, Precision};
-
-    // The dims read off the fixture's config and weights name exactly the fixture's tensors
-    // (less the unused mask token) with their element counts.
-    #[test]
-    fn model_dims_of_the_tiny_fixture_cover_its_weights() {
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../shared/fixtures/weaver-tiny-steer");
-        let cfg = weaver_model::ModelConfig::from_yaml_file(dir.join("config.yaml")).unwrap();
-        let model = WeaverModel::load(cfg, dir.join("model.safetensors")).unwrap();
-        let d = model_dims(&model);
-        assert_eq!(
-            (d.width, d.patches, d.features, d.task_dim, d.head_embed),
-            (64, 60, 256, 32, 64)
-        );
-        d.validate().unwrap();
-        let tensors = tensor_map(&dir.join("model.safetensors")).unwrap();
-        let views: Vec<&str> = model.cfg.views.iter().map(String::as_str).collect();
-        let m = Maxima {
-            batch: 2,
-            horizon: 3,
-            steps: 4,
-            stagger: 0,
-        };
-        let plan = BufferPlan::new(&d, m, Precision::F32, &views);
-        let weights: Vec<_> = plan
-            .buffers
-            .iter()
-            .filter(|b| b.kind == BufferKind::Weights)
-            .collect();
-        assert_eq!(weights.len() + 1, tensors.len(), "all but wm.mask_token");
-        for w in weights {
-            assert_eq!(tensors[&w.name].len(), w.elems, "{}", w.name);
         }
     }
 }

@@ -23,11 +23,8 @@ use shm_types::limits::STATE_DIM;
 use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, DaemonState, DecisionReason, RobotState, Status};
 
-use super::alignment::ActionAlignment;
 use super::context::FrameRing;
-use super::executor::ChunkExecutor;
 use super::handoff::ComputeHandle;
-use super::layout::{PlanLayout, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 use super::outbox::{
     Answer, DecisionContext, DecisionObserver, DecisionSink, DecisionStamp, Outbox,
 };
@@ -35,6 +32,9 @@ use super::pending::PendingQueue;
 use super::scheduler::CostModel;
 use super::self_check::measured_state;
 use super::sequence::{PublisherSequence, StampOrder};
+use weaver_decision::alignment::ActionAlignment;
+use weaver_decision::executor::ChunkExecutor;
+use weaver_decision::layout::{PlanLayout, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 
 pub use super::intake::Accepted;
 pub use super::intake::{MAX_MEASURED_JOINT_RAD, MEASURED_GRIPPER_SLACK};

@@ -6,9 +6,9 @@
 use shm_types::DecisionReason;
 
 use super::cycle::Planner;
-use super::executor::ChunkExecutor;
 use super::outbox::{Answer, DecisionContext, Provenance};
 use super::scheduler::fallback_time_ns;
+use weaver_decision::executor::ChunkExecutor;
 
 impl<E: ChunkExecutor> Planner<E> {
     /// Nanoseconds until the planner must act again (`u64::MAX` when idle).

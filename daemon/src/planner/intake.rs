@@ -5,7 +5,7 @@ use shm_types::{DaemonState, LatentFrame, RobotState, TaskEmbedding, ValidationE
 
 use super::context::Commit;
 use super::cycle::Planner;
-use super::executor::ChunkExecutor;
+use weaver_decision::executor::ChunkExecutor;
 
 /// Largest measured joint position accepted from `RobotState` [rad] (one turn).
 pub const MAX_MEASURED_JOINT_RAD: f64 = core::f64::consts::TAU;

@@ -8,10 +8,10 @@ use shm_types::{CandidateBatch, DecisionReason, PlanDecision, RobotState, Status
 use weaver_limits::safety::{TrajectoryLimits, TrajectoryRefusal};
 
 use super::backend::{PlanJob, PlanResult};
-use super::executor::ChunkExecutor;
-use super::layout::ADAPTER_FRAMES;
 use super::scheduler::decision_seed;
 use super::self_check::{JoinBase, Replan, SelfCheck};
+use weaver_decision::executor::ChunkExecutor;
+use weaver_decision::layout::ADAPTER_FRAMES;
 
 /// Whether a decision went out with the trajectory it was built with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -5,14 +5,14 @@
 use shm_types::limits::STATE_DIM;
 use shm_types::DecisionReason;
 
-use super::alignment::ActionAlignment;
 use super::context::ContextSelection;
 use super::cycle::{InFlight, Planner};
-use super::executor::ChunkExecutor;
-use super::layout::{normalise_state, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 use super::outbox::DecisionContext;
 use super::pending::Pending;
 use super::scheduler::{anytime_stop_ns, decision_seed, fallback_time_ns};
+use weaver_decision::alignment::ActionAlignment;
+use weaver_decision::executor::ChunkExecutor;
+use weaver_decision::layout::{normalise_state, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 
 impl<E: ChunkExecutor> Planner<E> {
     /// Hands queued batches to the compute thread while it is idle.

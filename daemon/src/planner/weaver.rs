@@ -1,24 +1,20 @@
-//! The CPU WEAVER backend and the adapters-based executor: the production implementations of
-//! [`PlanBackend`] and [`ChunkExecutor`].
+//! The CPU WEAVER backend: the production implementation of [`PlanBackend`] (its executor,
+//! [`weaver_decision::executor::AdapterExecutor`], is shared with the offline tools).
 
 use core::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use shm_types::limits::{ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
+use shm_types::limits::STATE_DIM;
 use shm_types::services::monotonic_ns;
-use shm_types::{CandidateBatch, SetpointTrajectory};
-use weaver_motion::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
-use weaver_motion::planner::SetpointPlanner;
-
+use weaver_decision::alignment::{imagine_aligned, ActionAlignment, AlignedScores, AlignedScratch};
+use weaver_decision::executor::adapt;
+use weaver_decision::layout::{PlanLayout, ADAPTER_FRAMES};
 use weaver_model::{
-    GroupControl, ModelConfig, ModelError, PlanInputs, PlanSettings, ScheduleKind, WeaverModel,
-    Workspace,
+    GroupControl, ModelError, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
 };
+use weaver_motion::adapter::{ActionAdapter, AdapterOutput};
 
-use super::alignment::{imagine_aligned, ActionAlignment, AlignedScores, AlignedScratch};
 use super::backend::{BackendError, PlanBackend, PlanJob, PlanResult, MAX_SCORED_FRAMES};
-use super::executor::ChunkExecutor;
-use super::layout::{PlanLayout, ADAPTER_FRAMES};
 
 /// Sampler settings the daemon runs the model with (config values after CLI/TOML overrides).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -50,34 +46,6 @@ pub fn next_group_fits(now_ns: u64, last_group_ns: u64, stop_by_ns: u64) -> Grou
     } else {
         GroupControl::Stop
     }
-}
-
-/// Derives the planner's shapes from a model config.
-pub fn plan_layout(model: &WeaverModel, max_candidates: usize, horizon: usize) -> PlanLayout {
-    let c: &ModelConfig = &model.cfg;
-    PlanLayout {
-        views: c.views.len(),
-        tokens_per_view: c.patches,
-        features_per_token: c.features,
-        memory_frames: c.n_memory,
-        memory_stride: c.t_memory,
-        history_frames: c.n_history,
-        horizon_frames: horizon,
-        task_dim: model.weights.reward.task_dim(),
-        max_candidates,
-    }
-}
-
-/// Converts a candidate batch into each candidate's normalised WM actions (adapter §7.2).
-fn adapt(
-    adapter: &mut ActionAdapter,
-    batch: &CandidateBatch,
-    start_state: &[f32; STATE_DIM],
-    out: &mut AdapterOutput,
-) -> Result<(), String> {
-    adapter
-        .convert_batch(batch, &measured(start_state), out)
-        .map_err(|e| e.to_string())
 }
 
 /// WEAVER on CPU behind [`PlanBackend`]: adapter → imagine (shared prefix, KV cache) → score.
@@ -241,122 +209,6 @@ impl PlanBackend for WeaverBackend {
         out.best = scores.best;
         out.compute_end_ns = monotonic_ns();
         Ok(())
-    }
-}
-
-/// Executes candidates on the robot side: adapter (history actions) and the adapters crate's
-/// setpoint planner (command model + Ruckig smoothing, continuous with the previous trajectory).
-pub struct AdapterExecutor {
-    adapter: ActionAdapter,
-    adapted: AdapterOutput,
-    follow_adapter: bool,
-    setpoints: SetpointPlanner,
-}
-
-impl AdapterExecutor {
-    pub fn new(adapter: ActionAdapter, follow_adapter: bool, setpoints: SetpointPlanner) -> Self {
-        Self {
-            adapter,
-            adapted: AdapterOutput::default(),
-            follow_adapter,
-            setpoints,
-        }
-    }
-}
-
-pub(crate) fn measured(start_state: &[f32; STATE_DIM]) -> RawState {
-    let mut q_rad = [0.0f64; ARM_JOINTS];
-    for (q, s) in q_rad.iter_mut().zip(start_state.iter()) {
-        *q = *s as f64;
-    }
-    RawState {
-        q_rad,
-        gripper: start_state[ARM_JOINTS] as f64,
-    }
-}
-
-impl ChunkExecutor for AdapterExecutor {
-    fn wm_actions(
-        &mut self,
-        batch: &CandidateBatch,
-        candidate: usize,
-        start_state: &[f32; STATE_DIM],
-        out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
-    ) -> Result<(), String> {
-        // Only the executed candidate: this runs on the I/O thread for fallbacks, inside the
-        // deadline margin, so it must not pay for all B.
-        let start = CandidateBatch::index(candidate, 0, 0);
-        let steps = batch.n_steps as usize;
-        let one = ChunkView::new(&batch.chunks[start..], 1, steps, MAX_CHUNK_STEPS)
-            .map_err(|e| e.to_string())?;
-        self.adapter
-            .convert(
-                one,
-                std::slice::from_ref(&measured(start_state)),
-                &mut self.adapted,
-            )
-            .map_err(|e| e.to_string())?;
-        let actions = self.adapted.candidate_actions_norm(0);
-        for (f, frame) in out.iter_mut().enumerate() {
-            frame.copy_from_slice(&actions[f * STATE_DIM..(f + 1) * STATE_DIM]);
-        }
-        Ok(())
-    }
-
-    fn trajectory(
-        &mut self,
-        batch: &CandidateBatch,
-        candidate: usize,
-        start_state: &[f32; STATE_DIM],
-        activation_ns: u64,
-        out: &mut SetpointTrajectory,
-    ) -> Result<(), String> {
-        let chunks = ChunkView::from_batch(batch).map_err(|e| e.to_string())?;
-        if self.follow_adapter {
-            adapt(&mut self.adapter, batch, start_state, &mut self.adapted)?;
-        }
-        self.setpoints
-            .plan(
-                &chunks,
-                &self.adapted,
-                candidate,
-                activation_ns,
-                &measured(start_state),
-                out,
-            )
-            .map(|_| ())
-            .map_err(|e| e.to_string())
-    }
-
-    fn hold(
-        &mut self,
-        start_state: &[f32; STATE_DIM],
-        activation_ns: u64,
-        out: &mut SetpointTrajectory,
-    ) {
-        let at_rest = measured(start_state);
-        if self.setpoints.hold(activation_ns, &at_rest, out).is_err() {
-            // Cannot plan even a stop (inconsistent state): a single sample at the commanded (or
-            // measured) position; the plugin holds it.
-            let q = self
-                .setpoints
-                .commanded_state_at(activation_ns)
-                .map_or(at_rest.q_rad, |s| s.q_rad);
-            out.activation_ns = activation_ns;
-            out.period_ns = self.setpoints.generator().config().period_ns;
-            out.n_samples = 1;
-            out.positions[..ARM_JOINTS].copy_from_slice(&q);
-            out.positions[ARM_JOINTS] = at_rest.gripper;
-            out.velocities[..ARM_JOINTS + 1].fill(0.0);
-        }
-    }
-
-    fn setpoint_period_ns(&self) -> u64 {
-        self.setpoints.generator().config().period_ns
-    }
-
-    fn forget_previous(&mut self) {
-        self.setpoints.reset();
     }
 }
 

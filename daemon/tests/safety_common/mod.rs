@@ -9,9 +9,7 @@ use std::time::Duration;
 
 use daemon::planner::backend::{BackendError, PlanBackend, PlanJob, PlanResult};
 use daemon::planner::cycle::{Planner, PlannerSettings};
-use daemon::planner::executor::ChunkExecutor;
 use daemon::planner::handoff::ComputeHandle;
-use daemon::planner::layout::{PlanLayout, ADAPTER_FRAMES};
 use daemon::planner::outbox::{DecisionInfo, DecisionObserver, DecisionSink, DecisionStamp};
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::limits::{ACTION_DIM, ARM_JOINTS, STATE_DIM};
@@ -19,6 +17,8 @@ use shm_types::wire::WireMessage;
 use shm_types::{
     CandidateBatch, LatentFrame, PlanDecision, RobotState, SetpointTrajectory, TaskEmbedding,
 };
+use weaver_decision::executor::ChunkExecutor;
+use weaver_decision::layout::{PlanLayout, ADAPTER_FRAMES};
 
 pub const INSTRUCTION: u64 = 7;
 

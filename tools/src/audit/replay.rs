@@ -1,18 +1,18 @@
 //! `weaver-audit replay`: re-run the model on each decision's logged inputs and compare bit for bit.
 //!
 //! The read side (inputs by seq, comparison) is [`weaver_log::replay`]; the model side is a
-//! [`DecisionReplayer`] the planner provides (`daemon::planner::replay`). Without the logged
+//! [`DecisionReplayer`] the planner provides (`weaver_decision::replay`). Without the logged
 //! setup or loadable weights it refuses (exit 2); it never reports agreement it did not check.
 
 use std::path::Path;
 
-use daemon::planner::replay::{LoggedSetup, ModelReplayer};
+use weaver_decision::replay::{LoggedSetup, ModelReplayer};
 use weaver_log::read::LogFile;
 use weaver_log::replay::{replay_logs, DecisionReplayer, InputIndex, ReplayReport};
 
 use super::AuditError;
 
-/// The planner's replayer (`daemon::planner::replay::ModelReplayer`) for the weights at `model`,
+/// The planner's replayer (`weaver_decision::replay::ModelReplayer`) for the weights at `model`,
 /// set up from the model config, norm stats and threshold the logs carry.
 pub fn planner_replayer(
     model: &Path,

@@ -1,7 +1,7 @@
 //! The reach world's simulated arm: it executes a decision's setpoint trajectory, sampled at the
 //! world's control steps (reach-world README, *Time and dynamics*: steps 1…9 of each decision),
 //! and tracks it exactly. Setpoints for the base policy's choices come from the daemon's own
-//! executor (`daemon::app::executor`, built from the same configuration file), so both policies
+//! executor (`weaver_decision::executor::AdapterExecutor`, built from the same configuration file), so both policies
 //! move under the same dynamics and differ only in the candidate chosen.
 //!
 //! The README's dynamics are the adapter's predicted positions; in the adapter command mode the
@@ -12,13 +12,11 @@
 
 use std::path::Path;
 
-use daemon::config::DaemonConfig;
-use daemon::planner::executor::ChunkExecutor;
-use daemon::planner::weaver::AdapterExecutor;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use shm_types::limits::{ACTION_DIM, ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, PlanDecision, SetpointTrajectory};
+use weaver_decision::executor::{AdapterExecutor, AdapterSection, ChunkExecutor};
 use weaver_limits::limits::{JointLimits, PlanningLimits};
 
 use super::episode::{Episode, ReachWorld, EXECUTED_STEPS};
@@ -202,6 +200,37 @@ fn planned_positions() -> JointLimits {
         .unwrap_or_else(JointLimits::franka_panda)
 }
 
+/// The sections of a weaverd configuration file the executor is built from (`[model] norm_stats`
+/// and `[adapter]`, the types weaverd reads them with); weaverd itself reads and checks the whole
+/// file, the other sections are ignored here.
+#[derive(Deserialize)]
+struct ExecutorFile {
+    model: NormStatsPath,
+    adapter: AdapterSection,
+}
+
+#[derive(Deserialize)]
+struct NormStatsPath {
+    norm_stats: std::path::PathBuf,
+}
+
+impl ExecutorFile {
+    /// Reads `path`; relative paths resolve against its directory (as weaverd resolves them).
+    fn from_file(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let mut cfg: Self =
+            toml::from_str(&text).map_err(|e| format!("parsing {}: {e}", path.display()))?;
+        cfg.adapter.check().map_err(|e| e.to_string())?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for p in [&mut cfg.model.norm_stats, &mut cfg.adapter.weights] {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        }
+        Ok(cfg)
+    }
+}
+
 /// The daemon's executor in-process, for the choices the world makes itself (the base policy):
 /// the same adapter, command mode and smoother as the daemon configured by the same file, each
 /// trajectory planned from the measured state at rest as the daemon does after the arm reports
@@ -217,8 +246,9 @@ pub struct LocalSetpoints {
 impl LocalSetpoints {
     /// Builds the executor of the daemon configuration at `config`.
     pub fn from_config(config: &Path) -> Result<Self, String> {
-        let cfg = DaemonConfig::from_file(config).map_err(|e| e.to_string())?;
-        let executor = daemon::app::executor(&cfg).map_err(|e| e.to_string())?;
+        let cfg = ExecutorFile::from_file(config)?;
+        let executor = AdapterExecutor::from_section(&cfg.adapter, &cfg.model.norm_stats)
+            .map_err(|e| e.to_string())?;
         Ok(Self {
             executor,
             batch: CandidateBatch::boxed_zeroed(),

@@ -181,6 +181,26 @@ impl PlanLayout {
     }
 }
 
+/// Derives the planner's shapes from a model config.
+pub fn plan_layout(
+    model: &weaver_model::WeaverModel,
+    max_candidates: usize,
+    horizon: usize,
+) -> PlanLayout {
+    let c: &weaver_model::ModelConfig = &model.cfg;
+    PlanLayout {
+        views: c.views.len(),
+        tokens_per_view: c.patches,
+        features_per_token: c.features,
+        memory_frames: c.n_memory,
+        memory_stride: c.t_memory,
+        history_frames: c.n_history,
+        horizon_frames: horizon,
+        task_dim: model.weights.reward.task_dim(),
+        max_candidates,
+    }
+}
+
 /// The world-model state normalisation `(mean, std)` `[8]` as f32, from the adapter's norm stats
 /// (one file serves both: the reference normalises states with `(x − μ)/(σ + 1e−8)`).
 pub fn state_normalisation(

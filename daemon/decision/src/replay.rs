@@ -7,17 +7,16 @@ use std::path::Path;
 use shm_types::limits::{MAX_CANDIDATES, STATE_DIM};
 use shm_types::DecisionReason;
 
-use crate::observer::schedule_code;
 use weaver_log::attachment_names;
 use weaver_log::read::LogFile;
-use weaver_log::record::{schedule, DecisionRecord};
+use weaver_log::record::DecisionRecord;
 use weaver_log::replay::{DecisionReplayer, ReplayInputs, ReplayOutcome};
-use weaver_model::{
-    GroupControl, ModelConfig, PlanInputs, PlanSettings, ScheduleKind, WeaverModel, Workspace,
-};
+use weaver_model::{GroupControl, ModelConfig, PlanInputs, PlanSettings, WeaverModel, Workspace};
 
-use super::alignment::{imagine_aligned, ActionAlignment, AlignedScores, AlignedScratch};
-use super::backend::{PlanResult, MAX_SCORED_FRAMES};
+use crate::alignment::{imagine_aligned, ActionAlignment, AlignedScores, AlignedScratch};
+use crate::choice::choose;
+use crate::layout::{normalise_state, state_normalisation, ADAPTER_FRAMES, MAX_SCORED_FRAMES};
+use crate::schedule::schedule_kind;
 
 /// Replays decisions with one model.
 pub struct ModelReplayer {
@@ -81,10 +80,10 @@ impl ModelReplayer {
         let model = WeaverModel::load(cfg, weights).map_err(|e| e.to_string())?;
         let norm =
             weaver_motion::adapter::norm_stats::NormStats::from_json_str(&setup.norm_stats_json)?;
-        let (state_mean, state_std) = super::layout::state_normalisation(&norm);
+        let (state_mean, state_std) = state_normalisation(&norm);
         let c = &model.cfg;
         let frame = c.views.len() * c.patches * c.features;
-        let h_max = crate::planner::layout::ADAPTER_FRAMES;
+        let h_max = ADAPTER_FRAMES;
         let workspace = Workspace::new(&model, MAX_CANDIDATES, h_max);
         Ok(Self {
             aligned: AlignedScratch::new(&model, MAX_CANDIDATES, h_max),
@@ -105,23 +104,8 @@ impl ModelReplayer {
     }
 
     fn normalise(&self, raw: &[f32; STATE_DIM], out: &mut [f32]) {
-        super::layout::normalise_state(raw, &self.state_mean, &self.state_std, out);
+        normalise_state(raw, &self.state_mean, &self.state_std, out);
     }
-}
-
-fn schedule_kind(code: u32, cfg: &ModelConfig) -> Result<ScheduleKind, String> {
-    // The record names the family; parameters (power, steepness) come from the logged config.
-    let kind = match (schedule::name(code), cfg.schedule) {
-        (name, k) if name == schedule::name(schedule_code(k)) => k,
-        ("linear", _) => ScheduleKind::Linear,
-        ("cosine", _) => ScheduleKind::Cosine,
-        (other, _) => {
-            return Err(format!(
-                "schedule {other} with parameters not in the config"
-            ))
-        }
-    };
-    Ok(kind)
 }
 
 impl DecisionReplayer for ModelReplayer {
@@ -155,7 +139,7 @@ impl DecisionReplayer for ModelReplayer {
         self.history_actions
             .copy_from_slice(&r.history_actions[..nh * STATE_DIM]);
         let (b, h) = (r.evaluated_candidates as usize, r.horizon_frames as usize);
-        if b == 0 || b > MAX_CANDIDATES || h == 0 || h > crate::planner::layout::ADAPTER_FRAMES {
+        if b == 0 || b > MAX_CANDIDATES || h == 0 || h > ADAPTER_FRAMES {
             return Err(format!(
                 "record counts out of range: {b} candidates, horizon {h}"
             ));
@@ -227,14 +211,13 @@ impl DecisionReplayer for ModelReplayer {
             &mut |_| GroupControl::Continue,
         )
         .map_err(|e| e.to_string())?;
-        let mut result = PlanResult {
-            candidates: b,
-            best: outcome.best,
-            ..PlanResult::default()
-        };
-        result.advantages[..b].copy_from_slice(&advantages[..b]);
         let degraded = r.reason == DecisionReason::BestDegraded as u32;
-        let (chosen, reason) = super::choice::choose(&result, degraded, self.advantage_threshold);
+        let (chosen, reason) = choose(
+            &advantages[..b],
+            outcome.best,
+            degraded,
+            self.advantage_threshold,
+        );
         Ok(ReplayOutcome {
             reason: reason as u32,
             chosen_index: chosen as u32,

@@ -28,7 +28,7 @@ use weaver_model::{
     PlanSettings, WeaverModel, Workspace,
 };
 
-use super::layout::ADAPTER_FRAMES;
+use crate::layout::ADAPTER_FRAMES;
 
 /// Which action goes into which frame slot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]

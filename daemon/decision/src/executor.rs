@@ -1,0 +1,341 @@
+//! The robot-side conversions the planner needs for whichever candidate it executes: the
+//! WM actions that go into the history, and the setpoint trajectory the control loop follows
+//! ([`ChunkExecutor`]); implemented over `weaver-motion` by [`AdapterExecutor`], configured by
+//! the daemon configuration's `[adapter]` section ([`AdapterSection`]).
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use shm_types::limits::{ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
+use shm_types::{CandidateBatch, SetpointTrajectory};
+use weaver_limits::limits::PlanningLimits;
+use weaver_limits::safety::TrajectoryLimits;
+use weaver_motion::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
+use weaver_motion::command::{CommandConfig, CommandMode};
+use weaver_motion::planner::SetpointPlanner;
+use weaver_motion::smoothing::SmoothingConfig;
+
+use crate::layout::ADAPTER_FRAMES;
+
+/// `[adapter]`: action adapter and command model.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdapterSection {
+    /// Adapter weights (`model2_15_14.pth` torch zip or converted safetensors).
+    pub weights: PathBuf,
+    /// `reference-executor` (target = q + 0.2·clip(v)) or `adapter-positions`.
+    #[serde(default = "default_command_mode")]
+    pub command_mode: String,
+    /// Per-15 Hz-step joint delta limit [rad].
+    #[serde(default = "default_step_delta")]
+    pub max_step_delta_rad: f64,
+    /// Setpoint period [ns].
+    #[serde(default = "default_period")]
+    pub setpoint_period_ns: u64,
+    /// Scale applied to the Franka velocity/acceleration/jerk limits (0 < s ≤ 1).
+    #[serde(default = "default_limit_scale")]
+    pub limit_scale: f64,
+    /// Spacing of the joint targets in trajectory time [ns]: one policy control step (15 Hz:
+    /// 66 666 667). A lockstep simulation may slow its robot's clock down (a multiple of the
+    /// 15 Hz step) so that the limits can realise targets a real arm could not reach from rest.
+    #[serde(default = "default_control_step")]
+    pub control_step_ns: u64,
+}
+
+fn default_command_mode() -> String {
+    "reference-executor".into()
+}
+fn default_step_delta() -> f64 {
+    0.2
+}
+fn default_period() -> u64 {
+    1_000_000
+}
+fn default_limit_scale() -> f64 {
+    1.0
+}
+fn default_control_step() -> u64 {
+    SmoothingConfig::default().control_step_ns
+}
+
+/// A setting out of range: the configuration key and what it must be.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field}: {message}")]
+pub struct SettingError {
+    pub field: &'static str,
+    pub message: String,
+}
+
+impl SettingError {
+    fn new(field: &'static str, message: &str) -> Self {
+        Self {
+            field,
+            message: message.into(),
+        }
+    }
+}
+
+impl AdapterSection {
+    /// Range checks of every `[adapter]` setting; the error names the key.
+    pub fn check(&self) -> Result<(), SettingError> {
+        let a = self;
+        if !matches!(
+            a.command_mode.as_str(),
+            "reference-executor" | "adapter-positions"
+        ) {
+            return Err(SettingError::new(
+                "adapter.command_mode",
+                "must be reference-executor or adapter-positions",
+            ));
+        }
+        if !(a.max_step_delta_rad.is_finite() && a.max_step_delta_rad > 0.0) {
+            return Err(SettingError::new(
+                "adapter.max_step_delta_rad",
+                "must be > 0",
+            ));
+        }
+        if !(100_000..=100_000_000).contains(&a.setpoint_period_ns) {
+            return Err(SettingError::new(
+                "adapter.setpoint_period_ns",
+                "must be 0.1 ms ..= 100 ms",
+            ));
+        }
+        if !(a.limit_scale > 0.0 && a.limit_scale <= 1.0) {
+            return Err(SettingError::new(
+                "adapter.limit_scale",
+                "must be in (0, 1]",
+            ));
+        }
+        // The executed targets of one chunk, and the stop after them, must fit in one trajectory.
+        let executed = weaver_motion::command::CommandConfig::default().max_steps as u64;
+        let samples = a.control_step_ns.saturating_mul(executed) / a.setpoint_period_ns.max(1);
+        if a.control_step_ns < a.setpoint_period_ns
+            || samples >= shm_types::limits::MAX_SETPOINT_SAMPLES as u64 * 9 / 10
+        {
+            return Err(SettingError::new(
+                    "adapter.control_step_ns",
+                    "must be >= setpoint_period_ns, and 9 steps must span < 90 % of the 1024 setpoint samples",
+                ));
+        }
+        Ok(())
+    }
+}
+
+/// Why an executor could not be built.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ExecutorError {
+    /// The adapter weights or norm stats did not load.
+    #[error("action adapter: {0}")]
+    Adapter(String),
+    /// The smoother refused its configuration.
+    #[error("setpoint generator: {0}")]
+    Smoothing(String),
+}
+
+/// Converts a chosen candidate into what is executed and remembered.
+pub trait ChunkExecutor {
+    /// Normalised WM actions `[5][8]` of `candidate`, starting from the raw `start_state`.
+    fn wm_actions(
+        &mut self,
+        batch: &CandidateBatch,
+        candidate: usize,
+        start_state: &[f32; STATE_DIM],
+        out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
+    ) -> Result<(), String>;
+
+    /// Setpoints for executing `candidate`, activated at `activation_ns`, continuous with the
+    /// previously issued trajectory.
+    fn trajectory(
+        &mut self,
+        batch: &CandidateBatch,
+        candidate: usize,
+        start_state: &[f32; STATE_DIM],
+        activation_ns: u64,
+        out: &mut SetpointTrajectory,
+    ) -> Result<(), String>;
+
+    /// A trajectory that holds the current commanded position from `activation_ns` (used when
+    /// the batch itself is unusable).
+    fn hold(
+        &mut self,
+        start_state: &[f32; STATE_DIM],
+        activation_ns: u64,
+        out: &mut SetpointTrajectory,
+    );
+
+    /// Period of the setpoints this executor writes [ns]; the daemon validates its own
+    /// trajectories on this grid.
+    fn setpoint_period_ns(&self) -> u64 {
+        1_000_000
+    }
+
+    /// Forgets the previous trajectory: the next one starts at rest from the state it is given
+    /// (the plugin refused or stopped executing the previous one). Executors that do not chain
+    /// need nothing.
+    fn forget_previous(&mut self) {}
+}
+
+/// Converts a candidate batch into each candidate's normalised WM actions (adapter §7.2).
+pub fn adapt(
+    adapter: &mut ActionAdapter,
+    batch: &CandidateBatch,
+    start_state: &[f32; STATE_DIM],
+    out: &mut AdapterOutput,
+) -> Result<(), String> {
+    adapter
+        .convert_batch(batch, &measured(start_state), out)
+        .map_err(|e| e.to_string())
+}
+
+/// Executes candidates on the robot side: adapter (history actions) and the adapters crate's
+/// setpoint planner (command model + Ruckig smoothing, continuous with the previous trajectory).
+pub struct AdapterExecutor {
+    adapter: ActionAdapter,
+    adapted: AdapterOutput,
+    follow_adapter: bool,
+    setpoints: SetpointPlanner,
+}
+
+impl AdapterExecutor {
+    pub fn new(adapter: ActionAdapter, follow_adapter: bool, setpoints: SetpointPlanner) -> Self {
+        Self {
+            adapter,
+            adapted: AdapterOutput::default(),
+            follow_adapter,
+            setpoints,
+        }
+    }
+
+    /// The executor of an `[adapter]` section with the norm stats at `norm_stats` (adapter,
+    /// command model, smoother): what weaverd executes chosen candidates with.
+    pub fn from_section(a: &AdapterSection, norm_stats: &Path) -> Result<Self, ExecutorError> {
+        let adapter = ActionAdapter::from_files(&a.weights, norm_stats)
+            .map_err(|e| ExecutorError::Adapter(e.to_string()))?;
+        let follow_adapter = a.command_mode == "adapter-positions";
+        let command = CommandConfig {
+            mode: if follow_adapter {
+                CommandMode::FollowAdapter
+            } else {
+                CommandMode::ReferenceExecutor
+            },
+            max_step_delta_rad: a.max_step_delta_rad,
+            ..CommandConfig::default()
+        };
+        let mut limits = PlanningLimits::default();
+        limits.velocity_scale *= a.limit_scale;
+        limits.acceleration_scale *= a.limit_scale;
+        limits.jerk_scale *= a.limit_scale;
+        let setpoints = SetpointPlanner::new(
+            command,
+            SmoothingConfig {
+                limits,
+                period_ns: a.setpoint_period_ns,
+                control_step_ns: a.control_step_ns,
+                // Validated on the grid it writes (as the outbox's self-check does): the plugin's
+                // default period range is the 1 kHz loop's only.
+                validator: TrajectoryLimits::on_grid(a.setpoint_period_ns),
+                ..SmoothingConfig::default()
+            },
+        )
+        .map_err(|e| ExecutorError::Smoothing(e.to_string()))?;
+        Ok(Self::new(adapter, follow_adapter, setpoints))
+    }
+}
+
+/// The planner's raw state `[8]` (7 joints [rad], gripper closedness) as the measured state
+/// the adapter and the setpoint planner start from.
+pub fn measured(start_state: &[f32; STATE_DIM]) -> RawState {
+    let mut q_rad = [0.0f64; ARM_JOINTS];
+    for (q, s) in q_rad.iter_mut().zip(start_state.iter()) {
+        *q = *s as f64;
+    }
+    RawState {
+        q_rad,
+        gripper: start_state[ARM_JOINTS] as f64,
+    }
+}
+
+impl ChunkExecutor for AdapterExecutor {
+    fn wm_actions(
+        &mut self,
+        batch: &CandidateBatch,
+        candidate: usize,
+        start_state: &[f32; STATE_DIM],
+        out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
+    ) -> Result<(), String> {
+        // Only the executed candidate: this runs on the I/O thread for fallbacks, inside the
+        // deadline margin, so it must not pay for all B.
+        let start = CandidateBatch::index(candidate, 0, 0);
+        let steps = batch.n_steps as usize;
+        let one = ChunkView::new(&batch.chunks[start..], 1, steps, MAX_CHUNK_STEPS)
+            .map_err(|e| e.to_string())?;
+        self.adapter
+            .convert(
+                one,
+                std::slice::from_ref(&measured(start_state)),
+                &mut self.adapted,
+            )
+            .map_err(|e| e.to_string())?;
+        let actions = self.adapted.candidate_actions_norm(0);
+        for (f, frame) in out.iter_mut().enumerate() {
+            frame.copy_from_slice(&actions[f * STATE_DIM..(f + 1) * STATE_DIM]);
+        }
+        Ok(())
+    }
+
+    fn trajectory(
+        &mut self,
+        batch: &CandidateBatch,
+        candidate: usize,
+        start_state: &[f32; STATE_DIM],
+        activation_ns: u64,
+        out: &mut SetpointTrajectory,
+    ) -> Result<(), String> {
+        let chunks = ChunkView::from_batch(batch).map_err(|e| e.to_string())?;
+        if self.follow_adapter {
+            adapt(&mut self.adapter, batch, start_state, &mut self.adapted)?;
+        }
+        self.setpoints
+            .plan(
+                &chunks,
+                &self.adapted,
+                candidate,
+                activation_ns,
+                &measured(start_state),
+                out,
+            )
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    }
+
+    fn hold(
+        &mut self,
+        start_state: &[f32; STATE_DIM],
+        activation_ns: u64,
+        out: &mut SetpointTrajectory,
+    ) {
+        let at_rest = measured(start_state);
+        if self.setpoints.hold(activation_ns, &at_rest, out).is_err() {
+            // Cannot plan even a stop (inconsistent state): a single sample at the commanded (or
+            // measured) position; the plugin holds it.
+            let q = self
+                .setpoints
+                .commanded_state_at(activation_ns)
+                .map_or(at_rest.q_rad, |s| s.q_rad);
+            out.activation_ns = activation_ns;
+            out.period_ns = self.setpoints.generator().config().period_ns;
+            out.n_samples = 1;
+            out.positions[..ARM_JOINTS].copy_from_slice(&q);
+            out.positions[ARM_JOINTS] = at_rest.gripper;
+            out.velocities[..ARM_JOINTS + 1].fill(0.0);
+        }
+    }
+
+    fn setpoint_period_ns(&self) -> u64 {
+        self.setpoints.generator().config().period_ns
+    }
+
+    fn forget_previous(&mut self) {
+        self.setpoints.reset();
+    }
+}
