@@ -91,7 +91,7 @@ pub fn model_config(config: &DaemonConfig) -> Result<(ModelConfig, String), Star
             s.as_str().into(),
         );
     }
-    if let Some(w) = p.stagger {
+    if let Some(w) = p.stagger_width {
         set(
             &mut yaml,
             "inference",
@@ -145,9 +145,9 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
     // 0 = one per core; results are bit-identical at any count, so this is a speed setting only.
     let threads = weaver_model::workspace::resolve_threads(config.runtime.worker_threads);
     let sampler = SamplerSettings {
-        horizon: p.horizon_frames,
-        steps: model.cfg.val_steps,
-        stagger: model.cfg.stagger,
+        horizon_frames: p.horizon_frames,
+        denoise_steps: model.cfg.val_steps,
+        stagger_width: model.cfg.stagger,
         schedule: model.cfg.schedule,
         threads,
         alignment: p.action_alignment,
@@ -417,9 +417,9 @@ pub fn run(
             n_memory: layout.memory_frames,
             n_history: layout.history_frames,
             horizon_frames: layout.horizon_frames,
-            stagger: sampler.stagger,
+            stagger_width: sampler.stagger_width,
             schedule: sampler.schedule,
-            gamma: model.cfg.discount as f32,
+            discount: model.cfg.discount as f32,
             action_alignment: sampler.alignment,
         },
     );
@@ -467,7 +467,7 @@ pub fn run(
         stamp: DecisionStamp {
             model_id: model.model_id(),
             base_seed: config.planner.noise_seed,
-            denoise_steps: sampler.steps,
+            denoise_steps: sampler.denoise_steps,
             horizon_frames: layout.horizon_frames,
             activation_delay_ns: 2_000_000,
         },

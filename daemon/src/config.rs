@@ -109,8 +109,9 @@ pub struct PlannerSection {
     pub denoise_steps: Option<usize>,
     /// Schedule override (`linear`, `cosine`, `power`, `sigmoid`); `None` = config's.
     pub schedule: Option<String>,
-    /// Stagger override w (reference planner: 0); `None` = config's.
-    pub stagger: Option<usize>,
+    /// Stagger override w, TOML key `stagger` (reference planner: 0); `None` = config's.
+    #[serde(rename = "stagger")]
+    pub stagger_width: Option<usize>,
     /// Publish by `deadline − margin` whatever happens [ms].
     pub deadline_margin_ms: f64,
     /// A batch whose frame is older than this gets `FallbackNoContext` [ms].
@@ -137,7 +138,7 @@ impl Default for PlannerSection {
             horizon_frames: 3,
             denoise_steps: Some(4),
             schedule: None,
-            stagger: Some(0),
+            stagger_width: Some(0),
             deadline_margin_ms: 5.0,
             max_frame_age_ms: 2_000.0,
             max_deadline_ahead_ms: 60_000.0,
@@ -450,6 +451,16 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn the_stagger_key_keeps_its_toml_name() {
+        // The Rust field is `stagger_width` (one name across model, planner and log); the TOML
+        // key stays `stagger`, so existing configuration files keep working.
+        let c = parse(&format!("{MINIMAL}\n[planner]\nstagger = 2\n")).unwrap();
+        assert_eq!(c.planner.stagger_width, Some(2));
+        let renamed = format!("{MINIMAL}\n[planner]\nstagger_width = 2\n");
+        assert!(matches!(parse(&renamed), Err(ConfigError::Parse { .. })));
     }
 
     #[test]

@@ -97,7 +97,7 @@ fn main() -> ExitCode {
         p.schedule = Some(v);
     }
     if let Some(v) = cli.stagger {
-        p.stagger = Some(v);
+        p.stagger_width = Some(v);
     }
     if let Some(v) = cli.margin_ms {
         p.deadline_margin_ms = v;

@@ -18,9 +18,9 @@ pub struct RecordSettings {
     pub n_memory: usize,
     pub n_history: usize,
     pub horizon_frames: usize,
-    pub stagger: usize,
+    pub stagger_width: usize,
     pub schedule: ScheduleKind,
-    pub gamma: f32,
+    pub discount: f32,
     /// Action-slot convention the planner stages inputs with.
     pub action_alignment: weaver_decision::alignment::ActionAlignment,
 }
@@ -99,9 +99,9 @@ pub fn fill_record(
     r.horizon_frames = s.horizon_frames as u32;
     r.n_frames = (s.n_history + s.horizon_frames).min(MAX_FRAMES) as u32;
     r.denoise_steps = d.denoise_steps;
-    r.stagger_width = s.stagger as u32;
+    r.stagger_width = s.stagger_width as u32;
     r.schedule = schedule_code(s.schedule);
-    r.gamma = s.gamma;
+    r.discount = s.discount;
     r.model_id = d.model_id;
     r.advantages = d.advantages;
     r.chunks = b.chunks;

@@ -110,9 +110,9 @@ fn a_warm_planning_cycle_allocates_nothing_on_the_io_and_compute_threads() {
             n_memory: layout.memory_frames,
             n_history: layout.history_frames,
             horizon_frames: layout.horizon_frames,
-            stagger: 0,
+            stagger_width: 0,
             schedule: weaver_model::ScheduleKind::Linear,
-            gamma: 0.995,
+            discount: 0.995,
             action_alignment: Default::default(),
         },
     );

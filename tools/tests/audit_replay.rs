@@ -108,9 +108,9 @@ fn logged_decision(dir: &Path, tamper: impl FnOnce(&mut DecisionRecord)) -> Path
     };
     let settings = PlanSettings {
         batch: b,
-        horizon: h,
-        steps: cfg.val_steps,
-        stagger: cfg.stagger,
+        horizon_frames: h,
+        denoise_steps: cfg.val_steps,
+        stagger_width: cfg.stagger,
         schedule: cfg.schedule,
         use_kv_cache: true,
         // Written at 2 threads, replayed by weaver-audit on 1: bit-exact at any thread count.
@@ -154,7 +154,7 @@ fn logged_decision(dir: &Path, tamper: impl FnOnce(&mut DecisionRecord)) -> Path
         ScheduleKind::Power { .. } => schedule::POWER,
         ScheduleKind::Sigmoid { .. } => schedule::SIGMOID,
     };
-    r.gamma = cfg.discount as f32;
+    r.discount = cfg.discount as f32;
     r.model_id = model.model_id();
     r.advantages[..b].copy_from_slice(&ws.advantages()[..b]);
     for j in 0..m {

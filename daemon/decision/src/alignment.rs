@@ -151,7 +151,12 @@ pub fn imagine_aligned(
     after_group: &mut dyn FnMut(usize) -> GroupControl,
 ) -> Result<AlignedOutcome, ModelError> {
     let c = &model.cfg;
-    let (b, h, nh, na) = (settings.batch, settings.horizon, c.n_history, c.n_actions);
+    let (b, h, nh, na) = (
+        settings.batch,
+        settings.horizon_frames,
+        c.n_history,
+        c.n_actions,
+    );
     let t = nh + h;
     match alignment {
         ActionAlignment::Reference => {

@@ -164,9 +164,9 @@ impl DecisionReplayer for ModelReplayer {
         };
         let settings = PlanSettings {
             batch: b,
-            horizon: h,
-            steps: r.denoise_steps as usize,
-            stagger: r.stagger_width as usize,
+            horizon_frames: h,
+            denoise_steps: r.denoise_steps as usize,
+            stagger_width: r.stagger_width as usize,
             schedule: schedule_kind(r.schedule, &c)?,
             use_kv_cache: true,
             // Decisions are bit-identical at any thread count (tiles fixed by the shapes), so a

@@ -143,7 +143,7 @@ pub struct DecisionRecord {
     /// Sampler schedule, see [`schedule`].
     pub schedule: u32,
     /// Discount γ of the advantage.
-    pub gamma: f32,
+    pub discount: f32,
     /// Action-slot convention the model inputs were staged with, see [`alignment`].
     pub action_alignment: u32,
     /// SHA-256 of the weights and config that produced the decision.

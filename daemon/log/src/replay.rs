@@ -17,7 +17,7 @@ use super::record::DecisionRecord;
 /// One decision's inputs, as the daemon had them.
 pub struct ReplayInputs<'a> {
     /// The logged record: candidate wm actions, history actions, seed, sampler settings
-    /// (`denoise_steps`, `stagger_width`, `schedule`, `horizon_frames`, `gamma`), counts.
+    /// (`denoise_steps`, `stagger_width`, `schedule`, `horizon_frames`, `discount`), counts.
     pub record: &'a DecisionRecord,
     /// Memory frames `[n_memory]`, oldest first (by `record.memory_frame_seqs`).
     pub memory_frames: Vec<&'a LatentFrame>,

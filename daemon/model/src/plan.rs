@@ -57,11 +57,11 @@ pub struct PlanSettings {
     /// Candidates B (≤ workspace `b_max`).
     pub batch: usize,
     /// Imagined frames h (≤ workspace `h_max`).
-    pub horizon: usize,
+    pub horizon_frames: usize,
     /// Denoising steps S.
-    pub steps: usize,
+    pub denoise_steps: usize,
     /// Stagger width w.
-    pub stagger: usize,
+    pub stagger_width: usize,
     /// Schedule shape.
     pub schedule: ScheduleKind,
     /// Use the shared prefix KV cache (production) or recompute everything (oracle).
@@ -73,12 +73,12 @@ pub struct PlanSettings {
 
 impl PlanSettings {
     /// Settings from the config (S, w, schedule), cached, single-threaded.
-    pub fn from_config(cfg: &ModelConfig, batch: usize, horizon: usize) -> Self {
+    pub fn from_config(cfg: &ModelConfig, batch: usize, horizon_frames: usize) -> Self {
         Self {
             batch,
-            horizon,
-            steps: cfg.val_steps,
-            stagger: cfg.stagger,
+            horizon_frames,
+            denoise_steps: cfg.val_steps,
+            stagger_width: cfg.stagger,
             schedule: cfg.schedule,
             use_kv_cache: true,
             threads: 1,
@@ -147,13 +147,13 @@ fn validate(
     }
     check_setting("batch", s.batch, 1, ws.b_max)?;
     check_setting(
-        "horizon",
-        s.horizon,
+        "horizon_frames",
+        s.horizon_frames,
         1,
         ws.h_max.min(MAX_TEMPORAL_POSITIONS - c.prefix_frames()),
     )?;
-    check_setting("steps", s.steps, 1, 1 << 16)?;
-    check_setting("stagger", s.stagger, 0, 1 << 16)?;
+    check_setting("denoise_steps", s.denoise_steps, 1, 1 << 16)?;
+    check_setting("stagger_width", s.stagger_width, 0, 1 << 16)?;
     if !s.use_kv_cache && !ws.uncached {
         return Err(ModelError::Setting {
             what: "use_kv_cache (workspace lacks uncached buffers)",
@@ -180,7 +180,7 @@ fn validate(
     check_len(
         "candidate_actions",
         inp.candidate_actions,
-        s.batch * s.horizon * c.n_actions,
+        s.batch * s.horizon_frames * c.n_actions,
     )
 }
 
@@ -273,7 +273,7 @@ fn stage_future(
         c.n_states,
         c.n_actions,
         c.n_history,
-        s.horizon,
+        s.horizon_frames,
     );
     let t = nh + h;
     for i in 0..h {
@@ -284,7 +284,7 @@ fn stage_future(
         ws.st_state[fi * ns..(fi + 1) * ns].copy_from_slice(&ws.roll_state[src..src + ns]);
         let src = (bi * h + i) * na;
         ws.st_action[fi * na..(fi + 1) * na].copy_from_slice(&inp.candidate_actions[src..src + na]);
-        ws.st_tau[fi] = schedule_tau(s.schedule, s.steps, s.stagger, m, i);
+        ws.st_tau[fi] = schedule_tau(s.schedule, s.denoise_steps, s.stagger_width, m, i);
     }
 }
 
@@ -303,11 +303,16 @@ fn euler_step(
     count: usize,
 ) {
     let c = &model.cfg;
-    let (kpf, ns, nh, h) = (c.latent_per_frame(), c.n_states, c.n_history, s.horizon);
+    let (kpf, ns, nh, h) = (
+        c.latent_per_frame(),
+        c.n_states,
+        c.n_history,
+        s.horizon_frames,
+    );
     let t = nh + h;
     for i in 0..h {
-        let tau = schedule_tau(s.schedule, s.steps, s.stagger, m, i);
-        let next = schedule_tau(s.schedule, s.steps, s.stagger, m + 1, i);
+        let tau = schedule_tau(s.schedule, s.denoise_steps, s.stagger_width, m, i);
+        let next = schedule_tau(s.schedule, s.denoise_steps, s.stagger_width, m + 1, i);
         if tau == next {
             continue;
         }
@@ -329,7 +334,7 @@ fn euler_step(
     }
 }
 
-/// Imagine `settings.horizon` frames for each of `settings.batch` candidates and score them.
+/// Imagine `settings.horizon_frames` frames for each of `settings.batch` candidates and score them.
 /// After one warm-up call with the same or larger sizes (and the same thread count), performs
 /// no heap allocation.
 pub fn imagine_and_score(
@@ -364,11 +369,11 @@ pub fn imagine_in_groups(
 ) -> Result<PlanScores, ModelError> {
     validate(model, ws, inp, s)?;
     let c = &model.cfg;
-    let (b, h) = (s.batch, s.horizon);
+    let (b, h) = (s.batch, s.horizon_frames);
     let (nh, tp) = (c.n_history, c.prefix_frames());
     init_rollout(model, ws, inp, noise, b, h)?;
     ws.set_threads(s.threads);
-    let evaluations = schedule_rows(s.steps, s.stagger, h) - 1;
+    let evaluations = schedule_rows(s.denoise_steps, s.stagger_width, h) - 1;
     let mut scored = 0;
     if s.use_kv_cache {
         stage_prefix(model, ws, inp);

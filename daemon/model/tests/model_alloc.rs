@@ -47,7 +47,7 @@ fn a_warm_planning_call_allocates_nothing() {
             imagine_and_score(model, &mut ws, &inputs, &noise, &settings, &cancel).unwrap();
         let smaller = PlanSettings {
             batch: 2,
-            horizon: 2,
+            horizon_frames: 2,
             ..settings
         };
         let small_inputs = weaver_model::PlanInputs {

@@ -67,9 +67,9 @@ fn cached_and_uncached_sampling_agree_for_other_batches_horizons_and_schedules()
         };
         let mut s = PlanSettings {
             batch: b,
-            horizon: h,
-            steps,
-            stagger,
+            horizon_frames: h,
+            denoise_steps: steps,
+            stagger_width: stagger,
             schedule,
             use_kv_cache: true,
             threads: 1,
@@ -83,8 +83,8 @@ fn cached_and_uncached_sampling_agree_for_other_batches_horizons_and_schedules()
         // The future frames were actually integrated away from the initial noise.
         let mut fresh = Workspace::new(&fx.model, b, h);
         let s0 = PlanSettings {
-            steps: 1,
-            stagger: 0,
+            denoise_steps: 1,
+            stagger_width: 0,
             schedule: ScheduleKind::Linear,
             ..s
         };
@@ -304,7 +304,7 @@ fn decisions_are_bit_identical_at_one_two_and_four_threads() {
     let mut ws = Workspace::new(&fx.model, b, h);
     let base = PlanSettings {
         batch: b,
-        horizon: h,
+        horizon_frames: h,
         ..fx.settings(true)
     };
     let reference = {
@@ -361,7 +361,7 @@ fn imagining_in_groups_scores_each_candidate_exactly_as_one_batch_does() {
     let mut ws = Workspace::new(&fx.model, b, h);
     let s = PlanSettings {
         batch: b,
-        horizon: h,
+        horizon_frames: h,
         threads: 2,
         ..fx.settings(true)
     };

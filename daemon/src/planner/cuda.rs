@@ -65,16 +65,16 @@ mod device {
             }
             let maxima = Maxima {
                 batch: layout.max_candidates,
-                horizon: sampler.horizon,
-                steps: sampler.steps,
-                stagger: sampler.stagger,
+                horizon: sampler.horizon_frames,
+                steps: sampler.denoise_steps,
+                stagger: sampler.stagger_width,
             };
             let tensors = tensor_map(weights)?;
             let setup = planner_setup(model, maxima, precision);
             let planner = CudaPlanner::new(setup, &|name| tensors.get(name).cloned())
                 .map_err(|e| e.to_string())?;
             let c = &model.cfg;
-            let (b, h) = (layout.max_candidates, sampler.horizon);
+            let (b, h) = (layout.max_candidates, sampler.horizon_frames);
             Ok(Self {
                 planner,
                 model: model.clone(),
@@ -96,7 +96,7 @@ mod device {
         }
 
         fn default_steps(&self) -> usize {
-            self.sampler.steps
+            self.sampler.denoise_steps
         }
 
         fn plan(
@@ -106,7 +106,7 @@ mod device {
             out: &mut PlanResult,
         ) -> Result<(), BackendError> {
             out.compute_start_ns = monotonic_ns();
-            let (b, h) = (job.candidates, self.sampler.horizon);
+            let (b, h) = (job.candidates, self.sampler.horizon_frames);
             let c = &self.model.cfg;
             let (kpf, ns, nh) = (c.latent_per_frame(), c.n_states, c.n_history);
             self.adapter
@@ -134,11 +134,11 @@ mod device {
                 rng.fill(&mut self.noise_state[i * ns..(i + 1) * ns]);
             }
             let s = &self.sampler;
-            let rows = schedule_rows(job.denoise_steps, s.stagger, h);
+            let rows = schedule_rows(job.denoise_steps, s.stagger_width, h);
             for m in 0..rows {
                 for i in 0..h {
                     self.schedule[m * h + i] =
-                        schedule_tau(s.schedule, job.denoise_steps, s.stagger, m, i);
+                        schedule_tau(s.schedule, job.denoise_steps, s.stagger_width, m, i);
                 }
             }
             let inputs = DecisionInputs {

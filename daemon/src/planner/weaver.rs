@@ -20,11 +20,11 @@ use super::backend::{BackendError, PlanBackend, PlanJob, PlanResult, MAX_SCORED_
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SamplerSettings {
     /// Imagined frames h.
-    pub horizon: usize,
+    pub horizon_frames: usize,
     /// Euler steps S.
-    pub steps: usize,
+    pub denoise_steps: usize,
     /// Stagger width w.
-    pub stagger: usize,
+    pub stagger_width: usize,
     /// Schedule shape.
     pub schedule: ScheduleKind,
     /// Threads of the model's worker pool (0 = one per core); results are bit-identical at any
@@ -73,10 +73,10 @@ impl WeaverBackend {
         layout: PlanLayout,
         sampler: SamplerSettings,
     ) -> Self {
-        let workspace = Workspace::new(&model, layout.max_candidates, sampler.horizon);
-        let scored = layout.max_candidates * (layout.history_frames + sampler.horizon);
+        let workspace = Workspace::new(&model, layout.max_candidates, sampler.horizon_frames);
+        let scored = layout.max_candidates * (layout.history_frames + sampler.horizon_frames);
         Self {
-            aligned: AlignedScratch::new(&model, layout.max_candidates, sampler.horizon),
+            aligned: AlignedScratch::new(&model, layout.max_candidates, sampler.horizon_frames),
             rewards: vec![0.0; scored],
             values: vec![0.0; scored],
             advantages: vec![0.0; layout.max_candidates],
@@ -84,7 +84,10 @@ impl WeaverBackend {
             workspace,
             adapter,
             adapted: AdapterOutput::default(),
-            candidate_actions: vec![0.0; layout.max_candidates * sampler.horizon * STATE_DIM],
+            candidate_actions: vec![
+                0.0;
+                layout.max_candidates * sampler.horizon_frames * STATE_DIM
+            ],
             layout,
             sampler,
         }
@@ -102,7 +105,7 @@ impl PlanBackend for WeaverBackend {
     }
 
     fn default_steps(&self) -> usize {
-        self.sampler.steps
+        self.sampler.denoise_steps
     }
 
     fn plan(
@@ -113,7 +116,7 @@ impl PlanBackend for WeaverBackend {
     ) -> Result<(), BackendError> {
         out.compute_start_ns = monotonic_ns();
         let b = job.candidates;
-        let h = self.sampler.horizon;
+        let h = self.sampler.horizon_frames;
         adapt(
             &mut self.adapter,
             &job.batch,
@@ -146,9 +149,9 @@ impl PlanBackend for WeaverBackend {
         };
         let settings = PlanSettings {
             batch: b,
-            horizon: h,
-            steps: job.denoise_steps,
-            stagger: self.sampler.stagger,
+            horizon_frames: h,
+            denoise_steps: job.denoise_steps,
+            stagger_width: self.sampler.stagger_width,
             schedule: self.sampler.schedule,
             use_kv_cache: true,
             threads: self.sampler.threads,

@@ -256,8 +256,8 @@ fn main() -> std::process::ExitCode {
                 candidate_actions: &cand[..b * HORIZON * c.n_actions],
             };
             let s = PlanSettings {
-                steps: STEPS,
-                stagger: 0,
+                denoise_steps: STEPS,
+                stagger_width: 0,
                 threads,
                 ..PlanSettings::from_config(c, b, HORIZON)
             };

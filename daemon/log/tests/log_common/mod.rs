@@ -42,7 +42,7 @@ pub fn fill_decision(r: &mut DecisionRecord, seq: u64) {
     r.n_frames = 5;
     r.n_steps = 15;
     r.denoise_steps = 4;
-    r.gamma = 0.995;
+    r.discount = 0.995;
     for i in 0..6 {
         r.memory_frame_seqs[i] = seq + i as u64;
     }
