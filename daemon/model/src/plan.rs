@@ -16,6 +16,9 @@ use super::sampler::{euler, schedule_rows, schedule_tau, GaussianRng};
 use super::workspace::Workspace;
 use super::WeaverModel;
 
+mod stage;
+use stage::{staging, FlowTime};
+
 /// Context and candidates of one decision (borrowed; normalised states/actions).
 #[derive(Debug, Clone, Copy)]
 pub struct PlanInputs<'a> {
@@ -187,32 +190,24 @@ fn validate(
 /// Stage the batch-1 prefix (memory frames with zero action, then history) at τ = 1.
 fn stage_prefix(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>) {
     let c = &model.cfg;
-    let (kpf, ns, na, m, nh) = (
-        c.latent_per_frame(),
-        c.n_states,
-        c.n_actions,
-        c.n_memory,
-        c.n_history,
+    let (m, nh) = (c.n_memory, c.n_history);
+    let (mut st, _, _) = staging(c, ws);
+    st.frames(
+        0,
+        m,
+        inp.memory_latents,
+        inp.memory_states,
+        None,
+        FlowTime::Clean,
     );
-    for j in 0..m {
-        let fi = j;
-        ws.st_lat[fi * kpf..(fi + 1) * kpf]
-            .copy_from_slice(&inp.memory_latents[j * kpf..(j + 1) * kpf]);
-        ws.st_state[fi * ns..(fi + 1) * ns]
-            .copy_from_slice(&inp.memory_states[j * ns..(j + 1) * ns]);
-        ws.st_action[fi * na..(fi + 1) * na].fill(0.0);
-        ws.st_tau[fi] = 1.0;
-    }
-    for j in 0..nh {
-        let fi = m + j;
-        ws.st_lat[fi * kpf..(fi + 1) * kpf]
-            .copy_from_slice(&inp.history_latents[j * kpf..(j + 1) * kpf]);
-        ws.st_state[fi * ns..(fi + 1) * ns]
-            .copy_from_slice(&inp.history_states[j * ns..(j + 1) * ns]);
-        ws.st_action[fi * na..(fi + 1) * na]
-            .copy_from_slice(&inp.history_actions[j * na..(j + 1) * na]);
-        ws.st_tau[fi] = 1.0;
-    }
+    st.frames(
+        m,
+        nh,
+        inp.history_latents,
+        inp.history_states,
+        Some(inp.history_actions),
+        FlowTime::Clean,
+    );
 }
 
 /// Fill the rollout: history slots from the inputs, future slots with x₀.
@@ -257,7 +252,8 @@ fn init_rollout(
     Ok(())
 }
 
-/// Stage frames of candidate `bi` starting at staged frame `fi0`: future slots from the rollout.
+/// Stage the future frames of candidate `bi` at staged frame `fi0` ..: latents and states from
+/// the rollout, the candidate's actions, τ from schedule row `m`.
 fn stage_future(
     model: &WeaverModel,
     ws: &mut Workspace,
@@ -276,16 +272,18 @@ fn stage_future(
         s.horizon_frames,
     );
     let t = nh + h;
-    for i in 0..h {
-        let fi = fi0 + i;
-        let src = (bi * t + nh + i) * kpf;
-        ws.st_lat[fi * kpf..(fi + 1) * kpf].copy_from_slice(&ws.roll_lat[src..src + kpf]);
-        let src = (bi * t + nh + i) * ns;
-        ws.st_state[fi * ns..(fi + 1) * ns].copy_from_slice(&ws.roll_state[src..src + ns]);
-        let src = (bi * h + i) * na;
-        ws.st_action[fi * na..(fi + 1) * na].copy_from_slice(&inp.candidate_actions[src..src + na]);
-        ws.st_tau[fi] = schedule_tau(s.schedule, s.denoise_steps, s.stagger_width, m, i);
-    }
+    let (mut st, roll_lat, roll_state) = staging(c, ws);
+    st.frames(
+        fi0,
+        h,
+        &roll_lat[(bi * t + nh) * kpf..(bi + 1) * t * kpf],
+        &roll_state[(bi * t + nh) * ns..(bi + 1) * t * ns],
+        Some(&inp.candidate_actions[bi * h * na..(bi + 1) * h * na]),
+        FlowTime::Schedule {
+            settings: s,
+            row: m,
+        },
+    );
 }
 
 /// Euler-update the future frames whose τ changes between rows m and m+1, for candidates
@@ -557,27 +555,25 @@ pub fn evaluate_uncached(
     check_len("actions", inp.actions, b * t * na)?;
     check_len("tau", inp.tau, b * t)?;
     let full = m + t;
+    let (mut st, _, _) = staging(c, ws);
     for bi in 0..b {
-        for j in 0..full {
-            let fi = bi * full + j;
-            if j < m {
-                ws.st_lat[fi * kpf..(fi + 1) * kpf]
-                    .copy_from_slice(&inp.memory_latents[j * kpf..(j + 1) * kpf]);
-                ws.st_state[fi * ns..(fi + 1) * ns]
-                    .copy_from_slice(&inp.memory_states[j * ns..(j + 1) * ns]);
-                ws.st_action[fi * na..(fi + 1) * na].fill(0.0);
-                ws.st_tau[fi] = 1.0;
-            } else {
-                let src = bi * t + (j - m);
-                ws.st_lat[fi * kpf..(fi + 1) * kpf]
-                    .copy_from_slice(&inp.latents[src * kpf..(src + 1) * kpf]);
-                ws.st_state[fi * ns..(fi + 1) * ns]
-                    .copy_from_slice(&inp.states[src * ns..(src + 1) * ns]);
-                ws.st_action[fi * na..(fi + 1) * na]
-                    .copy_from_slice(&inp.actions[src * na..(src + 1) * na]);
-                ws.st_tau[fi] = inp.tau[src];
-            }
-        }
+        let fi0 = bi * full;
+        st.frames(
+            fi0,
+            m,
+            inp.memory_latents,
+            inp.memory_states,
+            None,
+            FlowTime::Clean,
+        );
+        st.frames(
+            fi0 + m,
+            t,
+            &inp.latents[bi * t * kpf..(bi + 1) * t * kpf],
+            &inp.states[bi * t * ns..(bi + 1) * t * ns],
+            Some(&inp.actions[bi * t * na..(bi + 1) * t * na]),
+            FlowTime::Given(&inp.tau[bi * t..(bi + 1) * t]),
+        );
     }
     ws.set_threads(threads);
     let pass = Pass {
