@@ -24,13 +24,6 @@ pub enum Precision {
 }
 
 impl Precision {
-    /// Bytes of one activation/weight element in this mode.
-    pub fn elem_bytes(self) -> usize {
-        match self {
-            Self::F32 => 4,
-            Self::Bf16 => 2,
-        }
-    }
     /// Kernel-name suffix of this mode's variants.
     pub fn suffix(self) -> &'static str {
         match self {

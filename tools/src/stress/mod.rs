@@ -560,11 +560,3 @@ pub fn hog(seconds: f64) {
         }
     }
 }
-
-/// Runs `scenarios` one after another (each needs the whole machine to itself).
-pub fn run_all(cfg: &StressConfig, scenarios: &[Scenario]) -> Vec<Result<Row, (Scenario, String)>> {
-    scenarios
-        .iter()
-        .map(|&s| run_scenario(cfg, s).map_err(|e| (s, e)))
-        .collect()
-}
