@@ -19,6 +19,8 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 fn run_stress(scenarios: &str, out: &Path) -> (Option<i32>, String, serde_json::Value) {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let output = Command::new(program("weaver-stress"))
+        // Progress lines on stderr even though it is a pipe here (one per second at most).
+        .env("WEAVER_PROGRESS", "1")
         .args([
             "--scenario",
             scenarios,
@@ -140,5 +142,18 @@ fn a_burst_of_ten_batches_per_tick_gets_a_decision_for_every_batch() {
     let (code, text, summary) = run_stress("burst", &out);
     assert_row_holds(row(&summary, "burst"), &text);
     assert_eq!(code, Some(0), "weaver-stress failed:\n{text}");
+    // While the scenario runs, its progress shows elapsed seconds and the daemon's counts.
+    let ticks: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with("weaver-stress burst: ") && l.contains(" decisions ("))
+        .collect();
+    assert!(
+        !ticks.is_empty(),
+        "no progress line inside the scenario:\n{text}"
+    );
+    assert!(
+        ticks.iter().all(|l| l.contains("/3 s (")),
+        "progress is not in seconds of the 3 s run: {ticks:?}"
+    );
     let _ = std::fs::remove_dir_all(&out);
 }

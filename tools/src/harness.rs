@@ -65,11 +65,22 @@ impl Proc {
 
     /// Waits up to `timeout` for exit; kills on timeout. Returns the exit code if it exited.
     pub fn wait_timeout(&mut self, timeout: Duration) -> Option<i32> {
+        self.wait_timeout_ticking(timeout, || {})
+    }
+
+    /// [`Proc::wait_timeout`] that calls `tick` every 20 ms while it waits (progress of a long
+    /// run; `tick` decides itself how often to draw).
+    pub fn wait_timeout_ticking(
+        &mut self,
+        timeout: Duration,
+        mut tick: impl FnMut(),
+    ) -> Option<i32> {
         let end = Instant::now() + timeout;
         while Instant::now() < end {
             if let Ok(Some(status)) = self.child.try_wait() {
                 return status.code();
             }
+            tick();
             std::thread::sleep(Duration::from_millis(20));
         }
         self.crash();

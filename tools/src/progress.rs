@@ -87,6 +87,12 @@ impl Progress {
         self.draw(item, false);
     }
 
+    /// Sets how much is done (a quantity that is measured, not counted: seconds of a timed run).
+    pub fn set(&mut self, done: u64, item: &str) {
+        self.done = done.min(self.total);
+        self.draw(item, false);
+    }
+
     /// Counts one step done.
     pub fn step(&mut self, item: &str) {
         self.done += 1;
@@ -159,5 +165,12 @@ mod tests {
             p.line("b")
         );
         assert!(p.line("b.mcap").ends_with(" b.mcap"));
+        // A measured quantity never reads past its total.
+        p.set(9, "x");
+        assert!(
+            p.line("x").starts_with("audit: 4/4 files (100 %"),
+            "{}",
+            p.line("x")
+        );
     }
 }

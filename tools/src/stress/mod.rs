@@ -223,6 +223,27 @@ impl Run<'_> {
         Proc::spawn(&self.cfg.sim, &self.sim_args(seconds), &self.dir, label)
     }
 
+    /// Waits for a simulator that runs for `seconds`, showing the scenario's progress (elapsed
+    /// seconds and what the daemon's status stream says so far) on stderr while it runs, the
+    /// way [`crate::progress`] decides; a long scenario would otherwise show nothing for minutes.
+    fn wait_sim(&mut self, sim: &mut Proc, seconds: f64) -> Option<i32> {
+        let label = format!("weaver-stress {}", self.scenario.name());
+        let mut progress =
+            crate::progress::Progress::new(&label, "s", seconds.ceil().max(1.0) as u64);
+        let started = Instant::now();
+        let timeout = self.sim_timeout(seconds);
+        let watch = &mut self.watch;
+        let code = sim.wait_timeout_ticking(timeout, || {
+            let item = watch
+                .latest()
+                .map(|s| observe::progress_item(&s))
+                .unwrap_or_default();
+            progress.set(started.elapsed().as_secs(), &item);
+        });
+        progress.finish();
+        code
+    }
+
     /// How long a simulator of `seconds` may take before it counts as hung.
     fn sim_timeout(&self, seconds: f64) -> Duration {
         Duration::from_secs_f64(seconds + 60.0)
@@ -291,14 +312,14 @@ pub fn run_scenario(cfg: &StressConfig, scenario: Scenario) -> Result<Row, Strin
     let mut stats = DecisionStats::default();
     match scenario {
         Scenario::ClientRestart => {
-            client_restart(&run, &mut row, &mut stats, &mut stderrs);
+            client_restart(&mut run, &mut row, &mut stats, &mut stderrs);
         }
         Scenario::DaemonRestart => {
             daemon = daemon_restart(&mut run, daemon, &mut row, &mut stats, &mut stderrs)?;
         }
         _ => {
             let mut sim = run.spawn_sim(cfg.seconds, "sim");
-            let code = sim.wait_timeout(run.sim_timeout(cfg.seconds));
+            let code = run.wait_sim(&mut sim, cfg.seconds);
             sim_exit(code, "weaver-sim", &sim.stderr(), &mut row);
             let out = parse_sim_output(&sim.stdout());
             count_served(&out, &mut row, &mut stats);
@@ -358,7 +379,7 @@ fn count_served(out: &SimOutput, row: &mut Row, stats: &mut DecisionStats) {
 
 /// SIGKILLs the first client halfway, starts a second one for the rest of the time.
 fn client_restart(
-    run: &Run<'_>,
+    run: &mut Run<'_>,
     row: &mut Row,
     stats: &mut DecisionStats,
     stderrs: &mut Vec<(String, String)>,
@@ -381,7 +402,7 @@ fn client_restart(
     ));
     let rest = (seconds / 2.0).max(1.0);
     let mut second = run.spawn_sim(rest, "sim-2");
-    let code = second.wait_timeout(run.sim_timeout(rest));
+    let code = run.wait_sim(&mut second, rest);
     sim_exit(code, "weaver-sim-2", &second.stderr(), row);
     let out = parse_sim_output(&second.stdout());
     if out.decisions.is_empty() {
@@ -425,7 +446,7 @@ fn daemon_restart(
     let second = run.start_daemon(Some(first.started_ns))?;
     row.notes.push(crashed_log_note(&first.log_dir));
     let up_at = start.elapsed().as_secs_f64();
-    let code = sim.wait_timeout(run.sim_timeout(sim_seconds));
+    let code = run.wait_sim(&mut sim, sim_seconds);
     sim_exit(code, "weaver-sim", &sim.stderr(), row);
     let out = parse_sim_output(&sim.stdout());
     stderrs.push(("weaver-sim".into(), sim.stderr()));

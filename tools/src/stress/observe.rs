@@ -67,6 +67,20 @@ impl StatusWatch {
     }
 }
 
+/// What a progress line shows of a running daemon: decisions so far, how many carry a model
+/// choice, how many were late.
+pub fn progress_item(s: &Status) -> String {
+    let model_choices: u64 = DecisionReason::ALL
+        .iter()
+        .filter(|r| r.is_model_choice())
+        .map(|&r| s.decisions_by_reason[r as usize])
+        .sum();
+    format!(
+        "{} decisions ({model_choices} model choices), {} late",
+        s.decisions_published, s.decisions_late
+    )
+}
+
 /// One decision as the simulator printed it (`--json`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SeenDecision {
@@ -218,6 +232,17 @@ pub fn panicked(stderr: &str) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_progress_item_counts_model_choices_of_every_kind() {
+        let mut s = shm_types::wire::boxed_zeroed::<Status>();
+        s.decisions_published = 9;
+        s.decisions_late = 1;
+        s.decisions_by_reason[DecisionReason::Best as usize] = 4;
+        s.decisions_by_reason[DecisionReason::BestDegraded as usize] = 2;
+        s.decisions_by_reason[DecisionReason::FallbackDeadline as usize] = 3;
+        assert_eq!(progress_item(&s), "9 decisions (6 model choices), 1 late");
+    }
 
     #[test]
     fn sim_output_with_a_torn_last_line_keeps_only_complete_records() {
