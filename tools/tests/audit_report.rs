@@ -24,8 +24,13 @@ fn temp_dir(name: &str) -> PathBuf {
 
 /// A session by the real logger: decisions 1..=60 every 100 ms with latency i ms against a 50 ms
 /// budget (51.. miss), a deadline fallback every 10th and a no-context fallback first; status
-/// reports and robot states as the daemon logs them.
+/// reports and robot states as the daemon logs them. No trial ids.
 fn session(dir: &Path) -> PathBuf {
+    session_in_trials(dir, |_| 0)
+}
+
+/// [`session`] with decision `i` marked as belonging to trial `trial_of(i)`.
+fn session_in_trials(dir: &Path, trial_of: fn(u64) -> u64) -> PathBuf {
     let mut config = LoggerConfig::new(dir);
     config.flush_interval = Duration::from_millis(20);
     let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
@@ -49,6 +54,7 @@ fn session(dir: &Path) -> PathBuf {
         r.evaluated_candidates = 3;
         r.advantages[..3].copy_from_slice(&[0.0, 0.1 * (i % 5) as f32, -0.2]);
         r.model_id = [0x5A; 32];
+        r.trial_id = trial_of(i);
         while !p.decisions.push(&r) {
             std::thread::sleep(Duration::from_millis(1));
         }
@@ -194,6 +200,39 @@ fn open_in_browser(page: &Path, dir: &Path) -> (PathBuf, Vec<String>) {
         .map(String::from)
         .collect();
     (shot, console)
+}
+
+/// Two trials of 30 decisions: the report's trial table gives each its own counts, as designed
+/// in [`session`] (trial 1: the no-context fallback and deadline fallbacks at 10, 20, 30;
+/// trial 2: fallbacks at 40, 50, 60 and the ten misses 51..=60).
+#[test]
+fn report_gives_every_trial_its_own_outcome() {
+    let dir = temp_dir("audit-report-trials");
+    let log_dir = dir.join("mcap");
+    std::fs::create_dir_all(&log_dir).unwrap();
+    session_in_trials(&log_dir, |i| if i <= 30 { 1 } else { 2 });
+    let html_path = dir.join("report.html");
+    let out = audit(&["report", s(&log_dir), "-o", s(&html_path)]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let html = std::fs::read_to_string(&html_path).unwrap();
+    assert!(!html.contains("id=\"no-trials\""), "this log has trial ids");
+    let table = &html[html.find("<table id=\"trials\">").expect("a trials table")..];
+    let table = &table[..table.find("</table>").unwrap()];
+    // trial, decisions, model choices, fallbacks, deadline misses
+    assert!(
+        table.contains("<tr><td>1</td><td>30</td><td>26</td><td>4</td><td>0</td>"),
+        "{table}"
+    );
+    assert!(
+        table.contains("<tr><td>2</td><td>30</td><td>27</td><td>3</td><td>10</td>"),
+        "{table}"
+    );
+    assert_eq!(table.matches("<tr><td>").count(), 2, "{table}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
