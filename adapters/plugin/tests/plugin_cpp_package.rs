@@ -153,22 +153,11 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
     let ipc = WeaverIpc::unique_for_test("cpppkg");
     let node = ipc.node::<ipc::Service>("test-daemon").unwrap();
     let publisher = ipc
-        .data_service::<_, PlanDecision>(&node, Stream::Decisions)
-        .unwrap()
-        .publisher_builder()
-        .create()
+        .publisher::<_, PlanDecision>(&node, Stream::Decisions)
         .unwrap();
-    let notifier = ipc
-        .event_service(&node, Stream::Decisions)
-        .unwrap()
-        .notifier_builder()
-        .create()
-        .unwrap();
+    let notifier = ipc.notifier(&node, Stream::Decisions).unwrap();
     let subscriber = ipc
-        .data_service::<_, RobotState>(&node, Stream::RobotState)
-        .unwrap()
-        .subscriber_builder()
-        .create()
+        .subscriber::<_, RobotState>(&node, Stream::RobotState)
         .unwrap();
 
     let q_start = [0.1, -0.3, 0.2, -2.0, 0.1, 1.8, 0.8];

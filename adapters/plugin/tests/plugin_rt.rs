@@ -54,22 +54,11 @@ fn plugin_switches_holds_refuses_and_reports() {
     let mut plugin = Plugin::open_with(&ipc.domain, config).unwrap();
     let node = ipc.node::<ipc::Service>("test-daemon").unwrap();
     let publisher = ipc
-        .data_service::<_, PlanDecision>(&node, Stream::Decisions)
-        .unwrap()
-        .publisher_builder()
-        .create()
+        .publisher::<_, PlanDecision>(&node, Stream::Decisions)
         .unwrap();
-    let notifier = ipc
-        .event_service(&node, Stream::Decisions)
-        .unwrap()
-        .notifier_builder()
-        .create()
-        .unwrap();
+    let notifier = ipc.notifier(&node, Stream::Decisions).unwrap();
     let states = ipc
-        .data_service::<_, RobotState>(&node, Stream::RobotState)
-        .unwrap()
-        .subscriber_builder()
-        .create()
+        .subscriber::<_, RobotState>(&node, Stream::RobotState)
         .unwrap();
     let send = |d: &PlanDecision| {
         publisher.send_copy(*d).unwrap();
@@ -278,10 +267,7 @@ fn the_plugin_opened_under_a_root_talks_only_to_peers_under_that_root() {
     let subscribe = |ipc: &WeaverIpc, name: &str| {
         let node = ipc.node::<ipc::Service>(name).unwrap();
         let sub = ipc
-            .data_service::<_, RobotState>(&node, Stream::RobotState)
-            .unwrap()
-            .subscriber_builder()
-            .create()
+            .subscriber::<_, RobotState>(&node, Stream::RobotState)
             .unwrap();
         (node, sub)
     };
@@ -307,17 +293,9 @@ fn the_plugin_opened_under_a_root_talks_only_to_peers_under_that_root() {
     // A decision published under the root reaches it.
     let node = rooted.node::<ipc::Service>("test-daemon").unwrap();
     let publisher = rooted
-        .data_service::<_, PlanDecision>(&node, Stream::Decisions)
-        .unwrap()
-        .publisher_builder()
-        .create()
+        .publisher::<_, PlanDecision>(&node, Stream::Decisions)
         .unwrap();
-    let notifier = rooted
-        .event_service(&node, Stream::Decisions)
-        .unwrap()
-        .notifier_builder()
-        .create()
-        .unwrap();
+    let notifier = rooted.notifier(&node, Stream::Decisions).unwrap();
     let t: Box<SetpointTrajectory> = zeroed();
     publisher.send_copy(*decision(1, &t)).unwrap();
     notifier
