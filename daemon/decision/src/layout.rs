@@ -9,14 +9,16 @@ pub const ADAPTER_FRAMES: usize = 5;
 
 // The daemon's compile-time capacities, in one place. Every configured size is checked against
 // them at start ([`check_capacities`]), so `weaverd --check-config` names the key instead of a
-// panic on the first batch.
+// panic on the first batch. The frame capacities are the decision record's (`weaver_log`): a
+// context larger than one record holds would run, but its decisions could not be logged whole
+// nor replayed.
 
-/// Memory frames M a decision's context can hold.
-pub const MAX_MEMORY_FRAMES: usize = 16;
-/// History frames n_h a decision's context can hold.
-pub const MAX_HISTORY_FRAMES: usize = 8;
-/// Frames scored per candidate, at most (n_h + h).
-pub const MAX_SCORED_FRAMES: usize = 16;
+/// Memory frames M a decision's context can hold (the record's `memory_frame_seqs`).
+pub const MAX_MEMORY_FRAMES: usize = weaver_log::MAX_MEMORY_FRAMES;
+/// History frames n_h a decision's context can hold (the record's `history_frame_seqs`).
+pub const MAX_HISTORY_FRAMES: usize = weaver_log::MAX_HISTORY_FRAMES;
+/// Frames scored per candidate, at most (n_h + h) (the record's reward/value columns).
+pub const MAX_SCORED_FRAMES: usize = weaver_log::MAX_FRAMES;
 
 /// A configured size over a compile-time capacity.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -232,5 +234,35 @@ pub fn normalise_state(
 ) {
     for k in 0..shm_types::limits::STATE_DIM {
         out[k] = (raw[k] - mean[k]) / (std[k] + STATE_STD_EPS);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sizes(memory_frames: usize, history_frames: usize) -> ConfiguredSizes {
+        ConfiguredSizes {
+            memory_frames,
+            history_frames,
+            horizon_frames: 3,
+            max_candidates: 16,
+        }
+    }
+
+    // A context one decision record cannot hold whole is refused at start: the record keeps 8
+    // memory and 4 history frame numbers (weaver_log::record), so 9 memory or 5 history frames
+    // would log truncated records that replay refuses.
+    #[test]
+    fn contexts_the_decision_record_cannot_hold_are_refused() {
+        assert_eq!(check_capacities(&sizes(6, 2)), Ok(()));
+        assert_eq!(check_capacities(&sizes(8, 4)), Ok(()));
+        let e = check_capacities(&sizes(9, 2)).unwrap_err();
+        assert_eq!(
+            (e.key, e.value, e.limit),
+            ("model config: n_memory_frames", 9, 8)
+        );
+        let e = check_capacities(&sizes(6, 5)).unwrap_err();
+        assert_eq!((e.key, e.value, e.limit), ("model config: n_history", 5, 4));
     }
 }
