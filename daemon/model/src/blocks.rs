@@ -22,9 +22,15 @@ use super::weights::StBlock;
 use super::workspace::Workspace;
 use super::WeaverModel;
 
-/// Row tiles per frame: enough tasks to keep two threads busy on a batch-1 future pass (3 frames),
-/// few enough that the tile GEMMs keep their efficiency (≈ 62 rows each at N = 123).
+/// Row tiles per frame of the future passes: enough tasks to keep two threads busy on a batch-1
+/// future pass (3 frames), few enough that the tile GEMMs keep their efficiency (≈ 62 rows each
+/// at N = 123).
 pub const TILES_PER_FRAME: usize = 2;
+
+/// Row tiles per frame of the prefix pass: its M + n_h = 8 frames already give every thread
+/// tasks, and a whole-frame tile packs each weight half as often (faer packs the weight operand
+/// on every product; issue 13's profile).
+pub const PREFIX_TILES_PER_FRAME: usize = 1;
 
 /// Which attention pattern a block uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -71,23 +77,41 @@ impl Pass {
     }
     /// Row tiles in the pass.
     pub fn tiles(&self) -> usize {
-        self.seq_frames() * TILES_PER_FRAME
+        self.seq_frames() * self.tiles_per_frame()
+    }
+    /// Row tiles per frame: fixed by the pass kind alone (never by batch or thread count), so a
+    /// row is computed by the same GEMM shapes whatever else shares the pass.
+    pub fn tiles_per_frame(&self) -> usize {
+        match self.kv {
+            KvMode::Write => PREFIX_TILES_PER_FRAME,
+            KvMode::Off | KvMode::Read => TILES_PER_FRAME,
+        }
+    }
+    /// Rows `[start, start + len)` of tile `task`: frame `task / tiles_per_frame`, part
+    /// `task % tiles_per_frame` of its `n_tok` rows.
+    #[inline]
+    pub fn tile(&self, n_tok: usize, task: usize) -> (usize, usize) {
+        let per = self.tiles_per_frame();
+        let (f, p) = (task / per, task % per);
+        let a = p * n_tok / per;
+        let b = (p + 1) * n_tok / per;
+        (f * n_tok + a, b - a)
     }
 }
 
-/// Rows `[start, start + len)` of tile `task`: frame `task / TILES_PER_FRAME`, part
-/// `task % TILES_PER_FRAME` of its `n_tok` rows.
-#[inline]
-pub fn tile(n_tok: usize, task: usize) -> (usize, usize) {
-    let (f, p) = (task / TILES_PER_FRAME, task % TILES_PER_FRAME);
-    let a = p * n_tok / TILES_PER_FRAME;
-    let b = (p + 1) * n_tok / TILES_PER_FRAME;
-    (f * n_tok + a, b - a)
+/// Most rows of one tile of any pass.
+pub fn tile_max_rows(n_tok: usize) -> usize {
+    n_tok.div_ceil(TILES_PER_FRAME.min(PREFIX_TILES_PER_FRAME))
 }
 
-/// Most rows of one tile.
-pub fn tile_max_rows(n_tok: usize) -> usize {
-    n_tok.div_ceil(TILES_PER_FRAME)
+/// How much of a block a pass needs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BlockPart {
+    /// Attention and FFN: the block's output feeds later blocks or the decoder.
+    Full,
+    /// Only the qkv step and its KV-cache copy: the prefix pass's last temporal block, whose
+    /// output nothing reads (the prefix is never decoded; only its K/V are used).
+    KvOnly,
 }
 
 /// What QK-norm + RoPE needs to know about a pass.
@@ -140,6 +164,7 @@ pub fn st_block(
     kind: BlockKind,
     unit: usize,
     pass: &Pass,
+    part: BlockPart,
 ) {
     let c = &model.cfg;
     let (d, n_tok, hid) = (c.width, c.tokens_per_frame(), c.ffn_hidden);
@@ -189,7 +214,7 @@ pub fn st_block(
             Disjoint::new(v_cache),
         );
         pool.run(pass.tiles(), &|t, w| {
-            let (r0, nr) = tile(n_tok, t);
+            let (r0, nr) = pass.tile(n_tok, t);
             // SAFETY: worker w owns its scratch; tile t owns rows r0 .. r0 + nr of qkv and,
             // when writing the cache, of the batch-1 prefix's K/V slot.
             let s = unsafe { scratch.get(w) };
@@ -205,6 +230,10 @@ pub fn st_block(
                 }
             }
         });
+    }
+
+    if part == BlockPart::KvOnly {
+        return;
     }
 
     // 2. Attention into att.
@@ -228,7 +257,7 @@ pub fn st_block(
     let atts: &[f32] = att;
     let xd = Disjoint::new(x);
     pool.run(pass.tiles(), &|t, w| {
-        let (r0, nr) = tile(n_tok, t);
+        let (r0, nr) = pass.tile(n_tok, t);
         // SAFETY: worker w owns its scratch; tile t owns rows r0 .. r0 + nr of x.
         let s = unsafe { scratch.get(w) };
         let xt = unsafe { xd.part(r0 * d, nr * d) };

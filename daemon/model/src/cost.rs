@@ -41,6 +41,22 @@ pub fn decode_flops(c: &ModelConfig, frames: usize) -> f64 {
     frames as f64 * 2.0 * d * (c.latent_per_frame() + c.n_states) as f64
 }
 
+/// FLOP of the batch-1 prefix pass as the CPU port runs it: the last temporal block computes only
+/// its qkv (for the KV cache), not its attention, out-projection and FFN (`blocks::BlockPart`).
+pub fn prefix_flops(c: &ModelConfig) -> f64 {
+    let tp = c.prefix_frames();
+    let (d, hid, n) = (
+        c.width as f64,
+        c.ffn_hidden as f64,
+        c.tokens_per_frame() as f64,
+    );
+    let rows = tp as f64 * n;
+    let skipped_gemm = rows * (2.0 * d * d + 2.0 * d * 2.0 * hid + 2.0 * hid * d);
+    let keys: f64 = (0..tp).map(|t| (t + 1) as f64).sum();
+    let skipped_attention = n * 4.0 * keys * d;
+    pass_flops(c, 1, tp, 0) - skipped_gemm - skipped_attention
+}
+
 /// FLOP of one decision: batch-1 prefix pass, then S + w·(h − 1) future passes of B·h frames.
 pub fn decision_flops(
     c: &ModelConfig,
@@ -51,8 +67,7 @@ pub fn decision_flops(
 ) -> f64 {
     let tp = c.prefix_frames();
     let evals = (schedule_rows(steps, stagger, horizon) - 1) as f64;
-    pass_flops(c, 1, tp, 0)
-        + evals * (pass_flops(c, batch, horizon, tp) + decode_flops(c, batch * horizon))
+    prefix_flops(c) + evals * (pass_flops(c, batch, horizon, tp) + decode_flops(c, batch * horizon))
 }
 
 /// The GEMM that dominates a future pass: (B·h·N × D)·(D × 2·hidden), the FFN input projection.

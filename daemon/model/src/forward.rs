@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use faer::{Accum, Par};
 
-use super::blocks::{st_block, tile, BlockKind, Pass};
+use super::blocks::{st_block, BlockKind, BlockPart, KvMode, Pass};
 use super::config::WM_MLP_HIDDEN;
 use super::error::ModelError;
 use super::gemm::linear;
@@ -146,11 +146,19 @@ fn unit(
     rows_d: usize,
 ) {
     let [sp, tm] = &model.weights.units[u];
-    st_block(model, ws, sp, BlockKind::Spatial, u, pass);
+    st_block(model, ws, sp, BlockKind::Spatial, u, pass, BlockPart::Full);
     if let Some(t) = tap.as_mut() {
         t(TapPoint::Spatial(u), &ws.x[..rows_d]);
     }
-    st_block(model, ws, tm, BlockKind::Temporal, u, pass);
+    // The prefix pass's last temporal block only has to write its K/V (see `BlockPart`); a
+    // tapped pass (debugging) computes everything.
+    let last_of_prefix = pass.kv == KvMode::Write && u + 1 == model.cfg.n_units && tap.is_none();
+    let part = if last_of_prefix {
+        BlockPart::KvOnly
+    } else {
+        BlockPart::Full
+    };
+    st_block(model, ws, tm, BlockKind::Temporal, u, pass, part);
     if let Some(t) = tap.as_mut() {
         t(TapPoint::Temporal(u), &ws.x[..rows_d]);
     }
@@ -214,7 +222,7 @@ fn fusion(model: &WeaverModel, ws: &mut Workspace, pass: &Pass) {
     let x_enc: &[f32] = x_enc;
     let xd = Disjoint::new(x);
     pool.run(pass.tiles(), &|t, w| {
-        let (r0, nr) = tile(n_tok, t);
+        let (r0, nr) = pass.tile(n_tok, t);
         // SAFETY: worker w owns its scratch; tile t owns rows r0 .. r0 + nr of x.
         let h = &mut unsafe { scratch.get(w) }.h;
         let xt = unsafe { xd.part(r0 * d, nr * d) };
