@@ -8,7 +8,8 @@ use std::time::Duration;
 
 use shm_types::limits::STATE_DIM;
 use shm_types::services::{monotonic_ns, WeaverIpc};
-use shm_types::Status;
+use shm_types::wire::WireMessage;
+use shm_types::{CandidateBatch, Status};
 use weaver_limits::limits::PlanningLimits;
 use weaver_limits::safety::TrajectoryLimits;
 use weaver_motion::adapter::ActionAdapter;
@@ -20,6 +21,7 @@ use crate::config::{DaemonConfig, ModelBackend};
 use crate::observer::{LogObserver, RecordSettings};
 use crate::planner::backend::{PlanBackend, PlanJob, PlanResult};
 use crate::planner::cycle::{Planner, PlannerSettings};
+use crate::planner::executor::ChunkExecutor;
 use crate::planner::handoff::ComputeHandle;
 use crate::planner::layout::PlanLayout;
 use crate::planner::outbox::DecisionStamp;
@@ -287,6 +289,43 @@ pub fn warm_up(backend: &mut dyn PlanBackend, layout: &PlanLayout) -> Result<u64
     Ok(monotonic_ns() - start)
 }
 
+/// Times what every decision's publication costs on this machine before the first batch: the
+/// executor (adapter, command model, smoother with its validation) on a moving synthetic chunk,
+/// the slowest of three runs [ns]. This also makes the smoother's first-call allocation happen
+/// here. The executor forgets the runs afterwards (the first real trajectory starts at rest).
+/// An executor that cannot execute the chunk is an error (its message).
+pub fn time_publication<E: ChunkExecutor>(executor: &mut E) -> Result<u64, String> {
+    use shm_types::header::{MessageHeader, MessageKind};
+    use shm_types::limits::ACTION_DIM;
+    let mut batch = CandidateBatch::boxed_zeroed();
+    batch.header = MessageHeader::new(MessageKind::CandidateBatch, 1, 0);
+    batch.n_candidates = 1;
+    batch.n_steps = 15;
+    for step in 0..15 {
+        // Every joint moving, one reversing half way: the smoother plans a pass-through and
+        // a stop, as for a real chunk.
+        let s = batch.step_mut(0, step);
+        s[..ACTION_DIM - 1].fill(0.3);
+        s[0] = if step < 7 { 0.5 } else { -0.5 };
+    }
+    let start = [0.09, 0.07, -0.03, -2.17, -0.02, 2.26, 0.07, 0.0];
+    // The trajectory inside a decision, as the outbox writes it.
+    let mut decision = shm_types::PlanDecision::boxed_zeroed();
+    let mut slowest = 0;
+    for _ in 0..3 {
+        executor.forget_previous();
+        let began = monotonic_ns();
+        let done = executor.trajectory(&batch, 0, &start, began, &mut decision.trajectory);
+        slowest = slowest.max(monotonic_ns() - began);
+        if let Err(e) = done {
+            executor.forget_previous();
+            return Err(e);
+        }
+    }
+    executor.forget_previous();
+    Ok(slowest)
+}
+
 fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
@@ -505,8 +544,21 @@ pub fn run(
             activation_delay_ns: 2_000_000,
         },
     };
+    let mut executor = executor;
+    let publish = time_publication(&mut executor);
     let mut planner = Planner::new(layout, settings, compute, executor, monotonic_ns());
     planner.observe_cost(layout.max_candidates, warm_ns);
+    match publish {
+        Ok(ns) => {
+            tracing::info!(
+                publish_ms = ns as f64 / 1e6,
+                "publication timed (reserved before deadline - margin)"
+            );
+            planner.observe_publish_cost(ns);
+        }
+        // Not fatal: the first decisions measure it.
+        Err(e) => tracing::warn!("could not time a publication at start: {e}"),
+    }
     apply_realtime(&config);
     let status_period_ns = config.ipc.status_period_ms * 1_000_000;
     let served = crate::io::serve(

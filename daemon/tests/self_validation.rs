@@ -131,6 +131,7 @@ impl Rig {
             bad,
             sink: Capture {
                 decisions: Vec::new(),
+                send_delay_ns: 0,
             },
             records: Records::default(),
         }

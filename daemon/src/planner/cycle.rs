@@ -165,6 +165,11 @@ impl<E: ChunkExecutor> Planner<E> {
         self.cost.observe(candidates, elapsed_ns);
     }
 
+    /// Seeds the publication reserve (e.g. with [`crate::app::time_publication`]).
+    pub fn observe_publish_cost(&mut self, elapsed_ns: u64) {
+        self.outbox.reserve.observe_publish(elapsed_ns);
+    }
+
     /// Advances everything time- or completion-driven. Call after every wake-up.
     pub fn pump(
         &mut self,

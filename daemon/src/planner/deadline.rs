@@ -20,12 +20,19 @@ impl<E: ChunkExecutor> Planner<E> {
             }
         }
         for p in self.queue.iter() {
-            at = at.min(fallback_time_ns(
-                p.batch.deadline_ns,
-                self.settings.margin_ns,
-            ));
+            at = at.min(self.fallback_at_ns(p.batch.deadline_ns));
         }
         at.saturating_sub(now_ns)
+    }
+
+    /// When a batch due at `deadline_ns` is answered whatever the compute does: the configured
+    /// margin and the measured publication reserve before its deadline.
+    pub fn fallback_at_ns(&self, deadline_ns: u64) -> u64 {
+        fallback_time_ns(
+            deadline_ns,
+            self.settings.margin_ns,
+            self.outbox.reserve.reserve_ns(),
+        )
     }
 
     /// Publishes the fallback of the job in flight once its time has come (and cancels it).
@@ -34,6 +41,10 @@ impl<E: ChunkExecutor> Planner<E> {
         if flight.published || cx.now_ns < flight.fallback_at_ns {
             return;
         }
+        // Woken late (a loaded machine): the next fallbacks are planned that much earlier.
+        self.outbox
+            .reserve
+            .observe_wake(cx.now_ns - flight.fallback_at_ns);
         self.compute.cancel();
         let start = self.start_state();
         // The compute thread only reads the job's batch, so reading it here is fine.
@@ -74,10 +85,8 @@ impl<E: ChunkExecutor> Planner<E> {
         };
         let mut i = 0;
         while i < self.queue.len() {
-            let fallback_at = fallback_time_ns(
-                self.queue.get(i).expect("index in range").batch.deadline_ns,
-                self.settings.margin_ns,
-            );
+            let fallback_at =
+                self.fallback_at_ns(self.queue.get(i).expect("index in range").batch.deadline_ns);
             let hopeless = i > 0 || self.in_flight.is_some();
             if now_ns >= fallback_at || (hopeless && free_at + one > fallback_at) {
                 let p = self.queue.remove(i);

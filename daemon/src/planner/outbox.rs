@@ -10,7 +10,7 @@ use weaver_limits::safety::{TrajectoryLimits, TrajectoryRefusal};
 use super::backend::{PlanJob, PlanResult};
 use super::executor::ChunkExecutor;
 use super::layout::ADAPTER_FRAMES;
-use super::scheduler::decision_seed;
+use super::scheduler::{decision_seed, PublishReserve};
 use super::self_check::{JoinBase, Replan, SelfCheck};
 
 /// Whether a decision went out with the trajectory it was built with.
@@ -28,6 +28,11 @@ pub trait DecisionSink {
     /// Stamps `header.stamp_ns` and `published_ns` into `decision`, copies it into a loaned
     /// sample and sends it. Returns the publication time [ns], or `None` if it was not sent.
     fn publish(&mut self, decision: &mut PlanDecision) -> Option<u64>;
+
+    /// The clock `publish` stamps with [ns] (the publication cost is measured on it).
+    fn now_ns(&self) -> u64 {
+        shm_types::services::monotonic_ns()
+    }
 }
 
 /// What the logger gets for every decision (and for every late result).
@@ -141,6 +146,8 @@ pub struct Outbox<E: ChunkExecutor> {
     /// The executor has no previous trajectory (it starts at rest from the state it is given),
     /// so it is given the measured state when one is known.
     executor_fresh: bool,
+    /// How late publications go out past their planned instant (the deadline policy reads it).
+    pub reserve: PublishReserve,
 }
 
 impl<E: ChunkExecutor> Outbox<E> {
@@ -156,6 +163,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             wm_scratch: [[0.0; STATE_DIM]; ADAPTER_FRAMES],
             check: SelfCheck::new(limits),
             executor_fresh: true,
+            reserve: PublishReserve::default(),
         }
     }
 
@@ -252,6 +260,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             start_state,
             provenance,
         } = answer;
+        let began_ns = cx.sink.now_ns();
         self.begin(batch, received_ns, reason, chosen);
         let mut wm = [[0.0f32; STATE_DIM]; ADAPTER_FRAMES];
         if let Some((job, result)) = provenance.computed {
@@ -284,7 +293,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             // Nothing known about the robot yet: carry no setpoints, the plugin keeps holding.
             None => self.decision.trajectory.n_samples = 0,
         }
-        match self.send(batch, start_state, provenance, cx, status) {
+        match self.send(batch, start_state, provenance, began_ns, cx, status) {
             SendOutcome::AsBuilt => wm,
             // Nothing of the candidate is executed.
             SendOutcome::SelfRefused => [[0.0; STATE_DIM]; ADAPTER_FRAMES],
@@ -301,6 +310,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         status: &mut Status,
     ) {
         // A rejected batch is answered in the call that received it.
+        let began_ns = cx.sink.now_ns();
         self.begin(batch, cx.now_ns, DecisionReason::FallbackInvalidInput, 0);
         let activation_ns = cx.now_ns + self.stamp.activation_delay_ns;
         let start_state = start_state.map(|s| self.plan_from(s));
@@ -312,7 +322,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             }
             None => self.decision.trajectory.n_samples = 0,
         }
-        self.send(batch, start_state, Provenance::NONE, cx, status);
+        self.send(batch, start_state, Provenance::NONE, began_ns, cx, status);
     }
 
     /// Answers a batch without executing anything: a decision that carries no setpoints (the
@@ -325,9 +335,10 @@ impl<E: ChunkExecutor> Outbox<E> {
         status: &mut Status,
     ) {
         // Refused on arrival: answered in the call that received it.
+        let began_ns = cx.sink.now_ns();
         self.begin(batch, cx.now_ns, reason, 0);
         self.decision.trajectory.n_samples = 0;
-        self.send(batch, None, Provenance::NONE, cx, status);
+        self.send(batch, None, Provenance::NONE, began_ns, cx, status);
     }
 
     /// Records a result that came too late: never sent, logged as late (`answer.start_state`
@@ -364,6 +375,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         batch: &CandidateBatch,
         start_state: Option<[f32; STATE_DIM]>,
         provenance: Provenance<'_>,
+        began_ns: u64,
         cx: &mut DecisionContext<'_>,
         status: &mut Status,
     ) -> SendOutcome {
@@ -390,6 +402,8 @@ impl<E: ChunkExecutor> Outbox<E> {
             }
         }
         if let Some(published_ns) = sent {
+            self.reserve
+                .observe_publish(published_ns.saturating_sub(began_ns));
             status.decisions_published += 1;
             status.decisions_by_reason[reason] += 1;
             status.last_latency_ns = published_ns.saturating_sub(self.decision.received_ns);

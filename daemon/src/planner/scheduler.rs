@@ -79,6 +79,51 @@ impl CostModel {
     }
 }
 
+/// How far past the instant the I/O thread means to publish a decision it really goes out, so
+/// the fallback instant can be moved that much earlier: the time to build and send a decision
+/// (the smoother with its retries, the self-check, the copy into shared memory: a few ms on a
+/// busy 2-core machine, more than the default 5 ms margin) plus how late the I/O thread woke
+/// for a deadline (preempted by a loaded machine). Each part rises at once to a new worst,
+/// times [`PublishReserve::SAFETY`], and decays by 2 % per observation, so one slow answer moves
+/// the next fallbacks earlier and a quiet machine gets its budget back gradually.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PublishReserve {
+    publish_ns: f64,
+    wake_ns: f64,
+}
+
+impl PublishReserve {
+    /// Headroom over the worst observed: the next one may be somewhat worse.
+    pub const SAFETY: f64 = 1.5;
+    /// Upper bound of the reserve [ns]: one pathological stall (a page fault storm, a debugger)
+    /// must not turn every later decision into a fallback.
+    pub const MAX_NS: u64 = 50_000_000;
+
+    fn follow(old: f64, observed_ns: u64) -> f64 {
+        let new = observed_ns as f64 * Self::SAFETY;
+        if new > old {
+            new
+        } else {
+            0.98 * old + 0.02 * new
+        }
+    }
+
+    /// One decision took `elapsed_ns` from the start of its publication to its send.
+    pub fn observe_publish(&mut self, elapsed_ns: u64) {
+        self.publish_ns = Self::follow(self.publish_ns, elapsed_ns);
+    }
+
+    /// The I/O thread acted on a fallback `late_ns` after its planned instant.
+    pub fn observe_wake(&mut self, late_ns: u64) {
+        self.wake_ns = Self::follow(self.wake_ns, late_ns);
+    }
+
+    /// What to subtract from `deadline − margin` [ns].
+    pub fn reserve_ns(&self) -> u64 {
+        ((self.publish_ns + self.wake_ns) as u64).min(Self::MAX_NS)
+    }
+}
+
 /// Anytime planning: when the compute thread should stop starting candidate groups, so that its
 /// result reaches the I/O thread before `fallback_at_ns`: 5 % of the budget (at least 2 ms)
 /// earlier, the slack for handing the result over and waking the I/O thread on a busy machine.
@@ -88,9 +133,10 @@ pub fn anytime_stop_ns(now_ns: u64, fallback_at_ns: u64) -> u64 {
     fallback_at_ns.saturating_sub(slack).max(1)
 }
 
-/// When the I/O thread must publish, whatever the compute state: `deadline − margin`.
-pub fn fallback_time_ns(deadline_ns: u64, margin_ns: u64) -> u64 {
-    deadline_ns.saturating_sub(margin_ns)
+/// When the I/O thread must publish, whatever the compute state: `deadline − margin − reserve`
+/// (the configured margin plus the measured [`PublishReserve`]).
+pub fn fallback_time_ns(deadline_ns: u64, margin_ns: u64, reserve_ns: u64) -> u64 {
+    deadline_ns.saturating_sub(margin_ns.saturating_add(reserve_ns))
 }
 
 /// Per-decision noise seed from the configured base seed and the batch sequence number
@@ -150,11 +196,31 @@ mod tests {
     }
 
     #[test]
+    fn the_publish_reserve_rises_at_once_decays_slowly_and_is_bounded() {
+        let mut r = PublishReserve::default();
+        assert_eq!(r.reserve_ns(), 0);
+        r.observe_publish(4_000_000);
+        assert_eq!(r.reserve_ns(), 6_000_000, "4 ms publish × 1.5");
+        r.observe_wake(2_000_000);
+        assert_eq!(r.reserve_ns(), 9_000_000, "plus 2 ms late wake × 1.5");
+        // Fast publications bring it down only gradually.
+        r.observe_publish(0);
+        assert!(r.reserve_ns() > 8_800_000 && r.reserve_ns() < 9_000_000);
+        for _ in 0..200 {
+            r.observe_publish(0);
+        }
+        assert!(r.reserve_ns() < 4_000_000, "{}", r.reserve_ns());
+        r.observe_wake(10_000_000_000);
+        assert_eq!(r.reserve_ns(), PublishReserve::MAX_NS);
+    }
+
+    #[test]
     fn seeds_differ_per_batch_and_repeat_per_input() {
         assert_eq!(decision_seed(1, 2), decision_seed(1, 2));
         assert_ne!(decision_seed(1, 2), decision_seed(1, 3));
         assert_ne!(decision_seed(1, 2), decision_seed(2, 2));
-        assert_eq!(fallback_time_ns(100, 30), 70);
-        assert_eq!(fallback_time_ns(10, 30), 0);
+        assert_eq!(fallback_time_ns(100, 30, 0), 70);
+        assert_eq!(fallback_time_ns(100, 30, 20), 50);
+        assert_eq!(fallback_time_ns(10, 30, 5), 0);
     }
 }

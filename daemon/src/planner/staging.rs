@@ -12,7 +12,7 @@ use super::executor::ChunkExecutor;
 use super::layout::{normalise_state, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 use super::outbox::DecisionContext;
 use super::pending::Pending;
-use super::scheduler::{anytime_stop_ns, decision_seed, fallback_time_ns};
+use super::scheduler::{anytime_stop_ns, decision_seed};
 
 impl<E: ChunkExecutor> Planner<E> {
     /// Hands queued batches to the compute thread while it is idle.
@@ -45,7 +45,7 @@ impl<E: ChunkExecutor> Planner<E> {
         if self.task_id != Some(batch.instruction_id) {
             return Err(DecisionReason::FallbackNoTask);
         }
-        let fallback_at_ns = fallback_time_ns(batch.deadline_ns, self.settings.margin_ns);
+        let fallback_at_ns = self.fallback_at_ns(batch.deadline_ns);
         let requested = (batch.n_candidates as usize).min(self.layout.max_candidates);
         let candidates = if self.settings.allow_degrade {
             self.cost

@@ -145,11 +145,14 @@ impl ChunkExecutor for RecordingExecutor {
 /// Captures every published decision.
 pub struct Capture {
     pub decisions: Vec<Box<PlanDecision>>,
+    /// How long each send takes on the sink's clock [ns] (a slow shared-memory peer, a
+    /// preempted I/O thread): the publication is stamped that much after it began.
+    pub send_delay_ns: u64,
 }
 
 impl DecisionSink for Capture {
     fn publish(&mut self, d: &mut PlanDecision) -> Option<u64> {
-        let now = shm_types::services::monotonic_ns();
+        let now = shm_types::services::monotonic_ns() + self.send_delay_ns;
         d.published_ns = now;
         d.header.stamp_ns = now;
         let mut copy = PlanDecision::boxed_zeroed();
@@ -229,6 +232,7 @@ impl Harness {
             script,
             sink: Capture {
                 decisions: Vec::new(),
+                send_delay_ns: 0,
             },
             records: Records::default(),
         }

@@ -1,0 +1,109 @@
+//! The deadline policy plans its fallbacks with the measured cost of publishing: a decision
+//! whose send took 20 ms (smoother retries and a preempted I/O thread on a busy robot PC) moves
+//! the next batch's fallback instant that much (× the safety factor) before `deadline − margin`,
+//! so the fallback itself is still out before the deadline.
+
+mod safety_common;
+
+use safety_common::*;
+use shm_types::DecisionReason;
+
+const SECOND: u64 = 1_000_000_000;
+const MS: u64 = 1_000_000;
+
+#[test]
+fn a_slow_publication_moves_the_next_fallback_instant_earlier() {
+    let mut h = Harness::new();
+    h.context(3);
+    let margin_ns = settings().margin_ns;
+    h.sink.send_delay_ns = 20 * MS;
+    h.batch(&batch(1, 3, 2, 5 * SECOND), 1).unwrap();
+    assert_eq!(h.until_decisions(1).reason(), Some(DecisionReason::Best));
+
+    let next = batch(2, 3, 2, 5 * SECOND);
+    let planned = h.planner.fallback_at_ns(next.deadline_ns);
+    assert!(
+        planned <= next.deadline_ns - margin_ns - 30 * MS,
+        "fallback planned {} ms before the deadline; the 20 ms send (× 1.5) and the {} ms margin \
+         should both be reserved",
+        (next.deadline_ns - planned) as f64 / 1e6,
+        margin_ns as f64 / 1e6
+    );
+    // The same reserve governs the batch once it is in the planner: it is still served.
+    h.sink.send_delay_ns = 0;
+    h.batch(&next, 1).unwrap();
+    let d = h.until_decisions(2);
+    assert_eq!(d.reason(), Some(DecisionReason::Best));
+    assert!(d.published_ns <= d.deadline_ns);
+}
+
+/// The start-up timing runs the configured executor (adapter, command model, smoother) on a
+/// moving chunk: it must really produce a trajectory, and leave nothing to chain onto.
+#[test]
+fn the_start_up_timing_runs_the_real_executor_and_forgets_its_runs() {
+    let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/assets");
+    let config =
+        daemon::config::DaemonConfig::from_file(&assets.join("weaverd-tiny.toml")).unwrap();
+    let mut executor = daemon::app::executor(&config).unwrap();
+    let ns = daemon::app::time_publication(&mut executor).expect("the synthetic chunk executes");
+    assert!(ns > 0);
+    // After the timing, a trajectory starts at rest from the state it is given (not chained
+    // onto the timing runs' motion).
+    use daemon::planner::executor::ChunkExecutor;
+    use shm_types::wire::WireMessage;
+    let mut b = batch(1, 1, 1, SECOND);
+    b.n_steps = 15;
+    let start = [0.2f32, -0.3, 0.1, -2.0, 0.0, 1.8, 0.7, 0.0];
+    let mut d = shm_types::PlanDecision::boxed_zeroed();
+    executor
+        .trajectory(&b, 0, &start, now(), &mut d.trajectory)
+        .unwrap();
+    for (j, &q) in start[..7].iter().enumerate() {
+        assert_eq!(d.trajectory.positions[j] as f32, q, "joint {j}");
+        assert_eq!(d.trajectory.velocities[j], 0.0, "joint {j}");
+    }
+}
+
+/// An executor slower than the default margin: its time is what the start-up timing reports,
+/// and the executor is told to forget every run.
+#[test]
+fn the_start_up_timing_reports_the_slowest_run() {
+    #[derive(Default)]
+    struct Slow {
+        runs: u32,
+        forgotten_after_last_run: bool,
+    }
+    impl daemon::planner::executor::ChunkExecutor for Slow {
+        fn wm_actions(
+            &mut self,
+            _: &shm_types::CandidateBatch,
+            _: usize,
+            _: &[f32; 8],
+            _: &mut [[f32; 8]; 5],
+        ) -> Result<(), String> {
+            Ok(())
+        }
+        fn trajectory(
+            &mut self,
+            _: &shm_types::CandidateBatch,
+            _: usize,
+            _: &[f32; 8],
+            _: u64,
+            _: &mut shm_types::SetpointTrajectory,
+        ) -> Result<(), String> {
+            self.runs += 1;
+            self.forgotten_after_last_run = false;
+            std::thread::sleep(std::time::Duration::from_millis(6));
+            Ok(())
+        }
+        fn hold(&mut self, _: &[f32; 8], _: u64, _: &mut shm_types::SetpointTrajectory) {}
+        fn forget_previous(&mut self) {
+            self.forgotten_after_last_run = true;
+        }
+    }
+    let mut slow = Slow::default();
+    let ns = daemon::app::time_publication(&mut slow).unwrap();
+    assert!(ns >= 6 * MS, "{ns}");
+    assert_eq!(slow.runs, 3);
+    assert!(slow.forgotten_after_last_run);
+}
