@@ -95,6 +95,9 @@ pub struct AlignedScores<'a> {
     pub rewards: &'a mut [f32],
     pub values: &'a mut [f32],
     pub advantages: &'a mut [f32],
+    /// Imagined normalised states `[B][n_h + h][n_s]` (history slots = inputs), when wanted
+    /// (diagnostics: `weaver-demo --world reach --diagnose`); the planner passes `None`.
+    pub states: Option<&'a mut [f32]>,
 }
 
 /// Preallocated buffers of the per-candidate (training) path.
@@ -147,7 +150,7 @@ pub fn imagine_aligned(
     settings: &PlanSettings,
     group: usize,
     cancel: &AtomicBool,
-    out: AlignedScores<'_>,
+    mut out: AlignedScores<'_>,
     after_group: &mut dyn FnMut(usize) -> GroupControl,
 ) -> Result<AlignedOutcome, ModelError> {
     let c = &model.cfg;
@@ -169,6 +172,10 @@ pub fn imagine_aligned(
             out.rewards[..n * t].copy_from_slice(&ws.rewards()[..n * t]);
             out.values[..n * t].copy_from_slice(&ws.values()[..n * t]);
             out.advantages[..n].copy_from_slice(&ws.advantages()[..n]);
+            if let Some(states) = out.states {
+                let ns = c.n_states;
+                states[..n * t * ns].copy_from_slice(&ws.rollout_states()[..n * t * ns]);
+            }
             Ok(AlignedOutcome {
                 best: scores.best,
                 scored: n,
@@ -214,6 +221,10 @@ pub fn imagine_aligned(
                 out.rewards[bi * t..(bi + 1) * t].copy_from_slice(&ws.rewards()[..t]);
                 out.values[bi * t..(bi + 1) * t].copy_from_slice(&ws.values()[..t]);
                 out.advantages[bi] = ws.advantages()[0];
+                if let Some(states) = out.states.as_deref_mut() {
+                    states[bi * t * ns..(bi + 1) * t * ns]
+                        .copy_from_slice(&ws.rollout_states()[..t * ns]);
+                }
                 scored = bi + 1;
                 if scored < b && after_group(scored) == GroupControl::Stop {
                     break;

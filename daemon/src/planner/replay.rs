@@ -223,6 +223,7 @@ impl DecisionReplayer for ModelReplayer {
                 rewards: &mut self.rewards[..b * t],
                 values: &mut self.values[..b * t],
                 advantages: &mut advantages[..b],
+                states: None,
             },
             &mut |_| GroupControl::Continue,
         )

@@ -223,6 +223,7 @@ impl PlanBackend for WeaverBackend {
                 rewards: &mut self.rewards[..b * t],
                 values: &mut self.values[..b * t],
                 advantages: &mut self.advantages[..b],
+                states: None,
             },
             &mut after_group,
         )

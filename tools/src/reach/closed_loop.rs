@@ -73,6 +73,44 @@ pub fn fill_batch(
     }
 }
 
+/// Fills `f` with the episode's current frame: `latents` `[2][15][256]`, the state (q, g) in f32.
+pub fn fill_frame(
+    f: &mut LatentFrame,
+    ep: &Episode,
+    trial_id: u64,
+    seq: u64,
+    stamp_ns: u64,
+    latents: &[f32],
+) {
+    f.header = MessageHeader::new(MessageKind::LatentFrame, seq, stamp_ns);
+    f.trial_id = trial_id;
+    f.n_views = 2;
+    f.tokens_per_view = PATCHES as u32;
+    f.features_per_token = FEATURES as u32;
+    for (s, q) in f.state.iter_mut().zip(ep.q_rad.iter()) {
+        *s = *q as f32;
+    }
+    f.state[STATE_DIM - 1] = ep.gripper as f32;
+    f.latents[..FRAME_LATENTS].copy_from_slice(latents);
+}
+
+/// Fills `r` with the arm holding at the episode's state with velocities `dq` (the last executed
+/// sample's), so the daemon plans the next trajectory from there at rest.
+pub fn fill_robot_state(
+    r: &mut RobotState,
+    ep: &Episode,
+    dq_rad_s: &[f64; ARM_JOINTS],
+    seq: u64,
+    stamp_ns: u64,
+) {
+    r.header = MessageHeader::new(MessageKind::RobotState, seq, stamp_ns);
+    r.q = ep.q_rad;
+    r.dq = *dq_rad_s;
+    r.gripper = ep.gripper;
+    r.plugin_status = adapters::PluginStatus::HoldingEnd as u32;
+    r.active_decision_seq = 0;
+}
+
 /// iceoryx2 ports of the world process.
 pub struct Link {
     frames: Publisher<Svc, LatentFrame, ()>,
@@ -155,17 +193,14 @@ impl Link {
         latents: &[f32],
     ) -> Result<(), String> {
         self.frame_seq += 1;
-        let f = &mut self.frame;
-        f.header = MessageHeader::new(MessageKind::LatentFrame, self.frame_seq, monotonic_ns());
-        f.trial_id = trial_id;
-        f.n_views = 2;
-        f.tokens_per_view = PATCHES as u32;
-        f.features_per_token = FEATURES as u32;
-        for (s, q) in f.state.iter_mut().zip(ep.q_rad.iter()) {
-            *s = *q as f32;
-        }
-        f.state[STATE_DIM - 1] = ep.gripper as f32;
-        f.latents[..FRAME_LATENTS].copy_from_slice(latents);
+        fill_frame(
+            &mut self.frame,
+            ep,
+            trial_id,
+            self.frame_seq,
+            monotonic_ns(),
+            latents,
+        );
         let mut sample = self
             .frames
             .loan_uninit()
@@ -195,12 +230,7 @@ impl Link {
         }
         self.robot_seq += 1;
         let mut r = RobotState::boxed_zeroed();
-        r.header = MessageHeader::new(MessageKind::RobotState, self.robot_seq, now);
-        r.q = ep.q_rad;
-        r.dq = *dq_rad_s;
-        r.gripper = ep.gripper;
-        r.plugin_status = adapters::PluginStatus::HoldingEnd as u32;
-        r.active_decision_seq = 0;
+        fill_robot_state(&mut r, ep, dq_rad_s, self.robot_seq, now);
         self.robot
             .send_copy(*r)
             .map_err(|e| format!("robot state send: {e:?}"))?;

@@ -145,7 +145,8 @@ log_latents = true
     )
 }
 
-fn load_task(path: &Path) -> Result<Vec<f32>, String> {
+/// The task embedding `task` `(1, 32)` of `task.safetensors`.
+pub fn load_task(path: &Path) -> Result<Vec<f32>, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let set = safetensors::SafeTensors::deserialize(&bytes)
         .map_err(|e| format!("{}: {e}", path.display()))?;

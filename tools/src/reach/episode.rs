@@ -131,6 +131,22 @@ impl Episode {
             .render(&scene, Some(&mut self.frame_noise), out);
     }
 
+    /// The noise-free frame `[2][15][256]` of the arm at `(q, g)` with this episode's object.
+    pub fn render_clean(
+        &self,
+        world: &mut ReachWorld,
+        q_rad: &[f64; ARM_JOINTS],
+        gripper: f64,
+        out: &mut [f32],
+    ) {
+        let scene = Scene {
+            ee_m: ee_position(q_rad),
+            object_m: self.object_m,
+            gripper,
+        };
+        world.renderer.render(&scene, None, out);
+    }
+
     /// [`CANDIDATES`] candidate chunks `[B][step_stride][8]` from the current state.
     pub fn candidates(&mut self, step_stride: usize, out: &mut [f32]) {
         policy::candidates(
