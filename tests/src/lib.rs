@@ -14,6 +14,8 @@ use shm_types::services::{Stream, WeaverIpc};
 use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, LatentFrame, PlanDecision, Status, TaskEmbedding};
 
+pub mod reach_diagnose;
+
 pub type Svc = ipc::Service;
 
 /// The workspace root.

@@ -96,7 +96,7 @@ pub struct AlignedScores<'a> {
     pub values: &'a mut [f32],
     pub advantages: &'a mut [f32],
     /// Imagined normalised states `[B][n_h + h][n_s]` (history slots = inputs), when wanted
-    /// (diagnostics: `weaver-demo --world reach --diagnose`); the planner passes `None`.
+    /// (diagnostics: `weaver-reach-diagnose`); the planner passes `None`.
     pub states: Option<&'a mut [f32]>,
 }
 

@@ -65,11 +65,6 @@ struct Cli {
     /// 15 Hz, where the Panda limits cannot realise the adapter's predictions from rest).
     #[arg(long, default_value_t = tools::reach::demo::DEFAULT_TIME_SCALE)]
     time_scale: u64,
-    /// Reach world: instead of the demo, run the in-process diagnostic (the daemon's planner
-    /// without iceoryx2; imagined vs true joints, ranking against the true outcome) and write
-    /// `diagnose-<alignment>.jsonl` into `--out`.
-    #[arg(long)]
-    diagnose: bool,
 }
 
 fn assets() -> PathBuf {
@@ -90,8 +85,6 @@ fn main() -> ExitCode {
 fn run_reach(cli: &Cli) -> Result<ExitCode, String> {
     let weaverd = match sibling_program("weaverd") {
         Some(p) => p,
-        // The diagnostic runs the planner in-process.
-        None if cli.diagnose => PathBuf::from("weaverd"),
         None => return Err(
             "weaverd is not built next to weaver-demo; run tools/demo.sh (it builds every program first)".into(),
         ),
@@ -116,14 +109,6 @@ fn run_reach(cli: &Cli) -> Result<ExitCode, String> {
         threads: cli.threads.max(1),
         time_scale: cli.time_scale.clamp(1, 10),
     };
-    if cli.diagnose {
-        let (summary, decisions) = tools::reach::diagnose::run(&demo)?;
-        println!("{}", tools::reach::diagnose::render(&summary));
-        let path = demo.out.join(format!("diagnose-{}.jsonl", demo.alignment));
-        tools::reach::diagnose::write_jsonl(&path, &decisions)?;
-        println!("per decision: {}", path.display());
-        return Ok(ExitCode::SUCCESS);
-    }
     let report = tools::reach::demo::run(&demo)?;
     println!("\n{}", tools::reach::demo::render(&demo, &report));
     println!("{}", tools::reach::demo::audit(&report.log_dir)?);

@@ -4,7 +4,6 @@
 
 pub mod closed_loop;
 pub mod demo;
-pub mod diagnose;
 pub mod episode;
 pub mod kinematics;
 pub mod policy;

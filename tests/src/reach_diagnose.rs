@@ -1,4 +1,4 @@
-//! `weaver-demo --world reach --diagnose`: why does planning gain (or not)? In-process, no
+//! `weaver-reach-diagnose` (this package's program): why does planning gain (or not)? In-process, no
 //! iceoryx2: the daemon's own [`Planner`] (context ring, staging, backend, outbox) plans each
 //! decision of the reach world, the arm follows its setpoints as in the demo, and per decision
 //! the diagnostic compares what the model imagined with what the adapter dynamics really do:
@@ -35,13 +35,13 @@ use weaver_decision::layout::ADAPTER_FRAMES;
 use weaver_limits::limits::PlanningLimits;
 use weaver_model::{GroupControl, PlanInputs, PlanSettings, Workspace};
 
-use super::closed_loop::{fill_batch, fill_frame, fill_robot_state, INSTRUCTION_ID};
-use super::demo::{daemon_config, load_task, ReachDemo, CONTROL_STEP_NS};
-use super::episode::{Episode, ReachWorld, CANDIDATES, EXECUTED_STEPS, STEPS_PER_FRAME};
-use super::kinematics::ee_position;
-use super::policy::CHUNK_STEPS;
-use super::render::FRAME_LATENTS;
-use super::robot::{execute_decision, TrackingStats};
+use tools::reach::closed_loop::{fill_batch, fill_frame, fill_robot_state, INSTRUCTION_ID};
+use tools::reach::demo::{daemon_config, load_task, ReachDemo, CONTROL_STEP_NS};
+use tools::reach::episode::{Episode, ReachWorld, CANDIDATES, EXECUTED_STEPS, STEPS_PER_FRAME};
+use tools::reach::kinematics::ee_position;
+use tools::reach::policy::CHUNK_STEPS;
+use tools::reach::render::FRAME_LATENTS;
+use tools::reach::robot::{execute_decision, TrackingStats};
 
 /// One decision, as the diagnostic measured it.
 #[derive(Debug, Clone, Serialize)]
@@ -297,7 +297,7 @@ pub fn run(demo: &ReachDemo) -> Result<(DiagnosisSummary, Vec<DecisionDiagnosis>
         Planner::new(layout, settings, compute, loaded.executor, monotonic_ns());
     let task = load_task(&demo.reach_dir.join("model/task.safetensors"))?;
     let mut t = TaskEmbedding::boxed_zeroed();
-    crate::sim::synth::fill_task(
+    tools::sim::synth::fill_task(
         &mut t,
         1,
         INSTRUCTION_ID,
@@ -839,10 +839,10 @@ mod tests {
             alignment: "training".into(),
             out: out.clone(),
             reach_dir: root.join("../../shared/reach-world"),
-            adapter: root.join("assets/weaver-action-adapter/model2_15_14.pth"),
+            adapter: root.join("../tools/assets/weaver-action-adapter/model2_15_14.pth"),
             deadline_s: 60.0,
             threads: 1,
-            time_scale: crate::reach::demo::DEFAULT_TIME_SCALE,
+            time_scale: tools::reach::demo::DEFAULT_TIME_SCALE,
         };
         let (s, decisions) = run(&demo).unwrap();
         let _ = std::fs::remove_dir_all(&out);
@@ -858,7 +858,7 @@ mod tests {
             "{s:?}"
         );
         // The arm followed the setpoints, which pass through the adapter's predictions.
-        assert!(s.tracking.max_gap_rad < crate::reach::robot::TRACKING_TOLERANCE_RAD);
+        assert!(s.tracking.max_gap_rad < tools::reach::robot::TRACKING_TOLERANCE_RAD);
     }
 
     #[test]
