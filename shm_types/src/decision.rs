@@ -107,6 +107,8 @@ pub struct SetpointTrajectory {
 }
 
 crate::assert_layout!(SetpointTrajectory, size = 131_096, align = 8);
+// SAFETY: only fixed-width numbers and arrays of them, `_pad0` explicit (layout asserted above).
+unsafe impl PlainData for SetpointTrajectory {}
 
 impl SetpointTrajectory {
     /// Sample `k`'s positions `[SETPOINT_CHANNELS]`.

@@ -96,6 +96,11 @@ fn adapter_and_smoothing_do_not_allocate_after_warm_up() {
         let view = weaver_motion::adapter::ChunkView::from_batch(&batch).unwrap();
         let chosen = round % 16;
         let (r, m) = counted(|| {
+            // A new trial or a plugin refusal resets the generator: the trajectory after it
+            // allocates nothing either.
+            if round % 10 == 5 {
+                gen.reset();
+            }
             model.targets(&view, &out, chosen, &commanded.q_rad, &lim, &mut targets);
             let act = gen.aligned_activation(round as u64 * 300_000_000);
             let start = gen.commanded_state_at(act).unwrap_or(commanded);
@@ -104,7 +109,7 @@ fn adapter_and_smoothing_do_not_allocate_after_warm_up() {
             r
         });
         r.unwrap();
-        // Round 0 is the warm-up (the generator boxes its continuity copy on first use).
+        // Round 0 is the warm-up.
         if round > 0 {
             total_adapter += n;
             total_smoothing += m;

@@ -68,8 +68,12 @@ pub struct SetpointGenerator {
     a: Vec7,
     j: Vec7,
     /// The last trajectory written, for exact continuity: positions/velocities as emitted and the
-    /// accelerations `[MAX_SETPOINT_SAMPLES][7]` the wire does not carry.
-    last: Option<Box<SetpointTrajectory>>,
+    /// accelerations `[MAX_SETPOINT_SAMPLES][7]` the wire does not carry. Allocated once at
+    /// construction: a reset (new trial, plugin refusal) only marks it absent, so the next
+    /// trajectory after a reset allocates nothing either.
+    last_store: Box<SetpointTrajectory>,
+    /// `last_store` holds the last trajectory (false before the first and after a reset).
+    has_last: bool,
     /// What `last` joined (its validation history): the history of a switch within two samples
     /// of `last`'s activation reaches back into it.
     last_join: JoinState,
@@ -135,7 +139,8 @@ impl SetpointGenerator {
             v: Vec7::Stack([0.0; ARM_JOINTS]),
             a: Vec7::Stack([0.0; ARM_JOINTS]),
             j: Vec7::Stack([0.0; ARM_JOINTS]),
-            last: None,
+            last_store: shm_types::wire::boxed_zeroed(),
+            has_last: false,
             last_join: JoinState::default(),
             last_acc: vec![0.0; MAX_SETPOINT_SAMPLES * ARM_JOINTS],
             acc: vec![0.0; MAX_SETPOINT_SAMPLES * ARM_JOINTS],
@@ -163,7 +168,7 @@ impl SetpointGenerator {
     /// trajectory replacing a still-pending one starts where that one would have: from its
     /// sample 0, the state it was planned from); `earliest_ns` itself when there is none.
     pub fn aligned_activation(&self, earliest_ns: u64) -> u64 {
-        match &self.last {
+        match self.last() {
             Some(t) => {
                 let steps = earliest_ns
                     .saturating_sub(t.activation_ns)
@@ -177,7 +182,7 @@ impl SetpointGenerator {
     /// The last trajectory's commanded state at `t_ns` (the sample at or before it; the final,
     /// at-rest sample after its end; sample 0 before its activation). `None` before the first.
     pub fn commanded_state_at(&self, t_ns: u64) -> Option<CommandedState> {
-        let t = self.last.as_deref()?;
+        let t = self.last()?;
         let n = t.n_samples as usize;
         let k = (t_ns.saturating_sub(t.activation_ns) / t.period_ns).min(n as u64 - 1) as usize;
         let mut s = CommandedState::default();
@@ -189,18 +194,21 @@ impl SetpointGenerator {
         Some(s)
     }
 
+    /// The last trajectory written, if any since construction or the last reset.
+    fn last(&self) -> Option<&SetpointTrajectory> {
+        self.has_last.then_some(&*self.last_store)
+    }
+
     /// Forgets the last trajectory (e.g. after the robot was moved by hand).
     pub fn reset(&mut self) {
-        if let Some(t) = self.last.as_mut() {
-            t.n_samples = 0;
-        }
-        self.last = None;
+        self.last_store.n_samples = 0;
+        self.has_last = false;
     }
 
     /// The daemon's entry point: from `start` (the commanded state at `activation_ns`) through
     /// `targets`, written into `out`, which passes [`validate_trajectory`] against
-    /// [`Self::join_for`]`(start, activation_ns)`. Allocation-free after the first call (which
-    /// boxes the continuity copy); an error leaves `out` with `n_samples = 0`.
+    /// [`Self::join_for`]`(start, activation_ns)`. Allocation-free (the continuity copy is
+    /// allocated with the generator); an error leaves `out` with `n_samples = 0`.
     pub fn generate(
         &mut self,
         start: &CommandedState,
@@ -253,7 +261,7 @@ impl SetpointGenerator {
     /// backwards without jerk (`q − k·dt·v + (k·dt)²·a/2`, at rest when `v = a = 0`), the
     /// history a state of a smooth motion has to first order.
     pub fn join_for(&self, start: &CommandedState, activation_ns: u64) -> JoinState {
-        if let Some(last) = self.last.as_deref() {
+        if let Some(last) = self.last() {
             let on_grid = activation_ns >= last.activation_ns
                 && (activation_ns - last.activation_ns).is_multiple_of(last.period_ns);
             if on_grid && self.commanded_state_at(activation_ns).as_ref() == Some(start) {
@@ -332,18 +340,15 @@ impl SetpointGenerator {
     fn remember(&mut self, out: &SetpointTrajectory, join: JoinState) {
         self.last_join = join;
         let n = out.n_samples as usize;
-        match self.last.as_mut() {
-            Some(last) => {
-                last.activation_ns = out.activation_ns;
-                last.period_ns = out.period_ns;
-                last.n_samples = out.n_samples;
-                last.positions[..n * SETPOINT_CHANNELS]
-                    .copy_from_slice(&out.positions[..n * SETPOINT_CHANNELS]);
-                last.velocities[..n * SETPOINT_CHANNELS]
-                    .copy_from_slice(&out.velocities[..n * SETPOINT_CHANNELS]);
-            }
-            None => self.last = Some(Box::new(*out)),
-        }
+        let last = &mut *self.last_store;
+        last.activation_ns = out.activation_ns;
+        last.period_ns = out.period_ns;
+        last.n_samples = out.n_samples;
+        last.positions[..n * SETPOINT_CHANNELS]
+            .copy_from_slice(&out.positions[..n * SETPOINT_CHANNELS]);
+        last.velocities[..n * SETPOINT_CHANNELS]
+            .copy_from_slice(&out.velocities[..n * SETPOINT_CHANNELS]);
+        self.has_last = true;
         self.last_acc[..n * ARM_JOINTS].copy_from_slice(&self.acc[..n * ARM_JOINTS]);
     }
 
