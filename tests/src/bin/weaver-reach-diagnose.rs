@@ -18,53 +18,17 @@ use clap::Parser;
     about = "In-process diagnostic of planning on the reach world"
 )]
 struct Cli {
-    /// Episodes to run.
-    #[arg(long, default_value_t = 30)]
-    episodes: usize,
-    /// Episode e uses seed SEED + e.
-    #[arg(long, default_value_t = 1000)]
-    seed: u64,
-    /// `[planner] action_alignment` (`reference` or `training`).
-    #[arg(long, default_value = "training")]
-    alignment: String,
-    /// The folder with `model/` and `texture.safetensors`.
-    #[arg(long)]
-    reach_dir: Option<PathBuf>,
-    /// Model worker threads.
-    #[arg(long, default_value_t = 1)]
-    threads: usize,
-    /// The simulated arm's clock (as `weaver-demo --world reach --time-scale`).
-    #[arg(long, default_value_t = tools::reach::demo::DEFAULT_TIME_SCALE)]
-    time_scale: u64,
+    #[command(flatten)]
+    reach: tools::reach::demo::ReachArgs,
     /// Where `diagnose-<alignment>.jsonl` (one line per decision) goes.
     #[arg(long, default_value = "weaver-reach-diagnose-out")]
     out: PathBuf,
 }
 
 fn run(cli: Cli) -> Result<(), String> {
-    if !matches!(cli.alignment.as_str(), "reference" | "training") {
-        return Err(format!(
-            "--alignment {}: expected reference or training",
-            cli.alignment
-        ));
-    }
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     std::fs::create_dir_all(&cli.out).map_err(|e| format!("{}: {e}", cli.out.display()))?;
-    let demo = tools::reach::demo::ReachDemo {
-        // Not started: the planner runs in this process.
-        weaverd: PathBuf::from("weaverd"),
-        episodes: cli.episodes.max(1),
-        seed: cli.seed,
-        alignment: cli.alignment,
-        out: cli.out,
-        reach_dir: cli
-            .reach_dir
-            .unwrap_or_else(|| root.join("../../shared/reach-world")),
-        adapter: root.join("../tools/assets/weaver-action-adapter/model2_15_14.pth"),
-        deadline_s: 60.0,
-        threads: cli.threads.max(1),
-        time_scale: cli.time_scale.clamp(1, 10),
-    };
+    // `weaverd` is not started: the planner runs in this process.
+    let demo = cli.reach.demo(PathBuf::from("weaverd"), cli.out)?;
     let (summary, decisions) = tests::reach_diagnose::run(&demo)?;
     println!("{}", tests::reach_diagnose::render(&summary));
     let path = demo.out.join(format!("diagnose-{}.jsonl", demo.alignment));

@@ -46,25 +46,8 @@ struct Cli {
     /// `synthetic` (weaver-sim, tiny model) or `reach` (the reach world, its trained model).
     #[arg(long, default_value = "synthetic")]
     world: String,
-    /// Reach world: episodes per policy.
-    #[arg(long, default_value_t = 50)]
-    episodes: usize,
-    /// Reach world: episode e uses seed SEED + e.
-    #[arg(long, default_value_t = 1000)]
-    seed: u64,
-    /// Reach world: `[planner] action_alignment` (`reference` or `training`).
-    #[arg(long, default_value = "training")]
-    alignment: String,
-    /// Reach world: the folder with `model/` and `texture.safetensors`.
-    #[arg(long)]
-    reach_dir: Option<PathBuf>,
-    /// Reach world: weaverd worker threads.
-    #[arg(long, default_value_t = 1)]
-    threads: usize,
-    /// Reach world: the simulated arm's clock, joint targets TIME_SCALE/15 s apart (1 = real
-    /// 15 Hz, where the Panda limits cannot realise the adapter's predictions from rest).
-    #[arg(long, default_value_t = tools::reach::demo::DEFAULT_TIME_SCALE)]
-    time_scale: u64,
+    #[command(flatten)]
+    reach: tools::reach::demo::ReachArgs,
 }
 
 fn assets() -> PathBuf {
@@ -89,26 +72,7 @@ fn run_reach(cli: &Cli) -> Result<ExitCode, String> {
             "weaverd is not built next to weaver-demo; run tools/demo.sh (it builds every program first)".into(),
         ),
     };
-    if !matches!(cli.alignment.as_str(), "reference" | "training") {
-        return Err(format!(
-            "--alignment {}: expected reference or training",
-            cli.alignment
-        ));
-    }
-    let demo = tools::reach::demo::ReachDemo {
-        weaverd,
-        episodes: cli.episodes.max(1),
-        seed: cli.seed,
-        alignment: cli.alignment.clone(),
-        out: cli.out.clone(),
-        reach_dir: cli.reach_dir.clone().unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reach-world")
-        }),
-        adapter: assets().join("weaver-action-adapter/model2_15_14.pth"),
-        deadline_s: 60.0,
-        threads: cli.threads.max(1),
-        time_scale: cli.time_scale.clamp(1, 10),
-    };
+    let demo = cli.reach.demo(weaverd, cli.out.clone())?;
     let report = tools::reach::demo::run(&demo)?;
     println!("\n{}", tools::reach::demo::render(&demo, &report));
     println!("{}", tools::reach::demo::audit(&report.log_dir)?);

@@ -41,6 +41,60 @@ pub struct ReachDemo {
     pub time_scale: u64,
 }
 
+/// The reach world's command-line options, shared by `weaver-demo --world reach` and
+/// `weaver-reach-diagnose` (flattened into each program's own options).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReachArgs {
+    /// Reach world: episodes per policy.
+    #[arg(long, default_value_t = 50)]
+    pub episodes: usize,
+    /// Reach world: episode e uses seed SEED + e.
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// Reach world: `[planner] action_alignment` (`reference` or `training`).
+    #[arg(long, default_value = "training")]
+    pub alignment: String,
+    /// Reach world: the folder with `model/` and `texture.safetensors`.
+    #[arg(long)]
+    pub reach_dir: Option<PathBuf>,
+    /// Reach world: model worker threads.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Reach world: the simulated arm's clock, joint targets TIME_SCALE/15 s apart (1 = real
+    /// 15 Hz, where the Panda limits cannot realise the adapter's predictions from rest).
+    #[arg(long, default_value_t = DEFAULT_TIME_SCALE)]
+    pub time_scale: u64,
+}
+
+impl ReachArgs {
+    /// The run these options describe, with `weaverd` and output folder `out`; the shipped
+    /// reach world and adapter weights unless `--reach-dir` says otherwise.
+    pub fn demo(&self, weaverd: PathBuf, out: PathBuf) -> Result<ReachDemo, String> {
+        if !matches!(self.alignment.as_str(), "reference" | "training") {
+            return Err(format!(
+                "--alignment {}: expected reference or training",
+                self.alignment
+            ));
+        }
+        let tools_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+        Ok(ReachDemo {
+            weaverd,
+            episodes: self.episodes.max(1),
+            seed: self.seed,
+            alignment: self.alignment.clone(),
+            out,
+            reach_dir: self
+                .reach_dir
+                .clone()
+                .unwrap_or_else(|| tools_dir.join("../../shared/reach-world")),
+            adapter: tools_dir.join("assets/weaver-action-adapter/model2_15_14.pth"),
+            deadline_s: 60.0,
+            threads: self.threads.max(1),
+            time_scale: self.time_scale.clamp(1, 10),
+        })
+    }
+}
+
 /// One 15 Hz control step [ns].
 pub const CONTROL_STEP_NS: u64 = 66_666_667;
 /// Default [`ReachDemo::time_scale`]: the smallest at which the setpoints pass through the
