@@ -129,14 +129,13 @@ pub fn serve<E: ChunkExecutor>(
     stop: &AtomicBool,
 ) -> Result<Status, IoError> {
     let port = |e: shm_types::services::IpcSetupError| IoError(e.to_string());
-    let frames: Subscriber<Svc, LatentFrame, ()> =
-        ipc.subscriber(node, Stream::Frames).map_err(port)?;
-    let tasks: Subscriber<Svc, TaskEmbedding, ()> =
-        ipc.subscriber(node, Stream::Task).map_err(port)?;
+    let ctx = ContextPorts {
+        frames: ipc.subscriber(node, Stream::Frames).map_err(port)?,
+        tasks: ipc.subscriber(node, Stream::Task).map_err(port)?,
+        robot: ipc.subscriber(node, Stream::RobotState).map_err(port)?,
+    };
     let batches: Subscriber<Svc, CandidateBatch, ()> =
         ipc.subscriber(node, Stream::Batches).map_err(port)?;
-    let robot: Subscriber<Svc, RobotState, ()> =
-        ipc.subscriber(node, Stream::RobotState).map_err(port)?;
     let mut decisions = DecisionPort {
         publisher: ipc.publisher(node, Stream::Decisions).map_err(port)?,
         notifier: ipc.notifier(node, Stream::Decisions).map_err(port)?,
@@ -205,64 +204,18 @@ pub fn serve<E: ChunkExecutor>(
         // Every message is copied out of shared memory before it is validated or used: the
         // publisher's process still maps the sample and could rewrite it between our check and
         // our use. Fixed-size copies into preallocated buffers (no allocation).
-        loop {
-            match frames.receive() {
-                Ok(Some(sample)) => {
-                    let origin = origin_of(sample.header().publisher_id().value());
-                    copy_out(sample.payload(), &mut inbox.frame);
-                    drop(sample);
-                    match planner.on_frame(&inbox.frame, origin, monotonic_ns()) {
-                        Ok(()) => observer.on_frame(&inbox.frame),
-                        Err(e) => observer.on_rejection(Stream::Frames, &e),
-                    }
-                }
-                Ok(None) => break,
-                Err(_) => {
-                    planner.status_mut().receive_errors += 1;
-                    break;
-                }
-            }
-        }
-        loop {
-            match tasks.receive() {
-                Ok(Some(sample)) => {
-                    copy_out(sample.payload(), &mut inbox.task);
-                    drop(sample);
-                    match planner.on_task(&inbox.task) {
-                        Ok(()) => observer.on_task(&inbox.task),
-                        Err(e) => observer.on_rejection(Stream::Task, &e),
-                    }
-                }
-                Ok(None) => break,
-                Err(_) => {
-                    planner.status_mut().receive_errors += 1;
-                    break;
-                }
-            }
-        }
-        loop {
-            match robot.receive() {
-                Ok(Some(sample)) => {
-                    copy_out(sample.payload(), &mut inbox.robot);
-                    drop(sample);
-                    match planner.on_robot_state(&inbox.robot) {
-                        Ok(()) => observer.on_robot_state(&inbox.robot),
-                        Err(e) => observer.on_rejection(Stream::RobotState, &e),
-                    }
-                }
-                Ok(None) => break,
-                Err(_) => {
-                    planner.status_mut().receive_errors += 1;
-                    break;
-                }
-            }
-        }
+        drain_context(&ctx, planner, observer, &mut inbox);
         loop {
             match batches.receive() {
                 Ok(Some(sample)) => {
                     let origin = origin_of(sample.header().publisher_id().value());
                     copy_out(sample.payload(), &mut inbox.batch);
                     drop(sample);
+                    // What the batch's publisher sent before it (its frame, task, robot state)
+                    // is visible now that the batch is: take it first. Without this, a frame
+                    // published between the drain above and this batch (the I/O thread
+                    // preempted there) left the batch without its frame: fallback_no_context.
+                    drain_context(&ctx, planner, observer, &mut inbox);
                     let now = monotonic_ns();
                     if let Err(e) =
                         planner.on_batch(&inbox.batch, origin, now, &mut decisions, observer)
@@ -331,6 +284,74 @@ fn publish_status(
 
 /// Compute panics in a row after which the daemon exits non-zero (a supervisor restarts it).
 pub const MAX_CONSECUTIVE_COMPUTE_FAULTS: u32 = 3;
+
+/// The context streams a batch refers to.
+struct ContextPorts {
+    frames: Subscriber<Svc, LatentFrame, ()>,
+    tasks: Subscriber<Svc, TaskEmbedding, ()>,
+    robot: Subscriber<Svc, RobotState, ()>,
+}
+
+/// Takes every queued frame, task and robot state into the planner.
+fn drain_context<E: ChunkExecutor>(
+    ctx: &ContextPorts,
+    planner: &mut Planner<E>,
+    observer: &mut dyn IoObserver,
+    inbox: &mut Inbox,
+) {
+    loop {
+        match ctx.frames.receive() {
+            Ok(Some(sample)) => {
+                let origin = origin_of(sample.header().publisher_id().value());
+                copy_out(sample.payload(), &mut inbox.frame);
+                drop(sample);
+                match planner.on_frame(&inbox.frame, origin, monotonic_ns()) {
+                    Ok(()) => observer.on_frame(&inbox.frame),
+                    Err(e) => observer.on_rejection(Stream::Frames, &e),
+                }
+            }
+            Ok(None) => break,
+            Err(_) => {
+                planner.status_mut().receive_errors += 1;
+                break;
+            }
+        }
+    }
+    loop {
+        match ctx.tasks.receive() {
+            Ok(Some(sample)) => {
+                copy_out(sample.payload(), &mut inbox.task);
+                drop(sample);
+                match planner.on_task(&inbox.task) {
+                    Ok(()) => observer.on_task(&inbox.task),
+                    Err(e) => observer.on_rejection(Stream::Task, &e),
+                }
+            }
+            Ok(None) => break,
+            Err(_) => {
+                planner.status_mut().receive_errors += 1;
+                break;
+            }
+        }
+    }
+    loop {
+        match ctx.robot.receive() {
+            Ok(Some(sample)) => {
+                copy_out(sample.payload(), &mut inbox.robot);
+                drop(sample);
+                match planner.on_robot_state(&inbox.robot) {
+                    Ok(()) => observer.on_robot_state(&inbox.robot),
+                    Err(e) => observer.on_rejection(Stream::RobotState, &e),
+                }
+            }
+            Ok(None) => break,
+            Err(_) => {
+                planner.status_mut().receive_errors += 1;
+                break;
+            }
+        }
+    }
+}
 
 /// Private copies of the latest input messages, preallocated once (the big ones boxed).
 struct Inbox {
