@@ -120,6 +120,31 @@ pub struct Loaded {
     pub state_std: [f32; STATE_DIM],
 }
 
+impl Loaded {
+    /// The I/O thread's planner settings of this configuration (deadline policy, context,
+    /// choice rule, normalisation, and what every decision is stamped with).
+    pub fn planner_settings(&self) -> PlannerSettings {
+        let p = &self.config.planner;
+        PlannerSettings {
+            margin_ns: (p.deadline_margin_ms * 1e6) as u64,
+            max_frame_age_ns: (p.max_frame_age_ms * 1e6) as u64,
+            max_deadline_ahead_ns: (p.max_deadline_ahead_ms * 1e6) as u64,
+            advantage_threshold: p.advantage_threshold,
+            allow_degrade: p.allow_degrade,
+            action_alignment: self.sampler.alignment,
+            state_mean: self.state_mean,
+            state_std: self.state_std,
+            stamp: DecisionStamp {
+                model_id: self.model.model_id(),
+                base_seed: p.noise_seed,
+                denoise_steps: self.sampler.denoise_steps,
+                horizon_frames: self.layout.horizon_frames,
+                activation_delay_ns: 2_000_000,
+            },
+        }
+    }
+}
+
 /// Loads and checks every file and setting (what `--check-config` runs).
 pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
     // Before anything is loaded: a backend missing from this build is a configuration error.
@@ -359,6 +384,7 @@ pub fn run(
     config_path: Option<&Path>,
     stop: &AtomicBool,
 ) -> Result<RunReport, StartError> {
+    let settings = loaded.planner_settings();
     let Loaded {
         config,
         model,
@@ -367,8 +393,7 @@ pub fn run(
         sampler,
         mut backend,
         executor,
-        state_mean,
-        state_std,
+        ..
     } = loaded;
     let warm_ns = warm_up(&mut backend, &layout)?;
     tracing::info!(
@@ -494,23 +519,6 @@ pub fn run(
         }
     })
     .map_err(|e| StartError::Thread(e.to_string()))?;
-    let settings = PlannerSettings {
-        margin_ns: (config.planner.deadline_margin_ms * 1e6) as u64,
-        max_frame_age_ns: (config.planner.max_frame_age_ms * 1e6) as u64,
-        max_deadline_ahead_ns: (config.planner.max_deadline_ahead_ms * 1e6) as u64,
-        advantage_threshold: config.planner.advantage_threshold,
-        allow_degrade: config.planner.allow_degrade,
-        action_alignment: sampler.alignment,
-        state_mean,
-        state_std,
-        stamp: DecisionStamp {
-            model_id: model.model_id(),
-            base_seed: config.planner.noise_seed,
-            denoise_steps: sampler.denoise_steps,
-            horizon_frames: layout.horizon_frames,
-            activation_delay_ns: 2_000_000,
-        },
-    };
     let mut executor = executor;
     let publish = time_publication(&mut executor);
     let mut planner = Planner::new(layout, settings, compute, executor, monotonic_ns());

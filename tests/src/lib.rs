@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use daemon::planner::outbox::DecisionSink;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -17,6 +18,41 @@ use shm_types::{CandidateBatch, LatentFrame, PlanDecision, Status, TaskEmbedding
 pub mod reach_diagnose;
 
 pub type Svc = ipc::Service;
+
+/// An in-process [`DecisionSink`] (stands in for the iceoryx2 publisher): stamps each decision
+/// as the daemon's port does and copies it into one preallocated buffer (no allocation).
+pub struct LastDecision {
+    /// The newest decision published.
+    pub last: Box<PlanDecision>,
+    /// Decisions published so far.
+    pub published: usize,
+}
+
+impl LastDecision {
+    pub fn new() -> Self {
+        Self {
+            last: PlanDecision::boxed_zeroed(),
+            published: 0,
+        }
+    }
+}
+
+impl Default for LastDecision {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl DecisionSink for LastDecision {
+    fn publish(&mut self, d: &mut PlanDecision) -> Option<u64> {
+        let now = shm_types::services::monotonic_ns();
+        d.published_ns = now;
+        d.header.stamp_ns = now;
+        *self.last = *d;
+        self.published += 1;
+        Some(now)
+    }
+}
 
 /// The workspace root.
 pub fn repo_root() -> PathBuf {

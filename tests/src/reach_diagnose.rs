@@ -21,14 +21,16 @@ use std::time::Duration;
 
 use daemon::config::DaemonConfig;
 use daemon::planner::backend::PlanJob;
-use daemon::planner::cycle::{Planner, PlannerSettings};
+use daemon::planner::cycle::Planner;
+
+use crate::LastDecision;
 use daemon::planner::handoff::ComputeHandle;
-use daemon::planner::outbox::{DecisionInfo, DecisionObserver, DecisionSink, DecisionStamp};
+use daemon::planner::outbox::{DecisionInfo, DecisionObserver};
 use serde::Serialize;
 use shm_types::limits::{ACTION_DIM, ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::services::monotonic_ns;
 use shm_types::wire::WireMessage;
-use shm_types::{CandidateBatch, LatentFrame, PlanDecision, RobotState, TaskEmbedding};
+use shm_types::{CandidateBatch, LatentFrame, RobotState, TaskEmbedding};
 use weaver_decision::alignment::{imagine_aligned, AlignedScores, AlignedScratch};
 use weaver_decision::executor::AdapterExecutor;
 use weaver_decision::layout::ADAPTER_FRAMES;
@@ -147,22 +149,6 @@ pub struct DiagnosisSummary {
     pub tracking: TrackingStats,
 }
 
-/// Captures the published decision.
-struct Capture {
-    last: Box<PlanDecision>,
-    published: usize,
-}
-
-impl DecisionSink for Capture {
-    fn publish(&mut self, d: &mut PlanDecision) -> Option<u64> {
-        let now = monotonic_ns();
-        d.published_ns = now;
-        *self.last = *d;
-        self.published += 1;
-        Some(now)
-    }
-}
-
 /// The staged job and result of the last computed decision (copied out of the observer).
 struct Staged {
     memory_latents: Vec<f32>,
@@ -269,29 +255,13 @@ pub fn run(demo: &ReachDemo) -> Result<(DiagnosisSummary, Vec<DecisionDiagnosis>
         .map_err(|e| format!("{}: {e}", config_path.display()))?;
     let config = DaemonConfig::from_file(&config_path).map_err(|e| e.to_string())?;
     let mut loaded = daemon::app::load(config.clone()).map_err(|e| e.to_string())?;
+    let settings = loaded.planner_settings();
     let layout = loaded.layout;
     let model = loaded.model.clone();
     daemon::app::warm_up(&mut *loaded.backend, &layout).map_err(|e| e.to_string())?;
     let compute = ComputeHandle::spawn(loaded.backend, PlanJob::new(&layout), || Box::new(|| {}))
         .map_err(|e| e.to_string())?;
     let alignment = loaded.sampler.alignment;
-    let settings = PlannerSettings {
-        margin_ns: (config.planner.deadline_margin_ms * 1e6) as u64,
-        max_frame_age_ns: (config.planner.max_frame_age_ms * 1e6) as u64,
-        max_deadline_ahead_ns: (config.planner.max_deadline_ahead_ms * 1e6) as u64,
-        advantage_threshold: config.planner.advantage_threshold,
-        allow_degrade: config.planner.allow_degrade,
-        action_alignment: alignment,
-        state_mean: loaded.state_mean,
-        state_std: loaded.state_std,
-        stamp: DecisionStamp {
-            model_id: model.model_id(),
-            base_seed: config.planner.noise_seed,
-            denoise_steps: loaded.sampler.denoise_steps,
-            horizon_frames: layout.horizon_frames,
-            activation_delay_ns: 2_000_000,
-        },
-    };
     let (mean, std) = (loaded.state_mean, loaded.state_std);
     let mut planner: Planner<AdapterExecutor> =
         Planner::new(layout, settings, compute, loaded.executor, monotonic_ns());
@@ -340,10 +310,7 @@ pub fn run(demo: &ReachDemo) -> Result<(DiagnosisSummary, Vec<DecisionDiagnosis>
     .planned()
     .ok_or("planned limits")?;
 
-    let mut sink = Capture {
-        last: PlanDecision::boxed_zeroed(),
-        published: 0,
-    };
+    let mut sink = LastDecision::new();
     let mut obs = Observer::default();
     let mut frame = LatentFrame::boxed_zeroed();
     let mut robot = RobotState::boxed_zeroed();

@@ -15,10 +15,11 @@ use daemon::observer::{LogObserver, RecordSettings};
 use daemon::planner::backend::PlanJob;
 use daemon::planner::cycle::{Planner, PlannerSettings};
 use daemon::planner::handoff::ComputeHandle;
-use daemon::planner::outbox::{DecisionSink, DecisionStamp};
+use daemon::planner::outbox::DecisionStamp;
 use shm_types::services::monotonic_ns;
 use shm_types::wire::WireMessage;
-use shm_types::{CandidateBatch, DecisionReason, LatentFrame, PlanDecision, TaskEmbedding};
+use shm_types::{CandidateBatch, DecisionReason, LatentFrame, TaskEmbedding};
+use tests::LastDecision;
 
 struct Counting;
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);
@@ -48,23 +49,6 @@ unsafe impl GlobalAlloc for Counting {
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
-
-/// Copies each decision into one preallocated buffer (stands in for the iceoryx2 publisher).
-struct Capture {
-    last: Box<PlanDecision>,
-    published: usize,
-}
-
-impl DecisionSink for Capture {
-    fn publish(&mut self, d: &mut PlanDecision) -> Option<u64> {
-        let now = monotonic_ns();
-        d.published_ns = now;
-        d.header.stamp_ns = now;
-        *self.last = *d;
-        self.published += 1;
-        Some(now)
-    }
-}
 
 fn assets() -> PathBuf {
     tests::assets()
@@ -100,10 +84,7 @@ fn a_warm_planning_cycle_allocates_nothing_on_the_io_and_compute_threads() {
         },
     };
     let mut planner = Planner::new(layout, settings, compute, loaded.executor, monotonic_ns());
-    let mut sink = Capture {
-        last: PlanDecision::boxed_zeroed(),
-        published: 0,
-    };
+    let mut sink = LastDecision::new();
     let mut observer = LogObserver::new(
         None,
         RecordSettings {
@@ -123,7 +104,7 @@ fn a_warm_planning_cycle_allocates_nothing_on_the_io_and_compute_threads() {
     planner.on_task(&task).unwrap();
 
     let mut cycle =
-        |planner: &mut Planner<_>, sink: &mut Capture, observer: &mut LogObserver, k: u64| {
+        |planner: &mut Planner<_>, sink: &mut LastDecision, observer: &mut LogObserver, k: u64| {
             let mut q = tools::sim::synth::HOME_Q_RAD;
             q[1] += 0.01 * k as f64;
             for f in 0..3 {

@@ -9,31 +9,16 @@ use daemon::config::DaemonConfig;
 use daemon::planner::backend::PlanJob;
 use daemon::planner::cycle::{Planner, PlannerSettings};
 use daemon::planner::handoff::ComputeHandle;
-use daemon::planner::outbox::{DecisionInfo, DecisionObserver, DecisionSink, DecisionStamp};
+use daemon::planner::outbox::{DecisionInfo, DecisionObserver, DecisionStamp};
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::limits::STATE_DIM;
 use shm_types::services::monotonic_ns;
 use shm_types::wire::WireMessage;
 use shm_types::{
-    CandidateBatch, DecisionReason, LatentFrame, PlanDecision, RobotState, SetpointTrajectory,
-    TaskEmbedding,
+    CandidateBatch, DecisionReason, LatentFrame, RobotState, SetpointTrajectory, TaskEmbedding,
 };
+use tests::LastDecision;
 use weaver_decision::alignment::ActionAlignment;
-
-struct Capture {
-    last: Box<PlanDecision>,
-    published: usize,
-}
-
-impl DecisionSink for Capture {
-    fn publish(&mut self, d: &mut PlanDecision) -> Option<u64> {
-        let now = monotonic_ns();
-        d.published_ns = now;
-        *self.last = *d;
-        self.published += 1;
-        Some(now)
-    }
-}
 
 /// What each computed decision's context was made of.
 #[derive(Default)]
@@ -93,10 +78,7 @@ fn planner(
 
 fn run_two_trials(alignment: ActionAlignment) {
     let (mut planner, nh) = planner(alignment);
-    let mut sink = Capture {
-        last: PlanDecision::boxed_zeroed(),
-        published: 0,
-    };
+    let mut sink = LastDecision::new();
     let mut seen = Contexts::default();
     let mut frame = LatentFrame::boxed_zeroed();
     let mut batch = CandidateBatch::boxed_zeroed();
@@ -192,7 +174,7 @@ fn a_new_trial_starts_a_fresh_context_with_training_slots() {
 #[allow(clippy::too_many_arguments)]
 fn decide_in_trial(
     planner: &mut Planner<weaver_decision::executor::AdapterExecutor>,
-    sink: &mut Capture,
+    sink: &mut LastDecision,
     seen: &mut Contexts,
     seqs: &mut (u64, u64, u64),
     trial: u64,
@@ -260,10 +242,7 @@ fn starts_at_rest_at(t: &SetpointTrajectory, q: &[f64; 7], what: &str) {
 #[test]
 fn a_new_trial_plans_from_its_own_start_not_from_the_earlier_trials_motion() {
     let (mut planner, _) = planner(ActionAlignment::Reference);
-    let mut sink = Capture {
-        last: PlanDecision::boxed_zeroed(),
-        published: 0,
-    };
+    let mut sink = LastDecision::new();
     let mut seen = Contexts::default();
     let mut seqs = (0, 0, 0);
     let q1 = tools::sim::synth::HOME_Q_RAD;
