@@ -151,7 +151,7 @@ impl Default for PlannerSection {
 }
 
 fn default_compute_nice() -> i32 {
-    5
+    0
 }
 
 /// Threads and real-time settings. All privileged settings are off by default.
@@ -166,9 +166,13 @@ pub struct RuntimeSection {
     /// CPUs the compute thread may run on.
     #[serde(default)]
     pub compute_cpus: Vec<usize>,
-    /// Nice value of the compute thread (default 5): under CPU contention the I/O thread, which
-    /// must publish by `deadline − margin`, wins the core over imagination. Raising priority
-    /// (negative values) needs CAP_SYS_NICE.
+    /// Nice value of the compute thread and its pool (default 0, the I/O thread's). A positive
+    /// value lets the I/O thread win a contended core over imagination, but it also loses the
+    /// core to every other process: under two nice-0 CPU hogs, nice 5 left imagination a quarter
+    /// of a core and no decision carried a model choice (`weaver-stress --scenario cpu-hogs`:
+    /// 33 of 33 `fallback_deadline`), at nice 0 every one did, on time — the I/O thread's
+    /// lateness is covered by the measured publication reserve. Raising priority (negative
+    /// values) needs CAP_SYS_NICE.
     #[serde(default = "default_compute_nice")]
     pub compute_nice: i32,
     /// SCHED_FIFO priority of the I/O thread (needs CAP_SYS_NICE / rtprio limits).

@@ -1,36 +1,50 @@
 //! One ST attention block (pre-norm residual) and its QK-norm + RoPE step:
 //! u = x + Attn(RMSNorm₁(x)); out = u + FFN(RMSNorm₂(u)), FFN = SwiGLU (second half gated).
 //!
-//! A block is three parallel regions of the worker pool ([`super::pool`]):
-//! 1. per row tile: RMSNorm₁ → qkv GEMM → QK-norm + RoPE (→ KV-cache copy), in cache;
+//! A block is five parallel regions of the worker pool ([`super::pool`]), each of (frame, part)
+//! tasks over one weight, so a worker runs all its tasks against a weight while that weight is in
+//! its L2 (running the whole out-projection + FFN chain per tile streamed three weights, 1.3 MB at
+//! cpu-small, through a 2 MB L2 on every tile):
+//! 1. RMSNorm₁ → qkv GEMM → QK-norm + RoPE (→ KV-cache copy) for the part's heads;
 //! 2. attention: per (frame, head) for spatial blocks, per (sequence, token group) for temporal;
-//! 3. per row tile: out-projection + residual → RMSNorm₂ → FFN GEMMs + SwiGLU + residual.
+//! 3. out-projection + residual; RMSNorm₂ → FFN up-projection + SwiGLU; FFN down-projection +
+//!    residual, each on the part's output columns.
 //!
-//! Tiles are fixed by the shapes only ([`TILES_PER_FRAME`] per frame), so every row is computed
-//! by the same GEMM shapes whatever the thread count or batch: results are bit-identical across
-//! thread counts, and a candidate's numbers do not depend on which others share its pass.
+//! Every block GEMM takes a whole frame's rows (faer packs the weight on every call, so fewer,
+//! taller calls pack less), and a frame's output columns are split into [`Pass::column_parts`]
+//! parts so a batch-1 future pass (3 frames) still gives two threads six equal tasks. Tasks are
+//! fixed by the pass kind alone, never by batch or thread count, and an element's product does
+//! not depend on the columns sharing its call: results are bit-identical across thread counts,
+//! and a candidate's numbers do not depend on which others share its pass.
 
-use faer::{Accum, Par};
+use faer::Accum;
 
 use super::attention::{self, AttnDims, TemporalCache};
-use super::gemm::linear;
+use super::gemm::{linear_cols, rows, rows_mut};
 use super::norm::{rms_norm_row, rms_norm_rows, swiglu_rows};
-use super::pool::Disjoint;
+use super::pool::{Disjoint, WorkerPool};
 use super::rope::{self, RopeTable};
 use super::simd::multiversion;
-use super::weights::StBlock;
+use super::weights::{Linear, StBlock};
 use super::workspace::Workspace;
 use super::WeaverModel;
 
-/// Row tiles per frame of the future passes: enough tasks to keep two threads busy on a batch-1
-/// future pass (3 frames), few enough that the tile GEMMs keep their efficiency (≈ 62 rows each
-/// at N = 123).
+/// Row tiles per frame of the fusion projection in the future passes, the one row-tiled step
+/// left (it reads whole rows of x and rewrites them): two keep two threads busy on a batch-1
+/// future pass.
 pub const TILES_PER_FRAME: usize = 2;
 
-/// Row tiles per frame of the prefix pass: its M + n_h = 8 frames already give every thread
-/// tasks, and a whole-frame tile packs each weight half as often (faer packs the weight operand
-/// on every product; issue 13's profile).
+/// Row tiles per frame of the prefix pass's fusion: its M + n_h = 8 frames already give every
+/// thread tasks.
 pub const PREFIX_TILES_PER_FRAME: usize = 1;
+
+/// Output-column parts per frame of the block GEMMs in the future passes: a batch-1 future pass
+/// (3 frames) then gives two threads six equal tasks.
+pub const COLUMN_PARTS: usize = 2;
+
+/// Output-column parts per frame in the prefix pass: its 8 frames already give every thread
+/// tasks.
+pub const PREFIX_COLUMN_PARTS: usize = 1;
 
 /// Which attention pattern a block uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -97,9 +111,26 @@ impl Pass {
         let b = (p + 1) * n_tok / per;
         (f * n_tok + a, b - a)
     }
+    /// Output-column parts per frame of the block GEMMs: fixed by the pass kind alone.
+    pub fn column_parts(&self) -> usize {
+        match self.kv {
+            KvMode::Write => PREFIX_COLUMN_PARTS,
+            KvMode::Off | KvMode::Read => COLUMN_PARTS,
+        }
+    }
+    /// (frame, column part) tasks of one block region.
+    pub fn frame_tasks(&self) -> usize {
+        self.seq_frames() * self.column_parts()
+    }
 }
 
-/// Most rows of one tile of any pass.
+/// Part `p` of `parts` of `0 .. total` (units: columns, or head chunks for the qkv layer).
+#[inline]
+fn part_range(total: usize, parts: usize, p: usize) -> std::ops::Range<usize> {
+    p * total / parts..(p + 1) * total / parts
+}
+
+/// Most rows of one GEMM call of any pass (a whole frame; fusion tiles are at most that).
 pub fn tile_max_rows(n_tok: usize) -> usize {
     n_tok.div_ceil(TILES_PER_FRAME.min(PREFIX_TILES_PER_FRAME))
 }
@@ -118,6 +149,7 @@ pub enum BlockPart {
 struct QkGeom<'a> {
     width: usize,
     head_dim: usize,
+    heads: usize,
     tokens: usize,
     patch_tokens: usize,
     patches: usize,
@@ -131,25 +163,39 @@ struct QkGeom<'a> {
 }
 
 multiversion! {
-    /// QK-norm then RoPE on the q and k parts of `n_rows` qkv rows (pass rows `row0 ..`), in place.
-    fn qk_norm_rope_rows(qkv: &mut [f32], row0: usize, n_rows: usize, g: &QkGeom<'_>) {
-        let (d, dh) = (g.width, g.head_dim);
-        for (lr, row3) in qkv[..n_rows * 3 * d].chunks_exact_mut(3 * d).enumerate() {
-            let r = row0 + lr;
+    /// QK-norm then RoPE on head chunks `chunks` of `n_rows` qkv rows (pass rows `row0 ..`), in
+    /// place; chunk c is q head c (c < H), k head c − H (c < 2H) or v head c − 2H. With `kv`,
+    /// the k and v heads are also copied to the prefix's K/V cache rows.
+    fn qk_norm_rope_part(
+        qkv: &Disjoint<'_>,
+        kv: Option<(&Disjoint<'_>, &Disjoint<'_>)>,
+        row0: usize,
+        n_rows: usize,
+        chunks: std::ops::Range<usize>,
+        g: &QkGeom<'_>,
+    ) {
+        let (d, dh, heads) = (g.width, g.head_dim, g.heads);
+        for r in row0..row0 + n_rows {
             let tok = r % g.tokens;
             let angles = match g.kind {
                 // The reference leaves the last 3 tokens (state, action, time) unrotated.
                 BlockKind::Spatial => (tok < g.patch_tokens).then(|| g.spatial.row(tok % g.patches)),
                 BlockKind::Temporal => Some(g.temporal.row(g.pos0 + (r / g.tokens) % g.frames)),
             };
-            let (q_all, rest) = row3.split_at_mut(d);
-            let k_all = &mut rest[..d];
-            for (q, k) in q_all.chunks_exact_mut(dh).zip(k_all.chunks_exact_mut(dh)) {
-                rms_norm_row(q, g.q_norm);
-                rms_norm_row(k, g.k_norm);
-                if let Some((cos, sin)) = angles {
-                    rope::apply(q, cos, sin);
-                    rope::apply(k, cos, sin);
+            for c in chunks.clone() {
+                // SAFETY: the calling task owns chunks `chunks` of rows row0 .. row0 + n_rows
+                // (of qkv, and of the cache's k/v heads).
+                let head = unsafe { qkv.part(r * 3 * d + c * dh, dh) };
+                let (part, h) = (c / heads, c % heads);
+                if part < 2 {
+                    rms_norm_row(head, if part == 0 { g.q_norm } else { g.k_norm });
+                    if let Some((cos, sin)) = angles {
+                        rope::apply(head, cos, sin);
+                    }
+                }
+                if let (Some((kc, vc)), true) = (kv, part > 0) {
+                    let cache = if part == 1 { kc } else { vc };
+                    unsafe { cache.part(r * d + h * dh, dh) }.copy_from_slice(head);
                 }
             }
         }
@@ -180,6 +226,7 @@ pub fn st_block(
         x,
         qkv,
         att,
+        gated,
         k_cache,
         v_cache,
         ..
@@ -192,6 +239,7 @@ pub fn st_block(
     let geom = QkGeom {
         width: d,
         head_dim: c.head_dim,
+        heads: c.n_heads,
         tokens: n_tok,
         patch_tokens: c.views.len() * c.patches,
         patches: c.patches,
@@ -205,7 +253,9 @@ pub fn st_block(
     };
     let write_kv = kind == BlockKind::Temporal && pass.kv == KvMode::Write;
 
-    // 1. RMSNorm₁ → qkv → QK-norm + RoPE, per tile.
+    let parts = pass.column_parts();
+
+    // 1. RMSNorm₁ → qkv → QK-norm + RoPE, per (frame, part of the 3H heads).
     {
         let xs: &[f32] = x;
         let (qkv_d, kd, vd) = (
@@ -213,22 +263,19 @@ pub fn st_block(
             Disjoint::new(k_cache),
             Disjoint::new(v_cache),
         );
-        pool.run(pass.tiles(), &|t, w| {
-            let (r0, nr) = pass.tile(n_tok, t);
-            // SAFETY: worker w owns its scratch; tile t owns rows r0 .. r0 + nr of qkv and,
-            // when writing the cache, of the batch-1 prefix's K/V slot.
+        let kv = write_kv.then_some((&kd, &vd));
+        pool.run(pass.frame_tasks(), &|t, w| {
+            let (r0, p) = ((t / parts) * n_tok, t % parts);
+            let chunks = part_range(3 * c.n_heads, parts, p);
+            let cols = chunks.start * c.head_dim..chunks.end * c.head_dim;
+            // SAFETY: worker w owns its scratch; task t owns columns `cols` of the frame's
+            // rows r0 .. r0 + N of qkv (and their heads of the prefix K/V slot).
             let s = unsafe { scratch.get(w) };
-            let q = unsafe { qkv_d.part(r0 * 3 * d, nr * 3 * d) };
-            rms_norm_rows(&mut s.h, d, &xs[r0 * d..], d, nr, &blk.norm1);
-            linear(q, 3 * d, &s.h, d, nr, &blk.qkv, Accum::Replace, Par::Seq);
-            qk_norm_rope_rows(q, r0, nr, &geom);
-            if write_kv {
-                let (kc, vc) = unsafe { (kd.part(r0 * d, nr * d), vd.part(r0 * d, nr * d)) };
-                for (lr, row3) in q.chunks_exact(3 * d).enumerate() {
-                    kc[lr * d..(lr + 1) * d].copy_from_slice(&row3[d..2 * d]);
-                    vc[lr * d..(lr + 1) * d].copy_from_slice(&row3[2 * d..]);
-                }
-            }
+            rms_norm_rows(&mut s.h, d, &xs[r0 * d..], d, n_tok, &blk.norm1);
+            let out = unsafe { qkv_d.mat(r0 * 3 * d + cols.start, n_tok, cols.len(), 3 * d) };
+            let h = rows(&s.h, n_tok, d, d);
+            linear_cols(out, h, &blk.qkv, cols, Accum::Replace);
+            qk_norm_rope_part(&qkv_d, kv, r0, n_tok, chunks, &geom);
         });
     }
 
@@ -253,36 +300,72 @@ pub fn st_block(
         }
     }
 
-    // 3. x += att·W_outᵀ + b; x += FFN(RMSNorm₂(x)), per tile.
-    let atts: &[f32] = att;
+    // 3. x += att·W_outᵀ + b; x += FFN(RMSNorm₂(x)), one region per weight, per (frame, part
+    //    of the output columns).
+    // 3a. x += att·W_outᵀ + b.
+    add_projection(pool, x, att, &blk.out, pass, n_tok);
+    // 3b. gated = SwiGLU(RMSNorm₂(x)·W_fcᵀ + b): part p computes hidden units `cols` from their
+    //     two halves (a in W_fc rows `cols`, the gated b in rows hidden + `cols`).
+    {
+        let xs: &[f32] = x;
+        let gd = Disjoint::new(gated);
+        pool.run(pass.frame_tasks(), &|t, w| {
+            let (r0, cols) = ((t / parts) * n_tok, part_range(hid, parts, t % parts));
+            let n = cols.len();
+            // SAFETY: worker w owns its scratch; task t owns hidden units `cols` of the frame's
+            // rows of gated.
+            let s = unsafe { scratch.get(w) };
+            rms_norm_rows(&mut s.h, d, &xs[r0 * d..], d, n_tok, &blk.norm2);
+            let h = rows(&s.h, n_tok, d, d);
+            let ffn = &mut s.ffn[..n_tok * 2 * n];
+            let gates = cols.start + hid..cols.end + hid;
+            linear_cols(
+                rows_mut(ffn, n_tok, n, 2 * n),
+                h,
+                &blk.fc,
+                cols.clone(),
+                Accum::Replace,
+            );
+            linear_cols(
+                rows_mut(&mut ffn[n..], n_tok, n, 2 * n),
+                h,
+                &blk.fc,
+                gates,
+                Accum::Replace,
+            );
+            for lr in 0..n_tok {
+                let out = unsafe { gd.part((r0 + lr) * hid + cols.start, n) };
+                swiglu_rows(out, &ffn[lr * 2 * n..(lr + 1) * 2 * n], 1, n);
+            }
+        });
+    }
+    // 3c. x += gated·W_projᵀ + b.
+    add_projection(pool, x, gated, &blk.proj, pass, n_tok);
+}
+
+/// Residual projection x += inp·Wᵀ + b over the pass's rows, per (frame, part of x's columns):
+/// the out-projection (inp = attention, [rows][D]) and the FFN down-projection (inp = gated,
+/// [rows][hidden]).
+fn add_projection(
+    pool: &mut WorkerPool,
+    x: &mut [f32],
+    inp: &[f32],
+    lin: &Linear,
+    pass: &Pass,
+    n_tok: usize,
+) {
+    let (d, k, parts) = (lin.n_out, lin.n_in, pass.column_parts());
     let xd = Disjoint::new(x);
-    pool.run(pass.tiles(), &|t, w| {
-        let (r0, nr) = pass.tile(n_tok, t);
-        // SAFETY: worker w owns its scratch; tile t owns rows r0 .. r0 + nr of x.
-        let s = unsafe { scratch.get(w) };
-        let xt = unsafe { xd.part(r0 * d, nr * d) };
-        linear(
-            xt,
-            d,
-            &atts[r0 * d..],
-            d,
-            nr,
-            &blk.out,
+    pool.run(pass.frame_tasks(), &|t, _| {
+        let (r0, cols) = ((t / parts) * n_tok, part_range(d, parts, t % parts));
+        // SAFETY: task t owns columns `cols` of the frame's rows of x.
+        let out = unsafe { xd.mat(r0 * d + cols.start, n_tok, cols.len(), d) };
+        linear_cols(
+            out,
+            rows(&inp[r0 * k..], n_tok, k, k),
+            lin,
+            cols,
             Accum::Add,
-            Par::Seq,
         );
-        rms_norm_rows(&mut s.h, d, xt, d, nr, &blk.norm2);
-        linear(
-            &mut s.ffn,
-            2 * hid,
-            &s.h,
-            d,
-            nr,
-            &blk.fc,
-            Accum::Replace,
-            Par::Seq,
-        );
-        swiglu_rows(&mut s.gated, &s.ffn, nr, hid);
-        linear(xt, d, &s.gated, hid, nr, &blk.proj, Accum::Add, Par::Seq);
     });
 }

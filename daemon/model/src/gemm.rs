@@ -90,6 +90,34 @@ pub fn linear(
     }
 }
 
+/// Output columns `cols` of `lin` for the rows of `inp`: out (=|+=) inp · W[cols]ᵀ (+ b[cols]),
+/// `out` a strided `inp.nrows() × cols.len()` view (a column block of a wider buffer). Each
+/// element is the same dot product in the same order as in [`linear`] (faer's result for an
+/// element does not depend on how many output columns share the call), so splitting a layer's
+/// columns between tasks changes no bit.
+pub fn linear_cols(
+    mut out: MatMut<'_, f32>,
+    inp: MatRef<'_, f32>,
+    lin: &Linear,
+    cols: std::ops::Range<usize>,
+    accum: Accum,
+) {
+    let (j0, n) = (cols.start, cols.len());
+    if inp.nrows() == 0 || n == 0 {
+        return;
+    }
+    let w_t = rows(&lin.w[j0 * lin.n_in..], n, lin.n_in, lin.n_in).transpose();
+    matmul(out.as_mut(), accum, inp, w_t, Par::Seq);
+    if let Some(b) = &lin.b {
+        let b = &b[cols];
+        for r in 0..out.nrows() {
+            for (j, bias) in b.iter().enumerate() {
+                out[(r, j)] += bias;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -11,7 +11,7 @@
 //! * [`sampler`] — schedule, Euler, seeded noise; [`heads`] — reward/critic and advantage;
 //! * [`workspace`] — preallocated buffers; [`plan`] — the planning entry points;
 //! * [`pool`] — the worker pool (fixed tiles → same bits at any thread count); [`simd`] —
-//!   runtime AVX2 dispatch of the element-wise kernels;
+//!   runtime AVX2 / AVX-512 dispatch of the element-wise kernels;
 //! * [`golden`] — fixture-folder checks (`weaver-golden`); [`cost`] — analytic FLOP counts.
 //!
 //! Use from the compute thread (model and workspace are `Send`; the call allocates nothing after

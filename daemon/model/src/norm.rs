@@ -1,5 +1,5 @@
 //! Element-wise and row-wise ops: RMSNorm, GELU(tanh), SiLU gating, softmax; the loops are
-//! dispatched to AVX2 at run time ([`super::simd`]), bit-identical to the portable path.
+//! dispatched to AVX2 or AVX-512 at run time ([`super::simd`]), bit-identical to the portable path.
 
 use super::simd::{self, multiversion};
 

@@ -3,10 +3,11 @@
 //! Why not rayon: a rayon scope allocates per task and splits work by thread count. Here a region
 //! is `n_tasks` independent tasks whose boundaries the caller fixes from the shapes alone
 //! (never from the thread count); whichever thread runs a task computes it the same way, so
-//! results are bit-identical at any thread count. A call allocates nothing, takes no lock, and
-//! sleeping workers park (futex) instead of spinning. The calling thread works too (worker 0), and
-//! it takes every task nobody else has claimed yet, so a worker descheduled by a busy machine
-//! delays a region by at most the one task it holds.
+//! results are bit-identical at any thread count. A call allocates nothing and takes no lock; a
+//! thread out of work watches for the next region for at most [`SPIN_BEFORE_PARK`], then parks
+//! (futex). The calling thread works too (worker 0), and it takes every task nobody else has
+//! claimed yet, so a worker descheduled by a busy machine delays a region by at most the one
+//! task it holds.
 
 use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
@@ -56,7 +57,35 @@ struct Shared {
 unsafe impl Sync for Shared {}
 unsafe impl Send for Shared {}
 
+/// How long a thread that ran out of work watches for more before it parks. Waking a parked
+/// thread costs 30 µs typically and up to ~1 ms on a busy virtual machine (measured), which on
+/// a batch-1 region of a few hundred µs is most of the region; regions follow each other within
+/// µs. Bounded: a thread never spins longer than this before it sleeps.
+pub const SPIN_BEFORE_PARK: std::time::Duration = std::time::Duration::from_micros(50);
+
 impl Shared {
+    /// Whether a task of some region is waiting to be claimed (or the pool shuts down).
+    fn claimable(&self) -> bool {
+        let (_, n, next) = unpack(self.claim.load(Ordering::Acquire));
+        next < n || self.shutdown.load(Ordering::Acquire)
+    }
+
+    /// Watches `ready` for at most [`SPIN_BEFORE_PARK`]; whether it became true.
+    fn wait_briefly(&self, ready: impl Fn(&Self) -> bool) -> bool {
+        let start = std::time::Instant::now();
+        loop {
+            for _ in 0..64 {
+                if ready(self) {
+                    return true;
+                }
+                std::hint::spin_loop();
+            }
+            if start.elapsed() >= SPIN_BEFORE_PARK {
+                return ready(self);
+            }
+        }
+    }
+
     /// Claims and runs tasks until none is left; returns when nothing is claimable.
     fn work(&self, worker: usize) {
         loop {
@@ -135,7 +164,9 @@ impl WorkerPool {
                         if shared.shutdown.load(Ordering::Acquire) {
                             return;
                         }
-                        std::thread::park();
+                        if !shared.wait_briefly(|s| s.claimable()) {
+                            std::thread::park();
+                        }
                     })
                     .expect("spawning a model worker thread")
             })
@@ -182,8 +213,10 @@ impl WorkerPool {
             w.thread().unpark();
         }
         s.work(0);
-        while s.remaining.load(Ordering::Acquire) != 0 {
-            std::thread::park();
+        if !s.wait_briefly(|s| s.remaining.load(Ordering::Acquire) == 0) {
+            while s.remaining.load(Ordering::Acquire) != 0 {
+                std::thread::park();
+            }
         }
         // SAFETY: every task finished; clear the dangling body pointer before `f` dies.
         unsafe { *s.job.get() = None };
@@ -390,6 +423,54 @@ mod tests {
         for nice in by_worker.into_iter().filter(|&n| n != usize::MAX) {
             assert_eq!(nice as i32 - 20, target);
         }
+    }
+
+    /// CPU time each worker thread has used [ns].
+    fn worker_cpu_ns(pool: &WorkerPool) -> Vec<u64> {
+        use std::os::unix::thread::JoinHandleExt;
+        pool.workers
+            .iter()
+            .map(|w| {
+                let mut clock: libc::clockid_t = 0;
+                let mut ts = libc::timespec {
+                    tv_sec: 0,
+                    tv_nsec: 0,
+                };
+                // SAFETY: a live thread's pthread handle and valid out-pointers.
+                unsafe {
+                    assert_eq!(libc::pthread_getcpuclockid(w.as_pthread_t(), &mut clock), 0);
+                    assert_eq!(libc::clock_gettime(clock, &mut ts), 0);
+                }
+                ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+            })
+            .collect()
+    }
+
+    #[test]
+    fn idle_workers_stop_watching_for_work_and_sleep() {
+        let mut pool = WorkerPool::new(3);
+        pool.run(64, &|_, _| {
+            std::hint::black_box((0..2000).sum::<u64>());
+        });
+        // Well past the watch bound: every worker has parked.
+        std::thread::sleep(SPIN_BEFORE_PARK * 200);
+        let before = worker_cpu_ns(&pool);
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        let after = worker_cpu_ns(&pool);
+        for (w, (a, b)) in after.iter().zip(&before).enumerate() {
+            // A worker that kept spinning would use ~200 ms here; a parked one uses none.
+            assert!(
+                a - b < 5_000_000,
+                "worker {w} used {} µs idle",
+                (a - b) / 1000
+            );
+        }
+        // And the pool still runs regions after sleeping.
+        let hits = AtomicUsize::new(0);
+        pool.run(10, &|_, _| {
+            hits.fetch_add(1, Ordering::Relaxed);
+        });
+        assert_eq!(hits.load(Ordering::Relaxed), 10);
     }
 
     #[test]

@@ -1,40 +1,68 @@
 //! Runtime CPU dispatch for the element-wise kernels (one binary, fast on any x86-64).
 //!
-//! [`multiversion!`] compiles one kernel body twice: for the baseline target (SSE2 on x86-64,
-//! the portable path) and with AVX2 + FMA enabled, and picks at run time. Both are the same Rust
-//! source, and Rust never reassociates or contracts f32 arithmetic (no fast-math, no implicit
-//! FMA), so the two paths are bit-identical; reductions are written with [`LANES`] explicit
-//! accumulators so they vectorise without reassociation. `tests` checks the equality on every
-//! kernel, which also makes decisions identical across machines with and without AVX2.
+//! [`multiversion!`] compiles one kernel body three times: for the baseline target (SSE2 on
+//! x86-64, the portable path), with AVX2 + FMA, and with AVX-512 (F + VL) enabled, and picks the
+//! widest the CPU has at run time. All are the same Rust source, and Rust never reassociates or
+//! contracts f32 arithmetic (no fast-math, no implicit FMA), so the paths are bit-identical:
+//! element-wise loops only get wider registers, and reductions are written with [`LANES`]
+//! explicit accumulators, which every path keeps in the same order. `tests` checks the equality
+//! on every kernel, which also makes decisions identical across machines of any width.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicU8, Ordering};
 
 /// Independent accumulators of a reduction: one AVX2 register of f32.
 pub const LANES: usize = 8;
 
-static FORCE_PORTABLE: AtomicBool = AtomicBool::new(false);
+/// A kernel variant, narrowest first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Level {
+    /// The baseline target (SSE2 on x86-64; any other architecture).
+    Portable = 0,
+    /// AVX2 + FMA (256-bit).
+    Avx2 = 1,
+    /// AVX-512 F + VL (512-bit).
+    Avx512 = 2,
+}
 
-/// Whether the AVX2 + FMA path runs (detected once by std, then a load).
-#[inline]
-pub fn wide() -> bool {
+/// The widest level callers allow (tests lower it to compare the paths).
+static CAP: AtomicU8 = AtomicU8::new(Level::Avx512 as u8);
+
+/// The widest level this CPU supports (detected once by std, then a load).
+pub fn detected() -> Level {
     #[cfg(target_arch = "x86_64")]
     {
-        !FORCE_PORTABLE.load(Ordering::Relaxed)
-            && std::is_x86_feature_detected!("avx2")
-            && std::is_x86_feature_detected!("fma")
+        let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+        let avx512 =
+            std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512vl");
+        match (avx2, avx512) {
+            (true, true) => Level::Avx512,
+            (true, false) => Level::Avx2,
+            _ => Level::Portable,
+        }
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        false
+        Level::Portable
     }
 }
 
-/// Forces the portable path (tests compare the two paths; results are identical either way).
-pub fn force_portable(on: bool) {
-    FORCE_PORTABLE.store(on, Ordering::Relaxed);
+/// The level the kernels run at: the detected one, lowered to the cap.
+#[inline]
+pub fn level() -> Level {
+    let cap = match CAP.load(Ordering::Relaxed) {
+        0 => Level::Portable,
+        1 => Level::Avx2,
+        _ => Level::Avx512,
+    };
+    detected().min(cap)
 }
 
-/// `fn name(args) { body }` compiled for baseline and AVX2+FMA, dispatched by [`wide`].
+/// Caps the kernels at `level` (tests compare the paths; results are identical either way).
+pub fn cap_level(level: Level) {
+    CAP.store(level as u8, Ordering::Relaxed);
+}
+
+/// `fn name(args) { body }` compiled for baseline, AVX2+FMA and AVX-512, dispatched by [`level`].
 /// Helpers the body calls must be `#[inline(always)]` so they compile inside each variant.
 macro_rules! multiversion {
     ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
@@ -48,9 +76,16 @@ macro_rules! multiversion {
                 portable($($arg),*)
             }
             #[cfg(target_arch = "x86_64")]
-            if $crate::simd::wide() {
-                // SAFETY: the CPU supports AVX2 and FMA (checked by `wide`).
-                return unsafe { avx2($($arg),*) };
+            #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+            unsafe fn avx512($($arg: $ty),*) $(-> $ret)? {
+                portable($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            match $crate::simd::level() {
+                // SAFETY: the CPU supports the variant's features (checked by `level`).
+                $crate::simd::Level::Avx512 => return unsafe { avx512($($arg),*) },
+                $crate::simd::Level::Avx2 => return unsafe { avx2($($arg),*) },
+                $crate::simd::Level::Portable => {}
             }
             portable($($arg),*)
         }

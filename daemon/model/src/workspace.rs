@@ -16,10 +16,8 @@ use super::WeaverModel;
 pub struct TileScratch {
     /// Normed rows [N][D] (a tile uses its first rows; decode a whole frame).
     pub h: Vec<f32>,
-    /// FFN pre-activation [tile rows][2·hidden].
+    /// FFN pre-activation of one (frame, column part) task [N][2·hidden / parts].
     pub ffn: Vec<f32>,
-    /// FFN gated activation [tile rows][hidden].
-    pub gated: Vec<f32>,
     /// Spatial attention scores [N][N].
     pub scores: Vec<f32>,
     /// Embedding MLP hidden [WM_MLP_HIDDEN].
@@ -43,6 +41,8 @@ pub struct Workspace {
     pub(crate) x_enc: Vec<f32>,
     /// `ln_f` output for the debugging tap [rows][D].
     pub(crate) h: Vec<f32>,
+    /// FFN gated activation [rows][hidden].
+    pub(crate) gated: Vec<f32>,
     /// q | k | v [rows][3D].
     pub(crate) qkv: Vec<f32>,
     /// Merged attention heads [rows][D].
@@ -124,6 +124,7 @@ impl Workspace {
             x: vec![0.0; rows * d],
             x_enc: vec![0.0; rows * d],
             h: vec![0.0; rows * d],
+            gated: vec![0.0; rows * c.ffn_hidden],
             qkv: vec![0.0; rows * 3 * d],
             att: vec![0.0; rows * d],
             pool: WorkerPool::new(1),
@@ -229,7 +230,6 @@ fn worker_scratch(workers: usize, (d, n, hidden): (usize, usize, usize)) -> PerW
     PerWorker::new(workers, || TileScratch {
         h: vec![0.0; n * d],
         ffn: vec![0.0; tr * 2 * hidden],
-        gated: vec![0.0; tr * hidden],
         scores: vec![0.0; n * n],
         mlp: vec![0.0; WM_MLP_HIDDEN],
     })

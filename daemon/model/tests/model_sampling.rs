@@ -333,19 +333,29 @@ fn threads_zero_means_one_per_core() {
 }
 
 #[test]
-fn the_portable_and_the_avx2_kernels_give_the_same_decision() {
+fn the_portable_avx2_and_avx512_kernels_give_the_same_decision() {
+    use weaver_model::simd::{cap_level, detected, Level};
     let fx = fixture();
     let mut ws = Workspace::new(&fx.model, fx.batch, fx.horizon);
     let s = PlanSettings {
         threads: 2,
         ..fx.settings(true)
     };
-    let wide = run(&fx, &mut ws, &fx.plan_inputs(), NoiseSource::Seeded(5), &s);
-    let wide = bits(&wide, &ws);
-    weaver_model::simd::force_portable(true);
-    let portable = run(&fx, &mut ws, &fx.plan_inputs(), NoiseSource::Seeded(5), &s);
-    weaver_model::simd::force_portable(false);
-    assert_eq!(bits(&portable, &ws), wide);
+    let mut decisions = Vec::new();
+    for level in [Level::Portable, Level::Avx2, Level::Avx512] {
+        if level > detected() {
+            eprintln!("{level:?} not on this CPU: not compared");
+            continue;
+        }
+        cap_level(level);
+        let d = run(&fx, &mut ws, &fx.plan_inputs(), NoiseSource::Seeded(5), &s);
+        decisions.push((level, bits(&d, &ws)));
+    }
+    cap_level(Level::Avx512);
+    let (_, portable) = &decisions[0];
+    for (level, d) in &decisions[1..] {
+        assert_eq!(d, portable, "{level:?} differs from the portable path");
+    }
 }
 
 #[test]
