@@ -547,11 +547,17 @@ fn expectations(scenario: Scenario, row: &mut Row, stats: &DecisionStats) {
                 ));
             }
         }
-        Scenario::TightDeadlines => {
+        Scenario::TightDeadlines | Scenario::CpuHogs => {
             let served =
                 stats.by_reason[R::Best as usize] + stats.by_reason[R::BestDegraded as usize];
+            // Reported, not judged: how much imagination survives depends on the machine's share
+            // for us (issue 13 asks for at least half of the cpu-hogs decisions).
+            let load = match scenario {
+                Scenario::TightDeadlines => format!("deadline {TIGHT_DEADLINE_MS} ms"),
+                _ => "CPU hogs".to_string(),
+            };
             row.notes.push(format!(
-                "deadline {TIGHT_DEADLINE_MS} ms: {served} of {} decisions still carried a model choice",
+                "{load}: {served} of {} decisions still carried a model choice",
                 stats.decisions
             ));
         }
@@ -579,5 +585,29 @@ pub fn hog(seconds: f64) {
         for _ in 0..100_000 {
             x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shm_types::DecisionReason as R;
+
+    #[test]
+    fn the_cpu_hogs_row_reports_how_many_decisions_kept_a_model_choice() {
+        let mut stats = DecisionStats {
+            decisions: 25,
+            ..Default::default()
+        };
+        stats.by_reason[R::Best as usize] = 20;
+        stats.by_reason[R::BestDegraded as usize] = 3;
+        stats.by_reason[R::FallbackDeadline as usize] = 2;
+        let mut row = Row::default();
+        expectations(Scenario::CpuHogs, &mut row, &stats);
+        assert_eq!(
+            row.notes,
+            vec!["CPU hogs: 23 of 25 decisions still carried a model choice".to_string()]
+        );
+        assert!(row.problems.is_empty(), "{:?}", row.problems);
     }
 }
