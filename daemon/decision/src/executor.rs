@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
-use shm_types::limits::{ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
+use shm_types::limits::{ARM_JOINTS, MAX_CANDIDATES, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::{CandidateBatch, SetpointTrajectory};
 use weaver_limits::limits::PlanningLimits;
 use weaver_limits::safety::TrajectoryLimits;
@@ -240,6 +240,36 @@ impl AdapterExecutor {
         .map_err(|e| ExecutorError::Smoothing(e.to_string()))?;
         Ok(Self::new(adapter, follow_adapter, setpoints))
     }
+
+    /// Adapts the candidates of `chunks` from `start_state` into `self.adapted`.
+    fn convert(
+        &mut self,
+        chunks: ChunkView<'_>,
+        start_state: &[f32; STATE_DIM],
+    ) -> Result<(), String> {
+        self.adapter
+            .convert(
+                chunks,
+                std::slice::from_ref(&measured(start_state)),
+                &mut self.adapted,
+            )
+            .map_err(|e| e.to_string())
+    }
+}
+
+/// Candidate `candidate` of `batch` (clamped to the batch, and to the wire's capacity whatever
+/// the batch claims) as a one-candidate view.
+fn one_candidate(batch: &CandidateBatch, candidate: usize) -> Result<ChunkView<'_>, String> {
+    let n = (batch.n_candidates as usize).clamp(1, MAX_CANDIDATES);
+    let candidate = candidate.min(n - 1);
+    let start = CandidateBatch::index(candidate, 0, 0);
+    ChunkView::new(
+        &batch.chunks[start..],
+        1,
+        batch.n_steps as usize,
+        MAX_CHUNK_STEPS,
+    )
+    .map_err(|e| e.to_string())
 }
 
 /// The planner's raw state `[8]` (7 joints [rad], gripper closedness) as the measured state
@@ -265,17 +295,8 @@ impl ChunkExecutor for AdapterExecutor {
     ) -> Result<(), String> {
         // Only the executed candidate: this runs on the I/O thread for fallbacks, inside the
         // deadline margin, so it must not pay for all B.
-        let start = CandidateBatch::index(candidate, 0, 0);
-        let steps = batch.n_steps as usize;
-        let one = ChunkView::new(&batch.chunks[start..], 1, steps, MAX_CHUNK_STEPS)
-            .map_err(|e| e.to_string())?;
-        self.adapter
-            .convert(
-                one,
-                std::slice::from_ref(&measured(start_state)),
-                &mut self.adapted,
-            )
-            .map_err(|e| e.to_string())?;
+        let one = one_candidate(batch, candidate)?;
+        self.convert(one, start_state)?;
         let actions = self.adapted.candidate_actions_norm(0);
         for (f, frame) in out.iter_mut().enumerate() {
             frame.copy_from_slice(&actions[f * STATE_DIM..(f + 1) * STATE_DIM]);
@@ -291,15 +312,18 @@ impl ChunkExecutor for AdapterExecutor {
         activation_ns: u64,
         out: &mut SetpointTrajectory,
     ) -> Result<(), String> {
-        let chunks = ChunkView::from_batch(batch).map_err(|e| e.to_string())?;
+        // The chosen candidate alone, as in `wm_actions`: the adapter converts each candidate
+        // independently, so this is what converting all B gave for it, at 1/B of the cost on
+        // the I/O thread.
+        let one = one_candidate(batch, candidate)?;
         if self.follow_adapter {
-            adapt(&mut self.adapter, batch, start_state, &mut self.adapted)?;
+            self.convert(one, start_state)?;
         }
         self.setpoints
             .plan(
-                &chunks,
+                &one,
                 &self.adapted,
-                candidate,
+                0,
                 activation_ns,
                 &measured(start_state),
                 out,
