@@ -184,6 +184,7 @@ pub fn serve<E: ChunkExecutor>(
     let mut next_status_ns = monotonic_ns();
     let mut status_failures = 0u64;
     let mut inbox = Inbox::new();
+    let mut batch = CandidateBatch::boxed_zeroed();
 
     while !stop.load(Ordering::Relaxed) && !signals::requested() {
         let now = monotonic_ns();
@@ -205,30 +206,19 @@ pub fn serve<E: ChunkExecutor>(
         // publisher's process still maps the sample and could rewrite it between our check and
         // our use. Fixed-size copies into preallocated buffers (no allocation).
         drain_context(&ctx, planner, observer, &mut inbox);
-        loop {
-            match batches.receive() {
-                Ok(Some(sample)) => {
-                    let origin = origin_of(sample.header().publisher_id().value());
-                    copy_out(sample.payload(), &mut inbox.batch);
-                    drop(sample);
-                    // What the batch's publisher sent before it (its frame, task, robot state)
-                    // is visible now that the batch is: take it first. Without this, a frame
-                    // published between the drain above and this batch (the I/O thread
-                    // preempted there) left the batch without its frame: fallback_no_context.
-                    drain_context(&ctx, planner, observer, &mut inbox);
-                    let now = monotonic_ns();
-                    if let Err(e) =
-                        planner.on_batch(&inbox.batch, origin, now, &mut decisions, observer)
-                    {
-                        observer.on_rejection(Stream::Batches, &e);
-                    }
-                }
-                Ok(None) => break,
-                Err(_) => {
-                    planner.status_mut().receive_errors += 1;
-                    break;
-                }
+        let failed = receive_each(&batches, &mut batch, |batch, origin| {
+            // What the batch's publisher sent before it (its frame, task, robot state) is
+            // visible now that the batch is: take it first. Without this, a frame published
+            // between the drain above and this batch (the I/O thread preempted there) left the
+            // batch without its frame: fallback_no_context.
+            drain_context(&ctx, planner, observer, &mut inbox);
+            let now = monotonic_ns();
+            if let Err(e) = planner.on_batch(batch, origin, now, &mut decisions, observer) {
+                observer.on_rejection(Stream::Batches, &e);
             }
+        });
+        if failed {
+            planner.status_mut().receive_errors += 1;
         }
         planner.pump(monotonic_ns(), &mut decisions, observer);
         let now = monotonic_ns();
@@ -299,56 +289,50 @@ fn drain_context<E: ChunkExecutor>(
     observer: &mut dyn IoObserver,
     inbox: &mut Inbox,
 ) {
+    let failed = [
+        receive_each(
+            &ctx.frames,
+            &mut inbox.frame,
+            |frame, origin| match planner.on_frame(frame, origin, monotonic_ns()) {
+                Ok(()) => observer.on_frame(frame),
+                Err(e) => observer.on_rejection(Stream::Frames, &e),
+            },
+        ),
+        receive_each(&ctx.tasks, &mut inbox.task, |task, _| {
+            match planner.on_task(task) {
+                Ok(()) => observer.on_task(task),
+                Err(e) => observer.on_rejection(Stream::Task, &e),
+            }
+        }),
+        receive_each(&ctx.robot, &mut inbox.robot, |robot, _| {
+            match planner.on_robot_state(robot) {
+                Ok(()) => observer.on_robot_state(robot),
+                Err(e) => observer.on_rejection(Stream::RobotState, &e),
+            }
+        }),
+    ];
+    planner.status_mut().receive_errors += failed.iter().filter(|&&f| f).count() as u64;
+}
+
+/// Takes every queued sample of `sub`: copies it out of shared memory into `dst`, releases the
+/// sample, then calls `take(dst, origin of its publisher)`. Stops when the queue is empty or at a
+/// receive error, and returns whether there was one (the caller counts it; the wait set wakes
+/// the loop again).
+fn receive_each<T: WireMessage + IceoryxSend + core::fmt::Debug>(
+    sub: &Subscriber<Svc, T, ()>,
+    dst: &mut T,
+    mut take: impl FnMut(&T, u64),
+) -> bool {
     loop {
-        match ctx.frames.receive() {
+        match sub.receive() {
             Ok(Some(sample)) => {
                 let origin = origin_of(sample.header().publisher_id().value());
-                copy_out(sample.payload(), &mut inbox.frame);
+                copy_out(sample.payload(), dst);
                 drop(sample);
-                match planner.on_frame(&inbox.frame, origin, monotonic_ns()) {
-                    Ok(()) => observer.on_frame(&inbox.frame),
-                    Err(e) => observer.on_rejection(Stream::Frames, &e),
-                }
+                take(dst, origin);
             }
-            Ok(None) => break,
-            Err(_) => {
-                planner.status_mut().receive_errors += 1;
-                break;
-            }
-        }
-    }
-    loop {
-        match ctx.tasks.receive() {
-            Ok(Some(sample)) => {
-                copy_out(sample.payload(), &mut inbox.task);
-                drop(sample);
-                match planner.on_task(&inbox.task) {
-                    Ok(()) => observer.on_task(&inbox.task),
-                    Err(e) => observer.on_rejection(Stream::Task, &e),
-                }
-            }
-            Ok(None) => break,
-            Err(_) => {
-                planner.status_mut().receive_errors += 1;
-                break;
-            }
-        }
-    }
-    loop {
-        match ctx.robot.receive() {
-            Ok(Some(sample)) => {
-                copy_out(sample.payload(), &mut inbox.robot);
-                drop(sample);
-                match planner.on_robot_state(&inbox.robot) {
-                    Ok(()) => observer.on_robot_state(&inbox.robot),
-                    Err(e) => observer.on_rejection(Stream::RobotState, &e),
-                }
-            }
-            Ok(None) => break,
-            Err(_) => {
-                planner.status_mut().receive_errors += 1;
-                break;
-            }
+            Ok(None) => return false,
+            Err(_) => return true,
         }
     }
 }
@@ -358,7 +342,6 @@ struct Inbox {
     frame: Box<LatentFrame>,
     task: Box<TaskEmbedding>,
     robot: Box<RobotState>,
-    batch: Box<CandidateBatch>,
 }
 
 impl Inbox {
@@ -367,7 +350,6 @@ impl Inbox {
             frame: LatentFrame::boxed_zeroed(),
             task: TaskEmbedding::boxed_zeroed(),
             robot: RobotState::boxed_zeroed(),
-            batch: CandidateBatch::boxed_zeroed(),
         }
     }
 }
