@@ -20,7 +20,7 @@
 use faer::Accum;
 
 use super::attention::{self, AttnDims, TemporalCache};
-use super::gemm::{linear_cols, rows, rows_mut};
+use super::gemm::{linear_cols, product_cols, rows, rows_mut};
 use super::norm::{rms_norm_row, rms_norm_rows, swiglu_rows};
 use super::pool::{Disjoint, WorkerPool};
 use super::rope::{self, RopeTable};
@@ -319,23 +319,25 @@ pub fn st_block(
             let h = rows(&s.h, n_tok, d, d);
             let ffn = &mut s.ffn[..n_tok * 2 * n];
             let gates = cols.start + hid..cols.end + hid;
-            linear_cols(
+            product_cols(
                 rows_mut(ffn, n_tok, n, 2 * n),
                 h,
                 &blk.fc,
                 cols.clone(),
                 Accum::Replace,
             );
-            linear_cols(
+            product_cols(
                 rows_mut(&mut ffn[n..], n_tok, n, 2 * n),
                 h,
                 &blk.fc,
-                gates,
+                gates.clone(),
                 Accum::Replace,
             );
+            // The up-projection's bias is added inside SwiGLU, on data already in cache.
+            let bias = blk.fc.b.as_deref().map(|b| (&b[cols.clone()], &b[gates]));
             for lr in 0..n_tok {
                 let out = unsafe { gd.part((r0 + lr) * hid + cols.start, n) };
-                swiglu_rows(out, &ffn[lr * 2 * n..(lr + 1) * 2 * n], 1, n);
+                swiglu_rows(out, &ffn[lr * 2 * n..(lr + 1) * 2 * n], 1, n, bias);
             }
         });
     }

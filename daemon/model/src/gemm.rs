@@ -8,6 +8,7 @@
 use faer::linalg::matmul::matmul as faer_matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
+use super::simd::multiversion;
 use super::weights::Linear;
 
 /// View `nrows × ncols` starting at `data[0]`, row `r` at `data[r·stride..]`.
@@ -81,12 +82,7 @@ pub fn linear(
         par,
     );
     if let Some(b) = &lin.b {
-        for r in 0..n_rows {
-            let row = &mut out[r * out_stride..r * out_stride + lin.n_out];
-            for (y, bias) in row.iter_mut().zip(b) {
-                *y += bias;
-            }
-        }
+        add_bias_rows(rows_mut(out, n_rows, lin.n_out, out_stride), b);
     }
 }
 
@@ -96,7 +92,27 @@ pub fn linear(
 /// element does not depend on how many output columns share the call), so splitting a layer's
 /// columns between tasks changes no bit.
 pub fn linear_cols(
-    mut out: MatMut<'_, f32>,
+    out: MatMut<'_, f32>,
+    inp: MatRef<'_, f32>,
+    lin: &Linear,
+    cols: std::ops::Range<usize>,
+    accum: Accum,
+) {
+    if inp.nrows() == 0 || cols.is_empty() {
+        return;
+    }
+    let mut out = out;
+    product_cols(out.as_mut(), inp, lin, cols.clone(), accum);
+    if let Some(b) = &lin.b {
+        add_bias_rows(out, &b[cols]);
+    }
+}
+
+/// [`linear_cols`] without the bias, for a consumer that adds `b[cols]` in its own pass over
+/// the output while it is in cache (SwiGLU): the same two roundings in the same order,
+/// so the fusion changes no bit.
+pub fn product_cols(
+    out: MatMut<'_, f32>,
     inp: MatRef<'_, f32>,
     lin: &Linear,
     cols: std::ops::Range<usize>,
@@ -107,14 +123,32 @@ pub fn linear_cols(
         return;
     }
     let w_t = rows(&lin.w[j0 * lin.n_in..], n, lin.n_in, lin.n_in).transpose();
-    matmul(out.as_mut(), accum, inp, w_t, Par::Seq);
-    if let Some(b) = &lin.b {
-        let b = &b[cols];
+    matmul(out, accum, inp, w_t, Par::Seq);
+}
+
+multiversion! {
+    /// out[r] += bias for every row of a strided view (a separate pass: faer's product has no
+    /// bias epilogue). Rows are contiguous column blocks of a row-major buffer, so each is added
+    /// as a slice (vectorised) rather than element by element through the view.
+    fn add_bias_rows(out: MatMut<'_, f32>, bias: &[f32]) {
+        let mut out = out;
         for r in 0..out.nrows() {
-            for (j, bias) in b.iter().enumerate() {
-                out[(r, j)] += bias;
+            match out.as_mut().row_mut(r).try_as_row_major_mut() {
+                Some(row) => add_bias(row.as_slice_mut(), bias),
+                None => {
+                    for (j, b) in bias.iter().enumerate() {
+                        out[(r, j)] += b;
+                    }
+                }
             }
         }
+    }
+}
+
+#[inline(always)]
+fn add_bias(row: &mut [f32], bias: &[f32]) {
+    for (y, b) in row.iter_mut().zip(bias) {
+        *y += b;
     }
 }
 
@@ -181,6 +215,73 @@ mod tests {
                 dst[len..].iter().all(|v| v.is_nan()),
                 "overrun for {m}x{n}x{k}"
             );
+        }
+    }
+
+    fn layer(n_out: usize, n_in: usize) -> Linear {
+        Linear {
+            w: (0..n_out * n_in)
+                .map(|i| ((i * 31 % 17) as f32 - 8.0) * 0.25)
+                .collect(),
+            b: Some((0..n_out).map(|j| j as f32 * 0.5 - 3.0).collect()),
+            n_out,
+            n_in,
+        }
+    }
+
+    // A column block of a wider row-major buffer (the block regions' views) and a
+    // column-major view (rows not contiguous: the element-wise fallback) both get
+    // inp · W[cols]ᵀ + b[cols], bit for bit the columns of the whole layer, and nothing outside.
+    #[test]
+    fn column_blocks_with_bias_match_the_whole_layer() {
+        let (m, k, n_out) = (5, 12, 9);
+        let lin = layer(n_out, k);
+        let inp: Vec<f32> = (0..m * k).map(|i| ((i * 13 % 7) as f32) - 3.0).collect();
+        let mut whole = vec![0.0; m * n_out];
+        linear(
+            &mut whole,
+            n_out,
+            &inp,
+            k,
+            m,
+            &lin,
+            Accum::Replace,
+            Par::Seq,
+        );
+        for r in 0..m {
+            for j in 0..n_out {
+                let dot: f32 = (0..k).map(|p| inp[r * k + p] * lin.w[j * k + p]).sum();
+                assert_eq!(whole[r * n_out + j], dot + lin.b.as_ref().unwrap()[j]);
+            }
+        }
+        let cols = 2..7;
+        let mut wide = vec![f32::NAN; m * n_out];
+        linear_cols(
+            rows_mut(&mut wide[cols.start..], m, cols.len(), n_out),
+            rows(&inp, m, k, k),
+            &lin,
+            cols.clone(),
+            Accum::Replace,
+        );
+        let mut col_major = vec![0.0; m * cols.len()];
+        linear_cols(
+            MatMut::from_column_major_slice_mut(&mut col_major, m, cols.len()),
+            rows(&inp, m, k, k),
+            &lin,
+            cols.clone(),
+            Accum::Replace,
+        );
+        for r in 0..m {
+            for j in 0..n_out {
+                let got = wide[r * n_out + j];
+                if cols.contains(&j) {
+                    assert_eq!(got.to_bits(), whole[r * n_out + j].to_bits(), "({r}, {j})");
+                    let cm = col_major[(j - cols.start) * m + r];
+                    assert_eq!(cm.to_bits(), whole[r * n_out + j].to_bits(), "({r}, {j})");
+                } else {
+                    assert!(got.is_nan(), "({r}, {j}) written outside the block");
+                }
+            }
         }
     }
 }

@@ -86,14 +86,30 @@ pub fn silu(x: f32) -> f32 {
 
 multiversion! {
     /// SwiGLU gate of the reference FFN: out[r][j] = a[j] · SiLU(b[j]) where the row of `inp` is
-    /// [a (hidden) | b (hidden)] — the **second** half is the gated one.
-    pub fn swiglu_rows(out: &mut [f32], inp: &[f32], n_rows: usize, hidden: usize) {
+    /// [a (hidden) | b (hidden)] — the **second** half is the gated one. With `bias` = (b_a, b_b),
+    /// the FFN's up-projection bias is added here (a = inp_a + b_a first, as the projection would).
+    pub fn swiglu_rows(
+        out: &mut [f32],
+        inp: &[f32],
+        n_rows: usize,
+        hidden: usize,
+        bias: Option<(&[f32], &[f32])>,
+    ) {
         for r in 0..n_rows {
             let g = &inp[r * 2 * hidden..(r + 1) * 2 * hidden];
             let (a, b) = g.split_at(hidden);
             let dst = &mut out[r * hidden..(r + 1) * hidden];
-            for ((y, a), b) in dst.iter_mut().zip(a).zip(b) {
-                *y = a * silu(*b);
+            match bias {
+                Some((ba, bb)) => {
+                    for ((((y, a), b), ba), bb) in dst.iter_mut().zip(a).zip(b).zip(ba).zip(bb) {
+                        *y = (a + ba) * silu(b + bb);
+                    }
+                }
+                None => {
+                    for ((y, a), b) in dst.iter_mut().zip(a).zip(b) {
+                        *y = a * silu(*b);
+                    }
+                }
             }
         }
     }
@@ -139,5 +155,35 @@ mod tests {
         assert_eq!(exp_f32(0.0), 1.0);
         assert!(exp_f32(-1000.0) > 0.0 && exp_f32(-1000.0) < 1.2e-38);
         assert!(exp_f32(1000.0).is_infinite());
+    }
+
+    /// The fused bias is the projection's: a = Σ + b_a and b = Σ + b_b rounded first, then
+    /// the gate, exactly as adding the bias in its own pass and gating without one.
+    #[test]
+    fn swiglu_with_the_bias_fused_equals_bias_then_gate() {
+        let (rows, hidden) = (3, 37);
+        let inp: Vec<f32> = (0..rows * 2 * hidden)
+            .map(|i| ((i * 7919 % 1000) as f32 - 500.0) * 0.013)
+            .collect();
+        let bias: Vec<f32> = (0..2 * hidden)
+            .map(|i| ((i * 104_729 % 997) as f32 - 498.0) * 0.0071)
+            .collect();
+        let (ba, bb) = bias.split_at(hidden);
+        let mut biased = inp.clone();
+        for row in biased.chunks_exact_mut(2 * hidden) {
+            for (y, b) in row.iter_mut().zip(&bias) {
+                *y += b;
+            }
+        }
+        let mut want = vec![0.0; rows * hidden];
+        swiglu_rows(&mut want, &biased, rows, hidden, None);
+        let mut got = vec![0.0; rows * hidden];
+        swiglu_rows(&mut got, &inp, rows, hidden, Some((ba, bb)));
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got), bits(&want));
+        // And the bias matters: without it the gate differs.
+        let mut unbiased = vec![0.0; rows * hidden];
+        swiglu_rows(&mut unbiased, &inp, rows, hidden, None);
+        assert_ne!(bits(&unbiased), bits(&want));
     }
 }
