@@ -1,0 +1,582 @@
+//! `weaver-reach-diagnose` (this package's program): why does planning gain (or not)? In-process, no//! iceoryx2: the daemon's own [`Planner`] (context ring, staging, backend, outbox) plans each
+//! decision of the reach world, the arm follows its setpoints as in the demo, and per decision
+//! the diagnostic compares what the model imagined with what the adapter dynamics really do:
+//!
+//! * imagined end-of-chunk joints (the state of the last imagined frame, de-normalised) against
+//!   the joints each candidate really reaches after 9 control steps (the reach README measured
+//!   0.035 rad with the training slots, 0.090 rad with the planner's slots);
+//! * how the predicted advantages rank the candidates against their true outcome (distance to
+//!   the object after the chunk): Spearman rank correlation, how often the pick is the oracle's;
+//! * whether the adapter's predicted first step is feasible from rest at the real 15 Hz under
+//!   the Panda's hard limits and the smoother's planned ones (the `--time-scale` question).
+//!
+//! The imagination is re-run on the staged job with the same model, seed and settings (through
+//! [`imagine_aligned`], which then also returns the imagined states); its advantages must equal
+//! the planner's bit for bit, which the diagnostic checks for every decision.
+
+mod rig;
+
+use std::path::Path;
+
+use serde::Serialize;
+use shm_types::limits::{ACTION_DIM, ARM_JOINTS, MAX_CHUNK_STEPS};
+use shm_types::services::monotonic_ns;
+use tools::reach::demo::{ReachDemo, CONTROL_STEP_NS};
+use tools::reach::episode::{Episode, EXECUTED_STEPS, STEPS_PER_FRAME};
+use tools::reach::kinematics::ee_position;
+use tools::reach::policy::CHUNK_STEPS;
+use tools::reach::render::FRAME_LATENTS;
+use tools::reach::robot::TrackingStats;
+use weaver_limits::limits::JointLimits;
+
+use rig::{Rig, Scores, Staged};
+
+/// One decision, as the diagnostic measured it.
+#[derive(Debug, Clone, Serialize)]
+pub struct DecisionDiagnosis {
+    pub seed: u64,
+    pub decision: usize,
+    /// Candidates the planner scored.
+    pub candidates: usize,
+    /// Executed candidate.
+    pub chosen: usize,
+    /// Per candidate: mean over the 7 joints of |imagined − true| at the last imagined frame
+    /// (after 9 control steps) [rad].
+    pub end_joint_mae_rad: Vec<f64>,
+    /// Per candidate: the same at each imagined frame (after 3, 6, 9 steps) [rad].
+    pub frame_joint_mae_rad: Vec<Vec<f64>>,
+    /// Per candidate: the same error if the model had imagined no motion (imagined = start)
+    /// [rad] — how much of the true motion the model captured.
+    pub no_motion_mae_rad: Vec<f64>,
+    /// Per candidate: true hand–object distance after the chunk [m].
+    pub true_end_distance_m: Vec<f64>,
+    /// Per candidate: the planner's advantage.
+    pub advantages: Vec<f32>,
+    /// Per candidate: hand–object distance of the imagined end-of-chunk joints (FK) [m].
+    pub imagined_end_distance_m: Vec<f64>,
+    /// Per candidate and imagined frame: predicted reward and the true one
+    /// −min(1, d/0.4) of the state the adapter dynamics reach there.
+    pub predicted_rewards: Vec<Vec<f32>>,
+    pub true_rewards: Vec<Vec<f64>>,
+    /// Spearman of −(imagined FK distance) with −(true distance): the ranking the imagined
+    /// states alone would give.
+    pub spearman_imagined_state: f64,
+    /// Per candidate: the advantage when every candidate gets the same x₀ (candidate 0's draw
+    /// for this decision's seed): the candidates' scores then differ only by their actions.
+    pub advantages_shared_noise: Vec<f32>,
+    /// Per candidate: the advantage under another seed (how much of the score is the draw).
+    pub advantages_reseeded: Vec<f32>,
+    /// Per candidate: every scored frame's predicted reward and critic value `[n_h + h]`.
+    pub all_rewards: Vec<Vec<f32>>,
+    pub all_values: Vec<Vec<f32>>,
+    /// Per candidate: imagined and true gripper closedness at the end of the chunk.
+    pub end_gripper: Vec<(f64, f64)>,
+    /// Predicted reward of the newest real (history) frame, candidate 0, and its true reward.
+    pub history_reward: (f32, f64),
+    /// Last scored candidate, per imagined frame: RMS of (imagined − noise-free true) latents,
+    /// and the same for the newest real frame's latents (a model imagining no change).
+    pub latent_rms: Vec<f64>,
+    pub latent_rms_no_change: Vec<f64>,
+    /// Spearman rank correlation of advantage with −(true distance); NaN when undefined.
+    pub spearman: f64,
+    /// The candidate with the smallest true end distance.
+    pub oracle: usize,
+    /// The re-run imagination reproduced the planner's advantages bit for bit.
+    pub replay_exact: bool,
+    /// Largest first-step acceleration the chosen prediction needs from rest at 15 Hz, as a
+    /// multiple of the hard Panda limit (max over joints).
+    pub first_step_accel_vs_hard: f64,
+    /// The same for the jerk needed (6 Δq / T³ from rest, zero acceleration).
+    pub first_step_jerk_vs_hard: f64,
+}
+
+/// Summary over a run.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct DiagnosisSummary {
+    pub alignment: String,
+    pub episodes: usize,
+    pub reached: usize,
+    pub decisions: usize,
+    pub replay_exact: usize,
+    /// Mean over decisions and candidates of the end-of-chunk joint MAE [rad].
+    pub end_joint_mae_rad: f64,
+    /// Same, per imagined frame.
+    pub frame_joint_mae_rad: Vec<f64>,
+    /// Same, for the chosen candidate only.
+    pub chosen_end_joint_mae_rad: f64,
+    /// Same if the model imagined no motion.
+    pub no_motion_mae_rad: f64,
+    /// Mean Spearman over decisions where it is defined.
+    pub spearman_mean: f64,
+    /// Mean Spearman of the ranking by the imagined end joints' FK distance.
+    pub spearman_imagined_state_mean: f64,
+    /// Mean |predicted − true| reward over the imagined frames.
+    pub reward_mae: f64,
+    /// Spearman over candidates of the predicted reward of the last imagined frame with the
+    /// true one, mean over decisions.
+    pub spearman_end_reward_mean: f64,
+    /// Mean |predicted − true| reward of the newest real frame (candidate 0).
+    pub history_reward_mae: f64,
+    /// Mean latent RMS per imagined frame (imagined vs noise-free truth) and of the newest real
+    /// frame vs the truth (no change); the frame noise alone is 0.05.
+    pub latent_rms: Vec<f64>,
+    pub latent_rms_no_change: Vec<f64>,
+    /// Fraction of decisions whose pick is the oracle's (chance: 1/4).
+    pub pick_is_oracle: f64,
+    /// Mean true end distance [m]: of the pick, of candidate 0, of the oracle.
+    pub picked_distance_m: f64,
+    pub base_distance_m: f64,
+    pub oracle_distance_m: f64,
+    /// Fraction of decisions whose chosen first step is feasible from rest at 15 Hz under the
+    /// hard limits (acceleration and jerk), and under the smoother's planned limits.
+    pub first_step_feasible_hard: f64,
+    pub first_step_feasible_planned: f64,
+    /// The arm against the adapter's predictions.
+    pub tracking: TrackingStats,
+}
+
+/// Spearman rank correlation (average ranks on ties); NaN when either side is constant.
+pub fn spearman(a: &[f64], b: &[f64]) -> f64 {
+    fn ranks(x: &[f64]) -> Vec<f64> {
+        let mut idx: Vec<usize> = (0..x.len()).collect();
+        idx.sort_by(|&i, &j| x[i].total_cmp(&x[j]));
+        let mut r = vec![0.0; x.len()];
+        let mut i = 0;
+        while i < idx.len() {
+            let mut j = i;
+            while j + 1 < idx.len() && x[idx[j + 1]] == x[idx[i]] {
+                j += 1;
+            }
+            for k in i..=j {
+                r[idx[k]] = (i + j) as f64 / 2.0;
+            }
+            i = j + 1;
+        }
+        r
+    }
+    let (ra, rb) = (ranks(a), ranks(b));
+    let n = a.len() as f64;
+    let (ma, mb) = (ra.iter().sum::<f64>() / n, rb.iter().sum::<f64>() / n);
+    let cov: f64 = ra.iter().zip(&rb).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    let va: f64 = ra.iter().map(|x| (x - ma).powi(2)).sum();
+    let vb: f64 = rb.iter().map(|y| (y - mb).powi(2)).sum();
+    cov / (va * vb).sqrt()
+}
+
+fn distance_m(q_rad: &[f64; ARM_JOINTS], object_m: &[f64; 3]) -> f64 {
+    let ee = ee_position(q_rad);
+    (0..3)
+        .map(|k| (ee[k] - object_m[k]).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+fn mae(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>() / a.len() as f64
+}
+
+/// Acceleration and jerk (as multiples of `limits`, max over joints) needed to move `dq` [rad]
+/// from rest in one 15 Hz step: constant acceleration 2Δq/T², or constant jerk 6Δq/T³.
+fn first_step_need(dq: &[f64; ARM_JOINTS], limits: &JointLimits) -> (f64, f64) {
+    let t = CONTROL_STEP_NS as f64 * 1e-9;
+    let mut need = (0.0f64, 0.0f64);
+    for j in 0..ARM_JOINTS {
+        need.0 = need
+            .0
+            .max(2.0 * dq[j].abs() / (t * t) / limits.ddq_max_rad_s2[j]);
+        need.1 = need
+            .1
+            .max(6.0 * dq[j].abs() / (t * t * t) / limits.dddq_max_rad_s3[j]);
+    }
+    need
+}
+
+/// Compares every candidate's imagination (`scores`, `rig`'s workspace still holding the last
+/// candidate's rollout) with what the adapter dynamics really do from the episode's state.
+fn measure_candidates(
+    rig: &mut Rig,
+    ep: &Episode,
+    staged: &Staged,
+    scores: &Scores,
+    diag: &mut DecisionDiagnosis,
+    summary: &mut DiagnosisSummary,
+) -> Result<(), String> {
+    let (nh, h) = (rig.model.cfg.n_history, rig.sampler.horizon_frames);
+    let (tf, ns) = (nh + h, rig.model.cfg.n_states);
+    let (mean, std) = (&rig.state_mean, &rig.state_std);
+    let b = diag.candidates;
+    for c in 0..b {
+        let chunk = &rig.chunks[c * MAX_CHUNK_STEPS * ACTION_DIM..][..CHUNK_STEPS * ACTION_DIM];
+        let truth = rig.world.predict(ep, chunk)?;
+        let mut per_frame = Vec::with_capacity(h);
+        let mut imagined_end = [0.0f64; ARM_JOINTS];
+        let (mut r_hat, mut r_true) = (Vec::new(), Vec::new());
+        for i in 0..h {
+            let s = &scores.states[(c * tf + nh + i) * ns..][..ns];
+            let imagined: Vec<f64> = (0..ARM_JOINTS)
+                .map(|j| s[j] as f64 * (std[j] as f64 + 1e-8) + mean[j] as f64)
+                .collect();
+            let k = ((i + 1) * STEPS_PER_FRAME).min(EXECUTED_STEPS) - 1;
+            per_frame.push(mae(&imagined, &truth.q_rad[k]));
+            imagined_end.copy_from_slice(&imagined);
+            r_hat.push(scores.rewards[c * tf + nh + i]);
+            r_true.push(-(distance_m(&truth.q_rad[k], &ep.object_m) / 0.4).min(1.0));
+        }
+        diag.imagined_end_distance_m
+            .push(distance_m(&imagined_end, &ep.object_m));
+        let g = scores.states[(c * tf + tf - 1) * ns + ARM_JOINTS] as f64
+            * (std[ARM_JOINTS] as f64 + 1e-8)
+            + mean[ARM_JOINTS] as f64;
+        diag.end_gripper
+            .push((g, truth.gripper[EXECUTED_STEPS - 1]));
+        diag.predicted_rewards.push(r_hat);
+        diag.true_rewards.push(r_true);
+        let end = truth.q_rad[EXECUTED_STEPS - 1];
+        diag.end_joint_mae_rad
+            .push(*per_frame.last().unwrap_or(&f64::NAN));
+        diag.frame_joint_mae_rad.push(per_frame);
+        diag.no_motion_mae_rad.push(mae(&ep.q_rad, &end));
+        diag.true_end_distance_m
+            .push(distance_m(&end, &ep.object_m));
+        if c + 1 == b {
+            // The workspace holds this candidate's rollout under both conventions.
+            let kpf = FRAME_LATENTS;
+            let newest = &staged.history_latents[(nh - 1) * kpf..nh * kpf];
+            let rms = |a: &[f32], b: &[f32]| {
+                (a.iter()
+                    .zip(b)
+                    .map(|(x, y)| ((x - y) as f64).powi(2))
+                    .sum::<f64>()
+                    / a.len() as f64)
+                    .sqrt()
+            };
+            let lat = rig.ws.rollout_latents();
+            let off = if lat.len() >= b * tf * kpf { c * tf } else { 0 };
+            for i in 0..h {
+                let k = ((i + 1) * STEPS_PER_FRAME).min(EXECUTED_STEPS) - 1;
+                ep.render_clean(
+                    &mut rig.world,
+                    &truth.q_rad[k],
+                    truth.gripper[k],
+                    &mut rig.clean,
+                );
+                let imagined = &lat[(off + nh + i) * kpf..][..kpf];
+                diag.latent_rms.push(rms(imagined, &rig.clean));
+                diag.latent_rms_no_change.push(rms(newest, &rig.clean));
+            }
+        }
+        if c == diag.chosen {
+            let mut dq = [0.0; ARM_JOINTS];
+            for j in 0..ARM_JOINTS {
+                dq[j] = truth.q_rad[0][j] - ep.q_rad[j];
+            }
+            let need = first_step_need(&dq, &rig.hard);
+            diag.first_step_accel_vs_hard = need.0;
+            diag.first_step_jerk_vs_hard = need.1;
+            let planned_need = first_step_need(&dq, &rig.planned);
+            if planned_need.0 <= 1.0 && planned_need.1 <= 1.0 {
+                summary.first_step_feasible_planned += 1.0;
+            }
+            if need.0 <= 1.0 && need.1 <= 1.0 {
+                summary.first_step_feasible_hard += 1.0;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// One decision: plan it, re-run and measure it, execute it.
+fn diagnose_decision(
+    rig: &mut Rig,
+    ep: &mut Episode,
+    seed: u64,
+    trial_id: u64,
+    summary: &mut DiagnosisSummary,
+) -> Result<DecisionDiagnosis, String> {
+    let (d, staged) = rig.decide(ep)?;
+    let b = staged.candidates;
+    let nh = rig.model.cfg.n_history;
+    let tf = nh + rig.sampler.horizon_frames;
+    let scores = rig.score(&staged, 0, b, staged.seed, true)?;
+    let mut diag = DecisionDiagnosis {
+        seed,
+        decision: ep.decisions,
+        candidates: b,
+        chosen: d.chosen_index as usize,
+        end_joint_mae_rad: Vec::new(),
+        frame_joint_mae_rad: Vec::new(),
+        no_motion_mae_rad: Vec::new(),
+        true_end_distance_m: Vec::new(),
+        advantages: staged.advantages.clone(),
+        imagined_end_distance_m: Vec::new(),
+        predicted_rewards: Vec::new(),
+        true_rewards: Vec::new(),
+        spearman_imagined_state: f64::NAN,
+        history_reward: (
+            scores.rewards[nh - 1],
+            -(distance_m(&ep.q_rad, &ep.object_m) / 0.4).min(1.0),
+        ),
+        latent_rms: Vec::new(),
+        latent_rms_no_change: Vec::new(),
+        all_rewards: scores.rewards.chunks(tf).map(<[f32]>::to_vec).collect(),
+        all_values: scores.values.chunks(tf).map(<[f32]>::to_vec).collect(),
+        end_gripper: Vec::new(),
+        advantages_shared_noise: Vec::new(),
+        advantages_reseeded: Vec::new(),
+        spearman: f64::NAN,
+        oracle: 0,
+        replay_exact: scores.advantages[..] == staged.advantages[..],
+        first_step_accel_vs_hard: 0.0,
+        first_step_jerk_vs_hard: 0.0,
+    };
+    measure_candidates(rig, ep, &staged, &scores, &mut diag, summary)?;
+    // The same decision re-scored: every candidate with candidate 0's x₀ (one per call, same
+    // seed), and all of them under another seed.
+    for k in 0..b {
+        let one = rig.score(&staged, k, 1, staged.seed, false)?;
+        diag.advantages_shared_noise.push(one.advantages[0]);
+    }
+    diag.advantages_reseeded = rig
+        .score(&staged, 0, b, staged.seed ^ 0x5EED_D1A6, false)?
+        .advantages;
+    let neg: Vec<f64> = diag.true_end_distance_m.iter().map(|x| -x).collect();
+    let a64: Vec<f64> = diag.advantages.iter().map(|x| *x as f64).collect();
+    diag.spearman = spearman(&a64, &neg);
+    let neg_imagined: Vec<f64> = diag.imagined_end_distance_m.iter().map(|x| -x).collect();
+    diag.spearman_imagined_state = spearman(&neg_imagined, &neg);
+    diag.oracle =
+        weaver_model::heads::argmax_first(&neg.iter().map(|x| *x as f32).collect::<Vec<_>>());
+    rig.execute(ep, &d, diag.chosen, trial_id, &mut summary.tracking)?;
+    Ok(diag)
+}
+
+/// Runs `episodes` episodes from `seed` with the daemon's planner in-process under `demo`'s
+/// configuration (alignment, time scale) and measures every decision.
+pub fn run(demo: &ReachDemo) -> Result<(DiagnosisSummary, Vec<DecisionDiagnosis>), String> {
+    let mut rig = Rig::new(demo)?;
+    let mut out = Vec::new();
+    let mut summary = DiagnosisSummary {
+        alignment: rig.sampler.alignment.name().to_string(),
+        episodes: demo.episodes,
+        ..Default::default()
+    };
+    for e in 0..demo.episodes {
+        let seed = demo.seed + e as u64;
+        let trial_id = e as u64 + 1;
+        let mut ep = Episode::new(seed);
+        rig.send_frame(&mut ep, trial_id)?;
+        rig.send_robot_state(&ep, &[0.0; ARM_JOINTS], monotonic_ns())?;
+        while !ep.done() {
+            out.push(diagnose_decision(
+                &mut rig,
+                &mut ep,
+                seed,
+                trial_id,
+                &mut summary,
+            )?);
+        }
+        if ep.outcome.is_some_and(|o| o.reached()) {
+            summary.reached += 1;
+        }
+        eprint!("\rdiagnose: episode {}/{}", e + 1, demo.episodes);
+    }
+    eprintln!();
+    summarise(&mut summary, &out);
+    Ok((summary, out))
+}
+
+fn summarise(s: &mut DiagnosisSummary, out: &[DecisionDiagnosis]) {
+    let n = out.len().max(1) as f64;
+    s.decisions = out.len();
+    s.replay_exact = out.iter().filter(|d| d.replay_exact).count();
+    let all = |f: &dyn Fn(&DecisionDiagnosis) -> Vec<f64>| {
+        let v: Vec<f64> = out.iter().flat_map(f).collect();
+        v.iter().sum::<f64>() / v.len().max(1) as f64
+    };
+    s.end_joint_mae_rad = all(&|d| d.end_joint_mae_rad.clone());
+    s.no_motion_mae_rad = all(&|d| d.no_motion_mae_rad.clone());
+    s.chosen_end_joint_mae_rad = all(&|d| vec![d.end_joint_mae_rad[d.chosen]]);
+    let frames = out.first().map_or(0, |d| d.frame_joint_mae_rad[0].len());
+    s.frame_joint_mae_rad = (0..frames)
+        .map(|i| all(&|d| d.frame_joint_mae_rad.iter().map(|f| f[i]).collect()))
+        .collect();
+    let defined: Vec<f64> = out
+        .iter()
+        .map(|d| d.spearman)
+        .filter(|x| x.is_finite())
+        .collect();
+    s.spearman_mean = defined.iter().sum::<f64>() / defined.len().max(1) as f64;
+    let mean_finite = |v: Vec<f64>| {
+        let v: Vec<f64> = v.into_iter().filter(|x| x.is_finite()).collect();
+        v.iter().sum::<f64>() / v.len().max(1) as f64
+    };
+    s.spearman_imagined_state_mean =
+        mean_finite(out.iter().map(|d| d.spearman_imagined_state).collect());
+    s.reward_mae = all(&|d| {
+        d.predicted_rewards
+            .iter()
+            .flatten()
+            .zip(d.true_rewards.iter().flatten())
+            .map(|(p, t)| (*p as f64 - t).abs())
+            .collect()
+    });
+    s.history_reward_mae = all(&|d| vec![(d.history_reward.0 as f64 - d.history_reward.1).abs()]);
+    s.latent_rms = (0..frames)
+        .map(|i| all(&|d| d.latent_rms.get(i).copied().into_iter().collect()))
+        .collect();
+    s.latent_rms_no_change = (0..frames)
+        .map(|i| all(&|d| d.latent_rms_no_change.get(i).copied().into_iter().collect()))
+        .collect();
+    s.spearman_end_reward_mean = mean_finite(
+        out.iter()
+            .map(|d| {
+                let p: Vec<f64> = d
+                    .predicted_rewards
+                    .iter()
+                    .map(|r| *r.last().unwrap_or(&0.0) as f64)
+                    .collect();
+                let t: Vec<f64> = d
+                    .true_rewards
+                    .iter()
+                    .map(|r| *r.last().unwrap_or(&0.0))
+                    .collect();
+                spearman(&p, &t)
+            })
+            .collect(),
+    );
+    s.pick_is_oracle = out.iter().filter(|d| d.chosen == d.oracle).count() as f64 / n;
+    s.picked_distance_m = all(&|d| vec![d.true_end_distance_m[d.chosen]]);
+    s.base_distance_m = all(&|d| vec![d.true_end_distance_m[0]]);
+    s.oracle_distance_m = all(&|d| vec![d.true_end_distance_m[d.oracle]]);
+    s.first_step_feasible_hard /= n;
+    s.first_step_feasible_planned /= n;
+}
+
+fn fmt(xs: &[f64]) -> String {
+    xs.iter()
+        .map(|x| format!("{x:.4}"))
+        .collect::<Vec<_>>()
+        .join(" / ")
+}
+
+/// The summary as text.
+pub fn render(s: &DiagnosisSummary) -> String {
+    let frames: Vec<String> = s
+        .frame_joint_mae_rad
+        .iter()
+        .map(|x| format!("{x:.4}"))
+        .collect();
+    format!(
+        "diagnose ({}): {} episodes, {} reached, {} decisions ({} replayed bit-exact)\n\
+         imagined joints vs the adapter dynamics, mean |error| per joint: end of chunk {:.4} rad \
+         (per frame {}; chosen {:.4}; a model imagining no motion: {:.4})\n\
+         ranking: Spearman(advantage, −true end distance) {:.3}; pick = oracle {:.1} % (chance 25 %); \
+         by the imagined joints' FK distance {:.3}\n\
+         reward head: mean |r̂ − r| {:.4} over imagined frames, {:.4} on the newest real frame; \
+         Spearman(r̂, r) of the last frame {:.3}\n\
+         latents: RMS imagined vs noise-free truth {} (newest real frame vs truth {})\n\
+         true end distance: picked {:.4} m, candidate 0 {:.4} m, oracle {:.4} m\n\
+         chosen first step feasible from rest at 15 Hz: {:.1} % under the hard limits, {:.1} % under the planned ones\n\
+         arm vs predictions: mean gap {:.2e} rad, max {:.2e} rad over {} steps",
+        s.alignment,
+        s.episodes,
+        s.reached,
+        s.decisions,
+        s.replay_exact,
+        s.end_joint_mae_rad,
+        frames.join(" / "),
+        s.chosen_end_joint_mae_rad,
+        s.no_motion_mae_rad,
+        s.spearman_mean,
+        100.0 * s.pick_is_oracle,
+        s.spearman_imagined_state_mean,
+        s.reward_mae,
+        s.history_reward_mae,
+        s.spearman_end_reward_mean,
+        fmt(&s.latent_rms),
+        fmt(&s.latent_rms_no_change),
+        s.picked_distance_m,
+        s.base_distance_m,
+        s.oracle_distance_m,
+        100.0 * s.first_step_feasible_hard,
+        100.0 * s.first_step_feasible_planned,
+        s.tracking.mean_gap_rad(),
+        s.tracking.max_gap_rad,
+        s.tracking.steps,
+    )
+}
+
+/// Writes the per-decision lines as JSON.
+pub fn write_jsonl(path: &Path, out: &[DecisionDiagnosis]) -> Result<(), String> {
+    let mut text = String::new();
+    for d in out {
+        text.push_str(&serde_json::to_string(d).map_err(|e| e.to_string())?);
+        text.push('\n');
+    }
+    std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tools::reach::episode::CANDIDATES;
+    use weaver_limits::limits::PlanningLimits;
+
+    #[test]
+    fn spearman_ranks_agreement_disagreement_and_ties() {
+        assert!((spearman(&[1.0, 2.0, 3.0, 4.0], &[10.0, 20.0, 30.0, 40.0]) - 1.0).abs() < 1e-12);
+        assert!((spearman(&[1.0, 2.0, 3.0, 4.0], &[4.0, 3.0, 2.0, 1.0]) + 1.0).abs() < 1e-12);
+        assert!(spearman(&[1.0, 1.0, 1.0, 1.0], &[1.0, 2.0, 3.0, 4.0]).is_nan());
+        // Ties share the average rank: ranks (0.5, 0.5, 2, 3) against (0, 1, 2, 3).
+        let r = spearman(&[1.0, 1.0, 2.0, 3.0], &[1.0, 2.0, 3.0, 4.0]);
+        assert!((r - 0.9486832980505138).abs() < 1e-12, "{r}");
+    }
+
+    /// One episode through the daemon's planner: every decision's re-run reproduces the planner's
+    /// advantages bit for bit, and the imagined end-of-chunk joints are far closer to the truth
+    /// than "no motion" (the reach README: 0.035 rad with the training slots).
+    #[test]
+    fn the_diagnostic_replays_the_planner_and_measures_the_imagined_motion() {
+        let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+        let out = std::env::temp_dir().join(format!("reach-diagnose-{}", std::process::id()));
+        let demo = ReachDemo {
+            weaverd: "weaverd".into(),
+            episodes: 1,
+            seed: 1000,
+            alignment: "training".into(),
+            out: out.clone(),
+            reach_dir: root.join("../../shared/reach-world"),
+            adapter: root.join("../tools/assets/weaver-action-adapter/model2_15_14.pth"),
+            deadline_s: 60.0,
+            threads: 1,
+            time_scale: tools::reach::demo::DEFAULT_TIME_SCALE,
+        };
+        let (s, decisions) = run(&demo).unwrap();
+        let _ = std::fs::remove_dir_all(&out);
+        assert!(!decisions.is_empty());
+        assert_eq!(s.replay_exact, decisions.len(), "{s:?}");
+        for d in &decisions {
+            assert_eq!(d.candidates, CANDIDATES);
+            assert_eq!(d.end_joint_mae_rad.len(), CANDIDATES);
+            assert!(d.end_joint_mae_rad.iter().all(|e| e.is_finite()));
+        }
+        assert!(
+            s.end_joint_mae_rad < 0.1 && s.end_joint_mae_rad < 0.5 * s.no_motion_mae_rad,
+            "{s:?}"
+        );
+        // The arm followed the setpoints, which pass through the adapter's predictions.
+        assert!(s.tracking.max_gap_rad < tools::reach::robot::TRACKING_TOLERANCE_RAD);
+    }
+
+    #[test]
+    fn a_first_step_at_the_limits_needs_exactly_them() {
+        let hard = PlanningLimits::default().hard;
+        let t = CONTROL_STEP_NS as f64 * 1e-9;
+        let mut dq = [0.0; ARM_JOINTS];
+        // Joint 1 moves what its acceleration limit allows in one step from rest.
+        dq[1] = 0.5 * hard.ddq_max_rad_s2[1] * t * t;
+        let (a, j) = first_step_need(&dq, &hard);
+        assert!((a - 1.0).abs() < 1e-12, "{a}");
+        assert!(j > 0.0 && j < 1.0, "{j}");
+    }
+}
