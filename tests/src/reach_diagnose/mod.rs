@@ -29,7 +29,7 @@ use tools::reach::render::FRAME_LATENTS;
 use tools::reach::robot::TrackingStats;
 use weaver_limits::limits::JointLimits;
 
-use rig::{Rig, Scores, Staged};
+use rig::{LastSlot, Rig, Scores, Staged};
 
 /// One decision, as the diagnostic measured it.
 #[derive(Debug, Clone, Serialize)]
@@ -66,6 +66,17 @@ pub struct DecisionDiagnosis {
     pub advantages_shared_noise: Vec<f32>,
     /// Per candidate: the advantage under another seed (how much of the score is the draw).
     pub advantages_reseeded: Vec<f32>,
+    /// Per candidate: the advantage, rewards and values with a zero action at the last imagined
+    /// frame's slot instead of the planner's (training slots; see `rig::LastSlot`).
+    pub advantages_last_slot_zero: Vec<f32>,
+    pub rewards_last_slot_zero: Vec<Vec<f32>>,
+    pub values_last_slot_zero: Vec<Vec<f32>>,
+    /// The staged memory frames are R[max(0, |R| − (M − j)·t_mem)] of this trial's frames,
+    /// latents and states bit for bit (doc §4.1, the reference planner's rule).
+    pub memory_is_reference: bool,
+    /// Per candidate: the advantage with the memory picked as in training, relative to the
+    /// newest frame (|R| − 1: one frame earlier).
+    pub advantages_memory_training: Vec<f32>,
     /// Per candidate: every scored frame's predicted reward and critic value `[n_h + h]`.
     pub all_rewards: Vec<Vec<f32>>,
     pub all_values: Vec<Vec<f32>>,
@@ -125,6 +136,12 @@ pub struct DiagnosisSummary {
     pub pick_is_oracle: f64,
     /// Mean true end distance [m]: of the pick, of candidate 0, of the oracle.
     pub picked_distance_m: f64,
+    /// Mean true end distance of the pick under the harness variants [m]: a zero action at
+    /// the last slot, the memory picked as in training.
+    pub last_slot_zero_distance_m: f64,
+    pub memory_training_distance_m: f64,
+    /// Decisions whose staged memory is the reference planner's pick from the trial's frames.
+    pub memory_is_reference: usize,
     pub base_distance_m: f64,
     pub oracle_distance_m: f64,
     /// Fraction of decisions whose chosen first step is feasible from rest at 15 Hz under the
@@ -297,7 +314,7 @@ fn diagnose_decision(
     let b = staged.candidates;
     let nh = rig.model.cfg.n_history;
     let tf = nh + rig.sampler.horizon_frames;
-    let scores = rig.score(&staged, 0, b, staged.seed, true)?;
+    let scores = rig.score(&staged, 0, b, staged.seed, true, LastSlot::Planner)?;
     let mut diag = DecisionDiagnosis {
         seed,
         decision: ep.decisions,
@@ -323,6 +340,11 @@ fn diagnose_decision(
         end_gripper: Vec::new(),
         advantages_shared_noise: Vec::new(),
         advantages_reseeded: Vec::new(),
+        advantages_last_slot_zero: Vec::new(),
+        rewards_last_slot_zero: Vec::new(),
+        values_last_slot_zero: Vec::new(),
+        memory_is_reference: false,
+        advantages_memory_training: Vec::new(),
         spearman: f64::NAN,
         oracle: 0,
         replay_exact: scores.advantages[..] == staged.advantages[..],
@@ -333,11 +355,41 @@ fn diagnose_decision(
     // The same decision re-scored: every candidate with candidate 0's x₀ (one per call, same
     // seed), and all of them under another seed.
     for k in 0..b {
-        let one = rig.score(&staged, k, 1, staged.seed, false)?;
+        let one = rig.score(&staged, k, 1, staged.seed, false, LastSlot::Planner)?;
         diag.advantages_shared_noise.push(one.advantages[0]);
     }
     diag.advantages_reseeded = rig
-        .score(&staged, 0, b, staged.seed ^ 0x5EED_D1A6, false)?
+        .score(
+            &staged,
+            0,
+            b,
+            staged.seed ^ 0x5EED_D1A6,
+            false,
+            LastSlot::Planner,
+        )?
+        .advantages;
+    let zero = rig.score(&staged, 0, b, staged.seed, false, LastSlot::Zero)?;
+    diag.advantages_last_slot_zero = zero.advantages;
+    diag.values_last_slot_zero = zero.values.chunks(tf).map(<[f32]>::to_vec).collect();
+    diag.rewards_last_slot_zero = zero.rewards.chunks(tf).map(<[f32]>::to_vec).collect();
+    let head = rig.frames.trial.len();
+    let (latents, states) = rig.memory_from_trial(head);
+    diag.memory_is_reference = latents == staged.memory_latents && states == staged.memory_states;
+    let (memory_latents, memory_states) = rig.memory_from_trial(head - 1);
+    let training_memory = Staged {
+        memory_latents,
+        memory_states,
+        ..staged.clone()
+    };
+    diag.advantages_memory_training = rig
+        .score(
+            &training_memory,
+            0,
+            b,
+            staged.seed,
+            false,
+            LastSlot::Planner,
+        )?
         .advantages;
     let neg: Vec<f64> = diag.true_end_distance_m.iter().map(|x| -x).collect();
     let a64: Vec<f64> = diag.advantages.iter().map(|x| *x as f64).collect();
@@ -364,6 +416,7 @@ pub fn run(demo: &ReachDemo) -> Result<(DiagnosisSummary, Vec<DecisionDiagnosis>
         let seed = demo.seed + e as u64;
         let trial_id = e as u64 + 1;
         let mut ep = Episode::new(seed);
+        rig.frames.trial.clear();
         rig.send_frame(&mut ep, trial_id)?;
         rig.send_robot_state(&ep, &[0.0; ARM_JOINTS], monotonic_ns())?;
         while !ep.done() {
@@ -446,6 +499,12 @@ fn summarise(s: &mut DiagnosisSummary, out: &[DecisionDiagnosis]) {
     );
     s.pick_is_oracle = out.iter().filter(|d| d.chosen == d.oracle).count() as f64 / n;
     s.picked_distance_m = all(&|d| vec![d.true_end_distance_m[d.chosen]]);
+    let pick = |a: &[f32]| weaver_model::heads::argmax_first(a);
+    s.last_slot_zero_distance_m =
+        all(&|d| vec![d.true_end_distance_m[pick(&d.advantages_last_slot_zero)]]);
+    s.memory_training_distance_m =
+        all(&|d| vec![d.true_end_distance_m[pick(&d.advantages_memory_training)]]);
+    s.memory_is_reference = out.iter().filter(|d| d.memory_is_reference).count();
     s.base_distance_m = all(&|d| vec![d.true_end_distance_m[0]]);
     s.oracle_distance_m = all(&|d| vec![d.true_end_distance_m[d.oracle]]);
     s.first_step_feasible_hard /= n;
@@ -475,7 +534,9 @@ pub fn render(s: &DiagnosisSummary) -> String {
          reward head: mean |r̂ − r| {:.4} over imagined frames, {:.4} on the newest real frame; \
          Spearman(r̂, r) of the last frame {:.3}\n\
          latents: RMS imagined vs noise-free truth {} (newest real frame vs truth {})\n\
-         true end distance: picked {:.4} m, candidate 0 {:.4} m, oracle {:.4} m\n\
+         true end distance: picked {:.4} m, candidate 0 {:.4} m, oracle {:.4} m; picked with a zero \
+         action at the last slot {:.4} m, with the training memory offset {:.4} m\n\
+         memory: the reference planner's picks in {} of {} decisions\n\
          chosen first step feasible from rest at 15 Hz: {:.1} % under the hard limits, {:.1} % under the planned ones\n\
          arm vs predictions: mean gap {:.2e} rad, max {:.2e} rad over {} steps",
         s.alignment,
@@ -498,6 +559,10 @@ pub fn render(s: &DiagnosisSummary) -> String {
         s.picked_distance_m,
         s.base_distance_m,
         s.oracle_distance_m,
+        s.last_slot_zero_distance_m,
+        s.memory_training_distance_m,
+        s.memory_is_reference,
+        s.decisions,
         100.0 * s.first_step_feasible_hard,
         100.0 * s.first_step_feasible_planned,
         s.tracking.mean_gap_rad(),
@@ -556,6 +621,11 @@ mod tests {
         assert!(!decisions.is_empty());
         assert_eq!(s.replay_exact, decisions.len(), "{s:?}");
         for d in &decisions {
+            assert!(
+                d.memory_is_reference,
+                "decision {}: memory picks",
+                d.decision
+            );
             assert_eq!(d.candidates, CANDIDATES);
             assert_eq!(d.end_joint_mae_rad.len(), CANDIDATES);
             assert!(d.end_joint_mae_rad.iter().all(|e| e.is_finite()));

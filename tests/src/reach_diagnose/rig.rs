@@ -21,15 +21,16 @@ use tools::reach::demo::{daemon_config, load_task, ReachDemo};
 use tools::reach::episode::{Episode, ReachWorld, CANDIDATES};
 use tools::reach::render::FRAME_LATENTS;
 use tools::reach::robot::{execute_decision, TrackingStats};
-use weaver_decision::alignment::{imagine_aligned, AlignedScores, AlignedScratch};
+use weaver_decision::alignment::{imagine_aligned, ActionAlignment, AlignedScores, AlignedScratch};
 use weaver_decision::executor::AdapterExecutor;
-use weaver_decision::layout::ADAPTER_FRAMES;
+use weaver_decision::layout::{normalise_state, ADAPTER_FRAMES};
 use weaver_limits::limits::{JointLimits, PlanningLimits};
 use weaver_model::{GroupControl, PlanInputs, PlanSettings, WeaverModel, Workspace};
 
 use crate::LastDecision;
 
 /// The staged job and result of the last computed decision (copied out of the observer).
+#[derive(Clone)]
 pub(super) struct Staged {
     pub(super) memory_latents: Vec<f32>,
     pub(super) memory_states: Vec<f32>,
@@ -65,6 +66,19 @@ impl DecisionObserver for Observer {
             wm_actions: result.wm_actions[..result.candidates].to_vec(),
         });
     }
+}
+
+/// The action fed at the last imagined frame's slot. Under the training slots that is the
+/// action *leaving* the last frame, a_h, which the reference planner never computes (it keeps
+/// a₀ … a_{h−1}); a harness that shifts its actions by one slot may leave it zero (the
+/// normalised mean action) instead. The daemon feeds the adapter's a_h. Under the reference
+/// slots the last slot holds a_{h−1}, which every harness feeds: `Zero` changes nothing there.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum LastSlot {
+    /// What the planner feeds.
+    Planner,
+    /// Zero (normalised: the mean action).
+    Zero,
 }
 
 /// Per-candidate results of one re-run imagination: rewards and values `[B][n_h + h]`,
@@ -107,6 +121,9 @@ pub(super) struct FrameLink {
     frame: Box<LatentFrame>,
     latents: Vec<f32>,
     frame_seq: u64,
+    /// Every frame sent in the current trial, oldest first (the reference's R): latents
+    /// `[views][P][F]` and the raw state.
+    pub(super) trial: Vec<(Vec<f32>, [f32; STATE_DIM])>,
 }
 
 impl FrameLink {
@@ -128,6 +145,7 @@ impl FrameLink {
             monotonic_ns(),
             &self.latents,
         );
+        self.trial.push((self.latents.clone(), self.frame.state));
         planner
             .on_frame(&self.frame, 1, monotonic_ns())
             .map_err(|e| format!("frame: {e:?}"))
@@ -198,6 +216,7 @@ impl Rig {
                 frame: LatentFrame::boxed_zeroed(),
                 latents: vec![0.0; FRAME_LATENTS],
                 frame_seq: 0,
+                trial: Vec::new(),
             },
             robot: RobotState::boxed_zeroed(),
             batch: CandidateBatch::boxed_zeroed(),
@@ -206,6 +225,27 @@ impl Rig {
             batch_seq: 0,
             robot_seq: 0,
         })
+    }
+
+    /// The memory frames of the reference's rule R[max(0, head − (M − j)·t_mem)], j = 0 … M−1,
+    /// from the frames this trial sent: latents `[M][views][P][F]` and normalised states `[M][8]`.
+    /// `head` = |R| is what the reference planner uses (doc §4.1); its training used the
+    /// index of the newest frame, |R| − 1.
+    pub(super) fn memory_from_trial(&self, head: usize) -> (Vec<f32>, Vec<f32>) {
+        let (m, stride) = (self.model.cfg.n_memory, self.model.cfg.t_memory);
+        let (mut latents, mut states) = (Vec::new(), vec![0.0f32; m * STATE_DIM]);
+        for j in 0..m {
+            let index = head.saturating_sub((m - j) * stride);
+            let (l, raw) = &self.frames.trial[index];
+            latents.extend_from_slice(l);
+            normalise_state(
+                raw,
+                &self.state_mean,
+                &self.state_std,
+                &mut states[j * STATE_DIM..(j + 1) * STATE_DIM],
+            );
+        }
+        (latents, states)
     }
 
     pub(super) fn send_frame(&mut self, ep: &mut Episode, trial_id: u64) -> Result<(), String> {
@@ -275,6 +315,7 @@ impl Rig {
         n: usize,
         seed: u64,
         want_states: bool,
+        last_slot: LastSlot,
     ) -> Result<Scores, String> {
         let (nh, h) = (self.model.cfg.n_history, self.sampler.horizon_frames);
         let (tf, ns) = (nh + h, self.model.cfg.n_states);
@@ -297,6 +338,10 @@ impl Rig {
         };
         let fed = |c: usize, f: usize| {
             let mut a = [0.0f32; STATE_DIM];
+            if f + 1 == tf && last_slot == LastSlot::Zero && alignment == ActionAlignment::Training
+            {
+                return a;
+            }
             a.copy_from_slice(alignment.fed_action(
                 &staged.history_actions,
                 &staged.wm_actions[first + c],
