@@ -1,0 +1,161 @@
+//! The I/O loop (`daemon::io::serve`) in-process, with the scripted backend and real iceoryx2
+//! services between threads:
+//! * a compute thread that panics on every batch: each batch still gets a decision
+//!   (`fallback_compute_fault`), `Status` counts the faults, and after
+//!   `MAX_CONSECUTIVE_COMPUTE_FAULTS` in a row the loop ends with an error (weaverd then exits
+//!   non-zero for its supervisor) instead of serving fallbacks forever;
+//! * a frame published after the loop drained the frames and before it took the batch that
+//!   refers to it (the race a preempted I/O thread meets) still reaches the planner first.
+
+#[path = "../../daemon/tests/safety_common/mod.rs"]
+mod safety_common;
+
+use std::time::Duration;
+
+use core::sync::atomic::{AtomicBool, Ordering};
+use daemon::io::{IoObserver, MAX_CONSECUTIVE_COMPUTE_FAULTS};
+use daemon::planner::outbox::{DecisionInfo, DecisionObserver};
+use safety_common::*;
+use shm_types::services::{Stream, WeaverIpc};
+use shm_types::{DecisionReason, LatentFrame, RobotState, Status, TaskEmbedding, ValidationError};
+use std::sync::Arc;
+use tests::{Client, Svc};
+
+struct Quiet;
+impl DecisionObserver for Quiet {
+    fn on_decision(&mut self, _: &DecisionInfo<'_>) {}
+}
+impl IoObserver for Quiet {
+    fn on_frame(&mut self, _: &LatentFrame) {}
+    fn on_task(&mut self, _: &TaskEmbedding) {}
+    fn on_robot_state(&mut self, _: &RobotState) {}
+    fn on_status(&mut self, _: &Status) {}
+    fn on_rejection(&mut self, _: Stream, _: &ValidationError) {}
+    fn log_records_dropped(&self) -> u64 {
+        0
+    }
+}
+
+#[test]
+fn repeated_compute_panics_are_counted_answered_and_end_the_serve_loop_with_an_error() {
+    let ipc = WeaverIpc::unique_for_test("fault_exit");
+    let mut h = Harness::new();
+    h.set_script(Script::Panic);
+    let peer_ipc = ipc.clone();
+    let peer = std::thread::spawn(move || {
+        let client = Client::open(&peer_ipc);
+        assert!(client.wait_for_daemon(Duration::from_secs(30)));
+        client.send_task(&task());
+        for seq in 1..=2 {
+            client.send_frame(&frame(seq, now()));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        let mut reasons = Vec::new();
+        for seq in 1..=MAX_CONSECUTIVE_COMPUTE_FAULTS as u64 {
+            client.send_batch(&batch(seq, 2, 2, 5_000_000_000));
+            let d = client
+                .next_decision(Duration::from_secs(30))
+                .expect("a decision for every batch");
+            reasons.push((d.batch_seq, d.reason()));
+        }
+        reasons
+    });
+    let node = ipc.node::<Svc>("weaverd-test").unwrap();
+    let stop = AtomicBool::new(false);
+    let served = daemon::io::serve(&ipc, &node, &mut h.planner, &mut Quiet, 50_000_000, &stop);
+    let err = served.expect_err("the serve loop gives up on a broken compute thread");
+    assert!(err.to_string().contains("panicked"), "{err}");
+    assert_eq!(
+        h.planner.status().compute_faults,
+        MAX_CONSECUTIVE_COMPUTE_FAULTS as u64
+    );
+    let reasons = peer.join().unwrap();
+    for (k, (seq, reason)) in reasons.iter().enumerate() {
+        assert_eq!(*seq, k as u64 + 1);
+        assert_eq!(*reason, Some(DecisionReason::FallbackComputeFault));
+    }
+    assert_eq!(reasons.len(), MAX_CONSECUTIVE_COMPUTE_FAULTS as usize);
+}
+
+/// Publishes, from inside the loop's context drain (at the task, which is drained after the
+/// frames), the frame a batch refers to and then that batch: the interleaving of a peer that
+/// publishes frame then batch while the I/O thread is between its frame drain and its batch
+/// drain, made deterministic. Stops the loop at the first decision.
+struct PublishesBetweenDrains {
+    client: Client,
+    fired: bool,
+    reasons: Vec<Option<DecisionReason>>,
+    stop: Arc<AtomicBool>,
+}
+impl DecisionObserver for PublishesBetweenDrains {
+    fn on_decision(&mut self, info: &DecisionInfo<'_>) {
+        self.reasons.push(info.decision.reason());
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+impl IoObserver for PublishesBetweenDrains {
+    fn on_frame(&mut self, _: &LatentFrame) {}
+    fn on_task(&mut self, _: &TaskEmbedding) {
+        if !self.fired {
+            self.fired = true;
+            self.client.send_frame(&frame(3, now()));
+            self.client.send_batch(&batch(1, 3, 2, 5_000_000_000));
+        }
+    }
+    fn on_robot_state(&mut self, _: &RobotState) {}
+    fn on_status(&mut self, _: &Status) {}
+    fn on_rejection(&mut self, _: Stream, _: &ValidationError) {}
+    fn log_records_dropped(&self) -> u64 {
+        0
+    }
+}
+
+#[test]
+fn a_frame_published_between_the_frame_drain_and_its_batch_reaches_the_planner_first() {
+    let ipc = WeaverIpc::unique_for_test("drain_race");
+    let mut h = Harness::new();
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut observer = PublishesBetweenDrains {
+        client: Client::open(&ipc),
+        fired: false,
+        reasons: Vec::new(),
+        stop: stop.clone(),
+    };
+    let peer_ipc = ipc.clone();
+    let peer = std::thread::spawn(move || {
+        let client = Client::open(&peer_ipc);
+        assert!(client.wait_for_daemon(Duration::from_secs(30)));
+        for seq in 1..=2 {
+            client.send_frame(&frame(seq, now()));
+        }
+        // Frames 1 and 2 are taken in a wake-up of their own; the task then wakes the loop
+        // with no frame queued, and the observer publishes frame 3 and the batch from inside
+        // that drain.
+        std::thread::sleep(Duration::from_millis(200));
+        client.send_task(&task());
+        client.next_decision(Duration::from_secs(30))
+    });
+    let node = ipc.node::<Svc>("weaverd-test").unwrap();
+    let served = daemon::io::serve(
+        &ipc,
+        &node,
+        &mut h.planner,
+        &mut observer,
+        50_000_000,
+        &stop,
+    );
+    served.expect("the loop ends at the stop flag");
+    let published = peer.join().unwrap().expect("the batch was answered");
+    assert!(observer.fired, "the task reached the observer");
+    assert_eq!(published.batch_seq, 1);
+    assert_eq!(published.frame_seq, 3);
+    // Without the second drain the batch finds no frame 3 in the ring: fallback_no_context.
+    assert_eq!(
+        published.reason(),
+        Some(DecisionReason::Best),
+        "{:?}",
+        published.reason()
+    );
+    assert_eq!(observer.reasons, vec![Some(DecisionReason::Best)]);
+    assert_eq!(h.planner.status().frames_received, 3);
+}
