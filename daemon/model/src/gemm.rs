@@ -284,4 +284,45 @@ mod tests {
             }
         }
     }
+
+    // The block regions split a layer's output columns between tasks and give each call one
+    // frame's rows; both are bit-identical to the whole layer only because faer's result for an
+    // element does not depend on the other rows or columns of its call. Pinned here on the
+    // model's shapes (qkv, FFN up and down, the reach model's widths) with inexact data, so a
+    // faer upgrade that changes its blocking fails this rather than the decision tests.
+    #[test]
+    fn rows_and_columns_sharing_a_call_change_no_bit() {
+        for &(k, n) in &[(192, 576), (192, 1024), (512, 192), (96, 288), (256, 96)] {
+            let lin = Linear {
+                w: (0..n * k)
+                    .map(|i| (((i * 7919) % 1013) as f32 - 506.0) * 1.37e-3)
+                    .collect(),
+                b: Some((0..n).map(|j| (j as f32 * 0.37).sin()).collect()),
+                n_out: n,
+                n_in: k,
+            };
+            let frames = 3;
+            let m = 123 * frames;
+            let inp: Vec<f32> = (0..m * k)
+                .map(|i| (((i * 104_729) % 997) as f32 - 498.0) * 1.13e-3)
+                .collect();
+            let mut whole = vec![0.0f32; m * n];
+            linear(&mut whole, n, &inp, k, m, &lin, Accum::Replace, Par::Seq);
+            let mut split = vec![0.0f32; m * n];
+            for f in 0..frames {
+                let r0 = f * 123;
+                for cols in [0..n / 2, n / 2..n] {
+                    linear_cols(
+                        rows_mut(&mut split[r0 * n + cols.start..], 123, cols.len(), n),
+                        rows(&inp[r0 * k..], 123, k, k),
+                        &lin,
+                        cols,
+                        Accum::Replace,
+                    );
+                }
+            }
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&split), bits(&whole), "k {k}, n {n}");
+        }
+    }
 }
