@@ -20,6 +20,7 @@ use shm_types::services::monotonic_ns;
 use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, DecisionReason, LatentFrame, TaskEmbedding};
 use tests::LastDecision;
+use weaver_decision::alignment::ActionAlignment;
 
 struct Counting;
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);
@@ -54,10 +55,19 @@ fn assets() -> PathBuf {
     tests::assets()
 }
 
+// Both action-slot conventions, one after the other (the counter is process-wide): the
+// training slots run the newest frame once per candidate (a tail pass) after the shared prefix.
 #[test]
 fn a_warm_planning_cycle_allocates_nothing_on_the_io_and_compute_threads() {
+    for alignment in [ActionAlignment::Reference, ActionAlignment::Training] {
+        warm_cycles_allocate_nothing(alignment);
+    }
+}
+
+fn warm_cycles_allocate_nothing(alignment: ActionAlignment) {
     let mut config = DaemonConfig::from_file(&assets().join("weaverd-tiny.toml")).unwrap();
     config.planner.max_candidates = 2;
+    config.planner.action_alignment = alignment;
     let mut loaded = daemon::app::load(config).unwrap();
     let layout = loaded.layout;
     daemon::app::warm_up(&mut loaded.backend, &layout).unwrap();
@@ -72,7 +82,7 @@ fn a_warm_planning_cycle_allocates_nothing_on_the_io_and_compute_threads() {
         max_deadline_ahead_ns: 120_000_000_000,
         advantage_threshold: None,
         allow_degrade: false,
-        action_alignment: Default::default(),
+        action_alignment: alignment,
         state_mean: loaded.state_mean,
         state_std: loaded.state_std,
         stamp: DecisionStamp {
@@ -94,7 +104,7 @@ fn a_warm_planning_cycle_allocates_nothing_on_the_io_and_compute_threads() {
             stagger_width: 0,
             schedule: weaver_model::ScheduleKind::Linear,
             discount: 0.995,
-            action_alignment: Default::default(),
+            action_alignment: alignment,
         },
     );
     let mut frame = LatentFrame::boxed_zeroed();
@@ -160,7 +170,7 @@ fn a_warm_planning_cycle_allocates_nothing_on_the_io_and_compute_threads() {
     assert_eq!(
         ALLOCS.load(Ordering::SeqCst),
         0,
-        "heap allocations in 5 steady-state cycles"
+        "heap allocations in 5 steady-state cycles ({alignment:?})"
     );
     assert_eq!(sink.published, 8);
 }

@@ -105,6 +105,7 @@ fn logged_decision(dir: &Path, tamper: impl FnOnce(&mut DecisionRecord)) -> Path
         history_actions: &history_actions,
         task: &task_vec,
         candidate_actions: &candidate_actions,
+        last_history_actions: None,
     };
     let settings = PlanSettings {
         batch: b,

@@ -9,9 +9,9 @@
 //!   (`droid.py`, relabelled actions): each slot holds the action that *leaves* its frame. The
 //!   older history slots hold the executed action into the next history frame, the last history
 //!   slot holds the candidate's first WM action a₀, future slot i holds a_{i+1}. The last history
-//!   slot now differs per candidate, so each candidate runs with its own prefix (batch 1, B
-//!   calls). The initial noise is drawn exactly as the batched call draws it for the same seed,
-//!   so the two conventions see the same x₀.
+//!   slot now differs per candidate: the model shares the prefix up to the newest frame and runs
+//!   that frame once per candidate (`PlanInputs::last_history_actions`). The initial noise is
+//!   the same for both conventions at the same seed.
 //!
 //! Both are deterministic functions of the logged inputs, so `weaver-audit replay` reproduces
 //! either bit for bit (the record stores the convention and the per-candidate actions fed).
@@ -22,10 +22,9 @@ use serde::Deserialize;
 use shm_types::limits::STATE_DIM;
 
 use weaver_log::record::alignment as code;
-use weaver_model::sampler::GaussianRng;
 use weaver_model::{
-    imagine_and_score, imagine_in_groups, GroupControl, ModelError, NoiseSource, PlanInputs,
-    PlanSettings, WeaverModel, Workspace,
+    imagine_in_groups, GroupControl, ModelError, NoiseSource, PlanInputs, PlanSettings,
+    WeaverModel, Workspace,
 };
 
 use crate::layout::ADAPTER_FRAMES;
@@ -100,24 +99,20 @@ pub struct AlignedScores<'a> {
     pub states: Option<&'a mut [f32]>,
 }
 
-/// Preallocated buffers of the per-candidate (training) path.
+/// Preallocated inputs of the training path: each candidate's last history action and its
+/// future-slot actions.
 pub struct AlignedScratch {
-    history_actions: Vec<f32>,
+    last_history_actions: Vec<f32>,
     candidate_actions: Vec<f32>,
-    noise_latents: Vec<f32>,
-    noise_states: Vec<f32>,
 }
 
 impl AlignedScratch {
     /// Sized for `b_max` candidates of `h_max` imagined frames with `model`'s frame shapes.
     pub fn new(model: &WeaverModel, b_max: usize, h_max: usize) -> Self {
         let c = &model.cfg;
-        let t = c.n_history + h_max;
         Self {
-            history_actions: vec![0.0; c.n_history * c.n_actions],
-            candidate_actions: vec![0.0; h_max * c.n_actions],
-            noise_latents: vec![0.0; b_max * t * c.latent_per_frame()],
-            noise_states: vec![0.0; b_max * t * c.n_states],
+            last_history_actions: vec![0.0; b_max * c.n_actions],
+            candidate_actions: vec![0.0; b_max * h_max * c.n_actions],
         }
     }
 }
@@ -132,11 +127,11 @@ pub struct AlignedOutcome {
 }
 
 /// Imagines and scores `settings.batch` candidates under `alignment`, in groups of `group`
-/// candidates (one under `training`, whose prefix differs per candidate); `after_group(scored)`
-/// decides after each group whether another one fits (called with 0 once the clock starts).
+/// candidates; `after_group(scored)` decides after each group whether another one fits (called
+/// with 0 once the clock starts).
 ///
 /// `inputs.history_actions` are the shared slots `[n_h][8]` (for training, the last one is
-/// ignored); `fed(c, f)` gives candidate c's action for frame slot f (see
+/// replaced per candidate); `fed(c, f)` gives candidate c's action for frame slot f (see
 /// [`ActionAlignment::fed_action`]); `inputs.candidate_actions` is used by the reference path.
 #[allow(clippy::too_many_arguments)]
 pub fn imagine_aligned(
@@ -150,7 +145,7 @@ pub fn imagine_aligned(
     settings: &PlanSettings,
     group: usize,
     cancel: &AtomicBool,
-    mut out: AlignedScores<'_>,
+    out: AlignedScores<'_>,
     after_group: &mut dyn FnMut(usize) -> GroupControl,
 ) -> Result<AlignedOutcome, ModelError> {
     let c = &model.cfg;
@@ -160,87 +155,47 @@ pub fn imagine_aligned(
         c.n_history,
         c.n_actions,
     );
-    let t = nh + h;
-    match alignment {
-        ActionAlignment::Reference => {
-            let scores = imagine_in_groups(
-                model,
-                ws,
-                inputs,
-                &NoiseSource::Seeded(seed),
-                settings,
-                group,
-                cancel,
-                after_group,
-            )?;
-            let n = scores.scored;
-            out.rewards[..n * t].copy_from_slice(&ws.rewards()[..n * t]);
-            out.values[..n * t].copy_from_slice(&ws.values()[..n * t]);
-            out.advantages[..n].copy_from_slice(&ws.advantages()[..n]);
-            if let Some(states) = out.states {
-                let ns = c.n_states;
-                states[..n * t * ns].copy_from_slice(&ws.rollout_states()[..n * t * ns]);
-            }
-            Ok(AlignedOutcome {
-                best: scores.best,
-                scored: n,
-            })
-        }
+    let call_inputs = match alignment {
+        ActionAlignment::Reference => *inputs,
         ActionAlignment::Training => {
-            let (kpf, ns) = (c.latent_per_frame(), c.n_states);
-            // x₀ exactly as the batched call draws it: per candidate, per future frame, the
-            // latents then the state.
-            let mut rng = GaussianRng::new(seed);
+            // Per candidate: a₀ in the last history slot, a₁ … a_h in the future slots.
             for bi in 0..b {
-                for i in nh..t {
-                    let f = bi * t + i;
-                    rng.fill(&mut scratch.noise_latents[f * kpf..(f + 1) * kpf]);
-                    rng.fill(&mut scratch.noise_states[f * ns..(f + 1) * ns]);
-                }
-            }
-            let one = PlanSettings {
-                batch: 1,
-                ..*settings
-            };
-            // One candidate per group: each has its own prefix here.
-            let _ = after_group(0);
-            let mut scored = 0;
-            for bi in 0..b {
-                for f in 0..nh {
-                    scratch.history_actions[f * na..(f + 1) * na].copy_from_slice(&fed(bi, f));
-                }
+                scratch.last_history_actions[bi * na..(bi + 1) * na]
+                    .copy_from_slice(&fed(bi, nh - 1));
                 for i in 0..h {
-                    scratch.candidate_actions[i * na..(i + 1) * na]
-                        .copy_from_slice(&fed(bi, nh + i));
-                }
-                let candidate_inputs = PlanInputs {
-                    history_actions: &scratch.history_actions,
-                    candidate_actions: &scratch.candidate_actions[..h * na],
-                    ..*inputs
-                };
-                let noise = NoiseSource::Explicit {
-                    latents: &scratch.noise_latents[bi * t * kpf..(bi + 1) * t * kpf],
-                    states: &scratch.noise_states[bi * t * ns..(bi + 1) * t * ns],
-                };
-                imagine_and_score(model, ws, &candidate_inputs, &noise, &one, cancel)?;
-                out.rewards[bi * t..(bi + 1) * t].copy_from_slice(&ws.rewards()[..t]);
-                out.values[bi * t..(bi + 1) * t].copy_from_slice(&ws.values()[..t]);
-                out.advantages[bi] = ws.advantages()[0];
-                if let Some(states) = out.states.as_deref_mut() {
-                    states[bi * t * ns..(bi + 1) * t * ns]
-                        .copy_from_slice(&ws.rollout_states()[..t * ns]);
-                }
-                scored = bi + 1;
-                if scored < b && after_group(scored) == GroupControl::Stop {
-                    break;
+                    let at = (bi * h + i) * na;
+                    scratch.candidate_actions[at..at + na].copy_from_slice(&fed(bi, nh + i));
                 }
             }
-            Ok(AlignedOutcome {
-                best: weaver_model::heads::argmax_first(&out.advantages[..scored]),
-                scored,
-            })
+            PlanInputs {
+                candidate_actions: &scratch.candidate_actions[..b * h * na],
+                last_history_actions: Some(&scratch.last_history_actions[..b * na]),
+                ..*inputs
+            }
         }
+    };
+    let scores = imagine_in_groups(
+        model,
+        ws,
+        &call_inputs,
+        &NoiseSource::Seeded(seed),
+        settings,
+        group,
+        cancel,
+        after_group,
+    )?;
+    let (n, t) = (scores.scored, nh + h);
+    out.rewards[..n * t].copy_from_slice(&ws.rewards()[..n * t]);
+    out.values[..n * t].copy_from_slice(&ws.values()[..n * t]);
+    out.advantages[..n].copy_from_slice(&ws.advantages()[..n]);
+    if let Some(states) = out.states {
+        let ns = c.n_states;
+        states[..n * t * ns].copy_from_slice(&ws.rollout_states()[..n * t * ns]);
     }
+    Ok(AlignedOutcome {
+        best: scores.best,
+        scored: n,
+    })
 }
 
 #[cfg(test)]

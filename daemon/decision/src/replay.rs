@@ -161,6 +161,7 @@ impl DecisionReplayer for ModelReplayer {
             history_actions: &self.history_actions,
             task,
             candidate_actions: &self.candidate_actions[..b * h * STATE_DIM],
+            last_history_actions: None,
         };
         let settings = PlanSettings {
             batch: b,

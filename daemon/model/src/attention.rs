@@ -79,6 +79,9 @@ pub struct TemporalCache<'a> {
     pub v: &'a [f32],
     /// Number of cached frames (positions 0 .. cached).
     pub cached: usize,
+    /// Per-sequence keys/values of one more frame after the cached ones (position `cached`),
+    /// `[B][N][D]` each: the candidate's own last prefix frame.
+    pub tail: Option<(&'a [f32], &'a [f32])>,
 }
 
 /// Which rows one temporal task attends: sequence `b`, tokens `tok0 .. tok1`.
@@ -101,6 +104,9 @@ multiversion! {
         let (n, d, dh) = (dims.tokens, dims.width, dims.head_dim);
         let scale = dims.scale();
         let (b, frames, cached) = (job.b, job.frames, cache.cached);
+        // Keys in position order: the shared cache, the sequence's tail frame, this pass.
+        let shared = cached;
+        let cached = cached + usize::from(cache.tail.is_some());
         // keys ≤ MAX_TEMPORAL_POSITIONS is validated before any pass: a stack strip suffices.
         let mut sc = [0.0f32; MAX_TEMPORAL_POSITIONS];
         for tok in job.tok0..job.tok1 {
@@ -110,9 +116,13 @@ multiversion! {
                     let row = (b * frames + t) * n + tok;
                     let q = &qkv[row * 3 * d + off..row * 3 * d + off + dh];
                     let nk = cached + t + 1;
-                    for (j, s) in sc[..cached].iter_mut().enumerate() {
+                    for (j, s) in sc[..shared].iter_mut().enumerate() {
                         let kr = (j * n + tok) * d + off;
                         *s = dot(q, &cache.k[kr..kr + dh]);
+                    }
+                    if let Some((tk, _)) = cache.tail {
+                        let kr = (b * n + tok) * d + off;
+                        sc[shared] = dot(q, &tk[kr..kr + dh]);
                     }
                     for tj in 0..=t {
                         let kr = ((b * frames + tj) * n + tok) * 3 * d + d + off;
@@ -122,9 +132,13 @@ multiversion! {
                     // SAFETY: this task owns rows (b, ·, tok0 .. tok1) of att.
                     let out = unsafe { att.part(row * d + off, dh) };
                     out.fill(0.0);
-                    for (j, &p) in sc[..cached].iter().enumerate() {
+                    for (j, &p) in sc[..shared].iter().enumerate() {
                         let vr = (j * n + tok) * d + off;
                         axpy(out, p, &cache.v[vr..vr + dh]);
+                    }
+                    if let Some((_, tv)) = cache.tail {
+                        let vr = (b * n + tok) * d + off;
+                        axpy(out, sc[shared], &tv[vr..vr + dh]);
                     }
                     for tj in 0..=t {
                         let vr = ((b * frames + tj) * n + tok) * 3 * d + 2 * d + off;

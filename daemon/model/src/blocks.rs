@@ -62,7 +62,11 @@ pub enum KvMode {
     Off,
     /// The pass is the batch-1 prefix; store its temporal K/V.
     Write,
-    /// The pass holds frames after the prefix; read the prefix K/V.
+    /// One frame per sequence right after the shared prefix (the last history frame when its
+    /// action differs per candidate, as under the training action slots): read the prefix K/V,
+    /// store this frame's per sequence (the tail cache, `[B][N][D]` per unit).
+    WriteTail,
+    /// The pass holds frames after the prefix; read the prefix K/V (and the sequence's tail).
     Read,
 }
 
@@ -78,6 +82,11 @@ pub struct Pass {
     pub pos0: usize,
     /// Cache use.
     pub kv: KvMode,
+    /// Frames of the shared prefix cache the temporal attention reads first (0 unless
+    /// `WriteTail` or `Read`).
+    pub cached: usize,
+    /// `Read` only: each sequence also reads its own tail frame (after the shared ones).
+    pub tail: bool,
 }
 
 impl Pass {
@@ -98,7 +107,7 @@ impl Pass {
     pub fn tiles_per_frame(&self) -> usize {
         match self.kv {
             KvMode::Write => PREFIX_TILES_PER_FRAME,
-            KvMode::Off | KvMode::Read => TILES_PER_FRAME,
+            KvMode::Off | KvMode::WriteTail | KvMode::Read => TILES_PER_FRAME,
         }
     }
     /// Rows `[start, start + len)` of tile `task`: frame `task / tiles_per_frame`, part
@@ -115,7 +124,7 @@ impl Pass {
     pub fn column_parts(&self) -> usize {
         match self.kv {
             KvMode::Write => PREFIX_COLUMN_PARTS,
-            KvMode::Off | KvMode::Read => COLUMN_PARTS,
+            KvMode::Off | KvMode::WriteTail | KvMode::Read => COLUMN_PARTS,
         }
     }
     /// (frame, column part) tasks of one block region.
@@ -229,12 +238,20 @@ pub fn st_block(
         gated,
         k_cache,
         v_cache,
+        k_tail,
+        v_tail,
+        b_max,
         ..
     } = ws;
     let slot = c.prefix_frames() * n_tok * d;
     let (k_cache, v_cache) = (
         &mut k_cache[unit * slot..(unit + 1) * slot],
         &mut v_cache[unit * slot..(unit + 1) * slot],
+    );
+    let tail_slot = *b_max * n_tok * d;
+    let (k_tail, v_tail) = (
+        &mut k_tail[unit * tail_slot..(unit + 1) * tail_slot],
+        &mut v_tail[unit * tail_slot..(unit + 1) * tail_slot],
     );
     let geom = QkGeom {
         width: d,
@@ -251,17 +268,25 @@ pub fn st_block(
         spatial: &model.rope_spatial,
         temporal: &model.rope_temporal,
     };
-    let write_kv = kind == BlockKind::Temporal && pass.kv == KvMode::Write;
+    let write_kv =
+        kind == BlockKind::Temporal && matches!(pass.kv, KvMode::Write | KvMode::WriteTail);
 
     let parts = pass.column_parts();
 
     // 1. RMSNorm₁ → qkv → QK-norm + RoPE, per (frame, part of the 3H heads).
     {
         let xs: &[f32] = x;
+        // The prefix writes the shared cache (pass row r at cache row r); a tail pass writes
+        // the tail cache (sequence b's frame at row b).
+        let (k_dst, v_dst) = if pass.kv == KvMode::WriteTail {
+            (&mut *k_tail, &mut *v_tail)
+        } else {
+            (&mut *k_cache, &mut *v_cache)
+        };
         let (qkv_d, kd, vd) = (
             Disjoint::new(qkv),
-            Disjoint::new(k_cache),
-            Disjoint::new(v_cache),
+            Disjoint::new(k_dst),
+            Disjoint::new(v_dst),
         );
         let kv = write_kv.then_some((&kd, &vd));
         pool.run(pass.frame_tasks(), &|t, w| {
@@ -290,11 +315,8 @@ pub fn st_block(
             let cache = TemporalCache {
                 k: k_cache,
                 v: v_cache,
-                cached: if pass.kv == KvMode::Read {
-                    c.prefix_frames()
-                } else {
-                    0
-                },
+                cached: pass.cached,
+                tail: pass.tail.then_some((&*k_tail, &*v_tail)),
             };
             attention::temporal(pool, att, qkv, cache, pass.batch, pass.frames, dims);
         }

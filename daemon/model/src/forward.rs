@@ -152,7 +152,9 @@ fn unit(
     }
     // The prefix pass's last temporal block only has to write its K/V (see `BlockPart`); a
     // tapped pass (debugging) computes everything.
-    let last_of_prefix = pass.kv == KvMode::Write && u + 1 == model.cfg.n_units && tap.is_none();
+    let last_of_prefix = matches!(pass.kv, KvMode::Write | KvMode::WriteTail)
+        && u + 1 == model.cfg.n_units
+        && tap.is_none();
     let part = if last_of_prefix {
         BlockPart::KvOnly
     } else {

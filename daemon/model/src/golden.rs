@@ -201,6 +201,7 @@ impl Fixture {
             history_actions: self.input("history_actions"),
             task: self.input("task"),
             candidate_actions: self.input("candidate_actions"),
+            last_history_actions: None,
         }
     }
 

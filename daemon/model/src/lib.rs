@@ -28,6 +28,7 @@
 //! let inputs = PlanInputs {
 //!     memory_latents: &mem, memory_states: &mem_s, history_latents: &hist, history_states: &hist_s,
 //!     history_actions: &hist_a, task: &task, candidate_actions: &cand,
+//!     last_history_actions: None, // or Some([B][n_a]): the training action slots
 //! };
 //! let settings = PlanSettings::from_config(&model.cfg, 4, 3); // B = 4, h = 3; S, w, schedule from config
 //! let cancel = AtomicBool::new(false);

@@ -36,6 +36,11 @@ pub struct PlanInputs<'a> {
     pub task: &'a [f32],
     /// Candidate actions for the future slots [B][h][n_a].
     pub candidate_actions: &'a [f32],
+    /// Per-candidate action of the last history slot [B][n_a], replacing
+    /// `history_actions`' last row for that candidate (the training action slots: the action
+    /// *leaving* the newest frame is the candidate's first). The cached path then shares the
+    /// prefix up to the newest frame and runs that frame once per candidate.
+    pub last_history_actions: Option<&'a [f32]>,
 }
 
 /// Where the initial noise x₀ of the future frames comes from.
@@ -180,6 +185,9 @@ fn validate(
         c.n_history * c.n_actions,
     )?;
     check_len("task", inp.task, model.task_dim())?;
+    if let Some(last) = inp.last_history_actions {
+        check_len("last_history_actions", last, s.batch * c.n_actions)?;
+    }
     check_len(
         "candidate_actions",
         inp.candidate_actions,
@@ -208,6 +216,32 @@ fn stage_prefix(model: &WeaverModel, ws: &mut Workspace, inp: &PlanInputs<'_>) {
         Some(inp.history_actions),
         FlowTime::Clean,
     );
+}
+
+/// Stage the newest history frame once per candidate `first .. first + count` (staged frames
+/// 0 .. count) at τ = 1, each with its own last history action `last` [B][n_a].
+fn stage_tail(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    inp: &PlanInputs<'_>,
+    last: &[f32],
+    first: usize,
+    count: usize,
+) {
+    let c = &model.cfg;
+    let (kpf, ns, na, nh) = (c.latent_per_frame(), c.n_states, c.n_actions, c.n_history);
+    let (mut st, _, _) = staging(c, ws);
+    for j in 0..count {
+        let bi = first + j;
+        st.frames(
+            j,
+            1,
+            &inp.history_latents[(nh - 1) * kpf..nh * kpf],
+            &inp.history_states[(nh - 1) * ns..nh * ns],
+            Some(&last[bi * na..(bi + 1) * na]),
+            FlowTime::Clean,
+        );
+    }
 }
 
 /// Fill the rollout: history slots from the inputs, future slots with x₀.
@@ -374,24 +408,47 @@ pub fn imagine_in_groups(
     let evaluations = schedule_rows(s.denoise_steps, s.stagger_width, h) - 1;
     let mut scored = 0;
     if s.use_kv_cache {
+        // With a per-candidate last history action, the newest frame leaves the shared prefix
+        // and runs once per candidate (a tail pass), reading the shared frames' K/V.
+        let tail = inp.last_history_actions;
+        let shared = tp - usize::from(tail.is_some());
         stage_prefix(model, ws, inp);
         let prefix = Pass {
             batch: 1,
-            frames: tp,
+            frames: shared,
             pos0: 0,
             kv: KvMode::Write,
+            cached: 0,
+            tail: false,
         };
-        embed(model, ws, &prefix, c.n_memory);
-        trunk(model, ws, &prefix, cancel, None)?;
+        if shared > 0 {
+            embed(model, ws, &prefix, c.n_memory);
+            trunk(model, ws, &prefix, cancel, None)?;
+        }
         let _ = after_group(0);
         let group = group.clamp(1, b);
         while scored < b {
             let count = group.min(b - scored);
+            if let Some(last) = tail {
+                stage_tail(model, ws, inp, last, scored, count);
+                let tail_pass = Pass {
+                    batch: count,
+                    frames: 1,
+                    pos0: shared,
+                    kv: KvMode::WriteTail,
+                    cached: shared,
+                    tail: false,
+                };
+                embed(model, ws, &tail_pass, c.n_memory.saturating_sub(shared));
+                trunk(model, ws, &tail_pass, cancel, None)?;
+            }
             let fut = Pass {
                 batch: count,
                 frames: h,
                 pos0: tp,
                 kv: KvMode::Read,
+                cached: shared,
+                tail: tail.is_some(),
             };
             for m in 0..evaluations {
                 for j in 0..count {
@@ -414,6 +471,8 @@ pub fn imagine_in_groups(
             frames: tp + h,
             pos0: 0,
             kv: KvMode::Off,
+            cached: 0,
+            tail: false,
         };
         for m in 0..evaluations {
             // History slots of the rollout equal the inputs, so every candidate's prefix is the
@@ -427,6 +486,11 @@ pub fn imagine_in_groups(
                     ws.st_state.copy_within(0..tp * ns, base * ns);
                     ws.st_action.copy_within(0..tp * na, base * na);
                     ws.st_tau.copy_within(0..tp, base);
+                }
+                if let Some(last) = inp.last_history_actions {
+                    let f = base + tp - 1;
+                    ws.st_action[f * na..(f + 1) * na]
+                        .copy_from_slice(&last[bi * na..(bi + 1) * na]);
                 }
                 stage_future(model, ws, inp, s, bi, base + tp, m);
             }
@@ -465,6 +529,9 @@ fn score(
     for bi in first..first + count {
         let acts = &mut ws.head_actions[..t * na];
         acts[..nh * na].copy_from_slice(inp.history_actions);
+        if let Some(last) = inp.last_history_actions {
+            acts[(nh - 1) * na..nh * na].copy_from_slice(&last[bi * na..(bi + 1) * na]);
+        }
         acts[nh * na..].copy_from_slice(&inp.candidate_actions[bi * h * na..(bi + 1) * h * na]);
         let hin = HeadInputs {
             latents: &ws.roll_lat[bi * t * kpf..(bi + 1) * t * kpf],
@@ -581,6 +648,8 @@ pub fn evaluate_uncached(
         frames: full,
         pos0: 0,
         kv: KvMode::Off,
+        cached: 0,
+        tail: false,
     };
     embed(model, ws, &pass, m);
     trunk(model, ws, &pass, cancel, tap)?;

@@ -54,6 +54,10 @@ pub struct Workspace {
     /// Temporal KV cache of the prefix, [units][Tp][N][D] each, batch 1 (shared by all candidates).
     pub(crate) k_cache: Vec<f32>,
     pub(crate) v_cache: Vec<f32>,
+    /// Temporal K/V of each candidate's own last prefix frame (`KvMode::WriteTail`),
+    /// [units][B][N][D] each.
+    pub(crate) k_tail: Vec<f32>,
+    pub(crate) v_tail: Vec<f32>,
     /// Staged per-frame inputs of one pass: latents [frames][K·P·F], states [frames][n_s],
     /// actions [frames][n_a], flow time [frames].
     pub(crate) st_lat: Vec<f32>,
@@ -132,6 +136,8 @@ impl Workspace {
             scratch_dims,
             k_cache: vec![0.0; c.n_units * tp * n * d],
             v_cache: vec![0.0; c.n_units * tp * n * d],
+            k_tail: vec![0.0; c.n_units * b_max * n * d],
+            v_tail: vec![0.0; c.n_units * b_max * n * d],
             st_lat: vec![0.0; max_frames * kpf],
             st_state: vec![0.0; max_frames * c.n_states],
             st_action: vec![0.0; max_frames * c.n_actions],

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
 use weaver_model::golden::{max_abs_diff, Fixture};
+use weaver_model::sampler::GaussianRng;
 use weaver_model::{
     imagine_and_score, imagine_in_groups, GroupControl, ModelError, NoiseSource, PlanInputs,
     PlanSettings, ScheduleKind, Workspace,
@@ -425,4 +426,136 @@ fn model_and_workspace_can_move_to_the_compute_thread() {
     assert_send::<weaver_model::WeaverModel>();
     assert_sync::<weaver_model::WeaverModel>();
     assert_send::<Workspace>();
+}
+
+/// Per-candidate last history actions (the training action slots): the batched call shares the
+/// prefix up to the newest frame and runs that frame once per candidate, and must give every
+/// candidate exactly what a batch-1 call with that candidate's history gives (the old path),
+/// in any group size; the uncached oracle agrees.
+#[test]
+fn per_candidate_last_history_actions_match_one_call_per_candidate() {
+    let fx = fixture();
+    let c = &fx.model.cfg;
+    let (na, nh, kpf, ns) = (c.n_actions, c.n_history, c.latent_per_frame(), c.n_states);
+    let (b, h) = (3, 2);
+    let t = nh + h;
+    let acts = actions(b, h, na);
+    let last: Vec<f32> = (0..b * na)
+        .map(|i| ((i * 13 % 7) as f32 - 3.0) * 0.2)
+        .collect();
+    let shared = fx.plan_inputs();
+    let inp = PlanInputs {
+        candidate_actions: &acts,
+        last_history_actions: Some(&last),
+        ..shared
+    };
+    let mut ws = Workspace::with_uncached(&fx.model, b, h);
+    let s = PlanSettings {
+        batch: b,
+        horizon_frames: h,
+        threads: 2,
+        ..fx.settings(true)
+    };
+    let batched = run(&fx, &mut ws, &inp, NoiseSource::Seeded(5), &s);
+    let (rewards, values) = (ws.rewards().to_vec(), ws.values().to_vec());
+
+    // The seeded call's x₀, per candidate and future frame: latents, then the state.
+    let (mut noise_lat, mut noise_st) = (vec![0.0f32; b * t * kpf], vec![0.0f32; b * t * ns]);
+    let mut rng = GaussianRng::new(5);
+    for bi in 0..b {
+        for i in nh..t {
+            let f = bi * t + i;
+            rng.fill(&mut noise_lat[f * kpf..(f + 1) * kpf]);
+            rng.fill(&mut noise_st[f * ns..(f + 1) * ns]);
+        }
+    }
+    let mut one_ws = Workspace::new(&fx.model, 1, h);
+    let to_bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+    for bi in 0..b {
+        let mut history = shared.history_actions.to_vec();
+        history[(nh - 1) * na..].copy_from_slice(&last[bi * na..(bi + 1) * na]);
+        let one_inp = PlanInputs {
+            history_actions: &history,
+            candidate_actions: &acts[bi * h * na..(bi + 1) * h * na],
+            ..shared
+        };
+        let noise = NoiseSource::Explicit {
+            latents: &noise_lat[bi * t * kpf..(bi + 1) * t * kpf],
+            states: &noise_st[bi * t * ns..(bi + 1) * t * ns],
+        };
+        let one = run(
+            &fx,
+            &mut one_ws,
+            &one_inp,
+            noise,
+            &PlanSettings { batch: 1, ..s },
+        );
+        assert_eq!(
+            to_bits(&one.1),
+            to_bits(&batched.1[bi * t * kpf..(bi + 1) * t * kpf]),
+            "candidate {bi}: latents"
+        );
+        assert_eq!(
+            to_bits(&one.2),
+            to_bits(&batched.2[bi * t * ns..(bi + 1) * t * ns]),
+            "candidate {bi}: states"
+        );
+        assert_eq!(
+            one.3[0].to_bits(),
+            batched.3[bi].to_bits(),
+            "candidate {bi}"
+        );
+        assert_eq!(
+            to_bits(one_ws.rewards()),
+            to_bits(&rewards[bi * t..(bi + 1) * t])
+        );
+        assert_eq!(
+            to_bits(one_ws.values()),
+            to_bits(&values[bi * t..(bi + 1) * t])
+        );
+    }
+    // The last history action matters (else the equalities above prove nothing about it).
+    let without = run(
+        &fx,
+        &mut ws,
+        &PlanInputs {
+            last_history_actions: None,
+            ..inp
+        },
+        NoiseSource::Seeded(5),
+        &s,
+    );
+    assert_ne!(to_bits(&without.3), to_bits(&batched.3));
+
+    let cancel = AtomicBool::new(false);
+    for group in [1, 2] {
+        imagine_in_groups(
+            &fx.model,
+            &mut ws,
+            &inp,
+            &NoiseSource::Seeded(5),
+            &s,
+            group,
+            &cancel,
+            &mut |_| GroupControl::Continue,
+        )
+        .unwrap();
+        assert_eq!(
+            to_bits(ws.advantages()),
+            to_bits(&batched.3),
+            "group {group}"
+        );
+    }
+    let uncached = run(
+        &fx,
+        &mut ws,
+        &inp,
+        NoiseSource::Seeded(5),
+        &PlanSettings {
+            use_kv_cache: false,
+            ..s
+        },
+    );
+    let d = max_abs_diff(&uncached.1, &batched.1).max(max_abs_diff(&uncached.3, &batched.3));
+    assert!(d <= 1e-5, "cached vs uncached {d}");
 }

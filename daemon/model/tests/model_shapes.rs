@@ -41,6 +41,7 @@ fn check(yaml: &str, batch: usize, horizon: usize) {
         history_actions: &hist_a,
         task: &task,
         candidate_actions: &cand,
+        last_history_actions: None,
     };
     let mut ws = Workspace::with_uncached(&model, batch, horizon);
     let cancel = AtomicBool::new(false);

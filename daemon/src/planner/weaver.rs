@@ -146,6 +146,7 @@ impl PlanBackend for WeaverBackend {
             history_actions: &job.history_actions,
             task: &job.task,
             candidate_actions: &self.candidate_actions[..b * h * STATE_DIM],
+            last_history_actions: None,
         };
         let settings = PlanSettings {
             batch: b,

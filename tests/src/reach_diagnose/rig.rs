@@ -335,6 +335,7 @@ impl Rig {
             history_actions: &staged.history_actions,
             task: &staged.task,
             candidate_actions: &candidate_actions,
+            last_history_actions: None,
         };
         let fed = |c: usize, f: usize| {
             let mut a = [0.0f32; STATE_DIM];

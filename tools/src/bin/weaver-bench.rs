@@ -254,6 +254,7 @@ fn main() -> std::process::ExitCode {
                 history_actions: &hist_act,
                 task: &task,
                 candidate_actions: &cand[..b * HORIZON * c.n_actions],
+                last_history_actions: None,
             };
             let s = PlanSettings {
                 denoise_steps: STEPS,
