@@ -84,7 +84,8 @@ impl ModelReplayer {
         let c = &model.cfg;
         let frame = c.views.len() * c.patches * c.features;
         let h_max = ADAPTER_FRAMES;
-        let workspace = Workspace::new(&model, MAX_CANDIDATES, h_max);
+        // Records of either convention replay here, the training slots' tails included.
+        let workspace = Workspace::new(&model, MAX_CANDIDATES, h_max).with_candidate_tails(&model);
         Ok(Self {
             aligned: AlignedScratch::new(&model, MAX_CANDIDATES, h_max),
             rewards: vec![0.0; MAX_CANDIDATES * MAX_SCORED_FRAMES],

@@ -248,7 +248,12 @@ pub fn st_block(
         &mut k_cache[unit * slot..(unit + 1) * slot],
         &mut v_cache[unit * slot..(unit + 1) * slot],
     );
-    let tail_slot = *b_max * n_tok * d;
+    // Empty unless the workspace carries candidate tails (`validate` refuses a tail pass then).
+    let tail_slot = if k_tail.is_empty() {
+        0
+    } else {
+        *b_max * n_tok * d
+    };
     let (k_tail, v_tail) = (
         &mut k_tail[unit * tail_slot..(unit + 1) * tail_slot],
         &mut v_tail[unit * tail_slot..(unit + 1) * tail_slot],

@@ -162,6 +162,14 @@ fn validate(
     )?;
     check_setting("denoise_steps", s.denoise_steps, 1, 1 << 16)?;
     check_setting("stagger_width", s.stagger_width, 0, 1 << 16)?;
+    if inp.last_history_actions.is_some() && s.use_kv_cache && !ws.has_candidate_tails() {
+        return Err(ModelError::Setting {
+            what: "last_history_actions (workspace lacks candidate tail buffers)",
+            got: 0,
+            min: 1,
+            max: 1,
+        });
+    }
     if !s.use_kv_cache && !ws.uncached {
         return Err(ModelError::Setting {
             what: "use_kv_cache (workspace lacks uncached buffers)",

@@ -55,7 +55,7 @@ pub struct Workspace {
     pub(crate) k_cache: Vec<f32>,
     pub(crate) v_cache: Vec<f32>,
     /// Temporal K/V of each candidate's own last prefix frame (`KvMode::WriteTail`),
-    /// [units][B][N][D] each.
+    /// [units][B][N][D] each; empty unless [`Workspace::with_candidate_tails`].
     pub(crate) k_tail: Vec<f32>,
     pub(crate) v_tail: Vec<f32>,
     /// Staged per-frame inputs of one pass: latents [frames][K·P·F], states [frames][n_s],
@@ -99,6 +99,23 @@ impl Workspace {
         Self::build(model, b_max, h_max, true)
     }
 
+    /// Adds the per-candidate tail K/V cache the cached path needs for
+    /// `PlanInputs::last_history_actions` (the training action slots): [units][B_max][N][D]
+    /// twice, as large as the prefix cache times B_max / (M + n_h), so only workspaces that plan
+    /// with those slots carry it.
+    pub fn with_candidate_tails(mut self, model: &WeaverModel) -> Self {
+        let c = &model.cfg;
+        let len = c.n_units * self.b_max * c.tokens_per_frame() * c.width;
+        self.k_tail = vec![0.0; len];
+        self.v_tail = vec![0.0; len];
+        self
+    }
+
+    /// Whether [`Workspace::with_candidate_tails`] sized this workspace.
+    pub fn has_candidate_tails(&self) -> bool {
+        !self.k_tail.is_empty()
+    }
+
     fn build(model: &WeaverModel, b_max: usize, h_max: usize, uncached: bool) -> Self {
         let c = &model.cfg;
         let (b_max, h_max) = (b_max.max(1), h_max.max(1));
@@ -136,8 +153,8 @@ impl Workspace {
             scratch_dims,
             k_cache: vec![0.0; c.n_units * tp * n * d],
             v_cache: vec![0.0; c.n_units * tp * n * d],
-            k_tail: vec![0.0; c.n_units * b_max * n * d],
-            v_tail: vec![0.0; c.n_units * b_max * n * d],
+            k_tail: Vec::new(),
+            v_tail: Vec::new(),
             st_lat: vec![0.0; max_frames * kpf],
             st_state: vec![0.0; max_frames * c.n_states],
             st_action: vec![0.0; max_frames * c.n_actions],

@@ -449,7 +449,7 @@ fn per_candidate_last_history_actions_match_one_call_per_candidate() {
         last_history_actions: Some(&last),
         ..shared
     };
-    let mut ws = Workspace::with_uncached(&fx.model, b, h);
+    let mut ws = Workspace::with_uncached(&fx.model, b, h).with_candidate_tails(&fx.model);
     let s = PlanSettings {
         batch: b,
         horizon_frames: h,
@@ -528,6 +528,20 @@ fn per_candidate_last_history_actions_match_one_call_per_candidate() {
     assert_ne!(to_bits(&without.3), to_bits(&batched.3));
 
     let cancel = AtomicBool::new(false);
+    // A workspace sized without the candidate tails refuses the call with a typed error.
+    let mut plain = Workspace::new(&fx.model, b, h);
+    let r = imagine_and_score(
+        &fx.model,
+        &mut plain,
+        &inp,
+        &NoiseSource::Seeded(5),
+        &s,
+        &cancel,
+    );
+    assert!(
+        matches!(r, Err(ModelError::Setting { what, .. }) if what.starts_with("last_history_actions")),
+        "{r:?}"
+    );
     for group in [1, 2] {
         imagine_in_groups(
             &fx.model,

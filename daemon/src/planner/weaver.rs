@@ -73,7 +73,10 @@ impl WeaverBackend {
         layout: PlanLayout,
         sampler: SamplerSettings,
     ) -> Self {
-        let workspace = Workspace::new(&model, layout.max_candidates, sampler.horizon_frames);
+        let mut workspace = Workspace::new(&model, layout.max_candidates, sampler.horizon_frames);
+        if sampler.alignment == ActionAlignment::Training {
+            workspace = workspace.with_candidate_tails(&model);
+        }
         let scored = layout.max_candidates * (layout.history_frames + sampler.horizon_frames);
         Self {
             aligned: AlignedScratch::new(&model, layout.max_candidates, sampler.horizon_frames),

@@ -201,7 +201,7 @@ impl Rig {
         Ok(Self {
             planner,
             world,
-            ws: Workspace::new(&model, CANDIDATES, h),
+            ws: Workspace::new(&model, CANDIDATES, h).with_candidate_tails(&model),
             scratch: AlignedScratch::new(&model, CANDIDATES, h),
             model,
             sampler: loaded.sampler,
