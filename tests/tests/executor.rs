@@ -108,3 +108,63 @@ fn single_candidate_wm_actions_match_the_adapter_fixture() {
         worst.value()
     );
 }
+
+/// The trajectory plans from the chosen candidate alone (one view, as `wm_actions`): in both
+/// command modes it must equal the trajectory of a batch holding only that candidate, and a
+/// candidate index or count no validated batch has (a broken peer, a bug upstream) is clamped
+/// to the batch and the wire's capacity instead of reading past them.
+#[test]
+fn the_trajectory_of_a_chosen_candidate_is_that_candidate_alone_and_indices_are_clamped() {
+    for mode in ["reference-executor", "adapter-positions"] {
+        let mut config =
+            DaemonConfig::from_file(&tests::assets().join("weaverd-tiny.toml")).unwrap();
+        config.adapter.command_mode = mode.into();
+        let mut loaded = daemon::app::load(config).unwrap();
+        let ex = &mut loaded.executor;
+        let mut batch = CandidateBatch::boxed_zeroed();
+        fill_batch(&mut batch, 1, 1, 1, 6, 15, u64::MAX, 0, &HOME_Q_RAD, 3);
+        let start = raw_state(&HOME_Q_RAD, 0.2);
+        let mut plan = |b: &CandidateBatch, c: usize| {
+            let mut t = shm_types::wire::boxed_zeroed::<shm_types::SetpointTrajectory>();
+            ex.forget_previous();
+            ex.trajectory(b, c, &start, 1_000_000, &mut t).unwrap();
+            assert!(t.n_samples > 0, "{mode}: candidate {c}");
+            let n = t.n_samples as usize;
+            (0..n)
+                .flat_map(|k| t.position(k).to_vec())
+                .map(f64::to_bits)
+                .collect::<Vec<u64>>()
+        };
+        let mut alone = CandidateBatch::boxed_zeroed();
+        let mut trajectories = Vec::new();
+        for c in 0..6 {
+            *alone = *batch;
+            alone.n_candidates = 1;
+            for k in 0..15 {
+                let step = batch.step_mut(c, k).to_vec();
+                alone.step_mut(0, k).copy_from_slice(&step);
+            }
+            let got = plan(&batch, c);
+            assert_eq!(got, plan(&alone, 0), "{mode}: candidate {c}");
+            trajectories.push(got);
+        }
+        assert_ne!(
+            trajectories[0], trajectories[1],
+            "{mode}: the candidates differ"
+        );
+        // An index past the batch is its last candidate.
+        assert_eq!(plan(&batch, 99), trajectories[5], "{mode}");
+        // A count past the wire's 16 slots is clamped to them: slot 15 is empty (zeros), and
+        // the index never reaches beyond it.
+        let mut wide = CandidateBatch::boxed_zeroed();
+        *wide = *batch;
+        wide.n_candidates = 200;
+        let mut sixteen = CandidateBatch::boxed_zeroed();
+        *sixteen = *batch;
+        sixteen.n_candidates = shm_types::limits::MAX_CANDIDATES as u32;
+        assert_eq!(plan(&wide, 1_000), plan(&sixteen, 15), "{mode}");
+        let mut wm = [[0.0f32; 8]; 5];
+        ex.wm_actions(&wide, 1_000, &start, &mut wm).unwrap();
+        assert!(wm.iter().flatten().all(|v| v.is_finite()));
+    }
+}
