@@ -27,8 +27,31 @@ pub enum Level {
 /// The widest level callers allow (tests lower it to compare the paths).
 static CAP: AtomicU8 = AtomicU8::new(Level::Avx512 as u8);
 
-/// The widest level this CPU supports (detected once by std, then a load).
+/// The detected level once known (`UNKNOWN` before the first call).
+static DETECTED: AtomicU8 = AtomicU8::new(UNKNOWN);
+const UNKNOWN: u8 = u8::MAX;
+
+fn from_code(code: u8) -> Level {
+    match code {
+        0 => Level::Portable,
+        1 => Level::Avx2,
+        _ => Level::Avx512,
+    }
+}
+
+/// The widest level this CPU supports: detected on the first call, then one load (every kernel
+/// call dispatches through here, so the four feature checks are not repeated per call).
 pub fn detected() -> Level {
+    let code = DETECTED.load(Ordering::Relaxed);
+    if code != UNKNOWN {
+        return from_code(code);
+    }
+    let level = detect();
+    DETECTED.store(level as u8, Ordering::Relaxed);
+    level
+}
+
+fn detect() -> Level {
     #[cfg(target_arch = "x86_64")]
     {
         let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
@@ -49,12 +72,7 @@ pub fn detected() -> Level {
 /// The level the kernels run at: the detected one, lowered to the cap.
 #[inline]
 pub fn level() -> Level {
-    let cap = match CAP.load(Ordering::Relaxed) {
-        0 => Level::Portable,
-        1 => Level::Avx2,
-        _ => Level::Avx512,
-    };
-    detected().min(cap)
+    detected().min(from_code(CAP.load(Ordering::Relaxed)))
 }
 
 /// Caps the kernels at `level` (tests compare the paths; results are identical either way).
