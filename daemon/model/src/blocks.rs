@@ -1,14 +1,15 @@
 //! One ST attention block (pre-norm residual) and its QK-norm + RoPE step:
 //! u = x + Attn(RMSNorm₁(x)); out = u + FFN(RMSNorm₂(u)), FFN = SwiGLU (second half gated).
 //!
-//! A block is five parallel regions of the worker pool ([`super::pool`]), each of (frame, part)
-//! tasks over one weight, so a worker runs all its tasks against a weight while that weight is in
-//! its L2 (running the whole out-projection + FFN chain per tile streamed three weights, 1.3 MB at
-//! cpu-small, through a 2 MB L2 on every tile):
-//! 1. RMSNorm₁ → qkv GEMM → QK-norm + RoPE (→ KV-cache copy) for the part's heads;
-//! 2. attention: per (frame, head) for spatial blocks, per (sequence, token group) for temporal;
-//! 3. out-projection + residual; RMSNorm₂ → FFN up-projection + SwiGLU; FFN down-projection +
-//!    residual, each on the part's output columns.
+//! A block is seven parallel regions of the worker pool ([`super::pool`]); the GEMM regions are
+//! (frame, part) tasks over one weight, so a worker runs all its tasks against a weight while
+//! that weight is in its L2 (running the whole out-projection + FFN chain per tile streamed three
+//! weights, 1.3 MB at cpu-small, through a 2 MB L2 on every tile):
+//! 1. RMSNorm₁ per frame (once, not once per column part that reads it);
+//! 2. qkv GEMM → QK-norm + RoPE (→ KV-cache copy) for the part's heads;
+//! 3. attention: per (frame, head) for spatial blocks, per (sequence, token group) for temporal;
+//! 4. out-projection + residual; RMSNorm₂ per frame; FFN up-projection + SwiGLU; FFN
+//!    down-projection + residual, each GEMM on the part's output columns.
 //!
 //! Every block GEMM takes a whole frame's rows (faer packs the weight on every call, so fewer,
 //! taller calls pack less), and a frame's output columns are split into [`Pass::column_parts`]
@@ -233,6 +234,7 @@ pub fn st_block(
         pool,
         scratch,
         x,
+        h: normed,
         qkv,
         att,
         gated,
@@ -278,9 +280,10 @@ pub fn st_block(
 
     let parts = pass.column_parts();
 
-    // 1. RMSNorm₁ → qkv → QK-norm + RoPE, per (frame, part of the 3H heads).
+    // 1. RMSNorm₁ (once per frame) → qkv → QK-norm + RoPE, per (frame, part of the 3H heads).
+    norm_frames(pool, normed, x, &blk.norm1, pass, n_tok);
     {
-        let xs: &[f32] = x;
+        let hs: &[f32] = normed;
         // The prefix writes the shared cache (pass row r at cache row r); a tail pass writes
         // the tail cache (sequence b's frame at row b).
         let (k_dst, v_dst) = if pass.kv == KvMode::WriteTail {
@@ -294,16 +297,14 @@ pub fn st_block(
             Disjoint::new(v_dst),
         );
         let kv = write_kv.then_some((&kd, &vd));
-        pool.run(pass.frame_tasks(), &|t, w| {
+        pool.run(pass.frame_tasks(), &|t, _| {
             let (r0, p) = ((t / parts) * n_tok, t % parts);
             let chunks = part_range(3 * c.n_heads, parts, p);
             let cols = chunks.start * c.head_dim..chunks.end * c.head_dim;
             // SAFETY: worker w owns its scratch; task t owns columns `cols` of the frame's
             // rows r0 .. r0 + N of qkv (and their heads of the prefix K/V slot).
-            let s = unsafe { scratch.get(w) };
-            rms_norm_rows(&mut s.h, d, &xs[r0 * d..], d, n_tok, &blk.norm1);
             let out = unsafe { qkv_d.mat(r0 * 3 * d + cols.start, n_tok, cols.len(), 3 * d) };
-            let h = rows(&s.h, n_tok, d, d);
+            let h = rows(&hs[r0 * d..], n_tok, d, d);
             linear_cols(out, h, &blk.qkv, cols, Accum::Replace);
             qk_norm_rope_part(&qkv_d, kv, r0, n_tok, chunks, &geom);
         });
@@ -333,8 +334,9 @@ pub fn st_block(
     add_projection(pool, x, att, &blk.out, pass, n_tok);
     // 3b. gated = SwiGLU(RMSNorm₂(x)·W_fcᵀ + b): part p computes hidden units `cols` from their
     //     two halves (a in W_fc rows `cols`, the gated b in rows hidden + `cols`).
+    norm_frames(pool, normed, x, &blk.norm2, pass, n_tok);
     {
-        let xs: &[f32] = x;
+        let hs: &[f32] = normed;
         let gd = Disjoint::new(gated);
         pool.run(pass.frame_tasks(), &|t, w| {
             let (r0, cols) = ((t / parts) * n_tok, part_range(hid, parts, t % parts));
@@ -342,8 +344,7 @@ pub fn st_block(
             // SAFETY: worker w owns its scratch; task t owns hidden units `cols` of the frame's
             // rows of gated.
             let s = unsafe { scratch.get(w) };
-            rms_norm_rows(&mut s.h, d, &xs[r0 * d..], d, n_tok, &blk.norm2);
-            let h = rows(&s.h, n_tok, d, d);
+            let h = rows(&hs[r0 * d..], n_tok, d, d);
             let ffn = &mut s.ffn[..n_tok * 2 * n];
             let gates = cols.start + hid..cols.end + hid;
             product_cols(
@@ -370,6 +371,26 @@ pub fn st_block(
     }
     // 3c. x += gated·W_projᵀ + b.
     add_projection(pool, x, gated, &blk.proj, pass, n_tok);
+}
+
+/// normed = RMSNorm(x) for the pass's rows, one task per frame: once, not once per column part
+/// of the GEMM region that reads it.
+fn norm_frames(
+    pool: &mut WorkerPool,
+    normed: &mut [f32],
+    x: &[f32],
+    w: &[f32],
+    pass: &Pass,
+    n_tok: usize,
+) {
+    let d = w.len();
+    let nd = Disjoint::new(&mut normed[..pass.rows(n_tok) * d]);
+    pool.run(pass.seq_frames(), &|f, _| {
+        let r0 = f * n_tok;
+        // SAFETY: task f owns frame f's rows of normed.
+        let out = unsafe { nd.part(r0 * d, n_tok * d) };
+        rms_norm_rows(out, d, &x[r0 * d..], d, n_tok, w);
+    });
 }
 
 /// Residual projection x += inp·Wᵀ + b over the pass's rows, per (frame, part of x's columns):
