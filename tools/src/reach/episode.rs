@@ -326,6 +326,43 @@ mod tests {
         assert_eq!(tracking.max_gap_rad, 0.0);
     }
 
+    /// The README's ceiling: best-of-4 scored with the true dynamics reaches 95.0 %. Choosing
+    /// by the closest approach over the executed steps (the success criterion itself) must land
+    /// there too, far above the base policy: if the candidates were narrower than the README's
+    /// (bias, random walk) or the dynamics differed, the ceiling would drop towards the base rate
+    /// and planning could not gain what the reference measured.
+    #[test]
+    fn the_oracle_best_of_four_reaches_the_readme_ceiling() {
+        let (mut w, mut truth) = (world(), world());
+        let mut tracking = TrackingStats::default();
+        let chunk_len = CHUNK_STEPS * ACTION_DIM;
+        let (mut oracle, mut base, n) = (0, 0, 60);
+        for seed in 1000..1000 + n {
+            let (ep, _) = run_local(&mut w, None, seed, &mut tracking, |ep, chunks| {
+                let mut closest = [f64::INFINITY; CANDIDATES];
+                for (c, d) in closest.iter_mut().enumerate() {
+                    let steps = truth
+                        .predict(ep, &chunks[c * MAX_CHUNK_STEPS * ACTION_DIM..][..chunk_len])
+                        .unwrap();
+                    for q in &steps.q_rad {
+                        *d = d.min(distance(&ee_position(q), &ep.object_m));
+                    }
+                }
+                (0..CANDIDATES)
+                    .min_by(|a, b| closest[*a].total_cmp(&closest[*b]))
+                    .unwrap()
+            })
+            .unwrap();
+            oracle += ep.outcome.unwrap().reached() as usize;
+            let (ep, _) = run_local(&mut w, None, seed, &mut tracking, |_, _| 0).unwrap();
+            base += ep.outcome.unwrap().reached() as usize;
+        }
+        // 95 % of 60 is 57; P(≤ 51 | p = 0.95) < 0.5 %. Here 58/60 (seeds 1000–1199: 191/200).
+        assert!(oracle >= 52, "oracle {oracle}/{n}, base {base}/{n}");
+        // The base policy: 39.4 % of 2 400 seeds here, 33.5 % in the README; 28/60 on these.
+        assert!((12..=36).contains(&base), "base {base}/{n}");
+    }
+
     /// The daemon's executor for the reach demo's configuration at `time_scale`.
     fn arm(time_scale: u64) -> LocalSetpoints {
         let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
