@@ -8,6 +8,7 @@ use common::Rng;
 use shm_types::limits::{ARM_JOINTS, SETPOINT_CHANNELS};
 use shm_types::SetpointTrajectory;
 use weaver_limits::limits::JointLimits;
+use weaver_limits::safety::TrajectoryLimits;
 use weaver_motion::adapter::ChunkView;
 use weaver_motion::command::{CommandConfig, CommandModel, JointTargets};
 use weaver_motion::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
@@ -54,8 +55,13 @@ fn random_rest_state(rng: &mut Rng, lim: &JointLimits) -> CommandedState {
     CommandedState::at_rest(q, rng.uniform(0.0, 1.0))
 }
 
-/// Checks one emitted stream of positions `[n][7]` (possibly spanning a switch).
+/// Checks one emitted stream of positions `[n][7]` at 1 kHz (possibly spanning a switch).
 fn check_stream(stream: &[[f64; 7]], lim: &JointLimits, what: &str) {
+    check_stream_at(stream, lim, DT, what)
+}
+
+/// [`check_stream`] for samples `dt` [s] apart.
+fn check_stream_at(stream: &[[f64; 7]], lim: &JointLimits, dt: f64, what: &str) {
     let slack = |l: f64| l * 1e-6 + 1e-9;
     for (n, p) in stream.iter().enumerate() {
         for j in 0..7 {
@@ -67,14 +73,14 @@ fn check_stream(stream: &[[f64; 7]], lim: &JointLimits, what: &str) {
                 lim.q_max_rad[j]
             );
             if n >= 1 {
-                let v = (p[j] - stream[n - 1][j]) / DT;
+                let v = (p[j] - stream[n - 1][j]) / dt;
                 assert!(
                     v.abs() <= lim.dq_max_rad_s[j] + slack(lim.dq_max_rad_s[j]),
                     "{what}: sample {n} joint {j} fd velocity {v}"
                 );
             }
             if n >= 2 {
-                let a = (p[j] - 2.0 * stream[n - 1][j] + stream[n - 2][j]) / (DT * DT);
+                let a = (p[j] - 2.0 * stream[n - 1][j] + stream[n - 2][j]) / (dt * dt);
                 assert!(
                     a.abs() <= lim.ddq_max_rad_s2[j] + slack(lim.ddq_max_rad_s2[j]),
                     "{what}: sample {n} joint {j} fd acceleration {a}"
@@ -83,7 +89,7 @@ fn check_stream(stream: &[[f64; 7]], lim: &JointLimits, what: &str) {
             if n >= 3 {
                 let jerk = (p[j] - 3.0 * stream[n - 1][j] + 3.0 * stream[n - 2][j]
                     - stream[n - 3][j])
-                    / (DT * DT * DT);
+                    / (dt * dt * dt);
                 assert!(
                     jerk.abs() <= lim.dddq_max_rad_s3[j] * 1.001 + 1e-3,
                     "{what}: sample {n} joint {j} fd jerk {jerk}"
@@ -400,6 +406,67 @@ fn long_motions_drop_trailing_targets_to_end_at_rest_in_capacity() {
         gen.guard_limits(),
         "long",
     );
+}
+
+/// A target the planned acceleration cannot reach by its slot is reached late, but the lateness
+/// is not carried: each later segment gets only the time left to its own slot, so the chunk is
+/// back on the 15 Hz grid as soon as a target is reachable in that time. (Seen in the reach
+/// world's long run: one adapter prediction reversing a joint by 0.12 rad in one step at the ×4
+/// clock missed its step by 0.026 rad, the next step was exact again.)
+#[test]
+fn a_late_target_does_not_delay_the_rest_of_the_chunk() {
+    // The reach demo's clock: targets 266.7 ms apart, setpoints every 4 ms.
+    let (step_ns, period_ns) = (266_666_668u64, 4_000_000u64);
+    let mut gen = SetpointGenerator::new(SmoothingConfig {
+        period_ns,
+        control_step_ns: step_ns,
+        validator: TrajectoryLimits::on_grid(period_ns),
+        ..SmoothingConfig::default()
+    })
+    .unwrap();
+    let lim = *gen.planned_limits();
+    let home = [0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0];
+    let start = CommandedState::at_rest(home, 0.0);
+    // Joint 0 holds for three steps, then must travel 0.4 rad in one step (from rest, the planned
+    // 6 rad/s² covers ~0.21 rad in 267 ms), then creeps on by 0.02 rad per step (so that a
+    // delay shows as a position error at every later slot).
+    let mut targets = JointTargets {
+        n_targets: 9,
+        ..JointTargets::default()
+    };
+    for k in 0..9 {
+        targets.q_rad[k] = home;
+        if k >= 3 {
+            targets.q_rad[k][0] = 0.4 + 0.02 * (k - 3) as f64;
+        }
+    }
+    let mut t = boxed_trajectory();
+    let report = gen.generate(&start, &targets, 0, &mut t).unwrap();
+    assert_eq!(report.targets_dropped, 0, "{report:?}");
+    let slot = |k: usize| ((k as u64 * step_ns + period_ns / 2) / period_ns) as usize;
+    let at_slot = |k: usize| t.position(slot(k))[0];
+    for k in 1..=3 {
+        assert_eq!(at_slot(k), 0.0, "target {k} is on time");
+    }
+    assert!(at_slot(4) < 0.4 - 0.05, "target 4 is late: {}", at_slot(4));
+    // Target 5 is late too (the arm arrives at 4 with its pass velocity and overshoots); from
+    // target 6 on the chunk is on the grid again (to the 4 ms rounding of the slot instants).
+    for k in 7..=9 {
+        let due = targets.q_rad[k - 1][0];
+        assert!(
+            (at_slot(k) - due).abs() < 1e-6,
+            "target {k} is back on time: {}",
+            at_slot(k)
+        );
+    }
+    assert!(
+        (t.n_samples as usize) <= slot(9) + 1,
+        "{} samples",
+        t.n_samples
+    );
+    check_trajectory(&t, gen.guard_limits(), 1.25, "late target");
+    let stream = joints(&t, 0..t.n_samples as usize);
+    check_stream_at(&stream, &lim, period_ns as f64 * 1e-9, "late target");
 }
 
 #[test]

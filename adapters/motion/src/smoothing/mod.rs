@@ -3,12 +3,14 @@
 //!
 //! Each target is one rsruckig position-interface segment (state-to-state, `Ruckig<7, _>`) whose
 //! minimum duration is its slot on the 15 Hz grid, so a feasible target is reached exactly on time;
-//! an infeasible one is reached late and pushes the rest back (a segment is always followed to its
-//! end: its samples are checked against the position limits when it is planned, a state cut out of
-//! it is not). A plan that fails or leaves the limits is retried at rest, then unsynchronised, then
-//! replaced by a velocity-interface brake. Intermediate targets carry a finite-difference velocity, bounded by
-//! the stopping distance to the position limits; the last target is reached at rest, because Franka
-//! asks for `dq = ddq = 0` at the end of a motion and the plugin holds the last sample.
+//! an infeasible one is reached late (a segment is always followed to its end: its samples are
+//! checked against the position limits when it is planned, a state cut out of it is not). The
+//! lateness is not carried: the next segment's minimum duration is what is left to its own slot,
+//! so the chunk is back on the grid at the first target reachable in that time. A plan that fails
+//! or leaves the limits is retried at rest, then unsynchronised, then replaced by a
+//! velocity-interface brake. Intermediate targets carry a finite-difference velocity, bounded by
+//! the stopping distance to the position limits; the last target is reached at rest, because
+//! Franka asks for `dq = ddq = 0` at the end of a motion and the plugin holds the last sample.
 //!
 //! Continuity: a trajectory starts from [`CommandedState`] — the previous trajectory's commanded
 //! position, velocity and acceleration at the new activation stamp
@@ -409,7 +411,7 @@ impl SetpointGenerator {
             // A segment is followed to its end even when that is later than its slot: its whole
             // profile is limit-checked, while a state cut out of it (e.g. a joint stretched away
             // from its target by time synchronisation) can leave the next plan only a brake
-            // through a limit. Late targets push the rest of the chunk back.
+            // through a limit. The next segment gets what is left to its own slot (catching up).
             let m = duration_samples.max(1);
             for i in 0..m {
                 self.emit(out, n, i as f64 * dt, &mut report, cap)?;
