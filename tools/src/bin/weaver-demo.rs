@@ -66,6 +66,14 @@ fn main() -> ExitCode {
 }
 
 fn run_reach(cli: &Cli) -> Result<ExitCode, String> {
+    if !cli.reach.pool.is_empty() {
+        let pooled = tools::reach::outcomes::pool(&cli.reach.pool).map_err(|e| e.to_string())?;
+        println!(
+            "{}",
+            tools::reach::outcomes::render(&pooled, cli.reach.pool.len())
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
     let weaverd = match sibling_program("weaverd") {
         Some(p) => p,
         None => return Err(

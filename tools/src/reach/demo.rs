@@ -64,6 +64,10 @@ pub struct ReachArgs {
     /// 15 Hz, where the Panda limits cannot realise the adapter's predictions from rest).
     #[arg(long, default_value_t = DEFAULT_TIME_SCALE)]
     pub time_scale: u64,
+    /// Reach world: run nothing; pool these `outcomes.jsonl` files of earlier runs (paired by
+    /// seed) and print the paired difference over all of them.
+    #[arg(long, num_args = 1..)]
+    pub pool: Vec<PathBuf>,
 }
 
 impl ReachArgs {

@@ -6,6 +6,7 @@ pub mod closed_loop;
 pub mod demo;
 pub mod episode;
 pub mod kinematics;
+pub mod outcomes;
 pub mod policy;
 pub mod render;
 pub mod rng;
