@@ -449,8 +449,9 @@ fn a_late_target_does_not_delay_the_rest_of_the_chunk() {
         assert_eq!(at_slot(k), 0.0, "target {k} is on time");
     }
     assert!(at_slot(4) < 0.4 - 0.05, "target 4 is late: {}", at_slot(4));
-    // Target 5 is late too (the arm arrives at 4 with its pass velocity and overshoots); from
-    // target 6 on the chunk is on the grid again (to the 4 ms rounding of the slot instants).
+    // Targets 5 and 6 are off too (the arm arrives late at 4 with its pass velocity, overshoots
+    // and comes back); from target 7 on the chunk is on the grid again (to the 4 ms rounding of
+    // the slot instants).
     for k in 7..=9 {
         let due = targets.q_rad[k - 1][0];
         assert!(
