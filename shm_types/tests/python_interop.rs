@@ -305,8 +305,12 @@ fn python_mirror_with_wrong_size_is_refused() {
     );
 }
 
-/// iceoryx2 captures SIGINT once it has created shared memory; the client must give Python its
-/// handler back, or Ctrl-C no longer stops a camera encoder or policy process.
+/// Ctrl-C must stop a camera encoder or policy process blocked in the client's wait. A SIGINT
+/// during the listener's wait surfaces from iceoryx2 as `ListenerWaitError('InterruptSignal')`,
+/// which killed the peer with that error instead of a KeyboardInterrupt (67 of 80 runs under two
+/// CPU hogs before the client treated it as a spurious wake-up). The client also gives Python its
+/// handlers back after creating ports, in case iceoryx2 installs its own (0.10 does so on the
+/// first `Node.wait`, which the client never calls).
 #[test]
 fn python_client_stays_interruptible() {
     use std::io::BufRead;

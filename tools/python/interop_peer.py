@@ -8,7 +8,8 @@ latents[i] = ((i * 7919) % 65536) / 256 - 128 (exact in float32), state[j] = j /
 header seq 1, stamp_ns 123456789; everything else zero. It then publishes a TaskEmbedding,
 a CandidateBatch and a RobotState with the patterns in main() (seq 1 each).
 
-`--sigint`: creates ports, prints "ready", sleeps; prints "KeyboardInterrupt" if SIGINT stops it.
+`--sigint`: creates ports, prints "ready", waits for decisions; prints "KeyboardInterrupt" if SIGINT
+stops it.
 
 `--bad-input`: calls every publish helper with out-of-contract arguments; each must raise
 ValueError before anything is sent. Prints one line per rejection; exits 0 if all were rejected.
@@ -66,9 +67,19 @@ def wait_for_sigint(domain: str, timeout_s: float) -> int:
     client = wc.WeaverClient(domain, node_name="interop_py_sigint")
     client.output(wc.Stream.Frames)
     client.subscribe_decisions()
-    print("ready", flush=True)
+    # Block in the client's own wait, as a policy process does between batches. It waits in
+    # slices of at most 100 ms, which also matters here: a process-directed SIGINT may land on any
+    # thread that does not block it, e.g. numpy's OpenBLAS worker, and Python then runs its handler
+    # in the main thread only at the next bytecode boundary (one long sleep would postpone it to
+    # its end: the flake this replaced). A handler of iceoryx2's would swallow the signal wherever
+    # it landed.
+    deadline = time.monotonic() + timeout_s
     try:
-        time.sleep(timeout_s)
+        # Inside the try: the test signals as soon as it reads this line, possibly before
+        # print has returned.
+        print("ready", flush=True)
+        while time.monotonic() < deadline:
+            client.receive_decision(timeout_s=0.05)
     except KeyboardInterrupt:
         print("KeyboardInterrupt", flush=True)
         return 0

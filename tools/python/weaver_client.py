@@ -554,7 +554,14 @@ class _Input:
             if left <= 0:
                 return None
             # Events only wake us; the data is always read from the subscriber.
-            self.listener.timed_wait(iox2.Duration.from_millis(max(1, min(100, int(left * 1000)))))
+            try:
+                self.listener.timed_wait(iox2.Duration.from_millis(max(1, min(100, int(left * 1000)))))
+            except iox2.ListenerWaitError as e:
+                # A signal interrupted the wait (EINTR), which iceoryx2 raises as an error. Python's
+                # own handler has run already (SIGINT: KeyboardInterrupt at the next bytecode, i.e.
+                # the next loop turn), so it is a spurious wake-up, as for the syscall underneath.
+                if "InterruptSignal" not in str(e) and "InterruptSignal" not in repr(e):
+                    raise
 
 
 class WeaverClient:
@@ -571,9 +578,11 @@ class WeaverClient:
         keep_signal_handlers: bool = True,
         root: Optional[Union[str, os.PathLike]] = None,
     ):
-        # iceoryx2 installs its own SIGINT/SIGTERM handlers when it first creates shared memory
-        # and then swallows the signals (Ctrl-C would no longer stop the process). Remember
-        # Python's handlers and put them back after every port creation.
+        # iceoryx2's own SIGINT/SIGTERM handlers swallow the signals once installed (Ctrl-C would
+        # no longer stop the process); 0.10's Python binding installs them on the first
+        # `Node.wait` (measured; this client never calls it; the iceoryx2 notes measured the Rust
+        # crate installing them at the first shared-memory creation). Remember Python's handlers
+        # and put them back after every port creation, so that no version can take them.
         self._signal_handlers = {}
         if keep_signal_handlers and threading.current_thread() is threading.main_thread():
             self._signal_handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
