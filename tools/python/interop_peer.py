@@ -21,6 +21,7 @@ floats too few, which iceoryx2 must refuse; prints the error and exits 0 if it w
 import argparse
 import ctypes
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -64,6 +65,12 @@ def open_incompatible(domain: str) -> int:
 
 
 def wait_for_sigint(domain: str, timeout_s: float) -> int:
+    # A process started with SIGINT ignored (a background job of a non-interactive shell, which is
+    # how some CI runners start the suite) keeps it ignored, and Python installs no handler. Give
+    # the peer the handler an interactive program has, before the client exists: what is tested
+    # is that the client keeps it.
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     client = wc.WeaverClient(domain, node_name="interop_py_sigint")
     client.output(wc.Stream.Frames)
     client.subscribe_decisions()
