@@ -542,6 +542,49 @@ fn per_candidate_last_history_actions_match_one_call_per_candidate() {
         matches!(r, Err(ModelError::Setting { what, .. }) if what.starts_with("last_history_actions")),
         "{r:?}"
     );
+    // A row short, or a non-finite action: typed errors before any pass runs.
+    let short = &last[..(b - 1) * na];
+    let r = imagine_and_score(
+        &fx.model,
+        &mut ws,
+        &PlanInputs {
+            last_history_actions: Some(short),
+            ..inp
+        },
+        &NoiseSource::Seeded(5),
+        &s,
+        &cancel,
+    );
+    assert!(
+        matches!(
+            r,
+            Err(ModelError::InputLength {
+                what: "last_history_actions",
+                ..
+            })
+        ),
+        "{r:?}"
+    );
+    let mut nan = last.clone();
+    nan[na + 2] = f32::NAN;
+    let r = imagine_and_score(
+        &fx.model,
+        &mut ws,
+        &PlanInputs {
+            last_history_actions: Some(&nan),
+            ..inp
+        },
+        &NoiseSource::Seeded(5),
+        &s,
+        &cancel,
+    );
+    assert_eq!(
+        r.map(|_| ()),
+        Err(ModelError::NonFinite {
+            what: "last_history_actions",
+            index: na + 2
+        })
+    );
     for group in [1, 2] {
         imagine_in_groups(
             &fx.model,
