@@ -560,7 +560,7 @@ class _Input:
                 # A signal interrupted the wait (EINTR), which iceoryx2 raises as an error. Python's
                 # own handler has run already (SIGINT: KeyboardInterrupt at the next bytecode, i.e.
                 # the next loop turn), so it is a spurious wake-up, as for the syscall underneath.
-                if "InterruptSignal" not in str(e) and "InterruptSignal" not in repr(e):
+                if "InterruptSignal" not in repr(e):
                     raise
 
 

@@ -108,6 +108,9 @@ fn run_reach(cli: &Cli) -> Result<ExitCode, String> {
 
 fn run(cli: Cli) -> Result<ExitCode, String> {
     match cli.world.as_str() {
+        "synthetic" if !cli.reach.pool.is_empty() => {
+            return Err("--pool pools reach-world outcomes: add --world reach".into())
+        }
         "synthetic" => {}
         "reach" => return run_reach(&cli),
         other => return Err(format!("--world {other}: expected synthetic or reach")),
