@@ -56,6 +56,25 @@ pub fn matmul(
     faer_matmul(dst, accum, lhs, rhs, 1.0f32, par);
 }
 
+/// Sets up the calling thread's GEMM state: faer's x86 kernels keep their packing buffers in a
+/// thread-local, allocated (about twice the L3 size, reserved, not touched) by the thread's
+/// first product above the tiny-matrix threshold. Every pool thread calls this once when it
+/// starts, so a pool spawned after the warm-up (the daemon respawns it on its compute thread)
+/// does not allocate in its first real decision, whichever tasks its threads happen to claim.
+pub fn prepare_thread() {
+    const N: usize = 128; // large enough that faer packs (its tiny-matrix kernels do not)
+    let a = vec![1.0f32; N * N];
+    let mut c = vec![0.0f32; N * N];
+    matmul(
+        rows_mut(&mut c, N, N, N),
+        Accum::Replace,
+        rows(&a, N, N, N),
+        rows(&a, N, N, N).transpose(),
+        Par::Seq,
+    );
+    std::hint::black_box(&c);
+}
+
 /// out[r] (=|+=) inp[r] · Wᵀ (+ b) for `n_rows` rows; `out_stride`/`in_stride` are row strides.
 /// The bias is added in both modes, so `Accum::Add` folds a residual connection into the product.
 // llm.c-style op signature (outputs, inputs, dims); a struct would only rename the same eight values.

@@ -144,8 +144,11 @@ impl std::fmt::Debug for WorkerPool {
 }
 
 impl WorkerPool {
-    /// A pool of `threads` (≥ 1) threads in all; `threads = 1` spawns nothing.
+    /// A pool of `threads` (≥ 1) threads in all; `threads = 1` spawns nothing. Every thread of
+    /// the pool, the calling one included, has its GEMM state set up before this returns
+    /// ([`prepare_thread`](super::gemm::prepare_thread)).
     pub fn new(threads: usize) -> Self {
+        super::gemm::prepare_thread();
         let shared = Arc::new(Shared {
             claim: AtomicU64::new(0),
             remaining: AtomicUsize::new(0),
@@ -154,23 +157,31 @@ impl WorkerPool {
             shutdown: AtomicBool::new(false),
             panicked: AtomicBool::new(false),
         });
+        // Start-up only: the caller waits until every worker has prepared its thread.
+        let ready = Arc::new(std::sync::Barrier::new(threads.max(1)));
         let workers = (1..threads.max(1))
             .map(|w| {
                 let shared = shared.clone();
+                let ready = ready.clone();
                 std::thread::Builder::new()
                     .name(format!("weaver-worker-{w}"))
-                    .spawn(move || loop {
-                        shared.work(w);
-                        if shared.shutdown.load(Ordering::Acquire) {
-                            return;
-                        }
-                        if !shared.wait_briefly(|s| s.claimable()) {
-                            std::thread::park();
+                    .spawn(move || {
+                        super::gemm::prepare_thread();
+                        ready.wait();
+                        loop {
+                            shared.work(w);
+                            if shared.shutdown.load(Ordering::Acquire) {
+                                return;
+                            }
+                            if !shared.wait_briefly(|s| s.claimable()) {
+                                std::thread::park();
+                            }
                         }
                     })
                     .expect("spawning a model worker thread")
             })
             .collect();
+        ready.wait();
         Self {
             shared,
             workers,

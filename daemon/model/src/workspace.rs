@@ -239,10 +239,13 @@ impl Workspace {
     }
 }
 
-/// `threads`, with 0 meaning one per core (`available_parallelism`).
+/// `threads`, with 0 meaning one per core (`available_parallelism`, asked once per process:
+/// std reads the cgroup quota files on every call, which allocates, and a planning call with
+/// `threads = 0` resolves the count each time).
 pub fn resolve_threads(threads: usize) -> usize {
+    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     if threads == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
+        *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
     } else {
         threads
     }

@@ -81,4 +81,40 @@ fn a_warm_planning_call_allocates_nothing() {
             "threads = {threads}: allocations per warm call"
         );
     }
+    // A pool respawned after the warm-up (the daemon does this on its compute thread) brings
+    // new threads: their first call allocates nothing either, and neither does a call from a
+    // thread that has never run a product (the daemon's compute thread).
+    let two = PlanSettings {
+        threads: 2,
+        ..settings
+    };
+    ws.set_threads(2);
+    std::thread::scope(|scope| {
+        scope
+            .spawn(|| {
+                ws.respawn_pool();
+                let before = ALLOCS.load(Ordering::SeqCst);
+                imagine_and_score(model, &mut ws, &inputs, &fx.noise(), &two, &cancel).unwrap();
+                assert_eq!(
+                    ALLOCS.load(Ordering::SeqCst) - before,
+                    0,
+                    "allocations in the first call after a respawn on a new thread"
+                );
+            })
+            .join()
+            .unwrap();
+    });
+    // `threads = 0` (one per core) resolves the count without allocating on every call.
+    let per_core = PlanSettings {
+        threads: 0,
+        ..settings
+    };
+    imagine_and_score(model, &mut ws, &inputs, &fx.noise(), &per_core, &cancel).unwrap();
+    let before = ALLOCS.load(Ordering::SeqCst);
+    imagine_and_score(model, &mut ws, &inputs, &fx.noise(), &per_core, &cancel).unwrap();
+    assert_eq!(
+        ALLOCS.load(Ordering::SeqCst) - before,
+        0,
+        "threads = 0: allocations per warm call"
+    );
 }
