@@ -227,3 +227,44 @@ fn a_compute_panic_gives_that_batch_a_fallback_and_a_counted_fault_and_compute_r
     assert_eq!(h.planner.consecutive_compute_faults(), 0);
     assert_eq!(h.planner.status().compute_faults, 2);
 }
+
+// A camera frame's joint state is the memory/history state and, at a trial start, the start
+// state: a finite but implausible value (1e38 overflows f32 once normalised, and would poison
+// every decision whose memory window holds the frame) is refused like a `RobotState`'s, counted,
+// and does not use up the frame's sequence number.
+#[test]
+fn a_frame_with_an_implausible_joint_state_is_refused_and_counted() {
+    let mut h = Harness::new();
+    h.context(2);
+    let cases: [(usize, f32); 5] = [
+        (0, 1e38),  // finite, overflows once normalised
+        (3, -7.0),  // beyond one turn
+        (6, 6.3),   // beyond one turn
+        (7, 1.2),   // gripper above its slack
+        (7, -0.11), // gripper below its slack
+    ];
+    for (n, (index, value)) in cases.into_iter().enumerate() {
+        let mut f = frame(3, now());
+        f.state[index] = value;
+        assert_eq!(
+            h.planner.on_frame(&f, 1, now()).unwrap_err(),
+            ValidationError::OutOfRange {
+                field: "state",
+                index
+            },
+            "state[{index}] = {value}"
+        );
+        assert_eq!(h.planner.status().frames_rejected, n as u64 + 1);
+    }
+    // Values just inside the limits are plausible, and sequence 3 was not used up by the
+    // refusals.
+    let mut f = frame(3, now());
+    f.state[0] = 6.28;
+    f.state[7] = 1.099;
+    h.planner.on_frame(&f, 1, now()).unwrap();
+    assert_eq!(h.planner.status().frames_rejected, cases.len() as u64);
+    // Planning goes on from the next ordinary frame.
+    h.planner.on_frame(&frame(4, now()), 1, now()).unwrap();
+    h.batch(&batch(1, 4, 2, 5 * SECOND), 1).unwrap();
+    assert_eq!(h.until_decisions(1).reason(), Some(DecisionReason::Best));
+}

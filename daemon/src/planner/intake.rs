@@ -1,6 +1,7 @@
 //! Intake of the context messages: camera frames, the task embedding and the measured robot
 //! state, each validated before it reaches the context ring; the daemon's readiness follows.
 
+use shm_types::limits::STATE_DIM;
 use shm_types::{DaemonState, LatentFrame, RobotState, TaskEmbedding, ValidationError};
 
 use super::context::Commit;
@@ -15,6 +16,34 @@ pub const MEASURED_GRIPPER_SLACK: f64 = 0.1;
 /// Result of handing a message to the planner.
 pub type Accepted = Result<(), ValidationError>;
 
+/// A measured arm state the planner can work with: every joint within one turn and the gripper
+/// within its slack around [0, 1]. Finite values beyond that are refused, not clamped: the
+/// planner works in f32, where a finite 1e38 or 1e300 becomes ±inf in the normalised state,
+/// the adapter's actions and every trajectory built from them. `joint_field` / `gripper_field`
+/// (and the gripper's index) name the message's own fields in the error.
+fn check_measured(
+    joints: impl IntoIterator<Item = f64>,
+    gripper: f64,
+    joint_field: &'static str,
+    (gripper_field, gripper_index): (&'static str, usize),
+) -> Accepted {
+    for (j, q) in joints.into_iter().enumerate() {
+        if !(q.abs() <= MAX_MEASURED_JOINT_RAD) {
+            return Err(ValidationError::OutOfRange {
+                field: joint_field,
+                index: j,
+            });
+        }
+    }
+    if !(-MEASURED_GRIPPER_SLACK..=1.0 + MEASURED_GRIPPER_SLACK).contains(&gripper) {
+        return Err(ValidationError::OutOfRange {
+            field: gripper_field,
+            index: gripper_index,
+        });
+    }
+    Ok(())
+}
+
 impl<E: ChunkExecutor> Planner<E> {
     /// A frame from the camera encoder (a private copy, never shared memory). `origin` identifies
     /// the publisher port: a new publisher (restarted encoder) starts a new sequence. A frame
@@ -25,6 +54,17 @@ impl<E: ChunkExecutor> Planner<E> {
         let checked = frame
             .validate()
             .and_then(|_| frame.header.validate_stamp(now_ns))
+            .and_then(|_| {
+                // The frame's state is the memory/history state and, at a trial start, the
+                // start state: the same plausibility as a measured `RobotState`.
+                let (joints, gripper) = frame.state.split_at(STATE_DIM - 1);
+                check_measured(
+                    joints.iter().map(|&q| f64::from(q)),
+                    f64::from(gripper[0]),
+                    "state",
+                    ("state", STATE_DIM - 1),
+                )
+            })
             .and_then(|_| {
                 frame.validate_layout(
                     layout.views,
@@ -73,23 +113,9 @@ impl<E: ChunkExecutor> Planner<E> {
     /// The measured robot state (latest wins).
     pub fn on_robot_state(&mut self, state: &RobotState) -> Accepted {
         state.validate()?;
-        // The planner works in f32: a finite f64 such as 1e300 would become ±inf in every
-        // trajectory built from it (found by the mutation fuzzer). No revolute joint of the arm
-        // reaches beyond one turn, and the gripper reports closedness in [0, 1].
-        for (j, q) in state.q.iter().enumerate() {
-            if q.abs() > MAX_MEASURED_JOINT_RAD {
-                return Err(ValidationError::OutOfRange {
-                    field: "q",
-                    index: j,
-                });
-            }
-        }
-        if !(-MEASURED_GRIPPER_SLACK..=1.0 + MEASURED_GRIPPER_SLACK).contains(&state.gripper) {
-            return Err(ValidationError::OutOfRange {
-                field: "gripper",
-                index: 0,
-            });
-        }
+        // A finite f64 such as 1e300 would become ±inf in every trajectory built from it (found
+        // by the mutation fuzzer).
+        check_measured(state.q, state.gripper, "q", ("gripper", 0))?;
         self.robot = Some(*state);
         self.outbox.on_robot_state(state);
         self.status.robot_states_received += 1;
