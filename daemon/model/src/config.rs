@@ -19,6 +19,10 @@ pub const MIN_ROPE_GRID: usize = 32;
 /// Hidden width of the world model's state/action MLPs (hard-coded 512 in the reference).
 pub const WM_MLP_HIDDEN: usize = 512;
 
+/// Largest memory stride `t_memory` accepted [frames]: the daemon's context ring holds
+/// M · t_memory frames, so the stride sizes memory at start.
+pub const MAX_MEMORY_STRIDE: usize = 256;
+
 /// Flow-time schedule shape (`inference.pyramid_schedule`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub enum ScheduleKind {
@@ -38,6 +42,36 @@ pub enum ScheduleKind {
         /// `pyramid_schedule_center`.
         center: f64,
     },
+}
+
+impl ScheduleKind {
+    /// Why the parameters give no usable schedule, if they do not: a power ≤ 0 makes τ = 1 on
+    /// every row (no Euler step ever runs, and noise is scored as clean frames), a steepness of 0
+    /// makes the normalised logistic 0/0, and a non-finite parameter gives NaN flow times.
+    pub fn check(self) -> Result<(), (&'static str, f64, &'static str)> {
+        match self {
+            Self::Linear | Self::Cosine => Ok(()),
+            Self::Power { power } if !(power.is_finite() && power > 0.0) => Err((
+                "inference.pyramid_schedule_power",
+                power,
+                "must be finite and > 0",
+            )),
+            Self::Power { .. } => Ok(()),
+            Self::Sigmoid { steepness, .. } if !(steepness.is_finite() && steepness != 0.0) => {
+                Err((
+                    "inference.pyramid_schedule_steepness",
+                    steepness,
+                    "must be finite and non-zero",
+                ))
+            }
+            Self::Sigmoid { center, .. } if !center.is_finite() => Err((
+                "inference.pyramid_schedule_center",
+                center,
+                "must be finite",
+            )),
+            Self::Sigmoid { .. } => Ok(()),
+        }
+    }
 }
 
 /// Resolved, validated configuration. Shapes in tokens/features are derived here once.
@@ -337,6 +371,35 @@ impl ConfigFile {
                 ))
             }
         };
+        schedule
+            .check()
+            .map_err(|(field, value, reason)| unsupported(field, value, reason))?;
+        // Reference code fallback is 0.99 when the key is absent.
+        let discount = m.discount_factor.unwrap_or(0.99);
+        if !(discount > 0.0 && discount <= 1.0) {
+            return Err(unsupported(
+                "model.discount_factor",
+                discount,
+                "must lie in (0, 1]",
+            ));
+        }
+        let t_memory = self.t_memory.unwrap_or(5);
+        if !(1..=MAX_MEMORY_STRIDE).contains(&t_memory) {
+            return Err(unsupported(
+                "t_memory",
+                t_memory,
+                "must lie in [1, 256] (the context ring holds M · t_memory frames)",
+            ));
+        }
+        // The temporal RoPE table has MAX_TEMPORAL_POSITIONS rows: the prefix and at least one
+        // imagined frame must fit.
+        if self.n_memory_frames + self.n_history >= MAX_TEMPORAL_POSITIONS {
+            return Err(unsupported(
+                "n_memory_frames",
+                self.n_memory_frames,
+                "n_memory_frames + n_history must stay below 256 (the temporal RoPE table)",
+            ));
+        }
         let width = m.n_embed;
         Ok(ModelConfig {
             width,
@@ -360,14 +423,13 @@ impl ConfigFile {
             n_actions: self.dataset.n_actions.unwrap_or(8),
             n_history: self.n_history,
             n_memory: self.n_memory_frames,
-            t_memory: self.t_memory.unwrap_or(5),
+            t_memory,
             train_horizon: self.horizon.unwrap_or(8),
             val_steps: m.val_steps,
             schedule,
             // Reference default `pyramid_stagger_width: 1`.
             stagger: inf.pyramid_stagger_width.unwrap_or(1),
-            // Reference code fallback is 0.99 when the key is absent.
-            discount: m.discount_factor.unwrap_or(0.99),
+            discount,
         })
     }
 }

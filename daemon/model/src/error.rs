@@ -108,4 +108,12 @@ pub enum ModelError {
     /// The workspace was built for a different model shape.
     #[error("workspace does not belong to this model")]
     WorkspaceMismatch,
+    /// The settings' flow-time schedule has parameters that give no usable schedule.
+    #[error("schedule {field} {reason}")]
+    Schedule {
+        /// Which parameter.
+        field: &'static str,
+        /// What it must satisfy.
+        reason: &'static str,
+    },
 }

@@ -141,7 +141,8 @@ pub fn score_frames(
         s.task_hid,
     );
     for fr in 0..n {
-        s.z[fr * zw + (k + 2) * e..fr * zw + (k + 3) * e].copy_from_slice(s.task_e);
+        // task_e is sized for the wider of the two heads; this head wrote its first e.
+        s.z[fr * zw + (k + 2) * e..fr * zw + (k + 3) * e].copy_from_slice(&s.task_e[..e]);
     }
     mlp(out, 1, s.z, zw, n, &head.out, s.hid);
 }

@@ -139,12 +139,25 @@ impl WeaverModel {
         self.weights.reward.task_dim()
     }
 
-    pub(crate) fn shape_key(&self) -> (usize, usize, usize, usize) {
-        (
-            self.cfg.width,
-            self.cfg.latent_per_frame(),
-            self.cfg.n_history,
-            self.cfg.n_states,
-        )
+    /// Every size a workspace buffer is derived from: a workspace serves exactly the models
+    /// that agree on all of them.
+    pub(crate) fn shape_key(&self) -> workspace::ShapeKey {
+        let c = &self.cfg;
+        let w = &self.weights;
+        workspace::ShapeKey {
+            width: c.width,
+            tokens_per_frame: c.tokens_per_frame(),
+            latent_per_frame: c.latent_per_frame(),
+            views: c.views.len(),
+            n_memory: c.n_memory,
+            n_history: c.n_history,
+            n_states: c.n_states,
+            n_actions: c.n_actions,
+            n_units: c.n_units,
+            ffn_hidden: c.ffn_hidden,
+            head_hidden: c.head_hidden,
+            head_embed: (w.reward.embed(), w.critic.embed()),
+            task_dim: self.task_dim(),
+        }
     }
 }

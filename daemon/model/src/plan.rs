@@ -13,7 +13,7 @@ use super::error::ModelError;
 use super::forward::{decode, embed, trunk, Tap};
 use super::heads::{advantage, argmax_first, pool_patches, score_frames, HeadInputs, HeadScratch};
 use super::sampler::{euler, schedule_rows, schedule_tau, GaussianRng};
-use super::workspace::Workspace;
+use super::workspace::{Workspace, MAX_THREADS};
 use super::WeaverModel;
 
 mod stage;
@@ -162,6 +162,10 @@ fn validate(
     )?;
     check_setting("denoise_steps", s.denoise_steps, 1, 1 << 16)?;
     check_setting("stagger_width", s.stagger_width, 0, 1 << 16)?;
+    check_setting("threads", s.threads, 0, MAX_THREADS)?;
+    s.schedule
+        .check()
+        .map_err(|(field, _, reason)| ModelError::Schedule { field, reason })?;
     if inp.last_history_actions.is_some() && s.use_kv_cache && !ws.has_candidate_tails() {
         return Err(ModelError::Setting {
             what: "last_history_actions (workspace lacks candidate tail buffers)",
@@ -616,6 +620,7 @@ pub fn evaluate_uncached(
         nh + 1,
         nh + ws.h_max.min(MAX_TEMPORAL_POSITIONS - c.prefix_frames()),
     )?;
+    check_setting("threads", threads, 0, MAX_THREADS)?;
     let cap = if ws.uncached { ws.b_max } else { 0 };
     check_setting(
         "batch (uncached workspace)",

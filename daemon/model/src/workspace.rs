@@ -24,10 +24,29 @@ pub struct TileScratch {
     pub mlp: Vec<f32>,
 }
 
+/// The model sizes a workspace's buffers were derived from (`WeaverModel::shape_key`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ShapeKey {
+    pub(crate) width: usize,
+    pub(crate) tokens_per_frame: usize,
+    pub(crate) latent_per_frame: usize,
+    pub(crate) views: usize,
+    pub(crate) n_memory: usize,
+    pub(crate) n_history: usize,
+    pub(crate) n_states: usize,
+    pub(crate) n_actions: usize,
+    pub(crate) n_units: usize,
+    pub(crate) ffn_hidden: usize,
+    pub(crate) head_hidden: usize,
+    /// (reward, critic) embedding widths E.
+    pub(crate) head_embed: (usize, usize),
+    pub(crate) task_dim: usize,
+}
+
 /// All mutable state of a planning call. `Send`: owned by the compute thread.
 #[derive(Debug)]
 pub struct Workspace {
-    pub(crate) shape_key: (usize, usize, usize, usize),
+    pub(crate) shape_key: ShapeKey,
     /// Largest batch B this workspace serves.
     pub b_max: usize,
     /// Largest imagined horizon h this workspace serves.
@@ -194,7 +213,7 @@ impl Workspace {
     }
     /// Imagined rollout states of the last call (normalised), [B][n_h + h][n_s].
     pub fn rollout_states(&self) -> &[f32] {
-        &self.roll_state[..self.last.0 * self.t_last() * self.shape_key.3]
+        &self.roll_state[..self.last.0 * self.t_last() * self.shape_key.n_states]
     }
     /// Velocities of the last uncached evaluation ([`super::evaluate_uncached`]),
     /// [B][n_h + h][K][P][F] and [B][n_h + h][n_s].
@@ -202,14 +221,14 @@ impl Workspace {
         let t = self.t_last();
         (
             &self.vel_lat[..self.last.0 * t * self.kpf()],
-            &self.vel_state[..self.last.0 * t * self.shape_key.3],
+            &self.vel_state[..self.last.0 * t * self.shape_key.n_states],
         )
     }
     fn t_last(&self) -> usize {
-        self.shape_key.2 + self.last.1
+        self.shape_key.n_history + self.last.1
     }
     fn kpf(&self) -> usize {
-        self.shape_key.1
+        self.shape_key.latent_per_frame
     }
 }
 
@@ -239,13 +258,19 @@ impl Workspace {
     }
 }
 
+/// Most threads a planning call may ask for (0 = one per core, resolved below this too): each
+/// is an OS thread with its own scratch, and a count beyond any machine's cores buys nothing.
+pub const MAX_THREADS: usize = 256;
+
 /// `threads`, with 0 meaning one per core (`available_parallelism`, asked once per process:
 /// std reads the cgroup quota files on every call, which allocates, and a planning call with
 /// `threads = 0` resolves the count each time).
 pub fn resolve_threads(threads: usize) -> usize {
     static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     if threads == 0 {
-        *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        *CORES.get_or_init(|| {
+            std::thread::available_parallelism().map_or(1, |n| n.get().min(MAX_THREADS))
+        })
     } else {
         threads
     }

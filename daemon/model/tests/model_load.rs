@@ -85,6 +85,77 @@ fn unsupported_values_are_rejected_with_the_key_named() {
     ));
 }
 
+// Values that parse but give no usable model: a schedule without Euler steps or with NaN flow
+// times, a discount outside (0, 1], a memory stride that sizes an unbounded ring, a prefix that
+// leaves no row of the temporal RoPE table for an imagined frame.
+#[test]
+fn meaningless_schedule_discount_stride_and_prefix_values_are_rejected() {
+    let power = |p: &str| {
+        yaml()
+            .replace("pyramid_schedule: linear", "pyramid_schedule: power")
+            .replace(
+                "pyramid_schedule_power: 0.5",
+                &format!("pyramid_schedule_power: {p}"),
+            )
+    };
+    for p in ["0", "-1.0", ".nan", ".inf"] {
+        assert_eq!(
+            unsupported_field(&power(p)),
+            "inference.pyramid_schedule_power",
+            "power {p}"
+        );
+    }
+    ModelConfig::from_yaml_str(&power("2.0")).unwrap();
+    let sigmoid = |k: &str, c: &str| {
+        yaml()
+            .replace("pyramid_schedule: linear", "pyramid_schedule: sigmoid")
+            .replace(
+                "pyramid_schedule_steepness: 5.0",
+                &format!("pyramid_schedule_steepness: {k}"),
+            )
+            .replace(
+                "pyramid_schedule_center: 0.5",
+                &format!("pyramid_schedule_center: {c}"),
+            )
+    };
+    assert_eq!(
+        unsupported_field(&sigmoid("0.0", "0.5")),
+        "inference.pyramid_schedule_steepness"
+    );
+    assert_eq!(
+        unsupported_field(&sigmoid("5.0", ".nan")),
+        "inference.pyramid_schedule_center"
+    );
+    ModelConfig::from_yaml_str(&sigmoid("-3.0", "0.2")).unwrap();
+    for g in ["0.0", "1.5", "-0.5", ".nan"] {
+        assert_eq!(
+            unsupported_field(
+                &yaml().replace("discount_factor: 0.995", &format!("discount_factor: {g}"))
+            ),
+            "model.discount_factor",
+            "discount {g}"
+        );
+    }
+    ModelConfig::from_yaml_str(&yaml().replace("discount_factor: 0.995", "discount_factor: 1.0"))
+        .unwrap();
+    for t in ["0", "257", "100000000"] {
+        assert_eq!(
+            unsupported_field(&yaml().replace("t_memory: 5", &format!("t_memory: {t}"))),
+            "t_memory",
+            "t_memory {t}"
+        );
+    }
+    // n_history 2: 253 memory frames leave one RoPE row for an imagined frame, 254 none.
+    assert_eq!(
+        unsupported_field(&yaml().replace("n_memory_frames: 6", "n_memory_frames: 254")),
+        "n_memory_frames"
+    );
+    let c =
+        ModelConfig::from_yaml_str(&yaml().replace("n_memory_frames: 6", "n_memory_frames: 253"))
+            .unwrap();
+    assert_eq!(c.prefix_frames(), 255);
+}
+
 fn write_variant(
     edit: impl FnOnce(&mut Vec<(String, Vec<usize>, Vec<f32>)>),
     dtype: Dtype,

@@ -105,3 +105,203 @@ fn other_width_heads_patch_size_and_a_third_view_run() {
 fn a_long_horizon_beyond_the_training_context_runs() {
     check(&base_yaml().replace("val_steps: 4", "val_steps: 2"), 1, 15);
 }
+
+fn fixture_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/weaver-tiny-steer")
+}
+
+/// The fixture's tensors with the critic's embedding narrowed from 64 to `e` (its first `e`
+/// features, and the matching columns of its output MLP's input), the reward head untouched.
+fn narrow_critic(e: usize, views: usize) -> TensorSet {
+    let bytes = std::fs::read(fixture_dir().join("model.safetensors")).unwrap();
+    let set = TensorSet::from_bytes(&bytes).unwrap();
+    let full = 64;
+    let tensors: Vec<(String, Vec<usize>, Vec<f32>)> = set
+        .iter()
+        .map(|(name, shape, values)| {
+            let (name, shape, values) = (name.clone(), shape.clone(), values.clone());
+            if !name.starts_with("critic.net.") {
+                return (name, shape, values);
+            }
+            if name == "critic.net.out_prj.c_fc.weight" {
+                // [hidden][(K + 3)·E]: keep the first e columns of each of the K + 3 segments.
+                let (rows, cols) = (shape[0], shape[1]);
+                assert_eq!(cols, (views + 3) * full);
+                let kept: Vec<f32> = (0..rows)
+                    .flat_map(|r| {
+                        let row = &values[r * cols..(r + 1) * cols];
+                        (0..views + 3)
+                            .flat_map(move |s| row[s * full..s * full + e].to_vec())
+                            .collect::<Vec<_>>()
+                    })
+                    .collect();
+                return (name, vec![rows, (views + 3) * e], kept);
+            }
+            if name.starts_with("critic.net.inp_prj.") && shape[0] == full {
+                // Everything that outputs E: the first e output features.
+                let per_row: usize = shape[1..].iter().product();
+                let mut s = shape.clone();
+                s[0] = e;
+                return (name, s, values[..e * per_row].to_vec());
+            }
+            (name, shape, values)
+        })
+        .collect();
+    TensorSet::from_f32_tensors(tensors).unwrap()
+}
+
+// The reward and critic heads may have different embedding widths (the loader reads each off
+// its own tensors): the narrower head must not panic on the task embedding buffer sized for the
+// wider one, and the reward head's scores stay exactly those of the unchanged model.
+#[test]
+fn reward_and_critic_heads_of_different_widths_plan() {
+    use weaver_model::golden::Fixture;
+    let fx = Fixture::load(&fixture_dir()).unwrap();
+    let cfg = fx.model.cfg.clone();
+    let narrow =
+        WeaverModel::from_tensor_set(cfg.clone(), narrow_critic(32, cfg.views.len())).unwrap();
+    assert_eq!(
+        (narrow.weights.reward.embed(), narrow.weights.critic.embed()),
+        (64, 32)
+    );
+    let cancel = AtomicBool::new(false);
+    let settings = fx.settings(true);
+    let mut run = |model: &WeaverModel| {
+        let mut ws = Workspace::new(model, fx.batch, fx.horizon);
+        imagine_and_score(
+            model,
+            &mut ws,
+            &fx.plan_inputs(),
+            &fx.noise(),
+            &settings,
+            &cancel,
+        )
+        .unwrap();
+        (ws.rewards().to_vec(), ws.values().to_vec())
+    };
+    let (r_full, v_full) = run(&fx.model);
+    let (r_narrow, v_narrow) = run(&narrow);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(
+        bits(&r_narrow),
+        bits(&r_full),
+        "the reward head is unchanged"
+    );
+    assert!(v_narrow.iter().all(|v| v.is_finite()));
+    assert_ne!(bits(&v_narrow), bits(&v_full), "the critic is another one");
+}
+
+// A workspace belongs to the model shape it was sized for. Models that agree on width, latent
+// size per frame, history and state size but not on tokens per frame or memory frames used to
+// pass the check and index out of the buffers; now the call is refused with the typed error.
+#[test]
+fn a_workspace_of_another_model_shape_is_refused() {
+    let base = base_yaml();
+    let model = |yaml: &str| {
+        WeaverModel::from_tensor_set(
+            ModelConfig::from_yaml_str(yaml).unwrap(),
+            TensorSet::random(3, 24),
+        )
+        .unwrap()
+    };
+    let a = model(&base);
+    // spatial_size 2: 4× the patches at a quarter of the features each, so K·P·F is unchanged.
+    let more_tokens = model(&base.replace("spatial_size: 4", "spatial_size: 2"));
+    assert_eq!(more_tokens.cfg.latent_per_frame(), a.cfg.latent_per_frame());
+    assert_ne!(more_tokens.cfg.tokens_per_frame(), a.cfg.tokens_per_frame());
+    let more_memory = model(&base.replace("n_memory_frames: 6", "n_memory_frames: 8"));
+    let c = &a.cfg;
+    let kpf = c.latent_per_frame();
+    let wave = |n: usize| -> Vec<f32> { (0..n).map(|i| (i as f32 * 0.3).sin()).collect() };
+    let cancel = AtomicBool::new(false);
+    for other in [&more_tokens, &more_memory] {
+        let oc = &other.cfg;
+        let (mem, mem_s) = (wave(oc.n_memory * kpf), wave(oc.n_memory * oc.n_states));
+        let (hist, hist_s, hist_a) = (
+            wave(oc.n_history * kpf),
+            wave(oc.n_history * oc.n_states),
+            wave(oc.n_history * oc.n_actions),
+        );
+        let (task, cand) = (wave(other.task_dim()), wave(2 * 3 * oc.n_actions));
+        let inputs = PlanInputs {
+            memory_latents: &mem,
+            memory_states: &mem_s,
+            history_latents: &hist,
+            history_states: &hist_s,
+            history_actions: &hist_a,
+            task: &task,
+            candidate_actions: &cand,
+            last_history_actions: None,
+        };
+        let mut ws = Workspace::new(&a, 2, 3);
+        let s = PlanSettings::from_config(oc, 2, 3);
+        let got = imagine_and_score(
+            other,
+            &mut ws,
+            &inputs,
+            &NoiseSource::Seeded(1),
+            &s,
+            &cancel,
+        );
+        assert_eq!(
+            got.unwrap_err(),
+            weaver_model::ModelError::WorkspaceMismatch
+        );
+    }
+}
+
+// Settings a caller builds by hand are checked like the configuration: a thread count no
+// machine has, and a schedule without Euler steps, are typed errors before any pass.
+#[test]
+fn absurd_thread_counts_and_degenerate_schedules_are_refused() {
+    use weaver_model::golden::Fixture;
+    use weaver_model::{ModelError, ScheduleKind};
+    let fx = Fixture::load(&fixture_dir()).unwrap();
+    let mut ws = Workspace::new(&fx.model, fx.batch, fx.horizon);
+    let cancel = AtomicBool::new(false);
+    let run = |ws: &mut Workspace, s: PlanSettings| {
+        imagine_and_score(&fx.model, ws, &fx.plan_inputs(), &fx.noise(), &s, &cancel)
+    };
+    let many = PlanSettings {
+        threads: 1_000_000,
+        ..fx.settings(true)
+    };
+    assert!(matches!(
+        run(&mut ws, many),
+        Err(ModelError::Setting {
+            what: "threads",
+            ..
+        })
+    ));
+    assert_eq!(ws.threads(), 1, "nothing was spawned");
+    for (schedule, field) in [
+        (
+            ScheduleKind::Power { power: 0.0 },
+            "inference.pyramid_schedule_power",
+        ),
+        (
+            ScheduleKind::Sigmoid {
+                steepness: 0.0,
+                center: 0.5,
+            },
+            "inference.pyramid_schedule_steepness",
+        ),
+        (
+            ScheduleKind::Sigmoid {
+                steepness: 5.0,
+                center: f64::NAN,
+            },
+            "inference.pyramid_schedule_center",
+        ),
+    ] {
+        let s = PlanSettings {
+            schedule,
+            ..fx.settings(true)
+        };
+        match run(&mut ws, s) {
+            Err(ModelError::Schedule { field: f, .. }) => assert_eq!(f, field),
+            other => panic!("{schedule:?}: {other:?}"),
+        }
+    }
+    run(&mut ws, fx.settings(true)).unwrap();
+}
