@@ -166,7 +166,7 @@ fn reward_and_critic_heads_of_different_widths_plan() {
     );
     let cancel = AtomicBool::new(false);
     let settings = fx.settings(true);
-    let mut run = |model: &WeaverModel| {
+    let run = |model: &WeaverModel| {
         let mut ws = Workspace::new(model, fx.batch, fx.horizon);
         imagine_and_score(
             model,
