@@ -159,6 +159,8 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
         history_frames: cfg.n_history,
         horizon_frames: config.planner.horizon_frames,
         max_candidates: config.planner.max_candidates,
+        state_dim: cfg.n_states,
+        action_dim: cfg.n_actions,
     })?;
     let weights = &config.model.weights;
     let model = WeaverModel::load(cfg, weights).map_err(|e| StartError::Weights {

@@ -361,8 +361,18 @@ impl DaemonConfig {
         if self.log.queue_capacity == 0 || self.log.queue_capacity > 4096 {
             return Err(invalid("log.queue_capacity", "must be 1..=4096"));
         }
-        if self.ipc.status_period_ms == 0 {
-            return Err(invalid("ipc.status_period_ms", "must be > 0"));
+        // An hour at most: the period is added to monotonic nanoseconds.
+        if self.ipc.status_period_ms == 0 || self.ipc.status_period_ms > 3_600_000 {
+            return Err(invalid(
+                "ipc.status_period_ms",
+                "must be 1..=3 600 000 (one hour)",
+            ));
+        }
+        if self.runtime.worker_threads > weaver_model::workspace::MAX_THREADS {
+            return Err(invalid(
+                "runtime.worker_threads",
+                "must be 0 (one per core) ..= 256",
+            ));
         }
         shm_types::WeaverIpc::new(&self.ipc.domain)
             .map_err(|e| invalid("ipc.domain", &e.to_string()))?;
@@ -447,6 +457,19 @@ mod tests {
             Err(ConfigError::Invalid { field, .. }) => assert_eq!(field, "planner.max_candidates"),
             other => panic!("{other:?}"),
         }
+        for (section, key, value) in [
+            ("ipc", "status_period_ms", "0"),
+            ("ipc", "status_period_ms", "9223372036854775807"),
+            ("runtime", "worker_threads", "1000000"),
+        ] {
+            match parse(&format!("{MINIMAL}\n[{section}]\n{key} = {value}\n")) {
+                Err(ConfigError::Invalid { field, .. }) => {
+                    assert_eq!(field, format!("{section}.{key}"))
+                }
+                other => panic!("{key} = {value}: {other:?}"),
+            }
+        }
+        parse(&format!("{MINIMAL}\n[runtime]\nworker_threads = 256\n")).unwrap();
         let bad = format!("{MINIMAL}\n[ipc]\ndomain = \"no spaces allowed\"\n");
         assert!(matches!(
             parse(&bad),

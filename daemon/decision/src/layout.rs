@@ -1,7 +1,7 @@
 //! The shapes one planning decision works with, fixed at start from the model configuration.
 
 use shm_types::limits::{
-    MAX_CANDIDATES, MAX_LATENT_ELEMENTS_PER_VIEW, MAX_TASK_EMBEDDING, MAX_VIEWS,
+    MAX_CANDIDATES, MAX_LATENT_ELEMENTS_PER_VIEW, MAX_TASK_EMBEDDING, MAX_VIEWS, STATE_DIM,
 };
 
 /// Number of WM-rate actions the action adapter produces per candidate (15 control steps / 3).
@@ -47,6 +47,10 @@ pub struct ConfiguredSizes {
     pub horizon_frames: usize,
     /// `planner.max_candidates`.
     pub max_candidates: usize,
+    /// `dataset.n_states` of the model config.
+    pub state_dim: usize,
+    /// `dataset.n_actions` of the model config.
+    pub action_dim: usize,
 }
 
 /// Checks every configured size against the compile-time capacities; the error names the key.
@@ -86,6 +90,22 @@ pub fn check_capacities(sizes: &ConfiguredSizes) -> Result<(), CapacityError> {
             1,
             MAX_SCORED_FRAMES,
             "MAX_SCORED_FRAMES",
+        ),
+        // The wire carries 7 joints + gripper, and the action adapter's world-model actions
+        // are the same 8 values: a model of another state or action width cannot be fed.
+        (
+            "model config: dataset.n_states",
+            sizes.state_dim,
+            STATE_DIM,
+            STATE_DIM,
+            "STATE_DIM: 7 joints + gripper on the wire",
+        ),
+        (
+            "model config: dataset.n_actions",
+            sizes.action_dim,
+            STATE_DIM,
+            STATE_DIM,
+            "STATE_DIM: the action adapter yields 7 joints + gripper",
         ),
     ];
     for (key, value, min, limit, what) in checks {
@@ -247,6 +267,8 @@ mod tests {
             history_frames,
             horizon_frames: 3,
             max_candidates: 16,
+            state_dim: 8,
+            action_dim: 8,
         }
     }
 
@@ -264,5 +286,24 @@ mod tests {
         );
         let e = check_capacities(&sizes(6, 5)).unwrap_err();
         assert_eq!((e.key, e.value, e.limit), ("model config: n_history", 5, 4));
+    }
+
+    // A model whose state or action width is not the wire's 7 joints + gripper is refused at
+    // start (the training slots' alignment copied the adapter's 8 values into n_actions slots
+    // and panicked on the first decision; the reference slots failed every decision).
+    #[test]
+    fn a_model_of_another_state_or_action_width_is_refused() {
+        let e = check_capacities(&ConfiguredSizes {
+            action_dim: 7,
+            ..sizes(6, 2)
+        })
+        .unwrap_err();
+        assert_eq!((e.key, e.value), ("model config: dataset.n_actions", 7));
+        let e = check_capacities(&ConfiguredSizes {
+            state_dim: 9,
+            ..sizes(6, 2)
+        })
+        .unwrap_err();
+        assert_eq!((e.key, e.value), ("model config: dataset.n_states", 9));
     }
 }
