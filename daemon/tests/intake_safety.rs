@@ -268,3 +268,32 @@ fn a_frame_with_an_implausible_joint_state_is_refused_and_counted() {
     h.batch(&batch(1, 4, 2, 5 * SECOND), 1).unwrap();
     assert_eq!(h.until_decisions(1).reason(), Some(DecisionReason::Best));
 }
+
+// A trajectory's activation is counted from when its decision is built, not from when the I/O
+// cycle began: a cycle that spent longer than the activation lead on other work (earlier
+// publications, a burst of input) must not send a trajectory already due, which the plugin
+// refuses as late. Simulated here by a cycle whose start lies 50 ms in the past.
+#[test]
+fn the_activation_lead_counts_from_the_decision_not_from_the_cycle_start() {
+    let mut h = Harness::new();
+    h.context(2);
+    h.planner.on_robot_state(&robot_state(1)).unwrap();
+    h.batch(&batch(1, 2, 2, 5 * SECOND), 1).unwrap();
+    for _ in 0..10_000 {
+        if !h.sink.decisions.is_empty() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+        let cycle_start = now() - 50_000_000;
+        h.planner.pump(cycle_start, &mut h.sink, &mut h.records);
+    }
+    let d = &h.sink.decisions[0];
+    assert_eq!(d.reason(), Some(DecisionReason::Best));
+    assert!(d.trajectory.n_samples > 0);
+    assert!(
+        d.trajectory.activation_ns > d.published_ns,
+        "activation {} is not after the publication {}",
+        d.trajectory.activation_ns,
+        d.published_ns
+    );
+}

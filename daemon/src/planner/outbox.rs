@@ -276,7 +276,10 @@ impl<E: ChunkExecutor> Outbox<E> {
             }
         }
         self.decision.frame_seq = provenance.frame_seq;
-        let activation_ns = cx.now_ns + self.stamp.activation_delay_ns;
+        // From the clock read just before this decision is built, not the cycle's start: the
+        // cycle may have published other decisions since, and a trajectory whose activation has
+        // passed when it reaches the plugin is refused as late.
+        let activation_ns = began_ns + self.stamp.activation_delay_ns;
         let start_state = start_state.map(|s| self.plan_from(s));
         match start_state {
             Some(s) => {
@@ -312,7 +315,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         // A rejected batch is answered in the call that received it.
         let began_ns = cx.sink.now_ns();
         self.begin(batch, cx.now_ns, DecisionReason::FallbackInvalidInput, 0);
-        let activation_ns = cx.now_ns + self.stamp.activation_delay_ns;
+        let activation_ns = began_ns + self.stamp.activation_delay_ns;
         let start_state = start_state.map(|s| self.plan_from(s));
         match start_state {
             Some(s) => {
