@@ -148,7 +148,14 @@ pub struct Outbox<E: ChunkExecutor> {
     executor_fresh: bool,
     /// How late publications go out past their planned instant (the deadline policy reads it).
     pub reserve: PublishReserve,
+    /// Re-plans from the measured state so far, and when one was last logged [ns]: the log
+    /// line is written from the I/O thread, so at most once a second (with the running total).
+    replans: u64,
+    replan_logged_ns: Option<u64>,
 }
+
+/// Shortest interval between two log lines of one kind from the I/O thread [ns].
+const LOG_INTERVAL_NS: u64 = 1_000_000_000;
 
 impl<E: ChunkExecutor> Outbox<E> {
     pub fn new(executor: E, stamp: DecisionStamp) -> Self {
@@ -164,6 +171,8 @@ impl<E: ChunkExecutor> Outbox<E> {
             check: SelfCheck::new(limits),
             executor_fresh: true,
             reserve: PublishReserve::default(),
+            replans: 0,
+            replan_logged_ns: None,
         }
     }
 
@@ -171,12 +180,21 @@ impl<E: ChunkExecutor> Outbox<E> {
     /// the executor forgets it and the next trajectory starts from the measured state at rest.
     pub fn on_robot_state(&mut self, r: &RobotState) {
         if self.check.on_robot_state(r) == Replan::FromMeasured {
-            tracing::info!(
-                active = r.active_decision_seq,
-                refused = r.last_refused_decision_seq,
-                refusal_code = r.last_refusal_code,
-                "plugin is not executing our last trajectory: re-planning from the measured state"
-            );
+            self.replans += 1;
+            let now = shm_types::services::monotonic_ns();
+            if self
+                .replan_logged_ns
+                .is_none_or(|t| now.saturating_sub(t) >= LOG_INTERVAL_NS)
+            {
+                self.replan_logged_ns = Some(now);
+                tracing::info!(
+                    active = r.active_decision_seq,
+                    refused = r.last_refused_decision_seq,
+                    refusal_code = r.last_refusal_code,
+                    total = self.replans,
+                    "plugin is not executing our last trajectory: re-planning from the measured state"
+                );
+            }
             self.forget_previous();
         }
     }
