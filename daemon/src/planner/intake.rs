@@ -28,7 +28,8 @@ fn check_measured(
     (gripper_field, gripper_index): (&'static str, usize),
 ) -> Accepted {
     for (j, q) in joints.into_iter().enumerate() {
-        if !(q.abs() <= MAX_MEASURED_JOINT_RAD) {
+        // Written so that a NaN is refused too (the finiteness check runs first anyway).
+        if q.is_nan() || q.abs() > MAX_MEASURED_JOINT_RAD {
             return Err(ValidationError::OutOfRange {
                 field: joint_field,
                 index: j,
