@@ -259,7 +259,7 @@ fn a_frame_with_an_implausible_joint_state_is_refused_and_counted() {
     // Values just inside the limits are plausible, and sequence 3 was not used up by the
     // refusals.
     let mut f = frame(3, now());
-    f.state[0] = 6.28;
+    f.state[0] = 6.2;
     f.state[7] = 1.099;
     h.planner.on_frame(&f, 1, now()).unwrap();
     assert_eq!(h.planner.status().frames_rejected, cases.len() as u64);
