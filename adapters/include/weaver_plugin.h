@@ -28,14 +28,15 @@ extern "C" {
  * Indices of WeaverPluginStats.refusals_by_reason; RobotState.last_refusal_code. */
 #define WEAVER_REFUSAL_NONE 0u
 #define WEAVER_REFUSAL_INVALID_MESSAGE 1u         /* header, counts or non-finite values */
-#define WEAVER_REFUSAL_EMPTY 2u                   /* no samples */
+#define WEAVER_REFUSAL_EMPTY 2u                   /* no samples (validator; the plugin takes a valid
+                                                   * decision without samples as a no-op) */
 #define WEAVER_REFUSAL_PERIOD_OUT_OF_RANGE 3u     /* period_ns not the configured (1 ms) */
 #define WEAVER_REFUSAL_POSITION_OUTSIDE_LIMITS 4u /* joint beyond limit - margin, gripper not in [0,1] */
 #define WEAVER_REFUSAL_VELOCITY 5u                /* finite-difference velocity beyond dq_max */
 #define WEAVER_REFUSAL_ACCELERATION 6u            /* finite-difference acceleration beyond ddq_max */
 #define WEAVER_REFUSAL_JERK 7u                    /* finite-difference jerk beyond dddq_max */
 #define WEAVER_REFUSAL_NOT_AT_JOIN_STATE 8u       /* sample 0 too far from the commanded position */
-#define WEAVER_REFUSAL_ENDS_MOVING 9u             /* last sample not at rest */
+#define WEAVER_REFUSAL_ENDS_MOVING 9u             /* last sample not at rest (joints or gripper) */
 #define WEAVER_REFUSAL_OFF_GRID 10u               /* switch off the running trajectory's grid */
 #define WEAVER_REFUSAL_LATE 11u                   /* activation already passed on arrival */
 #define WEAVER_REFUSAL_TOO_EARLY 12u              /* activation too far ahead */

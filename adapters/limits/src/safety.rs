@@ -28,7 +28,9 @@ use crate::limits::JointLimits;
 pub enum RefusalReason {
     /// The decision failed its own message checks (header, counts, non-finite values).
     InvalidMessage = 1,
-    /// The trajectory carries no samples.
+    /// The trajectory carries no samples ([`validate_shape`]). The plugin never refuses a valid
+    /// decision for this: one without samples is the daemon's deliberate "no setpoints" (a
+    /// replayed batch), a no-op for the motion.
     Empty = 2,
     /// `period_ns` outside [`TrajectoryLimits::period_min_ns`] ..= `period_max_ns`.
     PeriodOutOfRange = 3,
@@ -42,7 +44,7 @@ pub enum RefusalReason {
     Jerk = 7,
     /// Sample 0 is farther than [`TrajectoryLimits::max_join_offset_rad`] from the joined state.
     NotAtJoinState = 8,
-    /// The last sample is not at rest: holding it would stop the arm dead.
+    /// The last sample is not at rest (a joint or the gripper): holding it would stop it dead.
     EndsMoving = 9,
     /// Switching onto a moving trajectory off its sample grid (or with another period).
     OffGrid = 10,
@@ -164,7 +166,8 @@ pub struct TrajectoryLimits {
     /// Largest distance of sample 0 from the joined position [rad] (default 2e-3: a daemon
     /// planning from the measured position of an arm holding still). The offset is blended out.
     pub max_join_offset_rad: f64,
-    /// Largest carried joint velocity of the last sample [rad/s] (default 1e-6).
+    /// Largest carried joint velocity of the last sample [rad/s] (default 1e-6); also the largest
+    /// gripper rate there [1/s], carried and as the last finite difference.
     pub rest_velocity_rad_s: f64,
     /// Samples over which a start offset is blended out (default 200 = 0.2 s at 1 kHz: a 2 mrad
     /// offset then adds ≤ 0.02 rad/s, 0.3 rad/s² and 15 rad/s³).
@@ -419,8 +422,9 @@ fn joints(t: &SetpointTrajectory, k: usize) -> [f64; ARM_JOINTS] {
 
 /// Everything intrinsic to `t`: sample count, period, finite values, positions (joints inside the
 /// limits with margin, gripper in [0, 1]), carried velocities, finite differences between
-/// consecutive samples, and ending at rest (the last sample's velocity and the finite differences
-/// into holding it for three more samples).
+/// consecutive samples, and ending at rest (the last sample's joint velocity and the finite
+/// differences into holding it for three more samples; the gripper's carried rate and last finite
+/// difference).
 pub fn validate_shape(
     t: &SetpointTrajectory,
     limits: &TrajectoryLimits,
@@ -470,6 +474,24 @@ pub fn validate_shape(
                 n - 1,
                 j,
                 v_last[j],
+            ));
+        }
+    }
+    // The gripper too: it has no acceleration limit to bound a stop, so it must be at rest at
+    // the last sample outright, by its carried rate and by its last finite difference [1/s].
+    let g_last = t.position(n - 1)[ARM_JOINTS];
+    let g_fd = if n >= 2 {
+        (g_last - t.position(n - 2)[ARM_JOINTS]) / (t.period_ns as f64 * 1e-9)
+    } else {
+        0.0
+    };
+    for rate in [v_last[ARM_JOINTS], g_fd] {
+        if !within(rate, limits.rest_velocity_rad_s) {
+            return Err(TrajectoryRefusal::at(
+                RefusalReason::EndsMoving,
+                n - 1,
+                ARM_JOINTS,
+                rate,
             ));
         }
     }

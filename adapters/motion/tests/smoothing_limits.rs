@@ -137,6 +137,16 @@ fn check_trajectory(t: &SetpointTrajectory, lim: &JointLimits, gripper_rate: f64
         "{what}: does not end at rest: {:?}",
         &end[..7]
     );
+    // The gripper too: the plugin holds the last sample, so a gripper still moving there would
+    // stop dead mid-stroke.
+    assert_eq!(end[7], 0.0, "{what}: the gripper still moves at the end");
+    if n >= 2 {
+        assert_eq!(
+            t.position(n - 1)[7],
+            t.position(n - 2)[7],
+            "{what}: the gripper moves into the last sample"
+        );
+    }
 }
 
 #[test]
@@ -468,6 +478,88 @@ fn a_late_target_does_not_delay_the_rest_of_the_chunk() {
     check_trajectory(&t, gen.guard_limits(), 1.25, "late target");
     let stream = joints(&t, 0..t.n_samples as usize);
     check_stream_at(&stream, &lim, period_ns as f64 * 1e-9, "late target");
+}
+
+/// The gripper is only rate-limited (1.25/s: a full stroke takes 800 samples at 1 kHz). A command
+/// that flips late in a chunk (step >= 4 of 15) cannot complete within the 1024 samples: the
+/// trajectory must still end with the gripper at rest (the plugin holds the last sample), having
+/// moved at its rate towards the command until it stops, one sample before the end. A ramp that
+/// fits completes, extending the trajectory past the joints' end when needed.
+#[test]
+fn the_gripper_ends_at_rest_even_when_its_command_flips_late() {
+    let config = SmoothingConfig::default();
+    let mut gen = SetpointGenerator::new(config).unwrap();
+    let home = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8];
+    let step = config.gripper_max_rate_per_s * DT;
+    let slot = |k: usize| ((k as u64 * config.control_step_ns + 500_000) / 1_000_000) as usize;
+    // (targets, step at which the gripper command flips, gripper start)
+    for (n_targets, flip, g0) in [
+        (15, 2, 0.0),
+        (15, 3, 0.0),
+        (6, 2, 0.0),
+        (15, 4, 0.0),
+        (15, 8, 1.0),
+        (15, 13, 0.0),
+        (15, 14, 1.0),
+        (6, 5, 0.0),
+    ] {
+        let what = format!("{n_targets} targets, gripper flips at step {flip} from {g0}");
+        let start = CommandedState::at_rest(home, g0);
+        let mut targets = JointTargets {
+            n_targets,
+            ..Default::default()
+        };
+        for k in 0..n_targets {
+            targets.q_rad[k] = home;
+            targets.q_rad[k][0] += 0.1 * (k + 1) as f64 / n_targets as f64;
+            targets.gripper[k] = if k >= flip { 1.0 - g0 } else { g0 };
+        }
+        gen.reset();
+        let mut t = boxed_trajectory();
+        let report = gen.generate(&start, &targets, 0, &mut t).unwrap();
+        assert_eq!(report.targets_dropped, 0, "{what}: {report:?}");
+        let n = t.n_samples as usize;
+        assert!(n <= config.max_samples, "{what}: {n}");
+        check_trajectory(&t, gen.guard_limits(), config.gripper_max_rate_per_s, &what);
+        assert_eq!(
+            weaver_limits::safety::validate_trajectory(
+                &t,
+                &weaver_limits::safety::JoinState::at_rest(home),
+                &config.validator
+            ),
+            Ok(()),
+            "{what}"
+        );
+        let g = |k: usize| t.position(k)[7];
+        let issued = slot(flip);
+        assert_eq!(g(issued - 1), g0, "{what}: not before the command");
+        assert!((g(issued) - g0).abs() > 0.0, "{what}: moves when commanded");
+        let target = 1.0 - g0;
+        // Last sample the ramp may move at (the final one holds): does the full stroke fit?
+        let fits = issued + 800 < config.max_samples - 1;
+        if fits {
+            assert!(report.gripper_at_target, "{what}: {report:?}");
+            assert_eq!(g(n - 1), target, "{what}: completes");
+            // Ends at the joints' end or, if later, one sample after the gripper's.
+            let settled = (issued..n).find(|&k| g(k) == target).unwrap();
+            assert_eq!(
+                n,
+                (settled + 2).max(report.joints_at_rest_sample + 1),
+                "{what}"
+            );
+        } else {
+            assert!(!report.gripper_at_target, "{what}: {report:?}");
+            assert_eq!(n, config.max_samples, "{what}: uses the capacity");
+            // Moved at its full rate up to the sample before the last, which holds.
+            let moved = (g(n - 1) - g0).abs();
+            let expected = (n - 1 - issued) as f64 * step;
+            assert!(
+                (moved - expected).abs() < 1e-9,
+                "{what}: {moved} vs {expected}"
+            );
+            assert!(moved < 1.0, "{what}");
+        }
+    }
 }
 
 #[test]

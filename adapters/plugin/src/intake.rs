@@ -31,7 +31,9 @@ impl Intake {
     }
 
     /// Processes one decision received at `now_ns`: forwards its trajectory to the loop, or
-    /// refuses it whole (counted per reason; the loop keeps doing what it does).
+    /// refuses it whole (counted per reason; the loop keeps doing what it does). A valid decision
+    /// without setpoints (`n_samples == 0`) is accepted and forwards nothing: no refusal, the loop
+    /// keeps doing what it does.
     pub(crate) fn deliver(
         &mut self,
         shared: &Shared,
@@ -74,14 +76,30 @@ impl Intake {
         if self.sequence.check(seq).is_err() {
             return refuse(TrajectoryRefusal::new(RefusalReason::StaleSequence));
         }
+        if n_samples == 0 {
+            // Deliberately no setpoints (a replayed batch's `fallback_replayed_batch`, a fallback
+            // before any robot state): nothing to execute, so the loop keeps what it executes or
+            // will activate. Not a refusal: counting it would overwrite
+            // `last_refused_decision_seq`, the daemon's signal to re-plan from the measured state
+            // when the trajectory it chains onto was refused. `active_decision_seq` stays the
+            // executed trajectory's. The message itself is valid and in sequence: it advances
+            // the sequence and shows the daemon alive.
+            self.accept(shared, seq, now_ns);
+            return Ok(());
+        }
         if let Err(r) = validate_shape(&slot.trajectory, &config.trajectory) {
             return refuse(r);
         }
-        let _ = self.sequence.accept(seq);
-        self.last_accepted_ns = now_ns;
-        shared.last_decision_ns.store(now_ns, Ordering::Relaxed);
+        self.accept(shared, seq, now_ns);
         shared.exchange.publish(&mut self.writer);
         shared.bump(counter::FORWARDED);
         Ok(())
+    }
+
+    /// Records decision `seq`, received at `now_ns`, as accepted (in sequence, daemon alive).
+    fn accept(&mut self, shared: &Shared, seq: u64, now_ns: u64) {
+        let _ = self.sequence.accept(seq);
+        self.last_accepted_ns = now_ns;
+        shared.last_decision_ns.store(now_ns, Ordering::Relaxed);
     }
 }

@@ -17,9 +17,11 @@
 //! linearly; after the last sample it is held ([`PluginStatus::HoldingEnd`], or
 //! [`PluginStatus::HoldingStale`] when no decision arrived within [`PluginConfig::stale_timeout_ns`]),
 //! never extrapolated. Every refusal is whole, counted per [`RefusalReason`] and reported; the arm
-//! keeps finishing what it does and then holds. Before the first `report_state` the command is NaN
-//! with [`PluginStatus::NoState`] (never zeros). [`PluginCore`] is the same plugin without the I/O
-//! thread, driven by the caller.
+//! keeps finishing what it does and then holds. A valid decision that carries no setpoints
+//! (`trajectory.n_samples == 0`: the daemon's answer to a replayed batch, or a fallback before any
+//! robot state) is no refusal: the loop keeps doing what it does and the feedback is unchanged.
+//! Before the first `report_state` the command is NaN with [`PluginStatus::NoState`] (never
+//! zeros). [`PluginCore`] is the same plugin without the I/O thread, driven by the caller.
 
 pub mod exchange;
 pub mod ffi;
@@ -87,7 +89,8 @@ impl Default for PluginConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[repr(C)]
 pub struct PluginStats {
-    /// Decisions received from iceoryx2.
+    /// Decisions received from iceoryx2. Those neither rejected nor forwarded carried no
+    /// setpoints on purpose (`trajectory.n_samples == 0`): a no-op, not a refusal.
     pub decisions_received: u64,
     /// Decisions refused on the I/O side (message, sequence, trajectory shape).
     pub decisions_rejected: u64,
@@ -329,7 +332,9 @@ impl PluginCore {
 
     /// A decision received at `now_ns`, as the I/O thread processes it: forwarded to the loop,
     /// or refused whole (the refusal is also counted). The loop may still refuse it at arrival
-    /// or activation (see `stats`/`feedback`).
+    /// or activation (see `stats`/`feedback`). A valid decision without setpoints
+    /// (`trajectory.n_samples == 0`, e.g. the daemon's answer to a replayed batch) is `Ok` and
+    /// changes nothing the loop executes; it is neither forwarded nor refused.
     pub fn deliver(&mut self, d: &PlanDecision, now_ns: u64) -> Result<(), TrajectoryRefusal> {
         self.intake.deliver(&self.shared, &self.config, d, now_ns)
     }

@@ -1,12 +1,13 @@
 //! Seeded property test of the plugin: tens of thousands of random and adversarial decisions
 //! (valid switches mid-motion, steps, wrong periods, ending while moving, time-compressed moves,
 //! late / early / duplicate / replayed deliveries, garbage bits, offset starts, off-grid switches,
-//! noise, positions beyond the limits, bursts that supersede each other) delivered to
-//! [`adapters::PluginCore`] while a perfect robot follows it on an exact 1 kHz grid. The
-//! property: every finite difference (velocity, acceleration, jerk) of the whole command stream
-//! stays inside the Franka Panda limits and every position inside the joint range. Also: valid
-//! decisions are never refused, and hostile ones are refused for the expected reason where it is
-//! determined. `WEAVER_PLUGIN_CASES` sets the number of decisions (default 20 000).
+//! noise, positions beyond the limits, decisions without setpoints, bursts that supersede each
+//! other) delivered to [`adapters::PluginCore`] while a perfect robot follows it on an exact 1 kHz
+//! grid. The property: every finite difference (velocity, acceleration, jerk) of the whole
+//! command stream stays inside the Franka Panda limits and every position inside the joint range.
+//! Also: valid decisions are never refused, hostile ones are refused for the expected reason where
+//! it is determined, and a decision without setpoints is a no-op that changes no feedback the
+//! daemon reads. `WEAVER_PLUGIN_CASES` sets the number of decisions (default 20 000).
 
 // One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
 #[path = "../../motion/tests/common/mod.rs"]
@@ -38,10 +39,11 @@ enum Kind {
     OffGrid,
     Noise,
     BeyondLimit,
+    NoSetpoints,
     Burst,
 }
 
-const KINDS: [Kind; 15] = [
+const KINDS: [Kind; 16] = [
     Kind::Valid,
     Kind::Step,
     Kind::Period,
@@ -56,6 +58,7 @@ const KINDS: [Kind; 15] = [
     Kind::OffGrid,
     Kind::Noise,
     Kind::BeyondLimit,
+    Kind::NoSetpoints,
     Kind::Burst,
 ];
 
@@ -352,6 +355,13 @@ impl Episode {
                     Expect::Refused(RefusalReason::PositionOutsideLimits),
                 )
             }
+            Kind::NoSetpoints => {
+                // The daemon's answer to a replayed batch: `n_samples = 0`, the rest of the
+                // trajectory whatever its buffer held. A no-op, never a refusal.
+                let mut d = decision(seq, &self.base(rng));
+                d.trajectory.n_samples = 0;
+                (d, Expect::Either)
+            }
             Kind::Burst => unreachable!("delivered by run_burst"),
         }
     }
@@ -391,8 +401,9 @@ fn garble(d: &mut PlanDecision, rng: &mut Rng) {
             }
         }
     }
-    // Garbage that happened to keep every check passing would not be garbage: force one bad field.
-    if rng.next_u64().is_multiple_of(2) {
+    // Garbage that happened to keep every check passing would not be garbage: force one bad field
+    // (a NaN sample is no bad field of a decision without samples, which is valid: a no-op).
+    if rng.next_u64().is_multiple_of(2) && d.trajectory.n_samples != 0 {
         d.trajectory.positions[0] = f64::NAN;
     } else {
         d.trajectory.n_samples = d.trajectory.n_samples.wrapping_add(2_000);
@@ -468,6 +479,29 @@ fn random_and_adversarial_decisions_never_leave_the_limits() {
                 continue;
             }
             let (d, expect) = ep.build(kind, &mut rng);
+            if kind == Kind::NoSetpoints {
+                // Accepted, forwards nothing, and the feedback the daemon reads is unchanged:
+                // no refusal counted, `last_refused_decision_seq` and the executed seq kept.
+                let (before, stats_before) = (ep.robot.core.feedback(), ep.robot.core.stats());
+                let now = ep.now();
+                let what = format!("episode {episode_no} {kind:?} seq {}", d.header.seq);
+                assert_eq!(ep.robot.core.deliver(&d, now), Ok(()), "{what}");
+                let stats = ep.robot.core.stats();
+                assert_eq!(ep.robot.core.feedback(), before, "{what}");
+                assert_eq!(
+                    (stats.decisions_rejected, stats.trajectories_forwarded),
+                    (
+                        stats_before.decisions_rejected,
+                        stats_before.trajectories_forwarded
+                    ),
+                    "{what}"
+                );
+                ep.last_forwarded = Some(d);
+                ep.robot.run_ms(1 + rng.next_u64() % 30);
+                tally.delivered += 1;
+                delivered += 1;
+                continue;
+            }
             let (activated, refused) = deliver_and_run(&mut ep, &d, &mut rng);
             tally.delivered += 1;
             delivered += 1;

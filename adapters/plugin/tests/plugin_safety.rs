@@ -100,6 +100,49 @@ fn ending_while_moving_is_refused() {
 }
 
 #[test]
+fn gripper_still_moving_at_the_end_is_refused() {
+    // Joints at rest, the gripper closing at its 1.25/s up to the last sample: holding that
+    // sample would stop the gripper dead mid-stroke (the generator's late-flip bug emitted these).
+    let (robot, _moves, v1) = moving(100);
+    let mut h = joint0_profile(HOME, robot.t_ns + 2 * MS, 300, |_| 0.0);
+    for k in 0..300 {
+        h.positions[k * 8 + 7] = (k as f64 * 1.25e-3).min(0.2);
+        h.velocities[k * 8 + 7] = if k > 0 && k * 125 <= 20_000 {
+            1.25
+        } else {
+            0.0
+        };
+    }
+    // At rest from sample 160 on: accepted by the shape check.
+    let limits = TrajectoryLimits::default();
+    assert_eq!(weaver_limits::safety::validate_shape(&h, &limits), Ok(()));
+    // Still moving into the last sample, by its carried rate or only by its positions.
+    let mut moving_rate = h.clone();
+    moving_rate.n_samples = 120;
+    let mut moving_fd = moving_rate.clone();
+    moving_fd.velocities[119 * 8 + 7] = 0.0;
+    for (what, t) in [
+        ("carried rate", &moving_rate),
+        ("finite difference", &moving_fd),
+    ] {
+        let r = weaver_limits::safety::validate_shape(t, &limits).unwrap_err();
+        assert_eq!(
+            (r.reason, r.sample, r.joint),
+            (RefusalReason::EndsMoving, 119, 7),
+            "{what}: {r:?}"
+        );
+        assert!((r.value - 1.25).abs() < 1e-9, "{what}: {r:?}");
+    }
+    refused_mid_motion(
+        "gripper ends moving",
+        robot,
+        &v1,
+        &moving_fd,
+        RefusalReason::EndsMoving,
+    );
+}
+
+#[test]
 fn acceleration_beyond_the_limit_is_refused() {
     let (robot, _moves, v1) = moving(100);
     // 60 rad/s² (limit 15) for 20 ms, then -60 for 20 ms: ends at rest.
@@ -166,6 +209,170 @@ fn too_early_duplicate_and_off_grid_are_refused() {
     assert_eq!(stats.refused(RefusalReason::OffGrid), 1, "{stats:?}");
     assert_eq!(stats.trajectories_activated, 1);
     robot.assert_within_limits("off grid");
+}
+
+/// Decision `seq` carrying no setpoints (`trajectory.n_samples = 0`), as the daemon sends for a
+/// replayed batch (`fallback_replayed_batch`) or a fallback without a robot state.
+fn without_setpoints(seq: u64) -> Box<shm_types::PlanDecision> {
+    let mut d = decision(seq, &zeroed::<SetpointTrajectory>());
+    d.trajectory.n_samples = 0;
+    d
+}
+
+#[test]
+fn a_decision_without_setpoints_is_no_refusal_and_keeps_the_motion() {
+    // Decision 1 runs; decision 2 is refused; decisions 3..=5 carry no setpoints on purpose
+    // (replayed batches) before the next RobotState. The daemon's self-check re-plans when
+    // `last_refused_decision_seq` is the seq it chains onto (2): the empty decisions must not
+    // overwrite it, count as refusals, or touch what is executed.
+    let (mut robot, mut moves, v1) = moving(100);
+    let mut h = moves.continuation(robot.t_ns + 2 * MS, [0.1; 7]);
+    for k in 50..h.n_samples as usize {
+        h.positions[k * 8] += 0.3;
+    }
+    let now = robot.t_ns;
+    assert_eq!(
+        robot
+            .core
+            .deliver(&decision(2, &h), now)
+            .unwrap_err()
+            .reason,
+        RefusalReason::Velocity
+    );
+    let refused = robot.core.feedback();
+    assert_eq!(refused.last_refusal, Some((RefusalReason::Velocity, 2)));
+    assert_eq!((refused.refusals, refused.active_decision_seq), (1, 1));
+    let before = robot.core.stats();
+    for seq in 3..=5 {
+        robot.run_ms(3);
+        let now = robot.t_ns;
+        assert_eq!(robot.core.deliver(&without_setpoints(seq), now), Ok(()));
+        let s = robot.run_ms(2);
+        assert_eq!(s.status, PluginStatus::Tracking, "decision {seq}");
+        assert_eq!(robot.core.feedback(), refused, "decision {seq}");
+        let stats = robot.core.stats();
+        assert_eq!(
+            (
+                stats.refusals_by_reason,
+                stats.last_refused_decision_seq,
+                stats.decisions_rejected,
+                stats.switches_refused,
+                stats.trajectories_forwarded,
+                stats.active_decision_seq,
+            ),
+            (
+                before.refusals_by_reason,
+                2,
+                before.decisions_rejected,
+                before.switches_refused,
+                before.trajectories_forwarded,
+                1
+            ),
+            "decision {seq}: {stats:?}"
+        );
+        assert_eq!(
+            stats.decisions_received,
+            before.decisions_received + seq - 2
+        );
+    }
+    // Decision 1 runs to its end and is held, as if nothing had arrived.
+    let end = robot.run_until_holding(50);
+    assert_eq!(end.status, PluginStatus::HoldingEnd);
+    assert_eq!(end.q_rad[..], v1.position(v1.n_samples as usize - 1)[..7]);
+    let stats = robot.core.stats();
+    assert_eq!(stats.trajectories_activated, 1);
+    assert_eq!(stats.refusals_by_reason.iter().sum::<u64>(), 1);
+    assert_eq!(
+        robot.core.feedback().last_refusal,
+        Some((RefusalReason::Velocity, 2))
+    );
+    robot.assert_within_limits("empty decisions mid-motion");
+}
+
+#[test]
+fn a_decision_without_setpoints_leaves_a_pending_trajectory_and_shows_the_daemon_alive() {
+    let (mut robot, mut moves, _v1) = moving(100);
+    // Decision 2 is pending (activation 40 ms ahead) when decision 3, without setpoints,
+    // arrives: 2 still activates, nothing is superseded.
+    let v2 = moves.continuation(robot.t_ns + 40 * MS, [-0.1; 7]);
+    robot.core.deliver(&decision(2, &v2), robot.t_ns).unwrap();
+    robot.run_ms(5);
+    let now = robot.t_ns;
+    robot.core.deliver(&without_setpoints(3), now).unwrap();
+    while robot.t_ns <= v2.activation_ns + MS {
+        robot.step();
+    }
+    let stats = robot.core.stats();
+    assert_eq!(stats.active_decision_seq, 2, "{stats:?}");
+    assert_eq!(
+        (stats.trajectories_activated, stats.trajectories_superseded),
+        (2, 0)
+    );
+    assert_eq!(stats.refusals_by_reason.iter().sum::<u64>(), 0);
+    let end = robot.run_until_holding(0);
+    assert_eq!(end.q_rad[..], v2.position(v2.n_samples as usize - 1)[..7]);
+    // Holding: a daemon answering (replayed batches) without setpoints is alive, not stale.
+    let mut seq = 3;
+    let until = robot.t_ns + 3_000 * MS;
+    while robot.t_ns < until {
+        seq += 1;
+        let now = robot.t_ns;
+        robot.core.deliver(&without_setpoints(seq), now).unwrap();
+        let s = robot.run_ms(500);
+        assert_eq!(s.status, PluginStatus::HoldingEnd, "decision {seq}");
+    }
+    let s = robot.run_ms(1_600);
+    assert_eq!(s.status, PluginStatus::HoldingStale, "and stale without");
+    assert_eq!(robot.core.stats().refusals_by_reason.iter().sum::<u64>(), 0);
+    robot.assert_within_limits("pending + empty");
+}
+
+#[test]
+fn a_malformed_decision_without_setpoints_is_still_refused() {
+    use shm_types::header::MessageKind;
+    use shm_types::limits::MAX_SETPOINT_SAMPLES;
+    let (mut robot, _moves, _v1) = moving(50);
+    type Spoil = fn(&mut shm_types::PlanDecision);
+    let cases: [(&str, u64, Spoil, RefusalReason); 4] = [
+        (
+            "bad magic",
+            2,
+            |d| d.header.magic ^= 1,
+            RefusalReason::InvalidMessage,
+        ),
+        (
+            "wrong kind",
+            3,
+            |d| d.header.kind = MessageKind::RobotState as u16,
+            RefusalReason::InvalidMessage,
+        ),
+        (
+            "n_samples above the capacity",
+            4,
+            |d| d.trajectory.n_samples = MAX_SETPOINT_SAMPLES as u32 + 1,
+            RefusalReason::InvalidMessage,
+        ),
+        ("repeated sequence", 1, |_| {}, RefusalReason::StaleSequence),
+    ];
+    for (k, (what, seq, spoil, reason)) in cases.into_iter().enumerate() {
+        let mut d = without_setpoints(seq);
+        spoil(&mut d);
+        let now = robot.t_ns;
+        assert_eq!(
+            robot.core.deliver(&d, now).map_err(|r| r.reason),
+            Err(reason),
+            "{what}"
+        );
+        let fb = robot.core.feedback();
+        assert_eq!(fb.last_refusal, Some((reason, seq)), "{what}");
+        assert_eq!(fb.refusals, k as u64 + 1, "{what}");
+        assert_eq!(fb.active_decision_seq, 1, "{what}");
+        robot.run_ms(2);
+    }
+    let stats = robot.core.stats();
+    assert_eq!(stats.decisions_rejected, 4, "{stats:?}");
+    robot.run_until_holding(1);
+    robot.assert_within_limits("malformed empty decisions");
 }
 
 #[test]

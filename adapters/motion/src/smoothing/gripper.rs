@@ -2,7 +2,9 @@
 //!
 //! The gripper is not part of the arm's jerk-limited motion (libfranka drives it through a
 //! separate, blocking API), so it only needs a bounded rate: the channel moves towards each step's
-//! target by at most `max_rate · period` per sample.
+//! target by at most `max_rate · period` per sample. Like the joints it ends every trajectory at
+//! rest (`SetpointGenerator`'s gripper fill stops it where it is one sample before the end when
+//! its ramp does not fit).
 
 /// Rate limiter state for one trajectory.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -441,7 +441,7 @@ impl SetpointGenerator {
         report.joints_at_rest_sample = n;
         report.braked = braked;
         n += 1;
-        n = self.fill_gripper(start, targets, used, n, out);
+        (n, report.gripper_at_target) = self.fill_gripper(start, targets, used, n, out);
         out.n_samples = n as u32;
         report.n_samples = n;
         Ok(report)
@@ -614,7 +614,17 @@ impl SetpointGenerator {
     }
 
     /// Fills the gripper channel of samples `0..n_joint`, and extends the trajectory (joints held
-    /// at rest) while the gripper still moves, up to `max_samples`. Returns the sample count.
+    /// at rest) while the gripper still moves, up to `max_samples`. Returns the sample count and
+    /// whether the gripper reached its last target.
+    ///
+    /// The trajectory ends with the gripper at rest, as the joints: the plugin holds the last
+    /// sample, so a gripper still moving there would be stopped dead mid-stroke by the hold (and
+    /// the validator refuses it, [`weaver_limits::safety::RefusalReason::EndsMoving`]). A ramp
+    /// that completes gets one at-rest sample after it when it ends on or after the joints' last
+    /// sample. One that does not fit moves at its rate up to the sample before the last that
+    /// `max_samples` allows and is held there: the channel is first order (rate-limited, no
+    /// acceleration limit), so it stops within one sample as at every target it reaches, never
+    /// faster than its rate.
     fn fill_gripper(
         &mut self,
         start: &CommandedState,
@@ -622,8 +632,9 @@ impl SetpointGenerator {
         used: usize,
         n_joint: usize,
         out: &mut SetpointTrajectory,
-    ) -> usize {
+    ) -> (usize, bool) {
         let dt = self.config.period_ns as f64 * 1e-9;
+        let cap = self.config.max_samples;
         let mut g = GripperRateLimiter::new(start.gripper, self.config.gripper_max_rate_per_s, dt);
         let initial = g.value;
         let hold_target = if used == 0 {
@@ -632,11 +643,17 @@ impl SetpointGenerator {
             targets.gripper[used - 1]
         };
         let mut n = n_joint;
-        for s in 0..self.config.max_samples {
-            if s >= n_joint && g.settled(hold_target) {
+        // Rate over the sample written last [1/s].
+        let mut rate = 0.0;
+        for s in 0..cap {
+            // Done once the joints are written and the gripper, at its last target, did not move
+            // into the last sample written: that sample is at rest in every channel.
+            if s >= n_joint && g.settled(hold_target) && rate == 0.0 {
                 break;
             }
-            let (value, rate) = if s == 0 {
+            let value;
+            (value, rate) = if s == 0 || s + 1 == cap {
+                // Sample 0 is the start state; the last sample the capacity allows holds.
                 (g.value, 0.0)
             } else {
                 g.step(self.gripper_target(s, targets, used, initial), dt)
@@ -653,7 +670,7 @@ impl SetpointGenerator {
             out.positions[s * SETPOINT_CHANNELS + ARM_JOINTS] = value;
             out.velocities[s * SETPOINT_CHANNELS + ARM_JOINTS] = rate;
         }
-        n
+        (n, g.settled(hold_target))
     }
 }
 

@@ -15,7 +15,9 @@ pub struct SmoothingConfig {
     pub period_ns: u64,
     /// Target spacing [ns] (15 Hz policy: 66 666 667).
     pub control_step_ns: u64,
-    /// Largest gripper closedness rate [1/s] (full stroke in 0.8 s at 1.25).
+    /// Largest gripper closedness rate [1/s] (full stroke in 0.8 s at 1.25). The gripper channel
+    /// is first order (rate-limited, no acceleration limit: libfranka drives the gripper through
+    /// its own API) and, like the joints, ends every trajectory at rest.
     pub gripper_max_rate_per_s: f64,
     /// Samples per trajectory, 2 ..= [`MAX_SETPOINT_SAMPLES`].
     pub max_samples: usize,
@@ -104,6 +106,10 @@ pub struct SmoothingReport {
     pub braked: bool,
     /// Sample index at which the joints reached rest (the gripper may still move after it).
     pub joints_at_rest_sample: usize,
+    /// Whether the gripper reached its last commanded closedness inside the trajectory. False
+    /// when its rate-limited ramp did not fit in `max_samples`: it then stops short of it, at rest
+    /// from the sample before the last (a next trajectory continues it).
+    pub gripper_at_target: bool,
     /// Limit-guard findings; see [`GuardReport::is_clean`].
     pub guard: GuardReport,
     /// Attempts the validator refused before this one (each retried with fewer targets).
