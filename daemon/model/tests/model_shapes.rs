@@ -16,33 +16,54 @@ fn base_yaml() -> String {
     std::fs::read_to_string(p).unwrap()
 }
 
+/// Smooth synthetic inputs of the lengths `model` expects for `batch` candidates of `horizon`.
+struct WaveInputs {
+    mem: Vec<f32>,
+    mem_s: Vec<f32>,
+    hist: Vec<f32>,
+    hist_s: Vec<f32>,
+    hist_a: Vec<f32>,
+    task: Vec<f32>,
+    cand: Vec<f32>,
+}
+
+impl WaveInputs {
+    fn new(model: &WeaverModel, batch: usize, horizon: usize) -> Self {
+        let c = &model.cfg;
+        let kpf = c.latent_per_frame();
+        let wave =
+            |n: usize, f: f32| -> Vec<f32> { (0..n).map(|i| (i as f32 * f).sin()).collect() };
+        Self {
+            mem: wave(c.n_memory * kpf, 0.3),
+            mem_s: wave(c.n_memory * c.n_states, 0.2),
+            hist: wave(c.n_history * kpf, 0.7),
+            hist_s: wave(c.n_history * c.n_states, 0.1),
+            hist_a: wave(c.n_history * c.n_actions, 0.4),
+            task: wave(model.task_dim(), 0.9),
+            cand: wave(batch * horizon * c.n_actions, 0.05),
+        }
+    }
+
+    fn plan(&self) -> PlanInputs<'_> {
+        PlanInputs {
+            memory_latents: &self.mem,
+            memory_states: &self.mem_s,
+            history_latents: &self.hist,
+            history_states: &self.hist_s,
+            history_actions: &self.hist_a,
+            task: &self.task,
+            candidate_actions: &self.cand,
+            last_history_actions: None,
+        }
+    }
+}
+
 fn check(yaml: &str, batch: usize, horizon: usize) {
     let cfg = ModelConfig::from_yaml_str(yaml).unwrap();
     let model = WeaverModel::from_tensor_set(cfg, TensorSet::random(11, 24)).unwrap();
     let c = &model.cfg;
-    let kpf = c.latent_per_frame();
-    let wave = |n: usize, f: f32| -> Vec<f32> { (0..n).map(|i| (i as f32 * f).sin()).collect() };
-    let (mem, mem_s) = (
-        wave(c.n_memory * kpf, 0.3),
-        wave(c.n_memory * c.n_states, 0.2),
-    );
-    let (hist, hist_s) = (
-        wave(c.n_history * kpf, 0.7),
-        wave(c.n_history * c.n_states, 0.1),
-    );
-    let hist_a = wave(c.n_history * c.n_actions, 0.4);
-    let task = wave(model.task_dim(), 0.9);
-    let cand = wave(batch * horizon * c.n_actions, 0.05);
-    let inputs = PlanInputs {
-        memory_latents: &mem,
-        memory_states: &mem_s,
-        history_latents: &hist,
-        history_states: &hist_s,
-        history_actions: &hist_a,
-        task: &task,
-        candidate_actions: &cand,
-        last_history_actions: None,
-    };
+    let owned = WaveInputs::new(&model, batch, horizon);
+    let inputs = owned.plan();
     let mut ws = Workspace::with_uncached(&model, batch, horizon);
     let cancel = AtomicBool::new(false);
     let s = PlanSettings::from_config(c, batch, horizon);
@@ -210,29 +231,12 @@ fn a_workspace_of_another_model_shape_is_refused() {
     assert_eq!(more_tokens.cfg.latent_per_frame(), a.cfg.latent_per_frame());
     assert_ne!(more_tokens.cfg.tokens_per_frame(), a.cfg.tokens_per_frame());
     let more_memory = model(&base.replace("n_memory_frames: 6", "n_memory_frames: 8"));
-    let c = &a.cfg;
-    let kpf = c.latent_per_frame();
-    let wave = |n: usize| -> Vec<f32> { (0..n).map(|i| (i as f32 * 0.3).sin()).collect() };
     let cancel = AtomicBool::new(false);
     for other in [&more_tokens, &more_memory] {
         let oc = &other.cfg;
-        let (mem, mem_s) = (wave(oc.n_memory * kpf), wave(oc.n_memory * oc.n_states));
-        let (hist, hist_s, hist_a) = (
-            wave(oc.n_history * kpf),
-            wave(oc.n_history * oc.n_states),
-            wave(oc.n_history * oc.n_actions),
-        );
-        let (task, cand) = (wave(other.task_dim()), wave(2 * 3 * oc.n_actions));
-        let inputs = PlanInputs {
-            memory_latents: &mem,
-            memory_states: &mem_s,
-            history_latents: &hist,
-            history_states: &hist_s,
-            history_actions: &hist_a,
-            task: &task,
-            candidate_actions: &cand,
-            last_history_actions: None,
-        };
+        // Inputs right for `other`: only the workspace is of another shape.
+        let owned = WaveInputs::new(other, 2, 3);
+        let inputs = owned.plan();
         let mut ws = Workspace::new(&a, 2, 3);
         let s = PlanSettings::from_config(oc, 2, 3);
         let got = imagine_and_score(
