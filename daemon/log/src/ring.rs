@@ -45,6 +45,8 @@ pub struct RecordSink<T: PlainData> {
     head_cache: u64,
     /// Logger thread to wake when the ring fills past half, so a burst does not wait for its poll.
     wake: Option<Thread>,
+    /// Wake-ups sent (each an `unpark`, a futex syscall on the producer's thread).
+    wakes: u64,
 }
 
 /// Consumer half, owned by the logger thread.
@@ -69,6 +71,7 @@ pub(crate) fn ring<T: PlainData>(capacity: usize) -> (RecordSink<T>, RingConsume
             shared: shared.clone(),
             head_cache: 0,
             wake: None,
+            wakes: 0,
         },
         RingConsumer { shared },
     )
@@ -101,12 +104,24 @@ impl<T: PlainData> RecordSink<T> {
         // writes free slots.
         fill(unsafe { &mut *slot.get() });
         self.shared.tail.0.store(tail + 1, Ordering::Release);
+        // The cached head only grows stale (it is refreshed when the ring looks full), so it
+        // overstates the fill: re-read the real head before waking, or a ring the logger keeps
+        // empty would be woken on every push past the first half of each lap.
         if tail + 1 - self.head_cache > self.capacity() / 2 {
-            if let Some(thread) = &self.wake {
-                thread.unpark();
+            self.head_cache = self.shared.head.0.load(Ordering::Acquire);
+            if tail + 1 - self.head_cache > self.capacity() / 2 {
+                if let Some(thread) = &self.wake {
+                    thread.unpark();
+                    self.wakes += 1;
+                }
             }
         }
         true
+    }
+
+    /// Wake-ups sent to the logger thread so far.
+    pub fn wakes(&self) -> u64 {
+        self.wakes
     }
 
     /// Copies `record` into the next free slot; false (and a counted drop) when the ring is full.
@@ -167,6 +182,24 @@ mod tests {
         assert_eq!(drained, vec![2, 3, 5]);
         assert_eq!(consumer.pop_with(|v| *v), None);
         assert_eq!(consumer.dropped(), 2);
+    }
+
+    // The logger is woken when the ring is more than half full, and only then: a ring it keeps
+    // drained costs the producer no syscall, however many laps it goes.
+    #[test]
+    fn the_logger_is_woken_only_past_half_full() {
+        let (mut sink, mut consumer) = ring::<u64>(16);
+        sink.set_wake(std::thread::current());
+        for i in 0..1_000u64 {
+            assert!(sink.push(&i));
+            assert_eq!(consumer.pop_with(|v| *v), Some(i));
+        }
+        assert_eq!(sink.wakes(), 0, "a drained ring never wakes the logger");
+        // Filling it: the pushes that leave more than 8 of 16 slots queued wake it.
+        for i in 0..16u64 {
+            assert!(sink.push(&i));
+        }
+        assert_eq!(sink.wakes(), 8);
     }
 
     #[test]
