@@ -247,9 +247,13 @@ impl DecisionRecord {
         (self.published_ns != 0).then(|| self.published_ns.saturating_sub(self.received_ns))
     }
 
-    /// Deadline minus publication [ns], negative when the deadline was missed; `None` if never published.
+    /// Deadline minus publication [ns], negative when the deadline was missed; `None` if never
+    /// published. Saturates at the i64 range: the stamps come from a file, which may be crafted.
     pub fn slack_ns(&self) -> Option<i64> {
-        (self.published_ns != 0).then(|| self.deadline_ns as i64 - self.published_ns as i64)
+        (self.published_ns != 0).then(|| {
+            let slack = i128::from(self.deadline_ns) - i128::from(self.published_ns);
+            slack.clamp(i128::from(i64::MIN), i128::from(i64::MAX)) as i64
+        })
     }
 
     /// Best minus second-best advantage over the evaluated candidates (`None` with fewer than 2).

@@ -166,3 +166,28 @@ fn a_record_of_the_wrong_size_is_a_typed_error() {
         "{err}"
     );
 }
+
+// A record's stamps come from a file, which may be crafted: the derived timings saturate
+// instead of overflowing (which panicked in checked builds and wrapped in release ones).
+#[test]
+fn extreme_stamps_give_saturated_timings_not_an_overflow() {
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
+    fill_decision(&mut record, 1);
+    for (deadline, published, slack) in [
+        (1u64 << 63, 1u64, i64::MAX),
+        (0, u64::MAX, i64::MIN),
+        (u64::MAX, 1, i64::MAX),
+        (5_000, 2_000, 3_000),
+        (2_000, 5_000, -3_000),
+    ] {
+        record.deadline_ns = deadline;
+        record.published_ns = published;
+        assert_eq!(
+            record.slack_ns(),
+            Some(slack),
+            "deadline {deadline}, published {published}"
+        );
+    }
+    record.published_ns = 0;
+    assert_eq!(record.slack_ns(), None, "never published");
+}
