@@ -297,3 +297,61 @@ fn the_activation_lead_counts_from_the_decision_not_from_the_cycle_start() {
         d.published_ns
     );
 }
+
+/// A backend whose compute-thread set-up panics (e.g. the model pool cannot spawn its workers).
+struct PanicsOnStart(safety_common::ScriptedBackend);
+
+impl daemon::planner::backend::PlanBackend for PanicsOnStart {
+    fn model_id(&self) -> [u8; 32] {
+        self.0.model_id()
+    }
+    fn default_steps(&self) -> usize {
+        self.0.default_steps()
+    }
+    fn on_compute_thread(&mut self) {
+        panic!("no threads left");
+    }
+    fn plan(
+        &mut self,
+        job: &daemon::planner::backend::PlanJob,
+        cancel: &core::sync::atomic::AtomicBool,
+        out: &mut daemon::planner::backend::PlanResult,
+    ) -> Result<(), daemon::planner::backend::BackendError> {
+        self.0.plan(job, cancel, out)
+    }
+}
+
+// A panic before the compute thread's first job used to leave a dead thread behind the first
+// submitted job: every batch fell back on its deadline, no fault was counted and the daemon
+// never exited for its supervisor. Now each job fails as a counted compute fault.
+#[test]
+fn a_compute_thread_that_panics_while_starting_fails_every_job_as_a_fault() {
+    use daemon::planner::backend::{BackendError, PlanJob};
+    use daemon::planner::handoff::{ComputeHandle, Poll};
+    let backend = PanicsOnStart(safety_common::ScriptedBackend {
+        script: Default::default(),
+    });
+    let mut compute =
+        ComputeHandle::spawn(backend, PlanJob::new(&layout()), || Box::new(|| {})).unwrap();
+    for _ in 0..2 {
+        assert!(compute.submit());
+        let mut outcome = None;
+        for _ in 0..5_000 {
+            if let Poll::Done(o, _) = compute.poll() {
+                outcome = Some(o.clone());
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        match outcome {
+            Some(Err(BackendError::Panicked(m))) => {
+                assert!(
+                    m.contains("start-up") && m.contains("no threads left"),
+                    "{m}"
+                )
+            }
+            other => panic!("expected a start-up fault, got {other:?}"),
+        }
+        compute.release();
+    }
+}

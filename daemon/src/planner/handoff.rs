@@ -68,8 +68,25 @@ impl ComputeHandle {
         let join = std::thread::Builder::new()
             .name("weaver-compute".into())
             .spawn(move || {
-                let mut on_done = on_start();
-                backend.on_compute_thread();
+                // A panic while the thread sets itself up (e.g. the model pool failing to spawn
+                // its workers) must not leave a dead thread behind a SUBMITTED state: every job
+                // then fails as a counted compute fault, so the planner answers with fallbacks
+                // and, after three in a row, the daemon exits for its supervisor.
+                let setup = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    let on_done = on_start();
+                    backend.on_compute_thread();
+                    on_done
+                }));
+                let (mut on_done, setup_fault): (Box<dyn FnMut()>, _) = match setup {
+                    Ok(on_done) => (on_done, None),
+                    Err(payload) => (
+                        Box::new(|| {}),
+                        Some(format!(
+                            "compute thread start-up: {}",
+                            panic_message(payload.as_ref())
+                        )),
+                    ),
+                };
                 loop {
                     if worker_slot.shutdown.load(Ordering::Acquire) {
                         return;
@@ -89,9 +106,12 @@ impl ComputeHandle {
                     // A panic in the backend must not kill the thread silently (every later batch
                     // would wait for a result that never comes): it becomes this job's outcome,
                     // the batch gets a fallback and the planner counts the fault.
-                    let planned = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                        backend.plan(job, &worker_slot.cancel, result)
-                    }));
+                    let planned = match &setup_fault {
+                        Some(fault) => Ok(Err(BackendError::Panicked(fault.clone()))),
+                        None => std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                            backend.plan(job, &worker_slot.cancel, result)
+                        })),
+                    };
                     *outcome = planned.unwrap_or_else(|payload| {
                         Err(BackendError::Panicked(panic_message(payload.as_ref())))
                     });
