@@ -131,7 +131,11 @@ pub fn fill_record(
 
 impl DecisionObserver for LogObserver {
     fn on_decision(&mut self, info: &DecisionInfo<'_>) {
-        let (settings, task_seq, trial_id) = (self.settings, self.task_seq, self.trial_id);
+        // A staged job's own task and trial (either may have changed while it computed).
+        let (task_seq, trial_id) = info
+            .staged
+            .map_or((self.task_seq, self.trial_id), |s| (s.task_seq, s.trial_id));
+        let settings = self.settings;
         if let Some(p) = &mut self.producers {
             p.decisions
                 .push_with(|r| fill_record(r, info, &settings, task_seq, trial_id));

@@ -355,3 +355,41 @@ fn a_compute_thread_that_panics_while_starting_fails_every_job_as_a_fault() {
         compute.release();
     }
 }
+
+// The record of a computed decision names the task and trial its job was staged with: a new
+// task message or a new trial arriving while the model computes must not be written into the
+// earlier job's record (replay would feed it the wrong embedding and the per-trial report would
+// file it under the wrong trial).
+#[test]
+fn a_decision_record_names_the_task_and_trial_its_job_was_staged_with() {
+    use daemon::planner::outbox::StagedContext;
+    let mut h = Harness::new();
+    h.context(2);
+    h.batch(&batch(1, 2, 2, 5 * SECOND), 1).unwrap();
+    // While the job is in flight (nothing pumped yet): a new task message and a new trial.
+    let mut newer = task();
+    newer.header = MessageHeader::new(MessageKind::TaskEmbedding, 2, now());
+    newer.embedding[0] = -0.5;
+    h.planner.on_task(&newer).unwrap();
+    let mut f = frame(3, now());
+    f.trial_id = 9;
+    h.planner.on_frame(&f, 1, now()).unwrap();
+    assert_eq!(h.until_decisions(1).reason(), Some(DecisionReason::Best));
+    assert_eq!(
+        h.records.staged,
+        [Some(StagedContext {
+            task_seq: 1,
+            trial_id: 0
+        })]
+    );
+    // The next job is staged with the new ones.
+    h.batch(&batch(2, 3, 2, 5 * SECOND), 1).unwrap();
+    h.until_decisions(2);
+    assert_eq!(
+        h.records.staged[1],
+        Some(StagedContext {
+            task_seq: 2,
+            trial_id: 9
+        })
+    );
+}

@@ -32,6 +32,7 @@ impl<E: ChunkExecutor> Planner<E> {
                 frame_seq: flight.frame_seq,
                 memory_frame_seqs: &flight.memory_seqs[..self.layout.memory_frames],
                 history_frame_seqs: &flight.history_seqs[..self.layout.history_frames],
+                staged: Some(flight.staged),
             },
         };
         match &outcome {

@@ -26,7 +26,7 @@ use shm_types::{CandidateBatch, DaemonState, DecisionReason, RobotState, Status}
 use super::context::FrameRing;
 use super::handoff::ComputeHandle;
 use super::outbox::{
-    Answer, DecisionContext, DecisionObserver, DecisionSink, DecisionStamp, Outbox,
+    Answer, DecisionContext, DecisionObserver, DecisionSink, DecisionStamp, Outbox, StagedContext,
 };
 use super::pending::PendingQueue;
 use super::scheduler::CostModel;
@@ -76,6 +76,8 @@ pub(super) struct InFlight {
     pub memory_seqs: [u64; MAX_MEMORY_FRAMES],
     pub history_seqs: [u64; MAX_HISTORY_FRAMES],
     pub generation: u64,
+    /// The task and trial the job was staged with.
+    pub staged: StagedContext,
 }
 
 /// The planner state machine of the I/O thread.
@@ -85,6 +87,8 @@ pub struct Planner<E: ChunkExecutor> {
     pub(super) ring: FrameRing,
     pub(super) task_id: Option<u64>,
     pub(super) task: Vec<f32>,
+    /// `header.seq` of the task message `task` came from.
+    pub(super) task_seq: u64,
     pub(super) robot: Option<RobotState>,
     pub(super) compute: ComputeHandle,
     pub(super) in_flight: Option<InFlight>,
@@ -121,6 +125,7 @@ impl<E: ChunkExecutor> Planner<E> {
             outbox: Outbox::new(executor, settings.stamp),
             settings,
             task_id: None,
+            task_seq: 0,
             robot: None,
             compute,
             in_flight: None,

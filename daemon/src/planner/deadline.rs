@@ -52,6 +52,7 @@ impl<E: ChunkExecutor> Planner<E> {
         let answer = Answer {
             provenance: Provenance {
                 frame_seq: flight.frame_seq,
+                staged: Some(flight.staged),
                 ..Provenance::NONE
             },
             ..Answer::candidate_zero(

@@ -106,6 +106,7 @@ impl<E: ChunkExecutor> Planner<E> {
         }
         self.task.copy_from_slice(task.embedding());
         self.task_id = Some(task.instruction_id);
+        self.task_seq = task.header.seq;
         self.status.tasks_received += 1;
         self.refresh_state();
         Ok(())

@@ -48,6 +48,19 @@ pub struct DecisionInfo<'a> {
     pub history_frame_seqs: &'a [u64],
     /// True for a result that arrived after its fallback had been published.
     pub late: bool,
+    /// The task and trial the job was staged with, for a decision about a staged job (a result,
+    /// or its deadline fallback); `None`: no job was staged, the current ones apply. A task or
+    /// a trial can change while the job computes, so the record must not take the newest.
+    pub staged: Option<StagedContext>,
+}
+
+/// The task message and trial a job was staged with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StagedContext {
+    /// `header.seq` of the `TaskEmbedding` whose embedding the job carries.
+    pub task_seq: u64,
+    /// The trial of the job's frames.
+    pub trial_id: u64,
 }
 
 /// Receives every decision record (the MCAP logger's queue, or a test double). Must not block.
@@ -62,6 +75,7 @@ pub struct Provenance<'a> {
     pub frame_seq: u64,
     pub memory_frame_seqs: &'a [u64],
     pub history_frame_seqs: &'a [u64],
+    pub staged: Option<StagedContext>,
 }
 
 impl Provenance<'_> {
@@ -71,6 +85,7 @@ impl Provenance<'_> {
         frame_seq: 0,
         memory_frame_seqs: &[],
         history_frame_seqs: &[],
+        staged: None,
     };
 }
 
@@ -386,6 +401,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             memory_frame_seqs: provenance.memory_frame_seqs,
             history_frame_seqs: provenance.history_frame_seqs,
             late: true,
+            staged: provenance.staged,
         });
     }
 
@@ -439,6 +455,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             memory_frame_seqs: provenance.memory_frame_seqs,
             history_frame_seqs: provenance.history_frame_seqs,
             late: false,
+            staged: provenance.staged,
         });
         outcome
     }

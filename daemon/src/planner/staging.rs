@@ -7,7 +7,7 @@ use shm_types::DecisionReason;
 
 use super::context::ContextSelection;
 use super::cycle::{InFlight, Planner};
-use super::outbox::DecisionContext;
+use super::outbox::{DecisionContext, StagedContext};
 use super::pending::Pending;
 use super::scheduler::{anytime_stop_ns, decision_seed};
 use weaver_decision::alignment::ActionAlignment;
@@ -69,6 +69,10 @@ impl<E: ChunkExecutor> Planner<E> {
             memory_seqs: [0; MAX_MEMORY_FRAMES],
             history_seqs: [0; MAX_HISTORY_FRAMES],
             generation: p.generation,
+            staged: StagedContext {
+                task_seq: self.task_seq,
+                trial_id: self.ring.trial_id(),
+            },
         };
         let ring = &self.ring;
         let job = self

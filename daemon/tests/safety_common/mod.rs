@@ -167,10 +167,13 @@ impl DecisionSink for Capture {
 pub struct Records {
     pub decisions: usize,
     pub late: usize,
+    /// `DecisionInfo::staged` of every record, in order.
+    pub staged: Vec<Option<daemon::planner::outbox::StagedContext>>,
 }
 
 impl DecisionObserver for Records {
     fn on_decision(&mut self, info: &DecisionInfo<'_>) {
+        self.staged.push(info.staged);
         if info.late {
             self.late += 1;
         } else {
