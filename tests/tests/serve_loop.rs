@@ -13,7 +13,7 @@ mod safety_common;
 use std::time::Duration;
 
 use core::sync::atomic::{AtomicBool, Ordering};
-use daemon::io::{IoObserver, MAX_CONSECUTIVE_COMPUTE_FAULTS};
+use daemon::io::{IoObserver, MAX_CONSECUTIVE_COMPUTE_FAULTS, MAX_SAMPLES_PER_DRAIN};
 use daemon::planner::outbox::{DecisionInfo, DecisionObserver};
 use safety_common::*;
 use shm_types::services::{Stream, WeaverIpc};
@@ -158,4 +158,105 @@ fn a_frame_published_between_the_frame_drain_and_its_batch_reaches_the_planner_f
     );
     assert_eq!(observer.reasons, vec![Some(DecisionReason::Best)]);
     assert_eq!(h.planner.status().frames_received, 3);
+}
+
+/// A peer that publishes frames as fast as the loop takes them: every frame the loop accepts
+/// publishes the next one, so the frame queue never empties. At the task it publishes a batch
+/// with a 300 ms deadline. Stops flooding at the first decision or after `flood_for`.
+struct FloodsFrames {
+    client: Client,
+    next_seq: u64,
+    batch_deadline_ns: Option<u64>,
+    decisions: Vec<(Option<DecisionReason>, u64)>,
+    started: std::time::Instant,
+    flood_for: Duration,
+    stop: Arc<AtomicBool>,
+}
+impl DecisionObserver for FloodsFrames {
+    fn on_decision(&mut self, info: &DecisionInfo<'_>) {
+        self.decisions
+            .push((info.decision.reason(), info.decision.published_ns));
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+impl IoObserver for FloodsFrames {
+    fn on_frame(&mut self, _: &LatentFrame) {
+        if self.batch_deadline_ns.is_some()
+            && self.decisions.is_empty()
+            && self.started.elapsed() < self.flood_for
+        {
+            self.next_seq += 1;
+            self.client.send_frame(&frame(self.next_seq, now()));
+        }
+    }
+    fn on_task(&mut self, _: &TaskEmbedding) {
+        if self.batch_deadline_ns.is_none() {
+            let b = batch(1, 2, 2, 300_000_000);
+            self.batch_deadline_ns = Some(b.deadline_ns);
+            self.client.send_batch(&b);
+            self.next_seq += 1;
+            self.client.send_frame(&frame(self.next_seq, now()));
+        }
+    }
+    fn on_robot_state(&mut self, _: &RobotState) {}
+    fn on_status(&mut self, _: &Status) {}
+    fn on_rejection(&mut self, _: Stream, _: &ValidationError) {}
+    fn log_records_dropped(&self) -> u64 {
+        0
+    }
+}
+
+// A flooding publisher must not keep the loop inside its input drain: each drain takes at most
+// MAX_SAMPLES_PER_DRAIN samples per stream, so the batch gets its decision before its deadline
+// while the frames keep coming. (Before, the drain ran until the queue was empty, which it
+// never was: no decision until the flood stopped, 5 s later.)
+#[test]
+fn a_peer_flooding_frames_does_not_starve_the_deadline() {
+    let ipc = WeaverIpc::unique_for_test("frame_flood");
+    let mut h = Harness::new();
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut observer = FloodsFrames {
+        client: Client::open(&ipc),
+        next_seq: 2,
+        batch_deadline_ns: None,
+        decisions: Vec::new(),
+        started: std::time::Instant::now(),
+        flood_for: Duration::from_secs(5),
+        stop: stop.clone(),
+    };
+    let peer_ipc = ipc.clone();
+    let peer = std::thread::spawn(move || {
+        let client = Client::open(&peer_ipc);
+        assert!(client.wait_for_daemon(Duration::from_secs(30)));
+        for seq in 1..=2 {
+            client.send_frame(&frame(seq, now()));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        client.send_task(&task());
+        client.next_decision(Duration::from_secs(30))
+    });
+    let node = ipc.node::<Svc>("weaverd-test").unwrap();
+    let served = daemon::io::serve(
+        &ipc,
+        &node,
+        &mut h.planner,
+        &mut observer,
+        50_000_000,
+        &stop,
+    );
+    served.expect("the loop ends at the stop flag");
+    let published = peer.join().unwrap().expect("the batch was answered");
+    assert_eq!(published.batch_seq, 1);
+    let deadline = observer.batch_deadline_ns.expect("the batch went out");
+    let (_, published_ns) = observer.decisions[0];
+    assert!(
+        published_ns <= deadline,
+        "published {} ms after the deadline",
+        (published_ns - deadline) as f64 / 1e6
+    );
+    assert!(
+        h.planner.status().frames_received >= 2 + MAX_SAMPLES_PER_DRAIN as u64,
+        "the flood ran ({} frames)",
+        h.planner.status().frames_received
+    );
 }

@@ -185,6 +185,8 @@ pub fn serve<E: ChunkExecutor>(
     let mut status_failures = 0u64;
     let mut inbox = Inbox::new();
     let mut batch = CandidateBatch::boxed_zeroed();
+    // A drain stopped at its cap last round: samples are still queued, so do not wait.
+    let mut backlog = false;
 
     while !stop.load(Ordering::Relaxed) && !signals::requested() {
         let now = monotonic_ns();
@@ -192,7 +194,7 @@ pub fn serve<E: ChunkExecutor>(
             .next_wake_ns(now)
             .min(next_status_ns.saturating_sub(now))
             .min(100_000_000);
-        if wake_ns > 0 {
+        if wake_ns > 0 && !backlog {
             // Readiness only; everything is drained below regardless of which listener fired.
             let _ = waitset.wait_and_process_once_with_timeout(
                 |_| CallbackProgression::Continue,
@@ -205,19 +207,21 @@ pub fn serve<E: ChunkExecutor>(
         // Every message is copied out of shared memory before it is validated or used: the
         // publisher's process still maps the sample and could rewrite it between our check and
         // our use. Fixed-size copies into preallocated buffers (no allocation).
-        drain_context(&ctx, planner, observer, &mut inbox);
-        let failed = receive_each(&batches, &mut batch, |batch, origin| {
+        backlog = drain_context(&ctx, planner, observer, &mut inbox);
+        let mut context_backlog = false;
+        let drained = receive_each(&batches, &mut batch, |batch, origin| {
             // What the batch's publisher sent before it (its frame, task, robot state) is
             // visible now that the batch is: take it first. Without this, a frame published
             // between the drain above and this batch (the I/O thread preempted there) left the
             // batch without its frame: fallback_no_context.
-            drain_context(&ctx, planner, observer, &mut inbox);
+            context_backlog |= drain_context(&ctx, planner, observer, &mut inbox);
             let now = monotonic_ns();
             if let Err(e) = planner.on_batch(batch, origin, now, &mut decisions, observer) {
                 observer.on_rejection(Stream::Batches, &e);
             }
         });
-        if failed {
+        backlog |= context_backlog || drained == Drained::Capped;
+        if drained == Drained::Failed {
             planner.status_mut().receive_errors += 1;
         }
         planner.pump(monotonic_ns(), &mut decisions, observer);
@@ -282,14 +286,16 @@ struct ContextPorts {
     robot: Subscriber<Svc, RobotState, ()>,
 }
 
-/// Takes every queued frame, task and robot state into the planner.
+/// Takes the queued frames, tasks and robot states into the planner, at most
+/// [`MAX_SAMPLES_PER_DRAIN`] of each; true when a stream had more (the loop comes back without
+/// waiting, after it has served its deadlines).
 fn drain_context<E: ChunkExecutor>(
     ctx: &ContextPorts,
     planner: &mut Planner<E>,
     observer: &mut dyn IoObserver,
     inbox: &mut Inbox,
-) {
-    let failed = [
+) -> bool {
+    let drained = [
         receive_each(
             &ctx.frames,
             &mut inbox.frame,
@@ -311,19 +317,36 @@ fn drain_context<E: ChunkExecutor>(
             }
         }),
     ];
-    planner.status_mut().receive_errors += failed.iter().filter(|&&f| f).count() as u64;
+    planner.status_mut().receive_errors +=
+        drained.iter().filter(|&&d| d == Drained::Failed).count() as u64;
+    drained.contains(&Drained::Capped)
+}
+
+/// Most samples one drain takes from one subscriber. A peer publishing faster than the loop
+/// copies and validates (a frame costs ~0.1 ms, its publication ~1 µs) would otherwise keep the
+/// loop inside the drain, and no deadline fallback would go out.
+pub const MAX_SAMPLES_PER_DRAIN: usize = 64;
+
+/// How a drain of one subscriber ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Drained {
+    /// The queue is empty.
+    Emptied,
+    /// [`MAX_SAMPLES_PER_DRAIN`] taken; more may be queued.
+    Capped,
+    /// A receive error (the caller counts it; the wait set wakes the loop again).
+    Failed,
 }
 
 /// Takes every queued sample of `sub`: copies it out of shared memory into `dst`, releases the
-/// sample, then calls `take(dst, origin of its publisher)`. Stops when the queue is empty or at a
-/// receive error, and returns whether there was one (the caller counts it; the wait set wakes
-/// the loop again).
+/// sample, then calls `take(dst, origin of its publisher)`. Stops when the queue is empty, at a
+/// receive error, or after [`MAX_SAMPLES_PER_DRAIN`] samples.
 fn receive_each<T: WireMessage + IceoryxSend + core::fmt::Debug>(
     sub: &Subscriber<Svc, T, ()>,
     dst: &mut T,
     mut take: impl FnMut(&T, u64),
-) -> bool {
-    loop {
+) -> Drained {
+    for _ in 0..MAX_SAMPLES_PER_DRAIN {
         match sub.receive() {
             Ok(Some(sample)) => {
                 let origin = origin_of(sample.header().publisher_id().value());
@@ -331,10 +354,11 @@ fn receive_each<T: WireMessage + IceoryxSend + core::fmt::Debug>(
                 drop(sample);
                 take(dst, origin);
             }
-            Ok(None) => return false,
-            Err(_) => return true,
+            Ok(None) => return Drained::Emptied,
+            Err(_) => return Drained::Failed,
         }
     }
+    Drained::Capped
 }
 
 /// Private copies of the latest input messages, preallocated once (the big ones boxed).
