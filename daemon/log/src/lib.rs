@@ -211,6 +211,23 @@ pub enum LogError {
     ThreadPanicked,
 }
 
+impl LogError {
+    /// The disk (or the user's quota) is full: a condition the logger rides out (it counts the
+    /// loss and retries), not a configuration error.
+    pub fn is_storage_full(&self) -> bool {
+        let mut cause: Option<&(dyn std::error::Error + 'static)> = Some(self);
+        while let Some(e) = cause {
+            if let Some(io) = e.downcast_ref::<std::io::Error>() {
+                if matches!(io.raw_os_error(), Some(libc::ENOSPC | libc::EDQUOT)) {
+                    return true;
+                }
+            }
+            cause = e.source();
+        }
+        false
+    }
+}
+
 /// CLOCK_MONOTONIC [ns], the clock of every stamp in the system.
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec {

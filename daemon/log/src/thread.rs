@@ -135,8 +135,19 @@ impl Logger {
                 }
             }
         }
+        let counters = Arc::new(Counters::default());
         let mut sink = FileSink::new(config.clone(), context);
-        sink.open()?;
+        if let Err(err) = sink.open() {
+            // A full disk must not keep the daemon from serving the arm (a supervisor would
+            // restart it in a loop): start without a file, count it, and let the loop's
+            // once-per-interval reopen take over, as after a failed write. Anything else (a
+            // directory that cannot be written, say) is a setup error.
+            if !err.is_storage_full() {
+                return Err(err);
+            }
+            counters.write_errors.fetch_add(1, Ordering::Relaxed);
+            tracing::error!("decision log disk full at start: serving without a log file until one can be opened: {err}");
+        }
 
         let q = config.queues;
         let (mut decisions, dc) = ring(q.decisions);
@@ -153,7 +164,6 @@ impl Logger {
         };
 
         let stop = Arc::new(AtomicBool::new(false));
-        let counters = Arc::new(Counters::default());
         let thread = {
             let (stop, counters) = (stop.clone(), counters.clone());
             std::thread::Builder::new()

@@ -100,3 +100,46 @@ fn a_full_disk_is_counted_loss_with_a_recoverable_partial_and_the_producer_never
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+// A daemon restarted while the log disk is still full must serve (its supervisor would
+// otherwise restart it in a loop, with no planner): the logger starts without a file, counts the
+// failure and every record as lost, leaves no header-less `.partial` per retry, and still
+// refuses a directory it cannot create.
+#[test]
+fn a_disk_already_full_at_start_is_counted_loss_not_a_start_failure() {
+    let dir = temp_dir("log-disk-full-at-start");
+    let mut config = LoggerConfig::new(&dir);
+    config.flush_interval = Duration::from_millis(5);
+    config.recover_on_start = false;
+    config.simulate_disk_full_after_bytes = Some(0);
+    let (logger, mut p) =
+        Logger::start(config, LogContext::default()).expect("a full disk does not stop the start");
+    assert!(
+        logger.stats().write_errors >= 1,
+        "the failed open is counted"
+    );
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
+    for seq in 1..=5 {
+        fill_decision(&mut record, seq);
+        assert!(p.decisions.push(&record), "push {seq} refused");
+    }
+    wait_until("the logger to account for every record", || {
+        logger.stats().lost_io >= 5
+    });
+    let report = logger
+        .shutdown()
+        .expect("a full disk is not a logger failure");
+    assert_eq!(report.stats.written[0], 0);
+    assert!(report.files.is_empty());
+    let left: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
+    assert!(left.is_empty(), "no file is left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+
+    // Not a full disk: a log directory under a regular file cannot be created, and that is still
+    // a start error.
+    let file = temp_dir("log-not-a-dir").join("plain-file");
+    std::fs::create_dir_all(file.parent().unwrap()).unwrap();
+    std::fs::write(&file, b"x").unwrap();
+    let bad = LoggerConfig::new(file.join("logs"));
+    assert!(Logger::start(bad, LogContext::default()).is_err());
+}
