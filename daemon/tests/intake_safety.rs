@@ -393,3 +393,58 @@ fn a_decision_record_names_the_task_and_trial_its_job_was_staged_with() {
         })
     );
 }
+
+/// margin + reserve in front of `deadline_ns` as the planner plans it now: deadline minus the
+/// instant the planner will next act at (the fallback of the job in flight).
+fn lead_ns(h: &Harness, deadline_ns: u64) -> u64 {
+    let t = now();
+    deadline_ns - (t + h.planner.next_wake_ns(t))
+}
+
+// The job in flight is answered by the fallback instant the current reserve gives, not only the
+// one planned at its dispatch: publications that got slower while it computed (here measured at
+// 20 ms) move its fallback earlier, or its own publication would miss the deadline.
+#[test]
+fn a_reserve_that_grows_while_a_job_computes_moves_its_fallback_earlier() {
+    let mut h = Harness::new();
+    h.context(2);
+    let b = batch(1, 2, 2, 5 * SECOND);
+    h.batch(&b, 1).unwrap();
+    let before = lead_ns(&h, b.deadline_ns);
+    h.planner.observe_publish_cost(20_000_000);
+    let after = lead_ns(&h, b.deadline_ns);
+    assert!(
+        after >= before + 29_000_000,
+        "lead {before} ns → {after} ns after a 20 ms publication (× 1.5 safety)"
+    );
+}
+
+// A result collected after its fallback instant (the I/O thread woke late) is published, and the
+// late wake-up is learned by the reserve as the deadline path learns it: the next batch's
+// fallback is planned that much earlier.
+#[test]
+fn a_late_wake_that_collects_a_result_is_learned_by_the_reserve() {
+    let mut h = Harness::new();
+    h.context(2);
+    let b1 = batch(1, 2, 2, 5 * SECOND);
+    h.batch(&b1, 1).unwrap();
+    let lead = lead_ns(&h, b1.deadline_ns);
+    let due = b1.deadline_ns - lead;
+    // Pumped 10 ms after the fallback instant, with the (instant) result waiting.
+    for _ in 0..10_000 {
+        if !h.sink.decisions.is_empty() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+        h.planner
+            .pump(due + 10_000_000, &mut h.sink, &mut h.records);
+    }
+    assert_eq!(h.sink.decisions[0].reason(), Some(DecisionReason::Best));
+    let b2 = batch(2, 2, 2, 5 * SECOND);
+    h.batch(&b2, 1).unwrap();
+    let next = lead_ns(&h, b2.deadline_ns);
+    assert!(
+        next >= lead + 14_000_000,
+        "lead {lead} ns → {next} ns after waking 10 ms late (× 1.5 safety)"
+    );
+}

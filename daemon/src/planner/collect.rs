@@ -20,6 +20,14 @@ impl<E: ChunkExecutor> Planner<E> {
             _ => return,
         };
         let now_ns = cx.now_ns;
+        // Collected after the fallback instant with the fallback not yet out: the I/O thread
+        // woke late, which the reserve learns as the deadline path would have.
+        if !flight.published {
+            let due_ns = self.flight_fallback_at_ns(&flight);
+            if now_ns > due_ns {
+                self.outbox.reserve.observe_wake(now_ns - due_ns);
+            }
+        }
         let job = self.compute.job().expect("the job is readable once done");
         let answer = Answer {
             batch: &job.batch,

@@ -68,7 +68,12 @@ pub(super) struct InFlight {
     pub frame_seq: u64,
     pub dispatched_ns: u64,
     pub candidates: usize,
+    /// The fallback instant planned at dispatch (the job's anytime stop follows it); the
+    /// fallback goes out at the earlier of this and what the current reserve gives
+    /// ([`Planner::flight_fallback_at_ns`]).
     pub fallback_at_ns: u64,
+    /// The batch's deadline [ns].
+    pub deadline_ns: u64,
     pub received_ns: u64,
     pub degraded: bool,
     /// Its decision (a deadline fallback) went out already; a result now is late.

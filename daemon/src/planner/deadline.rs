@@ -16,7 +16,7 @@ impl<E: ChunkExecutor> Planner<E> {
         let mut at = u64::MAX;
         if let Some(f) = &self.in_flight {
             if !f.published {
-                at = at.min(f.fallback_at_ns);
+                at = at.min(self.flight_fallback_at_ns(f));
             }
         }
         for p in self.queue.iter() {
@@ -35,16 +35,22 @@ impl<E: ChunkExecutor> Planner<E> {
         )
     }
 
+    /// When the job in flight is answered whatever the compute does: the instant planned at its
+    /// dispatch, or earlier if the reserve has grown since (publications that got slower while it
+    /// computed would otherwise make its own fallback miss the deadline).
+    pub(super) fn flight_fallback_at_ns(&self, f: &super::cycle::InFlight) -> u64 {
+        f.fallback_at_ns.min(self.fallback_at_ns(f.deadline_ns))
+    }
+
     /// Publishes the fallback of the job in flight once its time has come (and cancels it).
     pub(super) fn enforce_deadline(&mut self, cx: &mut DecisionContext<'_>) {
         let Some(flight) = self.in_flight else { return };
-        if flight.published || cx.now_ns < flight.fallback_at_ns {
+        let due_ns = self.flight_fallback_at_ns(&flight);
+        if flight.published || cx.now_ns < due_ns {
             return;
         }
         // Woken late (a loaded machine): the next fallbacks are planned that much earlier.
-        self.outbox
-            .reserve
-            .observe_wake(cx.now_ns - flight.fallback_at_ns);
+        self.outbox.reserve.observe_wake(cx.now_ns - due_ns);
         self.compute.cancel();
         let start = self.start_state();
         // The compute thread only reads the job's batch, so reading it here is fine.
@@ -80,7 +86,7 @@ impl<E: ChunkExecutor> Planner<E> {
         let mut free_at = match &self.in_flight {
             Some(f) if !f.published => (f.dispatched_ns
                 + self.cost.predict_ns(f.candidates) as u64)
-                .min(f.fallback_at_ns)
+                .min(self.flight_fallback_at_ns(f))
                 .max(now_ns),
             _ => now_ns,
         };

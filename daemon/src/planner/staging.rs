@@ -63,6 +63,7 @@ impl<E: ChunkExecutor> Planner<E> {
             dispatched_ns: now_ns,
             candidates,
             fallback_at_ns,
+            deadline_ns: batch.deadline_ns,
             received_ns: p.received_ns,
             degraded: candidates < batch.n_candidates as usize,
             published: false,
