@@ -397,6 +397,9 @@ pub fn run(
         executor,
         ..
     } = loaded;
+    // A stop during the warm-up sets the flag (the serve loop then ends at once, the log
+    // finished) instead of killing the process.
+    crate::io::signals::install();
     let warm_ns = warm_up(&mut backend, &layout)?;
     tracing::info!(
         warm_up_ms = warm_ns as f64 / 1e6,
@@ -411,6 +414,10 @@ pub fn run(
             .with_root(root)
             .map_err(|e| StartError::Ipc(e.to_string()))?;
     }
+    // iceoryx2 installs its own capture handler while it creates the node and ports, and a stop
+    // it captured would be lost: hold the signals from here until the serve loop has put ours
+    // back (`signals::install_and_release`).
+    crate::io::signals::hold();
     let node = ipc
         .node::<iceoryx2::prelude::ipc::Service>("weaverd")
         .map_err(|e| StartError::Ipc(e.to_string()))?;

@@ -143,6 +143,21 @@ impl std::fmt::Debug for WorkerPool {
     }
 }
 
+/// Model workers never take SIGINT/SIGTERM: a process-directed stop then reaches a thread of
+/// the application, whose handler it is (the daemon holds the signals on its own thread while
+/// iceoryx2's capture handler is in place, and a worker taking one then would lose it).
+fn hold_stop_signals() {
+    #[cfg(unix)]
+    // SAFETY: sigset operations on a local set, then pthread_sigmask on the calling thread.
+    unsafe {
+        let mut set: libc::sigset_t = core::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        libc::sigaddset(&mut set, libc::SIGINT);
+        libc::sigaddset(&mut set, libc::SIGTERM);
+        libc::pthread_sigmask(libc::SIG_BLOCK, &set, core::ptr::null_mut());
+    }
+}
+
 impl WorkerPool {
     /// A pool of `threads` (≥ 1) threads in all; `threads = 1` spawns nothing. Every thread of
     /// the pool, the calling one included, has its GEMM state set up before this returns
@@ -166,6 +181,7 @@ impl WorkerPool {
                 std::thread::Builder::new()
                     .name(format!("weaver-worker-{w}"))
                     .spawn(move || {
+                        hold_stop_signals();
                         super::gemm::prepare_thread();
                         ready.wait();
                         loop {

@@ -178,8 +178,9 @@ pub fn serve<E: ChunkExecutor>(
                 .map_err(|e| io_err("attach", e))?,
         );
     }
-    // Ports exist: take SIGINT/SIGTERM back from iceoryx2's capture handler.
-    signals::install();
+    // Ports exist: take SIGINT/SIGTERM back from iceoryx2's capture handler, and release a stop
+    // held since the daemon began creating them (`app::run`).
+    signals::install_and_release();
     // Publish a first status so peers see the daemon.
     let mut next_status_ns = monotonic_ns();
     let mut status_failures = 0u64;

@@ -1,5 +1,8 @@
-//! SIGINT/SIGTERM → a stop flag. Installed after the iceoryx2 ports exist, replacing the capture
-//! handler iceoryx2 installs on its first shared-memory creation (which would swallow them).
+//! SIGINT/SIGTERM → a stop flag. Installed when the daemon starts (so a stop during the warm-up
+//! ends it cleanly instead of killing it with its log unfinished) and again after the iceoryx2
+//! ports exist, replacing the capture handler iceoryx2 installs while it creates them (which would
+//! swallow a stop). Between the two, the signals are held ([`hold`]): one that arrives while
+//! iceoryx2's handler is in place stays pending and reaches ours when [`install`] releases them.
 
 use core::sync::atomic::{AtomicBool, Ordering};
 
@@ -23,7 +26,56 @@ pub fn install() {
     }
 }
 
+fn mask(how: libc::c_int) {
+    // SAFETY: sigset operations on a local set, then pthread_sigmask on the calling thread.
+    unsafe {
+        let mut set: libc::sigset_t = core::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        libc::sigaddset(&mut set, libc::SIGINT);
+        libc::sigaddset(&mut set, libc::SIGTERM);
+        libc::pthread_sigmask(how, &set, core::ptr::null_mut());
+    }
+}
+
+/// Holds SIGINT/SIGTERM on the calling thread until [`install`] (threads it spawns meanwhile
+/// keep them held, so the process's stop signals are then delivered to this thread only).
+pub fn hold() {
+    mask(libc::SIG_BLOCK);
+}
+
+/// Installs our handlers and releases the signals held by [`hold`]; a pending one is delivered
+/// to our handler now.
+pub fn install_and_release() {
+    install();
+    mask(libc::SIG_UNBLOCK);
+}
+
 /// True once SIGINT or SIGTERM arrived.
 pub fn requested() -> bool {
     STOP.load(Ordering::SeqCst)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // A stop signal arriving while held (iceoryx2's capture handler in place) is not lost: it
+    // stays pending and sets our flag once the handlers are installed and the signals released.
+    #[test]
+    fn a_stop_signal_during_the_hold_reaches_our_handler_on_release() {
+        // Thread-directed, so no other thread of the test binary can take it.
+        let ignore_until_ours = || unsafe {
+            let mut action: libc::sigaction = core::mem::zeroed();
+            action.sa_sigaction = libc::SIG_IGN;
+            libc::sigaction(libc::SIGTERM, &action, core::ptr::null_mut());
+        };
+        hold();
+        // Whatever handler is in place while held (here: ignore) does not see the signal.
+        ignore_until_ours();
+        // SAFETY: pthread_kill on the calling thread with a held signal.
+        unsafe { libc::pthread_kill(libc::pthread_self(), libc::SIGTERM) };
+        assert!(!requested(), "held, not delivered");
+        install_and_release();
+        assert!(requested(), "delivered to our handler on release");
+    }
 }
