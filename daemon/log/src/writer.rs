@@ -100,6 +100,10 @@ pub(crate) struct FileSink {
     quota: Option<DiskQuota>,
     /// Finished files, oldest first.
     pub(crate) finished: Vec<PathBuf>,
+    /// The newest task message, written again at the start of every later file: tasks arrive
+    /// once per instruction, and a file that starts after it would otherwise hold decisions whose
+    /// embedding only an earlier file has.
+    last_task: Option<Box<TaskEmbedding>>,
 }
 
 impl FileSink {
@@ -118,6 +122,7 @@ impl FileSink {
             json: Vec::with_capacity(4096),
             hex: String::with_capacity(64),
             finished: Vec::new(),
+            last_task: None,
         }
     }
 
@@ -173,6 +178,11 @@ impl FileSink {
             ids,
             opened: Instant::now(),
         });
+        if let Some(task) = self.last_task.take() {
+            let written = self.write_task(&task);
+            self.last_task = Some(task);
+            written?;
+        }
         Ok(())
     }
 
@@ -312,6 +322,14 @@ impl FileSink {
     }
 
     pub(crate) fn task(&mut self, task: &TaskEmbedding) -> Result<(), LogError> {
+        match &mut self.last_task {
+            Some(last) => **last = *task,
+            None => self.last_task = Some(Box::new(*task)),
+        }
+        self.write_task(task)
+    }
+
+    fn write_task(&mut self, task: &TaskEmbedding) -> Result<(), LogError> {
         self.write(
             Channel::Task,
             stamp_or_now(task.header.stamp_ns),

@@ -189,6 +189,9 @@ fn rotation_splits_the_session_into_self_contained_files() {
     config.rotate_bytes = 200 * 1024;
     config.log_frames = false;
     let (logger, mut p) = Logger::start(config, context()).unwrap();
+    // One instruction for the whole session: its task message arrives once, before any file
+    // rotates, and every file must still carry it (a file is replayable on its own).
+    push_retry(&mut p.tasks, &task(1));
     let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
     let n = 80;
     for seq in 1..=n {
@@ -216,6 +219,12 @@ fn rotation_splits_the_session_into_self_contained_files() {
             file.attachments.len(),
             2,
             "every file repeats the attachments"
+        );
+        assert_eq!(
+            file.count(TOPIC_TASK),
+            1,
+            "every file carries the session's task: {}",
+            path.display()
         );
         total += file.count(TOPIC_DECISION_RECORD);
         seqs.extend(file.decisions.iter().map(|d| d.batch_seq));
