@@ -457,6 +457,10 @@ pub fn run(
             context
                 .metadata
                 .insert("daemon_version".into(), env!("CARGO_PKG_VERSION").into());
+            // Replay reproduces the CPU backend bit for bit and refuses the others' logs.
+            context
+                .metadata
+                .insert("backend".into(), config.model.backend.name().into());
             context.attachments.push(LogAttachment {
                 name: attachment_names::MODEL_CONFIG.into(),
                 media_type: "application/yaml".into(),

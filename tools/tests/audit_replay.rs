@@ -46,6 +46,15 @@ fn f32s(t: &safetensors::SafeTensors<'_>, name: &str) -> Vec<f32> {
 
 /// Logs one model decision; `tamper` may change the record before it is logged.
 fn logged_decision(dir: &Path, tamper: impl FnOnce(&mut DecisionRecord)) -> PathBuf {
+    logged_decision_by(dir, None, tamper)
+}
+
+/// As [`logged_decision`], the context metadata naming `backend` when given.
+fn logged_decision_by(
+    dir: &Path,
+    backend: Option<&str>,
+    tamper: impl FnOnce(&mut DecisionRecord),
+) -> PathBuf {
     let fx = shared().join("fixtures/weaver-tiny-steer");
     let yaml = std::fs::read_to_string(fx.join("config.yaml")).unwrap();
     let norm_json =
@@ -184,7 +193,13 @@ fn logged_decision(dir: &Path, tamper: impl FnOnce(&mut DecisionRecord)) -> Path
     task.embedding[..task_vec.len()].copy_from_slice(&task_vec);
 
     let context = LogContext {
-        metadata: Default::default(),
+        metadata: backend
+            .map(|b| {
+                [("backend".to_string(), b.to_string())]
+                    .into_iter()
+                    .collect()
+            })
+            .unwrap_or_default(),
         attachments: vec![
             LogAttachment {
                 name: attachment_names::MODEL_CONFIG.into(),
@@ -248,5 +263,25 @@ fn a_one_bit_difference_is_a_mismatch_with_exit_1() {
     assert!(
         stdout.contains("MISMATCH batch 1 advantages[1]"),
         "{stdout}"
+    );
+}
+
+// Replay compares bit for bit, which only the CPU backend can be held to: a log that says its
+// decisions came from another backend is refused with the reason (exit 2), not reported as a
+// mismatch per decision; a log that says cpu replays.
+#[test]
+fn a_log_of_another_backend_is_refused_not_reported_as_mismatches() {
+    let cuda = logged_decision_by(&temp_dir("audit-replay-cuda"), Some("cuda"), |_| {});
+    let out = replay(&cuda);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("cuda backend"), "{stderr}");
+    let cpu = logged_decision_by(&temp_dir("audit-replay-cpu"), Some("cpu"), |_| {});
+    let out = replay(&cpu);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
     );
 }

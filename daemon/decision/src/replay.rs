@@ -42,6 +42,9 @@ pub struct LoggedSetup {
     pub model_yaml: String,
     pub norm_stats_json: String,
     pub advantage_threshold: Option<f32>,
+    /// The compute backend that made the decisions (`cpu`, `cuda`; context metadata `backend`,
+    /// absent in logs written before it was recorded, which were all CPU).
+    pub backend: Option<String>,
 }
 
 impl LoggedSetup {
@@ -65,10 +68,15 @@ impl LoggedSetup {
                     .map_err(|e| format!("advantage_threshold {t:?}: {e}"))?,
             ),
         };
+        let backend = files
+            .iter()
+            .flat_map(|f| f.metadata.iter())
+            .find_map(|(_, m)| m.get("backend").cloned());
         Ok(Self {
             model_yaml: text(attachment_names::MODEL_CONFIG)?,
             norm_stats_json: text(attachment_names::NORM_STATS)?,
             advantage_threshold,
+            backend,
         })
     }
 }
@@ -76,6 +84,14 @@ impl LoggedSetup {
 impl ModelReplayer {
     /// A replayer over `weights` with the logged setup.
     pub fn new(setup: &LoggedSetup, weights: &Path) -> Result<Self, String> {
+        // The CPU port replays CPU decisions bit for bit; another backend's agree only within
+        // its tolerance, so comparing them bit for bit would report every one as a mismatch.
+        if let Some(backend) = setup.backend.as_deref().filter(|b| *b != "cpu") {
+            return Err(format!(
+                "the decisions were made by the {backend} backend, which the CPU port does not \
+                 reproduce bit for bit: only CPU logs replay"
+            ));
+        }
         let cfg = ModelConfig::from_yaml_str(&setup.model_yaml).map_err(|e| e.to_string())?;
         let model = WeaverModel::load(cfg, weights).map_err(|e| e.to_string())?;
         let norm =
