@@ -2,7 +2,8 @@
 //! ends it cleanly instead of killing it with its log unfinished) and again after the iceoryx2
 //! ports exist, replacing the capture handler iceoryx2 installs while it creates them (which would
 //! swallow a stop). Between the two, the signals are held ([`hold`]): one that arrives while
-//! iceoryx2's handler is in place stays pending and reaches ours when [`install`] releases them.
+//! iceoryx2's handler is in place stays pending and reaches ours when [`install_and_release`]
+//! releases them. (The model's pool workers hold them too, for the same reason.)
 
 use core::sync::atomic::{AtomicBool, Ordering};
 
@@ -37,7 +38,7 @@ fn mask(how: libc::c_int) {
     }
 }
 
-/// Holds SIGINT/SIGTERM on the calling thread until [`install`] (threads it spawns meanwhile
+/// Holds SIGINT/SIGTERM on the calling thread until [`install_and_release`] (threads it spawns meanwhile
 /// keep them held, so the process's stop signals are then delivered to this thread only).
 pub fn hold() {
     mask(libc::SIG_BLOCK);
