@@ -77,6 +77,32 @@ fn repeated_compute_panics_are_counted_answered_and_end_the_serve_loop_with_an_e
     assert_eq!(reasons.len(), MAX_CONSECUTIVE_COMPUTE_FAULTS as usize);
 }
 
+/// Runs the serve loop (until `stop`) against a peer that sends frames 1 and 2, then after
+/// 200 ms the task, and waits for one decision, which it returns. The observer drives the rest
+/// (publishing from inside the loop's drains) and raises `stop`.
+fn serve_until_answered(
+    ipc: &WeaverIpc,
+    h: &mut Harness,
+    observer: &mut (impl DecisionObserver + IoObserver),
+    stop: &AtomicBool,
+) -> Box<shm_types::PlanDecision> {
+    let peer_ipc = ipc.clone();
+    let peer = std::thread::spawn(move || {
+        let client = Client::open(&peer_ipc);
+        assert!(client.wait_for_daemon(Duration::from_secs(30)));
+        for seq in 1..=2 {
+            client.send_frame(&frame(seq, now()));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        client.send_task(&task());
+        client.next_decision(Duration::from_secs(30))
+    });
+    let node = ipc.node::<Svc>("weaverd-test").unwrap();
+    let served = daemon::io::serve(ipc, &node, &mut h.planner, observer, 50_000_000, stop);
+    served.expect("the loop ends at the stop flag");
+    peer.join().unwrap().expect("the batch was answered")
+}
+
 /// Publishes, from inside the loop's context drain (at the task, which is drained after the
 /// frames), the frame a batch refers to and then that batch: the interleaving of a peer that
 /// publishes frame then batch while the I/O thread is between its frame drain and its batch
@@ -121,31 +147,9 @@ fn a_frame_published_between_the_frame_drain_and_its_batch_reaches_the_planner_f
         reasons: Vec::new(),
         stop: stop.clone(),
     };
-    let peer_ipc = ipc.clone();
-    let peer = std::thread::spawn(move || {
-        let client = Client::open(&peer_ipc);
-        assert!(client.wait_for_daemon(Duration::from_secs(30)));
-        for seq in 1..=2 {
-            client.send_frame(&frame(seq, now()));
-        }
-        // Frames 1 and 2 are taken in a wake-up of their own; the task then wakes the loop
-        // with no frame queued, and the observer publishes frame 3 and the batch from inside
-        // that drain.
-        std::thread::sleep(Duration::from_millis(200));
-        client.send_task(&task());
-        client.next_decision(Duration::from_secs(30))
-    });
-    let node = ipc.node::<Svc>("weaverd-test").unwrap();
-    let served = daemon::io::serve(
-        &ipc,
-        &node,
-        &mut h.planner,
-        &mut observer,
-        50_000_000,
-        &stop,
-    );
-    served.expect("the loop ends at the stop flag");
-    let published = peer.join().unwrap().expect("the batch was answered");
+    // Frames 1 and 2 are taken in a wake-up of their own; the task then wakes the loop with no
+    // frame queued, and the observer publishes from inside that drain.
+    let published = serve_until_answered(&ipc, &mut h, &mut observer, &stop);
     assert!(observer.fired, "the task reached the observer");
     assert_eq!(published.batch_seq, 1);
     assert_eq!(published.frame_seq, 3);
@@ -224,28 +228,7 @@ fn a_peer_flooding_frames_does_not_starve_the_deadline() {
         flood_for: Duration::from_secs(5),
         stop: stop.clone(),
     };
-    let peer_ipc = ipc.clone();
-    let peer = std::thread::spawn(move || {
-        let client = Client::open(&peer_ipc);
-        assert!(client.wait_for_daemon(Duration::from_secs(30)));
-        for seq in 1..=2 {
-            client.send_frame(&frame(seq, now()));
-        }
-        std::thread::sleep(Duration::from_millis(200));
-        client.send_task(&task());
-        client.next_decision(Duration::from_secs(30))
-    });
-    let node = ipc.node::<Svc>("weaverd-test").unwrap();
-    let served = daemon::io::serve(
-        &ipc,
-        &node,
-        &mut h.planner,
-        &mut observer,
-        50_000_000,
-        &stop,
-    );
-    served.expect("the loop ends at the stop flag");
-    let published = peer.join().unwrap().expect("the batch was answered");
+    let published = serve_until_answered(&ipc, &mut h, &mut observer, &stop);
     assert_eq!(published.batch_seq, 1);
     let deadline = observer.batch_deadline_ns.expect("the batch went out");
     let (_, published_ns) = observer.decisions[0];
