@@ -83,7 +83,7 @@ fn repeated_compute_panics_are_counted_answered_and_end_the_serve_loop_with_an_e
 fn serve_until_answered(
     ipc: &WeaverIpc,
     h: &mut Harness,
-    observer: &mut (impl DecisionObserver + IoObserver),
+    observer: &mut impl IoObserver,
     stop: &AtomicBool,
 ) -> Box<shm_types::PlanDecision> {
     let peer_ipc = ipc.clone();
