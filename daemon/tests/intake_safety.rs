@@ -279,22 +279,25 @@ fn the_activation_lead_counts_from_the_decision_not_from_the_cycle_start() {
     h.context(2);
     h.planner.on_robot_state(&robot_state(1)).unwrap();
     h.batch(&batch(1, 2, 2, 5 * SECOND), 1).unwrap();
+    let mut cycle_start = 0;
     for _ in 0..10_000 {
         if !h.sink.decisions.is_empty() {
             break;
         }
         std::thread::sleep(std::time::Duration::from_millis(1));
-        let cycle_start = now() - 50_000_000;
+        cycle_start = now() - 50_000_000;
         h.planner.pump(cycle_start, &mut h.sink, &mut h.records);
     }
     let d = &h.sink.decisions[0];
     assert_eq!(d.reason(), Some(DecisionReason::Best));
     assert!(d.trajectory.n_samples > 0);
+    // The decision was built after the clock read 50 ms past the cycle's start, so counted from
+    // the build its activation lies at least that far after the start (counted from the start,
+    // it was the start + 2 ms). An ordering of clock reads, not a duration.
     assert!(
-        d.trajectory.activation_ns > d.published_ns,
-        "activation {} is not after the publication {}",
-        d.trajectory.activation_ns,
-        d.published_ns
+        d.trajectory.activation_ns >= cycle_start + 50_000_000,
+        "activation {} ns after the cycle start",
+        d.trajectory.activation_ns - cycle_start
     );
 }
 

@@ -356,6 +356,7 @@ fn logged_lines(f: impl FnOnce()) -> Vec<String> {
 fn re_plan_log_lines_from_the_io_thread_are_rate_limited() {
     let mut rig = Rig::new();
     rig.robot(1, 0.0, 0, 0);
+    let started = std::time::Instant::now();
     let lines = logged_lines(|| {
         for k in 1..=5u64 {
             let d = rig.decide(k);
@@ -363,7 +364,14 @@ fn re_plan_log_lines_from_the_io_thread_are_rate_limited() {
             rig.robot_at(k + 1, d.trajectory.activation_ns, 0.0, 0, 0);
         }
     });
+    // At most one line per started second however slow the machine is (the elapsed time only
+    // bounds the count; the re-plans usually take far less than a second: one line).
+    let allowed = 1 + started.elapsed().as_secs() as usize;
     let replans: Vec<&String> = lines.iter().filter(|l| l.contains("re-planning")).collect();
-    assert_eq!(replans.len(), 1, "{lines:#?}");
+    assert!(
+        !replans.is_empty() && replans.len() <= allowed.min(4),
+        "{} lines for 5 re-plans: {lines:#?}",
+        replans.len()
+    );
     assert!(replans[0].contains("total=1"), "{}", replans[0]);
 }

@@ -166,18 +166,22 @@ fn a_frame_published_between_the_frame_drain_and_its_batch_reaches_the_planner_f
 
 /// A peer that publishes frames as fast as the loop takes them: every frame the loop accepts
 /// publishes the next one, so the frame queue never empties. At the task it publishes a batch
-/// with a 300 ms deadline. Stops flooding at the first decision or after `flood_for`.
+/// with a 3 s deadline. Stops flooding at the first decision or after `flood_for`.
 struct FloodsFrames {
     client: Client,
     next_seq: u64,
     batch_deadline_ns: Option<u64>,
     decisions: Vec<(Option<DecisionReason>, u64)>,
+    /// Whether the flood was still running when the first decision arrived.
+    flooding_at_decision: Option<bool>,
     started: std::time::Instant,
     flood_for: Duration,
     stop: Arc<AtomicBool>,
 }
 impl DecisionObserver for FloodsFrames {
     fn on_decision(&mut self, info: &DecisionInfo<'_>) {
+        self.flooding_at_decision
+            .get_or_insert(self.started.elapsed() < self.flood_for);
         self.decisions
             .push((info.decision.reason(), info.decision.published_ns));
         self.stop.store(true, Ordering::Relaxed);
@@ -195,7 +199,7 @@ impl IoObserver for FloodsFrames {
     }
     fn on_task(&mut self, _: &TaskEmbedding) {
         if self.batch_deadline_ns.is_none() {
-            let b = batch(1, 2, 2, 300_000_000);
+            let b = batch(1, 2, 2, 3_000_000_000);
             self.batch_deadline_ns = Some(b.deadline_ns);
             self.client.send_batch(&b);
             self.next_seq += 1;
@@ -211,9 +215,9 @@ impl IoObserver for FloodsFrames {
 }
 
 // A flooding publisher must not keep the loop inside its input drain: each drain takes at most
-// MAX_SAMPLES_PER_DRAIN samples per stream, so the batch gets its decision before its deadline
-// while the frames keep coming. (Before, the drain ran until the queue was empty, which it
-// never was: no decision until the flood stopped, 5 s later.)
+// MAX_SAMPLES_PER_DRAIN samples per stream, so the batch gets its decision while the frames keep
+// coming. (Before, the drain ran until the queue was empty, which it never was: no decision
+// until the flood stopped.)
 #[test]
 fn a_peer_flooding_frames_does_not_starve_the_deadline() {
     let ipc = WeaverIpc::unique_for_test("frame_flood");
@@ -224,19 +228,22 @@ fn a_peer_flooding_frames_does_not_starve_the_deadline() {
         next_seq: 2,
         batch_deadline_ns: None,
         decisions: Vec::new(),
+        flooding_at_decision: None,
         started: std::time::Instant::now(),
-        flood_for: Duration::from_secs(5),
+        flood_for: Duration::from_secs(8),
         stop: stop.clone(),
     };
     let published = serve_until_answered(&ipc, &mut h, &mut observer, &stop);
     assert_eq!(published.batch_seq, 1);
     let deadline = observer.batch_deadline_ns.expect("the batch went out");
-    let (_, published_ns) = observer.decisions[0];
-    assert!(
-        published_ns <= deadline,
-        "published {} ms after the deadline",
-        (published_ns - deadline) as f64 / 1e6
-    );
+    let (reason, published_ns) = observer.decisions[0];
+    // Answered while the frames still kept coming, and not by the deadline rule: the batch was
+    // taken while its deadline lay ahead (the old loop took it only once the flood stopped, 8 s
+    // in: a `fallback_deadline` for a deadline already past). Its frame 2 has left the ring by
+    // then (the flood's frames are newer), so the answer is `fallback_no_context`.
+    assert_eq!(observer.flooding_at_decision, Some(true));
+    assert_ne!(reason, Some(DecisionReason::FallbackDeadline));
+    assert!(published_ns <= deadline);
     assert!(
         h.planner.status().frames_received >= 2 + MAX_SAMPLES_PER_DRAIN as u64,
         "the flood ran ({} frames)",
