@@ -172,6 +172,10 @@ pub struct TrajectoryLimits {
     /// Samples over which a start offset is blended out (default 200 = 0.2 s at 1 kHz: a 2 mrad
     /// offset then adds ≤ 0.02 rad/s, 0.3 rad/s² and 15 rad/s³).
     pub blend_samples: u32,
+    /// Largest gripper closedness rate [1/s], carried and between consecutive samples (default
+    /// 1.25: a full stroke in 0.8 s, the smoother's rate limit). The gripper is first order: a
+    /// rate, no acceleration limit.
+    pub gripper_rate_max_per_s: f64,
 }
 
 impl Default for TrajectoryLimits {
@@ -185,6 +189,7 @@ impl Default for TrajectoryLimits {
             max_join_offset_rad: 2e-3,
             rest_velocity_rad_s: 1e-6,
             blend_samples: 200,
+            gripper_rate_max_per_s: 1.25,
         }
     }
 }
@@ -444,6 +449,8 @@ pub fn validate_shape(
         ));
     }
     let scale = 1.0 + limits.fd_tolerance;
+    let dt = t.period_ns as f64 * 1e-9;
+    let g_max = limits.gripper_rate_max_per_s * scale;
     for k in 0..n {
         check_positions(limits, k, &joints(t, k))?;
         let g = t.position(k)[ARM_JOINTS];
@@ -459,6 +466,23 @@ pub fn validate_shape(
         for j in 0..ARM_JOINTS {
             if !within(v[j], limits.joints.dq_max_rad_s[j] * scale) {
                 return Err(TrajectoryRefusal::at(RefusalReason::Velocity, k, j, v[j]));
+            }
+        }
+        // The gripper's rate, as stated and as stepped from the previous sample: a jump between
+        // two samples is as much a limit violation as a joint's.
+        let stepped = if k > 0 {
+            (g - t.position(k - 1)[ARM_JOINTS]) / dt
+        } else {
+            0.0
+        };
+        for rate in [v[ARM_JOINTS], stepped] {
+            if !within(rate, g_max) {
+                return Err(TrajectoryRefusal::at(
+                    RefusalReason::Velocity,
+                    k,
+                    ARM_JOINTS,
+                    rate,
+                ));
             }
         }
     }
@@ -481,7 +505,7 @@ pub fn validate_shape(
     // the last sample outright, by its carried rate and by its last finite difference [1/s].
     let g_last = t.position(n - 1)[ARM_JOINTS];
     let g_fd = if n >= 2 {
-        (g_last - t.position(n - 2)[ARM_JOINTS]) / (t.period_ns as f64 * 1e-9)
+        (g_last - t.position(n - 2)[ARM_JOINTS]) / dt
     } else {
         0.0
     };

@@ -99,6 +99,48 @@ fn ending_while_moving_is_refused() {
     refused_mid_motion("ends at 1 rad/s", robot, &v1, &h, RefusalReason::EndsMoving);
 }
 
+// The gripper's rate is a limit between samples as well: a jump (a broken or hostile daemon
+// commanding the gripper shut in one sample) or a stated rate beyond 1.25/s is refused, while a
+// ramp at exactly the rate passes.
+#[test]
+fn a_gripper_jump_or_overspeed_between_samples_is_refused() {
+    let (robot, _moves, v1) = moving(100);
+    let limits = TrajectoryLimits::default();
+    let ramp = |rate: f64| {
+        let mut h = joint0_profile(HOME, robot.t_ns + 2 * MS, 300, |_| 0.0);
+        for k in 0..300 {
+            let g = (k as f64 * rate * 1e-3).min(0.2);
+            h.positions[k * 8 + 7] = g;
+            h.velocities[k * 8 + 7] = if k > 0 && g < 0.2 { rate } else { 0.0 };
+        }
+        h
+    };
+    assert_eq!(
+        weaver_limits::safety::validate_shape(&ramp(1.25), &limits),
+        Ok(())
+    );
+    let fast = ramp(1.3);
+    let r = weaver_limits::safety::validate_shape(&fast, &limits).unwrap_err();
+    assert_eq!(
+        (r.reason, r.sample, r.joint),
+        (RefusalReason::Velocity, 1, 7),
+        "{r:?}"
+    );
+    // A jump with the stated rate left at zero: caught by the step between samples.
+    let mut jump = ramp(0.0);
+    for k in 150..300 {
+        jump.positions[k * 8 + 7] = 0.2;
+    }
+    let r = weaver_limits::safety::validate_shape(&jump, &limits).unwrap_err();
+    assert_eq!(
+        (r.reason, r.sample, r.joint),
+        (RefusalReason::Velocity, 150, 7),
+        "{r:?}"
+    );
+    assert!((r.value - 200.0).abs() < 1e-6, "{r:?}");
+    refused_mid_motion("gripper jump", robot, &v1, &jump, RefusalReason::Velocity);
+}
+
 #[test]
 fn gripper_still_moving_at_the_end_is_refused() {
     // Joints at rest, the gripper closing at its 1.25/s up to the last sample: holding that
