@@ -32,7 +32,9 @@ extern "C" {
                                                    * decision without samples as a no-op) */
 #define WEAVER_REFUSAL_PERIOD_OUT_OF_RANGE 3u     /* period_ns not the configured (1 ms) */
 #define WEAVER_REFUSAL_POSITION_OUTSIDE_LIMITS 4u /* joint beyond limit - margin, gripper not in [0,1] */
-#define WEAVER_REFUSAL_VELOCITY 5u                /* finite-difference velocity beyond dq_max */
+#define WEAVER_REFUSAL_VELOCITY 5u                /* finite-difference velocity beyond dq_max, or
+                                                   * gripper rate beyond 1.25/s (also the step
+                                                   * from the commanded gripper at a switch) */
 #define WEAVER_REFUSAL_ACCELERATION 6u            /* finite-difference acceleration beyond ddq_max */
 #define WEAVER_REFUSAL_JERK 7u                    /* finite-difference jerk beyond dddq_max */
 #define WEAVER_REFUSAL_NOT_AT_JOIN_STATE 8u       /* sample 0 too far from the commanded position */

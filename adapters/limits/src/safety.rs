@@ -12,7 +12,7 @@
 //! The check is split so that the plugin can run the expensive part off the real-time thread:
 //! [`validate_shape`] (everything intrinsic: period, counts, positions, finite differences inside
 //! the trajectory, ending at rest) and [`validate_join`] (the first samples against the state it
-//! joins, over the blend window only). [`validate_trajectory`] is both. Pure functions: no
+//! joins, over the blend window only, and the gripper's step from the commanded gripper). [`validate_trajectory`] is both. Pure functions: no
 //! allocation, no I/O, no plugin types.
 
 use shm_types::limits::{ARM_JOINTS, MAX_SETPOINT_SAMPLES, SETPOINT_CHANNELS};
@@ -36,7 +36,9 @@ pub enum RefusalReason {
     PeriodOutOfRange = 3,
     /// A joint position outside the limits minus the margin, or the gripper outside [0, 1].
     PositionOutsideLimits = 4,
-    /// A finite-difference velocity (or a carried velocity) beyond `dq_max`.
+    /// A finite-difference velocity (or a carried velocity) beyond `dq_max`; on channel 7 the
+    /// gripper's rate beyond [`TrajectoryLimits::gripper_rate_max_per_s`] (carried, between
+    /// samples, or stepped from the commanded gripper at the switch).
     Velocity = 5,
     /// A finite-difference acceleration beyond `ddq_max`.
     Acceleration = 6,
@@ -207,26 +209,43 @@ impl TrajectoryLimits {
 }
 
 /// The motion a trajectory joins: the commanded positions at `activation − 2·period`,
-/// `activation − period` and at `activation` (the join point), joints `[7]` [rad].
+/// `activation − period` and at `activation` (the join point), joints `[7]` [rad], and the
+/// commanded gripper at the same instants.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct JoinState {
     pub q_rad: [[f64; ARM_JOINTS]; 3],
+    /// Commanded gripper closedness at the same three instants [0, 1]. `None` where the caller
+    /// cannot know it (the daemon joining a measured state: the plugin's commanded gripper is
+    /// not on the wire); the gripper's join is then not checked. The plugin always knows it.
+    pub gripper: Option<[f64; 3]>,
 }
 
 impl JoinState {
-    /// Holding still at `q_rad`.
+    /// Holding still at `q_rad`, the commanded gripper unknown (not checked at the join).
     pub fn at_rest(q_rad: [f64; ARM_JOINTS]) -> Self {
-        Self { q_rad: [q_rad; 3] }
+        Self {
+            q_rad: [q_rad; 3],
+            gripper: None,
+        }
+    }
+
+    /// Holding still at `q_rad` with the gripper commanded at `gripper`.
+    pub fn holding(q_rad: [f64; ARM_JOINTS], gripper: f64) -> Self {
+        Self {
+            q_rad: [q_rad; 3],
+            gripper: Some([gripper; 3]),
+        }
     }
 
     /// Continuing `prev` at `activation_ns`, assuming `prev` started from rest at its sample 0 (or
-    /// from a state it equals there): [`Self::continuing`] with an at-rest history before `prev`.
-    /// Use [`Self::continuing`] when `prev` itself joined a moving trajectory: within two periods
-    /// of `prev`'s activation the history reaches back before it.
+    /// from a state it equals there, gripper included): [`Self::continuing`] with an at-rest
+    /// history before `prev`. Use [`Self::continuing`] when `prev` itself joined a moving
+    /// trajectory: within two periods of `prev`'s activation the history reaches back before it.
     pub fn from_trajectory(prev: &SetpointTrajectory, activation_ns: u64) -> Self {
         let mut q0 = [0.0; ARM_JOINTS];
         q0.copy_from_slice(&prev.position(0)[..ARM_JOINTS]);
-        Self::continuing(prev, &Self::at_rest(q0), activation_ns, 0)
+        let g0 = prev.position(0)[ARM_JOINTS];
+        Self::continuing(prev, &Self::holding(q0, g0), activation_ns, 0)
     }
 
     /// What the loop commands around `activation_ns` while it executes `prev`, which it joined
@@ -246,24 +265,34 @@ impl JoinState {
     ) -> Self {
         let period = prev.period_ns.max(1);
         let offset = join_offset(prev, prev_join);
+        let n = (prev.n_samples as usize).max(1);
         let mut out = Self::default();
-        for (i, q) in out.q_rad.iter_mut().enumerate() {
+        let mut gripper = Some([0.0; 3]);
+        for i in 0..3 {
             let back = (2 - i) as u64 * period;
-            match activation_ns.checked_sub(back) {
+            let g = match activation_ns.checked_sub(back) {
                 Some(t) if t >= prev.activation_ns => {
                     let k = ((t - prev.activation_ns) / period) as usize;
                     let k = k.min(MAX_SETPOINT_SAMPLES + blend_samples as usize);
-                    *q = std::array::from_fn(|j| {
+                    out.q_rad[i] = std::array::from_fn(|j| {
                         executed_position(prev, &offset, blend_samples, k, j)
                     });
+                    Some(prev.position(k.min(n - 1))[ARM_JOINTS])
                 }
                 _ => {
                     // Periods before prev's activation: 1 → prev_join's sample −1, 2 → −2.
                     let before = (prev.activation_ns + back).saturating_sub(activation_ns) / period;
-                    *q = prev_join.q_rad[2 - (before as usize).min(2)];
+                    let h = 2 - (before as usize).min(2);
+                    out.q_rad[i] = prev_join.q_rad[h];
+                    prev_join.gripper.map(|g| g[h])
                 }
-            }
+            };
+            gripper = gripper.zip(g).map(|(mut all, g)| {
+                all[i] = g;
+                all
+            });
         }
+        out.gripper = gripper;
         out
     }
 
@@ -529,7 +558,8 @@ pub fn validate_shape(
 
 /// The start of `t` against the motion it joins: sample 0 within `max_join_offset_rad` of the join
 /// point, and the executed sequence (the joined history, then [`executed_position`]) inside the
-/// position and finite-difference limits over the samples the join and the blend affect. Assumes
+/// position and finite-difference limits over the samples the join and the blend affect, and the
+/// gripper's step onto sample 0 within its rate limit (when `join.gripper` is known). Assumes
 /// [`validate_shape`] passed (the rest of the sequence is the trajectory itself).
 pub fn validate_join(
     t: &SetpointTrajectory,
@@ -546,6 +576,9 @@ pub fn validate_join(
                 *d,
             ));
         }
+    }
+    if let Some(g) = &join.gripper {
+        check_gripper_join(t, g, limits)?;
     }
     let len = executed_len(t, &offset, limits.blend_samples);
     let blended = offset.iter().any(|d| *d != 0.0);
@@ -573,6 +606,33 @@ pub fn validate_join(
                 r
             }
         })?;
+    }
+    Ok(())
+}
+
+/// The gripper at the switch: sample 0 replaces the commanded gripper, and the gripper has no
+/// blend, so its step is bounded by its rate limit like any step between two samples: from the
+/// value commanded one period before activation (the joined sequence's finite difference) and
+/// from the value commanded at activation (a loop interpolating between samples commands that
+/// one just before the switch). Refused with [`RefusalReason::Velocity`] on channel 7.
+fn check_gripper_join(
+    t: &SetpointTrajectory,
+    commanded: &[f64; 3],
+    limits: &TrajectoryLimits,
+) -> Result<(), TrajectoryRefusal> {
+    let dt = t.period_ns as f64 * 1e-9;
+    let g_max = limits.gripper_rate_max_per_s * (1.0 + limits.fd_tolerance);
+    let g0 = t.position(0)[ARM_JOINTS];
+    for from in [commanded[1], commanded[2]] {
+        let rate = (g0 - from) / dt;
+        if !within(rate, g_max) {
+            return Err(TrajectoryRefusal::at(
+                RefusalReason::Velocity,
+                0,
+                ARM_JOINTS,
+                rate,
+            ));
+        }
     }
     Ok(())
 }

@@ -3,7 +3,8 @@
 //! a switch onto a moving trajectory, replacements of a pending trajectory, and raw targets beyond
 //! the position limits. The joined motion is computed two ways: as the daemon's self-check does
 //! ([`JoinState::continuing`] from the last published trajectory and its own join) and from the
-//! executed command stream spliced sample by sample (what the plugin really commanded).
+//! executed command stream spliced sample by sample (what the plugin really commanded, the
+//! gripper channel included: its step onto sample 0 is checked against the commanded gripper).
 
 mod common;
 
@@ -33,6 +34,8 @@ struct Chain {
     limits: TrajectoryLimits,
     start_ns: u64,
     stream: Vec<[f64; 7]>,
+    /// The gripper channel of `stream`.
+    grip: Vec<f64>,
     last: Box<SetpointTrajectory>,
     last_join: JoinState,
     started: bool,
@@ -51,6 +54,7 @@ impl Chain {
             limits: TrajectoryLimits::default(),
             start_ns: 0,
             stream: Vec::new(),
+            grip: Vec::new(),
             last: zeroed(),
             last_join: JoinState::default(),
             started: false,
@@ -75,18 +79,27 @@ impl Chain {
             let k = ((t.activation_ns - self.start_ns) / MS) as usize;
             let hold = *self.stream.last().unwrap();
             self.stream.resize(self.stream.len().max(k + 1), hold);
+            let hold = *self.grip.last().unwrap();
+            self.grip.resize(self.grip.len().max(k + 1), hold);
             let executed = JoinState {
                 q_rad: [
                     self.stream[k.saturating_sub(2)],
                     self.stream[k.saturating_sub(1)],
                     self.stream[k],
                 ],
+                gripper: Some([
+                    self.grip[k.saturating_sub(2)],
+                    self.grip[k.saturating_sub(1)],
+                    self.grip[k],
+                ]),
             };
             self.stream.truncate(k);
+            self.grip.truncate(k);
             (daemon, executed)
         } else {
             self.start_ns = t.activation_ns;
             self.stream.clear();
+            self.grip.clear();
             (JoinState::at_rest(*rest_q), JoinState::at_rest(*rest_q))
         };
         if let Err(r) = validate_trajectory(t, &daemon, &self.limits) {
@@ -97,6 +110,7 @@ impl Chain {
         }
         for k in 0..t.n_samples as usize {
             self.stream.push(std::array::from_fn(|j| t.position(k)[j]));
+            self.grip.push(t.position(k)[7]);
         }
         *self.last = *t;
         self.last_join = daemon;
@@ -199,6 +213,9 @@ fn chained_and_switching_decisions_from_random_mid_motion_states_all_pass_the_va
     let adapted = AdapterOutput::default();
     let mut t: Box<SetpointTrajectory> = zeroed();
     let mut rng = Rng(0x5EED_0912);
+    // Gripper commands from their own stream, so the joint cases stay those of the fixed seed:
+    // ramps still moving at a switch exercise the gripper's join.
+    let mut grip_rng = Rng(0x6219);
     let mut chain = Chain::new();
     let mut v = Verdicts::default();
     let (mut stops, mut errors) = (0, 0);
@@ -221,6 +238,7 @@ fn chained_and_switching_decisions_from_random_mid_motion_states_all_pass_the_va
             // Smooth, random and sign-flipping commands (saturating ones reach the limits).
             let style = rng.next_u64() % 3;
             let base: [f64; 7] = std::array::from_fn(|_| rng.uniform(-1.0, 1.0));
+            let grip = grip_rng.uniform(0.0, 1.0) as f32;
             for k in 0..15 {
                 for j in 0..7 {
                     let x = match style {
@@ -231,7 +249,7 @@ fn chained_and_switching_decisions_from_random_mid_motion_states_all_pass_the_va
                     };
                     batch.chunks[CandidateBatch::index(0, k, j)] = x as f32;
                 }
-                batch.chunks[CandidateBatch::index(0, k, 7)] = 0.5;
+                batch.chunks[CandidateBatch::index(0, k, 7)] = grip;
             }
             let view = ChunkView::from_batch(&batch).unwrap();
             planner.plan(&view, &adapted, 0, earliest, &measured, &mut t)

@@ -8,6 +8,8 @@
 //!   2, − 1 periods and at activation ([`JoinState`]); onto a trajectory still moving it must be
 //!   on that trajectory's sample grid. [`weaver_limits::safety::validate_join`] decides; a start offset
 //!   (up to `max_join_offset_rad`) is blended out by [`executed_position`], exactly as validated.
+//!   The gripper is not blended: its sample 0 must be within one rate-limited step of the
+//!   commanded gripper (the executed trajectory's, or the held one).
 //! * The command interpolates the executed samples linearly; after the last one it holds it
 //!   (never extrapolates). Before the first `report_state` there is nothing to hold: the command
 //!   is NaN with [`PluginStatus::NoState`].
@@ -214,21 +216,21 @@ impl LoopSide {
                 return Err(RefusalReason::OffGrid);
             }
             let blend = config.trajectory.blend_samples;
-            let at = |dt: u64| {
-                let (p, _) = position_at(old, active, blend, t_a.saturating_sub(dt));
-                let mut q = [0.0; ARM_JOINTS];
-                q.copy_from_slice(&p[..ARM_JOINTS]);
-                q
-            };
             let period = t.period_ns;
-            return Ok(JoinState {
-                q_rad: [at(2 * period), at(period), at(0)],
-            });
+            let mut join = JoinState::default();
+            let mut gripper = [0.0; 3];
+            for (i, back) in [2 * period, period, 0].into_iter().enumerate() {
+                let (p, _) = position_at(old, active, blend, t_a.saturating_sub(back));
+                join.q_rad[i].copy_from_slice(&p[..ARM_JOINTS]);
+                gripper[i] = p[ARM_JOINTS];
+            }
+            join.gripper = Some(gripper);
+            return Ok(join);
         }
         if self.hold_valid {
             let mut q = [0.0; ARM_JOINTS];
             q.copy_from_slice(&self.hold[..ARM_JOINTS]);
-            return Ok(JoinState::at_rest(q));
+            return Ok(JoinState::holding(q, self.hold[ARM_JOINTS]));
         }
         Err(RefusalReason::NoMeasuredState)
     }
@@ -272,7 +274,7 @@ fn position_at(
         // Only asked for the joined history of a switch within two periods of this activation.
         let back = (t.activation_ns - t_ns).div_ceil(period).min(2) as usize;
         p[..ARM_JOINTS].copy_from_slice(&active.joined.q_rad[2 - back]);
-        p[ARM_JOINTS] = gripper(0);
+        p[ARM_JOINTS] = active.joined.gripper.map_or(gripper(0), |g| g[2 - back]);
         return (p, true);
     }
     let elapsed = t_ns - t.activation_ns;

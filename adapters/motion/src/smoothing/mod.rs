@@ -283,6 +283,9 @@ impl SetpointGenerator {
                     }
                 })
             }),
+            // Its sample 0 is `start.gripper` (clamped into [0, 1]); what was commanded before is
+            // not known here.
+            gripper: None,
         }
     }
 
