@@ -3,8 +3,11 @@
 //! publishing).
 //!
 //! * [`limits`]: the Franka Panda joint limits and the scaled limits the smoother plans with.
+//! * [`join`]: what a trajectory joins (the commanded history, the start-offset blend) and the
+//!   position the loop executes at each sample.
 //! * [`safety`]: the trajectory validator (positions, finite-difference velocity, acceleration
 //!   and jerk, join, end at rest) and the `RefusalReason` codes.
 
+pub mod join;
 pub mod limits;
 pub mod safety;

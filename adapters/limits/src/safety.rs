@@ -12,12 +12,18 @@
 //! The check is split so that the plugin can run the expensive part off the real-time thread:
 //! [`validate_shape`] (everything intrinsic: period, counts, positions, finite differences inside
 //! the trajectory, ending at rest) and [`validate_join`] (the first samples against the state it
-//! joins, over the blend window only, and the gripper's step from the commanded gripper). [`validate_trajectory`] is both. Pure functions: no
+//! joins, over the blend window only, and the gripper's step from the commanded gripper).
+//! [`validate_trajectory`] is both. What a trajectory joins and how it is executed from there is
+//! [`crate::join`] (re-exported here). Pure functions: no
 //! allocation, no I/O, no plugin types.
 
-use shm_types::limits::{ARM_JOINTS, MAX_SETPOINT_SAMPLES, SETPOINT_CHANNELS};
+use shm_types::limits::ARM_JOINTS;
 use shm_types::SetpointTrajectory;
 
+// The join types live in their own module; re-exported here, where every caller finds them.
+pub use crate::join::{
+    executed_len, executed_position, join_offset, BlendRates, JoinState, StartBlend,
+};
 use crate::limits::JointLimits;
 
 /// Why a trajectory (or the decision carrying it) was refused. The `u32` value is stable: it is
@@ -205,153 +211,6 @@ impl TrajectoryLimits {
             period_max_ns: period_ns,
             ..Self::default()
         }
-    }
-}
-
-/// The motion a trajectory joins: the commanded positions at `activation − 2·period`,
-/// `activation − period` and at `activation` (the join point), joints `[7]` [rad], and the
-/// commanded gripper at the same instants.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct JoinState {
-    pub q_rad: [[f64; ARM_JOINTS]; 3],
-    /// Commanded gripper closedness at the same three instants [0, 1]. `None` where the caller
-    /// cannot know it (the daemon joining a measured state: the plugin's commanded gripper is
-    /// not on the wire); the gripper's join is then not checked. The plugin always knows it.
-    pub gripper: Option<[f64; 3]>,
-}
-
-impl JoinState {
-    /// Holding still at `q_rad`, the commanded gripper unknown (not checked at the join).
-    pub fn at_rest(q_rad: [f64; ARM_JOINTS]) -> Self {
-        Self {
-            q_rad: [q_rad; 3],
-            gripper: None,
-        }
-    }
-
-    /// Holding still at `q_rad` with the gripper commanded at `gripper`.
-    pub fn holding(q_rad: [f64; ARM_JOINTS], gripper: f64) -> Self {
-        Self {
-            q_rad: [q_rad; 3],
-            gripper: Some([gripper; 3]),
-        }
-    }
-
-    /// Continuing `prev` at `activation_ns`, assuming `prev` started from rest at its sample 0 (or
-    /// from a state it equals there, gripper included): [`Self::continuing`] with an at-rest
-    /// history before `prev`. Use [`Self::continuing`] when `prev` itself joined a moving
-    /// trajectory: within two periods of `prev`'s activation the history reaches back before it.
-    pub fn from_trajectory(prev: &SetpointTrajectory, activation_ns: u64) -> Self {
-        let mut q0 = [0.0; ARM_JOINTS];
-        q0.copy_from_slice(&prev.position(0)[..ARM_JOINTS]);
-        let g0 = prev.position(0)[ARM_JOINTS];
-        Self::continuing(prev, &Self::holding(q0, g0), activation_ns, 0)
-    }
-
-    /// What the loop commands around `activation_ns` while it executes `prev`, which it joined
-    /// at `prev_join` (the state `prev` was validated against): the commanded positions at
-    /// `activation − 2·period`, `− period` and at activation. Before `prev`'s activation these
-    /// are `prev_join`'s history (an instant earlier than `prev.activation − 2·period` gets its
-    /// oldest entry); from it on, `prev` as executed ([`executed_position`]: its samples with
-    /// the start offset against `prev_join` blended out over `blend_samples`); after its end, its
-    /// last sample. This is exactly the plugin's history when it switches from `prev` (or
-    /// replaces `prev` while still pending, `activation_ns == prev.activation_ns`), so the daemon
-    /// checks a chained trajectory against the positions the loop really commanded.
-    pub fn continuing(
-        prev: &SetpointTrajectory,
-        prev_join: &JoinState,
-        activation_ns: u64,
-        blend_samples: u32,
-    ) -> Self {
-        let period = prev.period_ns.max(1);
-        let offset = join_offset(prev, prev_join);
-        let n = (prev.n_samples as usize).max(1);
-        let mut out = Self::default();
-        let mut gripper = Some([0.0; 3]);
-        for i in 0..3 {
-            let back = (2 - i) as u64 * period;
-            let g = match activation_ns.checked_sub(back) {
-                Some(t) if t >= prev.activation_ns => {
-                    let k = ((t - prev.activation_ns) / period) as usize;
-                    let k = k.min(MAX_SETPOINT_SAMPLES + blend_samples as usize);
-                    out.q_rad[i] = std::array::from_fn(|j| {
-                        executed_position(prev, &offset, blend_samples, k, j)
-                    });
-                    Some(prev.position(k.min(n - 1))[ARM_JOINTS])
-                }
-                _ => {
-                    // Periods before prev's activation: 1 → prev_join's sample −1, 2 → −2.
-                    let before = (prev.activation_ns + back).saturating_sub(activation_ns) / period;
-                    let h = 2 - (before as usize).min(2);
-                    out.q_rad[i] = prev_join.q_rad[h];
-                    prev_join.gripper.map(|g| g[h])
-                }
-            };
-            gripper = gripper.zip(g).map(|(mut all, g)| {
-                all[i] = g;
-                all
-            });
-        }
-        out.gripper = gripper;
-        out
-    }
-
-    /// The join point (commanded position at activation).
-    pub fn position(&self) -> &[f64; ARM_JOINTS] {
-        &self.q_rad[2]
-    }
-}
-
-/// Weight of the start offset at sample `k`: 1 at sample 0, 0 from `blend_samples` on, a quintic
-/// smoothstep in between (zero first and second derivatives at both ends, so the blend adds no
-/// velocity or acceleration step).
-pub fn blend_weight(k: usize, blend_samples: u32) -> f64 {
-    let n = blend_samples as usize;
-    if k >= n {
-        return 0.0;
-    }
-    let x = k as f64 / n as f64;
-    1.0 - x * x * x * (x * (6.0 * x - 15.0) + 10.0)
-}
-
-/// Samples the executed sequence moves for: the trajectory, extended to the end of the blend
-/// when a start offset is still being blended out after the last sample.
-pub fn executed_len(
-    t: &SetpointTrajectory,
-    offset: &[f64; ARM_JOINTS],
-    blend_samples: u32,
-) -> usize {
-    let n = t.n_samples as usize;
-    if offset.iter().any(|d| *d != 0.0) {
-        n.max(blend_samples as usize + 1)
-    } else {
-        n
-    }
-}
-
-/// The start offset of `t` against `join`: `join point − sample 0` per joint [rad].
-pub fn join_offset(t: &SetpointTrajectory, join: &JoinState) -> [f64; ARM_JOINTS] {
-    let p0 = t.position(0);
-    std::array::from_fn(|j| join.position()[j] - p0[j])
-}
-
-/// Joint `j` of the commanded position at executed sample `k` ≥ 0: sample `min(k, n−1)` plus the
-/// start offset times [`blend_weight`]. The plugin executes exactly this; the validator checks
-/// exactly this.
-pub fn executed_position(
-    t: &SetpointTrajectory,
-    offset: &[f64; ARM_JOINTS],
-    blend_samples: u32,
-    k: usize,
-    j: usize,
-) -> f64 {
-    let n = (t.n_samples as usize).max(1);
-    let s = t.positions[k.min(n - 1) * SETPOINT_CHANNELS + j];
-    let w = blend_weight(k, blend_samples);
-    if w == 0.0 {
-        s
-    } else {
-        s + offset[j] * w
     }
 }
 
@@ -566,8 +425,8 @@ pub fn validate_join(
     join: &JoinState,
     limits: &TrajectoryLimits,
 ) -> Result<(), TrajectoryRefusal> {
-    let offset = join_offset(t, join);
-    for (j, d) in offset.iter().enumerate() {
+    let blend = StartBlend::new(t, join);
+    for (j, d) in blend.offset_rad.iter().enumerate() {
         if !within(*d, limits.max_join_offset_rad) {
             return Err(TrajectoryRefusal::at(
                 RefusalReason::NotAtJoinState,
@@ -580,8 +439,8 @@ pub fn validate_join(
     if let Some(g) = &join.gripper {
         check_gripper_join(t, g, limits)?;
     }
-    let len = executed_len(t, &offset, limits.blend_samples);
-    let blended = offset.iter().any(|d| *d != 0.0);
+    let len = executed_len(t, &blend, limits.blend_samples);
+    let blended = !blend.is_none();
     // Past the blend (and three samples of history), the sequence is the trajectory itself.
     let window = if blended {
         limits.blend_samples as usize + 3
@@ -595,7 +454,7 @@ pub fn validate_join(
     let n = t.n_samples as usize;
     for k in 0..end {
         let q: [f64; ARM_JOINTS] =
-            std::array::from_fn(|j| executed_position(t, &offset, limits.blend_samples, k, j));
+            std::array::from_fn(|j| executed_position(t, &blend, limits.blend_samples, k, j));
         if blended {
             check_positions(limits, k, &q)?;
         }

@@ -92,6 +92,8 @@ impl Chain {
                     self.grip[k.saturating_sub(1)],
                     self.grip[k],
                 ]),
+                // The smoother plans from its own commanded state: nothing to blend.
+                blend: Default::default(),
             };
             self.stream.truncate(k);
             self.grip.truncate(k);

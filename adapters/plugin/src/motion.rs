@@ -7,7 +7,9 @@
 //! * At its activation it joins what is commanded then: the commanded positions at activation −
 //!   2, − 1 periods and at activation ([`JoinState`]); onto a trajectory still moving it must be
 //!   on that trajectory's sample grid. [`weaver_limits::safety::validate_join`] decides; a start offset
-//!   (up to `max_join_offset_rad`) is blended out by [`executed_position`], exactly as validated.
+//!   (up to `max_join_offset_rad`) is blended out by [`executed_position`], exactly as validated;
+//!   a blend still under way at the switch is continued by the new trajectory's
+//!   ([`weaver_limits::join`]).
 //!   The gripper is not blended: its sample 0 must be within one rate-limited step of the
 //!   commanded gripper (the executed trajectory's, or the held one).
 //! * The command interpolates the executed samples linearly; after the last one it holds it
@@ -23,13 +25,13 @@ use super::exchange::ExchangeReader;
 use super::shared::{counter, Shared};
 use super::{PluginConfig, PluginStatus, Setpoint};
 use weaver_limits::safety::{
-    executed_len, executed_position, join_offset, validate_join, JoinState, RefusalReason,
+    executed_len, executed_position, validate_join, JoinState, RefusalReason, StartBlend,
 };
 
-/// The trajectory being executed and how: its start offset and executed length.
+/// The trajectory being executed and how: its start-offset blend and executed length.
 #[derive(Clone, Copy)]
 struct Active {
-    offset: [f64; ARM_JOINTS],
+    blend: StartBlend,
     /// Executed samples (≥ the trajectory's; longer while an offset is still blended out).
     len: usize,
     /// What it joined: commanded positions before its activation.
@@ -181,10 +183,10 @@ impl LoopSide {
             shared.refuse(r.reason, seq);
             return;
         }
-        let offset = join_offset(t, &join);
+        let blend = StartBlend::new(t, &join);
         let active = Active {
-            offset,
-            len: executed_len(t, &offset, limits.blend_samples),
+            blend,
+            len: executed_len(t, &blend, limits.blend_samples),
             joined: join,
         };
         std::mem::swap(&mut self.reader.active, &mut self.reader.pending);
@@ -225,6 +227,10 @@ impl LoopSide {
                 gripper[i] = p[ARM_JOINTS];
             }
             join.gripper = Some(gripper);
+            // A blend still under way continues into the new trajectory's (no slope step).
+            let k = t_a.saturating_sub(old.activation_ns) / old.period_ns;
+            let k = k.min(active.len as u64) as usize;
+            join.blend = active.blend.rates_at(k, blend);
             return Ok(join);
         }
         if self.hold_valid {
@@ -279,7 +285,7 @@ fn position_at(
     }
     let elapsed = t_ns - t.activation_ns;
     let k = (elapsed / period).min(active.len as u64) as usize;
-    let sample = |k: usize, j: usize| executed_position(t, &active.offset, blend_samples, k, j);
+    let sample = |k: usize, j: usize| executed_position(t, &active.blend, blend_samples, k, j);
     if k + 1 < active.len {
         let frac = (elapsed % period) as f64 / period as f64;
         for j in 0..ARM_JOINTS {

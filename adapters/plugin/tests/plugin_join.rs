@@ -10,7 +10,9 @@ mod safety_common;
 use adapters::PluginStatus;
 use safety_common::*;
 use shm_types::SetpointTrajectory;
-use weaver_limits::safety::{validate_join, JoinState, RefusalReason, TrajectoryLimits};
+use weaver_limits::safety::{
+    validate_join, validate_trajectory, BlendRates, JoinState, RefusalReason, TrajectoryLimits,
+};
 use weaver_motion::command::JointTargets;
 use weaver_motion::smoothing::CommandedState;
 
@@ -175,4 +177,103 @@ fn a_switch_mid_motion_must_continue_the_commanded_gripper() {
         assert!(rate <= GRIPPER_RATE_MAX * (1.0 + FD_SLACK), "{dg}: {rate}");
         robot.assert_within_limits("gripper mid-motion switch");
     }
+}
+
+/// Index of the command given at `t_ns` in [`Robot::commands`] (one per ms from `T0`).
+fn at(t_ns: u64) -> usize {
+    ((t_ns - T0) / MS) as usize
+}
+
+// A daemon restarted against a holding arm plans from the measured position, 1 mrad off the held
+// one on every joint; the plugin blends that offset out over 200 ms (quintic, 9.4 mrad/s at its
+// steepest, 100 ms in). The daemon's next decisions chain onto its own commanded states, which do
+// not contain the blend. Switching onto one restarted the blend at rest: a 9.4 mrad/s velocity
+// step in one sample is 9.4 rad/s² (joint 1's limit is 7.5), so the plugin refused the daemon's
+// valid decision. The switch now carries the blend's slope and curvature on.
+/// Decision 1 from a measured position 1 mrad off the held HOME on every joint; decision 2 the
+/// daemon's continuation 102 ms into decision 1's blend (near its steepest); decision 3 another,
+/// 50 ms into decision 2's (continued) blend. Run until holding.
+fn switches_during_the_blend() -> (Robot, [Box<SetpointTrajectory>; 3]) {
+    let mut robot = Robot::new(HOME);
+    robot.run_ms(5);
+    let mut moves = Moves::default();
+    let q_meas: [f64; 7] = std::array::from_fn(|j| HOME[j] + 1e-3);
+    let v1 = moves.start_at_rest(q_meas, DELTA, robot.t_ns + 2 * MS);
+    robot.core.deliver(&decision(1, &v1), robot.t_ns).unwrap();
+    robot.run_ms(100);
+    let v2 = moves.continuation(robot.t_ns, [-0.2, 0.1, -0.3, -0.2, 0.3, -0.1, -0.2]);
+    robot.core.deliver(&decision(2, &v2), robot.t_ns).unwrap();
+    robot.run_ms(50);
+    let v3 = moves.continuation(robot.t_ns, [0.1, 0.15, 0.1, 0.1, -0.1, 0.1, 0.1]);
+    robot.core.deliver(&decision(3, &v3), robot.t_ns).unwrap();
+    robot.run_until_holding(100);
+    (robot, [v1, v2, v3])
+}
+
+// A daemon restarted against a holding arm plans from the measured position, 1 mrad off the held
+// one on every joint; the plugin blends that offset out over 200 ms (quintic, 9.4 mrad/s at its
+// steepest, 100 ms in). The daemon's next decisions chain onto its own commanded states, which do
+// not contain the blend. Switching onto one restarted the blend at rest: a 9.4 mrad/s velocity
+// step in one sample, 9400 rad/s³ of jerk (joint 1's limit is 3750), so the plugin refused the
+// daemon's valid decision (and the next, chained onto it). The switch now continues the blend.
+#[test]
+fn a_switch_during_the_start_offset_blend_is_joined_inside_the_limits() {
+    let (robot, [v1, v2, v3]) = switches_during_the_blend();
+    let stats = robot.core.stats();
+    assert_eq!(
+        (
+            stats.trajectories_activated,
+            stats.switches_refused,
+            stats.refusals_by_reason.iter().sum::<u64>()
+        ),
+        (3, 0, 0),
+        "{stats:?}"
+    );
+    // It started where it held, and ends at the last decision's end: the offset is gone.
+    assert_eq!(robot.commands[at(v1.activation_ns)], HOME);
+    let end = robot.last.unwrap();
+    assert_eq!(end.q_rad[..], v3.position(v3.n_samples as usize - 1)[..7]);
+    // Every finite difference of what the loop commanded, across both switches, is inside the
+    // limits; the smoother plans at 0.4 × the acceleration and 0.05 × the jerk limits, and the
+    // blend adds at most ~0.15 rad/s² and ~8 rad/s³ to it.
+    let worst = robot.assert_within_limits("switches during the blend");
+    assert!(worst.acceleration < 0.45 && worst.jerk < 0.06, "{worst:?}");
+    // The switches happened while the blend still held the command off the samples.
+    for (t, name) in [(&v2, "v2"), (&v3, "v3")] {
+        let c = robot.commands[at(t.activation_ns)];
+        let off = (0..7).map(|j| (c[j] - t.position(0)[j]).abs());
+        let off = off.fold(0.0, f64::max);
+        assert!(off > 1e-4, "{name} joins mid-blend: {off}");
+    }
+}
+
+// `JoinState::continuing` (what the daemon's self-check joins a chained decision to), given the
+// state the plugin joined decision 1 to, is the loop's commanded history exactly, the carried
+// blend included, and the validator passes both switches against it. Restarting the blend at rest
+// (the old plugin) refuses the same switch for its jerk.
+#[test]
+fn the_daemons_join_model_is_the_commanded_history_across_switches_during_the_blend() {
+    let (robot, [v1, v2, v3]) = switches_during_the_blend();
+    let limits = TrajectoryLimits::default();
+    let n = limits.blend_samples;
+    let join1 = JoinState::at_rest(HOME);
+    let join2 = JoinState::continuing(&v1, &join1, v2.activation_ns, n);
+    let join3 = JoinState::continuing(&v2, &join2, v3.activation_ns, n);
+    for (t, join, name) in [(&v2, &join2, "v2"), (&v3, &join3, "v3")] {
+        let k = at(t.activation_ns);
+        let commanded = [
+            robot.commands[k - 2],
+            robot.commands[k - 1],
+            robot.commands[k],
+        ];
+        assert_eq!(join.q_rad, commanded, "{name}");
+        assert_eq!(validate_trajectory(t, join, &limits), Ok(()), "{name}");
+        assert!(join.blend.slope.iter().all(|v| *v != 0.0), "{name}");
+    }
+    let restarted = JoinState {
+        blend: BlendRates::default(),
+        ..join2
+    };
+    let r = validate_trajectory(&v2, &restarted, &limits).unwrap_err();
+    assert_eq!((r.reason, r.sample), (RefusalReason::Jerk, 1), "{r:?}");
 }

@@ -286,6 +286,8 @@ impl SetpointGenerator {
             // Its sample 0 is `start.gripper` (clamped into [0, 1]); what was commanded before is
             // not known here.
             gripper: None,
+            // Sample 0 is `start` itself: no offset, and no blend of the plugin's to continue.
+            blend: Default::default(),
         }
     }
 
