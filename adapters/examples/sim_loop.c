@@ -90,12 +90,17 @@ int main(int argc, char **argv) {
         }
         gripper = g;
     }
-    WeaverPluginStats stats;
-    weaver_plugin_stats(plugin, &stats);
-    printf("stats received=%llu rejected=%llu activated=%llu refused=%llu published=%llu\n",
+    WeaverPluginStats stats = {0};
+    if (weaver_plugin_stats_sized(plugin, &stats, sizeof stats) < sizeof stats) {
+        fprintf(stderr, "libadapters is older than weaver_plugin.h\n");
+        return 1;
+    }
+    printf("stats received=%llu rejected=%llu activated=%llu refused=%llu published=%llu "
+           "no_setpoints=%llu\n",
            (unsigned long long)stats.decisions_received, (unsigned long long)stats.decisions_rejected,
            (unsigned long long)stats.trajectories_activated,
-           (unsigned long long)stats.switches_refused, (unsigned long long)stats.states_published);
+           (unsigned long long)stats.switches_refused, (unsigned long long)stats.states_published,
+           (unsigned long long)stats.decisions_without_setpoints);
     uint64_t refused_seq = 0;
     uint32_t last_code = weaver_plugin_last_refusal(plugin, &refused_seq);
     printf("refusals last=%s seq=%llu", weaver_plugin_refusal_name(last_code),

@@ -9,6 +9,7 @@
 #ifndef WEAVER_PLUGIN_H
 #define WEAVER_PLUGIN_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 #ifdef __cplusplus
@@ -48,7 +49,8 @@ extern "C" {
 
 typedef struct WeaverPlugin WeaverPlugin;
 
-/* Counters since open (PluginStats, repr(C)). */
+/* Counters since open (PluginStats, repr(C)). Fields are only ever appended: read them with
+ * weaver_plugin_stats_sized(plugin, &s, sizeof s). */
 typedef struct WeaverPluginStats {
     uint64_t decisions_received;
     uint64_t decisions_rejected;
@@ -62,7 +64,14 @@ typedef struct WeaverPluginStats {
     uint32_t _pad0;
     uint64_t last_refused_decision_seq; /* 0 = none */
     uint64_t active_decision_seq;       /* decision being executed, 0 = holding */
+    /* --- end of the first layout (WEAVER_PLUGIN_STATS_V1_SIZE bytes) --- */
+    uint64_t decisions_without_setpoints; /* valid decisions with n_samples == 0 (a no-op, no
+                                           * refusal): decisions_received = decisions_rejected +
+                                           * trajectories_forwarded + decisions_without_setpoints */
 } WeaverPluginStats;
+
+/* Size of WeaverPluginStats before decisions_without_setpoints: what weaver_plugin_stats writes. */
+#define WEAVER_PLUGIN_STATS_V1_SIZE 200u
 
 /* Opens the plugin in iceoryx2 domain `domain` ("default" in a deployment). NULL on failure.
  * Blocks until the ports exist: call before the control loop starts. */
@@ -87,7 +96,15 @@ uint32_t weaver_plugin_setpoint(WeaverPlugin *plugin, uint64_t now_ns, double *q
 void weaver_plugin_report_state(WeaverPlugin *plugin, const double *q, const double *dq,
                                 double gripper, uint64_t now_ns);
 
-/* Copies the counters. */
+/* Copies the first min(out_size, library's sizeof(WeaverPluginStats)) bytes of the counters and
+ * returns the library's sizeof(WeaverPluginStats) (0 and nothing written for a NULL plugin or out).
+ * Pass sizeof *out: a field beyond the returned size was not written by this (older) library. */
+size_t weaver_plugin_stats_sized(const WeaverPlugin *plugin, WeaverPluginStats *out,
+                                 size_t out_size);
+
+/* The first layout's counters only: writes WEAVER_PLUGIN_STATS_V1_SIZE bytes (up to
+ * active_decision_seq), so binaries built against that header keep working. New code calls
+ * weaver_plugin_stats_sized. */
 void weaver_plugin_stats(const WeaverPlugin *plugin, WeaverPluginStats *out);
 
 /* The last refusal's WEAVER_REFUSAL_* code (0 = none); its decision seq into *seq_out (may be

@@ -125,10 +125,11 @@ class Plugin {
     if (handle_) weaver_plugin_report_state(handle_.get(), q_rad.data(), dq_rad_s.data(), gripper, now_ns);
   }
 
-  /// The counters since open (all zero on an empty Plugin).
+  /// The counters since open (all zero on an empty Plugin, and fields a library older than this
+  /// header does not have).
   Stats stats() const noexcept {
     Stats out{};
-    if (handle_) weaver_plugin_stats(handle_.get(), &out);
+    if (handle_) weaver_plugin_stats_sized(handle_.get(), &out, sizeof out);
     return out;
   }
 

@@ -3,7 +3,7 @@
 // usage: sim_loop_cpp <domain> <duration_ms> [start_q0 ... start_q6]
 //
 // The "robot" is ideal: the measured position is the last command. Prints one line per status
-// change, `stats received=N rejected=N activated=N refused=N published=N` and
+// change, `stats received=N rejected=N activated=N refused=N published=N no_setpoints=N` and
 // `summary cycles=N tracking=N holding_end=N holding_stale=N no_trajectory=N final_q=... gripper=X`.
 // Exit 0 on success, 2 on a limit violation, 1 on a setup error.
 #include <cmath>
@@ -73,12 +73,14 @@ int main(int argc, char** argv) {
     gripper = sp.gripper;
   }
   const weaver::Stats s = plugin.stats();
-  std::printf("stats received=%llu rejected=%llu activated=%llu refused=%llu published=%llu\n",
+  std::printf("stats received=%llu rejected=%llu activated=%llu refused=%llu published=%llu "
+              "no_setpoints=%llu\n",
               static_cast<unsigned long long>(s.decisions_received),
               static_cast<unsigned long long>(s.decisions_rejected),
               static_cast<unsigned long long>(s.trajectories_activated),
               static_cast<unsigned long long>(s.switches_refused),
-              static_cast<unsigned long long>(s.states_published));
+              static_cast<unsigned long long>(s.states_published),
+              static_cast<unsigned long long>(s.decisions_without_setpoints));
   std::printf("summary cycles=%ld tracking=%ld holding_end=%ld holding_stale=%ld no_trajectory=%ld final_q=",
               duration_ms, counts[1], counts[2], counts[3], counts[0]);
   for (std::size_t j = 0; j < weaver::kJoints; ++j) std::printf("%s%.9f", j ? "," : "", q[j]);

@@ -128,15 +128,46 @@ pub unsafe extern "C" fn weaver_plugin_report_state(
     p.inner.report_state(&qa, &dqa, gripper, now_ns);
 }
 
-/// Copies the counters into `*out`.
+/// Copies the counters of the first layout into `*out`: its first [`PluginStats::V1_SIZE`] bytes
+/// (up to `active_decision_seq`), so a binary built against the header of that layout, which
+/// passes a struct of that size, is not written past its end. Newer callers use
+/// [`weaver_plugin_stats_sized`].
 ///
 /// # Safety
-/// `plugin` must be a live handle; `out` must point to a `WeaverPluginStats`.
+/// `plugin` must be a live handle; `out` must point to at least `V1_SIZE` writable bytes.
 #[no_mangle]
 pub unsafe extern "C" fn weaver_plugin_stats(plugin: *const WeaverPlugin, out: *mut PluginStats) {
-    if let (Some(p), false) = (plugin.as_ref(), out.is_null()) {
-        *out = p.inner.stats();
+    weaver_plugin_stats_sized(plugin, out, PluginStats::V1_SIZE);
+}
+
+/// Copies the first `min(out_size, sizeof(WeaverPluginStats))` bytes of the counters into `*out`
+/// and returns the library's `sizeof(WeaverPluginStats)` (0 for a NULL handle or `out`, and then
+/// nothing is written). Pass `sizeof *out`: fields are only ever appended, so a caller built
+/// against an older header gets the fields it knows, and one built against a newer header sees
+/// from the return value which fields this library did not write.
+///
+/// # Safety
+/// `plugin` must be NULL or a live handle; `out` NULL or pointing to `out_size` writable bytes.
+#[no_mangle]
+pub unsafe extern "C" fn weaver_plugin_stats_sized(
+    plugin: *const WeaverPlugin,
+    out: *mut PluginStats,
+    out_size: usize,
+) -> usize {
+    let Some(p) = plugin.as_ref() else { return 0 };
+    if out.is_null() {
+        return 0;
     }
+    let stats = p.inner.stats();
+    let size = std::mem::size_of::<PluginStats>();
+    // SAFETY: `stats` is `size` bytes of plain integers; the caller guarantees `out_size`
+    // writable bytes at `out`; byte copies need no alignment.
+    std::ptr::copy_nonoverlapping(
+        (&stats as *const PluginStats).cast::<u8>(),
+        out.cast::<u8>(),
+        out_size.min(size),
+    );
+    size
 }
 
 /// The last refusal's reason code (`WEAVER_REFUSAL_*`, 0 = none yet); its decision sequence into

@@ -85,6 +85,7 @@ impl Intake {
             // executed trajectory's. The message itself is valid and in sequence: it advances
             // the sequence and shows the daemon alive.
             self.accept(shared, seq, now_ns);
+            shared.bump(counter::NO_SETPOINTS);
             return Ok(());
         }
         if let Err(r) = validate_shape(&slot.trajectory, &config.trajectory) {

@@ -86,11 +86,16 @@ impl Default for PluginConfig {
 }
 
 /// Counters since open (read with [`Plugin::stats`]; `WeaverPluginStats` in C).
+///
+/// C layout: fields are only ever appended. `weaver_plugin_stats` writes the first
+/// [`PluginStats::V1_SIZE`] bytes (the layout before `decisions_without_setpoints`, what a binary
+/// built against that header passes); `weaver_plugin_stats_sized` writes as many as the caller
+/// says it has.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[repr(C)]
 pub struct PluginStats {
-    /// Decisions received from iceoryx2. Those neither rejected nor forwarded carried no
-    /// setpoints on purpose (`trajectory.n_samples == 0`): a no-op, not a refusal.
+    /// Decisions received from iceoryx2:
+    /// `decisions_rejected + trajectories_forwarded + decisions_without_setpoints`.
     pub decisions_received: u64,
     /// Decisions refused on the I/O side (message, sequence, trajectory shape).
     pub decisions_rejected: u64,
@@ -115,9 +120,16 @@ pub struct PluginStats {
     pub last_refused_decision_seq: u64,
     /// `header.seq` of the decision being executed (0 = holding).
     pub active_decision_seq: u64,
+    /// Valid decisions that carried no setpoints on purpose (`trajectory.n_samples == 0`: a
+    /// replayed batch's answer, a fallback before any robot state): a no-op, not a refusal.
+    /// Appended after the first layout (see [`PluginStats::V1_SIZE`]).
+    pub decisions_without_setpoints: u64,
 }
 
 impl PluginStats {
+    /// Bytes of the first C layout (up to `active_decision_seq`), `WEAVER_PLUGIN_STATS_V1_SIZE`.
+    pub const V1_SIZE: usize = std::mem::offset_of!(PluginStats, decisions_without_setpoints);
+
     /// Refusals counted for `reason`.
     pub fn refused(&self, reason: RefusalReason) -> u64 {
         self.refusals_by_reason[reason as usize]
@@ -174,6 +186,7 @@ impl Shared {
             _pad0: 0,
             last_refused_decision_seq: seq,
             active_decision_seq: self.active_seq.load(Ordering::Relaxed),
+            decisions_without_setpoints: c(counter::NO_SETPOINTS),
         }
     }
 

@@ -15,7 +15,8 @@ pub(crate) mod counter {
     pub const REFUSED: usize = 4;
     pub const SUPERSEDED: usize = 5;
     pub const PUBLISHED: usize = 6;
-    pub const COUNT: usize = 7;
+    pub const NO_SETPOINTS: usize = 7;
+    pub const COUNT: usize = 8;
 }
 
 /// Bits of the decision sequence kept next to the reason code in [`Shared::last_refusal`].

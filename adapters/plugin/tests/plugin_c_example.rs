@@ -162,6 +162,10 @@ fn c_example_follows_published_trajectories_then_holds() {
     bad.trajectory.positions[5 * 8 + 3] = 0.5;
     bad.trajectory.activation_ns = monotonic_ns() + 2_000_000_000;
     publisher.send_copy(*bad).unwrap();
+    // And one deliberately without setpoints (a replayed batch's answer): counted as such.
+    let mut empty = decision(4, &traj);
+    empty.trajectory.n_samples = 0;
+    publisher.send_copy(*empty).unwrap();
     notifier
         .notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY))
         .unwrap();
@@ -209,7 +213,8 @@ fn c_example_follows_published_trajectories_then_holds() {
     }
     assert!((field("gripper").parse::<f64>().unwrap() - final_gripper).abs() < 1e-6);
     let stats = stdout.lines().find(|l| l.starts_with("stats")).unwrap();
-    assert!(stats.contains("received=3"), "{stats}");
+    assert!(stats.contains("received=4"), "{stats}");
+    assert!(stats.contains("no_setpoints=1"), "{stats}");
     assert!(stats.contains("rejected=1"), "{stats}");
     assert!(stats.contains("activated=2"), "{stats}");
     assert!(stats.contains("refused=0"), "{stats}");

@@ -232,6 +232,7 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
     assert_eq!(summary_field(&stdout, "stats", "received"), "1");
     assert_eq!(summary_field(&stdout, "stats", "activated"), "1");
     assert_eq!(summary_field(&stdout, "stats", "rejected"), "0");
+    assert_eq!(summary_field(&stdout, "stats", "no_setpoints"), "0");
     let q_end: Vec<f64> = summary_field(&stdout, "summary", "final_q")
         .split(',')
         .map(|v| v.parse().unwrap())

@@ -489,6 +489,11 @@ fn random_and_adversarial_decisions_never_leave_the_limits() {
                 let stats = ep.robot.core.stats();
                 assert_eq!(ep.robot.core.feedback(), before, "{what}");
                 assert_eq!(
+                    stats.decisions_without_setpoints,
+                    stats_before.decisions_without_setpoints + 1,
+                    "{what}"
+                );
+                assert_eq!(
                     (stats.decisions_rejected, stats.trajectories_forwarded),
                     (
                         stats_before.decisions_rejected,
@@ -544,6 +549,12 @@ fn random_and_adversarial_decisions_never_leave_the_limits() {
         let stats = ep.robot.core.stats();
         let refusals: u64 = stats.refusals_by_reason.iter().sum();
         assert_eq!(refusals, stats.decisions_rejected + stats.switches_refused);
+        assert_eq!(
+            stats.decisions_received,
+            stats.decisions_rejected
+                + stats.trajectories_forwarded
+                + stats.decisions_without_setpoints
+        );
     }
     println!("{delivered} decisions, {episode_no} episodes, {cycles} cycles at 1 kHz");
     println!(

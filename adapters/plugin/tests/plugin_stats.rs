@@ -1,0 +1,174 @@
+//! The plugin's counters: valid decisions without setpoints have their own counter, and the C
+//! layout of `WeaverPluginStats` only grows at its end, with `weaver_plugin_stats` writing the
+//! first layout's bytes only (a binary built against that header is not written past its struct)
+//! and `weaver_plugin_stats_sized` as many as the caller has.
+
+// One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
+#[path = "../../motion/tests/common/mod.rs"]
+mod common;
+mod safety_common;
+
+use std::ffi::CString;
+use std::mem::{offset_of, size_of};
+use std::path::PathBuf;
+use std::process::Command;
+
+use adapters::ffi::{
+    weaver_plugin_close, weaver_plugin_open, weaver_plugin_stats, weaver_plugin_stats_sized,
+};
+use adapters::{PluginStats, PluginStatus};
+use safety_common::*;
+use shm_types::{SetpointTrajectory, WeaverIpc};
+use weaver_limits::safety::RefusalReason;
+
+fn without_setpoints(seq: u64) -> Box<shm_types::PlanDecision> {
+    let mut d = decision(seq, &zeroed::<SetpointTrajectory>());
+    d.trajectory.n_samples = 0;
+    d
+}
+
+#[test]
+fn decisions_without_setpoints_are_counted_apart_from_refusals_and_trajectories() {
+    let mut robot = Robot::new(HOME);
+    let mut moves = Moves::default();
+    let v1 = moves.start_at_rest(HOME, [0.1; 7], T0 + 2 * MS);
+    robot.core.deliver(&decision(1, &v1), T0).unwrap();
+    robot.run_ms(20);
+    for seq in 2..=4 {
+        let now = robot.t_ns;
+        assert_eq!(robot.core.deliver(&without_setpoints(seq), now), Ok(()));
+        robot.run_ms(3);
+    }
+    // Without setpoints but refused (a repeated sequence, a broken header): not counted there.
+    let now = robot.t_ns;
+    let stale = robot.core.deliver(&without_setpoints(4), now);
+    assert_eq!(
+        stale.map_err(|r| r.reason),
+        Err(RefusalReason::StaleSequence)
+    );
+    let mut broken = without_setpoints(5);
+    broken.header.magic ^= 1;
+    let invalid = robot.core.deliver(&broken, now);
+    assert_eq!(
+        invalid.map_err(|r| r.reason),
+        Err(RefusalReason::InvalidMessage)
+    );
+    let s = robot.run_ms(5);
+    assert_eq!(s.status, PluginStatus::Tracking, "decision 1 still runs");
+    let stats = robot.core.stats();
+    assert_eq!(stats.decisions_without_setpoints, 3, "{stats:?}");
+    assert_eq!(
+        (
+            stats.decisions_received,
+            stats.decisions_rejected,
+            stats.trajectories_forwarded
+        ),
+        (6, 2, 1),
+        "{stats:?}"
+    );
+    assert_eq!(
+        stats.decisions_received,
+        stats.decisions_rejected + stats.trajectories_forwarded + stats.decisions_without_setpoints
+    );
+}
+
+/// The C header's view of the struct: `sizeof`, the offsets and the first layout's size, printed
+/// by a program compiled against `weaver_plugin.h`.
+fn c_layout() -> Vec<usize> {
+    let include = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../include");
+    let dir = std::env::temp_dir().join(format!("weaver_stats_layout_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let src = dir.join("layout.c");
+    std::fs::write(
+        &src,
+        r#"#include <stddef.h>
+#include <stdio.h>
+#include "weaver_plugin.h"
+int main(void) {
+    printf("%zu %zu %zu %zu %zu %zu\n", sizeof(WeaverPluginStats),
+           offsetof(WeaverPluginStats, refusals_by_reason),
+           offsetof(WeaverPluginStats, last_refusal_code),
+           offsetof(WeaverPluginStats, active_decision_seq),
+           offsetof(WeaverPluginStats, decisions_without_setpoints),
+           (size_t)WEAVER_PLUGIN_STATS_V1_SIZE);
+    return 0;
+}
+"#,
+    )
+    .unwrap();
+    let exe = dir.join("layout");
+    let status = Command::new("cc")
+        .args(["-std=c11", "-Wall", "-Wextra", "-Werror"])
+        .arg(&src)
+        .arg("-I")
+        .arg(&include)
+        .arg("-o")
+        .arg(&exe)
+        .status()
+        .expect("cc runs");
+    assert!(status.success(), "compiling the layout probe failed");
+    let out = Command::new(&exe).output().unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    String::from_utf8(out.stdout)
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect()
+}
+
+#[test]
+fn the_c_struct_matches_and_only_grew_at_its_end() {
+    // The first layout, written out: 7 counters, 15 reasons, code + pad, two sequences.
+    assert_eq!(offset_of!(PluginStats, active_decision_seq), 192);
+    assert_eq!(PluginStats::V1_SIZE, 200);
+    assert_eq!(offset_of!(PluginStats, decisions_without_setpoints), 200);
+    assert_eq!(size_of::<PluginStats>(), 208);
+    let rust = vec![
+        size_of::<PluginStats>(),
+        offset_of!(PluginStats, refusals_by_reason),
+        offset_of!(PluginStats, last_refusal_code),
+        offset_of!(PluginStats, active_decision_seq),
+        offset_of!(PluginStats, decisions_without_setpoints),
+        PluginStats::V1_SIZE,
+    ];
+    assert_eq!(c_layout(), rust, "weaver_plugin.h against PluginStats");
+}
+
+#[test]
+fn the_stats_calls_write_no_more_than_the_caller_has() {
+    const FILL: u8 = 0xA5;
+    let ipc = WeaverIpc::unique_for_test("stats-abi");
+    let domain = CString::new(ipc.domain.clone()).unwrap();
+    // SAFETY: a NUL-terminated domain name.
+    let plugin = unsafe { weaver_plugin_open(domain.as_ptr()) };
+    assert!(!plugin.is_null(), "weaver_plugin_open failed");
+    let size = size_of::<PluginStats>();
+    // A buffer larger than the struct; aligned for it.
+    let mut buf = vec![[FILL; 8]; size / 8 + 4];
+    let written = |buf: &[[u8; 8]]| -> usize {
+        let bytes = buf.as_flattened();
+        bytes.iter().position(|b| *b == FILL).unwrap_or(bytes.len())
+    };
+    let out = buf.as_mut_ptr().cast::<PluginStats>();
+    // SAFETY: `plugin` is live and `buf` has more than `size` writable bytes.
+    unsafe { weaver_plugin_stats(plugin, out) };
+    // The counters are all 0 so far (no byte of them is FILL): what was written is exactly the
+    // first layout.
+    assert_eq!(written(&buf), PluginStats::V1_SIZE);
+    for (n, expect) in [(100, 100), (size, size), (size + 16, size)] {
+        buf.iter_mut().for_each(|w| *w = [FILL; 8]);
+        let out = buf.as_mut_ptr().cast::<PluginStats>();
+        // SAFETY: as above; `n` ≤ the buffer's size.
+        let got = unsafe { weaver_plugin_stats_sized(plugin, out, n) };
+        assert_eq!((got, written(&buf)), (size, expect), "out_size {n}");
+    }
+    // SAFETY: NULL handle / NULL output are tolerated.
+    unsafe {
+        assert_eq!(weaver_plugin_stats_sized(std::ptr::null(), out, size), 0);
+        assert_eq!(
+            weaver_plugin_stats_sized(plugin, std::ptr::null_mut(), size),
+            0
+        );
+        weaver_plugin_close(plugin);
+    }
+}
