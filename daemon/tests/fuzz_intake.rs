@@ -144,7 +144,7 @@ fn every_validator_survives_mutated_messages() {
     let mut s = Status::boxed_zeroed();
     for _ in 0..N {
         *s = *base_status;
-        mutate(&mut *s, &mut rng, 32, 264);
+        mutate(&mut *s, &mut rng, 32, core::mem::size_of::<Status>());
         rejected[5] += s.validate().is_err() as usize;
     }
     // The mutations reach the checks (a fuzzer that only produced valid messages tests nothing),

@@ -451,3 +451,68 @@ fn a_late_wake_that_collects_a_result_is_learned_by_the_reserve() {
         "lead {lead} ns → {next} ns after waking 10 ms late (× 1.5 safety)"
     );
 }
+
+#[test]
+fn stopping_answers_the_job_in_flight_and_every_queued_batch_once_without_setpoints() {
+    let mut h = Harness::new();
+    h.context(3);
+    h.planner.on_robot_state(&robot_state(1)).unwrap();
+    h.set_script(Script::Stall);
+    for seq in 1..=3 {
+        h.batch(&batch(seq, 3, 2, 10 * SECOND), 1).unwrap();
+    }
+    // Batch 1 computes (stalled), 2 and 3 wait: nothing is due for 10 s.
+    h.planner.pump(now(), &mut h.sink, &mut h.records);
+    assert!(h.sink.decisions.is_empty());
+    let executed = h.planner.executor().trajectories;
+
+    h.planner.shut_down(now(), &mut h.sink, &mut h.records);
+    let answered: Vec<_> = h
+        .sink
+        .decisions
+        .iter()
+        .map(|d| (d.batch_seq, d.reason(), d.trajectory.n_samples))
+        .collect();
+    let shutdown = Some(DecisionReason::FallbackShutdown);
+    assert_eq!(
+        answered,
+        [(1, shutdown, 0), (2, shutdown, 0), (3, shutdown, 0)]
+    );
+    // The in-flight job's record names what it was staged with; the queued ones were not staged.
+    assert!(h.records.staged[0].is_some());
+    assert_eq!(&h.records.staged[1..], [None, None]);
+    assert_eq!(h.sink.decisions[0].frame_seq, 3);
+    let s = h.planner.status();
+    assert_eq!(s.state, shm_types::DaemonState::ShuttingDown as u32);
+    assert_eq!(
+        s.decisions_by_reason[DecisionReason::FallbackShutdown as usize],
+        3
+    );
+
+    // While stopping: a valid batch is answered the same way, never planned; a malformed or
+    // replayed one still gets its own typed answer.
+    h.batch(&batch(4, 3, 2, 10 * SECOND), 1).unwrap();
+    assert_eq!(h.last().reason(), shutdown);
+    let mut bad = batch(5, 3, 2, 10 * SECOND);
+    bad.n_candidates = 0;
+    assert!(h.batch(&bad, 1).is_err());
+    assert_eq!(
+        h.last().reason(),
+        Some(DecisionReason::FallbackInvalidInput)
+    );
+    assert!(h.batch(&batch(2, 3, 2, 10 * SECOND), 1).is_err());
+    assert_eq!(
+        h.last().reason(),
+        Some(DecisionReason::FallbackReplayedBatch)
+    );
+
+    // The cancelled job ends without a second decision for batch 1, and nothing was executed.
+    for _ in 0..50 {
+        std::thread::sleep(std::time::Duration::from_millis(2));
+        h.planner.pump(now(), &mut h.sink, &mut h.records);
+    }
+    assert_eq!(h.sink.decisions.len(), 6);
+    let seqs: Vec<u64> = h.sink.decisions.iter().map(|d| d.batch_seq).collect();
+    assert_eq!(seqs, [1, 2, 3, 4, 5, 2]);
+    assert_eq!(h.planner.executor().trajectories, executed);
+}

@@ -15,8 +15,8 @@
 #define CandidateBatch_TYPE_NAME "weaver.CandidateBatch.v1"
 #define RobotState_TYPE_NAME "weaver.RobotState.v2"
 #define SetpointTrajectory_TYPE_NAME "weaver.SetpointTrajectory.v1"
-#define PlanDecision_TYPE_NAME "weaver.PlanDecision.v1"
-#define Status_TYPE_NAME "weaver.Status.v2"
+#define PlanDecision_TYPE_NAME "weaver.PlanDecision.v2"
+#define Status_TYPE_NAME "weaver.Status.v3"
 
 /* Services are `weaver/<domain>/<stream>` and `weaver/<domain>/<stream>/event`;
  * the iceoryx2 config uses the file prefix `weaver_<domain>_`. */
@@ -127,7 +127,7 @@
 /**
  * Number of [`crate::DecisionReason`] variants (sizes the per-reason counters in `Status`).
  */
-#define REASON_COUNT 11
+#define REASON_COUNT 12
 
 /**
  * Bytes of the model identity (SHA-256 of weights and config).
@@ -261,6 +261,12 @@ enum DecisionReason
    * validation: a hold instead, counted in `Status::decisions_self_refused`.
    */
   DecisionReason_FallbackComputeFault = 10,
+  /**
+   * The daemon was stopping (a stop signal, or its exit after repeated compute faults) before
+   * it planned this batch, queued or computing: **nothing is executed** (no setpoints); the
+   * plugin finishes what it runs and holds. Every accepted batch is still answered once.
+   */
+  DecisionReason_FallbackShutdown = 11,
 };
 #ifndef __cplusplus
 #if __STDC_VERSION__ >= 202311L

@@ -38,6 +38,10 @@ pub enum DecisionReason {
     /// `Status::compute_faults`; or the decision the daemon built failed its own trajectory
     /// validation: a hold instead, counted in `Status::decisions_self_refused`.
     FallbackComputeFault = 10,
+    /// The daemon was stopping (a stop signal, or its exit after repeated compute faults) before
+    /// it planned this batch, queued or computing: **nothing is executed** (no setpoints); the
+    /// plugin finishes what it runs and holds. Every accepted batch is still answered once.
+    FallbackShutdown = 11,
 }
 
 impl DecisionReason {
@@ -56,6 +60,7 @@ impl DecisionReason {
         Self::FallbackNonFinite,
         Self::FallbackReplayedBatch,
         Self::FallbackComputeFault,
+        Self::FallbackShutdown,
     ];
 
     /// Decodes the wire value.
@@ -77,6 +82,7 @@ impl DecisionReason {
             Self::FallbackNonFinite => "fallback_non_finite",
             Self::FallbackReplayedBatch => "fallback_replayed_batch",
             Self::FallbackComputeFault => "fallback_compute_fault",
+            Self::FallbackShutdown => "fallback_shutdown",
         }
     }
 
@@ -145,7 +151,7 @@ impl SetpointTrajectory {
 /// The decision for one [`crate::CandidateBatch`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("weaver.PlanDecision.v1")]
+#[type_name("weaver.PlanDecision.v2")]
 pub struct PlanDecision {
     /// Kind [`MessageKind::PlanDecision`]; `stamp_ns` = publication time [ns].
     pub header: MessageHeader,

@@ -38,7 +38,7 @@ impl DaemonState {
 /// Counters since start; published about once per second and on state changes.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("weaver.Status.v2")]
+#[type_name("weaver.Status.v3")]
 pub struct Status {
     /// Kind [`MessageKind::Status`].
     pub header: MessageHeader,
@@ -88,7 +88,7 @@ pub struct Status {
     pub receive_errors: u64,
 }
 
-crate::assert_layout!(Status, size = 264, align = 8);
+crate::assert_layout!(Status, size = 272, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
 unsafe impl PlainData for Status {}
 // SAFETY: as above; the layout tests check it against the C header.

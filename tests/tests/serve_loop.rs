@@ -250,3 +250,90 @@ fn a_peer_flooding_frames_does_not_starve_the_deadline() {
         h.planner.status().frames_received
     );
 }
+
+/// At its first status after the loop has taken two batches, publishes a third and raises
+/// `stop`: the third is still in the subscriber's buffer when the loop ends.
+struct StopsWithABatchWaiting {
+    client: Client,
+    sent: bool,
+    stop: Arc<AtomicBool>,
+}
+impl DecisionObserver for StopsWithABatchWaiting {
+    fn on_decision(&mut self, _: &DecisionInfo<'_>) {}
+}
+impl IoObserver for StopsWithABatchWaiting {
+    fn on_frame(&mut self, _: &LatentFrame) {}
+    fn on_task(&mut self, _: &TaskEmbedding) {}
+    fn on_robot_state(&mut self, _: &RobotState) {}
+    fn on_status(&mut self, status: &Status) {
+        if !self.sent && status.batches_received >= 2 {
+            self.sent = true;
+            self.client.send_batch(&batch(3, 2, 2, 10_000_000_000));
+            self.stop.store(true, Ordering::Relaxed);
+        }
+    }
+    fn on_rejection(&mut self, _: Stream, _: &ValidationError) {}
+    fn log_records_dropped(&self) -> u64 {
+        0
+    }
+}
+
+// A stop answers what the daemon accepted: the job computing (batch 1), the queued batch (2) and
+// the batch still in the subscriber's buffer (3) each get one `fallback_shutdown` decision
+// without setpoints, so the policy is told instead of waiting out its deadlines. (Before, the
+// loop just ended: none of the three was answered.)
+#[test]
+fn a_stop_answers_the_computing_queued_and_buffered_batches_without_setpoints() {
+    let ipc = WeaverIpc::unique_for_test("stop_answers");
+    let mut h = Harness::new();
+    h.set_script(Script::Stall);
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut observer = StopsWithABatchWaiting {
+        client: Client::open(&ipc),
+        sent: false,
+        stop: stop.clone(),
+    };
+    let peer_ipc = ipc.clone();
+    let peer = std::thread::spawn(move || {
+        let client = Client::open(&peer_ipc);
+        assert!(client.wait_for_daemon(Duration::from_secs(30)));
+        client.send_task(&task());
+        for seq in 1..=2 {
+            client.send_frame(&frame(seq, now()));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        for seq in 1..=2 {
+            client.send_batch(&batch(seq, 2, 2, 10_000_000_000));
+        }
+        let mut answers = Vec::new();
+        while answers.len() < 3 {
+            // Well inside the batches' 10 s deadlines: a fallback by deadline is not an answer.
+            let Some(d) = client.next_decision(Duration::from_secs(5)) else {
+                break;
+            };
+            answers.push((d.batch_seq, d.reason(), d.trajectory.n_samples));
+        }
+        answers
+    });
+    let node = ipc.node::<Svc>("weaverd-test").unwrap();
+    let served = daemon::io::serve(
+        &ipc,
+        &node,
+        &mut h.planner,
+        &mut observer,
+        50_000_000,
+        &stop,
+    );
+    let status = served.expect("the loop ends at the stop flag");
+    let answers = peer.join().unwrap();
+    let shutdown = Some(DecisionReason::FallbackShutdown);
+    assert_eq!(
+        answers,
+        [(1, shutdown, 0), (2, shutdown, 0), (3, shutdown, 0)]
+    );
+    assert_eq!(
+        status.decisions_by_reason[DecisionReason::FallbackShutdown as usize],
+        3
+    );
+    assert_eq!(status.state, shm_types::DaemonState::ShuttingDown as u32);
+}

@@ -60,7 +60,7 @@ MAX_TASK_TEXT_BYTES = 256
 MAX_TASK_EMBEDDING = 1024
 SETPOINT_CHANNELS = 8
 MAX_SETPOINT_SAMPLES = 1024
-REASON_COUNT = 11
+REASON_COUNT = 12
 MODEL_ID_BYTES = 32
 MAX_LATENT_ELEMENTS = MAX_VIEWS * MAX_LATENT_ELEMENTS_PER_VIEW
 MAX_CHUNK_ELEMENTS = MAX_CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM
@@ -96,6 +96,7 @@ class DecisionReason(enum.IntEnum):
     FallbackNonFinite = 8
     FallbackReplayedBatch = 9
     FallbackComputeFault = 10
+    FallbackShutdown = 11
 
 
 class DaemonState(enum.IntEnum):
@@ -284,7 +285,7 @@ class PlanDecision(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "weaver.PlanDecision.v1"
+        return "weaver.PlanDecision.v2"
 
     def reason_enum(self) -> Optional[DecisionReason]:
         """The decoded reason, None for an unknown wire value."""
@@ -336,7 +337,7 @@ class Status(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "weaver.Status.v2"
+        return "weaver.Status.v3"
 
 
 WIRE_TYPES = [

@@ -188,6 +188,7 @@ pub fn serve<E: ChunkExecutor>(
     let mut batch = CandidateBatch::boxed_zeroed();
     // A drain stopped at its cap last round: samples are still queued, so do not wait.
     let mut backlog = false;
+    let mut fault_exit = None;
 
     while !stop.load(Ordering::Relaxed) && !signals::requested() {
         let now = monotonic_ns();
@@ -240,21 +241,43 @@ pub fn serve<E: ChunkExecutor>(
         }
         if faults >= MAX_CONSECUTIVE_COMPUTE_FAULTS {
             // Every batch of the last few got a fallback: the compute side is broken, not
-            // the input. Exit non-zero (after the status above) so a supervisor restarts us.
-            planner.shutting_down();
-            drop(guards);
-            return Err(IoError(format!(
-                "the compute thread panicked on {faults} batches in a row; exiting for a restart"
-            )));
+            // the input. Answer what is accepted, then exit non-zero so a supervisor
+            // restarts us.
+            fault_exit = Some(faults);
+            break;
         }
     }
-    planner.shutting_down();
+    answer_before_exit(planner, &batches, &mut batch, &mut decisions, observer);
     let now = monotonic_ns();
     planner.status_mut().send_failures = decisions.send_failures + status_failures;
     publish_status(&status_pub, &status_notifier, planner.status_mut(), now);
     observer.on_status(planner.status());
     drop(guards);
-    Ok(*planner.status())
+    match fault_exit {
+        Some(faults) => Err(IoError(format!(
+            "the compute thread panicked on {faults} batches in a row; exiting for a restart"
+        ))),
+        None => Ok(*planner.status()),
+    }
+}
+
+/// Stops the planner so that every batch it accepted, and every batch already waiting in the
+/// subscriber's buffer, gets its one decision (`FallbackShutdown`, no setpoints) before the
+/// ports close: a policy waiting on an answer is told, not left to its own timeout.
+fn answer_before_exit<E: ChunkExecutor>(
+    planner: &mut Planner<E>,
+    batches: &Subscriber<Svc, CandidateBatch, ()>,
+    batch: &mut CandidateBatch,
+    decisions: &mut DecisionPort,
+    observer: &mut dyn IoObserver,
+) {
+    planner.shut_down(monotonic_ns(), decisions, observer);
+    // One bounded drain: a peer that keeps publishing cannot hold the exit.
+    let _ = receive_each(batches, batch, |batch, origin| {
+        if let Err(e) = planner.on_batch(batch, origin, monotonic_ns(), decisions, observer) {
+            observer.on_rejection(Stream::Batches, &e);
+        }
+    });
 }
 
 /// Returns false when the status could not be loaned or sent (counted by the caller).

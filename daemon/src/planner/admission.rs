@@ -7,7 +7,7 @@ use shm_types::{CandidateBatch, DecisionReason, ValidationError};
 
 use super::cycle::Planner;
 use super::intake::Accepted;
-use super::outbox::{DecisionContext, DecisionObserver, DecisionSink};
+use super::outbox::{DecisionContext, DecisionObserver, DecisionSink, Provenance};
 use super::pending::Pending;
 use weaver_decision::executor::ChunkExecutor;
 
@@ -53,6 +53,11 @@ impl<E: ChunkExecutor> Planner<E> {
             self.queue.recycle(slot);
             return Err(error);
         }
+        if self.stopping {
+            self.answer_stopping(&slot, now_ns, cx);
+            self.queue.recycle(slot);
+            return Ok(());
+        }
         self.queue.push(Pending {
             batch: slot,
             received_ns: now_ns,
@@ -83,7 +88,9 @@ impl<E: ChunkExecutor> Planner<E> {
             ValidationError::SequenceRegression { .. } | ValidationError::StaleStamp { .. } => {
                 self.outbox.publish_nothing(
                     batch,
+                    cx.now_ns,
                     DecisionReason::FallbackReplayedBatch,
+                    Provenance::NONE,
                     cx,
                     &mut self.status,
                 )

@@ -13,6 +13,7 @@
 //! - `staging`: a queued batch's context copied into the compute job, dispatch;
 //! - `collect`: a finished (or failed) compute job turned into its decision;
 //! - `deadline`: fallbacks when time runs out, the next wake-up;
+//! - `shutdown`: every accepted batch answered once while the daemon stops;
 //! - `choice`: the choice rule over the scored candidates.
 //!
 //! Every step that may answer a batch gets the call's [`DecisionContext`] (time, publisher,
@@ -108,6 +109,8 @@ pub struct Planner<E: ChunkExecutor> {
     pub(super) batch_stamp: StampOrder,
     /// Compute panics since the last successful job.
     pub(super) consecutive_faults: u32,
+    /// [`Planner::shut_down`] ran: admitted batches are answered, not planned.
+    pub(super) stopping: bool,
 }
 
 impl<E: ChunkExecutor> Planner<E> {
@@ -141,6 +144,7 @@ impl<E: ChunkExecutor> Planner<E> {
             batch_seq: PublisherSequence::default(),
             batch_stamp: StampOrder::default(),
             consecutive_faults: 0,
+            stopping: false,
         }
     }
 
@@ -163,11 +167,6 @@ impl<E: ChunkExecutor> Planner<E> {
     /// Mutable status (the I/O thread adds transport-level counters).
     pub fn status_mut(&mut self) -> &mut Status {
         &mut self.status
-    }
-
-    /// Marks the daemon as stopping (reported in the next status).
-    pub fn shutting_down(&mut self) {
-        self.status.state = DaemonState::ShuttingDown as u32;
     }
 
     /// Seeds the cost model (e.g. with the warm-up decision's time).

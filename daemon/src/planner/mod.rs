@@ -20,5 +20,6 @@ mod pending;
 pub mod scheduler;
 pub mod self_check;
 pub mod sequence;
+mod shutdown;
 mod staging;
 pub mod weaver;

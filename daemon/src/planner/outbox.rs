@@ -362,19 +362,22 @@ impl<E: ChunkExecutor> Outbox<E> {
     }
 
     /// Answers a batch without executing anything: a decision that carries no setpoints (the
-    /// plugin keeps what it is doing), for a replayed or stale batch.
+    /// plugin keeps what it is doing), for a replayed or stale batch (received now), or for a
+    /// batch the daemon stopped before planning (`provenance` names a staged job's context).
     pub fn publish_nothing(
         &mut self,
         batch: &CandidateBatch,
+        received_ns: u64,
         reason: DecisionReason,
+        provenance: Provenance<'_>,
         cx: &mut DecisionContext<'_>,
         status: &mut Status,
     ) {
-        // Refused on arrival: answered in the call that received it.
         let began_ns = cx.sink.now_ns();
-        self.begin(batch, cx.now_ns, reason, 0);
+        self.begin(batch, received_ns, reason, 0);
         self.decision.trajectory.n_samples = 0;
-        self.send(batch, None, Provenance::NONE, began_ns, cx, status);
+        self.decision.frame_seq = provenance.frame_seq;
+        self.send(batch, None, provenance, began_ns, cx, status);
     }
 
     /// Records a result that came too late: never sent, logged as late (`answer.start_state`

@@ -52,6 +52,8 @@ pub enum Script {
     Panic = 2,
     /// +inf advantage on the best candidate.
     Inf = 3,
+    /// Computes until cancelled (a job still in flight when the daemon stops).
+    Stall = 4,
 }
 
 pub struct ScriptedBackend {
@@ -68,9 +70,15 @@ impl PlanBackend for ScriptedBackend {
     fn plan(
         &mut self,
         job: &PlanJob,
-        _cancel: &AtomicBool,
+        cancel: &AtomicBool,
         out: &mut PlanResult,
     ) -> Result<(), BackendError> {
+        if self.script.load(Ordering::Acquire) == Script::Stall as u8 {
+            while !cancel.load(Ordering::Acquire) {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            return Err(BackendError::Cancelled);
+        }
         let b = job.candidates;
         out.candidates = b;
         out.scored_frames = 2;

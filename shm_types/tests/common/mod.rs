@@ -239,6 +239,7 @@ pub fn decision_reason_name(reason: DecisionReason) -> &'static str {
         DecisionReason::FallbackNonFinite => "DecisionReason_FallbackNonFinite",
         DecisionReason::FallbackReplayedBatch => "DecisionReason_FallbackReplayedBatch",
         DecisionReason::FallbackComputeFault => "DecisionReason_FallbackComputeFault",
+        DecisionReason::FallbackShutdown => "DecisionReason_FallbackShutdown",
     }
 }
 
