@@ -121,7 +121,8 @@ pub struct PluginStats {
     /// `header.seq` of the decision being executed (0 = holding).
     pub active_decision_seq: u64,
     /// Valid decisions that carried no setpoints on purpose (`trajectory.n_samples == 0`: a
-    /// replayed batch's answer, a fallback before any robot state): a no-op, not a refusal.
+    /// replayed batch's answer, a fallback before any robot state, the daemon's answers while it
+    /// shuts down): a no-op, not a refusal.
     /// Appended after the first layout (see [`PluginStats::V1_SIZE`]).
     pub decisions_without_setpoints: u64,
 }

@@ -237,6 +237,7 @@ fn a_switch_during_the_start_offset_blend_is_joined_inside_the_limits() {
     // limits; the smoother plans at 0.4 × the acceleration and 0.05 × the jerk limits, and the
     // blend adds at most ~0.15 rad/s² and ~8 rad/s³ to it.
     let worst = robot.assert_within_limits("switches during the blend");
+    println!("worst finite difference / limit across the switches: {worst:?}");
     assert!(worst.acceleration < 0.45 && worst.jerk < 0.06, "{worst:?}");
     // The switches happened while the blend still held the command off the samples.
     for (t, name) in [(&v2, "v2"), (&v3, "v3")] {
