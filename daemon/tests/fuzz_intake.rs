@@ -159,7 +159,7 @@ fn the_decision_path_survives_mutated_inputs_and_answers_every_batch_once() {
     let mut rng = Rng(0xF0CC_AC1A);
     let mut h = Harness::new();
     h.context(3);
-    h.planner.on_robot_state(&robot_state(1)).unwrap();
+    h.planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
     let mut f = LatentFrame::boxed_zeroed();
     let mut t = TaskEmbedding::boxed_zeroed();
     let mut r = RobotState::boxed_zeroed();
@@ -186,7 +186,7 @@ fn the_decision_path_survives_mutated_inputs_and_answers_every_batch_once() {
             2 => {
                 *r = *robot_state(round);
                 mutate(&mut *r, &mut rng, 32, 152);
-                let _ = h.planner.on_robot_state(&r);
+                let _ = h.planner.on_robot_state(&r, 1, now());
             }
             _ => {
                 batch_seq += 1;

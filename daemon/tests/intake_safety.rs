@@ -105,7 +105,7 @@ fn a_frame_stamped_in_the_future_is_refused_and_cannot_serve_as_context() {
 fn a_deadline_absurdly_far_ahead_and_a_future_batch_stamp_are_refused_with_a_hold() {
     let mut h = Harness::new();
     h.context(2);
-    h.planner.on_robot_state(&robot_state(1)).unwrap();
+    h.planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
     let far = batch(1, 2, 2, 3600 * SECOND);
     let err = h.batch(&far, 1).unwrap_err();
     assert!(
@@ -140,7 +140,7 @@ fn a_deadline_absurdly_far_ahead_and_a_future_batch_stamp_are_refused_with_a_hol
 fn chunk_values_outside_the_documented_range_are_refused_not_clamped() {
     let mut h = Harness::new();
     h.context(2);
-    h.planner.on_robot_state(&robot_state(1)).unwrap();
+    h.planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
     let cases: [(usize, usize, usize, f32); 4] = [
         (0, 0, 0, 1.0001), // joint velocity above +1
         (1, 14, 6, -1.5),  // joint velocity below −1
@@ -277,7 +277,7 @@ fn a_frame_with_an_implausible_joint_state_is_refused_and_counted() {
 fn the_activation_lead_counts_from_the_decision_not_from_the_cycle_start() {
     let mut h = Harness::new();
     h.context(2);
-    h.planner.on_robot_state(&robot_state(1)).unwrap();
+    h.planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
     h.batch(&batch(1, 2, 2, 5 * SECOND), 1).unwrap();
     let mut cycle_start = 0;
     for _ in 0..10_000 {
@@ -456,7 +456,7 @@ fn a_late_wake_that_collects_a_result_is_learned_by_the_reserve() {
 fn stopping_answers_the_job_in_flight_and_every_queued_batch_once_without_setpoints() {
     let mut h = Harness::new();
     h.context(3);
-    h.planner.on_robot_state(&robot_state(1)).unwrap();
+    h.planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
     h.set_script(Script::Stall);
     for seq in 1..=3 {
         h.batch(&batch(seq, 3, 2, 10 * SECOND), 1).unwrap();
@@ -515,4 +515,70 @@ fn stopping_answers_the_job_in_flight_and_every_queued_batch_once_without_setpoi
     let seqs: Vec<u64> = h.sink.decisions.iter().map(|d| d.batch_seq).collect();
     assert_eq!(seqs, [1, 2, 3, 4, 5, 2]);
     assert_eq!(h.planner.executor().trajectories, executed);
+}
+
+// A measured state that is replayed, stale or stamped ahead would make the daemon plan from
+// where the arm was (or claims to be), not where it is: refused with its typed error, counted,
+// and never used. (Before, any plausible state replaced the last one.)
+#[test]
+fn a_replayed_stale_or_future_robot_state_is_refused_counted_and_not_used() {
+    let mut h = Harness::new();
+    h.context(3);
+    let accepted = robot_state(5);
+    h.planner.on_robot_state(&accepted, 1, now()).unwrap();
+
+    let moved = |seq: u64, stamp_ns: u64| {
+        let mut r = robot_state(seq);
+        r.header.stamp_ns = stamp_ns;
+        r.q[0] += 0.3;
+        r
+    };
+    // The same sequence number again from the same port.
+    let err = h
+        .planner
+        .on_robot_state(&moved(5, now()), 1, now())
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ValidationError::SequenceRegression {
+                previous: 5,
+                found: 5
+            }
+        ),
+        "{err:?}"
+    );
+    // A fresh port (its sequence restarts) with a state older than the accepted one.
+    let err = h
+        .planner
+        .on_robot_state(&moved(1, accepted.header.stamp_ns - 1), 2, now())
+        .unwrap_err();
+    assert!(matches!(err, ValidationError::StaleStamp { .. }), "{err:?}");
+    // Stamped further ahead of the daemon's clock than a clock step allows.
+    let t = now();
+    let err = h
+        .planner
+        .on_robot_state(&moved(6, t + 10 * MAX_STAMP_AHEAD_NS), 1, t)
+        .unwrap_err();
+    assert!(
+        matches!(err, ValidationError::StampInFuture { .. }),
+        "{err:?}"
+    );
+
+    let s = h.planner.status();
+    assert_eq!((s.robot_states_received, s.robot_states_rejected), (1, 3));
+    // A refused batch is answered with a hold where the arm is: the accepted state, not a
+    // refused one.
+    let mut bad = batch(1, 3, 2, 5 * SECOND);
+    bad.n_candidates = 0;
+    assert!(h.batch(&bad, 1).is_err());
+    let hold = h.last();
+    assert_eq!(hold.reason(), Some(DecisionReason::FallbackInvalidInput));
+    assert_eq!(hold.trajectory.position(0)[0], READY_Q[0] as f32 as f64);
+
+    // A newer state from the fresh port is used.
+    h.planner
+        .on_robot_state(&moved(2, now()), 2, now())
+        .unwrap();
+    assert_eq!(h.planner.status().robot_states_received, 2);
 }

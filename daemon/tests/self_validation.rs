@@ -167,7 +167,14 @@ impl Rig {
     }
 
     /// A robot state stamped `stamp_ns` (plugin clock = CLOCK_MONOTONIC).
+    /// A state the plugin measured at `stamp_ns`, delivered no earlier than that (a state
+    /// stamped ahead of the daemon's clock is refused).
     fn robot_at(&mut self, seq: u64, stamp_ns: u64, q0_offset_rad: f64, active: u64, refused: u64) {
+        while now() < stamp_ns {
+            std::thread::sleep(std::time::Duration::from_nanos(
+                stamp_ns - now().min(stamp_ns),
+            ));
+        }
         let mut r: Box<RobotState> = robot_state(seq);
         r.header.stamp_ns = stamp_ns;
         r.q[0] += q0_offset_rad;
@@ -177,7 +184,7 @@ impl Rig {
             r.refusals = 1;
             r.last_refusal_code = 8;
         }
-        self.planner.on_robot_state(&r).unwrap();
+        self.planner.on_robot_state(&r, 1, now()).unwrap();
     }
 }
 

@@ -646,6 +646,10 @@ typedef struct Status {
    */
   uint64_t robot_states_received;
   /**
+   * Robot states refused by validation (implausible, replayed, stale or future-stamped).
+   */
+  uint64_t robot_states_rejected;
+  /**
    * Decisions published.
    */
   uint64_t decisions_published;

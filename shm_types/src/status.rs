@@ -60,6 +60,8 @@ pub struct Status {
     pub tasks_received: u64,
     /// Robot states accepted.
     pub robot_states_received: u64,
+    /// Robot states refused by validation (implausible, replayed, stale or future-stamped).
+    pub robot_states_rejected: u64,
     /// Decisions published.
     pub decisions_published: u64,
     /// Decisions published after their deadline (should stay 0).
@@ -88,7 +90,7 @@ pub struct Status {
     pub receive_errors: u64,
 }
 
-crate::assert_layout!(Status, size = 272, align = 8);
+crate::assert_layout!(Status, size = 280, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
 unsafe impl PlainData for Status {}
 // SAFETY: as above; the layout tests check it against the C header.

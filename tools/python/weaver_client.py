@@ -321,6 +321,7 @@ class Status(ctypes.Structure):
         ("batches_rejected", c_uint64),
         ("tasks_received", c_uint64),
         ("robot_states_received", c_uint64),
+        ("robot_states_rejected", c_uint64),
         ("decisions_published", c_uint64),
         ("decisions_late", c_uint64),
         ("late_results", c_uint64),

@@ -334,12 +334,14 @@ fn drain_context<E: ChunkExecutor>(
                 Err(e) => observer.on_rejection(Stream::Task, &e),
             }
         }),
-        receive_each(&ctx.robot, &mut inbox.robot, |robot, _| {
-            match planner.on_robot_state(robot) {
+        receive_each(
+            &ctx.robot,
+            &mut inbox.robot,
+            |robot, origin| match planner.on_robot_state(robot, origin, monotonic_ns()) {
                 Ok(()) => observer.on_robot_state(robot),
                 Err(e) => observer.on_rejection(Stream::RobotState, &e),
-            }
-        }),
+            },
+        ),
     ];
     planner.status_mut().receive_errors +=
         drained.iter().filter(|&&d| d == Drained::Failed).count() as u64;

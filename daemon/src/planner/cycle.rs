@@ -107,6 +107,9 @@ pub struct Planner<E: ChunkExecutor> {
     /// `header.stamp_ns` of the newest accepted batch, over every publisher: a batch not newer
     /// is a replay even from a fresh publisher port (whose sequence starts again).
     pub(super) batch_stamp: StampOrder,
+    /// Sequence per port and stamp order of the measured robot states.
+    pub(super) robot_seq: PublisherSequence,
+    pub(super) robot_stamp: StampOrder,
     /// Compute panics since the last successful job.
     pub(super) consecutive_faults: u32,
     /// [`Planner::shut_down`] ran: admitted batches are answered, not planned.
@@ -143,6 +146,8 @@ impl<E: ChunkExecutor> Planner<E> {
             frame_seq: PublisherSequence::default(),
             batch_seq: PublisherSequence::default(),
             batch_stamp: StampOrder::default(),
+            robot_seq: PublisherSequence::default(),
+            robot_stamp: StampOrder::default(),
             consecutive_faults: 0,
             stopping: false,
         }

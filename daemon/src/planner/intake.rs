@@ -112,12 +112,23 @@ impl<E: ChunkExecutor> Planner<E> {
         Ok(())
     }
 
-    /// The measured robot state (latest wins).
-    pub fn on_robot_state(&mut self, state: &RobotState) -> Accepted {
-        state.validate()?;
-        // A finite f64 such as 1e300 would become ±inf in every trajectory built from it (found
-        // by the mutation fuzzer).
-        check_measured(state.q, state.gripper, "q", ("gripper", 0))?;
+    /// The measured robot state (latest wins) from publisher port `origin`. Like a frame, it must
+    /// not be stamped ahead of `now_ns`, and its sequence must rise on its port; like a batch, its
+    /// stamp must be newer than every state accepted before, whichever port sent it. A replayed or
+    /// stale state would make the daemon re-plan from where the arm was, not where it is.
+    pub fn on_robot_state(&mut self, state: &RobotState, origin: u64, now_ns: u64) -> Accepted {
+        let checked = state
+            .validate()
+            .and_then(|_| state.header.validate_stamp(now_ns))
+            // A finite f64 such as 1e300 would become ±inf in every trajectory built from it
+            // (found by the mutation fuzzer).
+            .and_then(|_| check_measured(state.q, state.gripper, "q", ("gripper", 0)))
+            .and_then(|_| self.robot_seq.accept(origin, state.header.seq))
+            .and_then(|_| self.robot_stamp.accept(state.header.stamp_ns));
+        if let Err(e) = checked {
+            self.status.robot_states_rejected += 1;
+            return Err(e);
+        }
         self.robot = Some(*state);
         self.outbox.on_robot_state(state);
         self.status.robot_states_received += 1;

@@ -144,6 +144,7 @@ pub fn rust_layouts() -> Vec<StructLayout> {
             batches_rejected,
             tasks_received,
             robot_states_received,
+            robot_states_rejected,
             decisions_published,
             decisions_late,
             late_results,

@@ -263,7 +263,7 @@ impl Rig {
         self.robot_seq += 1;
         fill_robot_state(&mut self.robot, ep, dq_rad_s, self.robot_seq, stamp_ns);
         self.planner
-            .on_robot_state(&self.robot)
+            .on_robot_state(&self.robot, 1, monotonic_ns())
             .map_err(|e| format!("robot state: {e:?}"))
     }
 
