@@ -234,6 +234,14 @@ fn unit_command_line_and_limits_match_what_weaverd_accepts() {
         Some("yes")
     );
     assert_eq!(service.get("RemoveIPC"), "no");
+    // The logger creates its MCAP files with the default mode 0666 under the unit's umask:
+    // group members may read them (the README's log readers), nobody else anything.
+    let umask = u32::from_str_radix(service.get("UMask"), 8).unwrap();
+    let log_file_mode = 0o666 & !umask;
+    assert_eq!(log_file_mode & 0o060, 0o040, "MCAP files {log_file_mode:o}");
+    assert_eq!(log_file_mode & 0o007, 0, "MCAP files {log_file_mode:o}");
+    let logs_mode = u32::from_str_radix(service.get("LogsDirectoryMode"), 8).unwrap();
+    assert_eq!(logs_mode & 0o077, 0o050, "LogsDirectoryMode {logs_mode:o}");
     let runtime = format!("/run/{}", service.get("RuntimeDirectory"));
     let root = c.ipc.root.as_ref().expect("robot config sets [ipc] root");
     assert!(
