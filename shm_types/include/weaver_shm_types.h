@@ -217,7 +217,8 @@ enum DecisionReason
    */
   DecisionReason_Best = 0,
   /**
-   * Compute did not finish by `deadline − margin`: candidate 0.
+   * Compute did not finish by `deadline − margin − reserve` (the measured publication and
+   * wake-up reserve): candidate 0.
    */
   DecisionReason_FallbackDeadline = 1,
   /**
@@ -340,8 +341,9 @@ typedef struct MessageHeader {
  */
 typedef struct LatentFrame {
   /**
-   * Kind [`MessageKind::LatentFrame`]; `stamp_ns` = capture time [ns], never ahead of the
-   * receiver's clock (see [`MessageHeader::validate_stamp`]).
+   * Kind [`MessageKind::LatentFrame`]; `stamp_ns` = capture time [ns], at most
+   * `MAX_STAMP_AHEAD_NS` (1 ms) ahead of the receiver's clock (see
+   * [`MessageHeader::validate_stamp`]).
    */
   struct MessageHeader header;
   /**
@@ -369,6 +371,8 @@ typedef struct LatentFrame {
   uint32_t _pad0;
   /**
    * Raw robot state at capture: `[7]` joint positions [rad] then gripper closedness [0 = open, 1 = closed].
+   * The daemon refuses the whole frame unless every joint is within one turn (2π) and the
+   * gripper within 0.1 of [0, 1].
    */
   float state[STATE_DIM];
   /**
@@ -453,7 +457,9 @@ typedef struct CandidateBatch {
  */
 typedef struct RobotState {
   /**
-   * Kind [`MessageKind::RobotState`]; `stamp_ns` = measurement time [ns].
+   * Kind [`MessageKind::RobotState`]; `stamp_ns` = measurement time [ns], later than the last
+   * state the daemon accepted and at most `MAX_STAMP_AHEAD_NS` (1 ms) ahead of its clock;
+   * `seq` rises per publisher port.
    */
   struct MessageHeader header;
   /**
@@ -469,7 +475,8 @@ typedef struct RobotState {
    */
   double gripper;
   /**
-   * Control-plugin status code (`adapters::PluginStatus` as `u32`).
+   * Control-plugin status code (`adapters::PluginStatus` as `u32`; in C the
+   * `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`).
    */
   uint32_t plugin_status;
   /**

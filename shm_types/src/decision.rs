@@ -13,7 +13,8 @@ use crate::wire::{PlainData, WireMessage};
 pub enum DecisionReason {
     /// Highest advantage over all candidates at full settings.
     Best = 0,
-    /// Compute did not finish by `deadline − margin`: candidate 0.
+    /// Compute did not finish by `deadline − margin − reserve` (the measured publication and
+    /// wake-up reserve): candidate 0.
     FallbackDeadline = 1,
     /// The batch (or the context it refers to) failed validation: candidate 0.
     FallbackInvalidInput = 2,

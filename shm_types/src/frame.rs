@@ -12,8 +12,9 @@ use crate::wire::{PlainData, WireMessage};
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("weaver.LatentFrame.v2")]
 pub struct LatentFrame {
-    /// Kind [`MessageKind::LatentFrame`]; `stamp_ns` = capture time [ns], never ahead of the
-    /// receiver's clock (see [`MessageHeader::validate_stamp`]).
+    /// Kind [`MessageKind::LatentFrame`]; `stamp_ns` = capture time [ns], at most
+    /// `MAX_STAMP_AHEAD_NS` (1 ms) ahead of the receiver's clock (see
+    /// [`MessageHeader::validate_stamp`]).
     pub header: MessageHeader,
     /// Trial (episode) this frame belongs to. A frame whose `trial_id` differs from the previous
     /// frame's starts a new trial: the daemon forgets every earlier frame (memory, history) and the
@@ -29,6 +30,8 @@ pub struct LatentFrame {
     /// Explicit padding, zero.
     pub _pad0: u32,
     /// Raw robot state at capture: `[7]` joint positions [rad] then gripper closedness [0 = open, 1 = closed].
+    /// The daemon refuses the whole frame unless every joint is within one turn (2π) and the
+    /// gripper within 0.1 of [0, 1].
     pub state: [f32; STATE_DIM],
     /// Scaled VAE latents, `[views][tokens][features]` flattened with the *actual* counts
     /// (element `(v, t, f)` at `v·tokens·features + t·features + f`); the rest is unused.

@@ -14,7 +14,9 @@ use crate::wire::{PlainData, WireMessage};
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("weaver.RobotState.v2")]
 pub struct RobotState {
-    /// Kind [`MessageKind::RobotState`]; `stamp_ns` = measurement time [ns].
+    /// Kind [`MessageKind::RobotState`]; `stamp_ns` = measurement time [ns], later than the last
+    /// state the daemon accepted and at most `MAX_STAMP_AHEAD_NS` (1 ms) ahead of its clock;
+    /// `seq` rises per publisher port.
     pub header: MessageHeader,
     /// Measured joint positions `[7]` [rad].
     pub q: [f64; ARM_JOINTS],
@@ -22,7 +24,8 @@ pub struct RobotState {
     pub dq: [f64; ARM_JOINTS],
     /// Gripper closedness [0 = open, 1 = closed].
     pub gripper: f64,
-    /// Control-plugin status code (`adapters::PluginStatus` as `u32`).
+    /// Control-plugin status code (`adapters::PluginStatus` as `u32`; in C the
+    /// `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`).
     pub plugin_status: u32,
     /// Reason of the most recent refusal (`weaver_limits::safety::RefusalReason` as `u32`; 0 = none
     /// since the plugin opened).

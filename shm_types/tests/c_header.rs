@@ -219,3 +219,52 @@ fn c_layout_matches_rust() {
         assert_eq!(constants[name], value, "C constant {name}");
     }
 }
+
+/// The README's wire table is what a C or C++ peer is written from: every message row names
+/// the type name and size iceoryx2 will check (a stale `.v1` or byte count is refused at open).
+#[test]
+fn readme_wire_table_gives_each_message_its_type_name_and_size() {
+    let readme = std::fs::read_to_string(common::workspace_root().join("README.md")).unwrap();
+    let table = readme
+        .split("## Wire contract")
+        .nth(1)
+        .expect("README has a wire contract section");
+    let mut rows = std::collections::HashMap::new();
+    for line in table
+        .lines()
+        .skip(1)
+        .take_while(|l| l.is_empty() || l.starts_with('|'))
+    {
+        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+        let [_, message, _, type_name, bytes, _] = cells[..] else {
+            continue;
+        };
+        let (Some(message), Some(type_name)) =
+            (message.split('`').nth(1), type_name.split('`').nth(1))
+        else {
+            continue;
+        };
+        let bytes: String = bytes.chars().filter(char::is_ascii_digit).collect();
+        rows.insert(message.to_string(), (type_name.to_string(), bytes));
+    }
+    let messages = [
+        "LatentFrame",
+        "TaskEmbedding",
+        "CandidateBatch",
+        "RobotState",
+        "PlanDecision",
+        "Status",
+    ];
+    for layout in rust_layouts().iter().filter(|l| messages.contains(&l.name)) {
+        let row = rows
+            .get(layout.name)
+            .unwrap_or_else(|| panic!("README wire table lacks {}", layout.name));
+        assert_eq!(
+            (row.0.as_str(), row.1.as_str()),
+            (layout.type_name, layout.size.to_string().as_str()),
+            "README row of {}",
+            layout.name
+        );
+    }
+    assert_eq!(rows.len(), messages.len(), "{rows:?}");
+}
