@@ -74,7 +74,8 @@ impl JoinState {
     /// are `prev_join`'s history (an instant earlier than `prev.activation − 2·period` gets its
     /// oldest entry); from it on, `prev` as executed ([`executed_position`]: its samples with
     /// its [`StartBlend`] against `prev_join` over `blend_samples`); after its end, its last
-    /// sample. The blend's rates at activation are carried. This is exactly the plugin's history
+    /// sample. The blend's rates at activation are carried. The gripper history is always known:
+    /// where `prev_join`'s is not, `prev`'s sample 0 stands in. This is exactly the plugin's history
     /// when it switches from `prev` (or replaces `prev` while still pending,
     /// `activation_ns == prev.activation_ns`), so the daemon checks a chained trajectory against
     /// the motion the loop really commanded.
@@ -91,7 +92,7 @@ impl JoinState {
             blend: prev_join.blend,
             ..Self::default()
         };
-        let mut gripper = Some([0.0; 3]);
+        let mut gripper = [0.0; 3];
         for i in 0..3 {
             let back = (2 - i) as u64 * period;
             let g = match activation_ns.checked_sub(back) {
@@ -104,22 +105,25 @@ impl JoinState {
                     if i == 2 {
                         out.blend = blend.rates_at(k, blend_samples);
                     }
-                    Some(prev.position(k.min(n - 1))[ARM_JOINTS])
+                    prev.position(k.min(n - 1))[ARM_JOINTS]
                 }
                 _ => {
                     // Periods before prev's activation: 1 → prev_join's sample −1, 2 → −2.
                     let before = (prev.activation_ns + back).saturating_sub(activation_ns) / period;
                     let h = 2 - (before as usize).min(2);
                     out.q_rad[i] = prev_join.q_rad[h];
-                    prev_join.gripper.map(|g| g[h])
+                    // Unknown (prev joined a measured state): prev's own sample 0, the gripper
+                    // it was planned from, as the joints assume prev started from rest there.
+                    // Never left unknown: whether a chained trajectory's gripper is checked must
+                    // not depend on how close to prev's activation it activates.
+                    prev_join
+                        .gripper
+                        .map_or(prev.position(0)[ARM_JOINTS], |g| g[h])
                 }
             };
-            gripper = gripper.zip(g).map(|(mut all, g)| {
-                all[i] = g;
-                all
-            });
+            gripper[i] = g;
         }
-        out.gripper = gripper;
+        out.gripper = Some(gripper);
         out
     }
 

@@ -278,3 +278,33 @@ fn the_daemons_join_model_is_the_commanded_history_across_switches_during_the_bl
     let r = validate_trajectory(&v2, &restarted, &limits).unwrap_err();
     assert_eq!((r.reason, r.sample), (RefusalReason::Jerk, 1), "{r:?}");
 }
+
+// The daemon's model of the gripper it chains onto is known however soon after the last
+// activation the next one comes: within two periods the history reaches back before the last
+// trajectory, to the measured state it joined (gripper unknown there), and the last trajectory's
+// own sample 0 stands in. Left unknown, the daemon's check of a gripper step depended on timing
+// (its intake test failed under load only).
+#[test]
+fn the_chained_gripper_history_is_known_however_close_to_the_last_activation() {
+    let limits = TrajectoryLimits::default();
+    let mut moves = Moves::default();
+    let v1 = gripper_shifted(&moves.start_at_rest(HOME, DELTA, T0), 0.3);
+    for after_ms in [0, 1, 2, 50] {
+        let act = T0 + after_ms * MS;
+        let join = JoinState::continuing(&v1, &JoinState::at_rest(HOME), act, 200);
+        assert_eq!(join.gripper, Some([0.3; 3]), "{after_ms} ms");
+        // A next trajectory starting the gripper at 0 is refused at every one of them.
+        let mut next = gripper_shifted(&v1, -0.3);
+        next.activation_ns = act;
+        let q: [f64; 7] = std::array::from_fn(|j| join.position()[j]);
+        for k in 0..next.n_samples as usize {
+            next.positions[k * 8..k * 8 + 7].copy_from_slice(&q);
+        }
+        let r = validate_join(&next, &join, &limits).unwrap_err();
+        assert_eq!(
+            (r.reason, r.joint),
+            (RefusalReason::Velocity, 7),
+            "{after_ms} ms"
+        );
+    }
+}
