@@ -201,8 +201,15 @@ impl WeaverIpc {
 
     /// The same domain under another iceoryx2 root directory (service, node and socket files;
     /// default `/tmp/iceoryx2/`). Every peer of a deployment must use the same root; the daemon
-    /// takes it from `[ipc] root`.
+    /// takes it from `[ipc] root`. The root must be absolute: a relative one would resolve
+    /// against each process's working directory, and peers started elsewhere would sit on a
+    /// root of their own without any error.
     pub fn with_root(mut self, root: &std::path::Path) -> Result<Self, IpcSetupError> {
+        if !root.is_absolute() {
+            return Err(IpcSetupError(format!(
+                "root {root:?} is not an absolute path"
+            )));
+        }
         let text = root
             .to_str()
             .ok_or_else(|| IpcSetupError(format!("root {root:?} is not UTF-8")))?;

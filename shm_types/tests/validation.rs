@@ -774,3 +774,18 @@ fn errors_name_their_field_in_display_and_have_distinct_codes() {
     codes.dedup();
     assert_eq!(codes.len(), all.len());
 }
+
+// A relative root resolves against each process's working directory: peers started elsewhere
+// would each sit on a root of their own, with no error anywhere.
+#[test]
+fn an_iceoryx2_root_must_be_absolute() {
+    let ipc = shm_types::services::WeaverIpc::new("default").unwrap();
+    let err = ipc
+        .clone()
+        .with_root(std::path::Path::new("run/weaver/iceoryx2"))
+        .unwrap_err();
+    assert!(err.to_string().contains("absolute"), "{err}");
+    assert!(ipc
+        .with_root(std::path::Path::new("/run/weaver/iceoryx2"))
+        .is_ok());
+}
