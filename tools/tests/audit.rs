@@ -66,11 +66,9 @@ fn decision(r: &mut DecisionRecord, i: u64, late: bool) {
 
 fn frame(seq: u64) -> Box<LatentFrame> {
     let mut f = boxed_zeroed::<LatentFrame>();
-    f.header = MessageHeader::new(
-        MessageKind::LatentFrame,
-        seq,
-        900_000_000 + seq * 100_000_000,
-    );
+    // Captured before the decisions that use it (decision i computes at 1 s + i · 100 ms and
+    // uses frames i ..= i + 7): replay takes no frame stamped after a decision's compute start.
+    f.header = MessageHeader::new(MessageKind::LatentFrame, seq, seq * 100_000_000);
     f.n_views = 1;
     f.tokens_per_view = 2;
     f.features_per_token = 2;

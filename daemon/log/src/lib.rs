@@ -24,8 +24,9 @@
 //! * log time = the record's own CLOCK_MONOTONIC stamp (decision: published, else compute end,
 //!   else received), so plots line up with the daemon's clock.
 //!
-//! A replay finds a decision's inputs by sequence number: memory and history frames on
-//! `/camera/latents` (`memory_frame_seqs`, `history_frame_seqs`), the task on `/planner/task`
+//! A replay finds a decision's inputs by sequence number within its session and by log order
+//! (seqs repeat after a publisher restart; see [`replay::InputIndex`]): memory and history frames
+//! on `/camera/latents` (`memory_frame_seqs`, `history_frame_seqs`), the task on `/planner/task`
 //! (`task_seq`), the actions and seed in the record, the model by `model_id`.
 
 mod disk;

@@ -74,16 +74,29 @@ impl ReadOptions {
     }
 }
 
+/// A frame or task message with its place in the file relative to the decision records.
+///
+/// Sequence numbers alone do not identify a record: a restarted publisher counts from 1 again,
+/// so one file can hold two frames with the same `header.seq`. Replay matches a decision with
+/// the record it used by where each was logged (see [`super::replay::InputIndex`]).
+#[derive(Debug)]
+pub struct Logged<T> {
+    /// Decision records that precede this message in the file: it was logged after decision
+    /// `decisions_before - 1` and before decision `decisions_before` (of [`LogFile::decisions`]).
+    pub decisions_before: usize,
+    pub record: Box<T>,
+}
+
 /// Everything read from one log file.
 #[derive(Debug, Default)]
 pub struct LogFile {
     pub path: Option<PathBuf>,
     /// Decision records in file order (each validated).
     pub decisions: Vec<Box<DecisionRecord>>,
-    /// Latent frames by `header.seq` (with `ReadOptions::frames`).
-    pub frames: BTreeMap<u64, Box<LatentFrame>>,
-    /// Task embeddings in file order (with `ReadOptions::tasks`).
-    pub tasks: Vec<Box<TaskEmbedding>>,
+    /// Latent frames in file order (with `ReadOptions::frames`); seqs may repeat.
+    pub frames: Vec<Logged<LatentFrame>>,
+    /// Task embeddings in file order (with `ReadOptions::tasks`); seqs may repeat.
+    pub tasks: Vec<Logged<TaskEmbedding>>,
     /// Messages per topic (all topics, kept or not).
     pub topic_counts: BTreeMap<String, u64>,
     /// Metadata records: name, key/values.
@@ -110,6 +123,34 @@ impl LogFile {
     /// Messages on `topic`.
     pub fn count(&self, topic: &str) -> u64 {
         self.topic_counts.get(topic).copied().unwrap_or(0)
+    }
+
+    /// The last frame logged with `header.seq == seq`, if frames were kept.
+    pub fn frame(&self, seq: u64) -> Option<&LatentFrame> {
+        self.frames
+            .iter()
+            .rev()
+            .find(|f| f.record.header.seq == seq)
+            .map(|f| &*f.record)
+    }
+
+    /// A key of metadata record `weaver.log` (written by the logger at the head of every file).
+    fn log_info(&self, key: &str) -> Option<&str> {
+        self.metadata
+            .iter()
+            .find(|(name, _)| name == "weaver.log")
+            .and_then(|(_, m)| m.get(key))
+            .map(String::as_str)
+    }
+
+    /// The daemon run (session) that wrote the file: `weaver.log` metadata `session`.
+    pub fn session(&self) -> Option<&str> {
+        self.log_info("session")
+    }
+
+    /// The file's place in its session's rotation: `weaver.log` metadata `file_index`.
+    pub fn file_index(&self) -> Option<u32> {
+        self.log_info("file_index").and_then(|i| i.parse().ok())
     }
 }
 
@@ -218,7 +259,10 @@ fn decode_message(
             if options.frames {
                 let frame = boxed_from_bytes::<LatentFrame>(data)
                     .map_err(|n| size_error(topic, size_of::<LatentFrame>(), n))?;
-                file.frames.insert(frame.header.seq, frame);
+                file.frames.push(Logged {
+                    decisions_before: file.decisions.len(),
+                    record: frame,
+                });
             }
         }
         TOPIC_TASK => {
@@ -228,7 +272,10 @@ fn decode_message(
             if options.tasks {
                 let task = boxed_from_bytes::<TaskEmbedding>(data)
                     .map_err(|n| size_error(topic, size_of::<TaskEmbedding>(), n))?;
-                file.tasks.push(task);
+                file.tasks.push(Logged {
+                    decisions_before: file.decisions.len(),
+                    record: task,
+                });
             }
         }
         TOPIC_LOG_STATS | TOPIC_STATUS => {

@@ -8,7 +8,7 @@
 
 use std::collections::BTreeMap;
 
-use shm_types::limits::{MAX_CANDIDATES, MODEL_ID_BYTES};
+use shm_types::limits::{MAX_CANDIDATES, MAX_STAMP_AHEAD_NS, MODEL_ID_BYTES};
 use shm_types::{LatentFrame, TaskEmbedding};
 
 use super::read::LogFile;
@@ -79,32 +79,128 @@ impl ReplayReport {
     }
 }
 
-/// Frames and tasks of several files (one session, e.g. rotated files), indexed by seq.
+/// Where a message sits in its session's log: (the file's rotation index, decision records
+/// before it in that file). A decision at `(file, i)` comes after every message at `≤ (file, i)`.
+type Place = (u32, usize);
+
+/// One logged frame or task, with what identifies it beyond its (repeating) seq.
+struct Entry<'a, T> {
+    place: Place,
+    /// `header.stamp_ns` [ns, CLOCK_MONOTONIC of the session's machine].
+    stamp_ns: u64,
+    record: &'a T,
+}
+
+/// Frame or task messages by (session, seq), each list in log order.
+type ByKey<'a, T> = BTreeMap<(usize, u64), Vec<Entry<'a, T>>>;
+
+/// Frames and tasks of several files, indexed so that each decision finds the records it used.
+///
+/// A seq does not identify a record: a restarted publisher (camera encoder, policy) counts from 1
+/// again, and another daemon run's files repeat the same seqs. A decision's input is the record
+/// with its seq, from the *same session* (`weaver.log` metadata `session`), stamped no later than
+/// the decision's compute start (plus the stamp skew the daemon tolerates) and logged *last
+/// before* the decision; if none was logged before it (the logger drains frames before
+/// decisions, but a frame that arrives mid-pass can trail), the first such record logged after.
 pub struct InputIndex<'a> {
-    frames: BTreeMap<u64, &'a LatentFrame>,
-    tasks: BTreeMap<u64, &'a TaskEmbedding>,
+    files: &'a [LogFile],
+    /// Per file of `files`: (session key, rotation index).
+    file_keys: Vec<(usize, u32)>,
+    frames: ByKey<'a, LatentFrame>,
+    tasks: ByKey<'a, TaskEmbedding>,
 }
 
 impl<'a> InputIndex<'a> {
-    /// Indexes the frames and tasks of `files` (read with frames and tasks kept).
+    /// Indexes the frames and tasks of `files` (read with frames and tasks kept), which may mix
+    /// sessions and come in any order.
     pub fn new(files: &'a [LogFile]) -> Self {
-        let mut frames = BTreeMap::new();
-        let mut tasks = BTreeMap::new();
+        let mut sessions: BTreeMap<&str, usize> = BTreeMap::new();
+        let mut file_keys = Vec::with_capacity(files.len());
         for file in files {
-            for (seq, frame) in &file.frames {
-                frames.insert(*seq, &**frame);
+            let next = sessions.len() + file_keys.len();
+            let key = match file.session() {
+                Some(s) => *sessions.entry(s).or_insert(next),
+                // No session recorded: the file is a session of its own.
+                None => next,
+            };
+            file_keys.push((key, file.file_index().unwrap_or(0)));
+        }
+        let mut frames: ByKey<'a, LatentFrame> = BTreeMap::new();
+        let mut tasks: ByKey<'a, TaskEmbedding> = BTreeMap::new();
+        for (file, &(session, rotation)) in files.iter().zip(&file_keys) {
+            for f in &file.frames {
+                frames
+                    .entry((session, f.record.header.seq))
+                    .or_default()
+                    .push(Entry {
+                        place: (rotation, f.decisions_before),
+                        stamp_ns: f.record.header.stamp_ns,
+                        record: &*f.record,
+                    });
             }
-            for task in &file.tasks {
-                tasks.insert(task.header.seq, &**task);
+            for t in &file.tasks {
+                tasks
+                    .entry((session, t.record.header.seq))
+                    .or_default()
+                    .push(Entry {
+                        place: (rotation, t.decisions_before),
+                        stamp_ns: t.record.header.stamp_ns,
+                        record: &*t.record,
+                    });
             }
         }
-        Self { frames, tasks }
+        // Files may come in any order; a stable sort keeps a file's own order among equal places.
+        for list in frames.values_mut() {
+            list.sort_by_key(|e| e.place);
+        }
+        for list in tasks.values_mut() {
+            list.sort_by_key(|e| e.place);
+        }
+        Self {
+            files,
+            file_keys,
+            frames,
+            tasks,
+        }
     }
 
-    /// Collects `record`'s inputs, or says which one is missing.
-    pub fn inputs(&self, record: &'a DecisionRecord) -> Result<ReplayInputs<'a>, String> {
+    /// The record with `seq` that the decision at `at` used (rule in the type's doc).
+    fn find<T>(
+        map: &ByKey<'a, T>,
+        session: usize,
+        seq: u64,
+        at: Place,
+        latest_stamp_ns: u64,
+    ) -> Option<&'a T> {
+        let list = map.get(&(session, seq))?;
+        let split = list.partition_point(|e| e.place <= at);
+        let fits = |e: &&Entry<'a, T>| e.stamp_ns <= latest_stamp_ns;
+        list[..split]
+            .iter()
+            .rev()
+            .find(fits)
+            .or_else(|| list[split..].iter().find(fits))
+            .map(|e| e.record)
+    }
+
+    /// Collects the inputs of decision `decision` of file `file` (indices into the `files` the
+    /// index was built from and that file's `decisions`), or says which one is missing.
+    ///
+    /// # Panics
+    /// If either index is out of range (a caller bug, not bad input).
+    pub fn inputs(&self, file: usize, decision: usize) -> Result<ReplayInputs<'a>, String> {
+        let record: &'a DecisionRecord = &self.files[file].decisions[decision];
+        let (session, rotation) = self.file_keys[file];
+        let at = (rotation, decision);
+        // The context was built before compute started; a publisher's stamp may run ahead of
+        // the daemon's clock by as much as the daemon accepts.
+        let started = [record.compute_start_ns, record.received_ns]
+            .into_iter()
+            .find(|&t| t != 0)
+            .unwrap_or(u64::MAX);
+        let latest_stamp_ns = started.saturating_add(MAX_STAMP_AHEAD_NS);
         let frame = |seq: &u64| {
-            self.frames.get(seq).copied().ok_or_else(|| {
+            Self::find(&self.frames, session, *seq, at, latest_stamp_ns).ok_or_else(|| {
                 format!("frame {seq} not in the log (bulk channel /camera/latents off, or an earlier file missing)")
             })
         };
@@ -118,16 +214,24 @@ impl<'a> InputIndex<'a> {
             .iter()
             .map(frame)
             .collect::<Result<_, _>>()?;
-        let task = self
-            .tasks
-            .get(&record.task_seq)
-            .copied()
+        let task = Self::find(&self.tasks, session, record.task_seq, at, latest_stamp_ns)
             .ok_or_else(|| format!("task embedding seq {} not in the log", record.task_seq))?;
         Ok(ReplayInputs {
             record,
             memory_frames,
             history_frames,
             task,
+        })
+    }
+
+    /// Every decision of the indexed files as (file, decision) indices for [`Self::inputs`],
+    /// with its record, in file order.
+    pub fn decisions(&self) -> impl Iterator<Item = (usize, usize, &'a DecisionRecord)> + 'a {
+        self.files.iter().enumerate().flat_map(|(f, file)| {
+            file.decisions
+                .iter()
+                .enumerate()
+                .map(move |(d, r)| (f, d, &**r))
         })
     }
 }
@@ -186,7 +290,7 @@ pub fn replay_logs(files: &[LogFile], replayer: &mut dyn DecisionReplayer) -> Re
     let index = InputIndex::new(files);
     let model = replayer.model_id();
     let mut report = ReplayReport::default();
-    for record in files.iter().flat_map(|f| f.decisions.iter()) {
+    for (file, decision, record) in index.decisions() {
         if record.evaluated_candidates == 0 {
             report.skipped += 1;
             continue;
@@ -198,7 +302,7 @@ pub fn replay_logs(files: &[LogFile], replayer: &mut dyn DecisionReplayer) -> Re
             ));
             continue;
         }
-        let inputs = match index.inputs(record) {
+        let inputs = match index.inputs(file, decision) {
             Ok(inputs) => inputs,
             Err(why) => {
                 report.not_replayable.push((record.batch_seq, why));

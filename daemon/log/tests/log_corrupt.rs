@@ -54,11 +54,21 @@ fn content(f: &LogFile) -> impl PartialEq + std::fmt::Debug {
             .collect::<Vec<_>>(),
         f.frames
             .iter()
-            .map(|(k, v)| (*k, weaver_log::bytes_of(&**v).to_vec()))
+            .map(|f| {
+                (
+                    f.decisions_before,
+                    weaver_log::bytes_of(&*f.record).to_vec(),
+                )
+            })
             .collect::<Vec<_>>(),
         f.tasks
             .iter()
-            .map(|t| weaver_log::bytes_of(&**t).to_vec())
+            .map(|t| {
+                (
+                    t.decisions_before,
+                    weaver_log::bytes_of(&*t.record).to_vec(),
+                )
+            })
             .collect::<Vec<_>>(),
         f.topic_counts.clone(),
         f.metadata.clone(),

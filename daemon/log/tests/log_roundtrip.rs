@@ -126,11 +126,11 @@ fn every_record_is_read_back_by_both_readers() {
     }
     for seq in 1..=sent.frames {
         assert!(
-            bytes_of(&**file.frames.get(&seq).unwrap()) == bytes_of(&*frame(seq)),
+            bytes_of(file.frame(seq).unwrap()) == bytes_of(&*frame(seq)),
             "frame {seq}"
         );
     }
-    assert_eq!(bytes_of(&*file.tasks[0]), bytes_of(&*task(1)));
+    assert_eq!(bytes_of(&*file.tasks[0].record), bytes_of(&*task(1)));
     assert_eq!(
         file.attachment(weaver_log::attachment_names::MODEL_CONFIG),
         Some(&b"model:\n  width: 64\n"[..])

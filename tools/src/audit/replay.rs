@@ -29,11 +29,11 @@ pub fn check_inputs(files: &[LogFile]) -> (u64, Vec<(u64, String)>) {
     let index = InputIndex::new(files);
     let mut ready = 0;
     let mut missing = Vec::new();
-    for record in files.iter().flat_map(|f| f.decisions.iter()) {
+    for (file, decision, record) in index.decisions() {
         if record.evaluated_candidates == 0 {
             continue;
         }
-        match index.inputs(record) {
+        match index.inputs(file, decision) {
             Ok(_) => ready += 1,
             Err(why) => missing.push((record.batch_seq, why)),
         }

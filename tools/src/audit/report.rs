@@ -18,11 +18,7 @@ use super::AuditError;
 
 /// Session id of a file (`weaver.log` metadata `session`), `"unknown"` without one.
 pub fn session_of(file: &LogFile) -> String {
-    file.metadata
-        .iter()
-        .find(|(name, _)| name == "weaver.log")
-        .and_then(|(_, m)| m.get("session").cloned())
-        .unwrap_or_else(|| "unknown".into())
+    file.session().unwrap_or("unknown").to_string()
 }
 
 /// Groups files by daemon run (session), in file order within each.

@@ -1,0 +1,177 @@
+//! Replay's input lookup on logs written by the real logger: each decision is matched with the
+//! frames and task it used, although seqs repeat (a restarted publisher counts from 1 again)
+//! and although a rotated file holds only part of the session.
+
+mod log_common;
+
+use std::time::Duration;
+
+use log_common::*;
+use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::limits::{MAX_CANDIDATES, MODEL_ID_BYTES};
+use shm_types::{LatentFrame, TaskEmbedding};
+use weaver_log::read::{read_log, ReadOptions};
+use weaver_log::replay::{replay_logs, DecisionReplayer, ReplayInputs, ReplayOutcome};
+use weaver_log::{boxed_zeroed, DecisionRecord, LogContext, Logger, LoggerConfig, RecordSink};
+
+const MODEL: [u8; MODEL_ID_BYTES] = [0x5a; MODEL_ID_BYTES];
+
+/// A stand-in model whose scores depend on every input's content: a decision replayed against a
+/// frame or task other than the one it used gets other advantages, i.e. a mismatch.
+struct ContentModel;
+
+/// Candidate `c`'s advantage over `frames` (oldest first) and `task`.
+fn score(frames: &[&LatentFrame], task: &TaskEmbedding, c: usize) -> f32 {
+    let frames: f32 = frames
+        .iter()
+        .enumerate()
+        .map(|(k, f)| f.latents[0] * (k + 1) as f32 + f.state[0])
+        .sum();
+    frames + task.embedding[0] * 0.5 + c as f32 * 0.125
+}
+
+impl DecisionReplayer for ContentModel {
+    fn model_id(&self) -> [u8; MODEL_ID_BYTES] {
+        MODEL
+    }
+
+    fn replay(&mut self, inputs: &ReplayInputs<'_>) -> Result<ReplayOutcome, String> {
+        let frames: Vec<&LatentFrame> = inputs
+            .memory_frames
+            .iter()
+            .chain(&inputs.history_frames)
+            .copied()
+            .collect();
+        let r = inputs.record;
+        let mut advantages = [0.0; MAX_CANDIDATES];
+        for (c, a) in advantages
+            .iter_mut()
+            .enumerate()
+            .take(r.evaluated_candidates as usize)
+        {
+            *a = score(&frames, inputs.task, c);
+        }
+        // Selection is not what this model stands in for: it echoes the logged choice.
+        Ok(ReplayOutcome {
+            reason: r.reason,
+            chosen_index: r.chosen_index,
+            evaluated_candidates: r.evaluated_candidates,
+            advantages,
+        })
+    }
+}
+
+/// Frame `seq` of publisher run `run`, captured at `stamp_ns`: content differs between runs.
+fn run_frame(run: u64, seq: u64, stamp_ns: u64) -> Box<LatentFrame> {
+    let mut f = boxed_zeroed::<LatentFrame>();
+    f.header = MessageHeader::new(MessageKind::LatentFrame, seq, stamp_ns);
+    f.n_views = 1;
+    f.tokens_per_view = 60;
+    f.features_per_token = 64;
+    f.latents[0] = (run * 100 + seq) as f32;
+    f.state[0] = run as f32;
+    f
+}
+
+fn run_task(run: u64, stamp_ns: u64) -> Box<TaskEmbedding> {
+    let mut t = task(1);
+    t.header.stamp_ns = stamp_ns;
+    t.embedding[0] = 10.0 * run as f32;
+    t
+}
+
+/// A decision on `memory` + `history` frame seqs, computed at `compute_start_ns` with the
+/// content of `frames` and `task` (what the daemon had).
+fn decision(
+    batch_seq: u64,
+    seqs: (&[u64], &[u64]),
+    compute_start_ns: u64,
+    frames: &[&LatentFrame],
+    task: &TaskEmbedding,
+) -> Box<DecisionRecord> {
+    let mut r = boxed_zeroed::<DecisionRecord>();
+    fill_decision(&mut r, batch_seq);
+    let (memory, history) = seqs;
+    r.n_memory = memory.len() as u32;
+    r.memory_frame_seqs[..memory.len()].copy_from_slice(memory);
+    r.n_history = history.len() as u32;
+    r.history_frame_seqs[..history.len()].copy_from_slice(history);
+    r.frame_seq = *history.last().unwrap();
+    r.task_seq = task.header.seq;
+    r.received_ns = compute_start_ns - 1_000_000;
+    r.compute_start_ns = compute_start_ns;
+    r.compute_end_ns = compute_start_ns + 20_000_000;
+    r.published_ns = compute_start_ns + 21_000_000;
+    r.deadline_ns = compute_start_ns + 50_000_000;
+    r.model_id = MODEL;
+    for c in 0..r.evaluated_candidates as usize {
+        r.advantages[c] = score(frames, task, c);
+    }
+    r
+}
+
+fn push_retry<T: weaver_log::PlainData>(sink: &mut RecordSink<T>, value: &T) {
+    while !sink.push(value) {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// Waits until the logger has written `n` decision records.
+fn await_decisions(logger: &Logger, n: u64) {
+    while logger.stats().written[0] < n {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+// The camera encoder and the policy restart mid-session: run 2 counts frames and tasks from 1
+// again, with other content. A lookup by seq alone answers run 1's decision with run 2's frames
+// (the last ones with those seqs in the file) and reports a mismatch the daemon never made.
+#[test]
+fn a_restarted_publishers_repeated_seqs_replay_against_the_records_each_decision_used() {
+    let dir = temp_dir("log-replay-restart");
+    let mut config = LoggerConfig::new(&dir);
+    config.flush_interval = Duration::from_millis(10);
+    let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
+    let (memory, history) = ([1u64, 2, 3, 4], [5u64, 6]);
+    let seqs: Vec<u64> = memory.iter().chain(&history).copied().collect();
+    let second = 1_000_000_000;
+    for (run, batch_seq) in [(1u64, 1u64), (2, 2)] {
+        let t0 = run * 10 * second;
+        let task = run_task(run, t0);
+        let frames: Vec<Box<LatentFrame>> = seqs
+            .iter()
+            .map(|&s| run_frame(run, s, t0 + s * 66_000_000))
+            .collect();
+        push_retry(&mut p.tasks, &task);
+        for f in &frames {
+            push_retry(&mut p.frames, f);
+        }
+        let used: Vec<&LatentFrame> = frames.iter().map(|f| &**f).collect();
+        let record = decision(batch_seq, (&memory, &history), t0 + second, &used, &task);
+        push_retry(&mut p.decisions, &record);
+        // Run 2 starts only after run 1's decision is in the file, as on a live system.
+        await_decisions(&logger, batch_seq);
+    }
+    let report = logger.shutdown().unwrap();
+    let files: Vec<_> = report
+        .files
+        .iter()
+        .map(|path| {
+            read_log(
+                path,
+                ReadOptions {
+                    strict: true,
+                    frames: true,
+                    tasks: true,
+                },
+            )
+            .unwrap()
+        })
+        .collect();
+    let frames: usize = files.iter().map(|f| f.frames.len()).sum();
+    assert_eq!(frames, 2 * seqs.len(), "both runs' frames are in the log");
+    let replay = replay_logs(&files, &mut ContentModel);
+    assert_eq!(replay.checked, 2, "{replay:?}");
+    assert!(replay.all_agree(), "{replay:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
