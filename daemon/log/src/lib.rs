@@ -15,6 +15,8 @@
 //! * metadata `weaver.log` (daemon version, record version and size, session, file index, clock),
 //!   metadata `weaver.context` (caller's key/values) and one attachment per [`LogAttachment`]
 //!   (model config, norm stats, daemon config) — repeated in every file so each is self-describing;
+//! * every file after the first starts with the session's newest task and (with `log_frames`)
+//!   the last `memory_window_frames` frames, so its decisions replay from it alone;
 //! * channels — JSON (schema encoding `jsonschema`, message encoding `json`):
 //!   `/planner/decision` (summary per decision), `/robot/state`, `/planner/status`, `/log/stats`;
 //!   raw (schema and message encoding `weaver.raw.v1`: the message is the little-endian `repr(C)`
@@ -37,6 +39,7 @@ pub mod replay;
 mod ring;
 pub mod schema;
 mod thread;
+mod window;
 mod writer;
 
 use std::collections::BTreeMap;
@@ -102,6 +105,11 @@ pub struct LoggerConfig {
     pub rotate_interval: Duration,
     /// Log every `LatentFrame` on `/camera/latents` (needed for replay).
     pub log_frames: bool,
+    /// Frames a decision's context can reach back, `M·t_mem + n_h` (memory frames × memory
+    /// stride + history frames). With `log_frames`, the last this many frames written are
+    /// written again at the head of every new file, so a rotated file's first decisions replay
+    /// without the earlier file. Preallocated at start (~120 KiB a frame); 0 = none.
+    pub memory_window_frames: usize,
     pub queues: QueueCapacities,
     /// How often the logger thread looks at its queues when nothing woke it.
     pub poll_interval: Duration,
@@ -130,6 +138,8 @@ impl LoggerConfig {
             rotate_bytes: 1 << 30,
             rotate_interval: Duration::from_secs(600),
             log_frames: true,
+            // The reference layout: 6 memory frames 5 apart, 2 history frames.
+            memory_window_frames: 6 * 5 + 2,
             queues: QueueCapacities::default(),
             poll_interval: Duration::from_millis(5),
             recover_on_start: true,

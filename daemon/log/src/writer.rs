@@ -17,6 +17,7 @@ use mcap::{Attachment, WriteOptions, Writer};
 use super::disk::{DiskQuota, LogFileWriter};
 use super::record::{DecisionRecord, DECISION_RECORD_VERSION};
 use super::schema::*;
+use super::window::FrameWindow;
 use super::{LogCompression, LogContext, LogError, LoggerConfig};
 use shm_types::wire::bytes_of;
 use shm_types::{LatentFrame, RobotState, Status, TaskEmbedding};
@@ -104,6 +105,9 @@ pub(crate) struct FileSink {
     /// once per instruction, and a file that starts after it would otherwise hold decisions whose
     /// embedding only an earlier file has.
     last_task: Option<Box<TaskEmbedding>>,
+    /// The last frames written (the memory window), written again at the start of every later
+    /// file for the same reason: a decision's memory reaches frames only the previous file has.
+    window: FrameWindow,
 }
 
 impl FileSink {
@@ -114,7 +118,6 @@ impl FileSink {
         Self {
             session: utc_stamp(unix_s),
             quota: config.simulate_disk_full_after_bytes.map(DiskQuota::new),
-            config,
             context,
             next_index: 0,
             file: None,
@@ -123,6 +126,12 @@ impl FileSink {
             hex: String::with_capacity(64),
             finished: Vec::new(),
             last_task: None,
+            window: FrameWindow::new(if config.log_frames {
+                config.memory_window_frames
+            } else {
+                0
+            }),
+            config,
         }
     }
 
@@ -183,7 +192,11 @@ impl FileSink {
             self.last_task = Some(task);
             written?;
         }
-        Ok(())
+        // Taken out and put back (no copy, no allocation) so the writer can borrow self.
+        let window = std::mem::replace(&mut self.window, FrameWindow::new(0));
+        let written = (0..window.len()).try_for_each(|i| self.write_frame(window.get(i)));
+        self.window = window;
+        written
     }
 
     /// Writes a new file's metadata, attachments and channels and flushes them.
@@ -314,6 +327,12 @@ impl FileSink {
     }
 
     pub(crate) fn frame(&mut self, frame: &LatentFrame) -> Result<(), LogError> {
+        self.write_frame(frame)?;
+        self.window.keep(frame);
+        Ok(())
+    }
+
+    fn write_frame(&mut self, frame: &LatentFrame) -> Result<(), LogError> {
         self.write(
             Channel::Latents,
             stamp_or_now(frame.header.stamp_ns),

@@ -175,3 +175,77 @@ fn a_restarted_publishers_repeated_seqs_replay_against_the_records_each_decision
     assert!(replay.all_agree(), "{replay:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+// With frames logged, a rotation must not cut a decision off from its memory: each new file
+// starts with the last `memory_window_frames` frames, so every file replays on its own. Without
+// them, the first decisions of every later file name frames only the earlier file holds.
+#[test]
+fn rotation_with_frames_leaves_every_file_replayable_on_its_own() {
+    let dir = temp_dir("log-replay-rotate");
+    let mut config = LoggerConfig::new(&dir);
+    // Uncompressed: each frame adds its full ~120 KiB, so the size check rotates often.
+    config.compression = weaver_log::LogCompression::None;
+    config.flush_interval = Duration::from_millis(10);
+    config.rotate_bytes = 1 << 20;
+    // 4 memory frames 2 apart and 2 history frames: the context reaches 4·2 + 2 frames back.
+    let (m, stride, n_h) = (4u64, 2u64, 2u64);
+    config.memory_window_frames = (m * stride + n_h) as usize;
+    let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
+    let task = run_task(1, 1_000);
+    push_retry(&mut p.tasks, &task);
+    let stamp = |seq: u64| 1_000_000_000 + seq * 66_000_000;
+    let mut frames: Vec<Box<LatentFrame>> = Vec::new();
+    let n = 60u64;
+    for s in 1..=n {
+        let frame = run_frame(1, s, stamp(s));
+        push_retry(&mut p.frames, &frame);
+        frames.push(frame);
+        let memory: Vec<u64> = (0..m)
+            .map(|j| s.saturating_sub((m - j) * stride).max(1))
+            .collect();
+        let history: Vec<u64> = (0..n_h)
+            .map(|j| (s + j + 1).saturating_sub(n_h).max(1))
+            .collect();
+        let used: Vec<&LatentFrame> = memory
+            .iter()
+            .chain(&history)
+            .map(|&q| &*frames[q as usize - 1])
+            .collect();
+        let record = decision(s, (&memory, &history), stamp(s) + 10_000_000, &used, &task);
+        push_retry(&mut p.decisions, &record);
+        std::thread::sleep(Duration::from_millis(3));
+    }
+    let report = logger.shutdown().unwrap();
+    assert!(
+        report.files.len() >= 3,
+        "expected several rotations, got {:?}",
+        report.files
+    );
+    let options = ReadOptions {
+        strict: true,
+        frames: true,
+        tasks: true,
+    };
+    let mut decisions = 0;
+    for path in &report.files {
+        let file = read_log(path, options).unwrap();
+        let in_file = file.decisions.len() as u64;
+        decisions += in_file;
+        let replay = replay_logs(std::slice::from_ref(&file), &mut ContentModel);
+        assert_eq!(replay.checked, in_file, "{}: {replay:?}", path.display());
+        assert!(replay.all_agree(), "{} alone: {replay:?}", path.display());
+    }
+    assert_eq!(decisions, n);
+    let all: Vec<_> = report
+        .files
+        .iter()
+        .map(|path| read_log(path, options).unwrap())
+        .collect();
+    let replay = replay_logs(&all, &mut ContentModel);
+    assert_eq!(replay.checked, n);
+    assert!(replay.all_agree(), "{replay:?}");
+    // The repeated frames keep the files readable by an independent reader.
+    let py = python_read(&report.files);
+    assert_eq!(py_count(&py, weaver_log::schema::TOPIC_DECISION_RECORD), n);
+    let _ = std::fs::remove_dir_all(&dir);
+}
