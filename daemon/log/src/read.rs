@@ -6,6 +6,8 @@
 //! stopped).
 
 use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
 use mcap::records::Record;
@@ -16,11 +18,14 @@ use super::record::{DecisionRecord, RecordError};
 use super::schema::{
     TOPIC_DECISION_RECORD, TOPIC_LATENTS, TOPIC_LOG_STATS, TOPIC_STATUS, TOPIC_TASK,
 };
-use shm_types::wire::boxed_from_bytes;
+use shm_types::wire::{boxed_from_bytes, copy_from_bytes};
 
 /// Largest record the reader accepts [bytes]: far above any record we write, low enough that a
 /// corrupted length field cannot make the reader allocate the machine's memory.
 const RECORD_LENGTH_LIMIT: usize = 256 << 20;
+
+/// Most bytes handed to the parser per read request [bytes].
+const READ_STEP: usize = 1 << 20;
 
 /// Why a log could not be read.
 #[derive(Debug, thiserror::Error)]
@@ -30,6 +35,8 @@ pub enum LogReadError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error("reading the log: {0}")]
+    Read(std::io::Error),
     #[error("unfinished or truncated MCAP file (no summary/end magic; crashed writer?): try `weaver-audit recover`")]
     Unfinished,
     #[error("corrupt MCAP data: {0}")]
@@ -161,6 +168,16 @@ pub fn visit_records(
     strict: bool,
     visit: &mut dyn FnMut(Record<'_>) -> Result<(), LogReadError>,
 ) -> Result<(), LogReadError> {
+    visit_reader(&mut &bytes[..], strict, visit)
+}
+
+/// [`visit_records`] on a stream: the file is read as the parser asks for it, so memory holds
+/// about one chunk at a time however long the file is.
+pub fn visit_reader(
+    source: &mut dyn Read,
+    strict: bool,
+    visit: &mut dyn FnMut(Record<'_>) -> Result<(), LogReadError>,
+) -> Result<(), LogReadError> {
     let options = LinearReaderOptions::default()
         .with_skip_end_magic(!strict)
         .with_validate_chunk_crcs(true)
@@ -169,7 +186,6 @@ pub fn visit_records(
         .with_record_length_limit(RECORD_LENGTH_LIMIT);
     let body = || -> Result<(), LogReadError> {
         let mut reader = LinearReader::new_with_options(options);
-        let mut pos = 0usize;
         while let Some(event) = reader.next_event() {
             match event {
                 Err(mcap::McapError::UnexpectedEof) if strict => {
@@ -177,10 +193,21 @@ pub fn visit_records(
                 }
                 Err(err) => return Err(err.into()),
                 Ok(LinearReadEvent::ReadRequest(need)) => {
-                    let n = need.min(bytes.len() - pos);
-                    reader.insert(n).copy_from_slice(&bytes[pos..pos + n]);
+                    // At most READ_STEP at a time (the parser asks again for the rest), so a
+                    // corrupt length field cannot make it allocate more than the file holds;
+                    // 0 bytes only at the end of the input, which is how the parser sees EOF.
+                    let step = need.min(READ_STEP);
+                    let buf = reader.insert(step);
+                    let mut n = 0;
+                    while n < step {
+                        match source.read(&mut buf[n..]) {
+                            Ok(0) => break,
+                            Ok(k) => n += k,
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                            Err(e) => return Err(LogReadError::Read(e)),
+                        }
+                    }
                     reader.notify_read(n);
-                    pos += n;
                 }
                 Ok(LinearReadEvent::Record { data, opcode }) => {
                     visit(mcap::parse_record(opcode, data)?)?;
@@ -195,11 +222,45 @@ pub fn visit_records(
         .unwrap_or(Err(LogReadError::ParserPanic))
 }
 
+/// What the reader does with the decision records it decodes.
+enum Decisions<'a> {
+    /// Keeps every one in [`LogFile::decisions`].
+    Keep,
+    /// Decodes each into one reused buffer, hands it to `visit` and keeps none.
+    Stream {
+        scratch: Box<DecisionRecord>,
+        visit: &'a mut dyn FnMut(&DecisionRecord),
+    },
+}
+
+/// The decoder's state while it reads one file.
+struct Decoding<'a> {
+    file: LogFile,
+    options: ReadOptions,
+    decisions: Decisions<'a>,
+    /// Decision records decoded so far (kept or streamed).
+    decisions_seen: usize,
+}
+
 /// Decodes a log held in memory.
 pub fn read_log_bytes(bytes: &[u8], options: ReadOptions) -> Result<LogFile, LogReadError> {
-    let mut file = LogFile::default();
+    read_from(&mut &bytes[..], options, Decisions::Keep)
+}
+
+fn read_from(
+    source: &mut dyn Read,
+    options: ReadOptions,
+    decisions: Decisions<'_>,
+) -> Result<LogFile, LogReadError> {
+    let mut state = Decoding {
+        file: LogFile::default(),
+        options,
+        decisions,
+        decisions_seen: 0,
+    };
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
     let mut visit = |record: Record<'_>| -> Result<(), LogReadError> {
+        let file = &mut state.file;
         match record {
             Record::Channel(c) => {
                 topics.insert(c.id, c.topic);
@@ -214,18 +275,18 @@ pub fn read_log_bytes(bytes: &[u8], options: ReadOptions) -> Result<LogFile, Log
                     .get(&header.channel_id)
                     .ok_or(LogReadError::UnknownChannel(header.channel_id))?;
                 *file.topic_counts.entry(topic.clone()).or_default() += 1;
-                decode_message(&mut file, topic, &data, options)?;
+                decode_message(&mut state, topic, &data)?;
             }
             _ => {}
         }
         Ok(())
     };
-    match visit_records(bytes, options.strict, &mut visit) {
+    match visit_reader(source, options.strict, &mut visit) {
         Ok(()) => {}
-        Err(err) if !options.strict => file.tail_error = Some(err.to_string()),
+        Err(err) if !options.strict => state.file.tail_error = Some(err.to_string()),
         Err(err) => return Err(err),
     }
-    Ok(file)
+    Ok(state.file)
 }
 
 fn size_error(topic: &str, expected: usize, found: usize) -> LogReadError {
@@ -236,21 +297,26 @@ fn size_error(topic: &str, expected: usize, found: usize) -> LogReadError {
     }
 }
 
-fn decode_message(
-    file: &mut LogFile,
-    topic: &str,
-    data: &[u8],
-    options: ReadOptions,
-) -> Result<(), LogReadError> {
+fn decode_message(state: &mut Decoding<'_>, topic: &str, data: &[u8]) -> Result<(), LogReadError> {
+    let (file, options) = (&mut state.file, state.options);
     match topic {
         TOPIC_DECISION_RECORD => {
-            let record = boxed_from_bytes::<DecisionRecord>(data)
-                .map_err(|n| size_error(topic, size_of::<DecisionRecord>(), n))?;
-            let index = file.decisions.len();
-            record
-                .validate()
-                .map_err(|source| LogReadError::Record { index, source })?;
-            file.decisions.push(record);
+            let index = state.decisions_seen;
+            let invalid = |source| LogReadError::Record { index, source };
+            let wrong_size = |n| size_error(topic, size_of::<DecisionRecord>(), n);
+            match &mut state.decisions {
+                Decisions::Keep => {
+                    let record = boxed_from_bytes::<DecisionRecord>(data).map_err(wrong_size)?;
+                    record.validate().map_err(invalid)?;
+                    file.decisions.push(record);
+                }
+                Decisions::Stream { scratch, visit } => {
+                    copy_from_bytes(&mut **scratch, data).map_err(wrong_size)?;
+                    scratch.validate().map_err(invalid)?;
+                    visit(scratch);
+                }
+            }
+            state.decisions_seen += 1;
         }
         TOPIC_LATENTS => {
             if data.len() != size_of::<LatentFrame>() {
@@ -260,7 +326,7 @@ fn decode_message(
                 let frame = boxed_from_bytes::<LatentFrame>(data)
                     .map_err(|n| size_error(topic, size_of::<LatentFrame>(), n))?;
                 file.frames.push(Logged {
-                    decisions_before: file.decisions.len(),
+                    decisions_before: state.decisions_seen,
                     record: frame,
                 });
             }
@@ -273,7 +339,7 @@ fn decode_message(
                 let task = boxed_from_bytes::<TaskEmbedding>(data)
                     .map_err(|n| size_error(topic, size_of::<TaskEmbedding>(), n))?;
                 file.tasks.push(Logged {
-                    decisions_before: file.decisions.len(),
+                    decisions_before: state.decisions_seen,
                     record: task,
                 });
             }
@@ -295,13 +361,36 @@ fn decode_message(
     Ok(())
 }
 
-/// Reads and decodes the log at `path`.
-pub fn read_log(path: &Path, options: ReadOptions) -> Result<LogFile, LogReadError> {
-    let bytes = std::fs::read(path).map_err(|source| LogReadError::Io {
+/// Opens `path` for reading, buffered (the parser asks for small headers and whole chunks).
+fn open(path: &Path) -> Result<BufReader<File>, LogReadError> {
+    let file = File::open(path).map_err(|source| LogReadError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    let mut file = read_log_bytes(&bytes, options)?;
+    Ok(BufReader::with_capacity(1 << 20, file))
+}
+
+/// Reads and decodes the log at `path`, every decision record kept.
+pub fn read_log(path: &Path, options: ReadOptions) -> Result<LogFile, LogReadError> {
+    let mut file = read_from(&mut open(path)?, options, Decisions::Keep)?;
+    file.path = Some(path.to_path_buf());
+    Ok(file)
+}
+
+/// Reads the log at `path` as [`read_log`] does, but hands each decision record to `visit` as
+/// it is decoded instead of keeping it: [`LogFile::decisions`] stays empty, and memory holds one
+/// record (~160 KiB) and about one chunk at a time, however many decisions the file holds. What
+/// aggregates over decisions (summary, report) reads this way.
+pub fn stream_log(
+    path: &Path,
+    options: ReadOptions,
+    visit: &mut dyn FnMut(&DecisionRecord),
+) -> Result<LogFile, LogReadError> {
+    let decisions = Decisions::Stream {
+        scratch: shm_types::wire::boxed_zeroed(),
+        visit,
+    };
+    let mut file = read_from(&mut open(path)?, options, decisions)?;
     file.path = Some(path.to_path_buf());
     Ok(file)
 }

@@ -1,6 +1,7 @@
 //! `weaver-audit`: offline analysis of the daemon's MCAP decision logs (summary, CSV/JSON export,
 //! SVG/PNG plots, HTML report, Foxglove layout, replay, recovery). The file format is defined and decoded by [`weaver_log`].
 
+pub mod digest;
 pub mod export;
 pub mod foxglove;
 mod pixel_text;
@@ -11,6 +12,7 @@ pub mod summary;
 
 use std::path::{Path, PathBuf};
 
+use digest::DigestedLog;
 use weaver_log::read::{read_log, LogFile, LogReadError, ReadOptions};
 
 /// Audit failures (each maps to a clear message and a non-zero exit).
@@ -60,9 +62,12 @@ pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, AuditError> {
     Ok(out)
 }
 
-/// Reads every file (after [`expand`]), failing on the first unreadable one.
+/// Reads every file (after [`expand`]) with `read`, failing on the first unreadable one.
 /// Shows progress on stderr (see [`crate::progress`]) when there are many files.
-pub fn load(paths: &[PathBuf], options: ReadOptions) -> Result<Vec<LogFile>, AuditError> {
+fn load_with<T>(
+    paths: &[PathBuf],
+    read: impl Fn(&Path) -> Result<T, LogReadError>,
+) -> Result<Vec<T>, AuditError> {
     let files = expand(paths)?;
     let mut progress = crate::progress::Progress::new("weaver-audit", "files", files.len() as u64);
     let mut out = Vec::with_capacity(files.len());
@@ -71,7 +76,7 @@ pub fn load(paths: &[PathBuf], options: ReadOptions) -> Result<Vec<LogFile>, Aud
             .file_name()
             .map_or(String::new(), |n| n.to_string_lossy().into_owned());
         progress.start(&name);
-        out.push(read_log(p, options).map_err(|source| AuditError::Read {
+        out.push(read(p).map_err(|source| AuditError::Read {
             path: p.clone(),
             source,
         })?);
@@ -79,6 +84,20 @@ pub fn load(paths: &[PathBuf], options: ReadOptions) -> Result<Vec<LogFile>, Aud
     }
     progress.finish();
     Ok(out)
+}
+
+/// Reads every file (after [`expand`]) whole, every decision record kept (replay, export).
+pub fn load(paths: &[PathBuf], options: ReadOptions) -> Result<Vec<LogFile>, AuditError> {
+    load_with(paths, |p| read_log(p, options))
+}
+
+/// Reads every file (after [`expand`]) for aggregation (summary, report, plot): each decision
+/// record is digested as it is decoded and none is kept (see [`digest`]).
+pub fn load_digests(
+    paths: &[PathBuf],
+    options: ReadOptions,
+) -> Result<Vec<DigestedLog>, AuditError> {
+    load_with(paths, |p| DigestedLog::read(p, options))
 }
 
 /// Default output of `recover`: `x.mcap.partial` / `x.mcap` → `x.recovered.mcap`.

@@ -6,8 +6,8 @@ use std::collections::BTreeMap;
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use weaver_log::read::LogFile;
-use weaver_log::DecisionRecord;
+
+use super::digest::{DecisionDigest, DigestedLog};
 
 use super::pixel_text::PixelTextBackend;
 use super::AuditError;
@@ -57,11 +57,9 @@ pub struct PlotData {
 
 impl PlotData {
     /// Collects the series; an error when nothing was published.
-    pub fn from_logs(files: &[LogFile]) -> Result<Self, AuditError> {
-        let records: Vec<&DecisionRecord> = files
-            .iter()
-            .flat_map(|f| f.decisions.iter().map(|d| &**d))
-            .filter(|r| r.late == 0 && r.published_ns != 0)
+    pub fn from_logs(logs: &[DigestedLog]) -> Result<Self, AuditError> {
+        let records: Vec<&DecisionDigest> = DigestedLog::all(logs)
+            .filter(|r| r.is_published())
             .collect();
         if records.is_empty() {
             return Err(AuditError::Plot("no published decisions to plot".into()));
@@ -323,7 +321,7 @@ fn draw_page<DB: DrawingBackend>(
 }
 
 /// Renders the `plot` SVG document for `files` (width × height pixels).
-pub fn render_svg(files: &[LogFile], size: (u32, u32)) -> Result<String, AuditError> {
+pub fn render_svg(files: &[DigestedLog], size: (u32, u32)) -> Result<String, AuditError> {
     let d = PlotData::from_logs(files)?;
     let mut svg = String::new();
     draw_page(
@@ -335,7 +333,7 @@ pub fn render_svg(files: &[LogFile], size: (u32, u32)) -> Result<String, AuditEr
 }
 
 /// Renders the `plot` page as a PNG file's bytes (RGB, width × height pixels).
-pub fn render_png(files: &[LogFile], size: (u32, u32)) -> Result<Vec<u8>, AuditError> {
+pub fn render_png(files: &[DigestedLog], size: (u32, u32)) -> Result<Vec<u8>, AuditError> {
     let d = PlotData::from_logs(files)?;
     if size.0 == 0 || size.1 == 0 || size.0 > 16_384 || size.1 > 16_384 {
         return Err(AuditError::Plot(format!(
@@ -366,7 +364,7 @@ fn encode_png(rgb: &[u8], (width, height): (u32, u32)) -> Result<Vec<u8>, AuditE
 
 /// The `plot` output for `files` in `format`: SVG text or PNG bytes.
 pub fn render(
-    files: &[LogFile],
+    files: &[DigestedLog],
     size: (u32, u32),
     format: ImageFormat,
 ) -> Result<Vec<u8>, AuditError> {

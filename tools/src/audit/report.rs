@@ -7,11 +7,10 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use mcap::records::Record;
 use shm_types::DecisionReason;
-use weaver_log::read::{visit_records, LogFile, LogReadError};
-use weaver_log::schema::TOPIC_DECISION;
+use weaver_log::read::LogFile;
 
+use super::digest::DigestedLog;
 use super::plot::{chart_svg, Chart, PlotData};
 use super::summary::{summarize, Spread, Summary};
 use super::AuditError;
@@ -22,10 +21,10 @@ pub fn session_of(file: &LogFile) -> String {
 }
 
 /// Groups files by daemon run (session), in file order within each.
-pub fn sessions(files: Vec<LogFile>) -> BTreeMap<String, Vec<LogFile>> {
-    let mut out: BTreeMap<String, Vec<LogFile>> = BTreeMap::new();
-    for f in files {
-        out.entry(session_of(&f)).or_default().push(f);
+pub fn sessions(logs: Vec<DigestedLog>) -> BTreeMap<String, Vec<DigestedLog>> {
+    let mut out: BTreeMap<String, Vec<DigestedLog>> = BTreeMap::new();
+    for l in logs {
+        out.entry(session_of(&l.file)).or_default().push(l);
     }
     out
 }
@@ -52,44 +51,6 @@ pub fn output_for(output: &Path, session: &str, runs: usize) -> PathBuf {
     output.with_file_name(format!("{stem}-{safe}.html"))
 }
 
-/// `batch_seq → trial_id` from the JSON decision summaries, for files whose summaries carry a
-/// `trial_id`; empty when none does (older logs, or publishers that never mark trials).
-pub fn trial_ids(files: &[LogFile]) -> Result<BTreeMap<u64, u64>, AuditError> {
-    let mut out = BTreeMap::new();
-    for f in files {
-        let Some(path) = &f.path else { continue };
-        let bytes = std::fs::read(path).map_err(|source| AuditError::Io {
-            path: path.clone(),
-            source,
-        })?;
-        let mut topic_of: BTreeMap<u16, String> = BTreeMap::new();
-        let mut visit = |record: Record<'_>| -> Result<(), LogReadError> {
-            match record {
-                Record::Channel(c) => {
-                    topic_of.insert(c.id, c.topic);
-                }
-                Record::Message { header, data }
-                    if topic_of.get(&header.channel_id).map(String::as_str)
-                        == Some(TOPIC_DECISION) =>
-                {
-                    if let Ok(v) = serde_json::from_slice::<serde_json::Value>(&data) {
-                        if let (Some(b), Some(t)) =
-                            (v["batch_seq"].as_u64(), v["trial_id"].as_u64())
-                        {
-                            out.insert(b, t);
-                        }
-                    }
-                }
-                _ => {}
-            }
-            Ok(())
-        };
-        // A torn tail ends the scan; what was read stays (the summary reports the torn file).
-        let _ = visit_records(&bytes, false, &mut visit);
-    }
-    Ok(out)
-}
-
 /// The outcome of one trial (episode).
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrialOutcome {
@@ -104,21 +65,20 @@ pub struct TrialOutcome {
     pub span_s: (f64, f64),
 }
 
-/// Per-trial outcomes of the published decisions; empty when no decision has a non-zero trial.
-pub fn trial_outcomes(files: &[LogFile], trials: &BTreeMap<u64, u64>) -> Vec<TrialOutcome> {
-    if trials.values().all(|&t| t == 0) {
+/// Per-trial outcomes of the published decisions, by each record's own `trial_id`; empty when
+/// no decision has a non-zero trial.
+pub fn trial_outcomes(logs: &[DigestedLog]) -> Vec<TrialOutcome> {
+    if DigestedLog::all(logs).all(|r| r.trial_id == 0) {
         return Vec::new();
     }
-    let records: Vec<_> = files
-        .iter()
-        .flat_map(|f| f.decisions.iter())
-        .filter(|r| r.late == 0 && r.published_ns != 0)
+    let records: Vec<_> = DigestedLog::all(logs)
+        .filter(|r| r.is_published())
         .collect();
     let t0 = records.iter().map(|r| r.received_ns).min().unwrap_or(0);
     let secs = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
     let mut by_trial: BTreeMap<u64, (TrialOutcome, f64, u64)> = BTreeMap::new();
     for r in records {
-        let trial = trials.get(&r.batch_seq).copied().unwrap_or(0);
+        let trial = r.trial_id;
         let t = secs(r.received_ns);
         let (o, sum, n) = by_trial.entry(trial).or_insert_with(|| {
             (
@@ -210,10 +170,9 @@ th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}.chart svg{m
 .warn{color:#a00}.note{color:#555}";
 
 /// The HTML page of one run (`files` of one session, in order).
-pub fn render_html(session: &str, files: &[LogFile]) -> Result<String, AuditError> {
-    let summary: Summary = summarize(files);
-    let trials = trial_ids(files)?;
-    let outcomes = trial_outcomes(files, &trials);
+pub fn render_html(session: &str, logs: &[DigestedLog]) -> Result<String, AuditError> {
+    let summary: Summary = summarize(logs);
+    let outcomes = trial_outcomes(logs);
     let mut out = String::new();
     let _ = write!(
         out,
@@ -224,7 +183,8 @@ pub fn render_html(session: &str, files: &[LogFile]) -> Result<String, AuditErro
     );
     // --- run -----------------------------------------------------------------------------
     let mut run_rows: Vec<Vec<String>> = Vec::new();
-    for f in files {
+    for l in logs {
+        let f = &l.file;
         let name = f
             .path
             .as_ref()
@@ -232,7 +192,7 @@ pub fn render_html(session: &str, files: &[LogFile]) -> Result<String, AuditErro
             .map_or("<memory>".into(), |n| n.to_string_lossy().into_owned());
         run_rows.push(vec![
             name,
-            f.decisions.len().to_string(),
+            l.decisions.len().to_string(),
             f.tail_error.clone().unwrap_or_else(|| "complete".into()),
         ]);
     }
@@ -243,10 +203,10 @@ pub fn render_html(session: &str, files: &[LogFile]) -> Result<String, AuditErro
         &["file", "decision records", "state"],
         &run_rows,
     );
-    let context: Vec<Vec<String>> = files
+    let context: Vec<Vec<String>> = logs
         .first()
         .into_iter()
-        .flat_map(|f| f.metadata.iter())
+        .flat_map(|l| l.file.metadata.iter())
         .flat_map(|(name, m)| {
             m.iter()
                 .map(move |(k, v)| vec![format!("{name}.{k}"), v.clone()])
@@ -320,7 +280,7 @@ pub fn render_html(session: &str, files: &[LogFile]) -> Result<String, AuditErro
     }
     // --- charts --------------------------------------------------------------------------
     out.push_str("<h2>Charts</h2>\n");
-    match PlotData::from_logs(files) {
+    match PlotData::from_logs(logs) {
         Ok(d) => {
             for (id, chart) in [
                 ("latency", Chart::Latency),
@@ -410,22 +370,29 @@ mod tests {
         r
     }
 
-    fn log() -> LogFile {
-        LogFile {
-            decisions: vec![
-                record(1, DecisionReason::Best, 1, 0.5),
-                record(2, DecisionReason::Best, 1, 0.25),
-                record(3, DecisionReason::FallbackDeadline, 0, 0.0),
-                record(4, DecisionReason::Best, 1, 1.0),
-            ],
-            ..LogFile::default()
+    fn log_in_trials(trial_of: impl Fn(u64) -> u64) -> DigestedLog {
+        let mut decisions = vec![
+            record(1, DecisionReason::Best, 1, 0.5),
+            record(2, DecisionReason::Best, 1, 0.25),
+            record(3, DecisionReason::FallbackDeadline, 0, 0.0),
+            record(4, DecisionReason::Best, 1, 1.0),
+        ];
+        for r in &mut decisions {
+            r.trial_id = trial_of(r.batch_seq);
         }
+        DigestedLog::of(LogFile {
+            decisions,
+            ..LogFile::default()
+        })
+    }
+
+    fn log() -> DigestedLog {
+        log_in_trials(|_| 0)
     }
 
     #[test]
-    fn trials_group_decisions_by_the_summaries_trial_id() {
-        let trials = BTreeMap::from([(1, 7), (2, 7), (3, 8), (4, 8)]);
-        let o = trial_outcomes(&[log()], &trials);
+    fn trials_group_decisions_by_the_records_trial_id() {
+        let o = trial_outcomes(&[log_in_trials(|b| if b <= 2 { 7 } else { 8 })]);
         assert_eq!(o.len(), 2);
         assert_eq!(
             (
@@ -447,8 +414,7 @@ mod tests {
 
     #[test]
     fn no_trial_ids_means_no_trial_table() {
-        assert!(trial_outcomes(&[log()], &BTreeMap::new()).is_empty());
-        assert!(trial_outcomes(&[log()], &BTreeMap::from([(1, 0)])).is_empty());
+        assert!(trial_outcomes(&[log()]).is_empty());
         let html = render_html("s", &[log()]).unwrap();
         assert!(html.contains("id=\"no-trials\""));
         assert!(!html.contains("id=\"trials\""));

@@ -4,8 +4,8 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 use shm_types::DecisionReason;
-use weaver_log::read::LogFile;
-use weaver_log::DecisionRecord;
+
+use super::digest::{DecisionDigest, DigestedLog};
 
 /// p50/p99/max of a sample [ms], nearest-rank percentiles.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -88,16 +88,13 @@ pub struct Summary {
     pub trials: BTreeMap<u64, TrialSummary>,
 }
 
-/// Computes the summary of `files`.
-pub fn summarize(files: &[LogFile]) -> Summary {
-    let records: Vec<&DecisionRecord> = files
-        .iter()
-        .flat_map(|f| f.decisions.iter().map(|d| &**d))
-        .collect();
-    let published: Vec<&DecisionRecord> = records
+/// Computes the summary of `logs` (their decisions digested as read: no record is held).
+pub fn summarize(logs: &[DigestedLog]) -> Summary {
+    let records: Vec<&DecisionDigest> = DigestedLog::all(logs).collect();
+    let published: Vec<&DecisionDigest> = records
         .iter()
         .copied()
-        .filter(|r| r.late == 0 && r.published_ns != 0)
+        .filter(|r| r.is_published())
         .collect();
     let mut reasons = BTreeMap::new();
     for r in &published {
@@ -128,11 +125,12 @@ pub fn summarize(files: &[LogFile]) -> Summary {
     let ms = |ns: u64| ns as f64 * 1e-6;
     let margins: Vec<f64> = records
         .iter()
-        .filter_map(|r| r.advantage_margin())
+        .filter_map(|r| r.advantage_margin)
         .map(f64::from)
         .collect();
+    let files: Vec<_> = logs.iter().map(|l| &l.file).collect();
     let mut topic_counts = BTreeMap::new();
-    for f in files {
+    for f in &files {
         for (t, n) in &f.topic_counts {
             *topic_counts.entry(t.clone()).or_insert(0) += n;
         }
@@ -141,7 +139,7 @@ pub fn summarize(files: &[LogFile]) -> Summary {
         files: files.len(),
         decisions: records.len() as u64,
         published: published.len() as u64,
-        late_results: records.iter().filter(|r| r.late != 0).count() as u64,
+        late_results: records.iter().filter(|r| r.late).count() as u64,
         reasons,
         on_time_rate: (!published.is_empty())
             .then(|| (published.len() as u64 - misses) as f64 / published.len() as f64),
@@ -149,7 +147,7 @@ pub fn summarize(files: &[LogFile]) -> Summary {
         publish_latency_ms: Spread::of(
             published
                 .iter()
-                .filter_map(|r| r.latency_ns())
+                .filter_map(|r| r.latency_ns)
                 .map(ms)
                 .collect(),
         ),

@@ -114,7 +114,7 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
             json,
             lenient,
         } => {
-            let logs = audit::load(&files, options(lenient, false))?;
+            let logs = audit::load_digests(&files, options(lenient, false))?;
             let summary = audit::summary::summarize(&logs);
             if json {
                 println!(
@@ -157,7 +157,7 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
             lenient,
         } => {
             let format = audit::plot::ImageFormat::from_path(&output)?;
-            let logs = audit::load(&files, options(lenient, false))?;
+            let logs = audit::load_digests(&files, options(lenient, false))?;
             let image = audit::plot::render(&logs, (width, height), format)?;
             std::fs::write(&output, image).map_err(|source| AuditError::Io {
                 path: output.clone(),
@@ -170,7 +170,7 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
             output,
             lenient,
         } => {
-            let logs = audit::load(&files, options(lenient, false))?;
+            let logs = audit::load_digests(&files, options(lenient, false))?;
             let runs = audit::report::sessions(logs);
             for (session, logs) in &runs {
                 let html = audit::report::render_html(session, logs)?;

@@ -240,7 +240,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         "weaver-sim: {}",
         simulator.stdout().lines().last().unwrap_or("(no summary)")
     );
-    let files = tools::audit::load(std::slice::from_ref(&log_dir), ReadOptions::strict())
+    let files = tools::audit::load_digests(std::slice::from_ref(&log_dir), ReadOptions::strict())
         .map_err(|e| format!("reading the log: {e}"))?;
     println!(
         "\n{}",

@@ -442,7 +442,7 @@ pub fn render(demo: &ReachDemo, r: &ReachReport) -> String {
 
 /// The audit summary of the run's log (per trial).
 pub fn audit(log_dir: &Path) -> Result<String, String> {
-    let files = crate::audit::load(&[log_dir.to_path_buf()], ReadOptions::strict())
+    let files = crate::audit::load_digests(&[log_dir.to_path_buf()], ReadOptions::strict())
         .map_err(|e| format!("reading the log: {e}"))?;
     Ok(crate::audit::summary::render(
         &crate::audit::summary::summarize(&files),
