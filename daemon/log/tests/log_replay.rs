@@ -118,9 +118,39 @@ fn push_retry<T: weaver_log::PlainData>(sink: &mut RecordSink<T>, value: &T) {
 
 /// Waits until the logger has written `n` decision records.
 fn await_decisions(logger: &Logger, n: u64) {
-    while logger.stats().written[0] < n {
+    await_written(logger, 0, n);
+}
+
+/// Waits until the logger has written `n` records of kind `kind` (0 decisions, 1 frames).
+fn await_written(logger: &Logger, kind: usize, n: u64) {
+    while logger.stats().written[kind] < n {
         std::thread::sleep(Duration::from_millis(1));
     }
+}
+
+fn read_all(paths: &[std::path::PathBuf]) -> Vec<weaver_log::read::LogFile> {
+    let options = ReadOptions {
+        strict: true,
+        frames: true,
+        tasks: true,
+    };
+    paths
+        .iter()
+        .map(|p| read_log(p, options).unwrap())
+        .collect()
+}
+
+/// Publisher run `run` (its clock starting at `t0_ns`): its task and frames `seqs`.
+fn run_inputs(run: u64, t0_ns: u64, seqs: &[u64]) -> (Box<TaskEmbedding>, Vec<Box<LatentFrame>>) {
+    let frames = seqs
+        .iter()
+        .map(|&s| run_frame(run, s, t0_ns + s * 66_000_000))
+        .collect();
+    (run_task(run, t0_ns), frames)
+}
+
+fn refs(frames: &[Box<LatentFrame>]) -> Vec<&LatentFrame> {
+    frames.iter().map(|f| &**f).collect()
 }
 
 // The camera encoder and the policy restart mid-session: run 2 counts frames and tasks from 1
@@ -247,5 +277,139 @@ fn rotation_with_frames_leaves_every_file_replayable_on_its_own() {
     // The repeated frames keep the files readable by an independent reader.
     let py = python_read(&report.files);
     assert_eq!(py_count(&py, weaver_log::schema::TOPIC_DECISION_RECORD), n);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+// Two orders the logger can produce. (a) The encoder restarts while a decision computes: the new
+// run's frames, same seqs, are logged before that decision; they were captured after its compute
+// started, so they are not its inputs. (b) A frame that arrives while the logger is writing
+// decisions can be logged after the decision that used it: with nothing earlier, the first
+// record logged after it (captured before its compute start) is its input.
+#[test]
+fn a_restart_during_compute_and_a_frame_logged_after_its_decision_still_match() {
+    let dir = temp_dir("log-replay-order");
+    let mut config = LoggerConfig::new(&dir);
+    // The logger sleeps between polls, so what is pushed within one sleep lands in one pass,
+    // frames before decisions.
+    config.poll_interval = Duration::from_secs(1);
+    let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
+    // Right after its first periodic flush the logger sleeps a whole poll interval.
+    while logger.stats().flushes == 0 {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let second = 1_000_000_000;
+    let (memory, history) = ([1u64, 2, 3, 4], [5u64, 6]);
+    let seqs: Vec<u64> = memory.iter().chain(&history).copied().collect();
+    let (task1, frames1) = run_inputs(1, 10 * second, &seqs);
+    let (task2, mut frames2) = run_inputs(2, 20 * second, &seqs);
+    for f in frames1.iter().chain(&frames2) {
+        push_retry(&mut p.frames, f);
+    }
+    push_retry(&mut p.tasks, &task1);
+    push_retry(&mut p.tasks, &task2);
+    let seqs_of = (&memory[..], &history[..]);
+    let d1 = decision(1, seqs_of, 11 * second, &refs(&frames1), &task1);
+    let d2 = decision(2, seqs_of, 21 * second, &refs(&frames2), &task2);
+    push_retry(&mut p.decisions, &d1);
+    push_retry(&mut p.decisions, &d2);
+    await_decisions(&logger, 2);
+    // (b): decision 3 uses frame 7, which reaches the log only after the decision.
+    let frame7 = run_frame(2, 7, 20 * second + 7 * 66_000_000);
+    frames2.push(frame7);
+    let (memory3, history3) = ([3u64, 4, 5, 6], [6u64, 7]);
+    let used: Vec<&LatentFrame> = memory3
+        .iter()
+        .chain(&history3)
+        .map(|&s| &*frames2[s as usize - 1])
+        .collect();
+    let d3 = decision(3, (&memory3, &history3), 22 * second, &used, &task2);
+    push_retry(&mut p.decisions, &d3);
+    await_decisions(&logger, 3);
+    push_retry(&mut p.frames, &frames2[6]);
+    let report = logger.shutdown().unwrap();
+    let files = read_all(&report.files);
+    assert_eq!(files.len(), 1);
+    let placed: Vec<(u64, usize)> = files[0]
+        .frames
+        .iter()
+        .map(|f| (f.record.header.seq, f.decisions_before))
+        .collect();
+    assert!(
+        placed[..12].iter().all(|&(_, before)| before == 0) && placed[12] == (7, 3),
+        "the orders under test: both runs' frames before decision 1, frame 7 after decision 3: {placed:?}"
+    );
+    let replay = replay_logs(&files, &mut ContentModel);
+    assert_eq!(replay.checked, 3, "{replay:?}");
+    assert!(replay.all_agree(), "{replay:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+// Two daemon runs' files replayed together: each has its own seqs 1.., and log order across
+// runs means nothing (both files are index 0). Run 2's decision must not take run 1's frames,
+// although run 1 logged them "later" in its file and captured them earlier.
+#[test]
+fn two_daemon_runs_replayed_together_keep_their_own_frames() {
+    let dir = temp_dir("log-replay-sessions");
+    let second = 1_000_000_000;
+    let (memory, history) = ([1u64, 2, 3, 4], [5u64, 6]);
+    let seqs: Vec<u64> = memory.iter().chain(&history).copied().collect();
+    let mut files = Vec::new();
+    let mut sessions = Vec::new();
+    let unix_s = || {
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_secs()
+    };
+    let mut started_s = 0;
+    for run in [1u64, 2] {
+        // A session is named by its UTC start second: start the second run in a later one.
+        while unix_s() <= started_s {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let (logger, mut p) =
+            Logger::start(LoggerConfig::new(&dir), LogContext::default()).unwrap();
+        started_s = unix_s();
+        let (task, frames) = run_inputs(run, run * 20 * second, &seqs);
+        push_retry(&mut p.tasks, &task);
+        let mut batch = 0;
+        if run == 1 {
+            // Run 1 logs 3 fallbacks without model output before its frames.
+            let mut r = boxed_zeroed::<DecisionRecord>();
+            for _ in 0..3 {
+                batch += 1;
+                fill_decision(&mut r, batch);
+                r.evaluated_candidates = 0;
+                push_retry(&mut p.decisions, &r);
+            }
+            await_decisions(&logger, 3);
+        }
+        for f in &frames {
+            push_retry(&mut p.frames, f);
+        }
+        await_written(&logger, 1, frames.len() as u64);
+        // Run 2 decides 5 times on its frames; its last decision sits after run 1's frames'
+        // place in run 1's file.
+        for _ in 0..if run == 1 { 1 } else { 5 } {
+            batch += 1;
+            let d = decision(
+                batch,
+                (&memory, &history),
+                run * 20 * second + second,
+                &refs(&frames),
+                &task,
+            );
+            push_retry(&mut p.decisions, &d);
+        }
+        let report = logger.shutdown().unwrap();
+        let logged = read_all(&report.files);
+        sessions.push(logged[0].session().unwrap().to_owned());
+        files.extend(report.files);
+    }
+    assert_ne!(sessions[0], sessions[1], "two daemon runs");
+    let logs = read_all(&files);
+    let replay = replay_logs(&logs, &mut ContentModel);
+    assert_eq!((replay.checked, replay.skipped), (6, 3), "{replay:?}");
+    assert!(replay.all_agree(), "{replay:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
