@@ -1,5 +1,6 @@
-//! `weaver-audit summary` and `report` stream: each decision record (~160 KiB) is digested as it
-//! is read and dropped, so what they hold does not grow by a record per decision.
+//! `weaver-audit summary`, `report` and `decisions` stream: each decision record (~160 KiB) is
+//! digested (or written out) as it is read and dropped, so what they hold does not grow by a
+//! record per decision.
 //!
 //! Measured by a counting allocator (live heap bytes and their high-water mark on the test
 //! thread only), not by RSS or time: the assertion is on bytes the code asked for.
@@ -121,6 +122,34 @@ fn summary_and_report_peaks(dir: &Path, decisions: u64) -> (i64, i64) {
     (summary_peak, report_peak)
 }
 
+/// Peak bytes of `weaver-audit decisions` (CSV) over `dir`, its rows counted, not kept.
+fn export_peak(dir: &Path, decisions: u64) -> i64 {
+    struct Lines(u64);
+    impl std::io::Write for Lines {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            self.0 += buf.iter().filter(|&&b| b == b'\n').count() as u64;
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+    let paths = [dir.to_path_buf()];
+    let mut lines = Lines(0);
+    let ((), peak) = peak_bytes(|| {
+        audit::export::write_decisions(
+            &paths,
+            ReadOptions::strict(),
+            audit::export::Format::Csv,
+            &mut lines,
+            Path::new("<lines>"),
+        )
+        .unwrap()
+    });
+    assert_eq!(lines.0, 1 + decisions, "a header and one row per decision");
+    peak
+}
+
 #[test]
 fn summary_and_report_hold_no_decision_records() {
     const RECORD: i64 = size_of::<DecisionRecord>() as i64;
@@ -131,6 +160,11 @@ fn summary_and_report_hold_no_decision_records() {
     session(&b, long);
     let (summary_short, report_short) = summary_and_report_peaks(&a, short);
     let (summary_long, report_long) = summary_and_report_peaks(&b, long);
+    let (export_short, export_long) = (export_peak(&a, short), export_peak(&b, long));
+    assert!(
+        export_long - export_short < 2 * RECORD && export_long < 16 * RECORD,
+        "the export grows with the records it reads: {export_short} → {export_long} bytes"
+    );
     eprintln!(
         "peak heap [KiB]: summary {} → {}, report {} → {} for {short} → {long} decisions \
          (a record is {} KiB)",

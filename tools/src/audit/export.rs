@@ -1,11 +1,14 @@
 //! `weaver-audit decisions`: one row per decision record, as CSV or JSON lines.
 
 use std::io::Write;
+use std::path::PathBuf;
 
 use shm_types::DecisionReason;
-use weaver_log::read::LogFile;
+use weaver_log::read::{stream_log, ReadOptions};
 use weaver_log::record::schedule;
 use weaver_log::DecisionRecord;
+
+use super::AuditError;
 
 /// Output format of the export.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -50,52 +53,74 @@ fn row(file_index: usize, r: &DecisionRecord) -> serde_json::Value {
     })
 }
 
-/// Writes every decision of `files` to `out`.
+/// Writes every decision of the logs at `paths` (directories expanded) to `out`, each row as
+/// its record is decoded: memory holds one record, however long the logs are. `out_name` names
+/// the output in an I/O error.
 pub fn write_decisions(
-    files: &[LogFile],
+    paths: &[PathBuf],
+    options: ReadOptions,
+    format: Format,
+    out: &mut dyn Write,
+    out_name: &std::path::Path,
+) -> Result<(), AuditError> {
+    let io = |source| AuditError::Io {
+        path: out_name.to_path_buf(),
+        source,
+    };
+    if format == Format::Csv {
+        writeln!(out, "{CSV_HEADER}").map_err(io)?;
+    }
+    let mut written = Ok(());
+    let mut file_index = 0;
+    super::load_with(paths, |path| {
+        let read = stream_log(path, options, &mut |r| {
+            if written.is_ok() {
+                written = write_row(file_index, r, format, out);
+            }
+        });
+        file_index += 1;
+        read
+    })?;
+    written.map_err(io)
+}
+
+fn write_row(
+    i: usize,
+    r: &DecisionRecord,
     format: Format,
     out: &mut dyn Write,
 ) -> std::io::Result<()> {
-    if format == Format::Csv {
-        writeln!(out, "{CSV_HEADER}")?;
-    }
-    for (i, file) in files.iter().enumerate() {
-        for r in &file.decisions {
-            match format {
-                Format::Jsonl => writeln!(out, "{}", row(i, r))?,
-                Format::Csv => {
-                    let advantages: Vec<String> =
-                        r.advantages().iter().map(|a| a.to_string()).collect();
-                    writeln!(
-                        out,
-                        "{i},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                        r.batch_seq,
-                        r.frame_seq,
-                        r.reason().map_or("unknown", DecisionReason::name),
-                        r.chosen_index,
-                        r.late,
-                        r.n_candidates,
-                        r.evaluated_candidates,
-                        r.deadline_ns,
-                        r.received_ns,
-                        r.compute_start_ns,
-                        r.compute_end_ns,
-                        r.published_ns,
-                        opt(r.latency_ns().map(|ns| ns as f64 * 1e-6)),
-                        opt(r.slack_ns().map(|ns| ns as f64 * 1e-6)),
-                        opt(r.advantages().get(r.chosen_index as usize)),
-                        opt(r.advantage_margin()),
-                        r.denoise_steps,
-                        r.horizon_frames,
-                        r.stagger_width,
-                        schedule::name(r.schedule),
-                        r.noise_seed,
-                        // Semicolons keep the list in one CSV field without quoting.
-                        advantages.join(";"),
-                    )?
-                }
-            }
+    match format {
+        Format::Jsonl => writeln!(out, "{}", row(i, r)),
+        Format::Csv => {
+            let advantages: Vec<String> = r.advantages().iter().map(|a| a.to_string()).collect();
+            writeln!(
+                out,
+                "{i},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                r.batch_seq,
+                r.frame_seq,
+                r.reason().map_or("unknown", DecisionReason::name),
+                r.chosen_index,
+                r.late,
+                r.n_candidates,
+                r.evaluated_candidates,
+                r.deadline_ns,
+                r.received_ns,
+                r.compute_start_ns,
+                r.compute_end_ns,
+                r.published_ns,
+                opt(r.latency_ns().map(|ns| ns as f64 * 1e-6)),
+                opt(r.slack_ns().map(|ns| ns as f64 * 1e-6)),
+                opt(r.advantages().get(r.chosen_index as usize)),
+                opt(r.advantage_margin()),
+                r.denoise_steps,
+                r.horizon_frames,
+                r.stagger_width,
+                schedule::name(r.schedule),
+                r.noise_seed,
+                // Semicolons keep the list in one CSV field without quoting.
+                advantages.join(";"),
+            )
         }
     }
-    Ok(())
 }

@@ -64,9 +64,9 @@ pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, AuditError> {
 
 /// Reads every file (after [`expand`]) with `read`, failing on the first unreadable one.
 /// Shows progress on stderr (see [`crate::progress`]) when there are many files.
-fn load_with<T>(
+pub(crate) fn load_with<T>(
     paths: &[PathBuf],
-    read: impl Fn(&Path) -> Result<T, LogReadError>,
+    mut read: impl FnMut(&Path) -> Result<T, LogReadError>,
 ) -> Result<Vec<T>, AuditError> {
     let files = expand(paths)?;
     let mut progress = crate::progress::Progress::new("weaver-audit", "files", files.len() as u64);
@@ -86,7 +86,7 @@ fn load_with<T>(
     Ok(out)
 }
 
-/// Reads every file (after [`expand`]) whole, every decision record kept (replay, export).
+/// Reads every file (after [`expand`]) whole, every decision record kept (replay).
 pub fn load(paths: &[PathBuf], options: ReadOptions) -> Result<Vec<LogFile>, AuditError> {
     load_with(paths, |p| read_log(p, options))
 }

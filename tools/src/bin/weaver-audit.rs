@@ -131,21 +131,21 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
             output,
             lenient,
         } => {
-            let logs = audit::load(&files, options(lenient, false))?;
+            let options = options(lenient, false);
             let io = |path: PathBuf| move |source| AuditError::Io { path, source };
             match output {
                 Some(path) => {
                     let file = std::fs::File::create(&path).map_err(io(path.clone()))?;
                     let mut w = std::io::BufWriter::new(file);
-                    audit::export::write_decisions(&logs, format, &mut w)
-                        .map_err(io(path.clone()))?;
+                    audit::export::write_decisions(&files, options, format, &mut w, &path)?;
                     w.flush().map_err(io(path))?;
                 }
                 None => {
                     let stdout = std::io::stdout();
-                    let mut w = stdout.lock();
-                    audit::export::write_decisions(&logs, format, &mut w)
-                        .map_err(io("<stdout>".into()))?;
+                    let mut w = std::io::BufWriter::new(stdout.lock());
+                    let name = PathBuf::from("<stdout>");
+                    audit::export::write_decisions(&files, options, format, &mut w, &name)?;
+                    w.flush().map_err(io(name))?;
                 }
             }
         }
