@@ -7,7 +7,11 @@
 //! * At its activation it joins what is commanded then: the commanded positions at activation −
 //!   2, − 1 periods and at activation ([`JoinState`]); onto a trajectory still moving it must be
 //!   on that trajectory's sample grid. [`weaver_limits::safety::validate_join`] decides; a start offset
-//!   (up to `max_join_offset_rad`) is blended out by [`executed_position`], exactly as validated.
+//!   (up to `max_join_offset_rad`) is blended out by [`executed_position`], exactly as validated;
+//!   a blend still under way at the switch is continued by the new trajectory's
+//!   ([`weaver_limits::join`]).
+//!   The gripper is not blended: its sample 0 must be within one rate-limited step of the
+//!   commanded gripper (the executed trajectory's, or the held one).
 //! * The command interpolates the executed samples linearly; after the last one it holds it
 //!   (never extrapolates). Before the first `report_state` there is nothing to hold: the command
 //!   is NaN with [`PluginStatus::NoState`].
@@ -21,13 +25,13 @@ use super::exchange::ExchangeReader;
 use super::shared::{counter, Shared};
 use super::{PluginConfig, PluginStatus, Setpoint};
 use weaver_limits::safety::{
-    executed_len, executed_position, join_offset, validate_join, JoinState, RefusalReason,
+    executed_len, executed_position, validate_join, JoinState, RefusalReason, StartBlend,
 };
 
-/// The trajectory being executed and how: its start offset and executed length.
+/// The trajectory being executed and how: its start-offset blend and executed length.
 #[derive(Clone, Copy)]
 struct Active {
-    offset: [f64; ARM_JOINTS],
+    blend: StartBlend,
     /// Executed samples (≥ the trajectory's; longer while an offset is still blended out).
     len: usize,
     /// What it joined: commanded positions before its activation.
@@ -179,10 +183,10 @@ impl LoopSide {
             shared.refuse(r.reason, seq);
             return;
         }
-        let offset = join_offset(t, &join);
+        let blend = StartBlend::new(t, &join);
         let active = Active {
-            offset,
-            len: executed_len(t, &offset, limits.blend_samples),
+            blend,
+            len: executed_len(t, &blend, limits.blend_samples),
             joined: join,
         };
         std::mem::swap(&mut self.reader.active, &mut self.reader.pending);
@@ -214,21 +218,25 @@ impl LoopSide {
                 return Err(RefusalReason::OffGrid);
             }
             let blend = config.trajectory.blend_samples;
-            let at = |dt: u64| {
-                let (p, _) = position_at(old, active, blend, t_a.saturating_sub(dt));
-                let mut q = [0.0; ARM_JOINTS];
-                q.copy_from_slice(&p[..ARM_JOINTS]);
-                q
-            };
             let period = t.period_ns;
-            return Ok(JoinState {
-                q_rad: [at(2 * period), at(period), at(0)],
-            });
+            let mut join = JoinState::default();
+            let mut gripper = [0.0; 3];
+            for (i, back) in [2 * period, period, 0].into_iter().enumerate() {
+                let (p, _) = position_at(old, active, blend, t_a.saturating_sub(back));
+                join.q_rad[i].copy_from_slice(&p[..ARM_JOINTS]);
+                gripper[i] = p[ARM_JOINTS];
+            }
+            join.gripper = Some(gripper);
+            // A blend still under way continues into the new trajectory's (no slope step).
+            let k = t_a.saturating_sub(old.activation_ns) / old.period_ns;
+            let k = k.min(active.len as u64) as usize;
+            join.blend = active.blend.rates_at(k, blend);
+            return Ok(join);
         }
         if self.hold_valid {
             let mut q = [0.0; ARM_JOINTS];
             q.copy_from_slice(&self.hold[..ARM_JOINTS]);
-            return Ok(JoinState::at_rest(q));
+            return Ok(JoinState::holding(q, self.hold[ARM_JOINTS]));
         }
         Err(RefusalReason::NoMeasuredState)
     }
@@ -272,12 +280,12 @@ fn position_at(
         // Only asked for the joined history of a switch within two periods of this activation.
         let back = (t.activation_ns - t_ns).div_ceil(period).min(2) as usize;
         p[..ARM_JOINTS].copy_from_slice(&active.joined.q_rad[2 - back]);
-        p[ARM_JOINTS] = gripper(0);
+        p[ARM_JOINTS] = active.joined.gripper.map_or(gripper(0), |g| g[2 - back]);
         return (p, true);
     }
     let elapsed = t_ns - t.activation_ns;
     let k = (elapsed / period).min(active.len as u64) as usize;
-    let sample = |k: usize, j: usize| executed_position(t, &active.offset, blend_samples, k, j);
+    let sample = |k: usize, j: usize| executed_position(t, &active.blend, blend_samples, k, j);
     if k + 1 < active.len {
         let frac = (elapsed % period) as f64 / period as f64;
         for j in 0..ARM_JOINTS {
