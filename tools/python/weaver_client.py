@@ -501,6 +501,31 @@ def _as_float32_bytes(values: Any, count: int, what: str) -> bytes | memoryview:
         return bytes((c_float * count)(*flat))
 
 
+def _flatten_nested_chunks(chunks: Any) -> tuple[list[float], int, int]:
+    """Nested ``[n_candidates][n_steps][ACTION_DIM]`` sequences as one flat list and both counts.
+
+    Every candidate must have candidate 0's step count and every step ACTION_DIM values: only the
+    total would otherwise be checked, and a ragged batch would go on the wire misaligned (one
+    candidate's steps shifted into the next)."""
+    n_candidates = len(chunks)
+    if n_candidates == 0:
+        raise ValueError("chunks: no candidates (empty list)")
+    n_steps = len(chunks[0])
+    if n_steps == 0:
+        raise ValueError("chunks[0]: no steps")
+    flat: list[float] = []
+    for c, cand in enumerate(chunks):
+        if len(cand) != n_steps:
+            raise ValueError(f"chunks[{c}]: {len(cand)} steps, candidate 0 has {n_steps}")
+        for s, step in enumerate(cand):
+            if len(step) != ACTION_DIM:
+                raise ValueError(
+                    f"chunks[{c}][{s}] (candidate {c}, step {s}): {len(step)} values, expected {ACTION_DIM}"
+                )
+            flat.extend(step)
+    return flat, n_candidates, n_steps
+
+
 class _Output:
     """A publisher and its wake-up notifier."""
 
@@ -689,9 +714,10 @@ class WeaverClient:
         if n_candidates is None or n_steps is None:
             shape = getattr(chunks, "shape", None)
             if shape is None:
-                n_candidates, n_steps = len(chunks), len(chunks[0])
-                chunks = [x for cand in chunks for step in cand for x in step]
+                chunks, n_candidates, n_steps = _flatten_nested_chunks(chunks)
             else:
+                if len(shape) != 3 or shape[2] != ACTION_DIM:
+                    raise ValueError(f"chunks: shape {tuple(shape)}, expected (n_candidates, n_steps, {ACTION_DIM})")
                 n_candidates, n_steps = int(shape[0]), int(shape[1])
         if not 1 <= n_candidates <= MAX_CANDIDATES:
             raise ValueError(f"n_candidates {n_candidates} not in 1..={MAX_CANDIDATES}")
