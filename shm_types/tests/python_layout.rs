@@ -8,6 +8,7 @@ use std::process::Command;
 
 use common::{compare_struct, python, python_tool, rust_constants, rust_layouts, FieldLayout};
 use serde_json::Value;
+use shm_types::limits::{CHUNK_GRIPPER_MAX, CHUNK_GRIPPER_MIN, CHUNK_JOINT_COMMAND_MAX};
 use shm_types::services::{Stream, DEFAULT_DOMAIN};
 use shm_types::WeaverIpc;
 
@@ -72,6 +73,24 @@ fn python_constants_match_rust() {
         assert_eq!(
             py["constants"][name].as_u64(),
             Some(value),
+            "Python constant {name}"
+        );
+    }
+}
+
+/// The command ranges `CandidateBatch::validate` enforces, which the client checks before it
+/// publishes (as `float`s: the layout dump's `float_constants`).
+#[test]
+fn python_command_ranges_match_rust() {
+    let py = python_layout(DEFAULT_DOMAIN);
+    for (name, value) in [
+        ("CHUNK_JOINT_COMMAND_MAX", CHUNK_JOINT_COMMAND_MAX),
+        ("CHUNK_GRIPPER_MIN", CHUNK_GRIPPER_MIN),
+        ("CHUNK_GRIPPER_MAX", CHUNK_GRIPPER_MAX),
+    ] {
+        assert_eq!(
+            py["float_constants"][name].as_f64(),
+            Some(f64::from(value)),
             "Python constant {name}"
         );
     }

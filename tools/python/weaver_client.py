@@ -27,6 +27,7 @@ from __future__ import annotations
 import ctypes
 import enum
 import json
+import math
 import os
 import signal
 import sys
@@ -65,6 +66,14 @@ MODEL_ID_BYTES = 32
 MAX_LATENT_ELEMENTS = MAX_VIEWS * MAX_LATENT_ELEMENTS_PER_VIEW
 MAX_CHUNK_ELEMENTS = MAX_CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM
 MAX_SETPOINT_ELEMENTS = MAX_SETPOINT_SAMPLES * SETPOINT_CHANNELS
+# The ranges `CandidateBatch::validate` accepts (limits.rs): refused, never clamped, by the daemon.
+CHUNK_JOINT_COMMAND_MAX = 1.0  # largest |joint-velocity command| (normalised, 1 = 0.2 rad/step)
+CHUNK_GRIPPER_MIN = 0.0  # gripper command range [0 = open, 1 = closed]
+CHUNK_GRIPPER_MAX = 1.0
+# The plausibility of a measured arm state (daemon/src/planner/intake.rs `check_measured`), for
+# `LatentFrame.state` and `RobotState`; daemon/tests/python_limits.rs compares both values.
+MAX_MEASURED_JOINT_RAD = math.tau  # |joint position| at most one turn [rad]
+MEASURED_GRIPPER_SLACK = 0.1  # gripper closedness accepted within [-0.1, 1.1] (sensor noise)
 
 DEFAULT_DOMAIN = "default"
 EVENT_SAMPLE_READY = 1  # event id a publisher sends after writing a sample
@@ -526,6 +535,43 @@ def _flatten_nested_chunks(chunks: Any) -> tuple[list[float], int, int]:
     return flat, n_candidates, n_steps
 
 
+def _check_chunk_ranges(values: NDArray[np.float32]) -> None:
+    """`values` ``[n_candidates, n_steps, ACTION_DIM]`` within the ranges CandidateBatch::validate
+    accepts, else ValueError naming the first offending element (NaN is refused too)."""
+    ok = np.empty(values.shape, dtype=bool)
+    ok[..., :ARM_JOINTS] = np.abs(values[..., :ARM_JOINTS]) <= CHUNK_JOINT_COMMAND_MAX
+    grip = values[..., ARM_JOINTS:]
+    ok[..., ARM_JOINTS:] = (grip >= CHUNK_GRIPPER_MIN) & (grip <= CHUNK_GRIPPER_MAX)
+    if ok.all():
+        return
+    i = int(np.argmin(ok.reshape(-1)))  # the first False
+    c, s, k = (int(x) for x in np.unravel_index(i, values.shape))
+    if k < ARM_JOINTS:
+        rule = f"joint command must be finite and within [-{CHUNK_JOINT_COMMAND_MAX}, {CHUNK_JOINT_COMMAND_MAX}]"
+    else:
+        rule = f"gripper command must be finite and within [{CHUNK_GRIPPER_MIN}, {CHUNK_GRIPPER_MAX}]"
+    raise ValueError(
+        f"chunks[{c}, {s}, {k}] (flat index {i}) = {values.reshape(-1)[i]}: the {rule} "
+        "(the daemon refuses the batch, not clamps it)"
+    )
+
+
+def _check_measured(joints: Sequence[float], gripper: float, joint_field: str, gripper_field: str) -> None:
+    """The daemon's plausibility of a measured state (``check_measured``): every joint within one
+    turn [rad], the gripper within MEASURED_GRIPPER_SLACK of [0, 1]; NaN is refused too."""
+    for j, q in enumerate(joints):
+        if not abs(q) <= MAX_MEASURED_JOINT_RAD:
+            raise ValueError(
+                f"{joint_field}[{j}] = {q} rad: must be finite and within one turn "
+                f"(|q| <= {MAX_MEASURED_JOINT_RAD}); the daemon refuses it"
+            )
+    if not -MEASURED_GRIPPER_SLACK <= gripper <= 1.0 + MEASURED_GRIPPER_SLACK:
+        raise ValueError(
+            f"{gripper_field} = {gripper}: gripper closedness must be finite and within "
+            f"[{-MEASURED_GRIPPER_SLACK}, {1.0 + MEASURED_GRIPPER_SLACK}]; the daemon refuses it"
+        )
+
+
 class _Output:
     """A publisher and its wake-up notifier."""
 
@@ -651,6 +697,10 @@ class WeaverClient:
         ``trial_id`` marks the trial (episode): a frame with a new id starts a fresh context
         (memory, history, executed actions) in the daemon.
 
+        ``state``: 7 joint positions [rad], each within one turn, then the gripper closedness,
+        within 0.1 of [0, 1] (the daemon's plausibility rule); ``latents`` finite. ValueError
+        otherwise, before anything is sent.
+
         Returns the frame's sequence number (batches refer to it as ``frame_seq``).
         """
         if not 1 <= n_views <= MAX_VIEWS:
@@ -663,15 +713,21 @@ class WeaverClient:
             raise ValueError("tokens_per_view * features_per_token exceeds the per-view capacity")
         if len(state) != STATE_DIM:
             raise ValueError(f"state must have {STATE_DIM} values")
+        # The wire holds float32: check the values the daemon will read.
+        state32 = [float(x) for x in np.asarray([float(x) for x in state], dtype=np.float32)]
+        _check_measured(state32[:ARM_JOINTS], state32[ARM_JOINTS], "state", f"state[{ARM_JOINTS}]")
         count = n_views * tokens_per_view * features_per_token
         data = _as_float32_bytes(latents, count, "latents")
+        bad = np.flatnonzero(~np.isfinite(np.frombuffer(data, dtype=np.float32)))
+        if bad.size:
+            raise ValueError(f"latents: flat index {int(bad[0])} is NaN or infinite")
         stamp = monotonic_ns() if stamp_ns is None else stamp_ns
 
         def fill(m: LatentFrame, seq: int) -> None:
             m.header.fill(MessageKind.LatentFrame, seq, stamp)
             m.trial_id = trial_id
             m.n_views, m.tokens_per_view, m.features_per_token = n_views, tokens_per_view, features_per_token
-            m.state[:] = [float(x) for x in state]
+            m.state[:] = state32
             ctypes.memmove(ctypes.addressof(m.latents), bytes(data), 4 * count)
 
         return self.output(Stream.Frames).publish(fill)
@@ -709,8 +765,11 @@ class WeaverClient:
         stamp_ns: Optional[int] = None,
     ) -> int:
         """Publishes a CandidateBatch; `chunks` is [n_candidates][n_steps][8] (nested sequences,
-        a numpy array, or a flat float32 buffer with both counts given). Returns its seq, which
-        the decision's ``batch_seq`` echoes."""
+        a numpy array, or a flat float32 buffer with both counts given). Joint commands within
+        [-CHUNK_JOINT_COMMAND_MAX, CHUNK_JOINT_COMMAND_MAX], the gripper command within
+        [CHUNK_GRIPPER_MIN, CHUNK_GRIPPER_MAX] (CandidateBatch::validate's ranges): ValueError
+        naming the first element outside, before anything is sent. Returns its seq, which the
+        decision's ``batch_seq`` echoes."""
         if n_candidates is None or n_steps is None:
             shape = getattr(chunks, "shape", None)
             if shape is None:
@@ -725,6 +784,7 @@ class WeaverClient:
             raise ValueError(f"n_steps {n_steps} not in 1..={MAX_CHUNK_STEPS}")
         step_bytes = 4 * ACTION_DIM * n_steps
         data = bytes(_as_float32_bytes(chunks, n_candidates * n_steps * ACTION_DIM, "chunks"))
+        _check_chunk_ranges(np.frombuffer(data, dtype=np.float32).reshape(n_candidates, n_steps, ACTION_DIM))
         stamp = monotonic_ns() if stamp_ns is None else stamp_ns
 
         def fill(m: CandidateBatch, seq: int) -> None:
@@ -746,15 +806,21 @@ class WeaverClient:
         plugin_status: int = 0,
         stamp_ns: Optional[int] = None,
     ) -> int:
-        """Publishes a RobotState (q [rad], dq [rad/s], gripper closedness)."""
+        """Publishes a RobotState (q [rad], dq [rad/s], gripper closedness), checked as the daemon
+        checks it: every joint within one turn, dq finite, the gripper within 0.1 of [0, 1]."""
         if len(q) != ARM_JOINTS or len(dq) != ARM_JOINTS:
             raise ValueError(f"q and dq must have {ARM_JOINTS} values")
+        q_rad, dq_rad_s, grip = [float(x) for x in q], [float(x) for x in dq], float(gripper)
+        _check_measured(q_rad, grip, "q", "gripper")
+        for j, v in enumerate(dq_rad_s):
+            if not math.isfinite(v):
+                raise ValueError(f"dq[{j}] = {v}: must be finite")
         stamp = monotonic_ns() if stamp_ns is None else stamp_ns
 
         def fill(m: RobotState, seq: int) -> None:
             m.header.fill(MessageKind.RobotState, seq, stamp)
-            m.q[:], m.dq[:] = [float(x) for x in q], [float(x) for x in dq]
-            m.gripper, m.plugin_status = float(gripper), plugin_status
+            m.q[:], m.dq[:] = q_rad, dq_rad_s
+            m.gripper, m.plugin_status = grip, plugin_status
 
         return self.output(Stream.RobotState).publish(fill)
 
@@ -789,7 +855,8 @@ class WeaverClient:
         latents; the tiny demo model takes ``[2, 60, 256]``). ``state``: ``[8]``, 7 joint positions
         [rad] then gripper closedness [0 = open, 1 = closed], measured at capture. ``stamp_ns``:
         capture time [ns, CLOCK_MONOTONIC], default now. Raises ``ValueError`` naming the argument
-        for a wrong shape or a non-finite value; nothing is sent then.
+        for a wrong shape, a non-finite value or a state the daemon refuses (a joint beyond one
+        turn, the gripper beyond 0.1 of [0, 1]); nothing is sent then.
         """
         arr = _checked_array(latents, np.float32, 3, "latents")
         st = _checked_array(state, np.float32, 1, "state")
@@ -825,7 +892,9 @@ class WeaverClient:
         joint-velocity commands in [-1, 1] (1 = 0.2 rad per step) then the gripper command
         (>= 0.5 closes); candidate 0 is what every fallback executes. ``frame_seq``: the frame the
         policy was conditioned on. ``deadline_ns``: absolute deadline [ns, CLOCK_MONOTONIC];
-        default ``now + budget_s`` [s] (0.6 s is the reference execution window).
+        default ``now + budget_s`` [s] (0.6 s is the reference execution window). ValueError for
+        a wrong shape, a non-finite value or a command outside those ranges (the daemon would
+        refuse the batch and execute its fallback); nothing is sent then.
         """
         arr = _checked_array(chunks, np.float32, 3, "chunks")
         if arr.shape[2] != ACTION_DIM:
@@ -846,7 +915,8 @@ class WeaverClient:
         stamp_ns: Optional[int] = None,
     ) -> int:
         """Publishes a RobotState: ``q_rad`` ``[7]`` [rad], ``dq_rad_s`` ``[7]`` [rad/s], gripper
-        closedness [0, 1]. Normally the control-loop plugin publishes these, not Python."""
+        closedness [0, 1] (within 0.1 accepted). Normally the control-loop plugin publishes these,
+        not Python. ValueError for what the daemon would refuse; nothing is sent then."""
         q = _checked_array(q_rad, np.float64, 1, "q_rad")
         dq = _checked_array(dq_rad_s, np.float64, 1, "dq_rad_s")
         return self.publish_robot_state(q.tolist(), dq.tolist(), gripper, stamp_ns=stamp_ns)
@@ -1022,6 +1092,11 @@ def layout_json(domain: str = DEFAULT_DOMAIN) -> dict[str, Any]:
         for name in dir(module)
         if name.isupper() and isinstance(getattr(module, name), int)
     }
+    float_constants = {
+        name: getattr(module, name)
+        for name in dir(module)
+        if name.isupper() and isinstance(getattr(module, name), float)
+    }
     for e in (MessageKind, DecisionReason, DaemonState):
         for member in e:
             constants[f"{e.__name__}_{member.name}"] = int(member)
@@ -1038,6 +1113,7 @@ def layout_json(domain: str = DEFAULT_DOMAIN) -> dict[str, Any]:
     return {
         "structs": structs,
         "constants": constants,
+        "float_constants": float_constants,
         "prefix": str(ipc.config.global_cfg.prefix.to_string()),
         "streams": streams,
     }

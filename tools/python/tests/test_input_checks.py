@@ -40,3 +40,51 @@ def test_nested_batch_list_goes_on_the_wire_rows_in_order(domain):
     msg = inbox.receive(timeout_s=5.0)
     wire = np.ctypeslib.as_array(msg.chunks).reshape(wc.MAX_CANDIDATES, wc.MAX_CHUNK_STEPS, wc.ACTION_DIM)
     np.testing.assert_array_equal(wire[:3, :2], np.array(chunks, np.float32))
+
+
+def _chunks(**at: float) -> np.ndarray:
+    """[2, 5, 8] commands inside every range, with `at` = {"c_s_k": value} overrides."""
+    arr = np.full((2, 5, 8), 0.5, np.float32)
+    for key, v in at.items():
+        c, s, k = (int(x) for x in key[1:].split("_"))
+        arr[c, s, k] = v
+    return arr
+
+
+@pytest.mark.parametrize(
+    "call, where",
+    [
+        (lambda c: c.send_batch(_chunks(x1_2_3=1.5), 1, 1), r"chunks\[1, 2, 3\] \(flat index 59\).*joint"),
+        (lambda c: c.send_batch(_chunks(x0_0_0=-1.0001), 1, 1), r"chunks\[0, 0, 0\] \(flat index 0\)"),
+        (lambda c: c.send_batch(_chunks(x0_4_7=-0.1), 1, 1), r"chunks\[0, 4, 7\] \(flat index 39\).*gripper"),
+        (lambda c: c.send_batch(_chunks(x1_0_7=1.01), 1, 1), r"chunks\[1, 0, 7\].*gripper"),
+        (lambda c: c.publish_batch([[STEP[:7] + [float("nan")]]], 1, 2, 3), r"chunks\[0, 0, 7\]"),
+        (lambda c: c.publish_batch(_chunks(x0_1_1=2.0), 1, 2, 3), r"chunks\[0, 1, 1\]"),
+        (lambda c: c.send_frame(np.zeros((1, 60, 256)), [0, 0, 7.0, 0, 0, 0, 0, 0.5]), r"state\[2\].*one turn"),
+        (lambda c: c.send_frame(np.zeros((1, 60, 256)), [0, 0, 0, 0, 0, 0, 0, 1.2]), r"state\[7\].*gripper"),
+        (lambda c: c.send_frame(np.zeros((1, 60, 256)), [0, 0, 0, 0, 0, 0, 0, -0.2]), r"state\[7\]"),
+        (lambda c: c.publish_frame([0.0] * 16, [0.0] * 6 + [float("nan"), 0.0], 1, 4, 4), r"state\[6\]"),
+        (lambda c: c.publish_frame([0.0] * 15 + [float("inf")], [0.0] * 8, 1, 4, 4), "latents: flat index 15"),
+        (lambda c: c.send_robot_state(np.zeros(7), np.zeros(7), float("nan")), r"^gripper = nan"),
+        (lambda c: c.send_robot_state(np.zeros(7), np.zeros(7), 1.2), "^gripper"),
+        (lambda c: c.publish_robot_state([0.0] * 6 + [-6.3], [0.0] * 7, 0.5), r"q\[6\]"),
+        (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 3 + [float("inf")] + [0.0] * 3, 0.5), r"dq\[3\]"),
+    ],
+)
+def test_values_the_daemon_refuses_raise_naming_the_element(domain, call, where):
+    client = wc.WeaverClient(domain, node_name="ranges")
+    with pytest.raises(ValueError, match=where):
+        call(client)
+    assert_nothing_sent(client)
+
+
+def test_the_edges_of_every_range_are_accepted(domain):
+    client = wc.WeaverClient(domain, node_name="edges")
+    edges = np.zeros((1, 2, 8), np.float32)
+    edges[0, 0, :7], edges[0, 1, :7] = wc.CHUNK_JOINT_COMMAND_MAX, -wc.CHUNK_JOINT_COMMAND_MAX
+    edges[0, 0, 7], edges[0, 1, 7] = wc.CHUNK_GRIPPER_MIN, wc.CHUNK_GRIPPER_MAX
+    assert client.send_batch(edges, 1, 1) == 1
+    # 6.283 < 2π in float32 too; gripper 1.05 within the 0.1 slack.
+    assert client.send_frame(np.zeros((1, 60, 256)), [6.283, -6.283, 0, 0, 0, 0, 0, 1.05]) == 1
+    assert client.send_robot_state(np.full(7, -6.283), np.zeros(7), -0.05) == 1
+
