@@ -28,6 +28,7 @@ import ctypes
 import enum
 import json
 import math
+import operator
 import os
 import signal
 import sys
@@ -510,6 +511,24 @@ def _as_float32_bytes(values: Any, count: int, what: str) -> bytes | memoryview:
         return bytes((c_float * count)(*flat))
 
 
+def _wire_uint(value: Any, what: str, bits: int = 64) -> int:
+    """`value` as a wire integer field (u64, or u32 with ``bits=32``). ctypes would wrap a negative
+    or too large int silently (-1 becomes 2^64 - 1) and raise on a float only inside the loaned
+    sample's fill, after the sequence number was taken: check up front instead."""
+    try:
+        v = operator.index(value)
+    except TypeError:
+        raise TypeError(f"{what} must be an integer, got {type(value).__name__} {value!r}") from None
+    if not 0 <= v < 1 << bits:
+        raise ValueError(f"{what} = {v}: must be within [0, 2^{bits})")
+    return v
+
+
+def _stamp(stamp_ns: Optional[int]) -> int:
+    """The message's stamp [ns, CLOCK_MONOTONIC]: `stamp_ns` checked, or now."""
+    return monotonic_ns() if stamp_ns is None else _wire_uint(stamp_ns, "stamp_ns")
+
+
 def _flatten_nested_chunks(chunks: Any) -> tuple[list[float], int, int]:
     """Nested ``[n_candidates][n_steps][ACTION_DIM]`` sequences as one flat list and both counts.
 
@@ -586,15 +605,17 @@ class _Output:
         self.seq = 0
 
     def publish(self, fill: Any) -> int:
-        """Loans a zeroed sample, lets `fill(msg, seq)` write it in place, sends and notifies."""
-        self.seq += 1
+        """Loans a zeroed sample, lets `fill(msg, seq)` write it in place, sends and notifies.
+        `seq` counts sent samples only: a fill that raises drops its sample unsent."""
+        seq = self.seq + 1
         sample = self.publisher.loan_uninit()
         size = ctypes.sizeof(self.stream.payload)
         ctypes.memset(sample.payload_ptr, 0, size)
-        fill(sample.payload().contents, self.seq)
+        fill(sample.payload().contents, seq)
         sample.assume_init().send()
+        self.seq = seq
         self.notifier.notify()
-        return self.seq
+        return seq
 
 
 class _Input:
@@ -703,6 +724,10 @@ class WeaverClient:
 
         Returns the frame's sequence number (batches refer to it as ``frame_seq``).
         """
+        n_views = _wire_uint(n_views, "n_views", 32)
+        tokens_per_view = _wire_uint(tokens_per_view, "tokens_per_view", 32)
+        features_per_token = _wire_uint(features_per_token, "features_per_token", 32)
+        trial_id = _wire_uint(trial_id, "trial_id")
         if not 1 <= n_views <= MAX_VIEWS:
             raise ValueError(f"n_views {n_views} not in 1..={MAX_VIEWS}")
         if not 1 <= tokens_per_view <= MAX_TOKENS_PER_VIEW:
@@ -721,7 +746,7 @@ class WeaverClient:
         bad = np.flatnonzero(~np.isfinite(np.frombuffer(data, dtype=np.float32)))
         if bad.size:
             raise ValueError(f"latents: flat index {int(bad[0])} is NaN or infinite")
-        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+        stamp = _stamp(stamp_ns)
 
         def fill(m: LatentFrame, seq: int) -> None:
             m.header.fill(MessageKind.LatentFrame, seq, stamp)
@@ -736,6 +761,7 @@ class WeaverClient:
         self, instruction_id: int, text: str, embedding: Any, stamp_ns: Optional[int] = None
     ) -> int:
         """Publishes a TaskEmbedding (UTF-8 text <= 256 bytes, embedding <= 1024 float32)."""
+        instruction_id = _wire_uint(instruction_id, "instruction_id")
         raw = text.encode("utf-8")
         if len(raw) > MAX_TASK_TEXT_BYTES:
             raise ValueError(f"text is {len(raw)} UTF-8 bytes, at most {MAX_TASK_TEXT_BYTES}")
@@ -743,7 +769,7 @@ class WeaverClient:
         if not 1 <= n <= MAX_TASK_EMBEDDING:
             raise ValueError(f"embedding length {n} not in 1..={MAX_TASK_EMBEDDING}")
         data = _as_float32_bytes(embedding, n, "embedding")
-        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+        stamp = _stamp(stamp_ns)
 
         def fill(m: TaskEmbedding, seq: int) -> None:
             m.header.fill(MessageKind.TaskEmbedding, seq, stamp)
@@ -770,6 +796,13 @@ class WeaverClient:
         [CHUNK_GRIPPER_MIN, CHUNK_GRIPPER_MAX] (CandidateBatch::validate's ranges): ValueError
         naming the first element outside, before anything is sent. Returns its seq, which the
         decision's ``batch_seq`` echoes."""
+        frame_seq = _wire_uint(frame_seq, "frame_seq")
+        deadline_ns = _wire_uint(deadline_ns, "deadline_ns")
+        instruction_id = _wire_uint(instruction_id, "instruction_id")
+        if n_candidates is not None:
+            n_candidates = _wire_uint(n_candidates, "n_candidates", 32)
+        if n_steps is not None:
+            n_steps = _wire_uint(n_steps, "n_steps", 32)
         if n_candidates is None or n_steps is None:
             shape = getattr(chunks, "shape", None)
             if shape is None:
@@ -785,7 +818,7 @@ class WeaverClient:
         step_bytes = 4 * ACTION_DIM * n_steps
         data = bytes(_as_float32_bytes(chunks, n_candidates * n_steps * ACTION_DIM, "chunks"))
         _check_chunk_ranges(np.frombuffer(data, dtype=np.float32).reshape(n_candidates, n_steps, ACTION_DIM))
-        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+        stamp = _stamp(stamp_ns)
 
         def fill(m: CandidateBatch, seq: int) -> None:
             m.header.fill(MessageKind.CandidateBatch, seq, stamp)
@@ -810,12 +843,13 @@ class WeaverClient:
         checks it: every joint within one turn, dq finite, the gripper within 0.1 of [0, 1]."""
         if len(q) != ARM_JOINTS or len(dq) != ARM_JOINTS:
             raise ValueError(f"q and dq must have {ARM_JOINTS} values")
+        plugin_status = _wire_uint(plugin_status, "plugin_status", 32)
         q_rad, dq_rad_s, grip = [float(x) for x in q], [float(x) for x in dq], float(gripper)
         _check_measured(q_rad, grip, "q", "gripper")
         for j, v in enumerate(dq_rad_s):
             if not math.isfinite(v):
                 raise ValueError(f"dq[{j}] = {v}: must be finite")
-        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+        stamp = _stamp(stamp_ns)
 
         def fill(m: RobotState, seq: int) -> None:
             m.header.fill(MessageKind.RobotState, seq, stamp)
@@ -899,9 +933,9 @@ class WeaverClient:
         arr = _checked_array(chunks, np.float32, 3, "chunks")
         if arr.shape[2] != ACTION_DIM:
             raise ValueError(f"chunks: shape {arr.shape}, last axis must be {ACTION_DIM}")
-        if not budget_s > 0:
-            raise ValueError(f"budget_s must be > 0 [s], got {budget_s}")
-        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+        if not (math.isfinite(budget_s) and budget_s > 0):
+            raise ValueError(f"budget_s must be finite and > 0 [s], got {budget_s}")
+        stamp = _stamp(stamp_ns)  # checked before the deadline is computed from it
         deadline = stamp + int(budget_s * 1e9) if deadline_ns is None else deadline_ns
         return self.publish_batch(
             arr, frame_seq, deadline, instruction_id, arr.shape[0], arr.shape[1], stamp_ns=stamp

@@ -88,3 +88,47 @@ def test_the_edges_of_every_range_are_accepted(domain):
     assert client.send_frame(np.zeros((1, 60, 256)), [6.283, -6.283, 0, 0, 0, 0, 0, 1.05]) == 1
     assert client.send_robot_state(np.full(7, -6.283), np.zeros(7), -0.05) == 1
 
+
+
+BATCH = np.zeros((1, 2, 8), np.float32)
+FRAME = np.zeros((1, 60, 256), np.float32)
+
+
+@pytest.mark.parametrize(
+    "call, error",
+    [
+        (lambda c: c.send_batch(BATCH, frame_seq=-1, instruction_id=1), ValueError),
+        (lambda c: c.send_batch(BATCH, 1, instruction_id=-1), ValueError),
+        (lambda c: c.send_batch(BATCH, 1, 1, stamp_ns=-5), ValueError),
+        (lambda c: c.send_batch(BATCH, 1 << 64, 1), ValueError),
+        (lambda c: c.send_batch(BATCH, 1, 1, budget_s=float("inf")), ValueError),
+        (lambda c: c.send_batch(BATCH, 1, 1, budget_s=float("nan")), ValueError),
+        (lambda c: c.send_batch(BATCH, 1, 1, budget_s=1e20), ValueError),  # deadline past 2^64 ns
+        (lambda c: c.send_batch(BATCH, 1, 1, deadline_ns=1.5e12), TypeError),
+        (lambda c: c.publish_batch(BATCH, 1, -2, 3), ValueError),
+        (lambda c: c.publish_batch(BATCH.ravel(), 1, 2, 3, n_candidates=1.0, n_steps=2), TypeError),
+        (lambda c: c.publish_frame(FRAME, [0.0] * 8, 1, 60, 256, trial_id=-1), ValueError),
+        (lambda c: c.publish_frame(FRAME, [0.0] * 8, 1.0, 60, 256), TypeError),
+        (lambda c: c.send_frame(FRAME, np.zeros(8), stamp_ns=-1), ValueError),
+        (lambda c: c.send_task(-1, "x", np.ones(4, np.float32)), ValueError),
+        (lambda c: c.publish_task(2.5, "x", [1.0]), TypeError),
+        (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 7, 0.5, plugin_status=1 << 32), ValueError),
+        (lambda c: c.send_robot_state(np.zeros(7), np.zeros(7), 0.5, stamp_ns=2.0**70), TypeError),
+    ],
+)
+def test_integer_arguments_are_checked_before_anything_is_sent(domain, call, error):
+    client = wc.WeaverClient(domain, node_name="ints")
+    with pytest.raises(error):
+        call(client)
+    assert_nothing_sent(client)
+
+
+def test_a_refused_call_does_not_use_up_a_sequence_number(domain):
+    sender = wc.WeaverClient(domain, node_name="sender")
+    inbox = wc.WeaverClient(domain, node_name="receiver").input(wc.Stream.Batches)
+    with pytest.raises(TypeError):
+        sender.send_batch(BATCH, 1, 1, deadline_ns=1.5e12)
+    # numpy integers are integers; the first batch that is sent is seq 1.
+    assert sender.send_batch(BATCH, np.uint64(7), np.int32(9), deadline_ns=np.int64(2_000_000_000_000)) == 1
+    msg = inbox.receive(timeout_s=5.0)
+    assert (msg.header.seq, msg.frame_seq, msg.instruction_id, msg.deadline_ns) == (1, 7, 9, 2_000_000_000_000)
