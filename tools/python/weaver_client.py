@@ -529,6 +529,19 @@ def _stamp(stamp_ns: Optional[int]) -> int:
     return monotonic_ns() if stamp_ns is None else _wire_uint(stamp_ns, "stamp_ns")
 
 
+WAIT_SLICE_S = 0.1  # longest single blocking wait [s]: signals (Ctrl-C) are handled between slices
+
+
+def _wait_deadline(timeout_s: Optional[float]) -> Optional[float]:
+    """The ``time.monotonic()`` deadline of a wait of `timeout_s` [s]; None (wait forever) for a
+    `timeout_s` of None or infinity."""
+    if timeout_s is None or timeout_s == math.inf:
+        return None
+    if math.isnan(timeout_s):
+        raise ValueError("timeout_s is NaN")
+    return time.monotonic() + timeout_s
+
+
 def _flatten_nested_chunks(chunks: Any) -> tuple[list[float], int, int]:
     """Nested ``[n_candidates][n_steps][ACTION_DIM]`` sequences as one flat list and both counts.
 
@@ -637,19 +650,23 @@ class _Input:
         sample.delete()  # return the chunk now: subscriber_max_borrowed_samples is 1
         return out
 
-    def receive(self, timeout_s: float) -> Any:
-        """The next message (a copy), or None after `timeout_s` seconds."""
-        deadline = time.monotonic() + timeout_s
+    def receive(self, timeout_s: Optional[float]) -> Any:
+        """The next message (a copy), or None after `timeout_s` seconds (None or infinity: wait
+        until one arrives). Blocks in slices of at most WAIT_SLICE_S, never spins."""
+        deadline = _wait_deadline(timeout_s)
         while True:
             msg = self.try_receive()
             if msg is not None:
                 return msg
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return None
+            slice_s = WAIT_SLICE_S
+            if deadline is not None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                slice_s = min(slice_s, left)
             # Events only wake us; the data is always read from the subscriber.
             try:
-                self.listener.timed_wait(iox2.Duration.from_millis(max(1, min(100, int(left * 1000)))))
+                self.listener.timed_wait(iox2.Duration.from_millis(max(1, int(slice_s * 1000))))
             except iox2.ListenerWaitError as e:
                 # A signal interrupted the wait (EINTR), which iceoryx2 raises as an error. Python's
                 # own handler has run already (SIGINT: KeyboardInterrupt at the next bytecode, i.e.
@@ -863,15 +880,18 @@ class WeaverClient:
         batch is published)."""
         self.input(Stream.Decisions)
 
-    def receive_decision(self, timeout_s: float = 1.0, validate: bool = True) -> Optional[PlanDecision]:
-        """The next PlanDecision (a validated copy), or None after `timeout_s`."""
+    def receive_decision(
+        self, timeout_s: Optional[float] = 1.0, validate: bool = True
+    ) -> Optional[PlanDecision]:
+        """The next PlanDecision (a validated copy), or None after `timeout_s` [s] (None or
+        infinity: wait until one arrives)."""
         decision = self.input(Stream.Decisions).receive(timeout_s)
         if decision is not None and validate:
             decision.validate()
         return decision
 
-    def receive_status(self, timeout_s: float = 1.0) -> Optional[Status]:
-        """The next Status report, or None after `timeout_s`."""
+    def receive_status(self, timeout_s: Optional[float] = 1.0) -> Optional[Status]:
+        """The next Status report, or None after `timeout_s` [s] (None or infinity: no limit)."""
         status = self.input(Stream.Status).receive(timeout_s)
         if status is not None:
             status.header.validate(MessageKind.Status)
@@ -955,26 +975,31 @@ class WeaverClient:
         dq = _checked_array(dq_rad_s, np.float64, 1, "dq_rad_s")
         return self.publish_robot_state(q.tolist(), dq.tolist(), gripper, stamp_ns=stamp_ns)
 
-    def wait_decision(self, batch_seq: int, timeout_s: float = 1.0) -> Optional["Decision"]:
-        """Waits up to ``timeout_s`` [s] for the decision answering batch ``batch_seq``; decisions
-        for other batches that arrive meanwhile are dropped. None on timeout. Call
-        :meth:`subscribe_decisions` before publishing the batch (decisions keep no history)."""
-        deadline = time.monotonic() + timeout_s
+    def wait_decision(self, batch_seq: int, timeout_s: Optional[float] = 1.0) -> Optional["Decision"]:
+        """Waits up to ``timeout_s`` [s] (None or infinity: no limit) for the decision answering
+        batch ``batch_seq``; decisions for other batches that arrive meanwhile are dropped. None
+        on timeout. Call :meth:`subscribe_decisions` before publishing the batch (decisions keep
+        no history)."""
+        deadline = _wait_deadline(timeout_s)
         while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return None
+            left = None
+            if deadline is not None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
             msg = self.receive_decision(timeout_s=left)
             if msg is not None and msg.batch_seq == batch_seq:
                 return Decision.from_message(msg)
 
-    def next_decision(self, timeout_s: float = 1.0) -> Optional["Decision"]:
-        """The next decision, whatever batch it answers, or None after ``timeout_s`` [s]."""
+    def next_decision(self, timeout_s: Optional[float] = 1.0) -> Optional["Decision"]:
+        """The next decision, whatever batch it answers, or None after ``timeout_s`` [s] (None or
+        infinity: no limit)."""
         msg = self.receive_decision(timeout_s=timeout_s)
         return None if msg is None else Decision.from_message(msg)
 
-    def status_report(self, timeout_s: float = 1.0) -> Optional["StatusReport"]:
-        """The daemon's next Status report as a :class:`StatusReport`, or None after ``timeout_s``."""
+    def status_report(self, timeout_s: Optional[float] = 1.0) -> Optional["StatusReport"]:
+        """The daemon's next Status report as a :class:`StatusReport`, or None after ``timeout_s``
+        [s] (None or infinity: no limit)."""
         msg = self.receive_status(timeout_s=timeout_s)
         return None if msg is None else StatusReport.from_message(msg)
 

@@ -1,0 +1,88 @@
+"""Waits without a limit (``timeout_s=None`` or infinity) block until the message arrives, in
+bounded slices (Ctrl-C stays responsive, no busy-spin), instead of raising OverflowError."""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import threading
+import time
+
+import pytest
+
+import weaver_client as wc
+from test_numpy_api import _decision_message
+
+
+class SpyListener:
+    """Records the length of every blocking wait [ms] of the wrapped listener."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.waits_ms: list[int] = []
+
+    def timed_wait(self, duration):
+        self.waits_ms.append(duration.as_millis())
+        return self.inner.timed_wait(duration)
+
+
+def publish_decision_later(daemon: wc.WeaverClient, batch_seqs, delay_s: float = 0.35) -> threading.Thread:
+    out = daemon.output(wc.Stream.Decisions)
+    template = _decision_message()
+
+    def run() -> None:
+        time.sleep(delay_s)
+        for batch_seq in batch_seqs:
+
+            def fill(msg: wc.PlanDecision, seq: int, batch_seq: int = batch_seq) -> None:
+                ctypes.memmove(ctypes.addressof(msg), ctypes.addressof(template), ctypes.sizeof(msg))
+                msg.header.seq, msg.batch_seq = seq, batch_seq
+
+            out.publish(fill)
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    return thread
+
+
+@pytest.mark.parametrize("timeout_s", [math.inf, None])
+def test_unlimited_waits_return_the_message(domain, timeout_s):
+    daemon = wc.WeaverClient(domain, node_name="fake_daemon")
+    policy = wc.WeaverClient(domain, node_name="policy")
+    policy.subscribe_decisions()
+    spy = SpyListener(policy._inputs[wc.Stream.Decisions].listener)
+    policy._inputs[wc.Stream.Decisions].listener = spy
+    thread = publish_decision_later(daemon, [5, 6, 7])
+    try:
+        d = policy.wait_decision(6, timeout_s=timeout_s)
+        assert d is not None and d.batch_seq == 6
+        assert policy.next_decision(timeout_s=timeout_s).batch_seq == 7
+    finally:
+        thread.join()
+    # It blocked (the decisions came 0.35 s later) and never for longer than one slice.
+    assert spy.waits_ms and all(1 <= ms <= wc.WAIT_SLICE_S * 1000 for ms in spy.waits_ms), spy.waits_ms
+
+
+def test_unlimited_status_wait(domain):
+    daemon = wc.WeaverClient(domain, node_name="fake_daemon")
+    monitor = wc.WeaverClient(domain, node_name="monitor")
+    monitor.input(wc.Stream.Status)
+    out = daemon.output(wc.Stream.Status)
+
+    def fill(msg: wc.Status, seq: int) -> None:
+        msg.header.fill(wc.MessageKind.Status, seq, 1_000)
+        msg.state, msg.frames_received = int(wc.DaemonState.Ready), 3
+
+    timer = threading.Timer(0.2, lambda: out.publish(fill))
+    timer.start()
+    try:
+        report = monitor.status_report(timeout_s=math.inf)
+    finally:
+        timer.join()
+    assert report.state is wc.DaemonState.Ready and report.frames_received == 3
+
+
+def test_a_nan_timeout_is_refused(domain):
+    client = wc.WeaverClient(domain, node_name="nan")
+    with pytest.raises(ValueError, match="NaN"):
+        client.next_decision(timeout_s=math.nan)
