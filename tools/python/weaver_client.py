@@ -901,14 +901,20 @@ class WeaverClient:
     # Arrays in, arrays out: shapes come from the arrays, units are in the names and docstrings.
 
     def send_frame(
-        self, latents: NDArray[np.float32], state: NDArray[np.floating], stamp_ns: Optional[int] = None
+        self,
+        latents: NDArray[np.float32],
+        state: NDArray[np.floating],
+        stamp_ns: Optional[int] = None,
+        trial_id: int = 0,
     ) -> int:
         """Publishes a LatentFrame and returns its ``seq`` (batches name it as ``frame_seq``).
 
         ``latents``: float32 ``[n_views, tokens_per_view, features_per_token]`` (unitless world-model
         latents; the tiny demo model takes ``[2, 60, 256]``). ``state``: ``[8]``, 7 joint positions
         [rad] then gripper closedness [0 = open, 1 = closed], measured at capture. ``stamp_ns``:
-        capture time [ns, CLOCK_MONOTONIC], default now. Raises ``ValueError`` naming the argument
+        capture time [ns, CLOCK_MONOTONIC], default now. ``trial_id``: the trial (episode); a frame
+        with a new id starts a fresh context in the daemon (memory, history, last trajectory and
+        measured state), so give each episode its own. Raises ``ValueError`` naming the argument
         for a wrong shape, a non-finite value or a state the daemon refuses (a joint beyond one
         turn, the gripper beyond 0.1 of [0, 1]); nothing is sent then.
         """
@@ -917,7 +923,9 @@ class WeaverClient:
         if st.shape != (STATE_DIM,):
             raise ValueError(f"state: shape {st.shape}, expected ({STATE_DIM},)")
         n_views, tokens, features = arr.shape
-        return self.publish_frame(arr, st.tolist(), n_views, tokens, features, stamp_ns=stamp_ns)
+        return self.publish_frame(
+            arr, st.tolist(), n_views, tokens, features, stamp_ns=stamp_ns, trial_id=trial_id
+        )
 
     def send_task(
         self, instruction_id: int, text: str, embedding: NDArray[np.float32], stamp_ns: Optional[int] = None

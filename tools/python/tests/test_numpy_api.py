@@ -132,3 +132,13 @@ def test_wait_decision_skips_other_batches(domain):
     d = policy.wait_decision(6, timeout_s=5.0)
     assert d is not None and d.batch_seq == 6
     assert policy.wait_decision(5, timeout_s=0.05) is None, "batch 5's decision was consumed"
+
+
+def test_send_frame_sets_the_trial(domain):
+    # A new trial_id is how a policy resets the daemon's context between episodes.
+    sender = wc.WeaverClient(domain, node_name="camera")
+    inbox = wc.WeaverClient(domain, node_name="daemon").input(wc.Stream.Frames)
+    latents = np.zeros((1, 60, 256), np.float32)
+    sender.send_frame(latents, np.zeros(8))
+    sender.send_frame(latents, np.zeros(8), trial_id=5)
+    assert [inbox.receive(timeout_s=5.0).trial_id for _ in range(2)] == [0, 5]
