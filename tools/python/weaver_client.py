@@ -305,16 +305,36 @@ class PlanDecision(ctypes.Structure):
             return None
 
     def validate(self) -> None:
-        """The receiver-side checks of ``PlanDecision::validate`` that a Python peer relies on."""
+        """The checks of ``PlanDecision::validate`` (shm_types/src/decision.rs), in its order:
+        header, reason, counts, finite advantages, then the trajectory (capacity, a period for
+        any samples, finite positions and velocities). ValidationError names the field."""
         self.header.validate(MessageKind.PlanDecision)
         if self.reason_enum() is None:
             raise ValidationError("reason", f"unknown value {self.reason}")
         if not 1 <= self.n_candidates <= MAX_CANDIDATES:
             raise ValidationError("n_candidates", f"{self.n_candidates} not in 1..={MAX_CANDIDATES}")
+        if self.evaluated_candidates > self.n_candidates:
+            raise ValidationError(
+                "evaluated_candidates", f"{self.evaluated_candidates} > n_candidates {self.n_candidates}"
+            )
         if self.chosen_index >= self.n_candidates:
             raise ValidationError("chosen_index", "out of range")
-        if self.trajectory.n_samples > MAX_SETPOINT_SAMPLES:
+        _check_finite_field("advantages", np.ctypeslib.as_array(self.advantages)[: self.evaluated_candidates])
+        t = self.trajectory
+        if t.n_samples > MAX_SETPOINT_SAMPLES:
             raise ValidationError("trajectory.n_samples", "over capacity")
+        if t.n_samples > 0 and t.period_ns == 0:
+            raise ValidationError("trajectory.period_ns", f"0 with {t.n_samples} samples")
+        n = t.n_samples * SETPOINT_CHANNELS
+        _check_finite_field("trajectory.positions", np.ctypeslib.as_array(t.positions)[:n])
+        _check_finite_field("trajectory.velocities", np.ctypeslib.as_array(t.velocities)[:n])
+
+
+def _check_finite_field(field: str, values: NDArray[np.floating]) -> None:
+    """ValidationError naming `field` and the first non-finite index of `values`."""
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        raise ValidationError(field, f"index {int(bad[0])} is NaN or infinite")
 
 
 class Status(ctypes.Structure):
@@ -1081,8 +1101,19 @@ class Decision:
 
     @property
     def is_fallback(self) -> bool:
-        """True for every ``Fallback*`` reason (candidate 0 executed)."""
+        """True for every ``Fallback*`` reason: the daemon's ranking was not used. That does not
+        say what the arm does: most fallbacks execute candidate 0, a rejected batch or a
+        self-refused decision gets a hold at the measured state, and ``FallbackReplayedBatch``,
+        ``FallbackShutdown`` (or any decision before a robot state is known) carry no setpoints
+        at all: see :attr:`executes`."""
         return self.reason not in (DecisionReason.Best, DecisionReason.BestDegraded)
+
+    @property
+    def executes(self) -> bool:
+        """True when the decision carries setpoints (``trajectory.n_samples > 0``) for the arm;
+        False when the plugin keeps doing what it does (a replayed batch, a daemon shutting down,
+        no robot state known yet)."""
+        return self.positions.shape[0] > 0
 
     @property
     def latency_s(self) -> float:
