@@ -36,19 +36,28 @@ def candidates(rng: np.random.Generator, n_candidates: int, n_steps: int) -> np.
     return chunks
 
 
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (a batch needs a frame before it, a shape no zero axis)."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--domain", default=wc.DEFAULT_DOMAIN, help="iceoryx2 domain of the daemon")
     ap.add_argument("--root", default=None, help="iceoryx2 root directory (weaverd's [ipc] root)")
     ap.add_argument("--batches", type=int, default=10, help="batches to send")
-    ap.add_argument("--candidates", type=int, default=4, help="candidates per batch (B)")
-    ap.add_argument("--steps", type=int, default=15, help="15 Hz steps per candidate chunk")
+    ap.add_argument("--candidates", type=positive_int, default=4, help="candidates per batch (B)")
+    ap.add_argument("--steps", type=positive_int, default=15, help="15 Hz steps per candidate chunk")
     ap.add_argument("--budget-ms", type=float, default=600.0, help="deadline after publication [ms]")
-    ap.add_argument("--frames-per-batch", type=int, default=3, help="frames (at 5 Hz) before each batch")
-    ap.add_argument("--views", type=int, default=2)
-    ap.add_argument("--tokens", type=int, default=60, help="tokens per view")
-    ap.add_argument("--features", type=int, default=256, help="features per token")
-    ap.add_argument("--task-dim", type=int, default=32, help="task embedding length")
+    # Each batch names the newest frame sent before it: at least one.
+    ap.add_argument("--frames-per-batch", type=positive_int, default=3, help="frames (at 5 Hz) before each batch")
+    ap.add_argument("--views", type=positive_int, default=2)
+    ap.add_argument("--tokens", type=positive_int, default=60, help="tokens per view")
+    ap.add_argument("--features", type=positive_int, default=256, help="features per token")
+    ap.add_argument("--task-dim", type=positive_int, default=32, help="task embedding length")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
 
@@ -77,7 +86,7 @@ def main(argv: list[str]) -> int:
         reasons[decision.reason.name] = reasons.get(decision.reason.name, 0) + 1
         # A real policy would now execute decision.positions through the control-loop plugin;
         # here the "robot" simply arrives at the last setpoint.
-        if decision.positions.shape[0] > 0:
+        if decision.executes:
             state = decision.positions[-1].astype(np.float32)
         print(
             json.dumps(

@@ -72,3 +72,15 @@ def test_example_policy_gets_a_decision_for_every_batch(domain, tmp_path):
     assert all(d["setpoints"][1] == 8 for d in lines)
     assert daemon.returncode == 0, daemon_log.read_text()
     assert list(log_dir.glob("*.mcap")), "the daemon wrote its decision log"
+
+
+@pytest.mark.parametrize("arg", ["--frames-per-batch", "--candidates", "--steps"])
+def test_example_policy_refuses_zero_counts(domain, arg):
+    # --frames-per-batch 0 sent a batch naming a frame it never sent (a NameError at runtime).
+    run = subprocess.run(
+        [sys.executable, str(REPO / "tools/python/examples/example_policy.py"), "--domain", domain,
+         "--batches", "1", arg, "0"],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert run.returncode == 2, run.stderr  # argparse's usage error
+    assert f"argument {arg}: must be >= 1, got 0" in run.stderr
