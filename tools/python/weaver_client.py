@@ -3,8 +3,13 @@
 The camera encoder and the policy are usually Python processes. This module gives them:
 
 * ``ctypes`` mirrors of every wire message of the Rust crate ``shm_types`` (same field names,
-  same layout, same iceoryx2 type names ``weaver.<Name>.v1``), checked against the Rust
-  definitions by ``shm_types/tests/python_layout.rs``;
+  same layout, same iceoryx2 type names), checked against the Rust definitions by
+  ``shm_types/tests/python_layout.rs``. Type names are versioned per message,
+  ``weaver.<Name>.v<N>``, N bumped whenever that message's fields change: now
+  ``weaver.MessageHeader.v1``, ``weaver.LatentFrame.v2``, ``weaver.TaskEmbedding.v1``,
+  ``weaver.CandidateBatch.v1``, ``weaver.RobotState.v2``, ``weaver.SetpointTrajectory.v1``,
+  ``weaver.PlanDecision.v2`` and ``weaver.Status.v3`` (a peer on another version cannot open
+  the service);
 * :class:`WeaverIpc`: the iceoryx2 config (file prefix ``weaver_<domain>_``), service names
   (``weaver/<domain>/<stream>`` and ``.../event``) and QoS, built exactly as
   ``shm_types::services::WeaverIpc`` builds them, so Python and Rust open identical services;

@@ -142,3 +142,10 @@ def test_send_frame_sets_the_trial(domain):
     sender.send_frame(latents, np.zeros(8))
     sender.send_frame(latents, np.zeros(8), trial_id=5)
     assert [inbox.receive(timeout_s=5.0).trial_id for _ in range(2)] == [0, 5]
+
+
+def test_module_doc_names_the_current_type_names():
+    # Type names are versioned per message; the module's documentation must list the current ones.
+    for t in wc.WIRE_TYPES:
+        assert t.type_name() in wc.__doc__, t.type_name()
+    assert ".v1``)" not in wc.__doc__
