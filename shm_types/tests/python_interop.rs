@@ -360,6 +360,10 @@ fn python_helpers_reject_bad_input_before_sending() {
         .data_service::<ipc::Service, CandidateBatch>(&node, Stream::Batches)
         .unwrap();
     let batch_sub = batches.subscriber_builder().create().unwrap();
+    let robot = ipc
+        .data_service::<ipc::Service, RobotState>(&node, Stream::RobotState)
+        .unwrap();
+    let robot_sub = robot.subscriber_builder().create().unwrap();
     let out = Command::new(python())
         .arg(python_tool("interop_peer.py"))
         .args(["--domain", &ipc.domain, "--bad-input"])
@@ -377,12 +381,19 @@ fn python_helpers_reject_bad_input_before_sending() {
             .lines()
             .filter(|l| l.starts_with("rejected "))
             .count(),
-        12
+        18
     );
-    assert!(
-        stdout.contains("rejected batch 17 candidates: n_candidates 17"),
-        "{stdout}"
-    );
+    for line in [
+        "rejected batch 17 candidates: n_candidates 17",
+        "rejected batch ragged candidates: chunks[1]: 1 steps",
+        "rejected batch joint command 1.5: chunks[0, 0, 0] (flat index 0)",
+        "rejected batch frame_seq -1: frame_seq = -1",
+        "rejected batch float deadline: deadline_ns must be an integer",
+        "rejected frame joint beyond a turn: state[0] = 7.0 rad",
+        "rejected robot gripper NaN: gripper = nan",
+    ] {
+        assert!(stdout.contains(line), "{line:?} missing:\n{stdout}");
+    }
     assert!(
         frame_sub.receive().unwrap().is_none(),
         "a rejected frame was published"
@@ -390,5 +401,9 @@ fn python_helpers_reject_bad_input_before_sending() {
     assert!(
         batch_sub.receive().unwrap().is_none(),
         "a rejected batch was published"
+    );
+    assert!(
+        robot_sub.receive().unwrap().is_none(),
+        "a rejected robot state was published"
     );
 }

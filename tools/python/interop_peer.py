@@ -12,7 +12,8 @@ a CandidateBatch and a RobotState with the patterns in main() (seq 1 each).
 stops it.
 
 `--bad-input`: calls every publish helper with out-of-contract arguments; each must raise
-ValueError before anything is sent. Prints one line per rejection; exits 0 if all were rejected.
+ValueError (TypeError for a float where an integer belongs) before anything is sent. Prints one
+line per rejection; exits 0 if all were rejected.
 
 `--incompatible`: opens the (existing) frames service with a mirror of the right type name but two
 floats too few, which iceoryx2 must refuse; prints the error and exits 0 if it was refused, 4 if not.
@@ -111,13 +112,20 @@ def reject_bad_input(domain: str) -> int:
         "batch 33 steps": lambda: client.publish_batch([[step] * 33], 1, 2, 3),
         "batch short chunks": lambda: client.publish_batch([0.0] * 7, 1, 2, 3, n_candidates=1, n_steps=1),
         "robot q of 6": lambda: client.publish_robot_state([0.0] * 6, [0.0] * 7, 0.0),
+        # What the daemon would refuse, or what would reach the wire misaligned or wrapped.
+        "batch ragged candidates": lambda: client.publish_batch([[step, step], [step], [step] * 3], 1, 2, 3),
+        "batch joint command 1.5": lambda: client.publish_batch([[[1.5] + step[1:]]], 1, 2, 3),
+        "batch frame_seq -1": lambda: client.publish_batch([[step]], -1, 2, 3),
+        "batch float deadline": lambda: client.publish_batch([[step]], 1, 1.5e12, 3),
+        "frame joint beyond a turn": lambda: client.publish_frame([0.0] * 16, [7.0] + state[1:], 1, 4, 4),
+        "robot gripper NaN": lambda: client.publish_robot_state([0.0] * 7, [0.0] * 7, float("nan")),
     }
     accepted = []
     for name, call in cases.items():
         try:
             call()
             accepted.append(name)
-        except ValueError as e:
+        except (ValueError, TypeError) as e:
             print(f"rejected {name}: {e}")
     if accepted:
         print(f"accepted: {accepted}", file=sys.stderr)
