@@ -3,8 +3,13 @@
 The camera encoder and the policy are usually Python processes. This module gives them:
 
 * ``ctypes`` mirrors of every wire message of the Rust crate ``shm_types`` (same field names,
-  same layout, same iceoryx2 type names ``weaver.<Name>.v1``), checked against the Rust
-  definitions by ``shm_types/tests/python_layout.rs``;
+  same layout, same iceoryx2 type names), checked against the Rust definitions by
+  ``shm_types/tests/python_layout.rs``. Type names are versioned per message,
+  ``weaver.<Name>.v<N>``, N bumped whenever that message's fields change: now
+  ``weaver.MessageHeader.v1``, ``weaver.LatentFrame.v2``, ``weaver.TaskEmbedding.v1``,
+  ``weaver.CandidateBatch.v1``, ``weaver.RobotState.v2``, ``weaver.SetpointTrajectory.v1``,
+  ``weaver.PlanDecision.v2`` and ``weaver.Status.v3`` (a peer on another version cannot open
+  the service);
 * :class:`WeaverIpc`: the iceoryx2 config (file prefix ``weaver_<domain>_``), service names
   (``weaver/<domain>/<stream>`` and ``.../event``) and QoS, built exactly as
   ``shm_types::services::WeaverIpc`` builds them, so Python and Rust open identical services;
@@ -27,6 +32,8 @@ from __future__ import annotations
 import ctypes
 import enum
 import json
+import math
+import operator
 import os
 import signal
 import sys
@@ -65,6 +72,14 @@ MODEL_ID_BYTES = 32
 MAX_LATENT_ELEMENTS = MAX_VIEWS * MAX_LATENT_ELEMENTS_PER_VIEW
 MAX_CHUNK_ELEMENTS = MAX_CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM
 MAX_SETPOINT_ELEMENTS = MAX_SETPOINT_SAMPLES * SETPOINT_CHANNELS
+# The ranges `CandidateBatch::validate` accepts (limits.rs): refused, never clamped, by the daemon.
+CHUNK_JOINT_COMMAND_MAX = 1.0  # largest |joint-velocity command| (normalised, 1 = 0.2 rad/step)
+CHUNK_GRIPPER_MIN = 0.0  # gripper command range [0 = open, 1 = closed]
+CHUNK_GRIPPER_MAX = 1.0
+# The plausibility of a measured arm state (daemon/src/planner/intake.rs `check_measured`), for
+# `LatentFrame.state` and `RobotState`; daemon/tests/python_limits.rs compares both values.
+MAX_MEASURED_JOINT_RAD = math.tau  # |joint position| at most one turn [rad]
+MEASURED_GRIPPER_SLACK = 0.1  # gripper closedness accepted within [-0.1, 1.1] (sensor noise)
 
 DEFAULT_DOMAIN = "default"
 EVENT_SAMPLE_READY = 1  # event id a publisher sends after writing a sample
@@ -295,16 +310,36 @@ class PlanDecision(ctypes.Structure):
             return None
 
     def validate(self) -> None:
-        """The receiver-side checks of ``PlanDecision::validate`` that a Python peer relies on."""
+        """The checks of ``PlanDecision::validate`` (shm_types/src/decision.rs), in its order:
+        header, reason, counts, finite advantages, then the trajectory (capacity, a period for
+        any samples, finite positions and velocities). ValidationError names the field."""
         self.header.validate(MessageKind.PlanDecision)
         if self.reason_enum() is None:
             raise ValidationError("reason", f"unknown value {self.reason}")
         if not 1 <= self.n_candidates <= MAX_CANDIDATES:
             raise ValidationError("n_candidates", f"{self.n_candidates} not in 1..={MAX_CANDIDATES}")
+        if self.evaluated_candidates > self.n_candidates:
+            raise ValidationError(
+                "evaluated_candidates", f"{self.evaluated_candidates} > n_candidates {self.n_candidates}"
+            )
         if self.chosen_index >= self.n_candidates:
             raise ValidationError("chosen_index", "out of range")
-        if self.trajectory.n_samples > MAX_SETPOINT_SAMPLES:
+        _check_finite_field("advantages", np.ctypeslib.as_array(self.advantages)[: self.evaluated_candidates])
+        t = self.trajectory
+        if t.n_samples > MAX_SETPOINT_SAMPLES:
             raise ValidationError("trajectory.n_samples", "over capacity")
+        if t.n_samples > 0 and t.period_ns == 0:
+            raise ValidationError("trajectory.period_ns", f"0 with {t.n_samples} samples")
+        n = t.n_samples * SETPOINT_CHANNELS
+        _check_finite_field("trajectory.positions", np.ctypeslib.as_array(t.positions)[:n])
+        _check_finite_field("trajectory.velocities", np.ctypeslib.as_array(t.velocities)[:n])
+
+
+def _check_finite_field(field: str, values: NDArray[np.floating]) -> None:
+    """ValidationError naming `field` and the first non-finite index of `values`."""
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        raise ValidationError(field, f"index {int(bad[0])} is NaN or infinite")
 
 
 class Status(ctypes.Structure):
@@ -501,6 +536,99 @@ def _as_float32_bytes(values: Any, count: int, what: str) -> bytes | memoryview:
         return bytes((c_float * count)(*flat))
 
 
+def _wire_uint(value: Any, what: str, bits: int = 64) -> int:
+    """`value` as a wire integer field (u64, or u32 with ``bits=32``). ctypes would wrap a negative
+    or too large int silently (-1 becomes 2^64 - 1) and raise on a float only inside the loaned
+    sample's fill, after the sequence number was taken: check up front instead."""
+    try:
+        v = operator.index(value)
+    except TypeError:
+        raise TypeError(f"{what} must be an integer, got {type(value).__name__} {value!r}") from None
+    if not 0 <= v < 1 << bits:
+        raise ValueError(f"{what} = {v}: must be within [0, 2^{bits})")
+    return v
+
+
+def _stamp(stamp_ns: Optional[int]) -> int:
+    """The message's stamp [ns, CLOCK_MONOTONIC]: `stamp_ns` checked, or now."""
+    return monotonic_ns() if stamp_ns is None else _wire_uint(stamp_ns, "stamp_ns")
+
+
+WAIT_SLICE_S = 0.1  # longest single blocking wait [s]: signals (Ctrl-C) are handled between slices
+
+
+def _wait_deadline(timeout_s: Optional[float]) -> Optional[float]:
+    """The ``time.monotonic()`` deadline of a wait of `timeout_s` [s]; None (wait forever) for a
+    `timeout_s` of None or infinity."""
+    if timeout_s is None or timeout_s == math.inf:
+        return None
+    if math.isnan(timeout_s):
+        raise ValueError("timeout_s is NaN")
+    return time.monotonic() + timeout_s
+
+
+def _flatten_nested_chunks(chunks: Any) -> tuple[list[float], int, int]:
+    """Nested ``[n_candidates][n_steps][ACTION_DIM]`` sequences as one flat list and both counts.
+
+    Every candidate must have candidate 0's step count and every step ACTION_DIM values: only the
+    total would otherwise be checked, and a ragged batch would go on the wire misaligned (one
+    candidate's steps shifted into the next)."""
+    n_candidates = len(chunks)
+    if n_candidates == 0:
+        raise ValueError("chunks: no candidates (empty list)")
+    n_steps = len(chunks[0])
+    if n_steps == 0:
+        raise ValueError("chunks[0]: no steps")
+    flat: list[float] = []
+    for c, cand in enumerate(chunks):
+        if len(cand) != n_steps:
+            raise ValueError(f"chunks[{c}]: {len(cand)} steps, candidate 0 has {n_steps}")
+        for s, step in enumerate(cand):
+            if len(step) != ACTION_DIM:
+                raise ValueError(
+                    f"chunks[{c}][{s}] (candidate {c}, step {s}): {len(step)} values, expected {ACTION_DIM}"
+                )
+            flat.extend(step)
+    return flat, n_candidates, n_steps
+
+
+def _check_chunk_ranges(values: NDArray[np.float32]) -> None:
+    """`values` ``[n_candidates, n_steps, ACTION_DIM]`` within the ranges CandidateBatch::validate
+    accepts, else ValueError naming the first offending element (NaN is refused too)."""
+    ok = np.empty(values.shape, dtype=bool)
+    ok[..., :ARM_JOINTS] = np.abs(values[..., :ARM_JOINTS]) <= CHUNK_JOINT_COMMAND_MAX
+    grip = values[..., ARM_JOINTS:]
+    ok[..., ARM_JOINTS:] = (grip >= CHUNK_GRIPPER_MIN) & (grip <= CHUNK_GRIPPER_MAX)
+    if ok.all():
+        return
+    i = int(np.argmin(ok.reshape(-1)))  # the first False
+    c, s, k = (int(x) for x in np.unravel_index(i, values.shape))
+    if k < ARM_JOINTS:
+        rule = f"joint command must be finite and within [-{CHUNK_JOINT_COMMAND_MAX}, {CHUNK_JOINT_COMMAND_MAX}]"
+    else:
+        rule = f"gripper command must be finite and within [{CHUNK_GRIPPER_MIN}, {CHUNK_GRIPPER_MAX}]"
+    raise ValueError(
+        f"chunks[{c}, {s}, {k}] (flat index {i}) = {values.reshape(-1)[i]}: the {rule} "
+        "(the daemon refuses the batch, not clamps it)"
+    )
+
+
+def _check_measured(joints: Sequence[float], gripper: float, joint_field: str, gripper_field: str) -> None:
+    """The daemon's plausibility of a measured state (``check_measured``): every joint within one
+    turn [rad], the gripper within MEASURED_GRIPPER_SLACK of [0, 1]; NaN is refused too."""
+    for j, q in enumerate(joints):
+        if not abs(q) <= MAX_MEASURED_JOINT_RAD:
+            raise ValueError(
+                f"{joint_field}[{j}] = {q} rad: must be finite and within one turn "
+                f"(|q| <= {MAX_MEASURED_JOINT_RAD}); the daemon refuses it"
+            )
+    if not -MEASURED_GRIPPER_SLACK <= gripper <= 1.0 + MEASURED_GRIPPER_SLACK:
+        raise ValueError(
+            f"{gripper_field} = {gripper}: gripper closedness must be finite and within "
+            f"[{-MEASURED_GRIPPER_SLACK}, {1.0 + MEASURED_GRIPPER_SLACK}]; the daemon refuses it"
+        )
+
+
 class _Output:
     """A publisher and its wake-up notifier."""
 
@@ -515,15 +643,17 @@ class _Output:
         self.seq = 0
 
     def publish(self, fill: Any) -> int:
-        """Loans a zeroed sample, lets `fill(msg, seq)` write it in place, sends and notifies."""
-        self.seq += 1
+        """Loans a zeroed sample, lets `fill(msg, seq)` write it in place, sends and notifies.
+        `seq` counts sent samples only: a fill that raises drops its sample unsent."""
+        seq = self.seq + 1
         sample = self.publisher.loan_uninit()
         size = ctypes.sizeof(self.stream.payload)
         ctypes.memset(sample.payload_ptr, 0, size)
-        fill(sample.payload().contents, self.seq)
+        fill(sample.payload().contents, seq)
         sample.assume_init().send()
+        self.seq = seq
         self.notifier.notify()
-        return self.seq
+        return seq
 
 
 class _Input:
@@ -545,19 +675,23 @@ class _Input:
         sample.delete()  # return the chunk now: subscriber_max_borrowed_samples is 1
         return out
 
-    def receive(self, timeout_s: float) -> Any:
-        """The next message (a copy), or None after `timeout_s` seconds."""
-        deadline = time.monotonic() + timeout_s
+    def receive(self, timeout_s: Optional[float]) -> Any:
+        """The next message (a copy), or None after `timeout_s` seconds (None or infinity: wait
+        until one arrives). Blocks in slices of at most WAIT_SLICE_S, never spins."""
+        deadline = _wait_deadline(timeout_s)
         while True:
             msg = self.try_receive()
             if msg is not None:
                 return msg
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return None
+            slice_s = WAIT_SLICE_S
+            if deadline is not None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                slice_s = min(slice_s, left)
             # Events only wake us; the data is always read from the subscriber.
             try:
-                self.listener.timed_wait(iox2.Duration.from_millis(max(1, min(100, int(left * 1000)))))
+                self.listener.timed_wait(iox2.Duration.from_millis(max(1, int(slice_s * 1000))))
             except iox2.ListenerWaitError as e:
                 # A signal interrupted the wait (EINTR), which iceoryx2 raises as an error. Python's
                 # own handler has run already (SIGINT: KeyboardInterrupt at the next bytecode, i.e.
@@ -626,8 +760,16 @@ class WeaverClient:
         ``trial_id`` marks the trial (episode): a frame with a new id starts a fresh context
         (memory, history, executed actions) in the daemon.
 
+        ``state``: 7 joint positions [rad], each within one turn, then the gripper closedness,
+        within 0.1 of [0, 1] (the daemon's plausibility rule); ``latents`` finite. ValueError
+        otherwise, before anything is sent.
+
         Returns the frame's sequence number (batches refer to it as ``frame_seq``).
         """
+        n_views = _wire_uint(n_views, "n_views", 32)
+        tokens_per_view = _wire_uint(tokens_per_view, "tokens_per_view", 32)
+        features_per_token = _wire_uint(features_per_token, "features_per_token", 32)
+        trial_id = _wire_uint(trial_id, "trial_id")
         if not 1 <= n_views <= MAX_VIEWS:
             raise ValueError(f"n_views {n_views} not in 1..={MAX_VIEWS}")
         if not 1 <= tokens_per_view <= MAX_TOKENS_PER_VIEW:
@@ -638,15 +780,21 @@ class WeaverClient:
             raise ValueError("tokens_per_view * features_per_token exceeds the per-view capacity")
         if len(state) != STATE_DIM:
             raise ValueError(f"state must have {STATE_DIM} values")
+        # The wire holds float32: check the values the daemon will read.
+        state32 = [float(x) for x in np.asarray([float(x) for x in state], dtype=np.float32)]
+        _check_measured(state32[:ARM_JOINTS], state32[ARM_JOINTS], "state", f"state[{ARM_JOINTS}]")
         count = n_views * tokens_per_view * features_per_token
         data = _as_float32_bytes(latents, count, "latents")
-        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+        bad = np.flatnonzero(~np.isfinite(np.frombuffer(data, dtype=np.float32)))
+        if bad.size:
+            raise ValueError(f"latents: flat index {int(bad[0])} is NaN or infinite")
+        stamp = _stamp(stamp_ns)
 
         def fill(m: LatentFrame, seq: int) -> None:
             m.header.fill(MessageKind.LatentFrame, seq, stamp)
             m.trial_id = trial_id
             m.n_views, m.tokens_per_view, m.features_per_token = n_views, tokens_per_view, features_per_token
-            m.state[:] = [float(x) for x in state]
+            m.state[:] = state32
             ctypes.memmove(ctypes.addressof(m.latents), bytes(data), 4 * count)
 
         return self.output(Stream.Frames).publish(fill)
@@ -655,6 +803,7 @@ class WeaverClient:
         self, instruction_id: int, text: str, embedding: Any, stamp_ns: Optional[int] = None
     ) -> int:
         """Publishes a TaskEmbedding (UTF-8 text <= 256 bytes, embedding <= 1024 float32)."""
+        instruction_id = _wire_uint(instruction_id, "instruction_id")
         raw = text.encode("utf-8")
         if len(raw) > MAX_TASK_TEXT_BYTES:
             raise ValueError(f"text is {len(raw)} UTF-8 bytes, at most {MAX_TASK_TEXT_BYTES}")
@@ -662,7 +811,7 @@ class WeaverClient:
         if not 1 <= n <= MAX_TASK_EMBEDDING:
             raise ValueError(f"embedding length {n} not in 1..={MAX_TASK_EMBEDDING}")
         data = _as_float32_bytes(embedding, n, "embedding")
-        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+        stamp = _stamp(stamp_ns)
 
         def fill(m: TaskEmbedding, seq: int) -> None:
             m.header.fill(MessageKind.TaskEmbedding, seq, stamp)
@@ -684,14 +833,25 @@ class WeaverClient:
         stamp_ns: Optional[int] = None,
     ) -> int:
         """Publishes a CandidateBatch; `chunks` is [n_candidates][n_steps][8] (nested sequences,
-        a numpy array, or a flat float32 buffer with both counts given). Returns its seq, which
-        the decision's ``batch_seq`` echoes."""
+        a numpy array, or a flat float32 buffer with both counts given). Joint commands within
+        [-CHUNK_JOINT_COMMAND_MAX, CHUNK_JOINT_COMMAND_MAX], the gripper command within
+        [CHUNK_GRIPPER_MIN, CHUNK_GRIPPER_MAX] (CandidateBatch::validate's ranges): ValueError
+        naming the first element outside, before anything is sent. Returns its seq, which the
+        decision's ``batch_seq`` echoes."""
+        frame_seq = _wire_uint(frame_seq, "frame_seq")
+        deadline_ns = _wire_uint(deadline_ns, "deadline_ns")
+        instruction_id = _wire_uint(instruction_id, "instruction_id")
+        if n_candidates is not None:
+            n_candidates = _wire_uint(n_candidates, "n_candidates", 32)
+        if n_steps is not None:
+            n_steps = _wire_uint(n_steps, "n_steps", 32)
         if n_candidates is None or n_steps is None:
             shape = getattr(chunks, "shape", None)
             if shape is None:
-                n_candidates, n_steps = len(chunks), len(chunks[0])
-                chunks = [x for cand in chunks for step in cand for x in step]
+                chunks, n_candidates, n_steps = _flatten_nested_chunks(chunks)
             else:
+                if len(shape) != 3 or shape[2] != ACTION_DIM:
+                    raise ValueError(f"chunks: shape {tuple(shape)}, expected (n_candidates, n_steps, {ACTION_DIM})")
                 n_candidates, n_steps = int(shape[0]), int(shape[1])
         if not 1 <= n_candidates <= MAX_CANDIDATES:
             raise ValueError(f"n_candidates {n_candidates} not in 1..={MAX_CANDIDATES}")
@@ -699,7 +859,8 @@ class WeaverClient:
             raise ValueError(f"n_steps {n_steps} not in 1..={MAX_CHUNK_STEPS}")
         step_bytes = 4 * ACTION_DIM * n_steps
         data = bytes(_as_float32_bytes(chunks, n_candidates * n_steps * ACTION_DIM, "chunks"))
-        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+        _check_chunk_ranges(np.frombuffer(data, dtype=np.float32).reshape(n_candidates, n_steps, ACTION_DIM))
+        stamp = _stamp(stamp_ns)
 
         def fill(m: CandidateBatch, seq: int) -> None:
             m.header.fill(MessageKind.CandidateBatch, seq, stamp)
@@ -720,15 +881,22 @@ class WeaverClient:
         plugin_status: int = 0,
         stamp_ns: Optional[int] = None,
     ) -> int:
-        """Publishes a RobotState (q [rad], dq [rad/s], gripper closedness)."""
+        """Publishes a RobotState (q [rad], dq [rad/s], gripper closedness), checked as the daemon
+        checks it: every joint within one turn, dq finite, the gripper within 0.1 of [0, 1]."""
         if len(q) != ARM_JOINTS or len(dq) != ARM_JOINTS:
             raise ValueError(f"q and dq must have {ARM_JOINTS} values")
-        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+        plugin_status = _wire_uint(plugin_status, "plugin_status", 32)
+        q_rad, dq_rad_s, grip = [float(x) for x in q], [float(x) for x in dq], float(gripper)
+        _check_measured(q_rad, grip, "q", "gripper")
+        for j, v in enumerate(dq_rad_s):
+            if not math.isfinite(v):
+                raise ValueError(f"dq[{j}] = {v}: must be finite")
+        stamp = _stamp(stamp_ns)
 
         def fill(m: RobotState, seq: int) -> None:
             m.header.fill(MessageKind.RobotState, seq, stamp)
-            m.q[:], m.dq[:] = [float(x) for x in q], [float(x) for x in dq]
-            m.gripper, m.plugin_status = float(gripper), plugin_status
+            m.q[:], m.dq[:] = q_rad, dq_rad_s
+            m.gripper, m.plugin_status = grip, plugin_status
 
         return self.output(Stream.RobotState).publish(fill)
 
@@ -737,15 +905,18 @@ class WeaverClient:
         batch is published)."""
         self.input(Stream.Decisions)
 
-    def receive_decision(self, timeout_s: float = 1.0, validate: bool = True) -> Optional[PlanDecision]:
-        """The next PlanDecision (a validated copy), or None after `timeout_s`."""
+    def receive_decision(
+        self, timeout_s: Optional[float] = 1.0, validate: bool = True
+    ) -> Optional[PlanDecision]:
+        """The next PlanDecision (a validated copy), or None after `timeout_s` [s] (None or
+        infinity: wait until one arrives)."""
         decision = self.input(Stream.Decisions).receive(timeout_s)
         if decision is not None and validate:
             decision.validate()
         return decision
 
-    def receive_status(self, timeout_s: float = 1.0) -> Optional[Status]:
-        """The next Status report, or None after `timeout_s`."""
+    def receive_status(self, timeout_s: Optional[float] = 1.0) -> Optional[Status]:
+        """The next Status report, or None after `timeout_s` [s] (None or infinity: no limit)."""
         status = self.input(Stream.Status).receive(timeout_s)
         if status is not None:
             status.header.validate(MessageKind.Status)
@@ -755,22 +926,31 @@ class WeaverClient:
     # Arrays in, arrays out: shapes come from the arrays, units are in the names and docstrings.
 
     def send_frame(
-        self, latents: NDArray[np.float32], state: NDArray[np.floating], stamp_ns: Optional[int] = None
+        self,
+        latents: NDArray[np.float32],
+        state: NDArray[np.floating],
+        stamp_ns: Optional[int] = None,
+        trial_id: int = 0,
     ) -> int:
         """Publishes a LatentFrame and returns its ``seq`` (batches name it as ``frame_seq``).
 
         ``latents``: float32 ``[n_views, tokens_per_view, features_per_token]`` (unitless world-model
         latents; the tiny demo model takes ``[2, 60, 256]``). ``state``: ``[8]``, 7 joint positions
         [rad] then gripper closedness [0 = open, 1 = closed], measured at capture. ``stamp_ns``:
-        capture time [ns, CLOCK_MONOTONIC], default now. Raises ``ValueError`` naming the argument
-        for a wrong shape or a non-finite value; nothing is sent then.
+        capture time [ns, CLOCK_MONOTONIC], default now. ``trial_id``: the trial (episode); a frame
+        with a new id starts a fresh context in the daemon (memory, history, last trajectory and
+        measured state), so give each episode its own. Raises ``ValueError`` naming the argument
+        for a wrong shape, a non-finite value or a state the daemon refuses (a joint beyond one
+        turn, the gripper beyond 0.1 of [0, 1]); nothing is sent then.
         """
         arr = _checked_array(latents, np.float32, 3, "latents")
         st = _checked_array(state, np.float32, 1, "state")
         if st.shape != (STATE_DIM,):
             raise ValueError(f"state: shape {st.shape}, expected ({STATE_DIM},)")
         n_views, tokens, features = arr.shape
-        return self.publish_frame(arr, st.tolist(), n_views, tokens, features, stamp_ns=stamp_ns)
+        return self.publish_frame(
+            arr, st.tolist(), n_views, tokens, features, stamp_ns=stamp_ns, trial_id=trial_id
+        )
 
     def send_task(
         self, instruction_id: int, text: str, embedding: NDArray[np.float32], stamp_ns: Optional[int] = None
@@ -799,14 +979,16 @@ class WeaverClient:
         joint-velocity commands in [-1, 1] (1 = 0.2 rad per step) then the gripper command
         (>= 0.5 closes); candidate 0 is what every fallback executes. ``frame_seq``: the frame the
         policy was conditioned on. ``deadline_ns``: absolute deadline [ns, CLOCK_MONOTONIC];
-        default ``now + budget_s`` [s] (0.6 s is the reference execution window).
+        default ``now + budget_s`` [s] (0.6 s is the reference execution window). ValueError for
+        a wrong shape, a non-finite value or a command outside those ranges (the daemon would
+        refuse the batch and execute its fallback); nothing is sent then.
         """
         arr = _checked_array(chunks, np.float32, 3, "chunks")
         if arr.shape[2] != ACTION_DIM:
             raise ValueError(f"chunks: shape {arr.shape}, last axis must be {ACTION_DIM}")
-        if not budget_s > 0:
-            raise ValueError(f"budget_s must be > 0 [s], got {budget_s}")
-        stamp = monotonic_ns() if stamp_ns is None else stamp_ns
+        if not (math.isfinite(budget_s) and budget_s > 0):
+            raise ValueError(f"budget_s must be finite and > 0 [s], got {budget_s}")
+        stamp = _stamp(stamp_ns)  # checked before the deadline is computed from it
         deadline = stamp + int(budget_s * 1e9) if deadline_ns is None else deadline_ns
         return self.publish_batch(
             arr, frame_seq, deadline, instruction_id, arr.shape[0], arr.shape[1], stamp_ns=stamp
@@ -820,31 +1002,37 @@ class WeaverClient:
         stamp_ns: Optional[int] = None,
     ) -> int:
         """Publishes a RobotState: ``q_rad`` ``[7]`` [rad], ``dq_rad_s`` ``[7]`` [rad/s], gripper
-        closedness [0, 1]. Normally the control-loop plugin publishes these, not Python."""
+        closedness [0, 1] (within 0.1 accepted). Normally the control-loop plugin publishes these,
+        not Python. ValueError for what the daemon would refuse; nothing is sent then."""
         q = _checked_array(q_rad, np.float64, 1, "q_rad")
         dq = _checked_array(dq_rad_s, np.float64, 1, "dq_rad_s")
         return self.publish_robot_state(q.tolist(), dq.tolist(), gripper, stamp_ns=stamp_ns)
 
-    def wait_decision(self, batch_seq: int, timeout_s: float = 1.0) -> Optional["Decision"]:
-        """Waits up to ``timeout_s`` [s] for the decision answering batch ``batch_seq``; decisions
-        for other batches that arrive meanwhile are dropped. None on timeout. Call
-        :meth:`subscribe_decisions` before publishing the batch (decisions keep no history)."""
-        deadline = time.monotonic() + timeout_s
+    def wait_decision(self, batch_seq: int, timeout_s: Optional[float] = 1.0) -> Optional["Decision"]:
+        """Waits up to ``timeout_s`` [s] (None or infinity: no limit) for the decision answering
+        batch ``batch_seq``; decisions for other batches that arrive meanwhile are dropped. None
+        on timeout. Call :meth:`subscribe_decisions` before publishing the batch (decisions keep
+        no history)."""
+        deadline = _wait_deadline(timeout_s)
         while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return None
+            left = None
+            if deadline is not None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
             msg = self.receive_decision(timeout_s=left)
             if msg is not None and msg.batch_seq == batch_seq:
                 return Decision.from_message(msg)
 
-    def next_decision(self, timeout_s: float = 1.0) -> Optional["Decision"]:
-        """The next decision, whatever batch it answers, or None after ``timeout_s`` [s]."""
+    def next_decision(self, timeout_s: Optional[float] = 1.0) -> Optional["Decision"]:
+        """The next decision, whatever batch it answers, or None after ``timeout_s`` [s] (None or
+        infinity: no limit)."""
         msg = self.receive_decision(timeout_s=timeout_s)
         return None if msg is None else Decision.from_message(msg)
 
-    def status_report(self, timeout_s: float = 1.0) -> Optional["StatusReport"]:
-        """The daemon's next Status report as a :class:`StatusReport`, or None after ``timeout_s``."""
+    def status_report(self, timeout_s: Optional[float] = 1.0) -> Optional["StatusReport"]:
+        """The daemon's next Status report as a :class:`StatusReport`, or None after ``timeout_s``
+        [s] (None or infinity: no limit)."""
         msg = self.receive_status(timeout_s=timeout_s)
         return None if msg is None else StatusReport.from_message(msg)
 
@@ -918,8 +1106,19 @@ class Decision:
 
     @property
     def is_fallback(self) -> bool:
-        """True for every ``Fallback*`` reason (candidate 0 executed)."""
+        """True for every ``Fallback*`` reason: the daemon's ranking was not used. That does not
+        say what the arm does: most fallbacks execute candidate 0, a rejected batch or a
+        self-refused decision gets a hold at the measured state, and ``FallbackReplayedBatch``,
+        ``FallbackShutdown`` (or any decision before a robot state is known) carry no setpoints
+        at all: see :attr:`executes`."""
         return self.reason not in (DecisionReason.Best, DecisionReason.BestDegraded)
+
+    @property
+    def executes(self) -> bool:
+        """True when the decision carries setpoints (``trajectory.n_samples > 0``) for the arm;
+        False when the plugin keeps doing what it does (a replayed batch, a daemon shutting down,
+        no robot state known yet)."""
+        return self.positions.shape[0] > 0
 
     @property
     def latency_s(self) -> float:
@@ -996,6 +1195,11 @@ def layout_json(domain: str = DEFAULT_DOMAIN) -> dict[str, Any]:
         for name in dir(module)
         if name.isupper() and isinstance(getattr(module, name), int)
     }
+    float_constants = {
+        name: getattr(module, name)
+        for name in dir(module)
+        if name.isupper() and isinstance(getattr(module, name), float)
+    }
     for e in (MessageKind, DecisionReason, DaemonState):
         for member in e:
             constants[f"{e.__name__}_{member.name}"] = int(member)
@@ -1012,6 +1216,7 @@ def layout_json(domain: str = DEFAULT_DOMAIN) -> dict[str, Any]:
     return {
         "structs": structs,
         "constants": constants,
+        "float_constants": float_constants,
         "prefix": str(ipc.config.global_cfg.prefix.to_string()),
         "streams": streams,
     }
