@@ -582,3 +582,41 @@ fn a_replayed_stale_or_future_robot_state_is_refused_counted_and_not_used() {
         .unwrap();
     assert_eq!(h.planner.status().robot_states_received, 2);
 }
+
+// An object in the grasp stops the gripper short of its command. A trajectory planned from the
+// measured gripper would step the command open at the switch (the plugin refuses it, and every
+// re-plan from the measured state again: stuck); the daemon starts from the commanded gripper.
+#[test]
+fn trajectories_start_from_the_commanded_gripper_not_the_measured_one() {
+    let mut h = Harness::new();
+    h.context(3);
+    let mut r = robot_state(1);
+    r.gripper = 0.4;
+    r.commanded_gripper = 1.0;
+    h.planner.on_robot_state(&r, 1, now()).unwrap();
+    h.batch(&batch(1, 3, 2, 5 * SECOND), 1).unwrap();
+    let planned = h.until_decisions(1);
+    assert_eq!(planned.reason(), Some(DecisionReason::Best));
+    assert_eq!(planned.trajectory.position(0)[7], 1.0);
+    let mut bad = batch(2, 3, 2, 5 * SECOND);
+    bad.n_candidates = 0;
+    assert!(h.batch(&bad, 1).is_err());
+    let hold = h.last();
+    assert_eq!(hold.reason(), Some(DecisionReason::FallbackInvalidInput));
+    assert_eq!(hold.trajectory.position(0)[7], 1.0);
+
+    // A commanded gripper the plugin could never command is refused like a measured one.
+    let mut r = robot_state(2);
+    r.commanded_gripper = 3.0;
+    let err = h.planner.on_robot_state(&r, 1, now()).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ValidationError::OutOfRange {
+                field: "commanded_gripper",
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+}

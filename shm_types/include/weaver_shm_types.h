@@ -13,7 +13,7 @@
 #define LatentFrame_TYPE_NAME "weaver.LatentFrame.v2"
 #define TaskEmbedding_TYPE_NAME "weaver.TaskEmbedding.v1"
 #define CandidateBatch_TYPE_NAME "weaver.CandidateBatch.v1"
-#define RobotState_TYPE_NAME "weaver.RobotState.v2"
+#define RobotState_TYPE_NAME "weaver.RobotState.v3"
 #define SetpointTrajectory_TYPE_NAME "weaver.SetpointTrajectory.v1"
 #define PlanDecision_TYPE_NAME "weaver.PlanDecision.v2"
 #define Status_TYPE_NAME "weaver.Status.v3"
@@ -471,9 +471,17 @@ typedef struct RobotState {
    */
   double dq[ARM_JOINTS];
   /**
-   * Gripper closedness [0 = open, 1 = closed].
+   * Measured gripper closedness [0 = open, 1 = closed].
    */
   double gripper;
+  /**
+   * Gripper closedness the plugin commands now [0 = open, 1 = closed]: where the next
+   * trajectory's gripper must start. It differs from `gripper` whenever the gripper cannot
+   * follow its command (an object in the grasp stops it short), and planning from the measured
+   * value would step the command, opening the grasp, which the plugin refuses. A publisher
+   * without its own command (a simulator that tracks exactly) reports `gripper`.
+   */
+  double commanded_gripper;
   /**
    * Control-plugin status code (`adapters::PluginStatus` as `u32`; in C the
    * `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`).

@@ -12,7 +12,7 @@ use crate::wire::{PlainData, WireMessage};
 /// Measured state of the arm.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("weaver.RobotState.v2")]
+#[type_name("weaver.RobotState.v3")]
 pub struct RobotState {
     /// Kind [`MessageKind::RobotState`]; `stamp_ns` = measurement time [ns], later than the last
     /// state the daemon accepted and at most `MAX_STAMP_AHEAD_NS` (1 ms) ahead of its clock;
@@ -22,8 +22,14 @@ pub struct RobotState {
     pub q: [f64; ARM_JOINTS],
     /// Measured joint velocities `[7]` [rad/s].
     pub dq: [f64; ARM_JOINTS],
-    /// Gripper closedness [0 = open, 1 = closed].
+    /// Measured gripper closedness [0 = open, 1 = closed].
     pub gripper: f64,
+    /// Gripper closedness the plugin commands now [0 = open, 1 = closed]: where the next
+    /// trajectory's gripper must start. It differs from `gripper` whenever the gripper cannot
+    /// follow its command (an object in the grasp stops it short), and planning from the measured
+    /// value would step the command, opening the grasp, which the plugin refuses. A publisher
+    /// without its own command (a simulator that tracks exactly) reports `gripper`.
+    pub commanded_gripper: f64,
     /// Control-plugin status code (`adapters::PluginStatus` as `u32`; in C the
     /// `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`).
     pub plugin_status: u32,
@@ -39,7 +45,7 @@ pub struct RobotState {
     pub refusals: u64,
 }
 
-crate::assert_layout!(RobotState, size = 176, align = 8);
+crate::assert_layout!(RobotState, size = 184, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
 unsafe impl PlainData for RobotState {}
 // SAFETY: as above; the layout tests check it against the C header.
@@ -51,6 +57,7 @@ impl RobotState {
         self.header.validate(MessageKind::RobotState)?;
         check_finite_f64("q", &self.q)?;
         check_finite_f64("dq", &self.dq)?;
-        check_finite_f64("gripper", &[self.gripper])
+        check_finite_f64("gripper", &[self.gripper])?;
+        check_finite_f64("commanded_gripper", &[self.commanded_gripper])
     }
 }

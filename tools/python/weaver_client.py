@@ -7,7 +7,7 @@ The camera encoder and the policy are usually Python processes. This module give
   ``shm_types/tests/python_layout.rs``. Type names are versioned per message,
   ``weaver.<Name>.v<N>``, N bumped whenever that message's fields change: now
   ``weaver.MessageHeader.v1``, ``weaver.LatentFrame.v2``, ``weaver.TaskEmbedding.v1``,
-  ``weaver.CandidateBatch.v1``, ``weaver.RobotState.v2``, ``weaver.SetpointTrajectory.v1``,
+  ``weaver.CandidateBatch.v1``, ``weaver.RobotState.v3``, ``weaver.SetpointTrajectory.v1``,
   ``weaver.PlanDecision.v2`` and ``weaver.Status.v3`` (a peer on another version cannot open
   the service);
 * :class:`WeaverIpc`: the iceoryx2 config (file prefix ``weaver_<domain>_``), service names
@@ -236,7 +236,8 @@ class RobotState(ctypes.Structure):
         ("header", MessageHeader),  # stamp_ns = measurement time [ns]
         ("q", c_double * ARM_JOINTS),  # [rad]
         ("dq", c_double * ARM_JOINTS),  # [rad/s]
-        ("gripper", c_double),  # closedness [0 = open, 1 = closed]
+        ("gripper", c_double),  # measured closedness [0 = open, 1 = closed]
+        ("commanded_gripper", c_double),  # closedness the plugin commands (next trajectory's start)
         ("plugin_status", c_uint32),
         ("last_refusal_code", c_uint32),  # adapters::safety::RefusalReason, 0 = none
         ("active_decision_seq", c_uint64),  # decision being executed, 0 = holding
@@ -246,7 +247,7 @@ class RobotState(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "weaver.RobotState.v2"
+        return "weaver.RobotState.v3"
 
 
 class SetpointTrajectory(ctypes.Structure):
@@ -880,14 +881,18 @@ class WeaverClient:
         gripper: float,
         plugin_status: int = 0,
         stamp_ns: Optional[int] = None,
+        commanded_gripper: Optional[float] = None,
     ) -> int:
-        """Publishes a RobotState (q [rad], dq [rad/s], gripper closedness), checked as the daemon
-        checks it: every joint within one turn, dq finite, the gripper within 0.1 of [0, 1]."""
+        """Publishes a RobotState (q [rad], dq [rad/s], measured gripper closedness, and the
+        closedness commanded now: ``gripper`` unless given), checked as the daemon checks it: every
+        joint within one turn, dq finite, both grippers within 0.1 of [0, 1]."""
         if len(q) != ARM_JOINTS or len(dq) != ARM_JOINTS:
             raise ValueError(f"q and dq must have {ARM_JOINTS} values")
         plugin_status = _wire_uint(plugin_status, "plugin_status", 32)
         q_rad, dq_rad_s, grip = [float(x) for x in q], [float(x) for x in dq], float(gripper)
         _check_measured(q_rad, grip, "q", "gripper")
+        commanded = grip if commanded_gripper is None else float(commanded_gripper)
+        _check_measured([], commanded, "q", "commanded_gripper")
         for j, v in enumerate(dq_rad_s):
             if not math.isfinite(v):
                 raise ValueError(f"dq[{j}] = {v}: must be finite")
@@ -897,6 +902,7 @@ class WeaverClient:
             m.header.fill(MessageKind.RobotState, seq, stamp)
             m.q[:], m.dq[:] = q_rad, dq_rad_s
             m.gripper, m.plugin_status = grip, plugin_status
+            m.commanded_gripper = commanded
 
         return self.output(Stream.RobotState).publish(fill)
 
@@ -1000,13 +1006,17 @@ class WeaverClient:
         dq_rad_s: NDArray[np.floating],
         gripper: float,
         stamp_ns: Optional[int] = None,
+        commanded_gripper: Optional[float] = None,
     ) -> int:
         """Publishes a RobotState: ``q_rad`` ``[7]`` [rad], ``dq_rad_s`` ``[7]`` [rad/s], gripper
-        closedness [0, 1] (within 0.1 accepted). Normally the control-loop plugin publishes these,
+        closedness [0, 1] (within 0.1 accepted) as measured and as commanded (default: the
+        measured one). Normally the control-loop plugin publishes these,
         not Python. ValueError for what the daemon would refuse; nothing is sent then."""
         q = _checked_array(q_rad, np.float64, 1, "q_rad")
         dq = _checked_array(dq_rad_s, np.float64, 1, "dq_rad_s")
-        return self.publish_robot_state(q.tolist(), dq.tolist(), gripper, stamp_ns=stamp_ns)
+        return self.publish_robot_state(
+            q.tolist(), dq.tolist(), gripper, stamp_ns=stamp_ns, commanded_gripper=commanded_gripper
+        )
 
     def wait_decision(self, batch_seq: int, timeout_s: Optional[float] = 1.0) -> Optional["Decision"]:
         """Waits up to ``timeout_s`` [s] (None or infinity: no limit) for the decision answering

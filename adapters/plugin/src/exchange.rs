@@ -119,12 +119,14 @@ pub struct MeasuredState {
     pub q_rad: [f64; ARM_JOINTS],
     pub dq_rad_s: [f64; ARM_JOINTS],
     pub gripper: f64,
+    /// The gripper the loop commanded at the time of the report.
+    pub commanded_gripper: f64,
     pub stamp_ns: u64,
     /// Plugin status at the time of the report.
     pub status: u32,
 }
 
-const STATE_WORDS: usize = 2 * ARM_JOINTS + 3;
+const STATE_WORDS: usize = 2 * ARM_JOINTS + 4;
 
 /// Seqlock of one [`MeasuredState`] in atomics (no `unsafe`): odd sequence = write in progress.
 pub struct StateMailbox {
@@ -154,6 +156,7 @@ impl StateMailbox {
         self.words[2 * ARM_JOINTS].store(s.gripper.to_bits(), Ordering::Relaxed);
         self.words[2 * ARM_JOINTS + 1].store(s.stamp_ns, Ordering::Relaxed);
         self.words[2 * ARM_JOINTS + 2].store(s.status as u64, Ordering::Relaxed);
+        self.words[2 * ARM_JOINTS + 3].store(s.commanded_gripper.to_bits(), Ordering::Relaxed);
         self.seq.store(seq + 2, Ordering::Release);
     }
 
@@ -172,6 +175,8 @@ impl StateMailbox {
         s.gripper = f64::from_bits(self.words[2 * ARM_JOINTS].load(Ordering::Relaxed));
         s.stamp_ns = self.words[2 * ARM_JOINTS + 1].load(Ordering::Relaxed);
         s.status = self.words[2 * ARM_JOINTS + 2].load(Ordering::Relaxed) as u32;
+        s.commanded_gripper =
+            f64::from_bits(self.words[2 * ARM_JOINTS + 3].load(Ordering::Relaxed));
         std::sync::atomic::fence(Ordering::Acquire);
         (self.seq.load(Ordering::Relaxed) == before).then_some((before / 2, s))
     }

@@ -12,6 +12,7 @@ use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::services::{monotonic_ns, Stream, EVENT_SAMPLE_READY};
 use shm_types::{PlanDecision, RobotState, WeaverIpc};
 
+use super::exchange::MeasuredState;
 use super::intake::Intake;
 use super::{counter, PluginConfig, PluginError, Shared};
 
@@ -90,18 +91,7 @@ fn run(
                     published_reports = reports;
                     last_publish_ns = now;
                     state_seq += 1;
-                    let feedback = shared.feedback();
-                    let msg = RobotState {
-                        header: MessageHeader::new(MessageKind::RobotState, state_seq, s.stamp_ns),
-                        q: s.q_rad,
-                        dq: s.dq_rad_s,
-                        gripper: s.gripper,
-                        plugin_status: s.status,
-                        last_refusal_code: feedback.last_refusal.map_or(0, |(r, _)| r.code()),
-                        active_decision_seq: feedback.active_decision_seq,
-                        last_refused_decision_seq: feedback.last_refusal.map_or(0, |(_, q)| q),
-                        refusals: feedback.refusals,
-                    };
+                    let msg = robot_state_message(&shared, &s, state_seq);
                     if msg.validate().is_ok() && publisher.send_copy(msg).is_ok() {
                         let _ =
                             notifier.notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY));
@@ -110,5 +100,23 @@ fn run(
                 }
             }
         }
+    }
+}
+
+/// The `RobotState` the I/O thread publishes for the loop's report `s`, with the plugin's
+/// feedback (what it executes, what it refused) as of now.
+pub(crate) fn robot_state_message(shared: &Shared, s: &MeasuredState, seq: u64) -> RobotState {
+    let feedback = shared.feedback();
+    RobotState {
+        header: MessageHeader::new(MessageKind::RobotState, seq, s.stamp_ns),
+        q: s.q_rad,
+        dq: s.dq_rad_s,
+        gripper: s.gripper,
+        commanded_gripper: s.commanded_gripper,
+        plugin_status: s.status,
+        last_refusal_code: feedback.last_refusal.map_or(0, |(r, _)| r.code()),
+        active_decision_seq: feedback.active_decision_seq,
+        last_refused_decision_seq: feedback.last_refusal.map_or(0, |(_, q)| q),
+        refusals: feedback.refusals,
     }
 }

@@ -35,7 +35,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 
 use shm_types::limits::ARM_JOINTS;
-use shm_types::PlanDecision;
+use shm_types::{PlanDecision, RobotState};
 
 use exchange::MeasuredState;
 use intake::Intake;
@@ -315,6 +315,7 @@ fn report(
         q_rad: *q_rad,
         dq_rad_s: *dq_rad_s,
         gripper,
+        commanded_gripper: rt.commanded_gripper(gripper),
         stamp_ns: now_ns,
         status,
     });
@@ -387,5 +388,12 @@ impl PluginCore {
 
     pub fn config(&self) -> &PluginConfig {
         &self.config
+    }
+
+    /// The `RobotState` the plugin's I/O thread would publish now (sequence `seq`) for the
+    /// latest report; `None` before the first.
+    pub fn robot_state(&self, seq: u64) -> Option<RobotState> {
+        let (reports, s) = self.shared.state.read()?;
+        (reports > 0).then(|| io::robot_state_message(&self.shared, &s, seq))
     }
 }

@@ -49,6 +49,8 @@ pub(crate) struct LoopSide {
     last_command_ns: Option<u64>,
     /// The executed trajectory was still moving at the latest command.
     moving: bool,
+    /// Gripper of the latest command (NaN before the first).
+    last_gripper: f64,
 }
 
 impl LoopSide {
@@ -61,6 +63,7 @@ impl LoopSide {
             hold_valid: false,
             last_command_ns: None,
             moving: false,
+            last_gripper: f64::NAN,
         }
     }
 
@@ -104,6 +107,7 @@ impl LoopSide {
         self.moving = status == PluginStatus::Tracking;
         if status != PluginStatus::NoState {
             self.last_command_ns = Some(self.last_command_ns.map_or(now_ns, |t| t.max(now_ns)));
+            self.last_gripper = out[ARM_JOINTS];
         }
         let mut q_rad = [0.0; ARM_JOINTS];
         q_rad.copy_from_slice(&out[..ARM_JOINTS]);
@@ -239,6 +243,18 @@ impl LoopSide {
             return Ok(JoinState::holding(q, self.hold[ARM_JOINTS]));
         }
         Err(RefusalReason::NoMeasuredState)
+    }
+
+    /// The gripper the loop commands, as reported to the daemon: the latest command's, else the
+    /// hold it will command, else (nothing known yet) the reported one.
+    pub(crate) fn commanded_gripper(&self, reported: f64) -> f64 {
+        if self.last_gripper.is_finite() {
+            self.last_gripper
+        } else if self.hold_valid {
+            self.hold[ARM_JOINTS]
+        } else {
+            reported
+        }
     }
 
     /// Latches the first finite report as the hold position.

@@ -7,7 +7,7 @@
 mod common;
 mod safety_common;
 
-use adapters::PluginStatus;
+use adapters::{PluginCore, PluginStatus};
 use safety_common::*;
 use shm_types::SetpointTrajectory;
 use weaver_limits::safety::{
@@ -306,5 +306,87 @@ fn the_chained_gripper_history_is_known_however_close_to_the_last_activation() {
             (RefusalReason::Velocity, 7),
             "{after_ms} ms"
         );
+    }
+}
+
+/// The object in the grasp stops the gripper at this closedness.
+const BLOCKED_AT: f64 = 0.4;
+
+/// A plugin holding at `HOME` that executed `close` to its end while the gripper, blocked by an
+/// object, reported at most [`BLOCKED_AT`] (the joints track exactly); and the time after it.
+fn closed_on_an_object(close: &SetpointTrajectory) -> (PluginCore, u64) {
+    let mut robot = Robot::new(HOME);
+    robot.core.deliver(&decision(1, close), T0).unwrap();
+    let mut t = T0;
+    for _ in 0..close.n_samples as u64 + 20 {
+        let s = robot.core.setpoint(t);
+        robot
+            .core
+            .report_state(&s.q_rad, &[0.0; 7], s.gripper.min(BLOCKED_AT), t);
+        t += MS;
+    }
+    (robot.core, t)
+}
+
+// A gripper stopped short of its command (an object in the grasp) reports less closedness than
+// the plugin commands. The plugin reports both, and only a trajectory planned from the commanded
+// gripper joins: one planned from the measured gripper would step the command open at the switch
+// (refused). The daemon plans from `RobotState::commanded_gripper` (daemon `intake_safety`).
+#[test]
+fn the_published_state_carries_the_commanded_gripper_a_replan_must_start_from() {
+    let mut moves = Moves::default();
+    let mut jt = JointTargets {
+        n_targets: 3,
+        ..Default::default()
+    };
+    for k in 0..3 {
+        jt.q_rad[k] = HOME;
+        jt.gripper[k] = 1.0;
+    }
+    let mut close: Box<SetpointTrajectory> = zeroed();
+    moves
+        .gen
+        .generate(
+            &CommandedState::at_rest(HOME, 0.0),
+            &jt,
+            T0 + 2 * MS,
+            &mut close,
+        )
+        .unwrap();
+    let last = close.n_samples as usize - 1;
+    assert_eq!(
+        close.position(last)[7],
+        1.0,
+        "the close command ends closed"
+    );
+
+    let (core, _) = closed_on_an_object(&close);
+    let state = core.robot_state(1).expect("a report was made");
+    assert_eq!(state.gripper, BLOCKED_AT);
+    assert_eq!(state.commanded_gripper, 1.0);
+    assert_eq!(state.active_decision_seq, 0, "holding after the close");
+
+    // The daemon re-plans at rest from the published state: from the commanded gripper the new
+    // trajectory joins; from the measured one it would open the command by 0.6 at once.
+    for (gripper, joins) in [(state.commanded_gripper, true), (state.gripper, false)] {
+        let (mut core, mut t) = closed_on_an_object(&close);
+        let replan = moves.through(&CommandedState::at_rest(HOME, gripper), &[HOME], t + 2 * MS);
+        core.deliver(&decision(2, &replan), t).unwrap();
+        for _ in 0..10 {
+            let _ = core.setpoint(t);
+            t += MS;
+        }
+        let stats = core.stats();
+        assert_eq!(
+            stats.trajectories_activated,
+            if joins { 2 } else { 1 },
+            "gripper {gripper}: {stats:?}"
+        );
+        if !joins {
+            assert_eq!(
+                core.feedback().last_refusal,
+                Some((RefusalReason::Velocity, 2))
+            );
+        }
     }
 }

@@ -236,6 +236,7 @@ fn exchange_hands_over_the_newest_and_mailbox_reads_whole_states() {
         q_rad: [1.0; 7],
         dq_rad_s: [2.0; 7],
         gripper: 0.5,
+        commanded_gripper: 0.75,
         stamp_ns: 9,
         status: 1,
     };

@@ -110,14 +110,15 @@ pub const ROBOT_STATE_JSON_SCHEMA: &str = r#"{
     "stamp_ns": {"type": "integer"},
     "q": {"type": "array", "items": {"type": ["number", "null"]}, "description": "joint positions [rad]"},
     "dq": {"type": "array", "items": {"type": ["number", "null"]}, "description": "joint velocities [rad/s]"},
-    "gripper": {"type": ["number", "null"], "description": "closedness 0 open .. 1 closed"},
+    "gripper": {"type": ["number", "null"], "description": "measured closedness 0 open .. 1 closed"},
+    "commanded_gripper": {"type": ["number", "null"], "description": "closedness the plugin commands, where a new trajectory starts"},
     "plugin_status": {"type": "integer", "description": "adapters::plugin::PluginStatus code"},
     "active_decision_seq": {"type": "integer", "description": "decision the plugin executes, 0 = holding"},
     "last_refused_decision_seq": {"type": "integer", "description": "most recently refused decision, 0 = none"},
     "last_refusal_code": {"type": "integer", "description": "adapters::safety::RefusalReason code of the last refusal, 0 = none"},
     "refusals": {"type": "integer", "description": "decisions the plugin refused since it opened"}
   },
-  "required": ["seq", "stamp_ns", "q", "dq", "gripper", "plugin_status", "active_decision_seq", "last_refused_decision_seq", "last_refusal_code", "refusals"]
+  "required": ["seq", "stamp_ns", "q", "dq", "gripper", "commanded_gripper", "plugin_status", "active_decision_seq", "last_refused_decision_seq", "last_refusal_code", "refusals"]
 }"#;
 
 /// JSON Schema of `/planner/status`.
@@ -258,6 +259,7 @@ struct RobotStateJson<'a> {
     q: &'a [f64],
     dq: &'a [f64],
     gripper: f64,
+    commanded_gripper: f64,
     plugin_status: u32,
     active_decision_seq: u64,
     last_refused_decision_seq: u64,
@@ -273,6 +275,7 @@ pub fn robot_state_json(state: &RobotState, out: &mut Vec<u8>) {
         q: &state.q,
         dq: &state.dq,
         gripper: state.gripper,
+        commanded_gripper: state.commanded_gripper,
         plugin_status: state.plugin_status,
         active_decision_seq: state.active_decision_seq,
         last_refused_decision_seq: state.last_refused_decision_seq,

@@ -123,6 +123,9 @@ impl<E: ChunkExecutor> Planner<E> {
             // A finite f64 such as 1e300 would become ±inf in every trajectory built from it
             // (found by the mutation fuzzer).
             .and_then(|_| check_measured(state.q, state.gripper, "q", ("gripper", 0)))
+            .and_then(|_| {
+                check_measured([], state.commanded_gripper, "q", ("commanded_gripper", 0))
+            })
             .and_then(|_| self.robot_seq.accept(origin, state.header.seq))
             .and_then(|_| self.robot_stamp.accept(state.header.stamp_ns));
         if let Err(e) = checked {

@@ -26,13 +26,16 @@ pub enum Replan {
     FromMeasured,
 }
 
-/// The measured robot state as the planner's raw state `[q (7) rad, gripper]`.
+/// The robot state as the planner's raw start state `[q (7) rad, gripper]`: the measured joints
+/// (the plugin blends a small start offset out) and the *commanded* gripper, which a new
+/// trajectory must continue without a step (a grasped object keeps the measured gripper short of
+/// its command; starting there would open the grasp, and the plugin refuses the step).
 pub fn measured_state(r: &RobotState) -> [f32; STATE_DIM] {
     let mut s = [0.0f32; STATE_DIM];
     for (k, q) in r.q.iter().enumerate() {
         s[k] = *q as f32;
     }
-    s[ARM_JOINTS] = r.gripper as f32;
+    s[ARM_JOINTS] = r.commanded_gripper as f32;
     s
 }
 

@@ -330,6 +330,7 @@ pub fn robot_state(seq: u64) -> Box<RobotState> {
     // The frames' gripper: the recording executor starts trajectories at the frame's state and
     // holds at the measured one, and a gripper step between the two is refused at the join.
     r.gripper = 0.7;
+    r.commanded_gripper = 0.7;
     r
 }
 

@@ -99,6 +99,7 @@ pub fn rust_layouts() -> Vec<StructLayout> {
             q,
             dq,
             gripper,
+            commanded_gripper,
             plugin_status,
             last_refusal_code,
             active_decision_seq,

@@ -107,6 +107,8 @@ pub fn fill_robot_state(
     r.q = ep.q_rad;
     r.dq = *dq_rad_s;
     r.gripper = ep.gripper;
+    // The simulated gripper follows its command exactly.
+    r.commanded_gripper = ep.gripper;
     r.plugin_status = adapters::PluginStatus::HoldingEnd as u32;
     r.active_decision_seq = 0;
 }

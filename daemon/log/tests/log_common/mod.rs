@@ -104,6 +104,7 @@ pub fn robot_state(seq: u64) -> RobotState {
     );
     s.q = [0.1 * seq as f64; 7];
     s.gripper = 0.5;
+    s.commanded_gripper = 0.5;
     // RobotState v2 feedback: the plugin executes decision `seq`, refused `seq − 1` (jerk).
     s.active_decision_seq = seq;
     s.last_refused_decision_seq = seq.saturating_sub(1);
