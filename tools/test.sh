@@ -48,6 +48,8 @@ command -v chromium >/dev/null 2>&1 || missing+=(chromium)
 # weaver-cuda compiles its NVRTC kernel sources to sm_90 PTX with clang's CUDA front end
 # (no CUDA toolkit needed; ~50 MB).
 command -v clang-19 >/dev/null 2>&1 || missing+=(clang-19)
+# tools/install-check.sh installs from a clean clone of the repository.
+command -v git >/dev/null 2>&1 || missing+=(git)
 if [ "${#missing[@]}" -gt 0 ]; then
     apt_install "${missing[@]}"
 fi
