@@ -74,6 +74,7 @@ fn expected_robot() -> Box<RobotState> {
         r.dq[j] = 0.5 - j as f64 * 0.125;
     }
     r.gripper = 0.75;
+    r.commanded_gripper = 0.5;
     r.plugin_status = 3;
     r
 }

@@ -165,7 +165,12 @@ def main() -> int:
     chunks = [[[(c + s / 16.0 + k / 256.0) / 4.0 for k in range(wc.ACTION_DIM)] for s in range(15)] for c in range(3)]
     client.publish_batch(chunks, frame_seq=1, deadline_ns=987_654_321, instruction_id=77, stamp_ns=1_500)
     client.publish_robot_state(
-        [j * 0.25 - 1.0 for j in range(7)], [0.5 - j * 0.125 for j in range(7)], 0.75, plugin_status=3, stamp_ns=2_000
+        [j * 0.25 - 1.0 for j in range(7)],
+        [0.5 - j * 0.125 for j in range(7)],
+        0.75,
+        plugin_status=3,
+        stamp_ns=2_000,
+        commanded_gripper=0.5,
     )
     d = client.receive_decision(timeout_s=args.timeout_s)
     if d is None:
