@@ -3,13 +3,16 @@
 // Nothing here throws, allocates or locks: every member is noexcept, and it compiles with
 // -fno-exceptions, so it is fit for the 1 kHz real-time thread (open/close are not real-time,
 // exactly like the C functions they wrap). A failed open gives an empty Plugin (`!plugin`); the
-// real-time calls on an empty Plugin do nothing and report Status::NotOpen.
+// real-time calls on an empty Plugin do nothing and report Status::NotOpen. Neither an empty
+// Plugin nor Status::NoState (nothing reported yet) ever yields a command: the value overload of
+// setpoint() then returns the caller's fallback (NaN by default, never zeros).
 //
 //   auto plugin = weaver::Plugin::open("default");        // before the control loop starts
 //   if (!plugin) { /* log and stop: not real-time here */ }
 //   // every cycle, from the one RT thread:
 //   plugin.report_state(q, dq, gripper, weaver::now_ns());
-//   weaver::Setpoint sp = plugin.setpoint(weaver::now_ns()); // sp.q_rad, sp.gripper, sp.status
+//   weaver::Setpoint sp = plugin.setpoint(weaver::now_ns(), weaver::Setpoint{q, gripper, {}});
+//   // sp.q_rad, sp.gripper, sp.status; the measured q/gripper come back unless the plugin commands
 //
 // Extending: new C functions are reached through native_handle(); new WeaverPluginStats fields
 // appear in weaver::Stats by themselves (it is the C struct); new status codes map to
@@ -19,6 +22,7 @@
 
 #include <array>
 #include <cstdint>
+#include <limits>
 #include <memory>
 
 #include "weaver_plugin.h"
@@ -38,6 +42,7 @@ enum class Status : std::uint32_t {
   Tracking = WEAVER_PLUGIN_TRACKING,           ///< following a trajectory
   HoldingEnd = WEAVER_PLUGIN_HOLDING_END,      ///< trajectory ran out, holding its last position
   HoldingStale = WEAVER_PLUGIN_HOLDING_STALE,  ///< holding, and no decision within the stale timeout
+  NoState = WEAVER_PLUGIN_NO_STATE,            ///< nothing reported yet: no command (do not send)
   Unknown = 0xFFFF'FFFEu,                      ///< a code this wrapper does not know yet
   NotOpen = 0xFFFF'FFFFu,                      ///< the Plugin is empty (open failed or moved from)
 };
@@ -49,6 +54,7 @@ constexpr Status status_from_c(std::uint32_t code) noexcept {
     case WEAVER_PLUGIN_TRACKING:
     case WEAVER_PLUGIN_HOLDING_END:
     case WEAVER_PLUGIN_HOLDING_STALE:
+    case WEAVER_PLUGIN_NO_STATE:
       return static_cast<Status>(code);
     default:
       return Status::Unknown;
@@ -62,6 +68,7 @@ constexpr const char* to_string(Status s) noexcept {
     case Status::Tracking: return "tracking";
     case Status::HoldingEnd: return "holding_end";
     case Status::HoldingStale: return "holding_stale";
+    case Status::NoState: return "no_state";
     case Status::NotOpen: return "not_open";
     case Status::Unknown: break;
   }
@@ -71,10 +78,18 @@ constexpr const char* to_string(Status s) noexcept {
 /// CLOCK_MONOTONIC now [ns]: the clock of every weaver process (not ROS or robot time).
 inline std::uint64_t now_ns() noexcept { return weaver_plugin_now_ns(); }
 
-/// One cycle's command.
+/// Seven NaNs: "no command" (never zeros, which lie outside joint 4's range).
+inline constexpr JointArray kNoCommand{
+    std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::quiet_NaN(),
+    std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::quiet_NaN(),
+    std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::quiet_NaN(),
+    std::numeric_limits<double>::quiet_NaN()};
+
+/// One cycle's command. A default Setpoint is no command (NaN): pass the measured state as the
+/// fallback of Plugin::setpoint() to stay where the arm is when the plugin has nothing.
 struct Setpoint {
-  JointArray q_rad{};    ///< joint positions to command [rad]
-  double gripper = 0.0;  ///< gripper closedness [0 = open, 1 = closed]
+  JointArray q_rad = kNoCommand;                               ///< joint positions [rad]
+  double gripper = std::numeric_limits<double>::quiet_NaN();  ///< closedness [0 open, 1 closed]
   Status status = Status::NotOpen;
 };
 
@@ -104,17 +119,25 @@ class Plugin {
   explicit operator bool() const noexcept { return is_open(); }
 
   /// The command for `now_ns` [ns, CLOCK_MONOTONIC] into `q_out` [rad] and `gripper_out`
-  /// (closedness). Wait-free. On an empty Plugin the outputs are left as they are.
+  /// (closedness). Wait-free. On an empty Plugin the outputs are left as they are; with
+  /// Status::NoState the C function wrote NaN into them (not a command).
   Status setpoint(std::uint64_t now_ns, JointArray& q_out, double& gripper_out) noexcept {
     if (!handle_) return Status::NotOpen;
     return status_from_c(weaver_plugin_setpoint(handle_.get(), now_ns, q_out.data(), &gripper_out));
   }
 
-  /// The command for `now_ns` as a value. Wait-free. `fallback` is returned (status NotOpen) on
-  /// an empty Plugin, so a caller can pass the measured state and stay where it is.
+  /// The command for `now_ns` as a value. Wait-free. Where the plugin has no command, on an
+  /// empty Plugin (status NotOpen) or before the first report (NoState), `fallback`'s q and
+  /// gripper come back unchanged with that status: pass the measured state to stay where the arm
+  /// is. The default fallback is NaN (no command), never zeros.
   Setpoint setpoint(std::uint64_t now_ns, const Setpoint& fallback = Setpoint{}) noexcept {
-    Setpoint out = fallback;
+    Setpoint out;  // the C function writes here; copied over the fallback only if it commands
     out.status = setpoint(now_ns, out.q_rad, out.gripper);
+    if (out.status == Status::NotOpen || out.status == Status::NoState) {
+      Setpoint kept = fallback;
+      kept.status = out.status;
+      return kept;
+    }
     return out;
   }
 

@@ -13,6 +13,11 @@
 
 #include "weaver_plugin.hpp"
 
+// The C status codes map one to one (a code the wrapper does not know would be Unknown).
+static_assert(weaver::status_from_c(WEAVER_PLUGIN_NO_STATE) == weaver::Status::NoState);
+static_assert(weaver::status_from_c(WEAVER_PLUGIN_HOLDING_STALE) == weaver::Status::HoldingStale);
+static_assert(weaver::status_from_c(WEAVER_PLUGIN_NO_STATE + 1) == weaver::Status::Unknown);
+
 namespace {
 
 constexpr weaver::JointArray kQMin{-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973};
@@ -43,6 +48,15 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "weaver::Plugin::open(%s) failed\n", argv[1]);
     return 1;
   }
+  // Before the first report the plugin has no command: NoState, and the fallback (here the
+  // measured state) comes back unchanged, never NaN or zeros.
+  const weaver::Setpoint probe = plugin.setpoint(weaver::now_ns(), weaver::Setpoint{q, 0.3, {}});
+  if (probe.status != weaver::Status::NoState || probe.q_rad != q || probe.gripper != 0.3) {
+    std::fprintf(stderr, "setpoint before report_state: status %s q0 %f gripper %f\n",
+                 weaver::to_string(probe.status), probe.q_rad[0], probe.gripper);
+    return 1;
+  }
+  std::printf("before report: status %s, fallback kept\n", weaver::to_string(probe.status));
   long counts[4] = {0, 0, 0, 0};
   weaver::Status last = weaver::Status::Unknown;
   bool violation = false;
@@ -87,7 +101,14 @@ int main(int argc, char** argv) {
   std::printf(" gripper=%.6f\n", gripper);
   std::fflush(stdout);
   plugin.close();
-  // Calls on a closed Plugin are harmless no-ops.
-  if (plugin.setpoint(weaver::now_ns()).status != weaver::Status::NotOpen) return 1;
+  // Calls on a closed Plugin are harmless no-ops, and give no command: NaN by default, never zeros.
+  const weaver::Setpoint closed = plugin.setpoint(weaver::now_ns());
+  if (closed.status != weaver::Status::NotOpen || !std::isnan(closed.q_rad[3]) ||
+      !std::isnan(closed.gripper)) {
+    std::fprintf(stderr, "closed plugin: status %s q3 %f\n", weaver::to_string(closed.status),
+                 closed.q_rad[3]);
+    return 1;
+  }
+  std::printf("closed: status %s, no command\n", weaver::to_string(closed.status));
   return violation ? 2 : 0;
 }

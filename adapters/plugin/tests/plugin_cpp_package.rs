@@ -224,6 +224,17 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
         out.status,
         String::from_utf8_lossy(&out.stderr)
     );
+    // Before the first report: NoState, and the measured fallback back unchanged (the wrapper
+    // once mapped code 4 to Unknown and overwrote the fallback with the C side's NaN).
+    assert!(
+        stdout.contains("before report: status no_state, fallback kept"),
+        "{stdout}"
+    );
+    // A closed Plugin gives NaN, not all-zero joints (outside joint 4's range).
+    assert!(
+        stdout.contains("closed: status not_open, no command"),
+        "{stdout}"
+    );
     let count = |name: &str| -> u64 { summary_field(&stdout, "summary", name).parse().unwrap() };
     assert!(count("no_trajectory") > 0, "{stdout}");
     // How many cycles fall inside the trajectory depends on scheduling; the end position is exact.
