@@ -90,6 +90,28 @@ int main(int argc, char **argv) {
         }
         gripper = g;
     }
+    /* A restart (libfranka's control() after a reflex, the arm moved meanwhile): after
+     * weaver_plugin_reset the first command is the newly reported position, not the old hold. */
+    weaver_plugin_reset(NULL); /* a no-op */
+    weaver_plugin_reset(plugin);
+    uint32_t reset_status = weaver_plugin_setpoint(plugin, weaver_plugin_now_ns(), probe, NULL);
+    if (reset_status != WEAVER_PLUGIN_NO_STATE || !isnan(probe[0])) {
+        fprintf(stderr, "setpoint after reset: status %u q0 %f\n", reset_status, probe[0]);
+        return 1;
+    }
+    double moved[7];
+    for (int j = 0; j < 7; ++j) {
+        moved[j] = q[j] + (j % 2 ? -0.05 : 0.05);
+    }
+    weaver_plugin_report_state(plugin, moved, dq, gripper, weaver_plugin_now_ns());
+    double g_after = -1.0;
+    reset_status = weaver_plugin_setpoint(plugin, weaver_plugin_now_ns(), probe, &g_after);
+    int at_moved = reset_status == WEAVER_PLUGIN_NO_TRAJECTORY && g_after == gripper;
+    for (int j = 0; j < 7; ++j) {
+        at_moved = at_moved && probe[j] == moved[j];
+    }
+    printf("after reset: status %u, %s\n", reset_status,
+           at_moved ? "commands the reported position" : "commands something else");
     WeaverPluginStats stats = {0};
     if (weaver_plugin_stats_sized(plugin, &stats, sizeof stats) < sizeof stats) {
         fprintf(stderr, "libadapters is older than weaver_plugin.h\n");

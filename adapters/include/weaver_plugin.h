@@ -96,6 +96,14 @@ uint32_t weaver_plugin_setpoint(WeaverPlugin *plugin, uint64_t now_ns, double *q
 void weaver_plugin_report_state(WeaverPlugin *plugin, const double *q, const double *dq,
                                 double gripper, uint64_t now_ns);
 
+/* Restarts the loop side for a loop that re-enters with the same handle (libfranka's control()
+ * after a reflex and automaticErrorRecovery(); the arm may have been moved meanwhile): drops the
+ * active and the pending trajectory and latches the hold again at the next report_state, so the
+ * first command afterwards is the measured position (NO_STATE until that report). Call it from the
+ * control thread while the loop is not running (never concurrently with setpoint/report_state).
+ * Wait-free, allocation-free. NULL is a no-op. */
+void weaver_plugin_reset(WeaverPlugin *plugin);
+
 /* Copies the first min(out_size, library's sizeof(WeaverPluginStats)) bytes of the counters and
  * returns the library's sizeof(WeaverPluginStats) (0 and nothing written for a NULL plugin or out).
  * Pass sizeof *out: a field beyond the returned size was not written by this (older) library. */

@@ -148,6 +148,14 @@ class Plugin {
     if (handle_) weaver_plugin_report_state(handle_.get(), q_rad.data(), dq_rad_s.data(), gripper, now_ns);
   }
 
+  /// Restarts the loop side (weaver_plugin_reset): drops the active and pending trajectory; the
+  /// next report_state latches the hold, so the first command after it is the measured position.
+  /// For a loop that re-enters with the same Plugin (libfranka's control() after a reflex). From
+  /// the control thread while the loop is not running. Wait-free; a no-op on an empty Plugin.
+  void reset() noexcept {
+    if (handle_) weaver_plugin_reset(handle_.get());
+  }
+
   /// The counters since open (all zero on an empty Plugin, and fields a library older than this
   /// header does not have).
   Stats stats() const noexcept {

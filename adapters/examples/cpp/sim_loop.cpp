@@ -86,6 +86,16 @@ int main(int argc, char** argv) {
     }
     gripper = sp.gripper;
   }
+  // A restart (libfranka's control() after a reflex, the arm moved meanwhile): after reset() the
+  // plugin has no command until the next report, then commands exactly the reported position.
+  plugin.reset();
+  const weaver::Setpoint after = plugin.setpoint(weaver::now_ns(), weaver::Setpoint{q, gripper, {}});
+  weaver::JointArray moved = q;
+  moved[0] += 0.05;
+  plugin.report_state(moved, dq, gripper, weaver::now_ns());
+  const weaver::Setpoint held = plugin.setpoint(weaver::now_ns());
+  std::printf("after reset: %s then %s%s\n", weaver::to_string(after.status),
+              weaver::to_string(held.status), held.q_rad == moved ? " at the reported q" : "");
   const weaver::Stats s = plugin.stats();
   std::printf("stats received=%llu rejected=%llu activated=%llu refused=%llu published=%llu "
               "no_setpoints=%llu\n",

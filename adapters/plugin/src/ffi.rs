@@ -128,6 +128,20 @@ pub unsafe extern "C" fn weaver_plugin_report_state(
     p.inner.report_state(&qa, &dqa, gripper, now_ns);
 }
 
+/// Drops the active and pending trajectory and latches the hold again at the next
+/// `weaver_plugin_report_state`, so the first command after it is the measured position (for a
+/// loop that restarts with the same handle, e.g. libfranka's `control()` after a reflex). Call from
+/// the control thread while the loop is not running. Wait-free. A NULL handle is a no-op.
+///
+/// # Safety
+/// `plugin` must be NULL or a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn weaver_plugin_reset(plugin: *mut WeaverPlugin) {
+    if let Some(p) = plugin.as_mut() {
+        p.inner.reset();
+    }
+}
+
 /// Copies the counters of the first layout into `*out`: its first [`PluginStats::V1_SIZE`] bytes
 /// (up to `active_decision_seq`), so a binary built against the header of that layout, which
 /// passes a struct of that size, is not written past its end. Newer callers use

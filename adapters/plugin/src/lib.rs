@@ -271,6 +271,17 @@ impl Plugin {
         );
     }
 
+    /// Restarts the loop side: drops the active and pending trajectory (also one delivered but not
+    /// yet taken) and latches the hold again at the next `report_state`, so the first command
+    /// after it is the measured position. For a loop that stops and re-enters with the same
+    /// handle (libfranka's `control()` after a reflex and `automaticErrorRecovery()`; the arm may
+    /// have been moved meanwhile). Call it from the control thread while the loop is not
+    /// running, like `setpoint`/`report_state` never concurrently with them. Wait-free,
+    /// allocation-free, no I/O. Until the next report `setpoint` is [`PluginStatus::NoState`].
+    pub fn reset(&mut self) {
+        self.rt.reset(&self.shared);
+    }
+
     /// Counters since open.
     pub fn stats(&self) -> PluginStats {
         self.shared.stats()
@@ -376,6 +387,11 @@ impl PluginCore {
             gripper,
             now_ns,
         );
+    }
+
+    /// See [`Plugin::reset`].
+    pub fn reset(&mut self) {
+        self.rt.reset(&self.shared);
     }
 
     pub fn stats(&self) -> PluginStats {

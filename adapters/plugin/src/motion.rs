@@ -257,7 +257,30 @@ impl LoopSide {
         }
     }
 
-    /// Latches the first finite report as the hold position.
+    /// Forgets what the loop executes, for a loop that restarts (libfranka's `control()` after a
+    /// reflex, a ros2_control re-activation): the active and the pending trajectory are dropped
+    /// (a pending one counts as superseded), also one the I/O thread handed over but the loop
+    /// has not taken yet, and the next finite report latches the hold again, so the first
+    /// command after the restart is the measured position (the arm may have been moved by hand).
+    /// Until that report the command is NaN ([`PluginStatus::NoState`]). The latest command's
+    /// time is kept: a trajectory planned before the restart stays late. Wait-free.
+    pub(crate) fn reset(&mut self, shared: &Shared) {
+        if self.pending_valid {
+            shared.bump(counter::SUPERSEDED);
+        }
+        // One handed over but not taken yet was planned for the loop before the restart too.
+        if shared.exchange.take(&mut self.reader) {
+            shared.bump(counter::SUPERSEDED);
+        }
+        self.pending_valid = false;
+        self.active = None;
+        shared.active_seq.store(0, Ordering::Relaxed);
+        self.hold_valid = false;
+        self.moving = false;
+        self.last_gripper = f64::NAN;
+    }
+
+    /// Latches the first finite report (since open or [`Self::reset`]) as the hold position.
     pub(crate) fn on_report(&mut self, q_rad: &[f64; ARM_JOINTS], gripper: f64) {
         if !self.hold_valid && q_rad.iter().all(|v| v.is_finite()) && gripper.is_finite() {
             self.hold[..ARM_JOINTS].copy_from_slice(q_rad);

@@ -237,5 +237,10 @@ fn c_example_follows_published_trajectories_then_holds() {
         stdout.contains("before report: status 4 (no state)"),
         "{stdout}"
     );
+    // weaver_plugin_reset: the next command is the position reported after it (NO_TRAJECTORY).
+    assert!(
+        stdout.contains("after reset: status 0, commands the reported position"),
+        "{stdout}"
+    );
     std::fs::remove_file(&exe).ok();
 }

@@ -230,6 +230,11 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
         stdout.contains("before report: status no_state, fallback kept"),
         "{stdout}"
     );
+    // Plugin::reset: the first command after it is the position reported after it.
+    assert!(
+        stdout.contains("after reset: no_state then no_trajectory at the reported q"),
+        "{stdout}"
+    );
     // A closed Plugin gives NaN, not all-zero joints (outside joint 4's range).
     assert!(
         stdout.contains("closed: status not_open, no command"),

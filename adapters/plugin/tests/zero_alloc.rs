@@ -180,4 +180,13 @@ fn plugin_loop_calls_do_not_allocate() {
     );
     assert_eq!(plugin.stats().trajectories_activated, 1);
     assert_eq!(count, 0, "allocations in setpoint/report_state");
+    // A restart of the loop (reset, then report and command again) allocates nothing either.
+    let now = act + n * 1_000_000;
+    let (s, count) = counted(|| {
+        plugin.reset();
+        plugin.report_state(&q0, &[0.0; 7], 0.0, now);
+        plugin.setpoint(now)
+    });
+    assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, q0));
+    assert_eq!(count, 0, "allocations in reset");
 }

@@ -1,0 +1,114 @@
+//! `PluginCore::reset` (`weaver_plugin_reset`): a loop that stops and re-enters with the same
+//! handle (libfranka's `control()` after a reflex and `automaticErrorRecovery()`, the arm perhaps
+//! moved by hand meanwhile) gets the measured position as its first command again, and nothing
+//! planned before the restart runs afterwards. A perfect 1 kHz robot follows the core on an exact
+//! grid, as in `plugin_safety`.
+
+// One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
+#[path = "../../motion/tests/common/mod.rs"]
+mod common;
+mod safety_common;
+
+use adapters::PluginStatus;
+use safety_common::*;
+
+const DELTA: [f64; 7] = [0.3, -0.2, 0.25, 0.3, -0.3, 0.2, 0.3];
+/// Where the arm was moved by hand while the loop was down: neither HOME nor the trajectory's end.
+const MOVED: [f64; 7] = [0.12, -0.41, 0.07, -2.2, 0.05, 1.7, 0.9];
+
+/// The restarted loop: reports `q` (gripper `g`) once at the robot's clock, then commands.
+fn restart_at(robot: &mut Robot, q: [f64; 7], g: f64) -> adapters::Setpoint {
+    robot.core.report_state(&q, &[0.0; 7], g, robot.t_ns);
+    robot.core.setpoint(robot.t_ns)
+}
+
+#[test]
+fn after_a_reset_the_first_command_is_the_newly_measured_position() {
+    let mut robot = Robot::new(HOME);
+    robot.run_ms(5);
+    let mut moves = Moves::default();
+    let traj = moves.start_at_rest(HOME, DELTA, robot.t_ns + 2 * MS);
+    let last = traj.n_samples as usize - 1;
+    let end: [f64; 7] = std::array::from_fn(|j| traj.position(last)[j]);
+    robot.core.deliver(&decision(1, &traj), robot.t_ns).unwrap();
+    let s = robot.run_ms(last as u64 + 20);
+    assert_eq!((s.status, s.q_rad), (PluginStatus::HoldingEnd, end));
+    robot.assert_within_limits("trajectory before the reflex");
+    assert!((0..7).any(|j| (end[j] - MOVED[j]).abs() > 0.05));
+
+    // The reflex: control() throws, the arm is moved, control() is entered again.
+    robot.core.reset();
+    robot.t_ns += 500 * MS;
+    let s = robot.core.setpoint(robot.t_ns);
+    assert_eq!(
+        s.status,
+        PluginStatus::NoState,
+        "no command before the report"
+    );
+    assert!(s.q_rad.iter().all(|v| v.is_nan()) && s.gripper.is_nan());
+    let s = restart_at(&mut robot, MOVED, 0.4);
+    // Without reset: HoldingEnd at the old trajectory's last sample (a jump libfranka refuses).
+    assert_eq!(
+        (s.status, s.q_rad, s.gripper),
+        (PluginStatus::NoTrajectory, MOVED, 0.4)
+    );
+    assert_eq!(robot.core.feedback().active_decision_seq, 0);
+    let state = robot.core.robot_state(7).unwrap();
+    assert_eq!(
+        (state.commanded_gripper, state.plugin_status),
+        (0.4, PluginStatus::NoTrajectory as u32)
+    );
+    // And it keeps holding the new position.
+    for _ in 0..20 {
+        let s = robot.step();
+        assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, MOVED));
+    }
+}
+
+#[test]
+fn a_trajectory_delivered_before_a_reset_never_runs_after_it() {
+    let mut robot = Robot::new(HOME);
+    robot.run_ms(5);
+    let mut moves = Moves::default();
+    // Decision 1 is taken by the loop (pending, activation 50 ms ahead); decision 2 is handed
+    // over but not taken yet when the loop goes down.
+    let first = moves.start_at_rest(HOME, DELTA, robot.t_ns + 50 * MS);
+    robot
+        .core
+        .deliver(&decision(1, &first), robot.t_ns)
+        .unwrap();
+    robot.run_ms(2);
+    let second = moves.start_at_rest(HOME, DELTA, robot.t_ns + 60 * MS);
+    robot
+        .core
+        .deliver(&decision(2, &second), robot.t_ns)
+        .unwrap();
+    assert_eq!(robot.core.stats().trajectories_forwarded, 2);
+
+    robot.core.reset();
+    // Restarted at HOME again (not moved): both activations come and go; nothing may start.
+    let s = restart_at(&mut robot, HOME, 0.0);
+    assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, HOME));
+    for _ in 0..200 {
+        let s = robot.step();
+        assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, HOME));
+    }
+    let stats = robot.core.stats();
+    assert_eq!(stats.trajectories_activated, 0, "{stats:?}");
+    // Both dropped, counted as superseded (never refused: nothing was wrong with them).
+    assert_eq!(
+        (stats.trajectories_superseded, stats.switches_refused),
+        (2, 0),
+        "{stats:?}"
+    );
+
+    // A decision after the restart, from the new hold, runs as usual.
+    let third = moves.start_at_rest(HOME, DELTA, robot.t_ns + 2 * MS);
+    robot
+        .core
+        .deliver(&decision(3, &third), robot.t_ns)
+        .unwrap();
+    robot.run_ms(10);
+    assert_eq!(robot.core.stats().trajectories_activated, 1);
+    assert_eq!(robot.core.feedback().active_decision_seq, 3);
+}
