@@ -7,7 +7,8 @@
 // Plugin nor Status::NoState (nothing reported yet) ever yields a command: the value overload of
 // setpoint() then returns the caller's fallback (NaN by default, never zeros).
 //
-//   auto plugin = weaver::Plugin::open("default");        // before the control loop starts
+//   // before the control loop starts; the root is weaverd.toml's [ipc] root:
+//   auto plugin = weaver::Plugin::open_at("default", "/run/weaver/iceoryx2");
 //   if (!plugin) { /* log and stop: not real-time here */ }
 //   // every cycle, from the one RT thread:
 //   plugin.report_state(q, dq, gripper, weaver::now_ns());
@@ -103,7 +104,15 @@ class Plugin {
   /// blocks until the ports exist. Empty on failure (null domain, iceoryx2 error).
   static Plugin open(const char* domain) noexcept { return Plugin(weaver_plugin_open(domain)); }
 
-  /// Adopts a handle from weaver_plugin_open() (may be null).
+  /// Opens the plugin in `domain` under the iceoryx2 root directory `root` of the deployment
+  /// (weaverd.toml's `[ipc] root`, "/run/weaver/iceoryx2" in tools/systemd/weaverd.toml; null =
+  /// iceoryx2's default /tmp/iceoryx2/). Every peer must use the daemon's root, or it sees no
+  /// decisions at all. Not real-time. Empty on failure (null domain, relative root, iceoryx2).
+  static Plugin open_at(const char* domain, const char* root) noexcept {
+    return Plugin(weaver_plugin_open_at(domain, root));
+  }
+
+  /// Adopts a handle from weaver_plugin_open() or weaver_plugin_open_at() (may be null).
   explicit Plugin(WeaverPlugin* raw) noexcept : handle_(raw) {}
 
   Plugin(Plugin&&) noexcept = default;

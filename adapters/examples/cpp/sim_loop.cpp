@@ -1,6 +1,9 @@
 // Simulated 1 kHz control loop in C++ over weaver_plugin.hpp (same contract as ../sim_loop.c).
 //
-// usage: sim_loop_cpp <domain> <duration_ms> [start_q0 ... start_q6]
+// usage: [WEAVER_IPC_ROOT=<dir>] sim_loop_cpp <domain> <duration_ms> [start_q0 ... start_q6]
+//
+// WEAVER_IPC_ROOT is the daemon's iceoryx2 root (weaverd.toml [ipc] root, /run/weaver/iceoryx2 in
+// the shipped deployment); unset = iceoryx2's default root.
 //
 // The "robot" is ideal: the measured position is the last command. Prints one line per status
 // change, `stats received=N rejected=N activated=N refused=N published=N no_setpoints=N` and
@@ -43,9 +46,11 @@ int main(int argc, char** argv) {
   weaver::JointArray dq{};
   double gripper = 0.0;
 
-  weaver::Plugin plugin = weaver::Plugin::open(argv[1]);  // not real-time: before the loop
+  // Not real-time: before the loop. On the daemon's root, or it sees no decisions.
+  const char* root = std::getenv("WEAVER_IPC_ROOT");
+  weaver::Plugin plugin = weaver::Plugin::open_at(argv[1], root);
   if (!plugin) {
-    std::fprintf(stderr, "weaver::Plugin::open(%s) failed\n", argv[1]);
+    std::fprintf(stderr, "weaver::Plugin::open_at(%s, %s) failed\n", argv[1], root ? root : "(default)");
     return 1;
   }
   // Before the first report the plugin has no command: NoState, and the fallback (here the

@@ -150,7 +150,15 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
         "{ldd}"
     );
 
-    let ipc = WeaverIpc::unique_for_test("cpppkg");
+    // The loop opens with Plugin::open_at under a private root, as the shipped deployment does
+    // (weaverd.toml [ipc] root); a plugin on the default root would never see this decision.
+    // Short: iceoryx2 puts unix sockets under it.
+    let root = std::env::temp_dir().join(format!("wvc{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(&root).unwrap();
+    let ipc = WeaverIpc::unique_for_test("cpppkg")
+        .with_root(&root)
+        .unwrap();
     let node = ipc.node::<ipc::Service>("test-daemon").unwrap();
     let publisher = ipc
         .publisher::<_, PlanDecision>(&node, Stream::Decisions)
@@ -162,6 +170,7 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
 
     let q_start = [0.1, -0.3, 0.2, -2.0, 0.1, 1.8, 0.8];
     let child = Command::new(&exe)
+        .env("WEAVER_IPC_ROOT", &root)
         .arg(&ipc.domain)
         .arg("2500")
         .args(q_start.iter().map(|v| format!("{v:.17}")))
@@ -261,7 +270,8 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
     let other = ipc.domain.clone() + "_nodaemon";
     let out = run_ok(
         Command::new(&pc_exe)
-            .arg(other)
+            .env_remove("WEAVER_IPC_ROOT")
+            .arg(&other)
             .arg("200")
             .args(q_start.iter().map(|v| format!("{v:.17}"))),
         "sim_loop_pkgconfig",
@@ -270,5 +280,19 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
     assert_eq!(summary_field(&stdout, "summary", "no_trajectory"), "200");
     assert_eq!(summary_field(&stdout, "summary", "tracking"), "0");
     assert_eq!(summary_field(&stdout, "stats", "received"), "0");
+    // A relative root is refused: open_at gives an empty Plugin, and the loop stops before it
+    // starts instead of sitting on a root no daemon uses.
+    let out = Command::new(&pc_exe)
+        .env("WEAVER_IPC_ROOT", "run/weaver/iceoryx2")
+        .arg(&other)
+        .arg("10")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("open_at"),
+        "{out:?}"
+    );
     let _ = std::fs::remove_dir_all(&tmp);
+    let _ = std::fs::remove_dir_all(&root);
 }

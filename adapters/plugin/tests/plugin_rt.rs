@@ -315,3 +315,22 @@ fn the_plugin_opened_under_a_root_talks_only_to_peers_under_that_root() {
     unsafe { weaver_plugin_close(plugin) };
     std::fs::remove_dir_all(&root).ok();
 }
+
+#[test]
+fn a_relative_root_is_refused_through_the_c_abi() {
+    use adapters::ffi::{weaver_plugin_close, weaver_plugin_open_at};
+    use std::ffi::CString;
+    let ipc = WeaverIpc::unique_for_test("plugin_relroot");
+    let domain = CString::new(ipc.domain.clone()).unwrap();
+    // A relative root would resolve against whatever directory the loop was started in: a
+    // different root than the daemon's, silently. NULL instead of a plugin nobody talks to.
+    for relative in ["run/weaver/iceoryx2", "iceoryx2", "./iox"] {
+        let root = CString::new(relative).unwrap();
+        let plugin = unsafe { weaver_plugin_open_at(domain.as_ptr(), root.as_ptr()) };
+        assert!(plugin.is_null(), "root {relative:?} accepted");
+    }
+    // A NULL root is iceoryx2's default and opens.
+    let plugin = unsafe { weaver_plugin_open_at(domain.as_ptr(), std::ptr::null()) };
+    assert!(!plugin.is_null());
+    unsafe { weaver_plugin_close(plugin) };
+}
