@@ -1,23 +1,27 @@
 //! The plugin's counters: valid decisions without setpoints have their own counter, and the C
 //! layout of `WeaverPluginStats` only grows at its end, with `weaver_plugin_stats` writing the
 //! first layout's bytes only (a binary built against that header is not written past its struct)
-//! and `weaver_plugin_stats_sized` as many as the caller has.
+//! and `weaver_plugin_stats_sized` as many as the caller has; and every `WEAVER_REFUSAL_*` /
+//! `WEAVER_PLUGIN_*` constant of the header is the Rust code of the same name.
 
 // One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
 #[path = "../../motion/tests/common/mod.rs"]
 mod common;
 mod safety_common;
 
+use std::collections::BTreeMap;
 use std::ffi::CString;
 use std::mem::{offset_of, size_of};
 use std::path::PathBuf;
 use std::process::Command;
 
 use adapters::ffi::{
-    weaver_plugin_close, weaver_plugin_open, weaver_plugin_stats, weaver_plugin_stats_sized,
+    weaver_plugin_close, weaver_plugin_open, weaver_plugin_refusal_name, weaver_plugin_stats,
+    weaver_plugin_stats_sized,
 };
 use adapters::{PluginStats, PluginStatus};
 use safety_common::*;
+use shm_types::limits::ARM_JOINTS;
 use shm_types::{SetpointTrajectory, WeaverIpc};
 use weaver_limits::safety::RefusalReason;
 
@@ -72,31 +76,21 @@ fn decisions_without_setpoints_are_counted_apart_from_refusals_and_trajectories(
     );
 }
 
-/// The C header's view of the struct: `sizeof`, the offsets and the first layout's size, printed
-/// by a program compiled against `weaver_plugin.h`.
-fn c_layout() -> Vec<usize> {
+/// Compiles `main_body` (the body of `main`) against `weaver_plugin.h` and returns what it prints.
+fn c_probe(label: &str, main_body: &str) -> String {
     let include = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../include");
-    let dir = std::env::temp_dir().join(format!("weaver_stats_layout_{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("weaver_{label}_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let src = dir.join("layout.c");
+    let src = dir.join("probe.c");
     std::fs::write(
         &src,
-        r#"#include <stddef.h>
-#include <stdio.h>
-#include "weaver_plugin.h"
-int main(void) {
-    printf("%zu %zu %zu %zu %zu %zu\n", sizeof(WeaverPluginStats),
-           offsetof(WeaverPluginStats, refusals_by_reason),
-           offsetof(WeaverPluginStats, last_refusal_code),
-           offsetof(WeaverPluginStats, active_decision_seq),
-           offsetof(WeaverPluginStats, decisions_without_setpoints),
-           (size_t)WEAVER_PLUGIN_STATS_V1_SIZE);
-    return 0;
-}
-"#,
+        format!(
+            "#include <stddef.h>\n#include <stdio.h>\n#include \"weaver_plugin.h\"\n\
+             int main(void) {{\n{main_body}\n    return 0;\n}}\n"
+        ),
     )
     .unwrap();
-    let exe = dir.join("layout");
+    let exe = dir.join("probe");
     let status = Command::new("cc")
         .args(["-std=c11", "-Wall", "-Wextra", "-Werror"])
         .arg(&src)
@@ -106,14 +100,117 @@ int main(void) {
         .arg(&exe)
         .status()
         .expect("cc runs");
-    assert!(status.success(), "compiling the layout probe failed");
+    assert!(status.success(), "compiling the {label} probe failed");
     let out = Command::new(&exe).output().unwrap();
     std::fs::remove_dir_all(&dir).ok();
-    String::from_utf8(out.stdout)
-        .unwrap()
-        .split_whitespace()
-        .map(|v| v.parse().unwrap())
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// The C header's view of the struct: `sizeof`, the offsets and the first layout's size, printed
+/// by a program compiled against `weaver_plugin.h`.
+fn c_layout() -> Vec<usize> {
+    c_probe(
+        "stats_layout",
+        r#"    printf("%zu %zu %zu %zu %zu %zu\n", sizeof(WeaverPluginStats),
+           offsetof(WeaverPluginStats, refusals_by_reason),
+           offsetof(WeaverPluginStats, last_refusal_code),
+           offsetof(WeaverPluginStats, active_decision_seq),
+           offsetof(WeaverPluginStats, decisions_without_setpoints),
+           (size_t)WEAVER_PLUGIN_STATS_V1_SIZE);"#,
+    )
+    .split_whitespace()
+    .map(|v| v.parse().unwrap())
+    .collect()
+}
+
+/// `PositionOutsideLimits` → `POSITION_OUTSIDE_LIMITS` (a Rust variant's name as the header's).
+fn upper_snake(camel: &str) -> String {
+    let mut out = String::new();
+    for (i, c) in camel.chars().enumerate() {
+        if c.is_ascii_uppercase() && i > 0 {
+            out.push('_');
+        }
+        out.push(c.to_ascii_uppercase());
+    }
+    out
+}
+
+/// Every `#define WEAVER_REFUSAL_*` / `WEAVER_PLUGIN_*` of the header with the value a C compiler
+/// gives it: name → value.
+fn c_constants() -> BTreeMap<String, u64> {
+    let header = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../include/weaver_plugin.h"),
+    )
+    .unwrap();
+    let names: Vec<&str> = header
+        .lines()
+        .filter_map(|l| l.strip_prefix("#define "))
+        .filter_map(|l| l.split_whitespace().next())
+        .filter(|n| n.starts_with("WEAVER_REFUSAL_") || n.starts_with("WEAVER_PLUGIN_"))
+        .filter(|n| *n != "WEAVER_PLUGIN_H")
+        .collect();
+    let body: String = names
+        .iter()
+        .map(|n| format!("    printf(\"{n} %llu\\n\", (unsigned long long)({n}));\n"))
+        .collect();
+    c_probe("constants", &body)
+        .lines()
+        .map(|l| {
+            let (n, v) = l.split_once(' ').unwrap();
+            (n.to_string(), v.parse().unwrap())
+        })
         .collect()
+}
+
+/// Every status, from an exhaustive match: a new variant does not compile until it is listed.
+fn all_statuses() -> [PluginStatus; 5] {
+    match PluginStatus::NoTrajectory {
+        PluginStatus::NoTrajectory
+        | PluginStatus::Tracking
+        | PluginStatus::HoldingEnd
+        | PluginStatus::HoldingStale
+        | PluginStatus::NoState => {}
+    }
+    [
+        PluginStatus::NoTrajectory,
+        PluginStatus::Tracking,
+        PluginStatus::HoldingEnd,
+        PluginStatus::HoldingStale,
+        PluginStatus::NoState,
+    ]
+}
+
+#[test]
+fn the_header_constants_are_the_rust_codes() {
+    let c = c_constants();
+    let mut rust = BTreeMap::new();
+    rust.insert("WEAVER_REFUSAL_NONE".to_string(), 0);
+    rust.insert(
+        "WEAVER_REFUSAL_CODES".to_string(),
+        RefusalReason::CODES as u64,
+    );
+    for r in RefusalReason::ALL {
+        let suffix = upper_snake(&format!("{r:?}"));
+        // The C ABI's stable name is the constant's, lower-case.
+        // SAFETY: a static NUL-terminated string.
+        let c_name = unsafe { std::ffi::CStr::from_ptr(weaver_plugin_refusal_name(r.code())) };
+        assert_eq!(c_name.to_str().unwrap(), suffix.to_ascii_lowercase());
+        rust.insert(format!("WEAVER_REFUSAL_{suffix}"), u64::from(r.code()));
+    }
+    for s in all_statuses() {
+        let name = format!("WEAVER_PLUGIN_{}", upper_snake(&format!("{s:?}")));
+        rust.insert(name, s as u64);
+    }
+    rust.insert("WEAVER_PLUGIN_JOINTS".to_string(), ARM_JOINTS as u64);
+    rust.insert(
+        "WEAVER_PLUGIN_STATS_V1_SIZE".to_string(),
+        PluginStats::V1_SIZE as u64,
+    );
+    // Both ways: no constant missing from the header, none the Rust side does not have.
+    assert_eq!(
+        c, rust,
+        "weaver_plugin.h against RefusalReason / PluginStatus"
+    );
 }
 
 #[test]
