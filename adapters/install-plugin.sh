@@ -4,18 +4,23 @@
 #   <prefix>/include/weaver_plugin.{h,hpp}            C ABI and the header-only C++17 wrapper
 #   <prefix>/lib/cmake/weaver_plugin/*.cmake          find_package(weaver_plugin)
 #   <prefix>/lib/pkgconfig/weaver_plugin.pc           pkg-config --cflags --libs weaver_plugin
-# usage: adapters/install-plugin.sh [--prefix DIR (default /usr/local)] [--lib-dir DIR]
+# usage: adapters/install-plugin.sh [--prefix DIR (default /usr/local)] [--lib-dir DIR] [--ldconfig]
 # Without --lib-dir it first runs `cargo build --release -p adapters` and installs from
 # target/release; --lib-dir installs an already built libadapters.{so,a} (e.g. target/debug).
+# As root into a system prefix (/usr, /usr/local), or with --ldconfig (a prefix listed in
+# /etc/ld.so.conf.d/), it runs ldconfig; otherwise it prints how a binary finds the shared library
+# at run time (an rpath, or LD_LIBRARY_PATH).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 PREFIX=/usr/local
 LIB_DIR=""
+RUN_LDCONFIG=0
 while [ "$#" -gt 0 ]; do
     case "$1" in
         --prefix) PREFIX="$2"; shift 2 ;;
         --lib-dir) LIB_DIR="$2"; shift 2 ;;
-        -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+        --ldconfig) RUN_LDCONFIG=1; shift ;;
+        -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
         *) echo "install-plugin.sh: unknown argument $1" >&2; exit 2 ;;
     esac
 done
@@ -43,3 +48,20 @@ sed "s|@VERSION@|$VERSION|g" "$ROOT/adapters/cmake/weaver_pluginConfigVersion.cm
 sed -e "s|@VERSION@|$VERSION|g" -e "s|@PREFIX@|$PREFIX|g" "$ROOT/adapters/cmake/weaver_plugin.pc.in" \
     >"$PREFIX/lib/pkgconfig/weaver_plugin.pc"
 echo "installed weaver_plugin $VERSION into $PREFIX" >&2
+# The dynamic loader finds libweaver_plugin.so only through its cache or an rpath.
+case "$PREFIX" in
+    /usr | /usr/local)
+        if [ "$(id -u)" = 0 ] && command -v ldconfig >/dev/null 2>&1; then RUN_LDCONFIG=1; fi ;;
+esac
+if [ "$RUN_LDCONFIG" = 1 ]; then
+    ldconfig
+    echo "ran ldconfig: $PREFIX/lib/libweaver_plugin.so is in the loader cache" >&2
+else
+    cat >&2 <<EOF
+$PREFIX/lib is not in the loader cache: link with an rpath, e.g.
+  pkg-config: g++ ... \$(pkg-config --libs weaver_plugin) -Wl,-rpath,\$(pkg-config --variable=libdir weaver_plugin)
+              (here: -Wl,-rpath,$PREFIX/lib)
+  CMake: the build tree gets the rpath by itself; installed binaries need INSTALL_RPATH $PREFIX/lib
+or run with LD_LIBRARY_PATH=$PREFIX/lib (or, as root, list $PREFIX/lib in /etc/ld.so.conf.d/ and run ldconfig).
+EOF
+fi

@@ -49,13 +49,20 @@ fn install(prefix: &Path) {
         "cdylib not built in {} (tools/test.sh builds it)",
         lib_dir.display()
     );
-    run_ok(
+    let out = run_ok(
         Command::new(crate_dir().join("install-plugin.sh"))
             .arg("--prefix")
             .arg(prefix)
             .arg("--lib-dir")
             .arg(&lib_dir),
         "install-plugin.sh",
+    );
+    // Not a system prefix: no ldconfig, but how a binary finds the library (the rpath below).
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        said.contains(&format!("-Wl,-rpath,{}/lib", prefix.display()))
+            && !said.contains("ldconfig:"),
+        "{said}"
     );
     for f in [
         "lib/libweaver_plugin.so",
@@ -68,6 +75,42 @@ fn install(prefix: &Path) {
     ] {
         assert!(prefix.join(f).is_file(), "{f} not installed");
     }
+}
+
+#[test]
+fn install_runs_ldconfig_when_asked() {
+    // A stand-in ldconfig first on PATH records that it ran (the real one needs root and a
+    // system prefix, and would touch the machine's loader cache).
+    let tmp = std::env::temp_dir().join(format!("weaver_ldconfig_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let bin = tmp.join("bin");
+    std::fs::create_dir_all(&bin).unwrap();
+    let marker = tmp.join("ran");
+    let fake = bin.join("ldconfig");
+    std::fs::write(&fake, format!("#!/bin/sh\ntouch {}\n", marker.display())).unwrap();
+    std::fs::set_permissions(&fake, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let path = format!(
+        "{}:{}",
+        bin.display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    let out = run_ok(
+        Command::new(crate_dir().join("install-plugin.sh"))
+            .arg("--prefix")
+            .arg(tmp.join("prefix"))
+            .arg("--lib-dir")
+            .arg(target_profile_dir())
+            .arg("--ldconfig")
+            .env("PATH", path),
+        "install-plugin.sh --ldconfig",
+    );
+    assert!(marker.exists(), "ldconfig did not run: {out:?}");
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        said.contains("ran ldconfig") && !said.contains("rpath"),
+        "{said}"
+    );
+    let _ = std::fs::remove_dir_all(&tmp);
 }
 
 fn cmake_build(prefix: &Path, build: &Path) -> PathBuf {
