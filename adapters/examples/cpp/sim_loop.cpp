@@ -1,6 +1,9 @@
 // Simulated 1 kHz control loop in C++ over weaver_plugin.hpp (same contract as ../sim_loop.c).
 //
-// usage: sim_loop_cpp <domain> <duration_ms> [start_q0 ... start_q6]
+// usage: [WEAVER_IPC_ROOT=<dir>] sim_loop_cpp <domain> <duration_ms> [start_q0 ... start_q6]
+//
+// WEAVER_IPC_ROOT is the daemon's iceoryx2 root (weaverd.toml [ipc] root, /run/weaver/iceoryx2 in
+// the shipped deployment); unset = iceoryx2's default root.
 //
 // The "robot" is ideal: the measured position is the last command. Prints one line per status
 // change, `stats received=N rejected=N activated=N refused=N published=N no_setpoints=N` and
@@ -12,6 +15,11 @@
 #include <ctime>
 
 #include "weaver_plugin.hpp"
+
+// The C status codes map one to one (a code the wrapper does not know would be Unknown).
+static_assert(weaver::status_from_c(WEAVER_PLUGIN_NO_STATE) == weaver::Status::NoState);
+static_assert(weaver::status_from_c(WEAVER_PLUGIN_HOLDING_STALE) == weaver::Status::HoldingStale);
+static_assert(weaver::status_from_c(WEAVER_PLUGIN_NO_STATE + 1) == weaver::Status::Unknown);
 
 namespace {
 
@@ -38,11 +46,22 @@ int main(int argc, char** argv) {
   weaver::JointArray dq{};
   double gripper = 0.0;
 
-  weaver::Plugin plugin = weaver::Plugin::open(argv[1]);  // not real-time: before the loop
+  // Not real-time: before the loop. On the daemon's root, or it sees no decisions.
+  const char* root = std::getenv("WEAVER_IPC_ROOT");
+  weaver::Plugin plugin = weaver::Plugin::open_at(argv[1], root);
   if (!plugin) {
-    std::fprintf(stderr, "weaver::Plugin::open(%s) failed\n", argv[1]);
+    std::fprintf(stderr, "weaver::Plugin::open_at(%s, %s) failed\n", argv[1], root ? root : "(default)");
     return 1;
   }
+  // Before the first report the plugin has no command: NoState, and the fallback (here the
+  // measured state) comes back unchanged, never NaN or zeros.
+  const weaver::Setpoint probe = plugin.setpoint(weaver::now_ns(), weaver::Setpoint{q, 0.3, {}});
+  if (probe.status != weaver::Status::NoState || probe.q_rad != q || probe.gripper != 0.3) {
+    std::fprintf(stderr, "setpoint before report_state: status %s q0 %f gripper %f\n",
+                 weaver::to_string(probe.status), probe.q_rad[0], probe.gripper);
+    return 1;
+  }
+  std::printf("before report: status %s, fallback kept\n", weaver::to_string(probe.status));
   long counts[4] = {0, 0, 0, 0};
   weaver::Status last = weaver::Status::Unknown;
   bool violation = false;
@@ -72,6 +91,16 @@ int main(int argc, char** argv) {
     }
     gripper = sp.gripper;
   }
+  // A restart (libfranka's control() after a reflex, the arm moved meanwhile): after reset() the
+  // plugin has no command until the next report, then commands exactly the reported position.
+  plugin.reset();
+  const weaver::Setpoint after = plugin.setpoint(weaver::now_ns(), weaver::Setpoint{q, gripper, {}});
+  weaver::JointArray moved = q;
+  moved[0] += 0.05;
+  plugin.report_state(moved, dq, gripper, weaver::now_ns());
+  const weaver::Setpoint held = plugin.setpoint(weaver::now_ns());
+  std::printf("after reset: %s then %s%s\n", weaver::to_string(after.status),
+              weaver::to_string(held.status), held.q_rad == moved ? " at the reported q" : "");
   const weaver::Stats s = plugin.stats();
   std::printf("stats received=%llu rejected=%llu activated=%llu refused=%llu published=%llu "
               "no_setpoints=%llu\n",
@@ -87,7 +116,14 @@ int main(int argc, char** argv) {
   std::printf(" gripper=%.6f\n", gripper);
   std::fflush(stdout);
   plugin.close();
-  // Calls on a closed Plugin are harmless no-ops.
-  if (plugin.setpoint(weaver::now_ns()).status != weaver::Status::NotOpen) return 1;
+  // Calls on a closed Plugin are harmless no-ops, and give no command: NaN by default, never zeros.
+  const weaver::Setpoint closed = plugin.setpoint(weaver::now_ns());
+  if (closed.status != weaver::Status::NotOpen || !std::isnan(closed.q_rad[3]) ||
+      !std::isnan(closed.gripper)) {
+    std::fprintf(stderr, "closed plugin: status %s q3 %f\n", weaver::to_string(closed.status),
+                 closed.q_rad[3]);
+    return 1;
+  }
+  std::printf("closed: status %s, no command\n", weaver::to_string(closed.status));
   return violation ? 2 : 0;
 }

@@ -49,13 +49,20 @@ fn install(prefix: &Path) {
         "cdylib not built in {} (tools/test.sh builds it)",
         lib_dir.display()
     );
-    run_ok(
+    let out = run_ok(
         Command::new(crate_dir().join("install-plugin.sh"))
             .arg("--prefix")
             .arg(prefix)
             .arg("--lib-dir")
             .arg(&lib_dir),
         "install-plugin.sh",
+    );
+    // Not a system prefix: no ldconfig, but how a binary finds the library (the rpath below).
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        said.contains(&format!("-Wl,-rpath,{}/lib", prefix.display()))
+            && !said.contains("ldconfig:"),
+        "{said}"
     );
     for f in [
         "lib/libweaver_plugin.so",
@@ -68,6 +75,42 @@ fn install(prefix: &Path) {
     ] {
         assert!(prefix.join(f).is_file(), "{f} not installed");
     }
+}
+
+#[test]
+fn install_runs_ldconfig_when_asked() {
+    // A stand-in ldconfig first on PATH records that it ran (the real one needs root and a
+    // system prefix, and would touch the machine's loader cache).
+    let tmp = std::env::temp_dir().join(format!("weaver_ldconfig_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let bin = tmp.join("bin");
+    std::fs::create_dir_all(&bin).unwrap();
+    let marker = tmp.join("ran");
+    let fake = bin.join("ldconfig");
+    std::fs::write(&fake, format!("#!/bin/sh\ntouch {}\n", marker.display())).unwrap();
+    std::fs::set_permissions(&fake, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let path = format!(
+        "{}:{}",
+        bin.display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    let out = run_ok(
+        Command::new(crate_dir().join("install-plugin.sh"))
+            .arg("--prefix")
+            .arg(tmp.join("prefix"))
+            .arg("--lib-dir")
+            .arg(target_profile_dir())
+            .arg("--ldconfig")
+            .env("PATH", path),
+        "install-plugin.sh --ldconfig",
+    );
+    assert!(marker.exists(), "ldconfig did not run: {out:?}");
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        said.contains("ran ldconfig") && !said.contains("rpath"),
+        "{said}"
+    );
+    let _ = std::fs::remove_dir_all(&tmp);
 }
 
 fn cmake_build(prefix: &Path, build: &Path) -> PathBuf {
@@ -150,7 +193,15 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
         "{ldd}"
     );
 
-    let ipc = WeaverIpc::unique_for_test("cpppkg");
+    // The loop opens with Plugin::open_at under a private root, as the shipped deployment does
+    // (weaverd.toml [ipc] root); a plugin on the default root would never see this decision.
+    // Short: iceoryx2 puts unix sockets under it.
+    let root = std::env::temp_dir().join(format!("wvc{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(&root).unwrap();
+    let ipc = WeaverIpc::unique_for_test("cpppkg")
+        .with_root(&root)
+        .unwrap();
     let node = ipc.node::<ipc::Service>("test-daemon").unwrap();
     let publisher = ipc
         .publisher::<_, PlanDecision>(&node, Stream::Decisions)
@@ -162,6 +213,7 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
 
     let q_start = [0.1, -0.3, 0.2, -2.0, 0.1, 1.8, 0.8];
     let child = Command::new(&exe)
+        .env("WEAVER_IPC_ROOT", &root)
         .arg(&ipc.domain)
         .arg("2500")
         .args(q_start.iter().map(|v| format!("{v:.17}")))
@@ -224,6 +276,22 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
         out.status,
         String::from_utf8_lossy(&out.stderr)
     );
+    // Before the first report: NoState, and the measured fallback back unchanged (the wrapper
+    // once mapped code 4 to Unknown and overwrote the fallback with the C side's NaN).
+    assert!(
+        stdout.contains("before report: status no_state, fallback kept"),
+        "{stdout}"
+    );
+    // Plugin::reset: the first command after it is the position reported after it.
+    assert!(
+        stdout.contains("after reset: no_state then no_trajectory at the reported q"),
+        "{stdout}"
+    );
+    // A closed Plugin gives NaN, not all-zero joints (outside joint 4's range).
+    assert!(
+        stdout.contains("closed: status not_open, no command"),
+        "{stdout}"
+    );
     let count = |name: &str| -> u64 { summary_field(&stdout, "summary", name).parse().unwrap() };
     assert!(count("no_trajectory") > 0, "{stdout}");
     // How many cycles fall inside the trajectory depends on scheduling; the end position is exact.
@@ -245,7 +313,8 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
     let other = ipc.domain.clone() + "_nodaemon";
     let out = run_ok(
         Command::new(&pc_exe)
-            .arg(other)
+            .env_remove("WEAVER_IPC_ROOT")
+            .arg(&other)
             .arg("200")
             .args(q_start.iter().map(|v| format!("{v:.17}"))),
         "sim_loop_pkgconfig",
@@ -254,5 +323,19 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
     assert_eq!(summary_field(&stdout, "summary", "no_trajectory"), "200");
     assert_eq!(summary_field(&stdout, "summary", "tracking"), "0");
     assert_eq!(summary_field(&stdout, "stats", "received"), "0");
+    // A relative root is refused: open_at gives an empty Plugin, and the loop stops before it
+    // starts instead of sitting on a root no daemon uses.
+    let out = Command::new(&pc_exe)
+        .env("WEAVER_IPC_ROOT", "run/weaver/iceoryx2")
+        .arg(&other)
+        .arg("10")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("open_at"),
+        "{out:?}"
+    );
     let _ = std::fs::remove_dir_all(&tmp);
+    let _ = std::fs::remove_dir_all(&root);
 }
