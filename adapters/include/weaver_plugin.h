@@ -99,7 +99,8 @@ void weaver_plugin_report_state(WeaverPlugin *plugin, const double *q, const dou
 /* Restarts the loop side for a loop that re-enters with the same handle (libfranka's control()
  * after a reflex and automaticErrorRecovery(); the arm may have been moved meanwhile): drops the
  * active and the pending trajectory and latches the hold again at the next report_state, so the
- * first command afterwards is the measured position (NO_STATE until that report). Call it from the
+ * first command afterwards is the measured arm position (NO_STATE until that report); the gripper
+ * keeps its last command (re-latching its measured closedness would open a grasp). Call it from the
  * control thread while the loop is not running (never concurrently with setpoint/report_state).
  * Wait-free, allocation-free. NULL is a no-op. */
 void weaver_plugin_reset(WeaverPlugin *plugin);

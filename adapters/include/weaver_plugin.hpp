@@ -158,7 +158,8 @@ class Plugin {
   }
 
   /// Restarts the loop side (weaver_plugin_reset): drops the active and pending trajectory; the
-  /// next report_state latches the hold, so the first command after it is the measured position.
+  /// next report_state latches the hold, so the first command after it is the measured arm
+  /// position (the gripper keeps its last command).
   /// For a loop that re-enters with the same Plugin (libfranka's control() after a reflex). From
   /// the control thread while the loop is not running. Wait-free; a no-op on an empty Plugin.
   void reset() noexcept {

@@ -277,14 +277,21 @@ impl LoopSide {
         shared.active_seq.store(0, Ordering::Relaxed);
         self.hold_valid = false;
         self.moving = false;
-        self.last_gripper = f64::NAN;
+        // The gripper command is kept: the gripper is its own device, a reflex of the arm does
+        // not move it, and re-latching its measured closedness would open a grasp (an object
+        // keeps it short of its command) in one step.
     }
 
     /// Latches the first finite report (since open or [`Self::reset`]) as the hold position.
     pub(crate) fn on_report(&mut self, q_rad: &[f64; ARM_JOINTS], gripper: f64) {
         if !self.hold_valid && q_rad.iter().all(|v| v.is_finite()) && gripper.is_finite() {
             self.hold[..ARM_JOINTS].copy_from_slice(q_rad);
-            self.hold[ARM_JOINTS] = gripper.clamp(0.0, 1.0);
+            // After a reset the gripper keeps what was last commanded (see `reset`).
+            self.hold[ARM_JOINTS] = if self.last_gripper.is_finite() {
+                self.last_gripper
+            } else {
+                gripper.clamp(0.0, 1.0)
+            };
             self.hold_valid = true;
         }
     }

@@ -48,15 +48,19 @@ fn after_a_reset_the_first_command_is_the_newly_measured_position() {
     assert!(s.q_rad.iter().all(|v| v.is_nan()) && s.gripper.is_nan());
     let s = restart_at(&mut robot, MOVED, 0.4);
     // Without reset: HoldingEnd at the old trajectory's last sample (a jump libfranka refuses).
+    // The arm restarts where it was moved; the gripper keeps its last command (the reflex did
+    // not move it, and an object may hold it short of the command: 0.4 measured).
+    let gripper_cmd = traj.position(last)[7];
+    assert_ne!(gripper_cmd, 0.4);
     assert_eq!(
         (s.status, s.q_rad, s.gripper),
-        (PluginStatus::NoTrajectory, MOVED, 0.4)
+        (PluginStatus::NoTrajectory, MOVED, gripper_cmd)
     );
     assert_eq!(robot.core.feedback().active_decision_seq, 0);
     let state = robot.core.robot_state(7).unwrap();
     assert_eq!(
         (state.commanded_gripper, state.plugin_status),
-        (0.4, PluginStatus::NoTrajectory as u32)
+        (gripper_cmd, PluginStatus::NoTrajectory as u32)
     );
     // And it keeps holding the new position.
     for _ in 0..20 {
