@@ -469,25 +469,39 @@ pub fn validate_join(
     Ok(())
 }
 
+/// Absolute slack of the gripper's switch steps [closedness]: the daemon plans from the commanded
+/// gripper rounded to f32 (≤ 6e-8 off in [0, 1]), so a re-plan that ramps at full rate from
+/// sample 0 would otherwise miss the bound on `g1 − c2` by that rounding.
+pub const GRIPPER_JOIN_SLACK: f64 = 1e-7;
+
 /// The gripper at the switch: sample 0 replaces the commanded gripper, and the gripper has no
-/// blend, so its step is bounded by its rate limit like any step between two samples: from the
-/// value commanded one period before activation (the joined sequence's finite difference) and
-/// from the value commanded at activation (a loop interpolating between samples commands that
-/// one just before the switch). Refused with [`RefusalReason::Velocity`] on channel 7.
+/// blend, so its steps are bounded by its rate limit like any step between two samples. A loop
+/// ticking at phase φ of the sample grid commands `c1 + φ(c2 − c1)` just before the switch and
+/// `g0 + φ(g1 − g0)` just after (linear between samples on both sides), a step of
+/// `(1 − φ)(g0 − c1) + φ(g1 − c2)`: so `g0 − c1` (the joined sequence's finite difference) and
+/// `g1 − c2` are bounded, and `g0 − c2` (the value it replaces). `c1`, `c2`: the gripper
+/// commanded one period before and at activation. Refused with [`RefusalReason::Velocity`] on
+/// channel 7 at the sample that steps.
 fn check_gripper_join(
     t: &SetpointTrajectory,
     commanded: &[f64; 3],
     limits: &TrajectoryLimits,
 ) -> Result<(), TrajectoryRefusal> {
     let dt = t.period_ns as f64 * 1e-9;
-    let g_max = limits.gripper_rate_max_per_s * (1.0 + limits.fd_tolerance);
+    let g_max =
+        limits.gripper_rate_max_per_s * (1.0 + limits.fd_tolerance) + GRIPPER_JOIN_SLACK / dt;
     let g0 = t.position(0)[ARM_JOINTS];
-    for from in [commanded[1], commanded[2]] {
-        let rate = (g0 - from) / dt;
+    let g1 = t.position(1.min((t.n_samples as usize).saturating_sub(1)))[ARM_JOINTS];
+    for (sample, to, from) in [
+        (0, g0, commanded[1]),
+        (0, g0, commanded[2]),
+        (1, g1, commanded[2]),
+    ] {
+        let rate = (to - from) / dt;
         if !within(rate, g_max) {
             return Err(TrajectoryRefusal::at(
                 RefusalReason::Velocity,
-                0,
+                sample,
                 ARM_JOINTS,
                 rate,
             ));

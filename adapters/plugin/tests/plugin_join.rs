@@ -390,3 +390,42 @@ fn the_published_state_carries_the_commanded_gripper_a_replan_must_start_from() 
         }
     }
 }
+
+// A loop that ticks between the samples' instants (phase φ of the 1 ms grid) interpolates on
+// both sides of a switch: it steps the gripper by (1 − φ)(g0 − c1) + φ(g1 − c2). A trajectory
+// whose sample 0 and every later step are within the rate limit, but whose sample 1 is two
+// steps from the gripper held at the switch, therefore commands nearly twice the rate just after
+// the switch on a loop at φ = 0.9; it is refused at sample 1.
+#[test]
+fn the_gripper_step_just_after_the_switch_is_bounded_for_a_loop_between_samples() {
+    let mut moves = Moves::default();
+    let act = T0 + 2 * MS;
+    let mut ramp = moves.through(&CommandedState::at_rest(HOME, 0.0), &[HOME], act);
+    let n = ramp.n_samples as usize;
+    for k in 0..n {
+        let g = (k as f64 + 1.0).min(50.0) * 1.2e-3;
+        ramp.positions[k * 8 + 7] = g;
+        ramp.velocities[k * 8 + 7] = if k < 49 { 1.2 } else { 0.0 };
+    }
+    let limits = TrajectoryLimits::default();
+    let r = validate_trajectory(&ramp, &JoinState::holding(HOME, 0.0), &limits).unwrap_err();
+    assert_eq!(
+        (r.reason, r.sample, r.joint),
+        (RefusalReason::Velocity, 1, 7),
+        "{r:?}"
+    );
+
+    // The loop at φ = 0.9 keeps holding: the gripper never steps.
+    let mut core = PluginCore::new(Default::default());
+    core.report_state(&HOME, &[0.0; 7], 0.0, T0);
+    core.deliver(&decision(1, &ramp), T0).unwrap();
+    let mut grip = Vec::new();
+    for k in 0..200 {
+        let t = T0 + k * MS + 900_000;
+        let s = core.setpoint(t);
+        core.report_state(&s.q_rad, &[0.0; 7], s.gripper, t);
+        grip.push(s.gripper);
+    }
+    assert_eq!(core.stats().trajectories_activated, 0);
+    assert!(max_gripper_rate(&grip) <= GRIPPER_RATE_MAX * (1.0 + FD_SLACK));
+}
