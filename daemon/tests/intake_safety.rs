@@ -489,17 +489,31 @@ fn stopping_answers_the_job_in_flight_and_every_queued_batch_once_without_setpoi
         3
     );
 
-    // While stopping: a valid batch is answered the same way, never planned; a malformed or
-    // replayed one still gets its own typed answer.
+    // While stopping: a valid batch is answered the same way, never planned; a malformed one or
+    // one whose deadline has passed is refused (typed error, counted) and moves nothing either,
+    // no hold and no candidate 0; a replay keeps its own answer (also without setpoints).
     h.batch(&batch(4, 3, 2, 10 * SECOND), 1).unwrap();
     assert_eq!(h.last().reason(), shutdown);
+    let rejected = h.planner.status().batches_rejected;
     let mut bad = batch(5, 3, 2, 10 * SECOND);
     bad.n_candidates = 0;
     assert!(h.batch(&bad, 1).is_err());
     assert_eq!(
-        h.last().reason(),
-        Some(DecisionReason::FallbackInvalidInput)
+        (h.last().reason(), h.last().trajectory.n_samples),
+        (shutdown, 0)
     );
+    let mut expired = batch(6, 3, 2, 10 * SECOND);
+    expired.deadline_ns = expired.header.stamp_ns;
+    let err = h.batch(&expired, 1).unwrap_err();
+    assert!(
+        matches!(err, ValidationError::DeadlineInPast { .. }),
+        "{err:?}"
+    );
+    assert_eq!(
+        (h.last().reason(), h.last().trajectory.n_samples),
+        (shutdown, 0)
+    );
+    assert_eq!(h.planner.status().batches_rejected, rejected + 2);
     assert!(h.batch(&batch(2, 3, 2, 10 * SECOND), 1).is_err());
     assert_eq!(
         h.last().reason(),
@@ -511,9 +525,10 @@ fn stopping_answers_the_job_in_flight_and_every_queued_batch_once_without_setpoi
         std::thread::sleep(std::time::Duration::from_millis(2));
         h.planner.pump(now(), &mut h.sink, &mut h.records);
     }
-    assert_eq!(h.sink.decisions.len(), 6);
+    assert_eq!(h.sink.decisions.len(), 7);
     let seqs: Vec<u64> = h.sink.decisions.iter().map(|d| d.batch_seq).collect();
-    assert_eq!(seqs, [1, 2, 3, 4, 5, 2]);
+    assert_eq!(seqs, [1, 2, 3, 4, 5, 6, 2]);
+    assert_eq!(h.planner.executor().holds, 0);
     assert_eq!(h.planner.executor().trajectories, executed);
 }
 

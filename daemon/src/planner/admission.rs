@@ -74,6 +74,16 @@ impl<E: ChunkExecutor> Planner<E> {
         error: ValidationError,
         cx: &mut DecisionContext<'_>,
     ) {
+        let replay = matches!(
+            error,
+            ValidationError::SequenceRegression { .. } | ValidationError::StaleStamp { .. }
+        );
+        if self.stopping && !replay {
+            // Nothing new starts moving while the daemon stops: no candidate 0 for a deadline
+            // already past, no hold for a malformed batch (the error is still counted).
+            self.answer_stopping(batch, cx.now_ns, cx);
+            return;
+        }
         match error {
             // The commands are fine, only time ran out: execute the policy's default.
             ValidationError::DeadlineInPast { .. } => self.fallback(
