@@ -429,9 +429,9 @@ pub fn run(
         Some(dir) => {
             let mut lc = LoggerConfig::new(dir.clone());
             lc.log_frames = config.log.log_latents;
-            // The frames a decision's context can reach back: each rotated file repeats them.
-            lc.memory_window_frames =
-                layout.memory_frames * layout.memory_stride + layout.history_frames;
+            // Every frame a decision not yet logged can still name (its own frame may lag the
+            // newest by as much as the ring holds): each rotated file repeats them.
+            lc.memory_window_frames = crate::planner::context::FrameRing::capacity_for(layout);
             lc.rotate_bytes = config.log.rotate_mib.max(1) << 20;
             lc.rotate_interval = Duration::from_secs(config.log.rotate_s.max(1));
             lc.queues.decisions = config.log.queue_capacity;

@@ -85,6 +85,9 @@ struct OpenFile {
     final_path: PathBuf,
     ids: ChannelIds,
     opened: Instant,
+    /// Bytes the file's head repeats from earlier files (the frame window), at most: not counted
+    /// towards `rotate_bytes`, or a window larger than it would rotate at every flush.
+    head_bytes: u64,
 }
 
 /// Writes records into the current file and rotates files.
@@ -186,6 +189,7 @@ impl FileSink {
             final_path,
             ids,
             opened: Instant::now(),
+            head_bytes: (self.window.len() * core::mem::size_of::<LatentFrame>()) as u64,
         });
         if let Some(task) = self.last_task.take() {
             let written = self.write_task(&task);
@@ -401,7 +405,8 @@ impl FileSink {
             return false;
         };
         let size = file.stat.metadata().map_or(0, |m| m.len());
-        size >= self.config.rotate_bytes || file.opened.elapsed() >= self.config.rotate_interval
+        size >= self.config.rotate_bytes.saturating_add(file.head_bytes)
+            || file.opened.elapsed() >= self.config.rotate_interval
     }
 
     /// Writes the summary and renames `.partial` to `.mcap`.

@@ -413,3 +413,35 @@ fn two_daemon_runs_replayed_together_keep_their_own_frames() {
     assert!(replay.all_agree(), "{replay:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+// The window a new file starts with repeats earlier files' frames; counted towards
+// `rotate_bytes`, a window larger than that made every file due at once, so the logger rotated
+// at every flush while nothing new arrived. Each file now takes `rotate_bytes` of new content.
+#[test]
+fn a_frame_window_larger_than_the_rotation_size_does_not_rotate_at_every_flush() {
+    let dir = temp_dir("log-replay-window-rotate");
+    let mut config = LoggerConfig::new(&dir);
+    config.compression = weaver_log::LogCompression::None;
+    config.flush_interval = Duration::from_millis(10);
+    config.rotate_bytes = 1 << 20;
+    config.memory_window_frames = 32;
+    let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
+    push_retry(&mut p.tasks, &run_task(1, 1_000));
+    // 12 frames (~1.4 MiB): one rotation's worth, then 40 flush intervals with nothing new.
+    for s in 1..=12u64 {
+        push_retry(
+            &mut p.frames,
+            &run_frame(1, s, 1_000_000_000 + s * 66_000_000),
+        );
+        std::thread::sleep(Duration::from_millis(3));
+    }
+    std::thread::sleep(Duration::from_millis(400));
+    let report = logger.shutdown().unwrap();
+    assert!(
+        (1..=2).contains(&report.files.len()),
+        "rotated {} times for 12 frames: {:?}",
+        report.files.len(),
+        report.files
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -71,10 +71,17 @@ pub struct ContextSelection {
 }
 
 impl FrameRing {
+    /// Frames the ring of `layout` holds: the memory span (M · t_mem frames back), the history
+    /// and slack for frames that arrive while a batch waits. Nothing older can be a decision's
+    /// context.
+    pub fn capacity_for(layout: PlanLayout) -> usize {
+        (layout.memory_frames * layout.memory_stride + layout.history_frames + 8)
+            .next_power_of_two()
+    }
+
     /// A ring big enough for the memory span (M · t_mem frames back) plus slack.
     pub fn new(layout: PlanLayout) -> Self {
-        let capacity = (layout.memory_frames * layout.memory_stride + layout.history_frames + 8)
-            .next_power_of_two();
+        let capacity = Self::capacity_for(layout);
         let frame = RingFrame {
             seq: 0,
             stamp_ns: 0,
