@@ -433,7 +433,15 @@ fn a_late_wake_that_collects_a_result_is_learned_by_the_reserve() {
     h.batch(&b1, 1).unwrap();
     let lead = lead_ns(&h, b1.deadline_ns);
     let due = b1.deadline_ns - lead;
-    // Pumped 10 ms after the fallback instant, with the (instant) result waiting.
+    // Pumped 10 ms after the fallback instant, with the (instant) result waiting: wait for the
+    // compute thread first, or a loaded machine gets the deadline fallback instead.
+    for _ in 0..10_000 {
+        if h.planner.result_waiting() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    assert!(h.planner.result_waiting(), "the scripted job finished");
     for _ in 0..10_000 {
         if !h.sink.decisions.is_empty() {
             break;

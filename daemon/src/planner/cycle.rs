@@ -163,6 +163,12 @@ impl<E: ChunkExecutor> Planner<E> {
         &self.outbox.executor
     }
 
+    /// A finished compute job waits to be collected by the next [`Planner::pump`] (tests and tools
+    /// inspect the handoff; the planner itself never waits on it).
+    pub fn result_waiting(&self) -> bool {
+        matches!(self.compute.poll(), super::handoff::Poll::Done(..))
+    }
+
     /// Compute panics in a row (0 after any job that completed): the I/O thread gives up and
     /// exits non-zero when this passes its limit, so a supervisor restarts a clean daemon.
     pub fn consecutive_compute_faults(&self) -> u32 {
