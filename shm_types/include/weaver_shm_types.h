@@ -98,6 +98,17 @@
 #define CHUNK_GRIPPER_MAX 1.0
 
 /**
+ * Largest measured joint position the daemon accepts, in a `RobotState` or a frame's state
+ * [rad] (one turn).
+ */
+#define MAX_MEASURED_JOINT_RAD 6.283185307179586
+
+/**
+ * Slack around [0, 1] the daemon accepts for a measured (or commanded) gripper closedness.
+ */
+#define MEASURED_GRIPPER_SLACK 0.1
+
+/**
  * How far a message's `header.stamp_ns` may lie ahead of the receiver's clock [ns]: every
  * process reads the same `CLOCK_MONOTONIC`, so this only covers the instant between reading
  * the clock and stamping. A later stamp is refused (it would make an old frame look fresh).

@@ -49,6 +49,14 @@ pub const CHUNK_GRIPPER_MIN: f32 = 0.0;
 /// See [`CHUNK_GRIPPER_MIN`].
 pub const CHUNK_GRIPPER_MAX: f32 = 1.0;
 
+/// Largest measured joint position the daemon accepts, in a `RobotState` or a frame's state
+/// [rad] (one turn).
+// Written out (2π, exactly `core::f64::consts::TAU`) so cbindgen exports it to the C header.
+#[allow(clippy::approx_constant)]
+pub const MAX_MEASURED_JOINT_RAD: f64 = 6.283185307179586;
+/// Slack around [0, 1] the daemon accepts for a measured (or commanded) gripper closedness.
+pub const MEASURED_GRIPPER_SLACK: f64 = 0.1;
+
 /// How far a message's `header.stamp_ns` may lie ahead of the receiver's clock [ns]: every
 /// process reads the same `CLOCK_MONOTONIC`, so this only covers the instant between reading
 /// the clock and stamping. A later stamp is refused (it would make an old frame look fresh).

@@ -8,7 +8,10 @@ use std::process::Command;
 
 use common::{compare_struct, python, python_tool, rust_constants, rust_layouts, FieldLayout};
 use serde_json::Value;
-use shm_types::limits::{CHUNK_GRIPPER_MAX, CHUNK_GRIPPER_MIN, CHUNK_JOINT_COMMAND_MAX};
+use shm_types::limits::{
+    CHUNK_GRIPPER_MAX, CHUNK_GRIPPER_MIN, CHUNK_JOINT_COMMAND_MAX, MAX_MEASURED_JOINT_RAD,
+    MEASURED_GRIPPER_SLACK,
+};
 use shm_types::services::{Stream, DEFAULT_DOMAIN};
 use shm_types::WeaverIpc;
 
@@ -78,19 +81,25 @@ fn python_constants_match_rust() {
     }
 }
 
-/// The command ranges `CandidateBatch::validate` enforces, which the client checks before it
-/// publishes (as `float`s: the layout dump's `float_constants`).
+/// The command ranges `CandidateBatch::validate` enforces and the measured-state plausibility the
+/// daemon's intake applies, which the client checks before it publishes (as `float`s: the layout
+/// dump's `float_constants`); a different copy would pass what the daemon refuses.
 #[test]
-fn python_command_ranges_match_rust() {
+fn python_command_ranges_and_state_limits_match_rust() {
     let py = python_layout(DEFAULT_DOMAIN);
     for (name, value) in [
-        ("CHUNK_JOINT_COMMAND_MAX", CHUNK_JOINT_COMMAND_MAX),
-        ("CHUNK_GRIPPER_MIN", CHUNK_GRIPPER_MIN),
-        ("CHUNK_GRIPPER_MAX", CHUNK_GRIPPER_MAX),
+        (
+            "CHUNK_JOINT_COMMAND_MAX",
+            f64::from(CHUNK_JOINT_COMMAND_MAX),
+        ),
+        ("CHUNK_GRIPPER_MIN", f64::from(CHUNK_GRIPPER_MIN)),
+        ("CHUNK_GRIPPER_MAX", f64::from(CHUNK_GRIPPER_MAX)),
+        ("MAX_MEASURED_JOINT_RAD", MAX_MEASURED_JOINT_RAD),
+        ("MEASURED_GRIPPER_SLACK", MEASURED_GRIPPER_SLACK),
     ] {
         assert_eq!(
             py["float_constants"][name].as_f64(),
-            Some(f64::from(value)),
+            Some(value),
             "Python constant {name}"
         );
     }

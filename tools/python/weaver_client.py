@@ -77,7 +77,7 @@ CHUNK_JOINT_COMMAND_MAX = 1.0  # largest |joint-velocity command| (normalised, 1
 CHUNK_GRIPPER_MIN = 0.0  # gripper command range [0 = open, 1 = closed]
 CHUNK_GRIPPER_MAX = 1.0
 # The plausibility of a measured arm state (daemon/src/planner/intake.rs `check_measured`), for
-# `LatentFrame.state` and `RobotState`; daemon/tests/python_limits.rs compares both values.
+# `LatentFrame.state` and `RobotState` (shm_types::limits); shm_types/tests/python_layout.rs compares both.
 MAX_MEASURED_JOINT_RAD = math.tau  # |joint position| at most one turn [rad]
 MEASURED_GRIPPER_SLACK = 0.1  # gripper closedness accepted within [-0.1, 1.1] (sensor noise)
 

@@ -8,10 +8,7 @@ use super::context::Commit;
 use super::cycle::Planner;
 use weaver_decision::executor::ChunkExecutor;
 
-/// Largest measured joint position accepted from `RobotState` [rad] (one turn).
-pub const MAX_MEASURED_JOINT_RAD: f64 = core::f64::consts::TAU;
-/// Slack around [0, 1] accepted for the measured gripper closedness (sensor noise).
-pub const MEASURED_GRIPPER_SLACK: f64 = 0.1;
+pub use shm_types::limits::{MAX_MEASURED_JOINT_RAD, MEASURED_GRIPPER_SLACK};
 
 /// Result of handing a message to the planner.
 pub type Accepted = Result<(), ValidationError>;
