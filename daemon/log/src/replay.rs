@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use shm_types::limits::{MAX_CANDIDATES, MAX_STAMP_AHEAD_NS, MODEL_ID_BYTES};
 use shm_types::{LatentFrame, TaskEmbedding};
 
-use super::read::LogFile;
+use super::read::{LogFile, Logged};
 use super::record::DecisionRecord;
 
 /// One decision's inputs, as the daemon had them.
@@ -94,6 +94,25 @@ struct Entry<'a, T> {
 /// Frame or task messages by (session, seq), each list in log order.
 type ByKey<'a, T> = BTreeMap<(usize, u64), Vec<Entry<'a, T>>>;
 
+/// Adds one file's logged `records` of `session` (its rotation index `rotation`) to `map`, keyed
+/// by (session, seq), each with its place in the log and its stamp.
+fn index_logged<'a, T>(
+    map: &mut ByKey<'a, T>,
+    session: usize,
+    rotation: u32,
+    records: &'a [Logged<T>],
+    header: impl Fn(&T) -> &shm_types::header::MessageHeader,
+) {
+    for r in records {
+        let h = header(&r.record);
+        map.entry((session, h.seq)).or_default().push(Entry {
+            place: (rotation, r.decisions_before),
+            stamp_ns: h.stamp_ns,
+            record: &*r.record,
+        });
+    }
+}
+
 /// Frames and tasks of several files, indexed so that each decision finds the records it used.
 ///
 /// A seq does not identify a record: a restarted publisher (camera encoder, policy) counts from 1
@@ -128,26 +147,8 @@ impl<'a> InputIndex<'a> {
         let mut frames: ByKey<'a, LatentFrame> = BTreeMap::new();
         let mut tasks: ByKey<'a, TaskEmbedding> = BTreeMap::new();
         for (file, &(session, rotation)) in files.iter().zip(&file_keys) {
-            for f in &file.frames {
-                frames
-                    .entry((session, f.record.header.seq))
-                    .or_default()
-                    .push(Entry {
-                        place: (rotation, f.decisions_before),
-                        stamp_ns: f.record.header.stamp_ns,
-                        record: &*f.record,
-                    });
-            }
-            for t in &file.tasks {
-                tasks
-                    .entry((session, t.record.header.seq))
-                    .or_default()
-                    .push(Entry {
-                        place: (rotation, t.decisions_before),
-                        stamp_ns: t.record.header.stamp_ns,
-                        record: &*t.record,
-                    });
-            }
+            index_logged(&mut frames, session, rotation, &file.frames, |f| &f.header);
+            index_logged(&mut tasks, session, rotation, &file.tasks, |t| &t.header);
         }
         // Files may come in any order; a stable sort keeps a file's own order among equal places.
         for list in frames.values_mut() {
