@@ -41,7 +41,9 @@ extern "C" {
 #define WEAVER_REFUSAL_NOT_AT_JOIN_STATE 8u       /* sample 0 too far from the commanded position */
 #define WEAVER_REFUSAL_ENDS_MOVING 9u             /* last sample not at rest (joints or gripper) */
 #define WEAVER_REFUSAL_OFF_GRID 10u               /* switch off the running trajectory's grid */
-#define WEAVER_REFUSAL_LATE 11u                   /* activation already passed on arrival */
+#define WEAVER_REFUSAL_LATE 11u                   /* activation already passed on arrival, or
+                                                   * over one period past at the first tick
+                                                   * after a gap (restart, stall) */
 #define WEAVER_REFUSAL_TOO_EARLY 12u              /* activation too far ahead */
 #define WEAVER_REFUSAL_STALE_SEQUENCE 13u         /* duplicate or older decision */
 #define WEAVER_REFUSAL_NO_MEASURED_STATE 14u      /* nothing reported yet: nothing to join */

@@ -56,8 +56,9 @@ pub enum RefusalReason {
     EndsMoving = 9,
     /// Switching onto a moving trajectory off its sample grid (or with another period).
     OffGrid = 10,
-    /// The activation had already passed when the trajectory reached the loop (a late delivery is
-    /// never joined mid-motion).
+    /// The activation had already passed when the trajectory reached the loop, or the loop would
+    /// start it more than one period past its activation (its first tick after a gap: a
+    /// restart, a stall). A late delivery is never joined mid-motion.
     Late = 11,
     /// The activation lies further ahead than the plugin accepts.
     TooEarly = 12,

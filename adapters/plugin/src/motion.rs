@@ -4,6 +4,10 @@
 //! * A trajectory arrives pending. It is refused at once when its activation already passed (a
 //!   late delivery: the loop already commanded past the instant it would join, so joining would
 //!   start it mid-motion) or lies further ahead than [`PluginConfig::max_activation_lead_ns`].
+//!   Late is also more than one period past the activation, at arrival or when it comes due: after
+//!   a gap in the ticks (a restart after [`LoopSide::reset`], a stalled loop) the first tick would
+//!   start it that far into its samples. Within one period it joins, as a loop ticking between the
+//!   samples' instants does.
 //! * At its activation it joins what is commanded then: the commanded positions at activation −
 //!   2, − 1 periods and at activation ([`JoinState`]); onto a trajectory still moving it must be
 //!   on that trajectory's sample grid. [`weaver_limits::safety::validate_join`] decides; a start offset
@@ -118,13 +122,15 @@ impl LoopSide {
         }
     }
 
-    /// Refuses a just-taken trajectory whose activation is already behind the latest command
-    /// (late) or too far ahead.
+    /// Refuses a just-taken trajectory whose activation is already behind the latest command or
+    /// more than one period behind `now_ns` (late), or too far ahead.
     fn check_arrival(&mut self, shared: &Shared, config: &PluginConfig, now_ns: u64) {
         // SAFETY: `pending` is reader-owned and this is the reader.
         let slot = unsafe { shared.exchange.reader_slot(self.reader.pending) };
         let t_a = slot.trajectory.activation_ns;
-        let reason = if t_a < self.last_command_ns.unwrap_or(now_ns) {
+        let reason = if t_a < self.last_command_ns.unwrap_or(now_ns)
+            || past_first_interval(&slot.trajectory, now_ns)
+        {
             Some(RefusalReason::Late)
         } else if t_a > now_ns.saturating_add(config.max_activation_lead_ns) {
             Some(RefusalReason::TooEarly)
@@ -173,6 +179,12 @@ impl LoopSide {
             return;
         }
         self.pending_valid = false;
+        if past_first_interval(t, now_ns) {
+            // No tick came within its first period (a stall, a restart): it would start mid-motion.
+            shared.bump(counter::REFUSED);
+            shared.refuse(RefusalReason::Late, seq);
+            return;
+        }
         let limits = &config.trajectory;
         let join = match self.join_state(shared, config, t) {
             Ok(join) => join,
@@ -263,7 +275,9 @@ impl LoopSide {
     /// has not taken yet, and the next finite report latches the hold again, so the first
     /// command after the restart is the measured position (the arm may have been moved by hand).
     /// Until that report the command is NaN ([`PluginStatus::NoState`]). The latest command's
-    /// time is kept: a trajectory planned before the restart stays late. Wait-free.
+    /// time is kept: a trajectory planned before the restart stays late, and one whose
+    /// activation fell while the loop was down is late at the first tick (more than one period
+    /// past it), never started mid-motion. Wait-free.
     pub(crate) fn reset(&mut self, shared: &Shared) {
         if self.pending_valid {
             shared.bump(counter::SUPERSEDED);
@@ -309,6 +323,13 @@ impl LoopSide {
         };
         status as u32
     }
+}
+
+/// `t` would start more than one period past its activation at `now_ns`: its first command
+/// would be beyond its first sample interval, mid-motion. Exactly one period is still the
+/// validated sequence (the previous tick, at the activation, commanded the join point).
+fn past_first_interval(t: &SetpointTrajectory, now_ns: u64) -> bool {
+    now_ns.saturating_sub(t.activation_ns) > t.period_ns
 }
 
 /// Executed position `[8]` of `active` (trajectory `t`) at `t_ns` and whether it still moves.

@@ -1,8 +1,10 @@
 //! `PluginCore::reset` (`weaver_plugin_reset`): a loop that stops and re-enters with the same
 //! handle (libfranka's `control()` after a reflex and `automaticErrorRecovery()`, the arm perhaps
 //! moved by hand meanwhile) gets the measured position as its first command again, and nothing
-//! planned before the restart runs afterwards. A perfect 1 kHz robot follows the core on an exact
-//! grid, as in `plugin_safety`.
+//! planned before the restart runs afterwards. A gap in the ticks (the restart's, or a loop that
+//! stalls while holding) never starts a trajectory mid-motion: one whose activation fell in the
+//! gap is refused late. A perfect 1 kHz robot follows the core on an exact grid, as in
+//! `plugin_safety`.
 
 // One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
 #[path = "../../motion/tests/common/mod.rs"]
@@ -11,6 +13,7 @@ mod safety_common;
 
 use adapters::PluginStatus;
 use safety_common::*;
+use weaver_limits::safety::RefusalReason;
 
 const DELTA: [f64; 7] = [0.3, -0.2, 0.25, 0.3, -0.3, 0.2, 0.3];
 /// Where the arm was moved by hand while the loop was down: neither HOME nor the trajectory's end.
@@ -115,4 +118,123 @@ fn a_trajectory_delivered_before_a_reset_never_runs_after_it() {
     robot.run_ms(10);
     assert_eq!(robot.core.stats().trajectories_activated, 1);
     assert_eq!(robot.core.feedback().active_decision_seq, 3);
+}
+
+#[test]
+fn a_trajectory_delivered_between_reset_and_restart_never_starts_mid_motion() {
+    // The loop goes down (control() threw), the daemon publishes a move 2 ms ahead meanwhile, and
+    // the loop re-enters `gap` later: from 20 ms (a 0.5 mrad step) to past the whole move.
+    for gap_ms in [20, 50, 300, 2_000] {
+        let mut robot = Robot::new(HOME);
+        robot.run_ms(5);
+        robot.core.reset();
+        let mut moves = Moves::default();
+        let traj = moves.start_at_rest(HOME, DELTA, robot.t_ns + 2 * MS);
+        robot.core.deliver(&decision(1, &traj), robot.t_ns).unwrap();
+        robot.t_ns += gap_ms * MS;
+        let s = restart_at(&mut robot, HOME, 0.0);
+        // Without the bound: Tracking at sample gap − 2 (or HoldingEnd at its last sample).
+        assert_eq!(
+            (s.status, s.q_rad),
+            (PluginStatus::NoTrajectory, HOME),
+            "gap {gap_ms} ms"
+        );
+        let stats = robot.core.stats();
+        assert_eq!(stats.refused(RefusalReason::Late), 1, "gap {gap_ms} ms");
+        assert_eq!(stats.trajectories_activated, 0, "gap {gap_ms} ms");
+        assert_eq!(
+            robot.core.feedback().last_refusal,
+            Some((RefusalReason::Late, 1))
+        );
+        for _ in 0..20 {
+            let s = robot.step();
+            assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, HOME));
+        }
+    }
+}
+
+#[test]
+fn a_loop_stalled_while_holding_keeps_holding_instead_of_starting_mid_motion() {
+    // The trajectory is taken (pending, 2 ms ahead), then no tick comes for `stall` (an overrun).
+    // A tick exactly one period past the activation still joins: the commands skipped are the
+    // hold, which sample 0 equals, so the stream is the validated one.
+    for (stall_ns, joins) in [
+        (2 * MS, true),
+        (2 * MS + 1, false),
+        (3 * MS, false),
+        (50 * MS, false),
+        (500 * MS, false),
+    ] {
+        let what = format!("stall {stall_ns} ns");
+        let mut robot = Robot::new(HOME);
+        robot.run_ms(5);
+        let mut moves = Moves::default();
+        let traj = moves.start_at_rest(HOME, DELTA, robot.t_ns + 2 * MS);
+        robot.core.deliver(&decision(1, &traj), robot.t_ns).unwrap();
+        let s = robot.step();
+        assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, HOME));
+        robot.t_ns += stall_ns;
+        let s = robot.step();
+        let stats = robot.core.stats();
+        if joins {
+            assert_eq!(s.status, PluginStatus::Tracking, "{what}");
+            assert_eq!(s.q_rad[..], traj.position(1)[..7], "{what}");
+            robot.run_until_holding(5);
+        } else {
+            // Without the bound: Tracking, `stall` − 1 samples into the move.
+            assert_eq!(
+                (s.status, s.q_rad),
+                (PluginStatus::NoTrajectory, HOME),
+                "{what}"
+            );
+            assert_eq!(stats.refused(RefusalReason::Late), 1, "{what}");
+            robot.run_ms(20);
+        }
+        assert_eq!(stats.trajectories_activated, u64::from(joins), "{what}");
+        // The stream the robot received: holding, or the validated one (the stall moved nothing).
+        robot.assert_within_limits(&what);
+    }
+}
+
+#[test]
+fn a_loop_between_the_samples_still_joins_within_its_first_sample_interval() {
+    // Ticks at phase φ of the trajectories' 1 ms grid, the trajectory taken at the tick just after
+    // its activation (φ into its first interval), or one full period after it on the grid (the
+    // previous tick commanded the join point): both join, inside the limits. One nanosecond more
+    // than a period is late.
+    for (phase_ns, late_by_ns, joins) in [
+        (100_000, 100_000, true),
+        (500_000, 500_000, true),
+        (900_000, 900_000, true),
+        (0, MS, true),
+        (0, MS + 1, false),
+        (500_000, MS + 500_000, false),
+    ] {
+        let what = format!("phase {phase_ns} ns, taken {late_by_ns} ns after its activation");
+        let mut robot = Robot::new(HOME);
+        robot.t_ns += phase_ns;
+        robot.run_ms(5);
+        let act = robot.t_ns - late_by_ns;
+        let mut moves = Moves::default();
+        let traj = moves.start_at_rest(HOME, DELTA, act);
+        robot.core.deliver(&decision(1, &traj), robot.t_ns).unwrap();
+        let s = robot.step();
+        let stats = robot.core.stats();
+        assert_eq!(stats.trajectories_activated, u64::from(joins), "{what}");
+        if joins {
+            // The first command is inside the first sample interval (linear between 0 and 1).
+            let frac = (late_by_ns % MS) as f64 / MS as f64;
+            let k = (late_by_ns / MS) as usize;
+            for j in 0..7 {
+                let (a, b) = (traj.position(k)[j], traj.position(k + 1)[j]);
+                let expected = a + (b - a) * frac;
+                assert!((s.q_rad[j] - expected).abs() < 1e-9, "{what}: joint {j}");
+            }
+            robot.run_until_holding(5);
+        } else {
+            assert_eq!(stats.refused(RefusalReason::Late), 1, "{what}");
+            assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, HOME));
+        }
+        robot.assert_within_limits(&what);
+    }
 }

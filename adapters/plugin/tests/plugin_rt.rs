@@ -113,7 +113,13 @@ fn plugin_switches_holds_refuses_and_reports() {
 
     // Not yet due: still holding the measured position.
     assert_eq!(plugin.setpoint(act - 1_000_000).q_rad, q0);
-    // Due: exact samples on the grid, linear interpolation between them.
+    // Due: it starts at its activation (a tick 10 ms past it would be late), then exact samples
+    // on the grid, linear interpolation between them.
+    let s = plugin.setpoint(act);
+    assert_eq!(
+        (s.status, &s.q_rad[..]),
+        (PluginStatus::Tracking, &t1.position(0)[..7])
+    );
     let s = plugin.setpoint(act + 10_000_000);
     assert_eq!(s.status, PluginStatus::Tracking);
     assert_eq!(s.q_rad[..], t1.position(10)[..7]);
