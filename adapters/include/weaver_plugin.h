@@ -59,7 +59,9 @@ typedef struct WeaverPluginStats {
     uint64_t trajectories_forwarded;
     uint64_t trajectories_activated;
     uint64_t switches_refused;
-    uint64_t trajectories_superseded;
+    uint64_t trajectories_superseded; /* replaced before activation (pending, or forwarded and not
+                                       * taken yet) or dropped by reset: forwarded = activated +
+                                       * switches_refused + superseded (+ 1 still pending) */
     uint64_t states_published;
     uint64_t refusals_by_reason[WEAVER_REFUSAL_CODES]; /* index = WEAVER_REFUSAL_* code */
     uint32_t last_refusal_code;                        /* WEAVER_REFUSAL_*, 0 = none */

@@ -88,10 +88,11 @@ impl TrajectoryExchange {
     }
 
     /// Hands the writer's slot to the reader; a still-untaken older one comes back as the new
-    /// writer slot (it is superseded).
-    pub fn publish(&self, w: &mut ExchangeWriter) {
+    /// writer slot (it is superseded: returns true then, for the writer to count it).
+    pub fn publish(&self, w: &mut ExchangeWriter) -> bool {
         let old = self.middle.swap(w.index | FRESH, Ordering::AcqRel);
         w.index = old & INDEX_MASK;
+        old & FRESH != 0
     }
 
     /// Takes a fresh trajectory into the reader's pending slot, if one was published. Wait-free.

@@ -92,7 +92,10 @@ impl Intake {
             return refuse(r);
         }
         self.accept(shared, seq, now_ns);
-        shared.exchange.publish(&mut self.writer);
+        if shared.exchange.publish(&mut self.writer) {
+            // The one forwarded before was never taken by the loop: replaced like a pending one.
+            shared.bump(counter::SUPERSEDED);
+        }
         shared.bump(counter::FORWARDED);
         Ok(())
     }

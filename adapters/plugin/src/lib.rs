@@ -105,7 +105,10 @@ pub struct PluginStats {
     pub trajectories_activated: u64,
     /// Trajectories refused by the loop (late, too early, off grid, not joining).
     pub switches_refused: u64,
-    /// Pending trajectories replaced by a newer one before activation.
+    /// Forwarded trajectories replaced by a newer one before activation (pending in the loop,
+    /// or handed over and not taken yet), or dropped by a reset:
+    /// `trajectories_forwarded = trajectories_activated + switches_refused +
+    /// trajectories_superseded` + the one pending, if any.
     pub trajectories_superseded: u64,
     /// `RobotState` messages published.
     pub states_published: u64,

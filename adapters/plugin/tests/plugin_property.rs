@@ -555,6 +555,15 @@ fn random_and_adversarial_decisions_never_leave_the_limits() {
                 + stats.trajectories_forwarded
                 + stats.decisions_without_setpoints
         );
+        // Every forwarded trajectory is accounted for once, bursts included; at most one (a
+        // garbled activation up to 2 s ahead) is still pending.
+        let accounted =
+            stats.trajectories_activated + stats.switches_refused + stats.trajectories_superseded;
+        let pending = stats.trajectories_forwarded.checked_sub(accounted);
+        assert!(
+            matches!(pending, Some(0 | 1)),
+            "episode {episode_no}: {stats:?}"
+        );
     }
     println!("{delivered} decisions, {episode_no} episodes, {cycles} cycles at 1 kHz");
     println!(

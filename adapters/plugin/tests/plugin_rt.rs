@@ -225,7 +225,8 @@ fn exchange_hands_over_the_newest_and_mailbox_reads_whole_states() {
     for seq in 1..=3u64 {
         // SAFETY: single writer in this test.
         unsafe { ex.writer_slot(&w) }.decision_seq = seq;
-        ex.publish(&mut w);
+        // The writer learns that it replaced one the reader never took (to count it).
+        assert_eq!(ex.publish(&mut w), seq > 1, "seq {seq}");
     }
     assert!(ex.take(&mut r));
     // SAFETY: single reader in this test.

@@ -1,4 +1,5 @@
-//! The plugin's counters: valid decisions without setpoints have their own counter, and the C
+//! The plugin's counters: valid decisions without setpoints have their own counter, every
+//! forwarded trajectory ends counted once (activated, refused or superseded), and the C
 //! layout of `WeaverPluginStats` only grows at its end, with `weaver_plugin_stats` writing the
 //! first layout's bytes only (a binary built against that header is not written past its struct)
 //! and `weaver_plugin_stats_sized` as many as the caller has; and every `WEAVER_REFUSAL_*` /
@@ -74,6 +75,56 @@ fn decisions_without_setpoints_are_counted_apart_from_refusals_and_trajectories(
         stats.decisions_received,
         stats.decisions_rejected + stats.trajectories_forwarded + stats.decisions_without_setpoints
     );
+}
+
+#[test]
+fn a_trajectory_replaced_before_the_loop_took_it_is_counted_superseded() {
+    let mut robot = Robot::new(HOME);
+    robot.run_ms(5);
+    let mut moves = Moves::default();
+    // Two decisions in one drain of the I/O thread: the loop never sees decision 1.
+    let v1 = moves.start_at_rest(HOME, [0.1; 7], robot.t_ns + 2 * MS);
+    let v2 = moves.start_at_rest(HOME, [0.2; 7], robot.t_ns + 3 * MS);
+    let now = robot.t_ns;
+    robot.core.deliver(&decision(1, &v1), now).unwrap();
+    robot.core.deliver(&decision(2, &v2), now).unwrap();
+    robot.run_ms(10);
+    robot.run_until_holding(5);
+    let stats = robot.core.stats();
+    assert_eq!(
+        (
+            stats.trajectories_forwarded,
+            stats.trajectories_activated,
+            stats.switches_refused,
+            stats.trajectories_superseded
+        ),
+        (2, 1, 0, 1),
+        "{stats:?}"
+    );
+    assert_eq!(
+        stats.trajectories_forwarded,
+        stats.trajectories_activated + stats.switches_refused + stats.trajectories_superseded
+    );
+
+    // And one replaced while pending in the loop, as before.
+    let now = robot.t_ns;
+    let q = robot.last.unwrap().q_rad;
+    let v3 = moves.start_at_rest(q, [0.05; 7], now + 20 * MS);
+    robot.core.deliver(&decision(3, &v3), now).unwrap();
+    robot.run_ms(2);
+    let now = robot.t_ns;
+    let v4 = moves.start_at_rest(q, [-0.05; 7], now + 2 * MS);
+    robot.core.deliver(&decision(4, &v4), now).unwrap();
+    robot.run_ms(10);
+    robot.run_until_holding(5);
+    let stats = robot.core.stats();
+    assert_eq!(
+        (stats.trajectories_activated, stats.trajectories_superseded),
+        (2, 2),
+        "{stats:?}"
+    );
+    assert_eq!(robot.core.feedback().active_decision_seq, 0);
+    robot.assert_within_limits("superseded ones never ran");
 }
 
 /// Compiles `main_body` (the body of `main`) against `weaver_plugin.h` and returns what it prints.
