@@ -105,6 +105,27 @@ impl TrajectoryExchange {
         true
     }
 
+    /// Undoes the [`Self::take`] just done: the taken trajectory's slot goes back to the middle
+    /// (not fresh: the writer reuses it) and the reader's previous pending slot comes back, as
+    /// long as the writer has not published since (then that slot is the writer's now and this
+    /// returns false). For a loop that refuses what it took and keeps what it had. Wait-free:
+    /// one compare-exchange, no retry.
+    pub fn untake(&self, r: &mut ExchangeReader) -> bool {
+        let previous = self.middle.load(Ordering::Acquire);
+        if previous & FRESH != 0 {
+            return false;
+        }
+        // Only a publish changes the middle from here, and it sets FRESH: no ABA.
+        let swapped =
+            self.middle
+                .compare_exchange(previous, r.pending, Ordering::AcqRel, Ordering::Acquire);
+        if swapped.is_err() {
+            return false;
+        }
+        r.pending = previous & INDEX_MASK;
+        true
+    }
+
     /// A reader-owned slot.
     ///
     /// # Safety

@@ -81,11 +81,7 @@ impl LoopSide {
         // A due pending trajectory is activated before a newer one may replace it.
         self.activate_if_due(shared, config, now_ns);
         if shared.exchange.take(&mut self.reader) {
-            if self.pending_valid {
-                shared.bump(counter::SUPERSEDED);
-            }
-            self.pending_valid = true;
-            self.check_arrival(shared, config, now_ns);
+            self.arrive(shared, config, now_ns);
             self.activate_if_due(shared, config, now_ns);
         }
         let mut out = [f64::NAN; SETPOINT_CHANNELS];
@@ -122,9 +118,27 @@ impl LoopSide {
         }
     }
 
-    /// Refuses a just-taken trajectory whose activation is already behind the latest command or
-    /// more than one period behind `now_ns` (late), or too far ahead.
-    fn check_arrival(&mut self, shared: &Shared, config: &PluginConfig, now_ns: u64) {
+    /// A newer trajectory was just taken into the pending slot: it replaces the pending one when
+    /// it passes [`Self::check_arrival`]. Refused, the pending one stays (a refused decision
+    /// leaves the arm doing what it did), unless the I/O thread already published a newer one
+    /// over its slot (that one supersedes it and is taken next tick).
+    fn arrive(&mut self, shared: &Shared, config: &PluginConfig, now_ns: u64) {
+        let replaced = self.pending_valid;
+        if self.check_arrival(shared, config, now_ns) {
+            if replaced {
+                shared.bump(counter::SUPERSEDED);
+            }
+            self.pending_valid = true;
+        } else if replaced && !shared.exchange.untake(&mut self.reader) {
+            shared.bump(counter::SUPERSEDED);
+            self.pending_valid = false;
+        }
+    }
+
+    /// Whether a just-taken trajectory may stay pending; refuses (counts) one whose activation
+    /// is already behind the latest command or more than one period behind `now_ns` (late), or
+    /// too far ahead.
+    fn check_arrival(&self, shared: &Shared, config: &PluginConfig, now_ns: u64) -> bool {
         // SAFETY: `pending` is reader-owned and this is the reader.
         let slot = unsafe { shared.exchange.reader_slot(self.reader.pending) };
         let t_a = slot.trajectory.activation_ns;
@@ -138,10 +152,11 @@ impl LoopSide {
             None
         };
         if let Some(reason) = reason {
-            self.pending_valid = false;
             shared.bump(counter::REFUSED);
             shared.refuse(reason, slot.decision_seq);
+            return false;
         }
+        true
     }
 
     /// Executed position `[8]` of `active` at `t_ns` (linear between executed samples, the joined

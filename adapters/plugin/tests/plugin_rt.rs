@@ -237,6 +237,25 @@ fn exchange_hands_over_the_newest_and_mailbox_reads_whole_states() {
     );
     assert!(!ex.take(&mut r), "taken once");
 
+    // A take undone (the loop refused what it took): the previous pending slot (3) comes back
+    // and what was taken is not fresh again; not once the writer published since.
+    // SAFETY (all slot accesses below): single writer and single reader in this test.
+    unsafe { ex.writer_slot(&w) }.decision_seq = 4;
+    assert!(!ex.publish(&mut w));
+    assert!(ex.take(&mut r));
+    assert!(ex.untake(&mut r));
+    assert_eq!(unsafe { ex.reader_slot(r.pending) }.decision_seq, 3);
+    assert!(!ex.take(&mut r), "what was undone is not fresh");
+    unsafe { ex.writer_slot(&w) }.decision_seq = 5;
+    assert!(!ex.publish(&mut w));
+    assert!(ex.take(&mut r));
+    unsafe { ex.writer_slot(&w) }.decision_seq = 6;
+    assert!(!ex.publish(&mut w));
+    assert!(!ex.untake(&mut r), "the writer published since");
+    assert_eq!(unsafe { ex.reader_slot(r.pending) }.decision_seq, 5);
+    assert!(ex.take(&mut r));
+    assert_eq!(unsafe { ex.reader_slot(r.pending) }.decision_seq, 6);
+
     let mailbox = StateMailbox::default();
     assert_eq!(mailbox.read().unwrap().0, 0);
     let s = MeasuredState {
