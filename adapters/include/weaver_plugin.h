@@ -40,7 +40,8 @@ extern "C" {
 #define WEAVER_REFUSAL_JERK 7u                    /* finite-difference jerk beyond dddq_max */
 #define WEAVER_REFUSAL_NOT_AT_JOIN_STATE 8u       /* sample 0 too far from the commanded position */
 #define WEAVER_REFUSAL_ENDS_MOVING 9u             /* last sample not at rest (joints or gripper) */
-#define WEAVER_REFUSAL_OFF_GRID 10u               /* switch off the running trajectory's grid */
+#define WEAVER_REFUSAL_OFF_GRID 10u               /* switch off the running trajectory's grid
+                                                   * (or before its first sample) */
 #define WEAVER_REFUSAL_LATE 11u                   /* activation already passed on arrival, or
                                                    * over one period past at the first tick
                                                    * after a gap (restart, stall) */

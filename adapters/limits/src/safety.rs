@@ -54,7 +54,8 @@ pub enum RefusalReason {
     NotAtJoinState = 8,
     /// The last sample is not at rest (a joint or the gripper): holding it would stop it dead.
     EndsMoving = 9,
-    /// Switching onto a moving trajectory off its sample grid (or with another period).
+    /// Switching onto a moving trajectory off its sample grid (or with another period, or
+    /// before its activation: the plugin activated it in the same tick).
     OffGrid = 10,
     /// The activation had already passed when the trajectory reached the loop, or the loop would
     /// start it more than one period past its activation (its first tick after a gap: a

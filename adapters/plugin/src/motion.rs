@@ -241,8 +241,12 @@ impl LoopSide {
             let end = old
                 .activation_ns
                 .saturating_add(old.period_ns.saturating_mul(active.len as u64 - 1));
+            // Before `old`'s activation (it was activated in this tick) there is no sample of
+            // it to be on, and the history there would be `old`'s joined one, clamped, not what
+            // was commanded: off its grid.
             let on_grid = t.period_ns == old.period_ns
-                && (t_a.saturating_sub(old.activation_ns)) % old.period_ns == 0;
+                && t_a >= old.activation_ns
+                && (t_a - old.activation_ns).is_multiple_of(old.period_ns);
             // Off its grid only once the joined history (three periods back) is the constant
             // hold: a loop sampling both at one phase then sees one consistent sequence.
             if t_a < end.saturating_add(3 * t.period_ns) && !on_grid {
