@@ -23,7 +23,8 @@ extern "C" {
 #define WEAVER_PLUGIN_TRACKING 1u      /* following a trajectory */
 #define WEAVER_PLUGIN_HOLDING_END 2u   /* trajectory ran out, holding its last position */
 #define WEAVER_PLUGIN_HOLDING_STALE 3u /* holding, and no decision within the stale timeout */
-#define WEAVER_PLUGIN_NO_STATE 4u      /* nothing reported yet: q_out is NaN, do not send it */
+#define WEAVER_PLUGIN_NO_STATE 4u      /* nothing reported yet (or only q outside the joint
+                                        * range): q_out is NaN, do not send it */
 
 /* Why a decision was refused (weaver_limits::safety::RefusalReason; stable codes, 0 = none).
  * Indices of WeaverPluginStats.refusals_by_reason; RobotState.last_refusal_code. */
@@ -97,7 +98,9 @@ uint32_t weaver_plugin_setpoint(WeaverPlugin *plugin, uint64_t now_ns, double *q
                                 double *gripper_out);
 
 /* Reports the measured state: q[7] [rad], dq[7] [rad/s], gripper closedness, stamp. Wait-free.
- * The first report before any trajectory sets the position held until one arrives. */
+ * The first report before any trajectory sets the position held until one arrives; only one with
+ * every joint inside its position range (Franka Panda q_min..q_max) and a finite gripper does
+ * (until then weaver_plugin_setpoint returns WEAVER_PLUGIN_NO_STATE). */
 void weaver_plugin_report_state(WeaverPlugin *plugin, const double *q, const double *dq,
                                 double gripper, uint64_t now_ns);
 

@@ -43,7 +43,7 @@ enum class Status : std::uint32_t {
   Tracking = WEAVER_PLUGIN_TRACKING,           ///< following a trajectory
   HoldingEnd = WEAVER_PLUGIN_HOLDING_END,      ///< trajectory ran out, holding its last position
   HoldingStale = WEAVER_PLUGIN_HOLDING_STALE,  ///< holding, and no decision within the stale timeout
-  NoState = WEAVER_PLUGIN_NO_STATE,            ///< nothing reported yet: no command (do not send)
+  NoState = WEAVER_PLUGIN_NO_STATE,            ///< nothing (in range) reported yet: no command (do not send)
   Unknown = 0xFFFF'FFFEu,                      ///< a code this wrapper does not know yet
   NotOpen = 0xFFFF'FFFFu,                      ///< the Plugin is empty (open failed or moved from)
 };
@@ -151,7 +151,8 @@ class Plugin {
   }
 
   /// Reports the measured state: q [rad], dq [rad/s], gripper closedness, stamp [ns]. Wait-free.
-  /// The first report before any trajectory sets the position held until one arrives.
+  /// The first report before any trajectory sets the position held until one arrives (only one
+  /// with every joint inside its position range and a finite gripper; until then NoState).
   void report_state(const JointArray& q_rad, const JointArray& dq_rad_s, double gripper,
                     std::uint64_t now_ns) noexcept {
     if (handle_) weaver_plugin_report_state(handle_.get(), q_rad.data(), dq_rad_s.data(), gripper, now_ns);

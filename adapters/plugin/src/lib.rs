@@ -20,8 +20,9 @@
 //! keeps finishing what it does and then holds. A valid decision that carries no setpoints
 //! (`trajectory.n_samples == 0`: the daemon's answer to a replayed batch, or a fallback before any
 //! robot state) is no refusal: the loop keeps doing what it does and the feedback is unchanged.
-//! Before the first `report_state` the command is NaN with [`PluginStatus::NoState`] (never
-//! zeros). [`PluginCore`] is the same plugin without the I/O thread, driven by the caller.
+//! Before the first `report_state` (inside the joint range) the command is NaN with
+//! [`PluginStatus::NoState`] (never zeros). [`PluginCore`] is the same plugin without the I/O
+//! thread, driven by the caller.
 
 pub mod exchange;
 pub mod ffi;
@@ -255,7 +256,9 @@ impl Plugin {
     }
 
     /// Reports the measured state. Wait-free; the I/O thread publishes the latest one. The first
-    /// finite report latches the position held until a trajectory arrives.
+    /// report with every joint inside its position range (and a finite gripper) latches the
+    /// position held until a trajectory arrives; until then `setpoint` is
+    /// [`PluginStatus::NoState`].
     pub fn report_state(
         &mut self,
         q_rad: &[f64; ARM_JOINTS],
@@ -323,7 +326,7 @@ fn report(
     gripper: f64,
     now_ns: u64,
 ) {
-    rt.on_report(q_rad, gripper);
+    rt.on_report(&config.trajectory.joints, q_rad, gripper);
     let status = rt.status_code(shared, config, now_ns);
     shared.state.write(&MeasuredState {
         q_rad: *q_rad,

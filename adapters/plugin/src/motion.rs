@@ -17,8 +17,8 @@
 //!   The gripper is not blended: its sample 0 must be within one rate-limited step of the
 //!   commanded gripper (the executed trajectory's, or the held one).
 //! * The command interpolates the executed samples linearly; after the last one it holds it
-//!   (never extrapolates). Before the first `report_state` there is nothing to hold: the command
-//!   is NaN with [`PluginStatus::NoState`].
+//!   (never extrapolates). Before the first `report_state` inside the joint range there is
+//!   nothing to hold: the command is NaN with [`PluginStatus::NoState`].
 
 use std::sync::atomic::Ordering;
 
@@ -28,6 +28,7 @@ use shm_types::SetpointTrajectory;
 use super::exchange::ExchangeReader;
 use super::shared::{counter, Shared};
 use super::{PluginConfig, PluginStatus, Setpoint};
+use weaver_limits::limits::JointLimits;
 use weaver_limits::safety::{
     executed_len, executed_position, validate_join, JoinState, RefusalReason, StartBlend,
 };
@@ -291,8 +292,9 @@ impl LoopSide {
     /// Forgets what the loop executes, for a loop that restarts (libfranka's `control()` after a
     /// reflex, a ros2_control re-activation): the active and the pending trajectory are dropped
     /// (a pending one counts as superseded), also one the I/O thread handed over but the loop
-    /// has not taken yet, and the next finite report latches the hold again, so the first
-    /// command after the restart is the measured position (the arm may have been moved by hand).
+    /// has not taken yet, and the next report inside the joint range latches the hold again, so
+    /// the first command after the restart is the measured position (the arm may have been moved
+    /// by hand).
     /// Until that report the command is NaN ([`PluginStatus::NoState`]). The latest command's
     /// time is kept: a trajectory planned before the restart stays late, and one whose
     /// activation fell while the loop was down is late at the first tick (more than one period
@@ -315,9 +317,19 @@ impl LoopSide {
         // keeps it short of its command) in one step.
     }
 
-    /// Latches the first finite report (since open or [`Self::reset`]) as the hold position.
-    pub(crate) fn on_report(&mut self, q_rad: &[f64; ARM_JOINTS], gripper: f64) {
-        if !self.hold_valid && q_rad.iter().all(|v| v.is_finite()) && gripper.is_finite() {
+    /// Latches the first plausible report (since open or [`Self::reset`]) as the hold position:
+    /// every joint inside its position range in `joints` (so finite) and a finite gripper. A
+    /// report outside (an uninitialised array, 1e300) would become the command; the loop stays
+    /// [`PluginStatus::NoState`] instead, which the published state shows.
+    pub(crate) fn on_report(
+        &mut self,
+        joints: &JointLimits,
+        q_rad: &[f64; ARM_JOINTS],
+        gripper: f64,
+    ) {
+        let inside = (0..ARM_JOINTS)
+            .all(|j| q_rad[j] >= joints.q_min_rad[j] && q_rad[j] <= joints.q_max_rad[j]);
+        if !self.hold_valid && inside && gripper.is_finite() {
             self.hold[..ARM_JOINTS].copy_from_slice(q_rad);
             // After a reset the gripper keeps what was last commanded (see `reset`).
             self.hold[ARM_JOINTS] = if self.last_gripper.is_finite() {

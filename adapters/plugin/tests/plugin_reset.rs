@@ -3,7 +3,8 @@
 //! moved by hand meanwhile) gets the measured position as its first command again, and nothing
 //! planned before the restart runs afterwards. A gap in the ticks (the restart's, or a loop that
 //! stalls while holding) never starts a trajectory mid-motion: one whose activation fell in the
-//! gap is refused late. A perfect 1 kHz robot follows the core on an exact grid, as in
+//! gap is refused late. The hold is latched only from a report inside the joint range (after
+//! open or a reset). A perfect 1 kHz robot follows the core on an exact grid, as in
 //! `plugin_safety`.
 
 // One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
@@ -11,7 +12,7 @@
 mod common;
 mod safety_common;
 
-use adapters::PluginStatus;
+use adapters::{PluginCore, PluginStatus};
 use safety_common::*;
 use weaver_limits::safety::RefusalReason;
 
@@ -236,5 +237,40 @@ fn a_loop_between_the_samples_still_joins_within_its_first_sample_interval() {
             assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, HOME));
         }
         robot.assert_within_limits(&what);
+    }
+}
+
+#[test]
+fn a_report_outside_the_joint_range_is_never_held() {
+    let mut beyond = HOME;
+    beyond[3] = Q_MAX[3] + 0.01;
+    let mut below = HOME;
+    below[5] = Q_MIN[5] - 1e-6;
+    let garbage = [[1e300; 7], [-1e300; 7], beyond, below, [f64::INFINITY; 7]];
+    let mut core = PluginCore::new(Default::default());
+    // Just inside the range (inside the 0.03 rad margin too): where the arm is, so it is held.
+    let mut near = HOME;
+    near[0] = Q_MAX[0] - 0.01;
+    for restart in [false, true] {
+        let t0 = if restart { T0 + 100 * MS } else { T0 };
+        if restart {
+            core.reset();
+        }
+        for (i, q) in garbage.iter().enumerate() {
+            core.report_state(q, &[0.0; 7], 0.0, t0 + i as u64 * MS);
+            let s = core.setpoint(t0 + i as u64 * MS);
+            // Without the range check: NoTrajectory, commanding the report.
+            assert_eq!(s.status, PluginStatus::NoState, "{q:?} (reset {restart})");
+            assert!(s.q_rad.iter().all(|v| v.is_nan()), "{:?}", s.q_rad);
+            let published = core.robot_state(1).unwrap();
+            assert_eq!(published.plugin_status, PluginStatus::NoState as u32);
+        }
+        core.report_state(&near, &[0.0; 7], 0.0, t0 + 10 * MS);
+        let s = core.setpoint(t0 + 10 * MS);
+        assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, near));
+        // Latched: a later garbage report changes nothing.
+        core.report_state(&[1e300; 7], &[0.0; 7], 0.0, t0 + 11 * MS);
+        let s = core.setpoint(t0 + 11 * MS);
+        assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, near));
     }
 }
