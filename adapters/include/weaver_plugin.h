@@ -68,6 +68,12 @@ typedef struct WeaverPluginStats {
     uint64_t decisions_without_setpoints; /* valid decisions with n_samples == 0 (a no-op, no
                                            * refusal): decisions_received = decisions_rejected +
                                            * trajectories_forwarded + decisions_without_setpoints */
+    uint64_t clock_glitches; /* setpoint now_ns readings ignored as implausible (behind the
+                              * plugin's time by over half a period, or over 1 s ahead): the
+                              * plugin's time ran on by one period instead */
+    uint64_t clock_resyncs;  /* restarts of the plugin's time base after the caller's clock
+                              * jumped (3 agreeing implausible readings in a row): the latest
+                              * command held, the active/pending trajectory dropped */
 } WeaverPluginStats;
 
 /* Size of WeaverPluginStats before decisions_without_setpoints: what weaver_plugin_stats writes. */
@@ -85,9 +91,14 @@ WeaverPlugin *weaver_plugin_open_at(const char *domain, const char *root);
 /* Stops the background thread and frees the handle. Not real-time. */
 void weaver_plugin_close(WeaverPlugin *plugin);
 
-/* The command for now_ns: joint positions into q_out[7] [rad], gripper closedness into
+/* The command for this cycle: joint positions into q_out[7] [rad], gripper closedness into
  * *gripper_out (may be NULL). Returns a WEAVER_PLUGIN_* status. Wait-free. With
- * WEAVER_PLUGIN_NO_STATE (before the first report_state) the outputs are NaN: not a command. */
+ * WEAVER_PLUGIN_NO_STATE (before the first report_state) the outputs are NaN: not a command.
+ * Call once per robot cycle with now_ns = weaver_plugin_now_ns() read in the callback. The
+ * command is taken at the plugin's own time, not at now_ns: it advances by whole 1 ms periods
+ * per call (the rounded periods since the previous call: lost cycles are skipped) and follows
+ * now_ns only through a slow correction, so the read's jitter does not reach the command, and
+ * it never runs backwards (see clock_glitches / clock_resyncs). */
 uint32_t weaver_plugin_setpoint(WeaverPlugin *plugin, uint64_t now_ns, double *q_out,
                                 double *gripper_out);
 
@@ -102,7 +113,8 @@ void weaver_plugin_report_state(WeaverPlugin *plugin, const double *q, const dou
  * first command afterwards is the measured arm position (NO_STATE until that report); the gripper
  * keeps its last command (re-latching its measured closedness would open a grasp). Call it from the
  * control thread while the loop is not running (never concurrently with setpoint/report_state).
- * Wait-free, allocation-free. NULL is a no-op. */
+ * The plugin's time base starts again at the next setpoint's now_ns. Wait-free, allocation-free.
+ * NULL is a no-op. */
 void weaver_plugin_reset(WeaverPlugin *plugin);
 
 /* Copies the first min(out_size, library's sizeof(WeaverPluginStats)) bytes of the counters and
@@ -123,7 +135,7 @@ uint32_t weaver_plugin_last_refusal(const WeaverPlugin *plugin, uint64_t *seq_ou
 /* Stable name of a refusal code ("none", "late", ...); static storage. */
 const char *weaver_plugin_refusal_name(uint32_t code);
 
-/* CLOCK_MONOTONIC now [ns]. */
+/* CLOCK_MONOTONIC now [ns]: the now_ns to pass (activation times are on this clock). */
 uint64_t weaver_plugin_now_ns(void);
 
 #ifdef __cplusplus

@@ -127,9 +127,12 @@ class Plugin {
   bool is_open() const noexcept { return handle_ != nullptr; }
   explicit operator bool() const noexcept { return is_open(); }
 
-  /// The command for `now_ns` [ns, CLOCK_MONOTONIC] into `q_out` [rad] and `gripper_out`
-  /// (closedness). Wait-free. On an empty Plugin the outputs are left as they are; with
-  /// Status::NoState the C function wrote NaN into them (not a command).
+  /// The command for this cycle into `q_out` [rad] and `gripper_out` (closedness); `now_ns` is
+  /// weaver::now_ns() read in the callback (CLOCK_MONOTONIC), once per robot cycle. The command is
+  /// taken at the plugin's own time, tick-locked and following `now_ns` only slowly (its jitter
+  /// never reaches the command; see weaver_plugin_setpoint). Wait-free. On an empty Plugin the
+  /// outputs are left as they are; with Status::NoState the C function wrote NaN into them (not a
+  /// command).
   Status setpoint(std::uint64_t now_ns, JointArray& q_out, double& gripper_out) noexcept {
     if (!handle_) return Status::NotOpen;
     return status_from_c(weaver_plugin_setpoint(handle_.get(), now_ns, q_out.data(), &gripper_out));
@@ -159,7 +162,8 @@ class Plugin {
 
   /// Restarts the loop side (weaver_plugin_reset): drops the active and pending trajectory; the
   /// next report_state latches the hold, so the first command after it is the measured arm
-  /// position (the gripper keeps its last command).
+  /// position (the gripper keeps its last command); the time base starts again at the next
+  /// setpoint's `now_ns`.
   /// For a loop that re-enters with the same Plugin (libfranka's control() after a reflex). From
   /// the control thread while the loop is not running. Wait-free; a no-op on an empty Plugin.
   void reset() noexcept {

@@ -9,6 +9,10 @@
 //! [`Plugin::setpoint`] and [`Plugin::report_state`], is wait-free and allocation-free: atomics and
 //! arithmetic, never a lock, syscall or I/O.
 //!
+//! Time: all of [`Plugin::setpoint`] happens at the plugin's own time, locked to the loop's ticks
+//! and following the caller's clock only slowly: not at the raw `now_ns`, whose jitter would
+//! reach the setpoints.
+//!
 //! Semantics of [`Plugin::setpoint`] (see [`motion`]): a trajectory is refused when it arrives
 //! after its activation (never joined mid-motion) or too far ahead; at its activation it must join
 //! what is commanded ([`weaver_limits::safety::validate_join`]: sample 0 near the commanded position, every
@@ -23,6 +27,7 @@
 //! Before the first `report_state` the command is NaN with [`PluginStatus::NoState`] (never
 //! zeros). [`PluginCore`] is the same plugin without the I/O thread, driven by the caller.
 
+mod clock;
 pub mod exchange;
 pub mod ffi;
 mod intake;
@@ -72,6 +77,13 @@ pub struct PluginConfig {
     /// refused ([`RefusalReason::TooEarly`]) [ns]. The daemon activates ~2 ms after publishing,
     /// later only by the time its previous motion needs to stop (≤ one trajectory, ~1 s).
     pub max_activation_lead_ns: u64,
+    /// The period the robot consumes commands at [ns] (one per cycle). The plugin's own time
+    /// advances by whole periods per `setpoint` call (see [`Plugin::setpoint`]).
+    pub loop_period_ns: u64,
+    /// A clock reading more than this ahead of the plugin's time is implausible [ns]: ignored (the
+    /// time runs on by one period), and a restart of the time base when it persists. Up to it, a
+    /// step is followed as lost ticks.
+    pub max_clock_step_ns: u64,
 }
 
 impl Default for PluginConfig {
@@ -81,6 +93,8 @@ impl Default for PluginConfig {
             stale_timeout_ns: 1_500_000_000,
             state_publish_period_ns: 10_000_000,
             max_activation_lead_ns: 2_000_000_000,
+            loop_period_ns: 1_000_000,
+            max_clock_step_ns: 1_000_000_000,
         }
     }
 }
@@ -125,6 +139,14 @@ pub struct PluginStats {
     /// shuts down): a no-op, not a refusal.
     /// Appended after the first layout (see [`PluginStats::V1_SIZE`]).
     pub decisions_without_setpoints: u64,
+    /// `setpoint` clock readings the time base ignored as implausible (behind the plugin's time
+    /// by more than half a period, or more than [`PluginConfig::max_clock_step_ns`] ahead): the
+    /// time ran on by one period instead.
+    pub clock_glitches: u64,
+    /// Restarts of the time base because the caller's clock jumped (several agreeing implausible
+    /// readings in a row): the loop held its latest command and dropped what was planned on the
+    /// old time. Not counted: the start at open and after a reset.
+    pub clock_resyncs: u64,
 }
 
 impl PluginStats {
@@ -188,6 +210,8 @@ impl Shared {
             last_refused_decision_seq: seq,
             active_decision_seq: self.active_seq.load(Ordering::Relaxed),
             decisions_without_setpoints: c(counter::NO_SETPOINTS),
+            clock_glitches: c(counter::CLOCK_GLITCHES),
+            clock_resyncs: c(counter::CLOCK_RESYNCS),
         }
     }
 
@@ -246,7 +270,19 @@ impl Plugin {
         })
     }
 
-    /// The command for `now_ns` (CLOCK_MONOTONIC). Wait-free, allocation-free, no I/O.
+    /// The command for the tick at which the caller read `now_ns` (CLOCK_MONOTONIC). Wait-free,
+    /// allocation-free, no I/O.
+    ///
+    /// The command is taken at the plugin's own time, not at `now_ns`: it advances by whole
+    /// [`PluginConfig::loop_period_ns`] per call (the rounded number of periods elapsed, so lost
+    /// ticks are skipped; a call within half a period of the previous is the same tick) and
+    /// follows `now_ns` only through a slow phase-locked correction, so the clock read's jitter
+    /// never reaches the setpoints, a drift between the robot's and the host's clock is
+    /// followed, and the time never runs backwards. An implausible reading (behind, or more
+    /// than [`PluginConfig::max_clock_step_ns`] ahead) is ignored and counted
+    /// ([`PluginStats::clock_glitches`]); one that persists restarts the time base
+    /// ([`PluginStats::clock_resyncs`]): the latest command is held and what was planned on the
+    /// old time is dropped.
     pub fn setpoint(&mut self, now_ns: u64) -> Setpoint {
         self.rt.setpoint(&self.shared, &self.config, now_ns)
     }
@@ -278,6 +314,7 @@ impl Plugin {
     /// have been moved meanwhile). Call it from the control thread while the loop is not
     /// running, like `setpoint`/`report_state` never concurrently with them. Wait-free,
     /// allocation-free, no I/O. Until the next report `setpoint` is [`PluginStatus::NoState`].
+    /// The time base starts again at the next `setpoint`'s reading.
     pub fn reset(&mut self) {
         self.rt.reset(&self.shared);
     }

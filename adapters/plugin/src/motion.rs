@@ -1,6 +1,10 @@
 //! The real-time side of the plugin: which trajectory is executed, when a new one may join, and
 //! the command at each instant. Touched only by the thread that calls `setpoint`.
 //!
+//! * All of it at the plugin's own time ([`super::clock`]), not at the caller's raw reading: the
+//!   time base advances by whole periods per call and follows the caller's clock slowly. When it
+//!   restarts because the caller's clock jumped, the latest command is held and what was
+//!   planned on the old time is dropped ([`LoopSide::restart_on_clock_jump`]).
 //! * A trajectory arrives pending. It is refused at once when its activation already passed (a
 //!   late delivery: the loop already commanded past the instant it would join, so joining would
 //!   start it mid-motion) or lies further ahead than [`PluginConfig::max_activation_lead_ns`].
@@ -21,6 +25,7 @@ use std::sync::atomic::Ordering;
 use shm_types::limits::{ARM_JOINTS, SETPOINT_CHANNELS};
 use shm_types::SetpointTrajectory;
 
+use super::clock::{ClockEvent, LoopClock};
 use super::exchange::ExchangeReader;
 use super::shared::{counter, Shared};
 use super::{PluginConfig, PluginStatus, Setpoint};
@@ -51,6 +56,8 @@ pub(crate) struct LoopSide {
     moving: bool,
     /// Gripper of the latest command (NaN before the first).
     last_gripper: f64,
+    /// The instant each call commands.
+    clock: LoopClock,
 }
 
 impl LoopSide {
@@ -64,16 +71,20 @@ impl LoopSide {
             last_command_ns: None,
             moving: false,
             last_gripper: f64::NAN,
+            clock: LoopClock::default(),
         }
     }
 
-    /// The command for `now_ns`. Wait-free, allocation-free, no I/O.
+    /// The command for the tick at which the caller read `now_ns`. Wait-free, allocation-free,
+    /// no I/O.
     pub(crate) fn setpoint(
         &mut self,
         shared: &Shared,
         config: &PluginConfig,
         now_ns: u64,
     ) -> Setpoint {
+        // Everything below runs at the plugin's time, never at the raw reading.
+        let now_ns = self.tick_clock(shared, config, now_ns);
         // A due pending trajectory is activated before a newer one may replace it.
         self.activate_if_due(shared, config, now_ns);
         if shared.exchange.take(&mut self.reader) {
@@ -159,6 +170,51 @@ impl LoopSide {
         } else {
             PluginStatus::HoldingEnd
         }
+    }
+
+    /// The plugin's time for a call whose caller read `now_ns` (see [`super::clock`]).
+    fn tick_clock(&mut self, shared: &Shared, config: &PluginConfig, now_ns: u64) -> u64 {
+        let tick = self
+            .clock
+            .tick(now_ns, config.loop_period_ns, config.max_clock_step_ns);
+        match tick.event {
+            ClockEvent::Glitch => shared.bump(counter::CLOCK_GLITCHES),
+            ClockEvent::Resync => {
+                shared.bump(counter::CLOCK_RESYNCS);
+                self.restart_on_clock_jump(shared, config);
+            }
+            // Started again after a reset behind the latest command: that command's time was on
+            // another clock (this one ran back while the loop was down); kept, it would refuse
+            // every trajectory as late until the new time caught up.
+            ClockEvent::Anchored if self.last_command_ns.is_some_and(|t| tick.t_ns < t) => {
+                self.last_command_ns = None;
+            }
+            ClockEvent::Anchored | ClockEvent::Followed | ClockEvent::SameTick => {}
+        }
+        tick.t_ns
+    }
+
+    /// The caller's clock jumped and the time base restarted on it: what was planned on the old
+    /// time cannot be placed on the new one (a jump ahead would command a trajectory's far
+    /// future, one back its past or the joined history). The arm holds its latest command
+    /// (continuous: the arm was not moved, unlike after [`Self::reset`]), the active and the
+    /// pending trajectory are dropped (a pending one counts as superseded), and the latest
+    /// command's time is forgotten: it was on the old time, and kept it would refuse every later
+    /// trajectory as late (a clock that jumped back) until the new time caught up.
+    fn restart_on_clock_jump(&mut self, shared: &Shared, config: &PluginConfig) {
+        if let (Some(active), Some(last)) = (self.active, self.last_command_ns) {
+            let (held, _) = self.executed_at(shared, config, &active, last);
+            self.hold = held;
+            self.hold_valid = true;
+        }
+        if self.pending_valid {
+            shared.bump(counter::SUPERSEDED);
+        }
+        self.pending_valid = false;
+        self.active = None;
+        shared.active_seq.store(0, Ordering::Relaxed);
+        self.last_command_ns = None;
+        self.moving = false;
     }
 
     /// Activates the pending trajectory if its time has come and it may join what is commanded.
@@ -277,6 +333,8 @@ impl LoopSide {
         shared.active_seq.store(0, Ordering::Relaxed);
         self.hold_valid = false;
         self.moving = false;
+        // The time base starts again at the next reading: the loop was down for an unknown time.
+        self.clock.restart();
         // The gripper command is kept: the gripper is its own device, a reflex of the arm does
         // not move it, and re-latching its measured closedness would open a grasp (an object
         // keeps it short of its command) in one step.

@@ -16,7 +16,9 @@ pub(crate) mod counter {
     pub const SUPERSEDED: usize = 5;
     pub const PUBLISHED: usize = 6;
     pub const NO_SETPOINTS: usize = 7;
-    pub const COUNT: usize = 8;
+    pub const CLOCK_GLITCHES: usize = 8;
+    pub const CLOCK_RESYNCS: usize = 9;
+    pub const COUNT: usize = 10;
 }
 
 /// Bits of the decision sequence kept next to the reason code in [`Shared::last_refusal`].

@@ -1,7 +1,9 @@
 //! The plugin's real-time semantics through its Rust API, fed over iceoryx2 in a test domain:
-//! activation at the stamp, exact samples and interpolation, refused discontinuous switches,
-//! rejected invalid decisions, holding at the end and when the daemon goes silent, and the
-//! published robot state.
+//! activation at the stamp, exact samples, refused discontinuous switches, rejected invalid
+//! decisions, holding at the end and when the daemon goes silent, and the published robot state.
+//! The loop calls once per 1 ms tick of its own clock, faster than real time (the plugin's time
+//! advances by whole periods per call: a loop jumping between instants is no loop;
+//! `plugin_clock` covers interpolation between the samples and the clock's jitter).
 
 // One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
 #[path = "../../motion/tests/common/mod.rs"]
@@ -32,6 +34,28 @@ fn decision(seq: u64, traj: &SetpointTrajectory) -> Box<PlanDecision> {
     d.evaluated_candidates = 1;
     d.trajectory = *traj;
     d
+}
+
+const MS: u64 = 1_000_000;
+
+/// Ticks the loop from `*t_ns` to `target_ns` (on its grid), one call per 1 ms; the last command.
+fn run_to(plugin: &mut Plugin, t_ns: &mut u64, target_ns: u64) -> adapters::Setpoint {
+    assert!(
+        target_ns >= *t_ns && (target_ns - *t_ns).is_multiple_of(MS),
+        "on the loop's grid"
+    );
+    while *t_ns < target_ns {
+        *t_ns += MS;
+        if *t_ns < target_ns {
+            plugin.setpoint(*t_ns);
+        }
+    }
+    plugin.setpoint(*t_ns)
+}
+
+/// The first instant of the loop's grid (`t_ns` + whole ms) at or after `earliest_ns`.
+fn on_grid(t_ns: u64, earliest_ns: u64) -> u64 {
+    t_ns + earliest_ns.saturating_sub(t_ns).div_ceil(MS) * MS
 }
 
 /// Calls `setpoint` (which takes fresh trajectories) until `done(stats)`, bounded.
@@ -69,6 +93,7 @@ fn plugin_switches_holds_refuses_and_reports() {
 
     let q0 = [0.2, -0.4, 0.1, -2.1, 0.0, 1.9, 0.6];
     let t0 = monotonic_ns();
+    let mut t = t0;
     assert_eq!(plugin.setpoint(t0).status, PluginStatus::NoState);
     plugin.report_state(&q0, &[0.0; 7], 0.3, t0);
     let s = plugin.setpoint(t0);
@@ -103,25 +128,19 @@ fn plugin_switches_holds_refuses_and_reports() {
     let model = CommandModel::default();
     let start = CommandedState::at_rest(q0, 0.3);
     model.from_chunk(&view, 0, &q0, &lim, &mut targets);
-    let act = monotonic_ns() + 1_000_000_000;
+    let act = on_grid(t, monotonic_ns() + 1_000_000_000);
     let mut t1: Box<SetpointTrajectory> = zeroed();
     gen.generate(&start, &targets, act, &mut t1).unwrap();
+    run_to(&mut plugin, &mut t, act - MS);
     send(&decision(1, &t1));
-    pump(&mut plugin, act - 1_000_000, |s| {
-        s.trajectories_forwarded == 1
-    });
+    pump(&mut plugin, t, |s| s.trajectories_forwarded == 1);
 
     // Not yet due: still holding the measured position.
-    assert_eq!(plugin.setpoint(act - 1_000_000).q_rad, q0);
-    // Due: exact samples on the grid, linear interpolation between them.
-    let s = plugin.setpoint(act + 10_000_000);
+    assert_eq!(plugin.setpoint(t).q_rad, q0);
+    // Due: exact samples on the grid.
+    let s = run_to(&mut plugin, &mut t, act + 10 * MS);
     assert_eq!(s.status, PluginStatus::Tracking);
     assert_eq!(s.q_rad[..], t1.position(10)[..7]);
-    let mid = plugin.setpoint(act + 10_500_000);
-    for j in 0..7 {
-        let expected = 0.5 * (t1.position(10)[j] + t1.position(11)[j]);
-        assert!((mid.q_rad[j] - expected).abs() < 1e-12);
-    }
     assert_eq!(plugin.stats().trajectories_activated, 1);
 
     // A trajectory that does not continue the commanded motion is refused at its activation.
@@ -137,10 +156,9 @@ fn plugin_switches_holds_refuses_and_reports() {
     )
     .unwrap();
     send(&decision(2, &jump));
-    pump(&mut plugin, act + 200_000_000, |s| {
-        s.trajectories_forwarded == 2
-    });
-    let s = plugin.setpoint(act + 300_000_000);
+    run_to(&mut plugin, &mut t, act + 200 * MS);
+    pump(&mut plugin, t, |s| s.trajectories_forwarded == 2);
+    let s = run_to(&mut plugin, &mut t, act + 300 * MS);
     assert_eq!(plugin.stats().switches_refused, 1);
     assert_eq!(
         s.q_rad[..],
@@ -156,10 +174,9 @@ fn plugin_switches_holds_refuses_and_reports() {
     let mut t3: Box<SetpointTrajectory> = zeroed();
     gen.generate(&s3, &targets, act3, &mut t3).unwrap();
     send(&decision(3, &t3));
-    pump(&mut plugin, act + 350_000_000, |s| {
-        s.trajectories_forwarded == 3
-    });
-    let s = plugin.setpoint(act3);
+    run_to(&mut plugin, &mut t, act + 350 * MS);
+    pump(&mut plugin, t, |s| s.trajectories_forwarded == 3);
+    let s = run_to(&mut plugin, &mut t, act3);
     assert_eq!(plugin.stats().trajectories_activated, 2);
     assert_eq!(s.q_rad[..], t3.position(0)[..7]);
     assert_eq!(s.q_rad[..], t1.position(400)[..7]);
@@ -169,7 +186,7 @@ fn plugin_switches_holds_refuses_and_reports() {
     bad.trajectory.positions[8 * 20 + 3] = 0.1;
     send(&bad);
     send(&decision(2, &t3));
-    pump(&mut plugin, act3, |s| s.decisions_rejected == 2);
+    pump(&mut plugin, t, |s| s.decisions_rejected == 2);
     assert_eq!(plugin.stats().trajectories_forwarded, 3);
     let stats = plugin.stats();
     assert_eq!(stats.refused(RefusalReason::NotAtJoinState), 1, "{stats:?}");
@@ -201,10 +218,11 @@ fn plugin_switches_holds_refuses_and_reports() {
     // After the end: hold the last sample; after the stale timeout: say so.
     let n3 = t3.n_samples as u64;
     let end = act3 + n3 * 1_000_000;
-    let s = plugin.setpoint(end);
+    let s = run_to(&mut plugin, &mut t, end);
     assert_eq!(s.status, PluginStatus::HoldingEnd);
     assert_eq!(s.q_rad[..], t3.position(n3 as usize - 1)[..7]);
-    let s = plugin.setpoint(monotonic_ns() + 11_000_000_000);
+    let stale = on_grid(t, monotonic_ns() + 11_000_000_000);
+    let s = run_to(&mut plugin, &mut t, stale);
     assert_eq!(s.status, PluginStatus::HoldingStale);
     assert_eq!(s.q_rad[..], t3.position(n3 as usize - 1)[..7]);
     plugin.close();

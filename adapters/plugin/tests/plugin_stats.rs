@@ -2,7 +2,8 @@
 //! layout of `WeaverPluginStats` only grows at its end, with `weaver_plugin_stats` writing the
 //! first layout's bytes only (a binary built against that header is not written past its struct)
 //! and `weaver_plugin_stats_sized` as many as the caller has; and every `WEAVER_REFUSAL_*` /
-//! `WEAVER_PLUGIN_*` constant of the header is the Rust code of the same name.
+//! `WEAVER_PLUGIN_*` constant of the header is the Rust code of the same name; the time base's
+//! counters reach a C caller.
 
 // One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
 #[path = "../../motion/tests/common/mod.rs"]
@@ -16,7 +17,8 @@ use std::path::PathBuf;
 use std::process::Command;
 
 use adapters::ffi::{
-    weaver_plugin_close, weaver_plugin_open, weaver_plugin_refusal_name, weaver_plugin_stats,
+    weaver_plugin_close, weaver_plugin_open, weaver_plugin_refusal_name,
+    weaver_plugin_report_state, weaver_plugin_setpoint, weaver_plugin_stats,
     weaver_plugin_stats_sized,
 };
 use adapters::{PluginStats, PluginStatus};
@@ -111,11 +113,13 @@ fn c_probe(label: &str, main_body: &str) -> String {
 fn c_layout() -> Vec<usize> {
     c_probe(
         "stats_layout",
-        r#"    printf("%zu %zu %zu %zu %zu %zu\n", sizeof(WeaverPluginStats),
+        r#"    printf("%zu %zu %zu %zu %zu %zu %zu %zu\n", sizeof(WeaverPluginStats),
            offsetof(WeaverPluginStats, refusals_by_reason),
            offsetof(WeaverPluginStats, last_refusal_code),
            offsetof(WeaverPluginStats, active_decision_seq),
            offsetof(WeaverPluginStats, decisions_without_setpoints),
+           offsetof(WeaverPluginStats, clock_glitches),
+           offsetof(WeaverPluginStats, clock_resyncs),
            (size_t)WEAVER_PLUGIN_STATS_V1_SIZE);"#,
     )
     .split_whitespace()
@@ -219,13 +223,18 @@ fn the_c_struct_matches_and_only_grew_at_its_end() {
     assert_eq!(offset_of!(PluginStats, active_decision_seq), 192);
     assert_eq!(PluginStats::V1_SIZE, 200);
     assert_eq!(offset_of!(PluginStats, decisions_without_setpoints), 200);
-    assert_eq!(size_of::<PluginStats>(), 208);
+    // Then the time base's counters.
+    assert_eq!(offset_of!(PluginStats, clock_glitches), 208);
+    assert_eq!(offset_of!(PluginStats, clock_resyncs), 216);
+    assert_eq!(size_of::<PluginStats>(), 224);
     let rust = vec![
         size_of::<PluginStats>(),
         offset_of!(PluginStats, refusals_by_reason),
         offset_of!(PluginStats, last_refusal_code),
         offset_of!(PluginStats, active_decision_seq),
         offset_of!(PluginStats, decisions_without_setpoints),
+        offset_of!(PluginStats, clock_glitches),
+        offset_of!(PluginStats, clock_resyncs),
         PluginStats::V1_SIZE,
     ];
     assert_eq!(c_layout(), rust, "weaver_plugin.h against PluginStats");
@@ -268,4 +277,41 @@ fn the_stats_calls_write_no_more_than_the_caller_has() {
         );
         weaver_plugin_close(plugin);
     }
+}
+
+#[test]
+fn clock_glitches_and_resyncs_reach_a_c_caller() {
+    let ipc = WeaverIpc::unique_for_test("stats-clock");
+    let domain = CString::new(ipc.domain.clone()).unwrap();
+    // SAFETY: a NUL-terminated domain name.
+    let plugin = unsafe { weaver_plugin_open(domain.as_ptr()) };
+    assert!(!plugin.is_null(), "weaver_plugin_open failed");
+    let mut q = [0.0; ARM_JOINTS];
+    let mut tick = |now: u64| {
+        // SAFETY: live handle, 7 doubles each.
+        unsafe {
+            weaver_plugin_report_state(plugin, HOME.as_ptr(), [0.0; 7].as_ptr(), 0.0, now);
+            weaver_plugin_setpoint(plugin, now, q.as_mut_ptr(), std::ptr::null_mut())
+        }
+    };
+    for k in 0..5 {
+        tick(T0 + k * MS);
+    }
+    // One error value, then a clock that jumped 10 s ahead for good.
+    assert_eq!(tick(u64::MAX), PluginStatus::NoTrajectory as u32);
+    for k in 6..20 {
+        tick(T0 + 10_000 * MS + k * MS);
+    }
+    let mut stats = PluginStats::default();
+    // SAFETY: live handle, a whole struct.
+    let size = unsafe { weaver_plugin_stats_sized(plugin, &mut stats, size_of::<PluginStats>()) };
+    assert_eq!(size, size_of::<PluginStats>());
+    // The error value, the first two jumped readings; the third restarted the time base.
+    assert_eq!(
+        (stats.clock_glitches, stats.clock_resyncs),
+        (3, 1),
+        "{stats:?}"
+    );
+    // SAFETY: live handle, not used afterwards.
+    unsafe { weaver_plugin_close(plugin) };
 }

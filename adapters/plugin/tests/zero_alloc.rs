@@ -170,6 +170,10 @@ fn plugin_loop_calls_do_not_allocate() {
     let ((), count) = counted(|| {
         for k in 0..n {
             let now = act - 50_000_000 + k * 1_000_000;
+            if k == 10 {
+                // A glitched clock read (the time base free-runs) allocates nothing either.
+                plugin.setpoint(u64::MAX);
+            }
             let s = plugin.setpoint(now);
             plugin.report_state(&s.q_rad, &[0.0; 7], s.gripper, now);
         }
