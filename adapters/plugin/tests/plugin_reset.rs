@@ -161,7 +161,10 @@ fn a_loop_stalled_while_holding_keeps_holding_instead_of_starting_mid_motion() {
     // hold, which sample 0 equals, so the stream is the validated one.
     for (stall_ns, joins) in [
         (2 * MS, true),
-        (2 * MS + 1, false),
+        // The loop's time counts whole periods: 1 ns over is the same tick, half a period over
+        // is the next one.
+        (2 * MS + 1, true),
+        (2 * MS + MS / 2 + 1, false),
         (3 * MS, false),
         (50 * MS, false),
         (500 * MS, false),
@@ -214,6 +217,10 @@ fn a_loop_between_the_samples_still_joins_within_its_first_sample_interval() {
         let what = format!("phase {phase_ns} ns, taken {late_by_ns} ns after its activation");
         let mut robot = Robot::new(HOME);
         robot.t_ns += phase_ns;
+        // The plugin's time base keeps the phase it started with (it follows a shift only
+        // slowly): a loop at phase φ is one that starts there, after a reset.
+        robot.core.reset();
+        robot.core.report_state(&HOME, &[0.0; 7], 0.0, robot.t_ns);
         robot.run_ms(5);
         let act = robot.t_ns - late_by_ns;
         let mut moves = Moves::default();
