@@ -166,10 +166,17 @@ fn a_frame_published_between_the_frame_drain_and_its_batch_reaches_the_planner_f
 
 /// A peer that publishes frames as fast as the loop takes them: every frame the loop accepts
 /// publishes the next one, so the frame queue never empties. At the task it publishes a batch
-/// with a 3 s deadline. Stops flooding at the first decision or after `flood_for`.
+/// due `deadline_in_ns` later. Stops flooding at the first decision or after `flood_for`. Each
+/// frame costs the loop `frame_cost` more (a big frame copied, checked and logged on a loaded
+/// machine).
 struct FloodsFrames {
     client: Client,
     next_seq: u64,
+    deadline_in_ns: u64,
+    frame_cost: Duration,
+    /// Start the flood at the first status after the batch (the batch then computes with its
+    /// frame, which the flood would otherwise push out of the ring first), not at the task.
+    flood_after_status: bool,
     batch_deadline_ns: Option<u64>,
     decisions: Vec<(Option<DecisionReason>, u64)>,
     /// Whether the flood was still running when the first decision arrived.
@@ -193,21 +200,29 @@ impl IoObserver for FloodsFrames {
             && self.decisions.is_empty()
             && self.started.elapsed() < self.flood_for
         {
+            std::thread::sleep(self.frame_cost);
             self.next_seq += 1;
             self.client.send_frame(&frame(self.next_seq, now()));
         }
     }
     fn on_task(&mut self, _: &TaskEmbedding) {
         if self.batch_deadline_ns.is_none() {
-            let b = batch(1, 2, 2, 3_000_000_000);
+            let b = batch(1, 2, 2, self.deadline_in_ns);
             self.batch_deadline_ns = Some(b.deadline_ns);
             self.client.send_batch(&b);
+            if !self.flood_after_status {
+                self.next_seq += 1;
+                self.client.send_frame(&frame(self.next_seq, now()));
+            }
+        }
+    }
+    fn on_robot_state(&mut self, _: &RobotState) {}
+    fn on_status(&mut self, status: &Status) {
+        if self.flood_after_status && self.next_seq == 2 && status.batches_received == 1 {
             self.next_seq += 1;
             self.client.send_frame(&frame(self.next_seq, now()));
         }
     }
-    fn on_robot_state(&mut self, _: &RobotState) {}
-    fn on_status(&mut self, _: &Status) {}
     fn on_rejection(&mut self, _: Stream, _: &ValidationError) {}
     fn log_records_dropped(&self) -> u64 {
         0
@@ -226,6 +241,9 @@ fn a_peer_flooding_frames_does_not_starve_the_deadline() {
     let mut observer = FloodsFrames {
         client: Client::open(&ipc),
         next_seq: 2,
+        deadline_in_ns: 3_000_000_000,
+        frame_cost: Duration::ZERO,
+        flood_after_status: false,
         batch_deadline_ns: None,
         decisions: Vec::new(),
         flooding_at_decision: None,
@@ -244,6 +262,47 @@ fn a_peer_flooding_frames_does_not_starve_the_deadline() {
     assert_eq!(observer.flooding_at_decision, Some(true));
     assert_ne!(reason, Some(DecisionReason::FallbackDeadline));
     assert!(published_ns <= deadline);
+    assert!(
+        h.planner.status().frames_received >= 2 + MAX_SAMPLES_PER_DRAIN as u64,
+        "the flood ran ({} frames)",
+        h.planner.status().frames_received
+    );
+}
+
+// The flood again, with frames that cost the loop 0.3 ms each and a compute that never finishes:
+// the batch's deadline fallback must go out by its deadline while the frames keep coming. The
+// fallback is served between two samples of a drain; before, it waited for the drains to end (64
+// frames of 0.3 ms, ~19 ms, against the harness's 1 ms margin), and went out after the deadline.
+#[test]
+fn a_flood_of_costly_frames_does_not_hold_back_a_deadline_fallback() {
+    let ipc = WeaverIpc::unique_for_test("costly_flood");
+    let mut h = Harness::new();
+    h.set_script(Script::Stall);
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut observer = FloodsFrames {
+        client: Client::open(&ipc),
+        next_seq: 2,
+        deadline_in_ns: 150_000_000,
+        frame_cost: Duration::from_micros(300),
+        flood_after_status: true,
+        batch_deadline_ns: None,
+        decisions: Vec::new(),
+        flooding_at_decision: None,
+        started: std::time::Instant::now(),
+        flood_for: Duration::from_secs(8),
+        stop: stop.clone(),
+    };
+    let published = serve_until_answered(&ipc, &mut h, &mut observer, &stop);
+    assert_eq!(published.batch_seq, 1);
+    let deadline = observer.batch_deadline_ns.expect("the batch went out");
+    let (reason, published_ns) = observer.decisions[0];
+    assert_eq!(observer.flooding_at_decision, Some(true));
+    assert_eq!(reason, Some(DecisionReason::FallbackDeadline));
+    assert!(
+        published_ns <= deadline,
+        "the fallback went out {} µs after the deadline",
+        (published_ns - deadline) / 1000
+    );
     assert!(
         h.planner.status().frames_received >= 2 + MAX_SAMPLES_PER_DRAIN as u64,
         "the flood ran ({} frames)",

@@ -209,18 +209,21 @@ pub fn serve<E: ChunkExecutor>(
         // Every message is copied out of shared memory before it is validated or used: the
         // publisher's process still maps the sample and could rewrite it between our check and
         // our use. Fixed-size copies into preallocated buffers (no allocation).
-        backlog = drain_context(&ctx, planner, observer, &mut inbox);
+        backlog = drain_context(&ctx, planner, &mut decisions, observer, &mut inbox);
         let mut context_backlog = false;
         let drained = receive_each(&batches, &mut batch, |batch, origin| {
             // What the batch's publisher sent before it (its frame, task, robot state) is
             // visible now that the batch is: take it first. Without this, a frame published
             // between the drain above and this batch (the I/O thread preempted there) left the
             // batch without its frame: fallback_no_context.
-            context_backlog |= drain_context(&ctx, planner, observer, &mut inbox);
+            context_backlog |= drain_context(&ctx, planner, &mut decisions, observer, &mut inbox);
             let now = monotonic_ns();
             if let Err(e) = planner.on_batch(batch, origin, now, &mut decisions, observer) {
                 observer.on_rejection(Stream::Batches, &e);
             }
+            // A refused batch runs no planner cycle: a burst of them must not hold back a
+            // fallback that came due meanwhile.
+            serve_due(planner, &mut decisions, observer);
         });
         backlog |= context_backlog || drained == Drained::Capped;
         if drained == Drained::Failed {
@@ -310,38 +313,53 @@ struct ContextPorts {
     robot: Subscriber<Svc, RobotState, ()>,
 }
 
+/// Runs the planner's cycle when a fallback instant has come, from inside a drain: a drain of
+/// up to [`MAX_SAMPLES_PER_DRAIN`] samples per stream (and one more context drain per batch)
+/// takes far longer than the deadline margin when a peer bursts (a frame costs ~0.1 ms), and
+/// the fallback must not wait for it to end.
+fn serve_due<E: ChunkExecutor>(
+    planner: &mut Planner<E>,
+    decisions: &mut DecisionPort,
+    observer: &mut dyn IoObserver,
+) {
+    let now = monotonic_ns();
+    if planner.next_wake_ns(now) == 0 {
+        planner.pump(now, decisions, observer);
+    }
+}
+
 /// Takes the queued frames, tasks and robot states into the planner, at most
-/// [`MAX_SAMPLES_PER_DRAIN`] of each; true when a stream had more (the loop comes back without
-/// waiting, after it has served its deadlines).
+/// [`MAX_SAMPLES_PER_DRAIN`] of each, serving any fallback that comes due between two samples;
+/// true when a stream had more (the loop comes back without waiting).
 fn drain_context<E: ChunkExecutor>(
     ctx: &ContextPorts,
     planner: &mut Planner<E>,
+    decisions: &mut DecisionPort,
     observer: &mut dyn IoObserver,
     inbox: &mut Inbox,
 ) -> bool {
     let drained = [
-        receive_each(
-            &ctx.frames,
-            &mut inbox.frame,
-            |frame, origin| match planner.on_frame(frame, origin, monotonic_ns()) {
+        receive_each(&ctx.frames, &mut inbox.frame, |frame, origin| {
+            match planner.on_frame(frame, origin, monotonic_ns()) {
                 Ok(()) => observer.on_frame(frame),
                 Err(e) => observer.on_rejection(Stream::Frames, &e),
-            },
-        ),
+            }
+            serve_due(planner, decisions, observer);
+        }),
         receive_each(&ctx.tasks, &mut inbox.task, |task, _| {
             match planner.on_task(task) {
                 Ok(()) => observer.on_task(task),
                 Err(e) => observer.on_rejection(Stream::Task, &e),
             }
+            serve_due(planner, decisions, observer);
         }),
-        receive_each(
-            &ctx.robot,
-            &mut inbox.robot,
-            |robot, origin| match planner.on_robot_state(robot, origin, monotonic_ns()) {
+        receive_each(&ctx.robot, &mut inbox.robot, |robot, origin| {
+            match planner.on_robot_state(robot, origin, monotonic_ns()) {
                 Ok(()) => observer.on_robot_state(robot),
                 Err(e) => observer.on_rejection(Stream::RobotState, &e),
-            },
-        ),
+            }
+            serve_due(planner, decisions, observer);
+        }),
     ];
     planner.status_mut().receive_errors +=
         drained.iter().filter(|&&d| d == Drained::Failed).count() as u64;
