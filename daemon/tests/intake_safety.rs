@@ -76,6 +76,47 @@ fn a_repeated_or_stale_batch_is_answered_without_executing_anything() {
     assert_eq!(h.until_decisions(5).reason(), Some(DecisionReason::Best));
 }
 
+// A fresh daemon (no stamp order yet) gets the batch a policy re-sends after the restart: stamped
+// 3 s ago, due 2.5 s ago. Older than a frame may be to plan from, so it is answered without
+// setpoints; a batch only just past its deadline still gets candidate 0. (Before, the old one
+// executed candidate 0 of a 3 s old chunk from the current state.)
+#[test]
+fn a_batch_stamped_longer_ago_than_the_frame_age_moves_nothing() {
+    let mut h = Harness::new();
+    h.context(3);
+    let max_age = settings().max_frame_age_ns;
+    let t = now();
+    let mut old = batch(1, 3, 2, 5 * SECOND);
+    old.header.stamp_ns = t - max_age - 3 * SECOND / 2;
+    old.deadline_ns = t - max_age - SECOND;
+    let err = h.batch(&old, 1).unwrap_err();
+    assert!(
+        matches!(err, ValidationError::DeadlineInPast { .. }),
+        "{err:?}"
+    );
+    let d = h.until_decisions(1);
+    assert_eq!(
+        (d.reason(), d.trajectory.n_samples),
+        (Some(DecisionReason::FallbackDeadline), 0)
+    );
+    assert_eq!(h.planner.executor().trajectories, 0);
+    assert_eq!(h.planner.status().batches_rejected, 1);
+
+    // Just past its deadline, stamped within the frame age: the policy's default is executed.
+    let t = now();
+    let mut late = batch(2, 3, 2, 5 * SECOND);
+    late.header.stamp_ns = t - max_age / 2;
+    late.deadline_ns = t - 1;
+    assert!(matches!(
+        h.batch(&late, 1).unwrap_err(),
+        ValidationError::DeadlineInPast { .. }
+    ));
+    let d = h.until_decisions(2);
+    assert_eq!(d.reason(), Some(DecisionReason::FallbackDeadline));
+    assert!(d.trajectory.n_samples > 0);
+    assert_eq!(h.planner.executor().trajectories, 1);
+}
+
 #[test]
 fn a_frame_stamped_in_the_future_is_refused_and_cannot_serve_as_context() {
     let mut h = Harness::new();

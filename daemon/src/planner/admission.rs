@@ -85,6 +85,23 @@ impl<E: ChunkExecutor> Planner<E> {
             return;
         }
         match error {
+            // Stamped longer ago than a frame may be old to plan from: a batch the policy sent to
+            // an earlier daemon (re-sent after a restart, where no stamp order exists yet) or one
+            // that sat in the buffer through a stall. Its chunk was meant for a robot state long
+            // gone: answered, but nothing executed.
+            ValidationError::DeadlineInPast { .. }
+                if cx.now_ns.saturating_sub(batch.header.stamp_ns)
+                    > self.settings.max_frame_age_ns =>
+            {
+                self.outbox.publish_nothing(
+                    batch,
+                    cx.now_ns,
+                    DecisionReason::FallbackDeadline,
+                    Provenance::NONE,
+                    cx,
+                    &mut self.status,
+                )
+            }
             // The commands are fine, only time ran out: execute the policy's default.
             ValidationError::DeadlineInPast { .. } => self.fallback(
                 batch,
