@@ -76,6 +76,51 @@ fn a_repeated_or_stale_batch_is_answered_without_executing_anything() {
     assert_eq!(h.until_decisions(5).reason(), Some(DecisionReason::Best));
 }
 
+// With the queue full (a job computing, MAX_PENDING batches waiting), a replayed batch is
+// refused without costing the oldest queued batch its place. (Before, a slot was freed for it
+// first: the oldest honest batch was answered `fallback_deadline` at once, then the replay was
+// refused anyway.)
+#[test]
+fn a_refused_batch_does_not_evict_a_queued_one() {
+    use daemon::planner::cycle::MAX_PENDING;
+    let mut h = Harness::new();
+    h.set_script(Script::Stall);
+    h.context(3);
+    let batches: Vec<_> = (1..=1 + MAX_PENDING as u64)
+        .map(|seq| batch(seq, 3, 2, 5 * SECOND))
+        .collect();
+    for b in &batches {
+        h.batch(b, 1).unwrap();
+    }
+    assert!(
+        h.sink.decisions.is_empty(),
+        "one computing, the rest queued"
+    );
+    let err = h.batch(&batches[4], 1).unwrap_err();
+    assert!(
+        matches!(err, ValidationError::SequenceRegression { .. }),
+        "{err:?}"
+    );
+    let answered: Vec<_> = h
+        .sink
+        .decisions
+        .iter()
+        .map(|d| (d.batch_seq, d.reason()))
+        .collect();
+    assert_eq!(
+        answered,
+        [(5, Some(DecisionReason::FallbackReplayedBatch))],
+        "only the replay is answered"
+    );
+    // A valid batch still takes the oldest waiting one's place.
+    h.batch(&batch(2 + MAX_PENDING as u64, 3, 2, 5 * SECOND), 1)
+        .unwrap();
+    assert_eq!(
+        (h.last().batch_seq, h.last().reason()),
+        (2, Some(DecisionReason::FallbackDeadline))
+    );
+}
+
 // A fresh daemon (no stamp order yet) gets the batch a policy re-sends after the restart: stamped
 // 3 s ago, due 2.5 s ago. Older than a frame may be to plan from, so it is answered without
 // setpoints; a batch only just past its deadline still gets candidate 0. (Before, the old one

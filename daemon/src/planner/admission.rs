@@ -28,6 +28,17 @@ impl<E: ChunkExecutor> Planner<E> {
             observer,
         };
         self.status.batches_received += 1;
+        // Admission first, on the caller's private copy: a refused batch (a replay, garbage)
+        // must not cost a queued honest batch its place.
+        if let Err(error) = self.admit(batch, origin, now_ns) {
+            self.status.batches_rejected += 1;
+            self.refuse(batch, error, cx);
+            return Err(error);
+        }
+        if self.stopping {
+            self.answer_stopping(batch, now_ns, cx);
+            return Ok(());
+        }
         let mut slot = match self.queue.free_buffer() {
             Some(slot) => slot,
             None => {
@@ -47,17 +58,6 @@ impl<E: ChunkExecutor> Planner<E> {
             }
         };
         *slot = *batch;
-        if let Err(error) = self.admit(&slot, origin, now_ns) {
-            self.status.batches_rejected += 1;
-            self.refuse(&slot, error, cx);
-            self.queue.recycle(slot);
-            return Err(error);
-        }
-        if self.stopping {
-            self.answer_stopping(&slot, now_ns, cx);
-            self.queue.recycle(slot);
-            return Ok(());
-        }
         self.queue.push(Pending {
             batch: slot,
             received_ns: now_ns,
