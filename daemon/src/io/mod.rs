@@ -197,11 +197,17 @@ pub fn serve<E: ChunkExecutor>(
             .min(next_status_ns.saturating_sub(now))
             .min(100_000_000);
         if wake_ns > 0 && !backlog {
-            // Readiness only; everything is drained below regardless of which listener fired.
-            let _ = waitset.wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_nanos(wake_ns),
-            );
+            match split_wait(wake_ns) {
+                // Readiness only; everything is drained below regardless of which listener
+                // fired.
+                Wait::Ready(timeout) => {
+                    let _ = waitset.wait_and_process_once_with_timeout(
+                        |_| CallbackProgression::Continue,
+                        timeout,
+                    );
+                }
+                Wait::Sleep(rest) => std::thread::sleep(rest),
+            }
         }
         for l in &listeners {
             let _ = l.try_wait(|_| {});
@@ -301,6 +307,28 @@ fn publish_status(
     }
     let _ = notifier.notify();
     true
+}
+
+/// How the loop waits for the next input or instant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Wait {
+    /// On the wait set, at most this long (whole milliseconds).
+    Ready(Duration),
+    /// Less than a millisecond is left: sleep it out (input that arrives meanwhile waits at
+    /// most that long).
+    Sleep(Duration),
+}
+
+/// The wait for an instant `wake_ns` ahead. iceoryx2's wait set rounds its timeout *up* to
+/// whole milliseconds (epoll), which would act on a fallback instant up to 1 ms late: the wait
+/// set gets the whole milliseconds, rounded down, and the rest is slept.
+fn split_wait(wake_ns: u64) -> Wait {
+    const MS: u64 = 1_000_000;
+    if wake_ns >= MS {
+        Wait::Ready(Duration::from_millis(wake_ns / MS))
+    } else {
+        Wait::Sleep(Duration::from_nanos(wake_ns))
+    }
 }
 
 /// Compute panics in a row after which the daemon exits non-zero (a supervisor restarts it).
@@ -428,4 +456,36 @@ fn copy_out<T: WireMessage>(src: &T, dst: &mut T) {
     // SAFETY: `T` is a plain-old-data wire message (no pointers, every bit pattern valid); the
     // source lives in a mapped sample for the duration of the call and `dst` is our own buffer.
     unsafe { core::ptr::copy_nonoverlapping(src as *const T, dst as *mut T, 1) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Whatever the instant, the wait ends by it even though the wait set rounds its timeout
+    /// up to whole milliseconds.
+    #[test]
+    fn no_wait_outlasts_its_instant_under_the_wait_sets_millisecond_rounding() {
+        let ms = Duration::from_millis(1);
+        for wake_ns in [
+            1, 300_000, 999_999, 1_000_000, 1_000_001, 1_700_000, 49_999_999,
+        ] {
+            let waited = match split_wait(wake_ns) {
+                Wait::Ready(t) => {
+                    // What the wait set does with `t` (epoll: whole ms, rounded up).
+                    assert_eq!(t.as_nanos() % ms.as_nanos(), 0, "{wake_ns}");
+                    Duration::from_nanos(t.as_nanos().div_ceil(ms.as_nanos()) as u64 * 1_000_000)
+                }
+                Wait::Sleep(t) => t,
+            };
+            assert!(
+                waited <= Duration::from_nanos(wake_ns),
+                "{wake_ns}: {waited:?}"
+            );
+            assert!(
+                !waited.is_zero(),
+                "{wake_ns}: a wait that returns at once spins"
+            );
+        }
+    }
 }
