@@ -139,7 +139,7 @@ impl Loaded {
                 base_seed: p.noise_seed,
                 denoise_steps: self.sampler.denoise_steps,
                 horizon_frames: self.layout.horizon_frames,
-                activation_delay_ns: 2_000_000,
+                activation_delay_ns: crate::planner::activation::MIN_LEAD_NS,
             },
         }
     }

@@ -75,8 +75,9 @@ pub struct PluginConfig {
     /// `RobotState` publication period [ns] (the loop may report faster; the latest is sent).
     pub state_publish_period_ns: u64,
     /// A trajectory whose activation lies further ahead than this when it reaches the loop is
-    /// refused ([`RefusalReason::TooEarly`]) [ns]. The daemon activates ~2 ms after publishing,
-    /// later only by the time its previous motion needs to stop (≤ one trajectory, ~1 s).
+    /// refused ([`RefusalReason::TooEarly`]) [ns]. The daemon activates 2–50 ms after it begins
+    /// building a decision (its measured publication cost and one loop tick), later only by the
+    /// time its previous motion needs to stop (≤ one trajectory, ~1 s).
     pub max_activation_lead_ns: u64,
     /// The period the robot consumes commands at [ns] (one per cycle). The plugin's own time
     /// advances by whole periods per `setpoint` call (see [`Plugin::setpoint`]).

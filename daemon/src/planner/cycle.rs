@@ -175,6 +175,12 @@ impl<E: ChunkExecutor> Planner<E> {
         self.consecutive_faults
     }
 
+    /// Decisions published less than one plugin loop tick before their trajectory's activation,
+    /// which the plugin is likely to refuse as late (logged; not in `Status`).
+    pub fn late_activations(&self) -> u64 {
+        self.outbox.late_activations()
+    }
+
     /// Mutable status (the I/O thread adds transport-level counters).
     pub fn status_mut(&mut self) -> &mut Status {
         &mut self.status

@@ -6,6 +6,7 @@
 //! inputs (layout and capacities, action alignment, choice rule, executor, replay) is the
 //! `weaver-decision` crate, shared with the offline tools.
 
+pub mod activation;
 mod admission;
 pub mod backend;
 mod collect;

@@ -7,6 +7,7 @@ use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, DecisionReason, PlanDecision, RobotState, Status};
 use weaver_limits::safety::{TrajectoryLimits, TrajectoryRefusal};
 
+use super::activation::ActivationLead;
 use super::backend::{PlanJob, PlanResult};
 use super::scheduler::{decision_seed, PublishReserve};
 use super::self_check::{JoinBase, Replan, SelfCheck};
@@ -146,7 +147,9 @@ pub struct DecisionStamp {
     pub base_seed: u64,
     pub denoise_steps: usize,
     pub horizon_frames: usize,
-    /// Delay from publication to trajectory activation [ns].
+    /// Shortest lead from the start of a decision's build to its trajectory's activation [ns];
+    /// longer when the measured publication reserve says a publication takes longer
+    /// ([`ActivationLead`]).
     pub activation_delay_ns: u64,
 }
 
@@ -158,6 +161,8 @@ pub struct Outbox<E: ChunkExecutor> {
     decision_seq: u64,
     wm_scratch: [[f32; STATE_DIM]; ADAPTER_FRAMES],
     check: SelfCheck,
+    /// When each trajectory activates, and the decisions published too close to it.
+    lead: ActivationLead,
     /// The executor has no previous trajectory (it starts at rest from the state it is given),
     /// so it is given the measured state when one is known.
     executor_fresh: bool,
@@ -184,6 +189,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             decision_seq: 0,
             wm_scratch: [[0.0; STATE_DIM]; ADAPTER_FRAMES],
             check: SelfCheck::new(limits),
+            lead: ActivationLead::new(stamp.activation_delay_ns),
             executor_fresh: true,
             reserve: PublishReserve::default(),
             replans: 0,
@@ -277,6 +283,18 @@ impl<E: ChunkExecutor> Outbox<E> {
         d.denoise_steps = job.denoise_steps as u32;
     }
 
+    /// When the trajectory of a decision whose build began at `began_ns` activates: late enough
+    /// for the publication the reserve predicts and one loop tick.
+    fn activation_ns(&self, began_ns: u64) -> u64 {
+        self.lead.activation_ns(began_ns, self.reserve.reserve_ns())
+    }
+
+    /// Decisions published less than one plugin loop tick before their trajectory's activation
+    /// (the plugin is likely to refuse them as late).
+    pub fn late_activations(&self) -> u64 {
+        self.lead.late()
+    }
+
     /// Publishes the execution of `answer.chosen` (model choice or candidate-0 fallback).
     /// Returns the WM actions of what is executed (for the context's action history).
     pub fn publish_candidate(
@@ -312,7 +330,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         // From the clock read just before this decision is built, not the cycle's start: the
         // cycle may have published other decisions since, and a trajectory whose activation has
         // passed when it reaches the plugin is refused as late.
-        let activation_ns = began_ns + self.stamp.activation_delay_ns;
+        let activation_ns = self.activation_ns(began_ns);
         let start_state = start_state.map(|s| self.plan_from(s));
         match start_state {
             Some(s) => {
@@ -348,7 +366,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         // A rejected batch is answered in the call that received it.
         let began_ns = cx.sink.now_ns();
         self.begin(batch, cx.now_ns, DecisionReason::FallbackInvalidInput, 0);
-        let activation_ns = began_ns + self.stamp.activation_delay_ns;
+        let activation_ns = self.activation_ns(began_ns);
         let start_state = start_state.map(|s| self.plan_from(s));
         match start_state {
             Some(s) => {
@@ -432,11 +450,13 @@ impl<E: ChunkExecutor> Outbox<E> {
         let sent = cx.sink.publish(&mut self.decision);
         if carries {
             match sent {
-                Some(_) => self.check.record_published(
-                    &self.decision.trajectory,
-                    self.decision.header.seq,
-                    &planned_q,
-                ),
+                Some(published_ns) => {
+                    let t = &self.decision.trajectory;
+                    self.lead
+                        .on_published(self.decision.header.seq, published_ns, t.activation_ns);
+                    self.check
+                        .record_published(t, self.decision.header.seq, &planned_q);
+                }
                 // The plugin never gets it: the executor must not chain onto it.
                 None => self.forget_previous(),
             }

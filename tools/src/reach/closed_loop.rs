@@ -226,7 +226,7 @@ impl Link {
     ) -> Result<(), String> {
         let mut now = monotonic_ns();
         while now < active_from_ns {
-            // At most the daemon's activation delay (a few ms).
+            // At most the daemon's activation lead (a few ms, at most 50 ms).
             std::thread::sleep(Duration::from_nanos(active_from_ns - now));
             now = monotonic_ns();
         }
