@@ -19,7 +19,7 @@ use safety_common::*;
 use shm_types::limits::ARM_JOINTS;
 use shm_types::wire::WireMessage;
 use shm_types::{DecisionReason, PlanDecision};
-use weaver_decision::executor::ChunkExecutor;
+use weaver_decision::executor::{AdapterExecutor, ChunkExecutor};
 use weaver_limits::safety::RefusalReason;
 
 const SECOND: u64 = 1_000_000_000;
@@ -229,11 +229,9 @@ fn the_lead_is_bounded_by_the_maximum() {
     );
 }
 
-/// The real executor (adapter, command model, smoother) chains the second trajectory onto the
-/// first at the later activation a slower publication gets: it starts from what the loop
-/// commands then, and the plugin switches onto it mid-motion without a refusal.
-#[test]
-fn a_longer_lead_still_joins_the_moving_trajectory_it_chains_onto() {
+/// A planner with the real executor (adapter, command model, smoother of weaverd-tiny.toml) and
+/// the scripted backend, with its context and a robot state at `READY_Q`.
+fn real_planner() -> (Planner<AdapterExecutor>, Records) {
     let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/assets");
     let config =
         daemon::config::DaemonConfig::from_file(&assets.join("weaverd-tiny.toml")).unwrap();
@@ -244,12 +242,20 @@ fn a_longer_lead_still_joins_the_moving_trajectory_it_chains_onto() {
     let compute =
         ComputeHandle::spawn(backend, PlanJob::new(&layout()), || Box::new(|| {})).unwrap();
     let mut planner = Planner::new(layout(), settings(), compute, executor, now());
-    let mut records = Records::default();
     planner.on_task(&task()).unwrap();
     for seq in 1..=2 {
         planner.on_frame(&frame(seq, now()), 1, now()).unwrap();
     }
     planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
+    (planner, Records::default())
+}
+
+/// The real executor (adapter, command model, smoother) chains the second trajectory onto the
+/// first at the later activation a slower publication gets: it starts from what the loop
+/// commands then, and the plugin switches onto it mid-motion without a refusal.
+#[test]
+fn a_longer_lead_still_joins_the_moving_trajectory_it_chains_onto() {
+    let (mut planner, mut records) = real_planner();
 
     planner.observe_publish_cost(2 * MS);
     let mut sink = VirtualSink::new(2 * MS);
@@ -300,4 +306,73 @@ fn a_longer_lead_still_joins_the_moving_trajectory_it_chains_onto() {
     plugin.deliver(&second);
     assert_executed(&plugin, &second, 2);
     assert_eq!(planner.late_activations(), 0);
+}
+
+/// Two decisions in a row (a burst of fallbacks, or a decision right after a deadline fallback):
+/// the second is built while the first waits pending in the plugin, and replaces it there. At a
+/// later instant it would join the motion before the first, not the first it was planned from
+/// (the plugin refused it: a velocity step, and the superseded first never ran either); at the
+/// first's activation it joins exactly that. Reaching the loop after that instant, it is refused
+/// late and the first executes.
+#[test]
+fn a_decision_built_while_its_predecessor_is_pending_replaces_it_at_its_activation() {
+    // (gap after the first publication, second send) [ms]; the lead is 16 ms (a 10 ms reserve).
+    for (gap_ms, send_ms, in_time) in [(1, 1, true), (5, 1, true), (12, 1, true), (12, 5, false)] {
+        let (mut planner, mut records) = real_planner();
+        planner.observe_publish_cost(10 * MS);
+        let mut sink = VirtualSink::new(MS);
+        let mut plugin = Loop::new(sink.clock_ns - 20 * MS);
+        planner
+            .on_batch(
+                &batch(1, 2, 2, 5 * SECOND),
+                1,
+                now(),
+                &mut sink,
+                &mut records,
+            )
+            .unwrap();
+        let first = until_published(&mut planner, &mut sink, &mut records, 1);
+        assert_lead(&first);
+        sink.clock_ns = first.published_ns + gap_ms * MS;
+        sink.send_ns = send_ms * MS;
+        planner
+            .on_batch(
+                &batch(2, 2, 2, 5 * SECOND),
+                1,
+                now(),
+                &mut sink,
+                &mut records,
+            )
+            .unwrap();
+        let second = until_published(&mut planner, &mut sink, &mut records, 2);
+        assert_eq!(second.reason(), Some(DecisionReason::Best));
+        assert!(second.published_ns > first.published_ns);
+        assert!(
+            sink.clock_ns < first.trajectory.activation_ns,
+            "built while pending"
+        );
+        assert_eq!(
+            second.trajectory.activation_ns, first.trajectory.activation_ns,
+            "gap {gap_ms} ms"
+        );
+        plugin.run_through(first.published_ns);
+        plugin.core.deliver(&first, first.published_ns).unwrap();
+        plugin.deliver(&second);
+        let stats = plugin.core.stats();
+        let what = format!(
+            "gap {gap_ms} ms, send {send_ms} ms: {:?}",
+            plugin.core.feedback()
+        );
+        if in_time {
+            assert_eq!(stats.switches_refused, 0, "{what}");
+            assert_eq!(stats.trajectories_superseded, 1, "{what}");
+            assert_eq!(plugin.core.feedback().active_decision_seq, 2, "{what}");
+            assert_eq!(planner.late_activations(), 0, "{what}");
+        } else {
+            assert_eq!(stats.refused(RefusalReason::Late), 1, "{what}");
+            assert_eq!(stats.trajectories_activated, 1, "{what}");
+            assert_eq!(plugin.core.feedback().active_decision_seq, 1, "{what}");
+            assert_eq!(planner.late_activations(), 1, "counted: {what}");
+        }
+    }
 }

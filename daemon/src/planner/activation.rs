@@ -30,6 +30,8 @@ const LOG_INTERVAL_NS: u64 = 1_000_000_000;
 pub struct ActivationLead {
     min_lead_ns: u64,
     late: u64,
+    /// The last trajectory published left the loop at least one tick before its activation.
+    last_in_time: bool,
     logged_ns: Option<u64>,
 }
 
@@ -39,6 +41,7 @@ impl ActivationLead {
         Self {
             min_lead_ns,
             late: 0,
+            last_in_time: false,
             logged_ns: None,
         }
     }
@@ -64,7 +67,8 @@ impl ActivationLead {
     /// logged, at most once a second) when it left the loop less than one tick before its
     /// activation, where the plugin is likely to refuse it `LATE`.
     pub fn on_published(&mut self, decision_seq: u64, published_ns: u64, activation_ns: u64) {
-        if published_ns.saturating_add(LOOP_TICK_NS) <= activation_ns {
+        self.last_in_time = published_ns.saturating_add(LOOP_TICK_NS) <= activation_ns;
+        if self.last_in_time {
             return;
         }
         self.late += 1;
@@ -86,6 +90,12 @@ impl ActivationLead {
     /// Decisions published less than one loop tick before their trajectory's activation.
     pub fn late(&self) -> u64 {
         self.late
+    }
+
+    /// Whether the last trajectory published reached the loop in time (so it is pending there
+    /// until its activation).
+    pub fn last_in_time(&self) -> bool {
+        self.last_in_time
     }
 }
 

@@ -284,9 +284,19 @@ impl<E: ChunkExecutor> Outbox<E> {
     }
 
     /// When the trajectory of a decision whose build began at `began_ns` activates: late enough
-    /// for the publication the reserve predicts and one loop tick.
+    /// for the publication the reserve predicts and one loop tick; or, while the trajectory it
+    /// chains onto is still pending in the plugin, at that one's activation.
     fn activation_ns(&self, began_ns: u64) -> u64 {
-        self.lead.activation_ns(began_ns, self.reserve.reserve_ns())
+        match self.check.pending_activation(began_ns) {
+            // The plugin keeps one pending trajectory, and a newer one replaces it. Activating
+            // later, the newer one would join what the loop commands before the replaced one,
+            // not the replaced one it was planned from (refused: a velocity step when that one
+            // moves). At the same instant it joins exactly what the replaced one would have, as
+            // the executor and the join model chain it; reaching the loop after that instant, it
+            // is refused late and the pending one executes.
+            Some(pending_ns) if !self.executor_fresh && self.lead.last_in_time() => pending_ns,
+            _ => self.lead.activation_ns(began_ns, self.reserve.reserve_ns()),
+        }
     }
 
     /// Decisions published less than one plugin loop tick before their trajectory's activation

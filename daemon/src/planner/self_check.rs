@@ -73,6 +73,13 @@ impl SelfCheck {
         self.base
     }
 
+    /// The activation of the last published trajectory while the next one chains onto it and it
+    /// is not due yet at `now_ns` (the plugin still holds it pending).
+    pub fn pending_activation(&self, now_ns: u64) -> Option<u64> {
+        let t_a = self.last.trajectory.activation_ns;
+        (self.base == JoinBase::LastPublished && self.last_seq != 0 && now_ns < t_a).then_some(t_a)
+    }
+
     /// The latest measured raw state, if any robot state arrived.
     pub fn measured(&self) -> Option<[f32; STATE_DIM]> {
         self.measured
