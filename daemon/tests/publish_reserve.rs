@@ -21,7 +21,7 @@ fn a_slow_publication_moves_the_next_fallback_instant_earlier() {
     assert_eq!(h.until_decisions(1).reason(), Some(DecisionReason::Best));
 
     let next = batch(2, 3, 2, 5 * SECOND);
-    let planned = h.planner.fallback_at_ns(next.deadline_ns);
+    let planned = h.planner.fallback_at_ns(next.deadline_ns, now());
     assert!(
         planned <= next.deadline_ns - margin_ns - 30 * MS,
         "fallback planned {} ms before the deadline; the 20 ms send (× 1.5) and the {} ms margin \

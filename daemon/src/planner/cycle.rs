@@ -208,6 +208,9 @@ impl<E: ChunkExecutor> Planner<E> {
     /// compute thread), then the deadline of the job in flight, then queued batches that can no
     /// longer be served, then the next job.
     pub(super) fn cycle(&mut self, cx: &mut DecisionContext<'_>) {
+        // With time, not with answers: a reserve that answers every batch at once acts on no
+        // deadline that could lower it.
+        self.outbox.reserve.decay_to(cx.now_ns);
         self.collect_result(cx);
         self.enforce_deadline(cx);
         self.expire_pending(cx);

@@ -20,18 +20,22 @@ impl<E: ChunkExecutor> Planner<E> {
             }
         }
         for p in self.queue.iter() {
-            at = at.min(self.fallback_at_ns(p.batch.deadline_ns));
+            at = at.min(self.fallback_at_ns(p.batch.deadline_ns, p.received_ns));
         }
         at.saturating_sub(now_ns)
     }
 
-    /// When a batch due at `deadline_ns` is answered whatever the compute does: the configured
-    /// margin and the measured publication reserve before its deadline.
-    pub fn fallback_at_ns(&self, deadline_ns: u64) -> u64 {
+    /// When a batch due at `deadline_ns` and received at `received_ns` is answered whatever the
+    /// compute does: the configured margin and the measured publication reserve before its
+    /// deadline (the reserve's wake part bounded by the batch's budget,
+    /// [`PublishReserve::for_slack_ns`](super::scheduler::PublishReserve::for_slack_ns)).
+    pub fn fallback_at_ns(&self, deadline_ns: u64, received_ns: u64) -> u64 {
+        let margin_ns = self.settings.margin_ns;
+        let slack_ns = deadline_ns.saturating_sub(received_ns.saturating_add(margin_ns));
         fallback_time_ns(
             deadline_ns,
-            self.settings.margin_ns,
-            self.outbox.reserve.reserve_ns(),
+            margin_ns,
+            self.outbox.reserve.for_slack_ns(slack_ns),
         )
     }
 
@@ -39,7 +43,8 @@ impl<E: ChunkExecutor> Planner<E> {
     /// dispatch, or earlier if the reserve has grown since (publications that got slower while it
     /// computed would otherwise make its own fallback miss the deadline).
     pub(super) fn flight_fallback_at_ns(&self, f: &super::cycle::InFlight) -> u64 {
-        f.fallback_at_ns.min(self.fallback_at_ns(f.deadline_ns))
+        f.fallback_at_ns
+            .min(self.fallback_at_ns(f.deadline_ns, f.received_ns))
     }
 
     /// Publishes the fallback of the job in flight once its time has come (and cancels it).
@@ -92,8 +97,8 @@ impl<E: ChunkExecutor> Planner<E> {
         };
         let mut i = 0;
         while i < self.queue.len() {
-            let fallback_at =
-                self.fallback_at_ns(self.queue.get(i).expect("index in range").batch.deadline_ns);
+            let p = self.queue.get(i).expect("index in range");
+            let fallback_at = self.fallback_at_ns(p.batch.deadline_ns, p.received_ns);
             let hopeless = i > 0 || self.in_flight.is_some();
             if now_ns >= fallback_at || (hopeless && free_at + one > fallback_at) {
                 let p = self.queue.remove(i);

@@ -80,27 +80,42 @@ impl CostModel {
 }
 
 /// How far past the instant the I/O thread means to publish a decision it really goes out, so
-/// the fallback instant can be moved that much earlier: the time to build and send a decision
-/// (the smoother with its retries, the self-check, the copy into shared memory: a few ms on a
-/// busy 2-core machine, more than the default 5 ms margin) plus how late the I/O thread woke
-/// for a deadline (preempted by a loaded machine). Each part rises at once to a new worst,
-/// times [`PublishReserve::SAFETY`], and decays by 2 % per observation, so one slow answer moves
-/// the next fallbacks earlier and a quiet machine gets its budget back gradually.
+/// the fallback instant can be moved that much earlier. Two parts, each × [`PublishReserve::SAFETY`]
+/// and each at most [`PublishReserve::MAX_NS`]:
+/// - the time to build and send a decision (the smoother with its retries, the self-check, the
+///   copy into shared memory: a few ms on a busy 2-core machine, more than the default 5 ms
+///   margin). It rises at once to a new worst and decays by 2 % per observation, so one slow
+///   answer moves the next fallbacks earlier and a quiet machine gets its budget back gradually;
+/// - how late the I/O thread woke for a deadline (preempted by a loaded machine). It is observed
+///   only when a deadline is acted on late, which a reserve that answers every batch at once
+///   never lets happen again, so it decays with time instead: it halves every
+///   [`PublishReserve::WAKE_HALF_LIFE_NS`], whatever the planner does.
+///
+/// A batch's own budget bounds the wake part ([`PublishReserve::for_slack_ns`]): one stall must
+/// not make every batch hopeless.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct PublishReserve {
     publish_ns: f64,
     wake_ns: f64,
+    /// The clock the wake part has been decayed to [ns].
+    wake_decayed_to_ns: u64,
 }
 
 impl PublishReserve {
     /// Headroom over the worst observed: the next one may be somewhat worse.
     pub const SAFETY: f64 = 1.5;
-    /// Upper bound of the reserve [ns]: one pathological stall (a page fault storm, a debugger)
-    /// must not turn every later decision into a fallback.
+    /// Upper bound of each part and of the reserve [ns]: one pathological stall (a page fault
+    /// storm, a debugger, a SIGSTOP) must not leave a part that takes hundreds of decisions or
+    /// minutes to come down.
     pub const MAX_NS: u64 = 50_000_000;
+    /// Half-life of the wake part [ns]. A load that makes wake-ups late keeps it up: every late
+    /// fallback raises it again, and it stays above the last lateness for 0.58 half-lives
+    /// (1.5 × 2^(−t/h) ≥ 1: 2.9 s). One stall costs the tight batches little (see
+    /// [`PublishReserve::for_slack_ns`]) and the long ones 50 ms, under 1 ms after 30 s.
+    pub const WAKE_HALF_LIFE_NS: u64 = 5_000_000_000;
 
     fn follow(old: f64, observed_ns: u64) -> f64 {
-        let new = observed_ns as f64 * Self::SAFETY;
+        let new = (observed_ns as f64 * Self::SAFETY).min(Self::MAX_NS as f64);
         if new > old {
             new
         } else {
@@ -113,14 +128,41 @@ impl PublishReserve {
         self.publish_ns = Self::follow(self.publish_ns, elapsed_ns);
     }
 
-    /// The I/O thread acted on a fallback `late_ns` after its planned instant.
+    /// The I/O thread acted on a fallback `late_ns` after its planned instant. Only raises the
+    /// wake part: on time is no evidence that the machine stopped preempting it (time lowers it,
+    /// [`Self::decay_to`]), and a peer's tight batches cannot talk it down.
     pub fn observe_wake(&mut self, late_ns: u64) {
-        self.wake_ns = Self::follow(self.wake_ns, late_ns);
+        let new = (late_ns as f64 * Self::SAFETY).min(Self::MAX_NS as f64);
+        self.wake_ns = self.wake_ns.max(new);
     }
 
-    /// What to subtract from `deadline − margin` [ns].
+    /// Decays the wake part to `now_ns` (a clock that went backwards decays nothing).
+    pub fn decay_to(&mut self, now_ns: u64) {
+        if now_ns <= self.wake_decayed_to_ns {
+            return;
+        }
+        let elapsed = (now_ns - self.wake_decayed_to_ns) as f64;
+        self.wake_decayed_to_ns = now_ns;
+        self.wake_ns *= (-elapsed / Self::WAKE_HALF_LIFE_NS as f64).exp2();
+    }
+
+    /// What to subtract from `deadline − margin` [ns], for a batch with a long budget.
     pub fn reserve_ns(&self) -> u64 {
         ((self.publish_ns + self.wake_ns) as u64).min(Self::MAX_NS)
+    }
+
+    /// What to subtract from `deadline − margin` [ns] for a batch whose budget leaves `slack_ns`
+    /// after the margin (`deadline − received − margin`). The wake part takes at most half of
+    /// what the publication part leaves: a late wake-up matters only to a fallback the I/O thread
+    /// sleeps for, and one that made the fallback instant precede the receipt would answer every
+    /// batch at once, without planning, and without ever acting on a deadline again to learn
+    /// that the machine recovered. So a batch whose budget is longer than the margin plus the
+    /// publication estimate is always planned, for at least half that excess. The publication
+    /// part is not bounded so: if it leaves nothing, answering at once is what gets the answer
+    /// out in time, and every such answer measures it again (and lowers it if it was an outlier).
+    pub fn for_slack_ns(&self, slack_ns: u64) -> u64 {
+        let room = (slack_ns as f64 - self.publish_ns).max(0.0);
+        ((self.publish_ns + self.wake_ns.min(room / 2.0)) as u64).min(Self::MAX_NS)
     }
 }
 
@@ -212,6 +254,44 @@ mod tests {
         assert!(r.reserve_ns() < 4_000_000, "{}", r.reserve_ns());
         r.observe_wake(10_000_000_000);
         assert_eq!(r.reserve_ns(), PublishReserve::MAX_NS);
+    }
+
+    #[test]
+    fn the_wake_reserve_halves_with_time_and_leaves_a_tight_budget_half_its_room() {
+        const MAX: u64 = PublishReserve::MAX_NS;
+        let mut r = PublishReserve::default();
+        r.observe_publish(2_000_000); // 3 ms
+        r.decay_to(1_000);
+        r.observe_wake(40_000_000); // 60 ms, capped
+        assert_eq!(r.reserve_ns(), MAX);
+        // A 50 ms budget with a 1 ms margin: the wake part gets (49 − 3) / 2 ms at most.
+        assert_eq!(r.for_slack_ns(49_000_000), 26_000_000);
+        // Nothing left after the publication part: that part alone.
+        assert_eq!(r.for_slack_ns(2_000_000), 3_000_000);
+        assert_eq!(r.for_slack_ns(5_000_000_000), MAX);
+        // Acting on time is no evidence: only time brings the wake part down.
+        r.observe_wake(0);
+        assert_eq!(r.reserve_ns(), MAX);
+        r.decay_to(1_000 + PublishReserve::WAKE_HALF_LIFE_NS);
+        assert_eq!(r.reserve_ns(), 28_000_000, "3 ms + 50 ms / 2");
+        r.decay_to(1_000);
+        assert_eq!(
+            r.reserve_ns(),
+            28_000_000,
+            "a clock going backwards decays nothing"
+        );
+    }
+
+    #[test]
+    fn a_long_stall_leaves_each_part_at_its_cap_not_above() {
+        let mut r = PublishReserve::default();
+        r.observe_publish(10_000_000_000); // a 10 s stall in one publication
+        assert_eq!(r.reserve_ns(), PublishReserve::MAX_NS);
+        for _ in 0..25 {
+            r.observe_publish(0);
+        }
+        // From the cap, not from 15 s: 50 ms × 0.98^25 ≈ 30 ms.
+        assert!(r.reserve_ns() < 31_000_000, "{}", r.reserve_ns());
     }
 
     #[test]

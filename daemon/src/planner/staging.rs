@@ -45,7 +45,7 @@ impl<E: ChunkExecutor> Planner<E> {
         if self.task_id != Some(batch.instruction_id) {
             return Err(DecisionReason::FallbackNoTask);
         }
-        let fallback_at_ns = self.fallback_at_ns(batch.deadline_ns);
+        let fallback_at_ns = self.fallback_at_ns(batch.deadline_ns, p.received_ns);
         let requested = (batch.n_candidates as usize).min(self.layout.max_candidates);
         let candidates = if self.settings.allow_degrade {
             self.cost

@@ -1,0 +1,172 @@
+//! What the deadline policy learns from its own answers, and that it unlearns it: the
+//! publication reserve (how long an answer takes to go out, how late the I/O thread wakes) and
+//! the compute cost estimate. Driven on an explicit clock (the planner's `now_ns` and the sink's
+//! clock are the test's), so no assertion depends on how fast this machine runs; only the
+//! scripted compute thread is real, and the test waits for it before pumping.
+
+mod safety_common;
+
+use safety_common::*;
+use shm_types::wire::WireMessage;
+use shm_types::{CandidateBatch, DecisionReason, PlanDecision};
+
+use daemon::planner::outbox::DecisionSink;
+
+const SECOND: u64 = 1_000_000_000;
+const MS: u64 = 1_000_000;
+
+/// A sink on the test's clock: every publication takes `send_ns` on it.
+struct ClockSink {
+    now_ns: u64,
+    send_ns: u64,
+    decisions: Vec<Box<PlanDecision>>,
+}
+
+impl ClockSink {
+    fn at(now_ns: u64) -> Self {
+        Self {
+            now_ns,
+            send_ns: 0,
+            decisions: Vec::new(),
+        }
+    }
+}
+
+impl DecisionSink for ClockSink {
+    fn publish(&mut self, d: &mut PlanDecision) -> Option<u64> {
+        let t = self.now_ns + self.send_ns;
+        d.published_ns = t;
+        d.header.stamp_ns = t;
+        let mut copy = PlanDecision::boxed_zeroed();
+        *copy = *d;
+        self.decisions.push(copy);
+        Some(t)
+    }
+
+    fn now_ns(&self) -> u64 {
+        self.now_ns
+    }
+}
+
+/// `batch` stamped at `t_ns` and due `budget_ns` later.
+fn batch_at(seq: u64, candidates: usize, t_ns: u64, budget_ns: u64) -> Box<CandidateBatch> {
+    let mut b = batch(seq, 3, candidates, 0);
+    b.header.stamp_ns = t_ns;
+    b.deadline_ns = t_ns + budget_ns;
+    b
+}
+
+fn on_batch(h: &mut Harness, sink: &mut ClockSink, b: &CandidateBatch, t_ns: u64) {
+    sink.now_ns = t_ns;
+    h.planner
+        .on_batch(b, 1, t_ns, sink, &mut h.records)
+        .expect("accepted");
+}
+
+fn pump(h: &mut Harness, sink: &mut ClockSink, t_ns: u64) {
+    sink.now_ns = t_ns;
+    h.planner.pump(t_ns, sink, &mut h.records);
+}
+
+/// Waits (in real time, bounded) for the compute thread to finish its job, then pumps at `t_ns`.
+fn collect(h: &mut Harness, sink: &mut ClockSink, t_ns: u64) {
+    for _ in 0..10_000 {
+        if h.planner.result_waiting() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    assert!(h.planner.result_waiting(), "the scripted job finished");
+    pump(h, sink, t_ns);
+}
+
+/// A stalled job's deadline fallback, acted on `late_ns` after its instant (a preempted I/O
+/// thread), and the cancelled job collected. Returns the time after it.
+fn one_late_wake(h: &mut Harness, sink: &mut ClockSink, seq: u64, t_ns: u64, late_ns: u64) -> u64 {
+    h.set_script(Script::Stall);
+    let b = batch_at(seq, 2, t_ns, 5 * SECOND);
+    on_batch(h, sink, &b, t_ns);
+    let due = t_ns + h.planner.next_wake_ns(t_ns);
+    let n = sink.decisions.len();
+    pump(h, sink, due + late_ns);
+    assert_eq!(sink.decisions.len(), n + 1);
+    assert_eq!(
+        sink.decisions[n].reason(),
+        Some(DecisionReason::FallbackDeadline)
+    );
+    collect(h, sink, due + late_ns + MS);
+    h.set_script(Script::Score);
+    due + late_ns + MS
+}
+
+/// How much before its deadline a batch handed in at `t_ns` with a `budget_ns` is answered
+/// whatever the compute does (margin + reserve): the job stalls, and the planner's next wake-up
+/// is its fallback. Leaves that fallback out and the job collected.
+fn lead_ns(h: &mut Harness, sink: &mut ClockSink, seq: u64, t_ns: u64, budget_ns: u64) -> u64 {
+    h.set_script(Script::Stall);
+    let b = batch_at(seq, 2, t_ns, budget_ns);
+    on_batch(h, sink, &b, t_ns);
+    let due = t_ns + h.planner.next_wake_ns(t_ns);
+    pump(h, sink, due);
+    collect(h, sink, due + MS);
+    h.set_script(Script::Score);
+    b.deadline_ns - due
+}
+
+// Review finding 2: one wake-up 40 ms late put 60 ms into the reserve (capped at 50 ms), so a
+// batch with a 50 ms budget had its fallback instant before its receipt and was answered at once;
+// nothing was ever dispatched again, so nothing in-flight ever fell back to decay it: every
+// later tight batch was a fallback, forever. The wake part now takes at most half of what a
+// batch's budget leaves after the margin and the publication estimate.
+#[test]
+fn one_late_wake_does_not_make_every_later_tight_batch_a_fallback() {
+    let mut h = Harness::new();
+    h.context(3);
+    let t0 = now();
+    let mut sink = ClockSink::at(t0);
+    let mut t = one_late_wake(&mut h, &mut sink, 1, t0, 40 * MS);
+    // The machine is fine again: 50 ms budgets, every job done within 1 ms.
+    for seq in 2..=20 {
+        t += 60 * MS;
+        let n = sink.decisions.len();
+        on_batch(&mut h, &mut sink, &batch_at(seq, 2, t, 50 * MS), t);
+        if sink.decisions.len() == n {
+            collect(&mut h, &mut sink, t + MS);
+        }
+        assert_eq!(sink.decisions.len(), n + 1, "batch {seq} answered once");
+        let d = &sink.decisions[n];
+        assert_eq!(
+            d.reason(),
+            Some(DecisionReason::Best),
+            "batch {seq}: a 50 ms budget is still planned after one late wake"
+        );
+        assert!(d.published_ns <= d.deadline_ns);
+    }
+}
+
+// Review finding 2: the wake part decayed only when an in-flight fallback fired, so on a machine
+// where the compute fits it kept 50 ms of every budget reserved for as long as the daemon ran.
+// It now halves every `PublishReserve::WAKE_HALF_LIFE_NS` whatever happens.
+#[test]
+fn the_wake_reserve_of_one_late_wake_is_given_back_with_time() {
+    let mut h = Harness::new();
+    h.context(3);
+    let t0 = now();
+    let mut sink = ClockSink::at(t0);
+    let margin_ns = settings().margin_ns;
+    let t = one_late_wake(&mut h, &mut sink, 1, t0, 40 * MS);
+    let pinned = lead_ns(&mut h, &mut sink, 2, t + MS, 5 * SECOND);
+    assert!(
+        pinned >= margin_ns + 49 * MS,
+        "right after the late wake the reserve holds it: lead {pinned} ns"
+    );
+    // Nothing happens for 30 s but the loop's idle wake-ups (no decision, no fallback).
+    let quiet = t + 2 * MS + 30 * SECOND;
+    pump(&mut h, &mut sink, quiet);
+    let lead = lead_ns(&mut h, &mut sink, 3, quiet, 5 * SECOND);
+    assert!(
+        lead <= margin_ns + 2 * MS,
+        "30 s after one late wake the reserve is still {} ms",
+        (lead - margin_ns) as f64 / 1e6
+    );
+}
