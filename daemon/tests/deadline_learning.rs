@@ -170,3 +170,43 @@ fn the_wake_reserve_of_one_late_wake_is_given_back_with_time() {
         (lead - margin_ns) as f64 / 1e6
     );
 }
+
+// Review finding 4: every answer lowered the publication estimate by 2 %, also one that builds no
+// trajectory (a replay answered with nothing, a malformed batch answered with a hold): a peer's
+// 100 cheap answers took a 12 ms reserve to 1.6 ms, and the next fallback, which runs the
+// executor, went out late. Only an answer that executes a candidate lowers it now.
+#[test]
+fn cheap_answers_do_not_talk_the_publication_reserve_down() {
+    let mut h = Harness::new();
+    h.context(3);
+    let t0 = now();
+    let mut sink = ClockSink::at(t0);
+    let margin_ns = settings().margin_ns;
+    h.planner.observe_publish_cost(8 * MS); // a fallback takes 8 ms to go out: 12 ms reserved
+    let mut t = t0;
+    for seq in 1..=50 {
+        t += MS;
+        sink.now_ns = t;
+        let mut bad = batch_at(seq, 2, t, SECOND);
+        bad.step_mut(0, 0)[0] = 2.0; // out of range: refused with a hold
+        let r = &mut h.records;
+        assert!(h.planner.on_batch(&bad, 1, t, &mut sink, r).is_err());
+        // The same again: a replay, answered without setpoints.
+        assert!(h.planner.on_batch(&bad, 1, t, &mut sink, r).is_err());
+    }
+    assert_eq!(sink.decisions.len(), 100);
+    assert_eq!(
+        h.planner.executor().trajectories,
+        0,
+        "none executed a candidate"
+    );
+    let lead = lead_ns(&mut h, &mut sink, 51, t + MS, 5 * SECOND);
+    assert!(
+        lead >= margin_ns + 12 * MS,
+        "after 100 cheap answers the reserve is {} ms, not the 12 ms a fallback needs",
+        (lead - margin_ns) as f64 / 1e6
+    );
+    // That fallback executed candidate 0 and went out at once: that does lower it.
+    let next = lead_ns(&mut h, &mut sink, 52, t + 10 * SECOND, 5 * SECOND);
+    assert!(next < lead, "{next} ns after {lead} ns");
+}

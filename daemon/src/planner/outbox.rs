@@ -23,6 +23,23 @@ pub enum SendOutcome {
     SelfRefused,
 }
 
+/// What a publication cost, for the reserve: only an answer that executes a candidate takes the
+/// path a deadline fallback takes, so only such an answer may lower the publication estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Path {
+    /// The executor built the candidate's trajectory (or tried to, then a hold).
+    Executes,
+    /// A hold, or no setpoints at all.
+    Cheap,
+}
+
+/// When a publication began [ns, the sink's clock], and what it costs.
+#[derive(Debug, Clone, Copy)]
+struct Began {
+    ns: u64,
+    path: Path,
+}
+
 /// Publishes decisions (the I/O thread's iceoryx2 publisher, or a test double).
 pub trait DecisionSink {
     /// Stamps `header.stamp_ns` and `published_ns` into `decision`, copies it into a loaned
@@ -329,7 +346,13 @@ impl<E: ChunkExecutor> Outbox<E> {
             // Nothing known about the robot yet: carry no setpoints, the plugin keeps holding.
             None => self.decision.trajectory.n_samples = 0,
         }
-        match self.send(batch, start_state, provenance, began_ns, cx, status) {
+        // Without a start state nothing is executed: the decision carries no setpoints.
+        let path = match start_state {
+            Some(_) => Path::Executes,
+            None => Path::Cheap,
+        };
+        let began = Began { ns: began_ns, path };
+        match self.send(batch, start_state, provenance, began, cx, status) {
             SendOutcome::AsBuilt => wm,
             // Nothing of the candidate is executed.
             SendOutcome::SelfRefused => [[0.0; STATE_DIM]; ADAPTER_FRAMES],
@@ -358,7 +381,11 @@ impl<E: ChunkExecutor> Outbox<E> {
             }
             None => self.decision.trajectory.n_samples = 0,
         }
-        self.send(batch, start_state, Provenance::NONE, began_ns, cx, status);
+        let began = Began {
+            ns: began_ns,
+            path: Path::Cheap,
+        };
+        self.send(batch, start_state, Provenance::NONE, began, cx, status);
     }
 
     /// Answers a batch without executing anything: a decision that carries no setpoints (the
@@ -377,7 +404,11 @@ impl<E: ChunkExecutor> Outbox<E> {
         self.begin(batch, received_ns, reason, 0);
         self.decision.trajectory.n_samples = 0;
         self.decision.frame_seq = provenance.frame_seq;
-        self.send(batch, None, provenance, began_ns, cx, status);
+        let began = Began {
+            ns: began_ns,
+            path: Path::Cheap,
+        };
+        self.send(batch, None, provenance, began, cx, status);
     }
 
     /// Records a result that came too late: never sent, logged as late (`answer.start_state`
@@ -415,7 +446,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         batch: &CandidateBatch,
         start_state: Option<[f32; STATE_DIM]>,
         provenance: Provenance<'_>,
-        began_ns: u64,
+        began: Began,
         cx: &mut DecisionContext<'_>,
         status: &mut Status,
     ) -> SendOutcome {
@@ -442,8 +473,11 @@ impl<E: ChunkExecutor> Outbox<E> {
             }
         }
         if let Some(published_ns) = sent {
-            self.reserve
-                .observe_publish(published_ns.saturating_sub(began_ns));
+            let elapsed_ns = published_ns.saturating_sub(began.ns);
+            match began.path {
+                Path::Executes => self.reserve.observe_publish(elapsed_ns),
+                Path::Cheap => self.reserve.observe_cheap_publish(elapsed_ns),
+            }
             status.decisions_published += 1;
             status.decisions_by_reason[reason] += 1;
             status.last_latency_ns = published_ns.saturating_sub(self.decision.received_ns);

@@ -84,8 +84,9 @@ impl CostModel {
 /// and each at most [`PublishReserve::MAX_NS`]:
 /// - the time to build and send a decision (the smoother with its retries, the self-check, the
 ///   copy into shared memory: a few ms on a busy 2-core machine, more than the default 5 ms
-///   margin). It rises at once to a new worst and decays by 2 % per observation, so one slow
-///   answer moves the next fallbacks earlier and a quiet machine gets its budget back gradually;
+///   margin). It rises at once to a new worst and decays by 2 % per decision that executes a
+///   candidate (only those take the fallback's path), so one slow answer moves the next
+///   fallbacks earlier and a quiet machine gets its budget back gradually;
 /// - how late the I/O thread woke for a deadline (preempted by a loaded machine). It is observed
 ///   only when a deadline is acted on late, which a reserve that answers every batch at once
 ///   never lets happen again, so it decays with time instead: it halves every
@@ -123,9 +124,19 @@ impl PublishReserve {
         }
     }
 
-    /// One decision took `elapsed_ns` from the start of its publication to its send.
+    /// One decision that executes a candidate (what a fallback does: the executor's trajectory,
+    /// the self-check, the send) took `elapsed_ns` from the start of its publication to its send.
     pub fn observe_publish(&mut self, elapsed_ns: u64) {
         self.publish_ns = Self::follow(self.publish_ns, elapsed_ns);
+    }
+
+    /// One decision that executes nothing (a replay answered without setpoints, a malformed
+    /// batch answered with a hold) took `elapsed_ns`. It may only raise the publication part: a
+    /// slow send is slow for every answer, but a fast cheap one says nothing about the executor,
+    /// and any peer can have as many of those as it likes (100 took a 12 ms part to 1.6 ms).
+    pub fn observe_cheap_publish(&mut self, elapsed_ns: u64) {
+        let new = (elapsed_ns as f64 * Self::SAFETY).min(Self::MAX_NS as f64);
+        self.publish_ns = self.publish_ns.max(new);
     }
 
     /// The I/O thread acted on a fallback `late_ns` after its planned instant. Only raises the
@@ -292,6 +303,24 @@ mod tests {
         }
         // From the cap, not from 15 s: 50 ms × 0.98^25 ≈ 30 ms.
         assert!(r.reserve_ns() < 31_000_000, "{}", r.reserve_ns());
+    }
+
+    #[test]
+    fn a_cheap_answer_raises_the_publication_part_but_never_lowers_it() {
+        let mut r = PublishReserve::default();
+        r.observe_publish(8_000_000);
+        for _ in 0..100 {
+            r.observe_cheap_publish(0);
+        }
+        assert_eq!(r.reserve_ns(), 12_000_000);
+        r.observe_cheap_publish(10_000_000);
+        assert_eq!(
+            r.reserve_ns(),
+            15_000_000,
+            "a slow send is slow for every answer"
+        );
+        r.observe_publish(0);
+        assert!(r.reserve_ns() < 15_000_000);
     }
 
     #[test]
