@@ -210,3 +210,37 @@ fn cheap_answers_do_not_talk_the_publication_reserve_down() {
     let next = lead_ns(&mut h, &mut sink, 52, t + 10 * SECOND, 5 * SECOND);
     assert!(next < lead, "{next} ns after {lead} ns");
 }
+
+// Review finding 6: a job cancelled at its deadline never raised the cost estimate (every cancel
+// marks the batch answered first, and only an unanswered cancelled job was observed), so a
+// machine that became slower than its warm-up kept being asked for every candidate, and every
+// decision was a deadline fallback. The cancelled job now counts as unfinished at its cancel.
+#[test]
+fn a_job_cancelled_at_its_deadline_raises_the_cost_estimate() {
+    let mut s = settings();
+    s.allow_degrade = true;
+    let mut h = Harness::with_settings(s);
+    h.context(3);
+    h.planner.observe_cost(4, MS); // a fast warm-up: 4 candidates in 1 ms
+    let t0 = now();
+    let mut sink = ClockSink::at(t0);
+    // Overloaded: the job of 4 has not finished its first group at its fallback instant.
+    h.set_script(Script::Stall);
+    on_batch(&mut h, &mut sink, &batch_at(1, 4, t0, 100 * MS), t0);
+    let due = t0 + h.planner.next_wake_ns(t0);
+    pump(&mut h, &mut sink, due);
+    assert_eq!(
+        sink.decisions[0].reason(),
+        Some(DecisionReason::FallbackDeadline)
+    );
+    collect(&mut h, &mut sink, due + MS);
+    // The same budget again: the estimate (unfinished after 99 ms: at least 1.5 × that for 4)
+    // leaves room for 2 of them.
+    h.set_script(Script::Score);
+    let t1 = due + 10 * MS;
+    on_batch(&mut h, &mut sink, &batch_at(2, 4, t1, 100 * MS), t1);
+    collect(&mut h, &mut sink, t1 + MS);
+    let d = &sink.decisions[1];
+    assert_eq!(d.reason(), Some(DecisionReason::BestDegraded));
+    assert_eq!(d.evaluated_candidates, 2);
+}

@@ -43,6 +43,19 @@ impl<E: ChunkExecutor> Planner<E> {
                 staged: Some(flight.staged),
             },
         };
+        if outcome == Err(BackendError::Cancelled) {
+            // Not even the first group finished by the cancel at its deadline (or, unanswered, by
+            // now): what the machine delivers now is slower than the estimate, so raise it before
+            // the next fit. Every deadline cancel answers the batch first, so this must not
+            // depend on `published`, or a sustained overload is never learned.
+            let unanswered = (!flight.published).then_some(now_ns);
+            if let Some(until_ns) = flight.deadline_cancel_ns.or(unanswered) {
+                self.cost.observe_unfinished(
+                    flight.candidates,
+                    until_ns.saturating_sub(flight.dispatched_ns),
+                );
+            }
+        }
         match &outcome {
             Ok(()) => self.consecutive_faults = 0,
             Err(BackendError::Panicked(message)) => {
@@ -91,14 +104,6 @@ impl<E: ChunkExecutor> Planner<E> {
                 }
             }
             Err(error) if !flight.published => {
-                if error == BackendError::Cancelled {
-                    // Not even the first group finished by the deadline: what the machine
-                    // delivers now is slower than the estimate, so raise it before the next fit.
-                    self.cost.observe_unfinished(
-                        flight.candidates,
-                        now_ns.saturating_sub(flight.dispatched_ns),
-                    );
-                }
                 let reason = match error {
                     BackendError::Cancelled => DecisionReason::FallbackDeadline,
                     BackendError::Model(_) => DecisionReason::FallbackModelError,

@@ -79,6 +79,9 @@ pub(super) struct InFlight {
     pub degraded: bool,
     /// Its decision (a deadline fallback) went out already; a result now is late.
     pub published: bool,
+    /// When its deadline fallback cancelled it [ns]: if it ends `Cancelled`, it was unfinished
+    /// for that long, which the cost model learns (a shutdown's cancel says nothing of the cost).
+    pub deadline_cancel_ns: Option<u64>,
     pub memory_seqs: [u64; MAX_MEMORY_FRAMES],
     pub history_seqs: [u64; MAX_HISTORY_FRAMES],
     pub generation: u64,

@@ -77,6 +77,7 @@ impl<E: ChunkExecutor> Planner<E> {
         self.ring.start_executing(flight.generation, &wm);
         if let Some(f) = &mut self.in_flight {
             f.published = true;
+            f.deadline_cancel_ns = Some(cx.now_ns);
         }
     }
 

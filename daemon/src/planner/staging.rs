@@ -67,6 +67,7 @@ impl<E: ChunkExecutor> Planner<E> {
             received_ns: p.received_ns,
             degraded: candidates < batch.n_candidates as usize,
             published: false,
+            deadline_cancel_ns: None,
             memory_seqs: [0; MAX_MEMORY_FRAMES],
             history_seqs: [0; MAX_HISTORY_FRAMES],
             generation: p.generation,

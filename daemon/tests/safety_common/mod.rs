@@ -225,6 +225,10 @@ impl Default for Harness {
 
 impl Harness {
     pub fn new() -> Self {
+        Self::with_settings(settings())
+    }
+
+    pub fn with_settings(settings: PlannerSettings) -> Self {
         let script = Arc::new(AtomicU8::new(Script::Score as u8));
         let backend = ScriptedBackend {
             script: script.clone(),
@@ -233,7 +237,7 @@ impl Harness {
             ComputeHandle::spawn(backend, PlanJob::new(&layout()), || Box::new(|| {})).unwrap();
         let planner = Planner::new(
             layout(),
-            settings(),
+            settings,
             compute,
             RecordingExecutor::default(),
             now(),
