@@ -244,3 +244,39 @@ fn a_job_cancelled_at_its_deadline_raises_the_cost_estimate() {
     assert_eq!(d.reason(), Some(DecisionReason::BestDegraded));
     assert_eq!(d.evaluated_candidates, 2);
 }
+
+// The other part cannot pin the reserve either: one publication that took 40 ms (60 ms, capped
+// at 50) makes the next 50 ms batches fallbacks at receipt, which is what gets them out in time
+// if publications stay that slow; each of them executes candidate 0 and measures the
+// publication again, so the first fast ones give the budget back.
+#[test]
+fn one_slow_publication_makes_only_the_next_few_tight_batches_fallbacks() {
+    let mut h = Harness::new();
+    h.context(3);
+    let t0 = now();
+    let mut sink = ClockSink::at(t0);
+    sink.send_ns = 40 * MS;
+    on_batch(&mut h, &mut sink, &batch_at(1, 2, t0, 5 * SECOND), t0);
+    collect(&mut h, &mut sink, t0 + MS);
+    assert_eq!(sink.decisions[0].reason(), Some(DecisionReason::Best));
+    sink.send_ns = 0;
+    let mut t = t0 + 100 * MS;
+    let mut fallbacks = 0;
+    for seq in 2..=40 {
+        t += 60 * MS;
+        let n = sink.decisions.len();
+        on_batch(&mut h, &mut sink, &batch_at(seq, 2, t, 50 * MS), t);
+        if sink.decisions.len() == n {
+            collect(&mut h, &mut sink, t + MS);
+        }
+        match sink.decisions[n].reason() {
+            Some(DecisionReason::Best) => break,
+            Some(DecisionReason::FallbackDeadline) => fallbacks += 1,
+            other => panic!("batch {seq}: {other:?}"),
+        }
+    }
+    assert!(
+        (1..=5).contains(&fallbacks),
+        "{fallbacks} fallbacks before the first planned 50 ms batch"
+    );
+}
