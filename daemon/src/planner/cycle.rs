@@ -79,6 +79,9 @@ pub(super) struct InFlight {
     pub degraded: bool,
     /// Its decision (a deadline fallback) went out already; a result now is late.
     pub published: bool,
+    /// When its deadline fallback cancelled it [ns]: if it ends `Cancelled`, it was unfinished
+    /// for that long, which the cost model learns (a shutdown's cancel says nothing of the cost).
+    pub deadline_cancel_ns: Option<u64>,
     pub memory_seqs: [u64; MAX_MEMORY_FRAMES],
     pub history_seqs: [u64; MAX_HISTORY_FRAMES],
     pub generation: u64,
@@ -214,6 +217,9 @@ impl<E: ChunkExecutor> Planner<E> {
     /// compute thread), then the deadline of the job in flight, then queued batches that can no
     /// longer be served, then the next job.
     pub(super) fn cycle(&mut self, cx: &mut DecisionContext<'_>) {
+        // With time, not with answers: a reserve that answers every batch at once acts on no
+        // deadline that could lower it.
+        self.outbox.reserve.decay_to(cx.now_ns);
         self.collect_result(cx);
         self.enforce_deadline(cx);
         self.expire_pending(cx);
