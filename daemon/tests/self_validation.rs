@@ -382,3 +382,31 @@ fn re_plan_log_lines_from_the_io_thread_are_rate_limited() {
     );
     assert!(replans[0].contains("total=1"), "{}", replans[0]);
 }
+
+// A trajectory of our own that fails the validator is logged from the I/O thread too, and can
+// fail on every decision (a robot resting inside a joint-limit margin makes every hold fail):
+// five within a second give one line, with the running total. (Before: one line each.)
+#[test]
+fn self_refusal_log_lines_from_the_io_thread_are_rate_limited() {
+    let mut rig = Rig::new();
+    rig.robot(1, 0.0, 0, 0);
+    rig.bad.store(true, Ordering::Release);
+    let started = std::time::Instant::now();
+    let lines = logged_lines(|| {
+        for k in 1..=5u64 {
+            rig.decide(k);
+        }
+    });
+    assert_eq!(rig.planner.status().decisions_self_refused, 5);
+    let allowed = 1 + started.elapsed().as_secs() as usize;
+    let refusals: Vec<&String> = lines
+        .iter()
+        .filter(|l| l.contains("own trajectory failed validation"))
+        .collect();
+    assert!(
+        !refusals.is_empty() && refusals.len() <= allowed.min(4),
+        "{} lines for 5 self-refusals: {lines:#?}",
+        refusals.len()
+    );
+    assert!(refusals[0].contains("total=1"), "{}", refusals[0]);
+}

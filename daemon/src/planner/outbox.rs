@@ -189,6 +189,9 @@ pub struct Outbox<E: ChunkExecutor> {
     /// line is written from the I/O thread, so at most once a second (with the running total).
     replans: u64,
     replan_logged_ns: Option<u64>,
+    /// When a self-refusal was last logged [ns] (same limit; a robot resting just inside a
+    /// joint-limit margin makes every hold fail, one line per decision).
+    self_refusal_logged_ns: Option<u64>,
 }
 
 /// Shortest interval between two log lines of one kind from the I/O thread [ns].
@@ -211,6 +214,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             reserve: PublishReserve::default(),
             replans: 0,
             replan_logged_ns: None,
+            self_refusal_logged_ns: None,
         }
     }
 
@@ -538,15 +542,23 @@ impl<E: ChunkExecutor> Outbox<E> {
         status: &mut Status,
     ) {
         status.decisions_self_refused += 1;
-        tracing::warn!(
-            decision_seq = self.decision.header.seq,
-            batch_seq = self.decision.batch_seq,
-            reason = refusal.reason.name(),
-            sample = refusal.sample,
-            joint = refusal.joint,
-            value = refusal.value,
-            "own trajectory failed validation: publishing a hold instead"
-        );
+        let now = shm_types::services::monotonic_ns();
+        if self
+            .self_refusal_logged_ns
+            .is_none_or(|t| now.saturating_sub(t) >= LOG_INTERVAL_NS)
+        {
+            self.self_refusal_logged_ns = Some(now);
+            tracing::warn!(
+                decision_seq = self.decision.header.seq,
+                batch_seq = self.decision.batch_seq,
+                reason = refusal.reason.name(),
+                sample = refusal.sample,
+                joint = refusal.joint,
+                value = refusal.value,
+                total = status.decisions_self_refused,
+                "own trajectory failed validation: publishing a hold instead"
+            );
+        }
         let activation_ns = self.decision.trajectory.activation_ns;
         self.forget_previous();
         let d = &mut *self.decision;
