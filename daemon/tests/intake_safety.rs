@@ -121,6 +121,37 @@ fn a_refused_batch_does_not_evict_a_queued_one() {
     );
 }
 
+// `decisions_late` is the daemon's miss: a batch received while its deadline lay ahead and
+// answered after it. Answers to a malformed batch (deadline 0), a replay (an old deadline) and
+// a batch already past its deadline on arrival cannot be on time and are not counted; they are
+// counted as rejections. (Before, a peer could raise `decisions_late` at will.)
+#[test]
+fn decisions_late_counts_only_batches_that_arrived_before_their_deadline() {
+    let mut h = Harness::new();
+    h.context(3);
+    let mut garbage = batch(1, 3, 2, 5 * SECOND);
+    garbage.header.magic ^= 1;
+    garbage.deadline_ns = 0;
+    assert!(h.batch(&garbage, 1).is_err());
+    h.batch(&batch(1, 3, 2, 5 * SECOND), 1).unwrap();
+    h.until_decisions(2);
+    let mut replay = batch(1, 3, 2, 5 * SECOND);
+    replay.deadline_ns = 10;
+    assert!(h.batch(&replay, 1).is_err());
+    let mut expired = batch(2, 3, 2, 5 * SECOND);
+    expired.deadline_ns = expired.header.stamp_ns;
+    assert!(h.batch(&expired, 1).is_err());
+    h.until_decisions(4);
+    let s = h.planner.status();
+    assert_eq!((s.batches_rejected, s.decisions_late), (3, 0));
+
+    // A batch that arrived in time and whose answer went out after its deadline is late.
+    h.sink.send_delay_ns = 10 * SECOND;
+    h.batch(&batch(3, 3, 2, 5 * SECOND), 1).unwrap();
+    h.until_decisions(5);
+    assert_eq!(h.planner.status().decisions_late, 1);
+}
+
 // A fresh daemon (no stamp order yet) gets the batch a policy re-sends after the restart: stamped
 // 3 s ago, due 2.5 s ago. Older than a frame may be to plan from, so it is answered without
 // setpoints; a batch only just past its deadline still gets candidate 0. (Before, the old one

@@ -515,7 +515,11 @@ impl<E: ChunkExecutor> Outbox<E> {
             status.decisions_published += 1;
             status.decisions_by_reason[reason] += 1;
             status.last_latency_ns = published_ns.saturating_sub(self.decision.received_ns);
-            if published_ns > self.decision.deadline_ns {
+            // Late is the daemon's miss: the batch arrived while its deadline lay ahead. An
+            // answer to one already past it (a replay, a malformed deadline, one that came too
+            // late) cannot be on time and is counted by its rejection instead.
+            let d = &self.decision;
+            if published_ns > d.deadline_ns && d.received_ns < d.deadline_ns {
                 status.decisions_late += 1;
             }
         }
