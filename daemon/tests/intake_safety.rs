@@ -152,6 +152,65 @@ fn decisions_late_counts_only_batches_that_arrived_before_their_deadline() {
     assert_eq!(h.planner.status().decisions_late, 1);
 }
 
+// A backend call that ignores its cancel: the batch still gets its deadline fallback, and once
+// the job has outlived its cancel by COMPUTE_HUNG_AFTER_NS the planner reports the compute as
+// hung (one counted fault), which makes the I/O loop exit for its supervisor; dropping the
+// planner then does not wait for the hung thread. (Before, every later batch got a fallback
+// forever with the state Ready, and the exit would have waited for the thread.)
+#[test]
+fn a_compute_job_that_ignores_its_cancel_is_reported_hung_and_not_waited_for() {
+    use daemon::planner::cycle::COMPUTE_HUNG_AFTER_NS;
+    let mut h = Harness::new();
+    h.context(3);
+    h.set_script(Script::Hang);
+    let b = batch(1, 3, 2, SECOND / 10);
+    h.batch(&b, 1).unwrap();
+    for _ in 0..10_000 {
+        if h.script.load(std::sync::atomic::Ordering::Acquire) == Script::Hung as u8 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    assert_eq!(
+        h.script.load(std::sync::atomic::Ordering::Acquire),
+        Script::Hung as u8,
+        "the job is inside its hang"
+    );
+    let due = h.planner.fallback_at_ns(b.deadline_ns, now());
+    let t = due.max(now());
+    h.planner.pump(t, &mut h.sink, &mut h.records);
+    assert_eq!(h.last().reason(), Some(DecisionReason::FallbackDeadline));
+    h.planner
+        .pump(t + COMPUTE_HUNG_AFTER_NS - 1, &mut h.sink, &mut h.records);
+    assert!(
+        !h.planner.compute_hung(),
+        "still within the cancel allowance"
+    );
+    h.planner
+        .pump(t + COMPUTE_HUNG_AFTER_NS, &mut h.sink, &mut h.records);
+    assert!(h.planner.compute_hung());
+    assert_eq!(h.planner.status().compute_faults, 1);
+    h.planner
+        .pump(t + 2 * COMPUTE_HUNG_AFTER_NS, &mut h.sink, &mut h.records);
+    assert_eq!(h.planner.status().compute_faults, 1, "counted once");
+
+    // Dropping the planner returns although the thread is still in its job (a watchdog fails
+    // the test instead of letting it hang).
+    let dropped = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let watch = dropped.clone();
+    std::thread::spawn(move || {
+        std::thread::sleep(std::time::Duration::from_secs(60));
+        if !watch.load(std::sync::atomic::Ordering::Acquire) {
+            eprintln!("dropping the planner waited for the hung compute thread");
+            std::process::exit(1);
+        }
+    });
+    let script = h.script.clone();
+    drop(h);
+    dropped.store(true, std::sync::atomic::Ordering::Release);
+    script.store(Script::Score as u8, std::sync::atomic::Ordering::Release);
+}
+
 // A fresh daemon (no stamp order yet) gets the batch a policy re-sends after the restart: stamped
 // 3 s ago, due 2.5 s ago. Older than a frame may be to plan from, so it is answered without
 // setpoints; a batch only just past its deadline still gets candidate 0. (Before, the old one

@@ -238,7 +238,8 @@ pub fn serve<E: ChunkExecutor>(
         planner.pump(monotonic_ns(), &mut decisions, observer);
         let now = monotonic_ns();
         let faults = planner.consecutive_compute_faults();
-        if now >= next_status_ns || faults >= MAX_CONSECUTIVE_COMPUTE_FAULTS {
+        let hung = planner.compute_hung();
+        if now >= next_status_ns || faults >= MAX_CONSECUTIVE_COMPUTE_FAULTS || hung {
             let status = planner.status_mut();
             status.log_records_dropped = observer.log_records_dropped();
             status.send_failures = decisions.send_failures + status_failures;
@@ -248,11 +249,15 @@ pub fn serve<E: ChunkExecutor>(
             observer.on_status(planner.status());
             next_status_ns = now + status_period_ns;
         }
-        if faults >= MAX_CONSECUTIVE_COMPUTE_FAULTS {
-            // Every batch of the last few got a fallback: the compute side is broken, not
-            // the input. Answer what is accepted, then exit non-zero so a supervisor
-            // restarts us.
-            fault_exit = Some(faults);
+        if faults >= MAX_CONSECUTIVE_COMPUTE_FAULTS || hung {
+            // Every batch of the last few got a fallback, or the compute thread no longer
+            // ends its jobs: the compute side is broken, not the input. Answer what is
+            // accepted, then exit non-zero so a supervisor restarts us.
+            fault_exit = Some(if hung {
+                "the compute thread stopped responding to cancels".to_string()
+            } else {
+                format!("the compute thread panicked on {faults} batches in a row")
+            });
             break;
         }
     }
@@ -263,9 +268,7 @@ pub fn serve<E: ChunkExecutor>(
     observer.on_status(planner.status());
     drop(guards);
     match fault_exit {
-        Some(faults) => Err(IoError(format!(
-            "the compute thread panicked on {faults} batches in a row; exiting for a restart"
-        ))),
+        Some(why) => Err(IoError(format!("{why}; exiting for a restart"))),
         None => Ok(*planner.status()),
     }
 }

@@ -63,6 +63,11 @@ pub struct PlannerSettings {
     pub stamp: DecisionStamp,
 }
 
+/// How long a job cancelled at its deadline may take to end before the compute thread counts as
+/// hung [ns]. The CPU backend checks its cancel between blocks (milliseconds), a device backend
+/// between launches; a job still running seconds after its cancel will not end.
+pub const COMPUTE_HUNG_AFTER_NS: u64 = 5_000_000_000;
+
 /// The job on the compute thread, as the I/O thread tracks it.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct InFlight {
@@ -117,6 +122,9 @@ pub struct Planner<E: ChunkExecutor> {
     pub(super) consecutive_faults: u32,
     /// [`Planner::shut_down`] ran: admitted batches are answered, not planned.
     pub(super) stopping: bool,
+    /// The job in flight ignored its cancel for [`COMPUTE_HUNG_AFTER_NS`] (see
+    /// [`Planner::compute_hung`]).
+    pub(super) compute_hung: bool,
 }
 
 impl<E: ChunkExecutor> Planner<E> {
@@ -153,6 +161,7 @@ impl<E: ChunkExecutor> Planner<E> {
             robot_stamp: StampOrder::default(),
             consecutive_faults: 0,
             stopping: false,
+            compute_hung: false,
         }
     }
 
@@ -176,6 +185,16 @@ impl<E: ChunkExecutor> Planner<E> {
     /// exits non-zero when this passes its limit, so a supervisor restarts a clean daemon.
     pub fn consecutive_compute_faults(&self) -> u32 {
         self.consecutive_faults
+    }
+
+    /// The compute thread stopped responding: a job cancelled at its deadline had not ended
+    /// [`COMPUTE_HUNG_AFTER_NS`] later (a backend call that ignores the cancel, e.g. a hung
+    /// device). Every batch is still answered on time, but nothing is planned any more and
+    /// a thread cannot be stopped from outside: the I/O thread answers what is accepted and
+    /// exits non-zero, so a supervisor restarts a clean daemon. Counted in
+    /// `Status.compute_faults`.
+    pub fn compute_hung(&self) -> bool {
+        self.compute_hung
     }
 
     /// Decisions published less than one plugin loop tick before their trajectory's activation,
@@ -221,9 +240,28 @@ impl<E: ChunkExecutor> Planner<E> {
         // deadline that could lower it.
         self.outbox.reserve.decay_to(cx.now_ns);
         self.collect_result(cx);
+        self.detect_hung_compute(cx.now_ns);
         self.enforce_deadline(cx);
         self.expire_pending(cx);
         self.dispatch(cx);
+    }
+
+    /// Flags the compute as hung once the job cancelled at its deadline has outlived its cancel
+    /// by [`COMPUTE_HUNG_AFTER_NS`] (once: one fault).
+    fn detect_hung_compute(&mut self, now_ns: u64) {
+        let Some(cancelled_ns) = self.in_flight.and_then(|f| f.deadline_cancel_ns) else {
+            return;
+        };
+        if self.compute_hung || now_ns.saturating_sub(cancelled_ns) < COMPUTE_HUNG_AFTER_NS {
+            return;
+        }
+        self.compute_hung = true;
+        self.status.compute_faults += 1;
+        self.status.last_fault_ns = now_ns;
+        tracing::error!(
+            cancelled_ms_ago = now_ns.saturating_sub(cancelled_ns) / 1_000_000,
+            "the compute job ignores its cancel: the compute thread is hung"
+        );
     }
 
     /// The raw state a candidate starts from: the measured robot state if we have one, else

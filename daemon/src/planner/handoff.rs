@@ -191,13 +191,28 @@ fn panic_message(payload: &(dyn core::any::Any + Send)) -> String {
     }
 }
 
+/// How long dropping the handle waits for the compute thread to end its job and exit.
+pub const JOIN_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
+
 impl Drop for ComputeHandle {
     fn drop(&mut self) {
         self.slot.cancel.store(true, Ordering::Release);
         self.slot.shutdown.store(true, Ordering::Release);
         self.worker.unpark();
-        if let Some(join) = self.join.take() {
+        let Some(join) = self.join.take() else { return };
+        // A hung job (a backend call that ignores its cancel) would hold the daemon's exit
+        // forever, and the exit is what lets a supervisor restart it: wait a bounded time, then
+        // leave the thread to the process's end.
+        let start = std::time::Instant::now();
+        while !join.is_finished() && start.elapsed() < JOIN_TIMEOUT {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        if join.is_finished() {
             let _ = join.join();
+        } else {
+            tracing::error!(
+                "the compute thread did not end within {JOIN_TIMEOUT:?} of its stop; left behind"
+            );
         }
     }
 }

@@ -54,6 +54,11 @@ pub enum Script {
     Inf = 3,
     /// Computes until cancelled (a job still in flight when the daemon stops).
     Stall = 4,
+    /// Ignores its cancel (a hung backend call): the next job switches the script to `Hung`
+    /// and stays in `plan` until the script is changed.
+    Hang = 5,
+    /// A job is inside its hang (set by the backend).
+    Hung = 6,
 }
 
 pub struct ScriptedBackend {
@@ -73,6 +78,13 @@ impl PlanBackend for ScriptedBackend {
         cancel: &AtomicBool,
         out: &mut PlanResult,
     ) -> Result<(), BackendError> {
+        if self.script.load(Ordering::Acquire) == Script::Hang as u8 {
+            self.script.store(Script::Hung as u8, Ordering::Release);
+            while self.script.load(Ordering::Acquire) == Script::Hung as u8 {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            return Err(BackendError::Cancelled);
+        }
         if self.script.load(Ordering::Acquire) == Script::Stall as u8 {
             while !cancel.load(Ordering::Acquire) {
                 std::thread::sleep(Duration::from_millis(1));
