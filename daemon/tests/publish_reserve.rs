@@ -107,3 +107,73 @@ fn the_start_up_timing_reports_the_slowest_run() {
     assert_eq!(slow.runs, 3);
     assert!(slow.forgotten_after_last_run);
 }
+
+/// A sink whose every send takes `send_ns` of real time (a slow publication), stamped after it.
+struct SlowSink {
+    decisions: Vec<Box<shm_types::PlanDecision>>,
+    send_ns: u64,
+}
+impl daemon::planner::outbox::DecisionSink for SlowSink {
+    fn publish(&mut self, d: &mut shm_types::PlanDecision) -> Option<u64> {
+        std::thread::sleep(std::time::Duration::from_nanos(self.send_ns));
+        let t = now();
+        d.published_ns = t;
+        d.header.stamp_ns = t;
+        let mut copy = <shm_types::PlanDecision as shm_types::wire::WireMessage>::boxed_zeroed();
+        *copy = *d;
+        self.decisions.push(copy);
+        Some(t)
+    }
+}
+
+// A burst of five batches sharing one deadline while the job in flight overruns its predicted
+// time: the queued ones become hopeless one by one (each could no longer start in time behind
+// those ahead of it) and the loop, which sleeps until the planner's next instant, is woken at
+// each of those instants, so their fallbacks go out one at a time. (Before, nothing woke it
+// before the shared fallback instant, where the in-flight and all four queued fallbacks went out
+// back to back, 3 ms each, and the last ones missed the deadline.)
+#[test]
+fn a_burst_sharing_one_deadline_is_answered_on_time_when_the_compute_overruns() {
+    // weaverd's default margin (5 ms): the in-flight fallback's own send (3 ms) fits with room
+    // for a late wake; each queued one added at the shared instant would not.
+    let mut h = Harness::with_settings(daemon::planner::cycle::PlannerSettings {
+        margin_ns: 5 * MS,
+        ..settings()
+    });
+    h.context(3);
+    h.set_script(Script::Stall);
+    h.planner.observe_cost(1, 10 * MS);
+    h.planner.observe_publish_cost(3 * MS);
+    let mut sink = SlowSink {
+        decisions: Vec::new(),
+        send_ns: 3 * MS,
+    };
+    let deadline = now() + 200 * MS;
+    for seq in 1..=5 {
+        let mut b = batch(seq, 3, 1, SECOND);
+        b.deadline_ns = deadline;
+        h.planner
+            .on_batch(&b, 1, now(), &mut sink, &mut h.records)
+            .unwrap();
+    }
+    assert!(
+        sink.decisions.is_empty(),
+        "all five admitted, none hopeless yet"
+    );
+    // The I/O loop: sleep until the planner's next instant, then pump.
+    while sink.decisions.len() < 5 && now() < deadline + SECOND {
+        let wake = h.planner.next_wake_ns(now()).min(SECOND);
+        std::thread::sleep(std::time::Duration::from_nanos(wake));
+        h.planner.pump(now(), &mut sink, &mut h.records);
+    }
+    assert_eq!(sink.decisions.len(), 5);
+    for d in &sink.decisions {
+        assert_eq!(d.reason(), Some(DecisionReason::FallbackDeadline));
+        assert!(
+            d.published_ns <= d.deadline_ns,
+            "batch {} answered {:.1} ms after the deadline",
+            d.batch_seq,
+            (d.published_ns - d.deadline_ns) as f64 / 1e6
+        );
+    }
+}

@@ -19,8 +19,20 @@ impl<E: ChunkExecutor> Planner<E> {
                 at = at.min(self.flight_fallback_at_ns(f));
             }
         }
-        for p in self.queue.iter() {
-            at = at.min(self.fallback_at_ns(p.batch.deadline_ns, p.received_ns));
+        let one = self.cost.predict_ns(1) as u64;
+        let busy = self.in_flight.is_some();
+        for (i, p) in self.queue.iter().enumerate() {
+            let fallback_at = self.fallback_at_ns(p.batch.deadline_ns, p.received_ns);
+            at = at.min(fallback_at);
+            if i > 0 || busy {
+                // The instant [`Planner::expire_pending`] finds it hopeless (it could no longer
+                // start in time behind the ones ahead of it, even with the compute free now):
+                // the fallbacks of batches that share one instant then go out one at a time
+                // before it, instead of all together at it and past the deadline. Just after
+                // the instant, as the rule is strict.
+                let hopeless_at = fallback_at.saturating_sub((i as u64 + 1).saturating_mul(one));
+                at = at.min(hopeless_at.saturating_add(1));
+            }
         }
         at.saturating_sub(now_ns)
     }
