@@ -120,8 +120,9 @@ pub struct LoggerConfig {
     /// all, then every write fails with `ENOSPC` as on a full disk (see `disk.rs`).
     pub simulate_disk_full_after_bytes: Option<u64>,
     /// At start, recover every `*.mcap.partial` in `dir` (left by a crash) into
-    /// `*.recovered.mcap` before the new session's first file is opened. Assumes one daemon
-    /// per directory: another live writer's `.partial` would be taken for a crashed one.
+    /// `*.recovered.mcap` before the new session's first file is opened; a partial with damage
+    /// in the middle is kept as `*.mcap.damaged` (see [`recover::recover_partials`]). Assumes one
+    /// daemon per directory: another live writer's `.partial` would be taken for a crashed one.
     pub recover_on_start: bool,
 }
 

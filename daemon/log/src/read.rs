@@ -22,7 +22,7 @@ use shm_types::wire::{boxed_from_bytes, copy_from_bytes};
 
 /// Largest record the reader accepts [bytes]: far above any record we write, low enough that a
 /// corrupted length field cannot make the reader allocate the machine's memory.
-const RECORD_LENGTH_LIMIT: usize = 256 << 20;
+pub(crate) const RECORD_LENGTH_LIMIT: usize = 256 << 20;
 
 /// Most bytes handed to the parser per read request [bytes].
 const READ_STEP: usize = 1 << 20;
@@ -184,6 +184,32 @@ pub fn visit_reader(
         .with_validate_data_section_crc(strict)
         .with_validate_summary_section_crc(strict)
         .with_record_length_limit(RECORD_LENGTH_LIMIT);
+    visit_with(source, options, strict, visit)
+}
+
+/// Calls `visit` with what one top-level record (opcode, length and body, no magic) holds: the
+/// record itself, or a chunk's records (its CRC checked). Recovery walks a damaged file record
+/// by record with it, so one bad chunk does not end the walk.
+pub(crate) fn visit_one_record(
+    record: &[u8],
+    visit: &mut dyn FnMut(Record<'_>) -> Result<(), LogReadError>,
+) -> Result<(), LogReadError> {
+    let options = LinearReaderOptions::default()
+        .with_skip_start_magic(true)
+        .with_skip_end_magic(true)
+        .with_validate_chunk_crcs(true)
+        // Check a chunk's CRC before yielding its records: a damaged chunk yields none.
+        .with_prevalidate_chunk_crcs(true)
+        .with_record_length_limit(RECORD_LENGTH_LIMIT);
+    visit_with(&mut &record[..], options, false, visit)
+}
+
+fn visit_with(
+    source: &mut dyn Read,
+    options: LinearReaderOptions,
+    strict: bool,
+    visit: &mut dyn FnMut(Record<'_>) -> Result<(), LogReadError>,
+) -> Result<(), LogReadError> {
     let body = || -> Result<(), LogReadError> {
         let mut reader = LinearReader::new_with_options(options);
         while let Some(event) = reader.next_event() {

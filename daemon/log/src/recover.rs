@@ -2,9 +2,14 @@
 //! into a new, finished and indexed file.
 //!
 //! The killed writer leaves complete chunks up to its last `flush()`, then at most one open chunk
-//! whose header still has placeholder lengths and no summary. The lenient linear reader yields
-//! everything before the first unreadable record; that prefix is re-written with fresh channel
-//! ids (schemas, channels, metadata and attachments included) and `finish()`ed.
+//! whose header still has placeholder lengths and no summary (the *torn tail*). Recovery walks
+//! the file's top-level records by their length fields and re-writes what each holds with fresh
+//! channel ids (schemas, channels, metadata and attachments included), then `finish()`es.
+//!
+//! Damage in the middle (a chunk failing its CRC, a zeroed or torn page) is not a torn tail: a
+//! damaged record whose length field is intact is skipped and the walk goes on; damage to the
+//! framing itself ends the walk there. Either way [`RecoverReport::lost_data`] says so, and
+//! [`recover_partials`] keeps such an input (renamed `*.mcap.damaged`) instead of deleting it.
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -12,10 +17,10 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use mcap::records::{MessageHeader, Record};
+use mcap::records::{op, MessageHeader, Record};
 use mcap::{Attachment, Writer};
 
-use super::read::{visit_records, LogReadError};
+use super::read::{visit_one_record, LogReadError};
 use super::writer::write_options;
 use super::LogCompression;
 
@@ -27,6 +32,27 @@ pub struct RecoverReport {
     pub attachments: u64,
     /// Why reading stopped before the end, `None` if the input was complete.
     pub stopped_by: Option<String>,
+    /// Input bytes walked (records copied or skipped): how far recovery got.
+    pub read_bytes: u64,
+    /// Size of the input [bytes].
+    pub input_bytes: u64,
+    /// Reading stopped at damage, not at a torn tail: the bytes after `read_bytes` may hold
+    /// records it could not reach.
+    pub stopped_at_damage: bool,
+    /// Damaged top-level records skipped (a chunk failing its CRC, say); the first one's error.
+    pub skipped_records: u64,
+    pub skipped_by: Option<String>,
+    /// Messages dropped because the record declaring their channel was lost.
+    pub orphan_messages: u64,
+    /// Where [`recover_partials`] kept a damaged input instead of deleting it.
+    pub kept_input: Option<PathBuf>,
+}
+
+impl RecoverReport {
+    /// True when the input holds data the recovered file lacks (beyond a crash's torn tail).
+    pub fn lost_data(&self) -> bool {
+        self.stopped_at_damage || self.skipped_records > 0 || self.orphan_messages > 0
+    }
 }
 
 /// Recovery failures (the input's own damage is not one: it ends the readable prefix).
@@ -75,7 +101,8 @@ impl<W: std::io::Write + std::io::Seek> Rewriter<W> {
                 self.channels.insert(c.id, id);
             }
             Record::Message { header, data } => {
-                // A message before its channel is a writer bug; it cannot be re-indexed, skip it.
+                // A message before its channel (a writer bug, or the channel's chunk was
+                // damaged) cannot be re-indexed: skip it, counted.
                 if let Some(&channel_id) = self.channels.get(&header.channel_id) {
                     let header = MessageHeader {
                         channel_id,
@@ -83,6 +110,8 @@ impl<W: std::io::Write + std::io::Seek> Rewriter<W> {
                     };
                     self.out.write_to_known_channel(&header, &data)?;
                     self.report.messages += 1;
+                } else {
+                    self.report.orphan_messages += 1;
                 }
             }
             Record::Metadata(m) => {
@@ -105,35 +134,107 @@ impl<W: std::io::Write + std::io::Seek> Rewriter<W> {
     }
 }
 
-/// Rewrites the readable prefix of `input` (bytes of an MCAP file, finished or not) into `out`.
+/// Opcode and length in front of every top-level record [bytes].
+const RECORD_HEAD: usize = 9;
+
+/// How the walk over the top-level records ended early.
+enum Stop {
+    /// The last record runs past the end of the input: what a crash leaves.
+    TornTail(String),
+    /// The framing is broken before the end: what follows cannot be reached.
+    Damage(String),
+}
+
+/// Rewrites every readable record of `input` (bytes of an MCAP file, finished or not) into `out`.
 pub fn recover_bytes<W: std::io::Write + std::io::Seek>(
     input: &[u8],
     out: W,
 ) -> Result<RecoverReport, RecoverError> {
+    if !input.starts_with(mcap::MAGIC) {
+        return Err(RecoverError::Unreadable("no MCAP magic".into()));
+    }
     let writer = write_options(LogCompression::Lz4, 128 * 1024).create(out)?;
     let mut rw = Rewriter {
         out: writer,
         schemas: BTreeMap::new(),
         channels: BTreeMap::new(),
-        report: RecoverReport::default(),
+        report: RecoverReport {
+            input_bytes: input.len() as u64,
+            ..RecoverReport::default()
+        },
     };
     let mut write_error: Option<mcap::McapError> = None;
-    let mut visit = |record: Record<'_>| -> Result<(), LogReadError> {
-        rw.record(record).map_err(|e| {
-            let msg = e.to_string();
-            write_error = Some(e);
-            LogReadError::Aborted(msg)
-        })
-    };
-    let read = visit_records(input, false, &mut visit);
-    if let Some(err) = write_error {
-        return Err(RecoverError::Write(err));
-    }
-    if let Err(err) = read {
-        if rw.report.messages == 0 && rw.channels.is_empty() && rw.report.metadata == 0 {
-            return Err(RecoverError::Unreadable(err.to_string()));
+    let mut pos = mcap::MAGIC.len();
+    let mut stop = None;
+    while pos < input.len() {
+        let rest = &input[pos..];
+        let Some(head) = rest.get(..RECORD_HEAD) else {
+            stop = Some(Stop::TornTail(format!(
+                "torn tail: {} bytes of a record head at byte {pos}",
+                rest.len()
+            )));
+            break;
+        };
+        let opcode = head[0];
+        let len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes"));
+        let body = rest.len() - RECORD_HEAD;
+        if len > body as u64 {
+            // An open chunk keeps the writer's placeholder length (all ones); a record cut by the
+            // crash declares a length a record can have. Anything else is a damaged length field.
+            let torn = len == u64::MAX || len <= super::read::RECORD_LENGTH_LIMIT as u64;
+            let why =
+                format!("record 0x{opcode:02x} at byte {pos} declares {len} bytes, {body} left");
+            stop = Some(if torn {
+                Stop::TornTail(format!("torn tail: {why}"))
+            } else {
+                Stop::Damage(format!("damaged record length: {why}"))
+            });
+            break;
         }
-        rw.report.stopped_by = Some(err.to_string());
+        if opcode == op::DATA_END || opcode == op::FOOTER {
+            // The summary only repeats (and indexes) what the data section holds.
+            pos = input.len();
+            break;
+        }
+        if !(op::HEADER..=op::DATA_END).contains(&opcode) {
+            stop = Some(Stop::Damage(format!(
+                "damaged data: no record starts at byte {pos} (opcode 0x{opcode:02x})"
+            )));
+            break;
+        }
+        let record = &rest[..RECORD_HEAD + len as usize];
+        let mut visit = |record: Record<'_>| -> Result<(), LogReadError> {
+            rw.record(record).map_err(|e| {
+                let msg = e.to_string();
+                write_error = Some(e);
+                LogReadError::Aborted(msg)
+            })
+        };
+        let read = visit_one_record(record, &mut visit);
+        if let Some(err) = write_error {
+            return Err(RecoverError::Write(err));
+        }
+        if let Err(err) = read {
+            rw.report.skipped_records += 1;
+            rw.report
+                .skipped_by
+                .get_or_insert_with(|| format!("record 0x{opcode:02x} at byte {pos}: {err}"));
+        }
+        pos += record.len();
+    }
+    rw.report.read_bytes = pos as u64;
+    if let Some(stop) = stop {
+        let why = match stop {
+            Stop::TornTail(why) => why,
+            Stop::Damage(why) => {
+                rw.report.stopped_at_damage = true;
+                why
+            }
+        };
+        if rw.report.messages == 0 && rw.channels.is_empty() && rw.report.metadata == 0 {
+            return Err(RecoverError::Unreadable(why));
+        }
+        rw.report.stopped_by = Some(why);
     }
     rw.out.finish()?;
     Ok(rw.report)
@@ -173,8 +274,11 @@ pub fn recover_file(input: &Path, output: &Path) -> Result<RecoverReport, Recove
     Ok(report)
 }
 
-/// Recovers every `*.mcap.partial` in `dir` (left by a crashed daemon) into `*.recovered.mcap`,
-/// removing each partial once its recovery succeeded. Returns (partial, report or error) per file.
+/// Recovers every `*.mcap.partial` in `dir` (left by a crashed daemon) into `*.recovered.mcap`.
+/// A partial whose recovery kept everything it holds is removed; one that lost data to damage
+/// ([`RecoverReport::lost_data`]) is renamed `*.mcap.damaged` (see `kept_input`), so nothing is
+/// deleted that was not recovered and it is not recovered again at the next start; one that
+/// could not be recovered stays. Returns (partial, report or error) per file.
 pub fn recover_partials(dir: &Path) -> Vec<(PathBuf, Result<RecoverReport, RecoverError>)> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Vec::new();
@@ -192,9 +296,24 @@ pub fn recover_partials(dir: &Path) -> Vec<(PathBuf, Result<RecoverReport, Recov
                 "{}.recovered.mcap",
                 name.trim_end_matches(".mcap.partial")
             ));
-            let result = recover_file(&partial, &output);
-            if result.is_ok() {
-                let _ = std::fs::remove_file(&partial);
+            let mut result = recover_file(&partial, &output);
+            match &mut result {
+                Ok(report) if report.lost_data() => {
+                    let kept = PathBuf::from(format!(
+                        "{}.mcap.damaged",
+                        name.trim_end_matches(".mcap.partial")
+                    ));
+                    if !kept.exists() && std::fs::rename(&partial, &kept).is_ok() {
+                        report.kept_input = Some(kept);
+                    } else {
+                        // Left as it is: recovered again at the next start, never deleted.
+                        report.kept_input = Some(partial.clone());
+                    }
+                }
+                Ok(_) => {
+                    let _ = std::fs::remove_file(&partial);
+                }
+                Err(_) => {}
             }
             (partial, result)
         })

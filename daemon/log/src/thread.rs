@@ -127,8 +127,29 @@ impl Logger {
             .collect();
         for (path, result) in &recovered {
             match result {
+                Ok(r) if r.lost_data() => {
+                    let kept = r.kept_input.as_deref().unwrap_or(path);
+                    tracing::error!(
+                        file = %path.display(),
+                        kept = %kept.display(),
+                        messages = r.messages,
+                        read_bytes = r.read_bytes,
+                        input_bytes = r.input_bytes,
+                        skipped_records = r.skipped_records,
+                        orphan_messages = r.orphan_messages,
+                        "recovered part of a damaged crashed decision log, the input is kept: {}",
+                        r.stopped_by.as_deref().or(r.skipped_by.as_deref()).unwrap_or("")
+                    )
+                }
                 Ok(r) => {
-                    tracing::info!(file = %path.display(), messages = r.messages, "recovered a crashed decision log")
+                    tracing::info!(
+                        file = %path.display(),
+                        messages = r.messages,
+                        read_bytes = r.read_bytes,
+                        input_bytes = r.input_bytes,
+                        "recovered a crashed decision log: {}",
+                        r.stopped_by.as_deref().unwrap_or("complete")
+                    )
                 }
                 Err(e) => {
                     tracing::error!(file = %path.display(), "could not recover a crashed decision log: {e}")

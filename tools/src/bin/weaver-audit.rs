@@ -230,8 +230,20 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
                 report.attachments,
                 output.display()
             );
-            if let Some(why) = report.stopped_by {
-                println!("input ended early: {why}");
+            if let Some(why) = &report.stopped_by {
+                println!(
+                    "input ended early at byte {} of {}: {why}",
+                    report.read_bytes, report.input_bytes
+                );
+            }
+            if let Some(why) = &report.skipped_by {
+                println!(
+                    "skipped {} damaged records (first: {why})",
+                    report.skipped_records
+                );
+            }
+            if report.lost_data() {
+                println!("the input holds data that could not be recovered: keep it");
             }
         }
     }

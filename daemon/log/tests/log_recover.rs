@@ -1,0 +1,149 @@
+//! Start-up recovery of a crashed `.partial` with damage in the middle (a chunk failing its CRC,
+//! as after a torn page): the chunks after the damage are recovered too, the damaged input is kept
+//! beside the recovered file (never deleted), and the report says what was lost.
+
+mod log_common;
+
+use std::time::{Duration, Instant};
+
+use log_common::*;
+use weaver_log::read::{read_log, ReadOptions};
+use weaver_log::recover::recover_partials;
+use weaver_log::{LogContext, Logger, LoggerConfig};
+
+const PUSHED: u64 = 12;
+
+/// A finished log whose decisions each sit in their own chunk (one flush per decision).
+fn chunked_log(dir: &std::path::Path) -> std::path::PathBuf {
+    let mut config = LoggerConfig::new(dir);
+    config.flush_interval = Duration::from_millis(2);
+    config.recover_on_start = false;
+    config.log_frames = false;
+    let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
+    for seq in 1..=PUSHED {
+        fill_decision(&mut record, seq);
+        assert!(p.decisions.push(&record));
+        // Bounded wait for the flush that closes this decision's chunk (a hang becomes a failure).
+        let end = Instant::now() + Duration::from_secs(30);
+        while logger.stats().flushed[0] < seq {
+            assert!(Instant::now() < end, "timed out waiting for flush {seq}");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    let report = logger.shutdown().unwrap();
+    report.files[0].clone()
+}
+
+/// (offset, length, message start time) of every top-level chunk record of an MCAP file.
+fn chunks(bytes: &[u8]) -> Vec<(usize, usize, u64)> {
+    let mut out = Vec::new();
+    let mut pos = mcap::MAGIC.len();
+    while pos + 9 <= bytes.len() {
+        let opcode = bytes[pos];
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        if opcode == mcap::records::op::DATA_END {
+            break;
+        }
+        if opcode == mcap::records::op::CHUNK {
+            let start = u64::from_le_bytes(bytes[pos + 9..pos + 17].try_into().unwrap());
+            out.push((pos, 9 + len, start));
+        }
+        pos += 9 + len;
+    }
+    out
+}
+
+/// The chunk that holds decision `seq` (its first message is the decision, logged at
+/// `published_ns`; the logger's own stats are stamped later, with the machine's clock).
+fn chunk_of(bytes: &[u8], seq: u64) -> (usize, usize) {
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
+    fill_decision(&mut record, seq);
+    let (at, len, _) = chunks(bytes)
+        .into_iter()
+        .find(|c| c.2 == record.published_ns)
+        .expect("a chunk starts with the decision");
+    (at, len)
+}
+
+#[test]
+fn a_chunk_damaged_mid_file_loses_only_itself_and_the_input_is_kept() {
+    let dir = temp_dir("log-recover-damage");
+    let finished = chunked_log(&dir.join("src"));
+    let mut bytes = std::fs::read(&finished).unwrap();
+    // A chunk in the middle: flip a byte in its compressed data (its CRC no longer matches).
+    let (at, len) = chunk_of(&bytes, PUSHED / 2);
+    bytes[at + len / 2] ^= 0x5A;
+    let crash = dir.join("crash");
+    std::fs::create_dir_all(&crash).unwrap();
+    let partial = crash.join("weaver-20261224T000000Z-0000.mcap.partial");
+    std::fs::write(&partial, &bytes).unwrap();
+
+    let results = recover_partials(&crash);
+    assert_eq!(results.len(), 1);
+    let report = results[0].1.as_ref().expect("recovered");
+    println!("{report:?}");
+    let recovered = read_log(
+        &crash.join("weaver-20261224T000000Z-0000.recovered.mcap"),
+        ReadOptions::strict(),
+    )
+    .unwrap();
+    let seqs: Vec<u64> = recovered.decisions.iter().map(|d| d.batch_seq).collect();
+    // Everything after the damaged chunk is there: only that chunk's records are missing.
+    assert!(
+        seqs.contains(&PUSHED),
+        "the last decision is lost: {seqs:?}"
+    );
+    let expected: Vec<u64> = (1..=PUSHED).filter(|&s| s != PUSHED / 2).collect();
+    assert_eq!(seqs, expected);
+    assert!(
+        report.lost_data() && report.skipped_records == 1,
+        "{report:?}"
+    );
+    assert_eq!(report.read_bytes, report.input_bytes);
+
+    // The damaged input is kept, byte for byte, and not taken for a new crash at the next start.
+    let kept = report
+        .kept_input
+        .as_ref()
+        .expect("the damaged input is kept");
+    assert!(!partial.exists());
+    assert_eq!(std::fs::read(kept).unwrap(), bytes);
+    assert!(recover_partials(&crash).is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_zeroed_page_mid_file_keeps_the_input_and_reports_where_recovery_stopped() {
+    let dir = temp_dir("log-recover-zeroed");
+    let finished = chunked_log(&dir.join("src"));
+    let mut bytes = std::fs::read(&finished).unwrap();
+    // Zero from a middle chunk's head on: its framing is gone, so the walk cannot go past it.
+    let (at, _) = chunk_of(&bytes, PUSHED / 2);
+    let end = (at + 4096).min(bytes.len());
+    bytes[at..end].fill(0);
+    let crash = dir.join("crash");
+    std::fs::create_dir_all(&crash).unwrap();
+    let partial = crash.join("weaver-20261224T000000Z-0000.mcap.partial");
+    std::fs::write(&partial, &bytes).unwrap();
+
+    let results = recover_partials(&crash);
+    let report = results[0].1.as_ref().expect("recovered");
+    println!("{report:?}");
+    assert!(report.stopped_at_damage && report.lost_data(), "{report:?}");
+    assert_eq!(report.read_bytes, at as u64, "stopped at the damage");
+    let recovered = read_log(
+        &crash.join("weaver-20261224T000000Z-0000.recovered.mcap"),
+        ReadOptions::strict(),
+    )
+    .unwrap();
+    let seqs: Vec<u64> = recovered.decisions.iter().map(|d| d.batch_seq).collect();
+    assert_eq!(seqs, (1..PUSHED / 2).collect::<Vec<_>>());
+    let kept = report
+        .kept_input
+        .as_ref()
+        .expect("the damaged input is kept");
+    assert_eq!(std::fs::read(kept).unwrap(), bytes);
+    assert!(!partial.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
