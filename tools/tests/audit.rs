@@ -401,3 +401,53 @@ fn replay_comparison_is_bit_exact_and_finds_missing_inputs() {
     assert!(report.not_replayable[0].1.contains("/camera/latents"));
     assert!(!report.all_agree());
 }
+
+/// Two daemon runs that start in the same UTC second write separate files with separate session
+/// ids, so `report` gives each run its own page and replay never mixes their inputs.
+#[test]
+fn two_runs_started_in_one_second_stay_two_runs() {
+    let dir = temp_dir("audit-two-runs");
+    // Start at the beginning of a second, so both runs likely fall in it.
+    let now = || {
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+    };
+    let second = now().as_secs();
+    while now().as_secs() == second {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let a = session(&dir, true);
+    let b = session(&dir, true);
+    assert_ne!(a, b, "the second run overwrote the first run's file");
+    let out = dir.join("report.html");
+    let o = audit(&["report", s(&dir), "-o", s(&out)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let pages: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "html"))
+        .collect();
+    assert_eq!(pages.len(), 2, "one page per run: {pages:?}");
+
+    // Replay keys inputs by session: each run's decisions find their own run's frames.
+    let options = ReadOptions {
+        strict: true,
+        frames: true,
+        tasks: true,
+    };
+    let logs = vec![
+        read_log(&a, options).unwrap(),
+        read_log(&b, options).unwrap(),
+    ];
+    assert_ne!(logs[0].session(), logs[1].session());
+    let report = replay_logs(
+        &logs,
+        &mut Scripted {
+            flip_advantage_of: None,
+            wrong_choice_of: None,
+        },
+    );
+    assert_eq!(report.checked, 2 * (DECISIONS + LATE), "{report:?}");
+    assert!(report.all_agree());
+}

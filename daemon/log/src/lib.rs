@@ -9,8 +9,12 @@
 //! `flush_interval` (closing the chunk, so a crash loses at most that interval), rotates files by
 //! size or age and writes the summary (`finish()`) at shutdown.
 //!
-//! # File format (one file per rotation: `<prefix>-<UTC session start>-<index>.mcap`)
-//! * written as `.mcap.partial`, renamed to `.mcap` once finished; chunked (`chunk_bytes`, lz4 by
+//! # File format (one file per rotation: `<prefix>-<session>-<index>.mcap`)
+//! * session = `<UTC start, YYYYmmddTHHMMSSZ>-p<pid>`, with `-1`, `-2`, … appended while files of
+//!   that id exist in the directory (or the process already used it), so a run never reuses an
+//!   earlier run's name; `<index>` is 4 digits, so names sort in start and rotation order;
+//! * written as `.mcap.partial` (never over an existing file), renamed to `.mcap` once finished
+//!   (never over an existing file); chunked (`chunk_bytes`, lz4 by
 //!   default, zstd with `compression_threads(0)` optional), every index and CRC on;
 //! * metadata `weaver.log` (daemon version, record version and size, session, file index, clock),
 //!   metadata `weaver.context` (caller's key/values) and one attachment per [`LogAttachment`]

@@ -292,17 +292,17 @@ pub fn recover_partials(dir: &Path) -> Vec<(PathBuf, Result<RecoverReport, Recov
         .into_iter()
         .map(|partial| {
             let name = partial.to_string_lossy();
-            let output = PathBuf::from(format!(
-                "{}.recovered.mcap",
-                name.trim_end_matches(".mcap.partial")
-            ));
+            let stem = name.trim_end_matches(".mcap.partial");
+            // An earlier recovery's output is never replaced.
+            let output = std::iter::once(format!("{stem}.recovered.mcap"))
+                .chain((1u32..).map(|n| format!("{stem}.recovered-{n}.mcap")))
+                .map(PathBuf::from)
+                .find(|p| !p.exists())
+                .expect("a free name");
             let mut result = recover_file(&partial, &output);
             match &mut result {
                 Ok(report) if report.lost_data() => {
-                    let kept = PathBuf::from(format!(
-                        "{}.mcap.damaged",
-                        name.trim_end_matches(".mcap.partial")
-                    ));
+                    let kept = PathBuf::from(format!("{stem}.mcap.damaged"));
                     if !kept.exists() && std::fs::rename(&partial, &kept).is_ok() {
                         report.kept_input = Some(kept);
                     } else {

@@ -76,6 +76,76 @@ fn utc_stamp(unix_s: u64) -> String {
     )
 }
 
+/// A session id no file in `dir` uses yet and this process has not handed out before:
+/// `<UTC start second>-p<pid>`, then `-1`, `-2`, … The second alone repeats (two runs in one
+/// second, a clock stepped back, two loggers in one process), and a repeated id would overwrite
+/// the earlier run's files.
+fn unique_session(dir: &Path, prefix: &str, unix_s: u64, pid: u32) -> String {
+    // Loggers of one process may start side by side in one directory, before either has a file.
+    static HANDED_OUT: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+    let mut handed_out = HANDED_OUT.lock().unwrap_or_else(|e| e.into_inner());
+    let session = free_session(dir, prefix, unix_s, pid, &handed_out);
+    handed_out.push(session.clone());
+    session
+}
+
+fn free_session(dir: &Path, prefix: &str, unix_s: u64, pid: u32, taken: &[String]) -> String {
+    let names: Vec<String> = std::fs::read_dir(dir)
+        .map(|entries| {
+            entries
+                .filter_map(|e| e.ok()?.file_name().into_string().ok())
+                .collect()
+        })
+        .unwrap_or_default();
+    let used = |session: &str| {
+        let head = format!("{prefix}-{session}-");
+        taken.iter().any(|t| t == session) || names.iter().any(|n| n.starts_with(&head))
+    };
+    let base = format!("{}-p{pid}", utc_stamp(unix_s));
+    if !used(&base) {
+        return base;
+    }
+    (1u64..)
+        .map(|n| format!("{base}-{n}"))
+        .find(|s| !used(s))
+        .expect("a free suffix")
+}
+
+/// Renames `from` to `to` unless `to` exists (atomically where the filesystem supports it): a
+/// finished log is never replaced.
+fn rename_noreplace(from: &Path, to: &Path) -> std::io::Result<()> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = |p: &Path| {
+        std::ffi::CString::new(p.as_os_str().as_bytes())
+            .map_err(|_| std::io::Error::from(std::io::ErrorKind::InvalidInput))
+    };
+    let (a, b) = (c(from)?, c(to)?);
+    // SAFETY: two valid NUL-terminated paths, relative to the working directory.
+    let rc = unsafe {
+        libc::renameat2(
+            libc::AT_FDCWD,
+            a.as_ptr(),
+            libc::AT_FDCWD,
+            b.as_ptr(),
+            libc::RENAME_NOREPLACE,
+        )
+    };
+    if rc == 0 {
+        return Ok(());
+    }
+    let err = std::io::Error::last_os_error();
+    match err.raw_os_error() {
+        // A filesystem (or kernel) without RENAME_NOREPLACE: check, then rename.
+        Some(libc::EINVAL | libc::ENOSYS) => {
+            if to.exists() {
+                return Err(std::io::Error::from(std::io::ErrorKind::AlreadyExists));
+            }
+            std::fs::rename(from, to)
+        }
+        _ => Err(err),
+    }
+}
+
 /// The open file and its bookkeeping.
 struct OpenFile {
     writer: Writer<BufWriter<LogFileWriter>>,
@@ -119,7 +189,7 @@ impl FileSink {
             .duration_since(UNIX_EPOCH)
             .map_or(0, |d| d.as_secs());
         Self {
-            session: utc_stamp(unix_s),
+            session: unique_session(&config.dir, &config.file_prefix, unix_s, std::process::id()),
             quota: config.simulate_disk_full_after_bytes.map(DiskQuota::new),
             context,
             next_index: 0,
@@ -158,7 +228,12 @@ impl FileSink {
             path: path.to_path_buf(),
             source,
         };
-        let file = File::create(&partial).map_err(|e| io(e, &partial))?;
+        // Never truncate a file left by another run (an unrecovered partial, say).
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(&partial)
+            .map_err(|e| io(e, &partial))?;
         let stat = file.try_clone().map_err(|e| io(e, &partial))?;
         let started = write_options(self.config.compression, self.config.chunk_bytes)
             .create(BufWriter::with_capacity(
@@ -424,8 +499,8 @@ impl FileSink {
         if self.config.sync_data {
             let _ = file.stat.sync_data();
         }
-        std::fs::rename(&file.partial, &file.final_path).map_err(|source| LogError::Io {
-            path: file.partial.clone(),
+        rename_noreplace(&file.partial, &file.final_path).map_err(|source| LogError::Io {
+            path: file.final_path.clone(),
             source,
         })?;
         self.finished.push(file.final_path);
@@ -456,5 +531,53 @@ mod tests {
         assert_eq!(super::utc_stamp(0), "19700101T000000Z");
         // 2000-02-29 12:34:56 UTC (a leap day) = 951827696.
         assert_eq!(super::utc_stamp(951_827_696), "20000229T123456Z");
+    }
+
+    #[test]
+    fn a_session_id_in_use_in_the_directory_gets_a_suffix() {
+        let dir = std::env::temp_dir().join(format!("weaver-session-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let id = |dir: &std::path::Path| super::free_session(dir, "weaver", 0, 42, &[]);
+        assert_eq!(id(&dir), "19700101T000000Z-p42");
+        std::fs::write(
+            dir.join("weaver-19700101T000000Z-p42-0000.mcap.partial"),
+            b"",
+        )
+        .unwrap();
+        assert_eq!(id(&dir), "19700101T000000Z-p42-1");
+        std::fs::write(dir.join("weaver-19700101T000000Z-p42-1-0003.mcap"), b"").unwrap();
+        assert_eq!(id(&dir), "19700101T000000Z-p42-2");
+        // Another prefix or pid does not count; an id handed out in this process does.
+        assert_eq!(
+            super::free_session(&dir, "other", 0, 42, &[]),
+            "19700101T000000Z-p42"
+        );
+        assert_eq!(
+            super::free_session(&dir, "weaver", 0, 4, &[]),
+            "19700101T000000Z-p4"
+        );
+        let taken = ["19700101T000000Z-p4".to_string()];
+        assert_eq!(
+            super::free_session(&dir, "weaver", 0, 4, &taken),
+            "19700101T000000Z-p4-1"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_finished_file_is_never_replaced() {
+        let dir = std::env::temp_dir().join(format!("weaver-noreplace-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let (a, b) = (dir.join("a"), dir.join("b"));
+        std::fs::write(&a, b"new").unwrap();
+        std::fs::write(&b, b"old").unwrap();
+        assert!(super::rename_noreplace(&a, &b).is_err());
+        assert_eq!(std::fs::read(&b).unwrap(), b"old");
+        std::fs::remove_file(&b).unwrap();
+        super::rename_noreplace(&a, &b).unwrap();
+        assert_eq!(std::fs::read(&b).unwrap(), b"new");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
