@@ -560,14 +560,17 @@ pub fn run(
         status_period_ns,
         stop,
     );
-    let log_records_dropped = observer.dropped();
+    let mut log_records_dropped = observer.dropped();
     drop(planner);
     drop(observer);
     // The log is finished even when serving failed (e.g. repeated compute faults).
     if let Some(logger) = logger {
-        logger
+        let report = logger
             .shutdown()
             .map_err(|e| StartError::Logger(e.to_string()))?;
+        // The final drain can still lose records: the report has the last word.
+        log_records_dropped = report.lost_records();
+        crate::observer::log_shutdown_report(&report);
     }
     let status = served.map_err(|e| StartError::Serve(e.to_string()))?;
     Ok(RunReport {

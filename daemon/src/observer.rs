@@ -54,9 +54,37 @@ impl LogObserver {
         }
     }
 
-    /// Records dropped by full queues so far.
+    /// Records the logger lost so far: refused by full queues or lost to I/O failures
+    /// (`Status::log_records_dropped`).
     pub fn dropped(&self) -> u64 {
-        self.producers.as_ref().map_or(0, |p| p.dropped())
+        self.producers.as_ref().map_or(0, |p| p.lost_records())
+    }
+}
+
+/// Prints what the logger reports at shutdown: an operator sees a lossy log at the stop, not
+/// only in the `error!` lines of the moment the disk failed.
+pub fn log_shutdown_report(report: &weaver_log::LogReport) {
+    let s = &report.stats;
+    let dropped: u64 = report.dropped.iter().sum();
+    let lost: u64 = s.lost.iter().sum();
+    if dropped > 0 || lost > 0 || s.write_errors > 0 {
+        tracing::warn!(
+            files = report.files.len(),
+            decisions_written = s.written[0],
+            queue_full = dropped,
+            decisions_lost_io = s.lost[0],
+            lost_io = lost,
+            abandoned_unflushed = s.abandoned.iter().sum::<u64>(),
+            write_errors = s.write_errors,
+            "decision log finished with lost records"
+        );
+    } else {
+        tracing::info!(
+            files = report.files.len(),
+            decisions_written = s.written[0],
+            flushes = s.flushes,
+            "decision log finished"
+        );
     }
 }
 

@@ -688,7 +688,9 @@ typedef struct Status {
    */
   uint64_t late_results;
   /**
-   * Decision records dropped because the logger queue was full.
+   * Records the logger lost (all kinds: decisions, frames, tasks, robot states, statuses):
+   * refused by a full queue, or lost to an I/O failure (not written, or written into a file
+   * abandoned after a write error before a flush confirmed them). 0 with logging off.
    */
   uint64_t log_records_dropped;
   /**

@@ -68,7 +68,9 @@ pub struct Status {
     pub decisions_late: u64,
     /// Compute results that arrived after the fallback was sent (discarded).
     pub late_results: u64,
-    /// Decision records dropped because the logger queue was full.
+    /// Records the logger lost (all kinds: decisions, frames, tasks, robot states, statuses):
+    /// refused by a full queue, or lost to an I/O failure (not written, or written into a file
+    /// abandoned after a write error before a flush confirmed them). 0 with logging off.
     pub log_records_dropped: u64,
     /// Decisions per [`crate::DecisionReason`] `[REASON_COUNT]`.
     pub decisions_by_reason: [u64; REASON_COUNT],

@@ -537,7 +537,7 @@ fn a_full_log_disk_never_stops_the_decisions() {
     .iter()
     .map(|s| s.to_string())
     .collect();
-    let daemon = Proc::spawn(&program("weaverd"), &args, &dir, "weaverd");
+    let mut daemon = Proc::spawn(&program("weaverd"), &args, &dir, "weaverd");
     assert!(
         client.wait_for_daemon(Duration::from_secs(60)),
         "daemon did not come up: {}",
@@ -574,4 +574,24 @@ fn a_full_log_disk_never_stops_the_decisions() {
         .filter(|p| std::fs::metadata(p).is_ok_and(|m| m.len() > 0))
         .collect();
     assert_eq!(partials.len(), 1, "the abandoned file: {partials:?}");
+    // The loss is visible to the operator: in Status (records the logger lost, queue full or
+    // I/O failure) and in the logger's report when weaverd stops.
+    let status = wait_status(&client, "the log loss in Status", |s| {
+        s.log_records_dropped > 0
+    });
+    assert!(status.log_records_dropped > 0);
+    daemon.signal(15); // SIGTERM: the clean stop that finishes the log
+    assert_eq!(
+        daemon.wait_timeout(Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        daemon.stderr()
+    );
+    assert!(
+        daemon
+            .stderr()
+            .contains("decision log finished with lost records"),
+        "no shutdown report: {}",
+        daemon.stderr()
+    );
 }

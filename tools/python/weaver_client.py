@@ -361,7 +361,7 @@ class Status(ctypes.Structure):
         ("decisions_published", c_uint64),
         ("decisions_late", c_uint64),
         ("late_results", c_uint64),
-        ("log_records_dropped", c_uint64),
+        ("log_records_dropped", c_uint64),  # records the logger lost: queue full or I/O failure
         ("decisions_by_reason", c_uint64 * REASON_COUNT),  # per DecisionReason
         ("last_compute_ns", c_uint64),  # [ns]
         ("last_latency_ns", c_uint64),  # receive-to-publish [ns]

@@ -156,6 +156,10 @@ pub const LOG_STATS_JSON_SCHEMA: &str = r#"{
     "file_index": {"type": "integer"},
     "written": {"type": "object", "additionalProperties": {"type": "integer"}},
     "dropped": {"type": "object", "additionalProperties": {"type": "integer"}},
+    "flushed": {"type": "object", "additionalProperties": {"type": "integer"}},
+    "lost": {"type": "object", "additionalProperties": {"type": "integer"}},
+    "abandoned": {"type": "object", "additionalProperties": {"type": "integer"}},
+    "lost_io": {"type": "integer"},
     "write_errors": {"type": "integer"}
   },
   "required": ["file_index", "written", "dropped"]

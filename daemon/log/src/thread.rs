@@ -25,16 +25,31 @@ pub struct LogProducers {
     pub tasks: RecordSink<TaskEmbedding>,
     pub robot_states: RecordSink<RobotState>,
     pub statuses: RecordSink<Status>,
+    /// The logger thread's counters (read-only here: its I/O losses).
+    counters: Arc<Counters>,
 }
 
 impl LogProducers {
-    /// Records refused by full queues, all kinds together (for `Status::log_records_dropped`).
+    /// Records refused by full queues, all kinds together.
     pub fn dropped(&self) -> u64 {
         self.decisions.dropped()
             + self.frames.dropped()
             + self.tasks.dropped()
             + self.robot_states.dropped()
             + self.statuses.dropped()
+    }
+
+    /// Records the logger lost so far, all kinds together: refused by full queues, or lost to
+    /// I/O failures ([`LoggerStats::lost`]). For `Status::log_records_dropped`. Two relaxed
+    /// loads per kind, no lock.
+    pub fn lost_records(&self) -> u64 {
+        let io: u64 = self
+            .counters
+            .lost
+            .iter()
+            .map(|n| n.load(Ordering::Relaxed))
+            .sum();
+        self.dropped() + io
     }
 }
 
@@ -47,8 +62,15 @@ struct Counters {
     flushed: [AtomicU64; 5],
     flushes: AtomicU64,
     write_errors: AtomicU64,
-    /// Records consumed while no file was open (after a write error).
+    /// Records consumed while no file was open (after a write error), or whose write failed.
     lost_io: AtomicU64,
+    /// Per kind: `lost_io` plus `abandoned`.
+    lost: [AtomicU64; 5],
+    /// Per kind: records written into a file that was then abandoned after a write error
+    /// before a flush confirmed them (they may or may not be in its `.partial`).
+    abandoned: [AtomicU64; 5],
+    /// Per kind: `written` at the last successful flush or abandon (logger thread only).
+    settled: [AtomicU64; 5],
     files_finished: AtomicU64,
 }
 
@@ -61,7 +83,14 @@ pub struct LoggerStats {
     pub flushed: [u64; 5],
     pub flushes: u64,
     pub write_errors: u64,
+    /// Records consumed while no file was open, or whose write failed (all kinds).
     pub lost_io: u64,
+    /// Records lost to I/O failures, per kind: those of `lost_io`, plus those written into a file
+    /// abandoned after a write error before a flush confirmed them (`abandoned`; its `.partial`
+    /// may still hold some of these, so this is an upper bound of what the disk lacks).
+    pub lost: [u64; 5],
+    /// Per kind, the written-then-abandoned part of `lost`.
+    pub abandoned: [u64; 5],
     pub files_finished: u64,
 }
 
@@ -73,6 +102,13 @@ pub struct LogReport {
     pub stats: LoggerStats,
     /// Records dropped by full queues, per kind.
     pub dropped: [u64; 5],
+}
+
+impl LogReport {
+    /// Records the logger lost, all kinds: refused by full queues or lost to I/O failures.
+    pub fn lost_records(&self) -> u64 {
+        self.dropped.iter().chain(&self.stats.lost).sum()
+    }
 }
 
 /// Handle of the logger thread. Dropping it shuts the logger down cleanly (drain, finish).
@@ -204,6 +240,7 @@ impl Logger {
             tasks,
             robot_states,
             statuses,
+            counters: counters.clone(),
         };
         Ok((
             Logger {
@@ -257,6 +294,8 @@ fn snapshot(c: &Counters) -> LoggerStats {
         flushes: c.flushes.load(Ordering::Relaxed),
         write_errors: c.write_errors.load(Ordering::Relaxed),
         lost_io: c.lost_io.load(Ordering::Relaxed),
+        lost: load(&c.lost),
+        abandoned: load(&c.abandoned),
         files_finished: c.files_finished.load(Ordering::Relaxed),
     }
 }
@@ -274,6 +313,10 @@ fn stats_json(sink: &FileSink, counters: &Counters, dropped: [u64; 5]) -> Vec<u8
         "file_index": sink.current_index(),
         "written": map(s.written),
         "dropped": map(dropped),
+        "flushed": map(s.flushed),
+        "lost": map(s.lost),
+        "abandoned": map(s.abandoned),
+        "lost_io": s.lost_io,
         "write_errors": s.write_errors,
     });
     value.to_string().into_bytes()
@@ -287,14 +330,40 @@ fn account(result: Result<(), LogError>, kind: usize, sink: &mut FileSink, count
         }
         Err(LogError::NoOpenFile) => {
             counters.lost_io.fetch_add(1, Ordering::Relaxed);
+            counters.lost[kind].fetch_add(1, Ordering::Relaxed);
         }
         Err(err) => {
             counters.write_errors.fetch_add(1, Ordering::Relaxed);
             counters.lost_io.fetch_add(1, Ordering::Relaxed);
+            counters.lost[kind].fetch_add(1, Ordering::Relaxed);
             tracing::error!("decision log write failed, abandoning the file: {err}");
-            sink.abandon();
+            abandon(sink, counters);
         }
     }
+}
+
+/// Marks everything written so far as settled (a flush confirmed it, or it was counted lost).
+fn settle(counters: &Counters) {
+    for (settled, written) in counters.settled.iter().zip(&counters.written) {
+        settled.store(written.load(Ordering::Relaxed), Ordering::Relaxed);
+    }
+}
+
+/// Abandons the open file after a write error, counting as lost what it held unconfirmed: the
+/// records written since the last successful flush (in the writer's buffers or an open chunk).
+fn abandon(sink: &mut FileSink, counters: &Counters) {
+    if !sink.is_open() {
+        return;
+    }
+    for kind in 0..KINDS.len() {
+        let written = counters.written[kind].load(Ordering::Relaxed);
+        let settled = counters.settled[kind].load(Ordering::Relaxed);
+        let unconfirmed = written.saturating_sub(settled);
+        counters.abandoned[kind].fetch_add(unconfirmed, Ordering::Relaxed);
+        counters.lost[kind].fetch_add(unconfirmed, Ordering::Relaxed);
+    }
+    settle(counters);
+    sink.abandon();
 }
 
 /// Takes at most one ring's worth of records from `ring` (bounded, so a producer that outpaces
@@ -351,13 +420,14 @@ fn flush(sink: &mut FileSink, c: &Consumers, counters: &Counters) {
         Ok(()) => {
             for (i, n) in written.iter().enumerate() {
                 counters.flushed[i].store(*n, Ordering::Relaxed);
+                counters.settled[i].store(*n, Ordering::Relaxed);
             }
             counters.flushes.fetch_add(1, Ordering::Relaxed);
         }
         Err(err) => {
             counters.write_errors.fetch_add(1, Ordering::Relaxed);
             tracing::error!("decision log flush failed, abandoning the file: {err}");
-            sink.abandon();
+            abandon(sink, counters);
         }
     }
 }
@@ -397,7 +467,7 @@ fn run(
                 if let Err(err) = finish(&mut sink, &consumers, counters) {
                     counters.write_errors.fetch_add(1, Ordering::Relaxed);
                     first_error.get_or_insert(err);
-                    sink.abandon();
+                    abandon(&mut sink, counters);
                 }
             } else {
                 flush(&mut sink, &consumers, counters);

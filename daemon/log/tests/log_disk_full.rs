@@ -98,6 +98,28 @@ fn a_full_disk_is_counted_loss_with_a_recoverable_partial_and_the_producer_never
             "recovered decision {i} differs"
         );
     }
+
+    // Nothing goes uncounted: every decision is on disk or counted lost. The abandoned file's
+    // records written after its last flush count as lost (some may still be in the partial).
+    assert!(
+        n + s.lost[0] >= PUSHED,
+        "recovered {n} + lost {} < pushed {PUSHED}: {s:?}",
+        s.lost[0]
+    );
+    assert_eq!(s.lost[0], s.lost_io + s.abandoned[0], "{s:?}");
+    assert_eq!(s.written[0] - s.abandoned[0], s.flushed[0], "{s:?}");
+    // The daemon's view (Status::log_records_dropped) and the shutdown report agree.
+    assert_eq!(p.lost_records(), report.lost_records());
+    assert_eq!(report.lost_records(), s.lost[0]);
+    // The log itself says what it lost, per kind.
+    let stats = recovered
+        .last_log_stats
+        .as_ref()
+        .expect("a /log/stats record");
+    for key in ["lost", "abandoned", "flushed", "written", "dropped"] {
+        assert!(stats[key]["decisions"].is_u64(), "{key} missing in {stats}");
+    }
+    assert!(stats["lost_io"].is_u64(), "{stats}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -130,6 +152,8 @@ fn a_disk_already_full_at_start_is_counted_loss_not_a_start_failure() {
         .shutdown()
         .expect("a full disk is not a logger failure");
     assert_eq!(report.stats.written[0], 0);
+    assert_eq!(report.stats.lost[0], 5);
+    assert_eq!(p.lost_records(), 5, "visible to the daemon");
     assert!(report.files.is_empty());
     let left: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
     assert!(left.is_empty(), "no file is left behind: {left:?}");

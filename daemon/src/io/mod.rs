@@ -46,7 +46,7 @@ pub trait IoObserver: DecisionObserver {
     fn on_robot_state(&mut self, state: &RobotState);
     fn on_status(&mut self, status: &Status);
     fn on_rejection(&mut self, stream: Stream, error: &shm_types::ValidationError);
-    /// Records the logger dropped so far (reported in `Status`).
+    /// Records the logger lost so far, queue full or I/O failure (`Status::log_records_dropped`).
     fn log_records_dropped(&self) -> u64;
 }
 

@@ -242,6 +242,10 @@ pub fn render_html(session: &str, logs: &[DigestedLog]) -> Result<String, AuditE
                 "log records dropped (queue full)".into(),
                 summary.log_dropped.values().sum::<u64>().to_string(),
             ],
+            vec![
+                "log records lost (I/O failure)".into(),
+                summary.log_lost.values().sum::<u64>().to_string(),
+            ],
         ],
     );
     let _ = writeln!(

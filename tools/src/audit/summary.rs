@@ -80,6 +80,8 @@ pub struct Summary {
     /// Records the logger refused because its queues were full, per kind (from the last
     /// `/log/stats` of the last file: the counters are cumulative over the session).
     pub log_dropped: BTreeMap<String, u64>,
+    /// Records the logger lost to I/O failures, per kind (same source; older logs lack it).
+    pub log_lost: BTreeMap<String, u64>,
     /// Messages per topic over all files.
     pub topic_counts: BTreeMap<String, u64>,
     /// Files whose reading stopped early (lenient reads only).
@@ -161,17 +163,8 @@ pub fn summarize(logs: &[DigestedLog]) -> Summary {
         chosen_index_histogram: histogram,
         advantage_margin_min: margins.iter().copied().min_by(f64::total_cmp),
         advantage_margin: Spread::of(margins),
-        log_dropped: files
-            .iter()
-            .rev()
-            .find_map(|f| f.last_log_stats.as_ref())
-            .and_then(|v| v["dropped"].as_object())
-            .map(|m| {
-                m.iter()
-                    .map(|(k, v)| (k.clone(), v.as_u64().unwrap_or(0)))
-                    .collect()
-            })
-            .unwrap_or_default(),
+        log_dropped: last_log_counts(&files, "dropped"),
+        log_lost: last_log_counts(&files, "lost"),
         topic_counts,
         torn_files: files
             .iter()
@@ -240,6 +233,13 @@ pub fn render(s: &Summary) -> String {
     if let Some(min) = s.advantage_margin_min {
         line(format!("  smallest margin: {min:e}"));
     }
+    let lost: u64 = s.log_lost.values().sum();
+    if lost > 0 {
+        line(format!(
+            "log records lost to I/O failures: {lost} {:?}",
+            s.log_lost
+        ));
+    }
     let dropped: u64 = s.log_dropped.values().sum();
     line(format!(
         "log records dropped (queue full): {dropped}{}",
@@ -278,4 +278,19 @@ pub fn render(s: &Summary) -> String {
         ));
     }
     out
+}
+
+/// Per-kind counters `key` of the last `/log/stats` of the last file that has one.
+fn last_log_counts(files: &[&weaver_log::read::LogFile], key: &str) -> BTreeMap<String, u64> {
+    files
+        .iter()
+        .rev()
+        .find_map(|f| f.last_log_stats.as_ref())
+        .and_then(|v| v[key].as_object())
+        .map(|m| {
+            m.iter()
+                .map(|(k, v)| (k.clone(), v.as_u64().unwrap_or(0)))
+                .collect()
+        })
+        .unwrap_or_default()
 }
