@@ -434,6 +434,10 @@ pub fn run(
             lc.memory_window_frames = crate::planner::context::FrameRing::capacity_for(layout);
             lc.rotate_bytes = config.log.rotate_mib.max(1) << 20;
             lc.rotate_interval = Duration::from_secs(config.log.rotate_s.max(1));
+            lc.retain_bytes =
+                (config.log.retain_mib > 0).then(|| config.log.retain_mib.saturating_mul(1 << 20));
+            lc.retain_age = (config.log.retain_hours > 0)
+                .then(|| Duration::from_secs(config.log.retain_hours.saturating_mul(3600)));
             lc.queues.decisions = config.log.queue_capacity;
             lc.simulate_write_delay = Duration::from_millis(config.log.simulate_write_delay_ms);
             lc.simulate_disk_full_after_bytes = (config.log.simulate_disk_full_after_bytes > 0)

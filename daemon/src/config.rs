@@ -207,6 +207,12 @@ pub struct LogSection {
     pub rotate_mib: u64,
     /// Rotate files after this long [s].
     pub rotate_s: u64,
+    /// Retention (0 = off, the default): delete the oldest finished log files of this daemon
+    /// while its files in `dir` hold more than this [MiB]; the newest file stays.
+    pub retain_mib: u64,
+    /// Retention (0 = off, the default): delete finished log files older than this [h], except
+    /// the newest.
+    pub retain_hours: u64,
     /// Decision records the queue holds before dropping.
     pub queue_capacity: usize,
     /// Fault injection for stress tests only (0 = off): the logger thread sleeps this long before
@@ -224,6 +230,8 @@ impl Default for LogSection {
             log_latents: true,
             rotate_mib: 512,
             rotate_s: 600,
+            retain_mib: 0,
+            retain_hours: 0,
             queue_capacity: 64,
             simulate_write_delay_ms: 0,
             simulate_disk_full_after_bytes: 0,
@@ -428,6 +436,17 @@ mod tests {
         assert_eq!(c.adapter.setpoint_period_ns, 1_000_000);
         assert!(!c.runtime.mlockall && c.runtime.sched_fifo_priority.is_none());
         assert!(c.model.weights.is_absolute() && c.model.weights.ends_with("m/model.safetensors"));
+    }
+
+    #[test]
+    fn log_retention_is_off_by_default_and_parses() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!((c.log.retain_mib, c.log.retain_hours), (0, 0));
+        let c = parse(&format!(
+            "{MINIMAL}\n[log]\nretain_mib = 100\nretain_hours = 24\n"
+        ))
+        .unwrap();
+        assert_eq!((c.log.retain_mib, c.log.retain_hours), (100, 24));
     }
 
     #[test]

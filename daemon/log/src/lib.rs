@@ -40,6 +40,7 @@ pub mod read;
 pub mod record;
 pub mod recover;
 pub mod replay;
+pub mod retain;
 mod ring;
 pub mod schema;
 mod thread;
@@ -107,6 +108,14 @@ pub struct LoggerConfig {
     pub rotate_bytes: u64,
     /// Start a new file once the current one is this old.
     pub rotate_interval: Duration,
+    /// Retention (None = off): after each finished file (and at start), delete this logger's
+    /// oldest finished files (`<file_prefix>-*.mcap`) while its files in `dir` hold more than
+    /// this many bytes; the newest finished file, `.partial` and `.mcap.damaged` files stay
+    /// (see [`retain::prune`]).
+    pub retain_bytes: Option<u64>,
+    /// Retention (None = off): delete this logger's finished files older than this (by
+    /// modification time), except the newest.
+    pub retain_age: Option<Duration>,
     /// Log every `LatentFrame` on `/camera/latents` (needed for replay).
     pub log_frames: bool,
     /// Frames a decision's context can reach back, `M·t_mem + n_h` (memory frames × memory
@@ -142,6 +151,8 @@ impl LoggerConfig {
             sync_data: false,
             rotate_bytes: 1 << 30,
             rotate_interval: Duration::from_secs(600),
+            retain_bytes: None,
+            retain_age: None,
             log_frames: true,
             // The reference layout: 6 memory frames 5 apart, 2 history frames.
             memory_window_frames: 6 * 5 + 2,

@@ -192,6 +192,8 @@ impl Logger {
                 }
             }
         }
+        // Before the first file: a disk filled by old logs would refuse it.
+        prune(&config, None);
         let counters = Arc::new(Counters::default());
         let mut sink = FileSink::new(config.clone(), context);
         if let Err(err) = sink.open() {
@@ -439,7 +441,26 @@ fn finish(sink: &mut FileSink, c: &Consumers, counters: &Counters) -> Result<(),
     }
     sink.finish()?;
     counters.files_finished.fetch_add(1, Ordering::Relaxed);
+    prune(sink.config(), sink.finished.last().map(PathBuf::as_path));
     Ok(())
+}
+
+/// Applies the retention bound (if any) to the log directory.
+fn prune(config: &LoggerConfig, keep: Option<&std::path::Path>) {
+    let deleted = super::retain::prune(
+        &config.dir,
+        &config.file_prefix,
+        config.retain_bytes,
+        config.retain_age,
+        keep,
+    );
+    if !deleted.is_empty() {
+        tracing::info!(
+            deleted = deleted.len(),
+            newest_deleted = %deleted[deleted.len() - 1].display(),
+            "deleted old decision logs (retention)"
+        );
+    }
 }
 
 fn run(

@@ -208,6 +208,10 @@ impl FileSink {
         }
     }
 
+    pub(crate) fn config(&self) -> &LoggerConfig {
+        &self.config
+    }
+
     pub(crate) fn is_open(&self) -> bool {
         self.file.is_some()
     }
