@@ -36,6 +36,7 @@
 //! (`task_seq`), the actions and seed in the record, the model by `model_id`.
 
 mod disk;
+mod names;
 pub mod read;
 pub mod record;
 pub mod recover;
