@@ -181,6 +181,9 @@ pub fn visit_reader(
     let options = LinearReaderOptions::default()
         .with_skip_end_magic(!strict)
         .with_validate_chunk_crcs(true)
+        // Check a chunk's CRC before yielding its records: otherwise the records of a damaged
+        // chunk reach `visit` before the error at its end, and a lenient read keeps them.
+        .with_prevalidate_chunk_crcs(true)
         .with_validate_data_section_crc(strict)
         .with_validate_summary_section_crc(strict)
         .with_record_length_limit(RECORD_LENGTH_LIMIT);

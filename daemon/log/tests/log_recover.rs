@@ -7,7 +7,7 @@ mod log_common;
 use std::time::{Duration, Instant};
 
 use log_common::*;
-use weaver_log::read::{read_log, ReadOptions};
+use weaver_log::read::{read_log, read_log_bytes, ReadOptions};
 use weaver_log::recover::recover_partials;
 use weaver_log::{LogContext, Logger, LoggerConfig};
 
@@ -145,5 +145,30 @@ fn a_zeroed_page_mid_file_keeps_the_input_and_reports_where_recovery_stopped() {
         .expect("the damaged input is kept");
     assert_eq!(std::fs::read(kept).unwrap(), bytes);
     assert!(!partial.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_lenient_read_of_a_damaged_chunk_returns_no_record_of_it() {
+    let dir = temp_dir("log-lenient-damage");
+    let finished = chunked_log(&dir.join("src"));
+    let mut bytes = std::fs::read(&finished).unwrap();
+    let (at, len) = chunk_of(&bytes, PUSHED / 2);
+    bytes[at + len / 2] ^= 0x5A;
+    let lenient = ReadOptions {
+        strict: false,
+        frames: false,
+        tasks: false,
+    };
+    let read = read_log_bytes(&bytes, lenient).unwrap();
+    assert!(read.tail_error.is_some(), "the damage is reported");
+    // Only the records before the damaged chunk, each intact: none of the damaged chunk's.
+    let seqs: Vec<u64> = read.decisions.iter().map(|d| d.batch_seq).collect();
+    assert_eq!(seqs, (1..PUSHED / 2).collect::<Vec<_>>());
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
+    for d in &read.decisions {
+        fill_decision(&mut record, d.batch_seq);
+        assert!(weaver_log::bytes_of(&**d) == weaver_log::bytes_of(&*record));
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
