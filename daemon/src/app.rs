@@ -434,6 +434,10 @@ pub fn run(
             lc.memory_window_frames = crate::planner::context::FrameRing::capacity_for(layout);
             lc.rotate_bytes = config.log.rotate_mib.max(1) << 20;
             lc.rotate_interval = Duration::from_secs(config.log.rotate_s.max(1));
+            lc.retain_bytes =
+                (config.log.retain_mib > 0).then(|| config.log.retain_mib.saturating_mul(1 << 20));
+            lc.retain_age = (config.log.retain_hours > 0)
+                .then(|| Duration::from_secs(config.log.retain_hours.saturating_mul(3600)));
             lc.queues.decisions = config.log.queue_capacity;
             lc.simulate_write_delay = Duration::from_millis(config.log.simulate_write_delay_ms);
             lc.simulate_disk_full_after_bytes = (config.log.simulate_disk_full_after_bytes > 0)
@@ -560,14 +564,17 @@ pub fn run(
         status_period_ns,
         stop,
     );
-    let log_records_dropped = observer.dropped();
+    let mut log_records_dropped = observer.dropped();
     drop(planner);
     drop(observer);
     // The log is finished even when serving failed (e.g. repeated compute faults).
     if let Some(logger) = logger {
-        logger
+        let report = logger
             .shutdown()
             .map_err(|e| StartError::Logger(e.to_string()))?;
+        // The final drain can still lose records: the report has the last word.
+        log_records_dropped = report.lost_records();
+        crate::observer::log_shutdown_report(&report);
     }
     let status = served.map_err(|e| StartError::Serve(e.to_string()))?;
     Ok(RunReport {

@@ -9,8 +9,12 @@
 //! `flush_interval` (closing the chunk, so a crash loses at most that interval), rotates files by
 //! size or age and writes the summary (`finish()`) at shutdown.
 //!
-//! # File format (one file per rotation: `<prefix>-<UTC session start>-<index>.mcap`)
-//! * written as `.mcap.partial`, renamed to `.mcap` once finished; chunked (`chunk_bytes`, lz4 by
+//! # File format (one file per rotation: `<prefix>-<session>-<index>.mcap`)
+//! * session = `<UTC start, YYYYmmddTHHMMSSZ>-p<pid>`, with `-1`, `-2`, … appended while files of
+//!   that id exist in the directory (or the process already used it), so a run never reuses an
+//!   earlier run's name; `<index>` is 4 digits, so names sort in start and rotation order;
+//! * written as `.mcap.partial` (never over an existing file), renamed to `.mcap` once finished
+//!   (never over an existing file); chunked (`chunk_bytes`, lz4 by
 //!   default, zstd with `compression_threads(0)` optional), every index and CRC on;
 //! * metadata `weaver.log` (daemon version, record version and size, session, file index, clock),
 //!   metadata `weaver.context` (caller's key/values) and one attachment per [`LogAttachment`]
@@ -32,10 +36,12 @@
 //! (`task_seq`), the actions and seed in the record, the model by `model_id`.
 
 mod disk;
+mod names;
 pub mod read;
 pub mod record;
 pub mod recover;
 pub mod replay;
+pub mod retain;
 mod ring;
 pub mod schema;
 mod thread;
@@ -103,6 +109,14 @@ pub struct LoggerConfig {
     pub rotate_bytes: u64,
     /// Start a new file once the current one is this old.
     pub rotate_interval: Duration,
+    /// Retention (None = off): after each finished file (and at start), delete this logger's
+    /// oldest finished files (`<file_prefix>-*.mcap`) while its files in `dir` hold more than
+    /// this many bytes; the newest finished file, `.partial` and `.mcap.damaged` files stay
+    /// (see [`retain::prune`]).
+    pub retain_bytes: Option<u64>,
+    /// Retention (None = off): delete this logger's finished files older than this (by
+    /// modification time), except the newest.
+    pub retain_age: Option<Duration>,
     /// Log every `LatentFrame` on `/camera/latents` (needed for replay).
     pub log_frames: bool,
     /// Frames a decision's context can reach back, `M·t_mem + n_h` (memory frames × memory
@@ -120,8 +134,9 @@ pub struct LoggerConfig {
     /// all, then every write fails with `ENOSPC` as on a full disk (see `disk.rs`).
     pub simulate_disk_full_after_bytes: Option<u64>,
     /// At start, recover every `*.mcap.partial` in `dir` (left by a crash) into
-    /// `*.recovered.mcap` before the new session's first file is opened. Assumes one daemon
-    /// per directory: another live writer's `.partial` would be taken for a crashed one.
+    /// `*.recovered.mcap` before the new session's first file is opened; a partial with damage
+    /// in the middle is kept as `*.mcap.damaged` (see [`recover::recover_partials`]). Assumes one
+    /// daemon per directory: another live writer's `.partial` would be taken for a crashed one.
     pub recover_on_start: bool,
 }
 
@@ -137,6 +152,8 @@ impl LoggerConfig {
             sync_data: false,
             rotate_bytes: 1 << 30,
             rotate_interval: Duration::from_secs(600),
+            retain_bytes: None,
+            retain_age: None,
             log_frames: true,
             // The reference layout: 6 memory frames 5 apart, 2 history frames.
             memory_window_frames: 6 * 5 + 2,

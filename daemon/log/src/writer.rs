@@ -15,6 +15,7 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 
 use super::disk::{DiskQuota, LogFileWriter};
+use super::names::{rename_noreplace, unique_session};
 use super::record::{DecisionRecord, DECISION_RECORD_VERSION};
 use super::schema::*;
 use super::window::FrameWindow;
@@ -52,28 +53,6 @@ pub fn write_options(compression: LogCompression, chunk_bytes: u64) -> WriteOpti
         // zstd would otherwise spawn one worker per physical core on this real-time box.
         .compression_threads(0)
         .library(concat!("weaver-daemon ", env!("CARGO_PKG_VERSION")))
-}
-
-/// UTC `YYYYmmddTHHMMSSZ` of a Unix time, for file names (no calendar crate for one format).
-fn utc_stamp(unix_s: u64) -> String {
-    let days = (unix_s / 86_400) as i64;
-    let secs = unix_s % 86_400;
-    // Howard Hinnant's civil_from_days.
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    format!(
-        "{year:04}{month:02}{day:02}T{:02}{:02}{:02}Z",
-        secs / 3600,
-        secs / 60 % 60,
-        secs % 60
-    )
 }
 
 /// The open file and its bookkeeping.
@@ -119,7 +98,7 @@ impl FileSink {
             .duration_since(UNIX_EPOCH)
             .map_or(0, |d| d.as_secs());
         Self {
-            session: utc_stamp(unix_s),
+            session: unique_session(&config.dir, &config.file_prefix, unix_s, std::process::id()),
             quota: config.simulate_disk_full_after_bytes.map(DiskQuota::new),
             context,
             next_index: 0,
@@ -136,6 +115,10 @@ impl FileSink {
             }),
             config,
         }
+    }
+
+    pub(crate) fn config(&self) -> &LoggerConfig {
+        &self.config
     }
 
     pub(crate) fn is_open(&self) -> bool {
@@ -158,7 +141,12 @@ impl FileSink {
             path: path.to_path_buf(),
             source,
         };
-        let file = File::create(&partial).map_err(|e| io(e, &partial))?;
+        // Never truncate a file left by another run (an unrecovered partial, say).
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(&partial)
+            .map_err(|e| io(e, &partial))?;
         let stat = file.try_clone().map_err(|e| io(e, &partial))?;
         let started = write_options(self.config.compression, self.config.chunk_bytes)
             .create(BufWriter::with_capacity(
@@ -424,8 +412,8 @@ impl FileSink {
         if self.config.sync_data {
             let _ = file.stat.sync_data();
         }
-        std::fs::rename(&file.partial, &file.final_path).map_err(|source| LogError::Io {
-            path: file.partial.clone(),
+        rename_noreplace(&file.partial, &file.final_path).map_err(|source| LogError::Io {
+            path: file.final_path.clone(),
             source,
         })?;
         self.finished.push(file.final_path);
@@ -446,15 +434,5 @@ fn stamp_or_now(stamp_ns: u64) -> u64 {
         stamp_ns
     } else {
         super::monotonic_ns()
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn utc_stamp_matches_known_dates() {
-        assert_eq!(super::utc_stamp(0), "19700101T000000Z");
-        // 2000-02-29 12:34:56 UTC (a leap day) = 951827696.
-        assert_eq!(super::utc_stamp(951_827_696), "20000229T123456Z");
     }
 }
