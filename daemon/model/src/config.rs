@@ -19,6 +19,12 @@ pub const MIN_ROPE_GRID: usize = 32;
 /// Hidden width of the world model's state/action MLPs (hard-coded 512 in the reference).
 pub const WM_MLP_HIDDEN: usize = 512;
 
+/// Largest reward/critic embedding width E accepted from a weights file (the released heads
+/// use 1536, the model width); E sizes the heads' concat buffers.
+pub const MAX_HEAD_EMBED: usize = 8192;
+/// Largest task-vector length accepted from a weights file (CLIP ViT-L/14 gives 768).
+pub const MAX_TASK_DIM: usize = 8192;
+
 /// Largest memory stride `t_memory` accepted [frames]: the daemon's context ring holds
 /// M · t_memory frames, so the stride sizes memory at start.
 pub const MAX_MEMORY_STRIDE: usize = 256;

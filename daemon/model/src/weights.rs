@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use safetensors::SafeTensors;
 use weaver_checkpoint::tensor::{decode_le_f32, DType};
 
-use super::config::{ModelConfig, WM_MLP_HIDDEN};
+use super::config::{ModelConfig, MAX_HEAD_EMBED, MAX_TASK_DIM, WM_MLP_HIDDEN};
 use super::error::LoadError;
 
 /// Affine map y = x · Wᵀ + b.
@@ -177,7 +177,8 @@ impl TensorSet {
             if is_ignorable_buffer(&name) {
                 continue;
             }
-            if shape.iter().product::<usize>() != values.len() {
+            let numel = shape.iter().try_fold(1usize, |n, &s| n.checked_mul(s));
+            if numel != Some(values.len()) {
                 return Err(LoadError::Inconsistent(format!(
                     "{name}: shape {shape:?} does not hold {} values",
                     values.len()
@@ -218,6 +219,9 @@ impl TensorSet {
     }
 
     /// Remove and return a tensor, recording it as missing or mis-shaped if it does not fit.
+    /// A tensor that does not fit comes back empty, not as a zero buffer of the expected shape:
+    /// the load fails at the end anyway, and a config that asks for far more than the file
+    /// holds must not allocate the difference just to say so.
     pub fn take(&mut self, name: &str, shape: &[usize]) -> Vec<f32> {
         if let Some(sy) = self.synth.as_mut() {
             let n: usize = shape.iter().product();
@@ -237,13 +241,13 @@ impl TensorSet {
         match self.tensors.remove(name) {
             None => {
                 self.missing.push(name.to_string());
-                vec![0.0; shape.iter().product()]
+                Vec::new()
             }
             Some((found, values)) => {
                 if found != shape {
                     self.mis_shaped
                         .push((name.to_string(), shape.to_vec(), found));
-                    vec![0.0; shape.iter().product()]
+                    Vec::new()
                 } else {
                     values
                 }
@@ -300,13 +304,18 @@ impl TensorSet {
         let hid = cfg.head_hidden;
         // E and the task size are not config keys the reference resolves the same way
         // (`n_latent` is the CLIP size, not necessarily the task input), so read them off the file.
-        let embed = self
-            .shape(&format!("{prefix}.inp_prj.states.c_proj.weight"))
-            .map_or(cfg.width, |s| s[0]);
+        // Only a matrix with elements and a size within the port's limits may set them: any
+        // other shape (a scalar, [2^40, 0]) keeps the fallback, and `take` reports the tensor
+        // as mis-shaped against it.
+        let embed = match self.shape(&format!("{prefix}.inp_prj.states.c_proj.weight")) {
+            Some(&[e, h]) if h >= 1 && (1..=MAX_HEAD_EMBED).contains(&e) => e,
+            _ => cfg.width,
+        };
         let synth_task = self.synth.as_ref().map_or(1, |s| s.task_dim);
-        let task_dim = self
-            .shape(&format!("{prefix}.inp_prj.task.c_fc.weight"))
-            .map_or(synth_task, |s| s.get(1).copied().unwrap_or(1));
+        let task_dim = match self.shape(&format!("{prefix}.inp_prj.task.c_fc.weight")) {
+            Some(&[h, t]) if h >= 1 && (1..=MAX_TASK_DIM).contains(&t) => t,
+            _ => synth_task,
+        };
         let k = cfg.views.len();
         ScoreHead {
             views: cfg

@@ -278,3 +278,41 @@ fn a_missing_file_is_an_io_error_with_the_path() {
         other => panic!("expected Io, got {other:?}"),
     }
 }
+
+fn reshaped(name: &str, shape: Vec<usize>, values: Vec<f32>) -> Vec<u8> {
+    write_variant(
+        |ts| {
+            let t = ts.iter_mut().find(|(n, _, _)| n == name).unwrap();
+            (t.1, t.2) = (shape, values);
+        },
+        Dtype::F32,
+    )
+}
+
+fn mis_shaped_names(bytes: &[u8]) -> Vec<(String, Vec<usize>)> {
+    match WeaverModel::from_safetensors_bytes(config(), bytes) {
+        Err(LoadError::Mismatch { mis_shaped, .. }) => mis_shaped
+            .into_iter()
+            .map(|(name, _, found)| (name, found))
+            .collect(),
+        other => panic!("expected Mismatch, got {other:?}"),
+    }
+}
+
+// The heads' embedding and task widths are read off tensor shapes. safetensors accepts a
+// rank-0 tensor (1 element) and a zero-element one of any size, so neither may index a shape
+// blindly nor set a width: [2^40, 0] would make every other head tensor 2^40 rows.
+#[test]
+fn head_widths_come_only_from_well_formed_matrices() {
+    let states = "rm.net.inp_prj.states.c_proj.weight";
+    let found = mis_shaped_names(&reshaped(states, vec![], vec![0.0]));
+    assert_eq!(found, vec![(states.to_string(), vec![])]);
+    let found = mis_shaped_names(&reshaped(states, vec![1 << 40, 0], vec![]));
+    assert_eq!(found, vec![(states.to_string(), vec![1 << 40, 0])]);
+    let task = "critic.net.inp_prj.task.c_fc.weight";
+    let found = mis_shaped_names(&reshaped(task, vec![0, 1 << 50], vec![]));
+    assert!(
+        found.contains(&(task.to_string(), vec![0, 1 << 50])),
+        "{found:?}"
+    );
+}
