@@ -19,6 +19,27 @@ pub const MIN_ROPE_GRID: usize = 32;
 /// Hidden width of the world model's state/action MLPs (hard-coded 512 in the reference).
 pub const WM_MLP_HIDDEN: usize = 512;
 
+// Port limits on what `config.yaml` may ask for. Each lies well above the released model
+// (reference §3.7/§10.3: width 1536, 16 units, head MLPs 512 wide, 2 views, 8 state and action
+// dims); they exist so that a typo or a crafted file cannot size a weight list, a RoPE table or
+// a workspace beyond anything a plausible model needs, and so that every product of them fits
+// a `usize` without a check at each use.
+
+/// Largest model width D (`model.n_embed`; released 1536).
+pub const MAX_WIDTH: usize = 8192;
+/// Largest number of BlockCausalDynamics units (`model.n_layers` / 2; released 16).
+pub const MAX_UNITS: usize = 64;
+/// Largest reward/critic MLP hidden width (`model.n_hidden`; released 512).
+pub const MAX_HEAD_HIDDEN: usize = 8192;
+/// Largest number of camera views (`dataset.img_keys`; released 2).
+pub const MAX_VIEWS: usize = 8;
+/// Largest state or action dimension (`dataset.n_states`, `dataset.n_actions`; released 8).
+pub const MAX_STATE_ACTION_DIMS: usize = 1024;
+/// Largest number of denoising steps (`model.val_steps`); the planner refuses more per call.
+pub const MAX_DENOISE_STEPS: usize = 1 << 16;
+/// Largest stagger width (`inference.pyramid_stagger_width`); the planner refuses more per call.
+pub const MAX_STAGGER_WIDTH: usize = 1 << 16;
+
 /// Largest reward/critic embedding width E accepted from a weights file (the released heads
 /// use 1536, the model width); E sizes the heads' concat buffers.
 pub const MAX_HEAD_EMBED: usize = 8192;
@@ -287,6 +308,13 @@ impl ConfigFile {
                 "must divide model.n_embed",
             ));
         }
+        if m.n_embed > MAX_WIDTH {
+            return Err(unsupported(
+                "model.n_embed",
+                m.n_embed,
+                "must be at most 8192 (MAX_WIDTH)",
+            ));
+        }
         let head_dim = m.n_embed / m.n_heads;
         if !head_dim.is_multiple_of(4) {
             return Err(unsupported(
@@ -295,36 +323,59 @@ impl ConfigFile {
                 "head dim n_embed/n_heads must be divisible by 4 (2-D RoPE splits it into two rotate-half axes)",
             ));
         }
-        if m.n_layers == 0 || !m.n_layers.is_multiple_of(2) {
+        if m.n_layers == 0 || !m.n_layers.is_multiple_of(2) || m.n_layers > 2 * MAX_UNITS {
             return Err(unsupported(
                 "model.n_layers",
                 m.n_layers,
-                "must be a positive multiple of n_spatial + 1 = 2",
+                "must be a positive multiple of n_spatial + 1 = 2, at most 128 (MAX_UNITS units)",
             ));
         }
         let n_units = m.n_layers / 2;
         let enc = m.sprint_encoder_blocks.unwrap_or(2);
         let dec = m.sprint_decoder_blocks.unwrap_or(2);
-        if enc == 0 || enc + dec > n_units {
+        if enc == 0 || enc.checked_add(dec).is_none_or(|n| n > n_units) {
             return Err(unsupported(
                 "model.sprint_encoder_blocks",
                 (enc, dec),
                 "need 1 <= encoder and encoder + decoder <= n_layers / 2",
             ));
         }
-        if m.val_steps == 0 {
+        if !(1..=MAX_DENOISE_STEPS).contains(&m.val_steps) {
             return Err(unsupported(
                 "model.val_steps",
-                0,
-                "at least one denoising step",
+                m.val_steps,
+                "must lie in [1, 65536] denoising steps",
+            ));
+        }
+        if !(1..=MAX_HEAD_HIDDEN).contains(&m.n_hidden) {
+            return Err(unsupported(
+                "model.n_hidden",
+                m.n_hidden,
+                "must lie in [1, 8192] (MAX_HEAD_HIDDEN)",
             ));
         }
         let views = self.dataset.img_keys.clone();
-        if views.is_empty() {
+        if views.is_empty() || views.len() > MAX_VIEWS {
             return Err(unsupported(
                 "dataset.img_keys",
                 views,
-                "at least one camera view",
+                "between 1 and 8 (MAX_VIEWS) camera views",
+            ));
+        }
+        let n_states = self.dataset.n_states.unwrap_or(8);
+        if !(1..=MAX_STATE_ACTION_DIMS).contains(&n_states) {
+            return Err(unsupported(
+                "dataset.n_states",
+                n_states,
+                "must lie in [1, 1024] (MAX_STATE_ACTION_DIMS)",
+            ));
+        }
+        let n_actions = self.dataset.n_actions.unwrap_or(8);
+        if !(1..=MAX_STATE_ACTION_DIMS).contains(&n_actions) {
+            return Err(unsupported(
+                "dataset.n_actions",
+                n_actions,
+                "must lie in [1, 1024] (MAX_STATE_ACTION_DIMS)",
             ));
         }
         if self.dataset.image_size.len() != 2 {
@@ -380,6 +431,15 @@ impl ConfigFile {
         schedule
             .check()
             .map_err(|(field, value, reason)| unsupported(field, value, reason))?;
+        // Reference default `pyramid_stagger_width: 1`.
+        let stagger = inf.pyramid_stagger_width.unwrap_or(1);
+        if stagger > MAX_STAGGER_WIDTH {
+            return Err(unsupported(
+                "inference.pyramid_stagger_width",
+                stagger,
+                "must be at most 65536",
+            ));
+        }
         // Reference code fallback is 0.99 when the key is absent.
         let discount = m.discount_factor.unwrap_or(0.99);
         if !(discount > 0.0 && discount <= 1.0) {
@@ -425,16 +485,15 @@ impl ConfigFile {
             rope_grid,
             patches,
             features: VAE_LATENT_CHANNELS * s * s,
-            n_states: self.dataset.n_states.unwrap_or(8),
-            n_actions: self.dataset.n_actions.unwrap_or(8),
+            n_states,
+            n_actions,
             n_history: self.n_history,
             n_memory: self.n_memory_frames,
             t_memory,
             train_horizon: self.horizon.unwrap_or(8),
             val_steps: m.val_steps,
             schedule,
-            // Reference default `pyramid_stagger_width: 1`.
-            stagger: inf.pyramid_stagger_width.unwrap_or(1),
+            stagger,
             discount,
         })
     }

@@ -8,7 +8,9 @@
 use std::sync::atomic::AtomicBool;
 
 use super::blocks::{KvMode, Pass};
-use super::config::{ModelConfig, ScheduleKind, MAX_TEMPORAL_POSITIONS};
+use super::config::{
+    ModelConfig, ScheduleKind, MAX_DENOISE_STEPS, MAX_STAGGER_WIDTH, MAX_TEMPORAL_POSITIONS,
+};
 use super::error::ModelError;
 use super::forward::{decode, embed, trunk, Tap};
 use super::heads::{advantage, argmax_first, pool_patches, score_frames, HeadInputs, HeadScratch};
@@ -160,8 +162,8 @@ fn validate(
         1,
         ws.h_max.min(MAX_TEMPORAL_POSITIONS - c.prefix_frames()),
     )?;
-    check_setting("denoise_steps", s.denoise_steps, 1, 1 << 16)?;
-    check_setting("stagger_width", s.stagger_width, 0, 1 << 16)?;
+    check_setting("denoise_steps", s.denoise_steps, 1, MAX_DENOISE_STEPS)?;
+    check_setting("stagger_width", s.stagger_width, 0, MAX_STAGGER_WIDTH)?;
     check_setting("threads", s.threads, 0, MAX_THREADS)?;
     s.schedule
         .check()

@@ -316,3 +316,54 @@ fn head_widths_come_only_from_well_formed_matrices() {
         "{found:?}"
     );
 }
+
+// Widths, depths and counts size the weight list, the RoPE tables and every workspace buffer,
+// so each has a bound (well above the released model) and sums are checked: 10^12 layers made
+// the loader format 10^13 names, a 2^20 width asked for a 12 TiB qkv buffer, an overflowing
+// SPRINT sum panicked in debug builds and wrapped to "fits" in release.
+#[test]
+fn widths_depths_and_counts_beyond_the_port_limits_are_rejected() {
+    let cases = [
+        ("n_layers: 10", "n_layers: 1000000000000", "model.n_layers"),
+        ("n_layers: 10", "n_layers: 130", "model.n_layers"),
+        ("n_embed: 64", "n_embed: 1048576", "model.n_embed"),
+        (
+            "n_embed: 64",
+            "n_embed: 4611686018427387904",
+            "model.n_embed",
+        ),
+        ("n_hidden: 48", "n_hidden: 0", "model.n_hidden"),
+        ("n_hidden: 48", "n_hidden: 1000000", "model.n_hidden"),
+        ("n_states: 8", "n_states: 0", "dataset.n_states"),
+        ("n_states: 8", "n_states: 100000", "dataset.n_states"),
+        ("n_actions: 8", "n_actions: 100000", "dataset.n_actions"),
+        ("val_steps: 4", "val_steps: 65537", "model.val_steps"),
+        (
+            "pyramid_stagger_width: 0",
+            "pyramid_stagger_width: 1099511627776",
+            "inference.pyramid_stagger_width",
+        ),
+        (
+            "sprint_decoder_blocks: 2",
+            "sprint_decoder_blocks: 18446744073709551615",
+            "model.sprint_encoder_blocks",
+        ),
+        (
+            "  - exterior_1_left\n",
+            "  - exterior_1_left\n  - a\n  - b\n  - c\n  - d\n  - e\n  - f\n  - g\n",
+            "dataset.img_keys",
+        ),
+    ];
+    for (from, to, field) in cases {
+        let text = yaml().replace(from, to);
+        assert_ne!(text, yaml(), "{from} not in the fixture config");
+        assert_eq!(unsupported_field(&text), field, "{to}");
+    }
+    // The limits leave the released architecture (and more) loadable.
+    let big = yaml()
+        .replace("n_embed: 64", "n_embed: 8192")
+        .replace("n_heads: 4", "n_heads: 64")
+        .replace("n_layers: 10", "n_layers: 128")
+        .replace("n_hidden: 48", "n_hidden: 8192");
+    ModelConfig::from_yaml_str(&big).unwrap();
+}
