@@ -40,6 +40,15 @@ pub const MAX_DENOISE_STEPS: usize = 1 << 16;
 /// Largest stagger width (`inference.pyramid_stagger_width`); the planner refuses more per call.
 pub const MAX_STAGGER_WIDTH: usize = 1 << 16;
 
+/// Largest patch pooling `im_encoder.spatial_size` (released 2; F = 16 · s² ≤ 4096).
+pub const MAX_SPATIAL_SIZE: usize = 16;
+/// Largest image side in `dataset.image_size` [px] (released 192 × 320).
+pub const MAX_IMAGE_SIDE_PX: usize = 8192;
+/// Largest patch count per view P (released 240); P sizes the spatial RoPE table.
+pub const MAX_PATCHES: usize = 4096;
+/// Largest latent size per view P · F (released 240 · 64 = 15 360).
+pub const MAX_LATENT_PER_VIEW: usize = 1 << 20;
+
 /// Largest reward/critic embedding width E accepted from a weights file (the released heads
 /// use 1536, the model width); E sizes the heads' concat buffers.
 pub const MAX_HEAD_EMBED: usize = 8192;
@@ -386,9 +395,24 @@ impl ConfigFile {
             ));
         }
         let (rows, cols) = (self.dataset.image_size[0], self.dataset.image_size[1]);
+        if !(1..=MAX_IMAGE_SIDE_PX).contains(&rows) || !(1..=MAX_IMAGE_SIDE_PX).contains(&cols) {
+            return Err(unsupported(
+                "dataset.image_size",
+                (rows, cols),
+                "each side must lie in [1, 8192] pixels (MAX_IMAGE_SIDE_PX)",
+            ));
+        }
         let s = self.im_encoder.spatial_size;
+        if !(1..=MAX_SPATIAL_SIZE).contains(&s) {
+            return Err(unsupported(
+                "im_encoder.spatial_size",
+                s,
+                "must lie in [1, 16] (MAX_SPATIAL_SIZE)",
+            ));
+        }
+        // Both bounds above keep this and every product below far from overflow.
         let cell = VAE_DOWNSAMPLE * s;
-        if s == 0 || rows % cell != 0 || cols % cell != 0 {
+        if !rows.is_multiple_of(cell) || !cols.is_multiple_of(cell) {
             return Err(unsupported(
                 "im_encoder.spatial_size",
                 s,
@@ -398,11 +422,19 @@ impl ConfigFile {
         let (grid_rows, grid_cols) = (rows / cell, cols / cell);
         let rope_grid = grid_rows.max(grid_cols).max(MIN_ROPE_GRID);
         let patches = grid_rows * grid_cols;
-        if patches > rope_grid * rope_grid {
+        if patches > MAX_PATCHES {
             return Err(unsupported(
-                "im_encoder.spatial_size",
-                s,
-                "patch count exceeds the RoPE grid",
+                "dataset.image_size",
+                (rows, cols),
+                "gives more than 4096 patches per view (MAX_PATCHES) at this spatial_size",
+            ));
+        }
+        let features = VAE_LATENT_CHANNELS * s * s;
+        if patches * features > MAX_LATENT_PER_VIEW {
+            return Err(unsupported(
+                "dataset.image_size",
+                (rows, cols),
+                "gives more than 2^20 latent values per view (MAX_LATENT_PER_VIEW)",
             ));
         }
         if self.n_history == 0 {
@@ -459,7 +491,11 @@ impl ConfigFile {
         }
         // The temporal RoPE table has MAX_TEMPORAL_POSITIONS rows: the prefix and at least one
         // imagined frame must fit.
-        if self.n_memory_frames + self.n_history >= MAX_TEMPORAL_POSITIONS {
+        if self
+            .n_memory_frames
+            .checked_add(self.n_history)
+            .is_none_or(|n| n >= MAX_TEMPORAL_POSITIONS)
+        {
             return Err(unsupported(
                 "n_memory_frames",
                 self.n_memory_frames,
@@ -484,7 +520,7 @@ impl ConfigFile {
             grid_cols,
             rope_grid,
             patches,
-            features: VAE_LATENT_CHANNELS * s * s,
+            features,
             n_states,
             n_actions,
             n_history: self.n_history,

@@ -367,3 +367,50 @@ fn widths_depths_and_counts_beyond_the_port_limits_are_rejected() {
         .replace("n_hidden: 48", "n_hidden: 8192");
     ModelConfig::from_yaml_str(&big).unwrap();
 }
+
+// Image size, patch pooling and the frame prefix size the RoPE tables and the context before
+// any weight is read: a 2^61 spatial_size overflowed 8 · s (release: a division by zero), a
+// 32 000 000-pixel side asked the spatial RoPE table for 64 TB, and a u64::MAX memory count
+// overflowed the prefix sum.
+#[test]
+fn image_pooling_and_prefix_values_are_checked_before_anything_is_sized() {
+    let image = |rows: &str, cols: &str| {
+        yaml().replace("  - 192\n  - 320", &format!("  - {rows}\n  - {cols}"))
+    };
+    let cases = [
+        (
+            yaml().replace("spatial_size: 4", "spatial_size: 2305843009213693952"),
+            "im_encoder.spatial_size",
+        ),
+        (
+            yaml().replace("spatial_size: 4", "spatial_size: 0"),
+            "im_encoder.spatial_size",
+        ),
+        (
+            image("0", "0").replace("spatial_size: 4", "spatial_size: 1073741824"),
+            "dataset.image_size",
+        ),
+        (image("32000000", "32000000"), "dataset.image_size"),
+        (image("0", "320"), "dataset.image_size"),
+        // 8192 / 32 = 256 per side: 65 536 patches, within the side limit, beyond the count.
+        (image("8192", "8192"), "dataset.image_size"),
+        (
+            yaml().replace(
+                "n_memory_frames: 6",
+                "n_memory_frames: 18446744073709551615",
+            ),
+            "n_memory_frames",
+        ),
+        (
+            yaml().replace("n_history: 2", "n_history: 18446744073709551615"),
+            "n_memory_frames",
+        ),
+    ];
+    for (text, field) in cases {
+        assert_ne!(text, yaml());
+        assert_eq!(unsupported_field(&text), field);
+    }
+    // The largest patch grid and latent per view that the limits allow still resolve.
+    let c = ModelConfig::from_yaml_str(&image("2048", "2048")).unwrap();
+    assert_eq!((c.patches, c.patches * c.features), (4096, 1 << 20));
+}
