@@ -3,7 +3,8 @@
 //! Nothing in the stream is ever executed: `GLOBAL` may name only the allow-listed constructors in
 //! `torch::Global`, each of which `REDUCE` maps to a fixed Rust builder. Objects live in an arena so memo
 //! references keep Python's aliasing (a dict filled after `BINPUT` is the same dict on `BINGET`);
-//! the final tree is copied out under a node budget so shared sub-objects cannot blow up memory.
+//! the final tree is copied out under a node and byte budget so shared sub-objects cannot blow up
+//! memory.
 
 use std::collections::HashMap;
 
@@ -19,6 +20,36 @@ const MAX_DEPTH: usize = 256;
 /// checkpoints share little, while memo-sharing bombs would otherwise grow exponentially.
 const TREE_NODES_PER_ARENA_NODE: usize = 2;
 const TREE_NODES_FLOOR: usize = 1024;
+/// The copied-out tree may hold this many heap bytes (strings, byte strings, tensor metadata)
+/// per stream byte (plus a floor). Unshared, every string is copied once from the stream and a
+/// tensor's shape and stride take at most 8 bytes per stream byte of their ints (the fixture
+/// checkpoint uses 0.4 per stream byte); a memo reference to a 1 MiB string costs 2 stream
+/// bytes and would otherwise copy 1 MiB.
+const TREE_BYTES_PER_STREAM_BYTE: usize = 4;
+const TREE_BYTES_FLOOR: usize = 1 << 20;
+
+/// What the copied-out tree may still take.
+struct TreeBudget {
+    nodes: usize,
+    bytes: usize,
+}
+
+impl TreeBudget {
+    fn charge(&mut self, nodes: usize, bytes: usize, at: usize) -> Result<(), CheckpointError> {
+        let left = self
+            .nodes
+            .checked_sub(nodes)
+            .zip(self.bytes.checked_sub(bytes));
+        let (n, b) = left.ok_or_else(|| {
+            CheckpointError::pickle(
+                at,
+                "object tree too large: memo references copy more than the stream holds",
+            )
+        })?;
+        (self.nodes, self.bytes) = (n, b);
+        Ok(())
+    }
+}
 
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 enum DictKey {
@@ -67,7 +98,10 @@ pub fn unpickle(data: &[u8]) -> Result<Value, CheckpointError> {
         memo: HashMap::new(),
     };
     let root = vm.run()?;
-    let mut budget = vm.nodes.len() * TREE_NODES_PER_ARENA_NODE + TREE_NODES_FLOOR;
+    let mut budget = TreeBudget {
+        nodes: vm.nodes.len() * TREE_NODES_PER_ARENA_NODE + TREE_NODES_FLOOR,
+        bytes: data.len().saturating_mul(TREE_BYTES_PER_STREAM_BYTE) + TREE_BYTES_FLOOR,
+    };
     vm.to_value(root, 0, &mut budget)
 }
 
@@ -430,17 +464,30 @@ impl<'a> Vm<'a> {
         Ok(())
     }
 
-    fn to_value(&self, id: Id, depth: usize, budget: &mut usize) -> Result<Value, CheckpointError> {
+    fn to_value(
+        &self,
+        id: Id,
+        depth: usize,
+        budget: &mut TreeBudget,
+    ) -> Result<Value, CheckpointError> {
         if depth > MAX_DEPTH {
             return Err(CheckpointError::pickle(
                 self.data.len(),
                 "object nesting too deep",
             ));
         }
-        *budget = budget
-            .checked_sub(1)
-            .ok_or_else(|| CheckpointError::pickle(self.data.len(), "object tree too large"))?;
-        let seq = |ids: &[Id], budget: &mut usize| -> Result<Vec<Value>, CheckpointError> {
+        let heap_bytes = match &self.nodes[id] {
+            Node::Str(s) => s.len(),
+            Node::Bytes(b) => b.len(),
+            Node::Tensor(t) => {
+                t.storage.key.len()
+                    + t.storage.location.len()
+                    + 8 * (t.shape.len() + t.stride.len())
+            }
+            _ => 0,
+        };
+        budget.charge(1, heap_bytes, self.data.len())?;
+        let seq = |ids: &[Id], budget: &mut TreeBudget| -> Result<Vec<Value>, CheckpointError> {
             ids.iter()
                 .map(|&i| self.to_value(i, depth + 1, budget))
                 .collect()

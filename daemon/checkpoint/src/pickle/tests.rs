@@ -119,3 +119,29 @@ fn shared_subtrees_cannot_explode() {
     let e = unpickle(&p).unwrap_err().to_string();
     assert!(e.contains("too large"), "{e}");
 }
+
+#[test]
+fn shared_large_strings_cannot_explode() {
+    // A list of 1024 memo references to one 1 MiB string: 3 arena nodes, 1 GiB if each
+    // reference were copied out unpaid.
+    let l = 1 << 20;
+    let mut p = b"\x80\x02X".to_vec();
+    p.extend((l as u32).to_le_bytes());
+    p.extend(std::iter::repeat_n(b'a', l));
+    p.extend(b"q\x000](");
+    for _ in 0..1024 {
+        p.extend(b"h\x00");
+    }
+    p.extend(b"e.");
+    match unpickle(&p) {
+        Err(e) => assert!(e.to_string().contains("too large"), "{e}"),
+        Ok(_) => panic!("1024 copies of a 1 MiB string accepted"),
+    }
+    // A few copies of a shared string are what real streams hold, and stay accepted.
+    let mut few = p[..p.len() - 2 - 2 * 1024].to_vec();
+    few.extend(b"h\x00h\x00e.");
+    assert_eq!(
+        unpickle(&few).unwrap().as_list().map(<[Value]>::len),
+        Some(2)
+    );
+}
