@@ -12,7 +12,12 @@ use zip::ZipArchive;
 
 use crate::error::CheckpointError;
 use crate::pickle::unpickle;
-use crate::tensor::{Tensor, TensorRef};
+use crate::tensor::{Tensor, TensorRef, MAX_EXPANDED_BYTES};
+
+/// One load may materialise this many bytes per archive byte (plus [`MAX_EXPANDED_BYTES`]):
+/// views of distinct storages never exceed the archive, and a storage shared by two names
+/// (tied weights) doubles it; only views with more elements than their storage go further.
+const MATERIALISED_BYTES_PER_ARCHIVE_BYTE: u64 = 2;
 use crate::value::Value;
 
 /// An opened checkpoint: the unpickled object tree plus lazy access to storage bytes.
@@ -228,6 +233,28 @@ impl<R: Read + Seek> TorchArchive<R> {
     ) -> Result<Vec<Tensor>, CheckpointError> {
         let refs: Vec<&TensorRef> = refs.collect();
         let total = refs.len();
+        // Every view of one small storage, or one expanded view per name, passes its own
+        // checks; summed over a 200 KB pickle they asked for a TiB.
+        let requested = refs.iter().try_fold(0u64, |sum, r| {
+            let numel = r
+                .shape
+                .iter()
+                .try_fold(1u64, |n, &d| n.checked_mul(d as u64))?;
+            sum.checked_add(numel.checked_mul(r.dtype().size_bytes() as u64)?)
+        });
+        let cap = self
+            .archive_len
+            .saturating_mul(MATERIALISED_BYTES_PER_ARCHIVE_BYTE)
+            .saturating_add(MAX_EXPANDED_BYTES);
+        if requested.is_none_or(|b| b > cap) {
+            return Err(CheckpointError::bad_tensor(
+                format!("views of this {}-byte archive", self.archive_len),
+                format!(
+                    "{total} tensors would materialise {} bytes, more than {cap}                      ({MATERIALISED_BYTES_PER_ARCHIVE_BYTE}x the archive + {MAX_EXPANDED_BYTES})",
+                    requested.map_or_else(|| "more than 2^64".into(), |b| b.to_string())
+                ),
+            ));
+        }
         let mut bytes = 0u64;
         let mut uses: HashMap<&str, usize> = HashMap::new();
         for r in &refs {

@@ -4,7 +4,7 @@
 use crate::error::CheckpointError;
 
 /// Largest tensor (bytes) a view may materialise when it has more elements than its storage.
-const MAX_EXPANDED_BYTES: u64 = 64 << 20;
+pub(crate) const MAX_EXPANDED_BYTES: u64 = 64 << 20;
 
 /// Element types of torch storages we can read. All are stored little-endian.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

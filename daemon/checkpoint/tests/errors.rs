@@ -296,3 +296,39 @@ fn ema_on_a_plain_state_dict_is_refused() {
     let e = convert_archive(&mut ar, None, &EMA).unwrap_err();
     assert!(matches!(e, CheckpointError::EmaMismatch(_)), "{e}");
 }
+
+// Each view below is a legal broadcast of one 4-byte storage (16 MiB, under the per-view cap),
+// but eight of them are 128 MiB from a 2 KB archive: the cap holds for the sum, before any
+// storage is read. The same pickle with 16384 names of 64 MiB asked the adapter loader for 1 TiB.
+#[test]
+fn expanded_views_are_capped_in_total_not_only_per_view() {
+    let storage = StorageRef {
+        key: "0".into(),
+        dtype: DType::F32,
+        numel: 1,
+        location: "cpu".into(),
+    };
+    let view = TensorRef::new(storage, 0, vec![1 << 22], vec![0]).unwrap();
+    let root = Value::Dict(
+        (0..8)
+            .map(|i| (Value::Str(format!("k{i}")), Value::Tensor(view.clone())))
+            .collect(),
+    );
+    let pkl = pickle(&root);
+    let one = le_f32(&[1.0]);
+    let bytes = zip_of(&[("crafted/data.pkl", &pkl), ("crafted/data/0", &one)]);
+    let mut ar = TorchArchive::from_bytes(bytes).unwrap();
+    match ar.state_dict(&[]) {
+        Err(CheckpointError::BadTensor { detail, .. }) => {
+            assert!(
+                detail.contains("would materialise 134217728 bytes"),
+                "{detail}"
+            )
+        }
+        Err(e) => panic!("expected BadTensor, got {e}"),
+        Ok(sd) => panic!("{} views materialised", sd.len()),
+    }
+    // Within the cap the same views still load (a broadcast is legal).
+    let sd = ar.state_dict_filtered(&[], |n| n == "k0").unwrap();
+    assert_eq!(sd[0].1.data.len(), 16 << 20);
+}
