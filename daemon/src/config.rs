@@ -374,6 +374,23 @@ impl DaemonConfig {
                 "must be 0 (one per core) ..= 256",
             ));
         }
+        // `libc::CPU_SET` indexes a fixed CPU_SETSIZE-bit mask without a bound check.
+        let cpu_setsize = libc::CPU_SETSIZE as usize;
+        let cpu_invalid = |field, cpu: usize| ConfigError::Invalid {
+            field,
+            message: format!("CPU {cpu} is not below CPU_SETSIZE = {cpu_setsize}"),
+        };
+        if let Some(cpu) = self.runtime.io_cpu.filter(|&c| c >= cpu_setsize) {
+            return Err(cpu_invalid("runtime.io_cpu", cpu));
+        }
+        if let Some(&cpu) = self
+            .runtime
+            .compute_cpus
+            .iter()
+            .find(|&&c| c >= cpu_setsize)
+        {
+            return Err(cpu_invalid("runtime.compute_cpus", cpu));
+        }
         shm_types::WeaverIpc::new(&self.ipc.domain)
             .map_err(|e| invalid("ipc.domain", &e.to_string()))?;
         if self.ipc.root_mode & !0o777 != 0 || self.ipc.root_mode & 0o022 != 0 {
@@ -478,6 +495,30 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    fn invalid_field(text: &str) -> (&'static str, String) {
+        match parse(text) {
+            Err(ConfigError::Invalid { field, message }) => (field, message),
+            other => panic!("expected Invalid, got {other:?}"),
+        }
+    }
+
+    // CPU_SET panics (index out of bounds) on a CPU >= CPU_SETSIZE, in the running daemon
+    // after --check-config passed.
+    #[test]
+    fn cpus_beyond_the_affinity_mask_are_refused_by_the_check() {
+        for (key, value) in [("io_cpu", "1024"), ("compute_cpus", "[2, 1024]")] {
+            let (field, message) =
+                invalid_field(&format!("{MINIMAL}\n[runtime]\n{key} = {value}\n"));
+            assert_eq!(field, format!("runtime.{key}"));
+            assert!(message.contains("1024"), "{message}");
+        }
+        let c = parse(&format!(
+            "{MINIMAL}\n[runtime]\nio_cpu = 1023\ncompute_cpus = [0, 1023]\n"
+        ))
+        .unwrap();
+        assert_eq!(c.runtime.io_cpu, Some(1023));
     }
 
     #[test]
