@@ -324,25 +324,37 @@ impl DaemonConfig {
         if matches!(p.denoise_steps, Some(0)) || matches!(p.denoise_steps, Some(s) if s > 64) {
             return Err(invalid("planner.denoise_steps", "must be 1..=64"));
         }
-        if !(p.deadline_margin_ms.is_finite() && p.deadline_margin_ms >= 0.0) {
-            return Err(invalid(
-                "planner.deadline_margin_ms",
-                "must be a finite value >= 0",
-            ));
-        }
-        if !(p.max_frame_age_ms.is_finite() && p.max_frame_age_ms > 0.0) {
-            return Err(invalid(
-                "planner.max_frame_age_ms",
-                "must be a finite value > 0",
-            ));
-        }
+        // The time settings become nanoseconds by a saturating cast: a value below 1 ms
+        // rounds towards 0 ns (every batch too old, or too far ahead), and a margin as long as
+        // the furthest deadline publishes every decision as a fallback at once.
+        let ms_invalid = |field, value: f64, range: &str| ConfigError::Invalid {
+            field,
+            message: format!("{value} ms is outside {range}"),
+        };
         if !(p.max_deadline_ahead_ms.is_finite()
-            && p.max_deadline_ahead_ms > 0.0
-            && p.max_deadline_ahead_ms <= 3_600_000.0)
+            && (1.0..=3_600_000.0).contains(&p.max_deadline_ahead_ms))
         {
-            return Err(invalid(
+            return Err(ms_invalid(
                 "planner.max_deadline_ahead_ms",
-                "must be a finite value in (0, 3 600 000] (one hour)",
+                p.max_deadline_ahead_ms,
+                "[1, 3 600 000] (1 ms to one hour)",
+            ));
+        }
+        if !(p.deadline_margin_ms.is_finite()
+            && p.deadline_margin_ms >= 0.0
+            && p.deadline_margin_ms < p.max_deadline_ahead_ms)
+        {
+            return Err(ms_invalid(
+                "planner.deadline_margin_ms",
+                p.deadline_margin_ms,
+                "[0, planner.max_deadline_ahead_ms)",
+            ));
+        }
+        if !(p.max_frame_age_ms.is_finite() && (1.0..=86_400_000.0).contains(&p.max_frame_age_ms)) {
+            return Err(ms_invalid(
+                "planner.max_frame_age_ms",
+                p.max_frame_age_ms,
+                "[1, 86 400 000] (1 ms to one day)",
             ));
         }
         if p.horizon_frames > p.action_alignment.max_horizon() {
@@ -519,6 +531,28 @@ mod tests {
         ))
         .unwrap();
         assert_eq!(c.runtime.io_cpu, Some(1023));
+    }
+
+    // Each of these passed the check and then planned nothing: 1e300 ms saturated the margin to
+    // u64::MAX ns (every decision a fallback at once), 1e-7 ms rounded an age or a window to 0 ns.
+    #[test]
+    fn time_settings_that_round_to_zero_or_saturate_are_refused() {
+        for (key, value) in [
+            ("deadline_margin_ms", "1e300"),
+            ("deadline_margin_ms", "60000.0"),
+            ("max_frame_age_ms", "1e-7"),
+            ("max_frame_age_ms", "1e300"),
+            ("max_deadline_ahead_ms", "1e-7"),
+        ] {
+            let (field, message) =
+                invalid_field(&format!("{MINIMAL}\n[planner]\n{key} = {value}\n"));
+            assert_eq!(field, format!("planner.{key}"), "{key} = {value}");
+            assert!(message.contains(" ms is outside"), "{message}");
+        }
+        parse(&format!(
+            "{MINIMAL}\n[planner]\ndeadline_margin_ms = 0.0\nmax_frame_age_ms = 1.0\n"
+        ))
+        .unwrap();
     }
 
     #[test]
