@@ -67,6 +67,7 @@ pub mod convert;
 pub mod error;
 pub mod layout;
 pub mod pickle;
+pub mod safetensors_file;
 pub mod tensor;
 pub mod value;
 

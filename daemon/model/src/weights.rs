@@ -5,7 +5,6 @@
 
 use std::collections::BTreeMap;
 
-use safetensors::SafeTensors;
 use weaver_checkpoint::tensor::{decode_le_f32, DType};
 
 use super::config::{ModelConfig, MAX_HEAD_EMBED, MAX_TASK_DIM, WM_MLP_HIDDEN};
@@ -139,7 +138,8 @@ fn is_ignorable_buffer(name: &str) -> bool {
 impl TensorSet {
     /// Parse a safetensors buffer, converting every float tensor to f32.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, LoadError> {
-        let st = SafeTensors::deserialize(bytes).map_err(|e| LoadError::Format(e.to_string()))?;
+        let st =
+            weaver_checkpoint::safetensors_file::deserialize(bytes).map_err(LoadError::Format)?;
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {
             if is_ignorable_buffer(&name) {

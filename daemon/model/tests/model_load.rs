@@ -414,3 +414,27 @@ fn image_pooling_and_prefix_values_are_checked_before_anything_is_sized() {
     let c = ModelConfig::from_yaml_str(&image("2048", "2048")).unwrap();
     assert_eq!((c.patches, c.patches * c.features), (4096, 1 << 20));
 }
+
+// safetensors 0.8.0 sums the last data offset and the header size unchecked: eight contiguous
+// 2^61 − 1-byte tensors ending at 2^64 − 8 (a 900-byte file, no data) overflowed that sum,
+// a panic in test and debug builds.
+#[test]
+fn data_offsets_past_the_file_are_a_format_error() {
+    let size = (1u64 << 61) - 1;
+    let entries: Vec<String> = (0..8)
+        .map(|i| {
+            format!(
+                "\"t{i}\":{{\"dtype\":\"U8\",\"shape\":[{size}],\"data_offsets\":[{},{}]}}",
+                i * size,
+                (i + 1) * size
+            )
+        })
+        .collect();
+    let header = format!("{{{}}}", entries.join(","));
+    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+    bytes.extend(header.as_bytes());
+    match WeaverModel::from_safetensors_bytes(config(), &bytes) {
+        Err(LoadError::Format(reason)) => assert!(reason.contains("data_offsets"), "{reason}"),
+        other => panic!("expected Format, got {other:?}"),
+    }
+}

@@ -61,10 +61,10 @@ impl AdapterMlp {
 
     /// Loads from safetensors bytes holding `net.{0,2,4}.{weight,bias}` as F32.
     pub fn from_safetensors_bytes(path: &Path, bytes: &[u8]) -> Result<Self, AdapterError> {
-        let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| {
+        let st = weaver_checkpoint::safetensors_file::deserialize(bytes).map_err(|reason| {
             AdapterError::MalformedWeights {
                 path: path.to_path_buf(),
-                reason: e.to_string(),
+                reason,
             }
         })?;
         Self::from_lookup(|name| {
