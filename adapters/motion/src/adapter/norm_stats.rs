@@ -63,10 +63,11 @@ impl NormStats {
             }
             let mut out = [0.0; STATE_DIM];
             for (i, v) in values.iter().enumerate() {
+                // The planner normalises in f32: 1e39 is finite here and +inf there.
                 out[i] = v
                     .as_f64()
-                    .filter(|x| x.is_finite())
-                    .ok_or_else(|| format!("{path}[{i}] is not a finite number"))?;
+                    .filter(|x| x.is_finite() && (*x as f32).is_finite())
+                    .ok_or_else(|| format!("{path}[{i}] = {v} is not a finite f32 number"))?;
             }
             Ok(out)
         };
@@ -82,5 +83,28 @@ impl NormStats {
             }
         }
         Ok(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::NormStats;
+
+    fn stats(state_mean0: &str) -> String {
+        format!(
+            r#"{{"norm_stats":{{"state":{{"mean":[{state_mean0},0,0,0,0,0,0,0],"std":[1,1,1,1,1,1,1,1]}},"actions":{{"mean":[0,0,0,0,0,0,0,0],"std":[1,1,1,1,1,1,1,1]}}}}}}"#
+        )
+    }
+
+    // 1e39 passed the f64 finiteness check and became +inf in the planner's f32 mean, so every
+    // normalised state was -inf and every decision fell back.
+    #[test]
+    fn values_beyond_f32_are_refused_with_their_key() {
+        let e = NormStats::from_json_str(&stats("1e39")).unwrap_err();
+        assert!(e.contains("norm_stats.state.mean[0]"), "{e}");
+        assert_eq!(
+            NormStats::from_json_str(&stats("3e38")).unwrap().state_mean[0],
+            3e38
+        );
     }
 }
