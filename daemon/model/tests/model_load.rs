@@ -278,3 +278,163 @@ fn a_missing_file_is_an_io_error_with_the_path() {
         other => panic!("expected Io, got {other:?}"),
     }
 }
+
+fn reshaped(name: &str, shape: Vec<usize>, values: Vec<f32>) -> Vec<u8> {
+    write_variant(
+        |ts| {
+            let t = ts.iter_mut().find(|(n, _, _)| n == name).unwrap();
+            (t.1, t.2) = (shape, values);
+        },
+        Dtype::F32,
+    )
+}
+
+fn mis_shaped_names(bytes: &[u8]) -> Vec<(String, Vec<usize>)> {
+    match WeaverModel::from_safetensors_bytes(config(), bytes) {
+        Err(LoadError::Mismatch { mis_shaped, .. }) => mis_shaped
+            .into_iter()
+            .map(|(name, _, found)| (name, found))
+            .collect(),
+        other => panic!("expected Mismatch, got {other:?}"),
+    }
+}
+
+// The heads' embedding and task widths are read off tensor shapes. safetensors accepts a
+// rank-0 tensor (1 element) and a zero-element one of any size, so neither may index a shape
+// blindly nor set a width: [2^40, 0] would make every other head tensor 2^40 rows.
+#[test]
+fn head_widths_come_only_from_well_formed_matrices() {
+    let states = "rm.net.inp_prj.states.c_proj.weight";
+    let found = mis_shaped_names(&reshaped(states, vec![], vec![0.0]));
+    assert_eq!(found, vec![(states.to_string(), vec![])]);
+    let found = mis_shaped_names(&reshaped(states, vec![1 << 40, 0], vec![]));
+    assert_eq!(found, vec![(states.to_string(), vec![1 << 40, 0])]);
+    let task = "critic.net.inp_prj.task.c_fc.weight";
+    let found = mis_shaped_names(&reshaped(task, vec![0, 1 << 50], vec![]));
+    assert!(
+        found.contains(&(task.to_string(), vec![0, 1 << 50])),
+        "{found:?}"
+    );
+}
+
+// Widths, depths and counts size the weight list, the RoPE tables and every workspace buffer,
+// so each has a bound (well above the released model) and sums are checked: 10^12 layers made
+// the loader format 10^13 names, a 2^20 width asked for a 12 TiB qkv buffer, an overflowing
+// SPRINT sum panicked in debug builds and wrapped to "fits" in release.
+#[test]
+fn widths_depths_and_counts_beyond_the_port_limits_are_rejected() {
+    let cases = [
+        ("n_layers: 10", "n_layers: 1000000000000", "model.n_layers"),
+        ("n_layers: 10", "n_layers: 130", "model.n_layers"),
+        ("n_embed: 64", "n_embed: 1048576", "model.n_embed"),
+        (
+            "n_embed: 64",
+            "n_embed: 4611686018427387904",
+            "model.n_embed",
+        ),
+        ("n_hidden: 48", "n_hidden: 0", "model.n_hidden"),
+        ("n_hidden: 48", "n_hidden: 1000000", "model.n_hidden"),
+        ("n_states: 8", "n_states: 0", "dataset.n_states"),
+        ("n_states: 8", "n_states: 100000", "dataset.n_states"),
+        ("n_actions: 8", "n_actions: 100000", "dataset.n_actions"),
+        ("val_steps: 4", "val_steps: 65537", "model.val_steps"),
+        (
+            "pyramid_stagger_width: 0",
+            "pyramid_stagger_width: 1099511627776",
+            "inference.pyramid_stagger_width",
+        ),
+        (
+            "sprint_decoder_blocks: 2",
+            "sprint_decoder_blocks: 18446744073709551615",
+            "model.sprint_encoder_blocks",
+        ),
+        (
+            "  - exterior_1_left\n",
+            "  - exterior_1_left\n  - a\n  - b\n  - c\n  - d\n  - e\n  - f\n  - g\n",
+            "dataset.img_keys",
+        ),
+    ];
+    for (from, to, field) in cases {
+        let text = yaml().replace(from, to);
+        assert_ne!(text, yaml(), "{from} not in the fixture config");
+        assert_eq!(unsupported_field(&text), field, "{to}");
+    }
+    // The limits leave the released architecture (and more) loadable.
+    let big = yaml()
+        .replace("n_embed: 64", "n_embed: 8192")
+        .replace("n_heads: 4", "n_heads: 64")
+        .replace("n_layers: 10", "n_layers: 128")
+        .replace("n_hidden: 48", "n_hidden: 8192");
+    ModelConfig::from_yaml_str(&big).unwrap();
+}
+
+// Image size, patch pooling and the frame prefix size the RoPE tables and the context before
+// any weight is read: a 2^61 spatial_size overflowed 8 · s (release: a division by zero), a
+// 32 000 000-pixel side asked the spatial RoPE table for 64 TB, and a u64::MAX memory count
+// overflowed the prefix sum.
+#[test]
+fn image_pooling_and_prefix_values_are_checked_before_anything_is_sized() {
+    let image = |rows: &str, cols: &str| {
+        yaml().replace("  - 192\n  - 320", &format!("  - {rows}\n  - {cols}"))
+    };
+    let cases = [
+        (
+            yaml().replace("spatial_size: 4", "spatial_size: 2305843009213693952"),
+            "im_encoder.spatial_size",
+        ),
+        (
+            yaml().replace("spatial_size: 4", "spatial_size: 0"),
+            "im_encoder.spatial_size",
+        ),
+        (
+            image("0", "0").replace("spatial_size: 4", "spatial_size: 1073741824"),
+            "dataset.image_size",
+        ),
+        (image("32000000", "32000000"), "dataset.image_size"),
+        (image("0", "320"), "dataset.image_size"),
+        // 8192 / 32 = 256 per side: 65 536 patches, within the side limit, beyond the count.
+        (image("8192", "8192"), "dataset.image_size"),
+        (
+            yaml().replace(
+                "n_memory_frames: 6",
+                "n_memory_frames: 18446744073709551615",
+            ),
+            "n_memory_frames",
+        ),
+        (
+            yaml().replace("n_history: 2", "n_history: 18446744073709551615"),
+            "n_memory_frames",
+        ),
+    ];
+    for (text, field) in cases {
+        assert_ne!(text, yaml());
+        assert_eq!(unsupported_field(&text), field);
+    }
+    // The largest patch grid and latent per view that the limits allow still resolve.
+    let c = ModelConfig::from_yaml_str(&image("2048", "2048")).unwrap();
+    assert_eq!((c.patches, c.patches * c.features), (4096, 1 << 20));
+}
+
+// safetensors 0.8.0 sums the last data offset and the header size unchecked: eight contiguous
+// 2^61 − 1-byte tensors ending at 2^64 − 8 (a 900-byte file, no data) overflowed that sum,
+// a panic in test and debug builds.
+#[test]
+fn data_offsets_past_the_file_are_a_format_error() {
+    let size = (1u64 << 61) - 1;
+    let entries: Vec<String> = (0..8)
+        .map(|i| {
+            format!(
+                "\"t{i}\":{{\"dtype\":\"U8\",\"shape\":[{size}],\"data_offsets\":[{},{}]}}",
+                i * size,
+                (i + 1) * size
+            )
+        })
+        .collect();
+    let header = format!("{{{}}}", entries.join(","));
+    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+    bytes.extend(header.as_bytes());
+    match WeaverModel::from_safetensors_bytes(config(), &bytes) {
+        Err(LoadError::Format(reason)) => assert!(reason.contains("data_offsets"), "{reason}"),
+        other => panic!("expected Format, got {other:?}"),
+    }
+}
