@@ -14,10 +14,9 @@ use adapters::{PluginConfig, PluginCore, PluginStatus};
 use daemon::planner::backend::PlanJob;
 use daemon::planner::cycle::Planner;
 use daemon::planner::handoff::ComputeHandle;
-use daemon::planner::outbox::{DecisionObserver, DecisionSink};
+use daemon::planner::outbox::DecisionObserver;
 use safety_common::*;
 use shm_types::limits::ARM_JOINTS;
-use shm_types::wire::WireMessage;
 use shm_types::{DecisionReason, PlanDecision};
 use weaver_decision::executor::{AdapterExecutor, ChunkExecutor};
 use weaver_limits::safety::RefusalReason;
@@ -26,45 +25,19 @@ const SECOND: u64 = 1_000_000_000;
 const MS: u64 = 1_000_000;
 const GRIPPER: f64 = 0.7;
 
-/// A publisher on a virtual clock: the decision's build begins at `clock_ns` and it is sent
-/// `send_ns` later (the whole build-and-send cost, injected).
-struct VirtualSink {
-    clock_ns: u64,
-    send_ns: u64,
-    decisions: Vec<Box<PlanDecision>>,
-}
-
-impl VirtualSink {
-    /// The clock on a whole millisecond (the plugin's tick grid in these tests).
-    fn new(send_ns: u64) -> Self {
-        Self {
-            clock_ns: now() / MS * MS,
-            send_ns,
-            decisions: Vec::new(),
-        }
-    }
-}
-
-impl DecisionSink for VirtualSink {
-    fn publish(&mut self, d: &mut PlanDecision) -> Option<u64> {
-        let t = self.clock_ns + self.send_ns;
-        d.published_ns = t;
-        d.header.stamp_ns = t;
-        let mut copy = PlanDecision::boxed_zeroed();
-        *copy = *d;
-        self.decisions.push(copy);
-        Some(t)
-    }
-
-    fn now_ns(&self) -> u64 {
-        self.clock_ns
+/// The shared sink on the test's clock, started on a whole millisecond (the plugin's tick grid
+/// in these tests); every send takes `send_ns` (the whole build-and-send cost, injected).
+fn virtual_sink(send_ns: u64) -> ClockSink {
+    ClockSink {
+        send_ns,
+        ..ClockSink::at(now() / MS * MS)
     }
 }
 
 /// Pumps until `sink` holds `n` decisions (bounded: 10 s).
 fn until_published<E: ChunkExecutor>(
     planner: &mut Planner<E>,
-    sink: &mut VirtualSink,
+    sink: &mut ClockSink,
     records: &mut dyn DecisionObserver,
     n: usize,
 ) -> PlanDecision {
@@ -147,8 +120,8 @@ fn a_slow_publication_still_reaches_the_plugin_before_its_activation() {
     h.planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
     // What the start-up timing measured; this publication costs as much.
     h.planner.observe_publish_cost(4 * MS);
-    let mut sink = VirtualSink::new(4 * MS);
-    let mut plugin = Loop::new(sink.clock_ns - 20 * MS);
+    let mut sink = virtual_sink(4 * MS);
+    let mut plugin = Loop::new(sink.now_ns - 20 * MS);
     h.planner
         .on_batch(
             &batch(1, 2, 2, 5 * SECOND),
@@ -172,7 +145,7 @@ fn a_publication_slower_than_measured_is_counted_and_the_next_lead_covers_it() {
     h.context(2);
     h.planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
     // Nothing measured yet (the start-up timing failed): the minimum lead, then a 10 ms send.
-    let mut sink = VirtualSink::new(10 * MS);
+    let mut sink = virtual_sink(10 * MS);
     h.planner
         .on_batch(
             &batch(1, 2, 2, 5 * SECOND),
@@ -190,7 +163,7 @@ fn a_publication_slower_than_measured_is_counted_and_the_next_lead_covers_it() {
         "counted on the daemon side"
     );
 
-    sink.clock_ns += 100 * MS;
+    sink.now_ns += 100 * MS;
     h.planner
         .on_batch(
             &batch(2, 2, 2, 5 * SECOND),
@@ -212,7 +185,7 @@ fn the_lead_is_bounded_by_the_maximum() {
     h.context(2);
     h.planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
     h.planner.observe_publish_cost(10 * SECOND);
-    let mut sink = VirtualSink::new(0);
+    let mut sink = virtual_sink(0);
     h.planner
         .on_batch(
             &batch(1, 2, 2, 5 * SECOND),
@@ -224,7 +197,7 @@ fn the_lead_is_bounded_by_the_maximum() {
         .unwrap();
     let d = until_published(&mut h.planner, &mut sink, &mut h.records, 1);
     assert_eq!(
-        d.trajectory.activation_ns - sink.clock_ns,
+        d.trajectory.activation_ns - sink.now_ns,
         daemon::planner::activation::MAX_LEAD_NS
     );
 }
@@ -258,8 +231,8 @@ fn a_longer_lead_still_joins_the_moving_trajectory_it_chains_onto() {
     let (mut planner, mut records) = real_planner();
 
     planner.observe_publish_cost(2 * MS);
-    let mut sink = VirtualSink::new(2 * MS);
-    let mut plugin = Loop::new(sink.clock_ns - 20 * MS);
+    let mut sink = virtual_sink(2 * MS);
+    let mut plugin = Loop::new(sink.now_ns - 20 * MS);
     planner
         .on_batch(
             &batch(1, 2, 2, 5 * SECOND),
@@ -276,7 +249,7 @@ fn a_longer_lead_still_joins_the_moving_trajectory_it_chains_onto() {
     assert_executed(&plugin, &first, 1);
 
     // One policy step later the machine is loaded: a 12 ms publication, which the reserve knows.
-    sink.clock_ns = first.published_ns + 60 * MS;
+    sink.now_ns = first.published_ns + 60 * MS;
     sink.send_ns = 12 * MS;
     planner.observe_publish_cost(12 * MS);
     planner
@@ -293,7 +266,7 @@ fn a_longer_lead_still_joins_the_moving_trajectory_it_chains_onto() {
     assert_eq!(planner.status().decisions_self_refused, 0);
     assert_lead(&second);
     // 12 ms × 1.5 and one tick, on the first trajectory's sample grid.
-    assert!(second.trajectory.activation_ns >= sink.clock_ns + 19 * MS);
+    assert!(second.trajectory.activation_ns >= sink.now_ns + 19 * MS);
     // Still moving when it switches: a real chained join, not two holds.
     let k = ((second.trajectory.activation_ns - first.trajectory.activation_ns) / MS) as usize;
     assert!(k + 1 < first.trajectory.n_samples as usize);
@@ -320,8 +293,8 @@ fn a_decision_built_while_its_predecessor_is_pending_replaces_it_at_its_activati
     for (gap_ms, send_ms, in_time) in [(1, 1, true), (5, 1, true), (12, 1, true), (12, 5, false)] {
         let (mut planner, mut records) = real_planner();
         planner.observe_publish_cost(10 * MS);
-        let mut sink = VirtualSink::new(MS);
-        let mut plugin = Loop::new(sink.clock_ns - 20 * MS);
+        let mut sink = virtual_sink(MS);
+        let mut plugin = Loop::new(sink.now_ns - 20 * MS);
         planner
             .on_batch(
                 &batch(1, 2, 2, 5 * SECOND),
@@ -333,7 +306,7 @@ fn a_decision_built_while_its_predecessor_is_pending_replaces_it_at_its_activati
             .unwrap();
         let first = until_published(&mut planner, &mut sink, &mut records, 1);
         assert_lead(&first);
-        sink.clock_ns = first.published_ns + gap_ms * MS;
+        sink.now_ns = first.published_ns + gap_ms * MS;
         sink.send_ns = send_ms * MS;
         planner
             .on_batch(
@@ -348,7 +321,7 @@ fn a_decision_built_while_its_predecessor_is_pending_replaces_it_at_its_activati
         assert_eq!(second.reason(), Some(DecisionReason::Best));
         assert!(second.published_ns > first.published_ns);
         assert!(
-            sink.clock_ns < first.trajectory.activation_ns,
+            sink.now_ns < first.trajectory.activation_ns,
             "built while pending"
         );
         assert_eq!(

@@ -7,46 +7,10 @@
 mod safety_common;
 
 use safety_common::*;
-use shm_types::wire::WireMessage;
-use shm_types::{CandidateBatch, DecisionReason, PlanDecision};
-
-use daemon::planner::outbox::DecisionSink;
+use shm_types::{CandidateBatch, DecisionReason};
 
 const SECOND: u64 = 1_000_000_000;
 const MS: u64 = 1_000_000;
-
-/// A sink on the test's clock: every publication takes `send_ns` on it.
-struct ClockSink {
-    now_ns: u64,
-    send_ns: u64,
-    decisions: Vec<Box<PlanDecision>>,
-}
-
-impl ClockSink {
-    fn at(now_ns: u64) -> Self {
-        Self {
-            now_ns,
-            send_ns: 0,
-            decisions: Vec::new(),
-        }
-    }
-}
-
-impl DecisionSink for ClockSink {
-    fn publish(&mut self, d: &mut PlanDecision) -> Option<u64> {
-        let t = self.now_ns + self.send_ns;
-        d.published_ns = t;
-        d.header.stamp_ns = t;
-        let mut copy = PlanDecision::boxed_zeroed();
-        *copy = *d;
-        self.decisions.push(copy);
-        Some(t)
-    }
-
-    fn now_ns(&self) -> u64 {
-        self.now_ns
-    }
-}
 
 /// `batch` stamped at `t_ns` and due `budget_ns` later.
 fn batch_at(seq: u64, candidates: usize, t_ns: u64, budget_ns: u64) -> Box<CandidateBatch> {

@@ -202,6 +202,40 @@ impl DecisionObserver for Records {
     }
 }
 
+/// A publisher on the test's own clock: the planner reads `now_ns`, and every send takes
+/// `send_ns` of it (the build-and-send cost, injected; no wall time involved).
+pub struct ClockSink {
+    pub now_ns: u64,
+    pub send_ns: u64,
+    pub decisions: Vec<Box<PlanDecision>>,
+}
+
+impl ClockSink {
+    pub fn at(now_ns: u64) -> Self {
+        Self {
+            now_ns,
+            send_ns: 0,
+            decisions: Vec::new(),
+        }
+    }
+}
+
+impl DecisionSink for ClockSink {
+    fn publish(&mut self, d: &mut PlanDecision) -> Option<u64> {
+        let t = self.now_ns + self.send_ns;
+        d.published_ns = t;
+        d.header.stamp_ns = t;
+        let mut copy = PlanDecision::boxed_zeroed();
+        *copy = *d;
+        self.decisions.push(copy);
+        Some(t)
+    }
+
+    fn now_ns(&self) -> u64 {
+        self.now_ns
+    }
+}
+
 pub struct Harness {
     pub planner: Planner<RecordingExecutor>,
     pub script: Arc<AtomicU8>,
