@@ -108,24 +108,6 @@ fn the_start_up_timing_reports_the_slowest_run() {
     assert!(slow.forgotten_after_last_run);
 }
 
-/// A sink whose every send takes `send_ns` of real time (a slow publication), stamped after it.
-struct SlowSink {
-    decisions: Vec<Box<shm_types::PlanDecision>>,
-    send_ns: u64,
-}
-impl daemon::planner::outbox::DecisionSink for SlowSink {
-    fn publish(&mut self, d: &mut shm_types::PlanDecision) -> Option<u64> {
-        std::thread::sleep(std::time::Duration::from_nanos(self.send_ns));
-        let t = now();
-        d.published_ns = t;
-        d.header.stamp_ns = t;
-        let mut copy = <shm_types::PlanDecision as shm_types::wire::WireMessage>::boxed_zeroed();
-        *copy = *d;
-        self.decisions.push(copy);
-        Some(t)
-    }
-}
-
 // A burst of five batches sharing one deadline while the job in flight overruns its predicted
 // time: the queued ones become hopeless one by one (each could no longer start in time behind
 // those ahead of it) and the loop, which sleeps until the planner's next instant, is woken at
@@ -144,27 +126,31 @@ fn a_burst_sharing_one_deadline_is_answered_on_time_when_the_compute_overruns() 
     h.set_script(Script::Stall);
     h.planner.observe_cost(1, 10 * MS);
     h.planner.observe_publish_cost(3 * MS);
-    let mut sink = SlowSink {
-        decisions: Vec::new(),
+    // The test's own clock: each send takes 3 ms of it, so sends back to back queue up.
+    let t0 = now();
+    let mut sink = ClockSink {
         send_ns: 3 * MS,
+        sends_take_time: true,
+        ..ClockSink::at(t0)
     };
-    let deadline = now() + 200 * MS;
+    let deadline = t0 + 200 * MS;
     for seq in 1..=5 {
         let mut b = batch(seq, 3, 1, SECOND);
+        b.header.stamp_ns = t0 - 10 + seq;
         b.deadline_ns = deadline;
         h.planner
-            .on_batch(&b, 1, now(), &mut sink, &mut h.records)
+            .on_batch(&b, 1, t0, &mut sink, &mut h.records)
             .unwrap();
     }
     assert!(
         sink.decisions.is_empty(),
         "all five admitted, none hopeless yet"
     );
-    // The I/O loop: sleep until the planner's next instant, then pump.
-    while sink.decisions.len() < 5 && now() < deadline + SECOND {
-        let wake = h.planner.next_wake_ns(now()).min(SECOND);
-        std::thread::sleep(std::time::Duration::from_nanos(wake));
-        h.planner.pump(now(), &mut sink, &mut h.records);
+    // The I/O loop on that clock: sleep until the planner's next instant, then pump.
+    while sink.decisions.len() < 5 && sink.now_ns < deadline + SECOND {
+        sink.now_ns += h.planner.next_wake_ns(sink.now_ns).clamp(1, SECOND);
+        let t = sink.now_ns;
+        h.planner.pump(t, &mut sink, &mut h.records);
     }
     assert_eq!(sink.decisions.len(), 5);
     for d in &sink.decisions {

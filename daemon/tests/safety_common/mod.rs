@@ -207,6 +207,8 @@ impl DecisionObserver for Records {
 pub struct ClockSink {
     pub now_ns: u64,
     pub send_ns: u64,
+    /// Each send moves the clock on by `send_ns` (sends back to back queue up on it).
+    pub sends_take_time: bool,
     pub decisions: Vec<Box<PlanDecision>>,
 }
 
@@ -215,6 +217,7 @@ impl ClockSink {
         Self {
             now_ns,
             send_ns: 0,
+            sends_take_time: false,
             decisions: Vec::new(),
         }
     }
@@ -223,6 +226,9 @@ impl ClockSink {
 impl DecisionSink for ClockSink {
     fn publish(&mut self, d: &mut PlanDecision) -> Option<u64> {
         let t = self.now_ns + self.send_ns;
+        if self.sends_take_time {
+            self.now_ns = t;
+        }
         d.published_ns = t;
         d.header.stamp_ns = t;
         let mut copy = PlanDecision::boxed_zeroed();
