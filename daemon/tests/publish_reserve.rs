@@ -163,3 +163,35 @@ fn a_burst_sharing_one_deadline_is_answered_on_time_when_the_compute_overruns() 
         );
     }
 }
+
+// Two batches wait behind a job in flight: one due in 5 s, then one due in 1.5 s. Served in
+// arrival order, the later one could not start before its deadline behind the first (700 ms
+// each) and was answered with candidate 0 at once; earliest deadline first, it is computed
+// right after the job in flight, and so is the other one after it.
+#[test]
+fn queued_batches_are_served_earliest_deadline_first() {
+    let mut h = Harness::new();
+    h.context(3);
+    h.planner.observe_cost(1, 700 * MS);
+    h.set_script(Script::StallOnce);
+    h.batch(&batch(1, 3, 1, 300 * MS), 1).unwrap();
+    h.batch(&batch(2, 3, 1, 5 * SECOND), 1).unwrap();
+    h.batch(&batch(3, 3, 1, 1500 * MS), 1).unwrap();
+    h.until_decisions(3);
+    let reason = |seq: u64| {
+        h.sink
+            .decisions
+            .iter()
+            .find(|d| d.batch_seq == seq)
+            .and_then(|d| d.reason())
+    };
+    assert_eq!(reason(1), Some(DecisionReason::FallbackDeadline));
+    assert_eq!(
+        reason(3),
+        Some(DecisionReason::Best),
+        "the batch due first waited behind one due later"
+    );
+    assert_eq!(reason(2), Some(DecisionReason::Best));
+    let order: Vec<u64> = h.sink.decisions.iter().map(|d| d.batch_seq).collect();
+    assert_eq!(order, [1, 3, 2]);
+}

@@ -42,10 +42,11 @@ impl<E: ChunkExecutor> Planner<E> {
         let mut slot = match self.queue.free_buffer() {
             Some(slot) => slot,
             None => {
-                // Queue full: the oldest waiting batch cannot be served in time; answer it now.
+                // Queue full: the batch received first (its observation the stalest, the longest
+                // kept from its compute) is answered now with candidate 0.
                 let oldest = self
                     .queue
-                    .pop_oldest()
+                    .pop_stalest()
                     .expect("empty pool means a full queue");
                 self.fallback(
                     &oldest.batch,

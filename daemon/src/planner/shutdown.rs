@@ -48,7 +48,7 @@ impl<E: ChunkExecutor> Planner<E> {
                 }
             }
         }
-        while let Some(p) = self.queue.pop_oldest() {
+        while let Some(p) = self.queue.pop_next() {
             self.answer_stopping(&p.batch, p.received_ns, cx);
             self.queue.recycle(p.batch);
         }

@@ -1,4 +1,4 @@
-//! Staging: the oldest queued batch's context (memory and history frames, their states and
+//! Staging: the next queued batch's (earliest deadline) context (memory and history frames, their states and
 //! actions, the task) is copied out of the context ring into the compute job, which is then
 //! dispatched; a batch without usable context is answered with candidate 0 instead.
 
@@ -18,7 +18,7 @@ impl<E: ChunkExecutor> Planner<E> {
     /// Hands queued batches to the compute thread while it is idle.
     pub(super) fn dispatch(&mut self, cx: &mut DecisionContext<'_>) {
         while self.in_flight.is_none() {
-            let Some(p) = self.queue.pop_oldest() else {
+            let Some(p) = self.queue.pop_next() else {
                 return;
             };
             match self.prepare_job(&p, cx.now_ns) {

@@ -59,6 +59,8 @@ pub enum Script {
     Hang = 5,
     /// A job is inside its hang (set by the backend).
     Hung = 6,
+    /// This job computes until cancelled, the next ones score (`Score`).
+    StallOnce = 7,
 }
 
 pub struct ScriptedBackend {
@@ -85,7 +87,11 @@ impl PlanBackend for ScriptedBackend {
             }
             return Err(BackendError::Cancelled);
         }
-        if self.script.load(Ordering::Acquire) == Script::Stall as u8 {
+        let script = self.script.load(Ordering::Acquire);
+        if script == Script::StallOnce as u8 {
+            self.script.store(Script::Score as u8, Ordering::Release);
+        }
+        if script == Script::Stall as u8 || script == Script::StallOnce as u8 {
             while !cancel.load(Ordering::Acquire) {
                 std::thread::sleep(Duration::from_millis(1));
             }
