@@ -11,6 +11,7 @@ use shm_types::limits::MAX_STAMP_AHEAD_NS;
 use shm_types::{DecisionReason, ValidationError};
 
 const SECOND: u64 = 1_000_000_000;
+const MS: u64 = 1_000_000;
 
 #[test]
 fn a_repeated_or_stale_batch_is_answered_without_executing_anything() {
@@ -150,6 +151,56 @@ fn decisions_late_counts_only_batches_that_arrived_before_their_deadline() {
     h.batch(&batch(3, 3, 2, 5 * SECOND), 1).unwrap();
     h.until_decisions(5);
     assert_eq!(h.planner.status().decisions_late, 1);
+}
+
+// A deadline closer than the margin cannot be planned for by `deadline − margin`: the batch is
+// refused (`deadline_too_close`, counted), still answered at once with candidate 0, and its late
+// answer is the sender's miss, not in `decisions_late`. One exactly the margin ahead is accepted,
+// and answering it late is the daemon's miss. (Before, a batch due in 0.5 ms was accepted and
+// counted as a late decision of the daemon's.)
+#[test]
+fn a_deadline_closer_than_the_margin_is_refused_and_not_the_daemons_miss() {
+    let mut h = Harness::new();
+    h.context(3);
+    let margin_ns = settings().margin_ns;
+    let t0 = now();
+    let mut sink = ClockSink {
+        send_ns: 3 * MS,
+        ..ClockSink::at(t0)
+    };
+    let mut close = batch(1, 3, 2, SECOND);
+    close.header.stamp_ns = t0 - 10;
+    close.deadline_ns = t0 + margin_ns / 2;
+    let err = h
+        .planner
+        .on_batch(&close, 1, t0, &mut sink, &mut h.records)
+        .unwrap_err();
+    assert_eq!(
+        err,
+        ValidationError::DeadlineTooClose {
+            deadline_ns: close.deadline_ns,
+            now_ns: t0,
+            min_ahead_ns: margin_ns,
+        }
+    );
+    assert_eq!(err.code(), "deadline_too_close");
+    let d = sink.decisions.last().expect("answered at once");
+    assert_eq!(d.reason(), Some(DecisionReason::FallbackDeadline));
+    assert_eq!(d.chosen_index, 0);
+    assert!(d.trajectory.n_samples > 0, "candidate 0 is executed");
+    assert!(d.published_ns > d.deadline_ns);
+    let s = h.planner.status();
+    assert_eq!((s.batches_rejected, s.decisions_late), (1, 0));
+
+    let mut at_margin = batch(2, 3, 2, SECOND);
+    at_margin.header.stamp_ns = t0 - 9;
+    at_margin.deadline_ns = t0 + margin_ns;
+    h.planner
+        .on_batch(&at_margin, 1, t0, &mut sink, &mut h.records)
+        .unwrap();
+    assert_eq!(sink.decisions.len(), 2, "due now: answered at once");
+    let s = h.planner.status();
+    assert_eq!((s.batches_rejected, s.decisions_late), (1, 1));
 }
 
 // A backend call that ignores its cancel: the batch still gets its deadline fallback, and once

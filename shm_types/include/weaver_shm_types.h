@@ -680,9 +680,9 @@ typedef struct Status {
    */
   uint64_t decisions_published;
   /**
-   * Decisions published after the deadline of a batch received before it (should stay 0;
-   * answers to batches already past their deadline on arrival, replays and malformed ones
-   * are counted by their rejection, not here).
+   * Decisions published after the deadline of a batch received at least the margin before
+   * it (should stay 0; answers to batches already past their deadline or closer to it than the
+   * margin on arrival, replays and malformed ones are counted by their rejection, not here).
    */
   uint64_t decisions_late;
   /**

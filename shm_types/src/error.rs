@@ -75,6 +75,17 @@ pub enum ValidationError {
         /// Receipt time [ns].
         now_ns: u64,
     },
+    /// The deadline lies ahead, but closer than the receiver's configured margin: no answer
+    /// can be planned by `deadline − margin` (the daemon's promise), so it is refused and
+    /// answered at once, and a late answer is the sender's miss, not the receiver's.
+    DeadlineTooClose {
+        /// The message's deadline [ns, CLOCK_MONOTONIC].
+        deadline_ns: u64,
+        /// Receipt time [ns].
+        now_ns: u64,
+        /// The nearest accepted deadline, relative to receipt [ns].
+        min_ahead_ns: u64,
+    },
     /// The deadline lies further ahead than the receiver accepts (configured).
     DeadlineTooFar {
         /// The message's deadline [ns, CLOCK_MONOTONIC].
@@ -127,6 +138,7 @@ impl ValidationError {
             Self::LayoutMismatch { .. } => "layout_mismatch",
             Self::DeadlineInPast { .. } => "deadline_in_past",
             Self::StampInFuture { .. } => "stamp_in_future",
+            Self::DeadlineTooClose { .. } => "deadline_too_close",
             Self::DeadlineTooFar { .. } => "deadline_too_far",
             Self::SequenceRegression { .. } => "sequence_regression",
             Self::StaleStamp { .. } => "stale_stamp",
@@ -178,6 +190,14 @@ impl fmt::Display for ValidationError {
             Self::StampInFuture { stamp_ns, now_ns } => write!(
                 f,
                 "header.stamp_ns: stamp {stamp_ns} ns lies in the future (now {now_ns} ns)"
+            ),
+            Self::DeadlineTooClose {
+                deadline_ns,
+                now_ns,
+                min_ahead_ns,
+            } => write!(
+                f,
+                "deadline_ns: deadline {deadline_ns} ns is less than {min_ahead_ns} ns ahead (now {now_ns} ns)"
             ),
             Self::DeadlineTooFar {
                 deadline_ns,

@@ -64,9 +64,9 @@ pub struct Status {
     pub robot_states_rejected: u64,
     /// Decisions published.
     pub decisions_published: u64,
-    /// Decisions published after the deadline of a batch received before it (should stay 0;
-    /// answers to batches already past their deadline on arrival, replays and malformed ones
-    /// are counted by their rejection, not here).
+    /// Decisions published after the deadline of a batch received at least the margin before
+    /// it (should stay 0; answers to batches already past their deadline or closer to it than the
+    /// margin on arrival, replays and malformed ones are counted by their rejection, not here).
     pub decisions_late: u64,
     /// Compute results that arrived after the fallback was sent (discarded).
     pub late_results: u64,

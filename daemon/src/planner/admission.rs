@@ -90,7 +90,7 @@ impl<E: ChunkExecutor> Planner<E> {
             // an earlier daemon (re-sent after a restart, where no stamp order exists yet) or one
             // that sat in the buffer through a stall. Its chunk was meant for a robot state long
             // gone: answered, but nothing executed.
-            ValidationError::DeadlineInPast { .. }
+            ValidationError::DeadlineInPast { .. } | ValidationError::DeadlineTooClose { .. }
                 if cx.now_ns.saturating_sub(batch.header.stamp_ns)
                     > self.settings.max_frame_age_ns =>
             {
@@ -104,13 +104,15 @@ impl<E: ChunkExecutor> Planner<E> {
                 )
             }
             // The commands are fine, only time ran out: execute the policy's default.
-            ValidationError::DeadlineInPast { .. } => self.fallback(
-                batch,
-                self.ring.generation(),
-                cx.now_ns,
-                DecisionReason::FallbackDeadline,
-                cx,
-            ),
+            ValidationError::DeadlineInPast { .. } | ValidationError::DeadlineTooClose { .. } => {
+                self.fallback(
+                    batch,
+                    self.ring.generation(),
+                    cx.now_ns,
+                    DecisionReason::FallbackDeadline,
+                    cx,
+                )
+            }
             // A replay is answered, but nothing of it is executed, not even a hold: the
             // plugin keeps doing what it does and the action history stays as it is.
             ValidationError::SequenceRegression { .. } | ValidationError::StaleStamp { .. } => {
@@ -144,6 +146,17 @@ impl<E: ChunkExecutor> Planner<E> {
         self.batch_seq.accept(origin, batch.header.seq)?;
         self.batch_stamp.accept(batch.header.stamp_ns)?;
         batch.validate()?;
-        batch.validate_deadline_window(now_ns, self.settings.max_deadline_ahead_ns)
+        batch.validate_deadline_window(now_ns, self.settings.max_deadline_ahead_ns)?;
+        // Closer than the margin: nothing can be planned by `deadline − margin`. Answered like a
+        // deadline just past (candidate 0 at once), and not counted as the daemon's miss.
+        let min_ahead_ns = self.settings.margin_ns;
+        if batch.deadline_ns - now_ns < min_ahead_ns {
+            return Err(ValidationError::DeadlineTooClose {
+                deadline_ns: batch.deadline_ns,
+                now_ns,
+                min_ahead_ns,
+            });
+        }
+        Ok(())
     }
 }

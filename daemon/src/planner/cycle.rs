@@ -144,7 +144,7 @@ impl<E: ChunkExecutor> Planner<E> {
             ring: FrameRing::new(layout),
             task: vec![0.0; layout.task_dim],
             layout,
-            outbox: Outbox::new(executor, settings.stamp),
+            outbox: Outbox::new(executor, settings.stamp, settings.margin_ns),
             settings,
             task_id: None,
             task_seq: 0,

@@ -174,6 +174,9 @@ pub struct DecisionStamp {
 pub struct Outbox<E: ChunkExecutor> {
     pub executor: E,
     stamp: DecisionStamp,
+    /// The planner's margin [ns]: a batch received at least this before its deadline and
+    /// answered after it is the daemon's miss (`Status::decisions_late`).
+    margin_ns: u64,
     decision: Box<PlanDecision>,
     decision_seq: u64,
     wm_scratch: [[f32; STATE_DIM]; ADAPTER_FRAMES],
@@ -198,13 +201,14 @@ pub struct Outbox<E: ChunkExecutor> {
 const LOG_INTERVAL_NS: u64 = 1_000_000_000;
 
 impl<E: ChunkExecutor> Outbox<E> {
-    pub fn new(executor: E, stamp: DecisionStamp) -> Self {
+    pub fn new(executor: E, stamp: DecisionStamp, margin_ns: u64) -> Self {
         // Our own trajectories are checked on the grid we write them on (the configured
         // setpoint period; the plugin's default accepts only the 1 kHz loop's).
         let limits = TrajectoryLimits::on_grid(executor.setpoint_period_ns());
         Self {
             executor,
             stamp,
+            margin_ns,
             decision: PlanDecision::boxed_zeroed(),
             decision_seq: 0,
             wm_scratch: [[0.0; STATE_DIM]; ADAPTER_FRAMES],
@@ -515,11 +519,14 @@ impl<E: ChunkExecutor> Outbox<E> {
             status.decisions_published += 1;
             status.decisions_by_reason[reason] += 1;
             status.last_latency_ns = published_ns.saturating_sub(self.decision.received_ns);
-            // Late is the daemon's miss: the batch arrived while its deadline lay ahead. An
-            // answer to one already past it (a replay, a malformed deadline, one that came too
-            // late) cannot be on time and is counted by its rejection instead.
+            // Late is the daemon's miss: the batch arrived at least the margin before its
+            // deadline. An answer to one already past it or closer (a replay, a malformed
+            // deadline, one that came too late) cannot be on time and is counted by its
+            // rejection instead.
             let d = &self.decision;
-            if published_ns > d.deadline_ns && d.received_ns < d.deadline_ns {
+            if published_ns > d.deadline_ns
+                && d.received_ns.saturating_add(self.margin_ns) <= d.deadline_ns
+            {
                 status.decisions_late += 1;
             }
         }
