@@ -162,6 +162,7 @@ fn a_publication_slower_than_measured_is_counted_and_the_next_lead_covers_it() {
         1,
         "counted on the daemon side"
     );
+    assert_eq!(h.planner.status().late_activations, 1, "and in Status");
 
     sink.now_ns += 100 * MS;
     h.planner

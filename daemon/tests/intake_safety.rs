@@ -203,6 +203,43 @@ fn a_deadline_closer_than_the_margin_is_refused_and_not_the_daemons_miss() {
     assert_eq!((s.batches_rejected, s.decisions_late), (1, 1));
 }
 
+// Status v4 shows what was only logged or nowhere: a refused task, batch sequence numbers that
+// never arrived (never answered), the plugin refusing our last trajectory (re-planned from the
+// measured state) and the deadline reserve, in the copy the I/O thread publishes too.
+#[test]
+fn status_v4_counts_rejected_tasks_missed_batches_replans_and_the_reserve() {
+    let mut h = Harness::new();
+    h.context(3);
+    let mut bad_task = task();
+    bad_task.embedding_len = 3;
+    assert!(h.planner.on_task(&bad_task).is_err());
+    h.planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
+    h.planner.observe_publish_cost(4 * MS);
+    h.batch(&batch(1, 3, 2, 5 * SECOND), 1).unwrap();
+    let first = h.until_decisions(1).header.seq;
+    // Batches 2 and 3 were lost on the way.
+    h.batch(&batch(4, 3, 2, 5 * SECOND), 1).unwrap();
+    h.until_decisions(2);
+    let mut refused = robot_state(2);
+    refused.last_refused_decision_seq = h.last().header.seq;
+    assert_ne!(refused.last_refused_decision_seq, first);
+    h.planner.on_robot_state(&refused, 1, now()).unwrap();
+
+    for s in [h.planner.status(), *h.planner.status_mut()] {
+        assert_eq!(s.tasks_rejected, 1);
+        assert_eq!(s.tasks_received, 1);
+        assert_eq!(s.batches_missed, 2);
+        assert_eq!(s.replans, 1);
+        // 4 ms measured × the 1.5 safety factor, less 2 % for each of the two fast ones since.
+        assert!(
+            (5 * MS..6 * MS).contains(&s.reserve_publish_ns),
+            "{}",
+            s.reserve_publish_ns
+        );
+        assert_eq!(s.reserve_wake_ns, 0);
+    }
+}
+
 // A backend call that ignores its cancel: the batch still gets its deadline fallback, and once
 // the job has outlived its cancel by COMPUTE_HUNG_AFTER_NS the planner reports the compute as
 // hung (one counted fault), which makes the I/O loop exit for its supervisor; dropping the
@@ -436,7 +473,7 @@ fn a_compute_panic_gives_that_batch_a_fallback_and_a_counted_fault_and_compute_r
     let d = h.until_decisions(1);
     assert_eq!(d.reason(), Some(DecisionReason::FallbackComputeFault));
     assert_eq!(d.chosen_index, 0);
-    let s = *h.planner.status();
+    let s = h.planner.status();
     assert_eq!(s.compute_faults, 1);
     assert!(s.last_fault_ns > 0);
     assert_eq!(h.planner.consecutive_compute_faults(), 1);

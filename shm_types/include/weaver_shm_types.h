@@ -16,7 +16,7 @@
 #define RobotState_TYPE_NAME "weaver.RobotState.v3"
 #define SetpointTrajectory_TYPE_NAME "weaver.SetpointTrajectory.v1"
 #define PlanDecision_TYPE_NAME "weaver.PlanDecision.v2"
-#define Status_TYPE_NAME "weaver.Status.v3"
+#define Status_TYPE_NAME "weaver.Status.v4"
 
 /* Services are `weaver/<domain>/<stream>` and `weaver/<domain>/<stream>/event`;
  * the iceoryx2 config uses the file prefix `weaver_<domain>_`. */
@@ -729,6 +729,38 @@ typedef struct Status {
    * Receive errors on the input subscribers (the sample was lost).
    */
   uint64_t receive_errors;
+  /**
+   * Task embeddings refused by validation (the previous task stays in use). v4.
+   */
+  uint64_t tasks_rejected;
+  /**
+   * Batch sequence numbers skipped on a publisher port: batches lost in the daemon's
+   * subscriber buffer (it fell that far behind) or never sent. None of them was answered.
+   * v4.
+   */
+  uint64_t batches_missed;
+  /**
+   * Times the plugin was found not executing the daemon's last trajectory (it refused it,
+   * or was holding when it should have been active): the next decision was planned from
+   * the measured state instead of chained. v4.
+   */
+  uint64_t replans;
+  /**
+   * Decisions published less than one loop tick before their trajectory's activation: the
+   * plugin refuses those as late. Should stay 0; the activation lead grows with the measured
+   * publication cost. v4.
+   */
+  uint64_t late_activations;
+  /**
+   * The deadline reserve now: its publication part (the measured build-and-send time × the
+   * safety factor) [ns]. Every fallback is planned this much before `deadline − margin`. v4.
+   */
+  uint64_t reserve_publish_ns;
+  /**
+   * The deadline reserve now: its wake part (how late the I/O thread woke for a deadline ×
+   * the safety factor, halving every 5 s) [ns]. v4.
+   */
+  uint64_t reserve_wake_ns;
 } Status;
 
 

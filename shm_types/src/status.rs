@@ -38,7 +38,7 @@ impl DaemonState {
 /// Counters since start; published about once per second and on state changes.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("weaver.Status.v3")]
+#[type_name("weaver.Status.v4")]
 pub struct Status {
     /// Kind [`MessageKind::Status`].
     pub header: MessageHeader,
@@ -92,9 +92,29 @@ pub struct Status {
     pub send_failures: u64,
     /// Receive errors on the input subscribers (the sample was lost).
     pub receive_errors: u64,
+    /// Task embeddings refused by validation (the previous task stays in use). v4.
+    pub tasks_rejected: u64,
+    /// Batch sequence numbers skipped on a publisher port: batches lost in the daemon's
+    /// subscriber buffer (it fell that far behind) or never sent. None of them was answered.
+    /// v4.
+    pub batches_missed: u64,
+    /// Times the plugin was found not executing the daemon's last trajectory (it refused it,
+    /// or was holding when it should have been active): the next decision was planned from
+    /// the measured state instead of chained. v4.
+    pub replans: u64,
+    /// Decisions published less than one loop tick before their trajectory's activation: the
+    /// plugin refuses those as late. Should stay 0; the activation lead grows with the measured
+    /// publication cost. v4.
+    pub late_activations: u64,
+    /// The deadline reserve now: its publication part (the measured build-and-send time × the
+    /// safety factor) [ns]. Every fallback is planned this much before `deadline − margin`. v4.
+    pub reserve_publish_ns: u64,
+    /// The deadline reserve now: its wake part (how late the I/O thread woke for a deadline ×
+    /// the safety factor, halving every 5 s) [ns]. v4.
+    pub reserve_wake_ns: u64,
 }
 
-crate::assert_layout!(Status, size = 280, align = 8);
+crate::assert_layout!(Status, size = 328, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
 unsafe impl PlainData for Status {}
 // SAFETY: as above; the layout tests check it against the C header.

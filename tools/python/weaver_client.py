@@ -8,7 +8,7 @@ The camera encoder and the policy are usually Python processes. This module give
   ``weaver.<Name>.v<N>``, N bumped whenever that message's fields change: now
   ``weaver.MessageHeader.v1``, ``weaver.LatentFrame.v2``, ``weaver.TaskEmbedding.v1``,
   ``weaver.CandidateBatch.v1``, ``weaver.RobotState.v3``, ``weaver.SetpointTrajectory.v1``,
-  ``weaver.PlanDecision.v2`` and ``weaver.Status.v3`` (a peer on another version cannot open
+  ``weaver.PlanDecision.v2`` and ``weaver.Status.v4`` (a peer on another version cannot open
   the service);
 * :class:`WeaverIpc`: the iceoryx2 config (file prefix ``weaver_<domain>_``), service names
   (``weaver/<domain>/<stream>`` and ``.../event``) and QoS, built exactly as
@@ -370,11 +370,17 @@ class Status(ctypes.Structure):
         ("decisions_self_refused", c_uint64),  # own decisions that failed trajectory validation
         ("send_failures", c_uint64),  # decisions/status not loaned or sent
         ("receive_errors", c_uint64),  # input receive errors
+        ("tasks_rejected", c_uint64),  # v4: task embeddings refused
+        ("batches_missed", c_uint64),  # v4: batch sequence numbers skipped (never answered)
+        ("replans", c_uint64),  # v4: plugin not executing our last trajectory
+        ("late_activations", c_uint64),  # v4: published < one tick before activation
+        ("reserve_publish_ns", c_uint64),  # v4: deadline reserve, publication part [ns]
+        ("reserve_wake_ns", c_uint64),  # v4: deadline reserve, wake part [ns]
     ]
 
     @staticmethod
     def type_name() -> str:
-        return "weaver.Status.v3"
+        return "weaver.Status.v4"
 
 
 WIRE_TYPES = [
@@ -1161,6 +1167,12 @@ class StatusReport:
     decisions_by_reason: dict[DecisionReason, int]
     last_compute_ns: int  # [ns]
     last_latency_ns: int  # receive-to-publish [ns]
+    tasks_rejected: int = 0
+    batches_missed: int = 0  # batch sequence numbers skipped: never received, never answered
+    replans: int = 0  # the plugin was not executing our last trajectory
+    late_activations: int = 0  # published less than one loop tick before activation
+    reserve_publish_ns: int = 0  # deadline reserve, publication part [ns]
+    reserve_wake_ns: int = 0  # deadline reserve, wake part [ns]
 
     @staticmethod
     def from_message(msg: Status) -> "StatusReport":
@@ -1182,6 +1194,12 @@ class StatusReport:
             },
             last_compute_ns=int(msg.last_compute_ns),
             last_latency_ns=int(msg.last_latency_ns),
+            tasks_rejected=int(msg.tasks_rejected),
+            batches_missed=int(msg.batches_missed),
+            replans=int(msg.replans),
+            late_activations=int(msg.late_activations),
+            reserve_publish_ns=int(msg.reserve_publish_ns),
+            reserve_wake_ns=int(msg.reserve_wake_ns),
         )
 
 

@@ -143,7 +143,17 @@ pub const STATUS_JSON_SCHEMA: &str = r#"{
     "log_records_dropped": {"type": "integer"},
     "decisions_by_reason": {"type": "object", "additionalProperties": {"type": "integer"}},
     "last_compute_ms": {"type": "number"},
-    "last_latency_ms": {"type": "number"}
+    "last_latency_ms": {"type": "number"},
+    "compute_faults": {"type": "integer"},
+    "decisions_self_refused": {"type": "integer"},
+    "send_failures": {"type": "integer"},
+    "receive_errors": {"type": "integer"},
+    "tasks_rejected": {"type": "integer"},
+    "batches_missed": {"type": "integer"},
+    "replans": {"type": "integer"},
+    "late_activations": {"type": "integer"},
+    "reserve_publish_ms": {"type": "number"},
+    "reserve_wake_ms": {"type": "number"}
   },
   "required": ["seq", "stamp_ns", "state"]
 }"#;
@@ -310,6 +320,16 @@ struct StatusJson<'a> {
     decisions_by_reason: std::collections::BTreeMap<&'a str, u64>,
     last_compute_ms: f64,
     last_latency_ms: f64,
+    compute_faults: u64,
+    decisions_self_refused: u64,
+    send_failures: u64,
+    receive_errors: u64,
+    tasks_rejected: u64,
+    batches_missed: u64,
+    replans: u64,
+    late_activations: u64,
+    reserve_publish_ms: f64,
+    reserve_wake_ms: f64,
 }
 
 fn state_name(code: u32) -> &'static str {
@@ -346,6 +366,16 @@ pub fn status_json(status: &Status, out: &mut Vec<u8>) {
             .collect(),
         last_compute_ms: ms(status.last_compute_ns),
         last_latency_ms: ms(status.last_latency_ns),
+        compute_faults: status.compute_faults,
+        decisions_self_refused: status.decisions_self_refused,
+        send_failures: status.send_failures,
+        receive_errors: status.receive_errors,
+        tasks_rejected: status.tasks_rejected,
+        batches_missed: status.batches_missed,
+        replans: status.replans,
+        late_activations: status.late_activations,
+        reserve_publish_ms: ms(status.reserve_publish_ns),
+        reserve_wake_ms: ms(status.reserve_wake_ns),
     };
     out.clear();
     let _ = serde_json::to_writer(&mut *out, &value);

@@ -246,7 +246,7 @@ pub fn serve<E: ChunkExecutor>(
             if !publish_status(&status_pub, &status_notifier, status, now) {
                 status_failures += 1;
             }
-            observer.on_status(planner.status());
+            observer.on_status(&planner.status());
             next_status_ns = now + status_period_ns;
         }
         if faults >= MAX_CONSECUTIVE_COMPUTE_FAULTS || hung {
@@ -265,11 +265,11 @@ pub fn serve<E: ChunkExecutor>(
     let now = monotonic_ns();
     planner.status_mut().send_failures = decisions.send_failures + status_failures;
     publish_status(&status_pub, &status_notifier, planner.status_mut(), now);
-    observer.on_status(planner.status());
+    observer.on_status(&planner.status());
     drop(guards);
     match fault_exit {
         Some(why) => Err(IoError(format!("{why}; exiting for a restart"))),
-        None => Ok(*planner.status()),
+        None => Ok(planner.status()),
     }
 }
 

@@ -165,9 +165,22 @@ impl<E: ChunkExecutor> Planner<E> {
         }
     }
 
-    /// Counters and state, as published in `Status`.
-    pub fn status(&self) -> &Status {
-        &self.status
+    /// Counters and state, as published in `Status` (a copy, with the counters kept where they
+    /// arise filled in).
+    pub fn status(&self) -> Status {
+        let mut status = self.status;
+        self.fill_kept_counters(&mut status);
+        status
+    }
+
+    /// The `Status` fields whose counts live where they arise (sequence tracking, outbox,
+    /// reserve), copied in.
+    fn fill_kept_counters(&self, status: &mut Status) {
+        status.batches_missed = self.batch_seq.skipped();
+        status.replans = self.outbox.replans();
+        status.late_activations = self.outbox.late_activations();
+        status.reserve_publish_ns = self.outbox.reserve.publish_part_ns();
+        status.reserve_wake_ns = self.outbox.reserve.wake_part_ns();
     }
 
     /// The executor (tests and tools inspect what was executed).
@@ -205,6 +218,9 @@ impl<E: ChunkExecutor> Planner<E> {
 
     /// Mutable status (the I/O thread adds transport-level counters).
     pub fn status_mut(&mut self) -> &mut Status {
+        let mut status = self.status;
+        self.fill_kept_counters(&mut status);
+        self.status = status;
         &mut self.status
     }
 

@@ -93,13 +93,19 @@ impl<E: ChunkExecutor> Planner<E> {
 
     /// The instruction embedding; its width must match the heads.
     pub fn on_task(&mut self, task: &TaskEmbedding) -> Accepted {
-        task.validate()?;
-        if task.embedding_len as usize != self.layout.task_dim {
-            return Err(ValidationError::LayoutMismatch {
-                field: "embedding_len",
-                expected: self.layout.task_dim as u64,
-                found: task.embedding_len as u64,
-            });
+        let checked = task.validate().and_then(|_| {
+            if task.embedding_len as usize != self.layout.task_dim {
+                return Err(ValidationError::LayoutMismatch {
+                    field: "embedding_len",
+                    expected: self.layout.task_dim as u64,
+                    found: task.embedding_len as u64,
+                });
+            }
+            Ok(())
+        });
+        if let Err(e) = checked {
+            self.status.tasks_rejected += 1;
+            return Err(e);
         }
         self.task.copy_from_slice(task.embedding());
         self.task_id = Some(task.instruction_id);

@@ -330,6 +330,12 @@ impl<E: ChunkExecutor> Outbox<E> {
         self.lead.late()
     }
 
+    /// Times the plugin was found not executing our last trajectory (re-planned from the
+    /// measured state).
+    pub fn replans(&self) -> u64 {
+        self.replans
+    }
+
     /// Publishes the execution of `answer.chosen` (model choice or candidate-0 fallback).
     /// Returns the WM actions of what is executed (for the context's action history).
     pub fn publish_candidate(

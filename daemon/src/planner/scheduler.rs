@@ -157,6 +157,16 @@ impl PublishReserve {
         self.wake_ns *= (-elapsed / Self::WAKE_HALF_LIFE_NS as f64).exp2();
     }
 
+    /// The publication part now [ns] (`Status::reserve_publish_ns`).
+    pub fn publish_part_ns(&self) -> u64 {
+        self.publish_ns as u64
+    }
+
+    /// The wake part, as last decayed [ns] (`Status::reserve_wake_ns`).
+    pub fn wake_part_ns(&self) -> u64 {
+        self.wake_ns as u64
+    }
+
     /// What to subtract from `deadline − margin` [ns], for a batch with a long budget.
     pub fn reserve_ns(&self) -> u64 {
         ((self.publish_ns + self.wake_ns) as u64).min(Self::MAX_NS)

@@ -11,17 +11,31 @@ pub struct PublisherSequence {
     tracker: SequenceTracker,
     /// Port of the last message seen (0 before the first).
     origin: u64,
+    /// Sequence numbers skipped on a port since start (messages lost in the subscriber's
+    /// buffer, or never sent).
+    skipped: u64,
 }
 
 impl PublisherSequence {
     /// Accepts `seq` from publisher port `origin` if it is newer than the port's last one; a
-    /// port other than the previous one starts a new sequence.
+    /// port other than the previous one starts a new sequence. A number more than one past the
+    /// port's last counts the ones in between as skipped.
     pub fn accept(&mut self, origin: u64, seq: u64) -> Result<(), ValidationError> {
         if origin != self.origin {
             self.origin = origin;
             self.tracker.reset();
         }
-        self.tracker.accept(seq)
+        let previous = self.tracker.last();
+        self.tracker.accept(seq)?;
+        if let Some(previous) = previous {
+            self.skipped = self.skipped.saturating_add(seq - previous - 1);
+        }
+        Ok(())
+    }
+
+    /// Sequence numbers skipped on a port since start.
+    pub fn skipped(&self) -> u64 {
+        self.skipped
     }
 }
 
@@ -65,6 +79,19 @@ mod tests {
         ));
         assert_eq!(s.accept(8, 1), Ok(()));
         assert_eq!(s.accept(8, 2), Ok(()));
+        assert_eq!(s.skipped(), 0, "a new port starts its own count");
+    }
+
+    #[test]
+    fn numbers_skipped_on_a_port_are_counted() {
+        let mut s = PublisherSequence::default();
+        assert_eq!(s.accept(7, 1), Ok(()));
+        assert_eq!(s.accept(7, 5), Ok(()));
+        assert!(s.accept(7, 4).is_err());
+        assert_eq!(s.accept(7, 6), Ok(()));
+        assert_eq!(s.skipped(), 3);
+        assert_eq!(s.accept(7, u64::MAX), Ok(()));
+        assert_eq!(s.skipped(), 3 + (u64::MAX - 7));
     }
 
     #[test]

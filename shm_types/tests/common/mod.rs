@@ -157,7 +157,13 @@ pub fn rust_layouts() -> Vec<StructLayout> {
             last_fault_ns,
             decisions_self_refused,
             send_failures,
-            receive_errors
+            receive_errors,
+            tasks_rejected,
+            batches_missed,
+            replans,
+            late_activations,
+            reserve_publish_ns,
+            reserve_wake_ns
         }),
     ]
 }
