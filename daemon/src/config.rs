@@ -122,7 +122,10 @@ pub struct PlannerSection {
     pub max_deadline_ahead_ms: f64,
     /// Choose candidate 0 unless the best advantage beats it by more than this (off = `None`).
     pub advantage_threshold: Option<f32>,
-    /// Allow fewer candidates when the measured cost says the full batch cannot fit.
+    /// Allow fewer candidates: when the measured cost says the full batch cannot fit, and
+    /// anytime planning (candidates imagined two at a time; the best of those scored is
+    /// published when the next group would miss the deadline). Both depend on the machine's
+    /// load, so with `false` a batch gets all its candidates scored or the deadline fallback.
     pub allow_degrade: bool,
     /// Base seed of the sampler noise; each decision's seed derives from it and the batch seq.
     pub noise_seed: u64,

@@ -117,7 +117,14 @@ impl<E: ChunkExecutor> Planner<E> {
         job.seed = decision_seed(self.settings.stamp.base_seed, batch.header.seq);
         job.candidates = candidates;
         job.denoise_steps = self.settings.stamp.denoise_steps;
-        job.stop_by_ns = anytime_stop_ns(now_ns, fallback_at_ns);
+        // Anytime planning scores fewer candidates the more loaded the machine is, which is
+        // degrading: without `allow_degrade` the same inputs must give the same decision, so
+        // the job scores every candidate or is cancelled into the deadline fallback.
+        job.stop_by_ns = if self.settings.allow_degrade {
+            anytime_stop_ns(now_ns, fallback_at_ns)
+        } else {
+            0
+        };
         Ok(flight)
     }
 }
