@@ -171,8 +171,9 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
     let p = &config.planner;
     let layout = plan_layout(&model, p.max_candidates, p.horizon_frames);
     layout.check().map_err(StartError::Layout)?;
-    // 0 = one per core; results are bit-identical at any count, so this is a speed setting only.
-    let threads = weaver_model::workspace::resolve_threads(config.runtime.worker_threads);
+    // 0 = one per compute CPU; results are bit-identical at any count, so this is a speed
+    // setting only.
+    let threads = crate::cpus::pool_threads(&config.runtime);
     let sampler = SamplerSettings {
         horizon_frames: p.horizon_frames,
         denoise_steps: model.cfg.val_steps,

@@ -161,7 +161,8 @@ fn default_compute_nice() -> i32 {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RuntimeSection {
-    /// Worker threads of the compute pool (0 = one per core).
+    /// Worker threads of the compute pool (0 = one per CPU of `compute_cpus`, or of the
+    /// process's affinity without it); at most as many as `compute_cpus` lists.
     #[serde(default)]
     pub worker_threads: usize,
     /// CPU the I/O thread is pinned to.
@@ -285,6 +286,12 @@ pub enum ConfigError {
         field: &'static str,
         message: String,
     },
+    /// More pool threads than CPUs to run them on: they would take turns on those CPUs.
+    #[error("runtime.worker_threads = {worker_threads} exceeds the {compute_cpus} CPUs of runtime.compute_cpus (the pool runs pinned to them; 0 = one per CPU)")]
+    ThreadsExceedComputeCpus {
+        worker_threads: usize,
+        compute_cpus: usize,
+    },
 }
 
 impl DaemonConfig {
@@ -394,8 +401,15 @@ impl DaemonConfig {
         if self.runtime.worker_threads > weaver_model::workspace::MAX_THREADS {
             return Err(invalid(
                 "runtime.worker_threads",
-                "must be 0 (one per core) ..= 256",
+                "must be 0 (one per compute CPU) ..= 256",
             ));
+        }
+        let compute_cpus = crate::cpus::distinct_compute_cpus(&self.runtime);
+        if compute_cpus > 0 && self.runtime.worker_threads > compute_cpus {
+            return Err(ConfigError::ThreadsExceedComputeCpus {
+                worker_threads: self.runtime.worker_threads,
+                compute_cpus,
+            });
         }
         // `libc::CPU_SET` indexes a fixed CPU_SETSIZE-bit mask without a bound check.
         let cpu_setsize = libc::CPU_SETSIZE as usize;

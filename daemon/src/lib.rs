@@ -8,6 +8,7 @@
 
 pub mod app;
 pub mod config;
+pub mod cpus;
 pub mod io;
 pub mod observer;
 pub mod planner;

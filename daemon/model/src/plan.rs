@@ -76,7 +76,7 @@ pub struct PlanSettings {
     pub schedule: ScheduleKind,
     /// Use the shared prefix KV cache (production) or recompute everything (oracle).
     pub use_kv_cache: bool,
-    /// Threads of the model's worker pool (0 = one per core). Results are bit-identical at any
+    /// Threads of the model's worker pool (0 = one per CPU of the process's affinity). Results are bit-identical at any
     /// count, and warm calls allocate nothing at any count.
     pub threads: usize,
 }

@@ -242,7 +242,7 @@ impl Workspace {
         self.pool = WorkerPool::new(threads);
     }
 
-    /// Makes the pool run `threads` threads (0 = one per core). Spawns and allocates only when
+    /// Makes the pool run `threads` threads (0 = one per CPU). Spawns and allocates only when
     /// the count changes, so calls at a fixed thread count stay allocation-free.
     pub fn set_threads(&mut self, threads: usize) {
         let threads = resolve_threads(threads);
@@ -258,22 +258,36 @@ impl Workspace {
     }
 }
 
-/// Most threads a planning call may ask for (0 = one per core, resolved below this too): each
+/// Most threads a planning call may ask for (0 = one per CPU, resolved below this too): each
 /// is an OS thread with its own scratch, and a count beyond any machine's cores buys nothing.
 pub const MAX_THREADS: usize = 256;
 
-/// `threads`, with 0 meaning one per core (`available_parallelism`, asked once per process:
-/// std reads the cgroup quota files on every call, which allocates, and a planning call with
-/// `threads = 0` resolves the count each time).
+/// `threads`, with 0 meaning one per CPU this process may run on ([`affinity_cpus`], asked
+/// once per process: a planning call with `threads = 0` resolves the count each time).
 pub fn resolve_threads(threads: usize) -> usize {
-    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    static CPUS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     if threads == 0 {
-        *CORES.get_or_init(|| {
-            std::thread::available_parallelism().map_or(1, |n| n.get().min(MAX_THREADS))
-        })
+        *CPUS.get_or_init(|| affinity_cpus().min(MAX_THREADS))
     } else {
         threads
     }
+}
+
+/// CPUs in the calling thread's affinity mask (`sched_getaffinity`): where the pool's threads,
+/// which inherit that mask, can run. `available_parallelism` also divides by a cgroup CPU quota,
+/// which limits time, not the cores a region's tasks can run on at once.
+pub fn affinity_cpus() -> usize {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: a zeroed cpu_set_t filled by sched_getaffinity for the calling thread.
+        unsafe {
+            let mut set: libc::cpu_set_t = core::mem::zeroed();
+            if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0 {
+                return (libc::CPU_COUNT(&set) as usize).max(1);
+            }
+        }
+    }
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 fn worker_scratch(workers: usize, (d, n, hidden): (usize, usize, usize)) -> PerWorker<TileScratch> {

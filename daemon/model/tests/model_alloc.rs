@@ -104,7 +104,7 @@ fn a_warm_planning_call_allocates_nothing() {
             .join()
             .unwrap();
     });
-    // `threads = 0` (one per core) resolves the count without allocating on every call.
+    // `threads = 0` (one per CPU) resolves the count without allocating on every call.
     let per_core = PlanSettings {
         threads: 0,
         ..settings

@@ -27,7 +27,7 @@ pub struct SamplerSettings {
     pub stagger_width: usize,
     /// Schedule shape.
     pub schedule: ScheduleKind,
-    /// Threads of the model's worker pool (0 = one per core); results are bit-identical at any
+    /// Threads of the model's worker pool (0 = one per CPU of the process's affinity); results are bit-identical at any
     /// count and warm decisions allocate nothing at any count.
     pub threads: usize,
     /// Action-slot convention of the model inputs.
