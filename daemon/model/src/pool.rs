@@ -49,7 +49,13 @@ struct Shared {
     shutdown: AtomicBool,
     /// A task of the current region panicked (set by any thread, read by the caller).
     panicked: AtomicBool,
+    /// Per worker: how often it left its wait to look at a region (tests read it).
+    wakes: Box<[PaddedCount]>,
 }
+
+/// A counter on its own cache line, so workers counting their own wake-ups share none.
+#[repr(align(64))]
+struct PaddedCount(AtomicU64);
 
 // SAFETY: `job` and `caller` are written only by the caller between regions (when no task is
 // claimable and `remaining == 0`), and read by workers only after claiming a task of the current
@@ -64,10 +70,13 @@ unsafe impl Send for Shared {}
 pub const SPIN_BEFORE_PARK: std::time::Duration = std::time::Duration::from_micros(50);
 
 impl Shared {
-    /// Whether a task of some region is waiting to be claimed (or the pool shuts down).
-    fn claimable(&self) -> bool {
+    /// Whether a task of some region is waiting to be claimed by `worker` (or the pool shuts
+    /// down). A region of `n` tasks is for workers `0 .. n` only: a wider pool's other workers
+    /// neither are woken for it nor re-arm their watch on it, so they park instead of spinning
+    /// through a decision of narrow regions.
+    fn claimable(&self, worker: usize) -> bool {
         let (_, n, next) = unpack(self.claim.load(Ordering::Acquire));
-        next < n || self.shutdown.load(Ordering::Acquire)
+        (next < n && worker < n) || self.shutdown.load(Ordering::Acquire)
     }
 
     /// Watches `ready` for at most [`SPIN_BEFORE_PARK`]; whether it became true.
@@ -91,7 +100,7 @@ impl Shared {
         loop {
             let word = self.claim.load(Ordering::Acquire);
             let (generation, n, next) = unpack(word);
-            if next >= n {
+            if next >= n || worker >= n {
                 return;
             }
             if self
@@ -171,6 +180,9 @@ impl WorkerPool {
             caller: UnsafeCell::new(None),
             shutdown: AtomicBool::new(false),
             panicked: AtomicBool::new(false),
+            wakes: (0..threads.max(1))
+                .map(|_| PaddedCount(AtomicU64::new(0)))
+                .collect(),
         });
         // Start-up only: the caller waits until every worker has prepared its thread.
         let ready = Arc::new(std::sync::Barrier::new(threads.max(1)));
@@ -189,9 +201,10 @@ impl WorkerPool {
                             if shared.shutdown.load(Ordering::Acquire) {
                                 return;
                             }
-                            if !shared.wait_briefly(|s| s.claimable()) {
+                            if !shared.wait_briefly(|s| s.claimable(w)) {
                                 std::thread::park();
                             }
+                            shared.wakes[w].0.fetch_add(1, Ordering::Relaxed);
                         }
                     })
                     .expect("spawning a model worker thread")
@@ -236,7 +249,8 @@ impl WorkerPool {
         s.remaining.store(n_tasks, Ordering::Relaxed);
         s.claim
             .store(pack(self.generation, n_tasks, 0), Ordering::Release);
-        for w in &self.workers {
+        // Workers 1 .. n_tasks take part (see `claimable`), the caller being worker 0.
+        for w in &self.workers[..(n_tasks - 1).min(self.workers.len())] {
             w.thread().unpark();
         }
         s.work(0);
@@ -450,6 +464,61 @@ mod tests {
         for nice in by_worker.into_iter().filter(|&n| n != usize::MAX) {
             assert_eq!(nice as i32 - 20, target);
         }
+    }
+
+    /// How often each worker (1 ..) left its wait to look at a region.
+    fn wake_ups(pool: &WorkerPool) -> Vec<u64> {
+        pool.shared.wakes[1..]
+            .iter()
+            .map(|c| c.0.load(Ordering::Relaxed))
+            .collect()
+    }
+
+    #[test]
+    fn idle_workers_do_not_spin_through_narrow_regions() {
+        let threads = 8;
+        let mut pool = WorkerPool::new(threads);
+        let ran_by: Vec<AtomicUsize> = (0..threads).map(|_| AtomicUsize::new(0)).collect();
+        let before = wake_ups(&pool);
+        for _ in 0..2000 {
+            pool.run(2, &|_, w| {
+                std::hint::black_box((0..std::hint::black_box(2000u64)).sum::<u64>());
+                ran_by[w].fetch_add(1, Ordering::Relaxed);
+            });
+        }
+        // Worker 1 is woken for every region; once it has run, the others have had the same
+        // chance to act on any wake-up they were sent (an unpark is kept until the next park).
+        for _ in 0..10_000 {
+            if wake_ups(&pool)[0] > before[0] {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        assert!(wake_ups(&pool)[0] > before[0], "worker 1 was woken");
+        std::thread::sleep(SPIN_BEFORE_PARK * 1000);
+        let woke: Vec<u64> = wake_ups(&pool)
+            .iter()
+            .zip(&before)
+            .map(|(a, b)| a - b)
+            .collect();
+        let total: usize = ran_by.iter().map(|r| r.load(Ordering::Relaxed)).sum();
+        assert_eq!(total, 4000);
+        // Workers 2 .. 7 can get no task of a 2-task region (the caller and worker 1 take
+        // them): they are never woken for one and never watch one.
+        for w in 2..threads {
+            assert_eq!(
+                ran_by[w].load(Ordering::Relaxed),
+                0,
+                "worker {w} ran a task"
+            );
+            assert_eq!(woke[w - 1], 0, "worker {w} woke {} times", woke[w - 1]);
+        }
+        // A wide region still reaches every worker.
+        let hits: Vec<AtomicUsize> = (0..64).map(|_| AtomicUsize::new(0)).collect();
+        pool.run(64, &|t, _| {
+            hits[t].fetch_add(1, Ordering::Relaxed);
+        });
+        assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) == 1));
     }
 
     /// CPU time each worker thread has used [ns].
