@@ -58,6 +58,10 @@ pub enum StartError {
     Serve(String),
     #[error("threads: {0}")]
     Thread(String),
+    /// The CPU backend on a CPU where faer's products allocate on every call and round
+    /// differently (`[runtime] allow_allocating_gemm = true` runs it anyway).
+    #[error("model.backend = \"cpu\": {0}; its matrix products would allocate on every call and give other bits than an AVX2+FMA host (set [runtime] allow_allocating_gemm = true to run anyway)")]
+    AllocatingGemm(weaver_model::gemm::AllocatingGemm),
 }
 
 /// The model config with the daemon's sampler overrides applied (steps, schedule, stagger),
@@ -150,6 +154,9 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
     // Before anything is loaded: a backend missing from this build is a configuration error.
     if config.model.backend == ModelBackend::Cuda && !cfg!(feature = "cuda") {
         return Err(StartError::BackendNotBuilt { backend: "cuda" });
+    }
+    if config.model.backend == ModelBackend::Cpu {
+        crate::cpus::check_gemm_cpu(&config.runtime, weaver_model::gemm::GemmCpu::detect())?;
     }
     let (cfg, model_yaml) = model_config(&config)?;
     // Before the weights: a size over a compile-time capacity is named here, not found as an

@@ -184,6 +184,10 @@ pub struct RuntimeSection {
     /// Lock all pages in memory after preallocation (needs RLIMIT_MEMLOCK).
     #[serde(default)]
     pub mlockall: bool,
+    /// Run the CPU backend on a CPU without AVX2+FMA or AVX-512 (or off x86-64), where every
+    /// matrix product allocates and the bits differ from AVX2 hosts; refused unless set.
+    #[serde(default)]
+    pub allow_allocating_gemm: bool,
 }
 
 impl Default for RuntimeSection {
@@ -195,6 +199,7 @@ impl Default for RuntimeSection {
             compute_nice: default_compute_nice(),
             sched_fifo_priority: None,
             mlockall: false,
+            allow_allocating_gemm: false,
         }
     }
 }

@@ -43,8 +43,9 @@ fn span(nrows: usize, ncols: usize, stride: usize) -> usize {
     }
 }
 
-/// dst (=|+=) lhs · rhs. With `Par::Seq` faer's f32 kernels allocate nothing (tested in
-/// `tests/model_alloc.rs`), which the zero-allocation workspace relies on.
+/// dst (=|+=) lhs · rhs. With `Par::Seq` faer's f32 kernels allocate nothing on an x86-64 with
+/// AVX2+FMA or AVX-512 (tested in `tests/model_alloc.rs`; elsewhere see [`GemmCpu`]), which the
+/// zero-allocation workspace relies on.
 #[inline]
 pub fn matmul(
     dst: MatMut<'_, f32>,
@@ -73,6 +74,72 @@ pub fn prepare_thread() {
         Par::Seq,
     );
     std::hint::black_box(&c);
+}
+
+/// The CPU features faer's matrix-product dispatch reads (faer 0.24 `linalg::matmul`): on
+/// x86-64 with `avx512f`, or `avx2` and `fma`, it runs private-gemm-x86's kernels, whose
+/// packing memory is per thread ([`prepare_thread`]); otherwise, and on every other target, it
+/// falls back to the `gemm` crate, which allocates on every call (gemm-common's `did_pack_lhs`
+/// vector and packing buffer) and rounds differently (no FMA, cache-dependent blocking).
+/// Taken as data so that a CPU without them can be checked on any machine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GemmCpu {
+    /// The build targets x86-64 (the only target with faer's allocation-free kernels).
+    pub x86_64: bool,
+    pub avx512f: bool,
+    pub avx2: bool,
+    pub fma: bool,
+}
+
+impl GemmCpu {
+    /// This process's target and CPU, by the same checks faer makes.
+    pub fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            Self {
+                x86_64: true,
+                avx512f: std::is_x86_feature_detected!("avx512f"),
+                avx2: std::is_x86_feature_detected!("avx2"),
+                fma: std::is_x86_feature_detected!("fma"),
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            Self {
+                x86_64: false,
+                avx512f: false,
+                avx2: false,
+                fma: false,
+            }
+        }
+    }
+
+    /// `Ok` when faer runs its allocation-free kernels here, else what is missing.
+    pub fn check(self) -> Result<(), AllocatingGemm> {
+        if !self.x86_64 {
+            return Err(AllocatingGemm::NotX86 {
+                arch: std::env::consts::ARCH,
+            });
+        }
+        if self.avx512f || (self.avx2 && self.fma) {
+            return Ok(());
+        }
+        let missing = match (self.avx2, self.fma) {
+            (false, false) => "avx2 and fma",
+            (false, true) => "avx2",
+            _ => "fma",
+        };
+        Err(AllocatingGemm::MissingFeatures { missing })
+    }
+}
+
+/// Why faer's matrix products would go through the allocating `gemm` crate (see [`GemmCpu`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum AllocatingGemm {
+    #[error("this x86-64 CPU lacks {missing} (faer's allocation-free kernels need avx512f, or avx2 and fma)")]
+    MissingFeatures { missing: &'static str },
+    #[error("this build targets {arch}: faer's allocation-free kernels exist for x86-64 only")]
+    NotX86 { arch: &'static str },
 }
 
 /// out[r] (=|+=) inp[r] · Wᵀ (+ b) for `n_rows` rows; `out_stride`/`in_stride` are row strides.
