@@ -45,7 +45,9 @@ pub fn schedule_matrix(
 }
 
 /// Deterministic standard-normal source: xoshiro256++ seeded through splitmix64, Box–Muller.
-/// Same seed → same sequence on every platform (integer ops and `f64` ln/sqrt/sin/cos only).
+/// Same seed → same integer stream on every platform; the normals also use `f64` ln/sin/cos of
+/// the platform libm (not correctly rounded: another libm may differ in the last bit, which the
+/// cast to f32 hides almost always), so the sequence is exact on the same libm.
 #[derive(Debug, Clone)]
 pub struct GaussianRng {
     s: [u64; 4],

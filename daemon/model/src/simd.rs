@@ -6,7 +6,12 @@
 //! contracts f32 arithmetic (no fast-math, no implicit FMA), so the paths are bit-identical:
 //! element-wise loops only get wider registers, and reductions are written with [`LANES`]
 //! explicit accumulators, which every path keeps in the same order. `tests` checks the equality
-//! on every kernel, which also makes decisions identical across machines of any width.
+//! on every kernel, so these kernels give the same bits on machines of any width. A decision's
+//! bits depend on two more things: faer's GEMM kernels (AVX2+FMA and AVX-512 agree; see
+//! [`GemmCpu`](crate::gemm::GemmCpu)), and the platform libm, which the decision path calls for
+//! `tanhf` (GELU), `cosf`/`powf`/`expf` (the τ schedule), `expf`/`sinf`/`cosf` (time token, RoPE
+//! tables): those are not correctly rounded and differ in the last bit between libm
+//! implementations and releases, so replay is exact on the same libm, not across all machines.
 
 use std::sync::atomic::{AtomicU8, Ordering};
 
