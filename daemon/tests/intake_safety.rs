@@ -222,6 +222,8 @@ fn status_v4_counts_rejected_tasks_missed_batches_replans_and_the_reserve() {
     h.until_decisions(2);
     let mut refused = robot_state(2);
     refused.last_refused_decision_seq = h.last().header.seq;
+    // The plugin counts every refusal it shows.
+    refused.refusals = 1;
     assert_ne!(refused.last_refused_decision_seq, first);
     h.planner.on_robot_state(&refused, 1, now()).unwrap();
 

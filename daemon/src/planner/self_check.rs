@@ -53,6 +53,11 @@ pub struct SelfCheck {
     base: JoinBase,
     measured_q: Option<[f64; ARM_JOINTS]>,
     measured: Option<[f32; STATE_DIM]>,
+    /// `RobotState.refusals` of the previous state (`None` before the first): the plugin keeps
+    /// showing its last refusal, so `last_refused_decision_seq` names a new one only when the
+    /// count grew (a daemon restarted numbers its decisions from 1 again, and the plugin still
+    /// shows the earlier session's refusal of, say, decision 2000).
+    refusals_seen: Option<u64>,
 }
 
 impl SelfCheck {
@@ -65,6 +70,7 @@ impl SelfCheck {
             base: JoinBase::Measured,
             measured_q: None,
             measured: None,
+            refusals_seen: None,
         }
     }
 
@@ -86,7 +92,7 @@ impl SelfCheck {
     }
 
     /// Records the latest (validated) robot state and applies the re-plan rule: the plugin
-    /// refused the decision we chain onto, or it is holding (`active_decision_seq == 0`) at a
+    /// refused the decision we chain onto (a refusal since the previous state), or it is holding (`active_decision_seq == 0`) at a
     /// time our trajectory should already be active (before its activation the plugin has not
     /// switched yet, and holding is expected).
     pub fn on_robot_state(&mut self, r: &RobotState) -> Replan {
@@ -94,10 +100,19 @@ impl SelfCheck {
         q.copy_from_slice(&r.q[..ARM_JOINTS]);
         self.measured_q = Some(q);
         self.measured = Some(measured_state(r));
+        // A plugin that opened again counts from zero.
+        let new_refusal = self.refusals_seen.is_some_and(|n| {
+            if r.refusals >= n {
+                r.refusals > n
+            } else {
+                r.refusals > 0
+            }
+        });
+        self.refusals_seen = Some(r.refusals);
         if self.base == JoinBase::Measured || self.last_seq == 0 {
             return Replan::Chain;
         }
-        let refused = r.last_refused_decision_seq == self.last_seq;
+        let refused = new_refusal && r.last_refused_decision_seq == self.last_seq;
         let holding =
             r.active_decision_seq == 0 && r.header.stamp_ns >= self.last.trajectory.activation_ns;
         if refused || holding {
@@ -206,5 +221,48 @@ mod tests {
         gen.generate(&s, &JointTargets::default(), act_c, &mut d.trajectory)
             .unwrap();
         assert_eq!(check.check(&d.trajectory, &home), Ok(()));
+    }
+
+    /// A robot state at `q`, stamped `stamp_ns`, with the plugin's feedback.
+    fn state(
+        q: [f64; ARM_JOINTS],
+        stamp_ns: u64,
+        active: u64,
+        refused: u64,
+        refusals: u64,
+    ) -> Box<RobotState> {
+        let mut r = RobotState::boxed_zeroed();
+        r.header.stamp_ns = stamp_ns;
+        r.q = q;
+        r.active_decision_seq = active;
+        r.last_refused_decision_seq = refused;
+        r.refusals = refusals;
+        r
+    }
+
+    #[test]
+    fn a_refusal_reported_before_our_decision_existed_is_not_a_refusal_of_it() {
+        // The plugin still shows the refusal of decision 3 of the daemon's earlier session; this
+        // session's decision 3 is executed, not refused: keep chaining onto it.
+        let home = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8];
+        let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+        let mut d = PlanDecision::boxed_zeroed();
+        let mut check = SelfCheck::new(TrajectoryLimits::default());
+        let t0 = 1_000 * MS;
+        assert_eq!(
+            check.on_robot_state(&state(home, t0 - MS, 0, 3, 1)),
+            Replan::Chain
+        );
+        let start = CommandedState::at_rest(home, 0.0);
+        gen.generate(&start, &targets(&home, 0.3, 6), t0, &mut d.trajectory)
+            .unwrap();
+        check.record_published(&d.trajectory, 3, &home);
+        let r = state(home, t0 + 10 * MS, 3, 3, 1);
+        assert_eq!(check.on_robot_state(&r), Replan::Chain);
+        assert_eq!(check.base(), JoinBase::LastPublished);
+        // A refusal of it after all: the count grows.
+        let r = state(home, t0 + 20 * MS, 3, 3, 2);
+        assert_eq!(check.on_robot_state(&r), Replan::FromMeasured);
+        assert_eq!(check.base(), JoinBase::Measured);
     }
 }
