@@ -5,85 +5,16 @@
 //! `LATE`. Publication times are injected on a virtual sink clock (never measured), and the
 //! plugin is the real loop core, ticked on its 1 ms grid.
 
+mod plugin_loop;
 mod safety_common;
 
-use std::sync::atomic::AtomicU8;
-use std::sync::Arc;
-
-use adapters::{PluginConfig, PluginCore, PluginStatus};
-use daemon::planner::backend::PlanJob;
-use daemon::planner::cycle::Planner;
-use daemon::planner::handoff::ComputeHandle;
-use daemon::planner::outbox::DecisionObserver;
+use plugin_loop::*;
 use safety_common::*;
 use shm_types::limits::ARM_JOINTS;
 use shm_types::{DecisionReason, PlanDecision};
-use weaver_decision::executor::{AdapterExecutor, ChunkExecutor};
 use weaver_limits::safety::RefusalReason;
 
 const SECOND: u64 = 1_000_000_000;
-const MS: u64 = 1_000_000;
-const GRIPPER: f64 = 0.7;
-
-/// The shared sink on the test's clock, started on a whole millisecond (the plugin's tick grid
-/// in these tests); every send takes `send_ns` (the whole build-and-send cost, injected).
-fn virtual_sink(send_ns: u64) -> ClockSink {
-    ClockSink {
-        send_ns,
-        ..ClockSink::at(now() / MS * MS)
-    }
-}
-
-/// Pumps until `sink` holds `n` decisions (bounded: 10 s).
-fn until_published<E: ChunkExecutor>(
-    planner: &mut Planner<E>,
-    sink: &mut ClockSink,
-    records: &mut dyn DecisionObserver,
-    n: usize,
-) -> PlanDecision {
-    for _ in 0..10_000 {
-        if sink.decisions.len() >= n {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(1));
-        planner.pump(now(), sink, records);
-    }
-    assert!(sink.decisions.len() >= n, "only {}", sink.decisions.len());
-    *sink.decisions[n - 1]
-}
-
-/// The plugin's loop core, ticked every 1 ms from `t_ns`, tracking its commands exactly.
-struct Loop {
-    core: PluginCore,
-    t_ns: u64,
-}
-
-impl Loop {
-    fn new(t0_ns: u64) -> Self {
-        let mut core = PluginCore::new(PluginConfig::default());
-        core.report_state(&READY_Q, &[0.0; ARM_JOINTS], GRIPPER, t0_ns);
-        Self { core, t_ns: t0_ns }
-    }
-
-    /// Every tick up to and including `until_ns`.
-    fn run_through(&mut self, until_ns: u64) {
-        while self.t_ns <= until_ns {
-            let s = self.core.setpoint(self.t_ns);
-            assert_ne!(s.status, PluginStatus::NoState);
-            self.core
-                .report_state(&s.q_rad, &[0.0; ARM_JOINTS], s.gripper, self.t_ns);
-            self.t_ns += MS;
-        }
-    }
-
-    /// `d` reaches the plugin at its publication (the ticks up to then ran), the loop ticks on
-    /// from the next millisecond past its activation.
-    fn deliver(&mut self, d: &PlanDecision) {
-        self.run_through(d.published_ns);
-        self.core.deliver(d, d.published_ns).expect("intake");
-        self.run_through(d.trajectory.activation_ns + 5 * MS);
-    }
-}
 
 fn assert_executed(plugin: &Loop, d: &PlanDecision, activated: u64) {
     let stats = plugin.core.stats();
@@ -201,27 +132,6 @@ fn the_lead_is_bounded_by_the_maximum() {
         d.trajectory.activation_ns - sink.now_ns,
         daemon::planner::activation::MAX_LEAD_NS
     );
-}
-
-/// A planner with the real executor (adapter, command model, smoother of weaverd-tiny.toml) and
-/// the scripted backend, with its context and a robot state at `READY_Q`.
-fn real_planner() -> (Planner<AdapterExecutor>, Records) {
-    let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/assets");
-    let config =
-        daemon::config::DaemonConfig::from_file(&assets.join("weaverd-tiny.toml")).unwrap();
-    let executor = daemon::app::executor(&config).unwrap();
-    let backend = ScriptedBackend {
-        script: Arc::new(AtomicU8::new(Script::Score as u8)),
-    };
-    let compute =
-        ComputeHandle::spawn(backend, PlanJob::new(&layout()), || Box::new(|| {})).unwrap();
-    let mut planner = Planner::new(layout(), settings(), compute, executor, now());
-    planner.on_task(&task()).unwrap();
-    for seq in 1..=2 {
-        planner.on_frame(&frame(seq, now()), 1, now()).unwrap();
-    }
-    planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
-    (planner, Records::default())
 }
 
 /// The real executor (adapter, command model, smoother) chains the second trajectory onto the

@@ -367,8 +367,16 @@ fn re_plan_log_lines_from_the_io_thread_are_rate_limited() {
     let lines = logged_lines(|| {
         for k in 1..=5u64 {
             let d = rig.decide(k);
-            // The plugin reports holding once our trajectory should be active: a re-plan.
-            rig.robot_at(k + 1, d.trajectory.activation_ns, 0.0, 0, 0);
+            // The plugin reports holding a measured position (status NoTrajectory) once our
+            // trajectory should be active (its report one period after the activation reflects
+            // the command at it): a re-plan.
+            rig.robot_at(
+                k + 1,
+                d.trajectory.activation_ns + d.trajectory.period_ns,
+                0.0,
+                0,
+                0,
+            );
         }
     });
     // At most one line per started second however slow the machine is (the elapsed time only

@@ -116,4 +116,10 @@ impl SetpointPlanner {
     pub fn reset(&mut self) {
         self.generator.reset();
     }
+
+    /// The next plan continues `to`, the trajectory planned before the last one, instead of the
+    /// last ([`SetpointGenerator::rewind`]); false when `to` is not that one.
+    pub fn rewind(&mut self, to: &SetpointTrajectory) -> bool {
+        self.generator.rewind(to)
+    }
 }

@@ -173,6 +173,14 @@ pub trait ChunkExecutor {
     /// (the plugin refused or stopped executing the previous one). Executors that do not chain
     /// need nothing.
     fn forget_previous(&mut self) {}
+
+    /// The next trajectory continues `to`, the one issued before the last (the plugin refused the
+    /// last one and executes or holds `to`). False, changing nothing, when this executor does not
+    /// hold `to` exactly (it does not chain, or it forgot it): the caller re-plans from the
+    /// measured state instead.
+    fn rewind(&mut self, _to: &SetpointTrajectory) -> bool {
+        false
+    }
 }
 
 /// Converts a candidate batch into each candidate's normalised WM actions (adapter §7.2).
@@ -361,5 +369,9 @@ impl ChunkExecutor for AdapterExecutor {
 
     fn forget_previous(&mut self) {
         self.setpoints.reset();
+    }
+
+    fn rewind(&mut self, to: &SetpointTrajectory) -> bool {
+        self.setpoints.rewind(to)
     }
 }

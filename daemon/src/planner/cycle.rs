@@ -216,6 +216,12 @@ impl<E: ChunkExecutor> Planner<E> {
         self.outbox.late_activations()
     }
 
+    /// Refused trajectories whose successor continued the one the plugin executes instead
+    /// (logged; not in `Status`, whose `replans` counts re-plans from the measured state only).
+    pub fn rechains(&self) -> u64 {
+        self.outbox.rechains()
+    }
+
     /// Mutable status (the I/O thread adds transport-level counters).
     pub fn status_mut(&mut self) -> &mut Status {
         let mut status = self.status;

@@ -18,6 +18,7 @@ pub mod handoff;
 pub mod intake;
 pub mod outbox;
 mod pending;
+pub mod rejoin;
 pub mod scheduler;
 pub mod self_check;
 pub mod sequence;

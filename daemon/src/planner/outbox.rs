@@ -9,6 +9,7 @@ use weaver_limits::safety::{TrajectoryLimits, TrajectoryRefusal};
 
 use super::activation::ActivationLead;
 use super::backend::{PlanJob, PlanResult};
+use super::rejoin::RejoinLog;
 use super::scheduler::{decision_seed, PublishReserve};
 use super::self_check::{JoinBase, Replan, SelfCheck};
 use weaver_decision::executor::ChunkExecutor;
@@ -188,10 +189,9 @@ pub struct Outbox<E: ChunkExecutor> {
     executor_fresh: bool,
     /// How late publications go out past their planned instant (the deadline policy reads it).
     pub reserve: PublishReserve,
-    /// Re-plans from the measured state so far, and when one was last logged [ns]: the log
-    /// line is written from the I/O thread, so at most once a second (with the running total).
-    replans: u64,
-    replan_logged_ns: Option<u64>,
+    /// Re-plans from the measured state and continuations of an earlier trajectory, counted and
+    /// logged at most once a second each (from the I/O thread).
+    rejoin: RejoinLog,
     /// When a self-refusal was last logged [ns] (same limit; a robot resting just inside a
     /// joint-limit margin makes every hold fail, one line per decision).
     self_refusal_logged_ns: Option<u64>,
@@ -216,32 +216,26 @@ impl<E: ChunkExecutor> Outbox<E> {
             lead: ActivationLead::new(stamp.activation_delay_ns),
             executor_fresh: true,
             reserve: PublishReserve::default(),
-            replans: 0,
-            replan_logged_ns: None,
+            rejoin: RejoinLog::default(),
             self_refusal_logged_ns: None,
         }
     }
 
-    /// A validated robot state: when the plugin holds or refused the trajectory we chain onto,
-    /// the executor forgets it and the next trajectory starts from the measured state at rest.
+    /// A validated robot state: when the plugin refused the trajectory we chain onto and executes
+    /// the one before it, the executor continues that one; when it executes nothing of ours, the
+    /// executor forgets it and the next trajectory starts from the measured state at rest.
     pub fn on_robot_state(&mut self, r: &RobotState) {
-        if self.check.on_robot_state(r) == Replan::FromMeasured {
-            self.replans += 1;
-            let now = shm_types::services::monotonic_ns();
-            if self
-                .replan_logged_ns
-                .is_none_or(|t| now.saturating_sub(t) >= LOG_INTERVAL_NS)
-            {
-                self.replan_logged_ns = Some(now);
-                tracing::info!(
-                    active = r.active_decision_seq,
-                    refused = r.last_refused_decision_seq,
-                    refusal_code = r.last_refusal_code,
-                    total = self.replans,
-                    "plugin is not executing our last trajectory: re-planning from the measured state"
-                );
+        match self.check.on_robot_state(r) {
+            Replan::Chain => {}
+            Replan::OntoPrevious if self.executor.rewind(self.check.last_trajectory()) => {
+                self.rejoin.rechained(r);
             }
-            self.forget_previous();
+            // An executor that does not hold that trajectory exactly cannot continue it.
+            Replan::OntoPrevious | Replan::FromMeasured => {
+                self.check.to_measured();
+                self.rejoin.replanned(r);
+                self.forget_previous();
+            }
         }
     }
 
@@ -330,10 +324,16 @@ impl<E: ChunkExecutor> Outbox<E> {
         self.lead.late()
     }
 
-    /// Times the plugin was found not executing our last trajectory (re-planned from the
-    /// measured state).
+    /// Times the plugin was found executing nothing of ours (re-planned from the measured
+    /// state).
     pub fn replans(&self) -> u64 {
-        self.replans
+        self.rejoin.replans()
+    }
+
+    /// Times the plugin refused our last trajectory while executing, holding or about to
+    /// activate the one published before it, which the next trajectory then continued.
+    pub fn rechains(&self) -> u64 {
+        self.rejoin.rechains()
     }
 
     /// Publishes the execution of `answer.chosen` (model choice or candidate-0 fallback).

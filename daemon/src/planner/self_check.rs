@@ -1,19 +1,46 @@
 //! The daemon's own check of every trajectory it publishes, with the plugin's validator
 //! ([`weaver_limits::safety::validate_trajectory`]), and the rule for what the next trajectory joins:
-//! the last published trajectory, or the measured state at rest once the plugin reports that it
-//! is holding or refused that trajectory (re-plan from the measured state).
+//! what the plugin executes or holds, as far as the robot state tells.
+//!
+//! * The plugin holds exactly the last sample of a finished trajectory (status `HoldingEnd`), so
+//!   a trajectory of ours that ran out is still joined: the next one chains onto it. Planning
+//!   from the measured joints instead was refused `NotAtJoinState` forever whenever the arm's
+//!   steady-state tracking error exceeded the plugin's 2 mrad join offset (a payload, contact).
+//! * It refused our last trajectory: the next one continues the one published before it when the
+//!   plugin executes, holds or will activate that one, and starts at rest from the measured state
+//!   only otherwise.
+//! * It holds a measured position latched without a trajectory (`NoTrajectory`: a loop restart,
+//!   or a lockstep simulator that holds where its arm stopped) once ours should be active: the
+//!   next one starts from the measured state.
+//!
+//! A refusal counts only when `RobotState.refusals` grew since the previous state: the plugin
+//! keeps showing its last refusal, also one of a decision of an earlier daemon session with the
+//! same number.
 
 use shm_types::limits::{ARM_JOINTS, STATE_DIM};
 use shm_types::wire::WireMessage;
 use shm_types::{PlanDecision, RobotState, SetpointTrajectory};
 use weaver_limits::safety::{validate_trajectory, JoinState, TrajectoryLimits, TrajectoryRefusal};
 
+/// `RobotState.plugin_status` codes the rule reads (`adapters::PluginStatus`, the
+/// `WEAVER_PLUGIN_*` codes of weaver_plugin.h; the daemon does not link the plugin).
+pub mod plugin_status {
+    /// Holding a position latched from a report: no trajectory defines the hold.
+    pub const NO_TRAJECTORY: u32 = 0;
+    /// Holding the last sample of the trajectory that ran out.
+    pub const HOLDING_END: u32 = 2;
+    /// As `HOLDING_END`, no decision for the stale timeout.
+    pub const HOLDING_STALE: u32 = 3;
+    /// Nothing reported since a reset: nothing is held.
+    pub const NO_STATE: u32 = 4;
+}
+
 /// What the next trajectory must continue.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum JoinBase {
-    /// The last published trajectory (the plugin executes it or will activate it).
+    /// The last published trajectory (the plugin executes, holds or will activate it).
     LastPublished,
-    /// The measured state at rest: nothing published yet, or the plugin holds / refused ours.
+    /// The measured state at rest: nothing published yet, or the plugin executes nothing of ours.
     Measured,
 }
 
@@ -22,8 +49,42 @@ pub enum JoinBase {
 pub enum Replan {
     /// Keep chaining onto the last published trajectory.
     Chain,
+    /// The plugin refused our last trajectory and executes, holds or will activate the one
+    /// published before it: that one is the last published again, and the executor must continue
+    /// it ([`ChunkExecutor::rewind`]); if it cannot, [`SelfCheck::to_measured`].
+    ///
+    /// [`ChunkExecutor::rewind`]: weaver_decision::executor::ChunkExecutor::rewind
+    OntoPrevious,
     /// The plugin is not executing our last trajectory: forget it, start from the measured state.
     FromMeasured,
+}
+
+/// A published trajectory and what it was validated against (preallocated; a whole decision only
+/// because that is the preallocatable wire message that contains one).
+struct Published {
+    decision: Box<PlanDecision>,
+    /// The history of a trajectory activated within two samples of this one's activation (or
+    /// replacing it while pending) reaches back into it.
+    join: JoinState,
+    /// `header.seq` of its decision; 0 = none.
+    seq: u64,
+    /// The plugin refused it, or re-planning from the measured state left it: never continued.
+    not_executed: bool,
+}
+
+impl Published {
+    fn none() -> Self {
+        Self {
+            decision: PlanDecision::boxed_zeroed(),
+            join: JoinState::default(),
+            seq: 0,
+            not_executed: false,
+        }
+    }
+
+    fn trajectory(&self) -> &SetpointTrajectory {
+        &self.decision.trajectory
+    }
 }
 
 /// The robot state as the planner's raw start state `[q (7) rad, gripper]`: the measured joints
@@ -42,35 +103,33 @@ pub fn measured_state(r: &RobotState) -> [f32; STATE_DIM] {
 /// Preallocated state of the self-check (no allocation after construction).
 pub struct SelfCheck {
     limits: TrajectoryLimits,
-    /// Holds the last published trajectory (a whole decision only because that is the
-    /// preallocatable wire message that contains one).
-    last: Box<PlanDecision>,
-    /// What `last` was validated against: the history of a trajectory activated within two
-    /// samples of `last`'s activation (or replacing it while pending) reaches back into it.
-    last_join: JoinState,
-    /// `header.seq` of the decision that carried `last`; 0 = none published yet.
-    last_seq: u64,
+    /// The last published trajectory, and the one published before it.
+    last: Published,
+    prev: Published,
     base: JoinBase,
     measured_q: Option<[f64; ARM_JOINTS]>,
     measured: Option<[f32; STATE_DIM]>,
-    /// `RobotState.refusals` of the previous state (`None` before the first): the plugin keeps
-    /// showing its last refusal, so `last_refused_decision_seq` names a new one only when the
-    /// count grew (a daemon restarted numbers its decisions from 1 again, and the plugin still
-    /// shows the earlier session's refusal of, say, decision 2000).
+    /// `RobotState.refusals` of the previous state (`None` before the first).
     refusals_seen: Option<u64>,
+    /// The latest decision a robot state showed the plugin executing.
+    seen_active: u64,
+    /// The decision last continued without a robot state showing the plugin on it (inferred): a
+    /// refusal of one chained onto it is not inferred again.
+    inferred_seq: u64,
 }
 
 impl SelfCheck {
     pub fn new(limits: TrajectoryLimits) -> Self {
         Self {
             limits,
-            last: PlanDecision::boxed_zeroed(),
-            last_join: JoinState::default(),
-            last_seq: 0,
+            last: Published::none(),
+            prev: Published::none(),
             base: JoinBase::Measured,
             measured_q: None,
             measured: None,
             refusals_seen: None,
+            seen_active: 0,
+            inferred_seq: 0,
         }
     }
 
@@ -79,11 +138,16 @@ impl SelfCheck {
         self.base
     }
 
+    /// The last published trajectory (after [`Replan::OntoPrevious`]: the one it continues).
+    pub fn last_trajectory(&self) -> &SetpointTrajectory {
+        self.last.trajectory()
+    }
+
     /// The activation of the last published trajectory while the next one chains onto it and it
     /// is not due yet at `now_ns` (the plugin still holds it pending).
     pub fn pending_activation(&self, now_ns: u64) -> Option<u64> {
-        let t_a = self.last.trajectory.activation_ns;
-        (self.base == JoinBase::LastPublished && self.last_seq != 0 && now_ns < t_a).then_some(t_a)
+        let t_a = self.last.trajectory().activation_ns;
+        (self.base == JoinBase::LastPublished && self.last.seq != 0 && now_ns < t_a).then_some(t_a)
     }
 
     /// The latest measured raw state, if any robot state arrived.
@@ -91,36 +155,96 @@ impl SelfCheck {
         self.measured
     }
 
-    /// Records the latest (validated) robot state and applies the re-plan rule: the plugin
-    /// refused the decision we chain onto (a refusal since the previous state), or it is holding (`active_decision_seq == 0`) at a
-    /// time our trajectory should already be active (before its activation the plugin has not
-    /// switched yet, and holding is expected).
+    /// Records the latest (validated) robot state and applies the rule of the module doc.
     pub fn on_robot_state(&mut self, r: &RobotState) -> Replan {
         let mut q = [0.0; ARM_JOINTS];
         q.copy_from_slice(&r.q[..ARM_JOINTS]);
         self.measured_q = Some(q);
         self.measured = Some(measured_state(r));
         // A plugin that opened again counts from zero.
-        let new_refusal = self.refusals_seen.is_some_and(|n| {
+        let new_refusals = self.refusals_seen.map_or(0, |n| {
             if r.refusals >= n {
-                r.refusals > n
+                r.refusals - n
             } else {
-                r.refusals > 0
+                r.refusals
             }
         });
         self.refusals_seen = Some(r.refusals);
-        if self.base == JoinBase::Measured || self.last_seq == 0 {
+        if r.active_decision_seq != 0 {
+            self.seen_active = r.active_decision_seq;
+        }
+        if self.base == JoinBase::Measured || self.last.seq == 0 {
             return Replan::Chain;
         }
-        let refused = new_refusal && r.last_refused_decision_seq == self.last_seq;
-        let holding =
-            r.active_decision_seq == 0 && r.header.stamp_ns >= self.last.trajectory.activation_ns;
-        if refused || holding {
-            self.base = JoinBase::Measured;
-            Replan::FromMeasured
-        } else {
-            Replan::Chain
+        let refused = |seq: u64| new_refusals > 0 && seq != 0 && r.last_refused_decision_seq == seq;
+        if refused(self.prev.seq) {
+            self.prev.not_executed = true;
         }
+        if refused(self.last.seq) {
+            self.last.not_executed = true;
+            if self.plugin_continues_previous(r, new_refusals) {
+                std::mem::swap(&mut self.last, &mut self.prev);
+                self.prev.seq = 0;
+                return Replan::OntoPrevious;
+            }
+            self.base = JoinBase::Measured;
+            return Replan::FromMeasured;
+        }
+        let t = self.last.trajectory();
+        let no_trajectory = matches!(
+            r.plugin_status,
+            plugin_status::NO_TRAJECTORY | plugin_status::NO_STATE
+        );
+        // A report reflects the loop's command of the tick before it at the latest (a loop
+        // reports, then asks for its setpoint), so one period after the activation.
+        let due = t.activation_ns.saturating_add(t.period_ns);
+        if r.active_decision_seq == 0 && no_trajectory && r.header.stamp_ns >= due {
+            self.last.not_executed = true;
+            self.base = JoinBase::Measured;
+            return Replan::FromMeasured;
+        }
+        Replan::Chain
+    }
+
+    /// Our last trajectory was refused: whether the plugin executes, holds or will activate the
+    /// one published before it (then the next trajectory must continue that one exactly).
+    fn plugin_continues_previous(&mut self, r: &RobotState, new_refusals: u64) -> bool {
+        let p = &self.prev;
+        if p.seq == 0 || p.not_executed {
+            return false;
+        }
+        let holding_end = r.active_decision_seq == 0
+            && matches!(
+                r.plugin_status,
+                plugin_status::HOLDING_END | plugin_status::HOLDING_STALE
+            );
+        // Shown: it executes it, or it ran out and nothing activated since.
+        if r.active_decision_seq == p.seq || (holding_end && self.seen_active == p.seq) {
+            return true;
+        }
+        // Otherwise only when the refusal of the last one is the only one since the previous
+        // state (so none of `prev` went unseen), once per trajectory continued.
+        if new_refusals != 1 || self.inferred_seq == p.seq {
+            return false;
+        }
+        let t = p.trajectory();
+        // Still pending: it activates at its instant onto what the loop executes, as planned. Or
+        // it ran without a state showing it (a one-sample hold ends in the tick that activates
+        // it) and the plugin holds its end.
+        let pending = r.header.stamp_ns < t.activation_ns;
+        let ran = holding_end && r.header.stamp_ns >= t.activation_ns.saturating_add(t.period_ns);
+        if pending || ran {
+            self.inferred_seq = p.seq;
+            return true;
+        }
+        false
+    }
+
+    /// After [`Replan::OntoPrevious`], when the executor cannot continue that trajectory: the
+    /// next one starts from the measured state after all.
+    pub fn to_measured(&mut self) {
+        self.last.not_executed = true;
+        self.base = JoinBase::Measured;
     }
 
     /// The state `t` must join: what the loop commands at `t`'s activation while executing the
@@ -130,8 +254,8 @@ impl SelfCheck {
     pub fn join_for(&self, t: &SetpointTrajectory, fallback_q: &[f64; ARM_JOINTS]) -> JoinState {
         match self.base {
             JoinBase::LastPublished => JoinState::continuing(
-                &self.last.trajectory,
-                &self.last_join,
+                self.last.trajectory(),
+                &self.last.join,
                 t.activation_ns,
                 self.limits.blend_samples,
             ),
@@ -148,26 +272,32 @@ impl SelfCheck {
         validate_trajectory(t, &self.join_for(t, fallback_q), &self.limits)
     }
 
-    /// A new trial: nothing published or measured in the earlier one is joined or planned from.
+    /// A new trial: nothing published or measured in the earlier one is joined or planned from
+    /// (what the plugin reported executing and refused stays known: it is not reset).
     pub fn new_trial(&mut self) {
-        self.last_seq = 0;
+        self.last.seq = 0;
+        self.prev.seq = 0;
         self.base = JoinBase::Measured;
-        self.last_join = JoinState::default();
+        self.last.join = JoinState::default();
         self.measured_q = None;
         self.measured = None;
     }
 
     /// `t` was published in decision `seq` (checked with the same `fallback_q`): the next
-    /// trajectory chains onto it.
+    /// trajectory chains onto it; the one it replaces as the last is kept as the previous.
     pub fn record_published(
         &mut self,
         t: &SetpointTrajectory,
         seq: u64,
         fallback_q: &[f64; ARM_JOINTS],
     ) {
-        self.last_join = self.join_for(t, fallback_q);
-        self.last.trajectory = *t;
-        self.last_seq = seq;
+        let join = self.join_for(t, fallback_q);
+        std::mem::swap(&mut self.last, &mut self.prev);
+        let last = &mut self.last;
+        last.decision.trajectory = *t;
+        last.join = join;
+        last.seq = seq;
+        last.not_executed = false;
         self.base = JoinBase::LastPublished;
     }
 }
@@ -264,5 +394,148 @@ mod tests {
         let r = state(home, t0 + 20 * MS, 3, 3, 2);
         assert_eq!(check.on_robot_state(&r), Replan::FromMeasured);
         assert_eq!(check.base(), JoinBase::Measured);
+    }
+
+    #[test]
+    fn the_status_codes_read_are_the_plugins() {
+        use adapters::PluginStatus as P;
+        assert_eq!(plugin_status::NO_TRAJECTORY, P::NoTrajectory as u32);
+        assert_eq!(plugin_status::HOLDING_END, P::HoldingEnd as u32);
+        assert_eq!(plugin_status::HOLDING_STALE, P::HoldingStale as u32);
+        assert_eq!(plugin_status::NO_STATE, P::NoState as u32);
+    }
+
+    #[test]
+    fn a_finished_trajectory_with_tracking_error_is_joined_as_the_plugin_joins_it() {
+        // T ran out; the plugin holds its last sample c, the arm measures c + 3 mrad on joint 1
+        // (a load). The next trajectory, planned as the outbox plans it, must pass the daemon's
+        // check exactly when it passes the plugin's against the hold at c (before: planned at
+        // rest from the measured q, it passed the check and the plugin refused NotAtJoinState).
+        let home = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8];
+        let limits = TrajectoryLimits::default();
+        let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+        let mut d = PlanDecision::boxed_zeroed();
+        let mut check = SelfCheck::new(limits);
+        let t0 = 1_000 * MS;
+        check.on_robot_state(&state(home, t0 - MS, 0, 0, 0));
+        let start = CommandedState::at_rest(home, 0.0);
+        gen.generate(&start, &targets(&home, 0.3, 6), t0, &mut d.trajectory)
+            .unwrap();
+        check.record_published(&d.trajectory, 1, &home);
+        let t = d.trajectory;
+        let n = t.n_samples as usize;
+        let end = t0 + (n as u64 - 1) * t.period_ns;
+        let c: [f64; ARM_JOINTS] = std::array::from_fn(|j| t.position(n - 1)[j]);
+        check.on_robot_state(&state(home, t0 + 10 * MS, 1, 0, 0));
+        let mut measured = c;
+        measured[0] += 3e-3;
+        let mut r = state(measured, end, 0, 0, 0);
+        r.plugin_status = plugin_status::HOLDING_END;
+        let replan = check.on_robot_state(&r);
+        let act = end + 40 * MS;
+        let next_start = match replan {
+            Replan::Chain => gen.commanded_state_at(act).unwrap(),
+            _ => {
+                gen.reset();
+                let m = check.measured().unwrap();
+                CommandedState::at_rest(std::array::from_fn(|j| m[j] as f64), m[7] as f64)
+            }
+        };
+        gen.generate(
+            &next_start,
+            &targets(&next_start.q_rad, -0.2, 4),
+            act,
+            &mut d.trajectory,
+        )
+        .unwrap();
+        let fallback = [0.0; ARM_JOINTS];
+        let plugin = validate_trajectory(
+            &d.trajectory,
+            &JoinState::holding(c, t.position(n - 1)[ARM_JOINTS]),
+            &limits,
+        );
+        assert_eq!(check.check(&d.trajectory, &fallback), plugin);
+        assert_eq!(plugin, Ok(()), "{replan:?}");
+        assert_eq!(replan, Replan::Chain);
+    }
+
+    #[test]
+    fn holding_a_measured_position_once_ours_should_be_active_replans_from_it() {
+        // A loop restart latches the measured position (NoTrajectory), and a lockstep simulator
+        // holds where its arm stopped the same way: from one period after our activation on (a
+        // report reflects the command of the tick before it) that is what the next one joins.
+        let home = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8];
+        let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+        let mut d = PlanDecision::boxed_zeroed();
+        let mut check = SelfCheck::new(TrajectoryLimits::default());
+        let t0 = 1_000 * MS;
+        check.on_robot_state(&state(home, t0 - MS, 0, 0, 0));
+        let start = CommandedState::at_rest(home, 0.0);
+        gen.generate(&start, &targets(&home, 0.3, 6), t0, &mut d.trajectory)
+            .unwrap();
+        check.record_published(&d.trajectory, 1, &home);
+        for stamp in [t0 - MS, t0, t0 + MS - 1] {
+            assert_eq!(
+                check.on_robot_state(&state(home, stamp, 0, 0, 0)),
+                Replan::Chain
+            );
+        }
+        let mut r = state(home, t0 + 50 * MS, 0, 0, 0);
+        r.plugin_status = plugin_status::HOLDING_END;
+        assert_eq!(check.on_robot_state(&r), Replan::Chain, "holding our end");
+        r.plugin_status = plugin_status::NO_TRAJECTORY;
+        assert_eq!(check.on_robot_state(&r), Replan::FromMeasured);
+        assert_eq!(check.base(), JoinBase::Measured);
+    }
+
+    #[test]
+    fn a_refusal_while_the_previous_one_executes_continues_the_previous_one() {
+        let home = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8];
+        let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
+        let mut a = PlanDecision::boxed_zeroed();
+        let mut b = PlanDecision::boxed_zeroed();
+        let mut check = SelfCheck::new(TrajectoryLimits::default());
+        let t0 = 1_000 * MS;
+        check.on_robot_state(&state(home, t0 - MS, 0, 0, 0));
+        let start = CommandedState::at_rest(home, 0.0);
+        gen.generate(&start, &targets(&home, 0.3, 6), t0, &mut a.trajectory)
+            .unwrap();
+        check.record_published(&a.trajectory, 1, &home);
+        let act_b = t0 + 100 * MS;
+        let s = gen.commanded_state_at(act_b).unwrap();
+        gen.generate(&s, &targets(&s.q_rad, -0.3, 4), act_b, &mut b.trajectory)
+            .unwrap();
+        check.record_published(&b.trajectory, 2, &home);
+        // B refused late; A still executes.
+        let mut r = state(home, act_b + MS, 1, 2, 1);
+        r.plugin_status = 1;
+        assert_eq!(check.on_robot_state(&r), Replan::OntoPrevious);
+        assert_eq!(check.base(), JoinBase::LastPublished);
+        assert_eq!(check.last_trajectory().activation_ns, t0);
+        // The generator continues A as well, and the next one passes against A's motion.
+        assert!(gen.rewind(check.last_trajectory()));
+        let act = act_b + 20 * MS;
+        let s = gen.commanded_state_at(act).unwrap();
+        assert!(s.dq_rad_s.iter().any(|v| v.abs() > 0.05), "A still moves");
+        gen.generate(&s, &targets(&s.q_rad, 0.1, 3), act, &mut b.trajectory)
+            .unwrap();
+        let fallback = [0.0; ARM_JOINTS];
+        assert_eq!(check.check(&b.trajectory, &fallback), Ok(()));
+        let plugin = JoinState::continuing(&a.trajectory, &JoinState::holding(home, 0.0), act, 200);
+        assert_eq!(
+            validate_trajectory(&b.trajectory, &plugin, &TrajectoryLimits::default()),
+            Ok(())
+        );
+        // Refused as well, after A ran out: the plugin holds A's end (it was seen executing A).
+        check.record_published(&b.trajectory, 3, &home);
+        let mut r = state(home, act + 900 * MS, 0, 3, 2);
+        r.plugin_status = plugin_status::HOLDING_END;
+        assert_eq!(check.on_robot_state(&r), Replan::OntoPrevious);
+        assert_eq!(check.last_trajectory().activation_ns, t0);
+        // And after a loop restart (a latched measured hold) nothing of ours is held.
+        check.record_published(&b.trajectory, 4, &home);
+        let mut r = state(home, act + 950 * MS, 0, 4, 3);
+        r.plugin_status = plugin_status::NO_TRAJECTORY;
+        assert_eq!(check.on_robot_state(&r), Replan::FromMeasured);
     }
 }

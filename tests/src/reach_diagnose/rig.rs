@@ -425,9 +425,12 @@ impl Rig {
             return Err(e);
         }
         let last = trace.steps.max(1) - 1;
+        // A report one period after the activation reflects the command at it (the daemon reads
+        // the lockstep arm's hold as the trajectory's only from then on).
+        let active_from = d.trajectory.activation_ns + d.trajectory.period_ns;
         let mut stamp = monotonic_ns();
-        while stamp < d.trajectory.activation_ns {
-            std::thread::sleep(Duration::from_nanos(d.trajectory.activation_ns - stamp));
+        while stamp < active_from {
+            std::thread::sleep(Duration::from_nanos(active_from - stamp));
             stamp = monotonic_ns();
         }
         self.send_robot_state(ep, &executed.dq_rad_s[last], stamp)

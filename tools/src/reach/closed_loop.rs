@@ -4,10 +4,12 @@
 //! control steps and publishes the 5 Hz frames of that motion. Each episode is one trial
 //! (`LatentFrame::trial_id`).
 //!
-//! Lockstep time is not wall-clock time: the arm reports that it holds after each executed
-//! chunk (`RobotState.active_decision_seq = 0`, stamped after the trajectory's activation), so
-//! the daemon plans the next trajectory from the measured state at rest instead of chaining it
-//! onto the previous one in wall-clock time.
+//! Lockstep time is not wall-clock time: the arm reports that it holds where it stopped after
+//! each executed chunk, a position no trajectory defines (`RobotState.active_decision_seq = 0`,
+//! `plugin_status = NoTrajectory`, stamped one setpoint period after the trajectory's activation),
+//! so the daemon plans the next trajectory from the measured state at rest instead of chaining it
+//! onto the previous one in wall-clock time. (`HoldingEnd` would say it holds the trajectory's last
+//! sample, which the daemon then continues.)
 
 use std::time::{Duration, Instant};
 
@@ -109,7 +111,8 @@ pub fn fill_robot_state(
     r.gripper = ep.gripper;
     // The simulated gripper follows its command exactly.
     r.commanded_gripper = ep.gripper;
-    r.plugin_status = adapters::PluginStatus::HoldingEnd as u32;
+    // Holding the measured position, not the last sample of the daemon's trajectory.
+    r.plugin_status = adapters::PluginStatus::NoTrajectory as u32;
     r.active_decision_seq = 0;
 }
 
@@ -216,8 +219,8 @@ impl Link {
     }
 
     /// Publishes the arm's measured state: holding at `(q, g)` with velocities `dq` after the
-    /// executed part of the last trajectory, stamped no earlier than its activation
-    /// `active_from_ns`, so the daemon plans the next trajectory from here at rest.
+    /// executed part of the last trajectory, stamped no earlier than `active_from_ns` (one period
+    /// after its activation), so the daemon plans the next trajectory from here at rest.
     fn publish_robot_state(
         &mut self,
         ep: &Episode,
@@ -341,7 +344,9 @@ pub fn run_planned(
             return Err(e);
         }
         let last = trace.steps.max(1) - 1;
-        link.publish_robot_state(&ep, &executed.dq_rad_s[last], d.trajectory.activation_ns)?;
+        // A report one period after the activation reflects the command at it.
+        let active_from = d.trajectory.activation_ns + d.trajectory.period_ns;
+        link.publish_robot_state(&ep, &executed.dq_rad_s[last], active_from)?;
         traces.push(trace);
     }
     Ok((ep, traces))

@@ -35,6 +35,7 @@
 //! Targets are clamped into the planned position range first (the command model already keeps
 //! them there; raw callers may not).
 
+mod continuity;
 pub mod gripper;
 pub mod guard;
 pub mod stopping;
@@ -80,6 +81,8 @@ pub struct SetpointGenerator {
     /// of `last`'s activation reaches back into it.
     last_join: JoinState,
     last_acc: Vec<f64>,
+    /// The trajectory written before `last` ([`Self::rewind`]).
+    prev: continuity::Previous,
     acc: Vec<f64>,
     /// The caller's targets clamped into the planned position range.
     clamped: JointTargets,
@@ -145,6 +148,7 @@ impl SetpointGenerator {
             has_last: false,
             last_join: JoinState::default(),
             last_acc: vec![0.0; MAX_SETPOINT_SAMPLES * ARM_JOINTS],
+            prev: continuity::Previous::new(),
             acc: vec![0.0; MAX_SETPOINT_SAMPLES * ARM_JOINTS],
             clamped: JointTargets::default(),
         })
@@ -201,10 +205,11 @@ impl SetpointGenerator {
         self.has_last.then_some(&*self.last_store)
     }
 
-    /// Forgets the last trajectory (e.g. after the robot was moved by hand).
+    /// Forgets the last trajectory and the one before it (e.g. after the robot was moved by hand).
     pub fn reset(&mut self) {
         self.last_store.n_samples = 0;
         self.has_last = false;
+        self.prev.forget();
     }
 
     /// The daemon's entry point: from `start` (the commanded state at `activation_ns`) through
@@ -345,6 +350,7 @@ impl SetpointGenerator {
     }
 
     fn remember(&mut self, out: &SetpointTrajectory, join: JoinState) {
+        self.keep_last_as_previous();
         self.last_join = join;
         let n = out.n_samples as usize;
         let last = &mut *self.last_store;

@@ -1,0 +1,238 @@
+//! What the daemon plans from and checks against is what the plugin joins: the daemon's decisions
+//! executed by the plugin's real loop core, whose arm reports its command plus a steady-state
+//! tracking error (3 mrad on joint 1: a payload, a contact; above the plugin's 2 mrad join
+//! offset). The plugin joins its own commanded hold or trajectory, never the measured position,
+//! so the daemon must keep continuing what it published: re-planned at rest from the measured
+//! joints, every later decision was refused `NotAtJoinState` for as long as the error lasted.
+
+mod plugin_loop;
+mod safety_common;
+
+use adapters::PluginStatus;
+use daemon::planner::cycle::Planner;
+use plugin_loop::*;
+use safety_common::*;
+use shm_types::limits::ARM_JOINTS;
+use shm_types::PlanDecision;
+use weaver_decision::executor::AdapterExecutor;
+use weaver_limits::safety::RefusalReason;
+
+const SECOND: u64 = 1_000_000_000;
+const ERROR_RAD: f64 = 3e-3;
+
+/// The closed loop: the planner, its sink, the plugin and its robot-state sequence.
+struct Rig {
+    planner: Planner<AdapterExecutor>,
+    records: Records,
+    sink: ClockSink,
+    plugin: Loop,
+    state_seq: u64,
+    batch_seq: u64,
+}
+
+impl Rig {
+    fn new() -> Self {
+        let (planner, records) = real_planner();
+        let mut sink = virtual_sink(MS);
+        // Ahead of every state stamped so far on the real clock (the planner's first one): the
+        // plugin's states are stamped on the loop's clock, which the test drives.
+        sink.now_ns += 100 * MS;
+        let plugin = Loop::new(sink.now_ns - 20 * MS);
+        Self {
+            planner,
+            records,
+            sink,
+            plugin,
+            state_seq: 0,
+            batch_seq: 0,
+        }
+    }
+
+    /// The robot state the plugin publishes now, received by the daemon at its stamp.
+    fn feed_state(&mut self) -> shm_types::RobotState {
+        self.state_seq += 1;
+        let r = self
+            .plugin
+            .core
+            .robot_state(self.state_seq)
+            .expect("reported");
+        self.planner
+            .on_robot_state(&r, 2, r.header.stamp_ns)
+            .expect("accepted");
+        r
+    }
+
+    /// A batch answered at the loop's current time; the decision is returned unsent.
+    fn decide(&mut self) -> PlanDecision {
+        self.batch_seq += 1;
+        self.sink.now_ns = self.plugin.t_ns;
+        let n = self.sink.decisions.len() + 1;
+        self.planner
+            .on_batch(
+                &batch(self.batch_seq, 2, 2, 9 * SECOND),
+                1,
+                now(),
+                &mut self.sink,
+                &mut self.records,
+            )
+            .unwrap();
+        until_published(&mut self.planner, &mut self.sink, &mut self.records, n)
+    }
+
+    /// The plugin gets `d` at its publication and runs 5 ms into it; a state is fed.
+    fn deliver(&mut self, d: &PlanDecision) -> shm_types::RobotState {
+        self.plugin.deliver(d);
+        self.feed_state()
+    }
+
+    /// The loop runs `ms` on; a state is fed.
+    fn run_for(&mut self, ms: u64) -> shm_types::RobotState {
+        self.plugin.run_through(self.plugin.t_ns + ms * MS);
+        self.feed_state()
+    }
+
+    /// The loop runs until `d` has ended and 20 ms past; a state is fed.
+    fn run_out(&mut self, d: &PlanDecision) -> shm_types::RobotState {
+        let t = &d.trajectory;
+        let end = t.activation_ns + t.period_ns * t.n_samples as u64;
+        self.plugin.run_through(end + 20 * MS);
+        self.feed_state()
+    }
+
+    fn refusals(&self) -> String {
+        format!(
+            "{:?}, refused by reason {:?}",
+            self.plugin.core.feedback(),
+            self.plugin.core.stats().refusals_by_reason
+        )
+    }
+}
+
+fn assert_executing(rig: &Rig, r: &shm_types::RobotState, d: &PlanDecision) {
+    assert_eq!(
+        r.active_decision_seq,
+        d.header.seq,
+        "decision {} not executed: {}",
+        d.header.seq,
+        rig.refusals()
+    );
+}
+
+// After our own trajectory ran out, the plugin holds its last sample, not the measured position 3
+// mrad away: each next decision must continue that sample and be activated. Then a decision
+// refused late after the one before it ended: the next one continues the one the plugin holds.
+#[test]
+fn with_a_tracking_error_every_decision_after_a_finished_one_is_activated() {
+    let mut rig = Rig::new();
+    let first = rig.decide();
+    let r = rig.deliver(&first);
+    assert_executing(&rig, &r, &first);
+    // From here the arm lags its command by 3 mrad on joint 1 (it carries a load).
+    rig.plugin.offset_rad[0] = ERROR_RAD;
+    let r = rig.run_out(&first);
+    assert_eq!(r.active_decision_seq, 0, "ran out");
+    assert_eq!(r.plugin_status, PluginStatus::HoldingEnd as u32);
+    assert!(
+        (r.q[0]
+            - first
+                .trajectory
+                .position(first.trajectory.n_samples as usize - 1)[0]
+            - ERROR_RAD)
+            .abs()
+            < 1e-9
+    );
+
+    for _ in 0..3 {
+        let d = rig.decide();
+        let r = rig.deliver(&d);
+        assert_executing(&rig, &r, &d);
+        rig.run_out(&d);
+    }
+    let stats = rig.plugin.core.stats();
+    assert_eq!(stats.trajectories_activated, 4, "{}", rig.refusals());
+    assert_eq!(stats.switches_refused, 0, "{}", rig.refusals());
+
+    // Decision 5 reaches the loop after its activation (the I/O thread was preempted): refused
+    // late while the plugin holds decision 4's end.
+    let late = rig.decide();
+    rig.plugin
+        .run_through(late.trajectory.activation_ns + 2 * MS);
+    rig.plugin
+        .core
+        .deliver(&late, rig.plugin.t_ns)
+        .expect("intake");
+    let r = rig.run_for(2);
+    assert_eq!(r.last_refused_decision_seq, late.header.seq);
+    assert_eq!(r.last_refusal_code, RefusalReason::Late.code());
+    assert_eq!(r.active_decision_seq, 0);
+    let d = rig.decide();
+    let r = rig.deliver(&d);
+    assert_executing(&rig, &r, &d);
+    assert_eq!(
+        rig.plugin
+            .core
+            .stats()
+            .refusals_by_reason
+            .iter()
+            .sum::<u64>(),
+        1,
+        "{}",
+        rig.refusals()
+    );
+    let s = rig.planner.status();
+    assert_eq!((s.replans, s.decisions_self_refused), (0, 0));
+    assert_eq!(rig.planner.rechains(), 1);
+}
+
+// A decision chained onto a moving trajectory is refused late: the plugin keeps executing the
+// earlier one. The next decision must continue that one on its grid (at rest from the measured
+// position of the moving arm it was refused: an acceleration step, or off its grid).
+#[test]
+fn a_late_refusal_while_the_previous_trajectory_moves_continues_the_previous_one() {
+    let mut rig = Rig::new();
+    let first = rig.decide();
+    let r = rig.deliver(&first);
+    assert_executing(&rig, &r, &first);
+    rig.run_for(50);
+    let late = rig.decide();
+    rig.plugin
+        .run_through(late.trajectory.activation_ns + 2 * MS);
+    rig.plugin
+        .core
+        .deliver(&late, rig.plugin.t_ns)
+        .expect("intake");
+    let r = rig.run_for(2);
+    assert_eq!(r.last_refused_decision_seq, late.header.seq);
+    assert_eq!(r.last_refusal_code, RefusalReason::Late.code());
+    assert_eq!(
+        r.active_decision_seq, first.header.seq,
+        "still executing the first"
+    );
+
+    let next = rig.decide();
+    // The first is still moving when the next one activates: a real switch, not two holds.
+    let k = ((next.trajectory.activation_ns - first.trajectory.activation_ns) / MS) as usize;
+    assert!(k + 1 < first.trajectory.n_samples as usize);
+    assert!(
+        first.trajectory.velocity(k)[..ARM_JOINTS]
+            .iter()
+            .any(|v| v.abs() > 1e-3),
+        "the first trajectory is at rest at the switch"
+    );
+    let r = rig.deliver(&next);
+    assert_executing(&rig, &r, &next);
+    assert_eq!(
+        rig.plugin
+            .core
+            .stats()
+            .refusals_by_reason
+            .iter()
+            .sum::<u64>(),
+        1,
+        "{}",
+        rig.refusals()
+    );
+    let s = rig.planner.status();
+    assert_eq!((s.replans, s.decisions_self_refused), (0, 0));
+    assert_eq!(rig.planner.rechains(), 1);
+}
