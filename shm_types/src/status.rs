@@ -98,9 +98,12 @@ pub struct Status {
     /// subscriber buffer (it fell that far behind) or never sent. None of them was answered.
     /// v4.
     pub batches_missed: u64,
-    /// Times the plugin was found not executing the daemon's last trajectory (it refused it,
-    /// or was holding when it should have been active): the next decision was planned from
-    /// the measured state instead of chained. v4.
+    /// Times the next decision was planned from the measured state at rest instead of chained:
+    /// the plugin executes nothing of the daemon's (it refused the last trajectory and does not
+    /// execute, hold or await the one before it, or it holds a measured position latched
+    /// without a trajectory, `NoTrajectory`, once the last should be active). A trajectory that
+    /// ran out is no re-plan (the plugin holds its last sample, which the next one continues),
+    /// nor is a refusal whose successor continues the trajectory the plugin executes. v4.
     pub replans: u64,
     /// Decisions published less than one loop tick before their trajectory's activation: the
     /// plugin refuses those as late. Should stay 0; the activation lead grows with the measured

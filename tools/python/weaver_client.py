@@ -372,7 +372,7 @@ class Status(ctypes.Structure):
         ("receive_errors", c_uint64),  # input receive errors
         ("tasks_rejected", c_uint64),  # v4: task embeddings refused
         ("batches_missed", c_uint64),  # v4: batch sequence numbers skipped (never answered)
-        ("replans", c_uint64),  # v4: plugin not executing our last trajectory
+        ("replans", c_uint64),  # v4: planned from the measured state (nothing of ours executed)
         ("late_activations", c_uint64),  # v4: published < one tick before activation
         ("reserve_publish_ns", c_uint64),  # v4: deadline reserve, publication part [ns]
         ("reserve_wake_ns", c_uint64),  # v4: deadline reserve, wake part [ns]
@@ -1169,7 +1169,7 @@ class StatusReport:
     last_latency_ns: int  # receive-to-publish [ns]
     tasks_rejected: int = 0
     batches_missed: int = 0  # batch sequence numbers skipped: never received, never answered
-    replans: int = 0  # the plugin was not executing our last trajectory
+    replans: int = 0  # planned from the measured state: the plugin executed nothing of ours
     late_activations: int = 0  # published less than one loop tick before activation
     reserve_publish_ns: int = 0  # deadline reserve, publication part [ns]
     reserve_wake_ns: int = 0  # deadline reserve, wake part [ns]
