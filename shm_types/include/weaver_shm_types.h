@@ -116,6 +116,22 @@
 #define MAX_STAMP_AHEAD_NS 1000000
 
 /**
+ * Largest magnitude of a latent element in [`crate::LatentFrame::latents`] (unitless). The
+ * encoder sends SD3-scaled VAE latents, `(z − 0.0609)·1.5305` ≈ N(0, 1) (the reference fixtures'
+ * inputs stay below 5); 1e4 is far beyond any real latent and far below f32 overflow in the
+ * model. A larger finite value (1e30) would make every candidate's score identical (candidate 0
+ * reported as `best`) or NaN, so it is refused, not clamped.
+ */
+#define MAX_LATENT_ABS 1.0e4
+
+/**
+ * Largest magnitude of an element of [`crate::TaskEmbedding::embedding`] (unitless). CLIP's
+ * pooled output is layer-normed, of order 1 (the fixtures' task vectors stay below 2); the same
+ * reasoning as [`MAX_LATENT_ABS`].
+ */
+#define MAX_TASK_EMBEDDING_ABS 1.0e4
+
+/**
  * Maximum UTF-8 bytes of an instruction text.
  */
 #define MAX_TASK_TEXT_BYTES 256
@@ -388,7 +404,8 @@ typedef struct LatentFrame {
   float state[STATE_DIM];
   /**
    * Scaled VAE latents, `[views][tokens][features]` flattened with the *actual* counts
-   * (element `(v, t, f)` at `v·tokens·features + t·features + f`); the rest is unused.
+   * (element `(v, t, f)` at `v·tokens·features + t·features + f`); the rest is unused. Every
+   * used element within ±[`MAX_LATENT_ABS`] (1e4), else the frame is refused.
    */
   float latents[MAX_LATENT_ELEMENTS];
 } LatentFrame;
@@ -418,7 +435,8 @@ typedef struct TaskEmbedding {
    */
   uint8_t text[MAX_TASK_TEXT_BYTES];
   /**
-   * Embedding vector `[embedding_len]` (unitless).
+   * Embedding vector `[embedding_len]` (unitless), every element within
+   * ±[`MAX_TASK_EMBEDDING_ABS`] (1e4).
    */
   float embedding[MAX_TASK_EMBEDDING];
 } TaskEmbedding;

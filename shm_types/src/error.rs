@@ -236,6 +236,22 @@ pub fn check_finite(field: &'static str, values: &[f32]) -> Result<(), Validatio
     }
 }
 
+/// Returns the first element of `values` that is non-finite ([`ValidationError::NonFinite`]) or
+/// larger in magnitude than `max_abs` ([`ValidationError::OutOfRange`]), in one pass.
+pub fn check_finite_bounded(
+    field: &'static str,
+    values: &[f32],
+    max_abs: f32,
+) -> Result<(), ValidationError> {
+    match values.iter().position(|v| v.is_nan() || v.abs() > max_abs) {
+        Some(index) if !values[index].is_finite() => {
+            Err(ValidationError::NonFinite { field, index })
+        }
+        Some(index) => Err(ValidationError::OutOfRange { field, index }),
+        None => Ok(()),
+    }
+}
+
 /// Same as [`check_finite`] for `f64` fields.
 pub fn check_finite_f64(field: &'static str, values: &[f64]) -> Result<(), ValidationError> {
     match values.iter().position(|v| !v.is_finite()) {

@@ -2,7 +2,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::error::{check_count, check_finite, ValidationError};
+use crate::error::{check_count, check_finite, check_finite_bounded, ValidationError};
 use crate::header::{MessageHeader, MessageKind};
 use crate::limits::*;
 use crate::wire::{PlainData, WireMessage};
@@ -34,7 +34,8 @@ pub struct LatentFrame {
     /// gripper within 0.1 of [0, 1].
     pub state: [f32; STATE_DIM],
     /// Scaled VAE latents, `[views][tokens][features]` flattened with the *actual* counts
-    /// (element `(v, t, f)` at `v·tokens·features + t·features + f`); the rest is unused.
+    /// (element `(v, t, f)` at `v·tokens·features + t·features + f`); the rest is unused. Every
+    /// used element within ±[`MAX_LATENT_ABS`] (1e4), else the frame is refused.
     pub latents: [f32; MAX_LATENT_ELEMENTS],
 }
 
@@ -62,7 +63,8 @@ impl LatentFrame {
         &mut self.latents[v * n..(v + 1) * n]
     }
 
-    /// Intrinsic checks: header, counts within capacity, every used float finite.
+    /// Intrinsic checks: header, counts within capacity, every used float finite, every used
+    /// latent within [`MAX_LATENT_ABS`].
     pub fn validate(&self) -> Result<(), ValidationError> {
         self.header.validate(MessageKind::LatentFrame)?;
         check_count("n_views", self.n_views, MAX_VIEWS)?;
@@ -81,7 +83,11 @@ impl LatentFrame {
             });
         }
         check_finite("state", &self.state)?;
-        check_finite("latents", &self.latents[..self.n_views as usize * per_view])
+        check_finite_bounded(
+            "latents",
+            &self.latents[..self.n_views as usize * per_view],
+            MAX_LATENT_ABS,
+        )
     }
 
     /// Checks the frame against the layout the model is configured for.

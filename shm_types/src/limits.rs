@@ -62,6 +62,18 @@ pub const MEASURED_GRIPPER_SLACK: f64 = 0.1;
 /// the clock and stamping. A later stamp is refused (it would make an old frame look fresh).
 pub const MAX_STAMP_AHEAD_NS: u64 = 1_000_000;
 
+/// Largest magnitude of a latent element in [`crate::LatentFrame::latents`] (unitless). The
+/// encoder sends SD3-scaled VAE latents, `(z − 0.0609)·1.5305` ≈ N(0, 1) (the reference fixtures'
+/// inputs stay below 5); 1e4 is far beyond any real latent and far below f32 overflow in the
+/// model. A larger finite value (1e30) would make every candidate's score identical (candidate 0
+/// reported as `best`) or NaN, so it is refused, not clamped.
+pub const MAX_LATENT_ABS: f32 = 1.0e4;
+
+/// Largest magnitude of an element of [`crate::TaskEmbedding::embedding`] (unitless). CLIP's
+/// pooled output is layer-normed, of order 1 (the fixtures' task vectors stay below 2); the same
+/// reasoning as [`MAX_LATENT_ABS`].
+pub const MAX_TASK_EMBEDDING_ABS: f32 = 1.0e4;
+
 /// Maximum UTF-8 bytes of an instruction text.
 pub const MAX_TASK_TEXT_BYTES: usize = 256;
 

@@ -2,7 +2,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::error::{check_count, check_finite, ValidationError};
+use crate::error::{check_count, check_finite_bounded, ValidationError};
 use crate::header::{MessageHeader, MessageKind};
 use crate::limits::*;
 use crate::wire::{PlainData, WireMessage};
@@ -22,7 +22,8 @@ pub struct TaskEmbedding {
     pub embedding_len: u32,
     /// Instruction text, UTF-8, `[text_len]` valid bytes.
     pub text: [u8; MAX_TASK_TEXT_BYTES],
-    /// Embedding vector `[embedding_len]` (unitless).
+    /// Embedding vector `[embedding_len]` (unitless), every element within
+    /// ±[`MAX_TASK_EMBEDDING_ABS`] (1e4).
     pub embedding: [f32; MAX_TASK_EMBEDDING],
 }
 
@@ -33,7 +34,8 @@ unsafe impl PlainData for TaskEmbedding {}
 unsafe impl WireMessage for TaskEmbedding {}
 
 impl TaskEmbedding {
-    /// Intrinsic checks: header, counts, UTF-8 text, finite embedding.
+    /// Intrinsic checks: header, counts, UTF-8 text, finite embedding within
+    /// [`MAX_TASK_EMBEDDING_ABS`].
     pub fn validate(&self) -> Result<(), ValidationError> {
         self.header.validate(MessageKind::TaskEmbedding)?;
         if self.text_len as usize > MAX_TASK_TEXT_BYTES {
@@ -47,7 +49,7 @@ impl TaskEmbedding {
             return Err(ValidationError::InvalidUtf8 { field: "text" });
         }
         check_count("embedding_len", self.embedding_len, MAX_TASK_EMBEDDING)?;
-        check_finite("embedding", self.embedding())
+        check_finite_bounded("embedding", self.embedding(), MAX_TASK_EMBEDDING_ABS)
     }
 
     /// The valid part of the embedding.

@@ -9,8 +9,8 @@ use std::process::Command;
 use common::{compare_struct, python, python_tool, rust_constants, rust_layouts, FieldLayout};
 use serde_json::Value;
 use shm_types::limits::{
-    CHUNK_GRIPPER_MAX, CHUNK_GRIPPER_MIN, CHUNK_JOINT_COMMAND_MAX, MAX_MEASURED_JOINT_RAD,
-    MEASURED_GRIPPER_SLACK,
+    CHUNK_GRIPPER_MAX, CHUNK_GRIPPER_MIN, CHUNK_JOINT_COMMAND_MAX, MAX_LATENT_ABS,
+    MAX_MEASURED_JOINT_RAD, MAX_TASK_EMBEDDING_ABS, MEASURED_GRIPPER_SLACK,
 };
 use shm_types::services::{Stream, DEFAULT_DOMAIN};
 use shm_types::WeaverIpc;
@@ -96,6 +96,8 @@ fn python_command_ranges_and_state_limits_match_rust() {
         ("CHUNK_GRIPPER_MAX", f64::from(CHUNK_GRIPPER_MAX)),
         ("MAX_MEASURED_JOINT_RAD", MAX_MEASURED_JOINT_RAD),
         ("MEASURED_GRIPPER_SLACK", MEASURED_GRIPPER_SLACK),
+        ("MAX_LATENT_ABS", f64::from(MAX_LATENT_ABS)),
+        ("MAX_TASK_EMBEDDING_ABS", f64::from(MAX_TASK_EMBEDDING_ABS)),
     ] {
         assert_eq!(
             py["float_constants"][name].as_f64(),

@@ -80,6 +80,10 @@ CHUNK_GRIPPER_MAX = 1.0
 # `LatentFrame.state` and `RobotState` (shm_types::limits); shm_types/tests/python_layout.rs compares both.
 MAX_MEASURED_JOINT_RAD = math.tau  # |joint position| at most one turn [rad]
 MEASURED_GRIPPER_SLACK = 0.1  # gripper closedness accepted within [-0.1, 1.1] (sensor noise)
+# Largest |value| `LatentFrame::validate` / `TaskEmbedding::validate` accept (limits.rs): a finite
+# 1e30 would tie every candidate's score in the model's f32 sums, so the daemon refuses it.
+MAX_LATENT_ABS = 1.0e4  # scaled VAE latents are ~N(0, 1)
+MAX_TASK_EMBEDDING_ABS = 1.0e4  # CLIP pooled output, of order 1
 
 DEFAULT_DOMAIN = "default"
 EVENT_SAMPLE_READY = 1  # event id a publisher sends after writing a sample
@@ -334,6 +338,19 @@ class PlanDecision(ctypes.Structure):
         n = t.n_samples * SETPOINT_CHANNELS
         _check_finite_field("trajectory.positions", np.ctypeslib.as_array(t.positions)[:n])
         _check_finite_field("trajectory.velocities", np.ctypeslib.as_array(t.velocities)[:n])
+
+
+def _check_bounded(what: str, data: bytes | memoryview, max_abs: float) -> None:
+    """ValueError naming the first flat index of the float32 `data` that is NaN, infinite or
+    beyond ``max_abs`` in magnitude: the daemon refuses the whole message for it."""
+    values = np.frombuffer(data, dtype=np.float32)
+    bad = np.flatnonzero(~(np.abs(values) <= max_abs))
+    if bad.size:
+        index = int(bad[0])
+        value = float(values[index])
+        if not math.isfinite(value):
+            raise ValueError(f"{what}: flat index {index} is NaN or infinite")
+        raise ValueError(f"{what}: flat index {index} is {value}, beyond +-{max_abs}; the daemon refuses it")
 
 
 def _check_finite_field(field: str, values: NDArray[np.floating]) -> None:
@@ -768,8 +785,8 @@ class WeaverClient:
         (memory, history, executed actions) in the daemon.
 
         ``state``: 7 joint positions [rad], each within one turn, then the gripper closedness,
-        within 0.1 of [0, 1] (the daemon's plausibility rule); ``latents`` finite. ValueError
-        otherwise, before anything is sent.
+        within 0.1 of [0, 1] (the daemon's plausibility rule); ``latents`` finite and within
+        +-MAX_LATENT_ABS (1e4). ValueError otherwise, before anything is sent.
 
         Returns the frame's sequence number (batches refer to it as ``frame_seq``).
         """
@@ -792,9 +809,7 @@ class WeaverClient:
         _check_measured(state32[:ARM_JOINTS], state32[ARM_JOINTS], "state", f"state[{ARM_JOINTS}]")
         count = n_views * tokens_per_view * features_per_token
         data = _as_float32_bytes(latents, count, "latents")
-        bad = np.flatnonzero(~np.isfinite(np.frombuffer(data, dtype=np.float32)))
-        if bad.size:
-            raise ValueError(f"latents: flat index {int(bad[0])} is NaN or infinite")
+        _check_bounded("latents", data, MAX_LATENT_ABS)
         stamp = _stamp(stamp_ns)
 
         def fill(m: LatentFrame, seq: int) -> None:
@@ -809,7 +824,11 @@ class WeaverClient:
     def publish_task(
         self, instruction_id: int, text: str, embedding: Any, stamp_ns: Optional[int] = None
     ) -> int:
-        """Publishes a TaskEmbedding (UTF-8 text <= 256 bytes, embedding <= 1024 float32)."""
+        """Publishes a TaskEmbedding (UTF-8 text <= 256 bytes, embedding <= 1024 float32).
+
+        Every embedding value finite and within +-MAX_TASK_EMBEDDING_ABS (1e4): ValueError
+        otherwise, before anything is sent (the daemon would refuse the task and keep the old one).
+        """
         instruction_id = _wire_uint(instruction_id, "instruction_id")
         raw = text.encode("utf-8")
         if len(raw) > MAX_TASK_TEXT_BYTES:
@@ -818,6 +837,7 @@ class WeaverClient:
         if not 1 <= n <= MAX_TASK_EMBEDDING:
             raise ValueError(f"embedding length {n} not in 1..={MAX_TASK_EMBEDDING}")
         data = _as_float32_bytes(embedding, n, "embedding")
+        _check_bounded("embedding", data, MAX_TASK_EMBEDDING_ABS)
         stamp = _stamp(stamp_ns)
 
         def fill(m: TaskEmbedding, seq: int) -> None:

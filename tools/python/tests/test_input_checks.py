@@ -65,6 +65,12 @@ def _chunks(**at: float) -> np.ndarray:
         (lambda c: c.send_frame(np.zeros((1, 60, 256)), [0, 0, 0, 0, 0, 0, 0, -0.2]), r"state\[7\]"),
         (lambda c: c.publish_frame([0.0] * 16, [0.0] * 6 + [float("nan"), 0.0], 1, 4, 4), r"state\[6\]"),
         (lambda c: c.publish_frame([0.0] * 15 + [float("inf")], [0.0] * 8, 1, 4, 4), "latents: flat index 15"),
+        (lambda c: c.publish_frame([0.0] * 3 + [1e30] + [0.0] * 12, [0.0] * 8, 1, 4, 4), "latents: .*3 .*beyond"),
+        (lambda c: c.send_frame(np.full((1, 4, 4), -1.0001e4), np.zeros(8)), "latents: flat index 0 .*beyond"),
+        (lambda c: c.publish_task(1, "x", [0.0, float("nan")]), "embedding: flat index 1 is NaN"),
+        (lambda c: c.publish_task(1, "x", [0.0, float("-inf")]), "embedding: flat index 1 is NaN or infinite"),
+        (lambda c: c.publish_task(1, "x", [0.0, 0.0, 1e30]), "embedding: flat index 2 .*beyond"),
+        (lambda c: c.send_task(1, "x", np.array([0.5, -2e4], np.float32)), "embedding: flat index 1 .*beyond"),
         (lambda c: c.send_robot_state(np.zeros(7), np.zeros(7), float("nan")), r"^gripper = nan"),
         (lambda c: c.send_robot_state(np.zeros(7), np.zeros(7), 1.2), "^gripper"),
         (lambda c: c.publish_robot_state([0.0] * 6 + [-6.3], [0.0] * 7, 0.5), r"q\[6\]"),
@@ -87,6 +93,9 @@ def test_the_edges_of_every_range_are_accepted(domain):
     # 6.283 < 2π in float32 too; gripper 1.05 within the 0.1 slack.
     assert client.send_frame(np.zeros((1, 60, 256)), [6.283, -6.283, 0, 0, 0, 0, 0, 1.05]) == 1
     assert client.send_robot_state(np.full(7, -6.283), np.zeros(7), -0.05) == 1
+    bounds = np.array([[[wc.MAX_LATENT_ABS, -wc.MAX_LATENT_ABS]]], np.float32)
+    assert client.send_frame(bounds, np.zeros(8)) == 2
+    assert client.publish_task(1, "x", [wc.MAX_TASK_EMBEDDING_ABS, -wc.MAX_TASK_EMBEDDING_ABS]) == 1
 
 
 

@@ -1,0 +1,168 @@
+//! Values that are finite but outside what the fields mean: latents and task embeddings beyond
+//! their magnitude bound (the model's f32 arithmetic would tie or overflow on them), enum codes
+//! without a meaning, and padding that is not zero. Each is refused with the field and index it
+//! names, in the same pass as the finiteness check.
+
+use shm_types::error::ValidationError as E;
+use shm_types::limits::*;
+use shm_types::wire::WireMessage;
+use shm_types::*;
+
+/// Two views in the 240 × 64 layout, latents of the scale the encoder sends (≈ N(0, 1)).
+fn frame() -> Box<LatentFrame> {
+    let mut f = LatentFrame::boxed_zeroed();
+    f.header = MessageHeader::new(MessageKind::LatentFrame, 1, 1_000);
+    f.n_views = 2;
+    f.tokens_per_view = 240;
+    f.features_per_token = 64;
+    f.state = [0.1, -0.2, 0.3, -2.0, 0.0, 1.5, 0.7, 1.0];
+    for (i, v) in f.latents[..2 * 240 * 64].iter_mut().enumerate() {
+        *v = (i % 97) as f32 * 0.01 - 0.5;
+    }
+    f
+}
+
+fn task() -> Box<TaskEmbedding> {
+    let mut t = TaskEmbedding::boxed_zeroed();
+    t.header = MessageHeader::new(MessageKind::TaskEmbedding, 1, 1_000);
+    t.instruction_id = 7;
+    t.embedding_len = 768;
+    for (i, v) in t.embedding[..768].iter_mut().enumerate() {
+        *v = i as f32 / 768.0 - 0.5;
+    }
+    t
+}
+
+#[test]
+fn latents_beyond_their_bound_are_out_of_range_at_their_flat_index() {
+    // The bound itself passes, on either sign.
+    let mut f = frame();
+    f.latents[7] = MAX_LATENT_ABS;
+    f.latents[8] = -MAX_LATENT_ABS;
+    assert_eq!(f.validate(), Ok(()));
+
+    // View 1, token 2, feature 5: 15 360 + 2·64 + 5.
+    for bad in [1e30, -1e30, f32::MAX, MAX_LATENT_ABS * 1.001] {
+        let mut f = frame();
+        f.view_mut(1)[2 * 64 + 5] = bad;
+        assert_eq!(
+            f.validate(),
+            Err(E::OutOfRange {
+                field: "latents",
+                index: 15_493
+            }),
+            "{bad}"
+        );
+    }
+
+    // One pass: the first offending element is named, whichever rule it breaks.
+    let mut f = frame();
+    f.latents[3] = 1e30;
+    f.latents[4] = f32::NAN;
+    assert_eq!(
+        f.validate(),
+        Err(E::OutOfRange {
+            field: "latents",
+            index: 3
+        })
+    );
+    let mut f = frame();
+    f.latents[3] = f32::NAN;
+    f.latents[4] = 1e30;
+    assert_eq!(
+        f.validate(),
+        Err(E::NonFinite {
+            field: "latents",
+            index: 3
+        })
+    );
+
+    // Unused elements are not inspected.
+    let mut f = frame();
+    f.n_views = 1;
+    f.latents[15_360] = 1e30;
+    assert_eq!(f.validate(), Ok(()));
+}
+
+#[test]
+fn task_embeddings_beyond_their_bound_are_out_of_range_at_their_index() {
+    let mut t = task();
+    t.embedding[1] = -MAX_TASK_EMBEDDING_ABS;
+    assert_eq!(t.validate(), Ok(()));
+    let mut t = task();
+    t.embedding[0] = 1e30;
+    assert_eq!(
+        t.validate(),
+        Err(E::OutOfRange {
+            field: "embedding",
+            index: 0
+        })
+    );
+    let mut t = task();
+    t.embedding[767] = -1e5;
+    assert_eq!(
+        t.validate(),
+        Err(E::OutOfRange {
+            field: "embedding",
+            index: 767
+        })
+    );
+    let mut t = task();
+    t.embedding[768] = 1e30; // past embedding_len
+    assert_eq!(t.validate(), Ok(()));
+}
+
+/// The f32 tensor `name` of a safetensors file (little-endian data after a JSON header).
+fn fixture_tensor(path: &std::path::Path, name: &str) -> Vec<f32> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let entry = &header[name];
+    assert_eq!(entry["dtype"], "F32", "{name}");
+    let start = entry["data_offsets"][0].as_u64().unwrap() as usize;
+    let end = entry["data_offsets"][1].as_u64().unwrap() as usize;
+    bytes[8 + n + start..8 + n + end]
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+        .collect()
+}
+
+// The bounds are generous: every frame and task vector of the reference fixtures (scaled VAE
+// latents ≈ N(0, 1), largest |x| below 5; task vectors below 2) passes, and so would the same
+// data 1000 times larger.
+#[test]
+fn the_reference_fixtures_inputs_pass_with_a_wide_margin() {
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures");
+    for model in ["weaver-tiny-steer", "weaver-tiny-pyramid"] {
+        let inputs = root.join(model).join("inputs.safetensors");
+        for (slot, frames) in [("context", 2), ("memory", 6)] {
+            let views = [
+                fixture_tensor(&inputs, &format!("{slot}.wrist_left")),
+                fixture_tensor(&inputs, &format!("{slot}.exterior_1_left")),
+            ];
+            let per_frame = 60 * 256;
+            for k in 0..frames {
+                let mut f = frame();
+                f.tokens_per_view = 60;
+                f.features_per_token = 256;
+                for (v, view) in views.iter().enumerate() {
+                    for (dst, src) in f
+                        .view_mut(v)
+                        .iter_mut()
+                        .zip(&view[k * per_frame..(k + 1) * per_frame])
+                    {
+                        *dst = 1_000.0 * src;
+                    }
+                }
+                assert_eq!(f.validate(), Ok(()), "{model} {slot} frame {k} (x1000)");
+            }
+        }
+        let embedding = fixture_tensor(&inputs, "task");
+        let mut t = task();
+        t.embedding_len = embedding.len() as u32;
+        for (dst, src) in t.embedding.iter_mut().zip(&embedding) {
+            *dst = 1_000.0 * src;
+        }
+        assert_eq!(t.validate(), Ok(()), "{model} task (x1000)");
+    }
+}
