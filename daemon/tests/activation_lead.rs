@@ -216,7 +216,7 @@ fn real_planner() -> (Planner<AdapterExecutor>, Records) {
     let compute =
         ComputeHandle::spawn(backend, PlanJob::new(&layout()), || Box::new(|| {})).unwrap();
     let mut planner = Planner::new(layout(), settings(), compute, executor, now());
-    planner.on_task(&task()).unwrap();
+    planner.on_task(&task(), now()).unwrap();
     for seq in 1..=2 {
         planner.on_frame(&frame(seq, now()), 1, now()).unwrap();
     }

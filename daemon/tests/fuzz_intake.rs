@@ -179,9 +179,9 @@ fn the_decision_path_survives_mutated_inputs_and_answers_every_batch_once() {
             1 => {
                 *t = *task();
                 mutate(&mut *t, &mut rng, 48, 300);
-                let _ = h.planner.on_task(&t);
+                let _ = h.planner.on_task(&t, now());
                 // Keep the right task most of the time so batches reach the model.
-                let _ = h.planner.on_task(&task());
+                let _ = h.planner.on_task(&task(), now());
             }
             2 => {
                 *r = *robot_state(round);

@@ -35,7 +35,7 @@ fn absurd_finite_latents_and_embeddings_are_refused_and_keep_the_old_context() {
     t.instruction_id = INSTRUCTION + 1;
     t.embedding[0] = 1e30;
     assert_eq!(
-        h.planner.on_task(&t),
+        h.planner.on_task(&t, now()),
         Err(ValidationError::OutOfRange {
             field: "embedding",
             index: 0
@@ -46,4 +46,67 @@ fn absurd_finite_latents_and_embeddings_are_refused_and_keep_the_old_context() {
 
     h.batch(&batch(1, 2, 2, 5 * SECOND), 1).unwrap();
     assert_eq!(h.until_decisions(1).reason(), Some(DecisionReason::Best));
+}
+
+// The task stream had no stamp rule at all: a replayed older task (or an older one handed over
+// after a newer one, iceoryx2 serving publisher ports in connection order) replaced the current
+// instruction, and a future-stamped one was the only future-stamped input accepted.
+#[test]
+fn a_replayed_older_or_future_stamped_task_is_refused_and_keeps_the_current_one() {
+    const MS: u64 = 1_000_000;
+    let mut h = Harness::new();
+    let old = task();
+    h.planner.on_task(&old, now()).unwrap();
+    for seq in 1..=2 {
+        h.planner.on_frame(&frame(seq, now()), 1, now()).unwrap();
+    }
+    let mut current = task();
+    current.header = MessageHeader::new(MessageKind::TaskEmbedding, 2, now());
+    current.instruction_id = INSTRUCTION + 1;
+    h.planner.on_task(&current, now()).unwrap();
+
+    // The old task again (a replay, or the slower port's sample handed over second).
+    assert_eq!(
+        h.planner.on_task(&old, now()),
+        Err(ValidationError::StaleStamp {
+            previous_ns: current.header.stamp_ns,
+            found_ns: old.header.stamp_ns
+        })
+    );
+    // The same stamp from another publisher is not newer either.
+    let mut same = current.clone();
+    same.instruction_id = INSTRUCTION + 2;
+    assert!(matches!(
+        h.planner.on_task(&same, now()),
+        Err(ValidationError::StaleStamp { .. })
+    ));
+    // Stamped ahead of the daemon's clock.
+    let mut future = task();
+    let t = now();
+    future.header = MessageHeader::new(MessageKind::TaskEmbedding, 3, t + 50 * MS);
+    future.instruction_id = INSTRUCTION + 3;
+    assert!(matches!(
+        h.planner.on_task(&future, t),
+        Err(ValidationError::StampInFuture { .. })
+    ));
+    let s = h.planner.status();
+    assert_eq!((s.tasks_received, s.tasks_rejected), (2, 3));
+
+    // The current instruction is still the one in use.
+    let mut b = batch(1, 2, 2, 5 * SECOND);
+    b.instruction_id = INSTRUCTION + 1;
+    h.batch(&b, 1).unwrap();
+    assert_eq!(h.until_decisions(1).reason(), Some(DecisionReason::Best));
+
+    // A task refused for its content does not use up its stamp: the corrected one with the
+    // same stamp is taken.
+    let mut wrong_width = task();
+    wrong_width.header = MessageHeader::new(MessageKind::TaskEmbedding, 4, now());
+    wrong_width.embedding_len = 3;
+    assert!(matches!(
+        h.planner.on_task(&wrong_width, now()),
+        Err(ValidationError::LayoutMismatch { .. })
+    ));
+    wrong_width.embedding_len = 4;
+    assert_eq!(h.planner.on_task(&wrong_width, now()), Ok(()));
 }

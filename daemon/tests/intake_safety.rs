@@ -212,7 +212,7 @@ fn status_v4_counts_rejected_tasks_missed_batches_replans_and_the_reserve() {
     h.context(3);
     let mut bad_task = task();
     bad_task.embedding_len = 3;
-    assert!(h.planner.on_task(&bad_task).is_err());
+    assert!(h.planner.on_task(&bad_task, now()).is_err());
     h.planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
     h.planner.observe_publish_cost(4 * MS);
     h.batch(&batch(1, 3, 2, 5 * SECOND), 1).unwrap();
@@ -637,7 +637,7 @@ fn a_decision_record_names_the_task_and_trial_its_job_was_staged_with() {
     let mut newer = task();
     newer.header = MessageHeader::new(MessageKind::TaskEmbedding, 2, now());
     newer.embedding[0] = -0.5;
-    h.planner.on_task(&newer).unwrap();
+    h.planner.on_task(&newer, now()).unwrap();
     let mut f = frame(3, now());
     f.trial_id = 9;
     h.planner.on_frame(&f, 1, now()).unwrap();

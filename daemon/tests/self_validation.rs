@@ -122,7 +122,7 @@ impl Rig {
             forgets: Arc::new(AtomicU8::new(0)),
         };
         let mut planner = Planner::new(layout(), settings(), compute, executor, now());
-        planner.on_task(&task()).unwrap();
+        planner.on_task(&task(), now()).unwrap();
         for seq in 1..=3 {
             planner.on_frame(&frame(seq, now()), 1, now()).unwrap();
         }

@@ -93,7 +93,7 @@ fn a_nan_in_the_weights_is_refused_at_start_and_never_produces_best() {
     task.instruction_id = 5;
     task.embedding_len = layout.task_dim as u32;
     task.embedding[0] = 1.0;
-    planner.on_task(&task).unwrap();
+    planner.on_task(&task, monotonic_ns()).unwrap();
     let home = [0.0f32, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.0];
     for seq in 1..=2 {
         let mut f = LatentFrame::boxed_zeroed();

@@ -111,7 +111,7 @@ fn warm_cycles_allocate_nothing(alignment: ActionAlignment) {
     let mut batch = CandidateBatch::boxed_zeroed();
     let mut task = TaskEmbedding::boxed_zeroed();
     tools::sim::synth::fill_task(&mut task, 1, 3, "pick", layout.task_dim, monotonic_ns());
-    planner.on_task(&task).unwrap();
+    planner.on_task(&task, monotonic_ns()).unwrap();
 
     let mut cycle =
         |planner: &mut Planner<_>, sink: &mut LastDecision, observer: &mut LogObserver, k: u64| {

@@ -72,7 +72,7 @@ fn planner(
     let mut p = Planner::new(layout, settings, compute, loaded.executor, monotonic_ns());
     let mut task = TaskEmbedding::boxed_zeroed();
     tools::sim::synth::fill_task(&mut task, 1, 3, "pick", layout.task_dim, monotonic_ns());
-    p.on_task(&task).unwrap();
+    p.on_task(&task, monotonic_ns()).unwrap();
     (p, layout.history_frames)
 }
 

@@ -378,7 +378,7 @@ fn drain_context<E: ChunkExecutor>(
             serve_due(planner, decisions, observer);
         }),
         receive_each(&ctx.tasks, &mut inbox.task, |task, _| {
-            match planner.on_task(task) {
+            match planner.on_task(task, monotonic_ns()) {
                 Ok(()) => observer.on_task(task),
                 Err(e) => observer.on_rejection(Stream::Task, &e),
             }

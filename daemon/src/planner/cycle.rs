@@ -118,6 +118,8 @@ pub struct Planner<E: ChunkExecutor> {
     /// Sequence per port and stamp order of the measured robot states.
     pub(super) robot_seq: PublisherSequence,
     pub(super) robot_stamp: StampOrder,
+    /// Stamp order of the task messages, over every publisher.
+    pub(super) task_stamp: StampOrder,
     /// Compute panics since the last successful job.
     pub(super) consecutive_faults: u32,
     /// [`Planner::shut_down`] ran: admitted batches are answered, not planned.
@@ -159,6 +161,7 @@ impl<E: ChunkExecutor> Planner<E> {
             batch_stamp: StampOrder::default(),
             robot_seq: PublisherSequence::default(),
             robot_stamp: StampOrder::default(),
+            task_stamp: StampOrder::default(),
             consecutive_faults: 0,
             stopping: false,
             compute_hung: false,

@@ -91,18 +91,26 @@ impl<E: ChunkExecutor> Planner<E> {
         }
     }
 
-    /// The instruction embedding; its width must match the heads.
-    pub fn on_task(&mut self, task: &TaskEmbedding) -> Accepted {
-        let checked = task.validate().and_then(|_| {
-            if task.embedding_len as usize != self.layout.task_dim {
-                return Err(ValidationError::LayoutMismatch {
-                    field: "embedding_len",
-                    expected: self.layout.task_dim as u64,
-                    found: task.embedding_len as u64,
-                });
-            }
-            Ok(())
-        });
+    /// The instruction embedding; its width must match the heads. Like a robot state, it must
+    /// not be stamped ahead of `now_ns` and must be stamped later than every task accepted before,
+    /// whichever port sent it: with two instruction publishers, iceoryx2 hands their samples over
+    /// in connection order, and a replayed or older task would replace the current instruction.
+    pub fn on_task(&mut self, task: &TaskEmbedding, now_ns: u64) -> Accepted {
+        let checked = task
+            .validate()
+            .and_then(|_| task.header.validate_stamp(now_ns))
+            .and_then(|_| {
+                if task.embedding_len as usize != self.layout.task_dim {
+                    return Err(ValidationError::LayoutMismatch {
+                        field: "embedding_len",
+                        expected: self.layout.task_dim as u64,
+                        found: task.embedding_len as u64,
+                    });
+                }
+                Ok(())
+            })
+            // Last: a task refused for its content does not use up its stamp.
+            .and_then(|_| self.task_stamp.accept(task.header.stamp_ns));
         if let Err(e) = checked {
             self.status.tasks_rejected += 1;
             return Err(e);

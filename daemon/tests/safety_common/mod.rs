@@ -317,7 +317,7 @@ impl Harness {
 
     /// Task + frames 1..=n, all accepted.
     pub fn context(&mut self, frames: u64) {
-        self.planner.on_task(&task()).unwrap();
+        self.planner.on_task(&task(), now()).unwrap();
         for seq in 1..=frames {
             self.planner.on_frame(&frame(seq, now()), 1, now()).unwrap();
         }

@@ -180,7 +180,9 @@ impl Rig {
             monotonic_ns(),
         );
         t.embedding[..task.len()].copy_from_slice(&task);
-        planner.on_task(&t).map_err(|e| format!("task: {e:?}"))?;
+        planner
+            .on_task(&t, monotonic_ns())
+            .map_err(|e| format!("task: {e:?}"))?;
         let world = ReachWorld::load(
             &demo.adapter,
             &demo.reach_dir.join("model/norm_stats_relabel.json"),
