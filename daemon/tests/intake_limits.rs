@@ -110,3 +110,41 @@ fn a_replayed_older_or_future_stamped_task_is_refused_and_keeps_the_current_one(
     wrong_width.embedding_len = 4;
     assert_eq!(h.planner.on_task(&wrong_width, now()), Ok(()));
 }
+
+// One accepted message with a huge `seq` made every later message of its port a regression,
+// for good: no context (frames), no new measured state (robot states), every batch a replay.
+#[test]
+fn a_single_huge_seq_does_not_lock_out_its_port() {
+    let mut h = Harness::new();
+    h.context(3);
+    let jump = |previous| ValidationError::SequenceJump {
+        previous,
+        found: u64::MAX,
+        max_ahead: daemon::planner::sequence::MAX_SEQ_AHEAD,
+    };
+    let mut huge = frame(4, now());
+    huge.header.seq = u64::MAX;
+    assert_eq!(h.planner.on_frame(&huge, 1, now()), Err(jump(3)));
+    assert_eq!(h.planner.on_frame(&frame(4, now()), 1, now()), Ok(()));
+    assert_eq!(h.planner.status().frames_rejected, 1);
+
+    h.planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
+    assert_eq!(
+        h.planner.on_robot_state(&robot_state(u64::MAX), 1, now()),
+        Err(jump(1))
+    );
+    assert_eq!(h.planner.on_robot_state(&robot_state(2), 1, now()), Ok(()));
+
+    h.batch(&batch(1, 4, 2, 5 * SECOND), 1).unwrap();
+    assert_eq!(h.until_decisions(1).reason(), Some(DecisionReason::Best));
+    assert_eq!(h.batch(&batch(u64::MAX, 4, 2, 5 * SECOND), 1), Err(jump(1)));
+    assert_eq!(
+        h.until_decisions(2).reason(),
+        Some(DecisionReason::FallbackInvalidInput)
+    );
+    h.batch(&batch(2, 4, 2, 5 * SECOND), 1).unwrap();
+    assert_eq!(h.until_decisions(3).reason(), Some(DecisionReason::Best));
+    let s = h.planner.status();
+    assert_eq!(s.batches_missed, 0, "a refused jump skips nothing");
+    assert_eq!(s.batches_rejected, 1);
+}

@@ -102,6 +102,17 @@ pub enum ValidationError {
         /// The sequence number found.
         found: u64,
     },
+    /// A sequence number lies further ahead of its publisher port's last accepted one than the
+    /// receiver allows: a counter that jumped (uninitialised, mis-cast, `u64::MAX`). Recorded, it
+    /// would make every later message of the port a regression; it is refused and not recorded.
+    SequenceJump {
+        /// Last accepted sequence number.
+        previous: u64,
+        /// The sequence number found.
+        found: u64,
+        /// The largest accepted step ahead.
+        max_ahead: u64,
+    },
     /// `header.stamp_ns` is not newer than the last accepted message of the stream (from any
     /// publisher): a replay or a stale resend.
     StaleStamp {
@@ -141,6 +152,7 @@ impl ValidationError {
             Self::DeadlineTooClose { .. } => "deadline_too_close",
             Self::DeadlineTooFar { .. } => "deadline_too_far",
             Self::SequenceRegression { .. } => "sequence_regression",
+            Self::SequenceJump { .. } => "sequence_jump",
             Self::StaleStamp { .. } => "stale_stamp",
             Self::InvalidUtf8 { .. } => "invalid_utf8",
             Self::UnknownEnumValue { .. } => "unknown_enum_value",
@@ -210,6 +222,14 @@ impl fmt::Display for ValidationError {
             Self::SequenceRegression { previous, found } => write!(
                 f,
                 "header.seq: sequence regression (previous {previous}, found {found})"
+            ),
+            Self::SequenceJump {
+                previous,
+                found,
+                max_ahead,
+            } => write!(
+                f,
+                "header.seq: sequence jumps more than {max_ahead} ahead (previous {previous}, found {found})"
             ),
             Self::StaleStamp {
                 previous_ns,

@@ -754,6 +754,14 @@ fn errors_name_their_field_in_display_and_have_distinct_codes() {
             },
             "header.seq",
         ),
+        (
+            E::SequenceJump {
+                previous: 5,
+                found: u64::MAX,
+                max_ahead: 1 << 32,
+            },
+            "header.seq",
+        ),
         (E::InvalidUtf8 { field: "text" }, "text"),
         (
             E::UnknownEnumValue {

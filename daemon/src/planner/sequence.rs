@@ -5,6 +5,12 @@
 use shm_types::header::SequenceTracker;
 use shm_types::ValidationError;
 
+/// How far a sequence number may lie ahead of its port's last accepted one: 2^32 (27 years of
+/// frames at 5 Hz, 49 days of robot states at 1 kHz without one message getting through). A
+/// larger jump (`u64::MAX`, an uninitialised or mis-cast counter) is refused and not recorded:
+/// recorded, it made every later message of the port a regression until the port was replaced.
+pub const MAX_SEQ_AHEAD: u64 = 1 << 32;
+
 /// The sequence of one stream, restarted whenever a different publisher port sends.
 #[derive(Debug, Default)]
 pub struct PublisherSequence {
@@ -19,13 +25,24 @@ pub struct PublisherSequence {
 impl PublisherSequence {
     /// Accepts `seq` from publisher port `origin` if it is newer than the port's last one; a
     /// port other than the previous one starts a new sequence. A number more than one past the
-    /// port's last counts the ones in between as skipped.
+    /// port's last counts the ones in between as skipped; one more than [`MAX_SEQ_AHEAD`] past
+    /// it is refused ([`ValidationError::SequenceJump`]), and neither recorded nor counted.
     pub fn accept(&mut self, origin: u64, seq: u64) -> Result<(), ValidationError> {
         if origin != self.origin {
             self.origin = origin;
             self.tracker.reset();
         }
         let previous = self.tracker.last();
+        self.tracker.check(seq)?;
+        if let Some(previous) = previous {
+            if seq - previous > MAX_SEQ_AHEAD {
+                return Err(ValidationError::SequenceJump {
+                    previous,
+                    found: seq,
+                    max_ahead: MAX_SEQ_AHEAD,
+                });
+            }
+        }
         self.tracker.accept(seq)?;
         if let Some(previous) = previous {
             self.skipped = self.skipped.saturating_add(seq - previous - 1);
@@ -90,8 +107,32 @@ mod tests {
         assert!(s.accept(7, 4).is_err());
         assert_eq!(s.accept(7, 6), Ok(()));
         assert_eq!(s.skipped(), 3);
-        assert_eq!(s.accept(7, u64::MAX), Ok(()));
-        assert_eq!(s.skipped(), 3 + (u64::MAX - 7));
+        assert_eq!(s.accept(7, 6 + MAX_SEQ_AHEAD), Ok(()));
+        assert_eq!(s.skipped(), 3 + MAX_SEQ_AHEAD - 1);
+    }
+
+    #[test]
+    fn a_jump_beyond_the_window_is_refused_and_neither_recorded_nor_counted() {
+        let mut s = PublisherSequence::default();
+        assert_eq!(s.accept(7, 3), Ok(()));
+        assert_eq!(
+            s.accept(7, u64::MAX),
+            Err(ValidationError::SequenceJump {
+                previous: 3,
+                found: u64::MAX,
+                max_ahead: MAX_SEQ_AHEAD
+            })
+        );
+        assert!(s.accept(7, 4 + MAX_SEQ_AHEAD).is_err());
+        assert_eq!(s.accept(7, 4), Ok(()), "the port is not locked out");
+        assert_eq!(s.skipped(), 0);
+        // A regression is still reported as one.
+        assert!(matches!(
+            s.accept(7, 2),
+            Err(ValidationError::SequenceRegression { .. })
+        ));
+        // A new port may start anywhere: it has no number to jump from.
+        assert_eq!(s.accept(8, u64::MAX - 1), Ok(()));
     }
 
     #[test]
