@@ -148,3 +148,46 @@ fn a_single_huge_seq_does_not_lock_out_its_port() {
     assert_eq!(s.batches_missed, 0, "a refused jump skips nothing");
     assert_eq!(s.batches_rejected, 1);
 }
+
+// Status and refusal codes without a meaning were written raw into the log and the re-plan
+// message; a frame's padding was never looked at.
+#[test]
+fn unknown_plugin_codes_and_nonzero_frame_padding_are_refused_and_counted() {
+    let mut h = Harness::new();
+    h.context(2);
+    let mut r = robot_state(1);
+    r.plugin_status = 5;
+    assert_eq!(
+        h.planner.on_robot_state(&r, 1, now()),
+        Err(ValidationError::UnknownEnumValue {
+            field: "plugin_status",
+            value: 5
+        })
+    );
+    let mut r = robot_state(1);
+    r.last_refusal_code = 15;
+    assert_eq!(
+        h.planner.on_robot_state(&r, 1, now()),
+        Err(ValidationError::UnknownEnumValue {
+            field: "last_refusal_code",
+            value: 15
+        })
+    );
+    // What the plugin writes: its highest status and refusal codes (and 0 = none) pass.
+    let mut r = robot_state(1);
+    r.plugin_status = 4;
+    r.last_refusal_code = 14;
+    assert_eq!(h.planner.on_robot_state(&r, 1, now()), Ok(()));
+    assert_eq!(h.planner.status().robot_states_rejected, 2);
+
+    let mut f = frame(3, now());
+    f._pad0 = 7;
+    assert_eq!(
+        h.planner.on_frame(&f, 1, now()),
+        Err(ValidationError::OutOfRange {
+            field: "_pad0",
+            index: 0
+        })
+    );
+    assert_eq!(h.planner.status().frames_rejected, 1);
+}

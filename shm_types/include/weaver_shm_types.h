@@ -132,6 +132,19 @@
 #define MAX_TASK_EMBEDDING_ABS 1.0e4
 
 /**
+ * Number of control-plugin status codes (`RobotState::plugin_status`, 0 ..= 4: the
+ * `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`, `adapters::PluginStatus`). A larger value is
+ * refused; the plugin crate asserts that its enum matches.
+ */
+#define PLUGIN_STATUS_CODES 5
+
+/**
+ * Number of refusal codes (`RobotState::last_refusal_code`, 0 = none ..= 14: the
+ * `WEAVER_REFUSAL_*` codes, `weaver_limits::safety::RefusalReason::CODES`, which asserts it).
+ */
+#define REFUSAL_CODES 15
+
+/**
  * Maximum UTF-8 bytes of an instruction text.
  */
 #define MAX_TASK_TEXT_BYTES 256
@@ -393,7 +406,8 @@ typedef struct LatentFrame {
    */
   uint32_t features_per_token;
   /**
-   * Explicit padding, zero.
+   * Explicit padding, zero (a frame with anything else is refused: the field may carry a
+   * meaning in a later schema).
    */
   uint32_t _pad0;
   /**
@@ -513,12 +527,12 @@ typedef struct RobotState {
   double commanded_gripper;
   /**
    * Control-plugin status code (`adapters::PluginStatus` as `u32`; in C the
-   * `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`).
+   * `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`), below [`PLUGIN_STATUS_CODES`].
    */
   uint32_t plugin_status;
   /**
    * Reason of the most recent refusal (`weaver_limits::safety::RefusalReason` as `u32`; 0 = none
-   * since the plugin opened).
+   * since the plugin opened), below [`REFUSAL_CODES`].
    */
   uint32_t last_refusal_code;
   /**

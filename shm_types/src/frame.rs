@@ -27,7 +27,8 @@ pub struct LatentFrame {
     pub tokens_per_view: u32,
     /// Features per patch token (64 or 256), ≤ [`MAX_FEATURES_PER_TOKEN`].
     pub features_per_token: u32,
-    /// Explicit padding, zero.
+    /// Explicit padding, zero (a frame with anything else is refused: the field may carry a
+    /// meaning in a later schema).
     pub _pad0: u32,
     /// Raw robot state at capture: `[7]` joint positions [rad] then gripper closedness [0 = open, 1 = closed].
     /// The daemon refuses the whole frame unless every joint is within one turn (2π) and the
@@ -63,10 +64,16 @@ impl LatentFrame {
         &mut self.latents[v * n..(v + 1) * n]
     }
 
-    /// Intrinsic checks: header, counts within capacity, every used float finite, every used
+    /// Intrinsic checks: header, zero padding, counts within capacity, every used float finite, every used
     /// latent within [`MAX_LATENT_ABS`].
     pub fn validate(&self) -> Result<(), ValidationError> {
         self.header.validate(MessageKind::LatentFrame)?;
+        if self._pad0 != 0 {
+            return Err(ValidationError::OutOfRange {
+                field: "_pad0",
+                index: 0,
+            });
+        }
         check_count("n_views", self.n_views, MAX_VIEWS)?;
         check_count("tokens_per_view", self.tokens_per_view, MAX_TOKENS_PER_VIEW)?;
         check_count(

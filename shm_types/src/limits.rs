@@ -74,6 +74,15 @@ pub const MAX_LATENT_ABS: f32 = 1.0e4;
 /// reasoning as [`MAX_LATENT_ABS`].
 pub const MAX_TASK_EMBEDDING_ABS: f32 = 1.0e4;
 
+/// Number of control-plugin status codes (`RobotState::plugin_status`, 0 ..= 4: the
+/// `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`, `adapters::PluginStatus`). A larger value is
+/// refused; the plugin crate asserts that its enum matches.
+pub const PLUGIN_STATUS_CODES: u32 = 5;
+
+/// Number of refusal codes (`RobotState::last_refusal_code`, 0 = none ..= 14: the
+/// `WEAVER_REFUSAL_*` codes, `weaver_limits::safety::RefusalReason::CODES`, which asserts it).
+pub const REFUSAL_CODES: u32 = 15;
+
 /// Maximum UTF-8 bytes of an instruction text.
 pub const MAX_TASK_TEXT_BYTES: usize = 256;
 

@@ -31,10 +31,10 @@ pub struct RobotState {
     /// without its own command (a simulator that tracks exactly) reports `gripper`.
     pub commanded_gripper: f64,
     /// Control-plugin status code (`adapters::PluginStatus` as `u32`; in C the
-    /// `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`).
+    /// `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`), below [`PLUGIN_STATUS_CODES`].
     pub plugin_status: u32,
     /// Reason of the most recent refusal (`weaver_limits::safety::RefusalReason` as `u32`; 0 = none
-    /// since the plugin opened).
+    /// since the plugin opened), below [`REFUSAL_CODES`].
     pub last_refusal_code: u32,
     /// `header.seq` of the decision whose trajectory the plugin is executing; 0 while it holds
     /// (nothing received yet, or the last trajectory ran out).
@@ -52,9 +52,18 @@ unsafe impl PlainData for RobotState {}
 unsafe impl WireMessage for RobotState {}
 
 impl RobotState {
-    /// Intrinsic checks: header and finite values.
+    /// Intrinsic checks: header, finite values, and status and refusal codes that have a meaning
+    /// (an unknown one would be written raw into the log and the re-plan message).
     pub fn validate(&self) -> Result<(), ValidationError> {
         self.header.validate(MessageKind::RobotState)?;
+        for (field, value, codes) in [
+            ("plugin_status", self.plugin_status, PLUGIN_STATUS_CODES),
+            ("last_refusal_code", self.last_refusal_code, REFUSAL_CODES),
+        ] {
+            if value >= codes {
+                return Err(ValidationError::UnknownEnumValue { field, value });
+            }
+        }
         check_finite_f64("q", &self.q)?;
         check_finite_f64("dq", &self.dq)?;
         check_finite_f64("gripper", &[self.gripper])?;

@@ -166,3 +166,60 @@ fn the_reference_fixtures_inputs_pass_with_a_wide_margin() {
         assert_eq!(t.validate(), Ok(()), "{model} task (x1000)");
     }
 }
+
+fn robot() -> Box<RobotState> {
+    let mut r = RobotState::boxed_zeroed();
+    r.header = MessageHeader::new(MessageKind::RobotState, 1, 1_000);
+    r.q = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+    r.gripper = 0.5;
+    r.commanded_gripper = 0.5;
+    r
+}
+
+// The codes a plugin writes (weaver_plugin.h): status 0 ..= 4, refusal 0 (none) ..= 14.
+#[test]
+fn robot_state_codes_outside_their_enums_are_unknown_values() {
+    for status in 0..PLUGIN_STATUS_CODES {
+        for code in [0, 1, REFUSAL_CODES - 1] {
+            let mut r = robot();
+            r.plugin_status = status;
+            r.last_refusal_code = code;
+            assert_eq!(r.validate(), Ok(()), "status {status} code {code}");
+        }
+    }
+    for value in [PLUGIN_STATUS_CODES, u32::MAX] {
+        let mut r = robot();
+        r.plugin_status = value;
+        assert_eq!(
+            r.validate(),
+            Err(E::UnknownEnumValue {
+                field: "plugin_status",
+                value
+            })
+        );
+    }
+    for value in [REFUSAL_CODES, 0xdead_beef] {
+        let mut r = robot();
+        r.last_refusal_code = value;
+        assert_eq!(
+            r.validate(),
+            Err(E::UnknownEnumValue {
+                field: "last_refusal_code",
+                value
+            })
+        );
+    }
+}
+
+#[test]
+fn a_frame_whose_padding_is_not_zero_is_refused() {
+    let mut f = frame();
+    f._pad0 = 1;
+    assert_eq!(
+        f.validate(),
+        Err(E::OutOfRange {
+            field: "_pad0",
+            index: 0
+        })
+    );
+}

@@ -84,6 +84,9 @@ MEASURED_GRIPPER_SLACK = 0.1  # gripper closedness accepted within [-0.1, 1.1] (
 # 1e30 would tie every candidate's score in the model's f32 sums, so the daemon refuses it.
 MAX_LATENT_ABS = 1.0e4  # scaled VAE latents are ~N(0, 1)
 MAX_TASK_EMBEDDING_ABS = 1.0e4  # CLIP pooled output, of order 1
+# `RobotState.plugin_status` and `last_refusal_code` must be below these (weaver_plugin.h codes).
+PLUGIN_STATUS_CODES = 5
+REFUSAL_CODES = 15
 
 DEFAULT_DOMAIN = "default"
 EVENT_SAMPLE_READY = 1  # event id a publisher sends after writing a sample
@@ -911,10 +914,14 @@ class WeaverClient:
     ) -> int:
         """Publishes a RobotState (q [rad], dq [rad/s], measured gripper closedness, and the
         closedness commanded now: ``gripper`` unless given), checked as the daemon checks it: every
-        joint within one turn, dq finite, both grippers within 0.1 of [0, 1]."""
+        joint within one turn, dq finite, both grippers within 0.1 of [0, 1], ``plugin_status`` a
+        defined code (below PLUGIN_STATUS_CODES)."""
         if len(q) != ARM_JOINTS or len(dq) != ARM_JOINTS:
             raise ValueError(f"q and dq must have {ARM_JOINTS} values")
         plugin_status = _wire_uint(plugin_status, "plugin_status", 32)
+        if plugin_status >= PLUGIN_STATUS_CODES:
+            last = PLUGIN_STATUS_CODES - 1
+            raise ValueError(f"plugin_status {plugin_status}: no such code (0..{last}); the daemon refuses it")
         q_rad, dq_rad_s, grip = [float(x) for x in q], [float(x) for x in dq], float(gripper)
         _check_measured(q_rad, grip, "q", "gripper")
         commanded = grip if commanded_gripper is None else float(commanded_gripper)

@@ -69,6 +69,9 @@ pub enum RefusalReason {
     NoMeasuredState = 14,
 }
 
+// The daemon refuses a `RobotState.last_refusal_code` at or above shm_types' count of codes.
+const _: () = assert!(RefusalReason::CODES == shm_types::limits::REFUSAL_CODES as usize);
+
 impl RefusalReason {
     /// Number of codes including the reserved 0 (sizes per-reason counter arrays).
     pub const CODES: usize = 15;

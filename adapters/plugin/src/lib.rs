@@ -65,6 +65,9 @@ pub enum PluginStatus {
     NoState = 4,
 }
 
+// The daemon refuses a `RobotState.plugin_status` at or above shm_types' count of codes.
+const _: () = assert!(PluginStatus::NoState as u32 + 1 == shm_types::limits::PLUGIN_STATUS_CODES);
+
 /// Configuration of the plugin.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PluginConfig {

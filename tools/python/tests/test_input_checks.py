@@ -75,6 +75,7 @@ def _chunks(**at: float) -> np.ndarray:
         (lambda c: c.send_robot_state(np.zeros(7), np.zeros(7), 1.2), "^gripper"),
         (lambda c: c.publish_robot_state([0.0] * 6 + [-6.3], [0.0] * 7, 0.5), r"q\[6\]"),
         (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 3 + [float("inf")] + [0.0] * 3, 0.5), r"dq\[3\]"),
+        (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 7, 0.5, plugin_status=5), "plugin_status 5"),
     ],
 )
 def test_values_the_daemon_refuses_raise_naming_the_element(domain, call, where):
