@@ -29,7 +29,9 @@ pub const EVENT_SAMPLE_READY: usize = 1;
 pub const EVENT_NOTIFIER_DEAD: usize = 254;
 
 /// Quality of service of one data stream. The daemon and its peers open streams with these
-/// values, so whoever comes first creates the service identically.
+/// values, so whoever comes first creates the service identically; an existing service created
+/// with other values (iceoryx2 opens it whenever its limits are at least the requested ones) is
+/// refused by [`WeaverIpc::data_service`] with a [`QosMismatch`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StreamQos {
     /// Publisher ports the service admits at once.
@@ -148,6 +150,78 @@ impl ServiceNames {
     }
 }
 
+/// An existing data service whose QoS is not the stream's: a peer created it first with other
+/// values. `max_publishers` and `history_size` must be equal (more publishers would admit a second
+/// decision publisher; a history would hand a restarted daemon old batches), the buffers,
+/// subscribers and nodes at least the stream's.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct QosMismatch {
+    /// The stream.
+    pub stream: Stream,
+    /// The iceoryx2 setting (`max_publishers`, `history_size`, …).
+    pub field: &'static str,
+    /// The stream's value (the least accepted for an "at least" field).
+    pub expected: usize,
+    /// The opened service's value.
+    pub found: usize,
+}
+
+impl core::fmt::Display for QosMismatch {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let must = if matches!(self.field, "max_publishers" | "history_size") {
+            "exactly"
+        } else {
+            "at least"
+        };
+        write!(
+            f,
+            "{:?} service was created by a peer with {} = {}, expected {must} {} (stop the peer that \
+             created it with other settings, or remove the stale service)",
+            self.stream, self.field, self.found, self.expected
+        )
+    }
+}
+
+impl std::error::Error for QosMismatch {}
+
+/// Compares an opened data service's settings with `stream`'s QoS (see [`QosMismatch`]).
+pub fn check_service_qos(
+    stream: Stream,
+    found: &iceoryx2::service::static_config::publish_subscribe::StaticConfig,
+) -> Result<(), QosMismatch> {
+    let qos = stream.qos();
+    let exact = [
+        ("max_publishers", qos.max_publishers, found.max_publishers()),
+        ("history_size", qos.history, found.history_size()),
+    ];
+    let at_least = [
+        (
+            "max_subscribers",
+            qos.max_subscribers,
+            found.max_subscribers(),
+        ),
+        ("max_nodes", qos.max_nodes, found.max_nodes()),
+        (
+            "subscriber_max_buffer_size",
+            qos.subscriber_buffer,
+            found.subscriber_max_buffer_size(),
+        ),
+    ];
+    let mismatch = |(field, expected, found)| QosMismatch {
+        stream,
+        field,
+        expected,
+        found,
+    };
+    if let Some(&m) = exact.iter().find(|(_, e, f)| e != f) {
+        return Err(mismatch(m));
+    }
+    if let Some(&m) = at_least.iter().find(|(_, e, f)| f < e) {
+        return Err(mismatch(m));
+    }
+    Ok(())
+}
+
 /// Error while setting up the shared iceoryx2 configuration or a stream.
 #[derive(Debug)]
 pub struct IpcSetupError(pub String);
@@ -250,6 +324,8 @@ impl WeaverIpc {
     }
 
     /// Opens (or creates, with the stream's QoS) the data service of `stream` for payload `T`.
+    /// An existing service whose settings differ from the stream's QoS (see [`QosMismatch`]) is
+    /// refused: whoever created it first would otherwise set the real QoS silently.
     pub fn data_service<S: Service, T: Debug + ZeroCopySend>(
         &self,
         node: &Node<S>,
@@ -273,7 +349,15 @@ impl WeaverIpc {
                 .enable_safe_overflow(true)
                 .open_or_create()
             {
-                Ok(f) => return Ok(f),
+                Ok(f) => {
+                    return match check_service_qos(stream, f.static_config()) {
+                        Ok(()) => Ok(f),
+                        Err(m) => Err(IpcSetupError(format!(
+                            "data service {}: {m}",
+                            self.names.data(stream)
+                        ))),
+                    };
+                }
                 Err(e) => {
                     last_error = Some(format!("{e:?}"));
                     std::thread::sleep(Duration::from_millis(10));

@@ -46,3 +46,79 @@ fn a_second_decisions_publisher_is_refused() {
         .create();
     assert!(third.is_err(), "still only one at a time");
 }
+
+/// A service created first by a peer with the stream's QoS except `edit` (iceoryx2 would open it
+/// for anyone requesting no more than it offers).
+fn precreate<T: core::fmt::Debug + ZeroCopySend>(
+    ipc: &WeaverIpc,
+    node: &Node<ipc::Service>,
+    stream: Stream,
+    edit: impl FnOnce(&mut shm_types::services::StreamQos),
+) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()> {
+    let mut qos = stream.qos();
+    edit(&mut qos);
+    node.service_builder(&ServiceName::new(&ipc.names.data(stream)).unwrap())
+        .publish_subscribe::<T>()
+        .max_publishers(qos.max_publishers)
+        .max_subscribers(qos.max_subscribers)
+        .max_nodes(qos.max_nodes)
+        .subscriber_max_buffer_size(qos.subscriber_buffer)
+        .subscriber_max_borrowed_samples(1)
+        .history_size(qos.history)
+        .enable_safe_overflow(true)
+        .create()
+        .unwrap()
+}
+
+// Whoever created a service first set its real QoS, unchecked: `max_publishers(2)` on
+// decisions admitted a second "planner", `history_size(16)` on batches handed a restarted
+// daemon old batches to execute. Both are refused, naming the stream, field and values.
+#[test]
+fn a_service_precreated_with_other_qos_is_refused() {
+    let ipc = WeaverIpc::unique_for_test("precreated_qos");
+    let intruder = ipc.node::<ipc::Service>("intruder").unwrap();
+    let daemon = ipc.node::<ipc::Service>("daemon").unwrap();
+
+    let _decisions =
+        precreate::<PlanDecision>(&ipc, &intruder, Stream::Decisions, |q| q.max_publishers = 2);
+    let err = ipc
+        .publisher::<_, PlanDecision>(&daemon, Stream::Decisions)
+        .expect_err("a decisions service admitting two publishers must be refused")
+        .to_string();
+    assert!(
+        err.contains("Decisions") && err.contains("max_publishers = 2, expected exactly 1"),
+        "{err}"
+    );
+
+    let _batches = precreate::<shm_types::CandidateBatch>(&ipc, &intruder, Stream::Batches, |q| {
+        q.history = 16
+    });
+    let err = ipc
+        .subscriber::<_, shm_types::CandidateBatch>(&daemon, Stream::Batches)
+        .expect_err("a batches service with a history must be refused")
+        .to_string();
+    assert!(
+        err.contains("Batches") && err.contains("history_size = 16, expected exactly 0"),
+        "{err}"
+    );
+
+    // A service created with exactly the stream's QoS is opened as before.
+    let _frames = precreate::<shm_types::LatentFrame>(&ipc, &intruder, Stream::Frames, |_| {});
+    ipc.subscriber::<_, shm_types::LatentFrame>(&daemon, Stream::Frames)
+        .expect("same QoS");
+}
+
+#[test]
+fn the_qos_check_names_the_field_and_both_values() {
+    let m = shm_types::services::QosMismatch {
+        stream: Stream::Batches,
+        field: "subscriber_max_buffer_size",
+        expected: 16,
+        found: 4,
+    };
+    assert!(
+        m.to_string()
+            .contains("subscriber_max_buffer_size = 4, expected at least 16"),
+        "{m}"
+    );
+}

@@ -452,6 +452,36 @@ class Stream(enum.Enum):
         return self.value[2]
 
 
+class QosMismatch(RuntimeError):
+    """An existing data service whose settings are not the stream's QoS (a peer created it first):
+    ``max_publishers`` and ``history_size`` must be equal, buffers, subscribers and nodes at least
+    the stream's (shm_types::services::QosMismatch)."""
+
+    def __init__(self, stream: Stream, field: str, expected: int, found: int):
+        must = "exactly" if field in ("max_publishers", "history_size") else "at least"
+        super().__init__(
+            f"{stream.name} service was created by a peer with {field} = {found}, expected {must} {expected}"
+        )
+        self.stream, self.field, self.expected, self.found = stream, field, expected, found
+
+
+def _check_service_qos(stream: Stream, found: Any) -> None:
+    qos = stream.qos
+    for field, expected, value in (
+        ("max_publishers", qos.max_publishers, found.max_publishers),
+        ("history_size", qos.history, found.history_size),
+    ):
+        if value != expected:
+            raise QosMismatch(stream, field, expected, value)
+    for field, expected, value in (
+        ("max_subscribers", qos.max_subscribers, found.max_subscribers),
+        ("max_nodes", qos.max_nodes, found.max_nodes),
+        ("subscriber_max_buffer_size", qos.subscriber_buffer, found.subscriber_max_buffer_size),
+    ):
+        if value < expected:
+            raise QosMismatch(stream, field, expected, value)
+
+
 def _retry(what: str, build: Any) -> Any:
     # A concurrent cleanup of a dead peer can make one open_or_create fail transiently.
     last: Optional[Exception] = None
@@ -508,8 +538,11 @@ class WeaverIpc:
         )
 
     def data_service(self, node: Any, stream: Stream) -> Any:
+        """Opens (or creates, with the stream's QoS) the data service of `stream`. A service a
+        peer created first with other settings is refused with a QosMismatch, as in Rust
+        (`WeaverIpc::data_service`): iceoryx2 would open it whenever its limits are at least ours."""
         qos = stream.qos
-        return _retry(
+        service = _retry(
             self.data_name(stream),
             lambda: node.service_builder(iox2.ServiceName.new(self.data_name(stream)))
             .publish_subscribe(stream.payload)
@@ -522,6 +555,8 @@ class WeaverIpc:
             .enable_safe_overflow(True)
             .open_or_create(),
         )
+        _check_service_qos(stream, service.static_config)
+        return service
 
     def event_service(self, node: Any, stream: Stream) -> Any:
         return _retry(
