@@ -116,6 +116,35 @@
 #define MAX_STAMP_AHEAD_NS 1000000
 
 /**
+ * Largest magnitude of a latent element in [`crate::LatentFrame::latents`] (unitless). The
+ * encoder sends SD3-scaled VAE latents, `(z − 0.0609)·1.5305` ≈ N(0, 1) (the reference fixtures'
+ * inputs stay below 5); 1e4 is far beyond any real latent and far below f32 overflow in the
+ * model. A larger finite value (1e30) would make every candidate's score identical (candidate 0
+ * reported as `best`) or NaN, so it is refused, not clamped.
+ */
+#define MAX_LATENT_ABS 1.0e4
+
+/**
+ * Largest magnitude of an element of [`crate::TaskEmbedding::embedding`] (unitless). CLIP's
+ * pooled output is layer-normed, of order 1 (the fixtures' task vectors stay below 2); the same
+ * reasoning as [`MAX_LATENT_ABS`].
+ */
+#define MAX_TASK_EMBEDDING_ABS 1.0e4
+
+/**
+ * Number of control-plugin status codes (`RobotState::plugin_status`, 0 ..= 4: the
+ * `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`, `adapters::PluginStatus`). A larger value is
+ * refused; the plugin crate asserts that its enum matches.
+ */
+#define PLUGIN_STATUS_CODES 5
+
+/**
+ * Number of refusal codes (`RobotState::last_refusal_code`, 0 = none ..= 14: the
+ * `WEAVER_REFUSAL_*` codes, `weaver_limits::safety::RefusalReason::CODES`, which asserts it).
+ */
+#define REFUSAL_CODES 15
+
+/**
  * Maximum UTF-8 bytes of an instruction text.
  */
 #define MAX_TASK_TEXT_BYTES 256
@@ -377,7 +406,8 @@ typedef struct LatentFrame {
    */
   uint32_t features_per_token;
   /**
-   * Explicit padding, zero.
+   * Explicit padding, zero (a frame with anything else is refused: the field may carry a
+   * meaning in a later schema).
    */
   uint32_t _pad0;
   /**
@@ -388,7 +418,8 @@ typedef struct LatentFrame {
   float state[STATE_DIM];
   /**
    * Scaled VAE latents, `[views][tokens][features]` flattened with the *actual* counts
-   * (element `(v, t, f)` at `v·tokens·features + t·features + f`); the rest is unused.
+   * (element `(v, t, f)` at `v·tokens·features + t·features + f`); the rest is unused. Every
+   * used element within ±[`MAX_LATENT_ABS`] (1e4), else the frame is refused.
    */
   float latents[MAX_LATENT_ELEMENTS];
 } LatentFrame;
@@ -418,7 +449,8 @@ typedef struct TaskEmbedding {
    */
   uint8_t text[MAX_TASK_TEXT_BYTES];
   /**
-   * Embedding vector `[embedding_len]` (unitless).
+   * Embedding vector `[embedding_len]` (unitless), every element within
+   * ±[`MAX_TASK_EMBEDDING_ABS`] (1e4).
    */
   float embedding[MAX_TASK_EMBEDDING];
 } TaskEmbedding;
@@ -495,12 +527,12 @@ typedef struct RobotState {
   double commanded_gripper;
   /**
    * Control-plugin status code (`adapters::PluginStatus` as `u32`; in C the
-   * `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`).
+   * `WEAVER_PLUGIN_*` codes of `weaver_plugin.h`), below [`PLUGIN_STATUS_CODES`].
    */
   uint32_t plugin_status;
   /**
    * Reason of the most recent refusal (`weaver_limits::safety::RefusalReason` as `u32`; 0 = none
-   * since the plugin opened).
+   * since the plugin opened), below [`REFUSAL_CODES`].
    */
   uint32_t last_refusal_code;
   /**

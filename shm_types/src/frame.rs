@@ -2,7 +2,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::error::{check_count, check_finite, ValidationError};
+use crate::error::{check_count, check_finite, check_finite_bounded, ValidationError};
 use crate::header::{MessageHeader, MessageKind};
 use crate::limits::*;
 use crate::wire::{PlainData, WireMessage};
@@ -27,14 +27,16 @@ pub struct LatentFrame {
     pub tokens_per_view: u32,
     /// Features per patch token (64 or 256), ≤ [`MAX_FEATURES_PER_TOKEN`].
     pub features_per_token: u32,
-    /// Explicit padding, zero.
+    /// Explicit padding, zero (a frame with anything else is refused: the field may carry a
+    /// meaning in a later schema).
     pub _pad0: u32,
     /// Raw robot state at capture: `[7]` joint positions [rad] then gripper closedness [0 = open, 1 = closed].
     /// The daemon refuses the whole frame unless every joint is within one turn (2π) and the
     /// gripper within 0.1 of [0, 1].
     pub state: [f32; STATE_DIM],
     /// Scaled VAE latents, `[views][tokens][features]` flattened with the *actual* counts
-    /// (element `(v, t, f)` at `v·tokens·features + t·features + f`); the rest is unused.
+    /// (element `(v, t, f)` at `v·tokens·features + t·features + f`); the rest is unused. Every
+    /// used element within ±[`MAX_LATENT_ABS`] (1e4), else the frame is refused.
     pub latents: [f32; MAX_LATENT_ELEMENTS],
 }
 
@@ -62,9 +64,16 @@ impl LatentFrame {
         &mut self.latents[v * n..(v + 1) * n]
     }
 
-    /// Intrinsic checks: header, counts within capacity, every used float finite.
+    /// Intrinsic checks: header, zero padding, counts within capacity, every used float finite, every used
+    /// latent within [`MAX_LATENT_ABS`].
     pub fn validate(&self) -> Result<(), ValidationError> {
         self.header.validate(MessageKind::LatentFrame)?;
+        if self._pad0 != 0 {
+            return Err(ValidationError::OutOfRange {
+                field: "_pad0",
+                index: 0,
+            });
+        }
         check_count("n_views", self.n_views, MAX_VIEWS)?;
         check_count("tokens_per_view", self.tokens_per_view, MAX_TOKENS_PER_VIEW)?;
         check_count(
@@ -81,7 +90,11 @@ impl LatentFrame {
             });
         }
         check_finite("state", &self.state)?;
-        check_finite("latents", &self.latents[..self.n_views as usize * per_view])
+        check_finite_bounded(
+            "latents",
+            &self.latents[..self.n_views as usize * per_view],
+            MAX_LATENT_ABS,
+        )
     }
 
     /// Checks the frame against the layout the model is configured for.

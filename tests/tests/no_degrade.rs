@@ -64,7 +64,7 @@ fn without_degrade_a_tight_batch_gets_all_candidates_or_the_deadline_fallback() 
     let mut batch = CandidateBatch::boxed_zeroed();
     let mut task = TaskEmbedding::boxed_zeroed();
     tools::sim::synth::fill_task(&mut task, 1, 3, "pick", layout.task_dim, monotonic_ns());
-    planner.on_task(&task).unwrap();
+    planner.on_task(&task, monotonic_ns()).unwrap();
 
     // One batch due `ahead_ns` after receipt; returns (reason, evaluated, receipt to answer).
     let mut cycle = |k: u64, ahead_ns: u64| {

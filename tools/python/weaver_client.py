@@ -80,6 +80,13 @@ CHUNK_GRIPPER_MAX = 1.0
 # `LatentFrame.state` and `RobotState` (shm_types::limits); shm_types/tests/python_layout.rs compares both.
 MAX_MEASURED_JOINT_RAD = math.tau  # |joint position| at most one turn [rad]
 MEASURED_GRIPPER_SLACK = 0.1  # gripper closedness accepted within [-0.1, 1.1] (sensor noise)
+# Largest |value| `LatentFrame::validate` / `TaskEmbedding::validate` accept (limits.rs): a finite
+# 1e30 would tie every candidate's score in the model's f32 sums, so the daemon refuses it.
+MAX_LATENT_ABS = 1.0e4  # scaled VAE latents are ~N(0, 1)
+MAX_TASK_EMBEDDING_ABS = 1.0e4  # CLIP pooled output, of order 1
+# `RobotState.plugin_status` and `last_refusal_code` must be below these (weaver_plugin.h codes).
+PLUGIN_STATUS_CODES = 5
+REFUSAL_CODES = 15
 
 DEFAULT_DOMAIN = "default"
 EVENT_SAMPLE_READY = 1  # event id a publisher sends after writing a sample
@@ -336,6 +343,19 @@ class PlanDecision(ctypes.Structure):
         _check_finite_field("trajectory.velocities", np.ctypeslib.as_array(t.velocities)[:n])
 
 
+def _check_bounded(what: str, data: bytes | memoryview, max_abs: float) -> None:
+    """ValueError naming the first flat index of the float32 `data` that is NaN, infinite or
+    beyond ``max_abs`` in magnitude: the daemon refuses the whole message for it."""
+    values = np.frombuffer(data, dtype=np.float32)
+    bad = np.flatnonzero(~(np.abs(values) <= max_abs))
+    if bad.size:
+        index = int(bad[0])
+        value = float(values[index])
+        if not math.isfinite(value):
+            raise ValueError(f"{what}: flat index {index} is NaN or infinite")
+        raise ValueError(f"{what}: flat index {index} is {value}, beyond +-{max_abs}; the daemon refuses it")
+
+
 def _check_finite_field(field: str, values: NDArray[np.floating]) -> None:
     """ValidationError naming `field` and the first non-finite index of `values`."""
     bad = np.flatnonzero(~np.isfinite(values))
@@ -432,6 +452,36 @@ class Stream(enum.Enum):
         return self.value[2]
 
 
+class QosMismatch(RuntimeError):
+    """An existing data service whose settings are not the stream's QoS (a peer created it first):
+    ``max_publishers`` and ``history_size`` must be equal, buffers, subscribers and nodes at least
+    the stream's (shm_types::services::QosMismatch)."""
+
+    def __init__(self, stream: Stream, field: str, expected: int, found: int):
+        must = "exactly" if field in ("max_publishers", "history_size") else "at least"
+        super().__init__(
+            f"{stream.name} service was created by a peer with {field} = {found}, expected {must} {expected}"
+        )
+        self.stream, self.field, self.expected, self.found = stream, field, expected, found
+
+
+def _check_service_qos(stream: Stream, found: Any) -> None:
+    qos = stream.qos
+    for field, expected, value in (
+        ("max_publishers", qos.max_publishers, found.max_publishers),
+        ("history_size", qos.history, found.history_size),
+    ):
+        if value != expected:
+            raise QosMismatch(stream, field, expected, value)
+    for field, expected, value in (
+        ("max_subscribers", qos.max_subscribers, found.max_subscribers),
+        ("max_nodes", qos.max_nodes, found.max_nodes),
+        ("subscriber_max_buffer_size", qos.subscriber_buffer, found.subscriber_max_buffer_size),
+    ):
+        if value < expected:
+            raise QosMismatch(stream, field, expected, value)
+
+
 def _retry(what: str, build: Any) -> Any:
     # A concurrent cleanup of a dead peer can make one open_or_create fail transiently.
     last: Optional[Exception] = None
@@ -488,8 +538,11 @@ class WeaverIpc:
         )
 
     def data_service(self, node: Any, stream: Stream) -> Any:
+        """Opens (or creates, with the stream's QoS) the data service of `stream`. A service a
+        peer created first with other settings is refused with a QosMismatch, as in Rust
+        (`WeaverIpc::data_service`): iceoryx2 would open it whenever its limits are at least ours."""
         qos = stream.qos
-        return _retry(
+        service = _retry(
             self.data_name(stream),
             lambda: node.service_builder(iox2.ServiceName.new(self.data_name(stream)))
             .publish_subscribe(stream.payload)
@@ -502,6 +555,8 @@ class WeaverIpc:
             .enable_safe_overflow(True)
             .open_or_create(),
         )
+        _check_service_qos(stream, service.static_config)
+        return service
 
     def event_service(self, node: Any, stream: Stream) -> Any:
         return _retry(
@@ -768,8 +823,8 @@ class WeaverClient:
         (memory, history, executed actions) in the daemon.
 
         ``state``: 7 joint positions [rad], each within one turn, then the gripper closedness,
-        within 0.1 of [0, 1] (the daemon's plausibility rule); ``latents`` finite. ValueError
-        otherwise, before anything is sent.
+        within 0.1 of [0, 1] (the daemon's plausibility rule); ``latents`` finite and within
+        +-MAX_LATENT_ABS (1e4). ValueError otherwise, before anything is sent.
 
         Returns the frame's sequence number (batches refer to it as ``frame_seq``).
         """
@@ -792,9 +847,7 @@ class WeaverClient:
         _check_measured(state32[:ARM_JOINTS], state32[ARM_JOINTS], "state", f"state[{ARM_JOINTS}]")
         count = n_views * tokens_per_view * features_per_token
         data = _as_float32_bytes(latents, count, "latents")
-        bad = np.flatnonzero(~np.isfinite(np.frombuffer(data, dtype=np.float32)))
-        if bad.size:
-            raise ValueError(f"latents: flat index {int(bad[0])} is NaN or infinite")
+        _check_bounded("latents", data, MAX_LATENT_ABS)
         stamp = _stamp(stamp_ns)
 
         def fill(m: LatentFrame, seq: int) -> None:
@@ -809,7 +862,11 @@ class WeaverClient:
     def publish_task(
         self, instruction_id: int, text: str, embedding: Any, stamp_ns: Optional[int] = None
     ) -> int:
-        """Publishes a TaskEmbedding (UTF-8 text <= 256 bytes, embedding <= 1024 float32)."""
+        """Publishes a TaskEmbedding (UTF-8 text <= 256 bytes, embedding <= 1024 float32).
+
+        Every embedding value finite and within +-MAX_TASK_EMBEDDING_ABS (1e4): ValueError
+        otherwise, before anything is sent (the daemon would refuse the task and keep the old one).
+        """
         instruction_id = _wire_uint(instruction_id, "instruction_id")
         raw = text.encode("utf-8")
         if len(raw) > MAX_TASK_TEXT_BYTES:
@@ -818,6 +875,7 @@ class WeaverClient:
         if not 1 <= n <= MAX_TASK_EMBEDDING:
             raise ValueError(f"embedding length {n} not in 1..={MAX_TASK_EMBEDDING}")
         data = _as_float32_bytes(embedding, n, "embedding")
+        _check_bounded("embedding", data, MAX_TASK_EMBEDDING_ABS)
         stamp = _stamp(stamp_ns)
 
         def fill(m: TaskEmbedding, seq: int) -> None:
@@ -891,10 +949,14 @@ class WeaverClient:
     ) -> int:
         """Publishes a RobotState (q [rad], dq [rad/s], measured gripper closedness, and the
         closedness commanded now: ``gripper`` unless given), checked as the daemon checks it: every
-        joint within one turn, dq finite, both grippers within 0.1 of [0, 1]."""
+        joint within one turn, dq finite, both grippers within 0.1 of [0, 1], ``plugin_status`` a
+        defined code (below PLUGIN_STATUS_CODES)."""
         if len(q) != ARM_JOINTS or len(dq) != ARM_JOINTS:
             raise ValueError(f"q and dq must have {ARM_JOINTS} values")
         plugin_status = _wire_uint(plugin_status, "plugin_status", 32)
+        if plugin_status >= PLUGIN_STATUS_CODES:
+            last = PLUGIN_STATUS_CODES - 1
+            raise ValueError(f"plugin_status {plugin_status}: no such code (0..{last}); the daemon refuses it")
         q_rad, dq_rad_s, grip = [float(x) for x in q], [float(x) for x in dq], float(gripper)
         _check_measured(q_rad, grip, "q", "gripper")
         commanded = grip if commanded_gripper is None else float(commanded_gripper)
