@@ -587,3 +587,47 @@ fn bad_input_is_a_typed_error() {
     ));
     let _ = SETPOINT_CHANNELS;
 }
+
+/// A measured start between the validator's margin (0.03 rad) and the guard's (0.04 rad) from a
+/// limit is accepted by the plugin, and a motion back inside must be planned from it: the guard
+/// range includes the start, as the planned range does, so sample 0 is the start itself instead
+/// of a clamp to the guard band (a 5 mrad jump the validator refuses on every attempt, the hold
+/// included, so the arm stayed there for good).
+#[test]
+fn a_start_inside_the_guard_band_moves_back_inside() {
+    use weaver_limits::safety::{validate_trajectory, JoinState};
+    let config = SmoothingConfig::default();
+    let hard = config.limits.hard;
+    let mut gen = SetpointGenerator::new(config).unwrap();
+    let mut q = [0.1, 0.2, 0.0, -1.9, 0.0, 1.6, 0.3];
+    q[3] = hard.q_max_rad[3] - 0.035;
+    let start = CommandedState::at_rest(q, 0.0);
+    let mut targets = JointTargets {
+        n_targets: 3,
+        ..Default::default()
+    };
+    for k in 0..3 {
+        targets.q_rad[k] = q;
+        targets.q_rad[k][3] = q[3] - 0.1 * (k + 1) as f64;
+    }
+    let mut t = boxed_trajectory();
+    let report = gen.generate(&start, &targets, 0, &mut t).unwrap();
+    assert_eq!(t.position(0)[3], start.q_rad[3]);
+    assert_eq!(report.targets_used, 3, "{report:?}");
+    assert!(!report.braked, "{report:?}");
+    validate_trajectory(&t, &JoinState::at_rest(start.q_rad), &config.validator).unwrap();
+    // Never further out than it started, and inside the guard band once it has left it.
+    let guard = *gen.guard_limits();
+    let mut inside = false;
+    for k in 0..t.n_samples as usize {
+        let p = t.position(k)[3];
+        assert!(p <= q[3], "sample {k}: {p}");
+        inside |= p <= guard.q_max_rad[3];
+        assert!(
+            !inside || p <= guard.q_max_rad[3],
+            "sample {k} went back out: {p}"
+        );
+    }
+    let end = t.position(report.joints_at_rest_sample);
+    assert!((end[3] - targets.q_rad[2][3]).abs() < 1e-9, "{}", end[3]);
+}

@@ -62,6 +62,9 @@ pub struct SetpointGenerator {
     config: SmoothingConfig,
     planned: JointLimits,
     guarded: JointLimits,
+    /// `guarded` widened per joint to include the current start, never beyond the validator's
+    /// range: what the guard enforces on the trajectory being generated (see [`Self::generate`]).
+    guarding: JointLimits,
     otg: Otg,
     input: InputParameter<ARM_JOINTS>,
     traj: Trajectory<ARM_JOINTS>,
@@ -134,6 +137,7 @@ impl SetpointGenerator {
             config,
             planned,
             guarded,
+            guarding: guarded,
             otg: Otg::new(None, dt),
             input,
             traj,
@@ -160,7 +164,10 @@ impl SetpointGenerator {
         &self.planned
     }
 
-    /// The limits every emitted sample is guaranteed to satisfy (see [`guard`]).
+    /// The limits every emitted sample is guaranteed to satisfy (see [`guard`]), for a start
+    /// inside them. A start between them and the validator's position margin widens the range
+    /// of that trajectory to include it, as for planning: the guard never moves a sample further
+    /// out than the start, and never clamps the start itself (a jump the validator refuses).
     pub fn guard_limits(&self) -> &JointLimits {
         &self.guarded
     }
@@ -223,6 +230,7 @@ impl SetpointGenerator {
         let n = targets.n_targets;
         self.clamp_targets(targets);
         let targets = self.clamped;
+        self.guard_for(start);
         let mut refused: Option<TrajectoryRefusal> = None;
         let mut retries = 0;
         for used in (0..=n).rev() {
@@ -289,6 +297,24 @@ impl SetpointGenerator {
             // Sample 0 is `start` itself: no offset, and no blend of the plugin's to continue.
             blend: Default::default(),
         }
+    }
+
+    /// Sets `self.guarding` for a trajectory from `start`: the guard range widened to include the
+    /// start (as [`Self::plan_position`] widens the planned range), but never beyond what the
+    /// validator accepts, so that a start inside the guard band (the plugin's 0.03 rad margin is
+    /// narrower than the guard's 0.04) is sample 0 as it is and moves back inside.
+    fn guard_for(&mut self, start: &CommandedState) {
+        let v = &self.config.validator;
+        let mut g = self.guarded;
+        for j in 0..ARM_JOINTS {
+            let lo = v.joints.q_min_rad[j] + v.position_margin_rad;
+            let hi = v.joints.q_max_rad[j] - v.position_margin_rad;
+            // `max(lo)`/`min(hi)` after the widening: `planned_inside_validator` keeps
+            // `guarded` itself inside `[lo, hi]`.
+            g.q_min_rad[j] = g.q_min_rad[j].min(start.q_rad[j]).max(lo);
+            g.q_max_rad[j] = g.q_max_rad[j].max(start.q_rad[j]).min(hi);
+        }
+        self.guarding = g;
     }
 
     /// Copies `targets` into `self.clamped` with positions inside the planned range.
@@ -603,7 +629,7 @@ impl SetpointGenerator {
         let mut v = arr(&self.v);
         let a = arr(&self.a);
         let j = arr(&self.j);
-        guard::guard_sample(&self.guarded, n, &mut p, &mut v, &a, &j, &mut report.guard);
+        guard::guard_sample(&self.guarding, n, &mut p, &mut v, &a, &j, &mut report.guard);
         let base = n * SETPOINT_CHANNELS;
         out.positions[base..base + ARM_JOINTS].copy_from_slice(&p);
         out.velocities[base..base + ARM_JOINTS].copy_from_slice(&v);
