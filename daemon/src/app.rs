@@ -313,7 +313,7 @@ pub fn time_publication<E: ChunkExecutor>(executor: &mut E) -> Result<u64, Strin
         slowest = slowest.max(monotonic_ns() - began);
         if let Err(e) = done {
             executor.forget_previous();
-            return Err(e);
+            return Err(e.to_string());
         }
     }
     executor.forget_previous();

@@ -73,6 +73,7 @@ fn the_start_up_timing_reports_the_slowest_run() {
         runs: u32,
         forgotten_after_last_run: bool,
     }
+    use weaver_decision::executor::ExecuteError;
     impl weaver_decision::executor::ChunkExecutor for Slow {
         fn wm_actions(
             &mut self,
@@ -80,7 +81,7 @@ fn the_start_up_timing_reports_the_slowest_run() {
             _: usize,
             _: &[f32; 8],
             _: &mut [[f32; 8]; 5],
-        ) -> Result<(), String> {
+        ) -> Result<(), ExecuteError> {
             Ok(())
         }
         fn trajectory(
@@ -90,7 +91,7 @@ fn the_start_up_timing_reports_the_slowest_run() {
             _: &[f32; 8],
             _: u64,
             _: &mut shm_types::SetpointTrajectory,
-        ) -> Result<(), String> {
+        ) -> Result<(), ExecuteError> {
             self.runs += 1;
             self.forgotten_after_last_run = false;
             std::thread::sleep(std::time::Duration::from_millis(6));

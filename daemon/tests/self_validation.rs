@@ -14,7 +14,7 @@ use daemon::planner::handoff::ComputeHandle;
 use safety_common::*;
 use shm_types::limits::{ARM_JOINTS, STATE_DIM};
 use shm_types::{CandidateBatch, DecisionReason, PlanDecision, RobotState, SetpointTrajectory};
-use weaver_decision::executor::ChunkExecutor;
+use weaver_decision::executor::{ChunkExecutor, ExecuteError};
 use weaver_decision::layout::ADAPTER_FRAMES;
 use weaver_limits::safety::{validate_trajectory, JoinState, TrajectoryLimits};
 
@@ -42,7 +42,7 @@ impl ChunkExecutor for ChainingExecutor {
         _candidate: usize,
         _start: &[f32; STATE_DIM],
         out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
-    ) -> Result<(), String> {
+    ) -> Result<(), ExecuteError> {
         *out = [[0.0; STATE_DIM]; ADAPTER_FRAMES];
         Ok(())
     }
@@ -54,7 +54,7 @@ impl ChunkExecutor for ChainingExecutor {
         start: &[f32; STATE_DIM],
         activation_ns: u64,
         out: &mut SetpointTrajectory,
-    ) -> Result<(), String> {
+    ) -> Result<(), ExecuteError> {
         let from = self
             .prev_end
             .unwrap_or_else(|| std::array::from_fn(|j| start[j] as f64));

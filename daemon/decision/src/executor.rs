@@ -10,10 +10,10 @@ use shm_types::limits::{ARM_JOINTS, MAX_CANDIDATES, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::{CandidateBatch, SetpointTrajectory};
 use weaver_limits::limits::PlanningLimits;
 use weaver_limits::safety::TrajectoryLimits;
-use weaver_motion::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
+use weaver_motion::adapter::{ActionAdapter, AdapterError, AdapterOutput, ChunkView, RawState};
 use weaver_motion::command::{CommandConfig, CommandMode};
 use weaver_motion::planner::SetpointPlanner;
-use weaver_motion::smoothing::SmoothingConfig;
+use weaver_motion::smoothing::{SmoothingConfig, SmoothingError};
 
 use crate::layout::ADAPTER_FRAMES;
 
@@ -132,6 +132,33 @@ pub enum ExecutorError {
     Smoothing(String),
 }
 
+/// Why a candidate could not be converted (its WM actions) or planned (its setpoints). `Copy`:
+/// it is built on the I/O thread for every unplannable choice, so it carries no heap data
+/// (its `Display` formats only where it is logged).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ExecuteError {
+    /// The adapter refused a conversion argument (a count, a slice length, a non-finite value).
+    #[error("action adapter input: {field} ({value})")]
+    AdapterInput { field: &'static str, value: usize },
+    /// The smoother produced no trajectory (see [`SmoothingError`]).
+    #[error("setpoints: {0}")]
+    Smoothing(#[from] SmoothingError),
+}
+
+impl From<AdapterError> for ExecuteError {
+    /// The conversion-time variants, without their heap parts (the loading variants cannot
+    /// occur in a conversion).
+    fn from(e: AdapterError) -> Self {
+        let (field, value) = match e {
+            AdapterError::CountOutOfRange { field, value, .. } => (field, value),
+            AdapterError::SliceTooShort { field, found, .. } => (field, found),
+            AdapterError::NonFiniteInput { field, index } => (field, index),
+            _ => ("adapter", 0),
+        };
+        Self::AdapterInput { field, value }
+    }
+}
+
 /// Converts a chosen candidate into what is executed and remembered.
 pub trait ChunkExecutor {
     /// Normalised WM actions `[5][8]` of `candidate`, starting from the raw `start_state`.
@@ -141,7 +168,7 @@ pub trait ChunkExecutor {
         candidate: usize,
         start_state: &[f32; STATE_DIM],
         out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
-    ) -> Result<(), String>;
+    ) -> Result<(), ExecuteError>;
 
     /// Setpoints for executing `candidate`, activated at `activation_ns`, continuous with the
     /// previously issued trajectory.
@@ -152,7 +179,7 @@ pub trait ChunkExecutor {
         start_state: &[f32; STATE_DIM],
         activation_ns: u64,
         out: &mut SetpointTrajectory,
-    ) -> Result<(), String>;
+    ) -> Result<(), ExecuteError>;
 
     /// A trajectory that holds the current commanded position from `activation_ns` (used when
     /// the batch itself is unusable).
@@ -246,20 +273,20 @@ impl AdapterExecutor {
         &mut self,
         chunks: ChunkView<'_>,
         start_state: &[f32; STATE_DIM],
-    ) -> Result<(), String> {
+    ) -> Result<(), ExecuteError> {
         self.adapter
             .convert(
                 chunks,
                 std::slice::from_ref(&measured(start_state)),
                 &mut self.adapted,
             )
-            .map_err(|e| e.to_string())
+            .map_err(ExecuteError::from)
     }
 }
 
 /// Candidate `candidate` of `batch` (clamped to the batch, and to the wire's capacity whatever
 /// the batch claims) as a one-candidate view.
-fn one_candidate(batch: &CandidateBatch, candidate: usize) -> Result<ChunkView<'_>, String> {
+fn one_candidate(batch: &CandidateBatch, candidate: usize) -> Result<ChunkView<'_>, ExecuteError> {
     let n = (batch.n_candidates as usize).clamp(1, MAX_CANDIDATES);
     let candidate = candidate.min(n - 1);
     let start = CandidateBatch::index(candidate, 0, 0);
@@ -269,7 +296,7 @@ fn one_candidate(batch: &CandidateBatch, candidate: usize) -> Result<ChunkView<'
         batch.n_steps as usize,
         MAX_CHUNK_STEPS,
     )
-    .map_err(|e| e.to_string())
+    .map_err(ExecuteError::from)
 }
 
 /// The planner's raw state `[8]` (7 joints [rad], gripper closedness) as the measured state
@@ -292,7 +319,7 @@ impl ChunkExecutor for AdapterExecutor {
         candidate: usize,
         start_state: &[f32; STATE_DIM],
         out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
-    ) -> Result<(), String> {
+    ) -> Result<(), ExecuteError> {
         // Only the executed candidate: this runs on the I/O thread for fallbacks, inside the
         // deadline margin, so it must not pay for all B.
         let one = one_candidate(batch, candidate)?;
@@ -311,7 +338,7 @@ impl ChunkExecutor for AdapterExecutor {
         start_state: &[f32; STATE_DIM],
         activation_ns: u64,
         out: &mut SetpointTrajectory,
-    ) -> Result<(), String> {
+    ) -> Result<(), ExecuteError> {
         // The chosen candidate alone, as in `wm_actions`: the adapter converts each candidate
         // independently, so this is what converting all B gave for it, at 1/B of the cost on
         // the I/O thread.
@@ -319,17 +346,15 @@ impl ChunkExecutor for AdapterExecutor {
         if self.follow_adapter {
             self.convert(one, start_state)?;
         }
-        self.setpoints
-            .plan(
-                &one,
-                &self.adapted,
-                0,
-                activation_ns,
-                &measured(start_state),
-                out,
-            )
-            .map(|_| ())
-            .map_err(|e| e.to_string())
+        self.setpoints.plan(
+            &one,
+            &self.adapted,
+            0,
+            activation_ns,
+            &measured(start_state),
+            out,
+        )?;
+        Ok(())
     }
 
     fn hold(

@@ -17,7 +17,7 @@ use shm_types::wire::WireMessage;
 use shm_types::{
     CandidateBatch, LatentFrame, PlanDecision, RobotState, SetpointTrajectory, TaskEmbedding,
 };
-use weaver_decision::executor::ChunkExecutor;
+use weaver_decision::executor::{ChunkExecutor, ExecuteError};
 use weaver_decision::layout::{PlanLayout, ADAPTER_FRAMES};
 
 pub const INSTRUCTION: u64 = 7;
@@ -131,7 +131,7 @@ impl ChunkExecutor for RecordingExecutor {
         _candidate: usize,
         _start: &[f32; STATE_DIM],
         out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
-    ) -> Result<(), String> {
+    ) -> Result<(), ExecuteError> {
         *out = [[0.0; STATE_DIM]; ADAPTER_FRAMES];
         Ok(())
     }
@@ -142,7 +142,7 @@ impl ChunkExecutor for RecordingExecutor {
         start: &[f32; STATE_DIM],
         activation_ns: u64,
         out: &mut SetpointTrajectory,
-    ) -> Result<(), String> {
+    ) -> Result<(), ExecuteError> {
         self.trajectories += 1;
         out.activation_ns = activation_ns;
         out.period_ns = 1_000_000;

@@ -543,16 +543,22 @@ impl SetpointGenerator {
             lim.q_min_rad[j] = lim.q_min_rad[j].min(state.0[j]);
             lim.q_max_rad[j] = lim.q_max_rad[j].max(state.0[j]);
         }
-        input.min_position = Some(Vec7::Stack(lim.q_min_rad));
-        input.max_position = Some(Vec7::Stack(lim.q_max_rad));
+        // No position limits for Ruckig: the range is enforced on the samples below. With limits
+        // set, every profile that would leave them is an rsruckig calculator error, and rsruckig
+        // formats its whole input into Strings for each one before any error handler runs (a
+        // chunk driving into a limit: ordinary operation, on the daemon's I/O thread, up to
+        // three plans per segment). Its own check is also not enough: it checks before
+        // stretching the profile to the minimum or discrete duration, and the returned profile
+        // could swing past a limit (measured: 10 mrad; its `get_position_extrema` missed some).
+        input.min_position = None;
+        input.max_position = None;
         input.minimum_duration = Some(min_duration);
         match self.otg.calculate(input, &mut self.traj) {
             Ok(RuckigResult::Working) | Ok(RuckigResult::Finished) => {}
             _ => return Err(()),
         }
-        // rsruckig checks position limits before stretching the profile to the minimum or
-        // discrete duration, and the returned profile can swing past a limit (measured: 10 mrad;
-        // its `get_position_extrema` missed some), so check the samples we would emit.
+        // The samples we would emit stay inside the range (else the next, more conservative
+        // plan: at rest, then unsynchronised, then the brake).
         let dt = self.otg.delta_time;
         let steps = (self.traj.get_duration() / dt).round() as usize;
         for i in 0..=steps.min(MAX_SETPOINT_SAMPLES) {
