@@ -410,3 +410,124 @@ fn self_refusal_log_lines_from_the_io_thread_are_rate_limited() {
     );
     assert!(refusals[0].contains("total=1"), "{}", refusals[0]);
 }
+
+/// Executor whose candidates can never be planned (a start the smoother cannot plan from): its
+/// WM actions are non-zero, `trajectory` fails, and `hold` writes a valid one-sample hold.
+#[derive(Default)]
+struct UnplannableExecutor {
+    holds: usize,
+}
+
+impl ChunkExecutor for UnplannableExecutor {
+    fn wm_actions(
+        &mut self,
+        _batch: &CandidateBatch,
+        _candidate: usize,
+        _start: &[f32; STATE_DIM],
+        out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
+    ) -> Result<(), ExecuteError> {
+        *out = [[0.5; STATE_DIM]; ADAPTER_FRAMES];
+        Ok(())
+    }
+
+    fn trajectory(
+        &mut self,
+        _batch: &CandidateBatch,
+        _candidate: usize,
+        _start: &[f32; STATE_DIM],
+        _activation_ns: u64,
+        _out: &mut SetpointTrajectory,
+    ) -> Result<(), ExecuteError> {
+        Err(ExecuteError::NoTargetKept { n_targets: 9 })
+    }
+
+    fn hold(&mut self, start: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
+        self.holds += 1;
+        out.activation_ns = activation_ns;
+        out.period_ns = PERIOD_NS;
+        out.n_samples = 1;
+        for (p, s) in out.positions[..8].iter_mut().zip(start) {
+            *p = *s as f64;
+        }
+        out.velocities[..8].fill(0.0);
+    }
+}
+
+/// The model chose candidate 2, but its trajectory cannot be built: the hold that goes out is
+/// not the model's choice (reason `FallbackUnplannable`, candidate 0), the candidate's actions
+/// do not enter the executed history, and the status counts it.
+#[test]
+fn an_unplannable_choice_is_counted_and_not_recorded_as_executed() {
+    use daemon::planner::outbox::{Answer, DecisionContext, Outbox, Provenance};
+    let mut outbox = Outbox::new(
+        UnplannableExecutor::default(),
+        settings().stamp,
+        settings().margin_ns,
+    );
+    let mut status = *<shm_types::Status as shm_types::wire::WireMessage>::boxed_zeroed();
+    let mut sink = Capture {
+        decisions: Vec::new(),
+        send_delay_ns: 0,
+    };
+    let mut records = Records::default();
+    let b = batch(1, 3, 4, 5 * SECOND);
+    let mut start = [0.0f32; STATE_DIM];
+    for (s, q) in start.iter_mut().zip(READY_Q) {
+        *s = q as f32;
+    }
+    start[ARM_JOINTS] = 0.7;
+    for (k, reason) in [DecisionReason::Best, DecisionReason::BestDegraded]
+        .into_iter()
+        .enumerate()
+    {
+        let mut cx = DecisionContext {
+            now_ns: now(),
+            sink: &mut sink,
+            observer: &mut records,
+        };
+        let wm = outbox.publish_candidate(
+            Answer {
+                batch: &b,
+                received_ns: now(),
+                chosen: 2,
+                reason,
+                start_state: Some(start),
+                provenance: Provenance::NONE,
+            },
+            &mut cx,
+            &mut status,
+        );
+        let d = sink.decisions.last().unwrap();
+        assert_eq!(
+            d.reason(),
+            Some(DecisionReason::FallbackUnplannable),
+            "{reason:?}"
+        );
+        assert_eq!(d.chosen_index, 0);
+        assert_eq!(d.trajectory.n_samples, 1, "the hold goes out");
+        assert_eq!(wm, [[0.0; STATE_DIM]; ADAPTER_FRAMES], "nothing executed");
+        assert_eq!(status.decisions_unplannable, k as u64 + 1);
+        assert_eq!(
+            status.decisions_by_reason[DecisionReason::FallbackUnplannable as usize],
+            k as u64 + 1
+        );
+        assert_eq!(status.decisions_self_refused, 0, "the hold itself is valid");
+    }
+    assert_eq!(outbox.executor.holds, 2);
+
+    // A candidate-0 fallback whose trajectory cannot be built keeps its reason, and is counted.
+    let mut cx = DecisionContext {
+        now_ns: now(),
+        sink: &mut sink,
+        observer: &mut records,
+    };
+    let wm = outbox.publish_candidate(
+        Answer::candidate_zero(&b, now(), DecisionReason::FallbackDeadline, Some(start)),
+        &mut cx,
+        &mut status,
+    );
+    let d = sink.decisions.last().unwrap();
+    assert_eq!(d.reason(), Some(DecisionReason::FallbackDeadline));
+    assert_eq!(wm, [[0.0; STATE_DIM]; ADAPTER_FRAMES]);
+    assert_eq!(status.decisions_unplannable, 3);
+}

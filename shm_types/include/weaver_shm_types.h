@@ -138,7 +138,7 @@
 /**
  * Number of [`crate::DecisionReason`] variants (sizes the per-reason counters in `Status`).
  */
-#define REASON_COUNT 12
+#define REASON_COUNT 13
 
 /**
  * Bytes of the model identity (SHA-256 of weights and config).
@@ -279,6 +279,13 @@ enum DecisionReason
    * plugin finishes what it runs and holds. Every accepted batch is still answered once.
    */
   DecisionReason_FallbackShutdown = 11,
+  /**
+   * The model's choice could not be planned into a trajectory (the smoother refused every
+   * attempt from the start state, or kept none of its targets): a hold from the start state
+   * instead, chosen index 0, counted in `Status::decisions_unplannable`; its actions do not
+   * enter the executed history.
+   */
+  DecisionReason_FallbackUnplannable = 12,
 };
 #ifndef __cplusplus
 #if __STDC_VERSION__ >= 202311L
@@ -761,6 +768,12 @@ typedef struct Status {
    * the safety factor, halving every 5 s) [ns]. v4.
    */
   uint64_t reserve_wake_ns;
+  /**
+   * Model choices whose trajectory could not be planned (the smoother refused every attempt
+   * from the start state, or kept none of the chunk's targets): published as a hold with
+   * reason `fallback_unplannable`, candidate 0, and no WM actions in the history. v4.
+   */
+  uint64_t decisions_unplannable;
 } Status;
 
 

@@ -43,6 +43,11 @@ pub enum DecisionReason {
     /// it planned this batch, queued or computing: **nothing is executed** (no setpoints); the
     /// plugin finishes what it runs and holds. Every accepted batch is still answered once.
     FallbackShutdown = 11,
+    /// The model's choice could not be planned into a trajectory (the smoother refused every
+    /// attempt from the start state, or kept none of its targets): a hold from the start state
+    /// instead, chosen index 0, counted in `Status::decisions_unplannable`; its actions do not
+    /// enter the executed history.
+    FallbackUnplannable = 12,
 }
 
 impl DecisionReason {
@@ -62,6 +67,7 @@ impl DecisionReason {
         Self::FallbackReplayedBatch,
         Self::FallbackComputeFault,
         Self::FallbackShutdown,
+        Self::FallbackUnplannable,
     ];
 
     /// Decodes the wire value.
@@ -84,6 +90,7 @@ impl DecisionReason {
             Self::FallbackReplayedBatch => "fallback_replayed_batch",
             Self::FallbackComputeFault => "fallback_compute_fault",
             Self::FallbackShutdown => "fallback_shutdown",
+            Self::FallbackUnplannable => "fallback_unplannable",
         }
     }
 

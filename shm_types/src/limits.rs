@@ -75,7 +75,7 @@ pub const SETPOINT_CHANNELS: usize = 8;
 pub const MAX_SETPOINT_SAMPLES: usize = 1024;
 
 /// Number of [`crate::DecisionReason`] variants (sizes the per-reason counters in `Status`).
-pub const REASON_COUNT: usize = 12;
+pub const REASON_COUNT: usize = 13;
 
 /// Bytes of the model identity (SHA-256 of weights and config).
 pub const MODEL_ID_BYTES: usize = 32;

@@ -112,9 +112,13 @@ pub struct Status {
     /// The deadline reserve now: its wake part (how late the I/O thread woke for a deadline ×
     /// the safety factor, halving every 5 s) [ns]. v4.
     pub reserve_wake_ns: u64,
+    /// Model choices whose trajectory could not be planned (the smoother refused every attempt
+    /// from the start state, or kept none of the chunk's targets): published as a hold with
+    /// reason `fallback_unplannable`, candidate 0, and no WM actions in the history. v4.
+    pub decisions_unplannable: u64,
 }
 
-crate::assert_layout!(Status, size = 328, align = 8);
+crate::assert_layout!(Status, size = 344, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
 unsafe impl PlainData for Status {}
 // SAFETY: as above; the layout tests check it against the C header.

@@ -67,7 +67,7 @@ MAX_TASK_TEXT_BYTES = 256
 MAX_TASK_EMBEDDING = 1024
 SETPOINT_CHANNELS = 8
 MAX_SETPOINT_SAMPLES = 1024
-REASON_COUNT = 12
+REASON_COUNT = 13
 MODEL_ID_BYTES = 32
 MAX_LATENT_ELEMENTS = MAX_VIEWS * MAX_LATENT_ELEMENTS_PER_VIEW
 MAX_CHUNK_ELEMENTS = MAX_CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM
@@ -112,6 +112,7 @@ class DecisionReason(enum.IntEnum):
     FallbackReplayedBatch = 9
     FallbackComputeFault = 10
     FallbackShutdown = 11
+    FallbackUnplannable = 12
 
 
 class DaemonState(enum.IntEnum):
@@ -376,6 +377,7 @@ class Status(ctypes.Structure):
         ("late_activations", c_uint64),  # v4: published < one tick before activation
         ("reserve_publish_ns", c_uint64),  # v4: deadline reserve, publication part [ns]
         ("reserve_wake_ns", c_uint64),  # v4: deadline reserve, wake part [ns]
+        ("decisions_unplannable", c_uint64),  # v4: model choices not plannable (held instead)
     ]
 
     @staticmethod
@@ -1173,6 +1175,7 @@ class StatusReport:
     late_activations: int = 0  # published less than one loop tick before activation
     reserve_publish_ns: int = 0  # deadline reserve, publication part [ns]
     reserve_wake_ns: int = 0  # deadline reserve, wake part [ns]
+    decisions_unplannable: int = 0  # model choices not plannable: a hold went out instead
 
     @staticmethod
     def from_message(msg: Status) -> "StatusReport":
@@ -1200,6 +1203,7 @@ class StatusReport:
             late_activations=int(msg.late_activations),
             reserve_publish_ns=int(msg.reserve_publish_ns),
             reserve_wake_ns=int(msg.reserve_wake_ns),
+            decisions_unplannable=int(msg.decisions_unplannable),
         )
 
 

@@ -143,6 +143,10 @@ pub enum ExecuteError {
     /// The smoother produced no trajectory (see [`SmoothingError`]).
     #[error("setpoints: {0}")]
     Smoothing(#[from] SmoothingError),
+    /// The smoother kept none of the chunk's targets (only a stop passed the validator): the
+    /// candidate is not what is executed.
+    #[error("setpoints: none of the chunk's {n_targets} targets could be planned")]
+    NoTargetKept { n_targets: usize },
 }
 
 impl From<AdapterError> for ExecuteError {
@@ -171,7 +175,9 @@ pub trait ChunkExecutor {
     ) -> Result<(), ExecuteError>;
 
     /// Setpoints for executing `candidate`, activated at `activation_ns`, continuous with the
-    /// previously issued trajectory.
+    /// previously issued trajectory. An error when none could be planned, or only a stop that
+    /// keeps none of the candidate's targets ([`ExecuteError::NoTargetKept`]): the candidate
+    /// is then not executed (the caller sends a hold).
     fn trajectory(
         &mut self,
         batch: &CandidateBatch,
@@ -346,7 +352,7 @@ impl ChunkExecutor for AdapterExecutor {
         if self.follow_adapter {
             self.convert(one, start_state)?;
         }
-        self.setpoints.plan(
+        let report = self.setpoints.plan(
             &one,
             &self.adapted,
             0,
@@ -354,6 +360,11 @@ impl ChunkExecutor for AdapterExecutor {
             &measured(start_state),
             out,
         )?;
+        if report.targets_used == 0 && report.targets_dropped > 0 {
+            return Err(ExecuteError::NoTargetKept {
+                n_targets: report.targets_dropped,
+            });
+        }
         Ok(())
     }
 

@@ -153,7 +153,8 @@ pub const STATUS_JSON_SCHEMA: &str = r#"{
     "replans": {"type": "integer"},
     "late_activations": {"type": "integer"},
     "reserve_publish_ms": {"type": "number"},
-    "reserve_wake_ms": {"type": "number"}
+    "reserve_wake_ms": {"type": "number"},
+    "decisions_unplannable": {"type": "integer"}
   },
   "required": ["seq", "stamp_ns", "state"]
 }"#;
@@ -330,6 +331,7 @@ struct StatusJson<'a> {
     late_activations: u64,
     reserve_publish_ms: f64,
     reserve_wake_ms: f64,
+    decisions_unplannable: u64,
 }
 
 fn state_name(code: u32) -> &'static str {
@@ -376,6 +378,7 @@ pub fn status_json(status: &Status, out: &mut Vec<u8>) {
         late_activations: status.late_activations,
         reserve_publish_ms: ms(status.reserve_publish_ns),
         reserve_wake_ms: ms(status.reserve_wake_ns),
+        decisions_unplannable: status.decisions_unplannable,
     };
     out.clear();
     let _ = serde_json::to_writer(&mut *out, &value);

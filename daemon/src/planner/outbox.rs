@@ -11,7 +11,7 @@ use super::activation::ActivationLead;
 use super::backend::{PlanJob, PlanResult};
 use super::scheduler::{decision_seed, PublishReserve};
 use super::self_check::{JoinBase, Replan, SelfCheck};
-use weaver_decision::executor::ChunkExecutor;
+use weaver_decision::executor::{ChunkExecutor, ExecuteError};
 use weaver_decision::layout::ADAPTER_FRAMES;
 
 /// Whether a decision went out with the trajectory it was built with.
@@ -195,6 +195,9 @@ pub struct Outbox<E: ChunkExecutor> {
     /// When a self-refusal was last logged [ns] (same limit; a robot resting just inside a
     /// joint-limit margin makes every hold fail, one line per decision).
     self_refusal_logged_ns: Option<u64>,
+    /// When an unplannable candidate was last logged [ns] (same limit: a start the smoother
+    /// cannot plan from makes every decision unplannable).
+    unplannable_logged_ns: Option<u64>,
 }
 
 /// Shortest interval between two log lines of one kind from the I/O thread [ns].
@@ -219,6 +222,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             replans: 0,
             replan_logged_ns: None,
             self_refusal_logged_ns: None,
+            unplannable_logged_ns: None,
         }
     }
 
@@ -373,15 +377,17 @@ impl<E: ChunkExecutor> Outbox<E> {
         // passed when it reaches the plugin is refused as late.
         let activation_ns = self.activation_ns(began_ns);
         let start_state = start_state.map(|s| self.plan_from(s));
+        let mut executed = true;
         match start_state {
             Some(s) => {
                 let d = &mut *self.decision;
-                if self
-                    .executor
-                    .trajectory(batch, chosen, &s, activation_ns, &mut d.trajectory)
-                    .is_err()
+                if let Err(e) =
+                    self.executor
+                        .trajectory(batch, chosen, &s, activation_ns, &mut d.trajectory)
                 {
                     self.executor.hold(&s, activation_ns, &mut d.trajectory);
+                    self.unplannable(&e, status);
+                    executed = false;
                 }
                 self.executor_fresh = false;
             }
@@ -395,10 +401,37 @@ impl<E: ChunkExecutor> Outbox<E> {
         };
         let began = Began { ns: began_ns, path };
         match self.send(batch, start_state, provenance, began, cx, status) {
-            SendOutcome::AsBuilt => wm,
+            SendOutcome::AsBuilt if executed => wm,
             // Nothing of the candidate is executed.
-            SendOutcome::SelfRefused => [[0.0; STATE_DIM]; ADAPTER_FRAMES],
+            SendOutcome::AsBuilt | SendOutcome::SelfRefused => [[0.0; STATE_DIM]; ADAPTER_FRAMES],
         }
+    }
+
+    /// The candidate's trajectory could not be planned and a hold replaces it: counted, logged
+    /// at most once a second, and a model choice is relabelled (what goes out is not the
+    /// model's choice); a fallback keeps its reason, as in [`Self::self_refuse`].
+    fn unplannable(&mut self, e: &ExecuteError, status: &mut Status) {
+        status.decisions_unplannable += 1;
+        let d = &mut *self.decision;
+        let now = shm_types::services::monotonic_ns();
+        if self
+            .unplannable_logged_ns
+            .is_none_or(|t| now.saturating_sub(t) >= LOG_INTERVAL_NS)
+        {
+            self.unplannable_logged_ns = Some(now);
+            tracing::warn!(
+                decision_seq = d.header.seq,
+                batch_seq = d.batch_seq,
+                chosen = d.chosen_index,
+                error = %e,
+                total = status.decisions_unplannable,
+                "chosen candidate cannot be planned: publishing a hold instead"
+            );
+        }
+        if DecisionReason::from_u32(d.reason).is_none_or(|r| r.is_model_choice()) {
+            d.reason = DecisionReason::FallbackUnplannable as u32;
+        }
+        d.chosen_index = 0;
     }
 
     /// Publishes a hold for a batch that failed validation (the error itself is counted and

@@ -163,7 +163,8 @@ pub fn rust_layouts() -> Vec<StructLayout> {
             replans,
             late_activations,
             reserve_publish_ns,
-            reserve_wake_ns
+            reserve_wake_ns,
+            decisions_unplannable
         }),
     ]
 }
@@ -248,6 +249,7 @@ pub fn decision_reason_name(reason: DecisionReason) -> &'static str {
         DecisionReason::FallbackReplayedBatch => "DecisionReason_FallbackReplayedBatch",
         DecisionReason::FallbackComputeFault => "DecisionReason_FallbackComputeFault",
         DecisionReason::FallbackShutdown => "DecisionReason_FallbackShutdown",
+        DecisionReason::FallbackUnplannable => "DecisionReason_FallbackUnplannable",
     }
 }
 
