@@ -10,10 +10,10 @@ use shm_types::limits::{ARM_JOINTS, MAX_CANDIDATES, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::{CandidateBatch, SetpointTrajectory};
 use weaver_limits::limits::PlanningLimits;
 use weaver_limits::safety::TrajectoryLimits;
-use weaver_motion::adapter::{ActionAdapter, AdapterOutput, ChunkView, RawState};
+use weaver_motion::adapter::{ActionAdapter, AdapterError, AdapterOutput, ChunkView, RawState};
 use weaver_motion::command::{CommandConfig, CommandMode};
 use weaver_motion::planner::SetpointPlanner;
-use weaver_motion::smoothing::SmoothingConfig;
+use weaver_motion::smoothing::{SmoothingConfig, SmoothingError};
 
 use crate::layout::ADAPTER_FRAMES;
 
@@ -132,6 +132,37 @@ pub enum ExecutorError {
     Smoothing(String),
 }
 
+/// Why a candidate could not be converted (its WM actions) or planned (its setpoints). `Copy`:
+/// it is built on the I/O thread for every unplannable choice, so it carries no heap data
+/// (its `Display` formats only where it is logged).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ExecuteError {
+    /// The adapter refused a conversion argument (a count, a slice length, a non-finite value).
+    #[error("action adapter input: {field} ({value})")]
+    AdapterInput { field: &'static str, value: usize },
+    /// The smoother produced no trajectory (see [`SmoothingError`]).
+    #[error("setpoints: {0}")]
+    Smoothing(#[from] SmoothingError),
+    /// The smoother kept none of the chunk's targets (only a stop passed the validator): the
+    /// candidate is not what is executed.
+    #[error("setpoints: none of the chunk's {n_targets} targets could be planned")]
+    NoTargetKept { n_targets: usize },
+}
+
+impl From<AdapterError> for ExecuteError {
+    /// The conversion-time variants, without their heap parts (the loading variants cannot
+    /// occur in a conversion).
+    fn from(e: AdapterError) -> Self {
+        let (field, value) = match e {
+            AdapterError::CountOutOfRange { field, value, .. } => (field, value),
+            AdapterError::SliceTooShort { field, found, .. } => (field, found),
+            AdapterError::NonFiniteInput { field, index } => (field, index),
+            _ => ("adapter", 0),
+        };
+        Self::AdapterInput { field, value }
+    }
+}
+
 /// Converts a chosen candidate into what is executed and remembered.
 pub trait ChunkExecutor {
     /// Normalised WM actions `[5][8]` of `candidate`, starting from the raw `start_state`.
@@ -141,10 +172,12 @@ pub trait ChunkExecutor {
         candidate: usize,
         start_state: &[f32; STATE_DIM],
         out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
-    ) -> Result<(), String>;
+    ) -> Result<(), ExecuteError>;
 
     /// Setpoints for executing `candidate`, activated at `activation_ns`, continuous with the
-    /// previously issued trajectory.
+    /// previously issued trajectory. An error when none could be planned, or only a stop that
+    /// keeps none of the candidate's targets ([`ExecuteError::NoTargetKept`]): the candidate
+    /// is then not executed (the caller sends a hold).
     fn trajectory(
         &mut self,
         batch: &CandidateBatch,
@@ -152,7 +185,7 @@ pub trait ChunkExecutor {
         start_state: &[f32; STATE_DIM],
         activation_ns: u64,
         out: &mut SetpointTrajectory,
-    ) -> Result<(), String>;
+    ) -> Result<(), ExecuteError>;
 
     /// A trajectory that holds the current commanded position from `activation_ns` (used when
     /// the batch itself is unusable).
@@ -254,20 +287,20 @@ impl AdapterExecutor {
         &mut self,
         chunks: ChunkView<'_>,
         start_state: &[f32; STATE_DIM],
-    ) -> Result<(), String> {
+    ) -> Result<(), ExecuteError> {
         self.adapter
             .convert(
                 chunks,
                 std::slice::from_ref(&measured(start_state)),
                 &mut self.adapted,
             )
-            .map_err(|e| e.to_string())
+            .map_err(ExecuteError::from)
     }
 }
 
 /// Candidate `candidate` of `batch` (clamped to the batch, and to the wire's capacity whatever
 /// the batch claims) as a one-candidate view.
-fn one_candidate(batch: &CandidateBatch, candidate: usize) -> Result<ChunkView<'_>, String> {
+fn one_candidate(batch: &CandidateBatch, candidate: usize) -> Result<ChunkView<'_>, ExecuteError> {
     let n = (batch.n_candidates as usize).clamp(1, MAX_CANDIDATES);
     let candidate = candidate.min(n - 1);
     let start = CandidateBatch::index(candidate, 0, 0);
@@ -277,7 +310,7 @@ fn one_candidate(batch: &CandidateBatch, candidate: usize) -> Result<ChunkView<'
         batch.n_steps as usize,
         MAX_CHUNK_STEPS,
     )
-    .map_err(|e| e.to_string())
+    .map_err(ExecuteError::from)
 }
 
 /// The planner's raw state `[8]` (7 joints [rad], gripper closedness) as the measured state
@@ -300,7 +333,7 @@ impl ChunkExecutor for AdapterExecutor {
         candidate: usize,
         start_state: &[f32; STATE_DIM],
         out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
-    ) -> Result<(), String> {
+    ) -> Result<(), ExecuteError> {
         // Only the executed candidate: this runs on the I/O thread for fallbacks, inside the
         // deadline margin, so it must not pay for all B.
         let one = one_candidate(batch, candidate)?;
@@ -319,7 +352,7 @@ impl ChunkExecutor for AdapterExecutor {
         start_state: &[f32; STATE_DIM],
         activation_ns: u64,
         out: &mut SetpointTrajectory,
-    ) -> Result<(), String> {
+    ) -> Result<(), ExecuteError> {
         // The chosen candidate alone, as in `wm_actions`: the adapter converts each candidate
         // independently, so this is what converting all B gave for it, at 1/B of the cost on
         // the I/O thread.
@@ -327,17 +360,20 @@ impl ChunkExecutor for AdapterExecutor {
         if self.follow_adapter {
             self.convert(one, start_state)?;
         }
-        self.setpoints
-            .plan(
-                &one,
-                &self.adapted,
-                0,
-                activation_ns,
-                &measured(start_state),
-                out,
-            )
-            .map(|_| ())
-            .map_err(|e| e.to_string())
+        let report = self.setpoints.plan(
+            &one,
+            &self.adapted,
+            0,
+            activation_ns,
+            &measured(start_state),
+            out,
+        )?;
+        if report.targets_used == 0 && report.targets_dropped > 0 {
+            return Err(ExecuteError::NoTargetKept {
+                n_targets: report.targets_dropped,
+            });
+        }
+        Ok(())
     }
 
     fn hold(

@@ -63,6 +63,9 @@ pub struct SetpointGenerator {
     config: SmoothingConfig,
     planned: JointLimits,
     guarded: JointLimits,
+    /// `guarded` widened per joint to include the current start, never beyond the validator's
+    /// range: what the guard enforces on the trajectory being generated (see [`Self::generate`]).
+    guarding: JointLimits,
     otg: Otg,
     input: InputParameter<ARM_JOINTS>,
     traj: Trajectory<ARM_JOINTS>,
@@ -137,6 +140,7 @@ impl SetpointGenerator {
             config,
             planned,
             guarded,
+            guarding: guarded,
             otg: Otg::new(None, dt),
             input,
             traj,
@@ -164,7 +168,10 @@ impl SetpointGenerator {
         &self.planned
     }
 
-    /// The limits every emitted sample is guaranteed to satisfy (see [`guard`]).
+    /// The limits every emitted sample is guaranteed to satisfy (see [`guard`]), for a start
+    /// inside them. A start between them and the validator's position margin widens the range
+    /// of that trajectory to include it, as for planning: the guard never moves a sample further
+    /// out than the start, and never clamps the start itself (a jump the validator refuses).
     pub fn guard_limits(&self) -> &JointLimits {
         &self.guarded
     }
@@ -228,6 +235,7 @@ impl SetpointGenerator {
         let n = targets.n_targets;
         self.clamp_targets(targets);
         let targets = self.clamped;
+        self.guard_for(start);
         let mut refused: Option<TrajectoryRefusal> = None;
         let mut retries = 0;
         for used in (0..=n).rev() {
@@ -294,6 +302,24 @@ impl SetpointGenerator {
             // Sample 0 is `start` itself: no offset, and no blend of the plugin's to continue.
             blend: Default::default(),
         }
+    }
+
+    /// Sets `self.guarding` for a trajectory from `start`: the guard range widened to include the
+    /// start (as [`Self::plan_position`] widens the planned range), but never beyond what the
+    /// validator accepts, so that a start inside the guard band (the plugin's 0.03 rad margin is
+    /// narrower than the guard's 0.04) is sample 0 as it is and moves back inside.
+    fn guard_for(&mut self, start: &CommandedState) {
+        let v = &self.config.validator;
+        let mut g = self.guarded;
+        for j in 0..ARM_JOINTS {
+            let lo = v.joints.q_min_rad[j] + v.position_margin_rad;
+            let hi = v.joints.q_max_rad[j] - v.position_margin_rad;
+            // `max(lo)`/`min(hi)` after the widening: `planned_inside_validator` keeps
+            // `guarded` itself inside `[lo, hi]`.
+            g.q_min_rad[j] = g.q_min_rad[j].min(start.q_rad[j]).max(lo);
+            g.q_max_rad[j] = g.q_max_rad[j].max(start.q_rad[j]).min(hi);
+        }
+        self.guarding = g;
     }
 
     /// Copies `targets` into `self.clamped` with positions inside the planned range.
@@ -523,16 +549,22 @@ impl SetpointGenerator {
             lim.q_min_rad[j] = lim.q_min_rad[j].min(state.0[j]);
             lim.q_max_rad[j] = lim.q_max_rad[j].max(state.0[j]);
         }
-        input.min_position = Some(Vec7::Stack(lim.q_min_rad));
-        input.max_position = Some(Vec7::Stack(lim.q_max_rad));
+        // No position limits for Ruckig: the range is enforced on the samples below. With limits
+        // set, every profile that would leave them is an rsruckig calculator error, and rsruckig
+        // formats its whole input into Strings for each one before any error handler runs (a
+        // chunk driving into a limit: ordinary operation, on the daemon's I/O thread, up to
+        // three plans per segment). Its own check is also not enough: it checks before
+        // stretching the profile to the minimum or discrete duration, and the returned profile
+        // could swing past a limit (measured: 10 mrad; its `get_position_extrema` missed some).
+        input.min_position = None;
+        input.max_position = None;
         input.minimum_duration = Some(min_duration);
         match self.otg.calculate(input, &mut self.traj) {
             Ok(RuckigResult::Working) | Ok(RuckigResult::Finished) => {}
             _ => return Err(()),
         }
-        // rsruckig checks position limits before stretching the profile to the minimum or
-        // discrete duration, and the returned profile can swing past a limit (measured: 10 mrad;
-        // its `get_position_extrema` missed some), so check the samples we would emit.
+        // The samples we would emit stay inside the range (else the next, more conservative
+        // plan: at rest, then unsynchronised, then the brake).
         let dt = self.otg.delta_time;
         let steps = (self.traj.get_duration() / dt).round() as usize;
         for i in 0..=steps.min(MAX_SETPOINT_SAMPLES) {
@@ -609,7 +641,7 @@ impl SetpointGenerator {
         let mut v = arr(&self.v);
         let a = arr(&self.a);
         let j = arr(&self.j);
-        guard::guard_sample(&self.guarded, n, &mut p, &mut v, &a, &j, &mut report.guard);
+        guard::guard_sample(&self.guarding, n, &mut p, &mut v, &a, &j, &mut report.guard);
         let base = n * SETPOINT_CHANNELS;
         out.positions[base..base + ARM_JOINTS].copy_from_slice(&p);
         out.velocities[base..base + ARM_JOINTS].copy_from_slice(&v);
