@@ -272,11 +272,17 @@ fn a_peer_flooding_frames_does_not_starve_the_deadline() {
 // The flood again, with frames that cost the loop 0.3 ms each and a compute that never finishes:
 // the batch's deadline fallback must go out by its deadline while the frames keep coming. The
 // fallback is served between two samples of a drain; before, it waited for the drains to end (64
-// frames of 0.3 ms, ~19 ms, against the harness's 1 ms margin), and went out after the deadline.
+// frames of 0.3 ms, ~19 ms: 13-19 ms after the deadline), and went out after the deadline. The
+// margin is weaverd's default (5 ms), not the harness's 1 ms: one 0.3 ms frame plus a wake-up on
+// a loaded 2-core machine took more than 1 ms (358 µs late once, while a build ran beside it),
+// and 5 ms is still far below what the drains held the fallback back.
 #[test]
 fn a_flood_of_costly_frames_does_not_hold_back_a_deadline_fallback() {
     let ipc = WeaverIpc::unique_for_test("costly_flood");
-    let mut h = Harness::new();
+    let mut h = Harness::with_settings(daemon::planner::cycle::PlannerSettings {
+        margin_ns: 5_000_000,
+        ..settings()
+    });
     h.set_script(Script::Stall);
     let stop = Arc::new(AtomicBool::new(false));
     let mut observer = FloodsFrames {
