@@ -1,6 +1,8 @@
-//! A weights file with a NaN never yields `best`: the warm-up decision at start (and in
-//! `--check-config`) refuses it, and a planner running on it anyway answers with a declared
-//! non-finite fallback.
+//! Values the real tiny model must never turn into a `best`: a weights file with a NaN (the
+//! warm-up decision at start, and `--check-config`, refuse it; a planner running on it anyway
+//! answers with a declared non-finite fallback), and a task embedding of 1e30 (it made every
+//! candidate's advantage identical in f32, the O(1) terms below the ulp of the task term, so
+//! candidate 0 came out as `best`; the intake refuses it and the model only sees plausible ones).
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -13,7 +15,9 @@ use daemon::planner::outbox::{DecisionInfo, DecisionObserver, DecisionSink, Deci
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::services::monotonic_ns;
 use shm_types::wire::WireMessage;
-use shm_types::{CandidateBatch, DecisionReason, LatentFrame, PlanDecision, TaskEmbedding};
+use shm_types::{
+    CandidateBatch, DecisionReason, LatentFrame, PlanDecision, TaskEmbedding, ValidationError,
+};
 
 fn assets() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/assets")
@@ -44,6 +48,50 @@ impl DecisionSink for Capture {
 struct Nothing;
 impl DecisionObserver for Nothing {
     fn on_decision(&mut self, _: &DecisionInfo<'_>) {}
+}
+
+/// Two frames at home, then one batch of two candidates (`step` apart on joint 1) for
+/// instruction 5: the first decision.
+fn decide<E: weaver_decision::executor::ChunkExecutor>(
+    planner: &mut Planner<E>,
+    layout: &weaver_decision::layout::PlanLayout,
+    step: f32,
+) -> Box<PlanDecision> {
+    let home = [0.0f32, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.0];
+    for seq in 1..=2 {
+        let mut f = LatentFrame::boxed_zeroed();
+        f.header = MessageHeader::new(MessageKind::LatentFrame, seq, monotonic_ns());
+        f.n_views = layout.views as u32;
+        f.tokens_per_view = layout.tokens_per_view as u32;
+        f.features_per_token = layout.features_per_token as u32;
+        f.state = home;
+        planner.on_frame(&f, 1, monotonic_ns()).unwrap();
+    }
+    let mut b = CandidateBatch::boxed_zeroed();
+    let now = monotonic_ns();
+    b.header = MessageHeader::new(MessageKind::CandidateBatch, 1, now);
+    b.frame_seq = 2;
+    b.deadline_ns = now + 60_000_000_000;
+    b.instruction_id = 5;
+    b.n_candidates = 2;
+    b.n_steps = 15;
+    for c in 0..2 {
+        for k in 0..15 {
+            b.step_mut(c, k)[0] = step * c as f32;
+        }
+    }
+    let mut sink = Capture(Vec::new());
+    planner
+        .on_batch(&b, 1, now, &mut sink, &mut Nothing)
+        .unwrap();
+    for _ in 0..60_000 {
+        if !sink.0.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+        planner.pump(monotonic_ns(), &mut sink, &mut Nothing);
+    }
+    sink.0.into_iter().next().expect("a decision")
 }
 
 #[test]
@@ -94,41 +142,7 @@ fn a_nan_in_the_weights_is_refused_at_start_and_never_produces_best() {
     task.embedding_len = layout.task_dim as u32;
     task.embedding[0] = 1.0;
     planner.on_task(&task, monotonic_ns()).unwrap();
-    let home = [0.0f32, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.0];
-    for seq in 1..=2 {
-        let mut f = LatentFrame::boxed_zeroed();
-        f.header = MessageHeader::new(MessageKind::LatentFrame, seq, monotonic_ns());
-        f.n_views = layout.views as u32;
-        f.tokens_per_view = layout.tokens_per_view as u32;
-        f.features_per_token = layout.features_per_token as u32;
-        f.state = home;
-        planner.on_frame(&f, 1, monotonic_ns()).unwrap();
-    }
-    let mut b = CandidateBatch::boxed_zeroed();
-    let now = monotonic_ns();
-    b.header = MessageHeader::new(MessageKind::CandidateBatch, 1, now);
-    b.frame_seq = 2;
-    b.deadline_ns = now + 60_000_000_000;
-    b.instruction_id = 5;
-    b.n_candidates = 2;
-    b.n_steps = 15;
-    for c in 0..2 {
-        for k in 0..15 {
-            b.step_mut(c, k)[0] = 0.1 * c as f32;
-        }
-    }
-    let mut sink = Capture(Vec::new());
-    planner
-        .on_batch(&b, 1, now, &mut sink, &mut Nothing)
-        .unwrap();
-    for _ in 0..60_000 {
-        if !sink.0.is_empty() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(1));
-        planner.pump(monotonic_ns(), &mut sink, &mut Nothing);
-    }
-    let d = sink.0.first().expect("a decision");
+    let d = decide(&mut planner, &layout, 0.1);
     let reason = d.reason().unwrap();
     assert!(
         matches!(
@@ -139,4 +153,41 @@ fn a_nan_in_the_weights_is_refused_at_start_and_never_produces_best() {
     );
     assert!(d.advantages.iter().all(|a| a.is_finite()));
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn an_absurd_task_embedding_never_reaches_the_model_as_a_tie_reported_best() {
+    let mut config = DaemonConfig::from_file(&assets().join("weaverd-tiny.toml")).unwrap();
+    config.planner.max_candidates = 2;
+    let loaded = daemon::app::load(config).unwrap();
+    let layout = loaded.layout;
+    let settings = loaded.planner_settings();
+    let compute =
+        ComputeHandle::spawn(loaded.backend, PlanJob::new(&layout), || Box::new(|| {})).unwrap();
+    let mut planner = Planner::new(layout, settings, compute, loaded.executor, monotonic_ns());
+
+    let mut task = TaskEmbedding::boxed_zeroed();
+    task.header = MessageHeader::new(MessageKind::TaskEmbedding, 1, monotonic_ns());
+    task.instruction_id = 5;
+    task.embedding_len = layout.task_dim as u32;
+    task.embedding[0] = 1e30;
+    assert_eq!(
+        planner.on_task(&task, monotonic_ns()),
+        Err(ValidationError::OutOfRange {
+            field: "embedding",
+            index: 0
+        })
+    );
+    let d = decide(&mut planner, &layout, 0.3);
+    let reason = d.reason().unwrap();
+    assert!(
+        !(reason == DecisionReason::Best && d.advantages[0] == d.advantages[1]),
+        "{reason:?} with tied advantages {:?}",
+        &d.advantages[..2]
+    );
+    assert_ne!(
+        reason,
+        DecisionReason::Best,
+        "the absurd task is not in use"
+    );
 }

@@ -8,14 +8,12 @@ use std::time::Duration;
 use daemon::config::DaemonConfig;
 use daemon::observer::{LogObserver, RecordSettings};
 use daemon::planner::backend::PlanJob;
-use daemon::planner::cycle::{Planner, PlannerSettings};
+use daemon::planner::cycle::Planner;
 use daemon::planner::handoff::ComputeHandle;
-use daemon::planner::outbox::DecisionStamp;
 use shm_types::services::monotonic_ns;
 use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, DecisionReason, LatentFrame, TaskEmbedding};
 use tests::LastDecision;
-use weaver_decision::alignment::ActionAlignment;
 
 const CANDIDATES: usize = 8;
 const MARGIN_NS: u64 = 5_000_000;
@@ -24,28 +22,16 @@ const MARGIN_NS: u64 = 5_000_000;
 fn without_degrade_a_tight_batch_gets_all_candidates_or_the_deadline_fallback() {
     let mut config = DaemonConfig::from_file(&tests::assets().join("weaverd-tiny.toml")).unwrap();
     config.planner.max_candidates = CANDIDATES;
+    config.planner.allow_degrade = false;
+    config.planner.deadline_margin_ms = MARGIN_NS as f64 / 1e6;
+    config.planner.max_frame_age_ms = 86_400_000.0;
     let mut loaded = daemon::app::load(config).unwrap();
     let layout = loaded.layout;
     daemon::app::warm_up(&mut loaded.backend, &layout).unwrap();
+    let settings = loaded.planner_settings();
+    let alignment = settings.action_alignment;
     let compute =
         ComputeHandle::spawn(loaded.backend, PlanJob::new(&layout), || Box::new(|| {})).unwrap();
-    let settings = PlannerSettings {
-        margin_ns: MARGIN_NS,
-        max_frame_age_ns: u64::MAX / 4,
-        max_deadline_ahead_ns: 120_000_000_000,
-        advantage_threshold: None,
-        allow_degrade: false,
-        action_alignment: ActionAlignment::Reference,
-        state_mean: loaded.state_mean,
-        state_std: loaded.state_std,
-        stamp: DecisionStamp {
-            model_id: loaded.model.model_id(),
-            base_seed: 1,
-            denoise_steps: 4,
-            horizon_frames: layout.horizon_frames,
-            activation_delay_ns: 2_000_000,
-        },
-    };
     let mut planner = Planner::new(layout, settings, compute, loaded.executor, monotonic_ns());
     let mut sink = LastDecision::new();
     let mut observer = LogObserver::new(
@@ -57,7 +43,7 @@ fn without_degrade_a_tight_batch_gets_all_candidates_or_the_deadline_fallback() 
             stagger_width: 0,
             schedule: weaver_model::ScheduleKind::Linear,
             discount: 0.995,
-            action_alignment: ActionAlignment::Reference,
+            action_alignment: alignment,
         },
     );
     let mut frame = LatentFrame::boxed_zeroed();
