@@ -191,3 +191,71 @@ fn unknown_plugin_codes_and_nonzero_frame_padding_are_refused_and_counted() {
     );
     assert_eq!(h.planner.status().frames_rejected, 1);
 }
+
+// The daemon plans from `RobotState.commanded_q`: it gets the measured joints' plausibility (one
+// turn, finite), and NaN only with `NoState` (nothing to command; the measured joints are used).
+// Each refusal is typed and counted, and the first trajectory starts at the commanded joints,
+// not at the measured ones 3 mrad off (the plugin joins its command).
+#[test]
+fn commanded_joints_are_checked_like_measured_ones_and_planned_from() {
+    let mut h = Harness::new();
+    h.context(3);
+    let refused = [
+        (
+            [7.0, 0.0, 0.0],
+            0,
+            ValidationError::OutOfRange {
+                field: "commanded_q",
+                index: 0,
+            },
+        ),
+        (
+            [0.0, -1e300, 0.0],
+            2,
+            ValidationError::OutOfRange {
+                field: "commanded_q",
+                index: 1,
+            },
+        ),
+        (
+            [0.0, 0.0, f64::NAN],
+            1,
+            ValidationError::NonFinite {
+                field: "commanded_q",
+                index: 2,
+            },
+        ),
+        (
+            [0.0, f64::INFINITY, 0.0],
+            4,
+            ValidationError::NonFinite {
+                field: "commanded_q",
+                index: 1,
+            },
+        ),
+    ];
+    for (seq, (head, status, err)) in refused.into_iter().enumerate() {
+        let mut r = robot_state(seq as u64 + 1);
+        r.commanded_q[..3].copy_from_slice(&head);
+        r.plugin_status = status;
+        assert_eq!(h.planner.on_robot_state(&r, 1, now()), Err(err), "{head:?}");
+    }
+    assert_eq!(h.planner.status().robot_states_rejected, 4);
+    // Nothing to command: NaN passes.
+    let mut r = robot_state(5);
+    r.commanded_q = [f64::NAN; 7];
+    r.plugin_status = 4;
+    assert_eq!(h.planner.on_robot_state(&r, 1, now()), Ok(()));
+
+    let mut r = robot_state(6);
+    r.q[1] += 3e-3;
+    r.plugin_status = 0;
+    assert_eq!(h.planner.on_robot_state(&r, 1, now()), Ok(()));
+    assert_eq!(h.planner.status().robot_states_rejected, 4);
+    h.batch(&batch(1, 3, 2, 5 * SECOND), 1).unwrap();
+    let d = h.until_decisions(1);
+    assert_eq!(d.reason(), Some(DecisionReason::Best));
+    let start = &d.trajectory.position(0)[..7];
+    let commanded: Vec<f64> = READY_Q.iter().map(|&q| q as f32 as f64).collect();
+    assert_eq!(start, &commanded[..], "starts at the commanded joints");
+}

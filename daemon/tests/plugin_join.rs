@@ -236,3 +236,45 @@ fn a_late_refusal_while_the_previous_trajectory_moves_continues_the_previous_one
     assert_eq!((s.replans, s.decisions_self_refused), (0, 0));
     assert_eq!(rig.planner.rechains(), 1);
 }
+
+// The loop restarts (libfranka's `control()` after a reflex) while the arm lags its command by 3
+// mrad: the plugin latches the measured position as its hold, and the arm then stands 3 mrad off
+// that hold for as long as the load stays. The plugin joins the hold, so the daemon must plan
+// from the commanded position the plugin publishes: at rest from the measured joints every
+// decision after the restart was refused `NotAtJoinState`, for good.
+#[test]
+fn after_a_loop_restart_with_a_tracking_error_the_next_decisions_are_activated() {
+    let mut rig = Rig::new();
+    let first = rig.decide();
+    let r = rig.deliver(&first);
+    assert_executing(&rig, &r, &first);
+    rig.plugin.offset_rad[0] = ERROR_RAD;
+    rig.run_out(&first);
+
+    rig.plugin.restart(200 * MS);
+    let r = rig.run_for(5);
+    assert_eq!(r.plugin_status, PluginStatus::NoTrajectory as u32);
+    assert_eq!(r.active_decision_seq, 0);
+    let last = first
+        .trajectory
+        .position(first.trajectory.n_samples as usize - 1);
+    // Latched 3 mrad past the last command; the arm stands another 3 mrad past that hold.
+    assert!(
+        (r.q[0] - last[0] - 2.0 * ERROR_RAD).abs() < 1e-9,
+        "{:?}",
+        r.q
+    );
+
+    for _ in 0..3 {
+        let d = rig.decide();
+        let r = rig.deliver(&d);
+        assert_executing(&rig, &r, &d);
+        rig.run_out(&d);
+    }
+    let stats = rig.plugin.core.stats();
+    assert_eq!(stats.trajectories_activated, 4, "{}", rig.refusals());
+    assert_eq!(stats.switches_refused, 0, "{}", rig.refusals());
+    let s = rig.planner.status();
+    // One re-plan: after the restart the plugin holds a latched position, nothing of ours.
+    assert_eq!((s.replans, s.decisions_self_refused), (1, 0));
+}

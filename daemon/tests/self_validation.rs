@@ -178,6 +178,8 @@ impl Rig {
         let mut r: Box<RobotState> = robot_state(seq);
         r.header.stamp_ns = stamp_ns;
         r.q[0] += q0_offset_rad;
+        // The arm tracks its command exactly: commanded where it is measured.
+        r.commanded_q = r.q;
         r.active_decision_seq = active;
         r.last_refused_decision_seq = refused;
         if refused != 0 {

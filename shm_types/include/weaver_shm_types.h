@@ -13,7 +13,7 @@
 #define LatentFrame_TYPE_NAME "weaver.LatentFrame.v2"
 #define TaskEmbedding_TYPE_NAME "weaver.TaskEmbedding.v1"
 #define CandidateBatch_TYPE_NAME "weaver.CandidateBatch.v1"
-#define RobotState_TYPE_NAME "weaver.RobotState.v3"
+#define RobotState_TYPE_NAME "weaver.RobotState.v4"
 #define SetpointTrajectory_TYPE_NAME "weaver.SetpointTrajectory.v1"
 #define PlanDecision_TYPE_NAME "weaver.PlanDecision.v2"
 #define Status_TYPE_NAME "weaver.Status.v4"
@@ -137,6 +137,13 @@
  * refused; the plugin crate asserts that its enum matches.
  */
 #define PLUGIN_STATUS_CODES 5
+
+/**
+ * `RobotState::plugin_status` of a plugin with nothing to command (`adapters::PluginStatus::
+ * NoState`, `WEAVER_PLUGIN_NO_STATE`: nothing reported since it opened or restarted): the only
+ * status whose `commanded_q` may be NaN.
+ */
+#define PLUGIN_STATUS_NO_STATE 4
 
 /**
  * Number of refusal codes (`RobotState::last_refusal_code`, 0 = none ..= 14: the
@@ -555,6 +562,17 @@ typedef struct RobotState {
    * Decisions refused since the plugin opened (every reason).
    */
   uint64_t refusals;
+  /**
+   * Joint positions the loop commanded at its latest setpoint, or the hold it will command
+   * (latched from a report, when no setpoint was given since it opened or restarted) `[7]`
+   * [rad]: what the next trajectory joins when the plugin executes nothing of ours, so the
+   * daemon plans from it at rest. It differs from `q` by the arm's tracking error (a payload,
+   * a contact), which may exceed the plugin's join offset for good. NaN only while the plugin
+   * has nothing to command ([`PLUGIN_STATUS_NO_STATE`]); finite and within
+   * [`MAX_MEASURED_JOINT_RAD`] otherwise. A publisher without its own command (a simulator
+   * that tracks exactly) reports `q`.
+   */
+  double commanded_q[ARM_JOINTS];
 } RobotState;
 
 /**
@@ -779,7 +797,8 @@ typedef struct Status {
    */
   uint64_t batches_missed;
   /**
-   * Times the next decision was planned from the measured state at rest instead of chained:
+   * Times the next decision was planned at rest from the robot state (the joints and gripper
+   * the plugin commands, `RobotState.commanded_q`) instead of chained:
    * the plugin executes nothing of the daemon's (it refused the last trajectory and does not
    * execute, hold or await the one before it, or it holds a measured position latched
    * without a trajectory, `NoTrajectory`, once the last should be active). A trajectory that

@@ -79,6 +79,11 @@ pub const MAX_TASK_EMBEDDING_ABS: f32 = 1.0e4;
 /// refused; the plugin crate asserts that its enum matches.
 pub const PLUGIN_STATUS_CODES: u32 = 5;
 
+/// `RobotState::plugin_status` of a plugin with nothing to command (`adapters::PluginStatus::
+/// NoState`, `WEAVER_PLUGIN_NO_STATE`: nothing reported since it opened or restarted): the only
+/// status whose `commanded_q` may be NaN.
+pub const PLUGIN_STATUS_NO_STATE: u32 = 4;
+
 /// Number of refusal codes (`RobotState::last_refusal_code`, 0 = none ..= 14: the
 /// `WEAVER_REFUSAL_*` codes, `weaver_limits::safety::RefusalReason::CODES`, which asserts it).
 pub const REFUSAL_CODES: u32 = 15;

@@ -1,6 +1,6 @@
 //! `RobotState`: the measured joint state, published by the control-loop plugin, with what the
-//! plugin is executing and what it last refused (so the daemon re-plans from the measured state
-//! instead of chaining onto a trajectory that never ran).
+//! plugin commands, what it is executing and what it last refused (so the daemon re-plans from
+//! the plugin's command instead of chaining onto a trajectory that never ran).
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -12,7 +12,7 @@ use crate::wire::{PlainData, WireMessage};
 /// Measured state of the arm.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("weaver.RobotState.v3")]
+#[type_name("weaver.RobotState.v4")]
 pub struct RobotState {
     /// Kind [`MessageKind::RobotState`]; `stamp_ns` = measurement time [ns], later than the last
     /// state the daemon accepted and at most `MAX_STAMP_AHEAD_NS` (1 ms) ahead of its clock;
@@ -43,9 +43,18 @@ pub struct RobotState {
     pub last_refused_decision_seq: u64,
     /// Decisions refused since the plugin opened (every reason).
     pub refusals: u64,
+    /// Joint positions the loop commanded at its latest setpoint, or the hold it will command
+    /// (latched from a report, when no setpoint was given since it opened or restarted) `[7]`
+    /// [rad]: what the next trajectory joins when the plugin executes nothing of ours, so the
+    /// daemon plans from it at rest. It differs from `q` by the arm's tracking error (a payload,
+    /// a contact), which may exceed the plugin's join offset for good. NaN only while the plugin
+    /// has nothing to command ([`PLUGIN_STATUS_NO_STATE`]); finite and within
+    /// [`MAX_MEASURED_JOINT_RAD`] otherwise. A publisher without its own command (a simulator
+    /// that tracks exactly) reports `q`.
+    pub commanded_q: [f64; ARM_JOINTS],
 }
 
-crate::assert_layout!(RobotState, size = 184, align = 8);
+crate::assert_layout!(RobotState, size = 240, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
 unsafe impl PlainData for RobotState {}
 // SAFETY: as above; the layout tests check it against the C header.
@@ -67,6 +76,27 @@ impl RobotState {
         check_finite_f64("q", &self.q)?;
         check_finite_f64("dq", &self.dq)?;
         check_finite_f64("gripper", &[self.gripper])?;
-        check_finite_f64("commanded_gripper", &[self.commanded_gripper])
+        check_finite_f64("commanded_gripper", &[self.commanded_gripper])?;
+        self.check_commanded_q_finite()
+    }
+
+    /// `commanded_q` is finite, or NaN (never ±inf) while the plugin has nothing to command.
+    fn check_commanded_q_finite(&self) -> Result<(), ValidationError> {
+        if self.plugin_status != PLUGIN_STATUS_NO_STATE {
+            return check_finite_f64("commanded_q", &self.commanded_q);
+        }
+        match self.commanded_q.iter().position(|v| v.is_infinite()) {
+            Some(index) => Err(ValidationError::NonFinite {
+                field: "commanded_q",
+                index,
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// What the plugin commands `[7]` [rad], `None` while it has nothing to command
+    /// ([`PLUGIN_STATUS_NO_STATE`]). Only meaningful for a validated state.
+    pub fn commanded_joints(&self) -> Option<&[f64; ARM_JOINTS]> {
+        (self.plugin_status != PLUGIN_STATUS_NO_STATE).then_some(&self.commanded_q)
     }
 }

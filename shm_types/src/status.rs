@@ -98,7 +98,8 @@ pub struct Status {
     /// subscriber buffer (it fell that far behind) or never sent. None of them was answered.
     /// v4.
     pub batches_missed: u64,
-    /// Times the next decision was planned from the measured state at rest instead of chained:
+    /// Times the next decision was planned at rest from the robot state (the joints and gripper
+    /// the plugin commands, `RobotState.commanded_q`) instead of chained:
     /// the plugin executes nothing of the daemon's (it refused the last trajectory and does not
     /// execute, hold or await the one before it, or it holds a measured position latched
     /// without a trajectory, `NoTrajectory`, once the last should be active). A trajectory that

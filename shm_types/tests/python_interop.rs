@@ -72,6 +72,7 @@ fn expected_robot() -> Box<RobotState> {
     for j in 0..7 {
         r.q[j] = j as f64 * 0.25 - 1.0;
         r.dq[j] = 0.5 - j as f64 * 0.125;
+        r.commanded_q[j] = j as f64 * 0.25 - 1.0 + 1.0 / 64.0;
     }
     r.gripper = 0.75;
     r.commanded_gripper = 0.5;
@@ -382,7 +383,7 @@ fn python_helpers_reject_bad_input_before_sending() {
             .lines()
             .filter(|l| l.starts_with("rejected "))
             .count(),
-        18
+        19
     );
     for line in [
         "rejected batch 17 candidates: n_candidates 17",
@@ -392,6 +393,7 @@ fn python_helpers_reject_bad_input_before_sending() {
         "rejected batch float deadline: deadline_ns must be an integer",
         "rejected frame joint beyond a turn: state[0] = 7.0 rad",
         "rejected robot gripper NaN: gripper = nan",
+        "rejected robot commanded NaN: commanded_q[0] = nan rad",
     ] {
         assert!(stdout.contains(line), "{line:?} missing:\n{stdout}");
     }

@@ -59,6 +59,7 @@ fn robot() -> Box<RobotState> {
     r.q = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
     r.dq = [0.01; 7];
     r.gripper = 0.5;
+    r.commanded_q = r.q;
     r
 }
 
@@ -499,6 +500,55 @@ fn robot_non_finite() {
             index: 0
         })
     );
+}
+
+// The commanded joints are finite whenever the plugin commands something; NaN (nothing to
+// command) only with status NoState, never ±inf.
+#[test]
+fn robot_commanded_q_is_finite_unless_there_is_nothing_to_command() {
+    use shm_types::limits::{PLUGIN_STATUS_CODES, PLUGIN_STATUS_NO_STATE};
+    for status in 0..PLUGIN_STATUS_CODES {
+        let mut r = robot();
+        r.plugin_status = status;
+        assert_eq!(r.validate(), Ok(()), "status {status}");
+        assert_eq!(
+            r.commanded_joints(),
+            (status != PLUGIN_STATUS_NO_STATE).then_some(&r.q)
+        );
+        r.commanded_q[3] = f64::NAN;
+        let nan = r.validate();
+        if status == PLUGIN_STATUS_NO_STATE {
+            assert_eq!(nan, Ok(()));
+        } else {
+            assert_eq!(
+                nan,
+                Err(E::NonFinite {
+                    field: "commanded_q",
+                    index: 3
+                }),
+                "status {status}"
+            );
+        }
+        for inf in [f64::INFINITY, f64::NEG_INFINITY] {
+            r.commanded_q[5] = inf;
+            assert_eq!(
+                r.validate(),
+                Err(E::NonFinite {
+                    field: "commanded_q",
+                    index: if status == PLUGIN_STATUS_NO_STATE {
+                        5
+                    } else {
+                        3
+                    }
+                }),
+                "status {status}"
+            );
+        }
+    }
+    let mut r = robot();
+    r.plugin_status = PLUGIN_STATUS_NO_STATE;
+    r.commanded_q = [f64::NAN; 7];
+    assert_eq!(r.validate(), Ok(()));
 }
 
 // ---------------------------------------------------------------- PlanDecision

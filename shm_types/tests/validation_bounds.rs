@@ -173,6 +173,7 @@ fn robot() -> Box<RobotState> {
     r.q = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
     r.gripper = 0.5;
     r.commanded_gripper = 0.5;
+    r.commanded_q = r.q;
     r
 }
 

@@ -202,6 +202,7 @@ fn decide_in_trial(
         let mut r = RobotState::boxed_zeroed();
         r.header = MessageHeader::new(MessageKind::RobotState, seqs.2, monotonic_ns());
         r.q = *m;
+        r.commanded_q = *m;
         planner.on_robot_state(&r, 1, monotonic_ns()).unwrap();
     }
     seqs.1 += 1;

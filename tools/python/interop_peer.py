@@ -119,6 +119,7 @@ def reject_bad_input(domain: str) -> int:
         "batch float deadline": lambda: client.publish_batch([[step]], 1, 1.5e12, 3),
         "frame joint beyond a turn": lambda: client.publish_frame([0.0] * 16, [7.0] + state[1:], 1, 4, 4),
         "robot gripper NaN": lambda: client.publish_robot_state([0.0] * 7, [0.0] * 7, float("nan")),
+        "robot commanded NaN": lambda: client.publish_robot_state([0.0] * 7, [0.0] * 7, 0.5, commanded_q=[float("nan")] * 7),
     }
     accepted = []
     for name, call in cases.items():
@@ -171,6 +172,7 @@ def main() -> int:
         plugin_status=3,
         stamp_ns=2_000,
         commanded_gripper=0.5,
+        commanded_q=[j * 0.25 - 1.0 + 1 / 64 for j in range(7)],
     )
     d = client.receive_decision(timeout_s=args.timeout_s)
     if d is None:

@@ -7,7 +7,7 @@ The camera encoder and the policy are usually Python processes. This module give
   ``shm_types/tests/python_layout.rs``. Type names are versioned per message,
   ``weaver.<Name>.v<N>``, N bumped whenever that message's fields change: now
   ``weaver.MessageHeader.v1``, ``weaver.LatentFrame.v2``, ``weaver.TaskEmbedding.v1``,
-  ``weaver.CandidateBatch.v1``, ``weaver.RobotState.v3``, ``weaver.SetpointTrajectory.v1``,
+  ``weaver.CandidateBatch.v1``, ``weaver.RobotState.v4``, ``weaver.SetpointTrajectory.v1``,
   ``weaver.PlanDecision.v2`` and ``weaver.Status.v4`` (a peer on another version cannot open
   the service);
 * :class:`WeaverIpc`: the iceoryx2 config (file prefix ``weaver_<domain>_``), service names
@@ -86,6 +86,8 @@ MAX_LATENT_ABS = 1.0e4  # scaled VAE latents are ~N(0, 1)
 MAX_TASK_EMBEDDING_ABS = 1.0e4  # CLIP pooled output, of order 1
 # `RobotState.plugin_status` and `last_refusal_code` must be below these (weaver_plugin.h codes).
 PLUGIN_STATUS_CODES = 5
+# The status of a plugin with nothing to command (NO_STATE): only then may `RobotState.commanded_q` be NaN.
+PLUGIN_STATUS_NO_STATE = 4
 REFUSAL_CODES = 15
 
 DEFAULT_DOMAIN = "default"
@@ -251,11 +253,14 @@ class RobotState(ctypes.Structure):
         ("active_decision_seq", c_uint64),  # decision being executed, 0 = holding
         ("last_refused_decision_seq", c_uint64),  # 0 = none
         ("refusals", c_uint64),  # decisions refused since the plugin opened
+        # Joints the loop commands [rad] (latest setpoint, or the hold it will command): what the
+        # daemon plans from at rest; NaN only with PLUGIN_STATUS_NO_STATE.
+        ("commanded_q", c_double * ARM_JOINTS),
     ]
 
     @staticmethod
     def type_name() -> str:
-        return "weaver.RobotState.v3"
+        return "weaver.RobotState.v4"
 
 
 class SetpointTrajectory(ctypes.Structure):
@@ -393,7 +398,7 @@ class Status(ctypes.Structure):
         ("receive_errors", c_uint64),  # input receive errors
         ("tasks_rejected", c_uint64),  # v4: task embeddings refused
         ("batches_missed", c_uint64),  # v4: batch sequence numbers skipped (never answered)
-        ("replans", c_uint64),  # v4: planned from the measured state (nothing of ours executed)
+        ("replans", c_uint64),  # v4: planned at rest from the plugin's commanded state (nothing of ours executed)
         ("late_activations", c_uint64),  # v4: published < one tick before activation
         ("reserve_publish_ns", c_uint64),  # v4: deadline reserve, publication part [ns]
         ("reserve_wake_ns", c_uint64),  # v4: deadline reserve, wake part [ns]
@@ -948,13 +953,18 @@ class WeaverClient:
         plugin_status: int = 0,
         stamp_ns: Optional[int] = None,
         commanded_gripper: Optional[float] = None,
+        commanded_q: Optional[Sequence[float]] = None,
     ) -> int:
         """Publishes a RobotState (q [rad], dq [rad/s], measured gripper closedness, and the
-        closedness commanded now: ``gripper`` unless given), checked as the daemon checks it: every
-        joint within one turn, dq finite, both grippers within 0.1 of [0, 1], ``plugin_status`` a
-        defined code (below PLUGIN_STATUS_CODES)."""
+        joints [rad] and closedness commanded now: ``q`` and ``gripper`` unless given; the daemon
+        plans from the commanded joints), checked as the daemon checks it: every measured and
+        commanded joint within one turn (a commanded NaN only with PLUGIN_STATUS_NO_STATE), dq
+        finite, both grippers within 0.1 of [0, 1], ``plugin_status`` a defined code (below
+        PLUGIN_STATUS_CODES)."""
         if len(q) != ARM_JOINTS or len(dq) != ARM_JOINTS:
             raise ValueError(f"q and dq must have {ARM_JOINTS} values")
+        if commanded_q is not None and len(commanded_q) != ARM_JOINTS:
+            raise ValueError(f"commanded_q must have {ARM_JOINTS} values")
         plugin_status = _wire_uint(plugin_status, "plugin_status", 32)
         if plugin_status >= PLUGIN_STATUS_CODES:
             last = PLUGIN_STATUS_CODES - 1
@@ -963,6 +973,11 @@ class WeaverClient:
         _check_measured(q_rad, grip, "q", "gripper")
         commanded = grip if commanded_gripper is None else float(commanded_gripper)
         _check_measured([], commanded, "q", "commanded_gripper")
+        commanded_q_rad = list(q_rad) if commanded_q is None else [float(x) for x in commanded_q]
+        # Nothing to command (NO_STATE): NaN allowed, anything else checked as a command.
+        no_state = plugin_status == PLUGIN_STATUS_NO_STATE
+        checked = [0.0 if no_state and math.isnan(v) else v for v in commanded_q_rad]
+        _check_measured(checked, commanded, "commanded_q", "commanded_gripper")
         for j, v in enumerate(dq_rad_s):
             if not math.isfinite(v):
                 raise ValueError(f"dq[{j}] = {v}: must be finite")
@@ -973,6 +988,7 @@ class WeaverClient:
             m.q[:], m.dq[:] = q_rad, dq_rad_s
             m.gripper, m.plugin_status = grip, plugin_status
             m.commanded_gripper = commanded
+            m.commanded_q[:] = commanded_q_rad
 
         return self.output(Stream.RobotState).publish(fill)
 
@@ -1077,15 +1093,25 @@ class WeaverClient:
         gripper: float,
         stamp_ns: Optional[int] = None,
         commanded_gripper: Optional[float] = None,
+        commanded_q_rad: Optional[NDArray[np.floating]] = None,
     ) -> int:
         """Publishes a RobotState: ``q_rad`` ``[7]`` [rad], ``dq_rad_s`` ``[7]`` [rad/s], gripper
         closedness [0, 1] (within 0.1 accepted) as measured and as commanded (default: the
-        measured one). Normally the control-loop plugin publishes these,
+        measured one), and the commanded joints ``commanded_q_rad`` ``[7]`` [rad] (default:
+        ``q_rad``). Normally the control-loop plugin publishes these,
         not Python. ValueError for what the daemon would refuse; nothing is sent then."""
         q = _checked_array(q_rad, np.float64, 1, "q_rad")
         dq = _checked_array(dq_rad_s, np.float64, 1, "dq_rad_s")
+        commanded_q = None
+        if commanded_q_rad is not None:
+            commanded_q = _checked_array(commanded_q_rad, np.float64, 1, "commanded_q_rad").tolist()
         return self.publish_robot_state(
-            q.tolist(), dq.tolist(), gripper, stamp_ns=stamp_ns, commanded_gripper=commanded_gripper
+            q.tolist(),
+            dq.tolist(),
+            gripper,
+            stamp_ns=stamp_ns,
+            commanded_gripper=commanded_gripper,
+            commanded_q=commanded_q,
         )
 
     def wait_decision(self, batch_seq: int, timeout_s: Optional[float] = 1.0) -> Optional["Decision"]:
@@ -1233,7 +1259,7 @@ class StatusReport:
     last_latency_ns: int  # receive-to-publish [ns]
     tasks_rejected: int = 0
     batches_missed: int = 0  # batch sequence numbers skipped: never received, never answered
-    replans: int = 0  # planned from the measured state: the plugin executed nothing of ours
+    replans: int = 0  # planned at rest from the commanded state: the plugin executed nothing of ours
     late_activations: int = 0  # published less than one loop tick before activation
     reserve_publish_ns: int = 0  # deadline reserve, publication part [ns]
     reserve_wake_ns: int = 0  # deadline reserve, wake part [ns]

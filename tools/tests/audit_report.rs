@@ -76,6 +76,7 @@ fn session_in_trials(dir: &Path, trial_of: fn(u64) -> u64) -> PathBuf {
             1.8,
             0.8,
         ];
+        q.commanded_q = q.q;
         while !p.robot_states.push(&q) {
             std::thread::sleep(Duration::from_millis(1));
         }

@@ -143,12 +143,15 @@ pub struct MeasuredState {
     pub gripper: f64,
     /// The gripper the loop commanded at the time of the report.
     pub commanded_gripper: f64,
+    /// The joints the loop commanded (or holds) at the time of the report [rad]; NaN with
+    /// nothing to command.
+    pub commanded_q: [f64; ARM_JOINTS],
     pub stamp_ns: u64,
     /// Plugin status at the time of the report.
     pub status: u32,
 }
 
-const STATE_WORDS: usize = 2 * ARM_JOINTS + 4;
+const STATE_WORDS: usize = 3 * ARM_JOINTS + 4;
 
 /// Seqlock of one [`MeasuredState`] in atomics (no `unsafe`): odd sequence = write in progress.
 pub struct StateMailbox {
@@ -179,6 +182,10 @@ impl StateMailbox {
         self.words[2 * ARM_JOINTS + 1].store(s.stamp_ns, Ordering::Relaxed);
         self.words[2 * ARM_JOINTS + 2].store(s.status as u64, Ordering::Relaxed);
         self.words[2 * ARM_JOINTS + 3].store(s.commanded_gripper.to_bits(), Ordering::Relaxed);
+        for j in 0..ARM_JOINTS {
+            let word = &self.words[2 * ARM_JOINTS + 4 + j];
+            word.store(s.commanded_q[j].to_bits(), Ordering::Relaxed);
+        }
         self.seq.store(seq + 2, Ordering::Release);
     }
 
@@ -199,6 +206,10 @@ impl StateMailbox {
         s.status = self.words[2 * ARM_JOINTS + 2].load(Ordering::Relaxed) as u32;
         s.commanded_gripper =
             f64::from_bits(self.words[2 * ARM_JOINTS + 3].load(Ordering::Relaxed));
+        for j in 0..ARM_JOINTS {
+            let word = &self.words[2 * ARM_JOINTS + 4 + j];
+            s.commanded_q[j] = f64::from_bits(word.load(Ordering::Relaxed));
+        }
         std::sync::atomic::fence(Ordering::Acquire);
         (self.seq.load(Ordering::Relaxed) == before).then_some((before / 2, s))
     }

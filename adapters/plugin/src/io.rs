@@ -118,5 +118,6 @@ pub(crate) fn robot_state_message(shared: &Shared, s: &MeasuredState, seq: u64) 
         active_decision_seq: feedback.active_decision_seq,
         last_refused_decision_seq: feedback.last_refusal.map_or(0, |(_, q)| q),
         refusals: feedback.refusals,
+        commanded_q: s.commanded_q,
     }
 }

@@ -5,7 +5,8 @@
 //! ([`intake`]: message, sequence, the whole trajectory's shape with
 //! [`weaver_limits::safety::validate_shape`]), then hands the trajectory over through a preallocated
 //! lock-free [`exchange::TrajectoryExchange`]; it publishes the measured state the loop reports,
-//! with what the plugin executes and last refused, as [`shm_types::RobotState`]. The loop side,
+//! with what the plugin commands (`commanded_q`, `commanded_gripper`: where the daemon's next
+//! trajectory starts at rest), executes and last refused, as [`shm_types::RobotState`]. The loop side,
 //! [`Plugin::setpoint`] and [`Plugin::report_state`], is wait-free and allocation-free: atomics and
 //! arithmetic, never a lock, syscall or I/O.
 //!
@@ -374,6 +375,7 @@ fn report(
         dq_rad_s: *dq_rad_s,
         gripper,
         commanded_gripper: rt.commanded_gripper(gripper),
+        commanded_q: rt.commanded_q(),
         stamp_ns: now_ns,
         status,
     });

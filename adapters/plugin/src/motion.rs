@@ -61,6 +61,8 @@ pub(crate) struct LoopSide {
     moving: bool,
     /// Gripper of the latest command (NaN before the first).
     last_gripper: f64,
+    /// Joints of the latest command [rad] (NaN before the first).
+    last_q: [f64; ARM_JOINTS],
     /// The instant each call commands.
     clock: LoopClock,
 }
@@ -76,6 +78,7 @@ impl LoopSide {
             last_command_ns: None,
             moving: false,
             last_gripper: f64::NAN,
+            last_q: [f64::NAN; ARM_JOINTS],
             clock: LoopClock::default(),
         }
     }
@@ -120,6 +123,7 @@ impl LoopSide {
         if status != PluginStatus::NoState {
             self.last_command_ns = Some(self.last_command_ns.map_or(now_ns, |t| t.max(now_ns)));
             self.last_gripper = out[ARM_JOINTS];
+            self.last_q.copy_from_slice(&out[..ARM_JOINTS]);
         }
         let mut q_rad = [0.0; ARM_JOINTS];
         q_rad.copy_from_slice(&out[..ARM_JOINTS]);
@@ -342,6 +346,22 @@ impl LoopSide {
             self.hold[ARM_JOINTS]
         } else {
             reported
+        }
+    }
+
+    /// The joints the loop commands, as reported to the daemon [rad]: the latest command's while
+    /// a trajectory defines it (executed or held at its end), else the hold it commands or will
+    /// command (latched by a report), else NaN (nothing to command: [`PluginStatus::NoState`]).
+    /// After a [`Self::reset`] the latest command is the old loop's, not what the new one joins.
+    pub(crate) fn commanded_q(&self) -> [f64; ARM_JOINTS] {
+        if self.active.is_some() {
+            self.last_q
+        } else if self.hold_valid {
+            let mut q = [0.0; ARM_JOINTS];
+            q.copy_from_slice(&self.hold[..ARM_JOINTS]);
+            q
+        } else {
+            [f64::NAN; ARM_JOINTS]
         }
     }
 

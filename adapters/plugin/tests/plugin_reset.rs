@@ -281,3 +281,68 @@ fn a_report_outside_the_joint_range_is_never_held() {
         assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, near));
     }
 }
+
+// The published state carries what the loop commands, not what the arm measures: the daemon plans
+// from it at rest. An arm 3 mrad off its command on joint 1 (a payload): NaN with nothing to
+// command, then the latched hold (also after a reset, where the arm stands 3 mrad off that hold),
+// the latest command while tracking, and the trajectory's last sample once it is held.
+#[test]
+fn the_published_state_carries_the_commanded_position() {
+    const ERR: f64 = 3e-3;
+    let mut core = PluginCore::new(adapters::PluginConfig::default());
+    let mut t = T0;
+    let off = |q: [f64; 7]| -> [f64; 7] {
+        std::array::from_fn(|j| q[j] + if j == 0 { ERR } else { 0.0 })
+    };
+    // A report outside the joint range latches nothing: nothing to command.
+    core.report_state(&[1e300; 7], &[0.0; 7], 0.0, t);
+    let state = core.robot_state(1).unwrap();
+    assert_eq!(state.plugin_status, PluginStatus::NoState as u32);
+    assert!(state.commanded_q.iter().all(|v| v.is_nan()));
+    assert_eq!(state.commanded_joints(), None);
+    // The first plausible report is latched as the hold; the arm then lags it by ERR.
+    core.report_state(&HOME, &[0.0; 7], 0.0, t);
+    for _ in 0..5 {
+        let s = core.setpoint(t);
+        core.report_state(&off(s.q_rad), &[0.0; 7], s.gripper, t);
+        t += MS;
+    }
+    let state = core.robot_state(2).unwrap();
+    assert_eq!(state.validate(), Ok(()));
+    assert_eq!(state.plugin_status, PluginStatus::NoTrajectory as u32);
+    assert_eq!((state.commanded_q, state.q), (HOME, off(HOME)));
+
+    let mut moves = Moves::default();
+    let traj = moves.start_at_rest(HOME, DELTA, t + 2 * MS);
+    core.deliver(&decision(1, &traj), t).unwrap();
+    let mut tracked = 0;
+    for _ in 0..traj.n_samples + 20 {
+        let s = core.setpoint(t);
+        core.report_state(&off(s.q_rad), &[0.0; 7], s.gripper, t);
+        let state = core.robot_state(3).unwrap();
+        assert_eq!(state.commanded_q, s.q_rad, "{:?}", s.status);
+        assert_eq!(state.q, off(s.q_rad));
+        if state.plugin_status == PluginStatus::Tracking as u32 && s.q_rad != HOME {
+            tracked += 1;
+        }
+        t += MS;
+    }
+    assert!(tracked > 100, "tracked {tracked} ticks");
+    let last = traj.n_samples as usize - 1;
+    let end: [f64; 7] = std::array::from_fn(|j| traj.position(last)[j]);
+    let state = core.robot_state(4).unwrap();
+    assert_eq!(state.plugin_status, PluginStatus::HoldingEnd as u32);
+    assert_eq!(state.commanded_q, end);
+
+    // A reset: the old command is not what the new loop holds; the newly latched position is.
+    core.reset();
+    t += 200 * MS;
+    core.report_state(&off(end), &[0.0; 7], 0.0, t);
+    let state = core.robot_state(5).unwrap();
+    assert_eq!(state.plugin_status, PluginStatus::NoTrajectory as u32);
+    assert_eq!(state.commanded_q, off(end));
+    let s = core.setpoint(t);
+    core.report_state(&off(s.q_rad), &[0.0; 7], s.gripper, t);
+    let state = core.robot_state(6).unwrap();
+    assert_eq!((state.commanded_q, state.q), (off(end), off(off(end))));
+}

@@ -281,6 +281,7 @@ fn exchange_hands_over_the_newest_and_mailbox_reads_whole_states() {
         dq_rad_s: [2.0; 7],
         gripper: 0.5,
         commanded_gripper: 0.75,
+        commanded_q: [1.5; 7],
         stamp_ns: 9,
         status: 1,
     };

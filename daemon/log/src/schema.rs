@@ -116,9 +116,10 @@ pub const ROBOT_STATE_JSON_SCHEMA: &str = r#"{
     "active_decision_seq": {"type": "integer", "description": "decision the plugin executes, 0 = holding"},
     "last_refused_decision_seq": {"type": "integer", "description": "most recently refused decision, 0 = none"},
     "last_refusal_code": {"type": "integer", "description": "adapters::safety::RefusalReason code of the last refusal, 0 = none"},
-    "refusals": {"type": "integer", "description": "decisions the plugin refused since it opened"}
+    "refusals": {"type": "integer", "description": "decisions the plugin refused since it opened"},
+    "commanded_q": {"type": "array", "items": {"type": ["number", "null"]}, "description": "joint positions the plugin commands [rad], where a trajectory planned at rest starts; null (NaN) while it has nothing to command"}
   },
-  "required": ["seq", "stamp_ns", "q", "dq", "gripper", "commanded_gripper", "plugin_status", "active_decision_seq", "last_refused_decision_seq", "last_refusal_code", "refusals"]
+  "required": ["seq", "stamp_ns", "q", "dq", "gripper", "commanded_gripper", "plugin_status", "active_decision_seq", "last_refused_decision_seq", "last_refusal_code", "refusals", "commanded_q"]
 }"#;
 
 /// JSON Schema of `/planner/status`.
@@ -280,6 +281,7 @@ struct RobotStateJson<'a> {
     last_refused_decision_seq: u64,
     last_refusal_code: u32,
     refusals: u64,
+    commanded_q: &'a [f64],
 }
 
 /// Encodes `state` as JSON into `out` (cleared first).
@@ -296,6 +298,7 @@ pub fn robot_state_json(state: &RobotState, out: &mut Vec<u8>) {
         last_refused_decision_seq: state.last_refused_decision_seq,
         last_refusal_code: state.last_refusal_code,
         refusals: state.refusals,
+        commanded_q: &state.commanded_q,
     };
     out.clear();
     let _ = serde_json::to_writer(&mut *out, &value);

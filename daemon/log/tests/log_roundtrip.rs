@@ -164,6 +164,7 @@ fn every_record_is_read_back_by_both_readers() {
     assert_eq!(last["last_refused_decision_seq"], n - 1);
     assert_eq!(last["last_refusal_code"], 7);
     assert_eq!(last["refusals"], 2 * n);
+    assert_eq!(last["commanded_q"][6], 0.1 * n as f64 + 1e-3);
     assert_eq!(py_count(&py, TOPIC_STATUS), sent.statuses);
     assert_eq!(py_count(&py, TOPIC_LOG_STATS), file.count(TOPIC_LOG_STATS));
     assert_eq!(py["attachments"].as_u64(), Some(2));

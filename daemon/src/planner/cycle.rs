@@ -31,7 +31,7 @@ use super::outbox::{
 };
 use super::pending::PendingQueue;
 use super::scheduler::CostModel;
-use super::self_check::measured_state;
+use super::self_check;
 use super::sequence::{PublisherSequence, StampOrder};
 use weaver_decision::alignment::ActionAlignment;
 use weaver_decision::executor::ChunkExecutor;
@@ -289,11 +289,11 @@ impl<E: ChunkExecutor> Planner<E> {
         );
     }
 
-    /// The raw state a candidate starts from: the measured robot state if we have one, else
-    /// the newest frame's state.
+    /// The raw state a candidate starts from: the robot state's, what the plugin commands
+    /// ([`self_check::start_state`]), if we have one, else the newest frame's state.
     pub(super) fn start_state(&self) -> Option<[f32; STATE_DIM]> {
         if let Some(r) = &self.robot {
-            return Some(measured_state(r));
+            return Some(self_check::start_state(r));
         }
         let committed = self.ring.committed();
         (committed > 0).then(|| *self.ring.raw_state(committed - 1))

@@ -42,6 +42,22 @@ fn check_measured(
     Ok(())
 }
 
+/// The commanded joints and gripper of a robot state, as plausible as measured ones: the daemon
+/// plans from them. NaN joints only while the plugin has nothing to command (`NoState`; the
+/// message's own check refused ±inf and a NaN with any other status).
+fn check_commanded(state: &RobotState) -> Accepted {
+    let nothing = state.commanded_joints().is_none();
+    check_measured(
+        state
+            .commanded_q
+            .iter()
+            .map(|&q| if nothing && q.is_nan() { 0.0 } else { q }),
+        state.commanded_gripper,
+        "commanded_q",
+        ("commanded_gripper", 0),
+    )
+}
+
 impl<E: ChunkExecutor> Planner<E> {
     /// A frame from the camera encoder (a private copy, never shared memory). `origin` identifies
     /// the publisher port: a new publisher (restarted encoder) starts a new sequence. A frame
@@ -134,9 +150,7 @@ impl<E: ChunkExecutor> Planner<E> {
             // A finite f64 such as 1e300 would become ±inf in every trajectory built from it
             // (found by the mutation fuzzer).
             .and_then(|_| check_measured(state.q, state.gripper, "q", ("gripper", 0)))
-            .and_then(|_| {
-                check_measured([], state.commanded_gripper, "q", ("commanded_gripper", 0))
-            })
+            .and_then(|_| check_commanded(state))
             .and_then(|_| self.robot_seq.accept(origin, state.header.seq))
             .and_then(|_| self.robot_stamp.accept(state.header.stamp_ns));
         if let Err(e) = checked {

@@ -256,11 +256,12 @@ impl<E: ChunkExecutor> Outbox<E> {
         self.executor_fresh = true;
     }
 
-    /// The state a trajectory is planned from: the measured state whenever the executor starts
-    /// at rest (nothing to chain onto) or the plugin is not executing our last trajectory.
+    /// The state a trajectory is planned from: the robot state at rest (what the plugin
+    /// commands, [`super::self_check::start_state`]) whenever the executor starts at rest (nothing
+    /// to chain onto) or the plugin is not executing our last trajectory.
     fn plan_from(&self, start: [f32; STATE_DIM]) -> [f32; STATE_DIM] {
         if self.executor_fresh || self.check.base() == JoinBase::Measured {
-            self.check.measured().unwrap_or(start)
+            self.check.rest_state().unwrap_or(start)
         } else {
             start
         }
@@ -620,7 +621,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         }
         d.chosen_index = 0;
         d.trajectory.n_samples = 0;
-        let Some(start) = start_state.map(|s| self.check.measured().unwrap_or(s)) else {
+        let Some(start) = start_state.map(|s| self.check.rest_state().unwrap_or(s)) else {
             return;
         };
         self.executor.hold(&start, activation_ns, &mut d.trajectory);

@@ -11,7 +11,14 @@
 //!   only otherwise.
 //! * It holds a measured position latched without a trajectory (`NoTrajectory`: a loop restart,
 //!   or a lockstep simulator that holds where its arm stopped) once ours should be active: the
-//!   next one starts from the measured state.
+//!   next one starts from the robot state at rest.
+//!
+//! "The robot state at rest" ([`start_state`]) is what the plugin commands, `RobotState.commanded_q`
+//! and `commanded_gripper`, never the measured joints while it commands something: the plugin
+//! joins its command, and after a loop restart it latches the measured position as its hold, so
+//! with a steady tracking error above its 2 mrad join offset (a payload, a contact) every plan
+//! from the measured joints was refused `NotAtJoinState`, for good. Only a plugin with nothing
+//! to command (`NoState`) gives the measured joints.
 //!
 //! A refusal counts only when `RobotState.refusals` grew since the previous state: the plugin
 //! keeps showing its last refusal, also one of a decision of an earlier daemon session with the
@@ -31,8 +38,8 @@ pub mod plugin_status {
     pub const HOLDING_END: u32 = 2;
     /// As `HOLDING_END`, no decision for the stale timeout.
     pub const HOLDING_STALE: u32 = 3;
-    /// Nothing reported since a reset: nothing is held.
-    pub const NO_STATE: u32 = 4;
+    /// Nothing reported since a reset: nothing is held (`commanded_q` is NaN).
+    pub const NO_STATE: u32 = shm_types::limits::PLUGIN_STATUS_NO_STATE;
 }
 
 /// What the next trajectory must continue.
@@ -40,7 +47,8 @@ pub mod plugin_status {
 pub enum JoinBase {
     /// The last published trajectory (the plugin executes, holds or will activate it).
     LastPublished,
-    /// The measured state at rest: nothing published yet, or the plugin executes nothing of ours.
+    /// The robot state at rest ([`start_state`]: what the plugin commands): nothing published
+    /// yet, or the plugin executes nothing of ours.
     Measured,
 }
 
@@ -55,7 +63,8 @@ pub enum Replan {
     ///
     /// [`ChunkExecutor::rewind`]: weaver_decision::executor::ChunkExecutor::rewind
     OntoPrevious,
-    /// The plugin is not executing our last trajectory: forget it, start from the measured state.
+    /// The plugin is not executing our last trajectory: forget it, start from the robot state at
+    /// rest ([`start_state`]).
     FromMeasured,
 }
 
@@ -87,17 +96,24 @@ impl Published {
     }
 }
 
-/// The robot state as the planner's raw start state `[q (7) rad, gripper]`: the measured joints
-/// (the plugin blends a small start offset out) and the *commanded* gripper, which a new
-/// trajectory must continue without a step (a grasped object keeps the measured gripper short of
-/// its command; starting there would open the grasp, and the plugin refuses the step).
-pub fn measured_state(r: &RobotState) -> [f32; STATE_DIM] {
+/// The robot state as the planner's raw start state `[q (7) rad, gripper]`: what the plugin
+/// commands, which a new trajectory must continue: the commanded joints (the measured ones only
+/// while the plugin has nothing to command; they differ by the arm's tracking error, which may
+/// exceed the plugin's join offset for good) and the commanded gripper (a grasped object keeps
+/// the measured gripper short of its command; starting there would open the grasp, and the
+/// plugin refuses the step).
+pub fn start_state(r: &RobotState) -> [f32; STATE_DIM] {
     let mut s = [0.0f32; STATE_DIM];
-    for (k, q) in r.q.iter().enumerate() {
+    for (k, q) in start_joints(r).iter().enumerate() {
         s[k] = *q as f32;
     }
     s[ARM_JOINTS] = r.commanded_gripper as f32;
     s
+}
+
+/// The joints of [`start_state`] `[7]` [rad], in f64 (what the self-check joins at rest).
+fn start_joints(r: &RobotState) -> &[f64; ARM_JOINTS] {
+    r.commanded_joints().unwrap_or(&r.q)
 }
 
 /// Preallocated state of the self-check (no allocation after construction).
@@ -107,8 +123,9 @@ pub struct SelfCheck {
     last: Published,
     prev: Published,
     base: JoinBase,
-    measured_q: Option<[f64; ARM_JOINTS]>,
-    measured: Option<[f32; STATE_DIM]>,
+    /// The latest robot state at rest ([`start_state`]), joints in f64 and as the raw state.
+    rest_q: Option<[f64; ARM_JOINTS]>,
+    rest: Option<[f32; STATE_DIM]>,
     /// `RobotState.refusals` of the previous state (`None` before the first).
     refusals_seen: Option<u64>,
     /// The latest decision a robot state showed the plugin executing.
@@ -125,8 +142,8 @@ impl SelfCheck {
             last: Published::none(),
             prev: Published::none(),
             base: JoinBase::Measured,
-            measured_q: None,
-            measured: None,
+            rest_q: None,
+            rest: None,
             refusals_seen: None,
             seen_active: 0,
             inferred_seq: 0,
@@ -150,17 +167,16 @@ impl SelfCheck {
         (self.base == JoinBase::LastPublished && self.last.seq != 0 && now_ns < t_a).then_some(t_a)
     }
 
-    /// The latest measured raw state, if any robot state arrived.
-    pub fn measured(&self) -> Option<[f32; STATE_DIM]> {
-        self.measured
+    /// The latest robot state at rest as a raw state ([`start_state`]), if any robot state
+    /// arrived: what a trajectory that joins [`JoinBase::Measured`] starts from.
+    pub fn rest_state(&self) -> Option<[f32; STATE_DIM]> {
+        self.rest
     }
 
     /// Records the latest (validated) robot state and applies the rule of the module doc.
     pub fn on_robot_state(&mut self, r: &RobotState) -> Replan {
-        let mut q = [0.0; ARM_JOINTS];
-        q.copy_from_slice(&r.q[..ARM_JOINTS]);
-        self.measured_q = Some(q);
-        self.measured = Some(measured_state(r));
+        self.rest_q = Some(*start_joints(r));
+        self.rest = Some(start_state(r));
         // A plugin that opened again counts from zero.
         let new_refusals = self.refusals_seen.map_or(0, |n| {
             if r.refusals >= n {
@@ -249,8 +265,8 @@ impl SelfCheck {
 
     /// The state `t` must join: what the loop commands at `t`'s activation while executing the
     /// last published trajectory as the plugin does (from the state it joined, start offset
-    /// blended out), or the measured state at rest (`fallback_q` when no robot state arrived:
-    /// the state planned from).
+    /// blended out), or the robot state at rest: the plugin's commanded joints ([`start_state`];
+    /// `fallback_q` when no robot state arrived: the state planned from).
     pub fn join_for(&self, t: &SetpointTrajectory, fallback_q: &[f64; ARM_JOINTS]) -> JoinState {
         match self.base {
             JoinBase::LastPublished => JoinState::continuing(
@@ -259,7 +275,7 @@ impl SelfCheck {
                 t.activation_ns,
                 self.limits.blend_samples,
             ),
-            JoinBase::Measured => JoinState::at_rest(self.measured_q.unwrap_or(*fallback_q)),
+            JoinBase::Measured => JoinState::at_rest(self.rest_q.unwrap_or(*fallback_q)),
         }
     }
 
@@ -279,8 +295,8 @@ impl SelfCheck {
         self.prev.seq = 0;
         self.base = JoinBase::Measured;
         self.last.join = JoinState::default();
-        self.measured_q = None;
-        self.measured = None;
+        self.rest_q = None;
+        self.rest = None;
     }
 
     /// `t` was published in decision `seq` (checked with the same `fallback_q`): the next
@@ -353,7 +369,7 @@ mod tests {
         assert_eq!(check.check(&d.trajectory, &home), Ok(()));
     }
 
-    /// A robot state at `q`, stamped `stamp_ns`, with the plugin's feedback.
+    /// A robot state at `q` (commanded there too), stamped `stamp_ns`, with the plugin's feedback.
     fn state(
         q: [f64; ARM_JOINTS],
         stamp_ns: u64,
@@ -364,6 +380,7 @@ mod tests {
         let mut r = RobotState::boxed_zeroed();
         r.header.stamp_ns = stamp_ns;
         r.q = q;
+        r.commanded_q = q;
         r.active_decision_seq = active;
         r.last_refused_decision_seq = refused;
         r.refusals = refusals;
@@ -437,7 +454,7 @@ mod tests {
             Replan::Chain => gen.commanded_state_at(act).unwrap(),
             _ => {
                 gen.reset();
-                let m = check.measured().unwrap();
+                let m = check.rest_state().unwrap();
                 CommandedState::at_rest(std::array::from_fn(|j| m[j] as f64), m[7] as f64)
             }
         };
@@ -537,5 +554,39 @@ mod tests {
         let mut r = state(home, act + 950 * MS, 0, 4, 3);
         r.plugin_status = plugin_status::NO_TRAJECTORY;
         assert_eq!(check.on_robot_state(&r), Replan::FromMeasured);
+    }
+
+    #[test]
+    fn at_rest_the_commanded_joints_are_planned_from_and_joined() {
+        // A loop restart latched `hold`; the arm stands 3 mrad past it (a payload). What the plugin
+        // joins is the hold: the start state and the at-rest join are the commanded joints.
+        let hold = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8];
+        let mut measured = hold;
+        measured[1] += 3e-3;
+        let mut check = SelfCheck::new(TrajectoryLimits::default());
+        let mut r = state(measured, 1_000 * MS, 0, 0, 0);
+        r.commanded_q = hold;
+        r.commanded_gripper = 0.25;
+        r.plugin_status = plugin_status::NO_TRAJECTORY;
+        check.on_robot_state(&r);
+        assert_eq!(check.base(), JoinBase::Measured);
+        let rest = check.rest_state().unwrap();
+        assert_eq!(rest[..ARM_JOINTS], hold.map(|q| q as f32));
+        assert_eq!(rest[ARM_JOINTS], 0.25);
+        assert_eq!(rest, start_state(&r));
+        let d = PlanDecision::boxed_zeroed();
+        let t = &d.trajectory;
+        let fallback = [0.0; ARM_JOINTS];
+        assert_eq!(check.join_for(t, &fallback).q_rad, [hold; 3]);
+        // Nothing to command (NaN): the measured joints.
+        r.header.stamp_ns += MS;
+        r.commanded_q = [f64::NAN; ARM_JOINTS];
+        r.plugin_status = plugin_status::NO_STATE;
+        check.on_robot_state(&r);
+        assert_eq!(check.join_for(t, &fallback).q_rad, [measured; 3]);
+        assert_eq!(
+            check.rest_state().unwrap()[..ARM_JOINTS],
+            measured.map(|q| q as f32)
+        );
     }
 }

@@ -81,6 +81,17 @@ impl Loop {
         }
     }
 
+    /// The loop stops and re-enters after `down_ns` with the same plugin (libfranka's `control()`
+    /// after a reflex and `automaticErrorRecovery()`): `reset`, then the first report of the new
+    /// loop, where the arm stands (its last report), latches the plugin's hold.
+    pub fn restart(&mut self, down_ns: u64) {
+        let last = self.core.robot_state(0).expect("reported before");
+        self.core.reset();
+        self.t_ns += down_ns;
+        self.core
+            .report_state(&last.q, &[0.0; ARM_JOINTS], last.gripper, self.t_ns);
+    }
+
     /// `d` reaches the plugin at its publication (the ticks up to then ran), the loop ticks on
     /// from the next millisecond past its activation.
     pub fn deliver(&mut self, d: &PlanDecision) {

@@ -389,6 +389,8 @@ pub fn robot_state(seq: u64) -> Box<RobotState> {
     let mut r = RobotState::boxed_zeroed();
     r.header = MessageHeader::new(MessageKind::RobotState, seq, now());
     r.q[..ARM_JOINTS].copy_from_slice(&READY_Q);
+    // Commanded where it is measured: an arm that tracks exactly.
+    r.commanded_q = r.q;
     // The frames' gripper: the recording executor starts trajectories at the frame's state and
     // holds at the measured one, and a gripper step between the two is refused at the join.
     r.gripper = 0.7;

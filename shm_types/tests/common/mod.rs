@@ -104,7 +104,8 @@ pub fn rust_layouts() -> Vec<StructLayout> {
             last_refusal_code,
             active_decision_seq,
             last_refused_decision_seq,
-            refusals
+            refusals,
+            commanded_q
         }),
         layout!(SetpointTrajectory {
             activation_ns,

@@ -76,6 +76,11 @@ def _chunks(**at: float) -> np.ndarray:
         (lambda c: c.publish_robot_state([0.0] * 6 + [-6.3], [0.0] * 7, 0.5), r"q\[6\]"),
         (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 3 + [float("inf")] + [0.0] * 3, 0.5), r"dq\[3\]"),
         (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 7, 0.5, plugin_status=5), "plugin_status 5"),
+        # The commanded joints, checked like the measured ones; NaN only with nothing to command.
+        (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 7, 0.5, commanded_q=[0.0] * 6 + [6.3]), r"commanded_q\[6\]"),
+        (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 7, 0.5, commanded_q=[float("nan")] * 7), r"commanded_q\[0\]"),
+        (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 7, 0.5, commanded_q=[0.0] * 6), "commanded_q must have 7"),
+        (lambda c: c.send_robot_state(np.zeros(7), np.zeros(7), 0.5, commanded_q_rad=np.full(7, np.inf)), "commanded_q_rad"),
     ],
 )
 def test_values_the_daemon_refuses_raise_naming_the_element(domain, call, where):
@@ -94,6 +99,10 @@ def test_the_edges_of_every_range_are_accepted(domain):
     # 6.283 < 2π in float32 too; gripper 1.05 within the 0.1 slack.
     assert client.send_frame(np.zeros((1, 60, 256)), [6.283, -6.283, 0, 0, 0, 0, 0, 1.05]) == 1
     assert client.send_robot_state(np.full(7, -6.283), np.zeros(7), -0.05) == 1
+    assert client.send_robot_state(np.zeros(7), np.zeros(7), 0.5, commanded_q_rad=np.full(7, 6.283)) == 2
+    # Nothing to command (NO_STATE): the plugin publishes NaN.
+    nothing = client.publish_robot_state([0.0] * 7, [0.0] * 7, 0.5, wc.PLUGIN_STATUS_NO_STATE, commanded_q=[float("nan")] * 7)
+    assert nothing == 3
     bounds = np.array([[[wc.MAX_LATENT_ABS, -wc.MAX_LATENT_ABS]]], np.float32)
     assert client.send_frame(bounds, np.zeros(8)) == 2
     assert client.publish_task(1, "x", [wc.MAX_TASK_EMBEDDING_ABS, -wc.MAX_TASK_EMBEDDING_ABS]) == 1

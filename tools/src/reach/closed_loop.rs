@@ -107,6 +107,8 @@ pub fn fill_robot_state(
 ) {
     r.header = MessageHeader::new(MessageKind::RobotState, seq, stamp_ns);
     r.q = ep.q_rad;
+    // The simulated arm tracks its command exactly: it holds the measured position.
+    r.commanded_q = ep.q_rad;
     r.dq = *dq_rad_s;
     r.gripper = ep.gripper;
     // The simulated gripper follows its command exactly.

@@ -103,6 +103,8 @@ pub fn robot_state(seq: u64) -> RobotState {
         1_000_000_000 + seq * 1_000_000,
     );
     s.q = [0.1 * seq as f64; 7];
+    // 1 mrad behind its command (RobotState v4).
+    s.commanded_q = [0.1 * seq as f64 + 1e-3; 7];
     s.gripper = 0.5;
     s.commanded_gripper = 0.5;
     // RobotState v2 feedback: the plugin executes decision `seq`, refused `seq − 1` (jerk).
