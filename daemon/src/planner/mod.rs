@@ -8,6 +8,7 @@
 
 pub mod activation;
 mod admission;
+pub mod answer;
 pub mod backend;
 mod collect;
 pub mod context;
