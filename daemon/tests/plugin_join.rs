@@ -99,6 +99,32 @@ impl Rig {
         self.feed_state()
     }
 
+    /// The next decision reaches the loop 2 ms after its activation (the I/O thread was
+    /// preempted) and is refused late; the state two ticks later.
+    fn deliver_late(&mut self) -> shm_types::RobotState {
+        let late = self.decide();
+        self.plugin
+            .run_through(late.trajectory.activation_ns + 2 * MS);
+        self.plugin
+            .core
+            .deliver(&late, self.plugin.t_ns)
+            .expect("intake");
+        let r = self.run_for(2);
+        assert_eq!(r.last_refused_decision_seq, late.header.seq);
+        assert_eq!(r.last_refusal_code, RefusalReason::Late.code());
+        r
+    }
+
+    /// The late refusal was the plugin's only one, and the daemon continued its previous
+    /// trajectory instead of re-planning from the robot state.
+    fn assert_one_refusal_continued(&self) {
+        let refused: u64 = self.plugin.core.stats().refusals_by_reason.iter().sum();
+        assert_eq!(refused, 1, "{}", self.refusals());
+        let s = self.planner.status();
+        assert_eq!((s.replans, s.decisions_self_refused), (0, 0));
+        assert_eq!(self.planner.rechains(), 1);
+    }
+
     fn refusals(&self) -> String {
         format!(
             "{:?}, refused by reason {:?}",
@@ -154,34 +180,12 @@ fn with_a_tracking_error_every_decision_after_a_finished_one_is_activated() {
 
     // Decision 5 reaches the loop after its activation (the I/O thread was preempted): refused
     // late while the plugin holds decision 4's end.
-    let late = rig.decide();
-    rig.plugin
-        .run_through(late.trajectory.activation_ns + 2 * MS);
-    rig.plugin
-        .core
-        .deliver(&late, rig.plugin.t_ns)
-        .expect("intake");
-    let r = rig.run_for(2);
-    assert_eq!(r.last_refused_decision_seq, late.header.seq);
-    assert_eq!(r.last_refusal_code, RefusalReason::Late.code());
+    let r = rig.deliver_late();
     assert_eq!(r.active_decision_seq, 0);
     let d = rig.decide();
     let r = rig.deliver(&d);
     assert_executing(&rig, &r, &d);
-    assert_eq!(
-        rig.plugin
-            .core
-            .stats()
-            .refusals_by_reason
-            .iter()
-            .sum::<u64>(),
-        1,
-        "{}",
-        rig.refusals()
-    );
-    let s = rig.planner.status();
-    assert_eq!((s.replans, s.decisions_self_refused), (0, 0));
-    assert_eq!(rig.planner.rechains(), 1);
+    rig.assert_one_refusal_continued();
 }
 
 // A decision chained onto a moving trajectory is refused late: the plugin keeps executing the
@@ -194,16 +198,7 @@ fn a_late_refusal_while_the_previous_trajectory_moves_continues_the_previous_one
     let r = rig.deliver(&first);
     assert_executing(&rig, &r, &first);
     rig.run_for(50);
-    let late = rig.decide();
-    rig.plugin
-        .run_through(late.trajectory.activation_ns + 2 * MS);
-    rig.plugin
-        .core
-        .deliver(&late, rig.plugin.t_ns)
-        .expect("intake");
-    let r = rig.run_for(2);
-    assert_eq!(r.last_refused_decision_seq, late.header.seq);
-    assert_eq!(r.last_refusal_code, RefusalReason::Late.code());
+    let r = rig.deliver_late();
     assert_eq!(
         r.active_decision_seq, first.header.seq,
         "still executing the first"
@@ -221,20 +216,7 @@ fn a_late_refusal_while_the_previous_trajectory_moves_continues_the_previous_one
     );
     let r = rig.deliver(&next);
     assert_executing(&rig, &r, &next);
-    assert_eq!(
-        rig.plugin
-            .core
-            .stats()
-            .refusals_by_reason
-            .iter()
-            .sum::<u64>(),
-        1,
-        "{}",
-        rig.refusals()
-    );
-    let s = rig.planner.status();
-    assert_eq!((s.replans, s.decisions_self_refused), (0, 0));
-    assert_eq!(rig.planner.rechains(), 1);
+    rig.assert_one_refusal_continued();
 }
 
 // The loop restarts (libfranka's `control()` after a reflex) while the arm lags its command by 3
