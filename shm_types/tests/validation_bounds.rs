@@ -5,33 +5,9 @@
 
 use shm_types::error::ValidationError as E;
 use shm_types::limits::*;
-use shm_types::wire::WireMessage;
-use shm_types::*;
 
-/// Two views in the 240 × 64 layout, latents of the scale the encoder sends (≈ N(0, 1)).
-fn frame() -> Box<LatentFrame> {
-    let mut f = LatentFrame::boxed_zeroed();
-    f.header = MessageHeader::new(MessageKind::LatentFrame, 1, 1_000);
-    f.n_views = 2;
-    f.tokens_per_view = 240;
-    f.features_per_token = 64;
-    f.state = [0.1, -0.2, 0.3, -2.0, 0.0, 1.5, 0.7, 1.0];
-    for (i, v) in f.latents[..2 * 240 * 64].iter_mut().enumerate() {
-        *v = (i % 97) as f32 * 0.01 - 0.5;
-    }
-    f
-}
-
-fn task() -> Box<TaskEmbedding> {
-    let mut t = TaskEmbedding::boxed_zeroed();
-    t.header = MessageHeader::new(MessageKind::TaskEmbedding, 1, 1_000);
-    t.instruction_id = 7;
-    t.embedding_len = 768;
-    for (i, v) in t.embedding[..768].iter_mut().enumerate() {
-        *v = i as f32 / 768.0 - 0.5;
-    }
-    t
-}
+mod messages;
+use messages::*;
 
 #[test]
 fn latents_beyond_their_bound_are_out_of_range_at_their_flat_index() {
@@ -165,16 +141,6 @@ fn the_reference_fixtures_inputs_pass_with_a_wide_margin() {
         }
         assert_eq!(t.validate(), Ok(()), "{model} task (x1000)");
     }
-}
-
-fn robot() -> Box<RobotState> {
-    let mut r = RobotState::boxed_zeroed();
-    r.header = MessageHeader::new(MessageKind::RobotState, 1, 1_000);
-    r.q = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
-    r.gripper = 0.5;
-    r.commanded_gripper = 0.5;
-    r.commanded_q = r.q;
-    r
 }
 
 // The codes a plugin writes (weaver_plugin.h): status 0 ..= 4, refusal 0 (none) ..= 14.
