@@ -36,6 +36,7 @@
 //! (`task_seq`), the actions and seed in the record, the model by `model_id`.
 
 mod disk;
+mod lock;
 mod names;
 pub mod read;
 pub mod record;
@@ -135,8 +136,9 @@ pub struct LoggerConfig {
     pub simulate_disk_full_after_bytes: Option<u64>,
     /// At start, recover every `*.mcap.partial` in `dir` (left by a crash) into
     /// `*.recovered.mcap` before the new session's first file is opened; a partial with damage
-    /// in the middle is kept as `*.mcap.damaged` (see [`recover::recover_partials`]). Assumes one
-    /// daemon per directory: another live writer's `.partial` would be taken for a crashed one.
+    /// in the middle is kept as `*.mcap.damaged` (see [`recover::recover_partials`]). A partial
+    /// another running logger still writes (it holds the file's lock) is left alone, so several
+    /// daemons may share a directory.
     pub recover_on_start: bool,
 }
 

@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 use mcap::records::{op, MessageHeader, Record};
 use mcap::{Attachment, Writer};
 
+use super::lock::{is_still_at, try_lock_exclusive};
 use super::read::{visit_one_record, LogReadError};
 use super::writer::write_options;
 use super::LogCompression;
@@ -69,6 +70,10 @@ pub enum RecoverError {
     SameFile(PathBuf),
     #[error("input has no readable MCAP data: {0}")]
     Unreadable(String),
+    /// A running logger (this process or another) holds the partial's lock: it is live, not a
+    /// crash's leftover.
+    #[error("{0} is the live file of a running logger")]
+    InUse(PathBuf),
 }
 
 struct Rewriter<W: std::io::Write + std::io::Seek> {
@@ -278,7 +283,9 @@ pub fn recover_file(input: &Path, output: &Path) -> Result<RecoverReport, Recove
 /// A partial whose recovery kept everything it holds is removed; one that lost data to damage
 /// ([`RecoverReport::lost_data`]) is renamed `*.mcap.damaged` (see `kept_input`), so nothing is
 /// deleted that was not recovered and it is not recovered again at the next start; one that
-/// could not be recovered stays. Returns (partial, report or error) per file.
+/// could not be recovered stays. A partial whose lock a running logger holds is live and left
+/// alone ([`RecoverError::InUse`]); one that vanished since the listing (finished by its writer)
+/// is skipped. Returns (partial, report or error) per file.
 pub fn recover_partials(dir: &Path) -> Vec<(PathBuf, Result<RecoverReport, RecoverError>)> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Vec::new();
@@ -290,32 +297,67 @@ pub fn recover_partials(dir: &Path) -> Vec<(PathBuf, Result<RecoverReport, Recov
     partials.sort();
     partials
         .into_iter()
-        .map(|partial| {
-            let name = partial.to_string_lossy();
-            let stem = name.trim_end_matches(".mcap.partial");
-            // An earlier recovery's output is never replaced.
-            let output = std::iter::once(format!("{stem}.recovered.mcap"))
-                .chain((1u32..).map(|n| format!("{stem}.recovered-{n}.mcap")))
-                .map(PathBuf::from)
-                .find(|p| !p.exists())
-                .expect("a free name");
-            let mut result = recover_file(&partial, &output);
-            match &mut result {
-                Ok(report) if report.lost_data() => {
-                    let kept = PathBuf::from(format!("{stem}.mcap.damaged"));
-                    if !kept.exists() && std::fs::rename(&partial, &kept).is_ok() {
-                        report.kept_input = Some(kept);
-                    } else {
-                        // Left as it is: recovered again at the next start, never deleted.
-                        report.kept_input = Some(partial.clone());
-                    }
+        .filter_map(|partial| {
+            // Held until the partial is removed or renamed, so its writer cannot be live then.
+            let held = match File::open(&partial) {
+                Ok(held) => held,
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => return None,
+                Err(source) => {
+                    return Some((
+                        partial.clone(),
+                        Err(RecoverError::Io {
+                            path: partial,
+                            source,
+                        }),
+                    ))
                 }
-                Ok(_) => {
-                    let _ = std::fs::remove_file(&partial);
+            };
+            match try_lock_exclusive(&held) {
+                Ok(true) if is_still_at(&held, &partial) => {}
+                Ok(true) => return None,
+                Ok(false) => return Some((partial.clone(), Err(RecoverError::InUse(partial)))),
+                Err(source) => {
+                    return Some((
+                        partial.clone(),
+                        Err(RecoverError::Io {
+                            path: partial,
+                            source,
+                        }),
+                    ))
                 }
-                Err(_) => {}
             }
-            (partial, result)
+            let result = recover_crashed(&partial);
+            drop(held);
+            Some((partial, result))
         })
         .collect()
+}
+
+/// Recovers one partial no writer holds (see [`recover_partials`]).
+fn recover_crashed(partial: &Path) -> Result<RecoverReport, RecoverError> {
+    let name = partial.to_string_lossy();
+    let stem = name.trim_end_matches(".mcap.partial");
+    // An earlier recovery's output is never replaced.
+    let output = std::iter::once(format!("{stem}.recovered.mcap"))
+        .chain((1u32..).map(|n| format!("{stem}.recovered-{n}.mcap")))
+        .map(PathBuf::from)
+        .find(|p| !p.exists())
+        .expect("a free name");
+    let mut result = recover_file(partial, &output);
+    match &mut result {
+        Ok(report) if report.lost_data() => {
+            let kept = PathBuf::from(format!("{stem}.mcap.damaged"));
+            if !kept.exists() && std::fs::rename(partial, &kept).is_ok() {
+                report.kept_input = Some(kept);
+            } else {
+                // Left as it is: recovered again at the next start, never deleted.
+                report.kept_input = Some(partial.to_path_buf());
+            }
+        }
+        Ok(_) => {
+            let _ = std::fs::remove_file(partial);
+        }
+        Err(_) => {}
+    }
+    result
 }

@@ -9,7 +9,7 @@ use std::time::Instant;
 use shm_types::{LatentFrame, RobotState, Status, TaskEmbedding};
 
 use super::record::DecisionRecord;
-use super::recover::{recover_partials, RecoverReport};
+use super::recover::{recover_partials, RecoverError, RecoverReport};
 use super::ring::{ring, RecordSink, RingConsumer};
 use super::writer::FileSink;
 use super::{LogContext, LogError, LoggerConfig};
@@ -159,7 +159,13 @@ impl Logger {
         };
         let recovered: Vec<_> = recovered
             .into_iter()
-            .map(|(path, r)| (path, r.map_err(|e| e.to_string())))
+            .filter_map(|(path, r)| match r {
+                Err(RecoverError::InUse(_)) => {
+                    tracing::info!(file = %path.display(), "left alone: a running logger writes it");
+                    None
+                }
+                r => Some((path, r.map_err(|e| e.to_string()))),
+            })
             .collect();
         for (path, result) in &recovered {
             match result {

@@ -15,6 +15,7 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 
 use super::disk::{DiskQuota, LogFileWriter};
+use super::lock::create_locked;
 use super::names::{rename_noreplace, unique_session};
 use super::record::{DecisionRecord, DECISION_RECORD_VERSION};
 use super::schema::*;
@@ -141,12 +142,9 @@ impl FileSink {
             path: path.to_path_buf(),
             source,
         };
-        // Never truncate a file left by another run (an unrecovered partial, say).
-        let file = File::options()
-            .write(true)
-            .create_new(true)
-            .open(&partial)
-            .map_err(|e| io(e, &partial))?;
+        // Never truncate a file left by another run (an unrecovered partial, say); locked while
+        // open, so another logger's start-up recovery knows it is live.
+        let file = create_locked(&partial).map_err(|e| io(e, &partial))?;
         let stat = file.try_clone().map_err(|e| io(e, &partial))?;
         let started = write_options(self.config.compression, self.config.chunk_bytes)
             .create(BufWriter::with_capacity(

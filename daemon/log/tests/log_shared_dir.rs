@@ -1,0 +1,78 @@
+//! Two daemons writing into one log directory (the shipped systemd unit gives every
+//! `--domain` instance `/var/log/weaver`): the second one's start-up recovery must take only
+//! partials a crashed writer left, never the live file of a running one.
+
+mod log_common;
+
+use std::time::Duration;
+
+use log_common::*;
+use weaver_log::read::{read_log, ReadOptions};
+use weaver_log::{LogContext, Logger, LoggerConfig};
+
+fn config(dir: &std::path::Path) -> LoggerConfig {
+    let mut config = LoggerConfig::new(dir);
+    config.flush_interval = Duration::from_millis(5);
+    config
+}
+
+fn push(p: &mut weaver_log::LogProducers, seqs: std::ops::RangeInclusive<u64>) {
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
+    for seq in seqs {
+        fill_decision(&mut record, seq);
+        assert!(p.decisions.push(&record));
+    }
+}
+
+fn partials(dir: &std::path::Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.ends_with(".mcap.partial"))
+        .collect();
+    names.sort();
+    names
+}
+
+#[test]
+fn a_second_logger_leaves_the_live_file_of_the_first_alone() {
+    let dir = temp_dir("log-shared-dir");
+    let (a, mut pa) = Logger::start(config(&dir), LogContext::default()).unwrap();
+    push(&mut pa, 1..=5);
+    // A's file exists, flushed at least once, when B starts.
+    let live = partials(&dir);
+    assert_eq!(live.len(), 1, "logger A has its file open: {live:?}");
+    std::thread::sleep(Duration::from_millis(50));
+
+    let (b, mut pb) = Logger::start(config(&dir), LogContext::default()).unwrap();
+    let now = partials(&dir);
+    assert!(
+        now.contains(&live[0]),
+        "logger B's start-up recovery took logger A's live file {live:?}: {now:?}"
+    );
+    push(&mut pa, 6..=10);
+    push(&mut pb, 101..=102);
+
+    let ra = a.shutdown().expect("logger A finishes its file");
+    let rb = b.shutdown().expect("logger B finishes its file");
+    let seqs = |files: &[std::path::PathBuf]| -> Vec<u64> {
+        files
+            .iter()
+            .flat_map(|f| read_log(f, ReadOptions::strict()).unwrap().decisions)
+            .map(|d| d.batch_seq)
+            .collect()
+    };
+    assert_eq!(
+        seqs(&ra.files),
+        (1..=10).collect::<Vec<_>>(),
+        "A lost decisions"
+    );
+    assert_eq!(seqs(&rb.files), [101, 102]);
+    let recovered: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.contains(".recovered"))
+        .collect();
+    assert!(recovered.is_empty(), "nothing had crashed: {recovered:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
