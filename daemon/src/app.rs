@@ -22,7 +22,7 @@ use crate::planner::weaver::{SamplerSettings, WeaverBackend};
 use weaver_decision::executor::ChunkExecutor;
 use weaver_decision::executor::{AdapterExecutor, ExecutorError};
 use weaver_decision::layout::{plan_layout, PlanLayout};
-use weaver_log::{attachment_names, LogAttachment, LogContext, Logger, LoggerConfig};
+use weaver_log::{Logger, LoggerConfig};
 use weaver_model::{ModelConfig, WeaverModel};
 
 /// Why the daemon could not start.
@@ -328,10 +328,6 @@ pub fn time_publication<E: ChunkExecutor>(executor: &mut E) -> Result<u64, Strin
     Ok(slowest)
 }
 
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
-}
-
 /// Final counters of a run.
 #[derive(Debug, Clone, Copy)]
 pub struct RunReport {
@@ -450,51 +446,12 @@ pub fn run(
             lc.simulate_write_delay = Duration::from_millis(config.log.simulate_write_delay_ms);
             lc.simulate_disk_full_after_bytes = (config.log.simulate_disk_full_after_bytes > 0)
                 .then_some(config.log.simulate_disk_full_after_bytes);
-            let mut context = LogContext::default();
-            context
-                .metadata
-                .insert("model_id".into(), hex(&model.model_id()));
-            context.metadata.insert(
-                "model_weights".into(),
-                config.model.weights.display().to_string(),
+            let context = crate::provenance::log_context(
+                &config,
+                &model.model_id(),
+                &model_yaml,
+                config_path,
             );
-            context.metadata.insert(
-                "model_config".into(),
-                config.model.config.display().to_string(),
-            );
-            context.metadata.insert(
-                "advantage_threshold".into(),
-                config
-                    .planner
-                    .advantage_threshold
-                    .map_or("none".into(), |t| t.to_string()),
-            );
-            context
-                .metadata
-                .insert("daemon_version".into(), env!("CARGO_PKG_VERSION").into());
-            // Replay reproduces the CPU backend bit for bit and refuses the others' logs.
-            context
-                .metadata
-                .insert("backend".into(), config.model.backend.name().into());
-            context.attachments.push(LogAttachment {
-                name: attachment_names::MODEL_CONFIG.into(),
-                media_type: "application/yaml".into(),
-                data: model_yaml.clone().into_bytes(),
-            });
-            if let Ok(norm) = std::fs::read(&config.model.norm_stats) {
-                context.attachments.push(LogAttachment {
-                    name: attachment_names::NORM_STATS.into(),
-                    media_type: "application/json".into(),
-                    data: norm,
-                });
-            }
-            if let Some(Ok(text)) = config_path.map(std::fs::read) {
-                context.attachments.push(LogAttachment {
-                    name: attachment_names::DAEMON_CONFIG.into(),
-                    media_type: "application/toml".into(),
-                    data: text,
-                });
-            }
             Some(Logger::start(lc, context).map_err(|e| StartError::Logger(e.to_string()))?)
         }
         None => None,

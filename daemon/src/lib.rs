@@ -12,3 +12,4 @@ pub mod cpus;
 pub mod io;
 pub mod observer;
 pub mod planner;
+pub mod provenance;

@@ -209,6 +209,16 @@ impl FileSink {
         info.insert("file_index".into(), index.to_string());
         info.insert("log_frames".into(), self.config.log_frames.to_string());
         info.insert("clock".into(), "CLOCK_MONOTONIC ns".into());
+        // One (realtime, monotonic) pair read back to back: places the file's monotonic stamps
+        // in wall-clock time (to the pair's microseconds), which the stamps alone cannot.
+        let realtime_ns = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        info.insert(
+            "clock_anchor_monotonic_ns".into(),
+            super::monotonic_ns().to_string(),
+        );
+        info.insert("clock_anchor_realtime_ns".into(), realtime_ns.to_string());
         writer.write_metadata(&Metadata {
             name: "weaver.log".into(),
             metadata: info,
