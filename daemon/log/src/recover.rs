@@ -155,35 +155,54 @@ pub fn recover_bytes<W: std::io::Write + std::io::Seek>(
     input: &[u8],
     out: W,
 ) -> Result<RecoverReport, RecoverError> {
-    if !input.starts_with(mcap::MAGIC) {
-        return Err(RecoverError::Unreadable("no MCAP magic".into()));
+    recover_stream(&mut &input[..], input.len() as u64, out)
+        .map_err(|e| e.unwrap_or_else(|io| unreachable!("reading a slice failed: {io}")))
+}
+
+/// Rewrites every readable record of the `input_bytes` long MCAP stream `input` into `out`,
+/// reading one top-level record at a time (a chunk, ~`chunk_bytes`): a partial of a GiB costs
+/// its largest record in memory, not its size. `Err(Err(io))` is a read error of the input.
+fn recover_stream<W: std::io::Write + std::io::Seek>(
+    input: &mut dyn std::io::Read,
+    input_bytes: u64,
+    out: W,
+) -> Result<RecoverReport, Result<RecoverError, std::io::Error>> {
+    let mut magic = [0u8; 8];
+    let magic_len = read_up_to(input, &mut magic).map_err(Err)?;
+    if magic[..magic_len] != *mcap::MAGIC {
+        return Err(Ok(RecoverError::Unreadable("no MCAP magic".into())));
     }
-    let writer = write_options(LogCompression::Lz4, 128 * 1024).create(out)?;
+    let writer = write_options(LogCompression::Lz4, 128 * 1024)
+        .create(out)
+        .map_err(|e| Ok(e.into()))?;
     let mut rw = Rewriter {
         out: writer,
         schemas: BTreeMap::new(),
         channels: BTreeMap::new(),
         report: RecoverReport {
-            input_bytes: input.len() as u64,
+            input_bytes,
             ..RecoverReport::default()
         },
     };
     let mut write_error: Option<mcap::McapError> = None;
-    let mut pos = mcap::MAGIC.len();
+    let mut pos = mcap::MAGIC.len() as u64;
     let mut stop = None;
-    while pos < input.len() {
-        let rest = &input[pos..];
-        let Some(head) = rest.get(..RECORD_HEAD) else {
+    // One record at a time, reused: grows to the largest record read (≤ RECORD_LENGTH_LIMIT).
+    let mut record: Vec<u8> = Vec::new();
+    while pos < input_bytes {
+        let left = input_bytes - pos;
+        let mut head = [0u8; RECORD_HEAD];
+        let got = read_up_to(input, &mut head).map_err(Err)?;
+        if got < RECORD_HEAD {
             stop = Some(Stop::TornTail(format!(
-                "torn tail: {} bytes of a record head at byte {pos}",
-                rest.len()
+                "torn tail: {got} bytes of a record head at byte {pos}"
             )));
             break;
-        };
+        }
         let opcode = head[0];
         let len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes"));
-        let body = rest.len() - RECORD_HEAD;
-        if len > body as u64 {
+        let body = left - RECORD_HEAD as u64;
+        if len > body {
             // An open chunk keeps the writer's placeholder length (all ones); a record cut by the
             // crash declares a length a record can have. Anything else is a damaged length field.
             let torn = len == u64::MAX || len <= super::read::RECORD_LENGTH_LIMIT as u64;
@@ -198,7 +217,7 @@ pub fn recover_bytes<W: std::io::Write + std::io::Seek>(
         }
         if opcode == op::DATA_END || opcode == op::FOOTER {
             // The summary only repeats (and indexes) what the data section holds.
-            pos = input.len();
+            pos = input_bytes;
             break;
         }
         if !(op::HEADER..=op::DATA_END).contains(&opcode) {
@@ -207,7 +226,25 @@ pub fn recover_bytes<W: std::io::Write + std::io::Seek>(
             )));
             break;
         }
-        let record = &rest[..RECORD_HEAD + len as usize];
+        let whole = RECORD_HEAD as u64 + len;
+        if len > super::read::RECORD_LENGTH_LIMIT as u64 {
+            // Larger than the reader takes: skipped unread, like a record that fails to parse.
+            std::io::copy(
+                &mut std::io::Read::take(&mut *input, len),
+                &mut std::io::sink(),
+            )
+            .map_err(Err)?;
+            rw.report.skipped_records += 1;
+            rw.report.skipped_by.get_or_insert_with(|| {
+                format!("record 0x{opcode:02x} at byte {pos}: {len} bytes, over the record limit")
+            });
+            pos += whole;
+            continue;
+        }
+        record.clear();
+        record.extend_from_slice(&head);
+        record.resize(whole as usize, 0);
+        input.read_exact(&mut record[RECORD_HEAD..]).map_err(Err)?;
         let mut visit = |record: Record<'_>| -> Result<(), LogReadError> {
             rw.record(record).map_err(|e| {
                 let msg = e.to_string();
@@ -215,9 +252,9 @@ pub fn recover_bytes<W: std::io::Write + std::io::Seek>(
                 LogReadError::Aborted(msg)
             })
         };
-        let read = visit_one_record(record, &mut visit);
+        let read = visit_one_record(&record, &mut visit);
         if let Some(err) = write_error {
-            return Err(RecoverError::Write(err));
+            return Err(Ok(RecoverError::Write(err)));
         }
         if let Err(err) = read {
             rw.report.skipped_records += 1;
@@ -225,9 +262,9 @@ pub fn recover_bytes<W: std::io::Write + std::io::Seek>(
                 .skipped_by
                 .get_or_insert_with(|| format!("record 0x{opcode:02x} at byte {pos}: {err}"));
         }
-        pos += record.len();
+        pos += whole;
     }
-    rw.report.read_bytes = pos as u64;
+    rw.report.read_bytes = pos;
     if let Some(stop) = stop {
         let why = match stop {
             Stop::TornTail(why) => why,
@@ -237,12 +274,26 @@ pub fn recover_bytes<W: std::io::Write + std::io::Seek>(
             }
         };
         if rw.report.messages == 0 && rw.channels.is_empty() && rw.report.metadata == 0 {
-            return Err(RecoverError::Unreadable(why));
+            return Err(Ok(RecoverError::Unreadable(why)));
         }
         rw.report.stopped_by = Some(why);
     }
-    rw.out.finish()?;
+    rw.out.finish().map_err(|e| Ok(e.into()))?;
     Ok(rw.report)
+}
+
+/// Fills `buf` from `input` as far as it goes: fewer bytes only at the end of the input.
+fn read_up_to(input: &mut dyn std::io::Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut got = 0;
+    while got < buf.len() {
+        match input.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(got)
 }
 
 /// Recovers the file at `input` into a new file at `output` (which must differ from `input`).
@@ -260,14 +311,20 @@ pub fn recover_file(input: &Path, output: &Path) -> Result<RecoverReport, Recove
     if same {
         return Err(RecoverError::SameFile(input.to_path_buf()));
     }
-    let bytes = std::fs::read(input).map_err(io(input))?;
+    let file = File::open(input).map_err(io(input))?;
+    let input_bytes = file.metadata().map_err(io(input))?.len();
+    let mut reader = std::io::BufReader::with_capacity(256 * 1024, file);
     // Write next to the target and rename, so a failed recovery leaves no half-written output.
     let tmp = output.with_extension("mcap.recovering");
     let file = File::create(&tmp).map_err(io(&tmp))?;
     let mut out = BufWriter::new(file);
-    let report = match recover_bytes(&bytes, &mut out) {
+    let report = match recover_stream(&mut reader, input_bytes, &mut out) {
         Ok(report) => report,
         Err(err) => {
+            let err = err.unwrap_or_else(|source| RecoverError::Io {
+                path: input.to_path_buf(),
+                source,
+            });
             drop(out);
             let _ = std::fs::remove_file(&tmp);
             return Err(err);
