@@ -118,6 +118,8 @@ pub fn fill_record(
     r.history_frame_seqs[..nh].copy_from_slice(&info.history_frame_seqs[..nh]);
     r.reason = d.reason;
     r.chosen_index = d.chosen_index;
+    r.model_reason = info.built.reason;
+    r.model_chosen_index = info.built.chosen_index;
     r.late = info.late as u32;
     r.n_candidates = d.n_candidates;
     r.evaluated_candidates = d.evaluated_candidates;

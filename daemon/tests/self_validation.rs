@@ -522,6 +522,12 @@ fn an_unplannable_choice_is_counted_and_not_recorded_as_executed() {
             k as u64 + 1
         );
         assert_eq!(status.decisions_self_refused, 0, "the hold itself is valid");
+        // The log keeps the model's choice beside the hold, for replay to check.
+        assert_eq!(
+            records.choices.last(),
+            Some(&(DecisionReason::FallbackUnplannable as u32, reason as u32, 2)),
+            "{reason:?}"
+        );
     }
     assert_eq!(outbox.executor.holds, 2);
 

@@ -50,6 +50,8 @@ fn decision(r: &mut DecisionRecord, i: u64, late: bool) {
     };
     r.reason = reason as u32;
     r.chosen_index = chosen;
+    r.model_reason = r.reason;
+    r.model_chosen_index = chosen;
     r.n_candidates = 4;
     r.evaluated_candidates = 4;
     r.advantages[..4].copy_from_slice(&[0.0, 0.25, 0.5, 0.75]);
@@ -324,8 +326,8 @@ impl DecisionReplayer for Scripted {
         assert_eq!(seqs, r.history_frame_seqs());
         assert_eq!(inputs.task.header.seq, r.task_seq);
         let mut outcome = ReplayOutcome {
-            reason: r.reason,
-            chosen_index: r.chosen_index,
+            reason: r.model_reason,
+            chosen_index: r.model_chosen_index,
             evaluated_candidates: r.evaluated_candidates,
             advantages: r.advantages,
         };
@@ -374,7 +376,10 @@ fn replay_comparison_is_bit_exact_and_finds_missing_inputs() {
         .iter()
         .map(|m| (m.batch_seq, m.field.as_str()))
         .collect();
-    assert_eq!(fields, vec![(7, "advantages[3]"), (9, "chosen_index")]);
+    assert_eq!(
+        fields,
+        vec![(7, "advantages[3]"), (9, "model_chosen_index")]
+    );
     assert!(!report.all_agree());
 
     // Without the bulk channel nothing can be replayed, and the report says why.

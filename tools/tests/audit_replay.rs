@@ -150,6 +150,8 @@ fn logged_decision_by(
     r.task_seq = 1;
     r.reason = DecisionReason::Best as u32;
     r.chosen_index = scores.best as u32;
+    r.model_reason = r.reason;
+    r.model_chosen_index = r.chosen_index;
     r.n_candidates = b as u32;
     r.evaluated_candidates = b as u32;
     r.n_memory = m as u32;
@@ -284,4 +286,61 @@ fn a_log_of_another_backend_is_refused_not_reported_as_mismatches() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+// What the outbox writes when the model's choice cannot be executed: the smoother could not
+// plan it (`fallback_unplannable`) or the trajectory failed the self-check
+// (`fallback_compute_fault`), and a hold went out as candidate 0. The model's own choice is in
+// the record beside it: replay checks that choice and the relabel, not a mismatch.
+#[test]
+fn an_unplannable_or_self_refused_choice_replays_as_agreeing() {
+    for (name, relabel) in [
+        ("unplannable", DecisionReason::FallbackUnplannable),
+        ("self-refused", DecisionReason::FallbackComputeFault),
+    ] {
+        let file = logged_decision(&temp_dir(&format!("audit-replay-{name}")), |r| {
+            r.reason = relabel as u32;
+            r.chosen_index = 0;
+        });
+        let out = replay(&file);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert_eq!(
+            out.status.code(),
+            Some(0),
+            "{name}: {stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            stdout.contains("replayed 1 decisions")
+                && stdout.contains("0 mismatches")
+                && stdout.contains("1 relabelled"),
+            "{name}: {stdout}"
+        );
+    }
+}
+
+// The model's recorded choice is checked like any other: a record whose model choice differs
+// from what the scores give is a mismatch, relabelled or not; and a relabel the outbox never
+// makes (a hold that is not candidate 0, or to a reason that is not a hold's) is one too.
+#[test]
+fn a_wrong_model_choice_or_an_impossible_relabel_is_a_mismatch() {
+    let wrong = logged_decision(&temp_dir("audit-replay-model-choice"), |r| {
+        r.model_chosen_index = (r.model_chosen_index + 1) % 4;
+        r.reason = DecisionReason::FallbackUnplannable as u32;
+        r.chosen_index = 0;
+    });
+    let out = replay(&wrong);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    assert!(
+        stdout.contains("MISMATCH batch 1 model_chosen_index"),
+        "{stdout}"
+    );
+    let impossible = logged_decision(&temp_dir("audit-replay-relabel"), |r| {
+        r.reason = DecisionReason::FallbackNoTask as u32;
+    });
+    let out = replay(&impossible);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    assert!(stdout.contains("MISMATCH batch 1 reason"), "{stdout}");
 }

@@ -5,7 +5,6 @@ use core::sync::atomic::AtomicBool;
 use std::path::Path;
 
 use shm_types::limits::{MAX_CANDIDATES, STATE_DIM};
-use shm_types::DecisionReason;
 
 use weaver_log::attachment_names;
 use weaver_log::read::LogFile;
@@ -230,7 +229,9 @@ impl DecisionReplayer for ModelReplayer {
             &mut |_| GroupControl::Continue,
         )
         .map_err(|e| e.to_string())?;
-        let degraded = r.reason == DecisionReason::BestDegraded as u32;
+        // Degraded means fewer scored than the batch held (the cost model's cut or an anytime
+        // stop), so the label is checked against the counts, not copied from the record.
+        let degraded = r.evaluated_candidates < r.n_candidates;
         let (chosen, reason) = choose(
             &advantages[..b],
             outcome.best,

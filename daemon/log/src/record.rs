@@ -10,9 +10,9 @@ use shm_types::{DecisionReason, SetpointTrajectory};
 
 use shm_types::wire::PlainData;
 
-/// Layout version of [`DecisionRecord`]; the MCAP schema names it (`weaver.DecisionRecord.v2`; v2 added
-/// `trial_id` and `action_alignment`).
-pub const DECISION_RECORD_VERSION: u32 = 2;
+/// Layout version of [`DecisionRecord`]; the MCAP schema names it (`weaver.DecisionRecord.v3`; v2 added
+/// `trial_id` and `action_alignment`, v3 `model_reason` and `model_chosen_index`).
+pub const DECISION_RECORD_VERSION: u32 = 3;
 
 /// Scored frames per candidate capacity: history frames n_h plus imagined frames h.
 pub const MAX_FRAMES: usize = 16;
@@ -120,6 +120,13 @@ pub struct DecisionRecord {
     pub reason: u32,
     /// Index of the executed candidate (0 for every fallback).
     pub chosen_index: u32,
+    /// The reason the decision was built with, before the executor replaced it: a model choice
+    /// that could not be planned (`fallback_unplannable`) or failed the self-check
+    /// (`fallback_compute_fault`) goes out as a candidate-0 hold, and replay checks this, the
+    /// model's own choice. Equal to `reason` when nothing was replaced.
+    pub model_reason: u32,
+    /// The candidate the decision was built with (see `model_reason`).
+    pub model_chosen_index: u32,
     /// 1 if this is a compute result that arrived after the fallback was sent (never published).
     pub late: u32,
     /// Candidates in the batch.
@@ -169,7 +176,7 @@ pub struct DecisionRecord {
 /// Sum of the field sizes; equal to `size_of` exactly when there is no padding.
 const DECISION_RECORD_FIELD_BYTES: usize = 12 * 8
     + (MAX_MEMORY_FRAMES + MAX_HISTORY_FRAMES) * 8
-    + 16 * 4
+    + 18 * 4
     + MODEL_ID_BYTES
     + (MAX_CANDIDATES
         + 2 * MAX_CANDIDATES * MAX_FRAMES
@@ -285,6 +292,9 @@ impl DecisionRecord {
         if self.reason().is_none() {
             return Err(RecordError::Reason(self.reason));
         }
+        if DecisionReason::from_u32(self.model_reason).is_none() {
+            return Err(RecordError::Reason(self.model_reason));
+        }
         let counts = [
             ("n_candidates", self.n_candidates, MAX_CANDIDATES),
             (
@@ -295,6 +305,11 @@ impl DecisionRecord {
             (
                 "chosen_index",
                 self.chosen_index,
+                (self.n_candidates as usize).saturating_sub(1),
+            ),
+            (
+                "model_chosen_index",
+                self.model_chosen_index,
                 (self.n_candidates as usize).saturating_sub(1),
             ),
             ("n_steps", self.n_steps, MAX_CHUNK_STEPS),

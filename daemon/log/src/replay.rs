@@ -53,7 +53,8 @@ pub trait DecisionReplayer {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mismatch {
     pub batch_seq: u64,
-    /// `chosen_index`, `reason`, `evaluated_candidates` or `advantages[i]`.
+    /// `model_chosen_index`, `model_reason`, `reason` (a relabel the outbox never makes) or
+    /// `advantages[i]`.
     pub field: String,
     pub logged: String,
     pub replayed: String,
@@ -70,6 +71,9 @@ pub struct ReplayReport {
     /// another model, or a replayer error.
     pub not_replayable: Vec<(u64, String)>,
     pub mismatches: Vec<Mismatch>,
+    /// Checked decisions whose model choice went out as a hold ([`Relabel::Hold`]): their
+    /// scores and the model's choice are compared, the hold is what the executor made of it.
+    pub relabelled: u64,
 }
 
 impl ReplayReport {
@@ -248,26 +252,33 @@ pub fn compare(record: &DecisionRecord, outcome: &ReplayOutcome) -> Vec<Mismatch
             replayed,
         })
     };
-    if outcome.chosen_index != record.chosen_index {
+    // The model's choice, as the selection rule made it from these scores.
+    if outcome.chosen_index != record.model_chosen_index {
         push(
-            "chosen_index".into(),
-            record.chosen_index.to_string(),
+            "model_chosen_index".into(),
+            record.model_chosen_index.to_string(),
             outcome.chosen_index.to_string(),
         );
     }
-    if outcome.reason != record.reason {
+    if outcome.reason != record.model_reason {
         push(
-            "reason".into(),
-            record.reason.to_string(),
+            "model_reason".into(),
+            record.model_reason.to_string(),
             outcome.reason.to_string(),
         );
     }
-    if outcome.evaluated_candidates != record.evaluated_candidates {
-        push(
-            "evaluated_candidates".into(),
-            record.evaluated_candidates.to_string(),
-            outcome.evaluated_candidates.to_string(),
-        );
+    // What went out: that choice, or the candidate-0 hold the outbox puts in place of a model
+    // choice it cannot execute, and nothing else.
+    match relabel(record) {
+        Relabel::None | Relabel::Hold => {}
+        Relabel::Impossible => push(
+            "reason".into(),
+            format!("{} (candidate {})", record.reason, record.chosen_index),
+            format!(
+                "{} (candidate {}) or a hold",
+                record.model_reason, record.model_chosen_index
+            ),
+        ),
     }
     let n = (record
         .evaluated_candidates
@@ -284,6 +295,37 @@ pub fn compare(record: &DecisionRecord, outcome: &ReplayOutcome) -> Vec<Mismatch
         }
     }
     out
+}
+
+/// How what went out relates to the choice the decision was built with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Relabel {
+    /// Sent as built.
+    None,
+    /// A model choice replaced by the candidate-0 hold: the smoother could not plan it
+    /// (`fallback_unplannable`) or its trajectory failed the self-check
+    /// (`fallback_compute_fault`).
+    Hold,
+    /// A difference the outbox never makes.
+    Impossible,
+}
+
+/// How `record`'s published reason and candidate relate to its built ones.
+pub fn relabel(record: &DecisionRecord) -> Relabel {
+    use shm_types::DecisionReason as R;
+    if record.reason == record.model_reason && record.chosen_index == record.model_chosen_index {
+        return Relabel::None;
+    }
+    let built_a_model_choice = R::from_u32(record.model_reason).is_some_and(R::is_model_choice);
+    let hold = [
+        R::FallbackUnplannable as u32,
+        R::FallbackComputeFault as u32,
+    ];
+    if built_a_model_choice && hold.contains(&record.reason) && record.chosen_index == 0 {
+        Relabel::Hold
+    } else {
+        Relabel::Impossible
+    }
 }
 
 /// Replays every decision of `files` with `replayer`.
@@ -313,6 +355,9 @@ pub fn replay_logs(files: &[LogFile], replayer: &mut dyn DecisionReplayer) -> Re
         match replayer.replay(&inputs) {
             Ok(outcome) => {
                 report.checked += 1;
+                if relabel(record) == Relabel::Hold {
+                    report.relabelled += 1;
+                }
                 report.mismatches.extend(compare(record, &outcome));
             }
             Err(why) => report

@@ -48,7 +48,7 @@ pub fn raw_schema_text(schema: &RawSchema) -> String {
 }
 
 pub const RAW_DECISION: RawSchema = RawSchema {
-    name: "weaver.DecisionRecord.v2",
+    name: "weaver.DecisionRecord.v3",
     size: DECISION_RECORD_BYTES,
     doc: "layout: weaver_log::record::DecisionRecord (weaver daemon crate)",
 };

@@ -53,8 +53,8 @@ impl DecisionReplayer for ContentModel {
         }
         // Selection is not what this model stands in for: it echoes the logged choice.
         Ok(ReplayOutcome {
-            reason: r.reason,
-            chosen_index: r.chosen_index,
+            reason: r.model_reason,
+            chosen_index: r.model_chosen_index,
             evaluated_candidates: r.evaluated_candidates,
             advantages,
         })

@@ -26,6 +26,10 @@ pub struct DecisionInfo<'a> {
     pub decision: &'a PlanDecision,
     /// The batch answered (as received; for `FallbackInvalidInput` it failed validation).
     pub batch: &'a CandidateBatch,
+    /// The choice the decision was built with. `decision` carries what went out: a model choice
+    /// the executor could not plan or the self-check refused goes out as a candidate-0 hold with
+    /// its own reason, and the log keeps this one beside it for replay to check.
+    pub built: BuiltChoice,
     /// The compute job and result, when the model ran to completion.
     pub computed: Option<(&'a PlanJob, &'a PlanResult)>,
     /// Sequence numbers of the memory frames `[M]` and history frames `[n_h]` used.
@@ -37,6 +41,14 @@ pub struct DecisionInfo<'a> {
     /// or its deadline fallback); `None`: no job was staged, the current ones apply. A task or
     /// a trial can change while the job computes, so the record must not take the newest.
     pub staged: Option<StagedContext>,
+}
+
+/// A decision's reason and candidate as the planner chose them, before the executor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BuiltChoice {
+    /// `DecisionReason` as `u32`.
+    pub reason: u32,
+    pub chosen_index: u32,
 }
 
 /// The task message and trial a job was staged with.

@@ -16,8 +16,8 @@ use weaver_decision::executor::{ChunkExecutor, ExecuteError};
 use weaver_decision::layout::ADAPTER_FRAMES;
 
 pub use super::answer::{
-    Answer, DecisionContext, DecisionInfo, DecisionObserver, DecisionSink, DecisionStamp,
-    Provenance, StagedContext,
+    Answer, BuiltChoice, DecisionContext, DecisionInfo, DecisionObserver, DecisionSink,
+    DecisionStamp, Provenance, StagedContext,
 };
 
 /// Whether a decision went out with the trajectory it was built with.
@@ -55,6 +55,8 @@ pub struct Outbox<E: ChunkExecutor> {
     /// answered after it is the daemon's miss (`Status::decisions_late`).
     margin_ns: u64,
     decision: Box<PlanDecision>,
+    /// The reason and candidate `decision` was built with (it may go out with others).
+    built: BuiltChoice,
     decision_seq: u64,
     wm_scratch: [[f32; STATE_DIM]; ADAPTER_FRAMES],
     check: SelfCheck,
@@ -89,6 +91,10 @@ impl<E: ChunkExecutor> Outbox<E> {
             stamp,
             margin_ns,
             decision: PlanDecision::boxed_zeroed(),
+            built: BuiltChoice {
+                reason: 0,
+                chosen_index: 0,
+            },
             decision_seq: 0,
             wm_scratch: [[0.0; STATE_DIM]; ADAPTER_FRAMES],
             check: SelfCheck::new(limits),
@@ -165,6 +171,10 @@ impl<E: ChunkExecutor> Outbox<E> {
         d.noise_seed = decision_seed(self.stamp.base_seed, batch.header.seq);
         d.chosen_index = chosen as u32;
         d.reason = reason as u32;
+        self.built = BuiltChoice {
+            reason: d.reason,
+            chosen_index: d.chosen_index,
+        };
         d.n_candidates = (batch.n_candidates as usize).clamp(1, MAX_CANDIDATES) as u32;
         d.evaluated_candidates = 0;
         d.denoise_steps = self.stamp.denoise_steps as u32;
@@ -383,6 +393,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         observer.on_decision(&DecisionInfo {
             decision: &self.decision,
             batch,
+            built: self.built,
             computed: provenance.computed,
             memory_frame_seqs: provenance.memory_frame_seqs,
             history_frame_seqs: provenance.history_frame_seqs,
@@ -449,6 +460,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         cx.observer.on_decision(&DecisionInfo {
             decision: &self.decision,
             batch,
+            built: self.built,
             computed: provenance.computed,
             memory_frame_seqs: provenance.memory_frame_seqs,
             history_frame_seqs: provenance.history_frame_seqs,

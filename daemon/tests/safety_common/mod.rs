@@ -195,11 +195,18 @@ pub struct Records {
     pub late: usize,
     /// `DecisionInfo::staged` of every record, in order.
     pub staged: Vec<Option<daemon::planner::outbox::StagedContext>>,
+    /// (published reason, built reason, built candidate) of every record, in order.
+    pub choices: Vec<(u32, u32, u32)>,
 }
 
 impl DecisionObserver for Records {
     fn on_decision(&mut self, info: &DecisionInfo<'_>) {
         self.staged.push(info.staged);
+        self.choices.push((
+            info.decision.reason,
+            info.built.reason,
+            info.built.chosen_index,
+        ));
         if info.late {
             self.late += 1;
         } else {

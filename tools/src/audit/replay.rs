@@ -55,6 +55,15 @@ pub fn render(report: &ReplayReport) -> String {
         report.not_replayable.len(),
         report.mismatches.len()
     );
+    if report.relabelled > 0 {
+        out.push_str(&format!(
+            "{} relabelled: the model's choice replayed, a hold went out instead (fallback_unplannable or fallback_compute_fault)\n",
+            report.relabelled
+        ));
+    }
+    out.push_str(
+        "checked per decision: every advantage bit for bit, the model's reason and candidate; the candidate count is the record's\n",
+    );
     for (seq, why) in &report.not_replayable {
         out.push_str(&format!("not replayable: batch {seq}: {why}\n"));
     }

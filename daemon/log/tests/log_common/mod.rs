@@ -36,6 +36,8 @@ pub fn fill_decision(r: &mut DecisionRecord, seq: u64) {
     r.n_candidates = 4;
     r.evaluated_candidates = 4;
     r.chosen_index = (seq % 4) as u32;
+    // Sent as built (nothing replaced it).
+    r.model_chosen_index = r.chosen_index;
     r.n_memory = 6;
     r.n_history = 2;
     r.horizon_frames = 3;
