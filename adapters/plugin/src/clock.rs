@@ -70,6 +70,9 @@ pub(crate) struct Tick {
     /// The plugin's time for this call [ns].
     pub t_ns: u64,
     pub event: ClockEvent,
+    /// Loop periods this call advanced the time by (`Followed`: 1, or more after lost ticks;
+    /// 0 for the other events).
+    pub periods: u64,
 }
 
 /// See the module documentation.
@@ -122,7 +125,10 @@ impl LoopClock {
         self.rate_ns = (self.rate_ns + KI * self.offset_ns).clamp(-rate_max, rate_max);
         // n·(period − 1000 ppm) − KP·clamp > 0: the time always moves forward.
         self.advance(predicted + KP * self.offset_ns);
-        self.at(ClockEvent::Followed)
+        Tick {
+            periods: n as u64,
+            ..self.at(ClockEvent::Followed)
+        }
     }
 
     fn implausible(&mut self, now_ns: u64, period: u64) -> Tick {
@@ -158,6 +164,7 @@ impl LoopClock {
         Tick {
             t_ns: self.t_ns,
             event,
+            periods: 0,
         }
     }
 }

@@ -90,6 +90,11 @@ pub struct PluginConfig {
     /// time runs on by one period), and a restart of the time base when it persists. Up to it, a
     /// step is followed as lost ticks.
     pub max_clock_step_ns: u64,
+    /// Calls in a row that each skipped periods before the loop is taken for one slower than
+    /// `loop_period_ns` and the plugin holds ([`LOOP_RATE_CALLS`] by default; 0 = never). Only
+    /// for a robot that takes each command when it is given, not on a fixed grid (a simulator):
+    /// hardware that repeats the last command every period needs the check.
+    pub loop_rate_calls: u32,
 }
 
 impl Default for PluginConfig {
@@ -101,6 +106,7 @@ impl Default for PluginConfig {
             max_activation_lead_ns: 2_000_000_000,
             loop_period_ns: 1_000_000,
             max_clock_step_ns: 1_000_000_000,
+            loop_rate_calls: LOOP_RATE_CALLS,
         }
     }
 }
@@ -156,7 +162,24 @@ pub struct PluginStats {
     /// readings in a row): the loop held its latest command and dropped what was planned on the
     /// old time. Not counted: the start at open and after a reset.
     pub clock_resyncs: u64,
+    /// Loop periods no `setpoint` call fell on (a call that came n periods after the previous
+    /// one adds n − 1): lost packets of a 1 kHz loop, or a loop slower than its period.
+    pub cycles_skipped: u64,
+    /// Times the loop was taken for one slower than its period ([`PluginConfig::loop_period_ns`]:
+    /// [`PluginConfig::loop_rate_calls`] calls in a row that each skipped): the plugin then held its latest
+    /// command and refused every trajectory (`PERIOD_OUT_OF_RANGE`) until the loop had called at
+    /// its period again for [`LOOP_RATE_RECOVERY_CALLS`] calls.
+    pub loop_rate_faults: u64,
 }
+
+/// Calls in a row that each skipped periods before the loop is taken for a slow one. A lost
+/// packet makes one such call (libfranka's period then reads 2–3 ms); a loop at 500 or 100 Hz
+/// makes every call one, and a hardware interface that repeats the command at 1 kHz turns each
+/// into a jump and a standstill on the robot's grid.
+pub const LOOP_RATE_CALLS: u32 = 3;
+
+/// Calls in a row at the loop's period after which a slow loop counts as running at it again.
+pub const LOOP_RATE_RECOVERY_CALLS: u32 = 100;
 
 impl PluginStats {
     /// Bytes of the first C layout (up to `active_decision_seq`), `WEAVER_PLUGIN_STATS_V1_SIZE`.
@@ -221,6 +244,8 @@ impl Shared {
             decisions_without_setpoints: c(counter::NO_SETPOINTS),
             clock_glitches: c(counter::CLOCK_GLITCHES),
             clock_resyncs: c(counter::CLOCK_RESYNCS),
+            cycles_skipped: c(counter::CYCLES_SKIPPED),
+            loop_rate_faults: c(counter::LOOP_RATE_FAULTS),
         }
     }
 

@@ -65,6 +65,11 @@ pub(crate) struct LoopSide {
     last_q: [f64; ARM_JOINTS],
     /// The instant each call commands.
     clock: LoopClock,
+    /// Calls in a row that skipped periods, and calls in a row at the period since.
+    skipping_calls: u32,
+    steady_calls: u32,
+    /// The loop calls slower than its period: hold, start nothing (see [`Self::watch_rate`]).
+    slow_loop: bool,
 }
 
 impl LoopSide {
@@ -80,6 +85,9 @@ impl LoopSide {
             last_gripper: f64::NAN,
             last_q: [f64::NAN; ARM_JOINTS],
             clock: LoopClock::default(),
+            skipping_calls: 0,
+            steady_calls: 0,
+            slow_loop: false,
         }
     }
 
@@ -158,7 +166,9 @@ impl LoopSide {
         // SAFETY: `pending` is reader-owned and this is the reader.
         let slot = unsafe { shared.exchange.reader_slot(self.reader.pending) };
         let t_a = slot.trajectory.activation_ns;
-        let reason = if t_a < self.last_command_ns.unwrap_or(now_ns)
+        let reason = if self.slow_loop {
+            Some(RefusalReason::PeriodOutOfRange)
+        } else if t_a < self.last_command_ns.unwrap_or(now_ns)
             || past_first_interval(&slot.trajectory, now_ns)
         {
             Some(RefusalReason::Late)
@@ -215,9 +225,36 @@ impl LoopSide {
             ClockEvent::Anchored if self.last_command_ns.is_some_and(|t| tick.t_ns < t) => {
                 self.last_command_ns = None;
             }
-            ClockEvent::Anchored | ClockEvent::Followed | ClockEvent::SameTick => {}
+            ClockEvent::Followed => self.watch_rate(shared, config, tick.periods),
+            ClockEvent::Anchored | ClockEvent::SameTick => {}
         }
         tick.t_ns
+    }
+
+    /// Counts the periods a call skipped and tells a slow loop from lost packets: after
+    /// [`PluginConfig::loop_rate_calls`] calls in a row that each skipped, the loop runs slower than
+    /// its period. No command stream it receives can then stay inside the limits on the robot's
+    /// grid (a held command jumps at every call), except a constant one: the latest command is
+    /// held and nothing starts ([`RefusalReason::PeriodOutOfRange`] at arrival) until it has
+    /// called at its period for [`super::LOOP_RATE_RECOVERY_CALLS`] calls.
+    fn watch_rate(&mut self, shared: &Shared, config: &PluginConfig, periods: u64) {
+        if periods > 1 {
+            shared.add(counter::CYCLES_SKIPPED, periods - 1);
+            self.steady_calls = 0;
+            self.skipping_calls = self.skipping_calls.saturating_add(1);
+            let calls = config.loop_rate_calls;
+            if !self.slow_loop && calls > 0 && self.skipping_calls >= calls {
+                self.slow_loop = true;
+                shared.bump(counter::LOOP_RATE_FAULTS);
+                self.hold_latest_command(shared, config);
+            }
+        } else {
+            self.skipping_calls = 0;
+            self.steady_calls = self.steady_calls.saturating_add(1);
+            if self.slow_loop && self.steady_calls >= super::LOOP_RATE_RECOVERY_CALLS {
+                self.slow_loop = false;
+            }
+        }
     }
 
     /// The caller's clock jumped and the time base restarted on it: what was planned on the old
@@ -228,6 +265,13 @@ impl LoopSide {
     /// command's time is forgotten: it was on the old time, and kept it would refuse every later
     /// trajectory as late (a clock that jumped back) until the new time caught up.
     fn restart_on_clock_jump(&mut self, shared: &Shared, config: &PluginConfig) {
+        self.hold_latest_command(shared, config);
+        self.last_command_ns = None;
+    }
+
+    /// Holds the latest command (continuous: what the arm was last told) and drops the active
+    /// and the pending trajectory (a pending one counts as superseded).
+    fn hold_latest_command(&mut self, shared: &Shared, config: &PluginConfig) {
         if let (Some(active), Some(last)) = (self.active, self.last_command_ns) {
             let (held, _) = self.executed_at(shared, config, &active, last);
             self.hold = held;
@@ -239,7 +283,6 @@ impl LoopSide {
         self.pending_valid = false;
         self.active = None;
         shared.active_seq.store(0, Ordering::Relaxed);
-        self.last_command_ns = None;
         self.moving = false;
     }
 
@@ -390,6 +433,9 @@ impl LoopSide {
         self.moving = false;
         // The time base starts again at the next reading: the loop was down for an unknown time.
         self.clock.restart();
+        // A slow loop stays taken for one until it has called at its period again.
+        self.skipping_calls = 0;
+        self.steady_calls = 0;
         // The gripper command is kept: the gripper is its own device, a reflex of the arm does
         // not move it, and re-latching its measured closedness would open a grasp (an object
         // keeps it short of its command) in one step.

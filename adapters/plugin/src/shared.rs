@@ -18,7 +18,9 @@ pub(crate) mod counter {
     pub const NO_SETPOINTS: usize = 7;
     pub const CLOCK_GLITCHES: usize = 8;
     pub const CLOCK_RESYNCS: usize = 9;
-    pub const COUNT: usize = 10;
+    pub const CYCLES_SKIPPED: usize = 10;
+    pub const LOOP_RATE_FAULTS: usize = 11;
+    pub const COUNT: usize = 12;
 }
 
 /// Bits of the decision sequence kept next to the reason code in [`Shared::last_refusal`].
@@ -57,7 +59,11 @@ impl Default for Shared {
 
 impl Shared {
     pub(crate) fn bump(&self, which: usize) {
-        self.counters[which].fetch_add(1, Ordering::Relaxed);
+        self.add(which, 1);
+    }
+
+    pub(crate) fn add(&self, which: usize, n: u64) {
+        self.counters[which].fetch_add(n, Ordering::Relaxed);
     }
 
     pub(crate) fn count(&self, which: usize) -> u64 {

@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use adapters::Plugin;
+use adapters::{Plugin, PluginConfig};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -87,7 +87,14 @@ struct Pose {
 }
 
 fn robot_loop(domain: String, pose: Arc<Mutex<Pose>>, stop: Arc<AtomicBool>) -> Result<(), String> {
-    let mut plugin = Plugin::open(&domain).map_err(|e| e.to_string())?;
+    // The simulated robot takes each command when it is given (no hardware repeating it every
+    // millisecond), so a loop the machine's load slows down skips samples harmlessly: it is not
+    // held as a slow loop would be on a real arm.
+    let config = PluginConfig {
+        loop_rate_calls: 0,
+        ..PluginConfig::default()
+    };
+    let mut plugin = Plugin::open_with(&domain, config).map_err(|e| e.to_string())?;
     let mut q = HOME_Q_RAD;
     let mut previous = q;
     let period = Duration::from_millis(1);
