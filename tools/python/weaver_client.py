@@ -72,6 +72,9 @@ MODEL_ID_BYTES = 32
 MAX_LATENT_ELEMENTS = MAX_VIEWS * MAX_LATENT_ELEMENTS_PER_VIEW
 MAX_CHUNK_ELEMENTS = MAX_CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM
 MAX_SETPOINT_ELEMENTS = MAX_SETPOINT_SAMPLES * SETPOINT_CHANNELS
+# A stamp may be at most this far ahead of the receiver's CLOCK_MONOTONIC [ns]: more is a clock
+# of another kind (wall-clock time.time_ns() is decades ahead), refused as stamp_in_future.
+MAX_STAMP_AHEAD_NS = 1_000_000
 # The ranges `CandidateBatch::validate` accepts (limits.rs): refused, never clamped, by the daemon.
 CHUNK_JOINT_COMMAND_MAX = 1.0  # largest |joint-velocity command| (normalised, 1 = 0.2 rad/step)
 CHUNK_GRIPPER_MIN = 0.0  # gripper command range [0 = open, 1 = closed]
@@ -619,8 +622,47 @@ def _wire_uint(value: Any, what: str, bits: int = 64) -> int:
 
 
 def _stamp(stamp_ns: Optional[int]) -> int:
-    """The message's stamp [ns, CLOCK_MONOTONIC]: `stamp_ns` checked, or now."""
-    return monotonic_ns() if stamp_ns is None else _wire_uint(stamp_ns, "stamp_ns")
+    """The message's stamp [ns, CLOCK_MONOTONIC]: `stamp_ns` checked, or now. A stamp further
+    ahead of this host's CLOCK_MONOTONIC than the daemon allows is refused here (ValueError):
+    the daemon would refuse every such message as stamp_in_future."""
+    if stamp_ns is None:
+        return monotonic_ns()
+    stamp = _wire_uint(stamp_ns, "stamp_ns")
+    ahead = stamp - monotonic_ns()
+    if ahead > MAX_STAMP_AHEAD_NS:
+        raise ValueError(
+            f"stamp_ns is {ahead / 1e9:.3f} s ahead of CLOCK_MONOTONIC: stamps are absolute "
+            "CLOCK_MONOTONIC ns (time.monotonic_ns()), not wall-clock time"
+        )
+    return stamp
+
+
+def _check_deadline(deadline_ns: int, stamp: int) -> None:
+    """A batch's deadline is an absolute CLOCK_MONOTONIC time after its stamp: the daemon answers
+    one in the past at once with candidate 0, so a budget such as 600_000_000 passed as the
+    deadline of a batch stamped now would execute candidate 0 for every batch."""
+    if deadline_ns <= stamp:
+        raise ValueError(
+            f"deadline_ns {deadline_ns} is not after the batch's stamp {stamp}: deadlines are "
+            "absolute CLOCK_MONOTONIC ns (stamp + budget), not a budget"
+        )
+
+
+def _check_shape(values: Any, expected: tuple[int, ...], what: str) -> None:
+    """With explicit counts, an array with a shape must have exactly the counts' shape: a
+    (n_steps, n_candidates, 8) array has the right element total and would go on the wire
+    scrambled (candidate 0 made of alternating candidates' steps). A flat 1-D buffer is taken as
+    it is."""
+    shape = getattr(values, "shape", None)
+    if shape is None and isinstance(values, (list, tuple)):
+        try:
+            import numpy as np  # optional
+
+            shape = np.shape(values)
+        except (ImportError, ValueError):
+            shape = None  # ragged: the element count check decides
+    if shape is not None and len(shape) > 1 and tuple(int(n) for n in shape) != expected:
+        raise ValueError(f"{what}: shape {tuple(shape)}, the counts give {expected} (or pass a flat buffer)")
 
 
 WAIT_SLICE_S = 0.1  # longest single blocking wait [s]: signals (Ctrl-C) are handled between slices
@@ -853,6 +895,7 @@ class WeaverClient:
         state32 = [float(x) for x in np.asarray([float(x) for x in state], dtype=np.float32)]
         _check_measured(state32[:ARM_JOINTS], state32[ARM_JOINTS], "state", f"state[{ARM_JOINTS}]")
         count = n_views * tokens_per_view * features_per_token
+        _check_shape(latents, (n_views, tokens_per_view, features_per_token), "latents")
         data = _as_float32_bytes(latents, count, "latents")
         _check_bounded("latents", data, MAX_LATENT_ABS)
         stamp = _stamp(stamp_ns)
@@ -930,9 +973,11 @@ class WeaverClient:
         if not 1 <= n_steps <= MAX_CHUNK_STEPS:
             raise ValueError(f"n_steps {n_steps} not in 1..={MAX_CHUNK_STEPS}")
         step_bytes = 4 * ACTION_DIM * n_steps
+        _check_shape(chunks, (n_candidates, n_steps, ACTION_DIM), "chunks")
         data = bytes(_as_float32_bytes(chunks, n_candidates * n_steps * ACTION_DIM, "chunks"))
         _check_chunk_ranges(np.frombuffer(data, dtype=np.float32).reshape(n_candidates, n_steps, ACTION_DIM))
         stamp = _stamp(stamp_ns)
+        _check_deadline(deadline_ns, stamp)
 
         def fill(m: CandidateBatch, seq: int) -> None:
             m.header.fill(MessageKind.CandidateBatch, seq, stamp)

@@ -200,6 +200,7 @@ pub fn rust_constants() -> Vec<(&'static str, u64)> {
         ("MAX_SETPOINT_ELEMENTS", MAX_SETPOINT_ELEMENTS as u64),
         ("EVENT_SAMPLE_READY", EVENT_SAMPLE_READY as u64),
         ("EVENT_NOTIFIER_DEAD", EVENT_NOTIFIER_DEAD as u64),
+        ("MAX_STAMP_AHEAD_NS", MAX_STAMP_AHEAD_NS),
     ];
     for kind in [
         MessageKind::LatentFrame,

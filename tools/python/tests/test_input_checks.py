@@ -4,6 +4,8 @@ or sent: the caller learns why at the call, not from a fallback decision later."
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -36,7 +38,7 @@ def test_nested_batch_list_goes_on_the_wire_rows_in_order(domain):
     sender = wc.WeaverClient(domain, node_name="sender")
     inbox = wc.WeaverClient(domain, node_name="receiver").input(wc.Stream.Batches)
     chunks = [[[(c * 4 + s) / 16 + k / 256 for k in range(wc.ACTION_DIM)] for s in range(2)] for c in range(3)]
-    sender.publish_batch(chunks, 1, 2, 3)
+    sender.publish_batch(chunks, 1, wc.monotonic_ns() + 10**9, 3)
     msg = inbox.receive(timeout_s=5.0)
     wire = np.ctypeslib.as_array(msg.chunks).reshape(wc.MAX_CANDIDATES, wc.MAX_CHUNK_STEPS, wc.ACTION_DIM)
     np.testing.assert_array_equal(wire[:3, :2], np.array(chunks, np.float32))
@@ -148,6 +150,54 @@ def test_a_refused_call_does_not_use_up_a_sequence_number(domain):
     with pytest.raises(TypeError):
         sender.send_batch(BATCH, 1, 1, deadline_ns=1.5e12)
     # numpy integers are integers; the first batch that is sent is seq 1.
-    assert sender.send_batch(BATCH, np.uint64(7), np.int32(9), deadline_ns=np.int64(2_000_000_000_000)) == 1
+    deadline = wc.monotonic_ns() + 2_000_000_000
+    assert sender.send_batch(BATCH, np.uint64(7), np.int32(9), deadline_ns=np.int64(deadline)) == 1
     msg = inbox.receive(timeout_s=5.0)
-    assert (msg.header.seq, msg.frame_seq, msg.instruction_id, msg.deadline_ns) == (1, 7, 9, 2_000_000_000_000)
+    assert (msg.header.seq, msg.frame_seq, msg.instruction_id, msg.deadline_ns) == (1, 7, 9, deadline)
+
+
+# With explicit counts, an array's shape must be the counts' shape: a time-major (T, B, 8) batch
+# or a features-major frame has the right element total and would go on the wire scrambled.
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda c: c.publish_batch(
+            np.zeros((15, 4, 8), np.float32), 1, wc.monotonic_ns() + 600_000_000, 3, n_candidates=4, n_steps=15
+        ),
+        lambda c: c.publish_frame(np.zeros((2, 64, 240), np.float32), [0, -0.3, 0, -2, 0, 1.8, 0.8, 0], 2, 240, 64),
+    ],
+)
+def test_explicit_counts_must_match_the_array_shape(domain, call):
+    client = wc.WeaverClient(domain, node_name="shape")
+    with pytest.raises(ValueError, match="shape"):
+        call(client)
+    assert_nothing_sent(client)
+
+
+def test_a_flat_buffer_with_explicit_counts_is_taken_as_it_is(domain):
+    client = wc.WeaverClient(domain, node_name="flat")
+    deadline = wc.monotonic_ns() + 10**9
+    assert client.publish_batch(np.zeros(4 * 15 * 8, np.float32), 1, deadline, 3, n_candidates=4, n_steps=15) == 1
+
+
+# Time fields are absolute CLOCK_MONOTONIC ns: a budget passed as a deadline, or a wall-clock
+# stamp, is refused before anything is sent (the daemon would answer candidate 0 for every batch,
+# or refuse every message as stamped in the future).
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (lambda c: c.publish_batch(BATCH, 1, 600_000_000, 3), "not a budget"),
+        (lambda c: c.send_batch(BATCH, 1, 1, deadline_ns=600_000_000), "not a budget"),
+        (lambda c: c.send_frame(FRAME, np.zeros(8), stamp_ns=time.time_ns()), "not wall-clock"),
+        (
+            lambda c: c.send_robot_state(np.zeros(7), np.zeros(7), 0.0, stamp_ns=wc.monotonic_ns() + 10_000_000),
+            "ahead of CLOCK_MONOTONIC",
+        ),
+        (lambda c: c.send_task(1, "x", np.ones(4, np.float32), stamp_ns=time.time_ns()), "not wall-clock"),
+    ],
+)
+def test_time_fields_the_daemon_refuses_are_refused(domain, call, match):
+    client = wc.WeaverClient(domain, node_name="times")
+    with pytest.raises(ValueError, match=match):
+        call(client)
+    assert_nothing_sent(client)
