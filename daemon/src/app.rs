@@ -430,7 +430,15 @@ pub fn run(
     let _ = node.try_cleanup_dead_nodes();
 
     let logger = match &config.log.dir {
+        None => {
+            // The product's contract is every decision logged: say so when it is off.
+            tracing::warn!(
+                "[log] dir is not set: decisions are NOT logged (set it, or pass --log-dir)"
+            );
+            None
+        }
         Some(dir) => {
+            tracing::info!("decisions logged to {}", dir.display());
             let mut lc = LoggerConfig::new(dir.clone());
             lc.log_frames = config.log.log_latents;
             // Every frame a decision not yet logged can still name (its own frame may lag the
@@ -454,7 +462,6 @@ pub fn run(
             );
             Some(Logger::start(lc, context).map_err(|e| StartError::Logger(e.to_string()))?)
         }
-        None => None,
     };
     let (logger, producers) = match logger {
         Some((l, p)) => (Some(l), Some(p)),

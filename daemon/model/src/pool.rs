@@ -152,7 +152,7 @@ impl std::fmt::Debug for WorkerPool {
     }
 }
 
-/// Model workers never take SIGINT/SIGTERM: a process-directed stop then reaches a thread of
+/// Model workers never take SIGINT/SIGTERM/SIGHUP: a process-directed stop then reaches a thread of
 /// the application, whose handler it is (the daemon holds the signals on its own thread while
 /// iceoryx2's capture handler is in place, and a worker taking one then would lose it).
 fn hold_stop_signals() {
@@ -163,6 +163,7 @@ fn hold_stop_signals() {
         libc::sigemptyset(&mut set);
         libc::sigaddset(&mut set, libc::SIGINT);
         libc::sigaddset(&mut set, libc::SIGTERM);
+        libc::sigaddset(&mut set, libc::SIGHUP);
         libc::pthread_sigmask(libc::SIG_BLOCK, &set, core::ptr::null_mut());
     }
 }

@@ -1,4 +1,5 @@
-//! SIGINT/SIGTERM → a stop flag. Installed when the daemon starts (so a stop during the warm-up
+//! SIGINT/SIGTERM/SIGHUP → a stop flag (a hang-up, a closed terminal or a dropped SSH session,
+//! stops the daemon cleanly instead of killing it with its log unfinished). Installed when the daemon starts (so a stop during the warm-up
 //! ends it cleanly instead of killing it with its log unfinished) and again after the iceoryx2
 //! ports exist, replacing the capture handler iceoryx2 installs while it creates them (which would
 //! swallow a stop). Between the two, the signals are held ([`hold`]): one that arrives while
@@ -8,6 +9,9 @@
 use core::sync::atomic::{AtomicBool, Ordering};
 
 static STOP: AtomicBool = AtomicBool::new(false);
+
+/// The signals that stop the daemon cleanly.
+pub const STOP_SIGNALS: [libc::c_int; 3] = [libc::SIGINT, libc::SIGTERM, libc::SIGHUP];
 
 extern "C" fn on_signal(_: libc::c_int) {
     // Async-signal-safe: a single atomic store.
@@ -22,8 +26,9 @@ pub fn install() {
         action.sa_sigaction = on_signal as *const () as usize;
         libc::sigemptyset(&mut action.sa_mask);
         action.sa_flags = 0;
-        libc::sigaction(libc::SIGINT, &action, core::ptr::null_mut());
-        libc::sigaction(libc::SIGTERM, &action, core::ptr::null_mut());
+        for signal in STOP_SIGNALS {
+            libc::sigaction(signal, &action, core::ptr::null_mut());
+        }
     }
 }
 
@@ -32,13 +37,14 @@ fn mask(how: libc::c_int) {
     unsafe {
         let mut set: libc::sigset_t = core::mem::zeroed();
         libc::sigemptyset(&mut set);
-        libc::sigaddset(&mut set, libc::SIGINT);
-        libc::sigaddset(&mut set, libc::SIGTERM);
+        for signal in STOP_SIGNALS {
+            libc::sigaddset(&mut set, signal);
+        }
         libc::pthread_sigmask(how, &set, core::ptr::null_mut());
     }
 }
 
-/// Holds SIGINT/SIGTERM on the calling thread until [`install_and_release`] (threads it spawns meanwhile
+/// Holds the stop signals on the calling thread until [`install_and_release`] (threads it spawns meanwhile
 /// keep them held, so the process's stop signals are then delivered to this thread only).
 pub fn hold() {
     mask(libc::SIG_BLOCK);
@@ -51,7 +57,7 @@ pub fn install_and_release() {
     mask(libc::SIG_UNBLOCK);
 }
 
-/// True once SIGINT or SIGTERM arrived.
+/// True once a stop signal ([`STOP_SIGNALS`]) arrived.
 pub fn requested() -> bool {
     STOP.load(Ordering::SeqCst)
 }
