@@ -54,8 +54,9 @@ struct Args {
     /// Precision of the cuda backend (`bf16` or `f32`).
     #[arg(long, default_value = "bf16")]
     precision: String,
-    /// Fixture folder for `tiny`.
-    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/fixtures/weaver-tiny-steer"))]
+    /// Folder of the tiny model (`config.yaml`, `model.safetensors`), whose config `cpu-small`
+    /// widens: the copy shipped in the repository.
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/weaver-tiny-steer"))]
     tiny_dir: PathBuf,
 }
 
@@ -81,8 +82,9 @@ fn cpu_small_config(tiny_yaml: &str) -> Result<ModelConfig, String> {
 }
 
 fn load(name: &str, args: &Args) -> Result<WeaverModel, String> {
-    let yaml =
-        std::fs::read_to_string(args.tiny_dir.join("config.yaml")).map_err(|e| e.to_string())?;
+    let path = args.tiny_dir.join("config.yaml");
+    let yaml = std::fs::read_to_string(&path)
+        .map_err(|e| format!("{}: {e} (--tiny-dir names the folder)", path.display()))?;
     match name {
         "tiny" => {
             let c = ModelConfig::from_yaml_str(&yaml).map_err(|e| e.to_string())?;
@@ -304,19 +306,29 @@ fn main() -> std::process::ExitCode {
                 Par::rayon(threads)
             };
             let (m, k, n) = dominant_gemm(c, b, HORIZON);
-            let roof = if args.no_roofline {
-                f64::NAN
-            } else {
-                roofline(m, k, n, par)
-            };
+            let roof = (!args.no_roofline).then(|| roofline(m, k, n, par));
             let vs_b4 = ms_b4.map_or(f64::NAN, |r| ms / r);
             if args.json {
-                println!(
-                    "{{\"config\":\"{name}\",\"batch\":{b},\"threads\":{threads},\"ms_median\":{ms:.3},\"gflop\":{gflop:.4},\"gflops\":{gflops:.2},\"roofline_gflops\":{roof:.2},\"ratio\":{:.3},\"ms_min\":{ms_min:.3},\"cpu_ms\":{cpu_ms:.3},\"dominant_gemm\":[{m},{k},{n}],\"runs\":{}}}",
-                    gflops / roof,
-                    times.len()
-                );
+                // A skipped roofline is null: NaN is not JSON.
+                let round =
+                    |x: f64, digits: i32| (x * 10f64.powi(digits)).round() / 10f64.powi(digits);
+                let line = serde_json::json!({
+                    "config": name,
+                    "batch": b,
+                    "threads": threads,
+                    "ms_median": round(ms, 3),
+                    "gflop": round(gflop, 4),
+                    "gflops": round(gflops, 2),
+                    "roofline_gflops": roof.map(|r| round(r, 2)),
+                    "ratio": roof.map(|r| round(gflops / r, 3)),
+                    "ms_min": round(ms_min, 3),
+                    "cpu_ms": round(cpu_ms, 3),
+                    "dominant_gemm": [m, k, n],
+                    "runs": times.len(),
+                });
+                println!("{line}");
             } else {
+                let roof = roof.unwrap_or(f64::NAN);
                 println!(
                     "{name:10} {b:>3} {threads:>7} {ms:>10.2} {ms_min:>9.2} {cpu_ms:>9.2} {gflop:>9.3} {gflops:>9.2} {roof:>10.2} {:>6.2} {vs_b4:>9.2}",
                     gflops / roof
