@@ -43,4 +43,27 @@ fn the_demo_runs_the_stack_writes_a_replayable_log_and_prints_the_audit() {
     );
     assert!(report.contains(" 0 mismatches"), "{report}");
     assert!(!report.contains("replayed 0 decisions"), "{report}");
+
+    // Run again into the same folder, as anyone trying the README does: the summary is of this
+    // run only, not of the earlier run's log left beside it.
+    let again = Command::new(program("weaver-demo"))
+        .args([
+            "--seconds",
+            "2",
+            "--candidates",
+            "2",
+            "--deadline-ms",
+            "3000",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .expect("run weaver-demo again");
+    let stdout = String::from_utf8_lossy(&again.stdout);
+    assert!(again.status.success(), "{stdout}");
+    assert!(stdout.contains("files: 1\n"), "{stdout}");
+    assert!(
+        stdout.contains("removed 1 log file(s) of an earlier run"),
+        "{stdout}"
+    );
 }

@@ -127,7 +127,13 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         .unwrap_or_else(|| assets().join("weaverd-tiny.toml"));
     let domain = format!("demo_{}", std::process::id());
     let log_dir = cli.out.join("mcap");
-    std::fs::create_dir_all(&log_dir).map_err(|e| format!("{}: {e}", log_dir.display()))?;
+    let removed = tools::fresh_log_dir(&log_dir)?;
+    if removed > 0 {
+        println!(
+            "removed {removed} log file(s) of an earlier run from {}",
+            log_dir.display()
+        );
+    }
     let ipc = WeaverIpc::new(&domain).map_err(|e| e.to_string())?;
     let node = ipc.node::<Svc>("weaver-demo").map_err(|e| e.to_string())?;
     let decisions = ipc

@@ -238,16 +238,7 @@ pub struct ReachReport {
 pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
     std::fs::create_dir_all(&demo.out).map_err(|e| format!("{}: {e}", demo.out.display()))?;
     let log_dir = demo.out.join("mcap");
-    std::fs::create_dir_all(&log_dir).map_err(|e| format!("{}: {e}", log_dir.display()))?;
-    // The log of an earlier run into the same folder would be read as part of this one.
-    for entry in std::fs::read_dir(&log_dir)
-        .map_err(|e| e.to_string())?
-        .flatten()
-    {
-        if entry.path().extension().is_some_and(|x| x == "mcap") {
-            std::fs::remove_file(entry.path()).map_err(|e| e.to_string())?;
-        }
-    }
+    crate::fresh_log_dir(&log_dir)?;
     let config_path = demo.out.join("weaverd-reach.toml");
     std::fs::write(&config_path, daemon_config(demo, &log_dir))
         .map_err(|e| format!("{}: {e}", config_path.display()))?;
