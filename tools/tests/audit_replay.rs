@@ -46,13 +46,14 @@ fn f32s(t: &safetensors::SafeTensors<'_>, name: &str) -> Vec<f32> {
 
 /// Logs one model decision; `tamper` may change the record before it is logged.
 fn logged_decision(dir: &Path, tamper: impl FnOnce(&mut DecisionRecord)) -> PathBuf {
-    logged_decision_by(dir, None, tamper)
+    logged_decision_by(dir, &[], tamper)
 }
 
-/// As [`logged_decision`], the context metadata naming `backend` when given.
+/// As [`logged_decision`], with `metadata` in the log's context (`backend`,
+/// `advantage_threshold`, …). Each call is its own logger run: its own session.
 fn logged_decision_by(
     dir: &Path,
-    backend: Option<&str>,
+    metadata: &[(&str, &str)],
     tamper: impl FnOnce(&mut DecisionRecord),
 ) -> PathBuf {
     let fx = shared().join("fixtures/weaver-tiny-steer");
@@ -195,13 +196,10 @@ fn logged_decision_by(
     task.embedding[..task_vec.len()].copy_from_slice(&task_vec);
 
     let context = LogContext {
-        metadata: backend
-            .map(|b| {
-                [("backend".to_string(), b.to_string())]
-                    .into_iter()
-                    .collect()
-            })
-            .unwrap_or_default(),
+        metadata: metadata
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect(),
         attachments: vec![
             LogAttachment {
                 name: attachment_names::MODEL_CONFIG.into(),
@@ -273,12 +271,16 @@ fn a_one_bit_difference_is_a_mismatch_with_exit_1() {
 // mismatch per decision; a log that says cpu replays.
 #[test]
 fn a_log_of_another_backend_is_refused_not_reported_as_mismatches() {
-    let cuda = logged_decision_by(&temp_dir("audit-replay-cuda"), Some("cuda"), |_| {});
+    let cuda = logged_decision_by(
+        &temp_dir("audit-replay-cuda"),
+        &[("backend", "cuda")],
+        |_| {},
+    );
     let out = replay(&cuda);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("cuda backend"), "{stderr}");
-    let cpu = logged_decision_by(&temp_dir("audit-replay-cpu"), Some("cpu"), |_| {});
+    let cpu = logged_decision_by(&temp_dir("audit-replay-cpu"), &[("backend", "cpu")], |_| {});
     let out = replay(&cpu);
     assert_eq!(
         out.status.code(),
@@ -343,4 +345,30 @@ fn a_wrong_model_choice_or_an_impossible_relabel_is_a_mismatch() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(1), "{stdout}");
     assert!(stdout.contains("MISMATCH batch 1 reason"), "{stdout}");
+}
+
+// Two daemon runs in one folder (what /var/log/weaver becomes), the second with an advantage
+// threshold its decision fell below: each session replays with its own logged setup.
+#[test]
+fn each_session_replays_with_its_own_threshold() {
+    let dir = temp_dir("audit-replay-sessions");
+    logged_decision_by(&dir, &[("advantage_threshold", "none")], |_| {});
+    logged_decision_by(&dir, &[("advantage_threshold", "1e9")], |r| {
+        r.reason = DecisionReason::FallbackLowAdvantage as u32;
+        r.chosen_index = 0;
+        r.model_reason = r.reason;
+        r.model_chosen_index = 0;
+    });
+    let out = replay(&dir);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("replayed 2 decisions") && stdout.contains("0 mismatches"),
+        "{stdout}"
+    );
 }

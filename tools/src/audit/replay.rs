@@ -24,6 +24,33 @@ pub fn planner_replayer(
     Ok(Box::new(replayer))
 }
 
+/// Replays `files` session by session (`weaver.log` metadata `session`; files written before it
+/// was recorded form one group), each with a replayer set up from its own session's logged
+/// model config, norm stats and threshold: two daemon runs in one folder may differ in them
+/// (another `advantage_threshold`, `--steps`), and one setup for all would report the other
+/// run's decisions as mismatches or as another model's.
+pub fn replay_by_session(model: &Path, files: Vec<LogFile>) -> Result<ReplayReport, AuditError> {
+    let mut sessions: Vec<(Option<String>, Vec<LogFile>)> = Vec::new();
+    for file in files {
+        let key = file.session().map(str::to_string);
+        match sessions.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, group)) => group.push(file),
+            None => sessions.push((key, vec![file])),
+        }
+    }
+    let mut report = ReplayReport::default();
+    for (_, group) in &sessions {
+        let mut replayer = planner_replayer(model, group)?;
+        let part = replay_logs(group, replayer.as_mut());
+        report.checked += part.checked;
+        report.skipped += part.skipped;
+        report.relabelled += part.relabelled;
+        report.not_replayable.extend(part.not_replayable);
+        report.mismatches.extend(part.mismatches);
+    }
+    Ok(report)
+}
+
 /// Decisions whose inputs are all in the logs, and (batch_seq, why) for the others.
 pub fn check_inputs(files: &[LogFile]) -> (u64, Vec<(u64, String)>) {
     let index = InputIndex::new(files);
@@ -39,11 +66,6 @@ pub fn check_inputs(files: &[LogFile]) -> (u64, Vec<(u64, String)>) {
         }
     }
     (ready, missing)
-}
-
-/// Replays and compares every decision.
-pub fn run(files: &[LogFile], replayer: &mut dyn DecisionReplayer) -> ReplayReport {
-    replay_logs(files, replayer)
 }
 
 /// Human-readable replay report.

@@ -77,11 +77,14 @@ pub struct Summary {
     /// Best minus second-best advantage [unitless], over records with ≥ 2 evaluated candidates.
     pub advantage_margin: Option<Spread>,
     pub advantage_margin_min: Option<f64>,
-    /// Records the logger refused because its queues were full, per kind (from the last
-    /// `/log/stats` of the last file: the counters are cumulative over the session).
+    /// Records the logger refused because its queues were full, per kind: the last
+    /// `/log/stats` of each session (the counters are cumulative over a session and start again
+    /// with the next daemon run), summed over the sessions.
     pub log_dropped: BTreeMap<String, u64>,
     /// Records the logger lost to I/O failures, per kind (same source; older logs lack it).
     pub log_lost: BTreeMap<String, u64>,
+    /// Of `log_lost`, those written into a file the logger then abandoned after a write error.
+    pub log_abandoned: BTreeMap<String, u64>,
     /// Messages per topic over all files.
     pub topic_counts: BTreeMap<String, u64>,
     /// Files whose reading stopped early (lenient reads only).
@@ -163,8 +166,9 @@ pub fn summarize(logs: &[DigestedLog]) -> Summary {
         chosen_index_histogram: histogram,
         advantage_margin_min: margins.iter().copied().min_by(f64::total_cmp),
         advantage_margin: Spread::of(margins),
-        log_dropped: last_log_counts(&files, "dropped"),
-        log_lost: last_log_counts(&files, "lost"),
+        log_dropped: session_log_counts(&files, "dropped"),
+        log_lost: session_log_counts(&files, "lost"),
+        log_abandoned: session_log_counts(&files, "abandoned"),
         topic_counts,
         torn_files: files
             .iter()
@@ -235,8 +239,9 @@ pub fn render(s: &Summary) -> String {
     }
     let lost: u64 = s.log_lost.values().sum();
     if lost > 0 {
+        let abandoned: u64 = s.log_abandoned.values().sum();
         line(format!(
-            "log records lost to I/O failures: {lost} {:?}",
+            "log records lost to I/O failures: {lost} {:?} ({abandoned} of them in abandoned files)",
             s.log_lost
         ));
     }
@@ -280,17 +285,78 @@ pub fn render(s: &Summary) -> String {
     out
 }
 
-/// Per-kind counters `key` of the last `/log/stats` of the last file that has one.
-fn last_log_counts(files: &[&weaver_log::read::LogFile], key: &str) -> BTreeMap<String, u64> {
-    files
-        .iter()
-        .rev()
-        .find_map(|f| f.last_log_stats.as_ref())
-        .and_then(|v| v[key].as_object())
-        .map(|m| {
-            m.iter()
-                .map(|(k, v)| (k.clone(), v.as_u64().unwrap_or(0)))
-                .collect()
-        })
-        .unwrap_or_default()
+/// Per-kind counters `key` of `/log/stats`, summed over the sessions (`weaver.log` metadata
+/// `session`; files without one count as one session each): each session's newest file that has
+/// stats (highest `file_index`, later in `files` on a tie) gives its cumulative counts.
+fn session_log_counts(files: &[&weaver_log::read::LogFile], key: &str) -> BTreeMap<String, u64> {
+    let mut newest: BTreeMap<String, (u32, &serde_json::Value)> = BTreeMap::new();
+    for (i, f) in files.iter().enumerate() {
+        let Some(stats) = f.last_log_stats.as_ref() else {
+            continue;
+        };
+        let session = f
+            .session()
+            .map_or_else(|| format!("<file {i}>"), str::to_string);
+        let index = f.file_index().unwrap_or(0);
+        match newest.get(&session) {
+            Some((seen, _)) if *seen > index => {}
+            _ => {
+                newest.insert(session, (index, stats));
+            }
+        }
+    }
+    let mut sum = BTreeMap::new();
+    for (_, stats) in newest.values() {
+        if let Some(m) = stats[key].as_object() {
+            for (k, v) in m {
+                *sum.entry(k.clone()).or_insert(0) += v.as_u64().unwrap_or(0);
+            }
+        }
+    }
+    sum
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// File `index` of `session` whose last `/log/stats` lost `dropped` decisions to a full queue
+    /// and `abandoned` to an abandoned file.
+    fn file(session: &str, index: u32, dropped: u64, abandoned: u64) -> DigestedLog {
+        let mut log = DigestedLog::default();
+        log.file.metadata.push((
+            "weaver.log".into(),
+            [
+                ("session".to_string(), session.to_string()),
+                ("file_index".to_string(), index.to_string()),
+            ]
+            .into_iter()
+            .collect(),
+        ));
+        log.file.last_log_stats = Some(serde_json::json!({
+            "dropped": {"decisions": dropped, "frames": 0},
+            "lost": {"decisions": abandoned},
+            "abandoned": {"decisions": abandoned},
+        }));
+        log
+    }
+
+    // `/var/log/weaver` after a restart: session A lost 40 records, its second file's stats are
+    // the cumulative ones; session B lost none. The summary counts A's losses once and B's too.
+    #[test]
+    fn log_losses_of_every_session_are_summed() {
+        let logs = [file("a", 0, 10, 0), file("a", 1, 40, 3), file("b", 0, 0, 0)];
+        let s = summarize(&logs);
+        assert_eq!(s.log_dropped["decisions"], 40);
+        assert_eq!(s.log_abandoned["decisions"], 3);
+        let text = render(&s);
+        assert!(
+            text.contains("log records dropped (queue full): 40"),
+            "{text}"
+        );
+        assert!(text.contains("3 of them in abandoned files"), "{text}");
+        // The files' order does not matter: each session's newest file counts.
+        let logs = [file("a", 1, 40, 3), file("b", 0, 5, 0), file("a", 0, 10, 0)];
+        assert_eq!(summarize(&logs).log_dropped["decisions"], 45);
+    }
 }

@@ -25,7 +25,7 @@ struct Cli {
 enum Command {
     /// Decision statistics: reasons, on-time rate, latency percentiles, chosen index, margins.
     Summary {
-        /// Log files or directories of them (rotated files of one session, in order).
+        /// Log files or directories of them (any sessions; the logger's loss counts are summed over them).
         #[arg(required = true)]
         files: Vec<PathBuf>,
         /// Print JSON instead of text.
@@ -213,8 +213,7 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
                 "{ready} decisions have all their inputs in the log, {} do not",
                 missing.len()
             );
-            let mut replayer = audit::replay::planner_replayer(&model, &logs)?;
-            let report = audit::replay::run(&logs, replayer.as_mut());
+            let report = audit::replay::replay_by_session(&model, logs)?;
             print!("{}", audit::replay::render(&report));
             if !report.all_agree() {
                 return Ok(ExitCode::from(1));
