@@ -1,0 +1,154 @@
+use super::*;
+
+const MINIMAL: &str = r#"
+    [model]
+    config = "m/config.yaml"
+    weights = "m/model.safetensors"
+    norm_stats = "m/norm.json"
+    [adapter]
+    weights = "a/adapter.pth"
+"#;
+
+fn parse(text: &str) -> Result<DaemonConfig, ConfigError> {
+    let dir = std::env::temp_dir().join(format!("weaverd-config-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // Tests run in parallel threads of one process: each parse gets its own file.
+    static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let path = dir.join(format!("c{n}.toml"));
+    std::fs::write(&path, text).unwrap();
+    DaemonConfig::from_file(&path)
+}
+
+#[test]
+fn a_minimal_file_gets_the_documented_defaults_and_paths_resolve_beside_it() {
+    let c = parse(MINIMAL).unwrap();
+    assert_eq!(c.planner.max_candidates, 16);
+    assert_eq!(c.planner.horizon_frames, 3);
+    assert_eq!(c.planner.denoise_steps, Some(4));
+    assert_eq!(c.planner.advantage_threshold, None);
+    assert_eq!(c.adapter.setpoint_period_ns, 1_000_000);
+    assert!(!c.runtime.mlockall && c.runtime.sched_fifo_priority.is_none());
+    assert!(c.model.weights.is_absolute() && c.model.weights.ends_with("m/model.safetensors"));
+}
+
+#[test]
+fn log_retention_is_off_by_default_and_parses() {
+    let c = parse(MINIMAL).unwrap();
+    assert_eq!((c.log.retain_mib, c.log.retain_hours), (0, 0));
+    let c = parse(&format!(
+        "{MINIMAL}\n[log]\nretain_mib = 100\nretain_hours = 24\n"
+    ))
+    .unwrap();
+    assert_eq!((c.log.retain_mib, c.log.retain_hours), (100, 24));
+}
+
+#[test]
+fn backend_defaults_to_cpu_and_parses_cuda_and_precision() {
+    assert_eq!(parse(MINIMAL).unwrap().model.backend, ModelBackend::Cpu);
+    let cuda = MINIMAL.replace(
+        "norm_stats = \"m/norm.json\"",
+        "norm_stats = \"m/norm.json\"\nbackend = \"cuda\"\nprecision = \"f32\"",
+    );
+    let c = parse(&cuda).unwrap();
+    assert_eq!(c.model.backend, ModelBackend::Cuda);
+    assert_eq!(c.model.precision, ModelPrecision::F32);
+    let bad = MINIMAL.replace(
+        "norm_stats = \"m/norm.json\"",
+        "norm_stats = \"m/norm.json\"\nbackend = \"gpu\"",
+    );
+    let e = parse(&bad).unwrap_err().to_string();
+    assert!(e.contains("gpu") && e.contains("cuda"), "{e}");
+    assert_eq!(ModelBackend::parse("cuda"), Ok(ModelBackend::Cuda));
+    assert!(ModelBackend::parse("rocm").is_err());
+}
+
+#[test]
+fn out_of_range_settings_name_the_field() {
+    let bad = format!("{MINIMAL}\n[planner]\nmax_candidates = 40\n");
+    match parse(&bad) {
+        Err(ConfigError::Invalid { field, .. }) => assert_eq!(field, "planner.max_candidates"),
+        other => panic!("{other:?}"),
+    }
+    for (section, key, value) in [
+        ("ipc", "status_period_ms", "0"),
+        ("ipc", "status_period_ms", "9223372036854775807"),
+        ("runtime", "worker_threads", "1000000"),
+    ] {
+        match parse(&format!("{MINIMAL}\n[{section}]\n{key} = {value}\n")) {
+            Err(ConfigError::Invalid { field, .. }) => {
+                assert_eq!(field, format!("{section}.{key}"))
+            }
+            other => panic!("{key} = {value}: {other:?}"),
+        }
+    }
+    parse(&format!("{MINIMAL}\n[runtime]\nworker_threads = 256\n")).unwrap();
+    let bad = format!("{MINIMAL}\n[ipc]\ndomain = \"no spaces allowed\"\n");
+    assert!(matches!(
+        parse(&bad),
+        Err(ConfigError::Invalid {
+            field: "ipc.domain",
+            ..
+        })
+    ));
+}
+
+fn invalid_field(text: &str) -> (&'static str, String) {
+    match parse(text) {
+        Err(ConfigError::Invalid { field, message }) => (field, message),
+        other => panic!("expected Invalid, got {other:?}"),
+    }
+}
+
+// CPU_SET panics (index out of bounds) on a CPU >= CPU_SETSIZE, in the running daemon
+// after --check-config passed.
+#[test]
+fn cpus_beyond_the_affinity_mask_are_refused_by_the_check() {
+    for (key, value) in [("io_cpu", "1024"), ("compute_cpus", "[2, 1024]")] {
+        let (field, message) = invalid_field(&format!("{MINIMAL}\n[runtime]\n{key} = {value}\n"));
+        assert_eq!(field, format!("runtime.{key}"));
+        assert!(message.contains("1024"), "{message}");
+    }
+    let c = parse(&format!(
+        "{MINIMAL}\n[runtime]\nio_cpu = 1023\ncompute_cpus = [0, 1023]\n"
+    ))
+    .unwrap();
+    assert_eq!(c.runtime.io_cpu, Some(1023));
+}
+
+// Each of these passed the check and then planned nothing: 1e300 ms saturated the margin to
+// u64::MAX ns (every decision a fallback at once), 1e-7 ms rounded an age or a window to 0 ns.
+#[test]
+fn time_settings_that_round_to_zero_or_saturate_are_refused() {
+    for (key, value) in [
+        ("deadline_margin_ms", "1e300"),
+        ("deadline_margin_ms", "60000.0"),
+        ("max_frame_age_ms", "1e-7"),
+        ("max_frame_age_ms", "1e300"),
+        ("max_deadline_ahead_ms", "1e-7"),
+    ] {
+        let (field, message) = invalid_field(&format!("{MINIMAL}\n[planner]\n{key} = {value}\n"));
+        assert_eq!(field, format!("planner.{key}"), "{key} = {value}");
+        assert!(message.contains(" ms is outside"), "{message}");
+    }
+    parse(&format!(
+        "{MINIMAL}\n[planner]\ndeadline_margin_ms = 0.0\nmax_frame_age_ms = 1.0\n"
+    ))
+    .unwrap();
+}
+
+#[test]
+fn the_stagger_key_keeps_its_toml_name() {
+    // The Rust field is `stagger_width` (one name across model, planner and log); the TOML
+    // key stays `stagger`, so existing configuration files keep working.
+    let c = parse(&format!("{MINIMAL}\n[planner]\nstagger = 2\n")).unwrap();
+    assert_eq!(c.planner.stagger_width, Some(2));
+    let renamed = format!("{MINIMAL}\n[planner]\nstagger_width = 2\n");
+    assert!(matches!(parse(&renamed), Err(ConfigError::Parse { .. })));
+}
+
+#[test]
+fn unknown_keys_are_rejected_not_ignored() {
+    let bad = format!("{MINIMAL}\n[planner]\nmax_candidate = 4\n");
+    assert!(matches!(parse(&bad), Err(ConfigError::Parse { .. })));
+}
