@@ -6,10 +6,21 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::error::CheckpointError;
-use crate::layout::{Dims, WeaverArch};
+use crate::layout::{Dims, WeaverArch, MAX_BLOCKS, MAX_DIM};
 
 /// VAE latent channels of the SD3 encoder; patch features = this × spatial_size².
 const VAE_LATENT_CHANNELS: usize = 16;
+/// Largest `im_encoder.spatial_size`: 16 × 256² = [`MAX_DIM`] patch features.
+const MAX_SPATIAL_SIZE: usize = 256;
+const _: () = assert!(VAE_LATENT_CHANNELS * MAX_SPATIAL_SIZE * MAX_SPATIAL_SIZE == MAX_DIM);
+
+fn over_limit(field: &str, value: usize, limit: usize) -> CheckpointError {
+    CheckpointError::LayoutLimit {
+        field: field.into(),
+        value: value as u64,
+        limit,
+    }
+}
 
 #[derive(Debug, Clone)]
 pub struct ReferenceConfig {
@@ -77,6 +88,13 @@ impl ReferenceConfig {
             .usize_at(&["model", "n_layers"])?
             .ok_or_else(|| CheckpointError::Config("model.n_layers is missing".into()))?;
         let n_spatial = self.usize_at(&["model", "n_spatial"])?.unwrap_or(1);
+        if n_layers > MAX_BLOCKS {
+            return Err(over_limit("model.n_layers", n_layers, MAX_BLOCKS));
+        }
+        // A unit of n_spatial + 1 blocks must fit in n_layers ≤ MAX_BLOCKS.
+        if n_spatial >= MAX_BLOCKS {
+            return Err(over_limit("model.n_spatial", n_spatial, MAX_BLOCKS - 1));
+        }
         let bpu = n_spatial + 1;
         if n_layers == 0 || n_layers.checked_rem(bpu) != Some(0) {
             return Err(CheckpointError::Config(format!(
@@ -98,7 +116,10 @@ impl ReferenceConfig {
             })
             .collect::<Result<Vec<_>, _>>()?;
         let spatial = self.usize_at(&["im_encoder", "spatial_size"])?;
-        Ok(WeaverArch {
+        if let Some(s) = spatial.filter(|&s| s > MAX_SPATIAL_SIZE) {
+            return Err(over_limit("im_encoder.spatial_size", s, MAX_SPATIAL_SIZE));
+        }
+        let arch = WeaverArch {
             img_keys,
             units: n_layers / bpu,
             blocks_per_unit: bpu,
@@ -114,7 +135,9 @@ impl ReferenceConfig {
                 n_hidden: self.usize_at(&["model", "n_hidden"])?,
                 patch_features: spatial.map(|s| VAE_LATENT_CHANNELS * s * s),
             },
-        })
+        };
+        arch.check_limits()?;
+        Ok(arch)
     }
 }
 
@@ -148,5 +171,51 @@ impl serde_json::ser::Formatter for PythonJson {
 
     fn begin_object_value<W: ?Sized + std::io::Write>(&mut self, w: &mut W) -> std::io::Result<()> {
         w.write_all(b": ")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SMALL: &str = "model:
+  n_layers: 4
+  n_spatial: 1
+  n_embed: 64
+  n_heads: 4
+  n_hidden: 32
+dataset:
+  img_keys: [wrist_left, exterior_1_left]
+  n_states: 8
+  n_actions: 8
+im_encoder:
+  spatial_size: 2
+";
+
+    fn arch_of(text: &str) -> Result<WeaverArch, CheckpointError> {
+        ReferenceConfig::parse(text)?.arch()
+    }
+
+    // Each of these overflowed the layout arithmetic (a panic in dev builds) or asked
+    // `trainable` for billions of specs.
+    #[test]
+    fn sizes_beyond_the_layout_limits_are_refused() {
+        for (from, to) in [
+            ("n_spatial: 1", "n_spatial: 18446744073709551615"),
+            ("n_layers: 4", "n_layers: 2000000000000"),
+            ("spatial_size: 2", "spatial_size: 4294967296"),
+            ("n_embed: 64", "n_embed: 4611686018427387904"),
+            ("n_hidden: 32", "n_hidden: 4611686018427387904"),
+            ("n_states: 8", "n_states: 4611686018427387904"),
+        ] {
+            let r = arch_of(&SMALL.replace(from, to));
+            assert!(
+                matches!(r, Err(CheckpointError::LayoutLimit { .. })),
+                "{to}: {r:?}"
+            );
+        }
+        let a = arch_of(SMALL).unwrap();
+        assert_eq!((a.units, a.blocks_per_unit), (2, 2));
+        a.trainable().unwrap();
     }
 }

@@ -53,6 +53,15 @@ pub enum CheckpointError {
     #[error("config: {0}")]
     Config(String),
 
+    /// A size the converter would derive the parameter layout from (a config value, or a unit or
+    /// block index in a tensor name) beyond its limit: refused before anything is sized from it.
+    #[error("{field} = {value} exceeds the layout limit {limit}")]
+    LayoutLimit {
+        field: String,
+        value: u64,
+        limit: usize,
+    },
+
     #[error("safetensors: {0}")]
     Safetensors(String),
 }

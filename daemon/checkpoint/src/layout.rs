@@ -7,6 +7,23 @@
 
 use crate::error::CheckpointError;
 
+/// Most ST blocks (units × blocks per unit, i.e. `model.n_layers`) a layout is derived for; the
+/// released model has 32. Each block is 9 to 11 specs with formatted names.
+pub const MAX_BLOCKS: usize = 4096;
+/// Most views (`dataset.img_keys`); the released model has 2.
+pub const MAX_VIEWS: usize = 64;
+/// Largest width, head hidden width, state/action width and patch-feature count (released: 1536,
+/// 512, 8, 8, 64); with it no product the layout forms can overflow.
+pub const MAX_DIM: usize = 1 << 20;
+
+fn over_limit(field: impl Into<String>, value: usize, limit: usize) -> CheckpointError {
+    CheckpointError::LayoutLimit {
+        field: field.into(),
+        value: value as u64,
+        limit,
+    }
+}
+
 /// Architecture facts that determine parameter names, order and (partly) shapes.
 #[derive(Debug, Clone, PartialEq)]
 pub struct WeaverArch {
@@ -104,6 +121,14 @@ impl WeaverArch {
                 let i = it.next().and_then(|s| s.parse::<usize>().ok());
                 let j = it.nth(1).and_then(|s| s.parse::<usize>().ok());
                 if let (Some(i), Some(j)) = (i, j) {
+                    // Every unit and block below an index has its own named tensors, so an
+                    // index at or past the name count cannot belong to a complete model.
+                    if i >= names.len() {
+                        return Err(over_limit(format!("unit index of {n}"), i, names.len()));
+                    }
+                    if j >= names.len() {
+                        return Err(over_limit(format!("block index of {n}"), j, names.len()));
+                    }
                     units = units.max(i + 1);
                     bpu = bpu.max(j + 1);
                 }
@@ -122,7 +147,16 @@ impl WeaverArch {
                     .into(),
             ));
         }
-        Ok(WeaverArch {
+        // Each block has at least 9 named tensors: more blocks than names cannot all be there.
+        let blocks = units.saturating_mul(bpu);
+        if blocks > names.len() {
+            return Err(over_limit(
+                "units × blocks per unit from the tensor names",
+                blocks,
+                names.len(),
+            ));
+        }
+        let arch = WeaverArch {
             img_keys,
             units,
             blocks_per_unit: bpu,
@@ -130,18 +164,64 @@ impl WeaverArch {
             sprint: names.contains(&"wm.fusion_proj.weight"),
             memory: names.iter().any(|n| n.starts_with("wm.mem_inp_prj.")),
             dims: Dims::default(),
-        })
+        };
+        arch.check_limits()?;
+        Ok(arch)
     }
 
-    /// All trainable parameters in `WEAVER.parameters()` order (reference §10.4).
-    pub fn trainable(&self) -> Vec<ParamSpec> {
+    /// Refuses block counts, view counts and dimensions beyond [`MAX_BLOCKS`], [`MAX_VIEWS`] and
+    /// [`MAX_DIM`]: [`Self::trainable`] formats names per block and multiplies dimensions.
+    pub fn check_limits(&self) -> Result<(), CheckpointError> {
+        let blocks = self.units.saturating_mul(self.blocks_per_unit);
+        if blocks > MAX_BLOCKS {
+            return Err(over_limit("units × blocks per unit", blocks, MAX_BLOCKS));
+        }
+        if self.img_keys.len() > MAX_VIEWS {
+            return Err(over_limit(
+                "dataset.img_keys count",
+                self.img_keys.len(),
+                MAX_VIEWS,
+            ));
+        }
+        let d = &self.dims;
+        for (field, v) in [
+            ("model.n_embed", d.n_embed),
+            ("model.n_heads", d.n_heads),
+            ("dataset.n_states", d.n_states),
+            ("dataset.n_actions", d.n_actions),
+            ("model.n_hidden", d.n_hidden),
+            (
+                "patch features (16 × im_encoder.spatial_size²)",
+                d.patch_features,
+            ),
+        ] {
+            if let Some(v) = v.filter(|&v| v > MAX_DIM) {
+                return Err(over_limit(field, v, MAX_DIM));
+            }
+        }
+        Ok(())
+    }
+
+    /// All trainable parameters in `WEAVER.parameters()` order (reference §10.4); refused
+    /// beyond [`Self::check_limits`].
+    pub fn trainable(&self) -> Result<Vec<ParamSpec>, CheckpointError> {
+        self.check_limits()?;
+        let mul = |x: Option<usize>, k: usize| {
+            x.map(|x| {
+                x.checked_mul(k).ok_or_else(|| {
+                    CheckpointError::Structure(format!("layout size {x} × {k} overflows"))
+                })
+            })
+            .transpose()
+        };
         let d = self.dims.n_embed;
         let hd = d.zip(self.dims.n_heads).and_then(|(d, h)| d.checked_div(h));
         // SwiGLU hidden = int(8/3 · D); c_fc emits both halves.
-        let ffn = d.map(|d| 8 * d / 3);
+        let ffn = mul(d, 8)?.map(|d8| d8 / 3);
+        let (d2, d3, ffn2) = (mul(d, 2)?, mul(d, 3)?, mul(ffn, 2)?);
+        let concat = mul(d, self.img_keys.len() + 3)?;
         let f = self.dims.patch_features;
         let (s, a, hr) = (self.dims.n_states, self.dims.n_actions, self.dims.n_hidden);
-        let mul = |x: Option<usize>, k: usize| x.map(|x| x * k);
         let mut out = Vec::new();
         let mut p = |name: String, shape: &[Option<usize>]| {
             out.push(ParamSpec {
@@ -153,7 +233,7 @@ impl WeaverArch {
         for i in 0..self.units {
             for j in 0..self.blocks_per_unit {
                 let b = format!("wm.self_attn_blocks.{i}.blocks.{j}.");
-                p(format!("{b}attn.qkv_proj.weight"), &[mul(d, 3), d]);
+                p(format!("{b}attn.qkv_proj.weight"), &[d3, d]);
                 p(format!("{b}attn.out_proj.weight"), &[d, d]);
                 p(format!("{b}attn.out_proj.bias"), &[d]);
                 if self.qk_norm {
@@ -162,14 +242,14 @@ impl WeaverArch {
                 }
                 p(format!("{b}norm1.weight"), &[d]);
                 p(format!("{b}norm2.weight"), &[d]);
-                p(format!("{b}ffn.c_fc.weight"), &[mul(ffn, 2), d]);
-                p(format!("{b}ffn.c_fc.bias"), &[mul(ffn, 2)]);
+                p(format!("{b}ffn.c_fc.weight"), &[ffn2, d]);
+                p(format!("{b}ffn.c_fc.bias"), &[ffn2]);
                 p(format!("{b}ffn.c_proj.weight"), &[d, ffn]);
                 p(format!("{b}ffn.c_proj.bias"), &[d]);
             }
         }
         if self.sprint {
-            p("wm.fusion_proj.weight".into(), &[d, mul(d, 2)]);
+            p("wm.fusion_proj.weight".into(), &[d, d2]);
             p("wm.fusion_proj.bias".into(), &[d]);
         }
         p("wm.ln_f.weight".into(), &[d]);
@@ -195,7 +275,6 @@ impl WeaverArch {
             p(format!("wm.out_prj.{k}.weight"), &[f, d]);
         }
         p("wm.out_prj.states.weight".into(), &[s, d]);
-        let concat = mul(d, self.img_keys.len() + 3);
         for head in ["rm", "critic"] {
             let n = format!("{head}.net");
             for k in &self.img_keys {
@@ -214,7 +293,7 @@ impl WeaverArch {
             p(format!("{n}.out_prj.c_proj.weight"), &[Some(1), hr]);
             p(format!("{n}.out_prj.c_proj.bias"), &[Some(1)]);
         }
-        out
+        Ok(out)
     }
 
     /// Checks that `model` (trainable (name, shape) pairs in state-dict order) is exactly this
@@ -223,7 +302,7 @@ impl WeaverArch {
         &self,
         model: &[(&str, &[usize])],
     ) -> Result<Vec<ParamSpec>, CheckpointError> {
-        let spec = self.trainable();
+        let spec = self.trainable()?;
         for (i, (sp, (name, shape))) in spec.iter().zip(model).enumerate() {
             if sp.name != *name {
                 return Err(CheckpointError::Structure(format!(
@@ -280,7 +359,7 @@ mod tests {
     /// Reference §10.4 indices for the released 1536-wide model (facts from the document).
     #[test]
     fn full_model_order_matches_reference_indices() {
-        let s = full_model().trainable();
+        let s = full_model().trainable().unwrap();
         assert_eq!(s.len(), 423);
         assert_eq!(s[0].name, "wm.mask_token");
         assert_eq!(
@@ -333,7 +412,7 @@ mod tests {
     #[test]
     fn check_model_reports_first_divergence() {
         let arch = full_model();
-        let spec = arch.trainable();
+        let spec = arch.trainable().unwrap();
         let shapes: Vec<Vec<usize>> = spec
             .iter()
             .map(|p| p.shape.iter().map(|d| d.unwrap_or(512)).collect())
@@ -353,6 +432,55 @@ mod tests {
         assert!(
             e.contains("first missing: critic.net.out_prj.c_proj.bias"),
             "{e}"
+        );
+    }
+
+    // One tensor name (about 50 pickle bytes) fixed the unit count: 4e9 units made `trainable`
+    // build 8.8e10 specs, and an index of u64::MAX overflowed `i + 1`.
+    #[test]
+    fn unit_and_block_indices_from_names_are_bounded() {
+        for name in [
+            "wm.self_attn_blocks.4000000000.blocks.0.norm1.weight",
+            "wm.self_attn_blocks.18446744073709551615.blocks.0.norm1.weight",
+            "wm.self_attn_blocks.0.blocks.18446744073709551615.norm1.weight",
+            "wm.self_attn_blocks.0.blocks.4000000000.norm1.weight",
+        ] {
+            let r = WeaverArch::infer(&[name, "wm.inp_prj.wrist_left.weight"]);
+            assert!(
+                matches!(r, Err(CheckpointError::LayoutLimit { .. })),
+                "{name}: {r:?}"
+            );
+        }
+        // The released layout still infers back from its own names.
+        let spec = full_model().trainable().unwrap();
+        let names: Vec<&str> = spec.iter().map(|p| p.name.as_str()).collect();
+        let arch = WeaverArch::infer(&names).unwrap();
+        assert_eq!((arch.units, arch.blocks_per_unit), (16, 2));
+        assert_eq!(arch.trainable().unwrap().len(), spec.len());
+    }
+
+    // `trainable` is public: an architecture built by hand is bounded too, before any name is
+    // formatted or dimension multiplied.
+    #[test]
+    fn trainable_refuses_layouts_beyond_the_limits() {
+        let mut huge = full_model();
+        huge.units = 1 << 40;
+        assert!(matches!(
+            huge.trainable(),
+            Err(CheckpointError::LayoutLimit { .. })
+        ));
+        let mut wide = full_model();
+        wide.dims.n_embed = Some(usize::MAX / 2);
+        assert!(matches!(
+            wide.trainable(),
+            Err(CheckpointError::LayoutLimit { .. })
+        ));
+        let mut edge = full_model();
+        edge.units = MAX_BLOCKS / 2;
+        edge.dims.n_embed = Some(MAX_DIM);
+        assert_eq!(
+            edge.trainable().unwrap().len(),
+            423 + 22 * (MAX_BLOCKS / 2 - 16)
         );
     }
 }

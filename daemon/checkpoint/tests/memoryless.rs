@@ -46,6 +46,7 @@ fn a_checkpoint_without_memory_converts_with_its_ema_paired_by_the_real_order() 
         .unwrap();
     let memory_at: Vec<usize> = arch
         .trainable()
+        .unwrap()
         .iter()
         .enumerate()
         .filter(|(_, p)| p.name.starts_with("wm.mem_inp_prj."))
