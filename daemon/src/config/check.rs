@@ -19,6 +19,15 @@ impl DaemonConfig {
         if matches!(p.denoise_steps, Some(0)) || matches!(p.denoise_steps, Some(s) if s > 64) {
             return Err(invalid("planner.denoise_steps", "must be 1..=64"));
         }
+        // The override replaces the model config's value, and the CUDA backend sizes its host
+        // schedule rows S + w·(h − 1) + 1 from it at start.
+        let max_stagger = weaver_model::config::MAX_STAGGER_WIDTH;
+        if let Some(w) = p.stagger_width.filter(|&w| w > max_stagger) {
+            return Err(ConfigError::Invalid {
+                field: "planner.stagger",
+                message: format!("{w} is outside 0..={max_stagger}"),
+            });
+        }
         // The time settings become nanoseconds by a saturating cast: a value below 1 ms
         // rounds towards 0 ns (every batch too old, or too far ahead), and a margin as long as
         // the furthest deadline publishes every decision as a fallback at once.

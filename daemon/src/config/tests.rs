@@ -152,3 +152,16 @@ fn unknown_keys_are_rejected_not_ignored() {
     let bad = format!("{MINIMAL}\n[planner]\nmax_candidate = 4\n");
     assert!(matches!(parse(&bad), Err(ConfigError::Parse { .. })));
 }
+
+// `[planner] stagger` sized the CUDA backend's host schedule buffer (rows = S + w·(h − 1) + 1)
+// with nothing bounding it in the check: 2^40 asked for 24 TiB, 2^63 − 1 overflowed.
+#[test]
+fn a_stagger_beyond_the_planner_limit_is_refused_by_the_check() {
+    for value in ["65537", "1099511627776", "9223372036854775807"] {
+        let (field, message) = invalid_field(&format!("{MINIMAL}\n[planner]\nstagger = {value}\n"));
+        assert_eq!(field, "planner.stagger", "{value}");
+        assert!(message.contains(value), "{message}");
+    }
+    let c = parse(&format!("{MINIMAL}\n[planner]\nstagger = 65536\n")).unwrap();
+    assert_eq!(c.planner.stagger_width, Some(65536));
+}
