@@ -12,6 +12,12 @@ use thiserror::Error;
 pub const WM_MLP_HIDDEN: usize = 512;
 /// Rows of the temporal RoPE table (`max_T` of the reference).
 pub const MAX_TEMPORAL_POSITIONS: usize = 256;
+/// Largest denoising steps S the maxima may ask for (`weaver_model::config::MAX_DENOISE_STEPS`,
+/// asserted equal in the daemon).
+pub const MAX_DENOISE_STEPS: usize = 1 << 16;
+/// Largest stagger width w the maxima may ask for (`weaver_model::config::MAX_STAGGER_WIDTH`,
+/// asserted equal in the daemon).
+pub const MAX_STAGGER_WIDTH: usize = 1 << 16;
 
 /// Numeric mode of the device path.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -138,7 +144,7 @@ impl ModelDims {
         let bad = |what: &'static str, got: usize, why: &'static str| {
             Err(DimsError::Unsupported { what, got, why })
         };
-        if self.heads == 0 || self.head_dim * self.heads != self.width {
+        if self.heads == 0 || self.head_dim.checked_mul(self.heads) != Some(self.width) {
             return bad("heads", self.heads, "H · d_h must equal D");
         }
         if !self.head_dim.is_multiple_of(4) || self.head_dim > 128 {
@@ -148,14 +154,25 @@ impl ModelDims {
                 "a multiple of 4 and at most 128 (one warp holds a head's q row in registers)",
             );
         }
-        if self.encoder_units == 0 || self.encoder_units + self.decoder_units > self.units {
+        if self.encoder_units == 0
+            || self
+                .encoder_units
+                .checked_add(self.decoder_units)
+                .is_none_or(|enc_dec| enc_dec > self.units)
+        {
             return bad(
                 "encoder_units",
                 self.encoder_units,
                 "1 ≤ enc, enc + dec ≤ units",
             );
         }
-        if self.views == 0 || self.patches == 0 || self.patches > self.rope_grid * self.rope_grid {
+        if self.views == 0
+            || self.patches == 0
+            || self
+                .rope_grid
+                .checked_mul(self.rope_grid)
+                .is_none_or(|grid| self.patches > grid)
+        {
             return bad("patches", self.patches, "1 ≤ P ≤ rope_grid²");
         }
         Ok(())
@@ -176,9 +193,18 @@ pub struct Maxima {
 }
 
 impl Maxima {
-    /// Largest schedule rows R = S + w·(h − 1) + 1.
+    /// Largest schedule rows R = S + w·(h − 1) + 1; `None` where that overflows.
+    pub fn checked_schedule_rows(&self) -> Option<usize> {
+        self.stagger
+            .checked_mul(self.horizon.saturating_sub(1))?
+            .checked_add(self.steps)?
+            .checked_add(1)
+    }
+
+    /// Largest schedule rows R = S + w·(h − 1) + 1 of maxima that passed [`Maxima::validate`].
     pub fn schedule_rows(&self) -> usize {
-        self.steps + self.stagger * self.horizon.saturating_sub(1) + 1
+        self.checked_schedule_rows()
+            .expect("schedule rows of maxima that passed validate")
     }
 }
 
@@ -204,20 +230,104 @@ pub enum DimsError {
 }
 
 impl Maxima {
-    /// Checks the maxima against the model (B, h, S ≥ 1; positions fit the temporal RoPE table).
+    /// Checks the maxima against the model (B, h, S ≥ 1; S and w within the planner's limits;
+    /// positions fit the temporal RoPE table), so the buffers sized from them are bounded.
     pub fn validate(&self, dims: &ModelDims) -> Result<(), DimsError> {
         if self.batch == 0 || self.horizon == 0 || self.steps == 0 {
             return Err(DimsError::Maxima(format!(
                 "batch, horizon and steps must be ≥ 1 (got {self:?})"
             )));
         }
-        if dims.prefix_frames() + self.horizon > MAX_TEMPORAL_POSITIONS {
+        if self.steps > MAX_DENOISE_STEPS || self.stagger > MAX_STAGGER_WIDTH {
             return Err(DimsError::Maxima(format!(
-                "prefix {} + horizon {} exceeds the {MAX_TEMPORAL_POSITIONS} temporal positions",
-                dims.prefix_frames(),
-                self.horizon
+                "steps {} and stagger {} must be at most {MAX_DENOISE_STEPS} and {MAX_STAGGER_WIDTH}",
+                self.steps, self.stagger
+            )));
+        }
+        let positions = dims
+            .n_memory
+            .checked_add(dims.n_history)
+            .and_then(|prefix| prefix.checked_add(self.horizon));
+        if positions.is_none_or(|p| p > MAX_TEMPORAL_POSITIONS) {
+            return Err(DimsError::Maxima(format!(
+                "memory {} + history {} + horizon {} exceeds the {MAX_TEMPORAL_POSITIONS} temporal positions",
+                dims.n_memory, dims.n_history, self.horizon
             )));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn maxima(steps: usize, stagger: usize) -> Maxima {
+        Maxima {
+            batch: 16,
+            horizon: 3,
+            steps,
+            stagger,
+        }
+    }
+
+    // The host and device schedule buffers hold schedule_rows() · h floats, sized from these
+    // maxima: an unbounded stagger asked for terabytes, and a huge one overflowed the rows.
+    #[test]
+    fn maxima_beyond_the_planner_limits_are_refused_without_overflow() {
+        let dims = ModelDims::released();
+        for (steps, stagger) in [
+            (4, MAX_STAGGER_WIDTH + 1),
+            (4, 1 << 40),
+            (4, usize::MAX / 2),
+            (MAX_DENOISE_STEPS + 1, 0),
+            (usize::MAX, 0),
+        ] {
+            let m = maxima(steps, stagger);
+            assert!(
+                matches!(m.validate(&dims), Err(DimsError::Maxima(_))),
+                "{m:?}"
+            );
+        }
+        let edge = maxima(MAX_DENOISE_STEPS, MAX_STAGGER_WIDTH);
+        edge.validate(&dims).unwrap();
+        assert_eq!(
+            edge.schedule_rows(),
+            MAX_DENOISE_STEPS + 2 * MAX_STAGGER_WIDTH + 1
+        );
+        let far = Maxima {
+            horizon: usize::MAX,
+            ..maxima(4, 0)
+        };
+        assert!(far.validate(&dims).is_err());
+    }
+
+    // Dimensions filled by hand from a config: products and sums that wrap must not pass.
+    #[test]
+    fn model_dims_whose_products_overflow_are_refused() {
+        let wide = ModelDims {
+            heads: 1 << 33,
+            head_dim: 1 << 31,
+            width: 0,
+            ..ModelDims::released()
+        };
+        assert!(wide.validate().is_err());
+        let sprint = ModelDims {
+            encoder_units: 2,
+            decoder_units: usize::MAX,
+            ..ModelDims::released()
+        };
+        assert!(sprint.validate().is_err());
+        let grid = ModelDims {
+            rope_grid: 1 << 32,
+            ..ModelDims::released()
+        };
+        assert!(grid.validate().is_err());
+        let prefix = ModelDims {
+            n_memory: usize::MAX,
+            ..ModelDims::released()
+        };
+        assert!(maxima(4, 0).validate(&prefix).is_err());
+        ModelDims::released().validate().unwrap();
     }
 }

@@ -2,6 +2,12 @@
 
 use super::{ConfigError, DaemonConfig};
 
+// The CUDA backend's maxima refuse what the model config and the CPU planner refuse.
+const _: () = assert!(
+    weaver_cuda::dims::MAX_STAGGER_WIDTH == weaver_model::config::MAX_STAGGER_WIDTH
+        && weaver_cuda::dims::MAX_DENOISE_STEPS == weaver_model::config::MAX_DENOISE_STEPS
+);
+
 impl DaemonConfig {
     /// Range checks of every setting that sizes something or bounds time.
     pub fn check(&self) -> Result<(), ConfigError> {
