@@ -440,7 +440,7 @@ pub fn run(
             // Every frame a decision not yet logged can still name (its own frame may lag the
             // newest by as much as the ring holds): each rotated file repeats them.
             lc.memory_window_frames = crate::planner::context::FrameRing::capacity_for(layout);
-            lc.rotate_bytes = config.log.rotate_mib.max(1) << 20;
+            lc.rotate_bytes = config.log.rotate_mib.saturating_mul(1 << 20);
             lc.rotate_interval = Duration::from_secs(config.log.rotate_s.max(1));
             lc.retain_bytes =
                 (config.log.retain_mib > 0).then(|| config.log.retain_mib.saturating_mul(1 << 20));

@@ -8,6 +8,9 @@ const _: () = assert!(
         && weaver_cuda::dims::MAX_DENOISE_STEPS == weaver_model::config::MAX_DENOISE_STEPS
 );
 
+/// Largest `log.rotate_mib` (1 TiB).
+const MAX_ROTATE_MIB: u64 = 1 << 20;
+
 impl DaemonConfig {
     /// Range checks of every setting that sizes something or bounds time.
     pub fn check(&self) -> Result<(), ConfigError> {
@@ -80,6 +83,16 @@ impl DaemonConfig {
             field: e.field,
             message: e.message,
         })?;
+        // The logger gets rotate_mib · 2^20 bytes: a tebibyte at most keeps that exact.
+        if !(1..=MAX_ROTATE_MIB).contains(&self.log.rotate_mib) {
+            return Err(ConfigError::Invalid {
+                field: "log.rotate_mib",
+                message: format!(
+                    "{} MiB is outside 1..={MAX_ROTATE_MIB} (1 MiB to 1 TiB)",
+                    self.log.rotate_mib
+                ),
+            });
+        }
         if self.log.queue_capacity == 0 || self.log.queue_capacity > 4096 {
             return Err(invalid("log.queue_capacity", "must be 1..=4096"));
         }

@@ -165,3 +165,19 @@ fn a_stagger_beyond_the_planner_limit_is_refused_by_the_check() {
     let c = parse(&format!("{MINIMAL}\n[planner]\nstagger = 65536\n")).unwrap();
     assert_eq!(c.planner.stagger_width, Some(65536));
 }
+
+// The logger got `rotate_mib << 20`, which dropped the high bits: 2^44 became 0 bytes (refused
+// later as "rotate_bytes must be > 0", a key the file does not have), 2^44 + 1 a silent 1 MiB,
+// and 0 a silent 1 MiB.
+#[test]
+fn rotate_sizes_that_do_not_convert_to_bytes_are_refused_naming_the_key() {
+    for value in ["0", "1048577", "17592186044416", "17592186044417"] {
+        let (field, message) = invalid_field(&format!("{MINIMAL}\n[log]\nrotate_mib = {value}\n"));
+        assert_eq!(field, "log.rotate_mib", "{value}");
+        assert!(message.contains(value), "{message}");
+    }
+    for value in [1, 1_048_576] {
+        let c = parse(&format!("{MINIMAL}\n[log]\nrotate_mib = {value}\n")).unwrap();
+        assert_eq!(c.log.rotate_mib, value);
+    }
+}
