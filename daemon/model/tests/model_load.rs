@@ -336,6 +336,7 @@ fn widths_depths_and_counts_beyond_the_port_limits_are_rejected() {
         ("n_hidden: 48", "n_hidden: 1000000", "model.n_hidden"),
         ("n_states: 8", "n_states: 0", "dataset.n_states"),
         ("n_states: 8", "n_states: 100000", "dataset.n_states"),
+        ("n_actions: 8", "n_actions: 0", "dataset.n_actions"),
         ("n_actions: 8", "n_actions: 100000", "dataset.n_actions"),
         ("val_steps: 4", "val_steps: 65537", "model.val_steps"),
         (
@@ -391,6 +392,7 @@ fn image_pooling_and_prefix_values_are_checked_before_anything_is_sized() {
             "dataset.image_size",
         ),
         (image("32000000", "32000000"), "dataset.image_size"),
+        (image("0", "0"), "dataset.image_size"),
         (image("0", "320"), "dataset.image_size"),
         // 8192 / 32 = 256 per side: 65 536 patches, within the side limit, beyond the count.
         (image("8192", "8192"), "dataset.image_size"),
