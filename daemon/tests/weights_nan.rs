@@ -1,12 +1,14 @@
 //! Values the real tiny model must never turn into a `best`: a weights file with a NaN (the
-//! warm-up decision at start, and `--check-config`, refuse it; a planner running on it anyway
-//! answers with a declared non-finite fallback), and a task embedding of 1e30 (it made every
+//! loader refuses it at start, and in `--check-config`, naming the tensor), finite weights whose
+//! scores overflow to inf or NaN (the warm-up decision refuses them; a planner running on them
+//! anyway answers with a declared non-finite fallback), and a task embedding of 1e30 (it made every
 //! candidate's advantage identical in f32, the O(1) terms below the ulp of the task term, so
 //! candidate 0 came out as `best`; the intake refuses it and the model only sees plausible ones).
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use daemon::app::StartError;
 use daemon::config::DaemonConfig;
 use daemon::planner::backend::PlanJob;
 use daemon::planner::cycle::{Planner, PlannerSettings};
@@ -23,17 +25,29 @@ fn assets() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/assets")
 }
 
-/// Copies the tiny model's weights with `tensor`'s first element replaced by NaN.
-fn weights_with_nan(tensor: &str, out: &Path) {
+/// Copies the tiny model's weights with `tensor`'s first element (every element with `whole`)
+/// replaced by `value`.
+fn weights_with(tensor: &str, value: f32, whole: bool, out: &Path) {
     let bytes = std::fs::read(assets().join("weaver-tiny-steer/model.safetensors")).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
     let entry = &header[tensor];
     assert_eq!(entry["dtype"], "F32", "{tensor}");
     let start = entry["data_offsets"][0].as_u64().unwrap() as usize + 8 + n;
+    let end = entry["data_offsets"][1].as_u64().unwrap() as usize + 8 + n;
+    let end = if whole { end } else { start + 4 };
     let mut patched = bytes.clone();
-    patched[start..start + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    for at in (start..end).step_by(4) {
+        patched[at..at + 4].copy_from_slice(&value.to_le_bytes());
+    }
     std::fs::write(out, patched).unwrap();
+}
+
+fn tiny_config_with_weights(weights: PathBuf) -> DaemonConfig {
+    let mut config = DaemonConfig::from_file(&assets().join("weaverd-tiny.toml")).unwrap();
+    config.planner.max_candidates = 2;
+    config.model.weights = weights;
+    config
 }
 
 struct Capture(Vec<Box<PlanDecision>>);
@@ -95,22 +109,31 @@ fn decide<E: weaver_decision::executor::ChunkExecutor>(
 }
 
 #[test]
-fn a_nan_in_the_weights_is_refused_at_start_and_never_produces_best() {
+fn a_nan_in_the_weights_is_refused_at_load_naming_the_tensor() {
     let dir = std::env::temp_dir().join(format!("weaverd-nan-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let weights = dir.join("model.safetensors");
-    weights_with_nan("critic.net.out_prj.c_proj.bias", &weights);
-    let mut config = DaemonConfig::from_file(&assets().join("weaverd-tiny.toml")).unwrap();
-    config.planner.max_candidates = 2;
-    config.model.weights = weights;
-    let mut loaded = match daemon::app::load(config) {
-        // A loader that checks every value is just as good: the daemon never starts.
-        Err(e) => {
-            assert!(e.to_string().to_lowercase().contains("finite"), "{e}");
-            return;
-        }
-        Ok(l) => l,
-    };
+    weights_with("critic.net.out_prj.c_proj.bias", f32::NAN, false, &weights);
+    match daemon::app::load(tiny_config_with_weights(weights)) {
+        Err(StartError::Weights { message, .. }) => assert!(
+            message.contains("critic.net.out_prj.c_proj.bias") && message.contains("non-finite"),
+            "{message}"
+        ),
+        Err(e) => panic!("expected a weights error, got {e}"),
+        Ok(_) => panic!("weights with a NaN loaded"),
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+// Every weight finite, the critic's output layer at f32::MAX: its score overflows on any input,
+// so only the warm-up decision (and, served anyway, each decision's own check) can catch it.
+#[test]
+fn finite_weights_whose_scores_overflow_are_refused_at_warm_up_and_never_produce_best() {
+    let dir = std::env::temp_dir().join(format!("weaverd-overflow-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let weights = dir.join("model.safetensors");
+    weights_with("critic.net.out_prj.c_proj.weight", f32::MAX, true, &weights);
+    let mut loaded = daemon::app::load(tiny_config_with_weights(weights)).unwrap();
     let layout = loaded.layout;
     let err = daemon::app::warm_up(&mut loaded.backend, &layout).unwrap_err();
     assert!(err.to_string().contains("non-finite"), "{err}");

@@ -63,6 +63,17 @@ pub enum LoadError {
         /// (name, expected shape, found shape).
         mis_shaped: Vec<(String, Vec<usize>, Vec<usize>)>,
     },
+    /// A tensor holds NaN or an infinity (after widening to f32): refused per tensor at load,
+    /// not left to show as non-finite scores.
+    #[error("tensor {name} holds the non-finite value {value} at flat index {index}")]
+    NonFinite {
+        /// State-dict name.
+        name: String,
+        /// Flat index of the first non-finite value.
+        index: usize,
+        /// That value.
+        value: f32,
+    },
     /// Shapes disagree with each other in a way no single tensor name explains
     /// (e.g. the reward head's concat width).
     #[error("inconsistent weights: {0}")]

@@ -135,8 +135,22 @@ fn is_ignorable_buffer(name: &str) -> bool {
         || name.ends_with("._temporal_ids")
 }
 
+/// A NaN or infinity in any weight poisons every score it reaches; named here, per tensor, rather
+/// than found later as non-finite advantages.
+fn check_finite(name: &str, values: &[f32]) -> Result<(), LoadError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(LoadError::NonFinite {
+            name: name.to_string(),
+            index,
+            value: values[index],
+        }),
+        None => Ok(()),
+    }
+}
+
 impl TensorSet {
-    /// Parse a safetensors buffer, converting every float tensor to f32.
+    /// Parse a safetensors buffer, converting every float tensor to f32; every value must be
+    /// finite.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, LoadError> {
         let st =
             weaver_checkpoint::safetensors_file::deserialize(bytes).map_err(LoadError::Format)?;
@@ -157,6 +171,7 @@ impl TensorSet {
                     })
                 }
             };
+            check_finite(&name, &values)?;
             tensors.insert(name, (view.shape().to_vec(), values));
         }
         Ok(Self {
@@ -184,6 +199,7 @@ impl TensorSet {
                     values.len()
                 )));
             }
+            check_finite(&name, &values)?;
             map.insert(name, (shape, values));
         }
         Ok(Self {

@@ -440,3 +440,58 @@ fn data_offsets_past_the_file_are_a_format_error() {
         other => panic!("expected Format, got {other:?}"),
     }
 }
+
+// A NaN or an infinity in a weight was loaded: only the daemon's warm-up caught it, through
+// the advantages of one synthetic input, and without the tensor's name.
+#[test]
+fn non_finite_weights_are_refused_at_load_naming_the_tensor() {
+    let cases = [
+        ("critic.net.out_prj.c_proj.bias", 0, f32::NAN, Dtype::F32),
+        ("wm.ln_f.weight", 3, f32::INFINITY, Dtype::F32),
+        (
+            "wm.self_attn_blocks.4.blocks.1.attn.qkv_proj.weight",
+            17,
+            f32::NEG_INFINITY,
+            Dtype::BF16,
+        ),
+    ];
+    for (tensor, at, value, dtype) in cases {
+        let edit = |ts: &mut Vec<(String, Vec<usize>, Vec<f32>)>| {
+            let t = ts.iter_mut().find(|(n, _, _)| n == tensor).unwrap();
+            t.2[at] = value;
+        };
+        let bytes = write_variant(edit, dtype);
+        match WeaverModel::from_safetensors_bytes(config(), &bytes) {
+            Err(LoadError::NonFinite { name, index, .. }) => {
+                assert_eq!((name.as_str(), index), (tensor, at))
+            }
+            other => panic!("{tensor}: expected NonFinite, got {:?}", other.map(|_| ())),
+        }
+        // The converter's path (already widened tensors) is checked the same way.
+        let mut ts: Vec<(String, Vec<usize>, Vec<f32>)> =
+            read_tensors(&dir().join("model.safetensors"))
+                .unwrap()
+                .into_iter()
+                .map(|(n, t)| (n, t.shape, t.data))
+                .collect();
+        edit(&mut ts);
+        match weaver_model::weights::TensorSet::from_f32_tensors(ts) {
+            Err(LoadError::NonFinite { name, index, .. }) => {
+                assert_eq!((name.as_str(), index), (tensor, at))
+            }
+            other => panic!("{tensor}: expected NonFinite, got {:?}", other.map(|_| ())),
+        }
+    }
+    // Finite extremes load: the check is finiteness, not magnitude.
+    let bytes = write_variant(
+        |ts| {
+            let t = ts
+                .iter_mut()
+                .find(|(n, _, _)| n == "wm.ln_f.weight")
+                .unwrap();
+            t.2[0] = f32::MAX;
+        },
+        Dtype::F32,
+    );
+    WeaverModel::from_safetensors_bytes(config(), &bytes).unwrap();
+}
