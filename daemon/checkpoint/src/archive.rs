@@ -61,7 +61,7 @@ fn zip_err(e: ZipError) -> CheckpointError {
 impl<R: Read + Seek> TorchArchive<R> {
     /// Opens an archive from any seekable reader of `archive_len` bytes.
     pub fn from_reader(reader: R, archive_len: u64) -> Result<Self, CheckpointError> {
-        let mut zip = ZipArchive::new(reader).map_err(|e| match e {
+        let zip = ZipArchive::new(reader).map_err(|e| match e {
             ZipError::InvalidArchive(_) => CheckpointError::Zip {
                 detail: format!(
                     "{e}; the file is truncated or corrupted, or is a legacy (pre-1.6) torch.save file"
@@ -69,6 +69,12 @@ impl<R: Read + Seek> TorchArchive<R> {
             },
             other => zip_err(other),
         })?;
+        // The zip crate keeps one member per name: walk its central records for a second one,
+        // then index the archive again from the same reader.
+        let (dir_start, unique_names) = (zip.central_directory_start(), zip.len());
+        let mut reader = zip.into_inner();
+        crate::zip_directory::refuse_duplicate_names(&mut reader, dir_start, unique_names)?;
+        let mut zip = ZipArchive::new(reader).map_err(zip_err)?;
         let prefix = find_prefix(&zip)?;
         let mut read = |name: &str| -> Result<Vec<u8>, CheckpointError> {
             read_member(&mut zip, archive_len, name)

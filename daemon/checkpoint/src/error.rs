@@ -53,6 +53,11 @@ pub enum CheckpointError {
     #[error("config: {0}")]
     Config(String),
 
+    /// One name twice where the format keeps only one (a zip member, a pickled dict key): the
+    /// readers would silently keep the last, where other tools may take the first.
+    #[error("{what} {name:?} appears more than once")]
+    DuplicateName { what: &'static str, name: String },
+
     /// A size the converter would derive the parameter layout from (a config value, or a unit or
     /// block index in a tensor name) beyond its limit: refused before anything is sized from it.
     #[error("{field} = {value} exceeds the layout limit {limit}")]

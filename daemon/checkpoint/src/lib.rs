@@ -70,6 +70,7 @@ pub mod pickle;
 pub mod safetensors_file;
 pub mod tensor;
 pub mod value;
+mod zip_directory;
 
 pub use archive::TorchArchive;
 pub use error::CheckpointError;

@@ -332,3 +332,66 @@ fn expanded_views_are_capped_in_total_not_only_per_view() {
     let sd = ar.state_dict_filtered(&[], |n| n == "k0").unwrap();
     assert_eq!(sd[0].1.data.len(), 16 << 20);
 }
+
+/// Every member of a zip held in memory, in order.
+fn members(src: &[u8]) -> Vec<(String, Vec<u8>)> {
+    let z = zip::ZipArchive::new(std::io::Cursor::new(src)).unwrap();
+    let names: Vec<String> = z.file_names().map(str::to_string).collect();
+    names
+        .into_iter()
+        .map(|n| {
+            let b = member(src, &n);
+            (n, b)
+        })
+        .collect()
+}
+
+/// Renames every occurrence of `from` (local and central headers) to `to`, of the same length.
+fn rename_all(mut zip: Vec<u8>, from: &str, to: &str) -> Vec<u8> {
+    assert_eq!(from.len(), to.len());
+    let (f, t) = (from.as_bytes(), to.as_bytes());
+    let mut at = 0;
+    while let Some(i) = zip[at..].windows(f.len()).position(|w| w == f) {
+        zip[at + i..at + i + f.len()].copy_from_slice(t);
+        at += i + f.len();
+    }
+    zip
+}
+
+// zip 2.6.1 indexes members by name and keeps the last of two with one name, silently: the
+// archive then read another data.pkl or storage than a tool that takes the first.
+#[test]
+fn duplicate_member_names_are_refused_naming_the_member() {
+    let src = adapter();
+    let all = members(&src);
+    let pkl = all
+        .iter()
+        .find(|(n, _)| n.ends_with("/data.pkl"))
+        .unwrap()
+        .0
+        .clone();
+    let storage = pkl.replace("data.pkl", "data/0");
+    assert!(all.iter().any(|(n, _)| *n == storage), "{storage}");
+    let empty_dict = pickle(&Value::Dict(Vec::new()));
+    for (name, twin, bytes) in [
+        (&pkl, pkl.replace("data.pkl", "data.pkZ"), empty_dict),
+        (
+            &storage,
+            storage.replace("data/0", "data/Z"),
+            member(&src, &storage),
+        ),
+    ] {
+        let mut with_twin: Vec<(&str, &[u8])> = all
+            .iter()
+            .map(|(n, b)| (n.as_str(), b.as_slice()))
+            .collect();
+        with_twin.push((&twin, &bytes));
+        let z = zip_of(&with_twin);
+        // A twin under its own name is harmless.
+        TorchArchive::from_bytes(z.clone()).unwrap();
+        match open_err(rename_all(z, &twin, name)) {
+            CheckpointError::DuplicateName { name: found, .. } => assert_eq!(&found, name),
+            e => panic!("{name}: expected DuplicateName, got {e}"),
+        }
+    }
+}

@@ -67,8 +67,8 @@ enum Node {
     Bytes(Vec<u8>),
     List(Vec<Id>),
     Tuple(Vec<Id>),
-    /// Entries in insertion order, plus an index so repeated keys replace (dict semantics)
-    /// without quadratic scans on large state dicts.
+    /// Entries in insertion order, plus an index so repeated keys are found without quadratic
+    /// scans on large state dicts.
     Dict(Vec<(Id, Id)>, HashMap<DictKey, usize>),
     Global(Global),
     Storage(StorageRef),
@@ -450,16 +450,21 @@ impl<'a> Vm<'a> {
             return Err(self.err("SETITEM target is not a dict"));
         };
         for (pair, key) in kv.chunks_exact(2).zip(keys) {
-            let slot = key.as_ref().and_then(|k| index.get(k)).copied();
-            match slot {
-                Some(i) => entries[i].1 = pair[1],
-                None => {
-                    if let Some(k) = key {
-                        index.insert(k, entries.len());
-                    }
-                    entries.push((pair[0], pair[1]));
+            if let Some(k) = key {
+                // Python keeps the last value; a pickled dict never repeats a key, so a stream
+                // that does is refused rather than letting a later entry replace a tensor.
+                if index.contains_key(&k) {
+                    return Err(CheckpointError::DuplicateName {
+                        what: "pickled dict key",
+                        name: match k {
+                            DictKey::Str(s) => s,
+                            DictKey::Int(i) => i.to_string(),
+                        },
+                    });
                 }
+                index.insert(k, entries.len());
             }
+            entries.push((pair[0], pair[1]));
         }
         Ok(())
     }

@@ -66,11 +66,36 @@ fn parameter_wrapping_a_tensor_yields_the_tensor() {
 }
 
 #[test]
-fn repeated_keys_replace_like_a_dict() {
-    let p = b"\x80\x02}(X\x01\x00\x00\x00aK\x01X\x01\x00\x00\x00bK\x02X\x01\x00\x00\x00aK\x03u.";
+fn repeated_keys_are_refused_not_replaced() {
+    // CPython's loader keeps the last value of a repeated key; a dict pickled by Python never
+    // repeats one, so a stream that does was crafted, and a repeated state-dict name would
+    // silently replace a tensor.
+    let cases: &[(&[u8], &str)] = &[
+        (
+            b"\x80\x02}(X\x01\x00\x00\x00aK\x01X\x01\x00\x00\x00bK\x02X\x01\x00\x00\x00aK\x03u.",
+            "a",
+        ),
+        (
+            b"\x80\x02}X\x01\x00\x00\x00kK\x01sX\x01\x00\x00\x00kK\x02s.",
+            "k",
+        ),
+        (b"\x80\x02(K\x07K\x01K\x07K\x02d.", "7"),
+    ];
+    for (p, key) in cases {
+        match unpickle(p) {
+            Err(CheckpointError::DuplicateName { name, .. }) => assert_eq!(name, *key),
+            other => panic!("{key}: expected DuplicateName, got {other:?}"),
+        }
+    }
+    // Distinct keys keep their insertion order.
+    let p = b"\x80\x02}(X\x01\x00\x00\x00bK\x01X\x01\x00\x00\x00aK\x02K\x07K\x03u.";
     assert_eq!(
         unpickle(p).unwrap(),
-        Value::Dict(vec![(s("a"), Value::Int(3)), (s("b"), Value::Int(2))])
+        Value::Dict(vec![
+            (s("b"), Value::Int(1)),
+            (s("a"), Value::Int(2)),
+            (Value::Int(7), Value::Int(3))
+        ])
     );
 }
 
