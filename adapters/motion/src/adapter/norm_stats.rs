@@ -45,8 +45,15 @@ impl NormStats {
 
     /// Parses the JSON text; the error string names the offending key.
     pub fn from_json_str(text: &str) -> Result<Self, String> {
-        let root: serde_json::Value =
-            serde_json::from_str(text).map_err(|e| format!("not JSON: {e}"))?;
+        let root = serde_json::from_str::<UniqueKeys>(text)
+            .map_err(|e| {
+                if e.is_data() {
+                    e.to_string()
+                } else {
+                    format!("not JSON: {e}")
+                }
+            })?
+            .0;
         let stats = root.get("norm_stats").ok_or("missing key \"norm_stats\"")?;
         let vector = |group: &str, key: &str| -> Result<[f64; STATE_DIM], String> {
             let path = format!("norm_stats.{group}.{key}");
@@ -86,6 +93,64 @@ impl NormStats {
     }
 }
 
+/// A JSON value whose objects never repeat a key: serde_json's own `Value` keeps the last of
+/// two equal keys silently.
+struct UniqueKeys(serde_json::Value);
+
+impl<'de> serde::Deserialize<'de> for UniqueKeys {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_any(UniqueKeysVisitor)
+    }
+}
+
+struct UniqueKeysVisitor;
+
+impl<'de> serde::de::Visitor<'de> for UniqueKeysVisitor {
+    type Value = UniqueKeys;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a JSON value")
+    }
+    fn visit_bool<E>(self, v: bool) -> Result<UniqueKeys, E> {
+        Ok(UniqueKeys(v.into()))
+    }
+    fn visit_i64<E>(self, v: i64) -> Result<UniqueKeys, E> {
+        Ok(UniqueKeys(v.into()))
+    }
+    fn visit_u64<E>(self, v: u64) -> Result<UniqueKeys, E> {
+        Ok(UniqueKeys(v.into()))
+    }
+    fn visit_f64<E>(self, v: f64) -> Result<UniqueKeys, E> {
+        Ok(UniqueKeys(v.into()))
+    }
+    fn visit_str<E>(self, v: &str) -> Result<UniqueKeys, E> {
+        Ok(UniqueKeys(v.into()))
+    }
+    fn visit_unit<E>(self) -> Result<UniqueKeys, E> {
+        Ok(UniqueKeys(serde_json::Value::Null))
+    }
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<UniqueKeys, A::Error> {
+        let mut out = Vec::new();
+        while let Some(UniqueKeys(v)) = seq.next_element()? {
+            out.push(v);
+        }
+        Ok(UniqueKeys(serde_json::Value::Array(out)))
+    }
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<UniqueKeys, A::Error> {
+        let mut out = serde_json::Map::new();
+        while let Some(key) = map.next_key::<String>()? {
+            if out.contains_key(&key) {
+                return Err(serde::de::Error::custom(format!(
+                    "duplicate key {key:?} in one object"
+                )));
+            }
+            let UniqueKeys(v) = map.next_value()?;
+            out.insert(key, v);
+        }
+        Ok(UniqueKeys(serde_json::Value::Object(out)))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::NormStats;
@@ -106,5 +171,25 @@ mod tests {
             NormStats::from_json_str(&stats("3e38")).unwrap().state_mean[0],
             3e38
         );
+    }
+
+    // serde_json keeps the last of two equal keys in an object: a second "mean" (or a second
+    // "norm_stats") replaced the first silently, where another reader may take the first.
+    #[test]
+    fn a_key_twice_in_one_object_is_refused_naming_it() {
+        let good = stats("0");
+        let doubled_mean = good.replacen(
+            r#""mean":[0,0,0,0,0,0,0,0]"#,
+            r#""mean":[0,0,0,0,0,0,0,0],"mean":[5,0,0,0,0,0,0,0]"#,
+            1,
+        );
+        let doubled_root = format!(r#"{},"norm_stats":{{}}}}"#, &good[..good.len() - 1]);
+        for (text, key) in [(doubled_mean, "mean"), (doubled_root, "norm_stats")] {
+            assert_ne!(text, good);
+            let e = NormStats::from_json_str(&text).unwrap_err();
+            assert!(e.contains(&format!("duplicate key \"{key}\"")), "{e}");
+        }
+        // The same key in different objects is no repetition.
+        NormStats::from_json_str(&good).unwrap();
     }
 }
