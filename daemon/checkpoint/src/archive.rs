@@ -124,7 +124,7 @@ impl<R: Read + Seek> TorchArchive<R> {
         let have = bytes.len() as u64;
         if have < claimed {
             return Err(CheckpointError::StorageTooShort {
-                key: t.storage.key.clone(),
+                key: t.storage.key.to_string(),
                 have,
                 need: claimed,
             });
@@ -264,12 +264,12 @@ impl<R: Read + Seek> TorchArchive<R> {
         let mut bytes = 0u64;
         let mut uses: HashMap<&str, usize> = HashMap::new();
         for r in &refs {
-            *uses.entry(r.storage.key.as_str()).or_default() += 1;
+            *uses.entry(&*r.storage.key).or_default() += 1;
         }
         let mut cache: HashMap<String, Vec<u8>> = HashMap::new();
         let mut out = Vec::with_capacity(refs.len());
         for r in refs {
-            let key = r.storage.key.as_str();
+            let key = &*r.storage.key;
             let t = if uses.get(key).copied().unwrap_or(0) > 1 {
                 if !cache.contains_key(key) {
                     let b = self.storage_bytes(r)?;

@@ -1,6 +1,8 @@
 //! Tensor metadata as pickled by torch, and materialisation of (possibly strided) views into
 //! contiguous row-major little-endian bytes.
 
+use std::sync::Arc;
+
 use crate::error::CheckpointError;
 
 /// Largest tensor (bytes) a view may materialise when it has more elements than its storage.
@@ -91,12 +93,13 @@ impl DType {
 /// A storage as named by a persistent id: archive member `data/<key>`, `numel` elements of `dtype`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StorageRef {
-    pub key: String,
+    /// Shared with the pickle VM's string (a memo reference to it is not a copy).
+    pub key: Arc<str>,
     pub dtype: DType,
     /// Element count the pickle claims; checked against the member's byte length when loaded.
     pub numel: u64,
     /// Device tag at save time (e.g. `cuda:0`); informational, data is always read to host memory.
-    pub location: String,
+    pub location: Arc<str>,
 }
 
 /// A tensor view into a storage (`_rebuild_tensor_v2` arguments), validated against the storage's
@@ -211,7 +214,7 @@ impl TensorRef {
             .saturating_mul(es as u64);
         if (storage_bytes.len() as u64) < need {
             return Err(CheckpointError::StorageTooShort {
-                key: self.storage.key.clone(),
+                key: self.storage.key.to_string(),
                 have: storage_bytes.len() as u64,
                 need,
             });

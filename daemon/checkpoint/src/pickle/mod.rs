@@ -7,6 +7,7 @@
 //! memory.
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use crate::error::CheckpointError;
 use crate::tensor::{StorageRef, TensorRef};
@@ -27,6 +28,11 @@ const TREE_NODES_FLOOR: usize = 1024;
 /// bytes and would otherwise copy 1 MiB.
 const TREE_BYTES_PER_STREAM_BYTE: usize = 4;
 const TREE_BYTES_FLOOR: usize = 1 << 20;
+/// The VM may copy or hash this many bytes of strings and ids per stream byte (plus a floor):
+/// strings are shared, so a stream reads each once or twice (the fixture checkpoint 1.5 per
+/// byte), but a byte string encoded again or a tuple iterated again per memo reference is not.
+const WORK_PER_STREAM_BYTE: usize = 16;
+const WORK_FLOOR: usize = 1 << 20;
 
 /// What the copied-out tree may still take.
 struct TreeBudget {
@@ -51,11 +57,16 @@ impl TreeBudget {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+/// A dict key as the index compares it: a string by its interned symbol (equal strings share
+/// one), so a memo reference to a long key is neither copied nor hashed again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 enum DictKey {
-    Str(String),
+    Str(Sym),
     Int(i64),
 }
+
+/// Index of a distinct string in `Vm::strings`.
+type Sym = usize;
 
 #[derive(Debug)]
 enum Node {
@@ -63,7 +74,8 @@ enum Node {
     Bool(bool),
     Int(i64),
     Float(f64),
-    Str(String),
+    /// The text, shared by every memo reference and equal string, and its symbol.
+    Str(Arc<str>, Sym),
     Bytes(Vec<u8>),
     List(Vec<Id>),
     Tuple(Vec<Id>),
@@ -84,10 +96,20 @@ struct Vm<'a> {
     stack: Vec<Id>,
     marks: Vec<usize>,
     memo: HashMap<u32, Id>,
+    /// Every distinct string of the stream, hashed once when it is read.
+    strings: HashMap<Arc<str>, Sym>,
+    /// Bytes of strings and ids the VM copied or hashed (not the copied-out tree, which
+    /// [`TreeBudget`] bounds): linear in the stream unless memo references repeat the cost.
+    work: std::cell::Cell<usize>,
 }
 
 /// Unpickles a torch `data.pkl` stream into a [`Value`] tree.
 pub fn unpickle(data: &[u8]) -> Result<Value, CheckpointError> {
+    unpickle_with_work(data).0
+}
+
+/// [`unpickle`], with the VM's work in bytes (see `Vm::work`).
+pub(crate) fn unpickle_with_work(data: &[u8]) -> (Result<Value, CheckpointError>, usize) {
     let mut vm = Vm {
         data,
         pos: 0,
@@ -96,13 +118,17 @@ pub fn unpickle(data: &[u8]) -> Result<Value, CheckpointError> {
         stack: Vec::new(),
         marks: Vec::new(),
         memo: HashMap::new(),
+        strings: HashMap::new(),
+        work: std::cell::Cell::new(0),
     };
-    let root = vm.run()?;
-    let mut budget = TreeBudget {
-        nodes: vm.nodes.len() * TREE_NODES_PER_ARENA_NODE + TREE_NODES_FLOOR,
-        bytes: data.len().saturating_mul(TREE_BYTES_PER_STREAM_BYTE) + TREE_BYTES_FLOOR,
-    };
-    vm.to_value(root, 0, &mut budget)
+    let value = vm.run().and_then(|root| {
+        let mut budget = TreeBudget {
+            nodes: vm.nodes.len() * TREE_NODES_PER_ARENA_NODE + TREE_NODES_FLOOR,
+            bytes: data.len().saturating_mul(TREE_BYTES_PER_STREAM_BYTE) + TREE_BYTES_FLOOR,
+        };
+        vm.to_value(root, 0, &mut budget)
+    });
+    (value, vm.work.get())
 }
 
 impl<'a> Vm<'a> {
@@ -160,7 +186,33 @@ impl<'a> Vm<'a> {
         std::str::from_utf8(&rest[..nl]).map_err(|_| self.err("GLOBAL name is not UTF-8"))
     }
 
+    /// The node of a string read from the stream: hashed once here, shared from then on.
+    fn intern(&mut self, text: String) -> Result<Node, CheckpointError> {
+        self.count_work(text.len())?;
+        if let Some((shared, &sym)) = self.strings.get_key_value(text.as_str()) {
+            return Ok(Node::Str(shared.clone(), sym));
+        }
+        let sym = self.strings.len();
+        let shared: Arc<str> = text.into();
+        self.strings.insert(shared.clone(), sym);
+        Ok(Node::Str(shared, sym))
+    }
+
+    fn count_work(&self, bytes: usize) -> Result<(), CheckpointError> {
+        let work = self.work.get().saturating_add(bytes);
+        self.work.set(work);
+        let cap = self.data.len().saturating_mul(WORK_PER_STREAM_BYTE) + WORK_FLOOR;
+        if work > cap {
+            return Err(self.err(format!(
+                "too much work: {work} bytes copied or hashed for a {}-byte stream (memo references repeat large objects)",
+                self.data.len()
+            )));
+        }
+        Ok(())
+    }
+
     fn utf8(&self, b: &[u8]) -> Result<String, CheckpointError> {
+        self.count_work(b.len())?;
         String::from_utf8(b.to_vec()).map_err(|_| self.err("string is not valid UTF-8"))
     }
 
@@ -289,7 +341,8 @@ impl<'a> Vm<'a> {
                     let node = if matches!(op, b'B' | b'C' | 0x8e) {
                         Node::Bytes(b.to_vec())
                     } else {
-                        Node::Str(self.utf8(b)?)
+                        let text = self.utf8(b)?;
+                        self.intern(text)?
                     };
                     self.push_node(node);
                 }
@@ -369,7 +422,8 @@ impl<'a> Vm<'a> {
                 0x93 => {
                     let name = self.pop()?;
                     let module = self.pop()?;
-                    let (Node::Str(m), Node::Str(n)) = (&self.nodes[module], &self.nodes[name])
+                    let (Node::Str(m, _), Node::Str(n, _)) =
+                        (&self.nodes[module], &self.nodes[name])
                     else {
                         return Err(self.err("STACK_GLOBAL operands are not strings"));
                     };
@@ -441,7 +495,7 @@ impl<'a> Vm<'a> {
         let keys: Vec<Option<DictKey>> = kv
             .chunks_exact(2)
             .map(|p| match &self.nodes[p[0]] {
-                Node::Str(s) => Some(DictKey::Str(s.clone())),
+                Node::Str(_, sym) => Some(DictKey::Str(*sym)),
                 Node::Int(i) => Some(DictKey::Int(*i)),
                 _ => None,
             })
@@ -449,24 +503,30 @@ impl<'a> Vm<'a> {
         let Node::Dict(entries, index) = &mut self.nodes[dict] else {
             return Err(self.err("SETITEM target is not a dict"));
         };
+        let mut repeated = None;
         for (pair, key) in kv.chunks_exact(2).zip(keys) {
             if let Some(k) = key {
                 // Python keeps the last value; a pickled dict never repeats a key, so a stream
                 // that does is refused rather than letting a later entry replace a tensor.
                 if index.contains_key(&k) {
-                    return Err(CheckpointError::DuplicateName {
-                        what: "pickled dict key",
-                        name: match k {
-                            DictKey::Str(s) => s,
-                            DictKey::Int(i) => i.to_string(),
-                        },
-                    });
+                    repeated = Some(pair[0]);
+                    break;
                 }
                 index.insert(k, entries.len());
             }
             entries.push((pair[0], pair[1]));
         }
-        Ok(())
+        match repeated.map(|k| &self.nodes[k]) {
+            None => Ok(()),
+            Some(key) => Err(CheckpointError::DuplicateName {
+                what: "pickled dict key",
+                name: match key {
+                    Node::Str(s, _) => s.to_string(),
+                    Node::Int(i) => i.to_string(),
+                    _ => unreachable!("only strings and ints are indexed"),
+                },
+            }),
+        }
     }
 
     fn to_value(
@@ -482,7 +542,7 @@ impl<'a> Vm<'a> {
             ));
         }
         let heap_bytes = match &self.nodes[id] {
-            Node::Str(s) => s.len(),
+            Node::Str(s, _) => s.len(),
             Node::Bytes(b) => b.len(),
             Node::Tensor(t) => {
                 t.storage.key.len()
@@ -502,7 +562,7 @@ impl<'a> Vm<'a> {
             Node::Bool(b) => Value::Bool(*b),
             Node::Int(i) => Value::Int(*i),
             Node::Float(f) => Value::Float(*f),
-            Node::Str(s) => Value::Str(s.clone()),
+            Node::Str(s, _) => Value::Str(s.to_string()),
             Node::Bytes(b) => Value::Bytes(b.clone()),
             Node::List(l) => Value::List(seq(l, budget)?),
             Node::Tuple(t) => Value::Tuple(seq(t, budget)?),

@@ -56,7 +56,7 @@ fn parameter_wrapping_a_tensor_yields_the_tensor() {
         panic!("not a tensor")
     };
     assert_eq!(
-        (t.storage.key.as_str(), t.dtype(), t.storage.numel),
+        (&*t.storage.key, t.dtype(), t.storage.numel),
         ("7", DType::F16, 4)
     );
     assert_eq!(
@@ -169,4 +169,68 @@ fn shared_large_strings_cannot_explode() {
         unpickle(&few).unwrap().as_list().map(<[Value]>::len),
         Some(2)
     );
+}
+
+/// A memoised `l`-byte string, then `m` times a new dict keyed by it and `m` times a persistent
+/// id whose storage key and location are it; the value is `None`.
+fn repeated_large_keys(l: usize, m: usize) -> Vec<u8> {
+    let mut p = b"\x80\x02X".to_vec();
+    p.extend((l as u32).to_le_bytes());
+    p.extend(std::iter::repeat_n(b'k', l));
+    p.extend(b"q\x010");
+    p.extend(b"X\x07\x00\x00\x00storageq\x020ctorch\nFloatStorage\nq\x030");
+    for _ in 0..m {
+        p.extend(b"}h\x01Ns0");
+    }
+    for _ in 0..m {
+        p.extend(b"(h\x02h\x03h\x01h\x01K\x01tQ0");
+    }
+    p.extend(b"N.");
+    p
+}
+
+// Each SETITEM cloned and hashed its key, and each persistent id cloned its key and location:
+// 4 stream bytes per reference to a 2 MiB string made a 4 MiB file cost about 10^12 bytes of
+// copying. The VM's work must stay linear in the stream.
+#[test]
+fn repeated_references_to_a_large_key_cost_linear_work() {
+    let (l, m) = (64 << 10, 1024);
+    let p = repeated_large_keys(l, m);
+    let (value, work) = unpickle_with_work(&p);
+    assert_eq!(value.unwrap(), Value::None);
+    assert!(
+        work <= 3 * p.len(),
+        "{work} bytes of work for a {}-byte stream",
+        p.len()
+    );
+    // The shared key still reads back in full where the tree keeps it.
+    let p = b"\x80\x02X\x03\x00\x00\x00keyq\x01](}h\x01Ns}h\x01K\x02se.";
+    let d = |v| Value::Dict(vec![(s("key"), v)]);
+    assert_eq!(
+        unpickle(p).unwrap(),
+        Value::List(vec![d(Value::None), d(Value::Int(2))])
+    );
+}
+
+// A byte string cannot be shared with its text: each _codecs.encode of a memoised 64 KiB string
+// copies it again, 8 stream bytes per copy. The VM refuses once its work passes the stream's
+// budget rather than running a quadratic stream to its end.
+#[test]
+fn work_that_memo_references_cannot_share_is_capped() {
+    let encode_many = |l: usize, m: usize| {
+        let mut p = b"\x80\x02c_codecs\nencode\nq\x020X".to_vec();
+        p.extend((l as u32).to_le_bytes());
+        p.extend(std::iter::repeat_n(b'k', l));
+        p.extend(b"q\x010X\x06\x00\x00\x00latin1q\x030");
+        for _ in 0..m {
+            p.extend(b"h\x02h\x01h\x03\x86R0");
+        }
+        p.extend(b"N.");
+        p
+    };
+    match unpickle(&encode_many(64 << 10, 1024)) {
+        Err(CheckpointError::Pickle { detail, .. }) => assert!(detail.contains("work"), "{detail}"),
+        other => panic!("expected a work error, got {other:?}"),
+    }
+    assert_eq!(unpickle(&encode_many(64 << 10, 2)).unwrap(), Value::None);
 }

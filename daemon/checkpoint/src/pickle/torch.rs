@@ -2,6 +2,7 @@
 //! builders `REDUCE` dispatches to. Nothing here calls anything named by the stream.
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use super::{Id, Node, Vm};
 use crate::error::CheckpointError;
@@ -35,7 +36,10 @@ impl Global {
 impl Vm<'_> {
     fn tuple_items(&self, id: Id, what: &str) -> Result<Vec<Id>, CheckpointError> {
         match &self.nodes[id] {
-            Node::Tuple(t) => Ok(t.clone()),
+            Node::Tuple(t) => {
+                self.count_work(t.len() * std::mem::size_of::<Id>())?;
+                Ok(t.clone())
+            }
             _ => Err(self.err(format!("{what} is not a tuple"))),
         }
     }
@@ -51,9 +55,9 @@ impl Vm<'_> {
         u64::try_from(self.int(id, what)?).map_err(|_| self.err(format!("{what} is negative")))
     }
 
-    fn str(&self, id: Id, what: &str) -> Result<String, CheckpointError> {
+    fn str(&self, id: Id, what: &str) -> Result<Arc<str>, CheckpointError> {
         match &self.nodes[id] {
-            Node::Str(s) => Ok(s.clone()),
+            Node::Str(s, _) => Ok(s.clone()),
             _ => Err(self.err(format!("{what} is not a string"))),
         }
     }
@@ -61,7 +65,7 @@ impl Vm<'_> {
     /// `('storage', <StorageType>, key, location, numel)` as written by torch's `persistent_id`.
     pub(super) fn persistent_storage(&self, pid: Id) -> Result<StorageRef, CheckpointError> {
         let t = self.tuple_items(pid, "persistent id")?;
-        if t.len() != 5 || self.str(t[0], "persistent id tag")? != "storage" {
+        if t.len() != 5 || &*self.str(t[0], "persistent id tag")? != "storage" {
             return Err(
                 self.err("persistent id is not a ('storage', type, key, location, numel) tuple")
             );
@@ -147,7 +151,9 @@ impl Vm<'_> {
                 }
                 let s = self.str(a[0], "_codecs.encode text")?;
                 let enc = self.str(a[1], "_codecs.encode encoding")?;
-                match enc.as_str() {
+                // A new byte string each time, also for a memo reference to the same text.
+                self.count_work(s.len())?;
+                match &*enc {
                     "latin1" | "latin-1" => s
                         .chars()
                         .map(|c| {
@@ -155,7 +161,7 @@ impl Vm<'_> {
                         })
                         .collect::<Result<Vec<u8>, _>>()
                         .map(Node::Bytes),
-                    "utf-8" | "utf8" => Ok(Node::Bytes(s.into_bytes())),
+                    "utf-8" | "utf8" => Ok(Node::Bytes(s.as_bytes().to_vec())),
                     other => Err(self.err(format!("_codecs.encode with encoding {other:?}"))),
                 }
             }
