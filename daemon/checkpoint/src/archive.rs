@@ -61,7 +61,7 @@ fn zip_err(e: ZipError) -> CheckpointError {
 impl<R: Read + Seek> TorchArchive<R> {
     /// Opens an archive from any seekable reader of `archive_len` bytes.
     pub fn from_reader(reader: R, archive_len: u64) -> Result<Self, CheckpointError> {
-        let mut zip = ZipArchive::new(reader).map_err(|e| match e {
+        let zip = ZipArchive::new(reader).map_err(|e| match e {
             ZipError::InvalidArchive(_) => CheckpointError::Zip {
                 detail: format!(
                     "{e}; the file is truncated or corrupted, or is a legacy (pre-1.6) torch.save file"
@@ -69,6 +69,12 @@ impl<R: Read + Seek> TorchArchive<R> {
             },
             other => zip_err(other),
         })?;
+        // The zip crate keeps one member per name: walk its central records for a second one,
+        // then index the archive again from the same reader.
+        let (dir_start, unique_names) = (zip.central_directory_start(), zip.len());
+        let mut reader = zip.into_inner();
+        crate::zip_directory::refuse_duplicate_names(&mut reader, dir_start, unique_names)?;
+        let mut zip = ZipArchive::new(reader).map_err(zip_err)?;
         let prefix = find_prefix(&zip)?;
         let mut read = |name: &str| -> Result<Vec<u8>, CheckpointError> {
             read_member(&mut zip, archive_len, name)
@@ -118,7 +124,7 @@ impl<R: Read + Seek> TorchArchive<R> {
         let have = bytes.len() as u64;
         if have < claimed {
             return Err(CheckpointError::StorageTooShort {
-                key: t.storage.key.clone(),
+                key: t.storage.key.to_string(),
                 have,
                 need: claimed,
             });
@@ -258,12 +264,12 @@ impl<R: Read + Seek> TorchArchive<R> {
         let mut bytes = 0u64;
         let mut uses: HashMap<&str, usize> = HashMap::new();
         for r in &refs {
-            *uses.entry(r.storage.key.as_str()).or_default() += 1;
+            *uses.entry(&*r.storage.key).or_default() += 1;
         }
         let mut cache: HashMap<String, Vec<u8>> = HashMap::new();
         let mut out = Vec::with_capacity(refs.len());
         for r in refs {
-            let key = r.storage.key.as_str();
+            let key = &*r.storage.key;
             let t = if uses.get(key).copied().unwrap_or(0) > 1 {
                 if !cache.contains_key(key) {
                     let b = self.storage_bytes(r)?;

@@ -336,6 +336,7 @@ fn widths_depths_and_counts_beyond_the_port_limits_are_rejected() {
         ("n_hidden: 48", "n_hidden: 1000000", "model.n_hidden"),
         ("n_states: 8", "n_states: 0", "dataset.n_states"),
         ("n_states: 8", "n_states: 100000", "dataset.n_states"),
+        ("n_actions: 8", "n_actions: 0", "dataset.n_actions"),
         ("n_actions: 8", "n_actions: 100000", "dataset.n_actions"),
         ("val_steps: 4", "val_steps: 65537", "model.val_steps"),
         (
@@ -391,6 +392,7 @@ fn image_pooling_and_prefix_values_are_checked_before_anything_is_sized() {
             "dataset.image_size",
         ),
         (image("32000000", "32000000"), "dataset.image_size"),
+        (image("0", "0"), "dataset.image_size"),
         (image("0", "320"), "dataset.image_size"),
         // 8192 / 32 = 256 per side: 65 536 patches, within the side limit, beyond the count.
         (image("8192", "8192"), "dataset.image_size"),
@@ -437,4 +439,59 @@ fn data_offsets_past_the_file_are_a_format_error() {
         Err(LoadError::Format(reason)) => assert!(reason.contains("data_offsets"), "{reason}"),
         other => panic!("expected Format, got {other:?}"),
     }
+}
+
+// A NaN or an infinity in a weight was loaded: only the daemon's warm-up caught it, through
+// the advantages of one synthetic input, and without the tensor's name.
+#[test]
+fn non_finite_weights_are_refused_at_load_naming_the_tensor() {
+    let cases = [
+        ("critic.net.out_prj.c_proj.bias", 0, f32::NAN, Dtype::F32),
+        ("wm.ln_f.weight", 3, f32::INFINITY, Dtype::F32),
+        (
+            "wm.self_attn_blocks.4.blocks.1.attn.qkv_proj.weight",
+            17,
+            f32::NEG_INFINITY,
+            Dtype::BF16,
+        ),
+    ];
+    for (tensor, at, value, dtype) in cases {
+        let edit = |ts: &mut Vec<(String, Vec<usize>, Vec<f32>)>| {
+            let t = ts.iter_mut().find(|(n, _, _)| n == tensor).unwrap();
+            t.2[at] = value;
+        };
+        let bytes = write_variant(edit, dtype);
+        match WeaverModel::from_safetensors_bytes(config(), &bytes) {
+            Err(LoadError::NonFinite { name, index, .. }) => {
+                assert_eq!((name.as_str(), index), (tensor, at))
+            }
+            other => panic!("{tensor}: expected NonFinite, got {:?}", other.map(|_| ())),
+        }
+        // The converter's path (already widened tensors) is checked the same way.
+        let mut ts: Vec<(String, Vec<usize>, Vec<f32>)> =
+            read_tensors(&dir().join("model.safetensors"))
+                .unwrap()
+                .into_iter()
+                .map(|(n, t)| (n, t.shape, t.data))
+                .collect();
+        edit(&mut ts);
+        match weaver_model::weights::TensorSet::from_f32_tensors(ts) {
+            Err(LoadError::NonFinite { name, index, .. }) => {
+                assert_eq!((name.as_str(), index), (tensor, at))
+            }
+            other => panic!("{tensor}: expected NonFinite, got {:?}", other.map(|_| ())),
+        }
+    }
+    // Finite extremes load: the check is finiteness, not magnitude.
+    let bytes = write_variant(
+        |ts| {
+            let t = ts
+                .iter_mut()
+                .find(|(n, _, _)| n == "wm.ln_f.weight")
+                .unwrap();
+            t.2[0] = f32::MAX;
+        },
+        Dtype::F32,
+    );
+    WeaverModel::from_safetensors_bytes(config(), &bytes).unwrap();
 }
