@@ -541,12 +541,21 @@ pub fn run(
     drop(observer);
     // The log is finished even when serving failed (e.g. repeated compute faults).
     if let Some(logger) = logger {
-        let report = logger
-            .shutdown()
-            .map_err(|e| StartError::Logger(e.to_string()))?;
-        // The final drain can still lose records: the report has the last word.
-        log_records_dropped = report.lost_records();
-        crate::observer::log_shutdown_report(&report);
+        match logger.shutdown() {
+            Ok(report) => {
+                // The final drain can still lose records: the report has the last word.
+                log_records_dropped = report.lost_records();
+                crate::observer::log_shutdown_report(&report);
+            }
+            // Only a panic of the logger thread (I/O failures are counted in the report): said,
+            // and it does not hide a serve error, which is the run's first fault.
+            Err(e) => {
+                tracing::error!("decision log: {e}");
+                if served.is_ok() {
+                    return Err(StartError::Logger(e.to_string()));
+                }
+            }
+        }
     }
     let status = served.map_err(|e| StartError::Serve(e.to_string()))?;
     Ok(RunReport {

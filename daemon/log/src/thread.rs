@@ -271,7 +271,9 @@ impl Logger {
         snapshot(&self.counters)
     }
 
-    /// Drains the queues, writes every file's summary and joins the thread.
+    /// Drains the queues, writes every file's summary and joins the thread. I/O failures are
+    /// counted in the report's stats (`write_errors`, `lost`), never an error here: only a
+    /// panic of the logger thread is ([`LogError::ThreadPanicked`]).
     pub fn shutdown(mut self) -> Result<LogReport, LogError> {
         self.stop_and_join()
     }
@@ -451,6 +453,18 @@ fn finish(sink: &mut FileSink, c: &Consumers, counters: &Counters) -> Result<(),
     Ok(())
 }
 
+/// Finishes the open file; one that cannot be finished (the summary hit a full disk, the
+/// directory was renamed or removed under it) is what a failed write is: counted in
+/// `write_errors`, logged, its unconfirmed records counted lost, and the file left as it is for
+/// recovery. Never an error of the run: a clean stop hours later must still report.
+fn finish_or_abandon(sink: &mut FileSink, c: &Consumers, counters: &Counters, when: &str) {
+    if let Err(err) = finish(sink, c, counters) {
+        counters.write_errors.fetch_add(1, Ordering::Relaxed);
+        tracing::error!("could not finish the decision log file {when}, left for recovery: {err}");
+        abandon(sink, counters);
+    }
+}
+
 /// Applies the retention bound (if any) to the log directory.
 fn prune(config: &LoggerConfig, keep: Option<&std::path::Path>) {
     let deleted = super::retain::prune(
@@ -477,7 +491,6 @@ fn run(
     counters: &Counters,
 ) -> Result<LogReport, LogError> {
     let mut last_flush = Instant::now();
-    let mut first_error: Option<LogError> = None;
     loop {
         // Read the flag before draining: whatever was pushed before shutdown() is then drained.
         let stopping = stop.load(Ordering::Acquire);
@@ -491,11 +504,7 @@ fn run(
             last_flush = Instant::now();
             std::thread::sleep(config.simulate_write_delay);
             if sink.is_open() && sink.rotation_due() {
-                if let Err(err) = finish(&mut sink, &consumers, counters) {
-                    counters.write_errors.fetch_add(1, Ordering::Relaxed);
-                    first_error.get_or_insert(err);
-                    abandon(&mut sink, counters);
-                }
+                finish_or_abandon(&mut sink, &consumers, counters, "at its rotation");
             } else {
                 flush(&mut sink, &consumers, counters);
             }
@@ -511,12 +520,7 @@ fn run(
             std::thread::park_timeout(config.poll_interval);
         }
     }
-    if let Err(err) = finish(&mut sink, &consumers, counters) {
-        first_error.get_or_insert(err);
-    }
-    if let Some(err) = first_error {
-        return Err(err);
-    }
+    finish_or_abandon(&mut sink, &consumers, counters, "at shutdown");
     Ok(LogReport {
         files: sink.finished.clone(),
         stats: snapshot(counters),
