@@ -456,3 +456,24 @@ fn two_runs_started_in_one_second_stay_two_runs() {
     assert_eq!(report.checked, 2 * (DECISIONS + LATE), "{report:?}");
     assert!(report.all_agree());
 }
+
+// A folder with a file the logger abandoned (disk full) and not yet recovered: the summary says it
+// left it out instead of silently auditing less than the folder holds.
+#[test]
+fn unfinished_files_in_a_folder_are_named_not_skipped_silently() {
+    let dir = temp_dir("audit-unfinished");
+    let file = session(&dir, false);
+    let partial = dir.join("weaver-abandoned-0000.mcap.partial");
+    std::fs::copy(&file, &partial).unwrap();
+    let damaged = dir.join("weaver-crashed-0000.mcap.damaged");
+    std::fs::copy(&file, &damaged).unwrap();
+    let out = audit(&["summary", dir.to_str().unwrap()]);
+    assert!(out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("2 unfinished log files left out")
+            && stderr.contains("weaver-abandoned-0000.mcap.partial")
+            && stderr.contains("weaver-crashed-0000.mcap.damaged"),
+        "{stderr}"
+    );
+}

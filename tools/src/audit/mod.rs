@@ -37,23 +37,42 @@ pub enum AuditError {
     ReplayUnavailable(String),
 }
 
-/// Expands directories to their `*.mcap` files (sorted, i.e. in rotation order).
+/// Expands directories to their `*.mcap` files (sorted, i.e. in rotation order). The unfinished
+/// files a directory also holds (`*.mcap.partial` abandoned after a write error or left by a
+/// crash and not recovered yet, `*.mcap.damaged` kept after a partial recovery) are left out and
+/// named on stderr: an audit of the folder would otherwise cover less than it holds, silently.
 pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, AuditError> {
     let mut out = Vec::new();
+    let mut unfinished = Vec::new();
     for path in paths {
         if path.is_dir() {
             let entries = std::fs::read_dir(path).map_err(|source| AuditError::Io {
                 path: path.clone(),
                 source,
             })?;
-            let mut files: Vec<PathBuf> = entries
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-                .collect();
+            let mut files: Vec<PathBuf> = Vec::new();
+            for p in entries.filter_map(|e| e.ok().map(|e| e.path())) {
+                let name = p.to_string_lossy();
+                if p.extension().is_some_and(|e| e == "mcap") {
+                    files.push(p);
+                } else if name.ends_with(".mcap.partial") || name.ends_with(".mcap.damaged") {
+                    unfinished.push(p);
+                }
+            }
             files.sort();
             out.extend(files);
         } else {
             out.push(path.clone());
+        }
+    }
+    if !unfinished.is_empty() {
+        unfinished.sort();
+        eprintln!(
+            "{} unfinished log files left out (recover them with `weaver-audit recover FILE`, or a daemon start in their folder does):",
+            unfinished.len()
+        );
+        for p in &unfinished {
+            eprintln!("  {}", p.display());
         }
     }
     if out.is_empty() {
