@@ -68,6 +68,9 @@ struct OpenFile {
     /// Bytes the file's head repeats from earlier files (the frame window), at most: not counted
     /// towards `rotate_bytes`, or a window larger than it would rotate at every flush.
     head_bytes: u64,
+    /// A decision, frame or task was written since the head: the file holds something of its
+    /// own besides robot states and status (see [`FileSink::rotation_due`]).
+    fresh: bool,
 }
 
 /// Writes records into the current file and rotates files.
@@ -176,6 +179,7 @@ impl FileSink {
             ids,
             opened: Instant::now(),
             head_bytes: (self.window.len() * core::mem::size_of::<LatentFrame>()) as u64,
+            fresh: false,
         });
         if let Some(task) = self.last_task.take() {
             let written = self.write_task(&task);
@@ -186,7 +190,18 @@ impl FileSink {
         let window = std::mem::replace(&mut self.window, FrameWindow::new(0));
         let written = (0..window.len()).try_for_each(|i| self.write_frame(window.get(i)));
         self.window = window;
+        // What the head repeats is not the file's own.
+        if let Some(file) = self.file.as_mut() {
+            file.fresh = false;
+        }
         written
+    }
+
+    /// Notes that the open file now holds a decision, frame or task of its own.
+    fn mark_fresh(&mut self) {
+        if let Some(file) = self.file.as_mut() {
+            file.fresh = true;
+        }
     }
 
     /// Writes a new file's metadata, attachments and channels and flushes them.
@@ -323,12 +338,14 @@ impl FileSink {
             .write(Channel::Decision, t, &json)
             .and_then(|()| self.write(Channel::DecisionRecord, t, bytes_of(record)));
         self.json = json;
+        self.mark_fresh();
         result
     }
 
     pub(crate) fn frame(&mut self, frame: &LatentFrame) -> Result<(), LogError> {
         self.write_frame(frame)?;
         self.window.keep(frame);
+        self.mark_fresh();
         Ok(())
     }
 
@@ -345,7 +362,9 @@ impl FileSink {
             Some(last) => **last = *task,
             None => self.last_task = Some(Box::new(*task)),
         }
-        self.write_task(task)
+        self.write_task(task)?;
+        self.mark_fresh();
+        Ok(())
     }
 
     fn write_task(&mut self, task: &TaskEmbedding) -> Result<(), LogError> {
@@ -395,14 +414,17 @@ impl FileSink {
         Ok(())
     }
 
-    /// True when the open file has reached the configured size or age.
+    /// True when the open file has reached the configured size, or its age and it holds a
+    /// decision, frame or task of its own: an idle daemon (robot states and status only) would
+    /// otherwise start file after file that repeats the frame window (~8 MiB at the reference
+    /// layout) and the task and holds nothing new to audit. The size bound always applies.
     pub(crate) fn rotation_due(&self) -> bool {
         let Some(file) = self.file.as_ref() else {
             return false;
         };
         let size = file.stat.metadata().map_or(0, |m| m.len());
         size >= self.config.rotate_bytes.saturating_add(file.head_bytes)
-            || file.opened.elapsed() >= self.config.rotate_interval
+            || (file.fresh && file.opened.elapsed() >= self.config.rotate_interval)
     }
 
     /// Writes the summary and renames `.partial` to `.mcap`.
