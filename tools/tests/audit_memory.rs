@@ -192,3 +192,106 @@ fn summary_and_report_hold_no_decision_records() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Echoes the record's own scores and model choice: what replay of a correct log gives, without
+/// a model (the test measures what replay holds, not what the model does).
+struct Echo;
+
+impl weaver_log::replay::DecisionReplayer for Echo {
+    fn model_id(&self) -> [u8; shm_types::limits::MODEL_ID_BYTES] {
+        [0; shm_types::limits::MODEL_ID_BYTES]
+    }
+    fn replay(
+        &mut self,
+        inputs: &weaver_log::replay::ReplayInputs<'_>,
+    ) -> Result<weaver_log::replay::ReplayOutcome, String> {
+        let r = inputs.record;
+        Ok(weaver_log::replay::ReplayOutcome {
+            reason: r.model_reason,
+            chosen_index: r.model_chosen_index,
+            evaluated_candidates: r.evaluated_candidates,
+            advantages: r.advantages,
+        })
+    }
+}
+
+// `weaver-audit replay` over a folder holds one file's frames and records at a time, not the
+// whole folder's (a day of logs is many GB): a session rotated into several files replays file
+// by file, each file holding its decisions' inputs.
+#[test]
+fn replay_holds_one_file_at_a_time() {
+    use shm_types::header::{MessageHeader, MessageKind};
+    let dir = temp_dir("audit-memory-replay");
+    let mut config = LoggerConfig::new(&dir);
+    config.compression = weaver_log::LogCompression::None;
+    config.rotate_bytes = 3 << 20;
+    config.flush_interval = Duration::from_millis(2);
+    config.memory_window_frames = 4;
+    let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
+    let mut task = boxed_zeroed::<shm_types::TaskEmbedding>();
+    task.header = MessageHeader::new(MessageKind::TaskEmbedding, 1, 500);
+    task.embedding_len = 4;
+    assert!(p.tasks.push(&task));
+    let mut r = boxed_zeroed::<DecisionRecord>();
+    for seq in 1..=120u64 {
+        let mut f = boxed_zeroed::<shm_types::LatentFrame>();
+        f.header = MessageHeader::new(MessageKind::LatentFrame, seq, 1_000 + seq * 1_000);
+        f.n_views = 1;
+        f.tokens_per_view = 60;
+        f.features_per_token = 256;
+        while !p.frames.push(&f) {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        if seq % 4 == 0 {
+            r.clear();
+            r.batch_seq = seq / 4;
+            r.frame_seq = seq;
+            r.received_ns = 1_000 + seq * 1_000 + 10;
+            r.compute_start_ns = r.received_ns + 1;
+            r.compute_end_ns = r.received_ns + 2;
+            r.published_ns = r.received_ns + 3;
+            r.deadline_ns = r.received_ns + 1_000_000;
+            r.task_seq = 1;
+            r.n_candidates = 2;
+            r.evaluated_candidates = 2;
+            r.n_memory = 1;
+            r.n_history = 1;
+            r.horizon_frames = 1;
+            r.n_frames = 2;
+            r.memory_frame_seqs[0] = seq - 1;
+            r.history_frame_seqs[0] = seq;
+            while !p.decisions.push(&r) {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+        // Let the logger write (and rotate) as it goes.
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let files = logger.shutdown().unwrap().files;
+    assert!(files.len() >= 4, "rotated into {} files", files.len());
+    let biggest = files
+        .iter()
+        .map(|f| std::fs::metadata(f).unwrap().len())
+        .max()
+        .unwrap() as i64;
+    let total: i64 = files
+        .iter()
+        .map(|f| std::fs::metadata(f).unwrap().len() as i64)
+        .sum();
+
+    let paths = [dir.clone()];
+    let options = ReadOptions {
+        strict: true,
+        frames: true,
+        tasks: true,
+    };
+    let (replayed, peak) = peak_bytes(|| {
+        audit::replay::replay_files(&paths, options, |_| Ok(Box::new(Echo))).unwrap()
+    });
+    assert_eq!(replayed.report.checked, 30, "{:?}", replayed.report);
+    assert!(replayed.report.all_agree(), "{:?}", replayed.report);
+    assert!(
+        peak < 2 * biggest && peak < total / 2,
+        "replay held {peak} bytes at its peak; files of {biggest} bytes at most, {total} in all"
+    );
+}

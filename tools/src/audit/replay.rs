@@ -24,31 +24,71 @@ pub fn planner_replayer(
     Ok(Box::new(replayer))
 }
 
-/// Replays `files` session by session (`weaver.log` metadata `session`; files written before it
-/// was recorded form one group), each with a replayer set up from its own session's logged
-/// model config, norm stats and threshold: two daemon runs in one folder may differ in them
-/// (another `advantage_threshold`, `--steps`), and one setup for all would report the other
-/// run's decisions as mismatches or as another model's.
-pub fn replay_by_session(model: &Path, files: Vec<LogFile>) -> Result<ReplayReport, AuditError> {
-    let mut sessions: Vec<(Option<String>, Vec<LogFile>)> = Vec::new();
-    for file in files {
-        let key = file.session().map(str::to_string);
-        match sessions.iter_mut().find(|(k, _)| *k == key) {
-            Some((_, group)) => group.push(file),
-            None => sessions.push((key, vec![file])),
-        }
-    }
-    let mut report = ReplayReport::default();
-    for (_, group) in &sessions {
-        let mut replayer = planner_replayer(model, group)?;
-        let part = replay_logs(group, replayer.as_mut());
+/// What a replay of several files found.
+#[derive(Debug, Default)]
+pub struct FilesReplay {
+    pub report: ReplayReport,
+    /// Decisions whose inputs are all in their file.
+    pub ready: u64,
+    /// (batch_seq, why) of those whose inputs are not.
+    pub missing: Vec<(u64, String)>,
+    /// Why replay stopped: no replayer for a session (its logged setup or the weights could not
+    /// be loaded). The counts cover the files up to and including that session's first.
+    pub unavailable: Option<AuditError>,
+}
+
+/// Replays the logs at `paths` one file at a time: each file holds its decisions' inputs (the
+/// logger starts every rotated file with the frame window and the task), so only one file's
+/// frames and records are in memory, not a day of them. Each session (`weaver.log` metadata
+/// `session`; files written before it was recorded form one) replays with a replayer set up by
+/// `replayer_for` from its own first file's logged model config, norm stats and threshold: two
+/// daemon runs in one folder may differ in them (another `advantage_threshold`, `--steps`), and
+/// one setup for all would report the other run's decisions as mismatches or another model's.
+pub fn replay_files(
+    paths: &[std::path::PathBuf],
+    options: weaver_log::read::ReadOptions,
+    mut replayer_for: impl FnMut(&LogFile) -> Result<Box<dyn DecisionReplayer>, AuditError>,
+) -> Result<FilesReplay, AuditError> {
+    let files = super::expand(paths)?;
+    let mut progress = crate::progress::Progress::new("weaver-audit", "files", files.len() as u64);
+    let mut out = FilesReplay::default();
+    let mut current: Option<(Option<String>, Box<dyn DecisionReplayer>)> = None;
+    for path in &files {
+        let name = path
+            .file_name()
+            .map_or(String::new(), |n| n.to_string_lossy().into_owned());
+        progress.start(&name);
+        let file =
+            weaver_log::read::read_log(path, options).map_err(|source| AuditError::Read {
+                path: path.clone(),
+                source,
+            })?;
+        let logs = std::slice::from_ref(&file);
+        let (ready, missing) = check_inputs(logs);
+        out.ready += ready;
+        out.missing.extend(missing);
+        let session = file.session().map(str::to_string);
+        let replayer = match &mut current {
+            Some((s, r)) if *s == session => r,
+            _ => match replayer_for(&file) {
+                Ok(r) => &mut current.insert((session, r)).1,
+                Err(e) => {
+                    out.unavailable = Some(e);
+                    break;
+                }
+            },
+        };
+        let part = replay_logs(logs, replayer.as_mut());
+        let report = &mut out.report;
         report.checked += part.checked;
         report.skipped += part.skipped;
         report.relabelled += part.relabelled;
         report.not_replayable.extend(part.not_replayable);
         report.mismatches.extend(part.mismatches);
+        progress.step(&name);
     }
-    Ok(report)
+    progress.finish();
+    Ok(out)
 }
 
 /// Decisions whose inputs are all in the logs, and (batch_seq, why) for the others.

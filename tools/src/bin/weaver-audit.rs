@@ -207,13 +207,18 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
             }
         }
         Command::Replay { files, model } => {
-            let logs = audit::load(&files, options(false, true))?;
-            let (ready, missing) = audit::replay::check_inputs(&logs);
+            let replayed = audit::replay::replay_files(&files, options(false, true), |file| {
+                audit::replay::planner_replayer(&model, std::slice::from_ref(file))
+            })?;
             eprintln!(
-                "{ready} decisions have all their inputs in the log, {} do not",
-                missing.len()
+                "{} decisions have all their inputs in their file, {} do not",
+                replayed.ready,
+                replayed.missing.len()
             );
-            let report = audit::replay::replay_by_session(&model, logs)?;
+            if let Some(e) = replayed.unavailable {
+                return Err(e);
+            }
+            let report = replayed.report;
             print!("{}", audit::replay::render(&report));
             if !report.all_agree() {
                 return Ok(ExitCode::from(1));
