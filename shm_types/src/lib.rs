@@ -24,6 +24,7 @@ pub mod decision;
 pub mod error;
 pub mod frame;
 pub mod header;
+pub mod ipc_checks;
 pub mod limits;
 pub mod robot;
 pub mod services;

@@ -11,9 +11,10 @@ use core::time::Duration;
 
 use iceoryx2::config::Config;
 use iceoryx2::node::Node;
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event as event_factory, publish_subscribe as ps_factory};
@@ -88,9 +89,16 @@ impl Stream {
 
     /// The stream's QoS.
     pub fn qos(self) -> StreamQos {
-        // Two publishers: a restarted peer may create its port before the dead one is cleaned.
+        // One publisher port per stream. iceoryx2 0.10's `Subscriber::receive` always reads its
+        // lowest connection first, so of two publishers on one stream, one that keeps its queue
+        // non-empty (a broken tool, a second policy instance) is the only one ever read: the
+        // other's messages overflow unseen, uncounted. A second process is refused its port
+        // instead ([`PublisherTaken`]). A restarted peer gets the port once its dead predecessor
+        // is cleaned up: iceoryx2 does so when the new process creates its node
+        // (`cleanup-dead-nodes-on-creation`), and [`WeaverIpc::publisher`] cleans again and
+        // retries while the dead one is still listed.
         let base = StreamQos {
-            max_publishers: 2,
+            max_publishers: 1,
             max_subscribers: 4,
             max_nodes: 10,
             subscriber_buffer: 1,
@@ -112,12 +120,9 @@ impl Stream {
                 ..base
             },
             // A burst's fallbacks go out back to back; a subscriber must not lose any. Only the
-            // daemon may publish decisions: one publisher port, so a second one (another process
-            // pretending to be the planner) is refused by iceoryx2. A restarted daemon gets the
-            // port once its dead predecessor is cleaned up, which iceoryx2 does when the new
-            // daemon creates its node (`cleanup-dead-nodes-on-creation`).
+            // daemon may publish decisions: a second publisher (another process pretending to be
+            // the planner) is refused, as on every stream.
             Self::Decisions => StreamQos {
-                max_publishers: 1,
                 subscriber_buffer: 16,
                 ..base
             },
@@ -150,92 +155,10 @@ impl ServiceNames {
     }
 }
 
-/// An existing data service whose QoS is not the stream's: a peer created it first with other
-/// values. `max_publishers` and `history_size` must be equal (more publishers would admit a second
-/// decision publisher; a history would hand a restarted daemon old batches), the buffers,
-/// subscribers and nodes at least the stream's.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct QosMismatch {
-    /// The stream.
-    pub stream: Stream,
-    /// The iceoryx2 setting (`max_publishers`, `history_size`, …).
-    pub field: &'static str,
-    /// The stream's value (the least accepted for an "at least" field).
-    pub expected: usize,
-    /// The opened service's value.
-    pub found: usize,
-}
-
-impl core::fmt::Display for QosMismatch {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        let must = if matches!(self.field, "max_publishers" | "history_size") {
-            "exactly"
-        } else {
-            "at least"
-        };
-        write!(
-            f,
-            "{:?} service was created by a peer with {} = {}, expected {must} {} (stop the peer that \
-             created it with other settings, or remove the stale service)",
-            self.stream, self.field, self.found, self.expected
-        )
-    }
-}
-
-impl std::error::Error for QosMismatch {}
-
-/// Compares an opened data service's settings with `stream`'s QoS (see [`QosMismatch`]).
-pub fn check_service_qos(
-    stream: Stream,
-    found: &iceoryx2::service::static_config::publish_subscribe::StaticConfig,
-) -> Result<(), QosMismatch> {
-    let qos = stream.qos();
-    let exact = [
-        ("max_publishers", qos.max_publishers, found.max_publishers()),
-        ("history_size", qos.history, found.history_size()),
-    ];
-    let at_least = [
-        (
-            "max_subscribers",
-            qos.max_subscribers,
-            found.max_subscribers(),
-        ),
-        ("max_nodes", qos.max_nodes, found.max_nodes()),
-        (
-            "subscriber_max_buffer_size",
-            qos.subscriber_buffer,
-            found.subscriber_max_buffer_size(),
-        ),
-    ];
-    let mismatch = |(field, expected, found)| QosMismatch {
-        stream,
-        field,
-        expected,
-        found,
-    };
-    if let Some(&m) = exact.iter().find(|(_, e, f)| e != f) {
-        return Err(mismatch(m));
-    }
-    if let Some(&m) = at_least.iter().find(|(_, e, f)| f < e) {
-        return Err(mismatch(m));
-    }
-    Ok(())
-}
-
-/// Error while setting up the shared iceoryx2 configuration or a stream.
-#[derive(Debug)]
-pub struct IpcSetupError(pub String);
-
-impl core::fmt::Display for IpcSetupError {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        write!(f, "iceoryx2 setup: {}", self.0)
-    }
-}
-
-impl std::error::Error for IpcSetupError {}
+pub use crate::ipc_checks::{check_service_qos, IpcSetupError, PublisherTaken, QosMismatch};
 
 fn setup_err(what: &str, e: impl Debug) -> IpcSetupError {
-    IpcSetupError(format!("{what}: {e:?}"))
+    IpcSetupError::Failed(format!("{what}: {e:?}"))
 }
 
 /// The one constructor of the iceoryx2 configuration and service names for a domain.
@@ -259,7 +182,7 @@ impl WeaverIpc {
                 .bytes()
                 .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
         if !valid {
-            return Err(IpcSetupError(format!(
+            return Err(IpcSetupError::Failed(format!(
                 "domain {domain:?} must be 1..=64 of [A-Za-z0-9_-]"
             )));
         }
@@ -280,13 +203,13 @@ impl WeaverIpc {
     /// root of their own without any error.
     pub fn with_root(mut self, root: &std::path::Path) -> Result<Self, IpcSetupError> {
         if !root.is_absolute() {
-            return Err(IpcSetupError(format!(
+            return Err(IpcSetupError::Failed(format!(
                 "root {root:?} is not an absolute path"
             )));
         }
         let text = root
             .to_str()
-            .ok_or_else(|| IpcSetupError(format!("root {root:?} is not UTF-8")))?;
+            .ok_or_else(|| IpcSetupError::Failed(format!("root {root:?} is not UTF-8")))?;
         let mut text = text.to_string();
         if !text.ends_with('/') {
             text.push('/');
@@ -352,10 +275,10 @@ impl WeaverIpc {
                 Ok(f) => {
                     return match check_service_qos(stream, f.static_config()) {
                         Ok(()) => Ok(f),
-                        Err(m) => Err(IpcSetupError(format!(
-                            "data service {}: {m}",
-                            self.names.data(stream)
-                        ))),
+                        Err(mismatch) => Err(IpcSetupError::Qos {
+                            service: self.names.data(stream),
+                            mismatch,
+                        }),
                     };
                 }
                 Err(e) => {
@@ -364,7 +287,7 @@ impl WeaverIpc {
                 }
             }
         }
-        Err(IpcSetupError(format!(
+        Err(IpcSetupError::Failed(format!(
             "data service {}: {}",
             self.names.data(stream),
             last_error.unwrap_or_default()
@@ -397,7 +320,7 @@ impl WeaverIpc {
                 }
             }
         }
-        Err(IpcSetupError(format!(
+        Err(IpcSetupError::Failed(format!(
             "event service {}: {}",
             self.names.event(stream),
             last_error.unwrap_or_default()
@@ -407,16 +330,34 @@ impl WeaverIpc {
     // The ports every process opens, built one way: the stream's service (with its QoS) and one
     // port on it. Errors name the stream and the port.
 
-    /// A publisher port on `stream`'s data service, for payload `T`.
+    /// A publisher port on `stream`'s data service, for payload `T`. The stream admits one
+    /// publisher: while another process holds it, the port is refused as
+    /// [`IpcSetupError::PublisherTaken`], naming the holder. A holder that died (a crashed peer
+    /// this one replaces) is cleaned up first; its cleanup may still be running in another process
+    /// or its exit not yet be complete, so the port is asked for again for up to
+    /// [`PUBLISHER_TAKEOVER_WAIT`].
     pub fn publisher<S: Service, T: Debug + ZeroCopySend>(
         &self,
         node: &Node<S>,
         stream: Stream,
     ) -> Result<Publisher<S, T, ()>, IpcSetupError> {
-        self.data_service::<S, T>(node, stream)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| setup_err(&format!("{stream:?} publisher"), e))
+        let service = self.data_service::<S, T>(node, stream)?;
+        let end = std::time::Instant::now() + PUBLISHER_TAKEOVER_WAIT;
+        loop {
+            match service.publisher_builder().create() {
+                Ok(p) => return Ok(p),
+                Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {
+                    if std::time::Instant::now() >= end {
+                        return Err(IpcSetupError::PublisherTaken(publisher_holder(
+                            &service, stream,
+                        )));
+                    }
+                    node.blocking_cleanup_dead_nodes(Duration::from_millis(50));
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                Err(e) => return Err(setup_err(&format!("{stream:?} publisher"), e)),
+            }
+        }
     }
 
     /// A subscriber port on `stream`'s data service, for payload `T`.
@@ -454,6 +395,41 @@ impl WeaverIpc {
             .create()
             .map_err(|e| setup_err(&format!("{stream:?} listener"), e))
     }
+}
+
+/// How long [`WeaverIpc::publisher`] keeps asking for a stream's port held by another process
+/// before it refuses: long enough for a crashed predecessor's exit and cleanup to complete.
+pub const PUBLISHER_TAKEOVER_WAIT: Duration = Duration::from_secs(1);
+
+/// Who holds `stream`'s publisher port, as far as iceoryx2's records tell.
+fn publisher_holder<S: Service, T: Debug + ZeroCopySend>(
+    service: &ps_factory::PortFactory<S, T, ()>,
+    stream: Stream,
+) -> PublisherTaken {
+    let mut holder = None;
+    service.dynamic_config().list_publishers(|p| {
+        holder = Some(p.node_id);
+        CallbackProgression::Stop
+    });
+    let mut taken = PublisherTaken {
+        stream,
+        holder_pid: None,
+        holder_node: None,
+    };
+    let Some(node_id) = holder else {
+        return taken;
+    };
+    taken.holder_pid = node_id.pid::<S>().ok().map(|p| p.value());
+    let _ = service.nodes(|state| {
+        if let NodeState::Alive(view) = &state {
+            if *view.id() == node_id {
+                taken.holder_node = view.details().as_ref().map(|d| d.name().to_string());
+                return CallbackProgression::Stop;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    taken
 }
 
 /// Now on `CLOCK_MONOTONIC` [ns]: the one clock of the system.

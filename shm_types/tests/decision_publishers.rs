@@ -1,10 +1,11 @@
 //! Only the daemon may publish decisions: the decisions service built by `WeaverIpc` admits one
 //! publisher port, so a second publisher — another process claiming to be the planner — is
 //! refused by iceoryx2, while any number of subscribers (plugin, policy, tools) may listen. The
-//! port is free again once the first publisher is gone (a restarted daemon gets it).
+//! port is free again once the first publisher is gone (a restarted daemon gets it). Every other
+//! stream admits one publisher too.
 
 use iceoryx2::prelude::*;
-use shm_types::services::Stream;
+use shm_types::services::{IpcSetupError, Stream};
 use shm_types::{PlanDecision, WeaverIpc};
 
 #[test]
@@ -45,6 +46,42 @@ fn a_second_decisions_publisher_is_refused() {
         .publisher_builder()
         .create();
     assert!(third.is_err(), "still only one at a time");
+}
+
+// Every stream admits one publisher process: iceoryx2 0.10's subscriber reads its lowest
+// connection first, so a second publisher that kept its queue full starved the first. The second
+// is refused with a typed error naming the holder, and the port is free again once it is gone.
+#[test]
+fn every_stream_admits_one_publisher_and_a_second_is_told_who_holds_it() {
+    for stream in Stream::ALL {
+        assert_eq!(stream.qos().max_publishers, 1, "{stream:?}");
+    }
+    let ipc = WeaverIpc::unique_for_test("one_publisher");
+    let policy = ipc.node::<ipc::Service>("policy").unwrap();
+    let tool = ipc.node::<ipc::Service>("tool").unwrap();
+    let first = ipc
+        .publisher::<_, shm_types::CandidateBatch>(&policy, Stream::Batches)
+        .expect("the policy's publisher");
+    let err = ipc
+        .publisher::<_, shm_types::CandidateBatch>(&tool, Stream::Batches)
+        .expect_err("a second batches publisher must be refused");
+    let IpcSetupError::PublisherTaken(taken) = &err else {
+        panic!("{err}");
+    };
+    assert_eq!(taken.stream, Stream::Batches);
+    assert_eq!(taken.holder_pid, Some(std::process::id() as i32));
+    assert_eq!(taken.holder_node.as_deref(), Some("policy"));
+    assert!(
+        err.to_string()
+            .contains("Batches stream already has its one publisher (pid "),
+        "{err}"
+    );
+    // Subscribing is not limited.
+    ipc.subscriber::<_, shm_types::CandidateBatch>(&tool, Stream::Batches)
+        .expect("a subscriber");
+    drop(first);
+    ipc.publisher::<_, shm_types::CandidateBatch>(&tool, Stream::Batches)
+        .expect("the port is free again");
 }
 
 /// A service created first by a peer with the stream's QoS except `edit` (iceoryx2 would open it

@@ -105,25 +105,42 @@ pub fn spawn_daemon(domain: &str, dir: &Path, label: &str, extra: &[&str]) -> Pr
 }
 
 /// The test process as camera, instruction source and policy, plus a decision subscriber.
+/// Each stream admits one publisher process, so a test that runs another publisher (weaver-sim)
+/// watches with [`Client::watch`] instead.
 pub struct Client {
     pub ipc: WeaverIpc,
     _node: Node<Svc>,
+    inputs: Option<Inputs>,
+    decisions: Subscriber<Svc, PlanDecision, ()>,
+    decisions_ev: Listener<Svc>,
+    status: Subscriber<Svc, Status, ()>,
+}
+
+/// The publishers of a [`Client`] that feeds the daemon.
+struct Inputs {
     frames: Publisher<Svc, LatentFrame, ()>,
     frames_ev: Notifier<Svc>,
     tasks: Publisher<Svc, TaskEmbedding, ()>,
     tasks_ev: Notifier<Svc>,
     batches: Publisher<Svc, CandidateBatch, ()>,
     batches_ev: Notifier<Svc>,
-    decisions: Subscriber<Svc, PlanDecision, ()>,
-    decisions_ev: Listener<Svc>,
-    status: Subscriber<Svc, Status, ()>,
 }
 
 impl Client {
+    /// Publishes frames, tasks and batches and watches decisions and status.
     pub fn open(ipc: &WeaverIpc) -> Client {
+        Self::build(ipc, true)
+    }
+
+    /// Only watches decisions and status (another process publishes the inputs).
+    pub fn watch(ipc: &WeaverIpc) -> Client {
+        Self::build(ipc, false)
+    }
+
+    fn build(ipc: &WeaverIpc, publish: bool) -> Client {
         let node = ipc.node::<Svc>("test-client").expect("node");
         let notifier = |s| ipc.notifier(&node, s).expect("notifier");
-        Client {
+        let inputs = publish.then(|| Inputs {
             frames: ipc
                 .publisher(&node, Stream::Frames)
                 .expect("frames publisher"),
@@ -134,6 +151,9 @@ impl Client {
                 .publisher(&node, Stream::Batches)
                 .expect("batches publisher"),
             batches_ev: notifier(Stream::Batches),
+        });
+        Client {
+            inputs,
             decisions: ipc
                 .subscriber(&node, Stream::Decisions)
                 .expect("decisions subscriber"),
@@ -148,23 +168,32 @@ impl Client {
         }
     }
 
+    fn inputs(&self) -> &Inputs {
+        self.inputs
+            .as_ref()
+            .expect("a Client::watch does not publish")
+    }
+
     pub fn send_frame(&self, frame: &LatentFrame) {
-        let mut s = self.frames.loan_uninit().expect("loan");
+        let p = self.inputs();
+        let mut s = p.frames.loan_uninit().expect("loan");
         *LatentFrame::zeroed_in(s.payload_mut()) = *frame;
         unsafe { s.assume_init() }.send().expect("send");
-        self.frames_ev.notify().expect("notify");
+        p.frames_ev.notify().expect("notify");
     }
 
     pub fn send_task(&self, task: &TaskEmbedding) {
-        self.tasks.send_copy(*task).expect("send");
-        self.tasks_ev.notify().expect("notify");
+        let p = self.inputs();
+        p.tasks.send_copy(*task).expect("send");
+        p.tasks_ev.notify().expect("notify");
     }
 
     pub fn send_batch(&self, batch: &CandidateBatch) {
-        let mut s = self.batches.loan_uninit().expect("loan");
+        let p = self.inputs();
+        let mut s = p.batches.loan_uninit().expect("loan");
         *CandidateBatch::zeroed_in(s.payload_mut()) = *batch;
         unsafe { s.assume_init() }.send().expect("send");
-        self.batches_ev.notify().expect("notify");
+        p.batches_ev.notify().expect("notify");
     }
 
     /// Waits for the next decision (boxed copy), up to `timeout`.

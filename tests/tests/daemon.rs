@@ -119,8 +119,18 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 }
 
 fn start(label: &str, extra: &[&str]) -> (WeaverIpc, Client, Proc) {
+    start_as(label, extra, Client::open)
+}
+
+/// [`start`] with the test's client opened by `open` ([`Client::watch`] when another process
+/// publishes the inputs: each stream admits one publisher).
+fn start_as(
+    label: &str,
+    extra: &[&str],
+    open: fn(&WeaverIpc) -> Client,
+) -> (WeaverIpc, Client, Proc) {
     let ipc = WeaverIpc::unique_for_test(label);
-    let client = Client::open(&ipc);
+    let client = open(&ipc);
     let dir = scratch_dir(label);
     let daemon = spawn_daemon(&ipc.domain, &dir, "weaverd", extra);
     assert!(
@@ -376,7 +386,7 @@ fn summary(stdout: &str) -> serde_json::Value {
 #[test]
 fn a_client_killed_with_sigkill_and_restarted_is_served_again() {
     let _serial = serial();
-    let (ipc, client, daemon) = start("client_kill", &["--max-candidates", "2"]);
+    let (ipc, client, daemon) = start_as("client_kill", &["--max-candidates", "2"], Client::watch);
     let dir = scratch_dir("client_kill_sim");
     let mut first = Proc::spawn(
         &program("weaver-sim"),

@@ -77,30 +77,58 @@ fn repeated_compute_panics_are_counted_answered_and_end_the_serve_loop_with_an_e
     assert_eq!(reasons.len(), MAX_CONSECUTIVE_COMPUTE_FAULTS as usize);
 }
 
-/// Runs the serve loop (until `stop`) against a peer that sends frames 1 and 2, then after
-/// 200 ms the task, and waits for one decision, which it returns. The observer drives the rest
-/// (publishing from inside the loop's drains) and raises `stop`.
+/// The peer's opening, published by the observer's own client from the loop's status callback
+/// (each stream admits one publisher, so the observer that publishes from inside the drains is the
+/// whole peer): frames 1 and 2 at the first status, the task at the first status that counts both
+/// frames. The frames are taken in a wake-up of their own; the task then wakes the loop with no
+/// frame queued.
+#[derive(Default)]
+struct Opening {
+    frames_sent: bool,
+    task_sent: bool,
+}
+impl Opening {
+    fn on_status(&mut self, client: &Client, status: &Status) {
+        if !self.frames_sent {
+            self.frames_sent = true;
+            for seq in 1..=2 {
+                client.send_frame(&frame(seq, now()));
+            }
+        } else if !self.task_sent && status.frames_received >= 2 {
+            self.task_sent = true;
+            client.send_task(&task());
+        }
+    }
+}
+
+/// An observer that is also the peer: it publishes through its client, and at each decision the
+/// loop publishes, takes it from the client's subscriber (read while the loop's publisher exists).
+trait Peer: IoObserver {
+    fn take_answers(&mut self) -> Vec<Box<shm_types::PlanDecision>>;
+}
+
+/// What `client` received of the decision just published.
+fn receive_answer(client: &Client, answers: &mut Vec<Box<shm_types::PlanDecision>>) {
+    answers.extend(client.next_decision(Duration::from_secs(5)));
+}
+
+/// Runs the serve loop (until `stop`) against the observer as peer, which opens with
+/// [`Opening`] and drives the rest (publishing from inside the loop's drains) and raises `stop`.
+/// Returns the first decision its client received.
 fn serve_until_answered(
     ipc: &WeaverIpc,
     h: &mut Harness,
-    observer: &mut impl IoObserver,
+    observer: &mut impl Peer,
     stop: &AtomicBool,
 ) -> Box<shm_types::PlanDecision> {
-    let peer_ipc = ipc.clone();
-    let peer = std::thread::spawn(move || {
-        let client = Client::open(&peer_ipc);
-        assert!(client.wait_for_daemon(Duration::from_secs(30)));
-        for seq in 1..=2 {
-            client.send_frame(&frame(seq, now()));
-        }
-        std::thread::sleep(Duration::from_millis(200));
-        client.send_task(&task());
-        client.next_decision(Duration::from_secs(30))
-    });
     let node = ipc.node::<Svc>("weaverd-test").unwrap();
     let served = daemon::io::serve(ipc, &node, &mut h.planner, observer, 50_000_000, stop);
     served.expect("the loop ends at the stop flag");
-    peer.join().unwrap().expect("the batch was answered")
+    observer
+        .take_answers()
+        .into_iter()
+        .next()
+        .expect("the batch was answered")
 }
 
 /// Publishes, from inside the loop's context drain (at the task, which is drained after the
@@ -109,6 +137,8 @@ fn serve_until_answered(
 /// drain, made deterministic. Stops the loop at the first decision.
 struct PublishesBetweenDrains {
     client: Client,
+    answers: Vec<Box<shm_types::PlanDecision>>,
+    opening: Opening,
     fired: bool,
     reasons: Vec<Option<DecisionReason>>,
     stop: Arc<AtomicBool>,
@@ -116,6 +146,7 @@ struct PublishesBetweenDrains {
 impl DecisionObserver for PublishesBetweenDrains {
     fn on_decision(&mut self, info: &DecisionInfo<'_>) {
         self.reasons.push(info.decision.reason());
+        receive_answer(&self.client, &mut self.answers);
         self.stop.store(true, Ordering::Relaxed);
     }
 }
@@ -129,10 +160,17 @@ impl IoObserver for PublishesBetweenDrains {
         }
     }
     fn on_robot_state(&mut self, _: &RobotState) {}
-    fn on_status(&mut self, _: &Status) {}
+    fn on_status(&mut self, status: &Status) {
+        self.opening.on_status(&self.client, status);
+    }
     fn on_rejection(&mut self, _: Stream, _: &ValidationError) {}
     fn log_records_dropped(&self) -> u64 {
         0
+    }
+}
+impl Peer for PublishesBetweenDrains {
+    fn take_answers(&mut self) -> Vec<Box<shm_types::PlanDecision>> {
+        std::mem::take(&mut self.answers)
     }
 }
 
@@ -143,6 +181,8 @@ fn a_frame_published_between_the_frame_drain_and_its_batch_reaches_the_planner_f
     let stop = Arc::new(AtomicBool::new(false));
     let mut observer = PublishesBetweenDrains {
         client: Client::open(&ipc),
+        answers: Vec::new(),
+        opening: Opening::default(),
         fired: false,
         reasons: Vec::new(),
         stop: stop.clone(),
@@ -171,6 +211,8 @@ fn a_frame_published_between_the_frame_drain_and_its_batch_reaches_the_planner_f
 /// machine).
 struct FloodsFrames {
     client: Client,
+    answers: Vec<Box<shm_types::PlanDecision>>,
+    opening: Opening,
     next_seq: u64,
     deadline_in_ns: u64,
     frame_cost: Duration,
@@ -191,6 +233,7 @@ impl DecisionObserver for FloodsFrames {
             .get_or_insert(self.started.elapsed() < self.flood_for);
         self.decisions
             .push((info.decision.reason(), info.decision.published_ns));
+        receive_answer(&self.client, &mut self.answers);
         self.stop.store(true, Ordering::Relaxed);
     }
 }
@@ -218,6 +261,7 @@ impl IoObserver for FloodsFrames {
     }
     fn on_robot_state(&mut self, _: &RobotState) {}
     fn on_status(&mut self, status: &Status) {
+        self.opening.on_status(&self.client, status);
         if self.flood_after_status && self.next_seq == 2 && status.batches_received == 1 {
             self.next_seq += 1;
             self.client.send_frame(&frame(self.next_seq, now()));
@@ -226,6 +270,11 @@ impl IoObserver for FloodsFrames {
     fn on_rejection(&mut self, _: Stream, _: &ValidationError) {}
     fn log_records_dropped(&self) -> u64 {
         0
+    }
+}
+impl Peer for FloodsFrames {
+    fn take_answers(&mut self) -> Vec<Box<shm_types::PlanDecision>> {
+        std::mem::take(&mut self.answers)
     }
 }
 
@@ -240,6 +289,8 @@ fn a_peer_flooding_frames_does_not_starve_the_deadline() {
     let stop = Arc::new(AtomicBool::new(false));
     let mut observer = FloodsFrames {
         client: Client::open(&ipc),
+        answers: Vec::new(),
+        opening: Opening::default(),
         next_seq: 2,
         deadline_in_ns: 3_000_000_000,
         frame_cost: Duration::ZERO,
@@ -287,6 +338,8 @@ fn a_flood_of_costly_frames_does_not_hold_back_a_deadline_fallback() {
     let stop = Arc::new(AtomicBool::new(false));
     let mut observer = FloodsFrames {
         client: Client::open(&ipc),
+        answers: Vec::new(),
+        opening: Opening::default(),
         next_seq: 2,
         deadline_in_ns: 150_000_000,
         frame_cost: Duration::from_micros(300),
@@ -316,26 +369,45 @@ fn a_flood_of_costly_frames_does_not_hold_back_a_deadline_fallback() {
     );
 }
 
-/// At its first status after the loop has taken two batches, publishes a third and raises
-/// `stop`: the third is still in the subscriber's buffer when the loop ends.
+/// The whole peer, driven from the loop's status callback: the task and frames 1 and 2 at the
+/// first status, batches 1 and 2 once the frames are taken, and at the first status after the
+/// loop has taken both batches a third, then it raises `stop`: the third is still in the
+/// subscriber's buffer when the loop ends.
 struct StopsWithABatchWaiting {
     client: Client,
-    sent: bool,
+    answers: Vec<Box<shm_types::PlanDecision>>,
+    step: u32,
     stop: Arc<AtomicBool>,
 }
 impl DecisionObserver for StopsWithABatchWaiting {
-    fn on_decision(&mut self, _: &DecisionInfo<'_>) {}
+    fn on_decision(&mut self, _: &DecisionInfo<'_>) {
+        receive_answer(&self.client, &mut self.answers);
+    }
 }
 impl IoObserver for StopsWithABatchWaiting {
     fn on_frame(&mut self, _: &LatentFrame) {}
     fn on_task(&mut self, _: &TaskEmbedding) {}
     fn on_robot_state(&mut self, _: &RobotState) {}
     fn on_status(&mut self, status: &Status) {
-        if !self.sent && status.batches_received >= 2 {
-            self.sent = true;
-            self.client.send_batch(&batch(3, 2, 2, 10_000_000_000));
-            self.stop.store(true, Ordering::Relaxed);
+        match self.step {
+            0 => {
+                self.client.send_task(&task());
+                for seq in 1..=2 {
+                    self.client.send_frame(&frame(seq, now()));
+                }
+            }
+            1 if status.frames_received >= 2 && status.tasks_received >= 1 => {
+                for seq in 1..=2 {
+                    self.client.send_batch(&batch(seq, 2, 2, 10_000_000_000));
+                }
+            }
+            2 if status.batches_received >= 2 => {
+                self.client.send_batch(&batch(3, 2, 2, 10_000_000_000));
+                self.stop.store(true, Ordering::Relaxed);
+            }
+            _ => return,
         }
+        self.step += 1;
     }
     fn on_rejection(&mut self, _: Stream, _: &ValidationError) {}
     fn log_records_dropped(&self) -> u64 {
@@ -355,31 +427,10 @@ fn a_stop_answers_the_computing_queued_and_buffered_batches_without_setpoints() 
     let stop = Arc::new(AtomicBool::new(false));
     let mut observer = StopsWithABatchWaiting {
         client: Client::open(&ipc),
-        sent: false,
+        answers: Vec::new(),
+        step: 0,
         stop: stop.clone(),
     };
-    let peer_ipc = ipc.clone();
-    let peer = std::thread::spawn(move || {
-        let client = Client::open(&peer_ipc);
-        assert!(client.wait_for_daemon(Duration::from_secs(30)));
-        client.send_task(&task());
-        for seq in 1..=2 {
-            client.send_frame(&frame(seq, now()));
-        }
-        std::thread::sleep(Duration::from_millis(200));
-        for seq in 1..=2 {
-            client.send_batch(&batch(seq, 2, 2, 10_000_000_000));
-        }
-        let mut answers = Vec::new();
-        while answers.len() < 3 {
-            // Well inside the batches' 10 s deadlines: a fallback by deadline is not an answer.
-            let Some(d) = client.next_decision(Duration::from_secs(5)) else {
-                break;
-            };
-            answers.push((d.batch_seq, d.reason(), d.trajectory.n_samples));
-        }
-        answers
-    });
     let node = ipc.node::<Svc>("weaverd-test").unwrap();
     let served = daemon::io::serve(
         &ipc,
@@ -390,7 +441,11 @@ fn a_stop_answers_the_computing_queued_and_buffered_batches_without_setpoints() 
         &stop,
     );
     let status = served.expect("the loop ends at the stop flag");
-    let answers = peer.join().unwrap();
+    let answers: Vec<_> = observer
+        .answers
+        .iter()
+        .map(|d| (d.batch_seq, d.reason(), d.trajectory.n_samples))
+        .collect();
     let shutdown = Some(DecisionReason::FallbackShutdown);
     assert_eq!(
         answers,

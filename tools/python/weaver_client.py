@@ -428,7 +428,9 @@ WIRE_TYPES = [
 class StreamQos:
     """Quality of service of one stream; mirrors ``shm_types::services::StreamQos``."""
 
-    max_publishers: int = 2
+    # One publisher per stream: iceoryx2 0.10's subscriber reads its lowest connection first, so a
+    # second publisher that kept its queue full was the only one the daemon read (PublisherTaken).
+    max_publishers: int = 1
     max_subscribers: int = 4
     max_nodes: int = 10
     subscriber_buffer: int = 1  # samples per subscriber; the oldest is dropped on overflow
@@ -442,8 +444,8 @@ class Stream(enum.Enum):
     Task = ("task", TaskEmbedding, StreamQos(history=1))
     Batches = ("batches", CandidateBatch, StreamQos(subscriber_buffer=16))
     RobotState = ("robot_state", RobotState, StreamQos(history=1))
-    # One publisher: only the daemon may publish decisions (a second publisher is refused).
-    Decisions = ("decisions", PlanDecision, StreamQos(max_publishers=1, subscriber_buffer=16))
+    # Only the daemon may publish decisions (a second publisher is refused, as on every stream).
+    Decisions = ("decisions", PlanDecision, StreamQos(subscriber_buffer=16))
     Status = ("status", Status, StreamQos(history=1))
 
     @property
@@ -487,6 +489,39 @@ def _check_service_qos(stream: Stream, found: Any) -> None:
     ):
         if value < expected:
             raise QosMismatch(stream, field, expected, value)
+
+
+# How long a publisher port held by another process is asked for again before PublisherTaken: a
+# crashed predecessor's exit and cleanup complete meanwhile (shm_types PUBLISHER_TAKEOVER_WAIT).
+PUBLISHER_TAKEOVER_WAIT_S = 1.0
+
+
+class PublisherTaken(RuntimeError):
+    """The stream's one publisher port is held by another live process
+    (shm_types::ipc_checks::PublisherTaken): each stream admits one publisher process. A crashed
+    holder is cleaned up first, so a restarted peer gets the port."""
+
+    def __init__(self, stream: Stream):
+        super().__init__(
+            f"{stream.name} stream already has its one publisher: each stream admits one publisher "
+            "process; stop the other one (a crashed one is cleaned up when the next process opens the stream)"
+        )
+        self.stream = stream
+
+
+def _create_publisher(node: Any, service: Any, stream: Stream) -> Any:
+    end = time.monotonic() + PUBLISHER_TAKEOVER_WAIT_S
+    while True:
+        try:
+            return service.publisher_builder().create()
+        except iox2.PublisherCreateError as e:
+            if "ExceedsMaxSupportedPublishers" not in repr(e):
+                raise
+            if time.monotonic() >= end:
+                raise PublisherTaken(stream) from None
+            # The holder may be a dead peer whose cleanup another process is still running.
+            node.blocking_cleanup_dead_nodes(iox2.Duration.from_millis(50))
+            time.sleep(0.02)
 
 
 def _retry(what: str, build: Any) -> Any:
@@ -705,7 +740,7 @@ class _Output:
         self.stream = stream
         self.service = ipc.data_service(node, stream)
         self.events = ipc.event_service(node, stream)
-        self.publisher = self.service.publisher_builder().create()
+        self.publisher = _create_publisher(node, self.service, stream)
         self.notifier = (
             self.events.notifier_builder().default_event_id(iox2.EventId.new(EVENT_SAMPLE_READY)).create()
         )
