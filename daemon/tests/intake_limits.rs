@@ -259,3 +259,57 @@ fn commanded_joints_are_checked_like_measured_ones_and_planned_from() {
     let commanded: Vec<f64> = READY_Q.iter().map(|&q| q as f32 as f64).collect();
     assert_eq!(start, &commanded[..], "starts at the commanded joints");
 }
+
+// A frame stamped longer ago than `max_frame_age` can never be planned from, yet it was committed
+// as the newest frame (the history of the next batches' contexts) and a batch conditioned on it
+// got `fallback_no_context`, with `frames_rejected` at 0. It is refused at intake, and so is a
+// frame not stamped later than the last accepted one, whichever port sent it (a replay from a
+// fresh port), as robot states and tasks are; neither uses up its seq or the stamp order.
+#[test]
+fn a_frame_stamped_longer_ago_than_the_frame_age_or_not_newer_is_refused_and_counted() {
+    let mut h = Harness::new();
+    h.planner.on_task(&task(), now()).unwrap();
+    let max_age = settings().max_frame_age_ns;
+    // Exactly `max_frame_age` old is still accepted.
+    let t = now();
+    h.planner.on_frame(&frame(1, t - max_age), 1, t).unwrap();
+    h.planner.on_frame(&frame(2, now()), 1, now()).unwrap();
+    let t = now();
+    for stamp_ns in [t - max_age - 1, t - 3600 * SECOND, 0] {
+        assert_eq!(
+            h.planner.on_frame(&frame(3, stamp_ns), 1, t),
+            Err(ValidationError::StampTooOld {
+                stamp_ns,
+                now_ns: t,
+                max_age_ns: max_age
+            })
+        );
+    }
+    assert_eq!(h.planner.status().frames_rejected, 3);
+
+    let t = now();
+    h.planner.on_frame(&frame(3, t), 1, t).unwrap();
+    // A fresh port (a restarted encoder starts again at seq 1) sending an older frame, and the
+    // same port repeating the stamp.
+    assert_eq!(
+        h.planner.on_frame(&frame(1, t - 1), 2, t),
+        Err(ValidationError::StaleStamp {
+            previous_ns: t,
+            found_ns: t - 1
+        })
+    );
+    assert_eq!(
+        h.planner.on_frame(&frame(4, t), 1, t),
+        Err(ValidationError::StaleStamp {
+            previous_ns: t,
+            found_ns: t
+        })
+    );
+    let s = h.planner.status();
+    assert_eq!((s.frames_rejected, s.frames_received), (5, 8));
+
+    // The context is intact, and frame 4 (its seq not used up) is accepted.
+    h.planner.on_frame(&frame(4, now()), 1, now()).unwrap();
+    h.batch(&batch(1, 4, 2, 5 * SECOND), 1).unwrap();
+    assert_eq!(h.until_decisions(1).reason(), Some(DecisionReason::Best));
+}

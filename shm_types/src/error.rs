@@ -75,6 +75,16 @@ pub enum ValidationError {
         /// Receipt time [ns].
         now_ns: u64,
     },
+    /// `header.stamp_ns` lies further back than the receiver's configured age limit on receipt:
+    /// content that can no longer be used (a frame older than the daemon's `max_frame_age`).
+    StampTooOld {
+        /// The message's stamp [ns].
+        stamp_ns: u64,
+        /// Receipt time [ns].
+        now_ns: u64,
+        /// The oldest accepted age on receipt [ns].
+        max_age_ns: u64,
+    },
     /// The deadline lies ahead, but closer than the receiver's configured margin: no answer
     /// can be planned by `deadline − margin` (the daemon's promise), so it is refused and
     /// answered at once, and a late answer is the sender's miss, not the receiver's.
@@ -149,6 +159,7 @@ impl ValidationError {
             Self::LayoutMismatch { .. } => "layout_mismatch",
             Self::DeadlineInPast { .. } => "deadline_in_past",
             Self::StampInFuture { .. } => "stamp_in_future",
+            Self::StampTooOld { .. } => "stamp_too_old",
             Self::DeadlineTooClose { .. } => "deadline_too_close",
             Self::DeadlineTooFar { .. } => "deadline_too_far",
             Self::SequenceRegression { .. } => "sequence_regression",
@@ -202,6 +213,14 @@ impl fmt::Display for ValidationError {
             Self::StampInFuture { stamp_ns, now_ns } => write!(
                 f,
                 "header.stamp_ns: stamp {stamp_ns} ns lies in the future (now {now_ns} ns)"
+            ),
+            Self::StampTooOld {
+                stamp_ns,
+                now_ns,
+                max_age_ns,
+            } => write!(
+                f,
+                "header.stamp_ns: stamp {stamp_ns} ns is more than {max_age_ns} ns old (now {now_ns} ns)"
             ),
             Self::DeadlineTooClose {
                 deadline_ns,

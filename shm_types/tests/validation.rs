@@ -711,6 +711,14 @@ fn errors_name_their_field_in_display_and_have_distinct_codes() {
             "deadline_ns",
         ),
         (
+            E::StampTooOld {
+                stamp_ns: 1,
+                now_ns: 5_000_000_000,
+                max_age_ns: 2_000_000_000,
+            },
+            "header.stamp_ns",
+        ),
+        (
             E::SequenceRegression {
                 previous: 5,
                 found: 3,

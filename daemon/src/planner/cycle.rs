@@ -111,6 +111,8 @@ pub struct Planner<E: ChunkExecutor> {
     pub(super) cost: CostModel,
     pub(super) status: Status,
     pub(super) frame_seq: PublisherSequence,
+    /// Stamp order of the frames, over every publisher.
+    pub(super) frame_stamp: StampOrder,
     pub(super) batch_seq: PublisherSequence,
     /// `header.stamp_ns` of the newest accepted batch, over every publisher: a batch not newer
     /// is a replay even from a fresh publisher port (whose sequence starts again).
@@ -157,6 +159,7 @@ impl<E: ChunkExecutor> Planner<E> {
             cost: CostModel::new(),
             status,
             frame_seq: PublisherSequence::default(),
+            frame_stamp: StampOrder::default(),
             batch_seq: PublisherSequence::default(),
             batch_stamp: StampOrder::default(),
             robot_seq: PublisherSequence::default(),

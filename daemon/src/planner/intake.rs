@@ -61,13 +61,28 @@ fn check_commanded(state: &RobotState) -> Accepted {
 impl<E: ChunkExecutor> Planner<E> {
     /// A frame from the camera encoder (a private copy, never shared memory). `origin` identifies
     /// the publisher port: a new publisher (restarted encoder) starts a new sequence. A frame
-    /// stamped ahead of `now_ns` is refused: it would pass every age check.
+    /// stamped ahead of `now_ns` is refused: it would pass every age check. So is one stamped
+    /// longer ago than `max_frame_age` (no batch could be planned from it, and committed it would
+    /// be the newest history frame of the next contexts) and, like a robot state or a task, one
+    /// not stamped later than every frame accepted before, whichever port sent it (a replay).
     pub fn on_frame(&mut self, frame: &LatentFrame, origin: u64, now_ns: u64) -> Accepted {
         self.status.frames_received += 1;
         let layout = self.layout;
+        let max_age_ns = self.settings.max_frame_age_ns;
         let checked = frame
             .validate()
             .and_then(|_| frame.header.validate_stamp(now_ns))
+            .and_then(|_| {
+                let stamp_ns = frame.header.stamp_ns;
+                if now_ns.saturating_sub(stamp_ns) > max_age_ns {
+                    return Err(ValidationError::StampTooOld {
+                        stamp_ns,
+                        now_ns,
+                        max_age_ns,
+                    });
+                }
+                Ok(())
+            })
             .and_then(|_| {
                 // The frame's state is the memory/history state and, at a trial start, the
                 // start state: the same plausibility as a measured `RobotState`.
@@ -86,7 +101,10 @@ impl<E: ChunkExecutor> Planner<E> {
                     layout.features_per_token,
                 )
             })
-            .and_then(|_| self.frame_seq.accept(origin, frame.header.seq));
+            // Checked before the seq is recorded, recorded after: a stale frame uses up neither.
+            .and_then(|_| self.frame_stamp.check(frame.header.stamp_ns))
+            .and_then(|_| self.frame_seq.accept(origin, frame.header.seq))
+            .and_then(|_| self.frame_stamp.accept(frame.header.stamp_ns));
         match checked {
             Ok(()) => {
                 if self.ring.commit(frame) == Commit::NewTrial {

@@ -66,16 +66,20 @@ pub struct StampOrder {
 impl StampOrder {
     /// Accepts `stamp_ns` if it is later than every stamp accepted before, and records it.
     pub fn accept(&mut self, stamp_ns: u64) -> Result<(), ValidationError> {
-        if let Some(previous) = self.newest_ns {
-            if stamp_ns <= previous {
-                return Err(ValidationError::StaleStamp {
-                    previous_ns: previous,
-                    found_ns: stamp_ns,
-                });
-            }
-        }
+        self.check(stamp_ns)?;
         self.newest_ns = Some(stamp_ns);
         Ok(())
+    }
+
+    /// Whether [`StampOrder::accept`] would accept `stamp_ns`, recording nothing.
+    pub fn check(&self, stamp_ns: u64) -> Result<(), ValidationError> {
+        match self.newest_ns {
+            Some(previous) if stamp_ns <= previous => Err(ValidationError::StaleStamp {
+                previous_ns: previous,
+                found_ns: stamp_ns,
+            }),
+            _ => Ok(()),
+        }
     }
 }
 
