@@ -104,6 +104,15 @@
 #define MAX_MEASURED_JOINT_RAD 6.283185307179586
 
 /**
+ * Largest measured joint velocity magnitude accepted in a `RobotState` [rad/s]. The Franka
+ * Panda's limits are 2.175 / 2.61 rad/s (`weaver_limits::JointLimits::franka_panda`, which asserts
+ * that each lies at most half of this); 10 rad/s leaves room for a filtered or noisy measurement
+ * overshooting them (a reflex, a collision) while refusing what is no measurement: garbage (a
+ * finite 1e300) or a velocity in deg/s (a joint at 2.61 rad/s reads 150).
+ */
+#define MAX_MEASURED_JOINT_VELOCITY_RAD_S 10.0
+
+/**
  * Slack around [0, 1] the daemon accepts for a measured (or commanded) gripper closedness.
  */
 #define MEASURED_GRIPPER_SLACK 0.1
@@ -524,7 +533,7 @@ typedef struct RobotState {
    */
   double q[ARM_JOINTS];
   /**
-   * Measured joint velocities `[7]` [rad/s].
+   * Measured joint velocities `[7]` [rad/s], each within ±[`MAX_MEASURED_JOINT_VELOCITY_RAD_S`].
    */
   double dq[ARM_JOINTS];
   /**

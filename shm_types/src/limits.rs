@@ -54,6 +54,12 @@ pub const CHUNK_GRIPPER_MAX: f32 = 1.0;
 // Written out (2π, exactly `core::f64::consts::TAU`) so cbindgen exports it to the C header.
 #[allow(clippy::approx_constant)]
 pub const MAX_MEASURED_JOINT_RAD: f64 = 6.283185307179586;
+/// Largest measured joint velocity magnitude accepted in a `RobotState` [rad/s]. The Franka
+/// Panda's limits are 2.175 / 2.61 rad/s (`weaver_limits::JointLimits::franka_panda`, which asserts
+/// that each lies at most half of this); 10 rad/s leaves room for a filtered or noisy measurement
+/// overshooting them (a reflex, a collision) while refusing what is no measurement: garbage (a
+/// finite 1e300) or a velocity in deg/s (a joint at 2.61 rad/s reads 150).
+pub const MAX_MEASURED_JOINT_VELOCITY_RAD_S: f64 = 10.0;
 /// Slack around [0, 1] the daemon accepts for a measured (or commanded) gripper closedness.
 pub const MEASURED_GRIPPER_SLACK: f64 = 0.1;
 

@@ -20,7 +20,7 @@ pub struct RobotState {
     pub header: MessageHeader,
     /// Measured joint positions `[7]` [rad].
     pub q: [f64; ARM_JOINTS],
-    /// Measured joint velocities `[7]` [rad/s].
+    /// Measured joint velocities `[7]` [rad/s], each within ±[`MAX_MEASURED_JOINT_VELOCITY_RAD_S`].
     pub dq: [f64; ARM_JOINTS],
     /// Measured gripper closedness [0 = open, 1 = closed].
     pub gripper: f64,
@@ -61,8 +61,9 @@ unsafe impl PlainData for RobotState {}
 unsafe impl WireMessage for RobotState {}
 
 impl RobotState {
-    /// Intrinsic checks: header, finite values, and status and refusal codes that have a meaning
-    /// (an unknown one would be written raw into the log and the re-plan message).
+    /// Intrinsic checks: header, finite values, measured velocities of a plausible magnitude, and
+    /// status and refusal codes that have a meaning (an unknown one would be written raw into the
+    /// log and the re-plan message).
     pub fn validate(&self) -> Result<(), ValidationError> {
         self.header.validate(MessageKind::RobotState)?;
         for (field, value, codes) in [
@@ -75,6 +76,13 @@ impl RobotState {
         }
         check_finite_f64("q", &self.q)?;
         check_finite_f64("dq", &self.dq)?;
+        if let Some(index) = self
+            .dq
+            .iter()
+            .position(|v| v.abs() > MAX_MEASURED_JOINT_VELOCITY_RAD_S)
+        {
+            return Err(ValidationError::OutOfRange { field: "dq", index });
+        }
         check_finite_f64("gripper", &[self.gripper])?;
         check_finite_f64("commanded_gripper", &[self.commanded_gripper])?;
         self.check_commanded_q_finite()

@@ -10,7 +10,8 @@ use common::{compare_struct, python, python_tool, rust_constants, rust_layouts, 
 use serde_json::Value;
 use shm_types::limits::{
     CHUNK_GRIPPER_MAX, CHUNK_GRIPPER_MIN, CHUNK_JOINT_COMMAND_MAX, MAX_LATENT_ABS,
-    MAX_MEASURED_JOINT_RAD, MAX_TASK_EMBEDDING_ABS, MEASURED_GRIPPER_SLACK,
+    MAX_MEASURED_JOINT_RAD, MAX_MEASURED_JOINT_VELOCITY_RAD_S, MAX_TASK_EMBEDDING_ABS,
+    MEASURED_GRIPPER_SLACK,
 };
 use shm_types::services::{Stream, DEFAULT_DOMAIN};
 use shm_types::WeaverIpc;
@@ -96,6 +97,10 @@ fn python_command_ranges_and_state_limits_match_rust() {
         ("CHUNK_GRIPPER_MAX", f64::from(CHUNK_GRIPPER_MAX)),
         ("MAX_MEASURED_JOINT_RAD", MAX_MEASURED_JOINT_RAD),
         ("MEASURED_GRIPPER_SLACK", MEASURED_GRIPPER_SLACK),
+        (
+            "MAX_MEASURED_JOINT_VELOCITY_RAD_S",
+            MAX_MEASURED_JOINT_VELOCITY_RAD_S,
+        ),
         ("MAX_LATENT_ABS", f64::from(MAX_LATENT_ABS)),
         ("MAX_TASK_EMBEDDING_ABS", f64::from(MAX_TASK_EMBEDDING_ABS)),
     ] {

@@ -190,3 +190,47 @@ fn a_frame_whose_padding_is_not_zero_is_refused() {
         })
     );
 }
+
+// `dq` was only checked for being finite: 1e300, or a joint velocity in deg/s (150 for a Panda
+// joint at its 2.61 rad/s limit), went into the log and the re-plan record as a measurement. A
+// magnitude beyond MAX_MEASURED_JOINT_VELOCITY_RAD_S is refused, naming the joint; the Panda's
+// limits (and a real measurement's overshoot of them) stay well inside it.
+#[test]
+fn a_measured_joint_velocity_beyond_its_bound_is_out_of_range() {
+    for (j, bad) in [
+        (0, 1e300),
+        (4, -150.0),
+        (6, MAX_MEASURED_JOINT_VELOCITY_RAD_S * 1.0001),
+    ] {
+        let mut r = robot();
+        r.dq[j] = bad;
+        assert_eq!(
+            r.validate(),
+            Err(E::OutOfRange {
+                field: "dq",
+                index: j
+            }),
+            "{bad}"
+        );
+    }
+    let mut r = robot();
+    r.dq[3] = f64::NAN;
+    assert_eq!(
+        r.validate(),
+        Err(E::NonFinite {
+            field: "dq",
+            index: 3
+        })
+    );
+    let mut r = robot();
+    r.dq = [
+        -MAX_MEASURED_JOINT_VELOCITY_RAD_S,
+        2.61,
+        -2.61,
+        3.0,
+        0.0,
+        5.0,
+        MAX_MEASURED_JOINT_VELOCITY_RAD_S,
+    ];
+    assert_eq!(r.validate(), Ok(()));
+}

@@ -80,6 +80,8 @@ CHUNK_GRIPPER_MAX = 1.0
 # `LatentFrame.state` and `RobotState` (shm_types::limits); shm_types/tests/python_layout.rs compares both.
 MAX_MEASURED_JOINT_RAD = math.tau  # |joint position| at most one turn [rad]
 MEASURED_GRIPPER_SLACK = 0.1  # gripper closedness accepted within [-0.1, 1.1] (sensor noise)
+# Largest |RobotState.dq| (RobotState::validate): ~4x the Panda's 2.61 rad/s; a velocity in deg/s is refused.
+MAX_MEASURED_JOINT_VELOCITY_RAD_S = 10.0
 # Largest |value| `LatentFrame::validate` / `TaskEmbedding::validate` accept (limits.rs): a finite
 # 1e30 would tie every candidate's score in the model's f32 sums, so the daemon refuses it.
 MAX_LATENT_ABS = 1.0e4  # scaled VAE latents are ~N(0, 1)
@@ -994,8 +996,8 @@ class WeaverClient:
         joints [rad] and closedness commanded now: ``q`` and ``gripper`` unless given; the daemon
         plans from the commanded joints), checked as the daemon checks it: every measured and
         commanded joint within one turn (a commanded NaN only with PLUGIN_STATUS_NO_STATE), dq
-        finite, both grippers within 0.1 of [0, 1], ``plugin_status`` a defined code (below
-        PLUGIN_STATUS_CODES)."""
+        finite and within MAX_MEASURED_JOINT_VELOCITY_RAD_S, both grippers within 0.1 of [0, 1],
+        ``plugin_status`` a defined code (below PLUGIN_STATUS_CODES)."""
         if len(q) != ARM_JOINTS or len(dq) != ARM_JOINTS:
             raise ValueError(f"q and dq must have {ARM_JOINTS} values")
         if commanded_q is not None and len(commanded_q) != ARM_JOINTS:
@@ -1016,6 +1018,11 @@ class WeaverClient:
         for j, v in enumerate(dq_rad_s):
             if not math.isfinite(v):
                 raise ValueError(f"dq[{j}] = {v}: must be finite")
+            if abs(v) > MAX_MEASURED_JOINT_VELOCITY_RAD_S:
+                raise ValueError(
+                    f"dq[{j}] = {v} rad/s is beyond the plausible |dq| <= {MAX_MEASURED_JOINT_VELOCITY_RAD_S} "
+                    "(a velocity in deg/s?); the daemon refuses it"
+                )
         stamp = _stamp(stamp_ns)
 
         def fill(m: RobotState, seq: int) -> None:

@@ -56,6 +56,17 @@ impl JointLimits {
     }
 }
 
+// The daemon refuses a measured joint velocity beyond MAX_MEASURED_JOINT_VELOCITY_RAD_S: each
+// Panda limit lies at most half of it, so a measurement overshooting its limit is never refused.
+const _: () = {
+    let dq_max = JointLimits::franka_panda().dq_max_rad_s;
+    let mut j = 0;
+    while j < ARM_JOINTS {
+        assert!(2.0 * dq_max[j] <= shm_types::limits::MAX_MEASURED_JOINT_VELOCITY_RAD_S);
+        j += 1;
+    }
+};
+
 /// The hard limits plus the safety scales the smoother plans with.
 ///
 /// Planning inside the hard limits leaves room for tracking error and lost packets (libfranka's own

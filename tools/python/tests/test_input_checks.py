@@ -75,6 +75,8 @@ def _chunks(**at: float) -> np.ndarray:
         (lambda c: c.send_robot_state(np.zeros(7), np.zeros(7), 1.2), "^gripper"),
         (lambda c: c.publish_robot_state([0.0] * 6 + [-6.3], [0.0] * 7, 0.5), r"q\[6\]"),
         (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 3 + [float("inf")] + [0.0] * 3, 0.5), r"dq\[3\]"),
+        (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 4 + [-150.0] + [0.0] * 2, 0.5), r"dq\[4\].*beyond"),
+        (lambda c: c.send_robot_state(np.zeros(7), np.full(7, 1e300), 0.5), r"dq\[0\].*beyond"),
         (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 7, 0.5, plugin_status=5), "plugin_status 5"),
         # The commanded joints, checked like the measured ones; NaN only with nothing to command.
         (lambda c: c.publish_robot_state([0.0] * 7, [0.0] * 7, 0.5, commanded_q=[0.0] * 6 + [6.3]), r"commanded_q\[6\]"),
@@ -103,6 +105,8 @@ def test_the_edges_of_every_range_are_accepted(domain):
     # Nothing to command (NO_STATE): the plugin publishes NaN.
     nothing = client.publish_robot_state([0.0] * 7, [0.0] * 7, 0.5, wc.PLUGIN_STATUS_NO_STATE, commanded_q=[float("nan")] * 7)
     assert nothing == 3
+    fastest = np.array([wc.MAX_MEASURED_JOINT_VELOCITY_RAD_S, -wc.MAX_MEASURED_JOINT_VELOCITY_RAD_S] + [2.61] * 5)
+    assert client.send_robot_state(np.zeros(7), fastest, 0.5) == 4
     bounds = np.array([[[wc.MAX_LATENT_ABS, -wc.MAX_LATENT_ABS]]], np.float32)
     assert client.send_frame(bounds, np.zeros(8)) == 2
     assert client.publish_task(1, "x", [wc.MAX_TASK_EMBEDDING_ABS, -wc.MAX_TASK_EMBEDDING_ABS]) == 1

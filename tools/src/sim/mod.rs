@@ -90,19 +90,26 @@ fn robot_loop(domain: String, pose: Arc<Mutex<Pose>>, stop: Arc<AtomicBool>) -> 
     let mut plugin = Plugin::open(&domain).map_err(|e| e.to_string())?;
     let mut q = HOME_Q_RAD;
     let mut previous = q;
+    // When `q` and `previous` were the setpoints: the velocity is their difference over the time
+    // between, not over the nominal 1 ms (a tick late on a loaded machine would read several
+    // times the real velocity, beyond what the daemon accepts as a measurement).
+    let (mut q_ns, mut previous_ns) = (monotonic_ns(), monotonic_ns());
     let period = Duration::from_millis(1);
     let mut next = std::time::Instant::now();
     while !stop.load(Ordering::Relaxed) {
         let now = monotonic_ns();
         let mut dq = [0.0f64; ARM_JOINTS];
-        for j in 0..ARM_JOINTS {
-            dq[j] = (q[j] - previous[j]) / 1e-3;
+        let dt_s = q_ns.saturating_sub(previous_ns) as f64 * 1e-9;
+        if dt_s > 0.0 {
+            for j in 0..ARM_JOINTS {
+                dq[j] = (q[j] - previous[j]) / dt_s;
+            }
         }
         let gripper = pose.lock().map(|p| p.gripper).unwrap_or(0.0);
         plugin.report_state(&q, &dq, gripper, now);
         let sp = plugin.setpoint(now);
-        previous = q;
-        q = sp.q_rad;
+        (previous, previous_ns) = (q, q_ns);
+        (q, q_ns) = (sp.q_rad, now);
         if let Ok(mut p) = pose.lock() {
             p.q_rad = q;
             p.gripper = sp.gripper;
