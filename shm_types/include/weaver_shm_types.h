@@ -219,6 +219,21 @@
 #define EVENT_NOTIFIER_DEAD 254
 
 /**
+ * Notifier ports a stream's wake-up event service admits at once.
+ */
+#define EVENT_MAX_NOTIFIERS 4
+
+/**
+ * Listener ports a stream's wake-up event service admits at once.
+ */
+#define EVENT_MAX_LISTENERS 4
+
+/**
+ * Nodes (processes) that may hold a stream's wake-up event service open at once.
+ */
+#define EVENT_MAX_NODES 10
+
+/**
  * Discriminates message types inside [`MessageHeader::kind`]; catches a peer that wrote one
  * message type into another's service.
  */

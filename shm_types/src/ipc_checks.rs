@@ -5,23 +5,52 @@
 use crate::services::Stream;
 
 /// An existing service whose QoS is not the stream's: a peer created it first with other values.
-/// `max_publishers` and `history_size` must be equal (more publishers would admit a second
-/// publisher; a history would hand a restarted daemon old batches), the buffers, subscribers and
-/// nodes at least the stream's.
+/// Data services: `max_publishers` and `history_size` must be equal (more publishers would admit
+/// a second publisher; a history would hand a restarted daemon old batches), the buffers,
+/// subscribers and nodes at least the stream's. Event services (see [`check_event_qos`]): the
+/// notifier-dead event equal, no deadline and no notifier created/dropped events, notifiers,
+/// listeners, nodes and the largest event id at least the stream's.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct QosMismatch {
     /// The stream.
     pub stream: Stream,
     /// The iceoryx2 setting (`max_publishers`, `history_size`, …).
     pub field: &'static str,
-    /// The stream's value (the least accepted for an "at least" field).
+    /// The stream's value (the least accepted for an "at least" field); [`QOS_NONE`] for a
+    /// setting that must be absent.
     pub expected: usize,
-    /// The opened service's value.
+    /// The opened service's value ([`QOS_NONE`]: not set).
     pub found: usize,
 }
 
+/// The value of an optional setting that is not set (an event id, a deadline) in [`QosMismatch`].
+///
+/// cbindgen:ignore
+pub const QOS_NONE: usize = usize::MAX;
+
 /// Settings that must match exactly; every other checked one must be at least the stream's.
-const EXACT_FIELDS: [&str; 2] = ["max_publishers", "history_size"];
+///
+/// cbindgen:ignore
+const EXACT_FIELDS: [&str; 6] = [
+    "max_publishers",
+    "history_size",
+    "notifier_dead_event",
+    "notifier_created_event",
+    "notifier_dropped_event",
+    "deadline_ns",
+];
+
+/// `value` as [`QosMismatch`] shows it.
+struct Shown(usize);
+
+impl core::fmt::Display for Shown {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self.0 {
+            QOS_NONE => write!(f, "none"),
+            v => write!(f, "{v}"),
+        }
+    }
+}
 
 impl core::fmt::Display for QosMismatch {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
@@ -34,7 +63,10 @@ impl core::fmt::Display for QosMismatch {
             f,
             "{:?} service was created by a peer with {} = {}, expected {must} {} (stop the peer that \
              created it with other settings, or remove the stale service)",
-            self.stream, self.field, self.found, self.expected
+            self.stream,
+            self.field,
+            Shown(self.found),
+            Shown(self.expected)
         )
     }
 }
@@ -64,6 +96,56 @@ pub fn check_service_qos(
                 "subscriber_max_buffer_size",
                 qos.subscriber_buffer,
                 found.subscriber_max_buffer_size(),
+            ),
+        ],
+    )
+}
+
+/// Compares an opened event (wake-up) service's settings with the ones every weaver process
+/// creates it with (see [`QosMismatch`]). iceoryx2 verifies on open only the settings the builder
+/// set: a deadline set by whoever created the service makes every notify fail with
+/// `MissedDeadline` after that much silence, and notifier created/dropped events wake every
+/// listener for nothing.
+pub fn check_event_qos(
+    stream: Stream,
+    found: &iceoryx2::service::static_config::event::StaticConfig,
+) -> Result<(), QosMismatch> {
+    use crate::services::{
+        EVENT_MAX_LISTENERS, EVENT_MAX_NODES, EVENT_MAX_NOTIFIERS, EVENT_NOTIFIER_DEAD,
+        EVENT_SAMPLE_READY,
+    };
+    let id = |e: Option<iceoryx2::prelude::EventId>| e.map_or(QOS_NONE, |e| e.as_value());
+    let deadline_ns = found.deadline().map_or(QOS_NONE, |d| {
+        usize::try_from(d.as_nanos()).unwrap_or(QOS_NONE - 1)
+    });
+    check(
+        stream,
+        &[
+            (
+                "notifier_dead_event",
+                EVENT_NOTIFIER_DEAD,
+                id(found.notifier_dead_event()),
+            ),
+            (
+                "notifier_created_event",
+                QOS_NONE,
+                id(found.notifier_created_event()),
+            ),
+            (
+                "notifier_dropped_event",
+                QOS_NONE,
+                id(found.notifier_dropped_event()),
+            ),
+            ("deadline_ns", QOS_NONE, deadline_ns),
+        ],
+        &[
+            ("max_notifiers", EVENT_MAX_NOTIFIERS, found.max_notifiers()),
+            ("max_listeners", EVENT_MAX_LISTENERS, found.max_listeners()),
+            ("max_nodes", EVENT_MAX_NODES, found.max_nodes()),
+            (
+                "event_id_max_value",
+                EVENT_SAMPLE_READY.max(EVENT_NOTIFIER_DEAD),
+                found.event_id_max_value(),
             ),
         ],
     )

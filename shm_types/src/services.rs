@@ -29,6 +29,13 @@ pub const EVENT_SAMPLE_READY: usize = 1;
 /// Event id iceoryx2 emits when it cleans up a dead notifier (a peer process died).
 pub const EVENT_NOTIFIER_DEAD: usize = 254;
 
+/// Notifier ports a stream's wake-up event service admits at once.
+pub const EVENT_MAX_NOTIFIERS: usize = 4;
+/// Listener ports a stream's wake-up event service admits at once.
+pub const EVENT_MAX_LISTENERS: usize = 4;
+/// Nodes (processes) that may hold a stream's wake-up event service open at once.
+pub const EVENT_MAX_NODES: usize = 10;
+
 /// Quality of service of one data stream. The daemon and its peers open streams with these
 /// values, so whoever comes first creates the service identically; an existing service created
 /// with other values (iceoryx2 opens it whenever its limits are at least the requested ones) is
@@ -155,7 +162,9 @@ impl ServiceNames {
     }
 }
 
-pub use crate::ipc_checks::{check_service_qos, IpcSetupError, PublisherTaken, QosMismatch};
+pub use crate::ipc_checks::{
+    check_event_qos, check_service_qos, IpcSetupError, PublisherTaken, QosMismatch,
+};
 
 fn setup_err(what: &str, e: impl Debug) -> IpcSetupError {
     IpcSetupError::Failed(format!("{what}: {e:?}"))
@@ -294,7 +303,8 @@ impl WeaverIpc {
         )))
     }
 
-    /// Opens (or creates) the wake-up event service of `stream`.
+    /// Opens (or creates) the wake-up event service of `stream`. An existing one with other
+    /// settings (see [`check_event_qos`]) is refused, as a data service is.
     pub fn event_service<S: Service>(
         &self,
         node: &Node<S>,
@@ -307,13 +317,21 @@ impl WeaverIpc {
             match node
                 .service_builder(&name)
                 .event()
-                .max_notifiers(4)
-                .max_listeners(4)
-                .max_nodes(10)
+                .max_notifiers(EVENT_MAX_NOTIFIERS)
+                .max_listeners(EVENT_MAX_LISTENERS)
+                .max_nodes(EVENT_MAX_NODES)
                 .notifier_dead_event(EventId::new(EVENT_NOTIFIER_DEAD))
                 .open_or_create()
             {
-                Ok(f) => return Ok(f),
+                Ok(f) => {
+                    return match check_event_qos(stream, f.static_config()) {
+                        Ok(()) => Ok(f),
+                        Err(mismatch) => Err(IpcSetupError::Qos {
+                            service: self.names.event(stream),
+                            mismatch,
+                        }),
+                    };
+                }
                 Err(e) => {
                     last_error = Some(format!("{e:?}"));
                     std::thread::sleep(Duration::from_millis(10));

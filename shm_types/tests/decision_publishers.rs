@@ -159,3 +159,66 @@ fn the_qos_check_names_the_field_and_both_values() {
         "{m}"
     );
 }
+
+// The event services were opened unchecked: iceoryx2 verifies only what the builder set, so a
+// peer that created a stream's wake-up service first with a deadline (every notify then fails
+// with MissedDeadline after that much silence) or with notifier created/dropped events (spurious
+// wake-ups) set them silently for everyone. Both are refused, naming the stream and the field.
+#[test]
+fn an_event_service_precreated_with_other_settings_is_refused() {
+    use core::time::Duration;
+    use shm_types::ipc_checks::{QosMismatch, QOS_NONE};
+    let ipc = WeaverIpc::unique_for_test("precreated_events");
+    let intruder = ipc.node::<ipc::Service>("intruder").unwrap();
+    let daemon = ipc.node::<ipc::Service>("daemon").unwrap();
+    let builder = |stream| {
+        intruder
+            .service_builder(&ServiceName::new(&ipc.names.event(stream)).unwrap())
+            .event()
+            .max_notifiers(4)
+            .max_listeners(4)
+            .max_nodes(10)
+            .notifier_dead_event(EventId::new(shm_types::services::EVENT_NOTIFIER_DEAD))
+    };
+    let _frames = builder(Stream::Frames)
+        .deadline(Duration::from_millis(5))
+        .create()
+        .unwrap();
+    let err = ipc
+        .listener(&daemon, Stream::Frames)
+        .expect_err("an event service with a deadline must be refused");
+    assert_eq!(
+        err,
+        IpcSetupError::Qos {
+            service: ipc.names.event(Stream::Frames),
+            mismatch: QosMismatch {
+                stream: Stream::Frames,
+                field: "deadline_ns",
+                expected: QOS_NONE,
+                found: 5_000_000,
+            }
+        }
+    );
+    assert!(
+        err.to_string()
+            .contains("deadline_ns = 5000000, expected exactly none"),
+        "{err}"
+    );
+
+    let _batches = builder(Stream::Batches)
+        .notifier_created_event(EventId::new(7))
+        .create()
+        .unwrap();
+    let err = ipc
+        .notifier(&daemon, Stream::Batches)
+        .expect_err("an event service emitting notifier-created events must be refused");
+    assert!(
+        err.to_string()
+            .contains("notifier_created_event = 7, expected exactly none"),
+        "{err}"
+    );
+
+    // The stream's own settings open as before.
+    let _task = builder(Stream::Task).create().unwrap();
+    ipc.listener(&daemon, Stream::Task).expect("same settings");
+}

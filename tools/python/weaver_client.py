@@ -468,10 +468,17 @@ class QosMismatch(RuntimeError):
     ``max_publishers`` and ``history_size`` must be equal, buffers, subscribers and nodes at least
     the stream's (shm_types::services::QosMismatch)."""
 
-    def __init__(self, stream: Stream, field: str, expected: int, found: int):
-        must = "exactly" if field in ("max_publishers", "history_size") else "at least"
+    def __init__(self, stream: Stream, field: str, expected: Optional[int], found: Optional[int]):
+        exact = ("max_publishers", "history_size", "notifier_dead_event", "notifier_created_event",
+                 "notifier_dropped_event", "deadline_ns")
+        must = "exactly" if field in exact else "at least"
+
+        def shown(v: Optional[int]) -> str:
+            return "none" if v is None else str(v)
+
         super().__init__(
-            f"{stream.name} service was created by a peer with {field} = {found}, expected {must} {expected}"
+            f"{stream.name} service was created by a peer with {field} = {shown(found)}, "
+            f"expected {must} {shown(expected)}"
         )
         self.stream, self.field, self.expected, self.found = stream, field, expected, found
 
@@ -524,6 +531,35 @@ def _create_publisher(node: Any, service: Any, stream: Stream) -> Any:
             # The holder may be a dead peer whose cleanup another process is still running.
             node.blocking_cleanup_dead_nodes(iox2.Duration.from_millis(50))
             time.sleep(0.02)
+
+
+# The wake-up event services' settings (shm_types::services EVENT_MAX_*).
+EVENT_MAX_NOTIFIERS = 4
+EVENT_MAX_LISTENERS = 4
+EVENT_MAX_NODES = 10
+
+
+def _check_event_qos(stream: Stream, found: Any) -> None:
+    def shown(event_id: Any) -> Optional[int]:
+        return None if event_id is None else event_id.as_value
+
+    deadline_ns = None if found.deadline is None else found.deadline.as_nanos()
+    for field, expected, value in (
+        ("notifier_dead_event", EVENT_NOTIFIER_DEAD, shown(found.notifier_dead_event)),
+        ("notifier_created_event", None, shown(found.notifier_created_event)),
+        ("notifier_dropped_event", None, shown(found.notifier_dropped_event)),
+        ("deadline_ns", None, deadline_ns),
+    ):
+        if value != expected:
+            raise QosMismatch(stream, field, expected, value)
+    for field, expected, value in (
+        ("max_notifiers", EVENT_MAX_NOTIFIERS, found.max_notifiers),
+        ("max_listeners", EVENT_MAX_LISTENERS, found.max_listeners),
+        ("max_nodes", EVENT_MAX_NODES, found.max_nodes),
+        ("event_id_max_value", max(EVENT_SAMPLE_READY, EVENT_NOTIFIER_DEAD), found.event_id_max_value),
+    ):
+        if value < expected:
+            raise QosMismatch(stream, field, expected, value)
 
 
 def _retry(what: str, build: Any) -> Any:
@@ -603,16 +639,22 @@ class WeaverIpc:
         return service
 
     def event_service(self, node: Any, stream: Stream) -> Any:
-        return _retry(
+        """Opens (or creates) the wake-up event service of `stream`; one a peer created first with
+        other settings is refused with a QosMismatch (shm_types::ipc_checks::check_event_qos):
+        iceoryx2 checks on open only what the builder sets, and a deadline makes every notify fail
+        with MissedDeadline after that much silence."""
+        service = _retry(
             self.event_name(stream),
             lambda: node.service_builder(iox2.ServiceName.new(self.event_name(stream)))
             .event()
-            .max_notifiers(4)
-            .max_listeners(4)
-            .max_nodes(10)
+            .max_notifiers(EVENT_MAX_NOTIFIERS)
+            .max_listeners(EVENT_MAX_LISTENERS)
+            .max_nodes(EVENT_MAX_NODES)
             .notifier_dead_event(iox2.EventId.new(EVENT_NOTIFIER_DEAD))
             .open_or_create(),
         )
+        _check_event_qos(stream, service.static_config)
+        return service
 
 
 # ----------------------------------------------------------------------------- client

@@ -12,7 +12,10 @@ use std::path::PathBuf;
 use iceoryx2::prelude::ZeroCopySend;
 use shm_types::decision::SetpointTrajectory;
 use shm_types::limits::*;
-use shm_types::services::{EVENT_NOTIFIER_DEAD, EVENT_SAMPLE_READY};
+use shm_types::services::{
+    EVENT_MAX_LISTENERS, EVENT_MAX_NODES, EVENT_MAX_NOTIFIERS, EVENT_NOTIFIER_DEAD,
+    EVENT_SAMPLE_READY,
+};
 use shm_types::*;
 
 /// One field: name as in the Rust definition, byte offset and byte size.
@@ -200,6 +203,9 @@ pub fn rust_constants() -> Vec<(&'static str, u64)> {
         ("MAX_SETPOINT_ELEMENTS", MAX_SETPOINT_ELEMENTS as u64),
         ("EVENT_SAMPLE_READY", EVENT_SAMPLE_READY as u64),
         ("EVENT_NOTIFIER_DEAD", EVENT_NOTIFIER_DEAD as u64),
+        ("EVENT_MAX_NOTIFIERS", EVENT_MAX_NOTIFIERS as u64),
+        ("EVENT_MAX_LISTENERS", EVENT_MAX_LISTENERS as u64),
+        ("EVENT_MAX_NODES", EVENT_MAX_NODES as u64),
     ];
     for kind in [
         MessageKind::LatentFrame,
