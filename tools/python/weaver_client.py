@@ -83,6 +83,8 @@ CHUNK_GRIPPER_MAX = 1.0
 # `LatentFrame.state` and `RobotState` (shm_types::limits); shm_types/tests/python_layout.rs compares both.
 MAX_MEASURED_JOINT_RAD = math.tau  # |joint position| at most one turn [rad]
 MEASURED_GRIPPER_SLACK = 0.1  # gripper closedness accepted within [-0.1, 1.1] (sensor noise)
+# Largest |RobotState.dq| (RobotState::validate): ~4x the Panda's 2.61 rad/s; a velocity in deg/s is refused.
+MAX_MEASURED_JOINT_VELOCITY_RAD_S = 10.0
 # Largest |value| `LatentFrame::validate` / `TaskEmbedding::validate` accept (limits.rs): a finite
 # 1e30 would tie every candidate's score in the model's f32 sums, so the daemon refuses it.
 MAX_LATENT_ABS = 1.0e4  # scaled VAE latents are ~N(0, 1)
@@ -431,7 +433,9 @@ WIRE_TYPES = [
 class StreamQos:
     """Quality of service of one stream; mirrors ``shm_types::services::StreamQos``."""
 
-    max_publishers: int = 2
+    # One publisher per stream: iceoryx2 0.10's subscriber reads its lowest connection first, so a
+    # second publisher that kept its queue full was the only one the daemon read (PublisherTaken).
+    max_publishers: int = 1
     max_subscribers: int = 4
     max_nodes: int = 10
     subscriber_buffer: int = 1  # samples per subscriber; the oldest is dropped on overflow
@@ -445,8 +449,8 @@ class Stream(enum.Enum):
     Task = ("task", TaskEmbedding, StreamQos(history=1))
     Batches = ("batches", CandidateBatch, StreamQos(subscriber_buffer=16))
     RobotState = ("robot_state", RobotState, StreamQos(history=1))
-    # One publisher: only the daemon may publish decisions (a second publisher is refused).
-    Decisions = ("decisions", PlanDecision, StreamQos(max_publishers=1, subscriber_buffer=16))
+    # Only the daemon may publish decisions (a second publisher is refused, as on every stream).
+    Decisions = ("decisions", PlanDecision, StreamQos(subscriber_buffer=16))
     Status = ("status", Status, StreamQos(history=1))
 
     @property
@@ -467,10 +471,17 @@ class QosMismatch(RuntimeError):
     ``max_publishers`` and ``history_size`` must be equal, buffers, subscribers and nodes at least
     the stream's (shm_types::services::QosMismatch)."""
 
-    def __init__(self, stream: Stream, field: str, expected: int, found: int):
-        must = "exactly" if field in ("max_publishers", "history_size") else "at least"
+    def __init__(self, stream: Stream, field: str, expected: Optional[int], found: Optional[int]):
+        exact = ("max_publishers", "history_size", "notifier_dead_event", "notifier_created_event",
+                 "notifier_dropped_event", "deadline_ns")
+        must = "exactly" if field in exact else "at least"
+
+        def shown(v: Optional[int]) -> str:
+            return "none" if v is None else str(v)
+
         super().__init__(
-            f"{stream.name} service was created by a peer with {field} = {found}, expected {must} {expected}"
+            f"{stream.name} service was created by a peer with {field} = {shown(found)}, "
+            f"expected {must} {shown(expected)}"
         )
         self.stream, self.field, self.expected, self.found = stream, field, expected, found
 
@@ -487,6 +498,68 @@ def _check_service_qos(stream: Stream, found: Any) -> None:
         ("max_subscribers", qos.max_subscribers, found.max_subscribers),
         ("max_nodes", qos.max_nodes, found.max_nodes),
         ("subscriber_max_buffer_size", qos.subscriber_buffer, found.subscriber_max_buffer_size),
+    ):
+        if value < expected:
+            raise QosMismatch(stream, field, expected, value)
+
+
+# How long a publisher port held by another process is asked for again before PublisherTaken: a
+# crashed predecessor's exit and cleanup complete meanwhile (shm_types PUBLISHER_TAKEOVER_WAIT).
+PUBLISHER_TAKEOVER_WAIT_S = 1.0
+
+
+class PublisherTaken(RuntimeError):
+    """The stream's one publisher port is held by another live process
+    (shm_types::ipc_checks::PublisherTaken): each stream admits one publisher process. A crashed
+    holder is cleaned up first, so a restarted peer gets the port."""
+
+    def __init__(self, stream: Stream):
+        super().__init__(
+            f"{stream.name} stream already has its one publisher: each stream admits one publisher "
+            "process; stop the other one (a crashed one is cleaned up when the next process opens the stream)"
+        )
+        self.stream = stream
+
+
+def _create_publisher(node: Any, service: Any, stream: Stream) -> Any:
+    end = time.monotonic() + PUBLISHER_TAKEOVER_WAIT_S
+    while True:
+        try:
+            return service.publisher_builder().create()
+        except iox2.PublisherCreateError as e:
+            if "ExceedsMaxSupportedPublishers" not in repr(e):
+                raise
+            if time.monotonic() >= end:
+                raise PublisherTaken(stream) from None
+            # The holder may be a dead peer whose cleanup another process is still running.
+            node.blocking_cleanup_dead_nodes(iox2.Duration.from_millis(50))
+            time.sleep(0.02)
+
+
+# The wake-up event services' settings (shm_types::services EVENT_MAX_*).
+EVENT_MAX_NOTIFIERS = 4
+EVENT_MAX_LISTENERS = 4
+EVENT_MAX_NODES = 10
+
+
+def _check_event_qos(stream: Stream, found: Any) -> None:
+    def shown(event_id: Any) -> Optional[int]:
+        return None if event_id is None else event_id.as_value
+
+    deadline_ns = None if found.deadline is None else found.deadline.as_nanos()
+    for field, expected, value in (
+        ("notifier_dead_event", EVENT_NOTIFIER_DEAD, shown(found.notifier_dead_event)),
+        ("notifier_created_event", None, shown(found.notifier_created_event)),
+        ("notifier_dropped_event", None, shown(found.notifier_dropped_event)),
+        ("deadline_ns", None, deadline_ns),
+    ):
+        if value != expected:
+            raise QosMismatch(stream, field, expected, value)
+    for field, expected, value in (
+        ("max_notifiers", EVENT_MAX_NOTIFIERS, found.max_notifiers),
+        ("max_listeners", EVENT_MAX_LISTENERS, found.max_listeners),
+        ("max_nodes", EVENT_MAX_NODES, found.max_nodes),
+        ("event_id_max_value", max(EVENT_SAMPLE_READY, EVENT_NOTIFIER_DEAD), found.event_id_max_value),
     ):
         if value < expected:
             raise QosMismatch(stream, field, expected, value)
@@ -569,16 +642,22 @@ class WeaverIpc:
         return service
 
     def event_service(self, node: Any, stream: Stream) -> Any:
-        return _retry(
+        """Opens (or creates) the wake-up event service of `stream`; one a peer created first with
+        other settings is refused with a QosMismatch (shm_types::ipc_checks::check_event_qos):
+        iceoryx2 checks on open only what the builder sets, and a deadline makes every notify fail
+        with MissedDeadline after that much silence."""
+        service = _retry(
             self.event_name(stream),
             lambda: node.service_builder(iox2.ServiceName.new(self.event_name(stream)))
             .event()
-            .max_notifiers(4)
-            .max_listeners(4)
-            .max_nodes(10)
+            .max_notifiers(EVENT_MAX_NOTIFIERS)
+            .max_listeners(EVENT_MAX_LISTENERS)
+            .max_nodes(EVENT_MAX_NODES)
             .notifier_dead_event(iox2.EventId.new(EVENT_NOTIFIER_DEAD))
             .open_or_create(),
         )
+        _check_event_qos(stream, service.static_config)
+        return service
 
 
 # ----------------------------------------------------------------------------- client
@@ -747,7 +826,7 @@ class _Output:
         self.stream = stream
         self.service = ipc.data_service(node, stream)
         self.events = ipc.event_service(node, stream)
-        self.publisher = self.service.publisher_builder().create()
+        self.publisher = _create_publisher(node, self.service, stream)
         self.notifier = (
             self.events.notifier_builder().default_event_id(iox2.EventId.new(EVENT_SAMPLE_READY)).create()
         )
@@ -1004,8 +1083,8 @@ class WeaverClient:
         joints [rad] and closedness commanded now: ``q`` and ``gripper`` unless given; the daemon
         plans from the commanded joints), checked as the daemon checks it: every measured and
         commanded joint within one turn (a commanded NaN only with PLUGIN_STATUS_NO_STATE), dq
-        finite, both grippers within 0.1 of [0, 1], ``plugin_status`` a defined code (below
-        PLUGIN_STATUS_CODES)."""
+        finite and within MAX_MEASURED_JOINT_VELOCITY_RAD_S, both grippers within 0.1 of [0, 1],
+        ``plugin_status`` a defined code (below PLUGIN_STATUS_CODES)."""
         if len(q) != ARM_JOINTS or len(dq) != ARM_JOINTS:
             raise ValueError(f"q and dq must have {ARM_JOINTS} values")
         if commanded_q is not None and len(commanded_q) != ARM_JOINTS:
@@ -1026,6 +1105,11 @@ class WeaverClient:
         for j, v in enumerate(dq_rad_s):
             if not math.isfinite(v):
                 raise ValueError(f"dq[{j}] = {v}: must be finite")
+            if abs(v) > MAX_MEASURED_JOINT_VELOCITY_RAD_S:
+                raise ValueError(
+                    f"dq[{j}] = {v} rad/s is beyond the plausible |dq| <= {MAX_MEASURED_JOINT_VELOCITY_RAD_S} "
+                    "(a velocity in deg/s?); the daemon refuses it"
+                )
         stamp = _stamp(stamp_ns)
 
         def fill(m: RobotState, seq: int) -> None:
