@@ -38,6 +38,7 @@
 mod continuity;
 pub mod gripper;
 pub mod guard;
+pub mod observer;
 pub mod stopping;
 pub mod types;
 
@@ -89,6 +90,8 @@ pub struct SetpointGenerator {
     acc: Vec<f64>,
     /// The caller's targets clamped into the planned position range.
     clamped: JointTargets,
+    /// See [`Self::observe_plans`].
+    observer: Option<observer::PlanObserver>,
 }
 
 impl SetpointGenerator {
@@ -132,7 +135,6 @@ impl SetpointGenerator {
         input.max_velocity = Vec7::Stack(planned.dq_max_rad_s);
         input.max_acceleration = Vec7::Stack(planned.ddq_max_rad_s2);
         input.max_jerk = Vec7::Stack(planned.dddq_max_rad_s3);
-        input.duration_discretization = DurationDiscretization::Discrete;
         let mut traj = Trajectory::new(None);
         // Sized for a waypoint-free trajectory up front, so `calculate` never grows it.
         traj.reserve_sections(1);
@@ -155,7 +157,14 @@ impl SetpointGenerator {
             prev: continuity::Previous::new(),
             acc: vec![0.0; MAX_SETPOINT_SAMPLES * ARM_JOINTS],
             clamped: JointTargets::default(),
+            observer: None,
         })
+    }
+
+    /// Calls `observer` after every Ruckig plan (position segments and brakes, failed ones
+    /// included) with its input and result; `None` stops it. For cross-checks, not the hot path.
+    pub fn observe_plans(&mut self, observer: Option<observer::PlanObserver>) {
+        self.observer = observer;
     }
 
     /// The configuration.
@@ -535,6 +544,15 @@ impl SetpointGenerator {
         } else {
             Synchronization::None
         };
+        // A discrete duration is a time synchronisation: Ruckig (the official one as well as
+        // rsruckig) then stretches every joint, `None` included, to the slowest one's duration,
+        // and that duration is not even discretised. Unsynchronised plans are continuous; their
+        // end need not be on the grid (the at-rest end is written as the last sample).
+        input.duration_discretization = if synchronised {
+            DurationDiscretization::Discrete
+        } else {
+            DurationDiscretization::Continuous
+        };
         input.current_position = Vec7::Stack(state.0);
         input.current_velocity = Vec7::Stack(state.1);
         input.current_acceleration = Vec7::Stack(state.2);
@@ -559,7 +577,9 @@ impl SetpointGenerator {
         input.min_position = None;
         input.max_position = None;
         input.minimum_duration = Some(min_duration);
-        match self.otg.calculate(input, &mut self.traj) {
+        let result = self.otg.calculate(input, &mut self.traj);
+        self.observed(&result);
+        match result {
             Ok(RuckigResult::Working) | Ok(RuckigResult::Finished) => {}
             _ => return Err(()),
         }
@@ -587,6 +607,8 @@ impl SetpointGenerator {
         // Every joint stops as fast as it can: a time-synchronised brake stretches the short
         // ones, which then travel further (towards a limit).
         input.synchronization = Synchronization::None;
+        // Continuous: a discrete duration would synchronise it after all (see `plan_position`).
+        input.duration_discretization = DurationDiscretization::Continuous;
         input.current_position = Vec7::Stack(state.0);
         input.current_velocity = Vec7::Stack(state.1);
         input.current_acceleration = Vec7::Stack(state.2);
@@ -596,9 +618,22 @@ impl SetpointGenerator {
         input.min_position = None;
         input.max_position = None;
         input.minimum_duration = None;
-        if self.otg.calculate(input, &mut self.traj).is_err() {
+        let result = self.otg.calculate(input, &mut self.traj);
+        self.observed(&result);
+        if result.is_err() {
             // Only with invalid limits (rejected in `new`): fall back to an empty trajectory.
             self.traj.duration = 0.0;
+        }
+    }
+
+    fn observed<E>(&mut self, result: &Result<RuckigResult, E>) {
+        if let Some(observe) = self.observer.as_mut() {
+            observe(&observer::PlannedSegment {
+                input: &self.input,
+                result: result.as_ref().ok(),
+                trajectory: &self.traj,
+                delta_time_s: self.otg.delta_time,
+            });
         }
     }
 

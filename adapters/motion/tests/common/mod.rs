@@ -41,3 +41,29 @@ impl Rng {
         lo + (hi - lo) * u
     }
 }
+
+/// The test venv's Python with the pinned packages of tools/python/requirements.txt (the official
+/// `ruckig` wheel): `$WEAVER_PYTHON` (tools/test.sh sets it), else the `target/weaver-venv` that
+/// tools/test.sh creates. Panics with instructions when neither exists: an oracle test must not
+/// pass silently without its oracle.
+pub fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("WEAVER_PYTHON") {
+        let p = PathBuf::from(p);
+        assert!(
+            p.exists(),
+            "WEAVER_PYTHON={} does not exist; run tools/test.sh",
+            p.display()
+        );
+        return p;
+    }
+    let venv =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target/weaver-venv/bin/python");
+    assert!(
+        venv.exists(),
+        "no Python test environment: {} is missing and WEAVER_PYTHON is unset. Run the test \
+         suite with `tools/test.sh` (it creates the venv with ruckig==0.19.4), or set \
+         WEAVER_PYTHON to a Python that has the packages of tools/python/requirements.txt",
+        venv.display()
+    );
+    venv
+}
