@@ -54,8 +54,11 @@ impl SetpointPlanner {
             self.generator.planned_limits(),
             &mut self.targets,
         );
-        self.generator
-            .generate(&start, &self.targets, activation, out)
+        let mut report = self
+            .generator
+            .generate(&start, &self.targets, activation, out)?;
+        report.activation_pushed_ns = activation.saturating_sub(earliest_activation_ns);
+        Ok(report)
     }
 
     /// Where the next trajectory starts: the first sample instant `≥ earliest_activation_ns` on
@@ -98,8 +101,11 @@ impl SetpointPlanner {
     ) -> Result<SmoothingReport, SmoothingError> {
         let (activation, start) = self.switch_point(earliest_activation_ns, measured);
         self.targets.n_targets = 0;
-        self.generator
-            .generate(&start, &self.targets, activation, out)
+        let mut report = self
+            .generator
+            .generate(&start, &self.targets, activation, out)?;
+        report.activation_pushed_ns = activation.saturating_sub(earliest_activation_ns);
+        Ok(report)
     }
 
     /// The commanded state at `t_ns` of the last planned trajectory (`None` before the first).

@@ -126,3 +126,90 @@ fn chained_decisions_reference_executor() {
 fn chained_decisions_follow_adapter() {
     run(CommandMode::FollowAdapter, 12);
 }
+
+/// A chunk driving joint 2 into its upper limit, then a decision during the deceleration that
+/// reverses it: the switch is where it was asked for, not once the arm has stopped at the limit
+/// (`can_stop` counts the deceleration already under way), and the stream stays inside the limits.
+#[test]
+fn a_decision_during_an_approach_to_a_limit_activates_on_time() {
+    let mut planner =
+        SetpointPlanner::new(CommandConfig::default(), SmoothingConfig::default()).unwrap();
+    let lim = *planner.generator().planned_limits();
+    let guard = *planner.generator().guard_limits();
+    let mut measured = RawState {
+        q_rad: [0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0],
+        gripper: 0.0,
+    };
+    // The reference executor's targets are the start + 0.2 rad, clamped at the limit 0.15 away.
+    measured.q_rad[1] = lim.q_max_rad[1] - 0.15;
+    let chunk = |dir: f32| -> Vec<f32> {
+        (0..9)
+            .flat_map(|_| [0.0, dir, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+            .collect()
+    };
+    let adapted = AdapterOutput::default();
+    let mut first: Box<SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    let into = chunk(1.0);
+    planner
+        .plan(
+            &ChunkView::new(&into, 1, 9, 9).unwrap(),
+            &adapted,
+            0,
+            0,
+            &measured,
+            &mut first,
+        )
+        .unwrap();
+    let n = first.n_samples as usize;
+    let at_limit = (0..n)
+        .find(|&k| first.position(k)[1] >= lim.q_max_rad[1] - 1e-9)
+        .expect("the first chunk reaches the limit");
+    // Halfway through the deceleration from the peak speed.
+    let peak = (0..n)
+        .max_by(|&a, &b| first.velocity(a)[1].total_cmp(&first.velocity(b)[1]))
+        .unwrap();
+    let earliest = ((peak + at_limit) / 2) as u64 * 1_000_000 + 300_000;
+    let moving = planner.commanded_state_at(earliest).unwrap();
+    assert!(
+        moving.dq_rad_s[1] > 0.2 && moving.ddq_rad_s2[1] < 0.0,
+        "decided while decelerating towards the limit: {moving:?}"
+    );
+    let mut second: Box<SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    let back = chunk(-0.1);
+    let report = planner
+        .plan(
+            &ChunkView::new(&back, 1, 9, 9).unwrap(),
+            &adapted,
+            0,
+            earliest,
+            &measured,
+            &mut second,
+        )
+        .unwrap();
+    let late_ms = (second.activation_ns - earliest) as f64 * 1e-6;
+    assert!(
+        late_ms < 10.0,
+        "activated {late_ms} ms after it was due (the arm reaches the limit at {at_limit} ms, \
+         peak speed at {peak} ms)"
+    );
+    assert!(report.guard.is_clean(), "{report:?}");
+    assert_eq!(
+        report.activation_pushed_ns,
+        second.activation_ns - earliest,
+        "the push is reported"
+    );
+    assert!(
+        !report.braked && report.targets_dropped == 0,
+        "{report:?} from {moving:?} at {earliest}, activation {}",
+        second.activation_ns
+    );
+    let keep = (second.activation_ns / 1_000_000) as usize;
+    let mut stream: Vec<[f64; 7]> = (0..keep)
+        .map(|k| first.position(k)[..7].try_into().unwrap())
+        .collect();
+    stream.extend((0..second.n_samples as usize).map(|k| {
+        let p: [f64; 7] = second.position(k)[..7].try_into().unwrap();
+        p
+    }));
+    check_stream(&stream, &guard, "approach then reverse");
+}

@@ -114,4 +114,8 @@ pub struct SmoothingReport {
     pub guard: GuardReport,
     /// Attempts the validator refused before this one (each retried with fewer targets).
     pub validator_retries: usize,
+    /// How far [`crate::planner::SetpointPlanner`] moved the activation past the earliest one
+    /// asked for [ns]: onto the previous trajectory's sample grid (under one period), and on to
+    /// where that motion can still stop inside the limits. 0 from the generator itself.
+    pub activation_pushed_ns: u64,
 }
