@@ -27,10 +27,13 @@ const REST_SAMPLES: usize = 3;
 const STEP_RAD: f64 = 0.01;
 
 /// Executor that chains like the real one: each trajectory starts where the previous one ended
-/// (or at the given state when it has none) and moves joint 0 by `STEP_RAD` with a quintic
-/// smoothstep ending at rest. With `bad` set it jumps instead (violates the velocity limit).
+/// (or at the given state when it has none), on its 1 ms grid, and moves joint 0 by `STEP_RAD`
+/// with a quintic smoothstep ending at rest. With `bad` set it jumps instead (violates the
+/// velocity limit).
 struct ChainingExecutor {
     prev_end: Option<[f64; 8]>,
+    /// The previous trajectory's activation (its grid).
+    prev_activation_ns: Option<u64>,
     bad: Arc<AtomicBool>,
     forgets: Arc<AtomicU8>,
 }
@@ -59,7 +62,8 @@ impl ChunkExecutor for ChainingExecutor {
             .prev_end
             .unwrap_or_else(|| std::array::from_fn(|j| start[j] as f64));
         let bad = self.bad.load(Ordering::Acquire);
-        out.activation_ns = activation_ns;
+        out.activation_ns = on_grid(self.prev_activation_ns, PERIOD_NS, activation_ns);
+        self.prev_activation_ns = Some(out.activation_ns);
         out.period_ns = PERIOD_NS;
         let n = MOVE_SAMPLES + REST_SAMPLES;
         out.n_samples = n as u32;
@@ -87,7 +91,8 @@ impl ChunkExecutor for ChainingExecutor {
         let at = self
             .prev_end
             .unwrap_or_else(|| std::array::from_fn(|j| start[j] as f64));
-        out.activation_ns = activation_ns;
+        out.activation_ns = on_grid(self.prev_activation_ns, PERIOD_NS, activation_ns);
+        self.prev_activation_ns = Some(out.activation_ns);
         out.period_ns = PERIOD_NS;
         out.n_samples = 1;
         out.positions[..8].copy_from_slice(&at);
@@ -97,6 +102,7 @@ impl ChunkExecutor for ChainingExecutor {
 
     fn forget_previous(&mut self) {
         self.prev_end = None;
+        self.prev_activation_ns = None;
         self.forgets.fetch_add(1, Ordering::AcqRel);
     }
 }
@@ -118,6 +124,7 @@ impl Rig {
         let bad = Arc::new(AtomicBool::new(false));
         let executor = ChainingExecutor {
             prev_end: None,
+            prev_activation_ns: None,
             bad: bad.clone(),
             forgets: Arc::new(AtomicU8::new(0)),
         };

@@ -241,6 +241,29 @@ pub fn executed_len(t: &SetpointTrajectory, blend: &StartBlend, blend_samples: u
     }
 }
 
+/// The plugin's grid rule ([`crate::safety::RefusalReason::OffGrid`]): whether a trajectory
+/// activating at `activation_ns` with `period_ns` may switch from `old`, which the loop executes
+/// for `old_len` samples ([`executed_len`]). Until three periods after `old`'s last executed
+/// sample it must be on `old`'s grid (the same period, at or after `old`'s activation, a whole
+/// number of periods from it): before that the history it joins (three periods back) is not yet
+/// the constant hold, and a loop sampling both at one phase sees one consistent sequence only on
+/// the grid. Before `old`'s activation there is no sample of it to be on. The daemon's self-check
+/// runs this too, on the trajectory it expects the plugin to execute.
+pub fn joins_on_grid(
+    old: &SetpointTrajectory,
+    old_len: usize,
+    activation_ns: u64,
+    period_ns: u64,
+) -> bool {
+    let end = old
+        .activation_ns
+        .saturating_add(old.period_ns.saturating_mul(old_len.max(1) as u64 - 1));
+    let on_grid = period_ns == old.period_ns
+        && activation_ns >= old.activation_ns
+        && (activation_ns - old.activation_ns).is_multiple_of(old.period_ns);
+    on_grid || activation_ns >= end.saturating_add(period_ns.saturating_mul(3))
+}
+
 /// The start offset of `t` against `join`: `join point − sample 0` per joint [rad].
 pub fn join_offset(t: &SetpointTrajectory, join: &JoinState) -> [f64; ARM_JOINTS] {
     let p0 = t.position(0);

@@ -22,7 +22,7 @@ use shm_types::SetpointTrajectory;
 
 // The join types live in their own module; re-exported here, where every caller finds them.
 pub use crate::join::{
-    executed_len, executed_position, join_offset, BlendRates, JoinState, StartBlend,
+    executed_len, executed_position, join_offset, joins_on_grid, BlendRates, JoinState, StartBlend,
 };
 use crate::limits::JointLimits;
 

@@ -35,7 +35,8 @@ use super::shared::{counter, Shared};
 use super::{PluginConfig, PluginStatus, Setpoint};
 use weaver_limits::limits::JointLimits;
 use weaver_limits::safety::{
-    executed_len, executed_position, validate_join, JoinState, RefusalReason, StartBlend,
+    executed_len, executed_position, joins_on_grid, validate_join, JoinState, RefusalReason,
+    StartBlend,
 };
 
 /// The trajectory being executed and how: its start-offset blend and executed length.
@@ -342,18 +343,9 @@ impl LoopSide {
         if let Some(active) = &self.active {
             // SAFETY: `active` is reader-owned and this is the reader.
             let old = unsafe { &shared.exchange.reader_slot(self.reader.active).trajectory };
-            let end = old
-                .activation_ns
-                .saturating_add(old.period_ns.saturating_mul(active.len as u64 - 1));
-            // Before `old`'s activation (it was activated in this tick) there is no sample of
-            // it to be on, and the history there would be `old`'s joined one, clamped, not what
-            // was commanded: off its grid.
-            let on_grid = t.period_ns == old.period_ns
-                && t_a >= old.activation_ns
-                && (t_a - old.activation_ns).is_multiple_of(old.period_ns);
-            // Off its grid only once the joined history (three periods back) is the constant
-            // hold: a loop sampling both at one phase then sees one consistent sequence.
-            if t_a < end.saturating_add(3 * t.period_ns) && !on_grid {
+            // Before `old`'s activation (it was activated in this tick) the history would be
+            // `old`'s joined one, clamped, not what was commanded: off its grid.
+            if !joins_on_grid(old, active.len, t_a, t.period_ns) {
                 return Err(RefusalReason::OffGrid);
             }
             let blend = config.trajectory.blend_samples;

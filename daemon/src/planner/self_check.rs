@@ -27,7 +27,10 @@
 use shm_types::limits::{ARM_JOINTS, STATE_DIM};
 use shm_types::wire::WireMessage;
 use shm_types::{PlanDecision, RobotState, SetpointTrajectory};
-use weaver_limits::safety::{validate_trajectory, JoinState, TrajectoryLimits, TrajectoryRefusal};
+use weaver_limits::safety::{
+    executed_len, joins_on_grid, validate_trajectory, JoinState, RefusalReason, StartBlend,
+    TrajectoryLimits, TrajectoryRefusal,
+};
 
 /// `RobotState.plugin_status` codes the rule reads (`adapters::PluginStatus`, the
 /// `WEAVER_PLUGIN_*` codes of weaver_plugin.h; the daemon does not link the plugin).
@@ -130,6 +133,9 @@ pub struct SelfCheck {
     refusals_seen: Option<u64>,
     /// The latest decision a robot state showed the plugin executing.
     seen_active: u64,
+    /// The decision whose trajectory the latest robot state shows the plugin on (executing, or
+    /// holding its end); 0 when none is shown.
+    plugin_on: u64,
     /// The decision last continued without a robot state showing the plugin on it (inferred): a
     /// refusal of one chained onto it is not inferred again.
     inferred_seq: u64,
@@ -146,6 +152,7 @@ impl SelfCheck {
             rest: None,
             refusals_seen: None,
             seen_active: 0,
+            plugin_on: 0,
             inferred_seq: 0,
         }
     }
@@ -189,6 +196,14 @@ impl SelfCheck {
         if r.active_decision_seq != 0 {
             self.seen_active = r.active_decision_seq;
         }
+        let holding_end = matches!(
+            r.plugin_status,
+            plugin_status::HOLDING_END | plugin_status::HOLDING_STALE
+        );
+        self.plugin_on = match r.active_decision_seq {
+            0 if holding_end => self.seen_active,
+            seq => seq,
+        };
         if self.base == JoinBase::Measured || self.last.seq == 0 {
             return Replan::Chain;
         }
@@ -279,13 +294,41 @@ impl SelfCheck {
         }
     }
 
-    /// The plugin's whole check of `t` against what it joins.
+    /// The plugin's whole check of `t` against what it joins: its grid rule
+    /// ([`joins_on_grid`], refused `OffGrid`) against the trajectory it switches from, then the
+    /// validator.
     pub fn check(
         &self,
         t: &SetpointTrajectory,
         fallback_q: &[f64; ARM_JOINTS],
     ) -> Result<(), TrajectoryRefusal> {
+        if let Some(old) = self.switched_from() {
+            let len = executed_len(
+                old.trajectory(),
+                &StartBlend::new(old.trajectory(), &old.join),
+                self.limits.blend_samples,
+            );
+            if !joins_on_grid(old.trajectory(), len, t.activation_ns, t.period_ns) {
+                let from_old = t.activation_ns as f64 - old.trajectory().activation_ns as f64;
+                return Err(TrajectoryRefusal {
+                    value: from_old,
+                    ..TrajectoryRefusal::new(RefusalReason::OffGrid)
+                });
+            }
+        }
         validate_trajectory(t, &self.join_for(t, fallback_q), &self.limits)
+    }
+
+    /// The trajectory of ours the plugin switches from at the next activation: the last
+    /// published while chaining onto it; at rest, one a robot state shows it on (a trajectory
+    /// that ended still defines the grid for three periods).
+    fn switched_from(&self) -> Option<&Published> {
+        match self.base {
+            JoinBase::LastPublished => (self.last.seq != 0).then_some(&self.last),
+            JoinBase::Measured => [&self.last, &self.prev]
+                .into_iter()
+                .find(|p| p.seq != 0 && p.seq == self.plugin_on),
+        }
     }
 
     /// A new trial: nothing published or measured in the earlier one is joined or planned from
@@ -317,6 +360,10 @@ impl SelfCheck {
         self.base = JoinBase::LastPublished;
     }
 }
+
+#[cfg(test)]
+#[path = "self_check_grid_tests.rs"]
+mod grid_tests;
 
 #[cfg(test)]
 mod tests {

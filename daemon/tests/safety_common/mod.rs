@@ -117,11 +117,36 @@ impl PlanBackend for ScriptedBackend {
 }
 
 /// Executor that holds still at the start state for 4 samples (a valid trajectory: inside the
-/// limits, at rest) and holds with one sample; it counts what it was asked to execute.
+/// limits, at rest) and holds with one sample; it counts what it was asked to execute. Like the
+/// real executor it activates on its previous trajectory's 1 ms grid (the first instant at or
+/// after the one asked for): off it, within three periods of that one's end, the plugin (and the
+/// self-check) refuses it `OffGrid`.
 #[derive(Default)]
 pub struct RecordingExecutor {
     pub trajectories: usize,
     pub holds: usize,
+    /// The last trajectory's activation [ns], until `forget_previous`.
+    last_activation_ns: Option<u64>,
+}
+
+impl RecordingExecutor {
+    const PERIOD_NS: u64 = 1_000_000;
+
+    fn on_grid(&mut self, activation_ns: u64) -> u64 {
+        let t = on_grid(self.last_activation_ns, Self::PERIOD_NS, activation_ns);
+        self.last_activation_ns = Some(t);
+        t
+    }
+}
+
+/// `activation_ns` moved onto the grid of a trajectory activated at `last_ns` with `period_ns`
+/// (the first instant at or after it, never before `last_ns`), as the real executor activates;
+/// itself without one.
+pub fn on_grid(last_ns: Option<u64>, period_ns: u64, activation_ns: u64) -> u64 {
+    match last_ns {
+        Some(last) => last + activation_ns.saturating_sub(last).div_ceil(period_ns) * period_ns,
+        None => activation_ns,
+    }
 }
 
 impl ChunkExecutor for RecordingExecutor {
@@ -144,8 +169,8 @@ impl ChunkExecutor for RecordingExecutor {
         out: &mut SetpointTrajectory,
     ) -> Result<(), ExecuteError> {
         self.trajectories += 1;
-        out.activation_ns = activation_ns;
-        out.period_ns = 1_000_000;
+        out.activation_ns = self.on_grid(activation_ns);
+        out.period_ns = Self::PERIOD_NS;
         out.n_samples = 4;
         let _ = (batch, candidate);
         for k in 0..4 {
@@ -158,13 +183,16 @@ impl ChunkExecutor for RecordingExecutor {
     }
     fn hold(&mut self, start: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
         self.holds += 1;
-        out.activation_ns = activation_ns;
-        out.period_ns = 1_000_000;
+        out.activation_ns = self.on_grid(activation_ns);
+        out.period_ns = Self::PERIOD_NS;
         out.n_samples = 1;
         for (p, s) in out.positions[..8].iter_mut().zip(start) {
             *p = *s as f64;
         }
         out.velocities[..8].fill(0.0);
+    }
+    fn forget_previous(&mut self) {
+        self.last_activation_ns = None;
     }
 }
 
