@@ -12,7 +12,7 @@ use adapters::PluginStatus;
 use daemon::planner::cycle::Planner;
 use plugin_loop::*;
 use safety_common::*;
-use shm_types::limits::ARM_JOINTS;
+use shm_types::limits::{ARM_JOINTS, SETPOINT_CHANNELS};
 use shm_types::PlanDecision;
 use weaver_decision::executor::AdapterExecutor;
 use weaver_limits::safety::RefusalReason;
@@ -259,4 +259,55 @@ fn after_a_loop_restart_with_a_tracking_error_the_next_decisions_are_activated()
     let s = rig.planner.status();
     // One re-plan: after the restart the plugin holds a latched position, nothing of ours.
     assert_eq!((s.replans, s.decisions_self_refused), (1, 0));
+}
+
+// A decision is still pending in the plugin (delivered, not yet activated) when the next one,
+// which replaces it at its activation instant, is refused (corrupted on the way: refused whole at
+// intake). The plugin keeps the pending one, which activates as planned; the daemon must continue
+// that one, not re-plan from the robot state, and the decision after the refusal is activated.
+// The three decisions are built and delivered before the loop ticks again (a burst of batches).
+#[test]
+fn a_refusal_while_the_previous_trajectory_is_pending_continues_the_pending_one() {
+    let mut rig = Rig::new();
+    let first = rig.decide();
+    let r = rig.deliver(&first);
+    assert_executing(&rig, &r, &first);
+    rig.run_out(&first);
+
+    let pending = rig.decide();
+    let t_pending = pending.trajectory.activation_ns;
+    rig.plugin
+        .core
+        .deliver(&pending, pending.published_ns)
+        .expect("intake");
+    // One tick: the loop takes it (pending) and reports.
+    rig.plugin.run_through(rig.plugin.t_ns);
+
+    let mut refused = rig.decide();
+    assert_eq!(
+        refused.trajectory.activation_ns, t_pending,
+        "replaces the pending one at its instant"
+    );
+    refused.trajectory.positions[SETPOINT_CHANNELS] = f64::NAN;
+    assert!(rig
+        .plugin
+        .core
+        .deliver(&refused, refused.published_ns)
+        .is_err());
+    let r = rig.feed_state();
+    assert_eq!(r.last_refused_decision_seq, refused.header.seq);
+    assert_eq!(
+        r.active_decision_seq, 0,
+        "the pending one is not active yet"
+    );
+    assert!(
+        r.header.stamp_ns < t_pending,
+        "reported while pending: {r:?}"
+    );
+
+    let next = rig.decide();
+    assert!(next.published_ns < t_pending, "delivered while pending");
+    let r = rig.deliver(&next);
+    assert_executing(&rig, &r, &next);
+    rig.assert_one_refusal_continued();
 }
