@@ -44,7 +44,7 @@ fn median_and_max(xs: &mut [f64]) -> (f64, f64) {
 fn main() {
     let mut gen = SetpointGenerator::new(SmoothingConfig::default()).expect("default config");
     // SAFETY: plain numbers; all-zero is a valid (empty) trajectory.
-    let mut out: Box<SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    let mut out: Box<SetpointTrajectory> = shm_types::wire::boxed_zeroed();
     let start = CommandedState::at_rest(HOME, 0.0);
     let mut per_count_us: Vec<Vec<f64>> = (0..10).map(|_| Vec::with_capacity(RUNS)).collect();
     let mut retries_seen = 0usize;

@@ -55,13 +55,13 @@ fn run(mode: CommandMode, seed: u64) {
     )
     .unwrap();
     let guard = *planner.generator().guard_limits();
-    let mut batch: Box<CandidateBatch> = unsafe { Box::new_zeroed().assume_init() };
+    let mut batch: Box<CandidateBatch> = shm_types::wire::boxed_zeroed();
     batch.header = MessageHeader::new(MessageKind::CandidateBatch, 1, 0);
     batch.n_candidates = 4;
     batch.n_steps = 15;
     let mut rng = Rng(seed);
     let mut adapted = AdapterOutput::default();
-    let mut traj: Box<SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    let mut traj: Box<SetpointTrajectory> = shm_types::wire::boxed_zeroed();
     let mut measured = RawState {
         q_rad: [0.3, -0.5, 0.2, -2.0, -0.1, 1.7, 0.4],
         gripper: 0.0,
@@ -148,7 +148,7 @@ fn a_decision_during_an_approach_to_a_limit_activates_on_time() {
             .collect()
     };
     let adapted = AdapterOutput::default();
-    let mut first: Box<SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    let mut first: Box<SetpointTrajectory> = shm_types::wire::boxed_zeroed();
     let into = chunk(1.0);
     planner
         .plan(
@@ -174,7 +174,7 @@ fn a_decision_during_an_approach_to_a_limit_activates_on_time() {
         moving.dq_rad_s[1] > 0.2 && moving.ddq_rad_s2[1] < 0.0,
         "decided while decelerating towards the limit: {moving:?}"
     );
-    let mut second: Box<SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    let mut second: Box<SetpointTrajectory> = shm_types::wire::boxed_zeroed();
     let back = chunk(-0.1);
     let report = planner
         .plan(

@@ -54,7 +54,7 @@ fn allocations(f: impl FnOnce()) -> usize {
 fn planning_into_a_joint_limit_allocates_nothing() {
     let mut gen = SetpointGenerator::new(SmoothingConfig::default()).unwrap();
     let lim = *gen.planned_limits();
-    let mut out: Box<SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    let mut out: Box<SetpointTrajectory> = shm_types::wire::boxed_zeroed();
 
     // Joint 4 moving at 1.9 rad/s 0.05 rad from its planned upper limit, targets on the limit:
     // every plan fails down to the brake, and the result is refused (as in

@@ -31,7 +31,7 @@ fn rsruckig_matches_official_ruckig_on_smoother_segments() {
     let lim = *gen.planned_limits();
     let model = CommandModel::default();
     let mut rng = Rng(0xC0FFEE);
-    let mut traj: Box<shm_types::SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    let mut traj: Box<shm_types::SetpointTrajectory> = shm_types::wire::boxed_zeroed();
     let mut targets = JointTargets::default();
 
     let mut ours = rs::Ruckig::<7, rs::ThrowErrorHandler>::new(None, 0.001);
@@ -202,7 +202,7 @@ fn smoother_plans() -> Vec<Plan> {
     })));
     let model = CommandModel::default();
     let mut rng = Rng(0x0AC1E);
-    let mut traj: Box<shm_types::SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    let mut traj: Box<shm_types::SetpointTrajectory> = shm_types::wire::boxed_zeroed();
     let mut targets = JointTargets::default();
     let chunk_targets =
         |rng: &mut Rng, from: &[f64; 7], push: Option<(usize, f32)>, t: &mut JointTargets| {

@@ -23,9 +23,8 @@ const MS: u64 = 1_000_000;
 const T0: u64 = 1_000 * MS;
 const HOME: [f64; 7] = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8];
 
-fn zeroed<T>() -> Box<T> {
-    // SAFETY: only used for the wire types, which are plain numbers.
-    unsafe { Box::new_zeroed().assume_init() }
+fn zeroed<T: shm_types::wire::PlainData>() -> Box<T> {
+    shm_types::wire::boxed_zeroed()
 }
 
 /// The executed command stream on the 1 ms grid (what a perfect 1 kHz loop commanded), and the

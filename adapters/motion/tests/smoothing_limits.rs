@@ -17,7 +17,7 @@ const DT: f64 = 1e-3;
 
 fn boxed_trajectory() -> Box<SetpointTrajectory> {
     // 128 KiB: build on the heap, not the test thread's stack.
-    let mut t: Box<SetpointTrajectory> = unsafe { Box::new_zeroed().assume_init() };
+    let mut t: Box<SetpointTrajectory> = shm_types::wire::boxed_zeroed();
     t.n_samples = 0;
     t
 }
