@@ -58,6 +58,10 @@ static GLOBAL: Counting = Counting;
 
 /// The most live heap bytes `f` held at once on this thread, above what was live before it.
 fn peak_bytes<T>(f: impl FnOnce() -> T) -> (T, i64) {
+    // One measurement at a time: the counters are shared by the binary's tests, which run in
+    // parallel (each counts its own thread only, into the same two statics).
+    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _measuring = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     LIVE.store(0, Ordering::Relaxed);
     PEAK.store(0, Ordering::Relaxed);
     COUNTING.with(|c| c.set(true));
