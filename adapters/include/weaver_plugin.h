@@ -86,7 +86,22 @@ typedef struct WeaverPluginStats {
                                 * (3 calls in a row that each skipped): the latest command held,
                                 * every trajectory refused PERIOD_OUT_OF_RANGE until 100 calls in
                                 * a row came at the period */
+    uint64_t states_refused;   /* reports not published: q or the gripper non-finite (a
+                                * measurement the daemon reads; it keeps the previous state) */
+    uint64_t states_dq_zeroed; /* reports published with dq zeroed: dq non-finite or beyond
+                                * shm_types' bound (the daemon plans from commanded_q, not dq,
+                                * and keeps getting the plugin's status and refusals) */
+    uint32_t last_state_fault; /* WEAVER_PLUGIN_STATE_FAULT_* of the last of either, 0 = none */
+    uint32_t _pad1;
 } WeaverPluginStats;
+
+/* WeaverPluginStats.last_state_fault (StateFault): which field of a report kept it from being
+ * published as it was. */
+#define WEAVER_PLUGIN_STATE_FAULT_NONE 0u
+#define WEAVER_PLUGIN_STATE_FAULT_VELOCITY 1u /* dq: published as zeros */
+#define WEAVER_PLUGIN_STATE_FAULT_POSITION 2u /* q non-finite: not published */
+#define WEAVER_PLUGIN_STATE_FAULT_GRIPPER 3u  /* gripper non-finite: not published */
+#define WEAVER_PLUGIN_STATE_FAULT_MESSAGE 4u  /* any other field: not published */
 
 /* Size of WeaverPluginStats before decisions_without_setpoints: what weaver_plugin_stats writes. */
 #define WEAVER_PLUGIN_STATS_V1_SIZE 200u
@@ -117,6 +132,9 @@ uint32_t weaver_plugin_setpoint(WeaverPlugin *plugin, uint64_t now_ns, double *q
                                 double *gripper_out);
 
 /* Reports the measured state: q[7] [rad], dq[7] [rad/s], gripper closedness, stamp. Wait-free.
+ * q and the gripper must be finite, dq finite and within +-10 rad/s: the background thread
+ * publishes a report with a bad dq with dq zeroed (states_dq_zeroed) and does not publish one
+ * with a non-finite q or gripper (states_refused); last_state_fault says which.
  * The first report before any trajectory sets the position held until one arrives; only one with
  * every joint inside its position range (Franka Panda q_min..q_max) and a finite gripper does
  * (until then weaver_plugin_setpoint returns WEAVER_PLUGIN_NO_STATE). */

@@ -10,11 +10,11 @@ use std::time::Duration;
 use iceoryx2::prelude::*;
 use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::services::{monotonic_ns, Stream, EVENT_SAMPLE_READY};
-use shm_types::{PlanDecision, RobotState, WeaverIpc};
+use shm_types::{PlanDecision, RobotState, ValidationError, WeaverIpc};
 
 use super::exchange::MeasuredState;
 use super::intake::Intake;
-use super::{counter, PluginConfig, PluginError, Shared};
+use super::{counter, PluginConfig, PluginError, Shared, StateFault};
 
 /// Longest wait for a decision event before the loop checks stop and state publication.
 const POLL: Duration = Duration::from_millis(2);
@@ -91,8 +91,8 @@ fn run(
                     published_reports = reports;
                     last_publish_ns = now;
                     state_seq += 1;
-                    let msg = robot_state_message(&shared, &s, state_seq);
-                    if msg.validate().is_ok() && publisher.send_copy(msg).is_ok() {
+                    let msg = publishable(&shared, robot_state_message(&shared, &s, state_seq));
+                    if msg.is_some_and(|msg| publisher.send_copy(msg).is_ok()) {
                         let _ =
                             notifier.notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY));
                         shared.bump(counter::PUBLISHED);
@@ -119,5 +119,49 @@ pub(crate) fn robot_state_message(shared: &Shared, s: &MeasuredState, seq: u64) 
         last_refused_decision_seq: feedback.last_refusal.map_or(0, |(_, q)| q),
         refusals: feedback.refusals,
         commanded_q: s.commanded_q,
+    }
+}
+
+/// `msg` as it may be published, or `None`; counts what it changed or refused. The daemon needs
+/// the plugin's feedback (status, refusals, `commanded_q`) to re-plan, so a message is not dropped
+/// for a field the daemon does not plan from: a `dq` that `RobotState::validate` refuses
+/// (non-finite, or beyond shm_types' bound) is published as zeros and counted
+/// (`states_dq_zeroed`). A non-finite `q` or gripper is a measurement the daemon reads: replaced,
+/// it would be an invented arm state; the report is refused and counted (`states_refused`).
+/// Either way the field is kept in `last_state_fault`.
+pub(crate) fn publishable(shared: &Shared, mut msg: RobotState) -> Option<RobotState> {
+    let mut fault = msg.validate().err().map(|e| fault_of(&e));
+    if fault == Some(StateFault::Velocity) {
+        msg.dq = [0.0; shm_types::limits::ARM_JOINTS];
+        shared.bump(counter::STATES_DQ_ZEROED);
+        shared
+            .last_state_fault
+            .store(StateFault::Velocity as u32, Ordering::Relaxed);
+        // Another field may fail too.
+        fault = msg.validate().err().map(|e| fault_of(&e));
+    }
+    match fault {
+        None => Some(msg),
+        Some(f) => {
+            shared.bump(counter::STATES_REFUSED);
+            shared.last_state_fault.store(f as u32, Ordering::Relaxed);
+            None
+        }
+    }
+}
+
+/// The field of a report that `RobotState::validate` refused.
+fn fault_of(e: &ValidationError) -> StateFault {
+    let field = match e {
+        ValidationError::NonFinite { field, .. } | ValidationError::OutOfRange { field, .. } => {
+            *field
+        }
+        _ => "",
+    };
+    match field {
+        "dq" => StateFault::Velocity,
+        "q" => StateFault::Position,
+        "gripper" | "commanded_gripper" => StateFault::Gripper,
+        _ => StateFault::Message,
     }
 }

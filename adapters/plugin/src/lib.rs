@@ -170,6 +170,53 @@ pub struct PluginStats {
     /// command and refused every trajectory (`PERIOD_OUT_OF_RANGE`) until the loop had called at
     /// its period again for [`LOOP_RATE_RECOVERY_CALLS`] calls.
     pub loop_rate_faults: u64,
+    /// Reports the I/O thread did not publish: their `RobotState` failed its own validation in
+    /// a field the daemon reads as a measurement (a non-finite `q` after the hold latched, a NaN
+    /// gripper), so the daemon kept the previous state; [`PluginStats::last_state_fault`] says
+    /// which field.
+    pub states_refused: u64,
+    /// Reports published with `dq` replaced by zeros: a non-finite measured velocity or one
+    /// beyond shm_types' bound (what `RobotState::validate` refuses). The daemon plans from
+    /// `commanded_q`, not `dq`, and keeps receiving the plugin's feedback (status, refusals);
+    /// only the logged velocity is lost.
+    pub states_dq_zeroed: u64,
+    /// [`StateFault`] code of the last report counted in `states_refused` or
+    /// `states_dq_zeroed` (0 = none).
+    pub last_state_fault: u32,
+    /// Explicit padding, zero.
+    pub _pad1: u32,
+}
+
+/// Why a report could not be published as it was (`PluginStats::last_state_fault`,
+/// `WEAVER_PLUGIN_STATE_FAULT_*`; stable codes).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StateFault {
+    /// Every report so far was published as is.
+    None = 0,
+    /// `dq` non-finite or beyond the bound: published with `dq` zeroed.
+    Velocity = 1,
+    /// `q` non-finite: not published.
+    Position = 2,
+    /// The measured gripper (or, before anything was commanded, the commanded one taken from
+    /// it) non-finite: not published.
+    Gripper = 3,
+    /// Any other field of the message (not published).
+    Message = 4,
+}
+
+impl StateFault {
+    pub const ALL: [StateFault; 5] = [
+        StateFault::None,
+        StateFault::Velocity,
+        StateFault::Position,
+        StateFault::Gripper,
+        StateFault::Message,
+    ];
+
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|f| *f as u32 == code)
+    }
 }
 
 /// Calls in a row that each skipped periods before the loop is taken for a slow one. A lost
@@ -246,6 +293,10 @@ impl Shared {
             clock_resyncs: c(counter::CLOCK_RESYNCS),
             cycles_skipped: c(counter::CYCLES_SKIPPED),
             loop_rate_faults: c(counter::LOOP_RATE_FAULTS),
+            states_refused: c(counter::STATES_REFUSED),
+            states_dq_zeroed: c(counter::STATES_DQ_ZEROED),
+            last_state_fault: self.last_state_fault.load(Ordering::Relaxed),
+            _pad1: 0,
         }
     }
 

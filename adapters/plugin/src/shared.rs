@@ -1,7 +1,7 @@
 //! State shared by the plugin's real-time side and its I/O side: atomics and preallocated buffers
 //! only, so both sides stay wait-free.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 
 use super::exchange::{StateMailbox, TrajectoryExchange};
 use weaver_limits::safety::RefusalReason;
@@ -20,7 +20,9 @@ pub(crate) mod counter {
     pub const CLOCK_RESYNCS: usize = 9;
     pub const CYCLES_SKIPPED: usize = 10;
     pub const LOOP_RATE_FAULTS: usize = 11;
-    pub const COUNT: usize = 12;
+    pub const STATES_REFUSED: usize = 12;
+    pub const STATES_DQ_ZEROED: usize = 13;
+    pub const COUNT: usize = 14;
 }
 
 /// Bits of the decision sequence kept next to the reason code in [`Shared::last_refusal`].
@@ -40,6 +42,8 @@ pub(crate) struct Shared {
     pub last_refusal: AtomicU64,
     /// `header.seq` of the decision being executed, 0 while holding.
     pub active_seq: AtomicU64,
+    /// [`crate::StateFault`] code of the last report the I/O thread could not publish as is.
+    pub last_state_fault: AtomicU32,
 }
 
 impl Default for Shared {
@@ -53,6 +57,7 @@ impl Default for Shared {
             refusals: std::array::from_fn(|_| AtomicU64::new(0)),
             last_refusal: AtomicU64::new(0),
             active_seq: AtomicU64::new(0),
+            last_state_fault: AtomicU32::new(0),
         }
     }
 }

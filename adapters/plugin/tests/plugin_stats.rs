@@ -22,7 +22,7 @@ use adapters::ffi::{
     weaver_plugin_report_state, weaver_plugin_setpoint, weaver_plugin_stats,
     weaver_plugin_stats_sized,
 };
-use adapters::{PluginStats, PluginStatus};
+use adapters::{PluginStats, PluginStatus, StateFault};
 use safety_common::*;
 use shm_types::limits::ARM_JOINTS;
 use shm_types::{SetpointTrajectory, WeaverIpc};
@@ -164,13 +164,19 @@ fn c_probe(label: &str, main_body: &str) -> String {
 fn c_layout() -> Vec<usize> {
     c_probe(
         "stats_layout",
-        r#"    printf("%zu %zu %zu %zu %zu %zu %zu %zu\n", sizeof(WeaverPluginStats),
+        r#"    printf("%zu %zu %zu %zu %zu %zu %zu %zu %zu %zu %zu %zu %zu\n",
+           sizeof(WeaverPluginStats),
            offsetof(WeaverPluginStats, refusals_by_reason),
            offsetof(WeaverPluginStats, last_refusal_code),
            offsetof(WeaverPluginStats, active_decision_seq),
            offsetof(WeaverPluginStats, decisions_without_setpoints),
            offsetof(WeaverPluginStats, clock_glitches),
            offsetof(WeaverPluginStats, clock_resyncs),
+           offsetof(WeaverPluginStats, cycles_skipped),
+           offsetof(WeaverPluginStats, loop_rate_faults),
+           offsetof(WeaverPluginStats, states_refused),
+           offsetof(WeaverPluginStats, states_dq_zeroed),
+           offsetof(WeaverPluginStats, last_state_fault),
            (size_t)WEAVER_PLUGIN_STATS_V1_SIZE);"#,
     )
     .split_whitespace()
@@ -256,6 +262,13 @@ fn the_header_constants_are_the_rust_codes() {
         let name = format!("WEAVER_PLUGIN_{}", upper_snake(&format!("{s:?}")));
         rust.insert(name, s as u64);
     }
+    for f in StateFault::ALL {
+        let name = format!(
+            "WEAVER_PLUGIN_STATE_FAULT_{}",
+            upper_snake(&format!("{f:?}"))
+        );
+        rust.insert(name, f as u64);
+    }
     rust.insert("WEAVER_PLUGIN_JOINTS".to_string(), ARM_JOINTS as u64);
     rust.insert(
         "WEAVER_PLUGIN_STATS_V1_SIZE".to_string(),
@@ -277,7 +290,13 @@ fn the_c_struct_matches_and_only_grew_at_its_end() {
     // Then the time base's counters.
     assert_eq!(offset_of!(PluginStats, clock_glitches), 208);
     assert_eq!(offset_of!(PluginStats, clock_resyncs), 216);
-    assert_eq!(size_of::<PluginStats>(), 224);
+    // The loop rate's, then the published states'.
+    assert_eq!(offset_of!(PluginStats, cycles_skipped), 224);
+    assert_eq!(offset_of!(PluginStats, loop_rate_faults), 232);
+    assert_eq!(offset_of!(PluginStats, states_refused), 240);
+    assert_eq!(offset_of!(PluginStats, states_dq_zeroed), 248);
+    assert_eq!(offset_of!(PluginStats, last_state_fault), 256);
+    assert_eq!(size_of::<PluginStats>(), 264);
     let rust = vec![
         size_of::<PluginStats>(),
         offset_of!(PluginStats, refusals_by_reason),
@@ -286,6 +305,11 @@ fn the_c_struct_matches_and_only_grew_at_its_end() {
         offset_of!(PluginStats, decisions_without_setpoints),
         offset_of!(PluginStats, clock_glitches),
         offset_of!(PluginStats, clock_resyncs),
+        offset_of!(PluginStats, cycles_skipped),
+        offset_of!(PluginStats, loop_rate_faults),
+        offset_of!(PluginStats, states_refused),
+        offset_of!(PluginStats, states_dq_zeroed),
+        offset_of!(PluginStats, last_state_fault),
         PluginStats::V1_SIZE,
     ];
     assert_eq!(c_layout(), rust, "weaver_plugin.h against PluginStats");
