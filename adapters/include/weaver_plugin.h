@@ -18,11 +18,19 @@ extern "C" {
 
 #define WEAVER_PLUGIN_JOINTS 7
 
+/* The C ABI version this header describes; weaver_plugin_abi_version() returns the library's.
+ * Raised on an incompatible change only (a function's meaning or signature, a layout other than
+ * fields appended to WeaverPluginStats): a loop refuses to run on a library whose value differs. */
+#define WEAVER_PLUGIN_ABI_VERSION 1u
+
 /* Return values of weaver_plugin_setpoint() (PluginStatus). */
 #define WEAVER_PLUGIN_NO_TRAJECTORY 0u /* nothing received yet: holding the first reported q */
 #define WEAVER_PLUGIN_TRACKING 1u      /* following a trajectory */
 #define WEAVER_PLUGIN_HOLDING_END 2u   /* trajectory ran out, holding its last position */
-#define WEAVER_PLUGIN_HOLDING_STALE 3u /* holding, and no decision within the stale timeout */
+#define WEAVER_PLUGIN_HOLDING_STALE 3u /* holding, and no decision within the stale timeout (1.5
+                                        * s): also while holding the first reported q, so a loop
+                                        * that never hears a daemon (wrong root or domain, none
+                                        * running, one that died) shows it */
 #define WEAVER_PLUGIN_NO_STATE 4u      /* nothing reported yet (or only q outside the joint
                                         * range): q_out is NaN, do not send it */
 
@@ -106,14 +114,25 @@ typedef struct WeaverPluginStats {
 /* Size of WeaverPluginStats before decisions_without_setpoints: what weaver_plugin_stats writes. */
 #define WEAVER_PLUGIN_STATS_V1_SIZE 200u
 
-/* Opens the plugin in iceoryx2 domain `domain` ("default" in a deployment). NULL on failure.
- * Blocks until the ports exist: call before the control loop starts. */
+/* Opens the plugin in iceoryx2 domain `domain` ("default" in a deployment). NULL on failure
+ * (the reason: weaver_plugin_last_open_error). Blocks until the ports exist: call before the
+ * control loop starts. */
 WeaverPlugin *weaver_plugin_open(const char *domain);
 
 /* Like weaver_plugin_open, under the iceoryx2 root directory `root` of the deployment (weaverd's
  * [ipc] root, e.g. "/run/weaver/iceoryx2"; NULL = iceoryx2's default /tmp/iceoryx2/). Every peer
  * must use the daemon's root, or it sees no decisions at all. */
 WeaverPlugin *weaver_plugin_open_at(const char *domain, const char *root);
+
+/* Why the calling thread's last weaver_plugin_open / weaver_plugin_open_at returned NULL (a NULL
+ * or non-UTF-8 argument, a relative root, an invalid domain, an iceoryx2 error such as a service
+ * of another version or port limits): copies the message, truncated to n - 1 bytes and
+ * NUL-terminated, into buf (nothing for a NULL buf or n == 0) and returns its whole length (0
+ * after a successful open). Thread-local: ask from the thread that opened. Not real-time. */
+size_t weaver_plugin_last_open_error(char *buf, size_t n);
+
+/* The library's C ABI version; compare with WEAVER_PLUGIN_ABI_VERSION before opening. */
+uint32_t weaver_plugin_abi_version(void);
 
 /* Stops the background thread and frees the handle. Not real-time. */
 void weaver_plugin_close(WeaverPlugin *plugin);

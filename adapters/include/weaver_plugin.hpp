@@ -94,6 +94,15 @@ struct Setpoint {
   Status status = Status::NotOpen;
 };
 
+/// The library's C ABI version matches the header this is built against (check before opening).
+inline bool abi_matches() noexcept { return weaver_plugin_abi_version() == WEAVER_PLUGIN_ABI_VERSION; }
+
+/// Why this thread's last open failed, into `buf` (NUL-terminated, truncated); returns the
+/// message's whole length (0 after a successful open). Not real-time.
+inline std::size_t last_open_error(char* buf, std::size_t n) noexcept {
+  return weaver_plugin_last_open_error(buf, n);
+}
+
 /// Owns one plugin handle (move-only); closes it on destruction.
 class Plugin {
  public:
@@ -101,13 +110,15 @@ class Plugin {
   Plugin() noexcept = default;
 
   /// Opens the plugin in iceoryx2 domain `domain` ("default" in a deployment). Not real-time:
-  /// blocks until the ports exist. Empty on failure (null domain, iceoryx2 error).
+  /// blocks until the ports exist. Empty on failure (null domain, iceoryx2 error; the reason:
+  /// weaver::last_open_error).
   static Plugin open(const char* domain) noexcept { return Plugin(weaver_plugin_open(domain)); }
 
   /// Opens the plugin in `domain` under the iceoryx2 root directory `root` of the deployment
   /// (weaverd.toml's `[ipc] root`, "/run/weaver/iceoryx2" in tools/systemd/weaverd.toml; null =
   /// iceoryx2's default /tmp/iceoryx2/). Every peer must use the daemon's root, or it sees no
-  /// decisions at all. Not real-time. Empty on failure (null domain, relative root, iceoryx2).
+  /// decisions at all. Not real-time. Empty on failure (null domain, relative root, iceoryx2; the
+  /// reason: weaver::last_open_error).
   static Plugin open_at(const char* domain, const char* root) noexcept {
     return Plugin(weaver_plugin_open_at(domain, root));
   }

@@ -1,6 +1,7 @@
 //! C ABI of the plugin (header: `adapters/include/weaver_plugin.h`). Every function tolerates a
 //! NULL handle; none panics across the boundary.
 
+use std::cell::RefCell;
 use std::ffi::{c_char, CStr};
 
 use shm_types::limits::ARM_JOINTS;
@@ -13,26 +14,92 @@ pub struct WeaverPlugin {
     inner: Plugin,
 }
 
-/// Opens the plugin in `domain` (NUL-terminated); NULL on failure. Not real-time.
+/// `WEAVER_PLUGIN_ABI_VERSION`: raised on an incompatible change of the C ABI (a function's
+/// meaning or signature, a struct layout other than fields appended to `WeaverPluginStats`).
+pub const ABI_VERSION: u32 = 1;
+
+thread_local! {
+    /// Why the calling thread's last `weaver_plugin_open{,_at}` failed; empty after a success.
+    static LAST_OPEN_ERROR: RefCell<String> = const { RefCell::new(String::new()) };
+}
+
+/// Records the outcome of an open on this thread and returns the handle (NULL on failure).
+fn opened(result: Result<Plugin, String>) -> *mut WeaverPlugin {
+    let (handle, error) = match result {
+        Ok(inner) => (
+            Box::into_raw(Box::new(WeaverPlugin { inner })),
+            String::new(),
+        ),
+        Err(e) => (std::ptr::null_mut(), e),
+    };
+    LAST_OPEN_ERROR.with(|last| *last.borrow_mut() = error);
+    handle
+}
+
+/// `ptr` as UTF-8, or why not (`what` names the argument).
+unsafe fn c_str<'a>(ptr: *const c_char, what: &str) -> Result<&'a str, String> {
+    if ptr.is_null() {
+        return Err(format!("{what} is NULL"));
+    }
+    CStr::from_ptr(ptr)
+        .to_str()
+        .map_err(|_| format!("{what} is not UTF-8"))
+}
+
+/// Runs an open, a panic included, as a message.
+fn open_caught(
+    open: impl FnOnce() -> Result<Plugin, super::PluginError>,
+) -> Result<Plugin, String> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(open)) {
+        Ok(r) => r.map_err(|e| e.to_string()),
+        Err(_) => Err("the plugin panicked while opening".into()),
+    }
+}
+
+/// The C ABI's version, [`ABI_VERSION`]: a loop compares it with the
+/// `WEAVER_PLUGIN_ABI_VERSION` it was built against before it opens.
+#[no_mangle]
+pub extern "C" fn weaver_plugin_abi_version() -> u32 {
+    ABI_VERSION
+}
+
+/// Why the calling thread's last `weaver_plugin_open{,_at}` returned NULL: copies the message,
+/// truncated to `n - 1` bytes and NUL-terminated, into `buf` (nothing for a NULL `buf` or `n`
+/// 0) and returns its whole length in bytes (0 after a successful open, or before any). Not
+/// real-time.
+///
+/// # Safety
+/// `buf` must be NULL or valid for `n` bytes of writes.
+#[no_mangle]
+pub unsafe extern "C" fn weaver_plugin_last_open_error(buf: *mut c_char, n: usize) -> usize {
+    LAST_OPEN_ERROR.with(|last| {
+        let msg = last.borrow();
+        if !buf.is_null() && n > 0 {
+            let len = msg.len().min(n - 1);
+            std::ptr::copy_nonoverlapping(msg.as_ptr(), buf.cast::<u8>(), len);
+            *buf.add(len) = 0;
+        }
+        msg.len()
+    })
+}
+
+/// Opens the plugin in `domain` (NUL-terminated); NULL on failure, the reason then in
+/// [`weaver_plugin_last_open_error`]. Not real-time.
 ///
 /// # Safety
 /// `domain` must be NULL or a valid NUL-terminated string.
 #[no_mangle]
 pub unsafe extern "C" fn weaver_plugin_open(domain: *const c_char) -> *mut WeaverPlugin {
-    if domain.is_null() {
-        return std::ptr::null_mut();
-    }
-    let Ok(domain) = CStr::from_ptr(domain).to_str() else {
-        return std::ptr::null_mut();
+    let open = || -> Result<Plugin, String> {
+        let domain = c_str(domain, "domain")?;
+        open_caught(|| Plugin::open(domain))
     };
-    match std::panic::catch_unwind(|| Plugin::open(domain)) {
-        Ok(Ok(inner)) => Box::into_raw(Box::new(WeaverPlugin { inner })),
-        _ => std::ptr::null_mut(),
-    }
+    opened(open())
 }
 
 /// Opens the plugin in `domain` under the iceoryx2 root directory `root` (weaverd's
-/// `[ipc] root`; NULL = iceoryx2's default); NULL on failure. Not real-time.
+/// `[ipc] root`; NULL = iceoryx2's default); NULL on failure, the reason then in
+/// [`weaver_plugin_last_open_error`]. Not real-time.
 ///
 /// # Safety
 /// `domain` must be NULL or a valid NUL-terminated string; `root` NULL or one.
@@ -41,25 +108,16 @@ pub unsafe extern "C" fn weaver_plugin_open_at(
     domain: *const c_char,
     root: *const c_char,
 ) -> *mut WeaverPlugin {
-    if domain.is_null() {
-        return std::ptr::null_mut();
-    }
-    let Ok(domain) = CStr::from_ptr(domain).to_str() else {
-        return std::ptr::null_mut();
+    let open = || -> Result<Plugin, String> {
+        let domain = c_str(domain, "domain")?;
+        let root = if root.is_null() {
+            None
+        } else {
+            Some(std::path::PathBuf::from(c_str(root, "root")?))
+        };
+        open_caught(|| Plugin::open_at(domain, root.as_deref(), PluginConfig::default()))
     };
-    let root = if root.is_null() {
-        None
-    } else {
-        match CStr::from_ptr(root).to_str() {
-            Ok(r) => Some(std::path::PathBuf::from(r)),
-            Err(_) => return std::ptr::null_mut(),
-        }
-    };
-    let open = || Plugin::open_at(domain, root.as_deref(), PluginConfig::default());
-    match std::panic::catch_unwind(open) {
-        Ok(Ok(inner)) => Box::into_raw(Box::new(WeaverPlugin { inner })),
-        _ => std::ptr::null_mut(),
-    }
+    opened(open())
 }
 
 /// Stops the I/O thread and frees the handle. Not real-time.

@@ -60,7 +60,9 @@ pub enum PluginStatus {
     Tracking = 1,
     /// The trajectory ran out; holding its last position; the daemon is alive.
     HoldingEnd = 2,
-    /// Holding, and no decision arrived within the stale timeout (daemon gone or stalled).
+    /// Holding, and no decision arrived within the stale timeout (daemon gone or stalled): the
+    /// end of a trajectory, or the first reported position when none ever came (a wrong root or
+    /// domain, no daemon; the timeout then runs from the first call after open or a reset).
     HoldingStale = 3,
     /// Nothing reported yet: the command is NaN, not usable; the loop must not send it.
     NoState = 4,

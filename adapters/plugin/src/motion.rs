@@ -70,6 +70,10 @@ pub(crate) struct LoopSide {
     steady_calls: u32,
     /// The loop calls slower than its period: hold, start nothing (see [`Self::watch_rate`]).
     slow_loop: bool,
+    /// The plugin's time of the first call since open, a reset or a restart of the time base:
+    /// the stale timeout runs from it as well as from the last decision, so a plugin that never
+    /// hears a daemon turns stale once, not at its first call.
+    waiting_since_ns: Option<u64>,
 }
 
 impl LoopSide {
@@ -88,6 +92,7 @@ impl LoopSide {
             skipping_calls: 0,
             steady_calls: 0,
             slow_loop: false,
+            waiting_since_ns: None,
         }
     }
 
@@ -101,6 +106,7 @@ impl LoopSide {
     ) -> Setpoint {
         // Everything below runs at the plugin's time, never at the raw reading.
         let now_ns = self.tick_clock(shared, config, now_ns);
+        self.waiting_since_ns.get_or_insert(now_ns);
         // A due pending trajectory is activated before a newer one may replace it.
         self.activate_if_due(shared, config, now_ns);
         if shared.exchange.take(&mut self.reader) {
@@ -123,7 +129,7 @@ impl LoopSide {
             }
             None if self.hold_valid => {
                 out = self.hold;
-                PluginStatus::NoTrajectory
+                self.latched_status(shared, config, now_ns)
             }
             None => PluginStatus::NoState,
         };
@@ -200,12 +206,33 @@ impl LoopSide {
     }
 
     fn holding_status(&self, shared: &Shared, config: &PluginConfig, now_ns: u64) -> PluginStatus {
-        let last = shared.last_decision_ns.load(Ordering::Relaxed);
-        if now_ns.saturating_sub(last) > config.stale_timeout_ns {
+        if self.stale(shared, config, now_ns) {
             PluginStatus::HoldingStale
         } else {
             PluginStatus::HoldingEnd
         }
+    }
+
+    /// Holding the latched position (no trajectory since open or a reset): stale as well once
+    /// no decision came for the stale timeout. A wrong root or domain, no daemon, or one that
+    /// died before its first trajectory would otherwise look like a daemon waiting for context.
+    fn latched_status(&self, shared: &Shared, config: &PluginConfig, now_ns: u64) -> PluginStatus {
+        if self.stale(shared, config, now_ns) {
+            PluginStatus::HoldingStale
+        } else {
+            PluginStatus::NoTrajectory
+        }
+    }
+
+    /// No decision within the stale timeout before `now_ns`, counted from the last one or from
+    /// the first call since open, a reset or a clock restart, whichever is later (none yet:
+    /// not stale).
+    fn stale(&self, shared: &Shared, config: &PluginConfig, now_ns: u64) -> bool {
+        let Some(since) = self.waiting_since_ns else {
+            return false;
+        };
+        let last = shared.last_decision_ns.load(Ordering::Relaxed);
+        now_ns.saturating_sub(since.max(last)) > config.stale_timeout_ns
     }
 
     /// The plugin's time for a call whose caller read `now_ns` (see [`super::clock`]).
@@ -267,6 +294,7 @@ impl LoopSide {
     fn restart_on_clock_jump(&mut self, shared: &Shared, config: &PluginConfig) {
         self.hold_latest_command(shared, config);
         self.last_command_ns = None;
+        self.waiting_since_ns = None;
     }
 
     /// Holds the latest command (continuous: what the arm was last told) and drops the active
@@ -433,6 +461,7 @@ impl LoopSide {
         self.moving = false;
         // The time base starts again at the next reading: the loop was down for an unknown time.
         self.clock.restart();
+        self.waiting_since_ns = None;
         // A slow loop stays taken for one until it has called at its period again.
         self.skipping_calls = 0;
         self.steady_calls = 0;
@@ -472,7 +501,7 @@ impl LoopSide {
         } else if self.active.is_some() {
             self.holding_status(shared, config, now_ns)
         } else if self.hold_valid {
-            PluginStatus::NoTrajectory
+            self.latched_status(shared, config, now_ns)
         } else {
             PluginStatus::NoState
         };

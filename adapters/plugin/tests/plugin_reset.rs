@@ -346,3 +346,36 @@ fn the_published_state_carries_the_commanded_position() {
     let state = core.robot_state(6).unwrap();
     assert_eq!((state.commanded_q, state.q), (off(end), off(off(end))));
 }
+
+#[test]
+fn a_plugin_that_never_hears_a_daemon_reports_stale() {
+    // No decision since open (a wrong root or domain, no daemon, one that died before its first
+    // trajectory): holding the latched position turns stale after the stale timeout, like a
+    // trajectory's end does; before it, and in the published state, it is `NoTrajectory`.
+    let mut robot = Robot::new(HOME);
+    let timeout_ms = robot.core.config().stale_timeout_ns / MS;
+    let s = robot.run_ms(timeout_ms);
+    assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, HOME));
+    let s = robot.run_ms(100);
+    assert_eq!((s.status, s.q_rad), (PluginStatus::HoldingStale, HOME));
+    let state = robot.core.robot_state(1).unwrap();
+    assert_eq!(state.plugin_status, PluginStatus::HoldingStale as u32);
+
+    // After a reset the timeout runs again from the restarted loop's first call.
+    robot.core.reset();
+    robot.t_ns += 500 * MS;
+    let s = restart_at(&mut robot, MOVED, 0.0);
+    assert_eq!((s.status, s.q_rad), (PluginStatus::NoTrajectory, MOVED));
+    robot.run_ms(timeout_ms - 10);
+    assert_eq!(robot.step().status, PluginStatus::NoTrajectory);
+    let s = robot.run_ms(200);
+    assert_eq!((s.status, s.q_rad), (PluginStatus::HoldingStale, MOVED));
+
+    // A decision without setpoints (a daemon alive, answering) refreshes it.
+    let mut d = decision(1, &zeroed());
+    d.trajectory.n_samples = 0;
+    robot.core.deliver(&d, robot.t_ns).unwrap();
+    assert_eq!(robot.step().status, PluginStatus::NoTrajectory);
+    let s = robot.run_ms(timeout_ms + 100);
+    assert_eq!(s.status, PluginStatus::HoldingStale);
+}

@@ -379,3 +379,60 @@ fn a_relative_root_is_refused_through_the_c_abi() {
     assert!(!plugin.is_null());
     unsafe { weaver_plugin_close(plugin) };
 }
+
+#[test]
+fn a_failed_open_says_why_through_the_c_abi() {
+    use adapters::ffi::{
+        weaver_plugin_abi_version, weaver_plugin_close, weaver_plugin_last_open_error,
+        weaver_plugin_open, weaver_plugin_open_at, ABI_VERSION,
+    };
+    use std::ffi::{c_char, CString};
+    let last_error = || -> (usize, String) {
+        let mut buf = [0 as c_char; 256];
+        let n = unsafe { weaver_plugin_last_open_error(buf.as_mut_ptr(), buf.len()) };
+        let text = unsafe { std::ffi::CStr::from_ptr(buf.as_ptr()) };
+        (n, text.to_str().unwrap().to_string())
+    };
+    assert_eq!(weaver_plugin_abi_version(), ABI_VERSION);
+    let ipc = WeaverIpc::unique_for_test("plugin_openerr");
+    let domain = CString::new(ipc.domain.clone()).unwrap();
+    let relative = CString::new("run/weaver/iceoryx2").unwrap();
+    let plugin = unsafe { weaver_plugin_open_at(domain.as_ptr(), relative.as_ptr()) };
+    assert!(plugin.is_null());
+    let (n, text) = last_error();
+    assert!(text.contains("run/weaver/iceoryx2"), "{text:?}");
+    assert_eq!(n, text.len());
+    // Truncated to the buffer, NUL-terminated, the whole length returned; NULL only measures.
+    let mut small = [1 as c_char; 8];
+    assert_eq!(
+        unsafe { weaver_plugin_last_open_error(small.as_mut_ptr(), small.len()) },
+        n
+    );
+    assert_eq!(small[7], 0);
+    let head = unsafe { std::ffi::CStr::from_ptr(small.as_ptr()) };
+    assert_eq!(head.to_str().unwrap(), &text[..7]);
+    assert_eq!(
+        unsafe { weaver_plugin_last_open_error(std::ptr::null_mut(), 0) },
+        n
+    );
+    // A NULL domain, and an invalid one.
+    assert!(unsafe { weaver_plugin_open(std::ptr::null()) }.is_null());
+    assert!(
+        last_error().1.contains("domain is NULL"),
+        "{:?}",
+        last_error()
+    );
+    let invalid = CString::new("no/slashes here").unwrap();
+    assert!(unsafe { weaver_plugin_open(invalid.as_ptr()) }.is_null());
+    assert!(last_error().0 > 0, "an invalid domain says why");
+    // Per thread: another thread's view is its own.
+    let other = std::thread::spawn(move || unsafe {
+        weaver_plugin_last_open_error(std::ptr::null_mut(), 0)
+    });
+    assert_eq!(other.join().unwrap(), 0);
+    // A successful open clears it.
+    let plugin = unsafe { weaver_plugin_open(domain.as_ptr()) };
+    assert!(!plugin.is_null());
+    assert_eq!(last_error(), (0, String::new()));
+    unsafe { weaver_plugin_close(plugin) };
+}

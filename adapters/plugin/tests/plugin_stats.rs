@@ -271,6 +271,10 @@ fn the_header_constants_are_the_rust_codes() {
     }
     rust.insert("WEAVER_PLUGIN_JOINTS".to_string(), ARM_JOINTS as u64);
     rust.insert(
+        "WEAVER_PLUGIN_ABI_VERSION".to_string(),
+        u64::from(adapters::ffi::ABI_VERSION),
+    );
+    rust.insert(
         "WEAVER_PLUGIN_STATS_V1_SIZE".to_string(),
         PluginStats::V1_SIZE as u64,
     );

@@ -207,10 +207,14 @@ impl SelfCheck {
             return Replan::FromMeasured;
         }
         let t = self.last.trajectory();
-        let no_trajectory = matches!(
-            r.plugin_status,
-            plugin_status::NO_TRAJECTORY | plugin_status::NO_STATE
-        );
+        let no_trajectory = match r.plugin_status {
+            plugin_status::NO_TRAJECTORY | plugin_status::NO_STATE => true,
+            // Stale is also shown while the plugin holds its own latched position (no decision
+            // reached it since open or a reset): unless it was seen executing ours, it holds
+            // that, not our end.
+            plugin_status::HOLDING_STALE => self.seen_active != self.last.seq,
+            _ => false,
+        };
         // A report reflects the loop's command of the tick before it at the latest (a loop
         // reports, then asks for its setpoint), so one period after the activation.
         let due = t.activation_ns.saturating_add(t.period_ns);
@@ -503,6 +507,18 @@ mod tests {
         r.plugin_status = plugin_status::NO_TRAJECTORY;
         assert_eq!(check.on_robot_state(&r), Replan::FromMeasured);
         assert_eq!(check.base(), JoinBase::Measured);
+        // A stale plugin holding its latched position (ours never reached it): the same. One
+        // seen executing ours and stale at its end holds ours.
+        for (seen, replan) in [(false, Replan::FromMeasured), (true, Replan::Chain)] {
+            let mut check = SelfCheck::new(TrajectoryLimits::default());
+            check.on_robot_state(&state(home, t0 - MS, 0, 0, 0));
+            check.record_published(&d.trajectory, 1, &home);
+            if seen {
+                check.on_robot_state(&state(home, t0 + MS, 1, 0, 0));
+            }
+            r.plugin_status = plugin_status::HOLDING_STALE;
+            assert_eq!(check.on_robot_state(&r), replan, "seen executing: {seen}");
+        }
     }
 
     #[test]
