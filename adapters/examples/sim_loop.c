@@ -5,8 +5,11 @@
  * The "robot" is ideal: the measured position is the last command. Every cycle it reports the state,
  * asks for the setpoint and checks the command stays inside the Franka Panda position and velocity
  * limits. Prints one summary line per status change and a final line
- * `summary cycles=N tracking=N holding_end=N holding_stale=N no_trajectory=N max_step=X final_q=...`.
- * Exit code 0 on success, 2 on a limit violation, 1 on a setup error.
+ * `summary cycles=N tracking=N holding_end=N holding_stale=N no_trajectory=N no_state=N max_step=X
+ * final_q=...`. A cycle with WEAVER_PLUGIN_NO_STATE (the reported position is outside the joint
+ * range, so the plugin has nothing to hold) sends no command: the robot stays where it is.
+ * Exit code 0 on success, 2 on a limit violation (a command, or a reported state the plugin could
+ * not command from), 1 on a setup error.
  */
 #define _POSIX_C_SOURCE 200112L
 #include <math.h>
@@ -40,9 +43,16 @@ int main(int argc, char **argv) {
     double dq[7] = {0};
     double gripper = 0.0;
 
+    if (weaver_plugin_abi_version() != WEAVER_PLUGIN_ABI_VERSION) {
+        fprintf(stderr, "libadapters has C ABI %u, weaver_plugin.h %u\n",
+                weaver_plugin_abi_version(), WEAVER_PLUGIN_ABI_VERSION);
+        return 1;
+    }
     WeaverPlugin *plugin = weaver_plugin_open(domain);
     if (!plugin) {
-        fprintf(stderr, "weaver_plugin_open(%s) failed\n", domain);
+        char why[256];
+        weaver_plugin_last_open_error(why, sizeof why);
+        fprintf(stderr, "weaver_plugin_open(%s) failed: %s\n", domain, why);
         return 1;
     }
     /* Before the first report the plugin has nothing to hold: NO_STATE and NaN, never zeros. */
@@ -53,7 +63,7 @@ int main(int argc, char **argv) {
         return 1;
     }
     printf("before report: status %u (no state)\n", first);
-    long counts[4] = {0, 0, 0, 0};
+    long counts[5] = {0, 0, 0, 0, 0};
     uint32_t last_status = 99;
     double max_step = 0.0;
     int violation = 0;
@@ -67,20 +77,31 @@ int main(int argc, char **argv) {
         double cmd[7];
         double g = 0.0;
         uint32_t status = weaver_plugin_setpoint(plugin, now, cmd, &g);
-        if (status < 4) {
+        if (status <= WEAVER_PLUGIN_NO_STATE) {
             counts[status] += 1;
         }
         if (status != last_status) {
             printf("cycle %ld status %u q3=%.6f\n", cycle, status, cmd[3]);
             last_status = status;
         }
+        if (status == WEAVER_PLUGIN_NO_STATE) {
+            /* No command (the outputs are NaN): send nothing, the robot stays where it is. The
+             * robot reported every cycle, so its position is outside the joint range. */
+            if (counts[WEAVER_PLUGIN_NO_STATE] == 1) {
+                fprintf(stderr, "cycle %ld: no command (NO_STATE): the reported q violates the "
+                                "joint range\n", cycle);
+            }
+            violation = 1;
+            continue;
+        }
         for (int j = 0; j < 7; ++j) {
             double step = fabs(cmd[j] - q[j]);
             if (step > max_step) {
                 max_step = step;
             }
-            /* One cycle may be late by up to a few ms on a loaded machine: allow 5 periods. */
-            if (cmd[j] <= Q_MIN[j] || cmd[j] >= Q_MAX[j] || step > DQ_MAX[j] * 5e-3) {
+            /* One cycle may be late by up to a few ms on a loaded machine: allow 5 periods.
+             * Written so that NaN fails it (every comparison with NaN is false). */
+            if (!(cmd[j] > Q_MIN[j] && cmd[j] < Q_MAX[j] && step <= DQ_MAX[j] * 5e-3)) {
                 fprintf(stderr, "cycle %ld joint %d command %.9f (step %.9f) violates limits\n",
                         cycle, j, cmd[j], step);
                 violation = 1;
@@ -112,6 +133,10 @@ int main(int argc, char **argv) {
     }
     printf("after reset: status %u, %s\n", reset_status,
            at_moved ? "commands the reported position" : "commands something else");
+    if (!at_moved && !violation) {
+        fprintf(stderr, "after reset the command is not the reported position\n");
+        return 1;
+    }
     WeaverPluginStats stats = {0};
     if (weaver_plugin_stats_sized(plugin, &stats, sizeof stats) < sizeof stats) {
         fprintf(stderr, "libadapters is older than weaver_plugin.h\n");
@@ -135,8 +160,8 @@ int main(int argc, char **argv) {
     }
     printf("\n");
     printf("summary cycles=%ld tracking=%ld holding_end=%ld holding_stale=%ld no_trajectory=%ld "
-           "max_step=%.9f final_q=",
-           duration_ms, counts[1], counts[2], counts[3], counts[0], max_step);
+           "no_state=%ld max_step=%.9f final_q=",
+           duration_ms, counts[1], counts[2], counts[3], counts[0], counts[4], max_step);
     for (int j = 0; j < 7; ++j) {
         printf("%s%.9f", j ? "," : "", q[j]);
     }

@@ -7,8 +7,11 @@
 //
 // The "robot" is ideal: the measured position is the last command. Prints one line per status
 // change, `stats received=N rejected=N activated=N refused=N published=N no_setpoints=N` and
-// `summary cycles=N tracking=N holding_end=N holding_stale=N no_trajectory=N final_q=... gripper=X`.
-// Exit 0 on success, 2 on a limit violation, 1 on a setup error.
+// `summary cycles=N tracking=N holding_end=N holding_stale=N no_trajectory=N no_state=N final_q=...
+// gripper=X`. A cycle without a command (Status::NoState: the reported position is outside the
+// joint range) sends none: the robot stays where it is.
+// Exit 0 on success, 2 on a limit violation (a command, or a reported state the plugin could not
+// command from), 1 on a setup error.
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -48,9 +51,17 @@ int main(int argc, char** argv) {
 
   // Not real-time: before the loop. On the daemon's root, or it sees no decisions.
   const char* root = std::getenv("WEAVER_IPC_ROOT");
+  if (!weaver::abi_matches()) {
+    std::fprintf(stderr, "libweaver_plugin has C ABI %u, weaver_plugin.h %u\n",
+                 weaver_plugin_abi_version(), WEAVER_PLUGIN_ABI_VERSION);
+    return 1;
+  }
   weaver::Plugin plugin = weaver::Plugin::open_at(argv[1], root);
   if (!plugin) {
-    std::fprintf(stderr, "weaver::Plugin::open_at(%s, %s) failed\n", argv[1], root ? root : "(default)");
+    char why[256];
+    weaver::last_open_error(why, sizeof why);
+    std::fprintf(stderr, "weaver::Plugin::open_at(%s, %s) failed: %s\n", argv[1],
+                 root ? root : "(default)", why);
     return 1;
   }
   // Before the first report the plugin has no command: NoState, and the fallback (here the
@@ -62,7 +73,7 @@ int main(int argc, char** argv) {
     return 1;
   }
   std::printf("before report: status %s, fallback kept\n", weaver::to_string(probe.status));
-  long counts[4] = {0, 0, 0, 0};
+  long counts[5] = {0, 0, 0, 0, 0};
   weaver::Status last = weaver::Status::Unknown;
   bool violation = false;
   constexpr std::uint64_t kPeriodNs = 1000000ull;
@@ -74,15 +85,26 @@ int main(int argc, char** argv) {
     plugin.report_state(q, dq, gripper, now);
     const weaver::Setpoint sp = plugin.setpoint(now);
     const auto code = static_cast<std::uint32_t>(sp.status);
-    if (code < 4) counts[code] += 1;
+    if (code <= WEAVER_PLUGIN_NO_STATE) counts[code] += 1;
     if (sp.status != last) {
       std::printf("cycle %ld status %s\n", cycle, weaver::to_string(sp.status));
       last = sp.status;
     }
+    if (sp.status == weaver::Status::NoState || code > WEAVER_PLUGIN_NO_STATE) {
+      // No command: send nothing, the robot stays. It reported every cycle, so its position is
+      // outside the joint range.
+      if (counts[WEAVER_PLUGIN_NO_STATE] == 1) {
+        std::fprintf(stderr, "cycle %ld: no command (%s): the reported q violates the joint range\n",
+                     cycle, weaver::to_string(sp.status));
+      }
+      violation = true;
+      continue;
+    }
     for (std::size_t j = 0; j < weaver::kJoints; ++j) {
       const double step = std::fabs(sp.q_rad[j] - q[j]);
       // One cycle may be late by a few ms on a loaded machine: allow 5 periods of motion.
-      if (sp.q_rad[j] <= kQMin[j] || sp.q_rad[j] >= kQMax[j] || step > kDqMax[j] * 5e-3) {
+      // Written so that NaN fails it (every comparison with NaN is false).
+      if (!(sp.q_rad[j] > kQMin[j] && sp.q_rad[j] < kQMax[j] && step <= kDqMax[j] * 5e-3)) {
         std::fprintf(stderr, "cycle %ld joint %zu command %.9f violates limits\n", cycle, j, sp.q_rad[j]);
         violation = true;
       }
@@ -101,6 +123,10 @@ int main(int argc, char** argv) {
   const weaver::Setpoint held = plugin.setpoint(weaver::now_ns());
   std::printf("after reset: %s then %s%s\n", weaver::to_string(after.status),
               weaver::to_string(held.status), held.q_rad == moved ? " at the reported q" : "");
+  if (held.q_rad != moved && !violation) {
+    std::fprintf(stderr, "after reset the command is not the reported position\n");
+    return 1;
+  }
   const weaver::Stats s = plugin.stats();
   std::printf("stats received=%llu rejected=%llu activated=%llu refused=%llu published=%llu "
               "no_setpoints=%llu\n",
@@ -110,8 +136,9 @@ int main(int argc, char** argv) {
               static_cast<unsigned long long>(s.switches_refused),
               static_cast<unsigned long long>(s.states_published),
               static_cast<unsigned long long>(s.decisions_without_setpoints));
-  std::printf("summary cycles=%ld tracking=%ld holding_end=%ld holding_stale=%ld no_trajectory=%ld final_q=",
-              duration_ms, counts[1], counts[2], counts[3], counts[0]);
+  std::printf("summary cycles=%ld tracking=%ld holding_end=%ld holding_stale=%ld no_trajectory=%ld "
+              "no_state=%ld final_q=",
+              duration_ms, counts[1], counts[2], counts[3], counts[0], counts[4]);
   for (std::size_t j = 0; j < weaver::kJoints; ++j) std::printf("%s%.9f", j ? "," : "", q[j]);
   std::printf(" gripper=%.6f\n", gripper);
   std::fflush(stdout);

@@ -244,3 +244,35 @@ fn c_example_follows_published_trajectories_then_holds() {
     );
     std::fs::remove_file(&exe).ok();
 }
+
+#[test]
+fn a_start_outside_the_joint_range_is_not_reported_as_success() {
+    // q3 = 0 lies outside joint 4's [-3.0718, -0.0698]: the plugin latches nothing and answers
+    // NO_STATE with NaN every cycle. The example must neither take NaN as the robot's state nor
+    // exit 0 (before: NaN passed its "violates limits" check, and it exited 0 with final_q=nan).
+    let exe = build_example();
+    let ipc = WeaverIpc::unique_for_test("cexample_outside");
+    let start = [0.0, -0.3, 0.0, 0.0, 0.0, 1.8, 0.8];
+    let out = Command::new(&exe)
+        .arg(&ipc.domain)
+        .arg("100")
+        .args(start.iter().map(|v| format!("{v:.17}")))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stdout}\n{stderr}");
+    assert!(stderr.contains("violates the joint range"), "{stderr}");
+    let summary = stdout
+        .lines()
+        .find(|l| l.starts_with("summary"))
+        .expect("summary line");
+    assert!(summary.contains(" no_state=100 "), "{summary}");
+    assert!(summary.contains(" tracking=0 "), "{summary}");
+    // The robot was never told anything: it stays at the start, never NaN.
+    assert!(
+        summary.contains("final_q=0.000000000,-0.300000000,0.000000000,0.000000000,"),
+        "{summary}"
+    );
+    std::fs::remove_file(&exe).ok();
+}

@@ -323,8 +323,30 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
     assert_eq!(summary_field(&stdout, "summary", "no_trajectory"), "200");
     assert_eq!(summary_field(&stdout, "summary", "tracking"), "0");
     assert_eq!(summary_field(&stdout, "stats", "received"), "0");
+    // A start outside the joint range (q3 = 0): NoState every cycle, nothing commanded (never
+    // NaN), and not a success.
+    let outside = [0.0, -0.3, 0.0, 0.0, 0.0, 1.8, 0.8];
+    let out = Command::new(&pc_exe)
+        .env_remove("WEAVER_IPC_ROOT")
+        .arg(&other)
+        .arg("50")
+        .args(outside.iter().map(|v| format!("{v:.17}")))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("violates the joint range"),
+        "{out:?}"
+    );
+    assert_eq!(summary_field(&stdout, "summary", "no_state"), "50");
+    let q_end: Vec<f64> = summary_field(&stdout, "summary", "final_q")
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert_eq!(q_end, outside, "the robot stays where it is");
     // A relative root is refused: open_at gives an empty Plugin, and the loop stops before it
-    // starts instead of sitting on a root no daemon uses.
+    // starts instead of sitting on a root no daemon uses; it says why.
     let out = Command::new(&pc_exe)
         .env("WEAVER_IPC_ROOT", "run/weaver/iceoryx2")
         .arg(&other)
@@ -335,6 +357,10 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("open_at"),
         "{out:?}"
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("run/weaver/iceoryx2"),
+        "the reason names the root: {out:?}"
     );
     let _ = std::fs::remove_dir_all(&tmp);
     let _ = std::fs::remove_dir_all(&root);
