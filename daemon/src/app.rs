@@ -410,6 +410,12 @@ pub fn run(
         candidates = layout.max_candidates,
         "model warmed up"
     );
+    if config.adapter.simulated_clock {
+        tracing::warn!(
+            setpoint_period_ns = config.adapter.setpoint_period_ns,
+            "[adapter] simulated_clock: setpoints for a lockstep simulator, not the control-loop plugin"
+        );
+    }
     let mut ipc = WeaverIpc::new(&config.ipc.domain).map_err(|e| StartError::Ipc(e.to_string()))?;
     if let Some(root) = &config.ipc.root {
         crate::io::root::prepare_root(root, config.ipc.root_mode)

@@ -40,6 +40,12 @@ pub struct AdapterSection {
     /// 15 Hz step) so that the limits can realise targets a real arm could not reach from rest.
     #[serde(default = "default_control_step")]
     pub control_step_ns: u64,
+    /// The robot is a lockstep simulation that takes each setpoint at the trajectory's own
+    /// period (the reach demo's slowed clock), not the control-loop plugin, whose default limits
+    /// (the C ABI takes no configuration) accept one period only: without it, a
+    /// `setpoint_period_ns` other than that one is a configuration error.
+    #[serde(default)]
+    pub simulated_clock: bool,
 }
 
 fn default_command_mode() -> String {

@@ -83,6 +83,24 @@ impl DaemonConfig {
             field: e.field,
             message: e.message,
         })?;
+        // The control-loop plugin checks every trajectory against its default limits (the C ABI
+        // takes no configuration): a period they refuse passes the daemon's own checks, and the
+        // plugin then refuses every trajectory and hold PERIOD_OUT_OF_RANGE.
+        let plugin = weaver_limits::safety::TrajectoryLimits::default();
+        let period = self.adapter.setpoint_period_ns;
+        if !self.adapter.simulated_clock
+            && !(plugin.period_min_ns..=plugin.period_max_ns).contains(&period)
+        {
+            return Err(ConfigError::Invalid {
+                field: "adapter.setpoint_period_ns",
+                message: format!(
+                    "{period} ns is not a period the control-loop plugin accepts ({}..={} ns): it \
+                     would refuse every trajectory; only a lockstep simulator sets \
+                     [adapter] simulated_clock = true",
+                    plugin.period_min_ns, plugin.period_max_ns
+                ),
+            });
+        }
         // The logger gets rotate_mib · 2^20 bytes: a tebibyte at most keeps that exact.
         if !(1..=MAX_ROTATE_MIB).contains(&self.log.rotate_mib) {
             return Err(ConfigError::Invalid {

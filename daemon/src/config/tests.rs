@@ -181,3 +181,40 @@ fn rotate_sizes_that_do_not_convert_to_bytes_are_refused_naming_the_key() {
         assert_eq!(c.log.rotate_mib, value);
     }
 }
+
+#[test]
+fn a_setpoint_period_the_plugin_refuses_is_a_config_error() {
+    // The plugin validates against its default limits (one period: 1 ms); the daemon's own
+    // range (0.1–100 ms) would pass 2 ms, and every trajectory would then be refused.
+    let plugin = adapters::PluginConfig::default().trajectory;
+    assert_eq!(
+        plugin,
+        weaver_limits::safety::TrajectoryLimits::default(),
+        "the check reads the plugin's limits"
+    );
+    let with =
+        |extra: &str| parse(&MINIMAL.replace("[adapter]\n", &format!("[adapter]\n{extra}\n")));
+    for period in [2_000_000u64, 999_999, 4_000_000] {
+        let e = with(&format!("setpoint_period_ns = {period}")).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ConfigError::Invalid {
+                    field: "adapter.setpoint_period_ns",
+                    ..
+                }
+            ),
+            "{period}: {e}"
+        );
+        assert!(e.to_string().contains("simulated_clock"), "{e}");
+        // A lockstep simulator opts out.
+        let c = with(&format!(
+            "setpoint_period_ns = {period}\nsimulated_clock = true"
+        ))
+        .unwrap();
+        assert_eq!(c.adapter.setpoint_period_ns, period);
+    }
+    let c = with("setpoint_period_ns = 1000000").unwrap();
+    assert!(!c.adapter.simulated_clock);
+    assert_eq!(c.adapter.setpoint_period_ns, plugin.period_min_ns);
+}

@@ -172,6 +172,8 @@ command_mode = "adapter-positions"
 # The simulated arm's clock (time scale {scale}): targets {step} ns apart, setpoints every {period} ns.
 control_step_ns = {step}
 setpoint_period_ns = {period}
+# Its robot takes each setpoint at that period: not the 1 ms control-loop plugin.
+simulated_clock = true
 
 [planner]
 max_candidates = 4
