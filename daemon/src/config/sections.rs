@@ -84,11 +84,13 @@ pub struct PlannerSection {
     pub max_candidates: usize,
     /// Imagined frames h (reference planner: 3).
     pub horizon_frames: usize,
-    /// Euler steps S override (reference planner: 4); `None` = the config's `val_steps`.
+    /// Euler steps S override; not set (the default) = the model config's `val_steps` (the
+    /// reference planner's 4 in every shipped config).
     pub denoise_steps: Option<usize>,
     /// Schedule override (`linear`, `cosine`, `power`, `sigmoid`); `None` = config's.
     pub schedule: Option<String>,
-    /// Stagger override w, TOML key `stagger` (reference planner: 0); `None` = config's.
+    /// Stagger override w, TOML key `stagger`; not set (the default) = the model config's
+    /// `pyramid_stagger_width` (the reference planner's 0 in every shipped config).
     #[serde(rename = "stagger")]
     pub stagger_width: Option<usize>,
     /// Publish by `deadline − margin` whatever happens [ms].
@@ -118,9 +120,9 @@ impl Default for PlannerSection {
         Self {
             max_candidates: 16,
             horizon_frames: 3,
-            denoise_steps: Some(4),
+            denoise_steps: None,
             schedule: None,
-            stagger_width: Some(0),
+            stagger_width: None,
             deadline_margin_ms: 5.0,
             max_frame_age_ms: 2_000.0,
             max_deadline_ahead_ms: 60_000.0,

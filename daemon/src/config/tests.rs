@@ -25,7 +25,9 @@ fn a_minimal_file_gets_the_documented_defaults_and_paths_resolve_beside_it() {
     let c = parse(MINIMAL).unwrap();
     assert_eq!(c.planner.max_candidates, 16);
     assert_eq!(c.planner.horizon_frames, 3);
-    assert_eq!(c.planner.denoise_steps, Some(4));
+    // Not set: the model config's val_steps and stagger apply.
+    assert_eq!(c.planner.denoise_steps, None);
+    assert_eq!(c.planner.stagger_width, None);
     assert_eq!(c.planner.advantage_threshold, None);
     assert_eq!(c.adapter.setpoint_period_ns, 1_000_000);
     assert!(!c.runtime.mlockall && c.runtime.sched_fifo_priority.is_none());
@@ -217,4 +219,31 @@ fn a_setpoint_period_the_plugin_refuses_is_a_config_error() {
     let c = with("setpoint_period_ns = 1000000").unwrap();
     assert!(!c.adapter.simulated_clock);
     assert_eq!(c.adapter.setpoint_period_ns, plugin.period_min_ns);
+}
+
+#[test]
+fn without_overrides_the_model_configs_steps_and_stagger_apply() {
+    // A released config.yaml with val_steps 8 and stagger 1: a TOML without `denoise_steps` /
+    // `stagger` keeps them (the default used to write 4 and 0 over them, silently).
+    let dir = std::env::temp_dir().join(format!("weaverd-steps-{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("m")).unwrap();
+    let asset = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tools/assets/weaver-tiny-steer/config.yaml"
+    );
+    let yaml = std::fs::read_to_string(asset)
+        .unwrap()
+        .replace("val_steps: 4", "val_steps: 8")
+        .replace("pyramid_stagger_width: 0", "pyramid_stagger_width: 1");
+    std::fs::write(dir.join("m/config.yaml"), yaml).unwrap();
+    let toml = dir.join("weaverd.toml");
+    let resolved = |extra: &str| {
+        std::fs::write(&toml, format!("{MINIMAL}\n[planner]\n{extra}\n")).unwrap();
+        let c = DaemonConfig::from_file(&toml).unwrap();
+        let (cfg, _) = crate::app::model_config(&c).unwrap();
+        (cfg.val_steps, cfg.stagger)
+    };
+    assert_eq!(resolved(""), (8, 1));
+    assert_eq!(resolved("denoise_steps = 4\nstagger = 0"), (4, 0));
+    std::fs::remove_dir_all(&dir).ok();
 }
