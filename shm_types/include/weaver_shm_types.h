@@ -15,7 +15,7 @@
 #define CandidateBatch_TYPE_NAME "weaver.CandidateBatch.v1"
 #define RobotState_TYPE_NAME "weaver.RobotState.v4"
 #define SetpointTrajectory_TYPE_NAME "weaver.SetpointTrajectory.v1"
-#define PlanDecision_TYPE_NAME "weaver.PlanDecision.v2"
+#define PlanDecision_TYPE_NAME "weaver.PlanDecision.v3"
 #define Status_TYPE_NAME "weaver.Status.v4"
 
 /* Services are `weaver/<domain>/<stream>` and `weaver/<domain>/<stream>/event`;
@@ -253,6 +253,10 @@ typedef uint16_t MessageKind;
 
 /**
  * Why the daemon chose what it chose. Stored as `u32` in [`PlanDecision::reason`].
+ *
+ * A new value is a new version of [`PlanDecision`]'s type name: a peer built before it opens
+ * the service only while the names agree, and would otherwise refuse the value at run time
+ * (`shm_types/tests/type_names.rs` lists each name's reason count).
  */
 enum DecisionReason
 #if defined(__cplusplus) || __STDC_VERSION__ >= 202311L

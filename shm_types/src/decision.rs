@@ -8,6 +8,10 @@ use crate::limits::*;
 use crate::wire::{PlainData, WireMessage};
 
 /// Why the daemon chose what it chose. Stored as `u32` in [`PlanDecision::reason`].
+///
+/// A new value is a new version of [`PlanDecision`]'s type name: a peer built before it opens
+/// the service only while the names agree, and would otherwise refuse the value at run time
+/// (`shm_types/tests/type_names.rs` lists each name's reason count).
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum DecisionReason {
@@ -159,7 +163,7 @@ impl SetpointTrajectory {
 /// The decision for one [`crate::CandidateBatch`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("weaver.PlanDecision.v2")]
+#[type_name("weaver.PlanDecision.v3")]
 pub struct PlanDecision {
     /// Kind [`MessageKind::PlanDecision`]; `stamp_ns` = publication time [ns].
     pub header: MessageHeader,

@@ -8,8 +8,8 @@ The camera encoder and the policy are usually Python processes. This module give
   ``weaver.<Name>.v<N>``, N bumped whenever that message's fields change: now
   ``weaver.MessageHeader.v1``, ``weaver.LatentFrame.v2``, ``weaver.TaskEmbedding.v1``,
   ``weaver.CandidateBatch.v1``, ``weaver.RobotState.v4``, ``weaver.SetpointTrajectory.v1``,
-  ``weaver.PlanDecision.v2`` and ``weaver.Status.v4`` (a peer on another version cannot open
-  the service);
+  ``weaver.PlanDecision.v3`` and ``weaver.Status.v4`` (a peer on another version cannot open
+  the service; a new enum value such as a decision reason is a new version too);
 * :class:`WeaverIpc`: the iceoryx2 config (file prefix ``weaver_<domain>_``), service names
   (``weaver/<domain>/<stream>`` and ``.../event``) and QoS, built exactly as
   ``shm_types::services::WeaverIpc`` builds them, so Python and Rust open identical services;
@@ -317,7 +317,7 @@ class PlanDecision(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "weaver.PlanDecision.v2"
+        return "weaver.PlanDecision.v3"
 
     def reason_enum(self) -> Optional[DecisionReason]:
         """The decoded reason, None for an unknown wire value."""
