@@ -104,6 +104,15 @@
 #define MAX_MEASURED_JOINT_RAD 6.283185307179586
 
 /**
+ * Largest measured joint velocity magnitude accepted in a `RobotState` [rad/s]. The Franka
+ * Panda's limits are 2.175 / 2.61 rad/s (`weaver_limits::JointLimits::franka_panda`, which asserts
+ * that each lies at most half of this); 10 rad/s leaves room for a filtered or noisy measurement
+ * overshooting them (a reflex, a collision) while refusing what is no measurement: garbage (a
+ * finite 1e300) or a velocity in deg/s (a joint at 2.61 rad/s reads 150).
+ */
+#define MAX_MEASURED_JOINT_VELOCITY_RAD_S 10.0
+
+/**
  * Slack around [0, 1] the daemon accepts for a measured (or commanded) gripper closedness.
  */
 #define MEASURED_GRIPPER_SLACK 0.1
@@ -208,6 +217,21 @@
  * Event id iceoryx2 emits when it cleans up a dead notifier (a peer process died).
  */
 #define EVENT_NOTIFIER_DEAD 254
+
+/**
+ * Notifier ports a stream's wake-up event service admits at once.
+ */
+#define EVENT_MAX_NOTIFIERS 4
+
+/**
+ * Listener ports a stream's wake-up event service admits at once.
+ */
+#define EVENT_MAX_LISTENERS 4
+
+/**
+ * Nodes (processes) that may hold a stream's wake-up event service open at once.
+ */
+#define EVENT_MAX_NODES 10
 
 /**
  * Discriminates message types inside [`MessageHeader::kind`]; catches a peer that wrote one
@@ -528,7 +552,7 @@ typedef struct RobotState {
    */
   double q[ARM_JOINTS];
   /**
-   * Measured joint velocities `[7]` [rad/s].
+   * Measured joint velocities `[7]` [rad/s], each within ±[`MAX_MEASURED_JOINT_VELOCITY_RAD_S`].
    */
   double dq[ARM_JOINTS];
   /**
