@@ -1,5 +1,6 @@
 //! What the I/O thread publishes for a report whose `RobotState` would fail its own validation:
-//! a bad `dq` (the daemon does not plan from it) is published as zeros so the daemon keeps the
+//! a bad `dq` (non-finite or beyond `MAX_MEASURED_JOINT_VELOCITY_RAD_S`; the daemon does not plan
+//! from it) is published as zeros so the daemon keeps the
 //! plugin's feedback, a bad gripper is refused; both are counted with the field in
 //! `last_state_fault`, never dropped silently.
 
@@ -7,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use adapters::{Plugin, PluginConfig, PluginStats, StateFault};
 use iceoryx2::prelude::*;
+use shm_types::limits::MAX_MEASURED_JOINT_VELOCITY_RAD_S;
 use shm_types::services::{monotonic_ns, Stream};
 use shm_types::{RobotState, WeaverIpc};
 
@@ -79,6 +81,20 @@ fn a_state_that_fails_validation_is_counted_and_a_bad_dq_still_publishes_the_fee
         |st, _| st.states_dq_zeroed > before,
     );
     assert_eq!(stats.last_state_fault, StateFault::Velocity as u32);
+
+    // Finite but beyond shm_types' bound (deg/s passed as rad/s): the same.
+    let before = stats.states_dq_zeroed;
+    let beyond = [MAX_MEASURED_JOINT_VELOCITY_RAD_S * 1.01; 7];
+    let (stats, got) = drive(&mut plugin, &mut t, &states, beyond, 0.3, |st, s| {
+        st.states_dq_zeroed > before && s.is_some()
+    });
+    assert_eq!(stats.last_state_fault, StateFault::Velocity as u32);
+    assert_eq!(stats.states_refused, 0, "{stats:?}");
+    assert!(got
+        .unwrap()
+        .dq
+        .iter()
+        .all(|v| v.abs() <= MAX_MEASURED_JOINT_VELOCITY_RAD_S));
 
     // Good reports publish as they are.
     let dq = [0.01; 7];
