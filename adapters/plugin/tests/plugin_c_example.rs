@@ -24,7 +24,16 @@ fn target_profile_dir() -> PathBuf {
     exe.parent().unwrap().parent().unwrap().to_path_buf()
 }
 
-fn build_example() -> PathBuf {
+/// One example process at a time: the loop runs on the real clock, and a compiler or a second
+/// loop beside it on a small machine makes it skip cycles (a slow loop is held).
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Compiles the example into a file of its own per `label`: the tests of this binary run in
+/// parallel threads of one process, and each removes its executable when done.
+fn build_example(label: &str) -> PathBuf {
     // adapters/: the plugin's public header and examples (beside the crate in adapters/plugin).
     let crate_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let lib_dir = target_profile_dir();
@@ -33,7 +42,7 @@ fn build_example() -> PathBuf {
         "cdylib not built in {}",
         lib_dir.display()
     );
-    let out = std::env::temp_dir().join(format!("weaver_sim_loop_{}", std::process::id()));
+    let out = std::env::temp_dir().join(format!("weaver_sim_loop_{label}_{}", std::process::id()));
     let status = Command::new("cc")
         .args(["-std=c11", "-Wall", "-Wextra", "-Werror", "-O1"])
         .arg(crate_dir.join("examples/sim_loop.c"))
@@ -63,7 +72,8 @@ fn decision(seq: u64, traj: &shm_types::SetpointTrajectory) -> Box<PlanDecision>
 
 #[test]
 fn c_example_follows_published_trajectories_then_holds() {
-    let exe = build_example();
+    let _serial = serial();
+    let exe = build_example("follows");
     let ipc = WeaverIpc::unique_for_test("cexample");
     let node = ipc.node::<ipc::Service>("test-daemon").unwrap();
     let decisions = ipc
@@ -250,7 +260,8 @@ fn a_start_outside_the_joint_range_is_not_reported_as_success() {
     // q3 = 0 lies outside joint 4's [-3.0718, -0.0698]: the plugin latches nothing and answers
     // NO_STATE with NaN every cycle. The example must neither take NaN as the robot's state nor
     // exit 0 (before: NaN passed its "violates limits" check, and it exited 0 with final_q=nan).
-    let exe = build_example();
+    let _serial = serial();
+    let exe = build_example("outside");
     let ipc = WeaverIpc::unique_for_test("cexample_outside");
     let start = [0.0, -0.3, 0.0, 0.0, 0.0, 1.8, 0.8];
     let out = Command::new(&exe)
