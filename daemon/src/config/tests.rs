@@ -25,7 +25,9 @@ fn a_minimal_file_gets_the_documented_defaults_and_paths_resolve_beside_it() {
     let c = parse(MINIMAL).unwrap();
     assert_eq!(c.planner.max_candidates, 16);
     assert_eq!(c.planner.horizon_frames, 3);
-    assert_eq!(c.planner.denoise_steps, Some(4));
+    // Not set: the model config's val_steps and stagger apply.
+    assert_eq!(c.planner.denoise_steps, None);
+    assert_eq!(c.planner.stagger_width, None);
     assert_eq!(c.planner.advantage_threshold, None);
     assert_eq!(c.adapter.setpoint_period_ns, 1_000_000);
     assert!(!c.runtime.mlockall && c.runtime.sched_fifo_priority.is_none());
@@ -180,4 +182,68 @@ fn rotate_sizes_that_do_not_convert_to_bytes_are_refused_naming_the_key() {
         let c = parse(&format!("{MINIMAL}\n[log]\nrotate_mib = {value}\n")).unwrap();
         assert_eq!(c.log.rotate_mib, value);
     }
+}
+
+#[test]
+fn a_setpoint_period_the_plugin_refuses_is_a_config_error() {
+    // The plugin validates against its default limits (one period: 1 ms); the daemon's own
+    // range (0.1–100 ms) would pass 2 ms, and every trajectory would then be refused.
+    let plugin = adapters::PluginConfig::default().trajectory;
+    assert_eq!(
+        plugin,
+        weaver_limits::safety::TrajectoryLimits::default(),
+        "the check reads the plugin's limits"
+    );
+    let with =
+        |extra: &str| parse(&MINIMAL.replace("[adapter]\n", &format!("[adapter]\n{extra}\n")));
+    for period in [2_000_000u64, 999_999, 4_000_000] {
+        let e = with(&format!("setpoint_period_ns = {period}")).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ConfigError::Invalid {
+                    field: "adapter.setpoint_period_ns",
+                    ..
+                }
+            ),
+            "{period}: {e}"
+        );
+        assert!(e.to_string().contains("simulated_clock"), "{e}");
+        // A lockstep simulator opts out.
+        let c = with(&format!(
+            "setpoint_period_ns = {period}\nsimulated_clock = true"
+        ))
+        .unwrap();
+        assert_eq!(c.adapter.setpoint_period_ns, period);
+    }
+    let c = with("setpoint_period_ns = 1000000").unwrap();
+    assert!(!c.adapter.simulated_clock);
+    assert_eq!(c.adapter.setpoint_period_ns, plugin.period_min_ns);
+}
+
+#[test]
+fn without_overrides_the_model_configs_steps_and_stagger_apply() {
+    // A released config.yaml with val_steps 8 and stagger 1: a TOML without `denoise_steps` /
+    // `stagger` keeps them (the default used to write 4 and 0 over them, silently).
+    let dir = std::env::temp_dir().join(format!("weaverd-steps-{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("m")).unwrap();
+    let asset = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tools/assets/weaver-tiny-steer/config.yaml"
+    );
+    let yaml = std::fs::read_to_string(asset)
+        .unwrap()
+        .replace("val_steps: 4", "val_steps: 8")
+        .replace("pyramid_stagger_width: 0", "pyramid_stagger_width: 1");
+    std::fs::write(dir.join("m/config.yaml"), yaml).unwrap();
+    let toml = dir.join("weaverd.toml");
+    let resolved = |extra: &str| {
+        std::fs::write(&toml, format!("{MINIMAL}\n[planner]\n{extra}\n")).unwrap();
+        let c = DaemonConfig::from_file(&toml).unwrap();
+        let (cfg, _) = crate::app::model_config(&c).unwrap();
+        (cfg.val_steps, cfg.stagger)
+    };
+    assert_eq!(resolved(""), (8, 1));
+    assert_eq!(resolved("denoise_steps = 4\nstagger = 0"), (4, 0));
+    std::fs::remove_dir_all(&dir).ok();
 }
