@@ -91,7 +91,8 @@ typedef struct WeaverPluginStats {
     uint64_t cycles_skipped;   /* loop periods no setpoint call fell on (a call n periods after
                                 * the previous adds n - 1): lost packets, or a slow loop */
     uint64_t loop_rate_faults; /* times the loop was taken for one slower than its 1 ms period
-                                * (3 calls in a row that each skipped): the latest command held,
+                                * (3 calls in a row that each skipped, or one call over 20 periods
+                                * after the previous: a stall): the latest command held,
                                 * every trajectory refused PERIOD_OUT_OF_RANGE until 100 calls in
                                 * a row came at the period */
     uint64_t states_refused;   /* reports not published: q or the gripper non-finite (a

@@ -227,6 +227,12 @@ impl StateFault {
 /// into a jump and a standstill on the robot's grid.
 pub const LOOP_RATE_CALLS: u32 = 3;
 
+/// Periods one call may come after the previous before it counts as a stall (handled like a slow
+/// loop at once): libfranka stops the robot after about this many lost packets, so a longer gap
+/// is a loop that stopped calling while the hardware kept the last command, and following it
+/// would command the trajectory that far on in one step.
+pub const LOOP_STALL_PERIODS: u64 = 20;
+
 /// Calls in a row at the loop's period after which a slow loop counts as running at it again.
 pub const LOOP_RATE_RECOVERY_CALLS: u32 = 100;
 

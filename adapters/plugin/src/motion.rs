@@ -271,7 +271,10 @@ impl LoopSide {
             self.steady_calls = 0;
             self.skipping_calls = self.skipping_calls.saturating_add(1);
             let calls = config.loop_rate_calls;
-            if !self.slow_loop && calls > 0 && self.skipping_calls >= calls {
+            // One call after a stall longer than any lost packets a robot rides out would
+            // command the trajectory that far on at once: held like a slow loop, at once.
+            let stalled = periods > super::LOOP_STALL_PERIODS;
+            if !self.slow_loop && calls > 0 && (self.skipping_calls >= calls || stalled) {
                 self.slow_loop = true;
                 shared.bump(counter::LOOP_RATE_FAULTS);
                 self.hold_latest_command(shared, config);

@@ -165,3 +165,42 @@ fn the_check_can_be_turned_off_for_a_robot_that_takes_each_command_when_given() 
     assert_eq!(stats.loop_rate_faults, 0);
     assert!(stats.cycles_skipped >= 69, "{stats:?}");
 }
+
+// A 1 kHz loop that stops calling for 50 ms (a preempted controller thread while the hardware
+// keeps the last command) must not command the trajectory 50 samples on in one step: the call
+// after the stall holds the command of the call before it.
+#[test]
+fn a_stall_holds_instead_of_jumping_the_trajectory_on() {
+    let mut robot = Robot::new(HOME);
+    robot.run_ms(5);
+    let traj = Moves::default().start_at_rest(HOME, DELTA, robot.t_ns + 2 * MS);
+    robot.core.deliver(&decision(1, &traj), robot.t_ns).unwrap();
+    let before = robot.run_ms(100);
+    assert_eq!(before.status, PluginStatus::Tracking);
+    robot.t_ns += 50 * MS;
+    let after = robot.step();
+    assert_eq!(
+        after.status,
+        PluginStatus::NoTrajectory,
+        "held after the stall"
+    );
+    assert_eq!(
+        after.q_rad, before.q_rad,
+        "the command of the call before the stall"
+    );
+    let stats = robot.core.stats();
+    assert_eq!(stats.loop_rate_faults, 1, "{stats:?}");
+    // A few lost packets are still followed.
+    let mut robot = Robot::new(HOME);
+    robot.run_ms(5);
+    let traj = Moves::default().start_at_rest(HOME, DELTA, robot.t_ns + 2 * MS);
+    robot.core.deliver(&decision(1, &traj), robot.t_ns).unwrap();
+    robot.run_ms(100);
+    robot.t_ns += 5 * MS;
+    assert_eq!(
+        robot.step().status,
+        PluginStatus::Tracking,
+        "5 lost packets are followed"
+    );
+    assert_eq!(robot.core.stats().loop_rate_faults, 0);
+}

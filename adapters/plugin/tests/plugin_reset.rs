@@ -191,7 +191,14 @@ fn a_loop_stalled_while_holding_keeps_holding_instead_of_starting_mid_motion() {
                 (PluginStatus::NoTrajectory, HOME),
                 "{what}"
             );
-            assert_eq!(stats.refused(RefusalReason::Late), 1, "{what}");
+            if stall_ns <= adapters::LOOP_STALL_PERIODS * MS {
+                assert_eq!(stats.refused(RefusalReason::Late), 1, "{what}");
+            } else {
+                // A stall: held as a slow loop is, the pending trajectory dropped before it
+                // could be refused late.
+                assert_eq!(stats.loop_rate_faults, 1, "{what}");
+                assert_eq!(stats.trajectories_superseded, 1, "{what}");
+            }
             robot.run_ms(20);
         }
         assert_eq!(stats.trajectories_activated, u64::from(joins), "{what}");

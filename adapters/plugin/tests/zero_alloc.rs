@@ -178,8 +178,9 @@ fn plugin_loop_calls_do_not_allocate() {
             plugin.report_state(&s.q_rad, &[0.0; 7], s.gripper, now);
         }
     });
+    // The loop's next tick (a call 50 ms later would be a stall, held as one).
     assert_eq!(
-        plugin.setpoint(act + n * 1_000_000).status,
+        plugin.setpoint(act - 50_000_000 + n * 1_000_000).status,
         PluginStatus::HoldingEnd
     );
     assert_eq!(plugin.stats().trajectories_activated, 1);
