@@ -235,17 +235,24 @@ fn replay(file: &Path) -> std::process::Output {
         .unwrap()
 }
 
-#[test]
-fn a_logged_model_decision_replays_bit_for_bit() {
-    let file = logged_decision(&temp_dir("audit-replay-model"), |_| {});
-    let out = replay(&file);
-    let stdout = String::from_utf8_lossy(&out.stdout);
+/// Replays `path`, asserts that weaver-audit agreed (exit 0, `label` in the message), and
+/// returns its report.
+fn replay_agrees(path: &Path, label: &str) -> String {
+    let out = replay(path);
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     assert_eq!(
         out.status.code(),
         Some(0),
-        "{stdout}\n{}",
+        "{label}: {stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    stdout
+}
+
+#[test]
+fn a_logged_model_decision_replays_bit_for_bit() {
+    let file = logged_decision(&temp_dir("audit-replay-model"), |_| {});
+    let stdout = replay_agrees(&file, "one decision");
     assert!(
         stdout.contains("replayed 1 decisions") && stdout.contains("0 mismatches"),
         "{stdout}"
@@ -304,14 +311,7 @@ fn an_unplannable_or_self_refused_choice_replays_as_agreeing() {
             r.reason = relabel as u32;
             r.chosen_index = 0;
         });
-        let out = replay(&file);
-        let stdout = String::from_utf8_lossy(&out.stdout);
-        assert_eq!(
-            out.status.code(),
-            Some(0),
-            "{name}: {stdout}\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let stdout = replay_agrees(&file, name);
         assert!(
             stdout.contains("replayed 1 decisions")
                 && stdout.contains("0 mismatches")
@@ -359,14 +359,7 @@ fn each_session_replays_with_its_own_threshold() {
         r.model_reason = r.reason;
         r.model_chosen_index = 0;
     });
-    let out = replay(&dir);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = replay_agrees(&dir, "two sessions");
     assert!(
         stdout.contains("replayed 2 decisions") && stdout.contains("0 mismatches"),
         "{stdout}"

@@ -2,25 +2,29 @@
 //! in the repository, and `--json` prints one JSON document per line (a skipped roofline is
 //! null, not NaN). Timing itself is never asserted.
 
-use std::process::Command;
+use std::process::{Command, Output};
+
+fn bench(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_weaver-bench"))
+        .args(args)
+        .output()
+        .unwrap()
+}
 
 #[test]
 fn bench_json_lines_parse_without_a_roofline_from_the_shipped_model() {
-    let out = Command::new(env!("CARGO_BIN_EXE_weaver-bench"))
-        .args([
-            "--config",
-            "tiny",
-            "--batch",
-            "1",
-            "--runs",
-            "1",
-            "--threads",
-            "1",
-            "--json",
-            "--no-roofline",
-        ])
-        .output()
-        .unwrap();
+    let out = bench(&[
+        "--config",
+        "tiny",
+        "--batch",
+        "1",
+        "--runs",
+        "1",
+        "--threads",
+        "1",
+        "--json",
+        "--no-roofline",
+    ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -48,19 +52,16 @@ fn bench_json_lines_parse_without_a_roofline_from_the_shipped_model() {
 
 #[test]
 fn a_missing_model_folder_is_named_in_the_error() {
-    let out = Command::new(env!("CARGO_BIN_EXE_weaver-bench"))
-        .args([
-            "--config",
-            "tiny",
-            "--batch",
-            "1",
-            "--runs",
-            "1",
-            "--tiny-dir",
-            "/nonexistent/tiny",
-        ])
-        .output()
-        .unwrap();
+    let out = bench(&[
+        "--config",
+        "tiny",
+        "--batch",
+        "1",
+        "--runs",
+        "1",
+        "--tiny-dir",
+        "/nonexistent/tiny",
+    ]);
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("/nonexistent/tiny/config.yaml"), "{stderr}");
