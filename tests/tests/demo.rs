@@ -5,28 +5,35 @@ use std::process::Command;
 
 use tests::{program, scratch_dir};
 
-#[test]
-fn the_demo_runs_the_stack_writes_a_replayable_log_and_prints_the_audit() {
-    let out = scratch_dir("demo");
+/// Runs weaver-demo for `seconds` into `out` (2 candidates, a 3 s deadline) and returns its
+/// stdout, asserting it succeeded.
+fn demo(seconds: &str, out: &std::path::Path) -> String {
     let run = Command::new(program("weaver-demo"))
         .args([
             "--seconds",
-            "4",
+            seconds,
             "--candidates",
             "2",
             "--deadline-ms",
             "3000",
             "--out",
         ])
-        .arg(&out)
+        .arg(out)
         .output()
         .expect("run weaver-demo");
-    let stdout = String::from_utf8_lossy(&run.stdout);
+    let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
     assert!(
         run.status.success(),
         "weaver-demo failed:\n{stdout}\n{}",
         String::from_utf8_lossy(&run.stderr)
     );
+    stdout
+}
+
+#[test]
+fn the_demo_runs_the_stack_writes_a_replayable_log_and_prints_the_audit() {
+    let out = scratch_dir("demo");
+    let stdout = demo("4", &out);
     assert!(stdout.contains("on time: 100.00 %"), "{stdout}");
     assert!(stdout.contains("\"lost\":0"), "{stdout}");
     let replay = Command::new(program("weaver-audit"))
@@ -46,21 +53,7 @@ fn the_demo_runs_the_stack_writes_a_replayable_log_and_prints_the_audit() {
 
     // Run again into the same folder, as anyone trying the README does: the summary is of this
     // run only, not of the earlier run's log left beside it.
-    let again = Command::new(program("weaver-demo"))
-        .args([
-            "--seconds",
-            "2",
-            "--candidates",
-            "2",
-            "--deadline-ms",
-            "3000",
-            "--out",
-        ])
-        .arg(&out)
-        .output()
-        .expect("run weaver-demo again");
-    let stdout = String::from_utf8_lossy(&again.stdout);
-    assert!(again.status.success(), "{stdout}");
+    let stdout = demo("2", &out);
     assert!(stdout.contains("files: 1\n"), "{stdout}");
     assert!(
         stdout.contains("removed 1 log file(s) of an earlier run"),
