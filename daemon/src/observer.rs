@@ -204,6 +204,12 @@ impl IoObserver for LogObserver {
         self.dropped()
     }
 
+    fn log_state(&self) -> shm_types::LogState {
+        self.producers
+            .as_ref()
+            .map_or(shm_types::LogState::Off, |p| p.state())
+    }
+
     fn on_rejection(&mut self, stream: Stream, error: &ValidationError) {
         let i = Stream::ALL.iter().position(|s| *s == stream).unwrap_or(0);
         self.rejections.per_stream[i] += 1;

@@ -393,6 +393,42 @@ typedef uint32_t DaemonState;
 #endif // __cplusplus
 
 /**
+ * What the decision log is doing, stored as `u32` in [`Status::log_state`]. Anything but
+ * `Writing` (or `Off` by configuration) means decisions are not reaching a file now; the records
+ * lost meanwhile are counted in [`Status::log_records_dropped`].
+ */
+enum LogState
+#if defined(__cplusplus) || __STDC_VERSION__ >= 202311L
+  : uint32_t
+#endif // defined(__cplusplus) || __STDC_VERSION__ >= 202311L
+ {
+  /**
+   * Logging is not configured (no log directory).
+   */
+  LogState_Off = 0,
+  /**
+   * A log file is open and records reach it.
+   */
+  LogState_Writing = 1,
+  /**
+   * No file is open: a write failed, the disk is full, or the file's directory was removed.
+   * The logger tries to open a new file once per flush interval.
+   */
+  LogState_NoFile = 2,
+  /**
+   * The logger thread failed (panicked): nothing more is written until the daemon restarts.
+   */
+  LogState_Failed = 3,
+};
+#ifndef __cplusplus
+#if __STDC_VERSION__ >= 202311L
+typedef enum LogState LogState;
+#else
+typedef uint32_t LogState;
+#endif // __STDC_VERSION__ >= 202311L
+#endif // __cplusplus
+
+/**
  * Common header: 24 bytes, 8-byte aligned.
  */
 typedef struct MessageHeader {
@@ -725,9 +761,9 @@ typedef struct Status {
    */
   uint32_t state;
   /**
-   * Explicit padding, zero.
+   * [`LogState`] as `u32` (v4; explicit padding, always 0 = `Off`, before).
    */
-  uint32_t _pad0;
+  uint32_t log_state;
   /**
    * Daemon start time [ns].
    */

@@ -39,6 +39,6 @@ pub use frame::LatentFrame;
 pub use header::{MessageHeader, MessageKind, SequenceTracker};
 pub use robot::RobotState;
 pub use services::{ServiceNames, WeaverIpc};
-pub use status::{DaemonState, Status};
+pub use status::{DaemonState, LogState, Status};
 pub use task::TaskEmbedding;
 pub use wire::WireMessage;

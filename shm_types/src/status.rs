@@ -35,6 +35,32 @@ impl DaemonState {
     }
 }
 
+/// What the decision log is doing, stored as `u32` in [`Status::log_state`]. Anything but
+/// `Writing` (or `Off` by configuration) means decisions are not reaching a file now; the records
+/// lost meanwhile are counted in [`Status::log_records_dropped`].
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogState {
+    /// Logging is not configured (no log directory).
+    Off = 0,
+    /// A log file is open and records reach it.
+    Writing = 1,
+    /// No file is open: a write failed, the disk is full, or the file's directory was removed.
+    /// The logger tries to open a new file once per flush interval.
+    NoFile = 2,
+    /// The logger thread failed (panicked): nothing more is written until the daemon restarts.
+    Failed = 3,
+}
+
+impl LogState {
+    /// Decodes the wire value.
+    pub fn from_u32(value: u32) -> Option<Self> {
+        [Self::Off, Self::Writing, Self::NoFile, Self::Failed]
+            .get(value as usize)
+            .copied()
+    }
+}
+
 /// Counters since start; published about once per second and on state changes.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
@@ -44,8 +70,8 @@ pub struct Status {
     pub header: MessageHeader,
     /// [`DaemonState`] as `u32`.
     pub state: u32,
-    /// Explicit padding, zero.
-    pub _pad0: u32,
+    /// [`LogState`] as `u32` (v4; explicit padding, always 0 = `Off`, before).
+    pub log_state: u32,
     /// Daemon start time [ns].
     pub started_ns: u64,
     /// Frames taken from shared memory.
@@ -129,13 +155,19 @@ unsafe impl PlainData for Status {}
 unsafe impl WireMessage for Status {}
 
 impl Status {
-    /// Intrinsic checks: header and state value.
+    /// Intrinsic checks: header, state and log state values.
     pub fn validate(&self) -> Result<(), ValidationError> {
         self.header.validate(MessageKind::Status)?;
         if DaemonState::from_u32(self.state).is_none() {
             return Err(ValidationError::UnknownEnumValue {
                 field: "state",
                 value: self.state,
+            });
+        }
+        if LogState::from_u32(self.log_state).is_none() {
+            return Err(ValidationError::UnknownEnumValue {
+                field: "log_state",
+                value: self.log_state,
             });
         }
         Ok(())

@@ -22,7 +22,7 @@ fn header_path() -> PathBuf {
 }
 
 /// Exported items: the messages, their nested structs and the enums stored in their fields.
-const EXPORTED_TYPES: [&str; 11] = [
+const EXPORTED_TYPES: [&str; 12] = [
     "MessageHeader",
     "LatentFrame",
     "TaskEmbedding",
@@ -34,6 +34,7 @@ const EXPORTED_TYPES: [&str; 11] = [
     "MessageKind",
     "DecisionReason",
     "DaemonState",
+    "LogState",
 ];
 
 /// cbindgen cannot export `&str` constants, so the iceoryx2 type names (taken from the real

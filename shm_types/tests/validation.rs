@@ -618,6 +618,21 @@ fn status_unknown_state() {
     assert_eq!(DaemonState::from_u32(3), Some(DaemonState::ShuttingDown));
 }
 
+#[test]
+fn status_unknown_log_state() {
+    let mut s = status();
+    s.log_state = 4;
+    assert_eq!(
+        s.validate(),
+        Err(E::UnknownEnumValue {
+            field: "log_state",
+            value: 4
+        })
+    );
+    s.log_state = LogState::Failed as u32;
+    assert_eq!(s.validate(), Ok(()));
+}
+
 // ---------------------------------------------------------------- SequenceTracker
 
 #[test]

@@ -15,7 +15,7 @@ use daemon::planner::scheduler::decision_seed;
 use shm_types::limits::STATE_DIM;
 use shm_types::services::{monotonic_ns, WeaverIpc};
 use shm_types::wire::WireMessage;
-use shm_types::{CandidateBatch, DecisionReason, LatentFrame, Status, TaskEmbedding};
+use shm_types::{CandidateBatch, DecisionReason, LatentFrame, LogState, Status, TaskEmbedding};
 use tests::{assets, program, scratch_dir, spawn_daemon, Client, Proc};
 use tools::sim::synth::{fill_batch, fill_frame, fill_task, FrameLayout, HOME_Q_RAD};
 
@@ -553,6 +553,9 @@ fn a_full_log_disk_never_stops_the_decisions() {
         "daemon did not come up: {}",
         daemon.stderr()
     );
+    wait_status(&client, "a log file open", |s| {
+        s.log_state == LogState::Writing as u32
+    });
     // Frames are logged (120 KiB each): the disk is full after the first two.
     send_context(&client, 3);
     for seq in 1..=4 {
@@ -566,6 +569,10 @@ fn a_full_log_disk_never_stops_the_decisions() {
     }
     let status = wait_status(&client, "four decisions", |s| s.decisions_published >= 4);
     assert_eq!(status.decisions_late, 0);
+    // The operator sees that no file is open while the disk stays full, not only the losses.
+    wait_status(&client, "the log state without a file", |s| {
+        s.log_state == LogState::NoFile as u32
+    });
     // The logger notices at its next flush (bounded wait: a hang becomes a failure).
     let end = std::time::Instant::now() + Duration::from_secs(60);
     while !daemon.stderr().contains("abandoning the file") {

@@ -138,6 +138,16 @@ class DaemonState(enum.IntEnum):
     ShuttingDown = 3
 
 
+class LogState(enum.IntEnum):
+    """``Status.log_state``: what the decision log is doing (anything but ``Writing`` or ``Off``
+    means decisions are not reaching a file now)."""
+
+    Off = 0
+    Writing = 1
+    NoFile = 2
+    Failed = 3
+
+
 def monotonic_ns() -> int:
     """Now on CLOCK_MONOTONIC [ns]: the one clock of every weaver process on the host."""
     return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
@@ -380,7 +390,7 @@ class Status(ctypes.Structure):
     _fields_ = [
         ("header", MessageHeader),
         ("state", c_uint32),  # DaemonState
-        ("_pad0", c_uint32),
+        ("log_state", c_uint32),  # LogState
         ("started_ns", c_uint64),  # [ns]
         ("frames_received", c_uint64),
         ("frames_rejected", c_uint64),
@@ -1393,6 +1403,8 @@ class StatusReport:
     reserve_publish_ns: int = 0  # deadline reserve, publication part [ns]
     reserve_wake_ns: int = 0  # deadline reserve, wake part [ns]
     decisions_unplannable: int = 0  # model choices not plannable: a hold went out instead
+    log_state: LogState = LogState.Off  # what the decision log is doing now
+    log_records_dropped: int = 0  # records the logger lost: queue full or I/O failure
 
     @staticmethod
     def from_message(msg: Status) -> "StatusReport":
@@ -1400,6 +1412,10 @@ class StatusReport:
             state = DaemonState(msg.state)
         except ValueError as e:
             raise ValidationError("state", f"unknown value {msg.state}") from e
+        try:
+            log_state = LogState(msg.log_state)
+        except ValueError as e:
+            raise ValidationError("log_state", f"unknown value {msg.log_state}") from e
         return StatusReport(
             state=state,
             started_ns=int(msg.started_ns),
@@ -1421,6 +1437,8 @@ class StatusReport:
             reserve_publish_ns=int(msg.reserve_publish_ns),
             reserve_wake_ns=int(msg.reserve_wake_ns),
             decisions_unplannable=int(msg.decisions_unplannable),
+            log_state=log_state,
+            log_records_dropped=int(msg.log_records_dropped),
         )
 
 
@@ -1449,7 +1467,7 @@ def layout_json(domain: str = DEFAULT_DOMAIN) -> dict[str, Any]:
         for name in dir(module)
         if name.isupper() and isinstance(getattr(module, name), float)
     }
-    for e in (MessageKind, DecisionReason, DaemonState):
+    for e in (MessageKind, DecisionReason, DaemonState, LogState):
         for member in e:
             constants[f"{e.__name__}_{member.name}"] = int(member)
     ipc = WeaverIpc(domain)

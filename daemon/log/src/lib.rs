@@ -134,6 +134,9 @@ pub struct LoggerConfig {
     /// Fault injection for tests (None = off): the session's files may hold this many bytes in
     /// all, then every write fails with `ENOSPC` as on a full disk (see `disk.rs`).
     pub simulate_disk_full_after_bytes: Option<u64>,
+    /// Fault injection for tests (None = off): the logger thread panics when it is handed the
+    /// decision with this index (0-based), as a bug in the writer would.
+    pub simulate_panic_at_decision: Option<u64>,
     /// At start, recover every `*.mcap.partial` in `dir` (left by a crash) into
     /// `*.recovered.mcap` before the new session's first file is opened; a partial with damage
     /// in the middle is kept as `*.mcap.damaged` (see [`recover::recover_partials`]). A partial
@@ -164,6 +167,7 @@ impl LoggerConfig {
             recover_on_start: true,
             simulate_write_delay: Duration::ZERO,
             simulate_disk_full_after_bytes: None,
+            simulate_panic_at_decision: None,
         }
     }
 

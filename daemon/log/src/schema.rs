@@ -8,7 +8,7 @@
 //!   a text naming the struct, its version, size and where the layout is defined.
 
 use serde::Serialize;
-use shm_types::{DaemonState, DecisionReason, RobotState, Status};
+use shm_types::{DaemonState, DecisionReason, LogState, RobotState, Status};
 
 use super::record::{schedule, DecisionRecord, DECISION_RECORD_BYTES};
 
@@ -142,6 +142,7 @@ pub const STATUS_JSON_SCHEMA: &str = r#"{
     "decisions_late": {"type": "integer"},
     "late_results": {"type": "integer"},
     "log_records_dropped": {"type": "integer"},
+    "log_state": {"type": "string"},
     "decisions_by_reason": {"type": "object", "additionalProperties": {"type": "integer"}},
     "last_compute_ms": {"type": "number"},
     "last_latency_ms": {"type": "number"},
@@ -172,7 +173,8 @@ pub const LOG_STATS_JSON_SCHEMA: &str = r#"{
     "lost": {"type": "object", "additionalProperties": {"type": "integer"}},
     "abandoned": {"type": "object", "additionalProperties": {"type": "integer"}},
     "lost_io": {"type": "integer"},
-    "write_errors": {"type": "integer"}
+    "write_errors": {"type": "integer"},
+    "files_lost": {"type": "integer"}
   },
   "required": ["file_index", "written", "dropped"]
 }"#;
@@ -321,6 +323,7 @@ struct StatusJson<'a> {
     decisions_late: u64,
     late_results: u64,
     log_records_dropped: u64,
+    log_state: &'static str,
     decisions_by_reason: std::collections::BTreeMap<&'a str, u64>,
     last_compute_ms: f64,
     last_latency_ms: f64,
@@ -347,6 +350,16 @@ fn state_name(code: u32) -> &'static str {
     }
 }
 
+fn log_state_name(code: u32) -> &'static str {
+    match LogState::from_u32(code) {
+        Some(LogState::Off) => "off",
+        Some(LogState::Writing) => "writing",
+        Some(LogState::NoFile) => "no_file",
+        Some(LogState::Failed) => "failed",
+        None => "unknown",
+    }
+}
+
 /// Encodes `status` as JSON into `out` (cleared first).
 pub fn status_json(status: &Status, out: &mut Vec<u8>) {
     let value = StatusJson {
@@ -365,6 +378,7 @@ pub fn status_json(status: &Status, out: &mut Vec<u8>) {
         decisions_late: status.decisions_late,
         late_results: status.late_results,
         log_records_dropped: status.log_records_dropped,
+        log_state: log_state_name(status.log_state),
         decisions_by_reason: DecisionReason::ALL
             .iter()
             .map(|r| (r.name(), status.decisions_by_reason[*r as usize]))

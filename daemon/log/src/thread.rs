@@ -1,12 +1,13 @@
 //! The logger thread and its handles.
 
+use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Instant;
 
-use shm_types::{LatentFrame, RobotState, Status, TaskEmbedding};
+use shm_types::{LatentFrame, LogState, RobotState, Status, TaskEmbedding};
 
 use super::record::DecisionRecord;
 use super::recover::{recover_partials, RecoverError, RecoverReport};
@@ -51,6 +52,11 @@ impl LogProducers {
             .sum();
         self.dropped() + io
     }
+
+    /// What the logger is doing now (`Status::log_state`): one relaxed load, no lock.
+    pub fn state(&self) -> LogState {
+        LogState::from_u32(self.counters.state.load(Ordering::Relaxed)).unwrap_or(LogState::Failed)
+    }
 }
 
 #[derive(Default)]
@@ -72,6 +78,14 @@ struct Counters {
     /// Per kind: `written` at the last successful flush or abandon (logger thread only).
     settled: [AtomicU64; 5],
     files_finished: AtomicU64,
+    /// Files found gone from their path (directory removed or renamed, file deleted): every
+    /// record written into one is counted lost.
+    files_lost: AtomicU64,
+    /// Per kind: `written` when the open file was opened (the records it holds of its own are
+    /// `written − file_base`; logger thread only).
+    file_base: [AtomicU64; 5],
+    /// [`LogState`] as `u32`, set by the logger thread.
+    state: AtomicU32,
 }
 
 /// A snapshot of the logger's counters.
@@ -92,6 +106,9 @@ pub struct LoggerStats {
     /// Per kind, the written-then-abandoned part of `lost`.
     pub abandoned: [u64; 5],
     pub files_finished: u64,
+    /// Files found gone from their path while open (their directory removed or renamed, the
+    /// file deleted); their records are counted in `lost` and `abandoned`.
+    pub files_lost: u64,
 }
 
 /// What a clean shutdown reports.
@@ -213,6 +230,7 @@ impl Logger {
             counters.write_errors.fetch_add(1, Ordering::Relaxed);
             tracing::error!("decision log disk full at start: serving without a log file until one can be opened: {err}");
         }
+        opened(&sink, &counters);
 
         let q = config.queues;
         let (mut decisions, dc) = ring(q.decisions);
@@ -233,7 +251,7 @@ impl Logger {
             let (stop, counters) = (stop.clone(), counters.clone());
             std::thread::Builder::new()
                 .name("weaver-log".into())
-                .spawn(move || run(config, sink, consumers, &stop, &counters))
+                .spawn(move || serve(config, sink, consumers, &stop, &counters))
                 .map_err(LogError::Spawn)?
         };
         let wake = thread.thread().clone();
@@ -307,6 +325,7 @@ fn snapshot(c: &Counters) -> LoggerStats {
         lost: load(&c.lost),
         abandoned: load(&c.abandoned),
         files_finished: c.files_finished.load(Ordering::Relaxed),
+        files_lost: c.files_lost.load(Ordering::Relaxed),
     }
 }
 
@@ -328,6 +347,7 @@ fn stats_json(sink: &FileSink, counters: &Counters, dropped: [u64; 5]) -> Vec<u8
         "abandoned": map(s.abandoned),
         "lost_io": s.lost_io,
         "write_errors": s.write_errors,
+        "files_lost": s.files_lost,
     });
     value.to_string().into_bytes()
 }
@@ -374,6 +394,46 @@ fn abandon(sink: &mut FileSink, counters: &Counters) {
     }
     settle(counters);
     sink.abandon();
+    counters
+        .state
+        .store(LogState::NoFile as u32, Ordering::Relaxed);
+}
+
+/// After an open attempt: a new file's own records start at `written` now; the state says
+/// whether records reach a file.
+fn opened(sink: &FileSink, counters: &Counters) {
+    if sink.is_open() {
+        for (base, written) in counters.file_base.iter().zip(&counters.written) {
+            base.store(written.load(Ordering::Relaxed), Ordering::Relaxed);
+        }
+    }
+    let state = if sink.is_open() {
+        LogState::Writing
+    } else {
+        LogState::NoFile
+    };
+    counters.state.store(state as u32, Ordering::Relaxed);
+}
+
+/// The open file is no longer at its path (its directory was removed or renamed, or the file
+/// deleted): writes into it still succeed but reach nothing anyone can read, so every record it
+/// holds is lost, not only those since the last flush. Counts them and drops the file; the
+/// next open recreates the directory.
+fn lose_file(sink: &mut FileSink, counters: &Counters) {
+    for kind in 0..KINDS.len() {
+        let written = counters.written[kind].load(Ordering::Relaxed);
+        let base = counters.file_base[kind].load(Ordering::Relaxed);
+        let own = written.saturating_sub(base);
+        counters.abandoned[kind].fetch_add(own, Ordering::Relaxed);
+        counters.lost[kind].fetch_add(own, Ordering::Relaxed);
+    }
+    counters.files_lost.fetch_add(1, Ordering::Relaxed);
+    counters.write_errors.fetch_add(1, Ordering::Relaxed);
+    settle(counters);
+    sink.abandon();
+    counters
+        .state
+        .store(LogState::NoFile as u32, Ordering::Relaxed);
 }
 
 /// Takes at most one ring's worth of records from `ring` (bounded, so a producer that outpaces
@@ -416,6 +476,21 @@ fn drain(sink: &mut FileSink, c: &mut Consumers, counters: &Counters, log_frames
         + drain_one(&mut c.statuses, sink, counters, Some(4), |s, st| {
             s.status(st)
         })
+}
+
+/// The write of [`discard`]: none.
+fn lost<T>(_: &mut FileSink, _: &T) -> Result<(), LogError> {
+    Err(LogError::NoOpenFile)
+}
+
+/// [`drain`] without writing, after the writer failed: every record taken is counted lost (frames
+/// only if they are logged at all).
+fn discard(sink: &mut FileSink, c: &mut Consumers, counters: &Counters, log_frames: bool) -> usize {
+    drain_one(&mut c.tasks, sink, counters, Some(2), lost)
+        + drain_one(&mut c.frames, sink, counters, log_frames.then_some(1), lost)
+        + drain_one(&mut c.decisions, sink, counters, Some(0), lost)
+        + drain_one(&mut c.robot_states, sink, counters, Some(3), lost)
+        + drain_one(&mut c.statuses, sink, counters, Some(4), lost)
 }
 
 /// Flushes (with a stats record first) and records what is now durable.
@@ -483,30 +558,80 @@ fn prune(config: &LoggerConfig, keep: Option<&std::path::Path>) {
     }
 }
 
-fn run(
+/// The logger thread's body. A panic in the writer (a bug: no input is known to cause one)
+/// must neither kill the thread silently nor lose records uncounted: the state turns
+/// [`LogState::Failed`] (in `Status`), the open file is left for recovery, and every record
+/// queued then or later is taken off its queue and counted lost until the stop.
+fn serve(
     config: LoggerConfig,
     mut sink: FileSink,
     mut consumers: Consumers,
     stop: &AtomicBool,
     counters: &Counters,
 ) -> Result<LogReport, LogError> {
+    let served = catch_unwind(AssertUnwindSafe(|| {
+        run(&config, &mut sink, &mut consumers, stop, counters)
+    }));
+    if let Ok(report) = served {
+        return Ok(report);
+    }
+    counters
+        .state
+        .store(LogState::Failed as u32, Ordering::Relaxed);
+    tracing::error!(
+        "the decision log thread failed: nothing more is logged until the daemon restarts; \
+         the open file is left for recovery and every record from now on is counted lost"
+    );
+    // The writer stopped somewhere inside a record: what it holds unflushed is lost.
+    abandon(&mut sink, counters);
+    counters
+        .state
+        .store(LogState::Failed as u32, Ordering::Relaxed);
+    loop {
+        let stopping = stop.load(Ordering::Acquire);
+        let taken = discard(&mut sink, &mut consumers, counters, config.log_frames);
+        if stopping {
+            while discard(&mut sink, &mut consumers, counters, config.log_frames) > 0 {}
+            break;
+        }
+        if taken == 0 {
+            std::thread::park_timeout(config.poll_interval);
+        }
+    }
+    Err(LogError::ThreadPanicked)
+}
+
+fn run(
+    config: &LoggerConfig,
+    sink: &mut FileSink,
+    consumers: &mut Consumers,
+    stop: &AtomicBool,
+    counters: &Counters,
+) -> LogReport {
     let mut last_flush = Instant::now();
     loop {
         // Read the flag before draining: whatever was pushed before shutdown() is then drained.
         let stopping = stop.load(Ordering::Acquire);
-        let taken = drain(&mut sink, &mut consumers, counters, config.log_frames);
+        let taken = drain(sink, consumers, counters, config.log_frames);
         if stopping {
             // Passes are bounded: keep going until what was queued before the stop is written.
-            while drain(&mut sink, &mut consumers, counters, config.log_frames) > 0 {}
+            while drain(sink, consumers, counters, config.log_frames) > 0 {}
             break;
         }
         if last_flush.elapsed() >= config.flush_interval {
             last_flush = Instant::now();
             std::thread::sleep(config.simulate_write_delay);
-            if sink.is_open() && sink.rotation_due() {
-                finish_or_abandon(&mut sink, &consumers, counters, "at its rotation");
+            if sink.is_open() && !sink.file_at_its_path() {
+                tracing::error!(
+                    dir = %config.dir.display(),
+                    "the decision log file is gone from its directory (removed or renamed): \
+                     its records are counted lost; starting a new file"
+                );
+                lose_file(sink, counters);
+            } else if sink.is_open() && sink.rotation_due() {
+                finish_or_abandon(sink, consumers, counters, "at its rotation");
             } else {
-                flush(&mut sink, &consumers, counters);
+                flush(sink, consumers, counters);
             }
             // Reopens after a rotation, and retries once per interval after a failed write.
             if !sink.is_open() {
@@ -514,16 +639,17 @@ fn run(
                     counters.write_errors.fetch_add(1, Ordering::Relaxed);
                     tracing::error!("could not open a new decision log file: {err}");
                 }
+                opened(sink, counters);
             }
         }
         if taken == 0 {
             std::thread::park_timeout(config.poll_interval);
         }
     }
-    finish_or_abandon(&mut sink, &consumers, counters, "at shutdown");
-    Ok(LogReport {
+    finish_or_abandon(sink, consumers, counters, "at shutdown");
+    LogReport {
         files: sink.finished.clone(),
         stats: snapshot(counters),
         dropped: consumers.dropped(),
-    })
+    }
 }

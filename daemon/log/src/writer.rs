@@ -79,6 +79,8 @@ pub(crate) struct FileSink {
     context: LogContext,
     session: String,
     next_index: u32,
+    /// Decisions handed to [`Self::decision`] so far (the fault hook's index).
+    decisions_taken: u64,
     file: Option<OpenFile>,
     sequences: [u32; CHANNEL_COUNT],
     json: Vec<u8>,
@@ -106,6 +108,7 @@ impl FileSink {
             quota: config.simulate_disk_full_after_bytes.map(DiskQuota::new),
             context,
             next_index: 0,
+            decisions_taken: 0,
             file: None,
             sequences: [0; CHANNEL_COUNT],
             json: Vec::with_capacity(4096),
@@ -145,6 +148,8 @@ impl FileSink {
             path: path.to_path_buf(),
             source,
         };
+        // The directory may have been removed under a running logger (see `file_at_its_path`).
+        std::fs::create_dir_all(&self.config.dir).map_err(|e| io(e, &self.config.dir))?;
         // Never truncate a file left by another run (an unrecovered partial, say); locked while
         // open, so another logger's start-up recovery knows it is live.
         let file = create_locked(&partial).map_err(|e| io(e, &partial))?;
@@ -195,6 +200,24 @@ impl FileSink {
             file.fresh = false;
         }
         written
+    }
+
+    /// Whether the open file is still the one at its `.partial` path: not deleted, its directory
+    /// not removed or renamed. Writes through the open descriptor succeed either way, into a
+    /// file nobody can read. Only a path that is gone or names another file counts; a stat that
+    /// fails otherwise is no evidence.
+    pub(crate) fn file_at_its_path(&self) -> bool {
+        use std::os::unix::fs::MetadataExt;
+        let Some(file) = self.file.as_ref() else {
+            return false;
+        };
+        let Ok(open) = file.stat.metadata() else {
+            return true;
+        };
+        match std::fs::metadata(&file.partial) {
+            Ok(named) => open.nlink() > 0 && open.dev() == named.dev() && open.ino() == named.ino(),
+            Err(e) => e.kind() != std::io::ErrorKind::NotFound,
+        }
     }
 
     /// Notes that the open file now holds a decision, frame or task of its own.
@@ -324,6 +347,10 @@ impl FileSink {
 
     /// Writes the JSON summary and the raw record of one decision.
     pub(crate) fn decision(&mut self, record: &DecisionRecord) -> Result<(), LogError> {
+        if self.config.simulate_panic_at_decision == Some(self.decisions_taken) {
+            panic!("simulated decision log writer fault (simulate_panic_at_decision)");
+        }
+        self.decisions_taken += 1;
         let t = [
             record.published_ns,
             record.compute_end_ns,

@@ -48,6 +48,10 @@ pub trait IoObserver: DecisionObserver {
     fn on_rejection(&mut self, stream: Stream, error: &shm_types::ValidationError);
     /// Records the logger lost so far, queue full or I/O failure (`Status::log_records_dropped`).
     fn log_records_dropped(&self) -> u64;
+    /// What the decision log is doing now (`Status::log_state`); `Off` without a logger.
+    fn log_state(&self) -> shm_types::LogState {
+        shm_types::LogState::Off
+    }
 }
 
 /// Name of the daemon-internal event the compute thread raises when a job is done.
@@ -242,6 +246,7 @@ pub fn serve<E: ChunkExecutor>(
         if now >= next_status_ns || faults >= MAX_CONSECUTIVE_COMPUTE_FAULTS || hung {
             let status = planner.status_mut();
             status.log_records_dropped = observer.log_records_dropped();
+            status.log_state = observer.log_state() as u32;
             status.send_failures = decisions.send_failures + status_failures;
             if !publish_status(&status_pub, &status_notifier, status, now) {
                 status_failures += 1;

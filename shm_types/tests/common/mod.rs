@@ -141,7 +141,7 @@ pub fn rust_layouts() -> Vec<StructLayout> {
         layout!(Status {
             header,
             state,
-            _pad0,
+            log_state,
             started_ns,
             frames_received,
             frames_rejected,
@@ -229,6 +229,14 @@ pub fn rust_constants() -> Vec<(&'static str, u64)> {
     ] {
         constants.push((daemon_state_name(state), state as u64));
     }
+    for state in [
+        LogState::Off,
+        LogState::Writing,
+        LogState::NoFile,
+        LogState::Failed,
+    ] {
+        constants.push((log_state_name(state), state as u64));
+    }
     constants
 }
 
@@ -260,6 +268,16 @@ pub fn decision_reason_name(reason: DecisionReason) -> &'static str {
         DecisionReason::FallbackComputeFault => "DecisionReason_FallbackComputeFault",
         DecisionReason::FallbackShutdown => "DecisionReason_FallbackShutdown",
         DecisionReason::FallbackUnplannable => "DecisionReason_FallbackUnplannable",
+    }
+}
+
+/// C name of a `LogState` enumerator.
+pub fn log_state_name(state: LogState) -> &'static str {
+    match state {
+        LogState::Off => "LogState_Off",
+        LogState::Writing => "LogState_Writing",
+        LogState::NoFile => "LogState_NoFile",
+        LogState::Failed => "LogState_Failed",
     }
 }
 

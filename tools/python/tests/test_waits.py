@@ -72,6 +72,7 @@ def test_unlimited_status_wait(domain):
     def fill(msg: wc.Status, seq: int) -> None:
         msg.header.fill(wc.MessageKind.Status, seq, 1_000)
         msg.state, msg.frames_received = int(wc.DaemonState.Ready), 3
+        msg.log_state, msg.log_records_dropped = int(wc.LogState.Failed), 5
 
     timer = threading.Timer(0.2, lambda: out.publish(fill))
     timer.start()
@@ -80,6 +81,7 @@ def test_unlimited_status_wait(domain):
     finally:
         timer.join()
     assert report.state is wc.DaemonState.Ready and report.frames_received == 3
+    assert report.log_state is wc.LogState.Failed and report.log_records_dropped == 5
 
 
 def test_a_nan_timeout_is_refused(domain):
