@@ -86,9 +86,13 @@ pub fn model_config(config: &DaemonConfig) -> Result<(ModelConfig, String), Star
             }
         }
     };
-    if let Some(s) = p.denoise_steps {
-        set(&mut yaml, "model", "val_steps", (s as u64).into());
-    }
+    // The reference planner's steering writes its S and w over every checkpoint config.
+    set(
+        &mut yaml,
+        "model",
+        "val_steps",
+        (p.denoise_steps as u64).into(),
+    );
     if let Some(s) = &p.schedule {
         set(
             &mut yaml,
@@ -97,14 +101,12 @@ pub fn model_config(config: &DaemonConfig) -> Result<(ModelConfig, String), Star
             s.as_str().into(),
         );
     }
-    if let Some(w) = p.stagger_width {
-        set(
-            &mut yaml,
-            "inference",
-            "pyramid_stagger_width",
-            (w as u64).into(),
-        );
-    }
+    set(
+        &mut yaml,
+        "inference",
+        "pyramid_stagger_width",
+        (p.stagger_width as u64).into(),
+    );
     let resolved = serde_yaml::to_string(&yaml).map_err(|e| err(e.to_string()))?;
     let cfg = ModelConfig::from_yaml_str(&resolved).map_err(|e| err(e.to_string()))?;
     Ok((cfg, resolved))
@@ -408,6 +410,9 @@ pub fn run(
     tracing::info!(
         warm_up_ms = warm_ns as f64 / 1e6,
         candidates = layout.max_candidates,
+        horizon_frames = config.planner.horizon_frames,
+        denoise_steps = config.planner.denoise_steps,
+        stagger = config.planner.stagger_width,
         "model warmed up"
     );
     if config.adapter.simulated_clock {

@@ -91,13 +91,13 @@ fn main() -> ExitCode {
         p.horizon_frames = v;
     }
     if let Some(v) = cli.steps {
-        p.denoise_steps = Some(v);
+        p.denoise_steps = v;
     }
     if let Some(v) = cli.schedule.clone() {
         p.schedule = Some(v);
     }
     if let Some(v) = cli.stagger {
-        p.stagger_width = Some(v);
+        p.stagger_width = v;
     }
     if let Some(v) = cli.margin_ms {
         p.deadline_margin_ms = v;

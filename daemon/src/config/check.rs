@@ -25,13 +25,13 @@ impl DaemonConfig {
         if !(1..=weaver_decision::layout::ADAPTER_FRAMES).contains(&p.horizon_frames) {
             return Err(invalid("planner.horizon_frames", "must be 1..=5"));
         }
-        if matches!(p.denoise_steps, Some(0)) || matches!(p.denoise_steps, Some(s) if s > 64) {
+        if !(1..=64).contains(&p.denoise_steps) {
             return Err(invalid("planner.denoise_steps", "must be 1..=64"));
         }
-        // The override replaces the model config's value, and the CUDA backend sizes its host
-        // schedule rows S + w·(h − 1) + 1 from it at start.
+        // It replaces the model config's value, and the CUDA backend sizes its host schedule
+        // rows S + w·(h − 1) + 1 from it at start.
         let max_stagger = weaver_model::config::MAX_STAGGER_WIDTH;
-        if let Some(w) = p.stagger_width.filter(|&w| w > max_stagger) {
+        if let Some(w) = Some(p.stagger_width).filter(|&w| w > max_stagger) {
             return Err(ConfigError::Invalid {
                 field: "planner.stagger",
                 message: format!("{w} is outside 0..={max_stagger}"),

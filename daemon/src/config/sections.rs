@@ -84,15 +84,16 @@ pub struct PlannerSection {
     pub max_candidates: usize,
     /// Imagined frames h (reference planner: 3).
     pub horizon_frames: usize,
-    /// Euler steps S override; not set (the default) = the model config's `val_steps` (the
-    /// reference planner's 4 in every shipped config).
-    pub denoise_steps: Option<usize>,
+    /// Euler steps S (default 4: the reference planner's steering forces `val_steps = 4` for
+    /// every checkpoint; a checkpoint config's own `val_steps`, 16 in the package config, is a
+    /// training and evaluation setting the planner never uses).
+    pub denoise_steps: usize,
     /// Schedule override (`linear`, `cosine`, `power`, `sigmoid`); `None` = config's.
     pub schedule: Option<String>,
-    /// Stagger override w, TOML key `stagger`; not set (the default) = the model config's
-    /// `pyramid_stagger_width` (the reference planner's 0 in every shipped config).
+    /// Stagger w, TOML key `stagger` (default 0: lockstep, which the reference planner's
+    /// steering forces for every checkpoint over its `pyramid_stagger_width`).
     #[serde(rename = "stagger")]
-    pub stagger_width: Option<usize>,
+    pub stagger_width: usize,
     /// Publish by `deadline − margin` whatever happens [ms].
     pub deadline_margin_ms: f64,
     /// A batch whose frame is older than this gets `FallbackNoContext` [ms].
@@ -115,14 +116,19 @@ pub struct PlannerSection {
     pub action_alignment: weaver_decision::alignment::ActionAlignment,
 }
 
+/// Euler steps S of the reference planner (`steer_pi_policy.py`: `build_model(val_steps=4, …)`).
+pub const REFERENCE_PLANNER_STEPS: usize = 4;
+/// Stagger w of the reference planner (`inference_overrides={pyramid_stagger_width: 0}`).
+pub const REFERENCE_PLANNER_STAGGER: usize = 0;
+
 impl Default for PlannerSection {
     fn default() -> Self {
         Self {
             max_candidates: 16,
             horizon_frames: 3,
-            denoise_steps: None,
+            denoise_steps: REFERENCE_PLANNER_STEPS,
             schedule: None,
-            stagger_width: None,
+            stagger_width: REFERENCE_PLANNER_STAGGER,
             deadline_margin_ms: 5.0,
             max_frame_age_ms: 2_000.0,
             max_deadline_ahead_ms: 60_000.0,

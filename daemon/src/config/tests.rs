@@ -25,9 +25,9 @@ fn a_minimal_file_gets_the_documented_defaults_and_paths_resolve_beside_it() {
     let c = parse(MINIMAL).unwrap();
     assert_eq!(c.planner.max_candidates, 16);
     assert_eq!(c.planner.horizon_frames, 3);
-    // Not set: the model config's val_steps and stagger apply.
-    assert_eq!(c.planner.denoise_steps, None);
-    assert_eq!(c.planner.stagger_width, None);
+    // Not set: the reference planner's S = 4, w = 0, whatever the model config says.
+    assert_eq!(c.planner.denoise_steps, 4);
+    assert_eq!(c.planner.stagger_width, 0);
     assert_eq!(c.planner.advantage_threshold, None);
     assert_eq!(c.adapter.setpoint_period_ns, 1_000_000);
     assert!(!c.runtime.mlockall && c.runtime.sched_fifo_priority.is_none());
@@ -144,7 +144,7 @@ fn the_stagger_key_keeps_its_toml_name() {
     // The Rust field is `stagger_width` (one name across model, planner and log); the TOML
     // key stays `stagger`, so existing configuration files keep working.
     let c = parse(&format!("{MINIMAL}\n[planner]\nstagger = 2\n")).unwrap();
-    assert_eq!(c.planner.stagger_width, Some(2));
+    assert_eq!(c.planner.stagger_width, 2);
     let renamed = format!("{MINIMAL}\n[planner]\nstagger_width = 2\n");
     assert!(matches!(parse(&renamed), Err(ConfigError::Parse { .. })));
 }
@@ -165,7 +165,7 @@ fn a_stagger_beyond_the_planner_limit_is_refused_by_the_check() {
         assert!(message.contains(value), "{message}");
     }
     let c = parse(&format!("{MINIMAL}\n[planner]\nstagger = 65536\n")).unwrap();
-    assert_eq!(c.planner.stagger_width, Some(65536));
+    assert_eq!(c.planner.stagger_width, 65536);
 }
 
 // The logger got `rotate_mib << 20`, which dropped the high bits: 2^44 became 0 bytes (refused
@@ -222,9 +222,11 @@ fn a_setpoint_period_the_plugin_refuses_is_a_config_error() {
 }
 
 #[test]
-fn without_overrides_the_model_configs_steps_and_stagger_apply() {
-    // A released config.yaml with val_steps 8 and stagger 1: a TOML without `denoise_steps` /
-    // `stagger` keeps them (the default used to write 4 and 0 over them, silently).
+fn without_overrides_the_reference_planners_steps_and_stagger_apply() {
+    // A released config.yaml with the package's val_steps 16 and stagger 1 (training and
+    // evaluation settings): the reference planner's steering forces S = 4, w = 0 for every
+    // checkpoint, so a TOML without `denoise_steps` / `stagger` plans with those, and the keys
+    // override them. Taking the config's values planned 18 staggered evaluations instead of 4.
     let dir = std::env::temp_dir().join(format!("weaverd-steps-{}", std::process::id()));
     std::fs::create_dir_all(dir.join("m")).unwrap();
     let asset = concat!(
@@ -233,9 +235,15 @@ fn without_overrides_the_model_configs_steps_and_stagger_apply() {
     );
     let yaml = std::fs::read_to_string(asset)
         .unwrap()
-        .replace("val_steps: 4", "val_steps: 8")
+        .replace("val_steps: 4", "val_steps: 16")
         .replace("pyramid_stagger_width: 0", "pyramid_stagger_width: 1");
-    std::fs::write(dir.join("m/config.yaml"), yaml).unwrap();
+    assert!(yaml.contains("val_steps: 16") && yaml.contains("pyramid_stagger_width: 1"));
+    let without_stagger: String = yaml
+        .lines()
+        .filter(|l| !l.contains("pyramid_stagger_width"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(dir.join("m/config.yaml"), &yaml).unwrap();
     let toml = dir.join("weaverd.toml");
     let resolved = |extra: &str| {
         std::fs::write(&toml, format!("{MINIMAL}\n[planner]\n{extra}\n")).unwrap();
@@ -243,7 +251,10 @@ fn without_overrides_the_model_configs_steps_and_stagger_apply() {
         let (cfg, _) = crate::app::model_config(&c).unwrap();
         (cfg.val_steps, cfg.stagger)
     };
-    assert_eq!(resolved(""), (8, 1));
-    assert_eq!(resolved("denoise_steps = 4\nstagger = 0"), (4, 0));
+    assert_eq!(resolved(""), (4, 0));
+    assert_eq!(resolved("denoise_steps = 8\nstagger = 1"), (8, 1));
+    // A config without the stagger key gets the planner's 0, not the package default 1.
+    std::fs::write(dir.join("m/config.yaml"), &without_stagger).unwrap();
+    assert_eq!(resolved(""), (4, 0));
     std::fs::remove_dir_all(&dir).ok();
 }
