@@ -472,8 +472,10 @@ impl ConfigFile {
                 "must be at most 65536",
             ));
         }
-        // Reference code fallback is 0.99 when the key is absent.
-        let discount = m.discount_factor.unwrap_or(0.99);
+        // The reference merges the package config.yaml (γ = 0.995) under every checkpoint's, so
+        // a checkpoint without the key plans with 0.995; its code's own fallback 0.99 is never
+        // reached. The same merge gives the stagger fallback above.
+        let discount = m.discount_factor.unwrap_or(0.995);
         if !(discount > 0.0 && discount <= 1.0) {
             return Err(unsupported(
                 "model.discount_factor",

@@ -138,6 +138,18 @@ fn meaningless_schedule_discount_stride_and_prefix_values_are_rejected() {
     }
     ModelConfig::from_yaml_str(&yaml().replace("discount_factor: 0.995", "discount_factor: 1.0"))
         .unwrap();
+    // Without the key: the package config's 0.995, which the reference merges under every
+    // checkpoint config (not its code's fallback 0.99, which that merge never lets it reach).
+    let without: String = yaml()
+        .lines()
+        .filter(|l| !l.contains("discount_factor"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_ne!(without, yaml());
+    assert_eq!(
+        ModelConfig::from_yaml_str(&without).unwrap().discount,
+        0.995
+    );
     for t in ["0", "257", "100000000"] {
         assert_eq!(
             unsupported_field(&yaml().replace("t_memory: 5", &format!("t_memory: {t}"))),
