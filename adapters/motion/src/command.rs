@@ -120,17 +120,20 @@ impl CommandModel {
 
     /// Targets following the adapter's predictions for `candidate` in `predictions` (the
     /// [`CommandMode::FollowAdapter`] mode), delta-limited from `base_q_rad` and clamped to
-    /// `limits`; gripper targets are the predicted closedness clamped to [0, 1].
+    /// `limits`; gripper targets are the predicted closedness clamped to [0, 1]. Only the chunk's
+    /// own `n_steps` are followed: the adapter pads a shorter chunk by repeating its last
+    /// command, and the reference uses only the valid prefix of its prediction.
     pub fn from_predictions(
         &self,
         predictions: &AdapterOutput,
+        n_steps: usize,
         candidate: usize,
         base_q_rad: &[f64; ARM_JOINTS],
         limits: &JointLimits,
         out: &mut JointTargets,
     ) {
         let delta = self.step_delta();
-        let n = CHUNK_STEPS.min(self.config.max_steps);
+        let n = n_steps.min(CHUNK_STEPS).min(self.config.max_steps);
         let mut prev = *base_q_rad;
         for k in 0..n {
             let predicted = predictions.joints(candidate, k);
@@ -170,7 +173,8 @@ impl CommandModel {
                 self.from_chunk(chunks, candidate, base_q_rad, limits, out)
             }
             CommandMode::FollowAdapter => {
-                self.from_predictions(predictions, candidate, base_q_rad, limits, out)
+                let n_steps = chunks.n_steps();
+                self.from_predictions(predictions, n_steps, candidate, base_q_rad, limits, out)
             }
         }
     }

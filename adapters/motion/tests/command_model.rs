@@ -126,3 +126,39 @@ fn follow_adapter_mode_tracks_predictions_within_the_delta_limit() {
         "the chunk is fast enough to hit the delta limit"
     );
 }
+
+/// A valid chunk shorter than the adapter's `CHUNK_STEPS` is padded by repeating its last command
+/// (as the reference's adapter input is); the reference then uses only the valid prefix of the
+/// prediction, so the arm must not follow the steps driven by commands the policy never sent.
+#[test]
+fn follow_adapter_mode_executes_only_the_chunks_own_steps() {
+    let mlp = AdapterMlp::load(&common::adapter_weights()).unwrap();
+    let mut adapter =
+        ActionAdapter::new(mlp, AdapterBounds::default(), NormStats::identity()).unwrap();
+    let state = RawState {
+        q_rad: [0.1, 0.0, 0.0, -2.0, 0.0, 2.0, 0.0],
+        gripper: 0.2,
+    };
+    let flat: Vec<f32> = (0..3)
+        .flat_map(|_| [0.8f32, -0.5, 0.3, 0.6, -0.4, 0.2, 0.7, 1.0])
+        .collect();
+    let view = ChunkView::new(&flat, 1, 3, 3).unwrap();
+    let mut predicted = AdapterOutput::default();
+    adapter.convert(view, &[state], &mut predicted).unwrap();
+    let lim = PlanningLimits::default().planned().unwrap();
+    let model = CommandModel::new(CommandConfig {
+        mode: CommandMode::FollowAdapter,
+        max_step_delta_rad: 0.05,
+        max_steps: CHUNK_STEPS,
+    });
+    let mut out = JointTargets::default();
+    model.targets(&view, &predicted, 0, &state.q_rad, &lim, &mut out);
+    assert_eq!(out.n_targets, 3, "the chunk has 3 steps");
+    // The reference executor agrees on the count.
+    let executor = CommandModel::new(CommandConfig {
+        mode: CommandMode::ReferenceExecutor,
+        ..Default::default()
+    });
+    executor.targets(&view, &predicted, 0, &state.q_rad, &lim, &mut out);
+    assert_eq!(out.n_targets, 3);
+}
