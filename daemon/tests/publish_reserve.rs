@@ -91,11 +91,11 @@ fn the_start_up_timing_reports_the_slowest_run() {
             _: &[f32; 8],
             _: u64,
             _: &mut shm_types::SetpointTrajectory,
-        ) -> Result<(), ExecuteError> {
+        ) -> Result<usize, ExecuteError> {
             self.runs += 1;
             self.forgotten_after_last_run = false;
             std::thread::sleep(std::time::Duration::from_millis(6));
-            Ok(())
+            Ok(9)
         }
         fn hold(&mut self, _: &[f32; 8], _: u64, _: &mut shm_types::SetpointTrajectory) {}
         fn forget_previous(&mut self) {

@@ -57,7 +57,7 @@ impl ChunkExecutor for ChainingExecutor {
         start: &[f32; STATE_DIM],
         activation_ns: u64,
         out: &mut SetpointTrajectory,
-    ) -> Result<(), ExecuteError> {
+    ) -> Result<usize, ExecuteError> {
         let from = self
             .prev_end
             .unwrap_or_else(|| std::array::from_fn(|j| start[j] as f64));
@@ -84,7 +84,7 @@ impl ChunkExecutor for ChainingExecutor {
             out.velocities[k * 8] = STEP_RAD * ds;
         }
         self.prev_end = Some(std::array::from_fn(|j| out.positions[(n - 1) * 8 + j]));
-        Ok(())
+        Ok(9)
     }
 
     fn hold(&mut self, start: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
@@ -454,7 +454,7 @@ impl ChunkExecutor for UnplannableExecutor {
         _start: &[f32; STATE_DIM],
         _activation_ns: u64,
         _out: &mut SetpointTrajectory,
-    ) -> Result<(), ExecuteError> {
+    ) -> Result<usize, ExecuteError> {
         Err(ExecuteError::NoTargetKept { n_targets: 9 })
     }
 
@@ -522,7 +522,7 @@ fn an_unplannable_choice_is_counted_and_not_recorded_as_executed() {
         );
         assert_eq!(d.chosen_index, 0);
         assert_eq!(d.trajectory.n_samples, 1, "the hold goes out");
-        assert_eq!(wm, [[0.0; STATE_DIM]; ADAPTER_FRAMES], "nothing executed");
+        assert_eq!(wm.map(|e| e.frames), Some(0), "nothing executed");
         assert_eq!(status.decisions_unplannable, k as u64 + 1);
         assert_eq!(
             status.decisions_by_reason[DecisionReason::FallbackUnplannable as usize],
@@ -551,6 +551,6 @@ fn an_unplannable_choice_is_counted_and_not_recorded_as_executed() {
     );
     let d = sink.decisions.last().unwrap();
     assert_eq!(d.reason(), Some(DecisionReason::FallbackDeadline));
-    assert_eq!(wm, [[0.0; STATE_DIM]; ADAPTER_FRAMES]);
+    assert_eq!(wm.map(|e| e.frames), Some(0));
     assert_eq!(status.decisions_unplannable, 3);
 }

@@ -25,6 +25,8 @@ use weaver_decision::alignment::ActionAlignment;
 struct Contexts {
     /// (memory seqs, history seqs, history actions `[n_h][8]`) per decision.
     seen: Vec<(Vec<u64>, Vec<u64>, Vec<f32>)>,
+    /// The chosen candidate's normalised WM actions `[5][8]` per computed decision.
+    chosen_wm: Vec<[[f32; STATE_DIM]; 5]>,
 }
 
 impl DecisionObserver for Contexts {
@@ -33,6 +35,10 @@ impl DecisionObserver for Contexts {
             .computed
             .map(|(job, _)| job.history_actions.clone())
             .unwrap_or_default();
+        if let Some((_, result)) = info.computed {
+            self.chosen_wm
+                .push(result.wm_actions[info.decision.chosen_index as usize]);
+        }
         self.seen.push((
             info.memory_frame_seqs.to_vec(),
             info.history_frame_seqs.to_vec(),
@@ -182,7 +188,6 @@ fn decide_in_trial(
     measured: Option<&[f64; 7]>,
 ) {
     let mut frame = LatentFrame::boxed_zeroed();
-    let mut batch = CandidateBatch::boxed_zeroed();
     for _ in 0..3 {
         seqs.0 += 1;
         tools::sim::synth::fill_frame(
@@ -205,6 +210,19 @@ fn decide_in_trial(
         r.commanded_q = *m;
         planner.on_robot_state(&r, 1, monotonic_ns()).unwrap();
     }
+    decide(planner, sink, seen, seqs, q, 1.0);
+}
+
+/// One decision for a batch on the newest frame, its commands scaled by `chunk_scale`.
+fn decide(
+    planner: &mut Planner<weaver_decision::executor::AdapterExecutor>,
+    sink: &mut LastDecision,
+    seen: &mut Contexts,
+    seqs: &mut (u64, u64, u64),
+    q: &[f64; 7],
+    chunk_scale: f32,
+) {
+    let mut batch = CandidateBatch::boxed_zeroed();
     seqs.1 += 1;
     let now = monotonic_ns();
     tools::sim::synth::fill_batch(
@@ -219,6 +237,7 @@ fn decide_in_trial(
         q,
         9,
     );
+    batch.chunks.iter_mut().for_each(|c| *c *= chunk_scale);
     let before = sink.published;
     planner.on_batch(&batch, 1, now, sink, seen).unwrap();
     while sink.published == before {
@@ -282,4 +301,86 @@ fn a_new_trial_plans_from_its_own_start_not_from_the_earlier_trials_motion() {
         Some(&m3),
     );
     starts_at_rest_at(&sink.last.trajectory, &m3, "trial 3 measured");
+}
+
+/// The normalised WM action of no motion, `(0 − μ_a)/(σ_a + 1e−8)`, read from the norm stats
+/// file the planner's configuration names.
+fn no_motion_from_norm_stats() -> [f32; STATE_DIM] {
+    let config = DaemonConfig::from_file(&tests::assets().join("weaverd-tiny.toml")).unwrap();
+    let text = std::fs::read_to_string(&config.model.norm_stats).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let actions = &v["norm_stats"]["actions"];
+    std::array::from_fn(|c| {
+        let mean = actions["mean"][c].as_f64().unwrap();
+        let std = actions["std"][c].as_f64().unwrap();
+        ((0.0 - mean) / (std + 1e-8)) as f32
+    })
+}
+
+/// Commits a frame of trial 1 captured at `stamp_ns` (waiting until then: frames are never
+/// stamped ahead of their receipt).
+fn commit_at(
+    planner: &mut Planner<weaver_decision::executor::AdapterExecutor>,
+    seqs: &mut (u64, u64, u64),
+    q: &[f64; 7],
+    stamp_ns: u64,
+) {
+    while monotonic_ns() < stamp_ns {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let mut frame = LatentFrame::boxed_zeroed();
+    seqs.0 += 1;
+    tools::sim::synth::fill_frame(&mut frame, Default::default(), 5, seqs.0, stamp_ns, q, 0.0);
+    frame.trial_id = 1;
+    planner.on_frame(&frame, 1, monotonic_ns()).unwrap();
+}
+
+/// With the control-loop plugin's clock, each frame carries the action of the motion it shows,
+/// placed by its capture stamp against the trajectory's activation: a frame captured before
+/// the activation but committed after the publication shows the arm before the new chunk, and
+/// frames after the chunk's 3 executed WM frames show it at rest (the normalised action of no
+/// motion). By commit order the frames after a decision got a₀ … a₄, one slot late here, and
+/// the last two claimed motion the arm never made.
+#[test]
+fn frames_carry_the_executed_action_their_capture_time_shows() {
+    let (mut planner, nh) = planner(ActionAlignment::Reference);
+    assert_eq!(nh, 2);
+    let mut sink = LastDecision::new();
+    let mut seen = Contexts::default();
+    let mut seqs = (0, 0, 0);
+    let q = tools::sim::synth::HOME_Q_RAD;
+    let mut r = RobotState::boxed_zeroed();
+    r.header = MessageHeader::new(MessageKind::RobotState, 1, monotonic_ns());
+    (r.q, r.commanded_q) = (q, q);
+    planner.on_robot_state(&r, 1, monotonic_ns()).unwrap();
+    for _ in 0..3 {
+        commit_at(&mut planner, &mut seqs, &q, monotonic_ns());
+    }
+    // Slow commands: the smoother keeps all 9 targets (3 WM frames) from rest.
+    decide(&mut planner, &mut sink, &mut seen, &mut seqs, &q, 0.05);
+    let activation_ns = sink.last.trajectory.activation_ns;
+    let wm = *seen.chosen_wm.last().unwrap();
+    // Captured just before the activation, committed after the publication.
+    commit_at(&mut planner, &mut seqs, &q, activation_ns - 1_000_000);
+    // Then one frame per 200 ms WM frame of the chunk, and one after it (9 control steps
+    // executed: 3 WM frames).
+    for k in 1..=4u64 {
+        commit_at(&mut planner, &mut seqs, &q, activation_ns + k * 200_000_000);
+    }
+    decide(&mut planner, &mut sink, &mut seen, &mut seqs, &q, 0.05);
+    // Reference slots: the history's actions are those into its 2 frames (the 3rd and 4th
+    // after the activation).
+    let (_, history, actions) = seen.seen.last().unwrap();
+    assert_eq!(history, &vec![seqs.0 - 1, seqs.0]);
+    let no_motion = no_motion_from_norm_stats();
+    assert!(
+        no_motion.iter().any(|x| x.abs() > 1e-3),
+        "vacuous: {no_motion:?}"
+    );
+    assert_eq!(&actions[..STATE_DIM], &wm[2], "the chunk's third WM frame");
+    assert_eq!(
+        &actions[STATE_DIM..],
+        &no_motion,
+        "after the chunk: at rest"
+    );
 }

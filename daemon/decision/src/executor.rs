@@ -10,7 +10,9 @@ use shm_types::limits::{ARM_JOINTS, MAX_CANDIDATES, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::{CandidateBatch, SetpointTrajectory};
 use weaver_limits::limits::PlanningLimits;
 use weaver_limits::safety::TrajectoryLimits;
-use weaver_motion::adapter::{ActionAdapter, AdapterError, AdapterOutput, ChunkView, RawState};
+use weaver_motion::adapter::{
+    ActionAdapter, AdapterError, AdapterOutput, ChunkView, RawState, STEPS_PER_FRAME,
+};
 use weaver_motion::command::{CommandConfig, CommandMode};
 use weaver_motion::planner::SetpointPlanner;
 use weaver_motion::smoothing::{SmoothingConfig, SmoothingError};
@@ -169,6 +171,32 @@ impl From<AdapterError> for ExecuteError {
     }
 }
 
+/// How the frames that follow a published decision relate to its execution: what the context's
+/// action history needs to label them (see the daemon's `planner::executed`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExecutionClock {
+    /// Trajectory time of one WM frame of a chunk, 3 control steps [ns].
+    pub frame_period_ns: u64,
+    /// The normalised WM action `[8]` of a frame in which the arm did not move.
+    pub no_motion: [f32; STATE_DIM],
+    /// The robot is a lockstep simulation: it publishes the frames of each executed chunk in
+    /// order after the decision, stamped by wall clock, which says nothing of the trajectory's
+    /// time. With the control-loop plugin (false) a frame's capture stamp places it on the
+    /// trajectory's clock.
+    pub lockstep: bool,
+}
+
+impl Default for ExecutionClock {
+    /// The 15 Hz control step, zeros for no motion (an executor without norm stats), real clock.
+    fn default() -> Self {
+        Self {
+            frame_period_ns: 3 * default_control_step(),
+            no_motion: [0.0; STATE_DIM],
+            lockstep: false,
+        }
+    }
+}
+
 /// Converts a chosen candidate into what is executed and remembered.
 pub trait ChunkExecutor {
     /// Normalised WM actions `[5][8]` of `candidate`, starting from the raw `start_state`.
@@ -181,9 +209,10 @@ pub trait ChunkExecutor {
     ) -> Result<(), ExecuteError>;
 
     /// Setpoints for executing `candidate`, activated at `activation_ns`, continuous with the
-    /// previously issued trajectory. An error when none could be planned, or only a stop that
-    /// keeps none of the candidate's targets ([`ExecuteError::NoTargetKept`]): the candidate
-    /// is then not executed (the caller sends a hold).
+    /// previously issued trajectory; returns how many of the chunk's control steps it executes
+    /// (the targets kept). An error when none could be planned, or only a stop that keeps none
+    /// of the candidate's targets ([`ExecuteError::NoTargetKept`]): the candidate is then not
+    /// executed (the caller sends a hold).
     fn trajectory(
         &mut self,
         batch: &CandidateBatch,
@@ -191,7 +220,12 @@ pub trait ChunkExecutor {
         start_state: &[f32; STATE_DIM],
         activation_ns: u64,
         out: &mut SetpointTrajectory,
-    ) -> Result<(), ExecuteError>;
+    ) -> Result<usize, ExecuteError>;
+
+    /// How frames relate to this executor's trajectories (fixed for its life).
+    fn execution_clock(&self) -> ExecutionClock {
+        ExecutionClock::default()
+    }
 
     /// A trajectory that holds the current commanded position from `activation_ns` (used when
     /// the batch itself is unusable).
@@ -241,6 +275,8 @@ pub struct AdapterExecutor {
     adapted: AdapterOutput,
     follow_adapter: bool,
     setpoints: SetpointPlanner,
+    /// `[adapter] simulated_clock`: see [`ExecutionClock::lockstep`].
+    lockstep: bool,
 }
 
 impl AdapterExecutor {
@@ -250,7 +286,14 @@ impl AdapterExecutor {
             adapted: AdapterOutput::default(),
             follow_adapter,
             setpoints,
+            lockstep: false,
         }
+    }
+
+    /// The robot is a lockstep simulation (see [`ExecutionClock::lockstep`]).
+    pub fn lockstep(mut self, lockstep: bool) -> Self {
+        self.lockstep = lockstep;
+        self
     }
 
     /// The executor of an `[adapter]` section with the norm stats at `norm_stats` (adapter,
@@ -285,7 +328,7 @@ impl AdapterExecutor {
             },
         )
         .map_err(|e| ExecutorError::Smoothing(e.to_string()))?;
-        Ok(Self::new(adapter, follow_adapter, setpoints))
+        Ok(Self::new(adapter, follow_adapter, setpoints).lockstep(a.simulated_clock))
     }
 
     /// Adapts the candidates of `chunks` from `start_state` into `self.adapted`.
@@ -358,7 +401,7 @@ impl ChunkExecutor for AdapterExecutor {
         start_state: &[f32; STATE_DIM],
         activation_ns: u64,
         out: &mut SetpointTrajectory,
-    ) -> Result<(), ExecuteError> {
+    ) -> Result<usize, ExecuteError> {
         // The chosen candidate alone, as in `wm_actions`: the adapter converts each candidate
         // independently, so this is what converting all B gave for it, at 1/B of the cost on
         // the I/O thread.
@@ -379,7 +422,20 @@ impl ChunkExecutor for AdapterExecutor {
                 n_targets: report.targets_dropped,
             });
         }
-        Ok(())
+        Ok(report.targets_used)
+    }
+
+    fn execution_clock(&self) -> ExecutionClock {
+        ExecutionClock {
+            frame_period_ns: self
+                .setpoints
+                .generator()
+                .config()
+                .control_step_ns
+                .saturating_mul(STEPS_PER_FRAME as u64),
+            no_motion: self.adapter.norm_stats().no_motion_action_norm(),
+            lockstep: self.lockstep,
+        }
     }
 
     fn hold(

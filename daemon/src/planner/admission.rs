@@ -127,10 +127,12 @@ impl<E: ChunkExecutor> Planner<E> {
             }
             _ => {
                 let start = self.start_state();
-                self.outbox
+                let executed = self
+                    .outbox
                     .publish_rejection(batch, start, cx, &mut self.status);
-                self.ring
-                    .start_executing(self.ring.generation(), &Default::default());
+                if let Some(execution) = executed {
+                    self.ring.start_executing(self.ring.generation(), execution);
+                }
             }
         }
     }

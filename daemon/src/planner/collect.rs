@@ -100,7 +100,7 @@ impl<E: ChunkExecutor> Planner<E> {
                     self.status.late_results += 1;
                     self.outbox.record_late(answer, cx.observer);
                 } else {
-                    executed = Some(self.outbox.publish_candidate(answer, cx, &mut self.status));
+                    executed = self.outbox.publish_candidate(answer, cx, &mut self.status);
                 }
             }
             Err(error) if !flight.published => {
@@ -111,12 +111,12 @@ impl<E: ChunkExecutor> Planner<E> {
                 };
                 let mut answer = Answer { reason, ..answer };
                 answer.provenance.computed = None;
-                executed = Some(self.outbox.publish_candidate(answer, cx, &mut self.status));
+                executed = self.outbox.publish_candidate(answer, cx, &mut self.status);
             }
             Err(_) => {}
         }
-        if let Some(wm) = executed {
-            self.ring.start_executing(flight.generation, &wm);
+        if let Some(execution) = executed {
+            self.ring.start_executing(flight.generation, execution);
         }
         self.compute.release();
         self.in_flight = None;

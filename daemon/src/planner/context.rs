@@ -4,7 +4,11 @@
 use shm_types::limits::STATE_DIM;
 use shm_types::LatentFrame;
 
-use weaver_decision::layout::{PlanLayout, ADAPTER_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
+use shm_types::RobotState;
+use weaver_decision::executor::ExecutionClock;
+use weaver_decision::layout::{PlanLayout, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
+
+use super::executed::{ExecutedActions, Execution};
 
 /// One committed frame as the model consumes it.
 #[derive(Debug, Clone)]
@@ -15,7 +19,7 @@ struct RingFrame {
     latents: Vec<f32>,
     /// Raw state: 7 joints [rad] + gripper closedness.
     raw_state: [f32; STATE_DIM],
-    /// The normalised WM action that led into this frame (zeros before any executed decision).
+    /// The normalised WM action that led into this frame (see [`super::executed`]).
     action_in: [f32; STATE_DIM],
 }
 
@@ -30,20 +34,13 @@ pub enum ContextError {
     FrameTooOld { frame_seq: u64, age_ns: u64 },
 }
 
-/// The chosen candidate's WM actions, appended to the history as its frames are committed.
-#[derive(Debug, Clone, Copy)]
-struct ExecutingPlan {
-    actions: [[f32; STATE_DIM]; ADAPTER_FRAMES],
-    next: usize,
-}
-
 /// Preallocated ring of the last `capacity` committed frames (absolute index = commit count).
 pub struct FrameRing {
     layout: PlanLayout,
     frames: Vec<RingFrame>,
     /// Frames committed since start (R's length in the reference).
     committed: u64,
-    executing: Option<ExecutingPlan>,
+    executed: ExecutedActions,
     /// `trial_id` of the committed frames.
     trial_id: u64,
     /// Trials started since start (bumped at every reset): a plan chosen in an earlier trial is
@@ -79,8 +76,9 @@ impl FrameRing {
             .next_power_of_two()
     }
 
-    /// A ring big enough for the memory span (M · t_mem frames back) plus slack.
-    pub fn new(layout: PlanLayout) -> Self {
+    /// A ring big enough for the memory span (M · t_mem frames back) plus slack, labelling
+    /// frames with the executed actions on `clock`.
+    pub fn new(layout: PlanLayout, clock: ExecutionClock) -> Self {
         let capacity = Self::capacity_for(layout);
         let frame = RingFrame {
             seq: 0,
@@ -93,7 +91,7 @@ impl FrameRing {
             layout,
             frames: vec![frame; capacity],
             committed: 0,
-            executing: None,
+            executed: ExecutedActions::new(clock),
             trial_id: 0,
             generation: 0,
         }
@@ -119,13 +117,13 @@ impl FrameRing {
     }
 
     /// Commits a validated frame (layout already checked). Appends the executed action that led
-    /// into it: the next WM action of the executing plan, or zeros when none is executing.
+    /// into it ([`ExecutedActions::action_into`] at its capture stamp).
     /// A frame of another trial first resets the ring (the reference's per-trial reset of its frame
     /// list, history deque, history actions and memory).
     pub fn commit(&mut self, frame: &LatentFrame) -> Commit {
         let outcome = if self.committed > 0 && frame.trial_id != self.trial_id {
             self.committed = 0;
-            self.executing = None;
+            self.executed.reset();
             self.generation += 1;
             Commit::NewTrial
         } else {
@@ -134,13 +132,7 @@ impl FrameRing {
         self.trial_id = frame.trial_id;
         let n = self.layout.frame_latents();
         let len = self.frames.len() as u64;
-        let action_in = match &mut self.executing {
-            Some(plan) if plan.next < ADAPTER_FRAMES => {
-                plan.next += 1;
-                plan.actions[plan.next - 1]
-            }
-            _ => [0.0; STATE_DIM],
-        };
+        let action_in = self.executed.action_into(frame.header.stamp_ns);
         let slot = &mut self.frames[(self.committed % len) as usize];
         slot.seq = frame.header.seq;
         slot.stamp_ns = frame.header.stamp_ns;
@@ -151,21 +143,19 @@ impl FrameRing {
         outcome
     }
 
-    /// Starts attributing the chosen candidate's normalised WM actions `[5][8]` to the frames
-    /// committed from now on (the reference appends index (c−1)//3 at each commit). A plan for a
-    /// batch received in an earlier trial (`generation` ≠ the current one) is ignored.
-    pub fn start_executing(
-        &mut self,
-        generation: u64,
-        actions: &[[f32; STATE_DIM]; ADAPTER_FRAMES],
-    ) {
+    /// A published decision's execution labels the frames that show it (the reference appends
+    /// index (c−1)//3 at each commit). One for a batch received in an earlier trial
+    /// (`generation` ≠ the current one) is ignored.
+    pub fn start_executing(&mut self, generation: u64, execution: Execution) {
         if generation != self.generation {
             return;
         }
-        self.executing = Some(ExecutingPlan {
-            actions: *actions,
-            next: 0,
-        });
+        self.executed.start(execution);
+    }
+
+    /// A validated robot state: what the plugin refused executes nothing.
+    pub fn on_robot_state(&mut self, r: &RobotState) {
+        self.executed.on_robot_state(r);
     }
 
     /// Selects the context for a batch conditioned on frame `frame_seq`.
@@ -253,6 +243,15 @@ mod tests {
         }
     }
 
+    /// Frames labelled in commit order (the stamps of these tests say nothing of the motion).
+    fn lockstep() -> ExecutionClock {
+        ExecutionClock {
+            lockstep: true,
+            no_motion: [-7.0; STATE_DIM],
+            ..ExecutionClock::default()
+        }
+    }
+
     fn frame(seq: u64, stamp_ns: u64) -> Box<LatentFrame> {
         let mut f = LatentFrame::boxed_zeroed();
         f.header = MessageHeader::new(MessageKind::LatentFrame, seq, stamp_ns);
@@ -265,7 +264,7 @@ mod tests {
 
     #[test]
     fn start_of_trial_clamps_everything_to_the_first_frame() {
-        let mut ring = FrameRing::new(layout());
+        let mut ring = FrameRing::new(layout(), lockstep());
         ring.commit(&frame(7, 100));
         let s = ring.select(7, 100, u64::MAX).unwrap();
         assert_eq!(&s.memory[..6], &[0; 6]);
@@ -275,7 +274,7 @@ mod tests {
 
     #[test]
     fn memory_offsets_follow_the_deploy_convention() {
-        let mut ring = FrameRing::new(layout());
+        let mut ring = FrameRing::new(layout(), lockstep());
         for i in 0..40u64 {
             ring.commit(&frame(i + 1, i));
         }
@@ -291,7 +290,7 @@ mod tests {
 
     #[test]
     fn unknown_old_and_missing_frames_are_typed_errors() {
-        let mut ring = FrameRing::new(layout());
+        let mut ring = FrameRing::new(layout(), lockstep());
         assert_eq!(ring.select(1, 0, u64::MAX), Err(ContextError::NoFrames));
         ring.commit(&frame(5, 1_000));
         assert_eq!(
@@ -307,21 +306,28 @@ mod tests {
         );
     }
 
+    fn execution(first: f32, frames: usize) -> Execution {
+        let mut e = Execution::nothing(0, 1);
+        for (k, a) in e.actions.iter_mut().enumerate() {
+            a[0] = first + k as f32;
+        }
+        e.frames = frames;
+        e
+    }
+
     #[test]
     fn executed_actions_follow_the_chosen_candidate_frame_by_frame() {
-        let mut ring = FrameRing::new(layout());
+        let mut ring = FrameRing::new(layout(), lockstep());
         ring.commit(&frame(1, 0));
-        let mut plan = [[0.0; STATE_DIM]; ADAPTER_FRAMES];
-        for (k, a) in plan.iter_mut().enumerate() {
-            a[0] = k as f32 + 1.0;
-        }
-        ring.start_executing(ring.generation(), &plan);
+        // 9 control steps executed: 3 of the chunk's 5 WM frames.
+        ring.start_executing(ring.generation(), execution(1.0, Execution::frames_of(9)));
         for seq in 2..=8 {
             ring.commit(&frame(seq, 0));
         }
         let firsts: Vec<f32> = (0..8).map(|i| ring.action_in(i)[0]).collect();
-        // Frame 0 precedes the plan; frames 1..=5 carry actions 1..=5; after the plan, zeros.
-        assert_eq!(firsts, vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 0.0, 0.0]);
+        // Frame 0 precedes the plan (trial start: zeros); frames 1..=3 carry actions 1..=3; the
+        // arm is at rest after them: the normalised action of no motion, not the mean action 0.
+        assert_eq!(firsts, vec![0.0, 1.0, 2.0, 3.0, -7.0, -7.0, -7.0, -7.0]);
     }
 
     fn trial_frame(seq: u64, trial: u64) -> Box<LatentFrame> {
@@ -333,17 +339,15 @@ mod tests {
 
     #[test]
     fn a_new_trial_forgets_every_earlier_frame_and_action() {
-        let mut ring = FrameRing::new(layout());
+        let mut ring = FrameRing::new(layout(), lockstep());
         for seq in 1..=20 {
             assert_eq!(ring.commit(&trial_frame(seq, 1)), Commit::Appended);
         }
         let old = ring.generation();
-        let mut plan = [[0.0; STATE_DIM]; ADAPTER_FRAMES];
-        plan[0][0] = 9.0;
-        ring.start_executing(old, &plan);
+        ring.start_executing(old, execution(9.0, 3));
         assert_eq!(ring.commit(&trial_frame(21, 2)), Commit::NewTrial);
         // A plan chosen for a batch of trial 1 that completes now must not leak into trial 2.
-        ring.start_executing(old, &plan);
+        ring.start_executing(old, execution(9.0, 3));
         assert_eq!(ring.commit(&trial_frame(22, 2)), Commit::Appended);
         assert_eq!(ring.committed(), 2);
         let s = ring.select(22, 0, u64::MAX).unwrap();

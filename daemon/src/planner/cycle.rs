@@ -145,7 +145,7 @@ impl<E: ChunkExecutor> Planner<E> {
         status.state = DaemonState::WaitingForContext as u32;
         status.started_ns = now_ns;
         Self {
-            ring: FrameRing::new(layout),
+            ring: FrameRing::new(layout, executor.execution_clock()),
             task: vec![0.0; layout.task_dim],
             layout,
             outbox: Outbox::new(executor, settings.stamp, settings.margin_ns),
@@ -313,11 +313,13 @@ impl<E: ChunkExecutor> Planner<E> {
         cx: &mut DecisionContext<'_>,
     ) {
         let start = self.start_state();
-        let wm = self.outbox.publish_candidate(
+        let executed = self.outbox.publish_candidate(
             Answer::candidate_zero(batch, received_ns, reason, start),
             cx,
             &mut self.status,
         );
-        self.ring.start_executing(generation, &wm);
+        if let Some(execution) = executed {
+            self.ring.start_executing(generation, execution);
+        }
     }
 }

@@ -85,8 +85,9 @@ impl<E: ChunkExecutor> Planner<E> {
                 start,
             )
         };
-        let wm = self.outbox.publish_candidate(answer, cx, &mut self.status);
-        self.ring.start_executing(flight.generation, &wm);
+        if let Some(execution) = self.outbox.publish_candidate(answer, cx, &mut self.status) {
+            self.ring.start_executing(flight.generation, execution);
+        }
         if let Some(f) = &mut self.in_flight {
             f.published = true;
             f.deadline_cancel_ns = Some(cx.now_ns);

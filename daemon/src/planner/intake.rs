@@ -177,6 +177,7 @@ impl<E: ChunkExecutor> Planner<E> {
         }
         self.robot = Some(*state);
         self.outbox.on_robot_state(state);
+        self.ring.on_robot_state(state);
         self.status.robot_states_received += 1;
         Ok(())
     }

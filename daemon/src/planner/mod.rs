@@ -15,6 +15,7 @@ pub mod context;
 pub mod cuda;
 pub mod cycle;
 mod deadline;
+pub mod executed;
 pub mod handoff;
 pub mod intake;
 pub mod outbox;

@@ -9,6 +9,7 @@ use weaver_limits::safety::{TrajectoryLimits, TrajectoryRefusal};
 
 use super::activation::ActivationLead;
 use super::backend::{PlanJob, PlanResult};
+use super::executed::Execution;
 use super::rejoin::RejoinLog;
 use super::scheduler::{decision_seed, PublishReserve};
 use super::self_check::{JoinBase, Replan, SelfCheck};
@@ -228,13 +229,14 @@ impl<E: ChunkExecutor> Outbox<E> {
     }
 
     /// Publishes the execution of `answer.chosen` (model choice or candidate-0 fallback).
-    /// Returns the WM actions of what is executed (for the context's action history).
+    /// Returns what the published trajectory executes, for the context's action history (`None`
+    /// when the decision carries no setpoints: the plugin goes on with what it does).
     pub fn publish_candidate(
         &mut self,
         answer: Answer<'_>,
         cx: &mut DecisionContext<'_>,
         status: &mut Status,
-    ) -> [[f32; STATE_DIM]; ADAPTER_FRAMES] {
+    ) -> Option<Execution> {
         let Answer {
             batch,
             received_ns,
@@ -265,16 +267,20 @@ impl<E: ChunkExecutor> Outbox<E> {
         let activation_ns = self.activation_ns(began_ns);
         let start_state = start_state.map(|s| self.plan_from(s));
         let mut executed = true;
+        let mut control_steps = 0;
         match start_state {
             Some(s) => {
                 let d = &mut *self.decision;
-                if let Err(e) =
-                    self.executor
-                        .trajectory(batch, chosen, &s, activation_ns, &mut d.trajectory)
+                match self
+                    .executor
+                    .trajectory(batch, chosen, &s, activation_ns, &mut d.trajectory)
                 {
-                    self.executor.hold(&s, activation_ns, &mut d.trajectory);
-                    self.unplannable(&e, status);
-                    executed = false;
+                    Ok(steps) => control_steps = steps,
+                    Err(e) => {
+                        self.executor.hold(&s, activation_ns, &mut d.trajectory);
+                        self.unplannable(&e, status);
+                        executed = false;
+                    }
                 }
                 self.executor_fresh = false;
             }
@@ -287,11 +293,23 @@ impl<E: ChunkExecutor> Outbox<E> {
             None => Path::Cheap,
         };
         let began = Began { ns: began_ns, path };
-        match self.send(batch, start_state, provenance, began, cx, status) {
-            SendOutcome::AsBuilt if executed => wm,
-            // Nothing of the candidate is executed.
-            SendOutcome::AsBuilt | SendOutcome::SelfRefused => [[0.0; STATE_DIM]; ADAPTER_FRAMES],
-        }
+        let outcome = self.send(batch, start_state, provenance, began, cx, status);
+        start_state?;
+        let seq = self.decision.header.seq;
+        // The trajectory's own activation (the executor places it on the plugin's grid).
+        let activation_ns = self.decision.trajectory.activation_ns;
+        Some(match outcome {
+            SendOutcome::AsBuilt if executed => Execution {
+                actions: wm,
+                frames: Execution::frames_of(control_steps),
+                activation_ns,
+                decision_seq: seq,
+            },
+            // Nothing of the candidate is executed: a hold went out.
+            SendOutcome::AsBuilt | SendOutcome::SelfRefused => {
+                Execution::nothing(activation_ns, seq)
+            }
+        })
     }
 
     /// The candidate's trajectory could not be planned and a hold replaces it: counted, logged
@@ -323,13 +341,15 @@ impl<E: ChunkExecutor> Outbox<E> {
 
     /// Publishes a hold for a batch that failed validation (the error itself is counted and
     /// logged by the I/O thread through `IoObserver::on_rejection`).
+    /// Returns the hold's execution for the history (`None` without setpoints, as in
+    /// [`Self::publish_candidate`]).
     pub fn publish_rejection(
         &mut self,
         batch: &CandidateBatch,
         start_state: Option<[f32; STATE_DIM]>,
         cx: &mut DecisionContext<'_>,
         status: &mut Status,
-    ) {
+    ) -> Option<Execution> {
         // A rejected batch is answered in the call that received it.
         let began_ns = cx.sink.now_ns();
         self.begin(batch, cx.now_ns, DecisionReason::FallbackInvalidInput, 0);
@@ -348,6 +368,11 @@ impl<E: ChunkExecutor> Outbox<E> {
             path: Path::Cheap,
         };
         self.send(batch, start_state, Provenance::NONE, began, cx, status);
+        start_state?;
+        Some(Execution::nothing(
+            self.decision.trajectory.activation_ns,
+            self.decision.header.seq,
+        ))
     }
 
     /// Answers a batch without executing anything: a decision that carries no setpoints (the

@@ -32,6 +32,18 @@ use weaver_limits::safety::{
     TrajectoryLimits, TrajectoryRefusal,
 };
 
+/// Refusals the plugin counted since `seen` (`RobotState.refusals` of the previous state; `None`
+/// before the first, which counts none). A plugin that opened again counts from zero.
+pub(super) fn new_refusals(seen: Option<u64>, refusals: u64) -> u64 {
+    seen.map_or(0, |n| {
+        if refusals >= n {
+            refusals - n
+        } else {
+            refusals
+        }
+    })
+}
+
 /// `RobotState.plugin_status` codes the rule reads (`adapters::PluginStatus`, the
 /// `WEAVER_PLUGIN_*` codes of weaver_plugin.h; the daemon does not link the plugin).
 pub mod plugin_status {
@@ -184,14 +196,7 @@ impl SelfCheck {
     pub fn on_robot_state(&mut self, r: &RobotState) -> Replan {
         self.rest_q = Some(*start_joints(r));
         self.rest = Some(start_state(r));
-        // A plugin that opened again counts from zero.
-        let new_refusals = self.refusals_seen.map_or(0, |n| {
-            if r.refusals >= n {
-                r.refusals - n
-            } else {
-                r.refusals
-            }
-        });
+        let new_refusals = new_refusals(self.refusals_seen, r.refusals);
         self.refusals_seen = Some(r.refusals);
         if r.active_decision_seq != 0 {
             self.seen_active = r.active_decision_seq;

@@ -167,7 +167,7 @@ impl ChunkExecutor for RecordingExecutor {
         start: &[f32; STATE_DIM],
         activation_ns: u64,
         out: &mut SetpointTrajectory,
-    ) -> Result<(), ExecuteError> {
+    ) -> Result<usize, ExecuteError> {
         self.trajectories += 1;
         out.activation_ns = self.on_grid(activation_ns);
         out.period_ns = Self::PERIOD_NS;
@@ -179,7 +179,7 @@ impl ChunkExecutor for RecordingExecutor {
             }
             out.velocities[k * 8..(k + 1) * 8].fill(0.0);
         }
-        Ok(())
+        Ok(9)
     }
     fn hold(&mut self, start: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
         self.holds += 1;

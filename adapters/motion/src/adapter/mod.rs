@@ -20,8 +20,6 @@ pub use error::AdapterError;
 pub use norm_stats::NormStats;
 pub use weights::{AdapterMlp, CHUNK_STEPS, HIDDEN_DIM, INPUT_DIM, OUTPUT_DIM};
 
-use norm_stats::STD_EPS;
-
 /// World-model frames derived from one chunk: control steps 3, 6, 9, 12, 15 (5 Hz).
 pub const WM_FRAMES: usize = 5;
 /// Control steps per world-model frame.
@@ -351,10 +349,8 @@ impl ActionAdapter {
                 let a = s[c] - prev[c];
                 out.wm_states[base + c] = s[c];
                 out.wm_actions[base + c] = a;
-                out.wm_states_norm[base + c] =
-                    ((s[c] - n.state_mean[c]) / (n.state_std[c] + STD_EPS)) as f32;
-                out.wm_actions_norm[base + c] =
-                    ((a - n.action_mean[c]) / (n.action_std[c] + STD_EPS)) as f32;
+                out.wm_states_norm[base + c] = n.state_norm(c, s[c]);
+                out.wm_actions_norm[base + c] = n.action_norm(c, a);
             }
             prev = s;
         }

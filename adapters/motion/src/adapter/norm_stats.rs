@@ -20,6 +20,22 @@ pub struct NormStats {
 }
 
 impl NormStats {
+    /// Normalised WM state component `c` of `x`.
+    pub fn state_norm(&self, c: usize, x: f64) -> f32 {
+        ((x - self.state_mean[c]) / (self.state_std[c] + STD_EPS)) as f32
+    }
+
+    /// Normalised WM action component `c` of the 5 Hz delta `a`.
+    pub fn action_norm(&self, c: usize, a: f64) -> f32 {
+        ((a - self.action_mean[c]) / (self.action_std[c] + STD_EPS)) as f32
+    }
+
+    /// The normalised WM action `[8]` of a frame in which nothing moved: `−μ/(σ + 1e−8)`, not 0
+    /// (which is the mean action).
+    pub fn no_motion_action_norm(&self) -> [f32; STATE_DIM] {
+        std::array::from_fn(|c| self.action_norm(c, 0.0))
+    }
+
     /// Identity normalisation (mean 0, std 1); the §7.3 golden vector uses it.
     pub fn identity() -> Self {
         Self {
