@@ -14,6 +14,7 @@
 //! [`imagine_aligned`], which then also returns the imagined states); its advantages must equal
 //! the planner's bit for bit, which the diagnostic checks for every decision.
 
+pub mod ranking;
 mod rig;
 
 use std::path::Path;
@@ -412,6 +413,22 @@ pub fn run(demo: &ReachDemo) -> Result<(DiagnosisSummary, Vec<DecisionDiagnosis>
         episodes: demo.episodes,
         ..Default::default()
     };
+    summary.reached = each_decision(&mut rig, demo, |rig, ep, seed, trial_id| {
+        out.push(diagnose_decision(rig, ep, seed, trial_id, &mut summary)?);
+        Ok(())
+    })?;
+    summarise(&mut summary, &out);
+    Ok((summary, out))
+}
+
+/// Runs `demo`'s episodes through `rig`, calling `decide` for every decision (which must plan
+/// and execute it); returns how many episodes reached the object.
+fn each_decision(
+    rig: &mut Rig,
+    demo: &ReachDemo,
+    mut decide: impl FnMut(&mut Rig, &mut Episode, u64, u64) -> Result<(), String>,
+) -> Result<usize, String> {
+    let mut reached = 0;
     for e in 0..demo.episodes {
         let seed = demo.seed + e as u64;
         let trial_id = e as u64 + 1;
@@ -420,22 +437,15 @@ pub fn run(demo: &ReachDemo) -> Result<(DiagnosisSummary, Vec<DecisionDiagnosis>
         rig.send_frame(&mut ep, trial_id)?;
         rig.send_robot_state(&ep, &[0.0; ARM_JOINTS], monotonic_ns())?;
         while !ep.done() {
-            out.push(diagnose_decision(
-                &mut rig,
-                &mut ep,
-                seed,
-                trial_id,
-                &mut summary,
-            )?);
+            decide(rig, &mut ep, seed, trial_id)?;
         }
         if ep.outcome.is_some_and(|o| o.reached()) {
-            summary.reached += 1;
+            reached += 1;
         }
-        eprint!("\rdiagnose: episode {}/{}", e + 1, demo.episodes);
+        eprint!("\rreach: episode {}/{}", e + 1, demo.episodes);
     }
     eprintln!();
-    summarise(&mut summary, &out);
-    Ok((summary, out))
+    Ok(reached)
 }
 
 fn summarise(s: &mut DiagnosisSummary, out: &[DecisionDiagnosis]) {
