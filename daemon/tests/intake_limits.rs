@@ -313,3 +313,33 @@ fn a_frame_stamped_longer_ago_than_the_frame_age_or_not_newer_is_refused_and_cou
     h.batch(&batch(1, 4, 2, 5 * SECOND), 1).unwrap();
     assert_eq!(h.until_decisions(1).reason(), Some(DecisionReason::Best));
 }
+
+// A robot state not stamped later than the last accepted one was refused (`stale_stamp`) only
+// after its seq had been recorded: the same port's next state, with that seq and a good stamp,
+// was then refused as a `sequence_regression`, and a plugin that re-sends after a clock
+// correction lost a fresh state to it. Checked before the seq is recorded, as for frames.
+#[test]
+fn a_stale_robot_state_does_not_use_up_its_seq() {
+    let mut h = Harness::new();
+    h.context(2);
+    let t = now();
+    let mut r = robot_state(1);
+    r.header.stamp_ns = t;
+    h.planner.on_robot_state(&r, 1, t).unwrap();
+    for stamp_ns in [t, t - 1] {
+        let mut stale = robot_state(2);
+        stale.header.stamp_ns = stamp_ns;
+        assert_eq!(
+            h.planner.on_robot_state(&stale, 1, t),
+            Err(ValidationError::StaleStamp {
+                previous_ns: t,
+                found_ns: stamp_ns
+            })
+        );
+    }
+    assert_eq!(h.planner.status().robot_states_rejected, 2);
+    // Seq 2 with a newer stamp: accepted, nothing skipped or repeated.
+    assert_eq!(h.planner.on_robot_state(&robot_state(2), 1, now()), Ok(()));
+    let s = h.planner.status();
+    assert_eq!((s.robot_states_received, s.robot_states_rejected), (2, 2));
+}

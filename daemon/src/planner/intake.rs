@@ -169,6 +169,8 @@ impl<E: ChunkExecutor> Planner<E> {
             // (found by the mutation fuzzer).
             .and_then(|_| check_measured(state.q, state.gripper, "q", ("gripper", 0)))
             .and_then(|_| check_commanded(state))
+            // Checked before the seq is recorded, recorded after: a stale state uses up neither.
+            .and_then(|_| self.robot_stamp.check(state.header.stamp_ns))
             .and_then(|_| self.robot_seq.accept(origin, state.header.seq))
             .and_then(|_| self.robot_stamp.accept(state.header.stamp_ns));
         if let Err(e) = checked {
