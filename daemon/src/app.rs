@@ -132,6 +132,7 @@ impl Loaded {
         PlannerSettings {
             margin_ns: (p.deadline_margin_ms * 1e6) as u64,
             max_frame_age_ns: (p.max_frame_age_ms * 1e6) as u64,
+            max_robot_state_age_ns: (p.max_robot_state_age_ms * 1e6) as u64,
             max_deadline_ahead_ns: (p.max_deadline_ahead_ms * 1e6) as u64,
             advantage_threshold: p.advantage_threshold,
             allow_degrade: p.allow_degrade,

@@ -144,6 +144,7 @@ fn finite_weights_whose_scores_overflow_are_refused_at_warm_up_and_never_produce
     let settings = PlannerSettings {
         margin_ns: 5_000_000,
         max_frame_age_ns: 60_000_000_000,
+        max_robot_state_age_ns: 60_000_000_000,
         max_deadline_ahead_ns: 120_000_000_000,
         advantage_threshold: None,
         allow_degrade: false,

@@ -301,7 +301,9 @@ enum DecisionReason
    */
   DecisionReason_FallbackInvalidInput = 2,
   /**
-   * No usable context (unknown or too old frame, no frames yet): candidate 0.
+   * No usable context (unknown or too old frame, no frames yet): candidate 0. Or the newest
+   * robot state is older than the daemon's `max_robot_state_age`: **nothing is executed** (no
+   * setpoints) until robot states arrive again.
    */
   DecisionReason_FallbackNoContext = 3,
   /**
@@ -856,6 +858,13 @@ typedef struct Status {
    * reason `fallback_unplannable`, candidate 0, and no WM actions in the history. v4.
    */
   uint64_t decisions_unplannable;
+  /**
+   * Decisions built while the newest robot state was older than the daemon's
+   * `max_robot_state_age` (the control loop stopped publishing, or its stream broke): they
+   * carry no setpoints, and a batch that would have been planned is answered
+   * `fallback_no_context`. Nothing is planned from a state that old, nor from a frame's. v4.
+   */
+  uint64_t decisions_robot_state_too_old;
 } Status;
 
 

@@ -22,7 +22,9 @@ pub enum DecisionReason {
     FallbackDeadline = 1,
     /// The batch (or the context it refers to) failed validation: candidate 0.
     FallbackInvalidInput = 2,
-    /// No usable context (unknown or too old frame, no frames yet): candidate 0.
+    /// No usable context (unknown or too old frame, no frames yet): candidate 0. Or the newest
+    /// robot state is older than the daemon's `max_robot_state_age`: **nothing is executed** (no
+    /// setpoints) until robot states arrive again.
     FallbackNoContext = 3,
     /// Best advantage did not beat candidate 0's by the configured margin: candidate 0.
     FallbackLowAdvantage = 4,

@@ -76,7 +76,8 @@ pub enum ValidationError {
         now_ns: u64,
     },
     /// `header.stamp_ns` lies further back than the receiver's configured age limit on receipt:
-    /// content that can no longer be used (a frame older than the daemon's `max_frame_age`).
+    /// content that can no longer be used (a frame older than the daemon's `max_frame_age`, a
+    /// robot state older than its `max_robot_state_age`).
     StampTooOld {
         /// The message's stamp [ns].
         stamp_ns: u64,

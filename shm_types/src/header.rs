@@ -83,6 +83,25 @@ impl MessageHeader {
         }
         Ok(())
     }
+
+    /// Refuses a stamp more than `max_age_ns` before `now_ns` ([`validate_age`]).
+    pub fn validate_age(&self, now_ns: u64, max_age_ns: u64) -> Result<(), ValidationError> {
+        validate_age(self.stamp_ns, now_ns, max_age_ns)
+    }
+}
+
+/// The receiver's age rule: content stamped `stamp_ns` is too old at `now_ns` once more than
+/// `max_age_ns` lie between them (exactly `max_age_ns` is still accepted). One rule for a frame or
+/// a robot state on receipt and for the newest one when a batch is planned from it.
+pub fn validate_age(stamp_ns: u64, now_ns: u64, max_age_ns: u64) -> Result<(), ValidationError> {
+    if now_ns.saturating_sub(stamp_ns) > max_age_ns {
+        return Err(ValidationError::StampTooOld {
+            stamp_ns,
+            now_ns,
+            max_age_ns,
+        });
+    }
+    Ok(())
 }
 
 /// Tracks the last accepted sequence number of one stream and rejects regressions.

@@ -120,9 +120,14 @@ pub struct Status {
     /// from the start state, or kept none of the chunk's targets): published as a hold with
     /// reason `fallback_unplannable`, candidate 0, and no WM actions in the history. v4.
     pub decisions_unplannable: u64,
+    /// Decisions built while the newest robot state was older than the daemon's
+    /// `max_robot_state_age` (the control loop stopped publishing, or its stream broke): they
+    /// carry no setpoints, and a batch that would have been planned is answered
+    /// `fallback_no_context`. Nothing is planned from a state that old, nor from a frame's. v4.
+    pub decisions_robot_state_too_old: u64,
 }
 
-crate::assert_layout!(Status, size = 344, align = 8);
+crate::assert_layout!(Status, size = 352, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
 unsafe impl PlainData for Status {}
 // SAFETY: as above; the layout tests check it against the C header.

@@ -143,6 +143,7 @@ fn warm_cycles_allocate_nothing(alignment: ActionAlignment) {
     let settings = PlannerSettings {
         margin_ns: MARGIN_NS,
         max_frame_age_ns: u64::MAX / 4,
+        max_robot_state_age_ns: u64::MAX / 4,
         max_deadline_ahead_ns: 120_000_000_000,
         advantage_threshold: None,
         // Degrading on: the tight batches take the fitted and the anytime paths.

@@ -55,6 +55,7 @@ fn planner(
     let settings = PlannerSettings {
         margin_ns: 5_000_000,
         max_frame_age_ns: u64::MAX / 4,
+        max_robot_state_age_ns: u64::MAX / 4,
         max_deadline_ahead_ns: 60_000_000_000,
         advantage_threshold: None,
         allow_degrade: false,

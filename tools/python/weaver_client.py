@@ -408,6 +408,7 @@ class Status(ctypes.Structure):
         ("reserve_publish_ns", c_uint64),  # v4: deadline reserve, publication part [ns]
         ("reserve_wake_ns", c_uint64),  # v4: deadline reserve, wake part [ns]
         ("decisions_unplannable", c_uint64),  # v4: model choices not plannable (held instead)
+        ("decisions_robot_state_too_old", c_uint64),  # v4: built while the robot state was too old
     ]
 
     @staticmethod
@@ -1393,6 +1394,7 @@ class StatusReport:
     reserve_publish_ns: int = 0  # deadline reserve, publication part [ns]
     reserve_wake_ns: int = 0  # deadline reserve, wake part [ns]
     decisions_unplannable: int = 0  # model choices not plannable: a hold went out instead
+    decisions_robot_state_too_old: int = 0  # no setpoints: the newest robot state was too old
 
     @staticmethod
     def from_message(msg: Status) -> "StatusReport":
@@ -1421,6 +1423,7 @@ class StatusReport:
             reserve_publish_ns=int(msg.reserve_publish_ns),
             reserve_wake_ns=int(msg.reserve_wake_ns),
             decisions_unplannable=int(msg.decisions_unplannable),
+            decisions_robot_state_too_old=int(msg.decisions_robot_state_too_old),
         )
 
 

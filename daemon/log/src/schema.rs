@@ -155,7 +155,8 @@ pub const STATUS_JSON_SCHEMA: &str = r#"{
     "late_activations": {"type": "integer"},
     "reserve_publish_ms": {"type": "number"},
     "reserve_wake_ms": {"type": "number"},
-    "decisions_unplannable": {"type": "integer"}
+    "decisions_unplannable": {"type": "integer"},
+    "decisions_robot_state_too_old": {"type": "integer"}
   },
   "required": ["seq", "stamp_ns", "state"]
 }"#;
@@ -335,6 +336,7 @@ struct StatusJson<'a> {
     reserve_publish_ms: f64,
     reserve_wake_ms: f64,
     decisions_unplannable: u64,
+    decisions_robot_state_too_old: u64,
 }
 
 fn state_name(code: u32) -> &'static str {
@@ -382,6 +384,7 @@ pub fn status_json(status: &Status, out: &mut Vec<u8>) {
         reserve_publish_ms: ms(status.reserve_publish_ns),
         reserve_wake_ms: ms(status.reserve_wake_ns),
         decisions_unplannable: status.decisions_unplannable,
+        decisions_robot_state_too_old: status.decisions_robot_state_too_old,
     };
     out.clear();
     let _ = serde_json::to_writer(&mut *out, &value);

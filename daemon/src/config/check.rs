@@ -63,12 +63,17 @@ impl DaemonConfig {
                 "[0, planner.max_deadline_ahead_ms)",
             ));
         }
-        if !(p.max_frame_age_ms.is_finite() && (1.0..=86_400_000.0).contains(&p.max_frame_age_ms)) {
-            return Err(ms_invalid(
-                "planner.max_frame_age_ms",
-                p.max_frame_age_ms,
-                "[1, 86 400 000] (1 ms to one day)",
-            ));
+        for (field, value) in [
+            ("planner.max_frame_age_ms", p.max_frame_age_ms),
+            ("planner.max_robot_state_age_ms", p.max_robot_state_age_ms),
+        ] {
+            if !(value.is_finite() && (1.0..=86_400_000.0).contains(&value)) {
+                return Err(ms_invalid(
+                    field,
+                    value,
+                    "[1, 86 400 000] (1 ms to one day)",
+                ));
+            }
         }
         if p.horizon_frames > p.action_alignment.max_horizon() {
             return Err(invalid(

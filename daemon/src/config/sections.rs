@@ -97,6 +97,11 @@ pub struct PlannerSection {
     pub deadline_margin_ms: f64,
     /// A batch whose frame is older than this gets `FallbackNoContext` [ms].
     pub max_frame_age_ms: f64,
+    /// A robot state older than this is refused on receipt (`stamp_too_old`), and while the
+    /// newest one is older than this, nothing is planned: every decision carries no setpoints
+    /// and a batch that would be planned gets `FallbackNoContext` [ms]. The control-loop plugin
+    /// publishes every 10 ms: the default is twenty of its periods.
+    pub max_robot_state_age_ms: f64,
     /// A batch whose deadline lies further ahead of its receipt than this is refused
     /// (`fallback_invalid_input`, error `deadline_too_far`) [ms]. On a robot set it to a little
     /// more than the policy's real deadline (the reference planner's window is 600 ms).
@@ -125,6 +130,7 @@ impl Default for PlannerSection {
             stagger_width: None,
             deadline_margin_ms: 5.0,
             max_frame_age_ms: 2_000.0,
+            max_robot_state_age_ms: 200.0,
             max_deadline_ahead_ms: 60_000.0,
             advantage_threshold: None,
             allow_degrade: true,

@@ -127,6 +127,8 @@ fn time_settings_that_round_to_zero_or_saturate_are_refused() {
         ("deadline_margin_ms", "60000.0"),
         ("max_frame_age_ms", "1e-7"),
         ("max_frame_age_ms", "1e300"),
+        ("max_robot_state_age_ms", "1e-7"),
+        ("max_robot_state_age_ms", "1e300"),
         ("max_deadline_ahead_ms", "1e-7"),
     ] {
         let (field, message) = invalid_field(&format!("{MINIMAL}\n[planner]\n{key} = {value}\n"));
@@ -134,7 +136,7 @@ fn time_settings_that_round_to_zero_or_saturate_are_refused() {
         assert!(message.contains(" ms is outside"), "{message}");
     }
     parse(&format!(
-        "{MINIMAL}\n[planner]\ndeadline_margin_ms = 0.0\nmax_frame_age_ms = 1.0\n"
+        "{MINIMAL}\n[planner]\ndeadline_margin_ms = 0.0\nmax_frame_age_ms = 1.0\nmax_robot_state_age_ms = 1.0\n"
     ))
     .unwrap();
 }

@@ -126,7 +126,7 @@ impl<E: ChunkExecutor> Planner<E> {
                 )
             }
             _ => {
-                let start = self.start_state();
+                let start = self.start_state(cx.now_ns);
                 self.outbox
                     .publish_rejection(batch, start, cx, &mut self.status);
                 self.ring

@@ -15,11 +15,20 @@ impl<E: ChunkExecutor> Planner<E> {
     /// frees the compute slot.
     pub(super) fn collect_result(&mut self, cx: &mut DecisionContext<'_>) {
         let Some(flight) = self.in_flight else { return };
+        if !self.result_waiting() {
+            return;
+        }
+        let now_ns = cx.now_ns;
+        // Done, and the decision is built now: a robot state that went too old while the job
+        // computed is not planned from (no setpoints, counted), as at dispatch.
+        let robot_too_old = !flight.published && self.robot_state_too_old(now_ns);
+        if robot_too_old {
+            self.count_robot_state_too_old(now_ns);
+        }
         let (outcome, result) = match self.compute.poll() {
             Poll::Done(outcome, result) => (outcome.clone(), result),
             _ => return,
         };
-        let now_ns = cx.now_ns;
         // Collected after the fallback instant with the fallback not yet out: the I/O thread
         // woke late, which the reserve learns as the deadline path would have.
         if !flight.published {
@@ -34,7 +43,7 @@ impl<E: ChunkExecutor> Planner<E> {
             received_ns: flight.received_ns,
             chosen: 0,
             reason: DecisionReason::FallbackDeadline,
-            start_state: Some(job.start_state),
+            start_state: (!robot_too_old).then_some(job.start_state),
             provenance: Provenance {
                 computed: Some((job, result)),
                 frame_seq: flight.frame_seq,
@@ -94,6 +103,13 @@ impl<E: ChunkExecutor> Planner<E> {
                 };
                 // Non-finite scores are not published (a decision never carries NaN advantages).
                 if reason == DecisionReason::FallbackNonFinite {
+                    answer.provenance.computed = None;
+                }
+                // Answered as the batch would have been had it been dispatched now: nothing of
+                // the model's choice is executed or enters the action history.
+                if robot_too_old {
+                    answer.reason = DecisionReason::FallbackNoContext;
+                    answer.chosen = 0;
                     answer.provenance.computed = None;
                 }
                 if flight.published {

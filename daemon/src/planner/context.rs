@@ -1,6 +1,7 @@
 //! The context of a decision: a preallocated ring of committed frames, the executed-action
 //! history, and the memory/history selection of the reference planner (doc §4.1, §8.3).
 
+use shm_types::header::validate_age;
 use shm_types::limits::STATE_DIM;
 use shm_types::LatentFrame;
 
@@ -189,8 +190,9 @@ impl FrameRing {
         let Some(index) = newest_back else {
             return Err(ContextError::UnknownFrame { frame_seq });
         };
-        let age_ns = now_ns.saturating_sub(self.slot(index).stamp_ns);
-        if age_ns > max_age_ns {
+        let stamp_ns = self.slot(index).stamp_ns;
+        if validate_age(stamp_ns, now_ns, max_age_ns).is_err() {
+            let age_ns = now_ns.saturating_sub(stamp_ns);
             return Err(ContextError::FrameTooOld { frame_seq, age_ns });
         }
         let head = index + 1;

@@ -19,7 +19,7 @@
 //! Every step that may answer a batch gets the call's [`DecisionContext`] (time, publisher,
 //! recorder) instead of separate parameters.
 
-use shm_types::header::{MessageHeader, MessageKind};
+use shm_types::header::{validate_age, MessageHeader, MessageKind};
 use shm_types::limits::STATE_DIM;
 use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, DaemonState, DecisionReason, RobotState, Status};
@@ -48,6 +48,8 @@ pub struct PlannerSettings {
     pub margin_ns: u64,
     /// Maximum age of the batch's frame [ns].
     pub max_frame_age_ns: u64,
+    /// Maximum age of the newest robot state, on receipt and whenever a decision is built [ns].
+    pub max_robot_state_age_ns: u64,
     /// A batch whose deadline lies further ahead than this is refused [ns].
     pub max_deadline_ahead_ns: u64,
     /// Choose candidate 0 unless the best beats it by more than this.
@@ -129,6 +131,9 @@ pub struct Planner<E: ChunkExecutor> {
     /// The job in flight ignored its cancel for [`COMPUTE_HUNG_AFTER_NS`] (see
     /// [`Planner::compute_hung`]).
     pub(super) compute_hung: bool,
+    /// A decision found the newest robot state too old ([`Planner::start_state`]); cleared, and
+    /// logged, by the next accepted one.
+    pub(super) robot_state_lost: bool,
 }
 
 impl<E: ChunkExecutor> Planner<E> {
@@ -168,6 +173,7 @@ impl<E: ChunkExecutor> Planner<E> {
             consecutive_faults: 0,
             stopping: false,
             compute_hung: false,
+            robot_state_lost: false,
         }
     }
 
@@ -292,14 +298,45 @@ impl<E: ChunkExecutor> Planner<E> {
         );
     }
 
-    /// The raw state a candidate starts from: the robot state's, what the plugin commands
-    /// ([`self_check::start_state`]), if we have one, else the newest frame's state.
-    pub(super) fn start_state(&self) -> Option<[f32; STATE_DIM]> {
+    /// Whether the newest accepted robot state (of any trial: a new trial forgets the state, not
+    /// that a control loop reports) is older than `max_robot_state_age` at `now_ns`: the loop
+    /// stopped publishing or its stream broke, and where the arm is, and whether it executes
+    /// what the daemon sends, is unknown. Never true before the first robot state.
+    pub(super) fn robot_state_too_old(&self, now_ns: u64) -> bool {
+        self.robot_stamp.newest_ns().is_some_and(|stamp_ns| {
+            validate_age(stamp_ns, now_ns, self.settings.max_robot_state_age_ns).is_err()
+        })
+    }
+
+    /// The raw state the decision built at `now_ns` starts from: the robot state's, what the
+    /// plugin commands ([`self_check::start_state`]), if we have one, else the newest frame's
+    /// state. `None` (the decision carries no setpoints) when nothing is known about the robot,
+    /// or when the newest robot state is too old ([`Self::robot_state_too_old`]): counted per
+    /// decision in `Status.decisions_robot_state_too_old`, logged once until states come back.
+    pub(super) fn start_state(&mut self, now_ns: u64) -> Option<[f32; STATE_DIM]> {
+        if self.robot_state_too_old(now_ns) {
+            self.count_robot_state_too_old(now_ns);
+            return None;
+        }
         if let Some(r) = &self.robot {
             return Some(self_check::start_state(r));
         }
         let committed = self.ring.committed();
         (committed > 0).then(|| *self.ring.raw_state(committed - 1))
+    }
+
+    /// A decision goes out without setpoints because the newest robot state is too old.
+    pub(super) fn count_robot_state_too_old(&mut self, now_ns: u64) {
+        self.status.decisions_robot_state_too_old += 1;
+        if !std::mem::replace(&mut self.robot_state_lost, true) {
+            let newest_ns = self.robot_stamp.newest_ns().unwrap_or(0);
+            tracing::warn!(
+                age_ms = now_ns.saturating_sub(newest_ns) / 1_000_000,
+                max_age_ms = self.settings.max_robot_state_age_ns / 1_000_000,
+                "the newest robot state is too old (the control loop stopped publishing?): \
+                 decisions carry no setpoints until one arrives"
+            );
+        }
     }
 
     /// Executes candidate 0 without model output (every candidate-0 fallback) for a batch
@@ -312,7 +349,7 @@ impl<E: ChunkExecutor> Planner<E> {
         reason: DecisionReason,
         cx: &mut DecisionContext<'_>,
     ) {
-        let start = self.start_state();
+        let start = self.start_state(cx.now_ns);
         let wm = self.outbox.publish_candidate(
             Answer::candidate_zero(batch, received_ns, reason, start),
             cx,

@@ -69,7 +69,7 @@ impl<E: ChunkExecutor> Planner<E> {
         // Woken late (a loaded machine): the next fallbacks are planned that much earlier.
         self.outbox.reserve.observe_wake(cx.now_ns - due_ns);
         self.compute.cancel();
-        let start = self.start_state();
+        let start = self.start_state(cx.now_ns);
         // The compute thread only reads the job's batch, so reading it here is fine.
         let batch = self.compute.batch_in_flight();
         let answer = Answer {

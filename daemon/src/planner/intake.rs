@@ -72,17 +72,7 @@ impl<E: ChunkExecutor> Planner<E> {
         let checked = frame
             .validate()
             .and_then(|_| frame.header.validate_stamp(now_ns))
-            .and_then(|_| {
-                let stamp_ns = frame.header.stamp_ns;
-                if now_ns.saturating_sub(stamp_ns) > max_age_ns {
-                    return Err(ValidationError::StampTooOld {
-                        stamp_ns,
-                        now_ns,
-                        max_age_ns,
-                    });
-                }
-                Ok(())
-            })
+            .and_then(|_| frame.header.validate_age(now_ns, max_age_ns))
             .and_then(|_| {
                 // The frame's state is the memory/history state and, at a trial start, the
                 // start state: the same plausibility as a measured `RobotState`.
@@ -158,13 +148,16 @@ impl<E: ChunkExecutor> Planner<E> {
     }
 
     /// The measured robot state (latest wins) from publisher port `origin`. Like a frame, it must
-    /// not be stamped ahead of `now_ns`, and its sequence must rise on its port; like a batch, its
-    /// stamp must be newer than every state accepted before, whichever port sent it. A replayed or
+    /// not be stamped ahead of `now_ns` nor longer ago than its maximum age
+    /// (`max_robot_state_age`), and its sequence must rise on its port; like a batch, its stamp
+    /// must be newer than every state accepted before, whichever port sent it. A replayed or
     /// stale state would make the daemon re-plan from where the arm was, not where it is.
     pub fn on_robot_state(&mut self, state: &RobotState, origin: u64, now_ns: u64) -> Accepted {
+        let max_age_ns = self.settings.max_robot_state_age_ns;
         let checked = state
             .validate()
             .and_then(|_| state.header.validate_stamp(now_ns))
+            .and_then(|_| state.header.validate_age(now_ns, max_age_ns))
             // A finite f64 such as 1e300 would become ±inf in every trajectory built from it
             // (found by the mutation fuzzer).
             .and_then(|_| check_measured(state.q, state.gripper, "q", ("gripper", 0)))
@@ -180,6 +173,12 @@ impl<E: ChunkExecutor> Planner<E> {
         self.robot = Some(*state);
         self.outbox.on_robot_state(state);
         self.status.robot_states_received += 1;
+        if std::mem::take(&mut self.robot_state_lost) {
+            tracing::info!(
+                decisions_without = self.status.decisions_robot_state_too_old,
+                "robot states arrive again: planning from them"
+            );
+        }
         Ok(())
     }
 

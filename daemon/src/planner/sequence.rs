@@ -71,6 +71,11 @@ impl StampOrder {
         Ok(())
     }
 
+    /// The newest accepted stamp (`None` before the first).
+    pub fn newest_ns(&self) -> Option<u64> {
+        self.newest_ns
+    }
+
     /// Whether [`StampOrder::accept`] would accept `stamp_ns`, recording nothing.
     pub fn check(&self, stamp_ns: u64) -> Result<(), ValidationError> {
         match self.newest_ns {

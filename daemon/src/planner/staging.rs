@@ -38,6 +38,11 @@ impl<E: ChunkExecutor> Planner<E> {
     /// states, action slots, seed and stop time.
     fn prepare_job(&mut self, p: &Pending, now_ns: u64) -> Result<InFlight, DecisionReason> {
         let batch = &*p.batch;
+        // Nothing is planned from a robot state that old: the caller's fallback carries no
+        // setpoints ([`Planner::start_state`]).
+        if self.robot_state_too_old(now_ns) {
+            return Err(DecisionReason::FallbackNoContext);
+        }
         let selection: ContextSelection = self
             .ring
             .select(batch.frame_seq, now_ns, self.settings.max_frame_age_ns)

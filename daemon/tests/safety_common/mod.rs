@@ -294,6 +294,7 @@ pub fn settings() -> PlannerSettings {
     PlannerSettings {
         margin_ns: 1_000_000,
         max_frame_age_ns: 60_000_000_000,
+        max_robot_state_age_ns: 60_000_000_000,
         max_deadline_ahead_ns: 10_000_000_000,
         advantage_threshold: None,
         allow_degrade: false,

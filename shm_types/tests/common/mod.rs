@@ -168,7 +168,8 @@ pub fn rust_layouts() -> Vec<StructLayout> {
             late_activations,
             reserve_publish_ns,
             reserve_wake_ns,
-            decisions_unplannable
+            decisions_unplannable,
+            decisions_robot_state_too_old
         }),
     ]
 }

@@ -182,6 +182,8 @@ denoise_steps = 4
 stagger = 0
 deadline_margin_ms = 25.0
 max_frame_age_ms = 600000.0
+# The world reports one robot state per executed chunk, then waits for the next decision.
+max_robot_state_age_ms = 600000.0
 allow_degrade = false
 action_alignment = "{alignment}"
 
