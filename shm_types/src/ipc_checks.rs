@@ -12,8 +12,10 @@ use crate::services::Stream;
 /// listeners, nodes and the largest event id at least the stream's.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct QosMismatch {
-    /// The stream.
-    pub stream: Stream,
+    /// The stream; `None` for a wake-up service that belongs to no stream (the daemon's
+    /// `compute_done`, see [`WeaverIpc::internal_event_service`](crate::services::WeaverIpc::internal_event_service)),
+    /// which [`IpcSetupError::Qos`] names.
+    pub stream: Option<Stream>,
     /// The iceoryx2 setting (`max_publishers`, `history_size`, …).
     pub field: &'static str,
     /// The stream's value (the least accepted for an "at least" field); [`QOS_NONE`] for a
@@ -59,11 +61,14 @@ impl core::fmt::Display for QosMismatch {
         } else {
             "at least"
         };
+        match self.stream {
+            Some(stream) => write!(f, "{stream:?} service")?,
+            None => write!(f, "internal service")?,
+        }
         write!(
             f,
-            "{:?} service was created by a peer with {} = {}, expected {must} {} (stop the peer that \
-             created it with other settings, or remove the stale service)",
-            self.stream,
+            " was created by a peer with {} = {}, expected {must} {} (stop the peer that created it \
+             with other settings, or remove the stale service)",
             self.field,
             Shown(self.found),
             Shown(self.expected)
@@ -80,7 +85,7 @@ pub fn check_service_qos(
 ) -> Result<(), QosMismatch> {
     let qos = stream.qos();
     check(
-        stream,
+        Some(stream),
         &[
             ("max_publishers", qos.max_publishers, found.max_publishers()),
             ("history_size", qos.history, found.history_size()),
@@ -107,7 +112,7 @@ pub fn check_service_qos(
 /// `MissedDeadline` after that much silence, and notifier created/dropped events wake every
 /// listener for nothing.
 pub fn check_event_qos(
-    stream: Stream,
+    stream: Option<Stream>,
     found: &iceoryx2::service::static_config::event::StaticConfig,
 ) -> Result<(), QosMismatch> {
     use crate::services::{
@@ -152,7 +157,7 @@ pub fn check_event_qos(
 }
 
 fn check(
-    stream: Stream,
+    stream: Option<Stream>,
     exact: &[(&'static str, usize, usize)],
     at_least: &[(&'static str, usize, usize)],
 ) -> Result<(), QosMismatch> {

@@ -310,8 +310,27 @@ impl WeaverIpc {
         node: &Node<S>,
         stream: Stream,
     ) -> Result<event_factory::PortFactory<S>, IpcSetupError> {
-        let name = ServiceName::new(&self.names.event(stream))
-            .map_err(|e| setup_err("service name", e))?;
+        Self::open_event_service(node, &self.names.event(stream), Some(stream))
+    }
+
+    /// Opens (or creates) a wake-up event service that belongs to no stream, `name` (the
+    /// daemon's `compute_done`: its compute thread waking its I/O thread), with the streams'
+    /// event settings, refused like [`Self::event_service`] when it exists with others: it lives
+    /// in the same root, where any process may create any service name first.
+    pub fn internal_event_service<S: Service>(
+        &self,
+        node: &Node<S>,
+        name: &str,
+    ) -> Result<event_factory::PortFactory<S>, IpcSetupError> {
+        Self::open_event_service(node, name, None)
+    }
+
+    fn open_event_service<S: Service>(
+        node: &Node<S>,
+        service: &str,
+        stream: Option<Stream>,
+    ) -> Result<event_factory::PortFactory<S>, IpcSetupError> {
+        let name = ServiceName::new(service).map_err(|e| setup_err("service name", e))?;
         let mut last_error = None;
         for _ in 0..20 {
             match node
@@ -327,7 +346,7 @@ impl WeaverIpc {
                     return match check_event_qos(stream, f.static_config()) {
                         Ok(()) => Ok(f),
                         Err(mismatch) => Err(IpcSetupError::Qos {
-                            service: self.names.event(stream),
+                            service: service.to_string(),
                             mismatch,
                         }),
                     };
@@ -339,8 +358,7 @@ impl WeaverIpc {
             }
         }
         Err(IpcSetupError::Failed(format!(
-            "event service {}: {}",
-            self.names.event(stream),
+            "event service {service}: {}",
             last_error.unwrap_or_default()
         )))
     }

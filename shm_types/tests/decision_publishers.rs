@@ -148,7 +148,7 @@ fn a_service_precreated_with_other_qos_is_refused() {
 #[test]
 fn the_qos_check_names_the_field_and_both_values() {
     let m = shm_types::services::QosMismatch {
-        stream: Stream::Batches,
+        stream: Some(Stream::Batches),
         field: "subscriber_max_buffer_size",
         expected: 16,
         found: 4,
@@ -192,7 +192,7 @@ fn an_event_service_precreated_with_other_settings_is_refused() {
         IpcSetupError::Qos {
             service: ipc.names.event(Stream::Frames),
             mismatch: QosMismatch {
-                stream: Stream::Frames,
+                stream: Some(Stream::Frames),
                 field: "deadline_ns",
                 expected: QOS_NONE,
                 found: 5_000_000,

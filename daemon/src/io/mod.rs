@@ -55,18 +55,25 @@ pub fn compute_done_service(ipc: &WeaverIpc) -> String {
     format!("weaver/{}/daemon/compute_done", ipc.domain)
 }
 
+/// Opens (or creates) the compute-done event service, with the streams' wake-up settings and
+/// checked like theirs: it lives in the domain's namespace, where a peer could have created it
+/// first (with a deadline, every notify logs a missed deadline; with notifier created/dropped
+/// events, the I/O thread wakes for nothing).
+pub fn compute_done_event(
+    ipc: &WeaverIpc,
+    node: &Node<Svc>,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, IoError> {
+    ipc.internal_event_service(node, &compute_done_service(ipc))
+        .map_err(|e| IoError(format!("compute event service: {e}")))
+}
+
 /// Creates the compute thread's notifier (call on the compute thread: ports are `!Send`).
 /// Returns a closure that wakes the I/O thread.
 pub fn compute_done_notifier(ipc: &WeaverIpc) -> Result<Box<dyn FnMut()>, IoError> {
     let node = ipc
         .node::<Svc>("weaverd-compute")
         .map_err(|e| io_err("compute node", e))?;
-    let name = ServiceName::new(&compute_done_service(ipc)).map_err(|e| io_err("name", e))?;
-    let service = node
-        .service_builder(&name)
-        .event()
-        .open_or_create()
-        .map_err(|e| io_err("compute event service", e))?;
+    let service = compute_done_event(ipc, &node)?;
     let notifier = service
         .notifier_builder()
         .create()
@@ -154,13 +161,7 @@ pub fn serve<E: ChunkExecutor>(
     ] {
         listeners.push(ipc.listener(node, stream).map_err(port)?);
     }
-    let compute_name =
-        ServiceName::new(&compute_done_service(ipc)).map_err(|e| io_err("name", e))?;
-    let compute_done = node
-        .service_builder(&compute_name)
-        .event()
-        .open_or_create()
-        .map_err(|e| io_err("compute event", e))?
+    let compute_done = compute_done_event(ipc, node)?
         .listener_builder()
         .create()
         .map_err(|e| io_err("compute listener", e))?;
