@@ -20,9 +20,10 @@ use daemon::planner::backend::{BackendError, PlanBackend, PlanJob, PlanResult};
 use daemon::planner::cycle::{Planner, PlannerSettings};
 use daemon::planner::handoff::ComputeHandle;
 use daemon::planner::outbox::DecisionStamp;
+use shm_types::header::{MessageHeader, MessageKind};
 use shm_types::services::monotonic_ns;
 use shm_types::wire::WireMessage;
-use shm_types::{CandidateBatch, DecisionReason, LatentFrame, TaskEmbedding};
+use shm_types::{CandidateBatch, DecisionReason, LatentFrame, RobotState, TaskEmbedding};
 use tests::LastDecision;
 use weaver_decision::alignment::ActionAlignment;
 
@@ -178,6 +179,12 @@ fn warm_cycles_allocate_nothing(alignment: ActionAlignment) {
     let mut task = TaskEmbedding::boxed_zeroed();
     tools::sim::synth::fill_task(&mut task, 1, 3, "pick", layout.task_dim, monotonic_ns());
     planner.on_task(&task, monotonic_ns()).unwrap();
+    // The control loop reports each cycle (tracking the last decision): its intake and the
+    // robot state's age check at every decision run in the counted cycles too.
+    let mut robot = RobotState::boxed_zeroed();
+    robot.q = tools::sim::synth::HOME_Q_RAD;
+    robot.commanded_q = robot.q;
+    robot.plugin_status = 1;
 
     // Returns the decision's reason and how long it took from receipt to publication [ns].
     let mut cycle = |planner: &mut Planner<_>,
@@ -200,6 +207,9 @@ fn warm_cycles_allocate_nothing(alignment: ActionAlignment) {
             );
             planner.on_frame(&frame, 1, monotonic_ns()).unwrap();
         }
+        robot.header = MessageHeader::new(MessageKind::RobotState, k + 1, monotonic_ns());
+        robot.active_decision_seq = sink.last.header.seq;
+        planner.on_robot_state(&robot, 1, monotonic_ns()).unwrap();
         let now = monotonic_ns();
         let ahead_ns = match ask {
             Ask::Full => 60_000_000_000,
