@@ -418,6 +418,7 @@ class Status(ctypes.Structure):
         ("reserve_publish_ns", c_uint64),  # v4: deadline reserve, publication part [ns]
         ("reserve_wake_ns", c_uint64),  # v4: deadline reserve, wake part [ns]
         ("decisions_unplannable", c_uint64),  # v4: model choices not plannable (held instead)
+        ("decisions_robot_state_too_old", c_uint64),  # v4: built while the robot state was too old
     ]
 
     @staticmethod
@@ -1403,6 +1404,7 @@ class StatusReport:
     reserve_publish_ns: int = 0  # deadline reserve, publication part [ns]
     reserve_wake_ns: int = 0  # deadline reserve, wake part [ns]
     decisions_unplannable: int = 0  # model choices not plannable: a hold went out instead
+    decisions_robot_state_too_old: int = 0  # no setpoints: the newest robot state was too old
     log_state: LogState = LogState.Off  # what the decision log is doing now
     log_records_dropped: int = 0  # records the logger lost: queue full or I/O failure
 
@@ -1437,6 +1439,7 @@ class StatusReport:
             reserve_publish_ns=int(msg.reserve_publish_ns),
             reserve_wake_ns=int(msg.reserve_wake_ns),
             decisions_unplannable=int(msg.decisions_unplannable),
+            decisions_robot_state_too_old=int(msg.decisions_robot_state_too_old),
             log_state=log_state,
             log_records_dropped=int(msg.log_records_dropped),
         )
