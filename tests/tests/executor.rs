@@ -168,3 +168,25 @@ fn the_trajectory_of_a_chosen_candidate_is_that_candidate_alone_and_indices_are_
         assert!(wm.iter().flatten().all(|v| v.is_finite()));
     }
 }
+
+/// `[adapter] executed_steps` is what the executor executes of each chunk (and reports to the
+/// history): 6 control steps for a 2-frame horizon, the default 9 for the reference's 3.
+#[test]
+fn the_executor_executes_the_configured_control_steps() {
+    for (steps, horizon) in [(9, 3), (6, 2)] {
+        let mut config =
+            DaemonConfig::from_file(&tests::assets().join("weaverd-tiny.toml")).unwrap();
+        config.adapter.executed_steps = steps;
+        config.planner.horizon_frames = horizon;
+        let mut loaded = daemon::app::load(config).unwrap();
+        let ex = &mut loaded.executor;
+        let mut batch = CandidateBatch::boxed_zeroed();
+        fill_batch(&mut batch, 1, 1, 1, 2, 15, u64::MAX, 0, &HOME_Q_RAD, 3);
+        // Slow commands: the smoother keeps every target from rest.
+        batch.chunks.iter_mut().for_each(|c| *c *= 0.05);
+        let start = raw_state(&HOME_Q_RAD, 0.2);
+        let mut t = shm_types::wire::boxed_zeroed::<shm_types::SetpointTrajectory>();
+        let executed = ex.trajectory(&batch, 0, &start, 1_000_000, &mut t).unwrap();
+        assert_eq!(executed, steps);
+    }
+}

@@ -48,6 +48,16 @@ pub struct AdapterSection {
     /// `setpoint_period_ns` other than that one is a configuration error.
     #[serde(default)]
     pub simulated_clock: bool,
+    /// Control steps of each chosen chunk the trajectory executes (the reference executes 9 of
+    /// the policy's 15: three 5 Hz WM frames). It must be 3 × `[planner] horizon_frames`: the
+    /// advantage scores the imagined frames, so scoring more than are executed ranks motion
+    /// that never happens, and fewer ignores motion that does.
+    #[serde(default = "default_executed_steps")]
+    pub executed_steps: usize,
+}
+
+fn default_executed_steps() -> usize {
+    CommandConfig::default().max_steps
 }
 
 fn default_command_mode() -> String {
@@ -114,16 +124,25 @@ impl AdapterSection {
                 "must be in (0, 1]",
             ));
         }
+        if !(1..=weaver_motion::adapter::CHUNK_STEPS).contains(&a.executed_steps) {
+            return Err(SettingError::new(
+                "adapter.executed_steps",
+                "must be 1..=15 (the adapter's chunk)",
+            ));
+        }
         // The executed targets of one chunk, and the stop after them, must fit in one trajectory.
-        let executed = weaver_motion::command::CommandConfig::default().max_steps as u64;
+        let executed = a.executed_steps as u64;
         let samples = a.control_step_ns.saturating_mul(executed) / a.setpoint_period_ns.max(1);
         if a.control_step_ns < a.setpoint_period_ns
             || samples >= shm_types::limits::MAX_SETPOINT_SAMPLES as u64 * 9 / 10
         {
-            return Err(SettingError::new(
-                    "adapter.control_step_ns",
-                    "must be >= setpoint_period_ns, and 9 steps must span < 90 % of the 1024 setpoint samples",
-                ));
+            return Err(SettingError {
+                field: "adapter.control_step_ns",
+                message: format!(
+                    "must be >= setpoint_period_ns, and executed_steps ({}) steps must span < 90 % of the 1024 setpoint samples",
+                    a.executed_steps
+                ),
+            });
         }
         Ok(())
     }
@@ -309,7 +328,7 @@ impl AdapterExecutor {
                 CommandMode::ReferenceExecutor
             },
             max_step_delta_rad: a.max_step_delta_rad,
-            ..CommandConfig::default()
+            max_steps: a.executed_steps,
         };
         let mut limits = PlanningLimits::default();
         limits.velocity_scale *= a.limit_scale;

@@ -88,6 +88,22 @@ impl DaemonConfig {
             field: e.field,
             message: e.message,
         })?;
+        let frames = weaver_motion::adapter::STEPS_PER_FRAME;
+        if self.adapter.executed_steps != frames * p.horizon_frames {
+            return Err(ConfigError::Invalid {
+                field: "planner.horizon_frames",
+                message: format!(
+                    "{} imagined frames are scored, but [adapter] executed_steps = {} executes \
+                     {:.1} frames ({frames} control steps each): set executed_steps = {} or \
+                     horizon_frames = {}",
+                    p.horizon_frames,
+                    self.adapter.executed_steps,
+                    self.adapter.executed_steps as f64 / frames as f64,
+                    frames * p.horizon_frames,
+                    (self.adapter.executed_steps / frames).max(1),
+                ),
+            });
+        }
         // The control-loop plugin checks every trajectory against its default limits (the C ABI
         // takes no configuration): a period they refuse passes the daemon's own checks, and the
         // plugin then refuses every trajectory and hold PERIOD_OUT_OF_RANGE.

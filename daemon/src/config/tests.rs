@@ -260,3 +260,32 @@ fn without_overrides_the_reference_planners_steps_and_stagger_apply() {
     assert_eq!(resolved(""), (4, 0));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+// The advantage scores `horizon_frames` imagined frames while the executor executed a fixed 9
+// control steps (3 frames): `--horizon 5` ranked motion in frames 4–5 that was never executed,
+// `--horizon 1` looked at one frame of a three-frame execution. The reference ties them
+// (h = H = exec_len, 3·h steps executed).
+#[test]
+fn the_scored_horizon_and_the_executed_steps_must_agree() {
+    for h in [1, 2, 4, 5] {
+        let (field, message) =
+            invalid_field(&format!("{MINIMAL}\n[planner]\nhorizon_frames = {h}\n"));
+        assert_eq!(field, "planner.horizon_frames", "{h}");
+        assert!(
+            message.contains(&format!("executed_steps = {}", 3 * h)),
+            "{message}"
+        );
+    }
+    let c = parse(&format!(
+        "{MINIMAL}executed_steps = 6\n[planner]\nhorizon_frames = 2\n"
+    ))
+    .unwrap();
+    assert_eq!((c.planner.horizon_frames, c.adapter.executed_steps), (2, 6));
+    let c = parse(MINIMAL).unwrap();
+    assert_eq!((c.planner.horizon_frames, c.adapter.executed_steps), (3, 9));
+    // 15 steps of 66.7 ms at 1 ms do not fit one trajectory with its stop: refused by the span.
+    let (field, _) = invalid_field(&format!(
+        "{MINIMAL}executed_steps = 15\n[planner]\nhorizon_frames = 5\n"
+    ));
+    assert_eq!(field, "adapter.control_step_ns");
+}
