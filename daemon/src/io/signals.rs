@@ -5,6 +5,11 @@
 //! swallow a stop). Between the two, the signals are held ([`hold`]): one that arrives while
 //! iceoryx2's handler is in place stays pending and reaches ours when [`install_and_release`]
 //! releases them. (The model's pool workers hold them too, for the same reason.)
+//!
+//! A second stop signal while stopping ends the process at once (`_exit(128 + signal)`, the
+//! shell's convention): an operator whose first Ctrl-C waits on a slow final flush is not left
+//! with SIGKILL as the only way out. What that skips is what a crash skips: the log's open file
+//! stays `.partial` for the next start's recovery, and the plugin holds when decisions stop.
 
 use core::sync::atomic::{AtomicBool, Ordering};
 
@@ -13,9 +18,12 @@ static STOP: AtomicBool = AtomicBool::new(false);
 /// The signals that stop the daemon cleanly.
 pub const STOP_SIGNALS: [libc::c_int; 3] = [libc::SIGINT, libc::SIGTERM, libc::SIGHUP];
 
-extern "C" fn on_signal(_: libc::c_int) {
-    // Async-signal-safe: a single atomic store.
-    STOP.store(true, Ordering::SeqCst);
+extern "C" fn on_signal(signal: libc::c_int) {
+    // Async-signal-safe: one atomic swap, and `_exit`.
+    if STOP.swap(true, Ordering::SeqCst) {
+        // SAFETY: `_exit` is async-signal-safe; it runs no destructors and no atexit handlers.
+        unsafe { libc::_exit(128 + signal) };
+    }
 }
 
 /// Installs the handlers (without SA_RESTART, so a blocking wait returns with EINTR).
@@ -84,5 +92,32 @@ mod tests {
         assert!(!requested(), "held, not delivered");
         install_and_release();
         assert!(requested(), "delivered to our handler on release");
+    }
+
+    // The first stop signal sets the flag; a second one while stopping exits at once with
+    // 128 + the signal. In a forked child, which calls only async-signal-safe functions.
+    #[test]
+    fn a_second_stop_signal_exits_at_once() {
+        // SAFETY: the child only stores an atomic, installs handlers, raises and exits.
+        let pid = unsafe { libc::fork() };
+        assert!(pid >= 0, "fork failed");
+        if pid == 0 {
+            STOP.store(false, Ordering::SeqCst);
+            install();
+            // SAFETY: raise and _exit in the forked child.
+            unsafe {
+                libc::raise(libc::SIGTERM);
+                if !requested() {
+                    libc::_exit(3);
+                }
+                libc::raise(libc::SIGINT);
+                libc::_exit(4);
+            }
+        }
+        let mut status = 0;
+        // SAFETY: waiting for our own child.
+        assert_eq!(unsafe { libc::waitpid(pid, &mut status, 0) }, pid);
+        assert!(libc::WIFEXITED(status), "status {status}");
+        assert_eq!(libc::WEXITSTATUS(status), 128 + libc::SIGINT);
     }
 }

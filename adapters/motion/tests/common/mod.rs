@@ -3,6 +3,8 @@
 
 use std::path::PathBuf;
 
+pub mod limit_checks;
+
 /// `/…/shared`: the read-only fixtures and weights beside the repository.
 pub fn shared_dir() -> PathBuf {
     let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
