@@ -64,6 +64,9 @@ enum Command {
     Hog {
         #[arg(long, default_value_t = 3600.0)]
         seconds: f64,
+        /// Pin to this CPU.
+        #[arg(long)]
+        cpu: Option<usize>,
     },
 }
 
@@ -79,8 +82,8 @@ fn program(explicit: Option<PathBuf>, name: &str) -> Result<PathBuf, String> {
 fn main() -> ExitCode {
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let cli = Cli::parse();
-    if let Some(Command::Hog { seconds }) = cli.command {
-        tools::stress::hog(seconds);
+    if let Some(Command::Hog { seconds, cpu }) = cli.command {
+        tools::stress::hog(seconds, cpu);
         return ExitCode::SUCCESS;
     }
     let scenarios: Vec<Scenario> = if cli.scenario == "all" {

@@ -301,9 +301,17 @@ pub fn run_scenario(cfg: &StressConfig, scenario: Scenario) -> Result<Row, Strin
         ..Row::default()
     };
     let mut daemon = run.start_daemon(None)?;
+    // One busy loop pinned to every CPU this process may use, so the daemon's compute CPUs
+    // (`[runtime] compute_cpus`, a subset of them) are contended whatever the machine's size:
+    // two unpinned loops loaded them only on a machine of two CPUs.
     let hogs: Vec<Proc> = if scenario == Scenario::CpuHogs {
-        (0..2)
-            .map(|i| Proc::spawn(&cfg.hog.0, &cfg.hog.1, &run.dir, &format!("hog-{i}")))
+        allowed_cpus()
+            .into_iter()
+            .map(|cpu| {
+                let mut args = cfg.hog.1.clone();
+                args.extend(["--cpu".to_string(), cpu.to_string()]);
+                Proc::spawn(&cfg.hog.0, &args, &run.dir, &format!("hog-{cpu}"))
+            })
             .collect()
     } else {
         Vec::new()
@@ -328,12 +336,15 @@ pub fn run_scenario(cfg: &StressConfig, scenario: Scenario) -> Result<Row, Strin
     }
     row.rss_start_kib = daemon.rss_start_kib;
     row.rss_end_kib = rss_kib(daemon.proc.child.id()).unwrap_or(0);
+    let hog_cpus: Vec<usize> = if scenario == Scenario::CpuHogs {
+        allowed_cpus()
+    } else {
+        Vec::new()
+    };
     drop(hogs);
-    for i in 0..2 {
-        if scenario == Scenario::CpuHogs {
-            let err = std::fs::read_to_string(run.dir.join(format!("hog-{i}.stderr")));
-            stderrs.push((format!("hog-{i}"), err.unwrap_or_default()));
-        }
+    for cpu in hog_cpus {
+        let err = std::fs::read_to_string(run.dir.join(format!("hog-{cpu}.stderr")));
+        stderrs.push((format!("hog-{cpu}"), err.unwrap_or_default()));
     }
     finish_daemon(&mut daemon, &mut row);
     stderrs.push((
@@ -577,8 +588,31 @@ fn expectations(scenario: Scenario, row: &mut Row, stats: &DecisionStats) {
     }
 }
 
-/// Busy-loops on one core for `seconds` (the `cpu-hogs` load; the parent kills it earlier).
-pub fn hog(seconds: f64) {
+/// The CPUs in the calling thread's affinity mask, ascending.
+pub fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: a zeroed cpu_set_t filled by sched_getaffinity for the calling thread, then read.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return vec![0];
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&cpu| libc::CPU_ISSET(cpu, &set))
+            .collect()
+    }
+}
+
+/// Busy-loops for `seconds` on `cpu` (pinned; `None`: wherever the scheduler puts it): the
+/// `cpu-hogs` load, killed by the parent earlier.
+pub fn hog(seconds: f64, cpu: Option<usize>) {
+    if let Some(cpu) = cpu.filter(|&c| c < libc::CPU_SETSIZE as usize) {
+        // SAFETY: a local cpu_set_t with one CPU, applied to the calling thread.
+        unsafe {
+            let mut set: libc::cpu_set_t = core::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set);
+        }
+    }
     let end = Instant::now() + Duration::from_secs_f64(seconds);
     let mut x = 1u64;
     while Instant::now() < end {
@@ -591,6 +625,21 @@ pub fn hog(seconds: f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    // The hogs must load the CPUs they are meant for: each pins itself to its CPU.
+    #[test]
+    fn a_hog_pins_itself_to_its_cpu() {
+        let cpus = allowed_cpus();
+        assert!(!cpus.is_empty());
+        let last = *cpus.last().unwrap();
+        let pinned = std::thread::spawn(move || {
+            hog(0.0, Some(last));
+            allowed_cpus()
+        })
+        .join()
+        .unwrap();
+        assert_eq!(pinned, vec![last]);
+    }
     use shm_types::DecisionReason as R;
 
     #[test]
