@@ -396,6 +396,12 @@ pub fn imagine_and_score(
     })
 }
 
+/// Candidates the daemon imagines per group in anytime planning: small enough that a loaded
+/// machine still finishes a group before the deadline, large enough that a group keeps two
+/// threads busy. (`weaver-bench` times decisions in these groups by default, as the daemon runs
+/// them.)
+pub const ANYTIME_GROUP: usize = 2;
+
 /// [`imagine_and_score`] for anytime planning: on the cached path the candidates are imagined
 /// `group` at a time (after the shared prefix), each group scored as it completes, and
 /// `after_group(scored so far)` decides whether to go on (it is also called with 0 once the

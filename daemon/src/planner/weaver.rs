@@ -34,9 +34,7 @@ pub struct SamplerSettings {
     pub alignment: ActionAlignment,
 }
 
-/// Candidates imagined per group in anytime planning: small enough that a loaded machine still
-/// finishes a group before the deadline, large enough that a group keeps two threads busy.
-pub const ANYTIME_GROUP: usize = 2;
+pub use weaver_model::plan::ANYTIME_GROUP;
 
 /// Whether to imagine another group: only if it is predicted (by the last group's measured
 /// time, i.e. by what the machine delivers right now) to end by `stop_by_ns`.

@@ -36,15 +36,17 @@ struct Args {
     /// Timed runs per batch after one warm-up (median reported).
     #[arg(long, default_value_t = 7)]
     runs: usize,
-    /// Threads (GEMMs and attention); default: all available cores.
+    /// Threads (GEMMs and attention); 0 or not given: one per CPU of the process's affinity,
+    /// as the daemon's `worker_threads = 0` (the roofline then runs on as many).
     #[arg(long)]
     threads: Option<usize>,
     /// One JSON object per line instead of a table.
     #[arg(long)]
     json: bool,
-    /// Candidates imagined per group (anytime planning); default: the whole batch at once.
-    #[arg(long)]
-    group: Option<usize>,
+    /// Candidates imagined per group (anytime planning); default: the daemon's group size
+    /// (`ANYTIME_GROUP`, what weaverd runs); 0: the whole batch at once.
+    #[arg(long, default_value_t = weaver_model::plan::ANYTIME_GROUP)]
+    group: usize,
     /// Skip the GEMM roofline (faster; for profiling runs).
     #[arg(long)]
     no_roofline: bool,
@@ -200,9 +202,7 @@ fn main() -> std::process::ExitCode {
         eprintln!("weaver-bench: --config full is the released shape (tens of TFLOP per decision): use --backend cuda");
         return std::process::ExitCode::from(2);
     }
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let threads = weaver_model::workspace::resolve_threads(args.threads.unwrap_or(0));
     let names: Vec<&str> = if args.config == "all" {
         vec!["tiny", "cpu-small"]
     } else {
@@ -210,10 +210,11 @@ fn main() -> std::process::ExitCode {
     };
     if !args.json {
         println!(
-            "{:10} {:>3} {:>7} {:>10} {:>9} {:>9} {:>9} {:>9} {:>10} {:>6} {:>9}",
+            "{:10} {:>3} {:>7} {:>5} {:>10} {:>9} {:>9} {:>9} {:>9} {:>10} {:>6} {:>9}",
             "config",
             "B",
             "threads",
+            "group",
             "ms_median",
             "ms_min",
             "cpu_ms",
@@ -266,7 +267,7 @@ fn main() -> std::process::ExitCode {
             };
             let mut times = Vec::new();
             let mut cpu = Vec::new();
-            let group = args.group;
+            let group = (args.group > 0 && args.group < b).then_some(args.group);
             for run in 0..=args.runs.max(1) {
                 let (t, c0) = (Instant::now(), process_cpu_ms());
                 let noise = NoiseSource::Seeded(run as u64);
@@ -316,6 +317,7 @@ fn main() -> std::process::ExitCode {
                     "config": name,
                     "batch": b,
                     "threads": threads,
+                    "group": group.unwrap_or(b),
                     "ms_median": round(ms, 3),
                     "gflop": round(gflop, 4),
                     "gflops": round(gflops, 2),
@@ -330,7 +332,8 @@ fn main() -> std::process::ExitCode {
             } else {
                 let roof = roof.unwrap_or(f64::NAN);
                 println!(
-                    "{name:10} {b:>3} {threads:>7} {ms:>10.2} {ms_min:>9.2} {cpu_ms:>9.2} {gflop:>9.3} {gflops:>9.2} {roof:>10.2} {:>6.2} {vs_b4:>9.2}",
+                    "{name:10} {b:>3} {threads:>7} {:>5} {ms:>10.2} {ms_min:>9.2} {cpu_ms:>9.2} {gflop:>9.3} {gflops:>9.2} {roof:>10.2} {:>6.2} {vs_b4:>9.2}",
+                    group.unwrap_or(b),
                     gflops / roof
                 );
             }
