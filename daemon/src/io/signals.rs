@@ -6,21 +6,48 @@
 //! iceoryx2's handler is in place stays pending and reaches ours when [`install_and_release`]
 //! releases them. (The model's pool workers hold them too, for the same reason.)
 //!
-//! A second stop signal while stopping ends the process at once (`_exit(128 + signal)`, the
-//! shell's convention): an operator whose first Ctrl-C waits on a slow final flush is not left
-//! with SIGKILL as the only way out. What that skips is what a crash skips: the log's open file
-//! stays `.partial` for the next start's recovery, and the plugin holds when decisions stop.
+//! A second SIGINT or SIGTERM at least [`INSIST_AFTER_NS`] after the first stop signal ends the
+//! process at once (`_exit(128 + signal)`, the shell's convention): an operator whose first
+//! Ctrl-C waits on a slow final flush is not left with SIGKILL as the only way out. What that
+//! skips is what a crash skips: the log's open file stays `.partial` for the next start's
+//! recovery, and the plugin holds when decisions stop. Signals that arrive together are one
+//! stop, not an insistence: a dropped SSH session delivers SIGHUP twice (bash's forward, then
+//! the kernel's to the foreground group when bash exits), and a Ctrl-C reaches a wrapper and its
+//! weaverd child both, the wrapper then stopping the child with SIGTERM; a hang-up never counts
+//! as the second signal.
 
-use core::sync::atomic::{AtomicBool, Ordering};
+use core::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 static STOP: AtomicBool = AtomicBool::new(false);
+/// CLOCK_MONOTONIC of the first stop signal [ns] (0: none yet).
+static FIRST_NS: AtomicU64 = AtomicU64::new(0);
+
+/// How long after the first stop signal a second SIGINT or SIGTERM means "stop now" [ns].
+pub const INSIST_AFTER_NS: u64 = 1_000_000_000;
+
+/// CLOCK_MONOTONIC [ns], async-signal-safe (`clock_gettime` is on POSIX's list).
+fn now_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes the local timespec.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    (ts.tv_sec as u64).saturating_mul(1_000_000_000) + ts.tv_nsec as u64
+}
 
 /// The signals that stop the daemon cleanly.
 pub const STOP_SIGNALS: [libc::c_int; 3] = [libc::SIGINT, libc::SIGTERM, libc::SIGHUP];
 
 extern "C" fn on_signal(signal: libc::c_int) {
-    // Async-signal-safe: one atomic swap, and `_exit`.
-    if STOP.swap(true, Ordering::SeqCst) {
+    // Async-signal-safe: atomics, clock_gettime and `_exit`.
+    let now = now_ns().max(1);
+    let stopping = STOP.swap(true, Ordering::SeqCst);
+    let first = match FIRST_NS.compare_exchange(0, now, Ordering::SeqCst, Ordering::SeqCst) {
+        Ok(_) => now,
+        Err(first) => first,
+    };
+    if stopping && signal != libc::SIGHUP && now.saturating_sub(first) >= INSIST_AFTER_NS {
         // SAFETY: `_exit` is async-signal-safe; it runs no destructors and no atexit handlers.
         unsafe { libc::_exit(128 + signal) };
     }
@@ -94,22 +121,32 @@ mod tests {
         assert!(requested(), "delivered to our handler on release");
     }
 
-    // The first stop signal sets the flag; a second one while stopping exits at once with
-    // 128 + the signal. In a forked child, which calls only async-signal-safe functions.
+    // The first stop signal sets the flag. Signals arriving together are one stop: a hang-up
+    // delivered twice, then a SIGTERM at once (a wrapper stopping its child after a Ctrl-C).
+    // A SIGINT a second after the first signal exits at once with 128 + the signal. In a forked
+    // child, which calls only async-signal-safe functions.
     #[test]
-    fn a_second_stop_signal_exits_at_once() {
-        // SAFETY: the child only stores an atomic, installs handlers, raises and exits.
+    fn only_an_insisting_second_signal_exits_at_once() {
+        // SAFETY: the child only stores atomics, installs handlers, raises, sleeps and exits.
         let pid = unsafe { libc::fork() };
         assert!(pid >= 0, "fork failed");
         if pid == 0 {
             STOP.store(false, Ordering::SeqCst);
+            FIRST_NS.store(0, Ordering::SeqCst);
             install();
-            // SAFETY: raise and _exit in the forked child.
+            // SAFETY: raise, nanosleep and _exit in the forked child.
             unsafe {
+                libc::raise(libc::SIGHUP);
+                libc::raise(libc::SIGHUP);
                 libc::raise(libc::SIGTERM);
                 if !requested() {
                     libc::_exit(3);
                 }
+                let pause = libc::timespec {
+                    tv_sec: 1,
+                    tv_nsec: 100_000_000,
+                };
+                libc::nanosleep(&pause, core::ptr::null_mut());
                 libc::raise(libc::SIGINT);
                 libc::_exit(4);
             }
