@@ -554,3 +554,61 @@ fn an_unplannable_choice_is_counted_and_not_recorded_as_executed() {
     assert_eq!(wm.map(|e| e.frames), Some(0));
     assert_eq!(status.decisions_unplannable, 3);
 }
+
+/// A sink whose sends fail (every loan taken, a broken service).
+struct Unsent;
+
+impl daemon::planner::outbox::DecisionSink for Unsent {
+    fn publish(&mut self, _: &mut PlanDecision) -> Option<u64> {
+        None
+    }
+}
+
+/// A decision the plugin never got executes nothing: the history must not label the next frames
+/// with its motion while the arm goes on with what it runs (the same decision sent labels them).
+#[test]
+fn a_decision_that_was_not_sent_executes_nothing() {
+    use daemon::planner::outbox::{Answer, DecisionContext, Outbox, Provenance};
+    let executor = || ChainingExecutor {
+        prev_end: None,
+        prev_activation_ns: None,
+        bad: Arc::new(AtomicBool::new(false)),
+        forgets: Arc::new(AtomicU8::new(0)),
+    };
+    let mut status = *<shm_types::Status as shm_types::wire::WireMessage>::boxed_zeroed();
+    let mut records = Records::default();
+    let b = batch(1, 3, 4, 5 * SECOND);
+    let mut start = [0.0f32; STATE_DIM];
+    for (s, q) in start.iter_mut().zip(READY_Q) {
+        *s = q as f32;
+    }
+    let mut sent = Capture {
+        decisions: Vec::new(),
+        send_delay_ns: 0,
+    };
+    let sinks: [&mut dyn daemon::planner::outbox::DecisionSink; 2] = [&mut Unsent, &mut sent];
+    let mut executions = Vec::new();
+    for sink in sinks {
+        let mut outbox = Outbox::new(executor(), settings().stamp, settings().margin_ns);
+        let mut cx = DecisionContext {
+            now_ns: now(),
+            sink,
+            observer: &mut records,
+        };
+        let answer = Answer {
+            batch: &b,
+            received_ns: now(),
+            chosen: 1,
+            reason: DecisionReason::Best,
+            start_state: Some(start),
+            provenance: Provenance::NONE,
+        };
+        executions.push(outbox.publish_candidate(answer, &mut cx, &mut status));
+    }
+    assert_eq!(executions[0], None, "not sent");
+    assert_eq!(
+        executions[1].map(|e| e.frames),
+        Some(3),
+        "sent: 9 control steps"
+    );
+}

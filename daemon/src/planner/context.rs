@@ -309,7 +309,7 @@ mod tests {
     }
 
     fn execution(first: f32, frames: usize) -> Execution {
-        let mut e = Execution::nothing(0, 1);
+        let mut e = Execution::nothing(0, 0, 1);
         for (k, a) in e.actions.iter_mut().enumerate() {
             a[0] = first + k as f32;
         }

@@ -33,17 +33,20 @@ pub struct Execution {
     pub frames: usize,
     /// The trajectory's activation [ns, CLOCK_MONOTONIC].
     pub activation_ns: u64,
+    /// When its decision was published [ns].
+    pub published_ns: u64,
     /// `header.seq` of the decision that carries it (0: none).
     pub decision_seq: u64,
 }
 
 impl Execution {
-    /// A decision that moves nothing from `activation_ns` (a hold, a refusal, no start state).
-    pub fn nothing(activation_ns: u64, decision_seq: u64) -> Self {
+    /// A decision that moves nothing from `activation_ns` (a hold, a refusal).
+    pub fn nothing(activation_ns: u64, published_ns: u64, decision_seq: u64) -> Self {
         Self {
             actions: [[0.0; STATE_DIM]; ADAPTER_FRAMES],
             frames: 0,
             activation_ns,
+            published_ns,
             decision_seq,
         }
     }
@@ -111,13 +114,22 @@ impl ExecutedActions {
         self.previous = None;
     }
 
-    /// A decision was published: its execution is the newest.
+    /// A decision was published: its execution is the newest. One published while the newest
+    /// was still pending (its activation later than this publication) replaces it in the
+    /// plugin, which keeps one pending trajectory: that one never ran, and the one before it
+    /// stays the previous.
     pub fn start(&mut self, execution: Execution) {
-        self.previous = self.current.take();
-        self.current = Some(Plan {
+        let plan = Plan {
             execution,
             committed: 0,
+        };
+        let replaces_pending = self.current.is_some_and(|c| {
+            !self.clock.lockstep && c.execution.activation_ns > execution.published_ns
         });
+        if !replaces_pending {
+            self.previous = self.current.take();
+        }
+        self.current = Some(plan);
     }
 
     /// A validated robot state: a trajectory the plugin refused executes nothing; when the
@@ -202,6 +214,8 @@ mod tests {
             actions,
             frames,
             activation_ns,
+            // Published 20 ms before its activation (the activation lead).
+            published_ns: activation_ns.saturating_sub(20_000_000),
             decision_seq: seq,
         }
     }
@@ -242,6 +256,24 @@ mod tests {
             labels(&mut h, &[395, 995, 1_190, 1_405, 1_610, 1_790]),
             [2.0, -7.0, 11.0, 12.0, 13.0, -7.0]
         );
+    }
+
+    #[test]
+    fn a_trajectory_superseded_while_pending_keeps_the_executing_one() {
+        let mut h = ExecutedActions::new(clock(false));
+        h.start(execution(1.0, 3, 500_000_000, 1));
+        h.start(execution(11.0, 3, 1_000_000_000, 2));
+        // Published at 985 ms, before decision 2's activation at 1 000 ms: the plugin replaces
+        // the pending decision 2 (taking over its activation); decision 1 ran until then.
+        let mut third = execution(21.0, 3, 1_000_000_000, 3);
+        third.published_ns = 985_000_000;
+        h.start(third);
+        assert_eq!(
+            labels(&mut h, &[1_010]),
+            [3.0],
+            "decision 1's last executed frame"
+        );
+        assert_eq!(labels(&mut h, &[1_200]), [21.0]);
     }
 
     #[test]

@@ -10,6 +10,7 @@ use weaver_limits::safety::{TrajectoryLimits, TrajectoryRefusal};
 use super::activation::ActivationLead;
 use super::backend::{PlanJob, PlanResult};
 use super::executed::Execution;
+use super::log_limit::LogLimit;
 use super::rejoin::RejoinLog;
 use super::scheduler::{decision_seed, PublishReserve};
 use super::self_check::{JoinBase, Replan, SelfCheck};
@@ -66,21 +67,21 @@ pub struct Outbox<E: ChunkExecutor> {
     /// The executor has no previous trajectory (it starts at rest from the state it is given),
     /// so it is given the measured state when one is known.
     executor_fresh: bool,
+    /// When the last [`Self::send`] published a decision carrying setpoints [ns]; `None` when it
+    /// carried none or could not be sent (the plugin goes on with what it runs).
+    delivered_ns: Option<u64>,
     /// How late publications go out past their planned instant (the deadline policy reads it).
     pub reserve: PublishReserve,
     /// Re-plans from the measured state and continuations of an earlier trajectory, counted and
     /// logged at most once a second each (from the I/O thread).
     rejoin: RejoinLog,
-    /// When a self-refusal was last logged [ns] (same limit; a robot resting just inside a
+    /// Self-refusal lines (a limit of their own; a robot resting just inside a
     /// joint-limit margin makes every hold fail, one line per decision).
-    self_refusal_logged_ns: Option<u64>,
-    /// When an unplannable candidate was last logged [ns] (same limit: a start the smoother
+    self_refusal_logged: LogLimit,
+    /// Unplannable-candidate lines (a limit of their own: a start the smoother
     /// cannot plan from makes every decision unplannable).
-    unplannable_logged_ns: Option<u64>,
+    unplannable_logged: LogLimit,
 }
-
-/// Shortest interval between two log lines of one kind from the I/O thread [ns].
-const LOG_INTERVAL_NS: u64 = 1_000_000_000;
 
 impl<E: ChunkExecutor> Outbox<E> {
     pub fn new(executor: E, stamp: DecisionStamp, margin_ns: u64) -> Self {
@@ -101,10 +102,11 @@ impl<E: ChunkExecutor> Outbox<E> {
             check: SelfCheck::new(limits),
             lead: ActivationLead::new(stamp.activation_delay_ns),
             executor_fresh: true,
+            delivered_ns: None,
             reserve: PublishReserve::default(),
             rejoin: RejoinLog::default(),
-            self_refusal_logged_ns: None,
-            unplannable_logged_ns: None,
+            self_refusal_logged: LogLimit::default(),
+            unplannable_logged: LogLimit::default(),
         }
     }
 
@@ -230,7 +232,8 @@ impl<E: ChunkExecutor> Outbox<E> {
 
     /// Publishes the execution of `answer.chosen` (model choice or candidate-0 fallback).
     /// Returns what the published trajectory executes, for the context's action history (`None`
-    /// when the decision carries no setpoints: the plugin goes on with what it does).
+    /// when the decision carries no setpoints or could not be sent: the plugin goes on with what
+    /// it runs).
     pub fn publish_candidate(
         &mut self,
         answer: Answer<'_>,
@@ -294,22 +297,17 @@ impl<E: ChunkExecutor> Outbox<E> {
         };
         let began = Began { ns: began_ns, path };
         let outcome = self.send(batch, start_state, provenance, began, cx, status);
-        start_state?;
+        let published_ns = self.delivered_ns?;
         let seq = self.decision.header.seq;
         // The trajectory's own activation (the executor places it on the plugin's grid).
         let activation_ns = self.decision.trajectory.activation_ns;
-        Some(match outcome {
-            SendOutcome::AsBuilt if executed => Execution {
-                actions: wm,
-                frames: Execution::frames_of(control_steps),
-                activation_ns,
-                decision_seq: seq,
-            },
-            // Nothing of the candidate is executed: a hold went out.
-            SendOutcome::AsBuilt | SendOutcome::SelfRefused => {
-                Execution::nothing(activation_ns, seq)
-            }
-        })
+        let mut execution = Execution::nothing(activation_ns, published_ns, seq);
+        // Otherwise nothing of the candidate is executed: a hold went out.
+        if outcome == SendOutcome::AsBuilt && executed {
+            execution.actions = wm;
+            execution.frames = Execution::frames_of(control_steps);
+        }
+        Some(execution)
     }
 
     /// The candidate's trajectory could not be planned and a hold replaces it: counted, logged
@@ -319,11 +317,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         status.decisions_unplannable += 1;
         let d = &mut *self.decision;
         let now = shm_types::services::monotonic_ns();
-        if self
-            .unplannable_logged_ns
-            .is_none_or(|t| now.saturating_sub(t) >= LOG_INTERVAL_NS)
-        {
-            self.unplannable_logged_ns = Some(now);
+        if self.unplannable_logged.due(now) {
             tracing::warn!(
                 decision_seq = d.header.seq,
                 batch_seq = d.batch_seq,
@@ -368,9 +362,9 @@ impl<E: ChunkExecutor> Outbox<E> {
             path: Path::Cheap,
         };
         self.send(batch, start_state, Provenance::NONE, began, cx, status);
-        start_state?;
         Some(Execution::nothing(
             self.decision.trajectory.activation_ns,
+            self.delivered_ns?,
             self.decision.header.seq,
         ))
     }
@@ -449,6 +443,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         let carries = self.decision.trajectory.n_samples > 0;
         let reason = self.decision.reason as usize;
         let sent = cx.sink.publish(&mut self.decision);
+        self.delivered_ns = sent.filter(|_| carries);
         if carries {
             match sent {
                 Some(published_ns) => {
@@ -507,11 +502,7 @@ impl<E: ChunkExecutor> Outbox<E> {
     ) {
         status.decisions_self_refused += 1;
         let now = shm_types::services::monotonic_ns();
-        if self
-            .self_refusal_logged_ns
-            .is_none_or(|t| now.saturating_sub(t) >= LOG_INTERVAL_NS)
-        {
-            self.self_refusal_logged_ns = Some(now);
+        if self.self_refusal_logged.due(now) {
             tracing::warn!(
                 decision_seq = self.decision.header.seq,
                 batch_seq = self.decision.batch_seq,
