@@ -385,6 +385,15 @@ fn abandon(sink: &mut FileSink, counters: &Counters) {
     if !sink.is_open() {
         return;
     }
+    count_unconfirmed_lost(counters);
+    sink.abandon();
+    counters
+        .state
+        .store(LogState::NoFile as u32, Ordering::Relaxed);
+}
+
+/// Counts the records written since the last successful flush as lost, and settles them.
+fn count_unconfirmed_lost(counters: &Counters) {
     for kind in 0..KINDS.len() {
         let written = counters.written[kind].load(Ordering::Relaxed);
         let settled = counters.settled[kind].load(Ordering::Relaxed);
@@ -393,10 +402,6 @@ fn abandon(sink: &mut FileSink, counters: &Counters) {
         counters.lost[kind].fetch_add(unconfirmed, Ordering::Relaxed);
     }
     settle(counters);
-    sink.abandon();
-    counters
-        .state
-        .store(LogState::NoFile as u32, Ordering::Relaxed);
 }
 
 /// After an open attempt: a new file's own records start at `written` now; the state says
@@ -582,11 +587,14 @@ fn serve(
         "the decision log thread failed: nothing more is logged until the daemon restarts; \
          the open file is left for recovery and every record from now on is counted lost"
     );
-    // The writer stopped somewhere inside a record: what it holds unflushed is lost.
-    abandon(&mut sink, counters);
-    counters
-        .state
-        .store(LogState::Failed as u32, Ordering::Relaxed);
+    // The writer stopped somewhere inside a record, perhaps inside mcap with its stream taken
+    // out (a chunk being opened or finished), where even dropping it would panic again: what it
+    // holds unflushed is lost, and the file is left as it is for recovery (its descriptor and
+    // lock are let go only at exit).
+    if sink.is_open() {
+        count_unconfirmed_lost(counters);
+        sink.leak_open_file();
+    }
     loop {
         let stopping = stop.load(Ordering::Acquire);
         let taken = discard(&mut sink, &mut consumers, counters, config.log_frames);
@@ -645,6 +653,14 @@ fn run(
         if taken == 0 {
             std::thread::park_timeout(config.poll_interval);
         }
+    }
+    // The directory may have gone since the last flush: finishing would count nothing lost.
+    if sink.is_open() && !sink.file_at_its_path() {
+        tracing::error!(
+            dir = %config.dir.display(),
+            "the decision log file is gone from its directory (removed or renamed): its records are counted lost"
+        );
+        lose_file(sink, counters);
     }
     finish_or_abandon(sink, consumers, counters, "at shutdown");
     LogReport {

@@ -478,6 +478,15 @@ impl FileSink {
     }
 
     /// Gives up on the open file after a write error: it stays `.partial` for recovery.
+    /// Lets go of the open file without touching its writer (after a panic inside it, where
+    /// even its `into_inner` or drop may panic again): the descriptor, its lock and the buffers
+    /// stay allocated until the process exits; the file stays as the last flush left it.
+    pub(crate) fn leak_open_file(&mut self) {
+        if let Some(file) = self.file.take() {
+            std::mem::forget(file);
+        }
+    }
+
     pub(crate) fn abandon(&mut self) {
         if let Some(file) = self.file.take() {
             // Dropping the writer would call finish() on a failed stream; into_inner skips that.

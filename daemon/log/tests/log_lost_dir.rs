@@ -75,3 +75,28 @@ fn a_removed_log_directory_counts_its_records_lost_and_logging_resumes() {
     assert!(report.files.iter().all(|f| f.starts_with(&dir)));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Removed between two flushes, right before the stop: finishing it then fails at its rename,
+/// which counted only the unflushed records lost, and the flushed ones as written into a file
+/// that no longer exists.
+#[test]
+fn a_directory_removed_just_before_the_stop_counts_the_whole_file_lost() {
+    let dir = temp_dir("log-lost-dir-stop");
+    let mut config = LoggerConfig::new(&dir);
+    config.flush_interval = Duration::from_millis(5);
+    config.log_frames = false;
+    config.recover_on_start = false;
+    let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
+    for seq in 1..=3 {
+        fill_decision(&mut record, seq);
+        assert!(p.decisions.push(&record));
+    }
+    wait_for(&logger, "three decisions flushed", |s| s.flushed[0] >= 3);
+    std::fs::remove_dir_all(&dir).unwrap();
+    let report = logger.shutdown().expect("no logger failure");
+    let s = report.stats;
+    assert_eq!(s.lost[0], 3, "{s:?}");
+    assert_eq!(s.files_lost, 1, "{s:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

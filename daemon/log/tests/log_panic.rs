@@ -40,6 +40,14 @@ fn a_panicking_writer_is_visible_and_every_record_after_it_is_counted_lost() {
             );
             std::thread::sleep(Duration::from_millis(1));
         }
+        if seq == 3 {
+            // Flushed before the panic, so they stay in the file: what a flush confirmed is
+            // not lost (otherwise the panic would take them too, as unflushed).
+            while logger.stats().flushed[0] < 3 {
+                assert!(Instant::now() < end, "never flushed: {:?}", logger.stats());
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
         if seq == 4 {
             assert_eq!(
                 p.state(),

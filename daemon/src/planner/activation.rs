@@ -7,6 +7,8 @@
 //! busy 2-core machine), so on-time decisions were refused. Every ms of lead beyond what is needed
 //! delays what the decision executes, so the lead follows the measured cost instead of a worst case.
 
+use super::log_limit::LogLimit;
+
 /// One tick of the plugin's 1 kHz loop [ns]: a trajectory handed to the loop is taken at its next
 /// tick, which must not be past the activation.
 pub const LOOP_TICK_NS: u64 = 1_000_000;
@@ -22,9 +24,6 @@ pub const MIN_LEAD_NS: u64 = 2_000_000;
 /// decision is counted as [`ActivationLead::late`].
 pub const MAX_LEAD_NS: u64 = 50_000_000;
 
-/// Shortest interval between two log lines about late activations [ns] (I/O thread).
-const LOG_INTERVAL_NS: u64 = 1_000_000_000;
-
 /// The activation lead and the decisions whose publication used it up.
 #[derive(Debug, Clone, Copy)]
 pub struct ActivationLead {
@@ -32,7 +31,8 @@ pub struct ActivationLead {
     late: u64,
     /// The last trajectory published left the loop at least one tick before its activation.
     last_in_time: bool,
-    logged_ns: Option<u64>,
+    /// Lines about late activations (I/O thread).
+    logged: LogLimit,
 }
 
 impl ActivationLead {
@@ -42,7 +42,7 @@ impl ActivationLead {
             min_lead_ns,
             late: 0,
             last_in_time: false,
-            logged_ns: None,
+            logged: LogLimit::default(),
         }
     }
 
@@ -72,11 +72,7 @@ impl ActivationLead {
             return;
         }
         self.late += 1;
-        if self
-            .logged_ns
-            .is_none_or(|t| published_ns.saturating_sub(t) >= LOG_INTERVAL_NS)
-        {
-            self.logged_ns = Some(published_ns);
+        if self.logged.due(published_ns) {
             tracing::warn!(
                 decision_seq,
                 ahead_ms = (activation_ns as f64 - published_ns as f64) / 1e6,

@@ -26,6 +26,7 @@ use shm_types::{CandidateBatch, DaemonState, DecisionReason, RobotState, Status}
 
 use super::context::FrameRing;
 use super::handoff::ComputeHandle;
+use super::log_limit::LogLimit;
 use super::outbox::{
     Answer, DecisionContext, DecisionObserver, DecisionSink, DecisionStamp, Outbox, StagedContext,
 };
@@ -134,6 +135,11 @@ pub struct Planner<E: ChunkExecutor> {
     /// A decision found the newest robot state too old ([`Planner::start_state`]); cleared, and
     /// logged, by the next accepted one.
     pub(super) robot_state_lost: bool,
+    /// Lines about robot states lost (at most one a second: a loop whose gaps flap around the
+    /// maximum age would log one every cycle, on the I/O thread), and whether the current loss
+    /// was logged (then its end is too, so every logged loss has its end).
+    pub(super) robot_state_logged: LogLimit,
+    pub(super) robot_state_loss_logged: bool,
 }
 
 impl<E: ChunkExecutor> Planner<E> {
@@ -174,6 +180,8 @@ impl<E: ChunkExecutor> Planner<E> {
             stopping: false,
             compute_hung: false,
             robot_state_lost: false,
+            robot_state_logged: LogLimit::default(),
+            robot_state_loss_logged: false,
         }
     }
 
@@ -328,7 +336,10 @@ impl<E: ChunkExecutor> Planner<E> {
     /// A decision goes out without setpoints because the newest robot state is too old.
     pub(super) fn count_robot_state_too_old(&mut self, now_ns: u64) {
         self.status.decisions_robot_state_too_old += 1;
-        if !std::mem::replace(&mut self.robot_state_lost, true) {
+        if !std::mem::replace(&mut self.robot_state_lost, true)
+            && self.robot_state_logged.due(now_ns)
+        {
+            self.robot_state_loss_logged = true;
             let newest_ns = self.robot_stamp.newest_ns().unwrap_or(0);
             tracing::warn!(
                 age_ms = now_ns.saturating_sub(newest_ns) / 1_000_000,

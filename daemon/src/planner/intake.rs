@@ -174,7 +174,8 @@ impl<E: ChunkExecutor> Planner<E> {
         self.outbox.on_robot_state(state);
         self.ring.on_robot_state(state);
         self.status.robot_states_received += 1;
-        if std::mem::take(&mut self.robot_state_lost) {
+        self.robot_state_lost = false;
+        if std::mem::take(&mut self.robot_state_loss_logged) {
             tracing::info!(
                 decisions_without = self.status.decisions_robot_state_too_old,
                 "robot states arrive again: planning from them"

@@ -18,6 +18,7 @@ mod deadline;
 pub mod executed;
 pub mod handoff;
 pub mod intake;
+mod log_limit;
 pub mod outbox;
 mod pending;
 pub mod rejoin;

@@ -4,25 +4,15 @@
 
 use shm_types::RobotState;
 
-/// Shortest interval between two log lines of one kind [ns].
-const LOG_INTERVAL_NS: u64 = 1_000_000_000;
+use super::log_limit::LogLimit;
 
 /// The counts and when each kind was last logged [ns].
 #[derive(Debug, Default)]
 pub struct RejoinLog {
     replans: u64,
     rechains: u64,
-    replan_logged_ns: Option<u64>,
-    rechain_logged_ns: Option<u64>,
-}
-
-/// Whether a line logged at `last` may be followed by one at `now_ns`.
-fn due(last: &mut Option<u64>, now_ns: u64) -> bool {
-    let due = last.is_none_or(|t| now_ns.saturating_sub(t) >= LOG_INTERVAL_NS);
-    if due {
-        *last = Some(now_ns);
-    }
-    due
+    replan_logged: LogLimit,
+    rechain_logged: LogLimit,
 }
 
 impl RejoinLog {
@@ -39,10 +29,7 @@ impl RejoinLog {
     /// The plugin executes nothing of ours: the next trajectory starts from the measured state.
     pub fn replanned(&mut self, r: &RobotState) {
         self.replans += 1;
-        if due(
-            &mut self.replan_logged_ns,
-            shm_types::services::monotonic_ns(),
-        ) {
+        if self.replan_logged.due(shm_types::services::monotonic_ns()) {
             tracing::info!(
                 active = r.active_decision_seq,
                 refused = r.last_refused_decision_seq,
@@ -58,10 +45,7 @@ impl RejoinLog {
     /// published before it: the next trajectory continues that one.
     pub fn rechained(&mut self, r: &RobotState) {
         self.rechains += 1;
-        if due(
-            &mut self.rechain_logged_ns,
-            shm_types::services::monotonic_ns(),
-        ) {
+        if self.rechain_logged.due(shm_types::services::monotonic_ns()) {
             tracing::info!(
                 active = r.active_decision_seq,
                 refused = r.last_refused_decision_seq,
