@@ -22,7 +22,8 @@ pub struct DecisionStats {
     /// Decisions for batch seqs never sent, or twice for one batch.
     pub unexpected: u64,
     pub by_reason: [u64; shm_types::limits::REASON_COUNT],
-    /// Publish latency: `published_ns − batch stamp` [ms].
+    /// Publish latency: `published_ns − received_ns`, from the daemon's receipt of the batch [ms]
+    /// (the deadline counts from the batch's stamp: `slack_ms` is measured against it).
     pub latency_ms: Vec<f64>,
     /// Slack to the deadline at publication: `deadline − published` [ms].
     pub slack_ms: Vec<f64>,
