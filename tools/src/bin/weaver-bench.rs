@@ -1,5 +1,9 @@
-//! weaver-bench: time one planning decision (cached path, seeded noise) on the CPU port and set it
-//! against a faer GEMM roofline measured in the same run at the decision's dominant GEMM shape.
+//! weaver-bench: time one planning decision (cached path, seeded noise, the daemon's anytime
+//! groups) on the CPU port and set it against a faer GEMM roofline measured in the same run: one
+//! product of the decision's whole future pass at its dominant shape (B·h·N rows, width in, FFN
+//! hidden out), split over the threads by faer. The model makes the same FLOPs as many smaller
+//! products inside its own pool, so the ratio says how far the decision is from what faer's GEMM
+//! alone reaches on this machine, not from the model's own calls.
 //!
 //! Configs: `tiny` (the weaver-tiny-steer fixture model) and `cpu-small` (width 192, 4 heads,
 //! 10 ST blocks, spatial_size 4 → 60 patches/view, memory 6/5, history 2, h 3, S 4, random weights).
@@ -106,7 +110,7 @@ fn median(xs: &mut [f64]) -> f64 {
     xs[xs.len() / 2]
 }
 
-/// GFLOP/s of faer at (m × k)·(k × n) with the weight operand transposed, as the model calls it.
+/// GFLOP/s of faer at (m × k)·(k × n) with the weight operand transposed (the model's layout).
 /// The best of ≥ 0.5 s of repetitions: a roofline is a peak, and on a shared machine the median
 /// mostly measures the neighbours.
 fn roofline(m: usize, k: usize, n: usize, par: Par) -> f64 {
