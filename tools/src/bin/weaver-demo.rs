@@ -91,18 +91,12 @@ fn run_reach(cli: &Cli) -> Result<ExitCode, String> {
         demo.reach_dir.join("model/model.safetensors").display(),
         report.log_dir.display()
     );
-    let d = &report.daemon;
-    let ok = report.daemon_exit == Some(0) && d.fallbacks == 0 && d.late == 0;
-    if !ok {
-        eprintln!(
-            "weaver-demo: weaverd exit {:?}, fallbacks {}, late {}",
-            report.daemon_exit, d.fallbacks, d.late
-        );
-    }
-    Ok(if ok {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::FAILURE
+    Ok(match report.check() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(why) => {
+            eprintln!("weaver-demo: {why}");
+            ExitCode::FAILURE
+        }
     })
 }
 

@@ -233,6 +233,9 @@ pub struct ReachReport {
     pub daemon: DaemonStats,
     /// The base policy's executed steps against the adapter's predictions.
     pub base_tracking: TrackingStats,
+    /// Base-policy decisions whose trajectory could not be planned, executed as a hold (the
+    /// planned side's `fallback_unplannable`, which counts among `daemon.fallbacks`).
+    pub base_unplannable: u64,
     pub planned_wall_s: f64,
     pub log_dir: PathBuf,
     pub daemon_exit: Option<i32>,
@@ -361,10 +364,32 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
         base,
         daemon: stats,
         base_tracking,
+        base_unplannable: arm.unplannable(),
         planned_wall_s,
         log_dir,
         daemon_exit,
     })
+}
+
+impl ReachReport {
+    /// Whether the run is a valid comparison (the demo's exit status): the daemon exited
+    /// cleanly and neither side executed anything but its policy's choice, on time: no planned
+    /// decision was a fallback or late, and no base decision became a hold. Otherwise what
+    /// went wrong.
+    pub fn check(&self) -> Result<(), String> {
+        let d = &self.daemon;
+        if self.daemon_exit == Some(0)
+            && d.fallbacks == 0
+            && d.late == 0
+            && self.base_unplannable == 0
+        {
+            return Ok(());
+        }
+        Err(format!(
+            "weaverd exit {:?}, fallbacks {}, late {}, base unplannable {}",
+            self.daemon_exit, d.fallbacks, d.late, self.base_unplannable
+        ))
+    }
 }
 
 /// The result table.
@@ -392,7 +417,8 @@ pub fn render(demo: &ReachDemo, r: &ReachReport) -> String {
          | base policy (candidate 0) | {}/{n} | {:.1} % (±{:.1}) |\n\
          | weaverd planning over iceoryx2 | {}/{n} | {:.1} % (±{:.1}) |\n\
          difference planned − base (paired): {:+.1} points, standard error {:.1} points, {:.2} SE\n\
-         decisions: {} ({:.1}/s in lockstep), fallbacks {}, late {}, chosen index 0:{} 1:{} 2:{} 3:{}\n\
+         decisions: {} ({:.1}/s in lockstep), fallbacks {}, late {}, chosen index 0:{} 1:{} 2:{} 3:{}; \
+         base policy: {} decisions, unplannable (held) {}\n\
          decision latency (received → published): p50 {:.1} ms, p90 {:.1} ms, p99 {:.1} ms, max {:.1} ms\n\
          arm clock ×{} (targets {:.1} ms apart): executed setpoints vs the adapter's predicted positions, max over joints per step: \
          planned max {:.2e} rad, mean {:.2e} rad; base max {:.2e} rad, mean {:.2e} rad; \
@@ -417,6 +443,8 @@ pub fn render(demo: &ReachDemo, r: &ReachReport) -> String {
         d.chosen[1],
         d.chosen[2],
         d.chosen[3],
+        r.base.iter().map(|e| e.decisions).sum::<usize>(),
+        r.base_unplannable,
         p(50.0),
         p(90.0),
         p(99.0),
@@ -442,4 +470,37 @@ pub fn audit(log_dir: &Path) -> Result<String, String> {
     Ok(crate::audit::summary::render(
         &crate::audit::summary::summarize(&files),
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(daemon_exit: Option<i32>, fallbacks: u64, base_unplannable: u64) -> ReachReport {
+        ReachReport {
+            planned: Vec::new(),
+            base: Vec::new(),
+            daemon: DaemonStats {
+                fallbacks,
+                ..Default::default()
+            },
+            base_tracking: TrackingStats::default(),
+            base_unplannable,
+            planned_wall_s: 1.0,
+            log_dir: PathBuf::from("mcap"),
+            daemon_exit,
+        }
+    }
+
+    /// A base decision executed as a hold fails the run as a planned fallback does: either
+    /// side's result would no longer be its policy's.
+    #[test]
+    fn a_base_policy_hold_fails_the_demo_like_a_planned_fallback() {
+        assert_eq!(report(Some(0), 0, 0).check(), Ok(()));
+        let planned = report(Some(0), 1, 0).check().unwrap_err();
+        assert!(planned.contains("fallbacks 1"), "{planned}");
+        let base = report(Some(0), 0, 1).check().unwrap_err();
+        assert!(base.contains("base unplannable 1"), "{base}");
+        assert!(report(Some(1), 0, 0).check().is_err());
+    }
 }

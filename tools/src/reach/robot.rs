@@ -241,6 +241,9 @@ pub struct LocalSetpoints {
     decision: Box<PlanDecision>,
     /// Target spacing in trajectory time [ns] (the configuration's `control_step_ns`).
     pub control_step_ns: u64,
+    /// Decisions whose trajectory could not be planned, executed as a hold: the base side's
+    /// `fallback_unplannable` (the daemon's outbox counts the planned side's).
+    unplannable: u64,
 }
 
 impl LocalSetpoints {
@@ -254,6 +257,7 @@ impl LocalSetpoints {
             batch: CandidateBatch::boxed_zeroed(),
             decision: PlanDecision::boxed_zeroed(),
             control_step_ns: cfg.adapter.control_step_ns,
+            unplannable: 0,
         })
     }
 
@@ -262,8 +266,15 @@ impl LocalSetpoints {
         &mut self.batch
     }
 
+    /// Decisions so far whose trajectory could not be planned (each executed as a hold).
+    pub fn unplannable(&self) -> u64 {
+        self.unplannable
+    }
+
     /// Setpoints for executing candidate `chosen` of the batch from `(q, g)` at rest; the
-    /// state goes through f32 as in the daemon (the planner's state type).
+    /// state goes through f32 as in the daemon (the planner's state type). A candidate the
+    /// executor cannot plan becomes a hold, as the daemon's `fallback_unplannable` does, and is
+    /// counted ([`Self::unplannable`]).
     pub fn plan(
         &mut self,
         chosen: usize,
@@ -282,6 +293,7 @@ impl LocalSetpoints {
             .trajectory(&self.batch, chosen, &s, 0, t)
             .is_err()
         {
+            self.unplannable += 1;
             self.executor.hold(&s, 0, t);
         }
         &self.decision.trajectory
@@ -328,6 +340,52 @@ mod tests {
         t.n_samples = 0;
         let held = sample_control_steps(t, 66_666_667, &[9.0; ARM_JOINTS], 0.5);
         assert_eq!(held, ExecutedSteps::holding(&[9.0; ARM_JOINTS], 0.5));
+    }
+
+    /// The executor of the demo's own configuration (arm clock ×4), written to a scratch file.
+    fn demo_setpoints(tag: &str) -> (LocalSetpoints, std::path::PathBuf) {
+        let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+        let dir = std::env::temp_dir().join(format!("reach-{tag}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let demo = crate::reach::demo::ReachDemo {
+            weaverd: "weaverd".into(),
+            episodes: 1,
+            seed: 1000,
+            alignment: "training".into(),
+            out: dir.clone(),
+            reach_dir: root.join("../../shared/reach-world"),
+            adapter: root.join("assets/weaver-action-adapter/model2_15_14.pth"),
+            deadline_s: 60.0,
+            threads: 1,
+            time_scale: crate::reach::demo::DEFAULT_TIME_SCALE,
+        };
+        let path = dir.join("weaverd-reach.toml");
+        std::fs::write(&path, crate::reach::demo::daemon_config(&demo, &dir)).unwrap();
+        (LocalSetpoints::from_config(&path).unwrap(), dir)
+    }
+
+    /// A base-policy candidate the executor cannot plan (the start 0.02 rad from joint 4's
+    /// upper limit, inside the validator's 0.03 margin: review-deadline #12's case) becomes a
+    /// hold, as on the planned side, and is counted so that the demo reports it and fails.
+    #[test]
+    fn a_base_policy_hold_is_counted() {
+        let (mut arm, dir) = demo_setpoints("hold");
+        let mut ep = Episode::new(1000);
+        let mut chunks =
+            vec![0.0f32; crate::reach::episode::CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM];
+        ep.candidates(MAX_CHUNK_STEPS, &mut chunks);
+        crate::reach::closed_loop::fill_batch(arm.batch_mut(), &chunks, 1, 0, 0, 0);
+        let home = crate::reach::kinematics::HOME_Q_RAD;
+        let n = arm.plan(0, &home, 0.0).n_samples;
+        assert!(n > 1, "from home the candidate is planned ({n} samples)");
+        assert_eq!(arm.unplannable(), 0);
+        let mut q = home;
+        q[3] = JointLimits::franka_panda().q_max_rad[3] - 0.02;
+        let held = arm.plan(0, &q, 0.0);
+        assert_eq!(held.n_samples, 1, "a hold");
+        assert!((held.position(0)[3] - q[3]).abs() < 1e-6);
+        assert_eq!(arm.unplannable(), 1, "the hold is counted");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
