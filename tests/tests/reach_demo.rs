@@ -37,11 +37,20 @@ fn run_demo(out: &Path, alignment: &str) -> Vec<serde_json::Value> {
     );
     assert!(stdout.contains("fallbacks 0, late 0"), "{stdout}");
     assert!(stdout.contains("trials: 3"), "{stdout}");
-    std::fs::read_to_string(out.join("outcomes.jsonl"))
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(out.join("outcomes.jsonl"))
         .unwrap()
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
+        .collect();
+    // Every line names the run's settings, weaverd's build from its log.
+    for l in &lines {
+        let s = &l["settings"];
+        assert_eq!(s["alignment"], alignment, "{l}");
+        assert_eq!(s["time_scale"], DEFAULT_TIME_SCALE, "{l}");
+        let sha = s["weaverd_git_sha"].as_str().unwrap();
+        assert!(sha.len() == 40 && sha != "unknown", "{l}");
+    }
+    lines
 }
 
 /// Per trial id, the published decisions in batch order, from the MCAP log.
@@ -202,11 +211,16 @@ fn the_reach_demo_is_deterministic_consistent_with_its_log_and_replays_bit_exact
     check_against_log(&reference, &r.join("mcap"));
     check_setpoints_followed(&reference, &r.join("mcap"));
     replay(&r.join("mcap"));
-    // The base policy does not depend on the planner's convention.
+    // The base policy does not depend on the planner's convention (only the settings its
+    // lines record differ).
     let base = |v: &[serde_json::Value]| {
         v.iter()
             .filter(|o| o["policy"] == "base")
-            .cloned()
+            .map(|o| {
+                let mut o = o.clone();
+                o.as_object_mut().unwrap().remove("settings");
+                o
+            })
             .collect::<Vec<_>>()
     };
     assert_eq!(base(&first), base(&reference));

@@ -14,6 +14,7 @@ use weaver_log::read::ReadOptions;
 
 use super::closed_loop::{run_planned, DaemonStats, Link};
 use super::episode::{run_local, Episode, ReachWorld};
+use super::outcomes::{file_sha256, RunSettings};
 use super::robot::{DecisionTrace, LocalSetpoints, TrackingStats};
 use crate::harness::Proc;
 use crate::sim::stats::percentile;
@@ -61,11 +62,13 @@ pub struct ReachArgs {
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
     /// Reach world: the simulated arm's clock, joint targets TIME_SCALE/15 s apart (1 = real
-    /// 15 Hz, where the Panda limits cannot realise the adapter's predictions from rest).
+    /// 15 Hz, where the Panda limits cannot realise the adapter's predictions from rest); 1 to
+    /// 10, others are refused.
     #[arg(long, default_value_t = DEFAULT_TIME_SCALE)]
     pub time_scale: u64,
     /// Reach world: run nothing; pool these `outcomes.jsonl` files of earlier runs (paired by
-    /// seed) and print the paired difference over all of them.
+    /// seed) and print the paired difference over all of them; files of runs with different
+    /// settings (alignment, arm clock, deadline, model, adapter, weaverd build) are refused.
     #[arg(long, num_args = 1..)]
     pub pool: Vec<PathBuf>,
 }
@@ -80,10 +83,21 @@ impl ReachArgs {
                 self.alignment
             ));
         }
+        if self.episodes == 0 {
+            return Err("--episodes 0: expected at least 1".into());
+        }
+        if !TIME_SCALES.contains(&self.time_scale) {
+            return Err(format!(
+                "--time-scale {}: expected {} to {}",
+                self.time_scale,
+                TIME_SCALES.start(),
+                TIME_SCALES.end()
+            ));
+        }
         let tools_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
         Ok(ReachDemo {
             weaverd,
-            episodes: self.episodes.max(1),
+            episodes: self.episodes,
             seed: self.seed,
             alignment: self.alignment.clone(),
             out,
@@ -94,13 +108,16 @@ impl ReachArgs {
             adapter: tools_dir.join("assets/weaver-action-adapter/model2_15_14.pth"),
             deadline_s: 60.0,
             threads: self.threads.max(1),
-            time_scale: self.time_scale.clamp(1, 10),
+            time_scale: self.time_scale,
         })
     }
 }
 
 /// One 15 Hz control step [ns].
 pub const CONTROL_STEP_NS: u64 = 66_666_667;
+/// The arm clocks `--time-scale` accepts (refused outside, not clamped: the run would not be
+/// the one asked for).
+pub const TIME_SCALES: std::ops::RangeInclusive<u64> = 1..=10;
 /// Default [`ReachDemo::time_scale`]: the smallest at which the setpoints pass through the
 /// adapter's predictions (measured: mean gap at step 9 0.26 rad at 1, 0.027 at 2, 0.004 at 3;
 /// at 4 only where the position margin clamps a prediction).
@@ -120,10 +137,18 @@ pub struct EpisodeRecord {
     pub chosen: Vec<u32>,
     /// Each decision as executed.
     pub trace: Vec<DecisionTrace>,
+    /// The run's settings (the same in every line of a run; `--pool` refuses to mix them).
+    pub settings: RunSettings,
 }
 
 impl EpisodeRecord {
-    fn of(policy: &'static str, trial_id: u64, ep: &Episode, trace: Vec<DecisionTrace>) -> Self {
+    fn of(
+        policy: &'static str,
+        trial_id: u64,
+        ep: &Episode,
+        trace: Vec<DecisionTrace>,
+        settings: &RunSettings,
+    ) -> Self {
         Self {
             policy,
             seed: ep.seed,
@@ -133,8 +158,45 @@ impl EpisodeRecord {
             min_distance_m: ep.min_distance_m,
             chosen: trace.iter().map(|t| t.chosen).collect(),
             trace,
+            settings: settings.clone(),
         }
     }
+}
+
+impl ReachDemo {
+    /// The settings its outcomes depend on; `log_dir` holds the finished log of the run
+    /// (weaverd's build).
+    pub fn settings(&self, log_dir: &Path) -> Result<RunSettings, String> {
+        Ok(RunSettings {
+            alignment: self.alignment.clone(),
+            time_scale: self.time_scale,
+            deadline_s: self.deadline_s,
+            model_sha256: file_sha256(&self.reach_dir.join("model/model.safetensors"))?,
+            adapter_sha256: file_sha256(&self.adapter)?,
+            weaverd_git_sha: logged_git_sha(log_dir).unwrap_or_else(|| "unknown".into()),
+        })
+    }
+}
+
+/// The `git_sha` of the `weaver.context` metadata of the first log file in `log_dir` (the
+/// build of the weaverd that wrote it); read up to that record only.
+pub fn logged_git_sha(log_dir: &Path) -> Option<String> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(log_dir)
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    files.sort();
+    let mut file = std::io::BufReader::new(std::fs::File::open(files.first()?).ok()?);
+    let mut sha = None;
+    let _ = weaver_log::read::visit_reader(&mut file, false, &mut |r| match r {
+        mcap::records::Record::Metadata(m) if m.name == "weaver.context" => {
+            sha = m.metadata.get("git_sha").cloned();
+            Err(weaver_log::read::LogReadError::Aborted("found".into()))
+        }
+        _ => Ok(()),
+    });
+    sha
 }
 
 /// Success rate with its normal-approximation 95 % half-width.
@@ -322,8 +384,11 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
                 return Err(format!("episode {e}: {err}\n{}", daemon.stderr()));
             }
         };
-        planned.push(EpisodeRecord::of("planned", trial_id, &ep, trace));
-        let hits = planned.iter().filter(|r| r.reached).count();
+        planned.push((trial_id, ep, trace));
+        let hits = planned
+            .iter()
+            .filter(|r| r.1.outcome.is_some_and(|o| o.reached()))
+            .count();
         print!(
             "\r planned: episode {:4}/{} | reached {hits:4} ({:5.1} %) | decisions {} ({:.1}/s) | fallbacks {}   ",
             e + 1,
@@ -340,6 +405,11 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
     drop(link);
     daemon.signal(libc::SIGTERM);
     let daemon_exit = daemon.wait_timeout(Duration::from_secs(60));
+    let settings = demo.settings(&log_dir)?;
+    let planned: Vec<EpisodeRecord> = planned
+        .into_iter()
+        .map(|(trial_id, ep, trace)| EpisodeRecord::of("planned", trial_id, &ep, trace, &settings))
+        .collect();
     let mut base = Vec::with_capacity(demo.episodes);
     let mut base_tracking = TrackingStats::default();
     for e in 0..demo.episodes {
@@ -351,7 +421,7 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
             &mut base_tracking,
             |_, _| 0,
         )?;
-        base.push(EpisodeRecord::of("base", 0, &ep, trace));
+        base.push(EpisodeRecord::of("base", 0, &ep, trace, &settings));
     }
     let mut file =
         std::fs::File::create(demo.out.join("outcomes.jsonl")).map_err(|e| e.to_string())?;
@@ -490,6 +560,74 @@ mod tests {
             log_dir: PathBuf::from("mcap"),
             daemon_exit,
         }
+    }
+
+    fn args(episodes: usize, time_scale: u64) -> ReachArgs {
+        ReachArgs {
+            episodes,
+            seed: 1000,
+            alignment: "training".into(),
+            reach_dir: None,
+            threads: 1,
+            time_scale,
+            pool: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn an_out_of_range_time_scale_or_no_episodes_is_refused_not_clamped() {
+        let demo = |e, t| args(e, t).demo("weaverd".into(), "out".into());
+        for t in [0, 11, 100] {
+            let err = demo(1, t).unwrap_err();
+            assert!(err.contains(&format!("--time-scale {t}")), "{err}");
+        }
+        assert_eq!(demo(1, 10).unwrap().time_scale, 10);
+        assert_eq!(demo(1, 1).unwrap().time_scale, 1);
+        assert!(demo(0, 4).unwrap_err().contains("--episodes 0"));
+    }
+
+    /// Every outcome line carries its run's settings, and `--pool` reads them back: two runs
+    /// that differ only in the alignment do not pool.
+    #[test]
+    fn outcome_lines_carry_the_settings_and_runs_of_other_settings_do_not_pool() {
+        let dir = std::env::temp_dir().join(format!("reach-settings-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let demo = args(1, 4).demo("weaverd".into(), dir.clone()).unwrap();
+        let training = demo.settings(&dir.join("no-log")).unwrap();
+        assert_eq!(training.weaverd_git_sha, "unknown");
+        assert_eq!(training.model_sha256.len(), 64);
+        let reference = RunSettings {
+            alignment: "reference".into(),
+            ..training.clone()
+        };
+        let ep = Episode::new(1000);
+        let mut paths = Vec::new();
+        for (name, s) in [("t.jsonl", &training), ("r.jsonl", &reference)] {
+            let lines: String = ["planned", "base"]
+                .map(|p| {
+                    let r = EpisodeRecord::of(p, 1, &ep, Vec::new(), s);
+                    serde_json::to_string(&r).unwrap() + "\n"
+                })
+                .concat();
+            assert!(
+                lines.contains(&format!("\"alignment\":\"{}\"", s.alignment)),
+                "{lines}"
+            );
+            paths.push(dir.join(name));
+            std::fs::write(&paths[paths.len() - 1], lines).unwrap();
+        }
+        assert_eq!(
+            super::super::outcomes::pool(&paths[..1]).unwrap().episodes,
+            1
+        );
+        assert!(matches!(
+            super::super::outcomes::pool(&paths),
+            Err(super::super::outcomes::PoolError::Mixed {
+                field: "alignment",
+                ..
+            })
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// A base decision executed as a hold fails the run as a planned fallback does: either

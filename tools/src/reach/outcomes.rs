@@ -6,9 +6,73 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use super::demo::{paired_difference, rate_with_interval};
+
+/// What a run's outcomes depend on besides the seeds, written into every line of its
+/// `outcomes.jsonl` (`"settings"`): runs that differ in any of them compare different planners
+/// (or arms) and do not pool.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RunSettings {
+    /// `[planner] action_alignment`.
+    pub alignment: String,
+    /// The simulated arm's clock (`--time-scale`).
+    pub time_scale: u64,
+    /// Deadline per batch [s].
+    pub deadline_s: f64,
+    /// SHA-256 of the model weights (`model/model.safetensors`) and of the adapter weights.
+    pub model_sha256: String,
+    pub adapter_sha256: String,
+    /// The commit weaverd was built from (its log's `weaver.context` `git_sha`; `unknown`
+    /// when the log does not say).
+    pub weaverd_git_sha: String,
+}
+
+impl RunSettings {
+    /// The first setting in which `other` differs: (name, this value, other value).
+    pub fn difference(&self, other: &Self) -> Option<(&'static str, String, String)> {
+        let fields = [
+            ("alignment", self.alignment.clone(), other.alignment.clone()),
+            (
+                "time_scale",
+                self.time_scale.to_string(),
+                other.time_scale.to_string(),
+            ),
+            (
+                "deadline_s",
+                self.deadline_s.to_string(),
+                other.deadline_s.to_string(),
+            ),
+            (
+                "model_sha256",
+                self.model_sha256.clone(),
+                other.model_sha256.clone(),
+            ),
+            (
+                "adapter_sha256",
+                self.adapter_sha256.clone(),
+                other.adapter_sha256.clone(),
+            ),
+            (
+                "weaverd_git_sha",
+                self.weaverd_git_sha.clone(),
+                other.weaverd_git_sha.clone(),
+            ),
+        ];
+        fields.into_iter().find(|(_, a, b)| a != b)
+    }
+}
+
+/// SHA-256 of the file at `path`, in hex.
+pub fn file_sha256(path: &Path) -> Result<String, String> {
+    use sha2::Digest;
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(sha2::Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
+}
 
 /// The fields of an `outcomes.jsonl` line the comparison needs (the rest is ignored).
 #[derive(Deserialize)]
@@ -16,6 +80,8 @@ struct OutcomeLine {
     policy: String,
     seed: u64,
     reached: bool,
+    /// Absent in the lines of runs before the settings were recorded.
+    settings: Option<RunSettings>,
 }
 
 /// Both policies over the pooled seeds.
@@ -57,6 +123,16 @@ pub enum PoolError {
         seed: u64,
         missing: &'static str,
     },
+    /// A line whose run settings differ from the first line's (another alignment, arm clock,
+    /// model, adapter, deadline or weaverd build; `field` "settings": recorded in one, not in
+    /// the other).
+    Mixed {
+        path: PathBuf,
+        line: usize,
+        field: &'static str,
+        first: String,
+        found: String,
+    },
     Empty,
 }
 
@@ -82,6 +158,17 @@ impl fmt::Display for PoolError {
             Self::Unpaired { seed, missing } => {
                 write!(f, "seed {seed} has no {missing} episode")
             }
+            Self::Mixed {
+                path,
+                line,
+                field,
+                first,
+                found,
+            } => write!(
+                f,
+                "{}:{line}: {field} {found}, but the first line pooled has {first}: runs of different settings do not pool",
+                path.display()
+            ),
             Self::Empty => write!(f, "no episodes"),
         }
     }
@@ -91,6 +178,8 @@ impl fmt::Display for PoolError {
 pub fn pool(paths: &[impl AsRef<Path>]) -> Result<PooledOutcomes, PoolError> {
     // seed → (planned, base)
     let mut by_seed: BTreeMap<u64, (Option<bool>, Option<bool>)> = BTreeMap::new();
+    // The first line's settings, which every other line must have.
+    let mut first: Option<Option<RunSettings>> = None;
     for path in paths {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|e| PoolError::Read {
@@ -107,6 +196,33 @@ pub fn pool(paths: &[impl AsRef<Path>]) -> Result<PooledOutcomes, PoolError> {
                 line: i + 1,
                 reason: e.to_string(),
             })?;
+            let mixed = |field, first: String, found: String| PoolError::Mixed {
+                path: path.to_path_buf(),
+                line: i + 1,
+                field,
+                first,
+                found,
+            };
+            let recorded = |s: &Option<RunSettings>| {
+                if s.is_some() {
+                    "recorded"
+                } else {
+                    "not recorded"
+                }
+                .to_string()
+            };
+            match (first.get_or_insert_with(|| o.settings.clone()), &o.settings) {
+                (Some(a), Some(b)) => {
+                    if let Some((field, x, y)) = a.difference(b) {
+                        return Err(mixed(field, x, y));
+                    }
+                }
+                (None, None) => {}
+                (a, b) => {
+                    let a = recorded(a);
+                    return Err(mixed("settings", a, recorded(b)));
+                }
+            }
             let entry = by_seed.entry(o.seed).or_default();
             let (slot, policy) = match o.policy.as_str() {
                 "planned" => (&mut entry.0, "planned"),
@@ -199,6 +315,79 @@ mod tests {
             .collect();
         std::fs::write(&path, text).unwrap();
         path
+    }
+
+    fn settings(alignment: &str, time_scale: u64) -> RunSettings {
+        RunSettings {
+            alignment: alignment.into(),
+            time_scale,
+            deadline_s: 60.0,
+            model_sha256: "ab".into(),
+            adapter_sha256: "cd".into(),
+            weaverd_git_sha: "0123".into(),
+        }
+    }
+
+    /// Lines of a run with `settings` (every line carries them).
+    fn write_run(dir: &Path, name: &str, seeds: &[u64], settings: &RunSettings) -> PathBuf {
+        let path = dir.join(name);
+        let s = serde_json::to_string(settings).unwrap();
+        let text: String = seeds
+            .iter()
+            .flat_map(|seed| {
+                ["planned", "base"].map(|p| {
+                    format!("{{\"policy\":\"{p}\",\"seed\":{seed},\"reached\":true,\"settings\":{s}}}\n")
+                })
+            })
+            .collect();
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    #[test]
+    fn runs_of_different_settings_do_not_pool() {
+        let d = dir("mixed");
+        let training = write_run(&d, "t.jsonl", &[1, 2], &settings("training", 4));
+        let same = write_run(&d, "t2.jsonl", &[3], &settings("training", 4));
+        assert_eq!(pool(&[&training, &same]).unwrap().episodes, 3);
+        let reference = write_run(&d, "r.jsonl", &[3], &settings("reference", 4));
+        assert_eq!(
+            pool(&[&training, &reference]),
+            Err(PoolError::Mixed {
+                path: reference.clone(),
+                line: 1,
+                field: "alignment",
+                first: "training".into(),
+                found: "reference".into()
+            })
+        );
+        let real_clock = write_run(&d, "x1.jsonl", &[3], &settings("training", 1));
+        let e = pool(&[&training, &real_clock]).unwrap_err();
+        assert!(
+            matches!(&e, PoolError::Mixed { field: "time_scale", first, found, .. } if first == "4" && found == "1"),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("time_scale 1"), "{e}");
+        let mut other_build = settings("training", 4);
+        other_build.weaverd_git_sha = "4567".into();
+        let built = write_run(&d, "b.jsonl", &[3], &other_build);
+        assert!(matches!(
+            pool(&[&training, &built]),
+            Err(PoolError::Mixed {
+                field: "weaverd_git_sha",
+                ..
+            })
+        ));
+        // A run from before the settings were recorded does not pool with one that has them.
+        let old = write(&d, "old.jsonl", &[("planned", 3, true), ("base", 3, true)]);
+        assert!(matches!(
+            pool(&[&training, &old]),
+            Err(PoolError::Mixed {
+                field: "settings",
+                ..
+            })
+        ));
+        let _ = std::fs::remove_dir_all(&d);
     }
 
     fn dir(tag: &str) -> PathBuf {
