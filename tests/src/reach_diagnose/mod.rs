@@ -14,6 +14,7 @@
 //! [`imagine_aligned`], which then also returns the imagined states); its advantages must equal
 //! the planner's bit for bit, which the diagnostic checks for every decision.
 
+pub mod effective;
 pub mod ranking;
 mod rig;
 
@@ -151,6 +152,8 @@ pub struct DiagnosisSummary {
     pub first_step_feasible_planned: f64,
     /// The arm against the adapter's predictions.
     pub tracking: TrackingStats,
+    /// The planner's ranking A against the reference's effective A′ (see [`effective`]).
+    pub effective: effective::EffectiveSummary,
 }
 
 /// Spearman rank correlation (average ranks on ties); NaN when either side is constant.
@@ -418,6 +421,12 @@ pub fn run(demo: &ReachDemo) -> Result<(DiagnosisSummary, Vec<DecisionDiagnosis>
         Ok(())
     })?;
     summarise(&mut summary, &out);
+    let discounting = effective::Discounting {
+        n_history: rig.model.cfg.n_history,
+        horizon: rig.sampler.horizon_frames,
+        gamma: rig.model.cfg.discount,
+    };
+    summary.effective = effective::summarise(&out, discounting);
     Ok((summary, out))
 }
 
@@ -548,7 +557,7 @@ pub fn render(s: &DiagnosisSummary) -> String {
          action at the last slot {:.4} m, with the training memory offset {:.4} m\n\
          memory: the reference planner's picks in {} of {} decisions\n\
          chosen first step feasible from rest at 15 Hz: {:.1} % under the hard limits, {:.1} % under the planned ones\n\
-         arm vs predictions: mean gap {:.2e} rad, max {:.2e} rad over {} steps",
+         arm vs predictions: mean gap {:.2e} rad, max {:.2e} rad over {} steps\n{}",
         s.alignment,
         s.episodes,
         s.reached,
@@ -578,6 +587,7 @@ pub fn render(s: &DiagnosisSummary) -> String {
         s.tracking.mean_gap_rad(),
         s.tracking.max_gap_rad,
         s.tracking.steps,
+        effective::render(&s.effective),
     )
 }
 
@@ -630,6 +640,8 @@ mod tests {
         let _ = std::fs::remove_dir_all(&out);
         assert!(!decisions.is_empty());
         assert_eq!(s.replay_exact, decisions.len(), "{s:?}");
+        // The per-frame scores are the ones the planner ranked by.
+        assert_eq!(s.effective.a_recomputed_exact, decisions.len(), "{s:?}");
         for d in &decisions {
             assert!(
                 d.memory_is_reference,
