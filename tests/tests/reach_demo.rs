@@ -23,8 +23,12 @@ fn reach_dir() -> std::path::PathBuf {
 }
 
 fn run_demo(out: &Path, alignment: &str) -> Vec<serde_json::Value> {
+    run_episodes(out, alignment, SEED, EPISODES)
+}
+
+fn run_episodes(out: &Path, alignment: &str, seed: &str, episodes: &str) -> Vec<serde_json::Value> {
     let run = Command::new(program("weaver-demo"))
-        .args(["--world", "reach", "--episodes", EPISODES, "--seed", SEED])
+        .args(["--world", "reach", "--episodes", episodes, "--seed", seed])
         .args(["--alignment", alignment, "--out"])
         .arg(out)
         .output()
@@ -36,7 +40,7 @@ fn run_demo(out: &Path, alignment: &str) -> Vec<serde_json::Value> {
         String::from_utf8_lossy(&run.stderr)
     );
     assert!(stdout.contains("fallbacks 0, late 0"), "{stdout}");
-    assert!(stdout.contains("trials: 3"), "{stdout}");
+    assert!(stdout.contains(&format!("trials: {episodes}")), "{stdout}");
     let lines: Vec<serde_json::Value> = std::fs::read_to_string(out.join("outcomes.jsonl"))
         .unwrap()
         .lines()
@@ -224,4 +228,41 @@ fn the_reach_demo_is_deterministic_consistent_with_its_log_and_replays_bit_exact
             .collect::<Vec<_>>()
     };
     assert_eq!(base(&first), base(&reference));
+}
+
+/// A planned episode depends on its seed alone: episode 1001 run by itself plans exactly what it
+/// planned as the second episode of a run from seed 1000 (the same noise seeds, advantages and
+/// choices; only its trial id differs), as a user re-running one episode of a long run expects.
+#[test]
+fn a_planned_episode_depends_only_on_its_seed() {
+    let (a, b) = (scratch_dir("reach-two"), scratch_dir("reach-alone"));
+    let two = run_episodes(&a, "training", "1000", "2");
+    let alone = run_episodes(&b, "training", "1001", "1");
+    let planned = |v: &[serde_json::Value], seed: u64| {
+        v.iter()
+            .find(|o| o["policy"] == "planned" && o["seed"] == seed)
+            .cloned()
+            .unwrap()
+    };
+    let (inside, by_itself) = (planned(&two, 1001), planned(&alone, 1001));
+    assert_eq!(inside["chosen"], by_itself["chosen"]);
+    assert_eq!(inside["trace"], by_itself["trace"]);
+    assert_eq!(inside["reached"], by_itself["reached"]);
+    let scores = |log: &Path, trial: u64| -> Vec<(u64, Vec<u32>, u32)> {
+        logged_decisions(log)[&trial]
+            .iter()
+            .map(|r| {
+                let advantages = r.advantages().iter().map(|x| x.to_bits()).collect();
+                (r.noise_seed, advantages, r.chosen_index)
+            })
+            .collect()
+    };
+    let (trial_inside, trial_alone) = (
+        inside["trial_id"].as_u64().unwrap(),
+        by_itself["trial_id"].as_u64().unwrap(),
+    );
+    assert_eq!(
+        scores(&a.join("mcap"), trial_inside),
+        scores(&b.join("mcap"), trial_alone)
+    );
 }

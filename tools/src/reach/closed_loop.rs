@@ -26,7 +26,7 @@ use shm_types::{
     CandidateBatch, DecisionReason, LatentFrame, PlanDecision, RobotState, TaskEmbedding,
 };
 
-use super::episode::{Episode, ReachWorld, CANDIDATES};
+use super::episode::{Episode, ReachWorld, CANDIDATES, MAX_DECISIONS};
 use super::policy::CHUNK_STEPS;
 use super::render::{FEATURES, FRAME_LATENTS, PATCHES};
 use super::robot::{execute_decision, DecisionTrace, TrackingStats};
@@ -35,6 +35,18 @@ type Svc = ipc::Service;
 
 /// Instruction id of the one reach task.
 pub const INSTRUCTION_ID: u64 = 1;
+
+/// The batch seq of decision `decision` (0-based) of episode `seed`: `seed · MAX_DECISIONS +
+/// decision + 1`. The daemon draws each decision's noise from its batch seq
+/// (`decision_seed(base, seq)`), so numbering the batches by episode makes a planned episode
+/// depend on its seed alone: `--seed S --episodes 1` plans what episode S of a longer run
+/// planned. Strictly increasing over a run (its seeds increase), as intake requires of one
+/// port; an episode that ends in fewer than `MAX_DECISIONS` decisions leaves numbers unused,
+/// which the daemon counts in `Status.batches_missed`. `None` past u64.
+pub fn batch_seq(seed: u64, decision: usize) -> Option<u64> {
+    seed.checked_mul(MAX_DECISIONS as u64)?
+        .checked_add(decision as u64 + 1)
+}
 
 /// What one planned episode saw of the daemon.
 #[derive(Debug, Clone, Default)]
@@ -245,13 +257,21 @@ impl Link {
         Ok(())
     }
 
-    /// Publishes the candidates and waits for their decision.
+    /// Publishes the candidates as batch `seq` (above every earlier one) and waits for their
+    /// decision.
     fn decide(
         &mut self,
+        seq: u64,
         chunks: &[f32],
         stats: &mut DaemonStats,
     ) -> Result<Box<PlanDecision>, String> {
-        self.batch_seq += 1;
+        if seq <= self.batch_seq {
+            return Err(format!(
+                "batch seq {seq} after {}: seeds must increase",
+                self.batch_seq
+            ));
+        }
+        self.batch_seq = seq;
         let stamp = monotonic_ns();
         let deadline = stamp + self.deadline.as_nanos() as u64;
         fill_batch(
@@ -323,8 +343,9 @@ pub fn run_planned(
     link.publish_frame(&ep, trial_id, &latents)?;
     link.publish_robot_state(&ep, &[0.0; ARM_JOINTS], 0)?;
     while !ep.done() {
+        let seq = batch_seq(seed, ep.decisions).ok_or_else(|| format!("seed {seed}: too large"))?;
         ep.candidates(MAX_CHUNK_STEPS, &mut chunks);
-        let d = link.decide(&chunks, stats)?;
+        let d = link.decide(seq, &chunks, stats)?;
         let c = (d.chosen_index as usize).min(CANDIDATES - 1);
         stats.chosen[c] += 1;
         let mut publish_error = None;

@@ -12,8 +12,8 @@ use shm_types::services::{Stream, WeaverIpc};
 use shm_types::Status;
 use weaver_log::read::ReadOptions;
 
-use super::closed_loop::{run_planned, DaemonStats, Link};
-use super::episode::{run_local, Episode, ReachWorld};
+use super::closed_loop::{batch_seq, run_planned, DaemonStats, Link};
+use super::episode::{run_local, Episode, ReachWorld, MAX_DECISIONS};
 use super::outcomes::{file_sha256, RunSettings};
 use super::robot::{DecisionTrace, LocalSetpoints, TrackingStats};
 use crate::harness::Proc;
@@ -92,6 +92,16 @@ impl ReachArgs {
                 self.time_scale,
                 TIME_SCALES.start(),
                 TIME_SCALES.end()
+            ));
+        }
+        let last_seed = self.seed.checked_add(self.episodes as u64 - 1);
+        if last_seed
+            .and_then(|s| batch_seq(s, MAX_DECISIONS))
+            .is_none()
+        {
+            return Err(format!(
+                "--seed {} with {} episodes: the batch seqs (seed · {MAX_DECISIONS} + decision) pass u64",
+                self.seed, self.episodes
             ));
         }
         let tools_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
@@ -584,6 +594,25 @@ mod tests {
         assert_eq!(demo(1, 10).unwrap().time_scale, 10);
         assert_eq!(demo(1, 1).unwrap().time_scale, 1);
         assert!(demo(0, 4).unwrap_err().contains("--episodes 0"));
+    }
+
+    /// Batch seqs number each episode's decisions from its seed: strictly increasing over the
+    /// seeds of a run whatever each episode's length, and a run whose numbers would pass u64 is
+    /// refused before it starts.
+    #[test]
+    fn batch_seqs_follow_the_seed_and_overflow_is_refused() {
+        assert_eq!(batch_seq(1000, 0), Some(8001));
+        assert_eq!(batch_seq(1000, MAX_DECISIONS - 1), Some(8008));
+        assert!(batch_seq(1000, MAX_DECISIONS - 1) < batch_seq(1001, 0));
+        assert_eq!(batch_seq(u64::MAX / 8 + 1, 0), None);
+        let mut a = args(2, 4);
+        a.seed = u64::MAX / 8;
+        assert!(a
+            .demo("weaverd".into(), "out".into())
+            .unwrap_err()
+            .contains("--seed"));
+        a.seed = u64::MAX;
+        assert!(a.demo("weaverd".into(), "out".into()).is_err());
     }
 
     /// Every outcome line carries its run's settings, and `--pool` reads them back: two runs
