@@ -16,7 +16,9 @@ use shm_types::limits::{ACTION_DIM, ARM_JOINTS, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::services::monotonic_ns;
 use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, LatentFrame, PlanDecision, RobotState, TaskEmbedding};
-use tools::reach::closed_loop::{fill_batch, fill_frame, fill_robot_state, INSTRUCTION_ID};
+use tools::reach::closed_loop::{
+    batch_seq, fill_batch, fill_frame, fill_robot_state, INSTRUCTION_ID,
+};
 use tools::reach::demo::{daemon_config, load_task, ReachDemo};
 use tools::reach::episode::{Episode, ReachWorld, CANDIDATES};
 use tools::reach::render::FRAME_LATENTS;
@@ -275,8 +277,10 @@ impl Rig {
         &mut self,
         ep: &mut Episode,
     ) -> Result<(Box<PlanDecision>, Staged), String> {
+        // Numbered by episode as the demo numbers them: the noise, and so the decision, of an
+        // episode depend on its seed alone.
+        self.batch_seq = batch_seq(ep.seed, ep.decisions).ok_or("seed too large")?;
         ep.candidates(MAX_CHUNK_STEPS, &mut self.chunks);
-        self.batch_seq += 1;
         let now = monotonic_ns();
         fill_batch(
             &mut self.batch,
