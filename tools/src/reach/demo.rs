@@ -12,8 +12,9 @@ use shm_types::services::{Stream, WeaverIpc};
 use shm_types::Status;
 use weaver_log::read::ReadOptions;
 
-use super::closed_loop::{run_planned, DaemonStats, Link};
-use super::episode::{run_local, Episode, ReachWorld};
+use super::closed_loop::{batch_seq, run_planned, DaemonStats, Link};
+use super::episode::{run_local, Episode, ReachWorld, MAX_DECISIONS};
+use super::outcomes::{file_sha256, RunSettings};
 use super::robot::{DecisionTrace, LocalSetpoints, TrackingStats};
 use crate::harness::Proc;
 use crate::sim::stats::percentile;
@@ -61,11 +62,13 @@ pub struct ReachArgs {
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
     /// Reach world: the simulated arm's clock, joint targets TIME_SCALE/15 s apart (1 = real
-    /// 15 Hz, where the Panda limits cannot realise the adapter's predictions from rest).
+    /// 15 Hz, where the Panda limits cannot realise the adapter's predictions from rest); 1 to
+    /// 10, others are refused.
     #[arg(long, default_value_t = DEFAULT_TIME_SCALE)]
     pub time_scale: u64,
     /// Reach world: run nothing; pool these `outcomes.jsonl` files of earlier runs (paired by
-    /// seed) and print the paired difference over all of them.
+    /// seed) and print the paired difference over all of them; files of runs with different
+    /// settings (alignment, arm clock, deadline, model, adapter, weaverd build) are refused.
     #[arg(long, num_args = 1..)]
     pub pool: Vec<PathBuf>,
 }
@@ -80,10 +83,31 @@ impl ReachArgs {
                 self.alignment
             ));
         }
+        if self.episodes == 0 {
+            return Err("--episodes 0: expected at least 1".into());
+        }
+        if !TIME_SCALES.contains(&self.time_scale) {
+            return Err(format!(
+                "--time-scale {}: expected {} to {}",
+                self.time_scale,
+                TIME_SCALES.start(),
+                TIME_SCALES.end()
+            ));
+        }
+        let last_seed = self.seed.checked_add(self.episodes as u64 - 1);
+        if last_seed
+            .and_then(|s| batch_seq(s, MAX_DECISIONS))
+            .is_none()
+        {
+            return Err(format!(
+                "--seed {} with {} episodes: the batch seqs (seed · {MAX_DECISIONS} + decision) pass u64",
+                self.seed, self.episodes
+            ));
+        }
         let tools_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
         Ok(ReachDemo {
             weaverd,
-            episodes: self.episodes.max(1),
+            episodes: self.episodes,
             seed: self.seed,
             alignment: self.alignment.clone(),
             out,
@@ -94,13 +118,16 @@ impl ReachArgs {
             adapter: tools_dir.join("assets/weaver-action-adapter/model2_15_14.pth"),
             deadline_s: 60.0,
             threads: self.threads.max(1),
-            time_scale: self.time_scale.clamp(1, 10),
+            time_scale: self.time_scale,
         })
     }
 }
 
 /// One 15 Hz control step [ns].
 pub const CONTROL_STEP_NS: u64 = 66_666_667;
+/// The arm clocks `--time-scale` accepts (refused outside, not clamped: the run would not be
+/// the one asked for).
+pub const TIME_SCALES: std::ops::RangeInclusive<u64> = 1..=10;
 /// Default [`ReachDemo::time_scale`]: the smallest at which the setpoints pass through the
 /// adapter's predictions (measured: mean gap at step 9 0.26 rad at 1, 0.027 at 2, 0.004 at 3;
 /// at 4 only where the position margin clamps a prediction).
@@ -120,10 +147,18 @@ pub struct EpisodeRecord {
     pub chosen: Vec<u32>,
     /// Each decision as executed.
     pub trace: Vec<DecisionTrace>,
+    /// The run's settings (the same in every line of a run; `--pool` refuses to mix them).
+    pub settings: RunSettings,
 }
 
 impl EpisodeRecord {
-    fn of(policy: &'static str, trial_id: u64, ep: &Episode, trace: Vec<DecisionTrace>) -> Self {
+    fn of(
+        policy: &'static str,
+        trial_id: u64,
+        ep: &Episode,
+        trace: Vec<DecisionTrace>,
+        settings: &RunSettings,
+    ) -> Self {
         Self {
             policy,
             seed: ep.seed,
@@ -133,8 +168,45 @@ impl EpisodeRecord {
             min_distance_m: ep.min_distance_m,
             chosen: trace.iter().map(|t| t.chosen).collect(),
             trace,
+            settings: settings.clone(),
         }
     }
+}
+
+impl ReachDemo {
+    /// The settings its outcomes depend on; `log_dir` holds the finished log of the run
+    /// (weaverd's build).
+    pub fn settings(&self, log_dir: &Path) -> Result<RunSettings, String> {
+        Ok(RunSettings {
+            alignment: self.alignment.clone(),
+            time_scale: self.time_scale,
+            deadline_s: self.deadline_s,
+            model_sha256: file_sha256(&self.reach_dir.join("model/model.safetensors"))?,
+            adapter_sha256: file_sha256(&self.adapter)?,
+            weaverd_git_sha: logged_git_sha(log_dir).unwrap_or_else(|| "unknown".into()),
+        })
+    }
+}
+
+/// The `git_sha` of the `weaver.context` metadata of the first log file in `log_dir` (the
+/// build of the weaverd that wrote it); read up to that record only.
+pub fn logged_git_sha(log_dir: &Path) -> Option<String> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(log_dir)
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    files.sort();
+    let mut file = std::io::BufReader::new(std::fs::File::open(files.first()?).ok()?);
+    let mut sha = None;
+    let _ = weaver_log::read::visit_reader(&mut file, false, &mut |r| match r {
+        mcap::records::Record::Metadata(m) if m.name == "weaver.context" => {
+            sha = m.metadata.get("git_sha").cloned();
+            Err(weaver_log::read::LogReadError::Aborted("found".into()))
+        }
+        _ => Ok(()),
+    });
+    sha
 }
 
 /// Success rate with its normal-approximation 95 % half-width.
@@ -233,6 +305,9 @@ pub struct ReachReport {
     pub daemon: DaemonStats,
     /// The base policy's executed steps against the adapter's predictions.
     pub base_tracking: TrackingStats,
+    /// Base-policy decisions whose trajectory could not be planned, executed as a hold (the
+    /// planned side's `fallback_unplannable`, which counts among `daemon.fallbacks`).
+    pub base_unplannable: u64,
     pub planned_wall_s: f64,
     pub log_dir: PathBuf,
     pub daemon_exit: Option<i32>,
@@ -319,8 +394,11 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
                 return Err(format!("episode {e}: {err}\n{}", daemon.stderr()));
             }
         };
-        planned.push(EpisodeRecord::of("planned", trial_id, &ep, trace));
-        let hits = planned.iter().filter(|r| r.reached).count();
+        planned.push((trial_id, ep, trace));
+        let hits = planned
+            .iter()
+            .filter(|r| r.1.outcome.is_some_and(|o| o.reached()))
+            .count();
         print!(
             "\r planned: episode {:4}/{} | reached {hits:4} ({:5.1} %) | decisions {} ({:.1}/s) | fallbacks {}   ",
             e + 1,
@@ -337,6 +415,11 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
     drop(link);
     daemon.signal(libc::SIGTERM);
     let daemon_exit = daemon.wait_timeout(Duration::from_secs(60));
+    let settings = demo.settings(&log_dir)?;
+    let planned: Vec<EpisodeRecord> = planned
+        .into_iter()
+        .map(|(trial_id, ep, trace)| EpisodeRecord::of("planned", trial_id, &ep, trace, &settings))
+        .collect();
     let mut base = Vec::with_capacity(demo.episodes);
     let mut base_tracking = TrackingStats::default();
     for e in 0..demo.episodes {
@@ -348,7 +431,7 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
             &mut base_tracking,
             |_, _| 0,
         )?;
-        base.push(EpisodeRecord::of("base", 0, &ep, trace));
+        base.push(EpisodeRecord::of("base", 0, &ep, trace, &settings));
     }
     let mut file =
         std::fs::File::create(demo.out.join("outcomes.jsonl")).map_err(|e| e.to_string())?;
@@ -361,10 +444,32 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
         base,
         daemon: stats,
         base_tracking,
+        base_unplannable: arm.unplannable(),
         planned_wall_s,
         log_dir,
         daemon_exit,
     })
+}
+
+impl ReachReport {
+    /// Whether the run is a valid comparison (the demo's exit status): the daemon exited
+    /// cleanly and neither side executed anything but its policy's choice, on time: no planned
+    /// decision was a fallback or late, and no base decision became a hold. Otherwise what
+    /// went wrong.
+    pub fn check(&self) -> Result<(), String> {
+        let d = &self.daemon;
+        if self.daemon_exit == Some(0)
+            && d.fallbacks == 0
+            && d.late == 0
+            && self.base_unplannable == 0
+        {
+            return Ok(());
+        }
+        Err(format!(
+            "weaverd exit {:?}, fallbacks {}, late {}, base unplannable {}",
+            self.daemon_exit, d.fallbacks, d.late, self.base_unplannable
+        ))
+    }
 }
 
 /// The result table.
@@ -392,7 +497,8 @@ pub fn render(demo: &ReachDemo, r: &ReachReport) -> String {
          | base policy (candidate 0) | {}/{n} | {:.1} % (±{:.1}) |\n\
          | weaverd planning over iceoryx2 | {}/{n} | {:.1} % (±{:.1}) |\n\
          difference planned − base (paired): {:+.1} points, standard error {:.1} points, {:.2} SE\n\
-         decisions: {} ({:.1}/s in lockstep), fallbacks {}, late {}, chosen index 0:{} 1:{} 2:{} 3:{}\n\
+         decisions: {} ({:.1}/s in lockstep), fallbacks {}, late {}, chosen index 0:{} 1:{} 2:{} 3:{}; \
+         base policy: {} decisions, unplannable (held) {}\n\
          decision latency (received → published): p50 {:.1} ms, p90 {:.1} ms, p99 {:.1} ms, max {:.1} ms\n\
          arm clock ×{} (targets {:.1} ms apart): executed setpoints vs the adapter's predicted positions, max over joints per step: \
          planned max {:.2e} rad, mean {:.2e} rad; base max {:.2e} rad, mean {:.2e} rad; \
@@ -417,6 +523,8 @@ pub fn render(demo: &ReachDemo, r: &ReachReport) -> String {
         d.chosen[1],
         d.chosen[2],
         d.chosen[3],
+        r.base.iter().map(|e| e.decisions).sum::<usize>(),
+        r.base_unplannable,
         p(50.0),
         p(90.0),
         p(99.0),
@@ -443,3 +551,7 @@ pub fn audit(log_dir: &Path) -> Result<String, String> {
         &crate::audit::summary::summarize(&files),
     ))
 }
+
+#[cfg(test)]
+#[path = "demo_tests.rs"]
+mod tests;
