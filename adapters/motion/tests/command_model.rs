@@ -75,15 +75,20 @@ fn step_delta_limit_steps_cap_and_position_clamp() {
     }
 }
 
-#[test]
-fn follow_adapter_mode_tracks_predictions_within_the_delta_limit() {
+/// The released adapter (identity normalisation) and a start state away from the limits.
+fn adapter_and_state() -> (ActionAdapter, RawState) {
     let mlp = AdapterMlp::load(&common::adapter_weights()).unwrap();
-    let mut adapter =
-        ActionAdapter::new(mlp, AdapterBounds::default(), NormStats::identity()).unwrap();
+    let adapter = ActionAdapter::new(mlp, AdapterBounds::default(), NormStats::identity()).unwrap();
     let state = RawState {
         q_rad: [0.1, 0.0, 0.0, -2.0, 0.0, 2.0, 0.0],
         gripper: 0.2,
     };
+    (adapter, state)
+}
+
+#[test]
+fn follow_adapter_mode_tracks_predictions_within_the_delta_limit() {
+    let (mut adapter, state) = adapter_and_state();
     let flat: Vec<f32> = (0..CHUNK_STEPS)
         .flat_map(|_| [0.8f32, -0.5, 0.3, 0.6, -0.4, 0.2, 0.7, 1.0])
         .collect();
@@ -132,13 +137,7 @@ fn follow_adapter_mode_tracks_predictions_within_the_delta_limit() {
 /// prediction, so the arm must not follow the steps driven by commands the policy never sent.
 #[test]
 fn follow_adapter_mode_executes_only_the_chunks_own_steps() {
-    let mlp = AdapterMlp::load(&common::adapter_weights()).unwrap();
-    let mut adapter =
-        ActionAdapter::new(mlp, AdapterBounds::default(), NormStats::identity()).unwrap();
-    let state = RawState {
-        q_rad: [0.1, 0.0, 0.0, -2.0, 0.0, 2.0, 0.0],
-        gripper: 0.2,
-    };
+    let (mut adapter, state) = adapter_and_state();
     let flat: Vec<f32> = (0..3)
         .flat_map(|_| [0.8f32, -0.5, 0.3, 0.6, -0.4, 0.2, 0.7, 1.0])
         .collect();

@@ -604,6 +604,24 @@ pub fn write_jsonl(path: &Path, out: &[DecisionDiagnosis]) -> Result<(), String>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `episodes` from seed 1000 with the training slots, one worker, the demo's clock; the
+    /// output folder is `<tmp>/<label>-<pid>`.
+    pub(crate) fn test_demo(label: &str, episodes: usize) -> ReachDemo {
+        let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+        ReachDemo {
+            weaverd: "weaverd".into(),
+            episodes,
+            seed: 1000,
+            alignment: "training".into(),
+            out: std::env::temp_dir().join(format!("{label}-{}", std::process::id())),
+            reach_dir: root.join("../../shared/reach-world"),
+            adapter: root.join("../tools/assets/weaver-action-adapter/model2_15_14.pth"),
+            deadline_s: 60.0,
+            threads: 1,
+            time_scale: tools::reach::demo::DEFAULT_TIME_SCALE,
+        }
+    }
     use tools::reach::episode::CANDIDATES;
     use weaver_limits::limits::PlanningLimits;
 
@@ -622,20 +640,8 @@ mod tests {
     /// than "no motion" (the reach README: 0.035 rad with the training slots).
     #[test]
     fn the_diagnostic_replays_the_planner_and_measures_the_imagined_motion() {
-        let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-        let out = std::env::temp_dir().join(format!("reach-diagnose-{}", std::process::id()));
-        let demo = ReachDemo {
-            weaverd: "weaverd".into(),
-            episodes: 1,
-            seed: 1000,
-            alignment: "training".into(),
-            out: out.clone(),
-            reach_dir: root.join("../../shared/reach-world"),
-            adapter: root.join("../tools/assets/weaver-action-adapter/model2_15_14.pth"),
-            deadline_s: 60.0,
-            threads: 1,
-            time_scale: tools::reach::demo::DEFAULT_TIME_SCALE,
-        };
+        let demo = test_demo("reach-diagnose", 1);
+        let out = demo.out.clone();
         let (s, decisions) = run(&demo).unwrap();
         let _ = std::fs::remove_dir_all(&out);
         assert!(!decisions.is_empty());

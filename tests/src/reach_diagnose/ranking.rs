@@ -94,20 +94,8 @@ mod tests {
     /// a pass or a failure is a property of the build, not of the machine.
     #[test]
     fn the_planner_ranks_the_reach_candidates_better_than_chance() {
-        let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-        let out = std::env::temp_dir().join(format!("reach-ranking-{}", std::process::id()));
-        let demo = ReachDemo {
-            weaverd: "weaverd".into(),
-            episodes: 30,
-            seed: 1000,
-            alignment: "training".into(),
-            out: out.clone(),
-            reach_dir: root.join("../../shared/reach-world"),
-            adapter: root.join("../tools/assets/weaver-action-adapter/model2_15_14.pth"),
-            deadline_s: 60.0,
-            threads: 1,
-            time_scale: tools::reach::demo::DEFAULT_TIME_SCALE,
-        };
+        let demo = super::super::tests::test_demo("reach-ranking", 30);
+        let out = demo.out.clone();
         let s = ranking(&demo).unwrap();
         let _ = std::fs::remove_dir_all(&out);
         println!("{s:?}");
