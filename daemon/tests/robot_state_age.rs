@@ -145,3 +145,36 @@ fn without_any_robot_state_the_frames_state_is_planned_from_at_any_time() {
     assert!(d.trajectory.n_samples > 0);
     assert_eq!(h.planner.status().decisions_robot_state_too_old, 0);
 }
+
+// A control loop whose gaps flap around the age limit: a loss and a return every cycle. The I/O
+// thread, whose stderr write can block, logs one loss and its return a second at most, not a
+// pair per cycle; every logged loss is followed by its return.
+#[test]
+fn a_flapping_robot_state_logs_one_loss_and_its_return_a_second() {
+    let lines = logged_lines(|| {
+        let mut h = harness();
+        h.planner.on_robot_state(&robot_state(1), 1, now()).unwrap();
+        for k in 0..5u64 {
+            // Too old when the decision is built (the test's clock just past the limit)…
+            let b = batch(k + 1, 2, 2, 8 * SECOND);
+            h.planner
+                .on_batch(&b, 1, now() + LATER_NS, &mut h.sink, &mut h.records)
+                .unwrap();
+            until_decisions_at(&mut h, k as usize + 1, LATER_NS);
+            // …then the loop is heard again.
+            h.planner
+                .on_robot_state(&robot_state(k + 2), 1, now())
+                .unwrap();
+        }
+        assert_eq!(h.planner.status().decisions_robot_state_too_old, 5);
+    });
+    let count = |what: &str| lines.iter().filter(|l| l.contains(what)).count();
+    assert_eq!(
+        (
+            count("newest robot state is too old"),
+            count("robot states arrive again")
+        ),
+        (1, 1),
+        "{lines:#?}"
+    );
+}
