@@ -394,12 +394,17 @@ fn abandon(sink: &mut FileSink, counters: &Counters) {
 
 /// Counts the records written since the last successful flush as lost, and settles them.
 fn count_unconfirmed_lost(counters: &Counters) {
-    for kind in 0..KINDS.len() {
+    count_lost_since(counters, &counters.settled);
+}
+
+/// Counts the records written since `since` (per kind) as lost with their file, and settles
+/// everything written.
+fn count_lost_since(counters: &Counters, since: &[AtomicU64; 5]) {
+    for (kind, since) in since.iter().enumerate() {
         let written = counters.written[kind].load(Ordering::Relaxed);
-        let settled = counters.settled[kind].load(Ordering::Relaxed);
-        let unconfirmed = written.saturating_sub(settled);
-        counters.abandoned[kind].fetch_add(unconfirmed, Ordering::Relaxed);
-        counters.lost[kind].fetch_add(unconfirmed, Ordering::Relaxed);
+        let lost = written.saturating_sub(since.load(Ordering::Relaxed));
+        counters.abandoned[kind].fetch_add(lost, Ordering::Relaxed);
+        counters.lost[kind].fetch_add(lost, Ordering::Relaxed);
     }
     settle(counters);
 }
@@ -425,16 +430,9 @@ fn opened(sink: &FileSink, counters: &Counters) {
 /// holds is lost, not only those since the last flush. Counts them and drops the file; the
 /// next open recreates the directory.
 fn lose_file(sink: &mut FileSink, counters: &Counters) {
-    for kind in 0..KINDS.len() {
-        let written = counters.written[kind].load(Ordering::Relaxed);
-        let base = counters.file_base[kind].load(Ordering::Relaxed);
-        let own = written.saturating_sub(base);
-        counters.abandoned[kind].fetch_add(own, Ordering::Relaxed);
-        counters.lost[kind].fetch_add(own, Ordering::Relaxed);
-    }
+    count_lost_since(counters, &counters.file_base);
     counters.files_lost.fetch_add(1, Ordering::Relaxed);
     counters.write_errors.fetch_add(1, Ordering::Relaxed);
-    settle(counters);
     sink.abandon();
     counters
         .state
