@@ -56,6 +56,7 @@ fn build_example(label: &str) -> PathBuf {
         .status()
         .expect("cc runs");
     assert!(status.success(), "compiling sim_loop.c failed");
+    common::make_executable(&out);
     out
 }
 

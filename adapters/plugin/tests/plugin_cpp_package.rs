@@ -3,6 +3,10 @@
 //! `weaver_plugin.hpp`, built with `-fno-exceptions`) is configured with `find_package` and run
 //! against decisions this test publishes; the same source also builds from `pkg-config` flags.
 
+// The shared test helpers (here: `make_executable`), beside the motion tests.
+#[path = "../../motion/tests/common/mod.rs"]
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -128,7 +132,9 @@ fn cmake_build(prefix: &Path, build: &Path) -> PathBuf {
         Command::new("cmake").arg("--build").arg(build),
         "cmake --build",
     );
-    build.join("sim_loop_cpp")
+    let exe = build.join("sim_loop_cpp");
+    common::make_executable(&exe);
+    exe
 }
 
 fn pkg_config_build(prefix: &Path, out: &Path) -> PathBuf {
@@ -158,6 +164,7 @@ fn pkg_config_build(prefix: &Path, out: &Path) -> PathBuf {
             .arg(&exe),
         "g++ with pkg-config flags",
     );
+    common::make_executable(&exe);
     exe
 }
 

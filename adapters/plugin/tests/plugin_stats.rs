@@ -154,6 +154,7 @@ fn c_probe(label: &str, main_body: &str) -> String {
         .status()
         .expect("cc runs");
     assert!(status.success(), "compiling the {label} probe failed");
+    common::make_executable(&exe);
     let out = Command::new(&exe).output().unwrap();
     std::fs::remove_dir_all(&dir).ok();
     String::from_utf8(out.stdout).unwrap()

@@ -69,3 +69,13 @@ pub fn python() -> PathBuf {
     );
     venv
 }
+
+/// Makes the freshly built program at `path` executable (0755). A compiler spawned while another
+/// test thread of the same process is inside iceoryx2 inherits the umask iceoryx2 sets for a
+/// moment, process-wide, to create a socket: the linker then writes the program 0600 and running
+/// it fails with "Permission denied".
+pub fn make_executable(path: &std::path::Path) {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o755))
+        .unwrap_or_else(|e| panic!("chmod {}: {e}", path.display()));
+}
