@@ -425,6 +425,20 @@ fn opened(sink: &FileSink, counters: &Counters) {
     counters.state.store(state as u32, Ordering::Relaxed);
 }
 
+/// [`lose_file`] when the open file is gone from its path (checked at every flush and at the
+/// stop, so no finish counts a lost file's records as written); true if it was.
+fn lose_if_gone(sink: &mut FileSink, counters: &Counters, config: &LoggerConfig) -> bool {
+    if !sink.is_open() || sink.file_at_its_path() {
+        return false;
+    }
+    tracing::error!(
+        dir = %config.dir.display(),
+        "the decision log file is gone from its directory (removed or renamed): its records are counted lost"
+    );
+    lose_file(sink, counters);
+    true
+}
+
 /// The open file is no longer at its path (its directory was removed or renamed, or the file
 /// deleted): writes into it still succeed but reach nothing anyone can read, so every record it
 /// holds is lost, not only those since the last flush. Counts them and drops the file; the
@@ -627,19 +641,16 @@ fn run(
         if last_flush.elapsed() >= config.flush_interval {
             last_flush = Instant::now();
             std::thread::sleep(config.simulate_write_delay);
-            if sink.is_open() && !sink.file_at_its_path() {
-                tracing::error!(
-                    dir = %config.dir.display(),
-                    "the decision log file is gone from its directory (removed or renamed): \
-                     its records are counted lost; starting a new file"
-                );
-                lose_file(sink, counters);
-            } else if sink.is_open() && sink.rotation_due() {
-                finish_or_abandon(sink, consumers, counters, "at its rotation");
-            } else {
-                flush(sink, consumers, counters);
+            // A lost file is not flushed or finished: the reopen below starts a new one.
+            if !lose_if_gone(sink, counters, config) {
+                if sink.is_open() && sink.rotation_due() {
+                    finish_or_abandon(sink, consumers, counters, "at its rotation");
+                } else {
+                    flush(sink, consumers, counters);
+                }
             }
-            // Reopens after a rotation, and retries once per interval after a failed write.
+            // Reopens after a rotation or a lost file, and retries once per interval after a
+            // failed write.
             if !sink.is_open() {
                 if let Err(err) = sink.open() {
                     counters.write_errors.fetch_add(1, Ordering::Relaxed);
@@ -653,13 +664,7 @@ fn run(
         }
     }
     // The directory may have gone since the last flush: finishing would count nothing lost.
-    if sink.is_open() && !sink.file_at_its_path() {
-        tracing::error!(
-            dir = %config.dir.display(),
-            "the decision log file is gone from its directory (removed or renamed): its records are counted lost"
-        );
-        lose_file(sink, counters);
-    }
+    lose_if_gone(sink, counters, config);
     finish_or_abandon(sink, consumers, counters, "at shutdown");
     LogReport {
         files: sink.finished.clone(),
