@@ -1,14 +1,16 @@
 #!/usr/bin/env bash
 # The whole test suite on a fresh machine, with its own one-time set-up:
 #   1. a Python venv at target/weaver-venv with the pinned packages of tools/python/requirements.txt
-#      (iceoryx2==0.10.0 for the interop tests, mcap for the MCAP read-back, ruckig as an oracle);
+#      (iceoryx2==0.10.0 for the interop tests, mcap for the MCAP read-back, ruckig as an oracle),
+#      and one at target/weaver-torch-venv with tools/reference/requirements.txt (PyTorch, for the
+#      port of the reference planner that weaver-bench times ours against);
 #   2. a C compiler for the C-header layout test; cmake, g++ and pkg-config for the C++ package
 #      test; Chromium for the HTML report's headless-browser test; clang-19 for the CUDA kernel
 #      sources' PTX check;
 #   3. the Python client installed into the venv as a user does (`pip install ./tools/python`);
-#   4. `cargo build`, then (full runs only) the Python client's pytest suite against the built weaverd
-#      and tools/install-check.sh (`cargo install` of weaverd and the tools from a clean clone);
-#   5. `cargo test --workspace` with WEAVER_PYTHON pointing at the venv's Python.
+#   4. `cargo build`, then (full runs only) the Python client's pytest suite against the built weaverd,
+#      the reference port's pytest suite against the golden fixtures, and tools/install-check.sh (`cargo install` of weaverd and the tools from a clean clone);
+#   5. `cargo test --workspace` with WEAVER_PYTHON / WEAVER_TORCH_PYTHON pointing at the venvs' Pythons.
 # Idempotent: a second run reuses the venv unless requirements.txt changed.
 # Arguments, if any, replace `--workspace` (e.g. `tools/test.sh -p shm_types --test python_interop`).
 set -euo pipefail
@@ -17,7 +19,6 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 VENV="$ROOT/target/weaver-venv"
 REQS="$ROOT/tools/python/requirements.txt"
-STAMP="$VENV/.weaver-requirements"
 
 log() { echo "tools/test.sh: $*" >&2; }
 
@@ -57,39 +58,54 @@ fi
 # --- Python venv -------------------------------------------------------------------------------
 command -v python3 >/dev/null 2>&1 || apt_install python3
 
-make_venv() {
-    rm -rf "$VENV"
-    python3 -m venv "$VENV" >/dev/null 2>&1
+make_venv() {  # VENV
+    rm -rf "$1"
+    python3 -m venv "$1" >/dev/null 2>&1
 }
 
 # Falls back to `pip install --target` when no venv can be made (no ensurepip and not root):
 # a wrapper script at the venv's python path puts the target dir on PYTHONPATH.
-make_target_env() {
-    rm -rf "$VENV"
-    mkdir -p "$VENV/bin" "$VENV/site"
+make_target_env() {  # VENV REQS
+    rm -rf "$1"
+    mkdir -p "$1/bin" "$1/site"
     python3 -m pip --version >/dev/null 2>&1 || apt_install python3-pip
-    python3 -m pip install --quiet --disable-pip-version-check --target "$VENV/site" -r "$REQS"
-    cat >"$VENV/bin/python" <<WRAP
+    python3 -m pip install --quiet --disable-pip-version-check --target "$1/site" -r "$2"
+    cat >"$1/bin/python" <<WRAP
 #!/usr/bin/env bash
-PYTHONPATH="$VENV/site\${PYTHONPATH:+:\$PYTHONPATH}" exec python3 "\$@"
+PYTHONPATH="$1/site\${PYTHONPATH:+:\$PYTHONPATH}" exec python3 "\$@"
 WRAP
-    chmod +x "$VENV/bin/python"
+    chmod +x "$1/bin/python"
 }
 
-want="$(sha256sum "$REQS" | cut -d' ' -f1)"
-if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$STAMP" 2>/dev/null)" != "$want" ]; then
-    log "setting up $VENV"
-    if make_venv || { apt_install python3-venv && make_venv; }; then
-        "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r "$REQS"
-    else
-        log "python3 -m venv unavailable; using pip install --target"
-        make_target_env
+# A Python environment at VENV with exactly the pinned packages of REQS, rebuilt when REQS changes.
+setup_env() {  # VENV REQS
+    local stamp="$1/.weaver-requirements" want
+    want="$(sha256sum "$2" | cut -d' ' -f1)"
+    if [ ! -x "$1/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+        log "setting up $1"
+        if make_venv "$1" || { apt_install python3-venv && make_venv "$1"; }; then
+            "$1/bin/python" -m pip install --quiet --disable-pip-version-check -r "$2"
+        else
+            log "python3 -m venv unavailable; using pip install --target"
+            make_target_env "$1" "$2"
+        fi
+        echo "$want" >"$stamp"
     fi
-    echo "$want" >"$STAMP"
-fi
+}
+
+setup_env "$VENV" "$REQS"
 "$VENV/bin/python" -c "import iceoryx2, mcap, ruckig, jsonschema, pytest" \
     || { log "the Python environment at $VENV is broken; delete it and rerun"; exit 1; }
 export WEAVER_PYTHON="$VENV/bin/python"
+
+# PyTorch for the port of the reference planner (tools/reference): its fixture tests and
+# weaver-bench's reference arm. Its own environment: PyPI's torch wheel brings the CUDA
+# libraries (~5.7 GB), which nothing else needs.
+TORCH_VENV="$ROOT/target/weaver-torch-venv"
+setup_env "$TORCH_VENV" "$ROOT/tools/reference/requirements.txt"
+"$TORCH_VENV/bin/python" -c "import torch, safetensors, yaml, pytest" \
+    || { log "the Python environment at $TORCH_VENV is broken; delete it and rerun"; exit 1; }
+export WEAVER_TORCH_PYTHON="$TORCH_VENV/bin/python"
 
 # The Python client, installed the way a user installs it (README); reinstalled when it changes.
 CLIENT_STAMP="$VENV/.weaver-client"
@@ -123,6 +139,17 @@ if [ "$*" = "--workspace" ]; then
     case "$rc" in
         0) ;;
         5) log "pytest collected no tests from tools/python/tests"; exit 1 ;;
+        *) log "pytest failed (exit $rc)"; exit "$rc" ;;
+    esac
+    # The PyTorch reference port against the golden fixtures.
+    log "pytest tools/reference/tests"
+    set +e
+    "$WEAVER_TORCH_PYTHON" -m pytest -q -p no:cacheprovider tools/reference/tests
+    rc=$?
+    set -e
+    case "$rc" in
+        0) ;;
+        5) log "pytest collected no tests from tools/reference/tests"; exit 1 ;;
         *) log "pytest failed (exit $rc)"; exit "$rc" ;;
     esac
     # The README's `cargo install` from a clean clone (reuses target/: workspace crates only).
