@@ -6,6 +6,7 @@ pub mod cuda;
 pub mod harness;
 pub mod progress;
 pub mod reach;
+pub mod reference;
 pub mod sim;
 pub mod stress;
 

@@ -1,6 +1,7 @@
 //! `weaver-bench` as a user runs it from a clone: its default model folder is the copy shipped
 //! in the repository, and `--json` prints one JSON document per line (a skipped roofline is
-//! null, not NaN). Timing itself is never asserted.
+//! null, not NaN). Timing itself is never asserted. The reference arm runs the PyTorch port of
+//! the reference planner (tools/reference) in the environment tools/test.sh sets up.
 
 use std::process::{Command, Output};
 
@@ -44,6 +45,15 @@ fn bench_json_lines_parse_without_a_roofline_from_the_shipped_model() {
         line["roofline_gflops"].is_null() && line["ratio"].is_null(),
         "{line}"
     );
+    // Without --reference-cmd the reference's slots are there and null.
+    for key in [
+        "reference_ms",
+        "speedup",
+        "reference_max_abs_advantage_diff",
+        "reference_same_best",
+    ] {
+        assert!(line.get(key).is_some_and(|v| v.is_null()), "{key}: {line}");
+    }
     assert!(
         line["ms_median"].as_f64().is_some_and(|ms| ms > 0.0),
         "{line}"
@@ -65,4 +75,93 @@ fn a_missing_model_folder_is_named_in_the_error() {
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("/nonexistent/tiny/config.yaml"), "{stderr}");
+}
+
+/// The Python of target/weaver-torch-venv (tools/test.sh sets it up and exports it).
+fn torch_python() -> String {
+    let path = std::env::var("WEAVER_TORCH_PYTHON").unwrap_or_else(|_| {
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../target/weaver-torch-venv/bin/python"
+        )
+        .into()
+    });
+    assert!(
+        std::path::Path::new(&path).exists(),
+        "{path} missing: run tools/test.sh once (it installs PyTorch for the reference port)"
+    );
+    path
+}
+
+fn json_lines(out: &Output) -> Vec<serde_json::Value> {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+        .lines()
+        .filter(|l| l.starts_with('{'))
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}")))
+        .collect()
+}
+
+/// The reference arm gets our weights, inputs and warm-up noise: its decision is ours, within
+/// the fixtures' tolerance on advantages and with the same pick, at a batch imagined in groups.
+#[test]
+fn the_pytorch_reference_arm_decides_as_ours_on_the_shipped_model() {
+    let cmd = format!(
+        "{} {}/reference/weaver_ref.py serve",
+        torch_python(),
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let out = bench(&[
+        "--config",
+        "tiny",
+        "--batch",
+        "1,4",
+        "--runs",
+        "1",
+        "--threads",
+        "1",
+        "--json",
+        "--no-roofline",
+        "--reference-cmd",
+        &cmd,
+    ]);
+    let lines = json_lines(&out);
+    assert_eq!(lines.len(), 2, "{lines:?}");
+    for line in &lines {
+        assert_eq!(line["reference_same_best"], true, "{line}");
+        let diff = line["reference_max_abs_advantage_diff"].as_f64().unwrap();
+        assert!(diff <= 2e-4, "{line}");
+        let ms = line["reference_ms"].as_f64().unwrap();
+        let speedup = line["speedup"].as_f64().unwrap();
+        assert!(ms > 0.0 && speedup > 0.0, "{line}");
+        assert!(
+            line["reference_torch"]
+                .as_str()
+                .is_some_and(|v| v.starts_with("2.")),
+            "{line}"
+        );
+    }
+}
+
+#[test]
+fn a_reference_that_dies_before_answering_is_reported() {
+    let out = bench(&[
+        "--config",
+        "tiny",
+        "--batch",
+        "1",
+        "--runs",
+        "1",
+        "--no-roofline",
+        "--reference-cmd",
+        "exit 3; :",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("reference exited"), "{stderr}");
 }

@@ -125,7 +125,13 @@ pub struct TensorSet {
 struct Synth {
     rng: super::sampler::GaussianRng,
     task_dim: usize,
+    /// Every tensor drawn, kept when the weights must also reach another implementation
+    /// ([`TensorSet::random_tensors`]); off for the large benchmark shapes.
+    record: Option<Vec<NamedTensor>>,
 }
+
+/// (name, shape, values) of one tensor, in a file's naming.
+pub type NamedTensor = (String, Vec<usize>, Vec<f32>);
 
 /// Buffers the reference may save next to parameters; they are recomputed, so they are ignored.
 fn is_ignorable_buffer(name: &str) -> bool {
@@ -220,8 +226,25 @@ impl TensorSet {
             synth: Some(Synth {
                 rng: super::sampler::GaussianRng::new(seed),
                 task_dim,
+                record: None,
             }),
         }
+    }
+
+    /// The tensors [`TensorSet::random`] draws for `cfg`, under the reference's names: loaded
+    /// with [`TensorSet::from_f32_tensors`] they give the same model, and written to a file they
+    /// give another implementation the same weights (weaver-bench's reference arm).
+    pub fn random_tensors(
+        seed: u64,
+        task_dim: usize,
+        cfg: &ModelConfig,
+    ) -> Result<Vec<NamedTensor>, LoadError> {
+        let mut set = Self::random(seed, task_dim);
+        if let Some(sy) = set.synth.as_mut() {
+            sy.record = Some(Vec::new());
+        }
+        set.build(cfg)?;
+        Ok(set.synth.and_then(|s| s.record).unwrap_or_default())
     }
 
     /// Shape of a tensor still in the set.
@@ -252,7 +275,11 @@ impl TensorSet {
             } else {
                 (0.0, 1.0 / (*shape.last().unwrap_or(&1) as f32).sqrt())
             };
-            return (0..n).map(|_| mean + std * sy.rng.normal()).collect();
+            let values: Vec<f32> = (0..n).map(|_| mean + std * sy.rng.normal()).collect();
+            if let Some(record) = sy.record.as_mut() {
+                record.push((name.to_string(), shape.to_vec(), values.clone()));
+            }
+            return values;
         }
         match self.tensors.remove(name) {
             None => {
@@ -358,6 +385,10 @@ impl TensorSet {
 
     /// Build the model's weights, consuming every expected tensor; error lists all problems.
     pub fn into_weights(mut self, cfg: &ModelConfig) -> Result<WeaverWeights, LoadError> {
+        self.build(cfg)
+    }
+
+    fn build(&mut self, cfg: &ModelConfig) -> Result<WeaverWeights, LoadError> {
         let d = cfg.width;
         let units = (0..cfg.n_units)
             .map(|i| {
@@ -386,9 +417,9 @@ impl TensorSet {
         let unexpected: Vec<String> = self.tensors.keys().cloned().collect();
         if !self.missing.is_empty() || !unexpected.is_empty() || !self.mis_shaped.is_empty() {
             return Err(LoadError::Mismatch {
-                missing: self.missing,
+                missing: std::mem::take(&mut self.missing),
                 unexpected,
-                mis_shaped: self.mis_shaped,
+                mis_shaped: std::mem::take(&mut self.mis_shaped),
             });
         }
         if reward.task_dim() != critic.task_dim() {

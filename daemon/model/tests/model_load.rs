@@ -507,3 +507,83 @@ fn non_finite_weights_are_refused_at_load_naming_the_tensor() {
     );
     WeaverModel::from_safetensors_bytes(config(), &bytes).unwrap();
 }
+
+/// weaver-bench hands its random weights to the PyTorch reference port as a file: the tensors
+/// `random_tensors` lists must be exactly the reference's (names and shapes of the fixture file,
+/// which the reference wrote), and loading them must give the model `TensorSet::random` builds.
+#[test]
+fn random_tensors_are_the_reference_names_and_rebuild_the_random_model() {
+    use std::sync::atomic::AtomicBool;
+    use weaver_model::weights::TensorSet;
+    use weaver_model::{imagine_and_score, NoiseSource, PlanInputs, PlanSettings, Workspace};
+
+    let c = ModelConfig::from_yaml_str(&yaml()).unwrap();
+    let listed = TensorSet::random_tensors(7, 32, &c).unwrap();
+    let file = read_tensors(&dir().join("model.safetensors")).unwrap();
+    let mut want: Vec<(String, Vec<usize>)> = file
+        .iter()
+        .map(|(n, t)| (n.clone(), t.shape.clone()))
+        .collect();
+    let mut got: Vec<(String, Vec<usize>)> = listed
+        .iter()
+        .map(|(n, s, _)| (n.clone(), s.clone()))
+        .collect();
+    want.sort();
+    got.sort();
+    assert_eq!(got, want);
+
+    let synth = WeaverModel::from_tensor_set(c.clone(), TensorSet::random(7, 32)).unwrap();
+    let loaded =
+        WeaverModel::from_tensor_set(c.clone(), TensorSet::from_f32_tensors(listed).unwrap())
+            .unwrap();
+    let wave = |n: usize, f: f32| -> Vec<f32> { (0..n).map(|i| (i as f32 * f).sin()).collect() };
+    let (b, h) = (3, 2);
+    let kpf = c.latent_per_frame();
+    let (ml, ms) = (
+        wave(c.n_memory * kpf, 0.3),
+        wave(c.n_memory * c.n_states, 0.1),
+    );
+    let (hl, hs) = (
+        wave(c.n_history * kpf, 0.2),
+        wave(c.n_history * c.n_states, 0.4),
+    );
+    let ha = wave(c.n_history * c.n_actions, 0.7);
+    let (task, cand) = (wave(32, 0.5), wave(b * h * c.n_actions, 0.9));
+    let inputs = PlanInputs {
+        memory_latents: &ml,
+        memory_states: &ms,
+        history_latents: &hl,
+        history_states: &hs,
+        history_actions: &ha,
+        task: &task,
+        candidate_actions: &cand,
+        last_history_actions: None,
+    };
+    let s = PlanSettings::from_config(&c, b, h);
+    let cancel = AtomicBool::new(false);
+    let mut advantages = Vec::new();
+    for model in [&synth, &loaded] {
+        let mut ws = Workspace::new(model, b, h);
+        imagine_and_score(
+            model,
+            &mut ws,
+            &inputs,
+            &NoiseSource::Seeded(1),
+            &s,
+            &cancel,
+        )
+        .unwrap();
+        advantages.push(ws.advantages().to_vec());
+    }
+    assert!(advantages[0].iter().all(|a| a.is_finite()));
+    assert_eq!(
+        advantages[0]
+            .iter()
+            .map(|a| a.to_bits())
+            .collect::<Vec<_>>(),
+        advantages[1]
+            .iter()
+            .map(|a| a.to_bits())
+            .collect::<Vec<_>>()
+    );
+}

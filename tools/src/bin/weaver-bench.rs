@@ -9,6 +9,13 @@
 //! 10 ST blocks, spatial_size 4 → 60 patches/view, memory 6/5, history 2, h 3, S 4, random weights).
 //! Prints a table, or with `--json` one JSON object per (config, batch) line.
 //!
+//! `--reference-cmd` adds the alternative: the PyTorch port of the reference planner
+//! (`tools/reference/weaver_ref.py serve`, see `tools::reference`), given the same weights,
+//! inputs and thread count, timed alternately with ours in the same run (`reference_ms`,
+//! `speedup` = reference / ours). Its first decision gets the noise ours had in the warm-up, and
+//! the line reports how far the two decisions' advantages are apart and whether they pick the
+//! same candidate.
+//!
 //! `--backend cuda --config full` (a build with `--features cuda`, on a GPU): the released
 //! shape (width 1536, 16 units, 240 patches/view) with random weights, h 3, S 4, B from
 //! `--batch`: ms per decision, GFLOP, TFLOP/s and the ratio to a cuBLASLt bf16 GEMM roofline
@@ -20,9 +27,11 @@ use std::time::Instant;
 
 use clap::Parser;
 use faer::{Accum, Par};
+use tools::reference::{write_plan_inputs, write_weights, JobDir, ReferenceArm};
 use weaver_model::cost::{decision_flops, dominant_gemm};
 use weaver_model::gemm::{matmul, rows, rows_mut};
-use weaver_model::weights::TensorSet;
+use weaver_model::sampler::GaussianRng;
+use weaver_model::weights::{NamedTensor, TensorSet};
 use weaver_model::{
     imagine_and_score, imagine_in_groups, GroupControl, ModelConfig, NoiseSource, PlanInputs,
     PlanSettings, WeaverModel, Workspace,
@@ -60,6 +69,11 @@ struct Args {
     /// Precision of the cuda backend (`bf16` or `f32`).
     #[arg(long, default_value = "bf16")]
     precision: String,
+    /// Command that starts the PyTorch reference arm, e.g.
+    /// `"target/weaver-torch-venv/bin/python tools/reference/weaver_ref.py serve"` (run by
+    /// `sh -c`; `--config`, `--weights` and `--threads` are appended).
+    #[arg(long)]
+    reference_cmd: Option<String>,
     /// Folder of the tiny model (`config.yaml`, `model.safetensors`), whose config `cpu-small`
     /// widens: the copy shipped in the repository.
     #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/weaver-tiny-steer"))]
@@ -69,9 +83,12 @@ struct Args {
 const HORIZON: usize = 3;
 const STEPS: usize = 4;
 
+fn cpu_small_yaml(tiny_yaml: &str) -> String {
+    tiny_yaml.replace("n_embed: 64", "n_embed: 192")
+}
+
 fn cpu_small_config(tiny_yaml: &str) -> Result<ModelConfig, String> {
-    let text = tiny_yaml.replace("n_embed: 64", "n_embed: 192");
-    let c = ModelConfig::from_yaml_str(&text).map_err(|e| e.to_string())?;
+    let c = ModelConfig::from_yaml_str(&cpu_small_yaml(tiny_yaml)).map_err(|e| e.to_string())?;
     if (
         c.width,
         c.n_heads,
@@ -87,22 +104,75 @@ fn cpu_small_config(tiny_yaml: &str) -> Result<ModelConfig, String> {
     Ok(c)
 }
 
-fn load(name: &str, args: &Args) -> Result<WeaverModel, String> {
+/// A benchmark model and where the reference arm finds the same one.
+struct Loaded {
+    model: WeaverModel,
+    /// The config as the reference reads it.
+    yaml: String,
+    /// The weights file, or the random weights to write for the reference.
+    weights: Weights,
+}
+
+enum Weights {
+    File(PathBuf),
+    Random(Vec<NamedTensor>),
+}
+
+fn load(name: &str, args: &Args) -> Result<Loaded, String> {
     let path = args.tiny_dir.join("config.yaml");
     let yaml = std::fs::read_to_string(&path)
         .map_err(|e| format!("{}: {e} (--tiny-dir names the folder)", path.display()))?;
     match name {
         "tiny" => {
             let c = ModelConfig::from_yaml_str(&yaml).map_err(|e| e.to_string())?;
-            WeaverModel::load(c, args.tiny_dir.join("model.safetensors")).map_err(|e| e.to_string())
+            let file = args.tiny_dir.join("model.safetensors");
+            let model = WeaverModel::load(c, &file).map_err(|e| e.to_string())?;
+            Ok(Loaded {
+                model,
+                yaml,
+                weights: Weights::File(file),
+            })
         }
         "cpu-small" => {
             let c = cpu_small_config(&yaml)?;
-            WeaverModel::from_tensor_set(c, TensorSet::random(0x5eed, 32))
-                .map_err(|e| e.to_string())
+            let tensors = TensorSet::random_tensors(0x5eed, 32, &c).map_err(|e| e.to_string())?;
+            let set = TensorSet::from_f32_tensors(tensors.clone()).map_err(|e| e.to_string())?;
+            let model = WeaverModel::from_tensor_set(c, set).map_err(|e| e.to_string())?;
+            Ok(Loaded {
+                model,
+                yaml: cpu_small_yaml(&yaml),
+                weights: Weights::Random(tensors),
+            })
         }
         other => Err(format!("unknown config {other}")),
     }
+}
+
+/// The reference arm of one config: its process and the folder of the files it reads.
+struct Reference {
+    arm: ReferenceArm,
+    job: JobDir,
+}
+
+fn start_reference(
+    cmd: &str,
+    name: &str,
+    loaded: &Loaded,
+    threads: usize,
+) -> Result<Reference, String> {
+    let job = JobDir::new(name)?;
+    let yaml = job.path().join("config.yaml");
+    std::fs::write(&yaml, &loaded.yaml).map_err(|e| format!("{}: {e}", yaml.display()))?;
+    let weights = match &loaded.weights {
+        Weights::File(f) => f.clone(),
+        Weights::Random(tensors) => {
+            let f = job.path().join("model.safetensors");
+            write_weights(&f, tensors)?;
+            f
+        }
+    };
+    let arm = ReferenceArm::start(cmd, &yaml, &weights, threads)?;
+    Ok(Reference { arm, job })
 }
 
 fn median(xs: &mut [f64]) -> f64 {
@@ -197,6 +267,117 @@ fn run_cuda(_: &Args) -> std::process::ExitCode {
     std::process::ExitCode::from(2)
 }
 
+/// What one batch size's runs measured.
+struct BatchTiming {
+    /// Our decision's wall time per timed run [ms].
+    ms: Vec<f64>,
+    /// Process CPU time per timed run [ms].
+    cpu_ms: Vec<f64>,
+    /// The reference arm's, when it runs.
+    reference: Option<ReferenceTiming>,
+}
+
+struct ReferenceTiming {
+    /// Wall time per timed run [ms].
+    ms: Vec<f64>,
+    /// Largest |ours − reference| advantage in the warm-up decision (same noise).
+    max_abs_advantage_diff: f64,
+    /// Whether that decision picked the same candidate.
+    same_best: bool,
+}
+
+/// One warm-up and `runs` timed decisions of ours, each followed by one of the reference. The
+/// warm-up uses drawn noise written with the inputs, so that the reference's first decision
+/// sees exactly ours; the timed runs draw seeded noise on the spot, as the daemon does.
+#[allow(clippy::too_many_arguments)]
+fn time_batch(
+    model: &WeaverModel,
+    ws: &mut Workspace,
+    inputs: &PlanInputs<'_>,
+    s: &PlanSettings,
+    group: Option<usize>,
+    runs: usize,
+    mut reference: Option<&mut Reference>,
+) -> Result<BatchTiming, String> {
+    let c = &model.cfg;
+    let b = s.batch;
+    let slots = c.n_history + HORIZON;
+    let cancel = AtomicBool::new(false);
+    let mut rng = GaussianRng::new(0x6e6f_6973_6500 ^ b as u64);
+    let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.normal()).collect() };
+    let (noise_lat, noise_st) = match reference.is_some() {
+        true => (
+            draw(b * slots * c.latent_per_frame()),
+            draw(b * slots * c.n_states),
+        ),
+        false => (Vec::new(), Vec::new()),
+    };
+    let inputs_file = match reference.as_deref() {
+        Some(r) => {
+            let f = r.job.path().join(format!("inputs-b{b}.safetensors"));
+            write_plan_inputs(&f, c, inputs, &noise_lat, &noise_st, b, HORIZON)?;
+            Some(f)
+        }
+        None => None,
+    };
+    let mut out = BatchTiming {
+        ms: Vec::new(),
+        cpu_ms: Vec::new(),
+        reference: None,
+    };
+    let mut ref_ms = Vec::new();
+    for run in 0..=runs {
+        let noise = match (run, &inputs_file) {
+            (0, Some(_)) => NoiseSource::Explicit {
+                latents: &noise_lat,
+                states: &noise_st,
+            },
+            _ => NoiseSource::Seeded(run as u64),
+        };
+        let (t, c0) = (Instant::now(), process_cpu_ms());
+        let scores = match group {
+            None => imagine_and_score(model, ws, inputs, &noise, s, &cancel),
+            Some(g) => imagine_in_groups(model, ws, inputs, &noise, s, g, &cancel, &mut |_| {
+                GroupControl::Continue
+            }),
+        }
+        .map_err(|e| e.to_string())?;
+        if run > 0 {
+            out.ms.push(t.elapsed().as_secs_f64() * 1e3);
+            out.cpu_ms.push(process_cpu_ms() - c0);
+        }
+        let (Some(r), Some(f)) = (reference.as_deref_mut(), &inputs_file) else {
+            continue;
+        };
+        let theirs = r.arm.decide(f, HORIZON, STEPS, s.stagger_width)?;
+        if run == 0 {
+            let ours = &ws.advantages()[..b];
+            if theirs.advantages.len() != b {
+                return Err(format!(
+                    "reference scored {} candidates, not {b}",
+                    theirs.advantages.len()
+                ));
+            }
+            let diff = ours
+                .iter()
+                .zip(&theirs.advantages)
+                .map(|(a, t)| f64::from((a - t).abs()))
+                .fold(0.0, f64::max);
+            out.reference = Some(ReferenceTiming {
+                ms: Vec::new(),
+                max_abs_advantage_diff: diff,
+                same_best: theirs.best == scores.best,
+            });
+        } else {
+            ref_ms.push(theirs.ms);
+        }
+    }
+    if let Some(r) = out.reference.as_mut() {
+        r.ms = ref_ms;
+    }
+    Ok(out)
+}
+
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
     if args.backend == tools::Backend::Cuda {
@@ -214,7 +395,7 @@ fn main() -> std::process::ExitCode {
     };
     if !args.json {
         println!(
-            "{:10} {:>3} {:>7} {:>5} {:>10} {:>9} {:>9} {:>9} {:>9} {:>10} {:>6} {:>9}",
+            "{:10} {:>3} {:>7} {:>5} {:>10} {:>9} {:>9} {:>9} {:>9} {:>10} {:>6} {:>9} {:>9} {:>7}",
             "config",
             "B",
             "threads",
@@ -226,20 +407,33 @@ fn main() -> std::process::ExitCode {
             "gflops",
             "roofline",
             "ratio",
-            "vs_B4"
+            "vs_B4",
+            "ref_ms",
+            "speedup"
         );
     }
     for name in names {
-        let model = match load(name, &args) {
+        let loaded = match load(name, &args) {
             Ok(m) => m,
             Err(e) => {
                 eprintln!("error: {e}");
                 return std::process::ExitCode::from(2);
             }
         };
+        let mut reference = match args.reference_cmd.as_deref() {
+            None => None,
+            Some(cmd) => match start_reference(cmd, name, &loaded, threads) {
+                Ok(r) => Some(r),
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return std::process::ExitCode::from(2);
+                }
+            },
+        };
+        let model = &loaded.model;
         let c = &model.cfg;
         let b_max = args.batch.iter().copied().max().unwrap_or(1);
-        let mut ws = Workspace::new(&model, b_max, HORIZON);
+        let mut ws = Workspace::new(model, b_max, HORIZON);
         let kpf = c.latent_per_frame();
         let wave =
             |n: usize, f: f32| -> Vec<f32> { (0..n).map(|i| ((i as f32) * f).sin()).collect() };
@@ -250,7 +444,6 @@ fn main() -> std::process::ExitCode {
         let hist_act = wave(c.n_history * c.n_actions, 0.07);
         let task = wave(model.task_dim(), 0.5);
         let cand = wave(b_max * HORIZON * c.n_actions, 0.29);
-        let cancel = AtomicBool::new(false);
         let mut ms_b4 = None;
         for &b in &args.batch {
             let inputs = PlanInputs {
@@ -269,34 +462,25 @@ fn main() -> std::process::ExitCode {
                 threads,
                 ..PlanSettings::from_config(c, b, HORIZON)
             };
-            let mut times = Vec::new();
-            let mut cpu = Vec::new();
             let group = (args.group > 0 && args.group < b).then_some(args.group);
-            for run in 0..=args.runs.max(1) {
-                let (t, c0) = (Instant::now(), process_cpu_ms());
-                let noise = NoiseSource::Seeded(run as u64);
-                let done = match group {
-                    None => imagine_and_score(&model, &mut ws, &inputs, &noise, &s, &cancel),
-                    Some(g) => imagine_in_groups(
-                        &model,
-                        &mut ws,
-                        &inputs,
-                        &noise,
-                        &s,
-                        g,
-                        &cancel,
-                        &mut |_| GroupControl::Continue,
-                    ),
-                };
-                if let Err(e) = done {
+            let timed = match time_batch(
+                model,
+                &mut ws,
+                &inputs,
+                &s,
+                group,
+                args.runs.max(1),
+                reference.as_mut(),
+            ) {
+                Ok(t) => t,
+                Err(e) => {
                     eprintln!("error: {e}");
                     return std::process::ExitCode::from(2);
                 }
-                if run > 0 {
-                    times.push(t.elapsed().as_secs_f64() * 1e3);
-                    cpu.push(process_cpu_ms() - c0);
-                }
-            }
+            };
+            let (mut times, mut cpu) = (timed.ms, timed.cpu_ms);
+            let mut reference_row = timed.reference;
+            let ref_ms = reference_row.as_mut().map(|r| median(&mut r.ms));
             let cpu_ms = median(&mut cpu);
             let ms_min = times.iter().copied().fold(f64::INFINITY, f64::min);
             let ms = median(&mut times);
@@ -331,15 +515,29 @@ fn main() -> std::process::ExitCode {
                     "cpu_ms": round(cpu_ms, 3),
                     "dominant_gemm": [m, k, n],
                     "runs": times.len(),
+                    "reference_ms": ref_ms.map(|r| round(r, 3)),
+                    "speedup": ref_ms.map(|r| round(r / ms, 3)),
+                    "reference_max_abs_advantage_diff":
+                        reference_row.as_ref().map(|r| r.max_abs_advantage_diff),
+                    "reference_same_best": reference_row.as_ref().map(|r| r.same_best),
+                    "reference_torch": reference.as_ref().map(|r| r.arm.torch.clone()),
                 });
                 println!("{line}");
             } else {
                 let roof = roof.unwrap_or(f64::NAN);
+                let ref_ms = ref_ms.unwrap_or(f64::NAN);
                 println!(
-                    "{name:10} {b:>3} {threads:>7} {:>5} {ms:>10.2} {ms_min:>9.2} {cpu_ms:>9.2} {gflop:>9.3} {gflops:>9.2} {roof:>10.2} {:>6.2} {vs_b4:>9.2}",
+                    "{name:10} {b:>3} {threads:>7} {:>5} {ms:>10.2} {ms_min:>9.2} {cpu_ms:>9.2} {gflop:>9.3} {gflops:>9.2} {roof:>10.2} {:>6.2} {vs_b4:>9.2} {ref_ms:>9.2} {:>7.2}",
                     group.unwrap_or(b),
-                    gflops / roof
+                    gflops / roof,
+                    ref_ms / ms
                 );
+                if let Some(r) = &reference_row {
+                    println!(
+                        "{:10} reference decision (same noise): max |Δ advantage| {:.2e}, same best: {}",
+                        "", r.max_abs_advantage_diff, r.same_best
+                    );
+                }
             }
         }
     }
