@@ -129,29 +129,24 @@ fi
 # The cross-process tests run the programs themselves (weaverd, weaver-sim, weaver-demo, …)
 # and the C example links the plugin cdylib.
 cargo build --workspace --lib --bins  # --lib: the plugin cdylib the C example links
+# A pytest suite that must collect and pass (exit 5, nothing collected, is a failure too).
+run_pytest() {  # PYTHON DIR
+    log "pytest $2"
+    set +e
+    WEAVERD="$ROOT/target/debug/weaverd" "$1" -m pytest -q -p no:cacheprovider "$2"
+    local rc=$?
+    set -e
+    case "$rc" in
+        0) ;;
+        5) log "pytest collected no tests from $2"; exit 1 ;;
+        *) log "pytest failed (exit $rc)"; exit "$rc" ;;
+    esac
+}
 if [ "$*" = "--workspace" ]; then
-    # The Python client's own tests (the example policy runs against the weaverd just built).
-    log "pytest tools/python/tests"
-    set +e
-    WEAVERD="$ROOT/target/debug/weaverd" "$WEAVER_PYTHON" -m pytest -q -p no:cacheprovider tools/python/tests
-    rc=$?
-    set -e
-    case "$rc" in
-        0) ;;
-        5) log "pytest collected no tests from tools/python/tests"; exit 1 ;;
-        *) log "pytest failed (exit $rc)"; exit "$rc" ;;
-    esac
-    # The PyTorch reference port against the golden fixtures.
-    log "pytest tools/reference/tests"
-    set +e
-    "$WEAVER_TORCH_PYTHON" -m pytest -q -p no:cacheprovider tools/reference/tests
-    rc=$?
-    set -e
-    case "$rc" in
-        0) ;;
-        5) log "pytest collected no tests from tools/reference/tests"; exit 1 ;;
-        *) log "pytest failed (exit $rc)"; exit "$rc" ;;
-    esac
+    # The Python client's own tests (the example policy runs against the weaverd just built), and
+    # the PyTorch reference port against the golden fixtures.
+    run_pytest "$WEAVER_PYTHON" tools/python/tests
+    run_pytest "$WEAVER_TORCH_PYTHON" tools/reference/tests
     # The README's `cargo install` from a clean clone (reuses target/: workspace crates only).
     log "tools/install-check.sh"
     tools/install-check.sh

@@ -348,6 +348,16 @@ def views_tensor(cfg: Config, d: dict, prefix: str):
     return torch.stack([d[f"{prefix}.{v}"] for v in cfg.views], dim=2)
 
 
+def broadcast_context(cfg: Config, inp: dict):
+    """The shared history broadcast to the B candidates (B = rows of candidate_actions):
+    latents (B, n_h, K, P, F), states (B, n_h, n_s), and the actions of all n_h + h slots."""
+    b = inp["candidate_actions"].shape[0]
+    hist_lat = views_tensor(cfg, inp, "context").expand(b, -1, -1, -1, -1)
+    hist_st = inp["context.states"].expand(b, -1, -1)
+    actions = torch.cat((inp["history_actions"].expand(b, -1, -1), inp["candidate_actions"]), dim=1)
+    return hist_lat, hist_st, actions
+
+
 def forward_uncached(model: Weaver, mem, latents, states, actions, tau):
     """One network evaluation over memory + all main frames → velocities of the main frames."""
     wm, cfg = model.wm, model.cfg
@@ -364,9 +374,7 @@ def rollout(model: Weaver, inp: dict, horizon: int, steps: int, stagger: int, ca
     nh, nm = cfg.n_history, cfg.n_memory
     b = inp["candidate_actions"].shape[0]
     mem = wm.encode_memory(views_tensor(cfg, inp, "memory"), inp["memory.states"])
-    hist_lat = views_tensor(cfg, inp, "context").expand(b, -1, -1, -1, -1)
-    hist_st = inp["context.states"].expand(b, -1, -1)
-    actions = torch.cat((inp["history_actions"].expand(b, -1, -1), inp["candidate_actions"]), dim=1)
+    hist_lat, hist_st, actions = broadcast_context(cfg, inp)
     fut_lat = views_tensor(cfg, inp, "noise")[:, nh : nh + horizon].clone()
     fut_st = inp["noise.states"][:, nh : nh + horizon].clone()
     sched = schedule_matrix(cfg, steps, stagger, horizon)
@@ -437,6 +445,11 @@ def load_model(config_path: str, weights_path: str) -> Weaver:
 # --- modes ------------------------------------------------------------------------------------------
 
 
+def max_abs(lat, st, cfg: Config, exp: dict, prefix: str) -> float:
+    """Largest |port − expected| over `<prefix>.<view>` and `<prefix>.states`."""
+    return max(float((lat - views_tensor(cfg, exp, prefix)).abs().max()), float((st - exp[f"{prefix}.states"]).abs().max()))
+
+
 def check(fixture: str) -> dict:
     """Errors of this port against one fixture folder (max abs per output)."""
     model = load_model(f"{fixture}/config.yaml", f"{fixture}/model.safetensors")
@@ -448,18 +461,18 @@ def check(fixture: str) -> dict:
     h = meta["horizon_frames"]
     steps, stagger = raw_steps_stagger(fixture)
     nh = cfg.n_history
-    b = inp["candidate_actions"].shape[0]
     err = {}
     with torch.inference_mode():
-        lat = torch.cat((views_tensor(cfg, inp, "context").expand(b, -1, -1, -1, -1), views_tensor(cfg, inp, "noise")[:, nh:]), dim=1)
-        st = torch.cat((inp["context.states"].expand(b, -1, -1), inp["noise.states"][:, nh:]), dim=1)
-        actions = torch.cat((inp["history_actions"].expand(b, -1, -1), inp["candidate_actions"]), dim=1)
+        # One evaluation on the noise draws at the fixture's flow times.
+        hist_lat, hist_st, actions = broadcast_context(cfg, inp)
+        lat = torch.cat((hist_lat, views_tensor(cfg, inp, "noise")[:, nh:]), dim=1)
+        st = torch.cat((hist_st, inp["noise.states"][:, nh:]), dim=1)
         mem = model.wm.encode_memory(views_tensor(cfg, inp, "memory"), inp["memory.states"])
         v_lat, v_st = forward_uncached(model, mem, lat, st, actions, exp["forward.tau"])
-        err["forward"] = max(float((v_lat - views_tensor(cfg, exp, "forward")).abs().max()), float((v_st - exp["forward.states"]).abs().max()))
+        err["forward"] = max_abs(v_lat, v_st, cfg, exp, "forward")
         for name, cached in (("rollout", True), ("rollout_uncached", False)):
             r_lat, r_st, acts = rollout(model, inp, h, steps, stagger, cached)
-            err[name] = max(float((r_lat - views_tensor(cfg, exp, name)).abs().max()), float((r_st - exp[f"{name}.states"]).abs().max()))
+            err[name] = max_abs(r_lat, r_st, cfg, exp, name)
             if cached:
                 r, v, adv, best = score(model, inp, r_lat, r_st, acts, h)
         err["rewards"] = float((r - exp["rewards"]).abs().max())

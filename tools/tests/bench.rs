@@ -12,32 +12,17 @@ fn bench(args: &[&str]) -> Output {
         .unwrap()
 }
 
+/// `--config tiny --runs 1 --no-roofline` and the given extra arguments.
+fn bench_tiny(extra: &[&str]) -> Output {
+    let mut args = vec!["--config", "tiny", "--runs", "1", "--no-roofline"];
+    args.extend_from_slice(extra);
+    bench(&args)
+}
+
 #[test]
 fn bench_json_lines_parse_without_a_roofline_from_the_shipped_model() {
-    let out = bench(&[
-        "--config",
-        "tiny",
-        "--batch",
-        "1",
-        "--runs",
-        "1",
-        "--threads",
-        "1",
-        "--json",
-        "--no-roofline",
-    ]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let lines: Vec<serde_json::Value> = stdout
-        .lines()
-        .filter(|l| l.starts_with('{'))
-        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}")))
-        .collect();
-    assert_eq!(lines.len(), 1, "{stdout}");
+    let lines = json_lines(&bench_tiny(&["--batch", "1", "--threads", "1", "--json"]));
+    assert_eq!(lines.len(), 1, "{lines:?}");
     let line = &lines[0];
     assert_eq!(line["config"], "tiny");
     assert_eq!(line["batch"], 1);
@@ -62,16 +47,7 @@ fn bench_json_lines_parse_without_a_roofline_from_the_shipped_model() {
 
 #[test]
 fn a_missing_model_folder_is_named_in_the_error() {
-    let out = bench(&[
-        "--config",
-        "tiny",
-        "--batch",
-        "1",
-        "--runs",
-        "1",
-        "--tiny-dir",
-        "/nonexistent/tiny",
-    ]);
+    let out = bench_tiny(&["--batch", "1", "--tiny-dir", "/nonexistent/tiny"]);
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("/nonexistent/tiny/config.yaml"), "{stderr}");
@@ -116,21 +92,15 @@ fn the_pytorch_reference_arm_decides_as_ours_on_the_shipped_model() {
         torch_python(),
         env!("CARGO_MANIFEST_DIR")
     );
-    let out = bench(&[
-        "--config",
-        "tiny",
+    let lines = json_lines(&bench_tiny(&[
         "--batch",
         "1,4",
-        "--runs",
-        "1",
         "--threads",
         "1",
         "--json",
-        "--no-roofline",
         "--reference-cmd",
         &cmd,
-    ]);
-    let lines = json_lines(&out);
+    ]));
     assert_eq!(lines.len(), 2, "{lines:?}");
     for line in &lines {
         assert_eq!(line["reference_same_best"], true, "{line}");
@@ -150,17 +120,7 @@ fn the_pytorch_reference_arm_decides_as_ours_on_the_shipped_model() {
 
 #[test]
 fn a_reference_that_dies_before_answering_is_reported() {
-    let out = bench(&[
-        "--config",
-        "tiny",
-        "--batch",
-        "1",
-        "--runs",
-        "1",
-        "--no-roofline",
-        "--reference-cmd",
-        "exit 3; :",
-    ]);
+    let out = bench_tiny(&["--batch", "1", "--reference-cmd", "exit 3; :"]);
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("reference exited"), "{stderr}");
