@@ -15,7 +15,8 @@ Modes:
 - `serve --config YAML --weights FILE --threads T`: load the model once, then
   answer one JSON request per stdin line (`{"inputs": FILE, "horizon": h, "steps": S,
   "stagger": w}`; inputs in the fixtures' `inputs.safetensors` layout) with one JSON line
-  `{"ms": wall ms of the decision, "advantages": [...], "best": k}`.
+  `{"ms": wall ms of the decision, "cpu_ms": its process CPU time, "advantages": [...], "best": k}`
+  (the ready line before the first request carries the process's `pid`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 
@@ -493,7 +495,9 @@ def serve(args) -> int:
     torch.set_num_threads(args.threads)
     model = load_model(args.config, args.weights)
     loaded: dict = {}
-    print(json.dumps({"ready": True, "torch": torch.__version__, "threads": torch.get_num_threads()}), flush=True)
+    # The pid lets the bench read this process's CPU time and wait for its threads to go idle.
+    ready = {"ready": True, "torch": torch.__version__, "threads": torch.get_num_threads(), "pid": os.getpid()}
+    print(json.dumps(ready), flush=True)
     for line in sys.stdin:
         if not line.strip():
             continue
@@ -503,10 +507,10 @@ def serve(args) -> int:
             loaded[path] = load_file(path)
         inp = loaded[path]
         with torch.inference_mode():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             _, _, adv, best = plan(model, inp, req["horizon"], req["steps"], req["stagger"])
-            ms = (time.perf_counter() - t0) * 1e3
-        print(json.dumps({"ms": ms, "advantages": adv.tolist(), "best": best}), flush=True)
+            ms, cpu_ms = (time.perf_counter() - t0) * 1e3, (time.process_time() - c0) * 1e3
+        print(json.dumps({"ms": ms, "cpu_ms": cpu_ms, "advantages": adv.tolist(), "best": best}), flush=True)
     return 0
 
 

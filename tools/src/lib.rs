@@ -1,6 +1,7 @@
 //! Library side of the command-line tools (shared by the binaries in `src/bin/` and their tests).
 
 pub mod audit;
+pub mod cpuload;
 #[cfg(feature = "cuda")]
 pub mod cuda;
 pub mod harness;

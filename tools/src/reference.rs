@@ -3,9 +3,9 @@
 //! in the same run, on the same weights, inputs and noise, so that "ours vs the reference" is a
 //! ratio of one run and the two decisions can be compared.
 //!
-//! Protocol (one JSON document per line): the child prints `{"ready": true, "torch": …}` once the
-//! model is loaded; each request `{"inputs": FILE, "horizon": h, "steps": S, "stagger": w}` is
-//! answered with `{"ms": wall ms, "advantages": [...], "best": k}`. Inputs travel as a
+//! Protocol (one JSON document per line): the child prints `{"ready": true, "torch": …, "pid": …}`
+//! once the model is loaded; each request `{"inputs": FILE, "horizon": h, "steps": S, "stagger": w}`
+//! is answered with `{"ms": wall ms, "cpu_ms": process CPU ms, "advantages": [...], "best": k}`. Inputs travel as a
 //! safetensors file in the fixtures' `inputs.safetensors` layout, written once per batch size.
 
 use std::io::{BufRead, BufReader, Write};
@@ -21,6 +21,9 @@ pub struct ReferenceDecision {
     /// Wall time of the decision inside the reference process [ms] (inputs already in memory,
     /// as ours).
     pub ms: f64,
+    /// CPU time of the reference process during the decision [ms] (all its threads, spinning
+    /// included).
+    pub cpu_ms: f64,
     /// Advantage per candidate.
     pub advantages: Vec<f32>,
     /// Argmax of the advantages.
@@ -34,6 +37,8 @@ pub struct ReferenceArm {
     stdout: BufReader<ChildStdout>,
     /// The torch version the reference reported.
     pub torch: String,
+    /// The reference process (the one running the model, whatever `sh` started it).
+    pub pid: u32,
 }
 
 impl ReferenceArm {
@@ -67,12 +72,17 @@ impl ReferenceArm {
             stdin,
             stdout,
             torch: String::new(),
+            pid: 0,
         };
         let ready = arm.read_line()?;
         if ready["ready"] != true {
             return Err(format!("reference: expected the ready line, got {ready}"));
         }
         arm.torch = ready["torch"].as_str().unwrap_or("?").to_string();
+        arm.pid = ready["pid"]
+            .as_u64()
+            .and_then(|p| u32::try_from(p).ok())
+            .ok_or_else(|| format!("reference: no pid in the ready line {ready}"))?;
         Ok(arm)
     }
 
@@ -112,6 +122,7 @@ impl ReferenceArm {
         let answer = self.read_line()?;
         let bad = || format!("reference: malformed answer {answer}");
         let ms = answer["ms"].as_f64().ok_or_else(bad)?;
+        let cpu_ms = answer["cpu_ms"].as_f64().ok_or_else(bad)?;
         let advantages = answer["advantages"]
             .as_array()
             .ok_or_else(bad)?
@@ -121,9 +132,19 @@ impl ReferenceArm {
         let best = answer["best"].as_u64().ok_or_else(bad)? as usize;
         Ok(ReferenceDecision {
             ms,
+            cpu_ms,
             advantages,
             best,
         })
+    }
+}
+
+impl ReferenceArm {
+    /// Wait (≤ 200 ms) until the reference's threads stop using CPU: libgomp's workers spin for
+    /// several ms after each parallel region by default, and would take a core from our next
+    /// timed decision.
+    pub fn wait_idle(&self) {
+        crate::cpuload::wait_idle(self.pid, std::time::Duration::from_millis(200));
     }
 }
 

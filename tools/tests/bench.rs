@@ -12,9 +12,12 @@ fn bench(args: &[&str]) -> Output {
         .unwrap()
 }
 
-/// `--config tiny --runs 1 --no-roofline` and the given extra arguments.
+/// `--config tiny --no-roofline` and the given extra arguments (`--runs 1` unless given).
 fn bench_tiny(extra: &[&str]) -> Output {
-    let mut args = vec!["--config", "tiny", "--runs", "1", "--no-roofline"];
+    let mut args = vec!["--config", "tiny", "--no-roofline"];
+    if !extra.contains(&"--runs") {
+        args.extend(["--runs", "1"]);
+    }
     args.extend_from_slice(extra);
     bench(&args)
 }
@@ -30,6 +33,7 @@ fn bench_json_lines_parse_without_a_roofline_from_the_shipped_model() {
         line["roofline_gflops"].is_null() && line["ratio"].is_null(),
         "{line}"
     );
+    assert!(line["quiet"].is_boolean(), "{line}");
     // Without --reference-cmd the reference's slots are there and null.
     for key in [
         "reference_ms",
@@ -106,6 +110,7 @@ fn the_pytorch_reference_arm_decides_as_ours_on_the_shipped_model() {
         assert_eq!(line["reference_same_best"], true, "{line}");
         let diff = line["reference_max_abs_advantage_diff"].as_f64().unwrap();
         assert!(diff <= 2e-4, "{line}");
+        assert!(line["reference_cpu_ms"].as_f64().is_some(), "{line}");
         let ms = line["reference_ms"].as_f64().unwrap();
         let speedup = line["speedup"].as_f64().unwrap();
         assert!(ms > 0.0 && speedup > 0.0, "{line}");
@@ -124,4 +129,40 @@ fn a_reference_that_dies_before_answering_is_reported() {
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("reference exited"), "{stderr}");
+}
+
+/// Load does not slow the arms alike (the reference's threads spin on a contended core), so a
+/// line says whether anything else ran: under a busy loop it is not quiet.
+#[test]
+fn a_run_disturbed_by_another_process_is_flagged() {
+    let mut hog = Command::new("sh")
+        .arg("-c")
+        .arg("while :; do :; done")
+        .spawn()
+        .unwrap();
+    let cmd = format!(
+        "{} {}/reference/weaver_ref.py serve",
+        torch_python(),
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let out = bench_tiny(&[
+        "--batch",
+        "1",
+        "--runs",
+        "3",
+        "--threads",
+        "2",
+        "--json",
+        "--reference-cmd",
+        &cmd,
+    ]);
+    hog.kill().unwrap();
+    hog.wait().unwrap();
+    let lines = json_lines(&out);
+    let line = &lines[0];
+    assert_eq!(line["quiet"], false, "{line}");
+    assert!(
+        line["other_cores"].as_f64().is_some_and(|o| o > 0.05),
+        "{line}"
+    );
 }

@@ -14,7 +14,10 @@
 //! inputs and thread count, timed alternately with ours in the same run (`reference_ms`,
 //! `speedup` = reference / ours). Its first decision gets the noise ours had in the warm-up, and
 //! the line reports how far the two decisions' advantages are apart and whether they pick the
-//! same candidate.
+//! same candidate. Each line also says how much CPU the rest of the machine used over its timed
+//! runs (`other_cores`, from /proc) and whether that was little enough to compare (`quiet`):
+//! load does not slow the arms alike, since torch's OpenMP threads spin on a contended core where
+//! ours park, so a disturbed run overstates the speed-up.
 //!
 //! `--backend cuda --config full` (a build with `--features cuda`, on a GPU): the released
 //! shape (width 1536, 16 units, 240 patches/view) with random weights, h 3, S 4, B from
@@ -27,6 +30,7 @@ use std::time::Instant;
 
 use clap::Parser;
 use faer::{Accum, Par};
+use tools::cpuload::{own_cpu_ms, LoadWindow, OtherLoad};
 use tools::reference::{write_plan_inputs, write_weights, JobDir, ReferenceArm};
 use weaver_model::cost::{decision_flops, dominant_gemm};
 use weaver_model::gemm::{matmul, rows, rows_mut};
@@ -81,6 +85,10 @@ struct Args {
 }
 
 const HORIZON: usize = 3;
+/// A line is `quiet` when the rest of the machine used less than this share of one CPU over its
+/// timed runs. Load does not slow the two arms alike (libgomp's threads spin on a contended core,
+/// ours park), so only quiet lines compare them.
+const QUIET_OTHER_CORES: f64 = 0.05;
 const STEPS: usize = 4;
 
 fn cpu_small_yaml(tiny_yaml: &str) -> String {
@@ -207,18 +215,6 @@ fn roofline(m: usize, k: usize, n: usize, par: Par) -> f64 {
     rates.iter().copied().fold(0.0, f64::max)
 }
 
-/// CPU time of the whole process [ms] (all threads): with the wall time it shows how much the
-/// threads spent working, and it is less disturbed than wall time by other load on the machine.
-fn process_cpu_ms() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: a valid out-pointer for clock_gettime.
-    unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 / 1e6
-}
-
 #[cfg(feature = "cuda")]
 fn run_cuda(args: &Args) -> std::process::ExitCode {
     let fail = |e: String| {
@@ -275,11 +271,15 @@ struct BatchTiming {
     cpu_ms: Vec<f64>,
     /// The reference arm's, when it runs.
     reference: Option<ReferenceTiming>,
+    /// What else ran on the machine over the timed runs (both arms), if `/proc` tells.
+    other: Option<OtherLoad>,
 }
 
 struct ReferenceTiming {
     /// Wall time per timed run [ms].
     ms: Vec<f64>,
+    /// Its process's CPU time per timed run [ms].
+    cpu_ms: Vec<f64>,
     /// Largest |ours − reference| advantage in the warm-up decision (same noise).
     max_abs_advantage_diff: f64,
     /// Whether that decision picked the same candidate.
@@ -324,9 +324,16 @@ fn time_batch(
         ms: Vec::new(),
         cpu_ms: Vec::new(),
         reference: None,
+        other: None,
     };
-    let mut ref_ms = Vec::new();
+    let (mut ref_ms, mut ref_cpu) = (Vec::new(), Vec::new());
+    let mut window = None;
     for run in 0..=runs {
+        if run == 1 {
+            // After the warm-ups: from here on everything the machine does is either one of the
+            // two arms or load that disturbs the comparison.
+            window = Some(LoadWindow::start(reference.as_deref().map(|r| r.arm.pid)));
+        }
         let noise = match (run, &inputs_file) {
             (0, Some(_)) => NoiseSource::Explicit {
                 latents: &noise_lat,
@@ -334,7 +341,7 @@ fn time_batch(
             },
             _ => NoiseSource::Seeded(run as u64),
         };
-        let (t, c0) = (Instant::now(), process_cpu_ms());
+        let (t, c0) = (Instant::now(), own_cpu_ms());
         let scores = match group {
             None => imagine_and_score(model, ws, inputs, &noise, s, &cancel),
             Some(g) => imagine_in_groups(model, ws, inputs, &noise, s, g, &cancel, &mut |_| {
@@ -344,12 +351,13 @@ fn time_batch(
         .map_err(|e| e.to_string())?;
         if run > 0 {
             out.ms.push(t.elapsed().as_secs_f64() * 1e3);
-            out.cpu_ms.push(process_cpu_ms() - c0);
+            out.cpu_ms.push(own_cpu_ms() - c0);
         }
         let (Some(r), Some(f)) = (reference.as_deref_mut(), &inputs_file) else {
             continue;
         };
         let theirs = r.arm.decide(f, HORIZON, STEPS, s.stagger_width)?;
+        r.arm.wait_idle();
         if run == 0 {
             let ours = &ws.advantages()[..b];
             if theirs.advantages.len() != b {
@@ -365,15 +373,18 @@ fn time_batch(
                 .fold(0.0, f64::max);
             out.reference = Some(ReferenceTiming {
                 ms: Vec::new(),
+                cpu_ms: Vec::new(),
                 max_abs_advantage_diff: diff,
                 same_best: theirs.best == scores.best,
             });
         } else {
             ref_ms.push(theirs.ms);
+            ref_cpu.push(theirs.cpu_ms);
         }
     }
+    out.other = window.and_then(|w| w.finish());
     if let Some(r) = out.reference.as_mut() {
-        r.ms = ref_ms;
+        (r.ms, r.cpu_ms) = (ref_ms, ref_cpu);
     }
     Ok(out)
 }
@@ -480,7 +491,13 @@ fn main() -> std::process::ExitCode {
             };
             let (mut times, mut cpu) = (timed.ms, timed.cpu_ms);
             let mut reference_row = timed.reference;
+            let ref_ms_min = reference_row
+                .as_ref()
+                .map(|r| r.ms.iter().copied().fold(f64::INFINITY, f64::min));
             let ref_ms = reference_row.as_mut().map(|r| median(&mut r.ms));
+            let ref_cpu_ms = reference_row.as_mut().map(|r| median(&mut r.cpu_ms));
+            let other_cores = timed.other.map(|o| o.other_cores());
+            let quiet = other_cores.map(|o| o < QUIET_OTHER_CORES);
             let cpu_ms = median(&mut cpu);
             let ms_min = times.iter().copied().fold(f64::INFINITY, f64::min);
             let ms = median(&mut times);
@@ -515,7 +532,11 @@ fn main() -> std::process::ExitCode {
                     "cpu_ms": round(cpu_ms, 3),
                     "dominant_gemm": [m, k, n],
                     "runs": times.len(),
+                    "other_cores": other_cores.map(|o| round(o, 3)),
+                    "quiet": quiet,
                     "reference_ms": ref_ms.map(|r| round(r, 3)),
+                    "reference_ms_min": ref_ms_min.map(|r| round(r, 3)),
+                    "reference_cpu_ms": ref_cpu_ms.map(|r| round(r, 3)),
                     "speedup": ref_ms.map(|r| round(r / ms, 3)),
                     "reference_max_abs_advantage_diff":
                         reference_row.as_ref().map(|r| r.max_abs_advantage_diff),
@@ -532,6 +553,13 @@ fn main() -> std::process::ExitCode {
                     gflops / roof,
                     ref_ms / ms
                 );
+                if quiet == Some(false) {
+                    println!(
+                        "{:10} not quiet: other processes used {:.2} CPUs during the timed runs",
+                        "",
+                        other_cores.unwrap_or(f64::NAN)
+                    );
+                }
                 if let Some(r) = &reference_row {
                     println!(
                         "{:10} reference decision (same noise): max |Δ advantage| {:.2e}, same best: {}",

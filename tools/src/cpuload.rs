@@ -1,0 +1,204 @@
+//! CPU time of the machine and of single processes, from `/proc`: what a benchmark needs to say
+//! whether anything else ran while it timed, and to let a process it drives go idle first.
+//!
+//! Granularity is the kernel's clock tick (`_SC_CLK_TCK`, usually 10 ms per CPU), so compare
+//! these over intervals of seconds, not over one short decision.
+
+use std::time::{Duration, Instant};
+
+fn tick_ms() -> f64 {
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    1e3 / if hz > 0 { hz as f64 } else { 100.0 }
+}
+
+/// CPU time all CPUs spent not idle since boot [ms]: user, nice, system, irq, softirq and steal
+/// (time the hypervisor gave to other guests is time this machine's work did not get).
+pub fn machine_busy_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let line = stat.lines().find(|l| l.starts_with("cpu "))?;
+    let v: Vec<u64> = line
+        .split_whitespace()
+        .skip(1)
+        .map(|x| x.parse().ok())
+        .collect::<Option<_>>()?;
+    // user nice system idle iowait irq softirq steal (guest time is already inside user).
+    let busy = v.first()? + v.get(1)? + v.get(2)? + v.get(5)? + v.get(6)? + v.get(7)?;
+    Some(busy as f64 * tick_ms())
+}
+
+/// User + system CPU time of process `pid` (all its threads) [ms].
+pub fn process_cpu_ms(pid: u32) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name (field 2) may hold spaces and parentheses: fields count after the last ')'.
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    // rest[0] is field 3 (state); utime and stime are fields 14 and 15.
+    let utime: u64 = f.get(11)?.parse().ok()?;
+    let stime: u64 = f.get(12)?.parse().ok()?;
+    Some((utime + stime) as f64 * tick_ms())
+}
+
+/// Wait until process `pid` stops using CPU (no clock tick of CPU time over two consecutive
+/// 10 ms polls), at most `cap`. Returns how long it waited. A runtime whose worker threads spin
+/// after their work (libgomp's default) would otherwise take a core from what runs next.
+pub fn wait_idle(pid: u32, cap: Duration) -> Duration {
+    let start = Instant::now();
+    let poll = Duration::from_millis(10);
+    let Some(mut last) = process_cpu_ms(pid) else {
+        return start.elapsed();
+    };
+    let mut still = 0;
+    while still < 2 && start.elapsed() < cap {
+        std::thread::sleep(poll);
+        match process_cpu_ms(pid) {
+            Some(now) if now == last => still += 1,
+            Some(now) => {
+                last = now;
+                still = 0;
+            }
+            None => break,
+        }
+    }
+    start.elapsed()
+}
+
+/// What ran besides the measured processes over an interval.
+#[derive(Debug, Clone, Copy)]
+pub struct LoadWindow {
+    start: Instant,
+    machine_ms: Option<f64>,
+    own_ms: f64,
+    child_ms: Option<f64>,
+    child: Option<u32>,
+}
+
+/// [`LoadWindow::finish`]'s account.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OtherLoad {
+    /// Wall time of the window [ms].
+    pub wall_ms: f64,
+    /// CPU time the machine spent on anything but this process and the child [ms] (≥ 0).
+    pub other_cpu_ms: f64,
+}
+
+impl OtherLoad {
+    /// Share of one CPU the rest of the machine used on average.
+    pub fn other_cores(&self) -> f64 {
+        self.other_cpu_ms / self.wall_ms.max(1e-9)
+    }
+}
+
+impl LoadWindow {
+    /// Start a window that counts this process and, if given, the child `pid` as measured.
+    pub fn start(child: Option<u32>) -> Self {
+        Self {
+            start: Instant::now(),
+            machine_ms: machine_busy_ms(),
+            own_ms: own_cpu_ms(),
+            child_ms: child.and_then(process_cpu_ms),
+            child,
+        }
+    }
+
+    /// The account, or None where `/proc` could not be read.
+    pub fn finish(&self) -> Option<OtherLoad> {
+        let machine = machine_busy_ms()? - self.machine_ms?;
+        let own = own_cpu_ms() - self.own_ms;
+        let child = match self.child {
+            Some(pid) => process_cpu_ms(pid)? - self.child_ms?,
+            None => 0.0,
+        };
+        Some(OtherLoad {
+            wall_ms: self.start.elapsed().as_secs_f64() * 1e3,
+            other_cpu_ms: (machine - own - child).max(0.0),
+        })
+    }
+}
+
+/// CPU time of this whole process [ms] (all threads).
+pub fn own_cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a valid out-pointer for clock_gettime.
+    unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 / 1e6
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::process::{Command, Stdio};
+
+    #[test]
+    fn wait_idle_returns_only_after_the_child_stops_burning_cpu() {
+        // Busy for a few hundred ms of CPU, then asleep.
+        let mut child = Command::new("sh")
+            .arg("-c")
+            .arg("i=0; while [ $i -lt 300000 ]; do i=$((i+1)); done; sleep 20")
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap();
+        let pid = child.id();
+        wait_idle(pid, Duration::from_secs(30));
+        let at_return = process_cpu_ms(pid).unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        let later = process_cpu_ms(pid).unwrap();
+        child.kill().unwrap();
+        child.wait().unwrap();
+        // It waited for the loop: the loop's CPU time was spent before the return, none after.
+        assert!(
+            at_return >= 50.0,
+            "returned after {at_return} ms of child CPU"
+        );
+        assert!(
+            later - at_return <= 10.0,
+            "{at_return} → {later} ms: still busy"
+        );
+    }
+
+    #[test]
+    fn a_busy_process_beside_the_window_is_counted_as_other_load() {
+        let mut hog = Command::new("sh")
+            .arg("-c")
+            .arg("while :; do :; done")
+            .spawn()
+            .unwrap();
+        let window = LoadWindow::start(None);
+        std::thread::sleep(Duration::from_millis(1500));
+        let load = window.finish().unwrap();
+        hog.kill().unwrap();
+        hog.wait().unwrap();
+        // The hog had a CPU to itself while this process slept: close to one core.
+        assert!(load.other_cores() > 0.3, "{load:?}");
+    }
+
+    #[test]
+    fn the_measured_child_is_not_other_load() {
+        let mut child = Command::new("sh")
+            .arg("-c")
+            .arg("i=0; while [ $i -lt 300000 ]; do i=$((i+1)); done; sleep 20")
+            .spawn()
+            .unwrap();
+        let pid = child.id();
+        // Two windows over the same interval, one counting the child as measured.
+        let with_child = LoadWindow::start(Some(pid));
+        let without = LoadWindow::start(None);
+        let c0 = process_cpu_ms(pid).unwrap();
+        wait_idle(pid, Duration::from_secs(30));
+        let c1 = process_cpu_ms(pid).unwrap();
+        let (a, b) = (with_child.finish().unwrap(), without.finish().unwrap());
+        child.kill().unwrap();
+        child.wait().unwrap();
+        assert!(c1 - c0 >= 50.0, "child CPU {c0} → {c1} ms");
+        // Whatever else the machine did is in both; the child's own CPU only in `without`.
+        let moved = b.other_cpu_ms - a.other_cpu_ms;
+        assert!(
+            moved >= (c1 - c0) - 30.0,
+            "{a:?} {b:?}, child {} ms",
+            c1 - c0
+        );
+    }
+}
