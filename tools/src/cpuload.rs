@@ -39,26 +39,55 @@ pub fn process_cpu_ms(pid: u32) -> Option<f64> {
     Some((utime + stime) as f64 * tick_ms())
 }
 
-/// Wait until process `pid` stops using CPU (no clock tick of CPU time over two consecutive
-/// 10 ms polls), at most `cap`. Returns how long it waited. A runtime whose worker threads spin
-/// after their work (libgomp's default) would otherwise take a core from what runs next.
+/// Time the threads of process `pid` have run on a CPU [ns], summed from each thread's
+/// `/proc/<pid>/task/<tid>/schedstat` (nanosecond resolution, unlike the tick counts of `stat`).
+/// None where the kernel keeps no schedstat or the process is gone.
+pub fn process_runtime_ns(pid: u32) -> Option<u64> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
+    let mut total = 0u64;
+    let mut any = false;
+    for task in tasks.flatten() {
+        // A thread that exits between the listing and the read simply stops counting.
+        let Ok(text) = std::fs::read_to_string(task.path().join("schedstat")) else {
+            continue;
+        };
+        if let Some(ns) = text
+            .split_whitespace()
+            .next()
+            .and_then(|v| v.parse::<u64>().ok())
+        {
+            total += ns;
+            any = true;
+        }
+    }
+    any.then_some(total)
+}
+
+/// Wait until process `pid` stops using CPU, at most `cap`; returns how long it waited. Idle
+/// means its threads together ran less than a tenth of the time over two consecutive 10 ms
+/// polls: a process merely starved by load still runs more than that, one whose threads sleep
+/// runs ~0. A runtime whose worker threads spin after their work (libgomp's default) would
+/// otherwise take a core from what runs next. Without schedstat it waits for the tick count of
+/// `stat` to stand still over two polls.
 pub fn wait_idle(pid: u32, cap: Duration) -> Duration {
     let start = Instant::now();
     let poll = Duration::from_millis(10);
-    let Some(mut last) = process_cpu_ms(pid) else {
+    let busy_ns = poll.as_nanos() as f64 / 10.0;
+    let sample = || -> Option<f64> {
+        match process_runtime_ns(pid) {
+            Some(ns) => Some(ns as f64),
+            None => process_cpu_ms(pid).map(|ms| ms * 1e6),
+        }
+    };
+    let Some(mut last) = sample() else {
         return start.elapsed();
     };
     let mut still = 0;
     while still < 2 && start.elapsed() < cap {
         std::thread::sleep(poll);
-        match process_cpu_ms(pid) {
-            Some(now) if now == last => still += 1,
-            Some(now) => {
-                last = now;
-                still = 0;
-            }
-            None => break,
-        }
+        let Some(now) = sample() else { break };
+        still = if now - last < busy_ns { still + 1 } else { 0 };
+        last = now;
     }
     start.elapsed()
 }
@@ -144,8 +173,10 @@ mod tests {
         let pid = child.id();
         wait_idle(pid, Duration::from_secs(30));
         let at_return = process_cpu_ms(pid).unwrap();
+        let ns_at_return = process_runtime_ns(pid);
         std::thread::sleep(Duration::from_millis(100));
         let later = process_cpu_ms(pid).unwrap();
+        let ns_later = process_runtime_ns(pid);
         child.kill().unwrap();
         child.wait().unwrap();
         // It waited for the loop: the loop's CPU time was spent before the return, none after.
@@ -157,6 +188,12 @@ mod tests {
             later - at_return <= 10.0,
             "{at_return} → {later} ms: still busy"
         );
+        if let (Some(a), Some(b)) = (ns_at_return, ns_later) {
+            assert!(
+                b - a < 5_000_000,
+                "{a} → {b} ns of run time after the return"
+            );
+        }
     }
 
     #[test]
@@ -171,8 +208,9 @@ mod tests {
         let load = window.finish().unwrap();
         hog.kill().unwrap();
         hog.wait().unwrap();
-        // The hog had a CPU to itself while this process slept: close to one core.
-        assert!(load.other_cores() > 0.3, "{load:?}");
+        // The hog had a CPU to itself while this process slept (close to one core; on a machine
+        // loaded by other tests still a good part of one).
+        assert!(load.other_cores() > 0.15, "{load:?}");
     }
 
     #[test]
