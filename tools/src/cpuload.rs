@@ -196,6 +196,32 @@ mod tests {
         }
     }
 
+    /// A process that runs only a third of the time (as one starved by load would) is not idle.
+    #[test]
+    fn a_process_running_a_third_of_the_time_is_not_idle() {
+        // 60 cycles of ≈ 3 ms busy (dash: ≈ 1.6 µs per iteration) and 6 ms asleep, then asleep.
+        let mut child = Command::new("sh")
+            .arg("-c")
+            .arg(
+                "c=0; while [ $c -lt 60 ]; do i=0; while [ $i -lt 1800 ]; do i=$((i+1)); done; \
+                 sleep 0.006; c=$((c+1)); done; sleep 20",
+            )
+            .spawn()
+            .unwrap();
+        let pid = child.id();
+        wait_idle(pid, Duration::from_secs(30));
+        let at_return = process_runtime_ns(pid);
+        std::thread::sleep(Duration::from_millis(100));
+        let later = process_runtime_ns(pid);
+        child.kill().unwrap();
+        child.wait().unwrap();
+        let (a, b) = (at_return.unwrap(), later.unwrap());
+        assert!(
+            b - a < 5_000_000,
+            "{a} → {b} ns: returned while it still ran"
+        );
+    }
+
     #[test]
     fn a_busy_process_beside_the_window_is_counted_as_other_load() {
         let mut hog = Command::new("sh")
