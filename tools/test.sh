@@ -101,11 +101,19 @@ export WEAVER_PYTHON="$VENV/bin/python"
 # PyTorch for the port of the reference planner (tools/reference): its fixture tests and
 # weaver-bench's reference arm. Its own environment: PyPI's torch wheel brings the CUDA
 # libraries (~5.7 GB), which nothing else needs.
+# Only runs that test the tools package need it (a partial run of another crate does not download it).
 TORCH_VENV="$ROOT/target/weaver-torch-venv"
-setup_env "$TORCH_VENV" "$ROOT/tools/reference/requirements.txt"
-"$TORCH_VENV/bin/python" -c "import torch, safetensors, yaml, pytest" \
-    || { log "the Python environment at $TORCH_VENV is broken; delete it and rerun"; exit 1; }
-export WEAVER_TORCH_PYTHON="$TORCH_VENV/bin/python"
+need_torch=0
+[ "$#" -eq 0 ] && need_torch=1
+for arg in "$@"; do
+    case "$arg" in --workspace | tools | --package=tools | -ptools) need_torch=1 ;; esac
+done
+if [ "$need_torch" = 1 ]; then
+    setup_env "$TORCH_VENV" "$ROOT/tools/reference/requirements.txt"
+    "$TORCH_VENV/bin/python" -c "import torch, safetensors, yaml, pytest" \
+        || { log "the Python environment at $TORCH_VENV is broken; delete it and rerun"; exit 1; }
+    export WEAVER_TORCH_PYTHON="$TORCH_VENV/bin/python"
+fi
 
 # The Python client, installed the way a user installs it (README); reinstalled when it changes.
 CLIENT_STAMP="$VENV/.weaver-client"

@@ -12,18 +12,41 @@ fn tick_ms() -> f64 {
     1e3 / if hz > 0 { hz as f64 } else { 100.0 }
 }
 
-/// CPU time all CPUs spent not idle since boot [ms]: user, nice, system, irq, softirq and steal
-/// (time the hypervisor gave to other guests is time this machine's work did not get).
-pub fn machine_busy_ms() -> Option<f64> {
+/// The CPUs in the calling thread's affinity mask, ascending.
+pub fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: a zeroed cpu_set_t filled by sched_getaffinity for the calling thread, then read.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return vec![0];
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&cpu| libc::CPU_ISSET(cpu, &set))
+            .collect()
+    }
+}
+
+/// CPU time the CPUs in `cpus` spent not idle since boot [ms]: user, nice, system, irq, softirq
+/// and steal (time the hypervisor gave to other guests is time this machine's work did not get).
+pub fn cpus_busy_ms(cpus: &[usize]) -> Option<f64> {
     let stat = std::fs::read_to_string("/proc/stat").ok()?;
-    let line = stat.lines().find(|l| l.starts_with("cpu "))?;
-    let v: Vec<u64> = line
-        .split_whitespace()
-        .skip(1)
-        .map(|x| x.parse().ok())
-        .collect::<Option<_>>()?;
-    // user nice system idle iowait irq softirq steal (guest time is already inside user).
-    let busy = v.first()? + v.get(1)? + v.get(2)? + v.get(5)? + v.get(6)? + v.get(7)?;
+    let mut busy = 0u64;
+    for line in stat.lines() {
+        let mut fields = line.split_whitespace();
+        let Some(cpu) = fields
+            .next()
+            .and_then(|name| name.strip_prefix("cpu"))
+            .and_then(|n| n.parse::<usize>().ok())
+        else {
+            continue;
+        };
+        if !cpus.contains(&cpu) {
+            continue;
+        }
+        let v: Vec<u64> = fields.map(|x| x.parse().ok()).collect::<Option<_>>()?;
+        // user nice system idle iowait irq softirq steal (guest time is already inside user).
+        busy += v.first()? + v.get(1)? + v.get(2)? + v.get(5)? + v.get(6)? + v.get(7)?;
+    }
     Some(busy as f64 * tick_ms())
 }
 
@@ -92,10 +115,12 @@ pub fn wait_idle(pid: u32, cap: Duration) -> Duration {
     start.elapsed()
 }
 
-/// What ran besides the measured processes over an interval.
-#[derive(Debug, Clone, Copy)]
+/// What ran besides the measured processes over an interval, on the CPUs this process may run
+/// on (its affinity mask at the start; load elsewhere contends nothing of ours).
+#[derive(Debug, Clone)]
 pub struct LoadWindow {
     start: Instant,
+    cpus: Vec<usize>,
     machine_ms: Option<f64>,
     own_ms: f64,
     child_ms: Option<f64>,
@@ -107,7 +132,7 @@ pub struct LoadWindow {
 pub struct OtherLoad {
     /// Wall time of the window [ms].
     pub wall_ms: f64,
-    /// CPU time the machine spent on anything but this process and the child [ms] (≥ 0).
+    /// CPU time our CPUs spent on anything but this process and the child [ms] (≥ 0).
     pub other_cpu_ms: f64,
 }
 
@@ -121,9 +146,11 @@ impl OtherLoad {
 impl LoadWindow {
     /// Start a window that counts this process and, if given, the child `pid` as measured.
     pub fn start(child: Option<u32>) -> Self {
+        let cpus = allowed_cpus();
         Self {
             start: Instant::now(),
-            machine_ms: machine_busy_ms(),
+            machine_ms: cpus_busy_ms(&cpus),
+            cpus,
             own_ms: own_cpu_ms(),
             child_ms: child.and_then(process_cpu_ms),
             child,
@@ -132,7 +159,7 @@ impl LoadWindow {
 
     /// The account, or None where `/proc` could not be read.
     pub fn finish(&self) -> Option<OtherLoad> {
-        let machine = machine_busy_ms()? - self.machine_ms?;
+        let machine = cpus_busy_ms(&self.cpus)? - self.machine_ms?;
         let own = own_cpu_ms() - self.own_ms;
         let child = match self.child {
             Some(pid) => process_cpu_ms(pid)? - self.child_ms?,
@@ -159,26 +186,38 @@ pub fn own_cpu_ms() -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::process::{Command, Stdio};
+    use std::process::{Child, Command, Stdio};
+
+    /// A child killed and reaped when the test ends, failed assertion or not: a busy loop left
+    /// behind would hold a CPU until reboot.
+    struct Killed(Child);
+
+    impl Drop for Killed {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
 
     #[test]
     fn wait_idle_returns_only_after_the_child_stops_burning_cpu() {
         // Busy for a few hundred ms of CPU, then asleep.
-        let mut child = Command::new("sh")
-            .arg("-c")
-            .arg("i=0; while [ $i -lt 300000 ]; do i=$((i+1)); done; sleep 20")
-            .stdout(Stdio::null())
-            .spawn()
-            .unwrap();
-        let pid = child.id();
+        let child = Killed(
+            Command::new("sh")
+                .arg("-c")
+                .arg("i=0; while [ $i -lt 300000 ]; do i=$((i+1)); done; sleep 20")
+                .stdout(Stdio::null())
+                .spawn()
+                .unwrap(),
+        );
+        let pid = child.0.id();
         wait_idle(pid, Duration::from_secs(30));
         let at_return = process_cpu_ms(pid).unwrap();
         let ns_at_return = process_runtime_ns(pid);
         std::thread::sleep(Duration::from_millis(100));
         let later = process_cpu_ms(pid).unwrap();
         let ns_later = process_runtime_ns(pid);
-        child.kill().unwrap();
-        child.wait().unwrap();
+        drop(child);
         // It waited for the loop: the loop's CPU time was spent before the return, none after.
         assert!(
             at_return >= 50.0,
@@ -200,21 +239,20 @@ mod tests {
     #[test]
     fn a_process_running_a_third_of_the_time_is_not_idle() {
         // 60 cycles of ≈ 3 ms busy (dash: ≈ 1.6 µs per iteration) and 6 ms asleep, then asleep.
-        let mut child = Command::new("sh")
+        let child = Killed(Command::new("sh")
             .arg("-c")
             .arg(
                 "c=0; while [ $c -lt 60 ]; do i=0; while [ $i -lt 1800 ]; do i=$((i+1)); done; \
                  sleep 0.006; c=$((c+1)); done; sleep 20",
             )
             .spawn()
-            .unwrap();
-        let pid = child.id();
+            .unwrap());
+        let pid = child.0.id();
         wait_idle(pid, Duration::from_secs(30));
         let at_return = process_runtime_ns(pid);
         std::thread::sleep(Duration::from_millis(100));
         let later = process_runtime_ns(pid);
-        child.kill().unwrap();
-        child.wait().unwrap();
+        drop(child);
         let (a, b) = (at_return.unwrap(), later.unwrap());
         assert!(
             b - a < 5_000_000,
@@ -224,29 +262,74 @@ mod tests {
 
     #[test]
     fn a_busy_process_beside_the_window_is_counted_as_other_load() {
-        let mut hog = Command::new("sh")
-            .arg("-c")
-            .arg("while :; do :; done")
-            .spawn()
-            .unwrap();
+        let hog = Killed(
+            Command::new("sh")
+                .arg("-c")
+                .arg("while :; do :; done")
+                .spawn()
+                .unwrap(),
+        );
         let window = LoadWindow::start(None);
         std::thread::sleep(Duration::from_millis(1500));
         let load = window.finish().unwrap();
-        hog.kill().unwrap();
-        hog.wait().unwrap();
+        drop(hog);
         // The hog had a CPU to itself while this process slept (close to one core; on a machine
         // loaded by other tests still a good part of one).
         assert!(load.other_cores() > 0.15, "{load:?}");
     }
 
+    /// Load on a CPU this thread may not run on contends nothing of its work.
+    #[test]
+    fn load_outside_the_affinity_mask_is_not_counted() {
+        use std::os::unix::process::CommandExt;
+        let cpus = allowed_cpus();
+        if cpus.len() < 2 {
+            eprintln!("one CPU only: nothing lies outside the mask");
+            return;
+        }
+        let (mine, other) = (cpus[0], cpus[1]);
+        let all = LoadWindow::start(None);
+        // SAFETY: a local cpu_set_t with one CPU, applied to this test's thread.
+        unsafe {
+            let mut set: libc::cpu_set_t = core::mem::zeroed();
+            libc::CPU_SET(mine, &mut set);
+            libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set);
+        }
+        let narrow = LoadWindow::start(None);
+        let mut cmd = Command::new("sh");
+        cmd.arg("-c").arg("while :; do :; done");
+        // SAFETY: only async-signal-safe calls between fork and exec.
+        unsafe {
+            cmd.pre_exec(move || {
+                let mut set: libc::cpu_set_t = core::mem::zeroed();
+                libc::CPU_SET(other, &mut set);
+                libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set);
+                Ok(())
+            });
+        }
+        let hog = Killed(cmd.spawn().unwrap());
+        std::thread::sleep(Duration::from_millis(1000));
+        let hog_ms = process_cpu_ms(hog.0.id()).unwrap();
+        let (wide, narrow) = (all.finish().unwrap(), narrow.finish().unwrap());
+        drop(hog);
+        assert!(hog_ms >= 200.0, "the hog ran {hog_ms} ms");
+        // The wide window saw the hog on the other CPU; the narrow one (this CPU only) did not.
+        assert!(
+            wide.other_cpu_ms - narrow.other_cpu_ms >= hog_ms / 2.0,
+            "{wide:?} vs {narrow:?}, hog {hog_ms} ms"
+        );
+    }
+
     #[test]
     fn the_measured_child_is_not_other_load() {
-        let mut child = Command::new("sh")
-            .arg("-c")
-            .arg("i=0; while [ $i -lt 300000 ]; do i=$((i+1)); done; sleep 20")
-            .spawn()
-            .unwrap();
-        let pid = child.id();
+        let child = Killed(
+            Command::new("sh")
+                .arg("-c")
+                .arg("i=0; while [ $i -lt 300000 ]; do i=$((i+1)); done; sleep 20")
+                .spawn()
+                .unwrap(),
+        );
+        let pid = child.0.id();
         // Two windows over the same interval, one counting the child as measured.
         let with_child = LoadWindow::start(Some(pid));
         let without = LoadWindow::start(None);
@@ -254,8 +337,7 @@ mod tests {
         wait_idle(pid, Duration::from_secs(30));
         let c1 = process_cpu_ms(pid).unwrap();
         let (a, b) = (with_child.finish().unwrap(), without.finish().unwrap());
-        child.kill().unwrap();
-        child.wait().unwrap();
+        drop(child);
         assert!(c1 - c0 >= 50.0, "child CPU {c0} → {c1} ms");
         // Whatever else the machine did is in both; the child's own CPU only in `without`.
         let moved = b.other_cpu_ms - a.other_cpu_ms;

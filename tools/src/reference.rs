@@ -9,8 +9,11 @@
 //! safetensors file in the fixtures' `inputs.safetensors` layout, written once per batch size.
 
 use std::io::{BufRead, BufReader, Write};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::time::{Duration, Instant};
 
 use weaver_model::weights::NamedTensor;
 use weaver_model::{ModelConfig, PlanInputs};
@@ -34,7 +37,10 @@ pub struct ReferenceDecision {
 pub struct ReferenceArm {
     child: Child,
     stdin: Option<ChildStdin>,
-    stdout: BufReader<ChildStdout>,
+    /// Its stdout, one line per message, read by a thread so that a reference that stops
+    /// answering costs at most `timeout`, not the bench.
+    lines: Receiver<std::io::Result<String>>,
+    timeout: Duration,
     /// The torch version the reference reported.
     pub torch: String,
     /// The reference process (the one running the model, whatever `sh` started it).
@@ -44,12 +50,14 @@ pub struct ReferenceArm {
 impl ReferenceArm {
     /// Start `command` (run by `sh -c`, so it may carry its interpreter and script) with
     /// `--config <yaml> --weights <file> --threads <n>` appended, and wait until it has loaded
-    /// the model.
+    /// the model. Every answer, the ready line included, must come within `timeout`, or the
+    /// reference is killed and the call fails.
     pub fn start(
         command: &str,
         config_yaml: &Path,
         weights: &Path,
         threads: usize,
+        timeout: Duration,
     ) -> Result<Self, String> {
         let mut child = Command::new("sh")
             .arg("-c")
@@ -63,14 +71,25 @@ impl ReferenceArm {
             .arg(threads.to_string())
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
+            // Its own process group: `sh` and whatever it starts are killed together.
+            .process_group(0)
             .spawn()
             .map_err(|e| format!("reference command {command:?}: {e}"))?;
         let stdin = child.stdin.take();
         let stdout = BufReader::new(child.stdout.take().ok_or("reference: no stdout")?);
+        let (tx, lines) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in stdout.lines() {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
         let mut arm = Self {
             child,
             stdin,
-            stdout,
+            lines,
+            timeout,
             torch: String::new(),
             pid: 0,
         };
@@ -87,18 +106,31 @@ impl ReferenceArm {
     }
 
     fn read_line(&mut self) -> Result<serde_json::Value, String> {
-        let mut line = String::new();
-        let n = self
-            .stdout
-            .read_line(&mut line)
-            .map_err(|e| format!("reference: reading its answer: {e}"))?;
-        if n == 0 {
-            let status = self.child.wait().map_err(|e| e.to_string())?;
-            return Err(format!(
-                "reference exited ({status}) before answering; its stderr is above"
-            ));
-        }
+        let line = match self.lines.recv_timeout(self.timeout) {
+            Ok(Ok(line)) => line,
+            Ok(Err(e)) => return Err(format!("reference: reading its answer: {e}")),
+            Err(RecvTimeoutError::Disconnected) => {
+                let status = self.child.wait().map_err(|e| e.to_string())?;
+                return Err(format!(
+                    "reference exited ({status}) before answering; its stderr is above"
+                ));
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                self.kill();
+                return Err(format!(
+                    "reference did not answer within {} s; killed",
+                    self.timeout.as_secs_f64()
+                ));
+            }
+        };
         serde_json::from_str(line.trim()).map_err(|e| format!("reference answered {line:?}: {e}"))
+    }
+
+    /// SIGKILL to the reference's whole process group, then reap `sh`.
+    fn kill(&mut self) {
+        // SAFETY: kill(2) on our child's process group (its pgid is its pid, `process_group(0)`).
+        unsafe { libc::kill(-(self.child.id() as libc::pid_t), libc::SIGKILL) };
+        let _ = self.child.wait();
     }
 
     /// One decision on the inputs in `inputs` (written by [`write_plan_inputs`]).
@@ -150,9 +182,17 @@ impl ReferenceArm {
 
 impl Drop for ReferenceArm {
     fn drop(&mut self) {
-        // End of input ends the serve loop; wait so that no process outlives the bench.
+        // End of input ends the serve loop; give it a few seconds, then kill, so that no process
+        // outlives the bench and a stuck one cannot hold it.
         drop(self.stdin.take());
-        let _ = self.child.wait();
+        let until = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < until {
+            if !matches!(self.child.try_wait(), Ok(None)) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.kill();
     }
 }
 

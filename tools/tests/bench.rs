@@ -73,6 +73,15 @@ fn torch_python() -> String {
     path
 }
 
+/// weaver-bench's `--reference-cmd` for the PyTorch port in the torch venv.
+fn reference_cmd() -> String {
+    format!(
+        "{} {}/reference/weaver_ref.py serve",
+        torch_python(),
+        env!("CARGO_MANIFEST_DIR")
+    )
+}
+
 fn json_lines(out: &Output) -> Vec<serde_json::Value> {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
@@ -91,11 +100,7 @@ fn json_lines(out: &Output) -> Vec<serde_json::Value> {
 /// the fixtures' tolerance on advantages and with the same pick, at a batch imagined in groups.
 #[test]
 fn the_pytorch_reference_arm_decides_as_ours_on_the_shipped_model() {
-    let cmd = format!(
-        "{} {}/reference/weaver_ref.py serve",
-        torch_python(),
-        env!("CARGO_MANIFEST_DIR")
-    );
+    let cmd = reference_cmd();
     let lines = json_lines(&bench_tiny(&[
         "--batch",
         "1,4",
@@ -135,15 +140,13 @@ fn a_reference_that_dies_before_answering_is_reported() {
 /// line says whether anything else ran: under a busy loop it is not quiet.
 #[test]
 fn a_run_disturbed_by_another_process_is_flagged() {
-    let mut hog = Command::new("sh")
-        .arg("-c")
-        .arg("while :; do :; done")
-        .spawn()
-        .unwrap();
-    let cmd = format!(
-        "{} {}/reference/weaver_ref.py serve",
-        torch_python(),
-        env!("CARGO_MANIFEST_DIR")
+    let cmd = reference_cmd();
+    let hog = Killed(
+        Command::new("sh")
+            .arg("-c")
+            .arg("while :; do :; done")
+            .spawn()
+            .unwrap(),
     );
     let out = bench_tiny(&[
         "--batch",
@@ -156,8 +159,7 @@ fn a_run_disturbed_by_another_process_is_flagged() {
         "--reference-cmd",
         &cmd,
     ]);
-    hog.kill().unwrap();
-    hog.wait().unwrap();
+    drop(hog);
     let lines = json_lines(&out);
     let line = &lines[0];
     assert_eq!(line["quiet"], false, "{line}");
@@ -165,4 +167,59 @@ fn a_run_disturbed_by_another_process_is_flagged() {
         line["other_cores"].as_f64().is_some_and(|o| o > 0.05),
         "{line}"
     );
+}
+
+/// cpu-small's random weights exist only in memory: the file written for the reference must
+/// give it the same model (same decision).
+#[test]
+fn cpu_small_random_weights_reach_the_reference() {
+    let cmd = reference_cmd();
+    let lines = json_lines(&bench(&[
+        "--config",
+        "cpu-small",
+        "--batch",
+        "2",
+        "--runs",
+        "1",
+        "--threads",
+        "2",
+        "--group",
+        "0",
+        "--json",
+        "--no-roofline",
+        "--reference-cmd",
+        &cmd,
+    ]));
+    let line = &lines[0];
+    assert_eq!(line["config"], "cpu-small");
+    assert_eq!(line["reference_same_best"], true, "{line}");
+    let diff = line["reference_max_abs_advantage_diff"].as_f64().unwrap();
+    assert!(diff <= 2e-4, "{line}");
+}
+
+/// A reference that loads and then never answers costs the timeout, not the bench.
+#[test]
+fn a_reference_that_stops_answering_is_killed_after_the_timeout() {
+    let out = bench_tiny(&[
+        "--batch",
+        "1",
+        "--reference-timeout-s",
+        "2",
+        "--reference-cmd",
+        "echo '{\"ready\": true, \"torch\": \"none\", \"pid\": '$$'}'; sleep 60; :",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("did not answer within 2 s"), "{stderr}");
+}
+
+/// A child killed and reaped when the test ends, failed assertion or not: a busy loop left
+/// behind would hold a CPU until reboot.
+struct Killed(std::process::Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
 }

@@ -14,8 +14,9 @@
 //! inputs and thread count, timed alternately with ours in the same run (`reference_ms`,
 //! `speedup` = reference / ours). Its first decision gets the noise ours had in the warm-up, and
 //! the line reports how far the two decisions' advantages are apart and whether they pick the
-//! same candidate. Each line also says how much CPU the rest of the machine used over its timed
-//! runs (`other_cores`, from /proc) and whether that was little enough to compare (`quiet`):
+//! same candidate. Each line also says how much of our CPUs (the affinity mask) the rest of the
+//! machine used over its timed runs and over the roofline (`other_cores`,
+//! `roofline_other_cores`, from /proc) and whether that was little enough to compare (`quiet`):
 //! load does not slow the arms alike, since torch's OpenMP threads spin on a contended core where
 //! ours park, so a disturbed run overstates the speed-up.
 //!
@@ -78,6 +79,10 @@ struct Args {
     /// `sh -c`; `--config`, `--weights` and `--threads` are appended).
     #[arg(long)]
     reference_cmd: Option<String>,
+    /// Longest wait for any one answer of the reference (its start included) [s]; past it the
+    /// reference is killed and the bench fails.
+    #[arg(long, default_value_t = 600)]
+    reference_timeout_s: u64,
     /// Folder of the tiny model (`config.yaml`, `model.safetensors`), whose config `cpu-small`
     /// widens: the copy shipped in the repository.
     #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/weaver-tiny-steer"))]
@@ -85,8 +90,8 @@ struct Args {
 }
 
 const HORIZON: usize = 3;
-/// A line is `quiet` when the rest of the machine used less than this share of one CPU over its
-/// timed runs. Load does not slow the two arms alike (libgomp's threads spin on a contended core,
+/// A line is `quiet` when the rest of the machine used less than this share of one of our CPUs
+/// over its timed runs and over its roofline. Load does not slow the two arms alike (libgomp's threads spin on a contended core,
 /// ours park), so only quiet lines compare them.
 const QUIET_OTHER_CORES: f64 = 0.05;
 const STEPS: usize = 4;
@@ -167,6 +172,7 @@ fn start_reference(
     name: &str,
     loaded: &Loaded,
     threads: usize,
+    timeout: std::time::Duration,
 ) -> Result<Reference, String> {
     let job = JobDir::new(name)?;
     let yaml = job.path().join("config.yaml");
@@ -179,7 +185,7 @@ fn start_reference(
             f
         }
     };
-    let arm = ReferenceArm::start(cmd, &yaml, &weights, threads)?;
+    let arm = ReferenceArm::start(cmd, &yaml, &weights, threads, timeout)?;
     Ok(Reference { arm, job })
 }
 
@@ -366,6 +372,18 @@ fn time_batch(
                     theirs.advantages.len()
                 ));
             }
+            // A non-finite advantage on either side is a broken decision, not a small difference
+            // (a NaN would vanish in the max below).
+            if let Some(bad) = ours
+                .iter()
+                .chain(&theirs.advantages)
+                .find(|a| !a.is_finite())
+            {
+                return Err(format!(
+                    "non-finite advantage {bad}: ours {ours:?}, reference {:?}",
+                    theirs.advantages
+                ));
+            }
             let diff = ours
                 .iter()
                 .zip(&theirs.advantages)
@@ -433,7 +451,13 @@ fn main() -> std::process::ExitCode {
         };
         let mut reference = match args.reference_cmd.as_deref() {
             None => None,
-            Some(cmd) => match start_reference(cmd, name, &loaded, threads) {
+            Some(cmd) => match start_reference(
+                cmd,
+                name,
+                &loaded,
+                threads,
+                std::time::Duration::from_secs(args.reference_timeout_s),
+            ) {
                 Ok(r) => Some(r),
                 Err(e) => {
                     eprintln!("error: {e}");
@@ -497,7 +521,6 @@ fn main() -> std::process::ExitCode {
             let ref_ms = reference_row.as_mut().map(|r| median(&mut r.ms));
             let ref_cpu_ms = reference_row.as_mut().map(|r| median(&mut r.cpu_ms));
             let other_cores = timed.other.map(|o| o.other_cores());
-            let quiet = other_cores.map(|o| o < QUIET_OTHER_CORES);
             let cpu_ms = median(&mut cpu);
             let ms_min = times.iter().copied().fold(f64::INFINITY, f64::min);
             let ms = median(&mut times);
@@ -512,7 +535,19 @@ fn main() -> std::process::ExitCode {
                 Par::rayon(threads)
             };
             let (m, k, n) = dominant_gemm(c, b, HORIZON);
-            let roof = (!args.no_roofline).then(|| roofline(m, k, n, par));
+            let (roof, roof_load) = match args.no_roofline {
+                true => (None, None),
+                false => {
+                    let window = LoadWindow::start(None);
+                    let r = roofline(m, k, n, par);
+                    (Some(r), window.finish())
+                }
+            };
+            let roofline_other_cores = roof_load.map(|o| o.other_cores());
+            // Quiet when both the timed runs and the roofline ran undisturbed.
+            let quiet = other_cores.map(|o| {
+                o < QUIET_OTHER_CORES && roofline_other_cores.is_none_or(|r| r < QUIET_OTHER_CORES)
+            });
             let vs_b4 = ms_b4.map_or(f64::NAN, |r| ms / r);
             if args.json {
                 // A skipped roofline is null: NaN is not JSON.
@@ -533,6 +568,7 @@ fn main() -> std::process::ExitCode {
                     "dominant_gemm": [m, k, n],
                     "runs": times.len(),
                     "other_cores": other_cores.map(|o| round(o, 3)),
+                    "roofline_other_cores": roofline_other_cores.map(|o| round(o, 3)),
                     "quiet": quiet,
                     "reference_ms": ref_ms.map(|r| round(r, 3)),
                     "reference_ms_min": ref_ms_min.map(|r| round(r, 3)),
@@ -555,9 +591,10 @@ fn main() -> std::process::ExitCode {
                 );
                 if quiet == Some(false) {
                     println!(
-                        "{:10} not quiet: other processes used {:.2} CPUs during the timed runs",
+                        "{:10} not quiet: other processes used {:.2} of our CPUs during the timed runs, {:.2} during the roofline",
                         "",
-                        other_cores.unwrap_or(f64::NAN)
+                        other_cores.unwrap_or(f64::NAN),
+                        roofline_other_cores.unwrap_or(0.0)
                     );
                 }
                 if let Some(r) = &reference_row {

@@ -305,7 +305,7 @@ pub fn run_scenario(cfg: &StressConfig, scenario: Scenario) -> Result<Row, Strin
     // (`[runtime] compute_cpus`, a subset of them) are contended whatever the machine's size:
     // two unpinned loops loaded them only on a machine of two CPUs.
     let hogs: Vec<Proc> = if scenario == Scenario::CpuHogs {
-        allowed_cpus()
+        crate::cpuload::allowed_cpus()
             .into_iter()
             .map(|cpu| {
                 let mut args = cfg.hog.1.clone();
@@ -337,7 +337,7 @@ pub fn run_scenario(cfg: &StressConfig, scenario: Scenario) -> Result<Row, Strin
     row.rss_start_kib = daemon.rss_start_kib;
     row.rss_end_kib = rss_kib(daemon.proc.child.id()).unwrap_or(0);
     let hog_cpus: Vec<usize> = if scenario == Scenario::CpuHogs {
-        allowed_cpus()
+        crate::cpuload::allowed_cpus()
     } else {
         Vec::new()
     };
@@ -588,20 +588,6 @@ fn expectations(scenario: Scenario, row: &mut Row, stats: &DecisionStats) {
     }
 }
 
-/// The CPUs in the calling thread's affinity mask, ascending.
-pub fn allowed_cpus() -> Vec<usize> {
-    // SAFETY: a zeroed cpu_set_t filled by sched_getaffinity for the calling thread, then read.
-    unsafe {
-        let mut set: libc::cpu_set_t = core::mem::zeroed();
-        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return vec![0];
-        }
-        (0..libc::CPU_SETSIZE as usize)
-            .filter(|&cpu| libc::CPU_ISSET(cpu, &set))
-            .collect()
-    }
-}
-
 /// Busy-loops for `seconds` on `cpu` (pinned; `None`: wherever the scheduler puts it): the
 /// `cpu-hogs` load, killed by the parent earlier.
 pub fn hog(seconds: f64, cpu: Option<usize>) {
@@ -629,12 +615,12 @@ mod tests {
     // The hogs must load the CPUs they are meant for: each pins itself to its CPU.
     #[test]
     fn a_hog_pins_itself_to_its_cpu() {
-        let cpus = allowed_cpus();
+        let cpus = crate::cpuload::allowed_cpus();
         assert!(!cpus.is_empty());
         let last = *cpus.last().unwrap();
         let pinned = std::thread::spawn(move || {
             hog(0.0, Some(last));
-            allowed_cpus()
+            crate::cpuload::allowed_cpus()
         })
         .join()
         .unwrap();
