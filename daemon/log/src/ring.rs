@@ -163,6 +163,13 @@ impl<T: PlainData> RingConsumer<T> {
     pub(crate) fn slots(&self) -> usize {
         self.shared.slots.len()
     }
+
+    /// Records published and not yet taken. The acquire load makes everything the producer did
+    /// before publishing them (e.g. pushing their inputs to other rings) visible to this thread.
+    pub(crate) fn queued(&self) -> usize {
+        let tail = self.shared.tail.0.load(Ordering::Acquire);
+        (tail - self.shared.head.0.load(Ordering::Relaxed)) as usize
+    }
 }
 
 #[cfg(test)]
@@ -182,6 +189,21 @@ mod tests {
         assert_eq!(drained, vec![2, 3, 5]);
         assert_eq!(consumer.pop_with(|v| *v), None);
         assert_eq!(consumer.dropped(), 2);
+    }
+
+    #[test]
+    fn queued_counts_what_is_published_and_not_taken() {
+        let (mut sink, mut consumer) = ring::<u64>(4);
+        assert_eq!(consumer.queued(), 0);
+        for i in 0..4u64 {
+            assert!(sink.push(&i));
+        }
+        assert!(!sink.push(&9));
+        assert_eq!(consumer.queued(), 4, "a refused push is not queued");
+        consumer.pop_with(|_| ());
+        assert!(sink.push(&4));
+        consumer.pop_with(|_| ());
+        assert_eq!(consumer.queued(), 3);
     }
 
     // The logger is woken when the ring is more than half full, and only then: a ring it keeps

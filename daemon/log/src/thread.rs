@@ -455,15 +455,17 @@ fn lose_file(sink: &mut FileSink, counters: &Counters) {
 
 /// Takes at most one ring's worth of records from `ring` (bounded, so a producer that outpaces
 /// the disk cannot keep the loop from flushing on time).
+/// Takes at most `limit` records of `ring` (and never more than its slots: a pass is bounded).
 fn drain_one<T: shm_types::wire::PlainData>(
     ring: &mut RingConsumer<T>,
+    limit: usize,
     sink: &mut FileSink,
     counters: &Counters,
     kind: Option<usize>,
     mut write: impl FnMut(&mut FileSink, &T) -> Result<(), LogError>,
 ) -> usize {
     let mut n = 0;
-    while n < ring.slots() {
+    while n < limit.min(ring.slots()) {
         let Some(result) = ring.pop_with(|r| write(sink, r)) else {
             break;
         };
@@ -477,20 +479,33 @@ fn drain_one<T: shm_types::wire::PlainData>(
 
 /// One bounded pass over every queue; returns how many records were taken.
 fn drain(sink: &mut FileSink, c: &mut Consumers, counters: &Counters, log_frames: bool) -> usize {
-    // Tasks and frames first: a decision's inputs then precede it in the file.
-    drain_one(&mut c.tasks, sink, counters, Some(2), |s, t| s.task(t))
+    // Tasks and frames first, so that a decision's inputs precede it in the file (replay reads a
+    // file front to back, and a rotated file must hold its decisions' frames). Only the decisions
+    // queued before those passes are taken: their inputs were pushed before them, so they are in
+    // the frame and task passes; a decision queued during the frame pass may reference a frame
+    // pushed after it, and waits for the next pass.
+    let decisions_ready = c.decisions.queued();
+    let all = usize::MAX;
+    drain_one(&mut c.tasks, all, sink, counters, Some(2), |s, t| s.task(t))
         + if log_frames {
-            drain_one(&mut c.frames, sink, counters, Some(1), |s, f| s.frame(f))
+            drain_one(&mut c.frames, all, sink, counters, Some(1), |s, f| {
+                s.frame(f)
+            })
         } else {
-            drain_one(&mut c.frames, sink, counters, None, |_, _| Ok(()))
+            drain_one(&mut c.frames, all, sink, counters, None, |_, _| Ok(()))
         }
-        + drain_one(&mut c.decisions, sink, counters, Some(0), |s, d| {
-            s.decision(d)
-        })
-        + drain_one(&mut c.robot_states, sink, counters, Some(3), |s, r| {
+        + drain_one(
+            &mut c.decisions,
+            decisions_ready,
+            sink,
+            counters,
+            Some(0),
+            |s, d| s.decision(d),
+        )
+        + drain_one(&mut c.robot_states, all, sink, counters, Some(3), |s, r| {
             s.robot_state(r)
         })
-        + drain_one(&mut c.statuses, sink, counters, Some(4), |s, st| {
+        + drain_one(&mut c.statuses, all, sink, counters, Some(4), |s, st| {
             s.status(st)
         })
 }
@@ -503,11 +518,19 @@ fn lost<T>(_: &mut FileSink, _: &T) -> Result<(), LogError> {
 /// [`drain`] without writing, after the writer failed: every record taken is counted lost (frames
 /// only if they are logged at all).
 fn discard(sink: &mut FileSink, c: &mut Consumers, counters: &Counters, log_frames: bool) -> usize {
-    drain_one(&mut c.tasks, sink, counters, Some(2), lost)
-        + drain_one(&mut c.frames, sink, counters, log_frames.then_some(1), lost)
-        + drain_one(&mut c.decisions, sink, counters, Some(0), lost)
-        + drain_one(&mut c.robot_states, sink, counters, Some(3), lost)
-        + drain_one(&mut c.statuses, sink, counters, Some(4), lost)
+    let all = usize::MAX;
+    drain_one(&mut c.tasks, all, sink, counters, Some(2), lost)
+        + drain_one(
+            &mut c.frames,
+            all,
+            sink,
+            counters,
+            log_frames.then_some(1),
+            lost,
+        )
+        + drain_one(&mut c.decisions, all, sink, counters, Some(0), lost)
+        + drain_one(&mut c.robot_states, all, sink, counters, Some(3), lost)
+        + drain_one(&mut c.statuses, all, sink, counters, Some(4), lost)
 }
 
 /// Flushes (with a stats record first) and records what is now durable.
