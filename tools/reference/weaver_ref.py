@@ -76,6 +76,7 @@ class Config:
         self.steepness = inf.get("pyramid_schedule_steepness", 5.0)
         self.center = inf.get("pyramid_schedule_center", 0.5)
         self.stagger = inf.get("pyramid_stagger_width", 1)
+        self.val_steps = m.get("val_steps", 16)
         self.task_dim = task_dim
 
     @property
@@ -461,7 +462,8 @@ def check(fixture: str) -> dict:
     with open(f"{fixture}/fixture.json") as fh:
         meta = json.load(fh)
     h = meta["horizon_frames"]
-    steps, stagger = raw_steps_stagger(fixture)
+    # The fixtures ran the sampler at their config's own S and w.
+    steps, stagger = cfg.val_steps, cfg.stagger
     nh = cfg.n_history
     err = {}
     with torch.inference_mode():
@@ -483,12 +485,6 @@ def check(fixture: str) -> dict:
         err["best"] = best
         err["expected_best"] = int(exp["best"][0])
     return err
-
-
-def raw_steps_stagger(fixture: str):
-    with open(f"{fixture}/config.yaml") as fh:
-        raw = yaml.safe_load(fh)
-    return raw["model"]["val_steps"], raw["inference"]["pyramid_stagger_width"]
 
 
 def serve(args) -> int:

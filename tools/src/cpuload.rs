@@ -186,23 +186,13 @@ pub fn own_cpu_ms() -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::process::{Child, Command, Stdio};
-
-    /// A child killed and reaped when the test ends, failed assertion or not: a busy loop left
-    /// behind would hold a CPU until reboot.
-    struct Killed(Child);
-
-    impl Drop for Killed {
-        fn drop(&mut self) {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
+    use crate::harness::Reaped;
+    use std::process::{Command, Stdio};
 
     #[test]
     fn wait_idle_returns_only_after_the_child_stops_burning_cpu() {
         // Busy for a few hundred ms of CPU, then asleep.
-        let child = Killed(
+        let child = Reaped(
             Command::new("sh")
                 .arg("-c")
                 .arg("i=0; while [ $i -lt 300000 ]; do i=$((i+1)); done; sleep 20")
@@ -239,7 +229,7 @@ mod tests {
     #[test]
     fn a_process_running_a_third_of_the_time_is_not_idle() {
         // 60 cycles of ≈ 3 ms busy (dash: ≈ 1.6 µs per iteration) and 6 ms asleep, then asleep.
-        let child = Killed(Command::new("sh")
+        let child = Reaped(Command::new("sh")
             .arg("-c")
             .arg(
                 "c=0; while [ $c -lt 60 ]; do i=0; while [ $i -lt 1800 ]; do i=$((i+1)); done; \
@@ -262,13 +252,7 @@ mod tests {
 
     #[test]
     fn a_busy_process_beside_the_window_is_counted_as_other_load() {
-        let hog = Killed(
-            Command::new("sh")
-                .arg("-c")
-                .arg("while :; do :; done")
-                .spawn()
-                .unwrap(),
-        );
+        let hog = Reaped::busy_loop();
         let window = LoadWindow::start(None);
         std::thread::sleep(Duration::from_millis(1500));
         let load = window.finish().unwrap();
@@ -307,7 +291,7 @@ mod tests {
                 Ok(())
             });
         }
-        let hog = Killed(cmd.spawn().unwrap());
+        let hog = Reaped(cmd.spawn().unwrap());
         std::thread::sleep(Duration::from_millis(1000));
         let hog_ms = process_cpu_ms(hog.0.id()).unwrap();
         let (wide, narrow) = (all.finish().unwrap(), narrow.finish().unwrap());
@@ -322,7 +306,7 @@ mod tests {
 
     #[test]
     fn the_measured_child_is_not_other_load() {
-        let child = Killed(
+        let child = Reaped(
             Command::new("sh")
                 .arg("-c")
                 .arg("i=0; while [ $i -lt 300000 ]; do i=$((i+1)); done; sleep 20")

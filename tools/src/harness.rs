@@ -24,6 +24,32 @@ pub fn rss_kib(pid: u32) -> Option<u64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
+/// Any child killed (SIGKILL) and reaped on drop, whatever ends its owner's scope (a failed
+/// assertion included): for helpers such as a test's busy loop, which would otherwise hold a CPU
+/// until reboot. [`Proc`] is the same for the system's programs, with output to files.
+pub struct Reaped(pub Child);
+
+impl Reaped {
+    /// `sh -c 'while :; do :; done'`: one CPU's worth of load wherever the scheduler puts it,
+    /// until dropped.
+    pub fn busy_loop() -> Self {
+        Self(
+            Command::new("sh")
+                .arg("-c")
+                .arg("while :; do :; done")
+                .spawn()
+                .expect("sh runs"),
+        )
+    }
+}
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// A child process that is killed (SIGKILL) and reaped on drop: an unreaped zombie would keep
 /// its iceoryx2 node looking alive.
 pub struct Proc {

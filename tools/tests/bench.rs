@@ -5,6 +5,8 @@
 
 use std::process::{Command, Output};
 
+use tools::harness::Reaped;
+
 fn bench(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_weaver-bench"))
         .args(args)
@@ -141,13 +143,7 @@ fn a_reference_that_dies_before_answering_is_reported() {
 #[test]
 fn a_run_disturbed_by_another_process_is_flagged() {
     let cmd = reference_cmd();
-    let hog = Killed(
-        Command::new("sh")
-            .arg("-c")
-            .arg("while :; do :; done")
-            .spawn()
-            .unwrap(),
-    );
+    let hog = Reaped::busy_loop();
     let out = bench_tiny(&[
         "--batch",
         "1",
@@ -211,15 +207,4 @@ fn a_reference_that_stops_answering_is_killed_after_the_timeout() {
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("did not answer within 2 s"), "{stderr}");
-}
-
-/// A child killed and reaped when the test ends, failed assertion or not: a busy loop left
-/// behind would hold a CPU until reboot.
-struct Killed(std::process::Child);
-
-impl Drop for Killed {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
