@@ -33,6 +33,51 @@ pub struct ReferenceDecision {
     pub best: usize,
 }
 
+/// How one decision of ours agrees with the reference's on the same inputs and noise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Agreement {
+    /// Largest |ours − reference| over the candidates' advantages.
+    pub max_abs_advantage_diff: f64,
+    /// Whether both picked the same candidate.
+    pub same_best: bool,
+}
+
+/// Compares our advantages and pick with the reference's decision. A different candidate count
+/// or a non-finite advantage on either side is a broken decision, not a small difference: a NaN
+/// would vanish in the maximum (`f64::max` ignores it) and the line would read as agreement.
+pub fn agreement(
+    ours: &[f32],
+    our_best: usize,
+    theirs: &ReferenceDecision,
+) -> Result<Agreement, String> {
+    if theirs.advantages.len() != ours.len() {
+        return Err(format!(
+            "reference scored {} candidates, not {}",
+            theirs.advantages.len(),
+            ours.len()
+        ));
+    }
+    if let Some(bad) = ours
+        .iter()
+        .chain(&theirs.advantages)
+        .find(|a| !a.is_finite())
+    {
+        return Err(format!(
+            "non-finite advantage {bad}: ours {ours:?}, reference {:?}",
+            theirs.advantages
+        ));
+    }
+    let max_abs_advantage_diff = ours
+        .iter()
+        .zip(&theirs.advantages)
+        .map(|(a, t)| f64::from((a - t).abs()))
+        .fold(0.0, f64::max);
+    Ok(Agreement {
+        max_abs_advantage_diff,
+        same_best: theirs.best == our_best,
+    })
+}
+
 /// A running reference process.
 pub struct ReferenceArm {
     child: Child,
@@ -311,4 +356,48 @@ pub fn write_plan_inputs(
         t.iter()
             .map(|(n, s, v)| (n.clone(), s.clone(), v.as_slice())),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn theirs(advantages: Vec<f32>, best: usize) -> ReferenceDecision {
+        ReferenceDecision {
+            ms: 1.0,
+            cpu_ms: 1.0,
+            advantages,
+            best,
+        }
+    }
+
+    #[test]
+    fn agreement_is_the_largest_advantage_difference_and_the_pick() {
+        let got = agreement(&[0.5, -1.0, 2.0], 2, &theirs(vec![0.25, -1.0, 2.5], 2)).unwrap();
+        assert_eq!(got.max_abs_advantage_diff, 0.5);
+        assert!(got.same_best);
+        let got = agreement(&[0.5, 3.0], 1, &theirs(vec![0.5, 3.0], 0)).unwrap();
+        assert_eq!(got.max_abs_advantage_diff, 0.0);
+        assert!(!got.same_best);
+    }
+
+    // f64::max drops a NaN, so without the check a broken decision of ours would print a
+    // difference of 0 next to an agreeing reference.
+    #[test]
+    fn a_non_finite_advantage_on_either_side_is_an_error() {
+        for (ours, reference) in [
+            (vec![0.5, f32::NAN], vec![0.5, 0.7]),
+            (vec![0.5, 0.7], vec![f32::INFINITY, 0.7]),
+            (vec![f32::NEG_INFINITY, 0.7], vec![0.5, 0.7]),
+        ] {
+            let err = agreement(&ours, 0, &theirs(reference, 0)).unwrap_err();
+            assert!(err.contains("non-finite advantage"), "{err}");
+        }
+    }
+
+    #[test]
+    fn a_different_candidate_count_is_an_error() {
+        let err = agreement(&[0.5, 0.7], 0, &theirs(vec![0.5], 0)).unwrap_err();
+        assert!(err.contains("scored 1 candidates, not 2"), "{err}");
+    }
 }

@@ -32,7 +32,7 @@ use std::time::Instant;
 use clap::Parser;
 use faer::{Accum, Par};
 use tools::cpuload::{own_cpu_ms, LoadWindow, OtherLoad};
-use tools::reference::{write_plan_inputs, write_weights, JobDir, ReferenceArm};
+use tools::reference::{agreement, write_plan_inputs, write_weights, JobDir, ReferenceArm};
 use weaver_model::cost::{decision_flops, dominant_gemm};
 use weaver_model::gemm::{matmul, rows, rows_mut};
 use weaver_model::sampler::GaussianRng;
@@ -365,35 +365,12 @@ fn time_batch(
         let theirs = r.arm.decide(f, HORIZON, STEPS, s.stagger_width)?;
         r.arm.wait_idle();
         if run == 0 {
-            let ours = &ws.advantages()[..b];
-            if theirs.advantages.len() != b {
-                return Err(format!(
-                    "reference scored {} candidates, not {b}",
-                    theirs.advantages.len()
-                ));
-            }
-            // A non-finite advantage on either side is a broken decision, not a small difference
-            // (a NaN would vanish in the max below).
-            if let Some(bad) = ours
-                .iter()
-                .chain(&theirs.advantages)
-                .find(|a| !a.is_finite())
-            {
-                return Err(format!(
-                    "non-finite advantage {bad}: ours {ours:?}, reference {:?}",
-                    theirs.advantages
-                ));
-            }
-            let diff = ours
-                .iter()
-                .zip(&theirs.advantages)
-                .map(|(a, t)| f64::from((a - t).abs()))
-                .fold(0.0, f64::max);
+            let agreed = agreement(&ws.advantages()[..b], scores.best, &theirs)?;
             out.reference = Some(ReferenceTiming {
                 ms: Vec::new(),
                 cpu_ms: Vec::new(),
-                max_abs_advantage_diff: diff,
-                same_best: theirs.best == scores.best,
+                max_abs_advantage_diff: agreed.max_abs_advantage_diff,
+                same_best: agreed.same_best,
             });
         } else {
             ref_ms.push(theirs.ms);
