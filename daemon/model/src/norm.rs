@@ -1,7 +1,7 @@
 //! Element-wise and row-wise ops: RMSNorm, GELU(tanh), SiLU gating, softmax; the loops are
 //! dispatched to AVX2 or AVX-512 at run time ([`super::simd`]), bit-identical to the portable path.
 
-use super::simd::{self, multiversion};
+use super::simd::{self, multiversion, LANES};
 
 /// torch `nn.RMSNorm` epsilon used everywhere in the reference.
 pub const RMS_EPS: f32 = 1e-6;
@@ -17,7 +17,21 @@ fn rms_scale(x: &[f32]) -> f32 {
 #[inline(always)]
 pub fn rms_norm_row(x: &mut [f32], w: &[f32]) {
     let inv = rms_scale(x);
-    for (v, g) in x.iter_mut().zip(w) {
+    let n = x.len().min(w.len());
+    let (x, w) = (&mut x[..n], &w[..n]);
+    let mut xc = x.chunks_exact_mut(LANES);
+    let wc = w.chunks_exact(LANES);
+    let w_tail = wc.remainder();
+    for (v, g) in (&mut xc).zip(wc) {
+        // Loads before stores, as in `rope::apply`: the in-place loop stayed scalar.
+        let (a, g) = (simd::lanes(v), simd::lanes(g));
+        let mut y = [0.0f32; LANES];
+        for i in 0..LANES {
+            y[i] = a[i] * inv * g[i];
+        }
+        v.copy_from_slice(&y);
+    }
+    for (v, g) in xc.into_remainder().iter_mut().zip(w_tail) {
         *v = *v * inv * g;
     }
 }
@@ -140,6 +154,22 @@ multiversion! {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    // The chunked scale loop and its tail: each element x·inv·w, for widths with and without
+    // a tail (cpu-small's head 48, a 13-wide one).
+    #[test]
+    fn rms_norm_row_scales_every_element_in_place() {
+        for d in [1usize, 8, 13, 48] {
+            let x0: Vec<f32> = (0..d).map(|i| (i as f32 * 0.9).cos() * 2.0).collect();
+            let w: Vec<f32> = (0..d).map(|i| 0.5 + i as f32 * 0.01).collect();
+            let mut x = x0.clone();
+            rms_norm_row(&mut x, &w);
+            let inv = rms_scale(&x0);
+            for i in 0..d {
+                assert_eq!(x[i].to_bits(), (x0[i] * inv * w[i]).to_bits(), "{d}/{i}");
+            }
+        }
+    }
 
     #[test]
     fn fast_exp_agrees_with_libm_to_a_few_ulp() {

@@ -6,6 +6,7 @@
 //! is rotated as (ρ, κ) = (p / rope_grid, p mod rope_grid), not as its real (row, col).
 
 use super::config::{ModelConfig, MAX_TEMPORAL_POSITIONS};
+use super::simd::{lanes, LANES};
 
 /// Base of the temporal RoPE frequencies.
 pub const TEMPORAL_THETA: f64 = 10_000.0;
@@ -92,11 +93,34 @@ pub fn temporal_table(cfg: &ModelConfig) -> RopeTable {
 
 /// Rotate-half RoPE on one head vector x (len 2·half): pairs (j, j + half). Inlined into the
 /// dispatched QK-norm + RoPE kernel.
+///
+/// Written over [`LANES`]-wide chunks because LLVM left the plain four-way zip scalar (one pair
+/// per iteration: 3.3 % of a batch-1 cpu-small decision in the QK-norm + RoPE kernel); each
+/// element is the same two products and one sum either way, so the bits do not change.
 #[inline(always)]
 pub fn apply(x: &mut [f32], cos: &[f32], sin: &[f32]) {
     let half = cos.len();
     let (lo, hi) = x.split_at_mut(half);
-    for (((l, h), c), s) in lo.iter_mut().zip(hi.iter_mut()).zip(cos).zip(sin) {
+    let (hi, sin) = (&mut hi[..half], &sin[..half]);
+    let mut lo_c = lo.chunks_exact_mut(LANES);
+    let mut hi_c = hi.chunks_exact_mut(LANES);
+    let (cos_c, sin_c) = (cos.chunks_exact(LANES), sin.chunks_exact(LANES));
+    let tail = (cos_c.remainder(), sin_c.remainder());
+    for (((l, h), c), s) in (&mut lo_c).zip(&mut hi_c).zip(cos_c).zip(sin_c) {
+        // Every load before any store: inlined, LLVM cannot tell that the head (a view made from
+        // a raw pointer) and the tables do not overlap, and would not vectorise otherwise.
+        let (a, b): ([f32; LANES], [f32; LANES]) = (lanes(l), lanes(h));
+        let (c, s): ([f32; LANES], [f32; LANES]) = (lanes(c), lanes(s));
+        let (mut new_l, mut new_h) = ([0.0f32; LANES], [0.0f32; LANES]);
+        for i in 0..LANES {
+            new_l[i] = a[i] * c[i] - b[i] * s[i];
+            new_h[i] = b[i] * c[i] + a[i] * s[i];
+        }
+        l.copy_from_slice(&new_l);
+        h.copy_from_slice(&new_h);
+    }
+    let rest = lo_c.into_remainder().iter_mut().zip(hi_c.into_remainder());
+    for ((l, h), (c, s)) in rest.zip(tail.0.iter().zip(tail.1)) {
         let (a, b) = (*l, *h);
         *l = a * c - b * s;
         *h = b * c + a * s;
@@ -136,6 +160,34 @@ mod tests {
             assert!((got - want).abs() < 1e-6, "{got} vs {want}");
         }
         assert!((phi[47] - 1.21e-4).abs() < 5e-7);
+    }
+
+    // The chunked loop and its tail give each pair exactly the per-pair formula, for head
+    // sizes with and without a tail (cpu-small's half is 24, the released model's 48).
+    #[test]
+    fn chunked_rotation_is_the_per_pair_formula_bit_for_bit() {
+        for half in [1usize, 3, 8, 12, 24, 29, 48] {
+            let x0: Vec<f32> = (0..2 * half)
+                .map(|i| (i as f32 * 0.731).sin() * 3.0)
+                .collect();
+            let cos: Vec<f32> = (0..half).map(|i| (i as f32 * 0.37).cos()).collect();
+            let sin: Vec<f32> = (0..half).map(|i| (i as f32 * 0.37).sin()).collect();
+            let mut got = x0.clone();
+            apply(&mut got, &cos, &sin);
+            for j in 0..half {
+                let (a, b) = (x0[j], x0[j + half]);
+                assert_eq!(
+                    got[j].to_bits(),
+                    (a * cos[j] - b * sin[j]).to_bits(),
+                    "{half}/{j}"
+                );
+                assert_eq!(
+                    got[j + half].to_bits(),
+                    (b * cos[j] + a * sin[j]).to_bits(),
+                    "{half}/{j}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -116,6 +116,15 @@ macro_rules! multiversion {
 }
 pub(crate) use multiversion;
 
+/// A [`LANES`]-long chunk (from `chunks_exact(LANES)`) as an array: a copy into registers, so a
+/// kernel can read all its inputs before it writes (see `rope::apply`).
+#[inline(always)]
+pub fn lanes(chunk: &[f32]) -> [f32; LANES] {
+    let mut a = [0.0f32; LANES];
+    a.copy_from_slice(chunk);
+    a
+}
+
 /// Sum of the lanes in a fixed tree order.
 #[inline(always)]
 pub fn fold_sum(a: [f32; LANES]) -> f32 {
@@ -184,10 +193,23 @@ pub fn max(x: &[f32]) -> f32 {
     m
 }
 
-/// y += a·x.
+/// y += a·x (loads before stores per chunk, as in [`lanes`]'s callers).
 #[inline(always)]
 pub fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
-    for (yi, xi) in y.iter_mut().zip(x) {
+    let n = y.len().min(x.len());
+    let (y, x) = (&mut y[..n], &x[..n]);
+    let mut yc = y.chunks_exact_mut(LANES);
+    let xc = x.chunks_exact(LANES);
+    let x_tail = xc.remainder();
+    for (yv, xv) in (&mut yc).zip(xc) {
+        let (old, xs) = (lanes(yv), lanes(xv));
+        let mut new = [0.0f32; LANES];
+        for i in 0..LANES {
+            new[i] = old[i] + a * xs[i];
+        }
+        yv.copy_from_slice(&new);
+    }
+    for (yi, xi) in yc.into_remainder().iter_mut().zip(x_tail) {
         *yi += a * xi;
     }
 }
@@ -198,6 +220,22 @@ mod tests {
 
     multiversion! {
         fn dot_mv(a: &[f32], b: &[f32]) -> f32 { dot(a, b) }
+    }
+
+    // Chunks and tail: every element y + a·x, for lengths around the lane width; a longer y
+    // keeps its elements past x.
+    #[test]
+    fn axpy_updates_each_element_once_and_nothing_past_x() {
+        for n in 0..=19 {
+            let x: Vec<f32> = (0..n).map(|i| i as f32 * 0.5 - 2.0).collect();
+            let mut y: Vec<f32> = (0..n + 3).map(|i| i as f32 * 0.25).collect();
+            let y0 = y.clone();
+            axpy(&mut y, 1.5, &x);
+            for i in 0..n + 3 {
+                let want = if i < n { y0[i] + 1.5 * x[i] } else { y0[i] };
+                assert_eq!(y[i].to_bits(), want.to_bits(), "n {n}, i {i}");
+            }
+        }
     }
 
     #[test]
