@@ -11,12 +11,13 @@
 //! 4. out-projection + residual; RMSNorm₂ per frame; FFN up-projection + SwiGLU; FFN
 //!    down-projection + residual, each GEMM on the part's output columns.
 //!
-//! Every block GEMM takes a whole frame's rows (faer packs the weight on every call, so fewer,
-//! taller calls pack less), and a frame's output columns are split into [`Pass::column_parts`]
-//! parts so a batch-1 future pass (3 frames) still gives two threads six equal tasks. Tasks are
-//! fixed by the pass kind alone, never by batch or thread count, and an element's product does
-//! not depend on the columns sharing its call: results are bit-identical across thread counts,
-//! and a candidate's numbers do not depend on which others share its pass.
+//! Every block GEMM takes a whole frame's rows (a weight panel is read from memory on a call's
+//! first rows and from L1 for the rest, so taller calls stream less), and a frame's output
+//! columns are split into [`Pass::column_parts`] parts so a batch-1 future pass (3 frames) still
+//! gives two threads six equal tasks. Tasks are fixed by the pass kind alone, never by batch or
+//! thread count, and an element's product does not depend on the columns sharing its call:
+//! results are bit-identical across thread counts, and a candidate's numbers do not depend on
+//! which others share its pass.
 
 use faer::Accum;
 

@@ -5,7 +5,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use faer::{Accum, Par};
+use faer::Accum;
 
 use super::blocks::{st_block, BlockKind, BlockPart, KvMode, Pass};
 use super::config::WM_MLP_HIDDEN;
@@ -50,29 +50,11 @@ pub fn time_token(out: &mut [f32], tau: f32) {
 /// MLP on `n` rows: out rows (stride `out_stride`) = proj(GELU(fc(inp))); `hid` ≥ n × hidden.
 fn mlp_rows(out: &mut [f32], out_stride: usize, inp: &[f32], n: usize, mlp: &Mlp, hid: &mut [f32]) {
     let h = mlp.fc.n_out;
-    linear(
-        hid,
-        h,
-        inp,
-        mlp.fc.n_in,
-        n,
-        &mlp.fc,
-        Accum::Replace,
-        Par::Seq,
-    );
+    linear(hid, h, inp, mlp.fc.n_in, n, &mlp.fc, Accum::Replace);
     for v in hid[..n * h].iter_mut() {
         *v = gelu_tanh(*v);
     }
-    linear(
-        out,
-        out_stride,
-        hid,
-        h,
-        n,
-        &mlp.proj,
-        Accum::Replace,
-        Par::Seq,
-    );
+    linear(out, out_stride, hid, h, n, &mlp.proj, Accum::Replace);
 }
 
 /// Embed the staged frames (ws.st_*) into ws.x, one pool task per frame. Local frames
@@ -104,16 +86,7 @@ pub fn embed(model: &WeaverModel, ws: &mut Workspace, pass: &Pass, mem_frames: u
         let xf = unsafe { xd.part(fi * n_tok * d, n_tok * d) };
         for (k, lin) in proj.views.iter().enumerate() {
             let src = &st_lat[fi * kpf + k * p * f..];
-            linear(
-                &mut xf[k * p * d..],
-                d,
-                src,
-                f,
-                p,
-                lin,
-                Accum::Replace,
-                Par::Seq,
-            );
+            linear(&mut xf[k * p * d..], d, src, f, p, lin, Accum::Replace);
         }
         let (state_row, rest) = xf[state_tok * d..].split_at_mut(d);
         mlp_rows(
@@ -211,7 +184,8 @@ pub fn trunk(
 /// x = fusion(concat[x_enc, x]) = x_enc · W[:, :D]ᵀ + x · W[:, D:]ᵀ + b per tile, without the
 /// concat (the tile's result is built in the worker's scratch, then replaces the tile).
 fn fusion(model: &WeaverModel, ws: &mut Workspace, pass: &Pass) {
-    use super::gemm::{matmul, rows as view, rows_mut};
+    use super::gemm::{rows as view, rows_mut};
+    use super::panel::product;
     let (d, n_tok) = (model.cfg.width, model.cfg.tokens_per_frame());
     let f = &model.weights.fusion;
     let Workspace {
@@ -228,12 +202,11 @@ fn fusion(model: &WeaverModel, ws: &mut Workspace, pass: &Pass) {
         // SAFETY: worker w owns its scratch; tile t owns rows r0 .. r0 + nr of x.
         let h = &mut unsafe { scratch.get(w) }.h;
         let xt = unsafe { xd.part(r0 * d, nr * d) };
-        let w_enc = view(&f.w, d, d, 2 * d).transpose();
-        let w_mid = view(&f.w[d..], d, d, 2 * d).transpose();
+        // W's input features 0 .. D read x_enc, D .. 2D the residual stream.
         let enc = view(&x_enc[r0 * d..], nr, d, d);
-        matmul(rows_mut(h, nr, d, d), Accum::Replace, enc, w_enc, Par::Seq);
+        product(rows_mut(h, nr, d, d), enc, &f.w, 0..d, 0, Accum::Replace);
         let mid = view(xt, nr, d, d);
-        matmul(rows_mut(h, nr, d, d), Accum::Add, mid, w_mid, Par::Seq);
+        product(rows_mut(h, nr, d, d), mid, &f.w, 0..d, d, Accum::Add);
         for (dst, src) in xt.chunks_exact_mut(d).zip(h.chunks_exact(d)) {
             dst.copy_from_slice(src);
             if let Some(b) = &f.b {
@@ -272,19 +245,10 @@ pub fn decode(model: &WeaverModel, ws: &mut Workspace, pass: &Pass, out_from: us
         rms_norm_rows(h, d, &x[x0..], d, n_tok, &model.weights.ln_f);
         for (k, lin) in model.weights.out_views.iter().enumerate() {
             let hk = &h[k * p * d..];
-            linear(
-                &mut lat[k * p * f..],
-                f,
-                hk,
-                d,
-                p,
-                lin,
-                Accum::Replace,
-                Par::Seq,
-            );
+            linear(&mut lat[k * p * f..], f, hk, d, p, lin, Accum::Replace);
         }
         let hs = &h[c.state_token() * d..];
         let head = &model.weights.out_states;
-        linear(st, ns, hs, d, 1, head, Accum::Replace, Par::Seq);
+        linear(st, ns, hs, d, 1, head, Accum::Replace);
     });
 }

@@ -1,4 +1,6 @@
-//! The one matrix-product entry point of the model; every GEMM goes through [`matmul`].
+//! The model's matrix products: [`linear`] and its column-block forms for every layer (weights
+//! packed once into panels, [`super::panel`]), and [`matmul`] (faer) for products of two
+//! activations (attention scores and their values).
 //!
 //! Buffers are row-major `&[f32]` owned by the workspace; [`rows`]/[`rows_mut`] view a block of
 //! them (with a row stride, so a column slice of a wider buffer is a view, not a copy).
@@ -8,6 +10,7 @@
 use faer::linalg::matmul::matmul as faer_matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
+use super::panel;
 use super::simd::multiversion;
 use super::weights::Linear;
 
@@ -144,8 +147,6 @@ pub enum AllocatingGemm {
 
 /// out[r] (=|+=) inp[r] · Wᵀ (+ b) for `n_rows` rows; `out_stride`/`in_stride` are row strides.
 /// The bias is added in both modes, so `Accum::Add` folds a residual connection into the product.
-// llm.c-style op signature (outputs, inputs, dims); a struct would only rename the same eight values.
-#[allow(clippy::too_many_arguments)]
 pub fn linear(
     out: &mut [f32],
     out_stride: usize,
@@ -154,29 +155,23 @@ pub fn linear(
     n_rows: usize,
     lin: &Linear,
     accum: Accum,
-    par: Par,
 ) {
     if n_rows == 0 {
         return;
     }
-    let w_t = rows(&lin.w, lin.n_out, lin.n_in, lin.n_in).transpose();
-    matmul(
+    linear_cols(
         rows_mut(out, n_rows, lin.n_out, out_stride),
-        accum,
         rows(inp, n_rows, lin.n_in, in_stride),
-        w_t,
-        par,
+        lin,
+        0..lin.n_out,
+        accum,
     );
-    if let Some(b) = &lin.b {
-        add_bias_rows(rows_mut(out, n_rows, lin.n_out, out_stride), b);
-    }
 }
 
 /// Output columns `cols` of `lin` for the rows of `inp`: out (=|+=) inp · W[cols]ᵀ (+ b[cols]),
 /// `out` a strided `inp.nrows() × cols.len()` view (a column block of a wider buffer). Each
-/// element is the same dot product in the same order as in [`linear`] (faer's result for an
-/// element does not depend on how many output columns share the call), so splitting a layer's
-/// columns between tasks changes no bit.
+/// element is the same chain whatever else shares the call ([`panel`](super::panel)), so
+/// splitting a layer's columns or rows between tasks changes no bit.
 pub fn linear_cols(
     out: MatMut<'_, f32>,
     inp: MatRef<'_, f32>,
@@ -204,18 +199,14 @@ pub fn product_cols(
     cols: std::ops::Range<usize>,
     accum: Accum,
 ) {
-    let (j0, n) = (cols.start, cols.len());
-    if inp.nrows() == 0 || n == 0 {
-        return;
-    }
-    let w_t = rows(&lin.w[j0 * lin.n_in..], n, lin.n_in, lin.n_in).transpose();
-    matmul(out, accum, inp, w_t, Par::Seq);
+    panel::product(out, inp, &lin.w, cols, 0, accum);
 }
 
 multiversion! {
-    /// out[r] += bias for every row of a strided view (a separate pass: faer's product has no
-    /// bias epilogue). Rows are contiguous column blocks of a row-major buffer, so each is added
-    /// as a slice (vectorised) rather than element by element through the view.
+    /// out[r] += bias for every row of a strided view (a pass over the product while it is still
+    /// in cache; the panel kernel keeps one epilogue). Rows are contiguous column blocks of a
+    /// row-major buffer, so each is added as a slice (vectorised) rather than element by element
+    /// through the view.
     fn add_bias_rows(out: MatMut<'_, f32>, bias: &[f32]) {
         let mut out = out;
         for r in 0..out.nrows() {
@@ -241,6 +232,7 @@ fn add_bias(row: &mut [f32], bias: &[f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::panel::Panels;
 
     fn naive(
         m: usize,
@@ -305,10 +297,11 @@ mod tests {
     }
 
     fn layer(n_out: usize, n_in: usize) -> Linear {
+        let w: Vec<f32> = (0..n_out * n_in)
+            .map(|i| ((i * 31 % 17) as f32 - 8.0) * 0.25)
+            .collect();
         Linear {
-            w: (0..n_out * n_in)
-                .map(|i| ((i * 31 % 17) as f32 - 8.0) * 0.25)
-                .collect(),
+            w: Panels::pack(&w, n_out, n_in),
             b: Some((0..n_out).map(|j| j as f32 * 0.5 - 3.0).collect()),
             n_out,
             n_in,
@@ -324,19 +317,10 @@ mod tests {
         let lin = layer(n_out, k);
         let inp: Vec<f32> = (0..m * k).map(|i| ((i * 13 % 7) as f32) - 3.0).collect();
         let mut whole = vec![0.0; m * n_out];
-        linear(
-            &mut whole,
-            n_out,
-            &inp,
-            k,
-            m,
-            &lin,
-            Accum::Replace,
-            Par::Seq,
-        );
+        linear(&mut whole, n_out, &inp, k, m, &lin, Accum::Replace);
         for r in 0..m {
             for j in 0..n_out {
-                let dot: f32 = (0..k).map(|p| inp[r * k + p] * lin.w[j * k + p]).sum();
+                let dot: f32 = (0..k).map(|p| inp[r * k + p] * lin.w.get(j, p)).sum();
                 assert_eq!(whole[r * n_out + j], dot + lin.b.as_ref().unwrap()[j]);
             }
         }
@@ -372,17 +356,18 @@ mod tests {
     }
 
     // The block regions split a layer's output columns between tasks and give each call one
-    // frame's rows; both are bit-identical to the whole layer only because faer's result for an
-    // element does not depend on the other rows or columns of its call. Pinned here on the
+    // frame's rows; both are bit-identical to the whole layer only because the panel kernel's
+    // result for an element does not depend on the other rows or columns of its call. Pinned here on the
     // model's shapes (qkv, FFN up and down, the reach model's widths) with inexact data, so a
-    // faer upgrade that changes its blocking fails this rather than the decision tests.
+    // change to the kernel's tiling that breaks it fails this rather than the decision tests.
     #[test]
     fn rows_and_columns_sharing_a_call_change_no_bit() {
         for &(k, n) in &[(192, 576), (192, 1024), (512, 192), (96, 288), (256, 96)] {
+            let w: Vec<f32> = (0..n * k)
+                .map(|i| (((i * 7919) % 1013) as f32 - 506.0) * 1.37e-3)
+                .collect();
             let lin = Linear {
-                w: (0..n * k)
-                    .map(|i| (((i * 7919) % 1013) as f32 - 506.0) * 1.37e-3)
-                    .collect(),
+                w: Panels::pack(&w, n, k),
                 b: Some((0..n).map(|j| (j as f32 * 0.37).sin()).collect()),
                 n_out: n,
                 n_in: k,
@@ -393,7 +378,7 @@ mod tests {
                 .map(|i| (((i * 104_729) % 997) as f32 - 498.0) * 1.13e-3)
                 .collect();
             let mut whole = vec![0.0f32; m * n];
-            linear(&mut whole, n, &inp, k, m, &lin, Accum::Replace, Par::Seq);
+            linear(&mut whole, n, &inp, k, m, &lin, Accum::Replace);
             let mut split = vec![0.0f32; m * n];
             for f in 0..frames {
                 let r0 = f * 123;

@@ -4,7 +4,7 @@
 //! The reference projects every patch then averages; the projection is affine, so averaging the
 //! patches first and projecting once is the same value (and P times cheaper).
 
-use faer::{Accum, Par};
+use faer::Accum;
 
 use super::gemm::linear;
 use super::norm::gelu_tanh;
@@ -54,20 +54,11 @@ fn mlp(
     hid: &mut [f32],
 ) {
     let h = m.fc.n_out;
-    linear(hid, h, inp, in_stride, n, &m.fc, Accum::Replace, Par::Seq);
+    linear(hid, h, inp, in_stride, n, &m.fc, Accum::Replace);
     for v in hid[..n * h].iter_mut() {
         *v = gelu_tanh(*v);
     }
-    linear(
-        out,
-        out_stride,
-        hid,
-        h,
-        n,
-        &m.proj,
-        Accum::Replace,
-        Par::Seq,
-    );
+    linear(out, out_stride, hid, h, n, &m.proj, Accum::Replace);
 }
 
 /// Patch means of every frame and view: pool[f][k·F + j] = mean_p latents[f][k][p][j].
@@ -110,7 +101,6 @@ pub fn score_frames(
             n,
             lin,
             Accum::Replace,
-            Par::Seq,
         );
     }
     mlp(

@@ -6,7 +6,8 @@
 //! T = n_h + h main frames, Tp = M + n_h prefix frames.
 //!
 //! * [`config`] — typed `config.yaml`; [`weights`] — state-dict loading;
-//! * [`gemm`] — the single faer GEMM wrapper; [`norm`], [`rope`], [`attention`], [`blocks`],
+//! * [`gemm`] — the matrix products ([`panel`]: layers on load-time packed weights; faer:
+//!   attention's products of two activations); [`norm`], [`rope`], [`attention`], [`blocks`],
 //!   [`forward`] — the dynamics transformer;
 //! * [`sampler`] — schedule, Euler, seeded noise; [`heads`] — reward/critic and advantage;
 //! * [`workspace`] — preallocated buffers; [`plan`] — the planning entry points;
@@ -48,6 +49,7 @@ pub mod gemm;
 pub mod golden;
 pub mod heads;
 pub mod norm;
+pub mod panel;
 pub mod plan;
 pub mod pool;
 pub mod rope;

@@ -7,7 +7,8 @@
 //! element-wise loops only get wider registers, and reductions are written with [`LANES`]
 //! explicit accumulators, which every path keeps in the same order. `tests` checks the equality
 //! on every kernel, so these kernels give the same bits on machines of any width. A decision's
-//! bits depend on two more things: faer's GEMM kernels (AVX2+FMA and AVX-512 agree; see
+//! bits depend on two more things: the matrix products (the layers' [`panel`](crate::panel)
+//! kernel is one FMA chain per element on every path; faer's, for attention, see
 //! [`GemmCpu`](crate::gemm::GemmCpu)), and the platform libm, which the decision path calls for
 //! `tanhf` (GELU), `cosf`/`powf`/`expf` (the τ schedule), `expf`/`sinf`/`cosf` (time token, RoPE
 //! tables): those are not correctly rounded and differ in the last bit between libm

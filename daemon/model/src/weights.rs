@@ -1,7 +1,8 @@
 //! Weights by reference state-dict name, checked against the configuration at load.
 //!
-//! Linear weights are stored as the reference stores them, (out_features, in_features) row-major:
-//! y = x · Wᵀ + b. Everything is converted to f32 on load (bf16/f16 widened exactly).
+//! The reference stores a linear weight as (out_features, in_features) row-major, y = x · Wᵀ + b;
+//! [`Linear`] keeps it packed into panels ([`Panels`]) at load. Everything is converted to f32 on
+//! load (bf16/f16 widened exactly).
 
 use std::collections::BTreeMap;
 
@@ -9,12 +10,14 @@ use weaver_checkpoint::tensor::{decode_le_f32, DType};
 
 use super::config::{ModelConfig, MAX_HEAD_EMBED, MAX_TASK_DIM, WM_MLP_HIDDEN};
 use super::error::LoadError;
+use super::panel::Panels;
 
 /// Affine map y = x · Wᵀ + b.
 #[derive(Debug, Clone)]
 pub struct Linear {
-    /// W, shape [n_out][n_in].
-    pub w: Vec<f32>,
+    /// W `[n_out][n_in]`, packed into 16-output panels once at load (the layout the product
+    /// kernel streams; [`Panels::get`] reads W[j][p]).
+    pub w: Panels,
     /// b, shape [n_out]; `None` for the reference's bias-free layers.
     pub b: Option<Vec<f32>>,
     /// Output features.
@@ -301,7 +304,12 @@ impl TensorSet {
     fn linear(&mut self, prefix: &str, n_out: usize, n_in: usize, bias: bool) -> Linear {
         let w = self.take(&format!("{prefix}.weight"), &[n_out, n_in]);
         let b = bias.then(|| self.take(&format!("{prefix}.bias"), &[n_out]));
-        Linear { w, b, n_out, n_in }
+        Linear {
+            w: Panels::pack(&w, n_out, n_in),
+            b,
+            n_out,
+            n_in,
+        }
     }
 
     fn mlp(&mut self, prefix: &str, n_in: usize, hidden: usize, n_out: usize) -> Mlp {
