@@ -1,7 +1,7 @@
 //! Element-wise and row-wise ops: RMSNorm, GELU(tanh), SiLU gating, softmax; the loops are
 //! dispatched to AVX2 or AVX-512 at run time ([`super::simd`]), bit-identical to the portable path.
 
-use super::simd::{self, multiversion, LANES};
+use super::simd::{self, multiversion};
 
 /// torch `nn.RMSNorm` epsilon used everywhere in the reference.
 pub const RMS_EPS: f32 = 1e-6;
@@ -17,23 +17,7 @@ fn rms_scale(x: &[f32]) -> f32 {
 #[inline(always)]
 pub fn rms_norm_row(x: &mut [f32], w: &[f32]) {
     let inv = rms_scale(x);
-    let n = x.len().min(w.len());
-    let (x, w) = (&mut x[..n], &w[..n]);
-    let mut xc = x.chunks_exact_mut(LANES);
-    let wc = w.chunks_exact(LANES);
-    let w_tail = wc.remainder();
-    for (v, g) in (&mut xc).zip(wc) {
-        // Loads before stores, as in `rope::apply`: the in-place loop stayed scalar.
-        let (a, g) = (simd::lanes(v), simd::lanes(g));
-        let mut y = [0.0f32; LANES];
-        for i in 0..LANES {
-            y[i] = a[i] * inv * g[i];
-        }
-        v.copy_from_slice(&y);
-    }
-    for (v, g) in xc.into_remainder().iter_mut().zip(w_tail) {
-        *v = *v * inv * g;
-    }
+    simd::update_lanes(x, w, |v, g| v * inv * g);
 }
 
 multiversion! {

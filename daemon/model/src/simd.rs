@@ -118,7 +118,7 @@ macro_rules! multiversion {
 pub(crate) use multiversion;
 
 /// A [`LANES`]-long chunk (from `chunks_exact(LANES)`) as an array: a copy into registers, so a
-/// kernel can read all its inputs before it writes (see `rope::apply`).
+/// kernel can read all its inputs before it writes ([`update_lanes`], `rope::apply`).
 #[inline(always)]
 pub fn lanes(chunk: &[f32]) -> [f32; LANES] {
     let mut a = [0.0f32; LANES];
@@ -194,9 +194,12 @@ pub fn max(x: &[f32]) -> f32 {
     m
 }
 
-/// y += a·x (loads before stores per chunk, as in [`lanes`]'s callers).
+/// y[i] = f(y[i], x[i]) for i < min(len): a [`LANES`]-wide chunk at a time, every load of a
+/// chunk before its stores. Inlined into a dispatched kernel, LLVM cannot tell that `y` (often a
+/// view made from a raw pointer) and `x` do not overlap and leaves the plain in-place zip scalar;
+/// each element is `f` of the same two values either way, so the bits do not change.
 #[inline(always)]
-pub fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
+pub fn update_lanes(y: &mut [f32], x: &[f32], f: impl Fn(f32, f32) -> f32) {
     let n = y.len().min(x.len());
     let (y, x) = (&mut y[..n], &x[..n]);
     let mut yc = y.chunks_exact_mut(LANES);
@@ -206,13 +209,19 @@ pub fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
         let (old, xs) = (lanes(yv), lanes(xv));
         let mut new = [0.0f32; LANES];
         for i in 0..LANES {
-            new[i] = old[i] + a * xs[i];
+            new[i] = f(old[i], xs[i]);
         }
         yv.copy_from_slice(&new);
     }
     for (yi, xi) in yc.into_remainder().iter_mut().zip(x_tail) {
-        *yi += a * xi;
+        *yi = f(*yi, *xi);
     }
+}
+
+/// y += a·x.
+#[inline(always)]
+pub fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
+    update_lanes(y, x, |yi, xi| yi + a * xi);
 }
 
 #[cfg(test)]
