@@ -5,6 +5,7 @@ pub mod cpuload;
 #[cfg(feature = "cuda")]
 pub mod cuda;
 pub mod harness;
+pub mod peak;
 pub mod progress;
 pub mod reach;
 pub mod reference;

@@ -20,6 +20,11 @@
 //! load does not slow the arms alike, since torch's OpenMP threads spin on a contended core where
 //! ours park, so a disturbed run overstates the speed-up.
 //!
+//! Each line also carries the FMA peak of the same threads (`fma_peak_gflops`, independent FMA
+//! chains in registers, `tools::peak`) and the decision's share of it (`peak_ratio`): the
+//! machine's ceiling, where the roofline is faer's. `--kernels` times the trunk's linear layers
+//! one at a time (panel kernel and faer, one frame's rows, one thread) against that peak.
+//!
 //! `--backend cuda --config full` (a build with `--features cuda`, on a GPU): the released
 //! shape (width 1536, 16 units, 240 patches/view) with random weights, h 3, S 4, B from
 //! `--batch`: ms per decision, GFLOP, TFLOP/s and the ratio to a cuBLASLt bf16 GEMM roofline
@@ -30,11 +35,11 @@ use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use clap::Parser;
-use faer::{Accum, Par};
+use faer::Par;
 use tools::cpuload::{own_cpu_ms, LoadWindow, OtherLoad};
+use tools::peak::{fma_peak_gflops, probe_layers, roofline};
 use tools::reference::{agreement, write_plan_inputs, write_weights, JobDir, ReferenceArm};
 use weaver_model::cost::{decision_flops, dominant_gemm};
-use weaver_model::gemm::{matmul, rows, rows_mut};
 use weaver_model::sampler::GaussianRng;
 use weaver_model::weights::{NamedTensor, TensorSet};
 use weaver_model::{
@@ -65,9 +70,14 @@ struct Args {
     /// (`ANYTIME_GROUP`, what weaverd runs); 0: the whole batch at once.
     #[arg(long, default_value_t = weaver_model::plan::ANYTIME_GROUP)]
     group: usize,
-    /// Skip the GEMM roofline (faster; for profiling runs).
+    /// Skip the GEMM roofline and the FMA peak (faster; for profiling runs).
     #[arg(long)]
     no_roofline: bool,
+    /// Instead of decisions: time each trunk linear layer (one frame's rows) on the model's
+    /// panel kernel and on faer, one thread, against this core's FMA peak, in interleaved
+    /// rounds (`tools::peak`).
+    #[arg(long)]
+    kernels: bool,
     /// `cpu` (default) or `cuda` (only `--config full`; a build with `--features cuda`).
     #[arg(long, default_value = "cpu", value_parser = tools::Backend::parse)]
     backend: tools::Backend,
@@ -95,6 +105,8 @@ const HORIZON: usize = 3;
 /// ours park), so only quiet lines compare them.
 const QUIET_OTHER_CORES: f64 = 0.05;
 const STEPS: usize = 4;
+/// Interleaved rounds of `--kernels` (the best of each measurement is kept).
+const KERNEL_ROUNDS: usize = 5;
 
 fn cpu_small_yaml(tiny_yaml: &str) -> String {
     tiny_yaml.replace("n_embed: 64", "n_embed: 192")
@@ -192,33 +204,6 @@ fn start_reference(
 fn median(xs: &mut [f64]) -> f64 {
     xs.sort_by(|a, b| a.total_cmp(b));
     xs[xs.len() / 2]
-}
-
-/// GFLOP/s of faer at (m × k)·(k × n) with the weight operand transposed (the model's layout).
-/// The best of ≥ 0.5 s of repetitions: a roofline is a peak, and on a shared machine the median
-/// mostly measures the neighbours.
-fn roofline(m: usize, k: usize, n: usize, par: Par) -> f64 {
-    let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 * 0.1).collect();
-    let w: Vec<f32> = (0..n * k).map(|i| (i % 5) as f32 * 0.1).collect();
-    let mut c = vec![0.0f32; m * n];
-    let mut once = || {
-        matmul(
-            rows_mut(&mut c, m, n, n),
-            Accum::Replace,
-            rows(&a, m, k, k),
-            rows(&w, n, k, k).transpose(),
-            par,
-        )
-    };
-    once();
-    let mut rates = Vec::new();
-    let start = Instant::now();
-    while rates.len() < 5 || start.elapsed().as_secs_f64() < 0.5 {
-        let t = Instant::now();
-        once();
-        rates.push(2.0 * (m * k * n) as f64 / t.elapsed().as_secs_f64() / 1e9);
-    }
-    rates.iter().copied().fold(0.0, f64::max)
 }
 
 #[cfg(feature = "cuda")]
@@ -384,6 +369,76 @@ fn time_batch(
     Ok(out)
 }
 
+/// `--kernels`: every trunk linear layer of each config on both kernels against one core's FMA
+/// peak, all measured now.
+fn probe_kernels(names: &[&str], args: &Args) -> std::process::ExitCode {
+    let lvl = format!("{:?}", weaver_model::simd::level());
+    if !args.json {
+        println!(
+            "{:10} {:14} {:>5} {:>5} {:>7} {:>9} {:>9} {:>6} {:>9} {:>6}",
+            "config",
+            "layer",
+            "rows",
+            "depth",
+            "outputs",
+            "fma_peak",
+            "panel",
+            "of_pk",
+            "faer",
+            "of_pk"
+        );
+    }
+    for &name in names {
+        let loaded = match load(name, args) {
+            Ok(m) => m,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return std::process::ExitCode::from(2);
+            }
+        };
+        let Some(probe) = probe_layers(&loaded.model.cfg, KERNEL_ROUNDS) else {
+            eprintln!(
+                "weaver-bench: --kernels needs AVX2 + FMA or AVX-512 (the panel kernel's paths)"
+            );
+            return std::process::ExitCode::from(2);
+        };
+        let peak = probe.fma_peak_gflops;
+        for r in probe.layers {
+            let l = r.shape;
+            if args.json {
+                let round = |x: f64| (x * 1e3).round() / 1e3;
+                let line = serde_json::json!({
+                    "config": name,
+                    "layer": l.name,
+                    "rows": l.rows,
+                    "depth": l.depth,
+                    "outputs": l.outputs,
+                    "level": lvl,
+                    "fma_peak_gflops": round(peak),
+                    "panel_gflops": round(r.panel_gflops),
+                    "panel_of_peak": round(r.panel_gflops / peak),
+                    "faer_gflops": round(r.faer_gflops),
+                    "faer_of_peak": round(r.faer_gflops / peak),
+                });
+                println!("{line}");
+            } else {
+                println!(
+                    "{name:10} {:14} {:>5} {:>5} {:>7} {peak:>9.2} {:>9.2} {:>6.2} {:>9.2} {:>6.2}",
+                    l.name,
+                    l.rows,
+                    l.depth,
+                    l.outputs,
+                    r.panel_gflops,
+                    r.panel_gflops / peak,
+                    r.faer_gflops,
+                    r.faer_gflops / peak
+                );
+            }
+        }
+    }
+    std::process::ExitCode::SUCCESS
+}
+
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
     if args.backend == tools::Backend::Cuda {
@@ -399,9 +454,12 @@ fn main() -> std::process::ExitCode {
     } else {
         vec![args.config.as_str()]
     };
+    if args.kernels {
+        return probe_kernels(&names, &args);
+    }
     if !args.json {
         println!(
-            "{:10} {:>3} {:>7} {:>5} {:>10} {:>9} {:>9} {:>9} {:>9} {:>10} {:>6} {:>9} {:>9} {:>7}",
+            "{:10} {:>3} {:>7} {:>5} {:>10} {:>9} {:>9} {:>9} {:>9} {:>10} {:>6} {:>9} {:>6} {:>9} {:>9} {:>7}",
             "config",
             "B",
             "threads",
@@ -413,6 +471,8 @@ fn main() -> std::process::ExitCode {
             "gflops",
             "roofline",
             "ratio",
+            "fma_peak",
+            "of_pk",
             "vs_B4",
             "ref_ms",
             "speedup"
@@ -512,12 +572,13 @@ fn main() -> std::process::ExitCode {
                 Par::rayon(threads)
             };
             let (m, k, n) = dominant_gemm(c, b, HORIZON);
-            let (roof, roof_load) = match args.no_roofline {
-                true => (None, None),
+            let (roof, peak, roof_load) = match args.no_roofline {
+                true => (None, None, None),
                 false => {
                     let window = LoadWindow::start(None);
                     let r = roofline(m, k, n, par);
-                    (Some(r), window.finish())
+                    let p = fma_peak_gflops(threads, 0.5);
+                    (Some(r), p, window.finish())
                 }
             };
             let roofline_other_cores = roof_load.map(|o| o.other_cores());
@@ -540,6 +601,8 @@ fn main() -> std::process::ExitCode {
                     "gflops": round(gflops, 2),
                     "roofline_gflops": roof.map(|r| round(r, 2)),
                     "ratio": roof.map(|r| round(gflops / r, 3)),
+                    "fma_peak_gflops": peak.map(|p| round(p, 2)),
+                    "peak_ratio": peak.map(|p| round(gflops / p, 3)),
                     "ms_min": round(ms_min, 3),
                     "cpu_ms": round(cpu_ms, 3),
                     "dominant_gemm": [m, k, n],
@@ -559,11 +622,13 @@ fn main() -> std::process::ExitCode {
                 println!("{line}");
             } else {
                 let roof = roof.unwrap_or(f64::NAN);
+                let peak = peak.unwrap_or(f64::NAN);
                 let ref_ms = ref_ms.unwrap_or(f64::NAN);
                 println!(
-                    "{name:10} {b:>3} {threads:>7} {:>5} {ms:>10.2} {ms_min:>9.2} {cpu_ms:>9.2} {gflop:>9.3} {gflops:>9.2} {roof:>10.2} {:>6.2} {vs_b4:>9.2} {ref_ms:>9.2} {:>7.2}",
+                    "{name:10} {b:>3} {threads:>7} {:>5} {ms:>10.2} {ms_min:>9.2} {cpu_ms:>9.2} {gflop:>9.3} {gflops:>9.2} {roof:>10.2} {:>6.2} {peak:>9.2} {:>6.2} {vs_b4:>9.2} {ref_ms:>9.2} {:>7.2}",
                     group.unwrap_or(b),
                     gflops / roof,
+                    gflops / peak,
                     ref_ms / ms
                 );
                 if quiet == Some(false) {
