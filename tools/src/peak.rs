@@ -10,6 +10,7 @@
 use std::time::Instant;
 
 use faer::{Accum, Par};
+use weaver_model::blocks::{COLUMN_PARTS, TILES_PER_FRAME};
 use weaver_model::gemm::{matmul, rows, rows_mut};
 use weaver_model::panel::{product, Panels};
 use weaver_model::simd::{level, Level};
@@ -50,7 +51,7 @@ pub fn fma_chains(level: Level, steps: u64) -> Option<f32> {
     use std::hint::black_box as bb;
     #[cfg(target_arch = "x86_64")]
     {
-        // SAFETY: `level` is at most what the CPU has (`weaver_model::simd::level`).
+        // SAFETY: capped at the level the CPU reports (`simd::detected`), whatever is asked.
         match level.min(weaver_model::simd::detected()) {
             Level::Avx512 => return Some(unsafe { x86::chains512(steps, bb(B), bb(C)) }),
             Level::Avx2 => return Some(unsafe { x86::chains256(steps, bb(B), bb(C)) }),
@@ -90,39 +91,54 @@ pub fn fma_peak_gflops(threads: usize, min_s: f64) -> Option<f64> {
     Some(best)
 }
 
-/// One linear layer as the model calls it: one frame's token rows through the layer.
+/// One linear layer and one product call of it as a future pass makes it (the block layers on a
+/// frame's rows and one of its [`COLUMN_PARTS`] output parts, the fusion on one of a frame's
+/// [`TILES_PER_FRAME`] row tiles and one of its two input halves, `weaver_model::blocks` and
+/// `forward::fusion`): the calls that carry nearly all of a decision's FLOPs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LayerShape {
     /// The layer's name in the checkpoint (the tensor name's tail before `.weight`).
     pub name: &'static str,
-    /// Rows per call (tokens per frame).
+    /// The layer's weight `[outputs][inputs]`.
+    pub layer: (usize, usize),
+    /// Rows of one call.
     pub rows: usize,
-    /// Inputs (depth).
+    /// Depth of one call (the first `depth` inputs).
     pub depth: usize,
-    /// Outputs.
+    /// Output columns of one call (the first `outputs`).
     pub outputs: usize,
 }
 
-/// The trunk's linear layers of `c`, which carry nearly all of a decision's FLOPs: the four of
-/// every ST block and the SPRINT fusion projection.
+/// The trunk's linear layers of `c` with the first call of each in a future pass (the others of
+/// a pass are the same shape, give or take a row or column of an uneven split).
 pub fn trunk_layers(c: &ModelConfig) -> [LayerShape; 5] {
-    let (rows, d, hid) = (c.tokens_per_frame(), c.width, c.ffn_hidden);
-    let layer = |name, depth, outputs| LayerShape {
+    let (n_tok, d, hid) = (c.tokens_per_frame(), c.width, c.ffn_hidden);
+    let layer = |name, (n_out, n_in): (usize, usize), rows, depth, outputs| LayerShape {
         name,
+        layer: (n_out, n_in),
         rows,
         depth,
         outputs,
     };
+    let part = |total: usize| total / COLUMN_PARTS;
     [
-        layer("attn.qkv_proj", d, 3 * d),
-        layer("attn.out_proj", d, d),
-        layer("ffn.c_fc", d, 2 * hid),
-        layer("ffn.c_proj", hid, d),
-        layer("fusion_proj", 2 * d, d),
+        // qkv parts are whole heads of the 3H q/k/v head chunks.
+        layer(
+            "attn.qkv_proj",
+            (3 * d, d),
+            n_tok,
+            d,
+            part(3 * c.n_heads) * c.head_dim,
+        ),
+        layer("attn.out_proj", (d, d), n_tok, d, part(d)),
+        // Two calls per part, the hidden units and their gates.
+        layer("ffn.c_fc", (2 * hid, d), n_tok, d, part(hid)),
+        layer("ffn.c_proj", (d, hid), n_tok, hid, part(d)),
+        layer("fusion_proj", (d, 2 * d), n_tok / TILES_PER_FRAME, d, d),
     ]
 }
 
-/// One layer's product on both kernels, single-threaded, hot in cache.
+/// One layer's call on both kernels, single-threaded, hot in cache.
 #[derive(Debug, Clone, Copy)]
 pub struct LayerRate {
     /// The layer.
@@ -189,13 +205,17 @@ pub fn probe_layers(c: &ModelConfig, rounds: usize) -> Option<KernelProbe> {
     let mut ops: Vec<Operands> = shapes
         .iter()
         .map(|s| {
-            let (m, k, n) = (s.rows, s.depth, s.outputs);
-            let w: Vec<f32> = (0..n * k).map(|i| ((i % 11) as f32 - 5.0) * 0.02).collect();
+            let (n_out, n_in) = s.layer;
+            let w: Vec<f32> = (0..n_out * n_in)
+                .map(|i| ((i % 11) as f32 - 5.0) * 0.02)
+                .collect();
             Operands {
-                a: (0..m * k).map(|i| ((i % 13) as f32 - 6.0) * 0.05).collect(),
-                panels: Panels::pack(&w, n, k),
+                a: (0..s.rows * s.depth)
+                    .map(|i| ((i % 13) as f32 - 6.0) * 0.05)
+                    .collect(),
+                panels: Panels::pack(&w, n_out, n_in),
                 w,
-                out: vec![0.0f32; m * n],
+                out: vec![0.0f32; s.rows * s.outputs],
             }
         })
         .collect();
@@ -214,6 +234,7 @@ pub fn probe_layers(c: &ModelConfig, rounds: usize) -> Option<KernelProbe> {
         probe.fma_peak_gflops = probe.fma_peak_gflops.max(fma_peak_gflops(1, 0.1)?);
         for (rate, o) in probe.layers.iter_mut().zip(&mut ops) {
             let (m, k, n) = (rate.shape.rows, rate.shape.depth, rate.shape.outputs);
+            let (n_out, n_in) = rate.shape.layer;
             let flop = 2.0 * (m * k * n) as f64;
             let Operands { a, w, panels, out } = o;
             let panel = best_rate(flop, 0.1, || {
@@ -231,7 +252,10 @@ pub fn probe_layers(c: &ModelConfig, rounds: usize) -> Option<KernelProbe> {
                     rows_mut(out, m, n, n),
                     Accum::Replace,
                     rows(a, m, k, k),
-                    rows(w, n, k, k).transpose(),
+                    rows(w, n_out, n_in, n_in)
+                        .subrows(0, n)
+                        .subcols(0, k)
+                        .transpose(),
                     Par::Seq,
                 )
             });
@@ -315,8 +339,9 @@ mod tests {
         assert_eq!(fma_chains(Level::Portable, 10), None);
     }
 
-    // The shapes the probe times are the trunk's: checked against the shipped tiny model's
-    // tensors (a layer whose shape the probe got wrong would not be the model's).
+    // The layers the probe times are the trunk's: each weight shape is the shipped tiny model's
+    // tensor of that name (a layer the probe got wrong would not be the model's), and each call
+    // lies inside its layer.
     #[test]
     fn the_probed_layers_are_the_models_own() {
         let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/weaver-tiny-steer");
@@ -324,17 +349,17 @@ mod tests {
         let c = ModelConfig::from_yaml_str(&yaml).unwrap();
         let bytes = std::fs::read(format!("{dir}/model.safetensors")).unwrap();
         let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-        let layers = trunk_layers(&c);
         let names = st.names();
-        for l in layers {
-            assert_eq!(l.rows, c.tokens_per_frame());
+        for l in trunk_layers(&c) {
             let suffix = format!("{}.weight", l.name);
             let hit = names
                 .iter()
                 .find(|n| n.ends_with(&suffix))
                 .unwrap_or_else(|| panic!("no tensor ends with {suffix}"));
             let shape = st.tensor(hit).unwrap().shape().to_vec();
-            assert_eq!(shape, vec![l.outputs, l.depth], "{hit}");
+            assert_eq!(shape, vec![l.layer.0, l.layer.1], "{hit}");
+            assert!(l.outputs <= l.layer.0 && l.depth <= l.layer.1, "{l:?}");
+            assert!(l.rows >= 1 && l.rows <= c.tokens_per_frame(), "{l:?}");
         }
     }
 }

@@ -23,7 +23,8 @@
 //! Each line also carries the FMA peak of the same threads (`fma_peak_gflops`, independent FMA
 //! chains in registers, `tools::peak`) and the decision's share of it (`peak_ratio`): the
 //! machine's ceiling, where the roofline is faer's. `--kernels` times the trunk's linear layers
-//! one at a time (panel kernel and faer, one frame's rows, one thread) against that peak.
+//! one at a time (panel kernel and faer, one call as a future pass makes it, one thread)
+//! against that peak.
 //!
 //! `--backend cuda --config full` (a build with `--features cuda`, on a GPU): the released
 //! shape (width 1536, 16 units, 240 patches/view) with random weights, h 3, S 4, B from
@@ -73,9 +74,9 @@ struct Args {
     /// Skip the GEMM roofline and the FMA peak (faster; for profiling runs).
     #[arg(long)]
     no_roofline: bool,
-    /// Instead of decisions: time each trunk linear layer (one frame's rows) on the model's
-    /// panel kernel and on faer, one thread, against this core's FMA peak, in interleaved
-    /// rounds (`tools::peak`).
+    /// Instead of decisions: time each trunk linear layer, one call as a future pass makes it,
+    /// on the model's panel kernel and on faer, one thread, against this core's FMA peak, in
+    /// interleaved rounds (`tools::peak`).
     #[arg(long)]
     kernels: bool,
     /// `cpu` (default) or `cuda` (only `--config full`; a build with `--features cuda`).
@@ -413,6 +414,7 @@ fn probe_kernels(names: &[&str], args: &Args) -> std::process::ExitCode {
                     "rows": l.rows,
                     "depth": l.depth,
                     "outputs": l.outputs,
+                    "weight": [l.layer.0, l.layer.1],
                     "level": lvl,
                     "fma_peak_gflops": round(peak),
                     "panel_gflops": round(r.panel_gflops),
