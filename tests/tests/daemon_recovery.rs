@@ -76,24 +76,45 @@ fn a_client_killed_with_sigkill_and_restarted_is_served_again() {
     assert_eq!(code, Some(0), "{}", second.stderr());
 }
 
+/// Files in `dir` whose names end with `suffix`.
+fn files_ending(dir: &std::path::Path, suffix: &str) -> Vec<std::path::PathBuf> {
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().ends_with(suffix))
+        .collect();
+    files.sort();
+    files
+}
+
+/// A daemon killed with SIGKILL leaves its decision log unfinished; the one started in its place
+/// (same log directory, as under systemd) serves and recovers that file beside its own.
 #[test]
 fn a_daemon_killed_with_sigkill_and_restarted_serves_again() {
     let _serial = serial();
-    let (ipc, client, mut first) = start("daemon_kill", &["--max-candidates", "2"]);
+    let log_dir = scratch_dir("daemon_kill_log");
+    let log_args = [
+        "--log-dir",
+        log_dir.to_str().unwrap(),
+        "--max-candidates",
+        "2",
+    ];
+    let (ipc, client, mut first) = start("daemon_kill", &log_args);
     send_context(&client, 2);
     client.send_batch(&batch(1, 2, 2, Duration::from_secs(60)));
     let d = client
         .next_decision(Duration::from_secs(60))
         .unwrap_or_else(|| panic!("no decision: {}", first.stderr()));
     assert_eq!(d.reason(), Some(DecisionReason::Best));
-    let started_first = client
-        .latest_status(Duration::from_secs(2))
-        .unwrap()
-        .started_ns;
+    let status = client.latest_status(Duration::from_secs(2)).unwrap();
+    assert_eq!(status.log_state, LogState::Writing as u32);
+    let started_first = status.started_ns;
     first.crash();
+    let crashed = files_ending(&log_dir, ".mcap.partial");
+    assert_eq!(crashed.len(), 1, "the killed daemon's file: {crashed:?}");
 
     let dir = scratch_dir("daemon_kill_2");
-    let second = spawn_daemon(&ipc.domain, &dir, "weaverd2", &["--max-candidates", "2"]);
+    let second = spawn_daemon(&ipc.domain, &dir, "weaverd2", &log_args);
     let restarted = (0..600).any(|_| {
         std::thread::sleep(Duration::from_millis(100));
         client
@@ -115,6 +136,38 @@ fn a_daemon_killed_with_sigkill_and_restarted_serves_again() {
         .next_decision(Duration::from_secs(60))
         .unwrap_or_else(|| panic!("restarted daemon silent: {}", second.stderr()));
     assert_eq!((d.batch_seq, d.reason()), (2, Some(DecisionReason::Best)));
+
+    // The crashed file is recovered (bounded wait: a hang becomes a failure), the live one
+    // of the new daemon left alone.
+    let end = std::time::Instant::now() + Duration::from_secs(60);
+    while crashed[0].exists() {
+        assert!(
+            std::time::Instant::now() < end,
+            "the crashed log was never recovered: {}",
+            second.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let recovered = files_ending(&log_dir, ".recovered.mcap");
+    assert_eq!(recovered.len(), 1, "{:?}", files_ending(&log_dir, ""));
+    let file = weaver_log::read::read_log(&recovered[0], weaver_log::read::ReadOptions::strict())
+        .unwrap_or_else(|e| panic!("the recovered log reads: {e}"));
+    assert!(
+        file.decisions.iter().all(|r| r.batch_seq == 1),
+        "only the first daemon's decision is in its file"
+    );
+    let live = files_ending(&log_dir, ".mcap.partial");
+    assert_eq!(
+        live.len(),
+        1,
+        "the new daemon writes its own file: {live:?}"
+    );
+    assert_ne!(live, crashed);
+    assert!(
+        second.stderr().contains("recovered a crashed decision log"),
+        "{}",
+        second.stderr()
+    );
 }
 
 #[test]

@@ -7,7 +7,8 @@
 //! then one `unpark`) and a full ring counts a drop instead of waiting. The logger thread polls the
 //! rings every `poll_interval`, serialises records into the current file, calls `flush()` every
 //! `flush_interval` (closing the chunk, so a crash loses at most that interval), rotates files by
-//! size or age and writes the summary (`finish()`) at shutdown.
+//! size or age and writes the summary (`finish()`) at shutdown. Files a crashed run left
+//! unfinished are recovered beside it on a low-priority thread ([`Logger::recovery`]).
 //!
 //! # File format (one file per rotation: `<prefix>-<session>-<index>.mcap`)
 //! * session = `<UTC start, YYYYmmddTHHMMSSZ>-p<pid>`, with `-1`, `-2`, … appended while files of
@@ -45,6 +46,7 @@ pub mod replay;
 pub mod retain;
 mod ring;
 pub mod schema;
+mod startup;
 mod thread;
 mod window;
 mod writer;
@@ -56,6 +58,7 @@ use std::time::Duration;
 pub use record::{DecisionRecord, MAX_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 pub use ring::RecordSink;
 pub use shm_types::wire::{boxed_from_bytes, boxed_zeroed, bytes_of, PlainData};
+pub use startup::{RecoveryOutcome, RecoveryState, RECOVERY_NICE, RECOVERY_THREAD_NAME};
 pub use thread::{LogProducers, LogReport, Logger, LoggerStats};
 pub use writer::write_options;
 
@@ -138,11 +141,16 @@ pub struct LoggerConfig {
     /// decision with this index (0-based), as a bug in the writer would.
     pub simulate_panic_at_decision: Option<u64>,
     /// At start, recover every `*.mcap.partial` in `dir` (left by a crash) into
-    /// `*.recovered.mcap` before the new session's first file is opened; a partial with damage
-    /// in the middle is kept as `*.mcap.damaged` (see [`recover::recover_partials`]). A partial
+    /// `*.recovered.mcap`, on a thread of its own at nice [`RECOVERY_NICE`] while the logger
+    /// already writes the new session's files ([`Logger::recovery`]); a partial with damage in
+    /// the middle is kept as `*.mcap.damaged` (see [`recover::recover_partial`]). A partial
     /// another running logger still writes (it holds the file's lock) is left alone, so several
-    /// daemons may share a directory.
+    /// daemons may share a directory. Retention applies to the recovered files once they are
+    /// written.
     pub recover_on_start: bool,
+    /// Fault injection for tests (zero = off): the start-up recovery waits this long before its
+    /// first partial, as behind a slow disk (a shutdown ends the wait).
+    pub simulate_recovery_delay: Duration,
 }
 
 impl LoggerConfig {
@@ -168,6 +176,7 @@ impl LoggerConfig {
             simulate_write_delay: Duration::ZERO,
             simulate_disk_full_after_bytes: None,
             simulate_panic_at_decision: None,
+            simulate_recovery_delay: Duration::ZERO,
         }
     }
 

@@ -336,14 +336,19 @@ pub fn recover_file(input: &Path, output: &Path) -> Result<RecoverReport, Recove
     Ok(report)
 }
 
-/// Recovers every `*.mcap.partial` in `dir` (left by a crashed daemon) into `*.recovered.mcap`.
-/// A partial whose recovery kept everything it holds is removed; one that lost data to damage
-/// ([`RecoverReport::lost_data`]) is renamed `*.mcap.damaged` (see `kept_input`), so nothing is
-/// deleted that was not recovered and it is not recovered again at the next start; one that
-/// could not be recovered stays. A partial whose lock a running logger holds is live and left
-/// alone ([`RecoverError::InUse`]); one that vanished since the listing (finished by its writer)
-/// is skipped. Returns (partial, report or error) per file.
+/// Recovers every `*.mcap.partial` in `dir` (left by a crashed daemon) into `*.recovered.mcap`:
+/// [`recover_partial`] on each of [`crashed_partials`]. Returns (partial, report or error) per
+/// file that was still there.
 pub fn recover_partials(dir: &Path) -> Vec<(PathBuf, Result<RecoverReport, RecoverError>)> {
+    crashed_partials(dir)
+        .into_iter()
+        .filter_map(|partial| recover_partial(&partial).map(|result| (partial, result)))
+        .collect()
+}
+
+/// The `*.mcap.partial` files in `dir`, sorted by name (oldest session first); none if `dir`
+/// cannot be read. Live ones among them are told apart only by [`recover_partial`] (their lock).
+pub fn crashed_partials(dir: &Path) -> Vec<PathBuf> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Vec::new();
     };
@@ -353,41 +358,34 @@ pub fn recover_partials(dir: &Path) -> Vec<(PathBuf, Result<RecoverReport, Recov
         .collect();
     partials.sort();
     partials
-        .into_iter()
-        .filter_map(|partial| {
-            // Held until the partial is removed or renamed, so its writer cannot be live then.
-            let held = match File::open(&partial) {
-                Ok(held) => held,
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => return None,
-                Err(source) => {
-                    return Some((
-                        partial.clone(),
-                        Err(RecoverError::Io {
-                            path: partial,
-                            source,
-                        }),
-                    ))
-                }
-            };
-            match try_lock_exclusive(&held) {
-                Ok(true) if is_still_at(&held, &partial) => {}
-                Ok(true) => return None,
-                Ok(false) => return Some((partial.clone(), Err(RecoverError::InUse(partial)))),
-                Err(source) => {
-                    return Some((
-                        partial.clone(),
-                        Err(RecoverError::Io {
-                            path: partial,
-                            source,
-                        }),
-                    ))
-                }
-            }
-            let result = recover_crashed(&partial);
-            drop(held);
-            Some((partial, result))
-        })
-        .collect()
+}
+
+/// Recovers the partial at `partial` into `*.recovered.mcap`. One whose recovery kept everything
+/// it holds is removed; one that lost data to damage ([`RecoverReport::lost_data`]) is renamed
+/// `*.mcap.damaged` (see `kept_input`), so nothing is deleted that was not recovered and it is
+/// not recovered again at the next start; one that could not be recovered stays. A partial whose
+/// lock a running logger holds is live and left alone ([`RecoverError::InUse`]); `None` if it
+/// vanished since it was listed (finished by its writer).
+pub fn recover_partial(partial: &Path) -> Option<Result<RecoverReport, RecoverError>> {
+    let io = |source| RecoverError::Io {
+        path: partial.to_path_buf(),
+        source,
+    };
+    // Held until the partial is removed or renamed, so its writer cannot be live then.
+    let held = match File::open(partial) {
+        Ok(held) => held,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return None,
+        Err(source) => return Some(Err(io(source))),
+    };
+    match try_lock_exclusive(&held) {
+        Ok(true) if is_still_at(&held, partial) => {}
+        Ok(true) => return None,
+        Ok(false) => return Some(Err(RecoverError::InUse(partial.to_path_buf()))),
+        Err(source) => return Some(Err(io(source))),
+    }
+    let result = recover_crashed(partial);
+    drop(held);
+    Some(result)
 }
 
 /// Recovers one partial no writer holds (see [`recover_partials`]).

@@ -10,8 +10,9 @@ use std::time::Instant;
 use shm_types::{LatentFrame, LogState, RobotState, Status, TaskEmbedding};
 
 use super::record::DecisionRecord;
-use super::recover::{recover_partials, RecoverError, RecoverReport};
+use super::recover::crashed_partials;
 use super::ring::{ring, RecordSink, RingConsumer};
+use super::startup::{RecoveryState, StartupRecovery};
 use super::writer::FileSink;
 use super::{LogContext, LogError, LoggerConfig};
 
@@ -86,6 +87,9 @@ struct Counters {
     file_base: [AtomicU64; 5],
     /// [`LogState`] as `u32`, set by the logger thread.
     state: AtomicU32,
+    /// Set by the start-up recovery once its files are written: the logger thread applies its
+    /// retention bound to them at its next flush.
+    recovered_files: AtomicBool,
 }
 
 /// A snapshot of the logger's counters.
@@ -130,8 +134,8 @@ impl LogReport {
 
 /// Handle of the logger thread. Dropping it shuts the logger down cleanly (drain, finish).
 pub struct Logger {
-    /// Crashed files recovered at start: (partial, outcome).
-    recovered: Vec<(PathBuf, Result<RecoverReport, String>)>,
+    /// Recovery of the crashed files found at start, beside the logger thread.
+    recovery: StartupRecovery,
     stop: Arc<AtomicBool>,
     counters: Arc<Counters>,
     thread: Option<JoinHandle<Result<LogReport, LogError>>>,
@@ -169,52 +173,12 @@ impl Logger {
             path: config.dir.clone(),
             source,
         })?;
-        let recovered = if config.recover_on_start {
-            recover_partials(&config.dir)
+        // Listed before the first file is opened, so that file is not among them.
+        let crashed = if config.recover_on_start {
+            Some(crashed_partials(&config.dir))
         } else {
-            Vec::new()
+            None
         };
-        let recovered: Vec<_> = recovered
-            .into_iter()
-            .filter_map(|(path, r)| match r {
-                Err(RecoverError::InUse(_)) => {
-                    tracing::info!(file = %path.display(), "left alone: a running logger writes it");
-                    None
-                }
-                r => Some((path, r.map_err(|e| e.to_string()))),
-            })
-            .collect();
-        for (path, result) in &recovered {
-            match result {
-                Ok(r) if r.lost_data() => {
-                    let kept = r.kept_input.as_deref().unwrap_or(path);
-                    tracing::error!(
-                        file = %path.display(),
-                        kept = %kept.display(),
-                        messages = r.messages,
-                        read_bytes = r.read_bytes,
-                        input_bytes = r.input_bytes,
-                        skipped_records = r.skipped_records,
-                        orphan_messages = r.orphan_messages,
-                        "recovered part of a damaged crashed decision log, the input is kept: {}",
-                        r.stopped_by.as_deref().or(r.skipped_by.as_deref()).unwrap_or("")
-                    )
-                }
-                Ok(r) => {
-                    tracing::info!(
-                        file = %path.display(),
-                        messages = r.messages,
-                        read_bytes = r.read_bytes,
-                        input_bytes = r.input_bytes,
-                        "recovered a crashed decision log: {}",
-                        r.stopped_by.as_deref().unwrap_or("complete")
-                    )
-                }
-                Err(e) => {
-                    tracing::error!(file = %path.display(), "could not recover a crashed decision log: {e}")
-                }
-            }
-        }
         // Before the first file: a disk filled by old logs would refuse it.
         prune(&config, None);
         let counters = Arc::new(Counters::default());
@@ -246,6 +210,16 @@ impl Logger {
             statuses: sc,
         };
 
+        // Started only once the queues exist, so a failed spawn leaves nothing running.
+        let recovery = match crashed {
+            Some(partials) => {
+                let counters = counters.clone();
+                StartupRecovery::spawn(partials, config.simulate_recovery_delay, move || {
+                    counters.recovered_files.store(true, Ordering::Release)
+                })?
+            }
+            None => StartupRecovery::off(),
+        };
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let (stop, counters) = (stop.clone(), counters.clone());
@@ -270,7 +244,7 @@ impl Logger {
         };
         Ok((
             Logger {
-                recovered,
+                recovery,
                 stop,
                 counters,
                 thread: Some(thread),
@@ -279,9 +253,15 @@ impl Logger {
         ))
     }
 
-    /// The crashed `.partial` files found at start and what their recovery kept (or why it failed).
-    pub fn recovered_at_start(&self) -> &[(PathBuf, Result<RecoverReport, String>)] {
-        &self.recovered
+    /// Where the recovery of the crashed `.partial` files found at start stands (it runs beside
+    /// the logger, see [`LoggerConfig::recover_on_start`]): one relaxed look, no wait.
+    pub fn recovery(&self) -> RecoveryState<'_> {
+        self.recovery.state()
+    }
+
+    /// Waits until the start-up recovery is done, then says what it kept (or why it failed).
+    pub fn wait_for_recovery(&mut self) -> RecoveryState<'_> {
+        self.recovery.wait()
     }
 
     /// Current counters.
@@ -297,12 +277,17 @@ impl Logger {
     }
 
     fn stop_and_join(&mut self) -> Result<LogReport, LogError> {
+        self.recovery.request_stop();
         self.stop.store(true, Ordering::Release);
         let Some(thread) = self.thread.take() else {
             return Err(LogError::ThreadPanicked);
         };
         thread.thread().unpark();
-        thread.join().map_err(|_| LogError::ThreadPanicked)?
+        let report = thread.join().map_err(|_| LogError::ThreadPanicked);
+        // A recovery still at work finishes the file it is in (its output is renamed into place
+        // only when complete, so an exit now would leave the partial for the next start too).
+        self.recovery.wait();
+        report?
     }
 }
 
@@ -671,6 +656,9 @@ fn run(
                 } else {
                     flush(sink, consumers, counters);
                 }
+            }
+            if counters.recovered_files.swap(false, Ordering::AcqRel) {
+                prune(config, sink.finished.last().map(PathBuf::as_path));
             }
             // Reopens after a rotation or a lost file, and retries once per interval after a
             // failed write.

@@ -11,7 +11,7 @@ use log_common::*;
 use weaver_log::read::{read_log, LogReadError, ReadOptions};
 use weaver_log::recover::{recover_file, recover_partials};
 use weaver_log::schema::TOPIC_DECISION_RECORD;
-use weaver_log::{LogContext, Logger, LoggerConfig};
+use weaver_log::{LogContext, Logger, LoggerConfig, RecoveryState};
 
 const CHILD_ENV: &str = "WEAVER_LOG_CRASH_CHILD_DIR";
 
@@ -114,9 +114,11 @@ fn killed_writer_loses_at_most_the_last_flush_interval() {
     let py = python_read(std::slice::from_ref(&out));
     assert_eq!(py_count(&py, TOPIC_DECISION_RECORD), n);
 
-    // A logger started in the same directory recovers the partial before its first file.
-    let (logger, _p) = Logger::start(LoggerConfig::new(&dir), LogContext::default()).unwrap();
-    let at_start = logger.recovered_at_start();
+    // A logger started in the same directory recovers the partial (beside its own first file).
+    let (mut logger, _p) = Logger::start(LoggerConfig::new(&dir), LogContext::default()).unwrap();
+    let RecoveryState::Finished(at_start) = logger.wait_for_recovery() else {
+        panic!("the start-up recovery finishes: {:?}", logger.recovery());
+    };
     assert_eq!(at_start.len(), 1);
     assert_eq!(at_start[0].1.as_ref().unwrap().messages, report.messages);
     assert!(!partials[0].exists(), "a recovered partial is removed");

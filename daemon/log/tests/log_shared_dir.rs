@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use log_common::*;
 use weaver_log::read::{read_log, ReadOptions};
-use weaver_log::{LogContext, Logger, LoggerConfig};
+use weaver_log::{LogContext, Logger, LoggerConfig, RecoveryState};
 
 fn config(dir: &std::path::Path) -> LoggerConfig {
     let mut config = LoggerConfig::new(dir);
@@ -44,7 +44,12 @@ fn a_second_logger_leaves_the_live_file_of_the_first_alone() {
     assert_eq!(live.len(), 1, "logger A has its file open: {live:?}");
     std::thread::sleep(Duration::from_millis(50));
 
-    let (b, mut pb) = Logger::start(config(&dir), LogContext::default()).unwrap();
+    let (mut b, mut pb) = Logger::start(config(&dir), LogContext::default()).unwrap();
+    assert_eq!(
+        b.wait_for_recovery(),
+        RecoveryState::Finished(&[]),
+        "logger B found nothing crashed"
+    );
     let now = partials(&dir);
     assert!(
         now.contains(&live[0]),
