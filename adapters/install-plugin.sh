@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Installs the control-loop plugin for C and C++ users:
-#   <prefix>/lib/libweaver_plugin.{so,a}              the adapters crate's cdylib / staticlib
+#   <prefix>/lib/libweaver_plugin.so.<ABI>            the adapters crate's cdylib (its SONAME)
+#   <prefix>/lib/libweaver_plugin.so -> .so.<ABI>     what -lweaver_plugin finds at link time
+#   <prefix>/lib/libweaver_plugin.a                   the staticlib
 #   <prefix>/include/weaver_plugin.{h,hpp}            C ABI and the header-only C++17 wrapper
 #   <prefix>/lib/cmake/weaver_plugin/*.cmake          find_package(weaver_plugin)
 #   <prefix>/lib/pkgconfig/weaver_plugin.pc           pkg-config --cflags --libs weaver_plugin
@@ -37,8 +39,21 @@ PREFIX="$(cd "$PREFIX" && pwd)"
 VERSION="$(sed -n '/^\[workspace.package\]/,/^\[/s/^version *= *"\(.*\)"/\1/p' "$ROOT/Cargo.toml")"
 [ -n "$VERSION" ] || { echo "install-plugin.sh: no workspace version in Cargo.toml" >&2; exit 1; }
 
+# The C ABI version of the header installed beside the library: the library's SONAME carries it
+# (adapters/plugin/build.rs), so a loop built against this header never loads another ABI.
+ABI="$(sed -n 's/^#define WEAVER_PLUGIN_ABI_VERSION \([0-9][0-9]*\)u$/\1/p' "$ROOT/adapters/include/weaver_plugin.h")"
+[ -n "$ABI" ] || { echo "install-plugin.sh: no WEAVER_PLUGIN_ABI_VERSION in weaver_plugin.h" >&2; exit 1; }
+SONAME="libweaver_plugin.so.$ABI"
+# The name as the dynamic string table holds it, NUL-terminated (so .so.1 is not .so.10).
+if ! grep -q -a -P "libweaver_plugin\\.so\\.$ABI\\x00" "$LIB_DIR/libadapters.so"; then
+    echo "install-plugin.sh: $LIB_DIR/libadapters.so has no SONAME $SONAME: built from another version of adapters/include/weaver_plugin.h; rebuild it (cargo build -p adapters --release)" >&2
+    exit 1
+fi
+
 install -d "$PREFIX/lib/cmake/weaver_plugin" "$PREFIX/lib/pkgconfig" "$PREFIX/include"
-install -m 0755 "$LIB_DIR/libadapters.so" "$PREFIX/lib/libweaver_plugin.so"
+install -m 0755 "$LIB_DIR/libadapters.so" "$PREFIX/lib/$SONAME"
+# Replaces the file an install before versioned names left there.
+ln -sfn "$SONAME" "$PREFIX/lib/libweaver_plugin.so"
 install -m 0644 "$LIB_DIR/libadapters.a" "$PREFIX/lib/libweaver_plugin.a"
 install -m 0644 "$ROOT/adapters/include/weaver_plugin.h" "$ROOT/adapters/include/weaver_plugin.hpp" \
     "$PREFIX/include/"
@@ -47,7 +62,7 @@ sed "s|@VERSION@|$VERSION|g" "$ROOT/adapters/cmake/weaver_pluginConfigVersion.cm
     >"$PREFIX/lib/cmake/weaver_plugin/weaver_pluginConfigVersion.cmake"
 sed -e "s|@VERSION@|$VERSION|g" -e "s|@PREFIX@|$PREFIX|g" "$ROOT/adapters/cmake/weaver_plugin.pc.in" \
     >"$PREFIX/lib/pkgconfig/weaver_plugin.pc"
-echo "installed weaver_plugin $VERSION into $PREFIX" >&2
+echo "installed weaver_plugin $VERSION (C ABI $ABI, $SONAME) into $PREFIX" >&2
 # The dynamic loader finds libweaver_plugin.so only through its cache or an rpath.
 case "$PREFIX" in
     /usr | /usr/local)
@@ -55,7 +70,7 @@ case "$PREFIX" in
 esac
 if [ "$RUN_LDCONFIG" = 1 ]; then
     ldconfig
-    echo "ran ldconfig: $PREFIX/lib/libweaver_plugin.so is in the loader cache" >&2
+    echo "ran ldconfig: $PREFIX/lib/$SONAME is in the loader cache" >&2
 else
     cat >&2 <<EOF
 $PREFIX/lib is not in the loader cache: link with an rpath, e.g.

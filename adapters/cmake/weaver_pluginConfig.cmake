@@ -12,9 +12,8 @@ get_filename_component(_weaver_plugin_prefix "${CMAKE_CURRENT_LIST_DIR}/../../..
 if(NOT TARGET weaver_plugin::weaver_plugin)
   add_library(weaver_plugin::weaver_plugin SHARED IMPORTED)
   set_target_properties(weaver_plugin::weaver_plugin PROPERTIES
+    # The link-time name; binaries record the library's SONAME, libweaver_plugin.so.<C ABI>.
     IMPORTED_LOCATION "${_weaver_plugin_prefix}/lib/libweaver_plugin.so"
-    # cargo's cdylib has no SONAME: link it as -lweaver_plugin so binaries record that name.
-    IMPORTED_NO_SONAME TRUE
     INTERFACE_INCLUDE_DIRECTORIES "${_weaver_plugin_prefix}/include")
 endif()
 

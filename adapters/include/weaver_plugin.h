@@ -20,7 +20,9 @@ extern "C" {
 
 /* The C ABI version this header describes; weaver_plugin_abi_version() returns the library's.
  * Raised on an incompatible change only (a function's meaning or signature, a layout other than
- * fields appended to WeaverPluginStats): a loop refuses to run on a library whose value differs. */
+ * fields appended to WeaverPluginStats): a loop refuses to run on a library whose value differs.
+ * It also names the installed shared library, libweaver_plugin.so.<this> (its SONAME), so the
+ * dynamic loader does not start a loop on a library of another ABI in the first place. */
 #define WEAVER_PLUGIN_ABI_VERSION 1u
 
 /* Return values of weaver_plugin_setpoint() (PluginStatus). */

@@ -1,10 +1,11 @@
-//! Builds `examples/sim_loop.c` against the plugin's cdylib, runs it as a separate process (a
-//! simulated 1 kHz loop) and feeds it decisions over iceoryx2 from this test process, in a domain
-//! of its own.
+//! Builds `examples/sim_loop.c` against the plugin as `install-plugin.sh` installs it, runs it as
+//! a separate process (a simulated 1 kHz loop) and feeds it decisions over iceoryx2 from this
+//! test process, in a domain of its own.
 
 // One copy of the helpers (shared-folder lookup, seeded RNG), beside the motion tests.
 #[path = "../../motion/tests/common/mod.rs"]
 mod common;
+mod package_common;
 
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -18,12 +19,6 @@ use weaver_motion::adapter::ChunkView;
 use weaver_motion::command::{CommandModel, JointTargets};
 use weaver_motion::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
 
-/// `target/<profile>` of this build: the test binary lives in `target/<profile>/deps`.
-fn target_profile_dir() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    exe.parent().unwrap().parent().unwrap().to_path_buf()
-}
-
 /// One example process at a time: the loop runs on the real clock, and a compiler or a second
 /// loop beside it on a small machine makes it skip cycles (a slow loop is held).
 fn serial() -> std::sync::MutexGuard<'static, ()> {
@@ -31,33 +26,35 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Compiles the example into a file of its own per `label`: the tests of this binary run in
-/// parallel threads of one process, and each removes its executable when done.
+/// Compiles the example into `<dir>/sim_loop`, a folder of its own per `label`, against the
+/// package installed into `<dir>`: the tests of this binary run in parallel threads of one
+/// process, and each removes its folder when done (see [`remove_example`]).
 fn build_example(label: &str) -> PathBuf {
-    // adapters/: the plugin's public header and examples (beside the crate in adapters/plugin).
-    let crate_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    let lib_dir = target_profile_dir();
-    assert!(
-        lib_dir.join("libadapters.so").exists(),
-        "cdylib not built in {}",
-        lib_dir.display()
-    );
-    let out = std::env::temp_dir().join(format!("weaver_sim_loop_{label}_{}", std::process::id()));
+    let prefix =
+        std::env::temp_dir().join(format!("weaver_sim_loop_{label}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&prefix);
+    package_common::install_plugin(&prefix);
+    let out = prefix.join("sim_loop");
     let status = Command::new("cc")
         .args(["-std=c11", "-Wall", "-Wextra", "-Werror", "-O1"])
-        .arg(crate_dir.join("examples/sim_loop.c"))
+        .arg(package_common::crate_dir().join("examples/sim_loop.c"))
         .arg("-I")
-        .arg(crate_dir.join("include"))
+        .arg(prefix.join("include"))
         .arg("-L")
-        .arg(&lib_dir)
-        .arg(format!("-Wl,-rpath,{}", lib_dir.display()))
-        .args(["-ladapters", "-lm", "-o"])
+        .arg(prefix.join("lib"))
+        .arg(format!("-Wl,-rpath,{}", prefix.join("lib").display()))
+        .args(["-lweaver_plugin", "-lm", "-o"])
         .arg(&out)
         .status()
         .expect("cc runs");
     assert!(status.success(), "compiling sim_loop.c failed");
     common::make_executable(&out);
     out
+}
+
+/// Removes what [`build_example`] made.
+fn remove_example(exe: &std::path::Path) {
+    std::fs::remove_dir_all(exe.parent().unwrap()).ok();
 }
 
 fn decision(seq: u64, traj: &shm_types::SetpointTrajectory) -> Box<PlanDecision> {
@@ -253,7 +250,7 @@ fn c_example_follows_published_trajectories_then_holds() {
         stdout.contains("after reset: status 0, commands the reported position"),
         "{stdout}"
     );
-    std::fs::remove_file(&exe).ok();
+    remove_example(&exe);
 }
 
 #[test]
@@ -286,5 +283,5 @@ fn a_start_outside_the_joint_range_is_not_reported_as_success() {
         summary.contains("final_q=0.000000000,-0.300000000,0.000000000,0.000000000,"),
         "{summary}"
     );
-    std::fs::remove_file(&exe).ok();
+    remove_example(&exe);
 }

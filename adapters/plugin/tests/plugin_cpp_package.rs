@@ -6,6 +6,9 @@
 // The shared test helpers (here: `make_executable`), beside the motion tests.
 #[path = "../../motion/tests/common/mod.rs"]
 mod common;
+mod package_common;
+
+use package_common::{crate_dir, header_abi, target_profile_dir};
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -18,18 +21,6 @@ use shm_types::{PlanDecision, RobotState, WeaverIpc};
 use weaver_motion::adapter::ChunkView;
 use weaver_motion::command::{CommandModel, JointTargets};
 use weaver_motion::smoothing::{CommandedState, SetpointGenerator, SmoothingConfig};
-
-/// adapters/: the plugin's headers, CMake package, install script and examples (beside the crate
-/// in adapters/plugin).
-fn crate_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-/// `target/<profile>` of this build: the test binary lives in `target/<profile>/deps`.
-fn target_profile_dir() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    exe.parent().unwrap().parent().unwrap().to_path_buf()
-}
 
 fn run_ok(cmd: &mut Command, what: &str) -> Output {
     let out = cmd.output().unwrap_or_else(|e| {
@@ -47,20 +38,7 @@ fn run_ok(cmd: &mut Command, what: &str) -> Output {
 
 /// Installs into a fresh prefix from this build's cdylib/staticlib.
 fn install(prefix: &Path) {
-    let lib_dir = target_profile_dir();
-    assert!(
-        lib_dir.join("libadapters.so").exists(),
-        "cdylib not built in {} (tools/test.sh builds it)",
-        lib_dir.display()
-    );
-    let out = run_ok(
-        Command::new(crate_dir().join("install-plugin.sh"))
-            .arg("--prefix")
-            .arg(prefix)
-            .arg("--lib-dir")
-            .arg(&lib_dir),
-        "install-plugin.sh",
-    );
+    let out = package_common::install_plugin(prefix);
     // Not a system prefix: no ldconfig, but how a binary finds the library (the rpath below).
     let said = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -68,7 +46,9 @@ fn install(prefix: &Path) {
             && !said.contains("ldconfig:"),
         "{said}"
     );
+    let soname = format!("lib/libweaver_plugin.so.{}", header_abi());
     for f in [
+        soname.as_str(),
         "lib/libweaver_plugin.so",
         "lib/libweaver_plugin.a",
         "include/weaver_plugin.h",
@@ -189,16 +169,19 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
     let exe = cmake_build(&prefix, &tmp.join("build"));
     let pc_exe = pkg_config_build(&prefix, &tmp);
 
-    // The binaries link the installed library by name, not the build tree's.
-    let ldd = run_ok(Command::new("ldd").arg(&exe), "ldd");
-    let ldd = String::from_utf8_lossy(&ldd.stdout);
-    assert!(
-        ldd.contains(&format!(
-            "{}",
-            prefix.join("lib/libweaver_plugin.so").display()
-        )),
-        "{ldd}"
-    );
+    // Both binaries load the installed library by its versioned name, not the build tree's.
+    let soname = format!("libweaver_plugin.so.{}", header_abi());
+    for exe in [&exe, &pc_exe] {
+        let ldd = run_ok(Command::new("ldd").arg(exe), "ldd");
+        let ldd = String::from_utf8_lossy(&ldd.stdout);
+        assert!(
+            ldd.contains(&format!(
+                "{soname} => {}",
+                prefix.join("lib").join(&soname).display()
+            )),
+            "{ldd}"
+        );
+    }
 
     // The loop opens with Plugin::open_at under a private root, as the shipped deployment does
     // (weaverd.toml [ipc] root); a plugin on the default root would never see this decision.
@@ -371,4 +354,62 @@ fn cmake_and_pkg_config_packages_build_a_cpp_loop_that_follows_decisions() {
     );
     let _ = std::fs::remove_dir_all(&tmp);
     let _ = std::fs::remove_dir_all(&root);
+}
+
+/// Whether the dynamic loader started `exe` (it exits 1 with its usage when given no arguments):
+/// the loader's own refusal to find a library is `Err` with its message.
+fn loader_starts(exe: &Path) -> Result<(), String> {
+    let out = Command::new(exe).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    if stderr.contains("error while loading shared libraries") {
+        return Err(stderr);
+    }
+    assert!(
+        out.status.code() == Some(1) && stderr.starts_with("usage:"),
+        "usage exit expected: {out:?}"
+    );
+    Ok(())
+}
+
+/// The installed shared library is `libweaver_plugin.so.<C ABI>` (its SONAME) with the link-time
+/// name `libweaver_plugin.so` pointing at it: a loop needs only the versioned name to run, and one
+/// built against this ABI does not start on a library of another (rather than calling functions
+/// whose meaning changed on a robot).
+#[test]
+fn the_installed_library_carries_its_c_abi_in_its_name() {
+    let tmp = std::env::temp_dir().join(format!("weaver_soname_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let prefix = tmp.join("prefix");
+    install(&prefix);
+    let lib = prefix.join("lib");
+    let abi = header_abi();
+    let soname = format!("libweaver_plugin.so.{abi}");
+    assert_eq!(
+        std::fs::read_link(lib.join("libweaver_plugin.so")).unwrap(),
+        PathBuf::from(&soname),
+        "the link-time name points at the versioned file"
+    );
+    let exe = pkg_config_build(&prefix, &tmp);
+    loader_starts(&exe).unwrap();
+
+    // Run time needs the SONAME only.
+    std::fs::remove_file(lib.join("libweaver_plugin.so")).unwrap();
+    loader_starts(&exe).unwrap();
+
+    // A library of the next C ABI in its place: the loop does not start.
+    let next = format!("libweaver_plugin.so.{}", abi + 1);
+    std::fs::rename(lib.join(&soname), lib.join(&next)).unwrap();
+    let refused = loader_starts(&exe).unwrap_err();
+    assert!(refused.contains(&soname), "{refused}");
+
+    // Reinstalling over an install that left a plain file under the link-time name (as one
+    // before versioned names did) puts the link back.
+    std::fs::write(lib.join("libweaver_plugin.so"), b"old").unwrap();
+    install(&prefix);
+    assert_eq!(
+        std::fs::read_link(lib.join("libweaver_plugin.so")).unwrap(),
+        PathBuf::from(&soname)
+    );
+    loader_starts(&exe).unwrap();
+    let _ = std::fs::remove_dir_all(&tmp);
 }

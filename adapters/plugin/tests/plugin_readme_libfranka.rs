@@ -1,6 +1,6 @@
 //! The README's libfranka snippet, as written there: extracted from `adapters/README.md`,
 //! compiled with `tests/franka_stub` (libfranka's names and signatures, no robot) against the
-//! plugin's cdylib, and run through a reflex: `control()` at q_a throws, the arm is moved to q_b,
+//! plugin as `install-plugin.sh` installs it, and run through a reflex: `control()` at q_a throws, the arm is moved to q_b,
 //! `control()` is entered again. No daemon: the plugin holds what it measured.
 
 use std::path::{Path, PathBuf};
@@ -8,11 +8,7 @@ use std::process::Command;
 
 use shm_types::WeaverIpc;
 
-/// `target/<profile>` of this build: the test binary lives in `target/<profile>/deps`.
-fn target_profile_dir() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    exe.parent().unwrap().parent().unwrap().to_path_buf()
-}
+mod package_common;
 
 /// The first ```cpp block of the README's `### libfranka` section.
 fn libfranka_snippet() -> String {
@@ -27,13 +23,8 @@ fn libfranka_snippet() -> String {
 
 fn build(dir: &Path) -> PathBuf {
     let tests = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/franka_stub");
-    let include = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../include");
-    let lib_dir = target_profile_dir();
-    assert!(
-        lib_dir.join("libadapters.so").exists(),
-        "cdylib not built in {} (cargo build -p adapters --lib)",
-        lib_dir.display()
-    );
+    let prefix = dir.join("prefix");
+    package_common::install_plugin(&prefix);
     let snippet = dir.join("snippet.cpp");
     std::fs::write(&snippet, libfranka_snippet()).unwrap();
     let exe = dir.join("readme_harness");
@@ -44,11 +35,11 @@ fn build(dir: &Path) -> PathBuf {
         .arg("-I")
         .arg(&tests)
         .arg("-I")
-        .arg(&include)
+        .arg(prefix.join("include"))
         .arg("-L")
-        .arg(&lib_dir)
-        .arg(format!("-Wl,-rpath,{}", lib_dir.display()))
-        .args(["-ladapters", "-o"])
+        .arg(prefix.join("lib"))
+        .arg(format!("-Wl,-rpath,{}", prefix.join("lib").display()))
+        .args(["-lweaver_plugin", "-o"])
         .arg(&exe)
         .output()
         .expect("g++ runs (tools/test.sh installs it)");
