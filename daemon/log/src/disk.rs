@@ -4,7 +4,9 @@
 //! once the session has written that many bytes, every further write fails with `ENOSPC`, as a
 //! full disk does, so the logger's write-failure path (counted loss, the file left `.partial`, the
 //! planner never waiting) runs for real. It is shared by every file of the session: a full disk
-//! stays full across rotations and reopen attempts.
+//! stays full across rotations and reopen attempts. A second budget
+//! (`LoggerConfig::simulate_panic_after_bytes`) makes the write that exceeds it panic instead: a
+//! bug below the MCAP writer, which then unwinds through it mid-record.
 
 use std::fs::File;
 use std::io::{Seek, SeekFrom, Write};
@@ -30,20 +32,37 @@ impl DiskQuota {
     }
 }
 
-/// A log file; with a quota, writes beyond it fail with `ENOSPC` (after a short write of what fits).
+/// A log file; with a quota, writes beyond it fail with `ENOSPC` (after a short write of what
+/// fits); with a panic budget, the write that exceeds it panics.
 pub(crate) struct LogFileWriter {
     file: File,
     quota: Option<DiskQuota>,
+    panic_budget: Option<DiskQuota>,
 }
 
 impl LogFileWriter {
-    pub(crate) fn new(file: File, quota: Option<DiskQuota>) -> Self {
-        Self { file, quota }
+    pub(crate) fn new(
+        file: File,
+        quota: Option<DiskQuota>,
+        panic_budget: Option<DiskQuota>,
+    ) -> Self {
+        Self {
+            file,
+            quota,
+            panic_budget,
+        }
     }
 }
 
 impl Write for LogFileWriter {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if let Some(budget) = &self.panic_budget {
+            if (budget.take(buf.len() as u64) as usize) < buf.len() {
+                panic!(
+                    "simulated fault below the decision log writer (simulate_panic_after_bytes)"
+                );
+            }
+        }
         let Some(quota) = &self.quota else {
             return self.file.write(buf);
         };
@@ -78,13 +97,13 @@ mod tests {
     fn writes_fail_with_enospc_once_the_quota_is_spent() {
         let path = std::env::temp_dir().join(format!("weaver-quota-{}", std::process::id()));
         let quota = DiskQuota::new(10);
-        let mut w = LogFileWriter::new(File::create(&path).unwrap(), Some(quota.clone()));
+        let mut w = LogFileWriter::new(File::create(&path).unwrap(), Some(quota.clone()), None);
         assert_eq!(w.write(b"0123456").unwrap(), 7);
         assert_eq!(w.write(b"789abc").unwrap(), 3, "a short write of what fits");
         let err = w.write(b"x").unwrap_err();
         assert_eq!(err.raw_os_error(), Some(libc::ENOSPC));
         // A second file of the same session finds the disk still full.
-        let mut other = LogFileWriter::new(File::create(&path).unwrap(), Some(quota));
+        let mut other = LogFileWriter::new(File::create(&path).unwrap(), Some(quota), None);
         assert!(other.write_all(b"y").is_err());
         std::fs::remove_file(&path).ok();
     }

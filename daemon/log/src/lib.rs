@@ -140,6 +140,10 @@ pub struct LoggerConfig {
     /// Fault injection for tests (None = off): the logger thread panics when it is handed the
     /// decision with this index (0-based), as a bug in the writer would.
     pub simulate_panic_at_decision: Option<u64>,
+    /// Fault injection for tests (None = off): once the session's files were handed this many
+    /// bytes, the next write into a file panics, below the MCAP writer and so in the middle of
+    /// its work (a chunk being written out), as a bug in the I/O path would.
+    pub simulate_panic_after_bytes: Option<u64>,
     /// At start, recover every `*.mcap.partial` in `dir` (left by a crash) into
     /// `*.recovered.mcap`, on a thread of its own at nice [`RECOVERY_NICE`] while the logger
     /// already writes the new session's files ([`Logger::recovery`]); a partial with damage in
@@ -176,6 +180,7 @@ impl LoggerConfig {
             simulate_write_delay: Duration::ZERO,
             simulate_disk_full_after_bytes: None,
             simulate_panic_at_decision: None,
+            simulate_panic_after_bytes: None,
             simulate_recovery_delay: Duration::ZERO,
         }
     }

@@ -87,6 +87,8 @@ pub(crate) struct FileSink {
     hex: String,
     /// The simulated disk (fault injection), shared by every file of the session.
     quota: Option<DiskQuota>,
+    /// Bytes until a write panics (fault injection), shared by every file of the session.
+    panic_budget: Option<DiskQuota>,
     /// Finished files, oldest first.
     pub(crate) finished: Vec<PathBuf>,
     /// The newest task message, written again at the start of every later file: tasks arrive
@@ -106,6 +108,7 @@ impl FileSink {
         Self {
             session: unique_session(&config.dir, &config.file_prefix, unix_s, std::process::id()),
             quota: config.simulate_disk_full_after_bytes.map(DiskQuota::new),
+            panic_budget: config.simulate_panic_after_bytes.map(DiskQuota::new),
             context,
             next_index: 0,
             decisions_taken: 0,
@@ -157,7 +160,7 @@ impl FileSink {
         let started = write_options(self.config.compression, self.config.chunk_bytes)
             .create(BufWriter::with_capacity(
                 256 * 1024,
-                LogFileWriter::new(file, self.quota.clone()),
+                LogFileWriter::new(file, self.quota.clone(), self.panic_budget.clone()),
             ))
             .map_err(LogError::from)
             .and_then(|mut writer| match self.preamble(&mut writer, index) {
