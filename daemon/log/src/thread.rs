@@ -254,7 +254,7 @@ impl Logger {
     }
 
     /// Where the recovery of the crashed `.partial` files found at start stands (it runs beside
-    /// the logger, see [`LoggerConfig::recover_on_start`]): one relaxed look, no wait.
+    /// the logger, see [`LoggerConfig::recover_on_start`]), without waiting.
     pub fn recovery(&self) -> RecoveryState<'_> {
         self.recovery.state()
     }
