@@ -136,6 +136,7 @@ pub fn fill_record(
     r.advantages = d.advantages;
     r.chunks = b.chunks;
     r.trajectory = d.trajectory;
+    r.motion = info.motion;
     if let Some((job, result)) = info.computed {
         let frames = (r.n_frames as usize).min(result.scored_frames.max(r.n_frames as usize));
         r.history_actions[..nh * ACTION_DIM]

@@ -504,12 +504,20 @@ fn an_unplannable_choice_is_counted_and_not_recorded_as_executed() {
             k as u64 + 1
         );
         assert_eq!(status.decisions_self_refused, 0, "the hold itself is valid");
-        // The log keeps the model's choice beside the hold, for replay to check.
+        // The log keeps the model's choice beside the hold, for replay to check, and says the
+        // trajectory is a hold (this executor keeps no report: the kind alone).
         assert_eq!(
             records.choices.last(),
             Some(&(DecisionReason::FallbackUnplannable as u32, reason as u32, 2)),
             "{reason:?}"
         );
+        let motion = records.motions.last().unwrap();
+        assert_eq!(
+            motion.kind,
+            weaver_log::record::motion_kind::HOLD,
+            "{motion:?}"
+        );
+        assert_eq!(motion.targets_used, 0);
     }
     assert_eq!(outbox.executor.holds, 2);
 

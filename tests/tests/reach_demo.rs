@@ -13,7 +13,7 @@ use tests::{program, scratch_dir};
 use tools::reach::demo::{CONTROL_STEP_NS, DEFAULT_TIME_SCALE};
 use tools::reach::robot::{control_step_sample, TRACKING_TOLERANCE_RAD};
 use weaver_log::read::ReadOptions;
-use weaver_log::record::DecisionRecord;
+use weaver_log::record::{motion_kind, DecisionRecord};
 
 const EPISODES: &str = "3";
 const SEED: &str = "1000";
@@ -116,6 +116,27 @@ fn check_setpoints_followed(outcomes: &[serde_json::Value], log: &Path) {
                     &t.position(due)[..7]
                 );
             }
+            // The setpoint planner's report, logged beside the trajectory, agrees with it: a
+            // chunk, kept whole enough for the steps the arm executed, no brake, and the joints
+            // at rest from the sample it names on.
+            let m = &r.motion;
+            assert_eq!(
+                m.kind,
+                motion_kind::CHUNK,
+                "trial {trial} decision {i}: {m:?}"
+            );
+            assert!(
+                m.targets_used as usize >= steps,
+                "trial {trial} decision {i}: {m:?}"
+            );
+            assert_eq!(m.braked, 0, "trial {trial} decision {i}: {m:?}");
+            let rest = m.joints_at_rest_sample as usize;
+            assert!(rest > 0 && rest < t.n_samples as usize, "{m:?}");
+            assert!(
+                (rest..t.n_samples as usize).all(|k| t.velocity(k)[..7].iter().all(|v| *v == 0.0))
+                    && t.velocity(rest - 1)[..7].iter().any(|v| *v != 0.0),
+                "trial {trial} decision {i}: the joints come to rest at sample {rest}"
+            );
             let gap = d["max_gap_rad"].as_f64().unwrap();
             assert!(
                 gap <= TRACKING_TOLERANCE_RAD,

@@ -64,6 +64,11 @@ fn decision(r: &mut DecisionRecord, i: u64, late: bool) {
     r.task_seq = 1;
     r.model_id = MODEL;
     r.noise_seed = i * 31;
+    r.motion.kind = weaver_log::record::motion_kind::CHUNK;
+    r.motion.targets_used = 15 - (i % 3) as u32;
+    r.motion.targets_dropped = (i % 3) as u32;
+    r.motion.braked = i.is_multiple_of(5) as u32;
+    r.motion.activation_pushed_ns = i * 250_000;
 }
 
 fn frame(seq: u64) -> Box<LatentFrame> {
@@ -179,6 +184,21 @@ fn decisions_export_has_one_row_per_record() {
         "every row has every column"
     );
     assert!(lines[1].contains(",best,2,0,"), "{}", lines[1]);
+    // Decision 5's motion: 13 targets used, 2 dropped, braked, activation pushed 1.25 ms.
+    let header: Vec<&str> = lines[0].split(',').collect();
+    let row5: Vec<&str> = lines[5].split(',').collect();
+    let col = |name: &str| row5[header.iter().position(|h| *h == name).unwrap()];
+    assert_eq!(
+        [
+            col("batch_seq"),
+            col("motion"),
+            col("targets_used"),
+            col("targets_dropped"),
+            col("braked")
+        ],
+        ["5", "chunk", "13", "2", "1"]
+    );
+    assert_eq!(col("activation_pushed_ms").parse::<f64>().unwrap(), 1.25);
 
     let out = dir.join("d.jsonl");
     assert!(
@@ -199,6 +219,9 @@ fn decisions_export_has_one_row_per_record() {
         "decision 96 missed its deadline"
     );
     assert_eq!(rows[DECISIONS as usize]["late"], true);
+    assert_eq!(rows[4]["motion"], "chunk");
+    assert_eq!(rows[4]["targets_dropped"], 2);
+    assert_eq!(rows[4]["braked"], true);
 }
 
 #[test]

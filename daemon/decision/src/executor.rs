@@ -10,12 +10,14 @@ use shm_types::limits::{ARM_JOINTS, MAX_CANDIDATES, MAX_CHUNK_STEPS, STATE_DIM};
 use shm_types::{CandidateBatch, SetpointTrajectory};
 use weaver_limits::limits::PlanningLimits;
 use weaver_limits::safety::TrajectoryLimits;
+use weaver_log::record::motion_kind;
+use weaver_log::MotionRecord;
 use weaver_motion::adapter::{
     ActionAdapter, AdapterError, AdapterOutput, ChunkView, RawState, STEPS_PER_FRAME,
 };
 use weaver_motion::command::{CommandConfig, CommandMode};
 use weaver_motion::planner::SetpointPlanner;
-use weaver_motion::smoothing::{SmoothingConfig, SmoothingError};
+use weaver_motion::smoothing::{SmoothingConfig, SmoothingError, SmoothingReport};
 
 use crate::layout::ADAPTER_FRAMES;
 
@@ -241,6 +243,14 @@ pub trait ChunkExecutor {
         out: &mut SetpointTrajectory,
     ) -> Result<usize, ExecuteError>;
 
+    /// What the setpoint planner reported for the trajectory of the last [`Self::trajectory`]
+    /// or [`Self::hold`] call, as the decision log records it; `None` when that call planned
+    /// nothing (it failed) or this executor keeps no report (the caller then records the kind
+    /// and the targets it knows).
+    fn last_motion(&self) -> Option<MotionRecord> {
+        None
+    }
+
     /// How frames relate to this executor's trajectories (fixed for its life).
     fn execution_clock(&self) -> ExecutionClock {
         ExecutionClock::default()
@@ -296,6 +306,28 @@ pub struct AdapterExecutor {
     setpoints: SetpointPlanner,
     /// `[adapter] simulated_clock`: see [`ExecutionClock::lockstep`].
     lockstep: bool,
+    /// The report of the last trajectory planned ([`ChunkExecutor::last_motion`]).
+    last_motion: Option<MotionRecord>,
+}
+
+/// A setpoint planner's report as the decision log records it.
+pub fn motion_record(kind: u32, r: &SmoothingReport) -> MotionRecord {
+    MotionRecord {
+        activation_pushed_ns: r.activation_pushed_ns,
+        kind,
+        targets_used: r.targets_used as u32,
+        targets_dropped: r.targets_dropped as u32,
+        segments_replanned: r.segments_replanned as u32,
+        validator_retries: r.validator_retries as u32,
+        braked: r.braked as u32,
+        joints_at_rest_sample: r.joints_at_rest_sample as u32,
+        gripper_at_target: r.gripper_at_target as u32,
+        position_clamped: r.guard.position_clamped,
+        velocity_clamped: r.guard.velocity_clamped,
+        acceleration_flagged: r.guard.acceleration_flagged,
+        jerk_flagged: r.guard.jerk_flagged,
+        reserved: [0; 2],
+    }
 }
 
 impl AdapterExecutor {
@@ -306,6 +338,7 @@ impl AdapterExecutor {
             follow_adapter,
             setpoints,
             lockstep: false,
+            last_motion: None,
         }
     }
 
@@ -425,6 +458,7 @@ impl ChunkExecutor for AdapterExecutor {
         // independently, so this is what converting all B gave for it, at 1/B of the cost on
         // the I/O thread.
         let one = one_candidate(batch, candidate)?;
+        self.last_motion = None;
         if self.follow_adapter {
             self.convert(one, start_state)?;
         }
@@ -441,7 +475,12 @@ impl ChunkExecutor for AdapterExecutor {
                 n_targets: report.targets_dropped,
             });
         }
+        self.last_motion = Some(motion_record(motion_kind::CHUNK, &report));
         Ok(report.targets_used)
+    }
+
+    fn last_motion(&self) -> Option<MotionRecord> {
+        self.last_motion
     }
 
     fn execution_clock(&self) -> ExecutionClock {
@@ -464,7 +503,12 @@ impl ChunkExecutor for AdapterExecutor {
         out: &mut SetpointTrajectory,
     ) {
         let at_rest = measured(start_state);
-        if self.setpoints.hold(activation_ns, &at_rest, out).is_err() {
+        let planned = self.setpoints.hold(activation_ns, &at_rest, out);
+        self.last_motion = planned
+            .as_ref()
+            .ok()
+            .map(|r| motion_record(motion_kind::HOLD, r));
+        if planned.is_err() {
             // Cannot plan even a stop (inconsistent state): a single sample at the commanded (or
             // measured) position; the plugin holds it.
             let q = self

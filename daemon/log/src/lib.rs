@@ -23,10 +23,12 @@
 //! * every file after the first starts with the session's newest task and (with `log_frames`)
 //!   the last `memory_window_frames` frames, so its decisions replay from it alone;
 //! * channels — JSON (schema encoding `jsonschema`, message encoding `json`):
-//!   `/planner/decision` (summary per decision), `/robot/state`, `/planner/status`, `/log/stats`;
+//!   `/planner/decision` (summary per decision, with the setpoint planner's `motion` report),
+//!   `/robot/state`, `/planner/status`, `/log/stats`;
 //!   raw (schema and message encoding `weaver.raw.v1`: the message is the little-endian `repr(C)`
 //!   bytes of the struct the schema names, schema data is a text with name, size and layout source):
-//!   `/planner/decision_record` = [`DecisionRecord`] v1, `/camera/latents` =
+//!   `/planner/decision_record` = [`DecisionRecord`] v4 (v3 files still read, their
+//!   [`MotionRecord`] all zero), `/camera/latents` =
 //!   `shm_types::LatentFrame` v1 (only with `log_frames`), `/planner/task` = `shm_types::TaskEmbedding` v1;
 //! * log time = the record's own CLOCK_MONOTONIC stamp (decision: published, else compute end,
 //!   else received), so plots line up with the daemon's clock.
@@ -55,7 +57,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
 
-pub use record::{DecisionRecord, MAX_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
+pub use record::{DecisionRecord, MotionRecord, MAX_FRAMES, MAX_HISTORY_FRAMES, MAX_MEMORY_FRAMES};
 pub use ring::RecordSink;
 pub use shm_types::wire::{boxed_from_bytes, boxed_zeroed, bytes_of, PlainData};
 pub use startup::{RecoveryOutcome, RecoveryState, RECOVERY_NICE, RECOVERY_THREAD_NAME};

@@ -18,7 +18,7 @@ use super::record::{DecisionRecord, RecordError};
 use super::schema::{
     TOPIC_DECISION_RECORD, TOPIC_LATENTS, TOPIC_LOG_STATS, TOPIC_STATUS, TOPIC_TASK,
 };
-use shm_types::wire::{boxed_from_bytes, copy_from_bytes};
+use shm_types::wire::{boxed_from_bytes, boxed_zeroed};
 
 /// Largest record the reader accepts [bytes]: far above any record we write, low enough that a
 /// corrupted length field cannot make the reader allocate the machine's memory.
@@ -335,12 +335,13 @@ fn decode_message(state: &mut Decoding<'_>, topic: &str, data: &[u8]) -> Result<
             let wrong_size = |n| size_error(topic, size_of::<DecisionRecord>(), n);
             match &mut state.decisions {
                 Decisions::Keep => {
-                    let record = boxed_from_bytes::<DecisionRecord>(data).map_err(wrong_size)?;
+                    let mut record = boxed_zeroed::<DecisionRecord>();
+                    record.copy_from_file_bytes(data).map_err(wrong_size)?;
                     record.validate().map_err(invalid)?;
                     file.decisions.push(record);
                 }
                 Decisions::Stream { scratch, visit } => {
-                    copy_from_bytes(&mut **scratch, data).map_err(wrong_size)?;
+                    scratch.copy_from_file_bytes(data).map_err(wrong_size)?;
                     scratch.validate().map_err(invalid)?;
                     visit(scratch);
                 }

@@ -10,9 +10,75 @@ use shm_types::{DecisionReason, SetpointTrajectory};
 
 use shm_types::wire::PlainData;
 
-/// Layout version of [`DecisionRecord`]; the MCAP schema names it (`weaver.DecisionRecord.v3`; v2 added
-/// `trial_id` and `action_alignment`, v3 `model_reason` and `model_chosen_index`).
-pub const DECISION_RECORD_VERSION: u32 = 3;
+/// Layout version of [`DecisionRecord`]; the MCAP schema names it (`weaver.DecisionRecord.v4`; v2 added
+/// `trial_id` and `action_alignment`, v3 `model_reason` and `model_chosen_index`, v4 appended
+/// [`MotionRecord`]). v3 records are still read: their bytes are v4's without the motion block,
+/// which reads as all zero ([`MotionRecord::kind`] [`motion_kind::NOT_RECORDED`]).
+pub const DECISION_RECORD_VERSION: u32 = 4;
+
+/// The version before [`DECISION_RECORD_VERSION`], which the reader still takes.
+pub const DECISION_RECORD_VERSION_V3: u32 = 3;
+
+/// What [`MotionRecord::kind`] says the trajectory is.
+pub mod motion_kind {
+    /// No trajectory was planned (a decision without setpoints: no robot state yet, a replayed
+    /// batch), or the record is v3.
+    pub const NOT_RECORDED: u32 = 0;
+    /// The chosen candidate's chunk, as much of it as the limits allowed.
+    pub const CHUNK: u32 = 1;
+    /// A hold (a fallback, or a chunk that could not be planned): the commanded motion brought
+    /// to rest.
+    pub const HOLD: u32 = 2;
+
+    /// Stable name of a code, `"unknown"` for anything else.
+    pub fn name(code: u32) -> &'static str {
+        match code {
+            NOT_RECORDED => "not_recorded",
+            CHUNK => "chunk",
+            HOLD => "hold",
+            _ => "unknown",
+        }
+    }
+}
+
+/// What the setpoint planner reported for a decision's trajectory (v4): how much of the chosen
+/// chunk the arm executes, what shortened it, and what the limit guard changed. An audit reads
+/// here why the arm stopped short of a chunk, not only that it did.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MotionRecord {
+    /// How far the activation was moved past the earliest one asked for [ns]: onto the previous
+    /// trajectory's sample grid, and on to where that motion can still stop inside the limits.
+    pub activation_pushed_ns: u64,
+    /// See [`motion_kind`].
+    pub kind: u32,
+    /// Control-step targets of the chunk the trajectory executes.
+    pub targets_used: u32,
+    /// Trailing targets dropped so that the trajectory comes to rest within its sample capacity.
+    pub targets_dropped: u32,
+    /// Segments re-planned with zero target velocity after the first plan failed.
+    pub segments_replanned: u32,
+    /// Attempts the trajectory validator refused before this one (each with fewer targets).
+    pub validator_retries: u32,
+    /// 1 if a velocity-interface brake replaced the rest of the targets.
+    pub braked: u32,
+    /// Sample at which the joints reach rest.
+    pub joints_at_rest_sample: u32,
+    /// 1 if the gripper reaches its last commanded closedness inside the trajectory.
+    pub gripper_at_target: u32,
+    /// Limit-guard findings: joint positions clamped into their range.
+    pub position_clamped: u32,
+    /// Joint velocities clamped to their bound.
+    pub velocity_clamped: u32,
+    /// Joint accelerations beyond their bound (flagged only).
+    pub acceleration_flagged: u32,
+    /// Joint jerks beyond their bound (flagged only).
+    pub jerk_flagged: u32,
+    /// Always 0 (keeps the struct a multiple of 8 bytes without padding).
+    pub reserved: [u32; 2],
+}
+
+const _: () = assert!(core::mem::size_of::<MotionRecord>() == 8 + 14 * 4);
 
 /// Scored frames per candidate capacity: history frames n_h plus imagined frames h.
 pub const MAX_FRAMES: usize = 16;
@@ -80,7 +146,8 @@ pub mod alignment {
 /// One planner decision (published or late), with its inputs referenced by sequence number and
 /// its outputs copied in full.
 ///
-/// Field groups are ordered u64 → u32 → bytes → f32 arrays → trajectory, and every array length
+/// Field groups are ordered u64 → u32 → bytes → f32 arrays → trajectory, then the v4 motion
+/// block (appended, so a v3 record's bytes are this layout's prefix), and every array length
 /// keeps 8-byte alignment, so the struct has no padding (asserted below) and its bytes are a
 /// stable file format.
 #[repr(C)]
@@ -171,6 +238,8 @@ pub struct DecisionRecord {
     pub chunks: [f32; MAX_CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM],
     /// The setpoints sent with the decision.
     pub trajectory: SetpointTrajectory,
+    /// What the setpoint planner reported for [`Self::trajectory`] (v4).
+    pub motion: MotionRecord,
 }
 
 /// Sum of the field sizes; equal to `size_of` exactly when there is no padding.
@@ -184,10 +253,17 @@ const DECISION_RECORD_FIELD_BYTES: usize = 12 * 8
         + MAX_CANDIDATES * MAX_FRAMES * ACTION_DIM
         + MAX_CANDIDATES * MAX_CHUNK_STEPS * ACTION_DIM)
         * 4
-    + core::mem::size_of::<SetpointTrajectory>();
+    + core::mem::size_of::<SetpointTrajectory>()
+    + core::mem::size_of::<MotionRecord>();
 
 /// Bytes of one [`DecisionRecord`] on the wire and in the file.
 pub const DECISION_RECORD_BYTES: usize = core::mem::size_of::<DecisionRecord>();
+
+/// Bytes of a v3 record: the v4 layout up to, not including, [`DecisionRecord::motion`].
+pub const DECISION_RECORD_V3_BYTES: usize =
+    DECISION_RECORD_BYTES - core::mem::size_of::<MotionRecord>();
+
+const _: () = assert!(core::mem::offset_of!(DecisionRecord, motion) == DECISION_RECORD_V3_BYTES);
 
 const _: () = assert!(DECISION_RECORD_BYTES == DECISION_RECORD_FIELD_BYTES);
 const _: () = assert!(core::mem::align_of::<DecisionRecord>() == 8);
@@ -198,7 +274,9 @@ unsafe impl PlainData for DecisionRecord {}
 /// A record read back from a file violates its own counts.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum RecordError {
-    #[error("decision record version {found}, this build reads {DECISION_RECORD_VERSION}")]
+    #[error(
+        "decision record version {found}, this build reads {DECISION_RECORD_VERSION_V3} and {DECISION_RECORD_VERSION}"
+    )]
     Version { found: u32 },
     #[error("decision record field {field} = {value} exceeds its capacity {capacity}")]
     Count {
@@ -219,6 +297,34 @@ impl DecisionRecord {
     /// Flat index of `(candidate, frame, channel)` in [`Self::wm_actions`].
     pub const fn wm_action_index(candidate: usize, frame: usize, channel: usize) -> usize {
         (candidate * MAX_FRAMES + frame) * ACTION_DIM + channel
+    }
+
+    /// Fills `self` from a record's bytes as a file holds them: the v4 layout, or a v3 record
+    /// (v4 without the motion block, which then reads as zero). `Err(len)` for any other
+    /// length, or for a payload of v3's length whose version field is not 3.
+    pub fn copy_from_file_bytes(&mut self, bytes: &[u8]) -> Result<(), usize> {
+        match bytes.len() {
+            DECISION_RECORD_BYTES => shm_types::wire::copy_from_bytes(self, bytes),
+            DECISION_RECORD_V3_BYTES => {
+                // SAFETY: any bit pattern is a valid record (PlainData); v3's bytes are v4's
+                // prefix up to `motion` (offset asserted above), so each lands in the field it was
+                // written from; copied as bytes, so the source need not be aligned.
+                unsafe {
+                    core::ptr::copy_nonoverlapping(
+                        bytes.as_ptr(),
+                        self as *mut Self as *mut u8,
+                        DECISION_RECORD_V3_BYTES,
+                    )
+                };
+                self.motion = MotionRecord::default();
+                if self.version == DECISION_RECORD_VERSION_V3 {
+                    Ok(())
+                } else {
+                    Err(bytes.len())
+                }
+            }
+            n => Err(n),
+        }
     }
 
     /// Resets to the all-zero record with the current version: the state a planner starts filling.
@@ -284,9 +390,18 @@ impl DecisionRecord {
     /// Checks every count against its capacity and the enum codes, so later indexing cannot go out
     /// of range. Call on every record read from a file.
     pub fn validate(&self) -> Result<(), RecordError> {
-        if self.version != DECISION_RECORD_VERSION {
-            return Err(RecordError::Version {
-                found: self.version,
+        let motion_absent = self.motion == MotionRecord::default();
+        match self.version {
+            DECISION_RECORD_VERSION => {}
+            // Read from a shorter payload: the motion block was zero-filled by the reader.
+            DECISION_RECORD_VERSION_V3 if motion_absent => {}
+            found => return Err(RecordError::Version { found }),
+        }
+        if motion_kind::name(self.motion.kind) == "unknown" {
+            return Err(RecordError::Count {
+                field: "motion.kind",
+                value: u64::from(self.motion.kind),
+                capacity: u64::from(motion_kind::HOLD),
             });
         }
         if self.reason().is_none() {

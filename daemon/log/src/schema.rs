@@ -10,7 +10,7 @@
 use serde::Serialize;
 use shm_types::{DaemonState, DecisionReason, LogState, RobotState, Status};
 
-use super::record::{schedule, DecisionRecord, DECISION_RECORD_BYTES};
+use super::record::{motion_kind, schedule, DecisionRecord, MotionRecord, DECISION_RECORD_BYTES};
 
 /// Message (and schema) encoding of raw struct channels.
 pub const RAW_ENCODING: &str = "weaver.raw.v1";
@@ -48,7 +48,7 @@ pub fn raw_schema_text(schema: &RawSchema) -> String {
 }
 
 pub const RAW_DECISION: RawSchema = RawSchema {
-    name: "weaver.DecisionRecord.v3",
+    name: "weaver.DecisionRecord.v4",
     size: DECISION_RECORD_BYTES,
     doc: "layout: weaver_log::record::DecisionRecord (weaver daemon crate)",
 };
@@ -96,7 +96,27 @@ pub const DECISION_JSON_SCHEMA: &str = r#"{
     "trial_id": {"type": "integer", "description": "trial (episode) of the context frames, 0 = unmarked"},
     "action_alignment": {"type": "string", "description": "action-slot convention: reference | training"},
     "model_id": {"type": "string", "description": "hex SHA-256 of weights and config"},
-    "setpoint_samples": {"type": "integer"}
+    "setpoint_samples": {"type": "integer"},
+    "motion": {
+      "type": "object",
+      "description": "what the setpoint planner reported for the trajectory (record v4; kind not_recorded in a v3 record or without setpoints)",
+      "properties": {
+        "kind": {"type": "string", "description": "not_recorded | chunk | hold"},
+        "activation_pushed_ms": {"type": "number", "description": "activation moved past the earliest asked for, onto the grid and to a stoppable point [ms]"},
+        "targets_used": {"type": "integer", "description": "control-step targets of the chunk executed"},
+        "targets_dropped": {"type": "integer", "description": "trailing targets dropped to come to rest within the trajectory"},
+        "segments_replanned": {"type": "integer"},
+        "validator_retries": {"type": "integer"},
+        "braked": {"type": "boolean", "description": "a velocity-interface brake replaced the rest of the targets"},
+        "joints_at_rest_sample": {"type": "integer"},
+        "gripper_at_target": {"type": "boolean"},
+        "position_clamped": {"type": "integer"},
+        "velocity_clamped": {"type": "integer"},
+        "acceleration_flagged": {"type": "integer"},
+        "jerk_flagged": {"type": "integer"}
+      },
+      "required": ["kind", "targets_used", "targets_dropped", "braked"]
+    }
   },
   "required": ["batch_seq", "reason", "chosen_index", "late", "advantages"]
 }"#;
@@ -215,6 +235,7 @@ struct DecisionJson<'a> {
     action_alignment: &'static str,
     model_id: &'a str,
     setpoint_samples: u32,
+    motion: MotionJson,
 }
 
 /// Lower-case hex of `bytes` into `out` (reused buffer).
@@ -223,6 +244,43 @@ pub fn hex_into(bytes: &[u8], out: &mut String) {
     out.clear();
     for b in bytes {
         let _ = write!(out, "{b:02x}");
+    }
+}
+
+#[derive(Serialize)]
+struct MotionJson {
+    kind: &'static str,
+    activation_pushed_ms: f64,
+    targets_used: u32,
+    targets_dropped: u32,
+    segments_replanned: u32,
+    validator_retries: u32,
+    braked: bool,
+    joints_at_rest_sample: u32,
+    gripper_at_target: bool,
+    position_clamped: u32,
+    velocity_clamped: u32,
+    acceleration_flagged: u32,
+    jerk_flagged: u32,
+}
+
+impl MotionJson {
+    fn of(m: &MotionRecord) -> Self {
+        Self {
+            kind: motion_kind::name(m.kind),
+            activation_pushed_ms: ms(m.activation_pushed_ns),
+            targets_used: m.targets_used,
+            targets_dropped: m.targets_dropped,
+            segments_replanned: m.segments_replanned,
+            validator_retries: m.validator_retries,
+            braked: m.braked != 0,
+            joints_at_rest_sample: m.joints_at_rest_sample,
+            gripper_at_target: m.gripper_at_target != 0,
+            position_clamped: m.position_clamped,
+            velocity_clamped: m.velocity_clamped,
+            acceleration_flagged: m.acceleration_flagged,
+            jerk_flagged: m.jerk_flagged,
+        }
     }
 }
 
@@ -265,6 +323,7 @@ pub fn decision_json(record: &DecisionRecord, hex: &mut String, out: &mut Vec<u8
         action_alignment: super::record::alignment::name(record.action_alignment),
         model_id: hex,
         setpoint_samples: record.trajectory.n_samples,
+        motion: MotionJson::of(&record.motion),
     };
     out.clear();
     // Serialising plain numbers and strings into a Vec cannot fail.

@@ -41,6 +41,9 @@ pub struct DecisionInfo<'a> {
     /// or its deadline fallback); `None`: no job was staged, the current ones apply. A task or
     /// a trial can change while the job computes, so the record must not take the newest.
     pub staged: Option<StagedContext>,
+    /// What the setpoint planner reported for `decision.trajectory` (kind `NOT_RECORDED` when
+    /// it carries no setpoints).
+    pub motion: weaver_log::MotionRecord,
 }
 
 /// A decision's reason and candidate as the planner chose them, before the executor.

@@ -16,6 +16,8 @@ use super::scheduler::{decision_seed, PublishReserve};
 use super::self_check::{JoinBase, Replan, SelfCheck};
 use weaver_decision::executor::{ChunkExecutor, ExecuteError};
 use weaver_decision::layout::ADAPTER_FRAMES;
+use weaver_log::record::motion_kind;
+use weaver_log::MotionRecord;
 
 pub use super::answer::{
     Answer, BuiltChoice, DecisionContext, DecisionInfo, DecisionObserver, DecisionSink,
@@ -81,6 +83,8 @@ pub struct Outbox<E: ChunkExecutor> {
     /// Unplannable-candidate lines (a limit of their own: a start the smoother
     /// cannot plan from makes every decision unplannable).
     unplannable_logged: LogLimit,
+    /// What the setpoint planner reported for `decision`'s trajectory, for the log.
+    motion: MotionRecord,
 }
 
 impl<E: ChunkExecutor> Outbox<E> {
@@ -107,7 +111,16 @@ impl<E: ChunkExecutor> Outbox<E> {
             rejoin: RejoinLog::default(),
             self_refusal_logged: LogLimit::default(),
             unplannable_logged: LogLimit::default(),
+            motion: MotionRecord::default(),
         }
+    }
+
+    /// The record of a hold the executor just planned: its report, or the kind alone.
+    fn held_motion(&self) -> MotionRecord {
+        self.executor.last_motion().unwrap_or(MotionRecord {
+            kind: motion_kind::HOLD,
+            ..MotionRecord::default()
+        })
     }
 
     /// A validated robot state: when the plugin refused the trajectory we chain onto and executes
@@ -159,6 +172,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         reason: DecisionReason,
         chosen: usize,
     ) {
+        self.motion = MotionRecord::default();
         let d = &mut *self.decision;
         // The executor overwrites the samples it uses; n_samples bounds what is valid.
         d.trajectory.n_samples = 0;
@@ -278,9 +292,17 @@ impl<E: ChunkExecutor> Outbox<E> {
                     .executor
                     .trajectory(batch, chosen, &s, activation_ns, &mut d.trajectory)
                 {
-                    Ok(steps) => control_steps = steps,
+                    Ok(steps) => {
+                        control_steps = steps;
+                        self.motion = self.executor.last_motion().unwrap_or(MotionRecord {
+                            kind: motion_kind::CHUNK,
+                            targets_used: steps as u32,
+                            ..MotionRecord::default()
+                        });
+                    }
                     Err(e) => {
                         self.executor.hold(&s, activation_ns, &mut d.trajectory);
+                        self.motion = self.held_motion();
                         self.unplannable(&e, status);
                         executed = false;
                     }
@@ -353,6 +375,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             Some(s) => {
                 self.executor
                     .hold(&s, activation_ns, &mut self.decision.trajectory);
+                self.motion = self.held_motion();
                 self.executor_fresh = false;
             }
             None => self.decision.trajectory.n_samples = 0,
@@ -418,6 +441,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             history_frame_seqs: provenance.history_frame_seqs,
             late: true,
             staged: provenance.staged,
+            motion: self.motion,
         });
     }
 
@@ -486,6 +510,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             history_frame_seqs: provenance.history_frame_seqs,
             late: false,
             staged: provenance.staged,
+            motion: self.motion,
         });
         outcome
     }
@@ -525,6 +550,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         }
         d.chosen_index = 0;
         d.trajectory.n_samples = 0;
+        self.motion = MotionRecord::default();
         let Some(start) = start_state.map(|s| self.check.rest_state().unwrap_or(s)) else {
             return;
         };
@@ -534,6 +560,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             self.executor.forget_previous();
             self.executor_fresh = true;
         } else {
+            self.motion = self.held_motion();
             self.executor_fresh = false;
         }
     }

@@ -225,11 +225,14 @@ pub struct Records {
     pub staged: Vec<Option<daemon::planner::outbox::StagedContext>>,
     /// (published reason, built reason, built candidate) of every record, in order.
     pub choices: Vec<(u32, u32, u32)>,
+    /// `DecisionInfo::motion` of every record, in order.
+    pub motions: Vec<weaver_log::MotionRecord>,
 }
 
 impl DecisionObserver for Records {
     fn on_decision(&mut self, info: &DecisionInfo<'_>) {
         self.staged.push(info.staged);
+        self.motions.push(info.motion);
         self.choices.push((
             info.decision.reason,
             info.built.reason,

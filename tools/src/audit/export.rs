@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use shm_types::DecisionReason;
 use weaver_log::read::{stream_log, ReadOptions};
-use weaver_log::record::schedule;
+use weaver_log::record::{motion_kind, schedule};
 use weaver_log::DecisionRecord;
 
 use super::AuditError;
@@ -19,7 +19,8 @@ pub enum Format {
 
 const CSV_HEADER: &str = "file_index,batch_seq,frame_seq,reason,chosen_index,late,n_candidates,evaluated_candidates,\
 deadline_ns,received_ns,compute_start_ns,compute_end_ns,published_ns,latency_ms,slack_ms,chosen_advantage,\
-advantage_margin,denoise_steps,horizon_frames,stagger_width,schedule,noise_seed,advantages";
+advantage_margin,denoise_steps,horizon_frames,stagger_width,schedule,noise_seed,motion,targets_used,\
+targets_dropped,braked,activation_pushed_ms,advantages";
 
 fn opt<T: std::fmt::Display>(v: Option<T>) -> String {
     v.map_or(String::new(), |v| v.to_string())
@@ -49,6 +50,11 @@ fn row(file_index: usize, r: &DecisionRecord) -> serde_json::Value {
         "stagger_width": r.stagger_width,
         "schedule": schedule::name(r.schedule),
         "noise_seed": r.noise_seed,
+        "motion": motion_kind::name(r.motion.kind),
+        "targets_used": r.motion.targets_used,
+        "targets_dropped": r.motion.targets_dropped,
+        "braked": r.motion.braked != 0,
+        "activation_pushed_ms": r.motion.activation_pushed_ns as f64 * 1e-6,
         "advantages": r.advantages(),
     })
 }
@@ -96,7 +102,7 @@ fn write_row(
             let advantages: Vec<String> = r.advantages().iter().map(|a| a.to_string()).collect();
             writeln!(
                 out,
-                "{i},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                "{i},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 r.batch_seq,
                 r.frame_seq,
                 r.reason().map_or("unknown", DecisionReason::name),
@@ -118,6 +124,11 @@ fn write_row(
                 r.stagger_width,
                 schedule::name(r.schedule),
                 r.noise_seed,
+                motion_kind::name(r.motion.kind),
+                r.motion.targets_used,
+                r.motion.targets_dropped,
+                r.motion.braked,
+                r.motion.activation_pushed_ns as f64 * 1e-6,
                 // Semicolons keep the list in one CSV field without quoting.
                 advantages.join(";"),
             )

@@ -67,6 +67,25 @@ pub fn fill_decision(r: &mut DecisionRecord, seq: u64) {
     for k in 0..800 {
         r.trajectory.positions[k] = k as f64 * 1e-3 + seq as f64;
     }
+    fill_motion(r, seq);
+}
+
+/// The v4 motion block of [`fill_decision`], every field depending on `seq`.
+pub fn fill_motion(r: &mut DecisionRecord, seq: u64) {
+    let m = &mut r.motion;
+    m.activation_pushed_ns = seq * 1_000 + 17;
+    m.kind = weaver_log::record::motion_kind::CHUNK + (seq % 2) as u32;
+    m.targets_used = 15 - (seq % 4) as u32;
+    m.targets_dropped = (seq % 4) as u32;
+    m.segments_replanned = (seq % 3) as u32;
+    m.validator_retries = (seq % 5) as u32;
+    m.braked = (seq % 2) as u32;
+    m.joints_at_rest_sample = 90 + (seq % 10) as u32;
+    m.gripper_at_target = ((seq + 1) % 2) as u32;
+    m.position_clamped = (seq % 7) as u32;
+    m.velocity_clamped = (seq % 11) as u32;
+    m.acceleration_flagged = (seq % 13) as u32;
+    m.jerk_flagged = (seq % 17) as u32;
 }
 
 pub fn frame(seq: u64) -> Box<LatentFrame> {
