@@ -14,6 +14,15 @@ use weaver_log::read::{read_log, ReadOptions};
 use weaver_log::recover::recover_file;
 use weaver_log::{LogContext, LogError, Logger, LoggerConfig};
 
+/// The `.mcap.partial` files in `dir`.
+fn partials(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().ends_with(".mcap.partial"))
+        .collect()
+}
+
 #[test]
 fn a_panicking_writer_is_visible_and_every_record_after_it_is_counted_lost() {
     let dir = temp_dir("log-panic");
@@ -68,11 +77,7 @@ fn a_panicking_writer_is_visible_and_every_record_after_it_is_counted_lost() {
     );
     assert!(matches!(logger.shutdown(), Err(LogError::ThreadPanicked)));
     // What was flushed before the panic stays on disk for the next start's recovery.
-    let partials: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.to_string_lossy().ends_with(".mcap.partial"))
-        .collect();
+    let partials = partials(&dir);
     assert_eq!(partials.len(), 1, "{partials:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -150,11 +155,7 @@ fn a_panic_inside_the_mcap_writer_leaves_a_recoverable_file() {
     );
     assert!(matches!(logger.shutdown(), Err(LogError::ThreadPanicked)));
 
-    let partials: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.to_string_lossy().ends_with(".mcap.partial"))
-        .collect();
+    let partials = partials(&dir);
     assert_eq!(partials.len(), 1, "{partials:?}");
     let out = dir.join("recovered.mcap");
     let report = recover_file(&partials[0], &out).unwrap();
