@@ -595,3 +595,127 @@ fn a_decision_that_was_not_sent_executes_nothing() {
         "sent: 9 control steps"
     );
 }
+
+/// Executor whose chunks the smoother shortened and braked (its report says so) and whose
+/// trajectories are valid one-sample holds at the start state; its holds report nothing.
+struct ShortenedExecutor {
+    last: Option<weaver_log::MotionRecord>,
+}
+
+/// The report [`ShortenedExecutor`] gives for every chunk.
+fn shortened_report() -> weaver_log::MotionRecord {
+    weaver_log::MotionRecord {
+        activation_pushed_ns: 123_000,
+        kind: weaver_log::record::motion_kind::CHUNK,
+        targets_used: 9,
+        targets_dropped: 6,
+        braked: 1,
+        ..Default::default()
+    }
+}
+
+fn one_sample_at(start: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
+    out.activation_ns = activation_ns;
+    out.period_ns = PERIOD_NS;
+    out.n_samples = 1;
+    for (p, s) in out.positions[..8].iter_mut().zip(start) {
+        *p = *s as f64;
+    }
+    out.velocities[..8].fill(0.0);
+}
+
+impl ChunkExecutor for ShortenedExecutor {
+    fn wm_actions(
+        &mut self,
+        _batch: &CandidateBatch,
+        _candidate: usize,
+        _start: &[f32; STATE_DIM],
+        out: &mut [[f32; STATE_DIM]; ADAPTER_FRAMES],
+    ) -> Result<(), ExecuteError> {
+        *out = [[0.5; STATE_DIM]; ADAPTER_FRAMES];
+        Ok(())
+    }
+
+    fn trajectory(
+        &mut self,
+        _batch: &CandidateBatch,
+        _candidate: usize,
+        start: &[f32; STATE_DIM],
+        activation_ns: u64,
+        out: &mut SetpointTrajectory,
+    ) -> Result<usize, ExecuteError> {
+        one_sample_at(start, activation_ns, out);
+        self.last = Some(shortened_report());
+        Ok(9)
+    }
+
+    fn last_motion(&self) -> Option<weaver_log::MotionRecord> {
+        self.last
+    }
+
+    fn hold(&mut self, start: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
+        one_sample_at(start, activation_ns, out);
+        self.last = None;
+    }
+}
+
+/// What the setpoint planner did to each published chunk reaches the operator live, in `Status`
+/// (v5), and the decision log, record by record: shortened and braked chunks are counted, the
+/// last activation push is shown; a hold counts as neither.
+#[test]
+fn shortened_and_braked_chunks_are_counted_in_status_and_logged() {
+    use daemon::planner::outbox::{Answer, DecisionContext, Outbox, Provenance};
+    let mut outbox = Outbox::new(
+        ShortenedExecutor { last: None },
+        settings().stamp,
+        settings().margin_ns,
+    );
+    let mut status = *<shm_types::Status as shm_types::wire::WireMessage>::boxed_zeroed();
+    let mut sink = Capture {
+        decisions: Vec::new(),
+        send_delay_ns: 0,
+    };
+    let mut records = Records::default();
+    let b = batch(1, 3, 4, 5 * SECOND);
+    let mut start = [0.0f32; STATE_DIM];
+    for (s, q) in start.iter_mut().zip(READY_Q) {
+        *s = q as f32;
+    }
+    for k in 1..=2u64 {
+        let mut cx = DecisionContext {
+            now_ns: now(),
+            sink: &mut sink,
+            observer: &mut records,
+        };
+        outbox.publish_candidate(
+            Answer {
+                batch: &b,
+                received_ns: now(),
+                chosen: 1,
+                reason: DecisionReason::Best,
+                start_state: Some(start),
+                provenance: Provenance::NONE,
+            },
+            &mut cx,
+            &mut status,
+        );
+        assert_eq!(
+            sink.decisions.last().unwrap().reason(),
+            Some(DecisionReason::Best)
+        );
+        assert_eq!((status.chunks_shortened, status.chunks_braked), (k, k));
+        assert_eq!(status.last_activation_pushed_ns, 123_000);
+        assert_eq!(records.motions.last(), Some(&shortened_report()));
+    }
+    // A rejected batch's hold: no chunk to count, and its (absent) report's push shows.
+    let mut cx = DecisionContext {
+        now_ns: now(),
+        sink: &mut sink,
+        observer: &mut records,
+    };
+    outbox.publish_rejection(&b, Some(start), &mut cx, &mut status);
+    assert_eq!((status.chunks_shortened, status.chunks_braked), (2, 2));
+    assert_eq!(status.last_activation_pushed_ns, 0);
+    let hold = records.motions.last().unwrap();
+    assert_eq!(hold.kind, weaver_log::record::motion_kind::HOLD);
+}

@@ -16,7 +16,7 @@
 #define RobotState_TYPE_NAME "weaver.RobotState.v4"
 #define SetpointTrajectory_TYPE_NAME "weaver.SetpointTrajectory.v1"
 #define PlanDecision_TYPE_NAME "weaver.PlanDecision.v3"
-#define Status_TYPE_NAME "weaver.Status.v4"
+#define Status_TYPE_NAME "weaver.Status.v5"
 
 /* Services are `weaver/<domain>/<stream>` and `weaver/<domain>/<stream>/event`;
  * the iceoryx2 config uses the file prefix `weaver_<domain>_`. */
@@ -901,6 +901,22 @@ typedef struct Status {
    * `fallback_no_context`. Nothing is planned from a state that old, nor from a frame's. v4.
    */
   uint64_t decisions_robot_state_too_old;
+  /**
+   * Published chunks the setpoint planner shortened: it dropped trailing targets so that the
+   * trajectory comes to rest within its samples (the arm executes less of the chosen chunk
+   * than the policy proposed). v5.
+   */
+  uint64_t chunks_shortened;
+  /**
+   * Published chunks whose rest a velocity-interface brake replaced. v5.
+   */
+  uint64_t chunks_braked;
+  /**
+   * How far the last published trajectory's activation was moved past the earliest one asked
+   * for [ns]: onto the plugin's sample grid, and on to where the running motion can still
+   * stop inside the limits. v5.
+   */
+  uint64_t last_activation_pushed_ns;
 } Status;
 
 

@@ -64,7 +64,7 @@ impl LogState {
 /// Counters since start; published about once per second and on state changes.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("weaver.Status.v4")]
+#[type_name("weaver.Status.v5")]
 pub struct Status {
     /// Kind [`MessageKind::Status`].
     pub header: MessageHeader,
@@ -151,9 +151,19 @@ pub struct Status {
     /// carry no setpoints, and a batch that would have been planned is answered
     /// `fallback_no_context`. Nothing is planned from a state that old, nor from a frame's. v4.
     pub decisions_robot_state_too_old: u64,
+    /// Published chunks the setpoint planner shortened: it dropped trailing targets so that the
+    /// trajectory comes to rest within its samples (the arm executes less of the chosen chunk
+    /// than the policy proposed). v5.
+    pub chunks_shortened: u64,
+    /// Published chunks whose rest a velocity-interface brake replaced. v5.
+    pub chunks_braked: u64,
+    /// How far the last published trajectory's activation was moved past the earliest one asked
+    /// for [ns]: onto the plugin's sample grid, and on to where the running motion can still
+    /// stop inside the limits. v5.
+    pub last_activation_pushed_ns: u64,
 }
 
-crate::assert_layout!(Status, size = 352, align = 8);
+crate::assert_layout!(Status, size = 376, align = 8);
 // SAFETY: only fixed-width numbers and arrays of them, no padding (layout asserted above).
 unsafe impl PlainData for Status {}
 // SAFETY: as above; the layout tests check it against the C header.

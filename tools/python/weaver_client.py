@@ -8,7 +8,7 @@ The camera encoder and the policy are usually Python processes. This module give
   ``weaver.<Name>.v<N>``, N bumped whenever that message's fields change: now
   ``weaver.MessageHeader.v1``, ``weaver.LatentFrame.v2``, ``weaver.TaskEmbedding.v1``,
   ``weaver.CandidateBatch.v1``, ``weaver.RobotState.v4``, ``weaver.SetpointTrajectory.v1``,
-  ``weaver.PlanDecision.v3`` and ``weaver.Status.v4`` (a peer on another version cannot open
+  ``weaver.PlanDecision.v3`` and ``weaver.Status.v5`` (a peer on another version cannot open
   the service; a new enum value such as a decision reason is a new version too);
 * :class:`WeaverIpc`: the iceoryx2 config (file prefix ``weaver_<domain>_``), service names
   (``weaver/<domain>/<stream>`` and ``.../event``) and QoS, built exactly as
@@ -419,11 +419,14 @@ class Status(ctypes.Structure):
         ("reserve_wake_ns", c_uint64),  # v4: deadline reserve, wake part [ns]
         ("decisions_unplannable", c_uint64),  # v4: model choices not plannable (held instead)
         ("decisions_robot_state_too_old", c_uint64),  # v4: built while the robot state was too old
+        ("chunks_shortened", c_uint64),  # v5: published chunks with trailing targets dropped
+        ("chunks_braked", c_uint64),  # v5: published chunks a brake ended
+        ("last_activation_pushed_ns", c_uint64),  # v5: last activation moved past the earliest [ns]
     ]
 
     @staticmethod
     def type_name() -> str:
-        return "weaver.Status.v4"
+        return "weaver.Status.v5"
 
 
 WIRE_TYPES = [
@@ -1405,6 +1408,9 @@ class StatusReport:
     reserve_wake_ns: int = 0  # deadline reserve, wake part [ns]
     decisions_unplannable: int = 0  # model choices not plannable: a hold went out instead
     decisions_robot_state_too_old: int = 0  # no setpoints: the newest robot state was too old
+    chunks_shortened: int = 0  # published chunks the setpoint planner shortened to come to rest
+    chunks_braked: int = 0  # published chunks whose rest a brake replaced
+    last_activation_pushed_ns: int = 0  # last activation moved past the earliest asked for [ns]
     log_state: LogState = LogState.Off  # what the decision log is doing now
     log_records_dropped: int = 0  # records the logger lost: queue full or I/O failure
 
@@ -1440,6 +1446,9 @@ class StatusReport:
             reserve_wake_ns=int(msg.reserve_wake_ns),
             decisions_unplannable=int(msg.decisions_unplannable),
             decisions_robot_state_too_old=int(msg.decisions_robot_state_too_old),
+            chunks_shortened=int(msg.chunks_shortened),
+            chunks_braked=int(msg.chunks_braked),
+            last_activation_pushed_ns=int(msg.last_activation_pushed_ns),
             log_state=log_state,
             log_records_dropped=int(msg.log_records_dropped),
         )

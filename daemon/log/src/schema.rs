@@ -177,7 +177,10 @@ pub const STATUS_JSON_SCHEMA: &str = r#"{
     "reserve_publish_ms": {"type": "number"},
     "reserve_wake_ms": {"type": "number"},
     "decisions_unplannable": {"type": "integer"},
-    "decisions_robot_state_too_old": {"type": "integer"}
+    "decisions_robot_state_too_old": {"type": "integer"},
+    "chunks_shortened": {"type": "integer", "description": "published chunks with trailing targets dropped to come to rest"},
+    "chunks_braked": {"type": "integer", "description": "published chunks a velocity-interface brake ended"},
+    "last_activation_pushed_ms": {"type": "number", "description": "last activation moved past the earliest asked for [ms]"}
   },
   "required": ["seq", "stamp_ns", "state"]
 }"#;
@@ -399,6 +402,9 @@ struct StatusJson<'a> {
     reserve_wake_ms: f64,
     decisions_unplannable: u64,
     decisions_robot_state_too_old: u64,
+    chunks_shortened: u64,
+    chunks_braked: u64,
+    last_activation_pushed_ms: f64,
 }
 
 fn state_name(code: u32) -> &'static str {
@@ -458,6 +464,9 @@ pub fn status_json(status: &Status, out: &mut Vec<u8>) {
         reserve_wake_ms: ms(status.reserve_wake_ns),
         decisions_unplannable: status.decisions_unplannable,
         decisions_robot_state_too_old: status.decisions_robot_state_too_old,
+        chunks_shortened: status.chunks_shortened,
+        chunks_braked: status.chunks_braked,
+        last_activation_pushed_ms: ms(status.last_activation_pushed_ns),
     };
     out.clear();
     let _ = serde_json::to_writer(&mut *out, &value);

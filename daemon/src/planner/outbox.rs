@@ -489,6 +489,17 @@ impl<E: ChunkExecutor> Outbox<E> {
             }
             status.decisions_published += 1;
             status.decisions_by_reason[reason] += 1;
+            // What went out (a self-refusal above replaced a refused chunk by its hold).
+            if carries {
+                let m = &self.motion;
+                if m.kind == motion_kind::CHUNK {
+                    status.chunks_shortened += u64::from(m.targets_dropped > 0);
+                    status.chunks_braked += u64::from(m.braked != 0);
+                }
+                if m.kind != motion_kind::NOT_RECORDED {
+                    status.last_activation_pushed_ns = m.activation_pushed_ns;
+                }
+            }
             status.last_latency_ns = published_ns.saturating_sub(self.decision.received_ns);
             // Late is the daemon's miss: the batch arrived at least the margin before its
             // deadline. An answer to one already past it or closer (a replay, a malformed

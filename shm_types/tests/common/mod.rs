@@ -169,7 +169,10 @@ pub fn rust_layouts() -> Vec<StructLayout> {
             reserve_publish_ns,
             reserve_wake_ns,
             decisions_unplannable,
-            decisions_robot_state_too_old
+            decisions_robot_state_too_old,
+            chunks_shortened,
+            chunks_braked,
+            last_activation_pushed_ns
         }),
     ]
 }
