@@ -435,13 +435,7 @@ impl ChunkExecutor for UnplannableExecutor {
 
     fn hold(&mut self, start: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
         self.holds += 1;
-        out.activation_ns = activation_ns;
-        out.period_ns = PERIOD_NS;
-        out.n_samples = 1;
-        for (p, s) in out.positions[..8].iter_mut().zip(start) {
-            *p = *s as f64;
-        }
-        out.velocities[..8].fill(0.0);
+        one_sample_at(start, activation_ns, out);
     }
 }
 
@@ -614,6 +608,7 @@ fn shortened_report() -> weaver_log::MotionRecord {
     }
 }
 
+/// A valid one-sample hold at `start` from `activation_ns` (the test executors' trajectory).
 fn one_sample_at(start: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
     out.activation_ns = activation_ns;
     out.period_ns = PERIOD_NS;

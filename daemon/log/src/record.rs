@@ -30,6 +30,11 @@ pub mod motion_kind {
     /// to rest.
     pub const HOLD: u32 = 2;
 
+    /// Whether `code` is one of the kinds above.
+    pub fn is_known(code: u32) -> bool {
+        matches!(code, NOT_RECORDED | CHUNK | HOLD)
+    }
+
     /// Stable name of a code, `"unknown"` for anything else.
     pub fn name(code: u32) -> &'static str {
         match code {
@@ -286,6 +291,8 @@ pub enum RecordError {
     },
     #[error("decision record reason code {0} is unknown")]
     Reason(u32),
+    #[error("decision record motion kind {0} is unknown")]
+    MotionKind(u32),
 }
 
 impl DecisionRecord {
@@ -397,12 +404,8 @@ impl DecisionRecord {
             DECISION_RECORD_VERSION_V3 if motion_absent => {}
             found => return Err(RecordError::Version { found }),
         }
-        if motion_kind::name(self.motion.kind) == "unknown" {
-            return Err(RecordError::Count {
-                field: "motion.kind",
-                value: u64::from(self.motion.kind),
-                capacity: u64::from(motion_kind::HOLD),
-            });
+        if !motion_kind::is_known(self.motion.kind) {
+            return Err(RecordError::MotionKind(self.motion.kind));
         }
         if self.reason().is_none() {
             return Err(RecordError::Reason(self.reason));

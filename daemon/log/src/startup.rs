@@ -37,8 +37,9 @@ pub enum RecoveryState<'a> {
     /// Every partial found at start was dealt with: what each recovery kept, or why it failed.
     /// Live files of other loggers in the directory are not listed (they are left alone).
     Finished(&'a [RecoveryOutcome]),
-    /// The logger stopped before the recovery was through: the partials not reached stay for the
-    /// next start, and those done are listed.
+    /// The recovery did not get through its list: the logger was stopped first (seen only from
+    /// inside its shutdown) or the recovery thread panicked (a bug). The partials not reached
+    /// stay for the next start; those done are listed.
     Stopped(&'a [RecoveryOutcome]),
 }
 

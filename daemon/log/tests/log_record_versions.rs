@@ -8,7 +8,7 @@ use std::path::PathBuf;
 
 use log_common::*;
 use weaver_log::read::{read_log, ReadOptions};
-use weaver_log::record::{DECISION_RECORD_V3_BYTES, DECISION_RECORD_VERSION_V3};
+use weaver_log::record::{RecordError, DECISION_RECORD_V3_BYTES, DECISION_RECORD_VERSION_V3};
 use weaver_log::{bytes_of, DecisionRecord, LogContext, Logger, LoggerConfig, MotionRecord};
 
 fn v3_asset() -> PathBuf {
@@ -101,7 +101,7 @@ fn a_record_of_v3_length_claiming_v4_is_refused() {
     assert!(out.validate().is_ok());
     // v3 with a motion block is not a v3 record.
     v3.motion.kind = 1;
-    assert!(v3.validate().is_err());
+    assert_eq!(v3.validate(), Err(RecordError::Version { found: 3 }));
     r.motion.kind = 9;
-    assert!(r.validate().is_err());
+    assert_eq!(r.validate(), Err(RecordError::MotionKind(9)));
 }
