@@ -591,9 +591,12 @@ fn a_decision_that_was_not_sent_executes_nothing() {
 }
 
 /// Executor whose chunks the smoother shortened and braked (its report says so) and whose
-/// trajectories are valid one-sample holds at the start state; its holds report nothing.
+/// trajectories are one-sample holds at the start state (valid unless `jump0` moves joint 0
+/// away from it); its holds report nothing.
 struct ShortenedExecutor {
     last: Option<weaver_log::MotionRecord>,
+    /// Added to joint 0 of every chunk's sample [rad]: non-zero, the validator refuses it.
+    jump0: f64,
 }
 
 /// The report [`ShortenedExecutor`] gives for every chunk.
@@ -640,6 +643,7 @@ impl ChunkExecutor for ShortenedExecutor {
         out: &mut SetpointTrajectory,
     ) -> Result<usize, ExecuteError> {
         one_sample_at(start, activation_ns, out);
+        out.positions[0] += self.jump0;
         self.last = Some(shortened_report());
         Ok(9)
     }
@@ -661,7 +665,10 @@ impl ChunkExecutor for ShortenedExecutor {
 fn shortened_and_braked_chunks_are_counted_in_status_and_logged() {
     use daemon::planner::outbox::{Answer, DecisionContext, Outbox, Provenance};
     let mut outbox = Outbox::new(
-        ShortenedExecutor { last: None },
+        ShortenedExecutor {
+            last: None,
+            jump0: 0.0,
+        },
         settings().stamp,
         settings().margin_ns,
     );
@@ -713,4 +720,63 @@ fn shortened_and_braked_chunks_are_counted_in_status_and_logged() {
     assert_eq!(status.last_activation_pushed_ns, 0);
     let hold = records.motions.last().unwrap();
     assert_eq!(hold.kind, weaver_log::record::motion_kind::HOLD);
+}
+
+/// A chunk the validator refuses is replaced by a hold before it is counted: the operator sees
+/// the self-refusal, not a shortened or braked chunk the arm never got, and the log records the
+/// hold that went out instead of the refused chunk's report.
+#[test]
+fn a_self_refused_chunk_counts_as_its_hold_not_as_the_refused_report() {
+    use daemon::planner::outbox::{Answer, DecisionContext, Outbox, Provenance};
+    let mut outbox = Outbox::new(
+        ShortenedExecutor {
+            last: None,
+            jump0: 0.5,
+        },
+        settings().stamp,
+        settings().margin_ns,
+    );
+    let mut status = *<shm_types::Status as shm_types::wire::WireMessage>::boxed_zeroed();
+    let mut sink = Capture {
+        decisions: Vec::new(),
+        send_delay_ns: 0,
+    };
+    let mut records = Records::default();
+    let b = batch(1, 3, 4, 5 * SECOND);
+    let mut start = [0.0f32; STATE_DIM];
+    for (s, q) in start.iter_mut().zip(READY_Q) {
+        *s = q as f32;
+    }
+    let mut cx = DecisionContext {
+        now_ns: now(),
+        sink: &mut sink,
+        observer: &mut records,
+    };
+    outbox.publish_candidate(
+        Answer {
+            batch: &b,
+            received_ns: now(),
+            chosen: 1,
+            reason: DecisionReason::Best,
+            start_state: Some(start),
+            provenance: Provenance::NONE,
+        },
+        &mut cx,
+        &mut status,
+    );
+    let d = sink.decisions.last().unwrap();
+    assert_eq!(d.reason(), Some(DecisionReason::FallbackComputeFault));
+    assert_eq!(d.trajectory.n_samples, 1, "the hold went out");
+    assert_eq!(d.trajectory.positions[0], READY_Q[0] as f32 as f64);
+    assert_eq!(status.decisions_self_refused, 1);
+    assert_eq!((status.chunks_shortened, status.chunks_braked), (0, 0));
+    assert_eq!(status.last_activation_pushed_ns, 0);
+    let hold = records.motions.last().unwrap();
+    assert_eq!(
+        *hold,
+        weaver_log::MotionRecord {
+            kind: weaver_log::record::motion_kind::HOLD,
+            ..Default::default()
+        }
+    );
 }

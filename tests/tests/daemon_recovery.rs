@@ -109,9 +109,30 @@ fn a_daemon_killed_with_sigkill_and_restarted_serves_again() {
     let status = client.latest_status(Duration::from_secs(2)).unwrap();
     assert_eq!(status.log_state, LogState::Writing as u32);
     let started_first = status.started_ns;
-    first.crash();
+    // Kill only once a periodic flush has put batch 1's decision on disk, so the check of the
+    // recovered file below is about recovery, not about when the kill came (bounded wait).
     let crashed = files_ending(&log_dir, ".mcap.partial");
-    assert_eq!(crashed.len(), 1, "the killed daemon's file: {crashed:?}");
+    assert_eq!(crashed.len(), 1, "the live daemon's file: {crashed:?}");
+    let lenient = weaver_log::read::ReadOptions {
+        strict: false,
+        ..weaver_log::read::ReadOptions::strict()
+    };
+    let on_disk = |path: &std::path::Path| {
+        weaver_log::read::read_log(path, lenient)
+            .map(|f| f.decisions.iter().map(|r| r.batch_seq).collect::<Vec<_>>())
+            .unwrap_or_default()
+    };
+    let end = std::time::Instant::now() + Duration::from_secs(30);
+    while on_disk(&crashed[0]).is_empty() {
+        assert!(
+            std::time::Instant::now() < end,
+            "batch 1's decision never reached the disk: {}",
+            first.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    first.crash();
+    assert_eq!(files_ending(&log_dir, ".mcap.partial"), crashed);
 
     let dir = scratch_dir("daemon_kill_2");
     let second = spawn_daemon(&ipc.domain, &dir, "weaverd2", &log_args);
@@ -152,9 +173,13 @@ fn a_daemon_killed_with_sigkill_and_restarted_serves_again() {
     assert_eq!(recovered.len(), 1, "{:?}", files_ending(&log_dir, ""));
     let file = weaver_log::read::read_log(&recovered[0], weaver_log::read::ReadOptions::strict())
         .unwrap_or_else(|e| panic!("the recovered log reads: {e}"));
-    assert!(
-        file.decisions.iter().all(|r| r.batch_seq == 1),
-        "only the first daemon's decision is in its file"
+    assert_eq!(
+        file.decisions
+            .iter()
+            .map(|r| r.batch_seq)
+            .collect::<Vec<_>>(),
+        [1],
+        "the first daemon's flushed decision, and only it, is in its recovered file"
     );
     let live = files_ending(&log_dir, ".mcap.partial");
     assert_eq!(
