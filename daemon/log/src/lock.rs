@@ -29,6 +29,16 @@ pub(crate) fn try_lock_exclusive(file: &File) -> std::io::Result<bool> {
     }
 }
 
+/// Drops the lock `file`'s open file description holds (any descriptor of it will do), for a
+/// writer whose descriptor cannot be closed.
+pub(crate) fn unlock(file: &File) {
+    // SAFETY: a valid open descriptor; flock has no memory arguments. EINTR cannot leave the
+    // lock half-released, and no other error is possible on a valid descriptor.
+    while unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_UN) } != 0
+        && std::io::Error::last_os_error().raw_os_error() == Some(libc::EINTR)
+    {}
+}
+
 /// True while `path` names the file `file` has open: between listing a directory and locking a
 /// file, its writer may have finished it (renamed it away) or a recovery may have removed it.
 pub(crate) fn is_still_at(file: &File, path: &Path) -> bool {

@@ -609,8 +609,8 @@ fn serve(
     );
     // The writer stopped somewhere inside a record, perhaps inside mcap with its stream taken
     // out (a chunk being opened or finished), where even dropping it would panic again: what it
-    // holds unflushed is lost, and the file is left as it is for recovery (its descriptor and
-    // lock are let go only at exit).
+    // holds unflushed is lost, and the file is left as it is for recovery (unlocked, so a
+    // recovery need not wait for this process to exit; its descriptor is let go only at exit).
     if sink.is_open() {
         count_unconfirmed_lost(counters);
         sink.leak_open_file();

@@ -15,7 +15,7 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 
 use super::disk::{DiskQuota, LogFileWriter};
-use super::lock::create_locked;
+use super::lock::{create_locked, unlock};
 use super::names::{rename_noreplace, unique_session};
 use super::record::{DecisionRecord, DECISION_RECORD_VERSION};
 use super::schema::*;
@@ -482,10 +482,13 @@ impl FileSink {
 
     /// Gives up on the open file after a write error: it stays `.partial` for recovery.
     /// Lets go of the open file without touching its writer (after a panic inside it, where
-    /// even its `into_inner` or drop may panic again): the descriptor, its lock and the buffers
-    /// stay allocated until the process exits; the file stays as the last flush left it.
+    /// even its `into_inner` or drop may panic again): the descriptor and the buffers stay
+    /// allocated until the process exits; the file stays as the last flush left it. Its lock is
+    /// dropped (nothing writes to it again), so a recovery need not wait for the process to exit:
+    /// another daemon logging into the directory, or a logger started again, recovers it.
     pub(crate) fn leak_open_file(&mut self) {
         if let Some(file) = self.file.take() {
+            unlock(&file.stat);
             std::mem::forget(file);
         }
     }

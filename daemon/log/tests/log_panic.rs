@@ -11,8 +11,7 @@ use std::time::{Duration, Instant};
 use log_common::*;
 use shm_types::LogState;
 use weaver_log::read::{read_log, ReadOptions};
-use weaver_log::recover::recover_file;
-use weaver_log::{LogContext, LogError, Logger, LoggerConfig};
+use weaver_log::{LogContext, LogError, Logger, LoggerConfig, RecoveryState};
 
 /// The `.mcap.partial` files in `dir`.
 fn partials(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
@@ -157,8 +156,17 @@ fn a_panic_inside_the_mcap_writer_leaves_a_recoverable_file() {
 
     let partials = partials(&dir);
     assert_eq!(partials.len(), 1, "{partials:?}");
-    let out = dir.join("recovered.mcap");
-    let report = recover_file(&partials[0], &out).unwrap();
+    // The dead writer's lock is gone with it: a logger started again in this process (the
+    // failed one's descriptor is still open) recovers the file at once.
+    let (mut again, _p) = Logger::start(LoggerConfig::new(&dir), LogContext::default()).unwrap();
+    let RecoveryState::Finished(outcomes) = again.wait_for_recovery() else {
+        panic!("the recovery finishes: {:?}", again.recovery());
+    };
+    assert_eq!(outcomes.len(), 1, "the failed writer's file: {outcomes:?}");
+    assert_eq!(outcomes[0].0, partials[0]);
+    let report = outcomes[0].1.as_ref().unwrap().clone();
+    let name = partials[0].file_name().unwrap().to_str().unwrap();
+    let out = dir.join(name.replace(".mcap.partial", ".recovered.mcap"));
     let file = read_log(&out, ReadOptions::strict()).unwrap();
     let seqs: Vec<u64> = file.decisions.iter().map(|d| d.batch_seq).collect();
     let n = seqs.len() as u64;
@@ -167,5 +175,6 @@ fn a_panic_inside_the_mcap_writer_leaves_a_recoverable_file() {
         "{n} decisions recovered, {flushed_before} were flushed before the fault ({report:?})"
     );
     assert_eq!(seqs, (1..=n).collect::<Vec<_>>());
+    again.shutdown().unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }
