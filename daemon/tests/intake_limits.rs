@@ -149,6 +149,35 @@ fn a_single_huge_seq_does_not_lock_out_its_port() {
     assert_eq!(s.batches_rejected, 1);
 }
 
+/// A stale batch (a replay, or a peer whose clock ran back) is refused before its seq is
+/// recorded: one carrying a seq far ahead (below the jump bound) does not lock out the honest
+/// batches that follow on its port, nor count the seqs it skipped as missed.
+#[test]
+fn a_stale_batch_does_not_use_up_its_seq() {
+    let mut h = Harness::new();
+    h.context(3);
+    h.batch(&batch(1, 3, 2, 5 * SECOND), 1).unwrap();
+    assert_eq!(h.until_decisions(1).reason(), Some(DecisionReason::Best));
+    let mut stale = batch(1_000_000, 3, 2, 5 * SECOND);
+    stale.header.stamp_ns = 1;
+    assert!(
+        matches!(
+            h.batch(&stale, 1),
+            Err(ValidationError::StaleStamp { found_ns: 1, .. })
+        ),
+        "the stale batch is refused for its stamp"
+    );
+    assert_eq!(
+        h.until_decisions(2).reason(),
+        Some(DecisionReason::FallbackReplayedBatch)
+    );
+    assert_eq!(h.batch(&batch(2, 3, 2, 5 * SECOND), 1), Ok(()));
+    assert_eq!(h.until_decisions(3).reason(), Some(DecisionReason::Best));
+    let s = h.planner.status();
+    assert_eq!(s.batches_missed, 0, "the stale batch's seq skipped nothing");
+    assert_eq!(s.batches_rejected, 1);
+}
+
 // Status and refusal codes without a meaning were written raw into the log and the re-plan
 // message; a frame's padding was never looked at.
 #[test]

@@ -203,6 +203,66 @@ fn a_deadline_closer_than_the_margin_is_refused_and_not_the_daemons_miss() {
     assert_eq!((s.batches_rejected, s.decisions_late), (1, 1));
 }
 
+// A refused batch's answer goes out after the validation, so one whose deadline is the margin
+// ahead (what a broken or hostile peer controls) was answered past it and counted as the daemon's
+// miss: `decisions_late` (the "should stay 0" counter) could be raised at will.
+#[test]
+fn a_refused_batch_due_at_the_margin_is_not_the_daemons_miss() {
+    let mut h = Harness::new();
+    h.context(3);
+    let margin_ns = settings().margin_ns;
+    let t0 = now();
+    let mut sink = ClockSink {
+        send_ns: 3 * MS,
+        ..ClockSink::at(t0)
+    };
+    let mut bad = batch(1, 3, 2, SECOND);
+    bad.header.stamp_ns = t0 - 10;
+    bad.deadline_ns = t0 + margin_ns;
+    bad.chunks[0] = 2.0;
+    let err = h
+        .planner
+        .on_batch(&bad, 1, t0, &mut sink, &mut h.records)
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ValidationError::OutOfRange {
+                field: "chunks",
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    let d = sink.decisions.last().expect("answered at once");
+    assert_eq!(d.reason(), Some(DecisionReason::FallbackInvalidInput));
+    assert!(d.published_ns > d.deadline_ns, "answered past its deadline");
+    let s = h.planner.status();
+    assert_eq!((s.batches_rejected, s.decisions_late), (1, 0));
+
+    // A replay of an accepted batch, due at the margin: answered late too, not the miss either.
+    let mut good = batch(2, 3, 2, SECOND);
+    good.header.stamp_ns = t0 - 5;
+    good.deadline_ns = t0 + 10 * SECOND;
+    h.planner
+        .on_batch(&good, 1, t0, &mut sink, &mut h.records)
+        .unwrap();
+    let mut replay = good.clone();
+    replay.deadline_ns = t0 + margin_ns;
+    let err = h
+        .planner
+        .on_batch(&replay, 1, t0, &mut sink, &mut h.records)
+        .unwrap_err();
+    assert!(
+        matches!(err, ValidationError::SequenceRegression { .. }),
+        "{err:?}"
+    );
+    let d = sink.decisions.last().unwrap();
+    assert_eq!(d.reason(), Some(DecisionReason::FallbackReplayedBatch));
+    assert!(d.published_ns > d.deadline_ns);
+    assert_eq!(h.planner.status().decisions_late, 0);
+}
+
 // Status v4 shows what was only logged or nowhere: a refused task, batch sequence numbers that
 // never arrived (never answered), the plugin refusing our last trajectory (re-planned from the
 // measured state) and the deadline reserve, in the copy the I/O thread publishes too.

@@ -141,10 +141,14 @@ impl<E: ChunkExecutor> Planner<E> {
     /// header, stamp not in the future, then sequence and freshness (before any deadline rule, so
     /// an old replayed batch cannot earn a deadline fallback that moves the arm), then the
     /// content, then the deadline window. The sequence and stamp are used up by any batch with a
-    /// valid header and a plausible stamp, even if its content is then refused.
+    /// valid header and a plausible, fresh stamp, even if its content is then refused; both are
+    /// checked before either is recorded, so a stale batch with a seq far ahead cannot lock its
+    /// port out (as for frames and robot states), and a replay is named by its seq first.
     fn admit(&mut self, batch: &CandidateBatch, origin: u64, now_ns: u64) -> Accepted {
         batch.header.validate(MessageKind::CandidateBatch)?;
         batch.header.validate_stamp(now_ns)?;
+        self.batch_seq.check(origin, batch.header.seq)?;
+        self.batch_stamp.check(batch.header.stamp_ns)?;
         self.batch_seq.accept(origin, batch.header.seq)?;
         self.batch_stamp.accept(batch.header.stamp_ns)?;
         batch.validate()?;

@@ -49,6 +49,9 @@ enum Path {
 struct Began {
     ns: u64,
     path: Path,
+    /// The answer to a batch that failed validation or was a replay: never the daemon's miss
+    /// (`Status::decisions_late`), its rejection counts it.
+    refused: bool,
 }
 
 /// Decision builder + publisher with one preallocated decision buffer.
@@ -317,7 +320,11 @@ impl<E: ChunkExecutor> Outbox<E> {
             Some(_) => Path::Executes,
             None => Path::Cheap,
         };
-        let began = Began { ns: began_ns, path };
+        let began = Began {
+            ns: began_ns,
+            path,
+            refused: false,
+        };
         let outcome = self.send(batch, start_state, provenance, began, cx, status);
         let published_ns = self.delivered_ns?;
         let seq = self.decision.header.seq;
@@ -383,6 +390,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         let began = Began {
             ns: began_ns,
             path: Path::Cheap,
+            refused: true,
         };
         self.send(batch, start_state, Provenance::NONE, began, cx, status);
         Some(Execution::nothing(
@@ -411,6 +419,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         let began = Began {
             ns: began_ns,
             path: Path::Cheap,
+            refused: reason == DecisionReason::FallbackReplayedBatch,
         };
         self.send(batch, None, provenance, began, cx, status);
     }
@@ -501,12 +510,13 @@ impl<E: ChunkExecutor> Outbox<E> {
                 }
             }
             status.last_latency_ns = published_ns.saturating_sub(self.decision.received_ns);
-            // Late is the daemon's miss: the batch arrived at least the margin before its
-            // deadline. An answer to one already past it or closer (a replay, a malformed
-            // deadline, one that came too late) cannot be on time and is counted by its
-            // rejection instead.
+            // Late is the daemon's miss: the batch was accepted and arrived at least the margin
+            // before its deadline. An answer to one already past it or closer (a malformed
+            // deadline, one that came too late), to a replay or to a malformed batch is counted
+            // by its rejection instead, whatever its deadline says.
             let d = &self.decision;
-            if published_ns > d.deadline_ns
+            if !began.refused
+                && published_ns > d.deadline_ns
                 && d.received_ns.saturating_add(self.margin_ns) <= d.deadline_ns
             {
                 status.decisions_late += 1;

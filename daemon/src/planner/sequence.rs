@@ -28,26 +28,36 @@ impl PublisherSequence {
     /// port's last counts the ones in between as skipped; one more than [`MAX_SEQ_AHEAD`] past
     /// it is refused ([`ValidationError::SequenceJump`]), and neither recorded nor counted.
     pub fn accept(&mut self, origin: u64, seq: u64) -> Result<(), ValidationError> {
+        self.check(origin, seq)?;
         if origin != self.origin {
             self.origin = origin;
             self.tracker.reset();
         }
         let previous = self.tracker.last();
-        self.tracker.check(seq)?;
-        if let Some(previous) = previous {
-            if seq - previous > MAX_SEQ_AHEAD {
-                return Err(ValidationError::SequenceJump {
-                    previous,
-                    found: seq,
-                    max_ahead: MAX_SEQ_AHEAD,
-                });
-            }
-        }
         self.tracker.accept(seq)?;
         if let Some(previous) = previous {
             self.skipped = self.skipped.saturating_add(seq - previous - 1);
         }
         Ok(())
+    }
+
+    /// Whether [`Self::accept`] would accept `seq` from `origin`, recording nothing (not even
+    /// the new port): for a message whose other checks must pass before its seq is used up.
+    pub fn check(&self, origin: u64, seq: u64) -> Result<(), ValidationError> {
+        if origin != self.origin {
+            return Ok(());
+        }
+        self.tracker.check(seq)?;
+        match self.tracker.last() {
+            Some(previous) if seq - previous > MAX_SEQ_AHEAD => {
+                Err(ValidationError::SequenceJump {
+                    previous,
+                    found: seq,
+                    max_ahead: MAX_SEQ_AHEAD,
+                })
+            }
+            _ => Ok(()),
+        }
     }
 
     /// Sequence numbers skipped on a port since start.
