@@ -109,8 +109,11 @@ impl JoinState {
                 }
                 _ => {
                     // Periods before prev's activation: 1 → prev_join's sample −1, 2 → −2.
-                    let before = (prev.activation_ns + back).saturating_sub(activation_ns) / period;
-                    let h = 2 - (before as usize).min(2);
+                    // In u128: prev may activate within two periods of u64::MAX.
+                    let before = (u128::from(prev.activation_ns) + u128::from(back))
+                        .saturating_sub(u128::from(activation_ns))
+                        / u128::from(period);
+                    let h = 2 - before.min(2) as usize;
                     out.q_rad[i] = prev_join.q_rad[h];
                     // Unknown (prev joined a measured state): prev's own sample 0, the gripper
                     // it was planned from, as the joints assume prev started from rest there.

@@ -81,7 +81,7 @@ impl SetpointPlanner {
                     {
                         break;
                     }
-                    activation += period;
+                    activation = activation.saturating_add(period);
                     s = self.generator.commanded_state_at(activation).unwrap_or(s);
                 }
                 s

@@ -213,3 +213,52 @@ fn a_decision_during_an_approach_to_a_limit_activates_on_time() {
     }));
     check_stream(&stream, &guard, "approach then reverse");
 }
+
+/// An earliest activation saturated at `u64::MAX` (the daemon's activation lead saturates there
+/// by design) after a trajectory whose grid has no instant at or past it: the switch point
+/// overflowed (a panic in a debug build, an activation wrapped into the past in release). Now
+/// the hold and the plan start on the grid's last instant, far in the future, which no plugin
+/// starts, and nothing panics.
+#[test]
+fn an_earliest_activation_at_the_end_of_time_does_not_overflow() {
+    let mlp = AdapterMlp::load(&common::adapter_weights()).unwrap();
+    let mut adapter =
+        ActionAdapter::new(mlp, AdapterBounds::default(), NormStats::identity()).unwrap();
+    let mut planner =
+        SetpointPlanner::new(CommandConfig::default(), SmoothingConfig::default()).unwrap();
+    let mut batch: Box<CandidateBatch> = shm_types::wire::boxed_zeroed();
+    batch.header = MessageHeader::new(MessageKind::CandidateBatch, 1, 0);
+    batch.n_candidates = 2;
+    batch.n_steps = 15;
+    batch.chunks.fill(0.3);
+    let measured = RawState {
+        q_rad: [0.3, -0.5, 0.2, -2.0, -0.1, 1.7, 0.4],
+        gripper: 0.0,
+    };
+    let mut adapted = AdapterOutput::default();
+    adapter
+        .convert_batch(&batch, &measured, &mut adapted)
+        .unwrap();
+    let view = ChunkView::from_batch(&batch).unwrap();
+    let mut traj: Box<SetpointTrajectory> = shm_types::wire::boxed_zeroed();
+    // 1 s + 0.3 ms: u64::MAX − that is no whole number of 1 ms periods.
+    let first = 1_000_300_000u64;
+    planner
+        .plan(&view, &adapted, 0, first, &measured, &mut traj)
+        .unwrap();
+    assert_ne!((u64::MAX - first) % traj.period_ns, 0);
+    let last_on_grid = first + (u64::MAX - first) / traj.period_ns * traj.period_ns;
+    assert_eq!(
+        planner.generator().aligned_activation(u64::MAX),
+        last_on_grid
+    );
+    planner.hold(u64::MAX, &measured, &mut traj).unwrap();
+    assert_eq!(
+        traj.activation_ns, last_on_grid,
+        "a hold on the grid, not wrapped"
+    );
+    planner
+        .plan(&view, &adapted, 1, u64::MAX, &measured, &mut traj)
+        .unwrap();
+    assert_eq!(traj.activation_ns, last_on_grid);
+}

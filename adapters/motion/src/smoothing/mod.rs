@@ -189,14 +189,16 @@ impl SetpointGenerator {
     /// First instant `≥ earliest_ns` on the last trajectory's sample grid (so that
     /// [`Self::commanded_state_at`] is exact), never before the last trajectory's activation (a
     /// trajectory replacing a still-pending one starts where that one would have: from its
-    /// sample 0, the state it was planned from); `earliest_ns` itself when there is none.
+    /// sample 0, the state it was planned from); `earliest_ns` itself when there is none. Where
+    /// that instant is past `u64::MAX` (an `earliest_ns` saturated there: no plugin starts it),
+    /// the grid's last instant before it.
     pub fn aligned_activation(&self, earliest_ns: u64) -> u64 {
         match self.last() {
             Some(t) => {
-                let steps = earliest_ns
-                    .saturating_sub(t.activation_ns)
-                    .div_ceil(t.period_ns);
-                t.activation_ns + steps * t.period_ns
+                let period = t.period_ns.max(1);
+                let steps = earliest_ns.saturating_sub(t.activation_ns).div_ceil(period);
+                let last_steps = (u64::MAX - t.activation_ns) / period;
+                t.activation_ns + steps.min(last_steps) * period
             }
             None => earliest_ns,
         }
