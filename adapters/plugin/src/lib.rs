@@ -93,7 +93,9 @@ pub struct PluginConfig {
     /// step is followed as lost ticks.
     pub max_clock_step_ns: u64,
     /// Calls in a row that each skipped periods before the loop is taken for one slower than
-    /// `loop_period_ns` and the plugin holds ([`LOOP_RATE_CALLS`] by default; 0 = never). Only
+    /// `loop_period_ns` and the plugin holds ([`LOOP_RATE_CALLS`] by default; 0 = never); calls
+    /// at the period between skipping ones drain the count ([`LOOP_RATE_SKIP_WEIGHT`] per skip,
+    /// one per call), so a loop that skips every other call is caught as well. Only
     /// for a robot that takes each command when it is given, not on a fixed grid (a simulator):
     /// hardware that repeats the last command every period needs the check.
     pub loop_rate_calls: u32,
@@ -168,7 +170,8 @@ pub struct PluginStats {
     /// one adds n − 1): lost packets of a 1 kHz loop, or a loop slower than its period.
     pub cycles_skipped: u64,
     /// Times the loop was taken for one slower than its period ([`PluginConfig::loop_period_ns`]:
-    /// [`PluginConfig::loop_rate_calls`] calls in a row that each skipped): the plugin then held its latest
+    /// [`PluginConfig::loop_rate_calls`] calls in a row that each skipped, or skipping calls
+    /// more often than one in [`LOOP_RATE_SKIP_WEIGHT`] + 1 for long): the plugin then held its latest
     /// command and refused every trajectory (`PERIOD_OUT_OF_RANGE`) until the loop had called at
     /// its period again for [`LOOP_RATE_RECOVERY_CALLS`] calls.
     pub loop_rate_faults: u64,
@@ -226,6 +229,14 @@ impl StateFault {
 /// makes every call one, and a hardware interface that repeats the command at 1 kHz turns each
 /// into a jump and a standstill on the robot's grid.
 pub const LOOP_RATE_CALLS: u32 = 3;
+
+/// What one call that skipped periods weighs against the calls at the period in the plugin's
+/// leaky count of skips (see [`PluginConfig::loop_rate_calls`]): with 8, a loop where more than
+/// one call in 9 skips for long (slower than ~890 Hz) is taken for a slow one, and the scattered
+/// lost packets of a 1 kHz loop (one in 20 calls) are not. A loop slower than its period by less
+/// (1.1 ms: one call in 10 skips) reads like a 1 kHz loop losing that many packets: counted in
+/// [`PluginStats::cycles_skipped`], not refused.
+pub const LOOP_RATE_SKIP_WEIGHT: u32 = 8;
 
 /// Periods one call may come after the previous before it counts as a stall (handled like a slow
 /// loop at once): libfranka stops the robot after about this many lost packets, so a longer gap

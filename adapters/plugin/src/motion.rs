@@ -66,8 +66,9 @@ pub(crate) struct LoopSide {
     last_q: [f64; ARM_JOINTS],
     /// The instant each call commands.
     clock: LoopClock,
-    /// Calls in a row that skipped periods, and calls in a row at the period since.
-    skipping_calls: u32,
+    /// Leaky count of skipping calls: each adds [`super::LOOP_RATE_SKIP_WEIGHT`], each call at
+    /// the period takes one away (see [`Self::watch_rate`]); and calls in a row at the period.
+    skip_debt: u32,
     steady_calls: u32,
     /// The loop calls slower than its period: hold, start nothing (see [`Self::watch_rate`]).
     slow_loop: bool,
@@ -90,7 +91,7 @@ impl LoopSide {
             last_gripper: f64::NAN,
             last_q: [f64::NAN; ARM_JOINTS],
             clock: LoopClock::default(),
-            skipping_calls: 0,
+            skip_debt: 0,
             steady_calls: 0,
             slow_loop: false,
             waiting_since_ns: None,
@@ -259,31 +260,39 @@ impl LoopSide {
         tick.t_ns
     }
 
-    /// Counts the periods a call skipped and tells a slow loop from lost packets: after
-    /// [`PluginConfig::loop_rate_calls`] calls in a row that each skipped, the loop runs slower than
-    /// its period. No command stream it receives can then stay inside the limits on the robot's
-    /// grid (a held command jumps at every call), except a constant one: the latest command is
-    /// held and nothing starts ([`RefusalReason::PeriodOutOfRange`] at arrival) until it has
-    /// called at its period for [`super::LOOP_RATE_RECOVERY_CALLS`] calls.
+    /// Counts the periods a call skipped and tells a slow loop from lost packets. Each call that
+    /// skipped adds [`super::LOOP_RATE_SKIP_WEIGHT`] to a leaky count, each call at the period
+    /// takes one away; at `weight ×` [`PluginConfig::loop_rate_calls`] the loop runs slower than
+    /// its period: [`PluginConfig::loop_rate_calls`] skipping calls in a row (a 500 or 100 Hz
+    /// loop), or more than one call in `weight + 1` skipping for long (a 600–890 Hz loop, whose
+    /// calls alternate between one period and two and were never several skips in a row), while
+    /// the scattered lost packets of a 1 kHz loop drain away. No command stream it receives can
+    /// then stay inside the limits on the robot's grid (a held command jumps at every skip),
+    /// except a constant one: the latest command is held and nothing starts
+    /// ([`RefusalReason::PeriodOutOfRange`] at arrival) until it has called at its period for
+    /// [`super::LOOP_RATE_RECOVERY_CALLS`] calls.
     fn watch_rate(&mut self, shared: &Shared, config: &PluginConfig, periods: u64) {
         if periods > 1 {
             shared.add(counter::CYCLES_SKIPPED, periods - 1);
             self.steady_calls = 0;
-            self.skipping_calls = self.skipping_calls.saturating_add(1);
-            let calls = config.loop_rate_calls;
+            self.skip_debt = self.skip_debt.saturating_add(super::LOOP_RATE_SKIP_WEIGHT);
+            let limit = config
+                .loop_rate_calls
+                .saturating_mul(super::LOOP_RATE_SKIP_WEIGHT);
             // One call after a stall longer than any lost packets a robot rides out would
             // command the trajectory that far on at once: held like a slow loop, at once.
             let stalled = periods > super::LOOP_STALL_PERIODS;
-            if !self.slow_loop && calls > 0 && (self.skipping_calls >= calls || stalled) {
+            if !self.slow_loop && limit > 0 && (self.skip_debt >= limit || stalled) {
                 self.slow_loop = true;
                 shared.bump(counter::LOOP_RATE_FAULTS);
                 self.hold_latest_command(shared, config);
             }
         } else {
-            self.skipping_calls = 0;
+            self.skip_debt = self.skip_debt.saturating_sub(1);
             self.steady_calls = self.steady_calls.saturating_add(1);
             if self.slow_loop && self.steady_calls >= super::LOOP_RATE_RECOVERY_CALLS {
                 self.slow_loop = false;
+                self.skip_debt = 0;
             }
         }
     }
@@ -458,7 +467,7 @@ impl LoopSide {
         self.clock.restart();
         self.waiting_since_ns = None;
         // A slow loop stays taken for one until it has called at its period again.
-        self.skipping_calls = 0;
+        self.skip_debt = 0;
         self.steady_calls = 0;
         // The gripper command is kept: the gripper is its own device, a reflex of the arm does
         // not move it, and re-latching its measured closedness would open a grasp (an object

@@ -99,6 +99,73 @@ fn a_loop_that_slows_down_mid_motion_holds_after_a_few_calls() {
     assert_eq!(robot.core.stats().loop_rate_faults, 1);
 }
 
+/// A loop calling every `interval_ns` (not a whole number of periods: 1.2, 1.5 ms) in front of
+/// hardware that takes the latest command every 1 ms, for `ms` of the hardware's ticks from
+/// `*t_ns` on. Returns each call's status.
+fn irregular_calls(
+    core: &mut PluginCore,
+    t_ns: &mut u64,
+    interval_ns: u64,
+    ms: u64,
+    grid: &mut Vec<[f64; 7]>,
+) -> Vec<PluginStatus> {
+    let mut statuses = Vec::new();
+    let mut next_call = *t_ns;
+    let mut latest = *grid.last().unwrap();
+    for _ in 0..ms {
+        while next_call <= *t_ns {
+            let s = core.setpoint(next_call);
+            core.report_state(&s.q_rad, &[0.0; 7], s.gripper, next_call);
+            latest = s.q_rad;
+            statuses.push(s.status);
+            next_call += interval_ns;
+        }
+        grid.push(latest);
+        *t_ns += MS;
+    }
+    statuses
+}
+
+/// A loop between 600 and 890 Hz skips a period every few calls, never several calls in a row,
+/// so counting skips in a row never caught it and the hardware's grid saw a jump at every skip
+/// (a 0.5 rad/s motion: 1000 rad/s² at each) for the whole trajectory. The leaky count takes it
+/// for a slow loop within tens of calls and holds.
+#[test]
+fn a_loop_a_little_slower_than_the_period_mid_motion_is_caught_and_held() {
+    for interval_ns in [1_125_000u64, 1_200_000, 1_250_000, 1_500_000, 1_666_667] {
+        let mut robot = Robot::new(HOME);
+        robot.run_ms(5);
+        let traj = Moves::default().start_at_rest(HOME, DELTA, robot.t_ns + 2 * MS);
+        robot.core.deliver(&decision(1, &traj), robot.t_ns).unwrap();
+        robot.run_ms(100);
+        assert_eq!(robot.last.unwrap().status, PluginStatus::Tracking);
+        let mut grid = robot.commands.clone();
+        let mut t = robot.t_ns;
+        let statuses = irregular_calls(&mut robot.core, &mut t, interval_ns, 500, &mut grid);
+        let tracking = statuses
+            .iter()
+            .take_while(|s| **s == PluginStatus::Tracking)
+            .count();
+        let what = format!("a loop every {} µs", interval_ns / 1000);
+        assert!(tracking < statuses.len(), "{what}: never held");
+        assert!(tracking <= 250, "{what}: tracked {tracking} calls");
+        assert!(
+            statuses[tracking..]
+                .iter()
+                .all(|s| *s == PluginStatus::NoTrajectory),
+            "{what}: {statuses:?}"
+        );
+        let held = *grid.last().unwrap();
+        assert!(
+            grid[grid.len() - 200..].iter().all(|q| *q == held),
+            "{what}: the command holds"
+        );
+        let stats = robot.core.stats();
+        assert_eq!(stats.loop_rate_faults, 1, "{what}: {stats:?}");
+        println!("{what}: held after {tracking} calls");
+    }
+}
+
 #[test]
 fn after_the_loop_runs_at_its_period_again_motion_starts_again() {
     let mut robot = Robot::new(HOME);
