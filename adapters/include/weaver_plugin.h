@@ -88,8 +88,8 @@ typedef struct WeaverPluginStats {
                               * plugin's time by over half a period, or over 1 s ahead): the
                               * plugin's time ran on by one period instead */
     uint64_t clock_resyncs;  /* restarts of the plugin's time base after the caller's clock
-                              * jumped (3 agreeing implausible readings in a row): the latest
-                              * command held, the active/pending trajectory dropped */
+                              * jumped (3 agreeing implausible readings in a row): the active
+                              * trajectory goes on, on the new time; the pending one dropped */
     uint64_t cycles_skipped;   /* loop periods no setpoint call fell on (a call n periods after
                                 * the previous adds n - 1): lost packets, or a slow loop */
     uint64_t loop_rate_faults; /* times the loop was taken for one slower than its 1 ms period

@@ -24,8 +24,9 @@
 //!   exact loop would (a single glitch, even `u64::MAX`, leaves the command stream untouched).
 //!   When [`RESYNC_READINGS`] implausible readings in a row agree with each other (each one
 //!   period after the last), the caller's clock really jumped: the time base restarts at the
-//!   reading ([`ClockEvent::Resync`]; the loop side then holds its latest command and forgets
-//!   what was planned on the old time).
+//!   reading ([`ClockEvent::Resync`], with [`Tick::jump_ns`], the reading minus the time the old
+//!   base reached; the loop side then continues the trajectory it executes on the new time and
+//!   forgets the pending one, planned on the old).
 //!
 //! Offset from the caller's clock: 0 on an exact clock (then `t` is the reading, bit for bit); the
 //! reading's jitter plus the tracking error otherwise (≤ ~45 µs while a 200 ppm drift is acquired,
@@ -73,6 +74,9 @@ pub(crate) struct Tick {
     /// Loop periods this call advanced the time by (`Followed`: 1, or more after lost ticks;
     /// 0 for the other events).
     pub periods: u64,
+    /// `Resync`: the new time minus the time the old base reached at this call (one period past
+    /// the previous call's) [ns]; 0 for the other events.
+    pub jump_ns: i128,
 }
 
 /// See the module documentation.
@@ -139,8 +143,12 @@ impl LoopClock {
         self.jump_readings = if agrees { self.jump_readings + 1 } else { 1 };
         self.jump_offset_ns = offset;
         if self.jump_readings >= RESYNC_READINGS {
+            let reached = self.t_ns;
             self.anchor(now_ns);
-            return self.at(ClockEvent::Resync);
+            return Tick {
+                jump_ns: i128::from(now_ns) - i128::from(reached),
+                ..self.at(ClockEvent::Resync)
+            };
         }
         self.at(ClockEvent::Glitch)
     }
@@ -165,6 +173,7 @@ impl LoopClock {
             t_ns: self.t_ns,
             event,
             periods: 0,
+            jump_ns: 0,
         }
     }
 }
@@ -293,15 +302,30 @@ mod tests {
                     (tick.t_ns, tick.event),
                     (jumped + k * P, ClockEvent::Resync)
                 );
+                // The old base would have reached T0 + (6 + k)·P: the jump is from there.
+                let reached = T0 + (6 + k) * P;
+                assert_eq!(
+                    tick.jump_ns,
+                    i128::from(jumped + k * P) - i128::from(reached)
+                );
             }
         }
         let tick = c.tick(jumped + RESYNC_READINGS as u64 * P, P, MAX_STEP);
         assert_eq!(tick.event, ClockEvent::Followed);
         // And one that jumped back.
         let back = T0;
+        let before = c
+            .tick(jumped + (RESYNC_READINGS as u64 + 1) * P, P, MAX_STEP)
+            .t_ns;
+        let mut last = None;
         for k in 0..RESYNC_READINGS as u64 {
-            c.tick(back + k * P, P, MAX_STEP);
+            last = Some(c.tick(back + k * P, P, MAX_STEP));
         }
+        let last = last.unwrap();
+        assert_eq!(last.event, ClockEvent::Resync);
+        let reached = before + u64::from(RESYNC_READINGS) * P;
+        assert_eq!(last.jump_ns, i128::from(back + 2 * P) - i128::from(reached));
+        assert!(last.jump_ns < 0);
         assert_eq!(c.tick(back + 3 * P, P, MAX_STEP).t_ns, back + 3 * P);
     }
 

@@ -133,6 +133,16 @@ impl TrajectoryExchange {
     pub unsafe fn reader_slot(&self, index: u32) -> &Slot {
         &*self.slots[index as usize].get()
     }
+
+    /// A reader-owned slot, to change (the loop moves its active trajectory onto a restarted time
+    /// base).
+    ///
+    /// # Safety
+    /// As [`Self::reader_slot`], and no reference from it may be alive.
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn reader_slot_mut(&self, index: u32) -> &mut Slot {
+        &mut *self.slots[index as usize].get()
+    }
 }
 
 /// Latest measured state, as written by [`StateMailbox::write`].

@@ -163,8 +163,8 @@ pub struct PluginStats {
     /// time ran on by one period instead.
     pub clock_glitches: u64,
     /// Restarts of the time base because the caller's clock jumped (several agreeing implausible
-    /// readings in a row): the loop held its latest command and dropped what was planned on the
-    /// old time. Not counted: the start at open and after a reset.
+    /// readings in a row): the active trajectory went on, on the new time, and the pending one
+    /// (planned on the old) was dropped. Not counted: the start at open and after a reset.
     pub clock_resyncs: u64,
     /// Loop periods no `setpoint` call fell on (a call that came n periods after the previous
     /// one adds n − 1): lost packets of a 1 kHz loop, or a loop slower than its period.
@@ -385,8 +385,8 @@ impl Plugin {
     /// followed, and the time never runs backwards. An implausible reading (behind, or more
     /// than [`PluginConfig::max_clock_step_ns`] ahead) is ignored and counted
     /// ([`PluginStats::clock_glitches`]); one that persists restarts the time base
-    /// ([`PluginStats::clock_resyncs`]): the latest command is held and what was planned on the
-    /// old time is dropped.
+    /// ([`PluginStats::clock_resyncs`]): the active trajectory goes on, on the new time (the
+    /// command stays continuous), and the pending one, planned on the old, is dropped.
     pub fn setpoint(&mut self, now_ns: u64) -> Setpoint {
         self.rt.setpoint(&self.shared, &self.config, now_ns)
     }

@@ -246,7 +246,7 @@ impl LoopSide {
             ClockEvent::Glitch => shared.bump(counter::CLOCK_GLITCHES),
             ClockEvent::Resync => {
                 shared.bump(counter::CLOCK_RESYNCS);
-                self.restart_on_clock_jump(shared, config);
+                self.restart_on_clock_jump(shared, config, tick.jump_ns);
             }
             // Started again after a reset behind the latest command: that command's time was on
             // another clock (this one ran back while the loop was down); kept, it would refuse
@@ -297,14 +297,38 @@ impl LoopSide {
         }
     }
 
-    /// The caller's clock jumped and the time base restarted on it: what was planned on the old
-    /// time cannot be placed on the new one (a jump ahead would command a trajectory's far
-    /// future, one back its past or the joined history). The arm holds its latest command
-    /// (continuous: the arm was not moved, unlike after [`Self::reset`]), the active and the
-    /// pending trajectory are dropped (a pending one counts as superseded), and the latest
-    /// command's time is forgotten: it was on the old time, and kept it would refuse every later
-    /// trajectory as late (a clock that jumped back) until the new time caught up.
-    fn restart_on_clock_jump(&mut self, shared: &Shared, config: &PluginConfig) {
+    /// The caller's clock jumped and the time base restarted on it, `jump_ns` from the time the
+    /// old base reached at this call. The loop kept calling once per period (the ignored readings
+    /// before ran the time on), so the arm is where the active trajectory has it, moving: that
+    /// trajectory continues on the new time, its activation and the latest command's time moved
+    /// by the jump, one sample per tick as before, to its end at rest, and the command stays
+    /// continuous (holding the latest command stopped a moving arm in one tick, far beyond the
+    /// acceleration limit). The pending trajectory is dropped (counted superseded): its
+    /// activation is on a clock the loop no longer reads. Where a moved time does not fit in
+    /// `u64`, or nothing is active, the latest command is held and its time forgotten (kept, it
+    /// would refuse every later trajectory as late after a jump back until the new time caught
+    /// up).
+    fn restart_on_clock_jump(&mut self, shared: &Shared, config: &PluginConfig, jump_ns: i128) {
+        let moved = |t: u64| u64::try_from(i128::from(t) + jump_ns).ok();
+        if self.active.is_some() {
+            // SAFETY: `active` is reader-owned, this is the reader, and no reference into the
+            // slot is alive.
+            let slot = unsafe { shared.exchange.reader_slot_mut(self.reader.active) };
+            let times = (
+                moved(slot.trajectory.activation_ns),
+                self.last_command_ns.and_then(moved),
+            );
+            if let (Some(activation_ns), Some(last_ns)) = times {
+                slot.trajectory.activation_ns = activation_ns;
+                self.last_command_ns = Some(last_ns);
+                if self.pending_valid {
+                    shared.bump(counter::SUPERSEDED);
+                }
+                self.pending_valid = false;
+                self.waiting_since_ns = None;
+                return;
+            }
+        }
         self.hold_latest_command(shared, config);
         self.last_command_ns = None;
         self.waiting_since_ns = None;

@@ -243,7 +243,7 @@ fn time_going_backwards_never_moves_the_command_back() {
     assert_eq!(robot.core.stats().clock_glitches, 1);
 
     // The caller's clock steps back 20 ms for good (a clock replaced): after two ignored
-    // readings the time base restarts on it; the arm holds its latest command.
+    // readings the time base restarts on it and the move goes on, on the new time, as on time.
     let mut robot = Robot::new(HOME);
     robot.run_ms(5);
     start(&mut robot, &mut Moves::default(), 1, UP);
@@ -253,28 +253,17 @@ fn time_going_backwards_never_moves_the_command_back() {
         } else {
             robot.t_ns
         };
-        let s = cycle(&mut robot, read);
-        if k >= 202 {
-            assert_eq!(s.status, PluginStatus::NoTrajectory, "tick {k}");
-        }
+        cycle(&mut robot, read);
     }
     let c = &robot.commands;
     assert!(c.windows(2).all(|w| w[1][0] >= w[0][0]), "never back");
-    // Tick 202 restarts the time base: until then on time (the two ignored readings ran on).
-    let restart = 5 + 202;
-    let held = c[restart - 1];
-    assert_same(
-        &c[..restart],
-        &exact[..restart],
-        "on time until the restart",
-    );
-    assert!(c[restart..].iter().all(|q| *q == held), "then holds");
-    assert_ne!(held, *exact.last().unwrap(), "mid-move, not the end");
+    assert_same(c, &exact, "the exact run, as if read on time");
+    robot.assert_within_limits("through the step back");
     let stats = robot.core.stats();
     assert_eq!((stats.clock_glitches, stats.clock_resyncs), (2, 1));
-    assert_eq!(robot.core.feedback().active_decision_seq, 0);
+    let held = *c.last().unwrap();
 
-    // A trajectory on the new clock joins the hold: nothing is late for the old time's sake.
+    // A trajectory on the new clock joins the end: nothing is late for the old time's sake.
     let read = robot.t_ns - 20 * MS;
     let mut moves = Moves::default();
     let next = moves.start_at_rest(held, [-0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], read + 2 * MS);
@@ -323,47 +312,56 @@ fn a_glitched_reading_changes_nothing_and_locks_nothing_out() {
     robot.assert_within_limits("after the glitch");
 }
 
+// The caller's clock jumps 5 s ahead mid-move (a reading of another clock, a stepped system time)
+// while the loop keeps calling every period: the far reading never commands the trajectory's
+// end, and after the restart of the time base the move goes on exactly as on time: holding the
+// latest command there stopped the arm in one tick (≈ 0.4 rad/s to 0: far beyond the
+// acceleration limit). The pending trajectory, planned on the old clock, is dropped.
 #[test]
-fn a_clock_jump_beyond_the_bound_holds_instead_of_commanding_the_far_future() {
-    let cycles = 300;
+fn a_clock_jump_beyond_the_bound_continues_the_move_on_the_new_time() {
+    let cycles = 600;
     let exact = exact_run(DELTA, cycles);
     let mut robot = Robot::new(HOME);
     robot.run_ms(5);
-    start(&mut robot, &mut Moves::default(), 1, DELTA);
+    let first = start(&mut robot, &mut Moves::default(), 1, DELTA);
     robot.run_ms(200);
-    // The loop stalled 5 s (more than max_clock_step_ns): the readings jump.
+    assert_eq!(robot.last.unwrap().status, PluginStatus::Tracking);
+    // A second move waits, activating later on the old clock.
+    let mut pending = first.clone();
+    pending.activation_ns = robot.t_ns + 50 * MS;
+    robot
+        .core
+        .deliver(&decision(2, &pending), robot.t_ns)
+        .unwrap();
     let jump = 5_000 * MS;
-    for k in 0..cycles {
+    for _ in 200..cycles {
         let read = robot.t_ns + jump;
-        let s = cycle(&mut robot, read);
-        assert_ne!(
-            s.status,
-            PluginStatus::HoldingEnd,
-            "tick {k}: never the end"
-        );
+        cycle(&mut robot, read);
     }
-    // Two ticks run on (the readings were not believed yet), then the latest command holds.
-    let c = &robot.commands;
-    let restart = 5 + 200 + 2;
-    assert_same(
-        &c[..restart],
-        &exact[..restart],
-        "on time until the restart",
-    );
-    assert!(c[restart..].iter().all(|q| *q == c[restart - 1]));
+    assert_same(&robot.commands, &exact, "the exact run, as if read on time");
+    robot.assert_within_limits("through the jump");
     let stats = robot.core.stats();
     assert_eq!((stats.clock_glitches, stats.clock_resyncs), (2, 1));
-    // And the next trajectory, on the jumped clock, joins.
+    assert_eq!(
+        stats.trajectories_superseded, 1,
+        "the pending move is dropped: {stats:?}"
+    );
+    assert_eq!(stats.trajectories_activated, 1, "{stats:?}");
+    assert_eq!(robot.last.unwrap().status, PluginStatus::HoldingEnd);
+
+    // And the next trajectory, on the jumped clock, joins the end.
     let now = robot.t_ns + jump;
+    let held = *robot.commands.last().unwrap();
+    assert_eq!(held, *exact.last().unwrap());
     let mut moves = Moves::default();
-    let held = c[restart - 1];
     let next = moves.start_at_rest(held, [-0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], now + 2 * MS);
-    robot.core.deliver(&decision(2, &next), now).unwrap();
+    robot.core.deliver(&decision(3, &next), now).unwrap();
     for _ in 0..10 {
         let read = robot.t_ns + jump;
         cycle(&mut robot, read);
     }
-    assert_eq!(robot.core.feedback().active_decision_seq, 2);
+    assert_eq!(robot.core.feedback().active_decision_seq, 3);
+    robot.assert_within_limits("into the next move");
 }
 
 #[test]
