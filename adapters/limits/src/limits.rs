@@ -6,6 +6,8 @@
 
 use shm_types::limits::ARM_JOINTS;
 
+use crate::safety::EXECUTION_MARGIN;
+
 /// Per-joint kinematic limits of a 7-joint arm. Arrays are indexed by joint 0..7.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointLimits {
@@ -77,11 +79,11 @@ pub struct PlanningLimits {
     /// The robot's limits; every emitted sample is checked against the *planned* (scaled) limits,
     /// which lie inside these.
     pub hard: JointLimits,
-    /// Fraction of `dq_max` used for planning, in (0, 1].
+    /// Fraction of `dq_max` used for planning, in (0, 1 − [`EXECUTION_MARGIN`]].
     pub velocity_scale: f64,
-    /// Fraction of `ddq_max` used for planning, in (0, 1].
+    /// Fraction of `ddq_max` used for planning, in (0, 1 − [`EXECUTION_MARGIN`]].
     pub acceleration_scale: f64,
-    /// Fraction of `dddq_max` used for planning, in (0, 1].
+    /// Fraction of `dddq_max` used for planning, in (0, 1 − [`EXECUTION_MARGIN`]].
     pub jerk_scale: f64,
     /// Distance kept from `q_min`/`q_max` for targets and planned positions [rad], ≥ 0.
     pub position_margin_rad: f64,
@@ -110,10 +112,12 @@ impl Default for PlanningLimits {
 
 impl PlanningLimits {
     /// The limits the smoother actually plans with (hard limits scaled, positions shrunk by the
-    /// margin). `None` when a scale is outside (0, 1], the margin is negative or the margins leave
+    /// margin). `None` when a scale is outside (0, 1 − [`EXECUTION_MARGIN`]], the margin is negative or the margins leave
     /// an empty position range.
     pub fn planned(&self) -> Option<JointLimits> {
-        let scale_ok = |s: f64| s.is_finite() && s > 0.0 && s <= 1.0;
+        // Planned limits beyond what the validator accepts would have every moving trajectory
+        // refused (see `EXECUTION_MARGIN`).
+        let scale_ok = |s: f64| s.is_finite() && s > 0.0 && s <= 1.0 - EXECUTION_MARGIN;
         let valid = self.hard.is_consistent()
             && scale_ok(self.velocity_scale)
             && scale_ok(self.acceleration_scale)

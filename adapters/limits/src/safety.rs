@@ -6,8 +6,10 @@
 //! ([`executed_position`]), then its last sample held — stays inside the limits at every sample:
 //! positions inside the joint range minus a margin, and the first, second and third backward
 //! finite differences (velocity, acceleration, jerk on the sample grid) inside the Franka Panda
-//! limits. The tolerance on the finite differences is [`TrajectoryLimits::fd_tolerance`]
-//! (relative, default 1e-6): round-off of differencing doubles only, never a physical allowance.
+//! limits less [`TrajectoryLimits::execution_margin`] (2 %: room for the plugin's execution on the
+//! robot's grid, whose time base runs up to 1000 ppm off the period to follow the host's clock).
+//! The tolerance on the finite differences is [`TrajectoryLimits::fd_tolerance`] (relative,
+//! default 1e-6): round-off of differencing doubles only, never a physical allowance.
 //!
 //! The check is split so that the plugin can run the expensive part off the real-time thread:
 //! [`validate_shape`] (everything intrinsic: period, counts, positions, finite differences inside
@@ -25,6 +27,15 @@ pub use crate::join::{
     executed_len, executed_position, join_offset, joins_on_grid, BlendRates, JoinState, StartBlend,
 };
 use crate::limits::JointLimits;
+
+/// Share of each joint velocity, acceleration and jerk limit the validator keeps free
+/// ([`TrajectoryLimits::execution_margin`]): the plugin executes a trajectory on its own time
+/// base, which runs up to 1000 ppm faster than the robot's ticks to follow a drifting host clock
+/// (on the robot's grid: velocity × 1.001, acceleration × 1.001², jerk × 1.001³), and whose
+/// phase correction adds up to about 1 % of the jerk limit at top speed (≈ 0.1 % measured). A
+/// trajectory at a limit would leave it on the robot's grid; the daemon plans far inside
+/// (0.9 × velocity, 0.4 × acceleration, 0.05 × jerk).
+pub const EXECUTION_MARGIN: f64 = 0.02;
 
 /// Why a trajectory (or the decision carrying it) was refused. The `u32` value is stable: it is
 /// `RobotState::last_refusal_code` on the wire and indexes the plugin's per-reason counters.
@@ -171,6 +182,10 @@ pub struct TrajectoryLimits {
     /// Relative tolerance on velocity, acceleration and jerk finite differences (default 1e-6:
     /// round-off of differencing doubles, not a physical allowance).
     pub fd_tolerance: f64,
+    /// Share of each joint velocity, acceleration and jerk limit kept free for the execution on
+    /// the robot's grid ([`EXECUTION_MARGIN`] by default; in [0, 1)): samples are checked against
+    /// `limit × (1 − execution_margin) × (1 + fd_tolerance)`.
+    pub execution_margin: f64,
     /// Shortest accepted `period_ns` (default 1 ms, the daemon's).
     pub period_min_ns: u64,
     /// Longest accepted `period_ns` (default 1 ms). The finite differences are checked on the
@@ -197,6 +212,7 @@ impl Default for TrajectoryLimits {
             joints: JointLimits::franka_panda(),
             position_margin_rad: 0.03,
             fd_tolerance: 1e-6,
+            execution_margin: EXECUTION_MARGIN,
             period_min_ns: 1_000_000,
             period_max_ns: 1_000_000,
             max_join_offset_rad: 2e-3,
@@ -215,6 +231,18 @@ impl TrajectoryLimits {
             period_min_ns: period_ns,
             period_max_ns: period_ns,
             ..Self::default()
+        }
+    }
+
+    /// What a joint derivative limit is multiplied by before samples are checked against it
+    /// (the execution margin kept free, the round-off allowed); a margin outside [0, 1) (a
+    /// broken configuration) leaves nothing, so every moving sample is refused.
+    fn derivative_scale(&self) -> f64 {
+        let m = self.execution_margin;
+        if (0.0..1.0).contains(&m) {
+            (1.0 - m) * (1.0 + self.fd_tolerance)
+        } else {
+            0.0
         }
     }
 }
@@ -252,7 +280,7 @@ impl<'a> FdCheck<'a> {
     /// Checks sample `sample` at `q` against the window, then appends it.
     fn push(&mut self, sample: usize, q: &[f64; ARM_JOINTS]) -> Result<(), TrajectoryRefusal> {
         let lim = &self.limits.joints;
-        let scale = 1.0 + self.limits.fd_tolerance;
+        let scale = self.limits.derivative_scale();
         let dt = self.dt_s;
         let [p3, p2, p1] = self.prev;
         for j in 0..ARM_JOINTS {
@@ -341,9 +369,10 @@ pub fn validate_shape(
             t.period_ns as f64,
         ));
     }
-    let scale = 1.0 + limits.fd_tolerance;
+    let scale = limits.derivative_scale();
     let dt = t.period_ns as f64 * 1e-9;
-    let g_max = limits.gripper_rate_max_per_s * scale;
+    // The gripper's rate limit is the smoother's, not the hardware's: no execution margin.
+    let g_max = limits.gripper_rate_max_per_s * (1.0 + limits.fd_tolerance);
     for k in 0..n {
         check_positions(limits, k, &joints(t, k))?;
         let g = t.position(k)[ARM_JOINTS];

@@ -11,7 +11,9 @@ mod safety_common;
 use adapters::{PluginConfig, PluginCore, PluginStatus, Setpoint};
 use common::Rng;
 use safety_common::*;
+use shm_types::limits::SETPOINT_CHANNELS;
 use shm_types::SetpointTrajectory;
+use weaver_limits::safety::{validate_shape, TrajectoryLimits, EXECUTION_MARGIN};
 
 /// A move on several joints (~0.45 rad/s).
 const DELTA: [f64; 7] = [0.6, 0.4, 0.0, 0.3, 0.0, 0.0, 0.0];
@@ -429,4 +431,89 @@ fn a_loop_between_the_samples_gets_the_interpolated_command() {
         }
     }
     assert_eq!(core.stats().trajectories_activated, 1);
+}
+
+/// `base` (from rest at `HOME`) with every joint's displacement from `HOME` scaled by `s`: its
+/// velocity, acceleration and jerk scale by `s` too.
+fn scaled(base: &SetpointTrajectory, s: f64) -> Box<SetpointTrajectory> {
+    let mut t = Box::new(base.clone());
+    for k in 0..t.n_samples as usize {
+        for j in 0..7 {
+            let i = k * SETPOINT_CHANNELS + j;
+            t.positions[i] = HOME[j] + s * (base.positions[i] - HOME[j]);
+            t.velocities[i] = s * base.velocities[i];
+        }
+    }
+    t
+}
+
+/// The fastest version of the FAST_0 move that the validator with `limits` accepts, run by a
+/// plugin with those limits on a host clock 200 ppm fast against the robot (the plugin's time
+/// base follows it): the command stream on the robot's grid, and the move's top speed there.
+fn fastest_accepted_on_a_drifting_clock(limits: TrajectoryLimits) -> (Robot, f64) {
+    let drift = 200e-6;
+    let host = |k: u64| T0 + (k as f64 * MS as f64 * (1.0 + drift)) as u64;
+    let base = Moves::default().start_at_rest(HOME, FAST_0, host(3_000) + 2 * MS);
+    let (mut lo, mut hi) = (1.0, 1.5);
+    assert!(validate_shape(&scaled(&base, lo), &limits).is_ok());
+    assert!(validate_shape(&scaled(&base, hi), &limits).is_err());
+    for _ in 0..50 {
+        let mid = 0.5 * (lo + hi);
+        if validate_shape(&scaled(&base, mid), &limits).is_ok() {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let config = PluginConfig {
+        trajectory: limits,
+        ..PluginConfig::default()
+    };
+    let mut robot = Robot::with_config(HOME, config);
+    // Three seconds at rest: the time base has learned the drift before the move.
+    for k in 0..3_000 {
+        cycle(&mut robot, host(k));
+    }
+    robot
+        .core
+        .deliver(&decision(1, &scaled(&base, lo)), host(3_000))
+        .unwrap();
+    for k in 3_000..6_000 {
+        cycle(&mut robot, host(k));
+    }
+    assert_eq!(robot.core.stats().trajectories_activated, 1);
+    // Finished (no decision since: stale as well by now).
+    assert_eq!(robot.last.unwrap().status, PluginStatus::HoldingStale);
+    let top = max_speed(&robot.commands, 0);
+    (robot, top)
+}
+
+/// The plugin executes on its own time base, which runs up to 1000 ppm off the period to follow
+/// the host's clock, so a trajectory at a limit leaves it on the robot's grid. The validator keeps
+/// `EXECUTION_MARGIN` of every derivative limit free: the fastest trajectory it accepts stays
+/// inside the limits on a clock 200 ppm fast. Without the margin (the validator before), the
+/// same construction commands 1.0002 × the velocity limit.
+#[test]
+fn the_fastest_accepted_trajectory_stays_inside_the_limits_on_a_drifting_clock() {
+    let (robot, top) = fastest_accepted_on_a_drifting_clock(TrajectoryLimits::default());
+    robot.assert_within_limits("the fastest accepted move, 200 ppm");
+    let planned_top = DQ_MAX[0] * (1.0 - EXECUTION_MARGIN);
+    assert!(top > 0.999 * planned_top, "at the edge: {top} rad/s");
+    println!(
+        "with the margin: {top} rad/s on the robot's grid (limit {})",
+        DQ_MAX[0]
+    );
+
+    let no_margin = TrajectoryLimits {
+        execution_margin: 0.0,
+        ..TrajectoryLimits::default()
+    };
+    let (robot, top) = fastest_accepted_on_a_drifting_clock(no_margin);
+    let mut worst = Worst::default();
+    let violation = first_violation(&robot.commands, &mut worst);
+    assert!(
+        violation.is_some() && top > DQ_MAX[0],
+        "at the limit exactly, the drift takes it over: {top} rad/s, {worst:?}"
+    );
+    println!("without: {top} rad/s, {}", violation.unwrap());
 }
