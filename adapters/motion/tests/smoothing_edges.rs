@@ -177,6 +177,23 @@ fn bad_input_is_a_typed_error() {
         SetpointGenerator::new(config),
         Err(SmoothingError::InvalidConfig { field: "limits" })
     ));
+    // Planning beyond what the validator accepts (its execution margin) would have every
+    // moving trajectory refused: refused at start instead. Up to it is planned.
+    let margin = weaver_limits::safety::EXECUTION_MARGIN;
+    for scale in [1.0, 1.0 - margin / 2.0] {
+        let mut config = SmoothingConfig::default();
+        config.limits.velocity_scale = scale;
+        assert!(
+            matches!(
+                SetpointGenerator::new(config),
+                Err(SmoothingError::InvalidConfig { field: "limits" })
+            ),
+            "velocity scale {scale}"
+        );
+    }
+    let mut config = SmoothingConfig::default();
+    config.limits.velocity_scale = 1.0 - margin;
+    assert!(SetpointGenerator::new(config).is_ok());
     let _ = SETPOINT_CHANNELS;
 }
 
