@@ -8,7 +8,8 @@
 //!
 //! Damage in the middle (a chunk failing its CRC, a zeroed or torn page) is not a torn tail: a
 //! damaged record whose length field is intact is skipped and the walk goes on; damage to the
-//! framing itself ends the walk there. Either way [`RecoverReport::lost_data`] says so, and
+//! framing itself ends the walk there (a finished chunk whose length runs past the end included:
+//! only an open chunk's placeholder or a cut message index is a crash's tail). Either way [`RecoverReport::lost_data`] says so, and
 //! [`recover_partials`] keeps such an input (renamed `*.mcap.damaged`) instead of deleting it.
 
 use std::borrow::Cow;
@@ -203,9 +204,13 @@ fn recover_stream<W: std::io::Write + std::io::Seek>(
         let len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes"));
         let body = left - RECORD_HEAD as u64;
         if len > body {
-            // An open chunk keeps the writer's placeholder length (all ones); a record cut by the
-            // crash declares a length a record can have. Anything else is a damaged length field.
-            let torn = len == u64::MAX || len <= super::read::RECORD_LENGTH_LIMIT as u64;
+            // An open chunk keeps the writer's placeholder length (all ones). A finished chunk's
+            // length is patched in after its data were written, so a real one that runs past the
+            // end is a damaged length field (or a power loss that kept the patch, not the data):
+            // the input is kept. Outside chunks the writer only appends message indexes after
+            // the file's head: one cut by the crash declares a length a record can have.
+            let torn = len == u64::MAX
+                || (opcode != op::CHUNK && len <= super::read::RECORD_LENGTH_LIMIT as u64);
             let why =
                 format!("record 0x{opcode:02x} at byte {pos} declares {len} bytes, {body} left");
             stop = Some(if torn {
