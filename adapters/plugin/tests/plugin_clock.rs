@@ -436,7 +436,7 @@ fn a_loop_between_the_samples_gets_the_interpolated_command() {
 /// `base` (from rest at `HOME`) with every joint's displacement from `HOME` scaled by `s`: its
 /// velocity, acceleration and jerk scale by `s` too.
 fn scaled(base: &SetpointTrajectory, s: f64) -> Box<SetpointTrajectory> {
-    let mut t = Box::new(base.clone());
+    let mut t = Box::new(*base);
     for k in 0..t.n_samples as usize {
         for j in 0..7 {
             let i = k * SETPOINT_CHANNELS + j;
