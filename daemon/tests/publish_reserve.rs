@@ -117,6 +117,18 @@ fn the_start_up_timing_reports_the_slowest_run() {
 // back to back, 3 ms each, and the last ones missed the deadline.)
 #[test]
 fn a_burst_sharing_one_deadline_is_answered_on_time_when_the_compute_overruns() {
+    burst_sharing_one_deadline(10 * MS);
+}
+
+// The same burst with a model cheaper per candidate (1 ms) than a publication (3 ms): the queue
+// was spaced by the compute alone, so three queued batches fell hopeless in one cycle, their
+// fallbacks went out back to back, and the job in flight's came 1.5 ms after the deadline.
+#[test]
+fn a_burst_sharing_one_deadline_is_answered_on_time_when_a_candidate_is_cheaper_than_a_send() {
+    burst_sharing_one_deadline(MS);
+}
+
+fn burst_sharing_one_deadline(cost_per_candidate_ns: u64) {
     // weaverd's default margin (5 ms): the in-flight fallback's own send (3 ms) fits with room
     // for a late wake; each queued one added at the shared instant would not.
     let mut h = Harness::with_settings(daemon::planner::cycle::PlannerSettings {
@@ -125,7 +137,7 @@ fn a_burst_sharing_one_deadline_is_answered_on_time_when_the_compute_overruns() 
     });
     h.context(3);
     h.set_script(Script::Stall);
-    h.planner.observe_cost(1, 10 * MS);
+    h.planner.observe_cost(1, cost_per_candidate_ns);
     h.planner.observe_publish_cost(3 * MS);
     // The test's own clock: each send takes 3 ms of it, so sends back to back queue up.
     let t0 = now();

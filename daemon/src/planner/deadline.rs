@@ -19,7 +19,7 @@ impl<E: ChunkExecutor> Planner<E> {
                 at = at.min(self.flight_fallback_at_ns(f));
             }
         }
-        let one = self.cost.predict_ns(1) as u64;
+        let one = self.queue_step_ns();
         let busy = self.in_flight.is_some();
         for (i, p) in self.queue.iter().enumerate() {
             let fallback_at = self.fallback_at_ns(p.batch.deadline_ns, p.received_ns);
@@ -35,6 +35,16 @@ impl<E: ChunkExecutor> Planner<E> {
             }
         }
         at.saturating_sub(now_ns)
+    }
+
+    /// What each queued batch ahead of another takes of the time before their fallbacks [ns]:
+    /// its compute at one candidate if it is served, its publication if it is answered instead
+    /// (the I/O thread sends one at a time), whichever is longer. Spaced by the compute alone,
+    /// a model cheaper per candidate than a publication had a burst sharing one deadline all
+    /// found hopeless in one cycle, its fallbacks sent back to back, the job in flight's after
+    /// them and past the deadline.
+    fn queue_step_ns(&self) -> u64 {
+        (self.cost.predict_ns(1) as u64).max(self.outbox.reserve.publish_part_ns())
     }
 
     /// When a batch due at `deadline_ns` and received at `received_ns` is answered whatever the
@@ -97,11 +107,11 @@ impl<E: ChunkExecutor> Planner<E> {
     /// Answers the queued batches that cannot be served in time.
     pub(super) fn expire_pending(&mut self, cx: &mut DecisionContext<'_>) {
         // A queued batch that cannot even start in time (behind the job in flight and the ones
-        // ahead of it, at one candidate each) is answered now rather than at its deadline:
+        // ahead of it, one queue step each) is answered now rather than at its deadline:
         // otherwise the fallbacks of a burst, which share one deadline, would all fall due in the
         // same instant and queue up behind each other past it.
         let now_ns = cx.now_ns;
-        let one = self.cost.predict_ns(1) as u64;
+        let one = self.queue_step_ns();
         let mut free_at = match &self.in_flight {
             Some(f) if !f.published => (f.dispatched_ns
                 + self.cost.predict_ns(f.candidates) as u64)
