@@ -261,6 +261,23 @@ fn a_refused_batch_due_at_the_margin_is_not_the_daemons_miss() {
     assert_eq!(d.reason(), Some(DecisionReason::FallbackReplayedBatch));
     assert!(d.published_ns > d.deadline_ns);
     assert_eq!(h.planner.status().decisions_late, 0);
+
+    // A malformed one while the daemon stops: answered as a stopping daemon answers, still not
+    // the daemon's miss.
+    h.planner.shut_down(t0, &mut sink, &mut h.records);
+    let mut bad = batch(3, 3, 2, SECOND);
+    bad.header.stamp_ns = t0 - 1;
+    bad.deadline_ns = t0 + margin_ns;
+    bad.chunks[0] = 2.0;
+    let err = h
+        .planner
+        .on_batch(&bad, 1, t0, &mut sink, &mut h.records)
+        .unwrap_err();
+    assert!(matches!(err, ValidationError::OutOfRange { .. }), "{err:?}");
+    let d = sink.decisions.last().unwrap();
+    assert_eq!(d.reason(), Some(DecisionReason::FallbackShutdown));
+    assert!(d.published_ns > d.deadline_ns);
+    assert_eq!(h.planner.status().decisions_late, 0);
 }
 
 // Status v4 shows what was only logged or nowhere: a refused task, batch sequence numbers that
@@ -400,6 +417,38 @@ fn a_batch_stamped_longer_ago_than_the_frame_age_moves_nothing() {
     assert_eq!(d.reason(), Some(DecisionReason::FallbackDeadline));
     assert!(d.trajectory.n_samples > 0);
     assert_eq!(h.planner.executor().trajectories, 1);
+}
+
+// The same stale batch with its deadline still ahead (a fresh daemon has no stamp order yet):
+// it was planned and its best candidate executed (with an unknown frame, candidate 0 as the
+// no-context fallback), for a robot state long gone.
+#[test]
+fn a_batch_stamped_longer_ago_than_the_frame_age_moves_nothing_with_its_deadline_ahead() {
+    let mut h = Harness::new();
+    h.context(3);
+    let max_age = settings().max_frame_age_ns;
+    for (seq, frame_seq) in [(1, 3), (2, 99)] {
+        let t = now();
+        let mut old = batch(seq, 3, 2, 5 * SECOND);
+        old.frame_seq = frame_seq;
+        old.header.stamp_ns = t - max_age - 3 * SECOND / 2 + seq;
+        let err = h.batch(&old, 1).unwrap_err();
+        assert!(
+            matches!(err, ValidationError::StampTooOld { max_age_ns, .. } if max_age_ns == max_age),
+            "{err:?}"
+        );
+        let d = h.until_decisions(seq as usize);
+        assert_eq!(
+            (d.reason(), d.trajectory.n_samples),
+            (Some(DecisionReason::FallbackReplayedBatch), 0),
+            "frame {frame_seq}"
+        );
+    }
+    assert_eq!(h.planner.executor().trajectories, 0);
+    assert_eq!(h.planner.status().batches_rejected, 2);
+    // A fresh one is planned as ever.
+    h.batch(&batch(3, 3, 2, 5 * SECOND), 1).unwrap();
+    assert_eq!(h.until_decisions(3).reason(), Some(DecisionReason::Best));
 }
 
 #[test]

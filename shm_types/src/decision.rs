@@ -38,7 +38,8 @@ pub enum DecisionReason {
     /// The model's scores (advantages) were not all finite: candidate 0, never `best`.
     FallbackNonFinite = 8,
     /// The batch's sequence number was not above the last one of its publisher, or its stamp not
-    /// newer than the last accepted batch's (a replay or a stale resend): **nothing is executed**
+    /// newer than the last accepted batch's, or older than the daemon's `max_frame_age` with its
+    /// deadline still ahead (a replay or a stale resend): **nothing is executed**
     /// (the decision carries no setpoints, the plugin keeps doing what it does).
     FallbackReplayedBatch = 9,
     /// The compute thread faulted (panicked) on this batch: candidate 0, counted in

@@ -7,7 +7,7 @@ use shm_types::{CandidateBatch, DecisionReason, ValidationError};
 
 use super::cycle::Planner;
 use super::intake::Accepted;
-use super::outbox::{DecisionContext, DecisionObserver, DecisionSink, Provenance};
+use super::outbox::{DecisionContext, DecisionObserver, DecisionSink, Provenance, Standing};
 use super::pending::Pending;
 use weaver_decision::executor::ChunkExecutor;
 
@@ -36,7 +36,7 @@ impl<E: ChunkExecutor> Planner<E> {
             return Err(error);
         }
         if self.stopping {
-            self.answer_stopping(batch, now_ns, cx);
+            self.answer_stopping(batch, now_ns, Standing::Accepted, cx);
             return Ok(());
         }
         let mut slot = match self.queue.free_buffer() {
@@ -77,12 +77,14 @@ impl<E: ChunkExecutor> Planner<E> {
     ) {
         let replay = matches!(
             error,
-            ValidationError::SequenceRegression { .. } | ValidationError::StaleStamp { .. }
+            ValidationError::SequenceRegression { .. }
+                | ValidationError::StaleStamp { .. }
+                | ValidationError::StampTooOld { .. }
         );
         if self.stopping && !replay {
             // Nothing new starts moving while the daemon stops: no candidate 0 for a deadline
             // already past, no hold for a malformed batch (the error is still counted).
-            self.answer_stopping(batch, cx.now_ns, cx);
+            self.answer_stopping(batch, cx.now_ns, Standing::Refused, cx);
             return;
         }
         match error {
@@ -98,6 +100,7 @@ impl<E: ChunkExecutor> Planner<E> {
                     batch,
                     cx.now_ns,
                     DecisionReason::FallbackDeadline,
+                    Standing::Refused,
                     Provenance::NONE,
                     cx,
                     &mut self.status,
@@ -113,18 +116,20 @@ impl<E: ChunkExecutor> Planner<E> {
                     cx,
                 )
             }
-            // A replay is answered, but nothing of it is executed, not even a hold: the
-            // plugin keeps doing what it does and the action history stays as it is.
-            ValidationError::SequenceRegression { .. } | ValidationError::StaleStamp { .. } => {
-                self.outbox.publish_nothing(
-                    batch,
-                    cx.now_ns,
-                    DecisionReason::FallbackReplayedBatch,
-                    Provenance::NONE,
-                    cx,
-                    &mut self.status,
-                )
-            }
+            // A replay, or a batch stamped too long ago, is answered, but nothing of it is
+            // executed, not even a hold: the plugin keeps doing what it does and the action
+            // history stays as it is.
+            ValidationError::SequenceRegression { .. }
+            | ValidationError::StaleStamp { .. }
+            | ValidationError::StampTooOld { .. } => self.outbox.publish_nothing(
+                batch,
+                cx.now_ns,
+                DecisionReason::FallbackReplayedBatch,
+                Standing::Refused,
+                Provenance::NONE,
+                cx,
+                &mut self.status,
+            ),
             _ => {
                 let start = self.start_state(cx.now_ns);
                 let executed = self
@@ -161,6 +166,19 @@ impl<E: ChunkExecutor> Planner<E> {
                 deadline_ns: batch.deadline_ns,
                 now_ns,
                 min_ahead_ns,
+            });
+        }
+        // Stamped longer ago than a frame may be old to plan from, its deadline still ahead: a
+        // batch the policy sent to an earlier daemon (re-sent after a restart, where no stamp
+        // order exists yet) or one held in a buffer through a stall. Its chunks were meant for a
+        // robot state long gone: answered, nothing executed, as the same batch past its deadline
+        // is (`refuse`).
+        let max_age_ns = self.settings.max_frame_age_ns;
+        if now_ns.saturating_sub(batch.header.stamp_ns) > max_age_ns {
+            return Err(ValidationError::StampTooOld {
+                stamp_ns: batch.header.stamp_ns,
+                now_ns,
+                max_age_ns,
             });
         }
         Ok(())

@@ -44,14 +44,21 @@ enum Path {
     Cheap,
 }
 
+/// Whether the batch answered passed admission: the answer to a refused one (malformed, a
+/// replay, stale) is never the daemon's miss (`Status::decisions_late`), its rejection counts it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Standing {
+    Accepted,
+    Refused,
+}
+
 /// When a publication began [ns, the sink's clock], and what it costs.
 #[derive(Debug, Clone, Copy)]
 struct Began {
     ns: u64,
     path: Path,
-    /// The answer to a batch that failed validation or was a replay: never the daemon's miss
-    /// (`Status::decisions_late`), its rejection counts it.
-    refused: bool,
+    /// Whether the batch answered passed admission.
+    standing: Standing,
 }
 
 /// Decision builder + publisher with one preallocated decision buffer.
@@ -323,7 +330,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         let began = Began {
             ns: began_ns,
             path,
-            refused: false,
+            standing: Standing::Accepted,
         };
         let outcome = self.send(batch, start_state, provenance, began, cx, status);
         let published_ns = self.delivered_ns?;
@@ -390,7 +397,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         let began = Began {
             ns: began_ns,
             path: Path::Cheap,
-            refused: true,
+            standing: Standing::Refused,
         };
         self.send(batch, start_state, Provenance::NONE, began, cx, status);
         Some(Execution::nothing(
@@ -408,6 +415,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         batch: &CandidateBatch,
         received_ns: u64,
         reason: DecisionReason,
+        standing: Standing,
         provenance: Provenance<'_>,
         cx: &mut DecisionContext<'_>,
         status: &mut Status,
@@ -419,7 +427,7 @@ impl<E: ChunkExecutor> Outbox<E> {
         let began = Began {
             ns: began_ns,
             path: Path::Cheap,
-            refused: reason == DecisionReason::FallbackReplayedBatch,
+            standing,
         };
         self.send(batch, None, provenance, began, cx, status);
     }
@@ -515,7 +523,7 @@ impl<E: ChunkExecutor> Outbox<E> {
             // deadline, one that came too late), to a replay or to a malformed batch is counted
             // by its rejection instead, whatever its deadline says.
             let d = &self.decision;
-            if !began.refused
+            if began.standing == Standing::Accepted
                 && published_ns > d.deadline_ns
                 && d.received_ns.saturating_add(self.margin_ns) <= d.deadline_ns
             {

@@ -6,7 +6,7 @@
 use shm_types::{DaemonState, DecisionReason};
 
 use super::cycle::Planner;
-use super::outbox::{DecisionContext, DecisionObserver, DecisionSink, Provenance};
+use super::outbox::{DecisionContext, DecisionObserver, DecisionSink, Provenance, Standing};
 use weaver_decision::executor::ChunkExecutor;
 
 impl<E: ChunkExecutor> Planner<E> {
@@ -35,6 +35,7 @@ impl<E: ChunkExecutor> Planner<E> {
                     batch,
                     flight.received_ns,
                     DecisionReason::FallbackShutdown,
+                    Standing::Accepted,
                     Provenance {
                         frame_seq: flight.frame_seq,
                         staged: Some(flight.staged),
@@ -49,7 +50,7 @@ impl<E: ChunkExecutor> Planner<E> {
             }
         }
         while let Some(p) = self.queue.pop_next() {
-            self.answer_stopping(&p.batch, p.received_ns, cx);
+            self.answer_stopping(&p.batch, p.received_ns, Standing::Accepted, cx);
             self.queue.recycle(p.batch);
         }
     }
@@ -59,17 +60,20 @@ impl<E: ChunkExecutor> Planner<E> {
         self.stopping
     }
 
-    /// A batch the stopping daemon will not plan: answered without setpoints.
+    /// A batch the stopping daemon will not plan (`standing`: whether it passed admission):
+    /// answered without setpoints.
     pub(super) fn answer_stopping(
         &mut self,
         batch: &shm_types::CandidateBatch,
         received_ns: u64,
+        standing: Standing,
         cx: &mut DecisionContext<'_>,
     ) {
         self.outbox.publish_nothing(
             batch,
             received_ns,
             DecisionReason::FallbackShutdown,
+            standing,
             Provenance::NONE,
             cx,
             &mut self.status,
