@@ -6,8 +6,6 @@
 
 use shm_types::limits::ARM_JOINTS;
 
-use crate::safety::EXECUTION_MARGIN;
-
 /// Per-joint kinematic limits of a 7-joint arm. Arrays are indexed by joint 0..7.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointLimits {
@@ -79,11 +77,12 @@ pub struct PlanningLimits {
     /// The robot's limits; every emitted sample is checked against the *planned* (scaled) limits,
     /// which lie inside these.
     pub hard: JointLimits,
-    /// Fraction of `dq_max` used for planning, in (0, 1 − [`EXECUTION_MARGIN`]].
+    /// Fraction of `dq_max` used for planning, in (0, 1] (the smoother refuses a configuration that plans beyond
+    /// what its validator accepts, `TrajectoryLimits::execution_margin`).
     pub velocity_scale: f64,
-    /// Fraction of `ddq_max` used for planning, in (0, 1 − [`EXECUTION_MARGIN`]].
+    /// Fraction of `ddq_max` used for planning, in (0, 1].
     pub acceleration_scale: f64,
-    /// Fraction of `dddq_max` used for planning, in (0, 1 − [`EXECUTION_MARGIN`]].
+    /// Fraction of `dddq_max` used for planning, in (0, 1].
     pub jerk_scale: f64,
     /// Distance kept from `q_min`/`q_max` for targets and planned positions [rad], ≥ 0.
     pub position_margin_rad: f64,
@@ -112,12 +111,10 @@ impl Default for PlanningLimits {
 
 impl PlanningLimits {
     /// The limits the smoother actually plans with (hard limits scaled, positions shrunk by the
-    /// margin). `None` when a scale is outside (0, 1 − [`EXECUTION_MARGIN`]], the margin is negative or the margins leave
+    /// margin). `None` when a scale is outside (0, 1], the margin is negative or the margins leave
     /// an empty position range.
     pub fn planned(&self) -> Option<JointLimits> {
-        // Planned limits beyond what the validator accepts would have every moving trajectory
-        // refused (see `EXECUTION_MARGIN`).
-        let scale_ok = |s: f64| s.is_finite() && s > 0.0 && s <= 1.0 - EXECUTION_MARGIN;
+        let scale_ok = |s: f64| s.is_finite() && s > 0.0 && s <= 1.0;
         let valid = self.hard.is_consistent()
             && scale_ok(self.velocity_scale)
             && scale_ok(self.acceleration_scale)

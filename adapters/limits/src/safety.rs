@@ -237,7 +237,7 @@ impl TrajectoryLimits {
     /// What a joint derivative limit is multiplied by before samples are checked against it
     /// (the execution margin kept free, the round-off allowed); a margin outside [0, 1) (a
     /// broken configuration) leaves nothing, so every moving sample is refused.
-    fn derivative_scale(&self) -> f64 {
+    pub fn derivative_scale(&self) -> f64 {
         let m = self.execution_margin;
         if (0.0..1.0).contains(&m) {
             (1.0 - m) * (1.0 + self.fd_tolerance)

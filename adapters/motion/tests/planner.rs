@@ -246,12 +246,12 @@ fn an_earliest_activation_at_the_end_of_time_does_not_overflow() {
     planner
         .plan(&view, &adapted, 0, first, &measured, &mut traj)
         .unwrap();
-    assert_ne!((u64::MAX - first) % traj.period_ns, 0);
-    let last_on_grid = first + (u64::MAX - first) / traj.period_ns * traj.period_ns;
-    assert_eq!(
-        planner.generator().aligned_activation(u64::MAX),
-        last_on_grid
-    );
+    let period = traj.period_ns;
+    assert_ne!((u64::MAX - first) % period, 0);
+    // The grid's last instant: on the grid, and the next one would be past u64::MAX.
+    let last_on_grid = planner.generator().aligned_activation(u64::MAX);
+    assert_eq!((last_on_grid - first) % period, 0);
+    assert!(last_on_grid.checked_add(period).is_none(), "{last_on_grid}");
     planner.hold(u64::MAX, &measured, &mut traj).unwrap();
     assert_eq!(
         traj.activation_ns, last_on_grid,

@@ -177,23 +177,31 @@ fn bad_input_is_a_typed_error() {
         SetpointGenerator::new(config),
         Err(SmoothingError::InvalidConfig { field: "limits" })
     ));
-    // Planning beyond what the validator accepts (its execution margin) would have every
-    // moving trajectory refused: refused at start instead. Up to it is planned.
+    // Planning beyond what the validator accepts (its limits less its execution margin) would
+    // have every fast enough trajectory refused by our own check: refused at start instead, for
+    // the validator configured. Up to it is planned.
     let margin = weaver_limits::safety::EXECUTION_MARGIN;
-    for scale in [1.0, 1.0 - margin / 2.0] {
+    let refused = |velocity_scale: f64, execution_margin: f64| {
         let mut config = SmoothingConfig::default();
-        config.limits.velocity_scale = scale;
-        assert!(
-            matches!(
-                SetpointGenerator::new(config),
-                Err(SmoothingError::InvalidConfig { field: "limits" })
-            ),
-            "velocity scale {scale}"
-        );
-    }
-    let mut config = SmoothingConfig::default();
-    config.limits.velocity_scale = 1.0 - margin;
-    assert!(SetpointGenerator::new(config).is_ok());
+        config.limits.velocity_scale = velocity_scale;
+        config.validator.execution_margin = execution_margin;
+        match SetpointGenerator::new(config) {
+            Ok(_) => false,
+            Err(SmoothingError::InvalidConfig { field: "validator" }) => true,
+            Err(e) => panic!("{e:?}"),
+        }
+    };
+    assert!(refused(1.0, margin));
+    assert!(refused(1.0 - margin / 2.0, margin));
+    assert!(!refused(1.0 - margin - 1e-6, margin));
+    assert!(
+        !refused(1.0, 0.0),
+        "a validator without the margin takes the hard limits"
+    );
+    assert!(
+        refused(0.9, 0.15),
+        "the default planning beyond a 15 % margin"
+    );
     let _ = SETPOINT_CHANNELS;
 }
 

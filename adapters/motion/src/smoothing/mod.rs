@@ -479,15 +479,17 @@ fn arr(v: &Vec7) -> [f64; ARM_JOINTS] {
 }
 
 /// Whether every trajectory inside `guarded` (the positions the guard enforces, the planned
-/// velocity, acceleration and jerk) is inside `v`'s limits: what makes the sampled Ruckig curve
-/// pass the validator by construction (see the module docs).
+/// velocity, acceleration and jerk) is inside what `v` accepts (its limits less its execution
+/// margin): what makes the sampled Ruckig curve pass the validator by construction (see the
+/// module docs). Planned beyond, every fast enough trajectory would be refused by our own check.
 fn planned_inside_validator(guarded: &JointLimits, v: &TrajectoryLimits) -> bool {
     let hard = &v.joints;
+    let s = v.derivative_scale();
     (0..ARM_JOINTS).all(|j| {
         guarded.q_min_rad[j] >= hard.q_min_rad[j] + v.position_margin_rad
             && guarded.q_max_rad[j] <= hard.q_max_rad[j] - v.position_margin_rad
-            && guarded.dq_max_rad_s[j] <= hard.dq_max_rad_s[j]
-            && guarded.ddq_max_rad_s2[j] <= hard.ddq_max_rad_s2[j]
-            && guarded.dddq_max_rad_s3[j] <= hard.dddq_max_rad_s3[j]
+            && guarded.dq_max_rad_s[j] <= hard.dq_max_rad_s[j] * s
+            && guarded.ddq_max_rad_s2[j] <= hard.ddq_max_rad_s2[j] * s
+            && guarded.dddq_max_rad_s3[j] <= hard.dddq_max_rad_s3[j] * s
     })
 }

@@ -67,7 +67,7 @@ impl CommandedState {
 /// Why no trajectory was produced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum SmoothingError {
-    /// A configuration value is unusable (limits inconsistent, scale outside (0, 0.98], zero period,
+    /// A configuration value is unusable (limits inconsistent, scale outside (0, 1], zero period,
     /// `max_samples` outside 2..=1024).
     #[error("smoothing config: {field} invalid")]
     InvalidConfig { field: &'static str },
