@@ -94,8 +94,8 @@ typedef struct WeaverPluginStats {
                                 * the previous adds n - 1): lost packets, or a slow loop */
     uint64_t loop_rate_faults; /* times the loop was taken for one slower than its 1 ms period
                                 * (3 calls in a row that each skipped, skipping calls more often
-                                * than 1 in 9 for long, or one call over 20 periods after the
-                                * previous: a stall): the latest command held,
+                                * than 1 in 9 until a leaky count fills, or one call over 20
+                                * periods after the previous: a stall): the latest command held,
                                 * every trajectory refused PERIOD_OUT_OF_RANGE until 100 calls in
                                 * a row came at the period */
     uint64_t states_refused;   /* reports not published: q or the gripper non-finite (a
@@ -146,8 +146,8 @@ void weaver_plugin_close(WeaverPlugin *plugin);
  * WEAVER_PLUGIN_NO_STATE (before the first report_state) the outputs are NaN: not a command.
  * Call once per robot cycle, at the robot's 1 kHz, with now_ns = weaver_plugin_now_ns() read in
  * the callback: a loop calling slower (a 500 or 100 Hz controller) is detected after 3 calls, one
- * between about 600 and 890 Hz (its calls skip a period every few calls) within tens of calls,
- * and held (loop_rate_faults). The
+ * between about 600 and 900 Hz (its calls skip a period every few calls) once its skips outweigh
+ * its calls at the period (19-113 calls at 600-830 Hz), and held (loop_rate_faults). The
  * command is taken at the plugin's own time, not at now_ns: it advances by whole 1 ms periods
  * per call (the rounded periods since the previous call: lost cycles are skipped) and follows
  * now_ns only through a slow correction, so the read's jitter does not reach the command, and

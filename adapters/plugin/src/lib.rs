@@ -93,9 +93,9 @@ pub struct PluginConfig {
     /// step is followed as lost ticks.
     pub max_clock_step_ns: u64,
     /// Calls in a row that each skipped periods before the loop is taken for one slower than
-    /// `loop_period_ns` and the plugin holds ([`LOOP_RATE_CALLS`] by default; 0 = never); calls
-    /// at the period between skipping ones drain the count ([`LOOP_RATE_SKIP_WEIGHT`] per skip,
-    /// one per call), so a loop that skips every other call is caught as well. Only
+    /// `loop_period_ns` and the plugin holds ([`LOOP_RATE_CALLS`] by default; 0 = never the
+    /// check at all); a loop whose skipping calls are not in a row but keep coming (600–900 Hz)
+    /// is caught by a leaky count ([`LOOP_RATE_SKIP_WEIGHT`], [`LOOP_RATE_SKIP_LIMIT`]). Only
     /// for a robot that takes each command when it is given, not on a fixed grid (a simulator):
     /// hardware that repeats the last command every period needs the check.
     pub loop_rate_calls: u32,
@@ -171,7 +171,8 @@ pub struct PluginStats {
     pub cycles_skipped: u64,
     /// Times the loop was taken for one slower than its period ([`PluginConfig::loop_period_ns`]:
     /// [`PluginConfig::loop_rate_calls`] calls in a row that each skipped, or skipping calls
-    /// more often than one in [`LOOP_RATE_SKIP_WEIGHT`] + 1 for long): the plugin then held its latest
+    /// more often than one in [`LOOP_RATE_SKIP_WEIGHT`] + 1 until the leaky count reached
+    /// [`LOOP_RATE_SKIP_LIMIT`]): the plugin then held its latest
     /// command and refused every trajectory (`PERIOD_OUT_OF_RANGE`) until the loop had called at
     /// its period again for [`LOOP_RATE_RECOVERY_CALLS`] calls.
     pub loop_rate_faults: u64,
@@ -231,12 +232,17 @@ impl StateFault {
 pub const LOOP_RATE_CALLS: u32 = 3;
 
 /// What one call that skipped periods weighs against the calls at the period in the plugin's
-/// leaky count of skips (see [`PluginConfig::loop_rate_calls`]): with 8, a loop where more than
-/// one call in 9 skips for long (slower than ~890 Hz) is taken for a slow one, and the scattered
-/// lost packets of a 1 kHz loop (one in 20 calls) are not. A loop slower than its period by less
-/// (1.1 ms: one call in 10 skips) reads like a 1 kHz loop losing that many packets: counted in
-/// [`PluginStats::cycles_skipped`], not refused.
+/// leaky count of skips: with 8, skipping calls that keep coming more often than one in 9 (a
+/// loop slower than ~900 Hz) fill it, and the lost packets of a 1 kHz loop at a lower rate drain
+/// away. A loop slower than its period by less (1.1 ms: one call in 10 skips) reads like a 1 kHz
+/// loop losing that many packets: counted in [`PluginStats::cycles_skipped`], not refused.
 pub const LOOP_RATE_SKIP_WEIGHT: u32 = 8;
+
+/// Where the leaky count of skips takes the loop for a slow one: twelve skipping calls more than
+/// the calls at the period drained (a burst of lost packets, four in ten cycles, stays far
+/// below), reached by a 1.5 ms loop after 27 calls, a 1.25 ms one after 75, a 1.2 ms one after
+/// 113 (`plugin_loop_rate`).
+pub const LOOP_RATE_SKIP_LIMIT: u32 = 12 * LOOP_RATE_SKIP_WEIGHT;
 
 /// Periods one call may come after the previous before it counts as a stall (handled like a slow
 /// loop at once): libfranka stops the robot after about this many lost packets, so a longer gap

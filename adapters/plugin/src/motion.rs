@@ -3,8 +3,8 @@
 //!
 //! * All of it at the plugin's own time ([`super::clock`]), not at the caller's raw reading: the
 //!   time base advances by whole periods per call and follows the caller's clock slowly. When it
-//!   restarts because the caller's clock jumped, the latest command is held and what was
-//!   planned on the old time is dropped ([`LoopSide::restart_on_clock_jump`]).
+//!   restarts because the caller's clock jumped, the active trajectory goes on, on the new time,
+//!   and the pending one, planned on the old, is dropped ([`LoopSide::restart_on_clock_jump`]).
 //! * A trajectory arrives pending. It is refused at once when its activation already passed (a
 //!   late delivery: the loop already commanded past the instant it would join, so joining would
 //!   start it mid-motion) or lies further ahead than [`PluginConfig::max_activation_lead_ns`].
@@ -66,8 +66,10 @@ pub(crate) struct LoopSide {
     last_q: [f64; ARM_JOINTS],
     /// The instant each call commands.
     clock: LoopClock,
-    /// Leaky count of skipping calls: each adds [`super::LOOP_RATE_SKIP_WEIGHT`], each call at
-    /// the period takes one away (see [`Self::watch_rate`]); and calls in a row at the period.
+    /// Calls in a row that skipped periods; a leaky count of skipping calls (each adds
+    /// [`super::LOOP_RATE_SKIP_WEIGHT`], each call at the period takes one away: see
+    /// [`Self::watch_rate`]); calls in a row at the period.
+    skipping_calls: u32,
     skip_debt: u32,
     steady_calls: u32,
     /// The loop calls slower than its period: hold, start nothing (see [`Self::watch_rate`]).
@@ -91,6 +93,7 @@ impl LoopSide {
             last_gripper: f64::NAN,
             last_q: [f64::NAN; ARM_JOINTS],
             clock: LoopClock::default(),
+            skipping_calls: 0,
             skip_debt: 0,
             steady_calls: 0,
             slow_loop: false,
@@ -260,34 +263,38 @@ impl LoopSide {
         tick.t_ns
     }
 
-    /// Counts the periods a call skipped and tells a slow loop from lost packets. Each call that
-    /// skipped adds [`super::LOOP_RATE_SKIP_WEIGHT`] to a leaky count, each call at the period
-    /// takes one away; at `weight ×` [`PluginConfig::loop_rate_calls`] the loop runs slower than
-    /// its period: [`PluginConfig::loop_rate_calls`] skipping calls in a row (a 500 or 100 Hz
-    /// loop), or more than one call in `weight + 1` skipping for long (a 600–890 Hz loop, whose
-    /// calls alternate between one period and two and were never several skips in a row), while
-    /// the scattered lost packets of a 1 kHz loop drain away. No command stream it receives can
-    /// then stay inside the limits on the robot's grid (a held command jumps at every skip),
-    /// except a constant one: the latest command is held and nothing starts
+    /// Counts the periods a call skipped and tells a slow loop from lost packets. The loop runs
+    /// slower than its period after [`PluginConfig::loop_rate_calls`] calls in a row that each
+    /// skipped (a 500 or 100 Hz loop), or when skipping calls keep coming more often than one in
+    /// `LOOP_RATE_SKIP_WEIGHT + 1` (a 600–900 Hz loop, whose calls alternate between one period
+    /// and two, never several skips in a row): a leaky count, each skipping call adding
+    /// [`super::LOOP_RATE_SKIP_WEIGHT`] and each call at the period taking one away, reaching
+    /// [`super::LOOP_RATE_SKIP_LIMIT`]. The limit lets a 1 kHz loop's lost packets through,
+    /// scattered or in bursts (twelve skipping calls more than the steady ones drain, e.g. four
+    /// lost in ten cycles), since holding stops a moving arm in one tick. No command stream a
+    /// slow loop receives can stay inside the limits on the robot's grid (a held command jumps
+    /// at every skip), except a constant one: the latest command is held and nothing starts
     /// ([`RefusalReason::PeriodOutOfRange`] at arrival) until it has called at its period for
     /// [`super::LOOP_RATE_RECOVERY_CALLS`] calls.
     fn watch_rate(&mut self, shared: &Shared, config: &PluginConfig, periods: u64) {
         if periods > 1 {
             shared.add(counter::CYCLES_SKIPPED, periods - 1);
             self.steady_calls = 0;
+            self.skipping_calls = self.skipping_calls.saturating_add(1);
             self.skip_debt = self.skip_debt.saturating_add(super::LOOP_RATE_SKIP_WEIGHT);
-            let limit = config
-                .loop_rate_calls
-                .saturating_mul(super::LOOP_RATE_SKIP_WEIGHT);
+            let calls = config.loop_rate_calls;
             // One call after a stall longer than any lost packets a robot rides out would
             // command the trajectory that far on at once: held like a slow loop, at once.
             let stalled = periods > super::LOOP_STALL_PERIODS;
-            if !self.slow_loop && limit > 0 && (self.skip_debt >= limit || stalled) {
+            let slow =
+                self.skipping_calls >= calls || self.skip_debt >= super::LOOP_RATE_SKIP_LIMIT;
+            if !self.slow_loop && calls > 0 && (slow || stalled) {
                 self.slow_loop = true;
                 shared.bump(counter::LOOP_RATE_FAULTS);
                 self.hold_latest_command(shared, config);
             }
         } else {
+            self.skipping_calls = 0;
             self.skip_debt = self.skip_debt.saturating_sub(1);
             self.steady_calls = self.steady_calls.saturating_add(1);
             if self.slow_loop && self.steady_calls >= super::LOOP_RATE_RECOVERY_CALLS {
@@ -491,6 +498,7 @@ impl LoopSide {
         self.clock.restart();
         self.waiting_since_ns = None;
         // A slow loop stays taken for one until it has called at its period again.
+        self.skipping_calls = 0;
         self.skip_debt = 0;
         self.steady_calls = 0;
         // The gripper command is kept: the gripper is its own device, a reflex of the arm does
