@@ -7,7 +7,9 @@ use shm_types::{CandidateBatch, DecisionReason, ValidationError};
 
 use super::cycle::Planner;
 use super::intake::Accepted;
-use super::outbox::{DecisionContext, DecisionObserver, DecisionSink, Provenance, Standing};
+use super::outbox::{
+    DecisionContext, DecisionObserver, DecisionSink, NoSetpoints, Provenance, Standing,
+};
 use super::pending::Pending;
 use weaver_decision::executor::ChunkExecutor;
 
@@ -99,8 +101,10 @@ impl<E: ChunkExecutor> Planner<E> {
                 self.outbox.publish_nothing(
                     batch,
                     cx.now_ns,
-                    DecisionReason::FallbackDeadline,
-                    Standing::Refused,
+                    NoSetpoints {
+                        reason: DecisionReason::FallbackDeadline,
+                        standing: Standing::Refused,
+                    },
                     Provenance::NONE,
                     cx,
                     &mut self.status,
@@ -124,8 +128,10 @@ impl<E: ChunkExecutor> Planner<E> {
             | ValidationError::StampTooOld { .. } => self.outbox.publish_nothing(
                 batch,
                 cx.now_ns,
-                DecisionReason::FallbackReplayedBatch,
-                Standing::Refused,
+                NoSetpoints {
+                    reason: DecisionReason::FallbackReplayedBatch,
+                    standing: Standing::Refused,
+                },
                 Provenance::NONE,
                 cx,
                 &mut self.status,

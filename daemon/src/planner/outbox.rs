@@ -52,6 +52,14 @@ pub enum Standing {
     Refused,
 }
 
+/// Why a batch is answered without setpoints ([`Outbox::publish_nothing`]), and whether it
+/// passed admission.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NoSetpoints {
+    pub reason: DecisionReason,
+    pub standing: Standing,
+}
+
 /// When a publication began [ns, the sink's clock], and what it costs.
 #[derive(Debug, Clone, Copy)]
 struct Began {
@@ -414,12 +422,12 @@ impl<E: ChunkExecutor> Outbox<E> {
         &mut self,
         batch: &CandidateBatch,
         received_ns: u64,
-        reason: DecisionReason,
-        standing: Standing,
+        why: NoSetpoints,
         provenance: Provenance<'_>,
         cx: &mut DecisionContext<'_>,
         status: &mut Status,
     ) {
+        let NoSetpoints { reason, standing } = why;
         let began_ns = cx.sink.now_ns();
         self.begin(batch, received_ns, reason, 0);
         self.decision.trajectory.n_samples = 0;

@@ -6,7 +6,9 @@
 use shm_types::{DaemonState, DecisionReason};
 
 use super::cycle::Planner;
-use super::outbox::{DecisionContext, DecisionObserver, DecisionSink, Provenance, Standing};
+use super::outbox::{
+    DecisionContext, DecisionObserver, DecisionSink, NoSetpoints, Provenance, Standing,
+};
 use weaver_decision::executor::ChunkExecutor;
 
 impl<E: ChunkExecutor> Planner<E> {
@@ -34,8 +36,10 @@ impl<E: ChunkExecutor> Planner<E> {
                 self.outbox.publish_nothing(
                     batch,
                     flight.received_ns,
-                    DecisionReason::FallbackShutdown,
-                    Standing::Accepted,
+                    NoSetpoints {
+                        reason: DecisionReason::FallbackShutdown,
+                        standing: Standing::Accepted,
+                    },
                     Provenance {
                         frame_seq: flight.frame_seq,
                         staged: Some(flight.staged),
@@ -72,8 +76,10 @@ impl<E: ChunkExecutor> Planner<E> {
         self.outbox.publish_nothing(
             batch,
             received_ns,
-            DecisionReason::FallbackShutdown,
-            standing,
+            NoSetpoints {
+                reason: DecisionReason::FallbackShutdown,
+                standing,
+            },
             Provenance::NONE,
             cx,
             &mut self.status,
