@@ -177,7 +177,9 @@ void weaver_plugin_reset(WeaverPlugin *plugin);
 
 /* Copies the first min(out_size, library's sizeof(WeaverPluginStats)) bytes of the counters and
  * returns the library's sizeof(WeaverPluginStats) (0 and nothing written for a NULL plugin or out).
- * Pass sizeof *out: a field beyond the returned size was not written by this (older) library. */
+ * Pass sizeof *out: a field beyond the returned size was not written by this (older) library.
+ * May be called from any thread, also while the control thread is inside setpoint (a
+ * diagnostics thread); wait-free. */
 size_t weaver_plugin_stats_sized(const WeaverPlugin *plugin, WeaverPluginStats *out,
                                  size_t out_size);
 
@@ -187,7 +189,7 @@ size_t weaver_plugin_stats_sized(const WeaverPlugin *plugin, WeaverPluginStats *
 void weaver_plugin_stats(const WeaverPlugin *plugin, WeaverPluginStats *out);
 
 /* The last refusal's WEAVER_REFUSAL_* code (0 = none); its decision seq into *seq_out (may be
- * NULL). Wait-free. */
+ * NULL). Wait-free; from any thread, as weaver_plugin_stats_sized. */
 uint32_t weaver_plugin_last_refusal(const WeaverPlugin *plugin, uint64_t *seq_out);
 
 /* Stable name of a refusal code ("none", "late", ...); static storage. */

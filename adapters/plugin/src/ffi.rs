@@ -9,9 +9,12 @@ use shm_types::limits::ARM_JOINTS;
 use super::{Plugin, PluginConfig, PluginStats, PluginStatus};
 use weaver_limits::safety::RefusalReason;
 
-/// Opaque handle.
+/// Opaque handle. The counters are read through a handle of their own (`counters`), so a
+/// diagnostics thread reading them never borrows the `inner` the control thread holds mutably
+/// in `setpoint` (each function borrows only the field it uses, from the raw pointer).
 pub struct WeaverPlugin {
     inner: Plugin,
+    counters: std::sync::Arc<super::shared::Shared>,
 }
 
 /// `WEAVER_PLUGIN_ABI_VERSION`: raised on an incompatible change of the C ABI (a function's
@@ -26,10 +29,13 @@ thread_local! {
 /// Records the outcome of an open on this thread and returns the handle (NULL on failure).
 fn opened(result: Result<Plugin, String>) -> *mut WeaverPlugin {
     let (handle, error) = match result {
-        Ok(inner) => (
-            Box::into_raw(Box::new(WeaverPlugin { inner })),
-            String::new(),
-        ),
+        Ok(inner) => {
+            let counters = inner.shared_handle();
+            (
+                Box::into_raw(Box::new(WeaverPlugin { inner, counters })),
+                String::new(),
+            )
+        }
         Err(e) => (std::ptr::null_mut(), e),
     };
     LAST_OPEN_ERROR.with(|last| *last.borrow_mut() = error);
@@ -145,9 +151,10 @@ pub unsafe extern "C" fn weaver_plugin_setpoint(
     q_out: *mut f64,
     gripper_out: *mut f64,
 ) -> u32 {
-    let s = match plugin.as_mut() {
-        Some(p) => p.inner.setpoint(now_ns),
-        None => super::Setpoint {
+    let s = match plugin.is_null() {
+        // Only the `inner` field is borrowed (see `WeaverPlugin`).
+        false => (*plugin).inner.setpoint(now_ns),
+        true => super::Setpoint {
             q_rad: [f64::NAN; ARM_JOINTS],
             gripper: f64::NAN,
             status: PluginStatus::NoState,
@@ -175,15 +182,14 @@ pub unsafe extern "C" fn weaver_plugin_report_state(
     gripper: f64,
     now_ns: u64,
 ) {
-    let Some(p) = plugin.as_mut() else { return };
-    if q.is_null() || dq.is_null() {
+    if plugin.is_null() || q.is_null() || dq.is_null() {
         return;
     }
     let mut qa = [0.0; ARM_JOINTS];
     let mut dqa = [0.0; ARM_JOINTS];
     std::ptr::copy_nonoverlapping(q, qa.as_mut_ptr(), ARM_JOINTS);
     std::ptr::copy_nonoverlapping(dq, dqa.as_mut_ptr(), ARM_JOINTS);
-    p.inner.report_state(&qa, &dqa, gripper, now_ns);
+    (*plugin).inner.report_state(&qa, &dqa, gripper, now_ns);
 }
 
 /// Drops the active and pending trajectory and latches the hold again at the next
@@ -195,8 +201,8 @@ pub unsafe extern "C" fn weaver_plugin_report_state(
 /// `plugin` must be NULL or a live handle.
 #[no_mangle]
 pub unsafe extern "C" fn weaver_plugin_reset(plugin: *mut WeaverPlugin) {
-    if let Some(p) = plugin.as_mut() {
-        p.inner.reset();
+    if !plugin.is_null() {
+        (*plugin).inner.reset();
     }
 }
 
@@ -226,11 +232,11 @@ pub unsafe extern "C" fn weaver_plugin_stats_sized(
     out: *mut PluginStats,
     out_size: usize,
 ) -> usize {
-    let Some(p) = plugin.as_ref() else { return 0 };
-    if out.is_null() {
+    if plugin.is_null() || out.is_null() {
         return 0;
     }
-    let stats = p.inner.stats();
+    // Only the `counters` field is borrowed: safe beside a `setpoint` on another thread.
+    let stats = (*plugin).counters.stats();
     let size = std::mem::size_of::<PluginStats>();
     // SAFETY: `stats` is `size` bytes of plain integers; the caller guarantees `out_size`
     // writable bytes at `out`; byte copies need no alignment.
@@ -252,10 +258,12 @@ pub unsafe extern "C" fn weaver_plugin_last_refusal(
     plugin: *const WeaverPlugin,
     seq_out: *mut u64,
 ) -> u32 {
-    let (code, seq) = plugin
-        .as_ref()
-        .and_then(|p| p.inner.feedback().last_refusal)
-        .map_or((0, 0), |(r, seq)| (r.code(), seq));
+    let last = match plugin.is_null() {
+        true => None,
+        // Only the `counters` field is borrowed: safe beside a `setpoint` on another thread.
+        false => (*plugin).counters.feedback().last_refusal,
+    };
+    let (code, seq) = last.map_or((0, 0), |(r, seq)| (r.code(), seq));
     if !seq_out.is_null() {
         *seq_out = seq;
     }

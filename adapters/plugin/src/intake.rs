@@ -19,6 +19,8 @@ pub(crate) struct Intake {
     writer: ExchangeWriter,
     sequence: SequenceTracker,
     last_accepted_ns: u64,
+    /// The publisher port of the last decision whose sequence was tracked (`None` before).
+    publisher: Option<u128>,
 }
 
 impl Intake {
@@ -27,10 +29,12 @@ impl Intake {
             writer: shared.exchange.writer(),
             sequence: SequenceTracker::default(),
             last_accepted_ns: 0,
+            publisher: None,
         }
     }
 
-    /// Processes one decision received at `now_ns`: forwards its trajectory to the loop, or
+    /// Processes one decision received at `now_ns` from publisher port `publisher`: forwards its
+    /// trajectory to the loop, or
     /// refuses it whole (counted per reason; the loop keeps doing what it does). A valid decision
     /// without setpoints (`n_samples == 0`) is accepted and forwards nothing: no refusal, the loop
     /// keeps doing what it does.
@@ -39,6 +43,7 @@ impl Intake {
         shared: &Shared,
         config: &PluginConfig,
         d: &PlanDecision,
+        publisher: u128,
         now_ns: u64,
     ) -> Result<(), TrajectoryRefusal> {
         shared.bump(counter::RECEIVED);
@@ -67,7 +72,15 @@ impl Intake {
         if header.validate(MessageKind::PlanDecision).is_err() {
             return refuse(TrajectoryRefusal::new(RefusalReason::InvalidMessage));
         }
-        // A publisher restarts at seq 1: accept a regression only from a daemon gone stale.
+        // A daemon restarted (`systemctl restart`) numbers from 1 again on a new publisher port
+        // (the service takes one publisher: the old one is gone): its sequence starts afresh.
+        // Its decisions were refused as stale for the stale timeout after the old daemon's last.
+        if self.publisher != Some(publisher) {
+            self.publisher = Some(publisher);
+            self.sequence.reset();
+        }
+        // The same port numbering from 1 again: accept a regression only from a daemon gone
+        // stale.
         if self.sequence.check(seq).is_err()
             && now_ns.saturating_sub(self.last_accepted_ns) > config.stale_timeout_ns
         {

@@ -19,6 +19,10 @@ use super::{counter, PluginConfig, PluginError, Shared, StateFault};
 /// Longest wait for a decision event before the loop checks stop and state publication.
 const POLL: Duration = Duration::from_millis(2);
 
+/// Decisions the I/O thread takes per pass before it publishes the robot state and looks at
+/// `stop` again (the subscriber's buffer holds 16).
+const MAX_DECISIONS_PER_PASS: usize = 64;
+
 pub(super) fn spawn(
     ipc: WeaverIpc,
     config: PluginConfig,
@@ -77,13 +81,28 @@ fn run(
     let mut published_reports = 0u64;
     let mut last_publish_ns = 0u64;
     let mut state_seq = 0u64;
+    let mut backlog = false;
     while !shared.stop.load(Ordering::Relaxed) {
-        let _ = listener.timed_wait(|_| {}, POLL);
-        // Drain everything: a WaitSet/listener wakes again immediately otherwise.
-        while let Ok(Some(sample)) = subscriber.receive() {
-            // Refusals are counted and reported inside; nothing else to do with them here.
-            let _ = intake.deliver(&shared, &config, sample.payload(), monotonic_ns());
+        // With decisions still waiting, no wait: they are taken at once after the state below.
+        if !backlog {
+            let _ = listener.timed_wait(|_| {}, POLL);
         }
+        let drained = drain_pass(|| {
+            let Ok(Some(sample)) = subscriber.receive() else {
+                return false;
+            };
+            // Refusals are counted and reported inside; nothing else to do with them here.
+            let publisher = sample.header().publisher_id().value();
+            let _ = intake.deliver(
+                &shared,
+                &config,
+                sample.payload(),
+                publisher,
+                monotonic_ns(),
+            );
+            true
+        });
+        backlog = drained == Drained::Backlog;
         let now = monotonic_ns();
         if now.saturating_sub(last_publish_ns) >= config.state_publish_period_ns {
             if let Some((reports, s)) = shared.state.read() {
@@ -101,6 +120,27 @@ fn run(
             }
         }
     }
+}
+
+/// Whether decisions may still be waiting after a pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Drained {
+    Empty,
+    Backlog,
+}
+
+/// One pass over the waiting decisions: `take_one` takes and delivers one (false: none was
+/// waiting), at most [`MAX_DECISIONS_PER_PASS`] times. Drained to the end instead, a publisher
+/// sending faster than this thread copies and validates (its sends never block, and a
+/// 1024-sample decision is 128 KiB to copy) kept the thread here for good: it published no robot
+/// state and never saw a close.
+fn drain_pass(mut take_one: impl FnMut() -> bool) -> Drained {
+    for _ in 0..MAX_DECISIONS_PER_PASS {
+        if !take_one() {
+            return Drained::Empty;
+        }
+    }
+    Drained::Backlog
 }
 
 /// The `RobotState` the I/O thread publishes for the loop's report `s`, with the plugin's
@@ -163,5 +203,34 @@ fn fault_of(e: &ValidationError) -> StateFault {
         "q" => StateFault::Position,
         "gripper" | "commanded_gripper" => StateFault::Gripper,
         _ => StateFault::Message,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pass_takes_what_waits_and_at_most_its_bound_of_an_endless_flood() {
+        let mut taken = 0;
+        assert_eq!(
+            drain_pass(|| {
+                taken += 1;
+                true
+            }),
+            Drained::Backlog
+        );
+        assert_eq!(taken, MAX_DECISIONS_PER_PASS);
+        let mut waiting = 3;
+        let mut calls = 0;
+        let drained = drain_pass(|| {
+            calls += 1;
+            if waiting == 0 {
+                return false;
+            }
+            waiting -= 1;
+            true
+        });
+        assert_eq!((drained, waiting, calls), (Drained::Empty, 0, 4));
     }
 }

@@ -326,10 +326,12 @@ impl Shared {
     }
 
     fn feedback(&self) -> PluginFeedback {
+        // The counts before the last refusal's name (see `Shared::refuse`).
+        let refusals = self.refusals_by_code().iter().sum();
         PluginFeedback {
             active_decision_seq: self.active_seq.load(Ordering::Relaxed),
             last_refusal: self.last_refusal(),
-            refusals: self.refusals_by_code().iter().sum(),
+            refusals,
         }
     }
 }
@@ -436,6 +438,11 @@ impl Plugin {
         self.shared.stats()
     }
 
+    /// The counters' shared state, for a reader on another thread (the C handle's stats).
+    pub(crate) fn shared_handle(&self) -> Arc<Shared> {
+        Arc::clone(&self.shared)
+    }
+
     /// What the daemon is told in `RobotState`.
     pub fn feedback(&self) -> PluginFeedback {
         self.shared.feedback()
@@ -512,7 +519,19 @@ impl PluginCore {
     /// (`trajectory.n_samples == 0`, e.g. the daemon's answer to a replayed batch) is `Ok` and
     /// changes nothing the loop executes; it is neither forwarded nor refused.
     pub fn deliver(&mut self, d: &PlanDecision, now_ns: u64) -> Result<(), TrajectoryRefusal> {
-        self.intake.deliver(&self.shared, &self.config, d, now_ns)
+        self.deliver_from(d, 0, now_ns)
+    }
+
+    /// [`Self::deliver`] from publisher port `publisher` (iceoryx2's id of the sending port): a
+    /// decision from another port (a restarted daemon) starts the sequence afresh.
+    pub fn deliver_from(
+        &mut self,
+        d: &PlanDecision,
+        publisher: u128,
+        now_ns: u64,
+    ) -> Result<(), TrajectoryRefusal> {
+        self.intake
+            .deliver(&self.shared, &self.config, d, publisher, now_ns)
     }
 
     /// See [`Plugin::setpoint`].

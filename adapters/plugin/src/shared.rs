@@ -75,11 +75,16 @@ impl Shared {
         self.counters[which].load(Ordering::Relaxed)
     }
 
-    /// Counts a refusal of decision `seq` for `reason` and makes it the last one.
+    /// Makes the refusal of decision `seq` for `reason` the last one, then counts it. The daemon
+    /// takes a decision for refused when the count rose and the last refusal names it, so a
+    /// reader that sees the count must see this refusal (or a later one) named: the name is
+    /// stored first and the count released after it, and [`Self::refusals_by_code`] acquires
+    /// (read the counts before the name). Counted first, a report could carry the new count with
+    /// the previous name, and the daemon never saw that decision refused.
     pub(crate) fn refuse(&self, reason: RefusalReason, seq: u64) {
-        self.refusals[reason as usize].fetch_add(1, Ordering::Relaxed);
         let packed = (u64::from(reason.code()) << SEQ_BITS) | (seq & SEQ_MASK);
         self.last_refusal.store(packed, Ordering::Relaxed);
+        self.refusals[reason as usize].fetch_add(1, Ordering::Release);
     }
 
     /// The last refusal's reason and decision sequence (the low 56 bits of it).
@@ -89,8 +94,47 @@ impl Shared {
         Some((reason, packed & SEQ_MASK))
     }
 
-    /// Refusals per code (index 0 always 0).
+    /// Refusals per code (index 0 always 0); read before [`Self::last_refusal`] (see
+    /// [`Self::refuse`]).
     pub(crate) fn refusals_by_code(&self) -> [u64; RefusalReason::CODES] {
-        std::array::from_fn(|i| self.refusals[i].load(Ordering::Relaxed))
+        std::array::from_fn(|i| self.refusals[i].load(Ordering::Acquire))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The loop refuses decision k as the k-th refusal while another thread reads the feedback
+    /// pair the way the I/O thread builds a `RobotState`: a count of k must come with a name of
+    /// decision k or later. Probabilistic (the interleaving must hit the window), so many rounds.
+    #[test]
+    fn a_reader_that_sees_a_refusal_counted_sees_it_named() {
+        let shared = std::sync::Arc::new(Shared::default());
+        const N: u64 = 300_000;
+        let writer = {
+            let shared = shared.clone();
+            std::thread::spawn(move || {
+                for seq in 1..=N {
+                    shared.refuse(RefusalReason::Late, seq);
+                }
+            })
+        };
+        let mut torn = 0u64;
+        loop {
+            let count: u64 = shared.refusals_by_code().iter().sum();
+            let named = shared.last_refusal().map_or(0, |(_, seq)| seq);
+            if named < count {
+                torn += 1;
+            }
+            if count == N {
+                break;
+            }
+        }
+        writer.join().unwrap();
+        assert_eq!(
+            torn, 0,
+            "reports whose count was ahead of the refusal they named"
+        );
     }
 }

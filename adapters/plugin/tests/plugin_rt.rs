@@ -436,3 +436,110 @@ fn a_failed_open_says_why_through_the_c_abi() {
     assert_eq!(last_error(), (0, String::new()));
     unsafe { weaver_plugin_close(plugin) };
 }
+
+/// A daemon restarted within the stale timeout (`systemctl restart weaverd`: its shutdown
+/// answers carry no setpoints and keep the plugin's sequence fresh) numbers its decisions from 1
+/// again, on a new publisher port: they start a sequence of their own. They were refused
+/// `STALE_SEQUENCE` for 1.5 s after the old daemon's last, each a re-plan, while the arm held.
+/// On the same port a regression is still refused.
+#[test]
+fn a_restarted_daemons_decisions_start_a_sequence_of_their_own() {
+    let ipc = WeaverIpc::unique_for_test("plugin_restart_seq");
+    let mut plugin = Plugin::open_with(&ipc.domain, PluginConfig::default()).unwrap();
+    let empty: Box<SetpointTrajectory> = zeroed();
+    let send_from = |node_name: &str, seqs: &[u64], plugin: &mut Plugin| {
+        let node = ipc.node::<ipc::Service>(node_name).unwrap();
+        let publisher = ipc
+            .publisher::<_, PlanDecision>(&node, Stream::Decisions)
+            .unwrap();
+        let notifier = ipc.notifier(&node, Stream::Decisions).unwrap();
+        for &seq in seqs {
+            let before = plugin.stats().decisions_received;
+            publisher.send_copy(*decision(seq, &empty)).unwrap();
+            notifier
+                .notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY))
+                .unwrap();
+            pump(plugin, monotonic_ns(), |s| s.decisions_received > before);
+        }
+    };
+    // The old daemon's last answers, then the new daemon's first, well within 1.5 s.
+    send_from("old-daemon", &[49, 50], &mut plugin);
+    send_from("new-daemon", &[1, 2, 2], &mut plugin);
+    let stats = plugin.stats();
+    assert_eq!(stats.decisions_received, 5, "{stats:?}");
+    assert_eq!(stats.decisions_without_setpoints, 4, "{stats:?}");
+    assert_eq!(
+        stats.decisions_rejected, 1,
+        "only the repeat on one port: {stats:?}"
+    );
+    assert_eq!(stats.refused(RefusalReason::StaleSequence), 1, "{stats:?}");
+    assert_eq!(stats.last_refused_decision_seq, 2);
+    plugin.close();
+}
+
+/// A publisher flooding the decision service faster than the I/O thread copies and validates
+/// (1024-sample decisions, sends that never block) kept that thread draining for good: no
+/// robot state was published, and a close never returned (its join waited on the thread).
+#[test]
+fn a_flood_of_decisions_neither_silences_the_robot_state_nor_blocks_a_close() {
+    let ipc = WeaverIpc::unique_for_test("plugin_flood");
+    let config = PluginConfig {
+        state_publish_period_ns: 0,
+        ..PluginConfig::default()
+    };
+    let mut plugin = Plugin::open_with(&ipc.domain, config).unwrap();
+    let q0 = [0.2, -0.4, 0.1, -2.1, 0.0, 1.9, 0.6];
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flooder = {
+        let (stop, ipc) = (stop.clone(), ipc.clone());
+        std::thread::spawn(move || {
+            let node = ipc.node::<ipc::Service>("flooder").unwrap();
+            let publisher = ipc
+                .publisher::<_, PlanDecision>(&node, Stream::Decisions)
+                .unwrap();
+            let notifier = ipc.notifier(&node, Stream::Decisions).unwrap();
+            // A valid 1024-sample hold, so every one is validated to its end and forwarded.
+            let mut long: Box<SetpointTrajectory> = zeroed();
+            long.n_samples = shm_types::limits::MAX_SETPOINT_SAMPLES as u32;
+            long.period_ns = MS;
+            long.activation_ns = monotonic_ns() + 10 * MS;
+            for k in 0..long.n_samples as usize {
+                long.positions[k * 8..k * 8 + 7].copy_from_slice(&q0);
+                long.positions[k * 8 + 7] = 0.3;
+            }
+            let mut d = decision(1, &long);
+            let mut seq = 0u64;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                seq += 1;
+                d.header.seq = seq;
+                let Ok(sample) = publisher.loan_uninit() else {
+                    continue;
+                };
+                let _ = sample.write_payload(*d).send();
+                let _ = notifier.notify_with_custom_event_id(EventId::new(EVENT_SAMPLE_READY));
+            }
+        })
+    };
+    pump(&mut plugin, monotonic_ns(), |s| s.decisions_received > 100);
+    let published = plugin.stats().states_published;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while plugin.stats().states_published < published + 5 {
+        assert!(
+            Instant::now() < deadline,
+            "no robot state under the flood: {:?}",
+            plugin.stats()
+        );
+        plugin.report_state(&q0, &[0.0; 7], 0.3, monotonic_ns());
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    // Closed while the flood goes on (bounded wait: a hang becomes a failure).
+    let (done_tx, done_rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        plugin.close();
+        let _ = done_tx.send(());
+    });
+    let closed = done_rx.recv_timeout(Duration::from_secs(20));
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    flooder.join().unwrap();
+    assert!(closed.is_ok(), "close never returned under the flood");
+}
