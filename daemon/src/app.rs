@@ -463,6 +463,15 @@ pub fn run(
             lc.retain_age = (config.log.retain_hours > 0)
                 .then(|| Duration::from_secs(config.log.retain_hours.saturating_mul(3600)));
             lc.queues.decisions = config.log.queue_capacity;
+            if config.log.simulate_write_delay_ms > 0
+                || config.log.simulate_disk_full_after_bytes > 0
+            {
+                tracing::warn!(
+                    simulate_write_delay_ms = config.log.simulate_write_delay_ms,
+                    simulate_disk_full_after_bytes = config.log.simulate_disk_full_after_bytes,
+                    "[log] simulate_*: fault injection for tests is on, the log loses records"
+                );
+            }
             lc.simulate_write_delay = Duration::from_millis(config.log.simulate_write_delay_ms);
             lc.simulate_disk_full_after_bytes = (config.log.simulate_disk_full_after_bytes > 0)
                 .then_some(config.log.simulate_disk_full_after_bytes);

@@ -124,6 +124,18 @@ fn main() -> ExitCode {
         eprintln!("weaverd: {e}");
         return ExitCode::from(2);
     }
+    // What the host must offer (CPUs, a writable log dir, the iceoryx2 root): refused before
+    // the model loads and warms up (exit 2: a restart changes nothing); a check elsewhere (a
+    // robot PC's configuration on a build machine) only warns.
+    let host = config.host_problems();
+    if check_only {
+        for p in &host {
+            eprintln!("weaverd: warning: on this host, {p}");
+        }
+    } else if let Some(p) = host.first() {
+        eprintln!("weaverd: {p}");
+        return ExitCode::from(2);
+    }
     let mut loaded = match daemon::app::load(config) {
         Ok(l) => l,
         Err(e) => {

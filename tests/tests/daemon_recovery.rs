@@ -228,6 +228,14 @@ fn check_config_loads_everything_and_names_what_is_wrong() {
             absolute.replace("horizon_frames = 3", "horizon_frames = 3\nbogus = 1"),
             "bogus",
         ),
+        // Reported against the model's config file before.
+        (
+            absolute.replace(
+                "horizon_frames = 3",
+                "horizon_frames = 3\nschedule = \"cosin\"",
+            ),
+            "planner.schedule",
+        ),
     ];
     for (i, (config, expected)) in cases.iter().enumerate() {
         let path = dir.join(format!("bad{i}.toml"));
@@ -242,6 +250,56 @@ fn check_config_loads_everything_and_names_what_is_wrong() {
         assert!(
             stderr.contains(expected),
             "case {i} should name {expected}: {stderr}"
+        );
+    }
+
+    // What the host lacks: a warning in the check (a robot PC's configuration checked on
+    // another machine), a refusal with exit 2 at start, before the model loads (the unit does not
+    // restart on 2). Before, CPUs the host lacked were pinned to what was left, and an unusable
+    // log directory failed after the warm-up with exit 1, restarted every second.
+    let not_a_dir = dir.join("a-file");
+    std::fs::write(&not_a_dir, b"x").unwrap();
+    let host = absolute.replace(
+        "worker_threads = 2",
+        "worker_threads = 2\ncompute_cpus = [0, 1023]",
+    );
+    let path = dir.join("host.toml");
+    std::fs::write(&path, &host).unwrap();
+    let checked = std::process::Command::new(&weaverd)
+        .arg("--check-config")
+        .arg(&path)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&checked.stderr);
+    assert!(checked.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("warning: on this host, runtime.compute_cpus"),
+        "{stderr}"
+    );
+    for (extra, field) in [
+        (vec![], "runtime.compute_cpus"),
+        (
+            vec![
+                "--log-dir".to_string(),
+                not_a_dir.join("log").display().to_string(),
+            ],
+            "log.dir",
+        ),
+    ] {
+        let config = if field == "log.dir" { &absolute } else { &host };
+        std::fs::write(&path, config).unwrap();
+        let started = std::process::Command::new(&weaverd)
+            .arg("--config")
+            .arg(&path)
+            .args(&extra)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&started.stderr);
+        assert_eq!(started.status.code(), Some(2), "{field}: {stderr}");
+        assert!(stderr.contains(field), "{field}: {stderr}");
+        assert!(
+            !stderr.contains("warmed up"),
+            "refused before the warm-up: {stderr}"
         );
     }
 }

@@ -219,7 +219,10 @@ fn unit_command_line_and_limits_match_what_weaverd_accepts() {
     }
 
     // Service behaviour a robot PC needs.
-    assert_eq!(service.get("Restart"), "on-failure");
+    // Restarted after any exit but a configuration weaverd refuses (exit 2): a SIGHUP's clean
+    // stop (exit 0) was never restarted under on-failure.
+    assert_eq!(service.get("Restart"), "always");
+    assert_eq!(service.get("RestartPreventExitStatus"), "2");
     assert_eq!(
         service.get("KillSignal"),
         "SIGTERM",

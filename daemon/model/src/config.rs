@@ -59,6 +59,9 @@ pub const MAX_TASK_DIM: usize = 8192;
 /// M · t_memory frames, so the stride sizes memory at start.
 pub const MAX_MEMORY_STRIDE: usize = 256;
 
+/// The names `inference.pyramid_schedule` takes.
+pub const SCHEDULE_NAMES: [&str; 4] = ["linear", "cosine", "power", "sigmoid"];
+
 /// Flow-time schedule shape (`inference.pyramid_schedule`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub enum ScheduleKind {

@@ -81,6 +81,14 @@ impl DaemonConfig {
                 "action_alignment = \"training\" needs horizon_frames <= 4 (a_h must exist)",
             ));
         }
+        // Written into the model config at load, a typo was reported as that file's.
+        let names = weaver_model::config::SCHEDULE_NAMES;
+        if let Some(s) = p.schedule.as_deref().filter(|s| !names.contains(s)) {
+            return Err(ConfigError::Invalid {
+                field: "planner.schedule",
+                message: format!("\"{s}\" is not one of {}", names.join(", ")),
+            });
+        }
         if matches!(p.advantage_threshold, Some(t) if !t.is_finite()) {
             return Err(invalid("planner.advantage_threshold", "must be finite"));
         }
@@ -132,6 +140,18 @@ impl DaemonConfig {
                 ),
             });
         }
+        // 0 became 1 s: a new file (each repeating the frame window) every second.
+        if self.log.rotate_s == 0 {
+            return Err(invalid("log.rotate_s", "must be >= 1 (seconds per file)"));
+        }
+        // Fault injection for tests: an hour of sleep per flush made a stop hang past systemd's
+        // stop timeout.
+        if self.log.simulate_write_delay_ms > 10_000 {
+            return Err(invalid(
+                "log.simulate_write_delay_ms",
+                "must be 0 (off) ..= 10 000 (fault injection for tests)",
+            ));
+        }
         if self.log.queue_capacity == 0 || self.log.queue_capacity > 4096 {
             return Err(invalid("log.queue_capacity", "must be 1..=4096"));
         }
@@ -141,6 +161,21 @@ impl DaemonConfig {
                 "ipc.status_period_ms",
                 "must be 1..=3 600 000 (one hour)",
             ));
+        }
+        // The kernel clamps a nice value outside -20..=19 without a word, and refuses a
+        // SCHED_FIFO priority outside 1..=99 (the daemon only warned and ran without it).
+        if !(-20..=19).contains(&self.runtime.compute_nice) {
+            return Err(invalid("runtime.compute_nice", "must be -20..=19"));
+        }
+        if let Some(prio) = self
+            .runtime
+            .sched_fifo_priority
+            .filter(|p| !(1..=99).contains(p))
+        {
+            return Err(ConfigError::Invalid {
+                field: "runtime.sched_fifo_priority",
+                message: format!("{prio} is outside 1..=99"),
+            });
         }
         if self.runtime.worker_threads > weaver_model::workspace::MAX_THREADS {
             return Err(invalid(
@@ -189,5 +224,112 @@ impl DaemonConfig {
             }
         }
         Ok(())
+    }
+
+    /// What this configuration needs of the host it starts on, beyond its own consistency:
+    /// the CPUs it pins to are ones the process may run on (the kernel pinned silently to what
+    /// was left, e.g. `compute_cpus = [2, 7]` on a 4-CPU PC to {2}, and a pool sized for two
+    /// threads shared one core); the log directory is one this user can write (or create); the
+    /// iceoryx2 root, if it exists, is a directory of this user (or can be created). weaverd
+    /// refuses to start on the first (exit 2, before the model's warm-up); `--check-config`
+    /// reports them as warnings, since a robot PC's configuration is often checked elsewhere.
+    pub fn host_problems(&self) -> Vec<ConfigError> {
+        let mut problems = Vec::new();
+        let invalid = |field, message: String| ConfigError::Invalid { field, message };
+        let allowed = allowed_cpus();
+        let r = &self.runtime;
+        if let Some(allowed) = &allowed {
+            let missing: Vec<usize> = r
+                .compute_cpus
+                .iter()
+                .copied()
+                .filter(|c| !allowed.contains(c))
+                .collect();
+            if !missing.is_empty() {
+                problems.push(invalid(
+                    "runtime.compute_cpus",
+                    format!("CPUs {missing:?} are not among this process's CPUs {allowed:?}"),
+                ));
+            }
+            if let Some(cpu) = r.io_cpu.filter(|c| !allowed.contains(c)) {
+                problems.push(invalid(
+                    "runtime.io_cpu",
+                    format!("CPU {cpu} is not among this process's CPUs {allowed:?}"),
+                ));
+            }
+        }
+        if let Some(dir) = &self.log.dir {
+            if let Err(why) = writable_or_creatable(dir) {
+                problems.push(invalid("log.dir", format!("{}: {why}", dir.display())));
+            }
+        }
+        if let Some(root) = &self.ipc.root {
+            if let Err(why) = own_dir_or_creatable(root) {
+                problems.push(invalid("ipc.root", format!("{}: {why}", root.display())));
+            }
+        }
+        problems
+    }
+}
+
+/// The CPUs this process may run on (`None` when the kernel does not say).
+fn allowed_cpus() -> Option<Vec<usize>> {
+    // SAFETY: a zeroed cpu_set_t filled by sched_getaffinity for this process; CPU_ISSET reads
+    // indices below CPU_SETSIZE only.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return None;
+        }
+        Some(
+            (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &set))
+                .collect(),
+        )
+    }
+}
+
+/// `path` is a directory this user may write into, or the nearest existing ancestor is (so it
+/// can be created).
+fn writable_or_creatable(path: &std::path::Path) -> Result<(), String> {
+    let existing = path.ancestors().find(|p| p.exists()).unwrap_or(path);
+    if !existing.is_dir() {
+        return Err(format!("{} is not a directory", existing.display()));
+    }
+    let c = std::ffi::CString::new(existing.as_os_str().as_encoded_bytes())
+        .map_err(|_| "contains a NUL byte".to_string())?;
+    // SAFETY: a NUL-terminated path; access has no other memory arguments.
+    if unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) } != 0 {
+        let what = if existing == path {
+            "is not writable by this user".to_string()
+        } else {
+            format!(
+                "cannot be created: {} is not writable by this user",
+                existing.display()
+            )
+        };
+        return Err(what);
+    }
+    Ok(())
+}
+
+/// `path` is a directory (not a symlink) owned by this user, or can be created.
+fn own_dir_or_creatable(path: &std::path::Path) -> Result<(), String> {
+    use std::os::unix::fs::MetadataExt;
+    match std::fs::symlink_metadata(path) {
+        Ok(meta) if !meta.is_dir() => Err("is not a directory (a symlink is refused too)".into()),
+        Ok(meta) => {
+            // SAFETY: geteuid has no preconditions.
+            let uid = unsafe { libc::geteuid() };
+            if meta.uid() == uid {
+                Ok(())
+            } else {
+                Err(format!(
+                    "is owned by uid {}, not by this user's uid {uid}",
+                    meta.uid()
+                ))
+            }
+        }
+        Err(_) => writable_or_creatable(path),
     }
 }

@@ -289,3 +289,84 @@ fn the_scored_horizon_and_the_executed_steps_must_agree() {
     ));
     assert_eq!(field, "adapter.control_step_ns");
 }
+
+// Each of these passed the check: the kernel clamped the nice value or refused the priority
+// (the daemon only warned and ran without real-time priority), a rotation of 0 s became one
+// file per second, an hour of simulated write delay per flush hung a stop past systemd's
+// timeout, and a schedule typo was reported against the model's config file.
+#[test]
+fn out_of_range_runtime_log_and_schedule_settings_are_refused() {
+    for (section, key, value, field) in [
+        ("runtime", "compute_nice", "40", "runtime.compute_nice"),
+        ("runtime", "compute_nice", "-21", "runtime.compute_nice"),
+        (
+            "runtime",
+            "sched_fifo_priority",
+            "0",
+            "runtime.sched_fifo_priority",
+        ),
+        (
+            "runtime",
+            "sched_fifo_priority",
+            "100",
+            "runtime.sched_fifo_priority",
+        ),
+        ("log", "rotate_s", "0", "log.rotate_s"),
+        (
+            "log",
+            "simulate_write_delay_ms",
+            "3600000",
+            "log.simulate_write_delay_ms",
+        ),
+        ("planner", "schedule", "\"cosin\"", "planner.schedule"),
+    ] {
+        let (got, message) = invalid_field(&format!("{MINIMAL}\n[{section}]\n{key} = {value}\n"));
+        assert_eq!(got, field, "{key} = {value}: {message}");
+    }
+    for (section, key, value) in [
+        ("runtime", "compute_nice", "19"),
+        ("runtime", "sched_fifo_priority", "99"),
+        ("log", "rotate_s", "1"),
+        ("planner", "schedule", "\"cosine\""),
+    ] {
+        parse(&format!("{MINIMAL}\n[{section}]\n{key} = {value}\n"))
+            .unwrap_or_else(|e| panic!("{key} = {value}: {e}"));
+    }
+}
+
+// What the host must offer: CPUs the process may run on (the kernel pinned silently to what was
+// left), a log directory and an iceoryx2 root this user can use.
+#[test]
+fn host_problems_name_missing_cpus_and_unusable_directories() {
+    let dir = std::env::temp_dir().join(format!("weaverd-host-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("a-file");
+    std::fs::write(&file, b"x").unwrap();
+    let fine = parse(&format!(
+        "{MINIMAL}\n[log]\ndir = \"{}\"\n[ipc]\nroot = \"{}\"\n",
+        dir.join("log/nested").display(),
+        dir.join("root").display()
+    ))
+    .unwrap();
+    assert!(
+        fine.host_problems().is_empty(),
+        "{:?}",
+        fine.host_problems()
+    );
+    let bad = parse(&format!(
+        "{MINIMAL}\n[runtime]\ncompute_cpus = [0, 1023]\n[log]\ndir = \"{}\"\n[ipc]\nroot = \"{}\"\n",
+        file.join("log").display(),
+        file.display()
+    ))
+    .unwrap();
+    let fields: Vec<&str> = bad
+        .host_problems()
+        .iter()
+        .map(|p| match p {
+            ConfigError::Invalid { field, .. } => *field,
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    assert_eq!(fields, ["runtime.compute_cpus", "log.dir", "ipc.root"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
