@@ -658,67 +658,92 @@ impl ChunkExecutor for ShortenedExecutor {
     }
 }
 
+/// An outbox over a [`ShortenedExecutor`] (its chunks moved by `jump0` on joint 0), with the
+/// status, sink and records it publishes to.
+struct ShortenedRig {
+    outbox: daemon::planner::outbox::Outbox<ShortenedExecutor>,
+    status: shm_types::Status,
+    sink: Capture,
+    records: Records,
+    batch: Box<CandidateBatch>,
+    start: [f32; STATE_DIM],
+}
+
+impl ShortenedRig {
+    fn new(jump0: f64) -> Self {
+        let mut start = [0.0f32; STATE_DIM];
+        for (s, q) in start.iter_mut().zip(READY_Q) {
+            *s = q as f32;
+        }
+        Self {
+            outbox: daemon::planner::outbox::Outbox::new(
+                ShortenedExecutor { last: None, jump0 },
+                settings().stamp,
+                settings().margin_ns,
+            ),
+            status: *<shm_types::Status as shm_types::wire::WireMessage>::boxed_zeroed(),
+            sink: Capture {
+                decisions: Vec::new(),
+                send_delay_ns: 0,
+            },
+            records: Records::default(),
+            batch: batch(1, 3, 4, 5 * SECOND),
+            start,
+        }
+    }
+
+    /// Publishes candidate 1 as the model's best choice; the decision that went out.
+    fn publish_best(&mut self) -> &PlanDecision {
+        use daemon::planner::outbox::{Answer, DecisionContext, Provenance};
+        let mut cx = DecisionContext {
+            now_ns: now(),
+            sink: &mut self.sink,
+            observer: &mut self.records,
+        };
+        self.outbox.publish_candidate(
+            Answer {
+                batch: &self.batch,
+                received_ns: now(),
+                chosen: 1,
+                reason: DecisionReason::Best,
+                start_state: Some(self.start),
+                provenance: Provenance::NONE,
+            },
+            &mut cx,
+            &mut self.status,
+        );
+        self.sink.decisions.last().unwrap()
+    }
+}
+
 /// What the setpoint planner did to each published chunk reaches the operator live, in `Status`
 /// (v5), and the decision log, record by record: shortened and braked chunks are counted, the
 /// last activation push is shown; a hold counts as neither.
 #[test]
 fn shortened_and_braked_chunks_are_counted_in_status_and_logged() {
-    use daemon::planner::outbox::{Answer, DecisionContext, Outbox, Provenance};
-    let mut outbox = Outbox::new(
-        ShortenedExecutor {
-            last: None,
-            jump0: 0.0,
-        },
-        settings().stamp,
-        settings().margin_ns,
-    );
-    let mut status = *<shm_types::Status as shm_types::wire::WireMessage>::boxed_zeroed();
-    let mut sink = Capture {
-        decisions: Vec::new(),
-        send_delay_ns: 0,
-    };
-    let mut records = Records::default();
-    let b = batch(1, 3, 4, 5 * SECOND);
-    let mut start = [0.0f32; STATE_DIM];
-    for (s, q) in start.iter_mut().zip(READY_Q) {
-        *s = q as f32;
-    }
+    use daemon::planner::outbox::DecisionContext;
+    let mut rig = ShortenedRig::new(0.0);
     for k in 1..=2u64 {
-        let mut cx = DecisionContext {
-            now_ns: now(),
-            sink: &mut sink,
-            observer: &mut records,
-        };
-        outbox.publish_candidate(
-            Answer {
-                batch: &b,
-                received_ns: now(),
-                chosen: 1,
-                reason: DecisionReason::Best,
-                start_state: Some(start),
-                provenance: Provenance::NONE,
-            },
-            &mut cx,
-            &mut status,
-        );
-        assert_eq!(
-            sink.decisions.last().unwrap().reason(),
-            Some(DecisionReason::Best)
-        );
+        assert_eq!(rig.publish_best().reason(), Some(DecisionReason::Best));
+        let status = &rig.status;
         assert_eq!((status.chunks_shortened, status.chunks_braked), (k, k));
         assert_eq!(status.last_activation_pushed_ns, 123_000);
-        assert_eq!(records.motions.last(), Some(&shortened_report()));
+        assert_eq!(rig.records.motions.last(), Some(&shortened_report()));
     }
     // A rejected batch's hold: no chunk to count, and its (absent) report's push shows.
     let mut cx = DecisionContext {
         now_ns: now(),
-        sink: &mut sink,
-        observer: &mut records,
+        sink: &mut rig.sink,
+        observer: &mut rig.records,
     };
-    outbox.publish_rejection(&b, Some(start), &mut cx, &mut status);
-    assert_eq!((status.chunks_shortened, status.chunks_braked), (2, 2));
-    assert_eq!(status.last_activation_pushed_ns, 0);
-    let hold = records.motions.last().unwrap();
+    rig.outbox
+        .publish_rejection(&rig.batch, Some(rig.start), &mut cx, &mut rig.status);
+    assert_eq!(
+        (rig.status.chunks_shortened, rig.status.chunks_braked),
+        (2, 2)
+    );
+    assert_eq!(rig.status.last_activation_pushed_ns, 0);
+    let hold = rig.records.motions.last().unwrap();
     assert_eq!(hold.kind, weaver_log::record::motion_kind::HOLD);
 }
 
@@ -727,51 +752,16 @@ fn shortened_and_braked_chunks_are_counted_in_status_and_logged() {
 /// hold that went out instead of the refused chunk's report.
 #[test]
 fn a_self_refused_chunk_counts_as_its_hold_not_as_the_refused_report() {
-    use daemon::planner::outbox::{Answer, DecisionContext, Outbox, Provenance};
-    let mut outbox = Outbox::new(
-        ShortenedExecutor {
-            last: None,
-            jump0: 0.5,
-        },
-        settings().stamp,
-        settings().margin_ns,
-    );
-    let mut status = *<shm_types::Status as shm_types::wire::WireMessage>::boxed_zeroed();
-    let mut sink = Capture {
-        decisions: Vec::new(),
-        send_delay_ns: 0,
-    };
-    let mut records = Records::default();
-    let b = batch(1, 3, 4, 5 * SECOND);
-    let mut start = [0.0f32; STATE_DIM];
-    for (s, q) in start.iter_mut().zip(READY_Q) {
-        *s = q as f32;
-    }
-    let mut cx = DecisionContext {
-        now_ns: now(),
-        sink: &mut sink,
-        observer: &mut records,
-    };
-    outbox.publish_candidate(
-        Answer {
-            batch: &b,
-            received_ns: now(),
-            chosen: 1,
-            reason: DecisionReason::Best,
-            start_state: Some(start),
-            provenance: Provenance::NONE,
-        },
-        &mut cx,
-        &mut status,
-    );
-    let d = sink.decisions.last().unwrap();
+    let mut rig = ShortenedRig::new(0.5);
+    let d = rig.publish_best();
     assert_eq!(d.reason(), Some(DecisionReason::FallbackComputeFault));
     assert_eq!(d.trajectory.n_samples, 1, "the hold went out");
     assert_eq!(d.trajectory.positions[0], READY_Q[0] as f32 as f64);
+    let status = &rig.status;
     assert_eq!(status.decisions_self_refused, 1);
     assert_eq!((status.chunks_shortened, status.chunks_braked), (0, 0));
     assert_eq!(status.last_activation_pushed_ns, 0);
-    let hold = records.motions.last().unwrap();
+    let hold = rig.records.motions.last().unwrap();
     assert_eq!(
         *hold,
         weaver_log::MotionRecord {

@@ -33,6 +33,17 @@ fn slow_call(
     s.status
 }
 
+/// A 1 kHz loop `ms` into the move by `DELTA` from rest at `HOME`.
+fn moving_robot(ms: u64) -> Robot {
+    let mut robot = Robot::new(HOME);
+    robot.run_ms(5);
+    let traj = Moves::default().start_at_rest(HOME, DELTA, robot.t_ns + 2 * MS);
+    robot.core.deliver(&decision(1, &traj), robot.t_ns).unwrap();
+    robot.run_ms(ms);
+    assert_eq!(robot.last.unwrap().status, PluginStatus::Tracking);
+    robot
+}
+
 #[test]
 fn a_loop_slower_than_the_period_from_the_start_never_starts_a_motion() {
     for repeat in [2u64, 10] {
@@ -67,12 +78,7 @@ fn a_loop_slower_than_the_period_from_the_start_never_starts_a_motion() {
 
 #[test]
 fn a_loop_that_slows_down_mid_motion_holds_after_a_few_calls() {
-    let mut robot = Robot::new(HOME);
-    robot.run_ms(5);
-    let traj = Moves::default().start_at_rest(HOME, DELTA, robot.t_ns + 2 * MS);
-    robot.core.deliver(&decision(1, &traj), robot.t_ns).unwrap();
-    robot.run_ms(100);
-    assert_eq!(robot.last.unwrap().status, PluginStatus::Tracking);
+    let mut robot = moving_robot(100);
     let mut grid = robot.commands.clone();
     let mut t = robot.t_ns;
     let mut statuses = Vec::new();
@@ -133,12 +139,7 @@ fn irregular_calls(
 #[test]
 fn a_loop_a_little_slower_than_the_period_mid_motion_is_caught_and_held() {
     for interval_ns in [1_200_000u64, 1_250_000, 1_500_000, 1_666_667] {
-        let mut robot = Robot::new(HOME);
-        robot.run_ms(5);
-        let traj = Moves::default().start_at_rest(HOME, DELTA, robot.t_ns + 2 * MS);
-        robot.core.deliver(&decision(1, &traj), robot.t_ns).unwrap();
-        robot.run_ms(100);
-        assert_eq!(robot.last.unwrap().status, PluginStatus::Tracking);
+        let mut robot = moving_robot(100);
         let mut grid = robot.commands.clone();
         let mut t = robot.t_ns;
         let statuses = irregular_calls(&mut robot.core, &mut t, interval_ns, 500, &mut grid);
@@ -215,11 +216,7 @@ fn lost_packets_of_a_1_khz_loop_are_counted_not_taken_for_a_slow_loop() {
 /// moving arm in one tick.
 #[test]
 fn bursts_of_lost_packets_of_a_1_khz_loop_are_not_taken_for_a_slow_loop() {
-    let mut robot = Robot::new(HOME);
-    robot.run_ms(5);
-    let traj = Moves::default().start_at_rest(HOME, DELTA, robot.t_ns + 2 * MS);
-    robot.core.deliver(&decision(1, &traj), robot.t_ns).unwrap();
-    robot.run_ms(20);
+    let mut robot = moving_robot(20);
     // Four lost in seven cycles, then 50 clean; ten of one lost in four; one in ten for 300.
     let lost_after: Vec<bool> = (0..7)
         .map(|k| k % 2 == 0)

@@ -113,15 +113,15 @@ fn a_chunk_damaged_mid_file_loses_only_itself_and_the_input_is_kept() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-#[test]
-fn a_zeroed_page_mid_file_keeps_the_input_and_reports_where_recovery_stopped() {
-    let dir = temp_dir("log-recover-zeroed");
+/// Damages the framing at the chunk of decision `PUSHED / 2` with `damage(bytes, chunk_at)`,
+/// recovers the file as a crashed partial and checks what recovery must do then: stop at the
+/// damage and say so, recover every decision before it, keep the input byte for byte.
+fn recovery_stops_at_framing_damage(label: &str, damage: impl FnOnce(&mut Vec<u8>, usize)) {
+    let dir = temp_dir(label);
     let finished = chunked_log(&dir.join("src"));
     let mut bytes = std::fs::read(&finished).unwrap();
-    // Zero from a middle chunk's head on: its framing is gone, so the walk cannot go past it.
     let (at, _) = chunk_of(&bytes, PUSHED / 2);
-    let end = (at + 4096).min(bytes.len());
-    bytes[at..end].fill(0);
+    damage(&mut bytes, at);
     let crash = dir.join("crash");
     std::fs::create_dir_all(&crash).unwrap();
     let partial = crash.join("weaver-20261224T000000Z-0000.mcap.partial");
@@ -148,41 +148,25 @@ fn a_zeroed_page_mid_file_keeps_the_input_and_reports_where_recovery_stopped() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+#[test]
+fn a_zeroed_page_mid_file_keeps_the_input_and_reports_where_recovery_stopped() {
+    // Zero from a middle chunk's head on: its framing is gone, so the walk cannot go past it.
+    recovery_stops_at_framing_damage("log-recover-zeroed", |bytes, at| {
+        let end = (at + 4096).min(bytes.len());
+        bytes[at..end].fill(0);
+    });
+}
+
 /// A chunk in the middle whose length field was damaged to point just past the end of the file
 /// (below the record length limit) was taken for the crash's torn tail: the report said nothing
 /// was lost and the partial, with every decision after that chunk, was deleted. A finished
 /// chunk's real length past the end is damage: reported, and the input kept.
 #[test]
 fn a_chunk_length_damaged_to_run_past_the_end_keeps_the_input() {
-    let dir = temp_dir("log-recover-length");
-    let finished = chunked_log(&dir.join("src"));
-    let mut bytes = std::fs::read(&finished).unwrap();
-    let (at, _) = chunk_of(&bytes, PUSHED / 2);
-    let past_end = (bytes.len() - at) as u64;
-    bytes[at + 1..at + 9].copy_from_slice(&past_end.to_le_bytes());
-    let crash = dir.join("crash");
-    std::fs::create_dir_all(&crash).unwrap();
-    let partial = crash.join("weaver-20261224T000000Z-0000.mcap.partial");
-    std::fs::write(&partial, &bytes).unwrap();
-
-    let results = recover_partials(&crash);
-    let report = results[0].1.as_ref().expect("recovered");
-    assert!(report.stopped_at_damage && report.lost_data(), "{report:?}");
-    assert_eq!(report.read_bytes, at as u64, "stopped at the damaged chunk");
-    let recovered = read_log(
-        &crash.join("weaver-20261224T000000Z-0000.recovered.mcap"),
-        ReadOptions::strict(),
-    )
-    .unwrap();
-    let seqs: Vec<u64> = recovered.decisions.iter().map(|d| d.batch_seq).collect();
-    assert_eq!(seqs, (1..PUSHED / 2).collect::<Vec<_>>());
-    let kept = report
-        .kept_input
-        .as_ref()
-        .expect("the damaged input is kept");
-    assert_eq!(std::fs::read(kept).unwrap(), bytes);
-    assert!(!partial.exists());
-    let _ = std::fs::remove_dir_all(&dir);
+    recovery_stops_at_framing_damage("log-recover-length", |bytes, at| {
+        let past_end = (bytes.len() - at) as u64;
+        bytes[at + 1..at + 9].copy_from_slice(&past_end.to_le_bytes());
+    });
 }
 
 #[test]
