@@ -329,7 +329,8 @@ enum DecisionReason
   DecisionReason_FallbackNonFinite = 8,
   /**
    * The batch's sequence number was not above the last one of its publisher, or its stamp not
-   * newer than the last accepted batch's (a replay or a stale resend): **nothing is executed**
+   * newer than the last accepted batch's, or older than the daemon's `max_frame_age` with its
+   * deadline still ahead (a replay or a stale resend): **nothing is executed**
    * (the decision carries no setpoints, the plugin keeps doing what it does).
    */
   DecisionReason_FallbackReplayedBatch = 9,
