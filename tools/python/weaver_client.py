@@ -424,6 +424,15 @@ class Status(ctypes.Structure):
         ("last_activation_pushed_ns", c_uint64),  # v5: last activation moved past the earliest [ns]
     ]
 
+    def validate(self) -> None:
+        """Status::validate: the header, and a known ``state`` and ``log_state``
+        (ValidationError names the field)."""
+        self.header.validate(MessageKind.Status)
+        for field, enum_type in (("state", DaemonState), ("log_state", LogState)):
+            value = getattr(self, field)
+            if value not in enum_type._value2member_map_:
+                raise ValidationError(field, f"unknown value {value}")
+
     @staticmethod
     def type_name() -> str:
         return "weaver.Status.v5"
@@ -1054,6 +1063,7 @@ class WeaverClient:
         if n_steps is not None:
             n_steps = _wire_uint(n_steps, "n_steps", 32)
         if n_candidates is None or n_steps is None:
+            given = (n_candidates, n_steps)
             shape = getattr(chunks, "shape", None)
             if shape is None:
                 chunks, n_candidates, n_steps = _flatten_nested_chunks(chunks)
@@ -1061,6 +1071,10 @@ class WeaverClient:
                 if len(shape) != 3 or shape[2] != ACTION_DIM:
                     raise ValueError(f"chunks: shape {tuple(shape)}, expected (n_candidates, n_steps, {ACTION_DIM})")
                 n_candidates, n_steps = int(shape[0]), int(shape[1])
+            # A count given alone must agree with the chunks (it was silently replaced).
+            for name, want, got in (("n_candidates", given[0], n_candidates), ("n_steps", given[1], n_steps)):
+                if want is not None and want != got:
+                    raise ValueError(f"{name} = {want}, but the chunks hold {got}")
         if not 1 <= n_candidates <= MAX_CANDIDATES:
             raise ValueError(f"n_candidates {n_candidates} not in 1..={MAX_CANDIDATES}")
         if not 1 <= n_steps <= MAX_CHUNK_STEPS:
@@ -1151,10 +1165,11 @@ class WeaverClient:
         return decision
 
     def receive_status(self, timeout_s: Optional[float] = 1.0) -> Optional[Status]:
-        """The next Status report, or None after `timeout_s` [s] (None or infinity: no limit)."""
+        """The next Status report (validated as ``Status::validate`` does: header, a known
+        ``state`` and ``log_state``), or None after `timeout_s` [s] (None or infinity: no limit)."""
         status = self.input(Stream.Status).receive(timeout_s)
         if status is not None:
-            status.header.validate(MessageKind.Status)
+            status.validate()
         return status
 
     # ------------------------------------------------------------------ numpy-first API
@@ -1264,14 +1279,14 @@ class WeaverClient:
         no history)."""
         deadline = _wait_deadline(timeout_s)
         while True:
-            left = None
-            if deadline is not None:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
+            # Look before giving up: with the time spent (or a timeout of 0) a decision already
+            # waiting is still taken.
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
             msg = self.receive_decision(timeout_s=left)
             if msg is not None and msg.batch_seq == batch_seq:
                 return Decision.from_message(msg)
+            if msg is None and left == 0.0:
+                return None
 
     def next_decision(self, timeout_s: Optional[float] = 1.0) -> Optional["Decision"]:
         """The next decision, whatever batch it answers, or None after ``timeout_s`` [s] (None or

@@ -500,3 +500,52 @@ fn unfinished_files_in_a_folder_are_named_not_skipped_silently() {
         "{stderr}"
     );
 }
+
+/// `decisions -o` naming the log it reads (given, or in a folder given) emptied that log before
+/// reading it: exit 2, and the log was gone. Refused, the log stays intact.
+#[test]
+fn an_output_naming_an_input_log_is_refused_and_the_log_kept() {
+    let dir = temp_dir("audit-output-is-input");
+    let file = session(&dir, false);
+    let before = std::fs::read(&file).unwrap();
+    for args in [
+        vec!["decisions", s(&file), "-o", s(&file)],
+        vec!["decisions", s(&dir), "-o", s(&file)],
+    ] {
+        let out = audit(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("the output is one of the input logs"), "{err}");
+        assert_eq!(
+            std::fs::read(&file).unwrap(),
+            before,
+            "{args:?}: the log is intact"
+        );
+    }
+    read_log(&file, ReadOptions::strict()).unwrap();
+}
+
+/// A log cut short, exported or plotted with `--lenient`, gave the rows before the tear with
+/// nothing saying the file ended early (`summary` and `report` say it).
+#[test]
+fn a_torn_log_read_leniently_is_named_as_ended_early() {
+    let dir = temp_dir("audit-lenient-torn");
+    let file = session(&dir, false);
+    let bytes = std::fs::read(&file).unwrap();
+    let torn = dir.join("torn.mcap");
+    std::fs::write(&torn, &bytes[..bytes.len() / 2]).unwrap();
+    let csv = dir.join("rows.csv");
+    let png = dir.join("plot.svg");
+    for args in [
+        vec!["decisions", "--lenient", s(&torn), "-o", s(&csv)],
+        vec!["plot", "--lenient", s(&torn), "-o", s(&png)],
+    ] {
+        let out = audit(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{args:?}: {err}");
+        assert!(
+            err.contains(&format!("{}: ended early", torn.display())),
+            "{args:?}: {err}"
+        );
+    }
+}

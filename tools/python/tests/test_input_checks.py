@@ -205,3 +205,17 @@ def test_time_fields_the_daemon_refuses_are_refused(domain, call, match):
     with pytest.raises(ValueError, match=match):
         call(client)
     assert_nothing_sent(client)
+
+
+# A count given alone was replaced by the array's: (4, 10, 8) with n_candidates=2 sent 4.
+@pytest.mark.parametrize(
+    "counts",
+    [{"n_candidates": 2}, {"n_steps": 9}],
+)
+def test_a_count_given_alone_must_agree_with_the_chunks(domain, counts):
+    client = wc.WeaverClient(domain, node_name="count_alone")
+    deadline = wc.monotonic_ns() + 10**9
+    with pytest.raises(ValueError, match=next(iter(counts))):
+        client.publish_batch(np.zeros((4, 10, 8), np.float32), 1, deadline, 3, **counts)
+    assert_nothing_sent(client)
+    assert client.publish_batch(np.zeros((4, 10, 8), np.float32), 1, deadline, 3, n_candidates=4) == 1

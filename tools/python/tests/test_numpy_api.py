@@ -4,6 +4,7 @@ comes back as arrays, and bad input refused before anything is sent."""
 from __future__ import annotations
 
 import ctypes
+import time
 from pathlib import Path
 
 import numpy as np
@@ -149,3 +150,24 @@ def test_module_doc_names_the_current_type_names():
     for t in wc.WIRE_TYPES:
         assert t.type_name() in wc.__doc__, t.type_name()
     assert ".v1``)" not in wc.__doc__
+
+
+def test_wait_decision_with_no_time_left_still_takes_a_waiting_decision(domain):
+    # The deadline was checked before looking: with timeout 0 (or the time spent skipping other
+    # batches' decisions) a decision already in the buffer was never returned.
+    daemon = wc.WeaverClient(domain, node_name="fake_daemon")
+    policy = wc.WeaverClient(domain, node_name="policy")
+    policy.subscribe_decisions()
+    out = daemon.output(wc.Stream.Decisions)
+    template = _decision_message()
+    for batch_seq in (4, 5):
+
+        def fill(msg: wc.PlanDecision, seq: int, batch_seq: int = batch_seq) -> None:
+            ctypes.memmove(ctypes.addressof(msg), ctypes.addressof(template), ctypes.sizeof(msg))
+            msg.header.seq, msg.batch_seq = seq, batch_seq
+
+        out.publish(fill)
+    time.sleep(0.1)
+    d = policy.wait_decision(5, timeout_s=0)
+    assert d is not None and d.batch_seq == 5
+    assert policy.wait_decision(5, timeout_s=0) is None

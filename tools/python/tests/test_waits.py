@@ -88,3 +88,23 @@ def test_a_nan_timeout_is_refused(domain):
     client = wc.WeaverClient(domain, node_name="nan")
     with pytest.raises(ValueError, match="NaN"):
         client.next_decision(timeout_s=math.nan)
+
+
+@pytest.mark.parametrize("field", ["state", "log_state"])
+def test_a_status_with_an_unknown_state_is_refused_as_rust_refuses_it(domain, field):
+    # Only the header was checked: a daemon of another version (or garbage) handed back a Status
+    # whose state StatusReport could not name.
+    daemon = wc.WeaverClient(domain, node_name="fake_daemon")
+    monitor = wc.WeaverClient(domain, node_name="monitor")
+    monitor.input(wc.Stream.Status)
+    out = daemon.output(wc.Stream.Status)
+
+    def fill(msg: wc.Status, seq: int) -> None:
+        msg.header.fill(wc.MessageKind.Status, seq, 1_000)
+        msg.state, msg.log_state = int(wc.DaemonState.Ready), int(wc.LogState.Writing)
+        setattr(msg, field, 9)
+
+    out.publish(fill)
+    with pytest.raises(wc.ValidationError) as err:
+        monitor.receive_status(timeout_s=2.0)
+    assert err.value.field == field

@@ -84,6 +84,9 @@ pub fn write_decisions(
                 written = write_row(file_index, r, format, out);
             }
         });
+        if let Ok(file) = &read {
+            super::warn_if_torn(path, file.tail_error.as_deref());
+        }
         file_index += 1;
         read
     })?;

@@ -35,6 +35,45 @@ pub enum AuditError {
     Recover(#[from] weaver_log::recover::RecoverError),
     #[error("replay unavailable: {0}")]
     ReplayUnavailable(String),
+    #[error("{0}: the output is one of the input logs; writing it would destroy that log")]
+    OutputIsInput(PathBuf),
+}
+
+/// Says on stderr that a log read leniently ended early (`tail_error`), so a command whose
+/// output has no place for it (`decisions`, `plot`) does not pass a torn file off as complete.
+pub fn warn_if_torn(path: &Path, tail_error: Option<&str>) {
+    if let Some(why) = tail_error {
+        eprintln!(
+            "weaver-audit: {}: ended early ({why}); only what precedes it is used",
+            path.display()
+        );
+    }
+}
+
+/// Refuses an output path that names one of the input logs (given, or in a directory given):
+/// `decisions -o` emptied it before reading it, `plot`/`report` replaced it by their output.
+pub fn check_output_is_no_input(output: &Path, inputs: &[PathBuf]) -> Result<(), AuditError> {
+    use std::os::unix::fs::MetadataExt;
+    let Ok(out) = std::fs::metadata(output) else {
+        return Ok(());
+    };
+    let same =
+        |p: &Path| std::fs::metadata(p).is_ok_and(|m| m.dev() == out.dev() && m.ino() == out.ino());
+    for input in inputs {
+        let hit = if input.is_dir() {
+            std::fs::read_dir(input)
+                .into_iter()
+                .flatten()
+                .flatten()
+                .any(|e| same(&e.path()))
+        } else {
+            same(input)
+        };
+        if hit {
+            return Err(AuditError::OutputIsInput(output.to_path_buf()));
+        }
+    }
+    Ok(())
 }
 
 /// Expands directories to their `*.mcap` files (sorted, i.e. in rotation order). The unfinished

@@ -240,11 +240,11 @@ pub fn render_html(session: &str, logs: &[DigestedLog]) -> Result<String, AuditE
             ],
             vec![
                 "log records dropped (queue full)".into(),
-                summary.log_dropped.values().sum::<u64>().to_string(),
+                super::summary::saturating_sum(summary.log_dropped.values()).to_string(),
             ],
             vec![
                 "log records lost (I/O failure)".into(),
-                summary.log_lost.values().sum::<u64>().to_string(),
+                super::summary::saturating_sum(summary.log_lost.values()).to_string(),
             ],
         ],
     );

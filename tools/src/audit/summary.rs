@@ -94,6 +94,12 @@ pub struct Summary {
 }
 
 /// Computes the summary of `logs` (their decisions digested as read: no record is held).
+/// Sum of counters read from a file, saturating at `u64::MAX` (a corrupt or hostile value must
+/// not overflow it: a panic in a debug build, a wrapped count in release).
+pub fn saturating_sum<'a>(values: impl IntoIterator<Item = &'a u64>) -> u64 {
+    values.into_iter().fold(0u64, |a, v| a.saturating_add(*v))
+}
+
 pub fn summarize(logs: &[DigestedLog]) -> Summary {
     let records: Vec<&DecisionDigest> = DigestedLog::all(logs).collect();
     let published: Vec<&DecisionDigest> = records
@@ -237,15 +243,15 @@ pub fn render(s: &Summary) -> String {
     if let Some(min) = s.advantage_margin_min {
         line(format!("  smallest margin: {min:e}"));
     }
-    let lost: u64 = s.log_lost.values().sum();
+    let lost = saturating_sum(s.log_lost.values());
     if lost > 0 {
-        let abandoned: u64 = s.log_abandoned.values().sum();
+        let abandoned = saturating_sum(s.log_abandoned.values());
         line(format!(
             "log records lost to I/O failures: {lost} {:?} ({abandoned} of them in abandoned files)",
             s.log_lost
         ));
     }
-    let dropped: u64 = s.log_dropped.values().sum();
+    let dropped = saturating_sum(s.log_dropped.values());
     line(format!(
         "log records dropped (queue full): {dropped}{}",
         if dropped > 0 {
@@ -309,7 +315,9 @@ fn session_log_counts(files: &[&weaver_log::read::LogFile], key: &str) -> BTreeM
     for (_, stats) in newest.values() {
         if let Some(m) = stats[key].as_object() {
             for (k, v) in m {
-                *sum.entry(k.clone()).or_insert(0) += v.as_u64().unwrap_or(0);
+                // The file's numbers: a hostile or corrupt u64::MAX must not overflow the sum.
+                let entry = sum.entry(k.clone()).or_insert(0u64);
+                *entry = entry.saturating_add(v.as_u64().unwrap_or(0));
             }
         }
     }
@@ -358,5 +366,19 @@ mod tests {
         // The files' order does not matter: each session's newest file counts.
         let logs = [file("a", 1, 40, 3), file("b", 0, 5, 0), file("a", 0, 10, 0)];
         assert_eq!(summarize(&logs).log_dropped["decisions"], 45);
+    }
+
+    // A hostile or corrupt `/log/stats` (u64::MAX dropped in one session, 1 in another): the
+    // sum overflowed, a panic in a debug build and "dropped: 0" in release.
+    #[test]
+    fn counters_read_from_files_saturate_instead_of_overflowing() {
+        let logs = [file("a", 0, u64::MAX, u64::MAX), file("b", 0, 1, 1)];
+        let s = summarize(&logs);
+        assert_eq!(s.log_dropped["decisions"], u64::MAX);
+        let text = render(&s);
+        assert!(
+            text.contains(&format!("log records dropped (queue full): {}", u64::MAX)),
+            "{text}"
+        );
     }
 }

@@ -135,6 +135,7 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
             let io = |path: PathBuf| move |source| AuditError::Io { path, source };
             match output {
                 Some(path) => {
+                    audit::check_output_is_no_input(&path, &files)?;
                     let file = std::fs::File::create(&path).map_err(io(path.clone()))?;
                     let mut w = std::io::BufWriter::new(file);
                     audit::export::write_decisions(&files, options, format, &mut w, &path)?;
@@ -157,7 +158,13 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
             lenient,
         } => {
             let format = audit::plot::ImageFormat::from_path(&output)?;
+            audit::check_output_is_no_input(&output, &files)?;
             let logs = audit::load_digests(&files, options(lenient, false))?;
+            for log in &logs {
+                if let Some(path) = &log.file.path {
+                    audit::warn_if_torn(path, log.file.tail_error.as_deref());
+                }
+            }
             let image = audit::plot::render(&logs, (width, height), format)?;
             std::fs::write(&output, image).map_err(|source| AuditError::Io {
                 path: output.clone(),
@@ -175,6 +182,7 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
             for (session, logs) in &runs {
                 let html = audit::report::render_html(session, logs)?;
                 let path = audit::report::output_for(&output, session, runs.len());
+                audit::check_output_is_no_input(&path, &files)?;
                 std::fs::write(&path, html).map_err(|source| AuditError::Io {
                     path: path.clone(),
                     source,
