@@ -138,7 +138,9 @@ size_t weaver_plugin_last_open_error(char *buf, size_t n);
 /* The library's C ABI version; compare with WEAVER_PLUGIN_ABI_VERSION before opening. */
 uint32_t weaver_plugin_abi_version(void);
 
-/* Stops the background thread and frees the handle. Not real-time. */
+/* Stops the background thread and frees the handle. Not real-time. No other thread may be inside
+ * a call on the handle (a diagnostics thread's weaver_plugin_stats_sized included) or call one
+ * afterwards. */
 void weaver_plugin_close(WeaverPlugin *plugin);
 
 /* The command for this cycle: joint positions into q_out[7] [rad], gripper closedness into

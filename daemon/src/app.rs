@@ -64,6 +64,25 @@ pub enum StartError {
     AllocatingGemm(weaver_model::gemm::AllocatingGemm),
 }
 
+impl StartError {
+    /// Whether starting again may succeed without a change to the configuration or the files
+    /// (weaverd exits 1 then, 2 otherwise, and the systemd unit restarts only on the former): a
+    /// GPU not ready at boot or held by another process, a failed warm-up, the iceoryx2 ports or
+    /// the log at start, a thread. A configuration, model or weights file that does not load is
+    /// the same at every try.
+    pub fn restart_may_cure(&self) -> bool {
+        matches!(
+            self,
+            Self::Device(_)
+                | Self::WarmUp(_)
+                | Self::Logger(_)
+                | Self::Ipc(_)
+                | Self::Serve(_)
+                | Self::Thread(_)
+        )
+    }
+}
+
 /// The model config with the daemon's sampler overrides applied (steps, schedule, stagger),
 /// parsed through the same reference-layout reader.
 pub fn model_config(config: &DaemonConfig) -> Result<(ModelConfig, String), StartError> {

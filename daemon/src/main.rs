@@ -140,7 +140,7 @@ fn main() -> ExitCode {
         Ok(l) => l,
         Err(e) => {
             eprintln!("weaverd: {e}");
-            return ExitCode::from(2);
+            return ExitCode::from(if e.restart_may_cure() { 1 } else { 2 });
         }
     };
     if check_only {

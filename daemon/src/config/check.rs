@@ -227,9 +227,9 @@ impl DaemonConfig {
     }
 
     /// What this configuration needs of the host it starts on, beyond its own consistency:
-    /// the CPUs it pins to are ones the process may run on (the kernel pinned silently to what
-    /// was left, e.g. `compute_cpus = [2, 7]` on a 4-CPU PC to {2}, and a pool sized for two
-    /// threads shared one core); the log directory is one this user can write (or create); the
+    /// the CPUs it pins to are online on this host (the kernel pinned silently to what was left,
+    /// e.g. `compute_cpus = [2, 7]` on a 4-CPU PC to {2}, and a pool sized for two threads
+    /// shared one core); the log directory is one this user can write (or create); the
     /// iceoryx2 root, if it exists, is a directory of this user (or can be created). weaverd
     /// refuses to start on the first (exit 2, before the model's warm-up); `--check-config`
     /// reports them as warnings, since a robot PC's configuration is often checked elsewhere.
@@ -248,13 +248,13 @@ impl DaemonConfig {
             if !missing.is_empty() {
                 problems.push(invalid(
                     "runtime.compute_cpus",
-                    format!("CPUs {missing:?} are not among this process's CPUs {allowed:?}"),
+                    format!("CPUs {missing:?} are not among this host's online CPUs {allowed:?}"),
                 ));
             }
             if let Some(cpu) = r.io_cpu.filter(|c| !allowed.contains(c)) {
                 problems.push(invalid(
                     "runtime.io_cpu",
-                    format!("CPU {cpu} is not among this process's CPUs {allowed:?}"),
+                    format!("CPU {cpu} is not among this host's online CPUs {allowed:?}"),
                 ));
             }
         }
@@ -272,27 +272,42 @@ impl DaemonConfig {
     }
 }
 
-/// The CPUs this process may run on (`None` when the kernel does not say).
+/// The CPUs this host has online (`/sys/devices/system/cpu/online`; `None` when unreadable).
+/// Not the process's current affinity: pinning may widen that to any CPU of its cpuset (a shell
+/// on a PC with `isolcpus=1` inherits {0, 2, 3}, and `io_cpu = 1` is still where the I/O
+/// thread runs).
 fn allowed_cpus() -> Option<Vec<usize>> {
-    // SAFETY: a zeroed cpu_set_t filled by sched_getaffinity for this process; CPU_ISSET reads
-    // indices below CPU_SETSIZE only.
-    unsafe {
-        let mut set: libc::cpu_set_t = core::mem::zeroed();
-        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return None;
+    let text = std::fs::read_to_string("/sys/devices/system/cpu/online").ok()?;
+    parse_cpu_list(text.trim())
+}
+
+/// A kernel CPU list (`0-3,8,10-11`).
+fn parse_cpu_list(text: &str) -> Option<Vec<usize>> {
+    let mut cpus = Vec::new();
+    for part in text.split(',').filter(|p| !p.is_empty()) {
+        match part.split_once('-') {
+            Some((a, b)) => cpus.extend(a.parse::<usize>().ok()?..=b.parse::<usize>().ok()?),
+            None => cpus.push(part.parse().ok()?),
         }
-        Some(
-            (0..libc::CPU_SETSIZE as usize)
-                .filter(|&c| libc::CPU_ISSET(c, &set))
-                .collect(),
-        )
     }
+    Some(cpus)
 }
 
 /// `path` is a directory this user may write into, or the nearest existing ancestor is (so it
 /// can be created).
 fn writable_or_creatable(path: &std::path::Path) -> Result<(), String> {
-    let existing = path.ancestors().find(|p| p.exists()).unwrap_or(path);
+    // A bare relative name's last ancestor is "": the working directory.
+    let existing = path
+        .ancestors()
+        .map(|p| {
+            if p.as_os_str().is_empty() {
+                std::path::Path::new(".")
+            } else {
+                p
+            }
+        })
+        .find(|p| p.exists())
+        .unwrap_or(path);
     if !existing.is_dir() {
         return Err(format!("{} is not a directory", existing.display()));
     }
@@ -331,5 +346,24 @@ fn own_dir_or_creatable(path: &std::path::Path) -> Result<(), String> {
             }
         }
         Err(_) => writable_or_creatable(path),
+    }
+}
+
+#[cfg(test)]
+mod host_tests {
+    use super::*;
+
+    #[test]
+    fn kernel_cpu_lists_parse_and_a_bare_relative_dir_is_creatable() {
+        assert_eq!(
+            parse_cpu_list("0-3,8,10-11"),
+            Some(vec![0, 1, 2, 3, 8, 10, 11])
+        );
+        assert_eq!(parse_cpu_list("0"), Some(vec![0]));
+        assert_eq!(parse_cpu_list("0-x"), None);
+        // A bare name's nearest existing ancestor is the working directory (was "": refused
+        // as "not a directory").
+        let name = format!("weaverd-no-such-dir-{}", std::process::id());
+        assert_eq!(writable_or_creatable(std::path::Path::new(&name)), Ok(()));
     }
 }

@@ -217,8 +217,9 @@ pub struct LogSection {
     pub retain_hours: u64,
     /// Decision records the queue holds before dropping.
     pub queue_capacity: usize,
-    /// Fault injection for stress tests only (0 = off): the logger thread sleeps this long before
-    /// each periodic flush, simulating a throttled disk so its queues fill and drop records.
+    /// Fault injection for stress tests only (0 = off, at most 10 000): the logger thread sleeps
+    /// this long before each periodic flush, simulating a throttled disk so its queues fill and
+    /// drop records.
     pub simulate_write_delay_ms: u64,
     /// Fault injection for tests only (0 = off): the session's log files may hold this many
     /// bytes in all, then every write fails with ENOSPC, as on a full disk.

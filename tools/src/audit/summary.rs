@@ -93,13 +93,13 @@ pub struct Summary {
     pub trials: BTreeMap<u64, TrialSummary>,
 }
 
-/// Computes the summary of `logs` (their decisions digested as read: no record is held).
 /// Sum of counters read from a file, saturating at `u64::MAX` (a corrupt or hostile value must
 /// not overflow it: a panic in a debug build, a wrapped count in release).
 pub fn saturating_sum<'a>(values: impl IntoIterator<Item = &'a u64>) -> u64 {
     values.into_iter().fold(0u64, |a, v| a.saturating_add(*v))
 }
 
+/// Computes the summary of `logs` (their decisions digested as read: no record is held).
 pub fn summarize(logs: &[DigestedLog]) -> Summary {
     let records: Vec<&DecisionDigest> = DigestedLog::all(logs).collect();
     let published: Vec<&DecisionDigest> = records
