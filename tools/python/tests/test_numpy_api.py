@@ -118,18 +118,24 @@ def test_unknown_reason_is_a_validation_error():
     assert err.value.field == "reason"
 
 
-def test_wait_decision_skips_other_batches(domain):
-    daemon = wc.WeaverClient(domain, node_name="fake_daemon")
-    policy = wc.WeaverClient(domain, node_name="policy")
-    policy.subscribe_decisions()
+def publish_decisions(daemon: wc.WeaverClient, batch_seqs) -> None:
+    """Publishes a valid decision (``_decision_message``) answering each of ``batch_seqs``."""
     out = daemon.output(wc.Stream.Decisions)
     template = _decision_message()
-    for batch_seq in (5, 6):
+    for batch_seq in batch_seqs:
+
         def fill(msg: wc.PlanDecision, seq: int, batch_seq: int = batch_seq) -> None:
             ctypes.memmove(ctypes.addressof(msg), ctypes.addressof(template), ctypes.sizeof(msg))
             msg.header.seq, msg.batch_seq = seq, batch_seq
 
         out.publish(fill)
+
+
+def test_wait_decision_skips_other_batches(domain):
+    daemon = wc.WeaverClient(domain, node_name="fake_daemon")
+    policy = wc.WeaverClient(domain, node_name="policy")
+    policy.subscribe_decisions()
+    publish_decisions(daemon, (5, 6))
     d = policy.wait_decision(6, timeout_s=5.0)
     assert d is not None and d.batch_seq == 6
     assert policy.wait_decision(5, timeout_s=0.05) is None, "batch 5's decision was consumed"
@@ -158,15 +164,7 @@ def test_wait_decision_with_no_time_left_still_takes_a_waiting_decision(domain):
     daemon = wc.WeaverClient(domain, node_name="fake_daemon")
     policy = wc.WeaverClient(domain, node_name="policy")
     policy.subscribe_decisions()
-    out = daemon.output(wc.Stream.Decisions)
-    template = _decision_message()
-    for batch_seq in (4, 5):
-
-        def fill(msg: wc.PlanDecision, seq: int, batch_seq: int = batch_seq) -> None:
-            ctypes.memmove(ctypes.addressof(msg), ctypes.addressof(template), ctypes.sizeof(msg))
-            msg.header.seq, msg.batch_seq = seq, batch_seq
-
-        out.publish(fill)
+    publish_decisions(daemon, (4, 5))
     time.sleep(0.1)
     d = policy.wait_decision(5, timeout_s=0)
     assert d is not None and d.batch_seq == 5

@@ -3,7 +3,6 @@ bounded slices (Ctrl-C stays responsive, no busy-spin), instead of raising Overf
 
 from __future__ import annotations
 
-import ctypes
 import math
 import threading
 import time
@@ -11,7 +10,7 @@ import time
 import pytest
 
 import weaver_client as wc
-from test_numpy_api import _decision_message
+from test_numpy_api import publish_decisions
 
 
 class SpyListener:
@@ -27,18 +26,11 @@ class SpyListener:
 
 
 def publish_decision_later(daemon: wc.WeaverClient, batch_seqs, delay_s: float = 0.35) -> threading.Thread:
-    out = daemon.output(wc.Stream.Decisions)
-    template = _decision_message()
+    daemon.output(wc.Stream.Decisions)  # the port exists before the waiter looks
 
     def run() -> None:
         time.sleep(delay_s)
-        for batch_seq in batch_seqs:
-
-            def fill(msg: wc.PlanDecision, seq: int, batch_seq: int = batch_seq) -> None:
-                ctypes.memmove(ctypes.addressof(msg), ctypes.addressof(template), ctypes.sizeof(msg))
-                msg.header.seq, msg.batch_seq = seq, batch_seq
-
-            out.publish(fill)
+        publish_decisions(daemon, batch_seqs)
 
     thread = threading.Thread(target=run)
     thread.start()
@@ -63,11 +55,16 @@ def test_unlimited_waits_return_the_message(domain, timeout_s):
     assert spy.waits_ms and all(1 <= ms <= wc.WAIT_SLICE_S * 1000 for ms in spy.waits_ms), spy.waits_ms
 
 
-def test_unlimited_status_wait(domain):
+def status_stream(domain):
+    """A monitor subscribed to Status and the fake daemon's Status output."""
     daemon = wc.WeaverClient(domain, node_name="fake_daemon")
     monitor = wc.WeaverClient(domain, node_name="monitor")
     monitor.input(wc.Stream.Status)
-    out = daemon.output(wc.Stream.Status)
+    return monitor, daemon.output(wc.Stream.Status)
+
+
+def test_unlimited_status_wait(domain):
+    monitor, out = status_stream(domain)
 
     def fill(msg: wc.Status, seq: int) -> None:
         msg.header.fill(wc.MessageKind.Status, seq, 1_000)
@@ -94,10 +91,7 @@ def test_a_nan_timeout_is_refused(domain):
 def test_a_status_with_an_unknown_state_is_refused_as_rust_refuses_it(domain, field):
     # Only the header was checked: a daemon of another version (or garbage) handed back a Status
     # whose state StatusReport could not name.
-    daemon = wc.WeaverClient(domain, node_name="fake_daemon")
-    monitor = wc.WeaverClient(domain, node_name="monitor")
-    monitor.input(wc.Stream.Status)
-    out = daemon.output(wc.Stream.Status)
+    monitor, out = status_stream(domain)
 
     def fill(msg: wc.Status, seq: int) -> None:
         msg.header.fill(wc.MessageKind.Status, seq, 1_000)
