@@ -613,13 +613,7 @@ fn shortened_report() -> weaver_log::MotionRecord {
 
 /// A valid one-sample hold at `start` from `activation_ns` (the test executors' trajectory).
 fn one_sample_at(start: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
-    out.activation_ns = activation_ns;
-    out.period_ns = PERIOD_NS;
-    out.n_samples = 1;
-    for (p, s) in out.positions[..8].iter_mut().zip(start) {
-        *p = *s as f64;
-    }
-    out.velocities[..8].fill(0.0);
+    at_rest(start, activation_ns, PERIOD_NS, 1, out);
 }
 
 impl ChunkExecutor for ShortenedExecutor {

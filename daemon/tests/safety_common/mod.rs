@@ -149,6 +149,26 @@ pub fn on_grid(last_ns: Option<u64>, period_ns: u64, activation_ns: u64) -> u64 
     }
 }
 
+/// `n` samples at rest at `start` from `activation_ns`, `period_ns` apart: the test executors'
+/// trajectories and holds.
+pub fn at_rest(
+    start: &[f32; STATE_DIM],
+    activation_ns: u64,
+    period_ns: u64,
+    n: usize,
+    out: &mut SetpointTrajectory,
+) {
+    out.activation_ns = activation_ns;
+    out.period_ns = period_ns;
+    out.n_samples = n as u32;
+    for k in 0..n {
+        for (p, s) in out.positions[k * 8..(k + 1) * 8].iter_mut().zip(start) {
+            *p = *s as f64;
+        }
+        out.velocities[k * 8..(k + 1) * 8].fill(0.0);
+    }
+}
+
 impl ChunkExecutor for RecordingExecutor {
     fn wm_actions(
         &mut self,
@@ -169,27 +189,13 @@ impl ChunkExecutor for RecordingExecutor {
         out: &mut SetpointTrajectory,
     ) -> Result<usize, ExecuteError> {
         self.trajectories += 1;
-        out.activation_ns = self.on_grid(activation_ns);
-        out.period_ns = Self::PERIOD_NS;
-        out.n_samples = 4;
         let _ = (batch, candidate);
-        for k in 0..4 {
-            for (p, s) in out.positions[k * 8..(k + 1) * 8].iter_mut().zip(start) {
-                *p = *s as f64;
-            }
-            out.velocities[k * 8..(k + 1) * 8].fill(0.0);
-        }
+        at_rest(start, self.on_grid(activation_ns), Self::PERIOD_NS, 4, out);
         Ok(9)
     }
     fn hold(&mut self, start: &[f32; STATE_DIM], activation_ns: u64, out: &mut SetpointTrajectory) {
         self.holds += 1;
-        out.activation_ns = self.on_grid(activation_ns);
-        out.period_ns = Self::PERIOD_NS;
-        out.n_samples = 1;
-        for (p, s) in out.positions[..8].iter_mut().zip(start) {
-            *p = *s as f64;
-        }
-        out.velocities[..8].fill(0.0);
+        at_rest(start, self.on_grid(activation_ns), Self::PERIOD_NS, 1, out);
     }
     fn forget_previous(&mut self) {
         self.last_activation_ns = None;
