@@ -459,6 +459,9 @@ pub fn run(
     // Node creation already removed dead nodes; a second explicit pass covers services whose
     // peers died while we were loading.
     let _ = node.try_cleanup_dead_nodes();
+    // Before the logger: a daemon that cannot serve (the domain already served) fails without
+    // a log session of its own (a restarting unit added an empty file per try).
+    let ports = crate::io::ServePorts::open(&ipc, &node).map_err(|e| StartError::Ipc(e.0))?;
 
     let logger = match &config.log.dir {
         None => {
@@ -568,14 +571,7 @@ pub fn run(
     }
     apply_realtime(&config);
     let status_period_ns = config.ipc.status_period_ms * 1_000_000;
-    let served = crate::io::serve(
-        &ipc,
-        &node,
-        &mut planner,
-        &mut observer,
-        status_period_ns,
-        stop,
-    );
+    let served = crate::io::serve(ports, &mut planner, &mut observer, status_period_ns, stop);
     let mut log_records_dropped = observer.dropped();
     drop(planner);
     drop(observer);

@@ -183,3 +183,52 @@ fn a_second_publisher_is_refused_so_a_flood_cannot_starve_the_policy() {
         second.stderr()
     );
 }
+
+/// A second weaverd on a domain another one serves is refused the decisions port and exits 1
+/// (the first may stop; a supervisor's restart can then serve), naming the holder, before it has
+/// opened a decision log: it used to start its logger first and leave an empty MCAP session per
+/// try in its log dir, and it subscribed to the inputs of the daemon it could not replace.
+#[test]
+fn a_second_daemon_on_a_served_domain_fails_before_it_logs() {
+    let ipc = WeaverIpc::unique_for_test("second_daemon");
+    let watcher = Client::watch(&ipc);
+    let dir = scratch_dir("second_daemon");
+    let first_log = dir.join("first-log");
+    let second_log = dir.join("second-log");
+    let first = spawn_daemon(
+        &ipc.domain,
+        &dir,
+        "weaverd-first",
+        &["--log-dir", first_log.to_str().unwrap()],
+    );
+    assert!(
+        watcher.wait_for_daemon(Duration::from_secs(60)),
+        "daemon did not come up: {}",
+        first.stderr()
+    );
+
+    let mut second = spawn_daemon(
+        &ipc.domain,
+        &dir,
+        "weaverd-second",
+        &["--log-dir", second_log.to_str().unwrap()],
+    );
+    let code = second.wait_timeout(Duration::from_secs(120));
+    let stderr = second.stderr();
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(
+        stderr.contains("Decisions stream already has its one publisher")
+            && stderr.contains(&first.child.id().to_string()),
+        "{stderr}"
+    );
+    let written: Vec<_> = std::fs::read_dir(&second_log)
+        .map(|entries| entries.filter_map(Result::ok).map(|e| e.path()).collect())
+        .unwrap_or_default();
+    assert!(written.is_empty(), "the refused daemon wrote {written:?}");
+    // The first daemon still serves.
+    assert!(
+        watcher.wait_for_daemon(Duration::from_secs(10)),
+        "{}",
+        first.stderr()
+    );
+}

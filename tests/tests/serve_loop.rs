@@ -36,6 +36,11 @@ impl IoObserver for Quiet {
     }
 }
 
+/// The serve loop's ports, as the daemon opens them.
+fn ports(ipc: &WeaverIpc, node: &iceoryx2::node::Node<Svc>) -> daemon::io::ServePorts {
+    daemon::io::ServePorts::open(ipc, node).expect("serve ports")
+}
+
 #[test]
 fn repeated_compute_panics_are_counted_answered_and_end_the_serve_loop_with_an_error() {
     let ipc = WeaverIpc::unique_for_test("fault_exit");
@@ -62,7 +67,13 @@ fn repeated_compute_panics_are_counted_answered_and_end_the_serve_loop_with_an_e
     });
     let node = ipc.node::<Svc>("weaverd-test").unwrap();
     let stop = AtomicBool::new(false);
-    let served = daemon::io::serve(&ipc, &node, &mut h.planner, &mut Quiet, 50_000_000, &stop);
+    let served = daemon::io::serve(
+        ports(&ipc, &node),
+        &mut h.planner,
+        &mut Quiet,
+        50_000_000,
+        &stop,
+    );
     let err = served.expect_err("the serve loop gives up on a broken compute thread");
     assert!(err.to_string().contains("panicked"), "{err}");
     assert_eq!(
@@ -122,7 +133,13 @@ fn serve_until_answered(
     stop: &AtomicBool,
 ) -> Box<shm_types::PlanDecision> {
     let node = ipc.node::<Svc>("weaverd-test").unwrap();
-    let served = daemon::io::serve(ipc, &node, &mut h.planner, observer, 50_000_000, stop);
+    let served = daemon::io::serve(
+        ports(ipc, &node),
+        &mut h.planner,
+        observer,
+        50_000_000,
+        stop,
+    );
     served.expect("the loop ends at the stop flag");
     observer
         .take_answers()
@@ -433,8 +450,7 @@ fn a_stop_answers_the_computing_queued_and_buffered_batches_without_setpoints() 
     };
     let node = ipc.node::<Svc>("weaverd-test").unwrap();
     let served = daemon::io::serve(
-        &ipc,
-        &node,
+        ports(&ipc, &node),
         &mut h.planner,
         &mut observer,
         50_000_000,

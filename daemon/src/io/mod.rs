@@ -130,46 +130,78 @@ fn origin_of(id: u128) -> u64 {
     (id as u64) ^ ((id >> 64) as u64)
 }
 
+/// Every iceoryx2 port the serve loop uses, opened before anything else of the run starts
+/// (the decision log among it): a daemon refused a port (another weaverd already serves the
+/// domain: `PublisherTaken`) then fails before it has written a log session of its own.
+pub struct ServePorts {
+    ctx: ContextPorts,
+    batches: Subscriber<Svc, CandidateBatch, ()>,
+    decisions: DecisionPort,
+    status_pub: Publisher<Svc, Status, ()>,
+    status_notifier: Notifier<Svc>,
+    /// frames, task, batches, robot state, compute done.
+    listeners: Vec<Listener<Svc>>,
+}
+
+impl ServePorts {
+    pub fn open(ipc: &WeaverIpc, node: &Node<Svc>) -> Result<Self, IoError> {
+        let port = |e: shm_types::services::IpcSetupError| IoError(e.to_string());
+        // The one publisher port a second daemon cannot get comes first: it fails before it
+        // has subscribed anywhere.
+        let decisions = DecisionPort {
+            publisher: ipc.publisher(node, Stream::Decisions).map_err(port)?,
+            notifier: ipc.notifier(node, Stream::Decisions).map_err(port)?,
+            send_failures: 0,
+        };
+        let status_pub = ipc.publisher(node, Stream::Status).map_err(port)?;
+        let status_notifier = ipc.notifier(node, Stream::Status).map_err(port)?;
+        let ctx = ContextPorts {
+            frames: ipc.subscriber(node, Stream::Frames).map_err(port)?,
+            tasks: ipc.subscriber(node, Stream::Task).map_err(port)?,
+            robot: ipc.subscriber(node, Stream::RobotState).map_err(port)?,
+        };
+        let batches = ipc.subscriber(node, Stream::Batches).map_err(port)?;
+        let mut listeners = Vec::with_capacity(5);
+        for stream in [
+            Stream::Frames,
+            Stream::Task,
+            Stream::Batches,
+            Stream::RobotState,
+        ] {
+            listeners.push(ipc.listener(node, stream).map_err(port)?);
+        }
+        let compute_done = compute_done_event(ipc, node)?
+            .listener_builder()
+            .create()
+            .map_err(|e| io_err("compute listener", e))?;
+        listeners.push(compute_done);
+        Ok(Self {
+            ctx,
+            batches,
+            decisions,
+            status_pub,
+            status_notifier,
+            listeners,
+        })
+    }
+}
+
 /// Serves until `stop` is raised (signal handler or caller). Returns the final status.
 pub fn serve<E: ChunkExecutor>(
-    ipc: &WeaverIpc,
-    node: &Node<Svc>,
+    ports: ServePorts,
     planner: &mut Planner<E>,
     observer: &mut dyn IoObserver,
     status_period_ns: u64,
     stop: &AtomicBool,
 ) -> Result<Status, IoError> {
-    let port = |e: shm_types::services::IpcSetupError| IoError(e.to_string());
-    let ctx = ContextPorts {
-        frames: ipc.subscriber(node, Stream::Frames).map_err(port)?,
-        tasks: ipc.subscriber(node, Stream::Task).map_err(port)?,
-        robot: ipc.subscriber(node, Stream::RobotState).map_err(port)?,
-    };
-    let batches: Subscriber<Svc, CandidateBatch, ()> =
-        ipc.subscriber(node, Stream::Batches).map_err(port)?;
-    let mut decisions = DecisionPort {
-        publisher: ipc.publisher(node, Stream::Decisions).map_err(port)?,
-        notifier: ipc.notifier(node, Stream::Decisions).map_err(port)?,
-        send_failures: 0,
-    };
-    let status_pub: Publisher<Svc, Status, ()> =
-        ipc.publisher(node, Stream::Status).map_err(port)?;
-    let status_notifier = ipc.notifier(node, Stream::Status).map_err(port)?;
-
-    let mut listeners: Vec<Listener<Svc>> = Vec::with_capacity(5);
-    for stream in [
-        Stream::Frames,
-        Stream::Task,
-        Stream::Batches,
-        Stream::RobotState,
-    ] {
-        listeners.push(ipc.listener(node, stream).map_err(port)?);
-    }
-    let compute_done = compute_done_event(ipc, node)?
-        .listener_builder()
-        .create()
-        .map_err(|e| io_err("compute listener", e))?;
-    listeners.push(compute_done);
+    let ServePorts {
+        ctx,
+        batches,
+        mut decisions,
+        status_pub,
+        status_notifier,
+        listeners,
+    } = ports;
 
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
