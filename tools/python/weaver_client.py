@@ -842,6 +842,14 @@ def _check_measured(joints: Sequence[float], gripper: float, joint_field: str, g
         )
 
 
+class ClientClosed(RuntimeError):
+    """The client was closed (`WeaverClient.close`, or the end of its `with` block): its ports are
+    gone, so it can neither publish nor receive."""
+
+    def __init__(self) -> None:
+        super().__init__("this WeaverClient is closed: its ports were released; open a new client")
+
+
 class _Output:
     """A publisher and its wake-up notifier."""
 
@@ -854,19 +862,33 @@ class _Output:
             self.events.notifier_builder().default_event_id(iox2.EventId.new(EVENT_SAMPLE_READY)).create()
         )
         self.seq = 0
+        # Two threads publishing on one stream would read the same seq (the daemon refuses the
+        # second as a replay) and share the one loaned sample.
+        self._lock = threading.Lock()
+        self._closed = False
 
     def publish(self, fill: Any) -> int:
         """Loans a zeroed sample, lets `fill(msg, seq)` write it in place, sends and notifies.
         `seq` counts sent samples only: a fill that raises drops its sample unsent."""
-        seq = self.seq + 1
-        sample = self.publisher.loan_uninit()
-        size = ctypes.sizeof(self.stream.payload)
-        ctypes.memset(sample.payload_ptr, 0, size)
-        fill(sample.payload().contents, seq)
-        sample.assume_init().send()
-        self.seq = seq
-        self.notifier.notify()
-        return seq
+        with self._lock:
+            if self._closed:
+                raise ClientClosed()
+            seq = self.seq + 1
+            sample = self.publisher.loan_uninit()
+            size = ctypes.sizeof(self.stream.payload)
+            ctypes.memset(sample.payload_ptr, 0, size)
+            fill(sample.payload().contents, seq)
+            sample.assume_init().send()
+            self.seq = seq
+            self.notifier.notify()
+            return seq
+
+    def close(self) -> None:
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self.notifier.delete()
+                self.publisher.delete()
 
 
 class _Input:
@@ -878,15 +900,29 @@ class _Input:
         self.events = ipc.event_service(node, stream)
         self.subscriber = self.service.subscriber_builder().create()
         self.listener = self.events.listener_builder().create()
+        # One sample may be borrowed at a time (subscriber_max_borrowed_samples is 1): a second
+        # thread's receive between another's receive and delete would fail.
+        self._lock = threading.Lock()
+        self._closed = False
 
     def try_receive(self) -> Any:
-        sample = self.subscriber.receive()
-        if sample is None:
-            return None
-        out = self.stream.payload()
-        ctypes.memmove(ctypes.byref(out), sample.payload_ptr, ctypes.sizeof(out))
-        sample.delete()  # return the chunk now: subscriber_max_borrowed_samples is 1
-        return out
+        with self._lock:
+            if self._closed:
+                raise ClientClosed()
+            sample = self.subscriber.receive()
+            if sample is None:
+                return None
+            out = self.stream.payload()
+            ctypes.memmove(ctypes.byref(out), sample.payload_ptr, ctypes.sizeof(out))
+            sample.delete()  # return the chunk now: subscriber_max_borrowed_samples is 1
+            return out
+
+    def close(self) -> None:
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self.listener.delete()
+                self.subscriber.delete()
 
     def receive(self, timeout_s: Optional[float]) -> Any:
         """The next message (a copy), or None after `timeout_s` seconds (None or infinity: wait
@@ -902,7 +938,14 @@ class _Input:
                 if left <= 0:
                     return None
                 slice_s = min(slice_s, left)
-            # Events only wake us; the data is always read from the subscriber.
+            self._wait_once(slice_s)
+
+    def _wait_once(self, slice_s: float) -> None:
+        # Events only wake us; the data is always read from the subscriber. Under the lock, so a
+        # close from another thread waits for this slice instead of deleting the listener under it.
+        with self._lock:
+            if self._closed:
+                raise ClientClosed()
             try:
                 self.listener.timed_wait(iox2.Duration.from_millis(max(1, int(slice_s * 1000))))
             except iox2.ListenerWaitError as e:
@@ -939,24 +982,57 @@ class WeaverClient:
         self.node = self.ipc.node(node_name)
         self._outputs: dict[Stream, _Output] = {}
         self._inputs: dict[Stream, _Input] = {}
+        # Ports are created on first use: two threads' first publish on a stream would otherwise
+        # both create its publisher, and the second be refused it (PublisherTaken) by the first.
+        self._ports_lock = threading.Lock()
+        self._closed = False
         self._restore_signal_handlers()
 
+    def close(self) -> None:
+        """Releases every port of this client now (idempotent), rather than when the object is
+        collected: a stream's one publisher port is then free for the next client, in this
+        process or another. Any later call on the client raises ClientClosed. Safe from any
+        thread; a receive in progress ends with ClientClosed after its current wait slice."""
+        with self._ports_lock:
+            self._closed = True
+            ports: list[Union[_Output, _Input]] = [*self._outputs.values(), *self._inputs.values()]
+            self._outputs.clear()
+            self._inputs.clear()
+        for port in ports:
+            port.close()
+
+    def __enter__(self) -> "WeaverClient":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
     def _restore_signal_handlers(self) -> None:
+        # Python sets handlers from the main thread only (ValueError elsewhere): a port a worker
+        # thread opens first is put back by the main thread's next port, if any.
+        if threading.current_thread() is not threading.main_thread():
+            return
         for sig, handler in self._signal_handlers.items():
             if handler is not None:
                 signal.signal(sig, handler)
 
     def output(self, stream: Stream) -> _Output:
-        if stream not in self._outputs:
-            self._outputs[stream] = _Output(self.ipc, self.node, stream)
-            self._restore_signal_handlers()
-        return self._outputs[stream]
+        with self._ports_lock:
+            if self._closed:
+                raise ClientClosed()
+            if stream not in self._outputs:
+                self._outputs[stream] = _Output(self.ipc, self.node, stream)
+                self._restore_signal_handlers()
+            return self._outputs[stream]
 
     def input(self, stream: Stream) -> _Input:
-        if stream not in self._inputs:
-            self._inputs[stream] = _Input(self.ipc, self.node, stream)
-            self._restore_signal_handlers()
-        return self._inputs[stream]
+        with self._ports_lock:
+            if self._closed:
+                raise ClientClosed()
+            if stream not in self._inputs:
+                self._inputs[stream] = _Input(self.ipc, self.node, stream)
+                self._restore_signal_handlers()
+            return self._inputs[stream]
 
     def publish_frame(
         self,
