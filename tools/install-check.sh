@@ -27,8 +27,8 @@ got="$("$BIN/weaverd" --version)"
 [ "$got" = "weaverd $version" ] || { log "weaverd --version printed '$got', not 'weaverd $version'"; exit 1; }
 "$BIN/weaverd" --check-config "$TMP/clone/tools/assets/weaverd-tiny.toml" | grep -q "configuration OK" \
     || { log "installed weaverd rejected the clone's tools/assets/weaverd-tiny.toml"; exit 1; }
-for tool in weaver-audit weaver-bench weaver-convert weaver-demo weaver-golden weaver-sim weaver-stress; do
+for tool in weaver-audit weaver-bench weaver-convert weaver-demo weaver-golden weaver-sim weaver-status weaver-stress; do
     [ -x "$BIN/$tool" ] || { log "$tool was not installed"; exit 1; }
     "$BIN/$tool" --help >/dev/null || { log "installed $tool --help failed"; exit 1; }
 done
-log "weaverd $version and 7 tools installed from a clean clone and run: $(( $(date +%s) - start )) s"
+log "weaverd $version and 8 tools installed from a clean clone and run: $(( $(date +%s) - start )) s"

@@ -10,6 +10,7 @@ pub mod progress;
 pub mod reach;
 pub mod reference;
 pub mod sim;
+pub mod status_view;
 pub mod stress;
 
 /// Makes `log_dir` a demo run's own log folder: creates it and removes the `*.mcap` files an

@@ -68,8 +68,44 @@ pub enum PluginStatus {
     NoState = 4,
 }
 
+impl PluginStatus {
+    /// All values, in code order.
+    pub const ALL: [PluginStatus; 5] = [
+        Self::NoTrajectory,
+        Self::Tracking,
+        Self::HoldingEnd,
+        Self::HoldingStale,
+        Self::NoState,
+    ];
+
+    /// Decodes `RobotState.plugin_status` (`None` for a code this build does not know).
+    pub fn from_u32(code: u32) -> Option<Self> {
+        Self::ALL.get(code as usize).copied()
+    }
+
+    /// Stable snake-case name for reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::NoTrajectory => "no_trajectory",
+            Self::Tracking => "tracking",
+            Self::HoldingEnd => "holding_end",
+            Self::HoldingStale => "holding_stale",
+            Self::NoState => "no_state",
+        }
+    }
+}
+
 // The daemon refuses a `RobotState.plugin_status` at or above shm_types' count of codes.
 const _: () = assert!(PluginStatus::NoState as u32 + 1 == shm_types::limits::PLUGIN_STATUS_CODES);
+const _: () = assert!(PluginStatus::ALL.len() as u32 == shm_types::limits::PLUGIN_STATUS_CODES);
+const _: () = {
+    // `from_u32` indexes `ALL` by code: every value at its own code.
+    let mut i = 0;
+    while i < PluginStatus::ALL.len() {
+        assert!(PluginStatus::ALL[i] as usize == i);
+        i += 1;
+    }
+};
 
 /// Configuration of the plugin.
 #[derive(Debug, Clone, Copy, PartialEq)]
