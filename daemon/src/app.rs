@@ -92,43 +92,51 @@ pub fn model_config(config: &DaemonConfig) -> Result<(ModelConfig, String), Star
         message,
     };
     let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-    let mut yaml: serde_yaml::Value =
+    let mut file: serde_yaml::Value =
         serde_yaml::from_str(&text).map_err(|e| err(e.to_string()))?;
+    // The settings go into the namespace the model reads (under `defaults:` when the file nests
+    // it there: written at the top level they were ignored, and the checkpoint's S = 16, w = 1
+    // planned 4.5 times the compute).
+    let yaml = weaver_model::config::namespace_mut(&mut file).map_err(err)?;
     let p = &config.planner;
-    let set = |yaml: &mut serde_yaml::Value, section: &str, key: &str, v: serde_yaml::Value| {
-        if let Some(map) = yaml.as_mapping_mut() {
-            let entry = map
-                .entry(section.into())
-                .or_insert_with(|| serde_yaml::Value::Mapping(Default::default()));
-            if let Some(m) = entry.as_mapping_mut() {
-                m.insert(key.into(), v);
-            }
-        }
-    };
     // The reference planner's steering writes its S and w over every checkpoint config.
-    set(
-        &mut yaml,
-        "model",
-        "val_steps",
-        (p.denoise_steps as u64).into(),
-    );
+    set_setting(yaml, "model", "val_steps", (p.denoise_steps as u64).into()).map_err(err)?;
     if let Some(s) = &p.schedule {
-        set(
-            &mut yaml,
-            "inference",
-            "pyramid_schedule",
-            s.as_str().into(),
-        );
+        set_setting(yaml, "inference", "pyramid_schedule", s.as_str().into()).map_err(err)?;
     }
-    set(
-        &mut yaml,
+    set_setting(
+        yaml,
         "inference",
         "pyramid_stagger_width",
         (p.stagger_width as u64).into(),
-    );
-    let resolved = serde_yaml::to_string(&yaml).map_err(|e| err(e.to_string()))?;
+    )
+    .map_err(err)?;
+    let resolved = serde_yaml::to_string(&*yaml).map_err(|e| err(e.to_string()))?;
     let cfg = ModelConfig::from_yaml_str(&resolved).map_err(|e| err(e.to_string()))?;
     Ok((cfg, resolved))
+}
+
+/// Writes `section.key = value` into a config namespace. An empty section (`inference:` with
+/// nothing under it, YAML null) becomes a mapping; it was skipped, and the reference's default
+/// stagger 1 applied instead of the planner's 0. A section that is neither is refused.
+fn set_setting(
+    namespace: &mut serde_yaml::Value,
+    section: &str,
+    key: &str,
+    value: serde_yaml::Value,
+) -> Result<(), String> {
+    let map = namespace
+        .as_mapping_mut()
+        .ok_or_else(|| "the config namespace is not a mapping".to_string())?;
+    let entry = map.entry(section.into()).or_insert(serde_yaml::Value::Null);
+    if entry.is_null() {
+        *entry = serde_yaml::Value::Mapping(Default::default());
+    }
+    let m = entry
+        .as_mapping_mut()
+        .ok_or_else(|| format!("`{section}` is not a mapping"))?;
+    m.insert(key.into(), value);
+    Ok(())
 }
 
 /// Everything loaded and checked, before any thread or port exists.

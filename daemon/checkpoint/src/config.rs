@@ -28,6 +28,34 @@ pub struct ReferenceConfig {
     pub yaml: serde_yaml::Value,
 }
 
+/// The reference config namespace of a parsed `config.yaml`, the one rule every reader of the
+/// file uses (the converter, the model, the daemon writing its planner settings into it): the top
+/// level, or the mapping under `defaults:` when that holds the `model` section (the reference
+/// loader accepts both). YAML merge keys (`<<: *anchor`) are applied first, since serde would
+/// otherwise drop the merged keys and let their defaults apply unseen. Both a top-level `model`
+/// and one under `defaults:` is ambiguous (readers disagreed on which wins) and refused; a
+/// `defaults:` list (Hydra's) is not a namespace and left alone.
+pub fn namespace_mut(yaml: &mut serde_yaml::Value) -> Result<&mut serde_yaml::Value, String> {
+    yaml.apply_merge()
+        .map_err(|e| format!("YAML merge keys: {e}"))?;
+    if !yaml.is_mapping() {
+        return Err("top level is not a mapping".into());
+    }
+    let nested = yaml
+        .get("defaults")
+        .is_some_and(|d| d.is_mapping() && d.get("model").is_some());
+    if !nested {
+        return Ok(yaml);
+    }
+    if yaml.get("model").is_some() {
+        return Err(
+            "both the top level and `defaults:` hold a `model` section: keep one namespace".into(),
+        );
+    }
+    yaml.get_mut("defaults")
+        .ok_or_else(|| "`defaults:` vanished".to_string())
+}
+
 impl ReferenceConfig {
     pub fn load(path: &Path) -> Result<Self, CheckpointError> {
         let text = std::fs::read_to_string(path).map_err(|source| CheckpointError::Io {
@@ -40,15 +68,9 @@ impl ReferenceConfig {
     pub fn parse(text: &str) -> Result<Self, CheckpointError> {
         let mut yaml: serde_yaml::Value = serde_yaml::from_str(text)
             .map_err(|e| CheckpointError::Config(format!("invalid YAML: {e}")))?;
-        if !yaml.is_mapping() {
-            return Err(CheckpointError::Config("top level is not a mapping".into()));
-        }
-        // The reference loader accepts the namespace nested under `defaults:` as well.
-        if yaml.get("model").is_none() {
-            if let Some(inner) = yaml.get("defaults").filter(|d| d.get("model").is_some()) {
-                yaml = inner.clone();
-            }
-        }
+        let yaml = namespace_mut(&mut yaml)
+            .map_err(CheckpointError::Config)?
+            .clone();
         Ok(ReferenceConfig { yaml })
     }
 

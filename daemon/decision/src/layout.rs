@@ -39,7 +39,7 @@ pub struct CapacityError {
 /// The configured sizes the capacities bound (from the model config and `[planner]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ConfiguredSizes {
-    /// `n_memory_frames` of the model config (0 disables memory).
+    /// `n_memory_frames` of the model config (the daemon needs at least 1).
     pub memory_frames: usize,
     /// `n_history` of the model config.
     pub history_frames: usize,
@@ -59,7 +59,9 @@ pub fn check_capacities(sizes: &ConfiguredSizes) -> Result<(), CapacityError> {
         (
             "model config: n_memory_frames",
             sizes.memory_frames,
-            0,
+            // The daemon's context always selects memory frames (`PlanLayout::check`): a
+            // memoryless model runs in weaver-golden, not here, and is named at the key.
+            1,
             MAX_MEMORY_FRAMES,
             "MAX_MEMORY_FRAMES",
         ),
@@ -286,6 +288,13 @@ mod tests {
         );
         let e = check_capacities(&sizes(6, 5)).unwrap_err();
         assert_eq!((e.key, e.value, e.limit), ("model config: n_history", 5, 4));
+        // A memoryless model is named at its key (it failed later as "layout: memory
+        // frames/stride out of range").
+        let e = check_capacities(&sizes(0, 2)).unwrap_err();
+        assert_eq!(
+            (e.key, e.value, e.min),
+            ("model config: n_memory_frames", 0, 1)
+        );
     }
 
     // A model whose state or action width is not the wire's 7 joints + gripper is refused at

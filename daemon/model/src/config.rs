@@ -5,6 +5,9 @@
 //! in [`ConfigFile::resolve`], with the reference default it copies.
 
 use serde::{Deserialize, Serialize};
+/// The one rule for where the reference namespace sits in a `config.yaml` (shared with the
+/// converter and the daemon).
+pub use weaver_checkpoint::config::namespace_mut;
 
 use super::error::ConfigError;
 
@@ -59,6 +62,9 @@ pub const MAX_TASK_DIM: usize = 8192;
 /// M · t_memory frames, so the stride sizes memory at start.
 pub const MAX_MEMORY_STRIDE: usize = 256;
 
+/// The reference's camera views in the order its planner forces (`dataset.img_keys`).
+pub const REFERENCE_VIEWS: [&str; 2] = ["wrist_left", "exterior_1_left"];
+
 /// The names `inference.pyramid_schedule` takes.
 pub const SCHEDULE_NAMES: [&str; 4] = ["linear", "cosine", "power", "sigmoid"];
 
@@ -95,7 +101,6 @@ impl ScheduleKind {
                 power,
                 "must be finite and > 0",
             )),
-            Self::Power { .. } => Ok(()),
             Self::Sigmoid { steepness, .. } if !(steepness.is_finite() && steepness != 0.0) => {
                 Err((
                     "inference.pyramid_schedule_steepness",
@@ -108,9 +113,59 @@ impl ScheduleKind {
                 center,
                 "must be finite",
             )),
-            Self::Sigmoid { .. } => Ok(()),
+            Self::Sigmoid { .. } => self.check_shape(),
+            Self::Power { .. } if (power_f32(self)) == 0.0 => Err((
+                "inference.pyramid_schedule_power",
+                power_f64(self),
+                "is 0 in f32 (the schedule runs in f32): τ = 1 on every row",
+            )),
+            Self::Power { .. } => self.check_shape(),
         }
     }
+
+    /// The shape as the sampler evaluates it (f32) must run from τ = 0 at the first row to
+    /// τ = 1 at the last, finite and never falling: a sigmoid centred far outside [0, 1], or
+    /// nearly flat, normalises 0/0 in f32 (NaN flow times, blamed on the weights by the
+    /// warm-up's non-finite check), and a power that rounds to 0 in f32 keeps τ = 1.
+    fn check_shape(self) -> Result<(), (&'static str, f64, &'static str)> {
+        const POINTS: u32 = 1024;
+        let (field, value) = match self {
+            Self::Sigmoid { center, .. } if !(0.0..=1.0).contains(&center) => {
+                ("inference.pyramid_schedule_center", center)
+            }
+            Self::Sigmoid { steepness, .. } => ("inference.pyramid_schedule_steepness", steepness),
+            Self::Power { power } => ("inference.pyramid_schedule_power", power),
+            Self::Linear | Self::Cosine => return Ok(()),
+        };
+        let why = "gives no usable schedule in f32 (τ must rise finite from 0 at the first row \
+                   to 1 at the last); for a sigmoid keep the centre in [0, 1] and |steepness| ≥ 1e-3";
+        let mut previous = crate::sampler::tau_of_u(self, 1.0);
+        if previous != 0.0 {
+            return Err((field, value, why));
+        }
+        for j in 1..=POINTS {
+            let tau = crate::sampler::tau_of_u(self, 1.0 - j as f32 / POINTS as f32);
+            if !tau.is_finite() || tau < previous {
+                return Err((field, value, why));
+            }
+            previous = tau;
+        }
+        if previous != 1.0 {
+            return Err((field, value, why));
+        }
+        Ok(())
+    }
+}
+
+fn power_f64(kind: ScheduleKind) -> f64 {
+    match kind {
+        ScheduleKind::Power { power } => power,
+        _ => 0.0,
+    }
+}
+
+fn power_f32(kind: ScheduleKind) -> f32 {
+    power_f64(kind) as f32
 }
 
 /// Resolved, validated configuration. Shapes in tokens/features are derived here once.
@@ -189,12 +244,10 @@ impl ModelConfig {
     }
     /// Parse a YAML string.
     pub fn from_yaml_str(text: &str) -> Result<Self, ConfigError> {
-        let value: serde_yaml::Value = serde_yaml::from_str(text)?;
-        // The reference loader also accepts the config nested under `defaults:`.
-        let value = match value.get("defaults") {
-            Some(inner) if inner.is_mapping() => inner.clone(),
-            _ => value,
-        };
+        let mut value: serde_yaml::Value = serde_yaml::from_str(text)?;
+        let value = namespace_mut(&mut value)
+            .map_err(ConfigError::Layout)?
+            .clone();
         let file: ConfigFile = serde_yaml::from_value(value)?;
         file.resolve()
     }
@@ -372,6 +425,22 @@ impl ConfigFile {
                 "dataset.img_keys",
                 views,
                 "between 1 and 8 (MAX_VIEWS) camera views",
+            ));
+        }
+        // The world model finds each view's weights by name, but the reward and critic heads
+        // concatenate the views in this order, and the reference planner forces it
+        // (`wm_eval.build_model`): the other order scored every candidate with swapped head
+        // inputs (rewards off by 0.25 on the tiny fixture) while every rollout still matched.
+        let mut sorted = views.clone();
+        sorted.sort();
+        let mut reference = REFERENCE_VIEWS.map(String::from).to_vec();
+        reference.sort();
+        if sorted == reference && views != REFERENCE_VIEWS {
+            return Err(unsupported(
+                "dataset.img_keys",
+                views,
+                "the reference planner forces [wrist_left, exterior_1_left]: list the views in \
+                 that order (the order frames carry them in)",
             ));
         }
         let n_states = self.dataset.n_states.unwrap_or(8);

@@ -16,6 +16,10 @@ pub enum ConfigError {
     /// The YAML did not parse or lacks a required key.
     #[error("config.yaml does not match the reference layout: {0}")]
     Parse(#[from] serde_yaml::Error),
+    /// The file's namespace is ambiguous or malformed (see
+    /// `weaver_checkpoint::config::namespace_mut`).
+    #[error("config.yaml layout: {0}")]
+    Layout(String),
     /// A field holds a value the reference allows but this port does not implement,
     /// or a value the reference itself would reject.
     #[error("unsupported config value {field} = {value}: {reason}")]

@@ -14,6 +14,11 @@ pub fn schedule_rows(steps: usize, stagger: usize, horizon: usize) -> usize {
 pub fn schedule_tau(kind: ScheduleKind, steps: usize, stagger: usize, m: usize, i: usize) -> f32 {
     let s = steps as f32;
     let u = (1.0 - (m as f32 - (stagger * i) as f32) / s).clamp(0.0, 1.0);
+    tau_of_u(kind, u)
+}
+
+/// The schedule's shape: τ at u ∈ [0, 1] (u = 1 the first row, pure noise; u = 0 clean), in f32.
+pub fn tau_of_u(kind: ScheduleKind, u: f32) -> f32 {
     match kind {
         ScheduleKind::Linear => 1.0 - u,
         ScheduleKind::Cosine => (u * std::f32::consts::FRAC_PI_2).cos(),

@@ -127,6 +127,22 @@ fn meaningless_schedule_discount_stride_and_prefix_values_are_rejected() {
         "inference.pyramid_schedule_center"
     );
     ModelConfig::from_yaml_str(&sigmoid("-3.0", "0.2")).unwrap();
+    // Values that pass as f64 but give 0/0 or τ ≡ 1 in the sampler's f32: a centre far outside
+    // [0, 1], a nearly flat logistic, a power that rounds to 0 (all were accepted; the sigmoid
+    // ones then failed the warm-up as "non-finite scores: check the weights").
+    assert_eq!(
+        unsupported_field(&sigmoid("5.0", "30.0")),
+        "inference.pyramid_schedule_center"
+    );
+    assert_eq!(
+        unsupported_field(&sigmoid("1.0e-9", "0.5")),
+        "inference.pyramid_schedule_steepness"
+    );
+    assert_eq!(
+        unsupported_field(&power("1.0e-50")),
+        "inference.pyramid_schedule_power"
+    );
+    ModelConfig::from_yaml_str(&sigmoid("5.0", "1.5")).unwrap();
     for g in ["0.0", "1.5", "-0.5", ".nan"] {
         assert_eq!(
             unsupported_field(
@@ -586,4 +602,57 @@ fn random_tensors_are_the_reference_names_and_rebuild_the_random_model() {
             .map(|a| a.to_bits())
             .collect::<Vec<_>>()
     );
+}
+
+// The reference planner forces img_keys = [wrist_left, exterior_1_left]: the heads concatenate
+// the views in that order, and a config listing them the other way round passed every rollout
+// tensor of the fixture while its rewards, values and advantages were wrong (0.25, 0.30, 0.14).
+#[test]
+fn the_reference_views_in_the_other_order_are_refused() {
+    let text = yaml();
+    let swapped = text.replace(
+        "  - wrist_left\n  - exterior_1_left",
+        "  - exterior_1_left\n  - wrist_left",
+    );
+    assert_ne!(swapped, text);
+    assert_eq!(unsupported_field(&swapped), "dataset.img_keys");
+    // Views of another dataset keep their order.
+    let other = text.replace(
+        "  - wrist_left\n  - exterior_1_left",
+        "  - cam_b\n  - cam_a",
+    );
+    assert_ne!(other, text);
+    assert_eq!(
+        ModelConfig::from_yaml_str(&other).unwrap().views,
+        ["cam_b", "cam_a"]
+    );
+}
+
+// YAML merge keys (`<<: *anchor`) are applied: serde_yaml 0.9 does not, so a discount given
+// through a merge was dropped and the default 0.995 used.
+#[test]
+fn yaml_merge_keys_are_applied() {
+    let text = yaml();
+    let line = text
+        .lines()
+        .find(|l| l.trim_start().starts_with("discount_factor:"))
+        .map(str::to_string);
+    let base = ModelConfig::from_yaml_str(&text).unwrap();
+    let merged = match line {
+        // The fixture sets it inside `model:`: move it into an anchored mapping merged there.
+        Some(l) => format!(
+            "common: &common\n  discount_factor: 0.5\n{}",
+            text.replace(
+                &l,
+                &format!("{}<<: *common", &l[..l.len() - l.trim_start().len()])
+            )
+        ),
+        None => format!(
+            "common: &common\n  discount_factor: 0.5\n{}",
+            text.replacen("model:\n", "model:\n  <<: *common\n", 1)
+        ),
+    };
+    let c = ModelConfig::from_yaml_str(&merged).unwrap();
+    assert_eq!(c.discount, 0.5, "{merged}");
+    assert_ne!(base.discount, 0.5);
 }

@@ -258,7 +258,51 @@ fn without_overrides_the_reference_planners_steps_and_stagger_apply() {
     // A config without the stagger key gets the planner's 0, not the package default 1.
     std::fs::write(dir.join("m/config.yaml"), &without_stagger).unwrap();
     assert_eq!(resolved(""), (4, 0));
+
+    // The same file nested under `defaults:` (the reference loader accepts it): the settings go
+    // into that namespace. Written at the top level, they were ignored: (16, 1) and (16, 1).
+    let nested: String = std::iter::once("defaults:\n".to_string())
+        .chain(yaml.lines().map(|l| format!("  {l}\n")))
+        .collect();
+    std::fs::write(dir.join("m/config.yaml"), &nested).unwrap();
+    assert_eq!(resolved(""), (4, 0));
+    assert_eq!(resolved("denoise_steps = 8\nstagger = 1"), (8, 1));
+
+    // An empty `inference:` section (YAML null) takes the planner's stagger, not the reference
+    // default 1 (the section was skipped as not a mapping).
+    let empty_inference: String = without_stagger
+        .lines()
+        .filter(|l| !l.starts_with("  ") || !in_section(&without_stagger, l, "inference:"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert!(
+        empty_inference.contains("inference:\n"),
+        "{empty_inference}"
+    );
+    std::fs::write(dir.join("m/config.yaml"), &empty_inference).unwrap();
+    assert_eq!(resolved(""), (4, 0));
+
+    // Both namespaces at once is ambiguous (the converter and the model took different ones).
+    std::fs::write(dir.join("m/config.yaml"), format!("{yaml}{nested}")).unwrap();
+    std::fs::write(&toml, format!("{MINIMAL}\n")).unwrap();
+    let c = DaemonConfig::from_file(&toml).unwrap();
+    let e = crate::app::model_config(&c).unwrap_err().to_string();
+    assert!(e.contains("keep one namespace"), "{e}");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Whether `line` of `text` lies inside the top-level `section` (its indented body).
+fn in_section(text: &str, line: &str, section: &str) -> bool {
+    let mut inside = false;
+    for l in text.lines() {
+        if !l.starts_with(' ') {
+            inside = l == section;
+        }
+        if std::ptr::eq(l, line) {
+            return inside;
+        }
+    }
+    false
 }
 
 // The advantage scores `horizon_frames` imagined frames while the executor executed a fixed 9
