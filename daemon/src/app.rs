@@ -224,7 +224,8 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
             .map_err(|e| StartError::Adapter(e.to_string()))?;
     let (state_mean, state_std) =
         weaver_decision::layout::state_normalisation(backend_adapter.norm_stats());
-    let executor = executor(&config)?;
+    let executor = AdapterExecutor::from_section_with(&config.adapter, backend_adapter.clone())
+        .map_err(executor_error)?;
     let backend: Box<dyn PlanBackend> = match config.model.backend {
         ModelBackend::Cpu => Box::new(WeaverBackend::new(
             model.clone(),
@@ -251,10 +252,14 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
 /// daemon turns a chosen candidate into setpoints with; a simulator that needs the same
 /// setpoints for its own choices (e.g. a base policy) builds it from the same file.
 pub fn executor(config: &DaemonConfig) -> Result<AdapterExecutor, StartError> {
-    AdapterExecutor::from_section(&config.adapter, &config.model.norm_stats).map_err(|e| match e {
+    AdapterExecutor::from_section(&config.adapter, &config.model.norm_stats).map_err(executor_error)
+}
+
+fn executor_error(e: ExecutorError) -> StartError {
+    match e {
         ExecutorError::Adapter(m) => StartError::Adapter(m),
         ExecutorError::Smoothing(m) => StartError::Smoothing(m),
-    })
+    }
 }
 
 #[cfg(feature = "cuda")]

@@ -353,6 +353,17 @@ impl AdapterExecutor {
     pub fn from_section(a: &AdapterSection, norm_stats: &Path) -> Result<Self, ExecutorError> {
         let adapter = ActionAdapter::from_files(&a.weights, norm_stats)
             .map_err(|e| ExecutorError::Adapter(e.to_string()))?;
+        Self::from_section_with(a, adapter)
+    }
+
+    /// As [`Self::from_section`], with the adapter already loaded from the section's files: a
+    /// daemon scores candidates and executes the chosen one with the same adapter, read once (a
+    /// second read could find another file there, and the robot follow positions from an adapter
+    /// the choice was not scored with).
+    pub fn from_section_with(
+        a: &AdapterSection,
+        adapter: ActionAdapter,
+    ) -> Result<Self, ExecutorError> {
         let follow_adapter = a.command_mode == "adapter-positions";
         let command = CommandConfig {
             mode: if follow_adapter {
