@@ -12,13 +12,20 @@ use zip::ZipArchive;
 
 use crate::error::CheckpointError;
 use crate::pickle::unpickle;
-use crate::tensor::{Tensor, TensorRef, MAX_EXPANDED_BYTES};
+use crate::tensor::{StorageRef, Tensor, TensorRef, MAX_EXPANDED_BYTES};
+use crate::value::Value;
 
 /// One load may materialise this many bytes per archive byte (plus [`MAX_EXPANDED_BYTES`]):
 /// views of distinct storages never exceed the archive, and a storage shared by two names
 /// (tied weights) doubles it; only views with more elements than their storage go further.
 const MATERIALISED_BYTES_PER_ARCHIVE_BYTE: u64 = 2;
-use crate::value::Value;
+
+/// Largest `data.pkl` an archive may hold, in bytes, checked before it is read. Every opcode
+/// byte may add a 104-byte arena node and a stack slot: measured, the VM then peaks at 160
+/// bytes per stream byte, so this bounds unpickling near 640 MiB. torch writes ~130 bytes per
+/// tensor (the fixture checkpoint's 369 storages take 46 KB, the adapter's 6 tensors 772
+/// bytes), so 4 MiB still holds some 30 000 tensors.
+pub const MAX_PICKLE_BYTES: u64 = 4 << 20;
 
 /// An opened checkpoint: the unpickled object tree plus lazy access to storage bytes.
 pub struct TorchArchive<R: Read + Seek = BufReader<File>> {
@@ -61,6 +68,15 @@ fn zip_err(e: ZipError) -> CheckpointError {
 impl<R: Read + Seek> TorchArchive<R> {
     /// Opens an archive from any seekable reader of `archive_len` bytes.
     pub fn from_reader(reader: R, archive_len: u64) -> Result<Self, CheckpointError> {
+        Self::from_reader_limited(reader, archive_len, MAX_PICKLE_BYTES)
+    }
+
+    /// [`Self::from_reader`] with `data.pkl` capped at `max_pickle_bytes`.
+    pub(crate) fn from_reader_limited(
+        reader: R,
+        archive_len: u64,
+        max_pickle_bytes: u64,
+    ) -> Result<Self, CheckpointError> {
         let zip = ZipArchive::new(reader).map_err(|e| match e {
             ZipError::InvalidArchive(_) => CheckpointError::Zip {
                 detail: format!(
@@ -69,18 +85,11 @@ impl<R: Read + Seek> TorchArchive<R> {
             },
             other => zip_err(other),
         })?;
-        // The zip crate keeps one member per name: walk its central records for a second one,
-        // then index the archive again from the same reader.
-        let (dir_start, unique_names) = (zip.central_directory_start(), zip.len());
-        let mut reader = zip.into_inner();
-        crate::zip_directory::refuse_duplicate_names(&mut reader, dir_start, unique_names)?;
-        let mut zip = ZipArchive::new(reader).map_err(zip_err)?;
+        let mut zip = crate::zip_directory::check(zip)?;
         let prefix = find_prefix(&zip)?;
-        let mut read = |name: &str| -> Result<Vec<u8>, CheckpointError> {
-            read_member(&mut zip, archive_len, name)
-        };
-        let pkl = read(&format!("{prefix}data.pkl"))?;
-        match read(&format!("{prefix}byteorder")) {
+        let pkl_name = format!("{prefix}data.pkl");
+        let pkl = read_member(&mut zip, &pkl_name, archive_len.min(max_pickle_bytes))?;
+        match read_member(&mut zip, &format!("{prefix}byteorder"), archive_len) {
             Ok(b) if b == b"little" => {}
             Ok(b) => {
                 return Err(CheckpointError::ByteOrder(
@@ -118,7 +127,7 @@ impl<R: Read + Seek> TorchArchive<R> {
 
     fn storage_bytes(&mut self, t: &TensorRef) -> Result<Vec<u8>, CheckpointError> {
         let name = format!("{}data/{}", self.prefix, t.storage.key);
-        let bytes = read_member(&mut self.zip, self.archive_len, &name)?;
+        let bytes = read_member(&mut self.zip, &name, self.archive_len)?;
         let es = t.dtype().size_bytes() as u64;
         let claimed = t.storage.numel.saturating_mul(es);
         let have = bytes.len() as u64;
@@ -232,6 +241,11 @@ impl<R: Read + Seek> TorchArchive<R> {
 
     /// [`Self::load_many`], calling `on_loaded` after each tensor (progress of a multi-GB
     /// checkpoint, whose reading takes minutes).
+    ///
+    /// Memory, for any archive of `len` bytes: the tensors returned take at most 2 × `len` +
+    /// 64 MiB, and the storages read while loading at most `len` more (their distinct declared
+    /// sizes; each is dropped after its last view). A load that would need more is refused
+    /// before any storage is read.
     pub fn load_many_observed<'t>(
         &mut self,
         refs: impl Iterator<Item = &'t TensorRef>,
@@ -256,40 +270,31 @@ impl<R: Read + Seek> TorchArchive<R> {
             return Err(CheckpointError::bad_tensor(
                 format!("views of this {}-byte archive", self.archive_len),
                 format!(
-                    "{total} tensors would materialise {} bytes, more than {cap}                      ({MATERIALISED_BYTES_PER_ARCHIVE_BYTE}x the archive + {MAX_EXPANDED_BYTES})",
+                    "{total} tensors would materialise {} bytes, more than {cap} \
+                     ({MATERIALISED_BYTES_PER_ARCHIVE_BYTE}x the archive + {MAX_EXPANDED_BYTES})",
                     requested.map_or_else(|| "more than 2^64".into(), |b| b.to_string())
                 ),
             ));
         }
+        let mut uses = self.storage_uses(&refs)?;
+        let mut cache: HashMap<&str, Vec<u8>> = HashMap::new();
         let mut bytes = 0u64;
-        let mut uses: HashMap<&str, usize> = HashMap::new();
-        for r in &refs {
-            *uses.entry(&*r.storage.key).or_default() += 1;
-        }
-        let mut cache: HashMap<String, Vec<u8>> = HashMap::new();
         let mut out = Vec::with_capacity(refs.len());
         for r in refs {
             let key = &*r.storage.key;
-            let t = if uses.get(key).copied().unwrap_or(0) > 1 {
-                if !cache.contains_key(key) {
-                    let b = self.storage_bytes(r)?;
-                    cache.insert(key.to_string(), b);
-                }
-                let bytes = &cache[key];
-                if bytes.len() as u64
-                    != r.storage
-                        .numel
-                        .saturating_mul(r.dtype().size_bytes() as u64)
-                {
-                    return Err(CheckpointError::bad_tensor(
-                        format!("storage {key}"),
-                        "tensors sharing it disagree on its dtype or size",
-                    ));
-                }
-                r.materialise(bytes)?
-            } else {
-                self.load(r)?
+            let storage = match cache.remove(key) {
+                Some(b) => b,
+                None => self.storage_bytes(r)?,
             };
+            let t = r.materialise(&storage)?;
+            // Held only until the last view of it, so the load holds at most the storages it
+            // still needs, not every shared one it has read.
+            if let Some(left) = uses.get_mut(key) {
+                *left -= 1;
+                if *left > 0 {
+                    cache.insert(key, storage);
+                }
+            }
             bytes += t.data.len() as u64;
             out.push(t);
             on_loaded(LoadProgress {
@@ -300,25 +305,75 @@ impl<R: Read + Seek> TorchArchive<R> {
         }
         Ok(out)
     }
+
+    /// How many of `refs` view each storage, after refusing views that disagree on a storage's
+    /// dtype or size and storages that together declare more bytes than the archive holds:
+    /// members never share bytes, so such storages cannot all be there, and the check comes
+    /// before any is read.
+    fn storage_uses<'t>(
+        &self,
+        refs: &[&'t TensorRef],
+    ) -> Result<HashMap<&'t str, usize>, CheckpointError> {
+        let mut first: HashMap<&str, (&StorageRef, usize)> = HashMap::new();
+        for r in refs {
+            let s = &r.storage;
+            let (seen, uses) = first.entry(&*s.key).or_insert((s, 0));
+            if (seen.dtype, seen.numel) != (s.dtype, s.numel) {
+                return Err(CheckpointError::bad_tensor(
+                    format!("storage {}", s.key),
+                    format!(
+                        "tensors sharing it disagree on its dtype or size ({} x {} and {} x {})",
+                        seen.dtype.name(),
+                        seen.numel,
+                        s.dtype.name(),
+                        s.numel
+                    ),
+                ));
+            }
+            *uses += 1;
+        }
+        let declared = first.values().try_fold(0u64, |sum, (s, _)| {
+            sum.checked_add(s.numel.checked_mul(s.dtype.size_bytes() as u64)?)
+        });
+        if declared.is_none_or(|b| b > self.archive_len) {
+            return Err(CheckpointError::bad_tensor(
+                "storages of the archive",
+                format!(
+                    "{} distinct storages declare {} bytes, more than the {}-byte archive holds",
+                    first.len(),
+                    declared.map_or_else(|| "more than 2^64".into(), |b| b.to_string()),
+                    self.archive_len
+                ),
+            ));
+        }
+        Ok(first.into_iter().map(|(k, (_, n))| (k, n)).collect())
+    }
 }
 
 /// Finds the folder holding `data.pkl` (torch uses the file stem at save time).
 fn find_prefix<R: Read + Seek>(zip: &ZipArchive<R>) -> Result<String, CheckpointError> {
-    zip.file_names()
-        .filter_map(|n| {
-            let p = n.strip_suffix("data.pkl")?;
-            // Only the top-level record: "data.pkl" or "<folder>/data.pkl".
-            let ok = p.is_empty() || (p.ends_with('/') && p.matches('/').count() == 1);
-            ok.then(|| p.to_string())
-        })
-        .min_by_key(|p| p.len())
-        .ok_or(CheckpointError::MissingDataPkl)
+    let mut roots = zip.file_names().filter_map(|n| {
+        let p = n.strip_suffix("data.pkl")?;
+        // Only the top-level record: "data.pkl" or "<folder>/data.pkl".
+        let ok = p.is_empty() || (p.ends_with('/') && p.matches('/').count() == 1);
+        ok.then(|| p.to_string())
+    });
+    let first = roots.next().ok_or(CheckpointError::MissingDataPkl)?;
+    // torch reads the folder of the first member, other readers another: with two roots the
+    // archive holds two objects and which one loads depends on the tool.
+    match roots.next() {
+        None => Ok(first),
+        Some(second) => Err(CheckpointError::MultipleDataPkl { first, second }),
+    }
 }
 
+/// Reads a member of at most `limit` bytes (the archive length for storages: a member is
+/// bytes of its own, see [`crate::zip_directory::check`]), refusing a larger one before
+/// allocating for it.
 fn read_member<R: Read + Seek>(
     zip: &mut ZipArchive<R>,
-    archive_len: u64,
     name: &str,
+    limit: u64,
 ) -> Result<Vec<u8>, CheckpointError> {
     let mut f = zip.by_name(name).map_err(|e| match e {
         ZipError::FileNotFound => CheckpointError::MissingMember {
@@ -329,9 +384,11 @@ fn read_member<R: Read + Seek>(
         },
     })?;
     let size = f.size();
-    if size > archive_len {
-        return Err(CheckpointError::Zip {
-            detail: format!("member {name} claims {size} bytes in a {archive_len}-byte archive"),
+    if size > limit {
+        return Err(CheckpointError::TooLarge {
+            what: name.to_string(),
+            size,
+            limit,
         });
     }
     let mut buf = Vec::with_capacity(size as usize);
@@ -355,3 +412,6 @@ pub struct LoadProgress {
     pub total: usize,
     pub bytes: u64,
 }
+
+#[cfg(test)]
+mod tests;

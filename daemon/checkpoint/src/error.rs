@@ -19,6 +19,16 @@ pub enum CheckpointError {
     #[error("archive has no data.pkl member (not a torch.save checkpoint)")]
     MissingDataPkl,
 
+    /// `data.pkl` both at the top and in a folder, or in two folders: torch reads the folder of
+    /// the first member, other tools another, so the archive holds two objects.
+    #[error("archive has more than one data.pkl ({first}data.pkl and {second}data.pkl)")]
+    MultipleDataPkl { first: String, second: String },
+
+    /// A member larger than its limit (the archive, or for `data.pkl`
+    /// [`crate::archive::MAX_PICKLE_BYTES`]), refused before it is read.
+    #[error("{what} is {size} bytes, more than the {limit}-byte limit")]
+    TooLarge { what: String, size: u64, limit: u64 },
+
     #[error("archive member {name} is missing")]
     MissingMember { name: String },
 
