@@ -10,7 +10,7 @@ use shm_types::limits::STATE_DIM;
 use shm_types::services::{monotonic_ns, WeaverIpc};
 use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, Status};
-use weaver_motion::adapter::ActionAdapter;
+use weaver_motion::adapter::{ActionAdapter, NormStats};
 
 use crate::config::{DaemonConfig, ModelBackend};
 use crate::observer::{LogObserver, RecordSettings};
@@ -144,6 +144,8 @@ pub struct Loaded {
     pub config: DaemonConfig,
     pub model: Arc<WeaverModel>,
     pub model_yaml: String,
+    /// The norm stats' JSON the adapter normalises with (the log attaches it).
+    pub norm_stats_json: String,
     pub layout: PlanLayout,
     pub sampler: SamplerSettings,
     /// The configured backend (`[model] backend`).
@@ -219,9 +221,15 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
         threads,
         alignment: p.action_alignment,
     };
-    let backend_adapter =
-        ActionAdapter::from_files(&config.adapter.weights, &config.model.norm_stats)
-            .map_err(|e| StartError::Adapter(e.to_string()))?;
+    // Read once: the adapter normalises with these bytes, and the log attaches the same ones.
+    let norm_stats_json = NormStats::read_json_file(&config.model.norm_stats)
+        .map_err(|e| StartError::Adapter(e.to_string()))?;
+    let backend_adapter = ActionAdapter::from_weights_and_norm_json(
+        &config.adapter.weights,
+        &norm_stats_json,
+        &config.model.norm_stats,
+    )
+    .map_err(|e| StartError::Adapter(e.to_string()))?;
     let (state_mean, state_std) =
         weaver_decision::layout::state_normalisation(backend_adapter.norm_stats());
     let executor = AdapterExecutor::from_section_with(&config.adapter, backend_adapter.clone())
@@ -239,6 +247,7 @@ pub fn load(config: DaemonConfig) -> Result<Loaded, StartError> {
         config,
         model,
         model_yaml,
+        norm_stats_json,
         layout,
         sampler,
         backend,
@@ -430,6 +439,7 @@ pub fn run(
         config,
         model,
         model_yaml,
+        norm_stats_json,
         layout,
         sampler,
         mut backend,
@@ -514,6 +524,7 @@ pub fn run(
                 &config,
                 &model.model_id(),
                 &model_yaml,
+                &norm_stats_json,
                 config_path,
             );
             Some(Logger::start(lc, context).map_err(|e| StartError::Logger(e.to_string()))?)

@@ -21,6 +21,7 @@ pub fn log_context(
     config: &DaemonConfig,
     model_id: &[u8; 32],
     model_yaml: &str,
+    norm_stats_json: &str,
     config_path: Option<&Path>,
 ) -> LogContext {
     let mut context = LogContext::default();
@@ -59,13 +60,11 @@ pub fn log_context(
         media_type: "application/yaml".into(),
         data: model_yaml.as_bytes().to_vec(),
     });
-    if let Ok(norm) = std::fs::read(&config.model.norm_stats) {
-        context.attachments.push(LogAttachment {
-            name: attachment_names::NORM_STATS.into(),
-            media_type: "application/json".into(),
-            data: norm,
-        });
-    }
+    context.attachments.push(LogAttachment {
+        name: attachment_names::NORM_STATS.into(),
+        media_type: "application/json".into(),
+        data: norm_stats_json.as_bytes().to_vec(),
+    });
     if let Some(Ok(text)) = config_path.map(std::fs::read) {
         context.attachments.push(LogAttachment {
             name: attachment_names::DAEMON_CONFIG.into(),

@@ -1,4 +1,5 @@
-//! `app::load` reads each file of the configuration once (counted by inotify): a second read can
+//! `app::load` and the log's provenance read each file of the configuration once (counted by
+//! inotify): a second read can
 //! find another file at the path (a deploy in progress), and the daemon would then score
 //! candidates with one action adapter while the robot follows positions from another.
 
@@ -93,7 +94,22 @@ fn every_configured_file_is_read_once() {
     ];
     let counter = OpenCounter::new(&paths.iter().map(PathBuf::as_path).collect::<Vec<_>>());
     let loaded = daemon::app::load(c).unwrap();
+    // The log's provenance attaches the norm stats the adapter normalises with: the same bytes,
+    // not a second read (which could attach another file's than the decisions used).
+    let context = daemon::provenance::log_context(
+        &loaded.config,
+        &loaded.model.model_id(),
+        &loaded.model_yaml,
+        &loaded.norm_stats_json,
+        None,
+    );
+    let attached = context
+        .attachments
+        .iter()
+        .find(|a| a.name == weaver_log::attachment_names::NORM_STATS)
+        .expect("norm stats attached");
     let counts = counter.count();
+    assert_eq!(attached.data, std::fs::read(&paths[2]).unwrap());
     drop(loaded);
     std::fs::remove_dir_all(&dir).ok();
     for (path, opens) in &counts {

@@ -205,8 +205,24 @@ impl ActionAdapter {
     /// Loads the weights file (torch zip or safetensors) and a reference-layout
     /// `norm_stats_relabel.json`, with the reference percentile bounds.
     pub fn from_files(weights: &Path, norm_stats: &Path) -> Result<Self, AdapterError> {
+        let text = NormStats::read_json_file(norm_stats)?;
+        Self::from_weights_and_norm_json(weights, &text, norm_stats)
+    }
+
+    /// As [`Self::from_files`], with the norm stats' JSON already read from `norm_stats_path`
+    /// (a daemon logs the very bytes it normalises with, not a second read of the path).
+    pub fn from_weights_and_norm_json(
+        weights: &Path,
+        norm_stats_json: &str,
+        norm_stats_path: &Path,
+    ) -> Result<Self, AdapterError> {
         let mlp = AdapterMlp::load(weights)?;
-        let norm = NormStats::from_json_file(norm_stats)?;
+        let norm = NormStats::from_json_str(norm_stats_json).map_err(|reason| {
+            AdapterError::MalformedNormStats {
+                path: norm_stats_path.to_path_buf(),
+                reason,
+            }
+        })?;
         Self::new(mlp, AdapterBounds::default(), norm)
     }
 

@@ -49,13 +49,18 @@ impl NormStats {
     /// Reads `{"norm_stats": {"state": {"mean", "std"}, "actions": {"mean", "std"}}}`; other keys
     /// (e.g. quantiles) are ignored.
     pub fn from_json_file(path: &Path) -> Result<Self, AdapterError> {
-        let text = std::fs::read_to_string(path).map_err(|source| AdapterError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = Self::read_json_file(path)?;
         Self::from_json_str(&text).map_err(|reason| AdapterError::MalformedNormStats {
             path: path.to_path_buf(),
             reason,
+        })
+    }
+
+    /// The file's text, for [`Self::from_json_str`].
+    pub fn read_json_file(path: &Path) -> Result<String, AdapterError> {
+        std::fs::read_to_string(path).map_err(|source| AdapterError::Io {
+            path: path.to_path_buf(),
+            source,
         })
     }
 
