@@ -87,6 +87,9 @@ fn session(dir: &Path, log_frames: bool) -> PathBuf {
     let mut config = LoggerConfig::new(dir);
     config.flush_interval = Duration::from_millis(20);
     config.log_frames = log_frames;
+    // Room for every decision: a refused push counts as dropped (a decision lost to the log,
+    // which replay reports) even though this test pushes it again.
+    config.queues.decisions = (DECISIONS + LATE) as usize;
     let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
     let mut task = boxed_zeroed::<TaskEmbedding>();
     task.header = MessageHeader::new(MessageKind::TaskEmbedding, 1, 1);
@@ -385,7 +388,7 @@ fn replay_comparison_is_bit_exact_and_finds_missing_inputs() {
         },
     );
     assert_eq!(report.checked, DECISIONS + LATE);
-    assert!(report.all_agree());
+    assert!(report.all_agree(), "{report:?}");
 
     let report = replay_logs(
         &logs,

@@ -56,6 +56,29 @@ fn logged_decision_by(
     metadata: &[(&str, &str)],
     tamper: impl FnOnce(&mut DecisionRecord),
 ) -> PathBuf {
+    logged_decision_with(dir, metadata, false, tamper)
+}
+
+/// The action adapter the daemon would run with the fixture's norm stats.
+fn adapter() -> weaver_motion::adapter::ActionAdapter {
+    let norm =
+        std::fs::read_to_string(shared().join("fixtures/adapter/norm_stats_relabel.json")).unwrap();
+    weaver_decision::replay::load_adapter(&adapter_weights(), &norm).unwrap()
+}
+
+fn adapter_weights() -> PathBuf {
+    shared().join("weights/weaver-action-adapter/model2_15_14.pth")
+}
+
+/// As [`logged_decision_by`]; with `from_chunks`, the candidates' fed actions are what the
+/// planner makes of the record's chunks (the action adapter, from the newest history frame's
+/// state) instead of the fixture's.
+fn logged_decision_with(
+    dir: &Path,
+    metadata: &[(&str, &str)],
+    from_chunks: bool,
+    tamper: impl FnOnce(&mut DecisionRecord),
+) -> PathBuf {
     let fx = shared().join("fixtures/weaver-tiny-steer");
     let yaml = std::fs::read_to_string(fx.join("config.yaml")).unwrap();
     let norm_json =
@@ -104,8 +127,28 @@ fn logged_decision_by(
         }
     }
     let history_actions = f32s(&inputs, "history_actions");
-    let candidate_actions = f32s(&inputs, "candidate_actions");
+    let mut candidate_actions = f32s(&inputs, "candidate_actions");
     let task_vec = f32s(&inputs, "task");
+    let mut batch = boxed_zeroed::<shm_types::CandidateBatch>();
+    if from_chunks {
+        batch.n_candidates = b as u32;
+        batch.n_steps = 15;
+        for c in 0..b {
+            for k in 0..15 {
+                let i = shm_types::CandidateBatch::index(c, k, 0);
+                for (j, x) in batch.chunks[i..i + 8].iter_mut().enumerate() {
+                    *x = 0.3 * ((c * 31 + k * 7 + j) as f32).sin();
+                }
+            }
+        }
+        let mut adapted = weaver_motion::adapter::AdapterOutput::default();
+        let start = frames.last().unwrap().state;
+        weaver_decision::executor::adapt(&mut adapter(), &batch, &start, &mut adapted).unwrap();
+        for c in 0..b {
+            candidate_actions[c * h * STATE_DIM..(c + 1) * h * STATE_DIM]
+                .copy_from_slice(&adapted.candidate_actions_norm(c)[..h * STATE_DIM]);
+        }
+    }
 
     let plan_inputs = PlanInputs {
         memory_latents: &latents[..m * frame_len],
@@ -169,6 +212,8 @@ fn logged_decision_by(
     };
     r.discount = cfg.discount as f32;
     r.model_id = model.model_id();
+    r.n_steps = batch.n_steps;
+    r.chunks = batch.chunks;
     r.advantages[..b].copy_from_slice(&ws.advantages()[..b]);
     for j in 0..m {
         r.memory_frame_seqs[j] = j as u64 + 1;
@@ -223,6 +268,10 @@ fn logged_decision_by(
 }
 
 fn replay(file: &Path) -> std::process::Output {
+    replay_with(file, &[])
+}
+
+fn replay_with(file: &Path, args: &[&str]) -> std::process::Output {
     let model = shared().join("fixtures/weaver-tiny-steer/model.safetensors");
     Command::new(env!("CARGO_BIN_EXE_weaver-audit"))
         .args([
@@ -231,6 +280,7 @@ fn replay(file: &Path) -> std::process::Output {
             "--model",
             model.to_str().unwrap(),
         ])
+        .args(args)
         .output()
         .unwrap()
 }
@@ -362,6 +412,151 @@ fn each_session_replays_with_its_own_threshold() {
     let stdout = replay_agrees(&dir, "two sessions");
     assert!(
         stdout.contains("replayed 2 decisions") && stdout.contains("0 mismatches"),
+        "{stdout}"
+    );
+}
+
+/// Copies the MCAP file `src` to `dst` record by record, each message through `edit(topic,
+/// data)`: `None` leaves it out, `Some(bytes)` writes those instead.
+fn rewrite(src: &Path, dst: &Path, mut edit: impl FnMut(&str, &[u8]) -> Option<Vec<u8>>) {
+    use mcap::records::Record;
+    let bytes = std::fs::read(src).unwrap();
+    let out = std::io::BufWriter::new(std::fs::File::create(dst).unwrap());
+    let mut w = weaver_log::write_options(weaver_log::LogCompression::Lz4, 128 * 1024)
+        .create(out)
+        .unwrap();
+    let mut schemas = std::collections::BTreeMap::new();
+    let mut channels = std::collections::BTreeMap::new();
+    let mut visit = |record: Record<'_>| -> Result<(), weaver_log::read::LogReadError> {
+        match record {
+            Record::Schema { header, data } => {
+                let id = w.add_schema(&header.name, &header.encoding, &data).unwrap();
+                schemas.insert(header.id, id);
+            }
+            Record::Channel(c) => {
+                let schema = schemas.get(&c.schema_id).copied().unwrap_or(0);
+                let id = w
+                    .add_channel(schema, &c.topic, &c.message_encoding, &c.metadata)
+                    .unwrap();
+                channels.insert(c.id, (id, c.topic));
+            }
+            Record::Message { header, data } => {
+                let (id, topic) = &channels[&header.channel_id];
+                if let Some(data) = edit(topic, &data) {
+                    let header = mcap::records::MessageHeader {
+                        channel_id: *id,
+                        ..header
+                    };
+                    w.write_to_known_channel(&header, &data).unwrap();
+                }
+            }
+            Record::Metadata(m) => w.write_metadata(&m).unwrap(),
+            Record::Attachment { header, data, .. } => w
+                .attach(&mcap::Attachment {
+                    log_time: header.log_time,
+                    create_time: header.create_time,
+                    name: header.name,
+                    media_type: header.media_type,
+                    data,
+                })
+                .unwrap(),
+            _ => {}
+        }
+        Ok(())
+    };
+    weaver_log::read::visit_records(&bytes, true, &mut visit).unwrap();
+    w.finish().unwrap();
+}
+
+// A log copied without its decision records (an export that kept the summaries, a filter gone
+// wrong) replayed nothing, and said `replayed 0 decisions … 0 mismatches` with exit 0: every
+// decision with a summary but no record is one that cannot be replayed.
+#[test]
+fn a_log_without_its_decision_records_does_not_replay_as_agreeing() {
+    let dir = temp_dir("audit-replay-no-records");
+    let file = logged_decision(&dir, |_| {});
+    let stripped = dir.join("stripped.mcap");
+    rewrite(&file, &stripped, |topic, data| {
+        (topic != weaver_log::schema::TOPIC_DECISION_RECORD).then(|| data.to_vec())
+    });
+    let out = replay(&stripped);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    assert!(
+        stdout.contains("not replayable: batch 1: the log has its /planner/decision summary but not its /planner/decision_record"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("NOTHING VERIFIED: the logs hold 1 decisions"),
+        "{stdout}"
+    );
+}
+
+// The logger counts the decisions it could not write (`/log/stats`: dropped by a full queue,
+// lost to I/O): the log has no record of them, so they are not replayable, even though every
+// decision it holds agrees.
+#[test]
+fn decisions_the_logger_counted_lost_are_not_replayable() {
+    let dir = temp_dir("audit-replay-lost");
+    let file = logged_decision(&dir, |_| {});
+    let lossy = dir.join("lossy.mcap");
+    rewrite(&file, &lossy, |topic, data| {
+        if topic != weaver_log::schema::TOPIC_LOG_STATS {
+            return Some(data.to_vec());
+        }
+        let mut stats: serde_json::Value = serde_json::from_slice(data).unwrap();
+        stats["dropped"]["decisions"] = 2.into();
+        stats["lost"]["decisions"] = 1.into();
+        Some(serde_json::to_vec(&stats).unwrap())
+    });
+    let out = replay(&lossy);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    assert!(
+        stdout.contains("replayed 1 decisions") && stdout.contains("3 not replayable"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("not replayable: 2 decisions of session ")
+            && stdout.contains("dropped by the logger"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("not replayable: 1 decisions of session ")
+            && stdout.contains("lost by the logger to I/O failures"),
+        "{stdout}"
+    );
+}
+
+// The fed actions are in the record beside the chunks they were made of, and replay took them
+// as logged: every chunk overwritten with 7.0 still replayed with 0 mismatches. With the action
+// adapter, replay derives them from the chunks as the planner does and compares bit for bit.
+#[test]
+fn chunks_that_are_not_the_ones_scored_are_a_mismatch() {
+    let weights = adapter_weights();
+    let adapter = ["--adapter", weights.to_str().unwrap()];
+    let good = logged_decision_with(&temp_dir("audit-replay-chunks"), &[], true, |_| {});
+    let out = replay_with(&good, &adapter);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{stdout}");
+    assert!(
+        stdout.contains("0 mismatches")
+            && stdout.contains("derived from the logged chunks (action adapter) and compared bit for bit: 1 decisions"),
+        "{stdout}"
+    );
+
+    let tampered = logged_decision_with(&temp_dir("audit-replay-chunks-7"), &[], true, |r| {
+        r.chunks.fill(7.0);
+    });
+    let out = replay_with(&tampered, &adapter);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    assert!(stdout.contains("MISMATCH batch 1 wm_actions["), "{stdout}");
+    // Without the adapter nothing says the chunks agree.
+    let out = replay(&tampered);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("taken as logged, not checked against the chunks: 1 decisions"),
         "{stdout}"
     );
 }

@@ -1,19 +1,28 @@
 //! Decision replay: re-runs the world model and the selection rule on a logged decision's inputs
 //! (frames, task, actions, seed, settings) — the planner side of `weaver-audit replay`.
+//!
+//! The actions fed to the model are in the record (`wm_actions`), and so is what they were made
+//! from (the batch's `chunks`): with the action adapter ([`ModelReplayer::with_adapter`]) the
+//! replay derives them again the way the planner did ([`adapt`] from the newest history frame's
+//! raw state, [`ActionAlignment::fed_action`]) and compares them bit for bit, so a record whose
+//! chunks are not the ones its decision scored does not replay as agreeing.
 
 use core::sync::atomic::AtomicBool;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use shm_types::limits::{MAX_CANDIDATES, STATE_DIM};
+use shm_types::CandidateBatch;
 
 use weaver_log::attachment_names;
 use weaver_log::read::LogFile;
 use weaver_log::record::DecisionRecord;
-use weaver_log::replay::{DecisionReplayer, ReplayInputs, ReplayOutcome};
+use weaver_log::replay::{ActionsCheck, DecisionReplayer, ReplayInputs, ReplayOutcome};
 use weaver_model::{GroupControl, ModelConfig, PlanInputs, PlanSettings, WeaverModel, Workspace};
+use weaver_motion::adapter::{ActionAdapter, AdapterBounds, AdapterMlp, AdapterOutput, NormStats};
 
 use crate::alignment::{imagine_aligned, ActionAlignment, AlignedScores, AlignedScratch};
 use crate::choice::choose;
+use crate::executor::adapt;
 use crate::layout::{normalise_state, state_normalisation, ADAPTER_FRAMES, MAX_SCORED_FRAMES};
 use crate::schedule::schedule_kind;
 
@@ -33,6 +42,16 @@ pub struct ModelReplayer {
     history_states: Vec<f32>,
     history_actions: Vec<f32>,
     candidate_actions: Vec<f32>,
+    /// The planner's action adapter, with the batch it converts and its output.
+    adapter: Option<(ActionAdapter, Box<CandidateBatch>, AdapterOutput)>,
+}
+
+/// The action adapter the daemon builds (`ActionAdapter::from_files`: the reference bounds), from
+/// its weights file and the norm stats text the log carries.
+pub fn load_adapter(weights: &Path, norm_stats_json: &str) -> Result<ActionAdapter, String> {
+    let mlp = AdapterMlp::load(weights).map_err(|e| e.to_string())?;
+    let norm = NormStats::from_json_str(norm_stats_json)?;
+    ActionAdapter::new(mlp, AdapterBounds::default(), norm).map_err(|e| e.to_string())
 }
 
 /// The pieces a replay needs from a log: the resolved model config and the norm stats the daemon
@@ -44,6 +63,23 @@ pub struct LoggedSetup {
     /// The compute backend that made the decisions (`cpu`, `cuda`; context metadata `backend`,
     /// absent in logs written before it was recorded, which were all CPU).
     pub backend: Option<String>,
+    /// The action adapter's weights file the daemon ran with, where the log says (context
+    /// metadata `adapter_weights`, else the effective configuration's `[adapter] weights`); a
+    /// path on the machine that wrote the log.
+    pub adapter_weights: Option<PathBuf>,
+}
+
+/// `[adapter] weights` of the effective configuration attachment (the daemon's `Debug` form of
+/// its configuration: `adapter: AdapterSection { weights: "…", … }`); `None` where it is absent
+/// or the path needs escapes to read back.
+fn adapter_weights_in(effective_config: &str) -> Option<PathBuf> {
+    let section = &effective_config[effective_config.find("adapter: AdapterSection {")?..];
+    let line = section
+        .lines()
+        .map(str::trim)
+        .find(|l| l.starts_with("weights: "))?;
+    let path = line.strip_prefix("weights: \"")?.strip_suffix("\",")?;
+    (!path.contains(['\\', '"'])).then(|| PathBuf::from(path))
 }
 
 impl LoggedSetup {
@@ -71,11 +107,20 @@ impl LoggedSetup {
             .iter()
             .flat_map(|f| f.metadata.iter())
             .find_map(|(_, m)| m.get("backend").cloned());
+        let adapter_weights = files
+            .iter()
+            .flat_map(|f| f.metadata.iter())
+            .find_map(|(_, m)| m.get("adapter_weights").map(PathBuf::from))
+            .or_else(|| {
+                let text = text(attachment_names::EFFECTIVE_CONFIG).ok()?;
+                adapter_weights_in(&text)
+            });
         Ok(Self {
             model_yaml: text(attachment_names::MODEL_CONFIG)?,
             norm_stats_json: text(attachment_names::NORM_STATS)?,
             advantage_threshold,
             backend,
+            adapter_weights,
         })
     }
 }
@@ -111,6 +156,7 @@ impl ModelReplayer {
             history_states: vec![0.0; c.n_history * STATE_DIM],
             history_actions: vec![0.0; c.n_history * STATE_DIM],
             candidate_actions: vec![0.0; MAX_CANDIDATES * h_max * STATE_DIM],
+            adapter: None,
             model,
             workspace,
             state_mean,
@@ -119,14 +165,84 @@ impl ModelReplayer {
         })
     }
 
+    /// Also derives each decision's fed actions from its chunks with `adapter` (the daemon's:
+    /// [`load_adapter`]) and compares them ([`DecisionReplayer::check_actions`]).
+    pub fn with_adapter(mut self, adapter: ActionAdapter) -> Self {
+        let batch = shm_types::wire::boxed_zeroed::<CandidateBatch>();
+        self.adapter = Some((adapter, batch, AdapterOutput::default()));
+        self
+    }
+
     fn normalise(&self, raw: &[f32; STATE_DIM], out: &mut [f32]) {
         normalise_state(raw, &self.state_mean, &self.state_std, out);
     }
 }
 
+/// Compares every action `r` says was fed with the one the adapter output `adapted` and the
+/// record's history actions give in that slot.
+fn compare_fed(r: &DecisionRecord, adapted: &AdapterOutput) -> Result<ActionsCheck, String> {
+    let alignment = ActionAlignment::from_code(r.action_alignment)
+        .ok_or_else(|| format!("unknown action_alignment code {}", r.action_alignment))?;
+    let (nh, h) = (r.n_history as usize, r.horizon_frames as usize);
+    if h > alignment.max_horizon() || nh > crate::layout::MAX_HISTORY_FRAMES {
+        return Err(format!("{nh} history frames, horizon {h}"));
+    }
+    let mut first = None;
+    let mut count = 0;
+    for c in 0..r.evaluated_candidates as usize {
+        let mut wm = [[0.0f32; STATE_DIM]; ADAPTER_FRAMES];
+        let actions = adapted.candidate_actions_norm(c);
+        for (f, frame) in wm.iter_mut().enumerate() {
+            frame.copy_from_slice(&actions[f * STATE_DIM..(f + 1) * STATE_DIM]);
+        }
+        for f in 0..nh + h {
+            let derived = alignment.fed_action(&r.history_actions, &wm, nh, f);
+            let i = DecisionRecord::wm_action_index(c, f, 0);
+            let logged = &r.wm_actions[i..i + STATE_DIM];
+            for (k, (a, b)) in logged.iter().zip(derived).enumerate() {
+                if a.to_bits() != b.to_bits() {
+                    count += 1;
+                    first.get_or_insert((c, f, k, *a, *b));
+                }
+            }
+        }
+    }
+    Ok(match first {
+        None => ActionsCheck::Agree,
+        Some((candidate, frame, dim, logged, derived)) => ActionsCheck::Differ {
+            candidate,
+            frame,
+            dim,
+            logged,
+            derived,
+            count,
+        },
+    })
+}
+
 impl DecisionReplayer for ModelReplayer {
     fn model_id(&self) -> [u8; 32] {
         self.model.model_id()
+    }
+
+    fn check_actions(&mut self, inputs: &ReplayInputs<'_>) -> Result<ActionsCheck, String> {
+        let Some((adapter, batch, adapted)) = self.adapter.as_mut() else {
+            return Ok(ActionsCheck::NotChecked);
+        };
+        let r = inputs.record;
+        // The planner's start state: the newest history frame's raw state (its staging).
+        let start = &inputs
+            .history_frames
+            .last()
+            .ok_or("the record has no history frame")?
+            .state;
+        // Every candidate of the batch, as the planner converts them (a row does not depend on
+        // the others, but the batch is what it was).
+        batch.n_candidates = r.n_candidates;
+        batch.n_steps = r.n_steps;
+        batch.chunks = r.chunks;
+        adapt(adapter, batch, start, adapted)?;
+        compare_fed(r, adapted)
     }
 
     fn replay(&mut self, inputs: &ReplayInputs<'_>) -> Result<ReplayOutcome, String> {
@@ -244,5 +360,30 @@ impl DecisionReplayer for ModelReplayer {
             evaluated_candidates: b as u32,
             advantages,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_adapter_weights_are_read_from_the_effective_config() {
+        let text = r#"DaemonConfig {
+    model: ModelSection {
+        weights: "/srv/model/model.safetensors",
+        config: "/srv/model/config.yaml",
+    },
+    adapter: AdapterSection {
+        weights: "/srv/adapter/model2_15_14.pth",
+        command_mode: "reference-executor",
+    },
+}"#;
+        assert_eq!(
+            super::adapter_weights_in(text),
+            Some("/srv/adapter/model2_15_14.pth".into())
+        );
+        // A path Debug had to escape is not guessed at; no section, no path.
+        let escaped = text.replace("/srv/adapter/", r#"/srv/a\"b/"#);
+        assert_eq!(super::adapter_weights_in(&escaped), None);
+        assert_eq!(super::adapter_weights_in("DaemonConfig {}"), None);
     }
 }

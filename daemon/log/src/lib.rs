@@ -15,7 +15,7 @@
 //!   that id exist in the directory (or the process already used it), so a run never reuses an
 //!   earlier run's name; `<index>` is 4 digits, so names sort in start and rotation order;
 //! * written as `.mcap.partial` (never over an existing file), renamed to `.mcap` once finished
-//!   (never over an existing file); chunked (`chunk_bytes`, lz4 by
+//!   and synced to the disk (never over an existing file); chunked (`chunk_bytes`, lz4 by
 //!   default, zstd with `compression_threads(0)` optional), every index and CRC on;
 //! * metadata `weaver.log` (daemon version, record version and size, session, file index, clock),
 //!   metadata `weaver.context` (caller's key/values) and one attachment per [`LogAttachment`]
@@ -39,6 +39,7 @@
 //! (`task_seq`), the actions and seed in the record, the model by `model_id`.
 
 mod disk;
+mod durable;
 mod lock;
 mod names;
 pub mod read;
@@ -102,7 +103,10 @@ impl Default for QueueCapacities {
 pub struct LoggerConfig {
     /// Directory of the log files (created if missing).
     pub dir: PathBuf,
-    /// File name prefix.
+    /// File name prefix (`weaver` by default). Retention and start-up recovery take only the
+    /// files named `<file_prefix>-<UTC stamp>-p<pid>[-n]-<index>…` (this logger's and earlier
+    /// runs' with the same prefix), so daemons sharing a directory keep apart by prefix
+    /// (`weaver-<domain>`; `weaver`'s files are not `weaver-arm3`'s, nor the other way round).
     pub file_prefix: String,
     pub compression: LogCompression,
     /// Uncompressed chunk target [bytes], 64–256 KiB recommended.
@@ -115,10 +119,10 @@ pub struct LoggerConfig {
     pub rotate_bytes: u64,
     /// Start a new file once the current one is this old.
     pub rotate_interval: Duration,
-    /// Retention (None = off): after each finished file (and at start), delete this logger's
-    /// oldest finished files (`<file_prefix>-*.mcap`) while its files in `dir` hold more than
-    /// this many bytes; the newest finished file, `.partial` and `.mcap.damaged` files stay
-    /// (see [`retain::prune`]).
+    /// Retention (None = off): after each finished file (and at start), delete this prefix's
+    /// oldest finished files (`.mcap`, recovered ones included; see `file_prefix` for the names)
+    /// while its files in `dir` hold more than this many bytes; the newest finished file, its
+    /// `.partial` and `.mcap.damaged` files stay but count (see [`retain::prune`]).
     pub retain_bytes: Option<u64>,
     /// Retention (None = off): delete this logger's finished files older than this (by
     /// modification time), except the newest.
@@ -146,13 +150,14 @@ pub struct LoggerConfig {
     /// bytes, the next write into a file panics, below the MCAP writer and so in the middle of
     /// its work (a chunk being written out), as a bug in the I/O path would.
     pub simulate_panic_after_bytes: Option<u64>,
-    /// At start, recover every `*.mcap.partial` in `dir` (left by a crash) into
-    /// `*.recovered.mcap`, on a thread of its own at nice [`RECOVERY_NICE`] while the logger
-    /// already writes the new session's files ([`Logger::recovery`]); a partial with damage in
-    /// the middle is kept as `*.mcap.damaged` (see [`recover::recover_partial`]). A partial
-    /// another running logger still writes (it holds the file's lock) is left alone, so several
-    /// daemons may share a directory. Retention applies to the recovered files once they are
-    /// written.
+    /// At start, recover every `.mcap.partial` of `file_prefix` in `dir` (left by a crash; see
+    /// `file_prefix` for the names) into `*.recovered.mcap` (synced, with the partial's
+    /// modification time, before the partial is removed), on a thread of its own at nice
+    /// [`RECOVERY_NICE`] while the logger already writes the new session's files
+    /// ([`Logger::recovery`]); a partial with damage in the middle is kept as `*.mcap.damaged`
+    /// (see [`recover::recover_partial`]). A partial another running logger still writes (it
+    /// holds the file's lock) is left alone, so several daemons may share a directory.
+    /// Retention applies to the recovered files once they are written.
     pub recover_on_start: bool,
     /// Fault injection for tests (zero = off): the start-up recovery waits this long before its
     /// first partial, as behind a slow disk (a shutdown ends the wait).
@@ -239,6 +244,8 @@ pub mod attachment_names {
     pub const MODEL_CONFIG: &str = "model/config.yaml";
     pub const NORM_STATS: &str = "model/norm_stats.json";
     pub const DAEMON_CONFIG: &str = "daemon/config.toml";
+    /// The configuration as the daemon applied it (its `Debug` form, paths resolved).
+    pub const EFFECTIVE_CONFIG: &str = "daemon/config.effective.txt";
 }
 
 /// Logger failures.

@@ -60,6 +60,77 @@ fn free_session(dir: &Path, prefix: &str, unix_s: u64, pid: u32, taken: &[String
         .expect("a free suffix")
 }
 
+/// What a file of a logger's name grammar is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum LogFileKind {
+    /// `<stem>.mcap`: finished by its writer.
+    Finished,
+    /// `<stem>.recovered.mcap`, `<stem>.recovered-<n>.mcap`: written by recovery.
+    Recovered,
+    /// `<stem>.mcap.partial`: being written, or left by a crash.
+    Partial,
+    /// `<stem>.mcap.damaged`: a partial recovery could not read in full, kept.
+    Damaged,
+    /// `<stem>.recovered[-<n>].mcap.recovering`: a recovery's output being written.
+    Recovering,
+}
+
+impl LogFileKind {
+    /// A file its writer or recovery finished: retention may delete it.
+    pub(crate) fn is_finished(self) -> bool {
+        matches!(self, Self::Finished | Self::Recovered)
+    }
+}
+
+/// The kind of `name` if it is a file of the logger with `prefix`:
+/// `<prefix>-<YYYYmmddTHHMMSSZ>-p<pid>[-<n>]-<index>` (the stem; `<index>` 4 digits or more, all
+/// numbers decimal) and a suffix of [`LogFileKind`]. Sessions written before the pid was part of
+/// the name (`<prefix>-<YYYYmmddTHHMMSSZ>-<index>`) count too, so an upgraded daemon still
+/// prunes and recovers them.
+///
+/// Several daemons share a directory (one per `--domain`) with prefixes that may begin alike
+/// (`weaver`, `weaver-arm3`): the stamp right after `<prefix>-` is what tells `weaver`'s files
+/// from `weaver-arm3`'s, and no file of another program matches.
+pub(crate) fn log_file_kind(name: &str, prefix: &str) -> Option<LogFileKind> {
+    let rest = name.strip_prefix(prefix)?.strip_prefix('-')?;
+    let (stamp, rest) = rest.split_at_checked(16)?;
+    let b = stamp.as_bytes();
+    let stamp_ok =
+        b[8] == b'T' && b[15] == b'Z' && b[..8].iter().chain(&b[9..15]).all(u8::is_ascii_digit);
+    if !stamp_ok {
+        return None;
+    }
+    let (stem, suffix) = rest.split_at(rest.find('.')?);
+    let mut groups = stem.strip_prefix('-')?.split('-');
+    let (pid, numbers): (Option<&str>, Vec<&str>) = match groups.next()? {
+        first if first.starts_with('p') => (Some(&first[1..]), groups.collect()),
+        first => (None, std::iter::once(first).chain(groups).collect()),
+    };
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|c| c.is_ascii_digit());
+    let index = match (pid, numbers.as_slice()) {
+        (Some(pid), [index]) | (Some(pid), [_, index]) if digits(pid) => index,
+        (None, [index]) => index,
+        _ => return None,
+    };
+    if !numbers.iter().all(|n| digits(n)) || index.len() < 4 {
+        return None;
+    }
+    let recovered = |s: &str| {
+        let s = s.strip_prefix(".recovered")?;
+        let n = s.strip_suffix(".mcap")?;
+        (n.is_empty() || n.strip_prefix('-').is_some_and(digits)).then_some(())
+    };
+    match suffix {
+        ".mcap" => Some(LogFileKind::Finished),
+        ".mcap.partial" => Some(LogFileKind::Partial),
+        ".mcap.damaged" => Some(LogFileKind::Damaged),
+        s => match s.strip_suffix(".recovering") {
+            Some(s) => recovered(s).map(|()| LogFileKind::Recovering),
+            None => recovered(s).map(|()| LogFileKind::Recovered),
+        },
+    }
+}
+
 /// Renames `from` to `to` unless `to` exists (atomically where the filesystem supports it): a
 /// finished log is never replaced.
 pub(crate) fn rename_noreplace(from: &Path, to: &Path) -> std::io::Result<()> {
@@ -134,6 +205,60 @@ mod tests {
             "19700101T000000Z-p4-1"
         );
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn only_names_of_the_grammar_and_the_prefix_are_a_loggers_files() {
+        use super::{log_file_kind, LogFileKind as K};
+        let kind = |name: &str| log_file_kind(name, "weaver");
+        let stem = "weaver-20261225T080000Z-p42";
+        assert_eq!(kind(&format!("{stem}-0000.mcap")), Some(K::Finished));
+        assert_eq!(kind(&format!("{stem}-3-12345.mcap")), Some(K::Finished));
+        assert_eq!(kind(&format!("{stem}-0001.mcap.partial")), Some(K::Partial));
+        assert_eq!(kind(&format!("{stem}-0001.mcap.damaged")), Some(K::Damaged));
+        assert_eq!(
+            kind(&format!("{stem}-0001.recovered.mcap")),
+            Some(K::Recovered)
+        );
+        assert_eq!(
+            kind(&format!("{stem}-1-0001.recovered-2.mcap")),
+            Some(K::Recovered)
+        );
+        assert_eq!(
+            kind(&format!("{stem}-0001.recovered-2.mcap.recovering")),
+            Some(K::Recovering)
+        );
+        // Before the pid was in the name.
+        assert_eq!(
+            kind("weaver-20261224T000000Z-0000.mcap.partial"),
+            Some(K::Partial)
+        );
+        for other in [
+            "weaver-arm3-20261225T080000Z-p42-0000.mcap",
+            "weaver-20261225T080000Z-p42-000.mcap",
+            "weaver-20261225T080000Z-p-0000.mcap",
+            "weaver-20261225T080000Z-px-0000.mcap",
+            "weaver-20261225T080000Z-p42-1-2-0000.mcap",
+            "weaver-20261225T080000Z-1-0000.mcap",
+            "weaver-2026122XT080000Z-p42-0000.mcap",
+            "weaver-20261225T080000Z-p42-0000.mcap.bak",
+            "weaver-20261225T080000Z-p42-0000.recovered-.mcap",
+            "weaver-20261225T080000Z-p42-0000",
+            "weaverx-20261225T080000Z-p42-0000.mcap",
+            "weaver-.mcap.partial",
+            "x.mcap.partial",
+            "weaver-é",
+        ] {
+            assert_eq!(kind(other), None, "{other}");
+        }
+        assert_eq!(
+            log_file_kind("weaver-arm3-20261225T080000Z-p42-0000.mcap", "weaver-arm3"),
+            Some(K::Finished)
+        );
+        assert_eq!(
+            log_file_kind("weaver-20261225T080000Z-p42-0000.mcap", "weaver-arm3"),
+            None
+        );
     }
 
     #[test]

@@ -16,7 +16,7 @@ use shm_types::{LatentFrame, TaskEmbedding};
 
 use super::record::{DecisionRecord, RecordError};
 use super::schema::{
-    TOPIC_DECISION_RECORD, TOPIC_LATENTS, TOPIC_LOG_STATS, TOPIC_STATUS, TOPIC_TASK,
+    TOPIC_DECISION, TOPIC_DECISION_RECORD, TOPIC_LATENTS, TOPIC_LOG_STATS, TOPIC_STATUS, TOPIC_TASK,
 };
 use shm_types::wire::{boxed_from_bytes, boxed_zeroed};
 
@@ -100,6 +100,11 @@ pub struct LogFile {
     pub path: Option<PathBuf>,
     /// Decision records in file order (each validated).
     pub decisions: Vec<Box<DecisionRecord>>,
+    /// `batch_seq` of each `/planner/decision` summary, in file order, kept with the records
+    /// ([`read_log`]; [`stream_log`] keeps none): replay tells by them which decisions the log
+    /// has a summary of but no record. A summary without a readable `batch_seq` is not listed
+    /// (`topic_counts` counts it).
+    pub decision_summary_seqs: Vec<u64>,
     /// Latent frames in file order (with `ReadOptions::frames`); seqs may repeat.
     pub frames: Vec<Logged<LatentFrame>>,
     /// Task embeddings in file order (with `ReadOptions::tasks`); seqs may repeat.
@@ -347,6 +352,16 @@ fn decode_message(state: &mut Decoding<'_>, topic: &str, data: &[u8]) -> Result<
                 }
             }
             state.decisions_seen += 1;
+        }
+        TOPIC_DECISION if matches!(state.decisions, Decisions::Keep) => {
+            #[derive(serde::Deserialize)]
+            struct Seq {
+                batch_seq: u64,
+            }
+            // Read for replay's count only: the summary repeats the record, which is checked.
+            if let Ok(Seq { batch_seq }) = serde_json::from_slice(data) {
+                file.decision_summary_seqs.push(batch_seq);
+            }
         }
         TOPIC_LATENTS => {
             if data.len() != size_of::<LatentFrame>() {

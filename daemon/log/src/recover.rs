@@ -21,7 +21,9 @@ use std::path::{Path, PathBuf};
 use mcap::records::{op, MessageHeader, Record};
 use mcap::{Attachment, Writer};
 
+use super::durable;
 use super::lock::{is_still_at, try_lock_exclusive};
+use super::names::{log_file_kind, LogFileKind};
 use super::read::{visit_one_record, LogReadError};
 use super::writer::write_options;
 use super::LogCompression;
@@ -301,7 +303,9 @@ fn read_up_to(input: &mut dyn std::io::Read, buf: &mut [u8]) -> std::io::Result<
     Ok(got)
 }
 
-/// Recovers the file at `input` into a new file at `output` (which must differ from `input`).
+/// Recovers the file at `input` into a new file at `output` (which must differ from `input`),
+/// with `input`'s modification time. `Ok` only once `output` is durable: its data synced, then
+/// renamed into place, then its directory synced, so the caller may remove `input` after it.
 pub fn recover_file(input: &Path, output: &Path) -> Result<RecoverReport, RecoverError> {
     fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RecoverError + '_ {
         move |source| RecoverError::Io {
@@ -335,31 +339,47 @@ pub fn recover_file(input: &Path, output: &Path) -> Result<RecoverReport, Recove
             return Err(err);
         }
     };
-    std::io::Write::flush(&mut out).map_err(io(&tmp))?;
-    drop(out);
-    std::fs::rename(&tmp, output).map_err(io(output))?;
+    let file = out.into_inner().map_err(|e| io(&tmp)(e.into_error()))?;
+    // Retention orders files by modification time: the recovered file is the crash's data, so
+    // it takes the input's time, not the recovery's (a best effort: it is only an order).
+    if let Ok(modified) = std::fs::metadata(input).and_then(|m| m.modified()) {
+        let _ = file.set_modified(modified);
+    }
+    // Durable, data and name, before the caller may remove the input (see `durable`).
+    durable::sync_file(&file, &tmp).map_err(io(&tmp))?;
+    drop(file);
+    durable::rename(&tmp, output).map_err(io(output))?;
+    durable::sync_dir(output).map_err(io(output))?;
     Ok(report)
 }
 
-/// Recovers every `*.mcap.partial` in `dir` (left by a crashed daemon) into `*.recovered.mcap`:
-/// [`recover_partial`] on each of [`crashed_partials`]. Returns (partial, report or error) per
-/// file that was still there.
-pub fn recover_partials(dir: &Path) -> Vec<(PathBuf, Result<RecoverReport, RecoverError>)> {
-    crashed_partials(dir)
+/// Recovers every partial of `prefix` in `dir` (left by a crashed daemon) into
+/// `*.recovered.mcap`: [`recover_partial`] on each of [`crashed_partials`]. Returns (partial,
+/// report or error) per file that was still there.
+pub fn recover_partials(
+    dir: &Path,
+    prefix: &str,
+) -> Vec<(PathBuf, Result<RecoverReport, RecoverError>)> {
+    crashed_partials(dir, prefix)
         .into_iter()
         .filter_map(|partial| recover_partial(&partial).map(|result| (partial, result)))
         .collect()
 }
 
-/// The `*.mcap.partial` files in `dir`, sorted by name (oldest session first); none if `dir`
-/// cannot be read. Live ones among them are told apart only by [`recover_partial`] (their lock).
-pub fn crashed_partials(dir: &Path) -> Vec<PathBuf> {
+/// The `.mcap.partial` files of the logger with `prefix` in `dir` (its name grammar: another
+/// daemon's partials in a shared directory, or another program's, are theirs to recover), sorted
+/// by name (oldest session first); none if `dir` cannot be read. Live ones among them are told
+/// apart only by [`recover_partial`] (their lock).
+pub fn crashed_partials(dir: &Path, prefix: &str) -> Vec<PathBuf> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Vec::new();
     };
     let mut partials: Vec<PathBuf> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.to_str().is_some_and(|s| s.ends_with(".mcap.partial")))
+        .filter_map(|e| {
+            let e = e.ok()?;
+            let kind = log_file_kind(e.file_name().to_str()?, prefix)?;
+            (kind == LogFileKind::Partial).then(|| e.path())
+        })
         .collect();
     partials.sort();
     partials
@@ -407,7 +427,7 @@ fn recover_crashed(partial: &Path) -> Result<RecoverReport, RecoverError> {
     match &mut result {
         Ok(report) if report.lost_data() => {
             let kept = PathBuf::from(format!("{stem}.mcap.damaged"));
-            if !kept.exists() && std::fs::rename(partial, &kept).is_ok() {
+            if !kept.exists() && durable::rename(partial, &kept).is_ok() {
                 report.kept_input = Some(kept);
             } else {
                 // Left as it is: recovered again at the next start, never deleted.
@@ -415,7 +435,7 @@ fn recover_crashed(partial: &Path) -> Result<RecoverReport, RecoverError> {
             }
         }
         Ok(_) => {
-            let _ = std::fs::remove_file(partial);
+            let _ = durable::remove_file(partial);
         }
         Err(_) => {}
     }

@@ -5,6 +5,11 @@
 //! Which decisions are replayed: every record with `evaluated_candidates > 0` (the model ran,
 //! published or late). Fallbacks that never computed (invalid input, no context, no task) have
 //! nothing to verify and are counted as skipped.
+//!
+//! A decision the log knows of but holds no record of cannot be replayed, and says so: a
+//! `/planner/decision` summary without its `/planner/decision_record`, and the decisions the
+//! logger's own counters (`/log/stats`) say it dropped (queue full) or lost (I/O). A replay that
+//! verified nothing while the logs hold decisions does not agree either.
 
 use std::collections::BTreeMap;
 
@@ -13,6 +18,7 @@ use shm_types::{LatentFrame, TaskEmbedding};
 
 use super::read::{LogFile, Logged};
 use super::record::DecisionRecord;
+use super::schema::TOPIC_DECISION;
 
 /// One decision's inputs, as the daemon had them.
 pub struct ReplayInputs<'a> {
@@ -47,14 +53,41 @@ pub trait DecisionReplayer {
 
     /// Imagines and scores the record's candidates with its settings and seed.
     fn replay(&mut self, inputs: &ReplayInputs<'_>) -> Result<ReplayOutcome, String>;
+
+    /// Derives the world-model actions the record says were fed (`wm_actions`) from what they
+    /// were made of: its candidate chunks, through the planner's action adapter, from the start
+    /// state of its newest history frame. Without it [`Self::replay`] takes `wm_actions` as
+    /// logged, and a record whose chunks do not match them replays as agreeing. The default (a
+    /// replayer without an adapter) checks nothing and says so.
+    fn check_actions(&mut self, _inputs: &ReplayInputs<'_>) -> Result<ActionsCheck, String> {
+        Ok(ActionsCheck::NotChecked)
+    }
+}
+
+/// What [`DecisionReplayer::check_actions`] found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ActionsCheck {
+    /// The replayer cannot derive the actions (no action adapter).
+    NotChecked,
+    /// Every fed action value equals the derived one, bit for bit.
+    Agree,
+    /// `count` values differ; the first at `wm_actions[candidate][frame][dim]`.
+    Differ {
+        candidate: usize,
+        frame: usize,
+        dim: usize,
+        logged: f32,
+        derived: f32,
+        count: usize,
+    },
 }
 
 /// A replayed value that differs from the logged one.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mismatch {
     pub batch_seq: u64,
-    /// `model_chosen_index`, `model_reason`, `reason` (a relabel the outbox never makes) or
-    /// `advantages[i]`.
+    /// `model_chosen_index`, `model_reason`, `reason` (a relabel the outbox never makes),
+    /// `advantages[i]` or `wm_actions[c][f][k]` (a fed action its chunks do not give).
     pub field: String,
     pub logged: String,
     pub replayed: String,
@@ -68,19 +101,148 @@ pub struct ReplayReport {
     /// Decisions without model output (input fallbacks).
     pub skipped: u64,
     /// (batch_seq, why) for decisions that could not be replayed: missing frames or task,
-    /// another model, or a replayer error.
+    /// another model, a replayer error, chunks the adapter refuses, or a summary without its
+    /// record.
     pub not_replayable: Vec<(u64, String)>,
     pub mismatches: Vec<Mismatch>,
     /// Checked decisions whose model choice went out as a hold ([`Relabel::Hold`]): their
     /// scores and the model's choice are compared, the hold is what the executor made of it.
     pub relabelled: u64,
+    /// Decisions the logs hold a record or a summary of.
+    pub logged: u64,
+    /// Decisions the logs count but hold no record of, without a `batch_seq` to name them by.
+    pub unrecorded: Vec<Unrecorded>,
+    /// Checked decisions whose fed actions were derived from their chunks and compared
+    /// ([`DecisionReplayer::check_actions`]), and those whose were taken as logged.
+    pub actions_checked: u64,
+    pub actions_unchecked: u64,
+}
+
+/// Decisions the logs count but hold no record of.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Unrecorded {
+    /// The session (`weaver.log` metadata `session`) or file they belong to.
+    pub source: String,
+    pub decisions: u64,
+    pub why: String,
 }
 
 impl ReplayReport {
-    /// True only if every replayable decision was checked and agreed, and none was unreplayable.
+    /// True only if every replayable decision was checked and agreed, none was unreplayable or
+    /// missing, and something was verified if the logs hold decisions at all.
     pub fn all_agree(&self) -> bool {
-        self.mismatches.is_empty() && self.not_replayable.is_empty()
+        self.mismatches.is_empty()
+            && self.not_replayable.is_empty()
+            && self.unrecorded.is_empty()
+            && !self.nothing_verified()
     }
+
+    /// The logs hold decisions, and none was replayed: an agreement of nothing.
+    pub fn nothing_verified(&self) -> bool {
+        self.checked == 0 && self.logged > 0
+    }
+
+    /// Adds `other`'s counts and findings to this report.
+    pub fn absorb(&mut self, other: ReplayReport) {
+        self.checked += other.checked;
+        self.skipped += other.skipped;
+        self.relabelled += other.relabelled;
+        self.logged += other.logged;
+        self.actions_checked += other.actions_checked;
+        self.actions_unchecked += other.actions_unchecked;
+        self.not_replayable.extend(other.not_replayable);
+        self.mismatches.extend(other.mismatches);
+        self.unrecorded.extend(other.unrecorded);
+    }
+}
+
+/// The decisions the logger's counters (`/log/stats`) say it dropped (queue full) or lost (I/O
+/// failures), per session: they have no record to replay. The counters are cumulative over a
+/// session and repeated in each of its files, so the highest over the files seen counts.
+#[derive(Debug, Default)]
+pub struct LoggerLosses {
+    /// Session (or file, without one) → (dropped, lost) decisions.
+    by_session: BTreeMap<String, (u64, u64)>,
+}
+
+impl LoggerLosses {
+    /// Takes `file`'s last `/log/stats` into account.
+    pub fn add(&mut self, file: &LogFile) {
+        let Some(stats) = file.last_log_stats.as_ref() else {
+            return;
+        };
+        let count = |key: &str| stats[key]["decisions"].as_u64().unwrap_or(0);
+        let source = match (file.session(), &file.path) {
+            (Some(s), _) => format!("session {s}"),
+            (None, Some(p)) => p.display().to_string(),
+            (None, None) => "a file without a session".into(),
+        };
+        let seen = self.by_session.entry(source).or_default();
+        seen.0 = seen.0.max(count("dropped"));
+        seen.1 = seen.1.max(count("lost"));
+    }
+
+    /// One [`Unrecorded`] per session that lost decisions.
+    pub fn unrecorded(&self) -> Vec<Unrecorded> {
+        let mut out = Vec::new();
+        for (source, &(dropped, lost)) in &self.by_session {
+            if dropped > 0 {
+                out.push(Unrecorded {
+                    source: source.clone(),
+                    decisions: dropped,
+                    why: "dropped by the logger (its queue was full, /log/stats dropped.decisions)"
+                        .into(),
+                });
+            }
+            if lost > 0 {
+                out.push(Unrecorded {
+                    source: source.clone(),
+                    decisions: lost,
+                    why: "lost by the logger to I/O failures (/log/stats lost.decisions; an \
+                          abandoned file's recovered copy may hold some)"
+                        .into(),
+                });
+            }
+        }
+        out
+    }
+}
+
+/// The decisions of `file` with a `/planner/decision` summary but no `/planner/decision_record`
+/// (matched by `batch_seq`, which may repeat after a publisher restart).
+fn summaries_without_records(file: &LogFile, report: &mut ReplayReport) {
+    let mut recorded: BTreeMap<u64, usize> = BTreeMap::new();
+    for r in &file.decisions {
+        *recorded.entry(r.batch_seq).or_default() += 1;
+    }
+    let mut named = 0;
+    for &seq in &file.decision_summary_seqs {
+        match recorded.get_mut(&seq) {
+            Some(n) if *n > 0 => *n -= 1,
+            _ => {
+                named += 1;
+                report.not_replayable.push((
+                    seq,
+                    "the log has its /planner/decision summary but not its \
+                     /planner/decision_record"
+                        .into(),
+                ));
+            }
+        }
+    }
+    let (summaries, records) = (file.count(TOPIC_DECISION), file.decisions.len() as u64);
+    let unmatched = summaries.saturating_sub(records).saturating_sub(named);
+    if unmatched > 0 {
+        report.unrecorded.push(Unrecorded {
+            source: file
+                .path
+                .as_ref()
+                .map_or_else(|| "a file".into(), |p| p.display().to_string()),
+            decisions: unmatched,
+            why: "/planner/decision summaries without a readable batch_seq or a record".into(),
+        });
+    }
+    report.logged += records.max(summaries);
 }
 
 /// Where a message sits in its session's log: (the file's rotation index, decision records
@@ -328,11 +490,25 @@ pub fn relabel(record: &DecisionRecord) -> Relabel {
     }
 }
 
-/// Replays every decision of `files` with `replayer`.
+/// Replays every decision of `files` with `replayer`, and reports those the logs count but hold
+/// no record of (see the module doc).
 pub fn replay_logs(files: &[LogFile], replayer: &mut dyn DecisionReplayer) -> ReplayReport {
+    let mut report = replay_decisions(files, replayer);
+    let mut losses = LoggerLosses::default();
+    files.iter().for_each(|f| losses.add(f));
+    report.unrecorded.extend(losses.unrecorded());
+    report
+}
+
+/// [`replay_logs`] without the logger's loss counters, for a caller that sees a session's files
+/// one at a time and sums those itself ([`LoggerLosses`]).
+pub fn replay_decisions(files: &[LogFile], replayer: &mut dyn DecisionReplayer) -> ReplayReport {
     let index = InputIndex::new(files);
     let model = replayer.model_id();
     let mut report = ReplayReport::default();
+    for file in files {
+        summaries_without_records(file, &mut report);
+    }
     for (file, decision, record) in index.decisions() {
         if record.evaluated_candidates == 0 {
             report.skipped += 1;
@@ -360,9 +536,39 @@ pub fn replay_logs(files: &[LogFile], replayer: &mut dyn DecisionReplayer) -> Re
                 }
                 report.mismatches.extend(compare(record, &outcome));
             }
-            Err(why) => report
-                .not_replayable
-                .push((record.batch_seq, format!("replayer failed: {why}"))),
+            Err(why) => {
+                report
+                    .not_replayable
+                    .push((record.batch_seq, format!("replayer failed: {why}")));
+                continue;
+            }
+        }
+        match replayer.check_actions(&inputs) {
+            Ok(ActionsCheck::NotChecked) => report.actions_unchecked += 1,
+            Ok(ActionsCheck::Agree) => report.actions_checked += 1,
+            Ok(ActionsCheck::Differ {
+                candidate,
+                frame,
+                dim,
+                logged,
+                derived,
+                count,
+            }) => {
+                report.actions_checked += 1;
+                report.mismatches.push(Mismatch {
+                    batch_seq: record.batch_seq,
+                    field: format!("wm_actions[{candidate}][{frame}][{dim}]"),
+                    logged: format!("{logged:e} ({:#010x})", logged.to_bits()),
+                    replayed: format!(
+                        "{derived:e} ({:#010x}) from the logged chunks; {count} values differ",
+                        derived.to_bits()
+                    ),
+                });
+            }
+            Err(why) => report.not_replayable.push((
+                record.batch_seq,
+                format!("its chunks do not convert to world-model actions: {why}"),
+            )),
         }
     }
     report

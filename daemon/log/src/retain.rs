@@ -1,17 +1,23 @@
 //! Retention: an optional bound on what the daemon's finished logs may hold, so a long run does
 //! not fill the disk (after which every record would be lost, see `LoggerStats::lost`).
 //!
-//! Only this logger's finished files (`<prefix>-*.mcap`, recovered ones included) are deleted,
-//! oldest first (by modification time, then name); a `.partial` (live or crashed), a
-//! `.mcap.damaged` input kept by recovery and the newest finished file are never deleted, but
-//! count towards the size bound.
+//! A logger's files are those named by its prefix and the name grammar
+//! (`<prefix>-<UTC stamp>-p<pid>[-n]-<index>…`, see `names::log_file_kind`): its own and its
+//! predecessors' (earlier runs with the same prefix), never those of another daemon sharing the
+//! directory with a prefix that merely begins alike (`weaver-arm3-…` for `weaver`). Only its
+//! finished files (`.mcap`, recovered ones included) are deleted, oldest first (by modification
+//! time, then name; a recovered file carries its partial's time, the crash's); its `.partial`
+//! (live or crashed), `.mcap.damaged` input kept by recovery and the newest finished file are
+//! never deleted, but count towards the size bound.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime};
 
-/// Deletes the oldest finished files of `prefix` in `dir` while the files of `prefix` hold more
-/// than `max_bytes` in all, and every finished file older than `max_age`; never `keep` or the
-/// newest finished file. Returns the deleted files (a file that cannot be deleted is skipped).
+use super::names::log_file_kind;
+
+/// Deletes the oldest finished files of `prefix` in `dir` while the files of `prefix` (by its
+/// name grammar, see the module doc) hold more than `max_bytes` in all, and every finished file
+/// older than `max_age`; never `keep` or the newest finished file. Returns the deleted files (a file that cannot be deleted is skipped).
 pub fn prune(
     dir: &Path,
     prefix: &str,
@@ -25,7 +31,6 @@ pub fn prune(
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Vec::new();
     };
-    let head = format!("{prefix}-");
     let mut total: u64 = 0;
     // (modified, path, bytes) of each finished file.
     let mut finished: Vec<(SystemTime, PathBuf, u64)> = Vec::new();
@@ -33,9 +38,9 @@ pub fn prune(
         let Ok(name) = entry.file_name().into_string() else {
             continue;
         };
-        if !name.starts_with(&head) {
+        let Some(kind) = log_file_kind(&name, prefix) else {
             continue;
-        }
+        };
         let Ok(meta) = entry.metadata() else {
             continue;
         };
@@ -43,7 +48,7 @@ pub fn prune(
             continue;
         }
         total += meta.len();
-        if name.ends_with(".mcap") {
+        if kind.is_finished() {
             let modified = meta.modified().unwrap_or(SystemTime::UNIX_EPOCH);
             finished.push((modified, entry.path(), meta.len()));
         }

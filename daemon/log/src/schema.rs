@@ -91,7 +91,8 @@ pub const DECISION_JSON_SCHEMA: &str = r#"{
     "horizon_frames": {"type": "integer"},
     "stagger_width": {"type": "integer"},
     "schedule": {"type": "string"},
-    "noise_seed": {"type": "integer"},
+    "noise_seed": {"type": "integer", "description": "a u64, mostly above 2^53: readers that parse numbers as doubles (JavaScript, Foxglove) round it, use noise_seed_str"},
+    "noise_seed_str": {"type": "string", "description": "noise_seed in decimal, exact in every reader"},
     "instruction_id": {"type": "integer"},
     "trial_id": {"type": "integer", "description": "trial (episode) of the context frames, 0 = unmarked"},
     "action_alignment": {"type": "string", "description": "action-slot convention: reference | training"},
@@ -233,12 +234,20 @@ struct DecisionJson<'a> {
     stagger_width: u32,
     schedule: &'static str,
     noise_seed: u64,
+    #[serde(serialize_with = "decimal_string")]
+    noise_seed_str: u64,
     instruction_id: u64,
     trial_id: u64,
     action_alignment: &'static str,
     model_id: &'a str,
     setpoint_samples: u32,
     motion: MotionJson,
+}
+
+/// `value` as a JSON string of its decimal digits, written straight into the output (no
+/// allocation per decision).
+fn decimal_string<S: serde::Serializer>(value: &u64, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(value)
 }
 
 /// Lower-case hex of `bytes` into `out` (reused buffer).
@@ -321,6 +330,7 @@ pub fn decision_json(record: &DecisionRecord, hex: &mut String, out: &mut Vec<u8
         stagger_width: record.stagger_width,
         schedule: schedule::name(record.schedule),
         noise_seed: record.noise_seed,
+        noise_seed_str: record.noise_seed,
         instruction_id: record.instruction_id,
         trial_id: record.trial_id,
         action_alignment: super::record::alignment::name(record.action_alignment),

@@ -175,7 +175,7 @@ impl Logger {
         })?;
         // Listed before the first file is opened, so that file is not among them.
         let crashed = if config.recover_on_start {
-            Some(crashed_partials(&config.dir))
+            Some(crashed_partials(&config.dir, &config.file_prefix))
         } else {
             None
         };

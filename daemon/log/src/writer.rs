@@ -15,8 +15,9 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 
 use super::disk::{DiskQuota, LogFileWriter};
+use super::durable;
 use super::lock::{create_locked, unlock};
-use super::names::{rename_noreplace, unique_session};
+use super::names::unique_session;
 use super::record::{DecisionRecord, DECISION_RECORD_VERSION};
 use super::schema::*;
 use super::window::FrameWindow;
@@ -135,15 +136,26 @@ impl FileSink {
         self.file.is_some()
     }
 
-    /// Index the next opened file gets.
+    /// Index of the file opened last (0 before the first).
     pub(crate) fn current_index(&self) -> u32 {
         self.next_index.saturating_sub(1)
     }
 
     /// Opens the next file of the session and writes its metadata, attachments and channels.
+    /// A failed open keeps its index for the next try (a full disk is retried every flush
+    /// interval: indices would run far ahead of the files), unless the name is taken.
     pub(crate) fn open(&mut self) -> Result<(), LogError> {
         let index = self.next_index;
-        self.next_index += 1;
+        let opened = self.open_file(index);
+        let name_taken = matches!(&opened, Err(LogError::Io { source, .. })
+            if source.kind() == std::io::ErrorKind::AlreadyExists);
+        if opened.is_ok() || name_taken {
+            self.next_index = index + 1;
+        }
+        opened
+    }
+
+    fn open_file(&mut self, index: u32) -> Result<(), LogError> {
         let stem = format!("{}-{}-{index:04}", self.config.file_prefix, self.session);
         let final_path = self.config.dir.join(format!("{stem}.mcap"));
         let partial = self.config.dir.join(format!("{stem}.mcap.partial"));
@@ -469,13 +481,23 @@ impl FileSink {
             path: file.partial.clone(),
             source,
         })?;
-        if self.config.sync_data {
-            let _ = file.stat.sync_data();
-        }
-        rename_noreplace(&file.partial, &file.final_path).map_err(|source| LogError::Io {
-            path: file.final_path.clone(),
+        // A `.mcap` must hold its summary whatever `sync_data` says: once per rotation, on the
+        // logger thread (see `durable`).
+        durable::sync_file(&file.stat, &file.partial).map_err(|source| LogError::Io {
+            path: file.partial.clone(),
             source,
         })?;
+        durable::rename_noreplace(&file.partial, &file.final_path).map_err(|source| {
+            LogError::Io {
+                path: file.final_path.clone(),
+                source,
+            }
+        })?;
+        if let Err(e) = durable::sync_dir(&file.final_path) {
+            // The file is finished and named; only a power loss now could undo the rename,
+            // leaving the complete file as a partial for recovery.
+            tracing::warn!(file = %file.final_path.display(), "could not sync the log directory: {e}");
+        }
         self.finished.push(file.final_path);
         Ok(())
     }
@@ -506,5 +528,50 @@ fn stamp_or_now(stamp_ns: u64) -> u64 {
         stamp_ns
     } else {
         super::monotonic_ns()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // A full disk refuses the file at its head, and the logger retries once per flush interval:
+    // each failed try took an index, so an hour on a full disk left the session's files
+    // numbered from 3600 on, and a gap that looked like lost files. An index is taken only by a
+    // file that opened.
+    #[test]
+    fn a_failed_open_does_not_use_up_an_index() {
+        let dir = std::env::temp_dir().join(format!("weaver-index-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut config = LoggerConfig::new(&dir);
+        config.simulate_disk_full_after_bytes = Some(16);
+        let mut sink = FileSink::new(config, LogContext::default());
+        for _ in 0..3 {
+            let err = sink.open().expect_err("the disk is full");
+            assert!(err.is_storage_full(), "{err}");
+        }
+        // The disk has room again.
+        sink.quota = None;
+        for _ in 0..2 {
+            sink.open().unwrap();
+            sink.finish().unwrap();
+        }
+        let names: Vec<String> = sink
+            .finished
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert!(
+            names[0].ends_with("-0000.mcap") && names[1].ends_with("-0001.mcap"),
+            "{names:?}"
+        );
+        // A name someone else took stays taken: the next try moves on.
+        let taken = dir.join(names[1].replace("-0001.mcap", "-0002.mcap.partial"));
+        std::fs::write(&taken, b"").unwrap();
+        assert!(sink.open().is_err());
+        sink.open().unwrap();
+        sink.finish().unwrap();
+        assert!(sink.finished[2].to_string_lossy().ends_with("-0003.mcap"));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

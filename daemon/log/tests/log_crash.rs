@@ -123,6 +123,9 @@ fn killed_writer_loses_at_most_the_last_flush_interval() {
     assert_eq!(at_start[0].1.as_ref().unwrap().messages, report.messages);
     assert!(!partials[0].exists(), "a recovered partial is removed");
     logger.shutdown().unwrap();
-    assert!(recover_partials(&dir).is_empty(), "nothing left to recover");
+    assert!(
+        recover_partials(&dir, "weaver").is_empty(),
+        "nothing left to recover"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -79,7 +79,7 @@ fn a_chunk_damaged_mid_file_loses_only_itself_and_the_input_is_kept() {
     let partial = crash.join("weaver-20261224T000000Z-0000.mcap.partial");
     std::fs::write(&partial, &bytes).unwrap();
 
-    let results = recover_partials(&crash);
+    let results = recover_partials(&crash, "weaver");
     assert_eq!(results.len(), 1);
     let report = results[0].1.as_ref().expect("recovered");
     println!("{report:?}");
@@ -109,7 +109,7 @@ fn a_chunk_damaged_mid_file_loses_only_itself_and_the_input_is_kept() {
         .expect("the damaged input is kept");
     assert!(!partial.exists());
     assert_eq!(std::fs::read(kept).unwrap(), bytes);
-    assert!(recover_partials(&crash).is_empty());
+    assert!(recover_partials(&crash, "weaver").is_empty());
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -127,7 +127,7 @@ fn recovery_stops_at_framing_damage(label: &str, damage: impl FnOnce(&mut Vec<u8
     let partial = crash.join("weaver-20261224T000000Z-0000.mcap.partial");
     std::fs::write(&partial, &bytes).unwrap();
 
-    let results = recover_partials(&crash);
+    let results = recover_partials(&crash, "weaver");
     let report = results[0].1.as_ref().expect("recovered");
     println!("{report:?}");
     assert!(report.stopped_at_damage && report.lost_data(), "{report:?}");
@@ -191,5 +191,32 @@ fn a_lenient_read_of_a_damaged_chunk_returns_no_record_of_it() {
         fill_decision(&mut record, d.batch_seq);
         assert!(weaver_log::bytes_of(&**d) == weaver_log::bytes_of(&*record));
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+// Retention deletes the oldest files first by modification time: a recovered file stamped with
+// the time of its recovery sorted after every file written since the crash, and was kept while
+// newer logs went. It carries its partial's time, the time of the crash.
+#[test]
+fn a_recovered_file_keeps_the_time_of_its_partial() {
+    let dir = temp_dir("log-recover-mtime");
+    let finished = chunked_log(&dir.join("src"));
+    let crash = dir.join("crash");
+    std::fs::create_dir_all(&crash).unwrap();
+    let partial = crash.join("weaver-20261224T000000Z-p7-0000.mcap.partial");
+    std::fs::copy(&finished, &partial).unwrap();
+    let crashed_at = std::time::SystemTime::UNIX_EPOCH + Duration::from_secs(1_766_534_400);
+    std::fs::File::options()
+        .write(true)
+        .open(&partial)
+        .unwrap()
+        .set_modified(crashed_at)
+        .unwrap();
+
+    let results = recover_partials(&crash, "weaver");
+    assert!(results[0].1.is_ok(), "{results:?}");
+    let recovered = crash.join("weaver-20261224T000000Z-p7-0000.recovered.mcap");
+    let modified = std::fs::metadata(&recovered).unwrap().modified().unwrap();
+    assert_eq!(modified, crashed_at);
     let _ = std::fs::remove_dir_all(&dir);
 }

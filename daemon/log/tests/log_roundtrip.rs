@@ -4,6 +4,7 @@
 mod log_common;
 
 use std::collections::BTreeMap;
+use std::process::Command;
 use std::time::Duration;
 
 use log_common::*;
@@ -290,4 +291,62 @@ fn bad_config_is_a_typed_error() {
         Logger::start(config, LogContext::default()),
         Err(weaver_log::LogError::Io { .. })
     ));
+}
+
+/// Reads `/planner/decision` with PyPI `mcap` and a JSON parser that keeps numbers in doubles,
+/// as JavaScript (Foxglove) does: per decision, `noise_seed` as such a reader sees it and the
+/// decimal string beside it.
+const PY_SEEDS: &str = r#"
+import json, sys
+from mcap.reader import make_reader
+out = []
+with open(sys.argv[1], "rb") as f:
+    for _, channel, message in make_reader(f).iter_messages(topics=["/planner/decision"]):
+        value = json.loads(message.data, parse_int=float)
+        out.append({"seed": "%d" % value["noise_seed"], "seed_str": value.get("noise_seed_str")})
+print(json.dumps(out))
+"#;
+
+// A seed is a u64, mostly above 2^53: a JSON reader that parses numbers as doubles (Foxglove,
+// any JavaScript) showed another seed than the one replay uses. The summary carries it as a
+// decimal string too, declared in its JSON Schema, exact in any reader.
+#[test]
+fn the_noise_seed_survives_a_json_reader_with_doubles() {
+    let schema: serde_json::Value = serde_json::from_str(DECISION_JSON_SCHEMA).unwrap();
+    assert_eq!(
+        schema["properties"]["noise_seed_str"]["type"], "string",
+        "declared in the schema"
+    );
+    let dir = temp_dir("log-seed-json");
+    let (report, _) = write_session(LoggerConfig::new(&dir), 8);
+    let out = Command::new(python())
+        .arg("-c")
+        .arg(PY_SEEDS)
+        .arg(&report.files[0])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let seen: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(seen.len(), 8);
+    let mut record = weaver_log::boxed_zeroed::<weaver_log::DecisionRecord>();
+    let mut rounded = 0;
+    for (i, s) in seen.iter().enumerate() {
+        fill_decision(&mut record, i as u64 + 1);
+        let exact = record.noise_seed.to_string();
+        assert_eq!(
+            s["seed_str"].as_str(),
+            Some(exact.as_str()),
+            "decision {}",
+            i + 1
+        );
+        rounded += usize::from(s["seed"].as_str() != Some(exact.as_str()));
+    }
+    // What the string is for: the number itself arrives rounded in such a reader.
+    assert!(rounded > 0, "{seen:?}");
+    python_read(&report.files);
+    let _ = std::fs::remove_dir_all(&dir);
 }

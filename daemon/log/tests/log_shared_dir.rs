@@ -81,3 +81,69 @@ fn a_second_logger_leaves_the_live_file_of_the_first_alone() {
     assert!(recovered.is_empty(), "nothing had crashed: {recovered:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The bytes of a finished log of `n` decisions: what a crashed writer's partial holds and more,
+/// so recovery would take it.
+fn finished_log_bytes(dir: &std::path::Path, n: u64) -> Vec<u8> {
+    let mut config = config(dir);
+    config.recover_on_start = false;
+    let (logger, mut p) = Logger::start(config, LogContext::default()).unwrap();
+    push(&mut p, 1..=n);
+    let files = logger.shutdown().unwrap().files;
+    std::fs::read(&files[0]).unwrap()
+}
+
+// A start-up recovery took every `*.mcap.partial` in the directory, whatever its name: another
+// program's unlocked partial, or a crashed partial of another `--domain`'s daemon (prefix
+// `weaver-arm3`), which that daemon's own recovery then never found. Only partials named by this
+// logger's prefix and name grammar are its to recover.
+#[test]
+fn start_up_recovery_takes_only_partials_of_its_own_prefix() {
+    let dir = temp_dir("log-shared-dir-prefix");
+    let bytes = finished_log_bytes(&dir.join("src"), 3);
+    let logs = dir.join("logs");
+    std::fs::create_dir_all(&logs).unwrap();
+    let foreign = [
+        "x.mcap.partial",
+        "weaver-arm3-20261225T080000Z-p300-0000.mcap.partial",
+        "weaver-.mcap.partial",
+    ]
+    .map(|name| logs.join(name));
+    for path in &foreign {
+        std::fs::write(path, &bytes).unwrap();
+    }
+    let ours = logs.join("weaver-20261225T080000Z-p301-0000.mcap.partial");
+    std::fs::write(&ours, &bytes).unwrap();
+
+    let (mut logger, _p) = Logger::start(config(&logs), LogContext::default()).unwrap();
+    let RecoveryState::Finished(outcomes) = logger.wait_for_recovery() else {
+        panic!("the start-up recovery finishes: {:?}", logger.recovery());
+    };
+    let taken: Vec<_> = outcomes.iter().map(|(p, _)| p.clone()).collect();
+    assert_eq!(taken, [ours], "recovered {taken:?}");
+    assert!(logs
+        .join("weaver-20261225T080000Z-p301-0000.recovered.mcap")
+        .exists());
+    logger.shutdown().unwrap();
+    for path in &foreign {
+        assert_eq!(
+            std::fs::read(path).unwrap(),
+            bytes,
+            "{} was touched",
+            path.display()
+        );
+    }
+
+    // The other daemon's logger recovers its own partial.
+    let mut arm3 = config(&logs);
+    arm3.file_prefix = "weaver-arm3".into();
+    let (mut logger, _p) = Logger::start(arm3, LogContext::default()).unwrap();
+    let RecoveryState::Finished(outcomes) = logger.wait_for_recovery() else {
+        panic!("the start-up recovery finishes: {:?}", logger.recovery());
+    };
+    let taken: Vec<_> = outcomes.iter().map(|(p, _)| p.clone()).collect();
+    assert_eq!(taken, std::slice::from_ref(&foreign[1]));
+    logger.shutdown().unwrap();
+    assert!(foreign[0].exists() && foreign[2].exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

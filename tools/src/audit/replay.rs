@@ -2,25 +2,42 @@
 //!
 //! The read side (inputs by seq, comparison) is [`weaver_log::replay`]; the model side is a
 //! [`DecisionReplayer`] the planner provides (`weaver_decision::replay`). Without the logged
-//! setup or loadable weights it refuses (exit 2); it never reports agreement it did not check.
+//! setup or loadable weights it refuses (exit 2); it never reports agreement it did not check:
+//! decisions the logs know of without a record, or counted lost by the logger, are not
+//! replayable (exit 1), as is a replay of logs with decisions that verified none, and the report
+//! says whether the fed actions were derived from the chunks (with the action adapter) or taken
+//! as logged.
 
 use std::path::Path;
 
-use weaver_decision::replay::{LoggedSetup, ModelReplayer};
+use weaver_decision::replay::{load_adapter, LoggedSetup, ModelReplayer};
 use weaver_log::read::LogFile;
-use weaver_log::replay::{replay_logs, DecisionReplayer, InputIndex, ReplayReport};
+use weaver_log::replay::{
+    replay_decisions, DecisionReplayer, InputIndex, LoggerLosses, ReplayReport,
+};
 
 use super::AuditError;
 
 /// The planner's replayer (`weaver_decision::replay::ModelReplayer`) for the weights at `model`,
-/// set up from the model config, norm stats and threshold the logs carry.
+/// set up from the model config, norm stats and threshold the logs carry. With the action
+/// adapter's weights (`adapter`, else the file the logs name if it is on this machine) it also
+/// derives every decision's fed actions from its chunks and compares them; an `adapter` that
+/// does not load makes replay unavailable.
 pub fn planner_replayer(
     model: &Path,
+    adapter: Option<&Path>,
     files: &[LogFile],
 ) -> Result<Box<dyn DecisionReplayer>, AuditError> {
     let setup = LoggedSetup::from_logs(files).map_err(AuditError::ReplayUnavailable)?;
-    let replayer = ModelReplayer::new(&setup, model)
+    let mut replayer = ModelReplayer::new(&setup, model)
         .map_err(|e| AuditError::ReplayUnavailable(format!("{}: {e}", model.display())))?;
+    let logged = setup.adapter_weights.as_deref().filter(|p| p.is_file());
+    if let Some(weights) = adapter.or(logged) {
+        let adapter = load_adapter(weights, &setup.norm_stats_json).map_err(|e| {
+            AuditError::ReplayUnavailable(format!("action adapter {}: {e}", weights.display()))
+        })?;
+        replayer = replayer.with_adapter(adapter);
+    }
     Ok(Box::new(replayer))
 }
 
@@ -52,6 +69,7 @@ pub fn replay_files(
     let files = super::expand(paths)?;
     let mut progress = crate::progress::Progress::new("weaver-audit", "files", files.len() as u64);
     let mut out = FilesReplay::default();
+    let mut losses = LoggerLosses::default();
     let mut current: Option<(Option<String>, Box<dyn DecisionReplayer>)> = None;
     for path in &files {
         let name = path
@@ -64,6 +82,7 @@ pub fn replay_files(
                 source,
             })?;
         let logs = std::slice::from_ref(&file);
+        losses.add(&file);
         let (ready, missing) = check_inputs(logs);
         out.ready += ready;
         out.missing.extend(missing);
@@ -78,16 +97,11 @@ pub fn replay_files(
                 }
             },
         };
-        let part = replay_logs(logs, replayer.as_mut());
-        let report = &mut out.report;
-        report.checked += part.checked;
-        report.skipped += part.skipped;
-        report.relabelled += part.relabelled;
-        report.not_replayable.extend(part.not_replayable);
-        report.mismatches.extend(part.mismatches);
+        out.report.absorb(replay_decisions(logs, replayer.as_mut()));
         progress.step(&name);
     }
     progress.finish();
+    out.report.unrecorded.extend(losses.unrecorded());
     Ok(out)
 }
 
@@ -110,13 +124,20 @@ pub fn check_inputs(files: &[LogFile]) -> (u64, Vec<(u64, String)>) {
 
 /// Human-readable replay report.
 pub fn render(report: &ReplayReport) -> String {
+    let unrecorded: u64 = report.unrecorded.iter().map(|u| u.decisions).sum();
     let mut out = format!(
         "replayed {} decisions, skipped {} without model output, {} not replayable, {} mismatches\n",
         report.checked,
         report.skipped,
-        report.not_replayable.len(),
+        report.not_replayable.len() as u64 + unrecorded,
         report.mismatches.len()
     );
+    if report.nothing_verified() {
+        out.push_str(&format!(
+            "NOTHING VERIFIED: the logs hold {} decisions and none of them was replayed\n",
+            report.logged
+        ));
+    }
     if report.relabelled > 0 {
         out.push_str(&format!(
             "{} relabelled: the model's choice replayed, a hold went out instead (fallback_unplannable or fallback_compute_fault)\n",
@@ -126,8 +147,26 @@ pub fn render(report: &ReplayReport) -> String {
     out.push_str(
         "checked per decision: every advantage bit for bit, the model's reason and candidate; the candidate count is the record's\n",
     );
+    if report.actions_checked > 0 {
+        out.push_str(&format!(
+            "fed world-model actions derived from the logged chunks (action adapter) and compared bit for bit: {} decisions\n",
+            report.actions_checked
+        ));
+    }
+    if report.actions_unchecked > 0 {
+        out.push_str(&format!(
+            "fed world-model actions taken as logged, not checked against the chunks: {} decisions (no action adapter: pass --adapter WEIGHTS)\n",
+            report.actions_unchecked
+        ));
+    }
     for (seq, why) in &report.not_replayable {
         out.push_str(&format!("not replayable: batch {seq}: {why}\n"));
+    }
+    for u in &report.unrecorded {
+        out.push_str(&format!(
+            "not replayable: {} decisions of {} have no record: {}\n",
+            u.decisions, u.source, u.why
+        ));
     }
     for m in &report.mismatches {
         out.push_str(&format!(

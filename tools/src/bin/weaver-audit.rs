@@ -1,7 +1,8 @@
 //! weaver-audit: offline audit of the planner daemon's MCAP decision logs.
 //!
-//! Exit codes: 0 success (replay: every decision agreed), 1 replay mismatch or an unreplayable
-//! decision, 2 unreadable input, bad usage or replay unavailable.
+//! Exit codes: 0 success (replay: every decision agreed), 1 replay mismatch, an unreplayable or
+//! unrecorded decision, or nothing replayed from logs that hold decisions, 2 unreadable input,
+//! bad usage or replay unavailable.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -82,13 +83,21 @@ enum Command {
         #[arg(required = true)]
         files: Vec<PathBuf>,
     },
-    /// Re-run the model on each decision's logged inputs and seed; exit 1 on any mismatch.
+    /// Re-run the model on each decision's logged inputs and seed; exit 1 on any mismatch, on
+    /// a decision that cannot be replayed (its inputs or its record missing, or counted lost by
+    /// the logger), or when the logs hold decisions and none was replayed.
     Replay {
         #[arg(required = true)]
         files: Vec<PathBuf>,
         /// Model weights (safetensors) the decisions were made with.
         #[arg(long)]
         model: PathBuf,
+        /// Action adapter weights the daemon ran with (`[adapter] weights`): each decision's
+        /// fed world-model actions are derived from its logged chunks and compared. Default: the
+        /// file the log names, if it is on this machine; without one they are taken as logged
+        /// (and the report says so).
+        #[arg(long)]
+        adapter: Option<PathBuf>,
     },
     /// Rewrite the readable part of an unfinished (crashed) file as a finished, indexed file.
     Recover {
@@ -214,9 +223,17 @@ fn run(cli: Cli) -> Result<ExitCode, AuditError> {
                 return Ok(ExitCode::from(1));
             }
         }
-        Command::Replay { files, model } => {
+        Command::Replay {
+            files,
+            model,
+            adapter,
+        } => {
             let replayed = audit::replay::replay_files(&files, options(false, true), |file| {
-                audit::replay::planner_replayer(&model, std::slice::from_ref(file))
+                audit::replay::planner_replayer(
+                    &model,
+                    adapter.as_deref(),
+                    std::slice::from_ref(file),
+                )
             })?;
             eprintln!(
                 "{} decisions have all their inputs in their file, {} do not",
