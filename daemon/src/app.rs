@@ -428,6 +428,18 @@ fn apply_realtime(config: &DaemonConfig) {
     }
 }
 
+/// The decision log's file prefix of a domain: `weaver` for the default domain (the names every
+/// earlier release wrote, so an upgraded daemon still prunes and recovers them), `weaver-<domain>`
+/// for any other. Daemons of several domains share one log directory (`/var/log/weaver` under the
+/// unit), and retention and crash recovery take only their own prefix's files.
+pub fn log_file_prefix(domain: &str) -> String {
+    if domain == shm_types::services::DEFAULT_DOMAIN {
+        "weaver".to_string()
+    } else {
+        format!("weaver-{domain}")
+    }
+}
+
 /// Starts the threads and serves until SIGINT/SIGTERM (or `stop`).
 pub fn run(
     loaded: Loaded,
@@ -497,6 +509,7 @@ pub fn run(
         Some(dir) => {
             tracing::info!("decisions logged to {}", dir.display());
             let mut lc = LoggerConfig::new(dir.clone());
+            lc.file_prefix = log_file_prefix(&config.ipc.domain);
             lc.log_frames = config.log.log_latents;
             // Every frame a decision not yet logged can still name (its own frame may lag the
             // newest by as much as the ring holds): each rotated file repeats them.
