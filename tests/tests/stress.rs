@@ -65,8 +65,14 @@ fn u(v: &serde_json::Value, key: &str) -> u64 {
 /// The contract every scenario row must meet.
 fn assert_row_holds(r: &serde_json::Value, table: &str) {
     let name = r["scenario"].as_str().unwrap_or("?");
+    assert!(u(r, "batches") > 0, "{name}: no batch sent\n{table}");
     assert!(u(r, "decisions") > 0, "{name}: no decision at all\n{table}");
     assert_eq!(u(r, "late"), 0, "{name}: late decisions\n{table}");
+    assert_eq!(
+        u(r, "unexpected"),
+        0,
+        "{name}: duplicate or unexpected decisions\n{table}"
+    );
     assert_eq!(
         u(r, "lost"),
         0,
@@ -121,11 +127,20 @@ fn a_short_stress_run_keeps_every_deadline_and_loses_nothing_from_the_log() {
         u(slow, "log_dropped") > 0,
         "slow-log-disk dropped nothing:\n{text}"
     );
-    // Malformed batches get the typed fallback, the others are served.
+    // Malformed batches of every kind of damage get the typed fallback, the others are served.
     let bad = row(&summary, "malformed");
+    let invalid = bad["fallbacks"]["fallback_invalid_input"].as_u64();
+    assert!(invalid >= Some(3), "{bad}");
+    assert_eq!(invalid, Some(u(bad, "malformed")), "{bad}");
+    for kind in ["nan_chunk", "candidate_count", "bad_magic"] {
+        assert!(
+            bad["malformed_kinds"][kind].as_u64() >= Some(1),
+            "no {kind} batch: {bad}"
+        );
+    }
     assert!(
-        bad["fallbacks"]["fallback_invalid_input"].as_u64() >= Some(1),
-        "{bad}"
+        u(bad, "decisions") > invalid.unwrap_or(0),
+        "none served: {bad}"
     );
     // Deadlines below the compute: everything answered in time, by fallbacks.
     let tight = row(&summary, "tight-deadlines");

@@ -67,7 +67,8 @@ fn main() -> ExitCode {
 
 fn run_reach(cli: &Cli) -> Result<ExitCode, String> {
     if !cli.reach.pool.is_empty() {
-        let pooled = tools::reach::outcomes::pool(&cli.reach.pool).map_err(|e| e.to_string())?;
+        let pooled = tools::reach::outcomes::pool_with(&cli.reach.pool, cli.reach.pool_unchecked)
+            .map_err(|e| e.to_string())?;
         println!(
             "{}",
             tools::reach::outcomes::render(&pooled, cli.reach.pool.len())
@@ -202,6 +203,9 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             if !DecisionReason::from_u32(d.reason).is_some_and(|r| r.is_model_choice()) {
                 fallbacks += 1;
             }
+            // By the daemon's own stamp: this loop polls, so its receipt would add up to a poll
+            // period. weaver-sim judges each decision at its arrival (it waits on the daemon's
+            // notification) and exits 1 on a late one, which fails the demo below.
             if d.published_ns > d.deadline_ns {
                 late += 1;
             }
@@ -217,7 +221,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                 .and_then(|s| DaemonState::from_u32(s.state))
                 .map_or("?".to_string(), |s| format!("{s:?}"));
             print!(
-                "\r t {t:5.1} s | decisions {n:4} ({:4.2}/s) | last {last_latency:6.1} ms | p99 {:6.1} ms | fallbacks {fallbacks} | late {late} | daemon {state}   ",
+                "\r t {t:5.1} s | decisions {n:4} ({:4.2}/s) | last {last_latency:6.1} ms | p99 {:6.1} ms | fallbacks {fallbacks} | late (by stamp) {late} | daemon {state}   ",
                 n as f64 / t.max(1e-3),
                 percentile(&sorted, 99.0),
             );

@@ -3,10 +3,12 @@
 //! Short run (part of the test suite): `weaver-stress --scenario all --seconds 3 --candidates 2`.
 //! Long run (weaverd and weaver-sim are found next to this program, so build all three):
 //! `cargo build --release -p daemon -p tools --bins && target/release/weaver-stress --scenario all --seconds 120`.
+//!
+//! Exit status: 0 every scenario passed; 1 one failed (its problems are listed under the table);
+//! 2 an option out of range, or a program not found.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Duration;
 
 use clap::{Parser, Subcommand};
 use tools::stress::{run_scenario, table, Scenario, StressConfig};
@@ -24,7 +26,7 @@ struct Cli {
     /// client-restart, daemon-restart, malformed.
     #[arg(long, default_value = "all")]
     scenario: String,
-    /// Simulator run time per scenario [s].
+    /// Simulator run time per scenario [s] (> 0, at most 1e6).
     #[arg(long, default_value_t = 20.0)]
     seconds: f64,
     /// Output directory (one folder per scenario: config, process output, MCAP files;
@@ -52,7 +54,7 @@ struct Cli {
     /// weaver-sim program (default: next to this one).
     #[arg(long)]
     sim: Option<PathBuf>,
-    /// Longest wait for a daemon to load and warm up [s].
+    /// Longest wait for a daemon to load and warm up [s] (> 0, at most a day; below 1 s: 1 s).
     #[arg(long, default_value_t = 120.0)]
     startup_timeout_s: f64,
 }
@@ -102,10 +104,19 @@ fn main() -> ExitCode {
             }
         }
     };
-    if !(cli.seconds.is_finite() && cli.seconds > 0.0) || cli.candidates == 0 {
-        eprintln!("weaver-stress: --seconds must be > 0 and --candidates ≥ 1");
-        return ExitCode::from(2);
-    }
+    let startup_timeout = match tools::stress::check_options(
+        cli.seconds,
+        cli.candidates,
+        cli.deadline_ms,
+        cli.margin_ms,
+        cli.startup_timeout_s,
+    ) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("weaver-stress: {e}");
+            return ExitCode::from(2);
+        }
+    };
     let setup = || -> Result<StressConfig, String> {
         let exe = std::env::current_exe().map_err(|e| e.to_string())?;
         Ok(StressConfig {
@@ -129,7 +140,7 @@ fn main() -> ExitCode {
             deadline_ms: cli.deadline_ms,
             margin_ms: cli.margin_ms,
             threads: cli.threads,
-            startup_timeout: Duration::from_secs_f64(cli.startup_timeout_s.max(1.0)),
+            startup_timeout,
         })
     };
     let cfg = match setup() {

@@ -26,6 +26,8 @@ use shm_types::{
     CandidateBatch, DecisionReason, LatentFrame, PlanDecision, RobotState, TaskEmbedding,
 };
 
+use crate::sim::stats::DecisionTiming;
+
 use super::episode::{Episode, ReachWorld, CANDIDATES, MAX_DECISIONS};
 use super::policy::CHUNK_STEPS;
 use super::render::{FEATURES, FRAME_LATENTS, PATCHES};
@@ -54,7 +56,8 @@ pub struct DaemonStats {
     pub decisions: u64,
     /// Decisions that were not the model's choice (fallbacks of any kind).
     pub fallbacks: u64,
-    /// Decisions published after their deadline.
+    /// Decisions received after their deadline (judged at this client's receipt, as
+    /// [`crate::sim::stats::DecisionTiming::late`]).
     pub late: u64,
     /// published − received per decision [ms].
     pub latency_ms: Vec<f64>,
@@ -108,8 +111,8 @@ pub fn fill_frame(
     f.latents[..FRAME_LATENTS].copy_from_slice(latents);
 }
 
-/// Fills `r` with the arm holding at the episode's state with velocities `dq` (the last executed
-/// sample's), so the daemon plans the next trajectory from there at rest.
+/// Fills `r` with the arm holding at the episode's state with measured velocities `dq`, so the
+/// daemon plans the next trajectory from there at rest (the world reports zero: it holds).
 pub fn fill_robot_state(
     r: &mut RobotState,
     ep: &Episode,
@@ -232,15 +235,10 @@ impl Link {
         Ok(())
     }
 
-    /// Publishes the arm's measured state: holding at `(q, g)` with velocities `dq` after the
-    /// executed part of the last trajectory, stamped no earlier than `active_from_ns` (one period
-    /// after its activation), so the daemon plans the next trajectory from here at rest.
-    fn publish_robot_state(
-        &mut self,
-        ep: &Episode,
-        dq_rad_s: &[f64; ARM_JOINTS],
-        active_from_ns: u64,
-    ) -> Result<(), String> {
+    /// Publishes the arm's measured state: holding at `(q, g)` after the executed part of the
+    /// last trajectory, stamped no earlier than `active_from_ns` (one period after its
+    /// activation), so the daemon plans the next trajectory from here at rest.
+    fn publish_robot_state(&mut self, ep: &Episode, active_from_ns: u64) -> Result<(), String> {
         let mut now = monotonic_ns();
         while now < active_from_ns {
             // At most the daemon's activation lead (a few ms, at most 50 ms).
@@ -249,7 +247,9 @@ impl Link {
         }
         self.robot_seq += 1;
         let mut r = RobotState::boxed_zeroed();
-        fill_robot_state(&mut r, ep, dq_rad_s, self.robot_seq, now);
+        // Zero velocity: the report says the arm holds (`NoTrajectory`), and a holding arm is at
+        // rest; the last executed sample's velocity would describe a motion that has stopped.
+        fill_robot_state(&mut r, ep, &[0.0; ARM_JOINTS], self.robot_seq, now);
         self.robot
             .send_copy(*r)
             .map_err(|e| format!("robot state send: {e:?}"))?;
@@ -294,6 +294,7 @@ impl Link {
         let give_up = Instant::now() + self.deadline + Duration::from_secs(10);
         loop {
             while let Ok(Some(d)) = self.decisions.receive() {
+                let arrived_ns = monotonic_ns();
                 if d.batch_seq != self.batch_seq {
                     continue;
                 }
@@ -302,12 +303,11 @@ impl Link {
                 if !DecisionReason::from_u32(d.reason).is_some_and(|r| r.is_model_choice()) {
                     stats.fallbacks += 1;
                 }
-                if d.published_ns > d.deadline_ns {
+                let timing = DecisionTiming::of(&d, arrived_ns);
+                if timing.late() {
                     stats.late += 1;
                 }
-                stats
-                    .latency_ms
-                    .push(d.published_ns.saturating_sub(d.received_ns) as f64 / 1e6);
+                stats.latency_ms.push(timing.latency_ms);
                 let mut copy = PlanDecision::boxed_zeroed();
                 *copy = *d;
                 return Ok(copy);
@@ -315,6 +315,7 @@ impl Link {
             if Instant::now() > give_up {
                 return Err(format!("no decision for batch {}", self.batch_seq));
             }
+            // Woken by the daemon's notification: the arrival stamp is the receipt, not a poll.
             let _ = self
                 .decisions_ev
                 .timed_wait(|_| {}, Duration::from_millis(50));
@@ -341,7 +342,7 @@ pub fn run_planned(
     // the earlier trial's motion and measured state), the state then sets the start.
     ep.render(world, &mut latents);
     link.publish_frame(&ep, trial_id, &latents)?;
-    link.publish_robot_state(&ep, &[0.0; ARM_JOINTS], 0)?;
+    link.publish_robot_state(&ep, 0)?;
     while !ep.done() {
         let seq = batch_seq(seed, ep.decisions).ok_or_else(|| format!("seed {seed}: too large"))?;
         ep.candidates(MAX_CHUNK_STEPS, &mut chunks);
@@ -349,7 +350,7 @@ pub fn run_planned(
         let c = (d.chosen_index as usize).min(CANDIDATES - 1);
         stats.chosen[c] += 1;
         let mut publish_error = None;
-        let (trace, executed) = execute_decision(
+        let (trace, _executed) = execute_decision(
             world,
             &mut ep,
             &chunks,
@@ -366,11 +367,35 @@ pub fn run_planned(
         if let Some(e) = publish_error {
             return Err(e);
         }
-        let last = trace.steps.max(1) - 1;
         // A report one period after the activation reflects the command at it.
         let active_from = d.trajectory.activation_ns + d.trajectory.period_ns;
-        link.publish_robot_state(&ep, &executed.dq_rad_s[last], active_from)?;
+        link.publish_robot_state(&ep, active_from)?;
         traces.push(trace);
     }
     Ok((ep, traces))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // The report after an executed chunk says the arm holds (`NoTrajectory`): a holding arm is
+    // at rest, whatever velocity the chunk's last sample had.
+    #[test]
+    fn the_world_reports_a_holding_arm_at_rest() {
+        let domain = format!("reach_hold_{}", std::process::id());
+        let mut link = Link::open(&domain, &[0.0; 32], Duration::from_secs(1)).unwrap();
+        let ipc = WeaverIpc::new(&domain).unwrap();
+        let node = ipc.node::<Svc>("reach-hold-test").unwrap();
+        let states = ipc
+            .subscriber::<Svc, RobotState>(&node, Stream::RobotState)
+            .unwrap();
+        let mut ep = Episode::new(1000);
+        ep.q_rad[1] += 0.25;
+        link.publish_robot_state(&ep, 0).unwrap();
+        let r = states.receive().unwrap().expect("the state just published");
+        assert_eq!(r.plugin_status, adapters::PluginStatus::NoTrajectory as u32);
+        assert_eq!(r.q, ep.q_rad);
+        assert_eq!(r.dq, [0.0; ARM_JOINTS]);
+    }
 }

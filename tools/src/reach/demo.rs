@@ -14,7 +14,9 @@ use weaver_log::read::ReadOptions;
 
 use super::closed_loop::{batch_seq, run_planned, DaemonStats, Link};
 use super::episode::{run_local, Episode, ReachWorld, MAX_DECISIONS};
-use super::outcomes::{file_sha256, RunSettings};
+use super::outcomes::{
+    file_sha256, paired_difference, rate_with_interval, standard_error_text, RunCheck, RunSettings,
+};
 use super::robot::{DecisionTrace, LocalSetpoints, TrackingStats};
 use crate::harness::Proc;
 use crate::sim::stats::percentile;
@@ -71,6 +73,10 @@ pub struct ReachArgs {
     /// settings (alignment, arm clock, deadline, model, adapter, weaverd build) are refused.
     #[arg(long, num_args = 1..)]
     pub pool: Vec<PathBuf>,
+    /// With --pool: also take lines that do not record whether their run passed its checks
+    /// (files written before `run_valid` existed); a run recorded as failed is refused anyway.
+    #[arg(long, requires = "pool")]
+    pub pool_unchecked: bool,
 }
 
 impl ReachArgs {
@@ -149,6 +155,10 @@ pub struct EpisodeRecord {
     pub trace: Vec<DecisionTrace>,
     /// The run's settings (the same in every line of a run; `--pool` refuses to mix them).
     pub settings: RunSettings,
+    /// Whether the run passed its check ([`RunCheck::verdict`], the demo's exit status), and
+    /// what decided it (the same in every line of a run; `--pool` refuses a failed run's).
+    pub run_valid: bool,
+    pub run_check: RunCheck,
 }
 
 impl EpisodeRecord {
@@ -158,6 +168,7 @@ impl EpisodeRecord {
         ep: &Episode,
         trace: Vec<DecisionTrace>,
         settings: &RunSettings,
+        check: &RunCheck,
     ) -> Self {
         Self {
             policy,
@@ -169,6 +180,8 @@ impl EpisodeRecord {
             chosen: trace.iter().map(|t| t.chosen).collect(),
             trace,
             settings: settings.clone(),
+            run_valid: check.verdict().is_ok(),
+            run_check: *check,
         }
     }
 }
@@ -207,25 +220,6 @@ pub fn logged_git_sha(log_dir: &Path) -> Option<String> {
         _ => Ok(()),
     });
     sha
-}
-
-/// Success rate with its normal-approximation 95 % half-width.
-pub fn rate_with_interval(hits: usize, n: usize) -> (f64, f64) {
-    let p = hits as f64 / n.max(1) as f64;
-    (p, 1.96 * (p * (1.0 - p) / n.max(1) as f64).sqrt())
-}
-
-/// Paired difference (planned − base) over the same seeds and its standard error.
-pub fn paired_difference(planned: &[bool], base: &[bool]) -> (f64, f64) {
-    let d: Vec<f64> = planned
-        .iter()
-        .zip(base)
-        .map(|(a, b)| *a as u8 as f64 - *b as u8 as f64)
-        .collect();
-    let n = d.len().max(1) as f64;
-    let mean = d.iter().sum::<f64>() / n;
-    let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (mean, (var / n).sqrt())
 }
 
 /// The daemon configuration of a run (TOML), logging into `log_dir`.
@@ -316,6 +310,15 @@ pub struct ReachReport {
 /// Runs the demo; prints progress and the result table to stdout.
 pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
     std::fs::create_dir_all(&demo.out).map_err(|e| format!("{}: {e}", demo.out.display()))?;
+    // An earlier run's outcomes must not stay beside this run's log, to be pooled as if they
+    // were this run's, when this run fails before writing its own.
+    let outcomes = demo.out.join("outcomes.jsonl");
+    match std::fs::remove_file(&outcomes) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(format!("{}: {e}", outcomes.display()))
+        }
+        _ => {}
+    }
     let log_dir = demo.out.join("mcap");
     crate::fresh_log_dir(&log_dir)?;
     let config_path = demo.out.join("weaverd-reach.toml");
@@ -416,11 +419,7 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
     daemon.signal(libc::SIGTERM);
     let daemon_exit = daemon.wait_timeout(Duration::from_secs(60));
     let settings = demo.settings(&log_dir)?;
-    let planned: Vec<EpisodeRecord> = planned
-        .into_iter()
-        .map(|(trial_id, ep, trace)| EpisodeRecord::of("planned", trial_id, &ep, trace, &settings))
-        .collect();
-    let mut base = Vec::with_capacity(demo.episodes);
+    let mut base_runs = Vec::with_capacity(demo.episodes);
     let mut base_tracking = TrackingStats::default();
     for e in 0..demo.episodes {
         let seed = demo.seed + e as u64;
@@ -431,10 +430,26 @@ pub fn run(demo: &ReachDemo) -> Result<ReachReport, String> {
             &mut base_tracking,
             |_, _| 0,
         )?;
-        base.push(EpisodeRecord::of("base", 0, &ep, trace, &settings));
+        base_runs.push((ep, trace));
     }
-    let mut file =
-        std::fs::File::create(demo.out.join("outcomes.jsonl")).map_err(|e| e.to_string())?;
+    // Every line says whether the run it belongs to is valid, decided before it is written.
+    let check = RunCheck {
+        daemon_exit,
+        fallbacks: stats.fallbacks,
+        late: stats.late,
+        base_unplannable: arm.unplannable(),
+    };
+    let planned: Vec<EpisodeRecord> = planned
+        .into_iter()
+        .map(|(trial_id, ep, trace)| {
+            EpisodeRecord::of("planned", trial_id, &ep, trace, &settings, &check)
+        })
+        .collect();
+    let base: Vec<EpisodeRecord> = base_runs
+        .into_iter()
+        .map(|(ep, trace)| EpisodeRecord::of("base", 0, &ep, trace, &settings, &check))
+        .collect();
+    let mut file = std::fs::File::create(&outcomes).map_err(|e| e.to_string())?;
     for r in planned.iter().chain(&base) {
         writeln!(file, "{}", serde_json::to_string(r).unwrap_or_default())
             .map_err(|e| e.to_string())?;
@@ -457,18 +472,17 @@ impl ReachReport {
     /// decision was a fallback or late, and no base decision became a hold. Otherwise what
     /// went wrong.
     pub fn check(&self) -> Result<(), String> {
-        let d = &self.daemon;
-        if self.daemon_exit == Some(0)
-            && d.fallbacks == 0
-            && d.late == 0
-            && self.base_unplannable == 0
-        {
-            return Ok(());
+        self.run_check().verdict()
+    }
+
+    /// The counters [`Self::check`] decides by.
+    pub fn run_check(&self) -> RunCheck {
+        RunCheck {
+            daemon_exit: self.daemon_exit,
+            fallbacks: self.daemon.fallbacks,
+            late: self.daemon.late,
+            base_unplannable: self.base_unplannable,
         }
-        Err(format!(
-            "weaverd exit {:?}, fallbacks {}, late {}, base unplannable {}",
-            self.daemon_exit, d.fallbacks, d.late, self.base_unplannable
-        ))
     }
 }
 
@@ -496,7 +510,7 @@ pub fn render(demo: &ReachDemo, r: &ReachReport) -> String {
          |---|---|---|\n\
          | base policy (candidate 0) | {}/{n} | {:.1} % (±{:.1}) |\n\
          | weaverd planning over iceoryx2 | {}/{n} | {:.1} % (±{:.1}) |\n\
-         difference planned − base (paired): {:+.1} points, standard error {:.1} points, {:.2} SE\n\
+         difference planned − base (paired): {:+.1} points, {}\n\
          decisions: {} ({:.1}/s in lockstep), fallbacks {}, late {}, chosen index 0:{} 1:{} 2:{} 3:{}; \
          base policy: {} decisions, unplannable (held) {}\n\
          decision latency (received → published): p50 {:.1} ms, p90 {:.1} ms, p99 {:.1} ms, max {:.1} ms\n\
@@ -513,8 +527,7 @@ pub fn render(demo: &ReachDemo, r: &ReachReport) -> String {
         100.0 * pp,
         100.0 * pi,
         100.0 * diff,
-        100.0 * se,
-        if se > 0.0 { diff / se } else { 0.0 },
+        standard_error_text(diff, se, 1),
         d.decisions,
         d.decisions as f64 / r.planned_wall_s.max(1e-9),
         d.fallbacks,

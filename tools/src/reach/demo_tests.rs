@@ -18,6 +18,14 @@ fn report(daemon_exit: Option<i32>, fallbacks: u64, base_unplannable: u64) -> Re
     }
 }
 
+/// The check of a run that passed.
+fn passed() -> RunCheck {
+    RunCheck {
+        daemon_exit: Some(0),
+        ..RunCheck::default()
+    }
+}
+
 fn args(episodes: usize, time_scale: u64) -> ReachArgs {
     ReachArgs {
         episodes,
@@ -27,6 +35,7 @@ fn args(episodes: usize, time_scale: u64) -> ReachArgs {
         threads: 1,
         time_scale,
         pool: Vec::new(),
+        pool_unchecked: false,
     }
 }
 
@@ -80,7 +89,7 @@ fn outcome_lines_carry_the_settings_and_runs_of_other_settings_do_not_pool() {
     for (name, s) in [("t.jsonl", &training), ("r.jsonl", &reference)] {
         let lines: String = ["planned", "base"]
             .map(|p| {
-                let r = EpisodeRecord::of(p, 1, &ep, Vec::new(), s);
+                let r = EpisodeRecord::of(p, 1, &ep, Vec::new(), s, &passed());
                 serde_json::to_string(&r).unwrap() + "\n"
             })
             .concat();
@@ -115,4 +124,88 @@ fn a_base_policy_hold_fails_the_demo_like_a_planned_fallback() {
     let base = report(Some(0), 0, 1).check().unwrap_err();
     assert!(base.contains("base unplannable 1"), "{base}");
     assert!(report(Some(1), 0, 0).check().is_err());
+}
+
+/// Each line records whether its run passed the check and by which counters, so a failed
+/// run's outcomes cannot be pooled as a comparison.
+#[test]
+fn outcome_lines_record_whether_their_run_passed_its_check() {
+    let dir = std::env::temp_dir().join(format!("reach-valid-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let demo = args(1, 4).demo("weaverd".into(), dir.clone()).unwrap();
+    let settings = demo.settings(&dir.join("no-log")).unwrap();
+    let ep = Episode::new(1000);
+    let mut failed = report(Some(0), 1, 0).run_check();
+    failed.late = 2;
+    let line = |p, check: &RunCheck| {
+        serde_json::to_string(&EpisodeRecord::of(p, 1, &ep, Vec::new(), &settings, check)).unwrap()
+            + "\n"
+    };
+    let text = line("planned", &failed) + &line("base", &failed);
+    assert!(text.contains("\"run_valid\":false"), "{text}");
+    assert!(text.contains("\"fallbacks\":1,\"late\":2"), "{text}");
+    let path = dir.join("failed.jsonl");
+    std::fs::write(&path, text).unwrap();
+    let err = super::super::outcomes::pool(&[&path])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("failed.jsonl:1") && err.contains("fallbacks 1, late 2"),
+        "{err}"
+    );
+    let ok = line("planned", &passed()) + &line("base", &passed());
+    assert!(ok.contains("\"run_valid\":true"), "{ok}");
+    std::fs::write(&path, ok).unwrap();
+    assert_eq!(super::super::outcomes::pool(&[&path]).unwrap().episodes, 1);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A run that fails before writing its outcomes leaves none behind: an earlier run's file in
+/// the same folder would be taken (and pooled) for this one's.
+#[test]
+fn a_failed_run_leaves_no_earlier_outcomes_in_its_folder() {
+    let dir = std::env::temp_dir().join(format!("reach-stale-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let stale = dir.join("outcomes.jsonl");
+    std::fs::write(
+        &stale,
+        "{\"policy\":\"base\",\"seed\":1,\"reached\":true}\n",
+    )
+    .unwrap();
+    let mut demo = args(1, 4).demo("weaverd".into(), dir.clone()).unwrap();
+    // Fails at loading the world, before any daemon starts.
+    demo.reach_dir = dir.join("no-such-world");
+    assert!(run(&demo).is_err());
+    assert!(
+        !stale.exists(),
+        "the earlier run's outcomes are still there"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// One episode has no spread to estimate a standard error from: "n/a", not "0.00 SE".
+#[test]
+fn a_one_episode_run_prints_no_standard_error() {
+    let demo = args(1, 4).demo("weaverd".into(), "out".into()).unwrap();
+    let settings = RunSettings {
+        alignment: "training".into(),
+        time_scale: 4,
+        deadline_s: 60.0,
+        model_sha256: String::new(),
+        adapter_sha256: String::new(),
+        weaverd_git_sha: "unknown".into(),
+    };
+    let ep = Episode::new(1000);
+    let record = |p| EpisodeRecord::of(p, 1, &ep, Vec::new(), &settings, &passed());
+    let mut r = report(Some(0), 0, 0);
+    r.planned = vec![record("planned")];
+    r.base = vec![record("base")];
+    let text = render(&demo, &r);
+    assert!(text.contains("+0.0 points, standard error n/a\n"), "{text}");
+    assert!(!text.contains(" SE"), "{text}");
+    assert_eq!(
+        paired_difference(&[true, true], &[false, false]),
+        (1.0, None)
+    );
 }

@@ -8,8 +8,6 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::demo::{paired_difference, rate_with_interval};
-
 /// What a run's outcomes depend on besides the seeds, written into every line of its
 /// `outcomes.jsonl` (`"settings"`): runs that differ in any of them compare different planners
 /// (or arms) and do not pool.
@@ -64,6 +62,80 @@ impl RunSettings {
     }
 }
 
+/// What decides whether a run is a valid comparison ([`Self::verdict`]), written into every
+/// line of its `outcomes.jsonl` (`"run_check"`, beside its `"run_valid"`): `--pool` refuses
+/// the lines of a failed run, whose outcomes are no longer both policies' own.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+pub struct RunCheck {
+    /// weaverd's exit status (`None`: it did not exit in time).
+    pub daemon_exit: Option<i32>,
+    /// Planned decisions that were fallbacks, or received after their deadline.
+    pub fallbacks: u64,
+    pub late: u64,
+    /// Base decisions whose trajectory could not be planned, executed as a hold.
+    pub base_unplannable: u64,
+}
+
+impl RunCheck {
+    /// `Ok` if the run compares the two policies: the daemon exited cleanly and neither side
+    /// executed anything but its policy's choice, on time. Otherwise what went wrong.
+    pub fn verdict(&self) -> Result<(), String> {
+        if self.daemon_exit == Some(0)
+            && self.fallbacks == 0
+            && self.late == 0
+            && self.base_unplannable == 0
+        {
+            return Ok(());
+        }
+        Err(format!(
+            "weaverd exit {:?}, fallbacks {}, late {}, base unplannable {}",
+            self.daemon_exit, self.fallbacks, self.late, self.base_unplannable
+        ))
+    }
+}
+
+/// Success rate with its normal-approximation 95 % half-width.
+pub fn rate_with_interval(hits: usize, n: usize) -> (f64, f64) {
+    let p = hits as f64 / n.max(1) as f64;
+    (p, 1.96 * (p * (1.0 - p) / n.max(1) as f64).sqrt())
+}
+
+/// Paired difference (planned − base) over the same seeds and its standard error: `None` for
+/// fewer than two pairs (no spread to estimate) or differences that are all equal (an estimate
+/// of 0 would make any difference infinitely many standard errors).
+pub fn paired_difference(planned: &[bool], base: &[bool]) -> (f64, Option<f64>) {
+    let d: Vec<f64> = planned
+        .iter()
+        .zip(base)
+        .map(|(a, b)| *a as u8 as f64 - *b as u8 as f64)
+        .collect();
+    let n = d.len().max(1) as f64;
+    let mean = d.iter().sum::<f64>() / n;
+    if d.len() < 2 {
+        return (mean, None);
+    }
+    let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (var > 0.0).then(|| (var / n).sqrt()))
+}
+
+/// "standard error S points, Z SE" of a paired `difference` (fractions; points with
+/// `decimals`), "standard error n/a" without one.
+pub fn standard_error_text(
+    difference: f64,
+    standard_error: Option<f64>,
+    decimals: usize,
+) -> String {
+    match standard_error {
+        Some(se) => format!(
+            "standard error {:.*} points, {:.2} SE",
+            decimals,
+            100.0 * se,
+            difference / se
+        ),
+        None => "standard error n/a".into(),
+    }
+}
+
 /// SHA-256 of the file at `path`, in hex.
 pub fn file_sha256(path: &Path) -> Result<String, String> {
     use sha2::Digest;
@@ -82,6 +154,9 @@ struct OutcomeLine {
     reached: bool,
     /// Absent in the lines of runs before the settings were recorded.
     settings: Option<RunSettings>,
+    /// Absent in the lines of runs before validity was recorded (a failed run's among them).
+    run_valid: Option<bool>,
+    run_check: Option<RunCheck>,
 }
 
 /// Both policies over the pooled seeds.
@@ -91,9 +166,10 @@ pub struct PooledOutcomes {
     pub episodes: usize,
     pub base_reached: usize,
     pub planned_reached: usize,
-    /// Paired difference planned − base [fraction of episodes] and its standard error.
+    /// Paired difference planned − base [fraction of episodes] and its standard error (`None`
+    /// for fewer than two seeds or differences that are all equal).
     pub difference: f64,
-    pub standard_error: f64,
+    pub standard_error: Option<f64>,
 }
 
 /// Why the files cannot be pooled.
@@ -112,6 +188,18 @@ pub enum PoolError {
         path: PathBuf,
         line: usize,
         policy: String,
+    },
+    /// A line of a run that failed its check (`run_valid` false): `why` says how.
+    InvalidRun {
+        path: PathBuf,
+        line: usize,
+        why: String,
+    },
+    /// A line without `run_valid`: written before runs were checked, so possibly a failed
+    /// run's.
+    Unchecked {
+        path: PathBuf,
+        line: usize,
     },
     /// The same seed twice for one policy (a file given twice, or overlapping runs).
     Duplicate {
@@ -152,6 +240,18 @@ impl fmt::Display for PoolError {
                 "{}:{line}: policy {policy:?}, expected \"planned\" or \"base\"",
                 path.display()
             ),
+            Self::InvalidRun { path, line, why } => write!(
+                f,
+                "{}:{line}: from a run that failed its check ({why}): not a valid comparison, \
+                 refused",
+                path.display()
+            ),
+            Self::Unchecked { path, line } => write!(
+                f,
+                "{}:{line}: no run_valid: written before runs were checked, it may be a failed \
+                 run's; rerun those seeds to pool them",
+                path.display()
+            ),
             Self::Duplicate { policy, seed } => {
                 write!(f, "seed {seed} appears twice for the {policy} policy")
             }
@@ -174,8 +274,19 @@ impl fmt::Display for PoolError {
     }
 }
 
-/// Reads every file and pairs the two policies' episodes by seed.
+/// Reads every file and pairs the two policies' episodes by seed; a line without the run's
+/// validity (written before outcome files recorded it) is refused.
 pub fn pool(paths: &[impl AsRef<Path>]) -> Result<PooledOutcomes, PoolError> {
+    pool_with(paths, false)
+}
+
+/// [`pool`], taking lines that do not record the run's validity when `accept_unchecked` (the
+/// caller says so: their runs were judged, if at all, by whoever kept the files); a line of a
+/// run recorded as failed is refused always.
+pub fn pool_with(
+    paths: &[impl AsRef<Path>],
+    accept_unchecked: bool,
+) -> Result<PooledOutcomes, PoolError> {
     // seed → (planned, base)
     let mut by_seed: BTreeMap<u64, (Option<bool>, Option<bool>)> = BTreeMap::new();
     // The first line's settings, which every other line must have.
@@ -196,6 +307,30 @@ pub fn pool(paths: &[impl AsRef<Path>]) -> Result<PooledOutcomes, PoolError> {
                 line: i + 1,
                 reason: e.to_string(),
             })?;
+            match o.run_valid {
+                Some(true) => {}
+                Some(false) => {
+                    return Err(PoolError::InvalidRun {
+                        path: path.to_path_buf(),
+                        line: i + 1,
+                        why: o.run_check.map_or_else(
+                            || "no run_check".into(),
+                            |c| {
+                                c.verdict()
+                                    .err()
+                                    .unwrap_or_else(|| "run_check passes".into())
+                            },
+                        ),
+                    })
+                }
+                None if accept_unchecked => {}
+                None => {
+                    return Err(PoolError::Unchecked {
+                        path: path.to_path_buf(),
+                        line: i + 1,
+                    })
+                }
+            }
             let mixed = |field, first: String, found: String| PoolError::Mixed {
                 path: path.to_path_buf(),
                 line: i + 1,
@@ -288,7 +423,7 @@ pub fn render(p: &PooledOutcomes, files: usize) -> String {
          |---|---|---|\n\
          | base policy (candidate 0) | {}/{n} | {:.1} % (±{:.1}) |\n\
          | weaverd planning over iceoryx2 | {}/{n} | {:.1} % (±{:.1}) |\n\
-         difference planned − base (paired): {:+.2} points, standard error {:.2} points, {:.2} SE",
+         difference planned − base (paired): {:+.2} points, {}",
         p.base_reached,
         100.0 * bp,
         100.0 * bi,
@@ -296,180 +431,10 @@ pub fn render(p: &PooledOutcomes, files: usize) -> String {
         100.0 * pp,
         100.0 * pi,
         100.0 * p.difference,
-        100.0 * p.standard_error,
-        p.difference / p.standard_error.max(f64::MIN_POSITIVE),
+        standard_error_text(p.difference, p.standard_error, 2),
     )
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn write(dir: &Path, name: &str, lines: &[(&str, u64, bool)]) -> PathBuf {
-        let path = dir.join(name);
-        let text: String = lines
-            .iter()
-            .map(|(p, s, r)| {
-                format!("{{\"policy\":\"{p}\",\"seed\":{s},\"reached\":{r},\"decisions\":3}}\n")
-            })
-            .collect();
-        std::fs::write(&path, text).unwrap();
-        path
-    }
-
-    fn settings(alignment: &str, time_scale: u64) -> RunSettings {
-        RunSettings {
-            alignment: alignment.into(),
-            time_scale,
-            deadline_s: 60.0,
-            model_sha256: "ab".into(),
-            adapter_sha256: "cd".into(),
-            weaverd_git_sha: "0123".into(),
-        }
-    }
-
-    /// Lines of a run with `settings` (every line carries them).
-    fn write_run(dir: &Path, name: &str, seeds: &[u64], settings: &RunSettings) -> PathBuf {
-        let path = dir.join(name);
-        let s = serde_json::to_string(settings).unwrap();
-        let text: String = seeds
-            .iter()
-            .flat_map(|seed| {
-                ["planned", "base"].map(|p| {
-                    format!("{{\"policy\":\"{p}\",\"seed\":{seed},\"reached\":true,\"settings\":{s}}}\n")
-                })
-            })
-            .collect();
-        std::fs::write(&path, text).unwrap();
-        path
-    }
-
-    #[test]
-    fn runs_of_different_settings_do_not_pool() {
-        let d = dir("mixed");
-        let training = write_run(&d, "t.jsonl", &[1, 2], &settings("training", 4));
-        let same = write_run(&d, "t2.jsonl", &[3], &settings("training", 4));
-        assert_eq!(pool(&[&training, &same]).unwrap().episodes, 3);
-        let reference = write_run(&d, "r.jsonl", &[3], &settings("reference", 4));
-        assert_eq!(
-            pool(&[&training, &reference]),
-            Err(PoolError::Mixed {
-                path: reference.clone(),
-                line: 1,
-                field: "alignment",
-                first: "training".into(),
-                found: "reference".into()
-            })
-        );
-        let real_clock = write_run(&d, "x1.jsonl", &[3], &settings("training", 1));
-        let e = pool(&[&training, &real_clock]).unwrap_err();
-        assert!(
-            matches!(&e, PoolError::Mixed { field: "time_scale", first, found, .. } if first == "4" && found == "1"),
-            "{e:?}"
-        );
-        assert!(e.to_string().contains("time_scale 1"), "{e}");
-        let mut other_build = settings("training", 4);
-        other_build.weaverd_git_sha = "4567".into();
-        let built = write_run(&d, "b.jsonl", &[3], &other_build);
-        assert!(matches!(
-            pool(&[&training, &built]),
-            Err(PoolError::Mixed {
-                field: "weaverd_git_sha",
-                ..
-            })
-        ));
-        // A run from before the settings were recorded does not pool with one that has them.
-        let old = write(&d, "old.jsonl", &[("planned", 3, true), ("base", 3, true)]);
-        assert!(matches!(
-            pool(&[&training, &old]),
-            Err(PoolError::Mixed {
-                field: "settings",
-                ..
-            })
-        ));
-        let _ = std::fs::remove_dir_all(&d);
-    }
-
-    fn dir(tag: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("reach-pool-{tag}-{}", std::process::id()));
-        std::fs::create_dir_all(&d).unwrap();
-        d
-    }
-
-    #[test]
-    fn two_runs_pool_into_one_paired_comparison_by_seed() {
-        let d = dir("ok");
-        // Seeds 1..=4: planned 1 1 0 1, base 0 1 0 0, split over two files, base lines first.
-        let a = write(
-            &d,
-            "a.jsonl",
-            &[
-                ("base", 1, false),
-                ("base", 2, true),
-                ("planned", 1, true),
-                ("planned", 2, true),
-            ],
-        );
-        let b = write(
-            &d,
-            "b.jsonl",
-            &[
-                ("planned", 4, true),
-                ("base", 3, false),
-                ("base", 4, false),
-                ("planned", 3, false),
-            ],
-        );
-        let p = pool(&[&a, &b]).unwrap();
-        assert_eq!((p.episodes, p.planned_reached, p.base_reached), (4, 3, 1));
-        // Differences 1 0 0 1: mean 0.5, sample variance 1/3, SE √(1/12).
-        assert!((p.difference - 0.5).abs() < 1e-12);
-        assert!((p.standard_error - (1.0f64 / 12.0).sqrt()).abs() < 1e-12);
-        let text = render(&p, 2);
-        assert!(
-            text.contains("+50.00 points, standard error 28.87 points, 1.73 SE"),
-            "{text}"
-        );
-        let _ = std::fs::remove_dir_all(&d);
-    }
-
-    #[test]
-    fn overlapping_cut_short_or_foreign_files_are_refused() {
-        let d = dir("bad");
-        let a = write(&d, "a.jsonl", &[("planned", 1, true), ("base", 1, false)]);
-        assert_eq!(
-            pool(&[&a, &a]),
-            Err(PoolError::Duplicate {
-                policy: "planned",
-                seed: 1
-            })
-        );
-        let cut = write(&d, "cut.jsonl", &[("planned", 2, true)]);
-        assert_eq!(
-            pool(&[&a, &cut]),
-            Err(PoolError::Unpaired {
-                seed: 2,
-                missing: "base"
-            })
-        );
-        let other = write(&d, "other.jsonl", &[("oracle", 3, true)]);
-        assert!(matches!(
-            pool(&[&other]),
-            Err(PoolError::UnknownPolicy { line: 1, .. })
-        ));
-        let junk = d.join("junk.jsonl");
-        std::fs::write(&junk, "{\"policy\":\"base\",\"seed\":1}\n\nnot json\n").unwrap();
-        assert!(matches!(
-            pool(&[&junk]),
-            Err(PoolError::Malformed { line: 1, .. })
-        ));
-        let empty = d.join("empty.jsonl");
-        std::fs::write(&empty, "\n").unwrap();
-        assert_eq!(pool(&[&empty]), Err(PoolError::Empty));
-        assert!(matches!(
-            pool(&[d.join("missing.jsonl")]),
-            Err(PoolError::Read { .. })
-        ));
-        let _ = std::fs::remove_dir_all(&d);
-    }
-}
+#[path = "outcomes_tests.rs"]
+mod tests;

@@ -6,6 +6,7 @@
 pub mod stats;
 pub mod synth;
 
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -14,13 +15,13 @@ use adapters::{Plugin, PluginConfig};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use shm_types::limits::ARM_JOINTS;
+use shm_types::limits::{ARM_JOINTS, MAX_CANDIDATES, MAX_CHUNK_STEPS, MAX_TASK_EMBEDDING};
 use shm_types::services::{monotonic_ns, Stream, WeaverIpc};
 use shm_types::wire::WireMessage;
 use shm_types::{CandidateBatch, DecisionReason, LatentFrame, PlanDecision, TaskEmbedding};
 
-use stats::DecisionStats;
-use synth::{fill_batch, fill_frame, fill_task, FrameLayout, HOME_Q_RAD};
+use stats::{DecisionStats, DecisionTiming};
+use synth::{fill_batch, fill_frame, fill_task, Damage, FrameLayout, HOME_Q_RAD};
 
 type Svc = ipc::Service;
 
@@ -77,6 +78,94 @@ impl Default for SimConfig {
             stop: None,
         }
     }
+}
+
+/// Longest run [s]: far beyond any test, far below where the nanosecond arithmetic of the run
+/// (start + seconds, stamp + deadline) could overflow.
+pub const MAX_SECONDS: f64 = 1e7;
+/// Fastest camera [Hz]: one frame per millisecond, the robot loop's period.
+pub const MAX_FRAME_HZ: f64 = 1000.0;
+/// Longest batch deadline [ms]: one hour; nothing that plans a robot's next second waits longer.
+pub const MAX_DEADLINE_MS: f64 = 3_600_000.0;
+
+/// `Ok` if `value` is a number in (0, `max`], else what is wrong with option `name`.
+pub fn check_positive(name: &str, value: f64, max: f64) -> Result<(), String> {
+    if value.is_finite() && value > 0.0 && value <= max {
+        Ok(())
+    } else {
+        Err(format!("{name} {value}: expected a number > 0 and ≤ {max}"))
+    }
+}
+
+fn check_count(name: &str, value: u64, max: u64) -> Result<(), String> {
+    if (1..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(format!("{name} {value}: expected 1 to {max}"))
+    }
+}
+
+impl SimConfig {
+    /// Whether the simulator can run with these settings (each error names its option); a value
+    /// out of range would divide by zero, overflow the run's clock or index past a message.
+    pub fn validate(&self) -> Result<(), String> {
+        check_positive("--seconds", self.seconds, MAX_SECONDS)?;
+        check_positive("--frame-hz", self.frame_hz, MAX_FRAME_HZ)?;
+        check_positive("--deadline-ms", self.deadline_ms, MAX_DEADLINE_MS)?;
+        if !(self.drain_s.is_finite() && (0.0..=MAX_SECONDS).contains(&self.drain_s)) {
+            return Err(format!(
+                "drain {} s: expected 0 to {MAX_SECONDS}",
+                self.drain_s
+            ));
+        }
+        check_count("--frames-per-batch", self.frames_per_batch, u32::MAX as u64)?;
+        check_count("--burst", self.burst, u32::MAX as u64)?;
+        check_count(
+            "--candidates",
+            self.candidates as u64,
+            MAX_CANDIDATES as u64,
+        )?;
+        check_count("steps", self.steps as u64, MAX_CHUNK_STEPS as u64)?;
+        check_count(
+            "--task-dim",
+            self.task_dim as u64,
+            MAX_TASK_EMBEDDING as u64,
+        )
+    }
+}
+
+/// Whose decision a client received.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Addressee {
+    /// The answer to one of its batches still waiting for one.
+    Ours,
+    /// The answer to a batch the daemon received before this client sent its first: a dead
+    /// predecessor's, published after this client subscribed.
+    Foreign,
+    /// An invalid decision, a second one for a batch, or one for a batch nobody sent.
+    Unexpected,
+}
+
+/// Sorts decision `d` by the batches still waiting for a decision (`outstanding`: seq →
+/// deadline) and the stamp of this client's first batch. A predecessor numbered its batches
+/// from 1 too: a decision is ours only if its deadline is the one we sent with that seq.
+pub fn addressee(
+    d: &PlanDecision,
+    outstanding: &BTreeMap<u64, u64>,
+    first_sent_ns: Option<u64>,
+) -> Addressee {
+    if d.validate().is_err() {
+        return Addressee::Unexpected;
+    }
+    if outstanding.get(&d.batch_seq) == Some(&d.deadline_ns) {
+        return Addressee::Ours;
+    }
+    // One publisher port per stream: every batch the daemon received since our first one was
+    // ours, so only what it received before can be someone else's.
+    if first_sent_ns.is_none_or(|first| d.received_ns < first) {
+        return Addressee::Foreign;
+    }
+    Addressee::Unexpected
 }
 
 /// Shared pose of the simulated robot (the plugin's setpoint, perfectly tracked).
@@ -159,6 +248,7 @@ pub fn run(
     config: &SimConfig,
     mut on_decision: impl FnMut(&PlanDecision),
 ) -> Result<SimReport, String> {
+    config.validate()?;
     let ipc = WeaverIpc::new(&config.domain).map_err(|e| e.to_string())?;
     let node = ipc.node::<Svc>("weaver-sim").map_err(|e| e.to_string())?;
     let frames = ipc
@@ -218,16 +308,18 @@ pub fn run(
     let mut report = SimReport::default();
     let mut frame = LatentFrame::boxed_zeroed();
     let mut batch = CandidateBatch::boxed_zeroed();
-    let mut expected = std::collections::BTreeMap::<u64, u64>::new(); // batch seq → deadline
+    let mut expected = BTreeMap::<u64, u64>::new(); // batch seq → deadline
+    let mut first_sent_ns = None;
     let start = monotonic_ns();
-    let end = start + (config.seconds * 1e9) as u64;
+    let end = start.saturating_add((config.seconds * 1e9) as u64);
     let frame_period = (1e9 / config.frame_hz) as u64;
+    let deadline_after_ns = (config.deadline_ms * 1e6) as u64;
     let mut next_frame = start;
     let (mut frame_seq, mut batch_seq) = (0u64, 0u64);
     // A batch is lost only once its own deadline has passed (plus the drain grace) without a
     // decision: a batch sent just before `end` may legitimately be answered seconds later.
     let drain_ns = (config.drain_s * 1e9) as u64;
-    let drain_end = |now: u64, expected: &std::collections::BTreeMap<u64, u64>| {
+    let drain_end = |now: u64, expected: &BTreeMap<u64, u64>| {
         let last_deadline = expected.values().copied().max().unwrap_or(end);
         now >= end.max(last_deadline).saturating_add(drain_ns)
     };
@@ -268,7 +360,7 @@ pub fn run(
                 for _ in 0..config.burst {
                     batch_seq += 1;
                     let stamp = monotonic_ns();
-                    let deadline = stamp + (config.deadline_ms * 1e6) as u64;
+                    let deadline = stamp.saturating_add(deadline_after_ns);
                     fill_batch(
                         &mut batch,
                         batch_seq,
@@ -282,13 +374,10 @@ pub fn run(
                         config.seed,
                     );
                     if config.malformed_every > 0 && batch_seq % config.malformed_every == 0 {
-                        // Alternate the kinds of damage a broken policy could publish.
-                        match (batch_seq / config.malformed_every) % 3 {
-                            0 => batch.chunks[3] = f32::NAN,
-                            1 => batch.n_candidates = 99,
-                            _ => batch.header.magic = 0xDEAD_BEEF,
-                        }
+                        let damage = Damage::nth(report.stats.malformed_sent);
+                        damage.apply(&mut batch);
                         report.stats.malformed_sent += 1;
+                        report.stats.malformed_by_kind[damage as usize] += 1;
                     }
                     let mut sample = batches
                         .loan_uninit()
@@ -300,35 +389,38 @@ pub fn run(
                     let _ = batches_ev.notify();
                     report.stats.batches_sent += 1;
                     expected.insert(batch_seq, deadline);
+                    first_sent_ns.get_or_insert(stamp);
                 }
             }
-            next_frame += frame_period;
+            next_frame = next_frame.saturating_add(frame_period);
         }
         let wait_ns = next_frame
             .saturating_sub(monotonic_ns())
             .clamp(100_000, 50_000_000);
+        // Woken by the daemon's notification: the arrival stamped below is when the decision
+        // was in hand, not when the next poll happened to look.
         let _ = decisions_ev.timed_wait(|_| {}, Duration::from_nanos(wait_ns));
         while let Ok(Some(d)) = decisions.receive() {
+            let arrived_ns = monotonic_ns();
             let s = &mut report.stats;
-            if d.validate().is_err() || expected.remove(&d.batch_seq).is_none() {
-                s.unexpected += 1;
-                s.decisions += 1;
-                continue;
+            match addressee(&d, &expected, first_sent_ns) {
+                Addressee::Ours => {}
+                Addressee::Foreign => {
+                    s.foreign += 1;
+                    continue;
+                }
+                Addressee::Unexpected => {
+                    s.unexpected += 1;
+                    s.decisions += 1;
+                    continue;
+                }
             }
-            s.decisions += 1;
-            if let Some(r) = DecisionReason::from_u32(d.reason) {
-                s.by_reason[r as usize] += 1;
-            }
-            if d.published_ns > d.deadline_ns {
-                s.late += 1;
-            }
-            s.latency_ms
-                .push(d.published_ns.saturating_sub(d.received_ns) as f64 / 1e6);
-            s.slack_ms
-                .push((d.deadline_ns as f64 - d.published_ns as f64) / 1e6);
+            expected.remove(&d.batch_seq);
+            let timing = DecisionTiming::of(&d, arrived_ns);
+            s.record(DecisionReason::from_u32(d.reason), &timing);
             on_decision(&d);
             if config.json {
-                println!("{}", decision_json(&d));
+                println!("{}", decision_json(&d, &timing));
             }
         }
     }
@@ -339,8 +431,8 @@ pub fn run(
     Ok(report)
 }
 
-/// One decision as a JSON line.
-pub fn decision_json(d: &PlanDecision) -> String {
+/// One decision as a JSON line, with its timing at this client.
+pub fn decision_json(d: &PlanDecision, timing: &DecisionTiming) -> String {
     let reason = DecisionReason::from_u32(d.reason).map_or("unknown", |r| r.name());
     let n = d.evaluated_candidates as usize;
     serde_json::json!({
@@ -351,9 +443,92 @@ pub fn decision_json(d: &PlanDecision) -> String {
         "evaluated": d.evaluated_candidates,
         "advantages": &d.advantages[..n.min(d.advantages.len())],
         "advantage_bits": d.advantages[..n.min(d.advantages.len())].iter().map(|a| a.to_bits()).collect::<Vec<_>>(),
-        "latency_ms": d.published_ns.saturating_sub(d.received_ns) as f64 / 1e6,
-        "slack_ms": (d.deadline_ns as f64 - d.published_ns as f64) / 1e6,
+        "latency_ms": timing.latency_ms,
+        "slack_ms": timing.published_slack_ms,
+        "arrival_slack_ms": timing.slack_ms,
         "samples": d.trajectory.n_samples,
     })
     .to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shm_types::header::{MessageHeader, MessageKind};
+
+    #[test]
+    fn settings_that_would_divide_by_zero_or_overflow_the_clock_are_refused() {
+        assert_eq!(SimConfig::default().validate(), Ok(()));
+        let refused = |change: fn(&mut SimConfig), option: &str| {
+            let mut c = SimConfig::default();
+            change(&mut c);
+            let err = c.validate().unwrap_err();
+            assert!(err.starts_with(option), "{err}");
+        };
+        refused(|c| c.frame_hz = 0.0, "--frame-hz 0");
+        refused(|c| c.frame_hz = f64::INFINITY, "--frame-hz inf");
+        refused(|c| c.seconds = 1e300, "--seconds");
+        refused(|c| c.seconds = f64::NAN, "--seconds NaN");
+        refused(|c| c.deadline_ms = 0.0, "--deadline-ms 0");
+        refused(|c| c.deadline_ms = -5.0, "--deadline-ms -5");
+        refused(|c| c.deadline_ms = f64::NAN, "--deadline-ms NaN");
+        refused(|c| c.frames_per_batch = 0, "--frames-per-batch 0");
+        refused(|c| c.burst = 0, "--burst 0");
+        refused(|c| c.candidates = MAX_CANDIDATES + 1, "--candidates");
+        refused(|c| c.task_dim = MAX_TASK_EMBEDDING + 1, "--task-dim");
+    }
+
+    fn decision(batch_seq: u64, deadline_ns: u64, received_ns: u64) -> Box<PlanDecision> {
+        let mut d = PlanDecision::boxed_zeroed();
+        d.header = MessageHeader::new(MessageKind::PlanDecision, batch_seq, received_ns);
+        d.batch_seq = batch_seq;
+        d.deadline_ns = deadline_ns;
+        d.received_ns = received_ns;
+        d.n_candidates = 2;
+        d.reason = DecisionReason::Best as u32;
+        d
+    }
+
+    // A second decision for one batch must count against the daemon; one for a dead
+    // predecessor's batch of the same seq (received before this client sent anything) not.
+    #[test]
+    fn a_second_decision_for_a_batch_is_unexpected_a_predecessors_is_foreign() {
+        let first_sent = Some(1_000);
+        let mut outstanding = BTreeMap::from([(1, 9_000), (2, 9_500)]);
+        let ours = decision(1, 9_000, 1_100);
+        assert!(ours.validate().is_ok());
+        assert_eq!(addressee(&ours, &outstanding, first_sent), Addressee::Ours);
+        outstanding.remove(&1);
+        assert_eq!(
+            addressee(&ours, &outstanding, first_sent),
+            Addressee::Unexpected
+        );
+        let never_sent = decision(7, 9_000, 1_200);
+        assert_eq!(
+            addressee(&never_sent, &outstanding, first_sent),
+            Addressee::Unexpected
+        );
+        let predecessors = decision(2, 4_000, 900);
+        assert_eq!(
+            addressee(&predecessors, &outstanding, first_sent),
+            Addressee::Foreign
+        );
+        assert_eq!(
+            addressee(&predecessors, &outstanding, None),
+            Addressee::Foreign
+        );
+        let mut invalid = decision(2, 9_500, 1_100);
+        invalid.reason = 999;
+        assert_eq!(
+            addressee(&invalid, &outstanding, first_sent),
+            Addressee::Unexpected
+        );
+    }
+
+    #[test]
+    fn three_malformed_batches_in_a_row_carry_every_kind_of_damage() {
+        let kinds: Vec<Damage> = (0..3).map(Damage::nth).collect();
+        assert_eq!(kinds, Damage::ALL.to_vec());
+        assert_eq!(Damage::nth(3), Damage::ALL[0]);
+    }
 }

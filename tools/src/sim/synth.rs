@@ -155,3 +155,40 @@ pub fn raw_state(q_rad: &[f64; ARM_JOINTS], gripper: f64) -> [f32; STATE_DIM] {
     s[ARM_JOINTS] = gripper as f32;
     s
 }
+
+/// What is wrong with a malformed batch: the kinds of damage a broken policy could publish.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Damage {
+    /// A NaN in the candidate chunks.
+    NanChunk,
+    /// More candidates than the batch can hold.
+    CandidateCount,
+    /// A header that is not a `CandidateBatch`'s.
+    BadMagic,
+}
+
+impl Damage {
+    pub const ALL: [Damage; 3] = [Damage::NanChunk, Damage::CandidateCount, Damage::BadMagic];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Damage::NanChunk => "nan_chunk",
+            Damage::CandidateCount => "candidate_count",
+            Damage::BadMagic => "bad_magic",
+        }
+    }
+
+    /// The damage of the `n`-th malformed batch (0-based): each kind in turn, so any three
+    /// malformed batches in a row show all of them, whatever the spacing between them.
+    pub fn nth(n: u64) -> Damage {
+        Self::ALL[(n % Self::ALL.len() as u64) as usize]
+    }
+
+    pub fn apply(self, batch: &mut CandidateBatch) {
+        match self {
+            Damage::NanChunk => batch.chunks[3] = f32::NAN,
+            Damage::CandidateCount => batch.n_candidates = 99,
+            Damage::BadMagic => batch.header.magic = 0xDEAD_BEEF,
+        }
+    }
+}

@@ -1,15 +1,19 @@
 //! `weaver-stress`: runs `weaverd` and `weaver-sim` as separate processes under one fault at a
 //! time (CPU hogs, bursts, deadlines shorter than the compute, a throttled log disk, client and
 //! daemon SIGKILLs, malformed batches) and judges each run by the deadline contract: every batch
-//! gets exactly one decision, on time, while a daemon is up, and every decision record handed to
-//! the logger is in the MCAP file or counted as dropped.
+//! gets exactly one decision, in the simulator's hands by its deadline, while a daemon is up, and
+//! every decision record handed to the logger is in the MCAP file or counted as dropped; a run
+//! must have sent batches and produced its fault ([`judge`]).
 //!
 //! Each scenario gets its own iceoryx2 domain (`stress_<pid>_<scenario>`), so runs never see each
 //! other's services, and its own output directory `<out>/<scenario>/` (daemon config, process
 //! output, MCAP files per daemon instance in `daemon-<n>/`).
 
+pub mod hogs;
+pub mod judge;
 pub mod logcheck;
 pub mod observe;
+pub mod options;
 pub mod table;
 
 use std::path::{Path, PathBuf};
@@ -17,7 +21,9 @@ use std::time::{Duration, Instant};
 
 use crate::harness::{rss_kib, Proc};
 use crate::sim::stats::DecisionStats;
+pub use hogs::hog;
 use observe::{accumulate, missing_seqs, parse_sim_output, SimOutput, StatusWatch};
+pub use options::check_options;
 use table::Row;
 
 /// One fault (or none) applied during a run.
@@ -67,8 +73,10 @@ impl Scenario {
 pub const BURST_BATCHES: u64 = 10;
 /// Deadline of `tight-deadlines` [ms]: far below one decision's compute.
 pub const TIGHT_DEADLINE_MS: f64 = 50.0;
-/// Every n-th batch malformed in `malformed`.
-pub const MALFORMED_EVERY: u64 = 4;
+/// Every n-th batch malformed in `malformed` …
+pub const MALFORMED_EVERY: u64 = 2;
+/// … at a batch per frame (5 Hz): a 3 s run sends 7, so every kind of damage at least twice.
+pub const MALFORMED_FRAMES_PER_BATCH: u64 = 1;
 /// `slow-log-disk`: the logger stalls this long before each flush [ms] …
 pub const SLOW_LOG_DELAY_MS: u64 = 3000;
 /// … with this few decision slots, so a stall overflows the queues within seconds.
@@ -211,9 +219,12 @@ impl Run<'_> {
         ];
         match self.scenario {
             Scenario::Burst => args.extend(["--burst".into(), BURST_BATCHES.to_string()]),
-            Scenario::Malformed => {
-                args.extend(["--malformed-every".into(), MALFORMED_EVERY.to_string()])
-            }
+            Scenario::Malformed => args.extend([
+                "--malformed-every".into(),
+                MALFORMED_EVERY.to_string(),
+                "--frames-per-batch".into(),
+                MALFORMED_FRAMES_PER_BATCH.to_string(),
+            ]),
             _ => {}
         }
         args
@@ -258,8 +269,8 @@ fn sleep_until(deadline: Instant) {
     }
 }
 
-/// Checks a simulator's exit: 0 = all served, 1 = it saw late or lost decisions (judged from its
-/// output here), anything else is a failure of its own.
+/// Checks a simulator's exit: 0 = all served, 1 = it saw late, lost or unexpected decisions
+/// (judged from its output here), anything else is a failure of its own.
 fn sim_exit(code: Option<i32>, label: &str, stderr: &str, row: &mut Row) {
     match code {
         Some(0) | Some(1) => {}
@@ -304,18 +315,20 @@ pub fn run_scenario(cfg: &StressConfig, scenario: Scenario) -> Result<Row, Strin
     // One busy loop pinned to every CPU this process may use, so the daemon's compute CPUs
     // (`[runtime] compute_cpus`, a subset of them) are contended whatever the machine's size:
     // two unpinned loops loaded them only on a machine of two CPUs.
-    let hogs: Vec<Proc> = if scenario == Scenario::CpuHogs {
+    let hog_cpus: Vec<usize> = if scenario == Scenario::CpuHogs {
         crate::cpuload::allowed_cpus()
-            .into_iter()
-            .map(|cpu| {
-                let mut args = cfg.hog.1.clone();
-                args.extend(["--cpu".to_string(), cpu.to_string()]);
-                Proc::spawn(&cfg.hog.0, &args, &run.dir, &format!("hog-{cpu}"))
-            })
-            .collect()
     } else {
         Vec::new()
     };
+    let hogs_started = Instant::now();
+    let mut hogs: Vec<Proc> = hog_cpus
+        .iter()
+        .map(|cpu| {
+            let mut args = cfg.hog.1.clone();
+            args.extend(["--cpu".to_string(), cpu.to_string()]);
+            Proc::spawn(&cfg.hog.0, &args, &run.dir, &format!("hog-{cpu}"))
+        })
+        .collect();
     let mut stderrs: Vec<(String, String)> = Vec::new();
     let mut stats = DecisionStats::default();
     match scenario {
@@ -336,11 +349,7 @@ pub fn run_scenario(cfg: &StressConfig, scenario: Scenario) -> Result<Row, Strin
     }
     row.rss_start_kib = daemon.rss_start_kib;
     row.rss_end_kib = rss_kib(daemon.proc.child.id()).unwrap_or(0);
-    let hog_cpus: Vec<usize> = if scenario == Scenario::CpuHogs {
-        crate::cpuload::allowed_cpus()
-    } else {
-        Vec::new()
-    };
+    hogs::check_hogs(&mut hogs, &hog_cpus, hogs_started.elapsed(), &mut row);
     drop(hogs);
     for cpu in hog_cpus {
         let err = std::fs::read_to_string(run.dir.join(format!("hog-{cpu}.stderr")));
@@ -357,18 +366,8 @@ pub fn run_scenario(cfg: &StressConfig, scenario: Scenario) -> Result<Row, Strin
             row.problems.push(format!("{label} panicked"));
         }
     }
-    expectations(scenario, &mut row, &stats);
     row.stats = stats;
-    if row.stats.late > 0 {
-        row.problems.push(format!(
-            "{} decisions published after their deadline",
-            row.stats.late
-        ));
-    }
-    if row.lost > 0 {
-        row.problems
-            .push(format!("{} batches got no decision", row.lost));
-    }
+    judge::judge(scenario, &mut row);
     Ok(row)
 }
 
@@ -379,7 +378,11 @@ fn count_served(out: &SimOutput, row: &mut Row, stats: &mut DecisionStats) {
         Some(s) => {
             stats.batches_sent += s.batches;
             stats.malformed_sent += s.malformed;
+            for (total, n) in stats.malformed_by_kind.iter_mut().zip(s.malformed_kinds) {
+                *total += n;
+            }
             stats.unexpected += s.unexpected;
+            stats.foreign += s.foreign;
             row.lost += missing_seqs(s.batches, &out.decisions).len() as u64;
         }
         None => row
@@ -473,6 +476,7 @@ fn daemon_restart(
         Some(s) => {
             stats.batches_sent += s.batches;
             stats.unexpected += s.unexpected;
+            stats.foreign += s.foreign;
             for seq in missing_seqs(s.batches, &out.decisions) {
                 if seq > last_old && first_new.is_none_or(|f| seq < f) {
                     row.lost_daemon_down += 1;
@@ -542,107 +546,5 @@ fn finish_daemon(daemon: &mut Daemon, row: &mut Row) {
     }
     if let Some(e) = &row.log_error {
         row.problems.push(format!("decision log: {e}"));
-    }
-}
-
-/// What each scenario must show beyond "on time, nothing lost".
-fn expectations(scenario: Scenario, row: &mut Row, stats: &DecisionStats) {
-    use shm_types::DecisionReason as R;
-    match scenario {
-        Scenario::Malformed => {
-            let invalid = stats.by_reason[R::FallbackInvalidInput as usize];
-            if invalid != stats.malformed_sent {
-                row.problems.push(format!(
-                    "{} malformed batches sent, {invalid} fallback_invalid_input decisions",
-                    stats.malformed_sent
-                ));
-            }
-        }
-        Scenario::TightDeadlines | Scenario::CpuHogs => {
-            let served =
-                stats.by_reason[R::Best as usize] + stats.by_reason[R::BestDegraded as usize];
-            // Reported, not judged: how much imagination survives depends on the machine's share
-            // for us (issue 13 asks for at least half of the cpu-hogs decisions).
-            let load = match scenario {
-                Scenario::TightDeadlines => format!("deadline {TIGHT_DEADLINE_MS} ms"),
-                _ => "CPU hogs".to_string(),
-            };
-            row.notes.push(format!(
-                "{load}: {served} of {} decisions still carried a model choice",
-                stats.decisions
-            ));
-        }
-        Scenario::SlowLogDisk => {
-            if row.log_dropped == 0 {
-                row.problems.push(
-                    "the throttled log disk dropped nothing: the scenario did not fill the queues"
-                        .into(),
-                );
-            }
-            row.notes.push(format!(
-                "logger stalls {SLOW_LOG_DELAY_MS} ms before every flush, {SLOW_LOG_QUEUE} decision \
-                 slots: records are dropped and counted, decisions stay on time"
-            ));
-        }
-        _ => {}
-    }
-}
-
-/// Busy-loops for `seconds` on `cpu` (pinned; `None`: wherever the scheduler puts it): the
-/// `cpu-hogs` load, killed by the parent earlier.
-pub fn hog(seconds: f64, cpu: Option<usize>) {
-    if let Some(cpu) = cpu.filter(|&c| c < libc::CPU_SETSIZE as usize) {
-        // SAFETY: a local cpu_set_t with one CPU, applied to the calling thread.
-        unsafe {
-            let mut set: libc::cpu_set_t = core::mem::zeroed();
-            libc::CPU_SET(cpu, &mut set);
-            libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set);
-        }
-    }
-    let end = Instant::now() + Duration::from_secs_f64(seconds);
-    let mut x = 1u64;
-    while Instant::now() < end {
-        for _ in 0..100_000 {
-            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    // The hogs must load the CPUs they are meant for: each pins itself to its CPU.
-    #[test]
-    fn a_hog_pins_itself_to_its_cpu() {
-        let cpus = crate::cpuload::allowed_cpus();
-        assert!(!cpus.is_empty());
-        let last = *cpus.last().unwrap();
-        let pinned = std::thread::spawn(move || {
-            hog(0.0, Some(last));
-            crate::cpuload::allowed_cpus()
-        })
-        .join()
-        .unwrap();
-        assert_eq!(pinned, vec![last]);
-    }
-    use shm_types::DecisionReason as R;
-
-    #[test]
-    fn the_cpu_hogs_row_reports_how_many_decisions_kept_a_model_choice() {
-        let mut stats = DecisionStats {
-            decisions: 25,
-            ..Default::default()
-        };
-        stats.by_reason[R::Best as usize] = 20;
-        stats.by_reason[R::BestDegraded as usize] = 3;
-        stats.by_reason[R::FallbackDeadline as usize] = 2;
-        let mut row = Row::default();
-        expectations(Scenario::CpuHogs, &mut row, &stats);
-        assert_eq!(
-            row.notes,
-            vec!["CPU hogs: 23 of 25 decisions still carried a model choice".to_string()]
-        );
-        assert!(row.problems.is_empty(), "{:?}", row.problems);
     }
 }

@@ -9,7 +9,8 @@ use iceoryx2::prelude::*;
 use shm_types::services::{Stream, WeaverIpc};
 use shm_types::{DecisionReason, Status};
 
-use crate::sim::stats::DecisionStats;
+use crate::sim::stats::{DecisionStats, DecisionTiming};
+use crate::sim::synth::Damage;
 
 type Svc = ipc::Service;
 
@@ -86,10 +87,9 @@ pub fn progress_item(s: &Status) -> String {
 pub struct SeenDecision {
     pub batch_seq: u64,
     pub reason: Option<DecisionReason>,
-    /// `published − received` [ms].
-    pub latency_ms: f64,
-    /// `deadline − published` [ms]; negative = late.
-    pub slack_ms: f64,
+    /// Latency and slacks as the simulator measured them (a slack it did not print is NaN:
+    /// late).
+    pub timing: DecisionTiming,
 }
 
 /// The simulator's final `{"summary": …}` line (the fields weaver-stress uses).
@@ -97,7 +97,10 @@ pub struct SeenDecision {
 pub struct SimSummary {
     pub batches: u64,
     pub malformed: u64,
+    /// Malformed batches per kind of damage ([`Damage::ALL`] order).
+    pub malformed_kinds: [u64; 3],
     pub unexpected: u64,
+    pub foreign: u64,
 }
 
 /// Everything one simulator process printed.
@@ -129,10 +132,18 @@ pub fn parse_sim_output(stdout: &str) -> SimOutput {
         };
         if let Some(s) = v.get("summary") {
             let n = |k: &str| s.get(k).and_then(|x| x.as_u64()).unwrap_or(0);
+            let kinds = s.get("malformed_kinds");
             out.summary = Some(SimSummary {
                 batches: n("batches"),
                 malformed: n("malformed"),
+                malformed_kinds: Damage::ALL.map(|k| {
+                    kinds
+                        .and_then(|m| m.get(k.name()))
+                        .and_then(|x| x.as_u64())
+                        .unwrap_or(0)
+                }),
                 unexpected: n("unexpected"),
+                foreign: n("foreign"),
             });
         } else if let Some(seq) = v.get("batch_seq").and_then(|x| x.as_u64()) {
             let f = |k: &str| v.get(k).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
@@ -142,8 +153,11 @@ pub fn parse_sim_output(stdout: &str) -> SimOutput {
                     .get("reason")
                     .and_then(|x| x.as_str())
                     .and_then(reason_by_name),
-                latency_ms: f("latency_ms"),
-                slack_ms: f("slack_ms"),
+                timing: DecisionTiming {
+                    latency_ms: f("latency_ms"),
+                    slack_ms: f("arrival_slack_ms"),
+                    published_slack_ms: f("slack_ms"),
+                },
             });
         }
     }
@@ -155,18 +169,10 @@ pub fn decisions_so_far(stdout: &str) -> usize {
     parse_sim_output(stdout).decisions.len()
 }
 
-/// Adds `decisions` to `stats` (late = negative slack, as the simulator counts it).
+/// Adds `decisions` to `stats`, late as the simulator counts it (received after the deadline).
 pub fn accumulate(stats: &mut DecisionStats, decisions: &[SeenDecision]) {
     for d in decisions {
-        stats.decisions += 1;
-        if let Some(r) = d.reason {
-            stats.by_reason[r as usize] += 1;
-        }
-        if d.slack_ms < 0.0 || d.slack_ms.is_nan() {
-            stats.late += 1;
-        }
-        stats.latency_ms.push(d.latency_ms);
-        stats.slack_ms.push(d.slack_ms);
+        stats.record(d.reason, &d.timing);
     }
 }
 
@@ -247,10 +253,10 @@ mod tests {
     #[test]
     fn sim_output_with_a_torn_last_line_keeps_only_complete_records() {
         let text = concat!(
-            "{\"batch_seq\":1,\"reason\":\"best\",\"latency_ms\":3.5,\"slack_ms\":100.0}\n",
+            "{\"batch_seq\":1,\"reason\":\"best\",\"latency_ms\":3.5,\"slack_ms\":100.0,\"arrival_slack_ms\":99.0}\n",
             "not json\n",
-            "{\"batch_seq\":2,\"reason\":\"fallback_deadline\",\"latency_ms\":9.0,\"slack_ms\":-1.0}\n",
-            "{\"summary\":{\"batches\":4,\"malformed\":1,\"unexpected\":0}}\n",
+            "{\"batch_seq\":2,\"reason\":\"fallback_deadline\",\"latency_ms\":9.0,\"slack_ms\":1.0,\"arrival_slack_ms\":-0.5}\n",
+            "{\"summary\":{\"batches\":4,\"malformed\":1,\"malformed_kinds\":{\"bad_magic\":1},\"unexpected\":0}}\n",
             "{\"batch_seq\":3,\"rea"
         );
         let out = parse_sim_output(text);
@@ -264,13 +270,19 @@ mod tests {
             Some(SimSummary {
                 batches: 4,
                 malformed: 1,
-                unexpected: 0
+                malformed_kinds: [0, 0, 1],
+                unexpected: 0,
+                foreign: 0,
             })
         );
         assert_eq!(missing_seqs(4, &out.decisions), vec![3, 4]);
         let mut stats = DecisionStats::default();
         accumulate(&mut stats, &out.decisions);
-        assert_eq!((stats.decisions, stats.late), (2, 1));
+        // Batch 2 was stamped published in time but reached the simulator after its deadline.
+        assert_eq!(
+            (stats.decisions, stats.late, stats.late_published),
+            (2, 1, 0)
+        );
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! One result row per scenario, printed as a Markdown table and saved as JSON.
 
 use crate::sim::stats::DecisionStats;
+use crate::sim::synth::Damage;
 
 /// The outcome of one scenario.
 #[derive(Debug, Clone, Default)]
@@ -25,6 +26,10 @@ pub struct Row {
     pub rss_start_kib: u64,
     pub rss_end_kib: u64,
     pub panicked: bool,
+    /// The scenario's condition did not occur (e.g. no deadline fallback under tight
+    /// deadlines on a machine fast enough to compute within them): not a failure, since it can
+    /// happen legitimately, but the row then says nothing about that condition.
+    pub not_produced: Option<String>,
     /// What makes this row fail; empty = passed.
     pub problems: Vec<String>,
     /// Context for the reader (not failures).
@@ -40,18 +45,32 @@ impl Row {
     pub fn to_json(&self) -> serde_json::Value {
         let s = &self.stats;
         let [p50, p99, p999, max] = s.latency_percentiles();
-        let min_slack = s.slack_ms.iter().copied().fold(f64::INFINITY, f64::min);
+        let (min_slack, min_published_slack) = s.min_slack_ms();
+        let kinds: serde_json::Map<String, serde_json::Value> = Damage::ALL
+            .iter()
+            .map(|k| {
+                (
+                    k.name().to_string(),
+                    s.malformed_by_kind[*k as usize].into(),
+                )
+            })
+            .collect();
         serde_json::json!({
             "scenario": self.scenario,
             "deadline_ms": self.deadline_ms,
             "batches": s.batches_sent,
+            "malformed": s.malformed_sent,
+            "malformed_kinds": kinds,
             "decisions": s.decisions,
             "late": s.late,
+            "late_published": s.late_published,
             "unexpected": s.unexpected,
+            "foreign": s.foreign,
             "on_time_percent": s.on_time_percent(),
             "fallbacks": s.fallbacks().into_iter().collect::<std::collections::BTreeMap<_, _>>(),
             "latency_ms": {"p50": p50, "p99": p99, "p99_9": p999, "max": max},
-            "min_slack_ms": if min_slack.is_finite() { Some(min_slack) } else { None },
+            "min_slack_ms": min_slack,
+            "min_published_slack_ms": min_published_slack,
             "lost": self.lost,
             "lost_daemon_down": self.lost_daemon_down,
             "log_dropped": self.log_dropped,
@@ -62,6 +81,8 @@ impl Row {
             "rss_start_kib": self.rss_start_kib,
             "rss_end_kib": self.rss_end_kib,
             "panicked": self.panicked,
+            "condition_produced": self.not_produced.is_none(),
+            "not_produced": self.not_produced,
             "passed": self.passed(),
             "problems": self.problems,
             "notes": self.notes,
@@ -73,15 +94,21 @@ fn mib(kib: u64) -> String {
     format!("{:.1}", kib as f64 / 1024.0)
 }
 
-/// The Markdown table of `rows`, then one line per problem or note.
+fn ms(v: Option<f64>) -> String {
+    v.map_or("—".into(), |v| format!("{v:.1}"))
+}
+
+/// The Markdown table of `rows`, then one line per problem, unproduced condition or note.
+/// On time and slack are judged at the simulator's receipt; "by stamp" is the daemon's own
+/// `published_ns`, which is earlier by the delivery.
 pub fn markdown(rows: &[Row]) -> String {
     let mut out = String::new();
     out.push_str(
-        "| scenario | decisions | on-time % | fallbacks | latency p50 / p99 / p99.9 / max [ms] \
-         | deadline [ms] | min slack [ms] | log dropped (decisions) | log ok | RSS start → end [MiB] \
-         | lost | result |\n",
+        "| scenario | batches | decisions | on-time % | late (by stamp) | unexpected | fallbacks \
+         | latency p50 / p99 / p99.9 / max [ms] | deadline [ms] | min slack received / by stamp [ms] \
+         | log dropped (decisions) | log ok | RSS start → end [MiB] | lost | result |\n",
     );
-    out.push_str("|---|---:|---:|---|---|---:|---:|---:|---|---|---:|---|\n");
+    out.push_str("|---|---:|---:|---:|---:|---:|---|---|---:|---:|---:|---|---|---:|---|\n");
     for r in rows {
         let s = &r.stats;
         let [p50, p99, p999, max] = s.latency_percentiles();
@@ -91,33 +118,46 @@ pub fn markdown(rows: &[Row]) -> String {
             .map(|(n, k)| format!("{}: {k}", n.trim_start_matches("fallback_")))
             .collect::<Vec<_>>()
             .join(", ");
-        let min_slack = s.slack_ms.iter().copied().fold(f64::INFINITY, f64::min);
+        let (min_slack, min_published_slack) = s.min_slack_ms();
         let lost = if r.lost_daemon_down > 0 {
             format!("{} (+{} while daemon down)", r.lost, r.lost_daemon_down)
         } else {
             r.lost.to_string()
         };
+        let result = match (r.passed(), &r.not_produced) {
+            (false, _) => "FAIL",
+            (true, Some(_)) => "pass, NOT PRODUCED",
+            (true, None) => "pass",
+        };
         out.push_str(&format!(
-            "| {} | {} | {:.1} | {} | {p50:.1} / {p99:.1} / {p999:.1} / {max:.1} | {:.0} | {} | {} ({}) | {} | {} → {} | {} | {} |\n",
+            "| {} | {} | {} | {:.1} | {} ({}) | {} | {} | {p50:.1} / {p99:.1} / {p999:.1} / {max:.1} | {:.0} | {} / {} | {} ({}) | {} | {} → {} | {} | {} |\n",
             r.scenario,
+            s.batches_sent,
             s.decisions,
             s.on_time_percent(),
+            s.late,
+            s.late_published,
+            s.unexpected,
             if fallbacks.is_empty() { "—".into() } else { fallbacks },
             r.deadline_ms,
-            if min_slack.is_finite() { format!("{min_slack:.1}") } else { "—".into() },
+            ms(min_slack),
+            ms(min_published_slack),
             r.log_dropped,
             r.log_dropped_decisions,
             if r.log_error.is_none() { "yes" } else { "NO" },
             mib(r.rss_start_kib),
             mib(r.rss_end_kib),
             lost,
-            if r.passed() { "pass" } else { "FAIL" },
+            result,
         ));
     }
     out.push('\n');
     for r in rows {
         for p in &r.problems {
             out.push_str(&format!("- **{}** FAIL: {p}\n", r.scenario));
+        }
+        if let Some(why) = &r.not_produced {
+            out.push_str(&format!("- **{}** NOT PRODUCED: {why}\n", r.scenario));
         }
         for n in &r.notes {
             out.push_str(&format!("- {}: {n}\n", r.scenario));
