@@ -53,10 +53,11 @@ pub fn log_context(
     put("worker_threads", config.runtime.worker_threads.to_string());
     put("ipc_domain", config.ipc.domain.clone());
     // Where replay finds the adapter to derive the scored actions from the logged chunks again.
-    put(
-        "adapter_weights",
-        config.adapter.weights.display().to_string(),
-    );
+    // Absolute: a path relative to where weaverd started would resolve against the auditor's
+    // working directory.
+    let adapter = std::path::absolute(&config.adapter.weights)
+        .unwrap_or_else(|_| config.adapter.weights.clone());
+    put("adapter_weights", adapter.display().to_string());
     put("pid", std::process::id().to_string());
     put("hostname", hostname());
     put("boot_id", boot_id());

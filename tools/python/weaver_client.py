@@ -866,6 +866,7 @@ class _Output:
         # second as a replay) and share the one loaned sample.
         self._lock = threading.Lock()
         self._closed = False
+        self._deleted = False
 
     def publish(self, fill: Any) -> int:
         """Loans a zeroed sample, lets `fill(msg, seq)` write it in place, sends and notifies.
@@ -884,9 +885,12 @@ class _Output:
             return seq
 
     def close(self) -> None:
+        # Set before the lock is taken: a publisher looping on the lock sees it at its next
+        # turn instead of winning the (unfair) lock again and again.
+        self._closed = True
         with self._lock:
-            if not self._closed:
-                self._closed = True
+            if not self._deleted:
+                self._deleted = True
                 self.notifier.delete()
                 self.publisher.delete()
 
@@ -904,6 +908,7 @@ class _Input:
         # thread's receive between another's receive and delete would fail.
         self._lock = threading.Lock()
         self._closed = False
+        self._deleted = False
 
     def try_receive(self) -> Any:
         with self._lock:
@@ -918,9 +923,13 @@ class _Input:
             return out
 
     def close(self) -> None:
+        # Set before the lock is taken: a receive waiting slice after slice re-takes the lock
+        # within microseconds, and `threading.Lock` is not fair, so close could lose to it for
+        # any number of slices; the waiter sees the flag at its next slice and gives up.
+        self._closed = True
         with self._lock:
-            if not self._closed:
-                self._closed = True
+            if not self._deleted:
+                self._deleted = True
                 self.listener.delete()
                 self.subscriber.delete()
 

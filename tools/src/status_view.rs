@@ -26,6 +26,21 @@ pub struct Received<T> {
     pub age_ns: u64,
 }
 
+impl Snapshot {
+    /// The same messages aged to `now_ns` (CLOCK_MONOTONIC) from their stamps: a message kept
+    /// because nothing newer came grows old with the time that passed (a watch kept showing a
+    /// dead control loop's last state as a few milliseconds old, and the loop as live).
+    pub fn aged_to(mut self, now_ns: u64) -> Self {
+        if let Some(s) = &mut self.status {
+            s.age_ns = now_ns.saturating_sub(s.message.header.stamp_ns);
+        }
+        if let Some(r) = &mut self.robot {
+            r.age_ns = now_ns.saturating_sub(r.message.header.stamp_ns);
+        }
+        self
+    }
+}
+
 /// The verdict on a [`Snapshot`]; [`Health::exit_code`] is the program's.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Health {
@@ -236,10 +251,7 @@ pub fn render_line(previous: Option<&Status>, snapshot: &Snapshot) -> String {
         delta(s.decisions_published, |p| p.decisions_published),
         reasons_nonzero(&by_reason),
         delta(s.decisions_late, |p| p.decisions_late),
-        delta(
-            s.frames_rejected + s.batches_rejected + s.tasks_rejected + s.robot_states_rejected,
-            |p| p.frames_rejected + p.batches_rejected + p.tasks_rejected + p.robot_states_rejected
-        ),
+        delta(rejected(s), rejected),
         log_state_name(s.log_state),
         delta(s.log_records_dropped, |p| p.log_records_dropped),
     );
@@ -293,6 +305,14 @@ pub fn to_json(domain: &str, snapshot: &Snapshot, health: &Health) -> serde_json
         "robot_state_age_ms": snapshot.robot.as_ref().map(|r| ms(r.age_ns)),
         "robot_state": robot,
     })
+}
+
+/// Every input refused by validation; saturating (the counters come from shared memory).
+fn rejected(s: &Status) -> u64 {
+    s.frames_rejected
+        .saturating_add(s.batches_rejected)
+        .saturating_add(s.tasks_rejected)
+        .saturating_add(s.robot_states_rejected)
 }
 
 fn reasons_nonzero(by_reason: &[u64; shm_types::limits::REASON_COUNT]) -> String {
@@ -522,6 +542,50 @@ mod tests {
         );
         // The first line counts from zero.
         assert!(render_line(None, &snap).contains("decisions +14"));
+    }
+
+    #[test]
+    fn a_kept_robot_state_grows_old_until_the_plugin_counts_as_stopped() {
+        let expect = Expectations {
+            require_plugin: true,
+            ..EXPECT
+        };
+        let mut s = status(DaemonState::Ready, LogState::Writing);
+        s.header.stamp_ns = 10_000_000_000;
+        let mut r = robot(PluginStatus::Tracking);
+        r.header.stamp_ns = 8_000_000_000;
+        // Received at 8.005 s; judged at 10.0 s with only the status renewed since.
+        let snap = Snapshot {
+            status: fresh(s),
+            robot: Some(Received {
+                message: r,
+                age_ns: 5_000_000,
+            }),
+        }
+        .aged_to(10_000_000_000);
+        assert_eq!(snap.robot.unwrap().age_ns, 2_000_000_000);
+        let health = judge(&snap, &expect);
+        assert!(
+            health.exit_code() == 3
+                && health
+                    .reasons()
+                    .iter()
+                    .any(|r| r.contains("stopped publishing")),
+            "{health:?}"
+        );
+        assert!(render_line(None, &snap).contains(" stale"));
+    }
+
+    #[test]
+    fn counters_near_their_limit_do_not_overflow_the_watch_line() {
+        let mut s = status(DaemonState::Ready, LogState::Writing);
+        s.frames_rejected = u64::MAX;
+        s.batches_rejected = u64::MAX;
+        let snap = Snapshot {
+            status: fresh(s),
+            robot: None,
+        };
+        assert!(render_line(None, &snap).contains(&format!("rejected +{}", u64::MAX)));
     }
 
     #[test]

@@ -136,7 +136,8 @@ impl ModelReplayer {
                  reproduce bit for bit: only CPU logs replay"
             ));
         }
-        let cfg = ModelConfig::from_yaml_str(&setup.model_yaml).map_err(|e| e.to_string())?;
+        let cfg =
+            ModelConfig::from_logged_yaml_str(&setup.model_yaml).map_err(|e| e.to_string())?;
         let model = WeaverModel::load(cfg, weights).map_err(|e| e.to_string())?;
         let norm =
             weaver_motion::adapter::norm_stats::NormStats::from_json_str(&setup.norm_stats_json)?;

@@ -22,6 +22,12 @@ impl DiskQuota {
         Self(Arc::new(AtomicU64::new(bytes)))
     }
 
+    /// The disk has room again (space freed by another process), for every file holding it.
+    #[cfg(test)]
+    pub(crate) fn refill(&self, bytes: u64) {
+        self.0.store(bytes, Ordering::Relaxed);
+    }
+
     /// Takes up to `want` bytes; returns how many were granted.
     fn take(&self, want: u64) -> u64 {
         // Only the logger thread writes: a load/store pair is enough, no CAS loop needed.

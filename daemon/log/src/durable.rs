@@ -177,6 +177,15 @@ mod tests {
             before(&steps, (Op::SyncDir, &dir), (Op::Remove, &partial)),
             "{steps:?}"
         );
+        // And the unlink itself is made durable: a power loss must not bring the partial back
+        // to be recovered into a second copy.
+        let removed = position(&steps, Op::Remove, &partial).unwrap();
+        assert!(
+            steps[removed..]
+                .iter()
+                .any(|(op, p)| *op == Op::SyncDir && p == &dir),
+            "{steps:?}"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -349,7 +349,12 @@ pub fn recover_file(input: &Path, output: &Path) -> Result<RecoverReport, Recove
     durable::sync_file(&file, &tmp).map_err(io(&tmp))?;
     drop(file);
     durable::rename(&tmp, output).map_err(io(output))?;
-    durable::sync_dir(output).map_err(io(output))?;
+    if let Err(e) = durable::sync_dir(output) {
+        // The output is complete and named. As an error, the partial would be kept and
+        // recovered again at every start (`.recovered-1.mcap`, `-2`, …) on a file system that
+        // cannot sync a directory (EINVAL on some FUSE and network mounts).
+        tracing::warn!(file = %output.display(), "could not sync the log directory: {e}");
+    }
     Ok(report)
 }
 
@@ -435,7 +440,11 @@ fn recover_crashed(partial: &Path) -> Result<RecoverReport, RecoverError> {
             }
         }
         Ok(_) => {
-            let _ = durable::remove_file(partial);
+            // Synced after the unlink too: a power loss must not bring the partial back to be
+            // recovered into a second copy.
+            if durable::remove_file(partial).is_ok() {
+                let _ = durable::sync_dir(partial);
+            }
         }
         Err(_) => {}
     }

@@ -149,7 +149,10 @@ impl FileSink {
         let opened = self.open_file(index);
         let name_taken = matches!(&opened, Err(LogError::Io { source, .. })
             if source.kind() == std::io::ErrorKind::AlreadyExists);
-        if opened.is_ok() || name_taken {
+        // A file that was created but whose head (task, frame window) failed to write has
+        // used this index (its partial stays on disk until it is abandoned and recovered): the
+        // next file must not try it again.
+        if opened.is_ok() || name_taken || self.file.is_some() {
             self.next_index = index + 1;
         }
         opened
@@ -572,6 +575,66 @@ mod tests {
         sink.open().unwrap();
         sink.finish().unwrap();
         assert!(sink.finished[2].to_string_lossy().ends_with("-0003.mcap"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    // A file created whose head (the frame window) failed to write has used its index: the next
+    // open took the same index again and met the abandoned partial's name.
+    #[test]
+    fn a_file_whose_head_failed_has_used_its_index() {
+        let dir = std::env::temp_dir().join(format!("weaver-head-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut config = LoggerConfig::new(&dir);
+        config.log_frames = true;
+        config.memory_window_frames = 16;
+        let mut sink = FileSink::new(config, LogContext::default());
+        sink.open().unwrap();
+        let mut frame = crate::boxed_zeroed::<LatentFrame>();
+        // Incompressible latents, so the head reaches the disk rather than a chunk's buffer.
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        for v in frame.latents.iter_mut() {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            *v = (x >> 40) as f32;
+        }
+        for seq in 1..=16 {
+            frame.header = shm_types::header::MessageHeader::new(
+                shm_types::header::MessageKind::LatentFrame,
+                seq,
+                seq * 1_000_000,
+            );
+            sink.frame(&frame).unwrap();
+        }
+        sink.finish().unwrap();
+        // Room for a file's metadata and channels, not for its 16 frames of head.
+        let disk = DiskQuota::new(256 << 10);
+        sink.quota = Some(disk.clone());
+        let err = sink.open().expect_err("the head does not fit");
+        assert!(err.is_storage_full(), "{err}");
+        assert!(sink.is_open(), "the file itself was created");
+        // The logger abandons the failed file (its partial stays for recovery); space is freed:
+        // the next open succeeds at once. With the index kept it met the partial's name
+        // (AlreadyExists), and the records until the next try a flush interval later were lost.
+        sink.abandon();
+        disk.refill(u64::MAX);
+        sink.open()
+            .expect("the next file opens at once under the next index");
+        sink.finish().unwrap();
+        let names: Vec<String> = sink
+            .finished
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert!(
+            names.len() == 2
+                && names[0].ends_with("-0000.mcap")
+                && names[1].ends_with("-0002.mcap"),
+            "{names:?}"
+        );
+        assert!(dir
+            .join(names[0].replace("-0000.mcap", "-0001.mcap.partial"))
+            .exists());
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -251,6 +251,27 @@ impl ModelConfig {
         let file: ConfigFile = serde_yaml::from_value(value)?;
         file.resolve()
     }
+    /// Parses a model config a decision log carries (`model/config.yaml`), for replay: as
+    /// [`Self::from_yaml_str`], except that the file an earlier daemon logged from a config
+    /// nested under `defaults:` (its planner settings written beside the namespace, where its
+    /// model never read them) is read as that daemon read it: the `defaults:` namespace alone.
+    /// The namespace rule refuses such a file as ambiguous, which would make its log unreplayable.
+    pub fn from_logged_yaml_str(text: &str) -> Result<Self, ConfigError> {
+        match Self::from_yaml_str(text) {
+            Err(ConfigError::Layout(why)) => {
+                let value: serde_yaml::Value = serde_yaml::from_str(text)?;
+                match value.get("defaults") {
+                    Some(inner) if inner.is_mapping() => {
+                        let file: ConfigFile = serde_yaml::from_value(inner.clone())?;
+                        file.resolve()
+                    }
+                    _ => Err(ConfigError::Layout(why)),
+                }
+            }
+            other => other,
+        }
+    }
+
     /// Read and parse a `config.yaml`.
     pub fn from_yaml_file(path: impl AsRef<std::path::Path>) -> Result<Self, ConfigError> {
         let path = path.as_ref();

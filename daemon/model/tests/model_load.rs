@@ -656,3 +656,32 @@ fn yaml_merge_keys_are_applied() {
     assert_eq!(c.discount, 0.5, "{merged}");
     assert_ne!(base.discount, 0.5);
 }
+
+// A daemon before the namespace rule logged a config nested under `defaults:` with its planner
+// settings written beside it (top-level `model: {val_steps}`, `inference:`), and planned with
+// the nested values: replay reads such a logged file as it did, where the rule refuses it.
+#[test]
+fn a_logged_config_of_an_earlier_daemon_replays_as_it_was_read() {
+    let nested: String = yaml()
+        .replace("val_steps: 4", "val_steps: 16")
+        .lines()
+        .map(|l| format!("  {l}\n"))
+        .collect();
+    let logged = format!(
+        "model:\n  val_steps: 4\ninference:\n  pyramid_stagger_width: 0\ndefaults:\n{nested}"
+    );
+    assert!(matches!(
+        ModelConfig::from_yaml_str(&logged),
+        Err(ConfigError::Layout(_))
+    ));
+    let c = ModelConfig::from_logged_yaml_str(&logged).unwrap();
+    assert_eq!(
+        c.val_steps, 16,
+        "the nested value the earlier daemon planned with"
+    );
+    // A file the rule reads is read the same way by both.
+    assert_eq!(
+        ModelConfig::from_logged_yaml_str(&yaml()).unwrap(),
+        ModelConfig::from_yaml_str(&yaml()).unwrap()
+    );
+}

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 
 import pytest
 
@@ -50,6 +51,8 @@ def test_close_from_another_thread_ends_a_waiting_receive(domain):
 
     waiter = threading.Thread(target=wait)
     waiter.start()
+    time.sleep(0.5)  # the receive is in its wait slices by now
+    assert waiter.is_alive() and not outcome, outcome
     client.close()
     waiter.join(timeout=5)
     assert not waiter.is_alive(), "the receive kept waiting after close"

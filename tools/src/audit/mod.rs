@@ -161,6 +161,34 @@ pub fn load_digests(
 /// Default output of `recover`: `x.mcap.partial` / `x.mcap` → `x.recovered.mcap`.
 pub fn recovered_name(input: &Path) -> PathBuf {
     let name = input.to_string_lossy();
-    let stem = name.trim_end_matches(".partial").trim_end_matches(".mcap");
+    // A kept `.mcap.damaged` too: `X.mcap.damaged.recovered.mcap` was outside the log's name
+    // grammar, so retention never counted or deleted it.
+    let stem = name
+        .trim_end_matches(".partial")
+        .trim_end_matches(".damaged")
+        .trim_end_matches(".mcap");
     PathBuf::from(format!("{stem}.recovered.mcap"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::recovered_name;
+    use std::path::Path;
+
+    // Every input recovers into the log's own grammar (`<stem>.recovered.mcap`), which
+    // retention counts and deletes; a kept `.mcap.damaged` gave `….mcap.damaged.recovered.mcap`.
+    #[test]
+    fn a_recovered_file_is_named_in_the_log_grammar() {
+        for input in [
+            "d/weaver-20261225T000000Z-p1-0000.mcap.partial",
+            "d/weaver-20261225T000000Z-p1-0000.mcap.damaged",
+            "d/weaver-20261225T000000Z-p1-0000.mcap",
+        ] {
+            assert_eq!(
+                recovered_name(Path::new(input)),
+                Path::new("d/weaver-20261225T000000Z-p1-0000.recovered.mcap"),
+                "{input}"
+            );
+        }
+    }
 }

@@ -66,6 +66,8 @@ const ROBOT_GRACE: Duration = Duration::from_millis(200);
 struct Ports {
     status: Subscriber<Svc, Status, ()>,
     robot: Subscriber<Svc, RobotState, ()>,
+    // Dropped last, with the ports: a node forgotten at exit stayed behind as a dead node.
+    _node: iceoryx2::node::Node<Svc>,
 }
 
 /// The newest valid message waiting on `sub`, or `None`; an invalid one is said on stderr and
@@ -125,18 +127,6 @@ impl Ports {
     }
 }
 
-/// Ages a snapshot's messages to now (they were aged when received).
-fn aged(mut snapshot: Snapshot, taken: Instant) -> Snapshot {
-    let since = taken.elapsed().as_nanos() as u64;
-    if let Some(s) = &mut snapshot.status {
-        s.age_ns = s.age_ns.saturating_add(since);
-    }
-    if let Some(r) = &mut snapshot.robot {
-        r.age_ns = r.age_ns.saturating_add(since);
-    }
-    snapshot
-}
-
 fn main() -> ExitCode {
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let cli = Cli::parse();
@@ -180,6 +170,7 @@ fn main() -> ExitCode {
         }
         std::thread::sleep(POLL);
     }
+    let snapshot = snapshot.aged_to(monotonic_ns());
     let health = judge(&snapshot, &expect);
     if cli.json {
         println!("{}", to_json(&cli.domain, &snapshot, &health));
@@ -199,10 +190,9 @@ fn watch(cli: &Cli, ports: &Ports, expect: &Expectations, seconds: Option<Durati
     let mut any = false;
     let stdout = std::io::stdout();
     while seconds.is_none_or(|s| start.elapsed() < s) {
-        let taken = Instant::now();
         if ports.take(&mut snapshot) {
             any = true;
-            let now = aged(snapshot, taken);
+            let now = snapshot.aged_to(monotonic_ns());
             let mut out = stdout.lock();
             let written = if cli.json {
                 writeln!(out, "{}", to_json(&cli.domain, &now, &judge(&now, expect)))
@@ -242,9 +232,11 @@ fn open(cli: &Cli) -> Result<Ports, String> {
     let robot = ipc
         .subscriber::<Svc, RobotState>(&node, Stream::RobotState)
         .map_err(|e| e.to_string())?;
-    // The ports keep what they need of the node alive.
-    std::mem::forget(node);
-    Ok(Ports { status, robot })
+    Ok(Ports {
+        status,
+        robot,
+        _node: node,
+    })
 }
 
 fn usage(message: &str) -> ExitCode {
