@@ -559,11 +559,7 @@ mod tests {
             sink.open().unwrap();
             sink.finish().unwrap();
         }
-        let names: Vec<String> = sink
-            .finished
-            .iter()
-            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
-            .collect();
+        let names = finished_names(&sink);
         assert!(
             names[0].ends_with("-0000.mcap") && names[1].ends_with("-0001.mcap"),
             "{names:?}"
@@ -576,6 +572,14 @@ mod tests {
         sink.finish().unwrap();
         assert!(sink.finished[2].to_string_lossy().ends_with("-0003.mcap"));
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// The names of the files `sink` finished, in order.
+    fn finished_names(sink: &FileSink) -> Vec<String> {
+        sink.finished
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect()
     }
 
     // A file created whose head (the frame window) failed to write has used its index: the next
@@ -621,11 +625,7 @@ mod tests {
         sink.open()
             .expect("the next file opens at once under the next index");
         sink.finish().unwrap();
-        let names: Vec<String> = sink
-            .finished
-            .iter()
-            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
-            .collect();
+        let names = finished_names(&sink);
         assert!(
             names.len() == 2
                 && names[0].ends_with("-0000.mcap")

@@ -6,7 +6,6 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use tools::sim::synth::Damage;
 use tools::sim::{run, SimConfig};
 
 #[derive(Debug, Parser)]
@@ -82,15 +81,7 @@ fn main() -> ExitCode {
             let s = &report.stats;
             let [p50, p99, p999, max] = s.latency_percentiles();
             let (min_slack, min_published_slack) = s.min_slack_ms();
-            let kinds: serde_json::Map<String, serde_json::Value> = Damage::ALL
-                .iter()
-                .map(|k| {
-                    (
-                        k.name().to_string(),
-                        s.malformed_by_kind[*k as usize].into(),
-                    )
-                })
-                .collect();
+            let kinds = s.malformed_kinds_json();
             println!(
                 "{}",
                 serde_json::json!({

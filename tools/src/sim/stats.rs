@@ -87,6 +87,19 @@ pub struct DecisionStats {
 }
 
 impl DecisionStats {
+    /// Malformed batches sent per kind of damage, by the kind's name (the reports' JSON).
+    pub fn malformed_kinds_json(&self) -> serde_json::Map<String, serde_json::Value> {
+        super::synth::Damage::ALL
+            .iter()
+            .map(|k| {
+                (
+                    k.name().to_string(),
+                    self.malformed_by_kind[*k as usize].into(),
+                )
+            })
+            .collect()
+    }
+
     /// Counts one decision for one of this client's batches.
     pub fn record(&mut self, reason: Option<DecisionReason>, t: &DecisionTiming) {
         self.decisions += 1;

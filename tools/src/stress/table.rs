@@ -1,7 +1,6 @@
 //! One result row per scenario, printed as a Markdown table and saved as JSON.
 
 use crate::sim::stats::DecisionStats;
-use crate::sim::synth::Damage;
 
 /// The outcome of one scenario.
 #[derive(Debug, Clone, Default)]
@@ -46,15 +45,7 @@ impl Row {
         let s = &self.stats;
         let [p50, p99, p999, max] = s.latency_percentiles();
         let (min_slack, min_published_slack) = s.min_slack_ms();
-        let kinds: serde_json::Map<String, serde_json::Value> = Damage::ALL
-            .iter()
-            .map(|k| {
-                (
-                    k.name().to_string(),
-                    s.malformed_by_kind[*k as usize].into(),
-                )
-            })
-            .collect();
+        let kinds = s.malformed_kinds_json();
         serde_json::json!({
             "scenario": self.scenario,
             "deadline_ms": self.deadline_ms,
