@@ -33,6 +33,16 @@ impl DaemonState {
         .get(value as usize)
         .copied()
     }
+
+    /// Stable snake-case name (the log's JSON, weaver-status).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Starting => "starting",
+            Self::WaitingForContext => "waiting_for_context",
+            Self::Ready => "ready",
+            Self::ShuttingDown => "shutting_down",
+        }
+    }
 }
 
 /// What the decision log is doing, stored as `u32` in [`Status::log_state`]. Anything but
@@ -58,6 +68,16 @@ impl LogState {
         [Self::Off, Self::Writing, Self::NoFile, Self::Failed]
             .get(value as usize)
             .copied()
+    }
+
+    /// Stable snake-case name (the log's JSON, weaver-status).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Off => "off",
+            Self::Writing => "writing",
+            Self::NoFile => "no_file",
+            Self::Failed => "failed",
+        }
     }
 }
 

@@ -329,23 +329,11 @@ fn reasons_nonzero(by_reason: &[u64; shm_types::limits::REASON_COUNT]) -> String
 }
 
 fn state_name(code: u32) -> String {
-    match DaemonState::from_u32(code) {
-        Some(DaemonState::Starting) => "starting".into(),
-        Some(DaemonState::WaitingForContext) => "waiting_for_context".into(),
-        Some(DaemonState::Ready) => "ready".into(),
-        Some(DaemonState::ShuttingDown) => "shutting_down".into(),
-        None => format!("state {code}"),
-    }
+    DaemonState::from_u32(code).map_or_else(|| format!("state {code}"), |s| s.name().into())
 }
 
 fn log_state_name(code: u32) -> String {
-    match LogState::from_u32(code) {
-        Some(LogState::Off) => "off".into(),
-        Some(LogState::Writing) => "writing".into(),
-        Some(LogState::NoFile) => "no_file".into(),
-        Some(LogState::Failed) => "failed".into(),
-        None => format!("log state {code}"),
-    }
+    LogState::from_u32(code).map_or_else(|| format!("log state {code}"), |s| s.name().into())
 }
 
 fn plugin_status_name(code: u32) -> String {

@@ -418,23 +418,11 @@ struct StatusJson<'a> {
 }
 
 fn state_name(code: u32) -> &'static str {
-    match DaemonState::from_u32(code) {
-        Some(DaemonState::Starting) => "starting",
-        Some(DaemonState::WaitingForContext) => "waiting_for_context",
-        Some(DaemonState::Ready) => "ready",
-        Some(DaemonState::ShuttingDown) => "shutting_down",
-        None => "unknown",
-    }
+    DaemonState::from_u32(code).map_or("unknown", DaemonState::name)
 }
 
 fn log_state_name(code: u32) -> &'static str {
-    match LogState::from_u32(code) {
-        Some(LogState::Off) => "off",
-        Some(LogState::Writing) => "writing",
-        Some(LogState::NoFile) => "no_file",
-        Some(LogState::Failed) => "failed",
-        None => "unknown",
-    }
+    LogState::from_u32(code).map_or("unknown", LogState::name)
 }
 
 /// Encodes `status` as JSON into `out` (cleared first).
